@@ -1,0 +1,48 @@
+# armpipe parameters: the default for `armpipe run` and what dvc.yaml reads.
+# Keys named in ../shared/CONTRACT.md keep their meaning; the rest are armpipe's own.
+robot: robots/hex7bot_left.yaml   # relative to this file
+recordings: recordings            # what the DVC pipeline processes (a recording or a folder of them)
+topics:
+  joint_states: /left_arm/joint_states
+  color: /camera/color/image_raw
+  depth: /camera/aligned_depth_to_color/image_raw
+  camera_info: /camera/color/camera_info
+  deprojected: /camera/deprojection_position
+  tf_static: /tf_static
+camera:
+  world_to_camera_link: {xyz: [0.0, 0.018, 0.435], rpy: [0.0, 0.0, 0.0]}   # only when the recording has no /tf_static
+  world_frame: world
+  optical_frame: camera_color_optical_frame
+sync:
+  max_joint_gap_s: 0.1          # a frame farther than this from joint samples on either side gets no_joint_state
+  depth_tolerance_s: 0.005      # depth partner: same header stamp, else nearest within this
+  pairing_window_s: 1.0         # how long (log time) a frame waits for its partner; bounds memory
+detect:
+  core_min_value: 200           # V (0-255) a saturated LED core must reach
+  core_max_saturation: 110      # the core is near-white: low HSV saturation
+  halo_min_red_ratio: 1.35      # mean R / max(G, B) in the ring around the core
+  min_confidence: 0.5           # below this the frame is led_not_found
+  window_px: 7                  # half-size of the centroid window around the peak
+depth:
+  window_px: 3                  # half-size of the depth window around the LED pixel
+  min_valid_fraction: 0.3       # fewer valid depth pixels than this -> depth_invalid
+  min_m: 0.1
+  max_m: 3.0
+gate:
+  allow_rmse: 0.025             # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3)
+  x_range: 1.0                  # metres; camera-derived world x above this is out of range
+split:
+  fractions: {train: 0.8, val: 0.1, test: 0.1}
+  seed: 42
+  dwell_velocity_rad_s: 0.05    # joint speed below which the arm dwells
+  min_trajectory_frames: 3
+train:
+  label_source: fk              # fk: analytic FK pose labels; camera: camera-measured positions
+  architecture: default         # default | seed (the seed's 6-128-64-6)
+  epochs: 300
+  batch_size: 256
+  learning_rate: 0.003
+  weight_decay: 0.0001
+  patience: 30
+  seed: 42
+  synth_samples: 20000          # random-joint FK samples mixed into training (0: recorded data only)

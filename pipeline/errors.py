@@ -1,0 +1,43 @@
+"""One exception root for everything a user can cause; the CLI turns these into one-line messages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class PipelineError(Exception):
+    """Root of armpipe's errors. ``str(err)`` is the one-line message shown to users.
+
+    The message names the file, then the topic (when there is one), then the problem.
+    """
+
+    def __init__(self, problem: str, *, path: str | Path | None = None, topic: str | None = None) -> None:
+        self.problem = problem
+        self.path = str(path) if path is not None else None
+        self.topic = topic
+        super().__init__(self._render())
+
+    def _render(self) -> str:
+        parts = []
+        if self.path:
+            parts.append(self.path)
+        if self.topic:
+            parts.append(f"topic {self.topic}")
+        parts.append(self.problem)
+        return ": ".join(parts)
+
+
+class ConfigError(PipelineError):
+    """A params or robot file is missing, malformed or inconsistent."""
+
+
+class RecordingError(PipelineError):
+    """A recording cannot be opened or read at all (not a recording, empty, unknown layout)."""
+
+
+class DecodeError(PipelineError):
+    """A message on a configured topic cannot be decoded (unknown type, size vs step, bad encoding)."""
+
+
+class DataError(PipelineError):
+    """Decoded data is unusable (NaN joints, missing joint names, no frames)."""

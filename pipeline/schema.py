@@ -1,0 +1,118 @@
+"""Table schemas from schemas/*.yaml: Arrow schemas, validation on write, deterministic Parquet I/O."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+
+from pipeline.atomic import atomic_path
+from pipeline.errors import DataError
+
+SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
+_ARROW_TYPES = {
+    "string": pa.string(),
+    "int32": pa.int32(),
+    "int64": pa.int64(),
+    "float64": pa.float64(),
+    "bool": pa.bool_(),
+}
+STATUSES = (
+    "led_not_found",
+    "depth_invalid",
+    "no_joint_state",
+    "x_out_of_range",
+    "rmse_above_gate",
+    "accepted",
+)
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    type: str
+    nullable: bool
+    unit: str
+    doc: str
+
+
+@dataclass(frozen=True)
+class TableSchema:
+    name: str
+    version: int
+    columns: tuple[Column, ...]
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.columns]
+
+    def arrow(self) -> pa.Schema:
+        fields = [pa.field(c.name, _ARROW_TYPES[c.type], nullable=c.nullable) for c in self.columns]
+        return pa.schema(fields, metadata={"armpipe.schema": self.name, "armpipe.schema_version": str(self.version)})
+
+
+@cache
+def load_schema(name: str) -> TableSchema:
+    data = yaml.safe_load((SCHEMA_DIR / f"{name}.yaml").read_text(encoding="utf-8"))
+    cols = tuple(Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"])
+    return TableSchema(name=data["name"], version=int(data["version"]), columns=cols)
+
+
+def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.Table:
+    """Validate ``df`` against a schema (all problems at once) and convert it to an Arrow table in schema order."""
+    schema = load_schema(schema_name)
+    problems: list[str] = []
+    missing = [n for n in schema.names if n not in df.columns]
+    if missing:
+        problems.append(f"missing columns {missing}")
+    extra = [c for c in df.columns if c not in schema.names]
+    if extra and not extra_ok:
+        problems.append(f"columns not in schema {extra}")
+    if not missing:
+        for col in schema.columns:
+            if not col.nullable and df[col.name].isna().any():
+                problems.append(f"column {col.name} has nulls")
+        if "status" in df.columns and not df["status"].isin(STATUSES).all():
+            bad = sorted(set(df["status"]) - set(STATUSES))
+            problems.append(f"unknown status values {bad}")
+        if "split" in df.columns:
+            s = df["split"]
+            if not s.dropna().isin(SPLITS).all():
+                problems.append("split must be train, val, test or null")
+            if "status" in df.columns and (s.notna() & (df["status"] != "accepted")).any():
+                problems.append("split set on a row that is not accepted")
+    if problems:
+        raise DataError(f"{schema_name} table does not match schemas/{schema_name}.yaml: " + "; ".join(problems))
+    arrays = []
+    for col in schema.columns:
+        values = df[col.name]
+        typ = _ARROW_TYPES[col.type]
+        if col.type == "string":
+            arrays.append(pa.array(values.astype(object).where(values.notna(), None).tolist(), type=typ))
+        elif col.type.startswith("int") and col.nullable:
+            arrays.append(pa.array(values.astype("Int64").tolist(), type=typ))
+        else:
+            arrays.append(pa.array(values.to_numpy(), type=typ))
+    return pa.Table.from_arrays(arrays, schema=schema.arrow())
+
+
+def write_parquet(df: pd.DataFrame, path: str | Path, schema_name: str) -> Path:
+    """Validate and write atomically; same frame in -> same bytes out (no timestamps, fixed writer options)."""
+    table = to_table(df, schema_name)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd", use_dictionary=True, write_statistics=True)
+    return Path(path)
+
+
+def read_parquet(path: str | Path) -> pd.DataFrame:
+    return pq.read_table(path).to_pandas()
+
+
+def empty_frame(schema_name: str) -> pd.DataFrame:
+    return load_schema(schema_name).arrow().empty_table().to_pandas()
