@@ -14,9 +14,7 @@ FloatArray = NDArray[np.float64]
 
 # Rotation from a ROS optical frame (z forward, x right, y down) into its camera_link
 # (x forward, y left, z up): REP 103's standard "optical" rotation, rpy = (-pi/2, 0, -pi/2).
-OPTICAL2LINK_ROTATION: FloatArray = np.array(
-    [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], dtype=np.float64
-)
+OPTICAL2LINK_ROTATION: FloatArray = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], dtype=np.float64)
 
 # |cos(pitch)| below this counts as the pitch = +-pi/2 branch of the Euler extraction.
 EULER_TOLERANCE = 1e-9

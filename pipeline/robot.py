@@ -60,7 +60,10 @@ class Robot:
         from pipeline.geometry import rpy_from_matrix
 
         def pose(t: FloatArray) -> dict[str, list[float]]:
-            return {"xyz": [float(v) for v in t[:3, 3]], "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])]}
+            return {
+                "xyz": [float(v) for v in t[:3, 3]],
+                "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])],
+            }
 
         return {
             "name": self.name,

@@ -60,7 +60,9 @@ class TableSchema:
 @cache
 def load_schema(name: str) -> TableSchema:
     data = yaml.safe_load((SCHEMA_DIR / f"{name}.yaml").read_text(encoding="utf-8"))
-    cols = tuple(Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"])
+    cols = tuple(
+        Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"]
+    )
     return TableSchema(name=data["name"], version=int(data["version"]), columns=cols)
 
 

@@ -1,0 +1,280 @@
+"""The `armpipe` command line (see ../shared/CONTRACT.md). Bad input ends in one line on stderr, never a traceback."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import traceback
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pipeline.errors import PipelineError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="armpipe: robot-arm lab recordings -> gated LED/FK datasets -> FK/IK models.",
+)
+
+EXIT_USAGE = 2
+ParamsOpt = Annotated[Path, typer.Option("--params", help="params YAML (default: ./params.yaml)")]
+
+
+def _fail(message: str, code: int = EXIT_USAGE) -> None:
+    typer.echo(f"armpipe: error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _params(path: Path | None):
+    from pipeline.params import load_params
+
+    if path is None:
+        path = Path("params.yaml")
+        if not path.exists():
+            return load_params(None)
+    return load_params(path)
+
+
+def _recordings(inputs: list[Path]) -> list[Path]:
+    from pipeline.readers import find_recordings
+
+    found = find_recordings(inputs)
+    if not found:
+        raise PipelineError("no recordings found in " + ", ".join(str(p) for p in inputs))
+    return found
+
+
+@app.command()
+def inspect(
+    recording: Annotated[Path, typer.Argument(help="a .mcap/.bag file or a rosbag2 directory")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of a table")] = False,
+    params: Annotated[Path | None, typer.Option("--params", help="params YAML (expected topics)")] = None,
+) -> None:
+    """What is in a recording: topics, types, counts, rates, time span, and problems found."""
+    from pipeline.inspect import format_inspect, inspect_recording
+
+    report = inspect_recording(recording, _params(params))
+    typer.echo(json.dumps(report, indent=2, sort_keys=True) if as_json else format_inspect(report))
+
+
+@app.command()
+def simulate(
+    out: Annotated[Path, typer.Argument(help="recording to write (.mcap/.bag file, or a directory for rosbag2)")],
+    fmt: Annotated[str, typer.Option("--format", help="mcap | mcap-ros1 | bag | rosbag2 | rosbag2-mcap")] = "mcap",
+    duration: Annotated[float, typer.Option("--duration", help="seconds")] = 20.0,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    width: Annotated[int, typer.Option("--width")] = 640,
+    height: Annotated[int, typer.Option("--height")] = 480,
+    color: Annotated[str, typer.Option("--color", help="rgb8 | bgr8 | jpeg (raw = rgb8)")] = "rgb8",
+    depth: Annotated[str, typer.Option("--depth", help="16UC1 | 32FC1")] = "16UC1",
+    robot: Annotated[Path | None, typer.Option("--robot", help="robot YAML")] = None,
+    params: Annotated[Path | None, typer.Option("--params", help="params YAML (topics, camera, gate)")] = None,
+    events: Annotated[bool, typer.Option("--events/--no-events", help="LED hidden, depth holes, gaps")] = True,
+    tf_static: Annotated[bool, typer.Option("--tf-static/--no-tf-static")] = True,
+) -> None:
+    """A realistic synthetic session with its ground truth (<stem>.truth.parquet beside it)."""
+    from pipeline.simulate import SimConfig, simulate_session
+
+    if color == "raw":
+        color = "rgb8"
+    kwargs = dict(
+        duration_s=duration,
+        seed=seed,
+        width=width,
+        height=height,
+        color_encoding=color,
+        depth_encoding=depth,
+        fmt=fmt,
+        events=events,
+        write_tf_static=tf_static,
+    )
+    if robot is not None:
+        kwargs["robot_path"] = str(robot)
+    if params is not None:
+        kwargs["params_path"] = str(params)
+    try:
+        config = SimConfig(**kwargs)
+    except (TypeError, ValueError) as err:
+        raise PipelineError(f"invalid simulate options: {err}") from err
+    result = simulate_session(out, config)
+    typer.echo(f"wrote {result.recording} ({result.n_frames} color frames) and {result.truth}")
+
+
+@app.command()
+def run(
+    recordings: Annotated[list[Path], typer.Argument(help="recordings or folders of recordings")],
+    out: Annotated[Path, typer.Option("--out", help="output directory")],
+    params: ParamsOpt = Path("params.yaml"),
+    skip_train: Annotated[bool, typer.Option("--skip-train", help="stop after the dataset and its QA")] = False,
+    cluster: Annotated[str | None, typer.Option("--cluster", help="Dask scheduler, e.g. tcp://host:8786")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+) -> None:
+    """Every stage, end to end, for a batch of recordings."""
+    from pipeline.terminal import run_with_progress
+
+    p = _params(params)
+    paths = _recordings(recordings)
+    code = run_with_progress(paths, p, out, skip_train=skip_train, cluster=cluster, show_progress=progress)
+    raise typer.Exit(code)
+
+
+# --- one subcommand per DVC stage -------------------------------------------------------------------
+
+
+@app.command()
+def ingest(
+    out: Annotated[Path, typer.Option("--out", help="ingest directory (one folder per recording)")],
+    recordings: Annotated[list[Path] | None, typer.Argument(help="default: params 'recordings'")] = None,
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Read each recording once: small streams, LED detections, depth windows, crops."""
+    from pipeline.dvc_stages import stage_ingest
+
+    p = _params(params)
+    paths = _recordings(recordings or [p.recordings_path])
+    failed = stage_ingest(paths, p, out)
+    for line in failed:
+        typer.echo(f"armpipe: skipped {line}", err=True)
+
+
+@app.command()
+def sync(
+    ingest_dir: Annotated[Path, typer.Option("--ingest")],
+    out: Annotated[Path, typer.Option("--out")],
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Joints interpolated at every color stamp; stamp and pairing figures."""
+    from pipeline.dvc_stages import stage_sync
+
+    stage_sync(ingest_dir, _params(params), out)
+
+
+@app.command()
+def detect(
+    ingest_dir: Annotated[Path, typer.Option("--ingest")],
+    out: Annotated[Path, typer.Option("--out")],
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Robust depth at each detected LED and its world position."""
+    from pipeline.dvc_stages import stage_detect
+
+    stage_detect(ingest_dir, _params(params), out)
+
+
+@app.command()
+def gate(
+    ingest_dir: Annotated[Path, typer.Option("--ingest")],
+    sync_dir: Annotated[Path, typer.Option("--sync")],
+    detect_dir: Annotated[Path, typer.Option("--detect")],
+    out: Annotated[Path, typer.Option("--out", help="gated samples Parquet")],
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """FK vs camera: RMSE and range gates, one status per frame."""
+    from pipeline.dvc_stages import stage_gate
+
+    stage_gate(ingest_dir, sync_dir, detect_dir, _params(params), out)
+
+
+@app.command()
+def split(
+    samples: Annotated[Path, typer.Option("--samples", help="gated samples Parquet")],
+    out: Annotated[Path, typer.Option("--out", help="directory for samples.parquet and splits/")],
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Trajectories and trajectory-aware train/val/test splits."""
+    from pipeline.dvc_stages import stage_split
+
+    stage_split(samples, _params(params), out)
+
+
+@app.command()
+def train(
+    splits: Annotated[Path, typer.Option("--splits", help="directory with train/val/test.parquet")],
+    out: Annotated[Path, typer.Option("--out", help="models directory")],
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Train the FK and IK models from split Parquet files alone; export ONNX."""
+    from pipeline.train import train_models
+
+    summary = train_models(splits, _params(params), out)
+    typer.echo(json.dumps(summary, indent=2, sort_keys=True, default=str))
+
+
+@app.command()
+def evaluate(
+    models: Annotated[Path, typer.Option("--models")],
+    splits: Annotated[Path, typer.Option("--splits")],
+    out: Annotated[Path, typer.Option("--out", help="directory for metrics.json, plots and figures")],
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Per-split errors of the exported models (through onnxruntime)."""
+    from pipeline.evaluate import evaluate_models
+
+    evaluate_models(models, splits, _params(params), out)
+
+
+@app.command()
+def report(
+    data: Annotated[Path, typer.Option("--data", help="the DVC data directory")],
+    out: Annotated[Path, typer.Option("--out", help="qa directory")],
+    params: ParamsOpt = Path("params.yaml"),
+    metrics: Annotated[Path | None, typer.Option("--metrics", help="metrics.json")] = None,
+) -> None:
+    """qa/summary.json and the self-contained qa/report.html."""
+    from pipeline.dvc_stages import stage_report
+
+    stage_report(data, _params(params), out, metrics)
+
+
+@app.command("synth-dataset")
+def synth_dataset(
+    out: Annotated[Path, typer.Argument(help="directory for train/val/test.parquet")],
+    n_train: Annotated[int, typer.Option("--n-train")] = 40000,
+    n_val: Annotated[int, typer.Option("--n-val")] = 5000,
+    n_test: Annotated[int, typer.Option("--n-test")] = 5000,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    joint_noise: Annotated[float, typer.Option("--joint-noise", help="rad, Gaussian sigma")] = 0.0,
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Random joints within limits -> nominal FK, as split Parquet files (pre-training, tests)."""
+    from pipeline.synth import write_synth_splits
+
+    p = _params(params)
+    paths = write_synth_splits(out, p.load_robot(), n_train, n_val, n_test, seed, joint_noise)
+    for name, path in paths.items():
+        typer.echo(f"{name}: {path}")
+
+
+def main() -> None:
+    """Console entry point: PipelineError -> one line and exit 2; anything unforeseen -> one line and exit 1."""
+    try:
+        app(standalone_mode=False)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except PipelineError as err:
+        typer.echo(f"armpipe: error: {err}", err=True)
+        sys.exit(EXIT_USAGE)
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("armpipe: interrupted", err=True)
+        sys.exit(130)
+    except Exception as err:  # click usage errors and genuine bugs
+        import click
+
+        if isinstance(err, click.ClickException):
+            err.show()
+            sys.exit(err.exit_code)
+        if os.environ.get("ARMPIPE_DEBUG"):
+            traceback.print_exc()
+        typer.echo(
+            f"armpipe: internal error: {type(err).__name__}: {err} (set ARMPIPE_DEBUG=1 for a traceback)",
+            err=True,
+        )
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

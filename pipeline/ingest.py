@@ -1,0 +1,518 @@
+"""Ingest: one pass over a recording, decoding each image once.
+
+Small streams (joint_states, camera_info, tf_static, the online node's points) are kept whole. Images are
+reduced on the fly to what later stages need: per color frame the LED detection and a 32x32 crop around it,
+plus a small window of its depth partner around the LED. Image work runs on a small thread pool (OpenCV and
+numpy release the GIL) with a bounded number of frames in flight, so memory does not grow with the
+recording's length and decompression overlaps decoding and detection.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline import messages as msgs
+from pipeline.atomic import atomic_path, write_json_atomic
+from pipeline.depth import depth_window
+from pipeline.detect import DetectParams, LedDetection, detect_led
+from pipeline.errors import DataError, DecodeError, PipelineError
+from pipeline.params import REQUIRED_TOPIC_ROLES, Params
+from pipeline.readers import open_recording, recording_name
+from pipeline.records import CameraModel, TransformEdge
+
+CROP_PX = 32  # side of the color crop kept per frame for the QA contact sheet
+WINDOW_HALF_PX = 8  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED
+MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
+MAX_PENDING_DEPTH = 64  # depth frames held while waiting for their color partner
+
+_IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+_EXPECTED_TYPES = {
+    "joint_states": ("sensor_msgs/msg/JointState",),
+    "color": _IMAGE_TYPES,
+    "depth": _IMAGE_TYPES,
+    "camera_info": ("sensor_msgs/msg/CameraInfo",),
+    "deprojected": ("geometry_msgs/msg/PointStamped",),
+    "tf_static": ("tf2_msgs/msg/TFMessage",),
+}
+
+
+@dataclass
+class IngestResult:
+    """Everything later stages need from one recording, small enough to keep in memory or on disk."""
+
+    recording: str
+    path: str
+    format: str
+    inventory: dict[str, Any]
+    frames: pd.DataFrame  # one row per color message, by (stamp, log time)
+    joints_stamp_ns: np.ndarray
+    joints_log_ns: np.ndarray
+    joints: np.ndarray  # [M, 6] chain order
+    camera: CameraModel | None
+    tf_edges: list[TransformEdge]
+    deprojected: pd.DataFrame  # stamp_ns, log_time_ns, frame_id, x, y, z
+    latency: dict[str, dict[str, Any]]  # per role: log time - header stamp figures
+    depth_stamps_ns: np.ndarray
+    problems: list[str] = field(default_factory=list)
+    truncated: bool = False
+
+
+def _frame_job(msg: Any, msgtype: str, params: DetectParams) -> tuple[LedDetection | None, np.ndarray, str | None]:
+    """Decode one color image, detect the LED, cut the crop. Runs on the pool."""
+    try:
+        rgb = msgs.color_image(msg, msgtype)
+    except PipelineError as err:
+        return None, np.zeros((CROP_PX, CROP_PX, 3), np.uint8), err.problem
+    if rgb.ndim == 2:
+        rgb = np.repeat(rgb[:, :, None], 3, axis=2)
+    det = detect_led(rgb, params)
+    h, w = rgb.shape[:2]
+    cu, cv = (det.u, det.v) if det.found else (w / 2.0, h / 2.0)
+    return det, _crop(rgb, cu, cv), None
+
+
+def _crop(rgb: np.ndarray, u: float, v: float) -> np.ndarray:
+    h, w = rgb.shape[:2]
+    half = CROP_PX // 2
+    u0 = int(np.clip(round(u) - half, 0, max(w - CROP_PX, 0)))
+    v0 = int(np.clip(round(v) - half, 0, max(h - CROP_PX, 0)))
+    out = np.zeros((CROP_PX, CROP_PX, 3), np.uint8)
+    patch = rgb[v0 : v0 + CROP_PX, u0 : u0 + CROP_PX]
+    out[: patch.shape[0], : patch.shape[1]] = patch
+    return out
+
+
+def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
+    try:
+        raw, scale = msgs.depth_image(msg, msgtype)
+    except PipelineError as err:
+        return None, 1.0, err.problem
+    return raw, scale, None
+
+
+def _window_m(raw: np.ndarray, scale: float, u: float, v: float) -> tuple[np.ndarray, int, int]:
+    """The depth window around (u, v) in metres (float32, NaN invalid) and its top-left pixel."""
+    win = depth_window(raw, u, v, WINDOW_HALF_PX)
+    side = 2 * WINDOW_HALF_PX + 1
+    out = np.full((side, side), np.nan, np.float32)
+    out[: win.shape[0], : win.shape[1]] = win.astype(np.float32) * np.float32(scale)
+    out[out <= 0] = np.nan
+    u0 = round(u) - WINDOW_HALF_PX
+    v0 = round(v) - WINDOW_HALF_PX
+    return out, max(u0, 0), max(v0, 0)
+
+
+class _Pairer:
+    """Pairs color detections with depth frames by header stamp within a bounded log-time window."""
+
+    def __init__(self, tolerance_ns: int, window_ns: int) -> None:
+        self.tolerance_ns = tolerance_ns
+        self.window_ns = window_ns
+        self.pending_color: dict[int, list[int]] = {}
+        self.color_log: dict[int, int] = {}
+        self.depth: dict[int, tuple[np.ndarray, float, int]] = {}
+        self.windows: dict[int, tuple[np.ndarray, int, int, int]] = {}  # frame -> (window, u0, v0, depth stamp)
+        self.rows: list[dict[str, Any]] = []
+
+    def add_color(self, idx: int, stamp: int, log_ns: int) -> None:
+        if stamp in self.depth:
+            self._pair(idx, stamp)
+        else:
+            self.pending_color.setdefault(stamp, []).append(idx)
+            self.color_log[idx] = log_ns
+
+    def add_depth(self, stamp: int, raw: np.ndarray, scale: float, log_ns: int) -> None:
+        self.depth[stamp] = (raw, scale, log_ns)
+        if len(self.depth) > MAX_PENDING_DEPTH:
+            self.depth.pop(next(iter(self.depth)))
+        for idx in self.pending_color.pop(stamp, []):
+            self.color_log.pop(idx, None)
+            self._pair(idx, stamp)
+
+    def _pair(self, idx: int, depth_stamp: int) -> None:
+        row = self.rows[idx]
+        raw, scale, _ = self.depth[depth_stamp]
+        if row["led_found"]:
+            win, u0, v0 = _window_m(raw, scale, row["led_u"], row["led_v"])
+        else:
+            win, u0, v0 = np.empty((0, 0), np.float32), -1, -1
+        self.windows[idx] = (win, u0, v0, depth_stamp)
+
+    def expire(self, now_log_ns: int, final: bool = False) -> None:
+        cutoff = now_log_ns - self.window_ns
+        for stamp in [s for s, idxs in self.pending_color.items() if final or self.color_log[idxs[0]] < cutoff]:
+            idxs = self.pending_color.pop(stamp)
+            near = self._nearest_depth(stamp)
+            for idx in idxs:
+                self.color_log.pop(idx, None)
+                if near is not None:
+                    self._pair(idx, near)
+        for stamp in [s for s, (_, _, log) in self.depth.items() if log < cutoff]:
+            del self.depth[stamp]
+
+    def _nearest_depth(self, stamp: int) -> int | None:
+        if not self.depth:
+            return None
+        keys = np.fromiter(self.depth.keys(), dtype=np.int64)
+        best = int(keys[np.argmin(np.abs(keys - stamp))])
+        return best if abs(best - stamp) <= self.tolerance_ns else None
+
+
+def _with_context(err: PipelineError, path: str, topic: str | None) -> PipelineError:
+    if err.path:
+        return err
+    return type(err)(err.problem, path=path, topic=err.topic or topic)
+
+
+def check_topics(topics: dict[str, Any], roles: dict[str, str], path: str) -> list[str]:
+    """Raise for a missing or mistyped required topic; return notes for absent optional ones."""
+    notes = []
+    for role, name in roles.items():
+        info = topics.get(name)
+        expected = _EXPECTED_TYPES.get(role)
+        if info is None:
+            if role in REQUIRED_TOPIC_ROLES:
+                raise DataError(f"missing configured topic {name} ({role})", path=path)
+            notes.append(f"optional topic {name} ({role}) not recorded")
+            continue
+        if expected and info.msgtype not in expected:
+            raise DecodeError(
+                f"has type {info.msgtype}, expected {' or '.join(expected)} for {role}", path=path, topic=name
+            )
+        if info.count == 0 and role in REQUIRED_TOPIC_ROLES:
+            raise DataError(f"configured topic {name} ({role}) has no messages", path=path)
+    return notes
+
+
+def ingest_recording(
+    path: str | Path,
+    params: Params,
+    joint_names: tuple[str, ...],
+    *,
+    threads: int = 2,
+    progress: Callable[[int], None] | None = None,
+) -> IngestResult:
+    """Read one recording once and reduce it to an :class:`IngestResult`."""
+    path = Path(path)
+    where = str(path)
+    roles = {k: v for k, v in params.topics.items() if isinstance(v, str) and v}
+    det_params = DetectParams.from_params(params.section("detect"))
+    sync_p = params.section("sync")
+    pairer = _Pairer(int(sync_p["depth_tolerance_s"] * 1e9), int(sync_p["pairing_window_s"] * 1e9))
+
+    joints_stamp: list[int] = []
+    joints_log: list[int] = []
+    joints_pos: list[np.ndarray] = []
+    nan_joint_samples = 0
+    camera: CameraModel | None = None
+    tf_edges: list[TransformEdge] = []
+    deproj: list[tuple[int, int, str, float, float, float]] = []
+    stamps_by_role: dict[str, list[tuple[int, int]]] = {r: [] for r in roles}
+    crops: list[np.ndarray] = []
+    color_decode_errors: list[str] = []
+    depth_decode_errors: list[str] = []
+    depth_stamps: list[int] = []
+    inflight: deque[tuple[str, int, int, int, Future]] = deque()
+
+    def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
+        if kind == "color":
+            det, crop, err = fut.result()
+            row = pairer.rows[idx]
+            if det is None:
+                color_decode_errors.append(err or "decode failed")
+                row.update(led_found=False, decoded=False)
+            else:
+                row.update(
+                    led_found=bool(det.found),
+                    led_u=float(det.u),
+                    led_v=float(det.v),
+                    led_confidence=float(det.confidence),
+                    led_peak=float(det.peak_value),
+                    led_halo_ratio=float(det.halo_red_ratio),
+                    led_core_area_px=int(det.core_area_px),
+                )
+            crops.append(crop)
+            pairer.add_color(idx, stamp, log_ns)
+        else:
+            raw, scale, err = fut.result()
+            if raw is None:
+                depth_decode_errors.append(err or "decode failed")
+            else:
+                pairer.add_depth(stamp, raw, scale, log_ns)
+        pairer.expire(log_ns)
+
+    def drain(limit: int) -> None:
+        while len(inflight) > limit:
+            handle(*inflight.popleft())
+
+    try:
+        reader_cm = open_recording(path)
+    except PipelineError as err:
+        raise _with_context(err, where, None) from err
+    with reader_cm as reader, ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
+        topics = reader.topics()
+        notes = check_topics(topics, roles, where)
+        wanted = {name: role for role, name in roles.items() if name in topics}
+        n_color = 0
+        topic = None
+        try:
+            for message in reader.messages(list(wanted)):
+                topic = message.topic
+                role = wanted[topic]
+                m = message.msg
+                stamp = msgs.header_stamp_ns(m) if role != "tf_static" else 0
+                stamp = int(stamp or 0)
+                stamps_by_role[role].append((stamp, message.log_time_ns))
+                if role == "color":
+                    idx = n_color
+                    n_color += 1
+                    pairer.rows.append(
+                        {
+                            "stamp_ns": stamp,
+                            "log_time_ns": message.log_time_ns,
+                            "led_found": False,
+                            "decoded": True,
+                        }
+                    )
+                    fut = pool.submit(_frame_job, m, message.msgtype, det_params)
+                    inflight.append(("color", idx, stamp, message.log_time_ns, fut))
+                    if progress is not None:
+                        progress(1)
+                elif role == "depth":
+                    depth_stamps.append(stamp)
+                    fut = pool.submit(_depth_job, m, message.msgtype)
+                    inflight.append(("depth", -1, stamp, message.log_time_ns, fut))
+                elif role == "joint_states":
+                    pos = msgs.joint_positions(m, joint_names)
+                    if not np.all(np.isfinite(pos)):
+                        nan_joint_samples += 1
+                        continue
+                    joints_stamp.append(stamp)
+                    joints_log.append(message.log_time_ns)
+                    joints_pos.append(pos)
+                elif role == "camera_info":
+                    if camera is None:
+                        camera = msgs.camera_model(m)
+                elif role == "deprojected":
+                    frame_id, xyz = msgs.point_xyz(m)
+                    deproj.append((stamp, message.log_time_ns, frame_id, *map(float, xyz)))
+                elif role == "tf_static":
+                    tf_edges.extend(msgs.tf_edges(m))
+                drain(MAX_IN_FLIGHT)
+            drain(0)
+            pairer.expire(0, final=True)
+        except PipelineError as err:
+            for *_, fut in inflight:
+                fut.cancel()
+            raise _with_context(err, where, topic) from err
+        problems = list(reader.problems) + notes
+        truncated = bool(reader.truncated)
+        fmt = reader.format
+
+    if n_color == 0:
+        raise DataError(f"no color frames on {roles['color']}", path=where)
+    if color_decode_errors and len(color_decode_errors) == n_color:
+        raise DecodeError(color_decode_errors[0], path=where, topic=roles["color"])
+    if color_decode_errors:
+        problems.append(
+            f"{len(color_decode_errors)} color frames could not be decoded (first: {color_decode_errors[0]}); "
+            "they are led_not_found"
+        )
+    if depth_decode_errors:
+        problems.append(
+            f"{len(depth_decode_errors)} depth frames could not be decoded (first: {depth_decode_errors[0]})"
+        )
+    if nan_joint_samples:
+        problems.append(f"{nan_joint_samples} joint_states samples with NaN positions were skipped")
+    if not joints_pos:
+        raise DataError("no usable joint_states samples (all missing or NaN)", path=where, topic=roles["joint_states"])
+    if camera is None:
+        raise DataError("no camera_info message", path=where, topic=roles["camera_info"])
+
+    frames = _frames_table(pairer, crops)
+    inventory = {
+        "format": fmt,
+        "size_bytes": _size_bytes(path),
+        "topics": [
+            {"name": t.name, "type": t.msgtype, "count": int(t.count)}
+            for t in sorted(topics.values(), key=lambda t: t.name)
+        ],
+    }
+    latency = {}
+    for role, pairs in stamps_by_role.items():
+        if pairs and role != "tf_static":
+            arr = np.asarray(pairs, dtype=np.int64)
+            from pipeline.sync import latency_figures
+
+            latency[role] = latency_figures(arr[:, 0], arr[:, 1])
+    all_stamps = frames["stamp_ns"].to_numpy()
+    inventory["duration_s"] = float((all_stamps.max() - all_stamps.min()) * 1e-9) if all_stamps.size else 0.0
+    deprojected = pd.DataFrame(deproj, columns=["stamp_ns", "log_time_ns", "frame_id", "x", "y", "z"])
+    return IngestResult(
+        recording=recording_name(path),
+        path=where,
+        format=fmt,
+        inventory=inventory,
+        frames=frames,
+        joints_stamp_ns=np.asarray(joints_stamp, dtype=np.int64),
+        joints_log_ns=np.asarray(joints_log, dtype=np.int64),
+        joints=np.asarray(joints_pos, dtype=np.float64).reshape(-1, len(joint_names)),
+        camera=camera,
+        tf_edges=tf_edges,
+        deprojected=deprojected,
+        latency=latency,
+        depth_stamps_ns=np.asarray(depth_stamps, dtype=np.int64),
+        problems=problems,
+        truncated=truncated,
+    )
+
+
+def _size_bytes(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def _frames_table(pairer: _Pairer, crops: list[np.ndarray]) -> pd.DataFrame:
+    rows = pairer.rows
+    n = len(rows)
+    df = pd.DataFrame(
+        {
+            "stamp_ns": np.array([r["stamp_ns"] for r in rows], dtype=np.int64),
+            "log_time_ns": np.array([r["log_time_ns"] for r in rows], dtype=np.int64),
+            "led_found": np.array([r["led_found"] for r in rows], dtype=bool),
+            "decoded": np.array([r["decoded"] for r in rows], dtype=bool),
+        }
+    )
+    for col in ("led_u", "led_v", "led_confidence", "led_peak", "led_halo_ratio"):
+        df[col] = np.array([r.get(col, np.nan) for r in rows], dtype=np.float64)
+    df["led_core_area_px"] = np.array([r.get("led_core_area_px", 0) for r in rows], dtype=np.int64)
+    depth_stamp = np.zeros(n, dtype=np.int64)
+    has_depth = np.zeros(n, dtype=bool)
+    u0 = np.full(n, -1, dtype=np.int64)
+    v0 = np.full(n, -1, dtype=np.int64)
+    windows: list[bytes] = [b""] * n
+    for idx, (win, wu0, wv0, dstamp) in pairer.windows.items():
+        depth_stamp[idx] = dstamp
+        has_depth[idx] = True
+        u0[idx], v0[idx] = wu0, wv0
+        windows[idx] = np.ascontiguousarray(win, dtype=np.float32).tobytes()
+    df["has_depth"] = has_depth
+    df["depth_stamp_ns"] = depth_stamp
+    df["window_u0"] = u0
+    df["window_v0"] = v0
+    df["depth_window"] = windows
+    df["crop"] = [c.tobytes() for c in crops] if len(crops) == n else [b""] * n
+    # frame_index: color frames in header-stamp order (log order breaks ties)
+    order = np.lexsort((df["log_time_ns"].to_numpy(), df["stamp_ns"].to_numpy()))
+    df = df.iloc[order].reset_index(drop=True)
+    df.insert(0, "frame_index", np.arange(n, dtype=np.int32))
+    return df
+
+
+def window_array(blob: bytes) -> np.ndarray:
+    side = 2 * WINDOW_HALF_PX + 1
+    if not blob:
+        return np.empty((0, 0), np.float32)
+    return np.frombuffer(blob, dtype=np.float32).reshape(side, side)
+
+
+def crop_array(blob: bytes) -> np.ndarray:
+    return np.frombuffer(blob, dtype=np.uint8).reshape(CROP_PX, CROP_PX, 3)
+
+
+# --- on-disk form for the DVC stages ------------------------------------------------------------
+
+
+def write_ingest(result: IngestResult, out_dir: Path) -> Path:
+    """data/ingest/<recording>/: frames.parquet, joints.parquet, deprojected.parquet, meta.json (atomic each)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    d = Path(out_dir) / result.recording
+    d.mkdir(parents=True, exist_ok=True)
+
+    def put(df: pd.DataFrame, name: str) -> None:
+        with atomic_path(d / name) as tmp:
+            pq.write_table(pa.Table.from_pandas(df, preserve_index=False), tmp, compression="zstd")
+
+    put(result.frames, "frames.parquet")
+    joints = pd.DataFrame(result.joints, columns=[f"joint_{i + 1}" for i in range(result.joints.shape[1])])
+    joints.insert(0, "log_time_ns", result.joints_log_ns)
+    joints.insert(0, "stamp_ns", result.joints_stamp_ns)
+    put(joints, "joints.parquet")
+    put(result.deprojected, "deprojected.parquet")
+    put(pd.DataFrame({"stamp_ns": result.depth_stamps_ns}), "depth_stamps.parquet")
+    cam = result.camera
+    meta = {
+        "recording": result.recording,
+        "path": result.path,
+        "format": result.format,
+        "inventory": result.inventory,
+        "camera": None
+        if cam is None
+        else {
+            "width": cam.width,
+            "height": cam.height,
+            "K": cam.K.tolist(),
+            "D": cam.D.tolist(),
+            "distortion_model": cam.distortion_model,
+            "frame_id": cam.frame_id,
+        },
+        "tf_edges": [
+            {"parent": e.parent, "child": e.child, "child2parent": e.child2parent.tolist()} for e in result.tf_edges
+        ],
+        "latency": result.latency,
+        "problems": result.problems,
+        "truncated": result.truncated,
+    }
+    write_json_atomic(d / "meta.json", meta)
+    return d
+
+
+def read_ingest(rec_dir: Path) -> IngestResult:
+    import pyarrow.parquet as pq
+
+    d = Path(rec_dir)
+    meta = json.loads((d / "meta.json").read_text(encoding="utf-8"))
+    joints = pq.read_table(d / "joints.parquet").to_pandas()
+    cam = meta["camera"]
+    camera = (
+        None
+        if cam is None
+        else CameraModel(
+            width=cam["width"],
+            height=cam["height"],
+            K=np.asarray(cam["K"], dtype=np.float64),
+            D=np.asarray(cam["D"], dtype=np.float64),
+            distortion_model=cam["distortion_model"],
+            frame_id=cam["frame_id"],
+        )
+    )
+    jcols = [c for c in joints.columns if c.startswith("joint_")]
+    return IngestResult(
+        recording=meta["recording"],
+        path=meta["path"],
+        format=meta["format"],
+        inventory=meta["inventory"],
+        frames=pq.read_table(d / "frames.parquet").to_pandas(),
+        joints_stamp_ns=joints["stamp_ns"].to_numpy(np.int64),
+        joints_log_ns=joints["log_time_ns"].to_numpy(np.int64),
+        joints=joints[jcols].to_numpy(np.float64),
+        camera=camera,
+        tf_edges=[TransformEdge(e["parent"], e["child"], np.asarray(e["child2parent"])) for e in meta["tf_edges"]],
+        deprojected=pq.read_table(d / "deprojected.parquet").to_pandas(),
+        latency=meta["latency"],
+        depth_stamps_ns=pq.read_table(d / "depth_stamps.parquet").to_pandas()["stamp_ns"].to_numpy(np.int64),
+        problems=meta["problems"],
+        truncated=meta["truncated"],
+    )

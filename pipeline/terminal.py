@@ -1,0 +1,103 @@
+"""What `armpipe run` shows on the terminal: progress per recording and per stage, then a summary table."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+from tqdm import tqdm
+
+from pipeline.batch import Failure
+from pipeline.params import Params
+from pipeline.run import BatchOutcome, run_batch
+from pipeline.schema import STATUSES
+from pipeline.stages import RecordingResult
+
+_SHORT = {
+    "led_not_found": "no LED",
+    "depth_invalid": "no depth",
+    "no_joint_state": "no joints",
+    "x_out_of_range": "x range",
+    "rmse_above_gate": "RMSE",
+}
+
+
+def run_with_progress(
+    paths: Sequence[Path],
+    params: Params,
+    out_dir: Path,
+    *,
+    skip_train: bool = False,
+    cluster: str | None = None,
+    show_progress: bool = True,
+) -> int:
+    disable = not show_progress
+    rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", disable=disable, file=sys.stderr, leave=True)
+    stages = ["ingest -> sync -> detect -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
+    stage_bar = tqdm(total=len(stages), desc="stages", unit="stage", disable=disable, file=sys.stderr, leave=True)
+    started: list[str] = []
+
+    def on_recording(result: RecordingResult | Failure) -> None:
+        rec_bar.set_postfix_str(result.recording[:30])
+        rec_bar.update(1)
+        if isinstance(result, Failure):
+            tqdm.write(f"armpipe: skipped {result.error}", file=sys.stderr)
+
+    def on_stage(name: str) -> None:
+        if started:
+            stage_bar.update(1)
+        started.append(name)
+        stage_bar.set_postfix_str(name)
+
+    outcome = run_batch(
+        paths,
+        params,
+        out_dir,
+        skip_train=skip_train,
+        cluster=cluster,
+        on_recording=on_recording,
+        on_stage=on_stage,
+    )
+    stage_bar.update(1)
+    rec_bar.close()
+    stage_bar.close()
+    print_summary(outcome, out_dir)
+    return outcome.exit_code
+
+
+def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
+    console = Console(file=sys.stdout, width=140)
+    table = Table(title="armpipe run", show_lines=False)
+    table.add_column("recording")
+    table.add_column("frames", justify="right")
+    table.add_column("accepted", justify="right")
+    for s in STATUSES[:-1]:
+        table.add_column(_SHORT[s], justify="right")
+    table.add_column("problems")
+    for name, rec in outcome.summary["recordings"].items():
+        counts = rec.get("counts", {})
+        if not rec.get("ok", False):
+            table.add_row(name, "-", "-", *["-"] * (len(STATUSES) - 1), f"FAILED: {rec.get('error')}")
+            continue
+        problems = rec.get("problems", [])
+        table.add_row(
+            name,
+            str(rec["frames"]),
+            str(counts.get("accepted", 0)),
+            *[str(counts.get(s, 0)) for s in STATUSES[:-1]],
+            "; ".join(problems)[:80] if problems else "",
+        )
+    totals = outcome.summary["totals"]
+    table.add_row(
+        "total",
+        str(totals["frames"]),
+        str(totals["counts"]["accepted"]),
+        *[str(totals["counts"][s]) for s in STATUSES[:-1]],
+        f"{totals['failed']} failed" if totals["failed"] else "",
+        style="bold",
+    )
+    console.print(table)
+    console.print(f"outputs in {out_dir}: samples.parquet, splits/, qa/summary.json, qa/report.html")

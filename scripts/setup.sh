@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Create .venv (once) and install armpipe with its dev tools. Safe to run again: it only installs what changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+  .venv/bin/pip install -q --upgrade pip
+fi
+# torch is pinned to the CPU build that lies on these machines (torch==2.13.0 in pyproject.toml).
+.venv/bin/pip install -q -e '.[dev]'
