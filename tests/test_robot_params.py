@@ -1,0 +1,85 @@
+"""Robot descriptions and params are validated on load, with every problem in one clear message."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from pipeline.errors import ConfigError
+from pipeline.params import load_params
+from pipeline.robot import load_robot
+
+
+def _robot_dict():
+    return yaml.safe_load(open("robots/hex7bot_left.yaml", encoding="utf-8"))
+
+
+def _write(tmp_path, data, name="robot.yaml"):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return p
+
+
+def test_bundled_robots_load_with_six_named_joints():
+    for f in ("robots/hex7bot_left.yaml", "robots/hex7bot_right.yaml"):
+        robot = load_robot(f)
+        assert robot.joint_names == tuple(f"joint_{i}" for i in range(1, 7))
+
+
+def test_robot_with_five_joints_is_rejected_naming_the_file(tmp_path):
+    data = _robot_dict()
+    data["joints"] = data["joints"][:5]
+    path = _write(tmp_path, data)
+    with pytest.raises(ConfigError, match=r"robot.yaml: invalid robot description: expected 6 joints, found 5"):
+        load_robot(path)
+
+
+def test_robot_problems_are_gathered_into_one_message(tmp_path):
+    data = _robot_dict()
+    data["dh_convention"] = "standard"
+    data["joints"][2]["lower"], data["joints"][2]["upper"] = 1.0, -1.0
+    del data["joints"][4]["alpha"]
+    del data["tool"]
+    with pytest.raises(ConfigError) as info:
+        load_robot(_write(tmp_path, data))
+    msg = str(info.value)
+    assert "unknown dh_convention 'standard'" in msg
+    assert "joint_3 has lower 1.0 > upper -1.0" in msg
+    assert "joint 5 missing key(s) alpha" in msg
+    assert "missing key 'tool'" in msg
+    assert "\n" not in msg
+
+
+def test_robot_file_that_is_not_yaml_gives_one_line(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("joints: [unclosed", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"bad.yaml: robot file is not valid YAML"):
+        load_robot(p)
+
+
+def test_params_defaults_match_the_contract_and_robot_path_is_relative_to_the_file(tmp_path):
+    p = load_params("params.yaml")
+    assert p.section("gate") == {"allow_rmse": 0.025, "x_range": 1.0}
+    assert p.section("sync")["max_joint_gap_s"] == 0.1
+    assert p.section("split")["fractions"] == {"train": 0.8, "val": 0.1, "test": 0.1}
+    assert p.robot_path.name == "hex7bot_left.yaml" and p.robot_path.is_absolute()
+    other = tmp_path / "p.yaml"
+    other.write_text("robot: robots/x.yaml\n", encoding="utf-8")
+    assert load_params(other).robot_path == tmp_path / "robots" / "x.yaml"
+
+
+def test_bad_params_are_reported_together(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text(
+        yaml.safe_dump({"gate": {"allow_rmse": -1}, "split": {"fractions": {"train": 0.9, "val": 0.3, "test": 0.1}}}),
+        encoding="utf-8",
+    )
+    with pytest.raises(ConfigError) as info:
+        load_params(path)
+    assert "gate.allow_rmse must be > 0" in str(info.value)
+    assert "split.fractions must be non-negative and sum to 1" in str(info.value)
+
+
+def test_missing_params_file_is_one_line(tmp_path):
+    with pytest.raises(ConfigError, match=r"nope.yaml: cannot read params file"):
+        load_params(tmp_path / "nope.yaml")

@@ -1,0 +1,88 @@
+"""Sync by header stamps and the gate's precedence, against known truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.gate import assign_status, rmse_m
+from pipeline.schema import STATUSES
+from pipeline.sync import interpolate_joints, nearest_joints, order_by_stamp
+
+NS = 1_000_000_000
+T0 = 1_700_000_000 * NS  # realistic epoch stamps: precision must survive int64 -> float
+
+
+def _trajectory(t_s: np.ndarray) -> np.ndarray:
+    """Six joints moving at up to ~1 rad/s, smooth."""
+    w = np.array([1.0, 0.8, 1.2, 0.6, 0.9, 1.1])
+    return 0.9 * np.sin(np.outer(t_s, w) + np.arange(6))
+
+
+def test_interpolated_joints_are_within_1e_3_rad_at_p99_and_nearest_pairing_is_10x_worse():
+    rng = np.random.default_rng(0)
+    joint_t = np.arange(0, 20, 0.02) + rng.normal(0, 0.001, 1000)  # 50 Hz with jitter
+    joint_t.sort()
+    image_t = np.arange(0.05, 19.9, 1 / 30)
+    image_t = image_t + rng.normal(0, 0.003, image_t.size)
+    js = T0 + np.round(joint_t * NS).astype(np.int64)
+    qs = T0 + np.round(image_t * NS).astype(np.int64)
+    truth = _trajectory((qs - T0) / NS)
+    interp, gap, ok = interpolate_joints(js, _trajectory((js - T0) / NS), qs, 0.1)
+    assert ok.all()
+    err = np.abs(interp - truth).max(axis=1)
+    near_err = np.abs(nearest_joints(js, _trajectory((js - T0) / NS), qs) - truth).max(axis=1)
+    assert np.percentile(err, 99) <= 1e-3
+    assert np.percentile(near_err, 99) >= 10 * np.percentile(err, 99)
+    assert np.all(gap <= 0.03)
+
+
+def test_frames_farther_than_the_gap_from_samples_on_either_side_get_no_joints():
+    js = T0 + np.array([0, 20, 40, 300, 320]) * 1_000_000  # a 260 ms gap between 40 and 300 ms
+    pos = np.arange(5, dtype=float)[:, None].repeat(6, axis=1)
+    qs = T0 + np.array([-5, 10, 40, 100, 250, 310, 330]) * 1_000_000
+    out, gap, ok = interpolate_joints(js, pos, qs, 0.1)
+    assert ok.tolist() == [False, True, True, False, False, True, False]
+    assert np.isnan(out[~ok]).all()
+    assert out[1, 0] == pytest.approx(0.5)
+    assert out[2, 0] == 2.0 and gap[2] == 0.0
+    assert gap[3] == pytest.approx(0.2)
+
+
+def test_duplicate_zero_and_backward_stamps_are_counted_and_repaired():
+    stamps = np.array([10, 20, 20, 15, 0, 30, 25], dtype=np.int64)
+    order = order_by_stamp(stamps)
+    assert stamps[order.order].tolist() == [10, 15, 20, 25, 30]
+    assert order.duplicates == 1
+    assert order.zero == 1
+    assert order.backward == 3  # 20->15, 15->0, 30->25
+    assert order.order[2] == 1  # the first-logged of the duplicates wins
+
+
+def test_status_follows_the_contract_precedence():
+    # columns: led_found, depth_valid, joints_ok, x, rmse
+    cases = [
+        ((False, False, False, 2.0, np.nan), "led_not_found"),
+        ((True, False, False, 2.0, np.nan), "depth_invalid"),
+        ((True, True, False, 2.0, np.nan), "no_joint_state"),
+        ((True, True, True, 2.0, 0.5), "x_out_of_range"),
+        ((True, True, True, 0.5, 0.026), "rmse_above_gate"),
+        ((True, True, True, 0.5, 0.025), "accepted"),
+        ((True, True, True, 1.0, 0.001), "accepted"),
+    ]
+    cols = list(zip(*[c for c, _ in cases], strict=True))
+    status = assign_status(
+        np.array(cols[0]),
+        np.array(cols[1]),
+        np.array(cols[2]),
+        np.array(cols[3]),
+        np.array(cols[4]),
+        x_range_m=1.0,
+        allow_rmse_m=0.025,
+    )
+    assert status.tolist() == [s for _, s in cases]
+    assert set(status) <= set(STATUSES)
+
+
+def test_rmse_is_the_seed_formula():
+    assert rmse_m(np.array([[0.0, 0, 0]]), np.array([[0.03, 0.0, 0.0]]))[0] == pytest.approx(0.03 / np.sqrt(3))
