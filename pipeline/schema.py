@@ -118,3 +118,19 @@ def read_parquet(path: str | Path) -> pd.DataFrame:
 
 def empty_frame(schema_name: str) -> pd.DataFrame:
     return load_schema(schema_name).arrow().empty_table().to_pandas()
+
+
+def markdown_table(schema_name: str) -> str:
+    """The schema as a Markdown table (README's column reference is this text; a test keeps them equal)."""
+    schema = load_schema(schema_name)
+    lines = ["| column | type | unit | meaning |", "|---|---|---|---|"]
+    for c in schema.columns:
+        null = "" if not c.nullable else ", nullable"
+        lines.append(f"| `{c.name}` | {c.type}{null} | {c.unit} | {c.doc} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # python -m pipeline.schema samples  -> print the Markdown table
+    import sys
+
+    print(markdown_table(sys.argv[1] if len(sys.argv) > 1 else "samples"))

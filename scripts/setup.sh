@@ -2,6 +2,7 @@
 # Create .venv (once) and install armpipe with its dev tools. Safe to run again: it only installs what changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [ "${1:-}" = "--with-browser" ]; then bash scripts/install_chromium.sh; fi
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv

@@ -1,0 +1,121 @@
+"""The per-frame dataset against the simulator's truth (issue 3's accuracy targets), in every format."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.params import load_params
+from pipeline.schema import STATUSES, to_table
+from pipeline.stages import process_recording
+
+pytest.importorskip("pipeline.simulate.session", reason="simulator not built yet")
+from pipeline.simulate import SimConfig, simulate_session  # noqa: E402
+
+FORMATS = {"mcap": ".mcap", "mcap-ros1": ".mcap", "bag": ".bag", "rosbag2": "", "rosbag2-mcap": ""}
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_params("params.yaml")
+
+
+@pytest.fixture(scope="module")
+def robot(params):
+    return params.load_robot()
+
+
+def _simulate(tmp_path_factory, name: str, **kw):
+    fmt = kw.get("fmt", "mcap")
+    out = tmp_path_factory.mktemp(name) / f"{name}{FORMATS[fmt]}"
+    res = simulate_session(out, SimConfig(**kw))
+    return res.recording, pd.read_parquet(res.truth)
+
+
+@pytest.fixture(scope="module")
+def raw_session(tmp_path_factory):
+    return _simulate(tmp_path_factory, "raw", duration_s=16.0, seed=11, width=640, height=480)
+
+
+@pytest.fixture(scope="module")
+def processed_raw(raw_session, params, robot):
+    rec, truth = raw_session
+    return process_recording(rec, params, robot).samples, truth
+
+
+def _merge(samples: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    return samples.merge(truth, on="stamp_ns", suffixes=("", "_true"), validate="one_to_one")
+
+
+def test_every_color_frame_has_exactly_one_row_with_one_status(processed_raw):
+    samples, truth = processed_raw
+    assert len(samples) == len(truth)
+    assert samples["stamp_ns"].is_unique
+    assert set(samples["stamp_ns"]) == set(truth["stamp_ns"])
+    assert samples["status"].isin(STATUSES).all()
+    to_table(samples, "samples")  # the schema holds
+
+
+def test_led_pixel_is_sub_pixel_accurate_on_raw_frames(processed_raw):
+    m = _merge(*processed_raw)
+    seen = m[m["led_u"].notna() & m["led_u_true"].notna()]
+    err = np.hypot(seen["led_u"] - seen["led_u_true"], seen["led_v"] - seen["led_v_true"])
+    assert len(err) > 300
+    assert np.median(err) <= 0.2
+    assert np.percentile(err, 95) <= 1.0
+
+
+def test_led_world_position_error_is_below_a_millimetre_median(processed_raw):
+    m = _merge(*processed_raw)
+    ok = m["depth_3D_x"].notna() & (m["expected_status"] != "depth_invalid") & m["led_world_x"].notna()
+    d = m.loc[ok, ["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy() - m.loc[
+        ok, ["led_world_x", "led_world_y", "led_world_z"]
+    ].to_numpy()
+    err_mm = np.linalg.norm(d, axis=1) * 1000
+    assert np.median(err_mm) <= 1.0
+    assert np.percentile(err_mm, 95) <= 2.5
+
+
+def test_joints_at_the_image_stamp_match_truth_within_1e_3_rad_p99(processed_raw):
+    m = _merge(*processed_raw)
+    ok = m["status"] != "no_joint_state"
+    cols = [f"joint_{i}" for i in range(1, 7)]
+    err = np.abs(m.loc[ok, cols].to_numpy() - m.loc[ok, [c + "_true" for c in cols]].to_numpy()).max(axis=1)
+    assert np.percentile(err, 99) <= 1e-3
+
+
+def test_each_rejection_reason_is_found_and_no_truth_rejected_frame_is_accepted(processed_raw):
+    m = _merge(*processed_raw)
+    for reason in STATUSES[:-1]:
+        truth_rows = m["expected_status"] == reason
+        if truth_rows.sum() == 0:
+            continue
+        hit = (m.loc[truth_rows, "status"] == reason).mean()
+        assert hit >= 0.99, f"{reason}: only {hit:.3f} of {truth_rows.sum()} truth frames got it"
+    assert not ((m["expected_status"] != "accepted") & (m["status"] == "accepted")).any()
+
+
+def test_jpeg_frames_still_give_sub_pixel_led_positions(tmp_path_factory, params, robot):
+    rec, truth = _simulate(tmp_path_factory, "jpeg", duration_s=8.0, seed=5, width=424, height=240, color_encoding="jpeg")
+    m = _merge(process_recording(rec, params, robot).samples, truth)
+    seen = m[m["led_u"].notna() & m["led_u_true"].notna()]
+    err = np.hypot(seen["led_u"] - seen["led_u_true"], seen["led_v"] - seen["led_v_true"])
+    assert np.median(err) <= 0.3
+    assert np.percentile(err, 95) <= 1.0
+
+
+def _content_hash(df: pd.DataFrame) -> str:
+    body = df.drop(columns=["recording"]).to_csv(index=False, float_format="%.12g")
+    return hashlib.sha256(body.encode()).hexdigest()
+
+
+def test_the_same_session_in_every_format_yields_identical_samples(tmp_path_factory, params, robot):
+    hashes = {}
+    for fmt in FORMATS:
+        rec, _ = _simulate(tmp_path_factory, f"f_{fmt.replace('-', '_')}", duration_s=4.0, seed=3, width=320,
+                           height=240, fmt=fmt)
+        hashes[fmt] = _content_hash(process_recording(rec, params, robot).samples)
+    assert len(set(hashes.values())) == 1, hashes
