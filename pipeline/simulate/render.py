@@ -78,8 +78,17 @@ def _led_profiles(r: NDArray[np.float64], radius_px: float) -> tuple[NDArray, ND
     return core, halo
 
 
-def _blend_led(image: NDArray[np.float32], u: float, v: float, radius_px: float) -> None:
-    """Composite the LED (pixel-area integrated) onto a float32 HxWx3 image in place."""
+def _write_patch(image: NDArray, bounds: tuple[int, int, int, int], patch: NDArray[np.float64]) -> None:
+    u0, u1, v0, v1 = bounds
+    if np.issubdtype(image.dtype, np.integer):
+        info = np.iinfo(image.dtype)
+        image[v0:v1, u0:u1] = np.clip(np.rint(patch), info.min, info.max).astype(image.dtype)
+    else:
+        image[v0:v1, u0:u1] = patch.astype(image.dtype)
+
+
+def _blend_led(image: NDArray, u: float, v: float, radius_px: float) -> None:
+    """Composite the LED (pixel-area integrated) onto an HxWx3 image (float or uint8) in place."""
     height, width = image.shape[:2]
     half = int(np.ceil(3.5 * _HALO_SCALE * radius_px))
     bounds = _window(width, height, u, v, half)
@@ -91,58 +100,59 @@ def _blend_led(image: NDArray[np.float32], u: float, v: float, radius_px: float)
     # Per sub-sample: the halo lights the scene red, the core covers it in near-white.
     lit = patch[:, :, None, :] * (1.0 - halo[..., None]) + halo[..., None] * _HALO_RGB
     lit = lit * (1.0 - core[..., None]) + core[..., None] * _CORE_RGB
-    image[v0:v1, u0:u1] = lit.mean(axis=2).astype(np.float32)
+    _write_patch(image, bounds, lit.mean(axis=2))
 
 
-def _blend_disk(image: NDArray[np.float32], u: float, v: float, radius_px: float, rgb: NDArray) -> None:
+def _blend_cover(image: NDArray, bounds: tuple[int, int, int, int], cover: NDArray, rgb: NDArray) -> None:
+    u0, u1, v0, v1 = bounds
+    patch = image[v0:v1, u0:u1].astype(np.float64)
+    _write_patch(image, bounds, patch * (1.0 - cover) + cover * rgb)
+
+
+def _blend_disk(image: NDArray, u: float, v: float, radius_px: float, rgb: NDArray) -> None:
     """Composite a soft-edged disk of colour ``rgb`` onto the image in place."""
     height, width = image.shape[:2]
     bounds = _window(width, height, u, v, int(np.ceil(radius_px + 2)))
     if bounds is None:
         return
     r = _radius_grid(bounds, u, v)
-    cover = np.clip(radius_px + 0.5 - r, 0.0, 1.0).mean(axis=2)[..., None]
-    u0, u1, v0, v1 = bounds
-    image[v0:v1, u0:u1] = image[v0:v1, u0:u1] * (1.0 - cover) + cover * rgb
+    _blend_cover(image, bounds, np.clip(radius_px + 0.5 - r, 0.0, 1.0).mean(axis=2)[..., None], rgb)
 
 
-def _blend_glint(image: NDArray[np.float32], u: float, v: float, radius_px: float) -> None:
+def _blend_glint(image: NDArray, u: float, v: float, radius_px: float) -> None:
     height, width = image.shape[:2]
     bounds = _window(width, height, u, v, int(np.ceil(3 * radius_px + 1)))
     if bounds is None:
         return
     r = _radius_grid(bounds, u, v)
     cover = np.clip(1.5 * np.exp(-0.5 * (r / radius_px) ** 2), 0.0, 1.0).mean(axis=2)[..., None]
-    u0, u1, v0, v1 = bounds
-    image[v0:v1, u0:u1] = image[v0:v1, u0:u1] * (1.0 - cover) + cover * _GLINT_RGB
+    _blend_cover(image, bounds, cover, _GLINT_RGB)
 
 
 def background_color(
     width: int, height: int, rng: np.random.Generator, *, noise_sigma: float = 3.0, background: float = 14.0
 ) -> NDArray[np.float32]:
     """A dark noisy room: HxWx3 float32 (0-255 scale) with a faint vertical gradient and Gaussian noise."""
-    rows = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]
-    base = background + rows * _GRADIENT_RGB.astype(np.float32)[None, None, :]
     noise = rng.standard_normal((height, width, 3), dtype=np.float32) * np.float32(noise_sigma)
-    return base + noise
+    return color_base(width, height, background) + noise
 
 
-def compose_color(
-    background_rgb: NDArray[np.float32],
+def draw_scene(
+    image: NDArray,
     led_uv: tuple[float, float] | None,
     *,
     led_radius_px: float = 2.5,
     distractors: Sequence[Distractor] = (),
-) -> NDArray[np.uint8]:
-    """Draw distractors and the LED onto a float background (modified in place) and quantise to uint8."""
+) -> NDArray:
+    """Draw distractors, then the LED, onto an HxWx3 image (float 0-255 or uint8) in place; returns it."""
     for d in distractors:
         if d.kind == "dull_red":
-            _blend_disk(background_rgb, d.u, d.v, d.radius_px, _DULL_RED_RGB)
+            _blend_disk(image, d.u, d.v, d.radius_px, _DULL_RED_RGB)
         else:
-            _blend_glint(background_rgb, d.u, d.v, d.radius_px)
+            _blend_glint(image, d.u, d.v, d.radius_px)
     if led_uv is not None:
-        _blend_led(background_rgb, float(led_uv[0]), float(led_uv[1]), led_radius_px)
-    return np.clip(np.rint(background_rgb), 0, 255).astype(np.uint8)
+        _blend_led(image, float(led_uv[0]), float(led_uv[1]), led_radius_px)
+    return image
 
 
 def render_color(
@@ -160,38 +170,92 @@ def render_color(
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     frame = background_color(width, height, rng, noise_sigma=noise_sigma, background=background)
-    return compose_color(frame, led_uv, led_radius_px=led_radius_px, distractors=distractors)
+    draw_scene(frame, led_uv, led_radius_px=led_radius_px, distractors=distractors)
+    return np.clip(np.rint(frame), 0, 255).astype(np.uint8)
 
 
-class ColorBackgrounds:
+class NoiseFields:
     """Cached noise fields cut at a random offset per frame: noisy frames without a full-frame draw each.
 
-    ``next(rng)`` returns a fresh float32 HxWx3 copy ready for :func:`compose_color`.
+    ``base`` (HxW or HxWx3) plus one of ``n_fields`` Gaussian fields of ``sigma``, shifted by up to
+    ``margin_px`` in u and v; quantised once to ``dtype``. ``next(rng)`` returns a fresh writable copy.
     """
 
     def __init__(
         self,
-        width: int,
-        height: int,
+        base: NDArray[np.float32],
+        sigma: float,
         rng: np.random.Generator,
         *,
         n_fields: int = 3,
         margin_px: int = 32,
-        noise_sigma: float = 3.0,
-        background: float = 14.0,
+        dtype: np.dtype | type = np.float32,
     ) -> None:
-        self.width, self.height, self.margin = width, height, margin_px
-        rows = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]
-        self._base = background + rows * _GRADIENT_RGB.astype(np.float32)[None, None, :]
-        shape = (height + margin_px, width + margin_px, 3)
-        self._fields = [
-            rng.standard_normal(shape, dtype=np.float32) * np.float32(noise_sigma) for _ in range(n_fields)
-        ]
+        self.height, self.width = base.shape[:2]
+        self.margin = margin_px
+        pad = [(0, margin_px), (0, margin_px)] + [(0, 0)] * (base.ndim - 2)
+        padded = np.pad(base, pad, mode="edge")
+        self._fields = []
+        for _ in range(n_fields):
+            field = padded + rng.standard_normal(padded.shape, dtype=np.float32) * np.float32(sigma)
+            if np.issubdtype(np.dtype(dtype), np.integer):
+                info = np.iinfo(dtype)
+                field = np.clip(np.rint(field), info.min, info.max)
+            self._fields.append(field.astype(dtype))
 
-    def next(self, rng: np.random.Generator) -> NDArray[np.float32]:
+    def next(self, rng: np.random.Generator) -> NDArray:
         k, du, dv = rng.integers(len(self._fields)), rng.integers(self.margin), rng.integers(self.margin)
-        noise = self._fields[k][dv : dv + self.height, du : du + self.width]
-        return self._base + noise
+        return self._fields[k][dv : dv + self.height, du : du + self.width].copy()
+
+
+def color_base(width: int, height: int, background: float = 14.0) -> NDArray[np.float32]:
+    """The noiseless dark room: HxWx3 float32 with a faint warm vertical gradient."""
+    rows = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]
+    base = background + rows * _GRADIENT_RGB.astype(np.float32)[None, None, :]
+    return np.broadcast_to(base, (height, width, 3)).astype(np.float32)
+
+
+def depth_base(width: int, height: int, background_m: float = 1.6) -> NDArray[np.float32]:
+    """The far wall: HxW float32 metres, slightly tilted."""
+    cols = np.arange(width, dtype=np.float32)[None, :]
+    rows = np.arange(height, dtype=np.float32)[:, None]
+    return (background_m + np.float32(0.05) * rows / max(height - 1, 1) - np.float32(0.03) * cols / width).astype(
+        np.float32
+    )
+
+
+def draw_depth_patch(
+    depth: NDArray[np.float32],
+    led_uv: tuple[float, float] | None,
+    led_depth_m: float,
+    rng: np.random.Generator,
+    *,
+    patch_radius_px: float = 14.0,
+    noise_m: float = 0.001,
+    hole: bool = False,
+    hole_radius_px: float = 5.0,
+    slope_m_per_px: tuple[float, float] = (1.5e-4, -1.0e-4),
+) -> NDArray[np.float32]:
+    """Put the gripper surface (and optionally a depth hole) around the LED into a depth frame, in place."""
+    if led_uv is None:
+        return depth
+    height, width = depth.shape
+    u, v = float(led_uv[0]), float(led_uv[1])
+    bounds = _window(width, height, u, v, int(np.ceil(max(patch_radius_px, hole_radius_px))) + 1)
+    if bounds is None:
+        return depth
+    u0, u1, v0, v1 = bounds
+    du = np.arange(u0, u1, dtype=np.float64)[None, :] - u
+    dv = np.arange(v0, v1, dtype=np.float64)[:, None] - v
+    r = np.hypot(du, dv)
+    surface = led_depth_m + slope_m_per_px[0] * du + slope_m_per_px[1] * dv
+    surface = surface + rng.standard_normal(surface.shape) * noise_m
+    window = depth[v0:v1, u0:u1]
+    inside = r <= patch_radius_px
+    window[inside] = surface[inside].astype(np.float32)
+    if hole:
+        window[r <= hole_radius_px] = 0.0
+    return depth
 
 
 def render_depth(
@@ -211,36 +275,29 @@ def render_depth(
     """An HxW float32 depth frame in metres (0.0 = invalid), aligned to color.
 
     Around the LED a disk of radius ``patch_radius_px`` is the gripper surface at ``led_depth_m``
-    (tilted by ``slope_m_per_px`` per pixel in u, v, zero at the LED itself); the rest is a farther
-    background wall. ``hole=True`` zeroes every pixel within ``hole_radius_px`` of the LED.
+    (tilted by ``slope_m_per_px`` per pixel in u, v, zero at the LED itself, plus noise ``noise_m``);
+    the rest is a farther wall near ``background_m``. ``hole=True`` zeroes every pixel within
+    ``hole_radius_px`` of the LED.
     """
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
-    cols = np.arange(width, dtype=np.float32)[None, :]
-    rows = np.arange(height, dtype=np.float32)[:, None]
-    depth = background_m + np.float32(0.05) * (rows / max(height - 1, 1)) - np.float32(0.03) * (cols / width)
-    depth = depth + rng.standard_normal((height, width), dtype=np.float32) * np.float32(3.0 * noise_m)
-    if led_uv is not None:
-        u, v = float(led_uv[0]), float(led_uv[1])
-        bounds = _window(width, height, u, v, int(np.ceil(max(patch_radius_px, hole_radius_px))) + 1)
-        if bounds is not None:
-            u0, u1, v0, v1 = bounds
-            du = np.arange(u0, u1, dtype=np.float64)[None, :] - u
-            dv = np.arange(v0, v1, dtype=np.float64)[:, None] - v
-            r = np.hypot(du, dv)
-            surface = led_depth_m + slope_m_per_px[0] * du + slope_m_per_px[1] * dv
-            surface = surface + rng.standard_normal(surface.shape) * noise_m
-            window = depth[v0:v1, u0:u1]
-            inside = r <= patch_radius_px
-            window[inside] = surface[inside].astype(np.float32)
-            if hole:
-                window[r <= hole_radius_px] = 0.0
-    return np.maximum(depth, 0.0).astype(np.float32, copy=False)
+    depth = depth_base(width, height, background_m)
+    depth += rng.standard_normal((height, width), dtype=np.float32) * np.float32(3.0 * noise_m)
+    draw_depth_patch(
+        depth,
+        led_uv,
+        led_depth_m,
+        rng,
+        patch_radius_px=patch_radius_px,
+        noise_m=noise_m,
+        hole=hole,
+        hole_radius_px=hole_radius_px,
+        slope_m_per_px=slope_m_per_px,
+    )
+    return np.maximum(depth, 0.0)
 
 
-def led_blob_centroid(
-    rgb: NDArray[np.uint8], led_uv: tuple[float, float], radius_px: float = 8
-) -> tuple[float, float]:
+def led_blob_centroid(rgb: NDArray[np.uint8], led_uv: tuple[float, float], radius_px: float = 8) -> tuple[float, float]:
     """Intensity centroid (u, v) of the LED blob near ``led_uv`` (R+G+B minus the local background).
 
     An iterated windowed centroid: pixels within ``radius_px`` of the current estimate are weighted
