@@ -1,0 +1,280 @@
+"""What every recording reader offers, and the one implementation they share.
+
+A recording is one or more storage files (``Source``: an MCAP file, a ROS 1 bag, a rosbag2 sqlite3 file).
+``Recording`` merges its sources' raw streams by log time, decodes on request through
+``MessageTypes`` and keeps the problems the sources report (damage, lost chunks) in ``problems``.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable, Collection, Iterable, Iterator
+from dataclasses import dataclass, field
+from operator import itemgetter
+from pathlib import Path
+from types import TracebackType
+from typing import Protocol, runtime_checkable
+
+from pipeline.errors import DecodeError
+from pipeline.records import Message, TopicInfo
+from pipeline.readers._typestores import Definition, MessageTypes
+
+RawMessage = tuple[str, int, bytes | memoryview]  # (topic, log_time_ns, serialized bytes)
+# Sources yield log time first so that heapq.merge can order several of them.
+TimedRaw = tuple[int, str, bytes | memoryview]
+
+NS_PER_S = 1_000_000_000
+
+
+@runtime_checkable
+class RecordingReader(Protocol):
+    """One open recording, whatever its format. Use as a context manager."""
+
+    path: Path
+    format: str  # 'mcap-ros2' | 'mcap-ros1' | 'ros1-bag' | 'rosbag2-sqlite3' | 'rosbag2-mcap'
+    problems: list[str]
+    truncated: bool
+
+    def topics(self) -> dict[str, TopicInfo]: ...
+
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[Message]: ...
+
+    def raw_messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]: ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> RecordingReader: ...
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None: ...
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One topic as one storage file describes it."""
+
+    topic: str
+    msgtype: str  # normalised ROS 2 form
+    serialization: str  # "cdr" or "ros1"
+    count: int
+    definition: Definition | None = None
+
+
+@dataclass
+class Damage:
+    """Problems found while reading, shared by a recording and its sources."""
+
+    problems: list[str] = field(default_factory=list)
+    data_lost: bool = False
+    start_ns: int | None = None  # the recording's first log time, when known: damage is reported relative to it
+
+    def note(self, problem: str) -> None:
+        """A problem that loses no data (an approximate order, a metadata mismatch)."""
+        if problem not in self.problems:
+            self.problems.append(problem)
+
+    def lost(self, problem: str) -> None:
+        """Part of the recording cannot be read."""
+        self.data_lost = True
+        self.note(problem)
+
+
+class Source(Protocol):
+    """One storage file of a recording."""
+
+    path: Path
+
+    def channels(self) -> list[Channel]: ...
+
+    def raw(self, topics: frozenset[str] | None) -> Iterator[TimedRaw]: ...
+
+    def close(self) -> None: ...
+
+
+def seconds(log_time_ns: int, start_ns: int | None) -> float:
+    """Log time in seconds since ``start_ns`` (the recording's first message)."""
+    return (log_time_ns - (start_ns if start_ns is not None else log_time_ns)) / NS_PER_S
+
+
+def ordered_by_log_time(
+    batches: Iterable[list[TimedRaw]], on_disorder: Callable[[], None]
+) -> Iterator[TimedRaw]:
+    """Log-time order for a sequential (index-less) scan, chunk by chunk.
+
+    Each batch (the messages of one chunk) is sorted; a message is held back until no later batch can
+    still hold an earlier one, assuming batches start in non-decreasing time (true for any recorder that
+    writes messages as they arrive). Memory stays about one chunk. Calls ``on_disorder`` once if a batch
+    starts before a message already yielded (the order is then only approximate).
+    """
+    heap: list[tuple[int, int, str, bytes | memoryview]] = []
+    sequence = 0
+    last_yielded: int | None = None
+    disorder_reported = False
+    for batch in batches:
+        if not batch:
+            continue
+        batch_start = min(item[0] for item in batch)
+        while heap and heap[0][0] < batch_start:
+            log_time, _, topic, data = heapq.heappop(heap)
+            last_yielded = log_time
+            yield log_time, topic, data
+        if last_yielded is not None and batch_start < last_yielded and not disorder_reported:
+            disorder_reported = True
+            on_disorder()
+        for log_time, topic, data in batch:
+            heapq.heappush(heap, (log_time, sequence, topic, data))
+            sequence += 1
+    while heap:
+        log_time, _, topic, data = heapq.heappop(heap)
+        yield log_time, topic, data
+
+
+class Recording:
+    """A recording made of one or more sources; implements ``RecordingReader``."""
+
+    def __init__(
+        self,
+        path: Path,
+        fmt: str,
+        sources: list[Source],
+        damage: Damage,
+        *,
+        declared: dict[str, tuple[str, int]] | None = None,
+    ) -> None:
+        """``declared``: topic -> (msgtype, count) from a rosbag2 metadata.yaml (zero-count topics too)."""
+        self.path = path
+        self.format = fmt
+        self._sources = sources
+        self._damage = damage
+        self._declared = declared
+        self._topics: dict[str, TopicInfo] | None = None
+        self._types: MessageTypes | None = None
+
+    # -- state shared with the sources -------------------------------------------------------------
+    @property
+    def problems(self) -> list[str]:
+        return self._damage.problems
+
+    @property
+    def truncated(self) -> bool:
+        return self._damage.data_lost
+
+    # -- topics and types ---------------------------------------------------------------------------
+    def _channels(self) -> list[Channel]:
+        return [channel for source in self._sources for channel in source.channels()]
+
+    def topics(self) -> dict[str, TopicInfo]:
+        if self._topics is not None:
+            return self._topics
+        msgtypes: dict[str, str] = {}
+        serializations: dict[str, str] = {}
+        counts: dict[str, int] = {}
+        for channel in self._channels():
+            if channel.topic in msgtypes and msgtypes[channel.topic] != channel.msgtype:
+                self._damage.note(
+                    f"topic {channel.topic} has several types ({msgtypes[channel.topic]}, {channel.msgtype}); "
+                    f"treating it as {msgtypes[channel.topic]}"
+                )
+            msgtypes.setdefault(channel.topic, channel.msgtype)
+            serializations.setdefault(channel.topic, channel.serialization)
+            counts[channel.topic] = counts.get(channel.topic, 0) + channel.count
+        default_serialization = next(iter(serializations.values()), "cdr")
+        for topic, (msgtype, declared_count) in (self._declared or {}).items():
+            msgtypes.setdefault(topic, msgtype)
+            serializations.setdefault(topic, default_serialization)
+            stored = counts.setdefault(topic, 0)
+            if stored != declared_count:
+                self._damage.note(
+                    f"topic {topic}: metadata.yaml declares {declared_count} messages, "
+                    f"the storage files hold {stored}"
+                )
+        self._topics = {
+            topic: TopicInfo(topic, msgtypes[topic], counts[topic], serializations[topic])
+            for topic in sorted(msgtypes)
+        }
+        return self._topics
+
+    def _message_types(self) -> MessageTypes:
+        if self._types is None:
+            channels = self._channels()
+            serialization = channels[0].serialization if channels else "cdr"
+            definitions = [channel.definition for channel in channels if channel.definition is not None]
+            self._types = MessageTypes(serialization, definitions)
+            for problem in self._types.problems:
+                self._damage.note(problem)
+        return self._types
+
+    def has_header(self, topic: str) -> bool:
+        """Whether the messages on ``topic`` start with a std_msgs/Header (so carry a header stamp)."""
+        info = self.topics().get(topic)
+        return info is not None and self._message_types().has_header(info.msgtype)
+
+    def decoder(self, topic: str) -> Callable[[bytes | memoryview], object]:
+        """The decode function for ``topic``; DecodeError when its type cannot be decoded."""
+        info = self.topics().get(topic)
+        if info is None:
+            raise DecodeError("no such topic in the recording", path=self.path, topic=topic)
+        decode = self._message_types().decoder(info.msgtype)
+        if decode is None:
+            raise DecodeError(
+                f"cannot decode {info.msgtype}: the recording has no definition for it and it is not a "
+                "standard ROS message type",
+                path=self.path,
+                topic=topic,
+            )
+        return decode
+
+    # -- reading -------------------------------------------------------------------------------------
+    def _wanted(self, topics: Collection[str] | None) -> frozenset[str] | None:
+        return None if topics is None else frozenset(topics)
+
+    def _timed(self, topics: Collection[str] | None) -> Iterator[TimedRaw]:
+        wanted = self._wanted(topics)
+        streams = [source.raw(wanted) for source in self._sources]
+        if len(streams) == 1:
+            return streams[0]
+        return heapq.merge(*streams, key=itemgetter(0))
+
+    def raw_messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+        for log_time, topic, data in self._timed(topics):
+            yield topic, log_time, data
+
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[Message]:
+        known = self.topics()
+        if topics is None:
+            # Everything that can be decoded; what cannot is named in problems instead of raising.
+            names = [topic for topic in known if self._message_types().decoder(known[topic].msgtype)]
+            for topic in sorted(set(known) - set(names)):
+                self._damage.note(f"topic {topic}: skipped, cannot decode {known[topic].msgtype}")
+        else:
+            names = [topic for topic in topics if topic in known]
+        decoders = {topic: self.decoder(topic) for topic in names}
+        msgtypes = {topic: known[topic].msgtype for topic in names}
+        for log_time, topic, data in self._timed(names):
+            try:
+                decoded = decoders[topic](data)
+            except Exception as err:  # rosbags raises SerdeError, struct.error, ... on bad bytes
+                raise DecodeError(
+                    f"message at log time {log_time} ns cannot be decoded as {msgtypes[topic]} "
+                    f"({str(err).splitlines()[0] if str(err) else type(err).__name__})",
+                    path=self.path,
+                    topic=topic,
+                ) from err
+            yield Message(topic, msgtypes[topic], log_time, decoded)
+
+    # -- lifetime ------------------------------------------------------------------------------------
+    def close(self) -> None:
+        for source in self._sources:
+            source.close()
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.format} {self.path}>"

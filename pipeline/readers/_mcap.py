@@ -1,0 +1,294 @@
+"""MCAP storage files (ROS 2 CDR or ROS 1 messages), read with the ``mcap`` package.
+
+Indexed files are read chunk by chunk from the summary's chunk index, merged by log time (like mcap's
+own log-time-order reader, which stays at a few chunks of memory), with chunk CRCs checked: a damaged
+chunk is reported and skipped. Files whose summary cannot be read (truncated, never finalised) are read
+sequentially with ``mcap.stream_reader.StreamReader``, which yields every record before the damage;
+log-time order is then restored chunk by chunk (see ``ordered_by_log_time``).
+
+``mcap``'s ``iter_messages(log_time_order=False)`` is avoided on purpose: it decompresses every chunk
+before the first message (GBs for a large file).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from heapq import merge
+from operator import itemgetter
+from pathlib import Path
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel as McapChannel
+from mcap.records import Chunk, ChunkIndex, Footer, Header, Message, MessageIndex, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.summary import Summary
+from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
+
+from pipeline.errors import RecordingError
+from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds
+from pipeline.readers._typestores import CDR, ROS1, Definition, normalized_msgtype
+
+MAGIC = b"\x89MCAP0\r\n"
+
+# What a damaged file makes the mcap package raise: its own errors, short reads, bad lengths and
+# garbage parsed as strings or numbers.
+DAMAGE_ERRORS = (McapError, ValueError, EOFError, OSError, KeyError, IndexError, OverflowError, MemoryError)
+
+_DEFINITION_FORMATS = {SchemaEncoding.ROS2: "msg", SchemaEncoding.ROS1: "msg", SchemaEncoding.ROS2IDL: "idl"}
+
+
+def _reason(err: BaseException) -> str:
+    text = str(err).splitlines()[0] if str(err) else ""
+    return text or type(err).__name__
+
+
+def _channel(channel: McapChannel, schema: Schema | None, count: int) -> Channel:
+    msgtype = normalized_msgtype(schema.name) if schema is not None else ""
+    fmt = _DEFINITION_FORMATS.get(schema.encoding, "") if schema is not None else ""
+    definition = None
+    if schema is not None and fmt:
+        definition = Definition(msgtype, schema.data.decode("utf-8", errors="replace"), fmt)
+    serialization = ROS1 if channel.message_encoding == MessageEncoding.ROS1 else channel.message_encoding
+    return Channel(channel.topic, msgtype, serialization, count, definition)
+
+
+class McapSource:
+    """One MCAP file."""
+
+    def __init__(self, path: Path, damage: Damage) -> None:
+        self.path = path
+        self._damage = damage
+        self._file = path.open("rb")
+        try:
+            self._size = os.fstat(self._file.fileno()).st_size
+            self.header = self._read_header()
+            self._summary = self._read_summary()
+        except BaseException:
+            self._file.close()
+            raise
+        self._scanned: list[Channel] | None = None
+
+    # -- opening -------------------------------------------------------------------------------------
+    def _read_header(self) -> Header:
+        self._file.seek(0)
+        try:
+            header = next(StreamReader(self._file, record_size_limit=self._size).records)
+        except DAMAGE_ERRORS as err:
+            raise RecordingError(f"not a readable MCAP file ({_reason(err)})", path=self.path) from None
+        if not isinstance(header, Header):
+            raise RecordingError("not a readable MCAP file (no header record)", path=self.path)
+        return header
+
+    def _read_summary(self) -> Summary | None:
+        """The summary when it is intact and indexes chunks, else None (then the file is read sequentially)."""
+        self._file.seek(0)
+        try:
+            summary = SeekingReader(self._file, record_size_limit=self._size).get_summary()
+        except DAMAGE_ERRORS as err:
+            self._damage.note(
+                f"{self.path.name}: MCAP index unreadable ({_reason(err)}; truncated or never finalised): "
+                "reading it sequentially"
+            )
+            return None
+        if summary is None or not summary.chunk_indexes:
+            return None
+        if any(ci.chunk_start_offset + ci.chunk_length > self._size for ci in summary.chunk_indexes):
+            self._damage.note(f"{self.path.name}: MCAP index points past the end of the file: reading it sequentially")
+            return None
+        if self._damage.start_ns is None:
+            self._damage.start_ns = min(ci.message_start_time for ci in summary.chunk_indexes)
+        return summary
+
+    @property
+    def profile(self) -> str:
+        """'ros1' or 'ros2' from the header, else guessed from the channels' message encodings."""
+        if self.header.profile in (Profile.ROS1, Profile.ROS2):
+            return self.header.profile
+        encodings = {channel.serialization for channel in self.channels()}
+        if encodings and encodings <= {ROS1}:
+            return Profile.ROS1
+        if not encodings or CDR in encodings:
+            return Profile.ROS2
+        raise RecordingError(
+            f"MCAP file holds no ROS messages (message encodings: {', '.join(sorted(encodings))})", path=self.path
+        )
+
+    # -- topics --------------------------------------------------------------------------------------
+    def channels(self) -> list[Channel]:
+        if self._summary is None:
+            if self._scanned is None:
+                self._scanned = self._count_by_scanning()
+            return self._scanned
+        summary = self._summary
+        counts = self._message_counts(summary)
+        return [
+            _channel(channel, summary.schemas.get(channel.schema_id), counts.get(channel.id, 0))
+            for channel in summary.channels.values()
+        ]
+
+    def _message_counts(self, summary: Summary) -> dict[int, int]:
+        if summary.statistics is not None:
+            return dict(summary.statistics.channel_message_counts)
+        counts: dict[int, int] = {}
+        for chunk_index in summary.chunk_indexes:
+            for channel_id, offset in chunk_index.message_index_offsets.items():
+                self._file.seek(offset)
+                record = next(StreamReader(self._file, skip_magic=True, record_size_limit=self._size).records)
+                if isinstance(record, MessageIndex):
+                    counts[channel_id] = counts.get(channel_id, 0) + len(record.records)
+        return counts
+
+    def _count_by_scanning(self) -> list[Channel]:
+        counts: dict[int, int] = {}
+        channels: dict[int, McapChannel] = {}
+        schemas: dict[int, Schema] = {}
+        for batch in self._sequential_batches(None, channels, schemas, counts):
+            del batch
+        return [
+            _channel(channel, schemas.get(channel.schema_id), counts.get(channel.id, 0))
+            for channel in channels.values()
+        ]
+
+    # -- reading -------------------------------------------------------------------------------------
+    def raw(self, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
+        if self._summary is None:
+            batches = self._sequential_batches(topics, {}, {}, {})
+            return ordered_by_log_time(batches, self._note_disorder)
+        return self._indexed(self._summary, topics)
+
+    def _note_disorder(self) -> None:
+        self._damage.note(f"{self.path.name}: without an index, log-time order is only approximate")
+
+    def _indexed(self, summary: Summary, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
+        topic_by_id = {
+            channel.id: channel.topic
+            for channel in summary.channels.values()
+            if topics is None or channel.topic in topics
+        }
+        if not topic_by_id:
+            return
+        chunk_indexes = sorted(
+            (
+                ci
+                for ci in summary.chunk_indexes
+                if not ci.message_index_offsets or any(cid in topic_by_id for cid in ci.message_index_offsets)
+            ),
+            key=lambda ci: (ci.message_start_time, ci.chunk_start_offset),
+        )
+        streams = [self._chunk_messages(ci, topic_by_id) for ci in chunk_indexes]
+        for log_time, topic, data in merge(*streams, key=itemgetter(0)):
+            if topic:
+                yield log_time, topic, data
+
+    def _chunk_messages(self, chunk_index: ChunkIndex, topic_by_id: dict[int, str]) -> Iterator[TimedRaw]:
+        """A chunk's messages in log-time order; first a placeholder at the chunk's start time, so that
+        ``merge`` decompresses a chunk only when its turn comes."""
+        yield chunk_index.message_start_time, "", b""
+        try:
+            self._file.seek(chunk_index.chunk_start_offset + 1 + 8)  # opcode, record length
+            chunk = Chunk.read(ReadDataStream(self._file))
+            records = breakup_chunk(chunk, validate_crc=True)
+        except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
+            self._damage.lost(
+                f"{self.path.name}: chunk at byte {chunk_index.chunk_start_offset} (log time "
+                f"{seconds(chunk_index.message_start_time, self._damage.start_ns):.1f}-"
+                f"{seconds(chunk_index.message_end_time, self._damage.start_ns):.1f} s) is damaged "
+                f"({_reason(err)}): its {self._chunk_message_count(chunk_index)} messages are lost"
+            )
+            return
+        messages = [
+            (record.log_time, topic_by_id[record.channel_id], record.data)
+            for record in records
+            if isinstance(record, Message) and record.channel_id in topic_by_id
+        ]
+        messages.sort(key=itemgetter(0))
+        yield from messages
+
+    def _chunk_message_count(self, chunk_index: ChunkIndex) -> int | str:
+        try:
+            total = 0
+            for offset in chunk_index.message_index_offsets.values():
+                self._file.seek(offset)
+                record = next(StreamReader(self._file, skip_magic=True, record_size_limit=self._size).records)
+                total += len(record.records) if isinstance(record, MessageIndex) else 0
+            return total if chunk_index.message_index_offsets else "unknown number of"
+        except DAMAGE_ERRORS:
+            return "unknown number of"
+
+    def _sequential_batches(
+        self,
+        topics: frozenset[str] | None,
+        channels: dict[int, McapChannel],
+        schemas: dict[int, Schema],
+        counts: dict[int, int],
+    ) -> Iterator[list[TimedRaw]]:
+        """Every readable message in file order, one list per chunk; damage is reported, never raised."""
+        self._file.seek(0)
+        records = StreamReader(self._file, emit_chunks=True, record_size_limit=self._size).records
+        read = 0
+        unknown_channel = 0
+        last_log_time: int | None = None
+        while True:
+            offset = self._file.tell()
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except DAMAGE_ERRORS as err:
+                where = f"{seconds(last_log_time, self._damage.start_ns):.1f} s" if last_log_time else "the start"
+                self._damage.lost(
+                    f"{self.path.name}: truncated or damaged at byte {offset} of {self._size} ({_reason(err)}): "
+                    f"read {read} messages up to log time {where}; the rest is lost"
+                )
+                break
+            if isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as err:  # see _chunk_messages
+                    self._damage.lost(
+                        f"{self.path.name}: chunk at byte {offset} (log time "
+                        f"{seconds(record.message_start_time, self._damage.start_ns):.1f}-"
+                        f"{seconds(record.message_end_time, self._damage.start_ns):.1f} s) is damaged "
+                        f"({_reason(err)}): its messages are lost"
+                    )
+                    continue
+            elif isinstance(record, Footer):
+                break
+            else:
+                inner = [record]
+            batch: list[TimedRaw] = []
+            for item in inner:
+                if isinstance(item, Schema):
+                    schemas[item.id] = item
+                elif isinstance(item, McapChannel):
+                    channels[item.id] = item
+                elif isinstance(item, Message):
+                    channel = channels.get(item.channel_id)
+                    if channel is None:
+                        unknown_channel += 1
+                        continue
+                    read += 1
+                    counts[item.channel_id] = counts.get(item.channel_id, 0) + 1
+                    if self._damage.start_ns is None:
+                        self._damage.start_ns = item.log_time
+                    last_log_time = item.log_time if last_log_time is None else max(last_log_time, item.log_time)
+                    if topics is None or channel.topic in topics:
+                        batch.append((item.log_time, channel.topic, item.data))
+            if batch:
+                yield batch
+        if unknown_channel:
+            self._damage.lost(
+                f"{self.path.name}: {unknown_channel} messages belong to channels whose description is lost"
+            )
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def is_mcap(head: bytes) -> bool:
+    return head.startswith(MAGIC)
+
+

@@ -1,0 +1,161 @@
+"""Opening recordings: which reader a path needs, and which recordings a set of paths names."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from pipeline.errors import PipelineError, RecordingError
+from pipeline.readers._base import Damage, Recording, RecordingReader
+from pipeline.readers._mcap import McapSource, is_mcap
+from pipeline.readers._ros1bag import Ros1BagSource, is_ros1_bag
+from pipeline.readers._rosbag2 import METADATA, open_rosbag2
+from pipeline.readers._sqlite3 import Sqlite3Source, is_sqlite3
+
+RECORDING_SUFFIXES = (".mcap", ".bag")
+_HEAD_BYTES = 16
+
+
+def _open_mcap(path: Path) -> Recording:
+    damage = Damage()
+    source = McapSource(path, damage)
+    try:
+        fmt = "mcap-ros1" if source.profile == "ros1" else "mcap-ros2"
+    except BaseException:
+        source.close()
+        raise
+    return Recording(path, fmt, [source], damage)
+
+
+def _open_ros1_bag(path: Path) -> Recording:
+    damage = Damage()
+    return Recording(path, "ros1-bag", [Ros1BagSource(path, damage)], damage)
+
+
+def _open_db3(path: Path) -> Recording:
+    """A bare rosbag2 sqlite3 file (no metadata.yaml): topics and counts come from the database."""
+    damage = Damage()
+    return Recording(path, "rosbag2-sqlite3", [Sqlite3Source(path, damage)], damage)
+
+
+# File content -> reader. Detection is by magic bytes, not by suffix, so a misnamed file still opens
+# and a non-recording named .mcap gets a clear message.
+FILE_OPENERS: tuple[tuple[Callable[[bytes], bool], Callable[[Path], Recording]], ...] = (
+    (is_mcap, _open_mcap),
+    (is_ros1_bag, _open_ros1_bag),
+    (is_sqlite3, _open_db3),
+)
+
+
+def open_recording(path: str | Path) -> RecordingReader:
+    """Open a recording read-only: an MCAP file, a ROS 1 bag, or a rosbag2 directory (or its metadata.yaml).
+
+    Use as a context manager. Raises RecordingError (one line, naming the path) when the path does not
+    exist, is empty, is not a recording, or has an unknown layout. Damage that still leaves something
+    readable is not an error: it is described in ``reader.problems`` and flagged by ``reader.truncated``.
+    """
+    path = Path(path)
+    if path.name == METADATA and path.is_file():
+        path = path.parent
+    if not path.exists():
+        raise RecordingError("not found", path=path)
+    try:
+        if path.is_dir():
+            if (path / METADATA).is_file():
+                return open_rosbag2(path)
+            raise RecordingError(
+                f"directory without {METADATA}: not a rosbag2 recording (use find_recordings for a folder "
+                "of recordings)",
+                path=path,
+            )
+        if not path.is_file():
+            raise RecordingError("not a regular file", path=path)
+        if path.stat().st_size == 0:
+            raise RecordingError("empty file", path=path)
+        with path.open("rb") as handle:
+            head = handle.read(_HEAD_BYTES)
+        for matches, opener in FILE_OPENERS:
+            if matches(head):
+                return opener(path)
+        raise RecordingError(
+            "not a recording (expected an MCAP file, a ROS 1 bag or a rosbag2 directory)", path=path
+        )
+    except PipelineError:
+        raise
+    except PermissionError as err:
+        raise RecordingError(f"cannot read ({err.strerror or 'permission denied'})", path=path) from None
+    except Exception as err:  # a library failing on bytes it did not expect: still one line, no traceback
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise RecordingError(f"cannot read recording ({reason})", path=path) from err
+
+
+def _is_recording(path: Path) -> bool:
+    if path.is_dir():
+        return (path / METADATA).is_file()
+    return path.is_file() and path.suffix.lower() in RECORDING_SUFFIXES
+
+
+def _recordings_below(folder: Path) -> list[Path]:
+    found: list[Path] = []
+    visited: set[str] = set()
+    for root, dirs, files in os.walk(folder, followlinks=True):
+        real = os.path.realpath(root)
+        if real in visited:  # a symlink loop or a second link to a folder already searched
+            dirs[:] = []
+            continue
+        visited.add(real)
+        root_path = Path(root)
+        keep = []
+        for name in sorted(dirs):
+            if name.startswith("."):
+                continue
+            if (root_path / name / METADATA).is_file():
+                found.append(root_path / name)  # a rosbag2 directory: itself, not its storage files
+            else:
+                keep.append(name)
+        dirs[:] = keep
+        found.extend(root_path / name for name in files if _is_recording(root_path / name))
+    return sorted(found)
+
+
+def find_recordings(paths: Sequence[str | Path]) -> list[Path]:
+    """The recordings that ``paths`` name.
+
+    A .mcap or .bag file, any other file named explicitly, and a rosbag2 directory (it holds metadata.yaml)
+    stand for themselves; any other directory stands for every recording below it (files and rosbag2
+    directories, recursively, symlinks followed, hidden entries skipped), sorted. Raises RecordingError
+    for a path that does not exist and for a directory that holds no recording.
+    """
+    out: list[Path] = []
+    seen: set[Path] = set()
+    for item in paths:
+        path = Path(item)
+        if path.name == METADATA and path.is_file():
+            path = path.parent
+        if not path.exists():
+            raise RecordingError("not found", path=path)
+        if path.is_dir() and not (path / METADATA).is_file():
+            below = _recordings_below(path)
+            if not below:
+                raise RecordingError(
+                    "no recordings in this directory (looked for .mcap, .bag and rosbag2 directories)", path=path
+                )
+        else:
+            below = [path]
+        for recording in below:
+            key = recording.resolve()
+            if key not in seen:
+                seen.add(key)
+                out.append(recording)
+    return out
+
+
+def recording_name(path: str | Path) -> str:
+    """A recording's name in outputs: a file's stem, a rosbag2 directory's name."""
+    path = Path(path)
+    if path.name == METADATA:
+        path = path.parent
+    if path.is_dir():
+        return path.name
+    return path.stem

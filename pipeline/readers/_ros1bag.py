@@ -1,0 +1,263 @@
+"""ROS 1 bag files (v2.0), read with rosbags' rosbag1 pieces.
+
+An intact bag is read through its index (rosbags ``Reader``: connections, chunk infos, per-connection
+index entries), chunk by chunk in log-time order, with a few decompressed chunks cached; a chunk that
+fails to decompress or parse is reported and skipped. A bag whose index is damaged or missing (truncated,
+recorder killed) is scanned record by record from the start with rosbags' record ``Header`` parser,
+yielding the messages of every complete chunk. Message bytes are handed on as views into the
+decompressed chunk (no copy); deserialisation is rosbags' ``deserialize_ros1``.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections import OrderedDict
+from collections.abc import Iterator
+from heapq import merge
+from io import BytesIO
+from pathlib import Path
+from typing import BinaryIO
+
+from rosbags.rosbag1.reader import (
+    Header,
+    Reader,
+    ReaderError,
+    RecordType,
+    decompressors,
+    normalize,
+    read_bytes,
+    read_uint32,
+)
+
+from pipeline.errors import RecordingError
+from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds
+from pipeline.readers._typestores import ROS1, Definition, normalized_msgtype
+
+MAGIC = b"#ROSBAG V2.0\n"
+CHUNK_CACHE_SIZE = 3  # decompressed chunks kept, in case neighbouring chunks overlap in time
+
+# rosbags raises these on damaged bytes (it also uses assert on some index records).
+DAMAGE_ERRORS = (ReaderError, AssertionError, struct.error, ValueError, KeyError, IndexError, OSError)
+# Problems at open that no scan can get around.
+_FATAL_OPEN_PROBLEMS = ("magic is invalid", "is not supported", "encryption")
+
+
+def _reason(err: BaseException) -> str:
+    text = str(err.args[0]) if err.args else ""
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def _records(data: bytes) -> Iterator[tuple[Header, int, int]]:
+    """(header, data offset, data length) of each record inside a decompressed chunk."""
+    bio = BytesIO(data)
+    size = len(data)
+    while bio.tell() < size:
+        header = Header.read(bio)
+        length = read_uint32(bio)
+        offset = bio.tell()
+        if offset + length > size:
+            raise ReaderError(f"record data runs past the chunk end ({offset + length} > {size})")
+        bio.seek(length, os.SEEK_CUR)
+        yield header, offset, length
+
+
+def _connection(header: Header, data: bytes) -> tuple[int, Channel]:
+    """A connection record (its header names the topic; its data is a header of type fields)."""
+    fields = Header.read(BytesIO(len(data).to_bytes(4, "little") + data))
+    msgtype = normalized_msgtype(fields.get_string("type"))
+    definition = Definition(msgtype, fields.get_string("message_definition"), "msg")
+    return header.get_uint32("conn"), Channel(normalize(header.get_string("topic")), msgtype, ROS1, 0, definition)
+
+
+class Ros1BagSource:
+    """One ROS 1 bag."""
+
+    def __init__(self, path: Path, damage: Damage) -> None:
+        self.path = path
+        self._damage = damage
+        self._reader: Reader | None = Reader(path)
+        try:
+            self._reader.open()
+        except DAMAGE_ERRORS as err:
+            reason = _reason(err)
+            if any(text in reason for text in _FATAL_OPEN_PROBLEMS):
+                raise RecordingError(f"cannot read ROS 1 bag ({reason})", path=path) from None
+            damage.note(f"{path.name}: bag index unreadable ({reason}): scanning its records sequentially")
+            self._reader = None
+        self._scanned: list[Channel] | None = None
+        if self._reader is not None and self._reader.chunk_infos and damage.start_ns is None:
+            damage.start_ns = self._reader.start_time
+
+    # -- topics --------------------------------------------------------------------------------------
+    def channels(self) -> list[Channel]:
+        if self._reader is None:
+            if self._scanned is None:
+                found: dict[int, Channel] = {}
+                counts: dict[int, int] = {}
+                for batch in self._scan(None, found, counts):
+                    del batch
+                self._scanned = [
+                    Channel(c.topic, c.msgtype, c.serialization, counts.get(cid, 0), c.definition)
+                    for cid, c in found.items()
+                ]
+            return self._scanned
+        reader = self._reader
+        return [
+            Channel(
+                c.topic,
+                c.msgtype,
+                ROS1,
+                len(reader.indexes.get(c.id, ())),
+                Definition(c.msgtype, c.msgdef.data, "msg"),
+            )
+            for c in reader.connections
+        ]
+
+    # -- reading -------------------------------------------------------------------------------------
+    def raw(self, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
+        if self._reader is None:
+            return ordered_by_log_time(self._scan(topics, {}, {}), self._note_disorder)
+        return self._indexed(self._reader, topics)
+
+    def _note_disorder(self) -> None:
+        self._damage.note(f"{self.path.name}: without an index, log-time order is only approximate")
+
+    def _indexed(self, reader: Reader, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
+        topic_by_conn = {c.id: c.topic for c in reader.connections}
+        wanted = [c for c in reader.connections if topics is None or c.topic in topics]
+        if not wanted:
+            return
+        bio = reader.bio
+        if bio is None:
+            raise RecordingError("bag is closed", path=self.path)
+        cache: OrderedDict[int, tuple[BytesIO, memoryview]] = OrderedDict()
+        damaged: set[int] = set()
+        for entry in merge(*(reader.indexes[c.id] for c in wanted)):
+            if entry.chunk_pos in damaged:
+                continue
+            chunk = cache.get(entry.chunk_pos)
+            if chunk is None:
+                chunk = self._load_chunk(reader, bio, entry.chunk_pos)
+                if chunk is None:
+                    damaged.add(entry.chunk_pos)
+                    continue
+                cache[entry.chunk_pos] = chunk
+                if len(cache) > CHUNK_CACHE_SIZE:
+                    cache.popitem(last=False)
+            chunk_io, view = chunk
+            try:
+                chunk_io.seek(entry.offset)
+                while True:
+                    header = Header.read(chunk_io)
+                    op = header.get_uint8("op")
+                    length = read_uint32(chunk_io)
+                    if op != RecordType.CONNECTION:
+                        break
+                    chunk_io.seek(length, os.SEEK_CUR)
+                if op != RecordType.MSGDATA:
+                    raise ReaderError("index entry does not point at message data")
+                start = chunk_io.tell()
+                if start + length > len(view):
+                    raise ReaderError("message data runs past the chunk end")
+                topic = topic_by_conn[header.get_uint32("conn")]
+            except DAMAGE_ERRORS as err:
+                self._damage.lost(
+                    f"{self.path.name}: message at log time {seconds(entry.time, self._damage.start_ns):.3f} s "
+                    f"in the chunk at byte {entry.chunk_pos} is damaged ({_reason(err)}): skipped"
+                )
+                continue
+            yield entry.time, topic, view[start : start + length]
+
+    def _load_chunk(self, reader: Reader, bio: BinaryIO, pos: int) -> tuple[BytesIO, memoryview] | None:
+        info = reader.chunks[pos]
+        try:
+            bio.seek(info.datapos)
+            data = info.decompressor(read_bytes(bio, info.datasize))
+        except Exception as err:  # lz4/bz2 raise their own error types on damaged data
+            chunk_info = next((ci for ci in reader.chunk_infos if ci.pos == pos), None)
+            count = sum(chunk_info.connection_counts.values()) if chunk_info else "its"
+            span = (
+                f" (log time {seconds(chunk_info.start_time, self._damage.start_ns):.1f}-"
+                f"{seconds(chunk_info.end_time, self._damage.start_ns):.1f} s)"
+                if chunk_info
+                else ""
+            )
+            self._damage.lost(
+                f"{self.path.name}: chunk at byte {pos}{span} is damaged ({_reason(err)}): "
+                f"its {count} messages are lost"
+            )
+            return None
+        return BytesIO(data), memoryview(data)
+
+    def _scan(
+        self, topics: frozenset[str] | None, found: dict[int, Channel], counts: dict[int, int]
+    ) -> Iterator[list[TimedRaw]]:
+        """Every message of every complete chunk, in file order, one list per chunk."""
+        size = self.path.stat().st_size
+        read = 0
+        last_log_time: int | None = None
+        with self.path.open("rb") as bio:
+            try:
+                bio.readline()  # magic, checked when the file was opened
+                Header.read(bio, RecordType.BAGHEADER)
+                bio.seek(read_uint32(bio), os.SEEK_CUR)
+            except DAMAGE_ERRORS as err:
+                raise RecordingError(f"ROS 1 bag header unreadable ({_reason(err)})", path=self.path) from None
+            while bio.tell() < size:
+                offset = bio.tell()
+                try:
+                    header = Header.read(bio)
+                    op = header.get_uint8("op")
+                    data = read_bytes(bio, read_uint32(bio))
+                    if op == RecordType.CHUNK:
+                        data = decompressors[header.get_string("compression")](data)
+                except Exception as err:  # short reads, garbage headers, decompressor errors
+                    where = f"{seconds(last_log_time, self._damage.start_ns):.1f} s" if last_log_time else "the start"
+                    self._damage.lost(
+                        f"{self.path.name}: truncated or damaged at byte {offset} of {size} ({_reason(err)}): "
+                        f"read {read} messages up to log time {where}; the rest is lost"
+                    )
+                    return
+                if op == RecordType.CONNECTION:
+                    conn, channel = _connection(header, data)
+                    found.setdefault(conn, channel)
+                    continue
+                if op != RecordType.CHUNK:
+                    continue  # index data, chunk info: the index this scan replaces
+                view = memoryview(data)
+                batch: list[TimedRaw] = []
+                try:
+                    for record, start, length in _records(data):
+                        record_op = record.get_uint8("op")
+                        if record_op == RecordType.CONNECTION:
+                            conn, channel = _connection(record, bytes(view[start : start + length]))
+                            found.setdefault(conn, channel)
+                        elif record_op == RecordType.MSGDATA:
+                            conn = record.get_uint32("conn")
+                            channel = found.get(conn)
+                            if channel is None:
+                                raise ReaderError(f"message on connection {conn} before its connection record")
+                            log_time = record.get_time("time")
+                            read += 1
+                            counts[conn] = counts.get(conn, 0) + 1
+                            if self._damage.start_ns is None:
+                                self._damage.start_ns = log_time
+                            last_log_time = log_time if last_log_time is None else max(last_log_time, log_time)
+                            if topics is None or channel.topic in topics:
+                                batch.append((log_time, channel.topic, view[start : start + length]))
+                except DAMAGE_ERRORS as err:
+                    self._damage.lost(
+                        f"{self.path.name}: chunk at byte {offset} is damaged ({_reason(err)}): "
+                        "the rest of its messages are lost"
+                    )
+                if batch:
+                    yield batch
+
+    def close(self) -> None:
+        if self._reader is not None and self._reader.bio is not None:
+            self._reader.close()
+
+
+def is_ros1_bag(head: bytes) -> bool:
+    return head.startswith(MAGIC)

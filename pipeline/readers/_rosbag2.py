@@ -1,0 +1,150 @@
+"""rosbag2 directories: metadata.yaml plus one or more storage files (sqlite3 or MCAP).
+
+The topic list (zero-count topics included) comes from metadata.yaml; messages come from the storage
+files, each read by its own source and merged by log time (split files may overlap at their edges).
+A storage file listed but missing loses its messages (reported); per-file zstd compression is
+undone into a temporary directory, per-message compression on the fly.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path, PurePath
+from typing import Any
+
+import yaml
+import zstandard
+
+from pipeline.errors import RecordingError
+from pipeline.readers._base import Channel, Damage, Recording, Source, TimedRaw
+from pipeline.readers._mcap import McapSource
+from pipeline.readers._sqlite3 import Sqlite3Source
+from pipeline.readers._typestores import normalized_msgtype
+
+METADATA = "metadata.yaml"
+STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
+    "sqlite3": ("rosbag2-sqlite3", Sqlite3Source),
+    "mcap": ("rosbag2-mcap", McapSource),
+}
+
+
+class _MessageCompressed:
+    """A source whose payloads are each zstd-compressed (rosbag2 compression_mode: message)."""
+
+    def __init__(self, inner: Source) -> None:
+        self.inner = inner
+        self.path = inner.path
+        self._zstd = zstandard.ZstdDecompressor()
+
+    def channels(self) -> list[Channel]:
+        return self.inner.channels()
+
+    def raw(self, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
+        for log_time, topic, data in self.inner.raw(topics):
+            yield log_time, topic, self._zstd.decompressobj().decompress(bytes(data))
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+class Rosbag2Recording(Recording):
+    """A rosbag2 directory; owns the temporary directory of decompressed files, if any."""
+
+    def __init__(self, *args: Any, tmpdir: tempfile.TemporaryDirectory[str] | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._tmpdir = tmpdir
+
+    def close(self) -> None:
+        super().close()
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+
+def _metadata(path: Path) -> dict[str, Any]:
+    metadata_path = path / METADATA
+    try:
+        data = yaml.safe_load(metadata_path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise RecordingError(f"cannot read {METADATA} ({err.strerror or err})", path=path) from None
+    except yaml.YAMLError as err:
+        raise RecordingError(f"{METADATA} is not valid YAML ({str(err).splitlines()[0]})", path=path) from None
+    info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
+    if not isinstance(info, dict):
+        raise RecordingError(f"{METADATA} has no rosbag2_bagfile_information: not a rosbag2 recording", path=path)
+    return info
+
+
+def _declared_topics(path: Path, info: dict[str, Any]) -> dict[str, tuple[str, int]]:
+    declared: dict[str, tuple[str, int]] = {}
+    try:
+        for entry in info.get("topics_with_message_count") or []:
+            topic = entry["topic_metadata"]
+            if topic.get("serialization_format", "cdr") != "cdr":
+                raise RecordingError(
+                    f"topic {topic['name']}: serialization format {topic['serialization_format']!r} "
+                    "is not supported",
+                    path=path,
+                )
+            declared[topic["name"]] = (normalized_msgtype(topic["type"]), int(entry.get("message_count", 0)))
+    except (KeyError, TypeError, ValueError) as err:
+        raise RecordingError(f"{METADATA}: malformed topic list ({err!r})", path=path) from None
+    return declared
+
+
+def open_rosbag2(path: Path) -> Recording:
+    info = _metadata(path)
+    storage_id = info.get("storage_identifier")
+    if storage_id not in STORAGES:
+        raise RecordingError(
+            f"rosbag2 storage {storage_id!r} is not supported (expected sqlite3 or mcap)", path=path
+        )
+    fmt, source_type = STORAGES[storage_id]
+    declared = _declared_topics(path, info)
+    names = [PurePath(str(name)).name for name in info.get("relative_file_paths") or []]
+    if not names:
+        raise RecordingError(f"{METADATA} lists no storage files", path=path)
+    mode = str(info.get("compression_mode") or "").lower()
+    if mode not in ("", "none", "file", "message"):
+        raise RecordingError(f"rosbag2 compression mode {mode!r} is not supported", path=path)
+    if mode in ("file", "message") and str(info.get("compression_format") or "") != "zstd":
+        raise RecordingError(f"rosbag2 compression {info.get('compression_format')!r} is not supported", path=path)
+
+    damage = Damage()
+    start = (info.get("starting_time") or {}).get("nanoseconds_since_epoch")
+    if isinstance(start, int) and info.get("message_count"):
+        damage.start_ns = start
+    present = [path / name for name in names if (path / name).is_file()]
+    for name in names:
+        if not (path / name).is_file():
+            damage.lost(f"storage file {name} listed in {METADATA} is missing: its messages are lost")
+    if not present:
+        raise RecordingError(f"none of the storage files listed in {METADATA} exists", path=path)
+
+    tmpdir = None
+    sources: list[Source] = []
+    try:
+        if mode == "file":
+            tmpdir = tempfile.TemporaryDirectory(prefix="armpipe-rosbag2-")
+            present = [_decompressed(file, Path(tmpdir.name)) for file in present]
+        for file in present:
+            source: Source = source_type(file, damage)
+            sources.append(_MessageCompressed(source) if mode == "message" else source)
+    except BaseException:
+        for source in sources:
+            source.close()
+        if tmpdir is not None:
+            tmpdir.cleanup()
+        raise
+    return Rosbag2Recording(path, fmt, sources, damage, declared=declared, tmpdir=tmpdir)
+
+
+def _decompressed(file: Path, folder: Path) -> Path:
+    target = folder / (file.name[: -len(".zstd")] if file.name.endswith(".zstd") else file.name)
+    try:
+        with file.open("rb") as src, target.open("wb") as dst:
+            zstandard.ZstdDecompressor().copy_stream(src, dst)
+    except zstandard.ZstdError as err:
+        raise RecordingError(f"cannot decompress storage file {file.name} ({err})", path=file.parent) from None
+    return target

@@ -1,0 +1,180 @@
+"""rosbag2 sqlite3 storage files, read with rosbags' ``Sqlite3Reader`` (apsw, read-only, immutable).
+
+A truncated database cannot even be opened ("database disk image is malformed": its header counts more
+pages than the file has). It is salvaged from a temporary copy padded with zeros to the page count its
+header declares (sparse, so it costs no disk for the padding): the pages that survive are read until the
+first missing one, in timestamp order.
+"""
+
+from __future__ import annotations
+
+import shutil
+import struct
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import apsw
+from rosbags.rosbag2.errors import ReaderError
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+
+from pipeline.errors import RecordingError
+from pipeline.readers._base import Channel, Damage, TimedRaw, seconds
+from pipeline.readers._typestores import Definition, normalized_msgtype
+
+MAGIC = b"SQLite format 3\x00"
+_DEFINITION_FORMATS = {"ros2msg": "msg", "ros2idl": "idl"}
+
+
+def _reason(err: BaseException) -> str:
+    text = str(err).splitlines()[0] if str(err) else ""
+    return text or type(err).__name__
+
+
+class Sqlite3Source:
+    """One rosbag2 .db3 file."""
+
+    def __init__(self, path: Path, damage: Damage) -> None:
+        self.path = path
+        self._damage = damage
+        self._reader: Sqlite3Reader | None = Sqlite3Reader(path)
+        self._salvage: apsw.Connection | None = None
+        self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
+        self._salvaged_channels: list[Channel] | None = None
+        try:
+            self._reader.open()
+        except ReaderError as err:
+            self._reader = None
+            reason = _reason(err)
+            if "missing tables" in reason:
+                raise RecordingError("sqlite3 database without rosbag2 tables", path=path) from None
+            if "malformed" not in reason and "not a database" not in reason:
+                raise RecordingError(f"cannot read rosbag2 sqlite3 file ({reason})", path=path) from None
+            damage.note(f"{path.name}: sqlite3 database is damaged ({reason.split(': ')[-1]}): salvaging its pages")
+            self._open_salvage_copy()
+        if self._reader is not None and self._reader.metadata.message_count and damage.start_ns is None:
+            damage.start_ns = self._reader.metadata.start_time
+
+    # -- salvage ---------------------------------------------------------------------------------------
+    def _open_salvage_copy(self) -> None:
+        self._tmpdir = tempfile.TemporaryDirectory(prefix="armpipe-salvage-")
+        copy = Path(self._tmpdir.name) / self.path.name
+        shutil.copyfile(self.path, copy)
+        header = copy.read_bytes()[:100] if copy.stat().st_size >= 100 else b""
+        if len(header) < 100:
+            raise RecordingError("sqlite3 database truncated inside its header", path=self.path)
+        (page_size,) = struct.unpack(">H", header[16:18])
+        (page_count,) = struct.unpack(">I", header[28:32])
+        page_size = 65536 if page_size == 1 else page_size
+        with copy.open("r+b") as handle:
+            if handle.seek(0, 2) < page_size * page_count:
+                handle.truncate(page_size * page_count)
+        self._salvage = apsw.Connection(
+            f"file:{copy}?immutable=1", flags=apsw.SQLITE_OPEN_READONLY | apsw.SQLITE_OPEN_URI
+        )
+
+    def _salvage_topics(self, connection: apsw.Connection) -> list[Channel]:
+        try:
+            definitions: dict[str, Definition] = {}
+            tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            if "message_definitions" in tables:
+                for name, encoding, text in connection.execute(
+                    "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+                ):
+                    msgtype = normalized_msgtype(name)
+                    definitions[msgtype] = Definition(msgtype, text, _DEFINITION_FORMATS.get(encoding, ""))
+            rows = list(connection.execute("SELECT id, name, type, serialization_format FROM topics"))
+        except apsw.Error as err:
+            raise RecordingError(f"damaged rosbag2 sqlite3 file: its topic table is lost ({_reason(err)})",
+                                 path=self.path) from None
+        counts: dict[int, int] = {}
+        for topic_id, _, _ in self._salvaged_rows(connection, None, {}):
+            counts[topic_id] = counts.get(topic_id, 0) + 1
+        return [
+            Channel(name, normalized_msgtype(msgtype), fmt, counts.get(topic_id, 0),
+                    definitions.get(normalized_msgtype(msgtype)))
+            for topic_id, name, msgtype, fmt in rows
+        ]
+
+    def _salvaged_rows(
+        self, connection: apsw.Connection, topic_ids: list[int] | None, names: dict[int, str]
+    ) -> Iterator[tuple[int, int, bytes]]:
+        query = "SELECT topic_id, timestamp, data FROM messages"
+        if topic_ids is not None:
+            query += f" WHERE topic_id IN ({','.join('?' for _ in topic_ids)})"
+        query += " ORDER BY timestamp"
+        read = 0
+        last: int | None = None
+        try:
+            for topic_id, timestamp, data in connection.execute(query, topic_ids or ()):
+                if not isinstance(timestamp, int) or not isinstance(data, bytes):
+                    continue  # a row whose pages are lost
+                read += 1
+                last = timestamp
+                if self._damage.start_ns is None:
+                    self._damage.start_ns = timestamp
+                yield topic_id, timestamp, data
+        except apsw.Error as err:
+            where = f"{seconds(last, self._damage.start_ns):.1f} s" if last is not None else "the start"
+            self._damage.lost(
+                f"{self.path.name}: truncated or damaged ({_reason(err)}): read {read} messages up to "
+                f"log time {where}; the rest is lost"
+            )
+
+    # -- source interface --------------------------------------------------------------------------------
+    def channels(self) -> list[Channel]:
+        if self._reader is None:
+            if self._salvaged_channels is None:
+                if self._salvage is None:
+                    raise RecordingError("database is closed", path=self.path)
+                self._salvaged_channels = self._salvage_topics(self._salvage)
+            return self._salvaged_channels
+        out = []
+        for c in self._reader.connections:
+            msgtype = normalized_msgtype(c.msgtype)
+            fmt = {"MSG": "msg", "IDL": "idl"}.get(c.msgdef.format.name, "")
+            definition = Definition(msgtype, c.msgdef.data, fmt) if fmt else None
+            out.append(Channel(c.topic, msgtype, c.ext.serialization_format, c.msgcount, definition))
+        return out
+
+    def raw(self, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
+        if self._reader is None:
+            if self._salvage is None:
+                raise RecordingError("database is closed", path=self.path)
+            names = {}
+            for row in self._salvage.execute("SELECT id, name FROM topics"):
+                names[row[0]] = row[1]
+            ids = [tid for tid, name in names.items() if topics is None or name in topics]
+            for topic_id, timestamp, data in self._salvaged_rows(self._salvage, ids, names):
+                yield timestamp, names[topic_id], data
+            return
+        wanted = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        if not wanted:
+            return
+        read = 0
+        last: int | None = None
+        try:
+            for connection, timestamp, data in self._reader.messages(wanted):
+                read += 1
+                last = timestamp
+                yield timestamp, connection.topic, data
+        except apsw.Error as err:
+            where = f"{seconds(last, self._damage.start_ns):.1f} s" if last is not None else "the start"
+            self._damage.lost(
+                f"{self.path.name}: damaged ({_reason(err)}): read {read} messages up to log time {where}; "
+                "the rest is lost"
+            )
+
+    def close(self) -> None:
+        if self._reader is not None and self._reader.dbconn is not None:
+            self._reader.close()
+        if self._salvage is not None:
+            self._salvage.close()
+            self._salvage = None
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+
+def is_sqlite3(head: bytes) -> bool:
+    return head.startswith(MAGIC)

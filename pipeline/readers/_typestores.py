@@ -1,0 +1,168 @@
+"""Message types for decoding: rosbags typestores built from a recording's own definitions.
+
+A recording normally embeds its message definitions (MCAP schemas, ROS 1 connection headers, rosbag2
+``message_definitions``); those are the truth for that file. Standard types missing from a file (old
+rosbag2 sqlite3 files store none, or truncated ones) come from a built-in store: ROS 2 Humble for CDR
+data, ROS 1 Noetic (plus tf2_msgs/TFMessage, which rosbags' Noetic store lacks) for ROS 1 data.
+All deserialisation is rosbags' own (``deserialize_cdr`` / ``deserialize_ros1``); passing a memoryview
+keeps large arrays (image data) as views into the serialized buffer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
+from rosbags.typesys.base import Nodetype
+from rosbags.typesys.msg import normalize_msgtype
+from rosbags.typesys.store import Typestore
+
+ROS1 = "ros1"
+CDR = "cdr"
+
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+TF_MESSAGE_MSG = "geometry_msgs/TransformStamped[] transforms\n"
+HEADER = "std_msgs/msg/Header"
+
+Decode = Callable[[bytes | memoryview], Any]
+
+
+@cache
+def builtin_typestore(serialization: str) -> Typestore:
+    """The fallback store for ``serialization`` ('cdr' or 'ros1'); built once per process."""
+    if serialization == ROS1:
+        store = get_typestore(Stores.ROS1_NOETIC)
+        store.register(get_types_from_msg(TF_MESSAGE_MSG, TF_MESSAGE))
+        return store
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def normalized_msgtype(msgtype: str) -> str:
+    """'sensor_msgs/Image' (ROS 1) -> 'sensor_msgs/msg/Image'; ROS 2 names are returned as they are."""
+    return normalize_msgtype(msgtype) if msgtype.count("/") == 1 else msgtype
+
+
+@dataclass(frozen=True)
+class Definition:
+    """A message definition as a recording stores it."""
+
+    msgtype: str  # normalised
+    text: str
+    fmt: str  # "msg", "idl" or "" (none stored)
+
+
+def _parse(definition: Definition) -> dict[str, Any]:
+    if definition.fmt == "idl":
+        sep = "=" * 80 + "\n"
+        types: dict[str, Any] = {}
+        if definition.text.startswith(f"{sep}IDL: "):
+            for block in definition.text.split(sep)[1:]:
+                types.update(get_types_from_idl(block.split("\n", 1)[1]))
+        else:
+            types.update(get_types_from_idl(definition.text))
+        return types
+    return dict(get_types_from_msg(definition.text, definition.msgtype))
+
+
+def _names_used(store: Typestore, msgtype: str, seen: set[str]) -> None:
+    """Collect ``msgtype`` and every type it refers to (KeyError when one is missing)."""
+    if msgtype in seen:
+        return
+    seen.add(msgtype)
+    _, fields = store.fielddefs[msgtype]
+    for _, desc in fields:
+        node = desc
+        while node[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            node = node[1][0]
+        if node[0] == Nodetype.NAME:
+            _names_used(store, node[1], seen)
+
+
+class MessageTypes:
+    """Decoders for the message types of one recording (one serialization: all CDR or all ROS 1)."""
+
+    def __init__(self, serialization: str, definitions: Iterable[Definition]) -> None:
+        self.serialization = serialization
+        self.fallback = builtin_typestore(serialization)
+        self.embedded = get_typestore(Stores.EMPTY)
+        self.problems: list[str] = []
+        for definition in definitions:
+            if not definition.fmt or not definition.text.strip() or definition.msgtype in self.embedded.types:
+                continue
+            try:
+                types = _parse(definition)
+                fresh = {name: typ for name, typ in types.items() if name not in self.embedded.fielddefs}
+                self.embedded.register(fresh)
+            except (TypesysError, ValueError, KeyError, IndexError) as err:
+                first = str(err).splitlines()[0] if str(err) else type(err).__name__
+                self.problems.append(f"message definition of {definition.msgtype} cannot be parsed ({first})")
+        self._decoders: dict[str, Decode | None] = {}
+
+    def _store_for(self, msgtype: str) -> Typestore | None:
+        """The embedded store when it defines ``msgtype`` (dependencies it lacks are filled in from the
+        built-in store), else the built-in store when it knows the type, else None."""
+        if msgtype in self.embedded.fielddefs and self._complete(msgtype):
+            return self.embedded
+        if msgtype in self.fallback.fielddefs:
+            return self.fallback
+        return None
+
+    def _complete(self, msgtype: str) -> bool:
+        while True:
+            try:
+                _names_used(self.embedded, msgtype, set())
+                return True
+            except KeyError as err:
+                missing = err.args[0]
+                if missing not in self.fallback.fielddefs:
+                    return False
+                try:
+                    self.embedded.register({missing: self.fallback.fielddefs[missing]})
+                except TypesysError:
+                    return False
+
+    def decoder(self, msgtype: str) -> Decode | None:
+        """A function raw bytes -> message object for ``msgtype``, or None when the type is unknown."""
+        if msgtype in self._decoders:
+            return self._decoders[msgtype]
+        store = self._store_for(msgtype)
+        decode: Decode | None = None
+        if store is not None:
+            decode = self._make_decoder(store, msgtype)
+        self._decoders[msgtype] = decode
+        return decode
+
+    def _make_decoder(self, store: Typestore, msgtype: str) -> Decode:
+        deserialize = store.deserialize_ros1 if self.serialization == ROS1 else store.deserialize_cdr
+        alternative = self.fallback if store is not self.fallback and msgtype in self.fallback.types else None
+
+        def decode(raw: bytes | memoryview) -> Any:
+            nonlocal deserialize, alternative
+            view = raw if isinstance(raw, memoryview) else memoryview(raw)
+            try:
+                return deserialize(view, msgtype)
+            except SerdeError:
+                # An embedded definition that does not match the data (seen in old rosbag2 files): try the
+                # standard definition once and keep it if it works.
+                if alternative is None:
+                    raise
+                other = (
+                    alternative.deserialize_ros1 if self.serialization == ROS1 else alternative.deserialize_cdr
+                )
+                message = other(view, msgtype)
+                deserialize, alternative = other, None
+                return message
+
+        return decode
+
+    def has_header(self, msgtype: str) -> bool:
+        """Whether ``msgtype`` starts with a std_msgs/Header field named ``header``."""
+        store = self._store_for(msgtype)
+        if store is None:
+            return False
+        fields = store.fielddefs[msgtype][1]
+        return bool(fields) and fields[0][0] == "header" and fields[0][1] == (Nodetype.NAME, HEADER)
