@@ -16,8 +16,8 @@ from types import TracebackType
 from typing import Protocol, runtime_checkable
 
 from pipeline.errors import DecodeError
-from pipeline.records import Message, TopicInfo
 from pipeline.readers._typestores import Definition, MessageTypes
+from pipeline.records import Message, TopicInfo
 
 RawMessage = tuple[str, int, bytes | memoryview]  # (topic, log_time_ns, serialized bytes)
 # Sources yield log time first so that heapq.merge can order several of them.
@@ -68,6 +68,7 @@ class Damage:
     problems: list[str] = field(default_factory=list)
     data_lost: bool = False
     start_ns: int | None = None  # the recording's first log time, when known: damage is reported relative to it
+    expected_s: float | None = None  # the recording's length as its metadata declares it, when it does
 
     def note(self, problem: str) -> None:
         """A problem that loses no data (an approximate order, a metadata mismatch)."""
@@ -97,9 +98,20 @@ def seconds(log_time_ns: int, start_ns: int | None) -> float:
     return (log_time_ns - (start_ns if start_ns is not None else log_time_ns)) / NS_PER_S
 
 
-def ordered_by_log_time(
-    batches: Iterable[list[TimedRaw]], on_disorder: Callable[[], None]
-) -> Iterator[TimedRaw]:
+def truncation_problem(
+    damage: Damage, name: str, where: str, reason: str, read: int, last_log_time_ns: int | None
+) -> str:
+    """One line for data lost from ``where`` on: what was read before it and up to when."""
+    if read and last_log_time_ns is not None:
+        got = f"read {read} messages up to log time {seconds(last_log_time_ns, damage.start_ns):.1f} s"
+        if damage.expected_s:
+            got += f" of the ~{damage.expected_s:.1f} s declared"
+    else:
+        got = "no message before it is readable"
+    return f"{name}: truncated or damaged at {where} ({reason}): {got}; the rest is lost"
+
+
+def ordered_by_log_time(batches: Iterable[list[TimedRaw]], on_disorder: Callable[[], None]) -> Iterator[TimedRaw]:
     """Log-time order for a sequential (index-less) scan, chunk by chunk.
 
     Each batch (the messages of one chunk) is sorted; a message is held back until no later batch can
@@ -180,18 +192,19 @@ class Recording:
             serializations.setdefault(channel.topic, channel.serialization)
             counts[channel.topic] = counts.get(channel.topic, 0) + channel.count
         default_serialization = next(iter(serializations.values()), "cdr")
+        differing = []
         for topic, (msgtype, declared_count) in (self._declared or {}).items():
             msgtypes.setdefault(topic, msgtype)
             serializations.setdefault(topic, default_serialization)
             stored = counts.setdefault(topic, 0)
             if stored != declared_count:
-                self._damage.note(
-                    f"topic {topic}: metadata.yaml declares {declared_count} messages, "
-                    f"the storage files hold {stored}"
-                )
+                differing.append(f"{topic} {declared_count} -> {stored}")
+        if differing:
+            self._damage.note(
+                f"message counts differ between metadata.yaml and the readable storage: {', '.join(differing)}"
+            )
         self._topics = {
-            topic: TopicInfo(topic, msgtypes[topic], counts[topic], serializations[topic])
-            for topic in sorted(msgtypes)
+            topic: TopicInfo(topic, msgtypes[topic], counts[topic], serializations[topic]) for topic in sorted(msgtypes)
         }
         return self._topics
 

@@ -28,7 +28,7 @@ from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
 from pipeline.errors import RecordingError
-from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds
+from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
 from pipeline.readers._typestores import CDR, ROS1, Definition, normalized_msgtype
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -88,9 +88,9 @@ class McapSource:
         try:
             summary = SeekingReader(self._file, record_size_limit=self._size).get_summary()
         except DAMAGE_ERRORS as err:
+            del err  # its text (a bogus record length, a bad magic) says nothing more to a user
             self._damage.note(
-                f"{self.path.name}: MCAP index unreadable ({_reason(err)}; truncated or never finalised): "
-                "reading it sequentially"
+                f"{self.path.name}: no intact MCAP index (file truncated or never finalised): reading it sequentially"
             )
             return None
         if summary is None or not summary.chunk_indexes:
@@ -238,10 +238,15 @@ class McapSource:
             except StopIteration:
                 break
             except DAMAGE_ERRORS as err:
-                where = f"{seconds(last_log_time, self._damage.start_ns):.1f} s" if last_log_time else "the start"
                 self._damage.lost(
-                    f"{self.path.name}: truncated or damaged at byte {offset} of {self._size} ({_reason(err)}): "
-                    f"read {read} messages up to log time {where}; the rest is lost"
+                    truncation_problem(
+                        self._damage,
+                        self.path.name,
+                        f"byte {offset} of {self._size}",
+                        _reason(err),
+                        read,
+                        last_log_time,
+                    )
                 )
                 break
             if isinstance(record, Chunk):
@@ -290,5 +295,3 @@ class McapSource:
 
 def is_mcap(head: bytes) -> bool:
     return head.startswith(MAGIC)
-
-

@@ -78,9 +78,7 @@ def open_recording(path: str | Path) -> RecordingReader:
         for matches, opener in FILE_OPENERS:
             if matches(head):
                 return opener(path)
-        raise RecordingError(
-            "not a recording (expected an MCAP file, a ROS 1 bag or a rosbag2 directory)", path=path
-        )
+        raise RecordingError("not a recording (expected an MCAP file, a ROS 1 bag or a rosbag2 directory)", path=path)
     except PipelineError:
         raise
     except PermissionError as err:

@@ -31,7 +31,7 @@ from rosbags.rosbag1.reader import (
 )
 
 from pipeline.errors import RecordingError
-from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds
+from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
 from pipeline.readers._typestores import ROS1, Definition, normalized_msgtype
 
 MAGIC = b"#ROSBAG V2.0\n"
@@ -83,7 +83,8 @@ class Ros1BagSource:
             reason = _reason(err)
             if any(text in reason for text in _FATAL_OPEN_PROBLEMS):
                 raise RecordingError(f"cannot read ROS 1 bag ({reason})", path=path) from None
-            damage.note(f"{path.name}: bag index unreadable ({reason}): scanning its records sequentially")
+            cause = "never written" if "not indexed" in reason else "truncated or damaged"
+            damage.note(f"{path.name}: bag index unreadable ({cause}): scanning its records sequentially")
             self._reader = None
         self._scanned: list[Channel] | None = None
         if self._reader is not None and self._reader.chunk_infos and damage.start_ns is None:
@@ -213,10 +214,10 @@ class Ros1BagSource:
                     if op == RecordType.CHUNK:
                         data = decompressors[header.get_string("compression")](data)
                 except Exception as err:  # short reads, garbage headers, decompressor errors
-                    where = f"{seconds(last_log_time, self._damage.start_ns):.1f} s" if last_log_time else "the start"
                     self._damage.lost(
-                        f"{self.path.name}: truncated or damaged at byte {offset} of {size} ({_reason(err)}): "
-                        f"read {read} messages up to log time {where}; the rest is lost"
+                        truncation_problem(
+                            self._damage, self.path.name, f"byte {offset} of {size}", _reason(err), read, last_log_time
+                        )
                     )
                     return
                 if op == RecordType.CONNECTION:

@@ -83,8 +83,7 @@ def _declared_topics(path: Path, info: dict[str, Any]) -> dict[str, tuple[str, i
             topic = entry["topic_metadata"]
             if topic.get("serialization_format", "cdr") != "cdr":
                 raise RecordingError(
-                    f"topic {topic['name']}: serialization format {topic['serialization_format']!r} "
-                    "is not supported",
+                    f"topic {topic['name']}: serialization format {topic['serialization_format']!r} is not supported",
                     path=path,
                 )
             declared[topic["name"]] = (normalized_msgtype(topic["type"]), int(entry.get("message_count", 0)))
@@ -97,9 +96,7 @@ def open_rosbag2(path: Path) -> Recording:
     info = _metadata(path)
     storage_id = info.get("storage_identifier")
     if storage_id not in STORAGES:
-        raise RecordingError(
-            f"rosbag2 storage {storage_id!r} is not supported (expected sqlite3 or mcap)", path=path
-        )
+        raise RecordingError(f"rosbag2 storage {storage_id!r} is not supported (expected sqlite3 or mcap)", path=path)
     fmt, source_type = STORAGES[storage_id]
     declared = _declared_topics(path, info)
     names = [PurePath(str(name)).name for name in info.get("relative_file_paths") or []]
@@ -115,6 +112,8 @@ def open_rosbag2(path: Path) -> Recording:
     start = (info.get("starting_time") or {}).get("nanoseconds_since_epoch")
     if isinstance(start, int) and info.get("message_count"):
         damage.start_ns = start
+        duration = (info.get("duration") or {}).get("nanoseconds")
+        damage.expected_s = duration / 1e9 if isinstance(duration, int) and duration > 0 else None
     present = [path / name for name in names if (path / name).is_file()]
     for name in names:
         if not (path / name).is_file():

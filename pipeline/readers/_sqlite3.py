@@ -19,7 +19,7 @@ from rosbags.rosbag2.errors import ReaderError
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
 from pipeline.errors import RecordingError
-from pipeline.readers._base import Channel, Damage, TimedRaw, seconds
+from pipeline.readers._base import Channel, Damage, TimedRaw, truncation_problem
 from pipeline.readers._typestores import Definition, normalized_msgtype
 
 MAGIC = b"SQLite format 3\x00"
@@ -85,14 +85,20 @@ class Sqlite3Source:
                     definitions[msgtype] = Definition(msgtype, text, _DEFINITION_FORMATS.get(encoding, ""))
             rows = list(connection.execute("SELECT id, name, type, serialization_format FROM topics"))
         except apsw.Error as err:
-            raise RecordingError(f"damaged rosbag2 sqlite3 file: its topic table is lost ({_reason(err)})",
-                                 path=self.path) from None
+            raise RecordingError(
+                f"damaged rosbag2 sqlite3 file: its topic table is lost ({_reason(err)})", path=self.path
+            ) from None
         counts: dict[int, int] = {}
         for topic_id, _, _ in self._salvaged_rows(connection, None, {}):
             counts[topic_id] = counts.get(topic_id, 0) + 1
         return [
-            Channel(name, normalized_msgtype(msgtype), fmt, counts.get(topic_id, 0),
-                    definitions.get(normalized_msgtype(msgtype)))
+            Channel(
+                name,
+                normalized_msgtype(msgtype),
+                fmt,
+                counts.get(topic_id, 0),
+                definitions.get(normalized_msgtype(msgtype)),
+            )
             for topic_id, name, msgtype, fmt in rows
         ]
 
@@ -115,11 +121,7 @@ class Sqlite3Source:
                     self._damage.start_ns = timestamp
                 yield topic_id, timestamp, data
         except apsw.Error as err:
-            where = f"{seconds(last, self._damage.start_ns):.1f} s" if last is not None else "the start"
-            self._damage.lost(
-                f"{self.path.name}: truncated or damaged ({_reason(err)}): read {read} messages up to "
-                f"log time {where}; the rest is lost"
-            )
+            self._damage.lost(truncation_problem(self._damage, self.path.name, "a lost page", _reason(err), read, last))
 
     # -- source interface --------------------------------------------------------------------------------
     def channels(self) -> list[Channel]:
@@ -159,11 +161,7 @@ class Sqlite3Source:
                 last = timestamp
                 yield timestamp, connection.topic, data
         except apsw.Error as err:
-            where = f"{seconds(last, self._damage.start_ns):.1f} s" if last is not None else "the start"
-            self._damage.lost(
-                f"{self.path.name}: damaged ({_reason(err)}): read {read} messages up to log time {where}; "
-                "the rest is lost"
-            )
+            self._damage.lost(truncation_problem(self._damage, self.path.name, "a lost page", _reason(err), read, last))
 
     def close(self) -> None:
         if self._reader is not None and self._reader.dbconn is not None:

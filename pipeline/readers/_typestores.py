@@ -150,9 +150,7 @@ class MessageTypes:
                 # standard definition once and keep it if it works.
                 if alternative is None:
                     raise
-                other = (
-                    alternative.deserialize_ros1 if self.serialization == ROS1 else alternative.deserialize_cdr
-                )
+                other = alternative.deserialize_ros1 if self.serialization == ROS1 else alternative.deserialize_cdr
                 message = other(view, msgtype)
                 deserialize, alternative = other, None
                 return message
