@@ -203,12 +203,20 @@ class _Context:
         return _img(path.read_bytes(), path.name, mime=mime)
 
 
+def _text_column(samples: pd.DataFrame, name: str, n: int) -> np.ndarray:
+    """A string column as str values; missing values (or a missing column) read "(missing)"."""
+    if name not in samples.columns:
+        return np.full(n, "(missing)", dtype=object)
+    column = samples[name]
+    return column.astype(str).where(column.notna(), "(missing)").to_numpy(dtype=object)
+
+
 def _context(samples: pd.DataFrame | None, summary: Mapping[str, Any] | None) -> _Context:
     samples = samples if samples is not None else pd.DataFrame()
     summary = summary if isinstance(summary, Mapping) else {}
     n = len(samples)
-    rec = samples["recording"].astype(str).to_numpy() if "recording" in samples else np.full(n, "?", dtype=object)
-    status = samples["status"].astype(str).to_numpy() if "status" in samples else np.full(n, "?", dtype=object)
+    rec = _text_column(samples, "recording", n)
+    status = _text_column(samples, "status", n)
     unknown = sorted(set(status.tolist()) - set(STATUSES))
     statuses = [*STATUSES, *unknown]
     summary_recs = _get(summary, "recordings")

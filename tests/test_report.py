@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import os
 import re
 import shutil
 import subprocess
@@ -61,6 +62,7 @@ def fake_samples(
         joint_ok = rng.random(frames) > 0.03
         error = rng.gamma(2.0, 0.006, (frames, 1)) * rng.standard_normal((frames, 3))
         camera = pose[:, :3] + error
+        camera[rng.random(frames) < 0.02, 0] += 1.0  # depth spikes: camera x far beyond the arm's reach
         rmse = np.sqrt((error**2).sum(axis=1) / 3.0)
         x_ok = camera[:, 0] <= 1.0
         status = np.full(frames, "accepted", dtype=object)
@@ -202,6 +204,12 @@ def dataset() -> tuple[pd.DataFrame, dict[str, Any], dict[tuple[str, int], np.nd
 
 
 @pytest.fixture(scope="module")
+def full_page(dataset, model_figure) -> str:
+    samples, summary, crops = dataset
+    return build_report(samples, summary, crops, METRICS, [model_figure])
+
+
+@pytest.fixture(scope="module")
 def model_figure(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("eval") / "fk_error_histogram.png"
     image = np.full((120, 200, 3), 255, np.uint8)
@@ -270,16 +278,14 @@ def parse(page: str) -> _Cells:
 # content
 
 
-def test_report_has_every_section_heading_in_order(dataset, model_figure) -> None:
-    samples, summary, crops = dataset
-    page = build_report(samples, summary, crops, METRICS, [model_figure])
-    headings = parse(page).headings
+def test_report_has_every_section_heading_in_order(full_page) -> None:
+    headings = parse(full_page).headings
     assert headings == [f"{i + 1}. {title}" for i, (_, title) in enumerate(SECTIONS)]
 
 
-def test_status_counts_shown_equal_the_samples_counts(dataset) -> None:
-    samples, summary, crops = dataset
-    cells = parse(build_report(samples, summary, crops))
+def test_status_counts_shown_equal_the_samples_counts(dataset, full_page) -> None:
+    samples, _, _ = dataset
+    cells = parse(full_page)
     for (recording, status), count in samples.groupby(["recording", "status"]).size().items():
         assert cells.status_cells[(recording, status)] == count
     for status in STATUSES:
@@ -293,9 +299,8 @@ def test_status_counts_shown_equal_the_samples_counts(dataset) -> None:
     assert cells.by_id["total-failed"] == "1"
 
 
-def test_frozen_joint_failed_recording_and_every_problem_make_the_verdict_need_attention(dataset) -> None:
-    samples, summary, crops = dataset
-    page = build_report(samples, summary, crops)
+def test_frozen_joint_failed_recording_and_every_problem_make_the_verdict_need_attention(full_page) -> None:
+    page = full_page
     assert "NEEDS ATTENTION" in page
     assert "WARNING: (near-)constant" in page
     assert "joint_6 is (near-)constant" in page
@@ -323,9 +328,9 @@ def test_summary_counts_that_disagree_with_samples_are_a_problem() -> None:
     assert "NEEDS ATTENTION" in page
 
 
-def test_figure_count_matches_the_sections_that_have_data(dataset, model_figure) -> None:
-    samples, summary, crops = dataset
-    page = build_report(samples, summary, crops, METRICS, [model_figure])
+def test_figure_count_matches_the_sections_that_have_data(dataset, full_page) -> None:
+    _, _, crops = dataset
+    page = full_page
     classes = parse(page).img_classes
     # status bars, rmse, workspace, joints, latency, detection, online, one evaluation figure
     assert classes.count("figure") == 8
@@ -334,9 +339,9 @@ def test_figure_count_matches_the_sections_that_have_data(dataset, model_figure)
     assert "position_mm.median" in page and "fk_error_histogram.png" in page
 
 
-def test_contact_sheet_crops_are_captioned_and_marked(dataset) -> None:
-    samples, summary, crops = dataset
-    page = build_report(samples, summary, crops)
+def test_contact_sheet_crops_are_captioned_and_marked(dataset, full_page) -> None:
+    samples, _, crops = dataset
+    page = full_page
     (recording, frame) = next(k for k in crops if k[0] == "session_b")
     row = samples[(samples["recording"] == recording) & (samples["frame_index"] == frame)].iloc[0]
     assert f"{recording} · frame {frame}<br><b>{row['status']}</b>" in page
@@ -368,14 +373,15 @@ def test_report_degrades_gracefully_when_inputs_are_missing() -> None:
     assert "NEEDS ATTENTION" in bare and "qa/summary.json is not available" in bare
     assert "Model metrics (no model trained): not available" in bare
     assert "Image crops: not available" in bare
+    from_summary = build_report(pd.DataFrame(), {"metrics": {"fk": {"rmse_mm": 1.5}}}, model_figures=[Path("gone.png")])
+    assert "fk.rmse_mm" in from_summary and "Evaluation figure gone.png: not available" in from_summary
 
 
-def test_two_builds_of_the_same_inputs_are_byte_identical(dataset, model_figure, tmp_path) -> None:
+def test_two_builds_of_the_same_inputs_are_byte_identical(dataset, model_figure, full_page, tmp_path) -> None:
     samples, summary, crops = dataset
-    first = write_report(tmp_path / "a" / "report.html", samples, summary, crops, METRICS, [model_figure])
-    second = write_report(tmp_path / "b" / "report.html", samples, summary, crops, METRICS, [model_figure])
-    assert first.read_bytes() == second.read_bytes()
-    assert sorted(p.name for p in first.parent.iterdir()) == ["report.html"]  # no temp files left
+    written = write_report(tmp_path / "qa" / "report.html", samples, summary, crops, METRICS, [model_figure])
+    assert written.read_bytes() == full_page.encode("utf-8")
+    assert sorted(p.name for p in written.parent.iterdir()) == ["report.html"]  # no temp files left
 
 
 def test_a_recording_named_script_is_escaped() -> None:
@@ -460,10 +466,12 @@ def _chromium(args: list[str], profile: Path) -> subprocess.CompletedProcess[str
 
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium: run scripts/install_chromium.sh")
-def test_report_renders_in_headless_chromium_with_every_figure(dataset, model_figure, tmp_path) -> None:
-    samples, summary, crops = dataset
-    report = write_report(tmp_path / "qa" / "report.html", samples, summary, crops, METRICS, [model_figure])
-    expected_images = len(re.findall(r"<img ", report.read_text(encoding="utf-8")))
+def test_report_renders_in_headless_chromium_with_every_figure(dataset, full_page, tmp_path) -> None:
+    _, _, crops = dataset
+    report = tmp_path / "qa" / "report.html"
+    report.parent.mkdir()
+    report.write_text(full_page, encoding="utf-8")
+    expected_images = full_page.count("<img ")
     url = report.as_uri()
 
     dom = _chromium(["--enable-logging=stderr", "--v=0", "--dump-dom", url], tmp_path / "profile-dom")
@@ -486,6 +494,6 @@ def test_report_renders_in_headless_chromium_with_every_figure(dataset, model_fi
     not_white = (image < 235).any(axis=2)
     assert not_white.mean() > 0.03  # text, tables and figures, not a blank page
     assert image.std() > 20
-    keep = Path(__import__("os").environ.get("ARMPIPE_REPORT_SCREENSHOT", ""))
-    if keep.name:
+    keep = os.environ.get("ARMPIPE_REPORT_SCREENSHOT")  # to look at the page: copy the screenshot there
+    if keep:
         shutil.copy(shot, keep)
