@@ -1,0 +1,241 @@
+"""``armpipe inspect``: what a recording holds (topics, types, counts, rates, time spans) and what is wrong
+with it (missing topics, bad or backward header stamps, gaps, undecodable messages, damage).
+
+Header stamps are read by decoding the messages of topics whose type starts with a std_msgs/Header, with
+rosbags' deserialiser on a memoryview: image data stays a view into the serialized buffer, so decoding an
+Image costs microseconds next to the milliseconds its chunk's decompression takes (measured in
+bench/bench_read.py). Topics of types without a definition are counted from log times without decoding.
+"""
+
+from __future__ import annotations
+
+from array import array
+from contextlib import suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import DecodeError
+from pipeline.messages import header_stamp_ns
+from pipeline.params import REQUIRED_TOPIC_ROLES, Params, params_from_dict
+from pipeline.readers import open_recording, recording_name
+from pipeline.readers._base import NS_PER_S
+
+GAP_FACTOR = 5.0  # a step longer than this many median periods is a gap
+OPTIONAL_TOPIC_ROLES = ("deprojected", "tf_static")
+EXPECTED_TYPES: dict[str, tuple[str, ...]] = {
+    "joint_states": ("sensor_msgs/msg/JointState",),
+    "color": ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"),
+    "depth": ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"),
+    "camera_info": ("sensor_msgs/msg/CameraInfo",),
+    "deprojected": ("geometry_msgs/msg/PointStamped",),
+    "tf_static": ("tf2_msgs/msg/TFMessage",),
+}
+
+
+@dataclass
+class _TopicStats:
+    log_ns: array = field(default_factory=lambda: array("q"))
+    stamp_ns: array = field(default_factory=lambda: array("q"))
+    decode_failures: int = 0
+    first_failure: str = ""
+
+
+def _size_bytes(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def _median_period_ns(times: np.ndarray) -> float | None:
+    steps = np.diff(times)
+    steps = steps[steps > 0]
+    return float(np.median(steps)) if steps.size else None
+
+
+def _timing_problems(topic: str, stats: _TopicStats, start_ns: int) -> list[str]:
+    problems = []
+    stamps = np.frombuffer(stats.stamp_ns, dtype=np.int64)
+    if stamps.size:
+        zero = int(np.count_nonzero(stamps == 0))
+        if zero:
+            problems.append(f"topic {topic}: {zero} of {stamps.size} messages have a zero header stamp")
+        valid = stamps[stamps != 0]
+        steps = np.diff(valid)
+        backward = steps[steps < 0]
+        if backward.size:
+            problems.append(
+                f"topic {topic}: header stamp goes backwards {backward.size} times "
+                f"(largest step back {-backward.min() / NS_PER_S:.3f} s)"
+            )
+        series, clock = valid, "header stamp"
+    else:
+        series, clock = np.frombuffer(stats.log_ns, dtype=np.int64), "log time"
+    period = _median_period_ns(series)
+    if period is not None and series.size > 2:
+        steps = np.diff(series)
+        gaps = np.flatnonzero(steps > GAP_FACTOR * period)
+        if gaps.size:
+            longest = gaps[np.argmax(steps[gaps])]
+            problems.append(
+                f"topic {topic}: {gaps.size} gaps longer than {GAP_FACTOR:g}x the median period of "
+                f"{period / 1e6:.1f} ms (longest {steps[longest] / NS_PER_S:.2f} s, after {clock} "
+                f"{(series[longest] - start_ns) / NS_PER_S:.2f} s)"
+            )
+    if stats.decode_failures:
+        problems.append(
+            f"topic {topic}: {stats.decode_failures} messages cannot be decoded (first: {stats.first_failure})"
+        )
+    return problems
+
+
+def _expected_topic_problems(params: Params, topics: dict[str, dict[str, Any]]) -> list[str]:
+    problems = []
+    for role in (*REQUIRED_TOPIC_ROLES, *OPTIONAL_TOPIC_ROLES):
+        name = params.topics.get(role)
+        if not name:
+            continue
+        required = role in REQUIRED_TOPIC_ROLES
+        topic = topics.get(name)
+        if topic is None:
+            if required:
+                problems.append(f"missing required topic {name} ({role})")
+            elif role == "tf_static":
+                problems.append(
+                    f"note: optional topic {name} ({role}) is not in the recording: "
+                    "camera.world_to_camera_link from the params is used"
+                )
+            else:
+                problems.append(f"note: optional topic {name} ({role}) is not in the recording")
+            continue
+        if topic["count"] == 0:
+            problems.append(f"{'required' if required else 'note: optional'} topic {name} ({role}) has no messages")
+        if topic["type"] not in EXPECTED_TYPES[role]:
+            problems.append(
+                f"topic {name} ({role}) has type {topic['type']}, expected {' or '.join(EXPECTED_TYPES[role])}"
+            )
+    return problems
+
+
+def inspect_recording(path: str | Path, params: Params | None = None) -> dict[str, Any]:
+    """A JSON-able description of one recording and the problems found in it.
+
+    Keys: recording, path, format, size_bytes, truncated, topics (name, type, count, median_rate_hz,
+    first/last_stamp_ns (None without a header), first/last_log_ns (None without messages)), problems.
+    Expected topics come from ``params.topics`` (the defaults when None). RecordingError when the path
+    cannot be opened as a recording; damage inside one is reported in problems, not raised.
+    """
+    params = params if params is not None else params_from_dict({})
+    path = Path(path)
+    with open_recording(path) as rec:
+        infos = rec.topics()
+        stats = {name: _TopicStats() for name in infos}
+        decoders = {}
+        for name in infos:
+            if rec.has_header(name):
+                with suppress(DecodeError):  # undecodable types are counted from log times only
+                    decoders[name] = rec.decoder(name)
+        for topic, log_time, data in rec.raw_messages():
+            topic_stats = stats.setdefault(topic, _TopicStats())
+            topic_stats.log_ns.append(log_time)
+            decode = decoders.get(topic)
+            if decode is None:
+                continue
+            try:
+                stamp = header_stamp_ns(decode(data))
+            except Exception as err:  # a damaged or mismatching payload: counted, reported below
+                topic_stats.decode_failures += 1
+                topic_stats.first_failure = topic_stats.first_failure or (str(err).splitlines() or [""])[0]
+                continue
+            if stamp is not None:
+                topic_stats.stamp_ns.append(stamp)
+        problems = list(rec.problems)
+        fmt, truncated = rec.format, rec.truncated
+
+    firsts = [s.log_ns[0] for s in stats.values() if s.log_ns]
+    start_ns = min(firsts) if firsts else 0
+    topics: list[dict[str, Any]] = []
+    for name in sorted(stats):
+        topic_stats = stats[name]
+        series = topic_stats.stamp_ns if len(topic_stats.stamp_ns) >= 2 else topic_stats.log_ns
+        period = _median_period_ns(np.frombuffer(series, dtype=np.int64)) if len(series) >= 2 else None
+        topics.append(
+            {
+                "name": name,
+                "type": infos[name].msgtype if name in infos else "",
+                "count": len(topic_stats.log_ns),
+                "median_rate_hz": round(NS_PER_S / period, 3) if period else None,
+                "first_stamp_ns": int(topic_stats.stamp_ns[0]) if topic_stats.stamp_ns else None,
+                "last_stamp_ns": int(topic_stats.stamp_ns[-1]) if topic_stats.stamp_ns else None,
+                "first_log_ns": int(topic_stats.log_ns[0]) if topic_stats.log_ns else None,
+                "last_log_ns": int(topic_stats.log_ns[-1]) if topic_stats.log_ns else None,
+            }
+        )
+        problems += _timing_problems(name, topic_stats, start_ns)
+    problems += _expected_topic_problems(params, {topic["name"]: topic for topic in topics})
+    return {
+        "recording": recording_name(path),
+        "path": str(path),
+        "format": fmt,
+        "size_bytes": _size_bytes(path),
+        "truncated": truncated,
+        "topics": topics,
+        "problems": problems,
+    }
+
+
+def _human_bytes(size: int) -> str:
+    value = float(size)
+    for unit in ("B", "kB", "MB", "GB"):
+        if value < 1000 or unit == "GB":
+            return f"{value:.0f} {unit}" if unit == "B" else f"{value:.1f} {unit}"
+        value /= 1000
+    return f"{value:.1f} GB"
+
+
+def _span(first: int | None, last: int | None, start_ns: int) -> str:
+    if first is None or last is None:
+        return "-"
+    return f"{(first - start_ns) / NS_PER_S:.2f}-{(last - start_ns) / NS_PER_S:.2f}"
+
+
+def format_inspect(report: dict[str, Any]) -> str:
+    """The report as a terminal table (times in seconds from the recording's first log time)."""
+    topics = report["topics"]
+    firsts = [t["first_log_ns"] for t in topics if t["first_log_ns"] is not None]
+    lasts = [t["last_log_ns"] for t in topics if t["last_log_ns"] is not None]
+    start_ns = min(firsts) if firsts else 0
+    lines = [
+        f"{report['recording']}  {report['format']}  {_human_bytes(report['size_bytes'])}  {report['path']}",
+    ]
+    if firsts:
+        lines.append(
+            f"log time span {(max(lasts) - start_ns) / NS_PER_S:.2f} s, {sum(t['count'] for t in topics)} messages"
+        )
+    header = ("topic", "type", "count", "rate Hz", "header stamps s", "log times s")
+    rows = [
+        (
+            t["name"],
+            t["type"],
+            str(t["count"]),
+            f"{t['median_rate_hz']:.2f}" if t["median_rate_hz"] else "-",
+            _span(t["first_stamp_ns"], t["last_stamp_ns"], start_ns),
+            _span(t["first_log_ns"], t["last_log_ns"], start_ns),
+        )
+        for t in topics
+    ]
+    widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
+    right = {2, 3}
+    for row in [header, *rows]:
+        cells = [cell.rjust(widths[i]) if i in right else cell.ljust(widths[i]) for i, cell in enumerate(row)]
+        lines.append("  ".join(cells).rstrip())
+    if report["truncated"]:
+        lines.append("TRUNCATED OR DAMAGED: part of the recording cannot be read")
+    if report["problems"]:
+        lines.append("problems:")
+        lines += [f"  - {problem}" for problem in report["problems"]]
+    else:
+        lines.append("no problems found")
+    return "\n".join(lines)
