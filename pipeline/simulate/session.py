@@ -1,0 +1,861 @@
+"""A synthetic lab session: the arm jogged between in-view waypoints, watched by an RGB-D camera.
+
+``plan_session`` decides everything that is not a pixel (stamps, joints, the true LED, events, the
+online node's estimates, the truth table); ``simulate_session`` renders the frames as their messages
+come due in log-time order and writes the recording plus ``<stem>.truth.parquet`` beside it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from pipeline.errors import ConfigError
+from pipeline.geometry import OPTICAL2LINK_ROTATION, FloatArray, apply_transform
+from pipeline.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.params import Params, load_params
+from pipeline.robot import Robot, load_robot
+from pipeline.schema import write_parquet
+from pipeline.simulate.camera import SimCamera, d435_camera
+from pipeline.simulate.messages import (
+    CameraInfoRecord,
+    CompressedImageRecord,
+    Header,
+    ImageRecord,
+    JointStateRecord,
+    PointStampedRecord,
+    Record,
+    TFMessageRecord,
+    TransformRecord,
+)
+from pipeline.simulate.motion import (
+    ArmErrors,
+    MotionConfig,
+    PhysicalArm,
+    Trajectory,
+    perturbed_robot,
+    plan_trajectory,
+    quantise,
+    wander_trajectory,
+)
+from pipeline.simulate.render import (
+    DISTRACTOR_KINDS,
+    Distractor,
+    NoiseFields,
+    color_base,
+    depth_base,
+    draw_depth_patch,
+    draw_scene,
+)
+from pipeline.simulate.writers import BAG_COMPRESSIONS, FORMAT_IS_FILE, FORMATS, MCAP_COMPRESSIONS, open_writer
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+COLOR_ENCODINGS = ("rgb8", "bgr8", "jpeg")
+DEPTH_ENCODINGS = ("16UC1", "32FC1")
+JPEG_FORMAT = "rgb8; jpeg compressed bgr8"  # image_transport's CompressedImage.format for a colour JPEG
+GRIPPER_JOINT = "gripper"
+GRIPPER_POSITION_RAD = 0.42
+CAMERA_LINK_FRAME = "camera_link"
+# Extra joint messages before the first and after the last camera frame.
+JOINT_LEAD_S = 0.4
+# The LED is drawn only with at least this many pixels to the border (the detector needs its window).
+VISIBLE_MARGIN_PX = 8.0
+EVENT_KINDS = ("led_hidden", "depth_hole", "depth_dropped", "joint_gap", "led_out_of_view")
+N_JOINTS = 6
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that shapes a simulated session. Same config -> same recording, byte for byte.
+
+    Gate and sync figures (``allow_rmse``, ``x_range``, ``max_joint_gap_s``), topics, frame names and
+    the camera position come from the params file (``params_path``; None: built-in defaults) unless
+    set here. ``camera_rpy`` defaults to a 0.52 rad (30 degree) downward pitch: the nominal arm's
+    LED never reaches the view of a level camera at (0, 0.018, 0.435). The pose is recorded in
+    /tf_static; a recording without it needs params whose ``camera.world_to_camera_link`` matches.
+    """
+
+    duration_s: float = 20.0
+    seed: int = 0
+    width: int = 640
+    height: int = 480
+    color_encoding: str = "rgb8"  # rgb8 | bgr8 | jpeg (sensor_msgs/CompressedImage on the color topic)
+    depth_encoding: str = "16UC1"  # 16UC1 (mm) | 32FC1 (m)
+    fmt: str = "mcap"  # mcap | mcap-ros1 | bag | rosbag2 | rosbag2-mcap
+    robot_path: str | None = None  # None: the params' robot (robots/hex7bot_left.yaml)
+    params_path: str | None = None
+    events: bool = True  # LED hidden, depth holes, dropped depth frames, joint_states gaps
+    write_tf_static: bool = True
+    compression: str = "zstd"  # MCAP chunks: zstd | lz4 | none
+    bag_compression: str = "lz4"  # ROS 1 bag chunks: lz4 | bz2 | none (rosbag2 storage is uncompressed)
+    jpeg_quality: int = 90
+    # Timing
+    start_time_ns: int = 1_763_348_500_000_000_000
+    camera_rate_hz: float = 30.0
+    joint_rate_hz: float = 50.0
+    camera_jitter_s: float = 0.0015
+    joint_jitter_s: float = 0.0003
+    image_latency_s: tuple[float, float] = (0.030, 0.045)
+    joint_latency_s: tuple[float, float] = (0.001, 0.003)
+    online_latency_s: tuple[float, float] = (0.048, 0.065)
+    # Camera
+    camera_xyz: tuple[float, float, float] | None = None  # None: params camera.world_to_camera_link.xyz
+    camera_rpy: tuple[float, float, float] | None = (0.0, 0.52, 0.0)  # None: the params' rpy
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)  # plumb_bob k1 k2 p1 p2 k3
+    led_radius_m: float = 0.0014  # apparent LED bloom radius; pixels = this * fx / depth
+    color_noise_sigma: float = 3.0
+    color_background: float = 14.0
+    depth_noise_m: float = 0.001
+    n_dull_red: int = 2
+    n_glint: int = 2
+    # The physical arm (fixed across sessions by arm_seed, like one real arm in one lab)
+    arm_seed: int = 7
+    arm_errors: ArmErrors = field(default_factory=ArmErrors)
+    sag_rad_per_m: tuple[float, ...] = (0.0, 0.22, 0.22, 0.0, 0.1, 0.0)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    encoder_resolution_rad: float = 2.0 * math.pi / 4096.0  # 12-bit encoders, as the lab's joint logs show
+    right_arm: bool = True  # also publish /right_arm/joint_states (robots/hex7bot_right.yaml beside the robot)
+    # Events (fractions of colour frames, when events=True)
+    led_hidden_fraction: float = 0.03
+    depth_hole_fraction: float = 0.03
+    depth_drop_fraction: float = 0.025
+    joint_gap_fraction: float = 0.03
+    joint_gap_s: tuple[float, float] = (0.15, 0.35)
+    online_fraction: float = 0.5  # share of usable frames the online node publishes a position for
+    # Overrides of params figures used for expected_status
+    allow_rmse: float | None = None
+    x_range: float | None = None
+    max_joint_gap_s: float | None = None
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        if not self.duration_s > 0:
+            problems.append("duration_s must be > 0")
+        if self.width < 64 or self.height < 48:
+            problems.append(f"image size {self.width}x{self.height} is too small (at least 64x48)")
+        if self.color_encoding not in COLOR_ENCODINGS:
+            problems.append(f"color_encoding must be one of {', '.join(COLOR_ENCODINGS)}")
+        if self.depth_encoding not in DEPTH_ENCODINGS:
+            problems.append(f"depth_encoding must be one of {', '.join(DEPTH_ENCODINGS)}")
+        if self.fmt not in FORMATS:
+            problems.append(f"fmt must be one of {', '.join(FORMATS)}")
+        if self.compression not in MCAP_COMPRESSIONS:
+            problems.append(f"compression must be one of {', '.join(MCAP_COMPRESSIONS)}")
+        if self.bag_compression not in BAG_COMPRESSIONS:
+            problems.append(f"bag_compression must be one of {', '.join(BAG_COMPRESSIONS)}")
+        if not 1 <= self.jpeg_quality <= 100:
+            problems.append("jpeg_quality must be in 1..100")
+        if not (self.camera_rate_hz > 0 and self.joint_rate_hz > 0):
+            problems.append("rates must be > 0")
+        if len(self.distortion) != 5:
+            problems.append("distortion must be (k1, k2, p1, p2, k3)")
+        if len(self.sag_rad_per_m) != N_JOINTS:
+            problems.append(f"sag_rad_per_m needs {N_JOINTS} values")
+        if problems:
+            raise ConfigError("invalid simulation config: " + "; ".join(problems))
+
+    @classmethod
+    def from_cli_options(
+        cls,
+        *,
+        fmt: str = "mcap",
+        duration: float = 20.0,
+        seed: int = 0,
+        width: int = 640,
+        height: int = 480,
+        color: str = "raw",
+        depth: str = "16UC1",
+        robot: str | None = None,
+        params: str | None = None,
+        no_events: bool = False,
+        no_tf_static: bool = False,
+        **overrides: Any,
+    ) -> SimConfig:
+        """The config for ``armpipe simulate`` options: ``--color raw|jpeg`` (raw: rgb8), ``--no-events``..."""
+        color_encoding = {"raw": "rgb8", "jpeg": "jpeg"}.get(color, color)
+        return cls(
+            duration_s=float(duration),
+            seed=int(seed),
+            width=int(width),
+            height=int(height),
+            color_encoding=color_encoding,
+            depth_encoding=depth,
+            fmt=fmt,
+            robot_path=str(robot) if robot is not None else None,
+            params_path=str(params) if params is not None else None,
+            events=not no_events,
+            write_tf_static=not no_tf_static,
+            **overrides,
+        )
+
+
+@dataclass(frozen=True)
+class SimResult:
+    recording: Path
+    truth: Path
+    n_frames: int
+
+
+@dataclass(frozen=True)
+class Topics:
+    joint_states: str
+    right_joint_states: str
+    color: str
+    depth: str
+    camera_info: str
+    deprojected: str
+    tf_static: str
+
+
+@dataclass
+class SessionPlan:
+    """Everything about a session except its pixels. Arrays are per colour frame [F] unless named."""
+
+    config: SimConfig
+    topics: Topics
+    world_frame: str
+    optical_frame: str
+    camera: SimCamera
+    robot: Robot
+    arm: PhysicalArm
+    trajectory: Trajectory
+    frame_stamp_ns: NDArray[np.int64]
+    color_log_ns: NDArray[np.int64]
+    depth_log_ns: NDArray[np.int64]
+    info_log_ns: NDArray[np.int64]
+    led_uv: FloatArray
+    led_depth_m: FloatArray
+    led_radius_px: FloatArray
+    led_visible: NDArray[np.bool_]
+    depth_present: NDArray[np.bool_]
+    depth_hole: NDArray[np.bool_]
+    online: NDArray[np.bool_]
+    online_xyz: FloatArray
+    online_log_ns: NDArray[np.int64]
+    joint_names: tuple[str, ...]  # message order
+    joint_stamp_ns: NDArray[np.int64]
+    joint_log_ns: NDArray[np.int64]
+    joint_position: FloatArray  # [J, 7] in message order
+    joint_velocity: FloatArray
+    right_stamp_ns: NDArray[np.int64]
+    right_log_ns: NDArray[np.int64]
+    right_position: FloatArray
+    right_velocity: FloatArray
+    distractors: tuple[Distractor, ...]
+    truth: pd.DataFrame = field(repr=False)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_stamp_ns)
+
+    @property
+    def tf_stamp_ns(self) -> int:
+        return int(self.config.start_time_ns - int(JOINT_LEAD_S * 1e9))
+
+
+def _resolve(path: str | Path, base: Path) -> Path:
+    """A path as given, else relative to ``base``, else relative to the project root."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    for root in (base, PROJECT_ROOT):
+        if (root / p).exists():
+            return root / p
+    return p
+
+
+def _load_inputs(config: SimConfig) -> tuple[Params, Robot, Robot | None]:
+    params = load_params(config.params_path)
+    robot_path = _resolve(config.robot_path, Path.cwd()) if config.robot_path else params.robot_path
+    if not config.robot_path and not robot_path.exists():
+        robot_path = _resolve(params.raw["robot"], params.base_dir)
+    robot = load_robot(robot_path)
+    right = None
+    if config.right_arm:
+        right_path = robot_path.with_name(robot_path.name.replace("left", "right"))
+        if right_path != robot_path and right_path.exists():
+            right = load_robot(right_path)
+    return params, robot, right
+
+
+def _topics(params: Params) -> Topics:
+    t = params.topics
+    joint = t["joint_states"]
+    right = joint.replace("left", "right") if "left" in joint else "/right_arm/joint_states"
+    return Topics(
+        joint_states=joint,
+        right_joint_states=right,
+        color=t["color"],
+        depth=t["depth"],
+        camera_info=t["camera_info"],
+        deprojected=t.get("deprojected") or "/camera/deprojection_position",
+        tf_static=t.get("tf_static") or "/tf_static",
+    )
+
+
+def _stamps_ns(start_ns: int, t_s: FloatArray) -> NDArray[np.int64]:
+    return start_ns + np.round(t_s * 1e9).astype(np.int64)
+
+
+def _latency_ns(rng: np.random.Generator, n: int, bounds: tuple[float, float]) -> NDArray[np.int64]:
+    return np.round(rng.uniform(bounds[0], bounds[1], n) * 1e9).astype(np.int64)
+
+
+def _windows(
+    rng: np.random.Generator,
+    eligible: NDArray[np.bool_],
+    taken: NDArray[np.bool_],
+    target: int,
+    length: tuple[int, int],
+) -> NDArray[np.bool_]:
+    """Disjoint frame windows of ``length`` frames inside ``eligible & ~taken`` until ``target`` frames."""
+    out = np.zeros_like(eligible)
+    n = len(eligible)
+    for _ in range(200):
+        if out.sum() >= target:
+            break
+        size = int(rng.integers(length[0], length[1] + 1))
+        start = int(rng.integers(0, max(n - size, 1)))
+        window = slice(start, start + size)
+        if eligible[window].all() and not (taken[window].any() or out[max(start - 3, 0) : start + size + 3].any()):
+            out[window] = True
+    return out
+
+
+def _interpolate(
+    sample_ns: NDArray[np.int64], values: FloatArray, query_ns: NDArray[np.int64]
+) -> tuple[FloatArray, FloatArray]:
+    """Linear interpolation of sorted samples at query stamps (NaN without a sample on both sides), and the
+    larger distance (s) from each query to the samples either side (inf without one), as sync computes it."""
+    n = len(sample_ns)
+    lo = np.searchsorted(sample_ns, query_ns, side="right") - 1  # last sample at or before
+    hi = np.searchsorted(sample_ns, query_ns, side="left")  # first sample at or after
+    both = (lo >= 0) & (hi < n)
+    lo_c, hi_c = np.clip(lo, 0, n - 1), np.clip(hi, 0, n - 1)
+    before = (query_ns - sample_ns[lo_c]).astype(np.float64)
+    after = (sample_ns[hi_c] - query_ns).astype(np.float64)
+    span = before + after
+    w = np.divide(before, span, out=np.zeros_like(span), where=span > 0)
+    out = values[lo_c] + (values[hi_c] - values[lo_c]) * w[:, None]
+    out[~both] = np.nan
+    gap = np.where(both, np.maximum(before, after) * 1e-9, np.inf)
+    return out, gap
+
+
+def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
+    """Decide the whole session (no pixels): timing, motion, true LED, events and the truth table."""
+    params, robot, right_robot = _load_inputs(config)
+    topics = _topics(params)
+    cam_params = params.section("camera")
+    w2c = cam_params["world_to_camera_link"]
+    camera = d435_camera(
+        config.width,
+        config.height,
+        config.camera_xyz if config.camera_xyz is not None else w2c["xyz"],
+        config.camera_rpy if config.camera_rpy is not None else w2c["rpy"],
+        config.distortion,
+    )
+    gate, sync = params.section("gate"), params.section("sync")
+    allow_rmse = config.allow_rmse if config.allow_rmse is not None else float(gate["allow_rmse"])
+    x_range = config.x_range if config.x_range is not None else float(gate["x_range"])
+    max_gap_s = config.max_joint_gap_s if config.max_joint_gap_s is not None else float(sync["max_joint_gap_s"])
+
+    seq = np.random.SeedSequence([config.seed, 0x5E55])
+    rng_motion, rng_time, rng_events, rng_online, rng_scene, rng_right = (
+        np.random.default_rng(s) for s in seq.spawn(6)
+    )
+    arm = PhysicalArm(
+        perturbed_robot(robot, config.arm_errors, np.random.default_rng([config.arm_seed, 0xA53])),
+        np.asarray(config.sag_rad_per_m, dtype=np.float64),
+    )
+    motion = config.motion
+    trajectory = plan_trajectory(
+        arm, camera, config.duration_s + JOINT_LEAD_S, motion, rng_motion, start_s=-JOINT_LEAD_S
+    )
+
+    # Colour frame stamps (sense time) with jitter; log times lag.
+    n_frames = max(math.floor(config.duration_s * config.camera_rate_hz), 1)
+    frame_t = np.arange(n_frames) / config.camera_rate_hz
+    frame_t = frame_t + np.clip(rng_time.normal(0.0, config.camera_jitter_s, n_frames), -0.004, 0.004)
+    frame_ns = _stamps_ns(config.start_time_ns, frame_t)
+    color_log = frame_ns + _latency_ns(rng_time, n_frames, config.image_latency_s)
+    depth_log = frame_ns + _latency_ns(rng_time, n_frames, config.image_latency_s)
+    info_log = color_log + 200_000
+
+    # Joint samples (left arm): 50 Hz from before the first frame to after the last.
+    span_s = config.duration_s + 2 * JOINT_LEAD_S
+    n_joint = math.floor(span_s * config.joint_rate_hz) + 1
+    joint_t = -JOINT_LEAD_S + np.arange(n_joint) / config.joint_rate_hz
+    joint_t = joint_t + np.clip(rng_time.normal(0.0, config.joint_jitter_s, n_joint), -0.001, 0.001)
+    joint_ns_all = _stamps_ns(config.start_time_ns, joint_t)
+    joint_t = (joint_ns_all - config.start_time_ns) * 1e-9
+
+    # The true LED at every frame stamp.
+    q_servo = trajectory.servo_joints(
+        frame_t,
+        servo_lag_s=motion.servo_lag_s,
+        ring_hz=motion.ring_hz,
+        ring_decay_s=motion.ring_decay_s,
+        ring_fraction=motion.ring_fraction,
+    )
+    q_true = arm.true_joints(q_servo)
+    led_world = arm.led_world(q_servo)
+    led_uv, led_depth = camera.project(led_world)
+    in_view = camera.in_view(led_uv, led_depth, VISIBLE_MARGIN_PX, (0.1, 3.0))
+    led_radius_px = np.maximum(config.led_radius_m * camera.K[0, 0] / np.maximum(led_depth, 0.05), 1.2)
+
+    # Events.
+    hidden = np.zeros(n_frames, dtype=bool)
+    hole = np.zeros(n_frames, dtype=bool)
+    dropped = np.zeros(n_frames, dtype=bool)
+    gap_frames = np.zeros(n_frames, dtype=bool)
+    keep_joint = np.ones(n_joint, dtype=bool)
+    if config.events:
+        eligible = in_view.copy()
+        eligible[:3] = False
+        eligible[-3:] = False
+        taken = np.zeros(n_frames, dtype=bool)
+
+        def target(fraction: float) -> int:
+            return max(1, round(fraction * n_frames)) if fraction > 0 else 0
+
+        hidden = _windows(rng_events, eligible, taken, target(config.led_hidden_fraction), (3, 10))
+        taken |= hidden
+        hole = _windows(rng_events, eligible, taken, target(config.depth_hole_fraction), (3, 10))
+        taken |= hole
+        n_drop = target(config.depth_drop_fraction)
+        free = np.flatnonzero(eligible & ~taken)
+        if n_drop and len(free):
+            dropped[rng_events.choice(free, min(n_drop, len(free)), replace=False)] = True
+        taken |= dropped
+        n_gap_target = target(config.joint_gap_fraction)
+        for _ in range(100):
+            if gap_frames.sum() >= n_gap_target:
+                break
+            length = rng_events.uniform(*config.joint_gap_s)
+            centre = rng_events.uniform(frame_t[5], frame_t[-5]) if n_frames > 10 else frame_t[n_frames // 2]
+            removed = (joint_t > centre - length / 2) & (joint_t < centre + length / 2)
+            if not removed.any():
+                continue
+            first, last = np.flatnonzero(removed)[[0, -1]]
+            lo_t = joint_t[max(first - 1, 0)]
+            hi_t = joint_t[min(last + 1, n_joint - 1)]
+            inside = (frame_t > lo_t) & (frame_t < hi_t)
+            margin = (frame_t > lo_t - 0.1) & (frame_t < hi_t + 0.1)
+            if (taken & margin).any() or not (eligible | ~in_view)[inside].all():
+                continue
+            keep_joint &= ~removed
+            gap_frames |= inside
+            taken |= margin
+        # Frames whose LED is naturally out of view are not events of their own kind above.
+    depth_present = ~dropped
+    led_visible = in_view & ~hidden
+
+    # Reported joint_states: quantised commanded joints, fixed shuffled name order, a gripper.
+    q_cmd, qd_cmd = trajectory.commanded(joint_t)
+    reported = quantise(q_cmd, config.encoder_resolution_rad)
+    gripper = quantise(np.array([GRIPPER_POSITION_RAD]), config.encoder_resolution_rad)[0]
+    chain_names = list(robot.joint_names)
+    names_all = [*chain_names, GRIPPER_JOINT]
+    order = np.random.default_rng([config.seed, 0x0D3]).permutation(len(names_all))
+    joint_names = tuple(names_all[i] for i in order)
+    pos_chain = np.hstack([reported, np.full((n_joint, 1), gripper)])
+    vel_chain = np.hstack([np.round(qd_cmd, 6), np.zeros((n_joint, 1))])
+    joint_ns = joint_ns_all[keep_joint]
+    joint_log = joint_ns + _latency_ns(rng_time, len(joint_ns), config.joint_latency_s)
+    joint_position = pos_chain[keep_joint][:, order]
+    joint_velocity = vel_chain[keep_joint][:, order]
+
+    # The right arm: same rate, its own slow motion (not watched).
+    if right_robot is not None:
+        right_traj = wander_trajectory(right_robot, span_s, rng_right, start_s=-JOINT_LEAD_S)
+        right_t = joint_t + 0.007
+        rq, rqd = right_traj.commanded(right_t)
+        right_ns = _stamps_ns(config.start_time_ns, right_t)
+        right_log = right_ns + _latency_ns(rng_right, n_joint, config.joint_latency_s)
+        right_position = np.hstack([quantise(rq, config.encoder_resolution_rad), np.full((n_joint, 1), gripper)])
+        right_position = right_position[:, order]
+        right_velocity = np.hstack([np.round(rqd, 6), np.zeros((n_joint, 1))])[:, order]
+    else:
+        right_ns = right_log = np.zeros(0, dtype=np.int64)
+        right_position = right_velocity = np.zeros((0, len(names_all)))
+
+    # Truth: what a correct pipeline should find per colour frame.
+    joints_at_frames, gap_s = _interpolate(joint_ns, pos_chain[keep_joint][:, :N_JOINTS], frame_ns)
+    pose = forward_pose(robot, joints_at_frames)
+    rmse = np.sqrt(((pose[:, :3] - led_world) ** 2).sum(axis=1) / 3.0)
+    depth_ok = depth_present & ~hole
+    status = np.select(
+        [~led_visible, ~depth_ok, ~(gap_s <= max_gap_s), led_world[:, 0] > x_range, ~(rmse <= allow_rmse)],
+        ["led_not_found", "depth_invalid", "no_joint_state", "x_out_of_range", "rmse_above_gate"],
+        default="accepted",
+    )
+    event = np.full(n_frames, None, dtype=object)
+    event[~in_view] = "led_out_of_view"
+    event[hidden] = "led_hidden"
+    event[hole] = "depth_hole"
+    event[dropped] = "depth_dropped"
+    event[gap_frames] = "joint_gap"
+    segment_id = trajectory.segment_index(frame_t)
+
+    # The online node (rs2Point3DLocator): brightest red pixel, one depth pixel, latest depth frame.
+    online = led_visible & depth_ok & (rng_online.random(n_frames) < config.online_fraction)
+    angle = rng_online.uniform(0.0, 2.0 * np.pi, n_frames)
+    pick_uv = np.round(led_uv + (led_radius_px + 0.5)[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1))
+    use_previous = (rng_online.random(n_frames) < 0.4) & (np.arange(n_frames) > 0)
+    depth_used = np.where(use_previous, np.roll(led_depth, 1), led_depth)
+    depth_used = np.round((depth_used + 0.004 + rng_online.normal(0.0, 0.002, n_frames)) * 1000.0) / 1000.0
+    ray = np.stack(
+        [
+            (pick_uv[:, 0] - camera.K[0, 2]) / camera.K[0, 0],
+            (pick_uv[:, 1] - camera.K[1, 2]) / camera.K[1, 1],
+            np.ones(n_frames),
+        ],
+        axis=1,
+    )
+    online_xyz = apply_transform(camera.optical2world, ray * depth_used[:, None])
+    online_xyz[~online] = np.nan
+    online_log = frame_ns + _latency_ns(rng_online, n_frames, config.online_latency_s)
+
+    distractors = _place_distractors(config, camera, led_uv[in_view], rng_scene)
+
+    truth = pd.DataFrame(
+        {
+            "recording": recording,
+            "frame_index": np.arange(n_frames, dtype=np.int32),
+            "stamp_ns": frame_ns,
+            "log_time_ns": color_log,
+            **{f"joint_{i + 1}": joints_at_frames[:, i] for i in range(N_JOINTS)},
+            **{f"true_joint_{i + 1}": q_true[:, i] for i in range(N_JOINTS)},
+            **{name: pose[:, i] for i, name in enumerate(POSE_COLUMNS)},
+            "led_world_x": led_world[:, 0],
+            "led_world_y": led_world[:, 1],
+            "led_world_z": led_world[:, 2],
+            "led_u": led_uv[:, 0],
+            "led_v": led_uv[:, 1],
+            "led_depth_m": led_depth,
+            "led_radius_px": led_radius_px,
+            "led_visible": led_visible,
+            "depth_present": depth_present,
+            "depth_hole": hole,
+            "joint_gap_s": gap_s,
+            "rmse": rmse,
+            "expected_status": status,
+            "segment_id": segment_id.astype(np.int64),
+            "segment_kind": np.array(trajectory.kinds, dtype=object)[segment_id],
+            "event": event,
+            "online_x": online_xyz[:, 0],
+            "online_y": online_xyz[:, 1],
+            "online_z": online_xyz[:, 2],
+        }
+    )
+    return SessionPlan(
+        config=config,
+        topics=topics,
+        world_frame=str(cam_params.get("world_frame", "world")),
+        optical_frame=str(cam_params.get("optical_frame", "camera_color_optical_frame")),
+        camera=camera,
+        robot=robot,
+        arm=arm,
+        trajectory=trajectory,
+        frame_stamp_ns=frame_ns,
+        color_log_ns=color_log,
+        depth_log_ns=depth_log,
+        info_log_ns=info_log,
+        led_uv=led_uv,
+        led_depth_m=led_depth,
+        led_radius_px=led_radius_px,
+        led_visible=led_visible,
+        depth_present=depth_present,
+        depth_hole=hole,
+        online=online,
+        online_xyz=online_xyz,
+        online_log_ns=online_log,
+        joint_names=joint_names,
+        joint_stamp_ns=joint_ns,
+        joint_log_ns=joint_log,
+        joint_position=joint_position,
+        joint_velocity=joint_velocity,
+        right_stamp_ns=right_ns,
+        right_log_ns=right_log,
+        right_position=right_position,
+        right_velocity=right_velocity,
+        distractors=distractors,
+        truth=truth,
+    )
+
+
+def _place_distractors(
+    config: SimConfig, camera: SimCamera, led_uv: FloatArray, rng: np.random.Generator
+) -> tuple[Distractor, ...]:
+    """Static dull red objects and glints, at least 30 px from every pixel the LED visits."""
+    scale = config.width / 640.0
+    out: list[Distractor] = []
+    for kind, count in zip(DISTRACTOR_KINDS, (config.n_dull_red, config.n_glint), strict=True):
+        for _ in range(count):
+            for _attempt in range(100):
+                u = rng.uniform(10, camera.width - 10)
+                v = rng.uniform(10, camera.height - 10)
+                if len(led_uv) == 0 or np.hypot(led_uv[:, 0] - u, led_uv[:, 1] - v).min() > 30 * scale + 10:
+                    radius = rng.uniform(5, 9) * scale if kind == "dull_red" else rng.uniform(1.0, 1.6) * scale
+                    out.append(Distractor(kind, float(u), float(v), float(max(radius, 0.8))))
+                    break
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------------------------- rendering
+
+
+class FrameRenderer:
+    """Renders colour and depth frame i of a plan. Each frame has its own random stream, so a frame's
+    pixels do not depend on the order frames are rendered in."""
+
+    def __init__(self, plan: SessionPlan) -> None:
+        self.plan = plan
+        cfg = plan.config
+        rng = np.random.default_rng([cfg.seed, 0xF1E1D])
+        self._color = NoiseFields(
+            color_base(cfg.width, cfg.height, cfg.color_background), cfg.color_noise_sigma, rng, dtype=np.uint8
+        )
+        self._depth = NoiseFields(depth_base(cfg.width, cfg.height), 3.0 * cfg.depth_noise_m, rng, dtype=np.float32)
+
+    def _rng(self, kind: int, index: int) -> np.random.Generator:
+        return np.random.default_rng([self.plan.config.seed, kind, index])
+
+    def color(self, i: int) -> NDArray[np.uint8]:
+        p = self.plan
+        frame = self._color.next(self._rng(1, i))
+        uv = (float(p.led_uv[i, 0]), float(p.led_uv[i, 1])) if p.led_visible[i] else None
+        return draw_scene(frame, uv, led_radius_px=float(p.led_radius_px[i]), distractors=p.distractors)
+
+    def depth(self, i: int) -> NDArray[np.float32]:
+        p = self.plan
+        rng = self._rng(2, i)
+        depth = self._depth.next(rng)
+        z = float(p.led_depth_m[i])
+        u, v = float(p.led_uv[i, 0]), float(p.led_uv[i, 1])
+        on_image = z > 0.05 and -50 < u < p.camera.width + 50 and -50 < v < p.camera.height + 50
+        if on_image:
+            patch_px = max(14.0 * p.config.width / 640.0, 6.0)
+            draw_depth_patch(
+                depth,
+                (u, v),
+                z,
+                rng,
+                patch_radius_px=patch_px,
+                noise_m=p.config.depth_noise_m,
+                hole=bool(p.depth_hole[i]),
+                hole_radius_px=max(5.0 * p.config.width / 640.0, 4.0),
+            )
+        return np.maximum(depth, 0.0, out=depth)
+
+
+def _color_record(plan: SessionPlan, i: int, rgb: NDArray[np.uint8]) -> Record:
+    cfg = plan.config
+    header = Header(int(plan.frame_stamp_ns[i]), plan.optical_frame, seq=i)
+    if cfg.color_encoding == "jpeg":
+        ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
+        return CompressedImageRecord(header, JPEG_FORMAT, buf.reshape(-1))
+    data = rgb if cfg.color_encoding == "rgb8" else rgb[..., ::-1]
+    h, w = rgb.shape[:2]
+    return ImageRecord(header, h, w, cfg.color_encoding, 3 * w, np.ascontiguousarray(data).reshape(-1))
+
+
+def _depth_record(plan: SessionPlan, i: int, depth_m: NDArray[np.float32]) -> Record:
+    header = Header(int(plan.frame_stamp_ns[i]), plan.optical_frame, seq=i)
+    h, w = depth_m.shape
+    if plan.config.depth_encoding == "16UC1":
+        mm = np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype("<u2")
+        return ImageRecord(header, h, w, "16UC1", 2 * w, mm.reshape(-1).view(np.uint8))
+    return ImageRecord(header, h, w, "32FC1", 4 * w, depth_m.astype("<f4").reshape(-1).view(np.uint8))
+
+
+def _camera_info_record(plan: SessionPlan, i: int) -> CameraInfoRecord:
+    cam = plan.camera
+    return CameraInfoRecord(
+        header=Header(int(plan.frame_stamp_ns[i]), plan.optical_frame, seq=i),
+        height=cam.height,
+        width=cam.width,
+        distortion_model="plumb_bob",
+        d=np.asarray(cam.D, dtype=np.float64),
+        k=cam.K.reshape(-1).copy(),
+        r=np.eye(3).reshape(-1),
+        p=cam.P.reshape(-1).copy(),
+    )
+
+
+def _quaternion_xyzw(rotation: FloatArray) -> tuple[float, float, float, float]:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    return float(x), float(y), float(z), float(w)
+
+
+def _tf_static_record(plan: SessionPlan) -> TFMessageRecord:
+    stamp = plan.tf_stamp_ns
+    link2world = plan.camera.camera_link2world
+    return TFMessageRecord(
+        (
+            TransformRecord(
+                Header(stamp, plan.world_frame),
+                CAMERA_LINK_FRAME,
+                tuple(float(v) for v in link2world[:3, 3]),  # type: ignore[arg-type]
+                _quaternion_xyzw(link2world[:3, :3]),
+            ),
+            TransformRecord(
+                Header(stamp, CAMERA_LINK_FRAME),
+                plan.optical_frame,
+                (0.0, 0.0, 0.0),
+                _quaternion_xyzw(OPTICAL2LINK_ROTATION),
+            ),
+        )
+    )
+
+
+def _schedule(plan: SessionPlan) -> list[tuple[int, int, str, int]]:
+    """(log_time_ns, tie-break, kind, index) for every message, in log-time order."""
+    entries: list[tuple[int, int, str, int]] = []
+    tie = 0
+
+    def add(log_ns: NDArray[np.int64], kind: str, mask: NDArray[np.bool_] | None = None) -> None:
+        nonlocal tie
+        for i in np.flatnonzero(mask) if mask is not None else range(len(log_ns)):
+            entries.append((int(log_ns[i]), tie, kind, int(i)))
+            tie += 1
+
+    if plan.config.write_tf_static:
+        entries.append((plan.tf_stamp_ns + 500_000, -1, "tf_static", 0))
+    add(plan.joint_log_ns, "joints")
+    add(plan.right_log_ns, "right")
+    add(plan.color_log_ns, "color")
+    add(plan.depth_log_ns, "depth", plan.depth_present)
+    add(plan.info_log_ns, "camera_info")
+    add(plan.online_log_ns, "online", plan.online)
+    entries.sort()
+    return entries
+
+
+def topic_types(plan: SessionPlan) -> list[tuple[str, str]]:
+    """(topic, msgtype) in the fixed order writers register them."""
+    t = plan.topics
+    color_type = "sensor_msgs/msg/CompressedImage" if plan.config.color_encoding == "jpeg" else "sensor_msgs/msg/Image"
+    out = []
+    if plan.config.write_tf_static:
+        out.append((t.tf_static, "tf2_msgs/msg/TFMessage"))
+    out += [
+        (t.joint_states, "sensor_msgs/msg/JointState"),
+        (t.color, color_type),
+        (t.depth, "sensor_msgs/msg/Image"),
+        (t.camera_info, "sensor_msgs/msg/CameraInfo"),
+        (t.deprojected, "geometry_msgs/msg/PointStamped"),
+    ]
+    if len(plan.right_stamp_ns):
+        out.append((t.right_joint_states, "sensor_msgs/msg/JointState"))
+    return out
+
+
+def iter_messages(plan: SessionPlan) -> Iterator[tuple[str, int, Record]]:
+    """(topic, log_time_ns, record) for the whole session, in log-time order, rendering frames lazily."""
+    renderer = FrameRenderer(plan)
+    t = plan.topics
+    empty = np.zeros(0)
+    for log_ns, _tie, kind, i in _schedule(plan):
+        if kind == "joints":
+            header = Header(int(plan.joint_stamp_ns[i]), "", seq=i)
+            record: Record = JointStateRecord(
+                header, plan.joint_names, plan.joint_position[i], plan.joint_velocity[i], empty
+            )
+            yield t.joint_states, log_ns, record
+        elif kind == "right":
+            header = Header(int(plan.right_stamp_ns[i]), "", seq=i)
+            record = JointStateRecord(header, plan.joint_names, plan.right_position[i], plan.right_velocity[i], empty)
+            yield t.right_joint_states, log_ns, record
+        elif kind == "color":
+            yield t.color, log_ns, _color_record(plan, i, renderer.color(i))
+        elif kind == "depth":
+            yield t.depth, log_ns, _depth_record(plan, i, renderer.depth(i))
+        elif kind == "camera_info":
+            yield t.camera_info, log_ns, _camera_info_record(plan, i)
+        elif kind == "online":
+            x, y, z = (float(c) for c in plan.online_xyz[i])
+            record = PointStampedRecord(Header(int(plan.frame_stamp_ns[i]), plan.world_frame, seq=i), x, y, z)
+            yield t.deprojected, log_ns, record
+        elif kind == "tf_static":
+            yield t.tf_static, log_ns, _tf_static_record(plan)
+
+
+# ---------------------------------------------------------------------------------------------- output
+
+
+def recording_stem(out: Path) -> str:
+    return out.name if out.suffix not in (".mcap", ".bag") else out.stem
+
+
+def truth_path_for(out: str | Path) -> Path:
+    """``<stem>.truth.parquet`` beside the recording (file or rosbag2 directory)."""
+    out = Path(out)
+    return out.parent / f"{recording_stem(out)}.truth.parquet"
+
+
+def _check_out_path(out: Path, fmt: str) -> None:
+    suffix = {"mcap": ".mcap", "mcap-ros1": ".mcap", "bag": ".bag"}.get(fmt)
+    if suffix and out.suffix != suffix:
+        raise ConfigError(f"a {fmt} recording needs a '{suffix}' file name", path=out)
+    if not FORMAT_IS_FILE[fmt]:
+        if out.suffix in (".mcap", ".bag", ".db3"):
+            raise ConfigError(f"a {fmt} recording is a directory: drop the '{out.suffix}' suffix", path=out)
+        if out.exists() and not (out / "metadata.yaml").exists():
+            raise ConfigError("exists and is not a rosbag2 directory; not overwriting", path=out)
+    elif out.is_dir():
+        raise ConfigError("is a directory", path=out)
+
+
+def simulate_session(out: str | Path, config: SimConfig) -> SimResult:
+    """Write a synthetic session to ``out`` (atomically) and its truth to ``<stem>.truth.parquet`` beside it."""
+    out = Path(out)
+    _check_out_path(out, config.fmt)
+    plan = plan_session(config, recording=recording_stem(out))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        staged = tmp_dir / out.name
+        writer = open_writer(config.fmt, staged, compression=config.compression, bag_compression=config.bag_compression)
+        try:
+            for topic, msgtype in topic_types(plan):
+                writer.add_topic(topic, msgtype)
+            for topic, log_ns, record in iter_messages(plan):
+                writer.write(topic, log_ns, record)
+        finally:
+            writer.close()
+        _fsync_tree(staged)
+        if out.is_dir():  # an older rosbag2 directory: move it aside, then swap
+            old = tmp_dir / f"{out.name}.old"
+            os.replace(out, old)
+        os.replace(staged, out)
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+    truth = truth_path_for(out)
+    write_parquet(plan.truth, truth, "truth")
+    return SimResult(recording=out, truth=truth, n_frames=plan.n_frames)
+
+
+def _fsync_tree(path: Path) -> None:
+    files = [path] if path.is_file() else [p for p in sorted(path.rglob("*")) if p.is_file()]
+    for f in files:
+        with open(f, "rb+") as fh:
+            os.fsync(fh.fileno())
