@@ -60,6 +60,7 @@ SECTIONS: tuple[tuple[str, str], ...] = (
 )
 JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
 CONSTANT_JOINT_STD_RAD = 1e-3  # below this a joint "never moved": a model cannot learn it, a scaler divides by ~0
+CONTACT_SHEET_PER_STATUS = 14  # two rows of tiles; crops beyond this are left out (a seeded, spread choice)
 NOT_AVAILABLE = "not available"
 _NA = "n/a"
 
@@ -621,9 +622,28 @@ def _online(ctx: _Context) -> str:
     return _section("online", note + figure + table)
 
 
+def _shown_crops(
+    ctx: _Context, crops: Mapping[tuple[str, int], np.ndarray], lookup: Mapping[tuple[str, int], int]
+) -> list[tuple[str, int]]:
+    """At most CONTACT_SHEET_PER_STATUS crops per status (chosen as select_contact_sheet_frames would), sorted."""
+    keys = sorted(crops)
+    known = [k for k in keys if k in lookup]
+    rows = pd.DataFrame(
+        {
+            "recording": [k[0] for k in known],
+            "frame_index": [k[1] for k in known],
+            "status": [ctx.status[lookup[k]] for k in known],
+        }
+    )
+    shown = select_contact_sheet_frames(rows, per_status=CONTACT_SHEET_PER_STATUS)
+    unknown = [k for k in keys if k not in lookup][:CONTACT_SHEET_PER_STATUS]
+    return sorted(shown) + unknown
+
+
 def _contact_sheet(ctx: _Context, crops: Mapping[tuple[str, int], np.ndarray] | None) -> str:
     if not crops:
         return _section("contact-sheet", _na("Image crops"))
+    crops = {(str(k[0]), int(k[1])): v for k, v in crops.items()}
     lookup: dict[tuple[str, int], int] = {}
     if "frame_index" in ctx.samples.columns:
         frames = pd.to_numeric(ctx.samples["frame_index"], errors="coerce").to_numpy(dtype=float, na_value=-1)
@@ -631,7 +651,7 @@ def _contact_sheet(ctx: _Context, crops: Mapping[tuple[str, int], np.ndarray] | 
     rmse = _column(ctx.samples, "rmse")
     led_u = _column(ctx.samples, "led_u")
     groups: dict[str, list[str]] = {}
-    for key in sorted(crops, key=lambda k: (str(k[0]), int(k[1]))):
+    for key in _shown_crops(ctx, crops, lookup):
         recording, frame = str(key[0]), int(key[1])
         row = lookup.get((recording, frame))
         status = str(ctx.status[row]) if row is not None else "not in samples"
@@ -650,9 +670,16 @@ def _contact_sheet(ctx: _Context, crops: Mapping[tuple[str, int], np.ndarray] | 
         "<p>What the detector saw: crops centred on the detection (cyan cross) or on the image centre when no "
         "LED was found, a deterministic sample per status.</p>"
     ]
+    available: dict[str, int] = {}
+    for key in crops:
+        row = lookup.get(key)
+        name = str(ctx.status[row]) if row is not None else "not in samples"
+        available[name] = available.get(name, 0) + 1
     for status in order:
+        shown, given = len(groups[status]), available.get(status, 0)
+        count = f"{shown}" if shown == given else f"{shown} of {given} crops"
         parts.append(
-            f'<h3>{_chip(status_colour(status))}{_e(status)} <span class="muted">({len(groups[status])})</span></h3>'
+            f'<h3>{_chip(status_colour(status))}{_e(status)} <span class="muted">({count})</span></h3>'
             f'<div class="sheet">{"".join(groups[status])}</div>'
         )
     return _section("contact-sheet", "\n".join(parts))
@@ -939,6 +966,7 @@ def crop_from_image(image: np.ndarray, led_u_px: float, led_v_px: float, size_px
 
 __all__ = [
     "CONSTANT_JOINT_STD_RAD",
+    "CONTACT_SHEET_PER_STATUS",
     "SECTIONS",
     "build_report",
     "crop_from_image",

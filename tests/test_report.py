@@ -18,6 +18,7 @@ import pytest
 
 from pipeline.kinematics import forward_pose
 from pipeline.report import (
+    CONTACT_SHEET_PER_STATUS,
     NOT_AVAILABLE,
     SECTIONS,
     build_report,
@@ -323,7 +324,7 @@ def test_summary_counts_that_disagree_with_samples_are_a_problem() -> None:
     samples = fake_samples({"rec": 300}, seed=4)
     summary = fake_summary(samples)
     summary["recordings"]["rec"]["counts"]["accepted"] += 5
-    page = build_report(samples, summary)
+    page = build_report(samples[["recording", "frame_index", "status"]], summary)
     assert "rec: summary counts differ from samples.parquet (accepted" in page
     assert "NEEDS ATTENTION" in page
 
@@ -356,6 +357,23 @@ def test_contact_sheet_crops_are_captioned_and_marked(dataset, full_page) -> Non
         image = cv2.imdecode(np.frombuffer(base64.b64decode(encoded), np.uint8), cv2.IMREAD_COLOR)
         cyan = (image[:, :, 0] == 255) & (image[:, :, 1] == 255) & (image[:, :, 2] == 0)
         assert cyan.any() == bool(np.isfinite(by_key.loc[(rec, int(number)), "led_u"]))
+
+
+def test_contact_sheet_shows_a_bounded_spread_sample_when_given_many_crops() -> None:
+    samples = fake_samples({"one": 400, "two": 400}, seed=9)
+    thin = samples[["recording", "frame_index", "status", "led_u", "rmse"]]
+    every = {
+        key: np.zeros((48, 48, 3), np.uint8) for key in zip(samples["recording"], samples["frame_index"], strict=True)
+    }
+    page = build_report(thin, {}, every)
+    accepted = int((samples["status"] == "accepted").sum())
+    assert f"({CONTACT_SHEET_PER_STATUS} of {accepted} crops)" in page
+    assert page.count('<img class="crop"') == sum(
+        min(CONTACT_SHEET_PER_STATUS, int((samples["status"] == s).sum())) for s in STATUSES
+    )
+    # keys may come with numpy types; they are matched all the same
+    numpy_keys = {(np.str_(r), np.int64(f)): v for (r, f), v in list(every.items())[:3]}
+    assert build_report(thin, {}, numpy_keys).count('<img class="crop"') == 3
 
 
 def test_report_degrades_gracefully_when_inputs_are_missing() -> None:
