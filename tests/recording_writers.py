@@ -246,7 +246,9 @@ def _ros1_name(msgtype: str) -> str:
     return msgtype.replace("/msg/", "/")
 
 
-def _write_mcap(events: list[Event], path: Path, ros1: bool, compression: CompressionType, chunk: int) -> None:
+def _write_mcap(
+    events: list[Event], path: Path, ros1: bool, compression: CompressionType, chunk: int, finish: bool = True
+) -> None:
     builder = Builder(ros1)
     with path.open("wb") as stream:
         writer = McapWriter(stream, chunk_size=chunk, compression=compression, enable_crcs=True)
@@ -265,10 +267,11 @@ def _write_mcap(events: list[Event], path: Path, ros1: bool, compression: Compre
                 channels[event.topic] = writer.register_channel(
                     event.topic, "ros1" if ros1 else "cdr", schemas[event.msgtype]
                 )
-            writer.add_message(
-                channels[event.topic], event.log_time_ns, builder.serialize(event), event.log_time_ns
-            )
-        writer.finish()
+            writer.add_message(channels[event.topic], event.log_time_ns, builder.serialize(event), event.log_time_ns)
+        if finish:
+            writer.finish()
+        else:
+            writer.flush()  # every chunk written, but no DataEnd, summary or footer: a writer that died
 
 
 def _write_bag(events: list[Event], path: Path, compression: str, chunk: int) -> None:
@@ -308,17 +311,19 @@ def write_recording(
     chunk_bytes: int = SMALL_CHUNK_BYTES,
     compression: str = "zstd",
     rosbags_mcap: bool = False,
+    unfinished: bool = False,
 ) -> Path:
     """Write ``events`` as ``fmt`` at ``path`` (a file, or a directory for rosbag2) and return the path.
 
     ``compression``: zstd/lz4/none for MCAP; lz4/bz2/none for ROS 1 bags (zstd means lz4 there).
     ``rosbags_mcap``: keep rosbags' own MCAP storage file in a rosbag2-mcap directory.
+    ``unfinished``: an MCAP file left without its summary, as by a recorder that was killed.
     """
     mcap_compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
     if fmt == "mcap-ros2":
-        _write_mcap(events, path, False, mcap_compression[compression], chunk_bytes)
+        _write_mcap(events, path, False, mcap_compression[compression], chunk_bytes, not unfinished)
     elif fmt == "mcap-ros1":
-        _write_mcap(events, path, True, mcap_compression[compression], chunk_bytes)
+        _write_mcap(events, path, True, mcap_compression[compression], chunk_bytes, not unfinished)
     elif fmt == "ros1-bag":
         _write_bag(events, path, "lz4" if compression == "zstd" else compression, chunk_bytes)
     elif fmt == "rosbag2-sqlite3":

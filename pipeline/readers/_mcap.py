@@ -13,6 +13,7 @@ before the first message (GBs for a large file).
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Iterator
 from heapq import merge
 from operator import itemgetter
@@ -35,7 +36,17 @@ MAGIC = b"\x89MCAP0\r\n"
 
 # What a damaged file makes the mcap package raise: its own errors, short reads, bad lengths and
 # garbage parsed as strings or numbers.
-DAMAGE_ERRORS = (McapError, ValueError, EOFError, OSError, KeyError, IndexError, OverflowError, MemoryError)
+DAMAGE_ERRORS = (
+    McapError,
+    struct.error,
+    ValueError,
+    EOFError,
+    OSError,
+    KeyError,
+    IndexError,
+    OverflowError,
+    MemoryError,
+)
 
 _DEFINITION_FORMATS = {SchemaEncoding.ROS2: "msg", SchemaEncoding.ROS1: "msg", SchemaEncoding.ROS2IDL: "idl"}
 

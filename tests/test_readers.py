@@ -1,0 +1,530 @@
+"""Readers: every format reads back the same stream; real rosbag2 fixtures agree with their metadata;
+bad inputs give one-line RecordingErrors; damaged files give their readable part and say what was lost."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from mcap.writer import Writer as McapWriter
+from recording_writers import (
+    FORMATS,
+    MESSAGE_JOINT_ORDER,
+    TOPICS,
+    Builder,
+    Event,
+    recording_path,
+    storage_file,
+    write_recording,
+)
+
+from pipeline.errors import DecodeError, RecordingError
+from pipeline.messages import (
+    camera_model,
+    header_stamp_ns,
+    image_to_array,
+    joint_positions,
+    point_xyz,
+    tf_edges,
+)
+from pipeline.readers import RecordingReader, find_recordings, open_recording, recording_name
+from pipeline.readers._base import ordered_by_log_time
+
+MCAP_FORMATS = ("mcap-ros2", "mcap-ros1", "rosbag2-mcap")
+
+
+def _content(msgtype: str, msg: Any) -> Any:
+    """What a message carries, through pipeline.messages (so ROS 1 / ROS 2 differences vanish)."""
+    if msgtype == "sensor_msgs/msg/JointState":
+        return joint_positions(msg, MESSAGE_JOINT_ORDER).tolist()
+    if msgtype == "sensor_msgs/msg/Image":
+        return image_to_array(msg).tobytes()
+    if msgtype == "sensor_msgs/msg/CompressedImage":
+        return (msg.format, bytes(np.asarray(msg.data, dtype=np.uint8)))
+    if msgtype == "sensor_msgs/msg/CameraInfo":
+        model = camera_model(msg)
+        return (model.width, model.height, model.K.tolist(), model.D.tolist(), model.frame_id)
+    if msgtype == "geometry_msgs/msg/PointStamped":
+        frame, xyz = point_xyz(msg)
+        return (frame, xyz.tolist())
+    if msgtype == "tf2_msgs/msg/TFMessage":
+        return [(e.parent, e.child, np.round(e.child2parent, 12).tolist()) for e in tf_edges(msg)]
+    raise AssertionError(msgtype)
+
+
+def _expected(event: Event) -> Any:
+    f = event.fields
+    if event.msgtype == "sensor_msgs/msg/JointState":
+        return np.asarray(f["position"]).tolist()
+    if event.msgtype == "sensor_msgs/msg/Image":
+        return np.ascontiguousarray(f["pixels"]).tobytes()
+    if event.msgtype == "sensor_msgs/msg/CompressedImage":
+        return (f["format"], bytes(f["data"]))
+    if event.msgtype == "sensor_msgs/msg/CameraInfo":
+        return (f["width"], f["height"], np.reshape(f["k"], (3, 3)).tolist(), list(map(float, f["d"])), f["frame"])
+    if event.msgtype == "geometry_msgs/msg/PointStamped":
+        return (f["frame"], np.asarray(f["xyz"]).tolist())
+    return None
+
+
+def _stream(reader: RecordingReader) -> list[tuple[str, str, int, int | None, Any]]:
+    return [
+        (m.topic, m.msgtype, m.log_time_ns, header_stamp_ns(m.msg), _content(m.msgtype, m.msg))
+        for m in reader.messages()
+    ]
+
+
+def _stamp(event: Event) -> int | None:
+    return event.fields.get("stamp")
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_every_format_reads_back_the_written_stream(fmt: str, sample_recordings, sample_events) -> None:
+    with open_recording(sample_recordings[fmt]) as reader:
+        assert reader.format == fmt
+        stream = _stream(reader)
+        assert reader.problems == []
+        assert not reader.truncated
+    assert [(s[0], s[1], s[2], s[3]) for s in stream] == [
+        (e.topic, e.msgtype, e.log_time_ns, _stamp(e)) for e in sample_events
+    ]
+    for (_, msgtype, _, _, content), event in zip(stream, sample_events, strict=True):
+        if msgtype != "tf2_msgs/msg/TFMessage":
+            assert content == _expected(event)
+
+
+def test_all_formats_decode_to_identical_streams(sample_recordings) -> None:
+    streams = {}
+    for fmt, path in sample_recordings.items():
+        with open_recording(path) as reader:
+            streams[fmt] = _stream(reader)
+    reference = streams.pop("mcap-ros2")
+    for fmt, stream in streams.items():
+        assert stream == reference, fmt
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_topics_list_normalised_types_and_counts(fmt: str, sample_recordings, sample_events) -> None:
+    with open_recording(sample_recordings[fmt]) as reader:
+        topics = reader.topics()
+    assert {name: (info.msgtype, info.count) for name, info in topics.items()} == {
+        topic: (msgtype, sum(e.topic == topic for e in sample_events)) for topic, msgtype in TOPICS.values()
+    }
+    assert {info.serialization for info in topics.values()} == {"ros1" if "ros1" in fmt else "cdr"}
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_messages_yields_only_the_requested_topics_in_log_time_order(fmt: str, sample_recordings) -> None:
+    wanted = [TOPICS["joint_states"][0], TOPICS["depth"][0]]
+    with open_recording(sample_recordings[fmt]) as reader:
+        messages = list(reader.messages(wanted))
+        raw = list(reader.raw_messages(wanted))
+    assert {m.topic for m in messages} == set(wanted)
+    assert len(messages) == 130
+    times = [m.log_time_ns for m in messages]
+    assert times == sorted(times)
+    assert [(topic, log_time) for topic, log_time, _ in raw] == [(m.topic, m.log_time_ns) for m in messages]
+
+
+def test_raw_messages_are_the_serialized_bytes(sample_recordings, sample_events) -> None:
+    builder = Builder(ros1=False)
+    with open_recording(sample_recordings["mcap-ros2"]) as reader:
+        raw = list(reader.raw_messages())
+    assert [bytes(data) for _, _, data in raw] == [builder.serialize(e) for e in sample_events]
+
+
+def test_image_data_is_a_view_of_the_serialized_buffer(sample_recordings) -> None:
+    with open_recording(sample_recordings["mcap-ros2"]) as reader:
+        message = next(reader.messages([TOPICS["color"][0]]))
+    pixels = image_to_array(message.msg)
+    assert pixels.base is not None and not pixels.flags.owndata
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_reader_is_a_context_manager_satisfying_the_protocol(fmt: str, sample_recordings) -> None:
+    reader = open_recording(sample_recordings[fmt])
+    assert isinstance(reader, RecordingReader)
+    with reader as same:
+        assert same is reader
+        assert reader.path == sample_recordings[fmt]
+
+
+# -- real rosbag2 recordings ------------------------------------------------------------------------------
+def _metadata_topics(folder: Path) -> dict[str, tuple[str, int]]:
+    info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return {
+        t["topic_metadata"]["name"]: (t["topic_metadata"]["type"], t["message_count"])
+        for t in info["topics_with_message_count"]
+    }
+
+
+def test_rosbag2_fixtures_agree_with_their_metadata(rosbag2_fixtures: list[Path]) -> None:
+    for folder in rosbag2_fixtures:
+        declared = _metadata_topics(folder)
+        with open_recording(folder) as reader:
+            topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
+            counted: dict[str, int] = {}
+            for topic, _, _ in reader.raw_messages():
+                counted[topic] = counted.get(topic, 0) + 1
+            decoded = sum(1 for _ in reader.messages())
+            assert reader.problems == [], folder.name
+        assert topics == declared, folder.name
+        assert {name: counted.get(name, 0) for name in declared} == {n: c for n, (_, c) in declared.items()}
+        assert decoded == sum(c for _, c in declared.values())
+
+
+def test_split_rosbag2_is_merged_across_files_in_log_time_order(rosbag2_fixtures: list[Path]) -> None:
+    folder = next((f for f in rosbag2_fixtures if len(list(f.glob("*.mcap"))) > 1), None)
+    if folder is None:
+        pytest.skip("no split rosbag2 fixture")
+    with open_recording(folder) as reader:
+        times = [log_time for _, log_time, _ in reader.raw_messages()]
+    assert len(times) == sum(c for _, c in _metadata_topics(folder).values())
+    assert times == sorted(times)
+
+
+def test_rosbag2_metadata_file_opens_its_directory(rosbag2_fixtures: list[Path]) -> None:
+    with open_recording(rosbag2_fixtures[0] / "metadata.yaml") as reader:
+        assert reader.path == rosbag2_fixtures[0]
+
+
+def _merge_rosbag2(first: Path, second: Path, target: Path) -> Path:
+    """One rosbag2 directory holding the storage files of two (their time ranges overlap)."""
+    target.mkdir()
+    infos = []
+    for folder in (first, second):
+        for file in folder.glob("*.db3"):
+            shutil.copy(file, target / file.name)
+        infos.append(yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"])
+    merged = infos[0]
+    merged["relative_file_paths"] = [p for info in infos for p in info["relative_file_paths"]]
+    merged["files"] = [f for info in infos for f in info.get("files", [])]
+    counts = {t["topic_metadata"]["name"]: 0 for t in merged["topics_with_message_count"]}
+    for info in infos:
+        for t in info["topics_with_message_count"]:
+            counts[t["topic_metadata"]["name"]] += t["message_count"]
+    for t in merged["topics_with_message_count"]:
+        t["message_count"] = counts[t["topic_metadata"]["name"]]
+    merged["message_count"] = sum(counts.values())
+    (target / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": merged}))
+    return target
+
+
+def test_multi_file_sqlite3_rosbag2_is_merged_in_log_time_order(tmp_path: Path, sample_events) -> None:
+    even, odd = sample_events[::2], sample_events[1::2]
+    first = write_recording(even, tmp_path / "a", "rosbag2-sqlite3")
+    second = write_recording(odd, tmp_path / "b", "rosbag2-sqlite3")
+    (second / "b.db3").rename(second / "b_1.db3")
+    info = yaml.safe_load((second / "metadata.yaml").read_text())
+    info["rosbag2_bagfile_information"]["relative_file_paths"] = ["b_1.db3"]
+    (second / "metadata.yaml").write_text(yaml.safe_dump(info))
+    merged = _merge_rosbag2(first, second, tmp_path / "merged")
+    with open_recording(merged) as reader:
+        assert reader.format == "rosbag2-sqlite3"
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+        assert reader.problems == []
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
+
+
+def test_a_missing_storage_file_loses_its_messages_and_says_so(tmp_path: Path, sample_events) -> None:
+    folder = write_recording(sample_events, tmp_path / "rec", "rosbag2-sqlite3")
+    info = yaml.safe_load((folder / "metadata.yaml").read_text())
+    info["rosbag2_bagfile_information"]["relative_file_paths"].append("rec_1.db3")
+    (folder / "metadata.yaml").write_text(yaml.safe_dump(info))
+    with open_recording(folder) as reader:
+        assert len(list(reader.raw_messages())) == len(sample_events)
+        assert reader.truncated
+        assert any("rec_1.db3" in p and "missing" in p for p in reader.problems)
+
+
+@pytest.mark.parametrize("mode", ["message", "file"])
+def test_zstd_compressed_rosbag2_reads_back(tmp_path: Path, sample_events, mode: str) -> None:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+    from rosbags.rosbag2 import Writer as Bag2Writer
+
+    builder = Builder(ros1=False)
+    path = tmp_path / "compressed"
+    writer = Bag2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
+    writer.set_compression(CompressionMode[mode.upper()], CompressionFormat.ZSTD)
+    with writer:
+        connections = {}
+        for event in sample_events:
+            if event.topic not in connections:
+                connections[event.topic] = writer.add_connection(event.topic, event.msgtype, typestore=builder.store)
+            writer.write(connections[event.topic], event.log_time_ns, builder.serialize(event))
+    with open_recording(path) as reader:
+        raw = [bytes(data) for _, _, data in reader.raw_messages()]
+    assert raw == [builder.serialize(e) for e in sample_events]
+
+
+# -- inputs that are not recordings ----------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("name", "content", "match"),
+    [
+        ("empty.mcap", b"", "empty file"),
+        ("random.mcap", bytes(np.random.default_rng(1).integers(0, 256, 4096, dtype=np.uint8)), "not a recording"),
+        ("notes.txt", b"just some text\n", "not a recording"),
+        ("fake.bag", b"#ROSBAG V1.2\n" + b"\0" * 100, "not a recording"),
+        ("short.mcap", b"\x89MCAP0\r\n\x01", "not a readable MCAP file"),
+    ],
+)
+def test_files_that_are_not_recordings_raise_one_line_errors(tmp_path: Path, name: str, content: bytes, match: str):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(RecordingError, match=match) as info:
+        open_recording(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_a_nonexistent_path_raises_not_found(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match=r"missing\.mcap: not found$"):
+        open_recording(tmp_path / "missing.mcap")
+
+
+def test_a_directory_without_metadata_is_not_a_recording(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match=r"directory without metadata\.yaml"):
+        open_recording(tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("metadata", "match"),
+    [
+        ("just: [unclosed", "not valid YAML"),
+        ("other: 1\n", "no rosbag2_bagfile_information"),
+        (
+            "rosbag2_bagfile_information: {storage_identifier: leveldb, relative_file_paths: [x]}\n",
+            "storage 'leveldb' is not supported",
+        ),
+        (
+            "rosbag2_bagfile_information: {storage_identifier: sqlite3, relative_file_paths: [gone.db3]}\n",
+            "none of the storage files",
+        ),
+    ],
+)
+def test_broken_rosbag2_layouts_raise_one_line_errors(tmp_path: Path, metadata: str, match: str) -> None:
+    (tmp_path / "metadata.yaml").write_text(metadata)
+    with pytest.raises(RecordingError, match=match) as info:
+        open_recording(tmp_path)
+    assert "\n" not in str(info.value)
+
+
+def test_a_sqlite_file_without_rosbag2_tables_is_rejected(tmp_path: Path) -> None:
+    import sqlite3
+
+    path = tmp_path / "other.db3"
+    with sqlite3.connect(path) as connection:
+        connection.execute("CREATE TABLE t (x INTEGER)")
+    with pytest.raises(RecordingError, match="without rosbag2 tables"):
+        open_recording(path)
+
+
+def test_an_unknown_type_on_a_requested_topic_raises_decode_error(tmp_path: Path) -> None:
+    path = tmp_path / "custom.mcap"
+    with path.open("wb") as stream:
+        writer = McapWriter(stream)
+        writer.start(profile="ros2")
+        schema = writer.register_schema("custom_msgs/msg/Thing", "", b"")
+        channel = writer.register_channel("/thing", "cdr", schema)
+        writer.add_message(channel, 1, b"\x00\x01\x00\x00abcd", 1)
+        writer.finish()
+    with open_recording(path) as reader:
+        assert reader.topics()["/thing"].msgtype == "custom_msgs/msg/Thing"
+        assert len(list(reader.raw_messages())) == 1
+        with pytest.raises(DecodeError, match=r"custom\.mcap: topic /thing: cannot decode custom_msgs/msg/Thing"):
+            list(reader.messages(["/thing"]))
+        assert list(reader.messages()) == []
+        assert any("/thing" in p and "skipped" in p for p in reader.problems)
+
+
+def test_bytes_that_do_not_decode_raise_decode_error_naming_the_topic(tmp_path: Path) -> None:
+    builder = Builder(ros1=False)
+    path = tmp_path / "bad.mcap"
+    with path.open("wb") as stream:
+        writer = McapWriter(stream)
+        writer.start(profile="ros2")
+        text = builder.store.generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)[0]
+        schema = writer.register_schema("sensor_msgs/msg/JointState", "ros2msg", text.encode())
+        channel = writer.register_channel("/joints", "cdr", schema)
+        writer.add_message(channel, 5, b"\x00\x01\x00\x00\xff\xff", 5)
+        writer.finish()
+    with open_recording(path) as reader, pytest.raises(DecodeError, match=r"topic /joints: message at log time 5"):
+        list(reader.messages(["/joints"]))
+
+
+# -- finding recordings ------------------------------------------------------------------------------
+def test_find_recordings_walks_folders_follows_symlinks_and_sorts(tmp_path: Path, sample_recordings) -> None:
+    root = tmp_path / "root"
+    (root / "b" / "deeper").mkdir(parents=True)
+    (root / ".hidden").mkdir()
+    shutil.copy(sample_recordings["mcap-ros2"], root / "b" / "deeper" / "z.mcap")
+    shutil.copy(sample_recordings["ros1-bag"], root / "a.bag")
+    shutil.copy(sample_recordings["ros1-bag"], root / ".hidden" / "h.bag")
+    shutil.copytree(sample_recordings["rosbag2-mcap"], root / "b" / "r2")
+    (root / "notes.txt").write_text("not a recording")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    shutil.copy(sample_recordings["mcap-ros1"], outside / "linked.mcap")
+    os.symlink(outside, root / "link")
+    os.symlink(root, root / "b" / "loop")  # a loop must not hang or duplicate
+    found = find_recordings([root])
+    assert found == sorted(found)
+    assert [p.relative_to(root).as_posix() for p in found] == ["a.bag", "b/deeper/z.mcap", "b/r2", "link/linked.mcap"]
+    assert find_recordings([root / "b" / "r2", root / "a.bag", root / "a.bag"]) == [root / "b" / "r2", root / "a.bag"]
+    assert find_recordings([root / "b" / "r2" / "metadata.yaml"]) == [root / "b" / "r2"]
+
+
+def test_find_recordings_rejects_missing_paths_and_empty_folders(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="nope: not found"):
+        find_recordings([tmp_path / "nope"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RecordingError, match="no recordings in this directory"):
+        find_recordings([tmp_path / "empty"])
+
+
+def test_recording_name_is_the_file_stem_or_directory_name(tmp_path: Path, sample_recordings) -> None:
+    assert recording_name(tmp_path / "lab_03.mcap") == "lab_03"
+    assert recording_name("x/y/session.bag") == "session"
+    assert recording_name(sample_recordings["rosbag2-mcap"]) == sample_recordings["rosbag2-mcap"].name
+    assert recording_name(sample_recordings["rosbag2-mcap"] / "metadata.yaml") == sample_recordings["rosbag2-mcap"].name
+
+
+# -- damage ----------------------------------------------------------------------------------------------
+def _damaged_copy(recording: Path, target: Path, damage: Any) -> Path:
+    """A copy of ``recording`` whose storage file has been passed through ``damage(bytes) -> bytes``."""
+    storage = storage_file(recording)
+    if recording.is_dir():
+        shutil.copytree(recording, target)
+        damaged_file = target / storage.name
+    else:
+        damaged_file = target
+    damaged_file.write_bytes(damage(storage.read_bytes()))
+    return target
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.5, 0.9])
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_truncated_recordings_give_their_readable_prefix_and_say_what_was_lost(
+    tmp_path: Path, sample_recordings, sample_events, fmt: str, fraction: float
+) -> None:
+    path = _damaged_copy(
+        sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, lambda data: data[: int(len(data) * fraction)]
+    )
+    with open_recording(path) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        got = [(m.topic, m.log_time_ns, header_stamp_ns(m.msg)) for m in reader.messages()]
+        assert reader.truncated
+        assert any("truncated" in problem and "the rest is lost" in problem for problem in reader.problems)
+        assert all("\n" not in problem for problem in reader.problems)
+    expected = [(e.topic, e.log_time_ns, _stamp(e)) for e in sample_events]
+    assert got == expected[: len(got)]
+    assert sum(counts.values()) == len(got)
+    if fraction >= 0.5 and fmt != "rosbag2-sqlite3":
+        assert len(got) >= (fraction - 0.2) * len(expected)
+
+
+def _flip_middle(data: bytes) -> bytes:
+    damaged = bytearray(data)
+    middle = len(data) // 2
+    damaged[middle : middle + 64] = bytes(b ^ 0xFF for b in damaged[middle : middle + 64])
+    return bytes(damaged)
+
+
+@pytest.mark.parametrize("fmt", MCAP_FORMATS)
+def test_a_corrupt_mcap_chunk_is_skipped_and_reported(tmp_path: Path, sample_recordings, sample_events, fmt: str):
+    path = _damaged_copy(sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, _flip_middle)
+    with open_recording(path) as reader:
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+        assert reader.truncated
+        lost = [p for p in reader.problems if "is damaged" in p]
+        assert len(lost) == 1 and "messages are lost" in lost[0]
+    expected = [(e.topic, e.log_time_ns) for e in sample_events]
+    assert 0 < len(expected) - len(got) < len(expected) / 4
+    assert set(got) <= set(expected)
+    assert got == sorted(got, key=lambda item: item[1])
+
+
+@pytest.mark.parametrize("fmt", ["ros1-bag", "rosbag2-sqlite3"])
+def test_flipped_bytes_without_checksums_never_raise(tmp_path: Path, sample_recordings, fmt: str) -> None:
+    """ROS 1 bags and sqlite3 have no checksums over message data: damage there may go unnoticed, but
+    reading must not fail with a traceback."""
+    path = _damaged_copy(sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, _flip_middle)
+    with open_recording(path) as reader:
+        raw = list(reader.raw_messages())
+        assert raw or reader.truncated
+
+
+def test_a_damaged_bag_chunk_is_skipped_and_the_rest_read(tmp_path: Path, sample_events) -> None:
+    path = write_recording(sample_events, tmp_path / "plain.bag", "ros1-bag", compression="lz4")
+    with open_recording(path) as reader:
+        source = reader._sources[0]  # the chunk positions come from the bag's own index
+        chunk = sorted(source._reader.chunks.values(), key=lambda c: c.datapos)[3]
+    data = bytearray(path.read_bytes())
+    data[chunk.datapos : chunk.datapos + 16] = b"\xff" * 16  # break the lz4 frame header
+    damaged = tmp_path / "damaged.bag"
+    damaged.write_bytes(bytes(data))
+    with open_recording(damaged) as reader:
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+        assert reader.truncated
+        assert any("chunk at byte" in p and "messages are lost" in p for p in reader.problems)
+    expected = [(e.topic, e.log_time_ns) for e in sample_events]
+    assert 0 < len(expected) - len(got) < len(expected) / 4
+    assert set(got) <= set(expected)
+
+
+def test_an_unindexed_bag_is_read_by_scanning(tmp_path: Path, sample_events) -> None:
+    path = write_recording(sample_events, tmp_path / "unindexed.bag", "ros1-bag")
+    data = bytearray(path.read_bytes())
+    marker = data.index(b"index_pos=") + len(b"index_pos=")
+    data[marker : marker + 8] = bytes(8)  # what a recorder that was killed leaves behind
+    path.write_bytes(bytes(data))
+    with open_recording(path) as reader:
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+        assert any("never written" in p for p in reader.problems)
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "mcap-ros1"])
+def test_an_unfinished_mcap_is_read_whole_in_log_time_order(tmp_path: Path, sample_events, fmt: str) -> None:
+    """An MCAP whose writer died before the summary: read sequentially, every chunk comes back."""
+    path = write_recording(sample_events, tmp_path / "unfinished.mcap", fmt, unfinished=True)
+    with open_recording(path) as reader:
+        got = [(topic, log_time) for topic, log_time, _ in reader.raw_messages()]
+        assert sum(info.count for info in reader.topics().values()) == len(sample_events)
+        assert any("no intact MCAP index" in p for p in reader.problems)
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
+
+
+def test_an_mcap_cut_inside_its_summary_still_gives_every_message(tmp_path: Path, sample_recordings, sample_events):
+    path = _damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "cut.mcap", lambda d: d[:-200])
+    with open_recording(path) as reader:
+        got = [log_time for _, log_time, _ in reader.raw_messages()]
+    assert got == [e.log_time_ns for e in sample_events]
+
+
+def test_sequential_order_is_restored_across_chunks_and_disorder_is_reported() -> None:
+    notes: list[str] = []
+    in_order = [[(1, "a", b""), (3, "a", b"")], [(2, "b", b""), (5, "b", b"")], [(4, "c", b"")]]
+    assert [t for t, _, _ in ordered_by_log_time(in_order, lambda: notes.append("x"))] == [1, 2, 3, 4, 5]
+    assert notes == []
+    late = [[(5, "a", b"")], [(6, "a", b"")], [(1, "b", b"")]]
+    assert len(list(ordered_by_log_time(late, lambda: notes.append("x")))) == 3
+    assert notes == ["x"]
+
+
+def test_reading_twice_reports_each_problem_once(tmp_path: Path, sample_recordings) -> None:
+    path = _damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "t.mcap", lambda d: d[: len(d) // 2])
+    with open_recording(path) as reader:
+        list(reader.raw_messages())
+        first = list(reader.problems)
+        list(reader.raw_messages())
+        assert reader.problems == first
+
+
+def test_recording_path_helper_names_formats(tmp_path: Path) -> None:
+    assert recording_path(tmp_path, "mcap-ros1").suffix == ".mcap"
+    assert recording_path(tmp_path, "rosbag2-mcap").suffix == ""
