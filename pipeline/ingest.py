@@ -28,6 +28,7 @@ from pipeline.errors import DataError, DecodeError, PipelineError
 from pipeline.params import REQUIRED_TOPIC_ROLES, Params
 from pipeline.readers import open_recording, recording_name
 from pipeline.records import CameraModel, TransformEdge
+from pipeline.report import crop_from_image
 
 CROP_PX = 32  # side of the color crop kept per frame for the QA contact sheet
 WINDOW_HALF_PX = 8  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED
@@ -75,20 +76,8 @@ def _frame_job(msg: Any, msgtype: str, params: DetectParams) -> tuple[LedDetecti
     if rgb.ndim == 2:
         rgb = np.repeat(rgb[:, :, None], 3, axis=2)
     det = detect_led(rgb, params)
-    h, w = rgb.shape[:2]
-    cu, cv = (det.u, det.v) if det.found else (w / 2.0, h / 2.0)
-    return det, _crop(rgb, cu, cv), None
-
-
-def _crop(rgb: np.ndarray, u: float, v: float) -> np.ndarray:
-    h, w = rgb.shape[:2]
-    half = CROP_PX // 2
-    u0 = int(np.clip(round(u) - half, 0, max(w - CROP_PX, 0)))
-    v0 = int(np.clip(round(v) - half, 0, max(h - CROP_PX, 0)))
-    out = np.zeros((CROP_PX, CROP_PX, 3), np.uint8)
-    patch = rgb[v0 : v0 + CROP_PX, u0 : u0 + CROP_PX]
-    out[: patch.shape[0], : patch.shape[1]] = patch
-    return out
+    u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
+    return det, crop_from_image(rgb, u, v, size_px=CROP_PX), None
 
 
 def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
