@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import __version__
-from pipeline.atomic import write_json_atomic
+from pipeline.atomic import remove_stale_temporaries, write_json_atomic
 from pipeline.batch import Failure, process_batch
 from pipeline.params import Params
 from pipeline.schema import STATUSES, empty_frame, write_parquet
@@ -106,6 +106,7 @@ def run_batch(
 ) -> BatchOutcome:
     """Process ``paths`` and leave the CONTRACT's outputs under ``out_dir`` (each file written atomically)."""
     robot = params.load_robot()
+    remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
     stage = on_stage or (lambda name: None)
     stage("ingest -> sync -> detect -> gate")
     results = process_batch(paths, params, robot, cluster=cluster, on_done=on_recording)

@@ -10,10 +10,8 @@ import pytest
 
 from pipeline.params import load_params
 from pipeline.schema import STATUSES, to_table
+from pipeline.simulate import SimConfig, simulate_session
 from pipeline.stages import process_recording
-
-pytest.importorskip("pipeline.simulate.session", reason="simulator not built yet")
-from pipeline.simulate import SimConfig, simulate_session  # noqa: E402
 
 FORMATS = {"mcap": ".mcap", "mcap-ros1": ".mcap", "bag": ".bag", "rosbag2": "", "rosbag2-mcap": ""}
 
@@ -71,9 +69,10 @@ def test_led_pixel_is_sub_pixel_accurate_on_raw_frames(processed_raw):
 def test_led_world_position_error_is_below_a_millimetre_median(processed_raw):
     m = _merge(*processed_raw)
     ok = m["depth_3D_x"].notna() & (m["expected_status"] != "depth_invalid") & m["led_world_x"].notna()
-    d = m.loc[ok, ["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy() - m.loc[
-        ok, ["led_world_x", "led_world_y", "led_world_z"]
-    ].to_numpy()
+    d = (
+        m.loc[ok, ["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy()
+        - m.loc[ok, ["led_world_x", "led_world_y", "led_world_z"]].to_numpy()
+    )
     err_mm = np.linalg.norm(d, axis=1) * 1000
     assert np.median(err_mm) <= 1.0
     assert np.percentile(err_mm, 95) <= 2.5
@@ -99,7 +98,9 @@ def test_each_rejection_reason_is_found_and_no_truth_rejected_frame_is_accepted(
 
 
 def test_jpeg_frames_still_give_sub_pixel_led_positions(tmp_path_factory, params, robot):
-    rec, truth = _simulate(tmp_path_factory, "jpeg", duration_s=8.0, seed=5, width=424, height=240, color_encoding="jpeg")
+    rec, truth = _simulate(
+        tmp_path_factory, "jpeg", duration_s=8.0, seed=5, width=424, height=240, color_encoding="jpeg"
+    )
     m = _merge(process_recording(rec, params, robot).samples, truth)
     seen = m[m["led_u"].notna() & m["led_u_true"].notna()]
     err = np.hypot(seen["led_u"] - seen["led_u_true"], seen["led_v"] - seen["led_v_true"])
@@ -115,7 +116,8 @@ def _content_hash(df: pd.DataFrame) -> str:
 def test_the_same_session_in_every_format_yields_identical_samples(tmp_path_factory, params, robot):
     hashes = {}
     for fmt in FORMATS:
-        rec, _ = _simulate(tmp_path_factory, f"f_{fmt.replace('-', '_')}", duration_s=4.0, seed=3, width=320,
-                           height=240, fmt=fmt)
+        rec, _ = _simulate(
+            tmp_path_factory, f"f_{fmt.replace('-', '_')}", duration_s=4.0, seed=3, width=320, height=240, fmt=fmt
+        )
         hashes[fmt] = _content_hash(process_recording(rec, params, robot).samples)
     assert len(set(hashes.values())) == 1, hashes

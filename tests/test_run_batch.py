@@ -1,0 +1,191 @@
+"""`armpipe run` end to end on simulated sessions: outputs, a batch that survives bad recordings,
+untouched inputs, byte-identical reruns, and a run killed with SIGKILL that ends like an uninterrupted one."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from pipeline.simulate import SimConfig, simulate_session
+
+REPO = Path(__file__).resolve().parents[1]
+ARMPIPE = [sys.executable, "-m", "pipeline.cli"]
+
+
+def _run(args, cwd=REPO, timeout=300):
+    return subprocess.run([*ARMPIPE, *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def _tree_hashes(root: Path) -> dict[str, str]:
+    files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
+    return {str(p.relative_to(root.parent)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+
+
+@pytest.fixture(scope="module")
+def batch_dir(tmp_path_factory) -> Path:
+    """Two good sessions (MCAP and a rosbag2 directory) and a folder of bad files beside them."""
+    d = tmp_path_factory.mktemp("batch")
+    simulate_session(d / "session_a.mcap", SimConfig(duration_s=6.0, seed=21, width=320, height=240))
+    simulate_session(d / "session_b", SimConfig(duration_s=5.0, seed=22, width=320, height=240, fmt="rosbag2"))
+    return d
+
+
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("bad")
+    (d / "empty.mcap").write_bytes(b"")
+    (d / "garbage.bag").write_bytes(os.urandom(4096))
+    other_topics = d / "other_topics.yaml"
+    other_topics.write_text("topics: {color: /usb_cam/image_raw, depth: /usb_cam/depth}\n", encoding="utf-8")
+    topicless = d / "topicless.mcap"
+    simulate_session(topicless, SimConfig(duration_s=1.0, seed=1, width=160, height=120, params_path=str(other_topics)))
+    truncated = d / "truncated.mcap"
+    simulate_session(truncated, SimConfig(duration_s=3.0, seed=2, width=160, height=120))
+    data = truncated.read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    return {"empty": d / "empty.mcap", "garbage": d / "garbage.bag", "topicless": topicless, "truncated": truncated}
+
+
+def _recordings_only(batch_dir: Path) -> list[Path]:
+    return [batch_dir / "session_a.mcap", batch_dir / "session_b"]
+
+
+def test_run_leaves_the_contract_outputs_with_one_row_per_color_frame(batch_dir, tmp_path):
+    before = {**_tree_hashes(batch_dir / "session_a.mcap"), **_tree_hashes(batch_dir / "session_b")}
+    out = tmp_path / "out"
+    res = _run(
+        ["run", *_recordings_only(batch_dir), "--params", "params.yaml", "--out", out, "--skip-train", "--no-progress"]
+    )
+    assert res.returncode == 0, res.stderr
+    for rel in (
+        "samples.parquet",
+        "splits/train.parquet",
+        "splits/val.parquet",
+        "splits/test.parquet",
+        "qa/summary.json",
+        "qa/report.html",
+    ):
+        assert (out / rel).is_file(), rel
+    samples = pd.read_parquet(out / "samples.parquet")
+    truth = pd.concat(
+        [pd.read_parquet(batch_dir / "session_a.truth.parquet"), pd.read_parquet(batch_dir / "session_b.truth.parquet")]
+    )
+    assert len(samples) == len(truth)
+    assert sorted(samples["recording"].unique()) == ["session_a", "session_b"]
+    summary = json.loads((out / "qa" / "summary.json").read_text())
+    for name, rec in summary["recordings"].items():
+        rows = samples[samples["recording"] == name]
+        assert rec["frames"] == len(rows)
+        assert rec["counts"] == rows["status"].value_counts().reindex(rec["counts"].keys(), fill_value=0).to_dict()
+    assert summary["totals"]["frames"] == len(samples)
+    accepted = samples[samples["status"] == "accepted"]
+    assert accepted["split"].notna().all() and samples.loc[samples["status"] != "accepted", "split"].isna().all()
+    parts = pd.concat([pd.read_parquet(out / "splits" / f"{s}.parquet") for s in ("train", "val", "test")])
+    assert len(parts) == len(accepted)
+    # no trajectory on both sides of a split
+    assert (parts.groupby(["recording", "trajectory_id"])["split"].nunique() == 1).all()
+    # "armpipe run" never modifies its inputs
+    after = {**_tree_hashes(batch_dir / "session_a.mcap"), **_tree_hashes(batch_dir / "session_b")}
+    assert after == before
+
+
+def test_a_bad_recording_is_reported_and_skipped_while_the_rest_is_processed(batch_dir, bad_files, tmp_path):
+    out = tmp_path / "out"
+    res = _run(
+        [
+            "run",
+            batch_dir / "session_a.mcap",
+            bad_files["empty"],
+            bad_files["garbage"],
+            "--out",
+            out,
+            "--skip-train",
+            "--no-progress",
+        ]
+    )
+    assert res.returncode == 3, res.stderr
+    assert "Traceback" not in res.stderr + res.stdout
+    assert "empty.mcap" in res.stderr and "garbage.bag" in res.stderr
+    summary = json.loads((out / "qa" / "summary.json").read_text())
+    assert summary["recordings"]["session_a"]["ok"] is True
+    assert summary["recordings"]["empty"]["ok"] is False and summary["recordings"]["empty"]["error"]
+    assert summary["totals"]["failed"] == 2
+    assert set(pd.read_parquet(out / "samples.parquet")["recording"]) == {"session_a"}
+
+
+def test_a_recording_without_the_configured_topics_or_truncated_is_named_with_its_reason(bad_files, tmp_path):
+    out = tmp_path / "out"
+    res = _run(["run", bad_files["topicless"], bad_files["truncated"], "--out", out, "--skip-train", "--no-progress"])
+    assert "Traceback" not in res.stderr
+    summary = json.loads((out / "qa" / "summary.json").read_text())
+    assert summary["recordings"]["topicless"]["ok"] is False
+    assert "missing configured topic /camera/color/image_raw" in summary["recordings"]["topicless"]["error"]
+    trunc = summary["recordings"]["truncated"]
+    assert trunc["ok"] is True and trunc["truncated"] is True
+    assert any("truncated" in p for p in trunc["problems"])
+    assert 0 < trunc["frames"] < 90
+    assert res.returncode == 3
+
+
+def test_nothing_usable_exits_with_its_own_code_and_one_line(bad_files, tmp_path):
+    res = _run(
+        ["run", bad_files["empty"], bad_files["garbage"], "--out", tmp_path / "o", "--skip-train", "--no-progress"]
+    )
+    assert res.returncode == 4
+    assert "Traceback" not in res.stderr
+
+
+def test_two_fresh_runs_give_byte_identical_parquet_files(batch_dir, tmp_path):
+    outs = []
+    for i in range(2):
+        out = tmp_path / f"out{i}"
+        res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
+        assert res.returncode == 0, res.stderr
+        outs.append(out)
+    for rel in (
+        "samples.parquet",
+        "splits/train.parquet",
+        "splits/val.parquet",
+        "splits/test.parquet",
+        "qa/summary.json",
+        "qa/report.html",
+    ):
+        assert (outs[0] / rel).read_bytes() == (outs[1] / rel).read_bytes(), rel
+
+
+@pytest.mark.parametrize("kill_after_s", [0.8, 2.5, 4.5])
+def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uninterrupted_run(
+    batch_dir, tmp_path, kill_after_s
+):
+    reference = tmp_path / "reference"
+    assert (
+        _run(["run", *_recordings_only(batch_dir), "--out", reference, "--skip-train", "--no-progress"]).returncode == 0
+    )
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [*ARMPIPE, "run", *map(str, _recordings_only(batch_dir)), "--out", str(out), "--skip-train", "--no-progress"],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    time.sleep(kill_after_s)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    # whatever exists under its final name now is a complete file, never a half-written one
+    if (out / "samples.parquet").exists():
+        pd.read_parquet(out / "samples.parquet")
+    res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
+    assert res.returncode == 0, res.stderr
+    ref = {p.relative_to(reference): p.read_bytes() for p in reference.rglob("*") if p.is_file()}
+    got = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert got == ref
