@@ -1,0 +1,217 @@
+"""Depth at the LED and deprojection into the camera's optical frame.
+
+Two steps, so a caller can keep a small window per frame instead of the frame (ingest does):
+
+1. ``depth_window(depth_raw, u, v, half)`` cuts a copy of the pixels around the LED while the frame is
+   in memory; its top-left pixel is ``window_origin(u, v, half)``.
+2. Later, ``depth_from_window(window, metres_per_unit, u - u0, v - v0, params)`` gives the robust depth.
+   ``depth_at_pixel`` does both on a whole frame.
+
+The depth statistic: the valid pixels (finite, > 0, within ``[min_m, max_m]``) of the
+(2 * window_px + 1)^2 square around the pixel are split into surfaces at depth gaps; the LED's
+surface is the one under the LED pixel (or, where that pixel has no depth, the nearest surface with
+enough support), so a window that straddles the gripper's silhouette does not mix in the wall behind.
+The depth is that surface's median; ``valid_fraction`` is its share of the square. Below
+``min_valid_fraction`` the depth is NaN (the frame is ``depth_invalid``).
+
+``optical_from_pixels`` deprojects pixels at depths (z along the optical axis, as aligned RealSense
+depth is) into points in the optical frame (x right, y down, z forward), undoing the camera_info
+distortion: plumb_bob / rational_polynomial with ``cv2.undistortPoints``, equidistant with
+``cv2.fisheye.undistortPoints``, iterated to convergence.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.errors import ConfigError, DataError
+from pipeline.geometry import FloatArray
+from pipeline.records import CameraModel
+
+# Neighbouring sorted depths farther apart than max(EDGE_GAP_M, EDGE_GAP_FRACTION * depth) belong to
+# different surfaces (the gripper and the wall behind it, or a flying pixel at the silhouette).
+EDGE_GAP_M = 0.015
+EDGE_GAP_FRACTION = 0.03
+# A surface needs at least this share of the valid pixels to be chosen when the LED pixel has no depth.
+MIN_SURFACE_SHARE = 0.2
+
+# Distortion models by camera_info name.
+PINHOLE_MODELS = ("plumb_bob", "rational_polynomial")
+FISHEYE_MODELS = ("equidistant", "fisheye")
+# Undistortion iterations: count and pixel-error epsilon (OpenCV's default is 5 fixed iterations).
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+
+
+@dataclass(frozen=True)
+class DepthParams:
+    """Depth-at-LED settings (params.yaml section ``depth``)."""
+
+    window_px: int = 3  # half-size of the square around the LED pixel
+    min_valid_fraction: float = 0.3  # fewer pixels on the LED's surface than this share -> NaN
+    min_m: float = 0.1  # depths outside [min_m, max_m] are invalid
+    max_m: float = 3.0
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not (isinstance(self.window_px, int) and 0 <= self.window_px <= 32):
+            problems.append(f"depth.window_px must be an integer in [0, 32], got {self.window_px}")
+        if not 0.0 < self.min_valid_fraction <= 1.0:
+            problems.append(f"depth.min_valid_fraction must be in (0, 1], got {self.min_valid_fraction}")
+        if not 0.0 <= self.min_m < self.max_m:
+            problems.append(
+                f"depth.min_m and depth.max_m must satisfy 0 <= min_m < max_m, got {self.min_m}, {self.max_m}"
+            )
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+    @classmethod
+    def from_params(cls, section: Mapping) -> DepthParams:
+        """From params.yaml's ``depth`` mapping; unknown keys are an error, missing ones take defaults."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(section) - known)
+        if unknown:
+            raise ConfigError(f"unknown depth parameter(s): {', '.join(unknown)}")
+        try:
+            return cls(**{key: section[key] for key in known if key in section})
+        except TypeError as err:
+            raise ConfigError(f"invalid depth parameters ({err})") from err
+
+    @property
+    def side_px(self) -> int:
+        return 2 * self.window_px + 1
+
+
+def window_origin(u: float, v: float, half: int) -> tuple[int, int]:
+    """Top-left pixel (u0, v0) of :func:`depth_window`'s window: ``max(round(u) - half, 0)``, same for v."""
+    return max(round(u) - half, 0), max(round(v) - half, 0)
+
+
+def depth_window(depth_raw: NDArray, u: float, v: float, half: int) -> NDArray:
+    """A copy of the pixels within ``half`` of the pixel nearest (u, v), clipped to the frame.
+
+    The window's top-left pixel is :func:`window_origin`; it is smaller than (2 * half + 1)^2 where the
+    frame's border clips it, and empty (0 x 0) when (u, v) is not finite or not on the frame.
+    Raw units and dtype are kept (uint16 mm or float32 m).
+    """
+    height, width = depth_raw.shape[:2]
+    if not (math.isfinite(u) and math.isfinite(v)) or not (-0.5 <= u < width - 0.5 and -0.5 <= v < height - 0.5):
+        return np.zeros((0, 0), dtype=depth_raw.dtype)
+    cu, cv = round(u), round(v)
+    u0, v0 = window_origin(u, v, half)
+    return depth_raw[v0 : min(cv + half + 1, height), u0 : min(cu + half + 1, width)].copy()
+
+
+def _surface_depth(values_m: NDArray[np.float64], centre_m: float) -> NDArray[np.float64]:
+    """The valid depths on the LED's surface: the gap-separated group holding ``centre_m`` (the LED
+    pixel's own depth; NaN when it has none), else the nearest group with enough support."""
+    ordered = np.sort(values_m)
+    breaks = np.flatnonzero(np.diff(ordered) > np.maximum(EDGE_GAP_M, EDGE_GAP_FRACTION * ordered[:-1])) + 1
+    if breaks.size == 0:
+        return ordered
+    groups = np.split(ordered, breaks)  # nearest surface first
+    support = MIN_SURFACE_SHARE * ordered.size
+    if math.isfinite(centre_m):
+        group = groups[int(np.searchsorted(breaks, np.searchsorted(ordered, centre_m), side="right"))]
+        if group.size >= support:
+            return group
+    for group in groups:
+        if group.size >= support:
+            return group
+    return max(groups, key=len)
+
+
+def depth_from_window(
+    window: NDArray, metres_per_unit: float, u: float, v: float, params: DepthParams
+) -> tuple[float, float]:
+    """Robust depth (m) at (u, v) given in the window's own pixel coordinates, and its valid fraction.
+
+    ``window`` is raw depth (uint16 with ``metres_per_unit`` 0.001, or float metres with 1.0; 0 and
+    NaN are invalid), e.g. from :func:`depth_window`, with ``u - u0, v - v0``. Pixels of the square
+    outside the window (the frame's border) count as invalid. Returns ``(nan, fraction)`` when the
+    LED's surface covers less than ``min_valid_fraction`` of the square, ``(nan, 0.0)`` when (u, v) is
+    not on the window.
+    """
+    height, width = window.shape[:2]
+    if not (math.isfinite(u) and math.isfinite(v)) or not (-0.5 <= u < width - 0.5 and -0.5 <= v < height - 0.5):
+        return math.nan, 0.0
+    cu, cv, half = round(u), round(v), params.window_px
+    square = window[max(cv - half, 0) : cv + half + 1, max(cu - half, 0) : cu + half + 1]
+    metres = square.astype(np.float64) * metres_per_unit
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(metres) & (metres >= params.min_m) & (metres <= params.max_m) & (metres > 0)
+    values = metres[valid]
+    if values.size == 0:
+        return math.nan, 0.0
+    centre = float(window[cv, cu]) * metres_per_unit
+    centre_ok = math.isfinite(centre) and params.min_m <= centre <= params.max_m and centre > 0
+    surface = _surface_depth(values, centre if centre_ok else math.nan)
+    fraction = surface.size / float(params.side_px * params.side_px)
+    if fraction < params.min_valid_fraction:
+        return math.nan, fraction
+    return float(np.median(surface)), fraction
+
+
+def depth_at_pixel(
+    depth_raw: NDArray, metres_per_unit: float, u: float, v: float, params: DepthParams
+) -> tuple[float, float]:
+    """Robust depth (m) at pixel (u, v) of a whole depth frame, and its valid fraction.
+
+    Same as cutting :func:`depth_window` and calling :func:`depth_from_window`; NaN off the frame.
+    """
+    window = depth_window(depth_raw, u, v, params.window_px)
+    if window.size == 0:
+        return math.nan, 0.0
+    u0, v0 = window_origin(u, v, params.window_px)
+    return depth_from_window(window, metres_per_unit, u - u0, v - v0, params)
+
+
+def normalized_from_pixels(u: ArrayLike, v: ArrayLike, camera: CameraModel) -> FloatArray:
+    """Undistorted normalised image coordinates [N, 2] (x / z, y / z) of pixels (u, v) [N]."""
+    uv = np.stack([np.asarray(u, dtype=np.float64).ravel(), np.asarray(v, dtype=np.float64).ravel()], axis=1)
+    out = np.full(uv.shape, np.nan)
+    finite = np.all(np.isfinite(uv), axis=1)
+    if not finite.any():
+        return out
+    K = np.asarray(camera.K, dtype=np.float64).reshape(3, 3)
+    D = np.asarray(camera.D, dtype=np.float64).ravel()
+    points = uv[finite].reshape(-1, 1, 2)
+    model = (camera.distortion_model or "").lower()
+    if not np.any(D != 0.0):
+        y = (points[:, 0, 1] - K[1, 2]) / K[1, 1]
+        x = (points[:, 0, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        out[finite] = np.stack([x, y], axis=1)
+    elif model in PINHOLE_MODELS:
+        if D.size not in (4, 5, 8, 12, 14):
+            raise DataError(f"camera_info: {model} distortion needs 4, 5, 8, 12 or 14 coefficients, got {D.size}")
+        out[finite] = cv2.undistortPoints(points, K, D, criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
+    elif model in FISHEYE_MODELS:
+        if D.size < 4 or np.any(D[4:] != 0.0):
+            raise DataError(f"camera_info: {model} distortion needs 4 coefficients, got {D.size}")
+        undistorted = cv2.fisheye.undistortPoints(points, K, D[:4].reshape(4, 1), criteria=UNDISTORT_CRITERIA)
+        out[finite] = undistorted.reshape(-1, 2)
+    else:
+        raise DataError(
+            f"camera_info: distortion model {camera.distortion_model!r} is not supported "
+            f"(plumb_bob, rational_polynomial, equidistant)"
+        )
+    return out
+
+
+def optical_from_pixels(u: ArrayLike, v: ArrayLike, depth_m: ArrayLike, camera: CameraModel) -> FloatArray:
+    """Points [N, 3] (m) in the optical frame of pixels (u, v) [N] at depths ``depth_m`` [N] (along z).
+
+    NaN in, NaN out (per point).
+    """
+    u = np.asarray(u, dtype=np.float64).ravel()
+    v = np.asarray(v, dtype=np.float64).ravel()
+    z = np.asarray(depth_m, dtype=np.float64).ravel()
+    if not (u.shape == v.shape == z.shape):
+        raise ValueError(f"u, v and depth_m must have the same length, got {u.shape}, {v.shape}, {z.shape}")
+    xy = normalized_from_pixels(u, v, camera)
+    return np.stack([xy[:, 0] * z, xy[:, 1] * z, z], axis=1)

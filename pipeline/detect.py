@@ -1,0 +1,294 @@
+"""Find the tool-centre LED in a color frame, with sub-pixel accuracy.
+
+The LED shows as a saturated near-white core inside a wide red halo, in a dark noisy room. Things that
+look partly like it: dull red objects (red, but no bright core), small white glints (bright, but no red
+halo) and noise. The old online node took the single brightest red pixel; here:
+
+1. A cheap full-frame pass on a half-size frame: red dominance ``R - max(G, B)``, box-blurred to the
+   halo's scale. The halo makes the LED the reddest spot; its few highest peaks are the candidates.
+2. Each candidate gets a small-window analysis at full resolution: the near-white core (HSV value
+   high, saturation low) nearest the candidate, then the red ring just outside that core.
+3. Sub-pixel position: a background-subtracted, Gaussian-windowed intensity centroid, iterated so the
+   window follows the estimate (a fixed window would pull the estimate to its own centre).
+4. Confidence: each piece of evidence is mapped to [0, 1] by a ramp that is exactly 0.5 at its
+   threshold (``core_min_value``, ``core_max_saturation``, ``halo_min_red_ratio``); the confidence is
+   the weakest of them, so with ``min_confidence = 0.5`` a frame is ``found`` when every test passes.
+
+Pixel convention: integer coordinates are pixel centres, ``u`` is the column and ``v`` the row, as in
+OpenCV and CameraInfo K.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import ConfigError
+
+# Candidate cores examined per frame (reddest surroundings first); bright pixels are grouped into
+# square cells of this side (px); rings (px) on which a candidate's surroundings are probed.
+MAX_CANDIDATES = 6
+CANDIDATE_CELL_PX = 8
+PROBE_RADII_PX = (3.0, 6.0)
+# Gaussian window of the sub-pixel centroid: sigma = this * core radius (px), at least 1 px.
+CENTROID_SIGMA_SCALE = 1.0
+CENTROID_ITERATIONS = 6
+# The halo ring: from (core radius + inner) to (core radius + outer) pixels from the centre.
+HALO_RING_INNER_PX = 1.0
+HALO_RING_OUTER_PX = 3.5
+# Extra half-size (px) cut around a candidate to find its core: the halo peak can sit beside it.
+CORE_SEARCH_MARGIN_PX = 4
+# A later candidate this far (px) beyond an analysed core's halo ring is a peak of the same halo.
+SAME_BLOB_MARGIN_PX = 4.0
+
+
+@dataclass(frozen=True)
+class DetectParams:
+    """Thresholds of the LED detector (params.yaml section ``detect``)."""
+
+    core_min_value: int = 200  # HSV value (0-255) the saturated core must reach
+    core_max_saturation: int = 110  # HSV saturation (0-255): the core is near-white
+    halo_min_red_ratio: float = 1.35  # mean R / max(mean G, mean B) in the ring around the core
+    min_confidence: float = 0.5  # below this the frame is led_not_found
+    window_px: int = 7  # half-size of the analysis window around a candidate
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not 0 < self.core_min_value <= 255:
+            problems.append(f"detect.core_min_value must be in (0, 255], got {self.core_min_value}")
+        if not 0 < self.core_max_saturation <= 255:
+            problems.append(f"detect.core_max_saturation must be in (0, 255], got {self.core_max_saturation}")
+        if not self.halo_min_red_ratio > 1.0:
+            problems.append(f"detect.halo_min_red_ratio must be > 1, got {self.halo_min_red_ratio}")
+        if not 0.0 <= self.min_confidence <= 1.0:
+            problems.append(f"detect.min_confidence must be in [0, 1], got {self.min_confidence}")
+        if not (isinstance(self.window_px, int) and 3 <= self.window_px <= 64):
+            problems.append(f"detect.window_px must be an integer in [3, 64], got {self.window_px}")
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+    @classmethod
+    def from_params(cls, section: Mapping) -> DetectParams:
+        """From params.yaml's ``detect`` mapping; unknown keys are an error, missing ones take defaults."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(section) - known)
+        if unknown:
+            raise ConfigError(f"unknown detect parameter(s): {', '.join(unknown)}")
+        try:
+            return cls(**{key: section[key] for key in known if key in section})
+        except TypeError as err:
+            raise ConfigError(f"invalid detect parameters ({err})") from err
+
+
+@dataclass(frozen=True)
+class LedDetection:
+    """One frame's LED. ``u``, ``v`` (px, pixel-centre convention) are NaN when not found.
+
+    ``peak_value``: brightest HSV value of the chosen core (0 when there was no candidate);
+    ``halo_red_ratio``: mean R / max(mean G, mean B) of the ring around it; ``core_area_px``: pixels of
+    the near-white core. They are reported for the best candidate even when it was rejected.
+    """
+
+    found: bool
+    u: float
+    v: float
+    confidence: float
+    peak_value: float
+    halo_red_ratio: float
+    core_area_px: int
+
+
+NOT_FOUND = LedDetection(False, math.nan, math.nan, 0.0, 0.0, 1.0, 0)
+
+
+def _ramp(x: float, threshold: float, full: float) -> float:
+    """0.5 at ``threshold``, 1.0 at ``full``, linear between and beyond, clipped to [0, 1]."""
+    return float(min(max(0.5 + 0.5 * (x - threshold) / (full - threshold), 0.0), 1.0))
+
+
+def _probe_offsets() -> NDArray[np.int32]:
+    """Pixel offsets (du, dv) [K, 2] on two rings (3 and 6 px) around a candidate core."""
+    angles = np.arange(8) * (np.pi / 4.0)
+    rings = [np.stack([np.cos(angles), np.sin(angles)], axis=1) * radius for radius in PROBE_RADII_PX]
+    return np.rint(np.concatenate(rings)).astype(np.int32)
+
+
+_PROBE_OFFSETS = _probe_offsets()
+
+
+def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int, int]]:
+    """Full-resolution (u, v) of possible LED cores, reddest surroundings first.
+
+    Every core pixel has min(R, G, B) >= core_min_value * (1 - core_max_saturation / 255) (bright and
+    near-white), so one ``inRange`` finds them all, dull red objects never among them. They are grouped
+    into coarse cells; each cell is ranked by the red dominance of a few pixels on rings around it.
+    """
+    height, width = rgb.shape[:2]
+    floor = max(math.ceil(params.core_min_value * (1.0 - params.core_max_saturation / 255.0)), 1)
+    points = cv2.findNonZero(cv2.inRange(rgb, (floor, floor, floor), (255, 255, 255)))
+    if points is None:
+        return []
+    points = points.reshape(-1, 2)
+    cells_per_row = width // CANDIDATE_CELL_PX + 1
+    cell = (points[:, 1] // CANDIDATE_CELL_PX) * cells_per_row + points[:, 0] // CANDIDATE_CELL_PX
+    _, inverse, counts = np.unique(cell, return_inverse=True, return_counts=True)
+    centre_u = np.bincount(inverse, weights=points[:, 0]) / counts
+    centre_v = np.bincount(inverse, weights=points[:, 1]) / counts
+    cu, cv = np.rint(centre_u).astype(np.int32), np.rint(centre_v).astype(np.int32)
+    probe_u = np.clip(cu[:, None] + _PROBE_OFFSETS[None, :, 0], 0, width - 1)
+    probe_v = np.clip(cv[:, None] + _PROBE_OFFSETS[None, :, 1], 0, height - 1)
+    probe = rgb[probe_v, probe_u].astype(np.int16)  # [cells, K, 3]
+    redness = (probe[..., 0] - np.maximum(probe[..., 1], probe[..., 2])).sum(axis=1)
+    order = np.argsort(-redness, kind="stable")[:MAX_CANDIDATES]
+    return [(int(cu[i]), int(cv[i])) for i in order]
+
+
+def _cut(image: NDArray, u: int, v: int, half: int) -> tuple[NDArray, int, int]:
+    """The window of half-size ``half`` around (u, v), clipped to the image, and its origin (u0, v0)."""
+    height, width = image.shape[:2]
+    u0, v0 = max(u - half, 0), max(v - half, 0)
+    return image[v0 : min(v + half + 1, height), u0 : min(u + half + 1, width)], u0, v0
+
+
+def _centroid(intensity: NDArray[np.float32], u: float, v: float, sigma: float) -> tuple[float, float]:
+    """Iterated Gaussian-windowed centroid of a background-subtracted intensity window, from (u, v).
+
+    The Gaussian is separable, so each iteration is three small matrix products.
+    """
+    rows = np.arange(intensity.shape[0], dtype=np.float64)
+    cols = np.arange(intensity.shape[1], dtype=np.float64)
+    image = intensity.astype(np.float64)
+    scale = -0.5 / (sigma * sigma)
+    for _ in range(CENTROID_ITERATIONS):
+        weight_u = np.exp(scale * (cols - u) ** 2)
+        weight_v = np.exp(scale * (rows - v) ** 2)
+        along_u = weight_v @ image  # [w]: the rows weighted and summed
+        total = float(along_u @ weight_u)
+        if total <= 0.0:
+            break
+        new_u = float(along_u @ (weight_u * cols)) / total
+        new_v = float((weight_v * rows) @ (image @ weight_u)) / total
+        done = abs(new_u - u) < 1e-3 and abs(new_v - v) < 1e-3
+        u, v = new_u, new_v
+        if done:
+            break
+    return u, v
+
+
+def _evaluate(
+    rgb: NDArray[np.uint8], cu: int, cv: int, params: DetectParams
+) -> tuple[LedDetection, tuple[float, float] | None]:
+    """Analyse the window around one candidate: core, halo, sub-pixel centre, confidence.
+
+    Also returns the core's centre in the frame (None without a core), so the caller can skip other
+    candidates on the same blob.
+    """
+    half = params.window_px
+    # One generous cut around the candidate; the analysis window is re-centred on the core inside it.
+    # When the core found there is clipped by the cut (the candidate sat off-centre), cut again on it.
+    for _ in range(2):
+        big, bu0, bv0 = _cut(rgb, cu, cv, half + CORE_SEARCH_MARGIN_PX)
+        pixels = big.astype(np.float32)
+        value = pixels.max(axis=2)
+        lowest = pixels.min(axis=2)
+        core = (value >= params.core_min_value) & ((value - lowest) * 255.0 <= params.core_max_saturation * value)
+        if not core.any():
+            peak = float(value.max())
+            confidence = 0.5 * _ramp(peak, params.core_min_value, 255.0)
+            return LedDetection(False, math.nan, math.nan, confidence, peak, 1.0, 0), None
+        # The core component nearest the candidate (a glint beside the LED is a separate component).
+        _, labels, stats, centres = cv2.connectedComponentsWithStats(core.view(np.uint8), connectivity=8)
+        label = 1 + int(np.argmin(np.hypot(centres[1:, 0] + bu0 - cu, centres[1:, 1] + bv0 - cv)))
+        left, top, box_w, box_h, area = (int(x) for x in stats[label])
+        clipped = (
+            (left == 0 and bu0 > 0)
+            or (top == 0 and bv0 > 0)
+            or (left + box_w == big.shape[1] and bu0 + big.shape[1] < rgb.shape[1])
+            or (top + box_h == big.shape[0] and bv0 + big.shape[0] < rgb.shape[0])
+        )
+        core_u, core_v = float(centres[label, 0]), float(centres[label, 1])  # in ``big``
+        if not clipped:
+            break
+        cu, cv = round(core_u) + bu0, round(core_v) + bv0
+
+    # The analysis window: half-size ``half`` around the core, inside ``big``.
+    ru, rv = round(core_u), round(core_v)
+    su0, sv0 = max(ru - half, 0), max(rv - half, 0)
+    su1, sv1 = min(ru + half + 1, big.shape[1]), min(rv + half + 1, big.shape[0])
+    pixels, value, lowest = pixels[sv0:sv1, su0:su1], value[sv0:sv1, su0:su1], lowest[sv0:sv1, su0:su1]
+    in_core = labels[sv0:sv1, su0:su1] == label
+    core_in_frame = (core_u + bu0, core_v + bv0)
+    core_u, core_v = core_u - su0, core_v - sv0  # in the analysis window
+
+    peak = float(value[in_core].max())
+    core_saturation = float(np.mean((value[in_core] - lowest[in_core]) * 255.0 / value[in_core]))
+    core_radius = math.sqrt(area / math.pi)
+    rows = np.arange(pixels.shape[0], dtype=np.float32)[:, None]
+    cols = np.arange(pixels.shape[1], dtype=np.float32)[None, :]
+    radius = np.hypot(cols - core_u, rows - core_v)
+    ring = (radius >= core_radius + HALO_RING_INNER_PX) & (radius <= core_radius + HALO_RING_OUTER_PX)
+    ring_rgb = pixels[ring].mean(axis=0) if ring.any() else np.ones(3, np.float32)
+    halo_ratio = float(ring_rgb[0] / max(float(ring_rgb[1]), float(ring_rgb[2]), 1.0))
+
+    confidence = min(
+        _ramp(peak, params.core_min_value, 255.0),
+        _ramp(-core_saturation, -params.core_max_saturation, -0.25 * params.core_max_saturation),
+        _ramp(
+            math.log(halo_ratio),
+            math.log(params.halo_min_red_ratio),
+            math.log(2.0 * params.halo_min_red_ratio),
+        ),
+    )
+    if confidence < params.min_confidence:
+        return LedDetection(False, math.nan, math.nan, confidence, peak, halo_ratio, area), core_in_frame
+
+    intensity = pixels.sum(axis=2)
+    border = np.concatenate([intensity[0], intensity[-1], intensity[1:-1, 0], intensity[1:-1, -1]])
+    intensity = np.maximum(intensity - float(np.median(border)), 0.0)
+    sigma = min(max(1.0, CENTROID_SIGMA_SCALE * core_radius), half / 3.0)
+    sub_u, sub_v = _centroid(intensity, core_u, core_v, sigma)
+    detection = LedDetection(
+        found=True,
+        u=sub_u + su0 + bu0,
+        v=sub_v + sv0 + bv0,
+        confidence=confidence,
+        peak_value=peak,
+        halo_red_ratio=halo_ratio,
+        core_area_px=area,
+    )
+    return detection, core_in_frame
+
+
+def detect_led(rgb: NDArray[np.uint8], params: DetectParams) -> LedDetection:
+    """The LED in one HxWx3 uint8 RGB frame (BGR frames must be converted first).
+
+    A HxW mono8 frame has no colour, so no red halo: it returns not found.
+    """
+    if rgb.ndim == 2:
+        return NOT_FOUND
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be an HxWx3 uint8 array, got shape {rgb.shape} dtype {rgb.dtype}")
+    best = NOT_FOUND
+    seen: list[tuple[float, float, float]] = []  # (u, v, reach) of cores already analysed
+    for cu, cv in _candidates(rgb, params):
+        if any((cu - u) ** 2 + (cv - v) ** 2 <= reach * reach for u, v, reach in seen):
+            continue  # another peak of a halo already analysed
+        result, core_uv = _evaluate(rgb, cu, cv, params)
+        if core_uv is not None:
+            reach = math.sqrt(result.core_area_px / math.pi) + HALO_RING_OUTER_PX + SAME_BLOB_MARGIN_PX
+            seen.append((core_uv[0], core_uv[1], reach))
+        if result.confidence > best.confidence or best is NOT_FOUND:
+            best = result
+        if best.confidence >= 1.0:
+            break  # nothing can beat it
+    return best
+
+
+def detect_led_batch(frames: Sequence[NDArray[np.uint8]], params: DetectParams) -> list[LedDetection]:
+    """:func:`detect_led` over frames (one process; parallelism belongs to the caller's executor)."""
+    return [detect_led(frame, params) for frame in frames]
