@@ -38,6 +38,7 @@ columns:
   - {name: joint_gap_s, type: float64, nullable: false, unit: s, doc: "larger distance from stamp_ns to the joint samples either side (inf: none)"}
   - {name: rmse, type: float64, nullable: true, unit: m, doc: "sqrt(|nominal FK - true LED|^2 / 3)"}
   - {name: expected_status, type: string, nullable: false, unit: "", doc: "status per CONTRACT precedence with the params' gate and sync figures"}
+  - {name: near_gate, type: bool, nullable: false, unit: "", doc: "rmse within 2 mm of gate.allow_rmse or x within 5 mm of gate.x_range: a status a measurement may flip"}
   - {name: segment_id, type: int64, nullable: false, unit: "", doc: "motion segment (dwell or move) index"}
   - {name: segment_kind, type: string, nullable: false, unit: "", doc: "dwell | move"}
   - {name: event, type: string, nullable: true, unit: "", doc: "led_hidden | depth_hole | depth_dropped | joint_gap | led_out_of_view | null"}

@@ -161,12 +161,12 @@ class MotionConfig:
     peak_speed_rad_s: tuple[float, float] = (0.7, 1.2)
     min_move_s: float = 0.4
     step_rad: tuple[float, float] = (0.25, 1.2)  # joint-space distance (max over joints) between waypoints
-    wiggle_rad: float = 0.006
+    wiggle_rad: float = 0.015
     servo_lag_s: float = 0.004
     ring_hz: float = 4.0
     ring_decay_s: float = 0.12
     ring_fraction: float = 0.012
-    margin_px: float = 30.0
+    margin_fraction: float = 0.047  # keep the LED this share of the image width from the border (30 px at 640)
     depth_range_m: tuple[float, float] = (0.25, 0.9)
     limit_fraction: float = 0.9  # sample within this central share of each joint's range
     pool_size: int = 60000
@@ -181,12 +181,16 @@ def led_in_view(
     return camera.in_view(uv, depth, margin_px, depth_range_m)
 
 
+def _margin_px(config: MotionConfig, camera: SimCamera) -> float:
+    return max(10.0, config.margin_fraction * camera.width)
+
+
 def waypoint_pool(arm: PhysicalArm, camera: SimCamera, config: MotionConfig, rng: np.random.Generator) -> FloatArray:
     """Random joint configurations within limits whose LED is in view with a margin: [P, 6]."""
     mid = (arm.robot.lower + arm.robot.upper) / 2.0
     half = (arm.robot.upper - arm.robot.lower) / 2.0 * config.limit_fraction
     q = rng.uniform(mid - half, mid + half, size=(config.pool_size, len(mid)))
-    ok = led_in_view(arm, camera, q, config.margin_px * 1.3, config.depth_range_m)
+    ok = led_in_view(arm, camera, q, 1.3 * _margin_px(config, camera), config.depth_range_m)
     pool = q[ok]
     if len(pool) < 8:
         from pipeline.errors import ConfigError
@@ -236,7 +240,8 @@ def plan_trajectory(
             cand = cand[rng.choice(len(cand), 400, replace=False)]
         if len(cand):
             path = q[None, None, :] + s_path[None, :, None] * (cand - q)[:, None, :]
-            ok = led_in_view(arm, camera, path.reshape(-1, q.shape[0]), config.margin_px, config.depth_range_m)
+            margin = _margin_px(config, camera)
+            ok = led_in_view(arm, camera, path.reshape(-1, q.shape[0]), margin, config.depth_range_m)
             ok = ok.reshape(len(cand), -1).all(axis=1)
             cand = cand[ok] if ok.any() else cand
         else:

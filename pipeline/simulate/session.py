@@ -63,6 +63,7 @@ from pipeline.simulate.writers import BAG_COMPRESSIONS, FORMAT_IS_FILE, FORMATS,
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 COLOR_ENCODINGS = ("rgb8", "bgr8", "jpeg")
 DEPTH_ENCODINGS = ("16UC1", "32FC1")
+DEPTH_BACKGROUNDS = ("wall", "backdrop")
 JPEG_FORMAT = "rgb8; jpeg compressed bgr8"  # image_transport's CompressedImage.format for a colour JPEG
 GRIPPER_JOINT = "gripper"
 GRIPPER_POSITION_RAD = 0.42
@@ -71,6 +72,9 @@ CAMERA_LINK_FRAME = "camera_link"
 JOINT_LEAD_S = 0.4
 # The LED is drawn only with at least this many pixels to the border (the detector needs its window).
 VISIBLE_MARGIN_PX = 8.0
+# Truth statuses this close to a gate threshold may flip under the camera's millimetre-level error.
+NEAR_GATE_RMSE_M = 0.002
+NEAR_GATE_X_M = 0.005
 EVENT_KINDS = ("led_hidden", "depth_hole", "depth_dropped", "joint_gap", "led_out_of_view")
 N_JOINTS = 6
 
@@ -116,11 +120,12 @@ class SimConfig:
     led_radius_m: float = 0.0014  # apparent LED bloom radius; pixels = this * fx / depth
     color_noise_sigma: float = 3.0
     color_background: float = 14.0
-    depth_noise_m: float = 0.001
+    depth_noise_m: float = 0.001  # on the gripper around the LED; the wall behind gets 3x this
+    depth_background: str = "wall"  # wall: a far wall at ~1.6 m | backdrop: a black backdrop (no returns, 0)
     n_dull_red: int = 2
     n_glint: int = 2
     # The physical arm (fixed across sessions by arm_seed, like one real arm in one lab)
-    arm_seed: int = 7
+    arm_seed: int = 3
     arm_errors: ArmErrors = field(default_factory=ArmErrors)
     sag_rad_per_m: tuple[float, ...] = (0.0, 0.22, 0.22, 0.0, 0.1, 0.0)
     motion: MotionConfig = field(default_factory=MotionConfig)
@@ -148,6 +153,8 @@ class SimConfig:
             problems.append(f"color_encoding must be one of {', '.join(COLOR_ENCODINGS)}")
         if self.depth_encoding not in DEPTH_ENCODINGS:
             problems.append(f"depth_encoding must be one of {', '.join(DEPTH_ENCODINGS)}")
+        if self.depth_background not in DEPTH_BACKGROUNDS:
+            problems.append(f"depth_background must be one of {', '.join(DEPTH_BACKGROUNDS)}")
         if self.fmt not in FORMATS:
             problems.append(f"fmt must be one of {', '.join(FORMATS)}")
         if self.compression not in MCAP_COMPRESSIONS:
@@ -552,6 +559,8 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
             "joint_gap_s": gap_s,
             "rmse": rmse,
             "expected_status": status,
+            "near_gate": (np.abs(rmse - allow_rmse) < NEAR_GATE_RMSE_M)
+            | (np.abs(led_world[:, 0] - x_range) < NEAR_GATE_X_M),
             "segment_id": segment_id.astype(np.int64),
             "segment_kind": np.array(trajectory.kinds, dtype=object)[segment_id],
             "event": event,
@@ -628,7 +637,9 @@ class FrameRenderer:
         self._color = NoiseFields(
             color_base(cfg.width, cfg.height, cfg.color_background), cfg.color_noise_sigma, rng, dtype=np.uint8
         )
-        self._depth = NoiseFields(depth_base(cfg.width, cfg.height), 3.0 * cfg.depth_noise_m, rng, dtype=np.float32)
+        self._depth: NoiseFields | None = None
+        if cfg.depth_background == "wall":
+            self._depth = NoiseFields(depth_base(cfg.width, cfg.height), 3.0 * cfg.depth_noise_m, rng, dtype=np.float32)
 
     def _rng(self, kind: int, index: int) -> np.random.Generator:
         return np.random.default_rng([self.plan.config.seed, kind, index])
@@ -642,7 +653,10 @@ class FrameRenderer:
     def depth(self, i: int) -> NDArray[np.float32]:
         p = self.plan
         rng = self._rng(2, i)
-        depth = self._depth.next(rng)
+        if self._depth is not None:
+            depth = self._depth.next(rng)
+        else:
+            depth = np.zeros((p.camera.height, p.camera.width), dtype=np.float32)
         z = float(p.led_depth_m[i])
         u, v = float(p.led_uv[i, 0]), float(p.led_uv[i, 1])
         on_image = z > 0.05 and -50 < u < p.camera.width + 50 and -50 < v < p.camera.height + 50
