@@ -21,7 +21,7 @@ from pipeline.errors import DecodeError
 from pipeline.messages import header_stamp_ns
 from pipeline.params import REQUIRED_TOPIC_ROLES, Params, params_from_dict
 from pipeline.readers import open_recording, recording_name
-from pipeline.readers._base import NS_PER_S
+from pipeline.readers._base import NS_PER_S, Recording
 
 GAP_FACTOR = 5.0  # a step longer than this many median periods is a gap
 OPTIONAL_TOPIC_ROLES = ("deprojected", "tf_static")
@@ -130,6 +130,8 @@ def inspect_recording(path: str | Path, params: Params | None = None) -> dict[st
     params = params if params is not None else params_from_dict({})
     path = Path(path)
     with open_recording(path) as rec:
+        if not isinstance(rec, Recording):
+            raise TypeError(f"inspect needs pipeline.readers' Recording, got {type(rec).__name__}")
         infos = rec.topics()
         stats = {name: _TopicStats() for name in infos}
         decoders = {}

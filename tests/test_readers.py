@@ -154,6 +154,48 @@ def test_reader_is_a_context_manager_satisfying_the_protocol(fmt: str, sample_re
         assert reader.path == sample_recordings[fmt]
 
 
+@pytest.mark.parametrize(
+    ("fmt", "compression"), [("mcap-ros2", "lz4"), ("mcap-ros1", "none"), ("ros1-bag", "bz2"), ("ros1-bag", "none")]
+)
+def test_every_chunk_compression_reads_back(tmp_path: Path, sample_events, fmt: str, compression: str) -> None:
+    path = write_recording(sample_events, recording_path(tmp_path, fmt), fmt, compression=compression)
+    with open_recording(path) as reader:
+        got = [(m.topic, m.log_time_ns, header_stamp_ns(m.msg)) for m in reader.messages()]
+    assert got == [(e.topic, e.log_time_ns, _stamp(e)) for e in sample_events]
+
+
+def test_rosbag2_with_rosbags_own_mcap_storage_reads_back(tmp_path: Path, sample_events) -> None:
+    path = write_recording(sample_events, tmp_path / "r2", "rosbag2-mcap", rosbags_mcap=True)
+    with open_recording(path) as reader:
+        assert [(m.topic, m.log_time_ns) for m in reader.messages()] == [
+            (e.topic, e.log_time_ns) for e in sample_events
+        ]
+        assert reader.problems == []
+
+
+def _mcap_without_profile(path: Path, encoding: str, schema_encoding: str, text: bytes, name: str) -> Path:
+    with path.open("wb") as stream:
+        writer = McapWriter(stream)
+        writer.start(profile="")
+        channel = writer.register_channel("/x", encoding, writer.register_schema(name, schema_encoding, text))
+        writer.add_message(channel, 1, b"{}", 1)
+        writer.finish()
+    return path
+
+
+def test_an_mcap_without_profile_is_told_apart_by_message_encoding(tmp_path: Path) -> None:
+    text = Builder(ros1=True).store.generate_msgdef("std_msgs/msg/String")[0].encode()
+    path = _mcap_without_profile(tmp_path / "ros1.mcap", "ros1", "ros1msg", text, "std_msgs/String")
+    with open_recording(path) as reader:
+        assert reader.format == "mcap-ros1"
+        assert reader.topics()["/x"].msgtype == "std_msgs/msg/String"
+    path = _mcap_without_profile(tmp_path / "json.mcap", "json", "jsonschema", b"{}", "Thing")
+    with pytest.raises(
+        RecordingError, match=r"json\.mcap: MCAP file holds no ROS messages \(message encodings: json\)"
+    ):
+        open_recording(path)
+
+
 # -- real rosbag2 recordings ------------------------------------------------------------------------------
 def _metadata_topics(folder: Path) -> dict[str, tuple[str, int]]:
     info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
