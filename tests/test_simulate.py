@@ -442,3 +442,18 @@ def test_frames_render_the_same_whatever_order_they_are_rendered_in() -> None:
     renderer = FrameRenderer(plan)
     backward = [renderer.color(i) for i in (5, 0)][::-1]
     assert all(np.array_equal(a, b) for a, b in zip(forward, backward, strict=True))
+
+
+def test_with_distortion_the_truth_pixel_undistorts_back_onto_the_true_led_ray() -> None:
+    import cv2
+
+    distortion = (0.08, -0.12, 0.001, -0.0008, 0.02)
+    plan = plan_session(SimConfig(duration_s=1.0, seed=3, events=False, distortion=distortion, **SMALL))
+    truth = plan.truth
+    pixels = truth[["led_u", "led_v"]].to_numpy().reshape(-1, 1, 2)
+    normalised = cv2.undistortPoints(pixels, plan.camera.K, np.array(distortion)).reshape(-1, 2)
+    ray = np.hstack([normalised, np.ones((len(truth), 1))]) * truth[["led_depth_m"]].to_numpy()
+    world = apply_transform(plan.camera.optical2world, ray)
+    np.testing.assert_allclose(world, truth[["led_world_x", "led_world_y", "led_world_z"]].to_numpy(), atol=1e-5)
+    undistorted = plan_session(SimConfig(duration_s=1.0, seed=3, events=False, **SMALL)).truth
+    assert np.abs(undistorted["led_u"] - truth["led_u"]).max() > 0.5
