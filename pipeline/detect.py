@@ -35,6 +35,9 @@ from pipeline.errors import ConfigError
 MAX_CANDIDATES = 6
 CANDIDATE_CELL_PX = 8
 PROBE_RADII_PX = (3.0, 6.0)
+# Candidates whose probe rings average less red dominance (R - max(G, B), 0-255) than this are not
+# analysed: a glint's surroundings are the dark room (about 0); an LED halo's are 30 and more.
+MIN_PROBE_REDNESS = 8.0
 # Gaussian window of the sub-pixel centroid: sigma = this * core radius (px), at least 1 px.
 CENTROID_SIGMA_SCALE = 1.0
 CENTROID_ITERATIONS = 6
@@ -126,7 +129,8 @@ def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int,
 
     Every core pixel has min(R, G, B) >= core_min_value * (1 - core_max_saturation / 255) (bright and
     near-white), so one ``inRange`` finds them all, dull red objects never among them. They are grouped
-    into coarse cells; each cell is ranked by the red dominance of a few pixels on rings around it.
+    into coarse cells; each cell is ranked by the red dominance of a few pixels on rings around it, and
+    cells with no red around them at all (glints, hot pixels) are dropped.
     """
     height, width = rgb.shape[:2]
     floor = max(math.ceil(params.core_min_value * (1.0 - params.core_max_saturation / 255.0)), 1)
@@ -143,9 +147,9 @@ def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int,
     probe_u = np.clip(cu[:, None] + _PROBE_OFFSETS[None, :, 0], 0, width - 1)
     probe_v = np.clip(cv[:, None] + _PROBE_OFFSETS[None, :, 1], 0, height - 1)
     probe = rgb[probe_v, probe_u].astype(np.int16)  # [cells, K, 3]
-    redness = (probe[..., 0] - np.maximum(probe[..., 1], probe[..., 2])).sum(axis=1)
+    redness = (probe[..., 0] - np.maximum(probe[..., 1], probe[..., 2])).mean(axis=1)
     order = np.argsort(-redness, kind="stable")[:MAX_CANDIDATES]
-    return [(int(cu[i]), int(cv[i])) for i in order]
+    return [(int(cu[i]), int(cv[i])) for i in order if redness[i] >= MIN_PROBE_REDNESS]
 
 
 def _cut(image: NDArray, u: int, v: int, half: int) -> tuple[NDArray, int, int]:

@@ -1,0 +1,130 @@
+"""LED detection speed: ms per frame of detect_led vs the NOTES.md baselines, one OpenCV thread.
+
+Run:  .venv/bin/python bench/bench_detect.py              # ~20 s: 640x480 and 424x240, 60 frames each
+      .venv/bin/python bench/bench_detect.py --frames 200 --repeats 7
+
+Frames come from the simulator's renderer (pipeline.simulate.render): a dark noisy room, two dull red
+objects and two glints, the LED present (radius as a session gives at that size) or hidden, raw and
+after a JPEG q90 round trip. On the same frames, in the same run, the baselines of NOTES.md's table:
+  hsv_cc       RGB->HSV + two inRange + connectedComponentsWithStats
+  hsv_minmax   RGB->HSV + inRange + minMaxLoc
+  rmax_minmax  R - max(G, B) + minMaxLoc              (the old node's brightest-red-pixel core)
+Each figure is the best of ``--repeats`` passes over all frames (the machine is shared: the best pass
+is the least disturbed one), in ms per frame, with detect_led's ratio to each baseline. The target is
+<= 2 ms per 640x480 frame. Results: bench/results/detect.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline.atomic import write_json_atomic  # noqa: E402
+from pipeline.detect import DetectParams, detect_led  # noqa: E402
+from pipeline.simulate.render import Distractor, render_color  # noqa: E402
+
+RESULTS = ROOT / "bench" / "results" / "detect.json"
+SIZES = ((640, 480), (424, 240))
+
+
+def frames_for(width: int, height: int, n: int, rng: np.random.Generator) -> dict[str, list[np.ndarray]]:
+    """Raw and JPEG-decoded frames: half with the LED, half with only the distractors."""
+    scale = width / 640.0
+    distractors = (
+        Distractor("dull_red", 0.2 * width, 0.3 * height, 7.0 * scale),
+        Distractor("dull_red", 0.8 * width, 0.7 * height, 6.0 * scale),
+        Distractor("glint", 0.7 * width, 0.2 * height, 1.4 * scale),
+        Distractor("glint", 0.3 * width, 0.8 * height, 1.2 * scale),
+    )
+    raw = []
+    for i in range(n):
+        led = (rng.uniform(0.35, 0.65) * width, rng.uniform(0.35, 0.65) * height) if i % 2 == 0 else None
+        radius = max(0.0014 * 0.95 * width / rng.uniform(0.35, 0.8), 1.2)
+        frame = render_color(width, height, led, rng, led_radius_px=radius, distractors=distractors)
+        raw.append(np.ascontiguousarray(frame))  # row-major HxWx3, as a decoded message is
+    jpeg = []
+    for frame in raw:
+        _ok, buf = cv2.imencode(".jpg", frame[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
+        jpeg.append(np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]))
+    return {"raw": raw, "jpeg": jpeg}
+
+
+def hsv_cc(rgb: np.ndarray) -> object:
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    core = cv2.inRange(hsv, (0, 0, 200), (180, 110, 255))
+    red = cv2.inRange(hsv, (0, 120, 60), (10, 255, 255))
+    return cv2.connectedComponentsWithStats(cv2.bitwise_or(core, red))
+
+
+def hsv_minmax(rgb: np.ndarray) -> object:
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    return cv2.minMaxLoc(hsv[:, :, 2], cv2.inRange(hsv, (0, 0, 200), (180, 110, 255)))
+
+
+def rmax_minmax(rgb: np.ndarray) -> object:
+    red, green, blue = cv2.split(rgb)
+    return cv2.minMaxLoc(cv2.subtract(red, cv2.max(green, blue)))
+
+
+def ms_per_frame(fn: Callable[[np.ndarray], object], frames: list[np.ndarray], repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.process_time()
+        for frame in frames:
+            fn(frame)
+        best = min(best, (time.process_time() - start) / len(frames))
+    return best * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=60, help="frames per size (half with the LED)")
+    parser.add_argument("--repeats", type=int, default=5, help="passes over the frames; the best counts")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    params = DetectParams()
+    rng = np.random.default_rng(args.seed)
+    results: dict[str, object] = {"opencv": cv2.__version__, "threads": 1, "repeats": args.repeats, "sizes": {}}
+    baselines = {"hsv_cc": hsv_cc, "hsv_minmax": hsv_minmax, "rmax_minmax": rmax_minmax}
+    for width, height in SIZES:
+        sets = frames_for(width, height, args.frames, rng)
+        entry: dict[str, object] = {"frames": args.frames}
+        for name, frames in sets.items():
+            detect_led(frames[0], params)  # warm up
+            led_frames = frames[0::2]
+            hidden_frames = frames[1::2]
+            row = {
+                "detect_led": ms_per_frame(lambda f: detect_led(f, params), frames, args.repeats),
+                "detect_led_with_led": ms_per_frame(lambda f: detect_led(f, params), led_frames, args.repeats),
+                "detect_led_led_hidden": ms_per_frame(lambda f: detect_led(f, params), hidden_frames, args.repeats),
+            }
+            for base, fn in baselines.items():
+                row[base] = ms_per_frame(fn, frames, args.repeats)
+            row["ratios"] = {base: row["detect_led"] / row[base] for base in baselines}
+            entry[name] = row
+            print(
+                f"{width}x{height} {name:4s}  detect_led {row['detect_led']:.3f} ms "
+                f"(LED {row['detect_led_with_led']:.3f}, hidden {row['detect_led_led_hidden']:.3f})  |  "
+                + "  ".join(f"{base} {row[base]:.3f} ms (x{row['ratios'][base]:.2f})" for base in baselines)
+            )
+        results["sizes"][f"{width}x{height}"] = entry  # type: ignore[index]
+    target = results["sizes"]["640x480"]["raw"]["detect_led"]  # type: ignore[index]
+    results["target_ms_640x480"] = 2.0
+    results["meets_target"] = bool(target <= 2.0)
+    print(f"640x480 raw: {target:.3f} ms per frame (target <= 2 ms): {'ok' if target <= 2.0 else 'MISSED'}")
+    write_json_atomic(RESULTS, results)
+    print(f"wrote {RESULTS.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
