@@ -317,6 +317,11 @@ def test_the_same_seed_gives_the_same_bytes_and_another_seed_does_not(tmp_path) 
     bag_a = simulate_session(tmp_path / "a" / "s.bag", SimConfig(duration_s=1.5, seed=9, fmt="bag", **SMALL))
     bag_b = simulate_session(tmp_path / "b" / "s.bag", SimConfig(duration_s=1.5, seed=9, fmt="bag", **SMALL))
     assert bag_a.recording.read_bytes() == bag_b.recording.read_bytes()
+    dirs = [
+        simulate_session(tmp_path / x / "r2", SimConfig(duration_s=1.0, seed=9, fmt="rosbag2", **SMALL)) for x in "ab"
+    ]
+    files = [{p.name: p.read_bytes() for p in d.recording.iterdir()} for d in dirs]
+    assert files[0] == files[1] and set(files[0]) == {"metadata.yaml", "r2.db3"}
 
 
 def _stream_digest(path: Path) -> list[tuple]:
