@@ -1,0 +1,204 @@
+"""LED detector: sub-pixel accuracy against the renderer's truth, distractors, degenerate frames, params."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from led_scenes import SIZES, SceneRenderer, jpeg_round_trip, led_radius_px, spaced_distractors
+
+from pipeline.detect import DetectParams, LedDetection, detect_led, detect_led_batch
+from pipeline.errors import ConfigError
+from pipeline.params import load_params
+from pipeline.simulate.render import Distractor, render_color
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = DetectParams()
+
+
+def _led_frames(size: str, jpeg: bool, n: int, seed: int, with_distractors: bool = False):
+    """(frame, true (u, v)) pairs: the LED anywhere at least 8 px inside, at 0.3-1.0 m apparent size."""
+    width, height = SIZES[size]
+    rng = np.random.default_rng(seed)
+    scenes = SceneRenderer(width, height, seed)
+    for _ in range(n):
+        uv = (float(rng.uniform(8, width - 9)), float(rng.uniform(8, height - 9)))
+        distractors = spaced_distractors(rng, width, height, int(rng.integers(2, 9)), uv) if with_distractors else ()
+        radius = led_radius_px(width, float(rng.uniform(0.3, 1.0)))
+        yield scenes.color(rng, uv, radius, distractors, jpeg=jpeg), uv
+
+
+def _pixel_errors(frames) -> tuple[np.ndarray, int]:
+    errors, missed = [], 0
+    for frame, (u, v) in frames:
+        det = detect_led(frame, PARAMS)
+        if det.found:
+            errors.append(math.hypot(det.u - u, det.v - v))
+        else:
+            missed += 1
+    return np.asarray(errors), missed
+
+
+@pytest.mark.parametrize("size", list(SIZES))
+@pytest.mark.parametrize(("jpeg", "median_px"), [(False, 0.2), (True, 0.3)], ids=["raw", "jpeg_q90"])
+def test_led_is_found_at_sub_pixel_accuracy(size: str, jpeg: bool, median_px: float) -> None:
+    n = 150
+    errors, missed = _pixel_errors(_led_frames(size, jpeg, n, seed=10 + len(size) + jpeg))
+    assert missed <= 0.01 * n
+    assert np.median(errors) <= median_px
+    assert np.percentile(errors, 95) <= 1.0
+
+
+@pytest.mark.parametrize("jpeg", [False, True], ids=["raw", "jpeg_q90"])
+def test_led_is_picked_among_dull_red_objects_and_glints(jpeg: bool) -> None:
+    n = 150
+    errors, missed = _pixel_errors(_led_frames("640x480", jpeg, n, seed=21 + jpeg, with_distractors=True))
+    assert missed <= 0.01 * n
+    assert np.mean(errors <= 1.0) >= 0.99  # the LED, not a distractor, was picked
+    assert np.median(errors) <= 0.3
+
+
+@pytest.mark.parametrize("size", list(SIZES))
+def test_frames_with_only_distractors_are_not_found(size: str) -> None:
+    width, height = SIZES[size]
+    rng = np.random.default_rng(31)
+    scenes = SceneRenderer(width, height, 31)
+    n, found = 200, 0
+    for i in range(n):
+        distractors = spaced_distractors(rng, width, height, int(rng.integers(2, 11)), None)
+        det = detect_led(scenes.color(rng, None, distractors=distractors, jpeg=i % 2 == 1), PARAMS)
+        found += det.found
+        assert 0.0 <= det.confidence <= 1.0
+    assert found <= 0.01 * n
+
+
+def test_render_color_frames_are_detected_too() -> None:
+    """The renderer's own entry point (fresh noise per frame, distractors), raw and JPEG."""
+    rng = np.random.default_rng(41)
+    for i in range(12):
+        uv = (float(rng.uniform(20, 400)), float(rng.uniform(20, 220)))
+        distractors = spaced_distractors(rng, 424, 240, 4, uv)
+        frame = render_color(424, 240, uv, rng, led_radius_px=1.7, distractors=distractors)
+        det = detect_led(jpeg_round_trip(frame) if i % 2 else frame, PARAMS)
+        assert det.found
+        assert math.hypot(det.u - uv[0], det.v - uv[1]) < 0.3
+        assert det.core_area_px > 0 and det.peak_value >= PARAMS.core_min_value
+        assert det.halo_red_ratio >= PARAMS.halo_min_red_ratio
+
+
+def test_dark_frames_glints_and_dull_red_alone_are_not_the_led() -> None:
+    rng = np.random.default_rng(51)
+    dark = render_color(320, 240, None, rng)
+    glint = render_color(320, 240, None, rng, distractors=[Distractor("glint", 160.3, 120.6, 2.5)])
+    big_glint = render_color(320, 240, None, rng, distractors=[Distractor("glint", 160.3, 120.6, 6.0)])
+    dull = render_color(320, 240, None, rng, distractors=[Distractor("dull_red", 160.3, 120.6, 25.0)])
+    for frame in (dark, glint, big_glint, dull):
+        det = detect_led(frame, PARAMS)
+        assert not det.found
+        assert math.isnan(det.u) and math.isnan(det.v)
+
+
+def test_hot_pixels_are_not_the_led_and_do_not_disturb_it() -> None:
+    rng = np.random.default_rng(61)
+    scenes = SceneRenderer(640, 480, 61)
+    hot_u, hot_v = rng.integers(0, 640, 60), rng.integers(0, 480, 60)
+    for uv in (None, (301.37, 207.81)):
+        frame = scenes.color(rng, uv, 2.2)
+        frame[hot_v[:40], hot_u[:40]] = 255  # white hot pixels
+        frame[hot_v[40:], hot_u[40:]] = (255, 0, 0)  # red hot pixels
+        det = detect_led(frame, PARAMS)
+        if uv is None:
+            assert not det.found
+        else:
+            assert det.found and math.hypot(det.u - uv[0], det.v - uv[1]) < 0.2
+
+
+def test_a_glint_beside_the_led_does_not_pull_its_position() -> None:
+    rng = np.random.default_rng(71)
+    scenes = SceneRenderer(640, 480, 71)
+    for offset in (9.0, 12.0, 16.0):
+        uv = (250.4, 180.7)
+        glint = Distractor("glint", uv[0] + offset, uv[1] - 2.0, 1.5)
+        det = detect_led(scenes.color(rng, uv, 2.5, [glint]), PARAMS)
+        assert det.found and math.hypot(det.u - uv[0], det.v - uv[1]) < 0.3
+
+
+def test_led_cut_by_the_frame_border_is_still_found() -> None:
+    rng = np.random.default_rng(81)
+    scenes = SceneRenderer(424, 240, 81)
+    for uv in ((2.3, 120.5), (421.6, 3.2), (200.2, 238.4)):
+        det = detect_led(scenes.color(rng, uv, 1.8), PARAMS)
+        assert det.found and math.hypot(det.u - uv[0], det.v - uv[1]) < 1.0
+
+
+def test_mono8_and_grey_frames_have_no_led() -> None:
+    rng = np.random.default_rng(91)
+    frame = SceneRenderer(320, 240, 91).color(rng, (160.2, 120.3), 2.5)
+    grey = frame.max(axis=2)
+    for image in (grey, np.repeat(grey[:, :, None], 3, axis=2)):
+        det = detect_led(image, PARAMS)
+        assert isinstance(det, LedDetection) and not det.found and math.isnan(det.u)
+
+
+def test_non_image_input_is_refused_with_its_shape() -> None:
+    with pytest.raises(ValueError, match=r"HxWx3 uint8.*\(4, 4, 4\)"):
+        detect_led(np.zeros((4, 4, 4), np.uint8), PARAMS)
+    with pytest.raises(ValueError, match="float32"):
+        detect_led(np.zeros((4, 4, 3), np.float32), PARAMS)
+
+
+def test_confidence_is_the_weakest_evidence_and_half_at_a_threshold() -> None:
+    rng = np.random.default_rng(101)
+    frame = SceneRenderer(640, 480, 101).color(rng, (330.6, 240.2), 2.5)
+    det = detect_led(frame, PARAMS)
+    assert det.found and PARAMS.min_confidence <= det.confidence <= 1.0
+    # A halo threshold just above what this LED shows: rejected, confidence just under 0.5.
+    strict = DetectParams(halo_min_red_ratio=det.halo_red_ratio * 1.05)
+    rejected = detect_led(frame, strict)
+    assert not rejected.found and 0.4 < rejected.confidence < 0.5
+    assert rejected.halo_red_ratio == pytest.approx(det.halo_red_ratio)
+    # Asking for more confidence than the evidence gives: not found either.
+    assert det.confidence < 1.0
+    assert not detect_led(frame, DetectParams(min_confidence=det.confidence + 1e-6)).found
+    # A core brighter than the sensor can record: nothing qualifies as a core.
+    assert not detect_led(frame, DetectParams(core_min_value=255, core_max_saturation=5)).found
+
+
+def test_batch_detection_equals_frame_by_frame() -> None:
+    frames = [frame for frame, _ in _led_frames("424x240", True, 6, seed=111)]
+    assert detect_led_batch(frames, PARAMS) == [detect_led(f, PARAMS) for f in frames]
+
+
+def test_detect_params_come_from_params_yaml_and_are_validated() -> None:
+    params = DetectParams.from_params(load_params(ROOT / "params.yaml").section("detect"))
+    assert params == DetectParams()
+    assert DetectParams.from_params({"window_px": 9}).window_px == 9
+    with pytest.raises(ConfigError, match="unknown detect parameter"):
+        DetectParams.from_params({"core_min_valu": 200})
+    with pytest.raises(ConfigError, match="halo_min_red_ratio"):
+        DetectParams.from_params({"halo_min_red_ratio": 0.9})
+    with pytest.raises(ConfigError, match="min_confidence"):
+        DetectParams(min_confidence=1.5)
+    with pytest.raises(ConfigError, match="window_px"):
+        DetectParams(window_px=2)
+
+
+def test_whole_simulated_sessions_match_their_truth() -> None:
+    session = pytest.importorskip("pipeline.simulate.session")
+    for width, height, jpeg, seed in ((424, 240, True, 5), (640, 480, False, 6)):
+        plan = session.plan_session(session.SimConfig(duration_s=3.0, seed=seed, width=width, height=height))
+        renderer = session.FrameRenderer(plan)
+        truth = plan.truth
+        errors = []
+        for i in range(len(truth)):
+            frame = np.ascontiguousarray(renderer.color(i))
+            det = detect_led(jpeg_round_trip(frame) if jpeg else frame, PARAMS)
+            if truth.led_visible.iat[i]:
+                assert det.found
+                errors.append(math.hypot(det.u - truth.led_u.iat[i], det.v - truth.led_v.iat[i]))
+            else:
+                assert not det.found
+        assert np.median(errors) <= (0.3 if jpeg else 0.2)
+        assert np.max(errors) <= 1.0
