@@ -212,3 +212,23 @@ def test_inputs_that_are_not_recordings_raise_one_line_errors(tmp_path: Path, ma
     with pytest.raises(RecordingError, match=match) as info:
         inspect_recording(path)
     assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_simulated_sessions_inspect_cleanly_in_every_format(tmp_path: Path) -> None:
+    """Optional cross-check with the simulator (another module): skipped when it is not there."""
+    simulate = pytest.importorskip("pipeline.simulate")
+    if not hasattr(simulate, "simulate_session"):
+        pytest.skip("pipeline.simulate has no simulate_session")
+    counts = {}
+    for fmt in simulate.FORMATS:
+        out = tmp_path / (f"sim_{fmt}" + (".mcap" if fmt.startswith("mcap") else ".bag" if fmt == "bag" else ""))
+        if fmt.startswith("rosbag2"):
+            out = tmp_path / f"sim_{fmt.replace('-', '_')}"
+        config = simulate.SimConfig(duration_s=1.0, width=64, height=48, fmt=fmt, events=False)
+        result = simulate.simulate_session(out, config)
+        report = inspect_recording(result.recording)
+        assert not report["truncated"], fmt
+        assert not [p for p in report["problems"] if not p.startswith("note:")], (fmt, report["problems"])
+        counts[fmt] = {t["name"]: t["count"] for t in report["topics"]}
+        assert counts[fmt][TOPICS["color"][0]] == result.n_frames
+    assert all(c == next(iter(counts.values())) for c in counts.values())
