@@ -1,0 +1,279 @@
+"""Evaluate the exported models (through onnxruntime, as the C++ nodes run them) on every split.
+
+Per split:
+
+- FK: position error (mm: mean, median, p95, max), geodesic orientation error (deg), and the seed's
+  figure, Keras' mean absolute error over the six raw outputs (m and rad mixed, angles not wrapped).
+- IK: scored by FK(IK(pose)) against the pose, with the nominal kinematics (position mm, orientation
+  deg); in camera mode also through the learned fk.onnx, the camera-calibrated forward map. Joint error
+  against the recorded joints is secondary: the arm has several IK branches and any of them is a right
+  answer. The seed's MAE over the six joints is given too.
+- camera mode only: the nominal FK's error against the camera positions, the figure a learned FK beats.
+
+Outputs: ``metrics.json`` (DVC metrics, written atomically), ``plots/*.csv`` (DVC plots: predicted vs true,
+error histograms, error over the workspace) and ``figures/*.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.atomic import atomic_path, write_json_atomic, write_text_atomic
+from pipeline.errors import DataError
+from pipeline.export import onnx_session, run_onnx
+from pipeline.geometry import matrix_from_rpy
+from pipeline.kinematics import forward_pose
+from pipeline.params import Params
+from pipeline.robot import Robot
+from pipeline.schema import SPLITS
+from pipeline.train import LabelledRows, TrainConfig, labelled_rows, read_split
+
+PLOT_ROWS = 2000  # rows per split in the plot tables (evenly spaced, deterministic)
+HIST_BIN_MM = 0.25
+HIST_MAX_MM = 50.0
+HIST_BIN_DEG = 0.1
+HIST_MAX_DEG = 10.0
+
+
+def position_error_mm(predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Euclidean distance (mm) between positions [N, 3] in metres."""
+    return np.linalg.norm(np.asarray(predicted)[:, 0:3] - np.asarray(true)[:, 0:3], axis=1) * 1000.0
+
+
+def geodesic_error_deg(rpy_predicted: np.ndarray, rpy_true: np.ndarray) -> np.ndarray:
+    """Rotation angle (deg) of R_pred^T R_true for roll, pitch, yaw [N, 3]: wrap- and gimbal-free."""
+    r_a, r_b = matrix_from_rpy(rpy_predicted), matrix_from_rpy(rpy_true)
+    cos = (np.einsum("nij,nij->n", r_a, r_b) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def wrapped_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b wrapped into [-pi, pi)."""
+    return (np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi
+
+
+def summary(values: np.ndarray) -> dict[str, float | None]:
+    values = np.asarray(values, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if len(values) == 0:
+        return {"mean": None, "median": None, "p95": None, "max": None}
+    return {
+        "mean": float(np.mean(values)),
+        "median": float(np.median(values)),
+        "p95": float(np.percentile(values, 95)),
+        "max": float(np.max(values)),
+    }
+
+
+def seed_mae(predicted: np.ndarray, true: np.ndarray) -> float | None:
+    """Keras' mean_absolute_error as the seed reports it: raw outputs, all six pooled, no wrapping."""
+    if len(true) == 0:
+        return None
+    return float(np.mean(np.abs(np.asarray(predicted) - np.asarray(true))))
+
+
+def _label_source(models_dir: Path, params: Params) -> str:
+    card = models_dir / "fk.card.json"
+    if card.exists():
+        source = json.loads(card.read_text(encoding="utf-8")).get("data", {}).get("label_source")
+        if source in ("fk", "camera"):
+            return source
+    return TrainConfig.from_params(params).label_source
+
+
+class _Predictions:
+    """Everything one split's evaluation computes, kept for metrics, plot tables and figures."""
+
+    def __init__(self, rows: LabelledRows, fk_session: Any, ik_session: Any, robot: Robot, label_source: str):
+        self.rows = rows
+        self.fk_pose = run_onnx(fk_session, rows.joints)
+        self.ik_joints = run_onnx(ik_session, rows.pose)
+        self.reached = forward_pose(robot, self.ik_joints) if len(rows) else np.zeros((0, 6))
+        self.fk_position_mm = position_error_mm(self.fk_pose, rows.pose)
+        self.fk_orientation_deg = geodesic_error_deg(self.fk_pose[:, 3:6], rows.pose[:, 3:6])
+        self.ik_position_mm = position_error_mm(self.reached, rows.pose)
+        self.ik_orientation_deg = geodesic_error_deg(self.reached[:, 3:6], rows.pose[:, 3:6])
+        self.joint_error_deg = np.degrees(np.abs(wrapped_difference(self.ik_joints, rows.joints)))
+        self.through_model = None
+        self.nominal_fk_mm = None
+        if label_source == "camera":
+            self.through_model = position_error_mm(run_onnx(fk_session, self.ik_joints), rows.pose)
+            self.nominal_fk_mm = position_error_mm(forward_pose(robot, rows.joints), rows.pose) if len(rows) else None
+
+    def metrics(self) -> dict[str, Any]:
+        rows = self.rows
+        fk = {
+            "rows": len(rows),
+            "position_error_mm": summary(self.fk_position_mm),
+            "orientation_error_deg": summary(self.fk_orientation_deg),
+            "seed_mae": seed_mae(self.fk_pose, rows.pose),
+        }
+        if self.nominal_fk_mm is not None:
+            fk["nominal_fk_position_error_mm"] = summary(self.nominal_fk_mm)
+        ik = {
+            "rows": len(rows),
+            "fk_of_ik_position_error_mm": summary(self.ik_position_mm),
+            "fk_of_ik_orientation_error_deg": summary(self.ik_orientation_deg),
+            "joint_error_deg": summary(self.joint_error_deg.ravel()),
+            "seed_mae": seed_mae(self.ik_joints, rows.joints),
+        }
+        if self.through_model is not None:
+            ik["fk_model_of_ik_position_error_mm"] = summary(self.through_model)
+        return {"fk": fk, "ik": ik}
+
+    def plot_rows(self) -> np.ndarray:
+        n = len(self.rows)
+        return np.unique(np.linspace(0, n - 1, min(n, PLOT_ROWS)).round().astype(np.int64)) if n else np.zeros(0, int)
+
+
+def _plot_tables(split: str, p: _Predictions) -> dict[str, pd.DataFrame]:
+    idx = p.plot_rows()
+    true, pred = p.rows.pose[idx], p.fk_pose[idx]
+    pred_vs_true = pd.DataFrame({"row": idx})
+    for i, axis in enumerate(("x", "y", "z")):
+        pred_vs_true[f"true_{axis}_m"] = true[:, i]
+        pred_vs_true[f"fk_{axis}_m"] = pred[:, i]
+        pred_vs_true[f"fk_of_ik_{axis}_m"] = p.reached[idx, i]
+    workspace = pd.DataFrame(
+        {
+            "x_m": true[:, 0],
+            "y_m": true[:, 1],
+            "z_m": true[:, 2],
+            "fk_position_error_mm": p.fk_position_mm[idx],
+            "fk_orientation_error_deg": p.fk_orientation_deg[idx],
+            "ik_position_error_mm": p.ik_position_mm[idx],
+        }
+    )
+    mm_edges = np.arange(0.0, HIST_MAX_MM + HIST_BIN_MM, HIST_BIN_MM)
+    deg_edges = np.arange(0.0, HIST_MAX_DEG + HIST_BIN_DEG, HIST_BIN_DEG)
+    hist_mm = pd.DataFrame(
+        {
+            "error_mm": mm_edges[:-1] + HIST_BIN_MM / 2,
+            "fk_position": np.histogram(np.minimum(p.fk_position_mm, HIST_MAX_MM - 1e-9), mm_edges)[0],
+            "ik_position": np.histogram(np.minimum(p.ik_position_mm, HIST_MAX_MM - 1e-9), mm_edges)[0],
+        }
+    )
+    hist_deg = pd.DataFrame(
+        {
+            "error_deg": deg_edges[:-1] + HIST_BIN_DEG / 2,
+            "fk_orientation": np.histogram(np.minimum(p.fk_orientation_deg, HIST_MAX_DEG - 1e-9), deg_edges)[0],
+            "ik_orientation": np.histogram(np.minimum(p.ik_orientation_deg, HIST_MAX_DEG - 1e-9), deg_edges)[0],
+        }
+    )
+    return {
+        f"pred_vs_true_{split}": pred_vs_true,
+        f"workspace_error_{split}": workspace,
+        f"position_error_hist_{split}": hist_mm,
+        f"orientation_error_hist_{split}": hist_deg,
+    }
+
+
+def _write_csv(frame: pd.DataFrame, path: Path) -> Path:
+    return write_text_atomic(path, frame.to_csv(index=False, float_format="%.9g", lineterminator="\n"))
+
+
+def _save_figure(fig: Any, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
+
+
+def _figures(split: str, p: _Predictions, fig_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = p.plot_rows()
+    true = p.rows.pose[idx]
+    paths = []
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4), constrained_layout=True)
+    for i, (ax, axis) in enumerate(zip(axes, ("x", "y", "z"), strict=True)):
+        ax.scatter(true[:, i], p.fk_pose[idx, i], s=3, alpha=0.5, label="FK model")
+        ax.scatter(true[:, i], p.reached[idx, i], s=3, alpha=0.5, label="FK(IK(pose))")
+        lo, hi = float(np.min(true[:, i])), float(np.max(true[:, i]))
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.8)
+        ax.set_xlabel(f"true {axis} (m)")
+        ax.set_ylabel(f"predicted {axis} (m)")
+    axes[0].legend(loc="upper left", markerscale=3)
+    fig.suptitle(f"predicted vs true position ({split})")
+    paths.append(fig_dir / f"pred_vs_true_{split}.png")
+    _save_figure(fig, paths[-1])
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    axes[0].hist(np.minimum(p.fk_position_mm, HIST_MAX_MM), bins=100, alpha=0.6, label="FK")
+    axes[0].hist(np.minimum(p.ik_position_mm, HIST_MAX_MM), bins=100, alpha=0.6, label="FK(IK(pose))")
+    axes[0].set_xlabel(f"position error (mm, clipped at {HIST_MAX_MM:g})")
+    axes[0].legend()
+    axes[1].hist(np.minimum(p.fk_orientation_deg, HIST_MAX_DEG), bins=100, alpha=0.6, label="FK")
+    axes[1].hist(np.minimum(p.ik_orientation_deg, HIST_MAX_DEG), bins=100, alpha=0.6, label="FK(IK(pose))")
+    axes[1].set_xlabel(f"orientation error (deg, clipped at {HIST_MAX_DEG:g})")
+    axes[1].legend()
+    fig.suptitle(f"error histograms ({split})")
+    paths.append(fig_dir / f"error_hist_{split}.png")
+    _save_figure(fig, paths[-1])
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    for ax, err, name in ((axes[0], p.fk_position_mm, "FK"), (axes[1], p.ik_position_mm, "FK(IK(pose))")):
+        sc = ax.scatter(
+            true[:, 0],
+            true[:, 1],
+            c=err[idx],
+            s=4,
+            cmap="viridis",
+            vmax=max(float(np.percentile(err[idx], 95)), 1e-6) if len(idx) else None,
+        )
+        fig.colorbar(sc, ax=ax, label="position error (mm)")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(name)
+        ax.set_aspect("equal", adjustable="datalim")
+    fig.suptitle(f"position error over the workspace, top view ({split})")
+    paths.append(fig_dir / f"workspace_error_{split}.png")
+    _save_figure(fig, paths[-1])
+    plt.close(fig)
+    return paths
+
+
+def evaluate_models(models_dir: Path, splits_dir: Path, params: Params, out_dir: Path) -> dict:
+    """Evaluate ``models_dir/{fk,ik}.onnx`` on each ``splits_dir/<split>.parquet``; write into ``out_dir``.
+
+    Writes ``out_dir/metrics.json``, ``out_dir/plots/*.csv`` and ``out_dir/figures/*.png``; returns the
+    metrics. Splits without a file or without usable rows are reported with ``rows: 0``.
+    """
+    models_dir, splits_dir, out_dir = Path(models_dir), Path(splits_dir), Path(out_dir)
+    for name in ("fk.onnx", "ik.onnx"):
+        if not (models_dir / name).exists():
+            raise DataError(f"model not found (run the train stage first): {models_dir / name}")
+    robot = params.load_robot()
+    label_source = _label_source(models_dir, params)
+    fk_session, ik_session = onnx_session(models_dir / "fk.onnx"), onnx_session(models_dir / "ik.onnx")
+    metrics: dict[str, Any] = {"label_source": label_source, "fk": {}, "ik": {}}
+    evaluated: dict[str, _Predictions] = {}
+    for split in SPLITS:
+        frame = read_split(splits_dir, split, required=False)
+        rows = labelled_rows(frame, label_source) if frame is not None else None
+        if rows is None or len(rows) == 0:
+            metrics["fk"][split] = {"rows": 0}
+            metrics["ik"][split] = {"rows": 0}
+            continue
+        predictions = _Predictions(rows, fk_session, ik_session, robot, label_source)
+        for kind, values in predictions.metrics().items():
+            metrics[kind][split] = values
+        for name, table in _plot_tables(split, predictions).items():
+            _write_csv(table, out_dir / "plots" / f"{name}.csv")
+        evaluated[split] = predictions
+    # figures for the held-out split (test, else val, else train): the plot tables cover every split
+    for split in ("test", "val", "train"):
+        if split in evaluated:
+            _figures(split, evaluated[split], out_dir / "figures")
+            break
+    write_json_atomic(out_dir / "metrics.json", metrics)
+    return metrics

@@ -1,0 +1,328 @@
+"""Trajectories and train/val/test splits.
+
+Trajectories: each recording is cut, in stamp order, into runs where the arm dwells (fastest joint slower
+than ``split.dwell_velocity_rad_s``) or moves, plus a cut wherever consecutive frames with joint states are
+more than ``split.gap_s`` apart. Runs shorter than ``split.min_trajectory_frames`` join the run before them.
+A trajectory's id is a 63-bit hash of (recording, stamp of its first frame), so it depends on nothing but
+its own recording.
+
+Splits: whole trajectories go to one split, by *systematic sampling with a hashed start* within each
+recording. A recording's trajectories are put in a hashed order (optionally grouped by workspace region
+first), laid end to end on a circle of circumference 1 with arc lengths proportional to their accepted
+frames, the circle is rotated by a hashed phase, and each trajectory takes the split whose arc of
+``split.fractions`` holds its midpoint. Consequences:
+
+- stable: a trajectory's split depends only on the seed and its own recording, so adding or removing
+  other recordings never moves it (sklearn's GroupShuffleSplit moved 6 of 20 groups when 2 were added);
+- close fractions: each recording's frames match the fractions to within about half a trajectory at each
+  of the three boundaries, which pure per-trajectory hashing does not give when trajectories are few or
+  unequal in size;
+- unbiased: the phase is uniform, so every trajectory lands in each split with the split's probability;
+- the trade-off: when a recording's *own* trajectories or accepted counts change (re-gated, re-segmented),
+  that recording's assignments can shift; ``split.balance_on: all`` weighs trajectories by all their
+  frames instead, so re-gating alone never moves anything, at the cost of fractions only close when
+  acceptance is uniform.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import ConfigError, DataError
+from pipeline.params import Params
+from pipeline.schema import SPLITS, write_parquet
+
+JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
+FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
+COVERAGE_VOXEL_M = 0.05
+_MASK63 = (1 << 63) - 1
+
+
+def stable_hash63(*parts: object) -> int:
+    """A non-negative 63-bit integer from the parts' text (blake2b; the same on every machine and run)."""
+    text = "\x1f".join(str(p) for p in parts).encode("utf-8")
+    return int.from_bytes(hashlib.blake2b(text, digest_size=8).digest(), "little") & _MASK63
+
+
+def stable_unit(*parts: object) -> float:
+    """A number in [0, 1) from the parts' text, uniform over inputs."""
+    return stable_hash63(*parts) / float(1 << 63)
+
+
+def trajectory_id_from_start(recording: str, start_stamp_ns: int) -> int:
+    return stable_hash63("trajectory", recording, int(start_stamp_ns))
+
+
+# --- trajectories ---------------------------------------------------------------------------------------
+
+
+def _split_params(params: Params) -> dict[str, Any]:
+    p = params.section("split")
+    out = {
+        "dwell_velocity_rad_s": float(p.get("dwell_velocity_rad_s", 0.05)),
+        "min_trajectory_frames": int(p.get("min_trajectory_frames", 3)),
+        "gap_s": float(p.get("gap_s", 0.5)),
+        "velocity_window_frames": int(p.get("velocity_window_frames", 2)),
+        "stratify": bool(p.get("stratify", True)),
+        "stratify_voxel_m": float(p.get("stratify_voxel_m", 0.1)),
+        "balance_on": str(p.get("balance_on", "accepted")),
+        "seed": int(p.get("seed", 42)),
+        "fractions": {k: float(v) for k, v in p["fractions"].items()},
+    }
+    problems = []
+    if out["dwell_velocity_rad_s"] <= 0:
+        problems.append("split.dwell_velocity_rad_s must be > 0")
+    if out["gap_s"] <= 0:
+        problems.append("split.gap_s must be > 0")
+    if out["min_trajectory_frames"] < 1 or out["velocity_window_frames"] < 1:
+        problems.append("split.min_trajectory_frames and split.velocity_window_frames must be >= 1")
+    if out["stratify_voxel_m"] <= 0:
+        problems.append("split.stratify_voxel_m must be > 0")
+    if out["balance_on"] not in ("accepted", "all"):
+        problems.append("split.balance_on must be accepted or all")
+    if problems:
+        raise ConfigError("invalid params: " + "; ".join(problems), path=params.source)
+    return out
+
+
+def _require_columns(samples: pd.DataFrame, columns: tuple[str, ...] | list[str], what: str) -> None:
+    missing = [c for c in columns if c not in samples.columns]
+    if missing:
+        raise DataError(f"{what}: samples lack columns {missing}")
+
+
+def _joint_speed(t_s: np.ndarray, q: np.ndarray, window: int) -> np.ndarray:
+    """Fastest joint's speed (rad/s) per frame, by a centred difference over +-window frames."""
+    n = len(t_s)
+    if n < 2:
+        return np.zeros(n)
+    idx = np.arange(n)
+    lo, hi = np.maximum(idx - window, 0), np.minimum(idx + window, n - 1)
+    dt = t_s[hi] - t_s[lo]
+    dq = np.abs(q[hi] - q[lo]).max(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(dt > 0, dq / np.where(dt > 0, dt, 1.0), 0.0)
+
+
+def _runs(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start indices and lengths of runs of equal labels."""
+    if len(labels) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
+    lengths = np.diff(np.r_[starts, len(labels)])
+    return starts, lengths
+
+
+def _absorb_short_runs(labels: np.ndarray, min_frames: int) -> np.ndarray:
+    """Relabel runs shorter than ``min_frames`` as the run before them (the first as the run after it)."""
+    labels = labels.copy()
+    starts, lengths = _runs(labels)
+    for k, (s, n) in enumerate(zip(starts, lengths, strict=True)):
+        if n >= min_frames:
+            continue
+        if s > 0:
+            labels[s : s + n] = labels[s - 1]
+        elif k + 1 < len(starts):
+            labels[s : s + n] = labels[starts[k + 1]]
+    return labels
+
+
+def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+    """trajectory_id per frame of one recording, frames already in stamp order."""
+    n = len(stamp_ns)
+    valid = np.isfinite(q).all(axis=1)
+    segment = np.zeros(n, dtype=np.int64)  # running segment number per frame
+    if valid.any():
+        vi = np.flatnonzero(valid)
+        t_s = (stamp_ns[vi] - stamp_ns[vi[0]]).astype(np.float64) * 1e-9
+        block = np.r_[0, np.cumsum(np.diff(t_s) > cfg["gap_s"])]
+        moving = np.zeros(len(vi), dtype=bool)
+        for b in np.unique(block):
+            sel = np.flatnonzero(block == b)
+            speed = _joint_speed(t_s[sel], q[vi[sel]], cfg["velocity_window_frames"])
+            moving[sel] = speed >= cfg["dwell_velocity_rad_s"]
+        # one label per (block, dwell/move) run, short runs absorbed within their block
+        labels = block * 2 + moving
+        for b in np.unique(block):
+            sel = np.flatnonzero(block == b)
+            labels[sel] = _absorb_short_runs(labels[sel], cfg["min_trajectory_frames"])
+        seg_valid = np.r_[0, np.cumsum(labels[1:] != labels[:-1])]
+        # frames without joints take the segment before them (the first segment when at the start)
+        owner = np.maximum(np.searchsorted(vi, np.arange(n), side="right") - 1, 0)
+        segment = seg_valid[owner]
+        first_of_segment = vi[np.flatnonzero(np.r_[True, seg_valid[1:] != seg_valid[:-1]])]
+    else:
+        first_of_segment = np.array([0])
+    ids = np.array([trajectory_id_from_start(recording, stamp_ns[i]) for i in first_of_segment], dtype=np.int64)
+    return ids[segment]
+
+
+def assign_trajectories(samples: pd.DataFrame, params: Params) -> pd.Series:
+    """trajectory_id (int64) per row: dwell/move runs from joint speed, cut at gaps, per recording.
+
+    Rows with NaN joints take the trajectory of the frame with joints before them (or, at the start of a
+    recording, the first trajectory). The result is aligned with ``samples.index``.
+    """
+    _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "assign_trajectories")
+    cfg = _split_params(params)
+    out = np.zeros(len(samples), dtype=np.int64)
+    recordings = samples["recording"].to_numpy()
+    stamps = samples["stamp_ns"].to_numpy(dtype=np.int64)
+    joints = samples[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
+    for recording in pd.unique(recordings):
+        rows = np.flatnonzero(recordings == recording)
+        order = rows[np.argsort(stamps[rows], kind="stable")]
+        out[order] = _segment_one_recording(str(recording), stamps[order], joints[order], cfg)
+    return pd.Series(out, index=samples.index, name="trajectory_id", dtype="int64")
+
+
+# --- splits ---------------------------------------------------------------------------------------------
+
+
+def _region_keys(positions: np.ndarray, voxel_m: float) -> list[tuple[int, int, int]]:
+    """Coarse workspace voxel of each trajectory's mean position ((0, 0, 0) where unknown)."""
+    keys = []
+    for p in positions:
+        if np.isfinite(p).all():
+            keys.append(tuple(int(v) for v in np.floor(p / voxel_m)))
+        else:
+            keys.append((0, 0, 0))
+    return keys
+
+
+def _systematic_assignment(
+    weights: np.ndarray, order_keys: list[tuple], phase: float, fractions: dict[str, float]
+) -> np.ndarray:
+    """Split name per group: groups in key order on a circle, rotated by ``phase``, cut at the fractions."""
+    order = sorted(range(len(weights)), key=lambda k: order_keys[k])
+    w = weights[order].astype(np.float64)
+    total = w.sum()
+    mid = (np.cumsum(w) - w / 2) / total if total > 0 else (np.arange(len(w)) + 0.5) / max(len(w), 1)
+    u = (phase + mid) % 1.0
+    edges = np.cumsum([fractions[s] for s in SPLITS])
+    names = np.array(SPLITS, dtype=object)[np.minimum(np.searchsorted(edges, u, side="right"), len(SPLITS) - 1)]
+    out = np.empty(len(weights), dtype=object)
+    out[order] = names
+    return out
+
+
+def assign_splits(samples: pd.DataFrame, params: Params) -> pd.Series:
+    """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
+
+    Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories.
+    """
+    _require_columns(samples, ("recording", "stamp_ns", "status"), "assign_splits")
+    cfg = _split_params(params)
+    if "trajectory_id" in samples.columns and samples["trajectory_id"].notna().all():
+        trajectory = samples["trajectory_id"].to_numpy(dtype=np.int64)
+    else:
+        trajectory = assign_trajectories(samples, params).to_numpy()
+    accepted = (samples["status"] == "accepted").to_numpy()
+    weighted = accepted if cfg["balance_on"] == "accepted" else np.ones(len(samples), dtype=bool)
+    has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
+    frame = pd.DataFrame(
+        {
+            "recording": samples["recording"].astype(str).to_numpy(),
+            "trajectory_id": trajectory,
+            "weight": weighted.astype(np.int64),
+            "accepted": accepted.astype(np.int64),
+        }
+    )
+    if has_fk:
+        pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+        for i, c in enumerate("xyz"):
+            frame[c] = np.where(accepted, pos[:, i], np.nan)
+    groups = frame.groupby(["recording", "trajectory_id"], sort=True).agg(
+        weight=("weight", "sum"),
+        accepted=("accepted", "sum"),
+        **({c: (c, "mean") for c in "xyz"} if has_fk else {}),
+    )
+    groups = groups[groups["accepted"] > 0]
+    split_of: dict[tuple[str, int], str] = {}
+    for recording, g in groups.groupby(level="recording", sort=True):
+        tids = g.index.get_level_values("trajectory_id").to_numpy()
+        hashes = [stable_hash63(cfg["seed"], "order", recording, int(t)) for t in tids]
+        if cfg["stratify"] and has_fk:
+            regions = _region_keys(g[["x", "y", "z"]].to_numpy(), cfg["stratify_voxel_m"])
+            keys = [(*r, h) for r, h in zip(regions, hashes, strict=True)]
+        else:
+            keys = [(h,) for h in hashes]
+        names = _systematic_assignment(
+            g["weight"].to_numpy(), keys, stable_unit(cfg["seed"], "phase", recording), cfg["fractions"]
+        )
+        split_of.update({(str(recording), int(t)): str(s) for t, s in zip(tids, names, strict=True)})
+    keys = zip(frame["recording"], frame["trajectory_id"], strict=True)
+    values = [split_of.get((r, int(t))) if a else None for (r, t), a in zip(keys, accepted, strict=True)]
+    return pd.Series(values, index=samples.index, name="split", dtype=object)
+
+
+# --- balance report and files ---------------------------------------------------------------------------
+
+
+def _voxels(pos: np.ndarray, voxel_m: float) -> set[tuple[int, int, int]]:
+    pos = pos[np.isfinite(pos).all(axis=1)]
+    return {tuple(v) for v in np.floor(pos / voxel_m).astype(np.int64).tolist()}
+
+
+def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> dict[str, Any]:
+    """Counts and workspace coverage per split, plus consistency checks.
+
+    Per split: frames, frame_fraction (of all split frames), trajectories, recordings, x/y/z ranges of
+    the FK position (m), occupied ``voxel_m`` voxels and their share of all voxels the accepted rows occupy.
+    ``trajectories_in_several_splits`` must be 0; ``accepted_without_split`` counts accepted rows left out.
+    """
+    _require_columns(samples, ("recording", "status", "trajectory_id", "split"), "split_balance")
+    has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
+    in_split = samples["split"].notna()
+    accepted = samples["status"] == "accepted"
+    n_split = int(in_split.sum())
+    all_voxels = _voxels(samples.loc[accepted, list(FK_POSITION_COLUMNS)].to_numpy(float), voxel_m) if has_fk else set()
+    per_split: dict[str, Any] = {}
+    for name in SPLITS:
+        part = samples[samples["split"] == name]
+        entry: dict[str, Any] = {
+            "frames": len(part),
+            "frame_fraction": (len(part) / n_split) if n_split else 0.0,
+            "trajectories": int(part.groupby(["recording", "trajectory_id"]).ngroups) if len(part) else 0,
+            "recordings": int(part["recording"].nunique()),
+        }
+        if has_fk:
+            pos = part[list(FK_POSITION_COLUMNS)].to_numpy(float)
+            finite = pos[np.isfinite(pos).all(axis=1)]
+            for i, axis in enumerate("xyz"):
+                entry[f"{axis}_range_m"] = (
+                    [float(finite[:, i].min()), float(finite[:, i].max())] if len(finite) else None
+                )
+            vox = _voxels(pos, voxel_m)
+            entry["voxels_occupied"] = len(vox)
+            entry["voxel_coverage"] = (len(vox) / len(all_voxels)) if all_voxels else 0.0
+        per_split[name] = entry
+    labelled = samples[in_split]
+    several = int((labelled.groupby(["recording", "trajectory_id"])["split"].nunique() > 1).sum()) if n_split else 0
+    return {
+        "splits": per_split,
+        "voxel_m": voxel_m,
+        "voxels_occupied_all": len(all_voxels),
+        "accepted_frames": int(accepted.sum()),
+        "accepted_without_split": int((accepted & ~in_split).sum()),
+        "trajectories_in_several_splits": several,
+    }
+
+
+def write_splits(samples: pd.DataFrame, out_dir: str | Path) -> dict[str, Path]:
+    """Write ``out_dir/{train,val,test}.parquet`` (schema "samples", rows whose ``split`` is that name).
+
+    ``out_dir`` is the splits folder itself (``DIR/splits``). Each file is written atomically.
+    """
+    _require_columns(samples, ("split",), "write_splits")
+    out_dir = Path(out_dir)
+    paths = {}
+    for name in SPLITS:
+        part = samples[samples["split"] == name].reset_index(drop=True)
+        paths[name] = write_parquet(part, out_dir / f"{name}.parquet", "samples")
+    return paths
