@@ -60,15 +60,16 @@ class Sqlite3Source:
         self._tmpdir = tempfile.TemporaryDirectory(prefix="armpipe-salvage-")
         copy = Path(self._tmpdir.name) / self.path.name
         shutil.copyfile(self.path, copy)
-        header = copy.read_bytes()[:100] if copy.stat().st_size >= 100 else b""
-        if len(header) < 100:
-            raise RecordingError("sqlite3 database truncated inside its header", path=self.path)
-        (page_size,) = struct.unpack(">H", header[16:18])
-        (page_count,) = struct.unpack(">I", header[28:32])
-        page_size = 65536 if page_size == 1 else page_size
         with copy.open("r+b") as handle:
+            header = handle.read(100)
+            if len(header) < 100 or not header.startswith(MAGIC):
+                self.close()
+                raise RecordingError("sqlite3 database truncated inside its header", path=self.path)
+            (page_size,) = struct.unpack(">H", header[16:18])
+            (page_count,) = struct.unpack(">I", header[28:32])
+            page_size = 65536 if page_size == 1 else page_size
             if handle.seek(0, 2) < page_size * page_count:
-                handle.truncate(page_size * page_count)
+                handle.truncate(page_size * page_count)  # sparse: the missing pages read as zeros
         self._salvage = apsw.Connection(
             f"file:{copy}?immutable=1", flags=apsw.SQLITE_OPEN_READONLY | apsw.SQLITE_OPEN_URI
         )
@@ -89,7 +90,7 @@ class Sqlite3Source:
                 f"damaged rosbag2 sqlite3 file: its topic table is lost ({_reason(err)})", path=self.path
             ) from None
         counts: dict[int, int] = {}
-        for topic_id, _, _ in self._salvaged_rows(connection, None, {}):
+        for topic_id, _, _ in self._salvaged_rows(connection, None):
             counts[topic_id] = counts.get(topic_id, 0) + 1
         return [
             Channel(
@@ -103,7 +104,7 @@ class Sqlite3Source:
         ]
 
     def _salvaged_rows(
-        self, connection: apsw.Connection, topic_ids: list[int] | None, names: dict[int, str]
+        self, connection: apsw.Connection, topic_ids: list[int] | None
     ) -> Iterator[tuple[int, int, bytes]]:
         query = "SELECT topic_id, timestamp, data FROM messages"
         if topic_ids is not None:
@@ -143,11 +144,9 @@ class Sqlite3Source:
         if self._reader is None:
             if self._salvage is None:
                 raise RecordingError("database is closed", path=self.path)
-            names = {}
-            for row in self._salvage.execute("SELECT id, name FROM topics"):
-                names[row[0]] = row[1]
+            names = {row[0]: row[1] for row in self._salvage.execute("SELECT id, name FROM topics")}
             ids = [tid for tid, name in names.items() if topics is None or name in topics]
-            for topic_id, timestamp, data in self._salvaged_rows(self._salvage, ids, names):
+            for topic_id, timestamp, data in self._salvaged_rows(self._salvage, ids):
                 yield timestamp, names[topic_id], data
             return
         wanted = [c for c in self._reader.connections if topics is None or c.topic in topics]
