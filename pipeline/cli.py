@@ -75,6 +75,9 @@ def simulate(
     params: Annotated[Path | None, typer.Option("--params", help="params YAML (topics, camera, gate)")] = None,
     events: Annotated[bool, typer.Option("--events/--no-events", help="LED hidden, depth holes, gaps")] = True,
     tf_static: Annotated[bool, typer.Option("--tf-static/--no-tf-static")] = True,
+    depth_background: Annotated[
+        str, typer.Option("--depth-background", help="wall (noisy room depth) | backdrop (no depth behind the arm)")
+    ] = "wall",
 ) -> None:
     """A realistic synthetic session with its ground truth (<stem>.truth.parquet beside it)."""
     from pipeline.simulate import SimConfig, simulate_session

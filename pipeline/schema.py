@@ -98,7 +98,7 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
         if col.type == "string":
             arrays.append(pa.array(values.astype(object).where(values.notna(), None).tolist(), type=typ))
         elif col.type.startswith("int") and col.nullable:
-            arrays.append(pa.array(values.astype("Int64").tolist(), type=typ))
+            arrays.append(pa.array(values.astype("Int64"), type=typ))
         else:
             arrays.append(pa.array(values.to_numpy(), type=typ))
     return pa.Table.from_arrays(arrays, schema=schema.arrow())

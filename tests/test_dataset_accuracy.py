@@ -88,6 +88,8 @@ def test_joints_at_the_image_stamp_match_truth_within_1e_3_rad_p99(processed_raw
 
 def test_each_rejection_reason_is_found_and_no_truth_rejected_frame_is_accepted(processed_raw):
     m = _merge(*processed_raw)
+    # frames within measurement error of the RMSE or x gate (truth's near_gate) are ambiguous by nature
+    m = m[~m["near_gate"]]
     for reason in STATUSES[:-1]:
         truth_rows = m["expected_status"] == reason
         if truth_rows.sum() == 0:
