@@ -247,11 +247,17 @@ def _ros1_name(msgtype: str) -> str:
 
 
 def _write_mcap(
-    events: list[Event], path: Path, ros1: bool, compression: CompressionType, chunk: int, finish: bool = True
+    events: list[Event],
+    path: Path,
+    ros1: bool,
+    compression: CompressionType,
+    chunk: int,
+    finish: bool = True,
+    options: dict[str, Any] | None = None,
 ) -> None:
     builder = Builder(ros1)
     with path.open("wb") as stream:
-        writer = McapWriter(stream, chunk_size=chunk, compression=compression, enable_crcs=True)
+        writer = McapWriter(stream, chunk_size=chunk, compression=compression, enable_crcs=True, **(options or {}))
         writer.start(profile="ros1" if ros1 else "ros2", library="armpipe-tests")
         schemas: dict[str, int] = {}
         channels: dict[str, int] = {}
@@ -312,18 +318,20 @@ def write_recording(
     compression: str = "zstd",
     rosbags_mcap: bool = False,
     unfinished: bool = False,
+    mcap_options: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``events`` as ``fmt`` at ``path`` (a file, or a directory for rosbag2) and return the path.
 
     ``compression``: zstd/lz4/none for MCAP; lz4/bz2/none for ROS 1 bags (zstd means lz4 there).
     ``rosbags_mcap``: keep rosbags' own MCAP storage file in a rosbag2-mcap directory.
     ``unfinished``: an MCAP file left without its summary, as by a recorder that was killed.
+    ``mcap_options``: more keyword arguments for mcap's Writer (use_statistics, index_types, ...).
     """
     mcap_compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
     if fmt == "mcap-ros2":
-        _write_mcap(events, path, False, mcap_compression[compression], chunk_bytes, not unfinished)
+        _write_mcap(events, path, False, mcap_compression[compression], chunk_bytes, not unfinished, mcap_options)
     elif fmt == "mcap-ros1":
-        _write_mcap(events, path, True, mcap_compression[compression], chunk_bytes, not unfinished)
+        _write_mcap(events, path, True, mcap_compression[compression], chunk_bytes, not unfinished, mcap_options)
     elif fmt == "ros1-bag":
         _write_bag(events, path, "lz4" if compression == "zstd" else compression, chunk_bytes)
     elif fmt == "rosbag2-sqlite3":

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from mcap.writer import IndexType
 from mcap.writer import Writer as McapWriter
 from recording_writers import (
     FORMATS,
@@ -162,6 +163,21 @@ def test_every_chunk_compression_reads_back(tmp_path: Path, sample_events, fmt: 
     with open_recording(path) as reader:
         got = [(m.topic, m.log_time_ns, header_stamp_ns(m.msg)) for m in reader.messages()]
     assert got == [(e.topic, e.log_time_ns, _stamp(e)) for e in sample_events]
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"use_statistics": False}, {"use_statistics": False, "index_types": IndexType.CHUNK}, {"use_chunking": False}],
+    ids=["no-statistics", "no-message-index", "unchunked"],
+)
+def test_mcap_counts_come_from_whatever_index_there_is(tmp_path: Path, sample_events, options: dict) -> None:
+    path = write_recording(sample_events, tmp_path / "x.mcap", "mcap-ros2", mcap_options=options)
+    with open_recording(path) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        got = [(topic, log_time) for topic, log_time, _ in reader.raw_messages()]
+        assert reader.problems == []
+    assert counts == {topic: sum(e.topic == topic for e in sample_events) for topic, _ in TOPICS.values()}
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
 
 
 def test_rosbag2_with_rosbags_own_mcap_storage_reads_back(tmp_path: Path, sample_events) -> None:

@@ -141,16 +141,29 @@ class McapSource:
         ]
 
     def _message_counts(self, summary: Summary) -> dict[int, int]:
+        """Per channel id: from the statistics record, else the message indexes, else by reading the chunks."""
         if summary.statistics is not None:
             return dict(summary.statistics.channel_message_counts)
         counts: dict[int, int] = {}
-        for chunk_index in summary.chunk_indexes:
-            for channel_id, offset in chunk_index.message_index_offsets.items():
-                self._file.seek(offset)
-                record = next(StreamReader(self._file, skip_magic=True, record_size_limit=self._size).records)
-                if isinstance(record, MessageIndex):
+        try:
+            for chunk_index in summary.chunk_indexes:
+                if not chunk_index.message_index_offsets:
+                    raise McapError("chunk without message indexes")
+                for channel_id, offset in chunk_index.message_index_offsets.items():
+                    self._file.seek(offset)
+                    record = next(StreamReader(self._file, skip_magic=True, record_size_limit=self._size).records)
+                    if not isinstance(record, MessageIndex):
+                        raise McapError("message index offset points elsewhere")
                     counts[channel_id] = counts.get(channel_id, 0) + len(record.records)
-        return counts
+            return counts
+        except DAMAGE_ERRORS:
+            first_channel = {}
+            for channel in summary.channels.values():
+                first_channel.setdefault(channel.topic, channel.id)
+            counts = {}
+            for _, topic, _ in self._indexed(summary, None):
+                counts[first_channel[topic]] = counts.get(first_channel[topic], 0) + 1
+            return counts
 
     def _count_by_scanning(self) -> list[Channel]:
         counts: dict[int, int] = {}
