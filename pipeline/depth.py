@@ -11,8 +11,10 @@ The depth statistic: the valid pixels (finite, > 0, within ``[min_m, max_m]``) o
 (2 * window_px + 1)^2 square around the pixel are split into surfaces at depth gaps; the LED's
 surface is the one under the LED pixel (or, where that pixel has no depth, the nearest surface with
 enough support), so a window that straddles the gripper's silhouette does not mix in the wall behind.
-The depth is that surface's median; ``valid_fraction`` is its share of the square. Below
-``min_valid_fraction`` the depth is NaN (the frame is ``depth_invalid``).
+The depth is that surface's robust plane (least squares, outliers rejected; the median where a plane
+is not determined) evaluated at the sub-pixel LED position, so a tilted surface is not read half a
+pixel off; ``valid_fraction`` is the surface's share of the square. Below ``min_valid_fraction`` the
+depth is NaN (the frame is ``depth_invalid``).
 
 ``optical_from_pixels`` deprojects pixels at depths (z along the optical axis, as aligned RealSense
 depth is) into points in the optical frame (x right, y down, z forward), undoing the camera_info
@@ -40,6 +42,10 @@ EDGE_GAP_M = 0.015
 EDGE_GAP_FRACTION = 0.03
 # A surface needs at least this share of the valid pixels to be chosen when the LED pixel has no depth.
 MIN_SURFACE_SHARE = 0.2
+# A plane is fitted to the surface (to follow its tilt to the sub-pixel LED position) from this many
+# pixels on; residuals within this (or 3 robust sigmas) count as inliers.
+MIN_PLANE_PIXELS = 8
+PLANE_MIN_TOLERANCE_M = 0.0015
 
 # Distortion models by camera_info name.
 PINHOLE_MODELS = ("plumb_bob", "rational_polynomial")
@@ -107,14 +113,17 @@ def depth_window(depth_raw: NDArray, u: float, v: float, half: int) -> NDArray:
     return depth_raw[v0 : min(cv + half + 1, height), u0 : min(cu + half + 1, width)].copy()
 
 
-def _surface_depth(values_m: NDArray[np.float64], centre_m: float) -> NDArray[np.float64]:
-    """The valid depths on the LED's surface: the gap-separated group holding ``centre_m`` (the LED
-    pixel's own depth; NaN when it has none), else the nearest group with enough support."""
-    ordered = np.sort(values_m)
-    breaks = np.flatnonzero(np.diff(ordered) > np.maximum(EDGE_GAP_M, EDGE_GAP_FRACTION * ordered[:-1])) + 1
+def _surface_members(values_m: NDArray[np.float64], centre_m: float) -> NDArray[np.intp]:
+    """Indices into ``values_m`` of the LED's surface: the gap-separated depth group holding
+    ``centre_m`` (the LED pixel's own depth; NaN when it has none), else the nearest group with enough
+    support."""
+    order = np.argsort(values_m, kind="stable")
+    ordered = values_m[order]
+    gaps = np.maximum(EDGE_GAP_M, EDGE_GAP_FRACTION * ordered[:-1])
+    breaks = np.flatnonzero(np.diff(ordered) > gaps) + 1
     if breaks.size == 0:
-        return ordered
-    groups = np.split(ordered, breaks)  # nearest surface first
+        return order
+    groups = np.split(order, breaks)  # nearest surface first
     support = MIN_SURFACE_SHARE * ordered.size
     if math.isfinite(centre_m):
         group = groups[int(np.searchsorted(breaks, np.searchsorted(ordered, centre_m), side="right"))]
@@ -126,6 +135,31 @@ def _surface_depth(values_m: NDArray[np.float64], centre_m: float) -> NDArray[np
     return max(groups, key=len)
 
 
+def _surface_depth_at(z_m: NDArray[np.float64], du: NDArray[np.float64], dv: NDArray[np.float64]) -> float:
+    """Depth of one surface at offset (0, 0) from its pixels' depths ``z_m`` at offsets (du, dv) px.
+
+    A least-squares plane (one round of outlier rejection) follows a tilted surface to the LED's
+    sub-pixel position; the median is the fallback where a plane is not determined, and the plane
+    may not stray from the median by more than the noise allows.
+    """
+    median = float(np.median(z_m))
+    if z_m.size < MIN_PLANE_PIXELS:
+        return median
+    design = np.stack([np.ones_like(du), du, dv], axis=1)
+    keep = np.ones(z_m.size, dtype=bool)
+    for _ in range(2):
+        if keep.sum() < MIN_PLANE_PIXELS or np.linalg.matrix_rank(design[keep]) < 3:
+            return median
+        coef = np.linalg.lstsq(design[keep], z_m[keep], rcond=None)[0]
+        residual = z_m - design @ coef
+        spread = 1.4826 * float(np.median(np.abs(residual[keep])))
+        keep = np.abs(residual) <= max(3.0 * spread, PLANE_MIN_TOLERANCE_M)
+    spread_z = 1.4826 * float(np.median(np.abs(z_m - median)))
+    if abs(coef[0] - median) > max(3.0 * spread_z, PLANE_MIN_TOLERANCE_M):
+        return median
+    return float(coef[0])
+
+
 def depth_from_window(
     window: NDArray, metres_per_unit: float, u: float, v: float, params: DepthParams
 ) -> tuple[float, float]:
@@ -133,28 +167,31 @@ def depth_from_window(
 
     ``window`` is raw depth (uint16 with ``metres_per_unit`` 0.001, or float metres with 1.0; 0 and
     NaN are invalid), e.g. from :func:`depth_window`, with ``u - u0, v - v0``. Pixels of the square
-    outside the window (the frame's border) count as invalid. Returns ``(nan, fraction)`` when the
-    LED's surface covers less than ``min_valid_fraction`` of the square, ``(nan, 0.0)`` when (u, v) is
-    not on the window.
+    outside the window (the frame's border) count as invalid. ``valid_fraction`` is the share of the
+    (2 * window_px + 1)^2 square on the LED's surface. Returns ``(nan, fraction)`` when that is below
+    ``min_valid_fraction``, ``(nan, 0.0)`` when (u, v) is not on the window.
     """
     height, width = window.shape[:2]
     if not (math.isfinite(u) and math.isfinite(v)) or not (-0.5 <= u < width - 0.5 and -0.5 <= v < height - 0.5):
         return math.nan, 0.0
     cu, cv, half = round(u), round(v), params.window_px
-    square = window[max(cv - half, 0) : cv + half + 1, max(cu - half, 0) : cu + half + 1]
+    su0, sv0 = max(cu - half, 0), max(cv - half, 0)
+    square = window[sv0 : cv + half + 1, su0 : cu + half + 1]
     metres = square.astype(np.float64) * metres_per_unit
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(metres) & (metres >= params.min_m) & (metres <= params.max_m) & (metres > 0)
-    values = metres[valid]
-    if values.size == 0:
+    rows, cols = np.nonzero(valid)
+    if rows.size == 0:
         return math.nan, 0.0
-    centre = float(window[cv, cu]) * metres_per_unit
-    centre_ok = math.isfinite(centre) and params.min_m <= centre <= params.max_m and centre > 0
-    surface = _surface_depth(values, centre if centre_ok else math.nan)
-    fraction = surface.size / float(params.side_px * params.side_px)
+    values = metres[rows, cols]
+    centre = float(metres[cv - sv0, cu - su0]) if valid[cv - sv0, cu - su0] else math.nan
+    members = _surface_members(values, centre)
+    fraction = members.size / float(params.side_px * params.side_px)
     if fraction < params.min_valid_fraction:
         return math.nan, fraction
-    return float(np.median(surface)), fraction
+    du = cols[members] + su0 - u
+    dv = rows[members] + sv0 - v
+    return _surface_depth_at(values[members], du.astype(np.float64), dv.astype(np.float64)), fraction
 
 
 def depth_at_pixel(
@@ -206,7 +243,7 @@ def normalized_from_pixels(u: ArrayLike, v: ArrayLike, camera: CameraModel) -> F
 def optical_from_pixels(u: ArrayLike, v: ArrayLike, depth_m: ArrayLike, camera: CameraModel) -> FloatArray:
     """Points [N, 3] (m) in the optical frame of pixels (u, v) [N] at depths ``depth_m`` [N] (along z).
 
-    NaN in, NaN out (per point).
+    A point with any NaN input is NaN throughout.
     """
     u = np.asarray(u, dtype=np.float64).ravel()
     v = np.asarray(v, dtype=np.float64).ravel()
@@ -214,4 +251,6 @@ def optical_from_pixels(u: ArrayLike, v: ArrayLike, depth_m: ArrayLike, camera: 
     if not (u.shape == v.shape == z.shape):
         raise ValueError(f"u, v and depth_m must have the same length, got {u.shape}, {v.shape}, {z.shape}")
     xy = normalized_from_pixels(u, v, camera)
-    return np.stack([xy[:, 0] * z, xy[:, 1] * z, z], axis=1)
+    points = np.stack([xy[:, 0] * z, xy[:, 1] * z, z], axis=1)
+    points[~np.all(np.isfinite(points), axis=1)] = np.nan
+    return points
