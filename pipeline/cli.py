@@ -255,7 +255,8 @@ def synth_dataset(
 def main() -> None:
     """Console entry point: PipelineError -> one line and exit 2; anything unforeseen -> one line and exit 1."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # click returns the exit code of typer.Exit here
+        sys.exit(code if isinstance(code, int) else 0)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except PipelineError as err:

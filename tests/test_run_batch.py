@@ -144,32 +144,29 @@ def test_nothing_usable_exits_with_its_own_code_and_one_line(bad_files, tmp_path
     assert "Traceback" not in res.stderr
 
 
-def test_two_fresh_runs_give_byte_identical_parquet_files(batch_dir, tmp_path):
-    outs = []
-    for i in range(2):
-        out = tmp_path / f"out{i}"
-        res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
-        assert res.returncode == 0, res.stderr
-        outs.append(out)
-    for rel in (
-        "samples.parquet",
-        "splits/train.parquet",
-        "splits/val.parquet",
-        "splits/test.parquet",
-        "qa/summary.json",
-        "qa/report.html",
-    ):
-        assert (outs[0] / rel).read_bytes() == (outs[1] / rel).read_bytes(), rel
+@pytest.fixture(scope="module")
+def reference_out(batch_dir, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("reference") / "out"
+    res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def _files(root: Path) -> dict[Path, bytes]:
+    return {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def test_two_fresh_runs_give_byte_identical_outputs(batch_dir, reference_out, tmp_path):
+    out = tmp_path / "again"
+    res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
+    assert res.returncode == 0, res.stderr
+    assert _files(out) == _files(reference_out)
 
 
 @pytest.mark.parametrize("kill_after_s", [0.8, 2.5, 4.5])
 def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uninterrupted_run(
-    batch_dir, tmp_path, kill_after_s
+    batch_dir, reference_out, tmp_path, kill_after_s
 ):
-    reference = tmp_path / "reference"
-    assert (
-        _run(["run", *_recordings_only(batch_dir), "--out", reference, "--skip-train", "--no-progress"]).returncode == 0
-    )
     out = tmp_path / "killed"
     proc = subprocess.Popen(
         [*ARMPIPE, "run", *map(str, _recordings_only(batch_dir)), "--out", str(out), "--skip-train", "--no-progress"],
@@ -181,11 +178,9 @@ def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uni
     time.sleep(kill_after_s)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    # whatever exists under its final name now is a complete file, never a half-written one
+    # whatever exists now under its final name is a complete file, never a half-written one
     if (out / "samples.parquet").exists():
         pd.read_parquet(out / "samples.parquet")
     res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
     assert res.returncode == 0, res.stderr
-    ref = {p.relative_to(reference): p.read_bytes() for p in reference.rglob("*") if p.is_file()}
-    got = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    assert got == ref
+    assert _files(out) == _files(reference_out)
