@@ -4,8 +4,11 @@ The LED shows as a saturated near-white core inside a wide red halo, in a dark n
 look partly like it: dull red objects (red, but no bright core), small white glints (bright, but no red
 halo) and noise. The old online node took the single brightest red pixel; here:
 
-1. A cheap full-frame pass on a half-size frame: red dominance ``R - max(G, B)``, box-blurred to the
-   halo's scale. The halo makes the LED the reddest spot; its few highest peaks are the candidates.
+1. A cheap full-frame pass: every core pixel is bright and near-white, so min(R, G, B) is at least
+   ``core_min_value * (1 - core_max_saturation / 255)``; one ``inRange`` finds those pixels (dull red
+   objects never among them), which are grouped into 8 px cells. A few pixels on two rings around each
+   cell are probed for red dominance ``R - max(G, B)``: cells with no red around them (glints, hot
+   pixels) are dropped, the others are ranked reddest first (at most ``MAX_CANDIDATES``).
 2. Each candidate gets a small-window analysis at full resolution: the near-white core (HSV value
    high, saturation low) nearest the candidate, then the red ring just outside that core.
 3. Sub-pixel position: a background-subtracted, Gaussian-windowed intensity centroid, iterated so the
@@ -13,6 +16,10 @@ halo) and noise. The old online node took the single brightest red pixel; here:
 4. Confidence: each piece of evidence is mapped to [0, 1] by a ramp that is exactly 0.5 at its
    threshold (``core_min_value``, ``core_max_saturation``, ``halo_min_red_ratio``); the confidence is
    the weakest of them, so with ``min_confidence = 0.5`` a frame is ``found`` when every test passes.
+
+Known limit: a white glint sitting on a dull red object has a core and a red ring, and passes these
+per-frame tests (its ring is as red as a halo); such a static false LED would have to be caught across
+frames (it does not move with the arm). Simulated sessions keep distractors apart.
 
 Pixel convention: integer coordinates are pixel centres, ``u`` is the column and ``v`` the row, as in
 OpenCV and CameraInfo K.
@@ -140,9 +147,10 @@ def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int,
     points = points.reshape(-1, 2)
     cells_per_row = width // CANDIDATE_CELL_PX + 1
     cell = (points[:, 1] // CANDIDATE_CELL_PX) * cells_per_row + points[:, 0] // CANDIDATE_CELL_PX
-    _, inverse, counts = np.unique(cell, return_inverse=True, return_counts=True)
-    centre_u = np.bincount(inverse, weights=points[:, 0]) / counts
-    centre_v = np.bincount(inverse, weights=points[:, 1]) / counts
+    counts = np.bincount(cell)
+    occupied = np.flatnonzero(counts)
+    centre_u = np.bincount(cell, weights=points[:, 0])[occupied] / counts[occupied]
+    centre_v = np.bincount(cell, weights=points[:, 1])[occupied] / counts[occupied]
     cu, cv = np.rint(centre_u).astype(np.int32), np.rint(centre_v).astype(np.int32)
     probe_u = np.clip(cu[:, None] + _PROBE_OFFSETS[None, :, 0], 0, width - 1)
     probe_v = np.clip(cv[:, None] + _PROBE_OFFSETS[None, :, 1], 0, height - 1)
