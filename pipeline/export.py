@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +48,8 @@ def export_onnx(module: nn.Module, path: str | Path, input_name: str, output_nam
     module = module.to("cpu").eval()
     example = torch.zeros(2, 6, dtype=torch.float32)
     buffer = io.BytesIO()
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter's notice
         torch.onnx.export(
             module,
             (example,),
@@ -85,13 +87,27 @@ def run_onnx(path_or_session: Any, values: np.ndarray) -> np.ndarray:
     return session.run(None, {name: x})[0].astype(np.float64)
 
 
-def onnx_torch_max_difference(module: nn.Module, path: str | Path, values: np.ndarray) -> float:
-    """Largest absolute difference between the ONNX model and the torch module on ``values``."""
+def onnx_torch_max_difference(module: nn.Module, path: str | Path, values: np.ndarray, kind: str) -> float:
+    """Largest absolute difference between the ONNX model and the torch module on ``values``.
+
+    IK: over the joints (rad). FK: over the position (m) and the rotation-matrix entries of roll, pitch,
+    yaw: the angles themselves are compared through their rotation because near pitch = +-90 deg (and
+    at yaw = +-pi) float32 rounding of the same rotation moves roll and yaw by far more than 1e-5.
+    """
     module = module.to("cpu").eval()
+    if len(values) == 0:
+        return 0.0
     x = torch.as_tensor(np.asarray(values, dtype=np.float32))
     with torch.no_grad():
         expected = module(x).numpy().astype(np.float64)
-    return float(np.max(np.abs(run_onnx(path, values) - expected))) if len(values) else 0.0
+    got = run_onnx(path, values)
+    if kind == "ik":
+        return float(np.max(np.abs(got - expected)))
+    from pipeline.geometry import matrix_from_rpy
+
+    position = np.abs(got[:, 0:3] - expected[:, 0:3]).max()
+    rotation = np.abs(matrix_from_rpy(got[:, 3:6]) - matrix_from_rpy(expected[:, 3:6])).max()
+    return float(max(position, rotation))
 
 
 def file_sha256(path: str | Path) -> str:

@@ -55,7 +55,7 @@ class NetConfig:
         return cls(architecture="seed", hidden=SEED_HIDDEN, activation="relu")
 
 
-def safe_scale(std: FloatArray, floor: float) -> FloatArray:
+def safe_scale(std: FloatArray, floor: float | FloatArray) -> FloatArray:
     """Standard deviations made safe to divide by: ``sqrt(std^2 + floor^2)``.
 
     A (near-)constant training feature then gets scale ~``floor`` instead of ~0 (the seed's joint_6 scale
@@ -63,7 +63,7 @@ def safe_scale(std: FloatArray, floor: float) -> FloatArray:
     the network's input by at most ``d / floor``.
     """
     std = np.asarray(std, dtype=np.float64)
-    return np.sqrt(std**2 + float(floor) ** 2)
+    return np.sqrt(std**2 + np.asarray(floor, dtype=np.float64) ** 2)
 
 
 def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.Sequential:

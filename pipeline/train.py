@@ -86,11 +86,11 @@ class TrainConfig:
     seed: int = 42
     synth_samples: int = 20000
     synth_joint_noise_rad: float = 0.0
-    feature_floor: float = 0.01
-    position_floor_m: float = 0.001
+    feature_floor: float = 0.1
+    position_floor_m: float = 0.01
     ik_rotation_weight: float = 0.1
     ik_limit_weight: float = 10.0
-    threads: int = 2
+    threads: int = 1
     seed_epochs: int = 50
     seed_batch_size: int = 32
     seed_learning_rate: float = 0.001
@@ -375,6 +375,8 @@ def build_ik(config: TrainConfig, rows: LabelledRows, robot: Robot) -> IkNet:
     net_config = config.net_config("ik")
     arch = net_config.architecture
     features = ik_features_numpy(rows.pose, arch)
+    # metre features (the position) get the position floor, angles and rotation entries the feature floor
+    floors = np.r_[np.full(3, config.position_floor_m), np.full(features.shape[1] - 3, config.feature_floor)]
     if arch == "seed":
         joint_mean, joint_scale = np.zeros(6), np.ones(6)  # the seed regresses raw joints
     else:
@@ -382,7 +384,7 @@ def build_ik(config: TrainConfig, rows: LabelledRows, robot: Robot) -> IkNet:
     return IkNet(
         net_config,
         features.mean(axis=0),
-        safe_scale(features.std(axis=0), config.feature_floor),
+        safe_scale(features.std(axis=0), floors),
         robot.lower,
         robot.upper,
         joint_mean,
@@ -546,8 +548,8 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     export_onnx(fk_net, paths["fk"], MODEL_IO["fk"]["input"], MODEL_IO["fk"]["output"])
     export_onnx(ik_net, paths["ik"], MODEL_IO["ik"]["input"], MODEL_IO["ik"]["output"])
     onnx_diff = {
-        "fk": onnx_torch_max_difference(fk_net, paths["fk"], check_rows),
-        "ik": onnx_torch_max_difference(ik_net, paths["ik"], val_rows.pose[:256]),
+        "fk": onnx_torch_max_difference(fk_net, paths["fk"], check_rows, "fk"),
+        "ik": onnx_torch_max_difference(ik_net, paths["ik"], val_rows.pose[:256], "ik"),
     }
     data = {
         "train_rows": len(train_rows) - n_synth,

@@ -1,0 +1,173 @@
+"""Evaluation: error measures, FK(IK(pose)) scoring, metrics/plots/figures files, determinism."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.errors import DataError
+from pipeline.evaluate import (
+    _Predictions,
+    evaluate_models,
+    geodesic_error_deg,
+    position_error_mm,
+    seed_mae,
+    summary,
+    wrapped_difference,
+)
+from pipeline.kinematics import forward_pose
+from pipeline.params import params_from_dict
+from pipeline.robot import load_robot
+from pipeline.split import write_splits
+from pipeline.synth import random_joints, synth_dataset, write_synth_splits
+from pipeline.train import LabelledRows, train_models
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = {
+    "epochs": 12,
+    "ik_epochs": 12,
+    "hidden": [32, 32],
+    "ik_hidden": [32, 32],
+    "synth_samples": 0,
+    "batch_size": 64,
+    "learning_rate": 0.01,
+}
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
+
+
+@pytest.fixture(scope="module")
+def params():
+    return params_from_dict({"train": TINY}, base_dir=ROOT)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, robot, params):
+    root = tmp_path_factory.mktemp("eval")
+    write_synth_splits(root / "splits", robot, 800, 200, 200, seed=3)
+    train_models(root / "splits", params, root / "models", device="cpu")
+    return root
+
+
+def test_geodesic_error_is_wrap_free_and_in_degrees():
+    a = np.array([[0.0, 0.0, np.pi - 0.01]])
+    b = np.array([[0.0, 0.0, -np.pi + 0.01]])
+    assert geodesic_error_deg(a, b)[0] == pytest.approx(np.degrees(0.02), rel=1e-6)
+    assert geodesic_error_deg(a, a)[0] == pytest.approx(0.0, abs=1e-6)
+    # the same rotation written two ways at pitch = 90 deg (gimbal lock): no error
+    c = np.array([[0.3, np.pi / 2, 0.0]])
+    d = np.array([[0.0, np.pi / 2, -0.3]])
+    assert geodesic_error_deg(c, d)[0] == pytest.approx(0.0, abs=1e-5)
+
+
+def test_position_error_summary_and_seed_mae():
+    true = np.zeros((4, 6))
+    predicted = np.zeros((4, 6))
+    predicted[:, 0] = [0.001, 0.002, 0.003, 0.004]
+    err = position_error_mm(predicted, true)
+    np.testing.assert_allclose(err, [1, 2, 3, 4])
+    s = summary(err)
+    assert s["median"] == pytest.approx(2.5) and s["max"] == pytest.approx(4) and s["mean"] == pytest.approx(2.5)
+    # Keras' MAE pools all six raw outputs: angles are not wrapped, as in the seed
+    predicted[:, 5] = np.pi - 0.01
+    true[:, 5] = -np.pi + 0.01
+    assert seed_mae(predicted, true) == pytest.approx((0.0025 + (2 * np.pi - 0.02)) / 6)
+    assert summary(np.array([]))["median"] is None
+    assert wrapped_difference(np.array([np.pi - 0.01]), np.array([-np.pi + 0.01]))[0] == pytest.approx(-0.02)
+
+
+class _FixedSession:
+    """Stands in for an onnxruntime session that returns prepared outputs."""
+
+    def __init__(self, outputs: np.ndarray) -> None:
+        self.outputs = outputs.astype(np.float32)
+
+    def get_inputs(self):
+        return [type("Input", (), {"name": "x"})()]
+
+    def run(self, _names, _feeds):
+        return [self.outputs]
+
+
+def test_ik_is_scored_by_fk_of_ik_so_another_ik_branch_counts_as_right(robot):
+    rng = np.random.default_rng(1)
+    q = random_joints(robot, 300, rng) * 0.5
+    flipped = q.copy()  # the spherical wrist's other solution: same pose, other joints
+    flipped[:, 3] = wrapped_difference(q[:, 3] + np.pi, 0.0)
+    flipped[:, 4] = -q[:, 4]
+    flipped[:, 5] = wrapped_difference(q[:, 5] + np.pi, 0.0)
+    pose = forward_pose(robot, q)
+    np.testing.assert_allclose(forward_pose(robot, flipped), pose, atol=1e-9)  # the premise
+    rows = LabelledRows(q, pose)
+    p = _Predictions(rows, _FixedSession(pose), _FixedSession(flipped), robot, "fk")
+    metrics = p.metrics()["ik"]
+    assert metrics["fk_of_ik_position_error_mm"]["max"] < 0.01  # float32 rounding only
+    assert metrics["fk_of_ik_orientation_error_deg"]["max"] < 0.01
+    assert metrics["joint_error_deg"]["max"] > 90  # far from the recorded joints, yet right
+
+
+def test_evaluate_writes_metrics_plots_and_figures(trained, params):
+    metrics = evaluate_models(trained / "models", trained / "splits", params, trained / "out")
+    on_disk = json.loads((trained / "out" / "metrics.json").read_text())
+    assert on_disk == json.loads(json.dumps(metrics))
+    for split in ("train", "val", "test"):
+        fk, ik = on_disk["fk"][split], on_disk["ik"][split]
+        assert fk["rows"] > 0
+        assert set(fk["position_error_mm"]) == {"mean", "median", "p95", "max"}
+        assert fk["orientation_error_deg"]["median"] >= 0 and fk["seed_mae"] > 0
+        assert ik["fk_of_ik_position_error_mm"]["p95"] >= ik["fk_of_ik_position_error_mm"]["median"]
+        assert "joint_error_deg" in ik and "seed_mae" in ik
+        for table in ("pred_vs_true", "workspace_error", "position_error_hist", "orientation_error_hist"):
+            frame = pd.read_csv(trained / "out" / "plots" / f"{table}_{split}.csv")
+            assert len(frame) > 0
+    hist = pd.read_csv(trained / "out" / "plots" / "position_error_hist_test.csv")
+    assert hist["fk_position"].sum() == on_disk["fk"]["test"]["rows"]
+    for figure in ("pred_vs_true_test", "error_hist_test", "workspace_error_test"):
+        assert (trained / "out" / "figures" / f"{figure}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_evaluation_is_deterministic(trained, params, tmp_path):
+    evaluate_models(trained / "models", trained / "splits", params, tmp_path / "a")
+    evaluate_models(trained / "models", trained / "splits", params, tmp_path / "b")
+    assert (tmp_path / "a" / "metrics.json").read_bytes() == (tmp_path / "b" / "metrics.json").read_bytes()
+    for table in sorted((tmp_path / "a" / "plots").iterdir()):
+        assert table.read_bytes() == (tmp_path / "b" / "plots" / table.name).read_bytes()
+
+
+def test_camera_models_report_the_nominal_fk_error_and_ik_through_the_learned_fk(robot, tmp_path):
+    frame = synth_dataset(robot, 900, np.random.default_rng(4))
+    frame["depth_3D_x"] += 0.02
+    frame["split"] = np.where(
+        np.arange(len(frame)) < 700, "train", np.where(np.arange(len(frame)) < 800, "val", "test")
+    )
+    write_splits(frame, tmp_path / "splits")
+    camera = params_from_dict({"train": {**TINY, "label_source": "camera"}}, base_dir=ROOT)
+    train_models(tmp_path / "splits", camera, tmp_path / "models", device="cpu")
+    # the label source comes from the model card, whatever params say now
+    metrics = evaluate_models(tmp_path / "models", tmp_path / "splits", params_from_dict({}, ROOT), tmp_path / "o")
+    assert metrics["label_source"] == "camera"
+    nominal = metrics["fk"]["test"]["nominal_fk_position_error_mm"]
+    assert nominal["median"] == pytest.approx(20.0, abs=1e-6)
+    assert "fk_model_of_ik_position_error_mm" in metrics["ik"]["test"]
+
+
+def test_missing_models_are_a_data_error(params, tmp_path):
+    with pytest.raises(DataError, match=r"fk\.onnx"):
+        evaluate_models(tmp_path, tmp_path, params, tmp_path / "out")
+
+
+def test_an_empty_split_is_reported_with_zero_rows(trained, params, tmp_path, robot):
+    splits = tmp_path / "splits"
+    splits.mkdir()
+    for name in ("train", "val"):
+        (splits / f"{name}.parquet").write_bytes((trained / "splits" / f"{name}.parquet").read_bytes())
+    metrics = evaluate_models(trained / "models", splits, params, tmp_path / "out")
+    assert metrics["fk"]["test"] == {"rows": 0} and metrics["fk"]["val"]["rows"] == 200
+    assert (tmp_path / "out" / "figures" / "pred_vs_true_val.png").exists()

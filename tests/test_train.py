@@ -1,0 +1,190 @@
+"""Training: learns well beyond a trivial predictor, deterministic, safe normalisation, label sources, files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from pipeline.errors import ConfigError, DataError
+from pipeline.export import SEED_CSV_COLUMNS, run_onnx
+from pipeline.kinematics import forward_pose
+from pipeline.models import FkNet, NetConfig, n_parameters, safe_scale
+from pipeline.params import params_from_dict
+from pipeline.robot import load_robot
+from pipeline.schema import read_parquet
+from pipeline.split import write_splits
+from pipeline.synth import synth_dataset, write_synth_splits
+from pipeline.train import LabelledRows, TrainConfig, build_fk, train_models
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = {
+    "epochs": 30,
+    "ik_epochs": 30,
+    "hidden": [64, 64],
+    "ik_hidden": [64, 64],
+    "synth_samples": 0,
+    "batch_size": 64,
+    "learning_rate": 0.01,
+    "seed_recipe": {"epochs": 4, "batch_size": 64},
+}
+
+
+def tiny_params(**train):
+    return params_from_dict({"train": {**TINY, **train}}, base_dir=ROOT)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
+
+
+@pytest.fixture(scope="module")
+def splits_dir(tmp_path_factory, robot):
+    out = tmp_path_factory.mktemp("splits")
+    write_synth_splits(out, robot, 1500, 300, 300, seed=1)
+    return out
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, splits_dir):
+    out = tmp_path_factory.mktemp("models")
+    summary = train_models(splits_dir, tiny_params(), out, device="cpu")
+    return out, summary
+
+
+def test_training_beats_a_trivial_predictor_by_far(trained, splits_dir, robot):
+    models, _ = trained
+    val = read_parquet(splits_dir / "val.parquet")
+    joints = val[[f"joint_{i}" for i in range(1, 7)]].to_numpy()
+    pose = forward_pose(robot, joints)
+    train_pose = read_parquet(splits_dir / "train.parquet")[["end_effector_x", "end_effector_y", "end_effector_z"]]
+    trivial_fk_mm = np.median(np.linalg.norm(pose[:, :3] - train_pose.to_numpy().mean(axis=0), axis=1)) * 1000
+    fk_mm = np.median(np.linalg.norm(run_onnx(models / "fk.onnx", joints)[:, :3] - pose[:, :3], axis=1)) * 1000
+    assert fk_mm < 0.35 * trivial_fk_mm, (fk_mm, trivial_fk_mm)
+
+    mid = (robot.lower + robot.upper) / 2  # trivial IK: every pose -> the middle of the joint box
+    trivial_ik_mm = np.median(np.linalg.norm(forward_pose(robot, mid[None])[:, :3] - pose[:, :3], axis=1)) * 1000
+    reached = forward_pose(robot, run_onnx(models / "ik.onnx", pose))
+    ik_mm = np.median(np.linalg.norm(reached[:, :3] - pose[:, :3], axis=1)) * 1000
+    assert ik_mm < 0.35 * trivial_ik_mm, (ik_mm, trivial_ik_mm)
+
+
+def test_two_runs_give_identical_models_and_figures(trained, splits_dir, tmp_path):
+    models, summary = trained
+    again = train_models(splits_dir, tiny_params(), tmp_path, device="cpu")
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1.5, 1.5, (200, 6))
+    for name in ("fk.onnx", "ik.onnx"):
+        np.testing.assert_array_equal(run_onnx(models / name, x), run_onnx(tmp_path / name, x))
+        assert (models / name).read_bytes() == (tmp_path / name).read_bytes()
+    assert again["fk"]["metrics_val"] == summary["fk"]["metrics_val"]
+    assert again["ik"]["metrics_val"] == summary["ik"]["metrics_val"]
+
+
+def test_train_writes_onnx_cards_scaler_and_seed_csvs(trained):
+    models, _ = trained
+    for name in ("fk.onnx", "ik.onnx", "fk.card.json", "ik.card.json", "scaler_params.json"):
+        assert (models / name).exists(), name
+    card = json.loads((models / "fk.card.json").read_text())
+    assert card["inputs"][0]["name"] == "joints" and card["outputs"][0]["name"] == "pose"
+    assert card["outputs"][0]["units"] == ["m", "m", "m", "rad", "rad", "rad"]
+    assert card["data"]["train_rows"] == 1500 and len(card["data"]["train_hash"]) == 64
+    assert card["parameters"] > 0 and card["train_params"]["label_source"] == "fk"
+    assert card["metrics_val"]["position_error_mm"]["median"] > 0
+    assert card["onnx_vs_torch_max_abs_diff"] <= 1e-5
+    ik_card = json.loads((models / "ik.card.json").read_text())
+    assert ik_card["inputs"][0]["name"] == "pose" and ik_card["outputs"][0]["name"] == "joints"
+    scaler = json.loads((models / "scaler_params.json").read_text())
+    assert set(scaler) == {"mean", "scale", "var", "n_samples_seen"} and scaler["n_samples_seen"] == 1500
+    for split, n in (("train", 1500), ("val", 300), ("test", 300)):
+        csv = pd.read_csv(models / f"{split}.csv")
+        assert list(csv.columns) == list(SEED_CSV_COLUMNS) and len(csv) == n
+
+
+def test_seed_architecture_is_the_seeds_6_128_64_6(splits_dir, tmp_path):
+    summary = train_models(splits_dir, tiny_params(architecture="seed"), tmp_path, device="cpu")
+    # Keras summary in the seed: 896 + 8256 + 390 parameters
+    assert summary["fk"]["parameters"] == 9542
+    assert summary["ik"]["parameters"] == 9542
+    assert summary["fk"]["recipe"]["optimizer"] == "adam" and summary["fk"]["recipe"]["epochs"] == 4
+    x = np.zeros((3, 6))
+    assert run_onnx(tmp_path / "fk.onnx", x).shape == (3, 6)
+
+
+def test_near_constant_features_do_not_blow_up_the_normalisation(robot, tmp_path):
+    rng = np.random.default_rng(2)
+    frame = synth_dataset(robot, 600, rng)
+    frame["joint_6"] = -0.001534 + rng.normal(0, 4e-19, len(frame))  # the seed's joint_6: scale 4e-19
+    frame["joint_4"] = -0.010738  # exactly constant
+    frame["split"] = np.where(np.arange(len(frame)) < 500, "train", "val")
+    write_splits(frame, tmp_path / "splits")
+    params = tiny_params(architecture="seed")
+    train_models(tmp_path / "splits", params, tmp_path / "models", device="cpu")
+    scaler = json.loads((tmp_path / "models" / "scaler_params.json").read_text())
+    floor = TrainConfig.from_params(params).feature_floor
+    assert min(scaler["scale"]) >= floor
+    # joints far from the training values still give poses of arm size, not 1e18
+    moved = np.tile(frame[[f"joint_{i}" for i in range(1, 7)]].to_numpy()[:5], (1, 1))
+    moved[:, 3] += 0.5
+    moved[:, 5] += 0.5
+    out = run_onnx(tmp_path / "models" / "fk.onnx", moved)
+    assert np.isfinite(out).all() and np.abs(out[:, :3]).max() < 2.0
+
+
+def test_safe_scale_bounds_the_amplification():
+    scale = safe_scale(np.array([0.0, 1e-19, 0.5]), floor=0.01)
+    assert scale[0] == pytest.approx(0.01) and scale[1] == pytest.approx(0.01)
+    assert scale[2] == pytest.approx(0.5, rel=1e-3)
+    rows = LabelledRows(np.zeros((10, 6)), np.zeros((10, 6)))
+    net = build_fk(TrainConfig(), rows)
+    assert float(net.feature_scale.min()) >= 0.01 * 0.999
+
+
+def test_camera_label_source_learns_the_measured_positions(robot, tmp_path):
+    rng = np.random.default_rng(3)
+    frame = synth_dataset(robot, 1800, rng)
+    offset_m = np.array([0.05, -0.03, 0.0])  # the "real" LED sits away from the nominal FK
+    for i, c in enumerate(("depth_3D_x", "depth_3D_y", "depth_3D_z")):
+        frame[c] = frame[c] + offset_m[i]
+    frame["split"] = np.where(np.arange(len(frame)) < 1500, "train", "val")
+    write_splits(frame, tmp_path / "splits")
+    summary = train_models(tmp_path / "splits", tiny_params(label_source="camera"), tmp_path / "m", device="cpu")
+    assert summary["fk"]["labels"]["position"].startswith("camera")
+    val = frame[frame["split"] == "val"]
+    joints = val[[f"joint_{i}" for i in range(1, 7)]].to_numpy()
+    predicted = run_onnx(tmp_path / "m" / "fk.onnx", joints)[:, :3]
+    nominal = val[["end_effector_x", "end_effector_y", "end_effector_z"]].to_numpy()
+    learned_offset = np.median(predicted - nominal, axis=0)
+    np.testing.assert_allclose(learned_offset, offset_m, atol=0.02)
+    assert "learned FK network" in summary["ik"]["ik_objective"]
+
+
+def test_synthetic_samples_are_mixed_into_training(splits_dir, tmp_path):
+    summary = train_models(splits_dir, tiny_params(synth_samples=500, epochs=2, ik_epochs=2), tmp_path, device="cpu")
+    assert summary["fk"]["data"]["synthetic_rows"] == 500 and summary["fk"]["data"]["train_rows"] == 1500
+
+
+def test_missing_train_split_is_a_data_error(tmp_path):
+    with pytest.raises(DataError, match=r"train\.parquet"):
+        train_models(tmp_path, tiny_params(), tmp_path / "out", device="cpu")
+
+
+def test_bad_train_params_are_config_errors():
+    with pytest.raises(ConfigError, match="epochs"):
+        TrainConfig.from_params(tiny_params(epochs=0))
+    with pytest.raises(ConfigError, match="activation"):
+        TrainConfig.from_params(tiny_params(activation="swish2"))
+
+
+def test_fk_net_default_forward_gives_raw_pose_from_its_head():
+    config = NetConfig(hidden=(8,))
+    net = FkNet(config, np.zeros(12), np.ones(12), np.array([0.1, 0.2, 0.3]), np.array([2.0, 2.0, 2.0]))
+    head = torch.tensor([[0.5, 0.0, -0.5, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]])
+    pose = net.pose_from_head(head).numpy()[0]
+    np.testing.assert_allclose(pose, [1.1, 0.2, -0.7, 0.0, 0.0, 0.0], atol=1e-6)
+    assert n_parameters(net) == 12 * 8 + 8 + 8 * 9 + 9
