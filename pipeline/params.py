@@ -142,6 +142,9 @@ def _validate(p: dict[str, Any], source: str | None) -> None:
     w2c = p["camera"].get("world_to_camera_link", {})
     if not (isinstance(w2c, dict) and len(w2c.get("xyz", [])) == 3 and len(w2c.get("rpy", [])) == 3):
         problems.append("camera.world_to_camera_link must have xyz: [x, y, z] and rpy: [r, p, y]")
+    window = p["depth"].get("window_px")
+    if not isinstance(window, int) or not 1 <= window <= 8:
+        problems.append("depth.window_px must be an integer from 1 to 8 (ingest keeps a 17x17 window)")
     if p["train"].get("label_source") not in ("fk", "camera"):
         problems.append("train.label_source must be fk or camera")
     if p["train"].get("architecture") not in ("default", "seed"):

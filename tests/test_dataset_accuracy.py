@@ -123,3 +123,16 @@ def test_the_same_session_in_every_format_yields_identical_samples(tmp_path_fact
         )
         hashes[fmt] = _content_hash(process_recording(rec, params, robot).samples)
     assert len(set(hashes.values())) == 1, hashes
+
+
+def test_frames_beyond_the_x_range_get_x_out_of_range(tmp_path_factory, robot):
+    from pipeline.params import params_from_dict
+
+    rec, truth = _simulate(tmp_path_factory, "xr", duration_s=8.0, seed=8, width=320, height=240, x_range=0.25)
+    params = params_from_dict({"gate": {"x_range": 0.25}}, base_dir=".")
+    m = _merge(process_recording(rec, params, robot).samples, truth)
+    m = m[~m["near_gate"]]
+    truth_rows = m["expected_status"] == "x_out_of_range"
+    assert truth_rows.sum() >= 20
+    assert (m.loc[truth_rows, "status"] == "x_out_of_range").mean() >= 0.99
+    assert not ((m["expected_status"] != "accepted") & (m["status"] == "accepted")).any()
