@@ -19,6 +19,12 @@ columns:
   - {name: true_joint_4, type: float64, nullable: false, unit: rad, doc: "as true_joint_1"}
   - {name: true_joint_5, type: float64, nullable: false, unit: rad, doc: "as true_joint_1"}
   - {name: true_joint_6, type: float64, nullable: false, unit: rad, doc: "as true_joint_1"}
+  - {name: encoder_joint_1, type: float64, nullable: false, unit: rad, doc: "commanded (encoder) joint signal at stamp_ns, before 12-bit quantisation: what sync must recover"}
+  - {name: encoder_joint_2, type: float64, nullable: false, unit: rad, doc: "as encoder_joint_1"}
+  - {name: encoder_joint_3, type: float64, nullable: false, unit: rad, doc: "as encoder_joint_1"}
+  - {name: encoder_joint_4, type: float64, nullable: false, unit: rad, doc: "as encoder_joint_1"}
+  - {name: encoder_joint_5, type: float64, nullable: false, unit: rad, doc: "as encoder_joint_1"}
+  - {name: encoder_joint_6, type: float64, nullable: false, unit: rad, doc: "as encoder_joint_1"}
   - {name: end_effector_x, type: float64, nullable: true, unit: m, doc: "nominal FK (robot file) of joint_1..6, world"}
   - {name: end_effector_y, type: float64, nullable: true, unit: m, doc: "nominal FK"}
   - {name: end_effector_z, type: float64, nullable: true, unit: m, doc: "nominal FK"}

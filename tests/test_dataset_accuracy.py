@@ -78,12 +78,39 @@ def test_led_world_position_error_is_below_a_millimetre_median(processed_raw):
     assert np.percentile(err_mm, 95) <= 2.5
 
 
-def test_joints_at_the_image_stamp_match_truth_within_1e_3_rad_p99(processed_raw):
-    m = _merge(*processed_raw)
-    ok = m["status"] != "no_joint_state"
-    cols = [f"joint_{i}" for i in range(1, 7)]
-    err = np.abs(m.loc[ok, cols].to_numpy() - m.loc[ok, [c + "_true" for c in cols]].to_numpy()).max(axis=1)
+def _joint_errors(rec, truth, params, robot):
+    """Per-frame max joint error of armpipe's interpolation and of nearest-sample pairing against the encoder
+    signal at the image stamp, for frames where the arm moves fast (> 0.5 rad/s on some joint)."""
+    from pipeline.ingest import ingest_recording
+    from pipeline.stages import finish_recording
+    from pipeline.sync import nearest_joints, order_by_stamp
+
+    ing = ingest_recording(rec, params, robot.joint_names)
+    m = _merge(finish_recording(ing, params, robot).samples, truth)
+    signal = m[[f"encoder_joint_{i}" for i in range(1, 7)]].to_numpy()
+    speed = np.abs(np.gradient(signal, m["stamp_ns"].to_numpy() * 1e-9, axis=0)).max(axis=1)
+    fast = (m["status"] != "no_joint_state").to_numpy() & (speed > 0.5)
+    ours = m[[f"joint_{i}" for i in range(1, 7)]].to_numpy()
+    order = order_by_stamp(ing.joints_stamp_ns).order
+    near = nearest_joints(ing.joints_stamp_ns[order], ing.joints[order], m["stamp_ns"].to_numpy())
+    return np.abs(ours - signal).max(axis=1)[fast], np.abs(near - signal).max(axis=1)[fast]
+
+
+def test_joints_at_the_image_stamp_are_within_1e_3_rad_p99_with_12_bit_encoders(raw_session, params, robot):
+    err, _ = _joint_errors(*raw_session, params, robot)
+    assert len(err) > 50
     assert np.percentile(err, 99) <= 1e-3
+
+
+def test_interpolation_is_what_makes_joints_right_nearest_pairing_is_10x_worse(tmp_path_factory, params, robot):
+    # fine encoders, so that what is measured is the pairing method alone
+    rec, truth = _simulate(
+        tmp_path_factory, "fine", duration_s=10.0, seed=4, width=320, height=240, encoder_resolution_rad=1e-7
+    )
+    err, near_err = _joint_errors(rec, truth, params, robot)
+    assert len(err) > 50
+    assert np.percentile(err, 99) <= 1e-3
+    assert np.percentile(near_err, 99) >= 10 * np.percentile(err, 99)
 
 
 def test_each_rejection_reason_is_found_and_no_truth_rejected_frame_is_accepted(processed_raw):

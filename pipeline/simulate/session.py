@@ -515,6 +515,9 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
     event[dropped] = "depth_dropped"
     event[gap_frames] = "joint_gap"
     segment_id = trajectory.segment_index(frame_t)
+    # The continuous signal that joint_states samples (commanded joints at the frame's own stamp), what sync
+    # must recover; joint_N above is that signal's samples interpolated, the pipeline's reference method.
+    q_encoder, _ = trajectory.commanded((frame_ns - config.start_time_ns) * 1e-9)
 
     # The online node (rs2Point3DLocator): brightest red pixel, one depth pixel, latest depth frame.
     online = led_visible & depth_ok & (rng_online.random(n_frames) < config.online_fraction)
@@ -545,6 +548,7 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
             "log_time_ns": color_log,
             **{f"joint_{i + 1}": joints_at_frames[:, i] for i in range(N_JOINTS)},
             **{f"true_joint_{i + 1}": q_true[:, i] for i in range(N_JOINTS)},
+            **{f"encoder_joint_{i + 1}": q_encoder[:, i] for i in range(N_JOINTS)},
             **{name: pose[:, i] for i, name in enumerate(POSE_COLUMNS)},
             "led_world_x": led_world[:, 0],
             "led_world_y": led_world[:, 1],
