@@ -35,14 +35,30 @@ split:
   fractions: {train: 0.8, val: 0.1, test: 0.1}
   seed: 42
   dwell_velocity_rad_s: 0.05    # joint speed below which the arm dwells
-  min_trajectory_frames: 3
+  min_trajectory_frames: 3      # shorter dwell/move runs join the run before them
+  gap_s: 0.5                    # frames with joints farther apart than this start a new trajectory
+  velocity_window_frames: 2     # joint speed by a centred difference over +-this many frames
+  stratify: true                # order each recording's trajectories by workspace region before sampling
+  stratify_voxel_m: 0.1         # region size for stratification
+  balance_on: accepted          # accepted: fractions of accepted frames; all: of all frames (re-gating moves nothing)
 train:
-  label_source: fk              # fk: analytic FK pose labels; camera: camera-measured positions
-  architecture: default         # default | seed (the seed's 6-128-64-6)
-  epochs: 300
+  label_source: fk              # fk: analytic FK pose labels; camera: camera-measured positions (FK orientation)
+  architecture: default         # default (wrap-free, sin/cos) | seed (the seed's 6-128-64-6 and recipe)
+  hidden: [256, 256, 256, 256]  # FK hidden widths (default architecture)
+  ik_hidden: [256, 256, 256, 256]
+  activation: silu              # relu | silu | gelu | tanh
+  epochs: 200                   # FK, at most (early stopping on val)
+  ik_epochs: 100                # IK, at most
   batch_size: 256
-  learning_rate: 0.003
+  learning_rate: 0.003          # AdamW, one-cycle schedule peak
   weight_decay: 0.0001
-  patience: 30
+  patience: 30                  # epochs without a better val loss before stopping
   seed: 42
   synth_samples: 20000          # random-joint FK samples mixed into training (0: recorded data only)
+  synth_joint_noise_rad: 0.0    # Gaussian noise on those samples' joints
+  feature_floor: 0.1            # scale floor of angle-like input features (no blow-up on constant joints)
+  position_floor_m: 0.01        # scale floor of position features/targets
+  ik_rotation_weight: 0.1       # weight of orientation against position (per 0.1 m) in the IK objective
+  ik_limit_weight: 10.0         # penalty on IK outputs beyond the joint limits
+  threads: 1                    # torch CPU threads (results are deterministic for a fixed count)
+  seed_recipe: {epochs: 50, batch_size: 32, learning_rate: 0.001}   # the seed's Keras fit, for architecture: seed

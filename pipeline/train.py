@@ -64,8 +64,10 @@ from pipeline.split import JOINT_COLUMNS
 from pipeline.synth import synth_dataset
 
 CAMERA_POSITION_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
-# Loss scale of positions in the IK objective: 1 m / IK_POSITION_SCALE_M per unit of rotation chord.
+# The IK objective measures position errors in units of this (1 mm -> 0.01) against the Frobenius
+# distance of the rotations (1 deg -> ~0.025 before train.ik_rotation_weight).
 IK_POSITION_SCALE_M = 0.1
+_DISTANCE_EPS = 1e-8
 
 
 @dataclass(frozen=True)
@@ -77,8 +79,8 @@ class TrainConfig:
     hidden: tuple[int, ...] = (256, 256, 256, 256)
     ik_hidden: tuple[int, ...] = (256, 256, 256, 256)
     activation: str = "silu"
-    epochs: int = 300
-    ik_epochs: int = 150
+    epochs: int = 200
+    ik_epochs: int = 100
     batch_size: int = 256
     learning_rate: float = 0.003
     weight_decay: float = 0.0001
@@ -99,11 +101,20 @@ class TrainConfig:
     def from_params(cls, params: Params) -> TrainConfig:
         raw = dict(params.section("train"))
         recipe = raw.pop("seed_recipe", None) or {}
-        known = {f for f in cls.__dataclass_fields__}
+        known = set(cls.__dataclass_fields__) - {"seed_epochs", "seed_batch_size", "seed_learning_rate"}
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise ConfigError(f"invalid params: unknown train keys {unknown}", path=params.source)
         values: dict[str, Any] = {}
         for key, value in raw.items():
-            if key in known:
-                values[key] = tuple(int(v) for v in value) if key in ("hidden", "ik_hidden") else value
+            if key in ("hidden", "ik_hidden"):
+                if not isinstance(value, list | tuple) or not value:
+                    raise ConfigError(f"invalid params: train.{key} must be a list of widths", path=params.source)
+                value = tuple(int(v) for v in value)
+            values[key] = value
+        unknown_recipe = sorted(set(recipe) - {"epochs", "batch_size", "learning_rate"})
+        if unknown_recipe:
+            raise ConfigError(f"invalid params: unknown train.seed_recipe keys {unknown_recipe}", path=params.source)
         for key in ("epochs", "batch_size", "learning_rate"):
             if key in recipe:
                 values[f"seed_{key}"] = recipe[key]
@@ -441,8 +452,12 @@ def train_ik(
         def objective(pose: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
             head = net.head(pose)
             position_hat, rotation_hat = fk(net.joints_from_head(head))
-            position_term = (((position_hat - pose[:, 0:3]) / IK_POSITION_SCALE_M) ** 2).sum(dim=1)
-            rotation_term = ((rotation_hat - rotation) ** 2).sum(dim=(1, 2))
+            # distances, not squared distances: the few poses where the net must jump between IK branches
+            # keep large errors whatever it does, and squaring would let them dominate the fit of the rest
+            position_term = torch.sqrt(
+                (((position_hat - pose[:, 0:3]) / IK_POSITION_SCALE_M) ** 2).sum(dim=1) + _DISTANCE_EPS
+            )
+            rotation_term = torch.sqrt(((rotation_hat - rotation) ** 2).sum(dim=(1, 2)) + _DISTANCE_EPS)
             limit_term = (torch.relu(head.abs() - 1.0) ** 2).sum(dim=1)
             return (position_term + w_rot * rotation_term + w_lim * limit_term).mean()
 
