@@ -94,6 +94,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="small data and few epochs (smoke run)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "models.json")
+    parser.add_argument("--keep", type=Path, help="keep the splits, models and evaluations in this folder")
     args = parser.parse_args()
 
     from pipeline.robot import load_robot
@@ -106,7 +107,7 @@ def main() -> int:
         default_overrides.update(epochs=10, ik_epochs=10)
         seed_overrides.update(seed_recipe={"epochs": 3})
     with tempfile.TemporaryDirectory(prefix="armpipe-bench-models-") as tmp:
-        work = Path(tmp)
+        work = args.keep if args.keep else Path(tmp)
         write_synth_splits(work / "splits", robot, *n, seed=args.seed)
         print(f"data: {n[0]}/{n[1]}/{n[2]} random-joint FK samples of {robot.name}", flush=True)
         runs = {}

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import logging
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -63,6 +64,7 @@ from pipeline.schema import SPLITS, read_parquet
 from pipeline.split import JOINT_COLUMNS
 from pipeline.synth import synth_dataset
 
+log = logging.getLogger(__name__)
 CAMERA_POSITION_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
 # The IK objective measures position errors in units of this (1 mm -> 0.01) against the Frobenius
 # distance of the rotations (1 deg -> ~0.025 before train.ik_rotation_weight).
@@ -321,6 +323,8 @@ def fit(
         with torch.no_grad():
             current = float(val_loss())
         history.append({"epoch": epoch, "train_loss": total / steps_per_epoch, "val_loss": current})
+        if epoch % 10 == 0 or epoch == 1:
+            log.info("epoch %d/%d: train loss %.3g, val loss %.3g", epoch, epochs, total / steps_per_epoch, current)
         if current < best_loss:
             best_loss, best_epoch = current, epoch
             best_state = copy.deepcopy(net.state_dict())
@@ -328,6 +332,7 @@ def fit(
             break
     net.load_state_dict(best_state)
     net.eval()
+    log.info("stopped after %d epochs; best val loss %.3g at epoch %d", epoch, best_loss, best_epoch)
     return FitResult(epoch, best_epoch, best_loss, time.perf_counter() - start, history)
 
 
