@@ -7,16 +7,19 @@ arrays), so gathering from a cluster gives exactly what a local run computes.
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.errors import PipelineError
+from pipeline.errors import ConfigError, PipelineError
 from pipeline.params import Params
 from pipeline.robot import Robot
 from pipeline.stages import RecordingResult, process_recording
+
+CONNECT_TIMEOUT_S = 10.0  # for the Dask scheduler to answer
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,31 @@ def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> Re
         return Failure(recording_name(path), str(path), f"{path}: unexpected {type(err).__name__}: {err}")
 
 
+def _check_scheduler(cluster: str) -> None:
+    """Fail at once, in one line, for an address that is malformed or where nothing listens.
+
+    Without this, a malformed address makes ``Client`` raise half-built (its ``__del__`` then hangs and
+    prints a traceback) and a closed port takes the whole connect timeout to report.
+    """
+    from distributed.comm.addressing import get_address_host_port, parse_address
+    from distributed.comm.registry import backends
+
+    scheme, _ = parse_address(cluster)
+    if scheme not in backends:
+        raise ConfigError(f"--cluster {cluster}: unknown scheme {scheme!r} (expected tcp://HOST:PORT)")
+    if scheme not in ("tcp", "tls"):
+        return
+    try:
+        host, port = get_address_host_port(cluster)
+    except ValueError as err:
+        raise ConfigError(f"--cluster {cluster}: not a scheduler address ({err}; expected tcp://HOST:PORT)") from None
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as err:
+        reason = err.strerror or str(err) or type(err).__name__
+        raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({reason})") from None
+
+
 @contextmanager
 def _executor(cluster: str | None, n_recordings: int) -> Iterator[tuple[Executor | None, object | None]]:
     if cluster:
@@ -45,10 +73,11 @@ def _executor(cluster: str | None, n_recordings: int) -> Iterator[tuple[Executor
             from distributed import Client
         except ImportError as err:  # pragma: no cover - dask is a hard dependency
             raise PipelineError("--cluster needs dask[distributed]: pip install 'dask[distributed]'") from err
+        _check_scheduler(cluster)
         try:
-            client = Client(cluster, timeout=10, set_as_default=False)
-        except (OSError, TimeoutError) as err:
-            raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({err})") from err
+            client = Client(cluster, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({err})") from None
         try:
             yield client.get_executor(pure=False), client
         finally:

@@ -1,0 +1,84 @@
+"""`armpipe run --cluster`: the per-recording work on a real Dask cluster (a scheduler and two worker
+processes on loopback) gives the same files as a local run; a bad or unreachable scheduler address
+ends in one line and a non-zero exit."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.simulate import SimConfig, simulate_session
+
+distributed = pytest.importorskip("distributed")
+
+REPO = Path(__file__).resolve().parents[1]
+ARMPIPE = [sys.executable, "-m", "pipeline.cli"]
+COMPARED = ("samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet", "qa/summary.json")
+
+
+def _run(args: list, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*ARMPIPE, *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory) -> list[Path]:
+    """Four small sessions in three formats."""
+    d = tmp_path_factory.mktemp("dask_recordings")
+    configs = {
+        "lab_a.mcap": SimConfig(duration_s=3.0, seed=31, width=160, height=120),
+        "lab_b.mcap": SimConfig(duration_s=3.0, seed=32, width=160, height=120, color_encoding="jpeg"),
+        "lab_c.bag": SimConfig(duration_s=3.0, seed=33, width=160, height=120, fmt="bag"),
+        "lab_d": SimConfig(duration_s=3.0, seed=34, width=160, height=120, fmt="rosbag2"),
+    }
+    for name, config in configs.items():
+        simulate_session(d / name, config)
+    return [d / name for name in configs]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A scheduler in this process and two single-threaded worker processes, all on 127.0.0.1."""
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as local_cluster:
+        yield local_cluster
+
+
+def test_a_run_on_a_dask_cluster_writes_the_same_files_as_a_local_run(recordings, cluster, tmp_path):
+    local = _run(["run", *recordings, "--out", tmp_path / "local", "--skip-train", "--no-progress"])
+    assert local.returncode == 0, local.stderr
+    remote = _run(
+        ["run", *recordings, "--out", tmp_path / "dask", "--skip-train", "--no-progress", "--cluster",
+         cluster.scheduler_address]
+    )  # fmt: skip
+    assert remote.returncode == 0, remote.stderr
+    assert "process_one" in cluster.scheduler.task_prefixes  # the recordings really went to the workers
+    for name in COMPARED:
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize(
+    ("address", "says"),
+    [
+        (f"tcp://127.0.0.1:{_closed_port()}", "cannot connect to Dask scheduler"),
+        ("tcp://127.0.0.1", "not a scheduler address"),
+        ("http://127.0.0.1:8786", "unknown scheme"),
+    ],
+)
+def test_an_unusable_cluster_address_ends_in_one_line_and_a_non_zero_exit(recordings, tmp_path, address, says):
+    res = _run(["run", recordings[0], "--out", tmp_path / "out", "--skip-train", "--no-progress", "--cluster", address])
+    assert res.returncode != 0
+    assert "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0] and address in lines[0], res.stderr
+    assert not (tmp_path / "out" / "samples.parquet").exists()
