@@ -10,8 +10,10 @@ recording's length and decompression overlaps decoding and detection.
 from __future__ import annotations
 
 import json
+import queue
+import threading
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +36,7 @@ CROP_PX = 32  # side of the color crop kept per frame for the QA contact sheet
 WINDOW_HALF_PX = 8  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED
 MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
 MAX_PENDING_DEPTH = 64  # depth frames held while waiting for their color partner
+READ_AHEAD = 16  # messages the reading thread may decode ahead of the main thread
 
 _IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 _EXPECTED_TYPES = {
@@ -156,6 +159,68 @@ class _Pairer:
         return best if abs(best - stamp) <= self.tolerance_ns else None
 
 
+class _Raised:
+    """An exception from the reading thread, handed to the consumer to raise there."""
+
+    def __init__(self, err: BaseException) -> None:
+        self.err = err
+
+
+_END = object()
+
+
+class _ReadAhead:
+    """Iterates ``items`` on a background thread, at most ``depth`` items ahead of the consumer.
+
+    Reading an MCAP chunk is mostly zstd decompression and CRC checks, which release the GIL: on their
+    own thread they overlap the consumer's bookkeeping and the pool's decoding and detection. An
+    exception raised while reading is raised again, unchanged, in the consumer. ``close`` stops the
+    thread (closing the iterator on it) and waits for it, so the recording can be closed after.
+    """
+
+    def __init__(self, items: Iterable[Any], depth: int) -> None:
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._produce, args=(items,), name="armpipe-read", daemon=True)
+        self._thread.start()
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _produce(self, items: Iterable[Any]) -> None:
+        iterator = iter(items)
+        try:
+            for item in iterator:
+                if not self._put(item):
+                    return
+            self._put(_END)
+        except BaseException as err:  # handed over, raised in the consumer
+            self._put(_Raised(err))
+        finally:
+            close = getattr(iterator, "close", None)
+            if close is not None:
+                close()
+
+    def __iter__(self) -> Iterator[Any]:
+        while True:
+            item = self._queue.get()
+            if item is _END:
+                return
+            if isinstance(item, _Raised):
+                raise item.err
+            yield item
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 def _with_context(err: PipelineError, path: str, topic: str | None) -> PipelineError:
     if err.path:
         return err
@@ -253,8 +318,9 @@ def ingest_recording(
         wanted = {name: role for role, name in roles.items() if name in topics}
         n_color = 0
         topic = None
+        read_ahead = _ReadAhead(reader.messages(list(wanted)), READ_AHEAD)
         try:
-            for message in reader.messages(list(wanted)):
+            for message in read_ahead:
                 topic = message.topic
                 role = wanted[topic]
                 m = message.msg
@@ -303,6 +369,8 @@ def ingest_recording(
             for *_, fut in inflight:
                 fut.cancel()
             raise _with_context(err, where, topic) from err
+        finally:
+            read_ahead.close()
         problems = list(reader.problems) + notes
         truncated = bool(reader.truncated)
         fmt = reader.format
