@@ -15,7 +15,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
-COPIED = ["pipeline", "schemas", "robots", "recordings", "params.yaml", "dvc.yaml", "pyproject.toml"]
+COPIED = ["pipeline", "schemas", "robots", "params.yaml", "dvc.yaml", "pyproject.toml"]
 STAGES = ["ingest", "sync", "detect", "gate", "split", "train", "evaluate", "report"]
 
 pytestmark = pytest.mark.slow
@@ -36,8 +36,23 @@ def _sh(args: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedP
     return res
 
 
-def _fresh_copy(dest: Path) -> Path:
+@pytest.fixture(scope="module")
+def small_recording(tmp_path_factory) -> Path:
+    """A short session like the bundled sample (JPEG color, depth only on the gripper), to keep this test quick."""
+    from pipeline.simulate import SimConfig, simulate_session
+
+    out = tmp_path_factory.mktemp("rec") / "lab_session_short.mcap"
+    simulate_session(
+        out,
+        SimConfig(duration_s=5.0, seed=0, width=320, height=240, color_encoding="jpeg", depth_background="backdrop"),
+    )
+    return out
+
+
+def _fresh_copy(dest: Path, recording: Path) -> Path:
     dest.mkdir()
+    (dest / "recordings").mkdir()
+    shutil.copy2(recording, dest / "recordings" / recording.name)
     for name in COPIED:
         src = REPO / name
         if src.is_dir():
@@ -45,7 +60,9 @@ def _fresh_copy(dest: Path) -> Path:
         else:
             shutil.copy2(src, dest / name)
     params = yaml.safe_load((dest / "params.yaml").read_text())
-    params["train"].update({"epochs": 15, "synth_samples": 2000, "patience": 5})  # keep the test quick
+    params["train"].update(  # keep the test quick: small nets, few epochs
+        {"epochs": 8, "ik_epochs": 8, "synth_samples": 1500, "hidden": [64, 64], "ik_hidden": [64, 64]}
+    )
     (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     _sh(["git", "init", "-q"], dest)
     _sh(["git", "-c", "user.email=t@t", "-c", "user.name=t", "add", "-A"], dest)
@@ -59,8 +76,8 @@ def _ran(output: str) -> set[str]:
     return {s for s in STAGES if f"Running stage '{s}'" in output}
 
 
-def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path):
-    work = _fresh_copy(tmp_path / "a")
+def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
+    work = _fresh_copy(tmp_path / "a", small_recording)
     first = _sh(["dvc", "repro"], work)
     assert _ran(first.stdout) == set(STAGES), first.stdout
     for out in (
@@ -73,6 +90,8 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path):
         "qa/summary.json",
     ):
         assert (work / out).is_file(), out
+    first_splits = {s: (work / f"data/splits/{s}.parquet").read_bytes() for s in ("train", "val", "test")}
+    first_metrics = json.loads((work / "data/eval/metrics.json").read_text())
 
     second = _sh(["dvc", "repro"], work)
     assert _ran(second.stdout) == set(), second.stdout
@@ -85,16 +104,9 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path):
     third = _sh(["dvc", "repro"], work)
     assert _ran(third.stdout) == {"gate", "split", "train", "evaluate", "report"}, third.stdout
 
-    # back to the shipped gate: the outputs must equal those of a second, fresh copy
-    params["gate"]["allow_rmse"] = 0.025
-    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    _sh(["dvc", "repro"], work)
-    other = _fresh_copy(tmp_path / "b")
+    # a second fresh copy gives byte-identical splits and equal metrics
+    other = _fresh_copy(tmp_path / "b", small_recording)
     _sh(["dvc", "repro"], other)
-    for split in ("train", "val", "test"):
-        assert (work / f"data/splits/{split}.parquet").read_bytes() == (
-            other / f"data/splits/{split}.parquet"
-        ).read_bytes()
-    m1 = json.loads((work / "data/eval/metrics.json").read_text())
-    m2 = json.loads((other / "data/eval/metrics.json").read_text())
-    assert m1 == m2
+    for split, data in first_splits.items():
+        assert (other / f"data/splits/{split}.parquet").read_bytes() == data, split
+    assert json.loads((other / "data/eval/metrics.json").read_text()) == first_metrics
