@@ -453,9 +453,9 @@ def write_bytes(path: Path, data: bytes) -> Path:
     return path
 
 
-def hash_tree(root: Path) -> dict[str, bytes]:
-    """Every file below ``root`` (or ``root`` itself) -> its bytes' BLAKE2 digest."""
+def hash_tree(root: Path) -> dict[str, str]:
+    """Every file below ``root`` (or ``root`` itself) -> its bytes' BLAKE2 digest (hex)."""
     import hashlib
 
     files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
-    return {os.fspath(p): hashlib.blake2b(p.read_bytes()).digest() for p in files}
+    return {os.fspath(p): hashlib.blake2b(p.read_bytes()).hexdigest() for p in files}

@@ -12,12 +12,16 @@ in-process (the subprocess start costs more than the inspection) and, for a few 
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import re
+import shutil
 import subprocess
 import sys
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +71,11 @@ TRUNCATIONS = (0.1, 0.5, 0.9)
 FLIP_FORMATS = ("mcap", "mcap-ros1", "bag", "rosbag2-mcap")  # rosbag2 sqlite3 has no compressed chunks
 DEFECT_FORMATS = FORMATS
 TINY = {"width": 160, "height": 120}
+DEFECT_SESSION = SimConfig(duration_s=0.6, seed=2, **TINY)  # 18 color frames
+DEFECT_FRAMES = 18
+SHORT_EVERY = 3  # short_data_some: every third color image is short
+N_SHORT = len(range(0, DEFECT_FRAMES, SHORT_EVERY))
+DAMAGE_SESSION = SimConfig(duration_s=1.5, seed=1, **TINY)
 OTHER_JOINT = "(gripper|joint_[12456])"  # a message without joint_3 lists the six others, in the simulator's order
 
 # -- known gaps in the product (strict xfails: the lead flips them when the fix lands) --------------------------
@@ -82,12 +91,13 @@ ONE_BAD_JOINT_STATE_REJECTS_ALL = (
 SQLITE_SALVAGE_VIA_INDEX = (
     "pipeline/readers/_sqlite3.py Sqlite3Source._salvaged_rows: the salvage reads 'ORDER BY timestamp' through "
     "timestamp_idx, whose pages are lost, so it stops before the first row ('no message before it is readable'); a "
-    "rowid-order scan reads 6 color frames at 10 %, 30 at 50 %. The run then fails with only 'configured topic "
-    "/left_arm/joint_states (joint_states) has no messages', not saying the file is truncated"
+    "rowid-order scan reads 4 color frames at 10 %, 22 at 50 % (readable_sqlite_color_count). The run then "
+    "fails with only 'configured topic /left_arm/joint_states (joint_states) has no messages', not saying the "
+    "file is truncated"
 )
 SQLITE_TWO_TRUNCATION_LINES = (
-    "pipeline/readers/_sqlite3.py: a truncated .db3 gets two different truncation lines ('read 394 messages ...' "
-    "while counting topics, 'read 282 messages ...' while reading the wanted topics): _salvaged_rows counts only the "
+    "pipeline/readers/_sqlite3.py: a truncated .db3 gets two different truncation lines ('read 293 messages ...' "
+    "while counting topics, 'read 205 messages ...' while reading the wanted topics): _salvaged_rows counts only the "
     "rows of the topics queried"
 )
 SQLITE_NO_MAGIC_CALLED_TRUNCATED = (
@@ -165,23 +175,23 @@ DEFECTS: dict[str, Callable[[], Defect]] = {
         retype={COLOR: STRING_TYPE},
     ),
     "short_data_some": lambda: Defect(
-        short_image_data(every=3),
+        short_image_data(every=SHORT_EVERY),
         True,
-        r"10 color frames could not be decoded \(first: 160x120 rgb8 image: 57120 bytes of data, step x height "
-        r"needs 57600\)",
-        rf"topic {COLOR}: 10 .*(57120 bytes|size|step)",
+        rf"{N_SHORT} color frames could not be decoded \(first: 160x120 rgb8 image: 57120 bytes of data, step x "
+        r"height needs 57600\)",
+        rf"topic {COLOR}: {N_SHORT} .*(57120 bytes|size|step)",
     ),
     "short_data_all": lambda: Defect(
         short_image_data(every=1),
         False,
         rf"topic {COLOR}: 160x120 rgb8 image: 57120 bytes of data, step x height needs 57600",
-        rf"topic {COLOR}: 30 .*(57120 bytes|size|step)",
+        rf"topic {COLOR}: {DEFECT_FRAMES} .*(57120 bytes|size|step)",
     ),
     "step_below_row": lambda: Defect(
         step_below_row,
         False,
         rf"topic {COLOR}: 160x120 rgb8 image: step 479 is less than a row \(480 bytes\)",
-        rf"topic {COLOR}: 30 .*step 479",
+        rf"topic {COLOR}: {DEFECT_FRAMES} .*step 479",
     ),
     "nan_some": lambda: Defect(
         nan_joints(every=4),
@@ -314,7 +324,7 @@ class Corpus:
     good: Path
     good_frames: int
     cases: dict[str, Built]
-    hashes_before: dict[str, bytes]
+    hashes_before: dict[str, str]
 
     def paths(self, names) -> list[Path]:
         return [self.cases[name].path for name in names]
@@ -325,7 +335,7 @@ def _color_stamps(session: Session) -> list[int]:
 
 
 def _build_defects(root: Path) -> dict[str, Built]:
-    session = render_session(SimConfig(duration_s=1.0, seed=2, **TINY))
+    session = render_session(DEFECT_SESSION)
     built: dict[str, Built] = {}
     for kind, make in DEFECTS.items():
         for fmt in DEFECT_FORMATS:
@@ -346,7 +356,7 @@ def _build_defects(root: Path) -> dict[str, Built]:
 
 
 def _build_damage(root: Path) -> tuple[dict[str, Built], dict[str, Path]]:
-    session = render_session(SimConfig(duration_s=2.0, seed=1, **TINY))
+    session = render_session(DAMAGE_SESSION)
     all_stamps = _color_stamps(session)
     base_dir = root / "intact"
     base_dir.mkdir()
@@ -383,9 +393,7 @@ def _build_not_recordings(root: Path, bases: dict[str, Path]) -> dict[str, Built
     return {name: Built(make(folder, bases), False) for name, (make, _) in NOT_RECORDINGS.items()}
 
 
-@pytest.fixture(scope="module")
-def corpus(tmp_path_factory: pytest.TempPathFactory) -> Corpus:
-    root = tmp_path_factory.mktemp("bad_corpus")
+def _build_corpus(root: Path) -> Corpus:
     good = simulate_session(root / "good" / "good_session.mcap", SimConfig(duration_s=1.0, seed=5, **TINY))
     cases = _build_defects(root)
     damage, bases = _build_damage(root)
@@ -414,17 +422,77 @@ def _run(paths: list[Path], out: Path) -> RunResult:
         text=True,
         timeout=300,
     )
+    return _outputs(res.returncode, res.stderr, res.stdout, out)
+
+
+def _outputs(returncode: int, stderr: str, stdout: str, out: Path) -> RunResult:
     summary_path = out / "qa" / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     samples = pd.read_parquet(out / "samples.parquet") if (out / "samples.parquet").is_file() else pd.DataFrame()
-    return RunResult(res.returncode, res.stderr, res.stdout, summary, samples)
+    return RunResult(returncode, stderr, stdout, summary, samples)
+
+
+@contextmanager
+def _exclusive(lock: Path) -> Iterator[None]:
+    with lock.open("w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _session_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder shared by every pytest-xdist worker of this test session (a worker's basetemp is its child)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
 
 
 @pytest.fixture(scope="module")
-def batch(corpus: Corpus, tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+def prepared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Corpus, RunResult]:
+    """The corpus and one `armpipe run` over all of it plus a good session, made once per test session:
+    under `pytest -n`, the first worker builds and runs, the others wait on the lock and read its manifest."""
+    shared = _session_dir(tmp_path_factory) / "bad_inputs"
+    manifest = shared / "manifest.json"
+    with _exclusive(shared.with_suffix(".lock")):
+        if not manifest.is_file():
+            shutil.rmtree(shared, ignore_errors=True)  # a worker that failed half-way
+            shared.mkdir()
+            corpus = _build_corpus(shared / "corpus")
+            paths = [corpus.good, *(built.path for built in corpus.cases.values())]
+            res = _run(paths, shared / "batch")
+            record = {
+                "corpus": {
+                    "root": str(corpus.root),
+                    "good": str(corpus.good),
+                    "good_frames": corpus.good_frames,
+                    "cases": {name: {**asdict(b), "path": str(b.path)} for name, b in corpus.cases.items()},
+                    "hashes_before": corpus.hashes_before,
+                },
+                "batch": {"returncode": res.returncode, "stderr": res.stderr, "stdout": res.stdout},
+            }
+            manifest.write_text(json.dumps(record), encoding="utf-8")
+        record = json.loads(manifest.read_text(encoding="utf-8"))
+    c = record["corpus"]
+    corpus = Corpus(
+        Path(c["root"]),
+        Path(c["good"]),
+        c["good_frames"],
+        {name: Built(**{**b, "path": Path(b["path"])}) for name, b in c["cases"].items()},
+        c["hashes_before"],
+    )
+    return corpus, _outputs(**record["batch"], out=shared / "batch")
+
+
+@pytest.fixture(scope="module")
+def corpus(prepared: tuple[Corpus, RunResult]) -> Corpus:
+    return prepared[0]
+
+
+@pytest.fixture(scope="module")
+def batch(prepared: tuple[Corpus, RunResult]) -> RunResult:
     """Every bad input plus one good session, in one `armpipe run`."""
-    paths = [corpus.good, *(built.path for built in corpus.cases.values())]
-    return _run(paths, tmp_path_factory.mktemp("batch") / "out")
+    return prepared[1]
 
 
 def _record(batch: RunResult, name: str) -> dict[str, Any]:
@@ -538,7 +606,7 @@ def test_a_usable_defect_keeps_one_row_per_color_frame(corpus, batch, kind: str,
     rows = _assert_rows_for_every_frame(batch, name, built)
     assert sorted(rows["stamp_ns"]) == sorted(built.color_stamps)
     if kind == "short_data_some":
-        assert (rows["status"] == "led_not_found").sum() >= 10
+        assert (rows["status"] == "led_not_found").sum() >= N_SHORT
     figures = _record(batch, name)["sync"]
     for role, topic in (("joint_states", JOINT_STATES), ("color", COLOR)):
         for defect, figure in (("dup", "duplicate_stamps"), ("back", "backward_stamps")):
@@ -653,6 +721,7 @@ def test_inspect_as_a_subprocess_agrees_with_the_entry_point(corpus, capsys, nam
 
 def test_the_corpus_damages_what_it_claims(corpus) -> None:
     """The builders' own check: flipped MCAP chunks hold color frames, and cuts leave some readable."""
+    assert len(corpus.cases[_stem("nan_some", "mcap")].color_stamps) == DEFECT_FRAMES
     for fmt in FLIP_FORMATS:
         assert corpus.cases[_stem("flipped", fmt)].lost_frames > 0, fmt
     for fmt in FORMATS:
