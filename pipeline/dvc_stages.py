@@ -128,7 +128,7 @@ def _outcome_from_disk(data: Path, params: Params, samples: pd.DataFrame) -> Bat
 
         ing = read_ingest(ingest_dir / rec)
         rows = samples[samples["recording"] == rec].reset_index(drop=True)
-        summary = recording_summary(ing, rows, sync_fig[rec], det_fig[rec])
+        summary = recording_summary(ing, rows, sync_fig[rec], det_fig[rec], params.topics)
         crops = {int(i): crop_array(b) for i, b in zip(ing.frames["frame_index"], ing.frames["crop"], strict=True) if b}
         results.append(RecordingResult(rec, rows, summary, crops))
     results.extend(Failure(f["recording"], f["path"], f["error"]) for f in index["failed"])

@@ -237,8 +237,32 @@ def _stats_mm(values_m: np.ndarray) -> dict[str, Any]:
     }
 
 
+def stamp_problems(sync_fig: dict[str, Any], topics: dict[str, str]) -> list[str]:
+    """One line per stream whose header stamps had to be repaired (what sync did about it included)."""
+    lines = []
+    what = {
+        "duplicate_stamps": "{n} duplicate header stamps ({fix})",
+        "backward_stamps": "{n} header stamps go backwards in log order (ordered by header stamp)",
+        "zero_stamps": "{n} zero header stamps ({fix})",
+    }
+    fixes = {
+        "duplicate_stamps": {"color": "each frame keeps its row", "default": "the first logged is used"},
+        "zero_stamps": {"color": "kept, they cannot be synced", "default": "those samples are skipped"},
+    }
+    for key, template in what.items():
+        for role, n in sorted(sync_fig.get(key, {}).items()):
+            if n:
+                fix = fixes.get(key, {}).get(role, fixes.get(key, {}).get("default", ""))
+                lines.append(f"topic {topics.get(role, role)} ({role}): " + template.format(n=n, fix=fix))
+    return lines
+
+
 def recording_summary(
-    ing: IngestResult, samples: pd.DataFrame, sync_fig: dict[str, Any], locate_fig: dict[str, Any]
+    ing: IngestResult,
+    samples: pd.DataFrame,
+    sync_fig: dict[str, Any],
+    locate_fig: dict[str, Any],
+    topics: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """The recording's entry in qa/summary.json (its counts come from ``samples`` itself)."""
     counts = {s: int((samples["status"] == s).sum()) for s in STATUSES}
@@ -259,7 +283,7 @@ def recording_summary(
         "online_vs_offline_mm": _stats_mm(samples["online_distance_m"].to_numpy(np.float64)),
         "rmse_mm": _stats_mm(samples["rmse"].to_numpy(np.float64)),
         "rmse_accepted_mm": _stats_mm(samples.loc[accepted, "rmse"].to_numpy(np.float64)),
-        "problems": list(ing.problems),
+        "problems": list(ing.problems) + stamp_problems(sync_fig, topics or {}),
     }
 
 
@@ -281,6 +305,6 @@ def finish_recording(ing: IngestResult, params: Params, robot: Robot) -> Recordi
     synced, sync_fig = sync_stage(ing, params)
     located, locate_fig = locate_stage(ing, params)
     samples = gate_stage(ing, synced, located, robot, params)
-    summary = recording_summary(ing, samples, sync_fig, locate_fig)
+    summary = recording_summary(ing, samples, sync_fig, locate_fig, params.topics)
     crops = {int(i): crop_array(b) for i, b in zip(ing.frames["frame_index"], ing.frames["crop"], strict=True) if b}
     return RecordingResult(recording=ing.recording, samples=samples, summary=summary, crops=crops)

@@ -79,10 +79,6 @@ DAMAGE_SESSION = SimConfig(duration_s=1.5, seed=1, **TINY)
 OTHER_JOINT = "(gripper|joint_[12456])"  # a message without joint_3 lists the six others, in the simulator's order
 
 # -- known gaps in the product (strict xfails: the lead flips them when the fix lands) --------------------------
-STAMPS_NOT_IN_PROBLEMS = (
-    "pipeline/stages.py recording_summary: duplicate and backward header stamps are counted in "
-    "summary['sync'] (duplicate_stamps / backward_stamps) but not named in the recording's problems (problems == [])"
-)
 ONE_BAD_JOINT_STATE_REJECTS_ALL = (
     "pipeline/ingest.py ingest_recording: one JointState lacking joint_3 (DataError from messages.joint_positions) "
     "rejects the whole recording ('JointState lacks joints joint_3 (it has ...)') instead of skipping that sample "
@@ -117,10 +113,6 @@ INSPECT_SKIPS_REPEATED_STAMPS = (
     "(steps == 0)"
 )
 XFAIL_RUN_PROBLEMS = {
-    "dup_joint_stamps": STAMPS_NOT_IN_PROBLEMS,
-    "back_joint_stamps": STAMPS_NOT_IN_PROBLEMS,
-    "dup_color_stamps": STAMPS_NOT_IN_PROBLEMS,
-    "back_color_stamps": STAMPS_NOT_IN_PROBLEMS,
     "no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL,
 }
 XFAIL_RUN_ROWS = {"no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL}
