@@ -48,7 +48,7 @@ train:
   ik_hidden: [256, 256, 256, 256]
   activation: silu              # relu | silu | gelu | tanh
   epochs: 200                   # FK, at most (early stopping on val)
-  ik_epochs: 100                # IK, at most
+  ik_epochs: 150                # IK, at most
   batch_size: 256
   learning_rate: 0.003          # AdamW, one-cycle schedule peak
   weight_decay: 0.0001
@@ -58,7 +58,7 @@ train:
   synth_joint_noise_rad: 0.0    # Gaussian noise on those samples' joints
   feature_floor: 0.1            # scale floor of angle-like input features (no blow-up on constant joints)
   position_floor_m: 0.01        # scale floor of position features/targets
-  ik_rotation_weight: 0.1       # weight of orientation against position (per 0.1 m) in the IK objective
+  ik_rotation_weight: 0.3       # weight of orientation against position (per 0.1 m) in the IK objective
   ik_limit_weight: 10.0         # penalty on IK outputs beyond the joint limits
   threads: 1                    # torch CPU threads (results are deterministic for a fixed count)
   seed_recipe: {epochs: 50, batch_size: 32, learning_rate: 0.001}   # the seed's Keras fit, for architecture: seed

@@ -82,7 +82,7 @@ class TrainConfig:
     ik_hidden: tuple[int, ...] = (256, 256, 256, 256)
     activation: str = "silu"
     epochs: int = 200
-    ik_epochs: int = 100
+    ik_epochs: int = 150
     batch_size: int = 256
     learning_rate: float = 0.003
     weight_decay: float = 0.0001
@@ -92,7 +92,7 @@ class TrainConfig:
     synth_joint_noise_rad: float = 0.0
     feature_floor: float = 0.1
     position_floor_m: float = 0.01
-    ik_rotation_weight: float = 0.1
+    ik_rotation_weight: float = 0.3
     ik_limit_weight: float = 10.0
     threads: int = 1
     seed_epochs: int = 50
