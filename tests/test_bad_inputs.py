@@ -84,22 +84,6 @@ ONE_BAD_JOINT_STATE_REJECTS_ALL = (
     "rejects the whole recording ('JointState lacks joints joint_3 (it has ...)') instead of skipping that sample "
     "with a note, as NaN samples are"
 )
-SQLITE_SALVAGE_VIA_INDEX = (
-    "pipeline/readers/_sqlite3.py Sqlite3Source._salvaged_rows: the salvage reads 'ORDER BY timestamp' through "
-    "timestamp_idx, whose pages are lost, so it stops before the first row ('no message before it is readable'); a "
-    "rowid-order scan reads 4 color frames at 10 %, 22 at 50 % (readable_sqlite_color_count). The run then "
-    "fails with only 'configured topic /left_arm/joint_states (joint_states) has no messages', not saying the "
-    "file is truncated"
-)
-SQLITE_TWO_TRUNCATION_LINES = (
-    "pipeline/readers/_sqlite3.py: a truncated .db3 gets two different truncation lines ('read 293 messages ...' "
-    "while counting topics, 'read 205 messages ...' while reading the wanted topics): _salvaged_rows counts only the "
-    "rows of the topics queried"
-)
-SQLITE_NO_MAGIC_CALLED_TRUNCATED = (
-    "pipeline/readers/_sqlite3.py Sqlite3Source._open_salvage_copy: a storage file without the 'SQLite format 3' "
-    "magic is reported as 'sqlite3 database truncated inside its header' rather than as not an SQLite database"
-)
 INSPECT_SKIPS_IMAGE_SIZES = (
     "pipeline/inspect.py inspect_recording decodes header stamps only: Image width/height/step vs len(data) is not "
     "checked, so a bad image size is not among the problems"
@@ -116,12 +100,8 @@ XFAIL_RUN_PROBLEMS = {
     "no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL,
 }
 XFAIL_RUN_ROWS = {"no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL}
-XFAIL_TRUNCATION = {
-    ("rosbag2", 0.1): SQLITE_SALVAGE_VIA_INDEX,
-    ("rosbag2", 0.5): SQLITE_SALVAGE_VIA_INDEX,
-    ("rosbag2", 0.9): SQLITE_TWO_TRUNCATION_LINES,
-}
-XFAIL_NOT_RECORDINGS = {"rosbag2_random_storage": SQLITE_NO_MAGIC_CALLED_TRUNCATED}
+XFAIL_TRUNCATION: dict[tuple[str, float], str] = {}
+XFAIL_NOT_RECORDINGS: dict[str, str] = {}
 XFAIL_INSPECT = {
     "short_data_some": INSPECT_SKIPS_IMAGE_SIZES,
     "short_data_all": INSPECT_SKIPS_IMAGE_SIZES,
