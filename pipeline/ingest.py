@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import queue
 import threading
+from array import array
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -70,17 +71,20 @@ class IngestResult:
     truncated: bool = False
 
 
-def _frame_job(msg: Any, msgtype: str, params: DetectParams) -> tuple[LedDetection | None, np.ndarray, str | None]:
-    """Decode one color image, detect the LED, cut the crop. Runs on the pool."""
+_BLANK_CROP = bytes(CROP_PX * CROP_PX * 3)
+
+
+def _frame_job(msg: Any, msgtype: str, params: DetectParams) -> tuple[LedDetection | None, bytes, str | None]:
+    """Decode one color image, detect the LED, cut the crop (as bytes: all that is kept). Runs on the pool."""
     try:
         rgb = msgs.color_image(msg, msgtype)
     except PipelineError as err:
-        return None, np.zeros((CROP_PX, CROP_PX, 3), np.uint8), err.problem
+        return None, _BLANK_CROP, err.problem
     if rgb.ndim == 2:
         rgb = np.repeat(rgb[:, :, None], 3, axis=2)
     det = detect_led(rgb, params)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
-    return det, crop_from_image(rgb, u, v, size_px=CROP_PX), None
+    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), None
 
 
 def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
@@ -103,6 +107,62 @@ def _window_m(raw: np.ndarray, scale: float, u: float, v: float) -> tuple[np.nda
     return out, max(u0, 0), max(v0, 0)
 
 
+_NAN = float("nan")
+_FLOAT_COLUMNS = ("led_u", "led_v", "led_confidence", "led_peak", "led_halo_ratio")
+
+
+class _FrameColumns:
+    """What is kept per color frame, column by column in compact arrays (a few hundred bytes a frame
+    besides the crop), so that memory grows as little as possible with the recording's length."""
+
+    def __init__(self) -> None:
+        self.stamp_ns = array("q")
+        self.log_time_ns = array("q")
+        self.led_found = bytearray()
+        self.decoded = bytearray()
+        self.floats = {name: array("d") for name in _FLOAT_COLUMNS}
+        self.led_core_area_px = array("q")
+        self.crops: list[bytes] = []  # in frame (arrival) order, filled as detections come back
+        # depth partner, set when paired
+        self.has_depth = bytearray()
+        self.depth_stamp_ns = array("q")
+        self.window_u0 = array("q")
+        self.window_v0 = array("q")
+        self.windows: list[bytes] = []
+
+    def __len__(self) -> int:
+        return len(self.stamp_ns)
+
+    def add(self, stamp_ns: int, log_time_ns: int) -> int:
+        self.stamp_ns.append(stamp_ns)
+        self.log_time_ns.append(log_time_ns)
+        self.led_found.append(0)
+        self.decoded.append(1)
+        for column in self.floats.values():
+            column.append(_NAN)
+        self.led_core_area_px.append(0)
+        self.has_depth.append(0)
+        self.depth_stamp_ns.append(0)
+        self.window_u0.append(-1)
+        self.window_v0.append(-1)
+        self.windows.append(b"")
+        return len(self.stamp_ns) - 1
+
+    def set_detection(self, idx: int, det: LedDetection) -> None:
+        self.led_found[idx] = bool(det.found)
+        values = (det.u, det.v, det.confidence, det.peak_value, det.halo_red_ratio)
+        for name, value in zip(_FLOAT_COLUMNS, values, strict=True):
+            self.floats[name][idx] = float(value)
+        self.led_core_area_px[idx] = int(det.core_area_px)
+
+    def set_depth(self, idx: int, window: bytes, u0: int, v0: int, depth_stamp_ns: int) -> None:
+        self.has_depth[idx] = 1
+        self.depth_stamp_ns[idx] = depth_stamp_ns
+        self.window_u0[idx] = u0
+        self.window_v0[idx] = v0
+        self.windows[idx] = window
+
+
 class _Pairer:
     """Pairs color detections with depth frames by header stamp within a bounded log-time window."""
 
@@ -112,8 +172,7 @@ class _Pairer:
         self.pending_color: dict[int, list[int]] = {}
         self.color_log: dict[int, int] = {}
         self.depth: dict[int, tuple[np.ndarray, float, int]] = {}
-        self.windows: dict[int, tuple[np.ndarray, int, int, int]] = {}  # frame -> (window, u0, v0, depth stamp)
-        self.rows: list[dict[str, Any]] = []
+        self.frames = _FrameColumns()
 
     def add_color(self, idx: int, stamp: int, log_ns: int) -> None:
         if stamp in self.depth:
@@ -131,13 +190,13 @@ class _Pairer:
             self._pair(idx, stamp)
 
     def _pair(self, idx: int, depth_stamp: int) -> None:
-        row = self.rows[idx]
+        frames = self.frames
         raw, scale, _ = self.depth[depth_stamp]
-        if row["led_found"]:
-            win, u0, v0 = _window_m(raw, scale, row["led_u"], row["led_v"])
+        if frames.led_found[idx]:
+            win, u0, v0 = _window_m(raw, scale, frames.floats["led_u"][idx], frames.floats["led_v"][idx])
+            frames.set_depth(idx, win.tobytes(), u0, v0, depth_stamp)
         else:
-            win, u0, v0 = np.empty((0, 0), np.float32), -1, -1
-        self.windows[idx] = (win, u0, v0, depth_stamp)
+            frames.set_depth(idx, b"", -1, -1, depth_stamp)
 
     def expire(self, now_log_ns: int, final: bool = False) -> None:
         cutoff = now_log_ns - self.window_ns
@@ -263,38 +322,29 @@ def ingest_recording(
     sync_p = params.section("sync")
     pairer = _Pairer(int(sync_p["depth_tolerance_s"] * 1e9), int(sync_p["pairing_window_s"] * 1e9))
 
-    joints_stamp: list[int] = []
-    joints_log: list[int] = []
-    joints_pos: list[np.ndarray] = []
+    joints_stamp = array("q")
+    joints_log = array("q")
+    joints_pos = array("d")  # row-major [M, len(joint_names)]
     nan_joint_samples = 0
     camera: CameraModel | None = None
     tf_edges: list[TransformEdge] = []
     deproj: list[tuple[int, int, str, float, float, float]] = []
-    stamps_by_role: dict[str, list[tuple[int, int]]] = {r: [] for r in roles}
-    crops: list[np.ndarray] = []
+    stamps_by_role: dict[str, tuple[array, array]] = {r: (array("q"), array("q")) for r in roles}  # stamp, log
     color_decode_errors: list[str] = []
     depth_decode_errors: list[str] = []
-    depth_stamps: list[int] = []
+    depth_stamps = array("q")
+    frames_kept = pairer.frames
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
         if kind == "color":
             det, crop, err = fut.result()
-            row = pairer.rows[idx]
             if det is None:
                 color_decode_errors.append(err or "decode failed")
-                row.update(led_found=False, decoded=False)
+                frames_kept.decoded[idx] = 0
             else:
-                row.update(
-                    led_found=bool(det.found),
-                    led_u=float(det.u),
-                    led_v=float(det.v),
-                    led_confidence=float(det.confidence),
-                    led_peak=float(det.peak_value),
-                    led_halo_ratio=float(det.halo_red_ratio),
-                    led_core_area_px=int(det.core_area_px),
-                )
-            crops.append(crop)
+                frames_kept.set_detection(idx, det)
+            frames_kept.crops.append(crop)
             pairer.add_color(idx, stamp, log_ns)
         else:
             raw, scale, err = fut.result()
@@ -326,18 +376,12 @@ def ingest_recording(
                 m = message.msg
                 stamp = msgs.header_stamp_ns(m) if role != "tf_static" else 0
                 stamp = int(stamp or 0)
-                stamps_by_role[role].append((stamp, message.log_time_ns))
+                role_stamps, role_logs = stamps_by_role[role]
+                role_stamps.append(stamp)
+                role_logs.append(message.log_time_ns)
                 if role == "color":
-                    idx = n_color
+                    idx = frames_kept.add(stamp, message.log_time_ns)
                     n_color += 1
-                    pairer.rows.append(
-                        {
-                            "stamp_ns": stamp,
-                            "log_time_ns": message.log_time_ns,
-                            "led_found": False,
-                            "decoded": True,
-                        }
-                    )
                     fut = pool.submit(_frame_job, m, message.msgtype, det_params)
                     inflight.append(("color", idx, stamp, message.log_time_ns, fut))
                     if progress is not None:
@@ -353,7 +397,7 @@ def ingest_recording(
                         continue
                     joints_stamp.append(stamp)
                     joints_log.append(message.log_time_ns)
-                    joints_pos.append(pos)
+                    joints_pos.extend(pos)
                 elif role == "camera_info":
                     if camera is None:
                         camera = msgs.camera_model(m)
@@ -395,7 +439,7 @@ def ingest_recording(
     if camera is None:
         raise DataError("no camera_info message", path=where, topic=roles["camera_info"])
 
-    frames = _frames_table(pairer, crops)
+    frames = _frames_table(frames_kept)
     inventory = {
         "format": fmt,
         "size_bytes": _size_bytes(path),
@@ -405,12 +449,11 @@ def ingest_recording(
         ],
     }
     latency = {}
-    for role, pairs in stamps_by_role.items():
-        if pairs and role != "tf_static":
-            arr = np.asarray(pairs, dtype=np.int64)
+    for role, (role_stamps, role_logs) in stamps_by_role.items():
+        if role_stamps and role != "tf_static":
             from pipeline.sync import latency_figures
 
-            latency[role] = latency_figures(arr[:, 0], arr[:, 1])
+            latency[role] = latency_figures(np.array(role_stamps, dtype=np.int64), np.array(role_logs, dtype=np.int64))
     all_stamps = frames["stamp_ns"].to_numpy()
     inventory["duration_s"] = float((all_stamps.max() - all_stamps.min()) * 1e-9) if all_stamps.size else 0.0
     deprojected = pd.DataFrame(deproj, columns=["stamp_ns", "log_time_ns", "frame_id", "x", "y", "z"])
@@ -420,14 +463,14 @@ def ingest_recording(
         format=fmt,
         inventory=inventory,
         frames=frames,
-        joints_stamp_ns=np.asarray(joints_stamp, dtype=np.int64),
-        joints_log_ns=np.asarray(joints_log, dtype=np.int64),
-        joints=np.asarray(joints_pos, dtype=np.float64).reshape(-1, len(joint_names)),
+        joints_stamp_ns=np.array(joints_stamp, dtype=np.int64),
+        joints_log_ns=np.array(joints_log, dtype=np.int64),
+        joints=np.array(joints_pos, dtype=np.float64).reshape(-1, len(joint_names)),
         camera=camera,
         tf_edges=tf_edges,
         deprojected=deprojected,
         latency=latency,
-        depth_stamps_ns=np.asarray(depth_stamps, dtype=np.int64),
+        depth_stamps_ns=np.array(depth_stamps, dtype=np.int64),
         problems=problems,
         truncated=truncated,
     )
@@ -439,36 +482,25 @@ def _size_bytes(path: Path) -> int:
     return path.stat().st_size
 
 
-def _frames_table(pairer: _Pairer, crops: list[np.ndarray]) -> pd.DataFrame:
-    rows = pairer.rows
-    n = len(rows)
+def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
+    n = len(kept)
     df = pd.DataFrame(
         {
-            "stamp_ns": np.array([r["stamp_ns"] for r in rows], dtype=np.int64),
-            "log_time_ns": np.array([r["log_time_ns"] for r in rows], dtype=np.int64),
-            "led_found": np.array([r["led_found"] for r in rows], dtype=bool),
-            "decoded": np.array([r["decoded"] for r in rows], dtype=bool),
+            "stamp_ns": np.array(kept.stamp_ns, dtype=np.int64),
+            "log_time_ns": np.array(kept.log_time_ns, dtype=np.int64),
+            "led_found": np.frombuffer(kept.led_found, dtype=np.uint8).astype(bool),
+            "decoded": np.frombuffer(kept.decoded, dtype=np.uint8).astype(bool),
         }
     )
-    for col in ("led_u", "led_v", "led_confidence", "led_peak", "led_halo_ratio"):
-        df[col] = np.array([r.get(col, np.nan) for r in rows], dtype=np.float64)
-    df["led_core_area_px"] = np.array([r.get("led_core_area_px", 0) for r in rows], dtype=np.int64)
-    depth_stamp = np.zeros(n, dtype=np.int64)
-    has_depth = np.zeros(n, dtype=bool)
-    u0 = np.full(n, -1, dtype=np.int64)
-    v0 = np.full(n, -1, dtype=np.int64)
-    windows: list[bytes] = [b""] * n
-    for idx, (win, wu0, wv0, dstamp) in pairer.windows.items():
-        depth_stamp[idx] = dstamp
-        has_depth[idx] = True
-        u0[idx], v0[idx] = wu0, wv0
-        windows[idx] = np.ascontiguousarray(win, dtype=np.float32).tobytes()
-    df["has_depth"] = has_depth
-    df["depth_stamp_ns"] = depth_stamp
-    df["window_u0"] = u0
-    df["window_v0"] = v0
-    df["depth_window"] = windows
-    df["crop"] = [c.tobytes() for c in crops] if len(crops) == n else [b""] * n
+    for col in _FLOAT_COLUMNS:
+        df[col] = np.array(kept.floats[col], dtype=np.float64)
+    df["led_core_area_px"] = np.array(kept.led_core_area_px, dtype=np.int64)
+    df["has_depth"] = np.frombuffer(kept.has_depth, dtype=np.uint8).astype(bool)
+    df["depth_stamp_ns"] = np.array(kept.depth_stamp_ns, dtype=np.int64)
+    df["window_u0"] = np.array(kept.window_u0, dtype=np.int64)
+    df["window_v0"] = np.array(kept.window_v0, dtype=np.int64)
+    df["depth_window"] = kept.windows
+    df["crop"] = kept.crops if len(kept.crops) == n else [b""] * n
     # frame_index: color frames in header-stamp order (log order breaks ties)
     order = np.lexsort((df["log_time_ns"].to_numpy(), df["stamp_ns"].to_numpy()))
     df = df.iloc[order].reset_index(drop=True)
