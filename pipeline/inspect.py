@@ -1,10 +1,13 @@
 """``armpipe inspect``: what a recording holds (topics, types, counts, rates, time spans) and what is wrong
-with it (missing topics, bad or backward header stamps, gaps, undecodable messages, damage).
+with it (missing topics, zero, repeated or backward header stamps, gaps, undecodable messages, images
+whose size does not fit their data, joint states that lack robot joints or hold NaN, damage).
 
 Header stamps are read by decoding the messages of topics whose type starts with a std_msgs/Header, with
 rosbags' deserialiser on a memoryview: image data stays a view into the serialized buffer, so decoding an
 Image costs microseconds next to the milliseconds its chunk's decompression takes (measured in
-bench/bench_read.py). Topics of types without a definition are counted from log times without decoding.
+bench/bench_read.py). The content checks stay as cheap: image sizes are checked without touching the
+pixels, joint names are matched once per distinct name list. Topics of types without a definition are
+counted from log times without decoding.
 """
 
 from __future__ import annotations
@@ -13,17 +16,22 @@ from array import array
 from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import SimpleNamespace
+from typing import Any, Protocol
 
 import numpy as np
 
-from pipeline.errors import DecodeError
-from pipeline.messages import header_stamp_ns
+from pipeline.errors import ConfigError, DecodeError
+from pipeline.messages import header_stamp_ns, image_to_array
 from pipeline.params import REQUIRED_TOPIC_ROLES, Params, params_from_dict
 from pipeline.readers import open_recording, recording_name
 from pipeline.readers._base import NS_PER_S, Recording
 
+PROJECT_ROOT = Path(__file__).resolve().parents[1]  # the default params' robot path is relative to it
 GAP_FACTOR = 5.0  # a step longer than this many median periods is a gap
+IMAGE = "sensor_msgs/msg/Image"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+MAX_NAME_LISTS = 64  # distinct JointState name lists whose joint index is kept
 OPTIONAL_TOPIC_ROLES = ("deprojected", "tf_static")
 EXPECTED_TYPES: dict[str, tuple[str, ...]] = {
     "joint_states": ("sensor_msgs/msg/JointState",),
@@ -41,6 +49,151 @@ class _TopicStats:
     stamp_ns: array = field(default_factory=lambda: array("q"))
     decode_failures: int = 0
     first_failure: str = ""
+
+
+class _ContentCheck(Protocol):
+    """Looks at each decoded message of one topic; says what was wrong with them at the end."""
+
+    def __call__(self, msg: Any) -> None: ...
+
+    def problems(self, topic: str) -> list[str]: ...
+
+
+@dataclass
+class _Tally:
+    """Messages with one kind of defect: how many, and the first one's reason."""
+
+    count: int = 0
+    first: str = ""
+
+    def add(self, reason: str) -> None:
+        self.count += 1
+        self.first = self.first or reason
+
+
+def _byte_count(data: Any) -> int:
+    return int(data.nbytes) if isinstance(data, np.ndarray) else len(data)
+
+
+class _ImageSizeCheck:
+    """sensor_msgs/Image messages whose encoding, step or data size do not fit their width and height.
+
+    ``image_to_array`` is the judge. Its checks come before any pixel work, so an image whose data is
+    shorter than step x height is handed to it whole (it raises at once); any other image is handed over
+    as its first row only, which checks the encoding and step against the width at the cost of one row.
+    """
+
+    def __init__(self) -> None:
+        self.checked = 0
+        self.unreadable = _Tally()
+
+    def __call__(self, msg: Any) -> None:
+        self.checked += 1
+        height, step = int(msg.height), int(msg.step)
+        try:
+            if _byte_count(msg.data) < step * height:
+                image_to_array(msg)
+            elif height:
+                try:
+                    image_to_array(_first_row(msg, step))
+                except DecodeError:
+                    image_to_array(msg)  # the same check fails, now with the image's own size in its reason
+        except DecodeError as err:
+            self.unreadable.add(str(err))
+
+    def problems(self, topic: str) -> list[str]:
+        if not self.unreadable.count:
+            return []
+        return [
+            f"topic {topic}: {self.unreadable.count} of {self.checked} images cannot be read as pixels "
+            f"(first: {self.unreadable.first})"
+        ]
+
+
+def _first_row(msg: Any, step: int) -> SimpleNamespace:
+    return SimpleNamespace(
+        height=1, width=msg.width, step=step, encoding=msg.encoding, is_bigendian=msg.is_bigendian, data=msg.data[:step]
+    )
+
+
+class _JointValueCheck:
+    """sensor_msgs/JointState samples that lack one of the robot's joints (by name), have fewer positions
+    than names, or hold NaN or infinite positions for the robot's joints (other joints are not looked at)."""
+
+    def __init__(self, joint_names: tuple[str, ...]) -> None:
+        self.joint_names = joint_names
+        self.checked = 0
+        self.lacking = _Tally()
+        self.short = _Tally()
+        self.non_finite = 0
+        self.non_finite_by_joint = np.zeros(len(joint_names), dtype=np.int64)
+        self._index: dict[tuple[str, ...], np.ndarray | str] = {}  # name list -> robot joints' positions, or why not
+
+    def _index_of(self, names: tuple[str, ...]) -> np.ndarray | str:
+        index = self._index.get(names)
+        if index is None:
+            position_of = {name: i for i, name in enumerate(names)}
+            missing = [name for name in self.joint_names if name not in position_of]
+            if missing:
+                index = f"lacks {', '.join(missing)} (it has {', '.join(names) or 'no joints'})"
+            else:
+                index = np.array([position_of[name] for name in self.joint_names], dtype=np.intp)
+            if len(self._index) >= MAX_NAME_LISTS:
+                self._index.clear()
+            self._index[names] = index
+        return index
+
+    def __call__(self, msg: Any) -> None:
+        self.checked += 1
+        names = tuple(msg.name)
+        index = self._index_of(names)
+        if isinstance(index, str):
+            self.lacking.add(index)
+            return
+        positions = np.asarray(msg.position, dtype=np.float64)
+        if positions.shape[0] < len(names):
+            self.short.add(f"{len(names)} names, {positions.shape[0]} positions")
+            return
+        bad = ~np.isfinite(positions[index])
+        if bad.any():
+            self.non_finite += 1
+            self.non_finite_by_joint += bad
+
+    def problems(self, topic: str) -> list[str]:
+        problems = []
+        of = f"of {self.checked} samples"
+        if self.lacking.count:
+            problems.append(f"topic {topic}: {self.lacking.count} {of} lack robot joints (first: {self.lacking.first})")
+        if self.short.count:
+            problems.append(
+                f"topic {topic}: {self.short.count} {of} have fewer positions than names (first: {self.short.first})"
+            )
+        if self.non_finite:
+            joints = ", ".join(
+                f"{name}: {n}" for name, n in zip(self.joint_names, self.non_finite_by_joint.tolist(), strict=True) if n
+            )
+            problems.append(f"topic {topic}: {self.non_finite} {of} have NaN or infinite positions ({joints})")
+        return problems
+
+
+def _robot_joint_names(params: Params) -> tuple[tuple[str, ...] | None, list[str]]:
+    """The robot's joint names, or None and a note when its file cannot be loaded."""
+    try:
+        return params.load_robot().joint_names, []
+    except ConfigError as err:
+        return None, [f"note: joint names are not checked: {err}"]
+
+
+def _content_checks(
+    params: Params, infos: dict[str, Any], joint_names: tuple[str, ...] | None
+) -> dict[str, _ContentCheck]:
+    checks: dict[str, _ContentCheck] = {
+        name: _ImageSizeCheck() for name, info in infos.items() if info.msgtype == IMAGE
+    }
+    joint_topic = params.topics.get("joint_states")
+    if joint_names is not None and joint_topic in infos and infos[joint_topic].msgtype == JOINT_STATE:
+        checks[joint_topic] = _JointValueCheck(joint_names)
+    return checks
 
 
 def _size_bytes(path: Path) -> int:
@@ -63,6 +216,12 @@ def _timing_problems(topic: str, stats: _TopicStats, start_ns: int) -> list[str]
         if zero:
             problems.append(f"topic {topic}: {zero} of {stamps.size} messages have a zero header stamp")
         valid = stamps[stamps != 0]
+        duplicates = valid.size - np.unique(valid).size
+        if duplicates:
+            problems.append(
+                f"topic {topic}: {duplicates} of {stamps.size} messages repeat an earlier header stamp "
+                "(duplicate stamps)"
+            )
         steps = np.diff(valid)
         backward = steps[steps < 0]
         if backward.size:
@@ -124,10 +283,12 @@ def inspect_recording(path: str | Path, params: Params | None = None) -> dict[st
 
     Keys: recording, path, format, size_bytes, truncated, topics (name, type, count, median_rate_hz,
     first/last_stamp_ns (None without a header), first/last_log_ns (None without messages)), problems.
-    Expected topics come from ``params.topics`` (the defaults when None). RecordingError when the path
-    cannot be opened as a recording; damage inside one is reported in problems, not raised.
+    Expected topics come from ``params.topics``, JointState names are checked against ``params``' robot
+    (the defaults, with the project's default robot, when None). RecordingError when the path cannot be
+    opened as a recording; damage inside one is reported in problems, not raised.
     """
-    params = params if params is not None else params_from_dict({})
+    params = params if params is not None else params_from_dict({}, base_dir=PROJECT_ROOT)
+    joint_names, notes = _robot_joint_names(params)
     path = Path(path)
     with open_recording(path) as rec:
         if not isinstance(rec, Recording):
@@ -139,6 +300,7 @@ def inspect_recording(path: str | Path, params: Params | None = None) -> dict[st
             if rec.has_header(name):
                 with suppress(DecodeError):  # undecodable types are counted from log times only
                     decoders[name] = rec.decoder(name)
+        checks = _content_checks(params, infos, joint_names)
         for topic, log_time, data in rec.raw_messages():
             topic_stats = stats.setdefault(topic, _TopicStats())
             topic_stats.log_ns.append(log_time)
@@ -146,13 +308,17 @@ def inspect_recording(path: str | Path, params: Params | None = None) -> dict[st
             if decode is None:
                 continue
             try:
-                stamp = header_stamp_ns(decode(data))
+                msg = decode(data)
+                stamp = header_stamp_ns(msg)
             except Exception as err:  # a damaged or mismatching payload: counted, reported below
                 topic_stats.decode_failures += 1
                 topic_stats.first_failure = topic_stats.first_failure or (str(err).splitlines() or [""])[0]
                 continue
             if stamp is not None:
                 topic_stats.stamp_ns.append(stamp)
+            check = checks.get(topic)
+            if check is not None:
+                check(msg)
         problems = list(rec.problems)
         fmt, truncated = rec.format, rec.truncated
 
@@ -176,7 +342,10 @@ def inspect_recording(path: str | Path, params: Params | None = None) -> dict[st
             }
         )
         problems += _timing_problems(name, topic_stats, start_ns)
+        if name in checks:
+            problems += checks[name].problems(name)
     problems += _expected_topic_problems(params, {topic["name"]: topic for topic in topics})
+    problems += notes
     return {
         "recording": recording_name(path),
         "path": str(path),

@@ -84,35 +84,13 @@ ONE_BAD_JOINT_STATE_REJECTS_ALL = (
     "rejects the whole recording ('JointState lacks joints joint_3 (it has ...)') instead of skipping that sample "
     "with a note, as NaN samples are"
 )
-INSPECT_SKIPS_IMAGE_SIZES = (
-    "pipeline/inspect.py inspect_recording decodes header stamps only: Image width/height/step vs len(data) is not "
-    "checked, so a bad image size is not among the problems"
-)
-INSPECT_SKIPS_JOINT_VALUES = (
-    "pipeline/inspect.py inspect_recording does not look at JointState names or positions: NaN positions and a "
-    "missing robot joint are not among the problems"
-)
-INSPECT_SKIPS_REPEATED_STAMPS = (
-    "pipeline/inspect.py _timing_problems reports header stamps that step back (steps < 0) but not repeated ones "
-    "(steps == 0)"
-)
 XFAIL_RUN_PROBLEMS = {
     "no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL,
 }
 XFAIL_RUN_ROWS = {"no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL}
 XFAIL_TRUNCATION: dict[tuple[str, float], str] = {}
 XFAIL_NOT_RECORDINGS: dict[str, str] = {}
-XFAIL_INSPECT = {
-    "short_data_some": INSPECT_SKIPS_IMAGE_SIZES,
-    "short_data_all": INSPECT_SKIPS_IMAGE_SIZES,
-    "step_below_row": INSPECT_SKIPS_IMAGE_SIZES,
-    "nan_some": INSPECT_SKIPS_JOINT_VALUES,
-    "nan_all": INSPECT_SKIPS_JOINT_VALUES,
-    "no_joint_3": INSPECT_SKIPS_JOINT_VALUES,
-    "no_joint_3_sometimes": INSPECT_SKIPS_JOINT_VALUES,
-    "dup_joint_stamps": INSPECT_SKIPS_REPEATED_STAMPS,
-    "dup_color_stamps": INSPECT_SKIPS_REPEATED_STAMPS,
-}
+XFAIL_INSPECT: dict[str, str] = {}
 
 
 def _params(values, xfails: dict, ids=None) -> list:

@@ -10,11 +10,22 @@ import numpy as np
 import pytest
 import yaml
 from mcap.writer import Writer as McapWriter
-from recording_writers import FORMATS, TOPICS, Builder, Event, sample_stream, write_recording
+from recording_writers import (
+    FORMATS,
+    MESSAGE_JOINT_ORDER,
+    TOPICS,
+    Builder,
+    Event,
+    recording_path,
+    sample_stream,
+    write_recording,
+)
 
 from pipeline.errors import RecordingError
 from pipeline.inspect import format_inspect, inspect_recording
 from pipeline.params import params_from_dict
+
+DEFAULT_ROBOT = Path(__file__).resolve().parents[1] / "robots" / "hex7bot_left.yaml"
 
 
 def _declared(folder: Path) -> dict[str, tuple[str, int]]:
@@ -232,3 +243,116 @@ def test_simulated_sessions_inspect_cleanly_in_every_format(tmp_path: Path) -> N
         counts[fmt] = {t["name"]: t["count"] for t in report["topics"]}
         assert counts[fmt][TOPICS["color"][0]] == result.n_frames
     assert all(c == next(iter(counts.values())) for c in counts.values())
+
+
+# -- message content ------------------------------------------------------------------------------------------
+def _images_mcap(path: Path, images: list[dict]) -> Path:
+    """An MCAP of sensor_msgs/Image messages on the color topic, each built field by field (any sizes)."""
+    builder = Builder(ros1=False)
+    types = builder.store.types
+    text = builder.store.generate_msgdef("sensor_msgs/msg/Image", ros_version=2)[0].encode()
+    messages = []
+    for i, fields in enumerate(images):
+        stamp = 1_000_000_000 + i * 33_333_333
+        header = types["std_msgs/msg/Header"](
+            stamp=types["builtin_interfaces/msg/Time"](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000),
+            frame_id="camera",
+        )
+        msg = types["sensor_msgs/msg/Image"](header=header, is_bigendian=0, **fields)
+        messages.append((TOPICS["color"][0], stamp, bytes(builder.store.serialize_cdr(msg, "sensor_msgs/msg/Image"))))
+    return _mcap_with(path, {TOPICS["color"][0]: ("sensor_msgs/msg/Image", "ros2msg", text)}, messages)
+
+
+def _image(width: int, height: int, encoding: str, step: int, size: int) -> dict:
+    return {"width": width, "height": height, "encoding": encoding, "step": step, "data": np.zeros(size, np.uint8)}
+
+
+def _content_problems(problems: list[str], topic: str) -> list[str]:
+    return [p for p in problems if p.startswith(f"topic {topic}: ")]
+
+
+def test_images_whose_step_or_data_do_not_fit_their_size_are_counted_with_the_first_reason(tmp_path: Path) -> None:
+    images = [
+        _image(4, 3, "rgb8", 12, 36),
+        _image(4, 3, "rgb8", 16, 48),  # padded rows
+        _image(4, 3, "bgr8", 12, 40),  # more data than needed
+        _image(4, 3, "16UC1", 8, 24),
+        _image(4, 3, "rgb8", 12, 35),  # one byte short
+        _image(4, 3, "rgb8", 11, 33),  # step below a row, data to match
+        _image(4, 3, "yuv422", 8, 24),
+        _image(4, 3, "mono8", 4, 0),
+    ]
+    problems = inspect_recording(_images_mcap(tmp_path / "images.mcap", images))["problems"]
+    assert _content_problems(problems, TOPICS["color"][0]) == [
+        f"topic {TOPICS['color'][0]}: 4 of 8 images cannot be read as pixels "
+        "(first: 4x3 rgb8 image: 35 bytes of data, step x height needs 36)"
+    ]
+
+
+def test_a_step_below_a_row_is_named_with_the_image_size(tmp_path: Path) -> None:
+    problems = inspect_recording(_images_mcap(tmp_path / "s.mcap", [_image(4, 3, "bgr8", 11, 33)] * 3))["problems"]
+    assert (
+        f"topic {TOPICS['color'][0]}: 3 of 3 images cannot be read as pixels (first: 4x3 bgr8 image: step 11 is "
+        "less than a row (12 bytes))" in problems
+    )
+
+
+def _joint_events(edits: dict[int, dict]) -> list[Event]:
+    """The sample stream's joint states, message i's fields updated with ``edits[i]``."""
+    joints = [e for e in sample_stream(duration_s=0.2) if e.topic == TOPICS["joint_states"][0]]
+    return [replace(e, fields={**e.fields, **edits[i]}) if i in edits else e for i, e in enumerate(joints)]
+
+
+def _position(**values: float) -> np.ndarray:
+    position = np.zeros(len(MESSAGE_JOINT_ORDER))
+    for name, value in values.items():
+        position[MESSAGE_JOINT_ORDER.index(name)] = value
+    return position
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "ros1-bag"])
+def test_joint_states_that_lack_robot_joints_or_hold_nan_are_counted(tmp_path: Path, fmt: str) -> None:
+    without_3 = [name for name in MESSAGE_JOINT_ORDER if name != "joint_3"]
+    edits = {
+        1: {"position": _position(joint_2=np.nan)},
+        2: {"position": _position(joint_2=np.nan, joint_5=np.inf)},
+        3: {"position": _position(joint_2=np.nan)},
+        4: {"position": _position(gripper=np.nan)},  # not a robot joint: not looked at
+        6: {"names": without_3, "position": np.zeros(6)},
+        7: {"names": without_3, "position": np.zeros(6)},
+        9: {"position": np.zeros(5)},
+    }
+    events = _joint_events(edits)
+    topic = TOPICS["joint_states"][0]
+    problems = inspect_recording(write_recording(events, recording_path(tmp_path, fmt), fmt))["problems"]
+    assert _content_problems(problems, topic) == [
+        f"topic {topic}: 2 of 20 samples lack robot joints (first: lacks joint_3 (it has {', '.join(without_3)}))",
+        f"topic {topic}: 1 of 20 samples have fewer positions than names (first: 7 names, 5 positions)",
+        f"topic {topic}: 3 of 20 samples have NaN or infinite positions (joint_2: 3, joint_5: 1)",
+    ]
+
+
+def test_joint_names_are_checked_against_the_params_robot(tmp_path: Path) -> None:
+    path = write_recording(_joint_events({}), tmp_path / "j.mcap", "mcap-ros2")
+    topic = TOPICS["joint_states"][0]
+    assert _content_problems(inspect_recording(path)["problems"], topic) == []
+    renamed = yaml.safe_load(DEFAULT_ROBOT.read_text())
+    for i, joint in enumerate(renamed["joints"]):
+        joint["name"] = f"axis_{i + 1}"
+    (tmp_path / "axes.yaml").write_text(yaml.safe_dump(renamed))
+    problems = inspect_recording(path, params_from_dict({"robot": "axes.yaml"}, base_dir=tmp_path))["problems"]
+    assert any(
+        p.startswith(f"topic {topic}: 20 of 20 samples lack robot joints (first: lacks axis_1, ") for p in problems
+    )
+    problems = inspect_recording(path, params_from_dict({"robot": "gone.yaml"}, base_dir=tmp_path))["problems"]
+    assert any(p.startswith("note: joint names are not checked: ") and "gone.yaml" in p for p in problems)
+    assert _content_problems(problems, topic) == []
+
+
+def test_repeated_header_stamps_are_reported(tmp_path: Path) -> None:
+    events = sample_stream(duration_s=1.0)
+    color = TOPICS["color"][0]
+    stamps = [e.fields["stamp"] for e in events if e.topic == color]
+    events = _retimed(events, color, {4: stamps[3], 9: stamps[8], 20: stamps[5]})
+    problems = inspect_recording(write_recording(events, tmp_path / "d.mcap", "mcap-ros2"))["problems"]
+    assert f"topic {color}: 3 of 30 messages repeat an earlier header stamp (duplicate stamps)" in problems
