@@ -81,6 +81,7 @@ def run_one(name: str, splits: Path, work: Path, train_overrides: dict) -> dict:
         "recipe_ik": cards["ik"]["recipe"],
         "architecture_fk": cards["fk"]["architecture"],
         "onnx_vs_torch_max_abs_diff": {k: cards[k]["onnx_vs_torch_max_abs_diff"] for k in ("fk", "ik")},
+        "onnx_vs_torch_float32_max_abs_diff": {k: cards[k]["onnx_vs_torch_float32_max_abs_diff"] for k in ("fk", "ik")},
         "test": figures(metrics),
         "val": figures(metrics, "val"),
     }

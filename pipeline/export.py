@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import io
 import warnings
@@ -39,19 +40,35 @@ MODEL_IO = {
 }
 
 
-def export_onnx(module: nn.Module, path: str | Path, input_name: str, output_name: str) -> Path:
-    """Export ``module`` ([N, 6] float32 -> [N, 6] float32) to ONNX with a dynamic batch axis, atomically.
+class Float64Inside(nn.Module):
+    """float32 [N, 6] in and out, float64 in between: the graph the ONNX files hold.
 
-    Uses the TorchScript-based exporter (``dynamo=False``): it runs offline, needs no onnxscript
-    optimisation pass, and writes the same bytes for the same weights.
+    A float32 graph of a 256x4 network differs from torch's float32 by up to ~2e-5 (different
+    accumulation order in the matrix products, approximated sigmoids); computed in float64 both
+    agree to the final rounding, and a C++ node still feeds and reads float32.
     """
-    module = module.to("cpu").eval()
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.inner = copy.deepcopy(module).to("cpu").double().eval()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.inner(x.to(torch.float64)).to(torch.float32)
+
+
+def export_onnx(module: nn.Module, path: str | Path, input_name: str, output_name: str) -> Path:
+    """Export ``module`` ([N, 6] -> [N, 6]) to ONNX, float32 at the ends, dynamic batch axis, atomically.
+
+    The graph computes in float64 inside (Float64Inside). Uses the TorchScript-based exporter
+    (``dynamo=False``): it runs offline and writes the same bytes for the same weights.
+    """
+    wrapped = Float64Inside(module)
     example = torch.zeros(2, 6, dtype=torch.float32)
     buffer = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter's notice
         torch.onnx.export(
-            module,
+            wrapped,
             (example,),
             buffer,
             input_names=[input_name],
@@ -87,20 +104,7 @@ def run_onnx(path_or_session: Any, values: np.ndarray) -> np.ndarray:
     return session.run(None, {name: x})[0].astype(np.float64)
 
 
-def onnx_torch_max_difference(module: nn.Module, path: str | Path, values: np.ndarray, kind: str) -> float:
-    """Largest absolute difference between the ONNX model and the torch module on ``values``.
-
-    IK: over the joints (rad). FK: over the position (m) and the rotation-matrix entries of roll, pitch,
-    yaw: the angles themselves are compared through their rotation because near pitch = +-90 deg (and
-    at yaw = +-pi) float32 rounding of the same rotation moves roll and yaw by far more than 1e-5.
-    """
-    module = module.to("cpu").eval()
-    if len(values) == 0:
-        return 0.0
-    x = torch.as_tensor(np.asarray(values, dtype=np.float32))
-    with torch.no_grad():
-        expected = module(x).numpy().astype(np.float64)
-    got = run_onnx(path, values)
+def _max_difference(got: np.ndarray, expected: np.ndarray, kind: str) -> float:
     if kind == "ik":
         return float(np.max(np.abs(got - expected)))
     from pipeline.geometry import matrix_from_rpy
@@ -108,6 +112,26 @@ def onnx_torch_max_difference(module: nn.Module, path: str | Path, values: np.nd
     position = np.abs(got[:, 0:3] - expected[:, 0:3]).max()
     rotation = np.abs(matrix_from_rpy(got[:, 3:6]) - matrix_from_rpy(expected[:, 3:6])).max()
     return float(max(position, rotation))
+
+
+def onnx_torch_max_difference(
+    module: nn.Module, path: str | Path, values: np.ndarray, kind: str, reference: str = "exported"
+) -> float:
+    """Largest absolute difference between the ONNX model and torch on ``values``.
+
+    ``reference``: ``exported`` compares with the torch module the graph was traced from (float64
+    inside, see Float64Inside); ``float32`` with the trained module run in plain float32, which adds
+    torch's own float32 rounding. IK: over the joints (rad). FK: over the position (m) and the
+    rotation-matrix entries of roll, pitch, yaw; the angles are compared through their rotation because
+    near pitch = +-90 deg (and at yaw = +-pi) float32 rounding of one rotation moves roll and yaw far.
+    """
+    if len(values) == 0:
+        return 0.0
+    torch_module = Float64Inside(module) if reference == "exported" else module.to("cpu").eval()
+    x = torch.as_tensor(np.asarray(values, dtype=np.float32))
+    with torch.no_grad():
+        expected = torch_module(x).numpy().astype(np.float64)
+    return _max_difference(run_onnx(path, values), expected, kind)
 
 
 def file_sha256(path: str | Path) -> str:

@@ -197,7 +197,8 @@ class FkNet(nn.Module):
         if self.config.architecture == "seed":
             return head * self.target_scale + self.target_mean
         position = head[:, 0:3] * self.target_scale + self.target_mean
-        rpy = rpy_from_rotation(rotation_from_6d(head[:, 3:9]))
+        # atan2 in float32: onnxruntime has no float64 Atan (the graph computes the rest in float64)
+        rpy = rpy_from_rotation(rotation_from_6d(head[:, 3:9]).to(torch.float32)).to(head.dtype)
         return torch.cat([position, rpy], dim=1)
 
     def forward(self, joints: torch.Tensor) -> torch.Tensor:

@@ -563,13 +563,16 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
         ik_net, ik_fit = train_ik(config, train_rows, val_rows, robot, fk_net, torch_device)
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    check_rows = val_rows.joints[:256]
     paths = {"fk": out_dir / "fk.onnx", "ik": out_dir / "ik.onnx"}
     export_onnx(fk_net, paths["fk"], MODEL_IO["fk"]["input"], MODEL_IO["fk"]["output"])
     export_onnx(ik_net, paths["ik"], MODEL_IO["ik"]["input"], MODEL_IO["ik"]["output"])
+    check = {"fk": (fk_net, val_rows.joints[:1000]), "ik": (ik_net, val_rows.pose[:1000])}
     onnx_diff = {
-        "fk": onnx_torch_max_difference(fk_net, paths["fk"], check_rows, "fk"),
-        "ik": onnx_torch_max_difference(ik_net, paths["ik"], val_rows.pose[:256], "ik"),
+        kind: {
+            reference: onnx_torch_max_difference(net, paths[kind], values, kind, reference)
+            for reference in ("exported", "float32")
+        }
+        for kind, (net, values) in check.items()
     }
     data = {
         "train_rows": len(train_rows) - n_synth,
@@ -608,7 +611,9 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
                 "device": str(torch_device),
             },
             "metrics_val": figures,
-            "onnx_vs_torch_max_abs_diff": onnx_diff[kind],
+            # ONNX vs the torch module it was traced from, and vs the module run in float32
+            "onnx_vs_torch_max_abs_diff": onnx_diff[kind]["exported"],
+            "onnx_vs_torch_float32_max_abs_diff": onnx_diff[kind]["float32"],
         }
         if kind == "ik":
             card["ik_objective"] = (

@@ -66,12 +66,15 @@ def test_fk_onnx_matches_torch_within_1e_5(nets, robot, tmp_path):
     q[:10] = robot.lower
     q[10:20] = robot.upper
     assert onnx_torch_max_difference(fk, path, q, "fk") <= 1e-5
+    assert onnx_torch_max_difference(fk, path, q, "fk", reference="float32") <= 1e-5
 
 
 def test_ik_onnx_matches_torch_within_1e_5_including_yaw_at_pi(nets, robot, tmp_path):
     _, ik = nets
     path = export_onnx(ik, tmp_path / "ik.onnx", "pose", "joints")
-    assert onnx_torch_max_difference(ik, path, awkward_poses(robot, 3000, np.random.default_rng(2)), "ik") <= 1e-5
+    poses = awkward_poses(robot, 3000, np.random.default_rng(2))
+    assert onnx_torch_max_difference(ik, path, poses, "ik") <= 1e-5
+    assert onnx_torch_max_difference(ik, path, poses, "ik", reference="float32") <= 1e-5
 
 
 def test_onnx_models_take_any_batch_and_name_their_inputs(nets, tmp_path):
