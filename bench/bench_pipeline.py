@@ -128,9 +128,10 @@ def ensure_recordings(all_cases: list[Case], workdir: Path) -> dict[str, Path]:
             f"in {time.perf_counter() - start:.0f} s",
             flush=True,
         )
-    for path in paths.values():
-        if not twin_path(path).is_symlink():
-            twin_path(path).symlink_to(path.name)
+    for case in all_cases:
+        twin = twin_path(paths[case.label])
+        if "batch-2" in case.kinds and not twin.is_symlink():
+            twin.symlink_to(paths[case.label].name)
     return paths
 
 
