@@ -282,6 +282,21 @@ def best(passes: list[dict[str, Any]]) -> dict[str, Any]:
     return chosen
 
 
+PASS_RATIOS = {  # name -> (recording, kind, baseline kind): the same ratio within each pass (run back to back)
+    "raw: pipeline / mcap-raw": ("raw", "pipeline", "mcap-raw"),
+    "raw: pipeline / naive": ("raw", "pipeline", "naive"),
+}
+
+
+def ratios_by_pass(passes: dict[tuple[str, str], list[dict[str, Any]]]) -> dict[str, list[float]]:
+    """The main ratios pass by pass: less exposed to load that changes between passes than best-of-each."""
+    out = {}
+    for name, (label, kind, baseline) in PASS_RATIOS.items():
+        pairs = zip(passes[(label, kind)], passes[(label, baseline)], strict=True)
+        out[name] = [round(run["fps"] / base["fps"], 3) for run, base in pairs]
+    return out
+
+
 def summarise(results: dict[str, dict[str, dict[str, Any]]], all_cases: list[Case]) -> dict[str, Any]:
     lengths = {case.label: case.duration_s for case in all_cases}
     fps = {(label, kind): r["fps"] for label, kinds in results.items() for kind, r in kinds.items()}
@@ -381,6 +396,9 @@ def main() -> None:
     print("\nratios (frames/s over frames/s, best passes):")
     for name, value in summary["ratios"].items():
         print(f"  {name:<34} {value:6.2f}")
+    summary["ratios_by_pass"] = ratios_by_pass(passes)
+    for name, values in summary["ratios_by_pass"].items():
+        print(f"  {name:<34} by pass: {', '.join(f'{v:.2f}' for v in values)}")
     print("targets:")
     for name, t in summary["targets"].items():
         print(f"  {'met ' if t['met'] else 'MISS'} {name}: {t['value']:.3f} (target {t['target']:g})")
