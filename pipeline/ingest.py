@@ -326,6 +326,8 @@ def ingest_recording(
     joints_log = array("q")
     joints_pos = array("d")  # row-major [M, len(joint_names)]
     nan_joint_samples = 0
+    incomplete_joint_samples = 0
+    first_incomplete: str | None = None
     camera: CameraModel | None = None
     tf_edges: list[TransformEdge] = []
     deproj: list[tuple[int, int, str, float, float, float]] = []
@@ -391,7 +393,12 @@ def ingest_recording(
                     fut = pool.submit(_depth_job, m, message.msgtype)
                     inflight.append(("depth", -1, stamp, message.log_time_ns, fut))
                 elif role == "joint_states":
-                    pos = msgs.joint_positions(m, joint_names)
+                    try:
+                        pos = msgs.joint_positions(m, joint_names)
+                    except DataError as err:  # a sample lacking a robot joint is skipped, not the recording
+                        incomplete_joint_samples += 1
+                        first_incomplete = first_incomplete or err.problem
+                        continue
                     if not np.all(np.isfinite(pos)):
                         nan_joint_samples += 1
                         continue
@@ -434,6 +441,15 @@ def ingest_recording(
         )
     if nan_joint_samples:
         problems.append(f"{nan_joint_samples} joint_states samples with NaN positions were skipped")
+    if incomplete_joint_samples:
+        if not joints_stamp:
+            raise DataError(
+                first_incomplete or "no complete joint_states sample", path=where, topic=roles["joint_states"]
+            )
+        problems.append(
+            f"topic {roles['joint_states']}: {incomplete_joint_samples} joint_states samples lacking robot joints "
+            f"were skipped (first: {first_incomplete})"
+        )
     if not joints_pos:
         raise DataError("no usable joint_states samples (all missing or NaN)", path=where, topic=roles["joint_states"])
     if camera is None:

@@ -79,15 +79,8 @@ DAMAGE_SESSION = SimConfig(duration_s=1.5, seed=1, **TINY)
 OTHER_JOINT = "(gripper|joint_[12456])"  # a message without joint_3 lists the six others, in the simulator's order
 
 # -- known gaps in the product (strict xfails: the lead flips them when the fix lands) --------------------------
-ONE_BAD_JOINT_STATE_REJECTS_ALL = (
-    "pipeline/ingest.py ingest_recording: one JointState lacking joint_3 (DataError from messages.joint_positions) "
-    "rejects the whole recording ('JointState lacks joints joint_3 (it has ...)') instead of skipping that sample "
-    "with a note, as NaN samples are"
-)
-XFAIL_RUN_PROBLEMS = {
-    "no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL,
-}
-XFAIL_RUN_ROWS = {"no_joint_3_sometimes": ONE_BAD_JOINT_STATE_REJECTS_ALL}
+XFAIL_RUN_PROBLEMS: dict[str, str] = {}
+XFAIL_RUN_ROWS: dict[str, str] = {}
 XFAIL_TRUNCATION: dict[tuple[str, float], str] = {}
 XFAIL_NOT_RECORDINGS: dict[str, str] = {}
 XFAIL_INSPECT: dict[str, str] = {}
