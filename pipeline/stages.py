@@ -96,13 +96,13 @@ def locate_stage(ing: IngestResult, params: Params) -> tuple[pd.DataFrame, dict[
     u = frames["led_u"].to_numpy(np.float64)
     v = frames["led_v"].to_numpy(np.float64)
     has_depth = frames["has_depth"].to_numpy(bool)
+    windows = frames["depth_window"].to_numpy()
+    du_all = u - frames["window_u0"].to_numpy(np.float64)
+    dv_all = v - frames["window_v0"].to_numpy(np.float64)
     for i in np.flatnonzero(found & has_depth):
-        win = window_array(frames["depth_window"].iat[i])
-        if win.size == 0:
-            continue
-        du = u[i] - frames["window_u0"].iat[i]
-        dv = v[i] - frames["window_v0"].iat[i]
-        depth[i], valid_fraction[i] = depth_from_window(win, 1.0, du, dv, dp)
+        win = window_array(windows[i])
+        if win.size:
+            depth[i], valid_fraction[i] = depth_from_window(win, 1.0, du_all[i], dv_all[i], dp)
     depth_ok = found & has_depth & np.isfinite(depth)
     xyz_world = np.full((n, 3), np.nan)
     source = "none"
