@@ -70,12 +70,14 @@ def _closed_port() -> int:
 @pytest.mark.parametrize(
     ("address", "says"),
     [
-        (f"tcp://127.0.0.1:{_closed_port()}", "cannot connect to Dask scheduler"),
+        ("tcp://127.0.0.1:{closed_port}", "cannot connect to Dask scheduler"),
         ("tcp://127.0.0.1", "not a scheduler address"),
         ("http://127.0.0.1:8786", "unknown scheme"),
     ],
+    ids=["closed-port", "no-port", "http-scheme"],
 )
 def test_an_unusable_cluster_address_ends_in_one_line_and_a_non_zero_exit(recordings, tmp_path, address, says):
+    address = address.format(closed_port=_closed_port())  # chosen at run time: test ids stay the same on every worker
     res = _run(["run", recordings[0], "--out", tmp_path / "out", "--skip-train", "--no-progress", "--cluster", address])
     assert res.returncode != 0
     assert "Traceback" not in res.stderr
