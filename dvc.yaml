@@ -98,3 +98,24 @@ stages:
       - pipeline/report.py
     outs:
       - qa
+
+# Plot definitions over the evaluate stage's plot data (`dvc plots show`; offline, pass --html-template).
+plots:
+  - position_error_test:
+      x: error_mm
+      y:
+        data/eval/plots/position_error_hist_test.csv: [fk_position, ik_position]
+  - orientation_error_test:
+      x: error_deg
+      y:
+        data/eval/plots/orientation_error_hist_test.csv: [fk_orientation, ik_orientation]
+  - fk_x_pred_vs_true_test:
+      template: scatter
+      x: true_x_m
+      y:
+        data/eval/plots/pred_vs_true_test.csv: [fk_x_m, fk_of_ik_x_m]
+  - workspace_error_test:
+      template: scatter
+      x: x_m
+      y:
+        data/eval/plots/workspace_error_test.csv: [fk_position_error_mm, ik_position_error_mm]
