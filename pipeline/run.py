@@ -42,13 +42,6 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
 
     ok = [r for r in results if isinstance(r, RecordingResult)]
     failures = [r for r in results if isinstance(r, Failure)]
-    names = [r.recording for r in ok]
-    if len(set(names)) != len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise_dup = ", ".join(dup)
-        from pipeline.errors import ConfigError
-
-        raise ConfigError(f"two recordings share the name {raise_dup}: outputs name recordings by stem")
     frames = [r.samples for r in sorted(ok, key=lambda r: r.recording)]
     samples = pd.concat(frames, ignore_index=True) if frames else empty_frame("samples")
     if len(samples):
@@ -87,6 +80,21 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
     return BatchOutcome(samples=samples, summary=summary, failures=failures, crops=crops)
 
 
+def check_unique_names(paths: Sequence[Path]) -> None:
+    """Outputs name recordings by stem: two recordings with one stem cannot share a batch."""
+    from pipeline.errors import ConfigError
+    from pipeline.readers import recording_name
+
+    seen: dict[str, Path] = {}
+    for p in paths:
+        name = recording_name(p)
+        if name in seen:
+            raise ConfigError(
+                f"recordings {seen[name]} and {p} share the name {name!r}; outputs name recordings by stem"
+            )
+        seen[name] = p
+
+
 def write_dataset(outcome: BatchOutcome, out_dir: Path) -> None:
     from pipeline.split import write_splits
 
@@ -105,6 +113,7 @@ def run_batch(
     on_stage: Callable[[str], None] | None = None,
 ) -> BatchOutcome:
     """Process ``paths`` and leave the CONTRACT's outputs under ``out_dir`` (each file written atomically)."""
+    check_unique_names(paths)
     robot = params.load_robot()
     remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
     stage = on_stage or (lambda name: None)

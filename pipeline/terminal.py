@@ -34,6 +34,9 @@ def run_with_progress(
     cluster: str | None = None,
     show_progress: bool = True,
 ) -> int:
+    from pipeline.run import check_unique_names
+
+    check_unique_names(paths)  # before any progress bar: a refused batch prints one line only
     disable = not show_progress
     rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", disable=disable, file=sys.stderr, leave=True)
     stages = ["ingest -> sync -> detect -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]

@@ -184,3 +184,13 @@ def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uni
     res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
     assert res.returncode == 0, res.stderr
     assert _files(out) == _files(reference_out)
+
+
+def test_two_recordings_with_one_stem_are_refused_before_any_work(batch_dir, tmp_path):
+    twin = tmp_path / "other"
+    twin.mkdir()
+    (twin / "session_a.mcap").symlink_to(batch_dir / "session_a.mcap")
+    res = _run(["run", batch_dir / "session_a.mcap", twin, "--out", tmp_path / "out", "--skip-train"])
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0 and "share the name 'session_a'" in res.stderr
+    assert not (tmp_path / "out").exists()
