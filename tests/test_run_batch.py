@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -189,7 +190,7 @@ def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uni
 def test_two_recordings_with_one_stem_are_refused_before_any_work(batch_dir, tmp_path):
     twin = tmp_path / "other"
     twin.mkdir()
-    (twin / "session_a.mcap").symlink_to(batch_dir / "session_a.mcap")
+    shutil.copy2(batch_dir / "session_a.mcap", twin / "session_a.mcap")  # a different file, the same stem
     res = _run(["run", batch_dir / "session_a.mcap", twin, "--out", tmp_path / "out", "--skip-train"])
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "share the name 'session_a'" in res.stderr
