@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -79,14 +79,9 @@ class DepthParams:
     @classmethod
     def from_params(cls, section: Mapping) -> DepthParams:
         """From params.yaml's ``depth`` mapping; unknown keys are an error, missing ones take defaults."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise ConfigError(f"unknown depth parameter(s): {', '.join(unknown)}")
-        try:
-            return cls(**{key: section[key] for key in known if key in section})
-        except TypeError as err:
-            raise ConfigError(f"invalid depth parameters ({err})") from err
+        from pipeline.params import section_dataclass
+
+        return section_dataclass(cls, section, "depth")
 
     @property
     def side_px(self) -> int:

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -85,14 +85,9 @@ class DetectParams:
     @classmethod
     def from_params(cls, section: Mapping) -> DetectParams:
         """From params.yaml's ``detect`` mapping; unknown keys are an error, missing ones take defaults."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise ConfigError(f"unknown detect parameter(s): {', '.join(unknown)}")
-        try:
-            return cls(**{key: section[key] for key in known if key in section})
-        except TypeError as err:
-            raise ConfigError(f"invalid detect parameters ({err})") from err
+        from pipeline.params import section_dataclass
+
+        return section_dataclass(cls, section, "detect")
 
 
 @dataclass(frozen=True)

@@ -84,22 +84,22 @@ def _put_table(df: pd.DataFrame, path: Path) -> None:
         pq.write_table(pa.Table.from_pandas(df, preserve_index=False), tmp, compression="zstd")
 
 
-def stage_sync(ingest_dir: Path, params: Params, out: Path) -> None:
+def _per_recording(ingest_dir: Path, params: Params, out: Path, stage) -> None:
+    """Run a per-recording stage over every ingested recording: out/<rec>.parquet plus out/figures.json."""
     out.mkdir(parents=True, exist_ok=True)
     figures = {}
     for rec in _index(ingest_dir)["recordings"]:
-        synced, figures[rec] = sync_stage(read_ingest(ingest_dir / rec), params)
-        _put_table(synced, out / f"{rec}.parquet")
+        table, figures[rec] = stage(read_ingest(ingest_dir / rec), params)
+        _put_table(table, out / f"{rec}.parquet")
     write_json_atomic(out / "figures.json", figures)
+
+
+def stage_sync(ingest_dir: Path, params: Params, out: Path) -> None:
+    _per_recording(ingest_dir, params, out, sync_stage)
 
 
 def stage_detect(ingest_dir: Path, params: Params, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    figures = {}
-    for rec in _index(ingest_dir)["recordings"]:
-        located, figures[rec] = locate_stage(read_ingest(ingest_dir / rec), params)
-        _put_table(located, out / f"{rec}.parquet")
-    write_json_atomic(out / "figures.json", figures)
+    _per_recording(ingest_dir, params, out, locate_stage)
 
 
 def stage_gate(ingest_dir: Path, sync_dir: Path, detect_dir: Path, params: Params, out: Path) -> None:

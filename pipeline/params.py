@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
-
-import yaml
+from typing import Any, TypeVar
 
 from pipeline.errors import ConfigError
+from pipeline.yamlfile import read_yaml
+
+T = TypeVar("T")
 
 DEFAULT_TOPICS: dict[str, str] = {
     "joint_states": "/left_arm/joint_states",
@@ -169,17 +171,23 @@ def _validate(p: dict[str, Any], source: str | None) -> None:
         raise ConfigError("invalid params: " + "; ".join(problems), path=source)
 
 
+def section_dataclass(cls: type[T], section: Mapping[str, Any], name: str) -> T:
+    """A frozen parameter dataclass from one params.yaml section: unknown keys are an error, missing ones
+    take the dataclass defaults, and the dataclass's own checks (``__post_init__``) apply."""
+    known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(section) - known)
+    if unknown:
+        raise ConfigError(f"unknown {name} parameter(s): {', '.join(unknown)}")
+    try:
+        return cls(**{key: section[key] for key in known if key in section})
+    except TypeError as err:
+        raise ConfigError(f"invalid {name} parameters ({err})") from err
+
+
 def load_params(path: str | Path | None) -> Params:
     """Load a params file (None: built-in defaults relative to the working directory)."""
     if path is None:
         return params_from_dict({}, base_dir=Path.cwd())
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"cannot read params file ({err.strerror or err})", path=path) from err
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(f"params file is not valid YAML ({str(err).splitlines()[0]})", path=path) from err
+    data = read_yaml(path, "params")
     return params_from_dict(data, base_dir=path.resolve().parent, source=str(path))

@@ -7,10 +7,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from pipeline.errors import ConfigError
 from pipeline.geometry import FloatArray, transform_from_xyz_rpy
+from pipeline.yamlfile import read_yaml
 
 N_JOINTS = 6
 SUPPORTED_CONVENTIONS = ("modified",)
@@ -141,13 +141,4 @@ def _pose_or_problem(data: dict, key: str, problems: list[str], default_identity
 
 
 def load_robot(path: str | Path) -> Robot:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"cannot read robot file ({err.strerror or err})", path=path) from err
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(f"robot file is not valid YAML ({str(err).splitlines()[0]})", path=path) from err
-    return robot_from_dict(data, source=path)
+    return robot_from_dict(read_yaml(path, "robot"), source=path)

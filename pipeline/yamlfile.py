@@ -1,0 +1,23 @@
+"""Reading a user's YAML file (params, robot) with one-line errors that name the file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from pipeline.errors import ConfigError
+
+
+def read_yaml(path: str | Path, what: str) -> Any:
+    """Parsed YAML of ``path``; ConfigError naming the file and ``what`` it should be when unreadable."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"cannot read {what} file ({err.strerror or err})", path=path) from err
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{what} file is not valid YAML ({str(err).splitlines()[0]})", path=path) from err
