@@ -456,11 +456,16 @@ def ingest_recording(
         raise DataError("no camera_info message", path=where, topic=roles["camera_info"])
 
     frames = _frames_table(frames_kept)
+    rates = {
+        roles[role]: _median_rate_hz(np.array(stamps, dtype=np.int64))
+        for role, (stamps, _) in stamps_by_role.items()
+        if role != "tf_static"
+    }
     inventory = {
         "format": fmt,
         "size_bytes": _size_bytes(path),
         "topics": [
-            {"name": t.name, "type": t.msgtype, "count": int(t.count)}
+            {"name": t.name, "type": t.msgtype, "count": int(t.count), "median_rate_hz": rates.get(t.name)}
             for t in sorted(topics.values(), key=lambda t: t.name)
         ],
     }
@@ -490,6 +495,12 @@ def ingest_recording(
         problems=problems,
         truncated=truncated,
     )
+
+
+def _median_rate_hz(stamps_ns: np.ndarray) -> float | None:
+    """Median rate from header stamps (sorted, duplicates ignored); None with fewer than two distinct stamps."""
+    steps = np.diff(np.unique(stamps_ns[stamps_ns > 0]))
+    return float(1e9 / np.median(steps)) if steps.size else None
 
 
 def _size_bytes(path: Path) -> int:
