@@ -131,26 +131,16 @@ def rmse_histogram_png(rmse_mm_by_status: Mapping[str, np.ndarray], gate_mm: flo
     if gate_mm is not None:
         upper = max(upper, 2.0 * gate_mm)
     upper = max(upper, 1e-3)
-    edges, overflow = _clipped_bins(everything, upper, 60)
-    with _figure(FIGURE_WIDTH_IN, 3.2, _HISTOGRAM_MARGINS) as fig:
-        ax = fig.add_subplot()
-        _stacked_stairs(ax, rmse_mm_by_status, edges, {s: status_colour(s) for s in rmse_mm_by_status})
-        if gate_mm is not None:
-            ax.axvline(gate_mm, color="#D55E00", linewidth=2.0, linestyle="--", label=f"gate {gate_mm:g} mm")
-        if overflow:
-            ax.annotate(
-                f"{overflow} above {upper:.0f} mm\npiled in last bin",
-                xy=(0.99, 0.95),
-                xycoords="axes fraction",
-                ha="right",
-                va="top",
-                fontsize=8,
-            )
-        ax.set_xlim(0.0, upper)
-        ax.set_xlabel("RMSE between FK and camera position (mm)")
-        ax.set_ylabel("frames")
-        ax.legend(loc="upper center")
-        return png_from_figure(fig)
+    return value_histogram_png(
+        rmse_mm_by_status,
+        {s: status_colour(s) for s in rmse_mm_by_status},
+        "RMSE between FK and camera position (mm)",
+        marker=gate_mm,
+        marker_label=f"gate {gate_mm:g} mm" if gate_mm is not None else "",
+        upper=upper,
+        unit="mm",
+        bins=60,
+    )
 
 
 _PROJECTIONS = ((0, 1, "x", "y"), (0, 2, "x", "z"), (1, 2, "y", "z"))
@@ -285,13 +275,15 @@ def value_histogram_png(
     marker_label: str = "",
     upper: float | None = None,
     unit: str = "",
+    bins: int = 50,
 ) -> bytes:
-    """Stacked histogram of a few labelled groups (e.g. detection confidence found / not found)."""
+    """Stacked histogram of a few labelled groups (e.g. detection confidence found / not found); values past
+    ``upper`` are piled into the last bin and counted."""
     everything = np.concatenate([v for v in values.values()] or [np.zeros(0)])
     if upper is None:
         upper = float(everything.max()) if everything.size else 1.0
     upper = max(upper, 1e-9)
-    edges, overflow = _clipped_bins(everything, upper, 50)
+    edges, overflow = _clipped_bins(everything, upper, bins)
     with _figure(FIGURE_WIDTH_IN, 3.2, _HISTOGRAM_MARGINS) as fig:
         ax = fig.add_subplot()
         _stacked_stairs(ax, values, edges, colours)
