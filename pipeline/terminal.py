@@ -103,4 +103,7 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
         style="bold",
     )
     console.print(table)
-    console.print(f"outputs in {out_dir}: samples.parquet, splits/, qa/summary.json, qa/report.html")
+    outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
+    if (out_dir / "metrics.json").exists() and outcome.summary.get("metrics") is not None:
+        outputs += ["models/ (fk.onnx, ik.onnx)", "metrics.json"]
+    console.print(f"outputs in {out_dir}: " + ", ".join(outputs))
