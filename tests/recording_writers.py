@@ -357,3 +357,14 @@ def storage_file(recording: Path) -> Path:
     if len(files) != 1:
         raise ValueError(f"{recording} has {len(files)} storage files")
     return files[0]
+
+
+def metadata_topics(folder: Path) -> dict[str, tuple[str, int]]:
+    """Topic -> (type, message count) as a rosbag2 directory's metadata.yaml declares them."""
+    import yaml
+
+    info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return {
+        t["topic_metadata"]["name"]: (t["topic_metadata"]["type"], t["message_count"])
+        for t in info["topics_with_message_count"]
+    }

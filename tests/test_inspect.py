@@ -16,6 +16,7 @@ from recording_writers import (
     TOPICS,
     Builder,
     Event,
+    metadata_topics,
     recording_path,
     sample_stream,
     write_recording,
@@ -28,18 +29,10 @@ from pipeline.params import params_from_dict
 DEFAULT_ROBOT = Path(__file__).resolve().parents[1] / "robots" / "hex7bot_left.yaml"
 
 
-def _declared(folder: Path) -> dict[str, tuple[str, int]]:
-    info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    return {
-        t["topic_metadata"]["name"]: (t["topic_metadata"]["type"], t["message_count"])
-        for t in info["topics_with_message_count"]
-    }
-
-
 def test_inspect_counts_equal_the_metadata_of_every_rosbag2_fixture(rosbag2_fixtures: list[Path]) -> None:
     for folder in rosbag2_fixtures:
         report = inspect_recording(folder)
-        assert {t["name"]: (t["type"], t["count"]) for t in report["topics"]} == _declared(folder), folder.name
+        assert {t["name"]: (t["type"], t["count"]) for t in report["topics"]} == metadata_topics(folder), folder.name
         storage = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert report["format"] == f"rosbag2-{storage['storage_identifier']}"
         assert report["recording"] == folder.name
@@ -49,7 +42,7 @@ def test_inspect_counts_equal_the_metadata_of_every_rosbag2_fixture(rosbag2_fixt
 
 
 def test_topics_of_types_without_headers_are_timed_by_log_time(rosbag2_fixtures: list[Path]) -> None:
-    folder = next(f for f in rosbag2_fixtures if "/topic" in _declared(f))
+    folder = next(f for f in rosbag2_fixtures if "/topic" in metadata_topics(f))
     topic = next(t for t in inspect_recording(folder)["topics"] if t["name"] == "/topic")
     assert topic["first_stamp_ns"] is None and topic["last_stamp_ns"] is None
     assert topic["median_rate_hz"] == pytest.approx(2.0, rel=0.05)  # the ROS 2 talker publishes at 2 Hz

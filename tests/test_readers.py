@@ -19,6 +19,7 @@ from recording_writers import (
     TOPICS,
     Builder,
     Event,
+    metadata_topics,
     recording_path,
     storage_file,
     write_recording,
@@ -213,17 +214,9 @@ def test_an_mcap_without_profile_is_told_apart_by_message_encoding(tmp_path: Pat
 
 
 # -- real rosbag2 recordings ------------------------------------------------------------------------------
-def _metadata_topics(folder: Path) -> dict[str, tuple[str, int]]:
-    info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    return {
-        t["topic_metadata"]["name"]: (t["topic_metadata"]["type"], t["message_count"])
-        for t in info["topics_with_message_count"]
-    }
-
-
 def test_rosbag2_fixtures_agree_with_their_metadata(rosbag2_fixtures: list[Path]) -> None:
     for folder in rosbag2_fixtures:
-        declared = _metadata_topics(folder)
+        declared = metadata_topics(folder)
         with open_recording(folder) as reader:
             topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
             counted: dict[str, int] = {}
@@ -242,7 +235,7 @@ def test_split_rosbag2_is_merged_across_files_in_log_time_order(rosbag2_fixtures
         pytest.skip("no split rosbag2 fixture")
     with open_recording(folder) as reader:
         times = [log_time for _, log_time, _ in reader.raw_messages()]
-    assert len(times) == sum(c for _, c in _metadata_topics(folder).values())
+    assert len(times) == sum(c for _, c in metadata_topics(folder).values())
     assert times == sorted(times)
 
 

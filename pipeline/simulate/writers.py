@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Protocol
+from typing import Any, BinaryIO, Protocol
 
 import mcap.writer as mcap_writer_module
 import zstandard
@@ -122,7 +122,24 @@ class McapRecordingWriter:
             self._stream.close()
 
 
-class Rosbag1RecordingWriter:
+class _RosbagsWriter:
+    """What rosbags' bag and rosbag2 writers share: one connection per topic, serialised records."""
+
+    codec: RosCodec
+    _writer: Any
+    _connections: dict[str, object]
+
+    def add_topic(self, topic: str, msgtype: str) -> None:
+        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self.codec.typestore)
+
+    def write(self, topic: str, log_time_ns: int, record: Record) -> None:
+        self._writer.write(self._connections[topic], log_time_ns, self.codec.serialize(record))  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        self._writer.close()
+
+
+class Rosbag1RecordingWriter(_RosbagsWriter):
     """ROS 1 bag v2.0 through rosbags, lz4 or bz2 chunks."""
 
     def __init__(self, path: Path, compression: str = "lz4") -> None:
@@ -135,17 +152,8 @@ class Rosbag1RecordingWriter:
         self._writer.open()
         self._connections: dict[str, object] = {}
 
-    def add_topic(self, topic: str, msgtype: str) -> None:
-        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self.codec.typestore)
 
-    def write(self, topic: str, log_time_ns: int, record: Record) -> None:
-        self._writer.write(self._connections[topic], log_time_ns, self.codec.serialize(record))  # type: ignore[arg-type]
-
-    def close(self) -> None:
-        self._writer.close()
-
-
-class Rosbag2RecordingWriter:
+class Rosbag2RecordingWriter(_RosbagsWriter):
     """rosbag2 directory (metadata.yaml + one storage file named after the directory) through rosbags."""
 
     def __init__(self, path: Path, storage: str = "sqlite3") -> None:
@@ -154,15 +162,6 @@ class Rosbag2RecordingWriter:
         self._writer = Rosbag2DirWriter(path, version=ROSBAG2_VERSION, storage_plugin=plugin)
         self._writer.open()
         self._connections: dict[str, object] = {}
-
-    def add_topic(self, topic: str, msgtype: str) -> None:
-        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self.codec.typestore)
-
-    def write(self, topic: str, log_time_ns: int, record: Record) -> None:
-        self._writer.write(self._connections[topic], log_time_ns, self.codec.serialize(record))  # type: ignore[arg-type]
-
-    def close(self) -> None:
-        self._writer.close()
 
 
 def open_writer(fmt: str, path: Path, *, compression: str = "zstd", bag_compression: str = "lz4") -> RecordingWriter:
