@@ -189,6 +189,126 @@ def depth_from_window(
     return _surface_depth_at(values[members], du.astype(np.float64), dv.astype(np.float64)), fraction
 
 
+def depths_from_windows(
+    windows: NDArray, metres_per_unit: float, u: ArrayLike, v: ArrayLike, params: DepthParams
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`depth_from_window` for N windows of one shape [N, H, W] at once: depths and valid fractions [N].
+
+    The same surfaces, the same plane fits and the same fallbacks, computed for every frame together (a
+    per-frame loop costs about 0.3 ms a frame, more than detecting the LED). Results equal the one-window
+    function's up to the rounding of the least-squares solver (~1e-16 m).
+    """
+    windows = np.asarray(windows)
+    n, height, width = windows.shape
+    u = np.asarray(u, dtype=np.float64).reshape(n)
+    v = np.asarray(v, dtype=np.float64).reshape(n)
+    depth = np.full(n, np.nan)
+    fraction = np.zeros(n)
+    with np.errstate(invalid="ignore"):
+        on = np.isfinite(u) & np.isfinite(v) & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+    if not on.any():
+        return depth, fraction
+    idx = np.flatnonzero(on)
+    half, side = params.window_px, params.side_px
+    # The square around the rounded pixel, in window coordinates; pixels off the window are invalid.
+    offsets = np.arange(-half, half + 1)
+    cols = np.rint(u[idx])[:, None, None].astype(np.int64) + offsets[None, None, :]
+    rows = np.rint(v[idx])[:, None, None].astype(np.int64) + offsets[None, :, None]
+    cols, rows = np.broadcast_to(cols, (idx.size, side, side)), np.broadcast_to(rows, (idx.size, side, side))
+    inside = (cols >= 0) & (cols < width) & (rows >= 0) & (rows < height)
+    picked = windows[idx[:, None, None], np.clip(rows, 0, height - 1), np.clip(cols, 0, width - 1)]
+    metres = picked.astype(np.float64) * metres_per_unit
+    with np.errstate(invalid="ignore"):
+        valid = inside & np.isfinite(metres) & (metres >= params.min_m) & (metres <= params.max_m) & (metres > 0)
+    flat_valid = valid.reshape(idx.size, -1)
+    values = np.where(flat_valid, metres.reshape(idx.size, -1), np.inf)
+    du = cols.reshape(idx.size, -1) - u[idx, None]
+    dv = rows.reshape(idx.size, -1) - v[idx, None]
+    members = _surface_member_masks(values, flat_valid, half * side + half)
+    count = members.sum(axis=1)
+    frac = count / float(side * side)
+    fraction[idx] = np.where(flat_valid.any(axis=1), frac, 0.0)
+    fitted = flat_valid.any(axis=1) & (frac >= params.min_valid_fraction)
+    if fitted.any():
+        f = np.flatnonzero(fitted)
+        depth[idx[f]] = _surface_depths_at(values[f], members[f], du[f], dv[f])
+    return depth, fraction
+
+
+def _masked_median(values: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Row-wise median of ``values`` where ``mask`` (rows with no element give NaN), as np.median does."""
+    ordered = np.sort(np.where(mask, values, np.inf), axis=1)
+    count = mask.sum(axis=1)
+    lo = np.take_along_axis(ordered, np.maximum((count - 1) // 2, 0)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(ordered, np.maximum(count // 2, 0)[:, None], axis=1)[:, 0]
+    return np.where(count > 0, (lo + hi) / 2.0, np.nan)
+
+
+def _surface_member_masks(values: NDArray[np.float64], valid: NDArray[np.bool_], centre: int) -> NDArray[np.bool_]:
+    """Row-wise :func:`_surface_members` as masks over the square's pixels (invalid values are +inf)."""
+    n, size = values.shape
+    order = np.argsort(values, axis=1, kind="stable")
+    ordered = np.take_along_axis(values, order, axis=1)
+    n_valid = valid.sum(axis=1)
+    position = np.arange(size)[None, :]
+    in_range = position < n_valid[:, None]
+    with np.errstate(invalid="ignore"):
+        gaps = np.maximum(EDGE_GAP_M, EDGE_GAP_FRACTION * ordered[:, :-1])
+        breaks = (np.diff(ordered, axis=1) > gaps) & in_range[:, 1:]
+    label = np.concatenate([np.zeros((n, 1), np.int64), np.cumsum(breaks, axis=1)], axis=1)
+    one_hot = (label[:, :, None] == np.arange(size)[None, None, :]) & in_range[:, :, None]
+    sizes = one_hot.sum(axis=1)  # [n, group]
+    support = MIN_SURFACE_SHARE * n_valid
+    enough = sizes >= support[:, None]
+    chosen = np.where(enough.any(axis=1), np.argmax(enough, axis=1), np.argmax(sizes, axis=1))
+    centre_value = values[:, centre]
+    has_centre = valid[:, centre]
+    centre_pos = np.minimum((ordered < centre_value[:, None]).sum(axis=1), size - 1)
+    centre_group = label[np.arange(n), centre_pos]
+    centre_ok = has_centre & (sizes[np.arange(n), centre_group] >= support)
+    chosen = np.where(centre_ok, centre_group, chosen)
+    in_sorted = in_range & (label == chosen[:, None])
+    members = np.zeros_like(in_sorted)
+    np.put_along_axis(members, order, in_sorted, axis=1)
+    return members
+
+
+def _plane_fits(
+    design: NDArray[np.float64], z: NDArray[np.float64], keep: NDArray[np.bool_]
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Least-squares planes on the kept pixels of each row, and whether each was determined (rank 3 on
+    at least MIN_PLANE_PIXELS pixels, with numpy's matrix_rank tolerance)."""
+    masked = design * keep[:, :, None]
+    singular = np.linalg.svd(masked, compute_uv=False)
+    kept = keep.sum(axis=1)
+    tol = singular.max(axis=1) * np.maximum(kept, 3) * np.finfo(np.float64).eps
+    determined = (kept >= MIN_PLANE_PIXELS) & ((singular > tol[:, None]).sum(axis=1) == 3)
+    coef = np.zeros((z.shape[0], 3))
+    if determined.any():
+        d = np.flatnonzero(determined)
+        target = np.where(keep[d], z[d], 0.0)
+        coef[d] = (np.linalg.pinv(masked[d]) @ target[:, :, None])[:, :, 0]
+    return coef, determined
+
+
+def _surface_depths_at(
+    values: NDArray[np.float64], members: NDArray[np.bool_], du: NDArray[np.float64], dv: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Row-wise :func:`_surface_depth_at` over each row's member pixels."""
+    median = _masked_median(values, members)
+    design = np.stack([np.ones_like(du), du, dv], axis=2)
+    z = np.where(members, values, 0.0)
+    coef, determined = _plane_fits(design, z, members)
+    residual = np.abs(z - np.einsum("nkj,nj->nk", design, coef))
+    spread = 1.4826 * _masked_median(residual, members)
+    keep = members & (residual <= np.maximum(3.0 * spread, PLANE_MIN_TOLERANCE_M)[:, None])
+    coef, determined_again = _plane_fits(design, z, keep)
+    spread_z = 1.4826 * _masked_median(np.abs(z - median[:, None]), members)
+    plane_ok = determined & determined_again
+    plane_ok &= np.abs(coef[:, 0] - median) <= np.maximum(3.0 * spread_z, PLANE_MIN_TOLERANCE_M)
+    return np.where(plane_ok, coef[:, 0], median)
+
+
 def depth_at_pixel(
     depth_raw: NDArray, metres_per_unit: float, u: float, v: float, params: DepthParams
 ) -> tuple[float, float]:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.depth import DepthParams, depth_from_window, optical_from_pixels
+from pipeline.depth import DepthParams, depths_from_windows, optical_from_pixels
 from pipeline.errors import DataError
 from pipeline.gate import assign_status, rmse_m
 from pipeline.geometry import apply_transform, optical2link_transform, transform_from_xyz_rpy
@@ -99,10 +99,12 @@ def locate_stage(ing: IngestResult, params: Params) -> tuple[pd.DataFrame, dict[
     windows = frames["depth_window"].to_numpy()
     du_all = u - frames["window_u0"].to_numpy(np.float64)
     dv_all = v - frames["window_v0"].to_numpy(np.float64)
-    for i in np.flatnonzero(found & has_depth):
-        win = window_array(windows[i])
-        if win.size:
-            depth[i], valid_fraction[i] = depth_from_window(win, 1.0, du_all[i], dv_all[i], dp)
+    with_window = np.flatnonzero(found & has_depth & np.array([len(b) > 0 for b in windows], dtype=bool))
+    if with_window.size:
+        stacked = np.stack([window_array(windows[i]) for i in with_window])
+        depth[with_window], valid_fraction[with_window] = depths_from_windows(
+            stacked, 1.0, du_all[with_window], dv_all[with_window], dp
+        )
     depth_ok = found & has_depth & np.isfinite(depth)
     xyz_world = np.full((n, 3), np.nan)
     source = "none"

@@ -15,6 +15,7 @@ from pipeline.depth import (
     depth_at_pixel,
     depth_from_window,
     depth_window,
+    depths_from_windows,
     optical_from_pixels,
     window_origin,
 )
@@ -254,3 +255,61 @@ def test_led_3d_position_is_sub_millimetre_and_beats_the_naive_node(width: int, 
     assert np.percentile(errors_mm, 95) <= 2.5
     assert np.median(naive_mm) >= 1.0
     assert np.median(naive_mm) >= 3.0 * np.median(errors_mm)
+
+
+def _window_cases(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """17x17 metre windows (NaN invalid) of what the LED sees: tilted planes with noise, silhouettes
+    against a wall, holes, flying pixels, out-of-range depths, a clipped border; and LED positions that
+    include off-window, NaN and half-pixel ones."""
+    side = 17
+    yy, xx = np.mgrid[0:side, 0:side].astype(np.float64)
+    windows = np.empty((n, side, side), np.float32)
+    for k in range(n):
+        z = 0.4 + 1.5 * rng.random() + rng.normal(0, 0.01) * (xx - 8) + rng.normal(0, 0.01) * (yy - 8)
+        z = z + rng.normal(0, rng.choice([0.0, 0.0005, 0.002]), z.shape)
+        if rng.random() < 0.4:  # silhouette: a wall behind part of the window
+            edge = rng.integers(3, 14)
+            z[:, edge:] = z[:, edge:] + rng.choice([0.01, 0.05, 0.4])
+        if rng.random() < 0.4:  # holes
+            z[rng.random(z.shape) < rng.choice([0.2, 0.6, 0.95])] = np.nan
+        if rng.random() < 0.2:  # flying pixels and out-of-range depths
+            z[rng.random(z.shape) < 0.1] = rng.choice([0.05, 5.0, 0.0])
+        if rng.random() < 0.1:  # the frame's border: padded window
+            z[:, : rng.integers(1, 9)] = np.nan
+        if rng.random() < 0.05:  # one valid row or column: no plane is determined
+            line = np.full(z.shape, np.nan)
+            line[8, :] = z[8, :]
+            z = line if rng.random() < 0.5 else line.T
+        windows[k] = z
+    u = 8 + rng.uniform(-1.5, 1.5, n)
+    v = 8 + rng.uniform(-1.5, 1.5, n)
+    u[rng.random(n) < 0.05] = rng.choice([-3.0, 20.0, np.nan])
+    v[rng.random(n) < 0.03] = 8.5  # a half pixel: rounding must agree
+    u[rng.random(n) < 0.05] = rng.uniform(-0.4, 2.0)  # near the window's edge: clipped square
+    return windows, u, v
+
+
+@pytest.mark.parametrize(
+    ("window_px", "min_valid_fraction"), [(0, 0.3), (1, 0.3), (3, 0.3), (3, 0.05), (5, 0.3), (5, 0.05)]
+)
+def test_depths_from_windows_equal_the_one_window_function(window_px: int, min_valid_fraction: float) -> None:
+
+    params = DepthParams(window_px=window_px, min_valid_fraction=min_valid_fraction)
+    windows, u, v = _window_cases(np.random.default_rng(window_px), 600)
+    depth, fraction = depths_from_windows(windows, 1.0, u, v, params)
+    expected = np.array([depth_from_window(w, 1.0, a, b, params) for w, a, b in zip(windows, u, v, strict=True)])
+    np.testing.assert_array_equal(fraction, expected[:, 1])
+    np.testing.assert_array_equal(np.isnan(depth), np.isnan(expected[:, 0]))
+    np.testing.assert_allclose(depth, expected[:, 0], rtol=0, atol=1e-12, equal_nan=True)
+    # the cases cover every branch: invalid, too little valid, median fallback and plane
+    assert np.isnan(depth).sum() > 20 and np.isfinite(depth).sum() > 300
+
+
+def test_depths_from_windows_of_uint16_millimetres() -> None:
+
+    windows, u, v = _window_cases(np.random.default_rng(7), 200)
+    mm = np.nan_to_num(windows * 1000.0, nan=0.0).clip(0, 65535).astype(np.uint16)
+    depth, fraction = depths_from_windows(mm, 0.001, u, v, PARAMS)
+    expected = np.array([depth_from_window(w, 0.001, a, b, PARAMS) for w, a, b in zip(mm, u, v, strict=True)])
+    np.testing.assert_array_equal(fraction, expected[:, 1])
+    np.testing.assert_allclose(depth, expected[:, 0], rtol=0, atol=1e-12, equal_nan=True)

@@ -19,7 +19,6 @@ from heapq import merge
 from operator import itemgetter
 from pathlib import Path
 
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel as McapChannel
@@ -30,6 +29,7 @@ from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
 from pipeline.errors import RecordingError
 from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
+from pipeline.readers._mcap_chunks import ChunkLoader
 from pipeline.readers._typestores import CDR, ROS1, Definition, normalized_msgtype
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -202,19 +202,23 @@ class McapSource:
             ),
             key=lambda ci: (ci.message_start_time, ci.chunk_start_offset),
         )
-        streams = [self._chunk_messages(ci, topic_by_id) for ci in chunk_indexes]
-        for log_time, topic, data in merge(*streams, key=itemgetter(0)):
-            if topic:
-                yield log_time, topic, data
+        loader = ChunkLoader(self._file.fileno(), chunk_indexes, frozenset(topic_by_id))
+        try:
+            streams = [self._chunk_messages(loader, i, ci, topic_by_id) for i, ci in enumerate(chunk_indexes)]
+            for log_time, topic, data in merge(*streams, key=itemgetter(0)):
+                if topic:
+                    yield log_time, topic, data
+        finally:
+            loader.close()
 
-    def _chunk_messages(self, chunk_index: ChunkIndex, topic_by_id: dict[int, str]) -> Iterator[TimedRaw]:
+    def _chunk_messages(
+        self, loader: ChunkLoader, i: int, chunk_index: ChunkIndex, topic_by_id: dict[int, str]
+    ) -> Iterator[TimedRaw]:
         """A chunk's messages in log-time order; first a placeholder at the chunk's start time, so that
-        ``merge`` decompresses a chunk only when its turn comes."""
+        ``merge`` asks for a chunk only when its turn comes (the loader has it decompressed by then)."""
         yield chunk_index.message_start_time, "", b""
         try:
-            self._file.seek(chunk_index.chunk_start_offset + 1 + 8)  # opcode, record length
-            chunk = Chunk.read(ReadDataStream(self._file))
-            records = breakup_chunk(chunk, validate_crc=True)
+            messages = loader.get(i)
         except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
             self._damage.lost(
                 f"{self.path.name}: chunk at byte {chunk_index.chunk_start_offset} (log time "
@@ -223,13 +227,8 @@ class McapSource:
                 f"({_reason(err)}): its {self._chunk_message_count(chunk_index)} messages are lost"
             )
             return
-        messages = [
-            (record.log_time, topic_by_id[record.channel_id], record.data)
-            for record in records
-            if isinstance(record, Message) and record.channel_id in topic_by_id
-        ]
-        messages.sort(key=itemgetter(0))
-        yield from messages
+        for log_time, channel_id, data in messages:
+            yield log_time, topic_by_id[channel_id], data
 
     def _chunk_message_count(self, chunk_index: ChunkIndex) -> int | str:
         try:
