@@ -1,0 +1,85 @@
+"""ChunkLoader: MCAP chunks decompressed ahead on worker threads, messages as views, damage raised."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from pipeline.readers import _mcap_chunks
+from pipeline.readers._mcap_chunks import ChunkLoader, load_chunk
+
+N_MESSAGES = 60
+
+
+def _write(path: Path, compression: CompressionType) -> Path:
+    with path.open("wb") as stream:
+        writer = Writer(stream, chunk_size=1024, compression=compression, enable_crcs=True)
+        writer.start(profile="", library="test")
+        channels = [writer.register_channel(f"/t{i}", "", writer.register_schema("s", "", b"")) for i in range(2)]
+        for k in range(N_MESSAGES):
+            # log times interleave across channels; payload sizes vary so chunks hold different counts
+            writer.add_message(channels[k % 2], log_time=1000 + 7 * k, data=bytes([k]) * (100 + 50 * (k % 7)),
+                               publish_time=0, sequence=k)  # fmt: skip
+        writer.finish()
+    return path
+
+
+def _summary(path: Path):
+    with path.open("rb") as stream:
+        summary = make_reader(stream).get_summary()
+    return sorted(summary.chunk_indexes, key=lambda ci: ci.message_start_time), summary
+
+
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4, CompressionType.NONE])
+def test_loaded_chunks_hold_the_same_messages_as_mcaps_reader(tmp_path: Path, compression) -> None:
+    path = _write(tmp_path / "a.mcap", compression)
+    chunks, summary = _summary(path)
+    assert len(chunks) > 5
+    with path.open("rb") as stream:
+        expected = [(m.log_time, m.channel_id, m.data) for _, _, m in make_reader(stream).iter_messages()]
+    with path.open("rb") as stream:
+        loader = ChunkLoader(stream.fileno(), chunks, frozenset(summary.channels))
+        try:
+            got = [(t, c, bytes(d)) for i in range(len(chunks)) for t, c, d in loader.get(i)]
+        finally:
+            loader.close()
+    assert got == expected
+    # only the asked-for channels, as views into the decompressed chunk
+    with path.open("rb") as stream:
+        first = load_chunk(stream.fileno(), chunks[0], frozenset([min(summary.channels)]))
+    assert first and {c for _, c, _ in first} == {min(summary.channels)}
+    assert all(isinstance(d, memoryview) for _, _, d in first)
+
+
+def test_prefetch_is_bounded_in_bytes_and_out_of_turn_chunks_still_load(tmp_path: Path, monkeypatch) -> None:
+    path = _write(tmp_path / "a.mcap", CompressionType.ZSTD)
+    chunks, summary = _summary(path)
+    monkeypatch.setattr(_mcap_chunks, "PREFETCH_BYTES", 1)  # at least the next chunk, nothing more
+    with path.open("rb") as stream:
+        loader = ChunkLoader(stream.fileno(), chunks, frozenset(summary.channels))
+        try:
+            loader.get(0)
+            assert set(loader._futures) == {1}
+            late = loader.get(len(chunks) - 1)
+            early = loader.get(2)  # never submitted ahead now: loaded on the spot
+            assert [t for t, _, _ in early] == sorted(t for t, _, _ in early)
+            assert late[-1][0] == 1000 + 7 * (N_MESSAGES - 1)
+        finally:
+            loader.close()
+
+
+def test_a_damaged_chunk_raises_with_its_cause(tmp_path: Path) -> None:
+    path = _write(tmp_path / "a.mcap", CompressionType.NONE)
+    chunks, summary = _summary(path)
+    data = bytearray(path.read_bytes())
+    data[chunks[1].chunk_start_offset + chunks[1].chunk_length - 3] ^= 0xFF  # a payload byte: CRC fails
+    path.write_bytes(bytes(data))
+    with path.open("rb") as stream:
+        fd = stream.fileno()
+        assert load_chunk(fd, chunks[0], frozenset(summary.channels))
+        with pytest.raises(McapError, match="CRC mismatch"):
+            load_chunk(fd, chunks[1], frozenset(summary.channels))
