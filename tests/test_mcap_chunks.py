@@ -1,4 +1,4 @@
-"""ChunkLoader: MCAP chunks decompressed ahead on worker threads, messages as views, damage raised."""
+"""MCAP chunks decompressed ahead on worker threads (Prefetcher), messages as views, damage raised."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from pipeline.readers import _mcap_chunks
-from pipeline.readers._mcap_chunks import ChunkLoader, load_chunk
+from pipeline.readers import _prefetch
+from pipeline.readers._mcap_chunks import chunk_loader, load_chunk
 
 N_MESSAGES = 60
 
@@ -42,7 +42,7 @@ def test_loaded_chunks_hold_the_same_messages_as_mcaps_reader(tmp_path: Path, co
     with path.open("rb") as stream:
         expected = [(m.log_time, m.channel_id, m.data) for _, _, m in make_reader(stream).iter_messages()]
     with path.open("rb") as stream:
-        loader = ChunkLoader(stream.fileno(), chunks, frozenset(summary.channels))
+        loader = chunk_loader(stream.fileno(), chunks, frozenset(summary.channels))
         try:
             got = [(t, c, bytes(d)) for i in range(len(chunks)) for t, c, d in loader.get(i)]
         finally:
@@ -58,12 +58,16 @@ def test_loaded_chunks_hold_the_same_messages_as_mcaps_reader(tmp_path: Path, co
 def test_prefetch_is_bounded_in_bytes_and_out_of_turn_chunks_still_load(tmp_path: Path, monkeypatch) -> None:
     path = _write(tmp_path / "a.mcap", CompressionType.ZSTD)
     chunks, summary = _summary(path)
-    monkeypatch.setattr(_mcap_chunks, "PREFETCH_BYTES", 1)  # at least the next chunk, nothing more
+    monkeypatch.setattr(_prefetch, "PREFETCH_BYTES", 1)  # at least the next chunk, nothing more
     with path.open("rb") as stream:
-        loader = ChunkLoader(stream.fileno(), chunks, frozenset(summary.channels))
+        loader = chunk_loader(stream.fileno(), chunks, frozenset(summary.channels))
         try:
             loader.get(0)
-            assert set(loader._futures) == {1}
+            assert loader.pending() == [1]
+            monkeypatch.setattr(_prefetch, "PREFETCH_BYTES", 10**9)
+            monkeypatch.setattr(_prefetch, "PREFETCH_MAX_AHEAD", 3)
+            loader.get(1)
+            assert loader.pending() == [2, 3, 4]
             late = loader.get(len(chunks) - 1)
             early = loader.get(2)  # never submitted ahead now: loaded on the spot
             assert [t for t, _, _ in early] == sorted(t for t, _, _ in early)

@@ -537,6 +537,39 @@ def test_a_damaged_bag_chunk_is_skipped_and_the_rest_read(tmp_path: Path, sample
     assert set(got) <= set(expected)
 
 
+def test_a_bag_whose_chunks_overlap_in_time_reads_in_order_with_a_damaged_chunk(tmp_path: Path, sample_events) -> None:
+    """Chunks written out of time order overlap, so reading evicts and reloads chunks (the prefetcher
+    follows that schedule); a damaged chunk among them is reported once and the rest all come back."""
+    import random
+
+    from pipeline.readers._ros1bag import CHUNK_CACHE_SIZE, _chunk_schedule
+
+    shuffled = list(sample_events)
+    random.Random(5).shuffle(shuffled)
+    path = write_recording(shuffled, tmp_path / "overlap.bag", "ros1-bag", compression="lz4", chunk_bytes=20_000)
+    with open_recording(path) as reader:
+        source = reader._sources[0]
+        assert len(source._reader.chunks) > 2 * CHUNK_CACHE_SIZE
+        entries = sorted(e for index in source._reader.indexes.values() for e in index)
+        loads, _ = _chunk_schedule(entries)
+        assert len(loads) > len(set(loads))  # chunks are reloaded
+        chunk = sorted(source._reader.chunks.values(), key=lambda c: c.datapos)[2]
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+    expected = sorted((e.topic, e.log_time_ns) for e in sample_events)
+    assert sorted(got) == expected and [t for _, t in got] == sorted(t for _, t in got)
+
+    data = bytearray(path.read_bytes())
+    data[chunk.datapos : chunk.datapos + 16] = b"\xff" * 16
+    damaged = tmp_path / "damaged.bag"
+    damaged.write_bytes(bytes(data))
+    with open_recording(damaged) as reader:
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+        lost = [p for p in reader.problems if "messages are lost" in p]
+    assert len(lost) == 1
+    assert set(got) < set(expected) and len(got) > len(expected) / 2
+    assert [t for _, t in got] == sorted(t for _, t in got)
+
+
 def test_an_unindexed_bag_is_read_by_scanning(tmp_path: Path, sample_events) -> None:
     path = write_recording(sample_events, tmp_path / "unindexed.bag", "ros1-bag")
     data = bytearray(path.read_bytes())

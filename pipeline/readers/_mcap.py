@@ -29,7 +29,8 @@ from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
 from pipeline.errors import RecordingError
 from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
-from pipeline.readers._mcap_chunks import ChunkLoader
+from pipeline.readers._mcap_chunks import chunk_loader
+from pipeline.readers._prefetch import Prefetcher
 from pipeline.readers._typestores import CDR, ROS1, Definition, normalized_msgtype
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -202,7 +203,7 @@ class McapSource:
             ),
             key=lambda ci: (ci.message_start_time, ci.chunk_start_offset),
         )
-        loader = ChunkLoader(self._file.fileno(), chunk_indexes, frozenset(topic_by_id))
+        loader = chunk_loader(self._file.fileno(), chunk_indexes, frozenset(topic_by_id))
         try:
             streams = [self._chunk_messages(loader, i, ci, topic_by_id) for i, ci in enumerate(chunk_indexes)]
             for log_time, topic, data in merge(*streams, key=itemgetter(0)):
@@ -212,7 +213,7 @@ class McapSource:
             loader.close()
 
     def _chunk_messages(
-        self, loader: ChunkLoader, i: int, chunk_index: ChunkIndex, topic_by_id: dict[int, str]
+        self, loader: Prefetcher, i: int, chunk_index: ChunkIndex, topic_by_id: dict[int, str]
     ) -> Iterator[TimedRaw]:
         """A chunk's messages in log-time order; first a placeholder at the chunk's start time, so that
         ``merge`` asks for a chunk only when its turn comes (the loader has it decompressed by then)."""

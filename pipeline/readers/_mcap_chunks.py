@@ -5,9 +5,8 @@ payload out of the decompressed buffer into its own ``bytes``. For a recording o
 three passes over gigabytes on one thread, most of it while holding the GIL. Here a chunk record is read
 with ``os.pread`` (no shared file position, so any thread may read), decompressed (``zstandard`` and ``lz4``
 release the GIL), checked with ISA-L's CRC32 (several times zlib's speed, also without the GIL) and split
-into messages that are ``memoryview`` slices of the decompressed buffer. ``ChunkLoader`` runs that on two
-worker threads a few chunks ahead of the consumer, bounded in bytes, so decompression of the next chunks
-overlaps everything done with the current one.
+into messages that are ``memoryview`` slices of the decompressed buffer; ``chunk_loader`` runs that on
+worker threads a few chunks ahead of the consumer (see ``_prefetch``).
 
 The record layouts are the MCAP specification's (https://mcap.dev/spec): a chunk is
 ``start u64, end u64, uncompressed_size u64, uncompressed_crc u32, compression str, records bytes`` and
@@ -20,7 +19,6 @@ from __future__ import annotations
 import os
 import struct
 from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
 from operator import itemgetter
 
 import lz4.frame
@@ -29,15 +27,14 @@ from isal import isal_zlib
 from mcap.exceptions import McapError
 from mcap.records import ChunkIndex
 
+from pipeline.readers._prefetch import Prefetcher
+
 OPCODE_MESSAGE = 0x05
 RECORD_PREFIX = struct.Struct("<BQ")  # opcode, content length
 CHUNK_FIXED = struct.Struct("<QQQI")  # message start, message end, uncompressed size, uncompressed crc
 MESSAGE_FIXED = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 U32 = struct.Struct("<I")
 U64 = struct.Struct("<Q")
-
-PREFETCH_BYTES = 64 * 1024 * 1024  # decompressed bytes loaded ahead of the consumer (at least one chunk)
-LOADER_THREADS = 2
 
 # (log_time_ns, channel_id, payload) for one message of a chunk
 ChunkMessage = tuple[int, int, memoryview]
@@ -102,40 +99,8 @@ def _messages(data: memoryview, channel_ids: frozenset[int]) -> list[ChunkMessag
     return out
 
 
-class ChunkLoader:
-    """Loads ``chunk_indexes`` in the given order on worker threads, up to ``PREFETCH_BYTES`` ahead.
-
-    ``get(i)`` returns chunk i's messages (raising what loading it raised); chunks are expected to be asked
-    for in order, as the log-time merge does, and one asked for out of turn is loaded then and there.
-    """
-
-    def __init__(self, fd: int, chunk_indexes: Sequence[ChunkIndex], channel_ids: frozenset[int]) -> None:
-        self._fd = fd
-        self._chunks = chunk_indexes
-        self._channel_ids = channel_ids
-        self._pool = ThreadPoolExecutor(max_workers=LOADER_THREADS, thread_name_prefix="armpipe-chunk")
-        self._futures: dict[int, Future[list[ChunkMessage]]] = {}
-        self._next = 0  # the next chunk to submit
-
-    def _submit_ahead(self, current: int) -> None:
-        self._next = max(self._next, current)
-        ahead = sum(self._chunks[i].uncompressed_size for i in self._futures if i > current)
-        while self._next < len(self._chunks) and (self._next <= current + 1 or ahead < PREFETCH_BYTES):
-            index = self._chunks[self._next]
-            self._futures[self._next] = self._pool.submit(load_chunk, self._fd, index, self._channel_ids)
-            if self._next > current:
-                ahead += index.uncompressed_size
-            self._next += 1
-
-    def get(self, i: int) -> list[ChunkMessage]:
-        self._submit_ahead(i)
-        future = self._futures.pop(i, None)
-        if future is None:
-            return load_chunk(self._fd, self._chunks[i], self._channel_ids)
-        return future.result()
-
-    def close(self) -> None:
-        for future in self._futures.values():
-            future.cancel()
-        self._futures.clear()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+def chunk_loader(fd: int, chunk_indexes: Sequence[ChunkIndex], channel_ids: frozenset[int]) -> Prefetcher:
+    """A prefetcher of ``chunk_indexes``' messages (``get(i)`` for the i-th), loaded in that order."""
+    return Prefetcher(
+        chunk_indexes, lambda index: load_chunk(fd, index, channel_ids), lambda index: index.uncompressed_size
+    )

@@ -17,10 +17,11 @@ from collections.abc import Iterator
 from heapq import merge
 from io import BytesIO
 from pathlib import Path
-from typing import BinaryIO
 
 from rosbags.rosbag1.reader import (
+    Chunk,
     Header,
+    IndexData,
     Reader,
     ReaderError,
     RecordType,
@@ -32,6 +33,7 @@ from rosbags.rosbag1.reader import (
 
 from pipeline.errors import RecordingError
 from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
+from pipeline.readers._prefetch import Prefetcher
 from pipeline.readers._typestores import ROS1, Definition, normalized_msgtype
 
 MAGIC = b"#ROSBAG V2.0\n"
@@ -132,20 +134,37 @@ class Ros1BagSource:
         bio = reader.bio
         if bio is None:
             raise RecordingError("bag is closed", path=self.path)
-        cache: OrderedDict[int, tuple[BytesIO, memoryview]] = OrderedDict()
+        entries = list(merge(*(reader.indexes[c.id] for c in wanted)))
+        loads, plan = _chunk_schedule(entries)
+        fd = bio.fileno()
+        loader = Prefetcher(
+            loads, lambda pos: _read_chunk(fd, reader.chunks[pos]), lambda pos: reader.chunks[pos].datasize
+        )
+        try:
+            yield from self._messages(reader, loader, entries, plan, topic_by_conn)
+        finally:
+            loader.close()
+
+    def _messages(
+        self,
+        reader: Reader,
+        loader: Prefetcher,
+        entries: list[IndexData],
+        plan: list[tuple[int, int]],
+        topic_by_conn: dict[int, str],
+    ) -> Iterator[TimedRaw]:
+        chunks: dict[int, tuple[BytesIO, memoryview] | None] = {}  # the cache of ``plan``; None: damaged
         damaged: set[int] = set()
-        for entry in merge(*(reader.indexes[c.id] for c in wanted)):
-            if entry.chunk_pos in damaged:
-                continue
-            chunk = cache.get(entry.chunk_pos)
+        for entry, (load, evicted) in zip(entries, plan, strict=True):
+            pos = entry.chunk_pos
+            if load >= 0:
+                chunks.pop(evicted, None)
+                chunks[pos] = None if pos in damaged else self._load_chunk(reader, loader, load, pos)
+                if chunks[pos] is None:
+                    damaged.add(pos)
+            chunk = chunks[pos]
             if chunk is None:
-                chunk = self._load_chunk(reader, bio, entry.chunk_pos)
-                if chunk is None:
-                    damaged.add(entry.chunk_pos)
-                    continue
-                cache[entry.chunk_pos] = chunk
-                if len(cache) > CHUNK_CACHE_SIZE:
-                    cache.popitem(last=False)
+                continue
             chunk_io, view = chunk
             try:
                 chunk_io.seek(entry.offset)
@@ -170,11 +189,9 @@ class Ros1BagSource:
                 continue
             yield entry.time, topic, view[start : start + length]
 
-    def _load_chunk(self, reader: Reader, bio: BinaryIO, pos: int) -> tuple[BytesIO, memoryview] | None:
-        info = reader.chunks[pos]
+    def _load_chunk(self, reader: Reader, loader: Prefetcher, i: int, pos: int) -> tuple[BytesIO, memoryview] | None:
         try:
-            bio.seek(info.datapos)
-            data = info.decompressor(read_bytes(bio, info.datasize))
+            data = loader.get(i)
         except Exception as err:  # lz4/bz2 raise their own error types on damaged data
             chunk_info = next((ci for ci in reader.chunk_infos if ci.pos == pos), None)
             count = sum(chunk_info.connection_counts.values()) if chunk_info else "its"
@@ -262,3 +279,30 @@ class Ros1BagSource:
 
 def is_ros1_bag(head: bytes) -> bool:
     return head.startswith(MAGIC)
+
+
+def _chunk_schedule(entries: list[IndexData]) -> tuple[list[int], list[tuple[int, int]]]:
+    """Which chunks reading ``entries`` loads, in order, keeping the last ``CHUNK_CACHE_SIZE`` loaded
+    (neighbouring chunks may overlap in time); decided before reading so that a prefetcher can load
+    them ahead. Per entry: (the index of the load it triggers, or -1; the chunk that load evicts, or -1).
+    """
+    cache: OrderedDict[int, None] = OrderedDict()
+    loads: list[int] = []
+    plan: list[tuple[int, int]] = []
+    for entry in entries:
+        if entry.chunk_pos in cache:
+            plan.append((-1, -1))
+            continue
+        cache[entry.chunk_pos] = None
+        evicted = cache.popitem(last=False)[0] if len(cache) > CHUNK_CACHE_SIZE else -1
+        plan.append((len(loads), evicted))
+        loads.append(entry.chunk_pos)
+    return loads, plan
+
+
+def _read_chunk(fd: int, chunk: Chunk) -> bytes:
+    """A chunk's decompressed records, read with pread (no shared file position: safe on any thread)."""
+    data = os.pread(fd, chunk.datasize, chunk.datapos)
+    if len(data) < chunk.datasize:
+        raise ReaderError("chunk runs past the end of the file")
+    return chunk.decompressor(data)
