@@ -1,13 +1,13 @@
 """End-to-end speed and memory: ingest -> gate vs raw message iteration and vs a naive user script.
 
-Run:  .venv/bin/python bench/bench_pipeline.py            # full: 60 s recordings, 30 s vs 120 s (~15-20 min)
-      .venv/bin/python bench/bench_pipeline.py --quick    # smoke: 10 s recordings, 5 s vs 20 s (~2-3 min)
-      .venv/bin/python bench/bench_pipeline.py --clean    # delete the cached recordings and stop
+Run:  .venv/bin/python bench/bench_pipeline.py         # full: 60 s, and 30 s vs 120 s (~3 min, +2 to simulate)
+      .venv/bin/python bench/bench_pipeline.py --quick # smoke: 10 s recordings, 5 s vs 20 s (~1 min)
+      .venv/bin/python bench/bench_pipeline.py --clean # delete the cached recordings and stop
 
 Recordings come from the simulator (640x480 RGB-D at 30 Hz with joint states, camera_info, /tf_static
 and the online node's points) and are cached in ``--workdir`` (default: <tmp>/armpipe-bench) under a
 name that hashes their SimConfig and the simulator's source, so a rerun reuses them (a 60 s raw zstd
-MCAP is ~1.2 GB, the full set ~7 GB):
+MCAP is ~1.2 GB, the full set ~6.5 GB):
   raw     zstd MCAP, rgb8 color + 16UC1 depth       (the main case; its raw iteration is the I/O limit)
   jpeg    zstd MCAP, JPEG CompressedImage color + 16UC1 depth
   bag     ROS 1 bag, lz4 chunks, rgb8 + 16UC1

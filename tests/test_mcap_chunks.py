@@ -87,3 +87,22 @@ def test_a_damaged_chunk_raises_with_its_cause(tmp_path: Path) -> None:
         assert load_chunk(fd, chunks[0], frozenset(summary.channels))
         with pytest.raises(McapError, match="CRC mismatch"):
             load_chunk(fd, chunks[1], frozenset(summary.channels))
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "ros1-bag"])
+def test_closing_a_recording_mid_read_stops_its_loader_threads(fmt: str, sample_recordings) -> None:
+    import threading
+
+    from pipeline.readers import open_recording
+
+    def loaders() -> list[threading.Thread]:
+        return [t for t in threading.enumerate() if t.name.startswith("armpipe-chunk")]
+
+    before = len(loaders())
+    with open_recording(sample_recordings[fmt]) as reader:
+        messages = reader.raw_messages()
+        for _ in range(5):
+            next(messages)
+        assert len(loaders()) > before
+    assert len(loaders()) == before
+    del messages

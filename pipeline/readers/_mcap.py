@@ -82,6 +82,7 @@ class McapSource:
             self._file.close()
             raise
         self._scanned: list[Channel] | None = None
+        self._loaders: set[Prefetcher] = set()
 
     # -- opening -------------------------------------------------------------------------------------
     def _read_header(self) -> Header:
@@ -204,6 +205,7 @@ class McapSource:
             key=lambda ci: (ci.message_start_time, ci.chunk_start_offset),
         )
         loader = chunk_loader(self._file.fileno(), chunk_indexes, frozenset(topic_by_id))
+        self._loaders.add(loader)
         try:
             streams = [self._chunk_messages(loader, i, ci, topic_by_id) for i, ci in enumerate(chunk_indexes)]
             for log_time, topic, data in merge(*streams, key=itemgetter(0)):
@@ -211,6 +213,7 @@ class McapSource:
                     yield log_time, topic, data
         finally:
             loader.close()
+            self._loaders.discard(loader)
 
     def _chunk_messages(
         self, loader: Prefetcher, i: int, chunk_index: ChunkIndex, topic_by_id: dict[int, str]
@@ -314,6 +317,8 @@ class McapSource:
             )
 
     def close(self) -> None:
+        for loader in list(self._loaders):  # readers abandoned unfinished: stop their threads first
+            loader.close()
         self._file.close()
 
 

@@ -78,6 +78,7 @@ class Ros1BagSource:
     def __init__(self, path: Path, damage: Damage) -> None:
         self.path = path
         self._damage = damage
+        self._loaders: set[Prefetcher] = set()
         self._reader: Reader | None = Reader(path)
         try:
             self._reader.open()
@@ -140,10 +141,12 @@ class Ros1BagSource:
         loader = Prefetcher(
             loads, lambda pos: _read_chunk(fd, reader.chunks[pos]), lambda pos: reader.chunks[pos].datasize
         )
+        self._loaders.add(loader)
         try:
             yield from self._messages(reader, loader, entries, plan, topic_by_conn)
         finally:
             loader.close()
+            self._loaders.discard(loader)
 
     def _messages(
         self,
@@ -273,6 +276,8 @@ class Ros1BagSource:
                     yield batch
 
     def close(self) -> None:
+        for loader in list(self._loaders):  # readers abandoned unfinished: stop their threads first
+            loader.close()
         if self._reader is not None and self._reader.bio is not None:
             self._reader.close()
 
