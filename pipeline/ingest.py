@@ -37,7 +37,8 @@ CROP_PX = 32  # side of the color crop kept per frame for the QA contact sheet
 WINDOW_HALF_PX = 8  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED
 MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
 MAX_PENDING_DEPTH = 64  # depth frames held while waiting for their color partner
-READ_AHEAD = 16  # messages the reading thread may decode ahead of the main thread
+READ_AHEAD = 4  # batches the reading thread may decode ahead of the main thread
+READ_BATCH = 8  # messages handed over at once (one queue hand-off per batch, not per message)
 
 _IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 _EXPECTED_TYPES = {
@@ -229,7 +230,7 @@ _END = object()
 
 
 class _ReadAhead:
-    """Iterates ``items`` on a background thread, at most ``depth`` items ahead of the consumer.
+    """Iterates ``items`` on a background thread, at most ``depth`` batches of ``READ_BATCH`` items ahead.
 
     Reading an MCAP chunk is mostly zstd decompression and CRC checks, which release the GIL: on their
     own thread they overlap the consumer's bookkeeping and the pool's decoding and detection. An
@@ -255,9 +256,15 @@ class _ReadAhead:
     def _produce(self, items: Iterable[Any]) -> None:
         iterator = iter(items)
         try:
+            batch: list[Any] = []
             for item in iterator:
-                if not self._put(item):
-                    return
+                batch.append(item)
+                if len(batch) >= READ_BATCH:
+                    if not self._put(batch):
+                        return
+                    batch = []
+            if batch and not self._put(batch):
+                return
             self._put(_END)
         except BaseException as err:  # handed over, raised in the consumer
             self._put(_Raised(err))
@@ -273,7 +280,7 @@ class _ReadAhead:
                 return
             if isinstance(item, _Raised):
                 raise item.err
-            yield item
+            yield from item
 
     def close(self) -> None:
         self._stop.set()
