@@ -15,7 +15,7 @@ from typing import Generic, TypeVar
 Key = TypeVar("Key")
 Loaded = TypeVar("Loaded")
 
-PREFETCH_BYTES = 64 * 1024 * 1024  # bytes (as ``size`` counts them) loaded ahead of the consumer
+PREFETCH_BYTES = 24 * 1024 * 1024  # bytes (as ``size`` counts them) loaded ahead of the consumer
 PREFETCH_MAX_AHEAD = 16  # and never more chunks than this
 LOADER_THREADS = 2
 
