@@ -360,7 +360,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="10 s recordings, 5 s vs 20 s (a smoke run)")
     parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "armpipe-bench")
     parser.add_argument("--clean", action="store_true", help="delete the cached recordings in --workdir and stop")
-    parser.add_argument("--repeats", type=int, default=2, help="passes per measurement, interleaved (default 2)")
+    parser.add_argument("--repeats", type=int, default=3, help="passes per measurement, interleaved (default 3)")
     parser.add_argument("--out", type=Path, help="JSON results (default bench/results/pipeline.json)")
     parser.add_argument("--measure", help=argparse.SUPPRESS)
     parser.add_argument("--recording", type=Path, help=argparse.SUPPRESS)

@@ -5,7 +5,7 @@ look partly like it: dull red objects (red, but no bright core), small white gli
 halo) and noise. The old online node took the single brightest red pixel; here:
 
 1. A cheap full-frame pass: every core pixel is bright and near-white, so min(R, G, B) is at least
-   ``core_min_value * (1 - core_max_saturation / 255)``; one ``inRange`` finds those pixels (dull red
+   ``core_min_value * (1 - core_max_saturation / 255)``; one threshold pass finds those pixels (dull red
    objects never among them), which are grouped into 8 px cells. A few pixels on two rings around each
    cell are probed for red dominance ``R - max(G, B)``: cells with no red around them (glints, hot
    pixels) are dropped, the others are ranked reddest first (at most ``MAX_CANDIDATES``).
@@ -126,20 +126,39 @@ def _probe_offsets() -> NDArray[np.int32]:
 _PROBE_OFFSETS = _probe_offsets()
 
 
+def _bright_pixels(rgb: NDArray[np.uint8], floor: int) -> NDArray[np.int32]:
+    """(u, v) [N, 2] of the pixels whose three channels are all >= ``floor``, in row-major order.
+
+    The same as ``cv2.findNonZero(cv2.inRange(rgb, (floor,) * 3, (255,) * 3))``, about four times faster:
+    OpenCV's 3-channel inRange is not vectorised, its 1-channel threshold is. So the bytes are thresholded
+    as one channel, and a pixel is kept when all three of its bytes passed (the dark frame has few).
+    """
+    height, width = rgb.shape[:2]
+    flat = np.ascontiguousarray(rgb).reshape(height, width * 3)
+    bright = cv2.findNonZero(cv2.threshold(flat, floor - 1, 255, cv2.THRESH_BINARY)[1])
+    if bright is None:
+        return np.empty((0, 2), np.int32)
+    bright = bright.reshape(-1, 2)
+    pixel = bright[:, 1].astype(np.int64) * width + bright[:, 0] // 3  # row-major, non-decreasing
+    starts = np.flatnonzero(np.concatenate(([True], pixel[1:] != pixel[:-1])))
+    counts = np.diff(np.append(starts, pixel.size))
+    kept = pixel[starts[counts == 3]]
+    return np.stack([kept % width, kept // width], axis=1).astype(np.int32)
+
+
 def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int, int]]:
     """Full-resolution (u, v) of possible LED cores, reddest surroundings first.
 
     Every core pixel has min(R, G, B) >= core_min_value * (1 - core_max_saturation / 255) (bright and
-    near-white), so one ``inRange`` finds them all, dull red objects never among them. They are grouped
+    near-white), so one threshold pass finds them all, dull red objects never among them. They are grouped
     into coarse cells; each cell is ranked by the red dominance of a few pixels on rings around it, and
     cells with no red around them at all (glints, hot pixels) are dropped.
     """
     height, width = rgb.shape[:2]
     floor = max(math.ceil(params.core_min_value * (1.0 - params.core_max_saturation / 255.0)), 1)
-    points = cv2.findNonZero(cv2.inRange(rgb, (floor, floor, floor), (255, 255, 255)))
-    if points is None:
+    points = _bright_pixels(rgb, floor)
+    if points.size == 0:
         return []
-    points = points.reshape(-1, 2)
     cells_per_row = width // CANDIDATE_CELL_PX + 1
     cell = (points[:, 1] // CANDIDATE_CELL_PX) * cells_per_row + points[:, 0] // CANDIDATE_CELL_PX
     counts = np.bincount(cell)

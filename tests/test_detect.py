@@ -202,3 +202,24 @@ def test_whole_simulated_sessions_match_their_truth() -> None:
                 assert not det.found
         assert np.median(errors) <= (0.3 if jpeg else 0.2)
         assert np.max(errors) <= 1.0
+
+
+@pytest.mark.parametrize("floor", [1, 90, 168, 255])
+def test_bright_pixels_equal_opencvs_three_channel_in_range(floor: int) -> None:
+    """The fast bright-pixel pass is exactly findNonZero(inRange(...)), order included, on noise with
+    saturated spots, single bright channels and a non-contiguous view."""
+    import cv2
+
+    from pipeline.detect import _bright_pixels
+
+    rng = np.random.default_rng(floor)
+    frame = (rng.random((97, 131, 3)) ** 3 * 256).astype(np.uint8)
+    frame[rng.random(frame.shape[:2]) < 0.02] = 255
+    frame[10:14, 20:30, 0] = 255  # bright red only
+    for image in (frame, frame[5:90, 3:120]):
+        expected = cv2.findNonZero(cv2.inRange(image, (floor,) * 3, (255,) * 3))
+        expected = np.empty((0, 2), np.int32) if expected is None else expected.reshape(-1, 2)
+        got = _bright_pixels(image, floor)
+        assert got.dtype == expected.dtype
+        np.testing.assert_array_equal(got, expected)
+    assert _bright_pixels(np.zeros((4, 4, 3), np.uint8), 10).shape == (0, 2)
