@@ -2,7 +2,8 @@
 
 Indexed files are read chunk by chunk from the summary's chunk index, merged by log time (like mcap's
 own log-time-order reader, which stays at a few chunks of memory), with chunk CRCs checked: a damaged
-chunk is reported and skipped. Files whose summary cannot be read (truncated, never finalised) are read
+chunk is reported and skipped. Chunks are loaded ahead on worker threads, their messages as views of the
+decompressed chunk (``_mcap_chunks``). Files whose summary cannot be read (truncated, never finalised) are read
 sequentially with ``mcap.stream_reader.StreamReader``, which yields every record before the damage;
 log-time order is then restored chunk by chunk (see ``ordered_by_log_time``).
 

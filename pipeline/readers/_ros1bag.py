@@ -2,9 +2,10 @@
 
 An intact bag is read through its index (rosbags ``Reader``: connections, chunk infos, per-connection
 index entries), chunk by chunk in log-time order, with a few decompressed chunks cached; a chunk that
-fails to decompress or parse is reported and skipped. A bag whose index is damaged or missing (truncated,
-recorder killed) is scanned record by record from the start with rosbags' record ``Header`` parser,
-yielding the messages of every complete chunk. Message bytes are handed on as views into the
+fails to decompress or parse is reported and skipped. Which chunks are loaded when is worked out from the
+index first, so that a ``Prefetcher`` loads them ahead on worker threads. A bag whose index is damaged or
+missing (truncated, recorder killed) is scanned record by record from the start with rosbags' record
+``Header`` parser, yielding the messages of every complete chunk. Message bytes are handed on as views into the
 decompressed chunk (no copy); deserialisation is rosbags' ``deserialize_ros1``.
 """
 
