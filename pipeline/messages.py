@@ -47,6 +47,7 @@ _DEPTH_ENCODINGS = {"16UC1": 1.0 / MM_PER_M, "mono16": 1.0 / MM_PER_M, "32FC1": 
 # before the PNG; for 32FC1 the PNG holds quantised inverse depth.
 COMPRESSED_DEPTH_HEADER_BYTES = 12
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+JPEG_MAGIC = b"\xff\xd8\xff"
 
 
 def _field(msg: Any, *names: str) -> Any:
@@ -188,7 +189,8 @@ def _compressed_depth(data: NDArray[np.uint8], fmt: str) -> NDArray[Any]:
 def compressed_to_array(msg: Any, *, depth: bool = False) -> NDArray[Any]:
     """A sensor_msgs/CompressedImage as numpy.
 
-    Color (``depth=False``): jpeg/png -> HxWx3 uint8 RGB; a single-channel image -> HxW uint8.
+    Color (``depth=False``): jpeg/png -> HxWx3 uint8 RGB; a single-channel png -> HxW uint8 (a grayscale
+    jpeg comes back as three equal channels).
     Depth (``depth=True``): 16-bit png -> HxW uint16 (mm), ``compressedDepth`` (PNG behind the 12-byte
     config header) -> uint16 for 16UC1, float32 metres for 32FC1 (inverse-depth quantisation undone,
     0 -> NaN). DecodeError for undecodable data, lossy depth, or compressedDepth with the RVL codec.
@@ -206,6 +208,12 @@ def compressed_to_array(msg: Any, *, depth: bool = False) -> NDArray[Any]:
                 f"depth image ({fmt!r}): expected a 16-bit single-channel PNG, got {image.dtype} "
                 f"with {1 if image.ndim == 2 else image.shape[2]} channels"
             )
+        return image
+    if data[:3].tobytes() == JPEG_MAGIC:
+        # libjpeg writes RGB itself: no BGR -> RGB pass over the frame (a quarter of the decode's cost)
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB)
+        if image is None:
+            raise DecodeError(f"compressed image ({fmt!r}): data cannot be decoded as an image")
         return image
     image = _imdecode(data, f"compressed image ({fmt!r})")
     if image.dtype != np.uint8:

@@ -343,3 +343,21 @@ def test_a_later_edge_replaces_an_earlier_one() -> None:
     tree.add(TransformEdge("world", "camera_link", transform_from_xyz_rpy([1, 0, 0], [0, 0, 0])))
     tree.add(TransformEdge("camera_link", "world", transform_from_xyz_rpy([0, 2, 0], [0, 0, 0])))  # reversed
     np.testing.assert_allclose(tree.lookup("camera_link", "world"), transform_from_xyz_rpy([0, 2, 0], [0, 0, 0]))
+
+
+def test_jpeg_decodes_straight_to_rgb_and_grayscale_jpeg_to_three_equal_channels(tmp_path: Path) -> None:
+    rgb = np.zeros((16, 24, 3), np.uint8)
+    rgb[:, :8] = (250, 10, 10)  # red on the left, as RGB
+    rgb[:, 16:] = (10, 10, 250)
+    jpeg = _encoded(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    msg = one({"format": "jpeg", "data": jpeg}, "mcap_ros2", tmp_path, COMPRESSED)
+    got = color_image(msg, COMPRESSED)
+    np.testing.assert_array_equal(got, cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_UNCHANGED), cv2.COLOR_BGR2RGB))
+    assert got[8, 2, 0] > 200 and got[8, 2, 2] < 60
+
+    gray_jpeg = _encoded(".jpg", rgb[:, :, 0])
+    gray = one({"format": "mono8; jpeg compressed mono8", "data": gray_jpeg}, "mcap_ros2", tmp_path, COMPRESSED)
+    got = color_image(gray, COMPRESSED)
+    assert got.shape == (16, 24, 3)
+    np.testing.assert_array_equal(got[:, :, 0], cv2.imdecode(gray_jpeg, cv2.IMREAD_UNCHANGED))
+    np.testing.assert_array_equal(got[:, :, 0], got[:, :, 2])
