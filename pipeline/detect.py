@@ -129,9 +129,10 @@ _PROBE_OFFSETS = _probe_offsets()
 def _bright_pixels(rgb: NDArray[np.uint8], floor: int) -> NDArray[np.int32]:
     """(u, v) [N, 2] of the pixels whose three channels are all >= ``floor``, in row-major order.
 
-    The same as ``cv2.findNonZero(cv2.inRange(rgb, (floor,) * 3, (255,) * 3))``, about four times faster:
-    OpenCV's 3-channel inRange is not vectorised, its 1-channel threshold is. So the bytes are thresholded
-    as one channel, and a pixel is kept when all three of its bytes passed (the dark frame has few).
+    The same as ``cv2.findNonZero(cv2.inRange(rgb, (floor,) * 3, (255,) * 3))``, faster (0.16 against
+    0.26 ms on recorded 640x480 frames): OpenCV's 3-channel inRange is not vectorised, its 1-channel
+    threshold is. So the bytes are thresholded as one channel, and a pixel is kept when all three of its
+    bytes passed (a dark frame has few such bytes).
     """
     height, width = rgb.shape[:2]
     flat = np.ascontiguousarray(rgb).reshape(height, width * 3)

@@ -232,8 +232,9 @@ _END = object()
 class _ReadAhead:
     """Iterates ``items`` on a background thread, at most ``depth`` batches of ``READ_BATCH`` items ahead.
 
-    Reading an MCAP chunk is mostly zstd decompression and CRC checks, which release the GIL: on their
-    own thread they overlap the consumer's bookkeeping and the pool's decoding and detection. An
+    The reader's log-time merge and rosbags' deserialisation run there (the chunks themselves are
+    decompressed on the reader's own loader threads), overlapping the consumer's bookkeeping and the
+    pool's decoding and detection. An
     exception raised while reading is raised again, unchanged, in the consumer. ``close`` stops the
     thread (closing the iterator on it) and waits for it, so the recording can be closed after.
     """
