@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -87,6 +88,9 @@ def test_a_damaged_chunk_raises_with_its_cause(tmp_path: Path) -> None:
         assert load_chunk(fd, chunks[0], frozenset(summary.channels))
         with pytest.raises(McapError, match="CRC mismatch"):
             load_chunk(fd, chunks[1], frozenset(summary.channels))
+        elsewhere = dataclasses.replace(chunks[2], chunk_start_offset=chunks[2].chunk_start_offset + 1)
+        with pytest.raises(McapError):
+            load_chunk(fd, elsewhere, frozenset(summary.channels))
 
 
 @pytest.mark.parametrize("fmt", ["mcap-ros2", "ros1-bag"])

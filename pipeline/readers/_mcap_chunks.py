@@ -30,6 +30,7 @@ from mcap.records import ChunkIndex
 from pipeline.readers._prefetch import Prefetcher
 
 OPCODE_MESSAGE = 0x05
+OPCODE_CHUNK = 0x06
 RECORD_PREFIX = struct.Struct("<BQ")  # opcode, content length
 CHUNK_FIXED = struct.Struct("<QQQI")  # message start, message end, uncompressed size, uncompressed crc
 MESSAGE_FIXED = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
@@ -56,7 +57,9 @@ def load_chunk(fd: int, chunk_index: ChunkIndex, channel_ids: frozenset[int]) ->
     record = memoryview(os.pread(fd, chunk_index.chunk_length, chunk_index.chunk_start_offset))
     if len(record) < chunk_index.chunk_length:
         raise McapError("chunk record runs past the end of the file")
-    _, length = RECORD_PREFIX.unpack_from(record, 0)
+    opcode, length = RECORD_PREFIX.unpack_from(record, 0)
+    if opcode != OPCODE_CHUNK:
+        raise McapError(f"the chunk index points at a record of opcode {opcode:#04x}, not a chunk")
     pos = RECORD_PREFIX.size
     end = pos + length
     if end > len(record):
