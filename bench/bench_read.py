@@ -12,8 +12,9 @@ process so that its peak RSS is its own:
   decoded       open_recording().messages([color, depth]) + color_image / depth_image
   inspect       inspect_recording()
   truncated     open_recording().raw_messages() of a copy cut at 60 % (the sequential salvage path)
-and prints messages/s, frames/s, CPU seconds (best of --repeats passes), RSS sampled at 25/50/75/100 % of
-the messages (flat means memory does not grow with recording length) and the ratio decoded / raw-frames
+and prints wall and CPU seconds (best of --repeats passes), messages per wall second and per CPU second
+(armpipe's reader decompresses on two threads, so the two differ), RSS sampled at 25/50/75/100 % of the
+messages (flat means memory does not grow with recording length) and the ratio decoded / raw-frames
 (target >= 0.8).
 """
 
@@ -233,29 +234,31 @@ def main() -> None:
                 check=True, capture_output=True, text=True,
             )  # fmt: skip
             results[phase] = json.loads(out.stdout.strip().splitlines()[-1])
-        columns = f"{'phase':<11} {'messages':>8} {'wall s':>7} {'cpu s':>6} {'msg/s':>8} {'MB/s':>7}"
+        columns = f"{'phase':<11} {'messages':>8} {'wall s':>7} {'cpu s':>6} {'msg/s':>8} {'msg/cpu-s':>9} {'MB/s':>7}"
         print(f"{columns}  rss MB at 25/50/75/100 %  peak")
         for phase, r in results.items():
-            rate = r["messages"] / r["cpu_s"] if r["cpu_s"] else float("nan")
-            mb_s = r["bytes"] / 1e6 / r["cpu_s"] if r["cpu_s"] and r["bytes"] else float("nan")
+            rate = r["messages"] / r["wall_s"] if r["wall_s"] else float("nan")
+            per_cpu = r["messages"] / r["cpu_s"] if r["cpu_s"] else float("nan")
+            mb_s = r["bytes"] / 1e6 / r["wall_s"] if r["wall_s"] and r["bytes"] else float("nan")
             print(
-                f"{phase:<11} {r['messages']:>8} {r['wall_s']:>7.2f} {r['cpu_s']:>6.2f} {rate:>8.0f} {mb_s:>7.0f}  "
-                f"{'/'.join(f'{v:.0f}' for v in r['rss_mb']):<25} {r['peak_rss_mb']:.0f}"
+                f"{phase:<11} {r['messages']:>8} {r['wall_s']:>7.2f} {r['cpu_s']:>6.2f} {rate:>8.0f} {per_cpu:>9.0f} "
+                f"{mb_s:>7.0f}  {'/'.join(f'{v:.0f}' for v in r['rss_mb']):<25} {r['peak_rss_mb']:.0f}"
             )
-        raw_frames = results["raw-frames"]["messages"] / results["raw-frames"]["cpu_s"]
-        decoded = results["decoded"]["messages"] / results["decoded"]["cpu_s"]
-        raw_all = results["raw"]["messages"] / results["raw"]["cpu_s"]
-        library = results["mcap-lib"]["messages"] / results["mcap-lib"]["cpu_s"]
+
+        def ratio(a: str, b: str, figure: str) -> float:
+            return (results[a]["messages"] / results[a][figure]) / (results[b]["messages"] / results[b][figure])
+
         print(
-            f"decoded color+depth frames/s : {decoded:.0f} vs raw frames/s {raw_frames:.0f}: "
-            f"ratio {decoded / raw_frames:.2f} (target >= 0.8)"
+            f"decoded vs raw color+depth frames : {ratio('decoded', 'raw-frames', 'wall_s'):.2f} by wall time, "
+            f"{ratio('decoded', 'raw-frames', 'cpu_s'):.2f} by CPU time (target >= 0.8)"
         )
         print(
-            f"raw_messages vs mcap library : ratio {raw_all / library:.2f} (ours checks chunk CRCs, the baseline not)"
+            f"raw_messages vs mcap library      : {ratio('raw', 'mcap-lib', 'wall_s'):.2f} by wall time, "
+            f"{ratio('raw', 'mcap-lib', 'cpu_s'):.2f} by CPU time (ours checks chunk CRCs and decompresses on two "
+            "threads; the library on one, without CRC checks)"
         )
-        print(
-            f"inspect vs raw iteration     : {results['inspect']['cpu_s'] / results['raw']['cpu_s']:.2f}x the CPU time"
-        )
+        inspect_cpu = results["inspect"]["cpu_s"] / results["raw"]["cpu_s"]
+        print(f"inspect vs raw iteration          : {inspect_cpu:.2f}x the CPU time")
 
 
 if __name__ == "__main__":
