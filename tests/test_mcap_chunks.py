@@ -110,3 +110,17 @@ def test_closing_a_recording_mid_read_stops_its_loader_threads(fmt: str, sample_
         assert len(loaders()) > before
     assert len(loaders()) == before
     del messages
+
+
+def test_records_that_do_not_fit_their_chunk_are_damage() -> None:
+    import struct
+
+    from pipeline.readers._mcap_chunks import _messages
+
+    message = struct.pack("<BQHIQQ", 0x05, 22 + 3, 1, 0, 7, 7) + b"abc"
+    assert [(t, c, bytes(d)) for t, c, d in _messages(memoryview(message), frozenset([1]))] == [(7, 1, b"abc")]
+    with pytest.raises(McapError, match="runs past"):
+        _messages(memoryview(message[:-1]), frozenset([1]))
+    short = struct.pack("<BQ", 0x05, 4) + b"\x01\x00\x00\x00"
+    with pytest.raises(McapError, match="shorter than its header"):
+        _messages(memoryview(short), frozenset([1]))

@@ -94,6 +94,8 @@ def _messages(data: memoryview, channel_ids: frozenset[int]) -> list[ChunkMessag
         if pos + length > size:
             raise McapError("record inside the chunk runs past its end")
         if opcode == OPCODE_MESSAGE:
+            if length < MESSAGE_FIXED.size:
+                raise McapError("message record inside the chunk is shorter than its header")
             channel_id, _, log_time, _ = unpack_message(data, pos)
             if channel_id in channel_ids:
                 out.append((log_time, channel_id, data[pos + MESSAGE_FIXED.size : pos + length]))
