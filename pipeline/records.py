@@ -69,3 +69,20 @@ class TransformEdge:
     parent: str
     child: str
     child2parent: FloatArray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class FrameEvidence:
+    """What the QA contact sheet shows of one color frame.
+
+    ``crop`` is the RGB crop centred on the detection (image centre when none), ``crop_origin`` its top-left
+    pixel; ``thumbnail`` the whole frame downscaled by ``thumbnail_scale`` (e.g. 0.125); ``depth_window_m`` the
+    aligned depth around the LED in metres (NaN invalid) with its top-left pixel ``window_origin``, or None.
+    """
+
+    crop: np.ndarray = field(repr=False)
+    crop_origin: tuple[int, int] = (0, 0)
+    thumbnail: np.ndarray | None = field(default=None, repr=False)
+    thumbnail_scale: float = 0.125
+    depth_window_m: np.ndarray | None = field(default=None, repr=False)
+    window_origin: tuple[int, int] = (0, 0)
