@@ -1,15 +1,33 @@
 # armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see README "Reproducible runs").
 # Stage outputs live under data/, trained models under models/, QA under qa/.
+# Each stage's code deps are the import closure of its entry point (tests/dvc_deps.py prints them; a test
+# fails when one is missing here), plus schemas/ and the robot files.
 stages:
   ingest:
     cmd: armpipe ingest --params params.yaml --out data/ingest
     deps:
       - recordings
+      - schemas
       - robots
-      - pipeline/ingest.py
+      - pipeline/atomic.py
+      - pipeline/depth.py
       - pipeline/detect.py
-      - pipeline/readers
+      - pipeline/errors.py
+      - pipeline/evidence.py
+      - pipeline/geometry.py
+      - pipeline/ingest.py
       - pipeline/messages.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/readers
+      - pipeline/records.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/ingest.py
+      - pipeline/store.py
+      - pipeline/sync.py
+      - pipeline/yamlfile.py
     params:
       - recordings
       - robot
@@ -23,39 +41,115 @@ stages:
     cmd: armpipe sync --ingest data/ingest --params params.yaml --out data/sync
     deps:
       - data/ingest
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/geometry.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/sync.py
+      - pipeline/store.py
       - pipeline/sync.py
+      - pipeline/yamlfile.py
     params:
       - sync.max_joint_gap_s
+      - sync.method
+      - sync.camera_time_offset_s
     outs:
       - data/sync
-  detect:
-    cmd: armpipe detect --ingest data/ingest --params params.yaml --out data/detect
+  locate:
+    cmd: armpipe locate --ingest data/ingest --params params.yaml --out data/locate
     deps:
       - data/ingest
+      - schemas
+      - robots
+      - pipeline/atomic.py
       - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/evidence.py
+      - pipeline/geometry.py
+      - pipeline/messages.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/locate.py
+      - pipeline/store.py
+      - pipeline/yamlfile.py
     params:
       - depth
       - camera
     outs:
-      - data/detect
+      - data/locate
   gate:
-    cmd: armpipe gate --ingest data/ingest --sync data/sync --detect data/detect --params params.yaml --out data/gated.parquet
+    cmd: armpipe gate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml --out data/gated.parquet
     deps:
       - data/ingest
       - data/sync
-      - data/detect
+      - data/locate
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/evidence.py
       - pipeline/gate.py
+      - pipeline/geometry.py
       - pipeline/kinematics.py
+      - pipeline/messages.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/gate.py
+      - pipeline/stages/locate.py
+      - pipeline/stages/recording.py
+      - pipeline/stages/summarize.py
+      - pipeline/stages/sync.py
+      - pipeline/stats.py
+      - pipeline/store.py
+      - pipeline/sync.py
+      - pipeline/yamlfile.py
     params:
       - robot
       - gate
+      - camera.world_frame
+      - topics
     outs:
       - data/gated.parquet
   split:
     cmd: armpipe split --samples data/gated.parquet --params params.yaml --out data
     deps:
       - data/gated.parquet
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/geometry.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/robot.py
+      - pipeline/schema.py
       - pipeline/split.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/split.py
+      - pipeline/yamlfile.py
     params:
       - split
     outs:
@@ -65,9 +159,25 @@ stages:
     cmd: armpipe train --splits data/splits --params params.yaml --out models
     deps:
       - data/splits
-      - pipeline/train.py
-      - pipeline/models.py
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
       - pipeline/export.py
+      - pipeline/geometry.py
+      - pipeline/kinematics.py
+      - pipeline/models.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/split.py
+      - pipeline/synth.py
+      - pipeline/train.py
+      - pipeline/train_inputs.py
+      - pipeline/yamlfile.py
     params:
       - train
       - robot
@@ -78,7 +188,29 @@ stages:
     deps:
       - models
       - data/splits
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
       - pipeline/evaluate.py
+      - pipeline/export.py
+      - pipeline/geometry.py
+      - pipeline/kinematics.py
+      - pipeline/models.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/split.py
+      - pipeline/synth.py
+      - pipeline/train.py
+      - pipeline/train_inputs.py
+      - pipeline/yamlfile.py
+    params:
+      - robot
+      - train.label_source
     outs:
       - data/eval/figures
     metrics:
@@ -91,11 +223,56 @@ stages:
     cmd: armpipe report --data data --params params.yaml --out qa --metrics data/eval/metrics.json
     deps:
       - data/ingest
-      - data/sync/figures.json
-      - data/detect/figures.json
+      - data/sync
+      - data/locate
       - data/samples.parquet
       - data/eval/metrics.json
-      - pipeline/report.py
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/evidence.py
+      - pipeline/figures.py
+      - pipeline/gate.py
+      - pipeline/geometry.py
+      - pipeline/kinematics.py
+      - pipeline/messages.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/report/__init__.py
+      - pipeline/report/common.py
+      - pipeline/report/contact.py
+      - pipeline/report/context.py
+      - pipeline/report/model.py
+      - pipeline/report/page.py
+      - pipeline/report/qa.py
+      - pipeline/report/sections.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/split.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/gate.py
+      - pipeline/stages/locate.py
+      - pipeline/stages/recording.py
+      - pipeline/stages/split.py
+      - pipeline/stages/summarize.py
+      - pipeline/stages/sync.py
+      - pipeline/stats.py
+      - pipeline/store.py
+      - pipeline/sync.py
+      - pipeline/yamlfile.py
+    params:
+      - topics
+      - camera
+      - sync
+      - gate
+      - split
+      - detect
+      - depth
+      - robot
     outs:
       - qa
 

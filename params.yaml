@@ -13,10 +13,13 @@ camera:
   world_to_camera_link: {xyz: [0.0, 0.018, 0.435], rpy: [0.0, 0.0, 0.0]}   # only when the recording has no /tf_static
   world_frame: world
   optical_frame: camera_color_optical_frame
+  source: tf_static             # tf_static (else params, with a problem line) | params | calibrated
 sync:
   max_joint_gap_s: 0.1          # a frame farther than this from joint samples on either side gets no_joint_state
   depth_tolerance_s: 0.005      # depth partner: same header stamp, else nearest within this
   pairing_window_s: 1.0         # how long (log time) a frame waits for its partner; bounds memory
+  method: linear                # joints at the image stamp: linear | local_quadratic
+  camera_time_offset_s: 0.0     # header stamp = sense time + offset (joints at stamp - offset) | calibrated
 detect:
   core_min_value: 200           # V (0-255) a saturated LED core must reach
   core_max_saturation: 110      # the core is near-white: low HSV saturation
@@ -31,6 +34,7 @@ depth:
 gate:
   allow_rmse: 0.025             # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3)
   x_range: 1.0                  # metres; camera-derived world x above this is out of range
+  model: nominal                # FK of the nominal robot file | calibrated (calibration/robot.yaml)
 split:
   fractions: {train: 0.8, val: 0.1, test: 0.1}
   seed: 42
@@ -62,3 +66,14 @@ train:
   ik_limit_weight: 10.0         # penalty on IK outputs beyond the joint limits
   threads: 1                    # torch CPU threads (results are deterministic for a fixed count)
   seed_recipe: {epochs: 50, batch_size: 32, learning_rate: 0.001}   # the seed's Keras fit, for architecture: seed
+qa:                             # when the QA report's verdict says NEEDS ATTENTION (pipeline/report/qa.py: QaParams)
+  min_accepted_share: 0.7       # accepted / all frames below this
+  gate_margin_m: 0.005          # "just above the gate": allow_rmse < RMSE <= allow_rmse + this
+  max_near_gate_share: 0.1      # share of gated frames just above the gate, above this
+  min_split_trajectories: 3     # per split, fewer trajectories than this
+  min_split_frames: 50          # per split, fewer accepted frames than this
+  offset_min_m: 0.005           # camera-minus-FK mean on an axis at least this large ...
+  offset_min_ratio: 2.0         # ... and this many std: "systematic offset: calibrate"
+  constant_joint_std_rad: 0.001 # a joint whose std over accepted frames is below this never moved
+  max_failed_recordings: 0      # more failed recordings than this
+  allow_camera_from_params: false   # camera pose from camera.world_to_camera_link instead of /tf_static

@@ -54,6 +54,10 @@ FISHEYE_MODELS = ("equidistant", "fisheye")
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
+# Half-size of the depth window ingest keeps around the LED (pipeline.evidence.WINDOW_HALF_PX).
+KEPT_WINDOW_HALF_PX = 8
+
+
 @dataclass(frozen=True)
 class DepthParams:
     """Depth-at-LED settings (params.yaml section ``depth``)."""
@@ -65,8 +69,11 @@ class DepthParams:
 
     def __post_init__(self) -> None:
         problems = []
-        if not (isinstance(self.window_px, int) and 0 <= self.window_px <= 32):
-            problems.append(f"depth.window_px must be an integer in [0, 32], got {self.window_px}")
+        if not (isinstance(self.window_px, int) and 0 <= self.window_px <= KEPT_WINDOW_HALF_PX):
+            problems.append(
+                f"depth.window_px must be an integer in [0, {KEPT_WINDOW_HALF_PX}] (ingest keeps a "
+                f"{2 * KEPT_WINDOW_HALF_PX + 1}x{2 * KEPT_WINDOW_HALF_PX + 1} window), got {self.window_px}"
+            )
         if not 0.0 < self.min_valid_fraction <= 1.0:
             problems.append(f"depth.min_valid_fraction must be in (0, 1], got {self.min_valid_fraction}")
         if not 0.0 <= self.min_m < self.max_m:

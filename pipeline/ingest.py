@@ -9,14 +9,10 @@ recording's length and decompression overlaps decoding and detection.
 
 from __future__ import annotations
 
-import json
-import queue
-import threading
 from array import array
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,21 +20,17 @@ import numpy as np
 import pandas as pd
 
 from pipeline import messages as msgs
-from pipeline.atomic import atomic_path, write_json_atomic
 from pipeline.depth import depth_window
 from pipeline.detect import DetectParams, LedDetection, detect_led
 from pipeline.errors import DataError, DecodeError, PipelineError
-from pipeline.params import REQUIRED_TOPIC_ROLES, Params
+from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE, WINDOW_HALF_PX, crop_from_image, thumbnail_from_image
+from pipeline.params import REQUIRED_TOPIC_ROLES, SyncParams, TopicsParams
 from pipeline.readers import open_recording, recording_name
-from pipeline.records import CameraModel, TransformEdge
-from pipeline.report import crop_from_image
+from pipeline.readers.readahead import READ_AHEAD, ReadAhead
+from pipeline.records import CameraModel, IngestResult, TransformEdge
 
-CROP_PX = 32  # side of the color crop kept per frame for the QA contact sheet
-WINDOW_HALF_PX = 8  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED
 MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
 MAX_PENDING_DEPTH = 64  # depth frames held while waiting for their color partner
-READ_AHEAD = 4  # batches the reading thread may decode ahead of the main thread
-READ_BATCH = 8  # messages handed over at once (one queue hand-off per batch, not per message)
 
 _IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 _EXPECTED_TYPES = {
@@ -51,41 +43,24 @@ _EXPECTED_TYPES = {
 }
 
 
-@dataclass
-class IngestResult:
-    """Everything later stages need from one recording, small enough to keep in memory or on disk."""
-
-    recording: str
-    path: str
-    format: str
-    inventory: dict[str, Any]
-    frames: pd.DataFrame  # one row per color message, by (stamp, log time)
-    joints_stamp_ns: np.ndarray
-    joints_log_ns: np.ndarray
-    joints: np.ndarray  # [M, 6] chain order
-    camera: CameraModel | None
-    tf_edges: list[TransformEdge]
-    deprojected: pd.DataFrame  # stamp_ns, log_time_ns, frame_id, x, y, z
-    latency: dict[str, dict[str, Any]]  # per role: log time - header stamp figures
-    depth_stamps_ns: np.ndarray
-    problems: list[str] = field(default_factory=list)
-    truncated: bool = False
-
-
 _BLANK_CROP = bytes(CROP_PX * CROP_PX * 3)
 
 
-def _frame_job(msg: Any, msgtype: str, params: DetectParams) -> tuple[LedDetection | None, bytes, str | None]:
-    """Decode one color image, detect the LED, cut the crop (as bytes: all that is kept). Runs on the pool."""
+def _frame_job(
+    msg: Any, msgtype: str, params: DetectParams
+) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None]:
+    """Decode one color image, detect the LED, cut the crop and the thumbnail (as bytes: all that is kept of
+    the frame). Runs on the pool."""
     try:
         rgb = msgs.color_image(msg, msgtype)
     except PipelineError as err:
-        return None, _BLANK_CROP, err.problem
+        return None, _BLANK_CROP, b"", (), err.problem
     if rgb.ndim == 2:
         rgb = np.repeat(rgb[:, :, None], 3, axis=2)
     det = detect_led(rgb, params)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
-    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), None
+    thumb = thumbnail_from_image(rgb, THUMBNAIL_SCALE)
+    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb.tobytes(), thumb.shape, None
 
 
 def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
@@ -124,6 +99,8 @@ class _FrameColumns:
         self.floats = {name: array("d") for name in _FLOAT_COLUMNS}
         self.led_core_area_px = array("q")
         self.crops: list[bytes] = []  # in frame (arrival) order, filled as detections come back
+        self.thumbnails: list[bytes] = []  # likewise
+        self.thumbnail_shape: tuple[int, ...] = ()
         # depth partner, set when paired
         self.has_depth = bytearray()
         self.depth_stamp_ns = array("q")
@@ -219,75 +196,6 @@ class _Pairer:
         return best if abs(best - stamp) <= self.tolerance_ns else None
 
 
-class _Raised:
-    """An exception from the reading thread, handed to the consumer to raise there."""
-
-    def __init__(self, err: BaseException) -> None:
-        self.err = err
-
-
-_END = object()
-
-
-class _ReadAhead:
-    """Iterates ``items`` on a background thread, at most ``depth`` batches of ``READ_BATCH`` items ahead.
-
-    The reader's log-time merge and rosbags' deserialisation run there (the chunks themselves are
-    decompressed on the reader's own loader threads), overlapping the consumer's bookkeeping and the
-    pool's decoding and detection. An
-    exception raised while reading is raised again, unchanged, in the consumer. ``close`` stops the
-    thread (closing the iterator on it) and waits for it, so the recording can be closed after.
-    """
-
-    def __init__(self, items: Iterable[Any], depth: int) -> None:
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._produce, args=(items,), name="armpipe-read", daemon=True)
-        self._thread.start()
-
-    def _put(self, item: Any) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def _produce(self, items: Iterable[Any]) -> None:
-        iterator = iter(items)
-        try:
-            batch: list[Any] = []
-            for item in iterator:
-                batch.append(item)
-                if len(batch) >= READ_BATCH:
-                    if not self._put(batch):
-                        return
-                    batch = []
-            if batch and not self._put(batch):
-                return
-            self._put(_END)
-        except BaseException as err:  # handed over, raised in the consumer
-            self._put(_Raised(err))
-        finally:
-            close = getattr(iterator, "close", None)
-            if close is not None:
-                close()
-
-    def __iter__(self) -> Iterator[Any]:
-        while True:
-            item = self._queue.get()
-            if item is _END:
-                return
-            if isinstance(item, _Raised):
-                raise item.err
-            yield from item
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
 def _with_context(err: PipelineError, path: str, topic: str | None) -> PipelineError:
     if err.path:
         return err
@@ -316,7 +224,9 @@ def check_topics(topics: dict[str, Any], roles: dict[str, str], path: str) -> li
 
 def ingest_recording(
     path: str | Path,
-    params: Params,
+    topics: TopicsParams,
+    sync: SyncParams,
+    detect: DetectParams,
     joint_names: tuple[str, ...],
     *,
     threads: int = 2,
@@ -325,10 +235,9 @@ def ingest_recording(
     """Read one recording once and reduce it to an :class:`IngestResult`."""
     path = Path(path)
     where = str(path)
-    roles = {k: v for k, v in params.topics.items() if isinstance(v, str) and v}
-    det_params = DetectParams.from_params(params.section("detect"))
-    sync_p = params.section("sync")
-    pairer = _Pairer(int(sync_p["depth_tolerance_s"] * 1e9), int(sync_p["pairing_window_s"] * 1e9))
+    roles = topics.roles()
+    det_params = detect
+    pairer = _Pairer(int(sync.depth_tolerance_s * 1e9), int(sync.pairing_window_s * 1e9))
 
     joints_stamp = array("q")
     joints_log = array("q")
@@ -348,13 +257,18 @@ def ingest_recording(
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
         if kind == "color":
-            det, crop, err = fut.result()
+            det, crop, thumb, thumb_shape, err = fut.result()
             if det is None:
                 color_decode_errors.append(err or "decode failed")
                 frames_kept.decoded[idx] = 0
             else:
                 frames_kept.set_detection(idx, det)
+                if not frames_kept.thumbnail_shape:
+                    frames_kept.thumbnail_shape = thumb_shape
+                elif thumb_shape != frames_kept.thumbnail_shape:
+                    thumb = b""  # a frame of another size: no thumbnail rather than a wrong one
             frames_kept.crops.append(crop)
+            frames_kept.thumbnails.append(thumb)
             pairer.add_color(idx, stamp, log_ns)
         else:
             raw, scale, err = fut.result()
@@ -378,7 +292,7 @@ def ingest_recording(
         wanted = {name: role for role, name in roles.items() if name in topics}
         n_color = 0
         topic = None
-        read_ahead = _ReadAhead(reader.messages(list(wanted)), READ_AHEAD)
+        read_ahead = ReadAhead(reader.messages(list(wanted)), READ_AHEAD)
         try:
             for message in read_ahead:
                 topic = message.topic
@@ -502,6 +416,7 @@ def ingest_recording(
         depth_stamps_ns=np.array(depth_stamps, dtype=np.int64),
         problems=problems,
         truncated=truncated,
+        thumbnail_shape=tuple(frames_kept.thumbnail_shape),
     )
 
 
@@ -536,107 +451,9 @@ def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
     df["window_v0"] = np.array(kept.window_v0, dtype=np.int64)
     df["depth_window"] = kept.windows
     df["crop"] = kept.crops if len(kept.crops) == n else [b""] * n
+    df["thumbnail"] = kept.thumbnails if len(kept.thumbnails) == n else [b""] * n
     # frame_index: color frames in header-stamp order (log order breaks ties)
     order = np.lexsort((df["log_time_ns"].to_numpy(), df["stamp_ns"].to_numpy()))
     df = df.iloc[order].reset_index(drop=True)
     df.insert(0, "frame_index", np.arange(n, dtype=np.int32))
     return df
-
-
-def window_array(blob: bytes) -> np.ndarray:
-    side = 2 * WINDOW_HALF_PX + 1
-    if not blob:
-        return np.empty((0, 0), np.float32)
-    return np.frombuffer(blob, dtype=np.float32).reshape(side, side)
-
-
-def crop_array(blob: bytes) -> np.ndarray:
-    return np.frombuffer(blob, dtype=np.uint8).reshape(CROP_PX, CROP_PX, 3)
-
-
-# --- on-disk form for the DVC stages ------------------------------------------------------------
-
-
-def write_ingest(result: IngestResult, out_dir: Path) -> Path:
-    """data/ingest/<recording>/: frames.parquet, joints.parquet, deprojected.parquet, meta.json (atomic each)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    d = Path(out_dir) / result.recording
-    d.mkdir(parents=True, exist_ok=True)
-
-    def put(df: pd.DataFrame, name: str) -> None:
-        with atomic_path(d / name) as tmp:
-            pq.write_table(pa.Table.from_pandas(df, preserve_index=False), tmp, compression="zstd")
-
-    put(result.frames, "frames.parquet")
-    joints = pd.DataFrame(result.joints, columns=[f"joint_{i + 1}" for i in range(result.joints.shape[1])])
-    joints.insert(0, "log_time_ns", result.joints_log_ns)
-    joints.insert(0, "stamp_ns", result.joints_stamp_ns)
-    put(joints, "joints.parquet")
-    put(result.deprojected, "deprojected.parquet")
-    put(pd.DataFrame({"stamp_ns": result.depth_stamps_ns}), "depth_stamps.parquet")
-    cam = result.camera
-    meta = {
-        "recording": result.recording,
-        "path": result.path,
-        "format": result.format,
-        "inventory": result.inventory,
-        "camera": None
-        if cam is None
-        else {
-            "width": cam.width,
-            "height": cam.height,
-            "K": cam.K.tolist(),
-            "D": cam.D.tolist(),
-            "distortion_model": cam.distortion_model,
-            "frame_id": cam.frame_id,
-        },
-        "tf_edges": [
-            {"parent": e.parent, "child": e.child, "child2parent": e.child2parent.tolist()} for e in result.tf_edges
-        ],
-        "latency": result.latency,
-        "problems": result.problems,
-        "truncated": result.truncated,
-    }
-    write_json_atomic(d / "meta.json", meta)
-    return d
-
-
-def read_ingest(rec_dir: Path) -> IngestResult:
-    import pyarrow.parquet as pq
-
-    d = Path(rec_dir)
-    meta = json.loads((d / "meta.json").read_text(encoding="utf-8"))
-    joints = pq.read_table(d / "joints.parquet").to_pandas()
-    cam = meta["camera"]
-    camera = (
-        None
-        if cam is None
-        else CameraModel(
-            width=cam["width"],
-            height=cam["height"],
-            K=np.asarray(cam["K"], dtype=np.float64),
-            D=np.asarray(cam["D"], dtype=np.float64),
-            distortion_model=cam["distortion_model"],
-            frame_id=cam["frame_id"],
-        )
-    )
-    jcols = [c for c in joints.columns if c.startswith("joint_")]
-    return IngestResult(
-        recording=meta["recording"],
-        path=meta["path"],
-        format=meta["format"],
-        inventory=meta["inventory"],
-        frames=pq.read_table(d / "frames.parquet").to_pandas(),
-        joints_stamp_ns=joints["stamp_ns"].to_numpy(np.int64),
-        joints_log_ns=joints["log_time_ns"].to_numpy(np.int64),
-        joints=joints[jcols].to_numpy(np.float64),
-        camera=camera,
-        tf_edges=[TransformEdge(e["parent"], e["child"], np.asarray(e["child2parent"])) for e in meta["tf_edges"]],
-        deprojected=pq.read_table(d / "deprojected.parquet").to_pandas(),
-        latency=meta["latency"],
-        depth_stamps_ns=pq.read_table(d / "depth_stamps.parquet").to_pandas()["stamp_ns"].to_numpy(np.int64),
-        problems=meta["problems"],
-        truncated=meta["truncated"],
-    )

@@ -1,118 +1,216 @@
-"""Run parameters: params.yaml (CONTRACT keys plus armpipe's own), loaded with defaults and validated."""
+"""Run parameters: params.yaml as one frozen, typed config, built and validated in one pass.
+
+Every section is a frozen dataclass whose field defaults are the only place defaults are written
+(params.yaml repeats them for users; a test checks the two agree). Loading checks every value at once
+(types, finiteness, ranges, choices, unknown keys) and raises one :class:`ConfigError` listing every
+problem, so a bad value stops a run before any recording is opened. Each stage is handed only its own
+section (``params.sync``, ``params.gate``, ...).
+"""
 
 from __future__ import annotations
 
-import copy
+import dataclasses
+import math
+import types
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pipeline.errors import ConfigError
+from pipeline.depth import DepthParams
+from pipeline.detect import DetectParams
+from pipeline.errors import ConfigError, PipelineError
 from pipeline.yamlfile import read_yaml
 
 T = TypeVar("T")
-
-DEFAULT_TOPICS: dict[str, str] = {
-    "joint_states": "/left_arm/joint_states",
-    "color": "/camera/color/image_raw",
-    "depth": "/camera/aligned_depth_to_color/image_raw",
-    "camera_info": "/camera/color/camera_info",
-    "deprojected": "/camera/deprojection_position",
-    "tf_static": "/tf_static",
-}
-
-DEFAULTS: dict[str, Any] = {
-    "robot": "robots/hex7bot_left.yaml",
-    "recordings": "recordings",
-    "topics": DEFAULT_TOPICS,
-    "camera": {
-        "world_to_camera_link": {"xyz": [0.0, 0.018, 0.435], "rpy": [0.0, 0.0, 0.0]},
-        "world_frame": "world",
-        "optical_frame": "camera_color_optical_frame",
-    },
-    "sync": {"max_joint_gap_s": 0.1, "depth_tolerance_s": 0.005, "pairing_window_s": 1.0},
-    "detect": {
-        "core_min_value": 200,
-        "core_max_saturation": 110,
-        "halo_min_red_ratio": 1.35,
-        "min_confidence": 0.5,
-        "window_px": 7,
-    },
-    "depth": {"window_px": 3, "min_valid_fraction": 0.3, "min_m": 0.1, "max_m": 3.0},
-    "gate": {"allow_rmse": 0.025, "x_range": 1.0},
-    "split": {
-        "fractions": {"train": 0.8, "val": 0.1, "test": 0.1},
-        "seed": 42,
-        "dwell_velocity_rad_s": 0.05,
-        "min_trajectory_frames": 3,
-        "gap_s": 0.5,
-        "velocity_window_frames": 2,
-        "stratify": True,
-        "stratify_voxel_m": 0.1,
-        "balance_on": "accepted",
-    },
-    "train": {
-        "label_source": "fk",
-        "architecture": "default",
-        "hidden": [256, 256, 256, 256],
-        "ik_hidden": [256, 256, 256, 256],
-        "activation": "silu",
-        "epochs": 200,
-        "ik_epochs": 150,
-        "batch_size": 256,
-        "learning_rate": 0.003,
-        "weight_decay": 0.0001,
-        "patience": 30,
-        "seed": 42,
-        "synth_samples": 20000,
-        "synth_joint_noise_rad": 0.0,
-        "feature_floor": 0.1,
-        "position_floor_m": 0.01,
-        "ik_rotation_weight": 0.3,
-        "ik_limit_weight": 10.0,
-        "threads": 1,
-        "seed_recipe": {"epochs": 50, "batch_size": 32, "learning_rate": 0.001},
-    },
-}
 
 # Topic roles every recording must carry; the others are optional.
 REQUIRED_TOPIC_ROLES = ("joint_states", "color", "depth", "camera_info")
 
 
-def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
+def spec(
+    default: Any,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    above: float | None = None,
+    choices: tuple[Any, ...] | None = None,
+    nonempty: bool = False,
+) -> Any:
+    """A section field with its checks: ``lo <= v <= hi``, ``v > above``, ``v in choices``."""
+    meta = {"lo": lo, "hi": hi, "above": above, "choices": choices, "nonempty": nonempty}
+    if isinstance(default, list | dict):
+        raise TypeError("section defaults must be immutable (use a tuple)")
+    return field(default=default, metadata={"check": meta})
+
+
+# --- sections -------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A frame's pose in its parent: translation (m) and roll, pitch, yaw (rad), R = Rz(y) Ry(p) Rx(r)."""
+
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class TopicsParams:
+    joint_states: str = spec("/left_arm/joint_states", nonempty=True)
+    color: str = spec("/camera/color/image_raw", nonempty=True)
+    depth: str = spec("/camera/aligned_depth_to_color/image_raw", nonempty=True)
+    camera_info: str = spec("/camera/color/camera_info", nonempty=True)
+    deprojected: str = "/camera/deprojection_position"  # "" when not recorded
+    tf_static: str = "/tf_static"
+
+    def get(self, role: str, default: str | None = None) -> str | None:
+        return getattr(self, role, default) or default
+
+    def roles(self) -> dict[str, str]:
+        """Role -> topic name, for the roles that name a topic."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name)}
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    # used only when the recording has no /tf_static (or camera.source: params)
+    world_to_camera_link: Pose = Pose(xyz=(0.0, 0.018, 0.435), rpy=(0.0, 0.0, 0.0))
+    world_frame: str = spec("world", nonempty=True)
+    optical_frame: str = spec("camera_color_optical_frame", nonempty=True)
+    source: str = spec("tf_static", choices=("tf_static", "params", "calibrated"))
+
+
+@dataclass(frozen=True)
+class SyncParams:
+    max_joint_gap_s: float = spec(0.1, above=0.0)
+    depth_tolerance_s: float = spec(0.005, lo=0.0)
+    pairing_window_s: float = spec(1.0, above=0.0)
+    method: str = spec("linear", choices=("linear", "local_quadratic"))
+    # header stamp = sense time + offset: joints are taken at stamp - offset ("calibrated": from calibration)
+    camera_time_offset_s: float | str = spec(0.0, lo=-1.0, hi=1.0, choices=("calibrated",))
+
+
+@dataclass(frozen=True)
+class GateParams:
+    allow_rmse: float = spec(0.025, above=0.0)  # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3)
+    x_range: float = 1.0  # metres; camera-derived world x above this is out of range
+    model: str = spec("nominal", choices=("nominal", "calibrated"))
+
+
+@dataclass(frozen=True)
+class SplitFractions:
+    train: float = spec(0.8, lo=0.0, hi=1.0)
+    val: float = spec(0.1, lo=0.0, hi=1.0)
+    test: float = spec(0.1, lo=0.0, hi=1.0)
+
+    def __post_init__(self) -> None:
+        if abs(self.train + self.val + self.test - 1.0) > 1e-6:
+            raise ValueError("split.fractions must sum to 1")
+
+    def as_dict(self) -> dict[str, float]:
+        return {"train": self.train, "val": self.val, "test": self.test}
+
+
+@dataclass(frozen=True)
+class SplitParams:
+    fractions: SplitFractions = SplitFractions()
+    seed: int = 42
+    dwell_velocity_rad_s: float = spec(0.05, above=0.0)
+    min_trajectory_frames: int = spec(3, lo=1)
+    gap_s: float = spec(0.5, above=0.0)
+    velocity_window_frames: int = spec(2, lo=1)
+    stratify: bool = True
+    stratify_voxel_m: float = spec(0.1, above=0.0)
+    balance_on: str = spec("accepted", choices=("accepted", "all"))
+
+
+@dataclass(frozen=True)
+class SeedRecipe:
+    epochs: int = spec(50, lo=1)
+    batch_size: int = spec(32, lo=1)
+    learning_rate: float = spec(0.001, above=0.0)
+
+
+@dataclass(frozen=True)
+class TrainParams:
+    label_source: str = spec("fk", choices=("fk", "camera", "calibrated"))
+    architecture: str = spec("default", choices=("default", "seed"))
+    hidden: tuple[int, ...] = spec((256, 256, 256, 256), lo=1, nonempty=True)
+    ik_hidden: tuple[int, ...] = spec((256, 256, 256, 256), lo=1, nonempty=True)
+    activation: str = spec("silu", choices=("relu", "silu", "gelu", "tanh"))
+    epochs: int = spec(200, lo=1)
+    ik_epochs: int = spec(150, lo=1)
+    batch_size: int = spec(256, lo=1)
+    learning_rate: float = spec(0.003, above=0.0)
+    weight_decay: float = spec(0.0001, lo=0.0)
+    patience: int = spec(30, lo=1)
+    seed: int = 42
+    synth_samples: int = spec(20000, lo=0)
+    synth_joint_noise_rad: float = spec(0.0, lo=0.0)
+    feature_floor: float = spec(0.1, above=0.0)
+    position_floor_m: float = spec(0.01, above=0.0)
+    ik_rotation_weight: float = spec(0.3, lo=0.0)
+    ik_limit_weight: float = spec(10.0, lo=0.0)
+    threads: int = spec(1, lo=1)
+    seed_recipe: SeedRecipe = SeedRecipe()
+
+
+# Sections whose dataclass lives with the code that uses it (module, class); absent ones are read raw.
+_EXTERNAL_SECTIONS = {"qa": ("pipeline.report.qa", "QaParams"), "calibrate": ("pipeline.calibrate", "CalibrateParams")}
+
+
+def _external_section(name: str) -> type | None:
+    import importlib
+
+    module, cls = _EXTERNAL_SECTIONS[name]
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError):
+        return None
+
+
+# --- the config -------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class Params:
-    """Validated parameters. ``raw`` is the merged mapping; sections are read through properties."""
+    """Validated parameters of a run. Sections are typed; ``base_dir`` resolves relative paths."""
 
-    raw: dict[str, Any]
-    base_dir: Path = field(default=Path("."))
-    source: str | None = None
-
-    def section(self, name: str) -> dict[str, Any]:
-        return self.raw[name]
+    robot: str = spec("robots/hex7bot_left.yaml", nonempty=True)  # relative to the params file
+    recordings: str = spec("recordings", nonempty=True)  # what the DVC pipeline processes
+    topics: TopicsParams = TopicsParams()
+    camera: CameraParams = CameraParams()
+    sync: SyncParams = SyncParams()
+    detect: DetectParams = DetectParams()  # noqa: RUF009 (frozen)
+    depth: DepthParams = DepthParams()  # noqa: RUF009 (frozen)
+    gate: GateParams = GateParams()
+    split: SplitParams = SplitParams()
+    train: TrainParams = TrainParams()
+    qa: Any = None
+    calibrate: Any = None
+    base_dir: Path = field(default=Path("."), metadata={"internal": True})
+    source: str | None = field(default=None, metadata={"internal": True})
 
     @property
-    def topics(self) -> dict[str, str]:
-        return self.raw["topics"]
+    def raw(self) -> dict[str, Any]:
+        """The parameters as plain YAML-like data (what summary.json records)."""
+        return {f.name: plain(getattr(self, f.name)) for f in fields(self) if not f.metadata.get("internal")}
+
+    def section(self, name: str) -> dict[str, Any]:
+        """One section as plain data (for code that reads mappings)."""
+        value = plain(getattr(self, name))
+        return value if isinstance(value, dict) else {}
 
     @property
     def robot_path(self) -> Path:
-        path = Path(self.raw["robot"])
+        path = Path(self.robot)
         return path if path.is_absolute() else self.base_dir / path
 
     @property
     def recordings_path(self) -> Path:
-        path = Path(self.raw["recordings"])
+        path = Path(self.recordings)
         return path if path.is_absolute() else self.base_dir / path
 
     def load_robot(self):  # -> Robot (import kept local: robot imports nothing from here)
@@ -120,68 +218,204 @@ class Params:
 
         return load_robot(self.robot_path)
 
+    def replace(self, **sections: Any) -> Params:
+        return dataclasses.replace(self, **sections)
+
+
+def plain(value: Any) -> Any:
+    """Dataclasses -> dicts, tuples -> lists, recursively (YAML/JSON-ready)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain(getattr(value, f.name)) for f in fields(value) if not f.metadata.get("internal")}
+    if isinstance(value, tuple | list):
+        return [plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def defaults() -> dict[str, Any]:
+    """The default parameters as plain data (what params.yaml must say)."""
+    return Params(qa=_default_external("qa"), calibrate=_default_external("calibrate")).raw
+
+
+def _default_external(name: str) -> Any:
+    cls = _external_section(name)
+    return cls() if cls is not None else None
+
+
+# --- building and checking ------------------------------------------------------------------------
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _describe(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+class _Builder:
+    """Builds section dataclasses from mappings, gathering every problem instead of stopping at the first."""
+
+    def __init__(self) -> None:
+        self.problems: list[str] = []
+
+    def build(self, cls: type[T], data: Any, prefix: str) -> T | None:
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            self.problems.append(f"{prefix} must be a mapping, got {_describe(data)}")
+            return None
+        known = [f for f in fields(cls) if f.init and not f.metadata.get("internal")]
+        names = {f.name for f in known}
+        for key in data:
+            if key not in names:
+                self.problems.append(f"unknown key {prefix}.{key} (known: {', '.join(sorted(names))})")
+        hints = typing.get_type_hints(cls)
+        values: dict[str, Any] = {}
+        ok = True
+        for f in known:
+            if f.name not in data:
+                continue
+            value = self.value(hints[f.name], data[f.name], f"{prefix}.{f.name}", f.metadata.get("check"))
+            if value is _BAD:
+                ok = False
+            else:
+                values[f.name] = value
+        if not ok:
+            return None
+        try:
+            return cls(**values)
+        except (ValueError, TypeError, PipelineError) as err:
+            message = err.problem if isinstance(err, PipelineError) else str(err)
+            self.problems.append(message if prefix.split(".")[0] in message else f"{prefix}: {message}")
+            return None
+
+    def value(self, hint: Any, value: Any, name: str, check: Mapping[str, Any] | None) -> Any:
+        origin = typing.get_origin(hint)
+        if dataclasses.is_dataclass(hint):
+            built = self.build(hint, value, name)
+            return _BAD if built is None else built
+        if origin in (typing.Union, types.UnionType):
+            options = [a for a in typing.get_args(hint) if a is not type(None)]
+            if value is None and type(None) in typing.get_args(hint):
+                return None
+            if str in options and isinstance(value, str):
+                return self.scalar(str, value, name, check, choices_only=True)
+            number = next((o for o in options if o in (int, float)), None)
+            if number is not None and _is_number(value):
+                return self.scalar(number, value, name, check, choices_only=False)
+            choices = (check or {}).get("choices")
+            extra = f" or one of {', '.join(map(str, choices))}" if choices else ""
+            self.problems.append(f"{name} must be a number{extra}, got {_describe(value)}")
+            return _BAD
+        if origin is tuple:
+            args = typing.get_args(hint)
+            if not isinstance(value, list | tuple):
+                self.problems.append(f"{name} must be a list, got {_describe(value)}")
+                return _BAD
+            if len(args) == 2 and args[1] is Ellipsis:
+                item_types = [args[0]] * len(value)
+                if (check or {}).get("nonempty") and not value:
+                    self.problems.append(f"{name} must not be empty")
+                    return _BAD
+            else:
+                item_types = list(args)
+                if len(value) != len(args):
+                    self.problems.append(f"{name} must have {len(args)} entries, got {len(value)}")
+                    return _BAD
+            items = [
+                self.scalar(t, v, f"{name}[{i}]", check) for i, (t, v) in enumerate(zip(item_types, value, strict=True))
+            ]
+            return _BAD if any(i is _BAD for i in items) else tuple(items)
+        if hint is Any:
+            return value
+        return self.scalar(hint, value, name, check)
+
+    def scalar(
+        self, kind: Any, value: Any, name: str, check: Mapping[str, Any] | None, choices_only: bool = False
+    ) -> Any:
+        check = check or {}
+        if kind is bool:
+            if not isinstance(value, bool):
+                self.problems.append(f"{name} must be true or false, got {_describe(value)}")
+                return _BAD
+            return value
+        if kind is str:
+            if not isinstance(value, str):
+                self.problems.append(f"{name} must be a string, got {_describe(value)}")
+                return _BAD
+            if check.get("nonempty") and not value:
+                self.problems.append(f"{name} must not be empty")
+                return _BAD
+            choices = check.get("choices")
+            if choices and value not in choices:
+                self.problems.append(f"{name} must be one of {', '.join(map(str, choices))}, got {_describe(value)}")
+                return _BAD
+            return value
+        if kind is int:
+            if not isinstance(value, int) or isinstance(value, bool):
+                self.problems.append(f"{name} must be an integer, got {_describe(value)}")
+                return _BAD
+        elif kind is float:
+            if not _is_number(value):
+                self.problems.append(f"{name} must be a number, got {_describe(value)}")
+                return _BAD
+            if not math.isfinite(value):
+                self.problems.append(f"{name} must be finite, got {value}")
+                return _BAD
+            value = float(value)
+        else:
+            return value
+        lo, hi, above = check.get("lo"), check.get("hi"), check.get("above")
+        if lo is not None and value < lo:
+            self.problems.append(f"{name} must be >= {lo}, got {value}")
+            return _BAD
+        if hi is not None and value > hi:
+            self.problems.append(f"{name} must be <= {hi}, got {value}")
+            return _BAD
+        if above is not None and not value > above:
+            self.problems.append(f"{name} must be > {above}, got {value}")
+            return _BAD
+        return value
+
+
+_BAD = object()
+
 
 def params_from_dict(data: Any, base_dir: str | Path = ".", source: str | None = None) -> Params:
+    """Build and check the whole config; every problem in one :class:`ConfigError`."""
     if data is None:
         data = {}
-    if not isinstance(data, dict):
+    if not isinstance(data, Mapping):
         raise ConfigError("params must be a mapping", path=source)
-    merged = _merge(DEFAULTS, data)
-    _validate(merged, source)
-    return Params(raw=merged, base_dir=Path(base_dir), source=source)
-
-
-def _validate(p: dict[str, Any], source: str | None) -> None:
-    problems: list[str] = []
-
-    def number(section: str, key: str, positive: bool = True) -> None:
-        value = p.get(section, {}).get(key)
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            problems.append(f"{section}.{key} must be a number")
-        elif positive and value <= 0:
-            problems.append(f"{section}.{key} must be > 0")
-
-    for role in REQUIRED_TOPIC_ROLES:
-        if not isinstance(p["topics"].get(role), str) or not p["topics"][role]:
-            problems.append(f"topics.{role} must be a topic name")
-    number("sync", "max_joint_gap_s")
-    number("sync", "depth_tolerance_s", positive=False)
-    number("gate", "allow_rmse")
-    number("gate", "x_range", positive=False)
-    fractions = p["split"].get("fractions", {})
-    if set(fractions) != {"train", "val", "test"}:
-        problems.append("split.fractions must have exactly train, val and test")
-    else:
-        vals = list(fractions.values())
-        if any(not isinstance(v, int | float) or v < 0 for v in vals) or abs(sum(vals) - 1.0) > 1e-6:
-            problems.append("split.fractions must be non-negative and sum to 1")
-    if not isinstance(p["split"].get("seed"), int):
-        problems.append("split.seed must be an integer")
-    w2c = p["camera"].get("world_to_camera_link", {})
-    if not (isinstance(w2c, dict) and len(w2c.get("xyz", [])) == 3 and len(w2c.get("rpy", [])) == 3):
-        problems.append("camera.world_to_camera_link must have xyz: [x, y, z] and rpy: [r, p, y]")
-    window = p["depth"].get("window_px")
-    if not isinstance(window, int) or not 1 <= window <= 8:
-        problems.append("depth.window_px must be an integer from 1 to 8 (ingest keeps a 17x17 window)")
-    if p["train"].get("label_source") not in ("fk", "camera"):
-        problems.append("train.label_source must be fk or camera")
-    if p["train"].get("architecture") not in ("default", "seed"):
-        problems.append("train.architecture must be default or seed")
-    if problems:
-        raise ConfigError("invalid params: " + "; ".join(problems), path=source)
-
-
-def section_dataclass(cls: type[T], section: Mapping[str, Any], name: str) -> T:
-    """A frozen parameter dataclass from one params.yaml section: unknown keys are an error, missing ones
-    take the dataclass defaults, and the dataclass's own checks (``__post_init__``) apply."""
-    known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(section) - known)
-    if unknown:
-        raise ConfigError(f"unknown {name} parameter(s): {', '.join(unknown)}")
-    try:
-        return cls(**{key: section[key] for key in known if key in section})
-    except TypeError as err:
-        raise ConfigError(f"invalid {name} parameters ({err})") from err
+    builder = _Builder()
+    sections: dict[str, Any] = {}
+    top = {f.name: f for f in fields(Params) if not f.metadata.get("internal")}
+    for key in data:
+        if key not in top:
+            builder.problems.append(f"unknown section {key!r} (known: {', '.join(sorted(top))})")
+    hints = typing.get_type_hints(Params)
+    for name, f in top.items():
+        if name in _EXTERNAL_SECTIONS:
+            cls = _external_section(name)
+            if cls is None:
+                sections[name] = dict(data.get(name) or {})
+                continue
+            built = builder.build(cls, data.get(name), name)
+            sections[name] = built
+            continue
+        if name not in data:
+            continue
+        value = builder.value(hints[name], data[name], name, f.metadata.get("check"))
+        if value is not _BAD:
+            sections[name] = value
+    if builder.problems:
+        raise ConfigError("invalid params: " + "; ".join(builder.problems), path=source)
+    return Params(**sections, base_dir=Path(base_dir), source=source)
 
 
 def load_params(path: str | Path | None) -> Params:
@@ -191,3 +425,13 @@ def load_params(path: str | Path | None) -> Params:
     path = Path(path)
     data = read_yaml(path, "params")
     return params_from_dict(data, base_dir=path.resolve().parent, source=str(path))
+
+
+def section_dataclass(cls: type[T], section: Mapping[str, Any], name: str) -> T:
+    """A frozen section dataclass from one mapping, checked like params.yaml (for code and tests that hold
+    a bare mapping)."""
+    builder = _Builder()
+    built = builder.build(cls, section, name)
+    if builder.problems or built is None:
+        raise ConfigError("invalid params: " + "; ".join(builder.problems))
+    return built

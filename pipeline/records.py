@@ -1,4 +1,5 @@
-"""Records that cross module boundaries: what readers yield and what message decoding returns."""
+"""Records that cross module boundaries: what readers yield, what message decoding returns, and the stages'
+hand-offs."""
 
 from __future__ import annotations
 
@@ -86,3 +87,76 @@ class FrameEvidence:
     thumbnail_scale: float = 0.125
     depth_window_m: np.ndarray | None = field(default=None, repr=False)
     window_origin: tuple[int, int] = (0, 0)
+
+
+@dataclass(frozen=True)
+class SyncResult:
+    """Joints at each color frame's stamp (``table``: joint_1..6, joint_gap_s, joints_ok; frame order) and the
+    stream's stamp figures."""
+
+    table: Any = field(repr=False)  # pandas.DataFrame
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LocateResult:
+    """The LED's depth and position per color frame (``table``: led_*, depth_*, led_optical_*, depth_3D_*),
+    the optical -> world transform used and where it came from, and the stage's figures."""
+
+    table: Any = field(repr=False)  # pandas.DataFrame
+    optical2world: FloatArray = field(repr=False)
+    camera_source: str
+    figures: dict[str, Any] = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class JointSamples:
+    """A recording's joint_states samples in stamp order: what calibration and re-syncing need."""
+
+    stamp_ns: Any = field(repr=False)  # int64 [M]
+    positions: FloatArray = field(repr=False)  # [M, 6] chain order
+
+
+@dataclass(frozen=True)
+class RecordingResult:
+    """One recording through ingest -> sync -> locate -> gate: its samples rows, its summary.json entry, the
+    contact-sheet evidence of its frames, and what a later re-gate (calibration) needs."""
+
+    recording: str
+    samples: Any = field(repr=False)  # pandas.DataFrame, schemas/samples.yaml
+    summary: dict[str, Any] = field(repr=False)
+    evidence: dict[int, FrameEvidence] = field(default_factory=dict, repr=False)
+    joints: JointSamples | None = field(default=None, repr=False)
+    led_optical_m: FloatArray | None = field(default=None, repr=False)  # [N, 3] in samples' row order
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A recording that could not be used, with its one-line reason."""
+
+    recording: str
+    path: str
+    error: str
+
+
+@dataclass
+class IngestResult:
+    """Everything later stages need from one recording, small enough to keep in memory or on disk."""
+
+    recording: str
+    path: str
+    format: str
+    inventory: dict[str, Any]
+    frames: Any  # one row per color message, by (stamp, log time)
+    joints_stamp_ns: Any
+    joints_log_ns: Any
+    joints: Any  # [M, 6] chain order
+    camera: CameraModel | None
+    tf_edges: list[TransformEdge]
+    deprojected: Any  # stamp_ns, log_time_ns, frame_id, x, y, z
+    latency: dict[str, dict[str, Any]]  # per role: log time - header stamp figures
+    depth_stamps_ns: Any
+    problems: list[str] = field(default_factory=list)
+    truncated: bool = False
+    thumbnail_shape: tuple[int, ...] = ()  # (h, w, 3) of every non-empty ``frames["thumbnail"]``

@@ -112,8 +112,30 @@ def write_parquet(df: pd.DataFrame, path: str | Path, schema_name: str) -> Path:
     return Path(path)
 
 
-def read_parquet(path: str | Path) -> pd.DataFrame:
-    return pq.read_table(path).to_pandas()
+_NULLABLE_INTS = {pa.int32(): pd.Int32Dtype(), pa.int64(): pd.Int64Dtype()}
+
+
+def read_parquet(path: str | Path, schema_name: str | None = None) -> pd.DataFrame:
+    """The one read path for armpipe's tables: nullable integer columns come back as pandas' Int64/Int32
+    (a plain ``to_pandas()`` turns an int64 column with nulls into float64, which rounds nanosecond stamps).
+
+    Columns the schema (named here, or recorded in the file's metadata) declares nullable, and any integer
+    column holding nulls, are nullable ints; the rest keep numpy dtypes.
+    """
+    table = pq.read_table(path)
+    name = schema_name or (table.schema.metadata or {}).get(b"armpipe.schema", b"").decode() or None
+    nullable: set[str] = set()
+    if name and (SCHEMA_DIR / f"{name}.yaml").exists():
+        nullable = {c.name for c in load_schema(name).columns if c.type.startswith("int") and c.nullable}
+    for f in table.schema:
+        if pa.types.is_integer(f.type) and table.column(f.name).null_count:
+            nullable.add(f.name)
+    plain = table.drop_columns([c for c in nullable if c in table.column_names])
+    df = plain.to_pandas()
+    for col in nullable:
+        if col in table.column_names:
+            df[col] = table.column(col).to_pandas(types_mapper=_NULLABLE_INTS.get)
+    return df[table.column_names]
 
 
 def empty_frame(schema_name: str) -> pd.DataFrame:

@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import ConfigError, DataError
-from pipeline.params import Params
+from pipeline.errors import DataError
+from pipeline.params import Params, SplitParams
 from pipeline.schema import SPLITS, write_parquet
 
 JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
@@ -61,33 +61,20 @@ def trajectory_id_from_start(recording: str, start_stamp_ns: int) -> int:
 # --- trajectories ---------------------------------------------------------------------------------------
 
 
-def _split_params(params: Params) -> dict[str, Any]:
-    p = params.section("split")
-    out = {
-        "dwell_velocity_rad_s": float(p.get("dwell_velocity_rad_s", 0.05)),
-        "min_trajectory_frames": int(p.get("min_trajectory_frames", 3)),
-        "gap_s": float(p.get("gap_s", 0.5)),
-        "velocity_window_frames": int(p.get("velocity_window_frames", 2)),
-        "stratify": bool(p.get("stratify", True)),
-        "stratify_voxel_m": float(p.get("stratify_voxel_m", 0.1)),
-        "balance_on": str(p.get("balance_on", "accepted")),
-        "seed": int(p.get("seed", 42)),
-        "fractions": {k: float(v) for k, v in p["fractions"].items()},
+def _split_params(params: Params | SplitParams) -> dict[str, Any]:
+    """The split section as plain values (validated when params were loaded)."""
+    p = params.split if isinstance(params, Params) else params
+    return {
+        "dwell_velocity_rad_s": p.dwell_velocity_rad_s,
+        "min_trajectory_frames": p.min_trajectory_frames,
+        "gap_s": p.gap_s,
+        "velocity_window_frames": p.velocity_window_frames,
+        "stratify": p.stratify,
+        "stratify_voxel_m": p.stratify_voxel_m,
+        "balance_on": p.balance_on,
+        "seed": p.seed,
+        "fractions": p.fractions.as_dict(),
     }
-    problems = []
-    if out["dwell_velocity_rad_s"] <= 0:
-        problems.append("split.dwell_velocity_rad_s must be > 0")
-    if out["gap_s"] <= 0:
-        problems.append("split.gap_s must be > 0")
-    if out["min_trajectory_frames"] < 1 or out["velocity_window_frames"] < 1:
-        problems.append("split.min_trajectory_frames and split.velocity_window_frames must be >= 1")
-    if out["stratify_voxel_m"] <= 0:
-        problems.append("split.stratify_voxel_m must be > 0")
-    if out["balance_on"] not in ("accepted", "all"):
-        problems.append("split.balance_on must be accepted or all")
-    if problems:
-        raise ConfigError("invalid params: " + "; ".join(problems), path=params.source)
-    return out
 
 
 def _require_columns(samples: pd.DataFrame, columns: tuple[str, ...] | list[str], what: str) -> None:
@@ -162,7 +149,7 @@ def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, 
     return ids[segment]
 
 
-def assign_trajectories(samples: pd.DataFrame, params: Params) -> pd.Series:
+def assign_trajectories(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Series:
     """trajectory_id (int64) per row: dwell/move runs from joint speed, cut at gaps, per recording.
 
     Rows with NaN joints take the trajectory of the frame with joints before them (or, at the start of a
@@ -211,7 +198,7 @@ def _systematic_assignment(
     return out
 
 
-def assign_splits(samples: pd.DataFrame, params: Params) -> pd.Series:
+def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Series:
     """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
 
     Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories.

@@ -10,11 +10,12 @@ from rich.console import Console
 from rich.table import Table
 from tqdm import tqdm
 
-from pipeline.batch import Failure
+from pipeline import logs
 from pipeline.params import Params
-from pipeline.run import BatchOutcome, run_batch
+from pipeline.orchestrate import BatchOutcome, run_batch
 from pipeline.schema import STATUSES
-from pipeline.stages import RecordingResult
+from pipeline.records import Failure, RecordingResult
+from pipeline.textsafe import safe_cell, safe_markup
 
 _SHORT = {
     "led_not_found": "no LED",
@@ -34,12 +35,12 @@ def run_with_progress(
     cluster: str | None = None,
     show_progress: bool = True,
 ) -> int:
-    from pipeline.run import check_unique_names
+    from pipeline.orchestrate import check_unique_names
 
     check_unique_names(paths)  # before any progress bar: a refused batch prints one line only
     disable = not show_progress
     rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", disable=disable, file=sys.stderr, leave=True)
-    stages = ["ingest -> sync -> detect -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
+    stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
     stage_bar = tqdm(total=len(stages), desc="stages", unit="stage", disable=disable, file=sys.stderr, leave=True)
     started: list[str] = []
 
@@ -72,7 +73,21 @@ def run_with_progress(
 
 
 def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
+    """The run's summary table on stdout (nothing under ``-q``). Recording names, errors and problems come from
+    the recordings, so they are printed as inert text (no markup, control characters made visible)."""
+    if logs.is_quiet():
+        return
     console = Console(file=sys.stdout, width=140)
+    console.print(summary_table(outcome.summary))
+    outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
+    if (out_dir / "metrics.json").exists() and outcome.summary.get("metrics") is not None:
+        outputs += ["models/ (fk.onnx, ik.onnx)", "metrics.json"]
+    console.print(f"outputs in {safe_markup(out_dir)}: " + ", ".join(outputs))
+
+
+def summary_table(summary: dict) -> Table:
+    """qa/summary.json's ``recordings`` and ``totals`` as a rich table; every recording-derived cell is a
+    :func:`~pipeline.textsafe.safe_cell`."""
     table = Table(title="armpipe run", show_lines=False)
     table.add_column("recording")
     table.add_column("frames", justify="right")
@@ -80,20 +95,21 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
     for s in STATUSES[:-1]:
         table.add_column(_SHORT[s], justify="right")
     table.add_column("problems")
-    for name, rec in outcome.summary["recordings"].items():
+    for name, rec in summary["recordings"].items():
         counts = rec.get("counts", {})
         if not rec.get("ok", False):
-            table.add_row(name, "-", "-", *["-"] * (len(STATUSES) - 1), f"FAILED: {rec.get('error')}")
+            failed = safe_cell(f"FAILED: {rec.get('error')}")
+            table.add_row(safe_cell(name), "-", "-", *["-"] * (len(STATUSES) - 1), failed)
             continue
         problems = rec.get("problems", [])
         table.add_row(
-            name,
+            safe_cell(name),
             str(rec["frames"]),
             str(counts.get("accepted", 0)),
             *[str(counts.get(s, 0)) for s in STATUSES[:-1]],
-            "; ".join(problems)[:80] if problems else "",
+            safe_cell("; ".join(map(str, problems)), max_len=80) if problems else "",
         )
-    totals = outcome.summary["totals"]
+    totals = summary["totals"]
     table.add_row(
         "total",
         str(totals["frames"]),
@@ -102,8 +118,4 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
         f"{totals['failed']} failed" if totals["failed"] else "",
         style="bold",
     )
-    console.print(table)
-    outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
-    if (out_dir / "metrics.json").exists() and outcome.summary.get("metrics") is not None:
-        outputs += ["models/ (fk.onnx, ik.onnx)", "metrics.json"]
-    console.print(f"outputs in {out_dir}: " + ", ".join(outputs))
+    return table

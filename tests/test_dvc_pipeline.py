@@ -16,9 +16,8 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 COPIED = ["pipeline", "schemas", "robots", "params.yaml", "dvc.yaml", "pyproject.toml"]
-STAGES = ["ingest", "sync", "detect", "gate", "split", "train", "evaluate", "report"]
-
-pytestmark = pytest.mark.slow
+STAGES = ["ingest", "sync", "locate", "gate", "split", "train", "evaluate", "report"]
+DOWNSTREAM = {name: STAGES[i:] for i, name in enumerate(STAGES)}
 
 
 def _env() -> dict[str, str]:
@@ -76,6 +75,7 @@ def _ran(output: str) -> set[str]:
     return {s for s in STAGES if f"Running stage '{s}'" in output}
 
 
+@pytest.mark.slow
 def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
     work = _fresh_copy(tmp_path / "a", small_recording)
     first = _sh(["dvc", "repro"], work)
@@ -98,11 +98,28 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
     status = _sh(["dvc", "status"], work)
     assert "up to date" in status.stdout, status.stdout
 
+    # `armpipe run` on the same recording and params gives byte-identical samples and splits
+    _sh(["armpipe", "run", "recordings", "--params", "params.yaml", "--out", "runout", "--skip-train"], work)
+    assert (work / "runout/samples.parquet").read_bytes() == (work / "data/samples.parquet").read_bytes()
+    for split, data in first_splits.items():
+        assert (work / f"runout/splits/{split}.parquet").read_bytes() == data, split
+
+    # editing a stage's module makes DVC name that stage (and only stages after it)
+    for stage, module in (("locate", "pipeline/stages/locate.py"), ("split", "pipeline/stages/split.py")):
+        path = work / module
+        original = path.read_text()
+        path.write_text(original + "\n# touched\n")
+        named = {s for s in STAGES if f"{s}:" in _sh(["dvc", "status"], work).stdout}
+        path.write_text(original)
+        # the stage itself, maybe later stages that import its code, never an earlier one (later ones whose
+        # inputs are the stage's outputs are named once it has re-run)
+        assert stage in named and named <= set(DOWNSTREAM[stage]), (stage, named)
+
     params = yaml.safe_load((work / "params.yaml").read_text())
     params["gate"]["allow_rmse"] = 0.02
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     third = _sh(["dvc", "repro"], work)
-    assert _ran(third.stdout) == {"gate", "split", "train", "evaluate", "report"}, third.stdout
+    assert _ran(third.stdout) == set(DOWNSTREAM["gate"]), third.stdout
 
     # a second fresh copy gives byte-identical splits and equal metrics
     other = _fresh_copy(tmp_path / "b", small_recording)
@@ -110,3 +127,18 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
     for split, data in first_splits.items():
         assert (other / f"data/splits/{split}.parquet").read_bytes() == data, split
     assert json.loads((other / "data/eval/metrics.json").read_text()) == first_metrics
+
+
+def test_dvc_yaml_lists_every_module_each_stage_imports():
+    """Each stage's deps in dvc.yaml cover the import closure of its entry point (tests/dvc_deps.py)."""
+    from dvc_deps import ENTRY_POINTS, stage_code_deps
+
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    for name in stages:
+        assert name in ENTRY_POINTS, f"dvc.yaml stage {name} has no entry point in tests/dvc_deps.py"
+        deps = stages[name]["deps"]
+        missing = [
+            f for f in stage_code_deps(name) if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps)
+        ]
+        assert not missing, f"dvc.yaml stage {name} lacks deps {missing}"
+        assert "schemas" in deps and "robots" in deps, name

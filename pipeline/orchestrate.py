@@ -1,0 +1,486 @@
+"""Running the stages: ``armpipe run`` for a batch (in this process, on local processes or on a Dask
+cluster) and the DVC stage commands, which call the same stage functions with their hand-offs on disk
+(pipeline.store). Both paths go through :func:`combine` and the same Parquet I/O, so they leave the same
+samples and splits, byte for byte.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from pipeline import __version__
+from pipeline.atomic import remove_stale_temporaries, write_json_atomic
+from pipeline.errors import ConfigError, PipelineError
+from pipeline.params import Params
+from pipeline.records import Failure, FrameEvidence, RecordingResult
+from pipeline.robot import Robot
+from pipeline.schema import STATUSES, empty_frame, write_parquet
+
+log = logging.getLogger(__name__)
+
+EXIT_OK = 0
+EXIT_SOME_FAILED = 3
+EXIT_NONE_USABLE = 4
+CONNECT_TIMEOUT_S = 10.0  # for the Dask scheduler to answer
+SUMMARY_PARAM_SECTIONS = ("topics", "camera", "sync", "gate", "split", "detect", "depth")
+
+
+@dataclass
+class BatchOutcome:
+    samples: pd.DataFrame
+    summary: dict[str, Any]
+    failures: list[Failure]
+    evidence: dict[tuple[str, int], FrameEvidence] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        if not self.summary["recordings"] or all(not r["ok"] for r in self.summary["recordings"].values()):
+            return EXIT_NONE_USABLE
+        return EXIT_SOME_FAILED if self.failures else EXIT_OK
+
+
+@contextmanager
+def timed(what: str) -> Iterator[None]:
+    """Log how long a stage took (shown with -v)."""
+    start = time.perf_counter()
+    yield
+    log.debug("%s: %.2f s", what, time.perf_counter() - start)
+
+
+# --- the batch: per-recording work, then combine -----------------------------------------------------
+
+
+def process_recording(path: str | Path, params: Params, robot: Robot, *, threads: int = 2) -> RecordingResult:
+    """ingest -> sync -> locate -> gate for one recording, in memory."""
+    from pipeline.stages.ingest import ingest_stage
+    from pipeline.stages.recording import finish_recording
+
+    ing = ingest_stage(path, params, robot.joint_names, threads=threads)
+    return finish_recording(ing, params, robot)
+
+
+def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> RecordingResult | Failure:
+    """One recording, never raising for bad input: a :class:`Failure` carries the one-line reason."""
+    from pipeline.readers import recording_name
+
+    try:
+        return process_recording(path, params, robot, threads=threads)
+    except PipelineError as err:
+        return Failure(recording_name(path), str(path), str(err))
+    except Exception as err:  # a bug or an unforeseen damage: still one line, and the batch goes on
+        return Failure(recording_name(path), str(path), f"{path}: unexpected {type(err).__name__}: {err}")
+
+
+def _check_scheduler(cluster: str) -> None:
+    """Fail at once, in one line, for an address that is malformed or where nothing listens.
+
+    Without this, a malformed address makes ``Client`` raise half-built (its ``__del__`` then hangs and
+    prints a traceback) and a closed port takes the whole connect timeout to report.
+    """
+    from distributed.comm.addressing import get_address_host_port, parse_address
+    from distributed.comm.registry import backends
+
+    scheme, _ = parse_address(cluster)
+    if scheme not in backends:
+        raise ConfigError(f"--cluster {cluster}: unknown scheme {scheme!r} (expected tcp://HOST:PORT)")
+    if scheme not in ("tcp", "tls"):
+        return
+    try:
+        host, port = get_address_host_port(cluster)
+    except ValueError as err:
+        raise ConfigError(f"--cluster {cluster}: not a scheduler address ({err}; expected tcp://HOST:PORT)") from None
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as err:
+        reason = err.strerror or str(err) or type(err).__name__
+        raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({reason})") from None
+
+
+@contextmanager
+def _executor(cluster: str | None, n_recordings: int) -> Iterator[Executor | None]:
+    if cluster:
+        try:
+            from distributed import Client
+        except ImportError as err:  # pragma: no cover - dask is a hard dependency
+            raise PipelineError("--cluster needs dask[distributed]: pip install 'dask[distributed]'") from err
+        _check_scheduler(cluster)
+        try:
+            client = Client(cluster, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({err})") from None
+        try:
+            yield client.get_executor(pure=False)
+        finally:
+            client.close()
+        return
+    workers = min(n_recordings, os.cpu_count() or 1)
+    if workers <= 1:
+        yield None
+        return
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        yield pool
+
+
+def process_batch(
+    paths: Sequence[Path],
+    params: Params,
+    robot: Robot,
+    *,
+    cluster: str | None = None,
+    on_done: Callable[[RecordingResult | Failure], None] | None = None,
+) -> list[RecordingResult | Failure]:
+    """Process every recording; results come back in the order of ``paths`` whatever finished first."""
+    results: dict[int, RecordingResult | Failure] = {}
+    with _executor(cluster, len(paths)) as pool:
+        if pool is None:
+            for i, p in enumerate(paths):
+                results[i] = process_one(str(p), params, robot, threads=2)
+                if on_done:
+                    on_done(results[i])
+        else:
+            threads = 1 if cluster is None else 2
+            futures = {pool.submit(process_one, str(p), params, robot, threads): i for i, p in enumerate(paths)}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    results[i] = fut.result()
+                except Exception as err:  # a worker died (killed, out of memory)
+                    results[i] = Failure(Path(paths[i]).stem, str(paths[i]), f"{paths[i]}: worker failed: {err}")
+                if on_done:
+                    on_done(results[i])
+    return [results[i] for i in range(len(paths))]
+
+
+def combine(results: Sequence[RecordingResult | Failure], params: Params) -> BatchOutcome:
+    """Samples of every usable recording, trajectories and splits assigned, plus the QA summary."""
+    from pipeline.split import split_balance
+    from pipeline.stages.split import split_stage
+
+    ok = sorted((r for r in results if isinstance(r, RecordingResult)), key=lambda r: r.recording)
+    failures = [r for r in results if isinstance(r, Failure)]
+    frames = [r.samples for r in ok]
+    samples = pd.concat(frames, ignore_index=True) if frames else empty_frame("samples")
+    samples = split_stage(samples, params.split)
+    recordings: dict[str, Any] = {r.recording: r.summary for r in ok}
+    for f in failures:
+        recordings[f.recording] = {
+            "path": f.path,
+            "ok": False,
+            "error": f.error,
+            "frames": 0,
+            "counts": dict.fromkeys(STATUSES, 0),
+            "problems": [f.error],
+        }
+    counts = {s: int((samples["status"] == s).sum()) for s in STATUSES}
+    problems = [f"{name}: {p}" for name, rec in sorted(recordings.items()) for p in rec.get("problems", [])]
+    summary = {
+        "armpipe_version": __version__,
+        "params": {k: params.section(k) for k in SUMMARY_PARAM_SECTIONS},
+        "recordings": dict(sorted(recordings.items())),
+        "totals": {
+            "recordings": len(recordings),
+            "failed": len(failures),
+            "frames": len(samples),
+            "counts": counts,
+            "accepted_fraction": float(counts["accepted"] / len(samples)) if len(samples) else 0.0,
+        },
+        "split_balance": split_balance(samples) if len(samples) else {},
+        "metrics": None,
+        "problems": problems,
+    }
+    evidence = {(r.recording, i): e for r in ok for i, e in r.evidence.items()}
+    return BatchOutcome(samples=samples, summary=summary, failures=failures, evidence=evidence)
+
+
+def check_unique_names(paths: Sequence[Path]) -> None:
+    """Outputs name recordings by stem: two recordings with one stem cannot share a batch."""
+    from pipeline.readers import recording_name
+
+    seen: dict[str, Path] = {}
+    for p in paths:
+        name = recording_name(p)
+        if name in seen:
+            raise ConfigError(
+                f"recordings {seen[name]} and {p} share the name {name!r}; outputs name recordings by stem"
+            )
+        seen[name] = p
+
+
+def write_dataset(samples: pd.DataFrame, out_dir: Path) -> None:
+    """samples.parquet and splits/ (CONTRACT), each file atomically, through the samples schema."""
+    from pipeline.split import write_splits
+
+    write_parquet(samples, out_dir / "samples.parquet", "samples")
+    write_splits(samples, out_dir / "splits")
+
+
+def run_batch(
+    paths: Sequence[Path],
+    params: Params,
+    out_dir: Path,
+    *,
+    skip_train: bool = False,
+    cluster: str | None = None,
+    on_recording: Callable[[RecordingResult | Failure], None] | None = None,
+    on_stage: Callable[[str], None] | None = None,
+) -> BatchOutcome:
+    """Process ``paths`` and leave the CONTRACT's outputs under ``out_dir`` (each file written atomically)."""
+    check_unique_names(paths)
+    robot = params.load_robot()
+    remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
+    stage = on_stage or (lambda name: None)
+    stage("ingest -> sync -> locate -> gate")
+    from pipeline.stages.calibrate import first_pass_params, wants_calibration
+
+    calibrating = wants_calibration(params)
+    with timed("ingest -> sync -> locate -> gate"):
+        first = first_pass_params(params) if calibrating else params
+        results = process_batch(paths, first, robot, cluster=cluster, on_done=on_recording)
+    if calibrating:
+        stage("calibrate")
+        with timed("calibrate"):
+            results = calibrate_and_apply(results, params, robot, out_dir)
+    stage("split")
+    with timed("split"):
+        outcome = combine(results, params)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_dataset(outcome.samples, out_dir)
+    metrics = None
+    figures: list[Path] = []
+    if not skip_train and (outcome.samples["split"] == "train").any():
+        from pipeline.evaluate import evaluate_models
+        from pipeline.train import train_models
+
+        stage("train")
+        with timed("train"):
+            train_models(out_dir / "splits", params, out_dir / "models")
+        stage("evaluate")
+        with timed("evaluate"):
+            metrics = evaluate_models(out_dir / "models", out_dir / "splits", params, out_dir)
+        figures = sorted((out_dir / "figures").glob("*.png")) if (out_dir / "figures").exists() else []
+        outcome.summary["metrics"] = metrics
+    elif not skip_train:
+        outcome.summary["problems"].append("no accepted training rows: models not trained")
+    stage("report")
+    with timed("report"):
+        write_qa(outcome, out_dir / "qa", params, metrics, figures, out_dir / "calibration" if calibrating else None)
+    return outcome
+
+
+def calibrate_and_apply(
+    results: list[RecordingResult | Failure], params: Params, robot: Robot, out_dir: Path
+) -> list[RecordingResult | Failure]:
+    """Fit the calibration to every usable recording, write out_dir/calibration/, and re-gate each recording
+    with what params take from it."""
+    from pipeline.calibrate import write_calibration
+    from pipeline.stages.calibrate import apply_calibration, calibrate_stage
+
+    calibration = calibrate_stage([r for r in results if isinstance(r, RecordingResult)], params, robot)
+    write_calibration(calibration, out_dir)
+    return [apply_calibration(r, params, robot, calibration) if isinstance(r, RecordingResult) else r for r in results]
+
+
+def write_qa(
+    outcome: BatchOutcome,
+    qa_dir: Path,
+    params: Params,
+    metrics: dict | None,
+    figures: Sequence[Path],
+    calibration_dir: Path | None = None,
+) -> None:
+    from pipeline.report import select_contact_sheet_frames, write_report
+
+    write_json_atomic(qa_dir / "summary.json", outcome.summary)
+    wanted = select_contact_sheet_frames(outcome.samples) if len(outcome.samples) else []
+    evidence = {k: outcome.evidence[k] for k in wanted if k in outcome.evidence}
+    kwargs: dict[str, Any] = {}
+    if params.qa is not None and not isinstance(params.qa, dict):
+        kwargs["qa"] = params.qa
+    cal_file = calibration_dir / "calibration.json" if calibration_dir is not None else None
+    if cal_file is not None and cal_file.is_file():
+        import json
+
+        calibration = json.loads(cal_file.read_text(encoding="utf-8"))
+        if calibration.get("world_to_camera_link"):
+            kwargs["calibration"] = calibration
+    write_report(qa_dir / "report.html", outcome.samples, outcome.summary, evidence, metrics, figures, **kwargs)
+
+
+# --- the DVC stages: the same functions, hand-offs on disk --------------------------------------------
+
+
+def _relative(path: Path) -> str:
+    try:
+        return os.path.relpath(path)
+    except ValueError:
+        return str(path)
+
+
+def _ingest_one(path: str, params: Params, joint_names: tuple[str, ...], out: str, threads: int) -> dict:
+    from pipeline.readers import recording_name
+    from pipeline.stages.ingest import ingest_stage
+    from pipeline.store import write_ingest
+
+    try:
+        result = ingest_stage(path, params, joint_names, threads=threads)
+        result.path = _relative(Path(path))
+        write_ingest(result, Path(out))
+        return {"recording": result.recording, "ok": True}
+    except PipelineError as err:
+        return {"recording": recording_name(path), "path": _relative(Path(path)), "ok": False, "error": str(err)}
+
+
+def dvc_ingest(paths: Sequence[Path], params: Params, out: Path) -> list[str]:
+    """Ingest every recording (two at a time); a bad one is listed in index.json, not fatal."""
+    import multiprocessing as mp
+
+    from pipeline.store import write_index
+
+    check_unique_names(paths)
+    robot = params.load_robot()
+    out.mkdir(parents=True, exist_ok=True)
+    args = [(str(p), params, robot.joint_names, str(out)) for p in paths]
+    if len(args) > 1:
+        with ProcessPoolExecutor(
+            max_workers=min(len(args), os.cpu_count() or 1), mp_context=mp.get_context("spawn")
+        ) as pool:
+            done = list(pool.map(_ingest_one, *zip(*args, strict=True), [1] * len(args)))
+    else:
+        done = [_ingest_one(*a, 2) for a in args]
+    index = write_index(out, done)
+    return [d["error"] for d in index["failed"]]
+
+
+def dvc_sync(ingest_dir: Path, params: Params, out: Path) -> None:
+    from pipeline.stages.calibrate import first_pass_params
+    from pipeline.stages.sync import sync_stage
+    from pipeline.store import read_index, read_ingest, write_sync
+
+    sync = first_pass_params(params).sync
+    offset = float(sync.camera_time_offset_s)
+    recs = read_index(ingest_dir)["recordings"]
+    write_sync({rec: sync_stage(read_ingest(ingest_dir / rec), sync, offset) for rec in recs}, out)
+
+
+def dvc_locate(ingest_dir: Path, params: Params, out: Path) -> None:
+    from pipeline.stages.calibrate import first_pass_params
+    from pipeline.stages.locate import locate_stage
+    from pipeline.store import read_index, read_ingest, write_locate
+
+    camera = first_pass_params(params).camera
+    recs = read_index(ingest_dir)["recordings"]
+    write_locate({rec: locate_stage(read_ingest(ingest_dir / rec), params.depth, camera) for rec in recs}, out)
+
+
+def _results_from_disk(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Params) -> list:
+    """The per-recording results as the run path has them after its first pass (before any calibration)."""
+    from pipeline.stages.calibrate import first_pass_params
+    from pipeline.stages.recording import result_from_stages
+
+    params = first_pass_params(params)
+    from pipeline.store import read_index, read_ingest, read_locate, read_sync
+
+    robot = params.load_robot()
+    index = read_index(ingest_dir)
+    results: list[RecordingResult | Failure] = []
+    for rec in index["recordings"]:
+        ing = read_ingest(ingest_dir / rec)
+        results.append(result_from_stages(ing, read_sync(sync_dir, rec), read_locate(locate_dir, rec), params, robot))
+    results.extend(Failure(f["recording"], f["path"], f["error"]) for f in index["failed"])
+    return results
+
+
+def calibrate_recordings(paths: Sequence[Path], params: Params, out: Path) -> Path:
+    """``armpipe calibrate REC...``: the per-recording pass, then the fit, written to out/calibration/."""
+    from pipeline.calibrate import write_calibration
+    from pipeline.stages.calibrate import calibrate_stage, first_pass_params
+
+    check_unique_names(paths)
+    robot = params.load_robot()
+    results = process_batch(paths, first_pass_params(params), robot)
+    for failure in (r for r in results if isinstance(r, Failure)):
+        log.warning("skipped %s", failure.error)
+    calibration = calibrate_stage([r for r in results if isinstance(r, RecordingResult)], params, robot)
+    return write_calibration(calibration, out)
+
+
+def dvc_calibrate(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Params, out: Path) -> None:
+    """data/calibration/: fitted when params ask for it; otherwise a note saying none was asked for."""
+    from pipeline.calibrate import CALIBRATION_DIR, write_calibration
+    from pipeline.stages.calibrate import calibrate_stage, wants_calibration
+
+    if not wants_calibration(params):
+        note = {"calibrated": False, "reason": "params ask for no calibration (calibrate.enabled is false)"}
+        write_json_atomic(out / CALIBRATION_DIR / "calibration.json", note)
+        return
+    results = _results_from_disk(ingest_dir, sync_dir, locate_dir, params)
+    calibration = calibrate_stage([r for r in results if isinstance(r, RecordingResult)], params, params.load_robot())
+    write_calibration(calibration, out)
+
+
+def _calibrated(results: list, params: Params, calibration_dir: Path | None) -> list:
+    from pipeline.stages.calibrate import apply_calibration, wants_calibration
+
+    if calibration_dir is None or not wants_calibration(params):
+        return results
+    from pipeline.calibrate import load_calibration
+
+    calibration = load_calibration(calibration_dir)
+    robot = params.load_robot()
+    return [apply_calibration(r, params, robot, calibration) if isinstance(r, RecordingResult) else r for r in results]
+
+
+def dvc_gate(
+    ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Params, out: Path, calibration_dir: Path | None = None
+) -> None:
+    results = _calibrated(_results_from_disk(ingest_dir, sync_dir, locate_dir, params), params, calibration_dir)
+    parts = [r.samples for r in sorted((r for r in results if isinstance(r, RecordingResult)), key=_name)]
+    samples = pd.concat(parts, ignore_index=True) if parts else empty_frame("samples")
+    write_parquet(samples, out, "samples")
+
+
+def _name(r: RecordingResult) -> str:
+    return r.recording
+
+
+def dvc_split(samples_path: Path, params: Params, out: Path) -> None:
+    """Trajectories and splits over the gated samples -> out/samples.parquet and out/splits/."""
+    from pipeline.schema import read_parquet
+    from pipeline.stages.split import split_stage
+
+    write_dataset(split_stage(read_parquet(samples_path, "samples"), params.split), out)
+
+
+def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None) -> None:
+    """qa/ from the stage outputs: the same summary and report as ``armpipe run``."""
+    import json
+
+    from pipeline.schema import read_parquet
+    from pipeline.stages.calibrate import wants_calibration
+
+    cal_dir = data / "calibration" if wants_calibration(params) else None
+    results = _calibrated(_results_from_disk(data / "ingest", data / "sync", data / "locate", params), params, cal_dir)
+    outcome = combine(results, params)
+    # the split stage's stored assignments are what the dataset holds (combine recomputes the same)
+    outcome.samples = read_parquet(data / "samples.parquet", "samples")
+    metrics = None
+    figures: list[Path] = []
+    if metrics_path is not None and metrics_path.exists():
+        metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
+        fig_dir = metrics_path.parent / "figures"
+        figures = sorted(fig_dir.glob("*.png")) if fig_dir.exists() else []
+        outcome.summary["metrics"] = metrics
+    write_qa(outcome, out, params, metrics, figures, cal_dir)

@@ -1,0 +1,120 @@
+"""Stage ``locate``: robust depth at each detected LED, deprojection, and the LED's position in the world.
+
+The camera pose comes from the recording's /tf_static, params' ``camera.world_to_camera_link`` or a
+calibration (``camera.source``); when /tf_static was asked for but cannot give it, the pose falls back to
+params and a problem line says so.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.depth import DepthParams, depths_from_windows, optical_from_pixels
+from pipeline.errors import DataError
+from pipeline.evidence import WINDOW_HALF_PX, window_array
+from pipeline.geometry import apply_transform, optical2link_transform, transform_from_xyz_rpy
+from pipeline.messages import TransformTree
+from pipeline.params import CameraParams, Pose
+from pipeline.records import IngestResult, LocateResult
+
+CAMERA_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
+OPTICAL_COLUMNS = ("led_optical_x", "led_optical_y", "led_optical_z")
+
+
+def optical2world_from_pose(pose: Pose) -> np.ndarray:
+    """The optical frame in the world from a world -> camera_link pose (ROS camera_link convention)."""
+    return transform_from_xyz_rpy(pose.xyz, pose.rpy) @ optical2link_transform()
+
+
+def optical2world(
+    ing: IngestResult, camera: CameraParams, calibrated: Pose | None = None
+) -> tuple[np.ndarray, str, list[str]]:
+    """The optical frame in the world, where it came from, and a problem line when it fell back to params."""
+    if camera.source == "calibrated":
+        if calibrated is None:
+            raise DataError("camera.source is calibrated but no calibration was given (run armpipe calibrate)")
+        return optical2world_from_pose(calibrated), "calibrated", []
+    problems: list[str] = []
+    if camera.source == "tf_static":
+        optical = (ing.camera.frame_id if ing.camera and ing.camera.frame_id else "") or camera.optical_frame
+        if ing.tf_edges:
+            tree = TransformTree()
+            for edge in ing.tf_edges:
+                tree.add(edge)
+            try:
+                return tree.lookup(camera.world_frame, optical), "tf_static", []
+            except DataError:
+                problems.append(
+                    f"/tf_static has no {camera.world_frame} -> {optical} chain: camera pose taken from params "
+                    "camera.world_to_camera_link"
+                )
+        else:
+            problems.append(
+                "no /tf_static in the recording: camera pose taken from params camera.world_to_camera_link "
+                "(set camera.source: params to make this the intent)"
+            )
+    return optical2world_from_pose(camera.world_to_camera_link), "params", problems
+
+
+def locate_stage(
+    ing: IngestResult, depth: DepthParams, camera: CameraParams, calibrated_pose: Pose | None = None
+) -> LocateResult:
+    """LED depth (robust, from the kept window), its optical-frame point and its world position per frame."""
+    frames = ing.frames
+    n = len(frames)
+    depth_m = np.full(n, np.nan)
+    valid_fraction = np.full(n, np.nan)
+    found = frames["led_found"].to_numpy(bool)
+    u = frames["led_u"].to_numpy(np.float64)
+    v = frames["led_v"].to_numpy(np.float64)
+    has_depth = frames["has_depth"].to_numpy(bool)
+    windows = frames["depth_window"].to_numpy()
+    du_all = u - frames["window_u0"].to_numpy(np.float64)
+    dv_all = v - frames["window_v0"].to_numpy(np.float64)
+    with_window = np.flatnonzero(found & has_depth & np.array([len(b) > 0 for b in windows], dtype=bool))
+    if with_window.size:
+        stacked = np.stack([window_array(windows[i]) for i in with_window])
+        depth_m[with_window], valid_fraction[with_window] = depths_from_windows(
+            stacked, 1.0, du_all[with_window], dv_all[with_window], depth
+        )
+    depth_ok = found & has_depth & np.isfinite(depth_m)
+    xyz_optical = np.full((n, 3), np.nan)
+    xyz_world = np.full((n, 3), np.nan)
+    opt2world, source, problems = optical2world(ing, camera, calibrated_pose)
+    if ing.camera is not None and np.any(depth_ok):
+        xyz_optical[depth_ok] = optical_from_pixels(u[depth_ok], v[depth_ok], depth_m[depth_ok], ing.camera)
+        xyz_world[depth_ok] = apply_transform(opt2world, xyz_optical[depth_ok])
+    table = pd.DataFrame(
+        {
+            "led_found": found,
+            "led_u": np.where(found, u, np.nan),
+            "led_v": np.where(found, v, np.nan),
+            "led_confidence": frames["led_confidence"].to_numpy(np.float64),
+            "depth_m": depth_m,
+            "depth_valid_fraction": valid_fraction,
+            "depth_ok": depth_ok,
+        }
+    )
+    for k, col in enumerate(OPTICAL_COLUMNS):
+        table[col] = xyz_optical[:, k]
+    for k, col in enumerate(CAMERA_COLUMNS):
+        table[col] = xyz_world[:, k]
+    conf = frames["led_confidence"].to_numpy(np.float64)
+    figures = {
+        "found_rate": float(found.mean()) if n else 0.0,
+        "confidence_median": float(np.nanmedian(conf[found])) if found.any() else None,
+        "confidence_hist": _hist(conf[np.isfinite(conf)], 0.0, 1.0, 20),
+        "camera_transform_source": source if np.any(depth_ok) else "none",
+        "window_half_px": WINDOW_HALF_PX,
+    }
+    return LocateResult(
+        table=table, optical2world=opt2world, camera_source=source, figures=figures, problems=tuple(problems)
+    )
+
+
+def _hist(values: np.ndarray, lo: float, hi: float, bins: int) -> dict[str, Any]:
+    counts, edges = np.histogram(values, bins=bins, range=(lo, hi))
+    return {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]}

@@ -1,0 +1,27 @@
+"""Summary figures of a distribution, one helper for the summary, the report and evaluation."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def stats(values: np.ndarray, scale: float = 1.0) -> dict[str, Any]:
+    """n, median, p95, max and mean of the finite values (times ``scale``); ``{"n": 0}`` when none."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)] * scale
+    if v.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(v.size),
+        "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+        "mean": float(v.mean()),
+    }
+
+
+def stats_mm(values_m: np.ndarray) -> dict[str, Any]:
+    """:func:`stats` of metre values, in millimetres."""
+    return stats(values_m, 1000.0)
