@@ -1,0 +1,248 @@
+"""pipeline.calibrate against the simulator's truth (observations from its motion and kinematics).
+
+Levels asserted are about twice those measured (bench/bench_calibrate.py prints the measured figures):
+a true 30 ms camera clock offset, a /tf_static 4 mm and 0.5 deg off the true camera, 12-bit encoders,
+depth noise and 10 % wrong detections.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.calibrate import (
+    CalibrateParams,
+    RecordingObservations,
+    _layout,
+    _Problem,
+    calibrate,
+    holdout_masks,
+    load_calibration,
+    observations_from_samples,
+    write_calibration,
+)
+from pipeline.calibrate_synthetic import (
+    holdout_truth_errors_mm,
+    nominal_truth_errors_mm,
+    scaled_errors,
+    synthetic_session,
+)
+from pipeline.errors import ConfigError, DataError
+from pipeline.geometry import apply_transform, invert_transform
+from pipeline.robot import load_robot
+
+ROOT = Path(__file__).resolve().parents[1]
+TRUE_OFFSET_S = 0.030
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
+
+
+@pytest.fixture(scope="module")
+def nominal_case(robot):
+    """A nominal arm: only the camera and the clock offsets to find."""
+    sessions = [
+        synthetic_session(robot, recording=f"nom{k}", seed=10 + k, duration_s=40.0, outlier_fraction=0.1)
+        for k in range(2)
+    ]
+    cal = calibrate([s.observations for s in sessions], robot, CalibrateParams(fit=("camera", "time_offset")))
+    return sessions, cal
+
+
+@pytest.fixture(scope="module")
+def perturbed_case(robot):
+    """The simulator's perturbed physical arm (about 10-26 mm nominal error), everything fitted."""
+    sessions = [
+        synthetic_session(
+            robot,
+            recording=f"arm{k}",
+            seed=20 + k,
+            duration_s=40.0,
+            outlier_fraction=0.1,
+            arm_errors=scaled_errors(1.0),
+        )
+        for k in range(2)
+    ]
+    return sessions, calibrate([s.observations for s in sessions], robot, CalibrateParams())
+
+
+def _rotation_deg(a2w, b2w) -> float:
+    r = a2w[:3, :3].T @ b2w[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def test_analytic_jacobian_matches_finite_differences(robot):
+    session = synthetic_session(robot, seed=1, duration_s=6.0, arm_errors=scaled_errors(1.0))
+    obs = session.observations
+    mask = np.isfinite(obs.led_world_m).all(axis=1)
+    layout = _layout(robot, [obs.recording], np.array([0.02]))
+    problem = _Problem(robot, [obs], [mask], obs.optical2world)
+    x = layout.nominal.copy()
+    x[:6] = [0.01, -0.02, 0.005, 0.003, 0.001, -0.002]
+    _, jac = problem.predict(x, layout, jacobian=True)
+    for c in range(len(x)):
+        step = np.zeros_like(x)
+        step[c] = 1e-6
+        numeric = (problem.predict(x + step, layout)[0] - problem.predict(x - step, layout)[0]) / 2e-6
+        assert np.abs(numeric - jac[:, :, c]).max() < 1e-6, layout.names[c]
+
+
+def test_time_offset_is_found_within_a_millisecond(nominal_case, perturbed_case):
+    for sessions, cal in (nominal_case, perturbed_case):
+        for s in sessions:
+            error_ms = abs(cal.camera_time_offset_s[s.observations.recording] - TRUE_OFFSET_S) * 1000.0
+            assert error_ms < 1.0, (s.observations.recording, error_ms)  # measured 0.05-0.6 ms
+
+
+def test_extrinsics_match_the_true_camera_with_a_nominal_arm(nominal_case):
+    sessions, cal = nominal_case
+    true = sessions[0].camera_link2world_true
+    tf = invert_transform(sessions[0].observations.optical2world)  # the /tf_static pose is 4 mm, 0.5 deg off
+    assert np.linalg.norm(cal.camera_link2world_initial[:3, 3] - true[:3, 3]) > 0.003
+    assert np.linalg.norm(cal.camera_link2world[:3, 3] - true[:3, 3]) < 0.0005  # measured 0.12-0.2 mm
+    assert _rotation_deg(cal.camera_link2world, true) < 0.05  # measured 0.024-0.042 deg
+    assert tf.shape == (4, 4)
+
+
+def test_calibrated_prediction_matches_the_true_led_on_held_out_trajectories(robot, perturbed_case):
+    sessions, cal = perturbed_case
+    nominal = nominal_truth_errors_mm(robot, sessions)
+    assert 5.0 < np.median(nominal) < 40.0  # the arm is really perturbed
+    errors = holdout_truth_errors_mm(cal, sessions)
+    assert len(errors) > 100
+    assert np.median(errors) < 0.5  # measured 0.14-0.23 mm (target 1 mm)
+    assert np.percentile(errors, 95) < 0.9  # measured 0.28-0.41 mm (target 2.5 mm)
+    # the report's own held-out figures (against the noisy measurements, outliers included) improve
+    before, after = cal.holdout["before"], cal.holdout["after_inliers"]
+    assert after["distance_mm"]["median"] < before["distance_mm"]["median"] / 5
+    assert 0.8 < cal.holdout["inlier_fraction"] < 0.95  # 10 % wrong detections
+
+
+def test_holdout_is_whole_trajectories_never_fitted_and_status_independent(perturbed_case):
+    sessions, cal = perturbed_case
+    obs = [s.observations for s in sessions]
+    masks = holdout_masks(obs)
+    for o, mask in zip(obs, masks, strict=True):
+        held = set(np.unique(o.trajectory_id[mask]))
+        fitted = set(np.unique(o.trajectory_id[~mask & np.isfinite(o.led_world_m).all(axis=1)]))
+        assert held and not held & fitted
+    flagged = [
+        RecordingObservations(
+            o.recording,
+            o.frame_stamp_ns,
+            o.led_world_m,
+            o.optical2world,
+            o.joint_stamp_ns,
+            o.joints,
+            o.trajectory_id,
+            usable=np.ones(len(o.frame_stamp_ns), bool),
+        )
+        for o in obs
+    ]
+    assert all((a == b).all() for a, b in zip(masks, holdout_masks(flagged), strict=True))
+    assert cal.fit["frames_held_out"] == sum(int(m.sum()) for m in masks)
+
+
+def test_unobservable_combinations_are_named_and_fixed(perturbed_case):
+    _, cal = perturbed_case
+    fixed = set(cal.observability["fixed_unobservable"])
+    # joint 1's zero offset and d1 act like a camera motion; d2/d3 of the parallel joints 2 and 3 are one
+    assert {"joint_1.offset", "joint_1.d", "joint_1.a", "joint_1.alpha"} <= fixed
+    assert {"base.x", "base.y", "base.z", "base.rx", "base.ry", "base.rz"} <= fixed
+    assert len({"joint_2.d", "joint_3.d"} & fixed) == 1
+    assert len({"joint_6.d", "tool.z"} & fixed) == 1
+    assert cal.observability["condition_number_fitted"] < 1e4 < cal.observability["condition_number_all"]
+    assert any("joint_1.offset" in c for c in cal.observability["unobservable_combinations"])
+    for p in cal.parameters:
+        if p.treatment == "fitted":
+            assert np.isfinite(p.std) and p.std > 0, p.name
+        elif p.treatment.startswith("fixed (unobservable)"):
+            assert p.value == p.nominal and p.std == 0.0, p.name
+
+
+def test_offset_curve_has_its_minimum_at_the_estimate(nominal_case):
+    _, cal = nominal_case
+    for recording, curve in cal.offset_curves.items():
+        best = curve["offsets_s"][int(np.argmin(curve["cost"]))]
+        assert abs(best - cal.camera_time_offset_s[recording]) <= 0.0015
+        assert curve["cost"][0] > 2 * min(curve["cost"])  # -100 ms is clearly worse
+
+
+def test_write_and_load_round_trip(tmp_path, robot, perturbed_case):
+    _, cal = perturbed_case
+    folder = write_calibration(cal, tmp_path)
+    assert folder == tmp_path / "calibration"
+    loaded_robot = load_robot(folder / "robot.yaml")
+    assert np.allclose(loaded_robot.dh_table(), cal.robot.dh_table())
+    assert loaded_robot.joint_names == robot.joint_names
+    data = json.loads((folder / "calibration.json").read_text())
+    for key in ("world_to_camera_link", "camera_time_offset_s", "parameters", "observability", "holdout"):
+        assert key in data
+    assert set(data["world_to_camera_link"]) == {"xyz", "rpy"}
+    assert len(data["data_hash"]) == 64
+    assert all({"name", "value", "std", "nominal"} <= set(p) for p in data["parameters"])
+    back = load_calibration(tmp_path)
+    assert np.allclose(back.camera_link2world, cal.camera_link2world, atol=1e-12)
+    assert back.camera_time_offset_s == pytest.approx(dict(cal.camera_time_offset_s))
+    assert back.parameter("joint_2.offset").std == pytest.approx(cal.parameter("joint_2.offset").std)
+    (folder / "calibration.json").write_text("{")
+    with pytest.raises(ConfigError, match=r"calibration\.json: calibration file is not valid JSON"):
+        load_calibration(folder)
+
+
+def test_observations_from_a_samples_table(robot):
+    session = synthetic_session(robot, seed=3, duration_s=4.0)
+    o = session.observations
+    n = len(o.frame_stamp_ns)
+    status = np.where(np.isfinite(o.led_world_m).all(axis=1), "rmse_above_gate", "led_not_found")
+    status[:5] = "x_out_of_range"
+    samples = pd.DataFrame(
+        {
+            "recording": "rec",
+            "stamp_ns": o.frame_stamp_ns,
+            "status": status,
+            "depth_3D_x": o.led_world_m[:, 0],
+            "depth_3D_y": o.led_world_m[:, 1],
+            "depth_3D_z": o.led_world_m[:, 2],
+            "trajectory_id": o.trajectory_id,
+        }
+    ).iloc[::-1]
+    (built,) = observations_from_samples(samples, {"rec": (o.joint_stamp_ns, o.joints)}, o.optical2world)
+    assert (built.frame_stamp_ns == o.frame_stamp_ns).all()
+    assert built.usable.sum() == (status == "rmse_above_gate").sum()
+    assert np.allclose(
+        built.led_optical_m[built.usable],
+        apply_transform(invert_transform(o.optical2world), o.led_world_m)[built.usable],
+    )
+    with pytest.raises(DataError, match="no raw joint samples given for recording 'rec'"):
+        observations_from_samples(samples, {}, o.optical2world)
+    with pytest.raises(DataError, match="lack columns"):
+        observations_from_samples(samples.drop(columns=["status"]), {"rec": (o.joint_stamp_ns, o.joints)}, np.eye(4))
+    assert n > 0
+
+
+def test_bad_inputs_raise_one_line_errors(robot):
+    with pytest.raises(DataError, match="joints must have shape"):
+        RecordingObservations("r", np.zeros(3, np.int64), np.zeros((3, 3)), np.eye(4), np.arange(4), np.zeros((4, 5)))
+    with pytest.raises(DataError, match="at least 20 usable frames"):
+        calibrate(
+            [
+                RecordingObservations(
+                    "r", np.arange(3), np.zeros((3, 3)), np.eye(4), np.arange(4) * 10**8, np.zeros((4, 6))
+                )
+            ],
+            robot,
+        )
+    with pytest.raises(ValueError, match=r"calibrate\.loss must be one of"):
+        CalibrateParams(loss="l2")
+    with pytest.raises(ConfigError, match="unknown calibrate keys"):
+        CalibrateParams.from_mapping({"f_scale": 1})
+    with pytest.raises(ConfigError, match=r"calibrate\.fit has unknown groups"):
+        CalibrateParams.from_mapping({"fit": ["camera", "gravity"]})
+    assert CalibrateParams.from_mapping({"fit": "camera"}).fit == ("camera",)
