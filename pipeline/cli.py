@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
+import time
 import traceback
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from pipeline import __version__, logs
 from pipeline.errors import PipelineError
+from pipeline.textsafe import safe_text
 
 app = typer.Typer(
     add_completion=False,
@@ -21,7 +25,35 @@ app = typer.Typer(
 )
 
 EXIT_USAGE = 2
+EXIT_INTERNAL = 1
 ParamsOpt = Annotated[Path, typer.Option("--params", help="params YAML (default: ./params.yaml)")]
+log = logging.getLogger(__name__)
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        typer.echo(f"armpipe {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _global_options(
+    ctx: typer.Context,
+    verbose: Annotated[
+        bool, typer.Option("--verbose", "-v", help="debug log on stderr: training epochs, per-stage timings")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only errors: no progress, no summary table")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_show_version, is_eager=True, help="print the version and exit")
+    ] = False,
+) -> None:
+    """Global options, before the command: ``armpipe -v run ...``."""
+    if verbose and quiet:
+        raise typer.BadParameter("-v and -q exclude each other", param_hint="'--verbose' / '--quiet'")
+    logs.configure("verbose" if verbose else "quiet" if quiet else "normal")
+    start = time.perf_counter()
+    command = ctx.invoked_subcommand
+    ctx.call_on_close(lambda: log.debug("armpipe %s took %.2f s", command, time.perf_counter() - start))
 
 
 def _fail(message: str, code: int = EXIT_USAGE) -> None:
@@ -58,7 +90,11 @@ def inspect(
     from pipeline.inspect import format_inspect, inspect_recording
 
     report = inspect_recording(recording, _params(params))
-    typer.echo(json.dumps(report, indent=2, sort_keys=True) if as_json else format_inspect(report))
+    # JSON escapes control characters itself; the table quotes names from the recording: made inert here
+    if as_json:
+        typer.echo(json.dumps(report, indent=2, sort_keys=True))
+    else:
+        typer.echo(safe_text(format_inspect(report), keep_newlines=True))
 
 
 @app.command()
@@ -104,7 +140,8 @@ def simulate(
     except (TypeError, ValueError) as err:
         raise PipelineError(f"invalid simulate options: {err}") from err
     result = simulate_session(out, config)
-    typer.echo(f"wrote {result.recording} ({result.n_frames} color frames) and {result.truth}")
+    if not logs.is_quiet():
+        typer.echo(f"wrote {result.recording} ({result.n_frames} color frames) and {result.truth}")
 
 
 @app.command()
@@ -121,7 +158,8 @@ def run(
 
     p = _params(params)
     paths = _recordings(recordings)
-    code = run_with_progress(paths, p, out, skip_train=skip_train, cluster=cluster, show_progress=progress)
+    show = progress and not logs.is_quiet()
+    code = run_with_progress(paths, p, out, skip_train=skip_train, cluster=cluster, show_progress=show)
     raise typer.Exit(code)
 
 
@@ -141,7 +179,7 @@ def ingest(
     paths = _recordings(recordings or [p.recordings_path])
     failed = stage_ingest(paths, p, out)
     for line in failed:
-        typer.echo(f"armpipe: skipped {line}", err=True)
+        typer.echo(f"armpipe: skipped {safe_text(line)}", err=True)
 
 
 @app.command()
@@ -249,35 +287,56 @@ def synth_dataset(
     p = _params(params)
     paths = write_synth_splits(out, p.load_robot(), n_train, n_val, n_test, seed, joint_noise)
     for name, path in paths.items():
-        typer.echo(f"{name}: {path}")
+        if not logs.is_quiet():
+            typer.echo(f"{name}: {path}")
 
 
-def main() -> None:
-    """Console entry point: PipelineError -> one line and exit 2; anything unforeseen -> one line and exit 1."""
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point. Exit status: 0 done; 2 usage errors (click's own message) and bad input
+    (PipelineError: one line); 130 interrupted; 1 anything unforeseen (one line; ``-v`` or ARMPIPE_DEBUG=1 adds
+    the traceback). Commands may end with other codes of their own (``run``: 4 when no recording was usable)."""
     try:
-        code = app(standalone_mode=False)  # click returns the exit code of typer.Exit here
+        code = app(args=argv, prog_name="armpipe", standalone_mode=False)  # returns typer.Exit's code
         sys.exit(code if isinstance(code, int) else 0)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except PipelineError as err:
-        typer.echo(f"armpipe: error: {err}", err=True)
+        typer.echo(f"armpipe: error: {safe_text(err)}", err=True)
         sys.exit(EXIT_USAGE)
     except (typer.Abort, KeyboardInterrupt):
         typer.echo("armpipe: interrupted", err=True)
         sys.exit(130)
-    except Exception as err:  # click usage errors and genuine bugs
-        import click
-
-        if isinstance(err, click.ClickException):
-            err.show()
-            sys.exit(err.exit_code)
-        if os.environ.get("ARMPIPE_DEBUG"):
+    except Exception as err:
+        usage = _click_exception(err)
+        if usage is not None:  # usage errors: unknown command or option, missing argument, bad value
+            usage.show()
+            sys.exit(usage.exit_code)
+        if os.environ.get("ARMPIPE_DEBUG") or logs.verbosity() == "verbose":
             traceback.print_exc()
         typer.echo(
-            f"armpipe: internal error: {type(err).__name__}: {err} (set ARMPIPE_DEBUG=1 for a traceback)",
+            f"armpipe: internal error: {type(err).__name__}: {safe_text(err)} (set ARMPIPE_DEBUG=1 for a traceback)",
             err=True,
         )
-        sys.exit(1)
+        sys.exit(EXIT_INTERNAL)
+
+
+def _click_exception(err: Exception):
+    """``err`` if it is one of click's own exceptions, else None.
+
+    typer >= 0.20 vendors click as ``typer._click`` (its ClickException subclasses the public
+    ``typer.TyperException``), so ``click.ClickException`` never matches what it raises; older typer raises the
+    real click's. Both are recognised by the ``show()`` and ``exit_code`` that every ClickException has.
+    """
+    classes: list[type] = [typer.TyperException]
+    try:
+        import click
+
+        classes.append(click.ClickException)
+    except ImportError:  # pragma: no cover - click is a dependency of older typer only
+        pass
+    if isinstance(err, tuple(classes)) and callable(getattr(err, "show", None)):
+        return err
+    return None
 
 
 if __name__ == "__main__":

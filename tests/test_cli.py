@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 from pipeline.schema import to_table
 
@@ -54,3 +57,126 @@ def test_inspect_json_of_the_sample_recording_lists_its_topics():
     report = json.loads(res.stdout)
     counts = {t["name"]: t["count"] for t in report["topics"]}
     assert counts["/camera/color/image_raw"] == 450
+
+
+# --- the console script itself: usage errors, --version, -v / -q --------------------------------------------
+
+ARMPIPE = Path(sys.executable).parent / "armpipe"  # the installed console script, not `python -m`
+
+
+def _armpipe(*args, cwd: Path = REPO, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([str(ARMPIPE), *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["inpsect", "x.mcap"], "Error: No such command 'inpsect'. Did you mean 'inspect'"),
+        (["run"], "Error: Missing argument 'recordings'."),
+        (["inspect"], "Error: Missing argument 'recording'."),
+        (["run", "recordings", "--out", "o", "--bogus"], "Error: No such option: --bogus"),
+        (["simulate", "x.mcap", "--duration", "abc"], "Error: Invalid value for '--duration'"),
+        (["--verbose", "--quiet", "inspect", "x.mcap"], "Error: Invalid value for '--verbose' / '--quiet'"),
+        (["run", "recordings"], "Error: Missing option '--out'."),
+    ],
+    ids=["unknown-command", "missing-argument", "missing-recording", "unknown-option", "bad-value", "v-and-q", "out"],
+)
+def test_usage_errors_exit_2_with_clicks_own_message(tmp_path, args, message):
+    res = _armpipe(*args, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    errors = [line for line in res.stderr.splitlines() if line.startswith("Error:")]
+    assert len(errors) == 1 and errors[0].startswith(message), res.stderr
+    assert res.stderr.splitlines()[0].startswith("Usage: armpipe"), res.stderr
+    assert "internal error" not in res.stderr and "Traceback" not in res.stderr
+    assert res.stdout == "" and not list(tmp_path.iterdir())  # nothing ran
+
+
+def test_version_prints_the_package_version():
+    from importlib.metadata import version
+
+    import pipeline
+
+    res = _armpipe("--version")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout == f"armpipe {pipeline.__version__}\n" and res.stderr == ""
+    assert version("armpipe") == pipeline.__version__  # pyproject's version and the package's agree
+
+
+def test_verbose_logs_training_epochs_and_the_commands_time(tmp_path):
+    params = tmp_path / "params.yaml"
+    robot = REPO / "robots" / "hex7bot_left.yaml"
+    params.write_text(
+        f"robot: {robot}\n"
+        "train: {epochs: 2, ik_epochs: 2, hidden: [16, 16], ik_hidden: [16, 16], synth_samples: 200, patience: 5}\n",
+        encoding="utf-8",
+    )
+    made = _armpipe("synth-dataset", tmp_path / "splits", "--n-train", 200, "--n-val", 40, "--n-test", 40,
+                    "--params", params)  # fmt: skip
+    assert made.returncode == 0, made.stderr
+    res = _armpipe("-v", "train", "--splits", tmp_path / "splits", "--out", tmp_path / "models", "--params", params)
+    assert res.returncode == 0, res.stderr
+    lines = res.stderr.splitlines()
+    assert [ln for ln in lines if re.fullmatch(r"armpipe INFO pipeline\.train: epoch 1/2: .*", ln)], res.stderr
+    assert [ln for ln in lines if re.fullmatch(r"armpipe DEBUG pipeline\.cli: armpipe train took \d+\.\d\d s", ln)]
+    assert all(ln.startswith("armpipe ") for ln in lines), res.stderr  # one format, nothing else on stderr
+    assert (tmp_path / "models" / "fk.onnx").is_file()
+
+
+@pytest.fixture(scope="module")
+def short_recording(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("short")
+    res = _armpipe("-q", "simulate", folder / "short.mcap", "--duration", 3, cwd=folder)
+    assert res.returncode == 0 and res.stdout == "" and res.stderr == "", res.stderr
+    return folder / "short.mcap"
+
+
+def test_quiet_run_prints_nothing_and_still_writes_every_output(short_recording, tmp_path):
+    out = tmp_path / "out"
+    res = _armpipe("-q", "run", short_recording, "--params", REPO / "params.yaml", "--out", out, "--skip-train")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout == "" and res.stderr == ""  # no progress bars, no table, no log
+    for name in ("samples.parquet", "splits/train.parquet", "qa/summary.json", "qa/report.html"):
+        assert (out / name).is_file(), name
+
+
+def test_verbose_run_logs_each_stages_time(short_recording, tmp_path):
+    out = tmp_path / "out"
+    res = _armpipe(
+        "-v", "run", short_recording, "--params", REPO / "params.yaml", "--out", out, "--skip-train", "--no-progress"
+    )
+    assert res.returncode == 0, res.stderr
+    debug = [ln for ln in res.stderr.splitlines() if ln.startswith("armpipe DEBUG ")]
+    timed = [ln for ln in debug if re.search(r"\d+\.\d\d s$", ln)]
+    for stage in ("split", "report"):
+        assert [ln for ln in timed if f" {stage}" in ln], res.stderr
+    assert "armpipe run took" in timed[-1]
+    assert "armpipe run" in res.stdout  # the summary table is still shown
+
+
+def _hostile_mcap(path: Path, topic: str) -> None:
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        writer = Writer(fh)
+        writer.start()
+        schema = writer.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        channel = writer.register_channel(topic, "cdr", schema)
+        for i in range(3):
+            data = b"\x00\x01\x00\x00" + (2).to_bytes(4, "little") + b"x\x00"
+            writer.add_message(channel, log_time=i * 10**8, data=data, publish_time=i * 10**8)
+        writer.finish()
+
+
+def test_inspect_prints_recording_strings_inert(tmp_path):
+    topic = "/cam\x1b[2J\x1b]0;pwned\x07[/]\u202eevil"
+    rec = tmp_path / "hostile.mcap"
+    _hostile_mcap(rec, topic)
+    res = _armpipe("inspect", rec, "--params", REPO / "params.yaml")
+    assert res.returncode == 0, res.stderr
+    assert "\x1b" not in res.stdout and "\x07" not in res.stdout and "\u202e" not in res.stdout
+    assert "/cam\\x1b[2J\\x1b]0;pwned\\x07[/]\\u202eevil" in res.stdout  # still readable, and distinct
+    from pipeline.inspect import inspect_recording
+
+    report = inspect_recording(rec)
+    text = json.dumps(report, indent=2, sort_keys=True)  # what --json prints
+    assert "\x1b" not in text and topic in [t["name"] for t in json.loads(text)["topics"]]  # exact name kept
