@@ -77,3 +77,18 @@ qa:                             # when the QA report's verdict says NEEDS ATTENT
   constant_joint_std_rad: 0.001 # a joint whose std over accepted frames is below this never moved
   max_failed_recordings: 0      # more failed recordings than this
   allow_camera_from_params: false   # camera pose from camera.world_to_camera_link instead of /tf_static
+calibrate:                      # armpipe calibrate / the calibrate stage (pipeline/calibrate.py: CalibrateParams)
+  enabled: false                # run it in `armpipe run` even when no stage asks for `calibrated`
+  loss: cauchy                  # robust loss (linear | soft_l1 | huber | cauchy | arctan): wrong detections weigh ~0
+  f_scale_m: 0.002              # residual (m) beyond which the loss turns robust
+  fit: [camera, time_offset, joint_offset, a, alpha, d, tool]   # parameter groups to estimate
+  max_time_offset_s: 0.1        # |camera time offset| bound and the residual-vs-offset scan's range
+  time_offset_step_s: 0.001     # the scan's step
+  min_moving_frames: 30         # fewer frames with the LED moving >= 2 cm/s: that recording's offset stays fixed
+  holdout_fraction: 0.2         # share of trajectories held out (seeded, status-independent), never fitted
+  seed: 42
+  prior_length_m: 0.01          # prior std of a, d and the tool about nominal (weak; holds unobservable directions)
+  prior_angle_rad: 0.02         # prior std of zero offsets and twists about nominal
+  max_joint_gap_s: 0.1          # frames whose joints span a larger sample gap are not used
+  max_frames: 50000             # more usable frames than this: an even subsample is fitted
+  max_nfev: 100                 # least_squares evaluations per stage
