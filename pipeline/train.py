@@ -60,9 +60,10 @@ from pipeline.models import (
 )
 from pipeline.params import Params
 from pipeline.robot import Robot
-from pipeline.schema import SPLITS, read_parquet
+from pipeline.schema import SPLITS
 from pipeline.split import JOINT_COLUMNS
 from pipeline.synth import synth_dataset
+from pipeline.train_inputs import check_output_dir, load_training_inputs, read_split_file, seed_csv_frame
 
 log = logging.getLogger(__name__)
 CAMERA_POSITION_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
@@ -189,7 +190,10 @@ class LabelledRows:
 
 
 def split_path(splits_dir: Path, name: str) -> Path:
-    return Path(splits_dir) / f"{name}.parquet"
+    """``<name>.parquet`` in ``splits_dir``, or the seed's ``<name>.csv`` when only that is there."""
+    parquet = Path(splits_dir) / f"{name}.parquet"
+    csv = parquet.with_suffix(".csv")
+    return csv if csv.exists() and not parquet.exists() else parquet
 
 
 def read_split(splits_dir: Path, name: str, required: bool = True) -> pd.DataFrame | None:
@@ -198,7 +202,7 @@ def read_split(splits_dir: Path, name: str, required: bool = True) -> pd.DataFra
         if required:
             raise DataError(f"split file not found (run the split stage first): {path}")
         return None
-    frame = read_parquet(path)
+    frame = read_split_file(path)
     missing = [c for c in (*JOINT_COLUMNS, *POSE_COLUMNS, "status") if c not in frame.columns]
     if missing:
         raise DataError(f"{path}: split file lacks columns {missing}")
@@ -537,21 +541,26 @@ def _finite_or_none(obj: Any) -> Any:
 
 
 def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str | None = None) -> dict:
-    """Train FK then IK from ``splits_dir/{train,val}.parquet``; write everything into ``out_dir``.
+    """Train FK then IK from the splits at ``splits_dir``; write everything into ``out_dir``.
 
-    Writes fk.onnx, ik.onnx, fk.card.json, ik.card.json, scaler_params.json and, per split file found,
-    ``<split>.csv`` (the seed's 15 columns). Returns a summary (also the cards' content).
+    ``splits_dir`` is a directory of ``{train,val,test}.parquet`` or of the seed's ``{train,val,test}.csv``,
+    or one seed CSV file (see pipeline.train_inputs); every input is checked before training starts.
+    Writes fk.onnx, ik.onnx, fk.card.json, ik.card.json, scaler_params.json and, per split found,
+    ``<split>.csv`` (the seed's 15 columns; depth_3D_* empty where the input has none). Returns a summary
+    (also the cards' content).
     """
     splits_dir, out_dir = Path(splits_dir), Path(out_dir)
     config = TrainConfig.from_params(params)
     robot = params.load_robot()
-    frames = {name: read_split(splits_dir, name, required=(name == "train")) for name in SPLITS}
+    inputs = load_training_inputs(splits_dir, params, config.label_source, robot)
+    check_output_dir(out_dir)
+    frames = {name: inputs.frame(name) for name in SPLITS}
     train_frame = frames["train"]
-    if train_frame is None:  # read_split raises first; kept for type checkers
+    if train_frame is None:  # load_training_inputs raises first; kept for type checkers
         raise DataError(f"no train split in {splits_dir}")
     train_rows, n_synth = training_rows(train_frame, config, robot)
     if len(train_rows) == 0:
-        raise DataError(f"{split_path(splits_dir, 'train')}: no accepted rows with finite joints and labels")
+        raise DataError(f"{inputs.splits['train'].path}: no accepted rows with finite joints and labels")
     val_frame = frames["val"]
     val_rows = labelled_rows(val_frame, config.label_source) if val_frame is not None else None
     early_stopping_on = "val"
@@ -580,7 +589,7 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
         "val_rows": len(val_rows) if early_stopping_on == "val" else 0,
         "train_hash": array_sha256(train_rows.joints, train_rows.pose),
         "val_hash": array_sha256(val_rows.joints, val_rows.pose),
-        "split_files": {name: file_sha256(split_path(splits_dir, name)) for name in SPLITS if frames[name] is not None},
+        "split_files": {name: file_sha256(split.path) for name, split in inputs.splits.items()},
         "label_source": config.label_source,
         "early_stopping_on": early_stopping_on,
     }
@@ -628,5 +637,5 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     write_scaler_params(out_dir / "scaler_params.json", train_rows.joints, config.feature_floor)
     for name, frame in frames.items():
         if frame is not None:
-            write_seed_csv(frame, out_dir / f"{name}.csv")
+            write_seed_csv(seed_csv_frame(frame), out_dir / f"{name}.csv")
     return summary

@@ -1,4 +1,5 @@
-"""Training: learns well beyond a trivial predictor, deterministic, safe normalisation, label sources, files."""
+"""Training: the levels the small test configuration reaches, determinism, safe normalisation, label sources,
+files, and the inputs (Parquet splits, the seed's CSV files) checked before any training."""
 
 from __future__ import annotations
 
@@ -33,6 +34,16 @@ TINY = {
     "seed_recipe": {"epochs": 4, "batch_size": 64},
 }
 
+SEED_HEADER = (
+    "joint_1,joint_2,joint_3,joint_4,joint_5,joint_6,end_effector_x,end_effector_y,end_effector_z,"
+    "end_effector_roll,end_effector_pitch,end_effector_yaw,depth_3D_x,depth_3D_y,depth_3D_z"
+)  # the collector node's csv_headers, in its order (../shared/seed, DataCollector::CsvFileWriteStart)
+QUICK = {"epochs": 2, "ik_epochs": 2, "hidden": [16], "ik_hidden": [16], "synth_samples": 0, "batch_size": 64}
+
+
+def quick_params(**train):
+    return params_from_dict({"train": {**QUICK, **train}}, base_dir=ROOT)
+
 
 def tiny_params(**train):
     return params_from_dict({"train": {**TINY, **train}}, base_dir=ROOT)
@@ -57,33 +68,47 @@ def trained(tmp_path_factory, splits_dir):
     return out, summary
 
 
-def test_training_beats_a_trivial_predictor_by_far(trained, splits_dir, robot):
-    models, _ = trained
+# What TINY reaches on the 1500/300 synthetic splits (val, through onnxruntime), measured 2026-12-16 on the
+# 2-core CPU (torch 2.13.0, one thread; training is deterministic there): FK median 36.6 mm (a trivial
+# predictor: 204 mm), FK median orientation 27.0 deg, IK median FK(IK(pose)) 16.0 mm (trivial: 256 mm).
+# The bounds are about twice those, so that a 2x regression fails (bench/bench_models.py measures the full
+# configuration's levels).
+TINY_FK_MEDIAN_MM = 75.0
+TINY_FK_ORIENTATION_MEDIAN_DEG = 55.0
+TINY_IK_MEDIAN_MM = 32.0
+
+
+def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
+    models, summary = trained
     val = read_parquet(splits_dir / "val.parquet")
     joints = val[[f"joint_{i}" for i in range(1, 7)]].to_numpy()
     pose = forward_pose(robot, joints)
     train_pose = read_parquet(splits_dir / "train.parquet")[["end_effector_x", "end_effector_y", "end_effector_z"]]
     trivial_fk_mm = np.median(np.linalg.norm(pose[:, :3] - train_pose.to_numpy().mean(axis=0), axis=1)) * 1000
     fk_mm = np.median(np.linalg.norm(run_onnx(models / "fk.onnx", joints)[:, :3] - pose[:, :3], axis=1)) * 1000
-    assert fk_mm < 0.35 * trivial_fk_mm, (fk_mm, trivial_fk_mm)
+    assert fk_mm <= TINY_FK_MEDIAN_MM < 0.4 * trivial_fk_mm, (fk_mm, trivial_fk_mm)
+    # the card's figures are these (torch vs onnxruntime: rounding only)
+    assert summary["fk"]["metrics_val"]["position_error_mm"]["median"] == pytest.approx(fk_mm, abs=0.01)
+    assert summary["fk"]["metrics_val"]["orientation_error_deg"]["median"] <= TINY_FK_ORIENTATION_MEDIAN_DEG
 
     mid = (robot.lower + robot.upper) / 2  # trivial IK: every pose -> the middle of the joint box
     trivial_ik_mm = np.median(np.linalg.norm(forward_pose(robot, mid[None])[:, :3] - pose[:, :3], axis=1)) * 1000
     reached = forward_pose(robot, run_onnx(models / "ik.onnx", pose))
     ik_mm = np.median(np.linalg.norm(reached[:, :3] - pose[:, :3], axis=1)) * 1000
-    assert ik_mm < 0.35 * trivial_ik_mm, (ik_mm, trivial_ik_mm)
+    assert ik_mm <= TINY_IK_MEDIAN_MM < 0.15 * trivial_ik_mm, (ik_mm, trivial_ik_mm)
+    assert summary["ik"]["metrics_val"]["fk_of_ik_position_error_mm"]["median"] == pytest.approx(ik_mm, abs=0.01)
 
 
-def test_two_runs_give_identical_models_and_figures(trained, splits_dir, tmp_path):
-    models, summary = trained
-    again = train_models(splits_dir, tiny_params(), tmp_path, device="cpu")
+def test_two_runs_give_identical_models_and_figures(splits_dir, tmp_path):
+    first = train_models(splits_dir, quick_params(), tmp_path / "a", device="cpu")
+    again = train_models(splits_dir, quick_params(), tmp_path / "b", device="cpu")
     rng = np.random.default_rng(0)
     x = rng.uniform(-1.5, 1.5, (200, 6))
     for name in ("fk.onnx", "ik.onnx"):
-        np.testing.assert_array_equal(run_onnx(models / name, x), run_onnx(tmp_path / name, x))
-        assert (models / name).read_bytes() == (tmp_path / name).read_bytes()
-    assert again["fk"]["metrics_val"] == summary["fk"]["metrics_val"]
-    assert again["ik"]["metrics_val"] == summary["ik"]["metrics_val"]
+        np.testing.assert_array_equal(run_onnx(tmp_path / "a" / name, x), run_onnx(tmp_path / "b" / name, x))
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    assert again["fk"]["metrics_val"] == first["fk"]["metrics_val"]
+    assert again["ik"]["metrics_val"] == first["ik"]["metrics_val"]
 
 
 def test_train_writes_onnx_cards_scaler_and_seed_csvs(trained):
@@ -95,7 +120,6 @@ def test_train_writes_onnx_cards_scaler_and_seed_csvs(trained):
     assert card["outputs"][0]["units"] == ["m", "m", "m", "rad", "rad", "rad"]
     assert card["data"]["train_rows"] == 1500 and len(card["data"]["train_hash"]) == 64
     assert card["parameters"] > 0 and card["train_params"]["label_source"] == "fk"
-    assert card["metrics_val"]["position_error_mm"]["median"] > 0
     assert card["onnx_vs_torch_max_abs_diff"] <= 1e-5
     ik_card = json.loads((models / "ik.card.json").read_text())
     assert ik_card["inputs"][0]["name"] == "pose" and ik_card["outputs"][0]["name"] == "joints"
@@ -188,3 +212,184 @@ def test_fk_net_default_forward_gives_raw_pose_from_its_head():
     pose = net.pose_from_head(head).numpy()[0]
     np.testing.assert_allclose(pose, [1.1, 0.2, -0.7, 0.0, 0.0, 0.0], atol=1e-6)
     assert n_parameters(net) == 12 * 8 + 8 + 8 * 9 + 9
+
+
+# --- inputs: checked before training; Parquet splits, the seed's CSV files ------------------------------
+
+
+def _seed_csv_text(frame: pd.DataFrame, header: bool = True) -> str:
+    body = frame[SEED_HEADER.split(",")].to_csv(index=False, header=False, float_format="%.9g")
+    return (SEED_HEADER + "\n" if header else "") + body
+
+
+@pytest.fixture(scope="module")
+def rows(robot) -> pd.DataFrame:
+    return synth_dataset(robot, 400, np.random.default_rng(5))
+
+
+@pytest.fixture()
+def no_training(monkeypatch):
+    """Fail the test if training starts: input problems must surface before it."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("training started before the inputs were found bad")
+
+    monkeypatch.setattr("pipeline.train.train_fk", refuse)
+
+
+def test_splits_without_depth_columns_train_and_write_the_seeds_csv_with_them_empty(rows, tmp_path):
+    splits = tmp_path / "splits"
+    splits.mkdir()
+    keep = ["status", *SEED_CSV_COLUMNS[:12]]  # a lab's own table: joints, FK pose, no camera columns
+    for name, part in (("train", rows[:300]), ("val", rows[300:350]), ("test", rows[350:])):
+        part[keep].to_parquet(splits / f"{name}.parquet")
+    train_models(splits, quick_params(), tmp_path / "m", device="cpu")
+    for name, n in (("train", 300), ("val", 50), ("test", 50)):
+        text = (tmp_path / "m" / f"{name}.csv").read_text()
+        lines = text.splitlines()
+        assert lines[0] == SEED_HEADER and len(lines) == n + 1
+        assert all(line.endswith(",,,") for line in lines[1:])  # depth_3D_x/y/z written as empty fields
+        back = pd.read_csv(tmp_path / "m" / f"{name}.csv")
+        assert back[["depth_3D_x", "depth_3D_y", "depth_3D_z"]].isna().all().all()
+        np.testing.assert_allclose(
+            back["joint_3"], rows[keep]["joint_3"].iloc[{"train": 0, "val": 300, "test": 350}[name] :][:n], rtol=1e-8
+        )
+
+
+def test_the_seeds_csv_files_are_training_input(rows, tmp_path):
+    splits = tmp_path / "csv"
+    splits.mkdir()
+    (splits / "train.csv").write_text(_seed_csv_text(rows[:300]))
+    (splits / "val.csv").write_text(_seed_csv_text(rows[300:], header=False))  # the header is optional there
+    summary = train_models(splits, quick_params(), tmp_path / "m", device="cpu")
+    assert summary["fk"]["data"]["train_rows"] == 300 and summary["fk"]["data"]["val_rows"] == 100
+    assert set(summary["fk"]["data"]["split_files"]) == {"train", "val"}
+    assert (tmp_path / "m" / "train.csv").read_text().splitlines()[0] == SEED_HEADER
+    # the models' own CSV output reads back as input (its depth fields empty or not)
+    again = train_models(tmp_path / "m", quick_params(), tmp_path / "m2", device="cpu")
+    assert again["fk"]["data"]["train_hash"] == summary["fk"]["data"]["train_hash"]
+
+
+def test_one_collector_csv_is_split_in_blocks_of_consecutive_rows(robot, tmp_path):
+    from pipeline.train_inputs import CSV_BLOCK_ROWS, load_training_inputs, read_split_file
+
+    frame = synth_dataset(robot, 3000, np.random.default_rng(6))
+    path = tmp_path / "left_arm_20251116.csv"
+    path.write_text(_seed_csv_text(frame))
+    params = quick_params()
+    inputs = load_training_inputs(path, params, "fk", robot)
+    assert inputs.layout == "csv file" and set(inputs.splits) == {"train", "val", "test"}
+    row_of = {v: i for i, v in enumerate(read_split_file(path)["joint_1"])}
+    block_split = {}
+    for name, split in inputs.splits.items():
+        for v in split.frame["joint_1"]:
+            block = row_of[v] // CSV_BLOCK_ROWS
+            assert block_split.setdefault(block, name) == name  # a block never straddles two splits
+    counts = {name: len(s.frame) for name, s in inputs.splits.items()}
+    assert sum(counts.values()) == 3000
+    assert abs(counts["train"] / 3000 - 0.8) < 0.05 and abs(counts["val"] / 3000 - 0.1) < 0.05
+    assert load_training_inputs(path, params, "fk", robot).splits["val"].frame.equals(inputs.splits["val"].frame)
+    summary = train_models(path, params, tmp_path / "m", device="cpu")
+    assert summary["fk"]["data"]["train_rows"] == counts["train"]
+    assert len(pd.read_csv(tmp_path / "m" / "test.csv")) == counts["test"]
+
+
+def _write(path: Path, frame: pd.DataFrame) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".csv":
+        path.write_text(_seed_csv_text(frame))
+    else:
+        frame.to_parquet(path)
+    return path
+
+
+def _bad_inputs(rows: pd.DataFrame, tmp: Path) -> dict[str, tuple[Path, str, dict]]:
+    """name -> (the --splits argument, the message expected (regex), train params)."""
+    cases: dict[str, tuple[Path, str, dict]] = {}
+    d = tmp / "no_joint"
+    _write(d / "train.parquet", rows.drop(columns=["joint_3"]))
+    cases["missing column"] = (d, r"train\.parquet: split file lacks columns \['joint_3'\]", {})
+    d = tmp / "text_joint"
+    _write(d / "train.parquet", rows.assign(joint_2=rows["joint_2"].astype(str)))
+    cases["text column"] = (d, r"train\.parquet: column joint_2 has type .*, expected a number type", {})
+    d = tmp / "nan_joint"
+    _write(d / "train.parquet", rows.assign(joint_4=np.where(np.arange(len(rows)) == 5, np.nan, rows["joint_4"])))
+    cases["nan joint"] = (
+        d,
+        r"train\.parquet: 1 of 400 accepted rows have non-finite joints \(first: row 5, joint_4\)",
+        {},
+    )
+    d = tmp / "degrees"
+    _write(d / "train.csv", rows.assign(joint_2=np.degrees(rows["joint_2"])))
+    cases["degrees"] = (
+        d,
+        r"train\.csv: \d+ accepted rows have joints outside left_arm's limits \(first: line \d+, joint_2",
+        {},
+    )
+    d = tmp / "few"
+    _write(d / "train.parquet", rows[:9])
+    cases["too few rows"] = (d, r"train\.parquet: 9 accepted rows in the train split; training needs at least 10", {})
+    d = tmp / "camera"
+    _write(d / "train.parquet", rows.drop(columns=["depth_3D_x", "depth_3D_y", "depth_3D_z"]))
+    cases["camera without depth"] = (
+        d,
+        r"lacks columns \['depth_3D_x', 'depth_3D_y', 'depth_3D_z'\] \(train\.label_source camera",
+        {"label_source": "camera"},
+    )
+    d = tmp / "mixed"
+    _write(d / "train.parquet", rows)
+    _write(d / "val.csv", rows)
+    cases["two formats"] = (d, r"mixed: holds train\.parquet and \['val\.csv'\]; keep one format", {})
+    d = tmp / "val_broken"
+    _write(d / "train.parquet", rows)
+    (d / "val.parquet").write_bytes(b"PAR1 not really")
+    cases["unreadable val"] = (d, r"val\.parquet: not a readable Parquet file", {})
+    d = tmp / "words"
+    _write(d / "train.csv", rows)
+    lines = (d / "train.csv").read_text().splitlines()
+    lines[3] = "abc" + lines[3][lines[3].index(",") :]
+    (d / "train.csv").write_text("\n".join(lines) + "\n")
+    cases["word in csv"] = (d, r"train\.csv: column joint_1 is not numeric \(line 4: 'abc'\)", {})
+    semi = tmp / "semicolons.csv"
+    semi.write_text(_seed_csv_text(rows).replace(",", ";"))
+    cases["semicolons"] = (semi, r"semicolons\.csv: not comma-separated", {})
+    empty = tmp / "empty.csv"
+    empty.write_text("")
+    cases["empty csv"] = (empty, r"empty\.csv: empty file", {})
+    cases["nothing there"] = (tmp / "nowhere", r"nowhere: not found", {})
+    d = tmp / "no_train"
+    _write(d / "val.parquet", rows)
+    cases["no train split"] = (d, r"no_train: no train split: expected train\.parquet", {})
+    return cases
+
+
+BAD_INPUTS = [
+    "missing column",
+    "text column",
+    "nan joint",
+    "degrees",
+    "too few rows",
+    "camera without depth",
+    "two formats",
+    "unreadable val",
+    "word in csv",
+    "semicolons",
+    "empty csv",
+    "nothing there",
+    "no train split",
+]
+
+
+@pytest.mark.parametrize("case", BAD_INPUTS)
+def test_bad_inputs_are_one_line_errors_naming_the_file_before_any_training(case, rows, tmp_path, no_training):
+    source, message, train = _bad_inputs(rows, tmp_path)[case]
+    with pytest.raises(DataError, match=message) as err:
+        train_models(source, quick_params(**train), tmp_path / "out", device="cpu")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "out" / "fk.onnx").exists()
+
+
+def test_an_output_path_that_is_a_file_fails_before_training(splits_dir, tmp_path, no_training):
+    (tmp_path / "models").write_text("not a folder")
+    with pytest.raises(DataError, match=r"models: cannot write the models there: it is a file"):
+        train_models(splits_dir, quick_params(), tmp_path / "models", device="cpu")
