@@ -237,9 +237,18 @@ def run_batch(
     on_recording: Callable[[RecordingResult | Failure], None] | None = None,
     on_stage: Callable[[str], None] | None = None,
 ) -> BatchOutcome:
-    """Process ``paths`` and leave the CONTRACT's outputs under ``out_dir`` (each file written atomically)."""
+    """Process ``paths`` and leave the CONTRACT's outputs under ``out_dir`` (each file written atomically),
+    holding the folder's lock throughout."""
+    from pipeline.outdir import check_out_dir, out_dir_lock
+
     check_unique_names(paths)
+    check_out_dir(out_dir, paths)
     robot = params.load_robot()
+    with out_dir_lock(out_dir):
+        return _run_locked(paths, params, robot, out_dir, skip_train, cluster, on_recording, on_stage)
+
+
+def _run_locked(paths, params, robot, out_dir, skip_train, cluster, on_recording, on_stage) -> BatchOutcome:
     remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
     stage = on_stage or (lambda name: None)
     stage("ingest -> sync -> locate -> gate")
