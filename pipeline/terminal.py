@@ -11,11 +11,10 @@ from rich.table import Table
 from tqdm import tqdm
 
 from pipeline import logs
-from pipeline.batch import Failure
 from pipeline.params import Params
-from pipeline.run import BatchOutcome, run_batch
+from pipeline.orchestrate import BatchOutcome, run_batch
 from pipeline.schema import STATUSES
-from pipeline.stages import RecordingResult
+from pipeline.records import Failure, RecordingResult
 from pipeline.textsafe import safe_cell, safe_markup
 
 _SHORT = {
@@ -36,12 +35,12 @@ def run_with_progress(
     cluster: str | None = None,
     show_progress: bool = True,
 ) -> int:
-    from pipeline.run import check_unique_names
+    from pipeline.orchestrate import check_unique_names
 
     check_unique_names(paths)  # before any progress bar: a refused batch prints one line only
     disable = not show_progress
     rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", disable=disable, file=sys.stderr, leave=True)
-    stages = ["ingest -> sync -> detect -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
+    stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
     stage_bar = tqdm(total=len(stages), desc="stages", unit="stage", disable=disable, file=sys.stderr, leave=True)
     started: list[str] = []
 
