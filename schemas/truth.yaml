@@ -51,3 +51,20 @@ columns:
   - {name: online_x, type: float64, nullable: true, unit: m, doc: "the online node's /camera/deprojection_position for this stamp (NaN: none published)"}
   - {name: online_y, type: float64, nullable: true, unit: m, doc: "as online_x"}
   - {name: online_z, type: float64, nullable: true, unit: m, doc: "as online_x"}
+  - {name: sense_stamp_ns, type: int64, nullable: false, unit: ns, doc: "when the frame was sensed; stamp_ns = this + camera_time_offset_s"}
+  - {name: camera_time_offset_s, type: float64, nullable: false, unit: s, doc: "the camera clock's offset: header stamp = sense time + offset (joint_N, rmse, statuses are at the sense time)"}
+  - {name: camera_link_x, type: float64, nullable: false, unit: m, doc: "true camera_link position in the world"}
+  - {name: camera_link_y, type: float64, nullable: false, unit: m, doc: "as camera_link_x"}
+  - {name: camera_link_z, type: float64, nullable: false, unit: m, doc: "as camera_link_x"}
+  - {name: camera_link_roll, type: float64, nullable: false, unit: rad, doc: "true camera_link orientation in the world (R = Rz Ry Rx)"}
+  - {name: camera_link_pitch, type: float64, nullable: false, unit: rad, doc: "as camera_link_roll"}
+  - {name: camera_link_yaw, type: float64, nullable: false, unit: rad, doc: "as camera_link_roll"}
+  - {name: tf_static_camera_link_x, type: float64, nullable: false, unit: m, doc: "camera_link as /tf_static records it (differs from the truth by the simulated error)"}
+  - {name: tf_static_camera_link_y, type: float64, nullable: false, unit: m, doc: "as tf_static_camera_link_x"}
+  - {name: tf_static_camera_link_z, type: float64, nullable: false, unit: m, doc: "as tf_static_camera_link_x"}
+  - {name: tf_static_camera_link_roll, type: float64, nullable: false, unit: rad, doc: "as tf_static_camera_link_x, orientation"}
+  - {name: tf_static_camera_link_pitch, type: float64, nullable: false, unit: rad, doc: "as tf_static_camera_link_roll"}
+  - {name: tf_static_camera_link_yaw, type: float64, nullable: false, unit: rad, doc: "as tf_static_camera_link_roll"}
+  - {name: dh_led_world_x, type: float64, nullable: true, unit: m, doc: "the physical arm's DH FK (no sag, no servo wiggle) of joint_1..6: the best a DH calibration can predict"}
+  - {name: dh_led_world_y, type: float64, nullable: true, unit: m, doc: "as dh_led_world_x"}
+  - {name: dh_led_world_z, type: float64, nullable: true, unit: m, doc: "as dh_led_world_x"}

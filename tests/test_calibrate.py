@@ -246,3 +246,34 @@ def test_bad_inputs_raise_one_line_errors(robot):
     with pytest.raises(ConfigError, match=r"calibrate\.fit has unknown groups"):
         CalibrateParams.from_mapping({"fit": ["camera", "gravity"]})
     assert CalibrateParams.from_mapping({"fit": "camera"}).fit == ("camera",)
+
+
+def test_simulator_records_the_clock_offset_and_the_tf_static_error():
+    from pipeline.schema import to_table
+    from pipeline.simulate.motion import MotionConfig
+    from pipeline.simulate.session import SimConfig, _tf_static_record, plan_session
+
+    small = {"width": 160, "height": 120, "events": False, "right_arm": False, "motion": MotionConfig(pool_size=4000)}
+    config = SimConfig(
+        duration_s=2.0,
+        camera_time_offset_s=0.030,
+        tf_static_error_xyz=(0.004, 0.0, -0.002),
+        tf_static_error_rpy=(0.0, 0.0087, 0.0),
+        **small,
+    )
+    plan = plan_session(config, recording="sim")
+    truth = plan.truth
+    assert ((plan.frame_stamp_ns - truth["sense_stamp_ns"].to_numpy()) == 30_000_000).all()
+    assert (truth["stamp_ns"].to_numpy() == plan.frame_stamp_ns).all()
+    true_xyz = plan.camera.camera_link2world[:3, 3]
+    assert truth[["camera_link_x", "camera_link_y", "camera_link_z"]].iloc[0].to_numpy() == pytest.approx(true_xyz)
+    recorded = _tf_static_record(plan).transforms[0].translation
+    tf_xyz = truth[["tf_static_camera_link_x", "tf_static_camera_link_y", "tf_static_camera_link_z"]].iloc[0]
+    assert np.asarray(recorded) == pytest.approx(tf_xyz.to_numpy())
+    assert 0.0035 < np.linalg.norm(np.asarray(recorded) - true_xyz) < 0.0055
+    led = truth[["led_world_x", "led_world_y", "led_world_z"]].to_numpy()
+    dh = truth[["dh_led_world_x", "dh_led_world_y", "dh_led_world_z"]].to_numpy()
+    assert np.nanmedian(np.linalg.norm(dh - led, axis=1)) > 0.001  # sag and servo wiggle are not DH
+    to_table(truth, "truth")  # the schema knows every column
+    default = plan_session(SimConfig(duration_s=1.0, **small))
+    assert (default.truth["stamp_ns"] == default.truth["sense_stamp_ns"]).all()

@@ -142,6 +142,11 @@ class SimConfig:
     allow_rmse: float | None = None
     x_range: float | None = None
     max_joint_gap_s: float | None = None
+    # Calibration targets (issue 11): header stamp = sense time + this offset (a driver stamping on arrival),
+    # and a /tf_static off the true camera pose by this transform (in camera_link)
+    camera_time_offset_s: float = 0.0
+    tf_static_error_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tf_static_error_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         problems: list[str] = []
@@ -261,6 +266,7 @@ class SessionPlan:
     right_velocity: FloatArray
     distractors: tuple[Distractor, ...]
     truth: pd.DataFrame = field(repr=False)
+    tf_static_link2world: FloatArray | None = field(default=None, repr=False)  # None: the true pose
 
     @property
     def n_frames(self) -> int:
@@ -573,6 +579,7 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
             "online_z": online_xyz[:, 2],
         }
     )
+    offset_ns, tf_link2world = _calibration_truth(config, camera, arm, truth, frame_ns, joints_at_frames)
     return SessionPlan(
         config=config,
         topics=topics,
@@ -582,7 +589,8 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         robot=robot,
         arm=arm,
         trajectory=trajectory,
-        frame_stamp_ns=frame_ns,
+        frame_stamp_ns=frame_ns + offset_ns,
+        tf_static_link2world=tf_link2world,
         color_log_ns=color_log,
         depth_log_ns=depth_log,
         info_log_ns=info_log,
@@ -607,6 +615,42 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         distractors=distractors,
         truth=truth,
     )
+
+
+def _calibration_truth(
+    config: SimConfig,
+    camera: SimCamera,
+    arm: PhysicalArm,
+    truth: pd.DataFrame,
+    sense_ns: NDArray[np.int64],
+    joints_at_frames: FloatArray,
+) -> tuple[int, FloatArray]:
+    """Camera clock offset and /tf_static error, recorded in the truth (in place); returns both for the plan.
+
+    Header stamps become sense time + offset; the truth's joints, gaps and statuses stay those at the sense
+    time (what a pipeline that applies the offset finds). ``dh_led_world_*`` is the physical arm's DH
+    (no sag, no servo wiggle) at those joints: the best a DH calibration can predict.
+    """
+    from pipeline.geometry import rpy_from_matrix, transform_from_xyz_rpy
+    from pipeline.kinematics import tool2world
+
+    offset_ns = round(config.camera_time_offset_s * 1e9)
+    error = transform_from_xyz_rpy(np.asarray(config.tf_static_error_xyz), np.asarray(config.tf_static_error_rpy))
+    tf_link2world = camera.camera_link2world @ error
+    truth["stamp_ns"] = sense_ns + offset_ns
+    truth["sense_stamp_ns"] = sense_ns
+    truth["camera_time_offset_s"] = float(config.camera_time_offset_s)
+    for prefix, pose in (("camera_link", camera.camera_link2world), ("tf_static_camera_link", tf_link2world)):
+        values = np.r_[pose[:3, 3], rpy_from_matrix(pose[:3, :3])]
+        for name, value in zip(("x", "y", "z", "roll", "pitch", "yaw"), values, strict=True):
+            truth[f"{prefix}_{name}"] = float(value)
+    dh_led = np.full((len(truth), 3), np.nan)
+    ok = np.isfinite(joints_at_frames).all(axis=1)
+    if ok.any():
+        dh_led[ok] = tool2world(arm.robot, joints_at_frames[ok])[:, :3, 3]
+    for k, axis in enumerate("xyz"):
+        truth[f"dh_led_world_{axis}"] = dh_led[:, k]
+    return offset_ns, tf_link2world
 
 
 def _place_distractors(
@@ -726,7 +770,7 @@ def _quaternion_xyzw(rotation: FloatArray) -> tuple[float, float, float, float]:
 
 def _tf_static_record(plan: SessionPlan) -> TFMessageRecord:
     stamp = plan.tf_stamp_ns
-    link2world = plan.camera.camera_link2world
+    link2world = plan.camera.camera_link2world if plan.tf_static_link2world is None else plan.tf_static_link2world
     return TFMessageRecord(
         (
             TransformRecord(
