@@ -50,6 +50,39 @@ class BatchOutcome:
         return EXIT_SOME_FAILED if self.failures else EXIT_OK
 
 
+class Terminated(BaseException):
+    """The process was asked to stop (SIGTERM): unwinds like Ctrl-C, so temporaries are removed."""
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM raises :class:`Terminated` in the main thread (a batch job scheduler's stop)."""
+    import signal
+
+    def on_term(signum, frame):
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, on_term)
+
+
+def _worker_init() -> None:
+    """Workers leave SIGINT and SIGTERM to the parent, which stops them (no traceback from each worker)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _stop_workers(pool: Executor) -> None:
+    processes = getattr(pool, "_processes", None) or {}
+    for proc in list(processes.values()):
+        proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in list(processes.values()):
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+
+
 @contextmanager
 def timed(what: str) -> Iterator[None]:
     """Log how long a stage took (shown with -v)."""
@@ -130,8 +163,13 @@ def _executor(cluster: str | None, n_recordings: int) -> Iterator[Executor | Non
         return
     import multiprocessing as mp
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    try:
         yield pool
+    except BaseException:  # interrupted, terminated or failed: no worker outlives the run
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def process_batch(
@@ -363,10 +401,17 @@ def dvc_ingest(paths: Sequence[Path], params: Params, out: Path) -> list[str]:
     out.mkdir(parents=True, exist_ok=True)
     args = [(str(p), params, robot.joint_names, str(out)) for p in paths]
     if len(args) > 1:
-        with ProcessPoolExecutor(
-            max_workers=min(len(args), os.cpu_count() or 1), mp_context=mp.get_context("spawn")
-        ) as pool:
+        pool = ProcessPoolExecutor(
+            max_workers=min(len(args), os.cpu_count() or 1),
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_init,
+        )
+        try:
             done = list(pool.map(_ingest_one, *zip(*args, strict=True), [1] * len(args)))
+        except BaseException:
+            _stop_workers(pool)
+            raise
+        pool.shutdown(wait=True)
     else:
         done = [_ingest_one(*a, 2) for a in args]
     index = write_index(out, done)
