@@ -19,9 +19,12 @@ from pipeline.evaluate import (
     summary,
     wrapped_difference,
 )
-from pipeline.kinematics import forward_pose
+from pipeline.export import run_onnx
+from pipeline.geometry import matrix_from_rpy
+from pipeline.kinematics import POSE_COLUMNS, forward_pose
 from pipeline.params import params_from_dict
 from pipeline.robot import load_robot
+from pipeline.schema import read_parquet
 from pipeline.split import write_splits
 from pipeline.synth import random_joints, synth_dataset, write_synth_splits
 from pipeline.train import LabelledRows, train_models
@@ -36,6 +39,15 @@ TINY = {
     "batch_size": 64,
     "learning_rate": 0.01,
 }
+JOINTS = [f"joint_{i}" for i in range(1, 7)]
+SPLIT_ROWS = {"train": 800, "val": 200, "test": 200}
+# What TINY's models reach on these splits (through onnxruntime), measured 2026-12-16 on the 2-core CPU with
+# one torch thread: FK median position error 68.7 / 75.8 / 75.0 mm (train / val / test), IK FK(IK(pose))
+# median 44.4 / 49.4 / 46.5 mm. The bounds are about twice the worst of those: a 2x regression fails.
+# (Orientation: these tiny models are near chance, ~120 deg median, so no level is asserted; the values
+# are checked against an independent recomputation instead.)
+EVAL_FK_MEDIAN_MM = 150.0
+EVAL_IK_MEDIAN_MM = 100.0
 
 
 @pytest.fixture(scope="module")
@@ -113,22 +125,62 @@ def test_ik_is_scored_by_fk_of_ik_so_another_ik_branch_counts_as_right(robot):
     assert metrics["joint_error_deg"]["max"] > 90  # far from the recorded joints, yet right
 
 
-def test_evaluate_writes_metrics_plots_and_figures(trained, params):
+def _angle_deg(rpy_a: np.ndarray, rpy_b: np.ndarray) -> np.ndarray:
+    """Rotation angle between two roll/pitch/yaw sets, from the trace (independent of evaluate's code)."""
+    trace = np.trace(np.transpose(matrix_from_rpy(rpy_a), (0, 2, 1)) @ matrix_from_rpy(rpy_b), axis1=1, axis2=2)
+    return np.degrees(np.arccos(np.clip((trace - 1) / 2, -1, 1)))
+
+
+def test_evaluate_writes_metrics_plots_and_figures(trained, params, robot):
     metrics = evaluate_models(trained / "models", trained / "splits", params, trained / "out")
     on_disk = json.loads((trained / "out" / "metrics.json").read_text())
     assert on_disk == json.loads(json.dumps(metrics))
-    for split in ("train", "val", "test"):
+    for split, n in SPLIT_ROWS.items():
         fk, ik = on_disk["fk"][split], on_disk["ik"][split]
-        assert fk["rows"] > 0
-        assert set(fk["position_error_mm"]) == {"mean", "median", "p95", "max"}
-        assert fk["orientation_error_deg"]["median"] >= 0 and fk["seed_mae"] > 0
-        assert ik["fk_of_ik_position_error_mm"]["p95"] >= ik["fk_of_ik_position_error_mm"]["median"]
-        assert "joint_error_deg" in ik and "seed_mae" in ik
-        for table in ("pred_vs_true", "workspace_error", "position_error_hist", "orientation_error_hist"):
-            frame = pd.read_csv(trained / "out" / "plots" / f"{table}_{split}.csv")
-            assert len(frame) > 0
-    hist = pd.read_csv(trained / "out" / "plots" / "position_error_hist_test.csv")
-    assert hist["fk_position"].sum() == on_disk["fk"]["test"]["rows"]
+        assert fk["rows"] == n and ik["rows"] == n
+        # every figure is what the exported models give on this split, recomputed here
+        frame = read_parquet(trained / "splits" / f"{split}.parquet")
+        joints, pose = frame[JOINTS].to_numpy(), frame[list(POSE_COLUMNS)].to_numpy()
+        fk_pose = run_onnx(trained / "models" / "fk.onnx", joints)
+        ik_joints = run_onnx(trained / "models" / "ik.onnx", pose)
+        reached = forward_pose(robot, ik_joints)
+        fk_mm = np.linalg.norm(fk_pose[:, :3] - pose[:, :3], axis=1) * 1000
+        ik_mm = np.linalg.norm(reached[:, :3] - pose[:, :3], axis=1) * 1000
+        assert fk["position_error_mm"]["median"] == pytest.approx(np.median(fk_mm), rel=1e-9)
+        assert fk["position_error_mm"]["p95"] == pytest.approx(np.percentile(fk_mm, 95), rel=1e-9)
+        assert fk["position_error_mm"]["max"] == pytest.approx(fk_mm.max(), rel=1e-9)
+        assert fk["orientation_error_deg"]["median"] == pytest.approx(
+            np.median(_angle_deg(fk_pose[:, 3:], pose[:, 3:])), abs=1e-6
+        )
+        assert fk["seed_mae"] == pytest.approx(np.abs(fk_pose - pose).mean(), rel=1e-9)
+        assert ik["fk_of_ik_position_error_mm"]["median"] == pytest.approx(np.median(ik_mm), rel=1e-9)
+        assert ik["fk_of_ik_position_error_mm"]["p95"] == pytest.approx(np.percentile(ik_mm, 95), rel=1e-9)
+        assert ik["fk_of_ik_orientation_error_deg"]["median"] == pytest.approx(
+            np.median(_angle_deg(reached[:, 3:], pose[:, 3:])), abs=1e-6
+        )
+        assert ik["seed_mae"] == pytest.approx(np.abs(ik_joints - joints).mean(), rel=1e-9)
+        wrapped = np.abs((ik_joints - joints + np.pi) % (2 * np.pi) - np.pi)
+        assert ik["joint_error_deg"]["median"] == pytest.approx(np.degrees(np.median(wrapped)), rel=1e-9)
+        # the levels these models reach, with a 2x margin
+        assert fk["position_error_mm"]["median"] <= EVAL_FK_MEDIAN_MM
+        assert ik["fk_of_ik_position_error_mm"]["median"] <= EVAL_IK_MEDIAN_MM
+        # plot tables: rows of this split with their true and predicted values; histograms count every row
+        plots = trained / "out" / "plots"
+        table = pd.read_csv(plots / f"pred_vs_true_{split}.csv")
+        rows = table["row"].to_numpy()
+        assert 0 < len(rows) <= n and len(np.unique(rows)) == len(rows)
+        np.testing.assert_allclose(table[["true_x_m", "true_y_m", "true_z_m"]], pose[rows, :3], atol=1e-8)
+        np.testing.assert_allclose(table[["fk_x_m", "fk_y_m", "fk_z_m"]], fk_pose[rows, :3], atol=1e-8)
+        np.testing.assert_allclose(
+            table[["fk_of_ik_x_m", "fk_of_ik_y_m", "fk_of_ik_z_m"]], reached[rows, :3], atol=1e-8
+        )
+        workspace = pd.read_csv(plots / f"workspace_error_{split}.csv")
+        np.testing.assert_allclose(workspace["fk_position_error_mm"], fk_mm[rows], rtol=1e-7)
+        np.testing.assert_allclose(workspace["ik_position_error_mm"], ik_mm[rows], rtol=1e-7)
+        hist_mm = pd.read_csv(plots / f"position_error_hist_{split}.csv")
+        hist_deg = pd.read_csv(plots / f"orientation_error_hist_{split}.csv")
+        assert hist_mm["fk_position"].sum() == n and hist_mm["ik_position"].sum() == n
+        assert hist_deg["fk_orientation"].sum() == n and hist_deg["ik_orientation"].sum() == n
     for figure in ("pred_vs_true_test", "error_hist_test", "workspace_error_test"):
         assert (trained / "out" / "figures" / f"{figure}.png").read_bytes()[:4] == b"\x89PNG"
 
