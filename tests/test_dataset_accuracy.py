@@ -1,4 +1,13 @@
-"""The per-frame dataset against the simulator's truth (issue 3's accuracy targets), in every format."""
+"""The per-frame dataset against the simulator's truth, in every format.
+
+The bounds are about twice what the product measures on these sessions (not issue 3's targets, which it beats
+by 5-25x), so that a 2x regression fails. Measured 2026-12-16 on these tests' own sessions (the same
+computations, printed): raw 640x480 LED pixel error median 0.023 px, p95 0.041 px; LED world position error median
+0.105 mm, p95 0.32 mm; JPEG 424x240 pixel error median 0.016 px, p95 0.037 px; joints at the image stamp with
+fine encoders p99 9.7e-5 rad, nearest-sample pairing 87x that; with 12-bit encoders p99 7.5e-4 rad (the
+quantisation floor, half a step, is 7.7e-4, so that bound stays at 1e-3); every rejection reason found for every
+truth frame (rates of 1.0, asserted >= 0.99).
+"""
 
 from __future__ import annotations
 
@@ -57,16 +66,16 @@ def test_every_color_frame_has_exactly_one_row_with_one_status(processed_raw):
     to_table(samples, "samples")  # the schema holds
 
 
-def test_led_pixel_is_sub_pixel_accurate_on_raw_frames(processed_raw):
+def test_led_pixel_is_within_a_twentieth_of_a_pixel_on_raw_frames(processed_raw):
     m = _merge(*processed_raw)
     seen = m[m["led_u"].notna() & m["led_u_true"].notna()]
     err = np.hypot(seen["led_u"] - seen["led_u_true"], seen["led_v"] - seen["led_v_true"])
     assert len(err) > 300
-    assert np.median(err) <= 0.2
-    assert np.percentile(err, 95) <= 1.0
+    assert np.median(err) <= 0.05
+    assert np.percentile(err, 95) <= 0.09
 
 
-def test_led_world_position_error_is_below_a_millimetre_median(processed_raw):
+def test_led_world_position_error_is_a_tenth_of_a_millimetre_median(processed_raw):
     m = _merge(*processed_raw)
     ok = m["depth_3D_x"].notna() & (m["expected_status"] != "depth_invalid") & m["led_world_x"].notna()
     d = (
@@ -74,8 +83,8 @@ def test_led_world_position_error_is_below_a_millimetre_median(processed_raw):
         - m.loc[ok, ["led_world_x", "led_world_y", "led_world_z"]].to_numpy()
     )
     err_mm = np.linalg.norm(d, axis=1) * 1000
-    assert np.median(err_mm) <= 1.0
-    assert np.percentile(err_mm, 95) <= 2.5
+    assert np.median(err_mm) <= 0.2
+    assert np.percentile(err_mm, 95) <= 0.65
 
 
 def _joint_errors(rec, truth, params, robot):
@@ -102,15 +111,15 @@ def test_joints_at_the_image_stamp_are_within_1e_3_rad_p99_with_12_bit_encoders(
     assert np.percentile(err, 99) <= 1e-3
 
 
-def test_interpolation_is_what_makes_joints_right_nearest_pairing_is_10x_worse(tmp_path_factory, params, robot):
+def test_interpolation_is_what_makes_joints_right_nearest_pairing_is_40x_worse(tmp_path_factory, params, robot):
     # fine encoders, so that what is measured is the pairing method alone
     rec, truth = _simulate(
         tmp_path_factory, "fine", duration_s=10.0, seed=4, width=320, height=240, encoder_resolution_rad=1e-7
     )
     err, near_err = _joint_errors(rec, truth, params, robot)
     assert len(err) > 50
-    assert np.percentile(err, 99) <= 1e-3
-    assert np.percentile(near_err, 99) >= 10 * np.percentile(err, 99)
+    assert np.percentile(err, 99) <= 2e-4
+    assert np.percentile(near_err, 99) >= 40 * np.percentile(err, 99)
 
 
 def test_each_rejection_reason_is_found_and_no_truth_rejected_frame_is_accepted(processed_raw):
@@ -133,8 +142,8 @@ def test_jpeg_frames_still_give_sub_pixel_led_positions(tmp_path_factory, params
     m = _merge(process_recording(rec, params, robot).samples, truth)
     seen = m[m["led_u"].notna() & m["led_u_true"].notna()]
     err = np.hypot(seen["led_u"] - seen["led_u_true"], seen["led_v"] - seen["led_v_true"])
-    assert np.median(err) <= 0.3
-    assert np.percentile(err, 95) <= 1.0
+    assert np.median(err) <= 0.035
+    assert np.percentile(err, 95) <= 0.08
 
 
 def _content_hash(df: pd.DataFrame) -> str:
