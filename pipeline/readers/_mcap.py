@@ -3,9 +3,16 @@
 Indexed files are read chunk by chunk from the summary's chunk index, merged by log time (like mcap's
 own log-time-order reader, which stays at a few chunks of memory), with chunk CRCs checked: a damaged
 chunk is reported and skipped. Chunks are loaded ahead on worker threads, their messages as views of the
-decompressed chunk (``_mcap_chunks``). Files whose summary cannot be read (truncated, never finalised) are read
-sequentially with ``mcap.stream_reader.StreamReader``, which yields every record before the damage;
-log-time order is then restored chunk by chunk (see ``ordered_by_log_time``).
+decompressed chunk (``_mcap_chunks``). Files whose summary cannot be read (truncated, never finalised) or
+indexes no chunk are read sequentially, record by record up to the Data End record or the damage (each
+record bounded by its own length, so fields a newer writer appends are skipped); log-time order is then
+restored chunk by chunk (see ``ordered_by_log_time``). A file whose tail is zeros (what power loss leaves
+behind a preallocated file) is recognised by one backwards pass over the zeros, not parsed as millions of
+9-byte records.
+
+The spec lets a summary index chunks without repeating their Channel or Schema records (the conformance
+suite writes such files); the missing ones are then read from the data section, in file order up to the
+last one needed (all of it when nothing says which channels there are).
 
 ``mcap``'s ``iter_messages(log_time_order=False)`` is avoided on purpose: it decompresses every chunk
 before the first message (GBs for a large file).
@@ -15,7 +22,7 @@ from __future__ import annotations
 
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from heapq import merge
 from operator import itemgetter
 from pathlib import Path
@@ -23,14 +30,26 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel as McapChannel
-from mcap.records import Chunk, ChunkIndex, Footer, Header, Message, MessageIndex, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import ChunkIndex, Header, MessageIndex, Schema
+from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
 from pipeline.errors import RecordingError
 from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
-from pipeline.readers._mcap_chunks import chunk_loader
+from pipeline.readers._mcap_chunks import (
+    MESSAGE_FIXED,
+    OPCODE_CHANNEL,
+    OPCODE_CHUNK,
+    OPCODE_MESSAGE,
+    OPCODE_SCHEMA,
+    RECORD_PREFIX,
+    ChunkMessage,
+    chunk_data,
+    chunk_loader,
+    chunk_records,
+    parse_definition,
+)
 from pipeline.readers._prefetch import Prefetcher
 from pipeline.readers._typestores import CDR, ROS1, Definition, normalized_msgtype
 
@@ -53,9 +72,45 @@ DAMAGE_ERRORS = (
 _DEFINITION_FORMATS = {SchemaEncoding.ROS2: "msg", SchemaEncoding.ROS1: "msg", SchemaEncoding.ROS2IDL: "idl"}
 
 
+OPCODE_FOOTER = 0x02
+OPCODE_DATA_END = 0x0F
+ZERO_SCAN_BLOCK = 1 << 20  # bytes read per step of the backwards pass over a zero tail
+
+# What one step of a sequential read gives: the records of one chunk, or one record outside chunks.
+Group = list[Schema | McapChannel | ChunkMessage]
+
+
 def _reason(err: BaseException) -> str:
     text = str(err).splitlines()[0] if str(err) else ""
     return text or type(err).__name__
+
+
+class _Cut(Exception):
+    """The sequential read cannot go on at ``offset`` (the file ends, or what follows is not records)."""
+
+    def __init__(self, offset: int, reason: str) -> None:
+        super().__init__(reason)
+        self.offset = offset
+        self.reason = reason
+
+
+def zero_tail_start(fd: int, size: int) -> int:
+    """Where the run of zero bytes that ends the file starts (``size`` when the last byte is not zero).
+
+    One backwards pass in blocks, each stripped by ``bytes.rstrip`` (C speed: ~10 ms per 16 MB), so a
+    gigabyte of zeros costs a read of it, not millions of parsed records.
+    """
+    end = size
+    block = 4096
+    while end > 0:
+        start = max(0, end - block)
+        data = os.pread(fd, end - start, start)
+        kept = len(data.rstrip(b"\0"))
+        if kept:
+            return start + kept
+        end = start
+        block = min(block * 4, ZERO_SCAN_BLOCK)
+    return 0
 
 
 def _channel(channel: McapChannel, schema: Schema | None, count: int) -> Channel:
@@ -75,6 +130,7 @@ class McapSource:
         self.path = path
         self._damage = damage
         self._file = path.open("rb")
+        self._data_counts: dict[int, int] | None = None  # per channel, when a pass over the data counted them
         try:
             self._size = os.fstat(self._file.fileno()).st_size
             self.header = self._read_header()
@@ -114,7 +170,58 @@ class McapSource:
             return None
         if self._damage.start_ns is None:
             self._damage.start_ns = min(ci.message_start_time for ci in summary.chunk_indexes)
+        self._complete_summary(summary)
         return summary
+
+    def _complete_summary(self, summary: Summary) -> None:
+        """Adds to ``summary`` the Channel and Schema records it lacks, from the data section.
+
+        Which channels exist is said by the statistics' per-channel counts and the chunk indexes' message
+        index offsets; a summary that repeats no channel and has neither is read through to the end of the
+        data section (counting the messages on the way, so that counting them needs no second pass).
+        """
+        named = {cid for ci in summary.chunk_indexes for cid in ci.message_index_offsets}
+        if summary.statistics is not None:
+            named |= {cid for cid, n in summary.statistics.channel_message_counts.items() if n}
+        unknown = not summary.channels and not named
+        missing = named - set(summary.channels)
+        if (
+            not unknown
+            and not missing
+            and all(not c.schema_id or c.schema_id in summary.schemas for c in summary.channels.values())
+        ):
+            return
+        counts: dict[int, int] = {}
+        complete = False
+        try:
+            for group in self._record_groups(stop_at_data_end=True):
+                for item in group:
+                    if isinstance(item, tuple):
+                        counts[item[1]] = counts.get(item[1], 0) + 1
+                    elif isinstance(item, Schema):
+                        summary.schemas.setdefault(item.id, item)
+                    else:
+                        summary.channels.setdefault(item.id, item)
+                if (
+                    not unknown
+                    and named <= set(summary.channels)
+                    and all(not c.schema_id or c.schema_id in summary.schemas for c in summary.channels.values())
+                ):
+                    break
+            else:
+                complete = True
+        except (_Cut, *DAMAGE_ERRORS):
+            pass  # the read through the index reports damage where it finds it
+        if complete:
+            self._data_counts = counts
+        lost = named - set(summary.channels)
+        if lost:
+            stats = summary.statistics.channel_message_counts if summary.statistics is not None else {}
+            count = sum(stats.get(cid, 0) for cid in lost)
+            self._damage.lost(
+                f"{self.path.name}: {count or 'the'} messages on channel ids {', '.join(map(str, sorted(lost)))} "
+                "cannot be read: their Channel record is in neither the summary nor the data section"
+            )
 
     @property
     def profile(self) -> str:
@@ -147,6 +254,8 @@ class McapSource:
         """Per channel id: from the statistics record, else the message indexes, else by reading the chunks."""
         if summary.statistics is not None:
             return dict(summary.statistics.channel_message_counts)
+        if self._data_counts is not None:
+            return dict(self._data_counts)
         counts: dict[int, int] = {}
         try:
             for chunk_index in summary.chunk_indexes:
@@ -246,6 +355,67 @@ class McapSource:
         except DAMAGE_ERRORS:
             return "unknown number of"
 
+    def _record_groups(
+        self, stop_at_data_end: bool, on_damaged_chunk: Callable[[int, memoryview, str], None] | None = None
+    ) -> Iterator[Group]:
+        """The data section in file order: one list per chunk (its Schema, Channel and Message records;
+        messages as ``(log_time, channel_id, payload)``), one single-item list per record outside chunks.
+
+        Ends at the Data End record (or the Footer). Raises ``_Cut`` where the file ends early, where a
+        record is not one (opcode 0x00) and where the zero tail begins; a chunk that fails to decompress or
+        its CRC check is passed to ``on_damaged_chunk(offset, reason)`` and skipped (when it runs into the
+        zero tail, the cut is reported instead).
+        """
+        size = self._size
+        zero_from = zero_tail_start(self._file.fileno(), size)
+        handle = self._file
+        offset = len(MAGIC)
+        handle.seek(offset)
+        header_done = False
+        while True:
+            if offset >= zero_from:
+                if zero_from < size:
+                    raise _Cut(offset, f"zero-filled from byte {zero_from} to the end: no records there")
+                raise _Cut(offset, "the file ends before its Data End record")
+            prefix = handle.read(RECORD_PREFIX.size)
+            if len(prefix) < RECORD_PREFIX.size:
+                raise _Cut(offset, "the file ends inside a record header")
+            opcode, length = RECORD_PREFIX.unpack(prefix)
+            end = offset + RECORD_PREFIX.size + length
+            if opcode == 0:
+                raise _Cut(offset, "not a record (opcode 0x00)")
+            if end > size:
+                if zero_from < end:  # a record that would run through the zero tail
+                    raise _Cut(offset, f"zero-filled from byte {zero_from} to the end: no records there")
+                raise _Cut(offset, f"a record of {length} bytes runs past the end of the file")
+            content = memoryview(handle.read(length))
+            if len(content) < length:
+                raise _Cut(offset, "the file ends inside a record")
+            record_offset, offset = offset, end
+            if not header_done:
+                header_done = True  # the Header record, read when the file was opened
+                continue
+            if opcode == OPCODE_CHUNK:
+                try:
+                    group = chunk_records(memoryview(chunk_data(content)))
+                except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
+                    if end > zero_from:
+                        reason = f"zero-filled from byte {zero_from} to the end: no records there"
+                        raise _Cut(record_offset, reason) from None
+                    if on_damaged_chunk is not None:
+                        on_damaged_chunk(record_offset, content, _reason(err))
+                    continue
+                yield group
+            elif opcode == OPCODE_MESSAGE:
+                if length < MESSAGE_FIXED.size:
+                    raise _Cut(record_offset, "a message record shorter than its header")
+                channel_id, _, log_time, _ = MESSAGE_FIXED.unpack_from(content, 0)
+                yield [(log_time, channel_id, content[MESSAGE_FIXED.size :])]
+            elif opcode in (OPCODE_SCHEMA, OPCODE_CHANNEL):
+                yield [parse_definition(opcode, content)]
+            elif opcode == OPCODE_FOOTER or (opcode == OPCODE_DATA_END and stop_at_data_end):
+                return
+
     def _sequential_batches(
         self,
         topics: frozenset[str] | None,
@@ -254,68 +424,69 @@ class McapSource:
         counts: dict[int, int],
     ) -> Iterator[list[TimedRaw]]:
         """Every readable message in file order, one list per chunk; damage is reported, never raised."""
-        self._file.seek(0)
-        records = StreamReader(self._file, emit_chunks=True, record_size_limit=self._size).records
         read = 0
         unknown_channel = 0
         last_log_time: int | None = None
+        groups = self._record_groups(stop_at_data_end=True, on_damaged_chunk=self._report_damaged_chunk)
         while True:
-            offset = self._file.tell()
             try:
-                record = next(records)
+                group = next(groups)
             except StopIteration:
                 break
-            except DAMAGE_ERRORS as err:
+            except _Cut as cut:
                 self._damage.lost(
                     truncation_problem(
                         self._damage,
                         self.path.name,
-                        f"byte {offset} of {self._size}",
-                        _reason(err),
+                        f"byte {cut.offset} of {self._size}",
+                        cut.reason,
                         read,
                         last_log_time,
                     )
                 )
                 break
-            if isinstance(record, Chunk):
-                try:
-                    inner = breakup_chunk(record, validate_crc=True)
-                except Exception as err:  # see _chunk_messages
-                    self._damage.lost(
-                        f"{self.path.name}: chunk at byte {offset} (log time "
-                        f"{seconds(record.message_start_time, self._damage.start_ns):.1f}-"
-                        f"{seconds(record.message_end_time, self._damage.start_ns):.1f} s) is damaged "
-                        f"({_reason(err)}): its messages are lost"
-                    )
-                    continue
-            elif isinstance(record, Footer):
+            except DAMAGE_ERRORS as err:
+                where = f"byte {self._file.tell()} of {self._size}"
+                self._damage.lost(
+                    truncation_problem(self._damage, self.path.name, where, _reason(err), read, last_log_time)
+                )
                 break
-            else:
-                inner = [record]
             batch: list[TimedRaw] = []
-            for item in inner:
-                if isinstance(item, Schema):
-                    schemas[item.id] = item
-                elif isinstance(item, McapChannel):
-                    channels[item.id] = item
-                elif isinstance(item, Message):
-                    channel = channels.get(item.channel_id)
+            for item in group:
+                if isinstance(item, tuple):
+                    log_time, channel_id, data = item
+                    channel = channels.get(channel_id)
                     if channel is None:
                         unknown_channel += 1
                         continue
                     read += 1
-                    counts[item.channel_id] = counts.get(item.channel_id, 0) + 1
+                    counts[channel_id] = counts.get(channel_id, 0) + 1
                     if self._damage.start_ns is None:
-                        self._damage.start_ns = item.log_time
-                    last_log_time = item.log_time if last_log_time is None else max(last_log_time, item.log_time)
+                        self._damage.start_ns = log_time
+                    last_log_time = log_time if last_log_time is None else max(last_log_time, log_time)
                     if topics is None or channel.topic in topics:
-                        batch.append((item.log_time, channel.topic, item.data))
+                        batch.append((log_time, channel.topic, data))
+                elif isinstance(item, Schema):
+                    schemas[item.id] = item
+                else:
+                    channels[item.id] = item
             if batch:
                 yield batch
         if unknown_channel:
             self._damage.lost(
                 f"{self.path.name}: {unknown_channel} messages belong to channels whose description is lost"
             )
+
+    def _report_damaged_chunk(self, offset: int, content: memoryview, reason: str) -> None:
+        start, end = struct.unpack_from("<QQ", content, 0) if len(content) >= 16 else (None, None)
+        span = (
+            f" (log time {seconds(start, self._damage.start_ns):.1f}-{seconds(end, self._damage.start_ns):.1f} s)"
+            if start is not None and end is not None
+            else ""
+        )
+        self._damage.lost(
+            f"{self.path.name}: chunk at byte {offset}{span} is damaged ({reason}): its messages are lost"
+        )
 
     def close(self) -> None:
         for loader in list(self._loaders):  # readers abandoned unfinished: stop their threads first

@@ -19,16 +19,20 @@ from __future__ import annotations
 import os
 import struct
 from collections.abc import Sequence
+from io import BytesIO
 from operator import itemgetter
 
 import lz4.frame
 import zstandard
 from isal import isal_zlib
-from mcap.exceptions import McapError
-from mcap.records import ChunkIndex
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel, ChunkIndex, Schema
 
 from pipeline.readers._prefetch import Prefetcher
 
+OPCODE_SCHEMA = 0x03
+OPCODE_CHANNEL = 0x04
 OPCODE_MESSAGE = 0x05
 OPCODE_CHUNK = 0x06
 RECORD_PREFIX = struct.Struct("<BQ")  # opcode, content length
@@ -60,28 +64,67 @@ def load_chunk(fd: int, chunk_index: ChunkIndex, channel_ids: frozenset[int]) ->
     opcode, length = RECORD_PREFIX.unpack_from(record, 0)
     if opcode != OPCODE_CHUNK:
         raise McapError(f"the chunk index points at a record of opcode {opcode:#04x}, not a chunk")
-    pos = RECORD_PREFIX.size
-    end = pos + length
+    end = RECORD_PREFIX.size + length
     if end > len(record):
         raise McapError("chunk record length exceeds its index entry")
-    _, _, uncompressed_size, crc = CHUNK_FIXED.unpack_from(record, pos)
-    pos += CHUNK_FIXED.size
-    (name_len,) = U32.unpack_from(record, pos)
+    return _messages(memoryview(chunk_data(record[RECORD_PREFIX.size : end])), channel_ids)
+
+
+def chunk_data(content: memoryview) -> bytes | memoryview:
+    """The decompressed, CRC-checked records of a chunk record's content (what follows opcode and length)."""
+    _, _, uncompressed_size, crc = CHUNK_FIXED.unpack_from(content, 0)
+    pos = CHUNK_FIXED.size
+    (name_len,) = U32.unpack_from(content, pos)
     pos += U32.size
-    compression = bytes(record[pos : pos + name_len]).decode("utf-8")
+    compression = bytes(content[pos : pos + name_len]).decode("utf-8")
     pos += name_len
-    (records_len,) = U64.unpack_from(record, pos)
+    (records_len,) = U64.unpack_from(content, pos)
     pos += U64.size
-    if pos + records_len > end:
+    if pos + records_len > len(content):
         raise McapError("chunk records length exceeds the chunk record")
-    data = _decompress(compression, record[pos : pos + records_len], uncompressed_size)
+    data = _decompress(compression, content[pos : pos + records_len], uncompressed_size)
     if len(data) != uncompressed_size:
         raise McapError(f"chunk decompressed to {len(data)} bytes, expected {uncompressed_size}")
     if crc != 0:
         actual = isal_zlib.crc32(data)
         if actual != crc:
             raise McapError(f"chunk CRC mismatch: expected {crc}, computed {actual}")
-    return _messages(memoryview(data), channel_ids)
+    return data
+
+
+def chunk_records(data: memoryview) -> list[Schema | Channel | ChunkMessage]:
+    """Every Schema, Channel and Message record of decompressed chunk records, in order; messages as
+    ``(log_time, channel_id, payload view)``. Records are bounded by their own length, so fields added at
+    their end (the spec allows it; the conformance suite's padding) are skipped: mcap's ``breakup_chunk``
+    reads Schema and Channel records field by field and loses its place on such bytes."""
+    out: list[Schema | Channel | ChunkMessage] = []
+    pos, size = 0, len(data)
+    while pos < size:
+        if pos + RECORD_PREFIX.size > size:
+            raise McapError("record header inside the chunk runs past its end")
+        opcode, length = RECORD_PREFIX.unpack_from(data, pos)
+        pos += RECORD_PREFIX.size
+        if pos + length > size:
+            raise McapError("record inside the chunk runs past its end")
+        if opcode == OPCODE_MESSAGE:
+            if length < MESSAGE_FIXED.size:
+                raise McapError("message record inside the chunk is shorter than its header")
+            channel_id, _, log_time, _ = MESSAGE_FIXED.unpack_from(data, pos)
+            out.append((log_time, channel_id, data[pos + MESSAGE_FIXED.size : pos + length]))
+        elif opcode in (OPCODE_SCHEMA, OPCODE_CHANNEL):
+            out.append(parse_definition(opcode, data[pos : pos + length]))
+        pos += length
+    return out
+
+
+def parse_definition(opcode: int, content: memoryview) -> Schema | Channel:
+    """A Schema or Channel record from its content alone (bytes after its fields are ignored)."""
+    stream = ReadDataStream(BytesIO(content))
+    try:
+        return Schema.read(stream) if opcode == OPCODE_SCHEMA else Channel.read(stream)
+    except (EndOfFile, struct.error, UnicodeDecodeError) as err:
+        kind = "schema" if opcode == OPCODE_SCHEMA else "channel"
+        raise McapError(f"{kind} record is shorter than its fields ({type(err).__name__})") from None
 
 
 def _messages(data: memoryview, channel_ids: frozenset[int]) -> list[ChunkMessage]:

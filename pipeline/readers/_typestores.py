@@ -10,9 +10,10 @@ keeps large arrays (image data) as views into the serialized buffer.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 from typing import Any
 
 from rosbags.serde import SerdeError
@@ -56,6 +57,13 @@ class Definition:
 
 
 def _parse(definition: Definition) -> dict[str, Any]:
+    """The types a definition declares; a fresh dict over a cached parse (rosbags' parser takes ~20 ms
+    for a long .msg text, and a batch opens the same few definitions in every recording)."""
+    return dict(_parsed(definition))
+
+
+@cache
+def _parsed(definition: Definition) -> dict[str, Any]:
     if definition.fmt == "idl":
         sep = "=" * 80 + "\n"
         types: dict[str, Any] = {}
@@ -82,24 +90,40 @@ def _names_used(store: Typestore, msgtype: str, seen: set[str]) -> None:
             _names_used(store, node[1], seen)
 
 
+_STORE_LOCK = threading.Lock()
+
+
+@lru_cache(maxsize=16)
+def _embedded_store(serialization: str, definitions: tuple[Definition, ...]) -> tuple[Typestore, tuple[str, ...]]:
+    """A typestore of ``definitions`` and the problems met parsing them. Cached: the recordings of one
+    lab embed the same definitions, and a store compiles each type's deserialiser once (rosbags generates
+    its code on first use: ~5-50 ms per type), so every further recording decodes at once. The store only
+    grows by standard types that ``MessageTypes._complete`` adds from the built-in store, the same for
+    every recording that shares it."""
+    del serialization  # part of the key: the same text is a different type in ROS 1 and ROS 2 data
+    store = get_typestore(Stores.EMPTY)
+    problems: list[str] = []
+    for definition in definitions:
+        if not definition.fmt or not definition.text.strip() or definition.msgtype in store.types:
+            continue
+        try:
+            types = _parse(definition)
+            fresh = {name: typ for name, typ in types.items() if name not in store.fielddefs}
+            store.register(fresh)
+        except (TypesysError, ValueError, KeyError, IndexError) as err:
+            first = str(err).splitlines()[0] if str(err) else type(err).__name__
+            problems.append(f"message definition of {definition.msgtype} cannot be parsed ({first})")
+    return store, tuple(problems)
+
+
 class MessageTypes:
     """Decoders for the message types of one recording (one serialization: all CDR or all ROS 1)."""
 
     def __init__(self, serialization: str, definitions: Iterable[Definition]) -> None:
         self.serialization = serialization
         self.fallback = builtin_typestore(serialization)
-        self.embedded = get_typestore(Stores.EMPTY)
-        self.problems: list[str] = []
-        for definition in definitions:
-            if not definition.fmt or not definition.text.strip() or definition.msgtype in self.embedded.types:
-                continue
-            try:
-                types = _parse(definition)
-                fresh = {name: typ for name, typ in types.items() if name not in self.embedded.fielddefs}
-                self.embedded.register(fresh)
-            except (TypesysError, ValueError, KeyError, IndexError) as err:
-                first = str(err).splitlines()[0] if str(err) else type(err).__name__
-                self.problems.append(f"message definition of {definition.msgtype} cannot be parsed ({first})")
+        self.embedded, problems = _embedded_store(serialization, tuple(definitions))
+        self.problems: list[str] = list(problems)
         self._decoders: dict[str, Decode | None] = {}
 
     def _store_for(self, msgtype: str) -> Typestore | None:
@@ -112,6 +136,10 @@ class MessageTypes:
         return None
 
     def _complete(self, msgtype: str) -> bool:
+        with _STORE_LOCK:  # the embedded store may be shared with other recordings (``_embedded_store``)
+            return self._complete_locked(msgtype)
+
+    def _complete_locked(self, msgtype: str) -> bool:
         while True:
             try:
                 _names_used(self.embedded, msgtype, set())
