@@ -10,3 +10,5 @@ if [ ! -x .venv/bin/python ]; then
 fi
 # torch is pinned to the CPU build that lies on these machines (torch==2.13.0 in pyproject.toml).
 .venv/bin/pip install -q -e '.[dev]'
+# LeRobot (export lerobot and its test) beside the pinned torch: --no-deps installs, see the script.
+bash scripts/install_lerobot.sh
