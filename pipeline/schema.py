@@ -13,8 +13,8 @@ import yaml
 
 from pipeline.atomic import atomic_path
 from pipeline.errors import DataError
+from pipeline.resources import has_schema, schema_text
 
-SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
 _ARROW_TYPES = {
     "string": pa.string(),
     "int32": pa.int32(),
@@ -59,7 +59,7 @@ class TableSchema:
 
 @cache
 def load_schema(name: str) -> TableSchema:
-    data = yaml.safe_load((SCHEMA_DIR / f"{name}.yaml").read_text(encoding="utf-8"))
+    data = yaml.safe_load(schema_text(name))  # schemas/ of the checkout, or the wheel's copy
     cols = tuple(
         Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"]
     )
@@ -122,10 +122,14 @@ def read_parquet(path: str | Path, schema_name: str | None = None) -> pd.DataFra
     Columns the schema (named here, or recorded in the file's metadata) declares nullable, and any integer
     column holding nulls, are nullable ints; the rest keep numpy dtypes.
     """
-    table = pq.read_table(path)
+    return frame_from_table(pq.read_table(path), schema_name)
+
+
+def frame_from_table(table: pa.Table, schema_name: str | None = None) -> pd.DataFrame:
+    """An Arrow table as a DataFrame, nullable ints as pandas' Int64/Int32 (see :func:`read_parquet`)."""
     name = schema_name or (table.schema.metadata or {}).get(b"armpipe.schema", b"").decode() or None
     nullable: set[str] = set()
-    if name and (SCHEMA_DIR / f"{name}.yaml").exists():
+    if name and has_schema(name):
         nullable = {c.name for c in load_schema(name).columns if c.type.startswith("int") and c.nullable}
     for f in table.schema:
         if pa.types.is_integer(f.type) and table.column(f.name).null_count:

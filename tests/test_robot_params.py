@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 import yaml
 
@@ -48,6 +51,74 @@ def test_robot_problems_are_gathered_into_one_message(tmp_path):
     assert "joint 5 missing key(s) alpha" in msg
     assert "missing key 'tool'" in msg
     assert "\n" not in msg
+
+
+def test_non_finite_numbers_are_errors(tmp_path):
+    data = _robot_dict()
+    data["tool"]["xyz"][2] = float("nan")
+    data["base"]["xyz"][0] = float("inf")
+    data["joints"][1]["d"] = float("-inf")
+    with pytest.raises(ConfigError) as info:
+        load_robot(_write(tmp_path, data))
+    msg = str(info.value)
+    assert msg.startswith(f"{tmp_path / 'robot.yaml'}: invalid robot description: ")
+    assert "joint_2.d must be finite, got -inf" in msg
+    assert "tool.xyz[2] must be finite, got nan" in msg
+    assert "base.xyz[0] must be finite, got inf" in msg
+    assert "\n" not in msg
+
+
+def test_nan_written_as_yaml_nan_is_refused(tmp_path):
+    text = Path("robots/hex7bot_left.yaml").read_text(encoding="utf-8")
+    path = tmp_path / "r.yaml"
+    path.write_text(text.replace("tool: {xyz: [0.0, 0.0, 0.08]", "tool: {xyz: [0.0, .nan, 0.08]"), encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"r\.yaml: invalid robot description: tool\.xyz\[1\] must be finite"):
+        load_robot(path)
+
+
+def test_unknown_keys_and_wrong_types_are_all_reported_at_once(tmp_path):
+    data = _robot_dict()
+    data["colour"] = "red"  # unknown top-level key
+    data["joints"][0]["alpah"] = 0.0  # a typo: unknown joint key
+    data["joints"][1]["a"] = "0.12"  # a string, not a number
+    data["joints"][2]["upper"] = True  # a bool is not a number
+    data["joints"][3]["name"] = 4  # a name must be a string
+    data["tool"]["xyz"] = [0.0, 0.08]  # two numbers
+    data["base"]["rpy_deg"] = [0, 0, 90]  # unknown pose key
+    data["name"] = ""
+    with pytest.raises(ConfigError) as info:
+        load_robot(_write(tmp_path, data))
+    msg = str(info.value)
+    for expected in (
+        "unknown key(s) 'colour'",
+        "joint 1 has unknown key(s) 'alpah'",
+        "joint_2.a must be a number, got '0.12'",
+        "joint_3.upper must be a number, got True",
+        "joint 4 name must be a non-empty string, got 4",
+        "tool.xyz must be a list of 3 numbers, got [0.0, 0.08]",
+        "'base' has unknown key(s) 'rpy_deg'",
+        "name must be a non-empty string, got ''",
+    ):
+        assert expected in msg, (expected, msg)
+    assert msg.count(str(tmp_path / "robot.yaml")) == 1 and "\n" not in msg
+
+
+def test_duplicate_joint_names_are_named(tmp_path):
+    data = _robot_dict()
+    data["joints"][5]["name"] = "joint_1"
+    with pytest.raises(ConfigError, match=r"joint names are not unique \(joint_1\)"):
+        load_robot(_write(tmp_path, data))
+
+
+def test_a_valid_robot_with_integers_and_no_offset_or_base_loads(tmp_path):
+    data = _robot_dict()
+    for joint in data["joints"]:
+        joint.pop("offset")
+    data["joints"][0]["d"] = 0  # an int is a number
+    del data["base"]
+    robot = load_robot(_write(tmp_path, data))
+    assert robot.joints[0].d == 0.0 and robot.joints[0].offset == 0.0
+    assert (robot.base2world == np.eye(4)).all()
 
 
 def test_robot_file_that_is_not_yaml_gives_one_line(tmp_path):

@@ -1,0 +1,132 @@
+"""A built wheel works outside the repository: data files from the package, the same samples as the checkout.
+
+The wheel is built from a copy of the working tree (``pip wheel --no-build-isolation``, offline, with the
+project venv's setuptools) and installed with ``pip install --no-deps --target``; it runs on the project venv's
+interpreter with PYTHONPATH set to that target, so the installed package, not the editable checkout, is what gets
+imported (checked through ``pipeline.__file__``), while the dependencies come from the venv.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from pipeline import resources
+from pipeline.errors import ConfigError
+from pipeline.robot import load_robot
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "recordings" / "lab_session_demo.mcap"
+SOURCE = ["pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "params.yaml", "pipeline", "schemas", "robots"]
+
+
+# --- the checkout: resources come from the top level, never from the working directory ----------------------
+
+
+def test_a_checkout_reads_its_top_level_data_files(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a working directory with a robots/ of its own must not matter
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "hex7bot_left.yaml").write_text("not: a robot\n", encoding="utf-8")
+    assert Path(str(resources.resource_root())) == REPO and not resources.is_packaged()
+    assert resources.schema_text("samples") == (REPO / "schemas" / "samples.yaml").read_text(encoding="utf-8")
+    assert resources.bundled_robot_names() == ["hex7bot_left", "hex7bot_right"]
+    assert resources.bundled_robot_path("hex7bot_right") == REPO / "robots" / "hex7bot_right.yaml"
+    assert resources.default_params_text() == (REPO / "params.yaml").read_text(encoding="utf-8")
+    assert set(resources.schema_names()) >= {"samples", "truth"}
+
+
+def test_a_missing_bundled_robot_path_loads_the_bundled_copy(tmp_path):
+    robot = load_robot(tmp_path / "elsewhere" / "robots" / "hex7bot_left.yaml")
+    assert robot.source == str(REPO / "robots" / "hex7bot_left.yaml")
+    assert robot.joint_names[0] == "joint_1"
+    assert resources.resolve_robot_path("robots/hex7bot_left.yaml", tmp_path) == REPO / "robots" / "hex7bot_left.yaml"
+    mine = tmp_path / "robots" / "hex7bot_left.yaml"  # a lab's own file of that name wins where it exists
+    mine.parent.mkdir()
+    shutil.copyfile(REPO / "robots" / "hex7bot_left.yaml", mine)
+    assert resources.resolve_robot_path("robots/hex7bot_left.yaml", tmp_path) == mine
+    assert load_robot(mine).source == str(mine)
+
+
+def test_a_missing_robot_that_is_not_bundled_is_a_one_line_error(tmp_path):
+    with pytest.raises(ConfigError, match=r"robots/arm9\.yaml: cannot read robot file"):
+        load_robot(tmp_path / "robots" / "arm9.yaml")
+    with pytest.raises(FileNotFoundError, match="no bundled robot 'arm9'"):
+        resources.bundled_robot_path("arm9")
+    with pytest.raises(FileNotFoundError, match="no table schema 'nope'"):
+        resources.schema_text("nope")
+
+
+# --- the wheel ---------------------------------------------------------------------------------------------
+
+
+def _build_and_install(tmp_path: Path) -> Path:
+    src = tmp_path / "src"
+    for name in SOURCE:
+        if (REPO / name).is_dir():
+            shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "_resources"))
+        else:
+            src.mkdir(exist_ok=True)
+            shutil.copyfile(REPO / name, src / name)
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "--no-input", "-q"]
+    env = dict(os.environ, PIP_NO_INDEX="1")  # offline: nothing may be fetched
+    dist = tmp_path / "dist"
+    subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", dist, src], check=True, env=env,
+                   capture_output=True, timeout=300)  # fmt: skip
+    wheels = list(dist.glob("armpipe-*.whl"))
+    assert len(wheels) == 1
+    site = tmp_path / "site"
+    subprocess.run([*pip, "install", "--no-deps", "--target", site, wheels[0]], check=True, env=env,
+                   capture_output=True, timeout=300)  # fmt: skip
+    return site
+
+
+def _wheel_env(site: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "ARMPIPE_LOG")}
+    env["PYTHONPATH"] = str(site)
+    env["PYTHONSAFEPATH"] = "1"  # no script directory or cwd on sys.path
+    return env
+
+
+@pytest.mark.slow
+def test_a_wheel_installed_outside_the_repo_runs_the_sample_like_the_checkout(tmp_path):
+    site = _build_and_install(tmp_path)
+    env = _wheel_env(site)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    probe = subprocess.run(
+        [sys.executable, "-c", "import pipeline, pipeline.resources as r; print(pipeline.__file__); "
+         "print(r.resource_root()); print(r.bundled_robot_path('hex7bot_left'))"],
+        cwd=outside, env=env, capture_output=True, text=True, timeout=120, check=True,
+    )  # fmt: skip
+    module, root, robot = probe.stdout.splitlines()
+    assert Path(module).is_relative_to(site), "the editable checkout was imported, not the wheel"
+    assert Path(root) == site / "pipeline" / "_resources" and Path(robot).is_relative_to(site)
+    armpipe = site / "bin" / "armpipe"
+    # no params file, no robots/ and no schemas/ here: defaults and bundled files from the package
+    wheel_run = subprocess.run(
+        [str(armpipe), "-q", "run", str(SAMPLE), "--out", "out", "--skip-train"],
+        cwd=outside, env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert wheel_run.returncode == 0, wheel_run.stderr
+    inspected = subprocess.run(
+        [str(armpipe), "inspect", str(SAMPLE)], cwd=outside, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert inspected.returncode == 0, inspected.stderr
+    assert "joint names are not checked" not in inspected.stdout  # the bundled robot was found
+
+    checkout_run = subprocess.run(
+        [str(Path(sys.executable).parent / "armpipe"), "-q", "run", str(SAMPLE), "--params", "params.yaml",
+         "--out", str(tmp_path / "ref"), "--skip-train"],
+        cwd=REPO, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert checkout_run.returncode == 0, checkout_run.stderr
+    wheel = pd.read_parquet(outside / "out" / "samples.parquet")
+    checkout = pd.read_parquet(tmp_path / "ref" / "samples.parquet")
+    assert len(wheel) == 450 and (wheel["status"] == "accepted").sum() > 0
+    pd.testing.assert_frame_equal(wheel, checkout, check_exact=True)
