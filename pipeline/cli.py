@@ -300,6 +300,83 @@ def synth_dataset(
             typer.echo(f"{name}: {path}")
 
 
+# --- export: a run directory for other tools (LeRobot, Foxglove) ---------------------------------------------
+
+export_app = typer.Typer(no_args_is_help=True, help="A run directory for other tools: LeRobot datasets, Foxglove.")
+app.add_typer(export_app, name="export")
+RecordingOpt = Annotated[
+    list[str] | None, typer.Option("--recording", help="export only this recording (repeatable; default: all)")
+]
+SearchOpt = Annotated[
+    list[Path] | None, typer.Option("--recordings", help="folder to look for moved recordings in (repeatable)")
+]
+
+
+def _export_robot(params: Path | None):
+    """The robot of the params (its name, its frames), or None without a params file."""
+    if params is None and not Path("params.yaml").exists():
+        return None
+    return _params(params).load_robot()
+
+
+@export_app.command("lerobot")
+def export_lerobot_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="the --out directory of `armpipe run`")],
+    out: Annotated[Path, typer.Argument(help="new LeRobotDataset directory")],
+    episodes: Annotated[str, typer.Option("--episodes", help="trajectory | recording")] = "trajectory",
+    recording: RecordingOpt = None,
+    recordings: SearchOpt = None,
+    repo_id: Annotated[str | None, typer.Option("--repo-id", help="default: armpipe/<OUT name>")] = None,
+    task: Annotated[str | None, typer.Option("--task", help="the episodes' task text")] = None,
+    params: Annotated[Path | None, typer.Option("--params", help="params YAML (robot name)")] = None,
+) -> None:
+    """The run's accepted frames as a LeRobotDataset (format v3.0), written with LeRobot's own API."""
+    from pipeline.exporters.lerobot import DEFAULT_TASK, export_lerobot
+
+    robot = _export_robot(params)
+    result = export_lerobot(
+        run_dir,
+        out,
+        episodes=episodes,
+        recordings=recording,
+        search=recordings or (),
+        repo_id=repo_id,
+        task=task or DEFAULT_TASK,
+        robot_type=robot.name if robot is not None else None,
+    )
+    if not logs.is_quiet():
+        splits = ", ".join(f"{k} {v}" for k, v in result.splits.items())
+        typer.echo(
+            f"wrote {result.root}: {result.episodes} episodes, {result.frames} frames at {result.fps} fps ({splits})"
+        )
+
+
+@export_app.command("foxglove")
+def export_foxglove_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="the --out directory of `armpipe run`")],
+    out: Annotated[Path, typer.Argument(help="the .mcap file to write")],
+    recording: RecordingOpt = None,
+    recordings: SearchOpt = None,
+    image: Annotated[str, typer.Option("--image", help="jpeg | raw (rgb8, lossless, ~10x larger)")] = "jpeg",
+    jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", min=1, max=100)] = 90,
+    params: Annotated[Path | None, typer.Option("--params", help="params YAML (the robot: arm frames)")] = None,
+) -> None:
+    """Frames, annotations, 3D points, transforms and per-frame status as an MCAP file for the Foxglove app."""
+    from pipeline.exporters.foxglove import export_foxglove
+
+    result = export_foxglove(
+        run_dir,
+        out,
+        _export_robot(params),
+        recordings=recording,
+        search=recordings or (),
+        image_format=image,
+        jpeg_quality=jpeg_quality,
+    )
+    if not logs.is_quiet():
+        typer.echo(f"wrote {result.path}: {result.frames} frames of {', '.join(result.recordings)}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point. Exit status: 0 done; 2 usage errors (click's own message) and bad input
     (PipelineError: one line); 130 interrupted; 1 anything unforeseen (one line; ``-v`` or ARMPIPE_DEBUG=1 adds
