@@ -26,6 +26,10 @@ detect:
   halo_min_red_ratio: 1.35      # mean R / max(G, B) in the ring around the core
   min_confidence: 0.5           # below this the frame is led_not_found
   window_px: 7                  # half-size of the centroid window around the peak
+  core_min_contrast: 150.0      # the core's lowest channel above the local background's (rejects reflections)
+  occlusion_max_asymmetry: 0.13 # point asymmetry of the blob above which the frame is led_occluded
+  static_min_travel_px: 8.0     # a site seen while a second detection travels this far is a static false LED
+  jump_px: 6.0                  # off the line between its neighbours in time by more: led_jump
 depth:
   window_px: 3                  # half-size of the depth window around the LED pixel
   min_valid_fraction: 0.3       # fewer valid depth pixels than this -> depth_invalid

@@ -9,6 +9,8 @@ after a JPEG q90 round trip. On the same frames, in the same run, the baselines 
   hsv_cc       RGB->HSV + two inRange + connectedComponentsWithStats
   hsv_minmax   RGB->HSV + inRange + minMaxLoc
   rmax_minmax  R - max(G, B) + minMaxLoc              (the old node's brightest-red-pixel core)
+  baseline_detector  detect_led as it was before issue 12 (pipeline/detect.py at BASELINE_COMMIT, loaded
+                     from git): the hard-scene work must stay within 1.5x of its cost per frame
 Each figure is the best of ``--repeats`` passes over all frames (the machine is shared: the best pass
 is the least disturbed one), in ms per frame, with detect_led's ratio to each baseline. The target is
 <= 2 ms per 640x480 frame. Results: bench/results/detect.json.
@@ -17,8 +19,10 @@ is the least disturbed one), in ms per frame, with detect_led's ratio to each ba
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import time
+import types
 from collections.abc import Callable
 from pathlib import Path
 
@@ -34,6 +38,25 @@ from pipeline.simulate.render import Distractor, render_color  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "detect.json"
 SIZES = ((640, 480), (424, 240))
+# pipeline/detect.py before issue 12's hard-scene detector (its cost is the reference: <= 1.5x of it).
+BASELINE_COMMIT = "bcb2323"
+BASELINE_MAX_RATIO = 1.5
+
+
+def load_baseline_detect() -> Callable[[np.ndarray], object]:
+    """detect_led as of BASELINE_COMMIT (source from git), with its own default params."""
+    source = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{BASELINE_COMMIT}:pipeline/detect.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    module = types.ModuleType("baseline_detect")
+    module.__dict__["__name__"] = "baseline_detect"
+    sys.modules["baseline_detect"] = module  # dataclasses look their module up
+    exec(compile(source, "baseline_detect.py", "exec"), module.__dict__)  # the source is our own git history
+    params = module.DetectParams()
+    return lambda rgb: module.detect_led(rgb, params)
 
 
 def frames_for(width: int, height: int, n: int, rng: np.random.Generator) -> dict[str, list[np.ndarray]]:
@@ -95,7 +118,12 @@ def main() -> None:
     params = DetectParams()
     rng = np.random.default_rng(args.seed)
     results: dict[str, object] = {"opencv": cv2.__version__, "threads": 1, "repeats": args.repeats, "sizes": {}}
-    baselines = {"hsv_cc": hsv_cc, "hsv_minmax": hsv_minmax, "rmax_minmax": rmax_minmax}
+    baselines = {
+        "hsv_cc": hsv_cc,
+        "hsv_minmax": hsv_minmax,
+        "rmax_minmax": rmax_minmax,
+        "baseline_detector": load_baseline_detect(),
+    }
     for width, height in SIZES:
         sets = frames_for(width, height, args.frames, rng)
         entry: dict[str, object] = {"frames": args.frames}
@@ -122,6 +150,15 @@ def main() -> None:
     results["target_ms_640x480"] = 2.0
     results["meets_target"] = bool(target <= 2.0)
     print(f"640x480 raw: {target:.3f} ms per frame (target <= 2 ms): {'ok' if target <= 2.0 else 'MISSED'}")
+    worst = max(
+        entry[name]["ratios"]["baseline_detector"]  # type: ignore[index]
+        for entry in results["sizes"].values()  # type: ignore[union-attr]
+        for name in ("raw", "jpeg")
+    )
+    results["baseline_commit"] = BASELINE_COMMIT
+    results["worst_ratio_to_baseline_detector"] = worst
+    verdict = "ok" if worst <= BASELINE_MAX_RATIO else "MISSED"
+    print(f"cost vs the detector at {BASELINE_COMMIT}: worst x{worst:.2f} (target <= x{BASELINE_MAX_RATIO}): {verdict}")
     write_json_atomic(RESULTS, results)
     print(f"wrote {RESULTS.relative_to(ROOT)}")
 

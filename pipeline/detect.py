@@ -27,6 +27,7 @@ OpenCV and CameraInfo K.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -55,6 +56,9 @@ HALO_RING_OUTER_PX = 3.5
 CORE_SEARCH_MARGIN_PX = 4
 # A later candidate this far (px) beyond an analysed core's halo ring is a peak of the same halo.
 SAME_BLOB_MARGIN_PX = 4.0
+# A runner-up closer than this (px) to the chosen detection is a second core of the same blob (a bloom
+# or an occluder can split one), not a second light.
+ALT_MIN_SEPARATION_PX = 8.0
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,10 @@ class DetectParams:
     halo_min_red_ratio: float = 1.35  # mean R / max(mean G, mean B) in the ring around the core
     min_confidence: float = 0.5  # below this the frame is led_not_found
     window_px: int = 7  # half-size of the analysis window around a candidate
+    core_min_contrast: float = 150.0  # the core's lowest channel above the local background's (0-255)
+    occlusion_max_asymmetry: float = 0.13  # point asymmetry of the blob above which it is led_occluded
+    static_min_travel_px: float = 8.0  # a site seen while a second detection travels this far is false
+    jump_px: float = 6.0  # a detection this far from the line between its neighbours in time is a jump
 
     def __post_init__(self) -> None:
         problems = []
@@ -79,6 +87,14 @@ class DetectParams:
             problems.append(f"detect.min_confidence must be in [0, 1], got {self.min_confidence}")
         if not (isinstance(self.window_px, int) and 3 <= self.window_px <= 64):
             problems.append(f"detect.window_px must be an integer in [3, 64], got {self.window_px}")
+        if not 0.0 <= self.core_min_contrast < 255.0:
+            problems.append(f"detect.core_min_contrast must be in [0, 255), got {self.core_min_contrast}")
+        if not 0.0 < self.occlusion_max_asymmetry <= 1.0:
+            problems.append(f"detect.occlusion_max_asymmetry must be in (0, 1], got {self.occlusion_max_asymmetry}")
+        if not self.static_min_travel_px > 0:
+            problems.append(f"detect.static_min_travel_px must be > 0, got {self.static_min_travel_px}")
+        if not self.jump_px > 0:
+            problems.append(f"detect.jump_px must be > 0, got {self.jump_px}")
         if problems:
             raise ConfigError("; ".join(problems))
 
@@ -106,6 +122,16 @@ class LedDetection:
     peak_value: float
     halo_red_ratio: float
     core_area_px: int
+    # Point asymmetry of the background-subtracted blob about (u, v), 0 (symmetric) to 1; above
+    # ``occlusion_max_asymmetry`` the LED is partly covered (``occluded``) and (u, v) is biased away from
+    # the cover: the frame stays found, flagged.
+    asymmetry: float = 0.0
+    occluded: bool = False
+    # The runner-up: another candidate in the frame that passed every test (NaN: none). Cross-frame
+    # checks fall back to it when the chosen one is a static false LED.
+    alt_u: float = math.nan
+    alt_v: float = math.nan
+    alt_occluded: bool = False
 
 
 NOT_FOUND = LedDetection(False, math.nan, math.nan, 0.0, 0.0, 1.0, 0)
@@ -207,6 +233,71 @@ def _centroid(intensity: NDArray[np.float32], u: float, v: float, sigma: float) 
     return u, v
 
 
+def _border(image: NDArray) -> NDArray:
+    """The outermost ring of pixels of a 2-D window, as one flat array."""
+    return np.concatenate([image[0], image[-1], image[1:-1, 0], image[1:-1, -1]])
+
+
+def _border_rows_cols(height: int, width: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    rows = np.arange(height, dtype=np.float64)
+    cols = np.arange(width, dtype=np.float64)
+    border_rows = np.concatenate([np.zeros(width), np.full(width, height - 1.0), rows[1:-1], rows[1:-1]])
+    border_cols = np.concatenate([cols, cols, np.zeros(height - 2), np.full(height - 2, width - 1.0)])
+    return border_rows, border_cols
+
+
+def _above_background(intensity: NDArray[np.float32]) -> NDArray[np.float64]:
+    """The blob's intensity above a local background model, for the centroid.
+
+    The background is a plane fitted to the window's border (a robust refit without the worst quarter of
+    the border), so a brightness gradient or a table edge across the window is not a one-sided excess; a
+    margin of twice the border's residual spread (a step edge's half height, or the noise) is removed too,
+    so what is left of an edge does not pull the centroid towards the brighter side.
+    """
+    height, width = intensity.shape
+    border = _border(intensity).astype(np.float64)
+    rows, cols = _border_rows_cols(height, width)
+    design = np.stack([np.ones_like(rows), cols, rows], axis=1)
+    coef = np.linalg.lstsq(design, border, rcond=None)[0]
+    residual = border - design @ coef
+    keep = np.abs(residual) <= np.quantile(np.abs(residual), 0.75)
+    if keep.sum() >= 4:
+        coef = np.linalg.lstsq(design[keep], border[keep], rcond=None)[0]
+        residual = border - design @ coef
+    spread = 1.4826 * float(np.median(np.abs(residual - np.median(residual))))
+    r_idx = np.arange(height, dtype=np.float64)[:, None]
+    c_idx = np.arange(width, dtype=np.float64)[None, :]
+    plane = coef[0] + coef[1] * c_idx + coef[2] * r_idx
+    return np.maximum(intensity - plane - 2.0 * spread, 0.0)
+
+
+def _asymmetry(signal: NDArray[np.float64], u: float, v: float, radius: float) -> float:
+    """Point asymmetry of ``signal`` about (u, v) within ``radius``: sum |s - s_rot| / sum (s + s_rot).
+
+    An LED, blurred along a straight path or not, saturated or not, is point-symmetric about its centre
+    (~0.05 here); a jaw edge over part of it removes light on one side only (0.3 and more for a fifth of the
+    light hidden). The 180-degree rotation about the sub-pixel centre is bilinear; pixels whose mirror image
+    falls outside the window do not count.
+    """
+    height, width = signal.shape
+    rotation = np.array([[-1.0, 0.0, 2.0 * u], [0.0, -1.0, 2.0 * v]])
+    rotated = cv2.warpAffine(signal.astype(np.float32), rotation, (width, height), flags=cv2.INTER_LINEAR)
+    cols = np.arange(width, dtype=np.float64)[None, :]
+    rows = np.arange(height, dtype=np.float64)[:, None]
+    mirror_c, mirror_r = 2.0 * u - cols, 2.0 * v - rows
+    mask = (
+        (np.hypot(cols - u, rows - v) <= radius)
+        & (mirror_c >= 0)
+        & (mirror_c <= width - 1)
+        & (mirror_r >= 0)
+        & (mirror_r <= height - 1)
+    )
+    total = float((signal[mask] + rotated[mask]).sum())
+    if total <= 0.0:
+        return 0.0
+    return float(np.abs(signal[mask] - rotated[mask]).sum() / total)
+
+
 def _evaluate(
     rgb: NDArray[np.uint8], cu: int, cv: int, params: DetectParams
 ) -> tuple[LedDetection, tuple[float, float] | None]:
@@ -262,7 +353,14 @@ def _evaluate(
     ring_rgb = pixels[ring].mean(axis=0) if ring.any() else np.ones(3, np.float32)
     halo_ratio = float(ring_rgb[0] / max(float(ring_rgb[1]), float(ring_rgb[2]), 1.0))
 
+    # The core against the local background, on the lowest channel: a saturated white core stands far
+    # above whatever surrounds it (dark room, bright table, red halo); a reflection on a bright table
+    # or a grey highlight does not, at any exposure.
+    border_low = _border(lowest)
+    contrast = float(lowest[in_core].max()) - float(np.median(border_low))
+    contrast_full = params.core_min_contrast + max(0.5 * params.core_min_contrast, 1.0)
     confidence = min(
+        _ramp(contrast, params.core_min_contrast, contrast_full),
         _ramp(peak, params.core_min_value, 255.0),
         _ramp(-core_saturation, -params.core_max_saturation, -0.25 * params.core_max_saturation),
         _ramp(
@@ -274,11 +372,10 @@ def _evaluate(
     if confidence < params.min_confidence:
         return LedDetection(False, math.nan, math.nan, confidence, peak, halo_ratio, area), core_in_frame
 
-    intensity = pixels.sum(axis=2)
-    border = np.concatenate([intensity[0], intensity[-1], intensity[1:-1, 0], intensity[1:-1, -1]])
-    intensity = np.maximum(intensity - float(np.median(border)), 0.0)
+    intensity = _above_background(pixels.sum(axis=2))
     sigma = min(max(1.0, CENTROID_SIGMA_SCALE * core_radius), half / 3.0)
     sub_u, sub_v = _centroid(intensity, core_u, core_v, sigma)
+    asymmetry = _asymmetry(intensity, sub_u, sub_v, core_radius + HALO_RING_OUTER_PX)
     detection = LedDetection(
         found=True,
         u=sub_u + su0 + bu0,
@@ -287,6 +384,8 @@ def _evaluate(
         peak_value=peak,
         halo_red_ratio=halo_ratio,
         core_area_px=area,
+        asymmetry=asymmetry,
+        occluded=asymmetry > params.occlusion_max_asymmetry,
     )
     return detection, core_in_frame
 
@@ -300,7 +399,8 @@ def detect_led(rgb: NDArray[np.uint8], params: DetectParams) -> LedDetection:
         return NOT_FOUND
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb must be an HxWx3 uint8 array, got shape {rgb.shape} dtype {rgb.dtype}")
-    best = NOT_FOUND
+    best = NOT_FOUND  # the most confident rejected candidate, while none passed
+    passed: list[LedDetection] = []
     seen: list[tuple[float, float, float]] = []  # (u, v, reach) of cores already analysed
     for cu, cv in _candidates(rgb, params):
         if any((cu - u) ** 2 + (cv - v) ** 2 <= reach * reach for u, v, reach in seen):
@@ -309,13 +409,166 @@ def detect_led(rgb: NDArray[np.uint8], params: DetectParams) -> LedDetection:
         if core_uv is not None:
             reach = math.sqrt(result.core_area_px / math.pi) + HALO_RING_OUTER_PX + SAME_BLOB_MARGIN_PX
             seen.append((core_uv[0], core_uv[1], reach))
-        if result.confidence > best.confidence or best is NOT_FOUND:
+        if result.found and not (
+            passed and math.hypot(result.u - passed[0].u, result.v - passed[0].v) < ALT_MIN_SEPARATION_PX
+        ):
+            passed.append(result)
+            if len(passed) == 2:
+                break  # the chosen one and a runner-up: all that is reported
+        elif result.confidence > best.confidence or best is NOT_FOUND:
             best = result
-        if best.confidence >= 1.0:
-            break  # nothing can beat it
-    return best
+    if not passed:
+        return best
+    passed.sort(key=lambda d: -d.confidence)  # stable: the reddest candidate first among equals
+    if len(passed) == 1:
+        return passed[0]
+    return dataclasses.replace(passed[0], alt_u=passed[1].u, alt_v=passed[1].v, alt_occluded=passed[1].occluded)
 
 
 def detect_led_batch(frames: Sequence[NDArray[np.uint8]], params: DetectParams) -> list[LedDetection]:
     """:func:`detect_led` over frames (one process; parallelism belongs to the caller's executor)."""
     return [detect_led(frame, params) for frame in frames]
+
+
+# Cross-frame checks. A "site" is a place (within STATIC_SITE_PX) where detections recur in at least
+# STATIC_MIN_FRAMES frames; neighbours of a frame for the jump check lie within JUMP_MAX_DT_S of it.
+STATIC_SITE_PX = 1.5
+STATIC_MIN_FRAMES = 3
+JUMP_MAX_DT_S = 0.1
+
+
+@dataclass(frozen=True)
+class CrossFrameResult:
+    """Per-frame outcome of :func:`cross_frame_checks` (arrays [N] in the order given).
+
+    ``found``, ``u``, ``v``, ``occluded``: the detections after the checks (a static false LED replaced by
+    the frame's runner-up when that one is not static too, else not found); ``static_false``: the detector's choice was
+    a static false LED; ``jump``: found, but far from where its neighbours in time put the LED.
+    """
+
+    found: NDArray[np.bool_]
+    u: NDArray[np.float64]
+    v: NDArray[np.float64]
+    occluded: NDArray[np.bool_]
+    static_false: NDArray[np.bool_]
+    jump: NDArray[np.bool_]
+
+
+def _points_within(points: NDArray[np.float64], radius: float) -> NDArray[np.int64]:
+    """For each point [P, 2], how many points (itself included) lie within ``radius``; chunked O(P^2)."""
+    counts = np.zeros(len(points), dtype=np.int64)
+    for start in range(0, len(points), 1024):
+        block = points[start : start + 1024]
+        d2 = ((block[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+        counts[start : start + 1024] = (d2 <= radius * radius).sum(axis=1)
+    return counts
+
+
+def _static_sites(points: NDArray[np.float64], radius: float, min_frames: int) -> list[NDArray[np.float64]]:
+    """Centres of places where at least ``min_frames`` points gather within ``radius`` (greedy, densest first)."""
+    sites: list[NDArray[np.float64]] = []
+    if len(points) < min_frames:
+        return sites
+    counts = _points_within(points, radius)
+    free = counts >= min_frames
+    while free.any():
+        seed = int(np.flatnonzero(free)[np.argmax(counts[free])])
+        near = np.hypot(*(points - points[seed]).T) <= radius
+        centre = np.median(points[near & free], axis=0)
+        members = np.hypot(*(points - centre).T) <= radius
+        if members.sum() >= min_frames:
+            sites.append(centre)
+        free &= ~(near | members)
+    return sites
+
+
+def cross_frame_checks(
+    u: NDArray[np.float64],
+    v: NDArray[np.float64],
+    found: NDArray[np.bool_],
+    stamps_ns: NDArray[np.int64],
+    params: DetectParams,
+    alt_u: NDArray[np.float64] | None = None,
+    alt_v: NDArray[np.float64] | None = None,
+    occluded: NDArray[np.bool_] | None = None,
+    alt_occluded: NDArray[np.bool_] | None = None,
+) -> CrossFrameResult:
+    """Checks across a recording's frames that one frame alone cannot make.
+
+    Static false LED: a white glint on a dull red object passes every per-frame test, but it stays put
+    while the LED moves. A site where detections (chosen or runner-up) recur in at least
+    ``STATIC_MIN_FRAMES`` frames is false when, in the frames where it is seen, the *other* detection of the
+    same frame travels more than ``params.static_min_travel_px``: two things seen at once, one moving with
+    the arm, one still. A real LED's dwell is never seen together with a moving second LED, so it stays.
+    Limits: a false LED seen only while the real one is hidden, or only during one dwell, cannot be told
+    from the LED.
+
+    Jump: a found frame whose position is farther than ``params.jump_px`` from the straight line between its
+    found neighbours in time (within ``JUMP_MAX_DT_S`` either side), and farther than they are from theirs,
+    is marked (one neighbour only: farther than twice ``jump_px`` from it); on a smooth move the LED is
+    within a fraction of a pixel of that line.
+    """
+    n = len(found)
+    u = np.asarray(u, dtype=np.float64).copy()
+    v = np.asarray(v, dtype=np.float64).copy()
+    found = np.asarray(found, dtype=bool).copy()
+    occluded = np.zeros(n, dtype=bool) if occluded is None else np.asarray(occluded, dtype=bool).copy()
+    a_occluded = np.zeros(n, dtype=bool) if alt_occluded is None else np.asarray(alt_occluded, dtype=bool)
+    a_u = np.full(n, np.nan) if alt_u is None else np.asarray(alt_u, dtype=np.float64)
+    a_v = np.full(n, np.nan) if alt_v is None else np.asarray(alt_v, dtype=np.float64)
+    has_alt = found & np.isfinite(a_u) & np.isfinite(a_v)
+    static_false = np.zeros(n, dtype=bool)
+    chosen = np.stack([u, v], axis=1)
+    runner = np.stack([a_u, a_v], axis=1)
+    points = np.concatenate([chosen[found], runner[has_alt]])
+    for centre in _static_sites(points, STATIC_SITE_PX, STATIC_MIN_FRAMES):
+        at_chosen = found & (np.hypot(*(chosen - centre).T) <= STATIC_SITE_PX)
+        at_alt = has_alt & (np.hypot(*(np.nan_to_num(runner, nan=1e9) - centre).T) <= STATIC_SITE_PX)
+        partner = np.where(at_chosen[:, None], runner, chosen)[(at_chosen & has_alt) | at_alt]
+        partner = partner[np.hypot(*(partner - centre).T) > ALT_MIN_SEPARATION_PX]
+        if len(partner) >= 2 and np.ptp(partner, axis=0).max() >= params.static_min_travel_px:
+            static_false |= at_chosen
+    swap = static_false & has_alt
+    if swap.any():
+        still = np.zeros(n, dtype=bool)  # a runner-up sitting on a false site too is no better
+        for i in np.flatnonzero(swap):
+            still[i] = np.any(static_false & (np.hypot(u - a_u[i], v - a_v[i]) <= STATIC_SITE_PX))
+        take = swap & ~still
+        u[take], v[take], occluded[take] = a_u[take], a_v[take], a_occluded[take]
+        found[static_false & ~take] = False
+    else:
+        found[static_false] = False
+    u[~found], v[~found] = np.nan, np.nan
+    occluded &= found
+    return CrossFrameResult(found, u, v, occluded, static_false, _jumps(u, v, found, stamps_ns, params.jump_px))
+
+
+def _jumps(
+    u: NDArray[np.float64], v: NDArray[np.float64], found: NDArray[np.bool_], stamps_ns: NDArray[np.int64], limit: float
+) -> NDArray[np.bool_]:
+    """Found frames far from the line between their found neighbours in time (see cross_frame_checks)."""
+    jump = np.zeros(len(found), dtype=bool)
+    idx = np.flatnonzero(found)
+    if idx.size < 2:
+        return jump
+    idx = idx[np.argsort(np.asarray(stamps_ns)[idx], kind="stable")]
+    t = (np.asarray(stamps_ns, dtype=np.int64)[idx] - int(np.asarray(stamps_ns)[idx[0]])) * 1e-9
+    p = np.stack([u[idx], v[idx]], axis=1)
+    prev_ok = np.concatenate([[False], np.diff(t) <= JUMP_MAX_DT_S])
+    next_ok = np.concatenate([np.diff(t) <= JUMP_MAX_DT_S, [False]])
+    prev_p, next_p = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
+    prev_t, next_t = np.roll(t, 1), np.roll(t, -1)
+    span = np.where(prev_ok & next_ok, next_t - prev_t, 1.0)
+    w = np.where(prev_ok & next_ok, (t - prev_t) / np.maximum(span, 1e-12), 0.0)
+    line = prev_p + (next_p - prev_p) * w[:, None]
+    both = prev_ok & next_ok
+    residual = np.where(both, np.hypot(*(p - line).T), 0.0)
+    # An outlier also pushes its neighbours' lines off by half as much: only the peak residual is the jump.
+    peak = (residual >= np.roll(residual, 1) * np.where(prev_ok, 1.0, 0.0)) & (
+        residual >= np.roll(residual, -1) * np.where(next_ok, 1.0, 0.0)
+    )
+    off_line = (residual > limit) & peak
+    lone_prev = prev_ok & ~next_ok & (np.hypot(*(p - prev_p).T) > 2 * limit)
+    lone_next = next_ok & ~prev_ok & (np.hypot(*(p - next_p).T) > 2 * limit)
+    jump[idx] = (both & off_line) | lone_prev | lone_next
+    return jump

@@ -1,8 +1,17 @@
 """Synchronisation by header stamps: joints interpolated at each image stamp, stamp-quality figures.
 
 The online node paired the latest joint message with the latest camera point. Here every color frame gets
-the joint positions linearly interpolated at its own header stamp from the joint samples on either side
-(by header stamp, not log time: images arrive tens of ms late, so log order is not sense order).
+the joint positions at its own header stamp from the joint samples around it (by header stamp, not log
+time: images arrive tens of ms late, so log order is not sense order). Two methods (params ``sync.method``):
+
+- ``linear``: the two samples either side, linearly interpolated; it sits at the encoder noise floor
+  (with 0.5 mrad Gaussian noise at 50 Hz, p99 of the worst joint ~1.4e-3 rad).
+- ``local_quadratic``: a least-squares quadratic in time through the ``LOCAL_HALF_WINDOW`` samples on
+  each side (10 at 50 Hz: +-100 ms), evaluated at the stamp; it averages the noise down (0.48x a single
+  sample's at the window's centre against linear's 0.71-1x) and follows the curvature that a straight
+  line through more samples would miss. It falls back to linear where its window does not hold: too few
+  samples on a side, a spacing in the window over ``LOCAL_MAX_SPACING`` x the median period (a gap), or a
+  fit residual that says the motion is not smooth over the window (a dwell/move transition with a kink).
 """
 
 from __future__ import annotations
@@ -40,7 +49,38 @@ def order_by_stamp(stamps_ns: NDArray[np.int64]) -> StampOrder:
     return StampOrder(order=order, duplicates=int(sorted_idx.size - order.size), backward=backward, zero=zero)
 
 
+SYNC_METHODS = ("linear", "local_quadratic")
+# Samples on each side of the stamp in the local fit.
+LOCAL_HALF_WINDOW = 5
+# A spacing inside the window larger than this times the median sample period is a gap: linear there.
+LOCAL_MAX_SPACING = 1.8
+# A fit whose residual RMS exceeds this times the recording's noise level is not smooth: linear there.
+LOCAL_MAX_RESIDUAL = 3.0
+
+
 def interpolate_joints(
+    joint_stamps_ns: NDArray[np.int64],
+    joint_positions: FloatArray,
+    query_stamps_ns: NDArray[np.int64],
+    max_gap_s: float,
+    *,
+    method: str = "linear",
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Joint positions [N, J] at query stamps, by ``method`` (``linear`` | ``local_quadratic``, see the
+    module docstring); ``gap_s`` and ``ok`` are the same for both (from the two samples either side).
+    """
+    if method not in SYNC_METHODS:
+        raise ValueError(f"sync.method must be one of {', '.join(SYNC_METHODS)}, got {method!r}")
+    linear, gap, ok = _linear_joints(joint_stamps_ns, joint_positions, query_stamps_ns, max_gap_s)
+    if method == "linear" or not ok.any():
+        return linear, gap, ok
+    local, fitted = _local_quadratic(joint_stamps_ns, joint_positions, query_stamps_ns)
+    use = ok & fitted
+    linear[use] = local[use]
+    return linear, gap, ok
+
+
+def _linear_joints(
     joint_stamps_ns: NDArray[np.int64],
     joint_positions: FloatArray,
     query_stamps_ns: NDArray[np.int64],
@@ -80,6 +120,50 @@ def interpolate_joints(
     interp = pos[lo_c] + (pos[hi_c] - pos[lo_c]) * w[:, None]
     out[ok] = interp[ok]
     return out, gap, ok
+
+
+def _local_quadratic(
+    joint_stamps_ns: NDArray[np.int64], joint_positions: FloatArray, query_stamps_ns: NDArray[np.int64]
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Local quadratic fit at each query; ``fitted`` False where it falls back (see the module docstring).
+
+    Vectorised over queries: each gets the ``2 * LOCAL_HALF_WINDOW`` samples around it, times relative to
+    the query (int64 ns differences, then seconds), and the intercept of the least-squares quadratic.
+    """
+    t = np.asarray(joint_stamps_ns, dtype=np.int64)
+    q = np.asarray(query_stamps_ns, dtype=np.int64)
+    pos = np.asarray(joint_positions, dtype=np.float64)
+    half = LOCAL_HALF_WINDOW
+    n_q = q.size
+    out = np.full((n_q, pos.shape[1]), np.nan)
+    if t.size < 2 * half + 1:
+        return out, np.zeros(n_q, dtype=bool)
+    period = float(np.median(np.diff(t))) * 1e-9
+    lo = np.searchsorted(t, q, side="right") - 1  # last sample at or before the query
+    first = lo - half + 1
+    inside = (first >= 0) & (lo + half < t.size)
+    first_c = np.clip(first, 0, t.size - 2 * half)
+    idx = first_c[:, None] + np.arange(2 * half)[None, :]  # [N, 2h]
+    dt = (t[idx] - q[:, None]).astype(np.float64) * 1e-9 / period  # in sample periods: well conditioned
+    spacing_ok = np.all(np.diff(dt, axis=1) <= LOCAL_MAX_SPACING, axis=1)
+    design = np.stack([np.ones_like(dt), dt, dt * dt], axis=2)  # [N, 2h, 3]
+    normal = np.einsum("nki,nkj->nij", design, design)
+    values = pos[idx]  # [N, 2h, J]
+    rhs = np.einsum("nki,nkj->nij", design, values)
+    coef = np.linalg.solve(normal, rhs)  # [N, 3, J]
+    residual = values - np.einsum("nki,nij->nkj", design, coef)
+    rms = np.sqrt((residual**2).mean(axis=1))  # [N, J]
+    # The recording's noise level per joint: second differences of the samples (robust to motion).
+    second = np.diff(pos, n=2, axis=0)
+    noise = 1.4826 * np.median(np.abs(second - np.median(second, axis=0)), axis=0) / np.sqrt(6.0)
+    # Quantised encoders read constant through dwells (noise 0 there): the step's own rounding is the floor.
+    step = np.abs(np.diff(pos, axis=0))
+    step = np.where(step > 1e-12, step, np.inf).min(axis=0)
+    noise = np.maximum(noise, np.where(np.isfinite(step), step, 0.0) / np.sqrt(12.0))
+    smooth = np.all(rms <= LOCAL_MAX_RESIDUAL * np.maximum(noise, 1e-9)[None, :] + 1e-12, axis=1)
+    fitted = inside & spacing_ok & smooth
+    out[fitted] = coef[fitted, 0, :]
+    return out, fitted
 
 
 def nearest_joints(

@@ -51,6 +51,12 @@ columns:
   - {name: online_x, type: float64, nullable: true, unit: m, doc: "the online node's /camera/deprojection_position for this stamp (NaN: none published)"}
   - {name: online_y, type: float64, nullable: true, unit: m, doc: "as online_x"}
   - {name: online_z, type: float64, nullable: true, unit: m, doc: "as online_x"}
+  - {name: exposure_gain, type: float64, nullable: false, unit: "", doc: "auto-exposure gain of the frame (1: clean scene)"}
+  - {name: blur_px, type: float64, nullable: false, unit: px, doc: "length of the LED's image path during the exposure (0: no motion blur)"}
+  - {name: reflection_u, type: float64, nullable: true, unit: px, doc: "the LED's reflection in the table, pixel column (NaN: none in view)"}
+  - {name: reflection_v, type: float64, nullable: true, unit: px, doc: "the reflection's pixel row"}
+  - {name: reflection_visible, type: bool, nullable: false, unit: "", doc: "the reflection is drawn (also in frames where the LED is hidden)"}
+  - {name: occluded_fraction, type: float64, nullable: false, unit: "", doc: "share of the LED's light a gripper-jaw edge hides (0: none)"}
   - {name: sense_stamp_ns, type: int64, nullable: false, unit: ns, doc: "when the frame was sensed; stamp_ns = this + camera_time_offset_s"}
   - {name: camera_time_offset_s, type: float64, nullable: false, unit: s, doc: "the camera clock's offset: header stamp = sense time + offset (joint_N, rmse, statuses are at the sense time)"}
   - {name: camera_link_x, type: float64, nullable: false, unit: m, doc: "true camera_link position in the world"}

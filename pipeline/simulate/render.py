@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-DISTRACTOR_KINDS = ("dull_red", "glint")
+DISTRACTOR_KINDS = ("dull_red", "glint", "glint_on_red")
 
 # Sub-samples per pixel side when integrating a profile over a pixel's area.
 SUPERSAMPLE = 5
@@ -33,7 +33,8 @@ class Distractor:
     """Something in the room a detector could mistake for the LED.
 
     ``dull_red``: a red object that is not bright (no saturated core). ``glint``: a small white
-    specular highlight with no red halo.
+    specular highlight with no red halo. ``glint_on_red``: a glint on a dull red object of ``radius_px``
+    (a white core in a red ring: a static false LED that only checks across frames can reject).
     """
 
     kind: str
@@ -148,6 +149,9 @@ def draw_scene(
     for d in distractors:
         if d.kind == "dull_red":
             _blend_disk(image, d.u, d.v, d.radius_px, _DULL_RED_RGB)
+        elif d.kind == "glint_on_red":
+            _blend_disk(image, d.u, d.v, d.radius_px, _DULL_RED_RGB)
+            _blend_glint(image, d.u, d.v, max(0.3 * d.radius_px, 1.0))
         else:
             _blend_glint(image, d.u, d.v, d.radius_px)
     if led_uv is not None:

@@ -28,6 +28,21 @@ from pipeline.params import Params, load_params
 from pipeline.robot import Robot, load_robot
 from pipeline.schema import write_parquet
 from pipeline.simulate.camera import SimCamera, d435_camera
+from pipeline.simulate.effects import (
+    BLUR_SAMPLES,
+    JAW_RADIUS_PX,
+    JAW_RGB,
+    REFLECTION_SPREAD,
+    TABLE_RGB,
+    SceneEffects,
+    emission_bounds,
+    jaw_cover,
+    jaw_offset_for,
+    led_emission_patch,
+    smooth_gain,
+    table_coverage,
+    textured_room,
+)
 from pipeline.simulate.messages import (
     CameraInfoRecord,
     CompressedImageRecord,
@@ -53,6 +68,7 @@ from pipeline.simulate.render import (
     DISTRACTOR_KINDS,
     Distractor,
     NoiseFields,
+    _window,
     color_base,
     depth_base,
     draw_depth_patch,
@@ -124,6 +140,7 @@ class SimConfig:
     depth_background: str = "wall"  # wall: a far wall at ~1.6 m | backdrop: a black backdrop (no returns, 0)
     n_dull_red: int = 2
     n_glint: int = 2
+    effects: SceneEffects = field(default_factory=SceneEffects)  # hard-scene options (default: the clean scene)
     # The physical arm (fixed across sessions by arm_seed, like one real arm in one lab)
     arm_seed: int = 3
     arm_errors: ArmErrors = field(default_factory=ArmErrors)
@@ -231,6 +248,24 @@ class Topics:
 
 
 @dataclass
+class HardPlan:
+    """Per colour frame [F] what the hard-scene effects (``SimConfig.effects``) do to it."""
+
+    gain: FloatArray  # auto-exposure gain
+    led_sub_uv: FloatArray  # [F, K, 2] the LED at sub-exposure times (K = 1 without blur)
+    blur_px: FloatArray  # length of the LED's path during the exposure
+    reflection_uv: FloatArray  # [F, 2] the reflection's centre (mid-exposure)
+    reflection_sub_uv: FloatArray  # [F, K, 2]
+    reflection_visible: NDArray[np.bool_]
+    occluded: NDArray[np.bool_]  # a jaw edge covers part of the LED
+    jaw_angle: FloatArray  # direction (rad, image u towards v) from the LED to the jaw
+    jaw_offset_px: FloatArray  # the jaw edge's distance from the LED centre along that direction
+    occluded_fraction: FloatArray  # share of the LED's light the jaw hides (0: none)
+    table_z: float  # world z of the table top
+    table_far_x: float  # world x of the table's far edge
+
+
+@dataclass
 class SessionPlan:
     """Everything about a session except its pixels. Arrays are per colour frame [F] unless named."""
 
@@ -267,6 +302,7 @@ class SessionPlan:
     distractors: tuple[Distractor, ...]
     truth: pd.DataFrame = field(repr=False)
     tf_static_link2world: FloatArray | None = field(default=None, repr=False)  # None: the true pose
+    hard: HardPlan | None = None  # per-frame hard-scene effects (None: the clean scene)
 
     @property
     def n_frames(self) -> int:
@@ -303,7 +339,7 @@ def _load_inputs(config: SimConfig) -> tuple[Params, Robot, Robot | None]:
 
 
 def _topics(params: Params) -> Topics:
-    t = params.topics
+    t = params.section("topics")  # plain role -> topic mapping, whatever the params' own type
     joint = t["joint_states"]
     right = joint.replace("left", "right") if "left" in joint else "/right_arm/joint_states"
     return Topics(
@@ -443,7 +479,11 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         def target(fraction: float) -> int:
             return max(1, round(fraction * n_frames)) if fraction > 0 else 0
 
-        hidden = _windows(rng_events, eligible, taken, target(config.led_hidden_fraction), (3, 10))
+        hidden_eligible = eligible
+        if config.effects.reflection > 0:  # hide the LED where its reflection shows (the hard case)
+            with_reflection = eligible & _reflection_in_view(config, camera, arm, trajectory, frame_t, led_world)
+            hidden_eligible = with_reflection if with_reflection.sum() >= 12 else eligible
+        hidden = _windows(rng_events, hidden_eligible, taken, target(config.led_hidden_fraction), (3, 10))
         taken |= hidden
         hole = _windows(rng_events, eligible, taken, target(config.depth_hole_fraction), (3, 10))
         taken |= hole
@@ -477,6 +517,9 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
 
     # Reported joint_states: quantised commanded joints, fixed shuffled name order, a gripper.
     q_cmd, qd_cmd = trajectory.commanded(joint_t)
+    if config.effects.encoder_noise_rad > 0:
+        noise_rng = np.random.default_rng([config.seed, 0xE7C])
+        q_cmd = q_cmd + noise_rng.normal(0.0, config.effects.encoder_noise_rad, q_cmd.shape)
     reported = quantise(q_cmd, config.encoder_resolution_rad)
     gripper = quantise(np.array([GRIPPER_POSITION_RAD]), config.encoder_resolution_rad)[0]
     chain_names = list(robot.joint_names)
@@ -545,6 +588,12 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
     online_log = frame_ns + _latency_ns(rng_online, n_frames, config.online_latency_s)
 
     distractors = _place_distractors(config, camera, led_uv[in_view], rng_scene)
+    hard = (
+        _plan_effects(config, camera, arm, trajectory, frame_t, led_world, led_uv, led_radius_px, led_visible)
+        if config.effects.rendered
+        else None
+    )
+    fx_columns = _effect_columns(hard, n_frames)
 
     truth = pd.DataFrame(
         {
@@ -577,6 +626,7 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
             "online_x": online_xyz[:, 0],
             "online_y": online_xyz[:, 1],
             "online_z": online_xyz[:, 2],
+            **fx_columns,
         }
     )
     offset_ns, tf_link2world = _calibration_truth(config, camera, arm, truth, frame_ns, joints_at_frames)
@@ -614,7 +664,156 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         right_velocity=right_velocity,
         distractors=distractors,
         truth=truth,
+        hard=hard,
     )
+
+
+def _table_geometry(led_world: FloatArray) -> tuple[float, float]:
+    """(z, far-edge x) of the table top: 1 cm below the lowest point the LED reaches, its far edge 4 cm
+    beyond the LED's median reach (so the edge runs through the part of the image the LED visits)."""
+    return float(led_world[:, 2].min() - 0.01), float(np.median(led_world[:, 0]) + 0.04)
+
+
+def _mirrored(points: FloatArray, table_z: float) -> FloatArray:
+    out = np.array(points, dtype=np.float64, copy=True)
+    out[..., 2] = 2.0 * table_z - out[..., 2]
+    return out
+
+
+def _sub_exposure_world(config: SimConfig, arm: PhysicalArm, trajectory: Trajectory, frame_t: FloatArray) -> FloatArray:
+    """The LED in the world [F, K, 3] at K times spread over the exposure (centred on each stamp)."""
+    exposure = config.effects.exposure_s
+    k = BLUR_SAMPLES if exposure > 0 else 1
+    offsets = ((np.arange(k) + 0.5) / k - 0.5) * exposure
+    motion = config.motion
+    t = (frame_t[:, None] + offsets[None, :]).reshape(-1)
+    q = trajectory.servo_joints(
+        t,
+        servo_lag_s=motion.servo_lag_s,
+        ring_hz=motion.ring_hz,
+        ring_decay_s=motion.ring_decay_s,
+        ring_fraction=motion.ring_fraction,
+    )
+    return arm.led_world(q).reshape(len(frame_t), k, 3)
+
+
+def _reflection_in_view(
+    config: SimConfig,
+    camera: SimCamera,
+    arm: PhysicalArm,
+    trajectory: Trajectory,
+    frame_t: FloatArray,
+    led_world: FloatArray,
+) -> NDArray[np.bool_]:
+    """Frames whose LED reflection in the table lands in the image, on the table."""
+    table_z, far_x = _table_geometry(led_world)
+    uv, depth = camera.project(_mirrored(led_world, table_z))
+    inside = camera.in_view(uv, depth, VISIBLE_MARGIN_PX + 4, (0.1, 3.0))
+    on_table = np.zeros(len(uv), dtype=bool)
+    cover = table_coverage(camera, table_z, far_x)
+    ui = np.clip(np.nan_to_num(np.rint(uv[:, 0])).astype(int), 0, camera.width - 1)
+    vi = np.clip(np.nan_to_num(np.rint(uv[:, 1])).astype(int), 0, camera.height - 1)
+    on_table[inside] = cover[vi[inside], ui[inside]] > 0.99
+    return inside & on_table
+
+
+def _plan_effects(
+    config: SimConfig,
+    camera: SimCamera,
+    arm: PhysicalArm,
+    trajectory: Trajectory,
+    frame_t: FloatArray,
+    led_world: FloatArray,
+    led_uv: FloatArray,
+    led_radius_px: FloatArray,
+    led_visible: NDArray[np.bool_],
+) -> HardPlan:
+    """Gain, sub-exposure positions, reflection and jaw occlusion per frame (their own random stream)."""
+    fx = config.effects
+    n = len(frame_t)
+    rng = np.random.default_rng([config.seed, 0xEFF])
+    gain = smooth_gain(frame_t, fx.exposure_gain, rng)
+    sub_world = _sub_exposure_world(config, arm, trajectory, frame_t)
+    k = sub_world.shape[1]
+    sub_uv, _ = camera.project(sub_world.reshape(-1, 3))
+    sub_uv = sub_uv.reshape(n, k, 2)
+    # path length over the whole exposure: the K samples sit at bin centres, (K - 1) / K of it
+    path = np.linalg.norm(np.diff(sub_uv, axis=1), axis=2).sum(axis=1)
+    blur_px = path * (k / (k - 1)) if k > 1 else np.zeros(n)
+    table_z, far_x = _table_geometry(led_world)
+    reflection_uv, _ = camera.project(_mirrored(led_world, table_z))
+    reflection_sub, _ = camera.project(_mirrored(sub_world, table_z).reshape(-1, 3))
+    reflection_sub = reflection_sub.reshape(n, k, 2)
+    if fx.reflection > 0:
+        visible_reflection = _reflection_in_view(config, camera, arm, trajectory, frame_t, led_world)
+    else:
+        visible_reflection = np.zeros(n, dtype=bool)
+    occluded = np.zeros(n, dtype=bool)
+    angle = np.zeros(n)
+    offset = np.full(n, np.inf)
+    fraction = np.zeros(n)
+    if fx.occlusion_fraction > 0:
+        target = max(1, round(fx.occlusion_fraction * n))
+        occluded = _windows(rng, led_visible, np.zeros(n, dtype=bool), target, (3, 10))
+        starts = np.flatnonzero(occluded & ~np.concatenate(([False], occluded[:-1])))
+        for start in starts:
+            stop = start
+            while stop < n and occluded[stop]:
+                stop += 1
+            theta, share = rng.uniform(0.0, 2.0 * np.pi), rng.uniform(*fx.occluded_range)
+            angle[start:stop] = theta  # the LED's apparent radius barely changes within a window
+            offset[start:stop] = jaw_offset_for(share, float(led_radius_px[start]), theta)
+        for i in np.flatnonzero(occluded):
+            fraction[i] = _hidden_share(config, sub_uv[i], float(led_radius_px[i]), float(angle[i]), float(offset[i]))
+    return HardPlan(
+        gain=gain,
+        led_sub_uv=sub_uv,
+        blur_px=blur_px,
+        reflection_uv=reflection_uv,
+        reflection_sub_uv=reflection_sub,
+        reflection_visible=visible_reflection,
+        occluded=occluded,
+        jaw_angle=angle,
+        jaw_offset_px=offset,
+        occluded_fraction=fraction,
+        table_z=table_z,
+        table_far_x=far_x,
+    )
+
+
+def _jaw_reach(config: SimConfig) -> float:
+    return max(JAW_RADIUS_PX * config.width / 640.0, 8.0)
+
+
+def _hidden_share(config: SimConfig, sub_uv: FloatArray, radius: float, angle: float, offset: float) -> float:
+    """Share of the LED's rendered light (all channels) that the jaw covers in one frame."""
+    bounds = emission_bounds(10_000, 10_000, sub_uv + 5_000.0, radius)
+    assert bounds is not None
+    light = led_emission_patch(bounds, sub_uv + 5_000.0, radius, 1.0).sum(axis=2)
+    centre = sub_uv.mean(axis=0) + 5_000.0
+    cover = jaw_cover(bounds, (float(centre[0]), float(centre[1])), angle, offset, _jaw_reach(config))
+    return float((light * cover).sum() / max(light.sum(), 1e-12))
+
+
+def _effect_columns(hard: HardPlan | None, n: int) -> dict[str, Any]:
+    """The truth table's per-frame effect columns (neutral values for the clean scene)."""
+    if hard is None:
+        return {
+            "exposure_gain": np.ones(n),
+            "blur_px": np.zeros(n),
+            "reflection_u": np.full(n, np.nan),
+            "reflection_v": np.full(n, np.nan),
+            "reflection_visible": np.zeros(n, dtype=bool),
+            "occluded_fraction": np.zeros(n),
+        }
+    return {
+        "exposure_gain": hard.gain,
+        "blur_px": hard.blur_px,
+        "reflection_u": np.where(hard.reflection_visible, hard.reflection_uv[:, 0], np.nan),
+        "reflection_v": np.where(hard.reflection_visible, hard.reflection_uv[:, 1], np.nan),
+        "reflection_visible": hard.reflection_visible,
+        "occluded_fraction": hard.occluded_fraction,
+    }
 
 
 def _calibration_truth(
@@ -659,13 +858,14 @@ def _place_distractors(
     """Static dull red objects and glints, at least 30 px from every pixel the LED visits."""
     scale = config.width / 640.0
     out: list[Distractor] = []
-    for kind, count in zip(DISTRACTOR_KINDS, (config.n_dull_red, config.n_glint), strict=True):
+    counts = (config.n_dull_red, config.n_glint, config.effects.n_glint_on_red)
+    for kind, count in zip(DISTRACTOR_KINDS, counts, strict=True):
         for _ in range(count):
             for _attempt in range(100):
                 u = rng.uniform(10, camera.width - 10)
                 v = rng.uniform(10, camera.height - 10)
                 if len(led_uv) == 0 or np.hypot(led_uv[:, 0] - u, led_uv[:, 1] - v).min() > 30 * scale + 10:
-                    radius = rng.uniform(5, 9) * scale if kind == "dull_red" else rng.uniform(1.0, 1.6) * scale
+                    radius = rng.uniform(5, 9) * scale if kind != "glint" else rng.uniform(1.0, 1.6) * scale
                     out.append(Distractor(kind, float(u), float(v), float(max(radius, 0.8))))
                     break
     return tuple(out)
@@ -685,6 +885,9 @@ class FrameRenderer:
         self._color = NoiseFields(
             color_base(cfg.width, cfg.height, cfg.color_background), cfg.color_noise_sigma, rng, dtype=np.uint8
         )
+        self._room: NDArray[np.float32] | None = None
+        if plan.hard is not None:
+            self._room = self._hard_room(rng)
         self._depth: NoiseFields | None = None
         if cfg.depth_background == "wall":
             self._depth = NoiseFields(depth_base(cfg.width, cfg.height), 3.0 * cfg.depth_noise_m, rng, dtype=np.float32)
@@ -692,8 +895,70 @@ class FrameRenderer:
     def _rng(self, kind: int, index: int) -> np.random.Generator:
         return np.random.default_rng([self.plan.config.seed, kind, index])
 
+    @property
+    def room(self) -> NDArray[np.float32] | None:
+        """The hard scene's static room radiance (HxWx3, 0-255 at gain 1); None for the clean scene."""
+        return self._room
+
+    def _hard_room(self, rng: np.random.Generator) -> NDArray[np.float32]:
+        """The static radiance of the room (0-255 at gain 1): texture, table, distractors."""
+        p, fx = self.plan, self.plan.config.effects
+        assert p.hard is not None
+        room = textured_room(p.camera.width, p.camera.height, p.config.color_background, fx.texture, rng)
+        if fx.table_brightness > 0:
+            cover = table_coverage(p.camera, p.hard.table_z, p.hard.table_far_x)[..., None]
+            room = room * (1.0 - cover) + cover * (fx.table_brightness * TABLE_RGB).astype(np.float32)
+        draw_scene(room, None, distractors=p.distractors)
+        # Zero-mean sensor noise, added after the gain.
+        self._color = NoiseFields(np.zeros_like(room), p.config.color_noise_sigma, rng, n_fields=2, dtype=np.float32)
+        return room.astype(np.float32)
+
+    def _hard_color(self, i: int) -> NDArray[np.uint8]:
+        p, fx, hard = self.plan, self.plan.config.effects, self.plan.hard
+        assert hard is not None and self._room is not None
+        height, width = self._room.shape[:2]
+        frame = self._room.copy()
+        radius = float(p.led_radius_px[i])
+        if hard.reflection_visible[i]:
+            spread = radius * REFLECTION_SPREAD
+            bounds = emission_bounds(width, height, hard.reflection_sub_uv[i], spread)
+            if bounds is not None:
+                u0, u1, v0, v1 = bounds
+                light = led_emission_patch(bounds, hard.reflection_sub_uv[i], spread, fx.led_radiance * fx.reflection)
+                frame[v0:v1, u0:u1] += light.astype(np.float32)
+        if p.led_visible[i]:
+            bounds = emission_bounds(width, height, hard.led_sub_uv[i], radius)
+            if bounds is not None:
+                u0, u1, v0, v1 = bounds
+                patch = frame[v0:v1, u0:u1].astype(np.float64)
+                patch += led_emission_patch(bounds, hard.led_sub_uv[i], radius, fx.led_radiance)
+                if hard.occluded[i]:
+                    centre = hard.led_sub_uv[i].mean(axis=0)
+                    reach = _jaw_reach(p.config)
+                    jaw_bounds = _window(width, height, float(centre[0]), float(centre[1]), int(reach) + 2)
+                    # the jaw may reach beyond the LED's light: cover the union of both windows
+                    if jaw_bounds is not None:
+                        frame[v0:v1, u0:u1] = patch.astype(np.float32)
+                        u0, u1 = min(u0, jaw_bounds[0]), max(u1, jaw_bounds[1])
+                        v0, v1 = min(v0, jaw_bounds[2]), max(v1, jaw_bounds[3])
+                        patch = frame[v0:v1, u0:u1].astype(np.float64)
+                        cover = jaw_cover(
+                            (u0, u1, v0, v1),
+                            (float(centre[0]), float(centre[1])),
+                            float(hard.jaw_angle[i]),
+                            float(hard.jaw_offset_px[i]),
+                            reach,
+                        )[..., None]
+                        patch = patch * (1.0 - cover) + cover * JAW_RGB
+                frame[v0:v1, u0:u1] = patch.astype(np.float32)
+        frame *= np.float32(hard.gain[i])
+        frame += self._color.next(self._rng(1, i))
+        return np.clip(np.rint(frame), 0, 255).astype(np.uint8)
+
     def color(self, i: int) -> NDArray[np.uint8]:
         p = self.plan
+        if p.hard is not None:
+            return self._hard_color(i)
         frame = self._color.next(self._rng(1, i))
         uv = (float(p.led_uv[i, 0]), float(p.led_uv[i, 1])) if p.led_visible[i] else None
         return draw_scene(frame, uv, led_radius_px=float(p.led_radius_px[i]), distractors=p.distractors)
