@@ -683,3 +683,75 @@ def test_a_storage_file_that_is_not_sqlite_or_cut_in_its_header_says_which(
     with pytest.raises(RecordingError, match=match) as info:
         open_recording(folder)
     assert "\n" not in str(info.value) and str(storage_file(folder)) in str(info.value)
+
+
+# -- zero-filled tails (what power loss leaves behind a preallocated file) -------------------------------
+ZERO_TAIL = 16 * 1024 * 1024
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "ros1-bag"])
+def test_a_zero_filled_tail_is_named_and_costs_about_nothing(tmp_path: Path, sample_recordings, fmt: str) -> None:
+    """16 MB of zeros after 70 % of a recording: the same messages as the file cut there, in about its time
+    (before: the MCAP reader parsed the zeros as millions of empty records, 25 s for inspect; the bag
+    reader kept a chunk completed by zeros), and the problem says where the zeros start."""
+    import time
+
+    from pipeline.inspect import inspect_recording
+
+    data = sample_recordings[fmt].read_bytes()
+    prefix = data[: int(len(data) * 0.7)]
+    clean = tmp_path / f"clean{sample_recordings[fmt].suffix}"
+    clean.write_bytes(prefix)
+    zeroed = tmp_path / f"zeroed{sample_recordings[fmt].suffix}"
+    zeroed.write_bytes(prefix + bytes(ZERO_TAIL))
+    inspect_recording(clean)  # imports and type stores built once, outside the timing
+
+    def timed(path: Path) -> tuple[float, dict[str, Any]]:
+        start = time.perf_counter()
+        report = inspect_recording(path)
+        return time.perf_counter() - start, report
+
+    clean_s, clean_report = min(timed(clean), timed(clean), key=lambda r: r[0])
+    zeroed_s, zeroed_report = timed(zeroed)
+    assert zeroed_s < 3 * clean_s + 1.0, f"{zeroed_s:.2f} s with the zero tail, {clean_s:.2f} s without"
+    assert [t["count"] for t in zeroed_report["topics"]] == [t["count"] for t in clean_report["topics"]]
+    assert zeroed_report["truncated"]
+    start = len(prefix.rstrip(b"\0"))
+    named = [p for p in zeroed_report["problems"] if f"zero-filled from byte {start} to the end" in p]
+    assert len(named) == 1 and "the rest is lost" in named[0]
+
+
+def test_zero_bytes_where_a_record_should_start_are_damage_not_records(tmp_path: Path, sample_recordings) -> None:
+    """A zeroed block in the middle of an unfinished MCAP: opcode 0x00 is no record; what came before is kept."""
+    data = bytearray(sample_recordings["mcap-ros2"].read_bytes())
+    with open_recording(sample_recordings["mcap-ros2"]) as reader:
+        summary = reader._sources[0]._summary
+        chunk = sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset)[5]
+    path = tmp_path / "zeroed_block.mcap"  # (its end cut off, so that no index is used)
+    path.write_bytes(data[: chunk.chunk_start_offset] + bytes(4096) + data[chunk.chunk_start_offset : -1000])
+    with open_recording(path) as reader:
+        got = list(reader.raw_messages())
+        problem = next(p for p in reader.problems if "the rest is lost" in p)
+    assert f"at byte {chunk.chunk_start_offset} " in problem and "not a record (opcode 0x00)" in problem
+    assert 0 < len(got) < len(_all_raw(sample_recordings["mcap-ros2"]))
+
+
+def _all_raw(path: Path) -> list[tuple[str, int, bytes]]:
+    with open_recording(path) as reader:
+        return [(t, lt, bytes(d)) for t, lt, d in reader.raw_messages()]
+
+
+@pytest.mark.parametrize(
+    ("content", "start"),
+    [(b"", 0), (bytes(10), 0), (b"abc", 3), (b"a" + bytes(5_000_000), 1), (b"a\0b" + bytes(7), 3), (b"\0a", 2)],
+)
+def test_zero_tail_start_finds_where_the_trailing_zeros_begin(tmp_path: Path, content: bytes, start: int) -> None:
+    from pipeline.readers._base import zero_tail_start
+
+    path = tmp_path / "f"
+    path.write_bytes(content)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        assert zero_tail_start(fd, len(content)) == start
+    finally:
+        os.close(fd)

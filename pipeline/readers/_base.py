@@ -8,6 +8,7 @@ A recording is one or more storage files (``Source``: an MCAP file, a ROS 1 bag,
 from __future__ import annotations
 
 import heapq
+import os
 from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
@@ -24,6 +25,12 @@ RawMessage = tuple[str, int, bytes | memoryview]  # (topic, log_time_ns, seriali
 TimedRaw = tuple[int, str, bytes | memoryview]
 
 NS_PER_S = 1_000_000_000
+ZERO_SCAN_BLOCK = 1 << 20  # bytes read per step of the backwards pass over a zero tail
+# A record may end in a few zero bytes of its own (an lz4 frame's end mark is four), so the zero tail can
+# start a little before the last record written ends. A record that reaches further into the zeros than
+# this was cut by them: its last bytes were never written.
+ZERO_SLACK = 16
+_ZEROS = bytes(ZERO_SCAN_BLOCK)
 
 
 @runtime_checkable
@@ -109,6 +116,25 @@ def truncation_problem(
     else:
         got = "no message before it is readable"
     return f"{name}: truncated or damaged at {where} ({reason}): {got}; the rest is lost"
+
+
+def zero_tail_start(fd: int, size: int) -> int:
+    """Where the run of zero bytes that ends the file starts (``size`` when the last byte is not zero).
+
+    One backwards pass in growing blocks, each compared with a block of zeros (a memcmp) and only the
+    last, partly zero one stripped, so a gigabyte of zeros costs one read of it (16 MB: ~30 ms when
+    cached), not millions of parsed records.
+    """
+    end = size
+    block = 4096
+    while end > 0:
+        start = max(0, end - block)
+        data = os.pread(fd, end - start, start)
+        if data != _ZEROS[: len(data)]:
+            return start + len(data.rstrip(b"\0"))
+        end = start
+        block = min(block * 4, ZERO_SCAN_BLOCK)
+    return 0
 
 
 def ordered_by_log_time(batches: Iterable[list[TimedRaw]], on_disorder: Callable[[], None]) -> Iterator[TimedRaw]:

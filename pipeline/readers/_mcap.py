@@ -36,7 +36,16 @@ from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
 from pipeline.errors import RecordingError
-from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
+from pipeline.readers._base import (
+    ZERO_SLACK,
+    Channel,
+    Damage,
+    TimedRaw,
+    ordered_by_log_time,
+    seconds,
+    truncation_problem,
+    zero_tail_start,
+)
 from pipeline.readers._mcap_chunks import (
     MESSAGE_FIXED,
     OPCODE_CHANNEL,
@@ -74,7 +83,6 @@ _DEFINITION_FORMATS = {SchemaEncoding.ROS2: "msg", SchemaEncoding.ROS1: "msg", S
 
 OPCODE_FOOTER = 0x02
 OPCODE_DATA_END = 0x0F
-ZERO_SCAN_BLOCK = 1 << 20  # bytes read per step of the backwards pass over a zero tail
 
 # What one step of a sequential read gives: the records of one chunk, or one record outside chunks.
 Group = list[Schema | McapChannel | ChunkMessage]
@@ -92,25 +100,6 @@ class _Cut(Exception):
         super().__init__(reason)
         self.offset = offset
         self.reason = reason
-
-
-def zero_tail_start(fd: int, size: int) -> int:
-    """Where the run of zero bytes that ends the file starts (``size`` when the last byte is not zero).
-
-    One backwards pass in blocks, each stripped by ``bytes.rstrip`` (C speed: ~10 ms per 16 MB), so a
-    gigabyte of zeros costs a read of it, not millions of parsed records.
-    """
-    end = size
-    block = 4096
-    while end > 0:
-        start = max(0, end - block)
-        data = os.pread(fd, end - start, start)
-        kept = len(data.rstrip(b"\0"))
-        if kept:
-            return start + kept
-        end = start
-        block = min(block * 4, ZERO_SCAN_BLOCK)
-    return 0
 
 
 def _channel(channel: McapChannel, schema: Schema | None, count: int) -> Channel:
@@ -385,13 +374,15 @@ class McapSource:
             if opcode == 0:
                 raise _Cut(offset, "not a record (opcode 0x00)")
             if end > size:
-                if zero_from < end:  # a record that would run through the zero tail
+                if zero_from < size:  # a record that would run through the zero tail
                     raise _Cut(offset, f"zero-filled from byte {zero_from} to the end: no records there")
                 raise _Cut(offset, f"a record of {length} bytes runs past the end of the file")
             content = memoryview(handle.read(length))
             if len(content) < length:
                 raise _Cut(offset, "the file ends inside a record")
             record_offset, offset = offset, end
+            if opcode in (OPCODE_CHUNK, OPCODE_MESSAGE) and zero_from < size and end > zero_from + ZERO_SLACK:
+                raise _Cut(record_offset, f"zero-filled from byte {zero_from} to the end: no records there")
             if not header_done:
                 header_done = True  # the Header record, read when the file was opened
                 continue
@@ -399,7 +390,7 @@ class McapSource:
                 try:
                     group = chunk_records(memoryview(chunk_data(content)))
                 except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
-                    if end > zero_from:
+                    if zero_from < size and end > zero_from:
                         reason = f"zero-filled from byte {zero_from} to the end: no records there"
                         raise _Cut(record_offset, reason) from None
                     if on_damaged_chunk is not None:

@@ -33,7 +33,16 @@ from rosbags.rosbag1.reader import (
 )
 
 from pipeline.errors import RecordingError
-from pipeline.readers._base import Channel, Damage, TimedRaw, ordered_by_log_time, seconds, truncation_problem
+from pipeline.readers._base import (
+    ZERO_SLACK,
+    Channel,
+    Damage,
+    TimedRaw,
+    ordered_by_log_time,
+    seconds,
+    truncation_problem,
+    zero_tail_start,
+)
 from pipeline.readers._prefetch import Prefetcher
 from pipeline.readers._typestores import ROS1, Definition, normalized_msgtype
 
@@ -226,18 +235,26 @@ class Ros1BagSource:
                 bio.seek(read_uint32(bio), os.SEEK_CUR)
             except DAMAGE_ERRORS as err:
                 raise RecordingError(f"ROS 1 bag header unreadable ({_reason(err)})", path=self.path) from None
+            zero_from = zero_tail_start(bio.fileno(), size)
             while bio.tell() < size:
                 offset = bio.tell()
                 try:
+                    if offset >= zero_from:
+                        raise ReaderError(f"zero-filled from byte {zero_from} to the end: no records there")
                     header = Header.read(bio)
                     op = header.get_uint8("op")
                     data = read_bytes(bio, read_uint32(bio))
+                    if zero_from < size and bio.tell() > zero_from + ZERO_SLACK:
+                        raise ReaderError("a record cut by the zero tail")
                     if op == RecordType.CHUNK:
                         data = decompressors[header.get_string("compression")](data)
                 except Exception as err:  # short reads, garbage headers, decompressor errors
+                    reason = _reason(err)
+                    if bio.tell() > zero_from:  # a record cut by the zero tail: name the cause, not its symptom
+                        reason = f"zero-filled from byte {zero_from} to the end: no records there"
                     self._damage.lost(
                         truncation_problem(
-                            self._damage, self.path.name, f"byte {offset} of {size}", _reason(err), read, last_log_time
+                            self._damage, self.path.name, f"byte {offset} of {size}", reason, read, last_log_time
                         )
                     )
                     return
