@@ -213,11 +213,12 @@ stages:
       - train.label_source
     outs:
       - data/eval/figures
-    metrics:
-      - data/eval/metrics.json:
+      - data/eval/plots:         # plot data; how to draw it is the top-level plots: below
           cache: false
-    plots:
-      - data/eval/plots:
+    metrics:
+      - data/eval/headline.json:   # the short line: accepted share, median RMSE, FK/IK medians
+          cache: false
+      - data/eval/metrics.json:
           cache: false
   report:
     cmd: armpipe report --data data --params params.yaml --out qa --metrics data/eval/metrics.json
@@ -276,23 +277,48 @@ stages:
     outs:
       - qa
 
-# Plot definitions over the evaluate stage's plot data (`dvc plots show`; offline, pass --html-template).
+# Plot definitions over the evaluate stage's plot data. Offline (no CDN):
+#   dvc plots show --html-template dvc_plots/offline.html
+# Histograms are bars (dvc_plots/histogram.json: bins precomputed, bin start..bin_end), scatter axes fit the
+# data (dvc_plots/scatter.json); nothing is drawn against DVC's "step".
 plots:
   - position_error_test:
+      template: dvc_plots/histogram.json
+      title: position error, test split (FK model and FK(IK(pose)))
       x: error_mm
+      x_label: position error (mm)
+      y_label: rows
       y:
         data/eval/plots/position_error_hist_test.csv: [fk_position, ik_position]
   - orientation_error_test:
+      template: dvc_plots/histogram.json
+      title: orientation error, test split (FK model and FK(IK(pose)))
       x: error_deg
+      x_label: orientation error (deg)
+      y_label: rows
       y:
         data/eval/plots/orientation_error_hist_test.csv: [fk_orientation, ik_orientation]
   - fk_x_pred_vs_true_test:
-      template: scatter
+      template: dvc_plots/scatter.json
+      title: predicted vs true x, test split
       x: true_x_m
+      x_label: true x (m)
+      y_label: predicted x (m)
       y:
         data/eval/plots/pred_vs_true_test.csv: [fk_x_m, fk_of_ik_x_m]
+  - fk_z_pred_vs_true_test:
+      template: dvc_plots/scatter.json
+      title: predicted vs true z, test split
+      x: true_z_m
+      x_label: true z (m)
+      y_label: predicted z (m)
+      y:
+        data/eval/plots/pred_vs_true_test.csv: [fk_z_m, fk_of_ik_z_m]
   - workspace_error_test:
-      template: scatter
+      template: dvc_plots/scatter.json
+      title: position error over workspace x, test split
       x: x_m
+      x_label: x (m)
+      y_label: position error (mm)
       y:
         data/eval/plots/workspace_error_test.csv: [fk_position_error_mm, ik_position_error_mm]

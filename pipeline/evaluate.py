@@ -10,8 +10,9 @@ Per split:
   answer. The seed's MAE over the six joints is given too.
 - camera mode only: the nominal FK's error against the camera positions, the figure a learned FK beats.
 
-Outputs: ``metrics.json`` (DVC metrics, written atomically), ``plots/*.csv`` (DVC plots: predicted vs true,
-error histograms, error over the workspace) and ``figures/*.png``.
+Outputs: ``metrics.json`` (DVC metrics, written atomically), ``headline.json`` (the short DVC metrics:
+accepted share, median RMSE, FK/IK medians), ``plots/*.csv`` (DVC plots: predicted vs true, error
+histograms with bin start/end, error over the workspace) and ``figures/*.png``.
 """
 
 from __future__ import annotations
@@ -34,10 +35,38 @@ from pipeline.schema import SPLITS
 from pipeline.train import LabelledRows, TrainConfig, labelled_rows, read_split
 
 PLOT_ROWS = 2000  # rows per split in the plot tables (evenly spaced, deterministic)
-HIST_BIN_MM = 0.25
-HIST_MAX_MM = 50.0
-HIST_BIN_DEG = 0.1
-HIST_MAX_DEG = 10.0
+HIST_BINS = 40  # error histograms: this many bins from 0 to a round number above the larger p99
+HEADLINE_FILE = "headline.json"  # the few numbers `dvc metrics show` is read for, beside metrics.json
+
+
+def _nice_ceiling(value: float) -> float:
+    """The smallest of 1, 1.5, 2, 2.5, 3, 4, 5, 6, 8 x 10^k at or above ``value`` (> 0)."""
+    if not np.isfinite(value) or value <= 0:
+        return 1.0
+    exponent = np.floor(np.log10(value))
+    for step in (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0):
+        if step * 10**exponent >= value * (1 - 1e-12):
+            return float(step * 10**exponent)
+    return float(10 ** (exponent + 1))
+
+
+def histogram_edges(*errors: np.ndarray, bins: int = HIST_BINS) -> np.ndarray:
+    """Bin edges from 0 to a round number at or above the largest p99 of ``errors``: bins where the data is,
+    with the few larger values piled into the last bin (a fixed 0-50 mm range left most bins empty)."""
+    finite = [e[np.isfinite(e)] for e in errors]
+    p99 = max((float(np.percentile(e, 99.0)) for e in finite if e.size), default=1.0)
+    return np.linspace(0.0, _nice_ceiling(p99 * 1.05), bins + 1)
+
+
+def histogram_table(x_name: str, groups: dict[str, np.ndarray], bins: int = HIST_BINS) -> pd.DataFrame:
+    """Counts per bin for DVC's bar template: ``x_name`` is the bin start, ``bin_end`` its end; values past
+    the last edge count in the last bin."""
+    edges = histogram_edges(*groups.values(), bins=bins)
+    table = pd.DataFrame({x_name: edges[:-1], "bin_end": edges[1:]})
+    for name, values in groups.items():
+        values = values[np.isfinite(values)]
+        table[name] = np.histogram(np.minimum(values, edges[-1] * (1 - 1e-12)), edges)[0]
+    return table
 
 
 def position_error_mm(predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
@@ -149,21 +178,9 @@ def _plot_tables(split: str, p: _Predictions) -> dict[str, pd.DataFrame]:
             "ik_position_error_mm": p.ik_position_mm[idx],
         }
     )
-    mm_edges = np.arange(0.0, HIST_MAX_MM + HIST_BIN_MM, HIST_BIN_MM)
-    deg_edges = np.arange(0.0, HIST_MAX_DEG + HIST_BIN_DEG, HIST_BIN_DEG)
-    hist_mm = pd.DataFrame(
-        {
-            "error_mm": mm_edges[:-1] + HIST_BIN_MM / 2,
-            "fk_position": np.histogram(np.minimum(p.fk_position_mm, HIST_MAX_MM - 1e-9), mm_edges)[0],
-            "ik_position": np.histogram(np.minimum(p.ik_position_mm, HIST_MAX_MM - 1e-9), mm_edges)[0],
-        }
-    )
-    hist_deg = pd.DataFrame(
-        {
-            "error_deg": deg_edges[:-1] + HIST_BIN_DEG / 2,
-            "fk_orientation": np.histogram(np.minimum(p.fk_orientation_deg, HIST_MAX_DEG - 1e-9), deg_edges)[0],
-            "ik_orientation": np.histogram(np.minimum(p.ik_orientation_deg, HIST_MAX_DEG - 1e-9), deg_edges)[0],
-        }
+    hist_mm = histogram_table("error_mm", {"fk_position": p.fk_position_mm, "ik_position": p.ik_position_mm})
+    hist_deg = histogram_table(
+        "error_deg", {"fk_orientation": p.fk_orientation_deg, "ik_orientation": p.ik_orientation_deg}
     )
     return {
         f"pred_vs_true_{split}": pred_vs_true,
@@ -207,14 +224,21 @@ def _figures(split: str, p: _Predictions, fig_dir: Path) -> list[Path]:
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    axes[0].hist(np.minimum(p.fk_position_mm, HIST_MAX_MM), bins=100, alpha=0.6, label="FK")
-    axes[0].hist(np.minimum(p.ik_position_mm, HIST_MAX_MM), bins=100, alpha=0.6, label="FK(IK(pose))")
-    axes[0].set_xlabel(f"position error (mm, clipped at {HIST_MAX_MM:g})")
-    axes[0].legend()
-    axes[1].hist(np.minimum(p.fk_orientation_deg, HIST_MAX_DEG), bins=100, alpha=0.6, label="FK")
-    axes[1].hist(np.minimum(p.ik_orientation_deg, HIST_MAX_DEG), bins=100, alpha=0.6, label="FK(IK(pose))")
-    axes[1].set_xlabel(f"orientation error (deg, clipped at {HIST_MAX_DEG:g})")
-    axes[1].legend()
+    for ax, (fk, ik, unit, what) in zip(
+        axes,
+        (
+            (p.fk_position_mm, p.ik_position_mm, "mm", "position"),
+            (p.fk_orientation_deg, p.ik_orientation_deg, "deg", "orientation"),
+        ),
+        strict=True,
+    ):
+        edges = histogram_edges(fk, ik)
+        top = edges[-1] * (1 - 1e-12)
+        ax.hist(np.minimum(fk, top), bins=edges, alpha=0.6, label="FK")
+        ax.hist(np.minimum(ik, top), bins=edges, alpha=0.6, label="FK(IK(pose))")
+        ax.set_xlabel(f"{what} error ({unit}; larger than {edges[-1]:g} piled in the last bin)")
+        ax.set_ylabel("rows")
+        ax.legend(loc="upper right")
     fig.suptitle(f"error histograms ({split})")
     paths.append(fig_dir / f"error_hist_{split}.png")
     _save_figure(fig, paths[-1])
@@ -242,10 +266,45 @@ def _figures(split: str, p: _Predictions, fig_dir: Path) -> list[Path]:
     return paths
 
 
+def headline_metrics(metrics: dict[str, Any], splits_dir: Path | None = None) -> dict[str, Any]:
+    """The few numbers a dataset and its models are judged by, flat (one short `dvc metrics show` line):
+    accepted share and frames, median RMSE of accepted frames, and the FK/IK medians on the held-out split
+    (test, else val). Dataset figures come from ``samples.parquet`` beside the splits folder when it is there
+    (``armpipe run`` and DVC's data/ both keep it there), else from the split files (accepted frames only)."""
+    out: dict[str, Any] = {}
+    splits_dir = Path(splits_dir) if splits_dir is not None else None
+    if splits_dir is not None:
+        samples_path = splits_dir.parent / "samples.parquet"
+        accepted_rmse: list[np.ndarray] = []
+        for split in SPLITS:
+            path = splits_dir / f"{split}.parquet"
+            if path.is_file():
+                rmse = pd.read_parquet(path, columns=["rmse"])["rmse"]
+                accepted_rmse.append(pd.to_numeric(rmse, errors="coerce").to_numpy(dtype=float))
+        if samples_path.is_file():
+            status = pd.read_parquet(samples_path, columns=["status"])["status"]
+            out["frames"] = len(status)
+            out["accepted_share"] = float((status == "accepted").mean()) if len(status) else None
+        rmse = np.concatenate(accepted_rmse) if accepted_rmse else np.zeros(0)
+        rmse = rmse[np.isfinite(rmse)]
+        out["accepted_frames"] = int(rmse.size)
+        out["accepted_rmse_median_mm"] = float(np.median(rmse) * 1000.0) if rmse.size else None
+    held_out = next((s for s in ("test", "val") if (metrics.get("fk", {}).get(s) or {}).get("rows")), None)
+    out["model_split"] = held_out
+    fk = metrics.get("fk", {}).get(held_out, {}) if held_out else {}
+    ik = metrics.get("ik", {}).get(held_out, {}) if held_out else {}
+    out["fk_position_median_mm"] = (fk.get("position_error_mm") or {}).get("median")
+    out["fk_orientation_median_deg"] = (fk.get("orientation_error_deg") or {}).get("median")
+    out["ik_position_median_mm"] = (ik.get("fk_of_ik_position_error_mm") or {}).get("median")
+    out["ik_orientation_median_deg"] = (ik.get("fk_of_ik_orientation_error_deg") or {}).get("median")
+    return out
+
+
 def evaluate_models(models_dir: Path, splits_dir: Path, params: Params, out_dir: Path) -> dict:
     """Evaluate ``models_dir/{fk,ik}.onnx`` on each ``splits_dir/<split>.parquet``; write into ``out_dir``.
 
-    Writes ``out_dir/metrics.json``, ``out_dir/plots/*.csv`` and ``out_dir/figures/*.png``; returns the
+    Writes ``out_dir/metrics.json`` (everything), ``out_dir/headline.json`` (see :func:`headline_metrics`),
+    ``out_dir/plots/*.csv`` and ``out_dir/figures/*.png``; returns the
     metrics. Splits without a file or without usable rows are reported with ``rows: 0``.
     """
     models_dir, splits_dir, out_dir = Path(models_dir), Path(splits_dir), Path(out_dir)
@@ -276,4 +335,5 @@ def evaluate_models(models_dir: Path, splits_dir: Path, params: Params, out_dir:
             _figures(split, evaluated[split], out_dir / "figures")
             break
     write_json_atomic(out_dir / "metrics.json", metrics)
+    write_json_atomic(out_dir / HEADLINE_FILE, headline_metrics(metrics, splits_dir))
     return metrics

@@ -13,6 +13,7 @@ from typing import Any
 
 import cv2
 import matplotlib
+import matplotlib.patches
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -144,7 +145,7 @@ def rmse_histogram_png(rmse_mm_by_status: Mapping[str, np.ndarray], gate_mm: flo
 
 
 _PROJECTIONS = ((0, 1, "x", "y"), (0, 2, "x", "z"), (1, 2, "y", "z"))
-_HISTOGRAM_MARGINS = {"left": 0.06, "right": 0.99, "bottom": 0.15, "top": 0.97}
+_HISTOGRAM_MARGINS = {"left": 0.06, "right": 0.99, "bottom": 0.15, "top": 0.84}
 _WORKSPACE_MARGINS = {"left": 0.06, "right": 0.99, "bottom": 0.07, "top": 0.96, "wspace": 0.28, "hspace": 0.3}
 _JOINT_MARGINS = {"left": 0.04, "right": 0.99, "bottom": 0.25, "top": 0.88, "wspace": 0.3}
 
@@ -301,7 +302,9 @@ def value_histogram_png(
         ax.set_xlim(0.0, upper)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("frames")
-        ax.legend(loc="upper center")
+        handles = ax.get_legend_handles_labels()[0]
+        # above the axes, so it never hides a bar
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncols=max(len(handles), 1), frameon=False)
         return png_from_figure(fig)
 
 
@@ -340,20 +343,229 @@ def crop_png(crop: np.ndarray, mark_centre: bool) -> bytes:
     return encoded.tobytes()
 
 
+def _runs(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start indices and (exclusive) end indices of runs of equal values."""
+    if not values.size:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    starts = np.flatnonzero(np.r_[True, values[1:] != values[:-1]])
+    return starts, np.r_[starts[1:], values.size]
+
+
+def _frame_edges(t_s: np.ndarray) -> np.ndarray:
+    """Time edges around each frame (half-way to its neighbours), so runs of frames tile the time axis."""
+    if t_s.size == 1:
+        return np.array([t_s[0] - 0.5, t_s[0] + 0.5])
+    mid = (t_s[1:] + t_s[:-1]) / 2.0
+    return np.r_[t_s[0] - (mid[0] - t_s[0]), mid, t_s[-1] + (t_s[-1] - mid[-1])]
+
+
+_TIMELINE_MARGINS = {"left": 0.07, "right": 0.99, "bottom": 0.17, "top": 0.83, "hspace": 0.12}
+
+
+def timeline_png(
+    t_s: np.ndarray,
+    status: np.ndarray,
+    rmse_mm: np.ndarray,
+    dwell: np.ndarray,
+    gate_mm: float | None,
+    title: str,
+) -> bytes:
+    """One recording along its time: a status strip (one colour per frame's status) over the RMSE of each
+    frame (dots coloured by status, the gate dashed), dwell stretches shaded grey, moves left white.
+
+    ``t_s`` seconds from the recording's first frame, sorted; ``dwell`` bool per frame.
+    """
+    edges = _frame_edges(t_s) if t_s.size else np.zeros(2)
+    with _figure(FIGURE_WIDTH_IN, 2.9, _TIMELINE_MARGINS) as fig:
+        strip, ax = fig.subplots(2, 1, sharex=True, height_ratios=(1, 4))
+        starts, ends = _runs(status)
+        for name in dict.fromkeys(status.tolist()):
+            spans = [(edges[a], edges[b] - edges[a]) for a, b in zip(starts, ends, strict=True) if status[a] == name]
+            strip.broken_barh(spans, (0, 1), facecolors=status_colour(name), label=name)
+        strip.set_ylim(0, 1)
+        strip.set_yticks([])
+        strip.grid(False)
+        strip.set_title(mpl_text(title, 80), loc="left")
+        d_starts, d_ends = _runs(dwell)
+        for a, b in zip(d_starts, d_ends, strict=True):
+            if dwell[a]:
+                ax.axvspan(edges[a], edges[b], color="#000000", alpha=0.08, linewidth=0)
+        finite = np.isfinite(rmse_mm)
+        upper = float(np.percentile(rmse_mm[finite], 99.0)) * 1.1 if finite.any() else 1.0
+        if gate_mm is not None:
+            upper = max(upper, 1.6 * gate_mm)
+        for name in dict.fromkeys(status[finite].tolist()):
+            mask = finite & (status == name)
+            ax.scatter(
+                t_s[mask], np.minimum(rmse_mm[mask], upper), s=5, linewidths=0, color=status_colour(name), zorder=3
+            )
+        if gate_mm is not None:
+            ax.axhline(gate_mm, color="#D55E00", linestyle="--", linewidth=1.2, zorder=2)
+        ax.set_ylim(0, upper)
+        ax.set_xlim(edges[0], edges[-1])
+        ax.set_ylabel("RMSE (mm)")
+        ax.set_xlabel("time since the first frame (s); grey: arm dwelling, white: moving; dashed: gate")
+        handles = [
+            matplotlib.patches.Patch(color=status_colour(n), label=f"{n} ({int(np.count_nonzero(status == n))})")
+            for n in dict.fromkeys(status.tolist())
+        ]
+        strip.legend(handles=handles, loc="lower right", bbox_to_anchor=(1.0, 1.05), ncols=len(handles), frameon=False)
+        return png_from_figure(fig)
+
+
+_RESIDUAL_MARGINS = {"left": 0.06, "right": 0.99, "bottom": 0.1, "top": 0.93, "wspace": 0.25, "hspace": 0.45}
+
+
+def residuals_png(t_s: np.ndarray, residual_mm: np.ndarray, systematic: Sequence[bool]) -> bytes:
+    """Camera minus FK per axis: over time (top row) and as histograms (bottom row), mean and zero marked.
+
+    ``t_s`` [N] seconds (per recording, concatenated), ``residual_mm`` [N, 3]; an axis flagged in
+    ``systematic`` is titled in red.
+    """
+    with _figure(FIGURE_WIDTH_IN, 5.0, _RESIDUAL_MARGINS) as fig:
+        axes = fig.subplots(2, 3)
+        for k, axis in enumerate("xyz"):
+            values = residual_mm[:, k]
+            finite = np.isfinite(values)
+            v = values[finite]
+            top, bottom = axes[0, k], axes[1, k]
+            colour = "#CC3311" if systematic[k] else "black"
+            if not v.size:
+                top.set_title(f"{axis}: no values")
+                continue
+            mean, std = float(v.mean()), float(v.std())
+            lo, hi = np.percentile(v, [0.5, 99.5])
+            pad = max(0.1 * (hi - lo), 1.0)
+            lo, hi = min(lo - pad, 0.0 - pad), max(hi + pad, 0.0 + pad)
+            top.scatter(t_s[finite], np.clip(v, lo, hi), s=3, linewidths=0, color="#4477AA")
+            top.axhline(0.0, color="black", linewidth=0.8)
+            top.axhline(mean, color="#CC3311", linewidth=1.4, linestyle="--")
+            top.set_ylim(lo, hi)
+            top.set_xlabel("time (s)")
+            top.set_ylabel(f"{axis} residual (mm)")
+            label = " SYSTEMATIC" if systematic[k] else ""
+            top.set_title(f"{axis}: mean {mean:+.1f} mm, std {std:.1f} mm{label}", color=colour)
+            counts, bin_edges = np.histogram(np.clip(v, lo, hi), bins=40, range=(lo, hi))
+            bottom.stairs(counts, bin_edges, fill=True, color="#4477AA")
+            bottom.axvline(0.0, color="black", linewidth=0.8)
+            bottom.axvline(mean, color="#CC3311", linewidth=1.4, linestyle="--")
+            bottom.set_xlim(lo, hi)
+            bottom.set_xlabel(f"{axis} residual (mm); dashed: mean, solid: 0")
+            bottom.set_ylabel("frames")
+        return png_from_figure(fig)
+
+
+def _upscaled(rgb: np.ndarray, width_px: int) -> tuple[np.ndarray, float]:
+    factor = max(1, int(np.rint(width_px / max(rgb.shape[1], 1))))
+    return cv2.resize(rgb, None, fx=factor, fy=factor, interpolation=cv2.INTER_NEAREST), float(factor)
+
+
+def _png(rgb: np.ndarray, what: str) -> bytes:
+    ok, encoded = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise DataError(f"{what} could not be PNG-encoded")
+    return encoded.tobytes()
+
+
+DETECTION_RGB = (0, 255, 255)  # cyan: where the detector found the LED
+PREDICTION_RGB = (255, 0, 255)  # magenta: where forward kinematics puts it
+
+
+def thumbnail_png(
+    thumbnail: np.ndarray,
+    detection_px: tuple[float, float] | None,
+    prediction_px: tuple[float, float] | None,
+    width_px: int = 240,
+) -> bytes:
+    """The downscaled frame, enlarged (nearest) to about ``width_px``, with the detection as a cyan circle and
+    the FK prediction as a magenta cross; both given in thumbnail pixels (None: not drawn)."""
+    rgb, factor = _upscaled(rgb_from_crop(thumbnail).copy(), width_px)
+    h, w = rgb.shape[:2]
+    if detection_px is not None and all(np.isfinite(detection_px)):
+        u, v = (int(np.rint((c + 0.5) * factor - 0.5)) for c in detection_px)
+        cv2.circle(rgb, (u, v), max(5, w // 30), DETECTION_RGB, 1, cv2.LINE_8)
+    if prediction_px is not None and all(np.isfinite(prediction_px)):
+        u, v = (int(np.rint((c + 0.5) * factor - 0.5)) for c in prediction_px)
+        if -w <= u <= 2 * w and -h <= v <= 2 * h:
+            cv2.drawMarker(rgb, (u, v), PREDICTION_RGB, cv2.MARKER_TILTED_CROSS, max(9, w // 18), 1, cv2.LINE_8)
+    return _png(rgb, "contact-sheet thumbnail")
+
+
+def depth_window_png(depth_m: np.ndarray, lo_m: float, hi_m: float, width_px: int = 96) -> bytes:
+    """The depth window around the LED in a perceptual colour map over [lo_m, hi_m]; invalid (NaN or zero)
+    pixels are drawn in a magenta/black checker, so an empty window is visibly empty."""
+    depth = np.asarray(depth_m, dtype=np.float64)
+    if depth.ndim != 2 or depth.size == 0:
+        raise DataError(f"depth window must be a 2-D array, got shape {depth.shape}")
+    valid = np.isfinite(depth) & (depth > 0)
+    span = max(hi_m - lo_m, 1e-6)
+    unit = np.clip((np.where(valid, depth, lo_m) - lo_m) / span, 0.0, 1.0)
+    lut = (matplotlib.colormaps["viridis"](np.linspace(0.0, 1.0, 256))[:, :3] * 255).astype(np.uint8)
+    rgb = lut[(unit * 255).astype(np.int64)]
+    checker = ((np.indices(depth.shape).sum(axis=0) % 2) == 0)[..., None]
+    invalid_rgb = np.where(checker, np.uint8(200), np.uint8(40)) * np.array([1, 0, 1], np.uint8)
+    rgb = np.where(valid[..., None], rgb, invalid_rgb)
+    rgb, _ = _upscaled(rgb.astype(np.uint8), width_px)
+    return _png(rgb, "depth window")
+
+
+def calibration_residuals_png(
+    sets: Mapping[str, tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]],
+) -> bytes:
+    """Per frame set (fitted, holdout), camera-minus-FK mean per axis before and after calibration as bars,
+    the standard deviation as error bars: ``sets[name] = (mean_before, std_before, mean_after, std_after)``."""
+    names = list(sets)
+    with _figure(FIGURE_WIDTH_IN, 3.0, {"left": 0.07, "right": 0.99, "bottom": 0.12, "top": 0.8, "wspace": 0.2}) as fig:
+        axes = np.atleast_1d(fig.subplots(1, max(len(names), 1)))
+        for ax, name in zip(axes, names, strict=False):
+            mb, sb, ma, sa = (np.asarray(v, dtype=float) for v in sets[name])
+            x = np.arange(3)
+            ax.bar(x - 0.2, mb, 0.38, yerr=sb, color="#BBBBBB", label="before (nominal)", capsize=3)
+            ax.bar(x + 0.2, ma, 0.38, yerr=sa, color="#4477AA", label="after (calibrated)", capsize=3)
+            ax.axhline(0.0, color="black", linewidth=0.8)
+            ax.set_xticks(x, ["x", "y", "z"])
+            ax.set_ylabel("camera − FK (mm)")
+            ax.set_title("held-out frames" if name == "holdout" else f"{name} frames")
+        axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.1), ncols=2, frameon=False)
+        return png_from_figure(fig)
+
+
+def offset_curves_png(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], chosen: Mapping[str, float | None]) -> bytes:
+    """Inlier RMSE (mm) against the camera time offset (ms) per recording, the chosen offset marked."""
+    with _figure(FIGURE_WIDTH_IN, 3.0) as fig:
+        ax = fig.add_subplot()
+        for name, (offsets_s, rmse_mm) in curves.items():
+            (line,) = ax.plot(offsets_s * 1000.0, rmse_mm, linewidth=1.3, label=mpl_text(name, 30))
+            best = chosen.get(name)
+            if best is not None:
+                ax.axvline(best * 1000.0, color=line.get_color(), linestyle="--", linewidth=1.0)
+        ax.set_xlabel("camera time offset (ms); dashed: the calibrated offset")
+        ax.set_ylabel("inlier RMSE (mm)")
+        if 1 <= len(curves) <= 10:
+            ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncols=min(len(curves), 5), frameon=False)
+        return png_from_figure(fig)
+
+
 __all__ = [
     "DPI",
     "SPLIT_COLOURS",
     "STATUSES",
     "STATUS_COLOURS",
+    "calibration_residuals_png",
     "crop_png",
+    "depth_window_png",
     "joint_histograms_png",
     "latency_histograms_png",
     "mpl_text",
+    "offset_curves_png",
     "png_from_figure",
+    "residuals_png",
     "rgb_from_crop",
     "rmse_histogram_png",
     "status_bars_png",
     "status_colour",
+    "thumbnail_png",
+    "timeline_png",
     "value_histogram_png",
     "workspace_png",
 ]

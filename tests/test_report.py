@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import base64
+import hashlib
+import html
+import importlib.resources
 import os
 import re
 import shutil
@@ -15,21 +18,26 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 from pipeline.kinematics import forward_pose
+from pipeline.records import FrameEvidence
 from pipeline.report import (
     CONTACT_SHEET_PER_STATUS,
     NOT_AVAILABLE,
     SECTIONS,
+    QaParams,
     build_report,
     crop_from_image,
     select_contact_sheet_frames,
+    world_to_pixels,
     write_report,
 )
 from pipeline.robot import load_robot
 from pipeline.schema import STATUSES, load_schema
 
 ROOT = Path(__file__).resolve().parent.parent
+TRAJECTORY_BASE = 2**62 + 12345
 CHROMIUM = Path("/usr/bin/chromium")
 TOPICS = (
     ("/left_arm/joint_states", "sensor_msgs/msg/JointState", 100.0),
@@ -45,9 +53,15 @@ TOPICS = (
 
 
 def fake_samples(
-    recordings: dict[str, int], seed: int = 0, frozen_joint_6: bool = False, allow_rmse: float = 0.025
+    recordings: dict[str, int],
+    seed: int = 0,
+    frozen_joint_6: bool = False,
+    allow_rmse: float = 0.025,
+    noise: float = 1.0,
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> pd.DataFrame:
-    """samples.parquet-like rows: smooth joint motion, real FK, noisy camera positions, statuses by precedence."""
+    """samples.parquet-like rows: smooth joint motion, real FK, noisy camera positions (``noise`` scales the
+    error, ``offset_m`` is added to every camera position: a miscalibrated camera), statuses by precedence."""
     rng = np.random.default_rng(seed)
     robot = load_robot(ROOT / "robots" / "hex7bot_left.yaml")
     parts = []
@@ -61,7 +75,7 @@ def fake_samples(
         led_found = rng.random(frames) > 0.08
         depth_ok = rng.random(frames) > 0.05
         joint_ok = rng.random(frames) > 0.03
-        error = rng.gamma(2.0, 0.006, (frames, 1)) * rng.standard_normal((frames, 3))
+        error = noise * rng.gamma(2.0, 0.006, (frames, 1)) * rng.standard_normal((frames, 3)) + np.array(offset_m)
         camera = pose[:, :3] + error
         camera[rng.random(frames) < 0.02, 0] += 1.0  # depth spikes: camera x far beyond the arm's reach
         rmse = np.sqrt((error**2).sum(axis=1) / 3.0)
@@ -75,7 +89,7 @@ def fake_samples(
         has_camera = led_found & depth_ok
         has_fk = joint_ok
         nan = np.full(frames, np.nan)
-        trajectory = (t // 1.5).astype(np.int64)
+        trajectory = (t // 1.5).astype(np.int64) + TRAJECTORY_BASE  # 63-bit-hash-like: float64 cannot hold them
         frame = pd.DataFrame(
             {
                 "recording": name,
@@ -194,20 +208,116 @@ def fake_crops(samples: pd.DataFrame, keys: list[tuple[str, int]], seed: int = 0
     return crops
 
 
+CAMERA = {  # looking straight down at the arm from 1 m: optical x = world x, optical y = world -y
+    "width": 640,
+    "height": 480,
+    "K": [[300.0, 0.0, 320.0], [0.0, 300.0, 240.0], [0.0, 0.0, 1.0]],
+    "D": [0.0, 0.0, 0.0, 0.0, 0.0],
+    "distortion_model": "plumb_bob",
+    "optical2world": [[1.0, 0, 0, 0.2], [0, -1.0, 0, 0.1], [0, 0, -1.0, 1.0], [0, 0, 0, 1.0]],
+    "source": "tf_static",
+}
+THUMB_SCALE = 0.125
+
+
+def fake_evidence(samples: pd.DataFrame, keys: list[tuple[str, int]]) -> dict[tuple[str, int], FrameEvidence]:
+    """FrameEvidence as ingest will give it: crop, a dark thumbnail with a bright LED dot, a depth window
+    (empty for depth_invalid frames)."""
+    crops = fake_crops(samples, keys)
+    by_key = samples.set_index(["recording", "frame_index"])
+    out = {}
+    h, w = int(CAMERA["height"] * THUMB_SCALE), int(CAMERA["width"] * THUMB_SCALE)
+    for key in keys:
+        row = by_key.loc[key]
+        thumb = np.full((h, w, 3), 30, np.uint8)
+        if np.isfinite(row["led_u"]):
+            thumb[int(row["led_v"] * THUMB_SCALE), int(row["led_u"] * THUMB_SCALE)] = 255
+        window = np.full((7, 7), 0.8)
+        if row["status"] == "depth_invalid":
+            window[:] = np.nan
+        out[key] = FrameEvidence(crop=crops[key], thumbnail=thumb, thumbnail_scale=THUMB_SCALE, depth_window_m=window)
+    return out
+
+
+CALIBRATION = {
+    "format_version": 1,
+    "world_to_camera_link": {"xyz": [0.0, 0.02, 0.43], "rpy": [0.0, 0.52, 0.0]},
+    "camera_time_offset_s": {"session_a": 0.021},
+    "parameters": [
+        {"name": "camera.x", "nominal": 0.0, "value": 0.0031, "std": 0.0002, "treatment": "fitted", "unit": "m"},
+        {"name": "joint_2.offset", "nominal": 0.0, "value": -0.004, "std": 0.001, "treatment": "fitted", "unit": "rad"},
+        {"name": "joint_1.d", "nominal": 0.12, "value": 0.12, "std": None, "treatment": "fixed", "unit": "m"},
+    ],
+    "fitted": {
+        "before": {
+            "frames": 800,
+            "per_axis_mm": {a: {"mean": m, "std": 3.0} for a, m in zip("xyz", (31.0, 1.0, -15.0), strict=True)},
+            "gate_rmse_mm": {"median": 20.1},
+        },
+        "after": {
+            "frames": 800,
+            "per_axis_mm": {a: {"mean": 0.1, "std": 1.1} for a in "xyz"},
+            "gate_rmse_mm": {"median": 1.4},
+        },
+    },
+    "holdout": {
+        "before": {
+            "frames": 90,
+            "per_axis_mm": {a: {"mean": m, "std": 3.2} for a, m in zip("xyz", (30.0, 2.0, -14.0), strict=True)},
+            "gate_rmse_mm": {"median": 19.7},
+        },
+        "after": {
+            "frames": 90,
+            "per_axis_mm": {a: {"mean": 0.3, "std": 1.3} for a in "xyz"},
+            "gate_rmse_mm": {"median": 1.6},
+        },
+    },
+    "time_offset_curves": {
+        "session_a": {
+            "offsets_s": [-0.02, 0.0, 0.02, 0.04],
+            "cost": [3, 2, 1, 2],
+            "inlier_rmse_mm": [4.0, 3.0, 1.5, 2.8],
+        }
+    },
+}
+
+METRICS = {  # evaluate.py's layout, plus a metric against the camera positions
+    "label_source": "fk",
+    "fk": {
+        "train": {
+            "rows": 900,
+            "position_error_mm": {"mean": 1.1, "median": 0.9, "p95": 2.5, "max": 6.0},
+            "orientation_error_deg": {"mean": 0.2, "median": 0.15, "p95": 0.5, "max": 1.0},
+            "seed_mae": 0.01,
+        },
+        "val": {
+            "rows": 100,
+            "position_error_mm": {"mean": 1.3, "median": 1.0, "p95": 2.9, "max": 5.0},
+            "orientation_error_deg": {"mean": 0.2, "median": 0.16, "p95": 0.6, "max": 1.1},
+            "seed_mae": 0.012,
+            "camera_position_error_mm": {"mean": 22.0, "median": 21.5, "p95": 30.0, "max": 40.0},
+        },
+        "test": {"rows": 0},
+    },
+    "ik": {
+        "train": {"rows": 900, "fk_of_ik_position_error_mm": {"median": 2.1, "p95": 6.3}},
+        "val": {"rows": 100, "fk_of_ik_position_error_mm": {"median": 2.4, "p95": 7.0}},
+        "test": {"rows": 0},
+    },
+    "epochs": 180,
+}
+
+
 @pytest.fixture(scope="module")
-def dataset() -> tuple[pd.DataFrame, dict[str, Any], dict[tuple[str, int], np.ndarray]]:
+def dataset() -> tuple[pd.DataFrame, dict[str, Any], dict[tuple[str, int], FrameEvidence]]:
     samples = fake_samples({"session_a": 900, "session_b": 600, "session_c": 300}, frozen_joint_6=True)
     summary = fake_summary(samples, failed={"session_broken": "session_broken.bag: Bag index looks damaged"})
     summary["recordings"]["session_a"]["problems"] = ["/camera/color/image_raw: 2 frames with backward stamps"]
+    summary["recordings"]["session_a"]["camera"] = CAMERA
+    summary["recordings"]["session_b"]["camera"] = CAMERA
     summary["problems"] = ["split val has 2 trajectories only"]
-    crops = fake_crops(samples, select_contact_sheet_frames(samples, per_status=6))
-    return samples, summary, crops
-
-
-@pytest.fixture(scope="module")
-def full_page(dataset, model_figure) -> str:
-    samples, summary, crops = dataset
-    return build_report(samples, summary, crops, METRICS, [model_figure])
+    evidence = fake_evidence(samples, select_contact_sheet_frames(samples, per_status=6))
+    return samples, summary, evidence
 
 
 @pytest.fixture(scope="module")
@@ -219,15 +329,23 @@ def model_figure(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-METRICS = {
-    "fk": {"position_mm": {"median": 2.1, "p95": 6.3}, "orientation_deg": {"median": 0.4}},
-    "ik": {"joint_rad": {"median": 0.01}},
-    "epochs": 180,
-}
+@pytest.fixture(scope="module")
+def full_page(dataset, model_figure) -> str:
+    samples, summary, evidence = dataset
+    return build_report(samples, summary, evidence, METRICS, [model_figure], calibration=CALIBRATION)
+
+
+@pytest.fixture(scope="module")
+def offset_page() -> tuple[pd.DataFrame, str]:
+    """A well-exposed session whose camera pose is off by 20 mm in x (and taken from params): calibrate."""
+    samples = fake_samples({"offset_rec": 600}, seed=11, noise=0.25, offset_m=(0.020, 0.0, 0.0))
+    summary = fake_summary(samples)
+    summary["recordings"]["offset_rec"]["detection"]["camera_transform_source"] = "params"
+    return samples, build_report(samples, summary)
 
 
 class _Cells(HTMLParser):
-    """Collects text by id and the status-table cells keyed by (recording, status)."""
+    """Collects text by id, the status-table cells keyed by (recording, status), and rows of chosen tables."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -235,19 +353,28 @@ class _Cells(HTMLParser):
         self.status_cells: dict[tuple[str, str], int] = {}
         self.headings: list[str] = []
         self.img_classes: list[str] = []
+        self.tables: dict[str, list[list[str]]] = {}
         self._id: str | None = None
         self._recording: str | None = None
         self._status: str | None = None
         self._heading = False
+        self._table: str | None = None
+        self._cell: list[str] | None = None
 
     def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
         a = dict(attrs)
         if a.get("id"):
             self._id = a["id"]
+        if tag == "table":
+            self._table = a.get("id") or ""
+            self.tables.setdefault(self._table, [])
         if tag == "tr":
             self._recording = a.get("data-recording") or ("TOTAL" if a.get("class") == "total" else None)
-        if tag == "td":
+            if self._table is not None:
+                self.tables[self._table].append([])
+        if tag in ("td", "th"):
             self._status = a.get("data-status")
+            self._cell = []
         if tag == "h2":
             self._heading = True
             self.headings.append("")
@@ -255,8 +382,13 @@ class _Cells(HTMLParser):
             self.img_classes.append(a.get("class") or "")
 
     def handle_endtag(self, tag: str) -> None:
-        if tag == "td":
+        if tag in ("td", "th"):
             self._status = None
+            if self._table is not None and self._cell is not None:
+                self.tables[self._table][-1].append("".join(self._cell).strip())
+            self._cell = None
+        if tag == "table":
+            self._table = None
         if tag == "h2":
             self._heading = False
 
@@ -265,6 +397,8 @@ class _Cells(HTMLParser):
             self.by_id.setdefault(self._id, data.strip())
         if self._status and self._recording:
             self.status_cells[(self._recording, self._status)] = int(data)
+        if self._cell is not None:
+            self._cell.append(data)
         if self._heading:
             self.headings[-1] += data
 
@@ -275,13 +409,29 @@ def parse(page: str) -> _Cells:
     return cells
 
 
+def rows_of(page: str, table_id: str) -> list[dict[str, str]]:
+    """A table's body rows as {header: cell text}."""
+    rows = parse(page).tables[table_id]
+    return [dict(zip(rows[0], r, strict=True)) for r in rows[1:]]
+
+
+def verdict_reasons(page: str) -> list[str]:
+    """The verdict's reasons, HTML-unescaped (links kept as tags)."""
+    block = re.search(r'<ul class="why">(.*?)</ul>', page, flags=re.S)
+    return [html.unescape(r) for r in re.findall(r"<li>(.*?)</li>", block.group(1), flags=re.S)] if block else []
+
+
+WITHOUT_CALIBRATION = [t for i, t in SECTIONS if i != "calibration"]
+
+
 # ------------------------------------------------------------------------------------------------
 # content
 
 
 def test_report_has_every_section_heading_in_order(full_page) -> None:
-    headings = parse(full_page).headings
-    assert headings == [f"{i + 1}. {title}" for i, (_, title) in enumerate(SECTIONS)]
+    assert parse(full_page).headings == [f"{i + 1}. {title}" for i, (_, title) in enumerate(SECTIONS)]
+    page = build_report(pd.DataFrame(), None)  # the calibration section appears only with a calibration
+    assert [h.split(". ", 1)[1] for h in parse(page).headings] == WITHOUT_CALIBRATION
 
 
 def test_status_counts_shown_equal_the_samples_counts(dataset, full_page) -> None:
@@ -300,24 +450,267 @@ def test_status_counts_shown_equal_the_samples_counts(dataset, full_page) -> Non
     assert cells.by_id["total-failed"] == "1"
 
 
-def test_frozen_joint_failed_recording_and_every_problem_make_the_verdict_need_attention(full_page) -> None:
-    page = full_page
-    assert "NEEDS ATTENTION" in page
-    assert "WARNING: (near-)constant" in page
-    assert "joint_6 is (near-)constant" in page
-    assert "session_broken</b> failed: session_broken.bag: Bag index looks damaged" in page
-    assert "2 frames with backward stamps" in page
-    assert "split val has 2 trajectories only" in page
-    # failed recording + per-recording problem + dataset problem + constant joint
-    assert parse(page).by_id["total-problems"] == "4"
+def test_every_verdict_reason_names_its_figure_threshold_and_section(full_page) -> None:
+    reasons = verdict_reasons(full_page)
+    text = " ".join(reasons)
+    assert "NEEDS ATTENTION" in full_page
+    assert "1 of 4 recordings failed: session_broken" in text and "qa.max_failed_recordings" in text
+    assert "joint_6 is (near-)constant" in text and "qa.constant_joint_std_rad" in text
+    assert "2 problems reported by the pipeline" in text
+    for reason in reasons:
+        link = re.search(r'see <a href="#([a-z-]+)">(\d+)\. ([^<]+)</a>', reason)
+        assert link, reason
+        assert dict(SECTIONS)[link.group(1)] == link.group(3)
+    threshold_reasons = [r for r in reasons if "qa." in r]
+    assert all("measured: " in r and "threshold: " in r for r in threshold_reasons)
+    assert "WARNING: (near-)constant" in full_page
+    assert "session_broken</b> failed: session_broken.bag: Bag index looks damaged" in full_page
 
 
-def test_clean_dataset_gets_the_ok_badge() -> None:
-    samples = fake_samples({"clean_1": 400, "clean_2": 400}, seed=3)
+def test_a_systematic_camera_offset_is_diagnosed_and_named_in_the_verdict(offset_page) -> None:
+    _, page = offset_page
+    reasons = " ".join(verdict_reasons(page))
+    assert "systematic offset: calibrate" in reasons and "offset_rec: x +" in reasons
+    assert "camera pose taken from params" in reasons and "qa.allow_camera_from_params" in reasons
+    row = next(r for r in rows_of(page, "residual-table") if r["recording"] == "offset_rec")
+    assert row["diagnosis"] == "systematic offset: calibrate"
+    mean_x = float(row["x (mm)"].split(" ± ")[0])
+    # the injected 20 mm comes back within 1 mm (measured 0.1-0.3 mm: noise and gate selection)
+    assert abs(mean_x - 20.0) < 1.0
+    for axis in ("y (mm)", "z (mm)"):
+        assert abs(float(row[axis].split(" ± ")[0])) < 1.0
+    # no y/z offset is claimed
+    assert not re.search(r"offset_rec: [^;]*\b[yz] [+-]", reasons)
+
+
+def test_a_clean_dataset_gets_the_ok_badge_and_thresholds_come_from_qa_params() -> None:
+    samples = fake_samples({"clean_1": 400, "clean_2": 400}, seed=3, noise=0.25)
+    loose = QaParams(min_split_trajectories=1, min_split_frames=10)
+    page = build_report(samples, fake_summary(samples), qa=loose)
+    assert '<span class="badge ok">OK</span>' in page and "NEEDS ATTENTION" not in page
+    assert "2 recordings read" in page and "every QA threshold met" in page
+    strict = build_report(
+        samples, fake_summary(samples), qa=QaParams(min_split_trajectories=50, min_accepted_share=0.99)
+    )
+    reasons = " ".join(verdict_reasons(strict))
+    assert "splits too small" in reasons and ">= 50 trajectories (qa.min_split_trajectories)" in reasons
+    accepted = (samples["status"] == "accepted").mean()
+    assert (
+        f"measured: {100 * accepted:.1f} % of 800 frames accepted" in reasons
+        and ">= 99 % (qa.min_accepted_share)" in reasons
+    )
+    assert "systematic offset" not in reasons
+
+
+def test_many_frames_just_above_the_gate_are_a_reason() -> None:
+    samples = fake_samples({"tight": 500}, seed=12, noise=0.25)
+    gated = samples["status"].isin(["accepted", "rmse_above_gate"])
+    samples.loc[gated, "rmse"] = np.linspace(0.020, 0.028, int(gated.sum()))  # 3/8 of them in (25, 30] mm
+    samples.loc[gated, "status"] = np.where(samples.loc[gated, "rmse"] > 0.025, "rmse_above_gate", "accepted")
+    samples.loc[samples["status"] != "accepted", "split"] = None
+    page = build_report(samples, fake_summary(samples), qa=QaParams(min_split_trajectories=1, min_split_frames=1))
+    reason = next(r for r in verdict_reasons(page) if "just above the gate" in r)
+    share = float(re.search(r"\(([\d.]+) %\)", reason).group(1))
+    assert abs(share - 37.5) < 1.0 and "qa.max_near_gate_share" in reason
+
+
+def test_qa_params_validate_and_match_params_yaml() -> None:
+    for bad in (
+        {"min_accepted_share": 1.5},
+        {"gate_margin_m": 0.0},
+        {"min_split_frames": -1},
+        {"min_split_frames": 2.5},
+        {"allow_camera_from_params": "yes"},
+        {"offset_min_ratio": -1.0},
+    ):
+        with pytest.raises(ValueError, match="qa\\."):
+            QaParams(**bad)
+    with pytest.raises(ValueError, match="unknown qa parameter"):
+        QaParams.from_mapping({"min_acepted_share": 0.5})
+    section = yaml.safe_load((ROOT / "params.yaml").read_text())["qa"]
+    assert QaParams.from_mapping(section) == QaParams()  # params.yaml states the defaults, every key known
+    assert set(section) == set(QaParams().as_dict())
+
+
+def test_trajectory_table_has_short_ids_exact_hashes_and_true_counts(dataset, full_page) -> None:
+    samples, _, _ = dataset
+    rows = rows_of(full_page, "trajectory-table")
+    expected = samples.groupby(["recording", "trajectory_id"]).agg(
+        frames=("status", "size"), accepted=("status", lambda s: (s == "accepted").mean())
+    )
+    assert len(rows) == len(expected)
+    for recording in ("session_a", "session_b"):
+        mine = [r for r in rows if r["trajectory"].startswith(recording + ":")]
+        assert [r["trajectory"] for r in mine] == [f"{recording}:T{k:02d}" for k in range(1, len(mine) + 1)]
+    for r in rows:
+        recording = r["trajectory"].split(":")[0]
+        tid = int(r["stable id (trajectory_id)"])
+        assert tid >= TRAJECTORY_BASE  # exact 63-bit ids, not float64-rounded
+        truth = expected.loc[(recording, tid)]
+        assert int(r["frames"]) == truth["frames"]
+        assert abs(float(r["accepted"].rstrip(" %")) - 100 * truth["accepted"]) <= 0.5
+
+
+def test_dwell_and_move_trajectories_are_told_apart() -> None:
+    samples = fake_samples({"dm": 300}, seed=13, noise=0.25)
+    t = (samples["stamp_ns"] - samples["stamp_ns"].min()) * 1e-9
+    still = t < 5.0  # the first 5 s: the arm holds still
+    for k in range(1, 7):
+        column = samples[f"joint_{k}"]
+        samples.loc[still & column.notna(), f"joint_{k}"] = 0.1 * k
+    samples["trajectory_id"] = np.where(still, 7, 8)
     page = build_report(samples, fake_summary(samples))
-    assert '<span class="badge ok">OK</span>' in page
-    assert "NEEDS ATTENTION" not in page
-    assert parse(page).by_id["total-problems"] == "0"
+    kinds = {r["stable id (trajectory_id)"]: r["kind"] for r in rows_of(page, "trajectory-table")}
+    assert kinds == {"7": "dwell", "8": "move"}
+    assert parse(page).img_classes.count("figure") >= 1
+
+
+def test_figure_count_matches_the_sections_that_have_data(dataset, full_page) -> None:
+    _, _, evidence = dataset
+    classes = parse(full_page).img_classes
+    # status bars, 3 time lines, rmse, residuals, workspace, joints, latency, detection, online,
+    # calibration residuals and offset curve, one evaluation figure
+    assert classes.count("figure") == 14
+    assert classes.count("crop") == len(evidence)
+    assert classes.count("thumb") == len(evidence)
+    assert 'data-figures="14"' in full_page
+    assert "fk_error_histogram.png" in full_page
+
+
+def _decode(encoded: str) -> np.ndarray:
+    return cv2.cvtColor(
+        cv2.imdecode(np.frombuffer(base64.b64decode(encoded), np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
+    )
+
+
+def test_contact_sheet_tiles_show_detection_fk_projection_and_depth(dataset, full_page) -> None:
+    samples, _, evidence = dataset
+    by_key = samples.set_index(["recording", "frame_index"])
+    tiles = re.findall(r'<figure class="tile [^"]+">(.*?)</figure>', full_page, flags=re.S)
+    assert len(tiles) == len(evidence)
+    checked_fk = 0
+    for tile in tiles:
+        caption = re.search(r"<figcaption>(.*?)</figcaption>", tile, flags=re.S).group(1)
+        rec, frame = re.match(r"(\S+) · frame (\d+)<br>", caption).groups()
+        row = by_key.loc[(rec, int(frame))]
+        assert f"stamp {int(row['stamp_ns'])}" in caption  # recording, frame and stamp on every tile
+        images = dict(re.findall(r'<img class="(\w+)" alt="[^"]*"[^>]* src="data:image/png;base64,([^"]+)"', tile))
+        crop = _decode(images["crop"])
+        cyan_crop = (crop == (0, 255, 255)).all(axis=2)
+        assert cyan_crop.any() == bool(np.isfinite(row["led_u"]))
+        if not np.isfinite(row["led_u"]):
+            assert "detection: none" in caption
+        thumb = _decode(images["thumb"])
+        factor = thumb.shape[1] / int(CAMERA["width"] * THUMB_SCALE)
+        if np.isfinite(row["led_u"]):
+            cyan = np.argwhere((thumb == (0, 255, 255)).all(axis=2))
+            centre = (
+                ((row["led_v"] + 0.5) * THUMB_SCALE - 0.5) * factor,
+                ((row["led_u"] + 0.5) * THUMB_SCALE - 0.5) * factor,
+            )
+            assert np.abs(cyan.mean(axis=0) - np.array(centre)).max() < 1.5  # the circle is centred on it
+        if not np.isfinite(row["end_effector_x"]):
+            assert "FK: no joint state" in caption
+        elif rec == "session_c":
+            assert "FK not projected: summary has no camera for this recording" in caption
+        else:
+            uv = world_to_pixels(
+                CAMERA, np.array([[row["end_effector_x"], row["end_effector_y"], row["end_effector_z"]]])
+            )[0]
+            want = ((uv[1] + 0.5) * THUMB_SCALE - 0.5) * factor, ((uv[0] + 0.5) * THUMB_SCALE - 0.5) * factor
+            magenta = (thumb == (255, 0, 255)).all(axis=2)
+            y, x = (int(np.rint(c)) for c in want)
+            assert magenta[max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2].any()  # the cross passes through it
+            checked_fk += 1
+        assert ("depth" in images) == (row["status"] == "depth_invalid")
+        if "depth" in images:
+            depth = _decode(images["depth"])
+            assert ((depth == (200, 0, 200)).all(axis=2) | (depth == (40, 0, 40)).all(axis=2)).all()  # all invalid
+    assert checked_fk >= 10
+    for status in STATUSES:
+        shown = sum(1 for k in evidence if by_key.loc[k, "status"] == status)
+        if shown:
+            assert f"({shown} shown of {int((samples['status'] == status).sum())})" in full_page
+
+
+def test_world_to_pixels_inverts_the_depth_deprojection() -> None:
+    from pipeline.depth import optical_from_pixels
+    from pipeline.records import CameraModel
+
+    camera = dict(CAMERA, D=[0.08, -0.05, 0.001, -0.002, 0.01])
+    model = CameraModel(640, 480, np.array(camera["K"]), np.array(camera["D"]), "plumb_bob")
+    u, v = np.array([5.0, 320.0, 600.0]), np.array([7.0, 240.0, 470.0])
+    optical = optical_from_pixels(u, v, np.array([0.5, 0.9, 1.4]), model)
+    o2w = np.array(camera["optical2world"])
+    world = optical @ o2w[:3, :3].T + o2w[:3, 3]
+    back = world_to_pixels(camera, world)
+    assert np.abs(back - np.column_stack([u, v])).max() < 1e-3
+    assert np.isnan(world_to_pixels(CAMERA, np.array([[0.2, 0.1, 1.5]]))).all()  # behind the camera
+    assert world_to_pixels({"K": "bad"}, world) is None
+
+
+def test_contact_sheet_accepts_bare_crops_and_bounds_the_sample() -> None:
+    samples = fake_samples({"one": 400, "two": 400}, seed=9)
+    thin = samples[["recording", "frame_index", "status", "led_u", "rmse"]]
+    every = {
+        key: np.zeros((48, 48, 3), np.uint8) for key in zip(samples["recording"], samples["frame_index"], strict=True)
+    }
+    page = build_report(thin, {}, every)
+    accepted = int((samples["status"] == "accepted").sum())
+    assert f"({CONTACT_SHEET_PER_STATUS} shown of {accepted})" in page
+    assert page.count('<img class="crop"') == sum(
+        min(CONTACT_SHEET_PER_STATUS, int((samples["status"] == s).sum())) for s in STATUSES
+    )
+    assert "no full frame given" in page
+    numpy_keys = {(np.str_(r), np.int64(f)): v for (r, f), v in list(every.items())[:3]}
+    assert build_report(thin, {}, numpy_keys).count('<img class="crop"') == 3
+
+
+def test_model_metrics_are_split_by_metric_tables(full_page) -> None:
+    labels = {r["split"]: r for r in rows_of(full_page, "metrics-fk-labels")}
+    assert list(labels) == ["train", "val", "test"]
+    assert labels["val"]["position error (mm)"] == "1 / 2.9"
+    assert labels["test"]["rows"] == "0" and labels["test"]["position error (mm)"] == "n/a"
+    camera = {r["split"]: r for r in rows_of(full_page, "metrics-fk-camera")}
+    assert camera["val"]["camera position error (mm)"] == "21.5 / 30"
+    ik = {r["split"]: r for r in rows_of(full_page, "metrics-ik-labels")}
+    assert ik["train"]["FK(IK) position error (mm)"] == "2.1 / 6.3"
+    other = {r["metric"]: r["value"] for r in rows_of(full_page, "metrics-table")}
+    assert other == {"label_source": "fk", "epochs": "180"}
+
+
+def test_calibration_section_shows_parameters_and_residuals_before_and_after(full_page) -> None:
+    params = {r["parameter"]: r for r in rows_of(full_page, "calibration-parameters")}
+    assert params["camera.x"]["change ± std"] == "+0.0031 ± 0.0002"
+    assert params["camera.x"]["change / std"] == "15.5"
+    assert params["joint_1.d"]["treatment"] == "fixed"
+    residuals = rows_of(full_page, "calibration-residuals")
+    held = {r["model"]: r for r in residuals if r["frames of"] == "held out"}
+    assert held["before"]["x (mm)"] == "+30.0 ± 3.2" and held["after"]["median RMSE (mm)"] == "1.60"
+    assert "+21.0" in full_page  # the time offset in ms
+
+
+def test_small_bugs_stay_fixed() -> None:
+    samples = fake_samples({"rec": 600}, seed=4, noise=0.25)
+    summary = fake_summary(samples)
+    entry = summary["recordings"]["rec"]
+    entry["sync"].update(
+        duplicate_stamps={"color": 0, "depth": 0, "joint_states": 0},
+        backward_stamps={"color": 2, "depth": 0, "joint_states": 0},
+        joint_gaps=2,
+        longest_joint_gap_s=0.24,
+        frames_without_joints=14,
+    )
+    entry["inventory"]["topics"].append(
+        {"name": "/right_arm/joint_states", "type": "t", "count": 791, "median_rate_hz": None}
+    )
+    page = build_report(samples, summary)
+    sync_row = rows_of(page, "sync-table")[0]
+    assert sync_row["duplicate stamps"] == "0" and sync_row["backward stamps"] == "color 2"
+    assert "not measured (not read)" in page
+    assert "rec: joint_states has 2 gaps" in page and "(longest 0.24 s" in page
+    assert parse(page).by_id["total-problems"] == "1"
+    assert "All 1 recordings" not in page
 
 
 def test_summary_counts_that_disagree_with_samples_are_a_problem() -> None:
@@ -329,63 +722,16 @@ def test_summary_counts_that_disagree_with_samples_are_a_problem() -> None:
     assert "NEEDS ATTENTION" in page
 
 
-def test_figure_count_matches_the_sections_that_have_data(dataset, full_page) -> None:
-    _, _, crops = dataset
-    page = full_page
-    classes = parse(page).img_classes
-    # status bars, rmse, workspace, joints, latency, detection, online, one evaluation figure
-    assert classes.count("figure") == 8
-    assert classes.count("crop") == len(crops)
-    assert 'data-figures="8"' in page
-    assert "position_mm.median" in page and "fk_error_histogram.png" in page
-
-
-def test_contact_sheet_crops_are_captioned_and_marked(dataset, full_page) -> None:
-    samples, _, crops = dataset
-    page = full_page
-    (recording, frame) = next(k for k in crops if k[0] == "session_b")
-    row = samples[(samples["recording"] == recording) & (samples["frame_index"] == frame)].iloc[0]
-    assert f"{recording} · frame {frame}<br><b>{row['status']}</b>" in page
-    # the embedded crop of a detected LED carries the cyan cross at its centre, an undetected one has none
-    tiles = re.findall(
-        r'<img class="crop" alt="([^"]+)" width="\d+" height="\d+" src="data:image/png;base64,([^"]+)"', page
-    )
-    assert len(tiles) == len(crops)
-    by_key = samples.set_index(["recording", "frame_index"])
-    for alt, encoded in tiles:
-        rec, _, number = alt.rpartition(" frame ")
-        image = cv2.imdecode(np.frombuffer(base64.b64decode(encoded), np.uint8), cv2.IMREAD_COLOR)
-        cyan = (image[:, :, 0] == 255) & (image[:, :, 1] == 255) & (image[:, :, 2] == 0)
-        assert cyan.any() == bool(np.isfinite(by_key.loc[(rec, int(number)), "led_u"]))
-
-
-def test_contact_sheet_shows_a_bounded_spread_sample_when_given_many_crops() -> None:
-    samples = fake_samples({"one": 400, "two": 400}, seed=9)
-    thin = samples[["recording", "frame_index", "status", "led_u", "rmse"]]
-    every = {
-        key: np.zeros((48, 48, 3), np.uint8) for key in zip(samples["recording"], samples["frame_index"], strict=True)
-    }
-    page = build_report(thin, {}, every)
-    accepted = int((samples["status"] == "accepted").sum())
-    assert f"({CONTACT_SHEET_PER_STATUS} of {accepted} crops)" in page
-    assert page.count('<img class="crop"') == sum(
-        min(CONTACT_SHEET_PER_STATUS, int((samples["status"] == s).sum())) for s in STATUSES
-    )
-    # keys may come with numpy types; they are matched all the same
-    numpy_keys = {(np.str_(r), np.int64(f)): v for (r, f), v in list(every.items())[:3]}
-    assert build_report(thin, {}, numpy_keys).count('<img class="crop"') == 3
-
-
 def test_report_degrades_gracefully_when_inputs_are_missing() -> None:
     samples = fake_samples({"only": 120}, seed=5)
     thin = samples[["recording", "frame_index", "status"]]
     for page in (
-        build_report(samples, {}),
+        build_report(thin, {}),
         build_report(thin, {"recordings": {"only": {"ok": True}}}),
         build_report(pd.DataFrame(), None),
-        build_report(samples, {"recordings": {"only": {"sync": {"latency_ms": {"/t": {"hist": {"edges": [1]}}}}}}}),
+        build_report(thin, {"recordings": {"only": {"sync": {"latency_ms": {"/t": {"hist": {"edges": [1]}}}}}}}),
     ):
-        assert [h.split(". ", 1)[1] for h in parse(page).headings] == [t for _, t in SECTIONS]
+        assert [h.split(". ", 1)[1] for h in parse(page).headings] == WITHOUT_CALIBRATION
         assert NOT_AVAILABLE in page
     bare = build_report(pd.DataFrame(), None)
     assert "NEEDS ATTENTION" in bare and "qa/summary.json is not available" in bare
@@ -396,8 +742,10 @@ def test_report_degrades_gracefully_when_inputs_are_missing() -> None:
 
 
 def test_two_builds_of_the_same_inputs_are_byte_identical(dataset, model_figure, full_page, tmp_path) -> None:
-    samples, summary, crops = dataset
-    written = write_report(tmp_path / "qa" / "report.html", samples, summary, crops, METRICS, [model_figure])
+    samples, summary, evidence = dataset
+    written = write_report(
+        tmp_path / "qa" / "report.html", samples, summary, evidence, METRICS, [model_figure], calibration=CALIBRATION
+    )
     assert written.read_bytes() == full_page.encode("utf-8")
     assert sorted(p.name for p in written.parent.iterdir()) == ["report.html"]  # no temp files left
 
@@ -409,21 +757,33 @@ def test_a_recording_named_script_is_escaped() -> None:
     summary["recordings"][evil]["problems"] = ['<img src=x onerror="alert(2)">']
     summary["recordings"][evil]["inventory"]["topics"][0]["name"] = "</table><b>"
     crops = fake_crops(samples, select_contact_sheet_frames(samples, per_status=2))
-    page = build_report(samples, summary, crops)
+    page = build_report(samples[[c for c in samples.columns if not c.startswith("joint_")]], summary, crops)
     scripts = re.findall(r"<script>(.*?)</script>", page, flags=re.S)
     assert len(scripts) == 1 and "alert" not in scripts[0]
-    assert "onerror=" not in page.replace("onerror=&quot;", "")
+    assert "onerror=" not in page.replace("onerror=&#34;", "").replace("onerror=&quot;", "")
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in page
     assert "&lt;/table&gt;&lt;b&gt;" in page
     assert parse(page).status_cells[(evil, "total")] == 200
 
 
-def test_report_loads_nothing_from_outside() -> None:
-    samples = fake_samples({"rec": 100}, seed=7)
-    page = build_report(samples, fake_summary(samples))
+def test_report_loads_nothing_from_outside_and_its_csp_allows_no_inline_code(full_page) -> None:
+    page = full_page
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//|file:)""", page, flags=re.I)
     assert "<link" not in page and "url(" not in page and "@import" not in page
-    assert "default-src 'none'" in page
+    csp = re.search(r'http-equiv="Content-Security-Policy" content="([^"]+)"', page).group(1)
+    assert "default-src 'none'" in csp and "unsafe-inline" not in csp and "unsafe-eval" not in csp
+    for tag, directive in (("script", "script-src"), ("style", "style-src")):
+        (body,) = re.findall(rf"<{tag}>(.*?)</{tag}>", page, flags=re.S)
+        digest = base64.b64encode(hashlib.sha256(body.encode()).digest()).decode()
+        assert re.search(rf"{directive} 'sha256-{re.escape(digest)}'", csp)  # exactly this block is allowed
+    assert " style=" not in page and " on" + "load=" not in page  # no inline styles or handlers to allow
+
+
+def test_templates_ship_inside_the_package() -> None:
+    templates = importlib.resources.files("pipeline") / "templates"
+    assert (templates / "report.html.j2").is_file() and (templates / "macros.html.j2").is_file()
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert re.search(r'"jinja2[>=<~]', pyproject, flags=re.I) and "templates/*.j2" in pyproject
 
 
 # ------------------------------------------------------------------------------------------------
@@ -482,36 +842,52 @@ def _chromium(args: list[str], profile: Path) -> subprocess.CompletedProcess[str
     return subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
 
 
+# Test-only: measures the laid-out page and writes what it found onto <body> (the report has no such code).
+LAYOUT_PROBE = (Path(__file__).parent / "report_layout_probe.js").read_text(encoding="utf-8")
+
+
+def _with_probe(page: str) -> str:
+    digest = base64.b64encode(hashlib.sha256(LAYOUT_PROBE.encode()).digest()).decode()
+    page = page.replace("script-src '", f"script-src 'sha256-{digest}' '", 1)
+    return page.replace("</body>", f"<script>{LAYOUT_PROBE}</script></body>", 1)
+
+
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium: run scripts/install_chromium.sh")
-def test_report_renders_in_headless_chromium_with_every_figure(dataset, full_page, tmp_path) -> None:
-    _, _, crops = dataset
-    report = tmp_path / "qa" / "report.html"
-    report.parent.mkdir()
-    report.write_text(full_page, encoding="utf-8")
+def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_faults(full_page, tmp_path) -> None:
     expected_images = full_page.count("<img ")
-    url = report.as_uri()
+    for width in (1400, 700):
+        report = tmp_path / f"report-{width}.html"
+        report.write_text(_with_probe(full_page), encoding="utf-8")
+        url = report.as_uri()
+        dom = _chromium(
+            ["--enable-logging=stderr", "--v=0", f"--window-size={width},1000", "--dump-dom", url],
+            tmp_path / f"profile-dom-{width}",
+        )
+        assert dom.returncode == 0, dom.stderr[-2000:]
+        for number, (_, title) in enumerate(SECTIONS, start=1):
+            assert f"{number}. {title}</h2>" in dom.stdout
+        assert dom.stdout.count("<img ") == expected_images
+        body = re.search(r"<body[^>]*>", dom.stdout).group(0)
+        assert f'data-images-total="{expected_images}"' in body
+        assert f'data-images-loaded="{expected_images}"' in body  # every image decoded (naturalWidth > 0)
+        assert int(re.search(r'data-layout-checked="(\d+)"', body).group(1)) >= 15
+        assert 'data-layout-problems="none"' in body, (width, body[-1500:])
+        console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
+        assert not console, console
+        assert "Content Security Policy" not in dom.stderr and "Content-Security-Policy" not in dom.stderr
 
-    dom = _chromium(["--enable-logging=stderr", "--v=0", "--dump-dom", url], tmp_path / "profile-dom")
-    assert dom.returncode == 0, dom.stderr[-2000:]
-    for _, title in SECTIONS:
-        assert f". {title}</h2>" in dom.stdout
-    assert dom.stdout.count("<img ") == expected_images == 8 + len(crops)
-    body = re.search(r"<body[^>]*>", dom.stdout).group(0)
-    assert f'data-images-total="{expected_images}"' in body
-    assert f'data-images-loaded="{expected_images}"' in body  # every image decoded (naturalWidth > 0)
-    console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
-    assert not console, console
-    assert "Content Security Policy" not in dom.stderr
-
-    shot = tmp_path / "report.png"
-    screen = _chromium([f"--screenshot={shot}", "--window-size=1280,4000", url], tmp_path / "profile-shot")
-    assert screen.returncode == 0 and shot.exists(), screen.stderr[-2000:]
-    image = cv2.imread(str(shot), cv2.IMREAD_COLOR)
-    assert image.shape[:2] == (4000, 1280)
-    not_white = (image < 235).any(axis=2)
-    assert not_white.mean() > 0.03  # text, tables and figures, not a blank page
-    assert image.std() > 20
-    keep = os.environ.get("ARMPIPE_REPORT_SCREENSHOT")  # to look at the page: copy the screenshot there
-    if keep:
-        shutil.copy(shot, keep)
+        shot = tmp_path / f"report-{width}.png"
+        screen = _chromium(
+            [f"--screenshot={shot}", f"--window-size={width},3000", report.as_uri()], tmp_path / f"p-{width}"
+        )
+        assert screen.returncode == 0 and shot.exists(), screen.stderr[-2000:]
+        image = cv2.imread(str(shot), cv2.IMREAD_COLOR)
+        assert image.shape[:2] == (3000, width)
+        not_white = (image < 235).any(axis=2)
+        assert not_white.mean() > 0.03  # text, tables and figures, not a blank page
+        # nothing drawn in the right margin: the content fits the width
+        assert not not_white[:, width - 6 :].any()
+        keep = os.environ.get("ARMPIPE_REPORT_SCREENSHOT")  # to look at the page: copy the screenshots there
+        if keep:
+            shutil.copy(shot, f"{keep.removesuffix('.png')}-{width}.png")

@@ -1,0 +1,269 @@
+"""The contact sheet: per status a deterministic, spread sample of frames, each shown as the evidence behind its
+status: the downscaled full frame with the detection (cyan circle, or "none") and the FK prediction projected
+into the image (magenta cross), the crop around the detection, and for ``depth_invalid`` the depth window.
+
+``select_contact_sheet_frames`` and ``crop_from_image`` are used by the stage that has the images.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import DataError
+from pipeline.figures import crop_png, depth_window_png, rgb_from_crop, thumbnail_png
+from pipeline.records import FrameEvidence
+from pipeline.report.common import Block, Figure, column, figure_from_png, get, h3, na, num, p, status_class
+from pipeline.report.context import Context
+from pipeline.report.sections import section
+from pipeline.schema import STATUSES
+
+CONTACT_SHEET_PER_STATUS = 14  # tiles per status; frames beyond this are left out (a seeded, spread choice)
+
+
+@dataclass(frozen=True)
+class Tile:
+    status: str
+    css: str  # status class
+    images: tuple[Figure, ...]
+    lines: tuple[str, ...]  # caption lines: recording · frame, stamp, status · RMSE
+    notes: tuple[str, ...]  # what could not be shown, and why
+
+
+def evidence_of(value: Any) -> FrameEvidence:
+    """A FrameEvidence from either one or a bare crop array (what callers passed before FrameEvidence)."""
+    if isinstance(value, FrameEvidence):
+        return value
+    return FrameEvidence(crop=np.asarray(value))
+
+
+def world_to_pixels(camera: Mapping[str, Any], xyz_world: np.ndarray) -> np.ndarray | None:
+    """Project world points [N, 3] into the color image (pixels [N, 2], NaN behind the camera) with the summary's
+    camera entry (K, D, distortion_model, optical2world); None when the entry is unusable."""
+    try:
+        k = np.asarray(camera["K"], dtype=np.float64).reshape(3, 3)
+        optical2world = np.asarray(camera["optical2world"], dtype=np.float64).reshape(4, 4)
+        d = np.asarray(camera.get("D") or [], dtype=np.float64).ravel()
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not (np.isfinite(k).all() and np.isfinite(optical2world).all() and np.isfinite(d).all()):
+        return None
+    world2optical = np.linalg.inv(optical2world)
+    points = np.asarray(xyz_world, dtype=np.float64).reshape(-1, 3)
+    optical = points @ world2optical[:3, :3].T + world2optical[:3, 3]
+    out = np.full((len(points), 2), np.nan)
+    front = np.isfinite(optical).all(axis=1) & (optical[:, 2] > 1e-6)
+    if not front.any():
+        return out
+    model = str(camera.get("distortion_model") or "plumb_bob").lower()
+    points_3d = optical[front].reshape(-1, 1, 3)
+    if d.size and np.any(d != 0) and model in ("equidistant", "fisheye"):
+        projected, _ = cv2.fisheye.projectPoints(points_3d, np.zeros(3), np.zeros(3), k, d[:4].reshape(4, 1))
+        out[front] = projected.reshape(-1, 2)
+    elif d.size and np.any(d != 0):
+        projected, _ = cv2.projectPoints(points_3d, np.zeros(3), np.zeros(3), k, d)
+        out[front] = projected.reshape(-1, 2)
+    else:
+        xy = optical[front, :2] / optical[front, 2:3]
+        out[front] = xy @ k[:2, :2].T + k[:2, 2]
+    return out
+
+
+def _to_thumbnail(uv: tuple[float, float], scale: float) -> tuple[float, float]:
+    """Full-image pixel -> thumbnail pixel (pixel centres map onto pixel centres)."""
+    return ((uv[0] + 0.5) * scale - 0.5, (uv[1] + 0.5) * scale - 0.5)
+
+
+def _shown(ctx: Context, keys: list[tuple[str, int]], lookup: Mapping[tuple[str, int], int]) -> list[tuple[str, int]]:
+    known = [k for k in keys if k in lookup]
+    rows = pd.DataFrame(
+        {
+            "recording": [k[0] for k in known],
+            "frame_index": [k[1] for k in known],
+            "status": [ctx.status[lookup[k]] for k in known],
+        }
+    )
+    shown = select_contact_sheet_frames(rows, per_status=CONTACT_SHEET_PER_STATUS)
+    unknown = [k for k in keys if k not in lookup][:CONTACT_SHEET_PER_STATUS]
+    return sorted(shown) + unknown
+
+
+def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) -> Any:
+    if not evidence:
+        return section("contact-sheet", [na("Image crops")])
+    given = {(str(k[0]), int(k[1])): v for k, v in evidence.items()}
+    lookup: dict[tuple[str, int], int] = {}
+    if "frame_index" in ctx.samples.columns:
+        frames = pd.to_numeric(ctx.samples["frame_index"], errors="coerce").to_numpy(dtype=float, na_value=-1)
+        lookup = {(r, int(f)): i for i, (r, f) in enumerate(zip(ctx.rec, frames, strict=True))}
+    rmse = column(ctx.samples, "rmse")
+    led_u, led_v = column(ctx.samples, "led_u"), column(ctx.samples, "led_v")
+    fk = [column(ctx.samples, f"end_effector_{a}") for a in "xyz"]
+    stamp = column(ctx.samples, "stamp_ns")
+    depth_stamp = column(ctx.samples, "depth_stamp_ns")
+    t = ctx.time_s()
+    depth_lo = num(get(ctx.summary, "params", "depth", "min_m")) or 0.1
+    depth_hi = num(get(ctx.summary, "params", "depth", "max_m")) or 3.0
+    groups: dict[str, list[Tile]] = {}
+    for key in _shown(ctx, sorted(given), lookup):
+        recording, frame = key
+        row = lookup.get(key)
+        status = str(ctx.status[row]) if row is not None else "not in samples"
+        ev = evidence_of(given[key])
+        images: list[Figure] = []
+        notes: list[str] = []
+        detected = row is not None and led_u is not None and led_v is not None and bool(np.isfinite(led_u[row]))
+        uv = (float(led_u[row]), float(led_v[row])) if detected else None  # type: ignore[index]
+        if ev.thumbnail is not None:
+            prediction = None
+            camera = get(ctx.summary_recording(recording), "camera")
+            if row is not None and all(c is not None for c in fk):
+                xyz = np.array([[c[row] for c in fk]])  # type: ignore[index]
+                if not np.isfinite(xyz).all():
+                    notes.append("FK: no joint state")
+                elif not isinstance(camera, Mapping):
+                    notes.append("FK not projected: summary has no camera for this recording")
+                else:
+                    pixels = world_to_pixels(camera, xyz)
+                    if pixels is None:
+                        notes.append("FK not projected: camera entry unusable")
+                    elif not np.isfinite(pixels).all():
+                        notes.append("FK behind the camera")
+                    else:
+                        prediction = _to_thumbnail((float(pixels[0, 0]), float(pixels[0, 1])), ev.thumbnail_scale)
+            det_thumb = _to_thumbnail(uv, ev.thumbnail_scale) if uv is not None else None
+            png = thumbnail_png(ev.thumbnail, det_thumb, prediction)
+            images.append(figure_from_png(png, f"frame: {recording} frame {frame}", "frame", css="thumb"))
+        else:
+            notes.append("no full frame given")
+        if not detected:
+            notes.append("detection: none")
+        images.append(
+            figure_from_png(crop_png(ev.crop, mark_centre=detected), f"{recording} frame {frame}", "crop", css="crop")
+        )
+        if status == "depth_invalid":
+            window = None if ev.depth_window_m is None else np.asarray(ev.depth_window_m, dtype=float)
+            if window is not None and window.ndim == 2 and window.size:
+                valid = np.isfinite(window) & (window > 0)
+                lo, hi = depth_lo, depth_hi
+                if valid.any():  # colour over what the window holds, so near-equal depths stay apart
+                    near, far = float(window[valid].min()), float(window[valid].max())
+                    lo, hi = near - 0.01, far + 0.01
+                    notes.append(f"depth: {int(valid.sum())} of {window.size} px valid ({near:.2f}–{far:.2f} m)")
+                else:
+                    notes.append(f"depth: 0 of {window.size} px valid")
+                png = depth_window_png(window, lo, hi)
+                images.append(figure_from_png(png, f"depth window: {recording} frame {frame}", "depth", css="depth"))
+            elif row is not None and depth_stamp is not None and not np.isfinite(depth_stamp[row]):
+                notes.append("depth: no depth frame paired with this color frame")
+            else:
+                notes.append("depth window: not given")
+        lines = [f"{recording} · frame {frame}"]
+        if row is not None and stamp is not None and np.isfinite(stamp[row]):
+            lines.append(f"t {t[row]:.2f} s · stamp {int(ctx.samples['stamp_ns'].iloc[row])}")
+        rmse_text = ""
+        if row is not None and rmse is not None and np.isfinite(rmse[row]):
+            rmse_text = f" · {rmse[row] * 1000.0:.1f} mm"
+        lines.append(status + rmse_text)
+        groups.setdefault(status, []).append(
+            Tile(status, status_class(status), tuple(images), tuple(lines), tuple(notes))
+        )
+    order = [s for s in ctx.statuses if s in groups] + [s for s in groups if s not in ctx.statuses]
+    blocks: list[Block] = [
+        p(
+            "The evidence behind each status, a deterministic sample per status: the frame (downscaled) with the "
+            "detection as a cyan circle and the FK prediction projected through the camera as a magenta cross, "
+            "the crop around the detection (image centre when none; cyan cross: the detected pixel), and for "
+            "depth_invalid the depth window (viridis over the depths it holds; magenta checker: no depth)."
+        )
+    ]
+    for status in order:
+        total = int(np.count_nonzero(ctx.status == status)) if status in ctx.statuses else len(groups[status])
+        shown = len(groups[status])
+        blocks.append(h3(status, chip=status_class(status), note=f"{shown} shown of {total}"))
+        blocks.append(Block("sheet", items=tuple(groups[status])))
+    return section("contact-sheet", blocks)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# sampling and cropping (used by the stage that has the images)
+
+
+def select_contact_sheet_frames(samples: pd.DataFrame, per_status: int = 8, seed: int = 0) -> list[tuple[str, int]]:
+    """Which frames to crop: up to ``per_status`` frames of each status, in STATUSES order.
+
+    Deterministic for a given seed and independent of the row order of ``samples``. Within a status the pick is
+    spread over recordings (round-robin over sorted recordings, a seeded shuffle within each), so one long
+    recording does not fill the sheet.
+    """
+    if per_status < 0:
+        raise DataError(f"per_status must be >= 0, got {per_status}")
+    if not len(samples) or not {"recording", "frame_index", "status"} <= set(samples.columns):
+        return []
+    frame = pd.DataFrame(
+        {
+            "recording": samples["recording"].astype(str).to_numpy(),
+            "frame_index": pd.to_numeric(samples["frame_index"]).to_numpy(dtype=np.int64),
+            "status": samples["status"].astype(str).to_numpy(),
+        }
+    ).sort_values(["recording", "frame_index"], kind="stable")
+    statuses = [*STATUSES, *sorted(set(frame["status"]) - set(STATUSES))]
+    picked: list[tuple[str, int]] = []
+    for index, status in enumerate(statuses):
+        rng = np.random.default_rng([seed, index])
+        of_status = frame[frame["status"] == status]
+        queues = []
+        for recording, group in of_status.groupby("recording", sort=True):
+            frames = group["frame_index"].to_numpy()
+            queues.append((str(recording), frames[rng.permutation(frames.size)]))
+        chosen: list[tuple[str, int]] = []
+        depth = 0
+        while len(chosen) < per_status and any(depth < q[1].size for q in queues):
+            for recording, frames in queues:
+                if depth < frames.size and len(chosen) < per_status:
+                    chosen.append((recording, int(frames[depth])))
+            depth += 1
+        picked.extend(sorted(chosen))
+    return picked
+
+
+def crop_from_image(image: np.ndarray, led_u_px: float, led_v_px: float, size_px: int = 48) -> np.ndarray:
+    """A ``size_px`` square crop whose centre pixel is the LED (or the image centre when u/v are NaN).
+
+    Pixels outside the image are black, so the centre is always the detection; the report draws its cross there.
+    """
+    rgb = rgb_from_crop(image)
+    height, width = rgb.shape[:2]
+    if size_px < 1:
+        raise DataError(f"crop size must be >= 1 px, got {size_px}")
+    if math.isfinite(led_u_px) and math.isfinite(led_v_px):
+        cu, cv = round(led_u_px), round(led_v_px)
+    else:
+        cu, cv = width // 2, height // 2
+    half = size_px // 2
+    out = np.zeros((size_px, size_px, 3), dtype=np.uint8)
+    top, left = cv - half, cu - half
+    src_top, src_left = max(top, 0), max(left, 0)
+    src_bottom, src_right = min(top + size_px, height), min(left + size_px, width)
+    if src_bottom > src_top and src_right > src_left:
+        out[src_top - top : src_bottom - top, src_left - left : src_right - left] = rgb[
+            src_top:src_bottom, src_left:src_right
+        ]
+    return out
+
+
+__all__ = [
+    "CONTACT_SHEET_PER_STATUS",
+    "Tile",
+    "contact_sheet",
+    "crop_from_image",
+    "evidence_of",
+    "select_contact_sheet_frames",
+    "world_to_pixels",
+]

@@ -1,0 +1,290 @@
+"""The page: verdict, problems, and the whole report rendered from the package's Jinja2 templates.
+
+The HTML is self-contained (figures as base64 PNG, CSS inline) and loads nothing: its Content-Security-Policy
+allows only data: images, and the one stylesheet and the one script by their SHA-256 hashes (no
+'unsafe-inline'). The script only records on ``<body>`` how many images decoded (for the headless-browser
+test); the page reads the same without it. Same inputs give byte-identical HTML (no timestamps).
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+from collections.abc import Mapping, Sequence
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import markupsafe
+import numpy as np
+import pandas as pd
+
+from pipeline.atomic import write_text_atomic
+from pipeline.figures import NO_SPLIT_COLOUR, SPLIT_COLOURS, STATUS_COLOURS, UNKNOWN_STATUS_COLOUR
+from pipeline.report import contact, model, sections
+from pipeline.report.common import NOT_AVAILABLE, Block, Section, fmt, get, num, pct, plural
+from pipeline.report.context import Context, build_context
+from pipeline.report.qa import QaParams, Reason
+
+_CSS_BASE = """
+*{box-sizing:border-box}
+body{font:14px/1.45 "DejaVu Sans",Helvetica,Arial,sans-serif;color:#222;margin:0 auto;max-width:1180px;
+padding:0 16px 48px}
+h1{font-size:24px;margin:18px 0 4px}h2{font-size:19px;border-bottom:2px solid #ddd;padding-bottom:3px;
+margin-top:34px}h3{font-size:15px;margin:16px 0 6px}
+nav{font-size:12px;color:#555;margin-bottom:8px;line-height:1.9}nav a{color:#1f5a96;margin-right:10px;
+text-decoration:none;white-space:nowrap}
+.table-box{max-width:100%;overflow-x:auto;margin:8px 0 12px}
+table{border-collapse:collapse;font-size:12.5px;max-width:100%}
+th,td{border:1px solid #ddd;padding:3px 7px;text-align:left;vertical-align:top;overflow-wrap:anywhere}
+th{background:#f3f3f3;font-weight:bold;overflow-wrap:normal}td.n{text-align:right;font-variant-numeric:tabular-nums;
+overflow-wrap:normal}
+tr.total td{font-weight:bold;background:#fafafa}
+code{font-size:11.5px;color:#555;word-break:break-all}
+img.figure{display:block;max-width:100%;height:auto;margin:8px 0}
+.chip{display:inline-block;width:10px;height:10px;border-radius:2px;margin-right:5px;vertical-align:baseline}
+.verdict{border-radius:6px;padding:10px 16px;margin:8px 0}
+.verdict.ok{background:#e8f5ee;border:2px solid #009E73}.verdict.attention{background:#fdf0e6;
+border:2px solid #D55E00}
+.badge{display:inline-block;font-weight:bold;font-size:20px;padding:2px 12px;border-radius:4px;color:#fff}
+.badge.ok{background:#009E73}.badge.attention{background:#D55E00}
+.why{margin:6px 0 0;padding-left:22px}.why li{margin:4px 0}.why .measure{color:#444}
+.why .where a{color:#1f5a96}.advice{font-style:italic;color:#555}
+.facts{display:flex;flex-wrap:wrap;gap:10px;margin:10px 0}
+.fact{border:1px solid #ddd;border-radius:6px;padding:6px 14px;min-width:120px}
+.fact dt{font-size:12px;color:#666}.fact dd{margin:0;font-size:20px;font-weight:bold}
+.bad{color:#CC3311;font-weight:bold}.good{color:#00734f;font-weight:bold}.muted{color:#777;font-size:12px}
+.na{color:#888;font-style:italic}
+.sheet{display:flex;flex-wrap:wrap;gap:8px}
+.tile{margin:0;border:3px solid #ccc;border-radius:4px;padding:3px;background:#fafafa;max-width:100%}
+.tile .imgs{display:flex;flex-wrap:wrap;gap:4px;align-items:flex-start}
+.tile img{display:block;height:auto;image-rendering:pixelated;background:#000;max-width:100%}
+.tile img.thumb{width:240px}.tile img.crop{width:96px}.tile img.depth{width:96px}
+.tile figcaption{font-size:10.5px;line-height:1.35;overflow-wrap:anywhere;max-width:340px}
+.tile .note{color:#8a4b00}
+figure{margin:10px 0}figcaption{font-size:12px;color:#555}
+.problems li{margin:2px 0}
+details{margin:4px 0}summary{cursor:pointer}
+@media (max-width:760px){body{padding:0 8px 32px}th,td{padding:2px 4px}table{font-size:11.5px}
+.tile img.thumb{width:200px}}
+@media print{nav{display:none}section{break-inside:avoid-page}}
+"""
+
+# Records how many images decoded; the page reads the same without it. Allowed by its hash in the CSP.
+SCRIPT = (
+    'window.addEventListener("load",function(){var n=0,a=document.images;'
+    "for(var i=0;i<a.length;i++){if(a[i].complete&&a[i].naturalWidth>0){n++;}}"
+    'document.body.setAttribute("data-images-total",String(a.length));'
+    'document.body.setAttribute("data-images-loaded",String(n));});'
+)
+
+
+def _colour_css() -> str:
+    """Status and split colours as classes (the CSP allows no inline style attributes)."""
+    rules = [
+        f".st-{s}{{background:{c}}}.tile.st-{s}{{border-color:{c};background:#fafafa}}"
+        for s, c in STATUS_COLOURS.items()
+    ]
+    rules.append(
+        f".st-unknown{{background:{UNKNOWN_STATUS_COLOUR}}}.tile.st-unknown{{border-color:{UNKNOWN_STATUS_COLOUR}}}"
+    )
+    rules += [f".sp-{s}{{background:{c}}}" for s, c in SPLIT_COLOURS.items()]
+    rules.append(f".sp-none{{background:{NO_SPLIT_COLOUR}}}")
+    return "\n".join(rules)
+
+
+CSS = _CSS_BASE + _colour_css() + "\n"
+
+
+def _sha256(text: str) -> str:
+    return "sha256-" + base64.b64encode(hashlib.sha256(text.encode("utf-8")).digest()).decode("ascii")
+
+
+CSP = (
+    f"default-src 'none'; img-src data:; style-src '{_sha256(CSS)}'; script-src '{_sha256(SCRIPT)}'; "
+    "base-uri 'none'; form-action 'none'"
+)
+
+
+def _wbr(text: str) -> markupsafe.Markup:
+    """Escaped text with line-break opportunities after "_" and "/" (table headers such as rmse_above_gate
+    wrap there instead of mid-word)."""
+    escaped = str(markupsafe.escape(text))
+    return markupsafe.Markup(escaped.replace("_", "_<wbr>").replace("/", "/<wbr>"))
+
+
+@cache
+def _environment() -> jinja2.Environment:
+    """Templates shipped inside the package (pipeline/templates), found through importlib.resources."""
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("pipeline", "templates"),
+        autoescape=jinja2.select_autoescape(default=True, default_for_string=True),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+    )
+    env.filters["wbr"] = _wbr
+    return env
+
+
+# ----------------------------------------------------------------------------------------------------------
+# verdict and problems
+
+
+def _problems(ctx: Context) -> tuple[Section, int, int]:
+    """The Problems section, the number of problems listed, and how many the pipeline itself reported."""
+    failed, per_recording = [], []
+    for name in ctx.recordings:
+        entry = ctx.summary_recording(name)
+        if get(entry, "ok") is False:
+            failed.append((name, f"failed: {get(entry, 'error') or 'no error given'}"))
+        for problem in get(entry, "problems") or []:
+            per_recording.append((name, str(problem)))
+    dataset = [("", str(p_)) for p_ in (get(ctx.summary, "problems") or [])]
+    found = [("", f.reason.message + (f" ({f.reason.figure})" if f.reason.figure else "")) for f in ctx.findings]
+    groups = [
+        ("Failed recordings", failed),
+        ("Per recording", per_recording),
+        ("Dataset", dataset),
+        ("Found by this report", found),
+    ]
+    total = sum(len(items) for _, items in groups)
+    section = sections.section("problems", [])
+    section.blocks = [Block("problems", items=tuple((t, tuple(i)) for t, i in groups if i))]
+    return section, total, len(per_recording) + len(dataset)
+
+
+def _verdict(ctx: Context, problem_count: int, pipeline_problems: int) -> tuple[Section, list[Reason]]:
+    frames = len(ctx.samples)
+    accepted = int(np.count_nonzero(ctx.status == "accepted"))
+    failed = [n for n in ctx.recordings if get(ctx.summary_recording(n), "ok") is False]
+    reasons: list[Reason] = []
+    if not ctx.summary:
+        reasons.append(
+            Reason(
+                "qa/summary.json is not available: inventory, sync and reader problems were not checked",
+                section="inventory",
+            )
+        )
+    if len(failed) > ctx.qa.max_failed_recordings:
+        reasons.append(
+            Reason(
+                f"{len(failed)} of {len(ctx.recordings)} recordings failed: {', '.join(failed)}",
+                figure=plural(len(failed), "failed recording"),
+                threshold=f"<= {ctx.qa.max_failed_recordings} (qa.max_failed_recordings)",
+                section="problems",
+                advice="see each recording's error",
+            )
+        )
+    if frames and not accepted:
+        reasons.append(Reason("no frame was accepted", section="status-counts"))
+    if not frames:
+        reasons.append(Reason("no frames at all", section="inventory"))
+    if pipeline_problems:
+        reasons.append(Reason(f"{plural(pipeline_problems, 'problem')} reported by the pipeline", section="problems"))
+    reasons += ctx.reasons
+    reasons += [f.reason for f in ctx.findings if f.blocking]
+    ok = not reasons
+    summary_line = (
+        f"{plural(len(ctx.recordings), 'recording')} read, {pct(accepted, frames)} of frames accepted, every "
+        "QA threshold met."
+        if ok
+        else ""
+    )
+    version = get(ctx.summary, "armpipe_version")
+    gate = get(ctx.summary, "params", "gate")
+    facts = [
+        ("recordings", str(len(ctx.recordings)), "total-recordings"),
+        ("frames", str(frames), "total-frames"),
+        ("accepted", f"{accepted} ({pct(accepted, frames)})", "total-accepted"),
+        ("failed recordings", str(len(failed)), "total-failed"),
+        ("problems", str(problem_count), "total-problems"),
+        ("verdict reasons", str(len(reasons)), "total-reasons"),
+    ]
+    params = (
+        f"gate allow_rmse {fmt(ctx.gate_mm, 'g')} mm, x_range {fmt(num(get(gate, 'x_range')), 'g')} m"
+        if gate is not None
+        else f"gate parameters {NOT_AVAILABLE}"
+    )
+    section = sections.section("verdict", [])
+    section.blocks = [
+        Block("verdict", text=summary_line, items=tuple(reasons), css="ok" if ok else "attention"),
+        Block("facts", items=tuple(facts)),
+        Block("p", text=f"armpipe {version or NOT_AVAILABLE} · {params}", css="muted"),
+    ]
+    return section, reasons
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the page
+
+
+def build_report(
+    samples: pd.DataFrame | None,
+    summary: Mapping[str, Any] | None,
+    evidence: Mapping[tuple[str, int], Any] | None = None,
+    metrics: Mapping[str, Any] | None = None,
+    model_figures: Sequence[Path] = (),
+    *,
+    qa: QaParams | None = None,
+    calibration: Mapping[str, Any] | None = None,
+) -> str:
+    """The QA report as one self-contained HTML string.
+
+    ``evidence`` maps (recording, frame_index) to a :class:`pipeline.records.FrameEvidence` or a bare RGB crop;
+    ``calibration`` is calibration.json's content (its section is left out without it).
+    """
+    ctx = build_context(samples, summary, qa or QaParams())
+    trajectories = sections.trajectory_frame(ctx)
+    body = [
+        sections.inventory(ctx),
+        sections.status_counts(ctx),
+        sections.timeline(ctx, trajectories),
+        sections.trajectories_section(ctx, trajectories),
+        sections.rmse_section(ctx),
+        sections.residuals(ctx),
+        sections.workspace(ctx),
+        sections.joints(ctx),
+        sections.sync(ctx),
+        sections.detection(ctx),
+        sections.online(ctx),
+        contact.contact_sheet(ctx, evidence),
+    ]
+    if isinstance(calibration, Mapping) and calibration:
+        body.append(model.calibration(ctx, calibration))
+    body.append(model.model(ctx, metrics, model_figures))
+    problems, problem_count, pipeline_problems = _problems(ctx)
+    verdict, _ = _verdict(ctx, problem_count, pipeline_problems)
+    page = [verdict, *body, problems]
+    for number, sec in enumerate(page, start=1):
+        sec.number = number
+    template = _environment().get_template("report.html.j2")
+    return template.render(
+        sections=page,
+        titles=sections.TITLES,
+        css=CSS,
+        script=SCRIPT,
+        csp=CSP,
+        figures=ctx.figures,
+    )
+
+
+def write_report(
+    path: Path,
+    samples: pd.DataFrame | None,
+    summary: Mapping[str, Any] | None,
+    evidence: Mapping[tuple[str, int], Any] | None = None,
+    metrics: Mapping[str, Any] | None = None,
+    model_figures: Sequence[Path] = (),
+    *,
+    qa: QaParams | None = None,
+    calibration: Mapping[str, Any] | None = None,
+) -> Path:
+    """Build the report and write it atomically to ``path`` (qa/report.html)."""
+    html = build_report(samples, summary, evidence, metrics, model_figures, qa=qa, calibration=calibration)
+    return write_text_atomic(path, html)
+
+
+__all__ = ["CSP", "CSS", "SCRIPT", "build_report", "write_report"]

@@ -1,0 +1,841 @@
+"""The data sections of the report: inventory, status counts, time lines, trajectories, RMSE, residuals,
+splits, joints, sync, detection and the online node. Each returns a :class:`Section` of view blocks and records
+what it found (findings, threshold reasons) on the context."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.figures import STATUS_COLOURS as _STATUS_COLOURS
+from pipeline.figures import (
+    joint_histograms_png,
+    latency_histograms_png,
+    residuals_png,
+    rmse_histogram_png,
+    status_bars_png,
+    timeline_png,
+    value_histogram_png,
+    workspace_png,
+)
+from pipeline.report.common import (
+    NA,
+    Block,
+    Cell,
+    Row,
+    Section,
+    Table,
+    cells,
+    column,
+    fig,
+    fixed,
+    fmt,
+    fmt_int,
+    get,
+    h3,
+    na,
+    num,
+    p,
+    pct,
+    plural,
+    quantiles,
+    status_class,
+    table,
+    tbl,
+)
+from pipeline.report.context import JOINTS, RESIDUAL_STATUSES, Context
+from pipeline.report.qa import Reason
+from pipeline.schema import SPLITS
+
+# (id, heading) in page order; "calibration" appears only when a calibration is given.
+SECTIONS: tuple[tuple[str, str], ...] = (
+    ("verdict", "Verdict"),
+    ("inventory", "Inventory"),
+    ("status-counts", "Status counts"),
+    ("timeline", "Status and RMSE over time"),
+    ("trajectories", "Trajectories"),
+    ("rmse", "RMSE and the gate"),
+    ("residuals", "Camera minus FK residuals"),
+    ("workspace", "Workspace coverage and splits"),
+    ("joints", "Joint ranges"),
+    ("sync", "Sync latency"),
+    ("detection", "LED detection"),
+    ("online", "Online vs offline LED position"),
+    ("contact-sheet", "Contact sheet"),
+    ("calibration", "Calibration"),
+    ("model", "Model metrics"),
+    ("problems", "Problems"),
+)
+TITLES = dict(SECTIONS)
+MAX_TIMELINES = 24  # recordings drawn on their own time line; the rest are listed in the trajectory table
+
+
+def section(ident: str, blocks: list[Block]) -> Section:
+    return Section(ident, TITLES[ident], blocks)
+
+
+def see(ident: str) -> str:
+    return ident
+
+
+# ----------------------------------------------------------------------------------------------------------
+# inventory
+
+
+def camera_source(ctx: Context, name: str) -> str | None:
+    """Where a recording's camera pose came from: tf_static, params or calibrated (None: not said)."""
+    entry = ctx.summary_recording(name)
+    source = get(entry, "camera", "source") or get(entry, "detection", "camera_transform_source")
+    return str(source) if source is not None else None
+
+
+def _rate_text(topic: Mapping[str, Any]) -> str:
+    rate = num(get(topic, "median_rate_hz"))
+    if rate is not None:
+        return f"{rate:.2f}"
+    count = num(get(topic, "count")) or 0
+    return "not measured (not read)" if count >= 2 else "single message"
+
+
+def inventory(ctx: Context) -> Section:
+    if not ctx.recordings:
+        return section("inventory", [na("Recordings")])
+    rows = []
+    details = []
+    from_params = []
+    for name in ctx.recordings:
+        entry = ctx.summary_recording(name)
+        inv = get(entry, "inventory")
+        ok = get(entry, "ok")
+        state = "read" if ok is True else ("FAILED" if ok is False else NA)
+        size = num(get(inv, "size_bytes"))
+        source = camera_source(ctx, name)
+        if source == "params":
+            from_params.append(name)
+        rows.append(
+            Row(
+                [
+                    Cell(name),
+                    Cell(str(get(entry, "format") or NA)),
+                    Cell(state, css="bad" if ok is False else ""),
+                    Cell(fmt(get(inv, "duration_s"), ".1f")),
+                    Cell(NA if size is None else f"{size / 1e6:.1f}"),
+                    Cell(str(int(ctx.counts.loc[name].sum()))),
+                    Cell(source or NA, css="bad" if source == "params" else ""),
+                    Cell(str(get(entry, "path") or NA), code=True),
+                ]
+            )
+        )
+        topics = get(inv, "topics")
+        if isinstance(topics, list) and topics:
+            topic_rows = [
+                [
+                    Cell(str(get(t, "name") or NA), code=True),
+                    Cell(str(get(t, "type") or NA), code=True),
+                    fmt_int(get(t, "count")),
+                    Cell(_rate_text(t), numeric=True),
+                ]
+                for t in topics
+            ]
+            body: Block = tbl(table(["topic", "type", "messages", "median rate (Hz)"], topic_rows))
+        else:
+            body = na("Topics")
+        details.append(Block("details", text=f"Topics of {name}", items=(body,), open=len(ctx.recordings) <= 3))
+    headers = ["recording", "format", "state", "duration (s)", "size (MB)", "frames", "camera pose", "path"]
+    overview = Table(cells(headers), rows, "inventory-table")
+    blocks = [tbl(overview), *details]
+    if from_params and not ctx.qa.allow_camera_from_params:
+        ctx.reasons.append(
+            Reason(
+                "camera pose taken from params (camera.world_to_camera_link), not /tf_static: "
+                + ", ".join(from_params),
+                figure=f"{len(from_params)} of {len(ctx.recordings)} recordings",
+                threshold="none allowed (qa.allow_camera_from_params: false)",
+                section="inventory",
+                advice="check the camera mounting or calibrate (armpipe calibrate)",
+            )
+        )
+    return section("inventory", blocks)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# status counts
+
+
+def status_counts(ctx: Context) -> Section:
+    if not len(ctx.samples) or "status" not in ctx.samples:
+        return section("status-counts", [na("Frame status counts (samples are empty)")])
+    counts = ctx.counts
+    labels = ["all recordings", *counts.index]
+    matrix = np.vstack([counts.to_numpy().sum(axis=0, keepdims=True), counts.to_numpy()]).astype(float)
+    totals = matrix.sum(axis=1)
+    shares = np.divide(matrix, totals[:, None], out=np.zeros_like(matrix), where=totals[:, None] > 0)
+    figure = ctx.figure(status_bars_png(shares, labels, ctx.statuses, totals), "frame status share per recording")
+    accepted_col = ctx.statuses.index("accepted")
+    headers = [
+        Cell("recording"),
+        *(Cell(s, chip=status_class(s)) for s in ctx.statuses),
+        Cell("total"),
+        Cell("accepted"),
+    ]
+    rows = []
+    for label, row, total in zip(labels, matrix, totals, strict=True):
+        is_total = label == "all recordings"
+        rows.append(
+            Row(
+                [
+                    Cell(label),
+                    *(
+                        Cell(str(int(v)), numeric=True, attrs={"data-status": s})
+                        for s, v in zip(ctx.statuses, row, strict=True)
+                    ),
+                    Cell(str(int(total)), numeric=True, attrs={"data-status": "total"}),
+                    Cell(pct(row[accepted_col], total), numeric=True),
+                ],
+                css="total" if is_total else "",
+                attrs={} if is_total else {"data-recording": label},
+            )
+        )
+    frames = float(totals[0])
+    accepted = float(matrix[0, accepted_col])
+    if frames and accepted / frames < ctx.qa.min_accepted_share:
+        ctx.reasons.append(
+            Reason(
+                "low accepted share",
+                figure=f"{pct(accepted, frames)} of {int(frames)} frames accepted",
+                threshold=f">= {100 * ctx.qa.min_accepted_share:g} % (qa.min_accepted_share)",
+                section="status-counts",
+                advice="see which status takes the frames, then the time lines and the contact sheet",
+            )
+        )
+    _summary_count_mismatches(ctx)
+    return section("status-counts", [fig(figure), tbl(Table(headers, rows, "status-table"))])
+
+
+def _summary_count_mismatches(ctx: Context) -> None:
+    """Per recording, the summary's status counts must equal what samples.parquet holds."""
+    for name in ctx.recordings:
+        reported = get(ctx.summary_recording(name), "counts")
+        if not isinstance(reported, Mapping):
+            continue
+        actual = ctx.counts.loc[name]
+        differ = [
+            f"{s} {int(num(reported.get(s)) or 0)} vs {int(actual.get(s, 0))}"
+            for s in ctx.statuses
+            if int(num(reported.get(s)) or 0) != int(actual.get(s, 0))
+        ]
+        if differ:
+            ctx.find(f"{name}: summary counts differ from samples.parquet ({', '.join(differ)})", "status-counts")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# where and when: time lines, trajectories
+
+
+def _split_param(ctx: Context, key: str, default: float) -> float:
+    value = num(get(ctx.summary, "params", "split", key))
+    return default if value is None else value
+
+
+def frame_speed(ctx: Context) -> np.ndarray:
+    """Fastest joint's speed (rad/s) per frame, by a centred difference over +-window frames of its recording
+    in stamp order (NaN where joints or stamps are missing)."""
+    n = len(ctx.samples)
+    out = np.full(n, np.nan)
+    present = [j for j in JOINTS if j in ctx.samples.columns]
+    stamps = column(ctx.samples, "stamp_ns")
+    if len(present) != len(JOINTS) or stamps is None or not n:
+        return out
+    q = np.column_stack([column(ctx.samples, j) for j in JOINTS])
+    window = max(1, int(_split_param(ctx, "velocity_window_frames", 2)))
+    for name in dict.fromkeys(ctx.rec.tolist()):
+        rows = np.flatnonzero(ctx.rec == name)
+        rows = rows[np.isfinite(q[rows]).all(axis=1) & np.isfinite(stamps[rows])]
+        if rows.size < 2:
+            continue
+        rows = rows[np.argsort(stamps[rows], kind="stable")]
+        t = stamps[rows] * 1e-9
+        idx = np.arange(rows.size)
+        lo, hi = np.maximum(idx - window, 0), np.minimum(idx + window, rows.size - 1)
+        dt = t[hi] - t[lo]
+        dq = np.abs(q[rows][hi] - q[rows][lo]).max(axis=1)
+        out[rows] = np.where(dt > 0, dq / np.where(dt > 0, dt, 1.0), 0.0)
+    return out
+
+
+def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
+    """One row per (recording, trajectory): short label, hash, kind (dwell/move), start, frames, accepted share,
+    median RMSE, split. Kind: the median fastest-joint speed of its frames against split.dwell_velocity_rad_s."""
+    tid = ctx.trajectory_ids()
+    if tid is None or not len(ctx.samples):
+        return None
+    threshold = _split_param(ctx, "dwell_velocity_rad_s", 0.05)
+    rmse = column(ctx.samples, "rmse")
+    split = (
+        ctx.samples["split"].astype(object).where(ctx.samples["split"].notna(), None).to_numpy()
+        if "split" in ctx.samples.columns
+        else np.full(len(ctx.samples), None, dtype=object)
+    )
+    frame = pd.DataFrame(
+        {
+            "rec": ctx.rec,
+            "tid": tid,
+            "t": ctx.time_s(),
+            "accepted": ctx.status == "accepted",
+            "rmse_mm": rmse * 1000.0 if rmse is not None else np.nan,
+            "speed": frame_speed(ctx),
+            "split": [s if isinstance(s, str) else "" for s in split],
+        }
+    ).dropna(subset=["tid"])
+    if frame.empty:
+        return None
+    grouped = frame.groupby(["rec", "tid"], sort=True)
+    out = grouped.agg(
+        start_s=("t", "min"),
+        end_s=("t", "max"),
+        frames=("t", "size"),
+        accepted=("accepted", "sum"),
+        rmse_median_mm=("rmse_mm", "median"),
+        speed=("speed", "median"),
+    ).reset_index()
+    splits = grouped["split"].agg(lambda s: ", ".join(sorted({v for v in s if v})) or "")
+    out["split"] = splits.to_numpy()
+    out["kind"] = np.where(out["speed"].isna(), "n/a", np.where(out["speed"] < threshold, "dwell", "move"))
+    labels = ctx.trajectory_labels()
+    out["label"] = [labels.get((r, int(t)), "?") for r, t in zip(out["rec"], out["tid"], strict=True)]
+    return out.sort_values(["rec", "start_s", "tid"], kind="stable").reset_index(drop=True)
+
+
+def timeline(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
+    t = ctx.time_s()
+    if not len(ctx.samples) or not np.isfinite(t).any():
+        return section("timeline", [na("Frame stamps (stamp_ns)")])
+    rmse = column(ctx.samples, "rmse")
+    rmse_mm = rmse * 1000.0 if rmse is not None else np.full(len(ctx.samples), np.nan)
+    dwell = np.zeros(len(ctx.samples), dtype=bool)
+    tid = ctx.trajectory_ids()
+    if trajectories is not None and tid is not None:
+        keys = zip(trajectories["rec"], trajectories["tid"], trajectories["kind"], strict=True)
+        kinds = {(r, int(i)): k for r, i, k in keys}
+        dwell = np.array([kinds.get((r, i)) == "dwell" for r, i in zip(ctx.rec, tid, strict=True)], dtype=bool)
+    blocks = [
+        p(
+            "Per recording, the status of each frame (strip) above its RMSE between FK and camera (dots, coloured "
+            "by status; dashed: the gate). Grey stretches are trajectories where the arm dwells, white ones where "
+            "it moves: rejections that cluster in moves point at timing (camera time offset), ones that persist "
+            "in dwells at geometry (calibration)."
+        )
+    ]
+    names = ctx.recordings_with_frames
+    for name in names[:MAX_TIMELINES]:
+        rows = np.flatnonzero((ctx.rec == name) & np.isfinite(t))
+        rows = rows[np.argsort(t[rows], kind="stable")]
+        png = timeline_png(t[rows], ctx.status[rows], rmse_mm[rows], dwell[rows], ctx.gate_mm, name)
+        blocks.append(fig(ctx.figure(png, f"status and RMSE over time: {name}")))
+    if len(names) > MAX_TIMELINES:
+        blocks.append(p(f"{len(names) - MAX_TIMELINES} more recordings are not drawn; see the trajectory table."))
+    return section("timeline", blocks)
+
+
+def trajectories_section(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
+    if trajectories is None:
+        return section("trajectories", [na("Trajectories (trajectory_id)")])
+    rows = []
+    for r in trajectories.itertuples(index=False):
+        share = r.accepted / r.frames if r.frames else 0.0
+        rows.append(
+            Row(
+                [
+                    Cell(f"{r.rec}:{r.label}"),
+                    Cell(str(int(r.tid)), code=True, numeric=False),
+                    Cell(r.kind),
+                    Cell(f"{r.start_s:.1f}–{r.end_s:.1f}", numeric=True),
+                    Cell(str(int(r.frames))),
+                    Cell(f"{100 * share:.0f} %", css="bad" if share < ctx.qa.min_accepted_share else ""),
+                    Cell(fmt(r.rmse_median_mm, ".1f")),
+                    Cell(r.split or "—", chip=f"sp-{r.split}" if r.split in SPLITS else ""),
+                ],
+                attrs={"data-trajectory": str(int(r.tid))},
+            )
+        )
+    headers = ["trajectory", "stable id (trajectory_id)", "kind", "time (s)", "frames", "accepted", "median RMSE (mm)"]
+    t = Table(cells([*headers, "split"]), rows, "trajectory-table")
+    note = p(
+        "Short ids (recording:T01, T02, ... in time order) are local to this report; the stable id is the "
+        "trajectory_id column of samples.parquet. Kind: the median fastest-joint speed of the trajectory's frames "
+        "against split.dwell_velocity_rad_s. Accepted shares below qa.min_accepted_share are red."
+    )
+    body: list[Block] = [note]
+    if len(rows) > 40:
+        body.append(Block("details", text=f"All {len(rows)} trajectories", items=(tbl(t),)))
+    else:
+        body.append(tbl(t))
+    return section("trajectories", body)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# RMSE, residuals
+
+
+def rmse_section(ctx: Context) -> Section:
+    rmse = column(ctx.samples, "rmse")
+    gate_text = f"gate allow_rmse = {ctx.gate_mm:g} mm" if ctx.gate_mm is not None else "gate: not available"
+    if rmse is None or not np.isfinite(rmse).any():
+        return section("rmse", [p(gate_text + "."), na("RMSE values")])
+    rmse_mm = rmse * 1000.0
+    finite = np.isfinite(rmse_mm)
+    by_status = {s: rmse_mm[finite & (ctx.status == s)] for s in ctx.statuses}
+    by_status = {s: v for s, v in by_status.items() if v.size}
+    figure = ctx.figure(rmse_histogram_png(by_status, ctx.gate_mm), "RMSE histogram with the gate")
+    margin_mm = ctx.qa.gate_margin_m * 1000.0
+    gated = finite & np.isin(ctx.status, RESIDUAL_STATUSES)
+    rows = []
+    for name in ctx.recordings_with_frames:
+        mine = finite & (ctx.rec == name)
+        values = rmse_mm[mine]
+        n, median, p95, largest = quantiles(values)
+        above = int(np.count_nonzero(values > ctx.gate_mm)) if ctx.gate_mm is not None else None
+        near = None
+        if ctx.gate_mm is not None:
+            g = rmse_mm[gated & (ctx.rec == name)]
+            near = int(np.count_nonzero((g > ctx.gate_mm) & (g <= ctx.gate_mm + margin_mm)))
+        rows.append(
+            [
+                name,
+                str(n),
+                fmt(median, ".2f"),
+                fmt(p95, ".2f"),
+                fmt(largest, ".1f"),
+                NA if above is None else f"{above} ({pct(above, n)})",
+                NA if near is None else f"{near} ({pct(near, n)})",
+            ]
+        )
+    if ctx.gate_mm is not None and gated.any():
+        g = rmse_mm[gated]
+        near = int(np.count_nonzero((g > ctx.gate_mm) & (g <= ctx.gate_mm + margin_mm)))
+        share = near / g.size
+        if share > ctx.qa.max_near_gate_share:
+            ctx.reasons.append(
+                Reason(
+                    f"many frames just above the gate ({ctx.gate_mm:g} < RMSE <= {ctx.gate_mm + margin_mm:g} mm)",
+                    figure=f"{near} of {g.size} gated frames ({100 * share:.1f} %)",
+                    threshold=(
+                        f"<= {100 * ctx.qa.max_near_gate_share:g} % (qa.max_near_gate_share, "
+                        f"margin qa.gate_margin_m = {margin_mm:g} mm)"
+                    ),
+                    section="rmse",
+                    advice="the gate cuts through the bulk of the errors: look at the residuals for an offset",
+                )
+            )
+    headers = [
+        "recording",
+        "frames with RMSE",
+        "median (mm)",
+        "p95 (mm)",
+        "max (mm)",
+        "above gate",
+        f"just above (≤ +{margin_mm:g} mm)",
+    ]
+    note = p(
+        "RMSE = sqrt((dx² + dy² + dz²) / 3) between the FK and the camera-derived LED position, for frames that "
+        f"reached the gate; {gate_text} (dashed line). Just above: frames that passed every other check with "
+        f"the gate < RMSE <= gate + qa.gate_margin_m."
+    )
+    return section("rmse", [note, fig(figure), tbl(table(headers, rows, "rmse-table"))])
+
+
+def residual_stats(values: np.ndarray) -> tuple[int, float, float]:
+    v = values[np.isfinite(values)]
+    return (int(v.size), float(v.mean()), float(v.std())) if v.size else (0, math.nan, math.nan)
+
+
+def residuals(ctx: Context) -> Section:
+    names = [f"{k}_{a}" for k in ("depth_3D", "end_effector") for a in "xyz"]
+    cols = [column(ctx.samples, n) for n in names]
+    if any(c is None for c in cols) or not len(ctx.samples):
+        return section("residuals", [na("Camera and FK positions (depth_3D_*, end_effector_*)")])
+    camera, fk = np.column_stack(cols[:3]), np.column_stack(cols[3:])
+    residual_mm = (camera - fk) * 1000.0
+    use = np.isin(ctx.status, RESIDUAL_STATUSES) & np.isfinite(residual_mm).all(axis=1)
+    if not use.any():
+        return section("residuals", [na("Frames with both positions (accepted or rmse_above_gate)")])
+    qa = ctx.qa
+    t = ctx.time_s()
+    rows = []
+    flagged: list[str] = []
+    pooled_flags = [False, False, False]
+    for name in [*ctx.recordings_with_frames, None]:
+        mine = use & (ctx.rec == name) if name is not None else use
+        if not mine.any():
+            continue
+        cells_ = [Cell(name or "all recordings")]
+        n = int(np.count_nonzero(mine))
+        axis_text = []
+        for k, axis in enumerate("xyz"):
+            _, mean, std = residual_stats(residual_mm[mine, k])
+            systematic = abs(mean) >= qa.offset_min_m * 1000.0 and abs(mean) >= qa.offset_min_ratio * std
+            if systematic and name is not None:
+                axis_text.append(f"{axis} {mean:+.1f} mm ({abs(mean) / max(std, 1e-9):.1f} std)")
+            if name is None:
+                pooled_flags[k] = systematic
+            cells_.append(Cell(f"{mean:+.1f} ± {std:.1f}", numeric=True, css="bad" if systematic else ""))
+        norm = float(np.linalg.norm(residual_mm[mine].mean(axis=0)))
+        cells_ += [Cell(f"{norm:.1f}"), Cell(str(n))]
+        diagnosis = "systematic offset: calibrate" if any(c.css == "bad" for c in cells_) else "no systematic offset"
+        cells_.append(Cell(diagnosis, css="bad" if diagnosis.startswith("systematic") else "good"))
+        rows.append(
+            Row(cells_, css="total" if name is None else "", attrs={} if name is None else {"data-recording": name})
+        )
+        if axis_text:
+            flagged.append(f"{name}: {', '.join(axis_text)}")
+    if flagged:
+        ctx.reasons.append(
+            Reason(
+                "systematic offset: calibrate (camera minus FK has a mean large against its spread)",
+                figure="; ".join(flagged),
+                threshold=(
+                    f"|mean| >= {qa.offset_min_m * 1000:g} mm (qa.offset_min_m) and >= {qa.offset_min_ratio:g} std "
+                    "(qa.offset_min_ratio)"
+                ),
+                section="residuals",
+                advice="run armpipe calibrate and use camera.source: calibrated / gate.model: calibrated",
+            )
+        )
+    png = residuals_png(t[use], residual_mm[use], pooled_flags)
+    headers = ["recording", "x (mm)", "y (mm)", "z (mm)", "|mean| (mm)", "frames", "diagnosis"]
+    note = p(
+        "Camera minus FK (depth_3D_* − end_effector_*, world frame) over frames that reached the gate (accepted "
+        "and rmse_above_gate), as mean ± std per axis. Noise scatters around zero; a mean that is large against the "
+        "spread is a systematic offset (camera pose, kinematics or a time offset), which calibration removes and a "
+        "wider gate only hides."
+    )
+    return section(
+        "residuals",
+        [note, tbl(Table(cells(headers), rows, "residual-table")), fig(ctx.figure(png, "camera minus FK per axis"))],
+    )
+
+
+# ----------------------------------------------------------------------------------------------------------
+# workspace and splits
+
+
+def workspace(ctx: Context) -> Section:
+    names = ("end_effector_x", "end_effector_y", "end_effector_z")
+    columns = [column(ctx.samples, n) for n in names]
+    if any(c is None for c in columns) or not len(ctx.samples):
+        return section("workspace", [na("FK positions (end_effector_x/y/z)")])
+    xyz = np.column_stack(columns)
+    accepted = ctx.status == "accepted"
+    split_raw = ctx.samples["split"].to_numpy(dtype=object) if "split" in ctx.samples.columns else None
+    split = (
+        np.array([s if isinstance(s, str) else None for s in split_raw], dtype=object)
+        if split_raw is not None
+        else np.full(len(ctx.samples), None, dtype=object)
+    )
+    finite = np.isfinite(xyz).all(axis=1)
+    blocks: list[Block] = [
+        p(
+            f"Tool (LED) positions from forward kinematics, world frame. {int(np.count_nonzero(~finite))} frames "
+            "without FK (no joint state) are not drawn."
+        )
+    ]
+    if finite.any():
+        blocks.append(fig(ctx.figure(workspace_png(xyz, accepted, split), "workspace coverage projections")))
+    trajectory = ctx.trajectory_ids()
+    fractions = get(ctx.summary, "params", "split", "fractions")
+    rows = []
+    total_accepted = int(np.count_nonzero(accepted))
+    qa = ctx.qa
+    small: list[str] = []
+    for name in (*SPLITS, None):
+        mask = accepted & (split == name) if name else accepted & np.array([s is None for s in split], dtype=bool)
+        count = int(np.count_nonzero(mask))
+        if name is None and count == 0:
+            continue
+        n_traj = None
+        if trajectory is not None:
+            n_traj = len({(r, t) for r, t in zip(ctx.rec[mask], trajectory[mask], strict=True) if t is not None})
+        ranges = []
+        for k in range(3):
+            values = xyz[mask, k]
+            values = values[np.isfinite(values)]
+            ranges.append(f"{values.min():.3f} … {values.max():.3f}" if values.size else NA)
+        wanted = num(get(fractions, name)) if name else None
+        weak_frames = name is not None and total_accepted and count < qa.min_split_frames and wanted != 0.0
+        weak_traj = name is not None and n_traj is not None and total_accepted and n_traj < qa.min_split_trajectories
+        weak_traj = weak_traj and wanted != 0.0
+        rows.append(
+            Row(
+                [
+                    Cell(name or "accepted, no split", chip=f"sp-{name}" if name else "sp-none"),
+                    Cell(str(count), css="bad" if weak_frames else ""),
+                    Cell(pct(count, total_accepted)),
+                    Cell(NA if n_traj is None else str(n_traj), css="bad" if weak_traj else ""),
+                    Cell(str(len(set(ctx.rec[mask].tolist())))),
+                    *(Cell(r, numeric=True) for r in ranges),
+                ]
+            )
+        )
+        if weak_frames or weak_traj:
+            small.append(f"{name}: {plural(count, 'frame')}, {plural(n_traj or 0, 'trajectory', 'trajectories')}")
+        if name and count == 0 and total_accepted and wanted != 0.0:
+            ctx.find(f"split {name} is empty", "workspace")
+        if name is None and count:
+            ctx.find(f"{count} accepted frames have no split", "workspace")
+    if small:
+        ctx.reasons.append(
+            Reason(
+                "splits too small to measure a model on",
+                figure="; ".join(small),
+                threshold=(
+                    f">= {qa.min_split_frames} frames (qa.min_split_frames) and >= {qa.min_split_trajectories} "
+                    "trajectories (qa.min_split_trajectories) per split"
+                ),
+                section="workspace",
+                advice="record more trajectories or change split.fractions",
+            )
+        )
+    wrong = int(np.count_nonzero(~accepted & np.array([s is not None for s in split], dtype=bool)))
+    if wrong:
+        ctx.find(f"{wrong} frames that are not accepted carry a split", "workspace")
+    headers = ["split", "frames", "share", "trajectories", "recordings", "x (m)", "y (m)", "z (m)"]
+    blocks.append(tbl(Table(cells(headers), rows, "split-table")))
+    return section("workspace", blocks)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# joints
+
+
+def joints(ctx: Context) -> Section:
+    present = [j for j in JOINTS if j in ctx.samples.columns]
+    accepted = ctx.status == "accepted"
+    if not present or not accepted.any():
+        return section("joints", [na("Joint ranges over accepted frames")])
+    values_all = np.column_stack([column(ctx.samples, j) for j in present])[accepted]
+    limit = ctx.qa.constant_joint_std_rad
+    rows = []
+    constant = []
+    for k, name in enumerate(present):
+        values = values_all[:, k]
+        values = values[np.isfinite(values)]
+        if not values.size:
+            constant.append(False)
+            rows.append([name, NA, NA, NA, NA, Cell("no values", css="bad")])
+            continue
+        std = float(values.std())
+        is_constant = std < limit
+        constant.append(is_constant)
+        if is_constant:
+            check = Cell(f"WARNING: (near-)constant, std {std:.2g} rad", css="bad")
+            ctx.find(
+                f"{name} is (near-)constant over accepted frames: a model cannot learn it and a scaler fitted on it "
+                "divides by almost zero",
+                "joints",
+                figure=f"std {std:.2g} rad",
+                threshold=f">= {limit:g} rad (qa.constant_joint_std_rad)",
+                advice="record motion of this joint",
+            )
+        else:
+            check = Cell("OK")
+        span = float(values.max() - values.min())
+        rows.append(
+            [
+                name,
+                fixed(float(values.min())),
+                fixed(float(values.max())),
+                f"{span:.4f} ({math.degrees(span):.1f}°)",
+                f"{std:.4g}",
+                check,
+            ]
+        )
+    figure = ctx.figure(joint_histograms_png(values_all, present, constant), "joint histograms over accepted frames")
+    missing = [j for j in JOINTS if j not in present]
+    blocks = [p(f"Over {int(accepted.sum())} accepted frames.")]
+    if missing:
+        blocks.append(na(f"Columns {', '.join(missing)}"))
+    headers = ["joint", "min (rad)", "max (rad)", "range", "std (rad)", "check"]
+    blocks += [tbl(table(headers, rows, "joint-table")), fig(figure)]
+    return section("joints", blocks)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# sync
+
+
+def _is_histogram(edges: np.ndarray, counts: np.ndarray) -> bool:
+    shaped = edges.ndim == 1 and counts.ndim == 1 and counts.size > 0 and edges.size == counts.size + 1
+    return shaped and bool(np.isfinite(edges).all() and np.isfinite(counts).all() and (np.diff(edges) > 0).all())
+
+
+def _per_stream(value: Any) -> str:
+    """A per-stream counter ({stream: n}) or a plain number as one cell: "0", or "color 2 · depth 1"."""
+    if isinstance(value, Mapping):
+        numbers = {str(k): num(v) for k, v in value.items()}
+        if not numbers or any(v is None for v in numbers.values()):
+            return NA
+        nonzero = [f"{k} {int(v)}" for k, v in sorted(numbers.items()) if v]
+        return " · ".join(nonzero) if nonzero else "0"
+    return fmt_int(value)
+
+
+def sync(ctx: Context) -> Section:
+    hists: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+    counter_rows = []
+    latency_rows = []
+    max_gap = num(get(ctx.summary, "params", "sync", "max_joint_gap_s"))
+    for name in ctx.recordings:
+        s = get(ctx.summary_recording(name), "sync")
+        if not isinstance(s, Mapping):
+            continue
+        gaps = num(get(s, "joint_gaps"))
+        longest = num(get(s, "longest_joint_gap_s"))
+        without = num(get(s, "frames_without_joints"))
+        counter_rows.append(
+            [
+                name,
+                fmt_int(get(s, "depth_paired")),
+                fmt_int(get(s, "depth_missing")),
+                fmt_int(gaps),
+                fmt(longest, ".2f"),
+                fmt_int(without),
+                Cell(_per_stream(get(s, "duplicate_stamps")), numeric=True),
+                Cell(_per_stream(get(s, "backward_stamps")), numeric=True),
+            ]
+        )
+        if gaps:
+            too_long = ""
+            if max_gap is not None and longest is not None and longest > max_gap:
+                too_long = f"; longer than sync.max_joint_gap_s {max_gap:g} s"
+            ctx.find(
+                f"{name}: joint_states has {plural(int(gaps), 'gap')} longer than 5x its median period "
+                f"(longest {fmt(longest, '.2f')} s{too_long}); {fmt_int(without)} frames have no joint state",
+                "sync",
+                blocking=False,
+            )
+        latency = get(s, "latency_ms")
+        for topic, stats in latency.items() if isinstance(latency, Mapping) else ():
+            latency_rows.append([name, str(topic)] + [fmt(get(stats, k), ".1f") for k in ("median", "p95", "max")])
+            edges = np.asarray(get(stats, "hist", "edges") or [], dtype=float)
+            counts = np.asarray(get(stats, "hist", "counts") or [], dtype=float)
+            if _is_histogram(edges, counts):
+                hists.setdefault(str(topic), {})[name] = (edges, counts)
+    if not counter_rows:
+        return section("sync", [na("Sync figures (summary has no sync section)")])
+    blocks = [p("Latency = log time − header stamp: how late each message reached the recorder.")]
+    if hists:
+        blocks.append(fig(ctx.figure(latency_histograms_png(hists), "latency histograms per topic")))
+    else:
+        blocks.append(na("Latency histograms"))
+    if latency_rows:
+        blocks.append(tbl(table(["recording", "stream", "median (ms)", "p95 (ms)", "max (ms)"], latency_rows)))
+    else:
+        blocks.append(na("Latency statistics"))
+    headers = [
+        "recording",
+        "depth paired",
+        "depth missing",
+        "joint gaps",
+        "longest joint gap (s)",
+        "frames without joints",
+        "duplicate stamps",
+        "backward stamps",
+    ]
+    blocks.append(tbl(table(headers, counter_rows, "sync-table")))
+    return section("sync", blocks)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# detection, online
+
+
+def detection(ctx: Context) -> Section:
+    confidence = column(ctx.samples, "led_confidence")
+    if confidence is None or not len(ctx.samples):
+        return section("detection", [na("Detection confidence (led_confidence)")])
+    found = ctx.status != "led_not_found"
+    finite = np.isfinite(confidence)
+    min_confidence = num(get(ctx.summary, "params", "detect", "min_confidence"))
+    groups = {"LED found": confidence[finite & found], "led_not_found": confidence[finite & ~found]}
+    colours = {"LED found": _STATUS_COLOURS["accepted"], "led_not_found": _STATUS_COLOURS["led_not_found"]}
+    blocks: list[Block] = []
+    if finite.any():
+        png = value_histogram_png(
+            groups,
+            colours,
+            "detector confidence",
+            marker=min_confidence,
+            marker_label=f"min_confidence {min_confidence:g}" if min_confidence is not None else "",
+            upper=1.0,
+            bins=40,
+        )
+        blocks.append(fig(ctx.figure(png, "detection confidence histogram")))
+    else:
+        blocks.append(na("Confidence values"))
+    rows = []
+    for name in ctx.recordings_with_frames:
+        mine = ctx.rec == name
+        frames = int(np.count_nonzero(mine))
+        hits = int(np.count_nonzero(mine & found))
+        _, median, _, _ = quantiles(confidence[mine & found])
+        rows.append([name, str(frames), str(hits), pct(hits, frames), fmt(median, ".3f")])
+    headers = ["recording", "frames", "LED found", "found rate", "median confidence (found)"]
+    blocks.append(tbl(table(headers, rows, "detection-table")))
+    return section("detection", blocks)
+
+
+def online(ctx: Context) -> Section:
+    distance = column(ctx.samples, "online_distance_m")
+    if distance is None or not np.isfinite(distance).any():
+        return section("online", [na("Online node positions (online_distance_m)")])
+    distance_mm = distance * 1000.0
+    finite = np.isfinite(distance_mm)
+    upper = float(np.percentile(distance_mm[finite], 99.0)) * 1.05
+    png = value_histogram_png(
+        {"frames": distance_mm[finite]},
+        {"frames": "#4477AA"},
+        "distance offline − online LED position (mm)",
+        upper=upper,
+        unit="mm",
+        bins=40,
+    )
+    rows = []
+    for name in ctx.recordings_with_frames:
+        n, median, p95, largest = quantiles(distance_mm[ctx.rec == name])
+        rows.append([name, str(n), fmt(median, ".1f"), fmt(p95, ".1f"), fmt(largest, ".1f")])
+    note = p(
+        "Distance between this pipeline's camera-derived LED position and the online node's "
+        "/camera/deprojection_position at the same stamp."
+    )
+    headers = ["recording", "n", "median (mm)", "p95 (mm)", "max (mm)"]
+    return section(
+        "online",
+        [note, fig(ctx.figure(png, "online vs offline distance histogram")), tbl(table(headers, rows, "online-table"))],
+    )
+
+
+__all__ = [
+    "MAX_TIMELINES",
+    "SECTIONS",
+    "TITLES",
+    "camera_source",
+    "detection",
+    "frame_speed",
+    "h3",
+    "inventory",
+    "joints",
+    "online",
+    "residuals",
+    "rmse_section",
+    "section",
+    "status_counts",
+    "sync",
+    "timeline",
+    "trajectories_section",
+    "trajectory_frame",
+    "workspace",
+]
