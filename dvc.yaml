@@ -278,12 +278,12 @@ stages:
       - qa
 
 # Plot definitions over the evaluate stage's plot data. Offline (no CDN):
-#   dvc plots show --html-template dvc_plots/offline.html
-# Histograms are bars (dvc_plots/histogram.json: bins precomputed, bin start..bin_end), scatter axes fit the
-# data (dvc_plots/scatter.json); nothing is drawn against DVC's "step".
+#   dvc plots show --html-template plot_templates/offline.html
+# Histograms are bars (plot_templates/histogram.json: bins precomputed, bin start..bin_end), scatter axes fit the
+# data (plot_templates/scatter.json); nothing is drawn against DVC's "step".
 plots:
   - position_error_test:
-      template: dvc_plots/histogram.json
+      template: plot_templates/histogram.json
       title: position error, test split (FK model and FK(IK(pose)))
       x: error_mm
       x_label: position error (mm)
@@ -291,7 +291,7 @@ plots:
       y:
         data/eval/plots/position_error_hist_test.csv: [fk_position, ik_position]
   - orientation_error_test:
-      template: dvc_plots/histogram.json
+      template: plot_templates/histogram.json
       title: orientation error, test split (FK model and FK(IK(pose)))
       x: error_deg
       x_label: orientation error (deg)
@@ -299,7 +299,7 @@ plots:
       y:
         data/eval/plots/orientation_error_hist_test.csv: [fk_orientation, ik_orientation]
   - fk_x_pred_vs_true_test:
-      template: dvc_plots/scatter.json
+      template: plot_templates/scatter.json
       title: predicted vs true x, test split
       x: true_x_m
       x_label: true x (m)
@@ -307,7 +307,7 @@ plots:
       y:
         data/eval/plots/pred_vs_true_test.csv: [fk_x_m, fk_of_ik_x_m]
   - fk_z_pred_vs_true_test:
-      template: dvc_plots/scatter.json
+      template: plot_templates/scatter.json
       title: predicted vs true z, test split
       x: true_z_m
       x_label: true z (m)
@@ -315,7 +315,7 @@ plots:
       y:
         data/eval/plots/pred_vs_true_test.csv: [fk_z_m, fk_of_ik_z_m]
   - workspace_error_test:
-      template: dvc_plots/scatter.json
+      template: plot_templates/scatter.json
       title: position error over workspace x, test split
       x: x_m
       x_label: x (m)

@@ -1,5 +1,5 @@
 """dvc.yaml's plots: bars for histograms, fitted scatter axes, nothing against "step", rendered offline by
-`dvc plots show --html-template dvc_plots/offline.html`; the evaluate stage's plot data and headline metrics."""
+`dvc plots show --html-template plot_templates/offline.html`; the evaluate stage's plot data and headline metrics."""
 
 from __future__ import annotations
 
@@ -108,14 +108,14 @@ def _fake_plot_data(root: Path) -> None:
 def test_dvc_plots_show_renders_every_plot_offline(tmp_path) -> None:
     work = tmp_path / "repo"
     work.mkdir()
-    shutil.copytree(ROOT / "dvc_plots", work / "dvc_plots")
+    shutil.copytree(ROOT / "plot_templates", work / "plot_templates")
     (work / "dvc.yaml").write_text(yaml.safe_dump({"plots": _plots()}, sort_keys=False), encoding="utf-8")
     _fake_plot_data(work)
     run = lambda *args: subprocess.run(  # noqa: E731
         [str(DVC), *args], cwd=work, capture_output=True, text=True, timeout=300, check=False
     )
     assert run("init", "--no-scm", "-q").returncode == 0
-    shown = run("plots", "show", "--html-template", "dvc_plots/offline.html", "-o", "out")
+    shown = run("plots", "show", "--html-template", "plot_templates/offline.html", "-o", "out")
     assert shown.returncode == 0, shown.stderr[-2000:]
     page = (work / "out" / "index.html").read_text(encoding="utf-8")
     assert not re.search(r"<script[^>]+src=", page)  # nothing loaded: vega is inline

@@ -1,9 +1,9 @@
-"""Build dvc_plots/offline.html: DVC's plot page with vega, vega-lite and vega-embed inlined, so
-`dvc plots show --html-template dvc_plots/offline.html` renders without network (DVC's default page loads
+"""Build plot_templates/offline.html: DVC's plot page with vega, vega-lite and vega-embed inlined, so
+`dvc plots show --html-template plot_templates/offline.html` renders without network (DVC's default page loads
 them from a CDN). The versions are the ones dvc-render's default page names.
 
     npm pack vega@5.20.2 vega-lite@5.2.0 vega-embed@6.18.2      # in an empty folder DIR
-    .venv/bin/python dvc_plots/build_offline_html.py DIR         # from the project root
+    .venv/bin/python plot_templates/build_offline_html.py DIR         # from the project root
 """
 
 from __future__ import annotations
