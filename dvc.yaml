@@ -264,8 +264,10 @@ stages:
       - pipeline/stats.py
       - pipeline/store.py
       - pipeline/sync.py
+      - pipeline/templates        # the report's Jinja2 templates (not an import)
       - pipeline/yamlfile.py
     params:
+      - qa
       - topics
       - camera
       - sync
