@@ -8,7 +8,8 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
   .venv/bin/pip install -q --upgrade pip
 fi
+# Every dependency at the version it was tested with (constraints.txt; regenerate with scripts/lock.sh).
 # torch is pinned to the CPU build that lies on these machines (torch==2.13.0 in pyproject.toml).
-.venv/bin/pip install -q -e '.[dev]'
+.venv/bin/pip install -q -c constraints.txt -e '.[dev]'
 # LeRobot (export lerobot and its test) beside the pinned torch: --no-deps installs, see the script.
 bash scripts/install_lerobot.sh

@@ -130,3 +130,27 @@ def test_a_wheel_installed_outside_the_repo_runs_the_sample_like_the_checkout(tm
     checkout = pd.read_parquet(tmp_path / "ref" / "samples.parquet")
     assert len(wheel) == 450 and (wheel["status"] == "accepted").sum() > 0
     pd.testing.assert_frame_equal(wheel, checkout, check_exact=True)
+
+
+# --- pinned dependencies --------------------------------------------------------------------------------------
+
+
+def test_constraints_pin_exactly_the_installed_dependency_closure():
+    """constraints.txt is what scripts/lock.sh writes from this venv: a dependency added to pyproject.toml, or
+    upgraded in the venv, without `bash scripts/lock.sh` fails here."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    try:
+        import lock
+    finally:
+        sys.path.pop(0)
+    pins = {}
+    for line in (REPO / "constraints.txt").read_text(encoding="utf-8").splitlines():
+        if line and not line.startswith("#"):
+            name, version = line.split("==")
+            pins[name] = version
+    from packaging.version import Version
+
+    expected = {name: Version(v).public for name, v in lock.closure().items()}
+    assert pins == expected, "constraints.txt is stale: run bash scripts/lock.sh"
+    assert pins["torch"] == "2.13.0" and "armpipe" not in pins
+    assert {"typer", "numpy", "pyarrow", "pytest"} <= set(pins)
