@@ -238,7 +238,11 @@ def hard_figures(frames) -> dict[str, float]:
         "reflection_hidden_led_frames": float((frames["reflection_visible"] & ~visible).sum()),
         "reflection_taken": float(frames["reflection_taken"].sum()),
         "occluded_frames": float(occluded.sum()),
-        "occluded_flagged_share": float(frames.loc[occluded, "occluded"].mean()) if occluded.any() else 1.0,
+        # flagged led_occluded, or hidden so far that the frame is led_not_found (both documented outcomes)
+        "occluded_flagged_share": float((frames["occluded"] | ~frames["found"])[occluded].mean())
+        if occluded.any()
+        else 1.0,
+        "occluded_not_found": float((occluded & ~frames["found"]).sum()),
         "occluded_px_median": px(occluded & visible, 50),
         "unoccluded_flagged": float((frames["occluded"] & ~occluded).sum()),
         "blur_frames": float((clear & (frames["blur_px"] >= 1.0)).sum()),

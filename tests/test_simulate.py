@@ -462,3 +462,81 @@ def test_with_distortion_the_truth_pixel_undistorts_back_onto_the_true_led_ray()
     np.testing.assert_allclose(world, truth[["led_world_x", "led_world_y", "led_world_z"]].to_numpy(), atol=1e-5)
     undistorted = plan_session(SimConfig(duration_s=1.0, seed=3, events=False, **SMALL)).truth
     assert np.abs(undistorted["led_u"] - truth["led_u"]).max() > 0.5
+
+
+# ---------------------------------------------------------------------------------------------- hard scenes
+
+from pipeline.simulate.effects import SceneEffects  # noqa: E402
+
+
+def test_clean_sessions_carry_neutral_effect_columns(session) -> None:
+    _, truth, _ = session
+    assert (truth["exposure_gain"] == 1.0).all() and (truth["blur_px"] == 0.0).all()
+    assert truth["reflection_u"].isna().all() and not truth["reflection_visible"].any()
+    assert (truth["occluded_fraction"] == 0.0).all()
+
+
+@pytest.fixture(scope="module")
+def hard_plan():
+    return plan_session(SimConfig(duration_s=4.0, seed=3, width=320, height=240, effects=SceneEffects.hard()))
+
+
+def test_hard_scene_frames_are_deterministic_and_independent_of_render_order(hard_plan) -> None:
+    again = plan_session(SimConfig(duration_s=4.0, seed=3, width=320, height=240, effects=SceneEffects.hard()))
+    pd.testing.assert_frame_equal(hard_plan.truth, again.truth)
+    first, second = FrameRenderer(hard_plan), FrameRenderer(again)
+    late = second.color(40).tobytes()
+    assert first.color(40).tobytes() == late
+    assert first.color(3).tobytes() == second.color(3).tobytes()
+    assert first.color(40).tobytes() == late
+
+
+def test_hard_scene_truth_describes_each_effect(hard_plan) -> None:
+    truth = hard_plan.truth
+    gain = truth["exposure_gain"].to_numpy()
+    assert gain.min() >= 0.5 and gain.max() <= 1.5 and np.ptp(gain) > 0.3
+    assert np.abs(np.diff(gain)).max() < 0.05  # smooth: an auto-exposure, not a flicker
+    moving = truth["segment_kind"] == "move"
+    assert truth.loc[moving, "blur_px"].max() > 0.5 and truth.loc[~moving, "blur_px"].median() < 0.05
+    shown = truth["reflection_visible"]
+    assert shown.any() and (shown & ~truth["led_visible"]).sum() >= 3  # also while the LED is hidden
+    assert (truth.loc[shown, "reflection_v"] > truth.loc[shown, "led_v"] + 5).all()  # below the LED
+    occluded = truth["occluded_fraction"] > 0
+    assert occluded.sum() >= 5 and truth["led_visible"][occluded].all()
+    assert truth.loc[occluded, "occluded_fraction"].between(0.1, 0.6).all()
+    assert any(d.kind == "glint_on_red" for d in hard_plan.distractors)
+
+
+def test_hard_scene_led_saturates_blooms_with_gain_and_the_reflection_does_not_saturate(hard_plan) -> None:
+    truth, renderer = hard_plan.truth, FrameRenderer(hard_plan)
+    shown = np.flatnonzero(truth["reflection_visible"] & truth["led_visible"])
+    low, high = (
+        shown[np.argmin(truth["exposure_gain"].to_numpy()[shown])],
+        shown[np.argmax(truth["exposure_gain"].to_numpy()[shown])],
+    )
+    areas = []
+    for i in (low, high):
+        frame = renderer.color(int(i)).astype(int)
+        u, v = round(truth["led_u"].iat[i]), round(truth["led_v"].iat[i])
+        patch = frame[v - 8 : v + 9, u - 8 : u + 9]
+        areas.append(int((patch.min(axis=2) >= 250).sum()))
+        ru, rv = round(truth["reflection_u"].iat[i]), round(truth["reflection_v"].iat[i])
+        assert frame[rv - 3 : rv + 4, ru - 3 : ru + 4].min(axis=2).max() < 250
+    assert areas[0] >= 1 and areas[1] > areas[0]
+
+
+def test_encoder_noise_reaches_the_reported_joints() -> None:
+    clean = plan_session(SimConfig(duration_s=2.0, seed=4, width=320, height=240))
+    noisy = plan_session(
+        SimConfig(duration_s=2.0, seed=4, width=320, height=240, effects=SceneEffects(encoder_noise_rad=5e-4))
+    )
+    diff = noisy.joint_position - clean.joint_position
+    assert 3e-4 < float(np.std(diff)) < 8e-4
+    np.testing.assert_array_equal(noisy.joint_stamp_ns, clean.joint_stamp_ns)
+
+
+def test_scene_effects_reject_bad_options() -> None:
+    with pytest.raises(ValueError, match="exposure_gain"):
+        SceneEffects(exposure_gain=(1.5, 0.5))
+    with pytest.raises(ValueError, match="occlusion_fraction"):
+        SceneEffects(occlusion_fraction=1.0)

@@ -86,3 +86,64 @@ def test_status_follows_the_contract_precedence():
 
 def test_rmse_is_the_seed_formula():
     assert rmse_m(np.array([[0.0, 0, 0]]), np.array([[0.03, 0.0, 0.0]]))[0] == pytest.approx(0.03 / np.sqrt(3))
+
+
+def _noisy_session(seed: int, noise_rad: float = 5e-4) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """50 Hz samples of the smooth trajectory with Gaussian encoder noise, 30 Hz image stamps and truth."""
+    rng = np.random.default_rng(seed)
+    joint_t = np.sort(np.arange(0, 20, 0.02) + rng.normal(0, 0.001, 1000))
+    image_t = np.arange(0.2, 19.8, 1 / 30) + rng.normal(0, 0.003, 588)
+    js = T0 + np.round(joint_t * NS).astype(np.int64)
+    qs = T0 + np.round(image_t * NS).astype(np.int64)
+    pos = _trajectory((js - T0) / NS) + rng.normal(0, noise_rad, (js.size, 6))
+    return js, pos, qs, _trajectory((qs - T0) / NS)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_local_quadratic_beats_the_linear_noise_floor_with_0_5_mrad_encoder_noise(seed: int) -> None:
+    """Measured p99 of the worst joint: local_quadratic 0.72-0.81 mrad, linear 1.27-1.36 mrad."""
+    js, pos, qs, truth = _noisy_session(seed)
+    errors = {}
+    for method in ("linear", "local_quadratic"):
+        out, _gap, ok = interpolate_joints(js, pos, qs, 0.1, method=method)
+        assert ok.all()
+        errors[method] = np.percentile(np.abs(out - truth).max(axis=1), 99)
+    assert errors["local_quadratic"] <= 1e-3
+    assert errors["linear"] >= 1.15e-3
+    assert errors["local_quadratic"] <= 0.7 * errors["linear"]
+
+
+def test_local_quadratic_falls_back_to_linear_at_gaps_and_keeps_the_gap_contract() -> None:
+    js, pos, qs, _ = _noisy_session(3)
+    gap_lo, gap_hi = T0 + 8 * NS, T0 + 8 * NS + 60_000_000  # a 60 ms hole: within max_gap, but a gap
+    keep = (js < gap_lo) | (js > gap_hi)
+    js, pos = js[keep], pos[keep]
+    linear, gap_l, ok_l = interpolate_joints(js, pos, qs, 0.1)
+    local, gap_q, ok_q = interpolate_joints(js, pos, qs, 0.1, method="local_quadratic")
+    np.testing.assert_array_equal(ok_l, ok_q)
+    np.testing.assert_array_equal(gap_l, gap_q)
+    near_gap = (qs > gap_lo - 70_000_000) & (qs < gap_hi + 70_000_000)  # a +-100 ms window spans the hole
+    far = (qs < gap_lo - 200_000_000) | (qs > gap_hi + 200_000_000)
+    assert near_gap.sum() >= 4
+    np.testing.assert_array_equal(local[near_gap], linear[near_gap])
+    assert (local[far] != linear[far]).all(axis=1).mean() > 0.9
+    # the first and last frames have too few samples on one side for the window: linear there too
+    edge_q = np.array([js[1] + 1_000_000, js[-2] + 1_000_000])
+    np.testing.assert_array_equal(
+        interpolate_joints(js, pos, edge_q, 0.1, method="local_quadratic")[0],
+        interpolate_joints(js, pos, edge_q, 0.1)[0],
+    )
+
+
+def test_local_quadratic_falls_back_at_a_kink_and_rejects_unknown_methods() -> None:
+    t = np.arange(0, 2, 0.02)
+    js = T0 + np.round(t * NS).astype(np.int64)
+    ramp = np.where(t > 1.0, (t - 1.0) * 2.0, 0.0)  # a dwell, then a 2 rad/s move: a kink at 1 s
+    pos = np.repeat(ramp[:, None], 6, axis=1) + np.random.default_rng(4).normal(0, 1e-5, (t.size, 6))
+    qs = T0 + np.round(np.array([0.5, 1.005, 1.5]) * NS).astype(np.int64)
+    linear, _, _ = interpolate_joints(js, pos, qs, 0.1)
+    local, _, _ = interpolate_joints(js, pos, qs, 0.1, method="local_quadratic")
+    assert local[1, 0] == linear[1, 0]  # at the kink: linear (a quadratic through it would be off)
+    assert abs(local[1, 0] - 0.01) < 1e-3
+    with pytest.raises(ValueError, match=r"sync\.method"):
+        interpolate_joints(js, pos, qs, 0.1, method="cubic")
