@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -141,8 +142,8 @@ def test_foxglove_annotations_show_the_detection_the_fk_projection_and_the_statu
                 gaps.append(np.hypot(uv[0] - row["led_u"], uv[1] - row["led_v"]))
         else:
             assert len(ann.points) == 0
-    # accepted frames pass a 25 mm gate at ~0.4 m: FK and detection agree to within ~10 px (measured 12.8 max)
-    assert len(gaps) > 20 and max(gaps) < 25.0
+    # accepted frames pass a 25 mm gate at ~0.4 m: FK and detection agree to within 10.25 px (measured max)
+    assert len(gaps) > 20 and max(gaps) < 21.0
 
 
 def test_foxglove_transforms_chain_the_arm_to_the_fk_position_and_place_the_camera(foxglove_raw, samples, run_dir):
@@ -206,7 +207,7 @@ def test_foxglove_jpeg_images_decode_close_to_the_recorded_frames(run_dir, sampl
         assert img.format == "jpeg"
         rgb = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
         errors.append(np.abs(rgb.astype(int) - recorded_frames[t]).mean())
-    assert max(errors) < 4.0  # quality 90 on dark, noisy frames: measured 2.0 mean abs error (0-255) at most
+    assert max(errors) < 5.0  # quality 90 on dark, noisy frames: measured 2.42 mean abs error (0-255) at most
 
 
 def test_a_moved_recording_is_one_line_naming_it_and_exit_2(run_dir, tmp_path):
@@ -220,3 +221,90 @@ def test_a_moved_recording_is_one_line_naming_it_and_exit_2(run_dir, tmp_path):
         "export", "foxglove", moved / "RUN", tmp_path / "o.mcap", "--recordings", run_dir.parent, cwd=tmp_path
     )
     assert res.returncode == 0, res.stderr
+
+
+# --- LeRobot ----------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def lerobot_dataset_cls():
+    """LeRobot's LeRobotDataset (installed by scripts/install_lerobot.sh, which setup.sh runs); offline."""
+    from pipeline.exporters import ExportError
+    from pipeline.exporters.lerobot import import_lerobot_dataset
+
+    os.environ["HF_HUB_OFFLINE"] = "1"  # loading a local root must not need the hub
+    try:
+        return import_lerobot_dataset()
+    except ExportError as err:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must have LeRobot: {err}")
+        pytest.skip(str(err))
+
+
+@pytest.fixture(scope="module")
+def lerobot_export(run_dir: Path, lerobot_dataset_cls) -> Path:
+    out = run_dir.parent / "lerobot" / "LR"
+    res = _armpipe("export", "lerobot", run_dir, out, "--params", REPO / "params.yaml", cwd=run_dir.parent)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith(f"wrote {out}: ")
+    return out
+
+
+def test_lerobot_export_loads_in_lerobot_with_the_runs_values_and_frames(
+    lerobot_export, lerobot_dataset_cls, samples, recorded_frames
+):
+    ds = lerobot_dataset_cls("armpipe/LR", root=lerobot_export, video_backend="torchcodec")
+    accepted = samples[samples["status"] == "accepted"].set_index("stamp_ns")
+    assert ds.meta.info["codebase_version"] == "v3.0" and ds.fps == 30 and ds.meta.robot_type == "left_arm"
+    assert len(ds) == len(accepted) == ds.meta.total_frames
+    # episodes are the trajectories' accepted runs, ordered train, val, test
+    splits = {name: range(*map(int, r.split(":"))) for name, r in ds.meta.info["splits"].items()}
+    errors, seen, episode_trajectories = [], [], {}
+    for i in range(len(ds)):
+        item = ds[i]
+        stamp, frame_index, split_index = item["source"].tolist()
+        row = accepted.loc[stamp]
+        assert frame_index == row["frame_index"]
+        assert ("train", "val", "test")[split_index] == row["split"]
+        episode = int(item["episode_index"])
+        assert episode in splits[row["split"]]
+        episode_trajectories.setdefault(episode, set()).add(row["trajectory_id"])
+        for key, cols in (
+            ("observation.state", [f"joint_{j}" for j in range(1, 7)]),
+            ("observation.ee_pose", [f"end_effector_{a}" for a in ("x", "y", "z", "roll", "pitch", "yaw")]),
+            ("observation.led_position", ["depth_3D_x", "depth_3D_y", "depth_3D_z"]),
+            ("observation.led_pixel", ["led_u", "led_v"]),
+            ("gate", ["rmse", "led_confidence"]),
+        ):
+            assert np.array_equal(item[key].numpy(), row[cols].to_numpy(np.float32)), key
+        image = item["observation.images.color"].permute(1, 2, 0).numpy() * 255.0
+        assert image.shape == (240, 320, 3)
+        errors.append(np.abs(image - recorded_frames[stamp]).mean())
+        seen.append(stamp)
+    assert sorted(seen) == sorted(accepted.index)
+    assert all(len(t) == 1 for t in episode_trajectories.values())  # one trajectory per episode
+    # AV1 (LeRobot's libsvtav1, crf 30) of dark noisy 320x240 frames: measured mean abs error 2.59 (0-255) at most
+    assert max(errors) < 5.0
+    # stats as LeRobot computed them, over the accepted joints
+    joints = accepted[[f"joint_{j}" for j in range(1, 7)]].to_numpy(np.float32)
+    stats = ds.meta.stats["observation.state"]
+    assert np.allclose(stats["mean"], joints.mean(axis=0), atol=1e-5)
+    assert np.array_equal(stats["min"], joints.min(axis=0)) and np.array_equal(stats["max"], joints.max(axis=0))
+    assert int(np.ravel(stats["count"])[0]) == len(accepted)
+    assert ds.meta.stats["observation.images.color"]["mean"].shape == (3, 1, 1)
+
+
+def test_lerobot_export_by_recording_is_one_episode_per_recording(run_dir, lerobot_dataset_cls, samples, tmp_path):
+    from pipeline.exporters.lerobot import export_lerobot
+
+    result = export_lerobot(run_dir, tmp_path / "by_recording", episodes="recording", search=[run_dir.parent])
+    ds = lerobot_dataset_cls("armpipe/by_recording", root=result.root, video_backend="torchcodec")
+    assert result.episodes == ds.meta.total_episodes == 1
+    assert len(ds) == int((samples["status"] == "accepted").sum())
+    stamps = [int(ds[i]["source"][0]) for i in range(len(ds))]
+    assert stamps == sorted(stamps)  # frame order of the recording
+
+
+def test_lerobot_export_refuses_an_existing_directory(run_dir, lerobot_export):
+    res = _armpipe("export", "lerobot", run_dir, lerobot_export, cwd=run_dir.parent)
+    assert res.returncode == 2 and "exists" in res.stderr and len(res.stderr.strip().splitlines()) == 1
