@@ -118,7 +118,9 @@ def test_verbose_logs_training_epochs_and_the_commands_time(tmp_path):
     lines = res.stderr.splitlines()
     assert [ln for ln in lines if re.fullmatch(r"armpipe INFO pipeline\.train: epoch 1/2: .*", ln)], res.stderr
     assert [ln for ln in lines if re.fullmatch(r"armpipe DEBUG pipeline\.cli: armpipe train took \d+\.\d\d s", ln)]
-    assert all(ln.startswith("armpipe ") for ln in lines), res.stderr  # one format, nothing else on stderr
+    # one format: every record starts "armpipe LEVEL logger:" (a captured warning's source line is indented)
+    records = [ln for ln in lines if ln and not ln[0].isspace()]
+    assert all(re.match(r"armpipe (DEBUG|INFO|WARNING|ERROR|CRITICAL) [\w.]+: ", ln) for ln in records), res.stderr
     assert (tmp_path / "models" / "fk.onnx").is_file()
 
 
