@@ -293,6 +293,112 @@ def test_a_missing_storage_file_loses_its_messages_and_says_so(tmp_path: Path, s
         assert any("rec_1.db3" in p and "missing" in p for p in reader.problems)
 
 
+def _rosbag2_of_parts(parts: list[Path], target: Path) -> Path:
+    """One rosbag2 directory listing the storage files of several (one file each), counts summed."""
+    target.mkdir()
+    infos = []
+    for folder in parts:
+        shutil.copy(storage_file(folder), target / storage_file(folder).name)
+        infos.append(yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"])
+    merged = infos[0]
+    merged["relative_file_paths"] = [storage_file(folder).name for folder in parts]
+    merged.pop("files", None)
+    counts = {t["topic_metadata"]["name"]: 0 for t in merged["topics_with_message_count"]}
+    for info in infos:
+        for t in info["topics_with_message_count"]:
+            counts[t["topic_metadata"]["name"]] += t["message_count"]
+    for t in merged["topics_with_message_count"]:
+        t["message_count"] = counts[t["topic_metadata"]["name"]]
+    merged["message_count"] = sum(counts.values())
+    (target / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": merged}))
+    return target
+
+
+@pytest.mark.parametrize("fmt", ["rosbag2-sqlite3", "rosbag2-mcap"])
+def test_one_unreadable_storage_file_of_three_loses_only_its_own_messages(
+    tmp_path: Path, sample_events, fmt: str
+) -> None:
+    """(before: the whole recording failed with the bad file's error)"""
+    parts = [write_recording(sample_events[i::3], tmp_path / f"part{i}", fmt) for i in range(3)]
+    folder = _rosbag2_of_parts(parts, tmp_path / "rec")
+    bad = folder / storage_file(parts[1]).name
+    bad.write_bytes(bytes(np.random.default_rng(3).integers(0, 256, 5000, dtype=np.uint8)))
+    with open_recording(folder) as reader:
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+        assert reader.truncated
+        lost = [p for p in reader.problems if p.startswith(f"storage file {bad.name} cannot be read (")]
+        assert len(lost) == 1 and lost[0].endswith("its messages are lost")
+    kept = sample_events[0::3] + sample_events[2::3]
+    assert got == sorted(((e.topic, e.log_time_ns) for e in kept), key=lambda item: item[1])
+
+
+def test_when_no_storage_file_is_readable_the_error_names_each(tmp_path: Path, sample_events) -> None:
+    parts = [write_recording(sample_events[i::2], tmp_path / f"part{i}", "rosbag2-sqlite3") for i in range(2)]
+    folder = _rosbag2_of_parts(parts, tmp_path / "rec")
+    for part in parts:
+        (folder / storage_file(part).name).write_bytes(b"garbage" * 100)
+    with pytest.raises(RecordingError, match=r"no storage file is readable \(part0\.db3: not an SQLite .*part1\.db3"):
+        open_recording(folder)
+
+
+def test_a_storage_file_listed_twice_is_read_once(tmp_path: Path, sample_recordings, sample_events) -> None:
+    """(before: every message came back twice)"""
+    folder = tmp_path / "rec"
+    shutil.copytree(sample_recordings["rosbag2-sqlite3"], folder)
+    info = yaml.safe_load((folder / "metadata.yaml").read_text())
+    files = info["rosbag2_bagfile_information"]["relative_file_paths"]
+    info["rosbag2_bagfile_information"]["relative_file_paths"] = files + files
+    (folder / "metadata.yaml").write_text(yaml.safe_dump(info))
+    with open_recording(folder) as reader:
+        got = [(topic, log_time) for topic, log_time, _ in reader.raw_messages()]
+        assert sum(i.count for i in reader.topics().values()) == len(sample_events)
+        assert any("more than once" in p and files[0] in p for p in reader.problems)
+        assert not reader.truncated
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
+
+
+def test_garbage_per_message_zstd_skips_that_message_and_counts_it(tmp_path: Path, sample_events) -> None:
+    """(before: the ZstdError escaped, an internal error)"""
+    import sqlite3
+
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+    from rosbags.rosbag2 import Writer as Bag2Writer
+
+    builder = Builder(ros1=False)
+    path = tmp_path / "compressed"
+    writer = Bag2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
+    writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    with writer:
+        connections = {}
+        for event in sample_events:
+            if event.topic not in connections:
+                connections[event.topic] = writer.add_connection(event.topic, event.msgtype, typestore=builder.store)
+            writer.write(connections[event.topic], event.log_time_ns, builder.serialize(event))
+    with sqlite3.connect(storage_file(path)) as connection:
+        topic, log_time = connection.execute(
+            "SELECT topics.name, timestamp FROM messages JOIN topics ON topics.id = topic_id WHERE messages.id = 7"
+        ).fetchone()
+        connection.execute("UPDATE messages SET data = ? WHERE id = 7", (b"\x28\xb5\x2f\xfd" + b"\xff" * 20,))
+    with open_recording(path) as reader:
+        got = [(t, lt) for t, lt, _ in reader.raw_messages()]
+        assert reader.skipped_messages == {topic: 1} and reader.truncated
+        assert any(p.startswith(f"topic {topic}: 1 messages do not decompress") for p in reader.problems)
+        assert len(list(reader.messages())) == len(sample_events) - 1
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events if (e.topic, e.log_time_ns) != (topic, log_time)]
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "ros1-bag"])
+def test_a_recording_cut_inside_its_first_chunk_says_it_is_truncated(tmp_path: Path, sample_events, fmt: str) -> None:
+    """(before: an MCAP read as a recording with no topics, which ingest reported as missing topics)"""
+    whole = write_recording(sample_events, recording_path(tmp_path, fmt), fmt, chunk_bytes=10**8)  # one chunk
+    cut = tmp_path / f"cut{whole.suffix}"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    with open_recording(cut) as reader:
+        with pytest.raises(RecordingError, match=r"cut\.(mcap|bag): no message is readable: .*truncated or damaged"):
+            reader.topics()
+        assert list(reader.raw_messages()) == []
+
+
 @pytest.mark.parametrize("mode", ["message", "file"])
 def test_zstd_compressed_rosbag2_reads_back(tmp_path: Path, sample_events, mode: str) -> None:
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
@@ -392,19 +498,31 @@ def test_an_unknown_type_on_a_requested_topic_raises_decode_error(tmp_path: Path
         assert any("/thing" in p and "skipped" in p for p in reader.problems)
 
 
-def test_bytes_that_do_not_decode_raise_decode_error_naming_the_topic(tmp_path: Path) -> None:
-    builder = Builder(ros1=False)
-    path = tmp_path / "bad.mcap"
-    with path.open("wb") as stream:
-        writer = McapWriter(stream)
-        writer.start(profile="ros2")
-        text = builder.store.generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)[0]
-        schema = writer.register_schema("sensor_msgs/msg/JointState", "ros2msg", text.encode())
-        channel = writer.register_channel("/joints", "cdr", schema)
-        writer.add_message(channel, 5, b"\x00\x01\x00\x00\xff\xff", 5)
-        writer.finish()
-    with open_recording(path) as reader, pytest.raises(DecodeError, match=r"topic /joints: message at log time 5"):
-        list(reader.messages(["/joints"]))
+def test_a_message_that_does_not_decode_is_skipped_counted_and_named(tmp_path: Path, sample_recordings) -> None:
+    """One JointState whose bytes are cut short, one with garbage: every other message still comes back
+    (before: DecodeError, and ingest lost the whole recording)."""
+    from mcap_layouts import Layout, read_stream, write_layout
+
+    stream = read_stream(sample_recordings["mcap-ros2"])
+    joints = TOPICS["joint_states"][0]
+    on_joints = [i for i, m in enumerate(stream.messages) if stream.topic(m) == joints]
+    bad = [stream.messages[on_joints[10]], stream.messages[on_joints[40]]]
+    bad[0].data = bad[0].data[:9]
+    bad[1].data = b"\x00\x01\x00\x00" + b"\xff" * 12
+    path = write_layout(stream, Layout(frozenset({"ch", "chx", "mx", "st", "rch", "rsh"}), "zstd"), tmp_path / "b.mcap")
+    with open_recording(path) as reader:
+        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
+        assert reader.skipped_messages == {joints: 2}
+        assert reader.truncated
+        lines = [p for p in reader.problems if p.startswith(f"topic {joints}: ")]
+        assert len(lines) == 1
+        assert lines[0].startswith(
+            f"topic {joints}: 2 messages cannot be decoded as sensor_msgs/msg/JointState and were skipped (first at "
+        )
+        list(reader.messages([joints]))  # read again: the same two, counted once
+        assert reader.skipped_messages == {joints: 2} and len(reader.problems) == len(set(reader.problems))
+    expected = sorted((stream.topic(m), m.log_time) for m in stream.messages if m not in bad)
+    assert sorted(got) == expected and len(got) == len(stream.messages) - 2
 
 
 # -- finding recordings ------------------------------------------------------------------------------
@@ -437,6 +555,20 @@ def test_find_recordings_rejects_missing_paths_and_empty_folders(tmp_path: Path)
         find_recordings([tmp_path / "empty"])
 
 
+def test_a_recording_path_ending_in_dot_dot_is_named_after_the_directory_it_means(
+    tmp_path: Path, sample_recordings
+) -> None:
+    """(before: named '..', so its outputs landed beside --out instead of inside it)"""
+    bag = tmp_path / "lab_bag"
+    shutil.copytree(sample_recordings["rosbag2-sqlite3"], bag)
+    (bag / "sub").mkdir()
+    assert recording_name(bag / "sub" / "..") == "lab_bag"
+    assert recording_name(f"{bag}/sub/../") == "lab_bag"
+    assert recording_name(bag / ".") == "lab_bag"
+    with open_recording(bag / "sub" / "..") as reader:
+        assert len(list(reader.raw_messages())) > 0
+
+
 def test_recording_name_is_the_file_stem_or_directory_name(tmp_path: Path, sample_recordings) -> None:
     assert recording_name(tmp_path / "lab_03.mcap") == "lab_03"
     assert recording_name("x/y/session.bag") == "session"
@@ -466,6 +598,11 @@ def test_truncated_recordings_give_their_readable_prefix_and_say_what_was_lost(
         sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, lambda data: data[: int(len(data) * fraction)]
     )
     with open_recording(path) as reader:
+        if not list(reader.raw_messages()):  # cut before its first message: an error that says so
+            with pytest.raises(RecordingError, match=r": no message is readable: .*truncated or damaged at"):
+                reader.topics()
+            assert fraction < 0.5
+            return
         counts = {name: info.count for name, info in reader.topics().items()}
         got = [(m.topic, m.log_time_ns, header_stamp_ns(m.msg)) for m in reader.messages()]
         assert reader.truncated
@@ -636,8 +773,12 @@ def test_a_truncated_sqlite3_bag_is_salvaged_in_rowid_order_not_through_its_lost
     """Rows of the surviving pages are read whatever became of timestamp_idx, and counted in topics()."""
     path = _cut_db3(sample_recordings["rosbag2-sqlite3"], tmp_path / "cut", fraction)
     with open_recording(path) as reader:
-        counts = {name: info.count for name, info in reader.topics().items()}
         got = [(topic, log_time) for topic, log_time, _ in reader.raw_messages()]
+        if not got:  # no surviving row: an error that says so
+            with pytest.raises(RecordingError, match="no message is readable"):
+                reader.topics()
+            return
+        counts = {name: info.count for name, info in reader.topics().items()}
     expected = [(e.topic, e.log_time_ns) for e in sample_events]
     assert len(got) >= (fraction - 0.1) * len(sample_events)
     assert _in_order_within(got, expected) and got[: max(0, len(got) - 8)] == expected[: max(0, len(got) - 8)]

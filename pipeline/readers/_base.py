@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import heapq
 import os
-from collections.abc import Callable, Collection, Iterable, Iterator
+from collections.abc import Callable, Collection, Hashable, Iterable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
 from types import TracebackType
 from typing import Protocol, runtime_checkable
 
-from pipeline.errors import DecodeError
+from pipeline.errors import DecodeError, RecordingError
 from pipeline.readers._typestores import Definition, MessageTypes
 from pipeline.records import Message, TopicInfo
 
@@ -76,6 +76,10 @@ class Damage:
     data_lost: bool = False
     start_ns: int | None = None  # the recording's first log time, when known: damage is reported relative to it
     expected_s: float | None = None  # the recording's length as its metadata declares it, when it does
+    lost_problems: list[str] = field(default_factory=list)  # the problems of ``lost``, in order
+    skipped: dict[str, int] = field(default_factory=dict)  # topic -> messages skipped as unusable
+    _skipped: dict[tuple[str, str], set[Hashable]] = field(default_factory=dict, repr=False)
+    _skip_lines: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
 
     def note(self, problem: str) -> None:
         """A problem that loses no data (an approximate order, a metadata mismatch)."""
@@ -85,7 +89,28 @@ class Damage:
     def lost(self, problem: str) -> None:
         """Part of the recording cannot be read."""
         self.data_lost = True
+        if problem not in self.lost_problems:
+            self.lost_problems.append(problem)
         self.note(problem)
+
+    def skip(self, topic: str, message: Hashable, what: str, first: str) -> None:
+        """One message on ``topic`` cannot be used (``what``: "cannot be decoded as ..."; ``first``: why,
+        for the first one) and is skipped. Counted per topic and kind in one problem line that is kept up
+        to date; ``message`` identifies the message, so that reading a recording twice counts it once."""
+        key = (topic, what)
+        seen = self._skipped.setdefault(key, set())
+        if message in seen:
+            return
+        seen.add(message)
+        self.data_lost = True
+        self.skipped[topic] = self.skipped.get(topic, 0) + 1
+        line = f"topic {topic}: {len(seen)} messages {what} and were skipped (first {first})"
+        index = self._skip_lines.get(key)
+        if index is None:
+            self._skip_lines[key] = len(self.problems)
+            self.problems.append(line)
+        else:
+            self.problems[index] = line
 
 
 class Source(Protocol):
@@ -198,11 +223,28 @@ class Recording:
     def truncated(self) -> bool:
         return self._damage.data_lost
 
+    @property
+    def skipped_messages(self) -> dict[str, int]:
+        """Per topic, the messages skipped so far because their bytes are unusable (they do not decode,
+        or their per-message compression does not undo). Each topic's count is also one line in
+        ``problems``, kept up to date while reading."""
+        return dict(self._damage.skipped)
+
     # -- topics and types ---------------------------------------------------------------------------
     def _channels(self) -> list[Channel]:
         return [channel for source in self._sources for channel in source.channels()]
 
     def topics(self) -> dict[str, TopicInfo]:
+        """Every topic with its type and message count (a rosbag2's zero-count topics too). RecordingError
+        when damage left no message readable at all (say, cut inside its first chunk): a recording whose
+        topics are all missing or empty for that reason is a damaged file, not a recording without them."""
+        topics = self._topic_infos()
+        if self._damage.data_lost and not any(info.count for info in topics.values()):
+            lost = self._damage.lost_problems
+            raise RecordingError(f"no message is readable: {lost[0] if lost else 'damaged'}", path=self.path)
+        return topics
+
+    def _topic_infos(self) -> dict[str, TopicInfo]:
         if self._topics is not None:
             return self._topics
         msgtypes: dict[str, str] = {}
@@ -280,6 +322,9 @@ class Recording:
             yield topic, log_time, data
 
     def messages(self, topics: Collection[str] | None = None) -> Iterator[Message]:
+        """Decoded messages in log-time order. A message whose bytes do not decode is skipped and counted
+        (``skipped_messages``, one line per topic in ``problems``); a requested topic whose type cannot be
+        decoded at all raises DecodeError."""
         known = self.topics()
         if topics is None:
             # Everything that can be decoded; what cannot is named in problems instead of raising.
@@ -294,12 +339,14 @@ class Recording:
             try:
                 decoded = decoders[topic](data)
             except Exception as err:  # rosbags raises SerdeError, struct.error, ... on bad bytes
-                raise DecodeError(
-                    f"message at log time {log_time} ns cannot be decoded as {msgtypes[topic]} "
-                    f"({str(err).splitlines()[0] if str(err) else type(err).__name__})",
-                    path=self.path,
-                    topic=topic,
-                ) from err
+                reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+                self._damage.skip(
+                    topic,
+                    (log_time, len(data)),
+                    f"cannot be decoded as {msgtypes[topic]}",
+                    f"at log time {seconds(log_time, self._damage.start_ns):.3f} s: {reason}",
+                )
+                continue
             yield Message(topic, msgtypes[topic], log_time, decoded)
 
     # -- lifetime ------------------------------------------------------------------------------------

@@ -150,10 +150,13 @@ def find_recordings(paths: Sequence[str | Path]) -> list[Path]:
 
 
 def recording_name(path: str | Path) -> str:
-    """A recording's name in outputs: a file's stem, a rosbag2 directory's name."""
+    """A recording's name in outputs: a file's stem, a rosbag2 directory's name (of the directory the path
+    resolves to when it ends in ``.``, ``..`` or nothing, so ``bags/sub/..`` is named ``bags``)."""
     path = Path(path)
     if path.name == METADATA:
         path = path.parent
+    if path.name in ("", ".", ".."):
+        path = path.resolve()
     if path.is_dir():
         return path.name
     return path.stem

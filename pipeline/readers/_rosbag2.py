@@ -2,8 +2,10 @@
 
 The topic list (zero-count topics included) comes from metadata.yaml; messages come from the storage
 files, each read by its own source and merged by log time (split files may overlap at their edges).
-A storage file listed but missing loses its messages (reported); per-file zstd compression is
-undone into a temporary directory, per-message compression on the fly.
+A storage file listed but missing, or one that cannot be read at all (not SQLite or MCAP, cut inside its
+header, a per-file zstd stream that does not decompress), loses its own messages (reported); the others
+are read. A file listed twice is read once. Per-file zstd compression is undone into a temporary
+directory, per-message compression on the fly (a payload that does not decompress is skipped, counted).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import yaml
 import zstandard
 
 from pipeline.errors import RecordingError
-from pipeline.readers._base import Channel, Damage, Recording, Source, TimedRaw
+from pipeline.readers._base import Channel, Damage, Recording, Source, TimedRaw, seconds
 from pipeline.readers._mcap import McapSource
 from pipeline.readers._sqlite3 import Sqlite3Source
 from pipeline.readers._typestores import normalized_msgtype
@@ -30,11 +32,13 @@ STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
 
 
 class _MessageCompressed:
-    """A source whose payloads are each zstd-compressed (rosbag2 compression_mode: message)."""
+    """A source whose payloads are each zstd-compressed (rosbag2 compression_mode: message); a payload
+    that does not decompress is skipped and counted (``Damage.skip``)."""
 
-    def __init__(self, inner: Source) -> None:
+    def __init__(self, inner: Source, damage: Damage) -> None:
         self.inner = inner
         self.path = inner.path
+        self._damage = damage
         self._zstd = zstandard.ZstdDecompressor()
 
     def channels(self) -> list[Channel]:
@@ -42,7 +46,17 @@ class _MessageCompressed:
 
     def raw(self, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
         for log_time, topic, data in self.inner.raw(topics):
-            yield log_time, topic, self._zstd.decompressobj().decompress(bytes(data))
+            try:
+                payload = self._zstd.decompressobj().decompress(bytes(data))
+            except zstandard.ZstdError as err:
+                self._damage.skip(
+                    topic,
+                    (log_time, len(data)),
+                    "do not decompress (rosbag2 per-message zstd)",
+                    f"at log time {seconds(log_time, self._damage.start_ns):.3f} s in {self.path.name}: {err}",
+                )
+                continue
+            yield log_time, topic, payload
 
     def close(self) -> None:
         self.inner.close()
@@ -99,9 +113,10 @@ def open_rosbag2(path: Path) -> Recording:
         raise RecordingError(f"rosbag2 storage {storage_id!r} is not supported (expected sqlite3 or mcap)", path=path)
     fmt, source_type = STORAGES[storage_id]
     declared = _declared_topics(path, info)
-    names = [PurePath(str(name)).name for name in info.get("relative_file_paths") or []]
-    if not names:
+    listed = [PurePath(str(name)).name for name in info.get("relative_file_paths") or []]
+    if not listed:
         raise RecordingError(f"{METADATA} lists no storage files", path=path)
+    names = list(dict.fromkeys(listed))  # a file listed twice is still one file
     mode = str(info.get("compression_mode") or "").lower()
     if mode not in ("", "none", "file", "message"):
         raise RecordingError(f"rosbag2 compression mode {mode!r} is not supported", path=path)
@@ -109,6 +124,9 @@ def open_rosbag2(path: Path) -> Recording:
         raise RecordingError(f"rosbag2 compression {info.get('compression_format')!r} is not supported", path=path)
 
     damage = Damage()
+    if len(names) < len(listed):
+        twice = sorted({name for name in listed if listed.count(name) > 1})
+        damage.note(f"{METADATA} lists storage file {', '.join(twice)} more than once: each is read once")
     start = (info.get("starting_time") or {}).get("nanoseconds_since_epoch")
     if isinstance(start, int) and info.get("message_count"):
         damage.start_ns = start
@@ -123,19 +141,32 @@ def open_rosbag2(path: Path) -> Recording:
 
     tmpdir = None
     sources: list[Source] = []
+    unreadable: list[RecordingError] = []
     try:
         if mode == "file":
             tmpdir = tempfile.TemporaryDirectory(prefix="armpipe-rosbag2-")
-            present = [_decompressed(file, Path(tmpdir.name)) for file in present]
         for file in present:
-            source: Source = source_type(file, damage)
-            sources.append(_MessageCompressed(source) if mode == "message" else source)
+            try:  # one unreadable storage file loses its own messages, not the recording's
+                storage = _decompressed(file, Path(tmpdir.name)) if tmpdir is not None else file
+                source: Source = source_type(storage, damage)
+            except RecordingError as err:
+                unreadable.append(err)
+                damage.lost(f"storage file {file.name} cannot be read ({err.problem}): its messages are lost")
+                continue
+            sources.append(_MessageCompressed(source, damage) if mode == "message" else source)
     except BaseException:
         for source in sources:
             source.close()
         if tmpdir is not None:
             tmpdir.cleanup()
         raise
+    if not sources:
+        if tmpdir is not None:
+            tmpdir.cleanup()
+        if len(unreadable) == 1:
+            raise unreadable[0]  # the one storage file's own error, which names it
+        each = "; ".join(f"{Path(err.path or '').name}: {err.problem}" for err in unreadable)
+        raise RecordingError(f"no storage file is readable ({each})", path=path)
     return Rosbag2Recording(path, fmt, sources, damage, declared=declared, tmpdir=tmpdir)
 
 
@@ -145,5 +176,5 @@ def _decompressed(file: Path, folder: Path) -> Path:
         with file.open("rb") as src, target.open("wb") as dst:
             zstandard.ZstdDecompressor().copy_stream(src, dst)
     except zstandard.ZstdError as err:
-        raise RecordingError(f"cannot decompress storage file {file.name} ({err})", path=file.parent) from None
+        raise RecordingError(f"per-file zstd does not decompress ({err})", path=file) from None
     return target
