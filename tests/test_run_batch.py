@@ -164,9 +164,25 @@ def test_two_fresh_runs_give_byte_identical_outputs(batch_dir, reference_out, tm
     assert _files(out) == _files(reference_out)
 
 
-@pytest.mark.parametrize("kill_after_s", [0.8, 2.5, 4.5])
+# Where a kill lands is chosen by what the run has left on disk, not by a delay (a delay lands anywhere, or after
+# the end, on a loaded machine): "reading" as soon as the output folder exists (the recordings are being read, no
+# output yet), "dataset" as soon as samples.parquet is there (the split files are being written), "report" as
+# soon as qa/summary.json is there (the report, the last file, is being made).
+KILL_WHEN = {
+    "reading": lambda out: out.is_dir(),
+    "dataset": lambda out: (out / "samples.parquet").exists(),
+    "report": lambda out: (out / "qa" / "summary.json").exists(),
+}
+
+
+def _final_outputs(out: Path) -> list[str]:
+    """Outputs under their final names (armpipe's temporaries and lock start with a dot)."""
+    return sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and not p.name.startswith("."))
+
+
+@pytest.mark.parametrize("kill_when", list(KILL_WHEN))
 def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uninterrupted_run(
-    batch_dir, reference_out, tmp_path, kill_after_s
+    batch_dir, reference_out, tmp_path, kill_when
 ):
     out = tmp_path / "killed"
     proc = subprocess.Popen(
@@ -176,15 +192,35 @@ def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uni
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    time.sleep(kill_after_s)
+    reached = KILL_WHEN[kill_when]
+    deadline = time.monotonic() + 280
+    while not reached(out) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    running = proc.poll() is None
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    # whatever exists now under its final name is a complete file, never a half-written one
-    if (out / "samples.parquet").exists():
-        pd.read_parquet(out / "samples.parquet")
+    assert running and reached(out), f"the run ended (exit {proc.returncode}) before the {kill_when} point"
+    assert proc.returncode == -signal.SIGKILL  # the kill, not the run's own end, stopped it
+    # what the kill left: the run was cut where intended, and never half a file under a final name
+    left = _final_outputs(out)
+    assert "qa/report.html" not in left, left  # the last output: the run had not finished
+    if kill_when == "reading":
+        assert "samples.parquet" not in left, left
+    else:
+        assert "samples.parquet" in left
+        assert len(pd.read_parquet(out / "samples.parquet")) == len(pd.read_parquet(reference_out / "samples.parquet"))
+    for name in left:
+        if name.endswith(".parquet"):
+            pd.read_parquet(out / name)
+        elif name.endswith(".json"):
+            json.loads((out / name).read_text())
+    if kill_when == "report":
+        assert json.loads((out / "qa" / "summary.json").read_text()) == json.loads(
+            (reference_out / "qa" / "summary.json").read_text()
+        )
     res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
     assert res.returncode == 0, res.stderr
-    assert _files(out) == _files(reference_out)
+    assert _files(out) == _files(reference_out)  # byte for byte, and no temporary or lock left behind
 
 
 def test_two_recordings_with_one_stem_are_refused_before_any_work(batch_dir, tmp_path):
