@@ -26,6 +26,7 @@ from pipeline.messages import header_stamp_ns, image_to_array
 from pipeline.params import REQUIRED_TOPIC_ROLES, Params, params_from_dict
 from pipeline.readers import open_recording, recording_name
 from pipeline.readers._base import NS_PER_S, Recording
+from pipeline.textsafe import safe_text
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]  # the default params' robot path is relative to it
 GAP_FACTOR = 5.0  # a step longer than this many median periods is a gap
@@ -379,7 +380,8 @@ def format_inspect(report: dict[str, Any]) -> str:
     lasts = [t["last_log_ns"] for t in topics if t["last_log_ns"] is not None]
     start_ns = min(firsts) if firsts else 0
     lines = [
-        f"{report['recording']}  {report['format']}  {_human_bytes(report['size_bytes'])}  {report['path']}",
+        f"{safe_text(report['recording'])}  {report['format']}  {_human_bytes(report['size_bytes'])}  "
+        f"{safe_text(report['path'])}",
     ]
     if firsts:
         lines.append(
@@ -388,8 +390,8 @@ def format_inspect(report: dict[str, Any]) -> str:
     header = ("topic", "type", "count", "rate Hz", "header stamps s", "log times s")
     rows = [
         (
-            t["name"],
-            t["type"],
+            safe_text(t["name"]),  # names from the recording: no escapes or line breaks reach the terminal
+            safe_text(t["type"]),
             str(t["count"]),
             f"{t['median_rate_hz']:.2f}" if t["median_rate_hz"] else "-",
             _span(t["first_stamp_ns"], t["last_stamp_ns"], start_ns),
@@ -406,7 +408,7 @@ def format_inspect(report: dict[str, Any]) -> str:
         lines.append("TRUNCATED OR DAMAGED: part of the recording cannot be read")
     if report["problems"]:
         lines.append("problems:")
-        lines += [f"  - {problem}" for problem in report["problems"]]
+        lines += [f"  - {safe_text(problem)}" for problem in report["problems"]]
     else:
         lines.append("no problems found")
     return "\n".join(lines)

@@ -170,13 +170,13 @@ def _hostile_mcap(path: Path, topic: str) -> None:
 
 
 def test_inspect_prints_recording_strings_inert(tmp_path):
-    topic = "/cam\x1b[2J\x1b]0;pwned\x07[/]\u202eevil"
+    topic = "/cam\x1b[2J\x1b]0;pwned\x07[/]\u202eevil\nno problems found"  # a fake line of its own, too
     rec = tmp_path / "hostile.mcap"
     _hostile_mcap(rec, topic)
     res = _armpipe("inspect", rec, "--params", REPO / "params.yaml")
     assert res.returncode == 0, res.stderr
     assert "\x1b" not in res.stdout and "\x07" not in res.stdout and "\u202e" not in res.stdout
-    assert "/cam\\x1b[2J\\x1b]0;pwned\\x07[/]\\u202eevil" in res.stdout  # still readable, and distinct
+    assert "/cam\\x1b[2J\\x1b]0;pwned\\x07[/]\\u202eevil\\x0ano problems found" in res.stdout  # readable, one row
     from pipeline.inspect import inspect_recording
 
     report = inspect_recording(rec)
