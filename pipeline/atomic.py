@@ -52,6 +52,26 @@ def current_umask() -> int:
     return mask
 
 
+def umask_mode(directory: bool = False) -> int:
+    """The mode ``open()`` / ``mkdir()`` would give a new file (0666) or folder (0777) under the current umask."""
+    return (0o777 if directory else 0o666) & ~current_umask()
+
+
+def apply_umask_mode(path: str | Path) -> None:
+    """Give ``path`` (a file, or a folder and everything in it) the modes a plain write would have given it.
+
+    For outputs staged in ``tempfile.mkstemp`` (0600) or ``mkdtemp`` (0700) folders before their rename.
+    """
+    path = Path(path)
+    if path.is_dir() and not path.is_symlink():
+        os.chmod(path, umask_mode(directory=True))
+        for sub in path.rglob("*"):
+            if not sub.is_symlink():
+                os.chmod(sub, umask_mode(directory=sub.is_dir()))
+    else:
+        os.chmod(path, umask_mode())
+
+
 def temp_prefix(name: str) -> str:
     """The start of an armpipe temporary's name for a target called ``name`` (mkstemp adds RANDOM.tmp)."""
     return f".{name}.{_MARKER}-{_host_tag()}-{os.getpid()}-"
@@ -71,7 +91,7 @@ def atomic_path(target: str | Path) -> Iterator[Path]:
             os.fsync(fh.fileno())
         # mkstemp makes 0600; outputs get what open() would give them (0644 under umask 022), so that colleagues
         # on shared storage can read them. The writer may have replaced the file, hence chmod by path.
-        os.chmod(tmp, 0o666 & ~current_umask())
+        os.chmod(tmp, umask_mode())
         os.replace(tmp, target)
     finally:
         if tmp.exists():

@@ -12,6 +12,7 @@ import pytest
 
 from pipeline.atomic import (
     _host_tag,
+    apply_umask_mode,
     atomic_path,
     current_umask,
     remove_stale_temporaries,
@@ -50,6 +51,19 @@ def test_parquet_outputs_are_0644_under_umask_022(tmp_path, umask):
     frame: pd.DataFrame = empty_frame("samples")
     path = write_parquet(frame, tmp_path / "samples.parquet", "samples")
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+def test_a_staged_folder_gets_the_umask_modes(tmp_path, umask):
+    import tempfile
+
+    umask(0o022)
+    staged = Path(tempfile.mkdtemp(dir=tmp_path))  # 0700, as mkdtemp makes it
+    (staged / "sub").mkdir()
+    fd, name = tempfile.mkstemp(dir=staged / "sub")  # 0600
+    os.close(fd)
+    apply_umask_mode(staged)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in [staged, staged / "sub", Path(name)]}
+    assert modes == {staged.name: 0o755, "sub": 0o755, Path(name).name: 0o644}
 
 
 def test_temporaries_carry_the_marker_host_and_pid(tmp_path):
