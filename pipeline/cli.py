@@ -243,11 +243,11 @@ def split(
 
 @app.command()
 def train(
-    splits: Annotated[Path, typer.Option("--splits", help="directory with train/val/test.parquet")],
+    splits: Annotated[Path, typer.Option("--splits", help="train/val/test .parquet or seed .csv folder, or one CSV")],
     out: Annotated[Path, typer.Option("--out", help="models directory")],
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
-    """Train the FK and IK models from split Parquet files alone; export ONNX."""
+    """Train the FK and IK models from split files alone (Parquet or the seed's CSV); export ONNX."""
     from pipeline.train import train_models
 
     summary = train_models(splits, _params(params), out)
