@@ -20,7 +20,7 @@ unless the file has a ``status`` column. ``depth_3D_*`` are needed only for ``tr
 
 Checks, per file: it exists and reads; the joint and pose columns (and the label source's own) are present and
 numeric; the accepted rows have finite joints within the robot's limits (plus :data:`JOINT_LIMIT_MARGIN_RAD`:
-degrees or another arm's joint order fail here) and finite labels; the train split has at least
+joints in degrees fail here) and finite labels; the train split has at least
 :data:`MIN_TRAIN_ROWS` accepted rows.
 """
 
@@ -186,7 +186,8 @@ def check_split_frame(frame: pd.DataFrame, path: Path, label_source: str, robot:
         if not pd.api.types.is_numeric_dtype(dtype) or pd.api.types.is_bool_dtype(dtype):
             raise DataError(f"column {column} has type {dtype}, expected a number type", path=path)
     status = frame["status"]
-    if not (pd.api.types.is_string_dtype(status.dtype) or pd.api.types.is_object_dtype(status.dtype)):
+    text_like = pd.api.types.is_string_dtype(status.dtype) or pd.api.types.is_object_dtype(status.dtype)
+    if not (text_like or isinstance(status.dtype, pd.CategoricalDtype)):
         raise DataError(f"column status has type {status.dtype}, expected text", path=path)
     accepted = (status == "accepted").fillna(False).to_numpy(dtype=bool)
     positions = np.flatnonzero(accepted)
