@@ -512,7 +512,7 @@ def depth_window_png(depth_m: np.ndarray, lo_m: float, hi_m: float, width_px: in
 def calibration_residuals_png(
     sets: Mapping[str, tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]],
 ) -> bytes:
-    """Per frame set (fitted, holdout), camera-minus-FK mean per axis before and after calibration as bars,
+    """Per frame set (fitted, holdout), the residual's mean per axis before and after calibration as bars,
     the standard deviation as error bars: ``sets[name] = (mean_before, std_before, mean_after, std_after)``."""
     names = list(sets)
     with _figure(FIGURE_WIDTH_IN, 3.0, {"left": 0.07, "right": 0.99, "bottom": 0.12, "top": 0.8, "wspace": 0.2}) as fig:
@@ -524,7 +524,7 @@ def calibration_residuals_png(
             ax.bar(x + 0.2, ma, 0.38, yerr=sa, color="#4477AA", label="after (calibrated)", capsize=3)
             ax.axhline(0.0, color="black", linewidth=0.8)
             ax.set_xticks(x, ["x", "y", "z"])
-            ax.set_ylabel("camera − FK (mm)")
+            ax.set_ylabel("residual (mm)")
             ax.set_title("held-out frames" if name == "holdout" else f"{name} frames")
         axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.1), ncols=2, frameon=False)
         return png_from_figure(fig)

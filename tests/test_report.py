@@ -122,7 +122,11 @@ def fake_samples(
     bucket = trajectory_number % 10
     split = np.where(bucket < 8, "train", np.where(bucket < 9, "val", "test")).astype(object)
     samples["split"] = np.where(accepted, split, None)
-    return samples[load_schema("samples").names]
+    schema = load_schema("samples")
+    for column in schema.columns:  # columns the report does not read (yet): their neutral values
+        if column.name not in samples.columns:
+            samples[column.name] = False if column.type == "bool" else np.nan
+    return samples[schema.names]
 
 
 def fake_summary(samples: pd.DataFrame, failed: dict[str, str] | None = None) -> dict[str, Any]:
@@ -341,7 +345,8 @@ def offset_page() -> tuple[pd.DataFrame, str]:
     samples = fake_samples({"offset_rec": 600}, seed=11, noise=0.25, offset_m=(0.020, 0.0, 0.0))
     summary = fake_summary(samples)
     summary["recordings"]["offset_rec"]["detection"]["camera_transform_source"] = "params"
-    return samples, build_report(samples, summary)
+    strict = QaParams(min_split_trajectories=50, min_accepted_share=0.99)  # thresholds come from qa
+    return samples, build_report(samples.drop(columns=["led_confidence", "online_distance_m"]), summary, qa=strict)
 
 
 class _Cells(HTMLParser):
@@ -468,8 +473,12 @@ def test_every_verdict_reason_names_its_figure_threshold_and_section(full_page) 
 
 
 def test_a_systematic_camera_offset_is_diagnosed_and_named_in_the_verdict(offset_page) -> None:
-    _, page = offset_page
+    samples, page = offset_page
     reasons = " ".join(verdict_reasons(page))
+    assert "splits too small" in reasons and ">= 50 trajectories (qa.min_split_trajectories)" in reasons
+    accepted = (samples["status"] == "accepted").mean()
+    assert f"measured: {100 * accepted:.1f} % of 600 frames accepted" in reasons
+    assert ">= 99 % (qa.min_accepted_share)" in reasons
     assert "systematic offset: calibrate" in reasons and "offset_rec: x +" in reasons
     assert "camera pose taken from params" in reasons and "qa.allow_camera_from_params" in reasons
     row = next(r for r in rows_of(page, "residual-table") if r["recording"] == "offset_rec")
@@ -489,17 +498,6 @@ def test_a_clean_dataset_gets_the_ok_badge_and_thresholds_come_from_qa_params() 
     page = build_report(samples, fake_summary(samples), qa=loose)
     assert '<span class="badge ok">OK</span>' in page and "NEEDS ATTENTION" not in page
     assert "2 recordings read" in page and "every QA threshold met" in page
-    strict = build_report(
-        samples, fake_summary(samples), qa=QaParams(min_split_trajectories=50, min_accepted_share=0.99)
-    )
-    reasons = " ".join(verdict_reasons(strict))
-    assert "splits too small" in reasons and ">= 50 trajectories (qa.min_split_trajectories)" in reasons
-    accepted = (samples["status"] == "accepted").mean()
-    assert (
-        f"measured: {100 * accepted:.1f} % of 800 frames accepted" in reasons
-        and ">= 99 % (qa.min_accepted_share)" in reasons
-    )
-    assert "systematic offset" not in reasons
 
 
 def test_many_frames_just_above_the_gate_are_a_reason() -> None:
@@ -508,7 +506,8 @@ def test_many_frames_just_above_the_gate_are_a_reason() -> None:
     samples.loc[gated, "rmse"] = np.linspace(0.020, 0.028, int(gated.sum()))  # 3/8 of them in (25, 30] mm
     samples.loc[gated, "status"] = np.where(samples.loc[gated, "rmse"] > 0.025, "rmse_above_gate", "accepted")
     samples.loc[samples["status"] != "accepted", "split"] = None
-    page = build_report(samples, fake_summary(samples), qa=QaParams(min_split_trajectories=1, min_split_frames=1))
+    thin = samples[["recording", "frame_index", "stamp_ns", "status", "rmse", "trajectory_id", "split"]]
+    page = build_report(thin, fake_summary(samples), qa=QaParams(min_split_trajectories=1, min_split_frames=1))
     reason = next(r for r in verdict_reasons(page) if "just above the gate" in r)
     share = float(re.search(r"\(([\d.]+) %\)", reason).group(1))
     assert abs(share - 37.5) < 1.0 and "qa.max_near_gate_share" in reason
@@ -559,7 +558,8 @@ def test_dwell_and_move_trajectories_are_told_apart() -> None:
         column = samples[f"joint_{k}"]
         samples.loc[still & column.notna(), f"joint_{k}"] = 0.1 * k
     samples["trajectory_id"] = np.where(still, 7, 8)
-    page = build_report(samples, fake_summary(samples))
+    keep = ["recording", "frame_index", "stamp_ns", "status", *(f"joint_{k}" for k in range(1, 7)), "trajectory_id"]
+    page = build_report(samples[keep], fake_summary(samples))
     kinds = {r["stable id (trajectory_id)"]: r["kind"] for r in rows_of(page, "trajectory-table")}
     assert kinds == {"7": "dwell", "8": "move"}
     assert parse(page).img_classes.count("figure") >= 1
@@ -704,13 +704,23 @@ def test_small_bugs_stay_fixed() -> None:
     entry["inventory"]["topics"].append(
         {"name": "/right_arm/joint_states", "type": "t", "count": 791, "median_rate_hz": None}
     )
-    page = build_report(samples, summary)
+    page = build_report(samples[["recording", "frame_index", "status"]], summary)
     sync_row = rows_of(page, "sync-table")[0]
     assert sync_row["duplicate stamps"] == "0" and sync_row["backward stamps"] == "color 2"
     assert "not measured (not read)" in page
     assert "rec: joint_states has 2 gaps" in page and "(longest 0.24 s" in page
     assert parse(page).by_id["total-problems"] == "1"
     assert "All 1 recordings" not in page
+
+
+def test_detection_table_counts_frames_marked_occluded_or_jumping() -> None:
+    samples = fake_samples({"a": 200, "b": 100}, seed=14)
+    samples["led_jump"] = samples["frame_index"] % 10 == 0
+    samples["led_occluded"] = (samples["frame_index"] % 25 == 0) & (samples["recording"] == "a")
+    thin = samples[["recording", "frame_index", "status", "led_confidence", "led_occluded", "led_jump"]]
+    rows = {r["recording"]: r for r in rows_of(build_report(thin, {}), "detection-table")}
+    assert (rows["a"]["marked jumps"], rows["b"]["marked jumps"]) == ("20", "10")
+    assert (rows["a"]["marked occluded"], rows["b"]["marked occluded"]) == ("8", "0")
 
 
 def test_summary_counts_that_disagree_with_samples_are_a_problem() -> None:
@@ -757,7 +767,8 @@ def test_a_recording_named_script_is_escaped() -> None:
     summary["recordings"][evil]["problems"] = ['<img src=x onerror="alert(2)">']
     summary["recordings"][evil]["inventory"]["topics"][0]["name"] = "</table><b>"
     crops = fake_crops(samples, select_contact_sheet_frames(samples, per_status=2))
-    page = build_report(samples[[c for c in samples.columns if not c.startswith("joint_")]], summary, crops)
+    keep = ["recording", "frame_index", "stamp_ns", "status", "rmse", "led_u", "led_v"]  # "$" still in figures
+    page = build_report(samples[keep], summary, crops)
     scripts = re.findall(r"<script>(.*?)</script>", page, flags=re.S)
     assert len(scripts) == 1 and "alert" not in scripts[0]
     assert "onerror=" not in page.replace("onerror=&#34;", "").replace("onerror=&quot;", "")

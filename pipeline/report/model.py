@@ -160,7 +160,7 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
     blocks: list[Block] = [
         p(
             "From calibration.json (armpipe calibrate): the fitted camera pose, camera time offsets and DH "
-            "parameters against nominal, with their standard deviations, and camera-minus-FK residuals before "
+            "parameters against nominal, with their standard deviations, and the residuals per axis before "
             "(nominal) and after (calibrated) on the fitted frames and on held-out trajectories never fitted."
         )
     ]
@@ -217,7 +217,9 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
         before_after[name] = (pair[0][0], pair[0][1], pair[1][0], pair[1][1])
     if rows:
         headers = ["frames of", "model", "frames", "x (mm)", "y (mm)", "z (mm)", "median RMSE (mm)"]
-        blocks.append(h3("Camera minus FK per axis, before and after"))
+        frame = get(cal, "holdout", "frame") or get(cal, "fitted", "frame")
+        blocks.append(h3("Residual per axis, before and after"))
+        blocks.append(p(f"As calibration.json states them: {frame}." if frame else "As calibration.json states them."))
         blocks.append(tbl(Table(cells(headers), table(headers, rows).rows, "calibration-residuals")))
         blocks.append(fig(ctx.figure(calibration_residuals_png(before_after), "calibration residuals per axis")))
     curves = cal.get("time_offset_curves")

@@ -776,14 +776,22 @@ def detection(ctx: Context) -> Section:
         blocks.append(fig(ctx.figure(png, "detection confidence histogram")))
     else:
         blocks.append(na("Confidence values"))
+    flags = {
+        name: ctx.samples[name].eq(True).to_numpy(dtype=bool)
+        for name in ("led_occluded", "led_jump")
+        if name in ctx.samples.columns
+    }
     rows = []
     for name in ctx.recordings_with_frames:
         mine = ctx.rec == name
         frames = int(np.count_nonzero(mine))
         hits = int(np.count_nonzero(mine & found))
         _, median, _, _ = quantiles(confidence[mine & found])
-        rows.append([name, str(frames), str(hits), pct(hits, frames), fmt(median, ".3f")])
+        marked = [str(int(np.count_nonzero(mine & flag))) for flag in flags.values()]
+        rows.append([name, str(frames), str(hits), pct(hits, frames), fmt(median, ".3f"), *marked])
+    labels = {"led_occluded": "marked occluded", "led_jump": "marked jumps"}
     headers = ["recording", "frames", "LED found", "found rate", "median confidence (found)"]
+    headers += [labels[n] for n in flags]
     blocks.append(tbl(table(headers, rows, "detection-table")))
     return section("detection", blocks)
 
