@@ -196,20 +196,6 @@ def test_foxglove_points_and_frame_records_carry_the_positions_status_and_rmse(f
             assert rec["rmse_m"] is None
 
 
-def test_foxglove_jpeg_images_decode_close_to_the_recorded_frames(run_dir, samples, recorded_frames):
-    out = run_dir.parent / "fox" / "X-jpeg.mcap"
-    res = _armpipe("export", "foxglove", run_dir, out, "--params", REPO / "params.yaml", cwd=run_dir.parent)
-    assert res.returncode == 0, res.stderr
-    images = _read_mcap(out)["/camera/color/image/compressed"]
-    assert len(images) == len(samples)
-    errors = []
-    for t, img in images:
-        assert img.format == "jpeg"
-        rgb = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
-        errors.append(np.abs(rgb.astype(int) - recorded_frames[t]).mean())
-    assert max(errors) < 5.0  # quality 90 on dark, noisy frames: measured 2.42 mean abs error (0-255) at most
-
-
 def test_a_moved_recording_is_one_line_naming_it_and_exit_2(run_dir, tmp_path):
     moved = tmp_path / "elsewhere"
     shutil.copytree(run_dir, moved / "RUN")
@@ -217,10 +203,39 @@ def test_a_moved_recording_is_one_line_naming_it_and_exit_2(run_dir, tmp_path):
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
     assert "recording X is missing or was moved" in res.stderr and "X.mcap" in res.stderr
-    res = _armpipe(
-        "export", "foxglove", moved / "RUN", tmp_path / "o.mcap", "--recordings", run_dir.parent, cwd=tmp_path
-    )
-    assert res.returncode == 0, res.stderr
+    assert "--recordings DIR" in res.stderr  # how to point at the new place (tested below)
+
+
+def test_foxglove_jpeg_export_of_a_moved_recording_without_camera_entry(
+    run_dir, foxglove_raw, recorded_frames, tmp_path
+):
+    from pipeline.exporters.foxglove import export_foxglove
+
+    bare = tmp_path / "RUN"
+    shutil.copytree(run_dir, bare)
+    summary = json.loads((bare / "qa" / "summary.json").read_text())
+    for entry in summary["recordings"].values():
+        entry.pop("camera", None)
+    (bare / "qa" / "summary.json").write_text(json.dumps(summary))
+    result = export_foxglove(bare, tmp_path / "o.mcap", None, search=[run_dir.parent], image_format="jpeg")
+    assert result.frames == len(foxglove_raw["/camera/color/image"])
+    got = _read_mcap(result.path)
+    assert list(got["/camera/color/camera_info"][0][1].K) == list(foxglove_raw["/camera/color/camera_info"][0][1].K)
+    errors = []
+    for t, img in got["/camera/color/image/compressed"]:
+        assert img.format == "jpeg"
+        rgb = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+        errors.append(np.abs(rgb.astype(int) - recorded_frames[t]).mean())
+    assert max(errors) < 5.0  # quality 90 on dark, noisy frames: measured 2.42 mean abs error (0-255) at most
+    (static,) = got["/tf"]  # no robot given: only the camera's transform, once
+    (want,) = [t for t in foxglove_raw["/tf"][0][1].transforms if t.child_frame_id == "camera_color_optical_frame"]
+
+    def pose(t) -> list[float]:
+        r, x = t.rotation, t.translation
+        return [x.x, x.y, x.z, r.x, r.y, r.z, r.w]
+
+    # from the recording's /tf_static: the summary's entry, up to rounding
+    assert np.allclose(pose(static[1].transforms[0]), pose(want), atol=1e-12)
 
 
 # --- LeRobot ----------------------------------------------------------------------------------------------------
