@@ -357,7 +357,7 @@ def export_foxglove_cmd(
     out: Annotated[Path, typer.Argument(help="the .mcap file to write")],
     recording: RecordingOpt = None,
     recordings: SearchOpt = None,
-    image: Annotated[str, typer.Option("--image", help="jpeg | raw (rgb8, lossless, ~10x larger)")] = "jpeg",
+    image: Annotated[str, typer.Option("--image", help="jpeg | raw (rgb8, lossless, ~8x larger)")] = "jpeg",
     jpeg_quality: Annotated[int, typer.Option("--jpeg-quality", min=1, max=100)] = 90,
     params: Annotated[Path | None, typer.Option("--params", help="params YAML (the robot: arm frames)")] = None,
 ) -> None:
