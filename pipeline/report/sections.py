@@ -36,7 +36,6 @@ from pipeline.report.common import (
     fmt,
     fmt_int,
     get,
-    h3,
     na,
     num,
     p,
@@ -76,10 +75,6 @@ MAX_TIMELINES = 24  # recordings drawn on their own time line; the rest are list
 
 def section(ident: str, blocks: list[Block]) -> Section:
     return Section(ident, TITLES[ident], blocks)
-
-
-def see(ident: str) -> str:
-    return ident
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -833,7 +828,6 @@ __all__ = [
     "camera_source",
     "detection",
     "frame_speed",
-    "h3",
     "inventory",
     "joints",
     "online",
