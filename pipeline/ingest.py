@@ -84,7 +84,16 @@ def _window_m(raw: np.ndarray, scale: float, u: float, v: float) -> tuple[np.nda
 
 
 _NAN = float("nan")
-_FLOAT_COLUMNS = ("led_u", "led_v", "led_confidence", "led_peak", "led_halo_ratio")
+_FLOAT_COLUMNS = (
+    "led_u",
+    "led_v",
+    "led_confidence",
+    "led_peak",
+    "led_halo_ratio",
+    "led_asymmetry",
+    "led_alt_u",
+    "led_alt_v",
+)
 
 
 class _FrameColumns:
@@ -98,6 +107,7 @@ class _FrameColumns:
         self.decoded = bytearray()
         self.floats = {name: array("d") for name in _FLOAT_COLUMNS}
         self.led_core_area_px = array("q")
+        self.led_flags = bytearray()  # bit 0: occluded, bit 1: the runner-up occluded (detect.LedDetection)
         self.crops: list[bytes] = []  # in frame (arrival) order, filled as detections come back
         self.thumbnails: list[bytes] = []  # likewise
         self.thumbnail_shape: tuple[int, ...] = ()
@@ -119,6 +129,7 @@ class _FrameColumns:
         for column in self.floats.values():
             column.append(_NAN)
         self.led_core_area_px.append(0)
+        self.led_flags.append(0)
         self.has_depth.append(0)
         self.depth_stamp_ns.append(0)
         self.window_u0.append(-1)
@@ -128,10 +139,11 @@ class _FrameColumns:
 
     def set_detection(self, idx: int, det: LedDetection) -> None:
         self.led_found[idx] = bool(det.found)
-        values = (det.u, det.v, det.confidence, det.peak_value, det.halo_red_ratio)
+        values = (det.u, det.v, det.confidence, det.peak_value, det.halo_red_ratio, det.asymmetry, det.alt_u, det.alt_v)
         for name, value in zip(_FLOAT_COLUMNS, values, strict=True):
             self.floats[name][idx] = float(value)
         self.led_core_area_px[idx] = int(det.core_area_px)
+        self.led_flags[idx] = int(bool(det.occluded)) | (int(bool(det.alt_occluded)) << 1)
 
     def set_depth(self, idx: int, window: bytes, u0: int, v0: int, depth_stamp_ns: int) -> None:
         self.has_depth[idx] = 1
@@ -445,6 +457,9 @@ def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
     for col in _FLOAT_COLUMNS:
         df[col] = np.array(kept.floats[col], dtype=np.float64)
     df["led_core_area_px"] = np.array(kept.led_core_area_px, dtype=np.int64)
+    flags = np.frombuffer(kept.led_flags, dtype=np.uint8)
+    df["led_occluded"] = (flags & 1).astype(bool)
+    df["led_alt_occluded"] = (flags & 2).astype(bool)
     df["has_depth"] = np.frombuffer(kept.has_depth, dtype=np.uint8).astype(bool)
     df["depth_stamp_ns"] = np.array(kept.depth_stamp_ns, dtype=np.int64)
     df["window_u0"] = np.array(kept.window_u0, dtype=np.int64)

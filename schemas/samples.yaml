@@ -33,5 +33,7 @@ columns:
   - {name: rmse, type: float64, nullable: true, unit: m, doc: "sqrt(((FK - camera)^2 summed over x, y, z) / 3)"}
   - {name: joint_gap_s, type: float64, nullable: true, unit: s, doc: "larger distance from stamp_ns to the joint samples either side"}
   - {name: online_distance_m, type: float64, nullable: true, unit: m, doc: "distance to the online node's /camera/deprojection_position at this stamp"}
+  - {name: led_occluded, type: bool, nullable: false, unit: "", doc: "the LED is found but partly covered (point-asymmetric blob): led_u/led_v biased away from the cover"}
+  - {name: led_jump, type: bool, nullable: false, unit: "", doc: "the LED position is far off the line between its neighbours in time (marked, not rejected)"}
   - {name: trajectory_id, type: int64, nullable: true, unit: "", doc: "trajectory (dwell or move) within the recording"}
   - {name: split, type: string, nullable: true, unit: "", doc: "train | val | test for accepted rows, null otherwise"}

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.depth import DepthParams, depths_from_windows, optical_from_pixels
+from pipeline.detect import DetectParams, cross_frame_checks
 from pipeline.errors import DataError
 from pipeline.evidence import WINDOW_HALF_PX, window_array
 from pipeline.geometry import apply_transform, optical2link_transform, transform_from_xyz_rpy
@@ -60,16 +61,36 @@ def optical2world(
 
 
 def locate_stage(
-    ing: IngestResult, depth: DepthParams, camera: CameraParams, calibrated_pose: Pose | None = None
+    ing: IngestResult,
+    depth: DepthParams,
+    camera: CameraParams,
+    calibrated_pose: Pose | None = None,
+    detect: DetectParams | None = None,
 ) -> LocateResult:
-    """LED depth (robust, from the kept window), its optical-frame point and its world position per frame."""
+    """LED depth (robust, from the kept window), its optical-frame point and its world position per frame.
+
+    The detections first pass the checks across frames (``detect.cross_frame_checks``: a static false LED is
+    replaced by the frame's runner-up or dropped, jumps are marked ``led_jump``)."""
     frames = ing.frames
     n = len(frames)
     depth_m = np.full(n, np.nan)
     valid_fraction = np.full(n, np.nan)
-    found = frames["led_found"].to_numpy(bool)
-    u = frames["led_u"].to_numpy(np.float64)
-    v = frames["led_v"].to_numpy(np.float64)
+
+    def column(name: str, default: object) -> np.ndarray:  # ingests written before these columns lack them
+        return frames[name].to_numpy() if name in frames.columns else np.full(n, default)
+
+    checked = cross_frame_checks(
+        frames["led_u"].to_numpy(np.float64),
+        frames["led_v"].to_numpy(np.float64),
+        frames["led_found"].to_numpy(bool),
+        frames["stamp_ns"].to_numpy(np.int64),
+        detect or DetectParams(),
+        column("led_alt_u", np.nan).astype(np.float64),
+        column("led_alt_v", np.nan).astype(np.float64),
+        column("led_occluded", False).astype(bool),
+        column("led_alt_occluded", False).astype(bool),
+    )
+    found, u, v = checked.found, checked.u, checked.v
     has_depth = frames["has_depth"].to_numpy(bool)
     windows = frames["depth_window"].to_numpy()
     du_all = u - frames["window_u0"].to_numpy(np.float64)
@@ -96,6 +117,8 @@ def locate_stage(
             "depth_m": depth_m,
             "depth_valid_fraction": valid_fraction,
             "depth_ok": depth_ok,
+            "led_occluded": checked.occluded,
+            "led_jump": checked.jump,
         }
     )
     for k, col in enumerate(OPTICAL_COLUMNS):
@@ -109,6 +132,9 @@ def locate_stage(
         "confidence_hist": _hist(conf[np.isfinite(conf)], 0.0, 1.0, 20),
         "camera_transform_source": source if np.any(depth_ok) else "none",
         "window_half_px": WINDOW_HALF_PX,
+        "occluded_frames": int(checked.occluded.sum()),
+        "static_false_led_frames": int(checked.static_false.sum()),
+        "jump_frames": int(checked.jump.sum()),
     }
     return LocateResult(
         table=table, optical2world=opt2world, camera_source=source, figures=figures, problems=tuple(problems)

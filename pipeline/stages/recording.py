@@ -29,7 +29,7 @@ def finish_recording(
         offset = params.sync.camera_time_offset_s
         time_offset_s = 0.0 if offset == "calibrated" else float(offset)
     synced = sync_stage(ing, params.sync, time_offset_s)
-    located = locate_stage(ing, params.depth, params.camera, calibrated_pose)
+    located = locate_stage(ing, params.depth, params.camera, calibrated_pose, detect=params.detect)
     return result_from_stages(ing, synced, located, params, robot)
 
 
