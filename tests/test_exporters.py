@@ -218,6 +218,8 @@ def test_foxglove_jpeg_export_of_a_moved_recording_without_camera_entry(
         entry.pop("camera", None)
     (bare / "qa" / "summary.json").write_text(json.dumps(summary))
     result = export_foxglove(bare, tmp_path / "o.mcap", None, search=[run_dir.parent], image_format="jpeg")
+    again = export_foxglove(bare, tmp_path / "o2.mcap", None, search=[run_dir.parent], image_format="jpeg")
+    assert result.path.read_bytes() == again.path.read_bytes()  # deterministic, byte for byte
     assert result.frames == len(foxglove_raw["/camera/color/image"])
     got = _read_mcap(result.path)
     assert list(got["/camera/color/camera_info"][0][1].K) == list(foxglove_raw["/camera/color/camera_info"][0][1].K)
