@@ -325,3 +325,37 @@ def test_lerobot_export_by_recording_is_one_episode_per_recording(run_dir, lerob
 def test_lerobot_export_refuses_an_existing_directory(run_dir, lerobot_export):
     res = _armpipe("export", "lerobot", run_dir, lerobot_export, cwd=run_dir.parent)
     assert res.returncode == 2 and "exists" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def _two_recordings(run_dir: Path, dest: Path) -> Path:
+    """A copy of the run whose recording X also appears as Y (same file, same frames): a two-recording run."""
+    shutil.copytree(run_dir, dest)
+    samples = pd.read_parquet(dest / "samples.parquet")
+    samples = pd.concat([samples, samples.assign(recording="Y")], ignore_index=True)
+    samples.to_parquet(dest / "samples.parquet")
+    summary = json.loads((dest / "qa" / "summary.json").read_text())
+    summary["recordings"]["Y"] = summary["recordings"]["X"]
+    (dest / "qa" / "summary.json").write_text(json.dumps(summary))
+    return dest
+
+
+def test_foxglove_refuses_recordings_that_overlap_in_time(run_dir, tmp_path):
+    from pipeline.exporters import ExportError
+    from pipeline.exporters.foxglove import export_foxglove
+
+    both = _two_recordings(run_dir, tmp_path / "RUN")
+    with pytest.raises(ExportError, match="recordings X and Y overlap in time; export one at a time with --recording"):
+        export_foxglove(both, tmp_path / "o.mcap", None, search=[run_dir.parent])
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_lerobot_export_of_two_recordings_has_an_episode_each(run_dir, lerobot_dataset_cls, samples, tmp_path):
+    from pipeline.exporters.lerobot import export_lerobot
+
+    both = _two_recordings(run_dir, tmp_path / "RUN")
+    result = export_lerobot(both, tmp_path / "two", episodes="recording", search=[run_dir.parent])
+    ds = lerobot_dataset_cls("armpipe/two", root=result.root, video_backend="torchcodec")
+    n = int((samples["status"] == "accepted").sum())
+    assert result.episodes == ds.meta.total_episodes == 2 and len(ds) == 2 * n
+    assert np.array_equal(ds[0]["observation.state"].numpy(), ds[n]["observation.state"].numpy())
+    assert int(ds[n]["episode_index"]) == 1 and int(ds[n]["frame_index"]) == 0
