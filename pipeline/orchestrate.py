@@ -68,8 +68,11 @@ def _worker_init() -> None:
     """Workers leave SIGINT and SIGTERM to the parent, which stops them (no traceback from each worker)."""
     import signal
 
+    from pipeline.logs import configure_from_env
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    configure_from_env()
 
 
 def _stop_workers(pool: Executor) -> None:
@@ -115,6 +118,35 @@ def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> Re
         return Failure(recording_name(path), str(path), f"{path}: unexpected {type(err).__name__}: {err}")
 
 
+def process_one_wire(path: str, params: Params, robot: Robot, threads: int = 2) -> bytes:
+    """What a cluster worker runs: :func:`process_one`, its result as plain bytes (pipeline.wire)."""
+    from pipeline.wire import encode_result
+
+    return encode_result(process_one(path, params, robot, threads))
+
+
+@dataclass(frozen=True)
+class ClusterTLS:
+    """Certificates for a ``tls://`` scheduler (Dask's ``distributed.security.Security``)."""
+
+    ca_file: Path | None = None
+    cert: Path | None = None
+    key: Path | None = None
+
+    def security(self):
+        from distributed.security import Security
+
+        for name, path in (("--tls-ca-file", self.ca_file), ("--tls-cert", self.cert), ("--tls-key", self.key)):
+            if path is not None and not Path(path).is_file():
+                raise ConfigError(f"{name} {path}: no such file")
+        return Security(
+            tls_ca_file=str(self.ca_file) if self.ca_file else None,
+            tls_client_cert=str(self.cert) if self.cert else None,
+            tls_client_key=str(self.key) if self.key else None,
+            require_encryption=True,
+        )
+
+
 def _check_scheduler(cluster: str) -> None:
     """Fail at once, in one line, for an address that is malformed or where nothing listens.
 
@@ -141,15 +173,21 @@ def _check_scheduler(cluster: str) -> None:
 
 
 @contextmanager
-def _executor(cluster: str | None, n_recordings: int) -> Iterator[Executor | None]:
+def _executor(cluster: str | None, n_recordings: int, tls: ClusterTLS | None = None) -> Iterator[Executor | None]:
     if cluster:
         try:
             from distributed import Client
         except ImportError as err:  # pragma: no cover - dask is a hard dependency
             raise PipelineError("--cluster needs dask[distributed]: pip install 'dask[distributed]'") from err
         _check_scheduler(cluster)
+        if cluster.startswith("tls://") and tls is None:
+            raise ConfigError(f"--cluster {cluster}: a tls:// scheduler needs --tls-ca-file, --tls-cert and --tls-key")
+        security = tls.security() if tls is not None else None
         try:
-            client = Client(cluster, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+            # results come back as bytes (pipeline.wire): refuse anything a worker sends pickled
+            client = Client(
+                cluster, timeout=CONNECT_TIMEOUT_S, set_as_default=False, deserializers=["msgpack"], security=security
+            )
         except (OSError, TimeoutError, ValueError) as err:
             raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({err})") from None
         try:
@@ -178,11 +216,12 @@ def process_batch(
     robot: Robot,
     *,
     cluster: str | None = None,
+    tls: ClusterTLS | None = None,
     on_done: Callable[[RecordingResult | Failure], None] | None = None,
 ) -> list[RecordingResult | Failure]:
     """Process every recording; results come back in the order of ``paths`` whatever finished first."""
     results: dict[int, RecordingResult | Failure] = {}
-    with _executor(cluster, len(paths)) as pool:
+    with _executor(cluster, len(paths), tls) as pool:
         if pool is None:
             for i, p in enumerate(paths):
                 results[i] = process_one(str(p), params, robot, threads=2)
@@ -190,16 +229,23 @@ def process_batch(
                     on_done(results[i])
         else:
             threads = 1 if cluster is None else 2
-            futures = {pool.submit(process_one, str(p), params, robot, threads): i for i, p in enumerate(paths)}
+            work = process_one if cluster is None else process_one_wire
+            futures = {pool.submit(work, str(p), params, robot, threads): i for i, p in enumerate(paths)}
             for fut in as_completed(futures):
                 i = futures[fut]
                 try:
-                    results[i] = fut.result()
-                except Exception as err:  # a worker died (killed, out of memory)
+                    results[i] = fut.result() if cluster is None else _checked(fut.result())
+                except Exception as err:  # a worker died (killed, out of memory) or sent something else
                     results[i] = Failure(Path(paths[i]).stem, str(paths[i]), f"{paths[i]}: worker failed: {err}")
                 if on_done:
                     on_done(results[i])
     return [results[i] for i in range(len(paths))]
+
+
+def _checked(data: object) -> RecordingResult | Failure:
+    from pipeline.wire import decode_result
+
+    return decode_result(data)
 
 
 def combine(results: Sequence[RecordingResult | Failure], params: Params) -> BatchOutcome:
@@ -272,6 +318,7 @@ def run_batch(
     *,
     skip_train: bool = False,
     cluster: str | None = None,
+    tls: ClusterTLS | None = None,
     on_recording: Callable[[RecordingResult | Failure], None] | None = None,
     on_stage: Callable[[str], None] | None = None,
 ) -> BatchOutcome:
@@ -283,10 +330,10 @@ def run_batch(
     check_out_dir(out_dir, paths)
     robot = params.load_robot()
     with out_dir_lock(out_dir):
-        return _run_locked(paths, params, robot, out_dir, skip_train, cluster, on_recording, on_stage)
+        return _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage)
 
 
-def _run_locked(paths, params, robot, out_dir, skip_train, cluster, on_recording, on_stage) -> BatchOutcome:
+def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage) -> BatchOutcome:
     remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
     stage = on_stage or (lambda name: None)
     stage("ingest -> sync -> locate -> gate")
@@ -295,7 +342,7 @@ def _run_locked(paths, params, robot, out_dir, skip_train, cluster, on_recording
     calibrating = wants_calibration(params)
     with timed("ingest -> sync -> locate -> gate"):
         first = first_pass_params(params) if calibrating else params
-        results = process_batch(paths, first, robot, cluster=cluster, on_done=on_recording)
+        results = process_batch(paths, first, robot, cluster=cluster, tls=tls, on_done=on_recording)
     if calibrating:
         stage("calibrate")
         with timed("calibrate"):

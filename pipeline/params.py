@@ -155,6 +155,9 @@ class TrainParams:
     ik_limit_weight: float = spec(10.0, lo=0.0)
     threads: int = spec(1, lo=1)
     seed_recipe: SeedRecipe = SeedRecipe()
+    ik_refine_steps: int = spec(6, lo=0)  # damped least-squares steps on the analytic FK inside ik.onnx (0: off)
+    ik_refine_damping: float = spec(0.001, above=0.0)
+    calibrated_robot: str = ""  # label_source calibrated: a calibration's robot.yaml or folder ("": the run's)
 
 
 # Sections whose dataclass lives with the code that uses it (module, class); absent ones are read raw.
@@ -205,8 +208,10 @@ class Params:
 
     @property
     def robot_path(self) -> Path:
-        path = Path(self.robot)
-        return path if path.is_absolute() else self.base_dir / path
+        """The robot file: relative to the params file, else the bundled robot it names (a wheel install)."""
+        from pipeline.resources import resolve_robot_path
+
+        return resolve_robot_path(self.robot, self.base_dir)
 
     @property
     def recordings_path(self) -> Path:

@@ -11,11 +11,11 @@ from rich.table import Table
 from tqdm import tqdm
 
 from pipeline import logs
-from pipeline.params import Params
 from pipeline.orchestrate import BatchOutcome, run_batch
-from pipeline.schema import STATUSES
+from pipeline.params import Params
 from pipeline.records import Failure, RecordingResult
-from pipeline.textsafe import safe_cell, safe_markup
+from pipeline.schema import STATUSES
+from pipeline.textsafe import safe_cell, safe_markup, safe_text
 
 _SHORT = {
     "led_not_found": "no LED",
@@ -33,11 +33,16 @@ def run_with_progress(
     *,
     skip_train: bool = False,
     cluster: str | None = None,
+    tls=None,
     show_progress: bool = True,
 ) -> int:
     from pipeline.orchestrate import check_unique_names
+    from pipeline.outdir import check_out_dir
 
-    check_unique_names(paths)  # before any progress bar: a refused batch prints one line only
+    # before any progress bar: a refused batch prints one line only
+    check_unique_names(paths)
+    check_out_dir(out_dir, paths)
+    params.load_robot()
     disable = not show_progress
     rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", disable=disable, file=sys.stderr, leave=True)
     stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
@@ -45,10 +50,10 @@ def run_with_progress(
     started: list[str] = []
 
     def on_recording(result: RecordingResult | Failure) -> None:
-        rec_bar.set_postfix_str(result.recording[:30])
+        rec_bar.set_postfix_str(safe_text(result.recording)[:30])
         rec_bar.update(1)
         if isinstance(result, Failure):
-            tqdm.write(f"armpipe: skipped {result.error}", file=sys.stderr)
+            tqdm.write(f"armpipe: skipped {safe_text(result.error)}", file=sys.stderr)
 
     def on_stage(name: str) -> None:
         if started:
@@ -62,6 +67,7 @@ def run_with_progress(
         out_dir,
         skip_train=skip_train,
         cluster=cluster,
+        tls=tls,
         on_recording=on_recording,
         on_stage=on_stage,
     )

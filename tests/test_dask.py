@@ -56,7 +56,7 @@ def test_a_run_on_a_dask_cluster_writes_the_same_files_as_a_local_run(recordings
          cluster.scheduler_address]
     )  # fmt: skip
     assert remote.returncode == 0, remote.stderr
-    assert "process_one" in cluster.scheduler.task_prefixes  # the recordings really went to the workers
+    assert "process_one_wire" in cluster.scheduler.task_prefixes  # the recordings really went to the workers
     for name in COMPARED:
         assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
 
@@ -84,3 +84,59 @@ def test_an_unusable_cluster_address_ends_in_one_line_and_a_non_zero_exit(record
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and says in lines[0] and address in lines[0], res.stderr
     assert not (tmp_path / "out" / "samples.parquet").exists()
+
+
+class _Evil:
+    """What a hostile worker could return: unpickling it runs a command."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def _hostile_worker_result(marker: str):
+    return _Evil(marker)
+
+
+def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
+    """The client accepts only plain data from workers: a pickled object with a malicious __reduce__ is refused
+    (without armpipe's msgpack-only client it runs os.system here), and bytes that are not armpipe's result
+    format are refused by the decoder."""
+    from pipeline import orchestrate
+    from pipeline.errors import DataError
+    from pipeline.wire import decode_result, encode_result
+
+    marker = tmp_path / "pwned"
+    with orchestrate._executor(cluster.scheduler_address, 1) as pool:
+        fut = pool.submit(_hostile_worker_result, str(marker))
+        with pytest.raises(Exception):  # noqa: B017 - Dask's own refusal (TypeError today)
+            fut.result()
+    assert not marker.exists()
+    for junk in (b"not armpipe", encode_result(orchestrate.Failure("r", "p", "e"))[:10], 42):
+        with pytest.raises(DataError):
+            decode_result(junk)
+
+
+def test_results_survive_the_wire_unchanged(recordings):
+    """What a worker encodes decodes to the same samples, summary and evidence."""
+    import numpy as np
+
+    from pipeline.orchestrate import process_one
+    from pipeline.params import load_params
+    from pipeline.schema import to_table
+    from pipeline.wire import decode_result, encode_result
+
+    params = load_params(REPO / "params.yaml")
+    result = process_one(str(recordings[0]), params, params.load_robot())
+    back = decode_result(encode_result(result))
+    assert to_table(back.samples, "samples").equals(to_table(result.samples, "samples"))
+    assert back.summary == result.summary
+    assert sorted(back.evidence) == sorted(result.evidence)
+    k = sorted(result.evidence)[0]
+    assert np.array_equal(back.evidence[k].crop, result.evidence[k].crop)
+    assert np.array_equal(back.joints.positions, result.joints.positions)
+    assert np.array_equal(back.led_optical_m, result.led_optical_m, equal_nan=True)

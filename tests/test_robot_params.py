@@ -130,7 +130,7 @@ def test_robot_file_that_is_not_yaml_gives_one_line(tmp_path):
 
 def test_params_defaults_match_the_contract_and_robot_path_is_relative_to_the_file(tmp_path):
     p = load_params("params.yaml")
-    assert p.section("gate") == {"allow_rmse": 0.025, "x_range": 1.0}
+    assert (p.gate.allow_rmse, p.gate.x_range) == (0.025, 1.0)  # the CONTRACT's keys and values
     assert p.section("sync")["max_joint_gap_s"] == 0.1
     assert p.section("split")["fractions"] == {"train": 0.8, "val": 0.1, "test": 0.1}
     assert p.robot_path.name == "hex7bot_left.yaml" and p.robot_path.is_absolute()
@@ -148,7 +148,7 @@ def test_bad_params_are_reported_together(tmp_path):
     with pytest.raises(ConfigError) as info:
         load_params(path)
     assert "gate.allow_rmse must be > 0" in str(info.value)
-    assert "split.fractions must be non-negative and sum to 1" in str(info.value)
+    assert "split.fractions must sum to 1" in str(info.value)
 
 
 def test_missing_params_file_is_one_line(tmp_path):
