@@ -156,19 +156,31 @@ def simulate(
 @app.command()
 def run(
     recordings: Annotated[list[Path], typer.Argument(help="recordings or folders of recordings")],
-    out: Annotated[Path, typer.Option("--out", help="output directory")],
+    out: Annotated[str, typer.Option("--out", help="output directory")],
     params: ParamsOpt = Path("params.yaml"),
     skip_train: Annotated[bool, typer.Option("--skip-train", help="stop after the dataset and its QA")] = False,
     cluster: Annotated[str | None, typer.Option("--cluster", help="Dask scheduler, e.g. tcp://host:8786")] = None,
+    tls_ca_file: Annotated[Path | None, typer.Option("--tls-ca-file", help="CA of a tls:// scheduler")] = None,
+    tls_cert: Annotated[Path | None, typer.Option("--tls-cert", help="this client's certificate")] = None,
+    tls_key: Annotated[Path | None, typer.Option("--tls-key", help="this client's private key")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Every stage, end to end, for a batch of recordings."""
+    from pipeline.outdir import check_out_dir
     from pipeline.terminal import run_with_progress
 
     p = _params(params)
+    if not out.strip():  # Path("") would be the current folder
+        raise PipelineError("--out is empty: name a directory for the outputs")
+    check_out_dir(Path(out))  # before the recordings are even listed
     paths = _recordings(recordings)
     show = progress and not logs.is_quiet()
-    code = run_with_progress(paths, p, out, skip_train=skip_train, cluster=cluster, show_progress=show)
+    tls = None
+    if tls_ca_file or tls_cert or tls_key:
+        from pipeline.orchestrate import ClusterTLS
+
+        tls = ClusterTLS(tls_ca_file, tls_cert, tls_key)
+    code = run_with_progress(paths, p, Path(out), skip_train=skip_train, cluster=cluster, tls=tls, show_progress=show)
     raise typer.Exit(code)
 
 
@@ -182,11 +194,11 @@ def ingest(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Read each recording once: small streams, LED detections, depth windows, crops."""
-    from pipeline.dvc_stages import stage_ingest
+    from pipeline.orchestrate import dvc_ingest
 
     p = _params(params)
     paths = _recordings(recordings or [p.recordings_path])
-    failed = stage_ingest(paths, p, out)
+    failed = dvc_ingest(paths, p, out)
     for line in failed:
         typer.echo(f"armpipe: skipped {safe_text(line)}", err=True)
 
@@ -198,35 +210,66 @@ def sync(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Joints interpolated at every color stamp; stamp and pairing figures."""
-    from pipeline.dvc_stages import stage_sync
+    from pipeline.orchestrate import dvc_sync
 
-    stage_sync(ingest_dir, _params(params), out)
+    dvc_sync(ingest_dir, _params(params), out)
 
 
 @app.command()
-def detect(
+def locate(
     ingest_dir: Annotated[Path, typer.Option("--ingest")],
     out: Annotated[Path, typer.Option("--out")],
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
-    """Robust depth at each detected LED and its world position."""
-    from pipeline.dvc_stages import stage_detect
+    """Robust depth at each detected LED and its world position (the LED itself is detected at ingest)."""
+    from pipeline.orchestrate import dvc_locate
 
-    stage_detect(ingest_dir, _params(params), out)
+    dvc_locate(ingest_dir, _params(params), out)
+
+
+# `detect` was this stage's name before it was named for what it does; kept so scripts keep working.
+app.command("detect", hidden=True)(locate)
+
+
+@app.command()
+def calibrate(
+    out: Annotated[Path, typer.Option("--out", help="directory; the calibration goes to OUT/calibration/")],
+    recordings: Annotated[list[Path] | None, typer.Argument(help="recordings or folders of recordings")] = None,
+    params: ParamsOpt = Path("params.yaml"),
+    ingest_dir: Annotated[Path | None, typer.Option("--ingest", help="DVC: the ingest stage's output")] = None,
+    sync_dir: Annotated[Path | None, typer.Option("--sync", help="DVC: the sync stage's output")] = None,
+    locate_dir: Annotated[Path | None, typer.Option("--locate", help="DVC: the locate stage's output")] = None,
+) -> None:
+    """Camera extrinsics, camera time offsets and the arm's DH from the recordings (OUT/calibration/)."""
+    p = _params(params)
+    if ingest_dir is not None:
+        from pipeline.orchestrate import dvc_calibrate
+
+        if sync_dir is None or locate_dir is None:
+            raise typer.BadParameter("--ingest needs --sync and --locate too")
+        dvc_calibrate(ingest_dir, sync_dir, locate_dir, p, out)
+        return
+    from pipeline.orchestrate import calibrate_recordings
+
+    folder = calibrate_recordings(_recordings(recordings or [p.recordings_path]), p, out)
+    typer.echo(f"wrote {folder / 'robot.yaml'} and {folder / 'calibration.json'}")
 
 
 @app.command()
 def gate(
     ingest_dir: Annotated[Path, typer.Option("--ingest")],
     sync_dir: Annotated[Path, typer.Option("--sync")],
-    detect_dir: Annotated[Path, typer.Option("--detect")],
+    locate_dir: Annotated[Path, typer.Option("--locate", "--detect")],
     out: Annotated[Path, typer.Option("--out", help="gated samples Parquet")],
     params: ParamsOpt = Path("params.yaml"),
+    calibration: Annotated[
+        Path | None, typer.Option("--calibration", help="calibration folder (used where params say calibrated)")
+    ] = None,
 ) -> None:
     """FK vs camera: RMSE and range gates, one status per frame."""
-    from pipeline.dvc_stages import stage_gate
+    from pipeline.orchestrate import dvc_gate
 
-    stage_gate(ingest_dir, sync_dir, detect_dir, _params(params), out)
+    dvc_gate(ingest_dir, sync_dir, locate_dir, _params(params), out, calibration)
 
 
 @app.command()
@@ -236,9 +279,9 @@ def split(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Trajectories and trajectory-aware train/val/test splits."""
-    from pipeline.dvc_stages import stage_split
+    from pipeline.orchestrate import dvc_split
 
-    stage_split(samples, _params(params), out)
+    dvc_split(samples, _params(params), out)
 
 
 @app.command()
@@ -275,9 +318,9 @@ def report(
     metrics: Annotated[Path | None, typer.Option("--metrics", help="metrics.json")] = None,
 ) -> None:
     """qa/summary.json and the self-contained qa/report.html."""
-    from pipeline.dvc_stages import stage_report
+    from pipeline.orchestrate import dvc_report
 
-    stage_report(data, _params(params), out, metrics)
+    dvc_report(data, _params(params), out, metrics)
 
 
 @app.command("synth-dataset")
@@ -382,6 +425,9 @@ def main(argv: list[str] | None = None) -> None:
     (PipelineError: one line); 130 interrupted; 1 anything unforeseen (one line; ``-v`` or ARMPIPE_DEBUG=1 adds
     the traceback). Commands may end with other codes of their own (``run``: 4 when no recording was usable)."""
     try:
+        from pipeline.orchestrate import install_signal_handlers
+
+        install_signal_handlers()
         code = app(args=argv, prog_name="armpipe", standalone_mode=False)  # returns typer.Exit's code
         sys.exit(code if isinstance(code, int) else 0)
     except typer.Exit as exc:
@@ -389,8 +435,11 @@ def main(argv: list[str] | None = None) -> None:
     except PipelineError as err:
         typer.echo(f"armpipe: error: {safe_text(err)}", err=True)
         sys.exit(EXIT_USAGE)
+    except _terminated():
+        typer.echo("armpipe: terminated (SIGTERM); workers stopped, no partial output kept", err=True)
+        sys.exit(143)
     except (typer.Abort, KeyboardInterrupt):
-        typer.echo("armpipe: interrupted", err=True)
+        typer.echo("armpipe: interrupted; workers stopped, no partial output kept", err=True)
         sys.exit(130)
     except Exception as err:
         usage = _click_exception(err)
@@ -404,6 +453,15 @@ def main(argv: list[str] | None = None) -> None:
             err=True,
         )
         sys.exit(EXIT_INTERNAL)
+
+
+def _terminated() -> type[BaseException]:
+    """The SIGTERM exception, or a class nothing raises when the import itself was interrupted."""
+    try:
+        from pipeline.orchestrate import Terminated
+    except BaseException:
+        return type("NeverRaised", (BaseException,), {})
+    return Terminated
 
 
 def _click_exception(err: Exception):
