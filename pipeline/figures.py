@@ -254,17 +254,24 @@ def latency_histograms_png(hists: Mapping[str, Mapping[str, tuple[np.ndarray, np
     nrows = int(np.ceil(len(topics) / ncols))
     with _figure(FIGURE_WIDTH_IN, 2.6 * nrows + 0.3) as fig:
         axes = np.atleast_1d(fig.subplots(nrows, ncols)).ravel()
+        recordings = sorted({r for per in hists.values() for r in per})
+        cycle = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+        colour = {r: cycle[i % len(cycle)] for i, r in enumerate(recordings)}  # the same in every panel
         for ax, topic in zip(axes, topics, strict=False):
             per_recording = hists[topic]
             for recording, (edges, counts) in per_recording.items():
-                ax.stairs(counts, edges, label=mpl_text(recording, 24), linewidth=1.3)
+                ax.stairs(counts, edges, label=mpl_text(recording, 24), linewidth=1.3, color=colour[recording])
             ax.set_title(mpl_text(topic, 60))
             ax.set_xlabel("latency (ms)")
             ax.set_ylabel("messages")
-            if 1 <= len(per_recording) <= 8:
-                ax.legend(loc="upper right")
         for ax in axes[len(topics) :]:
             ax.set_visible(False)
+        labels: dict[str, Any] = {}
+        for ax in axes[: len(topics)]:
+            handles, names = ax.get_legend_handles_labels()
+            labels.update(zip(names, handles, strict=True))
+        if 1 <= len(labels) <= 12:  # one legend above the panels, never over the steps
+            fig.legend(labels.values(), labels.keys(), loc="outside upper center", ncols=min(len(labels), 6))
         return png_from_figure(fig)
 
 
