@@ -9,7 +9,11 @@ One step, for the 6x6 geometric Jacobian ``J`` (rows: position in m, orientation
 ``rotation_weight_m``) and the pose error ``e`` (position difference; orientation as
 ``0.5 * sum_k r_k x r*_k`` of the rotation columns)::
 
-    dq = J^T (J J^T + lambda^2 I)^-1 e,   q <- clamp(q + dq, lower, upper)
+    dq = J^T (J J^T + (lambda + |e|^2 / 2) I)^-1 e,   q' = clamp(q + dq, lower, upper)
+
+kept only where it lowers ``|e|`` (then ``lambda`` shrinks tenfold, else it grows tenfold and ``q``
+stays): Levenberg-Marquardt with Sugihara's error-dependent damping, so a poor network guess (behind
+the base, a branch switch) is never made worse and a good one converges quadratically.
 
 The 6x6 solve is Gauss-Jordan elimination written out (``J J^T + lambda^2 I`` is symmetric positive
 definite, so no pivoting), because ONNX has no linear-solve operator. Near a singularity the damping bounds the step;
@@ -27,7 +31,7 @@ from torch import nn
 from pipeline.models import IkNet, rotation_from_rpy
 from pipeline.robot import N_JOINTS, Robot
 
-DEFAULT_STEPS = 6
+DEFAULT_STEPS = 8
 DEFAULT_DAMPING = 1e-3
 # Orientation rows are scaled by this (m/rad): 1 deg of orientation error weighs like 1.7 mm.
 DEFAULT_ROTATION_WEIGHT_M = 0.1
@@ -50,7 +54,7 @@ def spd_solve(a: torch.Tensor, b: torch.Tensor, n: int = 6) -> torch.Tensor:
     m = torch.cat([a, b[:, :, None]], dim=2)  # [N, n, n + 1]
     for k in range(n):
         row = m[:, k : k + 1, :] / m[:, k : k + 1, k : k + 1]  # pivot row, leading 1
-        onehot = torch.tensor([[1.0] if i == k else [0.0] for i in range(n)], dtype=a.dtype, device=a.device)
+        onehot = torch.eye(n, dtype=a.dtype, device=a.device)[:, k : k + 1]
         m = m - (m[:, :, k : k + 1] - onehot) * row  # zero column k elsewhere, row k becomes the pivot row
     return m[:, :, n]
 
@@ -105,28 +109,42 @@ class DlsRefiner(nn.Module):
         end = frame @ self.tool2flange
         return torch.stack(axes, dim=1), torch.stack(origins, dim=1), end[:, :, 3], end[:, :, 0:3]
 
-    def step(self, q: torch.Tensor, position: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
+    def linearise(
+        self, q: torch.Tensor, position: torch.Tensor, rotation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Weighted pose error e [N, 6], its squared norm [N, 1] and the Jacobian [N, 6 rows, 6 joints] at q."""
         axes, origins, p_end, r_end = self.frames(q)
-        lever = p_end[:, None, :] - origins
-        j_pos = _cross(axes, lever)  # [N, 6 joints, 3]
-        j_rot = axes * self.rotation_weight_m
-        jac = torch.cat([j_pos, j_rot], dim=2).transpose(1, 2)  # [N, 6 rows, 6 joints]
+        j_pos = _cross(axes, p_end[:, None, :] - origins)  # [N, 6 joints, 3]
+        jac = torch.cat([j_pos, axes * self.rotation_weight_m], dim=2).transpose(1, 2)
         e_rot = 0.5 * (
             _cross(r_end[:, :, 0], rotation[:, :, 0])
             + _cross(r_end[:, :, 1], rotation[:, :, 1])
             + _cross(r_end[:, :, 2], rotation[:, :, 2])
         )
         err = torch.cat([position - p_end, e_rot * self.rotation_weight_m], dim=1)
-        eye = torch.eye(6, dtype=q.dtype, device=q.device)
-        gram = jac @ jac.transpose(1, 2) + (self.damping**2) * eye
-        dq = (jac.transpose(1, 2) @ spd_solve(gram, err, 6)[:, :, None])[:, :, 0]
-        lower, upper = self.lower.to(q.dtype), self.upper.to(q.dtype)
-        return torch.minimum(torch.maximum(q + dq, lower), upper)
+        return err, (err * err).sum(dim=1, keepdim=True), jac
 
     def forward(self, pose: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        """Levenberg-Marquardt from the guess: a step is kept only where it lowers the pose error (the
+        damping then shrinks), else the joints stay and the damping grows, so no step makes a row worse."""
         position, rotation = pose[:, 0:3], rotation_from_rpy(pose[:, 3:6])
+        lower, upper = self.lower.to(q.dtype), self.upper.to(q.dtype)
+        eye = torch.eye(6, dtype=q.dtype, device=q.device)
+        q = torch.minimum(torch.maximum(q, lower), upper)
+        err, cost, jac = self.linearise(q, position, rotation)
+        lam = torch.zeros_like(cost) + self.damping**2
         for _ in range(self.steps):
-            q = self.step(q, position, rotation)
+            # damping: lam (adaptive) + half the squared error (Sugihara's LM: large far away, ~0 at the pose)
+            gram = jac @ jac.transpose(1, 2) + (lam + 0.5 * cost)[:, :, None] * eye
+            dq = (jac.transpose(1, 2) @ spd_solve(gram, err, 6)[:, :, None])[:, :, 0]
+            q_new = torch.minimum(torch.maximum(q + dq, lower), upper)
+            err_new, cost_new, jac_new = self.linearise(q_new, position, rotation)
+            better = (cost_new < cost).to(q.dtype)  # [N, 1]
+            q = better * q_new + (1.0 - better) * q
+            err = better * err_new + (1.0 - better) * err
+            jac = better[:, :, None] * jac_new + (1.0 - better[:, :, None]) * jac
+            cost = better * cost_new + (1.0 - better) * cost
+            lam = torch.clamp(lam * (better * 0.1 + (1.0 - better) * 10.0), min=1e-12, max=1.0)
         return q
 
 

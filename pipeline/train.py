@@ -4,6 +4,9 @@ Label sources (``train.label_source``):
 
 - ``fk``: targets are the analytic FK pose columns (end_effector_*). IK is trained on FK(IK(pose))
   against the pose through a differentiable copy of the nominal kinematics.
+- ``calibrated``: targets are FK poses of the calibrated robot (``armpipe calibrate``'s robot.yaml, from
+  ``train.calibrated_robot`` or the run's ``calibration/`` folder beside the splits), so the networks learn
+  the physical arm; IK trains and refines through that robot's analytic kinematics.
 - ``camera``: the camera-measured LED positions (depth_3D_*) are the position targets; the camera
   measures no orientation, so the orientation outputs keep the analytic FK labels. IK is then trained
   through the learned (camera-calibrated) FK network, frozen, so its joints put the *measured* LED on
@@ -99,6 +102,9 @@ class TrainConfig:
     seed_epochs: int = 50
     seed_batch_size: int = 32
     seed_learning_rate: float = 0.001
+    calibrated_robot: str | None = None  # label_source calibrated: a calibration's robot.yaml (or its folder)
+    ik_refine_steps: int = 8  # damped least-squares steps on the analytic FK inside ik.onnx (0: the net alone)
+    ik_refine_damping: float = 1e-3
 
     @classmethod
     def from_params(cls, params: Params) -> TrainConfig:
@@ -130,8 +136,12 @@ class TrainConfig:
 
     def validate(self, source: str | None = None) -> None:
         problems = []
-        if self.label_source not in ("fk", "camera"):
-            problems.append("train.label_source must be fk or camera")
+        if self.label_source not in ("fk", "camera", "calibrated"):
+            problems.append("train.label_source must be fk, camera or calibrated")
+        if int(self.ik_refine_steps) < 0:
+            problems.append("train.ik_refine_steps must be >= 0")
+        if not float(self.ik_refine_damping) > 0:
+            problems.append("train.ik_refine_damping must be > 0")
         positive_ints = ("epochs", "ik_epochs", "batch_size", "threads", "seed_epochs", "seed_batch_size")
         problems += [f"train.{k} must be a positive integer" for k in positive_ints if int(getattr(self, k)) < 1]
         if int(self.patience) < 1:
@@ -209,11 +219,19 @@ def read_split(splits_dir: Path, name: str, required: bool = True) -> pd.DataFra
     return frame
 
 
-def labelled_rows(frame: pd.DataFrame, label_source: str) -> LabelledRows:
-    """Accepted rows with finite joints and labels, as arrays (camera: measured position, FK orientation)."""
+def labelled_rows(frame: pd.DataFrame, label_source: str, robot: Robot | None = None) -> LabelledRows:
+    """Accepted rows with finite joints and labels, as arrays (camera: measured position, FK orientation;
+    calibrated: FK of ``robot``, the calibrated arm, at the joints)."""
     frame = frame[frame["status"] == "accepted"]
     joints = frame[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
     pose = frame[list(POSE_COLUMNS)].to_numpy(dtype=np.float64)
+    if label_source == "calibrated":
+        if robot is None:
+            raise DataError("label_source calibrated needs the calibrated robot")
+        finite = np.isfinite(joints).all(axis=1)
+        pose = np.full((len(joints), 6), np.nan)
+        if finite.any():
+            pose[finite] = forward_pose(robot, joints[finite])
     if label_source == "camera":
         missing = [c for c in CAMERA_POSITION_COLUMNS if c not in frame.columns]
         if missing:
@@ -226,12 +244,12 @@ def labelled_rows(frame: pd.DataFrame, label_source: str) -> LabelledRows:
 
 def training_rows(train: pd.DataFrame, config: TrainConfig, robot: Robot) -> tuple[LabelledRows, int]:
     """The training split's rows plus ``synth_samples`` seeded random-joint FK samples."""
-    rows = labelled_rows(train, config.label_source)
+    rows = labelled_rows(train, config.label_source, robot)
     n_synth = int(config.synth_samples)
     if n_synth == 0:
         return rows, 0
     synth = synth_dataset(robot, n_synth, np.random.default_rng([config.seed, 7]), config.synth_joint_noise_rad)
-    extra = labelled_rows(synth, config.label_source)
+    extra = labelled_rows(synth, config.label_source, robot)
     return LabelledRows(np.vstack([rows.joints, extra.joints]), np.vstack([rows.pose, extra.pose])), n_synth
 
 
@@ -414,7 +432,7 @@ def build_ik(config: TrainConfig, rows: LabelledRows, robot: Robot) -> IkNet:
 
 def forward_map(config: TrainConfig, robot: Robot, fk_net: FkNet, device: torch.device):
     """The differentiable joints -> (position [N, 3], rotation [N, 3, 3]) map the IK loss goes through."""
-    if config.label_source == "fk":
+    if config.label_source in ("fk", "calibrated"):  # robot: the calibrated one for calibrated labels
         kinematics = TorchKinematics(robot).to(device)
 
         def analytic(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -540,6 +558,43 @@ def _finite_or_none(obj: Any) -> Any:
 # --- entry point ----------------------------------------------------------------------------------------
 
 
+def label_robot(config: TrainConfig, params: Params, splits_dir: Path, nominal: Robot) -> Robot:
+    """The robot whose FK the labels are: the nominal one, or the calibrated one for label_source calibrated
+    (``train.calibrated_robot``, relative to the params file, else ``calibration/robot.yaml`` beside the
+    splits folder, where ``armpipe run`` writes it)."""
+    if config.label_source != "calibrated":
+        return nominal
+    from pipeline.calibrate import robot_from_calibration
+
+    if config.calibrated_robot:
+        path = Path(config.calibrated_robot)
+        path = path if path.is_absolute() else params.base_dir / path
+        if path.is_dir():
+            return robot_from_calibration(path)
+        from pipeline.robot import load_robot
+
+        return load_robot(path)
+    for folder in (Path(splits_dir).parent / "calibration", Path(splits_dir) / "calibration"):
+        if (folder / "robot.yaml").exists():
+            return robot_from_calibration(folder)
+    raise ConfigError(
+        "train.label_source calibrated needs train.calibrated_robot (a calibration's robot.yaml) or a "
+        f"calibration/ folder beside {splits_dir}",
+        path=params.source,
+    )
+
+
+def ik_export_module(config: TrainConfig, ik_net: IkNet, robot: Robot) -> torch.nn.Module:
+    """What ik.onnx holds: the IK network followed by ``ik_refine_steps`` damped least-squares steps on the
+    analytic FK of ``robot`` (pipeline.ik_refine); the net alone when refinement is off or the labels are
+    camera positions (no analytic FK describes those)."""
+    if int(config.ik_refine_steps) == 0 or config.label_source == "camera":
+        return ik_net
+    from pipeline.ik_refine import DlsRefiner, RefinedIk
+
+    return RefinedIk(ik_net, DlsRefiner(robot, int(config.ik_refine_steps), float(config.ik_refine_damping))).eval()
+
+
 def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str | None = None) -> dict:
     """Train FK then IK from the splits at ``splits_dir``; write everything into ``out_dir``.
 
@@ -551,7 +606,7 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     """
     splits_dir, out_dir = Path(splits_dir), Path(out_dir)
     config = TrainConfig.from_params(params)
-    robot = params.load_robot()
+    robot = label_robot(config, params, Path(splits_dir), params.load_robot())
     inputs = load_training_inputs(splits_dir, params, config.label_source, robot)
     check_output_dir(out_dir)
     frames = {name: inputs.frame(name) for name in SPLITS}
@@ -562,7 +617,7 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     if len(train_rows) == 0:
         raise DataError(f"{inputs.splits['train'].path}: no accepted rows with finite joints and labels")
     val_frame = frames["val"]
-    val_rows = labelled_rows(val_frame, config.label_source) if val_frame is not None else None
+    val_rows = labelled_rows(val_frame, config.label_source, robot) if val_frame is not None else None
     early_stopping_on = "val"
     if val_rows is None or len(val_rows) == 0:
         val_rows, early_stopping_on = train_rows, "train (the val split is empty)"
@@ -570,6 +625,7 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     with deterministic_torch(config.seed, config.threads, torch_device):
         fk_net, fk_fit = train_fk(config, train_rows, val_rows, torch_device)
         ik_net, ik_fit = train_ik(config, train_rows, val_rows, robot, fk_net, torch_device)
+    ik_net = ik_export_module(config, ik_net, robot)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"fk": out_dir / "fk.onnx", "ik": out_dir / "ik.onnx"}
@@ -591,11 +647,14 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
         "val_hash": array_sha256(val_rows.joints, val_rows.pose),
         "split_files": {name: file_sha256(split.path) for name, split in inputs.splits.items()},
         "label_source": config.label_source,
+        "label_robot": robot.source or robot.name,
         "early_stopping_on": early_stopping_on,
     }
     labels = {
-        "position": "camera (depth_3D_x/y/z)" if config.label_source == "camera" else "analytic FK",
-        "orientation": "analytic FK",
+        "position": {"camera": "camera (depth_3D_x/y/z)", "calibrated": "calibrated FK"}.get(
+            config.label_source, "analytic FK"
+        ),
+        "orientation": "calibrated FK" if config.label_source == "calibrated" else "analytic FK",
     }
     summary: dict[str, Any] = {}
     for kind, net, result in (("fk", fk_net, fk_fit), ("ik", ik_net, ik_fit)):
@@ -629,7 +688,18 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
                 "joint MSE (the seed's)"
                 if net.config.architecture == "seed"
                 else "FK(IK(pose)) vs pose through "
-                + ("the learned FK network" if config.label_source == "camera" else "the nominal kinematics")
+                + {"camera": "the learned FK network", "calibrated": "the calibrated kinematics"}.get(
+                    config.label_source, "the nominal kinematics"
+                )
+            )
+            card["ik_refinement"] = (
+                {
+                    "steps": int(config.ik_refine_steps),
+                    "damping": float(config.ik_refine_damping),
+                    "method": "damped least squares on the analytic FK, clamped to the joint limits, inside ik.onnx",
+                }
+                if not isinstance(net, IkNet)
+                else None
             )
         card = _finite_or_none(card)
         write_model_card(out_dir / f"{kind}.card.json", card)

@@ -32,13 +32,22 @@ TINY = {
     "batch_size": 64,
     "learning_rate": 0.01,
     "seed_recipe": {"epochs": 4, "batch_size": 64},
+    "ik_refine_steps": 2,  # a few damped least-squares steps in ik.onnx (each adds ~3.5 s of export)
 }
 
 SEED_HEADER = (
     "joint_1,joint_2,joint_3,joint_4,joint_5,joint_6,end_effector_x,end_effector_y,end_effector_z,"
     "end_effector_roll,end_effector_pitch,end_effector_yaw,depth_3D_x,depth_3D_y,depth_3D_z"
 )  # the collector node's csv_headers, in its order (../shared/seed, DataCollector::CsvFileWriteStart)
-QUICK = {"epochs": 2, "ik_epochs": 2, "hidden": [16], "ik_hidden": [16], "synth_samples": 0, "batch_size": 64}
+QUICK = {
+    "epochs": 2,
+    "ik_epochs": 2,
+    "hidden": [16],
+    "ik_hidden": [16],
+    "synth_samples": 0,
+    "batch_size": 64,
+    "ik_refine_steps": 0,
+}
 
 
 def quick_params(**train):
