@@ -95,12 +95,20 @@ def _verdict(value: float, op: str, target: float | None) -> str:
     return f"(target {op} {target}: {'ok' if ok else 'MISSED'})"
 
 
-def sync_figures(seeds: list[int], duration_s: float) -> dict[str, float]:
-    """p99 of the worst joint at image stamps against the encoder signal: 0.5 mrad noise, 12-bit, 50 Hz."""
+def sync_figures(seeds: list[int], duration_s: float, resolution_rad: float = 2 * np.pi / 4096) -> dict[str, float]:
+    """p99 of the worst joint at image stamps against the encoder signal: 0.5 mrad noise at 50 Hz, on
+    encoders of ``resolution_rad`` (12-bit by default; 0: Gaussian noise alone, as the issue's target)."""
     out: dict[str, list[float]] = {"linear": [], "local_quadratic": []}
     for seed in seeds:
         effects = SceneEffects(encoder_noise_rad=0.0005)
-        config = SimConfig(duration_s=max(duration_s, 10.0), seed=seed, width=320, height=240, effects=effects)
+        config = SimConfig(
+            duration_s=max(duration_s, 10.0),
+            seed=seed,
+            width=320,
+            height=240,
+            effects=effects,
+            encoder_resolution_rad=resolution_rad,
+        )
         plan = plan_session(config)
         chain = [plan.joint_names.index(name) for name in plan.robot.joint_names]
         truth = plan.truth[[f"encoder_joint_{i}" for i in range(1, 7)]].to_numpy()
@@ -150,6 +158,8 @@ def main() -> None:
     frames = pd.concat([hard_scene(seed, args.duration)[0] for seed in args.seeds], ignore_index=True)
     figures = hard_figures(frames)
     figures.update(sync_figures(args.seeds[:3], args.duration))
+    gaussian = sync_figures(args.seeds[:3], args.duration, resolution_rad=0.0)
+    figures.update({k.replace("sync_p99", "sync_gaussian_p99"): v for k, v in gaussian.items()})
     figures.update(cost_figures(args.seeds[0], min(args.duration, 4.0), args.repeats))
     print(f"hard scenes: seeds {args.seeds}, {args.duration:g} s each, {HARD_SIZE[0]}x{HARD_SIZE[1]} JPEG q75")
     for effect, rows in TARGETS.items():
@@ -159,6 +169,10 @@ def main() -> None:
     print("[sync] 0.5 mrad Gaussian encoder noise + 12-bit quantisation, 50 Hz")
     for method in ("linear", "local_quadratic"):
         value = figures[f"sync_p99_{method}_rad"]
+        print(f"  p99 {method:28s} {value:10.6f} {_verdict(value, '<=', 1e-3)}")
+    print("[sync] 0.5 mrad Gaussian encoder noise alone (no quantisation), 50 Hz")
+    for method in ("linear", "local_quadratic"):
+        value = figures[f"sync_gaussian_p99_{method}_rad"]
         print(f"  p99 {method:28s} {value:10.6f} {_verdict(value, '<=', 1e-3)}")
     print(f"[cost] detect_led vs the detector at {BASELINE_COMMIT}, same frames, one OpenCV thread")
     print(

@@ -11,15 +11,21 @@ halo) and noise. The old online node took the single brightest red pixel; here:
    pixels) are dropped, the others are ranked reddest first (at most ``MAX_CANDIDATES``).
 2. Each candidate gets a small-window analysis at full resolution: the near-white core (HSV value
    high, saturation low) nearest the candidate, then the red ring just outside that core.
-3. Sub-pixel position: a background-subtracted, Gaussian-windowed intensity centroid, iterated so the
-   window follows the estimate (a fixed window would pull the estimate to its own centre).
+3. Sub-pixel position: a Gaussian-windowed intensity centroid over the intensity above a local
+   background model (a plane fitted to the window's border, plus a margin of its residual spread, so a
+   table edge beside the LED does not pull it), iterated so the window follows the estimate.
 4. Confidence: each piece of evidence is mapped to [0, 1] by a ramp that is exactly 0.5 at its
-   threshold (``core_min_value``, ``core_max_saturation``, ``halo_min_red_ratio``); the confidence is
-   the weakest of them, so with ``min_confidence = 0.5`` a frame is ``found`` when every test passes.
+   threshold (``core_min_contrast``: the core's lowest channel above the local background's, which a
+   reflection on a bright table lacks; ``core_min_value``, ``core_max_saturation``,
+   ``halo_min_red_ratio``); the confidence is the weakest of them, so with ``min_confidence = 0.5`` a
+   frame is ``found`` when every test passes.
+5. Occlusion: the blob's point asymmetry about its centre; above ``occlusion_max_asymmetry`` a jaw
+   covers part of the LED and the detection is flagged ``occluded`` (its position is biased, not fixed).
+   The runner-up (another passing candidate) is reported too.
 
-Known limit: a white glint sitting on a dull red object has a core and a red ring, and passes these
-per-frame tests (its ring is as red as a halo); such a static false LED would have to be caught across
-frames (it does not move with the arm). Simulated sessions keep distractors apart.
+A white glint sitting on a dull red object has a core and a red ring, and passes these per-frame tests;
+:func:`cross_frame_checks` rejects such a static false LED across frames (it stays put beside the moving
+LED) and marks detections that jump off their neighbours' line.
 
 Pixel convention: integer coordinates are pixel centres, ``u`` is the column and ``v`` the row, as in
 OpenCV and CameraInfo K.
@@ -238,36 +244,50 @@ def _border(image: NDArray) -> NDArray:
     return np.concatenate([image[0], image[-1], image[1:-1, 0], image[1:-1, -1]])
 
 
-def _border_rows_cols(height: int, width: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    rows = np.arange(height, dtype=np.float64)
-    cols = np.arange(width, dtype=np.float64)
-    border_rows = np.concatenate([np.zeros(width), np.full(width, height - 1.0), rows[1:-1], rows[1:-1]])
-    border_cols = np.concatenate([cols, cols, np.zeros(height - 2), np.full(height - 2, width - 1.0)])
-    return border_rows, border_cols
+_BORDER_CACHE: dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = {}
+
+
+def _border_model(height: int, width: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(design [B, 3], its pseudo-inverse [3, B], the plane basis [3, H, W]) of a window shape, cached:
+    the plane a + b * col + c * row over the border pixels in :func:`_border` order."""
+    key = (height, width)
+    if key not in _BORDER_CACHE:
+        rows = np.arange(height, dtype=np.float64)
+        cols = np.arange(width, dtype=np.float64)
+        border_rows = np.concatenate([np.zeros(width), np.full(width, height - 1.0), rows[1:-1], rows[1:-1]])
+        border_cols = np.concatenate([cols, cols, np.zeros(height - 2), np.full(height - 2, width - 1.0)])
+        design = np.stack([np.ones_like(border_rows), border_cols, border_rows], axis=1)
+        grid_r, grid_c = np.meshgrid(rows, cols, indexing="ij")
+        basis = np.stack([np.ones_like(grid_r), grid_c, grid_r])
+        _BORDER_CACHE[key] = (design, np.linalg.pinv(design), basis)
+    return _BORDER_CACHE[key]
 
 
 def _above_background(intensity: NDArray[np.float32]) -> NDArray[np.float64]:
     """The blob's intensity above a local background model, for the centroid.
 
-    The background is a plane fitted to the window's border (a robust refit without the worst quarter of
-    the border), so a brightness gradient or a table edge across the window is not a one-sided excess; a
-    margin of twice the border's residual spread (a step edge's half height, or the noise) is removed too,
-    so what is left of an edge does not pull the centroid towards the brighter side.
+    The background is a plane fitted to the window's border (refitted without the worst quarter of the
+    border, where the halo or a corner of a panel reaches it), so a brightness gradient or a table edge
+    across the window is not a one-sided excess; a margin of twice the border's residual spread (a step
+    edge's half height, or the noise) is removed too, so what is left of an edge does not pull the
+    centroid towards the brighter side.
     """
     height, width = intensity.shape
+    design, pinv, basis = _border_model(height, width)
     border = _border(intensity).astype(np.float64)
-    rows, cols = _border_rows_cols(height, width)
-    design = np.stack([np.ones_like(rows), cols, rows], axis=1)
-    coef = np.linalg.lstsq(design, border, rcond=None)[0]
+    coef = pinv @ border
     residual = border - design @ coef
-    keep = np.abs(residual) <= np.quantile(np.abs(residual), 0.75)
+    size = residual.size
+    cut = np.partition(np.abs(residual), (3 * size) // 4)[(3 * size) // 4]
+    keep = np.abs(residual) <= cut
     if keep.sum() >= 4:
-        coef = np.linalg.lstsq(design[keep], border[keep], rcond=None)[0]
+        kept = design[keep]
+        coef = np.linalg.solve(kept.T @ kept + 1e-9 * np.eye(3), kept.T @ border[keep])
         residual = border - design @ coef
-    spread = 1.4826 * float(np.median(np.abs(residual - np.median(residual))))
-    r_idx = np.arange(height, dtype=np.float64)[:, None]
-    c_idx = np.arange(width, dtype=np.float64)[None, :]
-    plane = coef[0] + coef[1] * c_idx + coef[2] * r_idx
+    centre = np.partition(residual, size // 2)[size // 2]
+    deviation = np.abs(residual - centre)
+    spread = 1.4826 * float(np.partition(deviation, size // 2)[size // 2])
+    plane = np.tensordot(coef, basis, axes=1)
     return np.maximum(intensity - plane - 2.0 * spread, 0.0)
 
 

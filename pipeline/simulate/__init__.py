@@ -1,5 +1,6 @@
 """Synthetic lab sessions with ground truth: rendering, arm motion, and writers for every recording format."""
 
+from pipeline.simulate.effects import SceneEffects
 from pipeline.simulate.render import Distractor, led_blob_centroid, render_color, render_depth
 from pipeline.simulate.session import SimConfig, SimResult, plan_session, simulate_session, truth_path_for
 from pipeline.simulate.writers import FORMATS
@@ -7,6 +8,7 @@ from pipeline.simulate.writers import FORMATS
 __all__ = [
     "FORMATS",
     "Distractor",
+    "SceneEffects",
     "SimConfig",
     "SimResult",
     "led_blob_centroid",
