@@ -43,6 +43,8 @@ def _is_stats(value: Any) -> bool:
 
 def _label(metric: str) -> str:
     """position_error_mm -> "position error (mm)"."""
+    if metric == "seed_mae":
+        return "seed MAE (raw outputs)"
     words = metric.split("_")
     unit = words[-1] if words[-1] in ("mm", "deg", "m", "rad", "s") else ""
     name = " ".join(words[:-1] if unit else words).replace("fk of ik", "FK(IK)").replace("ik", "IK")
