@@ -309,6 +309,8 @@ def test_lerobot_export_loads_in_lerobot_with_the_runs_values_and_frames(
     assert np.array_equal(stats["min"], joints.min(axis=0)) and np.array_equal(stats["max"], joints.max(axis=0))
     assert int(np.ravel(stats["count"])[0]) == len(accepted)
     assert ds.meta.stats["observation.images.color"]["mean"].shape == (3, 1, 1)
+    on_disk = json.loads((lerobot_export / "meta" / "stats.json").read_text())
+    assert list(on_disk) == sorted(on_disk)  # in name order, so the file is the same from run to run
 
 
 def test_lerobot_export_by_recording_is_one_episode_per_recording(run_dir, lerobot_dataset_cls, samples, tmp_path):

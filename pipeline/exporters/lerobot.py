@@ -31,6 +31,7 @@ replace torch, so it is installed with --no-deps).
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import sys
@@ -224,6 +225,7 @@ def export_lerobot(
                 split_ranges.setdefault(split, [n_episodes - len(episode_rows), n_episodes])[1] = n_episodes
         dataset.finalize()
         splits = _write_splits(tmp, split_ranges)
+        _sort_stats(tmp)
         os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -255,6 +257,16 @@ def _common_rate_and_size(run: Run, recs: Sequence[RunRecording]) -> tuple[int, 
         first = next(iter_frames(recs[0], run.topics, [0]))
         size = first.image.shape[:2]
     return max(int(next(iter(rates.values()))), 1), (int(size[0]), int(size[1]))
+
+
+def _sort_stats(root: Path) -> None:
+    """meta/stats.json with its features in name order: LeRobot collects them through a set, so their order (and
+    the file's bytes) otherwise changes from one process to the next. Same values, same layout (write_json)."""
+    from lerobot.datasets.utils import STATS_PATH, write_json
+
+    path = root / STATS_PATH
+    stats = json.loads(path.read_text())
+    write_json({name: stats[name] for name in sorted(stats)}, path)
 
 
 def _write_splits(root: Path, ranges: dict[str, list[int]]) -> dict[str, str]:
