@@ -198,7 +198,7 @@ def test_camera_label_source_learns_the_measured_positions(robot, tmp_path):
 
 
 def test_synthetic_samples_are_mixed_into_training(splits_dir, tmp_path):
-    summary = train_models(splits_dir, tiny_params(synth_samples=500, epochs=2, ik_epochs=2), tmp_path, device="cpu")
+    summary = train_models(splits_dir, quick_params(synth_samples=500), tmp_path, device="cpu")
     assert summary["fk"]["data"]["synthetic_rows"] == 500 and summary["fk"]["data"]["train_rows"] == 1500
 
 
@@ -282,7 +282,7 @@ def test_the_seeds_csv_files_are_training_input(rows, tmp_path):
 def test_one_collector_csv_is_split_in_blocks_of_consecutive_rows(robot, tmp_path):
     from pipeline.train_inputs import CSV_BLOCK_ROWS, load_training_inputs, read_split_file
 
-    frame = synth_dataset(robot, 3000, np.random.default_rng(6))
+    frame = synth_dataset(robot, 1500, np.random.default_rng(6))
     path = tmp_path / "left_arm_20251116.csv"
     path.write_text(_seed_csv_text(frame))
     params = quick_params()
@@ -295,8 +295,8 @@ def test_one_collector_csv_is_split_in_blocks_of_consecutive_rows(robot, tmp_pat
             block = row_of[v] // CSV_BLOCK_ROWS
             assert block_split.setdefault(block, name) == name  # a block never straddles two splits
     counts = {name: len(s.frame) for name, s in inputs.splits.items()}
-    assert sum(counts.values()) == 3000
-    assert abs(counts["train"] / 3000 - 0.8) < 0.05 and abs(counts["val"] / 3000 - 0.1) < 0.05
+    assert sum(counts.values()) == 1500
+    assert abs(counts["train"] / 1500 - 0.8) < 0.05 and abs(counts["val"] / 1500 - 0.1) < 0.05
     assert load_training_inputs(path, params, "fk", robot).splits["val"].frame.equals(inputs.splits["val"].frame)
     summary = train_models(path, params, tmp_path / "m", device="cpu")
     assert summary["fk"]["data"]["train_rows"] == counts["train"]
