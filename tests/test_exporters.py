@@ -361,3 +361,16 @@ def test_lerobot_export_of_two_recordings_has_an_episode_each(run_dir, lerobot_d
     assert result.episodes == ds.meta.total_episodes == 2 and len(ds) == 2 * n
     assert np.array_equal(ds[0]["observation.state"].numpy(), ds[n]["observation.state"].numpy())
     assert int(ds[n]["episode_index"]) == 1 and int(ds[n]["frame_index"]) == 0
+
+
+def test_a_missing_export_library_is_one_error_naming_the_install_command(monkeypatch, tmp_path):
+    from pipeline.exporters import ExportError
+    from pipeline.exporters.foxglove import export_foxglove
+    from pipeline.exporters.lerobot import import_lerobot_dataset
+
+    monkeypatch.setitem(sys.modules, "foxglove", None)  # import foxglove now raises ImportError
+    with pytest.raises(ExportError, match=r"the Foxglove SDK is not installed .*pip install 'armpipe\[export\]'"):
+        export_foxglove(tmp_path, tmp_path / "o.mcap", None)
+    monkeypatch.setitem(sys.modules, "lerobot.datasets.lerobot_dataset", None)
+    with pytest.raises(ExportError, match=r"LeRobot is not installed .*bash scripts/install_lerobot.sh"):
+        import_lerobot_dataset()
