@@ -59,6 +59,8 @@ def synth_dataset(
         "led_u": nan,
         "led_v": nan,
         "led_confidence": nan,
+        "led_occluded": np.zeros(n, dtype=bool),  # no image, so no detector flags
+        "led_jump": np.zeros(n, dtype=bool),
         "depth_m": nan,
         "depth_valid_fraction": nan,
         "depth_stamp_ns": stamp_ns.copy(),  # a perfect camera: depth paired at the color stamp
