@@ -110,7 +110,7 @@ def _label_source(models_dir: Path, params: Params) -> str:
     card = models_dir / "fk.card.json"
     if card.exists():
         source = json.loads(card.read_text(encoding="utf-8")).get("data", {}).get("label_source")
-        if source in ("fk", "camera"):
+        if source in ("fk", "camera", "calibrated"):
             return source
     return TrainConfig.from_params(params).label_source
 
@@ -118,7 +118,15 @@ def _label_source(models_dir: Path, params: Params) -> str:
 class _Predictions:
     """Everything one split's evaluation computes, kept for metrics, plot tables and figures."""
 
-    def __init__(self, rows: LabelledRows, fk_session: Any, ik_session: Any, robot: Robot, label_source: str):
+    def __init__(
+        self,
+        rows: LabelledRows,
+        fk_session: Any,
+        ik_session: Any,
+        robot: Robot,
+        label_source: str,
+        camera_m: np.ndarray | None = None,
+    ):
         self.rows = rows
         self.fk_pose = run_onnx(fk_session, rows.joints)
         self.ik_joints = run_onnx(ik_session, rows.pose)
@@ -130,6 +138,10 @@ class _Predictions:
         self.joint_error_deg = np.degrees(np.abs(wrapped_difference(self.ik_joints, rows.joints)))
         self.through_model = None
         self.nominal_fk_mm = None
+        # against the camera-measured LED (depth_3D_*), whatever the labels are: a model 3 mm from nominal FK
+        # but 34 mm from the camera shows here
+        self.fk_camera_mm = position_error_mm(self.fk_pose, camera_m) if camera_m is not None else None
+        self.label_camera_mm = position_error_mm(rows.pose, camera_m) if camera_m is not None else None
         if label_source == "camera":
             self.through_model = position_error_mm(run_onnx(fk_session, self.ik_joints), rows.pose)
             self.nominal_fk_mm = position_error_mm(forward_pose(robot, rows.joints), rows.pose) if len(rows) else None
@@ -144,6 +156,9 @@ class _Predictions:
         }
         if self.nominal_fk_mm is not None:
             fk["nominal_fk_position_error_mm"] = summary(self.nominal_fk_mm)
+        if self.fk_camera_mm is not None and self.label_camera_mm is not None:
+            fk["camera_position_error_mm"] = summary(self.fk_camera_mm)
+            fk["labels_vs_camera_position_error_mm"] = summary(self.label_camera_mm)
         ik = {
             "rows": len(rows),
             "fk_of_ik_position_error_mm": summary(self.ik_position_mm),
@@ -300,6 +315,49 @@ def headline_metrics(metrics: dict[str, Any], splits_dir: Path | None = None) ->
     return out
 
 
+def _scoring_robot(models_dir: Path, splits_dir: Path, params: Params, label_source: str) -> Robot:
+    """The robot FK(IK) is scored with: the nominal one, or for calibrated labels the robot the labels came
+    from (the card's ``data.label_robot``, else what train resolves)."""
+    nominal = params.load_robot()
+    if label_source != "calibrated":
+        return nominal
+    card = models_dir / "fk.card.json"
+    if card.exists():
+        path = json.loads(card.read_text(encoding="utf-8")).get("data", {}).get("label_robot")
+        if path and Path(path).exists():
+            from pipeline.robot import load_robot
+
+            return load_robot(path)
+    from dataclasses import replace
+
+    from pipeline.train import label_robot
+
+    config = replace(TrainConfig.from_params(params), label_source="calibrated")
+    return label_robot(config, params, splits_dir, nominal)
+
+
+def _camera_positions(frame: pd.DataFrame, label_source: str, robot: Robot, n_rows: int) -> np.ndarray | None:
+    """depth_3D_* [n, 3] aligned with labelled_rows(frame, label_source) (NaN where not measured)."""
+    from pipeline.kinematics import POSE_COLUMNS
+    from pipeline.split import JOINT_COLUMNS
+    from pipeline.train import CAMERA_POSITION_COLUMNS
+
+    if any(c not in frame.columns for c in CAMERA_POSITION_COLUMNS):
+        return None
+    accepted = frame[frame["status"] == "accepted"]
+    joints = accepted[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
+    camera = accepted[list(CAMERA_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+    keep = np.isfinite(joints).all(axis=1)
+    if label_source == "camera":
+        keep &= np.isfinite(camera).all(axis=1)
+    if label_source in ("fk", "camera"):
+        keep &= np.isfinite(
+            accepted[list(POSE_COLUMNS)].to_numpy(dtype=np.float64)[:, 3 if label_source == "camera" else 0 :]
+        ).all(axis=1)
+    out = camera[keep]
+    return out if len(out) == n_rows else None
+
+
 def evaluate_models(models_dir: Path, splits_dir: Path, params: Params, out_dir: Path) -> dict:
     """Evaluate ``models_dir/{fk,ik}.onnx`` on each ``splits_dir/<split>.parquet``; write into ``out_dir``.
 
@@ -311,19 +369,20 @@ def evaluate_models(models_dir: Path, splits_dir: Path, params: Params, out_dir:
     for name in ("fk.onnx", "ik.onnx"):
         if not (models_dir / name).exists():
             raise DataError(f"model not found (run the train stage first): {models_dir / name}")
-    robot = params.load_robot()
     label_source = _label_source(models_dir, params)
+    robot = _scoring_robot(models_dir, splits_dir, params, label_source)
     fk_session, ik_session = onnx_session(models_dir / "fk.onnx"), onnx_session(models_dir / "ik.onnx")
     metrics: dict[str, Any] = {"label_source": label_source, "fk": {}, "ik": {}}
     evaluated: dict[str, _Predictions] = {}
     for split in SPLITS:
         frame = read_split(splits_dir, split, required=False)
-        rows = labelled_rows(frame, label_source) if frame is not None else None
+        rows = labelled_rows(frame, label_source, robot) if frame is not None else None
         if rows is None or len(rows) == 0:
             metrics["fk"][split] = {"rows": 0}
             metrics["ik"][split] = {"rows": 0}
             continue
-        predictions = _Predictions(rows, fk_session, ik_session, robot, label_source)
+        camera_m = _camera_positions(frame, label_source, robot, len(rows))
+        predictions = _Predictions(rows, fk_session, ik_session, robot, label_source, camera_m)
         for kind, values in predictions.metrics().items():
             metrics[kind][split] = values
         for name, table in _plot_tables(split, predictions).items():

@@ -277,3 +277,41 @@ def test_simulator_records_the_clock_offset_and_the_tf_static_error():
     to_table(truth, "truth")  # the schema knows every column
     default = plan_session(SimConfig(duration_s=1.0, **small))
     assert (default.truth["stamp_ns"] == default.truth["sense_stamp_ns"]).all()
+
+
+def test_calibrated_labels_train_and_evaluation_reports_the_camera_error(tmp_path, robot):
+    """label_source calibrated: the labels are the calibrated arm's FK; evaluate scores against depth_3D_* too."""
+    from pipeline.evaluate import evaluate_models
+    from pipeline.kinematics import POSE_COLUMNS, forward_pose
+    from pipeline.params import params_from_dict
+    from pipeline.schema import SPLITS
+    from pipeline.simulate.motion import perturbed_robot
+    from pipeline.split import JOINT_COLUMNS, write_splits
+    from pipeline.synth import synth_dataset
+    from pipeline.train import labelled_rows, train_models
+
+    physical = perturbed_robot(robot, scaled_errors(1.0), np.random.default_rng(3))
+    run = tmp_path / "run"
+    (run / "calibration").mkdir(parents=True)
+    import yaml
+
+    (run / "calibration" / "robot.yaml").write_text(yaml.safe_dump(physical.to_dict(), sort_keys=False))
+    frame = synth_dataset(physical, 900, np.random.default_rng(1))  # depth_3D_*: the physical LED, exactly
+    nominal_pose = forward_pose(robot, frame[list(JOINT_COLUMNS)].to_numpy())
+    for k, col in enumerate(POSE_COLUMNS):
+        frame[col] = nominal_pose[:, k]  # what the pipeline's nominal FK columns say
+    frame["split"] = np.repeat(np.array(SPLITS, dtype=object), [600, 150, 150])
+    write_splits(frame, run / "splits")
+    train = {"epochs": 2, "ik_epochs": 2, "hidden": [16], "ik_hidden": [16], "synth_samples": 0, "batch_size": 64}
+    params = params_from_dict({"train": {**train, "label_source": "calibrated", "ik_refine_steps": 1}}, base_dir=ROOT)
+    summary = train_models(run / "splits", params, run / "models", device="cpu")  # finds run/calibration/
+    assert summary["fk"]["data"]["label_source"] == "calibrated"
+    metrics = {"calibrated": evaluate_models(run / "models", run / "splits", params, run / "eval")}
+    val = frame[frame["split"] == "val"]
+    camera = val[["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy()
+    assert np.allclose(labelled_rows(val, "calibrated", physical).pose[:, :3], camera)
+    nominal_mm = np.linalg.norm(labelled_rows(val, "fk").pose[:, :3] - camera, axis=1) * 1000
+    calibrated_labels = metrics["calibrated"]["fk"]["val"]["labels_vs_camera_position_error_mm"]["median"]
+    assert np.median(nominal_mm) > 5.0 and calibrated_labels < 1e-6  # nominal labels miss the camera
+    assert "camera_position_error_mm" in metrics["calibrated"]["fk"]["val"]
+    assert metrics["calibrated"]["label_source"] == "calibrated"
