@@ -113,7 +113,7 @@ def export_foxglove(
         context = foxglove.Context()  # a context of our own: nothing reaches the SDK's global sinks
         writer = foxglove.open_mcap(tmp, allow_overwrite=True, context=context)
         try:
-            channels = _Channels(foxglove, context)
+            channels = _Channels(foxglove, context, image_format)
             for rec in recs:
                 frames += _write_recording(channels, run, rec, robot, image_format, jpeg_quality)
         finally:
@@ -141,24 +141,18 @@ def _check_no_overlap(recs: Sequence[RunRecording]) -> None:
 class _Channels:
     """The SDK's typed channels, one per topic."""
 
-    def __init__(self, foxglove: Any, context: Any) -> None:
+    def __init__(self, foxglove: Any, context: Any, image_format: str) -> None:
         ch = foxglove.channels
         self.m = foxglove.messages
-        self.raw_image = ch.RawImageChannel(TOPIC_IMAGE, context=context)
-        self.jpeg_image: Any = None
-        self._context, self._ch = context, ch
+        if image_format == "raw":
+            self.image = ch.RawImageChannel(TOPIC_IMAGE, context=context)
+        else:
+            self.image = ch.CompressedImageChannel(TOPIC_IMAGE + "/compressed", context=context)
         self.camera_info = ch.CameraCalibrationChannel(TOPIC_CAMERA_INFO, context=context)
         self.annotations = ch.ImageAnnotationsChannel(TOPIC_ANNOTATIONS, context=context)
         self.tf = ch.FrameTransformsChannel(TOPIC_TF, context=context)
         self.points = ch.SceneUpdateChannel(TOPIC_POINTS, context=context)
         self.frame = foxglove.Channel(TOPIC_FRAME, schema=FRAME_SCHEMA, context=context)
-
-    def image_channel(self, image_format: str) -> Any:
-        if image_format == "raw":
-            return self.raw_image
-        if self.jpeg_image is None:
-            self.jpeg_image = self._ch.CompressedImageChannel(TOPIC_IMAGE + "/compressed", context=self._context)
-        return self.jpeg_image
 
 
 def _write_recording(
@@ -171,7 +165,6 @@ def _write_recording(
     rows = rec.rows
     links = _link_transforms(robot, rows)
     fk_uv = camera.project(rows[list(POSE_COLUMNS[:3])].to_numpy(np.float64))
-    image_channel = ch.image_channel(image_format)
     n = 0
     for frame in iter_frames(rec, run.topics):
         row = rows.iloc[frame.row]
@@ -196,7 +189,7 @@ def _write_recording(
             if not ok:
                 raise ExportError(f"recording {rec.name}: frame {row['frame_index']}: JPEG encoding failed")
             msg = m.CompressedImage(timestamp=ts, frame_id=camera.frame_id, data=buf.tobytes(), format="jpeg")
-        image_channel.log(msg, log_time=t_ns)
+        ch.image.log(msg, log_time=t_ns)
         ch.annotations.log(_annotations(m, ts, rec.name, row, fk_uv[frame.row]), log_time=t_ns)
         if links is not None and np.all(np.isfinite(links[frame.row])):
             ch.tf.log(m.FrameTransforms(transforms=_arm_transforms(m, ts, links[frame.row])), log_time=t_ns)
