@@ -4,8 +4,9 @@ Written with the Foxglove SDK (``foxglove-sdk``: its message schemas, protobuf-e
 Every message is stamped with the color frame's header stamp (log time = header stamp), so all topics line up
 on Foxglove's timeline. Topics:
 
-- ``/camera/color/image`` (``foxglove.RawImage`` rgb8, or ``foxglove.CompressedImage`` jpeg) and
-  ``/camera/color/camera_info`` (``foxglove.CameraCalibration``) in the camera's optical frame;
+- ``/camera/color/image/compressed`` (``foxglove.CompressedImage`` jpeg, the default) or ``/camera/color/image``
+  (``foxglove.RawImage`` rgb8, ``image_format="raw"``) and ``/camera/color/camera_info``
+  (``foxglove.CameraCalibration``), in the camera's optical frame;
 - ``/camera/color/annotations`` (``foxglove.ImageAnnotations``): the detected LED (a circle, green when the frame
   was accepted, orange otherwise), the FK prediction projected into the image (a blue cross) with a line from the
   detection to it, and the status, RMSE and frame as text;
