@@ -1,7 +1,7 @@
 # armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see README "Reproducible runs").
 # Stage outputs live under data/, trained models under models/, QA under qa/.
-# Each stage's code deps are the import closure of its entry point (tests/dvc_deps.py prints them; a test
-# fails when one is missing here), plus schemas/ and the robot files.
+# Each stage's code deps are the import closure of its entry point (scripts/dvc_yaml.py writes them from
+# tests/dvc_deps.py; a test fails when one is missing here), plus schemas/ and the robot files.
 stages:
   ingest:
     cmd: armpipe ingest --params params.yaml --out data/ingest
@@ -16,11 +16,13 @@ stages:
       - pipeline/evidence.py
       - pipeline/geometry.py
       - pipeline/ingest.py
+      - pipeline/logs.py
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
       - pipeline/readers
       - pipeline/records.py
+      - pipeline/resources.py
       - pipeline/robot.py
       - pipeline/schema.py
       - pipeline/stages/__init__.py
@@ -44,62 +46,7 @@ stages:
       - schemas
       - robots
       - pipeline/atomic.py
-      - pipeline/depth.py
-      - pipeline/detect.py
-      - pipeline/errors.py
-      - pipeline/geometry.py
-      - pipeline/orchestrate.py
-      - pipeline/params.py
-      - pipeline/records.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/sync.py
-      - pipeline/store.py
-      - pipeline/sync.py
-      - pipeline/yamlfile.py
-    params:
-      - sync.max_joint_gap_s
-      - sync.method
-      - sync.camera_time_offset_s
-    outs:
-      - data/sync
-  locate:
-    cmd: armpipe locate --ingest data/ingest --params params.yaml --out data/locate
-    deps:
-      - data/ingest
-      - schemas
-      - robots
-      - pipeline/atomic.py
-      - pipeline/depth.py
-      - pipeline/detect.py
-      - pipeline/errors.py
-      - pipeline/evidence.py
-      - pipeline/geometry.py
-      - pipeline/messages.py
-      - pipeline/orchestrate.py
-      - pipeline/params.py
-      - pipeline/records.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/locate.py
-      - pipeline/store.py
-      - pipeline/yamlfile.py
-    params:
-      - depth
-      - camera
-    outs:
-      - data/locate
-  gate:
-    cmd: armpipe gate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml --out data/gated.parquet
-    deps:
-      - data/ingest
-      - data/sync
-      - data/locate
-      - schemas
-      - robots
-      - pipeline/atomic.py
+      - pipeline/calibrate.py
       - pipeline/depth.py
       - pipeline/detect.py
       - pipeline/errors.py
@@ -111,9 +58,131 @@ stages:
       - pipeline/orchestrate.py
       - pipeline/params.py
       - pipeline/records.py
+      - pipeline/resources.py
       - pipeline/robot.py
       - pipeline/schema.py
+      - pipeline/split.py
       - pipeline/stages/__init__.py
+      - pipeline/stages/calibrate.py
+      - pipeline/stages/locate.py
+      - pipeline/stages/sync.py
+      - pipeline/stats.py
+      - pipeline/store.py
+      - pipeline/sync.py
+      - pipeline/yamlfile.py
+    params:
+      - sync
+    outs:
+      - data/sync
+  locate:
+    cmd: armpipe locate --ingest data/ingest --params params.yaml --out data/locate
+    deps:
+      - data/ingest
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/calibrate.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/evidence.py
+      - pipeline/gate.py
+      - pipeline/geometry.py
+      - pipeline/kinematics.py
+      - pipeline/messages.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/resources.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/split.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/calibrate.py
+      - pipeline/stages/locate.py
+      - pipeline/stages/sync.py
+      - pipeline/stats.py
+      - pipeline/store.py
+      - pipeline/sync.py
+      - pipeline/yamlfile.py
+    params:
+      - depth
+      - camera
+    outs:
+      - data/locate
+  calibrate:
+    cmd: armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml --out data
+    deps:
+      - data/ingest
+      - data/sync
+      - data/locate
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/calibrate.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/evidence.py
+      - pipeline/gate.py
+      - pipeline/geometry.py
+      - pipeline/kinematics.py
+      - pipeline/messages.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/resources.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/split.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/calibrate.py
+      - pipeline/stages/gate.py
+      - pipeline/stages/locate.py
+      - pipeline/stages/recording.py
+      - pipeline/stages/summarize.py
+      - pipeline/stages/sync.py
+      - pipeline/stats.py
+      - pipeline/store.py
+      - pipeline/sync.py
+      - pipeline/yamlfile.py
+    params:
+      - calibrate
+      - camera
+      - sync
+      - gate.model
+      - split
+      - robot
+    outs:
+      - data/calibration
+  gate:
+    cmd: armpipe gate --ingest data/ingest --sync data/sync --locate data/locate --calibration data/calibration --params params.yaml --out data/gated.parquet
+    deps:
+      - data/ingest
+      - data/sync
+      - data/locate
+      - data/calibration
+      - schemas
+      - robots
+      - pipeline/atomic.py
+      - pipeline/calibrate.py
+      - pipeline/depth.py
+      - pipeline/detect.py
+      - pipeline/errors.py
+      - pipeline/evidence.py
+      - pipeline/gate.py
+      - pipeline/geometry.py
+      - pipeline/kinematics.py
+      - pipeline/messages.py
+      - pipeline/orchestrate.py
+      - pipeline/params.py
+      - pipeline/records.py
+      - pipeline/resources.py
+      - pipeline/robot.py
+      - pipeline/schema.py
+      - pipeline/split.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/calibrate.py
       - pipeline/stages/gate.py
       - pipeline/stages/locate.py
       - pipeline/stages/recording.py
@@ -126,8 +195,10 @@ stages:
     params:
       - robot
       - gate
-      - camera.world_frame
+      - camera
+      - sync
       - topics
+      - calibrate.enabled
     outs:
       - data/gated.parquet
   split:
@@ -144,6 +215,7 @@ stages:
       - pipeline/orchestrate.py
       - pipeline/params.py
       - pipeline/records.py
+      - pipeline/resources.py
       - pipeline/robot.py
       - pipeline/schema.py
       - pipeline/split.py
@@ -162,15 +234,18 @@ stages:
       - schemas
       - robots
       - pipeline/atomic.py
+      - pipeline/calibrate.py
       - pipeline/depth.py
       - pipeline/detect.py
       - pipeline/errors.py
       - pipeline/export.py
       - pipeline/geometry.py
+      - pipeline/ik_refine.py
       - pipeline/kinematics.py
       - pipeline/models.py
       - pipeline/params.py
       - pipeline/records.py
+      - pipeline/resources.py
       - pipeline/robot.py
       - pipeline/schema.py
       - pipeline/split.py
@@ -188,19 +263,23 @@ stages:
     deps:
       - models
       - data/splits
+      - data/samples.parquet
       - schemas
       - robots
       - pipeline/atomic.py
+      - pipeline/calibrate.py
       - pipeline/depth.py
       - pipeline/detect.py
       - pipeline/errors.py
       - pipeline/evaluate.py
       - pipeline/export.py
       - pipeline/geometry.py
+      - pipeline/ik_refine.py
       - pipeline/kinematics.py
       - pipeline/models.py
       - pipeline/params.py
       - pipeline/records.py
+      - pipeline/resources.py
       - pipeline/robot.py
       - pipeline/schema.py
       - pipeline/split.py
@@ -210,13 +289,13 @@ stages:
       - pipeline/yamlfile.py
     params:
       - robot
-      - train.label_source
+      - train
     outs:
       - data/eval/figures
-      - data/eval/plots:         # plot data; how to draw it is the top-level plots: below
+      - data/eval/plots:  # plot data; how to draw it is the top-level plots: below
           cache: false
     metrics:
-      - data/eval/headline.json:   # the short line: accepted share, median RMSE, FK/IK medians
+      - data/eval/headline.json:  # the short line: accepted share, median RMSE, FK/IK medians
           cache: false
       - data/eval/metrics.json:
           cache: false
@@ -226,11 +305,13 @@ stages:
       - data/ingest
       - data/sync
       - data/locate
+      - data/calibration
       - data/samples.parquet
       - data/eval/metrics.json
       - schemas
       - robots
       - pipeline/atomic.py
+      - pipeline/calibrate.py
       - pipeline/depth.py
       - pipeline/detect.py
       - pipeline/errors.py
@@ -243,18 +324,13 @@ stages:
       - pipeline/orchestrate.py
       - pipeline/params.py
       - pipeline/records.py
-      - pipeline/report/__init__.py
-      - pipeline/report/common.py
-      - pipeline/report/contact.py
-      - pipeline/report/context.py
-      - pipeline/report/model.py
-      - pipeline/report/page.py
-      - pipeline/report/qa.py
-      - pipeline/report/sections.py
+      - pipeline/report
+      - pipeline/resources.py
       - pipeline/robot.py
       - pipeline/schema.py
       - pipeline/split.py
       - pipeline/stages/__init__.py
+      - pipeline/stages/calibrate.py
       - pipeline/stages/gate.py
       - pipeline/stages/locate.py
       - pipeline/stages/recording.py
@@ -264,10 +340,9 @@ stages:
       - pipeline/stats.py
       - pipeline/store.py
       - pipeline/sync.py
-      - pipeline/templates        # the report's Jinja2 templates (not an import)
+      - pipeline/templates
       - pipeline/yamlfile.py
     params:
-      - qa
       - topics
       - camera
       - sync
@@ -276,6 +351,8 @@ stages:
       - detect
       - depth
       - robot
+      - qa
+      - calibrate.enabled
     outs:
       - qa
 
