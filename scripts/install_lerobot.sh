@@ -14,7 +14,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PIP=.venv/bin/pip
-if ! ldconfig -p | grep -q 'libavcodec\.so\.59'; then
+if ! ldconfig -p | grep 'libavcodec\.so\.59' >/dev/null; then
   if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
     apt-get update -qq >/dev/null
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
