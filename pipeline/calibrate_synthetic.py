@@ -33,6 +33,7 @@ class SyntheticSession:
     time_offset_s: float = 0.0
     led_optical_true: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     outlier: np.ndarray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
+    encoder_at_sense: FloatArray = field(default_factory=lambda: np.zeros((0, 6)), repr=False)  # unquantised
 
 
 def synthetic_session(
@@ -104,6 +105,7 @@ def synthetic_session(
         time_offset_s=time_offset_s,
         led_optical_true=led_opt_true,
         outlier=outlier & visible,
+        encoder_at_sense=trajectory.commanded(sense_s)[0],
     )
 
 
