@@ -160,8 +160,32 @@ class TrainParams:
     calibrated_robot: str = ""  # label_source calibrated: a calibration's robot.yaml or folder ("": the run's)
 
 
+@dataclass(frozen=True)
+class QaParams:
+    """``qa:``: when the QA report's verdict says NEEDS ATTENTION (pipeline/report/qa.py uses them)."""
+
+    min_accepted_share: float = spec(0.7, lo=0.0, hi=1.0)  # accepted / all frames below this
+    gate_margin_m: float = spec(0.005, above=0.0)  # "just above the gate": allow_rmse < RMSE <= allow_rmse + this
+    max_near_gate_share: float = spec(0.1, lo=0.0, hi=1.0)  # share of gated frames just above the gate
+    min_split_trajectories: int = spec(3, lo=0)  # per split (train, val, test), fewer than this
+    min_split_frames: int = spec(50, lo=0)  # per split, fewer accepted frames than this
+    offset_min_m: float = spec(0.005, above=0.0)  # camera-minus-FK mean on an axis at least this large ...
+    offset_min_ratio: float = spec(2.0, lo=0.0)  # ... and this many standard deviations: "systematic offset"
+    constant_joint_std_rad: float = spec(1e-3, above=0.0)  # a joint whose std over accepted frames is below this
+    max_failed_recordings: int = spec(0, lo=0)  # more failed recordings than this
+    allow_camera_from_params: bool = False  # camera pose from params' world_to_camera_link instead of /tf_static
+
+    @classmethod
+    def from_mapping(cls, section: Any) -> QaParams:
+        """From a bare ``qa:`` mapping (None: defaults), checked like params.yaml."""
+        return cls() if section is None else section_dataclass(cls, section, "qa")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
 # Sections whose dataclass lives with the code that uses it (module, class); absent ones are read raw.
-_EXTERNAL_SECTIONS = {"qa": ("pipeline.report.qa", "QaParams"), "calibrate": ("pipeline.calibrate", "CalibrateParams")}
+_EXTERNAL_SECTIONS = {"calibrate": ("pipeline.calibrate", "CalibrateParams")}
 
 
 def _external_section(name: str) -> type | None:
@@ -191,7 +215,7 @@ class Params:
     gate: GateParams = GateParams()
     split: SplitParams = SplitParams()
     train: TrainParams = TrainParams()
-    qa: Any = None
+    qa: QaParams = QaParams()
     calibrate: Any = None
     base_dir: Path = field(default=Path("."), metadata={"internal": True})
     source: str | None = field(default=None, metadata={"internal": True})
@@ -242,7 +266,7 @@ def plain(value: Any) -> Any:
 
 def defaults() -> dict[str, Any]:
     """The default parameters as plain data (what params.yaml must say)."""
-    return Params(qa=_default_external("qa"), calibrate=_default_external("calibrate")).raw
+    return Params(calibrate=_default_external("calibrate")).raw
 
 
 def _default_external(name: str) -> Any:
