@@ -42,6 +42,9 @@ class RecordingReader(Protocol):
     problems: list[str]
     truncated: bool
 
+    @property
+    def skipped_messages(self) -> dict[str, int]: ...  # topic -> messages skipped as unusable so far
+
     def topics(self) -> dict[str, TopicInfo]: ...
 
     def messages(self, topics: Collection[str] | None = None) -> Iterator[Message]: ...

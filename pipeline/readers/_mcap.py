@@ -183,7 +183,7 @@ class McapSource:
         counts: dict[int, int] = {}
         complete = False
         try:
-            for group in self._record_groups(stop_at_data_end=True):
+            for group in self._record_groups():
                 for item in group:
                     if isinstance(item, tuple):
                         counts[item[1]] = counts.get(item[1], 0) + 1
@@ -344,15 +344,13 @@ class McapSource:
         except DAMAGE_ERRORS:
             return "unknown number of"
 
-    def _record_groups(
-        self, stop_at_data_end: bool, on_damaged_chunk: Callable[[int, memoryview, str], None] | None = None
-    ) -> Iterator[Group]:
+    def _record_groups(self, on_damaged_chunk: Callable[[int, memoryview, str], None] | None = None) -> Iterator[Group]:
         """The data section in file order: one list per chunk (its Schema, Channel and Message records;
         messages as ``(log_time, channel_id, payload)``), one single-item list per record outside chunks.
 
         Ends at the Data End record (or the Footer). Raises ``_Cut`` where the file ends early, where a
         record is not one (opcode 0x00) and where the zero tail begins; a chunk that fails to decompress or
-        its CRC check is passed to ``on_damaged_chunk(offset, reason)`` and skipped (when it runs into the
+        its CRC check is passed to ``on_damaged_chunk(offset, content, reason)`` and skipped (when it runs into the
         zero tail, the cut is reported instead).
         """
         size = self._size
@@ -404,7 +402,7 @@ class McapSource:
                 yield [(log_time, channel_id, content[MESSAGE_FIXED.size :])]
             elif opcode in (OPCODE_SCHEMA, OPCODE_CHANNEL):
                 yield [parse_definition(opcode, content)]
-            elif opcode == OPCODE_FOOTER or (opcode == OPCODE_DATA_END and stop_at_data_end):
+            elif opcode in (OPCODE_FOOTER, OPCODE_DATA_END):  # the summary repeats what the data held
                 return
 
     def _sequential_batches(
@@ -418,7 +416,7 @@ class McapSource:
         read = 0
         unknown_channel = 0
         last_log_time: int | None = None
-        groups = self._record_groups(stop_at_data_end=True, on_damaged_chunk=self._report_damaged_chunk)
+        groups = self._record_groups(on_damaged_chunk=self._report_damaged_chunk)
         while True:
             try:
                 group = next(groups)
