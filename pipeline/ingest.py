@@ -117,6 +117,9 @@ class _FrameColumns:
         self.window_u0 = array("q")
         self.window_v0 = array("q")
         self.windows: list[bytes] = []
+        # the depth window around the detector's runner-up (frame -> (window, u0, v0)), for the frames that
+        # have one: the locate stage's cross-frame checks may take the runner-up instead
+        self.alt_windows: dict[int, tuple[bytes, int, int]] = {}
 
     def __len__(self) -> int:
         return len(self.stamp_ns)
@@ -185,6 +188,10 @@ class _Pairer:
         if frames.led_found[idx]:
             win, u0, v0 = _window_m(raw, scale, frames.floats["led_u"][idx], frames.floats["led_v"][idx])
             frames.set_depth(idx, win.tobytes(), u0, v0, depth_stamp)
+            alt_u, alt_v = frames.floats["led_alt_u"][idx], frames.floats["led_alt_v"][idx]
+            if np.isfinite(alt_u) and np.isfinite(alt_v):
+                alt, alt_u0, alt_v0 = _window_m(raw, scale, alt_u, alt_v)
+                frames.alt_windows[idx] = (alt.tobytes(), alt_u0, alt_v0)
         else:
             frames.set_depth(idx, b"", -1, -1, depth_stamp)
 
@@ -465,6 +472,10 @@ def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
     df["window_u0"] = np.array(kept.window_u0, dtype=np.int64)
     df["window_v0"] = np.array(kept.window_v0, dtype=np.int64)
     df["depth_window"] = kept.windows
+    alt = [kept.alt_windows.get(i, (b"", -1, -1)) for i in range(n)]
+    df["alt_depth_window"] = [w for w, _, _ in alt]
+    df["alt_window_u0"] = np.array([u0 for _, u0, _ in alt], dtype=np.int64)
+    df["alt_window_v0"] = np.array([v0 for _, _, v0 in alt], dtype=np.int64)
     df["crop"] = kept.crops if len(kept.crops) == n else [b""] * n
     df["thumbnail"] = kept.thumbnails if len(kept.thumbnails) == n else [b""] * n
     # frame_index: color frames in header-stamp order (log order breaks ties)

@@ -168,3 +168,39 @@ def test_cross_frame_checks_keep_a_dwelling_led_and_mark_a_jump() -> None:
     result = cross_frame_checks(u, v, found, stamps, DetectParams())
     assert not result.static_false.any() and result.found.all()
     assert result.jump.tolist() == [i == 45 for i in range(n)]
+
+
+def test_a_hard_recording_through_the_pipeline_matches_its_truth(tmp_path) -> None:
+    """End to end (simulate_session -> process_recording): the wired checks and flags reach samples."""
+    from pipeline.params import load_params
+    from pipeline.simulate import SceneEffects, SimConfig, simulate_session
+    from pipeline.orchestrate import process_recording
+
+    config = SimConfig(
+        duration_s=4.0,
+        seed=2,
+        width=320,
+        height=240,
+        color_encoding="jpeg",
+        jpeg_quality=75,
+        effects=SceneEffects.hard(),
+    )
+    result = simulate_session(tmp_path / "hard.mcap", config)
+    params = load_params("params.yaml")
+    samples = process_recording(result.recording, params, params.load_robot()).samples
+    m = samples.merge(pd.read_parquet(result.truth), on="stamp_ns", suffixes=("", "_true"), validate="one_to_one")
+    occluded = m["occluded_fraction"] > 0
+    assert occluded.sum() >= 5
+    assert (m.loc[occluded, "led_occluded"] | (m.loc[occluded, "status"] == "led_not_found")).all()
+    assert not m.loc[~occluded, "led_occluded"].any()
+    assert (m.loc[~m["led_visible"], "status"] == "led_not_found").all()  # neither reflection nor false LED
+    clear = m["led_visible"] & ~occluded & m["led_u"].notna()
+    err = np.hypot(
+        m.loc[clear, "led_u"] - m.loc[clear, "led_u_true"], m.loc[clear, "led_v"] - m.loc[clear, "led_v_true"]
+    )
+    assert len(err) >= 80 and np.percentile(err, 95) <= 0.3
+    m = m[~m["near_gate"]]
+    for reason in ("led_not_found", "depth_invalid", "accepted"):
+        rows = m["expected_status"] == reason
+        assert (m.loc[rows, "status"] == reason).mean() >= 0.99, reason
+    assert not ((m["expected_status"] != "accepted") & (m["status"] == "accepted")).any()

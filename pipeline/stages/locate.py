@@ -95,6 +95,13 @@ def locate_stage(
     windows = frames["depth_window"].to_numpy()
     du_all = u - frames["window_u0"].to_numpy(np.float64)
     dv_all = v - frames["window_v0"].to_numpy(np.float64)
+    # frames that took the runner-up (a static false LED was chosen first) read the runner-up's window
+    swapped = found & checked.static_false
+    if swapped.any() and "alt_depth_window" in frames.columns:
+        windows = windows.copy()
+        windows[swapped] = frames["alt_depth_window"].to_numpy()[swapped]
+        du_all[swapped] = u[swapped] - frames["alt_window_u0"].to_numpy(np.float64)[swapped]
+        dv_all[swapped] = v[swapped] - frames["alt_window_v0"].to_numpy(np.float64)[swapped]
     with_window = np.flatnonzero(found & has_depth & np.array([len(b) > 0 for b in windows], dtype=bool))
     if with_window.size:
         stacked = np.stack([window_array(windows[i]) for i in with_window])
