@@ -128,6 +128,18 @@ def ik_figures(robot, epochs: int) -> tuple[np.ndarray, np.ndarray]:
         return err, err[behind]
 
 
+def sag_mm(robot) -> float:
+    """Median LED displacement (mm) from the simulator's default gravity sag, over random joints in limits."""
+    from pipeline.kinematics import tool2world
+    from pipeline.simulate.motion import gravity_sag
+    from pipeline.simulate.session import SimConfig
+
+    q = np.random.default_rng(0).uniform(robot.lower, robot.upper, (5000, 6))
+    sag = gravity_sag(robot, q, np.asarray(SimConfig().sag_rad_per_m))
+    moved = tool2world(robot, q + sag)[:, :3, 3] - tool2world(robot, q)[:, :3, 3]
+    return float(np.median(np.linalg.norm(moved, axis=1)) * 1000)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=3)
@@ -169,6 +181,11 @@ def main() -> None:
         f"{rep['before']['distance_mm']['median']:.2f} mm, after {rep['after']['distance_mm']['median']:.2f} mm,"
         f" inliers {rep['inlier_fraction']:.3f}"
     )
+    gate_p95 = [r["holdout_report"]["after_inliers"]["gate_rmse_mm"]["p95"] for r in results]
+    print(
+        "  held-out gate RMSE p95 after calibration, inliers (mm, per seed): " + ", ".join(f"{v:.2f}" for v in gate_p95)
+    )
+    print(f"  gravity sag (simulator default) moves the LED by {sag_mm(robot):.1f} mm median over the joint box")
     print(f"  fixed as unobservable (seed 0): {', '.join(sorted(results[0]['fixed']))}")
     print("  condition number of the fitted parameters: " + ", ".join(f"{r['cond']:.0f}" for r in results))
     frames, seconds = timing(robot)
