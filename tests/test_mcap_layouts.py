@@ -5,7 +5,8 @@ streams: all 1650 over the ROS 2 talker recorded by ROS 2's own recorder (../sha
 them over the test suite's multi-topic camera stream. Before the reader took missing channels and schemas
 from the data section and bounded records by their length, 954 of the 1650 talker layouts failed: 762 read
 no message at all (no repeated channels, or padded records inside chunks) and 192 decoded none (no
-repeated schemas).
+repeated schemas). Padded only outside chunks, as the conformance suite pads, 576 failed (384 + 192, the
+figures of issue 10).
 """
 
 from __future__ import annotations
