@@ -25,6 +25,7 @@ app = typer.Typer(
 )
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 EXIT_INTERNAL = 1
 ParamsOpt = Annotated[Path, typer.Option("--params", help="params YAML (default: ./params.yaml)")]
 log = logging.getLogger(__name__)
@@ -429,6 +430,8 @@ def main(argv: list[str] | None = None) -> None:
 
         install_signal_handlers()
         code = app(args=argv, prog_name="armpipe", standalone_mode=False)  # returns typer.Exit's code
+        if code == EXIT_INTERRUPTED:  # typer turns Ctrl-C into a silent exit code 130
+            typer.echo("armpipe: interrupted; workers stopped, no partial output kept", err=True)
         sys.exit(code if isinstance(code, int) else 0)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)

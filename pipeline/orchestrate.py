@@ -75,6 +75,45 @@ def _worker_init() -> None:
     configure_from_env()
 
 
+@contextmanager
+def _workers_ignore_sigint() -> Iterator[None]:
+    """Start worker processes with SIGINT ignored, so a Ctrl-C to the terminal's process group reaches only
+    this process (a spawned Python keeps an ignored SIGINT ignored, even while it is still importing).
+
+    The workers start on the first submit; SIGINT is ignored here until then, and restored right after.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    restored = False
+
+    def restore() -> None:
+        nonlocal restored
+        if not restored:
+            signal.signal(signal.SIGINT, previous)
+            restored = True
+
+    _SPAWN_HOOK.append(restore)
+    try:
+        yield
+    finally:
+        _SPAWN_HOOK.remove(restore)
+        restore()
+
+
+_SPAWN_HOOK: list[Callable[[], None]] = []
+
+
+def _spawned() -> None:
+    """Called once the pool's workers are started: the parent takes SIGINT again."""
+    for hook in list(_SPAWN_HOOK):
+        hook()
+
+
 def _stop_workers(pool: Executor) -> None:
     processes = getattr(pool, "_processes", None) or {}
     for proc in list(processes.values()):
@@ -203,7 +242,8 @@ def _executor(cluster: str | None, n_recordings: int, tls: ClusterTLS | None = N
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
     try:
-        yield pool
+        with _workers_ignore_sigint():
+            yield pool
     except BaseException:  # interrupted, terminated or failed: no worker outlives the run
         _stop_workers(pool)
         raise
@@ -231,6 +271,7 @@ def process_batch(
             threads = 1 if cluster is None else 2
             work = process_one if cluster is None else process_one_wire
             futures = {pool.submit(work, str(p), params, robot, threads): i for i, p in enumerate(paths)}
+            _spawned()
             for fut in as_completed(futures):
                 i = futures[fut]
                 try:

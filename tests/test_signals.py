@@ -1,7 +1,9 @@
-"""SIGTERM stops `armpipe run` and its workers within seconds: one line, no traceback, no orphan."""
+"""SIGTERM (to the process) and Ctrl-C (SIGINT to its process group) stop `armpipe run` and its workers
+within seconds: one line, no traceback, no orphan."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import signal
 import subprocess
@@ -17,7 +19,7 @@ ARMPIPE = str(Path(sys.executable).parent / "armpipe")
 SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143)], ids=["SIGTERM"])
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "Ctrl-C"])
 def test_a_signal_stops_the_run_and_its_workers(tmp_path, sig, code):
     for name in ("a", "b"):
         shutil.copy2(SAMPLE, tmp_path / f"session_{name}.mcap")
@@ -38,6 +40,7 @@ def test_a_signal_stops_the_run_and_its_workers(tmp_path, sig, code):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,  # its own process group, as a shell job has
     )
     parent = psutil.Process(proc.pid)
     deadline = time.monotonic() + 120
@@ -49,7 +52,10 @@ def test_a_signal_stops_the_run_and_its_workers(tmp_path, sig, code):
         time.sleep(0.1)
     assert len(workers) >= 2 and proc.poll() is None, "the run ended before its workers started"
     time.sleep(0.5)
-    proc.send_signal(sig)
+    if sig == signal.SIGINT:
+        os.killpg(proc.pid, sig)  # what Ctrl-C in a terminal does: the run and its workers all get it
+    else:
+        proc.send_signal(sig)
     _, stderr = proc.communicate(timeout=30)
     assert proc.returncode == code, stderr
     lines = [line for line in stderr.strip().splitlines() if line.strip()]
