@@ -38,16 +38,18 @@ TINY = {
     "synth_samples": 0,
     "batch_size": 64,
     "learning_rate": 0.01,
+    "ik_refine_steps": 2,  # as tests/test_train.py's TINY: each step adds seconds of ONNX export
 }
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 SPLIT_ROWS = {"train": 800, "val": 200, "test": 200}
 # What TINY's models reach on these splits (through onnxruntime), measured 2026-12-16 on the 2-core CPU with
 # one torch thread: FK median position error 68.7 / 75.8 / 75.0 mm (train / val / test), IK FK(IK(pose))
-# median 44.4 / 49.4 / 46.5 mm. The bounds are about twice the worst of those: a 2x regression fails.
+# median 22.4 / 21.9 / 20.8 mm (2 refinement steps in ik.onnx; the network alone: 44.4 / 49.4 / 46.5 mm).
+# The bounds are about twice the worst of those: a 2x regression fails.
 # (Orientation: these tiny models are near chance, ~120 deg median, so no level is asserted; the values
 # are checked against an independent recomputation instead.)
 EVAL_FK_MEDIAN_MM = 150.0
-EVAL_IK_MEDIAN_MM = 100.0
+EVAL_IK_MEDIAN_MM = 45.0
 
 
 @pytest.fixture(scope="module")

@@ -79,12 +79,13 @@ def trained(tmp_path_factory, splits_dir):
 
 # What TINY reaches on the 1500/300 synthetic splits (val, through onnxruntime), measured 2026-12-16 on the
 # 2-core CPU (torch 2.13.0, one thread; training is deterministic there): FK median 36.6 mm (a trivial
-# predictor: 204 mm), FK median orientation 27.0 deg, IK median FK(IK(pose)) 16.0 mm (trivial: 256 mm).
+# predictor: 204 mm), FK median orientation 27.0 deg, IK median FK(IK(pose)) 13.9 mm with TINY's 2 refinement
+# steps in ik.onnx (16.0 mm without; trivial: 256 mm).
 # The bounds are about twice those, so that a 2x regression fails (bench/bench_models.py measures the full
 # configuration's levels).
 TINY_FK_MEDIAN_MM = 75.0
 TINY_FK_ORIENTATION_MEDIAN_DEG = 55.0
-TINY_IK_MEDIAN_MM = 32.0
+TINY_IK_MEDIAN_MM = 28.0
 
 
 def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
