@@ -17,7 +17,8 @@ import pytest
 from led_scenes import SceneRenderer, hard_figures, hard_scene
 
 from pipeline.detect import DetectParams, cross_frame_checks, detect_led
-from pipeline.simulate.render import _blend_disk
+from pipeline.simulate.effects import led_emission_patch
+from pipeline.simulate.render import _blend_disk, draw_scene
 
 SEEDS = (2, 3, 6)
 NS = 1_000_000_000
@@ -89,8 +90,6 @@ def test_without_the_contrast_test_a_reflection_on_the_table_passes_as_an_led() 
     frame = scenes.color(rng, None).astype(np.float64)
     frame[120:, :] = 95.0 + rng.normal(0, 3, frame[120:].shape)  # a bright table
     spot = np.zeros_like(frame)
-    from pipeline.simulate.effects import led_emission_patch
-
     bounds = (140, 180, 150, 190)
     light = led_emission_patch(bounds, np.array([[160.3, 170.6]]), 2.7, 0.45)
     spot[150:190, 140:180] = light
@@ -109,8 +108,6 @@ def test_centroid_beside_a_step_edge_is_not_pulled_to_the_bright_side() -> None:
         edge_col = int(uv[0]) + 3 + k % 3  # a wall 3-5 px right of the LED, 60 levels brighter
         frame[:, edge_col:] += 60.0
         image = np.clip(np.rint(frame), 0, 255).astype(np.uint8)
-        from pipeline.simulate.render import draw_scene
-
         image = draw_scene(image, uv, led_radius_px=1.6)
         det = detect_led(image, DetectParams())
         assert det.found
@@ -172,9 +169,9 @@ def test_cross_frame_checks_keep_a_dwelling_led_and_mark_a_jump() -> None:
 
 def test_a_hard_recording_through_the_pipeline_matches_its_truth(tmp_path) -> None:
     """End to end (simulate_session -> process_recording): the wired checks and flags reach samples."""
+    from pipeline.orchestrate import process_recording
     from pipeline.params import load_params
     from pipeline.simulate import SceneEffects, SimConfig, simulate_session
-    from pipeline.orchestrate import process_recording
 
     config = SimConfig(
         duration_s=4.0,
