@@ -167,7 +167,8 @@ def test_two_fresh_runs_give_byte_identical_outputs(batch_dir, reference_out, tm
 # Where a kill lands is chosen by what the run has left on disk, not by a delay (a delay lands anywhere, or after
 # the end, on a loaded machine): "reading" as soon as the output folder exists (the recordings are being read, no
 # output yet), "dataset" as soon as samples.parquet is there (the split files are being written), "report" as
-# soon as qa/summary.json is there (the report, the last file, is being made).
+# soon as qa/summary.json is there (the report, the last file, is being made). The three kills hit three runs in
+# a row on one folder, each restarted over what the one before left, then one run finishes it.
 KILL_WHEN = {
     "reading": lambda out: out.is_dir(),
     "dataset": lambda out: (out / "samples.parquet").exists(),
@@ -180,11 +181,8 @@ def _final_outputs(out: Path) -> list[str]:
     return sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and not p.name.startswith("."))
 
 
-@pytest.mark.parametrize("kill_when", list(KILL_WHEN))
-def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uninterrupted_run(
-    batch_dir, reference_out, tmp_path, kill_when
-):
-    out = tmp_path / "killed"
+def _run_and_kill(batch_dir: Path, out: Path, kill_when: str) -> list[str]:
+    """Start a run into ``out``, SIGKILL it at ``kill_when``; prove it was cut there; return what it left."""
     proc = subprocess.Popen(
         [*ARMPIPE, "run", *map(str, _recordings_only(batch_dir)), "--out", str(out), "--skip-train", "--no-progress"],
         cwd=REPO,
@@ -201,23 +199,29 @@ def test_a_run_killed_with_sigkill_and_restarted_ends_with_the_outputs_of_an_uni
     proc.wait()
     assert running and reached(out), f"the run ended (exit {proc.returncode}) before the {kill_when} point"
     assert proc.returncode == -signal.SIGKILL  # the kill, not the run's own end, stopped it
-    # what the kill left: the run was cut where intended, and never half a file under a final name
     left = _final_outputs(out)
-    assert "qa/report.html" not in left, left  # the last output: the run had not finished
-    if kill_when == "reading":
-        assert "samples.parquet" not in left, left
-    else:
-        assert "samples.parquet" in left
-        assert len(pd.read_parquet(out / "samples.parquet")) == len(pd.read_parquet(reference_out / "samples.parquet"))
-    for name in left:
+    assert "qa/report.html" not in left, (kill_when, left)  # the last output: the run had not finished
+    for name in left:  # never half a file under a final name
         if name.endswith(".parquet"):
             pd.read_parquet(out / name)
         elif name.endswith(".json"):
             json.loads((out / name).read_text())
-    if kill_when == "report":
-        assert json.loads((out / "qa" / "summary.json").read_text()) == json.loads(
-            (reference_out / "qa" / "summary.json").read_text()
-        )
+    return left
+
+
+def test_runs_killed_with_sigkill_mid_run_and_restarted_end_with_the_outputs_of_an_uninterrupted_run(
+    batch_dir, reference_out, tmp_path
+):
+    out = tmp_path / "killed"
+    left = _run_and_kill(batch_dir, out, "reading")
+    assert left == [], left  # killed while reading: no output yet
+    left = _run_and_kill(batch_dir, out, "dataset")
+    assert "samples.parquet" in left
+    assert len(pd.read_parquet(out / "samples.parquet")) == len(pd.read_parquet(reference_out / "samples.parquet"))
+    left = _run_and_kill(batch_dir, out, "report")
+    assert json.loads((out / "qa" / "summary.json").read_text()) == json.loads(
+        (reference_out / "qa" / "summary.json").read_text()
+    )
     res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
     assert res.returncode == 0, res.stderr
     assert _files(out) == _files(reference_out)  # byte for byte, and no temporary or lock left behind
