@@ -108,6 +108,7 @@ stages:
     params:
       - depth
       - camera
+      - detect
     outs:
       - data/locate
   calibrate:

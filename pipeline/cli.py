@@ -437,7 +437,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(exc.exit_code)
     except PipelineError as err:
         typer.echo(f"armpipe: error: {safe_text(err)}", err=True)
-        sys.exit(EXIT_USAGE)
+        sys.exit(getattr(err, "exit_code", EXIT_USAGE))
     except _terminated():
         typer.echo("armpipe: terminated (SIGTERM); workers stopped, no partial output kept", err=True)
         sys.exit(143)

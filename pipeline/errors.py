@@ -11,6 +11,8 @@ class PipelineError(Exception):
     The message names the file, then the topic (when there is one), then the problem.
     """
 
+    exit_code = 2  # what the command line exits with
+
     def __init__(self, problem: str, *, path: str | Path | None = None, topic: str | None = None) -> None:
         self.problem = problem
         self.path = str(path) if path is not None else None
@@ -25,6 +27,12 @@ class PipelineError(Exception):
             parts.append(f"topic {self.topic}")
         parts.append(self.problem)
         return ": ".join(parts)
+
+
+class OutputError(PipelineError):
+    """The outputs could not be written (disk full, permissions): exit 1, the previous outputs unchanged."""
+
+    exit_code = 1
 
 
 class ConfigError(PipelineError):

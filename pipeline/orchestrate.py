@@ -375,7 +375,35 @@ def run_batch(
 
 
 def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage) -> BatchOutcome:
+    """Every output is written into a staging folder inside ``out_dir`` and moved into place only when all of
+    them are complete: a run that is killed, interrupted or runs out of disk leaves the previous outputs as they
+    were (and its staging folder, which the next run removes)."""
+    from pipeline.errors import OutputError
+    from pipeline.outdir import publish, remove_stale_staging, staging_dir
+
     remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
+    remove_stale_staging(out_dir)
+    work = staging_dir(out_dir)
+    try:
+        outcome = _run_stages(paths, params, robot, work, skip_train, cluster, tls, on_recording, on_stage)
+        publish(work, out_dir)
+    except OSError as err:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+        where = err.filename or out_dir
+        raise OutputError(
+            f"could not write the outputs ({err.strerror or err}); the previous outputs are unchanged", path=where
+        ) from None
+    except BaseException:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return outcome
+
+
+def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage) -> BatchOutcome:
     stage = on_stage or (lambda name: None)
     stage("ingest -> sync -> locate -> gate")
     from pipeline.stages.calibrate import first_pass_params, wants_calibration
@@ -524,7 +552,10 @@ def dvc_locate(ingest_dir: Path, params: Params, out: Path) -> None:
 
     camera = first_pass_params(params).camera
     recs = read_index(ingest_dir)["recordings"]
-    write_locate({rec: locate_stage(read_ingest(ingest_dir / rec), params.depth, camera) for rec in recs}, out)
+    write_locate(
+        {rec: locate_stage(read_ingest(ingest_dir / rec), params.depth, camera, detect=params.detect) for rec in recs},
+        out,
+    )
 
 
 def _results_from_disk(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Params) -> list:

@@ -84,3 +84,44 @@ def out_dir_lock(out: Path) -> Iterator[Path]:
                 lock.unlink()
         except OSError:
             pass
+
+
+STAGING_PREFIX = ".armpipe-staging-"
+
+
+def staging_dir(out: Path) -> Path:
+    """This run's staging folder inside ``out`` (same filesystem, so publishing is renames only)."""
+    path = out / f"{STAGING_PREFIX}{socket.gethostname()}-{os.getpid()}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def remove_stale_staging(out: Path) -> int:
+    """Remove staging folders of armpipe runs on this host whose process is gone; return how many."""
+    import shutil
+
+    removed = 0
+    if not out.is_dir():
+        return 0
+    for entry in out.iterdir():
+        if not (entry.name.startswith(STAGING_PREFIX) and entry.is_dir() and not entry.is_symlink()):
+            continue
+        host, _, pid = entry.name[len(STAGING_PREFIX) :].rpartition("-")
+        if not _holder_alive(f"{host}:{pid}"):
+            shutil.rmtree(entry, ignore_errors=True)
+            removed += 1
+    return removed
+
+
+def publish(work: Path, out: Path) -> None:
+    """Move every file of ``work`` to the same place under ``out`` (each an atomic rename), the QA report
+    last, then remove ``work``."""
+    files = sorted(p for p in work.rglob("*") if p.is_file())
+    files.sort(key=lambda p: (p.relative_to(work).parts[0] == "qa", str(p)))
+    for src in files:
+        dest = out / src.relative_to(work)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, dest)
+    import shutil
+
+    shutil.rmtree(work, ignore_errors=True)

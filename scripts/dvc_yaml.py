@@ -37,7 +37,7 @@ stages = {
     "locate": dict(
         cmd="armpipe locate --ingest data/ingest --params params.yaml --out data/locate",
         deps=["data/ingest"],
-        params=["depth", "camera"],
+        params=["depth", "camera", "detect"],
         outs=["data/locate"],
     ),
     "calibrate": dict(

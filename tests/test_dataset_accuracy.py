@@ -17,10 +17,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline.orchestrate import process_recording
 from pipeline.params import load_params
 from pipeline.schema import STATUSES, to_table
 from pipeline.simulate import SimConfig, simulate_session
-from pipeline.stages import process_recording
 
 FORMATS = {"mcap": ".mcap", "mcap-ros1": ".mcap", "bag": ".bag", "rosbag2": "", "rosbag2-mcap": ""}
 
@@ -90,11 +90,10 @@ def test_led_world_position_error_is_a_tenth_of_a_millimetre_median(processed_ra
 def _joint_errors(rec, truth, params, robot):
     """Per-frame max joint error of armpipe's interpolation and of nearest-sample pairing against the encoder
     signal at the image stamp, for frames where the arm moves fast (> 0.5 rad/s on some joint)."""
-    from pipeline.ingest import ingest_recording
-    from pipeline.stages import finish_recording
+    from pipeline.stages import finish_recording, ingest_stage
     from pipeline.sync import nearest_joints, order_by_stamp
 
-    ing = ingest_recording(rec, params, robot.joint_names)
+    ing = ingest_stage(rec, params, robot.joint_names)
     m = _merge(finish_recording(ing, params, robot).samples, truth)
     signal = m[[f"encoder_joint_{i}" for i in range(1, 7)]].to_numpy()
     speed = np.abs(np.gradient(signal, m["stamp_ns"].to_numpy() * 1e-9, axis=0)).max(axis=1)

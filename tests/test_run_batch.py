@@ -164,6 +164,11 @@ def test_two_fresh_runs_give_byte_identical_outputs(batch_dir, reference_out, tm
     assert _files(out) == _files(reference_out)
 
 
+def _staged(out: Path, name: str) -> bool:
+    """Whether the run's staging folder (where every output is written before it is moved into place) has it."""
+    return any((d / name).exists() for d in out.glob(".armpipe-staging-*"))
+
+
 # Where a kill lands is chosen by what the run has left on disk, not by a delay (a delay lands anywhere, or after
 # the end, on a loaded machine): "reading" as soon as the output folder exists (the recordings are being read, no
 # output yet), "dataset" as soon as samples.parquet is there (the split files are being written), "report" as
@@ -235,3 +240,31 @@ def test_two_recordings_with_one_stem_are_refused_before_any_work(batch_dir, tmp
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "share the name 'session_a'" in res.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_run_that_cannot_write_its_outputs_leaves_the_previous_ones_and_says_so(batch_dir, reference_out, tmp_path):
+    """Disk full while the report is written: one line, exit 1, the earlier run's outputs byte-identical."""
+    import errno
+    import shutil
+
+    out = tmp_path / "full"
+    shutil.copytree(reference_out, out)
+    before = _files(out)
+    script = (
+        "import errno, sys\n"
+        "import pipeline.report as report\n"
+        "def full(*a, **k):\n"
+        "    raise OSError(errno.ENOSPC, 'No space left on device', str(a[0]))\n"
+        "report.write_report = full\n"
+        "from pipeline.cli import main\n"
+        "main(sys.argv[1:])\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", script, "run", *map(str, _recordings_only(batch_dir)), "--out", str(out),
+         "--skip-train", "--no-progress"],
+        cwd=REPO, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert res.returncode == 1, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "could not write the outputs (No space left on device)" in lines[0], res.stderr
+    assert errno.ENOSPC and _files(out) == before
