@@ -18,7 +18,7 @@ sync:
   max_joint_gap_s: 0.1          # a frame farther than this from joint samples on either side gets no_joint_state
   depth_tolerance_s: 0.005      # depth partner: same header stamp, else nearest within this
   pairing_window_s: 1.0         # how long (log time) a frame waits for its partner; bounds memory
-  method: linear                # joints at the image stamp: linear | local_quadratic
+  method: local_quadratic       # joints at the image stamp: local_quadratic (5 samples a side, linear at gaps and kinks) | linear
   camera_time_offset_s: 0.0     # header stamp = sense time + offset (joints at stamp - offset) | calibrated
 detect:
   core_min_value: 200           # V (0-255) a saturated LED core must reach

@@ -87,7 +87,7 @@ class SyncParams:
     max_joint_gap_s: float = spec(0.1, above=0.0)
     depth_tolerance_s: float = spec(0.005, lo=0.0)
     pairing_window_s: float = spec(1.0, above=0.0)
-    method: str = spec("linear", choices=("linear", "local_quadratic"))
+    method: str = spec("local_quadratic", choices=("linear", "local_quadratic"))
     # header stamp = sense time + offset: joints are taken at stamp - offset ("calibrated": from calibration)
     camera_time_offset_s: float | str = spec(0.0, lo=-1.0, hi=1.0, choices=("calibrated",))
 
