@@ -61,7 +61,7 @@ from pipeline.models import (
     rotation_from_rpy,
     safe_scale,
 )
-from pipeline.params import Params
+from pipeline.params import Params, TrainParams
 from pipeline.robot import Robot
 from pipeline.schema import SPLITS
 from pipeline.split import JOINT_COLUMNS
@@ -76,35 +76,39 @@ IK_POSITION_SCALE_M = 0.1
 _DISTANCE_EPS = 1e-8
 
 
+_DEFAULT = TrainParams()
+
+
 @dataclass(frozen=True)
 class TrainConfig:
-    """The ``train`` section of params.yaml, validated."""
+    """The ``train`` section as training uses it (the seed recipe flattened); its defaults are
+    pipeline.params.TrainParams's, written once there."""
 
-    label_source: str = "fk"
-    architecture: str = "default"
-    hidden: tuple[int, ...] = (256, 256, 256, 256)
-    ik_hidden: tuple[int, ...] = (256, 256, 256, 256)
-    activation: str = "silu"
-    epochs: int = 200
-    ik_epochs: int = 150
-    batch_size: int = 256
-    learning_rate: float = 0.003
-    weight_decay: float = 0.0001
-    patience: int = 30
-    seed: int = 42
-    synth_samples: int = 20000
-    synth_joint_noise_rad: float = 0.0
-    feature_floor: float = 0.1
-    position_floor_m: float = 0.01
-    ik_rotation_weight: float = 0.3
-    ik_limit_weight: float = 10.0
-    threads: int = 1
-    seed_epochs: int = 50
-    seed_batch_size: int = 32
-    seed_learning_rate: float = 0.001
+    label_source: str = _DEFAULT.label_source
+    architecture: str = _DEFAULT.architecture
+    hidden: tuple[int, ...] = _DEFAULT.hidden
+    ik_hidden: tuple[int, ...] = _DEFAULT.ik_hidden
+    activation: str = _DEFAULT.activation
+    epochs: int = _DEFAULT.epochs
+    ik_epochs: int = _DEFAULT.ik_epochs
+    batch_size: int = _DEFAULT.batch_size
+    learning_rate: float = _DEFAULT.learning_rate
+    weight_decay: float = _DEFAULT.weight_decay
+    patience: int = _DEFAULT.patience
+    seed: int = _DEFAULT.seed
+    synth_samples: int = _DEFAULT.synth_samples
+    synth_joint_noise_rad: float = _DEFAULT.synth_joint_noise_rad
+    feature_floor: float = _DEFAULT.feature_floor
+    position_floor_m: float = _DEFAULT.position_floor_m
+    ik_rotation_weight: float = _DEFAULT.ik_rotation_weight
+    ik_limit_weight: float = _DEFAULT.ik_limit_weight
+    threads: int = _DEFAULT.threads
+    seed_epochs: int = _DEFAULT.seed_recipe.epochs
+    seed_batch_size: int = _DEFAULT.seed_recipe.batch_size
+    seed_learning_rate: float = _DEFAULT.seed_recipe.learning_rate
     calibrated_robot: str | None = None  # label_source calibrated: a calibration's robot.yaml (or its folder)
-    ik_refine_steps: int = 8  # damped least-squares steps on the analytic FK inside ik.onnx (0: the net alone)
-    ik_refine_damping: float = 1e-3
+    ik_refine_steps: int = _DEFAULT.ik_refine_steps  # damped least-squares steps inside ik.onnx (0: the net alone)
+    ik_refine_damping: float = _DEFAULT.ik_refine_damping
 
     @classmethod
     def from_params(cls, params: Params) -> TrainConfig:
