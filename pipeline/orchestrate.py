@@ -211,8 +211,26 @@ def _check_scheduler(cluster: str) -> None:
         raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({reason})") from None
 
 
+class _ClientPool:
+    """Submits to a Dask client with its own futures: a result the client refuses to deserialize (anything a
+    worker sends pickled) raises from ``result()`` instead of leaving an executor future waiting forever."""
+
+    def __init__(self, client) -> None:
+        self.client = client
+
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, pure=False)
+
+    def as_completed(self, futures):
+        """In submission order (distributed's own as_completed needs a default client, which armpipe does not
+        install); each ``result()`` waits for its recording."""
+        return list(futures)
+
+
 @contextmanager
-def _executor(cluster: str | None, n_recordings: int, tls: ClusterTLS | None = None) -> Iterator[Executor | None]:
+def _executor(
+    cluster: str | None, n_recordings: int, tls: ClusterTLS | None = None
+) -> Iterator[Executor | _ClientPool | None]:
     if cluster:
         try:
             from distributed import Client
@@ -230,7 +248,7 @@ def _executor(cluster: str | None, n_recordings: int, tls: ClusterTLS | None = N
         except (OSError, TimeoutError, ValueError) as err:
             raise PipelineError(f"cannot connect to Dask scheduler at {cluster} ({err})") from None
         try:
-            yield client.get_executor(pure=False)
+            yield _ClientPool(client)
         finally:
             client.close()
         return
@@ -272,7 +290,7 @@ def process_batch(
             work = process_one if cluster is None else process_one_wire
             futures = {pool.submit(work, str(p), params, robot, threads): i for i, p in enumerate(paths)}
             _spawned()
-            for fut in as_completed(futures):
+            for fut in pool.as_completed(futures) if isinstance(pool, _ClientPool) else as_completed(futures):
                 i = futures[fut]
                 try:
                     results[i] = fut.result() if cluster is None else _checked(fut.result())

@@ -114,7 +114,7 @@ def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
     with orchestrate._executor(cluster.scheduler_address, 1) as pool:
         fut = pool.submit(_hostile_worker_result, str(marker))
         with pytest.raises(Exception):  # noqa: B017 - Dask's own refusal (TypeError today)
-            fut.result()
+            fut.result(timeout=120)
     assert not marker.exists()
     for junk in (b"not armpipe", encode_result(orchestrate.Failure("r", "p", "e"))[:10], 42):
         with pytest.raises(DataError):
@@ -124,6 +124,7 @@ def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
 def test_results_survive_the_wire_unchanged(recordings):
     """What a worker encodes decodes to the same samples, summary and evidence."""
     import numpy as np
+    import pyarrow as pa
 
     from pipeline.orchestrate import process_one
     from pipeline.params import load_params
@@ -133,7 +134,12 @@ def test_results_survive_the_wire_unchanged(recordings):
     params = load_params(REPO / "params.yaml")
     result = process_one(str(recordings[0]), params, params.load_robot())
     back = decode_result(encode_result(result))
-    assert to_table(back.samples, "samples").equals(to_table(result.samples, "samples"))
+    # the same Arrow table once through the samples schema (NaN rows compared as equal)
+    sink_a, sink_b = (pa.BufferOutputStream() for _ in range(2))
+    for sink, frame in ((sink_a, back.samples), (sink_b, result.samples)):
+        with pa.ipc.new_stream(sink, to_table(frame, "samples").schema) as writer:
+            writer.write_table(to_table(frame, "samples"))
+    assert sink_a.getvalue().to_pybytes() == sink_b.getvalue().to_pybytes()
     assert back.summary == result.summary
     assert sorted(back.evidence) == sorted(result.evidence)
     k = sorted(result.evidence)[0]
