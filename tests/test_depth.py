@@ -31,7 +31,7 @@ PARAMS = DepthParams()
 
 def test_depth_params_come_from_params_yaml_and_are_validated() -> None:
     assert DepthParams.from_params(load_params(ROOT / "params.yaml").section("depth")) == DepthParams()
-    with pytest.raises(ConfigError, match="unknown depth parameter"):
+    with pytest.raises(ConfigError, match="unknown key depth"):
         DepthParams.from_params({"window": 3})
     with pytest.raises(ConfigError, match="min_valid_fraction"):
         DepthParams(min_valid_fraction=0.0)

@@ -175,7 +175,7 @@ def test_detect_params_come_from_params_yaml_and_are_validated() -> None:
     params = DetectParams.from_params(load_params(ROOT / "params.yaml").section("detect"))
     assert params == DetectParams()
     assert DetectParams.from_params({"window_px": 9}).window_px == 9
-    with pytest.raises(ConfigError, match="unknown detect parameter"):
+    with pytest.raises(ConfigError, match="unknown key detect"):
         DetectParams.from_params({"core_min_valu": 200})
     with pytest.raises(ConfigError, match="halo_min_red_ratio"):
         DetectParams.from_params({"halo_min_red_ratio": 0.9})
