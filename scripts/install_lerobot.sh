@@ -23,6 +23,7 @@ if ! ldconfig -p | grep 'libavcodec\.so\.59' >/dev/null; then
     echo "install_lerobot.sh: FFmpeg 5 libraries missing (libavcodec59 ...); LeRobot's video decoding will fail" >&2
   fi
 fi
-"$PIP" install -q "av>=15,<16" "datasets>=4,<5" "huggingface-hub>=0.34.2,<0.36" "accelerate>=1.10,<2"
+# the versions tested with, and everything they share with armpipe at constraints.txt's pins
+"$PIP" install -q -c constraints.txt "av==15.1.0" "datasets==4.8.5" "huggingface-hub==0.35.3" "accelerate==1.16.0"
 "$PIP" install -q --no-deps "lerobot==0.4.4" "torchvision==0.28.0" "torchcodec==0.13.0"
 .venv/bin/python -c "import torch; assert torch.__version__.startswith('2.13.0'), torch.__version__"
