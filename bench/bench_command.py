@@ -259,8 +259,9 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
     """CPU seconds of one in-process pass, split by part (see the module docstring); call in a child.
 
     ``warmup``: a (short) recording processed first, untimed, so that the read pass is not charged the
-    imports and first calls. The outputs are timed cold (their imports included), as a run pays them; the
-    report's CPU is also split by pipeline function (cProfile, cumulative; its overhead inflates them).
+    imports and first calls. The outputs are timed cold (their imports included), as a run pays them; then
+    the report is written a second time (warm) under cProfile to split its CPU by pipeline function
+    (cumulative; cProfile's per-call overhead inflates them: a ranking, not the report's cost).
     """
     import cProfile
     import pstats
@@ -300,10 +301,11 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
         outcome = combine([result], params)
         write_dataset(outcome.samples, out)
         split_s = time.process_time() - start
-        profiler = cProfile.Profile(time.process_time)  # CPU, not wall: the machine is shared
         start = time.process_time()
-        profiler.runcall(write_qa, outcome, out / "qa", params, None, [])
+        write_qa(outcome, out / "qa", params, None, [])
         report_s = time.process_time() - start
+        profiler = cProfile.Profile(time.process_time)  # CPU, not wall: the machine is shared
+        profiler.runcall(write_qa, outcome, out / "qa-profiled", params, None, [])
     stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
     in_report = [
         (ct, f"{Path(file).stem}.{func}")
@@ -489,7 +491,7 @@ def print_report(results: dict, prof: dict, imports: dict, summary: dict) -> Non
     for part, ms in prof["cpu_ms_per_frame"].items():
         print(f"  {part:<13} {ms:6.2f} ms")
     functions = ", ".join(f"{k} {v:.2f}" for k, v in list(prof["report_cumulative_s_by_function"].items())[:6])
-    print(f"  report: {prof['cpu_s']['report']:.2f} CPU s (cumulative CPU by function, cProfile: {functions})")
+    print(f"  report: {prof['cpu_s']['report']:.2f} CPU s; a warm rerun under cProfile, by function: {functions}")
     print("\nratios (best passes):")
     for name, value in summary["ratios"].items():
         print(f"  {name:<40} {value:6.2f}")

@@ -78,3 +78,80 @@ def test_targets_are_met_or_missed_by_their_own_thresholds() -> None:
         "peak RSS 30 s vs 120 s within 10 %": False,  # 340 vs 300
         "time 120 s / 30 s <= 4.20": False,  # 45 / 10
     }
+
+
+# -- bench/bench_command.py: the whole `armpipe run` as a process -------------------------------------
+import bench_command as command  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def measured(small) -> dict[str, dict]:
+    path, frames = small["mcap"]
+    return {kind: command.measure(kind, path, frames) for kind in command.KINDS}
+
+
+def test_the_command_bench_times_every_kind_as_a_process_and_splits_armpipe_by_stage(small, measured) -> None:
+    path, frames = small["mcap"]
+    assert command.color_frames(path) == frames
+    for r in measured.values():
+        assert r["frames"] == frames and r["wall_s"] > 0 and r["cpu_s"] > 0 and r["peak_rss_mb"] > 10
+    run = measured["armpipe"]
+    assert {"ingest -> sync -> locate -> gate", "split", "report"} <= set(run["stages_s"])
+    assert 0 < run["startup_s"] < run["wall_s"]
+    assert run["startup_s"] + sum(run["stages_s"].values()) == pytest.approx(run["wall_s"], abs=0.01)
+    assert run["peak_rss_mb"] > measured["mcap-raw"]["peak_rss_mb"]  # pandas, cv2, the report: not a bare reader
+
+
+def test_the_command_bench_json_has_every_target_and_the_cpu_split(small, measured) -> None:
+    import json
+
+    path, frames = small["mcap"]
+    prof = command.profile_in_child(path)
+    assert prof["frames"] == frames
+    for part in ("read", "detect", "crops", "sync+gate", "outputs"):  # every wrapped call was reached
+        assert prof["cpu_s"][part] > 0, part
+    assert any(name.startswith("page.") for name in prof["report_cumulative_s_by_function"])
+    imports = {
+        "import_json": command.import_times(
+            command.run_child([sys.executable, "-X", "importtime", "-c", "import json"])["stderr"], top=1000
+        )
+    }
+    assert "json" in imports["import_json"]["self_s_by_package"]
+    assert "json" in imports["import_json"]["top_level_cumulative_s"]
+    labels = ("fixed", "short", "long")
+    results = {label: dict(measured) for label in labels}
+    results["fixed"] = {"armpipe": measured["armpipe"]}
+    lengths = {"fixed": 1.0, "short": 1.0, "long": 4.0}
+    body = command.assemble(
+        {label: path for label in labels}, {label: frames for label in labels}, lengths, results, prof, imports
+    )
+    body = json.loads(json.dumps(body))
+    assert set(body["targets"]) == set(command.TARGET_IDS)
+    for target in body["targets"].values():
+        assert set(target) == {"what", "value", "target", "met"}
+    assert body["targets"]["naive_ratio"]["value"] == pytest.approx(
+        measured["naive"]["wall_s"] / measured["armpipe"]["wall_s"], abs=5e-4
+    )  # the JSON rounds to 3 decimals
+
+
+def test_the_command_bench_verdicts_follow_their_thresholds() -> None:
+    def r(wall_s: float, rss: float = 400.0) -> dict:
+        return {"fps": 100.0 / wall_s, "wall_s": wall_s, "peak_rss_mb": rss}
+
+    lengths = {"fixed": 1.0, "short": 30.0, "long": 120.0}
+    fixed = {"armpipe": {**r(0.5), "fixed_s": 0.45}}
+    good = {"fixed": fixed, "short": {"armpipe": r(2.0), "naive": r(4.2), "mcap-raw": r(1.0)}}
+    good["long"] = {"armpipe": r(8.0, 420.0), "naive": r(16.0), "mcap-raw": r(10.0)}
+    assert all(t["met"] for t in command.summarise(good, lengths, 1.4)["targets"].values())
+    bad = {"fixed": {"armpipe": {**r(1.0), "fixed_s": 0.6}}, "short": {**good["short"], "naive": r(3.8)}}
+    bad["long"] = {"armpipe": r(8.5, 450.0), "naive": r(16.0), "mcap-raw": r(10.0)}
+    verdicts = {k: t["met"] for k, t in command.summarise(bad, lengths, 1.6)["targets"].items()}
+    assert verdicts == {
+        "raw_ratio": False,  # 10 / 8.5 = 1.18
+        "naive_ratio": False,  # 3.8 / 2
+        "fixed_cost_s": False,
+        "cpu_ms_per_frame": False,
+        "peak_rss_mb": True,
+        "rss_spread": False,  # 450 vs 400
+        "time_ratio": False,  # 8.5 / 2 = 4.25
+    }
