@@ -194,9 +194,8 @@ def _prepare(kind: str, path: Path):
         import scipy.spatial.transform  # noqa: F401  (imported lazily by pipeline.geometry)
 
         import pipeline.sync  # noqa: F401  (imported lazily by ingest)
-        from pipeline.orchestrate import process_batch
+        from pipeline.orchestrate import process_batch, process_recording
         from pipeline.params import load_params
-        from pipeline.orchestrate import process_recording
 
         params = load_params(ROOT / "params.yaml")
         robot = params.load_robot()

@@ -61,6 +61,7 @@ from pipeline.geometry import (
     transform_from_xyz_rpy,
 )
 from pipeline.kinematics import link_transforms
+from pipeline.params import CalibrateParams
 from pipeline.robot import N_JOINTS, Robot, load_robot, robot_from_dict
 from pipeline.split import stable_unit
 
@@ -68,12 +69,17 @@ CALIBRATION_DIR = "calibration"
 ROBOT_FILE = "robot.yaml"
 JSON_FILE = "calibration.json"
 FORMAT_VERSION = 1
-LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
-FIT_GROUPS = ("camera", "time_offset", "joint_offset", "a", "alpha", "d", "tool")
 DH_FIELDS = ("offset", "a", "alpha", "d")  # order of the per-joint kinematic parameters
 _DH_COLUMN = {"a": 0, "alpha": 1, "d": 2, "offset": 3}  # column in Robot.dh_table()
 _GROUP_OF_FIELD = {"offset": "joint_offset", "a": "a", "alpha": "alpha", "d": "d"}
-CAMERA_NAMES = ("camera.rx", "camera.ry", "camera.rz", "camera.tx", "camera.ty", "camera.tz")
+CAMERA_NAMES = (
+    "camera.rx",
+    "camera.ry",
+    "camera.rz",
+    "camera.tx",
+    "camera.ty",
+    "camera.tz",
+)
 BASE_NAMES = ("base.x", "base.y", "base.z", "base.rx", "base.ry", "base.rz")
 TOOL_NAMES = ("tool.x", "tool.y", "tool.z")
 # Statuses whose frames carry an LED, valid depth and joints (the calibration's point is to use
@@ -91,63 +97,6 @@ BLOCK_S = 2.0
 
 
 # ---------------------------------------------------------------------------------------------- params
-
-
-@dataclass(frozen=True)
-class CalibrateParams:
-    """The ``calibrate`` section of params.yaml. Defaults keep today's behaviour (disabled)."""
-
-    enabled: bool = False
-    loss: str = "cauchy"  # scipy.optimize.least_squares robust loss (cauchy: far outliers weigh ~nothing)
-    f_scale_m: float = 0.002  # residual (m) beyond which the loss turns robust
-    fit: tuple[str, ...] = FIT_GROUPS  # which parameter groups to estimate
-    max_time_offset_s: float = 0.1  # |camera time offset| bound (the scan's range)
-    time_offset_step_s: float = 0.001  # the residual-vs-offset scan's step
-    min_moving_frames: int = 30  # fewer frames with the LED moving >= 2 cm/s: the offset stays fixed
-    holdout_fraction: float = 0.2  # share of trajectories held out for validation
-    seed: int = 42
-    prior_length_m: float = 0.01  # prior std of a, d and the tool about nominal
-    prior_angle_rad: float = 0.02  # prior std of zero offsets and twists about nominal
-    max_joint_gap_s: float = 0.1  # frames whose joints span a larger gap are not used
-    max_frames: int = 50000  # more usable frames than this: an even subsample is fitted
-    max_nfev: int = 100
-
-    def __post_init__(self) -> None:
-        problems: list[str] = []
-        if self.loss not in LOSSES:
-            problems.append(f"calibrate.loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
-        unknown = [g for g in self.fit if g not in FIT_GROUPS]
-        if unknown:
-            problems.append(f"calibrate.fit has unknown groups {unknown} (known: {', '.join(FIT_GROUPS)})")
-        positive = ("f_scale_m", "time_offset_step_s", "prior_length_m", "prior_angle_rad", "max_joint_gap_s")
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                problems.append(f"calibrate.{name} must be a number > 0")
-        if not (math.isfinite(self.max_time_offset_s) and self.max_time_offset_s >= 0):
-            problems.append("calibrate.max_time_offset_s must be >= 0")
-        if not 0.0 <= self.holdout_fraction < 1.0:
-            problems.append("calibrate.holdout_fraction must be in [0, 1)")
-        for name in ("min_moving_frames", "max_frames", "max_nfev"):
-            if int(getattr(self, name)) < 1:
-                problems.append(f"calibrate.{name} must be >= 1")
-        if problems:
-            raise ValueError("; ".join(problems))
-
-    @classmethod
-    def from_mapping(cls, raw: Mapping[str, Any] | None, source: str | None = None) -> CalibrateParams:
-        """From a params section (unknown keys and bad values raise one ConfigError)."""
-        raw = dict(raw or {})
-        unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise ConfigError(f"invalid params: unknown calibrate keys {unknown}", path=source)
-        if "fit" in raw:
-            fit = raw["fit"]
-            raw["fit"] = (fit,) if isinstance(fit, str) else tuple(fit)
-        try:
-            return cls(**raw)
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"invalid params: {err}", path=source) from err
 
 
 # ---------------------------------------------------------------------------------------------- inputs
@@ -216,7 +165,14 @@ def observations_from_samples(
     only filters detections; the hold-out never looks at it). ``trajectory_id`` comes from the table,
     else from pipeline.split.assign_trajectories when ``params`` are given, else 2 s blocks.
     """
-    needed = ("recording", "stamp_ns", "status", "depth_3D_x", "depth_3D_y", "depth_3D_z")
+    needed = (
+        "recording",
+        "stamp_ns",
+        "status",
+        "depth_3D_x",
+        "depth_3D_y",
+        "depth_3D_z",
+    )
     missing = [c for c in needed if c not in samples.columns]
     if missing:
         raise DataError(f"samples lack columns {missing} needed for calibration")
@@ -301,7 +257,10 @@ class Calibration:
 
 
 def _pose_dict(t: FloatArray) -> dict[str, list[float]]:
-    return {"xyz": [float(v) for v in t[:3, 3]], "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])]}
+    return {
+        "xyz": [float(v) for v in t[:3, 3]],
+        "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])],
+    }
 
 
 # ---------------------------------------------------------------------------------------------- the model
@@ -341,7 +300,12 @@ def _layout(robot: Robot, recordings: Sequence[str], initial_offsets: FloatArray
         typical.append(_TYPICAL[kind])
 
     for name in CAMERA_NAMES:
-        add(name, 0.0, "rad" if name[-2] == "r" else "m", "angle" if name[-2] == "r" else "length")
+        add(
+            name,
+            0.0,
+            "rad" if name[-2] == "r" else "m",
+            "angle" if name[-2] == "r" else "length",
+        )
     for j in range(N_JOINTS):
         for fld in DH_FIELDS:
             angle = fld in ("offset", "alpha")
@@ -445,7 +409,12 @@ class _Problem:
             for i in range(N_JOINTS):
                 pre[:, i] = acc
                 fixed = np.eye(4)
-                fixed[1, 1], fixed[1, 2], fixed[2, 1], fixed[2, 2] = ca[i], -sa[i], sa[i], ca[i]
+                fixed[1, 1], fixed[1, 2], fixed[2, 1], fixed[2, 2] = (
+                    ca[i],
+                    -sa[i],
+                    sa[i],
+                    ca[i],
+                )
                 fixed[0, 3] = dh[i, 0]
                 axis_frame[:, i] = acc @ fixed
                 acc = acc @ links[:, i]
@@ -591,13 +560,19 @@ def _residual_stats(res: FloatArray, axes: tuple[str, ...] = ("x", "y", "z")) ->
             "p95": float(np.percentile(dist, 95)),
             "mean": float(dist.mean()),
         },
-        "gate_rmse_mm": {"median": float(np.median(rmse)), "p95": float(np.percentile(rmse, 95))},
+        "gate_rmse_mm": {
+            "median": float(np.median(rmse)),
+            "p95": float(np.percentile(rmse, 95)),
+        },
         "overall_rmse_mm": float(np.sqrt((mm**2).mean())),
     }
 
 
 def _observability(
-    jac: FloatArray, layout: _Layout, candidates: NDArray[np.int64], keep_always: NDArray[np.int64]
+    jac: FloatArray,
+    layout: _Layout,
+    candidates: NDArray[np.int64],
+    keep_always: NDArray[np.int64],
 ) -> tuple[dict[str, Any], NDArray[np.int64]]:
     """SVD figures of the scaled Jacobian and the kinematic parameters to fix (pivoted QR).
 
@@ -626,7 +601,10 @@ def _observability(
     rest = scaled[:, candidates] - qa @ (qa.T @ scaled[:, candidates])
     _, r, piv = qr(rest, mode="economic", pivoting=True)
     diag = np.abs(np.diag(r))
-    ref = max(float(np.linalg.svd(a, compute_uv=False)[0]), float(diag[0]) if len(diag) else 0.0)
+    ref = max(
+        float(np.linalg.svd(a, compute_uv=False)[0]),
+        float(diag[0]) if len(diag) else 0.0,
+    )
     fixed = candidates[piv[diag < UNOBSERVABLE_RTOL * ref]] if len(diag) else candidates[:0]
     kept_cols = np.r_[keep_always, np.setdiff1d(candidates, fixed)]
     s_kept = np.linalg.svd(scaled[:, kept_cols], compute_uv=False)
@@ -649,7 +627,12 @@ def _weakest(scaled: FloatArray, names: list[str]) -> list[dict[str, Any]]:
     for k in range(len(s) - 1, max(len(s) - 4, -1), -1):
         v = vt[k]
         order = np.argsort(-np.abs(v))[:4]
-        out.append({"singular_value_m": float(s[k]), "combination": {names[i]: round(float(v[i]), 3) for i in order}})
+        out.append(
+            {
+                "singular_value_m": float(s[k]),
+                "combination": {names[i]: round(float(v[i]), 3) for i in order},
+            }
+        )
     return out
 
 
@@ -673,7 +656,13 @@ def calibrate(
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _calibrate(observations, robot, params, camera_link2world_initial, initial_time_offset_s)
+        return _calibrate(
+            observations,
+            robot,
+            params,
+            camera_link2world_initial,
+            initial_time_offset_s,
+        )
 
 
 def _calibrate(
@@ -807,8 +796,23 @@ def _calibrate(
     x = x0.copy()
     stages = []
     if len(camera_cols):  # stage 1: the camera alone, loosely robust (the arm may be cm off)
-        x, res = solve(sample, x, camera_cols, 10.0 * params.f_scale_m, False, params.max_nfev, "soft_l1")
-        stages.append({"stage": "camera", "frames": sample.n, "nfev": int(res.nfev), "cost": float(res.cost)})
+        x, res = solve(
+            sample,
+            x,
+            camera_cols,
+            10.0 * params.f_scale_m,
+            False,
+            params.max_nfev,
+            "soft_l1",
+        )
+        stages.append(
+            {
+                "stage": "camera",
+                "frames": sample.n,
+                "nfev": int(res.nfev),
+                "cost": float(res.cost),
+            }
+        )
     # stage 2: each recording's offset from a scan (the cost is not convex over +-100 ms)
     for col in time_free:
         r = col - layout.time.start
@@ -818,10 +822,24 @@ def _calibrate(
     # stage 3: everything asked for, robustly, with the priors; then the polish on every fitted frame
     if sample.n < fit_problem.n:
         x, res = solve(sample, x, free, params.f_scale_m, True, params.max_nfev)
-        stages.append({"stage": "all", "frames": sample.n, "nfev": int(res.nfev), "cost": float(res.cost)})
+        stages.append(
+            {
+                "stage": "all",
+                "frames": sample.n,
+                "nfev": int(res.nfev),
+                "cost": float(res.cost),
+            }
+        )
     polish = POLISH_NFEV if sample.n < fit_problem.n else params.max_nfev
     x, res = solve(fit_problem, x, free, params.f_scale_m, True, polish)
-    stages.append({"stage": "all", "frames": fit_problem.n, "nfev": int(res.nfev), "cost": float(res.cost)})
+    stages.append(
+        {
+            "stage": "all",
+            "frames": fit_problem.n,
+            "nfev": int(res.nfev),
+            "cost": float(res.cost),
+        }
+    )
 
     # standard deviations from the Gauss-Newton covariance of the robust problem
     jr = res.jac
@@ -849,7 +867,14 @@ def _calibrate(
         else:
             treatment = "fixed (not fitted)"
         estimates.append(
-            ParameterEstimate(name, float(layout.nominal[c]), float(x[c]), float(std[c]), treatment, layout.units[c])
+            ParameterEstimate(
+                name,
+                float(layout.nominal[c]),
+                float(x[c]),
+                float(std[c]),
+                treatment,
+                layout.units[c],
+            )
         )
 
     calibrated = _robot_from_vector(robot, x, layout)
@@ -965,7 +990,12 @@ def _even(n: int, limit: int) -> NDArray[np.bool_]:
 
 def _subproblem(problem: _Problem, sel: NDArray[np.bool_]) -> _Problem:
     sub = _Problem.__new__(_Problem)
-    sub.robot, sub.o2w0, sub.w2o0, sub.streams = problem.robot, problem.o2w0, problem.w2o0, problem.streams
+    sub.robot, sub.o2w0, sub.w2o0, sub.streams = (
+        problem.robot,
+        problem.o2w0,
+        problem.w2o0,
+        problem.streams,
+    )
     sub.obs, sub.t, sub.rec = problem.obs[sel], problem.t[sel], problem.rec[sel]
     sub.n = int(sel.sum())
     return sub
@@ -988,7 +1018,13 @@ def _data_hash(obs: Sequence[RecordingObservations], params: CalibrateParams) ->
     h.update(json.dumps(dataclasses.asdict(params), sort_keys=True, default=list).encode())
     for o in obs:
         h.update(o.recording.encode())
-        for a in (o.frame_stamp_ns, o.led_world_m, o.optical2world, o.joint_stamp_ns, o.joints):
+        for a in (
+            o.frame_stamp_ns,
+            o.led_world_m,
+            o.optical2world,
+            o.joint_stamp_ns,
+            o.joints,
+        ):
             arr = np.ascontiguousarray(np.asarray(a))
             h.update(str(arr.shape).encode())
             h.update(arr.tobytes())
@@ -1060,9 +1096,15 @@ def load_calibration(directory: str | Path) -> Calibration:
     except json.JSONDecodeError as err:
         raise ConfigError(f"calibration file is not valid JSON ({err.msg})", path=path) from err
     if not isinstance(data, dict) or data.get("format_version") != FORMAT_VERSION:
-        raise ConfigError(f"not an armpipe calibration (format_version {FORMAT_VERSION} expected)", path=path)
+        raise ConfigError(
+            f"not an armpipe calibration (format_version {FORMAT_VERSION} expected)",
+            path=path,
+        )
     try:
-        w2c, w2c0 = data["world_to_camera_link"], data.get("world_to_camera_link_initial", data["world_to_camera_link"])
+        w2c, w2c0 = (
+            data["world_to_camera_link"],
+            data.get("world_to_camera_link_initial", data["world_to_camera_link"]),
+        )
         link2world = transform_from_xyz_rpy(w2c["xyz"], w2c["rpy"])
         link2world0 = transform_from_xyz_rpy(w2c0["xyz"], w2c0["rpy"])
         offsets = {str(k): float(v) for k, v in data["camera_time_offset_s"].items()}
@@ -1120,7 +1162,10 @@ __all__ = [
 
 
 def joints_at_stamps(
-    frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
+    frame_stamp_ns: np.ndarray,
+    joint_stamp_ns: np.ndarray,
+    joints: np.ndarray,
+    time_offset_s: float = 0.0,
 ) -> FloatArray:
     """Raw joint samples [M, 6] linearly interpolated at ``stamp - time_offset_s`` (NaN outside them)."""
     ts = np.asarray(joint_stamp_ns, dtype=np.int64)
@@ -1145,7 +1190,12 @@ def led_in_camera(
     joints of ``stamp - offset`` through the calibrated camera pose (what the hold-out figures score)."""
     from pipeline.kinematics import tool2world
 
-    q = joints_at_stamps(frame_stamp_ns, joint_stamp_ns, joints, float(cal.camera_time_offset_s.get(recording, 0.0)))
+    q = joints_at_stamps(
+        frame_stamp_ns,
+        joint_stamp_ns,
+        joints,
+        float(cal.camera_time_offset_s.get(recording, 0.0)),
+    )
     led_w = np.full((len(q), 3), np.nan)
     ok = np.isfinite(q).all(axis=1)
     if ok.any():

@@ -23,11 +23,18 @@ from pipeline import messages as msgs
 from pipeline.depth import depth_window
 from pipeline.detect import DetectParams, LedDetection, detect_led
 from pipeline.errors import DataError, DecodeError, PipelineError
-from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE, WINDOW_HALF_PX, crop_from_image, thumbnail_from_image
+from pipeline.evidence import (
+    CROP_PX,
+    THUMBNAIL_SCALE,
+    WINDOW_HALF_PX,
+    crop_from_image,
+    thumbnail_from_image,
+)
 from pipeline.params import REQUIRED_TOPIC_ROLES, SyncParams, TopicsParams
 from pipeline.readers import open_recording, recording_name
 from pipeline.readers.readahead import READ_AHEAD, ReadAhead
 from pipeline.records import CameraModel, IngestResult, TransformEdge
+from pipeline.sync import DepthPairer
 
 MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
 MAX_PENDING_DEPTH = 64  # depth frames held while waiting for their color partner
@@ -60,7 +67,13 @@ def _frame_job(
     det = detect_led(rgb, params)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
     thumb = thumbnail_from_image(rgb, THUMBNAIL_SCALE)
-    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb.tobytes(), thumb.shape, None
+    return (
+        det,
+        crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(),
+        thumb.tobytes(),
+        thumb.shape,
+        None,
+    )
 
 
 def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
@@ -142,7 +155,16 @@ class _FrameColumns:
 
     def set_detection(self, idx: int, det: LedDetection) -> None:
         self.led_found[idx] = bool(det.found)
-        values = (det.u, det.v, det.confidence, det.peak_value, det.halo_red_ratio, det.asymmetry, det.alt_u, det.alt_v)
+        values = (
+            det.u,
+            det.v,
+            det.confidence,
+            det.peak_value,
+            det.halo_red_ratio,
+            det.asymmetry,
+            det.alt_u,
+            det.alt_v,
+        )
         for name, value in zip(_FLOAT_COLUMNS, values, strict=True):
             self.floats[name][idx] = float(value)
         self.led_core_area_px[idx] = int(det.core_area_px)
@@ -156,63 +178,18 @@ class _FrameColumns:
         self.windows[idx] = window
 
 
-class _Pairer:
-    """Pairs color detections with depth frames by header stamp within a bounded log-time window."""
-
-    def __init__(self, tolerance_ns: int, window_ns: int) -> None:
-        self.tolerance_ns = tolerance_ns
-        self.window_ns = window_ns
-        self.pending_color: dict[int, list[int]] = {}
-        self.color_log: dict[int, int] = {}
-        self.depth: dict[int, tuple[np.ndarray, float, int]] = {}
-        self.frames = _FrameColumns()
-
-    def add_color(self, idx: int, stamp: int, log_ns: int) -> None:
-        if stamp in self.depth:
-            self._pair(idx, stamp)
-        else:
-            self.pending_color.setdefault(stamp, []).append(idx)
-            self.color_log[idx] = log_ns
-
-    def add_depth(self, stamp: int, raw: np.ndarray, scale: float, log_ns: int) -> None:
-        self.depth[stamp] = (raw, scale, log_ns)
-        if len(self.depth) > MAX_PENDING_DEPTH:
-            self.depth.pop(next(iter(self.depth)))
-        for idx in self.pending_color.pop(stamp, []):
-            self.color_log.pop(idx, None)
-            self._pair(idx, stamp)
-
-    def _pair(self, idx: int, depth_stamp: int) -> None:
-        frames = self.frames
-        raw, scale, _ = self.depth[depth_stamp]
-        if frames.led_found[idx]:
-            win, u0, v0 = _window_m(raw, scale, frames.floats["led_u"][idx], frames.floats["led_v"][idx])
-            frames.set_depth(idx, win.tobytes(), u0, v0, depth_stamp)
-            alt_u, alt_v = frames.floats["led_alt_u"][idx], frames.floats["led_alt_v"][idx]
-            if np.isfinite(alt_u) and np.isfinite(alt_v):
-                alt, alt_u0, alt_v0 = _window_m(raw, scale, alt_u, alt_v)
-                frames.alt_windows[idx] = (alt.tobytes(), alt_u0, alt_v0)
-        else:
-            frames.set_depth(idx, b"", -1, -1, depth_stamp)
-
-    def expire(self, now_log_ns: int, final: bool = False) -> None:
-        cutoff = now_log_ns - self.window_ns
-        for stamp in [s for s, idxs in self.pending_color.items() if final or self.color_log[idxs[0]] < cutoff]:
-            idxs = self.pending_color.pop(stamp)
-            near = self._nearest_depth(stamp)
-            for idx in idxs:
-                self.color_log.pop(idx, None)
-                if near is not None:
-                    self._pair(idx, near)
-        for stamp in [s for s, (_, _, log) in self.depth.items() if log < cutoff]:
-            del self.depth[stamp]
-
-    def _nearest_depth(self, stamp: int) -> int | None:
-        if not self.depth:
-            return None
-        keys = np.fromiter(self.depth.keys(), dtype=np.int64)
-        best = int(keys[np.argmin(np.abs(keys - stamp))])
-        return best if abs(best - stamp) <= self.tolerance_ns else None
+def _cut_depth_windows(frames: _FrameColumns, idx: int, depth: tuple[np.ndarray, float], depth_stamp: int) -> None:
+    """What ingest keeps of a color frame's depth partner: the window at the LED (and at its runner-up)."""
+    raw, scale = depth
+    if frames.led_found[idx]:
+        win, u0, v0 = _window_m(raw, scale, frames.floats["led_u"][idx], frames.floats["led_v"][idx])
+        frames.set_depth(idx, win.tobytes(), u0, v0, depth_stamp)
+        alt_u, alt_v = frames.floats["led_alt_u"][idx], frames.floats["led_alt_v"][idx]
+        if np.isfinite(alt_u) and np.isfinite(alt_v):
+            alt, alt_u0, alt_v0 = _window_m(raw, scale, alt_u, alt_v)
+            frames.alt_windows[idx] = (alt.tobytes(), alt_u0, alt_v0)
+    else:
+        frames.set_depth(idx, b"", -1, -1, depth_stamp)
 
 
 def _with_context(err: PipelineError, path: str, topic: str | None) -> PipelineError:
@@ -234,7 +211,9 @@ def check_topics(topics: dict[str, Any], roles: dict[str, str], path: str) -> li
             continue
         if expected and info.msgtype not in expected:
             raise DecodeError(
-                f"has type {info.msgtype}, expected {' or '.join(expected)} for {role}", path=path, topic=name
+                f"has type {info.msgtype}, expected {' or '.join(expected)} for {role}",
+                path=path,
+                topic=name,
             )
         if info.count == 0 and role in REQUIRED_TOPIC_ROLES:
             raise DataError(f"configured topic {name} ({role}) has no messages", path=path)
@@ -256,7 +235,13 @@ def ingest_recording(
     where = str(path)
     roles = topics.roles()
     det_params = detect
-    pairer = _Pairer(int(sync.depth_tolerance_s * 1e9), int(sync.pairing_window_s * 1e9))
+    frames_kept = _FrameColumns()
+    pairer = DepthPairer(
+        int(sync.depth_tolerance_s * 1e9),
+        int(sync.pairing_window_s * 1e9),
+        lambda idx, depth, stamp: _cut_depth_windows(frames_kept, idx, depth, stamp),
+        max_pending=MAX_PENDING_DEPTH,
+    )
 
     joints_stamp = array("q")
     joints_log = array("q")
@@ -271,7 +256,6 @@ def ingest_recording(
     color_decode_errors: list[str] = []
     depth_decode_errors: list[str] = []
     depth_stamps = array("q")
-    frames_kept = pairer.frames
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
@@ -294,7 +278,7 @@ def ingest_recording(
             if raw is None:
                 depth_decode_errors.append(err or "decode failed")
             else:
-                pairer.add_depth(stamp, raw, scale, log_ns)
+                pairer.add_depth(stamp, (raw, scale), log_ns)
         pairer.expire(log_ns)
 
     def drain(limit: int) -> None:
@@ -385,14 +369,20 @@ def ingest_recording(
     if incomplete_joint_samples:
         if not joints_stamp:
             raise DataError(
-                first_incomplete or "no complete joint_states sample", path=where, topic=roles["joint_states"]
+                first_incomplete or "no complete joint_states sample",
+                path=where,
+                topic=roles["joint_states"],
             )
         problems.append(
             f"topic {roles['joint_states']}: {incomplete_joint_samples} joint_states samples lacking robot joints "
             f"were skipped (first: {first_incomplete})"
         )
     if not joints_pos:
-        raise DataError("no usable joint_states samples (all missing or NaN)", path=where, topic=roles["joint_states"])
+        raise DataError(
+            "no usable joint_states samples (all missing or NaN)",
+            path=where,
+            topic=roles["joint_states"],
+        )
     if camera is None:
         raise DataError("no camera_info message", path=where, topic=roles["camera_info"])
 
@@ -406,7 +396,12 @@ def ingest_recording(
         "format": fmt,
         "size_bytes": _size_bytes(path),
         "topics": [
-            {"name": t.name, "type": t.msgtype, "count": int(t.count), "median_rate_hz": rates.get(t.name)}
+            {
+                "name": t.name,
+                "type": t.msgtype,
+                "count": int(t.count),
+                "median_rate_hz": rates.get(t.name),
+            }
             for t in sorted(topics.values(), key=lambda t: t.name)
         ],
     }
@@ -415,7 +410,10 @@ def ingest_recording(
         if role_stamps and role != "tf_static":
             from pipeline.sync import latency_figures
 
-            latency[role] = latency_figures(np.array(role_stamps, dtype=np.int64), np.array(role_logs, dtype=np.int64))
+            latency[role] = latency_figures(
+                np.array(role_stamps, dtype=np.int64),
+                np.array(role_logs, dtype=np.int64),
+            )
     all_stamps = frames["stamp_ns"].to_numpy()
     inventory["duration_s"] = float((all_stamps.max() - all_stamps.min()) * 1e-9) if all_stamps.size else 0.0
     deprojected = pd.DataFrame(deproj, columns=["stamp_ns", "log_time_ns", "frame_id", "x", "y", "z"])

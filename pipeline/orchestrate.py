@@ -424,7 +424,7 @@ def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
 def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage) -> BatchOutcome:
     stage = on_stage or (lambda name: None)
     stage("ingest -> sync -> locate -> gate")
-    from pipeline.stages.calibrate import first_pass_params, wants_calibration
+    from pipeline.params import first_pass_params, wants_calibration
 
     calibrating = wants_calibration(params)
     with timed("ingest -> sync -> locate -> gate"):
@@ -553,7 +553,7 @@ def dvc_ingest(paths: Sequence[Path], params: Params, out: Path) -> list[str]:
 
 
 def dvc_sync(ingest_dir: Path, params: Params, out: Path) -> None:
-    from pipeline.stages.calibrate import first_pass_params
+    from pipeline.params import first_pass_params
     from pipeline.stages.sync import sync_stage
     from pipeline.store import read_index, read_ingest, write_sync
 
@@ -564,7 +564,7 @@ def dvc_sync(ingest_dir: Path, params: Params, out: Path) -> None:
 
 
 def dvc_locate(ingest_dir: Path, params: Params, out: Path) -> None:
-    from pipeline.stages.calibrate import first_pass_params
+    from pipeline.params import first_pass_params
     from pipeline.stages.locate import locate_stage
     from pipeline.store import read_index, read_ingest, write_locate
 
@@ -578,7 +578,7 @@ def dvc_locate(ingest_dir: Path, params: Params, out: Path) -> None:
 
 def _results_from_disk(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Params) -> list:
     """The per-recording results as the run path has them after its first pass (before any calibration)."""
-    from pipeline.stages.calibrate import first_pass_params
+    from pipeline.params import first_pass_params
     from pipeline.stages.recording import result_from_stages
 
     params = first_pass_params(params)
@@ -597,7 +597,8 @@ def _results_from_disk(ingest_dir: Path, sync_dir: Path, locate_dir: Path, param
 def calibrate_recordings(paths: Sequence[Path], params: Params, out: Path) -> Path:
     """``armpipe calibrate REC...``: the per-recording pass, then the fit, written to out/calibration/."""
     from pipeline.calibrate import write_calibration
-    from pipeline.stages.calibrate import calibrate_stage, first_pass_params
+    from pipeline.params import first_pass_params
+    from pipeline.stages.calibrate import calibrate_stage
 
     check_unique_names(paths)
     robot = params.load_robot()
@@ -611,7 +612,8 @@ def calibrate_recordings(paths: Sequence[Path], params: Params, out: Path) -> Pa
 def dvc_calibrate(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Params, out: Path) -> None:
     """data/calibration/: fitted when params ask for it; otherwise a note saying none was asked for."""
     from pipeline.calibrate import CALIBRATION_DIR, write_calibration
-    from pipeline.stages.calibrate import calibrate_stage, wants_calibration
+    from pipeline.params import wants_calibration
+    from pipeline.stages.calibrate import calibrate_stage
 
     if not wants_calibration(params):
         note = {"calibrated": False, "reason": "params ask for no calibration (calibrate.enabled is false)"}
@@ -623,7 +625,8 @@ def dvc_calibrate(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Pa
 
 
 def _calibrated(results: list, params: Params, calibration_dir: Path | None) -> list:
-    from pipeline.stages.calibrate import apply_calibration, wants_calibration
+    from pipeline.params import wants_calibration
+    from pipeline.stages.calibrate import apply_calibration
 
     if calibration_dir is None or not wants_calibration(params):
         return results
@@ -659,8 +662,8 @@ def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None)
     """qa/ from the stage outputs: the same summary and report as ``armpipe run``."""
     import json
 
+    from pipeline.params import wants_calibration
     from pipeline.schema import read_parquet
-    from pipeline.stages.calibrate import wants_calibration
 
     cal_dir = data / "calibration" if wants_calibration(params) else None
     results = _calibrated(_results_from_disk(data / "ingest", data / "sync", data / "locate", params), params, cal_dir)

@@ -39,7 +39,13 @@ def spec(
     nonempty: bool = False,
 ) -> Any:
     """A section field with its checks: ``lo <= v <= hi``, ``v > above``, ``v in choices``."""
-    meta = {"lo": lo, "hi": hi, "above": above, "choices": choices, "nonempty": nonempty}
+    meta = {
+        "lo": lo,
+        "hi": hi,
+        "above": above,
+        "choices": choices,
+        "nonempty": nonempty,
+    }
     if isinstance(default, list | dict):
         raise TypeError("section defaults must be immutable (use a tuple)")
     return field(default=default, metadata={"check": meta})
@@ -175,6 +181,9 @@ class QaParams:
     max_failed_recordings: int = spec(0, lo=0)  # more failed recordings than this
     allow_camera_from_params: bool = False  # camera pose from params' world_to_camera_link instead of /tf_static
 
+    def __post_init__(self) -> None:
+        _check_instance(self, "qa")  # built directly (the report's tests, other code) as from params.yaml
+
     @classmethod
     def from_mapping(cls, section: Any) -> QaParams:
         """From a bare ``qa:`` mapping (None: defaults), checked like params.yaml."""
@@ -184,18 +193,77 @@ class QaParams:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-# Sections whose dataclass lives with the code that uses it (module, class); absent ones are read raw.
-_EXTERNAL_SECTIONS = {"calibrate": ("pipeline.calibrate", "CalibrateParams")}
+LOSSES = (
+    "linear",
+    "soft_l1",
+    "huber",
+    "cauchy",
+    "arctan",
+)  # scipy.optimize.least_squares losses
+FIT_GROUPS = ("camera", "time_offset", "joint_offset", "a", "alpha", "d", "tool")
 
 
-def _external_section(name: str) -> type | None:
-    import importlib
+@dataclass(frozen=True)
+class CalibrateParams:
+    """``calibrate:`` (pipeline/calibrate.py uses it). Defaults keep the behaviour without calibration (disabled)."""
 
-    module, cls = _EXTERNAL_SECTIONS[name]
-    try:
-        return getattr(importlib.import_module(module), cls)
-    except (ImportError, AttributeError):
-        return None
+    enabled: bool = False
+    loss: str = "cauchy"  # scipy.optimize.least_squares robust loss (cauchy: far outliers weigh ~nothing)
+    f_scale_m: float = 0.002  # residual (m) beyond which the loss turns robust
+    fit: tuple[str, ...] = FIT_GROUPS  # which parameter groups to estimate
+    max_time_offset_s: float = 0.1  # |camera time offset| bound (the scan's range)
+    time_offset_step_s: float = 0.001  # the residual-vs-offset scan's step
+    min_moving_frames: int = 30  # fewer frames with the LED moving >= 2 cm/s: the offset stays fixed
+    holdout_fraction: float = 0.2  # share of trajectories held out for validation
+    seed: int = 42
+    prior_length_m: float = 0.01  # prior std of a, d and the tool about nominal
+    prior_angle_rad: float = 0.02  # prior std of zero offsets and twists about nominal
+    max_joint_gap_s: float = 0.1  # frames whose joints span a larger gap are not used
+    max_frames: int = 50000  # more usable frames than this: an even subsample is fitted
+    max_nfev: int = 100
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        if self.loss not in LOSSES:
+            problems.append(f"calibrate.loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+        unknown = [g for g in self.fit if g not in FIT_GROUPS]
+        if unknown:
+            problems.append(f"calibrate.fit has unknown groups {unknown} (known: {', '.join(FIT_GROUPS)})")
+        positive = (
+            "f_scale_m",
+            "time_offset_step_s",
+            "prior_length_m",
+            "prior_angle_rad",
+            "max_joint_gap_s",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                problems.append(f"calibrate.{name} must be a number > 0")
+        if not (math.isfinite(self.max_time_offset_s) and self.max_time_offset_s >= 0):
+            problems.append("calibrate.max_time_offset_s must be >= 0")
+        if not 0.0 <= self.holdout_fraction < 1.0:
+            problems.append("calibrate.holdout_fraction must be in [0, 1)")
+        for name in ("min_moving_frames", "max_frames", "max_nfev"):
+            if int(getattr(self, name)) < 1:
+                problems.append(f"calibrate.{name} must be >= 1")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    @classmethod
+    def from_mapping(cls, raw: Mapping[str, Any] | None, source: str | None = None) -> CalibrateParams:
+        """From a params section (unknown keys and bad values raise one ConfigError)."""
+        raw = dict(raw or {})
+        unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ConfigError(f"invalid params: unknown calibrate keys {unknown}", path=source)
+        if "fit" in raw:
+            fit = raw["fit"]
+            raw["fit"] = (fit,) if isinstance(fit, str) else tuple(fit)
+        try:
+            return cls(**raw)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"invalid params: {err}", path=source) from err
 
 
 # --- the config -------------------------------------------------------------------------------------
@@ -215,8 +283,8 @@ class Params:
     gate: GateParams = GateParams()
     split: SplitParams = SplitParams()
     train: TrainParams = TrainParams()
-    qa: QaParams = QaParams()
-    calibrate: Any = None
+    qa: QaParams = field(default_factory=QaParams)
+    calibrate: CalibrateParams = CalibrateParams()
     base_dir: Path = field(default=Path("."), metadata={"internal": True})
     source: str | None = field(default=None, metadata={"internal": True})
 
@@ -242,7 +310,9 @@ class Params:
         path = Path(self.recordings)
         return path if path.is_absolute() else self.base_dir / path
 
-    def load_robot(self):  # -> Robot (import kept local: robot imports nothing from here)
+    def load_robot(
+        self,
+    ):  # -> Robot (import kept local: robot imports nothing from here)
         from pipeline.robot import load_robot
 
         return load_robot(self.robot_path)
@@ -266,12 +336,7 @@ def plain(value: Any) -> Any:
 
 def defaults() -> dict[str, Any]:
     """The default parameters as plain data (what params.yaml must say)."""
-    return Params(calibrate=_default_external("calibrate")).raw
-
-
-def _default_external(name: str) -> Any:
-    cls = _external_section(name)
-    return cls() if cls is not None else None
+    return Params().raw
 
 
 # --- building and checking ------------------------------------------------------------------------
@@ -309,7 +374,12 @@ class _Builder:
         for f in known:
             if f.name not in data:
                 continue
-            value = self.value(hints[f.name], data[f.name], f"{prefix}.{f.name}", f.metadata.get("check"))
+            value = self.value(
+                hints[f.name],
+                data[f.name],
+                f"{prefix}.{f.name}",
+                f.metadata.get("check"),
+            )
             if value is _BAD:
                 ok = False
             else:
@@ -365,7 +435,12 @@ class _Builder:
         return self.scalar(hint, value, name, check)
 
     def scalar(
-        self, kind: Any, value: Any, name: str, check: Mapping[str, Any] | None, choices_only: bool = False
+        self,
+        kind: Any,
+        value: Any,
+        name: str,
+        check: Mapping[str, Any] | None,
+        choices_only: bool = False,
     ) -> Any:
         check = check or {}
         if kind is bool:
@@ -415,6 +490,17 @@ class _Builder:
 _BAD = object()
 
 
+def _check_instance(obj: Any, prefix: str) -> None:
+    """The field checks of params.yaml for an instance built directly: ValueError listing every problem."""
+    builder = _Builder()
+    hints = typing.get_type_hints(type(obj))
+    for f in fields(obj):
+        if not f.metadata.get("internal"):
+            builder.value(hints[f.name], getattr(obj, f.name), f"{prefix}.{f.name}", f.metadata.get("check"))
+    if builder.problems:
+        raise ValueError("; ".join(builder.problems))
+
+
 def params_from_dict(data: Any, base_dir: str | Path = ".", source: str | None = None) -> Params:
     """Build and check the whole config; every problem in one :class:`ConfigError`."""
     if data is None:
@@ -429,14 +515,6 @@ def params_from_dict(data: Any, base_dir: str | Path = ".", source: str | None =
             builder.problems.append(f"unknown section {key!r} (known: {', '.join(sorted(top))})")
     hints = typing.get_type_hints(Params)
     for name, f in top.items():
-        if name in _EXTERNAL_SECTIONS:
-            cls = _external_section(name)
-            if cls is None:
-                sections[name] = dict(data.get(name) or {})
-                continue
-            built = builder.build(cls, data.get(name), name)
-            sections[name] = built
-            continue
         if name not in data:
             continue
         value = builder.value(hints[name], data[name], name, f.metadata.get("check"))
@@ -464,3 +542,29 @@ def section_dataclass(cls: type[T], section: Mapping[str, Any], name: str) -> T:
     if builder.problems or built is None:
         raise ConfigError("invalid params: " + "; ".join(builder.problems))
     return built
+
+
+# --- what the calibration switches ask for (here, so the stages before calibrate do not import it) -----------
+
+
+def wants_calibration(params: Params) -> bool:
+    """Whether a run must calibrate: asked for, or a stage is told to use the calibration."""
+    enabled = bool(getattr(params.calibrate, "enabled", False)) if params.calibrate is not None else False
+    return (
+        enabled
+        or params.camera.source == "calibrated"
+        or params.sync.camera_time_offset_s == "calibrated"
+        or params.gate.model == "calibrated"
+    )
+
+
+def first_pass_params(params: Params) -> Params:
+    """What the per-recording pass runs with before a calibration exists: the measured references."""
+    camera, sync, gate = params.camera, params.sync, params.gate
+    if camera.source == "calibrated":
+        camera = dataclasses.replace(camera, source="tf_static")
+    if sync.camera_time_offset_s == "calibrated":
+        sync = dataclasses.replace(sync, camera_time_offset_s=0.0)
+    if gate.model == "calibrated":
+        gate = dataclasses.replace(gate, model="nominal")
+    return params.replace(camera=camera, sync=sync, gate=gate)

@@ -16,7 +16,9 @@ time: images arrive tens of ms late, so log order is not sense order). Two metho
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +48,12 @@ def order_by_stamp(stamps_ns: NDArray[np.int64]) -> StampOrder:
     sorted_idx = nonzero[np.argsort(stamps[nonzero], kind="stable")]
     _, first = np.unique(stamps[sorted_idx], return_index=True)
     order = sorted_idx[first]
-    return StampOrder(order=order, duplicates=int(sorted_idx.size - order.size), backward=backward, zero=zero)
+    return StampOrder(
+        order=order,
+        duplicates=int(sorted_idx.size - order.size),
+        backward=backward,
+        zero=zero,
+    )
 
 
 SYNC_METHODS = ("linear", "local_quadratic")
@@ -123,7 +130,9 @@ def _linear_joints(
 
 
 def _local_quadratic(
-    joint_stamps_ns: NDArray[np.int64], joint_positions: FloatArray, query_stamps_ns: NDArray[np.int64]
+    joint_stamps_ns: NDArray[np.int64],
+    joint_positions: FloatArray,
+    query_stamps_ns: NDArray[np.int64],
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Local quadratic fit at each query; ``fitted`` False where it falls back (see the module docstring).
 
@@ -167,7 +176,9 @@ def _local_quadratic(
 
 
 def nearest_joints(
-    joint_stamps_ns: NDArray[np.int64], joint_positions: FloatArray, query_stamps_ns: NDArray[np.int64]
+    joint_stamps_ns: NDArray[np.int64],
+    joint_positions: FloatArray,
+    query_stamps_ns: NDArray[np.int64],
 ) -> FloatArray:
     """Nearest-sample pairing (what a naive script does); kept as the baseline the tests compare against."""
     t = np.asarray(joint_stamps_ns, dtype=np.int64)
@@ -193,7 +204,10 @@ def latency_figures(stamps_ns: NDArray[np.int64], log_ns: NDArray[np.int64], bin
         "p95": float(np.percentile(lat_ms, 95)),
         "max": float(lat_ms.max()),
         "min": float(lat_ms.min()),
-        "hist": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
+        "hist": {
+            "edges": [float(e) for e in edges],
+            "counts": [int(c) for c in counts],
+        },
     }
 
 
@@ -205,3 +219,63 @@ def stamp_gaps(stamps_sorted_ns: NDArray[np.int64], factor: float = 5.0) -> tupl
     d = np.diff(s).astype(np.float64) * 1e-9
     med = float(np.median(d))
     return int(np.count_nonzero(d > factor * med)) if med > 0 else 0, float(d.max())
+
+
+class DepthPairer:
+    """Pairs color frames with depth frames by header stamp, in one pass in log-time order, in bounded memory.
+
+    A color frame takes the depth frame with its own stamp as soon as both are seen; one still unpaired after
+    ``window_ns`` of log time takes the nearest depth stamp within ``tolerance_ns`` (else it stays without
+    depth). At most ``max_pending`` depth frames are held. ``on_pair(color_index, depth, depth_stamp_ns)`` is
+    called once per paired color frame with whatever :meth:`add_depth` was given.
+    """
+
+    def __init__(
+        self,
+        tolerance_ns: int,
+        window_ns: int,
+        on_pair: Callable[[int, Any, int], None],
+        max_pending: int = 64,
+    ) -> None:
+        self.tolerance_ns = tolerance_ns
+        self.window_ns = window_ns
+        self.on_pair = on_pair
+        self.max_pending = max_pending
+        self.pending_color: dict[int, list[int]] = {}
+        self.color_log: dict[int, int] = {}
+        self.depth: dict[int, tuple[Any, int]] = {}
+
+    def add_color(self, idx: int, stamp: int, log_ns: int) -> None:
+        if stamp in self.depth:
+            self.on_pair(idx, self.depth[stamp][0], stamp)
+        else:
+            self.pending_color.setdefault(stamp, []).append(idx)
+            self.color_log[idx] = log_ns
+
+    def add_depth(self, stamp: int, depth: Any, log_ns: int) -> None:
+        self.depth[stamp] = (depth, log_ns)
+        if len(self.depth) > self.max_pending:
+            self.depth.pop(next(iter(self.depth)))
+        for idx in self.pending_color.pop(stamp, []):
+            self.color_log.pop(idx, None)
+            self.on_pair(idx, depth, stamp)
+
+    def expire(self, now_log_ns: int, final: bool = False) -> None:
+        """Pair (with the nearest stamp) the color frames that waited long enough; drop old depth frames."""
+        cutoff = now_log_ns - self.window_ns
+        for stamp in [s for s, idxs in self.pending_color.items() if final or self.color_log[idxs[0]] < cutoff]:
+            idxs = self.pending_color.pop(stamp)
+            near = self._nearest_depth(stamp)
+            for idx in idxs:
+                self.color_log.pop(idx, None)
+                if near is not None:
+                    self.on_pair(idx, self.depth[near][0], near)
+        for stamp in [s for s, (_, log) in self.depth.items() if log < cutoff]:
+            del self.depth[stamp]
+
+    def _nearest_depth(self, stamp: int) -> int | None:
+        if not self.depth:
+            return None
+        keys = np.fromiter(self.depth.keys(), dtype=np.int64)
+        best = int(keys[np.argmin(np.abs(keys - stamp))])
+        return best if abs(best - stamp) <= self.tolerance_ns else None

@@ -20,6 +20,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from pipeline.errors import ConfigError
 from pipeline.kinematics import forward_pose
 from pipeline.records import FrameEvidence
 from pipeline.report import (
@@ -524,7 +525,7 @@ def test_qa_params_validate_and_match_params_yaml() -> None:
     ):
         with pytest.raises(ValueError, match="qa\\."):
             QaParams(**bad)
-    with pytest.raises(ValueError, match="unknown qa parameter"):
+    with pytest.raises(ConfigError, match=r"unknown key qa\.min_acepted_share"):
         QaParams.from_mapping({"min_acepted_share": 0.5})
     section = yaml.safe_load((ROOT / "params.yaml").read_text())["qa"]
     assert QaParams.from_mapping(section) == QaParams()  # params.yaml states the defaults, every key known

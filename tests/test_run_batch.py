@@ -171,19 +171,24 @@ def _staged(out: Path, name: str) -> bool:
 
 # Where a kill lands is chosen by what the run has left on disk, not by a delay (a delay lands anywhere, or after
 # the end, on a loaded machine): "reading" as soon as the output folder exists (the recordings are being read, no
-# output yet), "dataset" as soon as samples.parquet is there (the split files are being written), "report" as
-# soon as qa/summary.json is there (the report, the last file, is being made). The three kills hit three runs in
-# a row on one folder, each restarted over what the one before left, then one run finishes it.
+# output yet), "dataset" as soon as samples.parquet is staged (the split files are being written), "report" as
+# soon as qa/summary.json is staged (the report, the last file, is being made). Outputs are staged in
+# --out/.armpipe-staging-HOST-PID/ and moved into place only when all are complete. The three kills hit three
+# runs in a row on one folder, each restarted over what the one before left, then one run finishes it.
 KILL_WHEN = {
     "reading": lambda out: out.is_dir(),
-    "dataset": lambda out: (out / "samples.parquet").exists(),
-    "report": lambda out: (out / "qa" / "summary.json").exists(),
+    "dataset": lambda out: _staged(out, "samples.parquet"),
+    "report": lambda out: _staged(out, "qa/summary.json"),
 }
 
 
 def _final_outputs(out: Path) -> list[str]:
-    """Outputs under their final names (armpipe's temporaries and lock start with a dot)."""
-    return sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and not p.name.startswith("."))
+    """Outputs under their final names (armpipe's temporaries, lock and staging folder start with a dot)."""
+    return sorted(
+        str(p.relative_to(out))
+        for p in out.rglob("*")
+        if p.is_file() and not any(part.startswith(".") for part in p.relative_to(out).parts)
+    )
 
 
 def _run_and_kill(batch_dir: Path, out: Path, kill_when: str) -> list[str]:
@@ -218,15 +223,14 @@ def test_runs_killed_with_sigkill_mid_run_and_restarted_end_with_the_outputs_of_
     batch_dir, reference_out, tmp_path
 ):
     out = tmp_path / "killed"
-    left = _run_and_kill(batch_dir, out, "reading")
-    assert left == [], left  # killed while reading: no output yet
-    left = _run_and_kill(batch_dir, out, "dataset")
-    assert "samples.parquet" in left
-    assert len(pd.read_parquet(out / "samples.parquet")) == len(pd.read_parquet(reference_out / "samples.parquet"))
-    left = _run_and_kill(batch_dir, out, "report")
-    assert json.loads((out / "qa" / "summary.json").read_text()) == json.loads(
-        (reference_out / "qa" / "summary.json").read_text()
-    )
+    for point in ("reading", "dataset", "report"):
+        left = _run_and_kill(batch_dir, out, point)
+        assert left == [], (point, left)  # nothing is moved into place before every output is complete
+        if point == "dataset":  # the run had really written its dataset when it was killed
+            staged = max(out.glob(".armpipe-staging-*"), key=lambda d: d.stat().st_mtime)
+            assert len(pd.read_parquet(staged / "samples.parquet")) == len(
+                pd.read_parquet(reference_out / "samples.parquet")
+            )
     res = _run(["run", *_recordings_only(batch_dir), "--out", out, "--skip-train", "--no-progress"])
     assert res.returncode == 0, res.stderr
     assert _files(out) == _files(reference_out)  # byte for byte, and no temporary or lock left behind

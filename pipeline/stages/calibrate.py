@@ -18,34 +18,11 @@ from pipeline.errors import DataError
 from pipeline.gate import assign_status, rmse_m
 from pipeline.geometry import apply_transform
 from pipeline.kinematics import POSE_COLUMNS, forward_pose
-from pipeline.params import Params
+from pipeline.params import Params, first_pass_params, wants_calibration  # noqa: F401 (re-exported)
 from pipeline.records import RecordingResult
 from pipeline.robot import Robot
 from pipeline.stages.locate import CAMERA_COLUMNS
 from pipeline.stages.sync import JOINT_COLUMNS, interpolate
-
-
-def wants_calibration(params: Params) -> bool:
-    """Whether a run must calibrate: asked for, or a stage is told to use the calibration."""
-    enabled = bool(getattr(params.calibrate, "enabled", False)) if params.calibrate is not None else False
-    return (
-        enabled
-        or params.camera.source == "calibrated"
-        or params.sync.camera_time_offset_s == "calibrated"
-        or params.gate.model == "calibrated"
-    )
-
-
-def first_pass_params(params: Params) -> Params:
-    """What the per-recording pass runs with before a calibration exists: the measured references."""
-    camera = params.camera if params.camera.source != "calibrated" else replace(params.camera, source="tf_static")
-    sync = (
-        params.sync
-        if params.sync.camera_time_offset_s != "calibrated"
-        else replace(params.sync, camera_time_offset_s=0.0)
-    )
-    gate = params.gate if params.gate.model != "calibrated" else replace(params.gate, model="nominal")
-    return params.replace(camera=camera, sync=sync, gate=gate)
 
 
 def calibrate_stage(results: Sequence[RecordingResult], params: Params, robot: Robot):
