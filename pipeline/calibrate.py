@@ -72,14 +72,7 @@ FORMAT_VERSION = 1
 DH_FIELDS = ("offset", "a", "alpha", "d")  # order of the per-joint kinematic parameters
 _DH_COLUMN = {"a": 0, "alpha": 1, "d": 2, "offset": 3}  # column in Robot.dh_table()
 _GROUP_OF_FIELD = {"offset": "joint_offset", "a": "a", "alpha": "alpha", "d": "d"}
-CAMERA_NAMES = (
-    "camera.rx",
-    "camera.ry",
-    "camera.rz",
-    "camera.tx",
-    "camera.ty",
-    "camera.tz",
-)
+CAMERA_NAMES = ("camera.rx", "camera.ry", "camera.rz", "camera.tx", "camera.ty", "camera.tz")
 BASE_NAMES = ("base.x", "base.y", "base.z", "base.rx", "base.ry", "base.rz")
 TOOL_NAMES = ("tool.x", "tool.y", "tool.z")
 # Statuses whose frames carry an LED, valid depth and joints (the calibration's point is to use
@@ -165,14 +158,7 @@ def observations_from_samples(
     only filters detections; the hold-out never looks at it). ``trajectory_id`` comes from the table,
     else from pipeline.split.assign_trajectories when ``params`` are given, else 2 s blocks.
     """
-    needed = (
-        "recording",
-        "stamp_ns",
-        "status",
-        "depth_3D_x",
-        "depth_3D_y",
-        "depth_3D_z",
-    )
+    needed = ("recording", "stamp_ns", "status", "depth_3D_x", "depth_3D_y", "depth_3D_z")
     missing = [c for c in needed if c not in samples.columns]
     if missing:
         raise DataError(f"samples lack columns {missing} needed for calibration")
@@ -257,10 +243,7 @@ class Calibration:
 
 
 def _pose_dict(t: FloatArray) -> dict[str, list[float]]:
-    return {
-        "xyz": [float(v) for v in t[:3, 3]],
-        "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])],
-    }
+    return {"xyz": [float(v) for v in t[:3, 3]], "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])]}
 
 
 # ---------------------------------------------------------------------------------------------- the model
@@ -300,12 +283,7 @@ def _layout(robot: Robot, recordings: Sequence[str], initial_offsets: FloatArray
         typical.append(_TYPICAL[kind])
 
     for name in CAMERA_NAMES:
-        add(
-            name,
-            0.0,
-            "rad" if name[-2] == "r" else "m",
-            "angle" if name[-2] == "r" else "length",
-        )
+        add(name, 0.0, "rad" if name[-2] == "r" else "m", "angle" if name[-2] == "r" else "length")
     for j in range(N_JOINTS):
         for fld in DH_FIELDS:
             angle = fld in ("offset", "alpha")
@@ -409,12 +387,7 @@ class _Problem:
             for i in range(N_JOINTS):
                 pre[:, i] = acc
                 fixed = np.eye(4)
-                fixed[1, 1], fixed[1, 2], fixed[2, 1], fixed[2, 2] = (
-                    ca[i],
-                    -sa[i],
-                    sa[i],
-                    ca[i],
-                )
+                fixed[1, 1], fixed[1, 2], fixed[2, 1], fixed[2, 2] = ca[i], -sa[i], sa[i], ca[i]
                 fixed[0, 3] = dh[i, 0]
                 axis_frame[:, i] = acc @ fixed
                 acc = acc @ links[:, i]
@@ -560,19 +533,13 @@ def _residual_stats(res: FloatArray, axes: tuple[str, ...] = ("x", "y", "z")) ->
             "p95": float(np.percentile(dist, 95)),
             "mean": float(dist.mean()),
         },
-        "gate_rmse_mm": {
-            "median": float(np.median(rmse)),
-            "p95": float(np.percentile(rmse, 95)),
-        },
+        "gate_rmse_mm": {"median": float(np.median(rmse)), "p95": float(np.percentile(rmse, 95))},
         "overall_rmse_mm": float(np.sqrt((mm**2).mean())),
     }
 
 
 def _observability(
-    jac: FloatArray,
-    layout: _Layout,
-    candidates: NDArray[np.int64],
-    keep_always: NDArray[np.int64],
+    jac: FloatArray, layout: _Layout, candidates: NDArray[np.int64], keep_always: NDArray[np.int64]
 ) -> tuple[dict[str, Any], NDArray[np.int64]]:
     """SVD figures of the scaled Jacobian and the kinematic parameters to fix (pivoted QR).
 
@@ -601,10 +568,7 @@ def _observability(
     rest = scaled[:, candidates] - qa @ (qa.T @ scaled[:, candidates])
     _, r, piv = qr(rest, mode="economic", pivoting=True)
     diag = np.abs(np.diag(r))
-    ref = max(
-        float(np.linalg.svd(a, compute_uv=False)[0]),
-        float(diag[0]) if len(diag) else 0.0,
-    )
+    ref = max(float(np.linalg.svd(a, compute_uv=False)[0]), float(diag[0]) if len(diag) else 0.0)
     fixed = candidates[piv[diag < UNOBSERVABLE_RTOL * ref]] if len(diag) else candidates[:0]
     kept_cols = np.r_[keep_always, np.setdiff1d(candidates, fixed)]
     s_kept = np.linalg.svd(scaled[:, kept_cols], compute_uv=False)
@@ -627,12 +591,7 @@ def _weakest(scaled: FloatArray, names: list[str]) -> list[dict[str, Any]]:
     for k in range(len(s) - 1, max(len(s) - 4, -1), -1):
         v = vt[k]
         order = np.argsort(-np.abs(v))[:4]
-        out.append(
-            {
-                "singular_value_m": float(s[k]),
-                "combination": {names[i]: round(float(v[i]), 3) for i in order},
-            }
-        )
+        out.append({"singular_value_m": float(s[k]), "combination": {names[i]: round(float(v[i]), 3) for i in order}})
     return out
 
 
@@ -656,13 +615,7 @@ def calibrate(
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _calibrate(
-            observations,
-            robot,
-            params,
-            camera_link2world_initial,
-            initial_time_offset_s,
-        )
+        return _calibrate(observations, robot, params, camera_link2world_initial, initial_time_offset_s)
 
 
 def _calibrate(
@@ -796,23 +749,8 @@ def _calibrate(
     x = x0.copy()
     stages = []
     if len(camera_cols):  # stage 1: the camera alone, loosely robust (the arm may be cm off)
-        x, res = solve(
-            sample,
-            x,
-            camera_cols,
-            10.0 * params.f_scale_m,
-            False,
-            params.max_nfev,
-            "soft_l1",
-        )
-        stages.append(
-            {
-                "stage": "camera",
-                "frames": sample.n,
-                "nfev": int(res.nfev),
-                "cost": float(res.cost),
-            }
-        )
+        x, res = solve(sample, x, camera_cols, 10.0 * params.f_scale_m, False, params.max_nfev, "soft_l1")
+        stages.append({"stage": "camera", "frames": sample.n, "nfev": int(res.nfev), "cost": float(res.cost)})
     # stage 2: each recording's offset from a scan (the cost is not convex over +-100 ms)
     for col in time_free:
         r = col - layout.time.start
@@ -822,24 +760,10 @@ def _calibrate(
     # stage 3: everything asked for, robustly, with the priors; then the polish on every fitted frame
     if sample.n < fit_problem.n:
         x, res = solve(sample, x, free, params.f_scale_m, True, params.max_nfev)
-        stages.append(
-            {
-                "stage": "all",
-                "frames": sample.n,
-                "nfev": int(res.nfev),
-                "cost": float(res.cost),
-            }
-        )
+        stages.append({"stage": "all", "frames": sample.n, "nfev": int(res.nfev), "cost": float(res.cost)})
     polish = POLISH_NFEV if sample.n < fit_problem.n else params.max_nfev
     x, res = solve(fit_problem, x, free, params.f_scale_m, True, polish)
-    stages.append(
-        {
-            "stage": "all",
-            "frames": fit_problem.n,
-            "nfev": int(res.nfev),
-            "cost": float(res.cost),
-        }
-    )
+    stages.append({"stage": "all", "frames": fit_problem.n, "nfev": int(res.nfev), "cost": float(res.cost)})
 
     # standard deviations from the Gauss-Newton covariance of the robust problem
     jr = res.jac
@@ -867,14 +791,7 @@ def _calibrate(
         else:
             treatment = "fixed (not fitted)"
         estimates.append(
-            ParameterEstimate(
-                name,
-                float(layout.nominal[c]),
-                float(x[c]),
-                float(std[c]),
-                treatment,
-                layout.units[c],
-            )
+            ParameterEstimate(name, float(layout.nominal[c]), float(x[c]), float(std[c]), treatment, layout.units[c])
         )
 
     calibrated = _robot_from_vector(robot, x, layout)
@@ -990,12 +907,7 @@ def _even(n: int, limit: int) -> NDArray[np.bool_]:
 
 def _subproblem(problem: _Problem, sel: NDArray[np.bool_]) -> _Problem:
     sub = _Problem.__new__(_Problem)
-    sub.robot, sub.o2w0, sub.w2o0, sub.streams = (
-        problem.robot,
-        problem.o2w0,
-        problem.w2o0,
-        problem.streams,
-    )
+    sub.robot, sub.o2w0, sub.w2o0, sub.streams = problem.robot, problem.o2w0, problem.w2o0, problem.streams
     sub.obs, sub.t, sub.rec = problem.obs[sel], problem.t[sel], problem.rec[sel]
     sub.n = int(sel.sum())
     return sub
@@ -1018,13 +930,7 @@ def _data_hash(obs: Sequence[RecordingObservations], params: CalibrateParams) ->
     h.update(json.dumps(dataclasses.asdict(params), sort_keys=True, default=list).encode())
     for o in obs:
         h.update(o.recording.encode())
-        for a in (
-            o.frame_stamp_ns,
-            o.led_world_m,
-            o.optical2world,
-            o.joint_stamp_ns,
-            o.joints,
-        ):
+        for a in (o.frame_stamp_ns, o.led_world_m, o.optical2world, o.joint_stamp_ns, o.joints):
             arr = np.ascontiguousarray(np.asarray(a))
             h.update(str(arr.shape).encode())
             h.update(arr.tobytes())
@@ -1096,15 +1002,9 @@ def load_calibration(directory: str | Path) -> Calibration:
     except json.JSONDecodeError as err:
         raise ConfigError(f"calibration file is not valid JSON ({err.msg})", path=path) from err
     if not isinstance(data, dict) or data.get("format_version") != FORMAT_VERSION:
-        raise ConfigError(
-            f"not an armpipe calibration (format_version {FORMAT_VERSION} expected)",
-            path=path,
-        )
+        raise ConfigError(f"not an armpipe calibration (format_version {FORMAT_VERSION} expected)", path=path)
     try:
-        w2c, w2c0 = (
-            data["world_to_camera_link"],
-            data.get("world_to_camera_link_initial", data["world_to_camera_link"]),
-        )
+        w2c, w2c0 = data["world_to_camera_link"], data.get("world_to_camera_link_initial", data["world_to_camera_link"])
         link2world = transform_from_xyz_rpy(w2c["xyz"], w2c["rpy"])
         link2world0 = transform_from_xyz_rpy(w2c0["xyz"], w2c0["rpy"])
         offsets = {str(k): float(v) for k, v in data["camera_time_offset_s"].items()}
@@ -1162,10 +1062,7 @@ __all__ = [
 
 
 def joints_at_stamps(
-    frame_stamp_ns: np.ndarray,
-    joint_stamp_ns: np.ndarray,
-    joints: np.ndarray,
-    time_offset_s: float = 0.0,
+    frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
 ) -> FloatArray:
     """Raw joint samples [M, 6] linearly interpolated at ``stamp - time_offset_s`` (NaN outside them)."""
     ts = np.asarray(joint_stamp_ns, dtype=np.int64)
@@ -1190,12 +1087,7 @@ def led_in_camera(
     joints of ``stamp - offset`` through the calibrated camera pose (what the hold-out figures score)."""
     from pipeline.kinematics import tool2world
 
-    q = joints_at_stamps(
-        frame_stamp_ns,
-        joint_stamp_ns,
-        joints,
-        float(cal.camera_time_offset_s.get(recording, 0.0)),
-    )
+    q = joints_at_stamps(frame_stamp_ns, joint_stamp_ns, joints, float(cal.camera_time_offset_s.get(recording, 0.0)))
     led_w = np.full((len(q), 3), np.nan)
     ok = np.isfinite(q).all(axis=1)
     if ok.any():

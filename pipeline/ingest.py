@@ -23,13 +23,7 @@ from pipeline import messages as msgs
 from pipeline.depth import depth_window
 from pipeline.detect import DetectParams, LedDetection, detect_led
 from pipeline.errors import DataError, DecodeError, PipelineError
-from pipeline.evidence import (
-    CROP_PX,
-    THUMBNAIL_SCALE,
-    WINDOW_HALF_PX,
-    crop_from_image,
-    thumbnail_from_image,
-)
+from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE, WINDOW_HALF_PX, crop_from_image, thumbnail_from_image
 from pipeline.params import REQUIRED_TOPIC_ROLES, SyncParams, TopicsParams
 from pipeline.readers import open_recording, recording_name
 from pipeline.readers.readahead import READ_AHEAD, ReadAhead
@@ -67,13 +61,7 @@ def _frame_job(
     det = detect_led(rgb, params)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
     thumb = thumbnail_from_image(rgb, THUMBNAIL_SCALE)
-    return (
-        det,
-        crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(),
-        thumb.tobytes(),
-        thumb.shape,
-        None,
-    )
+    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb.tobytes(), thumb.shape, None
 
 
 def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
@@ -155,16 +143,7 @@ class _FrameColumns:
 
     def set_detection(self, idx: int, det: LedDetection) -> None:
         self.led_found[idx] = bool(det.found)
-        values = (
-            det.u,
-            det.v,
-            det.confidence,
-            det.peak_value,
-            det.halo_red_ratio,
-            det.asymmetry,
-            det.alt_u,
-            det.alt_v,
-        )
+        values = (det.u, det.v, det.confidence, det.peak_value, det.halo_red_ratio, det.asymmetry, det.alt_u, det.alt_v)
         for name, value in zip(_FLOAT_COLUMNS, values, strict=True):
             self.floats[name][idx] = float(value)
         self.led_core_area_px[idx] = int(det.core_area_px)
@@ -211,9 +190,7 @@ def check_topics(topics: dict[str, Any], roles: dict[str, str], path: str) -> li
             continue
         if expected and info.msgtype not in expected:
             raise DecodeError(
-                f"has type {info.msgtype}, expected {' or '.join(expected)} for {role}",
-                path=path,
-                topic=name,
+                f"has type {info.msgtype}, expected {' or '.join(expected)} for {role}", path=path, topic=name
             )
         if info.count == 0 and role in REQUIRED_TOPIC_ROLES:
             raise DataError(f"configured topic {name} ({role}) has no messages", path=path)
@@ -369,20 +346,14 @@ def ingest_recording(
     if incomplete_joint_samples:
         if not joints_stamp:
             raise DataError(
-                first_incomplete or "no complete joint_states sample",
-                path=where,
-                topic=roles["joint_states"],
+                first_incomplete or "no complete joint_states sample", path=where, topic=roles["joint_states"]
             )
         problems.append(
             f"topic {roles['joint_states']}: {incomplete_joint_samples} joint_states samples lacking robot joints "
             f"were skipped (first: {first_incomplete})"
         )
     if not joints_pos:
-        raise DataError(
-            "no usable joint_states samples (all missing or NaN)",
-            path=where,
-            topic=roles["joint_states"],
-        )
+        raise DataError("no usable joint_states samples (all missing or NaN)", path=where, topic=roles["joint_states"])
     if camera is None:
         raise DataError("no camera_info message", path=where, topic=roles["camera_info"])
 
@@ -396,12 +367,7 @@ def ingest_recording(
         "format": fmt,
         "size_bytes": _size_bytes(path),
         "topics": [
-            {
-                "name": t.name,
-                "type": t.msgtype,
-                "count": int(t.count),
-                "median_rate_hz": rates.get(t.name),
-            }
+            {"name": t.name, "type": t.msgtype, "count": int(t.count), "median_rate_hz": rates.get(t.name)}
             for t in sorted(topics.values(), key=lambda t: t.name)
         ],
     }
@@ -410,10 +376,7 @@ def ingest_recording(
         if role_stamps and role != "tf_static":
             from pipeline.sync import latency_figures
 
-            latency[role] = latency_figures(
-                np.array(role_stamps, dtype=np.int64),
-                np.array(role_logs, dtype=np.int64),
-            )
+            latency[role] = latency_figures(np.array(role_stamps, dtype=np.int64), np.array(role_logs, dtype=np.int64))
     all_stamps = frames["stamp_ns"].to_numpy()
     inventory["duration_s"] = float((all_stamps.max() - all_stamps.min()) * 1e-9) if all_stamps.size else 0.0
     deprojected = pd.DataFrame(deproj, columns=["stamp_ns", "log_time_ns", "frame_id", "x", "y", "z"])

@@ -48,12 +48,7 @@ def order_by_stamp(stamps_ns: NDArray[np.int64]) -> StampOrder:
     sorted_idx = nonzero[np.argsort(stamps[nonzero], kind="stable")]
     _, first = np.unique(stamps[sorted_idx], return_index=True)
     order = sorted_idx[first]
-    return StampOrder(
-        order=order,
-        duplicates=int(sorted_idx.size - order.size),
-        backward=backward,
-        zero=zero,
-    )
+    return StampOrder(order=order, duplicates=int(sorted_idx.size - order.size), backward=backward, zero=zero)
 
 
 SYNC_METHODS = ("linear", "local_quadratic")
@@ -130,9 +125,7 @@ def _linear_joints(
 
 
 def _local_quadratic(
-    joint_stamps_ns: NDArray[np.int64],
-    joint_positions: FloatArray,
-    query_stamps_ns: NDArray[np.int64],
+    joint_stamps_ns: NDArray[np.int64], joint_positions: FloatArray, query_stamps_ns: NDArray[np.int64]
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Local quadratic fit at each query; ``fitted`` False where it falls back (see the module docstring).
 
@@ -176,9 +169,7 @@ def _local_quadratic(
 
 
 def nearest_joints(
-    joint_stamps_ns: NDArray[np.int64],
-    joint_positions: FloatArray,
-    query_stamps_ns: NDArray[np.int64],
+    joint_stamps_ns: NDArray[np.int64], joint_positions: FloatArray, query_stamps_ns: NDArray[np.int64]
 ) -> FloatArray:
     """Nearest-sample pairing (what a naive script does); kept as the baseline the tests compare against."""
     t = np.asarray(joint_stamps_ns, dtype=np.int64)
@@ -204,10 +195,7 @@ def latency_figures(stamps_ns: NDArray[np.int64], log_ns: NDArray[np.int64], bin
         "p95": float(np.percentile(lat_ms, 95)),
         "max": float(lat_ms.max()),
         "min": float(lat_ms.min()),
-        "hist": {
-            "edges": [float(e) for e in edges],
-            "counts": [int(c) for c in counts],
-        },
+        "hist": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
     }
 
 
