@@ -146,3 +146,36 @@ def test_results_survive_the_wire_unchanged(recordings):
     assert np.array_equal(back.evidence[k].crop, result.evidence[k].crop)
     assert np.array_equal(back.joints.positions, result.joints.positions)
     assert np.array_equal(back.led_optical_m, result.led_optical_m, equal_nan=True)
+
+
+def test_a_tls_scheduler_is_used_with_certificate_files_and_refused_without(recordings, tmp_path):
+    """tls:// with --tls-* files (a scheduler and worker with temporary credentials on loopback); without
+    them the run stops at once in one line."""
+    from distributed.security import Security
+
+    from pipeline.errors import ConfigError
+    from pipeline.orchestrate import ClusterTLS, process_batch
+    from pipeline.params import load_params
+    from pipeline.records import RecordingResult
+
+    security = Security.temporary()
+    files = {}
+    for name, pem in (
+        ("ca", security.tls_ca_file),
+        ("cert", security.tls_client_cert),
+        ("key", security.tls_client_key),
+    ):
+        files[name] = tmp_path / f"{name}.pem"
+        files[name].write_text(pem)
+    params = load_params(REPO / "params.yaml")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+        protocol="tls", security=security,
+    ) as tls_cluster:  # fmt: skip
+        address = tls_cluster.scheduler_address
+        assert address.startswith("tls://")
+        tls = ClusterTLS(files["ca"], files["cert"], files["key"])
+        (result,) = process_batch([recordings[0]], params, params.load_robot(), cluster=address, tls=tls)
+        assert isinstance(result, RecordingResult) and len(result.samples) > 0
+        with pytest.raises(ConfigError, match="needs --tls-ca-file"):
+            process_batch([recordings[0]], params, params.load_robot(), cluster=address)
