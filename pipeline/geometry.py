@@ -82,12 +82,31 @@ def transform_from_xyz_rpy(xyz: ArrayLike, rpy: ArrayLike) -> FloatArray:
     return out
 
 
+def matrix_from_quaternion(quat_xyzw: ArrayLike) -> FloatArray:
+    """The rotation matrix of a quaternion in ROS order (x, y, z, w), normalised first (as scipy's
+    ``Rotation.from_quat``, which the tests compare against). Written out because importing
+    ``scipy.spatial.transform`` costs 0.7-1.8 s of every run's start-up for this one formula (measured with
+    ``python -X importtime``); raises ValueError for a zero or non-finite quaternion."""
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    if q.shape != (4,):
+        raise ValueError(f"quaternion must have shape [4], got {q.shape}")
+    norm = float(np.sqrt(q @ q))
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"quaternion {q.tolist()} has no rotation (zero or non-finite norm)")
+    x, y, z, w = q / norm
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def transform_from_quaternion(xyz: ArrayLike, quat_xyzw: ArrayLike) -> FloatArray:
     """A 4x4 transform from a translation and a unit quaternion in ROS order (x, y, z, w)."""
-    from scipy.spatial.transform import Rotation
-
     out = np.eye(4)
-    out[:3, :3] = Rotation.from_quat(np.asarray(quat_xyzw, dtype=np.float64)).as_matrix()
+    out[:3, :3] = matrix_from_quaternion(quat_xyzw)
     out[:3, 3] = np.asarray(xyz, dtype=np.float64)
     return out
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.geometry import matrix_from_rpy, rpy_from_matrix, transform_from_xyz_rpy
+from pipeline.geometry import matrix_from_quaternion, matrix_from_rpy, rpy_from_matrix, transform_from_xyz_rpy
 from pipeline.kinematics import forward_pose, tool2world
 from pipeline.robot import load_robot
 
@@ -84,3 +84,18 @@ def test_base_and_tool_transforms_compose_as_base_links_tool():
     moved = type(robot)(robot.name, robot.joints, robot.tool2flange, shifted)
     q = np.full((3, 6), 0.2)
     assert np.allclose(tool2world(moved, q)[:, :3, 3] - tool2world(robot, q)[:, :3, 3], [0.1, 0, 0])
+
+
+def test_quaternion_matrix_equals_scipy_rotation_including_unnormalised_and_negated():
+    rng = np.random.default_rng(7)
+    quats = rng.normal(size=(200, 4)) * rng.uniform(0.1, 5.0, size=(200, 1))  # not unit length
+    for q in quats:
+        expected = Rotation.from_quat(q).as_matrix()
+        np.testing.assert_allclose(matrix_from_quaternion(q), expected, atol=1e-12)
+        np.testing.assert_allclose(matrix_from_quaternion(-q), expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [[0, 0, 0, 0], [np.nan, 0, 0, 1], [0, 0, 1]])
+def test_quaternion_without_rotation_is_a_value_error(bad):
+    with pytest.raises(ValueError, match="quaternion"):
+        matrix_from_quaternion(bad)
