@@ -6,6 +6,10 @@ rosbag2 sqlite3 files store none, or truncated ones) come from a built-in store:
 data, ROS 1 Noetic (plus tf2_msgs/TFMessage, which rosbags' Noetic store lacks) for ROS 1 data.
 All deserialisation is rosbags' own (``deserialize_cdr`` / ``deserialize_ros1``); passing a memoryview
 keeps large arrays (image data) as views into the serialized buffer.
+
+The built-in stores are loaded only when a recording lacks a type: importing rosbags' ROS 2 store (it
+imports every older distribution's module in turn) costs about 0.2 s of every process's start-up, and a
+recording that embeds its definitions (every MCAP armpipe or ROS 2 writes) never needs it.
 """
 
 from __future__ import annotations
@@ -121,10 +125,14 @@ class MessageTypes:
 
     def __init__(self, serialization: str, definitions: Iterable[Definition]) -> None:
         self.serialization = serialization
-        self.fallback = builtin_typestore(serialization)
         self.embedded, problems = _embedded_store(serialization, tuple(definitions))
         self.problems: list[str] = list(problems)
         self._decoders: dict[str, Decode | None] = {}
+
+    @property
+    def fallback(self) -> Typestore:
+        """The built-in store, loaded on first use (see the module's docstring)."""
+        return builtin_typestore(self.serialization)
 
     def _store_for(self, msgtype: str) -> Typestore | None:
         """The embedded store when it defines ``msgtype`` (dependencies it lacks are filled in from the
@@ -166,16 +174,20 @@ class MessageTypes:
 
     def _make_decoder(self, store: Typestore, msgtype: str) -> Decode:
         deserialize = store.deserialize_ros1 if self.serialization == ROS1 else store.deserialize_cdr
-        alternative = self.fallback if store is not self.fallback and msgtype in self.fallback.types else None
+        embedded = store is self.embedded
+        alternative: Typestore | None = None
 
         def decode(raw: bytes | memoryview) -> Any:
-            nonlocal deserialize, alternative
+            nonlocal deserialize, alternative, embedded
             view = raw if isinstance(raw, memoryview) else memoryview(raw)
             try:
                 return deserialize(view, msgtype)
             except SerdeError:
                 # An embedded definition that does not match the data (seen in old rosbag2 files): try the
-                # standard definition once and keep it if it works.
+                # standard definition once and keep it if it works (the built-in store is loaded only now).
+                if embedded and msgtype in self.fallback.types:
+                    alternative = self.fallback
+                embedded = False
                 if alternative is None:
                     raise
                 other = alternative.deserialize_ros1 if self.serialization == ROS1 else alternative.deserialize_cdr
