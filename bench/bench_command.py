@@ -16,6 +16,10 @@ counted alone), started through a small launcher so that this process's own memo
              check (mcap's default): what reading the file costs with mcap's own reader
   naive      ``python bench/naive_script.py REC``: rosbags + HSV threshold + brightest pixel, one thread
              (on the short recording: its target is there; ``--naive-long`` adds the long one)
+  zstd-floor ``python -c``: every chunk decompressed on one thread, nothing parsed: the CPU floor of any
+             reader of the file; the CPU per frame beyond it is printed beside the target's total
+  batch      ``armpipe -v run`` of 4 copies of the 1 s recording at once: what each further recording of a
+             batch adds (the per-recording constant the issue wants gone)
 Kinds run interleaved (recording by recording, kind by kind), ``--repeats`` passes; the best (least
 disturbed) pass of each is kept. Besides:
   fixed      ``armpipe -v run`` on a 1 s recording: its start-up + split + report is the fixed cost every
@@ -38,6 +42,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -73,6 +78,26 @@ MCAP_RAW = (
     "    n = sum(c.topic == sys.argv[2] for _, c, _ in make_reader(f).iter_messages())\n"
     "print(n)\n"
 )
+# Decompressing every chunk of the file on one thread, nothing else (no parsing, no CRC): the CPU floor of
+# any reader of a zstd MCAP, which the CPU per frame is compared against.
+ZSTD_FLOOR = (
+    "import os, sys, zstandard\n"
+    "from mcap.reader import make_reader\n"
+    "f = open(sys.argv[1], 'rb')\n"
+    "summary = make_reader(f).get_summary()\n"
+    "dctx = zstandard.ZstdDecompressor()\n"
+    "total = 0\n"
+    "for index in summary.chunk_indexes:\n"
+    "    record = memoryview(os.pread(f.fileno(), index.chunk_length, index.chunk_start_offset))[9:]\n"
+    "    pos = 28 + 4 + int.from_bytes(record[28:32], 'little')\n"
+    "    size = int.from_bytes(record[pos : pos + 8], 'little')\n"
+    "    data = record[pos + 8 : pos + 8 + size]\n"
+    "    compression = bytes(record[32 : pos]).decode()\n"
+    "    assert compression == 'zstd', compression\n"
+    "    total += len(dctx.decompress(data, max_output_size=index.uncompressed_size))\n"
+    "print(total)\n"
+)
+BATCH_SIZE = 4  # copies of the 1 s recording in one ``armpipe run``: the per-recording constant
 _STAGE_LINE = re.compile(r"pipeline\.orchestrate: (.+?): ([0-9.]+) s\s*$")
 _IMPORT_LINE = re.compile(r"^import time:\s+(\d+) \|\s+(\d+) \|( *)(\S+)\s*$")
 
@@ -173,6 +198,20 @@ def measure(kind: str, path: Path, frames: int) -> dict[str, Any]:
         r = run_child([sys.executable, "-c", MCAP_RAW, str(path), bp.COLOR])
         if int(r["stdout"].split()[-1]) != frames:
             raise SystemExit(f"bench: mcap-raw read {r['stdout'].strip()} color frames of {path}, not {frames}")
+    elif kind == "zstd-floor":
+        r = run_child([sys.executable, "-c", ZSTD_FLOOR, str(path)])
+    elif kind == "batch":
+        with tempfile.TemporaryDirectory(prefix="armpipe-command-") as tmp:
+            links = []
+            for i in range(BATCH_SIZE):  # copies: a batch takes a file once, by its resolved path
+                link = Path(tmp) / f"{path.stem}-copy{i}{path.suffix}"
+                shutil.copyfile(path, link)
+                links.append(link)
+            exe = Path(sys.executable).with_name("armpipe")
+            cmd = [str(exe)] if exe.exists() else [sys.executable, "-c", CLI_MAIN]
+            argv = [*cmd, "-v", "run", *map(str, links), "--params", str(PARAMS), "--out", str(Path(tmp) / "out")]
+            r = run_child([*argv, "--skip-train"])
+        frames *= BATCH_SIZE
     elif kind == "naive":
         r = run_child([sys.executable, str(BENCH / "naive_script.py"), str(path)])
         if not r["stdout"].strip().startswith(f"{frames} frames"):
@@ -345,6 +384,11 @@ def summarise(results: dict[str, dict[str, dict[str, Any]]], lengths: dict[str, 
     length_ratio = lengths["long"] / lengths["short"]
     time_target = TARGET_TIME_RATIO_PER_4X * length_ratio / 4.0
     s, lg = f"{lengths['short']:g} s", f"{lengths['long']:g} s"
+    batch = results["fixed"].get("batch")
+    # a batch of BATCH_SIZE 1 s recordings against one: what each further recording adds, beyond its frames
+    per_recording_s = (batch["wall_s"] - fixed["wall_s"]) / (BATCH_SIZE - 1) if batch else float("nan")
+    floor = short.get("zstd-floor")
+    floor_ms = 1e3 * floor["cpu_s"] / short["armpipe"]["frames"] if floor else float("nan")
     targets = {  # id -> (what, value, target, at least)
         "raw_ratio": (f"{lg}: armpipe run >= 1.2x mcap raw iteration's rate", raw_ratio, TARGET_RAW_RATIO, True),
         "naive_ratio": (f"{s}: armpipe run >= 2x the naive script", naive_ratio, TARGET_NAIVE_RATIO, True),
@@ -365,6 +409,9 @@ def summarise(results: dict[str, dict[str, dict[str, Any]]], lengths: dict[str, 
             f"{s}: armpipe / mcap-raw (frames/s)": round(short["armpipe"]["fps"] / short["mcap-raw"]["fps"], 3),
             f"{s}: armpipe / naive (frames/s)": round(naive_ratio, 3),
             f"time {lg} / {s}": round(time_ratio, 3),
+            f"{s}: zstd decompression alone, CPU ms per frame (the floor)": round(floor_ms, 3),
+            f"{s}: CPU ms per frame ingest->gate beyond decompression": round(cpu_ms - floor_ms, 3),
+            f"1 s recordings: wall s each further one adds in a batch of {BATCH_SIZE}": round(per_recording_s, 3),
             **(
                 {f"{lg}: armpipe / naive (frames/s)": round(long["armpipe"]["fps"] / long["naive"]["fps"], 3)}
                 if "naive" in long
@@ -382,10 +429,10 @@ def kinds_for(label: str, naive_long: bool = False) -> tuple[str, ...]:
     """What runs on each recording: the targets need armpipe everywhere, naive on the short one, mcap-raw on
     the long one (mcap-raw on the short one too: it is cheap)."""
     if label == "fixed":
-        return ("armpipe",)
+        return ("armpipe", "batch")
     if label == "long" and not naive_long:
-        return ("armpipe", "mcap-raw")
-    return KINDS
+        return ("armpipe", "mcap-raw", "zstd-floor")
+    return (*KINDS, "zstd-floor")
 
 
 def run_passes(
@@ -494,7 +541,7 @@ def print_report(results: dict, prof: dict, imports: dict, summary: dict) -> Non
     print(f"  report: {prof['cpu_s']['report']:.2f} CPU s; a warm rerun under cProfile, by function: {functions}")
     print("\nratios (best passes):")
     for name, value in summary["ratios"].items():
-        print(f"  {name:<40} {value:6.2f}")
+        print(f"  {name:<62} {value:6.2f}")
     print("targets:")
     for t in summary["targets"].values():
         print(f"  {'met ' if t['met'] else 'MISS'} {t['what']}: {t['value']:.3f} (target {t['target']:g})")

@@ -155,3 +155,20 @@ def test_the_command_bench_verdicts_follow_their_thresholds() -> None:
         "rss_spread": False,  # 450 vs 400
         "time_ratio": False,  # 8.5 / 2 = 4.25
     }
+
+
+def test_the_command_bench_measures_the_decompression_floor_and_a_batch_of_copies(small, measured) -> None:
+    path, frames = small["mcap"]
+    floor = command.measure("zstd-floor", path, frames)
+    assert 0 < floor["cpu_s"] < measured["armpipe"]["cpu_s"]  # decompressing alone is less than the run
+    batch = command.measure("batch", path, frames)
+    assert batch["frames"] == command.BATCH_SIZE * frames
+    assert batch["cpu_s"] > measured["armpipe"]["cpu_s"]  # four recordings cost more CPU than one
+    results = {"fixed": {"armpipe": measured["armpipe"], "batch": batch}, "short": dict(measured)}
+    results["short"]["zstd-floor"] = floor
+    results["long"] = dict(measured)
+    ratios = command.summarise(results, {"fixed": 1.0, "short": 1.0, "long": 4.0}, 5.0)["ratios"]
+    added = next(v for k, v in ratios.items() if "each further one adds" in k)
+    assert added == pytest.approx((batch["wall_s"] - measured["armpipe"]["wall_s"]) / 3, abs=1e-3)
+    beyond = next(v for k, v in ratios.items() if "beyond decompression" in k)
+    assert beyond == pytest.approx(5.0 - 1e3 * floor["cpu_s"] / frames, abs=1e-3)
