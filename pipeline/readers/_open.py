@@ -8,16 +8,41 @@ from pathlib import Path
 
 from pipeline.errors import PipelineError, RecordingError
 from pipeline.readers._base import Damage, Recording, RecordingReader
-from pipeline.readers._mcap import McapSource, is_mcap
-from pipeline.readers._ros1bag import Ros1BagSource, is_ros1_bag
-from pipeline.readers._rosbag2 import METADATA, open_rosbag2
-from pipeline.readers._sqlite3 import Sqlite3Source, is_sqlite3
 
+# Each format's reader is imported when a recording needs it: listing recordings (the parent of a batch) and
+# reading an MCAP file import neither rosbags' rosbag1/rosbag2 readers nor apsw (about 0.1-0.4 s of start-up).
+METADATA = "metadata.yaml"  # a rosbag2 directory's index (pipeline.readers._rosbag2.METADATA)
 RECORDING_SUFFIXES = (".mcap", ".bag")
 _HEAD_BYTES = 16
 
 
+def is_mcap(head: bytes) -> bool:
+    from pipeline.readers._mcap import is_mcap
+
+    return is_mcap(head)
+
+
+def is_ros1_bag(head: bytes) -> bool:
+    from pipeline.readers._ros1bag import is_ros1_bag
+
+    return is_ros1_bag(head)
+
+
+def is_sqlite3(head: bytes) -> bool:
+    from pipeline.readers._sqlite3 import is_sqlite3
+
+    return is_sqlite3(head)
+
+
+def open_rosbag2(path: Path) -> Recording:
+    from pipeline.readers._rosbag2 import open_rosbag2
+
+    return open_rosbag2(path)
+
+
 def _open_mcap(path: Path) -> Recording:
+    from pipeline.readers._mcap import McapSource
+
     damage = Damage()
     source = McapSource(path, damage)
     try:
@@ -29,12 +54,16 @@ def _open_mcap(path: Path) -> Recording:
 
 
 def _open_ros1_bag(path: Path) -> Recording:
+    from pipeline.readers._ros1bag import Ros1BagSource
+
     damage = Damage()
     return Recording(path, "ros1-bag", [Ros1BagSource(path, damage)], damage)
 
 
 def _open_db3(path: Path) -> Recording:
     """A bare rosbag2 sqlite3 file (no metadata.yaml): topics and counts come from the database."""
+    from pipeline.readers._sqlite3 import Sqlite3Source
+
     damage = Damage()
     return Recording(path, "rosbag2-sqlite3", [Sqlite3Source(path, damage)], damage)
 
