@@ -1,25 +1,21 @@
-"""Figures for the QA report: matplotlib (Agg, object API, no pyplot state) rendered to deterministic PNG bytes.
+"""Figures for the QA report: charts as SVG written straight from numpy (pipeline.svg), images as PNG (cv2).
 
-Every function takes plain arrays and returns PNG bytes. Same inputs give the same bytes: fixed figure sizes
-and dpi, the fonts matplotlib ships, and no ``Software`` chunk in the PNG (Agg writes no timestamp).
+Every chart function takes plain arrays and returns SVG bytes; the contact-sheet images (thumbnail, crop, depth
+window) are PNG bytes. Same inputs give the same bytes: fixed sizes, coordinates printed with one decimal, no
+timestamps. Dense point sets are thinned to an even, deterministic selection (``MAX_POINTS`` per series); every
+count printed in a legend is the full one.
 """
 
 from __future__ import annotations
 
-import io
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
-from typing import Any
+from collections.abc import Mapping, Sequence
 
 import cv2
-import matplotlib
-import matplotlib.patches
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from pipeline.errors import DataError
 from pipeline.schema import SPLITS, STATUSES
+from pipeline.svg import CYCLE, Canvas, LegendEntry, legend_width, padded, short_text, spread, text_width
 
 # One colour per status, the same in every figure, legend chip and contact-sheet frame (Okabe-Ito, colour-blind safe).
 STATUS_COLOURS: dict[str, str] = {
@@ -33,78 +29,56 @@ STATUS_COLOURS: dict[str, str] = {
 UNKNOWN_STATUS_COLOUR = "#444444"
 SPLIT_COLOURS: dict[str, str] = {"train": "#332288", "val": "#DDAA33", "test": "#CC3311"}
 NO_SPLIT_COLOUR = "#bbbbbb"
-DPI = 100
-FIGURE_WIDTH_IN = 11.0
-_STYLE = {
-    "font.size": 9,
-    "axes.titlesize": 10,
-    "axes.labelsize": 9,
-    "legend.fontsize": 8,
-    "axes.spines.top": False,
-    "axes.spines.right": False,
-    "axes.grid": True,
-    "grid.alpha": 0.3,
-    "svg.hashsalt": "armpipe",  # only matters if a figure is ever saved as SVG
-    "text.usetex": False,
-}
+REJECTED_COLOUR = "#c44e52"
+FLAG_COLOUR = "#CC3311"  # titles of constant joints and systematic axes
+MARKER_COLOUR = "#D55E00"  # the gate and other thresholds
+BLUE = "#4477AA"
+WIDTH_PX = 1100  # every chart is this wide (the page shows it at up to 100 % of its column)
+MAX_POINTS = 6000  # per series in a scatter: beyond this an even selection is drawn
 
 
 def status_colour(status: str) -> str:
     return STATUS_COLOURS.get(status, UNKNOWN_STATUS_COLOUR)
 
 
-def mpl_text(text: str, max_chars: int = 40) -> str:
-    """A label matplotlib draws literally: ``$`` would start mathtext; long names are shortened in the middle."""
-    if len(text) > max_chars:
-        keep = (max_chars - 1) // 2
-        text = text[:keep] + "…" + text[-keep:]
-    return text.replace("$", r"\$")
+def _legend_rows(canvas: Canvas, entries: Sequence[LegendEntry], x: float, y: float) -> float:
+    """A legend from (x, y); returns the y below its last row."""
+    return canvas.legend(entries, x, y) + 12 if entries else y
 
 
-@contextmanager
-def _figure(width_in: float, height_in: float, margins: Mapping[str, float] | None = None) -> Iterator[Figure]:
-    """A figure in the report's style: fixed ``margins`` (fast) for figures whose labels are fixed, else
-    constrained layout (about 40 % slower) for those with data-dependent labels such as recording names."""
-    with matplotlib.rc_context(_STYLE):
-        fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout=None if margins else "constrained")
-        if margins:
-            fig.subplots_adjust(**margins)
-        FigureCanvasAgg(fig)
-        yield fig
+def _left_margin(labels: Sequence[str], minimum: float = 64.0) -> float:
+    return max(minimum, 14 + max((text_width(s) for s in labels), default=0.0) + 30)
 
 
-def png_from_figure(fig: Figure) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
-    return buf.getvalue()
-
-
-def status_bars_png(shares: np.ndarray, labels: Sequence[str], statuses: Sequence[str], totals: np.ndarray) -> bytes:
+def status_bars_svg(shares: np.ndarray, labels: Sequence[str], statuses: Sequence[str], totals: np.ndarray) -> bytes:
     """Stacked horizontal bars: ``shares[i, j]`` is the fraction of row ``labels[i]``'s frames with ``statuses[j]``."""
     n = len(labels)
-    with _figure(FIGURE_WIDTH_IN, 0.9 + 0.32 * max(n, 1)) as fig:
-        ax = fig.add_subplot()
-        y = np.arange(n)[::-1]
-        left = np.zeros(n)
-        for j, status in enumerate(statuses):
-            ax.barh(
-                y,
-                shares[:, j] * 100.0,
-                left=left * 100.0,
-                color=status_colour(status),
-                label=status,
-                height=0.7,
-            )
-            left = left + shares[:, j]
-        for yi, total in zip(y, totals, strict=True):
-            ax.text(100.5, yi, f"{int(total)} frames", va="center", fontsize=8)
-        ax.set_yticks(y, [mpl_text(lb) for lb in labels])
-        ax.set_xlim(0, 112)
-        ax.set_xticks(np.arange(0, 101, 20))
-        ax.set_xlabel("share of frames (%)")
-        ax.grid(axis="y", visible=False)
-        ax.legend(ncols=len(statuses), loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False)
-        return png_from_figure(fig)
+    names = [short_text(lb) for lb in labels]
+    left = max(80.0, 20 + max((text_width(s) for s in names), default=0.0))
+    canvas = Canvas(WIDTH_PX, 1)
+    top = _legend_rows(canvas, [LegendEntry(s, status_colour(s)) for s in statuses], left, 14) + 4
+    row_px = 30.0
+    height = row_px * max(n, 1)
+    canvas.height = int(top + height + 48)
+    y = np.arange(n)[::-1].astype(float)
+    ax = canvas.axes(
+        (left, top, WIDTH_PX - left - 14, height),
+        (0.0, 112.0),
+        (-0.5, max(n, 1) - 0.5),
+        xticks=np.arange(0, 101, 20),
+        yticks=y,
+        ytick_labels=names,
+        xlabel="share of frames (%)",
+        grid="x",
+    )
+    base = np.zeros(n)
+    for j, status in enumerate(statuses):
+        share = shares[:, j] * 100.0
+        ax.rects(base, base + share, y - 0.35, y + 0.35, status_colour(status))
+        base = base + share
+    for yi, total in zip(y, totals, strict=True):
+        ax.data_text(100.8, float(yi), f"{int(total)} frames")
+    return canvas.tobytes()
 
 
 def _clipped_bins(values: np.ndarray, upper: float, bins: int) -> tuple[np.ndarray, int]:
@@ -112,27 +86,14 @@ def _clipped_bins(values: np.ndarray, upper: float, bins: int) -> tuple[np.ndarr
     return edges, int(np.count_nonzero(values > upper))
 
 
-def _stacked_stairs(ax: Any, groups: Mapping[str, np.ndarray], edges: np.ndarray, colours: Mapping[str, str]) -> None:
-    """A stacked histogram drawn as one filled step artist per group (much faster than ``hist``'s bar patches)."""
-    baseline = np.zeros(edges.size - 1)
-    upper = edges[-1]
-    for name, values in groups.items():
-        if not values.size:
-            continue
-        counts, _ = np.histogram(np.clip(values, edges[0], upper), bins=edges)
-        top = baseline + counts
-        ax.stairs(top, edges, baseline=baseline, fill=True, color=colours[name], label=f"{name} ({values.size})")
-        baseline = top
-
-
-def rmse_histogram_png(rmse_mm_by_status: Mapping[str, np.ndarray], gate_mm: float | None) -> bytes:
+def rmse_histogram_svg(rmse_mm_by_status: Mapping[str, np.ndarray], gate_mm: float | None) -> bytes:
     """Stacked RMSE histogram per status; values past the axis are piled into the last bin (and counted)."""
     everything = np.concatenate([v for v in rmse_mm_by_status.values()] or [np.zeros(0)])
     upper = float(np.percentile(everything, 99.0)) if everything.size else 1.0
     if gate_mm is not None:
         upper = max(upper, 2.0 * gate_mm)
     upper = max(upper, 1e-3)
-    return value_histogram_png(
+    return value_histogram_svg(
         rmse_mm_by_status,
         {s: status_colour(s) for s in rmse_mm_by_status},
         "RMSE between FK and camera position (mm)",
@@ -144,138 +105,7 @@ def rmse_histogram_png(rmse_mm_by_status: Mapping[str, np.ndarray], gate_mm: flo
     )
 
 
-_PROJECTIONS = ((0, 1, "x", "y"), (0, 2, "x", "z"), (1, 2, "y", "z"))
-_HISTOGRAM_MARGINS = {"left": 0.06, "right": 0.99, "bottom": 0.15, "top": 0.84}
-_WORKSPACE_MARGINS = {"left": 0.06, "right": 0.99, "bottom": 0.07, "top": 0.96, "wspace": 0.28, "hspace": 0.3}
-_JOINT_MARGINS = {"left": 0.04, "right": 0.99, "bottom": 0.25, "top": 0.88, "wspace": 0.3}
-
-
-def workspace_png(xyz_m: np.ndarray, accepted: np.ndarray, split: np.ndarray) -> bytes:
-    """Three projections of the LED positions; top row accepted vs rejected, bottom row accepted per split.
-
-    ``xyz_m`` is [N, 3] (rows with NaN are dropped), ``accepted`` bool [N], ``split`` object [N] (None: no split).
-    """
-    finite = np.isfinite(xyz_m).all(axis=1)
-    xyz_m, accepted, split = xyz_m[finite], accepted[finite], split[finite]
-    rejected = ~accepted
-    with _figure(FIGURE_WIDTH_IN, 7.6, _WORKSPACE_MARGINS) as fig:
-        axes = fig.subplots(2, 3)
-        for col, (i, j, ni, nj) in enumerate(_PROJECTIONS):
-            top, bottom = axes[0, col], axes[1, col]
-            # accepted underneath, rejected on top: where rejections cluster is what a reviewer looks for
-            top.scatter(
-                xyz_m[accepted, i],
-                xyz_m[accepted, j],
-                s=3,
-                linewidths=0,
-                color=STATUS_COLOURS["accepted"],
-                alpha=0.5,
-                label=f"accepted ({int(accepted.sum())})",
-            )
-            top.scatter(
-                xyz_m[rejected, i],
-                xyz_m[rejected, j],
-                s=4,
-                linewidths=0,
-                color="#c44e52",
-                alpha=0.6,
-                label=f"rejected ({int(rejected.sum())})",
-            )
-            no_split = accepted & np.array([s not in SPLITS for s in split], dtype=bool)
-            if no_split.any():
-                bottom.scatter(
-                    xyz_m[no_split, i],
-                    xyz_m[no_split, j],
-                    s=3,
-                    linewidths=0,
-                    color=NO_SPLIT_COLOUR,
-                    label=f"no split ({int(no_split.sum())})",
-                )
-            for name in SPLITS:
-                mask = accepted & (split == name)
-                bottom.scatter(
-                    xyz_m[mask, i],
-                    xyz_m[mask, j],
-                    s=3,
-                    linewidths=0,
-                    color=SPLIT_COLOURS[name],
-                    alpha=0.7,
-                    label=f"{name} ({int(mask.sum())})",
-                )
-            for ax in (top, bottom):
-                ax.set_xlabel(f"{ni} (m)")
-                ax.set_ylabel(f"{nj} (m)")
-                ax.set_aspect("equal", adjustable="datalim")
-            top.set_title(f"{ni}-{nj}: accepted vs rejected")
-            bottom.set_title(f"{ni}-{nj}: accepted per split")
-            if col == 0:
-                top.legend(loc="best", markerscale=4)
-                bottom.legend(loc="best", markerscale=4)
-        return png_from_figure(fig)
-
-
-def joint_histograms_png(joints_rad: np.ndarray, names: Sequence[str], constant: Sequence[bool]) -> bytes:
-    """One histogram per joint (accepted frames), constant joints titled in red."""
-    n = len(names)
-    with _figure(FIGURE_WIDTH_IN, 2.4, _JOINT_MARGINS) as fig:
-        axes = np.atleast_1d(fig.subplots(1, n))
-        for k, ax in enumerate(axes):
-            values = joints_rad[:, k]
-            values = values[np.isfinite(values)]
-            if constant[k] and values.size:
-                ax.text(
-                    0.5,
-                    0.5,
-                    f"constant\nat {values.mean() + 0.0:.4f} rad",
-                    transform=ax.transAxes,
-                    ha="center",
-                    va="center",
-                    color="#CC3311",
-                    fontsize=10,
-                )
-                ax.set_xticks([])
-                ax.set_yticks([])
-            elif values.size:
-                counts, edges = np.histogram(values, bins=40)
-                ax.stairs(counts, edges, fill=True, color="#4477AA")
-            ax.set_title(
-                mpl_text(names[k]) + (" CONSTANT" if constant[k] else ""),
-                color="#CC3311" if constant[k] else "black",
-            )
-            ax.set_xlabel("rad")
-            ax.tick_params(axis="x", labelrotation=30)
-        return png_from_figure(fig)
-
-
-def latency_histograms_png(hists: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]]) -> bytes:
-    """Per topic, one step histogram per recording: ``hists[topic][recording] = (edges_ms, counts)``."""
-    topics = list(hists)
-    ncols = min(3, max(len(topics), 1))
-    nrows = int(np.ceil(len(topics) / ncols))
-    with _figure(FIGURE_WIDTH_IN, 2.6 * nrows + 0.3) as fig:
-        axes = np.atleast_1d(fig.subplots(nrows, ncols)).ravel()
-        recordings = sorted({r for per in hists.values() for r in per})
-        cycle = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
-        colour = {r: cycle[i % len(cycle)] for i, r in enumerate(recordings)}  # the same in every panel
-        for ax, topic in zip(axes, topics, strict=False):
-            per_recording = hists[topic]
-            for recording, (edges, counts) in per_recording.items():
-                ax.stairs(counts, edges, label=mpl_text(recording, 24), linewidth=1.3, color=colour[recording])
-            ax.set_title(mpl_text(topic, 60))
-            ax.set_xlabel("latency (ms)")
-            ax.set_ylabel("messages")
-        for ax in axes[len(topics) :]:
-            ax.set_visible(False)
-        labels: dict[str, Any] = {}
-        for ax in axes[: len(topics)]:
-            handles, names = ax.get_legend_handles_labels()
-            labels.update(zip(names, handles, strict=True))
-        if 1 <= len(labels) <= 12:  # one legend above the panels, never over the steps
-            fig.legend(labels.values(), labels.keys(), loc="outside upper center", ncols=min(len(labels), 6))
-        return png_from_figure(fig)
-
-
-def value_histogram_png(
+def value_histogram_svg(
     values: Mapping[str, np.ndarray],
     colours: Mapping[str, str],
     xlabel: str,
@@ -292,27 +122,375 @@ def value_histogram_png(
         upper = float(everything.max()) if everything.size else 1.0
     upper = max(upper, 1e-9)
     edges, overflow = _clipped_bins(everything, upper, bins)
-    with _figure(FIGURE_WIDTH_IN, 3.2, _HISTOGRAM_MARGINS) as fig:
-        ax = fig.add_subplot()
-        _stacked_stairs(ax, values, edges, colours)
-        if marker is not None:
-            ax.axvline(marker, color="#D55E00", linewidth=2.0, linestyle="--", label=marker_label)
-        if overflow:
-            ax.annotate(
-                f"{overflow} above {upper:.3g} {unit}\npiled in last bin",
-                xy=(0.99, 0.95),
-                xycoords="axes fraction",
-                ha="right",
-                va="top",
-                fontsize=8,
+    stacked: list[tuple[str, np.ndarray, np.ndarray]] = []
+    baseline = np.zeros(bins)
+    for name, v in values.items():
+        if not v.size:
+            continue
+        counts, _ = np.histogram(np.clip(v, edges[0], upper), bins=edges)
+        stacked.append((name, baseline, baseline + counts))
+        baseline = baseline + counts
+    entries = [LegendEntry(f"{name} ({values[name].size})", colours[name]) for name, _, _ in stacked]
+    if marker is not None:
+        entries.append(LegendEntry(marker_label, MARKER_COLOUR, "dash"))
+    canvas = Canvas(WIDTH_PX, 1)
+    left = 70.0
+    top = _legend_rows(canvas, entries, left, 14) + 6
+    canvas.height = int(top + 210 + 50)
+    ymax = float(baseline.max()) if baseline.size and baseline.max() > 0 else 1.0
+    ax = canvas.axes(
+        (left, top, WIDTH_PX - left - 14, 210), (0.0, upper), (0.0, ymax * 1.05), xlabel=xlabel, ylabel="frames"
+    )
+    for name, low, high in stacked:
+        ax.stairs(high, edges, colours[name], baseline=low)
+    if marker is not None:
+        ax.vline(marker, MARKER_COLOUR, 2.0, dash="7 4")
+    if overflow:
+        ax.text(0.99, 0.93, f"{overflow} above {upper:.3g} {unit}\npiled in last bin", anchor="end", size_px=11)
+    return canvas.tobytes()
+
+
+_PROJECTIONS = ((0, 1, "x", "y"), (0, 2, "x", "z"), (1, 2, "y", "z"))
+
+
+def _panel_columns(n: int, left: float, gap: float, right: float = 14.0) -> tuple[list[float], float]:
+    width = (WIDTH_PX - left - right - gap * (n - 1)) / max(n, 1)
+    return [left + k * (width + gap) for k in range(n)], width
+
+
+def workspace_svg(xyz_m: np.ndarray, accepted: np.ndarray, split: np.ndarray) -> bytes:
+    """Three projections of the LED positions; top row accepted vs rejected, bottom row accepted per split.
+
+    ``xyz_m`` is [N, 3] (rows with NaN are dropped), ``accepted`` bool [N], ``split`` object [N] (None: no split).
+    The same limits (metres, equal aspect) in both rows of a column.
+    """
+    finite = np.isfinite(xyz_m).all(axis=1)
+    xyz_m, accepted, split = xyz_m[finite], accepted[finite], split[finite]
+    rejected = ~accepted
+    no_split = accepted & np.array([s not in SPLITS for s in split], dtype=bool)
+    per_split = {name: accepted & (split == name) for name in SPLITS}
+    top_series = [
+        (f"accepted ({int(accepted.sum())})", accepted, STATUS_COLOURS["accepted"], 2.6, 0.5),
+        (f"rejected ({int(rejected.sum())})", rejected, REJECTED_COLOUR, 3.0, 0.6),
+    ]
+    bottom_series = (
+        [(f"no split ({int(no_split.sum())})", no_split, NO_SPLIT_COLOUR, 2.6, 1.0)] if no_split.any() else []
+    )
+    bottom_series += [
+        (f"{name} ({int(mask.sum())})", mask, SPLIT_COLOURS[name], 2.6, 0.7) for name, mask in per_split.items()
+    ]
+    canvas = Canvas(WIDTH_PX, 1)
+    lefts, width = _panel_columns(3, 66.0, 78.0)
+    height = 260.0
+    y = 14.0
+    for row, (series, what) in enumerate(((top_series, "accepted vs rejected"), (bottom_series, "accepted per split"))):
+        y = _legend_rows(canvas, [LegendEntry(s[0], s[2], "dot") for s in series], lefts[0], y) + 22
+        for col, (i, j, ni, nj) in enumerate(_PROJECTIONS):
+            xs, ys = xyz_m[:, i], xyz_m[:, j]
+            xlim = padded(float(xs.min()), float(xs.max())) if xs.size else (0.0, 1.0)
+            ylim = padded(float(ys.min()), float(ys.max())) if ys.size else (0.0, 1.0)
+            ax = canvas.axes(
+                (lefts[col], y, width, height),
+                xlim,
+                ylim,
+                xlabel=f"{ni} (m)",
+                ylabel=f"{nj} (m)",
+                title=f"{ni}-{nj}: {what}",
+                equal=True,
+                nticks=5,
             )
-        ax.set_xlim(0.0, upper)
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("frames")
-        handles = ax.get_legend_handles_labels()[0]
-        # above the axes, so it never hides a bar
-        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncols=max(len(handles), 1), frameon=False)
-        return png_from_figure(fig)
+            for _, mask, colour, size, alpha in series:
+                rows = np.flatnonzero(mask)[spread(int(mask.sum()), MAX_POINTS)]
+                ax.points(xs[rows], ys[rows], colour, size, alpha)
+        y += height + 56
+        if row == 0:
+            y += 4
+    canvas.height = int(y - 6)
+    return canvas.tobytes()
+
+
+def joint_histograms_svg(joints_rad: np.ndarray, names: Sequence[str], constant: Sequence[bool]) -> bytes:
+    """One histogram per joint (accepted frames), constant joints titled in red."""
+    n = len(names)
+    lefts, width = _panel_columns(max(n, 1), 56.0, 46.0)
+    canvas = Canvas(WIDTH_PX, 250)
+    top, height = 30.0, 168.0
+    max_chars = max(8, int(width / (13 * 0.6)))
+    for k in range(n):
+        values = joints_rad[:, k]
+        values = values[np.isfinite(values)]
+        title = short_text(names[k] + (" CONSTANT" if constant[k] else ""), max_chars)
+        colour = FLAG_COLOUR if constant[k] else "#222222"
+        rect = (lefts[k], top, width, height)
+        if constant[k] and values.size:
+            ax = canvas.axes(
+                rect,
+                (0, 1),
+                (0, 1),
+                xticks=np.zeros(0),
+                yticks=np.zeros(0),
+                grid="",
+                title=title,
+                title_colour=colour,
+                xlabel="rad",
+            )
+            ax.text(0.5, 0.5, f"constant\nat {values.mean() + 0.0:.4f} rad", size_px=13, colour=FLAG_COLOUR)
+            continue
+        if not values.size:
+            canvas.axes(rect, (0, 1), (0, 1), title=title, title_colour=colour, xlabel="rad", nticks=3)
+            continue
+        counts, edges = np.histogram(values, bins=40)
+        ax = canvas.axes(
+            rect,
+            (float(edges[0]), float(edges[-1])),
+            (0.0, float(counts.max()) * 1.05),
+            title=title,
+            title_colour=colour,
+            xlabel="rad",
+            nticks=3,
+        )
+        ax.stairs(counts, edges, BLUE)
+    return canvas.tobytes()
+
+
+def latency_histograms_svg(hists: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]]) -> bytes:
+    """Per topic, one step histogram per recording: ``hists[topic][recording] = (edges_ms, counts)``; one colour
+    per recording in every panel and one legend above the panels."""
+    topics = list(hists)
+    ncols = min(3, max(len(topics), 1))
+    nrows = int(np.ceil(len(topics) / ncols))
+    recordings = sorted({r for per in hists.values() for r in per})
+    colour = {r: CYCLE[i % len(CYCLE)] for i, r in enumerate(recordings)}
+    canvas = Canvas(WIDTH_PX, 1)
+    lefts, width = _panel_columns(ncols, 66.0, 70.0)
+    y = 14.0
+    if 1 <= len(recordings) <= 12:
+        y = _legend_rows(canvas, [LegendEntry(short_text(r, 24), colour[r], "line") for r in recordings], lefts[0], y)
+    y += 22
+    height = 170.0
+    max_chars = max(10, int(width / (13 * 0.6)))
+    for k, topic in enumerate(topics):
+        row, col = divmod(k, ncols)
+        per_recording = hists[topic]
+        lo = min(float(e[0]) for e, _ in per_recording.values())
+        hi = max(float(e[-1]) for e, _ in per_recording.values())
+        top = max(float(np.max(c)) for _, c in per_recording.values())
+        ax = canvas.axes(
+            (lefts[col], y + row * (height + 78), width, height),
+            (lo, hi),
+            (0.0, max(top, 1.0) * 1.05),
+            title=short_text(topic, max_chars),
+            xlabel="latency (ms)",
+            ylabel="messages",
+            nticks=5,
+        )
+        for recording, (edges, counts) in per_recording.items():
+            ax.stairs(counts, edges, colour[recording], fill=False)
+    canvas.height = int(y + nrows * (height + 78) - 20)
+    return canvas.tobytes()
+
+
+def _runs(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start indices and (exclusive) end indices of runs of equal values."""
+    if not values.size:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    starts = np.flatnonzero(np.r_[True, values[1:] != values[:-1]])
+    return starts, np.r_[starts[1:], values.size]
+
+
+def _frame_edges(t_s: np.ndarray) -> np.ndarray:
+    """Time edges around each frame (half-way to its neighbours), so runs of frames tile the time axis."""
+    if t_s.size == 1:
+        return np.array([t_s[0] - 0.5, t_s[0] + 0.5])
+    mid = (t_s[1:] + t_s[:-1]) / 2.0
+    return np.r_[t_s[0] - (mid[0] - t_s[0]), mid, t_s[-1] + (t_s[-1] - mid[-1])]
+
+
+def timeline_svg(
+    t_s: np.ndarray,
+    status: np.ndarray,
+    rmse_mm: np.ndarray,
+    dwell: np.ndarray,
+    gate_mm: float | None,
+    title: str,
+) -> bytes:
+    """One recording along its time: a status strip (one colour per frame's status) over the RMSE of each
+    frame (dots coloured by status, the gate dashed), dwell stretches shaded grey, moves left white.
+
+    ``t_s`` seconds from the recording's first frame, sorted; ``dwell`` bool per frame.
+    """
+    edges = _frame_edges(t_s) if t_s.size else np.zeros(2)
+    if edges[-1] <= edges[0]:
+        edges = np.array([edges[0] - 0.5, edges[0] + 0.5])
+    present = list(dict.fromkeys(status.tolist()))
+    entries = [LegendEntry(f"{n} ({int(np.count_nonzero(status == n))})", status_colour(n)) for n in present]
+    canvas = Canvas(WIDTH_PX, 1)
+    left, right = 70.0, WIDTH_PX - 14.0
+    wide = legend_width(entries)
+    if wide <= right - left - text_width(short_text(title, 80), 13) - 20:
+        canvas.legend(entries, right - wide, 16)
+        below = 30.0
+    else:
+        below = _legend_rows(canvas, entries, left, 34)
+    canvas.text(left, 16, short_text(title, 80), 13)
+    strip_top = below + 6
+    strip = canvas.axes(
+        (left, strip_top, right - left, 34),
+        (float(edges[0]), float(edges[-1])),
+        (0.0, 1.0),
+        xticks=np.zeros(0),
+        yticks=np.zeros(0),
+        grid="",
+    )
+    starts, ends = _runs(status)
+    for name in present:
+        mine = np.flatnonzero(status[starts] == name)
+        strip.rects(edges[starts[mine]], edges[ends[mine]], 0.0, 1.0, status_colour(name))
+    finite = np.isfinite(rmse_mm)
+    upper = float(np.percentile(rmse_mm[finite], 99.0)) * 1.1 if finite.any() else 1.0
+    if gate_mm is not None:
+        upper = max(upper, 1.6 * gate_mm)
+    upper = max(upper, 1e-6)
+    main_top = strip_top + 34 + 8
+    ax = canvas.axes(
+        (left, main_top, right - left, 160),
+        (float(edges[0]), float(edges[-1])),
+        (0.0, upper),
+        ylabel="RMSE (mm)",
+        xlabel="time since the first frame (s); grey: arm dwelling, white: moving; dashed: gate",
+        nticks=10,
+    )
+    d_starts, d_ends = _runs(dwell)
+    keep = dwell[d_starts] if d_starts.size else np.zeros(0, bool)
+    ax.rects(edges[d_starts[keep]], edges[d_ends[keep]], 0.0, upper, "#000000", alpha=0.08)
+    if gate_mm is not None:
+        ax.hline(gate_mm, MARKER_COLOUR, 1.2, dash="6 4")
+    for name in dict.fromkeys(status[finite].tolist()):
+        rows = np.flatnonzero(finite & (status == name))
+        rows = rows[spread(rows.size, MAX_POINTS)]
+        ax.points(t_s[rows], np.minimum(rmse_mm[rows], upper), status_colour(name), 3.4)
+    canvas.height = int(main_top + 160 + 48)
+    return canvas.tobytes()
+
+
+def residuals_svg(t_s: np.ndarray, residual_mm: np.ndarray, systematic: Sequence[bool]) -> bytes:
+    """Camera minus FK per axis: over time (top row) and as histograms (bottom row), mean and zero marked.
+
+    ``t_s`` [N] seconds (per recording, concatenated), ``residual_mm`` [N, 3]; an axis flagged in
+    ``systematic`` is titled in red.
+    """
+    canvas = Canvas(WIDTH_PX, 520)
+    lefts, width = _panel_columns(3, 66.0, 76.0)
+    height = 170.0
+    tops = (30.0, 30.0 + height + 86)
+    for k, axis in enumerate("xyz"):
+        values = residual_mm[:, k]
+        finite = np.isfinite(values)
+        v = values[finite]
+        colour = FLAG_COLOUR if systematic[k] else "#222222"
+        if not v.size:
+            canvas.axes((lefts[k], tops[0], width, height), (0, 1), (0, 1), title=f"{axis}: no values")
+            continue
+        mean, std = float(v.mean()), float(v.std())
+        lo, hi = np.percentile(v, [0.5, 99.5])
+        pad = max(0.1 * (hi - lo), 1.0)
+        lo, hi = float(min(lo - pad, 0.0 - pad)), float(max(hi + pad, 0.0 + pad))
+        t = t_s[finite]
+        tlim = padded(float(np.nanmin(t)), float(np.nanmax(t)), 0.02) if np.isfinite(t).any() else (0.0, 1.0)
+        label = " SYSTEMATIC" if systematic[k] else ""
+        top = canvas.axes(
+            (lefts[k], tops[0], width, height),
+            tlim,
+            (lo, hi),
+            title=f"{axis}: mean {mean:+.1f} mm, std {std:.1f} mm{label}",
+            title_colour=colour,
+            xlabel="time (s)",
+            ylabel=f"{axis} residual (mm)",
+            nticks=5,
+        )
+        rows = spread(v.size, MAX_POINTS)
+        top.points(t[rows], np.clip(v[rows], lo, hi), BLUE, 2.6)
+        top.hline(0.0, "#000000", 0.8)
+        top.hline(mean, FLAG_COLOUR, 1.4, dash="6 4")
+        counts, bin_edges = np.histogram(np.clip(v, lo, hi), bins=40, range=(lo, hi))
+        bottom = canvas.axes(
+            (lefts[k], tops[1], width, height),
+            (lo, hi),
+            (0.0, float(counts.max()) * 1.05),
+            xlabel=f"{axis} residual (mm); dashed: mean, solid: 0",
+            ylabel="frames",
+            nticks=5,
+        )
+        bottom.stairs(counts, bin_edges, BLUE)
+        bottom.vline(0.0, "#000000", 0.8)
+        bottom.vline(mean, FLAG_COLOUR, 1.4, dash="6 4")
+    return canvas.tobytes()
+
+
+def calibration_residuals_svg(
+    sets: Mapping[str, tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]],
+) -> bytes:
+    """Per frame set (fitted, holdout), the residual's mean per axis before and after calibration as bars,
+    the standard deviation as error bars: ``sets[name] = (mean_before, std_before, mean_after, std_after)``."""
+    names = list(sets)
+    canvas = Canvas(WIDTH_PX, 1)
+    lefts, width = _panel_columns(max(len(names), 1), 70.0, 80.0)
+    entries = [LegendEntry("before (nominal)", "#BBBBBB"), LegendEntry("after (calibrated)", BLUE)]
+    y = _legend_rows(canvas, entries, lefts[0], 14) + 22
+    height = 190.0
+    for left, name in zip(lefts, names, strict=False):
+        mb, sb, ma, sa = (np.asarray(v, dtype=float) for v in sets[name])
+        ends = np.r_[mb - sb, mb + sb, ma - sa, ma + sa, mb, ma, 0.0]
+        ends = ends[np.isfinite(ends)]
+        ax = canvas.axes(
+            (left, y, width, height),
+            (-0.6, 2.6),
+            padded(float(ends.min()), float(ends.max()), 0.08),
+            xticks=np.arange(3),
+            xtick_labels=["x", "y", "z"],
+            ylabel="residual (mm)",
+            title="held-out frames" if name == "holdout" else f"{name} frames",
+            grid="y",
+        )
+        x = np.arange(3, dtype=float)
+        for offset, mean, std, colour in ((-0.2, mb, sb, "#BBBBBB"), (0.2, ma, sa, BLUE)):
+            ax.rects(x + offset - 0.19, x + offset + 0.19, np.zeros(3), np.nan_to_num(mean), colour)
+            ax.error_bars(x + offset, mean, std)
+        ax.hline(0.0, "#000000", 0.8)
+    canvas.height = int(y + height + 48)
+    return canvas.tobytes()
+
+
+def offset_curves_svg(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], chosen: Mapping[str, float | None]) -> bytes:
+    """Inlier RMSE (mm) against the camera time offset (ms) per recording, the chosen offset marked."""
+    names = list(curves)
+    colour = {name: CYCLE[i % len(CYCLE)] for i, name in enumerate(names)}
+    canvas = Canvas(WIDTH_PX, 1)
+    left = 70.0
+    y = 14.0
+    if 1 <= len(names) <= 10:
+        y = _legend_rows(canvas, [LegendEntry(short_text(n, 30), colour[n], "line") for n in names], left, y)
+    y += 10
+    xs = np.concatenate([c[0] for c in curves.values()]) * 1000.0
+    ys = np.concatenate([c[1] for c in curves.values()])
+    xs, ys = xs[np.isfinite(xs)], ys[np.isfinite(ys)]
+    xlim = (float(xs.min()), float(xs.max())) if xs.size else (0.0, 1.0)
+    ylim = padded(float(ys.min()), float(ys.max())) if ys.size else (0.0, 1.0)
+    ax = canvas.axes(
+        (left, y, WIDTH_PX - left - 14, 200),
+        xlim,
+        ylim,
+        xlabel="camera time offset (ms); dashed: the calibrated offset",
+        ylabel="inlier RMSE (mm)",
+        nticks=10,
+    )
+    for name, (offsets_s, rmse_mm) in curves.items():
+        ax.polyline(offsets_s * 1000.0, rmse_mm, colour[name])
+        best = chosen.get(name)
+        if best is not None:
+            ax.vline(best * 1000.0, colour[name], 1.0, dash="5 3")
+    canvas.height = int(y + 200 + 48)
+    return canvas.tobytes()
 
 
 def rgb_from_crop(crop: np.ndarray) -> np.ndarray:
@@ -348,118 +526,6 @@ def crop_png(crop: np.ndarray, mark_centre: bool) -> bytes:
     if not ok:
         raise DataError("contact-sheet crop could not be PNG-encoded")
     return encoded.tobytes()
-
-
-def _runs(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start indices and (exclusive) end indices of runs of equal values."""
-    if not values.size:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    starts = np.flatnonzero(np.r_[True, values[1:] != values[:-1]])
-    return starts, np.r_[starts[1:], values.size]
-
-
-def _frame_edges(t_s: np.ndarray) -> np.ndarray:
-    """Time edges around each frame (half-way to its neighbours), so runs of frames tile the time axis."""
-    if t_s.size == 1:
-        return np.array([t_s[0] - 0.5, t_s[0] + 0.5])
-    mid = (t_s[1:] + t_s[:-1]) / 2.0
-    return np.r_[t_s[0] - (mid[0] - t_s[0]), mid, t_s[-1] + (t_s[-1] - mid[-1])]
-
-
-_TIMELINE_MARGINS = {"left": 0.07, "right": 0.99, "bottom": 0.17, "top": 0.83, "hspace": 0.12}
-
-
-def timeline_png(
-    t_s: np.ndarray,
-    status: np.ndarray,
-    rmse_mm: np.ndarray,
-    dwell: np.ndarray,
-    gate_mm: float | None,
-    title: str,
-) -> bytes:
-    """One recording along its time: a status strip (one colour per frame's status) over the RMSE of each
-    frame (dots coloured by status, the gate dashed), dwell stretches shaded grey, moves left white.
-
-    ``t_s`` seconds from the recording's first frame, sorted; ``dwell`` bool per frame.
-    """
-    edges = _frame_edges(t_s) if t_s.size else np.zeros(2)
-    with _figure(FIGURE_WIDTH_IN, 2.9, _TIMELINE_MARGINS) as fig:
-        strip, ax = fig.subplots(2, 1, sharex=True, height_ratios=(1, 4))
-        starts, ends = _runs(status)
-        for name in dict.fromkeys(status.tolist()):
-            spans = [(edges[a], edges[b] - edges[a]) for a, b in zip(starts, ends, strict=True) if status[a] == name]
-            strip.broken_barh(spans, (0, 1), facecolors=status_colour(name), label=name)
-        strip.set_ylim(0, 1)
-        strip.set_yticks([])
-        strip.grid(False)
-        strip.set_title(mpl_text(title, 80), loc="left")
-        d_starts, d_ends = _runs(dwell)
-        for a, b in zip(d_starts, d_ends, strict=True):
-            if dwell[a]:
-                ax.axvspan(edges[a], edges[b], color="#000000", alpha=0.08, linewidth=0)
-        finite = np.isfinite(rmse_mm)
-        upper = float(np.percentile(rmse_mm[finite], 99.0)) * 1.1 if finite.any() else 1.0
-        if gate_mm is not None:
-            upper = max(upper, 1.6 * gate_mm)
-        for name in dict.fromkeys(status[finite].tolist()):
-            mask = finite & (status == name)
-            ax.scatter(
-                t_s[mask], np.minimum(rmse_mm[mask], upper), s=5, linewidths=0, color=status_colour(name), zorder=3
-            )
-        if gate_mm is not None:
-            ax.axhline(gate_mm, color="#D55E00", linestyle="--", linewidth=1.2, zorder=2)
-        ax.set_ylim(0, upper)
-        ax.set_xlim(edges[0], edges[-1])
-        ax.set_ylabel("RMSE (mm)")
-        ax.set_xlabel("time since the first frame (s); grey: arm dwelling, white: moving; dashed: gate")
-        handles = [
-            matplotlib.patches.Patch(color=status_colour(n), label=f"{n} ({int(np.count_nonzero(status == n))})")
-            for n in dict.fromkeys(status.tolist())
-        ]
-        strip.legend(handles=handles, loc="lower right", bbox_to_anchor=(1.0, 1.05), ncols=len(handles), frameon=False)
-        return png_from_figure(fig)
-
-
-_RESIDUAL_MARGINS = {"left": 0.06, "right": 0.99, "bottom": 0.1, "top": 0.93, "wspace": 0.25, "hspace": 0.45}
-
-
-def residuals_png(t_s: np.ndarray, residual_mm: np.ndarray, systematic: Sequence[bool]) -> bytes:
-    """Camera minus FK per axis: over time (top row) and as histograms (bottom row), mean and zero marked.
-
-    ``t_s`` [N] seconds (per recording, concatenated), ``residual_mm`` [N, 3]; an axis flagged in
-    ``systematic`` is titled in red.
-    """
-    with _figure(FIGURE_WIDTH_IN, 5.0, _RESIDUAL_MARGINS) as fig:
-        axes = fig.subplots(2, 3)
-        for k, axis in enumerate("xyz"):
-            values = residual_mm[:, k]
-            finite = np.isfinite(values)
-            v = values[finite]
-            top, bottom = axes[0, k], axes[1, k]
-            colour = "#CC3311" if systematic[k] else "black"
-            if not v.size:
-                top.set_title(f"{axis}: no values")
-                continue
-            mean, std = float(v.mean()), float(v.std())
-            lo, hi = np.percentile(v, [0.5, 99.5])
-            pad = max(0.1 * (hi - lo), 1.0)
-            lo, hi = min(lo - pad, 0.0 - pad), max(hi + pad, 0.0 + pad)
-            top.scatter(t_s[finite], np.clip(v, lo, hi), s=3, linewidths=0, color="#4477AA")
-            top.axhline(0.0, color="black", linewidth=0.8)
-            top.axhline(mean, color="#CC3311", linewidth=1.4, linestyle="--")
-            top.set_ylim(lo, hi)
-            top.set_xlabel("time (s)")
-            top.set_ylabel(f"{axis} residual (mm)")
-            label = " SYSTEMATIC" if systematic[k] else ""
-            top.set_title(f"{axis}: mean {mean:+.1f} mm, std {std:.1f} mm{label}", color=colour)
-            counts, bin_edges = np.histogram(np.clip(v, lo, hi), bins=40, range=(lo, hi))
-            bottom.stairs(counts, bin_edges, fill=True, color="#4477AA")
-            bottom.axvline(0.0, color="black", linewidth=0.8)
-            bottom.axvline(mean, color="#CC3311", linewidth=1.4, linestyle="--")
-            bottom.set_xlim(lo, hi)
-            bottom.set_xlabel(f"{axis} residual (mm); dashed: mean, solid: 0")
-            bottom.set_ylabel("frames")
-        return png_from_figure(fig)
 
 
 def _upscaled(rgb: np.ndarray, width_px: int) -> tuple[np.ndarray, float]:
@@ -498,6 +564,10 @@ def thumbnail_png(
     return _png(rgb, "contact-sheet thumbnail")
 
 
+# viridis (perceptual, colour-blind safe) as 256 RGB entries, from OpenCV's table (no matplotlib needed)
+_VIRIDIS_RGB = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()
+
+
 def depth_window_png(depth_m: np.ndarray, lo_m: float, hi_m: float, width_px: int = 96) -> bytes:
     """The depth window around the LED in a perceptual colour map over [lo_m, hi_m]; invalid (NaN or zero)
     pixels are drawn in a magenta/black checker, so an empty window is visibly empty."""
@@ -507,8 +577,7 @@ def depth_window_png(depth_m: np.ndarray, lo_m: float, hi_m: float, width_px: in
     valid = np.isfinite(depth) & (depth > 0)
     span = max(hi_m - lo_m, 1e-6)
     unit = np.clip((np.where(valid, depth, lo_m) - lo_m) / span, 0.0, 1.0)
-    lut = (matplotlib.colormaps["viridis"](np.linspace(0.0, 1.0, 256))[:, :3] * 255).astype(np.uint8)
-    rgb = lut[(unit * 255).astype(np.int64)]
+    rgb = _VIRIDIS_RGB[(unit * 255).astype(np.int64)]
     checker = ((np.indices(depth.shape).sum(axis=0) % 2) == 0)[..., None]
     invalid_rgb = np.where(checker, np.uint8(200), np.uint8(40)) * np.array([1, 0, 1], np.uint8)
     rgb = np.where(valid[..., None], rgb, invalid_rgb)
@@ -516,63 +585,24 @@ def depth_window_png(depth_m: np.ndarray, lo_m: float, hi_m: float, width_px: in
     return _png(rgb, "depth window")
 
 
-def calibration_residuals_png(
-    sets: Mapping[str, tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]],
-) -> bytes:
-    """Per frame set (fitted, holdout), the residual's mean per axis before and after calibration as bars,
-    the standard deviation as error bars: ``sets[name] = (mean_before, std_before, mean_after, std_after)``."""
-    names = list(sets)
-    with _figure(FIGURE_WIDTH_IN, 3.0, {"left": 0.07, "right": 0.99, "bottom": 0.12, "top": 0.8, "wspace": 0.2}) as fig:
-        axes = np.atleast_1d(fig.subplots(1, max(len(names), 1)))
-        for ax, name in zip(axes, names, strict=False):
-            mb, sb, ma, sa = (np.asarray(v, dtype=float) for v in sets[name])
-            x = np.arange(3)
-            ax.bar(x - 0.2, mb, 0.38, yerr=sb, color="#BBBBBB", label="before (nominal)", capsize=3)
-            ax.bar(x + 0.2, ma, 0.38, yerr=sa, color="#4477AA", label="after (calibrated)", capsize=3)
-            ax.axhline(0.0, color="black", linewidth=0.8)
-            ax.set_xticks(x, ["x", "y", "z"])
-            ax.set_ylabel("residual (mm)")
-            ax.set_title("held-out frames" if name == "holdout" else f"{name} frames")
-        axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.1), ncols=2, frameon=False)
-        return png_from_figure(fig)
-
-
-def offset_curves_png(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], chosen: Mapping[str, float | None]) -> bytes:
-    """Inlier RMSE (mm) against the camera time offset (ms) per recording, the chosen offset marked."""
-    with _figure(FIGURE_WIDTH_IN, 3.0) as fig:
-        ax = fig.add_subplot()
-        for name, (offsets_s, rmse_mm) in curves.items():
-            (line,) = ax.plot(offsets_s * 1000.0, rmse_mm, linewidth=1.3, label=mpl_text(name, 30))
-            best = chosen.get(name)
-            if best is not None:
-                ax.axvline(best * 1000.0, color=line.get_color(), linestyle="--", linewidth=1.0)
-        ax.set_xlabel("camera time offset (ms); dashed: the calibrated offset")
-        ax.set_ylabel("inlier RMSE (mm)")
-        if 1 <= len(curves) <= 10:
-            ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncols=min(len(curves), 5), frameon=False)
-        return png_from_figure(fig)
-
-
 __all__ = [
-    "DPI",
+    "MAX_POINTS",
     "SPLIT_COLOURS",
     "STATUSES",
     "STATUS_COLOURS",
-    "calibration_residuals_png",
+    "calibration_residuals_svg",
     "crop_png",
     "depth_window_png",
-    "joint_histograms_png",
-    "latency_histograms_png",
-    "mpl_text",
-    "offset_curves_png",
-    "png_from_figure",
-    "residuals_png",
+    "joint_histograms_svg",
+    "latency_histograms_svg",
+    "offset_curves_svg",
+    "residuals_svg",
     "rgb_from_crop",
-    "rmse_histogram_png",
-    "status_bars_png",
+    "rmse_histogram_svg",
+    "status_bars_svg",
     "status_colour",
     "thumbnail_png",
-    "timeline_png",
-    "value_histogram_png",
-    "workspace_png",
+    "timeline_svg",
+    "value_histogram_svg",
+    "workspace_svg",
 ]

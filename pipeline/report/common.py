@@ -154,8 +154,20 @@ class Figure:
     css: str = "figure"
 
 
+def svg_size(svg: bytes) -> tuple[int, int]:
+    """Width and height (px) from the root element of an SVG document (0, 0 when they are not plain numbers)."""
+    match = _SVG_SIZE.search(svg[:400])
+    return (int(match.group(1)), int(match.group(2))) if match else (0, 0)
+
+
+_SVG_SIZE = re.compile(rb'<svg[^>]*? width="(\d+)" height="(\d+)"')
+
+
 def figure_from_png(png: bytes, alt: str, caption: str = "", css: str = "figure", mime: str = "image/png") -> Figure:
-    width, height = png_size(png) if mime == "image/png" else (0, 0)
+    """A figure from PNG or SVG bytes (an SVG document is recognised by its first bytes whatever ``mime`` says)."""
+    if png[:4] == b"<svg":
+        mime = "image/svg+xml"
+    width, height = png_size(png) if mime == "image/png" else svg_size(png) if mime == "image/svg+xml" else (0, 0)
     src = f"data:{mime};base64,{base64.b64encode(png).decode('ascii')}"
     return Figure(src, alt, width, height, caption, css)
 
@@ -229,6 +241,7 @@ __all__ = [
     "png_size",
     "quantiles",
     "status_class",
+    "svg_size",
     "table",
     "tbl",
     "text_column",

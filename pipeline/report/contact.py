@@ -206,28 +206,29 @@ def select_contact_sheet_frames(samples: pd.DataFrame, per_status: int = 8, seed
         raise DataError(f"per_status must be >= 0, got {per_status}")
     if not len(samples) or not {"recording", "frame_index", "status"} <= set(samples.columns):
         return []
-    frame = pd.DataFrame(
-        {
-            "recording": samples["recording"].astype(str).to_numpy(),
-            "frame_index": pd.to_numeric(samples["frame_index"]).to_numpy(dtype=np.int64),
-            "status": samples["status"].astype(str).to_numpy(),
-        }
-    ).sort_values(["recording", "frame_index"], kind="stable")
-    statuses = [*STATUSES, *sorted(set(frame["status"]) - set(STATUSES))]
+    recording = samples["recording"].astype(str).to_numpy(dtype=object)
+    frame_index = pd.to_numeric(samples["frame_index"]).to_numpy(dtype=np.int64)
+    status = samples["status"].astype(str).to_numpy(dtype=object)
+    rec_codes, rec_names = pd.factorize(recording, sort=True)
+    order = np.lexsort((frame_index, rec_codes))  # by recording, then frame (stable)
+    rec_codes, frame_index, status = rec_codes[order], frame_index[order], status[order]
+    statuses = [*STATUSES, *sorted(set(status.tolist()) - set(STATUSES))]
     picked: list[tuple[str, int]] = []
-    for index, status in enumerate(statuses):
+    for index, name in enumerate(statuses):
         rng = np.random.default_rng([seed, index])
-        of_status = frame[frame["status"] == status]
+        mine = status == name
+        codes, frames_of = rec_codes[mine], frame_index[mine]
+        bounds = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1], True]) if codes.size else np.zeros(1, np.int64)
         queues = []
-        for recording, group in of_status.groupby("recording", sort=True):
-            frames = group["frame_index"].to_numpy()
-            queues.append((str(recording), frames[rng.permutation(frames.size)]))
+        for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
+            frames = frames_of[a:b]
+            queues.append((str(rec_names[codes[a]]), frames[rng.permutation(frames.size)]))
         chosen: list[tuple[str, int]] = []
         depth = 0
         while len(chosen) < per_status and any(depth < q[1].size for q in queues):
-            for recording, frames in queues:
+            for rec, frames in queues:
                 if depth < frames.size and len(chosen) < per_status:
-                    chosen.append((recording, int(frames[depth])))
+                    chosen.append((rec, int(frames[depth])))
             depth += 1
         picked.extend(sorted(chosen))
     return picked

@@ -44,6 +44,9 @@ class Context:
     reasons: list[Reason] = field(default_factory=list)  # threshold checks (qa:) that failed
     figures: int = 0
     _trajectory_labels: dict[tuple[str, int], str] | None = None
+    _time_s: np.ndarray | None = None
+    _trajectory_codes: tuple[np.ndarray, np.ndarray] | None = None
+    _trajectory_groups: TrajectoryGroups | None = None
 
     @property
     def recordings_with_frames(self) -> list[str]:
@@ -54,50 +57,119 @@ class Context:
         entry = get(self.summary, "recordings", name)
         return entry if isinstance(entry, Mapping) else {}
 
-    def figure(self, png: bytes, alt: str, caption: str = "") -> Figure:
+    def figure(self, image: bytes, alt: str, caption: str = "") -> Figure:
+        """A numbered figure from a chart's SVG (or PNG) bytes."""
         self.figures += 1
-        return figure_from_png(png, alt, caption)
+        return figure_from_png(image, alt, caption)
 
     def find(self, message: str, section: str, blocking: bool = True, **kw: str) -> None:
         self.findings.append(Finding(Reason(message, section=section, **kw), blocking))
 
     def time_s(self) -> np.ndarray:
-        """Seconds since each recording's first frame (NaN without stamps)."""
-        stamps = column(self.samples, "stamp_ns")
-        if stamps is None:
-            return np.full(len(self.samples), np.nan)
-        raw = pd.to_numeric(self.samples["stamp_ns"], errors="coerce")
-        first = raw.groupby(self.rec).transform("min")
-        return ((raw - first).to_numpy(dtype=float, na_value=np.nan)) * 1e-9
+        """Seconds since each recording's first frame (NaN without stamps); computed once."""
+        if self._time_s is None:
+            self._time_s = _seconds_since_first(self.samples, self.rec)
+        return self._time_s
+
+    def trajectory_codes(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """trajectory_id per row as exact int64 (63-bit hashes do not survive float64) and whether it is present;
+        None without the column."""
+        if "trajectory_id" not in self.samples.columns:
+            return None
+        if self._trajectory_codes is None:
+            ids = pd.to_numeric(self.samples["trajectory_id"], errors="coerce").astype("Int64")
+            present = ids.notna().to_numpy(dtype=bool)
+            self._trajectory_codes = ids.fillna(0).to_numpy(dtype=np.int64), present
+        return self._trajectory_codes
 
     def trajectory_ids(self) -> np.ndarray | None:
         """trajectory_id per row as exact Python ints (None where missing): 63-bit hashes do not survive float64."""
-        if "trajectory_id" not in self.samples.columns:
+        codes = self.trajectory_codes()
+        if codes is None:
             return None
-        ids = pd.to_numeric(self.samples["trajectory_id"], errors="coerce").astype("Int64")
-        return np.array([None if pd.isna(v) else int(v) for v in ids], dtype=object)
+        values, present = codes
+        out = values.astype(object)
+        out[~present] = None
+        return out
+
+    def trajectory_groups(self) -> TrajectoryGroups | None:
+        """Rows with a trajectory_id grouped by (recording, trajectory_id), both sorted; computed once."""
+        codes = self.trajectory_codes()
+        if codes is None:
+            return None
+        if self._trajectory_groups is None:
+            values, present = codes
+            rows = np.flatnonzero(present)
+            rec_codes, rec_names = pd.factorize(self.rec[rows], sort=True)
+            order = np.lexsort((values[rows], rec_codes))
+            rows, rec_sorted, tid_sorted = rows[order], rec_codes[order], values[rows][order]
+            change = np.r_[True, (rec_sorted[1:] != rec_sorted[:-1]) | (tid_sorted[1:] != tid_sorted[:-1])]
+            starts = np.flatnonzero(change) if rows.size else np.zeros(0, np.int64)
+            self._trajectory_groups = TrajectoryGroups(
+                rows=rows,
+                starts=starts,
+                ends=np.r_[starts[1:], rows.size].astype(np.int64),
+                rec=np.asarray(rec_names, dtype=object)[rec_sorted[starts]],
+                tid=tid_sorted[starts],
+            )
+        return self._trajectory_groups
 
     def trajectory_labels(self) -> dict[tuple[str, int], str]:
         """Short recording-local trajectory names ("T01", ...) in order of each trajectory's first frame."""
         if self._trajectory_labels is None:
             labels: dict[tuple[str, int], str] = {}
-            ids = self.trajectory_ids()
-            if ids is not None and "stamp_ns" in self.samples.columns and len(self.samples):
-                frame = pd.DataFrame(
-                    {
-                        "rec": self.rec,
-                        "tid": ids,
-                        "stamp": pd.to_numeric(self.samples["stamp_ns"], errors="coerce").to_numpy(),
-                    }
-                ).dropna(subset=["tid"])
-                firsts = frame.groupby(["rec", "tid"], sort=True)["stamp"].min().reset_index()
-                firsts = firsts.sort_values(["rec", "stamp", "tid"], kind="stable")
-                for rec, group in firsts.groupby("rec", sort=True):
-                    width = max(2, len(str(len(group))))
-                    for k, tid in enumerate(group["tid"].to_numpy(), start=1):
-                        labels[(str(rec), int(tid))] = f"T{k:0{width}d}"
+            groups = self.trajectory_groups()
+            stamps = column(self.samples, "stamp_ns")
+            if groups is not None and stamps is not None and groups.starts.size:
+                first = np.fmin.reduceat(stamps[groups.rows], groups.starts)
+                first = np.where(np.isnan(first), np.inf, first)  # no stamp: last, as pandas sorts NaN
+                rec_rank = np.unique(groups.rec, return_inverse=True)[1]
+                order = np.lexsort((groups.tid, first, rec_rank))
+                recs, tids = groups.rec[order], groups.tid[order]
+                totals = dict(zip(*np.unique(recs.astype(str), return_counts=True), strict=True))
+                seen: dict[str, int] = {}
+                for rec, tid in zip(recs.tolist(), tids.tolist(), strict=True):
+                    k = seen[rec] = seen.get(rec, 0) + 1
+                    width = max(2, len(str(int(totals[rec]))))
+                    labels[(str(rec), int(tid))] = f"T{k:0{width}d}"
             self._trajectory_labels = labels
         return self._trajectory_labels
+
+
+@dataclass(frozen=True)
+class TrajectoryGroups:
+    """``rows[starts[g]:ends[g]]`` are the sample rows of trajectory ``g`` = (``rec[g]``, ``tid[g]``)."""
+
+    rows: np.ndarray
+    starts: np.ndarray
+    ends: np.ndarray
+    rec: np.ndarray  # str per group
+    tid: np.ndarray  # int64 per group
+
+
+def _seconds_since_first(samples: pd.DataFrame, rec: np.ndarray) -> np.ndarray:
+    """stamp_ns minus its recording's smallest stamp, in seconds; integer arithmetic where the stamps are
+    integers (nanosecond stamps near 1.7e18 do not survive float64)."""
+    n = len(samples)
+    if "stamp_ns" not in samples.columns or not n:
+        return np.full(n, np.nan)
+    raw = pd.to_numeric(samples["stamp_ns"], errors="coerce")
+    missing = raw.isna().to_numpy(dtype=bool)
+    codes, uniques = pd.factorize(rec)
+    out = np.full(n, np.nan)
+    if missing.all():
+        return out
+    if pd.api.types.is_integer_dtype(raw.dtype):
+        values = raw.fillna(0).to_numpy(dtype=np.int64)
+        first = np.full(len(uniques), np.iinfo(np.int64).max, dtype=np.int64)
+        np.minimum.at(first, codes[~missing], values[~missing])
+        out[~missing] = (values[~missing] - first[codes[~missing]]).astype(np.float64) * 1e-9
+    else:
+        values = raw.to_numpy(dtype=float, na_value=np.nan)
+        first = np.full(len(uniques), np.inf)
+        np.fmin.at(first, codes[~missing], values[~missing])
+        out[~missing] = (values[~missing] - first[codes[~missing]]) * 1e-9
+    return out
 
 
 def build_context(samples: pd.DataFrame | None, summary: Mapping[str, Any] | None, qa: QaParams) -> Context:
@@ -111,8 +183,12 @@ def build_context(samples: pd.DataFrame | None, summary: Mapping[str, Any] | Non
     summary_recs = get(summary, "recordings")
     names = set(summary_recs) if isinstance(summary_recs, Mapping) else set()
     recordings = sorted({str(r) for r in names} | set(rec.tolist()))
+    rec_codes, rec_names = pd.factorize(rec)
+    status_codes, status_names = pd.factorize(status)
+    table = np.zeros((len(rec_names), len(status_names)), dtype=np.int64)
+    np.add.at(table, (rec_codes, status_codes), 1)
     counts = (
-        pd.crosstab(pd.Series(rec, name="recording"), pd.Series(status, name="status"))
+        pd.DataFrame(table, index=pd.Index(list(rec_names), dtype=object), columns=list(status_names))
         .reindex(index=recordings, columns=statuses, fill_value=0)
         .astype(int)
     )
@@ -133,4 +209,4 @@ def build_context(samples: pd.DataFrame | None, summary: Mapping[str, Any] | Non
     return ctx
 
 
-__all__ = ["JOINTS", "RESIDUAL_STATUSES", "Context", "Finding", "build_context"]
+__all__ = ["JOINTS", "RESIDUAL_STATUSES", "Context", "Finding", "TrajectoryGroups", "build_context"]

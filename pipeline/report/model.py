@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.figures import calibration_residuals_png, offset_curves_png
+from pipeline.figures import calibration_residuals_svg, offset_curves_svg
 from pipeline.report.common import (
     NA,
     Block,
@@ -223,7 +223,7 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
         blocks.append(h3("Residual per axis, before and after"))
         blocks.append(p(f"As calibration.json states them: {frame}." if frame else "As calibration.json states them."))
         blocks.append(tbl(Table(cells(headers), table(headers, rows).rows, "calibration-residuals")))
-        blocks.append(fig(ctx.figure(calibration_residuals_png(before_after), "calibration residuals per axis")))
+        blocks.append(fig(ctx.figure(calibration_residuals_svg(before_after), "calibration residuals per axis")))
     curves = cal.get("time_offset_curves")
     if isinstance(curves, Mapping) and curves:
         usable = {
@@ -234,9 +234,9 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
         usable = {k: v for k, v in usable.items() if v[0].size and v[0].shape == v[1].shape}
         chosen = {str(k): num(v) for k, v in offsets.items()} if isinstance(offsets, Mapping) else {}
         if usable:
-            png = offset_curves_png(usable, chosen)
+            svg = offset_curves_svg(usable, chosen)
             blocks.append(h3("Time offset scan"))
-            blocks.append(fig(ctx.figure(png, "calibration time offset curves")))
+            blocks.append(fig(ctx.figure(svg, "calibration time offset curves")))
     return section("calibration", blocks)
 
 

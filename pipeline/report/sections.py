@@ -13,14 +13,14 @@ import pandas as pd
 
 from pipeline.figures import STATUS_COLOURS as _STATUS_COLOURS
 from pipeline.figures import (
-    joint_histograms_png,
-    latency_histograms_png,
-    residuals_png,
-    rmse_histogram_png,
-    status_bars_png,
-    timeline_png,
-    value_histogram_png,
-    workspace_png,
+    joint_histograms_svg,
+    latency_histograms_svg,
+    residuals_svg,
+    rmse_histogram_svg,
+    status_bars_svg,
+    timeline_svg,
+    value_histogram_svg,
+    workspace_svg,
 )
 from pipeline.report.common import (
     NA,
@@ -169,7 +169,7 @@ def status_counts(ctx: Context) -> Section:
     matrix = np.vstack([counts.to_numpy().sum(axis=0, keepdims=True), counts.to_numpy()]).astype(float)
     totals = matrix.sum(axis=1)
     shares = np.divide(matrix, totals[:, None], out=np.zeros_like(matrix), where=totals[:, None] > 0)
-    figure = ctx.figure(status_bars_png(shares, labels, ctx.statuses, totals), "frame status share per recording")
+    figure = ctx.figure(status_bars_svg(shares, labels, ctx.statuses, totals), "frame status share per recording")
     accepted_col = ctx.statuses.index("accepted")
     headers = [
         Cell("recording"),
@@ -265,44 +265,57 @@ def frame_speed(ctx: Context) -> np.ndarray:
 def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
     """One row per (recording, trajectory): short label, hash, kind (dwell/move), start, frames, accepted share,
     median RMSE, split. Kind: the median fastest-joint speed of its frames against split.dwell_velocity_rad_s."""
-    tid = ctx.trajectory_ids()
-    if tid is None or not len(ctx.samples):
+    groups = ctx.trajectory_groups()
+    if groups is None or not len(ctx.samples) or not groups.starts.size:
         return None
     threshold = _split_param(ctx, "dwell_velocity_rad_s", 0.05)
+    rows = groups.rows
     rmse = column(ctx.samples, "rmse")
+    rmse_mm = rmse[rows] * 1000.0 if rmse is not None else np.full(rows.size, np.nan)
+    t = ctx.time_s()[rows]
+    speed = frame_speed(ctx)[rows]
+    accepted = (ctx.status == "accepted")[rows]
     split = (
-        ctx.samples["split"].astype(object).where(ctx.samples["split"].notna(), None).to_numpy()
+        ctx.samples["split"].to_numpy(dtype=object)[rows]
         if "split" in ctx.samples.columns
-        else np.full(len(ctx.samples), None, dtype=object)
+        else np.full(rows.size, None, dtype=object)
     )
-    frame = pd.DataFrame(
-        {
-            "rec": ctx.rec,
-            "tid": tid,
-            "t": ctx.time_s(),
-            "accepted": ctx.status == "accepted",
-            "rmse_mm": rmse * 1000.0 if rmse is not None else np.nan,
-            "speed": frame_speed(ctx),
-            "split": [s if isinstance(s, str) else "" for s in split],
-        }
-    ).dropna(subset=["tid"])
-    if frame.empty:
-        return None
-    grouped = frame.groupby(["rec", "tid"], sort=True)
-    out = grouped.agg(
-        start_s=("t", "min"),
-        end_s=("t", "max"),
-        frames=("t", "size"),
-        accepted=("accepted", "sum"),
-        rmse_median_mm=("rmse_mm", "median"),
-        speed=("speed", "median"),
-    ).reset_index()
-    splits = grouped["split"].agg(lambda s: ", ".join(sorted({v for v in s if v})) or "")
-    out["split"] = splits.to_numpy()
-    out["kind"] = np.where(out["speed"].isna(), "n/a", np.where(out["speed"] < threshold, "dwell", "move"))
+    starts, ends = groups.starts, groups.ends
+    t_missing = np.isnan(t)
+    start_s = np.fmin.reduceat(np.where(t_missing, np.inf, t), starts)
+    end_s = np.fmax.reduceat(np.where(t_missing, -np.inf, t), starts)
+    no_time = np.isinf(start_s)
+    start_s[no_time], end_s[no_time] = np.nan, np.nan
+    splits, rmse_median, speed_median = [], [], []
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+        splits.append(", ".join(sorted({v for v in split[a:b].tolist() if isinstance(v, str) and v})))
+        rmse_median.append(_median(rmse_mm[a:b]))
+        speed_median.append(_median(speed[a:b]))
+    medians = np.array(speed_median)
     labels = ctx.trajectory_labels()
-    out["label"] = [labels.get((r, int(t)), "?") for r, t in zip(out["rec"], out["tid"], strict=True)]
+    out = pd.DataFrame(
+        {
+            "rec": groups.rec,
+            "tid": groups.tid,
+            "start_s": start_s,
+            "end_s": end_s,
+            "frames": ends - starts,
+            "accepted": np.add.reduceat(accepted.astype(np.int64), starts),
+            "rmse_median_mm": np.array(rmse_median),
+            "speed": medians,
+            "split": splits,
+            "kind": np.where(np.isnan(medians), "n/a", np.where(medians < threshold, "dwell", "move")),
+            "label": [
+                labels.get((r, int(i)), "?") for r, i in zip(groups.rec.tolist(), groups.tid.tolist(), strict=True)
+            ],
+        }
+    )
     return out.sort_values(["rec", "start_s", "tid"], kind="stable").reset_index(drop=True)
+
+
+def _median(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else math.nan
 
 
 def timeline(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
@@ -312,11 +325,13 @@ def timeline(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
     rmse = column(ctx.samples, "rmse")
     rmse_mm = rmse * 1000.0 if rmse is not None else np.full(len(ctx.samples), np.nan)
     dwell = np.zeros(len(ctx.samples), dtype=bool)
-    tid = ctx.trajectory_ids()
-    if trajectories is not None and tid is not None:
+    groups = ctx.trajectory_groups()
+    if trajectories is not None and groups is not None:
         keys = zip(trajectories["rec"], trajectories["tid"], trajectories["kind"], strict=True)
         kinds = {(r, int(i)): k for r, i, k in keys}
-        dwell = np.array([kinds.get((r, i)) == "dwell" for r, i in zip(ctx.rec, tid, strict=True)], dtype=bool)
+        for g, key in enumerate(zip(groups.rec.tolist(), groups.tid.tolist(), strict=True)):
+            if kinds.get(key) == "dwell":
+                dwell[groups.rows[groups.starts[g] : groups.ends[g]]] = True
     blocks = [
         p(
             "Per recording, the status of each frame (strip) above its RMSE between FK and camera (dots, coloured "
@@ -329,8 +344,8 @@ def timeline(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
     for name in names[:MAX_TIMELINES]:
         rows = np.flatnonzero((ctx.rec == name) & np.isfinite(t))
         rows = rows[np.argsort(t[rows], kind="stable")]
-        png = timeline_png(t[rows], ctx.status[rows], rmse_mm[rows], dwell[rows], ctx.gate_mm, name)
-        blocks.append(fig(ctx.figure(png, f"status and RMSE over time: {name}")))
+        svg = timeline_svg(t[rows], ctx.status[rows], rmse_mm[rows], dwell[rows], ctx.gate_mm, name)
+        blocks.append(fig(ctx.figure(svg, f"status and RMSE over time: {name}")))
     if len(names) > MAX_TIMELINES:
         blocks.append(p(f"{len(names) - MAX_TIMELINES} more recordings are not drawn; see the trajectory table."))
     return section("timeline", blocks)
@@ -385,7 +400,7 @@ def rmse_section(ctx: Context) -> Section:
     finite = np.isfinite(rmse_mm)
     by_status = {s: rmse_mm[finite & (ctx.status == s)] for s in ctx.statuses}
     by_status = {s: v for s, v in by_status.items() if v.size}
-    figure = ctx.figure(rmse_histogram_png(by_status, ctx.gate_mm), "RMSE histogram with the gate")
+    figure = ctx.figure(rmse_histogram_svg(by_status, ctx.gate_mm), "RMSE histogram with the gate")
     margin_mm = ctx.qa.gate_margin_m * 1000.0
     gated = finite & np.isin(ctx.status, RESIDUAL_STATUSES)
     rows = []
@@ -500,7 +515,7 @@ def residuals(ctx: Context) -> Section:
                 advice="run armpipe calibrate and use camera.source: calibrated / gate.model: calibrated",
             )
         )
-    png = residuals_png(t[use], residual_mm[use], pooled_flags)
+    svg = residuals_svg(t[use], residual_mm[use], pooled_flags)
     headers = ["recording", "x (mm)", "y (mm)", "z (mm)", "|mean| (mm)", "frames", "diagnosis"]
     note = p(
         "Camera minus FK (depth_3D_* − end_effector_*, world frame) over frames that reached the gate (accepted "
@@ -510,7 +525,7 @@ def residuals(ctx: Context) -> Section:
     )
     return section(
         "residuals",
-        [note, tbl(Table(cells(headers), rows, "residual-table")), fig(ctx.figure(png, "camera minus FK per axis"))],
+        [note, tbl(Table(cells(headers), rows, "residual-table")), fig(ctx.figure(svg, "camera minus FK per axis"))],
     )
 
 
@@ -539,7 +554,7 @@ def workspace(ctx: Context) -> Section:
         )
     ]
     if finite.any():
-        blocks.append(fig(ctx.figure(workspace_png(xyz, accepted, split), "workspace coverage projections")))
+        blocks.append(fig(ctx.figure(workspace_svg(xyz, accepted, split), "workspace coverage projections")))
     trajectory = ctx.trajectory_ids()
     fractions = get(ctx.summary, "params", "split", "fractions")
     rows = []
@@ -648,7 +663,7 @@ def joints(ctx: Context) -> Section:
                 check,
             ]
         )
-    figure = ctx.figure(joint_histograms_png(values_all, present, constant), "joint histograms over accepted frames")
+    figure = ctx.figure(joint_histograms_svg(values_all, present, constant), "joint histograms over accepted frames")
     missing = [j for j in JOINTS if j not in present]
     blocks = [p(f"Over {int(accepted.sum())} accepted frames.")]
     if missing:
@@ -723,7 +738,7 @@ def sync(ctx: Context) -> Section:
         return section("sync", [na("Sync figures (summary has no sync section)")])
     blocks = [p("Latency = log time − header stamp: how late each message reached the recorder.")]
     if hists:
-        blocks.append(fig(ctx.figure(latency_histograms_png(hists), "latency histograms per topic")))
+        blocks.append(fig(ctx.figure(latency_histograms_svg(hists), "latency histograms per topic")))
     else:
         blocks.append(na("Latency histograms"))
     if latency_rows:
@@ -759,7 +774,7 @@ def detection(ctx: Context) -> Section:
     colours = {"LED found": _STATUS_COLOURS["accepted"], "led_not_found": _STATUS_COLOURS["led_not_found"]}
     blocks: list[Block] = []
     if finite.any():
-        png = value_histogram_png(
+        svg = value_histogram_svg(
             groups,
             colours,
             "detector confidence",
@@ -768,7 +783,7 @@ def detection(ctx: Context) -> Section:
             upper=1.0,
             bins=40,
         )
-        blocks.append(fig(ctx.figure(png, "detection confidence histogram")))
+        blocks.append(fig(ctx.figure(svg, "detection confidence histogram")))
     else:
         blocks.append(na("Confidence values"))
     flags = {
@@ -798,7 +813,7 @@ def online(ctx: Context) -> Section:
     distance_mm = distance * 1000.0
     finite = np.isfinite(distance_mm)
     upper = float(np.percentile(distance_mm[finite], 99.0)) * 1.05
-    png = value_histogram_png(
+    svg = value_histogram_svg(
         {"frames": distance_mm[finite]},
         {"frames": "#4477AA"},
         "distance offline − online LED position (mm)",
@@ -817,7 +832,7 @@ def online(ctx: Context) -> Section:
     headers = ["recording", "n", "median (mm)", "p95 (mm)", "max (mm)"]
     return section(
         "online",
-        [note, fig(ctx.figure(png, "online vs offline distance histogram")), tbl(table(headers, rows, "online-table"))],
+        [note, fig(ctx.figure(svg, "online vs offline distance histogram")), tbl(table(headers, rows, "online-table"))],
     )
 
 
