@@ -30,6 +30,8 @@ detect:
   occlusion_max_asymmetry: 0.13 # point asymmetry of the blob above which the frame is led_occluded
   static_min_travel_px: 8.0     # a site seen while a second detection travels this far is a static false LED
   jump_px: 6.0                  # off the line between its neighbours in time by more: led_jump
+  track_window_px: 40           # LED tracking: half-size of the window searched around the last LED (0: off)
+  full_search_every: 10         # a full-frame search at least every this many frames while tracking
 depth:
   window_px: 3                  # half-size of the depth window around the LED pixel
   min_valid_fraction: 0.3       # fewer valid depth pixels than this -> depth_invalid

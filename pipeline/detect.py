@@ -65,6 +65,9 @@ SAME_BLOB_MARGIN_PX = 4.0
 # A runner-up closer than this (px) to the chosen detection is a second core of the same blob (a bloom
 # or an occluder can split one), not a second light.
 ALT_MIN_SEPARATION_PX = 8.0
+# LedTracker's cheap pass over the frame outside its window looks at every this-many-th row only (an LED
+# core is at least 2 px tall).
+TRACK_GLOBAL_ROW_STEP = 4
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,11 @@ class DetectParams:
     occlusion_max_asymmetry: float = 0.13  # point asymmetry of the blob above which it is led_occluded
     static_min_travel_px: float = 8.0  # a site seen while a second detection travels this far is false
     jump_px: float = 6.0  # a detection this far from the line between its neighbours in time is a jump
+    # LedTracker (the pipeline's detector): half-size of the window searched at full resolution around the
+    # previous frame's LED (0: every frame is a full-frame search), and a full-frame search at least every
+    # this many frames
+    track_window_px: int = 40
+    full_search_every: int = 10
 
     def __post_init__(self) -> None:
         problems = []
@@ -101,6 +109,12 @@ class DetectParams:
             problems.append(f"detect.static_min_travel_px must be > 0, got {self.static_min_travel_px}")
         if not self.jump_px > 0:
             problems.append(f"detect.jump_px must be > 0, got {self.jump_px}")
+        if not (isinstance(self.track_window_px, int) and (self.track_window_px == 0 or self.track_window_px >= 16)):
+            problems.append(
+                f"detect.track_window_px must be 0 (no tracking) or an integer >= 16, got {self.track_window_px}"
+            )
+        if not (isinstance(self.full_search_every, int) and self.full_search_every >= 1):
+            problems.append(f"detect.full_search_every must be an integer >= 1, got {self.full_search_every}")
         if problems:
             raise ConfigError("; ".join(problems))
 
@@ -158,8 +172,9 @@ def _probe_offsets() -> NDArray[np.int32]:
 _PROBE_OFFSETS = _probe_offsets()
 
 
-def _bright_pixels(rgb: NDArray[np.uint8], floor: int) -> NDArray[np.int32]:
-    """(u, v) [N, 2] of the pixels whose three channels are all >= ``floor``, in row-major order.
+def _bright_pixels(rgb: NDArray[np.uint8], floor: int, row_step: int = 1) -> NDArray[np.int32]:
+    """(u, v) [N, 2] of the pixels whose three channels are all >= ``floor``, in row-major order; with
+    ``row_step`` > 1 only every ``row_step``-th row is looked at (no copy: OpenCV takes the strided rows).
 
     The same as ``cv2.findNonZero(cv2.inRange(rgb, (floor,) * 3, (255,) * 3))``, faster (0.16 against
     0.26 ms on recorded 640x480 frames): OpenCV's 3-channel inRange is not vectorised, its 1-channel
@@ -167,7 +182,9 @@ def _bright_pixels(rgb: NDArray[np.uint8], floor: int) -> NDArray[np.int32]:
     bytes passed (a dark frame has few such bytes).
     """
     height, width = rgb.shape[:2]
-    flat = np.ascontiguousarray(rgb).reshape(height, width * 3)
+    flat = rgb.reshape(height, width * 3)  # a view for a frame or a window of one (rows may be strided)
+    if row_step > 1:
+        flat = flat[::row_step]
     bright = cv2.findNonZero(cv2.threshold(flat, floor - 1, 255, cv2.THRESH_BINARY)[1])
     if bright is None:
         return np.empty((0, 2), np.int32)
@@ -176,7 +193,12 @@ def _bright_pixels(rgb: NDArray[np.uint8], floor: int) -> NDArray[np.int32]:
     starts = np.flatnonzero(np.concatenate(([True], pixel[1:] != pixel[:-1])))
     counts = np.diff(np.append(starts, pixel.size))
     kept = pixel[starts[counts == 3]]
-    return np.stack([kept % width, kept // width], axis=1).astype(np.int32)
+    return np.stack([kept % width, (kept // width) * row_step], axis=1).astype(np.int32)
+
+
+def _core_floor(params: DetectParams) -> int:
+    """The lowest channel every core pixel reaches: bright (value) and near-white (saturation)."""
+    return max(math.ceil(params.core_min_value * (1.0 - params.core_max_saturation / 255.0)), 1)
 
 
 def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int, int]]:
@@ -187,11 +209,15 @@ def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int,
     into coarse cells; each cell is ranked by the red dominance of a few pixels on rings around it, and
     cells with no red around them at all (glints, hot pixels) are dropped.
     """
-    height, width = rgb.shape[:2]
-    floor = max(math.ceil(params.core_min_value * (1.0 - params.core_max_saturation / 255.0)), 1)
-    points = _bright_pixels(rgb, floor)
+    return _ranked_cells(rgb, _bright_pixels(rgb, _core_floor(params)))
+
+
+def _ranked_cells(rgb: NDArray[np.uint8], points: NDArray[np.int32]) -> list[tuple[int, int]]:
+    """The cells (CANDIDATE_CELL_PX squares of the frame's grid) holding bright ``points`` (u, v), as their
+    rounded mean point, reddest probe rings first (at most MAX_CANDIDATES, none below MIN_PROBE_REDNESS)."""
     if points.size == 0:
         return []
+    height, width = rgb.shape[:2]
     cells_per_row = width // CANDIDATE_CELL_PX + 1
     cell = (points[:, 1] // CANDIDATE_CELL_PX) * cells_per_row + points[:, 0] // CANDIDATE_CELL_PX
     counts = np.bincount(cell)
@@ -205,6 +231,32 @@ def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int,
     redness = (probe[..., 0] - np.maximum(probe[..., 1], probe[..., 2])).mean(axis=1)
     order = np.argsort(-redness, kind="stable")[:MAX_CANDIDATES]
     return [(int(cu[i]), int(cv[i])) for i in order if redness[i] >= MIN_PROBE_REDNESS]
+
+
+def _track_window(width: int, height: int, u: float, v: float, half: int) -> tuple[int, int, int, int]:
+    """(u0, v0, u1, v1) of the search window around (u, v), its edges on the candidate cell grid (so the
+    cells inside hold exactly the pixels a full-frame pass gives them)."""
+    cell = CANDIDATE_CELL_PX
+    u0 = max((round(u) - half) // cell * cell, 0)
+    v0 = max((round(v) - half) // cell * cell, 0)
+    u1 = min(-(-(round(u) + half + 1) // cell) * cell, width)
+    v1 = min(-(-(round(v) + half + 1) // cell) * cell, height)
+    return u0, v0, u1, v1
+
+
+def _tracked_candidates(
+    rgb: NDArray[np.uint8], window: tuple[int, int, int, int], params: DetectParams
+) -> list[tuple[int, int]]:
+    """Candidates from every pixel of ``window`` and every TRACK_GLOBAL_ROW_STEP-th row outside it, ranked
+    together as :func:`_candidates` ranks a full frame's: the window where the LED was gets the full
+    search, the rest of the frame a cheap one, so the choice between candidates stays global."""
+    floor = _core_floor(params)
+    u0, v0, u1, v1 = window
+    inside = _bright_pixels(rgb[v0:v1, u0:u1], floor) + np.array([u0, v0], np.int32)
+    sparse = _bright_pixels(rgb, floor, TRACK_GLOBAL_ROW_STEP)
+    outside = ~((sparse[:, 0] >= u0) & (sparse[:, 0] < u1) & (sparse[:, 1] >= v0) & (sparse[:, 1] < v1))
+    # (the order of the points does not matter: cell sums of integer coordinates are exact)
+    return _ranked_cells(rgb, np.concatenate([inside, sparse[outside]]))
 
 
 def _cut(image: NDArray, u: int, v: int, half: int) -> tuple[NDArray, int, int]:
@@ -237,6 +289,17 @@ def _centroid(intensity: NDArray[np.float32], u: float, v: float, sigma: float) 
         if done:
             break
     return u, v
+
+
+def _median(values: NDArray[np.float32]) -> float:
+    """``float(np.median(values))`` of a small 1-D float32 array, without np.median's overhead (the same
+    value: the middle element, or the float32 mean of the two middle ones)."""
+    size = values.size
+    half = size // 2
+    if size % 2:
+        return float(np.partition(values, half)[half])
+    part = np.partition(values, (half - 1, half))
+    return float((part[half - 1] + part[half]) / np.float32(2.0))
 
 
 def _border(image: NDArray) -> NDArray:
@@ -332,8 +395,11 @@ def _evaluate(
     for _ in range(2):
         big, bu0, bv0 = _cut(rgb, cu, cv, half + CORE_SEARCH_MARGIN_PX)
         pixels = big.astype(np.float32)
-        value = pixels.max(axis=2)
-        lowest = pixels.min(axis=2)
+        # channel max / min as two elementwise ops (a reduction over a 3-long last axis is several times
+        # slower on windows this small); the same values
+        red, green, blue = big[..., 0], big[..., 1], big[..., 2]
+        value = np.maximum(np.maximum(red, green), blue).astype(np.float32)
+        lowest = np.minimum(np.minimum(red, green), blue).astype(np.float32)
         core = (value >= params.core_min_value) & ((value - lowest) * 255.0 <= params.core_max_saturation * value)
         if not core.any():
             peak = float(value.max())
@@ -377,7 +443,7 @@ def _evaluate(
     # above whatever surrounds it (dark room, bright table, red halo); a reflection on a bright table
     # or a grey highlight does not, at any exposure.
     border_low = _border(lowest)
-    contrast = float(lowest[in_core].max()) - float(np.median(border_low))
+    contrast = float(lowest[in_core].max()) - _median(border_low)
     contrast_full = params.core_min_contrast + max(0.5 * params.core_min_contrast, 1.0)
     confidence = min(
         _ramp(contrast, params.core_min_contrast, contrast_full),
@@ -411,18 +477,31 @@ def _evaluate(
 
 
 def detect_led(rgb: NDArray[np.uint8], params: DetectParams) -> LedDetection:
-    """The LED in one HxWx3 uint8 RGB frame (BGR frames must be converted first).
+    """The LED in one HxWx3 uint8 RGB frame (BGR frames must be converted first), a full-frame search.
 
     A HxW mono8 frame has no colour, so no red halo: it returns not found.
     """
-    if rgb.ndim == 2:
+    if _is_mono(rgb):
         return NOT_FOUND
+    return _choose(rgb, _candidates(rgb, params), params)
+
+
+def _is_mono(rgb: NDArray[np.uint8]) -> bool:
+    if rgb.ndim == 2:
+        return True
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb must be an HxWx3 uint8 array, got shape {rgb.shape} dtype {rgb.dtype}")
+    return False
+
+
+def _choose(rgb: NDArray[np.uint8], candidates: list[tuple[int, int]], params: DetectParams) -> LedDetection:
+    """Analyse candidates in order (skipping other peaks of a halo already analysed) until two passed:
+    the more confident is the detection, the other its runner-up; the most confident rejected one when
+    none passed."""
     best = NOT_FOUND  # the most confident rejected candidate, while none passed
     passed: list[LedDetection] = []
     seen: list[tuple[float, float, float]] = []  # (u, v, reach) of cores already analysed
-    for cu, cv in _candidates(rgb, params):
+    for cu, cv in candidates:
         if any((cu - u) ** 2 + (cv - v) ** 2 <= reach * reach for u, v, reach in seen):
             continue  # another peak of a halo already analysed
         result, core_uv = _evaluate(rgb, cu, cv, params)
@@ -443,6 +522,53 @@ def detect_led(rgb: NDArray[np.uint8], params: DetectParams) -> LedDetection:
     if len(passed) == 1:
         return passed[0]
     return dataclasses.replace(passed[0], alt_u=passed[1].u, alt_v=passed[1].v, alt_occluded=passed[1].occluded)
+
+
+class LedTracker:
+    """:func:`detect_led` over the frames of one stream, in order, searching where the LED was first.
+
+    With a previous detection (found in the frame before), the frame's bright pixels are looked for at
+    full resolution in a window of half-size ``track_window_px`` around it (edges on the candidate cell
+    grid) and on every TRACK_GLOBAL_ROW_STEP-th row outside it, so that a second light elsewhere (a
+    static false LED, the LED after a jump) is still weighed against it and reported as the runner-up.
+    The candidates of both are ranked and analysed at full resolution exactly as a full-frame search's
+    are, so the choice stays global. A full-frame :func:`detect_led` runs instead when there is no
+    previous detection (the first frame, the track lost), when the windowed search finds nothing that
+    passes (a small LED the sparse rows missed is then found at full resolution), and on every
+    ``full_search_every``-th frame of a track.
+
+    The result of a frame depends on the frames before it: call :meth:`detect` once per frame, in the
+    stream's order, from one thread at a time (ingest runs it on one thread while frames are decoded on
+    others), so that one recording always gives the same detections. ``full_searches`` and
+    ``tracked`` count the frames of each kind.
+    """
+
+    def __init__(self, params: DetectParams) -> None:
+        self.params = params
+        self._last: tuple[float, float] | None = None
+        self._since_full = 0
+        self.full_searches = 0
+        self.tracked = 0
+
+    def detect(self, rgb: NDArray[np.uint8]) -> LedDetection:
+        params = self.params
+        if _is_mono(rgb):
+            self._last = None
+            return NOT_FOUND
+        if self._last is not None and params.track_window_px > 0 and self._since_full < params.full_search_every - 1:
+            height, width = rgb.shape[:2]
+            window = _track_window(width, height, *self._last, params.track_window_px)
+            det = _choose(rgb, _tracked_candidates(rgb, window, params), params)
+            if det.found:
+                self._since_full += 1
+                self.tracked += 1
+                self._last = (det.u, det.v)
+                return det
+        det = _choose(rgb, _candidates(rgb, params), params)
+        self._since_full = 0
+        self.full_searches += 1
+        self._last = (det.u, det.v) if det.found else None
+        return det
 
 
 def detect_led_batch(frames: Sequence[NDArray[np.uint8]], params: DetectParams) -> list[LedDetection]:

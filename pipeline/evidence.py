@@ -2,7 +2,10 @@
 depth window around the LED (for the locate stage).
 
 Cut on the image pool while the frame is decoded (the frame itself is not kept), so that the report can
-show the evidence for whichever frames it picks after gating.
+show the evidence for whichever frames it picks after gating. The report picks its frames only after
+gating, from every status, so every frame keeps a thumbnail; to keep memory flat with the recording's
+length it is kept JPEG-encoded (about 1 kB instead of 14 kB a frame at 640x480) and decoded only when read
+(:class:`StoredFrameEvidence`), i.e. for the few frames the contact sheet shows.
 """
 
 from __future__ import annotations
@@ -13,10 +16,15 @@ import cv2
 import numpy as np
 
 from pipeline.depth import KEPT_WINDOW_HALF_PX
+from pipeline.records import FrameEvidence
 
 CROP_PX = 32  # side of the color crop kept per frame
 WINDOW_HALF_PX = KEPT_WINDOW_HALF_PX  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED
-THUMBNAIL_SCALE = 0.125  # the whole frame, downscaled (640x480 -> 80x60, about 14 kB a frame)
+THUMBNAIL_SCALE = 0.125  # the whole frame, downscaled (640x480 -> 80x60, about 14 kB a frame raw)
+# Thumbnails are kept as JPEG of this quality with full-resolution colour (4:4:4: the LED is a pixel or two
+# of red at this size, which 4:2:0 chroma would smear): about 1 kB a frame.
+THUMBNAIL_JPEG_QUALITY = 90
+_JPEG_MAGIC = b"\xff\xd8"
 
 
 def crop_origin(width: int, height: int, u_px: float, v_px: float, size_px: int = CROP_PX) -> tuple[int, int]:
@@ -30,8 +38,9 @@ def crop_origin(width: int, height: int, u_px: float, v_px: float, size_px: int 
 
 
 def crop_from_image(rgb: np.ndarray, u_px: float, v_px: float, size_px: int = CROP_PX) -> np.ndarray:
-    """A ``size_px`` square crop whose centre pixel is the LED (or the image centre when u/v are NaN);
-    pixels outside the image are black."""
+    """A ``size_px`` square RGB crop whose centre pixel is the LED (or the image centre when u/v are NaN);
+    pixels outside the image are black. A HxW mono frame gives its grey in all three channels (only the
+    crop's pixels are copied, never the frame)."""
     if size_px < 1:
         raise ValueError(f"crop size must be >= 1 px, got {size_px}")
     height, width = rgb.shape[:2]
@@ -40,17 +49,72 @@ def crop_from_image(rgb: np.ndarray, u_px: float, v_px: float, size_px: int = CR
     src_top, src_left = max(top, 0), max(left, 0)
     src_bottom, src_right = min(top + size_px, height), min(left + size_px, width)
     if src_bottom > src_top and src_right > src_left:
-        out[src_top - top : src_bottom - top, src_left - left : src_right - left] = rgb[
-            src_top:src_bottom, src_left:src_right
-        ]
+        patch = rgb[src_top:src_bottom, src_left:src_right]
+        out[src_top - top : src_bottom - top, src_left - left : src_right - left] = (
+            patch[:, :, None] if patch.ndim == 2 else patch
+        )
     return out
 
 
 def thumbnail_from_image(rgb: np.ndarray, scale: float = THUMBNAIL_SCALE) -> np.ndarray:
-    """The whole frame downscaled by ``scale`` (area averaging, so a small bright LED stays visible)."""
+    """The whole frame downscaled by ``scale`` (area averaging, so a small bright LED stays visible), RGB;
+    a HxW mono frame is downscaled first and only the small result gets three channels."""
     height, width = rgb.shape[:2]
     size = (max(1, round(width * scale)), max(1, round(height * scale)))
-    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(small, cv2.COLOR_GRAY2RGB) if small.ndim == 2 else small
+
+
+def encode_thumbnail(thumbnail: np.ndarray) -> bytes:
+    """A HxWx3 RGB thumbnail as the JPEG bytes ingest keeps (see THUMBNAIL_JPEG_QUALITY)."""
+    ok, buf = cv2.imencode(
+        ".jpg",
+        cv2.cvtColor(np.ascontiguousarray(thumbnail), cv2.COLOR_RGB2BGR),
+        [
+            cv2.IMWRITE_JPEG_QUALITY,
+            THUMBNAIL_JPEG_QUALITY,
+            cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+            cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444,
+        ],
+    )
+    if not ok:  # pragma: no cover - OpenCV encodes any 8-bit 3-channel image
+        raise ValueError(f"cannot encode a {thumbnail.shape} thumbnail as JPEG")
+    return buf.tobytes()
+
+
+def decode_thumbnail(blob: bytes, shape: tuple[int, ...]) -> np.ndarray | None:
+    """A kept thumbnail as a HxWx3 RGB array of ``shape``: JPEG (what ingest keeps) or the raw pixels (what
+    earlier hand-offs hold); None when empty or not an image of that shape."""
+    if not blob or len(shape) != 3:
+        return None
+    if len(blob) == shape[0] * shape[1] * shape[2] and bytes(blob[:2]) != _JPEG_MAGIC:
+        return np.frombuffer(blob, dtype=np.uint8).reshape(shape)
+    image = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if image is None or image.shape != tuple(shape):
+        return None
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+class StoredFrameEvidence(FrameEvidence):
+    """A :class:`~pipeline.records.FrameEvidence` whose thumbnail is kept as ingest keeps it and decoded
+    each time it is read: give ``thumbnail`` as ``(blob, shape)`` (see :func:`decode_thumbnail`) or as an
+    array or None as for FrameEvidence. Readers see an RGB array (or None) either way; a recording's
+    evidence for every frame then costs about 1 kB a frame for thumbnails instead of 14."""
+
+    __slots__ = ()
+
+    @property  # type: ignore[override]
+    def thumbnail(self) -> np.ndarray | None:
+        value = self.__dict__["_thumbnail"]
+        if isinstance(value, tuple):
+            return decode_thumbnail(*value)
+        return value
+
+    @thumbnail.setter
+    def thumbnail(self, value: np.ndarray | tuple[bytes, tuple[int, ...]] | None) -> None:
+        # Only the dataclass __init__ gets here (object.__setattr__); assignment afterwards is refused as on
+        # any frozen FrameEvidence.
+        self.__dict__["_thumbnail"] = value
 
 
 def window_array(blob: bytes) -> np.ndarray:

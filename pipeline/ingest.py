@@ -1,10 +1,13 @@
 """Ingest: one pass over a recording, decoding each image once.
 
 Small streams (joint_states, camera_info, tf_static, the online node's points) are kept whole. Images are
-reduced on the fly to what later stages need: per color frame the LED detection and a 32x32 crop around it,
-plus a small window of its depth partner around the LED. Image work runs on a small thread pool (OpenCV and
-numpy release the GIL) with a bounded number of frames in flight, so memory does not grow with the
-recording's length and decompression overlaps decoding and detection.
+reduced on the fly to what later stages need: per color frame the LED detection, a 32x32 crop around it and
+a JPEG thumbnail, plus a small window of its depth partner around the LED. Decoding and thumbnails run on a
+small thread pool (OpenCV and numpy release the GIL); detection runs on one thread of its own, frame after
+frame in the recording's order, because the detector tracks the LED from the frame before
+(:class:`pipeline.detect.LedTracker`): the detections never depend on thread timing. A bounded number of
+frames is in flight, so memory does not grow with the recording's length, and decompression overlaps
+decoding and detection.
 """
 
 from __future__ import annotations
@@ -21,9 +24,16 @@ import pandas as pd
 
 from pipeline import messages as msgs
 from pipeline.depth import depth_window
-from pipeline.detect import DetectParams, LedDetection, detect_led
+from pipeline.detect import DetectParams, LedDetection, LedTracker
 from pipeline.errors import DataError, DecodeError, PipelineError
-from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE, WINDOW_HALF_PX, crop_from_image, thumbnail_from_image
+from pipeline.evidence import (
+    CROP_PX,
+    THUMBNAIL_SCALE,
+    WINDOW_HALF_PX,
+    crop_from_image,
+    encode_thumbnail,
+    thumbnail_from_image,
+)
 from pipeline.params import REQUIRED_TOPIC_ROLES, SyncParams, TopicsParams
 from pipeline.readers import open_recording, recording_name
 from pipeline.readers.readahead import READ_AHEAD, ReadAhead
@@ -47,21 +57,27 @@ _EXPECTED_TYPES = {
 _BLANK_CROP = bytes(CROP_PX * CROP_PX * 3)
 
 
-def _frame_job(
-    msg: Any, msgtype: str, params: DetectParams
-) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None]:
-    """Decode one color image, detect the LED, cut the crop and the thumbnail (as bytes: all that is kept of
-    the frame). Runs on the pool."""
+def _decode_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, bytes, tuple[int, ...], str | None]:
+    """Decode one color image and make its thumbnail (JPEG bytes, and the pixel shape). Runs on the pool."""
     try:
         rgb = msgs.color_image(msg, msgtype)
     except PipelineError as err:
-        return None, _BLANK_CROP, b"", (), err.problem
-    if rgb.ndim == 2:
-        rgb = np.repeat(rgb[:, :, None], 3, axis=2)
-    det = detect_led(rgb, params)
-    u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
+        return None, b"", (), err.problem
     thumb = thumbnail_from_image(rgb, THUMBNAIL_SCALE)
-    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb.tobytes(), thumb.shape, None
+    return rgb, encode_thumbnail(thumb), thumb.shape, None
+
+
+def _detect_job(
+    decoded: Future, tracker: LedTracker
+) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None]:
+    """Detect the LED in a decoded frame and cut the crop (bytes: with the thumbnail, all that is kept of the
+    frame). Runs on the detection thread, in frame order: the tracker carries the LED from frame to frame."""
+    rgb, thumb, thumb_shape, err = decoded.result()
+    if rgb is None:
+        return None, _BLANK_CROP, b"", (), err
+    det = tracker.detect(rgb)
+    u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
+    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None
 
 
 def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
@@ -110,7 +126,7 @@ class _FrameColumns:
         self.led_core_area_px = array("q")
         self.led_flags = bytearray()  # bit 0: occluded, bit 1: the runner-up occluded (detect.LedDetection)
         self.crops: list[bytes] = []  # in frame (arrival) order, filled as detections come back
-        self.thumbnails: list[bytes] = []  # likewise
+        self.thumbnails: list[bytes] = []  # likewise, JPEG (pipeline.evidence.encode_thumbnail)
         self.thumbnail_shape: tuple[int, ...] = ()
         # depth partner, set when paired
         self.has_depth = bytearray()
@@ -234,6 +250,7 @@ def ingest_recording(
     depth_decode_errors: list[str] = []
     depth_stamps = array("q")
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
+    tracker = LedTracker(det_params)
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
         if kind == "color":
@@ -266,7 +283,11 @@ def ingest_recording(
         reader_cm = open_recording(path)
     except PipelineError as err:
         raise _with_context(err, where, None) from err
-    with reader_cm as reader, ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
+    with (
+        reader_cm as reader,
+        ThreadPoolExecutor(max_workers=max(threads, 1), thread_name_prefix="armpipe-decode") as pool,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="armpipe-detect") as detector,
+    ):
         topics = reader.topics()
         notes = check_topics(topics, roles, where)
         wanted = {name: role for role, name in roles.items() if name in topics}
@@ -286,7 +307,9 @@ def ingest_recording(
                 if role == "color":
                     idx = frames_kept.add(stamp, message.log_time_ns)
                     n_color += 1
-                    fut = pool.submit(_frame_job, m, message.msgtype, det_params)
+                    # one detection thread, fed in frame order: frame i is tracked from frame i - 1
+                    decoded = pool.submit(_decode_job, m, message.msgtype)
+                    fut = detector.submit(_detect_job, decoded, tracker)
                     inflight.append(("color", idx, stamp, message.log_time_ns, fut))
                     if progress is not None:
                         progress(1)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE, crop_origin, window_array
+from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE, StoredFrameEvidence, crop_origin, window_array
 from pipeline.params import Params, Pose
 from pipeline.records import FrameEvidence, IngestResult, JointSamples, LocateResult, RecordingResult, SyncResult
 from pipeline.robot import Robot
@@ -50,7 +50,8 @@ def result_from_stages(
 
 
 def frame_evidence(ing: IngestResult) -> dict[int, FrameEvidence]:
-    """Crop, thumbnail and depth window of every frame (views on the ingest bytes: nothing is copied)."""
+    """Crop, thumbnail and depth window of every frame (views on the ingest bytes: nothing is copied; each
+    thumbnail is decoded only when read)."""
     frames = ing.frames
     thumb_shape = tuple(ing.thumbnail_shape)
     has_thumbs = "thumbnail" in frames.columns and len(thumb_shape) == 3
@@ -63,10 +64,10 @@ def frame_evidence(ing: IngestResult) -> dict[int, FrameEvidence]:
         if not crop:
             continue
         thumb = thumbs[i]
-        out[int(idx)] = FrameEvidence(
+        out[int(idx)] = StoredFrameEvidence(  # the thumbnail stays as ingest keeps it (JPEG) until read
             crop=np.frombuffer(crop, dtype=np.uint8).reshape(CROP_PX, CROP_PX, 3),
             crop_origin=_crop_origin(ing, float(u), float(v)),
-            thumbnail=np.frombuffer(thumb, dtype=np.uint8).reshape(thumb_shape) if thumb else None,
+            thumbnail=(thumb, thumb_shape) if thumb else None,
             thumbnail_scale=THUMBNAIL_SCALE,
             depth_window_m=window_array(window) if window else None,
             window_origin=(int(u0s[i]), int(v0s[i])),
