@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -56,13 +55,25 @@ def short_text(text: str, max_chars: int = 40) -> str:
 
 
 def _esc(text: str) -> str:
-    return escape(text, {'"': "&quot;"})
+    """XML-escaped text (xml.sax.saxutils would import urllib.request, ~20 ms, for three replacements)."""
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
 
 
 def _f(value: float) -> str:
     """A coordinate with one decimal ("-0.0" printed as "0.0")."""
     text = f"{value:.1f}"
     return "0.0" if text == "-0.0" else text
+
+
+def _rounded(values: np.ndarray) -> list[float]:
+    """Coordinates rounded to 0.1 px as Python floats, without negative zeros (so "{:.1f}" never prints "-0.0")."""
+    return (np.round(np.asarray(values, dtype=float), 1) + 0.0).tolist()
+
+
+def _joined(template: str, *columns: np.ndarray, sep: str = "") -> str:
+    """``template`` (with ``{:.1f}`` fields) filled from the columns row by row, joined: one C-level format call
+    per row instead of one Python call per number (a 6000-point scatter in a few milliseconds)."""
+    return sep.join(map(template.format, *(_rounded(c) for c in columns)))
 
 
 def nice_ticks(lo: float, hi: float, target: int = 6) -> np.ndarray:
@@ -147,7 +158,7 @@ class Axes:
         if not keep.any():
             return
         px, py = self.x(x[keep]), self.y(y[keep])
-        d = "".join(f"M{_f(a)} {_f(b)}h0" for a, b in zip(px.tolist(), py.tolist(), strict=True))
+        d = _joined("M{:.1f} {:.1f}h0", px, py)
         opacity = f' stroke-opacity="{alpha:g}"' if alpha < 1.0 else ""
         self.body.append(
             f'<path d="{d}" stroke="{colour}" stroke-width="{size_px:g}" stroke-linecap="round"{opacity} fill="none"/>'
@@ -160,7 +171,7 @@ class Axes:
         if keep.sum() < 2:
             return
         px, py = self.x(x[keep]), self.y(y[keep])
-        d = "M" + "L".join(f"{_f(a)} {_f(b)}" for a, b in zip(px.tolist(), py.tolist(), strict=True))
+        d = "M" + _joined("{:.1f} {:.1f}", px, py, sep="L")
         extra = (f' stroke-dasharray="{dash}"' if dash else "") + (f' stroke-opacity="{alpha:g}"' if alpha < 1 else "")
         self.body.append(
             f'<path d="{d}" stroke="{colour}" stroke-width="{width_px:g}" fill="none" stroke-linejoin="round"{extra}/>'
@@ -184,10 +195,10 @@ class Axes:
         if fill:
             lower = self.y(np.repeat(base, 2))
             pts = np.r_[px, px[::-1]], np.r_[upper, lower[::-1]]
-            d = "M" + "L".join(f"{_f(a)} {_f(b)}" for a, b in zip(pts[0].tolist(), pts[1].tolist(), strict=True))
+            d = "M" + _joined("{:.1f} {:.1f}", *pts, sep="L")
             self.body.append(f'<path d="{d}Z" fill="{colour}" stroke="none"/>')
         else:
-            d = "M" + "L".join(f"{_f(a)} {_f(b)}" for a, b in zip(px.tolist(), upper.tolist(), strict=True))
+            d = "M" + _joined("{:.1f} {:.1f}", px, upper, sep="L")
             self.body.append(
                 f'<path d="{d}" stroke="{colour}" stroke-width="{width_px:g}" fill="none" stroke-linejoin="round"/>'
             )
@@ -198,17 +209,15 @@ class Axes:
         """Filled rectangles between data corners (bars, spans, strip runs) as one path."""
         ax0, ax1 = self.x(np.asarray(x0, dtype=float)), self.x(np.asarray(x1, dtype=float))
         ay0, ay1 = self.y(np.asarray(y0, dtype=float)), self.y(np.asarray(y1, dtype=float))
-        ax0, ax1, ay0, ay1 = np.broadcast_arrays(ax0, ax1, ay0, ay1)
-        parts = []
-        corners = (ax0.ravel().tolist(), ax1.ravel().tolist(), ay0.ravel().tolist(), ay1.ravel().tolist())
-        for a, b, c, e in zip(*corners, strict=True):
-            left, right, hi, lo = min(a, b), max(a, b), min(c, e), max(c, e)
-            if right - left <= 0 or lo - hi <= 0:
-                continue
-            parts.append(f"M{_f(left)} {_f(hi)}H{_f(right)}V{_f(lo)}H{_f(left)}Z")
-        if parts:
+        ax0, ax1, ay0, ay1 = (a.ravel() for a in np.broadcast_arrays(ax0, ax1, ay0, ay1))
+        left, right = np.minimum(ax0, ax1), np.maximum(ax0, ax1)
+        high, low = np.minimum(ay0, ay1), np.maximum(ay0, ay1)
+        keep = (right - left > 0) & (low - high > 0)  # False for NaN too
+        if keep.any():
+            left, right, high, low = left[keep], right[keep], high[keep], low[keep]
+            d = _joined("M{:.1f} {:.1f}H{:.1f}V{:.1f}H{:.1f}Z", left, high, right, low, left)
             opacity = f' fill-opacity="{alpha:g}"' if alpha < 1.0 else ""
-            self.body.append(f'<path d="{"".join(parts)}" fill="{colour}"{opacity}/>')
+            self.body.append(f'<path d="{d}" fill="{colour}"{opacity}/>')
 
     def hline(self, value: float, colour: str, width_px: float = 1.0, dash: str = "") -> None:
         if math.isfinite(value) and self.ylim[0] <= value <= self.ylim[1]:

@@ -100,8 +100,13 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
     given = {(str(k[0]), int(k[1])): v for k, v in evidence.items()}
     lookup: dict[tuple[str, int], int] = {}
     if "frame_index" in ctx.samples.columns:
-        frames = pd.to_numeric(ctx.samples["frame_index"], errors="coerce").to_numpy(dtype=float, na_value=-1)
-        lookup = {(r, int(f)): i for i, (r, f) in enumerate(zip(ctx.rec, frames, strict=True))}
+        frames = np.trunc(pd.to_numeric(ctx.samples["frame_index"], errors="coerce").to_numpy(float, na_value=-1))
+        # only the rows that can match a given key (a dict over every row costs ~6 us a row)
+        candidates = np.flatnonzero(
+            pd.Series(ctx.rec).isin({k[0] for k in given}).to_numpy()
+            & pd.Series(frames).isin({float(k[1]) for k in given}).to_numpy()
+        )
+        lookup = {(str(ctx.rec[i]), int(frames[i])): int(i) for i in candidates.tolist()}
     rmse = column(ctx.samples, "rmse")
     led_u, led_v = column(ctx.samples, "led_u"), column(ctx.samples, "led_v")
     fk = [column(ctx.samples, f"end_effector_{a}") for a in "xyz"]

@@ -114,6 +114,15 @@ class Context:
             )
         return self._trajectory_groups
 
+    def trajectory_of_rows(self) -> np.ndarray | None:
+        """Per sample row, its trajectory's index in :meth:`trajectory_groups` (-1: no trajectory_id)."""
+        groups = self.trajectory_groups()
+        if groups is None:
+            return None
+        out = np.full(len(self.samples), -1, dtype=np.int64)
+        out[groups.rows] = np.repeat(np.arange(groups.starts.size), groups.ends - groups.starts)
+        return out
+
     def trajectory_labels(self) -> dict[tuple[str, int], str]:
         """Short recording-local trajectory names ("T01", ...) in order of each trajectory's first frame."""
         if self._trajectory_labels is None:

@@ -9,13 +9,16 @@ test); the page reads the same without it. Same inputs give byte-identical HTML 
 from __future__ import annotations
 
 import base64
+import contextlib
 import hashlib
+import os
 from collections.abc import Mapping, Sequence
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 import jinja2
+import jinja2.bccache
 import markupsafe
 import numpy as np
 import pandas as pd
@@ -114,11 +117,41 @@ def _wbr(text: str) -> markupsafe.Markup:
     return markupsafe.Markup(escaped.replace("_", "_<wbr>").replace("/", "/<wbr>"))
 
 
+class _TemplateCache(jinja2.FileSystemBytecodeCache):
+    """The templates compiled once and kept between runs, like ``__pycache__``: parsing and compiling them costs
+    about 0.1 s in every process, loading the cached code about 1 ms. Keyed by the template's path and checked
+    against its source's checksum; a cache that cannot be read or written only means compiling again."""
+
+    def load_bytecode(self, bucket: jinja2.bccache.Bucket) -> None:
+        try:
+            super().load_bytecode(bucket)
+        except Exception:  # a damaged or foreign cache file: compile instead
+            bucket.reset()
+
+    def dump_bytecode(self, bucket: jinja2.bccache.Bucket) -> None:
+        with contextlib.suppress(OSError):  # read-only or full: the next run compiles again
+            super().dump_bytecode(bucket)
+
+
+def _template_cache() -> jinja2.BytecodeCache | None:
+    """$XDG_CACHE_HOME/armpipe/templates (~/.cache/...), private to the user; None where it cannot be made."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    directory = Path(base) / "armpipe" / "templates"
+    try:
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if not os.access(directory, os.W_OK | os.X_OK):
+            return None
+    except OSError:
+        return None
+    return _TemplateCache(str(directory))
+
+
 @cache
 def _environment() -> jinja2.Environment:
     """Templates shipped inside the package (pipeline/templates), found through importlib.resources."""
     env = jinja2.Environment(
         loader=jinja2.PackageLoader("pipeline", "templates"),
+        bytecode_cache=_template_cache(),
         autoescape=jinja2.select_autoescape(default=True, default_for_string=True),
         undefined=jinja2.StrictUndefined,
         trim_blocks=True,

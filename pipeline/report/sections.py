@@ -286,12 +286,9 @@ def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
     end_s = np.fmax.reduceat(np.where(t_missing, -np.inf, t), starts)
     no_time = np.isinf(start_s)
     start_s[no_time], end_s[no_time] = np.nan, np.nan
-    splits, rmse_median, speed_median = [], [], []
-    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-        splits.append(", ".join(sorted({v for v in split[a:b].tolist() if isinstance(v, str) and v})))
-        rmse_median.append(_median(rmse_mm[a:b]))
-        speed_median.append(_median(speed[a:b]))
-    medians = np.array(speed_median)
+    group = np.repeat(np.arange(starts.size), ends - starts)
+    medians = _group_medians(speed, group, starts.size)
+    splits = _group_names(split, group, starts.size)
     labels = ctx.trajectory_labels()
     out = pd.DataFrame(
         {
@@ -301,7 +298,7 @@ def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
             "end_s": end_s,
             "frames": ends - starts,
             "accepted": np.add.reduceat(accepted.astype(np.int64), starts),
-            "rmse_median_mm": np.array(rmse_median),
+            "rmse_median_mm": _group_medians(rmse_mm, group, starts.size),
             "speed": medians,
             "split": splits,
             "kind": np.where(np.isnan(medians), "n/a", np.where(medians < threshold, "dwell", "move")),
@@ -313,9 +310,32 @@ def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
     return out.sort_values(["rec", "start_s", "tid"], kind="stable").reset_index(drop=True)
 
 
-def _median(values: np.ndarray) -> float:
-    finite = values[np.isfinite(values)]
-    return float(np.median(finite)) if finite.size else math.nan
+def _group_medians(values: np.ndarray, group: np.ndarray, groups: int) -> np.ndarray:
+    """Median of the finite ``values`` of each group (NaN for a group without any), as np.median computes it,
+    from one sort instead of a call per group."""
+    finite = np.isfinite(values)
+    v, g = values[finite], group[finite]
+    order = np.lexsort((v, g))
+    v = v[order]
+    counts = np.bincount(g, minlength=groups)
+    first = np.r_[0, np.cumsum(counts)[:-1]]
+    out = np.full(groups, np.nan)
+    has = counts > 0
+    lo, hi = first[has] + (counts[has] - 1) // 2, first[has] + counts[has] // 2
+    out[has] = (v[lo] + v[hi]) / 2.0
+    return out
+
+
+def _group_names(values: np.ndarray, group: np.ndarray, groups: int) -> list[str]:
+    """Per group, its distinct non-empty text values sorted and joined with ", " ("" when none)."""
+    text = np.array([v if isinstance(v, str) else "" for v in values.tolist()], dtype=object)
+    codes, names = pd.factorize(text, sort=True)
+    pairs = np.unique(group.astype(np.int64) * (len(names) + 1) + codes) if group.size else np.zeros(0, np.int64)
+    out: list[list[str]] = [[] for _ in range(groups)]
+    for g, c in zip((pairs // (len(names) + 1)).tolist(), (pairs % (len(names) + 1)).tolist(), strict=True):
+        if names[c]:
+            out[g].append(str(names[c]))
+    return [", ".join(sorted(v)) for v in out]
 
 
 def timeline(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
@@ -555,7 +575,7 @@ def workspace(ctx: Context) -> Section:
     ]
     if finite.any():
         blocks.append(fig(ctx.figure(workspace_svg(xyz, accepted, split), "workspace coverage projections")))
-    trajectory = ctx.trajectory_ids()
+    trajectory = ctx.trajectory_of_rows()
     fractions = get(ctx.summary, "params", "split", "fractions")
     rows = []
     total_accepted = int(np.count_nonzero(accepted))
@@ -568,7 +588,7 @@ def workspace(ctx: Context) -> Section:
             continue
         n_traj = None
         if trajectory is not None:
-            n_traj = len({(r, t) for r, t in zip(ctx.rec[mask], trajectory[mask], strict=True) if t is not None})
+            n_traj = int(np.unique(trajectory[mask & (trajectory >= 0)]).size)
         ranges = []
         for k in range(3):
             values = xyz[mask, k]
