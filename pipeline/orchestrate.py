@@ -311,6 +311,7 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
     """Samples of every usable recording, trajectories and splits assigned, plus the QA summary."""
     from pipeline.split import split_balance
     from pipeline.stages.split import split_stage
+    from pipeline.stages.summarize import status_counts
 
     ok = sorted((r for r in results if isinstance(r, RecordingResult)), key=lambda r: r.recording)
     failures = [r for r in results if isinstance(r, Failure)]
@@ -327,7 +328,7 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
             "counts": dict.fromkeys(STATUSES, 0),
             "problems": [f.error],
         }
-    counts = {s: int((samples["status"] == s).sum()) for s in STATUSES}
+    counts = status_counts(samples["status"])
     problems = [f"{name}: {p}" for name, rec in sorted(recordings.items()) for p in rec.get("problems", [])]
     summary = {
         "armpipe_version": __version__,
@@ -363,11 +364,14 @@ def check_unique_names(paths: Sequence[Path]) -> None:
 
 
 def write_dataset(samples: pd.DataFrame, out_dir: Path) -> None:
-    """samples.parquet and splits/ (CONTRACT), each file atomically, through the samples schema."""
+    """samples.parquet and splits/ (CONTRACT), each file atomically, through the samples schema (converted
+    and checked once: each split file is its rows of samples.parquet's table)."""
+    from pipeline.schema import to_table, write_table
     from pipeline.split import write_splits
 
-    write_parquet(samples, out_dir / "samples.parquet", "samples")
-    write_splits(samples, out_dir / "splits")
+    table = to_table(samples, "samples")
+    write_table(table, out_dir / "samples.parquet")
+    write_splits(samples, out_dir / "splits", table=table)
 
 
 def run_batch(

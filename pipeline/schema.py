@@ -107,7 +107,11 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
 
 def write_parquet(df: pd.DataFrame, path: str | Path, schema_name: str) -> Path:
     """Validate and write atomically; same frame in -> same bytes out (no timestamps, fixed writer options)."""
-    table = to_table(df, schema_name)
+    return write_table(to_table(df, schema_name), path)
+
+
+def write_table(table: pa.Table, path: str | Path) -> Path:
+    """Write a table made by :func:`to_table` (or rows of one) atomically, with write_parquet's options."""
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd", use_dictionary=True, write_statistics=True)
     return Path(path)

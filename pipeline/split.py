@@ -27,15 +27,17 @@ frames, the circle is rotated by a hashed phase, and each trajectory takes the s
 from __future__ import annotations
 
 import hashlib
+import itertools
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from pipeline.errors import DataError
 from pipeline.params import Params, SplitParams
-from pipeline.schema import SPLITS, write_parquet
+from pipeline.schema import SPLITS, to_table, write_table
 
 JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
 FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
@@ -198,10 +200,22 @@ def _systematic_assignment(
     return out
 
 
+def _pair_codes(recording: np.ndarray, trajectory: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Group code per row of (recording, trajectory_id), groups sorted by recording then id (as pandas'
+    ``groupby(sort=True)``), with each group's recording name and id."""
+    rec_code, names = pd.factorize(recording, sort=True)
+    tid_code, tids = pd.factorize(trajectory, sort=True)
+    key = rec_code.astype(np.int64) * max(len(tids), 1) + tid_code
+    code, keys = pd.factorize(key, sort=True)
+    return code, np.asarray(names, dtype=object)[keys // max(len(tids), 1)], np.asarray(tids)[keys % max(len(tids), 1)]
+
+
 def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Series:
     """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
 
-    Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories.
+    Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories. Grouping is
+    done on numpy codes (pandas' grouping of a string column costs tens of ms per call); the groups' mean
+    positions still come from pandas' grouped mean, so the regions and the splits are the same to the bit.
     """
     _require_columns(samples, ("recording", "stamp_ns", "status"), "assign_splits")
     cfg = _split_params(params)
@@ -209,51 +223,67 @@ def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Ser
         trajectory = samples["trajectory_id"].to_numpy(dtype=np.int64)
     else:
         trajectory = assign_trajectories(samples, params).to_numpy()
-    accepted = (samples["status"] == "accepted").to_numpy()
+    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)
+    out = np.full(len(samples), None, dtype=object)
+    if not len(samples):
+        return pd.Series(out, index=samples.index, name="split", dtype=object)
     weighted = accepted if cfg["balance_on"] == "accepted" else np.ones(len(samples), dtype=bool)
+    code, group_recording, group_trajectory = _pair_codes(samples["recording"].astype(str).to_numpy(object), trajectory)
+    n_groups = len(group_trajectory)
+    weight = np.bincount(code, weights=weighted, minlength=n_groups).astype(np.int64)
+    kept = np.bincount(code, weights=accepted, minlength=n_groups) > 0
     has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
-    frame = pd.DataFrame(
-        {
-            "recording": samples["recording"].astype(str).to_numpy(),
-            "trajectory_id": trajectory,
-            "weight": weighted.astype(np.int64),
-            "accepted": accepted.astype(np.int64),
-        }
-    )
-    if has_fk:
+    stratified = bool(cfg["stratify"]) and has_fk
+    if stratified:
         pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
-        for i, c in enumerate("xyz"):
-            frame[c] = np.where(accepted, pos[:, i], np.nan)
-    groups = frame.groupby(["recording", "trajectory_id"], sort=True).agg(
-        weight=("weight", "sum"),
-        accepted=("accepted", "sum"),
-        **({c: (c, "mean") for c in "xyz"} if has_fk else {}),
-    )
-    groups = groups[groups["accepted"] > 0]
-    split_of: dict[tuple[str, int], str] = {}
-    for recording, g in groups.groupby(level="recording", sort=True):
-        tids = g.index.get_level_values("trajectory_id").to_numpy()
-        hashes = [stable_hash63(cfg["seed"], "order", recording, int(t)) for t in tids]
-        if cfg["stratify"] and has_fk:
-            regions = _region_keys(g[["x", "y", "z"]].to_numpy(), cfg["stratify_voxel_m"])
+        pos = np.where(accepted[:, None], pos, np.nan)
+        means = pd.DataFrame(pos, columns=list("xyz")).groupby(code, sort=True).mean().to_numpy()
+    group_split = np.full(n_groups, None, dtype=object)
+    kept_groups = np.flatnonzero(kept)
+    kept_recordings = group_recording[kept_groups]
+    starts = np.flatnonzero(np.r_[True, kept_recordings[1:] != kept_recordings[:-1]]) if len(kept_groups) else []
+    edges = np.r_[starts, len(kept_groups)].astype(np.int64)  # one recording's kept groups per interval
+    for lo, hi in itertools.pairwise(edges.tolist()):
+        groups = kept_groups[lo:hi]
+        recording = str(group_recording[groups[0]])
+        hashes = [stable_hash63(cfg["seed"], "order", recording, int(t)) for t in group_trajectory[groups]]
+        if stratified:
+            regions = _region_keys(means[groups], cfg["stratify_voxel_m"])
             keys = [(*r, h) for r, h in zip(regions, hashes, strict=True)]
         else:
             keys = [(h,) for h in hashes]
-        names = _systematic_assignment(
-            g["weight"].to_numpy(), keys, stable_unit(cfg["seed"], "phase", recording), cfg["fractions"]
+        group_split[groups] = _systematic_assignment(
+            weight[groups], keys, stable_unit(cfg["seed"], "phase", recording), cfg["fractions"]
         )
-        split_of.update({(str(recording), int(t)): str(s) for t, s in zip(tids, names, strict=True)})
-    keys = zip(frame["recording"], frame["trajectory_id"], strict=True)
-    values = [split_of.get((r, int(t))) if a else None for (r, t), a in zip(keys, accepted, strict=True)]
-    return pd.Series(values, index=samples.index, name="split", dtype=object)
+    out[accepted] = group_split[code[accepted]]
+    return pd.Series(out, index=samples.index, name="split", dtype=object)
 
 
 # --- balance report and files ---------------------------------------------------------------------------
 
 
-def _voxels(pos: np.ndarray, voxel_m: float) -> set[tuple[int, int, int]]:
+_VOXEL_BITS = 21  # a voxel index of up to 2**20 per axis packs into one int64 (52 km at 5 cm)
+
+
+def _voxels(pos: np.ndarray, voxel_m: float) -> set[int] | set[tuple[int, int, int]]:
+    """The occupied voxels of the finite positions (only their number is used): packed into one integer
+    each when every index fits, else as index triples."""
     pos = pos[np.isfinite(pos).all(axis=1)]
-    return {tuple(v) for v in np.floor(pos / voxel_m).astype(np.int64).tolist()}
+    index = np.floor(pos / voxel_m)
+    half = 1 << (_VOXEL_BITS - 1)
+    if len(index) and np.abs(index).max() >= half:
+        return {tuple(v) for v in index.astype(np.int64).tolist()}
+    shifted = index.astype(np.int64) + half
+    packed = (shifted[:, 0] << (2 * _VOXEL_BITS)) | (shifted[:, 1] << _VOXEL_BITS) | shifted[:, 2]
+    return set(pd.unique(packed).tolist())
+
+
+def _split_codes(split: pd.Series) -> np.ndarray:
+    """Index into SPLITS per row, -1 where the row is in no split."""
+    codes = np.full(len(split), -1, dtype=np.int64)
+    for k, name in enumerate(SPLITS):
+        codes[(split == name).to_numpy(dtype=bool, na_value=False)] = k
+    return codes
 
 
 def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> dict[str, Any]:
@@ -262,35 +292,51 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
     Per split: frames, frame_fraction (of all split frames), trajectories, recordings, x/y/z ranges of
     the FK position (m), occupied ``voxel_m`` voxels and their share of all voxels the accepted rows occupy.
     ``trajectories_in_several_splits`` must be 0; ``accepted_without_split`` counts accepted rows left out.
+    Trajectories are (recording, trajectory_id) pairs; rows lacking either count in no trajectory.
     """
     _require_columns(samples, ("recording", "status", "trajectory_id", "split"), "split_balance")
     has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
-    in_split = samples["split"].notna()
-    accepted = samples["status"] == "accepted"
+    split = _split_codes(samples["split"])
+    in_split = samples["split"].notna().to_numpy(dtype=bool)
+    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)
     n_split = int(in_split.sum())
-    all_voxels = _voxels(samples.loc[accepted, list(FK_POSITION_COLUMNS)].to_numpy(float), voxel_m) if has_fk else set()
+    rec_code = pd.factorize(samples["recording"])[0]
+    tid = samples["trajectory_id"]
+    keyed = (rec_code >= 0) & tid.notna().to_numpy(dtype=bool)
+    pair = np.full(len(samples), -1, dtype=np.int64)
+    if keyed.any():
+        tid_code = pd.factorize(pd.array(tid[keyed], dtype="Int64").to_numpy(dtype=np.int64))[0]
+        pair[keyed] = pd.factorize(rec_code[keyed].astype(np.int64) * (int(tid_code.max()) + 1) + tid_code)[0]
+    pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(float) if has_fk else np.zeros((len(samples), 0))
+    all_voxels = _voxels(pos[accepted], voxel_m) if has_fk else set()
     per_split: dict[str, Any] = {}
-    for name in SPLITS:
-        part = samples[samples["split"] == name]
+    for k, name in enumerate(SPLITS):
+        rows = split == k
+        frames = int(rows.sum())
         entry: dict[str, Any] = {
-            "frames": len(part),
-            "frame_fraction": (len(part) / n_split) if n_split else 0.0,
-            "trajectories": int(part.groupby(["recording", "trajectory_id"]).ngroups) if len(part) else 0,
-            "recordings": int(part["recording"].nunique()),
+            "frames": frames,
+            "frame_fraction": (frames / n_split) if n_split else 0.0,
+            "trajectories": len(pd.unique(pair[rows & keyed])),
+            "recordings": len(pd.unique(rec_code[rows & (rec_code >= 0)])),
         }
         if has_fk:
-            pos = part[list(FK_POSITION_COLUMNS)].to_numpy(float)
-            finite = pos[np.isfinite(pos).all(axis=1)]
+            part = pos[rows]
+            finite = part[np.isfinite(part).all(axis=1)]
             for i, axis in enumerate("xyz"):
                 entry[f"{axis}_range_m"] = (
                     [float(finite[:, i].min()), float(finite[:, i].max())] if len(finite) else None
                 )
-            vox = _voxels(pos, voxel_m)
+            vox = _voxels(part, voxel_m)
             entry["voxels_occupied"] = len(vox)
             entry["voxel_coverage"] = (len(vox) / len(all_voxels)) if all_voxels else 0.0
         per_split[name] = entry
-    labelled = samples[in_split]
-    several = int((labelled.groupby(["recording", "trajectory_id"])["split"].nunique() > 1).sum()) if n_split else 0
+    labelled = in_split & keyed
+    several = 0
+    if labelled.any():
+        # distinct (trajectory, split) pairs; a trajectory in several splits appears more than once
+        label_code = pd.factorize(samples["split"].astype(object).to_numpy()[labelled].astype(str))[0]
+        distinct = pd.unique(pair[labelled] * (int(label_code.max()) + 1) + label_code) // (int(label_code.max()) + 1)
+        several = int((np.bincount(distinct) > 1).sum())
     return {
         "splits": per_split,
         "voxel_m": voxel_m,
@@ -301,15 +347,23 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
     }
 
 
-def write_splits(samples: pd.DataFrame, out_dir: str | Path) -> dict[str, Path]:
+def write_splits(samples: pd.DataFrame, out_dir: str | Path, table: pa.Table | None = None) -> dict[str, Path]:
     """Write ``out_dir/{train,val,test}.parquet`` (schema "samples", rows whose ``split`` is that name).
 
-    ``out_dir`` is the splits folder itself (``DIR/splits``). Each file is written atomically.
+    ``out_dir`` is the splits folder itself (``DIR/splits``). Each file is written atomically. ``table``:
+    ``samples`` already converted by :func:`pipeline.schema.to_table` (the dataset's own samples.parquet
+    conversion); each split file is then its rows of that table, the same bytes as converting each part, in
+    a quarter of the time (the conversion, not the writing, is what costs).
     """
     _require_columns(samples, ("split",), "write_splits")
     out_dir = Path(out_dir)
-    paths = {}
-    for name in SPLITS:
-        part = samples[samples["split"] == name].reset_index(drop=True)
-        paths[name] = write_parquet(part, out_dir / f"{name}.parquet", "samples")
-    return paths
+    split = _split_codes(samples["split"])
+    if table is None:  # only the rows in a split are converted (and checked), as when each part was
+        table = to_table(samples[split >= 0], "samples")
+        split = split[split >= 0]
+    elif table.num_rows != len(samples):
+        raise DataError(f"write_splits: a table of {table.num_rows} rows for {len(samples)} samples")
+    return {
+        name: write_table(table.filter(pa.array(split == k)), out_dir / f"{name}.parquet")
+        for k, name in enumerate(SPLITS)
+    }

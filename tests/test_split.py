@@ -223,3 +223,60 @@ def test_stable_hash_is_fixed_across_runs():
     assert stable_hash63("trajectory", "rec", 0) == 6347083037436418732
     assert 0 <= stable_hash63("x") < 2**63
     assert stable_hash63("trajectory", "rec", 0) != stable_hash63("trajectory", "rec", 1)
+
+
+def test_split_balance_counts_what_a_grouping_of_the_rows_counts(robot, params):
+    """Shuffled rows of several recordings, some without a trajectory: each figure is the pandas groupby's."""
+    rng = np.random.default_rng(13)
+    frame = pd.concat([many_trajectory_recording(robot, f"r{i}", 8, rng) for i in range(4)], ignore_index=True)
+    frame.loc[frame.index % 5 == 0, "status"] = "led_not_found"
+    out = with_trajectories_and_splits(frame, params).sample(frac=1.0, random_state=1)
+    out["trajectory_id"] = pd.array(out["trajectory_id"], dtype="Int64")
+    out.loc[out.index[:3], "trajectory_id"] = pd.NA
+    report = split_balance(out)
+    for name in ("train", "val", "test"):
+        part = out[out["split"] == name]
+        assert report["splits"][name]["frames"] == len(part)
+        assert report["splits"][name]["trajectories"] == part.groupby(["recording", "trajectory_id"]).ngroups
+        assert report["splits"][name]["recordings"] == part["recording"].nunique()
+        voxels = {tuple(v) for v in np.floor(part[["end_effector_x", "end_effector_y", "end_effector_z"]] / 0.05)
+                  .astype(int).to_numpy().tolist()}  # fmt: skip
+        assert report["splits"][name]["voxels_occupied"] == len(voxels)
+    assert report["accepted_frames"] == int((out["status"] == "accepted").sum())
+    assert report["trajectories_in_several_splits"] == 0
+    # one trajectory's row moved to another split is caught
+    broken = out.copy()
+    row = broken.index[broken["split"] == "train"][5]
+    same = (broken["recording"] == broken.at[row, "recording"]) & (
+        broken["trajectory_id"] == broken.at[row, "trajectory_id"]
+    )
+    assert same.sum() > 1
+    broken.at[row, "split"] = "test"
+    assert split_balance(broken)["trajectories_in_several_splits"] == 1
+
+
+def test_split_files_from_the_datasets_table_are_the_bytes_of_converting_each_part(robot, params, tmp_path):
+    from pipeline.schema import to_table
+
+    rng = np.random.default_rng(14)
+    frame = pd.concat([many_trajectory_recording(robot, f"r{i}", 10, rng) for i in range(3)], ignore_index=True)
+    frame.loc[frame.index % 4 == 0, "status"] = "rmse_above_gate"
+    out = with_trajectories_and_splits(frame, params)
+    alone = write_splits(out, tmp_path / "alone")
+    shared = write_splits(out, tmp_path / "shared", table=to_table(out, "samples"))
+    for name in ("train", "val", "test"):
+        assert alone[name].read_bytes() == shared[name].read_bytes(), name
+        assert len(read_parquet(alone[name])) == int((out["split"] == name).sum())
+    with pytest.raises(DataError, match="table of"):
+        write_splits(out, tmp_path / "bad", table=to_table(out.iloc[:-1], "samples"))
+
+
+def test_a_recording_without_accepted_rows_gets_no_split_and_the_others_are_unchanged(robot, params):
+    rng = np.random.default_rng(15)
+    good = many_trajectory_recording(robot, "good", 12, rng)
+    rejected = many_trajectory_recording(robot, "rejected", 6, rng)
+    rejected["status"] = "led_not_found"
+    both = assign_splits(pd.concat([rejected, good], ignore_index=True), params)
+    assert both.iloc[: len(rejected)].isna().all()
+    assert both.iloc[len(rejected) :].tolist() == assign_splits(good, params).tolist()
+    assert assign_splits(rejected, params).isna().all()

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import pandas as pd
+
 from pipeline.orchestrate import process_recording
 from pipeline.schema import STATUSES
-from pipeline.stages.summarize import stamp_problems
+from pipeline.stages.summarize import stamp_problems, status_counts
 
 
 def test_summary_counts_are_the_samples_counts(small_session, repo_params):
@@ -23,3 +25,11 @@ def test_stamp_problems_name_the_topic_and_what_was_done():
         "topic /cam (color): 2 duplicate header stamps (each frame keeps its row)",
         "topic /joints (joint_states): 3 zero header stamps (those samples are skipped)",
     ]
+
+
+def test_status_counts_list_every_status_in_the_contracts_order_and_nothing_else():
+    column = pd.Series(["accepted", "led_not_found", None, "accepted", "not_a_status"], dtype="str")
+    counts = status_counts(column)
+    assert list(counts) == list(STATUSES)
+    assert counts == {**dict.fromkeys(STATUSES, 0), "accepted": 2, "led_not_found": 1}
+    assert status_counts(pd.Series([], dtype=object)) == dict.fromkeys(STATUSES, 0)

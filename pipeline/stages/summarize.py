@@ -13,6 +13,14 @@ from pipeline.stats import stats_mm
 from pipeline.store import camera_to_json
 
 
+def status_counts(status: pd.Series) -> dict[str, int]:
+    """Rows per status, every status of the CONTRACT listed (0 when absent), in its order; one pass over the
+    column (six comparisons of a string column cost more than the rest of a recording's summary)."""
+    values, counts = np.unique(status.dropna().astype(str).to_numpy(dtype=object), return_counts=True)
+    found = dict(zip(values.tolist(), counts.tolist(), strict=True))
+    return {s: int(found.get(s, 0)) for s in STATUSES}
+
+
 def stamp_problems(sync_fig: dict[str, Any], topics: dict[str, str]) -> list[str]:
     """One line per stream whose header stamps had to be repaired (what sync did about it included)."""
     lines = []
@@ -41,7 +49,7 @@ def recording_summary(
     topics: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """The recording's entry in qa/summary.json."""
-    counts = {s: int((samples["status"] == s).sum()) for s in STATUSES}
+    counts = status_counts(samples["status"])
     topic_lat = {role: ing.latency[role] for role in ("joint_states", "color", "depth") if role in ing.latency}
     accepted = samples["status"] == "accepted"
     camera = None
