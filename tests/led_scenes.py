@@ -46,8 +46,13 @@ class SceneRenderer:
         radius_px: float = 2.5,
         distractors: Sequence[Distractor] = (),
         jpeg: bool = False,
+        more_leds: Sequence[tuple[float, float]] = (),
     ) -> np.ndarray:
+        """One frame; ``more_leds``: other lights drawn exactly as the LED is (same radius), e.g. a second
+        LED-like light that a detector must weigh against the LED."""
         frame = draw_scene(self._noise.next(rng), led_uv, led_radius_px=radius_px, distractors=distractors)
+        for uv in more_leds:
+            frame = draw_scene(frame, uv, led_radius_px=radius_px)
         return jpeg_round_trip(frame) if jpeg else np.ascontiguousarray(frame)
 
 

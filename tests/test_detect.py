@@ -1,4 +1,5 @@
-"""LED detector: sub-pixel accuracy against the renderer's truth, distractors, degenerate frames, params."""
+"""LED detector: sub-pixel accuracy against the renderer's truth, distractors, degenerate frames, params;
+the tracker (LedTracker) against truth and against the full-frame search."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 from led_scenes import SIZES, SceneRenderer, jpeg_round_trip, led_radius_px, spaced_distractors
 
-from pipeline.detect import DetectParams, LedDetection, detect_led, detect_led_batch
+from pipeline.detect import DetectParams, LedDetection, LedTracker, detect_led, detect_led_batch
 from pipeline.errors import ConfigError
 from pipeline.params import load_params
 from pipeline.simulate.render import Distractor, render_color
@@ -183,25 +184,115 @@ def test_detect_params_come_from_params_yaml_and_are_validated() -> None:
         DetectParams(min_confidence=1.5)
     with pytest.raises(ConfigError, match="window_px"):
         DetectParams(window_px=2)
+    with pytest.raises(ConfigError, match="track_window_px"):
+        DetectParams(track_window_px=8)
+    with pytest.raises(ConfigError, match="full_search_every"):
+        DetectParams(full_search_every=0)
+    assert DetectParams.from_params({"track_window_px": 0}).track_window_px == 0
 
 
 def test_whole_simulated_sessions_match_their_truth() -> None:
+    """detect_led frame by frame, and the tracker over the session in order (what ingest runs): both match
+    the truth, and the tracker gives the full-frame search's detections while searching most frames only
+    in its window (measured: 77-78 of 90 frames tracked, every detection identical, median 0.017 px)."""
     session = pytest.importorskip("pipeline.simulate.session")
     for width, height, jpeg, seed in ((424, 240, True, 5), (640, 480, False, 6)):
         plan = session.plan_session(session.SimConfig(duration_s=3.0, seed=seed, width=width, height=height))
         renderer = session.FrameRenderer(plan)
         truth = plan.truth
-        errors = []
+        tracker = LedTracker(PARAMS)
+        errors, identical = [], 0
         for i in range(len(truth)):
             frame = np.ascontiguousarray(renderer.color(i))
-            det = detect_led(jpeg_round_trip(frame) if jpeg else frame, PARAMS)
+            frame = jpeg_round_trip(frame) if jpeg else frame
+            det = detect_led(frame, PARAMS)
+            tracked = tracker.detect(frame)
+            identical += tracked == det
             if truth.led_visible.iat[i]:
-                assert det.found
+                assert det.found and tracked.found
                 errors.append(math.hypot(det.u - truth.led_u.iat[i], det.v - truth.led_v.iat[i]))
+                errors.append(math.hypot(tracked.u - truth.led_u.iat[i], tracked.v - truth.led_v.iat[i]))
             else:
-                assert not det.found
+                assert not det.found and not tracked.found
         assert np.median(errors) <= (0.3 if jpeg else 0.2)
         assert np.max(errors) <= 1.0
+        assert identical >= 0.95 * len(truth)
+        assert tracker.tracked >= 0.7 * len(truth)
+        assert tracker.full_searches >= len(truth) // PARAMS.full_search_every
+
+
+def _path(i: int) -> tuple[float, float]:
+    """A smooth LED path (up to ~9 px a frame, as recorded sessions move fastest)."""
+    return 320.3 + 180.0 * math.sin(0.05 * i), 240.7 + 120.0 * math.sin(0.035 * i + 0.4)
+
+
+def test_tracker_follows_the_led_and_searches_the_whole_frame_on_schedule() -> None:
+    rng = np.random.default_rng(121)
+    scenes = SceneRenderer(640, 480, 121)
+    distractors = spaced_distractors(rng, 640, 480, 6, None)
+    params = DetectParams(full_search_every=5)
+    tracker = LedTracker(params)
+    errors = []
+    for i in range(40):
+        uv = _path(i)
+        det = tracker.detect(scenes.color(rng, uv, 2.5, [d for d in distractors if math.dist((d.u, d.v), uv) > 30]))
+        assert det.found
+        errors.append(math.hypot(det.u - uv[0], det.v - uv[1]))
+    assert np.median(errors) <= 0.05 and np.max(errors) <= 0.1  # measured 0.024 / 0.046 px
+    assert tracker.full_searches == 8 and tracker.tracked == 32  # every 5th frame, the first included
+    # track_window_px 0: no tracking, every frame a full-frame search
+    untracked = LedTracker(DetectParams(track_window_px=0))
+    for _ in range(3):
+        untracked.detect(scenes.color(rng, _path(0)))
+    assert untracked.full_searches == 3 and untracked.tracked == 0
+
+
+def test_tracker_finds_the_led_again_after_it_is_hidden_or_jumps_out_of_the_window() -> None:
+    rng = np.random.default_rng(131)
+    scenes = SceneRenderer(640, 480, 131)
+    tracker = LedTracker(PARAMS)
+    here, there, far = (120.4, 110.2), (520.6, 380.3), (300.2, 60.8)
+    for uv in (here, here, here, None, None, there, there, far, far):
+        det = tracker.detect(scenes.color(rng, uv, 2.0))
+        if uv is None:
+            assert not det.found
+        else:
+            assert det.found and math.hypot(det.u - uv[0], det.v - uv[1]) < 0.3
+    # mono frames have no LED and end the track
+    assert not tracker.detect(scenes.color(rng, here).max(axis=2)).found
+
+
+def test_tracker_weighs_a_light_outside_its_window_against_the_one_it_follows() -> None:
+    """The tracker starts on a still light (a false LED seen alone); the moving LED then shows up far outside
+    the window. It is still found in every frame, as the detection or its runner-up, so the cross-frame
+    check can reject the still one (detect.cross_frame_checks), and the choice between the two is the
+    full-frame search's."""
+    rng = np.random.default_rng(141)
+    scenes = SceneRenderer(640, 480, 141)
+    still = (90.4, 420.6)
+    tracker = LedTracker(PARAMS)
+    first = tracker.detect(scenes.color(rng, still, 2.5))
+    assert first.found and math.hypot(first.u - still[0], first.v - still[1]) < 0.3
+    for i in range(20):
+        uv = _path(i)
+        frame = scenes.color(rng, uv, 2.5, more_leds=[still])
+        det, full = tracker.detect(frame), detect_led(frame, PARAMS)
+        reported = [(det.u, det.v), (det.alt_u, det.alt_v)]
+        assert min(math.dist(p, uv) for p in reported) < 0.3, i
+        assert min(math.dist(p, still) for p in reported) < 0.3, i
+        assert math.dist((det.u, det.v), (full.u, full.v)) < 1e-9
+    assert tracker.tracked >= 15
+
+
+def test_tracker_results_depend_only_on_the_frames_in_order() -> None:
+    rng = np.random.default_rng(151)
+    scenes = SceneRenderer(424, 240, 151)
+    frames = [scenes.color(rng, (60.0 + 9.0 * i, 120.3 + 2.0 * i), 2.0, jpeg=True) for i in range(24)]
+    runs = []
+    for _ in range(2):
+        tracker = LedTracker(PARAMS)
+        runs.append([tracker.detect(f) for f in frames])
+    assert runs[0] == runs[1]
 
 
 @pytest.mark.parametrize("floor", [1, 90, 168, 255])
