@@ -493,6 +493,11 @@ def offset_curves_svg(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], chose
     return canvas.tobytes()
 
 
+# zlib's "filtered" strategy: on the contact sheet's enlarged frames about half the time and 40 % smaller than
+# OpenCV's default (RLE); lossless like any PNG
+_PNG_FAST = [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_FILTERED]  # (naming a level would reset it)
+
+
 def rgb_from_crop(crop: np.ndarray) -> np.ndarray:
     """An RGB uint8 [H, W, 3] view of a crop given as gray [H, W], [H, W, 1], RGB or RGBA (uint8)."""
     arr = np.asarray(crop)
@@ -522,7 +527,7 @@ def crop_png(crop: np.ndarray, mark_centre: bool) -> bytes:
             rgb[cy, max(lo, 0) : max(min(hi, w), 0)] = cross
         for lo, hi in ((cy - arm, cy - gap), (cy + gap + 1, cy + arm + 1)):
             rgb[max(lo, 0) : max(min(hi, h), 0), cx] = cross
-    ok, encoded = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    ok, encoded = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _PNG_FAST)
     if not ok:
         raise DataError("contact-sheet crop could not be PNG-encoded")
     return encoded.tobytes()
@@ -534,7 +539,7 @@ def _upscaled(rgb: np.ndarray, width_px: int) -> tuple[np.ndarray, float]:
 
 
 def _png(rgb: np.ndarray, what: str) -> bytes:
-    ok, encoded = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+    ok, encoded = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), _PNG_FAST)
     if not ok:
         raise DataError(f"{what} could not be PNG-encoded")
     return encoded.tobytes()

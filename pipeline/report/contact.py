@@ -111,6 +111,7 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
     led_u, led_v = column(ctx.samples, "led_u"), column(ctx.samples, "led_v")
     fk = [column(ctx.samples, f"end_effector_{a}") for a in "xyz"]
     stamp = column(ctx.samples, "stamp_ns")
+    stamp_values = ctx.samples["stamp_ns"].array if stamp is not None else None  # exact (float64 rounds ns)
     depth_stamp = column(ctx.samples, "depth_stamp_ns")
     t = ctx.time_s()
     depth_lo = num(get(ctx.summary, "params", "depth", "min_m")) or 0.1
@@ -125,7 +126,8 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
         notes: list[str] = []
         detected = row is not None and led_u is not None and led_v is not None and bool(np.isfinite(led_u[row]))
         uv = (float(led_u[row]), float(led_v[row])) if detected else None  # type: ignore[index]
-        if ev.thumbnail is not None:
+        thumbnail = ev.thumbnail  # stored evidence decodes its JPEG on every read: once here
+        if thumbnail is not None:
             prediction = None
             camera = get(ctx.summary_recording(recording), "camera")
             if row is not None and all(c is not None for c in fk):
@@ -143,7 +145,7 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
                     else:
                         prediction = _to_thumbnail((float(pixels[0, 0]), float(pixels[0, 1])), ev.thumbnail_scale)
             det_thumb = _to_thumbnail(uv, ev.thumbnail_scale) if uv is not None else None
-            png = thumbnail_png(ev.thumbnail, det_thumb, prediction)
+            png = thumbnail_png(thumbnail, det_thumb, prediction)
             images.append(figure_from_png(png, f"frame: {recording} frame {frame}", "frame", css="thumb"))
         else:
             notes.append("no full frame given")
@@ -170,8 +172,8 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
             else:
                 notes.append("depth window: not given")
         lines = [f"{recording} · frame {frame}"]
-        if row is not None and stamp is not None and np.isfinite(stamp[row]):
-            lines.append(f"t {t[row]:.2f} s · stamp {int(ctx.samples['stamp_ns'].iloc[row])}")
+        if row is not None and stamp is not None and stamp_values is not None and np.isfinite(stamp[row]):
+            lines.append(f"t {t[row]:.2f} s · stamp {int(stamp_values[row])}")
         rmse_text = ""
         if row is not None and rmse is not None and np.isfinite(rmse[row]):
             rmse_text = f" · {rmse[row] * 1000.0:.1f} mm"
