@@ -323,6 +323,7 @@ stages:
       - pipeline/stages/sync.py
       - pipeline/stats.py
       - pipeline/store.py
+      - pipeline/svg.py
       - pipeline/sync.py
       - pipeline/templates
       - pipeline/yamlfile.py

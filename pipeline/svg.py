@@ -349,14 +349,13 @@ class Canvas:
         px, py = ax.x(xt), ax.y(yt)
         grid_d = ""
         if "x" in grid:
-            grid_d += "".join(f"M{_f(v)} {_f(top)}V{_f(top + height)}" for v in px.tolist())
+            grid_d += _joined("M{:.1f} " + f"{_f(top)}V{_f(top + height)}", px)
         if "y" in grid:
-            grid_d += "".join(f"M{_f(left)} {_f(v)}H{_f(left + width)}" for v in py.tolist())
+            grid_d += _joined(f"M{_f(left)} " + "{:.1f}" + f"H{_f(left + width)}", py)
         if grid_d:
             ax.under.append(f'<path d="{grid_d}" stroke="{GRID}" stroke-opacity="0.45" stroke-width="0.8"/>')
         bottom = top + height
-        ticks_d = "".join(f"M{_f(v)} {_f(bottom)}v4" for v in px.tolist())
-        ticks_d += "".join(f"M{_f(left)} {_f(v)}h-4" for v in py.tolist())
+        ticks_d = _joined("M{:.1f} " + f"{_f(bottom)}v4", px) + _joined(f"M{_f(left)} " + "{:.1f}h-4", py)
         frame = f"M{_f(left)} {_f(top)}V{_f(bottom)}H{_f(left + width)}" if spines else ""
         ax.over.append(f'<path d="{frame}{ticks_d}" stroke="{TEXT}" stroke-width="0.9" fill="none"/>')
         for v, label in zip(px.tolist(), xl, strict=True):
