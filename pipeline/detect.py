@@ -67,7 +67,7 @@ SAME_BLOB_MARGIN_PX = 4.0
 ALT_MIN_SEPARATION_PX = 8.0
 # LedTracker's cheap pass over the frame outside its window looks at every this-many-th row only (an LED
 # core is at least 2 px tall).
-TRACK_GLOBAL_ROW_STEP = 4
+TRACK_GLOBAL_ROW_STEP = 2
 
 
 @dataclass(frozen=True)

@@ -111,15 +111,16 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None):
 
     Returns ``(frames, seconds)``: a DataFrame with one row per colour frame (the truth columns plus
     ``found``, ``u``, ``v``, ``occluded``, ``jump``, ``static_false``, ``px_err``, ``xyz_err_mm``,
-    ``status``, ``edge``) and the CPU seconds ``detector`` (default :func:`pipeline.detect.detect_led`)
-    spent on all frames.
+    ``status``, ``edge``) and the CPU seconds ``detector`` spent on all frames. The default detector is
+    what ingest runs: a :class:`pipeline.detect.LedTracker` over the scene's frames in order (pass
+    ``lambda rgb: detect_led(rgb, DetectParams())`` for the full-frame search of every frame).
     """
     import time
 
     import pandas as pd
 
     from pipeline.depth import DepthParams, depths_from_windows, optical_from_pixels
-    from pipeline.detect import DetectParams, cross_frame_checks, detect_led
+    from pipeline.detect import DetectParams, LedTracker, cross_frame_checks
     from pipeline.gate import assign_status, rmse_m
     from pipeline.geometry import apply_transform
     from pipeline.kinematics import forward_pose
@@ -129,7 +130,7 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None):
     from pipeline.sync import interpolate_joints
 
     params = DetectParams()
-    detector = detector or (lambda rgb: detect_led(rgb, params))
+    detector = detector or LedTracker(params).detect
     width, height = HARD_SIZE
     config = SimConfig(
         duration_s=duration_s,

@@ -4,7 +4,8 @@ Hard scenes (``SceneEffects.hard()``, 320x240, JPEG q75): a textured room with a
 LED under auto-exposure 0.5-1.5x, motion blur over a 20 ms exposure, the LED's reflection in the table (also
 while the LED is hidden), a gripper jaw over part of the LED, a static false LED (a glint on a red object)
 and 0.5 mrad encoder noise. Thresholds are about twice the level measured on these seeds (the issue's
-target where that is tighter); ``bench/bench_hard_scenes.py`` prints the same figures per effect.
+target where that is tighter); ``bench/bench_hard_scenes.py`` prints the same figures per effect. The
+detector is the pipeline's: the LED tracker over each scene's frames in order.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import pandas as pd
 import pytest
 from led_scenes import SceneRenderer, hard_figures, hard_scene
 
-from pipeline.detect import DetectParams, cross_frame_checks, detect_led
+from pipeline.detect import DetectParams, LedTracker, cross_frame_checks, detect_led
 from pipeline.simulate.effects import led_emission_patch
 from pipeline.simulate.render import _blend_disk, draw_scene
 
@@ -80,6 +81,25 @@ def test_statuses_match_truth_per_reason(figures: dict[str, float]) -> None:
     for reason in ("led_not_found", "depth_invalid", "no_joint_state", "accepted"):
         assert figures[f"recall_{reason}"] >= 0.99, reason
     assert figures["accepted_precision"] >= 0.99
+
+
+def test_tracking_is_no_worse_than_searching_every_frame_in_full() -> None:
+    """The same hard scene through the tracker and through detect_led on every frame: no figure gets worse
+    (measured on seeds 2, 3, 6: identical or better, e.g. exposure recall 0.99 -> 1.0, one 44 %-occluded
+    frame found and flagged instead of lost), and most frames are searched only in the tracker's window."""
+    params = DetectParams()
+    tracker = LedTracker(params)
+    tracked = hard_figures(hard_scene(3, duration_s=3.0, detector=tracker.detect)[0])
+    full = hard_figures(hard_scene(3, duration_s=3.0, detector=lambda rgb: detect_led(rgb, params))[0])
+    for name in ("px_median", "px_p95", "xyz_median_mm", "xyz_p95_mm", "blur_px_p95", "edge_px_p95"):
+        assert tracked[name] <= full[name] + 0.01, name
+    for name in ("reflection_taken", "false_led_on_hidden", "unoccluded_flagged", "occluded_not_found"):
+        assert tracked[name] <= full[name], name
+    recalls = ("occluded_flagged_share", "exposure_recall", "accepted_precision", "recall_accepted")
+    recalls += ("recall_depth_invalid",)
+    for name in recalls:
+        assert tracked[name] >= full[name], name
+    assert tracker.tracked >= 0.6 * tracked["frames"]
 
 
 def test_without_the_contrast_test_a_reflection_on_the_table_passes_as_an_led() -> None:
