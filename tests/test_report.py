@@ -13,6 +13,7 @@ import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 import cv2
 import numpy as np
@@ -576,6 +577,123 @@ def test_figure_count_matches_the_sections_that_have_data(dataset, full_page) ->
     assert classes.count("thumb") == len(evidence)
     assert 'data-figures="14"' in full_page
     assert "fk_error_histogram.png" in full_page
+
+
+SVG_NS = "{http://www.w3.org/2000/svg}"
+
+
+def _charts(page: str) -> dict[str, ElementTree.Element]:
+    """The page's charts by alt text, each parsed from its data: URI as an SVG document."""
+    out = {}
+    for alt, width, height, data in re.findall(
+        r'<img class="figure" alt="([^"]*)" width="(\d+)" height="(\d+)" src="data:image/svg\+xml;base64,([^"]+)"',
+        page,
+    ):
+        root = ElementTree.fromstring(base64.b64decode(data))
+        assert root.tag == SVG_NS + "svg" and (root.get("width"), root.get("height")) == (width, height)
+        out[html.unescape(alt)] = root
+    return out
+
+
+def _texts(root: ElementTree.Element) -> list[str]:
+    return [t.text or "" for t in root.iter(SVG_NS + "text")]
+
+
+def _dots(root: ElementTree.Element, colour: str) -> int:
+    """Dots drawn in ``colour``: zero-length strokes ("M x y h0") of round-capped paths."""
+    return sum(p.get("d", "").count("h0") for p in root.iter(SVG_NS + "path") if p.get("stroke") == colour)
+
+
+def test_charts_are_self_contained_svg_that_carry_the_data(dataset, full_page) -> None:
+    from pipeline.figures import MAX_POINTS, REJECTED_COLOUR, STATUS_COLOURS
+
+    samples, _, _ = dataset
+    charts = _charts(full_page)
+    assert len(charts) == 13  # every figure but the evaluation PNG is drawn here, as SVG
+    for root in charts.values():
+        tags = {e.tag.removeprefix(SVG_NS) for e in root.iter()}
+        assert tags <= {"svg", "rect", "defs", "clipPath", "g", "path", "text", "circle"}, tags  # no script, image
+        hrefs = [v for e in root.iter() for k, v in e.attrib.items() if k.endswith("href")]
+        assert not hrefs
+    totals = samples["recording"].value_counts()
+    bars = [t for t in _texts(charts["frame status share per recording"]) if t.endswith(" frames")]
+    per_recording = [f"{totals.get(r, 0)} frames" for r in ("session_a", "session_b", "session_broken", "session_c")]
+    assert bars == [f"{len(samples)} frames", *per_recording]
+    accepted = int((samples["status"] == "accepted").sum())
+    with_fk = samples["end_effector_x"].notna()
+    workspace = charts["workspace coverage projections"]
+    legend = _texts(workspace)
+    assert f"accepted ({int((with_fk & (samples['status'] == 'accepted')).sum())})" in legend
+    assert f"rejected ({int((with_fk & (samples['status'] != 'accepted')).sum())})" in legend
+    drawn = int((with_fk & (samples["status"] == "accepted")).sum())
+    assert _dots(workspace, STATUS_COLOURS["accepted"]) == 3 * min(drawn, MAX_POINTS)  # three projections
+    assert _dots(workspace, REJECTED_COLOUR) == 3 * int((with_fk & (samples["status"] != "accepted")).sum())
+    for name in ("session_a", "session_b", "session_c"):
+        timeline = charts[f"status and RMSE over time: {name}"]
+        mine = samples[samples["recording"] == name]
+        assert name in _texts(timeline)
+        for status, count in mine["status"].value_counts().items():
+            assert f"{status} ({count})" in _texts(timeline)
+        assert sum(_dots(timeline, c) for c in STATUS_COLOURS.values()) == int(mine["rmse"].notna().sum())
+    assert "gate 25 mm" in _texts(charts["RMSE histogram with the gate"])
+    assert accepted and "joint_6 CONSTANT" in _texts(charts["joint histograms over accepted frames"])
+
+
+def test_scatter_points_beyond_the_cap_are_an_even_deterministic_selection() -> None:
+    from pipeline.figures import MAX_POINTS, STATUS_COLOURS, workspace_svg
+
+    rng = np.random.default_rng(3)
+    n = MAX_POINTS * 3 + 7
+    xyz = rng.normal(0.3, 0.1, (n, 3))
+    accepted = np.ones(n, dtype=bool)
+    split = np.full(n, "train", dtype=object)
+    svg = workspace_svg(xyz, accepted, split)
+    root = ElementTree.fromstring(svg)
+    assert _dots(root, STATUS_COLOURS["accepted"]) == 3 * MAX_POINTS
+    assert f"accepted ({n})" in _texts(root)  # the legend counts every point
+    assert workspace_svg(xyz, accepted, split) == svg
+
+
+def test_ticks_are_round_numbers_inside_the_limits() -> None:
+    from pipeline.svg import nice_ticks, tick_labels
+
+    for lo, hi in ((0.0, 112.0), (-0.61, 0.58), (3.2e-3, 4.1e-3), (-50.0, 50.0), (0.0, 1.0)):
+        ticks = nice_ticks(lo, hi)
+        assert 2 <= ticks.size <= 7 and ticks.min() >= lo - 1e-12 and ticks.max() <= hi + 1e-12
+        step = np.diff(ticks)
+        assert np.allclose(step, step[0])
+        mantissa = step[0] / 10 ** np.floor(np.log10(step[0]))
+        assert any(np.isclose(mantissa, m) for m in (1.0, 2.0, 2.5, 5.0))
+        labels = tick_labels(ticks)
+        assert len({len(s.split(".")[-1]) if "." in s else 0 for s in labels}) == 1  # the same decimals
+        assert [float(s.replace("\u2212", "-")) for s in labels] == pytest.approx(ticks.tolist())
+    assert tick_labels(np.array([-0.5, 0.0, 0.5])) == ["\u22120.5", "0.0", "0.5"]
+
+
+def test_compiled_templates_are_cached_and_a_damaged_cache_only_means_compiling(tmp_path, monkeypatch) -> None:
+    from pipeline.report import page as page_module
+
+    samples = fake_samples({"c": 90}, seed=2)
+    summary = fake_summary(samples)
+    expected = build_report(samples, summary)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    page_module._environment.cache_clear()
+    try:
+        assert build_report(samples, summary) == expected
+        cached = sorted((tmp_path / "armpipe" / "templates").iterdir())
+        assert len(cached) == 2  # the page and its macros
+        for path in cached:
+            path.write_bytes(b"not a jinja2 cache file")
+        page_module._environment.cache_clear()
+        assert build_report(samples, summary) == expected
+        assert all(path.read_bytes()[:2] == b"j2" for path in cached)  # compiled again and rewritten
+        blocked = tmp_path / "not-a-directory"
+        blocked.write_text("")
+        monkeypatch.setenv("XDG_CACHE_HOME", str(blocked))
+        page_module._environment.cache_clear()
+        assert build_report(samples, summary) == expected  # no cache to be had: built all the same
+    finally:
+        page_module._environment.cache_clear()
 
 
 def _decode(encoded: str) -> np.ndarray:
