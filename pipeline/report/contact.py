@@ -94,6 +94,26 @@ def _shown(ctx: Context, keys: list[tuple[str, int]], lookup: Mapping[tuple[str,
     return sorted(shown) + unknown
 
 
+def _fk_pixels(ctx: Context, rows: list[tuple[str, int]], fk: list[np.ndarray | None]) -> dict[int, np.ndarray | None]:
+    """FK positions of the given (recording, row)s projected into their recording's image ([1, 2] pixels per
+    row, None where the camera entry is unusable), one projection per recording."""
+    out: dict[int, np.ndarray | None] = {}
+    if any(c is None for c in fk):
+        return out
+    by_recording: dict[str, list[int]] = {}
+    for recording, row in rows:
+        by_recording.setdefault(recording, []).append(row)
+    for recording, mine in by_recording.items():
+        camera = get(ctx.summary_recording(recording), "camera")
+        if not isinstance(camera, Mapping):
+            continue
+        xyz = np.column_stack([c[mine] for c in fk])  # type: ignore[index]
+        pixels = world_to_pixels(camera, xyz)
+        for k, row in enumerate(mine):
+            out[row] = None if pixels is None else pixels[k : k + 1]
+    return out
+
+
 def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) -> Any:
     if not evidence:
         return section("contact-sheet", [na("Image crops")])
@@ -117,7 +137,9 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
     depth_lo = num(get(ctx.summary, "params", "depth", "min_m")) or 0.1
     depth_hi = num(get(ctx.summary, "params", "depth", "max_m")) or 3.0
     groups: dict[str, list[Tile]] = {}
-    for key in _shown(ctx, sorted(given), lookup):
+    shown = _shown(ctx, sorted(given), lookup)
+    projected = _fk_pixels(ctx, [(k[0], lookup[k]) for k in shown if k in lookup], fk)
+    for key in shown:
         recording, frame = key
         row = lookup.get(key)
         status = str(ctx.status[row]) if row is not None else "not in samples"
@@ -137,7 +159,7 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
                 elif not isinstance(camera, Mapping):
                     notes.append("FK not projected: summary has no camera for this recording")
                 else:
-                    pixels = world_to_pixels(camera, xyz)
+                    pixels = projected.get(row)
                     if pixels is None:
                         notes.append("FK not projected: camera entry unusable")
                     elif not np.isfinite(pixels).all():
