@@ -1,9 +1,13 @@
-"""IK that reaches the pose: the network's guess, then damped least-squares steps on the analytic FK.
+"""IK that reaches the pose: Levenberg-Marquardt on the analytic FK from several starts, inside ik.onnx.
 
-A network alone lands a few millimetres from the requested pose (more behind the base, where the arm
-switches IK branches). ``RefinedIk`` wraps a trained ``IkNet`` and runs ``steps`` Gauss-Newton steps with
-Levenberg damping on the robot's modified-DH kinematics (nominal or calibrated), all in plain tensor ops,
-so the steps are part of the exported ``ik.onnx`` (input [N, 6] pose -> [N, 6] joints, as CONTRACT says).
+A network alone lands a few millimetres from the requested pose, and on the wrong IK branch for many
+poses (elbow or wrist flipped, joint 1 at its +-2.6 rad limit behind the base); local steps from a guess on
+the wrong branch stop at a joint limit centimetres away. ``RefinedIk`` therefore refines ``1 + K``
+candidates per pose in one batched pass: the network's guess plus ``K`` fixed joint configurations spread
+over the joint box (``workspace_seeds``), and returns per pose the candidate with the smallest weighted pose
+error. All of it is plain tensor ops, so it is part of the exported graph (input [N, 6] pose -> [N, 6]
+joints, as CONTRACT says); the step loop is an ONNX ``Loop`` (a TorchScript function), so the graph's
+size and the export time do not grow with the number of steps.
 
 One step, for the 6x6 geometric Jacobian ``J`` (rows: position in m, orientation in rad times
 ``rotation_weight_m``) and the pose error ``e`` (position difference; orientation as
@@ -12,51 +16,212 @@ One step, for the 6x6 geometric Jacobian ``J`` (rows: position in m, orientation
     dq = J^T (J J^T + (lambda + |e|^2 / 2) I)^-1 e,   q' = clamp(q + dq, lower, upper)
 
 kept only where it lowers ``|e|`` (then ``lambda`` shrinks tenfold, else it grows tenfold and ``q``
-stays): Levenberg-Marquardt with Sugihara's error-dependent damping, so a poor network guess (behind
-the base, a branch switch) is never made worse and a good one converges quadratically.
+stays): Levenberg-Marquardt with Sugihara's error-dependent damping, so no step makes a candidate worse
+and one near a solution converges quadratically.
 
-The 6x6 solve is Gauss-Jordan elimination written out (``J J^T + lambda^2 I`` is symmetric positive
-definite, so no pivoting), because ONNX has no linear-solve operator. Near a singularity the damping bounds the step;
-the clamp keeps the joints within their limits (a target outside them is met as closely as the
-clamped steps allow).
+The 6x6 solve is Gauss-Jordan elimination written out (``J J^T + mu I`` is symmetric positive definite,
+so no pivoting), because ONNX has no linear-solve operator. The link transforms of all six joints are one
+affine expression in (cos, sin) of the joint angles with precomputed constant matrices, and the chain is six
+matrix products, so a step is about 150 ONNX nodes. Near a singularity the damping bounds the step; the
+clamp keeps the joints within their limits (a target outside them is met as closely as the clamped steps
+allow).
 """
 
 from __future__ import annotations
 
-import math
+import warnings
+from collections.abc import Callable
 
+import numpy as np
 import torch
 from torch import nn
 
 from pipeline.models import IkNet, rotation_from_rpy
 from pipeline.robot import N_JOINTS, Robot
 
-DEFAULT_STEPS = 8
+DEFAULT_STEPS = 16
+DEFAULT_SEEDS = 16
 DEFAULT_DAMPING = 1e-3
 # Orientation rows are scaled by this (m/rad): 1 deg of orientation error weighs like 1.7 mm.
 DEFAULT_ROTATION_WEIGHT_M = 0.1
+# Seeds are drawn from the joint box shrunk by this fraction of each range at both ends (a seed on a limit
+# starts clamped and converges worse).
+SEED_INSET = 0.1
+# Candidates whose weighted squared pose errors differ by less than this (m^2: (1 um)^2) count as equal.
+TIE_M2 = 1e-12
 
 
+def _script(fn: Callable) -> Callable:
+    """torch.jit.script without its deprecation notice: a scripted loop is what the TorchScript-based ONNX
+    exporter (pipeline.export, ``dynamo=False``) turns into an ONNX Loop."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return torch.jit.script(fn)
+
+
+def workspace_seeds(robot: Robot, k: int, seed: int = 0) -> np.ndarray:
+    """``k`` fixed joint configurations [k, 6] spread over the joint box (each joint's range inset by
+    ``SEED_INSET`` at both ends): first up to 8 corners of (joint 2, joint 3) at 15 % / 85 % of their ranges
+    with joint 5 at 30 % / 70 % (the arm folded back over itself, where a seed from the middle stops at a
+    limit), then a seeded Latin hypercube (each joint's range covered in ``k - 8`` strata)."""
+    if k < 0:
+        raise ValueError("k must be >= 0")
+    lower, upper = np.asarray(robot.lower, dtype=np.float64), np.asarray(robot.upper, dtype=np.float64)
+    span = upper - lower
+    corners = np.array([[0.5, a, b, 0.5, c, 0.5] for a in (0.15, 0.85) for b in (0.15, 0.85) for c in (0.3, 0.7)])[
+        : min(k, 8)
+    ]
+    n_lhs = k - len(corners)
+    rng = np.random.default_rng([seed, 11])
+    strata = np.stack([rng.permutation(n_lhs) for _ in range(N_JOINTS)], axis=1).reshape(n_lhs, N_JOINTS)
+    u = SEED_INSET + (1.0 - 2.0 * SEED_INSET) * (strata + rng.uniform(0.0, 1.0, (n_lhs, N_JOINTS))) / max(n_lhs, 1)
+    return lower + span * np.vstack([corners.reshape(-1, N_JOINTS), u])
+
+
+def _link_constants(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """B0, Bc, Bs [6, 4, 4] with link_i(theta) = B0_i + cos(theta) Bc_i + sin(theta) Bs_i (modified DH:
+    RotX(alpha) TransX(a) RotZ(theta) TransZ(d), affine in cos and sin of theta)."""
+    b0, bc, bs = (np.zeros((N_JOINTS, 4, 4)) for _ in range(3))
+    for i, (a, alpha, d, _) in enumerate(robot.dh_table()):
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        fixed = np.array([[1.0, 0.0, 0.0, a], [0.0, ca, -sa, 0.0], [0.0, sa, ca, 0.0], [0.0, 0.0, 0.0, 1.0]])
+        c0 = np.zeros((4, 4))
+        c0[2, 2], c0[2, 3], c0[3, 3] = 1.0, d, 1.0
+        cc = np.zeros((4, 4))
+        cc[0, 0] = cc[1, 1] = 1.0
+        cs = np.zeros((4, 4))
+        cs[0, 1], cs[1, 0] = -1.0, 1.0
+        b0[i], bc[i], bs[i] = fixed @ c0, fixed @ cc, fixed @ cs
+    return b0, bc, bs
+
+
+@_script
 def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Cross products of [..., 3] tensors, written out (exports to plain ONNX ops)."""
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    return torch.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], dim=-1)
+    """Cross products over the last axis (size 3), as two gathers each (exports to plain ONNX ops)."""
+    i1 = torch.tensor([1, 2, 0], dtype=torch.long, device=a.device)
+    i2 = torch.tensor([2, 0, 1], dtype=torch.long, device=a.device)
+    return torch.index_select(a, -1, i1) * torch.index_select(b, -1, i2) - torch.index_select(
+        a, -1, i2
+    ) * torch.index_select(b, -1, i1)
+
+
+@_script
+def _gauss_jordan_round(m: torch.Tensor, onehot: torch.Tensor, k: int) -> torch.Tensor:
+    row = m[:, k : k + 1, :] / m[:, k : k + 1, k : k + 1]  # pivot row, leading 1
+    return m - (m[:, :, k : k + 1] - onehot) * row  # zero column k elsewhere, row k becomes the pivot row
+
+
+@_script
+def _spd_solve6(a: torch.Tensor, b: torch.Tensor, eye: torch.Tensor) -> torch.Tensor:
+    m = torch.cat([a, b[:, :, None]], dim=2)  # [N, 6, 7]
+    m = _gauss_jordan_round(m, eye[:, 0:1], 0)
+    m = _gauss_jordan_round(m, eye[:, 1:2], 1)
+    m = _gauss_jordan_round(m, eye[:, 2:3], 2)
+    m = _gauss_jordan_round(m, eye[:, 3:4], 3)
+    m = _gauss_jordan_round(m, eye[:, 4:5], 4)
+    m = _gauss_jordan_round(m, eye[:, 5:6], 5)
+    return m[:, :, 6]
 
 
 def spd_solve(a: torch.Tensor, b: torch.Tensor, n: int = 6) -> torch.Tensor:
     """x [N, n] with a x = b for symmetric positive definite a [N, n, n], by Gauss-Jordan elimination.
 
     ONNX has no linear-solve operator. Elimination on the augmented [a | b] needs no pivoting for a
-    positive definite matrix, and each of its ``n`` rounds is a handful of whole-matrix ops, so the
-    graph stays small (``n`` is a Python int: tracing unrolls the loop).
+    positive definite matrix, and each of its ``n`` rounds is a handful of whole-matrix ops.
     """
-    m = torch.cat([a, b[:, :, None]], dim=2)  # [N, n, n + 1]
+    if n == 6:
+        return _spd_solve6(a, b, torch.eye(6, dtype=a.dtype, device=a.device))
+    m = torch.cat([a, b[:, :, None]], dim=2)
+    eye = torch.eye(n, dtype=a.dtype, device=a.device)
     for k in range(n):
-        row = m[:, k : k + 1, :] / m[:, k : k + 1, k : k + 1]  # pivot row, leading 1
-        onehot = torch.eye(n, dtype=a.dtype, device=a.device)[:, k : k + 1]
-        m = m - (m[:, :, k : k + 1] - onehot) * row  # zero column k elsewhere, row k becomes the pivot row
+        m = _gauss_jordan_round(m, eye[:, k : k + 1], k)
     return m[:, :, n]
+
+
+@_script
+def _frames(
+    q: torch.Tensor,
+    offset: torch.Tensor,
+    b0: torch.Tensor,
+    bc: torch.Tensor,
+    bs: torch.Tensor,
+    base: torch.Tensor,
+    tool: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Joint axes [N, 6, 3], points on them [N, 6, 3] and the tool frame [N, 4, 4] at joints q [N, 6].
+
+    Joint i turns about the z axis of frame i, whose origin lies on that axis (RotZ TransZ keep both)."""
+    theta = q + offset
+    links = b0 + torch.cos(theta)[:, :, None, None] * bc + torch.sin(theta)[:, :, None, None] * bs
+    f1 = base @ links[:, 0]
+    f2 = f1 @ links[:, 1]
+    f3 = f2 @ links[:, 2]
+    f4 = f3 @ links[:, 3]
+    f5 = f4 @ links[:, 4]
+    f6 = f5 @ links[:, 5]
+    frames = torch.stack([f1, f2, f3, f4, f5, f6], dim=1)
+    return frames[:, :, 0:3, 2], frames[:, :, 0:3, 3], f6 @ tool
+
+
+@_script
+def _linearise(
+    q: torch.Tensor,
+    position: torch.Tensor,
+    rotation: torch.Tensor,
+    offset: torch.Tensor,
+    b0: torch.Tensor,
+    bc: torch.Tensor,
+    bs: torch.Tensor,
+    base: torch.Tensor,
+    tool: torch.Tensor,
+    w_rot: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Weighted pose error e [N, 6], its squared norm [N, 1] and the Jacobian [N, 6 rows, 6 joints] at q."""
+    axes, origins, end = _frames(q, offset, b0, bc, bs, base, tool)
+    p_end = end[:, 0:3, 3]
+    j_pos = _cross(axes, p_end[:, None, :] - origins)  # [N, 6 joints, 3]
+    jac = torch.cat([j_pos, axes * w_rot], dim=2).transpose(1, 2)
+    # 0.5 * sum_k (column k of the reached rotation) x (column k of the target)
+    e_rot = 0.5 * _cross(end[:, 0:3, 0:3].transpose(1, 2), rotation.transpose(1, 2)).sum(dim=1)
+    err = torch.cat([position - p_end, e_rot * w_rot], dim=1)
+    return err, (err * err).sum(dim=1, keepdim=True), jac
+
+
+@_script
+def _levenberg_marquardt(
+    position: torch.Tensor,
+    rotation: torch.Tensor,
+    q: torch.Tensor,
+    lower: torch.Tensor,
+    upper: torch.Tensor,
+    offset: torch.Tensor,
+    b0: torch.Tensor,
+    bc: torch.Tensor,
+    bs: torch.Tensor,
+    base: torch.Tensor,
+    tool: torch.Tensor,
+    w_rot: float,
+    damping: float,
+    steps: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``steps`` LM steps from q [N, 6] (exported as one ONNX Loop); returns joints and squared errors [N, 1]."""
+    eye = torch.eye(6, dtype=q.dtype, device=q.device)
+    q = torch.minimum(torch.maximum(q, lower), upper)
+    err, cost, jac = _linearise(q, position, rotation, offset, b0, bc, bs, base, tool, w_rot)
+    lam = torch.zeros_like(cost) + damping * damping
+    for _ in range(steps):
+        # damping: lam (adaptive) + half the squared error (Sugihara's LM: large far away, ~0 at the pose)
+        gram = jac @ jac.transpose(1, 2) + (lam + 0.5 * cost)[:, :, None] * eye
+        dq = (jac.transpose(1, 2) @ _spd_solve6(gram, err, eye)[:, :, None])[:, :, 0]
+        q_new = torch.minimum(torch.maximum(q + dq, lower), upper)
+        err_new, cost_new, jac_new = _linearise(q_new, position, rotation, offset, b0, bc, bs, base, tool, w_rot)
+        better = cost_new < cost  # [N, 1]
+        q = torch.where(better, q_new, q)
+        err = torch.where(better, err_new, err)
+        jac = torch.where(better[:, :, None], jac_new, jac)
+        cost = torch.where(better, cost_new, cost)
+        lam = torch.clamp(torch.where(better, lam * 0.1, lam * 10.0), min=1e-12, max=1.0)
+    return q, cost
 
 
 class DlsRefiner(nn.Module):
@@ -76,89 +241,111 @@ class DlsRefiner(nn.Module):
         self.damping = float(damping)
         self.rotation_weight_m = float(rotation_weight_m)
         dh = robot.dh_table()
-        fixed = []
-        for a, alpha in zip(dh[:, 0], dh[:, 1], strict=True):
-            ca, sa = math.cos(alpha), math.sin(alpha)
-            fixed.append([[1.0, 0.0, 0.0, a], [0.0, ca, -sa, 0.0], [0.0, sa, ca, 0.0], [0.0, 0.0, 0.0, 1.0]])
-        f32 = torch.float32
-        self.register_buffer("fixed", torch.as_tensor(fixed, dtype=f32))  # [6, 4, 4] RotX(alpha) TransX(a)
-        self.register_buffer("d", torch.as_tensor(dh[:, 2], dtype=f32))
-        self.register_buffer("offset", torch.as_tensor(dh[:, 3], dtype=f32))
-        self.register_buffer("base2world", torch.as_tensor(robot.base2world, dtype=f32))
-        self.register_buffer("tool2flange", torch.as_tensor(robot.tool2flange, dtype=f32))
-        self.register_buffer("lower", torch.as_tensor(robot.lower, dtype=torch.float32))
-        self.register_buffer("upper", torch.as_tensor(robot.upper, dtype=torch.float32))
+        f64 = torch.float64  # kept in float64: float32 DH constants alone put the tool ~1e-8 m off
+        for name, values in zip(("b0", "bc", "bs"), _link_constants(robot), strict=True):
+            self.register_buffer(name, torch.as_tensor(values, dtype=f64))
+        self.register_buffer("offset", torch.as_tensor(dh[:, 3], dtype=f64))
+        self.register_buffer("base2world", torch.as_tensor(robot.base2world, dtype=f64))
+        self.register_buffer("tool2flange", torch.as_tensor(robot.tool2flange, dtype=f64))
+        self.register_buffer("lower", torch.as_tensor(robot.lower, dtype=f64))
+        self.register_buffer("upper", torch.as_tensor(robot.upper, dtype=f64))
+        # joint 1 turns about the z axis of base @ RotX(alpha_1) TransX(a_1): its inverse measures azimuths
+        a1, alpha1 = dh[0, 0], dh[0, 1]
+        ca, sa = np.cos(alpha1), np.sin(alpha1)
+        fixed1 = np.array([[1.0, 0.0, 0.0, a1], [0.0, ca, -sa, 0.0], [0.0, sa, ca, 0.0], [0.0, 0.0, 0.0, 1.0]])
+        self.register_buffer("joint1_frame_inv", torch.as_tensor(np.linalg.inv(robot.base2world @ fixed1), dtype=f64))
+        self.register_buffer("flange_in_tool", torch.as_tensor(np.linalg.inv(robot.tool2flange)[0:3, 3], dtype=f64))
+
+    def _constants(self, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+        return tuple(t.to(dtype) for t in (self.offset, self.b0, self.bc, self.bs, self.base2world, self.tool2flange))
+
+    def flange_azimuth(self, position: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
+        """Azimuth [N] about joint 1's axis of the flange (link 6's origin) of tool poses (position [N, 3],
+        rotation [N, 3, 3]); turning joint 1 by x turns it by x whatever the other joints are."""
+        inv = self.joint1_frame_inv.to(position.dtype)
+        flange = position + (rotation @ self.flange_in_tool.to(position.dtype)[:, None])[:, :, 0]
+        local = (inv[0:3, 0:3] @ flange[:, :, None])[:, :, 0] + inv[0:3, 3]
+        # atan2 in float32: onnxruntime has no float64 Atan (a start angle needs no more than float32)
+        return torch.atan2(local[:, 1].to(torch.float32), local[:, 0].to(torch.float32)).to(position.dtype)
 
     def frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Joint axes [N, 6, 3] and origins [N, 6, 3], the LED position [N, 3] and rotation [N, 3, 3].
+        """Joint axes [N, 6, 3], points on them [N, 6, 3], the LED position [N, 3] and rotation [N, 3, 3]."""
+        axes, origins, end = _frames(q, *self._constants(q.dtype))
+        return axes, origins, end[:, 0:3, 3], end[:, 0:3, 0:3]
 
-        The chain is kept as columns (x, y, z axes and origin, [N, 3] each): a link's constant part
-        RotX(alpha) TransX(a) is one product with a constant 3x4, RotZ(theta) TransZ(d) is written out.
-        """
-        theta = q + self.offset
-        c, s = torch.cos(theta), torch.sin(theta)
-        frame = self.base2world[0:3, :] + 0.0 * q[:, 0:1, None]  # [N, 3, 4]: columns x, y, z, origin
-        axes, origins = [], []
-        for i in range(N_JOINTS):
-            fixed = frame @ self.fixed[i]  # RotX(alpha_i) TransX(a_i)
-            x, y, z, o = fixed[:, :, 0], fixed[:, :, 1], fixed[:, :, 2], fixed[:, :, 3]
-            axes.append(z)
-            origins.append(o)
-            ci, si = c[:, i : i + 1], s[:, i : i + 1]
-            frame = torch.stack([ci * x + si * y, ci * y - si * x, z, o + self.d[i] * z], dim=2)
-        end = frame @ self.tool2flange
-        return torch.stack(axes, dim=1), torch.stack(origins, dim=1), end[:, :, 3], end[:, :, 0:3]
-
-    def linearise(
-        self, q: torch.Tensor, position: torch.Tensor, rotation: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Weighted pose error e [N, 6], its squared norm [N, 1] and the Jacobian [N, 6 rows, 6 joints] at q."""
-        axes, origins, p_end, r_end = self.frames(q)
-        j_pos = _cross(axes, p_end[:, None, :] - origins)  # [N, 6 joints, 3]
-        jac = torch.cat([j_pos, axes * self.rotation_weight_m], dim=2).transpose(1, 2)
-        e_rot = 0.5 * (
-            _cross(r_end[:, :, 0], rotation[:, :, 0])
-            + _cross(r_end[:, :, 1], rotation[:, :, 1])
-            + _cross(r_end[:, :, 2], rotation[:, :, 2])
+    def solve(self, pose: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Refined joints [N, 6] and their weighted squared pose errors [N, 1] (m^2, see the module doc)."""
+        position, rotation = pose[:, 0:3], rotation_from_rpy(pose[:, 3:6])
+        dtype = q.dtype
+        return _levenberg_marquardt(
+            position,
+            rotation,
+            q,
+            self.lower.to(dtype),
+            self.upper.to(dtype),
+            *self._constants(dtype),
+            self.rotation_weight_m,
+            self.damping,
+            self.steps,
         )
-        err = torch.cat([position - p_end, e_rot * self.rotation_weight_m], dim=1)
-        return err, (err * err).sum(dim=1, keepdim=True), jac
 
     def forward(self, pose: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """Levenberg-Marquardt from the guess: a step is kept only where it lowers the pose error (the
         damping then shrinks), else the joints stay and the damping grows, so no step makes a row worse."""
-        position, rotation = pose[:, 0:3], rotation_from_rpy(pose[:, 3:6])
-        lower, upper = self.lower.to(q.dtype), self.upper.to(q.dtype)
-        eye = torch.eye(6, dtype=q.dtype, device=q.device)
-        q = torch.minimum(torch.maximum(q, lower), upper)
-        err, cost, jac = self.linearise(q, position, rotation)
-        lam = torch.zeros_like(cost) + self.damping**2
-        for _ in range(self.steps):
-            # damping: lam (adaptive) + half the squared error (Sugihara's LM: large far away, ~0 at the pose)
-            gram = jac @ jac.transpose(1, 2) + (lam + 0.5 * cost)[:, :, None] * eye
-            dq = (jac.transpose(1, 2) @ spd_solve(gram, err, 6)[:, :, None])[:, :, 0]
-            q_new = torch.minimum(torch.maximum(q + dq, lower), upper)
-            err_new, cost_new, jac_new = self.linearise(q_new, position, rotation)
-            better = (cost_new < cost).to(q.dtype)  # [N, 1]
-            q = better * q_new + (1.0 - better) * q
-            err = better * err_new + (1.0 - better) * err
-            jac = better[:, :, None] * jac_new + (1.0 - better[:, :, None]) * jac
-            cost = better * cost_new + (1.0 - better) * cost
-            lam = torch.clamp(lam * (better * 0.1 + (1.0 - better) * 10.0), min=1e-12, max=1.0)
-        return q
+        return self.solve(pose, q)[0]
 
 
 class RefinedIk(nn.Module):
-    """pose [N, 6] -> joints [N, 6]: the IK network's guess refined by ``DlsRefiner`` (what ik.onnx holds)."""
+    """pose [N, 6] -> joints [N, 6] (what ik.onnx holds): the IK network's guess and the fixed ``seeds``
+    [K, 6], each refined by ``DlsRefiner``; per pose the candidate with the smallest weighted pose error
+    (the first of equals, the network's guess before the seeds: see ``TIE_M2``)."""
 
-    def __init__(self, net: IkNet, refiner: DlsRefiner) -> None:
+    def __init__(
+        self,
+        net: IkNet,
+        refiner: DlsRefiner,
+        seeds: np.ndarray | None = None,
+        align_joint1: bool = True,
+    ) -> None:
         super().__init__()
         self.net = net
         self.refiner = refiner
+        seeds = np.zeros((0, N_JOINTS)) if seeds is None else np.asarray(seeds, dtype=np.float64)
+        if seeds.ndim != 2 or seeds.shape[1] != N_JOINTS:
+            raise ValueError(f"seeds must have shape [K, {N_JOINTS}], got {seeds.shape}")
+        self.register_buffer("seeds", torch.as_tensor(seeds, dtype=torch.float64))
+        self.n_candidates = 1 + len(seeds)
+        self.align_joint1 = bool(align_joint1)
+        with torch.no_grad():  # each seed's flange azimuth with joint 1 at 0
+            _, _, p_end, r_end = refiner.frames(self.seeds * torch.tensor([0.0, 1, 1, 1, 1, 1], dtype=torch.float64))
+            self.register_buffer("seed_azimuth", refiner.flange_azimuth(p_end, r_end))
 
     @property
     def config(self):  # the network's NetConfig (cards read it)
         return self.net.config
 
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
-        return self.refiner(pose, self.net(pose))
+        guess = self.net(pose)
+        k = self.n_candidates
+        if k == 1:
+            return self.refiner(pose, guess)
+        zeros = 0.0 * guess[:, None, 0:1]  # [N, 1, 1]: broadcasts the fixed seeds over the (dynamic) batch
+        seeds = self.seeds.to(guess.dtype)[None, :, :] + zeros
+        if self.align_joint1:  # joint 1 of each seed turned so that its flange lies at the target's azimuth
+            azimuth = self.refiner.flange_azimuth(pose[:, 0:3], rotation_from_rpy(pose[:, 3:6]))
+            q1 = azimuth[:, None] - self.seed_azimuth.to(guess.dtype)[None, :]
+            q1 = q1 - 2.0 * torch.pi * torch.round(q1 / (2.0 * torch.pi))  # [-pi, pi], then a turn into the limits
+            lower, upper = self.refiner.lower.to(q1.dtype)[0], self.refiner.upper.to(q1.dtype)[0]
+            q1 = torch.where(q1 > upper, q1 - 2.0 * torch.pi, q1)
+            q1 = torch.where(q1 < lower, q1 + 2.0 * torch.pi, q1)
+            seeds = torch.cat([q1[:, :, None], seeds[:, :, 1:]], dim=2)
+        candidates = torch.cat([guess[:, None, :], seeds], dim=1)
+        poses = (pose[:, None, :] + zeros).expand(-1, k, -1)
+        q, cost = self.refiner.solve(poses.reshape(-1, 6), candidates.reshape(-1, 6))
+        q, cost = q.reshape(-1, k, 6), cost.reshape(-1, k)
+        # the first candidate within TIE_M2 of the smallest error: exact ties (two seeds on one solution,
+        # or two solutions) then go by index, not by the last bits of rounding, so torch and onnxruntime agree
+        near = (cost <= cost.min(dim=1, keepdim=True)[0] + TIE_M2).to(q.dtype)
+        best = torch.argmax(near, dim=1, keepdim=True)  # [N, 1]: argmax gives the first maximum
+        onehot = (torch.arange(k, device=pose.device)[None, :] == best).to(q.dtype)
+        return (q * onehot[:, :, None]).sum(dim=1)

@@ -1,23 +1,35 @@
-"""pipeline.ik_refine: damped least-squares steps on the analytic FK, in torch and inside the ONNX graph."""
+"""pipeline.ik_refine: Levenberg-Marquardt on the analytic FK from the net's guess and fixed seeds, in torch
+and inside the ONNX graph."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
 import torch
 
 from pipeline.calibrate_synthetic import scaled_errors
 from pipeline.evaluate import geodesic_error_deg, position_error_mm
 from pipeline.export import Float64Inside, export_onnx, run_onnx
-from pipeline.ik_refine import DlsRefiner, RefinedIk, spd_solve
-from pipeline.kinematics import forward_pose
+from pipeline.ik_refine import DlsRefiner, RefinedIk, spd_solve, workspace_seeds
+from pipeline.kinematics import forward_pose, tool2world
 from pipeline.models import IkNet, NetConfig, ik_features_numpy, safe_scale
 from pipeline.robot import load_robot
 from pipeline.simulate.motion import perturbed_robot
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One torch thread, as training and onnx_session use: on the shared 2 cores, two threads per batched
+    6x6 product make these tests several times slower."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +45,14 @@ def _workspace(robot, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _refine(robot, pose, guess, steps):
     with torch.no_grad():
-        return DlsRefiner(robot, steps).double()(torch.as_tensor(pose), torch.as_tensor(guess)).numpy()
+        return DlsRefiner(robot, steps)(torch.as_tensor(pose), torch.as_tensor(guess)).numpy()
+
+
+def _untrained_net(robot, pose) -> IkNet:
+    """An IK network that has learnt nothing (seeded init): its guesses are arbitrary joints in the limits."""
+    torch.manual_seed(0)
+    features = ik_features_numpy(pose, "default")
+    return IkNet(NetConfig(hidden=(16,)), features.mean(0), safe_scale(features.std(0), 0.1), robot.lower, robot.upper)
 
 
 def test_spd_solve_matches_torch():
@@ -42,12 +61,14 @@ def test_spd_solve_matches_torch():
     a = m @ m.transpose(1, 2) + 1e-3 * torch.eye(6, dtype=torch.float64)
     b = torch.randn(50, 6, generator=g, dtype=torch.float64)
     assert torch.allclose(spd_solve(a, b), torch.linalg.solve(a, b), atol=1e-8)
+    assert torch.allclose(spd_solve(a[:, :4, :4], b[:, :4], 4), torch.linalg.solve(a[:, :4, :4], b[:, :4]), atol=1e-8)
 
 
 def test_frames_are_the_robots_fk(robot):
     q, pose = _workspace(robot, 200, 1)
-    _, _, position, _ = DlsRefiner(robot).double().frames(torch.as_tensor(q))
-    assert np.abs(position.numpy() - pose[:, :3]).max() < 1e-7  # float32 DH buffers: ~1.5e-8 m
+    _, _, position, rotation = DlsRefiner(robot).frames(torch.as_tensor(q))
+    assert np.abs(position.numpy() - pose[:, :3]).max() < 1e-12  # float64 constants: rounding only
+    assert np.abs(rotation.numpy() - tool2world(robot, q)[:, 0:3, 0:3]).max() < 1e-12
 
 
 @pytest.mark.parametrize("which", ["nominal", "perturbed"])
@@ -62,7 +83,7 @@ def test_steps_reach_the_pose_from_a_nearby_guess(robot, which):
     assert np.median(before) > 10.0
     assert np.median(err) < 2e-4 and np.percentile(err, 95) < 0.02  # measured median 1.5e-5, p95 ~1e-3 mm
     assert np.percentile(geodesic_error_deg(reached[:, 3:], pose[:, 3:]), 95) < 0.01
-    assert ((out >= arm.lower - 1e-6) & (out <= arm.upper + 1e-6)).all()  # float32 limit buffers
+    assert ((out >= arm.lower) & (out <= arm.upper)).all()
     behind = pose[:, 0] < arm.base2world[0, 3]  # poses behind the base
     assert behind.sum() > 300 and np.percentile(err[behind], 95) < 0.02
 
@@ -73,18 +94,76 @@ def test_a_target_beyond_a_joint_limit_stays_within_the_limits(robot):
     q_far[0] = robot.upper[0] + 0.3  # joint 1 past its limit
     pose = forward_pose(robot, q_far[None])
     out = _refine(robot, pose, q[None], 6)
-    assert ((out >= robot.lower - 1e-6) & (out <= robot.upper + 1e-6)).all()
+    assert ((out >= robot.lower) & (out <= robot.upper)).all()
 
 
-def test_exported_onnx_matches_torch(robot, tmp_path):
-    _, pose = _workspace(robot, 500, 4)
-    features = ik_features_numpy(pose, "default")
-    net = IkNet(NetConfig(hidden=(16,)), features.mean(0), safe_scale(features.std(0), 0.1), robot.lower, robot.upper)
-    model = RefinedIk(net, DlsRefiner(robot, 2)).eval()
-    path = export_onnx(model, tmp_path / "ik.onnx", "pose", "joints")
-    got = run_onnx(path, pose)
+def test_workspace_seeds_are_fixed_spread_and_within_the_limits(robot):
+    seeds = workspace_seeds(robot, 16)
+    assert seeds.shape == (16, 6) and np.array_equal(seeds, workspace_seeds(robot, 16))
+    span = robot.upper - robot.lower
+    assert ((seeds >= robot.lower + 0.1 * span - 1e-12) & (seeds <= robot.upper - 0.1 * span + 1e-12)).all()
+    # the (joint 2, joint 3) corners first, then each joint's inset range covered by the Latin hypercube
+    frac = (seeds - robot.lower) / span
+    assert set(map(tuple, np.round(frac[:8, 1:3], 2))) == {(0.15, 0.15), (0.15, 0.85), (0.85, 0.15), (0.85, 0.85)}
+    strata = np.floor((frac[8:] - 0.1) / 0.8 * 8).astype(int)
+    assert all(sorted(strata[:, j]) == list(range(8)) for j in range(6))
+    assert workspace_seeds(robot, 3).shape == (3, 6) and workspace_seeds(robot, 0).shape == (0, 6)
+
+
+# Measured 2026-12-16 (2-core CPU) on these 400 poses of random joints within the limits, with an untrained
+# network (its guess refined alone misses 44 % of them by > 1 mm) and the default 16 seeds, 16 steps: nominal
+# arm median 3e-14 mm, p95 1.0e-6 mm, 0.75 % > 1 mm; perturbed arm p95 2.1e-6 mm, 2.0 % > 1 mm (behind the
+# base: p95 7e-5 / 3e-5 mm). Bounds: about twice those shares; p95 50x (float64 convergence, not a level).
+@pytest.mark.parametrize("which", ["nominal", "perturbed"])
+def test_seeds_reach_poses_all_over_the_workspace(robot, which):
+    arm = robot if which == "nominal" else perturbed_robot(robot, scaled_errors(1.0), np.random.default_rng(3))
+    _, pose = _workspace(arm, 400, 5)
+    net = _untrained_net(arm, pose)
     with torch.no_grad():
-        expected = Float64Inside(model)(torch.as_tensor(pose, dtype=torch.float32)).numpy()
-    assert got.shape == (500, 6)
-    assert np.abs(got - expected).max() < 1e-5  # float32 ends; measured ~4e-6 rad
-    assert ((got >= robot.lower - 1e-6) & (got <= robot.upper + 1e-6)).all()
+        out = RefinedIk(net, DlsRefiner(arm), workspace_seeds(arm, 16)).double().eval()(torch.as_tensor(pose)).numpy()
+        alone = RefinedIk(net, DlsRefiner(arm)).double().eval()(torch.as_tensor(pose)).numpy()
+    reached = forward_pose(arm, out)
+    err = position_error_mm(reached, pose)
+    assert np.median(err) < 1e-9 and np.percentile(err, 95) < 1e-4
+    # geodesic_error_deg's own floor is ~2e-6 deg (arccos near 1)
+    assert np.percentile(geodesic_error_deg(reached[:, 3:], pose[:, 3:]), 95) < 1e-4
+    assert np.mean(err > 1.0) <= 0.04
+    behind = pose[:, 0] < arm.base2world[0, 3]
+    assert behind.sum() > 150 and np.percentile(err[behind], 95) < 1e-3
+    assert ((out >= arm.lower) & (out <= arm.upper)).all()
+    # the network's guess refined alone misses many poses (the reason for the seeds)
+    assert np.mean(position_error_mm(forward_pose(arm, alone), pose) > 1.0) > 0.3
+
+
+def test_joint_1_alignment_is_what_makes_few_seeds_enough(robot):
+    _, pose = _workspace(robot, 300, 6)
+    net = _untrained_net(robot, pose)
+    fails = {}
+    for align in (True, False):
+        model = RefinedIk(net, DlsRefiner(robot), workspace_seeds(robot, 8), align_joint1=align).double().eval()
+        with torch.no_grad():
+            out = model(torch.as_tensor(pose)).numpy()
+        fails[align] = np.mean(position_error_mm(forward_pose(robot, out), pose) > 1.0)
+    assert fails[True] <= 0.6 * fails[False], fails  # measured 4.0 % vs 10 %
+
+
+def test_exported_onnx_matches_torch_and_holds_one_loop(robot, tmp_path):
+    _, pose = _workspace(robot, 100, 4)
+    net = _untrained_net(robot, pose)
+    sizes = {}
+    for steps in (2, 16):
+        model = RefinedIk(net, DlsRefiner(robot, steps), workspace_seeds(robot, 16)).eval()
+        path = export_onnx(model, tmp_path / f"ik{steps}.onnx", "pose", "joints")
+        graph = onnx.load(path).graph
+        assert [n.op_type for n in graph.node].count("Loop") == 1
+        sizes[steps] = (len(graph.node), path.stat().st_size)
+        got = run_onnx(path, pose)
+        with torch.no_grad():
+            expected = Float64Inside(model)(torch.as_tensor(pose, dtype=torch.float32)).numpy()
+        assert got.shape == (100, 6)
+        assert np.abs(got - expected).max() < 1e-5  # float32 ends; measured 0 (the same float64 ops)
+        assert ((got >= robot.lower - 1e-6) & (got <= robot.upper + 1e-6)).all()  # float32 output
+    # the steps are a Loop: the graph does not grow with them (measured 407 vs 408 nodes, 86192 vs 86280 bytes)
+    assert abs(sizes[2][0] - sizes[16][0]) <= 2 and abs(sizes[2][1] - sizes[16][1]) < 1000, sizes
+    reached = forward_pose(robot, got)
+    assert np.percentile(position_error_mm(reached, pose), 95) < 1e-3  # float32 output: ~1e-4 mm
