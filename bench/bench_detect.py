@@ -13,7 +13,16 @@ after a JPEG q90 round trip. On the same frames, in the same run, the baselines 
                      from git): the hard-scene work must stay within 1.5x of its cost per frame
 Each figure is the best of ``--repeats`` passes over all frames (the machine is shared: the best pass
 is the least disturbed one), in ms per frame, with detect_led's ratio to each baseline. The target is
-<= 2 ms per 640x480 frame. Results: bench/results/detect.json.
+<= 2 ms per 640x480 frame.
+
+Tracking (issue 15): the frames above are independent, so the tracker cannot help there. On sequences, as
+ingest sees them, the bench times LedTracker over the frames in order against detect_led on every frame
+and against detect_led as it was before issue 15 (PRE_TRACKING_COMMIT, from git), same frames, same run,
+and prints each one's pixel error against the simulator's truth and how many frames were tracked:
+  session     a simulated 640x480 session (pipeline.simulate: the arm's moves and dwells, distractors)
+  recording   with ``--recording REC.mcap``: its first ``--recording-frames`` color frames, against
+              REC.truth.parquet beside it (e.g. /tmp/armpipe-bench/bench-short-30s-*.mcap)
+Results: bench/results/detect.json.
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline.atomic import write_json_atomic  # noqa: E402
-from pipeline.detect import DetectParams, detect_led  # noqa: E402
+from pipeline.detect import DetectParams, LedTracker, detect_led  # noqa: E402
 from pipeline.simulate.render import Distractor, render_color  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "detect.json"
@@ -41,19 +50,22 @@ SIZES = ((640, 480), (424, 240))
 # pipeline/detect.py before issue 12's hard-scene detector (its cost is the reference: <= 1.5x of it).
 BASELINE_COMMIT = "bcb2323"
 BASELINE_MAX_RATIO = 1.5
+# pipeline/detect.py before issue 15's tracking and speed-ups.
+PRE_TRACKING_COMMIT = "7e01965"
 
 
-def load_baseline_detect() -> Callable[[np.ndarray], object]:
-    """detect_led as of BASELINE_COMMIT (source from git), with its own default params."""
+def load_baseline_detect(commit: str = BASELINE_COMMIT) -> Callable[[np.ndarray], object]:
+    """detect_led as of ``commit`` (source from git), with its own default params."""
     source = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{BASELINE_COMMIT}:pipeline/detect.py"],
+        ["git", "-C", str(ROOT), "show", f"{commit}:pipeline/detect.py"],
         check=True,
         capture_output=True,
         text=True,
     ).stdout
-    module = types.ModuleType("baseline_detect")
-    module.__dict__["__name__"] = "baseline_detect"
-    sys.modules["baseline_detect"] = module  # dataclasses look their module up
+    name = f"baseline_detect_{commit}"
+    module = types.ModuleType(name)
+    module.__dict__["__name__"] = name
+    sys.modules[name] = module  # dataclasses look their module up
     exec(compile(source, "baseline_detect.py", "exec"), module.__dict__)  # the source is our own git history
     params = module.DetectParams()
     return lambda rgb: module.detect_led(rgb, params)
@@ -108,11 +120,91 @@ def ms_per_frame(fn: Callable[[np.ndarray], object], frames: list[np.ndarray], r
     return best * 1e3
 
 
+def session_frames(seconds: float, seed: int) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """A simulated 640x480 session's color frames in order, with the truth (u, v) and visibility."""
+    from pipeline.simulate.session import FrameRenderer, SimConfig, plan_session
+
+    plan = plan_session(SimConfig(duration_s=seconds, seed=seed, width=640, height=480))
+    renderer = FrameRenderer(plan)
+    frames = [np.ascontiguousarray(renderer.color(i)) for i in range(plan.n_frames)]
+    truth = plan.truth
+    return frames, truth[["led_u", "led_v"]].to_numpy(), truth["led_visible"].to_numpy(bool)
+
+
+def recording_frames(path: Path, n: int) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """The first ``n`` color frames of a simulated recording, with its truth (REC.truth.parquet)."""
+    import pandas as pd
+
+    from pipeline import messages as msgs
+    from pipeline.params import TopicsParams
+    from pipeline.readers import open_recording
+
+    truth = pd.read_parquet(path.with_suffix(".truth.parquet")).set_index("stamp_ns")
+    frames, stamps = [], []
+    with open_recording(path) as reader:
+        for message in reader.messages([TopicsParams().color]):
+            frames.append(np.array(msgs.color_image(message.msg, message.msgtype)))
+            stamps.append(msgs.header_stamp_ns(message.msg))
+            if len(frames) >= n:
+                break
+    rows = truth.loc[stamps]
+    return frames, rows[["led_u", "led_v"]].to_numpy(), rows["led_visible"].to_numpy(bool)
+
+
+def tracking_figures(
+    frames: list[np.ndarray], truth_uv: np.ndarray, visible: np.ndarray, repeats: int
+) -> dict[str, float]:
+    """ms per frame and pixel error against truth: the tracker, detect_led, detect_led before issue 15."""
+    params = DetectParams()
+    before = load_baseline_detect(PRE_TRACKING_COMMIT)
+    runs: dict[str, Callable[[], list]] = {
+        "tracker": lambda: [tracker.detect(f) for tracker in [LedTracker(params)] for f in frames],
+        "detect_led": lambda: [detect_led(f, params) for f in frames],
+        "before_issue15": lambda: [before(f) for f in frames],
+    }
+    out: dict[str, float] = {"frames": float(len(frames))}
+    best = dict.fromkeys(runs, float("inf"))
+    detections: dict[str, list] = {}
+    for _ in range(repeats):  # interleaved, so a busy spell of the shared machine hits all three alike
+        for name, run in runs.items():
+            start = time.process_time()
+            detections[name] = run()
+            best[name] = min(best[name], (time.process_time() - start) / len(frames))
+    for name, dets in detections.items():
+        uv = np.array([(d.u, d.v) for d in dets], dtype=np.float64)
+        err = np.hypot(*(uv - truth_uv).T)[visible]
+        found = np.isfinite(err)
+        out[f"{name}_ms"] = best[name] * 1e3
+        out[f"{name}_px_median"] = float(np.median(err[found])) if found.any() else float("nan")
+        out[f"{name}_px_p95"] = float(np.percentile(err[found], 95)) if found.any() else float("nan")
+        out[f"{name}_found"] = float(found.mean()) if found.size else float("nan")
+        out[f"{name}_false_found"] = float(np.isfinite(uv[~visible, 0]).sum())
+    tracker = LedTracker(params)
+    for frame in frames:
+        tracker.detect(frame)
+    out["tracked_share"] = tracker.tracked / len(frames)
+    return out
+
+
+def print_tracking(label: str, row: dict[str, float]) -> None:
+    print(f"{label}: {int(row['frames'])} frames in order, {row['tracked_share']:.0%} tracked in the window")
+    for name in ("tracker", "detect_led", "before_issue15"):
+        print(
+            f"  {name:15s} {row[f'{name}_ms']:.3f} ms/frame  px median {row[f'{name}_px_median']:.4f} "
+            f"p95 {row[f'{name}_px_p95']:.4f}  found {row[f'{name}_found']:.4f}  "
+            f"found while hidden {int(row[f'{name}_false_found'])}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60, help="frames per size (half with the LED)")
     parser.add_argument("--repeats", type=int, default=5, help="passes over the frames; the best counts")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--session-seconds", type=float, default=6.0, help="simulated session for tracking")
+    parser.add_argument("--recording", type=Path, default=None, help="a simulated recording (with .truth.parquet)")
+    parser.add_argument("--recording-frames", type=int, default=300)
+    parser.add_argument("--skip-single", action="store_true", help="only the tracking sequences")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     params = DetectParams()
@@ -124,6 +216,20 @@ def main() -> None:
         "rmax_minmax": rmax_minmax,
         "baseline_detector": load_baseline_detect(),
     }
+    results["tracking"] = {}
+    frames, truth_uv, visible = session_frames(args.session_seconds, args.seed + 1)
+    results["tracking"]["session"] = tracking_figures(frames, truth_uv, visible, args.repeats)  # type: ignore[index]
+    print_tracking(f"session 640x480 {args.session_seconds:g} s", results["tracking"]["session"])  # type: ignore[index]
+    if args.recording is not None:
+        frames, truth_uv, visible = recording_frames(args.recording, args.recording_frames)
+        row = tracking_figures(frames, truth_uv, visible, args.repeats)
+        results["tracking"]["recording"] = {"path": str(args.recording), **row}  # type: ignore[index]
+        print_tracking(f"recording {args.recording.name}", row)
+    del frames
+    if args.skip_single:
+        write_json_atomic(RESULTS.with_name("detect_tracking.json"), results)
+        print(f"wrote {RESULTS.with_name('detect_tracking.json').relative_to(ROOT)}")
+        return
     for width, height in SIZES:
         sets = frames_for(width, height, args.frames, rng)
         entry: dict[str, object] = {"frames": args.frames}

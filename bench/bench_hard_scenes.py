@@ -20,7 +20,10 @@ noise), run through detection, cross-frame checks, depth, the local-quadratic sy
   sync         joints at image stamps, p99 of the worst joint against the encoder signal, linear and
                local_quadratic
   cost         detect_led per frame on these frames against the detector before issue 12 (same frames,
-               same run; target <= 1.5x)
+               same run; target <= 1.5x), and the LED tracker (what ingest runs) on the same frames in order
+The detections come from the LED tracker over each scene's frames in order, as ingest runs it; with
+``--compare-full`` every figure is also computed with detect_led's full-frame search of every frame and
+printed beside it (issue 15: tracking must make no figure worse).
 Results: bench/results/hard_scenes.json.
 """
 
@@ -44,7 +47,7 @@ from bench_detect import BASELINE_COMMIT, BASELINE_MAX_RATIO, load_baseline_dete
 from led_scenes import HARD_JPEG_QUALITY, HARD_SIZE, hard_figures, hard_scene, jpeg_round_trip  # noqa: E402
 
 from pipeline.atomic import write_json_atomic  # noqa: E402
-from pipeline.detect import DetectParams, detect_led  # noqa: E402
+from pipeline.detect import DetectParams, LedTracker, detect_led  # noqa: E402
 from pipeline.simulate import SimConfig  # noqa: E402
 from pipeline.simulate.effects import SceneEffects  # noqa: E402
 from pipeline.simulate.session import FrameRenderer, plan_session  # noqa: E402
@@ -133,9 +136,15 @@ def cost_figures(seed: int, duration_s: float, repeats: int) -> dict[str, float]
     frames = [jpeg_round_trip(renderer.color(i), HARD_JPEG_QUALITY) for i in range(plan.n_frames)]
     params = DetectParams()
     baseline = load_baseline_detect()
-    best = {"detect_led": np.inf, "baseline_detector": np.inf}
+    best = {"detect_led": np.inf, "baseline_detector": np.inf, "tracker": np.inf}
     for _ in range(repeats):
-        for name, fn in (("detect_led", lambda f: detect_led(f, params)), ("baseline_detector", baseline)):
+        tracker = LedTracker(params)  # a fresh track each pass, the frames in order
+        runs = (
+            ("detect_led", lambda f: detect_led(f, params)),
+            ("baseline_detector", baseline),
+            ("tracker", tracker.detect),
+        )
+        for name, fn in runs:
             start = time.process_time()
             for frame in frames:
                 fn(frame)
@@ -144,6 +153,7 @@ def cost_figures(seed: int, duration_s: float, repeats: int) -> dict[str, float]
         "cost_ms_detect_led": best["detect_led"] * 1e3,
         "cost_ms_baseline_detector": best["baseline_detector"] * 1e3,
         "cost_ratio": best["detect_led"] / best["baseline_detector"],
+        "cost_ms_tracker": best["tracker"] * 1e3,
     }
 
 
@@ -152,11 +162,17 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6])
     parser.add_argument("--duration", type=float, default=6.0, help="seconds per scene")
     parser.add_argument("--repeats", type=int, default=3, help="passes for the cost figures (best counts)")
+    parser.add_argument("--compare-full", action="store_true", help="also every figure with detect_led per frame")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     start = time.time()
     frames = pd.concat([hard_scene(seed, args.duration)[0] for seed in args.seeds], ignore_index=True)
     figures = hard_figures(frames)
+    full: dict[str, float] = {}
+    if args.compare_full:
+        params = DetectParams()
+        every = [hard_scene(seed, args.duration, detector=lambda f: detect_led(f, params))[0] for seed in args.seeds]
+        full = hard_figures(pd.concat(every, ignore_index=True))
     figures.update(sync_figures(args.seeds[:3], args.duration))
     gaussian = sync_figures(args.seeds[:3], args.duration, resolution_rad=0.0)
     figures.update({k.replace("sync_p99", "sync_gaussian_p99"): v for k, v in gaussian.items()})
@@ -165,7 +181,8 @@ def main() -> None:
     for effect, rows in TARGETS.items():
         print(f"[{effect}]")
         for name, op, target in rows:
-            print(f"  {name:30s} {figures[name]:10.4f} {_verdict(figures[name], op, target)}")
+            beside = f"  (full-frame search: {full[name]:.4f})" if name in full else ""
+            print(f"  {name:30s} {figures[name]:10.4f} {_verdict(figures[name], op, target)}{beside}")
     print("[sync] 0.5 mrad Gaussian encoder noise + 12-bit quantisation, 50 Hz")
     for method in ("linear", "local_quadratic"):
         value = figures[f"sync_p99_{method}_rad"]
@@ -179,6 +196,9 @@ def main() -> None:
         f"  {figures['cost_ms_detect_led']:.3f} ms vs {figures['cost_ms_baseline_detector']:.3f} ms per frame: "
         f"x{figures['cost_ratio']:.2f} {_verdict(figures['cost_ratio'], '<=', BASELINE_MAX_RATIO)}"
     )
+    print(f"  the LED tracker on the same frames in order: {figures['cost_ms_tracker']:.3f} ms per frame")
+    if full:
+        figures["full_frame_search"] = full  # type: ignore[assignment]
     figures["seeds"] = args.seeds  # type: ignore[assignment]
     figures["duration_s"] = args.duration
     write_json_atomic(RESULTS, figures)

@@ -302,6 +302,18 @@ def _median(values: NDArray[np.float32]) -> float:
     return float((part[half - 1] + part[half]) / np.float32(2.0))
 
 
+_RIDGE = 1e-9 * np.eye(3)
+_GRID_CACHE: dict[tuple[int, int, type], tuple[NDArray, NDArray]] = {}
+
+
+def _grid(height: int, width: int, dtype: type = np.float32) -> tuple[NDArray, NDArray]:
+    """(rows [H, 1], cols [1, W]) pixel indices of a window shape in ``dtype``, cached."""
+    key = (height, width, dtype)
+    if key not in _GRID_CACHE:
+        _GRID_CACHE[key] = (np.arange(height, dtype=dtype)[:, None], np.arange(width, dtype=dtype)[None, :])
+    return _GRID_CACHE[key]
+
+
 def _border(image: NDArray) -> NDArray:
     """The outermost ring of pixels of a 2-D window, as one flat array."""
     return np.concatenate([image[0], image[-1], image[1:-1, 0], image[1:-1, -1]])
@@ -343,14 +355,14 @@ def _above_background(intensity: NDArray[np.float32]) -> NDArray[np.float64]:
     size = residual.size
     cut = np.partition(np.abs(residual), (3 * size) // 4)[(3 * size) // 4]
     keep = np.abs(residual) <= cut
-    if keep.sum() >= 4:
+    if np.count_nonzero(keep) >= 4:
         kept = design[keep]
-        coef = np.linalg.solve(kept.T @ kept + 1e-9 * np.eye(3), kept.T @ border[keep])
+        coef = np.linalg.solve(kept.T @ kept + _RIDGE, kept.T @ border[keep])
         residual = border - design @ coef
     centre = np.partition(residual, size // 2)[size // 2]
     deviation = np.abs(residual - centre)
     spread = 1.4826 * float(np.partition(deviation, size // 2)[size // 2])
-    plane = np.tensordot(coef, basis, axes=1)
+    plane = (coef @ basis.reshape(3, -1)).reshape(height, width)  # what np.tensordot(coef, basis, 1) computes
     return np.maximum(intensity - plane - 2.0 * spread, 0.0)
 
 
@@ -365,20 +377,19 @@ def _asymmetry(signal: NDArray[np.float64], u: float, v: float, radius: float) -
     height, width = signal.shape
     rotation = np.array([[-1.0, 0.0, 2.0 * u], [0.0, -1.0, 2.0 * v]])
     rotated = cv2.warpAffine(signal.astype(np.float32), rotation, (width, height), flags=cv2.INTER_LINEAR)
-    cols = np.arange(width, dtype=np.float64)[None, :]
-    rows = np.arange(height, dtype=np.float64)[:, None]
+    rows, cols = _grid(height, width, np.float64)
     mirror_c, mirror_r = 2.0 * u - cols, 2.0 * v - rows
+    # the mirror-inside tests are per column and per row; only the disc is per pixel
     mask = (
         (np.hypot(cols - u, rows - v) <= radius)
-        & (mirror_c >= 0)
-        & (mirror_c <= width - 1)
-        & (mirror_r >= 0)
-        & (mirror_r <= height - 1)
+        & ((mirror_c >= 0) & (mirror_c <= width - 1))
+        & ((mirror_r >= 0) & (mirror_r <= height - 1))
     )
-    total = float((signal[mask] + rotated[mask]).sum())
+    inside, mirrored = signal[mask], rotated[mask]
+    total = float((inside + mirrored).sum())
     if total <= 0.0:
         return 0.0
-    return float(np.abs(signal[mask] - rotated[mask]).sum() / total)
+    return float(np.abs(inside - mirrored).sum() / total)
 
 
 def _evaluate(
@@ -429,14 +440,16 @@ def _evaluate(
     core_in_frame = (core_u + bu0, core_v + bv0)
     core_u, core_v = core_u - su0, core_v - sv0  # in the analysis window
 
-    peak = float(value[in_core].max())
-    core_saturation = float(np.mean((value[in_core] - lowest[in_core]) * 255.0 / value[in_core]))
+    core_value, core_lowest = value[in_core], lowest[in_core]
+    peak = float(core_value.max())
+    core_saturation = float(np.mean((core_value - core_lowest) * 255.0 / core_value))
     core_radius = math.sqrt(area / math.pi)
-    rows = np.arange(pixels.shape[0], dtype=np.float32)[:, None]
-    cols = np.arange(pixels.shape[1], dtype=np.float32)[None, :]
+    rows, cols = _grid(*pixels.shape[:2])
     radius = np.hypot(cols - core_u, rows - core_v)
     ring = (radius >= core_radius + HALO_RING_INNER_PX) & (radius <= core_radius + HALO_RING_OUTER_PX)
-    ring_rgb = pixels[ring].mean(axis=0) if ring.any() else np.ones(3, np.float32)
+    ring_count = int(np.count_nonzero(ring))
+    # the ring's mean colour (np.mean's float32 sum and division, without its overhead)
+    ring_rgb = pixels[ring].sum(axis=0) / ring_count if ring_count else np.ones(3, np.float32)
     halo_ratio = float(ring_rgb[0] / max(float(ring_rgb[1]), float(ring_rgb[2]), 1.0))
 
     # The core against the local background, on the lowest channel: a saturated white core stands far
@@ -458,7 +471,7 @@ def _evaluate(
     if confidence < params.min_confidence:
         return LedDetection(False, math.nan, math.nan, confidence, peak, halo_ratio, area), core_in_frame
 
-    intensity = _above_background(pixels.sum(axis=2))
+    intensity = _above_background(pixels[..., 0] + pixels[..., 1] + pixels[..., 2])  # = sum(axis=2), faster
     sigma = min(max(1.0, CENTROID_SIGMA_SCALE * core_radius), half / 3.0)
     sub_u, sub_v = _centroid(intensity, core_u, core_v, sigma)
     asymmetry = _asymmetry(intensity, sub_u, sub_v, core_radius + HALO_RING_OUTER_PX)
