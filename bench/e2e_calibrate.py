@@ -1,8 +1,25 @@
-"""End-to-end calibration on rendered simulated recordings: python bench/e2e_calibrate.py [OUT_DIR] [--statuses].
+"""End-to-end calibration on rendered simulated recordings.
 
-Two 30 s MCAP sessions (perturbed physical arm without sag or servo wiggle, a 30 ms camera clock offset, a
-/tf_static 4 mm / 0.5 deg off) go through ingest, sync and locate (pipeline.orchestrate.calibrate_recordings)
-and the calibration; prints the offsets, the camera pose error and the held-out residuals before and after.
+    python bench/e2e_calibrate.py [OUT_DIR] [--seeds N] [--duration S] [--small] [--motion clean|default]
+                                  [--statuses] [--factors]
+
+``--seeds N`` sessions (seeds 40, 41, ...; default 2) of ``--duration`` s (default 30; ``--small``: 320x240
+instead of 640x480), a 30 ms camera clock offset and a /tf_static 4 mm / 0.5 deg off, go through ingest, sync
+and locate and the calibration (one fit, one offset per recording); it prints each recording's offset and its
+error against the simulator's truth, the camera pose error and the held-out residuals before and after.
+
+``--motion clean`` (the default) is an arm that does what its encoders report: a perturbed DH, no gravity sag,
+no servo wiggle, ringing or lag (the bench's and the target's premise). ``--motion default`` is the simulator's
+default physics (tests/conftest.py's ``miscalibrated`` session): 4 ms servo lag the encoders do not see, a
+15 mrad per-dwell servo wiggle, ringing and gravity sag; the offset the LED data define is then the clock
+offset plus the servo lag, and the wiggle and sag (which no DH can model) add a per-session error.
+
+``--factors`` separates the causes of an offset error: the same fit with the pipeline's LED replaced by the
+simulator's *true* LED on the same frames (what a perfect detection and depth would give), with the session's
+physics as configured and with the servo lag, wiggle, ringing and sag taken out one at a time (same trajectory,
+stamps and joint samples); and per session the detected LED (pixels) and the deprojected depth against the
+truth, regressed on the LED's velocity (a detection or depth lag would show there as milliseconds).
+
 ``--statuses`` also runs ``armpipe run --skip-train`` with ``sync.camera_time_offset_s`` 0 and ``calibrated``
 (``gate.model: nominal``, camera from /tf_static) and scores statuses (recall per reason, accepted precision,
 frames not near the gate) and joints (p99 against the encoder signal at the sense time) against the truth.
@@ -10,64 +27,207 @@ frames not near the gate) and joints (p99 against the encoder signal at the sens
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+TRUE_OFFSET_S = 0.030
+
+
+def _arguments() -> Any:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="End-to-end calibration on rendered simulated recordings.")
+    parser.add_argument("out", nargs="?", type=Path, help="folder for the sessions and runs (default: a temp dir)")
+    parser.add_argument("--seeds", type=int, default=2, help="sessions (seeds 40, 41, ...)")
+    parser.add_argument("--duration", type=float, default=30.0, help="seconds per session")
+    parser.add_argument("--small", action="store_true", help="320x240 instead of 640x480")
+    parser.add_argument("--motion", choices=("clean", "default"), default="clean", help="the arm's physics")
+    parser.add_argument("--factors", action="store_true", help="offsets from the true LED; detection/depth lag")
+    parser.add_argument("--statuses", action="store_true", help="statuses and joints against the truth")
+    return parser.parse_args()
+
+
+def session_config(seed: int, duration_s: float, small: bool, motion: str) -> Any:
+    from pipeline.simulate.motion import MotionConfig
+    from pipeline.simulate.session import SimConfig
+
+    physics: dict[str, Any] = {}
+    if motion == "clean":
+        physics = {
+            "sag_rad_per_m": (0.0,) * 6,
+            "motion": MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0),
+        }
+    size = {"width": 320, "height": 240} if small else {}
+    return SimConfig(
+        duration_s=duration_s,
+        seed=seed,
+        camera_time_offset_s=TRUE_OFFSET_S,
+        tf_static_error_xyz=(0.003, -0.002, 0.003),
+        tf_static_error_rpy=(0.004, -0.006, 0.005),
+        **size,
+        **physics,
+    )
+
 
 def main() -> None:
-    from pipeline.orchestrate import calibrate_recordings
-    from pipeline.params import load_params
+    from pipeline.calibrate import write_calibration
+    from pipeline.orchestrate import process_batch
+    from pipeline.params import first_pass_params, load_params
     from pipeline.schema import read_parquet
-    from pipeline.simulate.motion import MotionConfig
-    from pipeline.simulate.session import SimConfig, simulate_session
+    from pipeline.simulate.session import simulate_session
+    from pipeline.stages.calibrate import calibrate_stage
 
-    args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    out = Path(args[0]) if args else Path(tempfile.mkdtemp(prefix="e2e_calibrate_"))
+    args = _arguments()
+    out = args.out or Path(tempfile.mkdtemp(prefix="e2e_calibrate_"))
     out.mkdir(parents=True, exist_ok=True)
+    n_seeds, duration_s, motion, small = args.seeds, args.duration, args.motion, args.small
     start = time.perf_counter()
-    recordings = []
-    for k in range(2):
-        config = SimConfig(
-            duration_s=30.0,
-            seed=40 + k,
-            camera_time_offset_s=0.030,
-            tf_static_error_xyz=(0.003, -0.002, 0.003),
-            tf_static_error_rpy=(0.004, -0.006, 0.005),
-            sag_rad_per_m=(0.0,) * 6,
-            motion=MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0),
-        )
-        path = out / f"rec{k}.mcap"
+    configs, recordings = [], []
+    for k in range(n_seeds):
+        config = session_config(40 + k, duration_s, small, motion)
+        tag = f"{motion}_{duration_s:g}s{'_small' if small else ''}"
+        path = out / f"rec{k}_{tag}.mcap"
         if not path.exists():
             simulate_session(path, config)
+        configs.append(config)
         recordings.append(path)
-    folder = calibrate_recordings(recordings, load_params(ROOT / "params.yaml"), out / "run")
-    cal = json.loads((folder / "calibration.json").read_text())
-    truth = read_parquet(out / "rec0.truth.parquet")
+    params = load_params(ROOT / "params.yaml")
+    robot = params.load_robot()
+    results = process_batch(recordings, first_pass_params(params), robot)
+    cal = calibrate_stage(results, params, robot)
+    folder = write_calibration(cal, out / f"run_{recordings[0].stem.split('_', 1)[1]}")
+    data = json.loads((folder / "calibration.json").read_text())
+    truth = read_parquet(recordings[0].with_name(recordings[0].stem + ".truth.parquet"))
     true_xyz = truth[["camera_link_x", "camera_link_y", "camera_link_z"]].iloc[0].to_numpy()
-    print(f"{time.perf_counter() - start:.0f} s; calibration in {folder}")
-    print("camera time offsets (true 0.030 s):", cal["camera_time_offset_s"])
+    print(f"{time.perf_counter() - start:.0f} s; {n_seeds} x {duration_s:g} s, motion {motion}; in {folder}")
+    lag_ms = configs[0].motion.servo_lag_s * 1000.0
+    errors = []
+    for path in recordings:
+        offset_ms = data["camera_time_offset_s"][path.stem] * 1000.0
+        errors.append(offset_ms - TRUE_OFFSET_S * 1000.0)
+        std_ms = next(p["std"] for p in data["parameters"] if p["name"] == f"time_offset.{path.stem}") * 1000.0
+        moving = data["time_offset_curves"][path.stem]["moving_frames"]
+        print(
+            f"  {path.stem}: offset {offset_ms:.2f} ms (std {std_ms:.2f}), error {errors[-1]:+.2f} ms against the "
+            f"true {TRUE_OFFSET_S * 1000:.0f} ms"
+            + (f", {errors[-1] - lag_ms:+.2f} ms against clock + servo lag {lag_ms:g} ms" if lag_ms else "")
+            + f"; {moving} moving frames"
+        )
+    print(f"  worst |offset error|: {max(abs(e) for e in errors):.2f} ms (target <= 1 ms)")
     print(
         "camera_link xyz - truth (mm; the arm's base error is absorbed here):",
-        np.round((np.array(cal["world_to_camera_link"]["xyz"]) - true_xyz) * 1000, 2),
+        np.round((np.array(data["world_to_camera_link"]["xyz"]) - true_xyz) * 1000, 2),
     )
-    hold = cal["holdout"]
+    hold = data["holdout"]
     print(
-        f"held-out frames {cal['fit']['frames_held_out']}: distance median / p95 before "
+        f"held-out frames {data['fit']['frames_held_out']}: distance median / p95 before "
         f"{hold['before']['distance_mm']['median']:.2f} / {hold['before']['distance_mm']['p95']:.2f} mm, after "
         f"{hold['after_inliers']['distance_mm']['median']:.2f} / {hold['after_inliers']['distance_mm']['p95']:.2f} mm"
     )
-
-    if "--statuses" in sys.argv:
+    if args.factors:
+        truth_led_factors(configs, results, params, robot)
+        for path, result in zip(recordings, results, strict=True):
+            detection_lag(path, result)
+    if args.statuses:
         for offset in (0.0, "calibrated"):
             status_figures(out, recordings, offset)
+
+
+# ------------------------------------------------------------------------------------------- causes
+
+
+def truth_led_factors(configs: list[Any], results: list[Any], params: Any, robot: Any) -> None:
+    """Offsets calibrated with the pipeline's LED replaced by the simulator's true LED, on the same frames
+    (same statuses, trajectories, /tf_static pose and joint samples), first with the session's physics and
+    then with its servo lag, wiggle, ringing and sag taken out one at a time (same trajectory and stamps)."""
+    import pandas as pd
+
+    from pipeline.calibrate import calibrate, observations_from_samples
+    from pipeline.geometry import apply_transform
+    from pipeline.simulate.motion import PhysicalArm
+    from pipeline.simulate.session import plan_session
+
+    samples = pd.concat([r.samples for r in results], ignore_index=True)
+    streams = {r.recording: (r.joints.stamp_ns, r.joints.positions) for r in results}
+    poses = {r.recording: np.asarray(r.summary["camera"]["optical2world"], dtype=np.float64) for r in results}
+    observed = observations_from_samples(samples, streams, poses, params.split)
+    plans = {o.recording: plan_session(c, recording=o.recording) for o, c in zip(observed, configs, strict=True)}
+    m = configs[0].motion
+    variants: dict[str, dict[str, Any]] = {"as configured": {}}
+    if m.servo_lag_s:
+        variants["no servo lag"] = {"servo_lag_s": 0.0}
+    if m.wiggle_rad:
+        variants["no servo wiggle"] = {"wiggle": False}
+    if m.ring_fraction:
+        variants["no ringing"] = {"ring_fraction": 0.0}
+    if any(configs[0].sag_rad_per_m):
+        variants["no gravity sag"] = {"sag": False}
+    if len(variants) > 1:
+        variants["none of them"] = {"servo_lag_s": 0.0, "wiggle": False, "ring_fraction": 0.0, "sag": False}
+
+    def true_led(o: Any, change: dict[str, Any]) -> Any:
+        plan = plans[o.recording]
+        trajectory = plan.trajectory
+        if not change.get("wiggle", True):
+            zero = np.zeros_like(trajectory.wiggle_from)
+            trajectory = dataclasses.replace(trajectory, wiggle_from=zero, wiggle_to=zero)
+        arm = plan.arm if change.get("sag", True) else PhysicalArm(plan.arm.robot, np.zeros(6))
+        sense_ns = o.frame_stamp_ns - round(plan.config.camera_time_offset_s * 1e9)
+        q = trajectory.servo_joints(
+            (sense_ns - plan.config.start_time_ns) * 1e-9,
+            servo_lag_s=change.get("servo_lag_s", m.servo_lag_s),
+            ring_hz=m.ring_hz,
+            ring_decay_s=m.ring_decay_s,
+            ring_fraction=change.get("ring_fraction", m.ring_fraction),
+        )
+        led = apply_transform(o.optical2world, apply_transform(plan.camera.world2optical, arm.led_world(q)))
+        led[~np.isfinite(o.led_world_m).all(axis=1)] = np.nan
+        return dataclasses.replace(o, led_world_m=led)
+
+    print("offset error (ms): pipeline, and calibrated from the simulator's true LED on the same frames:")
+    print(f"  {'physics':26s} " + " ".join(f"{o.recording.split('_')[0]:>7s}" for o in observed))
+    rows = {"pipeline (detected LED)": observed}
+    rows.update({f"true LED, {k}": [true_led(o, v) for o in observed] for k, v in variants.items()})
+    for label, obs in rows.items():
+        cal = calibrate(obs, robot, params.calibrate)
+        row = [(cal.camera_time_offset_s[o.recording] - TRUE_OFFSET_S) * 1000.0 for o in observed]
+        print(f"  {label:26s} " + " ".join(f"{e:+7.2f}" for e in row))
+
+
+def detection_lag(path: Path, result: Any) -> None:
+    """The detected LED and the deprojected depth against the truth, and their lag fitted on the velocity."""
+    from pipeline.schema import read_parquet
+
+    truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
+    m = result.samples.merge(truth, on="stamp_ns", suffixes=("", "_true"))
+    t = m["sense_stamp_ns"].to_numpy(np.int64) * 1e-9
+    err = np.c_[m["led_u"] - m["led_u_true"], m["led_v"] - m["led_v_true"]].astype(np.float64)
+    vel = np.c_[np.gradient(m["led_u_true"].to_numpy(float), t), np.gradient(m["led_v_true"].to_numpy(float), t)]
+    ok = np.isfinite(err).all(axis=1) & (np.linalg.norm(np.nan_to_num(err, nan=9.0), axis=1) < 3.0)
+    lag_px = -float(np.sum(err[ok] * vel[ok]) / np.sum(vel[ok] ** 2))
+    depth = m["depth_m"].to_numpy(float) - m["led_depth_m"].to_numpy(float)
+    dvel = np.gradient(m["led_depth_m"].to_numpy(float), t)
+    okd = np.isfinite(depth) & (np.abs(np.nan_to_num(depth, nan=1.0)) < 0.01)
+    bias = float(np.median(depth[okd]))
+    lag_depth = -float(np.sum((depth[okd] - bias) * dvel[okd]) / np.sum(dvel[okd] ** 2))
+    print(
+        f"  {path.stem}: detected LED - truth median {np.median(np.linalg.norm(err[ok], axis=1)):.3f} px, lag "
+        f"{lag_px * 1000:+.2f} ms ({ok.sum()} frames, up to {np.linalg.norm(vel[ok], axis=1).max():.0f} px/s); "
+        f"depth - truth median {bias * 1000:+.3f} mm, lag {lag_depth * 1000:+.2f} ms"
+    )
+
+
+# ------------------------------------------------------------------------------------------- statuses
 
 
 def status_figures(out: Path, recordings: list[Path], offset: float | str) -> None:
@@ -81,16 +241,17 @@ def status_figures(out: Path, recordings: list[Path], offset: float | str) -> No
     params["robot"] = str(ROOT / params["robot"])
     params["calibrate"]["enabled"] = True
     params["sync"]["camera_time_offset_s"] = offset
+    tag = recordings[0].stem.split("_", 1)[1]
     params_path = out / f"params_{offset}.yaml"
     params_path.write_text(yaml.safe_dump(params))
-    run = out / f"run_offset_{offset}"
+    run = out / f"run_{tag}_offset_{offset}"
     command = [sys.executable, "-m", "pipeline.cli", "run", *map(str, recordings), "--params", str(params_path)]
     subprocess.run([*command, "--out", str(run), "--skip-train"], check=True, capture_output=True, cwd=ROOT)
     samples = read_parquet(run / "samples.parquet")
     encoder = [f"encoder_joint_{i}" for i in range(1, 7)]
     print(f"sync.camera_time_offset_s: {offset}")
     for path in recordings:
-        truth = read_parquet(out / f"{path.stem}.truth.parquet")
+        truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
         m = samples[samples["recording"] == path.stem].merge(
             truth[["stamp_ns", "expected_status", "near_gate", *encoder]], on="stamp_ns"
         )
