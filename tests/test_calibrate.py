@@ -26,6 +26,7 @@ from pipeline.calibrate import (
     write_calibration,
 )
 from pipeline.calibrate_synthetic import (
+    CLEAN_MOTION,
     holdout_truth_errors_mm,
     nominal_truth_errors_mm,
     scaled_errors,
@@ -98,6 +99,26 @@ def test_time_offset_is_found_within_a_millisecond(nominal_case, perturbed_case)
         for s in sessions:
             error_ms = abs(cal.camera_time_offset_s[s.observations.recording] - TRUE_OFFSET_S) * 1000.0
             assert error_ms < 1.0, (s.observations.recording, error_ms)  # measured 0.05-0.6 ms
+
+
+def test_servo_lag_the_encoders_do_not_see_adds_to_the_offset(robot):
+    """The offset LED data define is the delay from the reported joints to the arm's seen motion: with the arm
+    following its encoders' reading ``lag`` late, the estimate moves by ``lag`` (no LED data can tell a servo
+    lag from a clock offset; why tests/test_stages_calibrate.py's default-physics session reads about 34 ms)."""
+    import dataclasses
+
+    def offsets(lag: float) -> np.ndarray:
+        motion = dataclasses.replace(CLEAN_MOTION, servo_lag_s=lag)
+        sessions = [
+            synthetic_session(robot, recording=f"lag{k}", seed=30 + k, duration_s=20.0, motion=motion) for k in range(2)
+        ]
+        cal = calibrate([s.observations for s in sessions], robot, CalibrateParams(fit=("camera", "time_offset")))
+        return np.array([cal.camera_time_offset_s[f"lag{k}"] for k in range(2)])
+
+    without = offsets(0.0)
+    assert np.abs(without - TRUE_OFFSET_S).max() < 0.0025  # measured 0.22, 1.24 ms (20 s, nominal arm)
+    shift = offsets(0.010) - without
+    assert np.abs(shift - 0.010).max() < 0.0005, shift  # measured 9.77 and 10.14 ms (4 ms lag: 3.87, 4.02 ms)
 
 
 def test_extrinsics_match_the_true_camera_with_a_nominal_arm(nominal_case):
