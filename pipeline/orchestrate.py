@@ -9,6 +9,8 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
@@ -108,6 +110,39 @@ def _workers_ignore_sigint() -> Iterator[None]:
 _SPAWN_HOOK: list[Callable[[], None]] = []
 
 
+@contextmanager
+def _workers_skip_main() -> Iterator[None]:
+    """Spawn workers without running this process's main module in each of them.
+
+    multiprocessing's spawn runs the parent's ``__main__`` in every worker first (``armpipe``'s script, or
+    pipeline.cli under ``python -m``): typer, rich and the whole CLI, 0.3-1.5 s of every worker's start for
+    nothing, since everything a worker runs lives in pipeline modules. While the workers are spawned (until
+    :func:`_spawned`), the main module shows neither a spec nor a file, so spawn has no main module to run.
+    """
+    main = sys.modules.get("__main__")
+    if main is None:
+        yield
+        return
+    saved = {key: main.__dict__[key] for key in ("__spec__", "__file__") if key in main.__dict__}
+    restored = False
+
+    def restore() -> None:
+        nonlocal restored
+        if not restored:
+            main.__dict__.pop("__file__", None)
+            main.__dict__.update(saved)
+            restored = True
+
+    main.__dict__["__spec__"] = None
+    main.__dict__.pop("__file__", None)
+    _SPAWN_HOOK.append(restore)
+    try:
+        yield
+    finally:
+        _SPAWN_HOOK.remove(restore)
+        restore()
+
+
 def _spawned() -> None:
     """Called once the pool's workers are started: the parent takes SIGINT again."""
     for hook in list(_SPAWN_HOOK):
@@ -149,8 +184,12 @@ def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> Re
     """One recording, never raising for bad input: a :class:`Failure` carries the one-line reason."""
     from pipeline.readers import recording_name
 
+    start = time.perf_counter()
     try:
-        return process_recording(path, params, robot, threads=threads)
+        result = process_recording(path, params, robot, threads=threads)
+        log.debug("recording %s took %.2f s (process %d, %d threads)", result.recording,
+                  time.perf_counter() - start, os.getpid(), threads)  # fmt: skip
+        return result
     except PipelineError as err:
         return Failure(recording_name(path), str(path), str(err))
     except Exception as err:  # a bug or an unforeseen damage: still one line, and the batch goes on
@@ -252,7 +291,7 @@ def _executor(
         finally:
             client.close()
         return
-    workers = min(n_recordings, os.cpu_count() or 1)
+    workers = _local_workers(n_recordings)
     if workers <= 1:
         yield None
         return
@@ -260,12 +299,68 @@ def _executor(
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
     try:
-        with _workers_ignore_sigint():
+        with _workers_ignore_sigint(), _workers_skip_main():
             yield pool
     except BaseException:  # interrupted, terminated or failed: no worker outlives the run
         _stop_workers(pool)
         raise
     pool.shutdown(wait=True)
+
+
+def _local_workers(n_recordings: int) -> int:
+    """Worker processes for a local batch: one per core, never more than there are recordings."""
+    return min(n_recordings, os.cpu_count() or 1)
+
+
+def _recording_bytes(path: Path) -> int:
+    """A recording's size on disk (a rosbag2 directory: its files), the proxy for how long it takes."""
+    try:
+        if path.is_dir():
+            return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def batch_plan(paths: Sequence[Path], workers: int) -> list[tuple[int, int]]:
+    """(index into ``paths``, decode threads) per recording, in the order to submit them.
+
+    Longest first (by size), so the last recordings to finish are the short ones and no worker waits long
+    at the end of the batch for another one's long recording; ties keep the given order. Every recording gets
+    one thread (each worker process has a core) except those of a last wave smaller than the pool, which would
+    otherwise leave cores idle: they share the cores of the workers that have finished. The plan changes
+    nothing in the outputs (results are put back in the order of ``paths``; threads only decode).
+    """
+    order = sorted(range(len(paths)), key=lambda i: (-_recording_bytes(Path(paths[i])), i))
+    tail = len(paths) % workers if workers > 1 else 0
+    threads = [1] * len(paths)
+    if tail and len(paths) > workers:
+        for k in range(len(paths) - tail, len(paths)):
+            threads[k] = max(1, workers // tail)
+    return [(i, t) for i, t in zip(order, threads, strict=True)]
+
+
+def _prefetch_imports(modules: Sequence[str]) -> threading.Thread:
+    """Import ``modules`` in a background thread while this process only waits (its workers read the
+    recordings): the report's imports are then off the batch's critical path. Python's import lock makes a
+    later ``import`` of the same module wait for this one, so nothing is imported twice or half."""
+
+    def run() -> None:
+        import importlib
+
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except BaseException:  # the stage's own import reports any problem, where it always did
+                return
+
+    thread = threading.Thread(target=run, name="armpipe-prefetch-imports", daemon=True)
+    thread.start()
+    return thread
+
+
+# What the parent needs after the recordings: the split, the summary and the report
+AFTER_RECORDINGS_MODULES = ("pipeline.stages.split", "pipeline.split", "pipeline.report")
 
 
 def process_batch(
@@ -277,7 +372,13 @@ def process_batch(
     tls: ClusterTLS | None = None,
     on_done: Callable[[RecordingResult | Failure], None] | None = None,
 ) -> list[RecordingResult | Failure]:
-    """Process every recording; results come back in the order of ``paths`` whatever finished first."""
+    """Process every recording; results come back in the order of ``paths`` whatever finished first.
+
+    Locally, a batch runs on one spawned worker per core (started once, each reading recording after
+    recording: imports and the message types' compiled decoders are paid once per worker, not per
+    recording), longest recordings first (:func:`batch_plan`), while this process imports what it needs
+    after them.
+    """
     results: dict[int, RecordingResult | Failure] = {}
     with _executor(cluster, len(paths), tls) as pool:
         if pool is None:
@@ -286,10 +387,14 @@ def process_batch(
                 if on_done:
                     on_done(results[i])
         else:
-            threads = 1 if cluster is None else 2
+            if cluster is None:
+                plan = batch_plan(paths, _local_workers(len(paths)))
+            else:
+                plan = [(i, 2) for i, _ in batch_plan(paths, 1)]
             work = process_one if cluster is None else process_one_wire
-            futures = {pool.submit(work, str(p), params, robot, threads): i for i, p in enumerate(paths)}
+            futures = {pool.submit(work, str(paths[i]), params, robot, threads): i for i, threads in plan}
             _spawned()
+            _prefetch_imports(AFTER_RECORDINGS_MODULES)
             for fut in pool.as_completed(futures) if isinstance(pool, _ClientPool) else as_completed(futures):
                 i = futures[fut]
                 try:

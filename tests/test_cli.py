@@ -182,3 +182,31 @@ def test_inspect_prints_recording_strings_inert(tmp_path):
     report = inspect_recording(rec)
     text = json.dumps(report, indent=2, sort_keys=True)  # what --json prints
     assert "\x1b" not in text and topic in [t["name"] for t in json.loads(text)["topics"]]  # exact name kept
+
+
+# What `armpipe run` of one recording must not import: the training stack (torch, onnx), the cluster client,
+# the calibration solver, exporters, the readers of other formats and rosbags' built-in type stores (the
+# recording embeds its message definitions). Each of these cost 0.1-1.5 s of every run's start-up.
+NOT_ON_THE_RUN_PATH = (
+    "torch", "onnx", "onnxruntime", "dask", "distributed", "scipy.optimize", "scipy.spatial", "lerobot",
+    "foxglove", "pipeline.calibrate", "pipeline.train", "pipeline.exporters", "rosbags.rosbag1",
+    "rosbags.rosbag2", "apsw", "rosbags.typesys.stores.ros2_humble", "rosbags.typesys.stores.ros1_noetic",
+)  # fmt: skip
+
+
+def test_run_imports_only_what_it_uses(short_recording, tmp_path):
+    import os
+
+    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}
+    out = tmp_path / "out"
+    res = subprocess.run(
+        [str(Path(sys.executable).parent / "armpipe"), "-q", "run", str(short_recording), "--params",
+         str(REPO / "params.yaml"), "--out", str(out), "--skip-train"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    imported = {m.group(1) for m in re.finditer(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)}
+    assert {"pandas", "pipeline.stages.ingest", "pipeline.readers._mcap"} <= imported  # the parse sees imports
+    unwanted = sorted(m for m in imported if any(m == p or m.startswith(p + ".") for p in NOT_ON_THE_RUN_PATH))
+    assert unwanted == [], unwanted
+    assert (out / "qa" / "report.html").is_file()

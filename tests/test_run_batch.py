@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -272,3 +273,43 @@ def test_a_run_that_cannot_write_its_outputs_leaves_the_previous_ones_and_says_s
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "could not write the outputs (No space left on device)" in lines[0], res.stderr
     assert errno.ENOSPC and _files(out) == before
+
+
+def test_a_batch_is_planned_longest_first_and_a_short_last_wave_gets_the_free_cores(tmp_path):
+    from pipeline.orchestrate import batch_plan
+
+    sizes = {"a.mcap": 300, "b.mcap": 100, "c.mcap": 500, "d.mcap": 100, "e.mcap": 200}
+    paths = []
+    for name, size in sizes.items():
+        (tmp_path / name).write_bytes(b"x" * size)
+        paths.append(tmp_path / name)
+    bag2 = tmp_path / "f"  # a rosbag2 directory counts its files
+    bag2.mkdir()
+    (bag2 / "metadata.yaml").write_bytes(b"x" * 350)
+    (bag2 / "f_0.db3").write_bytes(b"x" * 50)
+    paths.append(bag2)
+    plan = batch_plan(paths, workers=4)
+    assert [paths[i].name for i, _ in plan] == ["c.mcap", "f", "a.mcap", "e.mcap", "b.mcap", "d.mcap"]  # ties: given
+    assert [t for _, t in plan] == [1, 1, 1, 1, 2, 2]  # 6 on 4 workers: the last 2 share the 4 cores
+    assert [t for _, t in batch_plan(paths[:4], workers=4)] == [1, 1, 1, 1]
+    assert [t for _, t in batch_plan(paths[:5], workers=2)] == [1, 1, 1, 1, 2]
+    assert sorted(i for i, _ in batch_plan(paths, workers=1)) == list(range(len(paths)))
+
+
+def test_batch_workers_start_without_the_command_line_and_outputs_do_not_depend_on_the_order(
+    batch_dir, reference_out, tmp_path
+):
+    """Each spawned worker imports the pipeline, not typer and the CLI (multiprocessing would run the parent's
+    main module in it); the recordings given in the other order leave the same bytes."""
+    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}
+    out = tmp_path / "out"
+    res = subprocess.run(
+        [*ARMPIPE, "run", *map(str, reversed(_recordings_only(batch_dir))), "--out", str(out), "--skip-train",
+         "--no-progress"],
+        cwd=REPO, capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    imports = re.findall(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)
+    assert imports.count("pipeline.orchestrate") == 3  # the parent and its two workers
+    assert imports.count("typer") == 1  # the parent only
+    assert _files(out) == _files(reference_out)
