@@ -1,5 +1,9 @@
 """Issue 11's targets on simulated sessions (several seeds): python bench/bench_calibrate.py [--seeds N] [--ik].
 
+``--physics`` instead prints the time offset's error when the arm does not do what its encoders report (the
+simulator's default physics: servo lag, per-dwell servo wiggle, ringing, gravity sag), each alone and all
+together, over ``--seeds`` one-recording fits of ``--duration`` s (perturbed arm, everything fitted).
+
 Observations come from the simulator's motion and kinematics (pipeline.calibrate_synthetic: no rendering):
 a true 30 ms camera clock offset, a /tf_static 4 mm / 0.5 deg off the true camera, 12-bit encoders, depth
 noise (0.3 mm lateral, 1 mm along the optical axis) and 10 % wrong detections (2-20 cm off). Prints every
@@ -140,14 +144,56 @@ def sag_mm(robot) -> float:
     return float(np.median(np.linalg.norm(moved, axis=1)) * 1000)
 
 
+def physics_table(robot, seeds: int, duration_s: float) -> None:
+    """Offset error (ms) per unmodelled arm effect: what the simulator's default sessions carry."""
+    import dataclasses
+
+    from pipeline.calibrate_synthetic import CLEAN_MOTION
+    from pipeline.simulate.motion import MotionConfig
+    from pipeline.simulate.session import SimConfig
+
+    sag = SimConfig().sag_rad_per_m
+    default = MotionConfig()
+    cases = {
+        "clean (encoders = arm)": {},
+        f"servo lag {default.servo_lag_s * 1000:g} ms": {
+            "motion": dataclasses.replace(CLEAN_MOTION, servo_lag_s=default.servo_lag_s)
+        },
+        f"servo wiggle {default.wiggle_rad * 1000:g} mrad": {
+            "motion": dataclasses.replace(CLEAN_MOTION, wiggle_rad=default.wiggle_rad)
+        },
+        "ringing": {"motion": dataclasses.replace(CLEAN_MOTION, ring_fraction=default.ring_fraction)},
+        "gravity sag": {"sag_rad_per_m": sag},
+        "all (simulator default)": {
+            "motion": dataclasses.replace(default, pool_size=CLEAN_MOTION.pool_size),
+            "sag_rad_per_m": sag,
+        },
+    }
+    print(f"time offset error (ms) vs the true 30 ms, {seeds} seeds x 1 recording x {duration_s:.0f} s, all fitted")
+    for label, change in cases.items():
+        err = []
+        for seed in range(seeds):
+            ses = synthetic_session(
+                robot, recording="r", seed=100 + seed, duration_s=duration_s, arm_errors=scaled_errors(1.0), **change
+            )
+            cal = calibrate([ses.observations], robot, CalibrateParams())
+            err.append((cal.camera_time_offset_s["r"] - TRUE_OFFSET_S) * 1000.0)
+        e = np.array(err)
+        print(f"  {label:<26} mean {e.mean():+6.2f}  std {e.std(ddof=1):5.2f}  worst {np.abs(e).max():5.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--duration", type=float, default=40.0, help="seconds per simulated recording")
     parser.add_argument("--ik", action="store_true", help="also train a small IK net and score ik.onnx")
     parser.add_argument("--ik-epochs", type=int, default=40)
+    parser.add_argument("--physics", action="store_true", help="offset error per unmodelled arm effect only")
     args = parser.parse_args()
     robot = load_robot(ROOT / "robots" / "hex7bot_left.yaml")
+    if args.physics:
+        physics_table(robot, args.seeds, args.duration)
+        return
     results = [run_seed(robot, seed, args.duration) for seed in range(args.seeds)]
     print(f"issue 11 targets, {args.seeds} seeds x 2 recordings x {args.duration:.0f} s per case (30 Hz)")
     offs = np.concatenate([r["offset_ms"] for r in results])
