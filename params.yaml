@@ -72,7 +72,8 @@ train:
   ik_limit_weight: 10.0         # penalty on IK outputs beyond the joint limits
   threads: 1                    # torch CPU threads (results are deterministic for a fixed count)
   seed_recipe: {epochs: 50, batch_size: 32, learning_rate: 0.001}   # the seed's Keras fit, for architecture: seed
-  ik_refine_steps: 8            # damped least-squares steps on the analytic FK inside ik.onnx (0: the network alone)
+  ik_refine_steps: 16           # damped least-squares steps on the analytic FK inside ik.onnx (0: the network alone)
+  ik_refine_seeds: 16           # fixed joint-box starts refined beside the network's guess; the best is returned
   ik_refine_damping: 0.001      # their damping (lambda)
   calibrated_robot: ""          # label_source calibrated: a calibration's robot.yaml or folder ("": <run>/calibration)
 qa:                             # when the QA report's verdict says NEEDS ATTENTION (pipeline/report/qa.py: QaParams)

@@ -161,7 +161,8 @@ class TrainParams:
     ik_limit_weight: float = spec(10.0, lo=0.0)
     threads: int = spec(1, lo=1)
     seed_recipe: SeedRecipe = SeedRecipe()
-    ik_refine_steps: int = spec(8, lo=0)  # damped least-squares steps on the analytic FK inside ik.onnx (0: off)
+    ik_refine_steps: int = spec(16, lo=0)  # damped least-squares steps on the analytic FK inside ik.onnx (0: off)
+    ik_refine_seeds: int = spec(16, lo=0)  # fixed joint-box starts refined beside the net's guess (pipeline.ik_refine)
     ik_refine_damping: float = spec(0.001, above=0.0)
     calibrated_robot: str = ""  # label_source calibrated: a calibration's robot.yaml or folder ("": the run's)
 

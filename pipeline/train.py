@@ -108,6 +108,7 @@ class TrainConfig:
     seed_learning_rate: float = _DEFAULT.seed_recipe.learning_rate
     calibrated_robot: str | None = None  # label_source calibrated: a calibration's robot.yaml (or its folder)
     ik_refine_steps: int = _DEFAULT.ik_refine_steps  # damped least-squares steps inside ik.onnx (0: the net alone)
+    ik_refine_seeds: int = _DEFAULT.ik_refine_seeds  # fixed joint-box starts refined beside the net's guess
     ik_refine_damping: float = _DEFAULT.ik_refine_damping
 
     @classmethod
@@ -144,6 +145,8 @@ class TrainConfig:
             problems.append("train.label_source must be fk, camera or calibrated")
         if int(self.ik_refine_steps) < 0:
             problems.append("train.ik_refine_steps must be >= 0")
+        if int(self.ik_refine_seeds) < 0:
+            problems.append("train.ik_refine_seeds must be >= 0")
         if not float(self.ik_refine_damping) > 0:
             problems.append("train.ik_refine_damping must be > 0")
         positive_ints = ("epochs", "ik_epochs", "batch_size", "threads", "seed_epochs", "seed_batch_size")
@@ -281,6 +284,18 @@ def deterministic_torch(seed: int, threads: int, device: torch.device) -> Iterat
     finally:
         torch.use_deterministic_algorithms(previous_deterministic)
         torch.set_num_threads(previous_threads)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """``threads`` torch CPU threads inside (the IK refinement's many small batched products run several
+    times slower when two threads contend for the shared cores); restores the previous count."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _tensor(a: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -589,14 +604,16 @@ def label_robot(config: TrainConfig, params: Params, splits_dir: Path, nominal: 
 
 
 def ik_export_module(config: TrainConfig, ik_net: IkNet, robot: Robot) -> torch.nn.Module:
-    """What ik.onnx holds: the IK network followed by ``ik_refine_steps`` damped least-squares steps on the
-    analytic FK of ``robot`` (pipeline.ik_refine); the net alone when refinement is off or the labels are
-    camera positions (no analytic FK describes those)."""
+    """What ik.onnx holds: ``ik_refine_steps`` damped least-squares steps on the analytic FK of ``robot``
+    from the IK network's guess and from ``ik_refine_seeds`` fixed joint-box starts, the best per pose
+    (pipeline.ik_refine); the net alone when refinement is off or the labels are camera positions (no
+    analytic FK describes those)."""
     if int(config.ik_refine_steps) == 0 or config.label_source == "camera":
         return ik_net
-    from pipeline.ik_refine import DlsRefiner, RefinedIk
+    from pipeline.ik_refine import DlsRefiner, RefinedIk, workspace_seeds
 
-    return RefinedIk(ik_net, DlsRefiner(robot, int(config.ik_refine_steps), float(config.ik_refine_damping))).eval()
+    refiner = DlsRefiner(robot, int(config.ik_refine_steps), float(config.ik_refine_damping))
+    return RefinedIk(ik_net, refiner, workspace_seeds(robot, int(config.ik_refine_seeds))).eval()
 
 
 def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str | None = None) -> dict:
@@ -636,13 +653,14 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     export_onnx(fk_net, paths["fk"], MODEL_IO["fk"]["input"], MODEL_IO["fk"]["output"])
     export_onnx(ik_net, paths["ik"], MODEL_IO["ik"]["input"], MODEL_IO["ik"]["output"])
     check = {"fk": (fk_net, val_rows.joints[:1000]), "ik": (ik_net, val_rows.pose[:1000])}
-    onnx_diff = {
-        kind: {
-            reference: onnx_torch_max_difference(net, paths[kind], values, kind, reference)
-            for reference in ("exported", "float32")
+    with torch_threads(config.threads):
+        onnx_diff = {
+            kind: {
+                reference: onnx_torch_max_difference(net, paths[kind], values, kind, reference)
+                for reference in ("exported", "float32")
+            }
+            for kind, (net, values) in check.items()
         }
-        for kind, (net, values) in check.items()
-    }
     data = {
         "train_rows": len(train_rows) - n_synth,
         "synthetic_rows": n_synth,
@@ -662,7 +680,8 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     }
     summary: dict[str, Any] = {}
     for kind, net, result in (("fk", fk_net, fk_fit), ("ik", ik_net, ik_fit)):
-        figures = fk_figures(fk_net, val_rows) if kind == "fk" else ik_figures(ik_net, val_rows, robot)
+        with torch_threads(config.threads):
+            figures = fk_figures(fk_net, val_rows) if kind == "fk" else ik_figures(ik_net, val_rows, robot)
         card = {
             "model": kind,
             "file": paths[kind].name,
@@ -699,8 +718,11 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
             card["ik_refinement"] = (
                 {
                     "steps": int(config.ik_refine_steps),
+                    "seeds": int(config.ik_refine_seeds),
                     "damping": float(config.ik_refine_damping),
-                    "method": "damped least squares on the analytic FK, clamped to the joint limits, inside ik.onnx",
+                    "method": "damped least squares on the analytic FK from the net's guess and the fixed seeds "
+                    "(joint 1 turned to the target's azimuth), clamped to the joint limits, the candidate with "
+                    "the smallest pose error, inside ik.onnx",
                 }
                 if not isinstance(net, IkNet)
                 else None

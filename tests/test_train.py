@@ -32,7 +32,7 @@ TINY = {
     "batch_size": 64,
     "learning_rate": 0.01,
     "seed_recipe": {"epochs": 4, "batch_size": 64},
-    "ik_refine_steps": 2,  # a few damped least-squares steps in ik.onnx (each adds ~3.5 s of export)
+    # ik.onnx as params.yaml has it: 16 Levenberg-Marquardt steps from the net's guess and 16 fixed seeds
 }
 
 SEED_HEADER = (
@@ -79,13 +79,16 @@ def trained(tmp_path_factory, splits_dir):
 
 # What TINY reaches on the 1500/300 synthetic splits (val, through onnxruntime), measured 2026-12-16 on the
 # 2-core CPU (torch 2.13.0, one thread; training is deterministic there): FK median 36.6 mm (a trivial
-# predictor: 204 mm), FK median orientation 27.0 deg, IK median FK(IK(pose)) 13.9 mm with TINY's 2 refinement
-# steps in ik.onnx (16.0 mm without; trivial: 256 mm).
+# predictor: 204 mm), FK median orientation 27.0 deg; IK FK(IK(pose)) median 1.2e-5 mm, p95 3.1e-5 mm (float32
+# joints out), max 0.33 mm with ik.onnx's refinement from the net's guess and 16 seeds (the net refined alone,
+# 2 steps: median 13.9 mm; trivial: 256 mm).
 # The bounds are about twice those, so that a 2x regression fails (bench/bench_models.py measures the full
 # configuration's levels).
 TINY_FK_MEDIAN_MM = 75.0
 TINY_FK_ORIENTATION_MEDIAN_DEG = 55.0
-TINY_IK_MEDIAN_MM = 28.0
+TINY_IK_MEDIAN_MM = 3e-5
+TINY_IK_P95_MM = 1e-4
+TINY_IK_MAX_MM = 0.7
 
 
 def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
@@ -104,8 +107,10 @@ def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
     mid = (robot.lower + robot.upper) / 2  # trivial IK: every pose -> the middle of the joint box
     trivial_ik_mm = np.median(np.linalg.norm(forward_pose(robot, mid[None])[:, :3] - pose[:, :3], axis=1)) * 1000
     reached = forward_pose(robot, run_onnx(models / "ik.onnx", pose))
-    ik_mm = np.median(np.linalg.norm(reached[:, :3] - pose[:, :3], axis=1)) * 1000
+    ik_err_mm = np.linalg.norm(reached[:, :3] - pose[:, :3], axis=1) * 1000
+    ik_mm = np.median(ik_err_mm)
     assert ik_mm <= TINY_IK_MEDIAN_MM < 0.15 * trivial_ik_mm, (ik_mm, trivial_ik_mm)
+    assert np.percentile(ik_err_mm, 95) <= TINY_IK_P95_MM and ik_err_mm.max() <= TINY_IK_MAX_MM
     assert summary["ik"]["metrics_val"]["fk_of_ik_position_error_mm"]["median"] == pytest.approx(ik_mm, abs=0.01)
 
 
