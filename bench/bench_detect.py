@@ -22,6 +22,9 @@ and prints each one's pixel error against the simulator's truth and how many fra
   session     a simulated 640x480 session (pipeline.simulate: the arm's moves and dwells, distractors)
   recording   with ``--recording REC.mcap``: its first ``--recording-frames`` color frames, against
               REC.truth.parquet beside it (e.g. /tmp/armpipe-bench/bench-short-30s-*.mcap)
+The image path besides detection (``--recording``): what ingest keeps of a frame, the 32x32 crop and the
+thumbnail, as before issue 15 (1/8 INTER_AREA over the whole frame, kept raw: 14 kB) and now (over every
+2nd row, kept as JPEG), ms per frame and bytes kept per frame.
 Results: bench/results/detect.json.
 """
 
@@ -186,6 +189,31 @@ def tracking_figures(
     return out
 
 
+def image_path_figures(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
+    """ms per frame and bytes kept per frame of the crop + thumbnail, before issue 15 and now."""
+    from pipeline.evidence import CROP_PX, crop_from_image, encode_thumbnail, thumbnail_from_image
+
+    def before(rgb: np.ndarray) -> int:
+        thumb = cv2.resize(rgb, (rgb.shape[1] // 8, rgb.shape[0] // 8), interpolation=cv2.INTER_AREA)
+        return len(crop_from_image(rgb, 300.4, 200.6, CROP_PX).tobytes()) + len(thumb.tobytes())
+
+    def now(rgb: np.ndarray) -> int:
+        thumb = encode_thumbnail(thumbnail_from_image(rgb))
+        return len(crop_from_image(rgb, 300.4, 200.6, CROP_PX).tobytes()) + len(thumb)
+
+    out: dict[str, float] = {}
+    best = {"before": float("inf"), "now": float("inf")}
+    for _ in range(repeats):
+        for name, fn in (("before", before), ("now", now)):
+            start = time.process_time()
+            kept = sum(fn(f) for f in frames)
+            best[name] = min(best[name], (time.process_time() - start) / len(frames))
+            out[f"{name}_bytes_per_frame"] = kept / len(frames)
+    for name, value in best.items():
+        out[f"{name}_ms"] = value * 1e3
+    return out
+
+
 def print_tracking(label: str, row: dict[str, float]) -> None:
     print(f"{label}: {int(row['frames'])} frames in order, {row['tracked_share']:.0%} tracked in the window")
     for name in ("tracker", "detect_led", "before_issue15"):
@@ -225,6 +253,12 @@ def main() -> None:
         row = tracking_figures(frames, truth_uv, visible, args.repeats)
         results["tracking"]["recording"] = {"path": str(args.recording), **row}  # type: ignore[index]
         print_tracking(f"recording {args.recording.name}", row)
+        kept = image_path_figures(frames, args.repeats)
+        results["image_path"] = kept
+        print(
+            f"crop + thumbnail: before issue 15 {kept['before_ms']:.3f} ms, {kept['before_bytes_per_frame']:.0f} B "
+            f"kept per frame; now {kept['now_ms']:.3f} ms, {kept['now_bytes_per_frame']:.0f} B"
+        )
     del frames
     if args.skip_single:
         write_json_atomic(RESULTS.with_name("detect_tracking.json"), results)

@@ -25,6 +25,7 @@ THUMBNAIL_SCALE = 0.125  # the whole frame, downscaled (640x480 -> 80x60, about 
 # of red at this size, which 4:2:0 chroma would smear): about 1.2 kB a frame at 80x60, 0.7 levels mean error.
 THUMBNAIL_JPEG_QUALITY = 95
 _JPEG_MAGIC = b"\xff\xd8"
+THUMBNAIL_ROW_STEP = 2  # thumbnails average every 2nd row of the frame (see thumbnail_from_image)
 
 
 def crop_origin(width: int, height: int, u_px: float, v_px: float, size_px: int = CROP_PX) -> tuple[int, int]:
@@ -58,10 +59,15 @@ def crop_from_image(rgb: np.ndarray, u_px: float, v_px: float, size_px: int = CR
 
 def thumbnail_from_image(rgb: np.ndarray, scale: float = THUMBNAIL_SCALE) -> np.ndarray:
     """The whole frame downscaled by ``scale`` (area averaging, so a small bright LED stays visible), RGB;
-    a HxW mono frame is downscaled first and only the small result gets three channels."""
+    a HxW mono frame is downscaled first and only the small result gets three channels.
+
+    Averaged over every THUMBNAIL_ROW_STEP-th row only when each thumbnail row still covers several of
+    them (OpenCV reads the strided rows in place: half the pixels, half the time; for the display the
+    difference is noise)."""
     height, width = rgb.shape[:2]
     size = (max(1, round(width * scale)), max(1, round(height * scale)))
-    small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    rows = rgb[::THUMBNAIL_ROW_STEP] if height >= 4 * THUMBNAIL_ROW_STEP * size[1] else rgb
+    small = cv2.resize(rows, size, interpolation=cv2.INTER_AREA)
     return cv2.cvtColor(small, cv2.COLOR_GRAY2RGB) if small.ndim == 2 else small
 
 
