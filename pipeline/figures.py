@@ -320,8 +320,9 @@ def timeline_svg(
     ``t_s`` seconds from the recording's first frame, sorted; ``dwell`` bool per frame.
     """
     edges = _frame_edges(t_s) if t_s.size else np.zeros(2)
-    if edges[-1] <= edges[0]:
-        edges = np.array([edges[0] - 0.5, edges[0] + 0.5])
+    tlim = (float(edges[0]), float(edges[-1]))
+    if not tlim[1] > tlim[0]:  # every frame at one stamp: a second around it (the strip's runs have no width)
+        tlim = (tlim[0] - 0.5, tlim[0] + 0.5)
     present = list(dict.fromkeys(status.tolist()))
     entries = [LegendEntry(f"{n} ({int(np.count_nonzero(status == n))})", status_colour(n)) for n in present]
     canvas = Canvas(WIDTH_PX, 1)
@@ -336,7 +337,7 @@ def timeline_svg(
     strip_top = below + 6
     strip = canvas.axes(
         (left, strip_top, right - left, 34),
-        (float(edges[0]), float(edges[-1])),
+        tlim,
         (0.0, 1.0),
         xticks=np.zeros(0),
         yticks=np.zeros(0),
@@ -354,7 +355,7 @@ def timeline_svg(
     main_top = strip_top + 34 + 8
     ax = canvas.axes(
         (left, main_top, right - left, 160),
-        (float(edges[0]), float(edges[-1])),
+        tlim,
         (0.0, upper),
         ylabel="RMSE (mm)",
         xlabel="time since the first frame (s); grey: arm dwelling, white: moving; dashed: gate",
