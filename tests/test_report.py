@@ -639,6 +639,22 @@ def test_charts_are_self_contained_svg_that_carry_the_data(dataset, full_page) -
     assert accepted and "joint_6 CONSTANT" in _texts(charts["joint histograms over accepted frames"])
 
 
+def test_charts_stay_valid_svg_on_degenerate_data() -> None:
+    for frames, change in ((1, "none"), (2, "one stamp"), (5, "no rmse"), (30, "one position")):
+        samples = fake_samples({"r": frames, "q": max(1, frames // 2)}, seed=frames)
+        if change == "one stamp":
+            samples["stamp_ns"] = samples["stamp_ns"].iloc[0]
+        elif change == "no rmse":
+            samples["rmse"] = np.nan
+        elif change == "one position":
+            samples[["end_effector_x", "end_effector_y", "end_effector_z"]] = 0.25
+        page = build_report(samples, fake_summary(samples))
+        for data in re.findall(r'src="data:image/svg\+xml;base64,([^"]+)"', page):
+            svg = base64.b64decode(data)
+            ElementTree.fromstring(svg)
+            assert b"nan" not in svg and b"inf" not in svg, change
+
+
 def test_scatter_points_beyond_the_cap_are_an_even_deterministic_selection() -> None:
     from pipeline.figures import MAX_POINTS, STATUS_COLOURS, workspace_svg
 
