@@ -2,12 +2,16 @@
 
 A network alone lands a few millimetres from the requested pose, and on the wrong IK branch for many
 poses (elbow or wrist flipped, joint 1 at its +-2.6 rad limit behind the base); local steps from a guess on
-the wrong branch stop at a joint limit centimetres away. ``RefinedIk`` therefore refines ``1 + K``
-candidates per pose in one batched pass: the network's guess plus ``K`` fixed joint configurations spread
-over the joint box (``workspace_seeds``), and returns per pose the candidate with the smallest weighted pose
-error. All of it is plain tensor ops, so it is part of the exported graph (input [N, 6] pose -> [N, 6]
-joints, as CONTRACT says); the step loop is an ONNX ``Loop`` (a TorchScript function), so the graph's
-size and the export time do not grow with the number of steps.
+the wrong branch stop at a joint limit centimetres away. ``RefinedIk`` therefore refines the network's guess
+and, for the poses that guess does not reach, ``K`` fixed joint configurations spread over the joint box
+(``workspace_seeds``) in one batched pass, and returns per pose the candidate with the smallest weighted
+pose error. Each seed's joint 1 is first turned so that its flange (link 6's origin) lies at the target
+flange's azimuth about joint 1's axis (exact for any arm: turning joint 1 turns the flange about that
+axis), which halves the share of poses no seed reaches. All of it is plain tensor ops, so it is part of
+the exported graph (input [N, 6] pose -> [N, 6] joints, as CONTRACT says); each step loop is an ONNX
+``Loop`` (a TorchScript function), so the graph's size and the export time do not grow with the steps,
+and the seeds run on a compacted sub-batch (NonZero / Gather / ScatterND), so a batch of poses the
+guess reaches costs one candidate per pose.
 
 One step, for the 6x6 geometric Jacobian ``J`` (rows: position in m, orientation in rad times
 ``rotation_weight_m``) and the pose error ``e`` (position difference; orientation as
@@ -296,8 +300,9 @@ class DlsRefiner(nn.Module):
 
 
 class RefinedIk(nn.Module):
-    """pose [N, 6] -> joints [N, 6] (what ik.onnx holds): the IK network's guess and the fixed ``seeds``
-    [K, 6], each refined by ``DlsRefiner``; per pose the candidate with the smallest weighted pose error
+    """pose [N, 6] -> joints [N, 6] (what ik.onnx holds): the IK network's guess refined by ``DlsRefiner``;
+    where that leaves a pose more than ``sqrt(TIE_M2)`` off, the fixed ``seeds`` [K, 6] (joint 1 aligned,
+    see the module doc) are refined too and the candidate with the smallest weighted pose error is kept
     (the first of equals, the network's guess before the seeds: see ``TIE_M2``)."""
 
     def __init__(
@@ -324,28 +329,36 @@ class RefinedIk(nn.Module):
     def config(self):  # the network's NetConfig (cards read it)
         return self.net.config
 
-    def forward(self, pose: torch.Tensor) -> torch.Tensor:
-        guess = self.net(pose)
-        k = self.n_candidates
-        if k == 1:
-            return self.refiner(pose, guess)
-        zeros = 0.0 * guess[:, None, 0:1]  # [N, 1, 1]: broadcasts the fixed seeds over the (dynamic) batch
-        seeds = self.seeds.to(guess.dtype)[None, :, :] + zeros
+    def _best_of_seeds(self, pose: torch.Tensor, q0: torch.Tensor, cost0: torch.Tensor) -> torch.Tensor:
+        """Per pose [M] the best of the refined guess (q0, cost0) and the refined seeds (see the class doc)."""
+        k = self.n_candidates - 1
+        zeros = 0.0 * q0[:, None, 0:1]  # [M, 1, 1]: broadcasts the fixed seeds over the (dynamic) batch
+        seeds = self.seeds.to(q0.dtype)[None, :, :] + zeros
         if self.align_joint1:  # joint 1 of each seed turned so that its flange lies at the target's azimuth
             azimuth = self.refiner.flange_azimuth(pose[:, 0:3], rotation_from_rpy(pose[:, 3:6]))
-            q1 = azimuth[:, None] - self.seed_azimuth.to(guess.dtype)[None, :]
+            q1 = azimuth[:, None] - self.seed_azimuth.to(q0.dtype)[None, :]
             q1 = q1 - 2.0 * torch.pi * torch.round(q1 / (2.0 * torch.pi))  # [-pi, pi], then a turn into the limits
             lower, upper = self.refiner.lower.to(q1.dtype)[0], self.refiner.upper.to(q1.dtype)[0]
             q1 = torch.where(q1 > upper, q1 - 2.0 * torch.pi, q1)
             q1 = torch.where(q1 < lower, q1 + 2.0 * torch.pi, q1)
             seeds = torch.cat([q1[:, :, None], seeds[:, :, 1:]], dim=2)
-        candidates = torch.cat([guess[:, None, :], seeds], dim=1)
         poses = (pose[:, None, :] + zeros).expand(-1, k, -1)
-        q, cost = self.refiner.solve(poses.reshape(-1, 6), candidates.reshape(-1, 6))
-        q, cost = q.reshape(-1, k, 6), cost.reshape(-1, k)
+        q, cost = self.refiner.solve(poses.reshape(-1, 6), seeds.reshape(-1, 6))
+        q = torch.cat([q0[:, None, :], q.reshape(-1, k, 6)], dim=1)
+        cost = torch.cat([cost0, cost.reshape(-1, k)], dim=1)
         # the first candidate within TIE_M2 of the smallest error: exact ties (two seeds on one solution,
         # or two solutions) then go by index, not by the last bits of rounding, so torch and onnxruntime agree
         near = (cost <= cost.min(dim=1, keepdim=True)[0] + TIE_M2).to(q.dtype)
-        best = torch.argmax(near, dim=1, keepdim=True)  # [N, 1]: argmax gives the first maximum
-        onehot = (torch.arange(k, device=pose.device)[None, :] == best).to(q.dtype)
+        best = torch.argmax(near, dim=1, keepdim=True)  # [M, 1]: argmax gives the first maximum
+        onehot = (torch.arange(k + 1, device=pose.device)[None, :] == best).to(q.dtype)
         return (q * onehot[:, :, None]).sum(dim=1)
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        """The guess is refined first; only the poses it leaves more than sqrt(TIE_M2) off (weighted) are
+        refined from the seeds too, as one compacted sub-batch (NonZero, Gather, ScatterND in the graph)."""
+        q0, cost0 = self.refiner.solve(pose, self.net(pose))
+        if self.n_candidates == 1:
+            return q0
+        rows = torch.nonzero(cost0[:, 0] > TIE_M2).reshape(-1)  # [M] poses the guess did not reach
+        q_rows = self._best_of_seeds(pose.index_select(0, rows), q0.index_select(0, rows), cost0.index_select(0, rows))
+        return q0.index_put((rows,), q_rows)

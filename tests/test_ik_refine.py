@@ -13,7 +13,7 @@ import torch
 from pipeline.calibrate_synthetic import scaled_errors
 from pipeline.evaluate import geodesic_error_deg, position_error_mm
 from pipeline.export import Float64Inside, export_onnx, run_onnx
-from pipeline.ik_refine import DlsRefiner, RefinedIk, spd_solve, workspace_seeds
+from pipeline.ik_refine import TIE_M2, DlsRefiner, RefinedIk, spd_solve, workspace_seeds
 from pipeline.kinematics import forward_pose, tool2world
 from pipeline.models import IkNet, NetConfig, ik_features_numpy, safe_scale
 from pipeline.robot import load_robot
@@ -147,7 +147,7 @@ def test_joint_1_alignment_is_what_makes_few_seeds_enough(robot):
     assert fails[True] <= 0.6 * fails[False], fails  # measured 4.0 % vs 10 %
 
 
-def test_exported_onnx_matches_torch_and_holds_one_loop(robot, tmp_path):
+def test_exported_onnx_matches_torch_and_holds_the_steps_as_loops(robot, tmp_path):
     _, pose = _workspace(robot, 100, 4)
     net = _untrained_net(robot, pose)
     sizes = {}
@@ -155,7 +155,7 @@ def test_exported_onnx_matches_torch_and_holds_one_loop(robot, tmp_path):
         model = RefinedIk(net, DlsRefiner(robot, steps), workspace_seeds(robot, 16)).eval()
         path = export_onnx(model, tmp_path / f"ik{steps}.onnx", "pose", "joints")
         graph = onnx.load(path).graph
-        assert [n.op_type for n in graph.node].count("Loop") == 1
+        assert [n.op_type for n in graph.node].count("Loop") == 2  # the guess's steps, the seeds' steps
         sizes[steps] = (len(graph.node), path.stat().st_size)
         got = run_onnx(path, pose)
         with torch.no_grad():
@@ -167,3 +167,22 @@ def test_exported_onnx_matches_torch_and_holds_one_loop(robot, tmp_path):
     assert abs(sizes[2][0] - sizes[16][0]) <= 2 and abs(sizes[2][1] - sizes[16][1]) < 1000, sizes
     reached = forward_pose(robot, got)
     assert np.percentile(position_error_mm(reached, pose), 95) < 1e-3  # float32 output: ~1e-4 mm
+
+
+def test_seeds_run_only_for_the_poses_the_guess_misses(robot, tmp_path):
+    """The seeds' sub-batch may be empty (every guess converged) or one pose: ONNX still matches torch."""
+    _, pose = _workspace(robot, 200, 7)
+    net = _untrained_net(robot, pose)
+    model = RefinedIk(net, DlsRefiner(robot), workspace_seeds(robot, 16)).eval()
+    with torch.no_grad():
+        _, cost = model.refiner.solve(torch.as_tensor(pose), net.double()(torch.as_tensor(pose)))
+    net.float()
+    reached_by_guess = cost.numpy()[:, 0] <= TIE_M2
+    assert 10 < reached_by_guess.sum() < 190
+    path = export_onnx(model, tmp_path / "ik.onnx", "pose", "joints")
+    for rows in (reached_by_guess, ~reached_by_guess, np.arange(200) == np.argmin(reached_by_guess)):
+        with torch.no_grad():
+            expected = Float64Inside(model)(torch.as_tensor(pose[rows], dtype=torch.float32)).numpy()
+        got = run_onnx(path, pose[rows])
+        assert got.shape == (rows.sum(), 6) and np.abs(got - expected).max() < 1e-5
+        assert np.percentile(position_error_mm(forward_pose(robot, got), pose[rows]), 90) < 1e-3
