@@ -5,7 +5,9 @@ split Parquet files. Both architectures are trained by ``train_models`` (CPU, ``
 scored by ``evaluate_models`` through onnxruntime on the test split. Targets:
 
 - FK: median position error <= 1 mm, p95 <= 3 mm, median orientation error <= 0.5 deg;
-- IK: median position error of FK(IK(pose)) <= 5 mm;
+- IK (ik.onnx: the network plus the refinement from its guess and the fixed seeds, pipeline.ik_refine):
+  FK(IK(pose)) position error median <= 0.1 mm and p95 <= 1 mm (issue 11; the network alone was held to a
+  5 mm median before the refinement);
 - training of each network within 10 minutes.
 
 Prints a table with the seed/default error ratios and writes bench/results/models.json.
@@ -38,7 +40,8 @@ TARGETS = {
     "fk_position_median_mm": 1.0,
     "fk_position_p95_mm": 3.0,
     "fk_orientation_median_deg": 0.5,
-    "ik_fk_of_ik_position_median_mm": 5.0,
+    "ik_fk_of_ik_position_median_mm": 0.1,
+    "ik_fk_of_ik_position_p95_mm": 1.0,
     "train_seconds_each": 600.0,
 }
 
@@ -128,6 +131,7 @@ def main() -> int:
         "fk_orientation_median_deg": default["fk_orientation_median_deg"] <= TARGETS["fk_orientation_median_deg"],
         "ik_fk_of_ik_position_median_mm": default["ik_fk_of_ik_position_median_mm"]
         <= TARGETS["ik_fk_of_ik_position_median_mm"],
+        "ik_fk_of_ik_position_p95_mm": default["ik_fk_of_ik_position_p95_mm"] <= TARGETS["ik_fk_of_ik_position_p95_mm"],
         "train_seconds_each": longest <= TARGETS["train_seconds_each"],
     }
     result = {
