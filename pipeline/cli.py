@@ -9,7 +9,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 
@@ -424,7 +424,49 @@ def export_foxglove_cmd(
 def main(argv: list[str] | None = None) -> None:
     """Console entry point. Exit status: 0 done; 2 usage errors (click's own message) and bad input
     (PipelineError: one line); 130 interrupted; 1 anything unforeseen (one line; ``-v`` or ARMPIPE_DEBUG=1 adds
-    the traceback). Commands may end with other codes of their own (``run``: 4 when no recording was usable)."""
+    the traceback). Commands may end with other codes of their own (``run``: 4 when no recording was usable).
+
+    Called by a program's main module (the ``armpipe`` script, ``python -m pipeline.cli``, ``python -c``), the
+    process ends through :func:`exit_without_teardown`; called from other code (tests), it raises SystemExit.
+    """
+    top_level = sys._getframe(1).f_globals.get("__name__") == "__main__"
+    try:
+        _main(argv)
+    except SystemExit as done:
+        if top_level:
+            exit_without_teardown(done.code)
+        raise
+
+
+def exit_without_teardown(code: object) -> NoReturn:
+    """End the process as ``sys.exit(code)`` would, less the interpreter's teardown.
+
+    Everything of a normal exit that is seen outside the process still happens, in the same order: threads are
+    joined (concurrent.futures' exit hooks included), atexit handlers run (multiprocessing's, logging's), the
+    standard streams are flushed. Skipped is only the freeing of every module and object one by one (pandas,
+    pyarrow, matplotlib, the decoded frames): 0.2-0.9 s of every command, for memory the system takes back at
+    once.
+    """
+    import atexit
+    import contextlib
+    import threading
+
+    status = 0 if code is None else code if isinstance(code, int) else 1
+    if not isinstance(code, int | None):
+        print(code, file=sys.stderr)  # what sys.exit does with a message
+    try:
+        shutdown = getattr(threading, "_shutdown", None)  # what the interpreter calls first at exit
+        if shutdown is not None:
+            shutdown()
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing more can be said
+                stream.flush()
+        os._exit(status)
+
+
+def _main(argv: list[str] | None) -> None:
     try:
         from pipeline.orchestrate import install_signal_handlers
 

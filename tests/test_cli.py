@@ -210,3 +210,34 @@ def test_run_imports_only_what_it_uses(short_recording, tmp_path):
     unwanted = sorted(m for m in imported if any(m == p or m.startswith(p + ".") for p in NOT_ON_THE_RUN_PATH))
     assert unwanted == [], unwanted
     assert (out / "qa" / "report.html").is_file()
+
+
+def test_the_command_ends_without_the_interpreters_teardown_but_with_all_a_normal_exit_does(tmp_path):
+    """Threads joined, atexit handlers run, buffered output flushed, the exit code kept; only the freeing of
+    every object (an object's ``__del__`` at teardown) is skipped. From other code, main raises SystemExit."""
+    script = (
+        "import atexit, sys, threading, time\n"
+        "from pathlib import Path\n"
+        f"out = Path({str(tmp_path)!r})\n"
+        "atexit.register(lambda: (out / 'atexit').write_text('ran'))\n"
+        "threading.Thread(target=lambda: (time.sleep(0.3), (out / 'thread').write_text('joined'))).start()\n"
+        "class Freed:\n"
+        "    def __del__(self):\n"
+        "        (out / 'teardown').write_text('freed')\n"
+        "kept = Freed()\n"
+        "sys.stdout.write('x' * 100000)\n"
+        "from pipeline.cli import main\n"
+        "main(sys.argv[1:])\n"
+        "(out / 'after').write_text('not reached')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", script, "--version"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and res.stdout == "x" * 100000 + "armpipe 0.1.0\n", res.stderr
+    assert (tmp_path / "thread").is_file() and (tmp_path / "atexit").is_file()
+    assert not (tmp_path / "after").exists() and not (tmp_path / "teardown").exists()
+    res = subprocess.run([sys.executable, "-c", script, "inspect", tmp_path / "none.mcap"], capture_output=True,
+                         text=True, timeout=60)  # fmt: skip
+    assert res.returncode == 2 and "armpipe: error:" in res.stderr
+    (tmp_path / "caller.py").write_text("from pipeline.cli import main\ndef run():\n    main(['--version'])\n")
+    called = "import caller\ntry:\n    caller.run()\nexcept SystemExit as e:\n    print('raised', e.code)\n"
+    res = subprocess.run([sys.executable, "-c", called], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert res.stdout.endswith("raised 0\n"), res.stdout
