@@ -1,12 +1,13 @@
 """End-to-end calibration on rendered simulated recordings.
 
     python bench/e2e_calibrate.py [OUT_DIR] [--seeds N] [--duration S] [--small] [--motion clean|default]
-                                  [--statuses] [--factors]
+                                  [--fmt FMT] [--statuses] [--factors]
 
 ``--seeds N`` sessions (seeds 40, 41, ...; default 2) of ``--duration`` s (default 30; ``--small``: 320x240
-instead of 640x480), a 30 ms camera clock offset and a /tf_static 4 mm / 0.5 deg off, go through ingest, sync
-and locate and the calibration (one fit, one offset per recording); it prints each recording's offset and its
-error against the simulator's truth, the camera pose error and the held-out residuals before and after.
+instead of 640x480; ``--fmt``: mcap or another format of pipeline.simulate), a 30 ms camera clock offset and a
+/tf_static 4 mm / 0.5 deg off, go through ingest, sync and locate and the calibration (one fit, one offset per
+recording); it prints each recording's offset and its error against the simulator's truth, the camera pose
+error and the held-out residuals before and after.
 
 ``--motion clean`` (the default) is an arm that does what its encoders report: a perturbed DH, no gravity sag,
 no servo wiggle, ringing or lag (the bench's and the target's premise). ``--motion default`` is the simulator's
@@ -41,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 TRUE_OFFSET_S = 0.030
+SUFFIX = {"mcap": ".mcap", "mcap-ros1": ".mcap", "bag": ".bag"}  # rosbag2 and rosbag2-mcap: a folder
 
 
 def _arguments() -> Any:
@@ -52,12 +54,13 @@ def _arguments() -> Any:
     parser.add_argument("--duration", type=float, default=30.0, help="seconds per session")
     parser.add_argument("--small", action="store_true", help="320x240 instead of 640x480")
     parser.add_argument("--motion", choices=("clean", "default"), default="clean", help="the arm's physics")
+    parser.add_argument("--fmt", default="mcap", help="recording format (pipeline.simulate: mcap, bag, rosbag2, ...)")
     parser.add_argument("--factors", action="store_true", help="offsets from the true LED; detection/depth lag")
     parser.add_argument("--statuses", action="store_true", help="statuses and joints against the truth")
     return parser.parse_args()
 
 
-def session_config(seed: int, duration_s: float, small: bool, motion: str) -> Any:
+def session_config(seed: int, duration_s: float, small: bool, motion: str, fmt: str = "mcap") -> Any:
     from pipeline.simulate.motion import MotionConfig
     from pipeline.simulate.session import SimConfig
 
@@ -71,6 +74,7 @@ def session_config(seed: int, duration_s: float, small: bool, motion: str) -> An
     return SimConfig(
         duration_s=duration_s,
         seed=seed,
+        fmt=fmt,
         camera_time_offset_s=TRUE_OFFSET_S,
         tf_static_error_xyz=(0.003, -0.002, 0.003),
         tf_static_error_rpy=(0.004, -0.006, 0.005),
@@ -94,9 +98,9 @@ def main() -> None:
     start = time.perf_counter()
     configs, recordings = [], []
     for k in range(n_seeds):
-        config = session_config(40 + k, duration_s, small, motion)
-        tag = f"{motion}_{duration_s:g}s{'_small' if small else ''}"
-        path = out / f"rec{k}_{tag}.mcap"
+        config = session_config(40 + k, duration_s, small, motion, args.fmt)
+        tag = f"{motion}_{duration_s:g}s{'_small' if small else ''}{'' if args.fmt == 'mcap' else '_' + args.fmt}"
+        path = out / f"rec{k}_{tag}{SUFFIX.get(args.fmt, '')}"
         if not path.exists():
             simulate_session(path, config)
         configs.append(config)
