@@ -703,6 +703,10 @@ def test_compiled_templates_are_cached_and_a_damaged_cache_only_means_compiling(
         page_module._environment.cache_clear()
         assert build_report(samples, summary) == expected
         assert all(path.read_bytes()[:2] == b"j2" for path in cached)  # compiled again and rewritten
+        (tmp_path / "armpipe" / "templates").chmod(0o777)  # writable by others: not trusted, not used
+        page_module._environment.cache_clear()
+        assert page_module._template_cache() is None
+        assert build_report(samples, summary) == expected
         blocked = tmp_path / "not-a-directory"
         blocked.write_text("")
         monkeypatch.setenv("XDG_CACHE_HOME", str(blocked))

@@ -139,8 +139,11 @@ def _template_cache() -> jinja2.BytecodeCache | None:
     directory = Path(base) / "armpipe" / "templates"
     try:
         directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        info = directory.stat()
         if not os.access(directory, os.W_OK | os.X_OK):
             return None
+        if hasattr(os, "getuid") and (info.st_uid != os.getuid() or info.st_mode & 0o022):
+            return None  # someone else could plant code there: compile every time instead
     except OSError:
         return None
     return _TemplateCache(str(directory))
