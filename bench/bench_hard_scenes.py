@@ -157,6 +157,15 @@ def cost_figures(seed: int, duration_s: float, repeats: int) -> dict[str, float]
     }
 
 
+def _finite(value: object) -> object:
+    """The figures with NaN (a figure without frames, e.g. no rmse_above_gate frame on these seeds) as null."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6])
@@ -201,7 +210,7 @@ def main() -> None:
         figures["full_frame_search"] = full  # type: ignore[assignment]
     figures["seeds"] = args.seeds  # type: ignore[assignment]
     figures["duration_s"] = args.duration
-    write_json_atomic(RESULTS, figures)
+    write_json_atomic(RESULTS, _finite(figures))
     print(f"wrote {RESULTS.relative_to(ROOT)} in {time.time() - start:.0f} s")
 
 
