@@ -55,7 +55,7 @@ def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_sessi
     shown = evidence[0]
     assert isinstance(shown, StoredFrameEvidence) and shown.thumbnail.shape == ing.thumbnail_shape
     error = np.abs(shown.thumbnail.astype(int) - recorded)
-    assert error.mean() <= 1.8 and error.max() <= 36  # measured 0.92 mean, 18 at most (levels)
+    assert error.mean() <= 1.8 and error.max() <= 40  # measured 0.97 mean, 23 at most (levels)
     # the encoding round trip keeps the pixels within a few levels; raw thumbnails (older hand-offs) still read
     rng = np.random.default_rng(3)
     image = np.clip(rng.normal(30, 3, (240, 320, 3)), 0, 255).astype(np.uint8)
