@@ -7,7 +7,8 @@ Run:
         /tmp/armpipe-bench/bench-short-30s-*.mcap [--baseline /path/to/other/checkout]
 
 Prints seconds per build (best of 2) and the ratios 10k / target and 100k / 1k; with ``--recordings``, the
-report stage's seconds per recording (best of ``--repeats`` runs, each a fresh process with ``--skip-train``),
+report stage's wall seconds (its log line) and CPU seconds per recording (best of ``--repeats`` runs, each a
+fresh process with ``--skip-train``),
 and with ``--baseline`` the same for another checkout's ``pipeline`` package (e.g. ``git archive`` of an older
 commit unpacked somewhere), run alternately with this one so both see the same machine load. The load average
 is printed with each figure: the machine is shared.
@@ -29,6 +30,23 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 TARGET_S = 3.0
 STAGE = re.compile(r"pipeline\.orchestrate: report: ([0-9.]+) s")
+CPU = re.compile(r"report_speed: report cpu ([0-9.]+) s")
+# The command: armpipe's CLI, with the report stage's function wrapped to print the CPU seconds it used (on a
+# shared machine the wall time also counts waiting for a core; the CPU time mostly does not).
+RUNNER = """
+import sys, time
+import pipeline.orchestrate as o
+inner = o.write_qa
+def write_qa(*a, **k):
+    start = time.process_time()
+    try:
+        return inner(*a, **k)
+    finally:
+        print(f"report_speed: report cpu {time.process_time() - start:.3f} s", file=sys.stderr)
+o.write_qa = write_qa
+from pipeline.cli import main
+main()
+"""
 
 
 def seconds_to_build(rows: int, repeats: int = 2) -> float:
@@ -52,20 +70,20 @@ def load() -> str:
     return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
-def stage_seconds(recording: Path, checkout: Path | None) -> float:
-    """The report stage of one ``armpipe -v run REC --skip-train`` in a fresh process (``checkout``: run that
-    tree's ``pipeline`` package with its own params.yaml instead of this one's)."""
+def stage_seconds(recording: Path, checkout: Path | None) -> tuple[float, float]:
+    """Wall and CPU seconds of the report stage of one ``armpipe -v run REC --skip-train`` in a fresh process
+    (``checkout``: run that tree's ``pipeline`` package with its own params.yaml instead of this one's)."""
     env = dict(os.environ)
     if checkout is not None:
         env["PYTHONPATH"] = str(checkout)
     with tempfile.TemporaryDirectory(prefix="report-speed-") as out:
-        command = [sys.executable, "-c", "from pipeline.cli import main; main()", "-v", "run", str(recording)]
+        command = [sys.executable, "-c", RUNNER, "-v", "run", str(recording)]
         command += ["--params", str((checkout or ROOT) / "params.yaml"), "--out", out, "--skip-train"]
         proc = subprocess.run(command, capture_output=True, text=True, env=env, cwd=checkout or ROOT, check=False)
-    found = STAGE.search(proc.stdout + proc.stderr)
-    if proc.returncode != 0 or found is None:
+    found, cpu = STAGE.search(proc.stdout + proc.stderr), CPU.search(proc.stderr)
+    if proc.returncode != 0 or found is None or cpu is None:
         raise SystemExit(f"{recording}: armpipe run failed (exit {proc.returncode}): {proc.stderr[-400:]}")
-    return float(found.group(1))
+    return float(found.group(1)), float(cpu.group(1))
 
 
 def main() -> None:
@@ -86,12 +104,17 @@ def main() -> None:
     if args.baseline is not None:
         trees.append((f"baseline {args.baseline}", args.baseline.resolve()))
     for recording in args.recordings:
-        best = {name: float("inf") for name, _ in trees}
+        wall = {name: float("inf") for name, _ in trees}
+        cpu = dict(wall)
         for _ in range(args.repeats):
             for name, tree in trees:
-                best[name] = min(best[name], stage_seconds(recording, tree))
+                w, c = stage_seconds(recording, tree)
+                wall[name], cpu[name] = min(wall[name], w), min(cpu[name], c)
         for name, _ in trees:
-            print(f"report stage, {recording.name}, {name}: {best[name]:.2f} s (best of {args.repeats}; {load()})")
+            print(
+                f"report stage, {recording.name}, {name}: {wall[name]:.2f} s wall, {cpu[name]:.2f} s CPU "
+                f"(best of {args.repeats}; {load()})"
+            )
 
 
 if __name__ == "__main__":
