@@ -8,7 +8,8 @@ Observations come from the simulator's motion and kinematics (pipeline.calibrate
 a true 30 ms camera clock offset, a /tf_static 4 mm / 0.5 deg off the true camera, 12-bit encoders, depth
 noise (0.3 mm lateral, 1 mm along the optical axis) and 10 % wrong detections (2-20 cm off). Prints every
 figure against its target; ``--ik`` also trains a small IK network on synthetic splits and scores ik.onnx
-(network + refinement steps) over the reachable workspace.
+(network + the multi-start refinement of pipeline.ik_refine) over the reachable workspace
+(bench/bench_ik.py gives the before/after table with onnxruntime times).
 """
 
 from __future__ import annotations
