@@ -1,8 +1,9 @@
 """A small SVG plotting layer for the QA report: axes, nice ticks, grid, points, steps, bars, lines, legends.
 
-Why not matplotlib: the report draws about a dozen simple charts, and matplotlib spent ~0.3 s importing and
-0.2-1.5 s per figure drawing and PNG-encoding them (72 % of the report stage). Writing the SVG text straight
-from numpy takes a few milliseconds per figure, and the browser draws it sharp at any zoom.
+Why not matplotlib: the report draws about a dozen simple charts, and with matplotlib the report stage took
+7.7 CPU-seconds whatever the recording's length, 72 % of it drawing and PNG-encoding figures (README, "How
+fast"). Writing the SVG text straight from numpy takes milliseconds per figure, and the browser draws it sharp
+at any zoom.
 
 Everything is deterministic: coordinates are printed with one decimal, ids are counters, nothing depends on
 the clock, the machine or the installed fonts (the browser picks the font; layout uses a fixed estimate of
