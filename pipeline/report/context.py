@@ -82,16 +82,6 @@ class Context:
             self._trajectory_codes = ids.fillna(0).to_numpy(dtype=np.int64), present
         return self._trajectory_codes
 
-    def trajectory_ids(self) -> np.ndarray | None:
-        """trajectory_id per row as exact Python ints (None where missing): 63-bit hashes do not survive float64."""
-        codes = self.trajectory_codes()
-        if codes is None:
-            return None
-        values, present = codes
-        out = values.astype(object)
-        out[~present] = None
-        return out
-
     def trajectory_groups(self) -> TrajectoryGroups | None:
         """Rows with a trajectory_id grouped by (recording, trajectory_id), both sorted; computed once."""
         codes = self.trajectory_codes()
