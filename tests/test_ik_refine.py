@@ -186,3 +186,20 @@ def test_seeds_run_only_for_the_poses_the_guess_misses(robot, tmp_path):
         got = run_onnx(path, pose[rows])
         assert got.shape == (rows.sum(), 6) and np.abs(got - expected).max() < 1e-5
         assert np.percentile(position_error_mm(forward_pose(robot, got), pose[rows]), 90) < 1e-3
+
+
+def test_unreachable_and_singular_poses_give_finite_joints_within_the_limits(robot):
+    # 5 m away, at the shoulder, straight up on joint 1's axis (flange azimuth undefined), pitch at 90 deg
+    base = robot.base2world[0:3, 3]
+    odd = np.array(
+        [
+            [5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            np.r_[np.add(base, (0.0, 0.0, 0.12)), 0.0, 0.0, 0.0],
+            np.r_[np.add(base, (0.0, 0.0, 0.55)), 0.0, 0.0, 0.0],
+            np.r_[np.add(base, (0.1, 0.0, 0.2)), np.pi, np.pi / 2, -np.pi],
+        ]
+    )
+    model = RefinedIk(_untrained_net(robot, odd), DlsRefiner(robot), workspace_seeds(robot, 16)).double().eval()
+    with torch.no_grad():
+        out = model(torch.as_tensor(odd)).numpy()
+    assert np.isfinite(out).all() and ((out >= robot.lower) & (out <= robot.upper)).all()
