@@ -13,3 +13,7 @@ fi
 .venv/bin/pip install -q -c constraints.txt -e '.[dev]'
 # LeRobot (export lerobot and its test) beside the pinned torch: --no-deps installs, see the script.
 bash scripts/install_lerobot.sh
+# An editable install leaves armpipe's own modules uncompiled, and where PYTHONDONTWRITEBYTECODE is set (as on
+# these machines) every command would compile them again (about 0.1-0.3 s of each run's start-up). Compiled
+# here once; a module edited later is recompiled from its newer source as usual (timestamp-checked .pyc).
+.venv/bin/python -m compileall -q pipeline
