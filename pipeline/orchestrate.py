@@ -650,7 +650,9 @@ def dvc_ingest(paths: Sequence[Path], params: Params, out: Path) -> list[str]:
             initializer=_worker_init,
         )
         try:
-            done = list(pool.map(_ingest_one, *zip(*args, strict=True), [1] * len(args)))
+            with _workers_skip_main():  # map submits every recording: the workers are spawned here
+                pending = pool.map(_ingest_one, *zip(*args, strict=True), [1] * len(args))
+            done = list(pending)
         except BaseException:
             _stop_workers(pool)
             raise
