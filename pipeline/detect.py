@@ -183,17 +183,30 @@ def _bright_pixels(rgb: NDArray[np.uint8], floor: int, row_step: int = 1) -> NDA
     """
     height, width = rgb.shape[:2]
     flat = rgb.reshape(height, width * 3)  # a view for a frame or a window of one (rows may be strided)
-    if row_step > 1:
-        flat = flat[::row_step]
-    bright = cv2.findNonZero(cv2.threshold(flat, floor - 1, 255, cv2.THRESH_BINARY)[1])
+    return _pixels_of_bytes([_bright_bytes(flat[::row_step], floor, 0, 0, row_step)], width)
+
+
+def _bright_bytes(rows: NDArray[np.uint8], floor: int, col0: int, row0: int, row_step: int) -> NDArray[np.int64]:
+    """Frame byte positions (row, byte column) [N, 2] of the bytes >= ``floor`` in ``rows`` (a view of the
+    frame's HxW*3 bytes starting at byte column ``col0`` and row ``row0``, every ``row_step``-th row)."""
+    bright = cv2.findNonZero(cv2.threshold(rows, floor - 1, 255, cv2.THRESH_BINARY)[1])
     if bright is None:
+        return np.empty((0, 2), np.int64)
+    bright = bright.reshape(-1, 2).astype(np.int64)
+    return np.stack([bright[:, 1] * row_step + row0, bright[:, 0] + col0], axis=1)
+
+
+def _pixels_of_bytes(parts: list[NDArray[np.int64]], width: int) -> NDArray[np.int32]:
+    """(u, v) of the pixels all three of whose bytes are among ``parts`` (each row-major, no two sharing
+    a row), in the parts' order."""
+    both = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    if both.size == 0:
         return np.empty((0, 2), np.int32)
-    bright = bright.reshape(-1, 2)
-    pixel = bright[:, 1].astype(np.int64) * width + bright[:, 0] // 3  # row-major, non-decreasing
+    pixel = both[:, 0] * width + both[:, 1] // 3  # row-major within each part
     starts = np.flatnonzero(np.concatenate(([True], pixel[1:] != pixel[:-1])))
     counts = np.diff(np.append(starts, pixel.size))
     kept = pixel[starts[counts == 3]]
-    return np.stack([kept % width, (kept // width) * row_step], axis=1).astype(np.int32)
+    return np.stack([kept % width, kept // width], axis=1).astype(np.int32)
 
 
 def _core_floor(params: DetectParams) -> int:
@@ -249,14 +262,22 @@ def _tracked_candidates(
 ) -> list[tuple[int, int]]:
     """Candidates from every pixel of ``window`` and every TRACK_GLOBAL_ROW_STEP-th row outside it, ranked
     together as :func:`_candidates` ranks a full frame's: the window where the LED was gets the full
-    search, the rest of the frame a cheap one, so the choice between candidates stays global."""
+    search, the rest of the frame a cheap one, so the choice between candidates stays global.
+
+    One threshold pass over every TRACK_GLOBAL_ROW_STEP-th row of the frame, plus one over each of the
+    window's other rows, and the bytes grouped into pixels once."""
     floor = _core_floor(params)
     u0, v0, u1, v1 = window
-    inside = _bright_pixels(rgb[v0:v1, u0:u1], floor) + np.array([u0, v0], np.int32)
-    sparse = _bright_pixels(rgb, floor, TRACK_GLOBAL_ROW_STEP)
-    outside = ~((sparse[:, 0] >= u0) & (sparse[:, 0] < u1) & (sparse[:, 1] >= v0) & (sparse[:, 1] < v1))
+    height, width = rgb.shape[:2]
+    flat = rgb.reshape(height, width * 3)
+    step = TRACK_GLOBAL_ROW_STEP
+    parts = [_bright_bytes(flat[::step], floor, 0, 0, step)]
+    for offset in range(1, step):
+        first = v0 + (offset - v0) % step  # the window's rows with row % step == offset
+        if first < v1:
+            parts.append(_bright_bytes(flat[first:v1:step, 3 * u0 : 3 * u1], floor, 3 * u0, first, step))
     # (the order of the points does not matter: cell sums of integer coordinates are exact)
-    return _ranked_cells(rgb, np.concatenate([inside, sparse[outside]]))
+    return _ranked_cells(rgb, _pixels_of_bytes(parts, width))
 
 
 def _cut(image: NDArray, u: int, v: int, half: int) -> tuple[NDArray, int, int]:
