@@ -318,9 +318,10 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
     clock = _Clock()
     clock.wrap(ingest.msgs, "color_image", "decode")
     clock.wrap(ingest.msgs, "depth_image", "decode")
-    clock.wrap(ingest, "detect_led", "detect")
+    clock.wrap(ingest.LedTracker, "detect", "detect")  # a function set on the class: still a method
     clock.wrap(ingest, "crop_from_image", "crops")
     clock.wrap(ingest, "thumbnail_from_image", "crops")
+    clock.wrap(ingest, "encode_thumbnail", "crops")
     for name in ("sync_stage", "locate_stage", "gate_stage", "recording_summary", "frame_evidence"):
         clock.wrap(recording, name, "sync+gate")
 
