@@ -551,11 +551,11 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     metrics = None
     figures: list[Path] = []
     if not skip_train and (outcome.samples["split"] == "train").any():
-        from pipeline.evaluate import evaluate_models
-        from pipeline.train import train_models
-
-        stage("train")
+        stage("train")  # before the imports: torch's takes seconds, which the bar would show as the split's
         with timed("train"):
+            from pipeline.evaluate import evaluate_models
+            from pipeline.train import train_models
+
             train_models(out_dir / "splits", params, out_dir / "models")
         stage("evaluate")
         with timed("evaluate"):

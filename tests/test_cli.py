@@ -241,3 +241,29 @@ def test_the_command_ends_without_the_interpreters_teardown_but_with_all_a_norma
     called = "import caller\ntry:\n    caller.run()\nexcept SystemExit as e:\n    print('raised', e.code)\n"
     res = subprocess.run([sys.executable, "-c", called], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert res.stdout.endswith("raised 0\n"), res.stdout
+
+
+def test_the_readmes_main_command_trains_evaluates_and_reports(tmp_path):
+    """`armpipe run recordings/ --params P --out DIR` as the README's first line runs it (training included, with
+    2 epochs here), as a process: models, metrics and report written, and the -v log times every stage."""
+    import yaml
+
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["train"].update(epochs=2, ik_epochs=2)
+    params_file = tmp_path / "params.yaml"
+    params_file.write_text(yaml.safe_dump(params))
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "-v", "run", "recordings", "--params", params_file, "--out", out],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in ("samples.parquet", "metrics.json", "qa/report.html", "models/fk.onnx", "models/ik.onnx"):
+        assert (out / name).is_file(), name
+    stages = dict(re.findall(r"pipeline\.orchestrate: (split|train|evaluate|report): ([0-9.]+) s", proc.stderr))
+    assert set(stages) == {"split", "train", "evaluate", "report"}, proc.stderr[-3000:]
+    assert float(stages["split"]) < 2.0  # the split of 450 frames
+    assert set(json.loads((out / "metrics.json").read_text())) >= {"fk", "ik"}
