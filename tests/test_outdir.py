@@ -62,8 +62,9 @@ def test_a_second_run_into_a_locked_out_is_refused_and_a_dead_runs_lock_is_taken
     import socket
 
     (out / LOCK_NAME).write_text(f"{socket.gethostname()}:{dead.stdout.strip()}\n")
-    with out_dir_lock(out):
-        pass  # the killed run's lock did not block
+    with out_dir_lock(out) as lock:  # the killed run's lock did not block: it is this run's now
+        assert lock.read_text().strip() == f"{socket.gethostname()}:{os.getpid()}"
+    assert not (out / LOCK_NAME).exists()
 
 
 def test_cli_refuses_bad_out_in_one_line_exit_2_before_reading(tmp_path):
