@@ -35,7 +35,7 @@ from pipeline.evidence import (
     thumbnail_from_image,
 )
 from pipeline.params import REQUIRED_TOPIC_ROLES, SyncParams, TopicsParams
-from pipeline.readers import open_recording, recording_name
+from pipeline.readers import open_recording, recording_name, recording_size
 from pipeline.readers.readahead import READ_AHEAD, ReadAhead
 from pipeline.records import CameraModel, IngestResult, TransformEdge
 from pipeline.sync import DepthPairer
@@ -388,7 +388,7 @@ def ingest_recording(
     }
     inventory = {
         "format": fmt,
-        "size_bytes": _size_bytes(path),
+        "size_bytes": recording_size(path),
         "topics": [
             {"name": t.name, "type": t.msgtype, "count": int(t.count), "median_rate_hz": rates.get(t.name)}
             for t in sorted(topics.values(), key=lambda t: t.name)
@@ -427,12 +427,6 @@ def _median_rate_hz(stamps_ns: np.ndarray) -> float | None:
     """Median rate from header stamps (sorted, duplicates ignored); None with fewer than two distinct stamps."""
     steps = np.diff(np.unique(stamps_ns[stamps_ns > 0]))
     return float(1e9 / np.median(steps)) if steps.size else None
-
-
-def _size_bytes(path: Path) -> int:
-    if path.is_dir():
-        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    return path.stat().st_size
 
 
 def _frames_table(kept: _FrameColumns) -> pd.DataFrame:

@@ -24,7 +24,7 @@ import numpy as np
 from pipeline.errors import ConfigError, DecodeError
 from pipeline.messages import header_stamp_ns, image_to_array
 from pipeline.params import REQUIRED_TOPIC_ROLES, Params, params_from_dict
-from pipeline.readers import open_recording, recording_name
+from pipeline.readers import open_recording, recording_name, recording_size
 from pipeline.readers._base import NS_PER_S, Recording
 from pipeline.textsafe import safe_text
 
@@ -197,12 +197,6 @@ def _content_checks(
     return checks
 
 
-def _size_bytes(path: Path) -> int:
-    if path.is_dir():
-        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    return path.stat().st_size
-
-
 def _median_period_ns(times: np.ndarray) -> float | None:
     steps = np.diff(times)
     steps = steps[steps > 0]
@@ -351,7 +345,7 @@ def inspect_recording(path: str | Path, params: Params | None = None) -> dict[st
         "recording": recording_name(path),
         "path": str(path),
         "format": fmt,
-        "size_bytes": _size_bytes(path),
+        "size_bytes": recording_size(path),
         "truncated": truncated,
         "topics": topics,
         "problems": problems,

@@ -313,11 +313,12 @@ def _local_workers(n_recordings: int) -> int:
 
 
 def _recording_bytes(path: Path) -> int:
-    """A recording's size on disk (a rosbag2 directory: its files), the proxy for how long it takes."""
+    """A recording's size on disk, the proxy for how long it takes (0 when it cannot be read: its own
+    processing reports why)."""
+    from pipeline.readers import recording_size
+
     try:
-        if path.is_dir():
-            return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
-        return path.stat().st_size
+        return recording_size(path)
     except OSError:
         return 0
 

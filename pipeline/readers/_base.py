@@ -25,6 +25,7 @@ RawMessage = tuple[str, int, bytes | memoryview]  # (topic, log_time_ns, seriali
 TimedRaw = tuple[int, str, bytes | memoryview]
 
 NS_PER_S = 1_000_000_000
+METADATA = "metadata.yaml"  # a rosbag2 directory's index
 ZERO_SCAN_BLOCK = 1 << 20  # bytes read per step of the backwards pass over a zero tail
 # A record may end in a few zero bytes of its own (an lz4 frame's end mark is four), so the zero tail can
 # start a little before the last record written ends. A record that reaches further into the zeros than

@@ -7,11 +7,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from pipeline.errors import PipelineError, RecordingError
-from pipeline.readers._base import Damage, Recording, RecordingReader
+from pipeline.readers._base import METADATA, Damage, Recording, RecordingReader
 
 # Each format's reader is imported when a recording needs it: listing recordings (the parent of a batch) and
 # reading an MCAP file import neither rosbags' rosbag1/rosbag2 readers nor apsw (about 0.1-0.4 s of start-up).
-METADATA = "metadata.yaml"  # a rosbag2 directory's index (pipeline.readers._rosbag2.METADATA)
 RECORDING_SUFFIXES = (".mcap", ".bag")
 _HEAD_BYTES = 16
 
@@ -176,6 +175,14 @@ def find_recordings(paths: Sequence[str | Path]) -> list[Path]:
                 seen.add(key)
                 out.append(recording)
     return out
+
+
+def recording_size(path: str | Path) -> int:
+    """A recording's bytes on disk: a file's size, a rosbag2 directory's files summed. OSError as stat raises."""
+    path = Path(path)
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
 
 
 def recording_name(path: str | Path) -> str:

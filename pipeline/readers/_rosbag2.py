@@ -19,12 +19,11 @@ import yaml
 import zstandard
 
 from pipeline.errors import RecordingError
-from pipeline.readers._base import Channel, Damage, Recording, Source, TimedRaw, seconds
+from pipeline.readers._base import METADATA, Channel, Damage, Recording, Source, TimedRaw, seconds
 from pipeline.readers._mcap import McapSource
 from pipeline.readers._sqlite3 import Sqlite3Source
 from pipeline.readers._typestores import normalized_msgtype
 
-METADATA = "metadata.yaml"
 STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
     "sqlite3": ("rosbag2-sqlite3", Sqlite3Source),
     "mcap": ("rosbag2-mcap", McapSource),
