@@ -262,20 +262,10 @@ def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Ser
 # --- balance report and files ---------------------------------------------------------------------------
 
 
-_VOXEL_BITS = 21  # a voxel index of up to 2**20 per axis packs into one int64 (52 km at 5 cm)
-
-
-def _voxels(pos: np.ndarray, voxel_m: float) -> set[int] | set[tuple[int, int, int]]:
-    """The occupied voxels of the finite positions (only their number is used): packed into one integer
-    each when every index fits, else as index triples."""
+def _voxel_count(pos: np.ndarray, voxel_m: float) -> int:
+    """How many ``voxel_m`` voxels the finite positions occupy."""
     pos = pos[np.isfinite(pos).all(axis=1)]
-    index = np.floor(pos / voxel_m)
-    half = 1 << (_VOXEL_BITS - 1)
-    if len(index) and np.abs(index).max() >= half:
-        return {tuple(v) for v in index.astype(np.int64).tolist()}
-    shifted = index.astype(np.int64) + half
-    packed = (shifted[:, 0] << (2 * _VOXEL_BITS)) | (shifted[:, 1] << _VOXEL_BITS) | shifted[:, 2]
-    return set(pd.unique(packed).tolist())
+    return len(np.unique(np.floor(pos / voxel_m).astype(np.int64), axis=0)) if len(pos) else 0
 
 
 def _split_codes(split: pd.Series) -> np.ndarray:
@@ -308,7 +298,7 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
         tid_code = pd.factorize(pd.array(tid[keyed], dtype="Int64").to_numpy(dtype=np.int64))[0]
         pair[keyed] = pd.factorize(rec_code[keyed].astype(np.int64) * (int(tid_code.max()) + 1) + tid_code)[0]
     pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(float) if has_fk else np.zeros((len(samples), 0))
-    all_voxels = _voxels(pos[accepted], voxel_m) if has_fk else set()
+    all_voxels = _voxel_count(pos[accepted], voxel_m) if has_fk else 0
     per_split: dict[str, Any] = {}
     for k, name in enumerate(SPLITS):
         rows = split == k
@@ -326,9 +316,9 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
                 entry[f"{axis}_range_m"] = (
                     [float(finite[:, i].min()), float(finite[:, i].max())] if len(finite) else None
                 )
-            vox = _voxels(part, voxel_m)
-            entry["voxels_occupied"] = len(vox)
-            entry["voxel_coverage"] = (len(vox) / len(all_voxels)) if all_voxels else 0.0
+            voxels = _voxel_count(part, voxel_m)
+            entry["voxels_occupied"] = voxels
+            entry["voxel_coverage"] = (voxels / all_voxels) if all_voxels else 0.0
         per_split[name] = entry
     labelled = in_split & keyed
     several = 0
@@ -340,7 +330,7 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
     return {
         "splits": per_split,
         "voxel_m": voxel_m,
-        "voxels_occupied_all": len(all_voxels),
+        "voxels_occupied_all": all_voxels,
         "accepted_frames": int(accepted.sum()),
         "accepted_without_split": int((accepted & ~in_split).sum()),
         "trajectories_in_several_splits": several,
