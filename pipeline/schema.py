@@ -9,11 +9,11 @@ from pathlib import Path
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-import yaml
 
 from pipeline.atomic import atomic_path
 from pipeline.errors import DataError
 from pipeline.resources import has_schema, schema_text
+from pipeline.yamlfile import load_yaml_text
 
 _ARROW_TYPES = {
     "string": pa.string(),
@@ -60,7 +60,7 @@ class TableSchema:
 @cache
 def load_schema(name: str) -> TableSchema:
     # schemas/ of the checkout, or the wheel's copy; libyaml's parser when built (10x faster: 0.1 s per table)
-    data = yaml.load(schema_text(name), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    data = load_yaml_text(schema_text(name))
     cols = tuple(
         Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"]
     )

@@ -18,12 +18,12 @@ def read_yaml(path: str | Path, what: str) -> Any:
     except OSError as err:
         raise ConfigError(f"cannot read {what} file ({err.strerror or err})", path=path) from err
     try:
-        return _load(text)
+        return load_yaml_text(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"{what} file is not valid YAML ({str(err).splitlines()[0]})", path=path) from err
 
 
-def _load(text: str) -> Any:
+def load_yaml_text(text: str) -> Any:
     """``yaml.safe_load`` through libyaml when it is built (about 8x faster); a text libyaml refuses is parsed
     again by PyYAML's own parser, so a bad file's message is PyYAML's, whichever parser is installed."""
     fast = getattr(yaml, "CSafeLoader", None)
