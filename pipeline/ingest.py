@@ -88,13 +88,37 @@ def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | 
     return raw, scale, None
 
 
+_WINDOW_SIDE = 2 * WINDOW_HALF_PX + 1
+
+
+class _Ready:
+    """A result already computed, where the in-flight queue expects a future (its order is kept)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+    def result(self) -> Any:
+        return self.value
+
+    def cancel(self) -> bool:
+        return False
+
+
 def _window_m(raw: np.ndarray, scale: float, u: float, v: float) -> tuple[np.ndarray, int, int]:
-    """The depth window around (u, v) in metres (float32, NaN invalid) and its top-left pixel."""
+    """The depth window around (u, v) in metres (float32, NaN invalid) and its top-left pixel.
+
+    A window the frame's border clips is padded with NaN at its end (see :func:`depth_window`); one that
+    fits is converted in place (three numpy calls: this runs for every frame, holding the GIL)."""
     win = depth_window(raw, u, v, WINDOW_HALF_PX)
-    side = 2 * WINDOW_HALF_PX + 1
-    out = np.full((side, side), np.nan, np.float32)
-    out[: win.shape[0], : win.shape[1]] = win.astype(np.float32) * np.float32(scale)
-    out[out <= 0] = np.nan
+    if win.shape == (_WINDOW_SIDE, _WINDOW_SIDE):
+        out = win.astype(np.float32)
+        out *= np.float32(scale)
+    else:
+        out = np.full((_WINDOW_SIDE, _WINDOW_SIDE), np.nan, np.float32)
+        out[: win.shape[0], : win.shape[1]] = win.astype(np.float32) * np.float32(scale)
+    out[~(out > 0)] = np.nan  # not above 0 (0, negative or NaN): invalid
     u0 = round(u) - WINDOW_HALF_PX
     v0 = round(v) - WINDOW_HALF_PX
     return out, max(u0, 0), max(v0, 0)
@@ -249,10 +273,10 @@ def ingest_recording(
     color_decode_errors: list[str] = []
     depth_decode_errors: list[str] = []
     depth_stamps = array("q")
-    inflight: deque[tuple[str, int, int, int, Future]] = deque()
+    inflight: deque[tuple[str, int, int, int, Future | _Ready]] = deque()
     tracker = LedTracker(det_params)
 
-    def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
+    def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future | _Ready) -> None:
         if kind == "color":
             det, crop, thumb, thumb_shape, err = fut.result()
             if det is None:
@@ -315,7 +339,13 @@ def ingest_recording(
                         progress(1)
                 elif role == "depth":
                     depth_stamps.append(stamp)
-                    fut = pool.submit(_depth_job, m, message.msgtype)
+                    # raw depth is a view of the message (no work worth a pool hand-off); compressed is decoded
+                    # on the pool
+                    fut = (
+                        _Ready(_depth_job(m, message.msgtype))
+                        if msgs.is_raw_image(message.msgtype)
+                        else pool.submit(_depth_job, m, message.msgtype)
+                    )
                     inflight.append(("depth", -1, stamp, message.log_time_ns, fut))
                 elif role == "joint_states":
                     try:

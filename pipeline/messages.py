@@ -229,6 +229,11 @@ def _normalized_type(msgtype: str) -> str:
     return msgtype.replace("/", "/msg/", 1) if msgtype.count("/") == 1 else msgtype
 
 
+def is_raw_image(msgtype: str) -> bool:
+    """Whether ``msgtype`` is sensor_msgs/Image (raw pixels, no decoding: :func:`image_to_array` is a view)."""
+    return _normalized_type(msgtype) == IMAGE
+
+
 def color_image(msg: Any, msgtype: str) -> NDArray[np.uint8]:
     """RGB uint8 HxWx3 (or HxW for mono) from a sensor_msgs/Image or CompressedImage."""
     msgtype = _normalized_type(msgtype)

@@ -232,8 +232,19 @@ class DepthPairer:
         self.pending_color: dict[int, list[int]] = {}
         self.color_log: dict[int, int] = {}
         self.depth: dict[int, tuple[Any, int]] = {}
+        # While frames arrive in log-time order (a reader's), the oldest pending color frame and the oldest
+        # held depth frame are the first of their dicts, so :meth:`expire` looks at those alone instead of
+        # scanning everything held after every message; one frame out of order turns that off for good.
+        self._in_log_order = True
+        self._last_log_ns = -(2**63)
+
+    def _note_log(self, log_ns: int) -> None:
+        if log_ns < self._last_log_ns:
+            self._in_log_order = False
+        self._last_log_ns = log_ns
 
     def add_color(self, idx: int, stamp: int, log_ns: int) -> None:
+        self._note_log(log_ns)
         if stamp in self.depth:
             self.on_pair(idx, self.depth[stamp][0], stamp)
         else:
@@ -241,6 +252,9 @@ class DepthPairer:
             self.color_log[idx] = log_ns
 
     def add_depth(self, stamp: int, depth: Any, log_ns: int) -> None:
+        self._note_log(log_ns)
+        if stamp in self.depth:  # a repeated stamp keeps its first place in the dict, with a newer log time
+            self._in_log_order = False
         self.depth[stamp] = (depth, log_ns)
         if len(self.depth) > self.max_pending:
             self.depth.pop(next(iter(self.depth)))
@@ -251,6 +265,8 @@ class DepthPairer:
     def expire(self, now_log_ns: int, final: bool = False) -> None:
         """Pair (with the nearest stamp) the color frames that waited long enough; drop old depth frames."""
         cutoff = now_log_ns - self.window_ns
+        if not final and self._in_log_order and not self._anything_before(cutoff):
+            return
         for stamp in [s for s, idxs in self.pending_color.items() if final or self.color_log[idxs[0]] < cutoff]:
             idxs = self.pending_color.pop(stamp)
             near = self._nearest_depth(stamp)
@@ -260,6 +276,17 @@ class DepthPairer:
                     self.on_pair(idx, self.depth[near][0], near)
         for stamp in [s for s, (_, log) in self.depth.items() if log < cutoff]:
             del self.depth[stamp]
+
+    def _anything_before(self, cutoff: int) -> bool:
+        """Whether a pending color frame or a held depth frame arrived before ``cutoff`` (log time), from the
+        first of each dict (valid while frames arrive in log-time order)."""
+        for idxs in self.pending_color.values():
+            if self.color_log[idxs[0]] < cutoff:
+                return True
+            break
+        for _, log in self.depth.values():
+            return log < cutoff
+        return False
 
     def _nearest_depth(self, stamp: int) -> int | None:
         if not self.depth:
