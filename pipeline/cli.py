@@ -1,13 +1,18 @@
-"""The `armpipe` command line (see ../shared/CONTRACT.md). Bad input ends in one line on stderr, never a traceback."""
+"""The `armpipe` command line (see ../shared/CONTRACT.md). Bad input ends in one line on stderr, never a traceback.
 
-from __future__ import annotations
+No ``from __future__ import annotations`` here: typer reads every command's parameter annotations whenever the
+app runs, and as strings it would evaluate each one again (~20 ms of every command's start-up).
+"""
 
+import gc
 import json
 import logging
 import os
 import sys
 import time
 import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, NoReturn
 
@@ -431,7 +436,7 @@ def main(argv: list[str] | None = None) -> None:
     """
     top_level = sys._getframe(1).f_globals.get("__name__") == "__main__"
     try:
-        _main(argv)
+        _main(argv, own_process=top_level)
     except SystemExit as done:
         if top_level:
             exit_without_teardown(done.code)
@@ -466,9 +471,27 @@ def exit_without_teardown(code: object) -> NoReturn:
         os._exit(status)
 
 
-def _main(argv: list[str] | None) -> None:
+@contextmanager
+def _start_up_frozen(own_process: bool) -> Iterator[None]:
+    """The garbage collector off while the modules every command needs are imported, then what they made frozen
+    (``gc.freeze``): those objects live as long as the process, yet each later full collection would walk them
+    all again (~50 ms of a short run's CPU). Only in a process of its own: called from other code (tests), main
+    leaves that program's collector alone."""
+    if not own_process or not gc.isenabled():
+        yield
+        return
+    gc.disable()
     try:
-        from pipeline.orchestrate import install_signal_handlers
+        yield
+    finally:
+        gc.freeze()
+        gc.enable()
+
+
+def _main(argv: list[str] | None, own_process: bool = False) -> None:
+    try:
+        with _start_up_frozen(own_process):
+            from pipeline.orchestrate import install_signal_handlers
 
         install_signal_handlers()
         code = app(args=argv, prog_name="armpipe", standalone_mode=False)  # returns typer.Exit's code
