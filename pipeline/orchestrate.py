@@ -268,7 +268,7 @@ class _ClientPool:
 
 @contextmanager
 def _executor(
-    cluster: str | None, n_recordings: int, tls: ClusterTLS | None = None
+    cluster: str | None, n_recordings: int, tls: ClusterTLS | None = None, *, batch_bytes: int | None = None
 ) -> Iterator[Executor | _ClientPool | None]:
     if cluster:
         try:
@@ -291,7 +291,7 @@ def _executor(
         finally:
             client.close()
         return
-    workers = _local_workers(n_recordings)
+    workers = _local_workers(n_recordings, batch_bytes)
     if workers <= 1:
         yield None
         return
@@ -307,8 +307,25 @@ def _executor(
     pool.shutdown(wait=True)
 
 
-def _local_workers(n_recordings: int) -> int:
-    """Worker processes for a local batch: one per core, never more than there are recordings."""
+# A spawned worker first imports the pipeline (about 1 CPU-s here), and a recording read in this process uses
+# about 1.5 of 2 cores against a worker's one: workers pay once a batch holds several CPU-seconds of work per
+# core. Below this many bytes of recordings, a batch runs in this process, recording after recording: a few
+# short recordings then cost what their frames cost (4 x 1 s recordings: 1.3 s instead of 3.3 s).
+SPAWN_MIN_BATCH_BYTES = 1_000_000_000
+WORKERS_ENV = "ARMPIPE_WORKERS"  # worker processes of a local batch (0 or 1: none), instead of the choice above
+
+
+def _local_workers(n_recordings: int, batch_bytes: int | None = None) -> int:
+    """Worker processes for a local batch (<= 1: none, the recordings run in this process): one per core,
+    never more than there are recordings, none for a batch smaller than SPAWN_MIN_BATCH_BYTES (``batch_bytes``
+    None: not known, workers); ARMPIPE_WORKERS overrides the choice."""
+    setting = os.environ.get(WORKERS_ENV, "").strip()
+    if setting:
+        if not setting.isdigit():
+            raise ConfigError(f"{WORKERS_ENV}={setting!r}: expected a whole number of worker processes (0: none)")
+        return min(n_recordings, int(setting))
+    if batch_bytes is not None and batch_bytes < SPAWN_MIN_BATCH_BYTES:
+        return 1
     return min(n_recordings, os.cpu_count() or 1)
 
 
@@ -378,10 +395,12 @@ def process_batch(
     Locally, a batch runs on one spawned worker per core (started once, each reading recording after
     recording: imports and the message types' compiled decoders are paid once per worker, not per
     recording), longest recordings first (:func:`batch_plan`), while this process imports what it needs
-    after them.
+    after them; a batch too small to repay the workers' start (:data:`SPAWN_MIN_BATCH_BYTES`) runs in this
+    process. Where a recording is read changes nothing in its results.
     """
     results: dict[int, RecordingResult | Failure] = {}
-    with _executor(cluster, len(paths), tls) as pool:
+    batch_bytes = sum(_recording_bytes(Path(p)) for p in paths) if cluster is None and len(paths) > 1 else None
+    with _executor(cluster, len(paths), tls, batch_bytes=batch_bytes) as pool:
         if pool is None:
             for i, p in enumerate(paths):
                 results[i] = process_one(str(p), params, robot, threads=2)
@@ -389,7 +408,7 @@ def process_batch(
                     on_done(results[i])
         else:
             if cluster is None:
-                plan = batch_plan(paths, _local_workers(len(paths)))
+                plan = batch_plan(paths, _local_workers(len(paths), batch_bytes))
             else:
                 plan = [(i, 2) for i, _ in batch_plan(paths, 1)]
             work = process_one if cluster is None else process_one_wire

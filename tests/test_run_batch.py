@@ -301,7 +301,7 @@ def test_batch_workers_start_without_the_command_line_and_outputs_do_not_depend_
 ):
     """Each spawned worker imports the pipeline, not typer and the CLI (multiprocessing would run the parent's
     main module in it); the recordings given in the other order leave the same bytes."""
-    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}
+    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1", "ARMPIPE_WORKERS": "2"}  # a small batch: workers forced
     out = tmp_path / "out"
     res = subprocess.run(
         [*ARMPIPE, "run", *map(str, reversed(_recordings_only(batch_dir))), "--out", str(out), "--skip-train",
@@ -313,3 +313,29 @@ def test_batch_workers_start_without_the_command_line_and_outputs_do_not_depend_
     assert imports.count("pipeline.orchestrate") == 3  # the parent and its two workers
     assert imports.count("typer") == 1  # the parent only
     assert _files(out) == _files(reference_out)
+
+
+def test_a_small_batch_runs_in_the_commands_own_process_with_the_same_outputs(batch_dir, reference_out, tmp_path):
+    """Workers cost a start-up each (imports): a batch far smaller than SPAWN_MIN_BATCH_BYTES runs in the
+    command's process; the forced-worker run above leaves the same bytes."""
+    env = {k: v for k, v in os.environ.items() if k != "ARMPIPE_WORKERS"} | {"PYTHONPROFILEIMPORTTIME": "1"}
+    out = tmp_path / "out"
+    res = subprocess.run(
+        [*ARMPIPE, "run", *map(str, _recordings_only(batch_dir)), "--out", str(out), "--skip-train", "--no-progress"],
+        cwd=REPO, capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    imports = re.findall(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)
+    assert imports.count("pipeline.orchestrate") == 1
+    assert _files(out) == _files(reference_out)
+
+
+def test_a_workers_setting_that_is_not_a_number_is_refused_in_one_line(batch_dir, tmp_path):
+    res = subprocess.run(
+        [*ARMPIPE, "run", *map(str, _recordings_only(batch_dir)), "--out", str(tmp_path / "out"), "--skip-train",
+         "--no-progress"],
+        cwd=REPO, capture_output=True, text=True, timeout=300, env={**os.environ, "ARMPIPE_WORKERS": "two"},
+    )  # fmt: skip
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "ARMPIPE_WORKERS='two'" in lines[0], res.stderr

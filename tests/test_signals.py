@@ -41,6 +41,7 @@ def test_a_signal_stops_the_run_and_its_workers(tmp_path, sig, code):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a shell job has
+        env={**os.environ, "ARMPIPE_WORKERS": "2"},  # two small recordings would otherwise run in this process
     )
     parent = psutil.Process(proc.pid)
     deadline = time.monotonic() + 120
