@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import os
 import struct
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from heapq import merge
 from operator import itemgetter
 from pathlib import Path
@@ -59,7 +61,7 @@ from pipeline.readers._mcap_chunks import (
     chunk_records,
     parse_definition,
 )
-from pipeline.readers._prefetch import Prefetcher
+from pipeline.readers._prefetch import LOADER_THREADS, PREFETCH_BYTES, Prefetcher
 from pipeline.readers._typestores import CDR, ROS1, Definition, normalized_msgtype
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -86,6 +88,12 @@ OPCODE_DATA_END = 0x0F
 
 # What one step of a sequential read gives: the records of one chunk, or one record outside chunks.
 Group = list[Schema | McapChannel | ChunkMessage]
+SEQUENTIAL_AHEAD_CHUNKS = 6  # chunks decompressed ahead of the consumer on the sequential path (and <= PREFETCH_BYTES)
+
+
+def _chunk_group(content: memoryview) -> Group:
+    """A chunk record's content decompressed, CRC-checked and split into its records (on a loader thread)."""
+    return chunk_records(memoryview(chunk_data(content)))
 
 
 def _reason(err: BaseException) -> str:
@@ -352,9 +360,66 @@ class McapSource:
         record is not one (opcode 0x00) and where the zero tail begins; a chunk that fails to decompress or
         its CRC check is passed to ``on_damaged_chunk(offset, content, reason)`` and skipped (when it runs into the
         zero tail, the cut is reported instead).
+
+        Chunks are decompressed on two threads a few chunks ahead of the consumer (zstd, lz4 and the CRC
+        release the GIL), as the indexed path's loader does: without this, a file with no index (a recorder
+        killed before its summary) was read on one core, twice (the topic counts, then the messages). What is
+        yielded and raised, and in which order, is what reading chunk after chunk on this thread gives.
         """
         size = self._size
         zero_from = zero_tail_start(self._file.fileno(), size)
+        window: deque[tuple[int, int, memoryview, Future[Group]] | Group] = deque()
+        window_bytes = 0
+
+        def settle(entry: tuple[int, int, memoryview, Future[Group]] | Group) -> Iterator[Group]:
+            if isinstance(entry, list):
+                yield entry
+                return
+            record_offset, end, content, future = entry
+            try:
+                group = future.result()
+            except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
+                if zero_from < size and end > zero_from:
+                    reason = f"zero-filled from byte {zero_from} to the end: no records there"
+                    raise _Cut(record_offset, reason) from None
+                if on_damaged_chunk is not None:
+                    on_damaged_chunk(record_offset, content, _reason(err))
+                return
+            yield group
+
+        pool = ThreadPoolExecutor(max_workers=LOADER_THREADS, thread_name_prefix="armpipe-chunk")
+        try:
+            records = self._data_records(zero_from)
+            while True:
+                try:
+                    item = next(records)
+                except StopIteration:
+                    break
+                except Exception:  # a cut or a damaged record: what came before it is whole, yield that first
+                    while window:
+                        yield from settle(window.popleft())
+                    raise
+                if isinstance(item, tuple):
+                    record_offset, end, content = item
+                    window.append((record_offset, end, content, pool.submit(_chunk_group, content)))
+                    window_bytes += len(content)
+                else:
+                    window.append(item)
+                while window and (len(window) > SEQUENTIAL_AHEAD_CHUNKS or window_bytes > PREFETCH_BYTES):
+                    entry = window.popleft()
+                    if isinstance(entry, tuple):
+                        window_bytes -= len(entry[2])
+                    yield from settle(entry)
+            while window:
+                yield from settle(window.popleft())
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def _data_records(self, zero_from: int) -> Iterator[tuple[int, int, memoryview] | Group]:
+        """The data section's records in file order, read on this thread: ``(offset, end, content)`` for a
+        chunk (not decompressed), a one-item group for any other record; raises ``_Cut`` as
+        :meth:`_record_groups` documents."""
+        size = self._size
         handle = self._file
         offset = len(MAGIC)
         handle.seek(offset)
@@ -385,16 +450,7 @@ class McapSource:
                 header_done = True  # the Header record, read when the file was opened
                 continue
             if opcode == OPCODE_CHUNK:
-                try:
-                    group = chunk_records(memoryview(chunk_data(content)))
-                except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
-                    if zero_from < size and end > zero_from:
-                        reason = f"zero-filled from byte {zero_from} to the end: no records there"
-                        raise _Cut(record_offset, reason) from None
-                    if on_damaged_chunk is not None:
-                        on_damaged_chunk(record_offset, content, _reason(err))
-                    continue
-                yield group
+                yield record_offset, end, content
             elif opcode == OPCODE_MESSAGE:
                 if length < MESSAGE_FIXED.size:
                     raise _Cut(record_offset, "a message record shorter than its header")
