@@ -8,7 +8,6 @@ from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
-from tqdm import tqdm
 
 from pipeline import logs
 from pipeline.orchestrate import BatchOutcome, run_batch
@@ -24,6 +23,20 @@ _SHORT = {
     "x_out_of_range": "x range",
     "rmse_above_gate": "RMSE",
 }
+
+
+class _NoBar:
+    """The little of a tqdm bar that run_with_progress uses, doing nothing: without bars (``--no-progress``,
+    ``-q``) tqdm is not imported at all (~20 ms of start-up, most of it importlib.metadata finding its version)."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def set_postfix_str(self, s: str = "") -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 def run_with_progress(
@@ -43,17 +56,23 @@ def run_with_progress(
     check_unique_names(paths)
     check_out_dir(out_dir, paths)
     params.load_robot()
-    disable = not show_progress
-    rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", disable=disable, file=sys.stderr, leave=True)
     stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
-    stage_bar = tqdm(total=len(stages), desc="stages", unit="stage", disable=disable, file=sys.stderr, leave=True)
+    if show_progress:
+        from tqdm import tqdm
+
+        rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", file=sys.stderr, leave=True)
+        stage_bar = tqdm(total=len(stages), desc="stages", unit="stage", file=sys.stderr, leave=True)
+        write = tqdm.write  # a line above the bars, which are drawn again below it
+    else:
+        rec_bar = stage_bar = _NoBar()
+        write = print
     started: list[str] = []
 
     def on_recording(result: RecordingResult | Failure) -> None:
         rec_bar.set_postfix_str(safe_text(result.recording)[:30])
         rec_bar.update(1)
         if isinstance(result, Failure):
-            tqdm.write(f"armpipe: skipped {safe_text(result.error)}", file=sys.stderr)
+            write(f"armpipe: skipped {safe_text(result.error)}", file=sys.stderr)
 
     def on_stage(name: str) -> None:
         if started:
