@@ -1,7 +1,7 @@
 """The `armpipe` command line (see ../shared/CONTRACT.md). Bad input ends in one line on stderr, never a traceback.
 
 No ``from __future__ import annotations`` here: typer reads every command's parameter annotations whenever the
-app runs, and as strings it would evaluate each one again (~20 ms of every command's start-up).
+app runs, and as strings it would evaluate each one again (~17 ms of every command's start-up, measured).
 """
 
 import gc
@@ -475,8 +475,8 @@ def exit_without_teardown(code: object) -> NoReturn:
 def _start_up_frozen(own_process: bool) -> Iterator[None]:
     """The garbage collector off while the modules every command needs are imported, then what they made frozen
     (``gc.freeze``): those objects live as long as the process, yet each later full collection would walk them
-    all again (~50 ms of a short run's CPU). Only in a process of its own: called from other code (tests), main
-    leaves that program's collector alone."""
+    all again (collections of a 1 s run: 55-95 ms -> 13-17 ms). Only in a process of its own: called from other
+    code (tests), main leaves that program's collector alone."""
     if not own_process or not gc.isenabled():
         yield
         return

@@ -102,7 +102,7 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
     the recordings, so they are printed as inert text (no markup, control characters made visible)."""
     if logs.is_quiet():
         return
-    console = Console(file=sys.stdout, width=140)
+    console = Console(file=sys.stdout, width=140, emoji=False)  # a path's ":smile:" is text, not an emoji
     console.print(summary_table(outcome.summary))
     outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
     if (out_dir / "metrics.json").exists() and outcome.summary.get("metrics") is not None:
