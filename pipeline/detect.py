@@ -34,9 +34,11 @@ OpenCV and CameraInfo K.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -68,6 +70,8 @@ ALT_MIN_SEPARATION_PX = 8.0
 # LedTracker's cheap pass over the frame outside its window looks at every this-many-th row only (an LED
 # core is at least 2 px tall).
 TRACK_GLOBAL_ROW_STEP = 2
+# Bytes above which the bright-pixel pass looks for the rows holding a bright byte first.
+_ROW_MAX_MIN_BYTES = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -183,30 +187,42 @@ def _bright_pixels(rgb: NDArray[np.uint8], floor: int, row_step: int = 1) -> NDA
     """
     height, width = rgb.shape[:2]
     flat = rgb.reshape(height, width * 3)  # a view for a frame or a window of one (rows may be strided)
-    return _pixels_of_bytes([_bright_bytes(flat[::row_step], floor, 0, 0, row_step)], width)
+    pixel = _full_pixels([_bright_bytes(flat[::row_step], floor, 0, 0, row_step, width)])
+    return np.stack([pixel % width, pixel // width], axis=1).astype(np.int32)
 
 
-def _bright_bytes(rows: NDArray[np.uint8], floor: int, col0: int, row0: int, row_step: int) -> NDArray[np.int64]:
-    """Frame byte positions (row, byte column) [N, 2] of the bytes >= ``floor`` in ``rows`` (a view of the
-    frame's HxW*3 bytes starting at byte column ``col0`` and row ``row0``, every ``row_step``-th row)."""
+def _bright_bytes(
+    rows: NDArray[np.uint8], floor: int, col0: int, row0: int, row_step: int, width: int
+) -> NDArray[np.int64]:
+    """Pixel indices (row * ``width`` + column) of the bytes >= ``floor`` in ``rows``, one per byte, in
+    row-major order: ``rows`` is a view of a ``width``-pixel frame's HxW*3 bytes starting at byte column
+    ``col0`` and row ``row0``, every ``row_step``-th row.
+
+    Of many bytes, only the rows holding such a byte are thresholded: a row maximum reads the bytes once
+    and writes nothing (a dark frame has a few such rows), where the threshold of every row writes as
+    many bytes again, findNonZero reads them back, and OpenCV runs a threshold of more than 64 kB on its
+    thread pool (whose workers then spin: see :func:`_components`)."""
+    lit = None
+    if rows.size > _ROW_MAX_MIN_BYTES:
+        lit = (rows.max(axis=1) >= floor).nonzero()[0]
+        rows = rows[lit]
     bright = cv2.findNonZero(cv2.threshold(rows, floor - 1, 255, cv2.THRESH_BINARY)[1])
     if bright is None:
-        return np.empty((0, 2), np.int64)
+        return np.empty(0, np.int64)
     bright = bright.reshape(-1, 2).astype(np.int64)
-    return np.stack([bright[:, 1] * row_step + row0, bright[:, 0] + col0], axis=1)
+    row = bright[:, 1] if lit is None else lit[bright[:, 1]]
+    # the byte's index row * 3 * width + byte column, // 3: the pixel's index row * width + column
+    byte = row * (3 * width * row_step) + (bright[:, 0] + (3 * width * row0 + col0))
+    byte //= 3
+    return byte
 
 
-def _pixels_of_bytes(parts: list[NDArray[np.int64]], width: int) -> NDArray[np.int32]:
-    """(u, v) of the pixels all three of whose bytes are among ``parts`` (each row-major, no two sharing
-    a row), in the parts' order."""
-    both = parts[0] if len(parts) == 1 else np.concatenate(parts)
-    if both.size == 0:
-        return np.empty((0, 2), np.int32)
-    pixel = both[:, 0] * width + both[:, 1] // 3  # row-major within each part
-    starts = np.flatnonzero(np.concatenate(([True], pixel[1:] != pixel[:-1])))
-    counts = np.diff(np.append(starts, pixel.size))
-    kept = pixel[starts[counts == 3]]
-    return np.stack([kept % width, kept // width], axis=1).astype(np.int32)
+def _full_pixels(parts: list[NDArray[np.int64]]) -> NDArray[np.int64]:
+    """The pixel indices that occur three times (all three bytes bright) in ``parts``, once each, in the
+    parts' order. Each part is row-major and no two share a row, so a pixel's bytes are consecutive and
+    a pixel is full exactly where an index equals the one two places before it."""
+    pixel = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    return pixel[2:][pixel[2:] == pixel[:-2]]
 
 
 def _core_floor(params: DetectParams) -> int:
@@ -222,28 +238,45 @@ def _candidates(rgb: NDArray[np.uint8], params: DetectParams) -> list[tuple[int,
     into coarse cells; each cell is ranked by the red dominance of a few pixels on rings around it, and
     cells with no red around them at all (glints, hot pixels) are dropped.
     """
-    return _ranked_cells(rgb, _bright_pixels(rgb, _core_floor(params)))
+    height, width = rgb.shape[:2]
+    flat = rgb.reshape(height, width * 3)
+    return _ranked_cells(rgb, _full_pixels([_bright_bytes(flat, _core_floor(params), 0, 0, 1, width)]))
 
 
-def _ranked_cells(rgb: NDArray[np.uint8], points: NDArray[np.int32]) -> list[tuple[int, int]]:
-    """The cells (CANDIDATE_CELL_PX squares of the frame's grid) holding bright ``points`` (u, v), as their
-    rounded mean point, reddest probe rings first (at most MAX_CANDIDATES, none below MIN_PROBE_REDNESS)."""
-    if points.size == 0:
+def _ranked_cells(rgb: NDArray[np.uint8], pixel: NDArray[np.int64]) -> list[tuple[int, int]]:
+    """The cells (CANDIDATE_CELL_PX squares of the frame's grid) holding bright pixels (indices
+    row * width + column), as their rounded mean point, reddest probe rings first (at most
+    MAX_CANDIDATES, none below MIN_PROBE_REDNESS)."""
+    if pixel.size == 0:
         return []
     height, width = rgb.shape[:2]
-    cells_per_row = width // CANDIDATE_CELL_PX + 1
-    cell = (points[:, 1] // CANDIDATE_CELL_PX) * cells_per_row + points[:, 0] // CANDIDATE_CELL_PX
+    v, u = np.divmod(pixel, width)
+    cell = (v // CANDIDATE_CELL_PX) * (width // CANDIDATE_CELL_PX + 1) + u // CANDIDATE_CELL_PX
     counts = np.bincount(cell)
-    occupied = np.flatnonzero(counts)
-    centre_u = np.bincount(cell, weights=points[:, 0])[occupied] / counts[occupied]
-    centre_v = np.bincount(cell, weights=points[:, 1])[occupied] / counts[occupied]
-    cu, cv = np.rint(centre_u).astype(np.int32), np.rint(centre_v).astype(np.int32)
-    probe_u = np.clip(cu[:, None] + _PROBE_OFFSETS[None, :, 0], 0, width - 1)
-    probe_v = np.clip(cv[:, None] + _PROBE_OFFSETS[None, :, 1], 0, height - 1)
-    probe = rgb[probe_v, probe_u].astype(np.int16)  # [cells, K, 3]
-    redness = (probe[..., 0] - np.maximum(probe[..., 1], probe[..., 2])).mean(axis=1)
-    order = np.argsort(-redness, kind="stable")[:MAX_CANDIDATES]
-    return [(int(cu[i]), int(cv[i])) for i in order if redness[i] >= MIN_PROBE_REDNESS]
+    occupied = (counts > 0).nonzero()[0]  # (nonzero of the int counts themselves is several times slower)
+    # cell means of integer coordinates: exact sums, so the order of the pixels does not matter; Python's
+    # division and round (half to even) of these floats are numpy's and np.rint's
+    centres = np.array(
+        [
+            (round(su / n), round(sv / n))
+            for su, sv, n in zip(
+                np.bincount(cell, weights=u)[occupied].tolist(),
+                np.bincount(cell, weights=v)[occupied].tolist(),
+                counts[occupied].tolist(),
+                strict=True,
+            )
+        ],
+        dtype=np.int32,
+    )
+    probe = centres[:, None, :] + _PROBE_OFFSETS  # [cells, K, (u, v)]
+    np.maximum(probe, 0, out=probe)
+    np.minimum(probe, (width - 1, height - 1), out=probe)
+    colour = rgb[probe[..., 1], probe[..., 0]].astype(np.int16)  # [cells, K, 3]
+    # mean red dominance on the rings (an integer sum over K, divided as np.mean divides it)
+    redness = (colour[..., 0] - np.maximum(colour[..., 1], colour[..., 2])).sum(axis=1) / len(_PROBE_OFFSETS)
+    order = np.argsort(-redness, kind="stable")[:MAX_CANDIDATES].tolist()
+    ranked, redness_list = centres.tolist(), redness.tolist()
+    return [(ranked[i][0], ranked[i][1]) for i in order if redness_list[i] >= MIN_PROBE_REDNESS]
 
 
 def _track_window(width: int, height: int, u: float, v: float, half: int) -> tuple[int, int, int, int]:
@@ -271,13 +304,13 @@ def _tracked_candidates(
     height, width = rgb.shape[:2]
     flat = rgb.reshape(height, width * 3)
     step = TRACK_GLOBAL_ROW_STEP
-    parts = [_bright_bytes(flat[::step], floor, 0, 0, step)]
+    parts = [_bright_bytes(flat[::step], floor, 0, 0, step, width)]
     for offset in range(1, step):
         first = v0 + (offset - v0) % step  # the window's rows with row % step == offset
         if first < v1:
-            parts.append(_bright_bytes(flat[first:v1:step, 3 * u0 : 3 * u1], floor, 3 * u0, first, step))
+            parts.append(_bright_bytes(flat[first:v1:step, 3 * u0 : 3 * u1], floor, 3 * u0, first, step, width))
     # (the order of the points does not matter: cell sums of integer coordinates are exact)
-    return _ranked_cells(rgb, _pixels_of_bytes(parts, width))
+    return _ranked_cells(rgb, _full_pixels(parts))
 
 
 def _cut(image: NDArray, u: int, v: int, half: int) -> tuple[NDArray, int, int]:
@@ -287,24 +320,46 @@ def _cut(image: NDArray, u: int, v: int, half: int) -> tuple[NDArray, int, int]:
     return image[v0 : min(v + half + 1, height), u0 : min(u + half + 1, width)], u0, v0
 
 
-def _centroid(intensity: NDArray[np.float32], u: float, v: float, sigma: float) -> tuple[float, float]:
+_CENTROID_GRID_CACHE: dict[tuple[int, int], NDArray[np.float64]] = {}
+
+
+def _centroid_grid(height: int, width: int) -> NDArray[np.float64]:
+    """The column indices then the row indices of a window shape, [W + H] float64, cached: both axes'
+    Gaussian weights are computed in one pass over it."""
+    key = (height, width)
+    if key not in _CENTROID_GRID_CACHE:
+        _CENTROID_GRID_CACHE[key] = np.concatenate(
+            [np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)]
+        )
+    return _CENTROID_GRID_CACHE[key]
+
+
+def _centroid(intensity: NDArray[np.float64], u: float, v: float, sigma: float) -> tuple[float, float]:
     """Iterated Gaussian-windowed centroid of a background-subtracted intensity window, from (u, v).
 
-    The Gaussian is separable, so each iteration is three small matrix products.
+    The Gaussian is separable, so each iteration is three small matrix products. The column and row
+    weights are computed together, elementwise as exp(scale * (index - centre) ** 2) each (the same
+    values as computing them apart). Products are ``ndarray.dot``: the same BLAS calls as ``@``, with a
+    fraction of its overhead on vectors this small.
     """
-    rows = np.arange(intensity.shape[0], dtype=np.float64)
-    cols = np.arange(intensity.shape[1], dtype=np.float64)
-    image = intensity.astype(np.float64)
+    height, width = intensity.shape
+    grid = _centroid_grid(height, width)
+    centre = np.empty(width + height)
     scale = -0.5 / (sigma * sigma)
     for _ in range(CENTROID_ITERATIONS):
-        weight_u = np.exp(scale * (cols - u) ** 2)
-        weight_v = np.exp(scale * (rows - v) ** 2)
-        along_u = weight_v @ image  # [w]: the rows weighted and summed
-        total = float(along_u @ weight_u)
+        centre[:width], centre[width:] = u, v
+        offset = grid - centre
+        np.square(offset, out=offset)
+        offset *= scale
+        weight = np.exp(offset)  # [W + H]: the column weights, then the row weights
+        moment = weight * grid
+        weight_u, weight_v = weight[:width], weight[width:]
+        along_u = weight_v.dot(intensity)  # [w]: the rows weighted and summed
+        total = float(along_u.dot(weight_u))
         if total <= 0.0:
             break
-        new_u = float(along_u @ (weight_u * cols)) / total
-        new_v = float((weight_v * rows) @ (image @ weight_u)) / total
+        new_u = float(along_u.dot(moment[:width])) / total
+        new_v = float(moment[width:].dot(intensity.dot(weight_u))) / total
         done = abs(new_u - u) < 1e-3 and abs(new_v - v) < 1e-3
         u, v = new_u, new_v
         if done:
@@ -312,15 +367,21 @@ def _centroid(intensity: NDArray[np.float32], u: float, v: float, sigma: float) 
     return u, v
 
 
-def _median(values: NDArray[np.float32]) -> float:
-    """``float(np.median(values))`` of a small 1-D float32 array, without np.median's overhead (the same
-    value: the middle element, or the float32 mean of the two middle ones)."""
+def _median(values: NDArray[np.uint8]) -> float:
+    """``float(np.median(values.astype(np.float32)))`` of a small 1-D uint8 array, without np.median's
+    overhead: the middle element, or the mean of the two middle ones (exact, in float32 as in float)."""
     size = values.size
     half = size // 2
     if size % 2:
         return float(np.partition(values, half)[half])
     part = np.partition(values, (half - 1, half))
-    return float((part[half - 1] + part[half]) / np.float32(2.0))
+    return (int(part[half - 1]) + int(part[half])) / 2.0
+
+
+def _mean_f32(values: NDArray[np.float32]) -> float:
+    """``float(np.mean(values))`` of a non-empty 1-D float32 array, without np.mean's overhead: the same
+    float32 sum, divided in float64 by the count and rounded to float32, as np.mean does."""
+    return float(np.float32(float(values.sum()) / values.size))
 
 
 _RIDGE = 1e-9 * np.eye(3)
@@ -340,12 +401,20 @@ def _border(image: NDArray) -> NDArray:
     return np.concatenate([image[0], image[-1], image[1:-1, 0], image[1:-1, -1]])
 
 
-_BORDER_CACHE: dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = {}
+class _BorderModel(NamedTuple):
+    """The plane a + b * col + c * row over a window shape's border pixels (in :func:`_border` order)."""
+
+    index: NDArray[np.intp]  # [B]: the border pixels' flat indices in the window
+    design: NDArray[np.float64]  # [B, 3]
+    pinv: NDArray[np.float64]  # [3, B]: the design's pseudo-inverse
+    basis: NDArray[np.float64]  # [3, H * W]: 1, col, row at every pixel
 
 
-def _border_model(height: int, width: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """(design [B, 3], its pseudo-inverse [3, B], the plane basis [3, H, W]) of a window shape, cached:
-    the plane a + b * col + c * row over the border pixels in :func:`_border` order."""
+_BORDER_CACHE: dict[tuple[int, int], _BorderModel] = {}
+
+
+def _border_model(height: int, width: int) -> _BorderModel:
+    """The border model of a window shape, cached."""
     key = (height, width)
     if key not in _BORDER_CACHE:
         rows = np.arange(height, dtype=np.float64)
@@ -354,13 +423,15 @@ def _border_model(height: int, width: int) -> tuple[NDArray[np.float64], NDArray
         border_cols = np.concatenate([cols, cols, np.zeros(height - 2), np.full(height - 2, width - 1.0)])
         design = np.stack([np.ones_like(border_rows), border_cols, border_rows], axis=1)
         grid_r, grid_c = np.meshgrid(rows, cols, indexing="ij")
-        basis = np.stack([np.ones_like(grid_r), grid_c, grid_r])
-        _BORDER_CACHE[key] = (design, np.linalg.pinv(design), basis)
+        basis = np.stack([np.ones_like(grid_r), grid_c, grid_r]).reshape(3, -1)
+        index = _border(np.arange(height * width).reshape(height, width))
+        _BORDER_CACHE[key] = _BorderModel(index, design, np.linalg.pinv(design), basis)
     return _BORDER_CACHE[key]
 
 
-def _above_background(intensity: NDArray[np.float32]) -> NDArray[np.float64]:
-    """The blob's intensity above a local background model, for the centroid.
+def _above_background(intensity: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The blob's intensity above a local background model, for the centroid (``intensity``: a
+    C-contiguous window).
 
     The background is a plane fitted to the window's border (refitted without the worst quarter of the
     border, where the halo or a corner of a panel reaches it), so a brightness gradient or a table edge
@@ -369,22 +440,33 @@ def _above_background(intensity: NDArray[np.float32]) -> NDArray[np.float64]:
     centroid towards the brighter side.
     """
     height, width = intensity.shape
-    design, pinv, basis = _border_model(height, width)
-    border = _border(intensity).astype(np.float64)
-    coef = pinv @ border
-    residual = border - design @ coef
+    model = _border_model(height, width)
+    design = model.design
+    border = intensity.take(model.index)
+    coef = model.pinv.dot(border)  # (ndarray.dot: the BLAS calls of @, with less overhead)
+    residual = border - design.dot(coef)
     size = residual.size
-    cut = np.partition(np.abs(residual), (3 * size) // 4)[(3 * size) // 4]
-    keep = np.abs(residual) <= cut
+    distance = np.abs(residual)
+    keep = distance <= np.partition(distance, (3 * size) // 4)[(3 * size) // 4]
     if np.count_nonzero(keep) >= 4:
         kept = design[keep]
-        coef = np.linalg.solve(kept.T @ kept + _RIDGE, kept.T @ border[keep])
-        residual = border - design @ coef
+        coef = np.linalg.solve(kept.T.dot(kept) + _RIDGE, kept.T.dot(border[keep]))
+        residual = border - design.dot(coef)
     centre = np.partition(residual, size // 2)[size // 2]
     deviation = np.abs(residual - centre)
     spread = 1.4826 * float(np.partition(deviation, size // 2)[size // 2])
-    plane = (coef @ basis.reshape(3, -1)).reshape(height, width)  # what np.tensordot(coef, basis, 1) computes
-    return np.maximum(intensity - plane - 2.0 * spread, 0.0)
+    above = intensity - coef.dot(model.basis).reshape(height, width)  # the plane: np.tensordot(coef, basis, 1)
+    above -= 2.0 * spread
+    return np.maximum(above, 0.0, out=above)
+
+
+def _mirror_span(centre: float, size: int) -> tuple[int, int]:
+    """The indices i in [0, size) whose mirror image ``2 * centre - i`` lies in [0, size - 1], as a range
+    [first, stop): the same float test as on an index array, for each i (the mirror image falls as i grows,
+    so they are one run)."""
+    twice = 2.0 * centre
+    inside = [i for i in range(size) if 0 <= twice - i <= size - 1]
+    return (inside[0], inside[-1] + 1) if inside else (0, 0)
 
 
 def _asymmetry(signal: NDArray[np.float64], u: float, v: float, radius: float) -> float:
@@ -393,24 +475,119 @@ def _asymmetry(signal: NDArray[np.float64], u: float, v: float, radius: float) -
     An LED, blurred along a straight path or not, saturated or not, is point-symmetric about its centre
     (~0.05 here); a jaw edge over part of it removes light on one side only (0.3 and more for a fifth of the
     light hidden). The 180-degree rotation about the sub-pixel centre is bilinear; pixels whose mirror image
-    falls outside the window do not count.
+    falls outside the window do not count: the disc test runs on the rows and columns whose mirror images
+    are inside only (the pixels picked, in row-major order, are the same).
     """
     height, width = signal.shape
     rotation = np.array([[-1.0, 0.0, 2.0 * u], [0.0, -1.0, 2.0 * v]])
     rotated = cv2.warpAffine(signal.astype(np.float32), rotation, (width, height), flags=cv2.INTER_LINEAR)
+    c0, c1 = _mirror_span(u, width)
+    r0, r1 = _mirror_span(v, height)
     rows, cols = _grid(height, width, np.float64)
-    mirror_c, mirror_r = 2.0 * u - cols, 2.0 * v - rows
-    # the mirror-inside tests are per column and per row; only the disc is per pixel
-    mask = (
-        (np.hypot(cols - u, rows - v) <= radius)
-        & ((mirror_c >= 0) & (mirror_c <= width - 1))
-        & ((mirror_r >= 0) & (mirror_r <= height - 1))
-    )
-    inside, mirrored = signal[mask], rotated[mask]
+    disc = np.hypot(cols[:, c0:c1] - u, rows[r0:r1] - v) <= radius
+    inside, mirrored = signal[r0:r1, c0:c1][disc], rotated[r0:r1, c0:c1][disc]
     total = float((inside + mirrored).sum())
     if total <= 0.0:
         return 0.0
     return float(np.abs(inside - mirrored).sum() / total)
+
+
+@functools.lru_cache(maxsize=16)
+def _core_lowest_table(core_min_value: float, core_max_saturation: float) -> NDArray[np.uint16]:
+    """For each HSV value v (0-255): the least lowest channel l with which a pixel (v, l) is core, 256
+    when none is. The core test ``v >= core_min_value and (v - l) * 255 <= core_max_saturation * v``
+    (float32, as the window's channels are) is run on every (v, l) pair once; for a given v it holds from
+    some l up ((v - l) * 255 is exact and falls as l grows), so ``l >= table[v]`` is the same test."""
+    value = np.arange(256, dtype=np.float32)[:, None]
+    lowest = np.arange(256, dtype=np.float32)[None, :]
+    core = (value >= core_min_value) & ((value - lowest) * 255.0 <= core_max_saturation * value)
+    first = np.where(core.any(axis=1), core.argmax(axis=1), 256).astype(np.uint16)
+    assert np.array_equal(core, np.arange(256)[None, :] >= first[:, None]), "core test not monotonic in lowest"
+    return first
+
+
+class _Core(NamedTuple):
+    """The core component picked in a cut around a candidate."""
+
+    big: NDArray[np.uint8]  # the cut (a view of the frame) and its origin in the frame
+    bu0: int
+    bv0: int
+    value: NDArray[np.uint8]  # the cut's HSV value (max channel) and lowest channel (min)
+    lowest: NDArray[np.uint8]
+    mask: NDArray[np.bool_]  # the component's pixels in the cut
+    area: int
+    u: float  # the component's centre in the cut
+    v: float
+
+
+def _components(
+    core: NDArray[np.bool_], origin: tuple[int, int], cu: int, cv: int
+) -> tuple[NDArray[np.bool_], list[int], float, float]:
+    """The 8-connected component of ``core`` (a cut at ``origin`` of the frame) whose centre is nearest the
+    frame's pixel (cu, cv): its mask, [left, top, width, height, area] and centre in the cut, as
+    cv2.connectedComponentsWithStats gives them.
+
+    A core is mostly one component: a mask with a single contour (outer boundaries and holes are all
+    listed) is one component without holes, whose statistics are the mask's own, computed without the
+    labelling. That is cheaper, and the labelling is a parallel OpenCV call: where OpenCV has a thread
+    pool (as many threads as cores by default), its workers spin for a while after each parallel call,
+    so one call per frame keeps a second core busy."""
+    mask = core.view(np.uint8)
+    if len(cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)[0]) == 1:
+        area = cv2.countNonZero(mask)
+        sum_u, sum_v = cv2.findNonZero(mask).reshape(-1, 2).sum(axis=0).tolist()
+        return core, [*cv2.boundingRect(mask), area], sum_u / area, sum_v / area  # the same division
+    count, labels, stats, centres = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    label = 1
+    if count > 2:
+        label += int(np.argmin(np.hypot(centres[1:, 0] + origin[0] - cu, centres[1:, 1] + origin[1] - cv)))
+    core_u, core_v = centres[label].tolist()
+    return labels == label, stats[label].tolist(), core_u, core_v
+
+
+def _find_core(rgb: NDArray[np.uint8], cu: int, cv: int, params: DetectParams) -> _Core | float:
+    """The near-white core nearest the candidate, in one generous cut around it; when the core found there
+    is clipped by the cut (the candidate sat off-centre), cut again on it. Without any core: the cut's
+    peak value (max channel)."""
+    core_lowest = _core_lowest_table(params.core_min_value, params.core_max_saturation)
+    for _ in range(2):
+        big, bu0, bv0 = _cut(rgb, cu, cv, params.window_px + CORE_SEARCH_MARGIN_PX)
+        # channel max / min as two elementwise ops each (a reduction over a 3-long last axis is several
+        # times slower on windows this small)
+        red, green, blue = big[..., 0], big[..., 1], big[..., 2]
+        value = np.maximum(red, green)
+        np.maximum(value, blue, out=value)
+        lowest = np.minimum(red, green)
+        np.minimum(lowest, blue, out=lowest)
+        core = lowest >= core_lowest.take(value)
+        if not core.any():
+            return float(value.max())
+        # The core component nearest the candidate (a glint beside the LED is a separate component).
+        mask, (left, top, box_w, box_h, area), core_u, core_v = _components(core, (bu0, bv0), cu, cv)
+        clipped = (
+            (left == 0 and bu0 > 0)
+            or (top == 0 and bv0 > 0)
+            or (left + box_w == big.shape[1] and bu0 + big.shape[1] < rgb.shape[1])
+            or (top + box_h == big.shape[0] and bv0 + big.shape[0] < rgb.shape[0])
+        )
+        if not clipped:
+            break
+        cu, cv = round(core_u) + bu0, round(core_v) + bv0
+    return _Core(big, bu0, bv0, value, lowest, mask, area, core_u, core_v)
+
+
+def _halo_ratio(pixels: NDArray[np.uint8], ring: NDArray[np.bool_]) -> float:
+    """Mean R / max(mean G, mean B, 1) over the ``ring`` pixels, each mean in float32 (1.0 for no ring).
+
+    cv2.mean sums the masked channels exactly (integers) and scales by 1 / count in float64: rounding
+    back gives the exact sums, divided in float32 as np.mean of float32 channels divides them."""
+    count = np.count_nonzero(ring)
+    if not count:
+        return 1.0
+    red, green, blue = (
+        np.float32(round(mean * count)) / np.float32(count) for mean in cv2.mean(pixels, ring.view(np.uint8))[:3]
+    )
+    return float(red / max(float(green), float(blue), 1.0))
 
 
 def _evaluate(
@@ -421,63 +598,35 @@ def _evaluate(
     Also returns the core's centre in the frame (None without a core), so the caller can skip other
     candidates on the same blob.
     """
-    half = params.window_px
-    # One generous cut around the candidate; the analysis window is re-centred on the core inside it.
-    # When the core found there is clipped by the cut (the candidate sat off-centre), cut again on it.
-    for _ in range(2):
-        big, bu0, bv0 = _cut(rgb, cu, cv, half + CORE_SEARCH_MARGIN_PX)
-        pixels = big.astype(np.float32)
-        # channel max / min as two elementwise ops (a reduction over a 3-long last axis is several times
-        # slower on windows this small); the same values
-        red, green, blue = big[..., 0], big[..., 1], big[..., 2]
-        value = np.maximum(np.maximum(red, green), blue).astype(np.float32)
-        lowest = np.minimum(np.minimum(red, green), blue).astype(np.float32)
-        core = (value >= params.core_min_value) & ((value - lowest) * 255.0 <= params.core_max_saturation * value)
-        if not core.any():
-            peak = float(value.max())
-            confidence = 0.5 * _ramp(peak, params.core_min_value, 255.0)
-            return LedDetection(False, math.nan, math.nan, confidence, peak, 1.0, 0), None
-        # The core component nearest the candidate (a glint beside the LED is a separate component).
-        _, labels, stats, centres = cv2.connectedComponentsWithStats(core.view(np.uint8), connectivity=8)
-        label = 1 + int(np.argmin(np.hypot(centres[1:, 0] + bu0 - cu, centres[1:, 1] + bv0 - cv)))
-        left, top, box_w, box_h, area = (int(x) for x in stats[label])
-        clipped = (
-            (left == 0 and bu0 > 0)
-            or (top == 0 and bv0 > 0)
-            or (left + box_w == big.shape[1] and bu0 + big.shape[1] < rgb.shape[1])
-            or (top + box_h == big.shape[0] and bv0 + big.shape[0] < rgb.shape[0])
-        )
-        core_u, core_v = float(centres[label, 0]), float(centres[label, 1])  # in ``big``
-        if not clipped:
-            break
-        cu, cv = round(core_u) + bu0, round(core_v) + bv0
+    found = _find_core(rgb, cu, cv, params)
+    if isinstance(found, float):
+        confidence = 0.5 * _ramp(found, params.core_min_value, 255.0)
+        return LedDetection(False, math.nan, math.nan, confidence, found, 1.0, 0), None
+    big, bu0, bv0, value, lowest, mask, area, core_u, core_v = found
 
     # The analysis window: half-size ``half`` around the core, inside ``big``.
+    half = params.window_px
     ru, rv = round(core_u), round(core_v)
     su0, sv0 = max(ru - half, 0), max(rv - half, 0)
     su1, sv1 = min(ru + half + 1, big.shape[1]), min(rv + half + 1, big.shape[0])
-    pixels, value, lowest = pixels[sv0:sv1, su0:su1], value[sv0:sv1, su0:su1], lowest[sv0:sv1, su0:su1]
-    in_core = labels[sv0:sv1, su0:su1] == label
+    pixels, value, lowest = big[sv0:sv1, su0:su1], value[sv0:sv1, su0:su1], lowest[sv0:sv1, su0:su1]
+    in_core = mask[sv0:sv1, su0:su1]
     core_in_frame = (core_u + bu0, core_v + bv0)
     core_u, core_v = core_u - su0, core_v - sv0  # in the analysis window
 
-    core_value, core_lowest = value[in_core], lowest[in_core]
+    core_value, core_lowest = value[in_core].astype(np.float32), lowest[in_core]
     peak = float(core_value.max())
-    core_saturation = float(np.mean((core_value - core_lowest) * 255.0 / core_value))
+    core_saturation = _mean_f32((core_value - core_lowest) * 255.0 / core_value)  # in float32, as the channels
     core_radius = math.sqrt(area / math.pi)
     rows, cols = _grid(*pixels.shape[:2])
     radius = np.hypot(cols - core_u, rows - core_v)
     ring = (radius >= core_radius + HALO_RING_INNER_PX) & (radius <= core_radius + HALO_RING_OUTER_PX)
-    ring_count = int(np.count_nonzero(ring))
-    # the ring's mean colour (np.mean's float32 sum and division, without its overhead)
-    ring_rgb = pixels[ring].sum(axis=0) / ring_count if ring_count else np.ones(3, np.float32)
-    halo_ratio = float(ring_rgb[0] / max(float(ring_rgb[1]), float(ring_rgb[2]), 1.0))
+    halo_ratio = _halo_ratio(pixels, ring)
 
     # The core against the local background, on the lowest channel: a saturated white core stands far
     # above whatever surrounds it (dark room, bright table, red halo); a reflection on a bright table
     # or a grey highlight does not, at any exposure.
-    border_low = _border(lowest)
-    contrast = float(lowest[in_core].max()) - _median(border_low)
+    contrast = float(core_lowest.max()) - _median(_border(lowest))
     contrast_full = params.core_min_contrast + max(0.5 * params.core_min_contrast, 1.0)
     confidence = min(
         _ramp(contrast, params.core_min_contrast, contrast_full),
@@ -492,7 +641,10 @@ def _evaluate(
     if confidence < params.min_confidence:
         return LedDetection(False, math.nan, math.nan, confidence, peak, halo_ratio, area), core_in_frame
 
-    intensity = _above_background(pixels[..., 0] + pixels[..., 1] + pixels[..., 2])  # = sum(axis=2), faster
+    # the channel sum (exact integers), in float64 from the start
+    intensity = np.add(pixels[..., 0], pixels[..., 1], dtype=np.float64)
+    intensity += pixels[..., 2]
+    intensity = _above_background(intensity)
     sigma = min(max(1.0, CENTROID_SIGMA_SCALE * core_radius), half / 3.0)
     sub_u, sub_v = _centroid(intensity, core_u, core_v, sigma)
     asymmetry = _asymmetry(intensity, sub_u, sub_v, core_radius + HALO_RING_OUTER_PX)
