@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -45,6 +46,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import ConfigError
+
+try:  # np.linalg.solve's LAPACK gufunc, without the wrapper's checks and error-state context (4 of its 5.5 us
+    # on a 3x3 system): the background fit's system has a ridge, it is never singular
+    from numpy.linalg._umath_linalg import solve1 as _solve
+except ImportError:  # pragma: no cover - a numpy without it
+    _solve = np.linalg.solve
 
 # Candidate cores examined per frame (reddest surroundings first); bright pixels are grouped into
 # square cells of this side (px); rings (px) on which a candidate's surroundings are probed.
@@ -204,7 +211,7 @@ def _bright_bytes(
     thread pool (whose workers then spin: see :func:`_components`)."""
     lit = None
     if rows.size > _ROW_MAX_MIN_BYTES:
-        lit = (rows.max(axis=1) >= floor).nonzero()[0]
+        lit = (np.maximum.reduce(rows, axis=1) >= floor).nonzero()[0]
         rows = rows[lit]
     bright = cv2.findNonZero(cv2.threshold(rows, floor - 1, 255, cv2.THRESH_BINARY)[1])
     if bright is None:
@@ -254,27 +261,16 @@ def _ranked_cells(rgb: NDArray[np.uint8], pixel: NDArray[np.int64]) -> list[tupl
     cell = (v // CANDIDATE_CELL_PX) * (width // CANDIDATE_CELL_PX + 1) + u // CANDIDATE_CELL_PX
     counts = np.bincount(cell)
     occupied = (counts > 0).nonzero()[0]  # (nonzero of the int counts themselves is several times slower)
-    # cell means of integer coordinates: exact sums, so the order of the pixels does not matter; Python's
-    # division and round (half to even) of these floats are numpy's and np.rint's
-    centres = np.array(
-        [
-            (round(su / n), round(sv / n))
-            for su, sv, n in zip(
-                np.bincount(cell, weights=u)[occupied].tolist(),
-                np.bincount(cell, weights=v)[occupied].tolist(),
-                counts[occupied].tolist(),
-                strict=True,
-            )
-        ],
-        dtype=np.int32,
-    )
+    # cell means of integer coordinates: exact sums, so the order of the pixels does not matter
+    sums = np.array([np.bincount(cell, weights=u), np.bincount(cell, weights=v)])[:, occupied]
+    centres = np.rint(sums / counts[occupied]).astype(np.int32).T  # [cells, (u, v)]
     probe = centres[:, None, :] + _PROBE_OFFSETS  # [cells, K, (u, v)]
     np.maximum(probe, 0, out=probe)
     np.minimum(probe, (width - 1, height - 1), out=probe)
     colour = rgb[probe[..., 1], probe[..., 0]].astype(np.int16)  # [cells, K, 3]
     # mean red dominance on the rings (an integer sum over K, divided as np.mean divides it)
-    redness = (colour[..., 0] - np.maximum(colour[..., 1], colour[..., 2])).sum(axis=1) / len(_PROBE_OFFSETS)
-    order = np.argsort(-redness, kind="stable")[:MAX_CANDIDATES].tolist()
+    redness = np.add.reduce(colour[..., 0] - np.maximum(colour[..., 1], colour[..., 2]), axis=1) / len(_PROBE_OFFSETS)
+    order = (-redness).argsort(kind="stable")[:MAX_CANDIDATES].tolist()
     ranked, redness_list = centres.tolist(), redness.tolist()
     return [(ranked[i][0], ranked[i][1]) for i in order if redness_list[i] >= MIN_PROBE_REDNESS]
 
@@ -370,18 +366,34 @@ def _centroid(intensity: NDArray[np.float64], u: float, v: float, sigma: float) 
 def _median(values: NDArray[np.uint8]) -> float:
     """``float(np.median(values.astype(np.float32)))`` of a small 1-D uint8 array, without np.median's
     overhead: the middle element, or the mean of the two middle ones (exact, in float32 as in float)."""
-    size = values.size
-    half = size // 2
-    if size % 2:
-        return float(np.partition(values, half)[half])
-    part = np.partition(values, (half - 1, half))
-    return (int(part[half - 1]) + int(part[half])) / 2.0
+    ordered = sorted(values.tolist())
+    half = len(ordered) // 2
+    return float(ordered[half]) if len(ordered) % 2 else (ordered[half - 1] + ordered[half]) / 2.0
+
+
+_FLOAT32 = struct.Struct("f")
+
+
+def _float32(x: float) -> float:
+    """``x`` rounded to the nearest float32. A float32 division of float32 operands is the float64
+    division so rounded (float64 has more than twice float32's precision), with no numpy scalar."""
+    return _FLOAT32.unpack(_FLOAT32.pack(x))[0]
 
 
 def _mean_f32(values: NDArray[np.float32]) -> float:
     """``float(np.mean(values))`` of a non-empty 1-D float32 array, without np.mean's overhead: the same
     float32 sum, divided in float64 by the count and rounded to float32, as np.mean does."""
-    return float(np.float32(float(values.sum()) / values.size))
+    return _float32(float(np.add.reduce(values)) / values.size)
+
+
+@functools.cache
+def _saturation_table() -> NDArray[np.float32]:
+    """HSV saturation (value - lowest) * 255 / value of every (value, lowest) pair of uint8 channels, in
+    float32 as on float32 channels (value 0: never a core pixel)."""
+    value = np.arange(256, dtype=np.float32)[:, None]
+    lowest = np.arange(256, dtype=np.float32)[None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (value - lowest) * 255.0 / value
 
 
 _RIDGE = 1e-9 * np.eye(3)
@@ -447,14 +459,18 @@ def _above_background(intensity: NDArray[np.float64]) -> NDArray[np.float64]:
     residual = border - design.dot(coef)
     size = residual.size
     distance = np.abs(residual)
-    keep = distance <= np.partition(distance, (3 * size) // 4)[(3 * size) // 4]
+    cut = distance.copy()
+    cut.partition((3 * size) // 4)
+    keep = distance <= cut[(3 * size) // 4]
     if np.count_nonzero(keep) >= 4:
         kept = design[keep]
-        coef = np.linalg.solve(kept.T.dot(kept) + _RIDGE, kept.T.dot(border[keep]))
+        coef = _solve(kept.T.dot(kept) + _RIDGE, kept.T.dot(border[keep]))
         residual = border - design.dot(coef)
-    centre = np.partition(residual, size // 2)[size // 2]
-    deviation = np.abs(residual - centre)
-    spread = 1.4826 * float(np.partition(deviation, size // 2)[size // 2])
+    # medians, partitioning in place: only these order statistics of the residual are used from here
+    residual.partition(size // 2)
+    deviation = np.abs(residual - residual[size // 2])
+    deviation.partition(size // 2)
+    spread = 1.4826 * float(deviation[size // 2])
     above = intensity - coef.dot(model.basis).reshape(height, width)  # the plane: np.tensordot(coef, basis, 1)
     above -= 2.0 * spread
     return np.maximum(above, 0.0, out=above)
@@ -463,10 +479,22 @@ def _above_background(intensity: NDArray[np.float64]) -> NDArray[np.float64]:
 def _mirror_span(centre: float, size: int) -> tuple[int, int]:
     """The indices i in [0, size) whose mirror image ``2 * centre - i`` lies in [0, size - 1], as a range
     [first, stop): the same float test as on an index array, for each i (the mirror image falls as i grows,
-    so they are one run)."""
+    so they are one run; empty: first == stop)."""
     twice = 2.0 * centre
-    inside = [i for i in range(size) if 0 <= twice - i <= size - 1]
-    return (inside[0], inside[-1] + 1) if inside else (0, 0)
+    if not math.isfinite(twice):
+        return 0, 0
+    # the bounds from the exact inequalities, then moved while the float test says otherwise
+    first = min(max(math.ceil(twice - (size - 1)), 0), size)
+    while first > 0 and twice - (first - 1) <= size - 1:
+        first -= 1
+    while first < size and not twice - first <= size - 1:
+        first += 1
+    stop = min(max(math.floor(twice) + 1, first), size)
+    while stop < size and twice - stop >= 0:
+        stop += 1
+    while stop > first and not twice - (stop - 1) >= 0:
+        stop -= 1
+    return first, stop
 
 
 def _asymmetry(signal: NDArray[np.float64], u: float, v: float, radius: float) -> float:
@@ -486,10 +514,10 @@ def _asymmetry(signal: NDArray[np.float64], u: float, v: float, radius: float) -
     rows, cols = _grid(height, width, np.float64)
     disc = np.hypot(cols[:, c0:c1] - u, rows[r0:r1] - v) <= radius
     inside, mirrored = signal[r0:r1, c0:c1][disc], rotated[r0:r1, c0:c1][disc]
-    total = float((inside + mirrored).sum())
+    total = float(np.add.reduce(inside + mirrored))
     if total <= 0.0:
         return 0.0
-    return float(np.abs(inside - mirrored).sum() / total)
+    return float(np.add.reduce(np.abs(inside - mirrored))) / total
 
 
 @functools.lru_cache(maxsize=16)
@@ -584,10 +612,8 @@ def _halo_ratio(pixels: NDArray[np.uint8], ring: NDArray[np.bool_]) -> float:
     count = np.count_nonzero(ring)
     if not count:
         return 1.0
-    red, green, blue = (
-        np.float32(round(mean * count)) / np.float32(count) for mean in cv2.mean(pixels, ring.view(np.uint8))[:3]
-    )
-    return float(red / max(float(green), float(blue), 1.0))
+    red, green, blue = (_float32(round(mean * count) / count) for mean in cv2.mean(pixels, ring.view(np.uint8))[:3])
+    return _float32(red / max(green, blue, 1.0))
 
 
 def _evaluate(
@@ -614,9 +640,9 @@ def _evaluate(
     core_in_frame = (core_u + bu0, core_v + bv0)
     core_u, core_v = core_u - su0, core_v - sv0  # in the analysis window
 
-    core_value, core_lowest = value[in_core].astype(np.float32), lowest[in_core]
-    peak = float(core_value.max())
-    core_saturation = _mean_f32((core_value - core_lowest) * 255.0 / core_value)  # in float32, as the channels
+    core_value, core_lowest = value[in_core], lowest[in_core]
+    peak = float(np.maximum.reduce(core_value))
+    core_saturation = _mean_f32(_saturation_table()[core_value, core_lowest])
     core_radius = math.sqrt(area / math.pi)
     rows, cols = _grid(*pixels.shape[:2])
     radius = np.hypot(cols - core_u, rows - core_v)
@@ -626,7 +652,7 @@ def _evaluate(
     # The core against the local background, on the lowest channel: a saturated white core stands far
     # above whatever surrounds it (dark room, bright table, red halo); a reflection on a bright table
     # or a grey highlight does not, at any exposure.
-    contrast = float(core_lowest.max()) - _median(_border(lowest))
+    contrast = float(np.maximum.reduce(core_lowest)) - _median(_border(lowest))
     contrast_full = params.core_min_contrast + max(0.5 * params.core_min_contrast, 1.0)
     confidence = min(
         _ramp(contrast, params.core_min_contrast, contrast_full),
