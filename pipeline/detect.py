@@ -262,7 +262,7 @@ def _ranked_cells(rgb: NDArray[np.uint8], pixel: NDArray[np.int64]) -> list[tupl
     counts = np.bincount(cell)
     occupied = (counts > 0).nonzero()[0]  # (nonzero of the int counts themselves is several times slower)
     # cell means of integer coordinates: exact sums, so the order of the pixels does not matter
-    sums = np.array([np.bincount(cell, weights=u), np.bincount(cell, weights=v)])[:, occupied]
+    sums = np.array([np.bincount(cell, weights=u)[occupied], np.bincount(cell, weights=v)[occupied]])
     centres = np.rint(sums / counts[occupied]).astype(np.int32).T  # [cells, (u, v)]
     probe = centres[:, None, :] + _PROBE_OFFSETS  # [cells, K, (u, v)]
     np.maximum(probe, 0, out=probe)
@@ -605,15 +605,13 @@ def _find_core(rgb: NDArray[np.uint8], cu: int, cv: int, params: DetectParams) -
 
 
 def _halo_ratio(pixels: NDArray[np.uint8], ring: NDArray[np.bool_]) -> float:
-    """Mean R / max(mean G, mean B, 1) over the ``ring`` pixels, each mean in float32 (1.0 for no ring).
-
-    cv2.mean sums the masked channels exactly (integers) and scales by 1 / count in float64: rounding
-    back gives the exact sums, divided in float32 as np.mean of float32 channels divides them."""
+    """Mean R / max(mean G, mean B, 1) over the ``ring`` pixels, each mean in float32 (1.0 for no ring):
+    the channel sums are exact integers, and each division is float32's."""
     count = np.count_nonzero(ring)
     if not count:
         return 1.0
-    red, green, blue = (_float32(round(mean * count) / count) for mean in cv2.mean(pixels, ring.view(np.uint8))[:3])
-    return _float32(red / max(green, blue, 1.0))
+    red, green, blue = np.add.reduce(pixels[ring], axis=0).tolist()
+    return _float32(_float32(red / count) / max(_float32(green / count), _float32(blue / count), 1.0))
 
 
 def _evaluate(

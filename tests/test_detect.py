@@ -314,3 +314,44 @@ def test_bright_pixels_equal_opencvs_three_channel_in_range(floor: int) -> None:
         assert got.dtype == expected.dtype
         np.testing.assert_array_equal(got, expected)
     assert _bright_pixels(np.zeros((4, 4, 3), np.uint8), 10).shape == (0, 2)
+
+
+def test_shortcuts_equal_the_plain_computations() -> None:
+    """The detector's shortcuts give exactly what they replace: bright pixels of a frame large enough for
+    the row-maximum pass (strided rows too) against inRange + findNonZero; a core mask's component
+    statistics without labelling (one contour) against connectedComponentsWithStats, on masks with holes,
+    islands in holes and border contact; the mirror-image column range against the per-index test."""
+    import cv2
+
+    from pipeline.detect import _bright_pixels, _components, _mirror_span
+
+    rng = np.random.default_rng(4)
+    frame = (rng.random((480, 640, 3)) ** 8 * 256).astype(np.uint8)
+    frame[rng.random(frame.shape[:2]) < 0.002] = 255
+    for floor, step in ((114, 1), (114, 2), (30, 2)):
+        image = frame[::step]
+        expected = cv2.findNonZero(cv2.inRange(image, (floor,) * 3, (255,) * 3)).reshape(-1, 2)
+        np.testing.assert_array_equal(_bright_pixels(frame, floor, step), expected * [1, step])  # frame rows
+
+    for trial in range(3000):
+        height, width = rng.integers(1, 24, 2)
+        core = rng.random((height, width)) < rng.choice([0.1, 0.4, 0.8])
+        if trial % 2:  # discs, rings (holes) and an island inside a ring
+            rows, cols = np.ogrid[:height, :width]
+            cy, cx, radius = rng.uniform(-2, height + 2), rng.uniform(-2, width + 2), rng.uniform(0.5, 8)
+            distance = np.hypot(rows - cy, cols - cx)
+            core = (distance <= radius) & ((distance >= radius - 1.5) | (distance <= radius / 4) | (trial % 4 == 1))
+        if not core.any():
+            continue
+        cu, cv = (int(x) for x in rng.integers(-3, 30, 2))
+        mask, stats, u, v = _components(core, (5, 7), cu + 5, cv + 7)
+        _, labels, all_stats, centres = cv2.connectedComponentsWithStats(core.view(np.uint8), connectivity=8)
+        label = 1 + int(np.argmin(np.hypot(centres[1:, 0] - cu, centres[1:, 1] - cv)))
+        assert stats == all_stats[label].tolist() and (u, v) == tuple(centres[label])
+        np.testing.assert_array_equal(mask, labels == label)
+
+    for centre in [*rng.uniform(-20, 40, 5000), *(k / 2 for k in range(-40, 80)), 7.0 + 1e-15, 6.5 - 1e-15]:
+        for size in (1, 2, 7, 15, 23):
+            inside = [i for i in range(size) if 0 <= 2.0 * centre - i <= size - 1]
+            first, stop = _mirror_span(float(centre), size)
+            assert list(range(first, stop)) == inside
