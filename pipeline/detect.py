@@ -77,8 +77,9 @@ ALT_MIN_SEPARATION_PX = 8.0
 # LedTracker's cheap pass over the frame outside its window looks at every this-many-th row only (an LED
 # core is at least 2 px tall).
 TRACK_GLOBAL_ROW_STEP = 2
-# Bytes above which the bright-pixel pass looks for the rows holding a bright byte first.
-_ROW_MAX_MIN_BYTES = 1 << 16
+# The bright-pixel pass thresholds at most this many bytes at a time (OpenCV runs a threshold of more than
+# 1.5 times 64 kB on its thread pool); above it, the rows holding a bright byte are found first.
+_THRESHOLD_MAX_BYTES = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -205,20 +206,37 @@ def _bright_bytes(
     row-major order: ``rows`` is a view of a ``width``-pixel frame's HxW*3 bytes starting at byte column
     ``col0`` and row ``row0``, every ``row_step``-th row.
 
-    Of many bytes, only the rows holding such a byte are thresholded: a row maximum reads the bytes once
-    and writes nothing (a dark frame has a few such rows), where the threshold of every row writes as
-    many bytes again, findNonZero reads them back, and OpenCV runs a threshold of more than 64 kB on its
-    thread pool (whose workers then spin: see :func:`_components`)."""
-    lit = None
-    if rows.size > _ROW_MAX_MIN_BYTES:
-        lit = (np.maximum.reduce(rows, axis=1) >= floor).nonzero()[0]
-        rows = rows[lit]
+    Of many bytes, only the rows holding such a byte are thresholded, at most _THRESHOLD_MAX_BYTES at a
+    time: a row maximum reads the bytes once and writes nothing (a dark frame has a few such rows), where
+    the threshold of every row writes as many bytes again and findNonZero reads them back; and OpenCV runs
+    a larger threshold on its thread pool, whose workers then spin (see :func:`_components`)."""
+    if rows.size <= _THRESHOLD_MAX_BYTES:
+        return _thresholded_bytes(rows, None, floor, col0, row0, row_step, width)
+    lit = (np.maximum.reduce(rows, axis=1) >= floor).nonzero()[0]
+    chunk = max(_THRESHOLD_MAX_BYTES // rows.shape[1], 1)
+    parts = [
+        _thresholded_bytes(rows[lit[i : i + chunk]], lit[i : i + chunk], floor, col0, row0, row_step, width)
+        for i in range(0, len(lit), chunk)
+    ]
+    return np.concatenate(parts) if parts else np.empty(0, np.int64)
+
+
+def _thresholded_bytes(
+    rows: NDArray[np.uint8],
+    row_index: NDArray[np.intp] | None,
+    floor: int,
+    col0: int,
+    row0: int,
+    row_step: int,
+    width: int,
+) -> NDArray[np.int64]:
+    """:func:`_bright_bytes` of some of its rows (a copy), ``row_index`` their places in its (None: all)."""
     bright = cv2.findNonZero(cv2.threshold(rows, floor - 1, 255, cv2.THRESH_BINARY)[1])
     if bright is None:
         return np.empty(0, np.int64)
     bright = bright.reshape(-1, 2).astype(np.int64)
-    row = bright[:, 1] if lit is None else lit[bright[:, 1]]
     # the byte's index row * 3 * width + byte column, // 3: the pixel's index row * width + column
+    row = bright[:, 1] if row_index is None else row_index[bright[:, 1]]
     byte = row * (3 * width * row_step) + (bright[:, 0] + (3 * width * row0 + col0))
     byte //= 3
     return byte
