@@ -828,13 +828,47 @@ class CrossFrameResult:
     jump: NDArray[np.bool_]
 
 
+PAIRS_PER_BLOCK = 1 << 20  # candidate pairs compared at once by _points_within
+
+
 def _points_within(points: NDArray[np.float64], radius: float) -> NDArray[np.int64]:
-    """For each point [P, 2], how many points (itself included) lie within ``radius``; chunked O(P^2)."""
-    counts = np.zeros(len(points), dtype=np.int64)
-    for start in range(0, len(points), 1024):
-        block = points[start : start + 1024]
-        d2 = ((block[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
-        counts[start : start + 1024] = (d2 <= radius * radius).sum(axis=1)
+    """For each point [P, 2], how many points (itself included) lie within ``radius``.
+
+    Points are binned on a grid of ``radius`` cells, so each is compared only with the points of the 3x3
+    cells around its own (any point within ``radius`` is in one of them): the same counts as comparing
+    every pair (the same squared-distance test, term for term), in about P x (points near it) instead of
+    P^2 steps (a 120 s recording's 3600 detections: 0.44 s before). At most PAIRS_PER_BLOCK pairs are
+    held at once."""
+    n = len(points)
+    counts = np.zeros(n, dtype=np.int64)
+    if n == 0:
+        return counts
+    cell = np.floor(points / radius).astype(np.int64)
+    cell -= cell.min(axis=0) - 1  # every cell index >= 1, so a neighbour's index is >= 0
+    rows = int(cell[:, 1].max()) + 2
+    key = cell[:, 0] * rows + cell[:, 1]
+    order = np.argsort(key, kind="stable")
+    sorted_key, sorted_points = key[order], points[order]
+    limit = radius * radius
+    for du in (-1, 0, 1):
+        for dv in (-1, 0, 1):
+            target = key + (du * rows + dv)
+            lo = np.searchsorted(sorted_key, target, side="left")
+            lengths = np.searchsorted(sorted_key, target, side="right") - lo
+            ends = np.cumsum(lengths)
+            start = 0
+            while start < n:
+                # the points [start, stop) and their candidates, at most PAIRS_PER_BLOCK pairs (one point's
+                # candidates always fit in, however many there are)
+                base = int(ends[start - 1]) if start else 0
+                stop = max(int(np.searchsorted(ends, base + PAIRS_PER_BLOCK, side="right")), start + 1)
+                span = lengths[start:stop]
+                owner = np.repeat(np.arange(start, stop), span)
+                offsets = np.arange(owner.size) - np.repeat(ends[start:stop] - span - base, span)
+                other = sorted_points[np.repeat(lo[start:stop], span) + offsets]
+                d2 = ((points[owner] - other) ** 2).sum(axis=1)
+                counts += np.bincount(owner[d2 <= limit], minlength=n)
+                start = stop
     return counts
 
 

@@ -355,3 +355,28 @@ def test_shortcuts_equal_the_plain_computations() -> None:
             inside = [i for i in range(size) if 0 <= 2.0 * centre - i <= size - 1]
             first, stop = _mirror_span(float(centre), size)
             assert list(range(first, stop)) == inside
+
+
+def _points_within_every_pair(points: np.ndarray, radius: float) -> np.ndarray:
+    """The reference: every pair compared (the computation before the grid)."""
+    d2 = ((points[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+    return (d2 <= radius * radius).sum(axis=1)
+
+
+@pytest.mark.parametrize("layout", ["empty", "one", "spread", "clusters", "on_the_grid"])
+def test_neighbour_counts_equal_every_pair_compared(layout: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The static-site search's neighbour counts (a grid of radius-sized cells) are those of comparing every
+    pair, also for points exactly one radius apart along the grid and for blocks split mid-cell."""
+    from pipeline import detect as detect_module
+
+    rng = np.random.default_rng(7)
+    radius = detect_module.STATIC_SITE_PX
+    points = {
+        "empty": np.empty((0, 2)),
+        "one": np.array([[10.0, 20.0]]),
+        "spread": rng.uniform(0, 640, (1500, 2)),
+        "clusters": np.concatenate([rng.normal(c, 1.5, (300, 2)) for c in ((100, 100), (400, 300), (101, 103))]),
+        "on_the_grid": np.array([[i * radius, j * radius] for i in range(-3, 4) for j in range(-3, 4)], float),
+    }[layout]
+    monkeypatch.setattr(detect_module, "PAIRS_PER_BLOCK", 997)  # many blocks, most ending inside a cell
+    assert np.array_equal(detect_module._points_within(points, radius), _points_within_every_pair(points, radius))
