@@ -38,7 +38,7 @@ TINY = {
     "synth_samples": 0,
     "batch_size": 64,
     "learning_rate": 0.01,
-    "ik_refine_steps": 2,  # as tests/test_train.py's TINY: each step adds seconds of ONNX export
+    "ik_refine_steps": 2,  # few, as in tests/test_train.py: the steps are an ONNX Loop (inference time, not export)
 }
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 SPLIT_ROWS = {"train": 800, "val": 200, "test": 200}
