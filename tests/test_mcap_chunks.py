@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+import struct
 from pathlib import Path
 
+import lz4.frame
 import pytest
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from pipeline.readers import _prefetch
-from pipeline.readers._mcap_chunks import chunk_loader, load_chunk
+from pipeline.readers._mcap_chunks import MAX_CHUNK_BYTES, chunk_data, chunk_loader, load_chunk
 
 N_MESSAGES = 60
 
@@ -124,3 +127,28 @@ def test_records_that_do_not_fit_their_chunk_are_damage() -> None:
     short = struct.pack("<BQ", 0x05, 4) + b"\x01\x00\x00\x00"
     with pytest.raises(McapError, match="shorter than its header"):
         _messages(memoryview(short), frozenset([1]))
+
+
+def _chunk_content(compression: str, records: bytes, claimed_size: int) -> memoryview:
+    """A chunk record's content (what follows its opcode and length): times, sizes, CRC 0, compression, data."""
+    name = compression.encode()
+    fixed = struct.pack("<QQQI", 0, 0, claimed_size, 0) + struct.pack("<I", len(name)) + name
+    return memoryview(fixed + struct.pack("<Q", len(records)) + records)
+
+
+def test_a_chunk_that_would_decompress_past_what_its_record_claims_is_damage_not_memory() -> None:
+    """A decompression bomb is refused before it is allocated: python-zstandard allocates what a frame header
+    declares (whatever max_output_size says), lz4 output stops one byte past the claimed size, and no chunk
+    may claim more than MAX_CHUNK_BYTES."""
+    zeros = bytes(8 << 20)
+    with pytest.raises(McapError, match="zstd frame declares 8388608 bytes, its record 1000"):
+        chunk_data(_chunk_content("zstd", zstandard.ZstdCompressor().compress(zeros), 1000))
+    with pytest.raises(McapError, match="decompressed to 1001 bytes, expected 1000"):
+        chunk_data(_chunk_content("lz4", lz4.frame.compress(zeros), 1000))
+    unsized = zstandard.ZstdCompressor(write_content_size=False).compress(b"x" * 100)
+    with pytest.raises(McapError, match="more than the 2048 MiB read at once"):
+        chunk_data(_chunk_content("zstd", unsized, MAX_CHUNK_BYTES + 1))
+    # honest chunks of each kind still decompress, sized or not
+    assert bytes(chunk_data(_chunk_content("zstd", unsized, 100))) == b"x" * 100
+    assert bytes(chunk_data(_chunk_content("zstd", zstandard.ZstdCompressor().compress(zeros), len(zeros)))) == zeros
+    assert bytes(chunk_data(_chunk_content("lz4", lz4.frame.compress(zeros), len(zeros)))) == zeros

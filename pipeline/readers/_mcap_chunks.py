@@ -58,11 +58,28 @@ def _zstd() -> zstandard.ZstdDecompressor:
     return dctx
 
 
+# A chunk claiming more than this uncompressed is refused as damaged rather than decompressed: MCAP writers
+# make chunks of a few MB (mcap's default 1 MB, ROS 2's recorder 768 kB-4 MB), while a hostile file can
+# claim any size (zeros compress about 30000:1 with zstd).
+MAX_CHUNK_BYTES = 2 << 30
+
+
 def _decompress(compression: str, data: memoryview, size: int) -> bytes | memoryview:
+    """The chunk's records, never more than ``size`` bytes of output (the chunk record's own figure, at most
+    MAX_CHUNK_BYTES): python-zstandard allocates what a zstd frame header declares whatever its
+    ``max_output_size``, so a frame declaring more than the record is refused before any allocation, and lz4
+    stops one byte past ``size``."""
+    if compression and size > MAX_CHUNK_BYTES:
+        raise McapError(
+            f"chunk claims {size} bytes uncompressed, more than the {MAX_CHUNK_BYTES >> 20} MiB read at once"
+        )
     if compression == "zstd":
+        declared = zstandard.frame_content_size(data)  # -1: not in the frame header
+        if declared > size:
+            raise McapError(f"chunk's zstd frame declares {declared} bytes, its record {size}")
         return _zstd().decompress(data, max_output_size=size)
     if compression == "lz4":
-        return lz4.frame.decompress(data)
+        return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
     if compression == "":
         return data
     raise McapError(f"unsupported chunk compression {compression!r}")
