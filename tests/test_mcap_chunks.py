@@ -152,3 +152,38 @@ def test_a_chunk_that_would_decompress_past_what_its_record_claims_is_damage_not
     assert bytes(chunk_data(_chunk_content("zstd", unsized, 100))) == b"x" * 100
     assert bytes(chunk_data(_chunk_content("zstd", zstandard.ZstdCompressor().compress(zeros), len(zeros)))) == zeros
     assert bytes(chunk_data(_chunk_content("lz4", lz4.frame.compress(zeros), len(zeros)))) == zeros
+
+
+class _Payloads:
+    """A stand-in storage source: a few raw payloads on one topic."""
+
+    path = Path("stub.db3")
+
+    def __init__(self, payloads: list[bytes]) -> None:
+        self.payloads = payloads
+
+    def channels(self) -> list:
+        return []
+
+    def raw(self, topics):
+        for i, data in enumerate(self.payloads):
+            yield 1000 + i, "/t", memoryview(data)
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_rosbag2_message_that_decompresses_past_the_limit_is_skipped_and_counted(monkeypatch) -> None:
+    """rosbag2's per-message zstd: a payload decompressing to more than MAX_MESSAGE_BYTES is skipped as
+    damaged after at most one byte past the limit, the others come through whole."""
+    from pipeline.readers import _rosbag2
+    from pipeline.readers._base import Damage
+
+    monkeypatch.setattr(_rosbag2, "MAX_MESSAGE_BYTES", 1 << 20)
+    compress = zstandard.ZstdCompressor(write_content_size=False).compress
+    payloads = [compress(b"ok" * 100), compress(bytes(64 << 20)), compress(b"x" * (1 << 20))]
+    damage = Damage()
+    out = list(_rosbag2._MessageCompressed(_Payloads(payloads), damage).raw(None))
+    assert [(t, bytes(d)) for t, _, d in out] == [(1000, b"ok" * 100), (1002, b"x" * (1 << 20))]
+    assert damage.skipped == {"/t": 1}
+    assert any("decompresses to more than 1 MiB" in p for p in damage.problems), damage.problems

@@ -30,6 +30,9 @@ STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
 }
 
 
+MAX_MESSAGE_BYTES = 1 << 30  # a per-message zstd payload decompressing to more is skipped as damaged
+
+
 class _MessageCompressed:
     """A source whose payloads are each zstd-compressed (rosbag2 compression_mode: message); a payload
     that does not decompress is skipped and counted (``Damage.skip``)."""
@@ -46,7 +49,11 @@ class _MessageCompressed:
     def raw(self, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
         for log_time, topic, data in self.inner.raw(topics):
             try:
-                payload = self._zstd.decompressobj().decompress(bytes(data))
+                # at most one byte past the limit is decompressed: a small payload of compressed zeros must
+                # not be able to exhaust memory (zstd compresses zeros about 30000:1)
+                payload = self._zstd.stream_reader(bytes(data)).read(MAX_MESSAGE_BYTES + 1)
+                if len(payload) > MAX_MESSAGE_BYTES:
+                    raise zstandard.ZstdError(f"decompresses to more than {MAX_MESSAGE_BYTES >> 20} MiB")
             except zstandard.ZstdError as err:
                 self._damage.skip(
                     topic,
