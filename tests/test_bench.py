@@ -172,3 +172,29 @@ def test_the_command_bench_measures_the_decompression_floor_and_a_batch_of_copie
     assert added == pytest.approx((batch["wall_s"] - measured["armpipe"]["wall_s"]) / 3, abs=1e-3)
     beyond = next(v for k, v in ratios.items() if "beyond decompression" in k)
     assert beyond == pytest.approx(5.0 - 1e3 * floor["cpu_s"] / frames, abs=1e-3)
+
+
+# -- bench/bench_layouts.py: the whole command on other MCAP layouts ----------------------------------
+import bench_layouts as layouts_bench  # noqa: E402
+
+
+def test_the_layouts_bench_rewrites_every_frame_in_every_layout_and_the_command_reads_them(small, tmp_path) -> None:
+    """Each rewritten layout holds the source's color frames, armpipe's reader yields them all, and the
+    command run on the two most foreign ones (no index, no chunks) leaves a row per frame."""
+    import pandas as pd
+
+    from pipeline.readers import open_recording
+
+    path, frames = small["mcap"]
+    paths, counted = layouts_bench.rewrite(path, 60.0, tmp_path)
+    assert counted == frames and set(paths) == set(layouts_bench.layouts())
+    for name, rewritten in paths.items():
+        with open_recording(rewritten) as recording:
+            assert sum(1 for _ in recording.raw_messages([bench.COLOR])) == frames, name
+    for name in ("zstd-noindex", "unchunked"):
+        run = command.measure("armpipe", paths[name], frames)
+        assert run["stages_s"]["ingest -> sync -> locate -> gate"] > 0
+        out = tmp_path / f"out-{name}"
+        res = command.run_child(command.armpipe_argv(paths[name], out))
+        assert res["wall_s"] > 0
+        assert len(pd.read_parquet(out / "samples.parquet")) == frames, name
