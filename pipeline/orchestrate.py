@@ -307,10 +307,10 @@ def _executor(
     pool.shutdown(wait=True)
 
 
-# A spawned worker first imports the pipeline (about 1 CPU-s here), and a recording read in this process uses
-# about 1.5 of 2 cores against a worker's one: workers pay once a batch holds several CPU-seconds of work per
-# core. Below this many bytes of recordings, a batch runs in this process, recording after recording: a few
-# short recordings then cost what their frames cost (4 x 1 s recordings: 1.3 s instead of 3.3 s).
+# A spawned worker first imports the pipeline (about 1 CPU-s here), and a recording read in this process keeps
+# about 1.7 of 2 cores busy against a worker's one: workers pay once a batch holds several CPU-seconds of work
+# per core. Below this many bytes of recordings, a batch runs in this process, recording after recording: a few
+# short recordings then cost what their frames cost (bench_command's 4 x 1 s recordings: 1.2 s, not 3.5 s).
 SPAWN_MIN_BATCH_BYTES = 1_000_000_000
 WORKERS_ENV = "ARMPIPE_WORKERS"  # worker processes of a local batch (0 or 1: none), instead of the choice above
 
