@@ -187,3 +187,24 @@ def test_a_rosbag2_message_that_decompresses_past_the_limit_is_skipped_and_count
     assert [(t, bytes(d)) for t, _, d in out] == [(1000, b"ok" * 100), (1002, b"x" * (1 << 20))]
     assert damage.skipped == {"/t": 1}
     assert any("decompresses to more than 1 MiB" in p for p in damage.problems), damage.problems
+
+
+def test_a_ros1_bag_chunk_decompresses_to_at_most_one_byte_past_its_limit() -> None:
+    """ROS 1 bag chunks (bz2, lz4, none) through the bounded decompressor: rosbags' own have no bound."""
+    import bz2
+
+    from pipeline.readers._ros1bag import bounded_decompress
+
+    zeros = bytes(8 << 20)
+    unsized_lz4 = lz4.frame.compress(zeros, store_size=False)
+    for name, packed in (("bz2", bz2.compress(zeros)), ("lz4", unsized_lz4)):
+        assert bounded_decompress(name, packed, len(zeros)) == zeros
+        with pytest.raises(Exception, match="chunk decompresses to more than 1 MiB"):
+            bounded_decompress(name, packed, 1 << 20)
+    sized_lz4 = lz4.frame.compress(zeros, store_size=True)  # as roslz4 writes them: refused before decompressing
+    assert bounded_decompress("lz4", sized_lz4, len(zeros)) == zeros
+    with pytest.raises(Exception, match="lz4 frame declares 8388608 bytes, more than 1 MiB"):
+        bounded_decompress("lz4", sized_lz4, 1 << 20)
+    assert bounded_decompress("none", b"abc", 1) == b"abc"  # stored: nothing to decompress
+    with pytest.raises(Exception, match="compression 'zip' is not supported"):
+        bounded_decompress("zip", b"abc")

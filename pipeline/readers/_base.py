@@ -31,6 +31,10 @@ ZERO_SCAN_BLOCK = 1 << 20  # bytes read per step of the backwards pass over a ze
 # start a little before the last record written ends. A record that reaches further into the zeros than
 # this was cut by them: its last bytes were never written.
 ZERO_SLACK = 16
+# A chunk claiming (or decompressing to) more than this is refused as damage rather than decompressed: writers
+# make chunks of a few MB (mcap's default 1 MB, ROS 2's recorder 768 kB-4 MB, rosbag 768 kB), while a hostile
+# file can claim any size (zeros compress about 30000:1 with zstd).
+MAX_CHUNK_BYTES = 2 << 30
 _ZEROS = bytes(ZERO_SCAN_BLOCK)
 
 

@@ -30,6 +30,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, ChunkIndex, Schema
 
+from pipeline.readers._base import MAX_CHUNK_BYTES
 from pipeline.readers._prefetch import Prefetcher
 
 OPCODE_SCHEMA = 0x03
@@ -56,12 +57,6 @@ def _zstd() -> zstandard.ZstdDecompressor:
     if dctx is None:
         dctx = _local.zstd = zstandard.ZstdDecompressor()
     return dctx
-
-
-# A chunk claiming more than this uncompressed is refused as damaged rather than decompressed: MCAP writers
-# make chunks of a few MB (mcap's default 1 MB, ROS 2's recorder 768 kB-4 MB), while a hostile file can
-# claim any size (zeros compress about 30000:1 with zstd).
-MAX_CHUNK_BYTES = 2 << 30
 
 
 def _decompress(compression: str, data: memoryview, size: int) -> bytes | memoryview:

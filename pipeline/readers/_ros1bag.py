@@ -11,6 +11,7 @@ decompressed chunk (no copy); deserialisation is rosbags' ``deserialize_ros1``.
 
 from __future__ import annotations
 
+import bz2
 import os
 import struct
 from collections import OrderedDict
@@ -19,6 +20,7 @@ from heapq import merge
 from io import BytesIO
 from pathlib import Path
 
+import lz4.frame
 from rosbags.rosbag1.reader import (
     Chunk,
     Header,
@@ -34,6 +36,7 @@ from rosbags.rosbag1.reader import (
 
 from pipeline.errors import RecordingError
 from pipeline.readers._base import (
+    MAX_CHUNK_BYTES,
     ZERO_SLACK,
     Channel,
     Damage,
@@ -247,7 +250,9 @@ class Ros1BagSource:
                     if zero_from < size and bio.tell() > zero_from + ZERO_SLACK:
                         raise ReaderError("a record cut by the zero tail")
                     if op == RecordType.CHUNK:
-                        data = decompressors[header.get_string("compression")](data)
+                        # the chunk header's own size bounds its output (and MAX_CHUNK_BYTES any size)
+                        limit = min(_declared_size(header), MAX_CHUNK_BYTES)
+                        data = bounded_decompress(header.get_string("compression"), data, limit)
                 except Exception as err:  # short reads, garbage headers, decompressor errors
                     reason = _reason(err)
                     if bio.tell() > zero_from:  # a record cut by the zero tail: name the cause, not its symptom
@@ -328,4 +333,41 @@ def _read_chunk(fd: int, chunk: Chunk) -> bytes:
     data = os.pread(fd, chunk.datasize, chunk.datapos)
     if len(data) < chunk.datasize:
         raise ReaderError("chunk runs past the end of the file")
-    return chunk.decompressor(data)
+    return bounded_decompress(_COMPRESSION_OF.get(chunk.decompressor, "?"), data)
+
+
+_COMPRESSION_OF = {function: name for name, function in decompressors.items()}
+
+
+def _declared_size(header: Header) -> int:
+    """A chunk header's uncompressed ``size`` (MAX_CHUNK_BYTES when the field is missing or unreadable)."""
+    try:
+        return header.get_uint32("size")
+    except (ReaderError, KeyError, struct.error):
+        return MAX_CHUNK_BYTES
+
+
+def bounded_decompress(compression: str, data: bytes, limit: int = MAX_CHUNK_BYTES) -> bytes:
+    """A chunk's data decompressed (``none``, ``bz2`` or ``lz4``, as rosbags' ``decompressors``), at most one
+    byte past ``limit``: more is refused as damage, so a small chunk of compressed zeros (a decompression
+    bomb) cannot exhaust memory; rosbags' own decompressors have no bound."""
+    if compression == "none":
+        return data
+    if compression == "bz2":
+        out = bz2.BZ2Decompressor().decompress(data, max_length=limit + 1)
+    elif compression == "lz4":
+        # A frame that declares its size (roslz4's do) is decompressed in one call into a buffer of that size
+        # (lz4 itself fails a frame that holds more than it declares); one that does not, in steps up to the
+        # limit (about 10 % slower).
+        declared = lz4.frame.get_frame_info(data)["content_size"]
+        if declared > limit:
+            raise ReaderError(f"chunk's lz4 frame declares {declared} bytes, more than {limit >> 20} MiB")
+        if declared:
+            out = lz4.frame.decompress(data)
+        else:
+            out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
+    else:
+        raise ReaderError(f"chunk compression {compression!r} is not supported")
+    if len(out) > limit:
+        raise ReaderError(f"chunk decompresses to more than {limit >> 20} MiB")
+    return out
