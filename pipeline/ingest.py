@@ -91,19 +91,11 @@ def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | 
 _WINDOW_SIDE = 2 * WINDOW_HALF_PX + 1
 
 
-class _Ready:
-    """A result already computed, where the in-flight queue expects a future (its order is kept)."""
-
-    __slots__ = ("value",)
-
-    def __init__(self, value: Any) -> None:
-        self.value = value
-
-    def result(self) -> Any:
-        return self.value
-
-    def cancel(self) -> bool:
-        return False
+def _done(value: Any) -> Future:
+    """A future already holding ``value``: work done on this thread keeps its place in the in-flight queue."""
+    future: Future = Future()
+    future.set_result(value)
+    return future
 
 
 def _window_m(raw: np.ndarray, scale: float, u: float, v: float) -> tuple[np.ndarray, int, int]:
@@ -273,10 +265,10 @@ def ingest_recording(
     color_decode_errors: list[str] = []
     depth_decode_errors: list[str] = []
     depth_stamps = array("q")
-    inflight: deque[tuple[str, int, int, int, Future | _Ready]] = deque()
+    inflight: deque[tuple[str, int, int, int, Future]] = deque()
     tracker = LedTracker(det_params)
 
-    def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future | _Ready) -> None:
+    def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
         if kind == "color":
             det, crop, thumb, thumb_shape, err = fut.result()
             if det is None:
@@ -342,7 +334,7 @@ def ingest_recording(
                     # raw depth is a view of the message (no work worth a pool hand-off); compressed is decoded
                     # on the pool
                     fut = (
-                        _Ready(_depth_job(m, message.msgtype))
+                        _done(_depth_job(m, message.msgtype))
                         if msgs.is_raw_image(message.msgtype)
                         else pool.submit(_depth_job, m, message.msgtype)
                     )

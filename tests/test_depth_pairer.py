@@ -4,54 +4,18 @@ log-time order) pairs exactly as a full scan after every message does."""
 from __future__ import annotations
 
 import random
-from typing import Any
 
-import numpy as np
 import pytest
 
 from pipeline.sync import DepthPairer
 
 
-class ScanningPairer:
-    """The reference: the same pairing rules, every pending frame looked at on every ``expire``."""
+class ScanningPairer(DepthPairer):
+    """The reference: the same pairing rules with the fast path off, every pending frame looked at on every
+    ``expire`` (the full scan DepthPairer falls back to once frames come out of order)."""
 
-    def __init__(self, tolerance_ns: int, window_ns: int, on_pair: Any, max_pending: int) -> None:
-        self.tolerance_ns, self.window_ns = tolerance_ns, window_ns
-        self.on_pair, self.max_pending = on_pair, max_pending
-        self.pending_color: dict[int, list[int]] = {}
-        self.color_log: dict[int, int] = {}
-        self.depth: dict[int, tuple[Any, int]] = {}
-
-    def add_color(self, idx: int, stamp: int, log_ns: int) -> None:
-        if stamp in self.depth:
-            self.on_pair(idx, self.depth[stamp][0], stamp)
-        else:
-            self.pending_color.setdefault(stamp, []).append(idx)
-            self.color_log[idx] = log_ns
-
-    def add_depth(self, stamp: int, depth: Any, log_ns: int) -> None:
-        self.depth[stamp] = (depth, log_ns)
-        if len(self.depth) > self.max_pending:
-            self.depth.pop(next(iter(self.depth)))
-        for idx in self.pending_color.pop(stamp, []):
-            self.color_log.pop(idx, None)
-            self.on_pair(idx, depth, stamp)
-
-    def expire(self, now_log_ns: int, final: bool = False) -> None:
-        cutoff = now_log_ns - self.window_ns
-        for stamp in [s for s, idxs in self.pending_color.items() if final or self.color_log[idxs[0]] < cutoff]:
-            idxs = self.pending_color.pop(stamp)
-            near = None
-            if self.depth:
-                keys = np.fromiter(self.depth.keys(), dtype=np.int64)
-                best = int(keys[np.argmin(np.abs(keys - stamp))])
-                near = best if abs(best - stamp) <= self.tolerance_ns else None
-            for idx in idxs:
-                self.color_log.pop(idx, None)
-                if near is not None:
-                    self.on_pair(idx, self.depth[near][0], near)
-        for stamp in [s for s, (_, log) in self.depth.items() if log < cutoff]:
-            del self.depth[stamp]
+    def _anything_before(self, cutoff: int) -> bool:
+        return True
 
 
 def _stream(rng: random.Random, n: int, in_order: bool) -> list[tuple[str, int, int]]:

@@ -35,6 +35,22 @@ ZERO_SLACK = 16
 # make chunks of a few MB (mcap's default 1 MB, ROS 2's recorder 768 kB-4 MB, rosbag 768 kB), while a hostile
 # file can claim any size (zeros compress about 30000:1 with zstd).
 MAX_CHUNK_BYTES = 2 << 30
+
+
+def decompress_lz4(data: bytes | memoryview, limit: int) -> bytes:
+    """An lz4 frame decompressed, never more than one byte past ``limit`` (the caller checks the length).
+
+    A frame that declares its size within the limit (roslz4's and mcap's do) is decompressed in one call into
+    a buffer of that size: lz4 itself fails a frame holding more than it declares. Any other is decompressed
+    in steps up to the limit, about 10 % slower (python-lz4's ``decompress`` has no bound)."""
+    import lz4.frame
+
+    declared = lz4.frame.get_frame_info(data)["content_size"]
+    if 0 < declared <= limit:
+        return lz4.frame.decompress(data)
+    return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
+
+
 _ZEROS = bytes(ZERO_SCAN_BLOCK)
 
 

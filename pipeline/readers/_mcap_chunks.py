@@ -23,14 +23,13 @@ from collections.abc import Sequence
 from io import BytesIO
 from operator import itemgetter
 
-import lz4.frame
 import zstandard
 from isal import isal_zlib
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, ChunkIndex, Schema
 
-from pipeline.readers._base import MAX_CHUNK_BYTES
+from pipeline.readers._base import MAX_CHUNK_BYTES, decompress_lz4
 from pipeline.readers._prefetch import Prefetcher
 
 OPCODE_SCHEMA = 0x03
@@ -74,7 +73,7 @@ def _decompress(compression: str, data: memoryview, size: int) -> bytes | memory
             raise McapError(f"chunk's zstd frame declares {declared} bytes, its record {size}")
         return _zstd().decompress(data, max_output_size=size)
     if compression == "lz4":
-        return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
+        return decompress_lz4(data, size)
     if compression == "":
         return data
     raise McapError(f"unsupported chunk compression {compression!r}")

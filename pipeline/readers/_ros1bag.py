@@ -41,6 +41,7 @@ from pipeline.readers._base import (
     Channel,
     Damage,
     TimedRaw,
+    decompress_lz4,
     ordered_by_log_time,
     seconds,
     truncation_problem,
@@ -356,16 +357,10 @@ def bounded_decompress(compression: str, data: bytes, limit: int = MAX_CHUNK_BYT
     if compression == "bz2":
         out = bz2.BZ2Decompressor().decompress(data, max_length=limit + 1)
     elif compression == "lz4":
-        # A frame that declares its size (roslz4's do) is decompressed in one call into a buffer of that size
-        # (lz4 itself fails a frame that holds more than it declares); one that does not, in steps up to the
-        # limit (about 10 % slower).
         declared = lz4.frame.get_frame_info(data)["content_size"]
-        if declared > limit:
+        if declared > limit:  # refused before any of it is decompressed
             raise ReaderError(f"chunk's lz4 frame declares {declared} bytes, more than {limit >> 20} MiB")
-        if declared:
-            out = lz4.frame.decompress(data)
-        else:
-            out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
+        out = decompress_lz4(data, limit)
     else:
         raise ReaderError(f"chunk compression {compression!r} is not supported")
     if len(out) > limit:
