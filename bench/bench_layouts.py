@@ -16,8 +16,11 @@ ratio, the command's ingest -> gate CPU-ms per frame. Results: bench/results/lay
   zstd-64kB     zstd, 64 kB chunks (many small chunks)
   lz4-1MB       lz4, 1 MB chunks
   none-1MB      uncompressed chunks (reading is nearly free: the ratio shows the pipeline's own cost)
-  zstd-noindex  zstd, 1 MB chunks, no chunk or message index (what a recorder killed before its summary
-                leaves: read sequentially, the topic counts first)
+  zstd-killed   zstd, 1 MB chunks, cut where its Data End record would start (what a recorder killed after
+                its last chunk leaves: no summary, each chunk's Message Index records after it); mcap's
+                reader cannot iterate such a file, so its column is the same file before the cut
+  zstd-noindex  zstd, 1 MB chunks, no chunk or message index (a writer told to write none: read
+                sequentially, every chunk decompressed once to count the topics and again to read them)
   unchunked     no chunks at all (messages as top-level records)
 """
 
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -50,6 +54,7 @@ def layouts() -> dict[str, dict[str, Any]]:
         "zstd-64kB": {"chunk_size": 64 << 10, "compression": zstd},
         "lz4-1MB": {"chunk_size": 1 << 20, "compression": lz4},
         "none-1MB": {"chunk_size": 1 << 20, "compression": none},
+        "zstd-killed": {"chunk_size": 1 << 20, "compression": zstd, "killed": True},
         "zstd-noindex": {
             "chunk_size": 1 << 20,
             "compression": zstd,
@@ -60,8 +65,26 @@ def layouts() -> dict[str, dict[str, Any]]:
     }
 
 
+def cut_before_data_end(path: Path) -> None:
+    """``path`` cut where its Data End record starts: no Data End, summary or footer, as a killed recorder
+    leaves it (the Footer's summary start, or the Footer itself when there is no summary, follows Data End)."""
+    data = path.read_bytes()
+    footer = len(data) - len(MAGIC) - FOOTER_RECORD_BYTES
+    summary_start = int.from_bytes(data[footer + 9 : footer + 17], "little")
+    data_end = (summary_start or footer) - DATA_END_RECORD_BYTES
+    assert data[data_end] == 0x0F, "no Data End record where the footer says"
+    with path.open("r+b") as handle:
+        handle.truncate(data_end)
+
+
+MAGIC = b"\x89MCAP0\r\n"
+FOOTER_RECORD_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary crc
+DATA_END_RECORD_BYTES = 1 + 8 + 4  # opcode, length, data section crc
+
+
 def rewrite(src: Path, seconds: float, folder: Path) -> tuple[dict[str, Path], int]:
-    """Every layout's file of the first ``seconds`` of ``src``, and the color frames in it."""
+    """Every layout's file of the first ``seconds`` of ``src``, and the color frames in it (a killed
+    layout's intact twin beside it as ``NAME-intact.mcap``)."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -76,6 +99,8 @@ def rewrite(src: Path, seconds: float, folder: Path) -> tuple[dict[str, Path], i
     frames = sum(channel.topic == bp.COLOR for _, channel, _ in kept)
     paths = {}
     for name, options in layouts().items():
+        options = dict(options)
+        killed = options.pop("killed", False)
         path = folder / f"{name}.mcap"
         with path.open("wb") as out:
             writer = Writer(out, **options)
@@ -93,8 +118,15 @@ def rewrite(src: Path, seconds: float, folder: Path) -> tuple[dict[str, Path], i
                     channel_ids[channel.id], message.log_time, message.data, message.publish_time, message.sequence
                 )
             writer.finish()
+        if killed:
+            shutil.copyfile(path, intact(path))
+            cut_before_data_end(path)
         paths[name] = path
     return paths, frames
+
+
+def intact(path: Path) -> Path:
+    return path.with_name(f"{path.stem}-intact{path.suffix}")
 
 
 def main() -> None:
@@ -114,7 +146,8 @@ def main() -> None:
         for rep in range(args.repeats):
             for name, path in paths.items():
                 for kind in ("armpipe", "mcap-raw"):
-                    r = bc.measure(kind, path, frames)
+                    readable = intact(path) if kind == "mcap-raw" and intact(path).exists() else path
+                    r = bc.measure(kind, readable, frames)
                     if kind not in best[name] or r["wall_s"] < best[name][kind]["wall_s"]:
                         best[name][kind] = r
                     print(f"pass {rep + 1}/{args.repeats} {name:13s} {kind:9s} {r['wall_s']:6.2f} s wall "

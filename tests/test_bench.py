@@ -191,6 +191,11 @@ def test_the_layouts_bench_rewrites_every_frame_in_every_layout_and_the_command_
     for name, rewritten in paths.items():
         with open_recording(rewritten) as recording:
             assert sum(1 for _ in recording.raw_messages([bench.COLOR])) == frames, name
+    killed = paths["zstd-killed"]  # cut before its Data End: counted from its message indexes, as a whole file
+    with open_recording(killed) as cut, open_recording(layouts_bench.intact(killed)) as whole:
+        assert {n: i.count for n, i in cut.topics().items()} == {n: i.count for n, i in whole.topics().items()}
+        assert sum(1 for _ in cut.raw_messages()) == sum(i.count for i in whole.topics().values())
+        assert any("ends before its Data End record" in p for p in cut.problems) and not whole.problems
     for name in ("zstd-noindex", "unchunked"):
         run = command.measure("armpipe", paths[name], frames)
         assert run["stages_s"]["ingest -> sync -> locate -> gate"] > 0

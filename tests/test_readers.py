@@ -730,6 +730,73 @@ def test_an_unfinished_mcap_is_read_whole_in_log_time_order(tmp_path: Path, samp
     assert got == [(e.topic, e.log_time_ns) for e in sample_events]
 
 
+def _topic_counts(path: Path) -> dict[str, tuple[str, int]]:
+    with open_recording(path) as reader:
+        return {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
+
+
+def _mcap_chunk_count(path: Path) -> int:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    return len(summary.chunk_indexes)
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "mcap-ros1"])
+def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
+    tmp_path: Path, sample_events, fmt: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A recorder killed before its summary still wrote each chunk's Message Index records after it: the topic
+    counts come from those, decompressing only the chunks that declare a channel (before: every chunk, then
+    every chunk again to read the messages). A cut inside a later chunk counts what is readable before it."""
+    from pipeline.readers import _mcap
+
+    whole = write_recording(sample_events, tmp_path / "whole.mcap", fmt)
+    truth = _topic_counts(whole)
+    chunks = _mcap_chunk_count(whole)
+    decompressed: list[int] = []
+    original = _mcap._chunk_group
+    monkeypatch.setattr(_mcap, "_chunk_group", lambda content: decompressed.append(1) or original(content))
+    path = write_recording(sample_events, tmp_path / "unfinished.mcap", fmt, unfinished=True)
+    with open_recording(path) as reader:
+        topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
+        counting = len(decompressed)
+        read: dict[str, int] = {}
+        for topic, _, _ in reader.raw_messages():
+            read[topic] = read.get(topic, 0) + 1
+        # its last record, a message index, ends in zero bytes: not a zero-filled tail (as it was reported)
+        assert path.read_bytes().endswith(b"\0\0\0\0")
+        assert [p for p in reader.problems if "truncated or damaged" in p] == [
+            f"unfinished.mcap: truncated or damaged at byte {path.stat().st_size} of {path.stat().st_size} (the file "
+            f"ends before its Data End record): read {len(sample_events)} messages up to log time "
+            f"{(sample_events[-1].log_time_ns - sample_events[0].log_time_ns) / 1e9:.1f} s; the rest is lost"
+        ]
+    assert topics == truth and read == {name: count for name, (_, count) in truth.items()}
+    # one chunk per topic at most declares a channel (sample_events registers a topic at its first message)
+    assert chunks > 10 and counting <= len(truth) < chunks
+    cut = tmp_path / "cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    with open_recording(cut) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        read = {}
+        for topic, _, _ in reader.raw_messages():
+            read[topic] = read.get(topic, 0) + 1
+        assert any("truncated or damaged" in p for p in reader.problems)
+    assert {name: count for name, count in counts.items() if count} == read
+    assert 0 < sum(read.values()) < len(sample_events)
+
+
+def test_an_mcap_without_message_indexes_is_counted_by_reading_it(tmp_path: Path, sample_events) -> None:
+    """No summary and no Message Index records (a writer told to write none): counted from the chunks."""
+    whole = write_recording(sample_events, tmp_path / "whole.mcap", "mcap-ros2")
+    no_indexes = {"index_types": IndexType.NONE}
+    path = write_recording(sample_events, tmp_path / "bare.mcap", "mcap-ros2", unfinished=True, mcap_options=no_indexes)
+    assert _topic_counts(path) == _topic_counts(whole)
+
+
 def test_an_mcap_cut_inside_its_summary_still_gives_every_message(tmp_path: Path, sample_recordings, sample_events):
     path = _damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "cut.mcap", lambda d: d[:-200])
     with open_recording(path) as reader:

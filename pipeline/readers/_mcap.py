@@ -6,9 +6,11 @@ chunk is reported and skipped. Chunks are loaded ahead on worker threads, their 
 decompressed chunk (``_mcap_chunks``). Files whose summary cannot be read (truncated, never finalised) or
 indexes no chunk are read sequentially, record by record up to the Data End record or the damage (each
 record bounded by its own length, so fields a newer writer appends are skipped); log-time order is then
-restored chunk by chunk (see ``ordered_by_log_time``). A file whose tail is zeros (what power loss leaves
-behind a preallocated file) is recognised by one backwards pass over the zeros, not parsed as millions of
-9-byte records.
+restored chunk by chunk (see ``ordered_by_log_time``). Their topic counts come from the Message Index records a
+writer puts after each chunk (a recorder killed before its summary leaves those), so such a file is
+decompressed once, not twice; only a file without them is counted by decompressing every chunk. A file
+whose tail is zeros (what power loss leaves behind a preallocated file) is recognised by one backwards pass
+over the zeros, not parsed as millions of 9-byte records.
 
 The spec lets a summary index chunks without repeating their Channel or Schema records (the conformance
 suite writes such files); the missing ones are then read from the data section, in file order up to the
@@ -28,6 +30,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from heapq import merge
 from operator import itemgetter
 from pathlib import Path
+from typing import NamedTuple
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -53,12 +56,14 @@ from pipeline.readers._mcap_chunks import (
     OPCODE_CHANNEL,
     OPCODE_CHUNK,
     OPCODE_MESSAGE,
+    OPCODE_MESSAGE_INDEX,
     OPCODE_SCHEMA,
     RECORD_PREFIX,
     ChunkMessage,
     chunk_data,
     chunk_loader,
     chunk_records,
+    message_index_count,
     parse_definition,
 )
 from pipeline.readers._prefetch import LOADER_THREADS, PREFETCH_BYTES, Prefetcher
@@ -99,6 +104,13 @@ def _chunk_group(content: memoryview) -> Group:
 def _reason(err: BaseException) -> str:
     text = str(err).splitlines()[0] if str(err) else ""
     return text or type(err).__name__
+
+
+class _IndexCount(NamedTuple):
+    """What a Message Index record says: ``count`` messages of ``channel_id`` in the chunk before it."""
+
+    channel_id: int
+    count: int
 
 
 class _Cut(Exception):
@@ -275,11 +287,101 @@ class McapSource:
             return counts
 
     def _count_by_scanning(self) -> list[Channel]:
+        counted = self._count_from_message_indexes()
+        if counted is not None:
+            return counted
         counts: dict[int, int] = {}
         channels: dict[int, McapChannel] = {}
         schemas: dict[int, Schema] = {}
         for batch in self._sequential_batches(None, channels, schemas, counts):
             del batch
+        return [
+            _channel(channel, schemas.get(channel.schema_id), counts.get(channel.id, 0))
+            for channel in channels.values()
+        ]
+
+    def _count_from_message_indexes(self) -> list[Channel] | None:
+        """The channels and their message counts of a file without a summary, from the Message Index records
+        a writer puts after each chunk, in one pass that skips over the chunks: about the cost of reading
+        the file once less (before, every chunk was decompressed to count it, then again to read it).
+
+        A chunk is decompressed only where its index cannot do: the first chunk (where writers put the
+        Channel records of channels declared up front, those without messages included), a chunk whose index
+        names a channel not described yet, and a chunk without a Message Index after it (the last one
+        before a cut, a writer that indexes some chunks only): those are counted from their records. Damage is
+        not reported here (reading the messages reports it); a damaged chunk's index still counts, as a
+        summary's statistics would. Channels without messages whose Channel record is in a later chunk are
+        not listed. None when the first two chunks have no Message Index (a writer that writes none) or when
+        nothing is readable before a cut: the caller then counts by reading everything (which reports it)."""
+        channels: dict[int, McapChannel] = {}
+        schemas: dict[int, Schema] = {}
+        counts: dict[int, int] = {}
+        chunks = 0
+        indexed = False
+        pending: tuple[int, int] | None = None  # (offset, end) of the last chunk, until what follows it is seen
+        pending_counts: dict[int, int] = {}
+
+        def settle() -> None:
+            nonlocal pending
+            if pending is None:
+                return
+            offset, end = pending
+            pending = None
+            unknown = any(cid not in channels for cid in pending_counts)
+            if pending_counts and chunks > 1 and not unknown:
+                for cid, n in pending_counts.items():
+                    counts[cid] = counts.get(cid, 0) + n
+                pending_counts.clear()
+                return
+            try:
+                record = memoryview(os.pread(self._file.fileno(), end - offset, offset))
+                group = _chunk_group(record[RECORD_PREFIX.size :])
+            except Exception:  # damaged: the message pass reports it
+                group = []
+            for item in group:
+                if isinstance(item, tuple):
+                    if not pending_counts:  # no index after this chunk: count its records
+                        counts[item[1]] = counts.get(item[1], 0) + 1
+                elif isinstance(item, Schema):
+                    schemas.setdefault(item.id, item)
+                else:
+                    channels.setdefault(item.id, item)
+            for cid, n in pending_counts.items():
+                counts[cid] = counts.get(cid, 0) + n
+            pending_counts.clear()
+
+        zero_from = zero_tail_start(self._file.fileno(), self._size)
+        try:
+            for item in self._data_records(zero_from, skim=True):
+                if isinstance(item, _IndexCount):
+                    if pending is not None:
+                        indexed = True
+                        pending_counts[item.channel_id] = pending_counts.get(item.channel_id, 0) + item.count
+                    continue
+                if isinstance(item, tuple):  # a chunk
+                    settle()
+                    chunks += 1
+                    if chunks > 2 and not indexed:
+                        return None
+                    pending = (item[0], item[1])
+                    continue
+                settle()
+                for record in item:
+                    if isinstance(record, tuple):
+                        counts[record[1]] = counts.get(record[1], 0) + 1
+                    elif isinstance(record, Schema):
+                        schemas.setdefault(record.id, record)
+                    else:
+                        channels.setdefault(record.id, record)
+        except (_Cut, *DAMAGE_ERRORS):
+            cut = True  # the file ends early: what came before is counted, reading the messages reports the cut
+        else:
+            cut = False
+        settle()
+        if chunks > 1 and not indexed:
+            return None
+        if cut and not any(counts.get(cid) for cid in channels):
+            return None  # nothing readable before the damage: the full scan says so (Recording.topics raises)
         return [
             _channel(channel, schemas.get(channel.schema_id), counts.get(channel.id, 0))
             for channel in channels.values()
@@ -415,10 +517,13 @@ class McapSource:
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
-    def _data_records(self, zero_from: int) -> Iterator[tuple[int, int, memoryview] | Group]:
+    def _data_records(
+        self, zero_from: int, skim: bool = False
+    ) -> Iterator[tuple[int, int, memoryview | None] | Group | _IndexCount]:
         """The data section's records in file order, read on this thread: ``(offset, end, content)`` for a
         chunk (not decompressed), a one-item group for any other record; raises ``_Cut`` as
-        :meth:`_record_groups` documents."""
+        :meth:`_record_groups` documents. With ``skim``, a chunk's content is skipped, not read (``None``),
+        and each Message Index record is given as an ``_IndexCount``."""
         size = self._size
         handle = self._file
         offset = len(MAGIC)
@@ -426,7 +531,7 @@ class McapSource:
         header_done = False
         while True:
             if offset >= zero_from:
-                if zero_from < size:
+                if offset < size:  # (a last record that merely ends in zero bytes is followed by nothing)
                     raise _Cut(offset, f"zero-filled from byte {zero_from} to the end: no records there")
                 raise _Cut(offset, "the file ends before its Data End record")
             prefix = handle.read(RECORD_PREFIX.size)
@@ -440,6 +545,13 @@ class McapSource:
                 if zero_from < size:  # a record that would run through the zero tail
                     raise _Cut(offset, f"zero-filled from byte {zero_from} to the end: no records there")
                 raise _Cut(offset, f"a record of {length} bytes runs past the end of the file")
+            if skim and opcode == OPCODE_CHUNK and header_done:
+                if zero_from < size and end > zero_from + ZERO_SLACK:
+                    raise _Cut(offset, f"zero-filled from byte {zero_from} to the end: no records there")
+                handle.seek(end)
+                record_offset, offset = offset, end
+                yield record_offset, end, None
+                continue
             content = memoryview(handle.read(length))
             if len(content) < length:
                 raise _Cut(offset, "the file ends inside a record")
@@ -458,6 +570,11 @@ class McapSource:
                 yield [(log_time, channel_id, content[MESSAGE_FIXED.size :])]
             elif opcode in (OPCODE_SCHEMA, OPCODE_CHANNEL):
                 yield [parse_definition(opcode, content)]
+            elif opcode == OPCODE_MESSAGE_INDEX and skim:
+                try:
+                    yield _IndexCount(*message_index_count(content))
+                except McapError as err:
+                    raise _Cut(record_offset, str(err)) from None
             elif opcode in (OPCODE_FOOTER, OPCODE_DATA_END):  # the summary repeats what the data held
                 return
 

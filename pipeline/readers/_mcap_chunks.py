@@ -36,11 +36,14 @@ OPCODE_SCHEMA = 0x03
 OPCODE_CHANNEL = 0x04
 OPCODE_MESSAGE = 0x05
 OPCODE_CHUNK = 0x06
+OPCODE_MESSAGE_INDEX = 0x07
 RECORD_PREFIX = struct.Struct("<BQ")  # opcode, content length
 CHUNK_FIXED = struct.Struct("<QQQI")  # message start, message end, uncompressed size, uncompressed crc
 MESSAGE_FIXED = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 U32 = struct.Struct("<I")
 U64 = struct.Struct("<Q")
+MESSAGE_INDEX_FIXED = struct.Struct("<HI")  # channel id, byte length of the (log time u64, offset u64) pairs
+MESSAGE_INDEX_ENTRY_BYTES = 16
 
 # (log_time_ns, channel_id, payload) for one message of a chunk
 ChunkMessage = tuple[int, int, memoryview]
@@ -139,6 +142,16 @@ def chunk_records(data: memoryview) -> list[Schema | Channel | ChunkMessage]:
             out.append(parse_definition(opcode, data[pos : pos + length]))
         pos += length
     return out
+
+
+def message_index_count(content: memoryview) -> tuple[int, int]:
+    """(channel id, messages it indexes) of a Message Index record's content; McapError when it is cut."""
+    if len(content) < MESSAGE_INDEX_FIXED.size:
+        raise McapError("message index record shorter than its header")
+    channel_id, length = MESSAGE_INDEX_FIXED.unpack_from(content, 0)
+    if MESSAGE_INDEX_FIXED.size + length > len(content) or length % MESSAGE_INDEX_ENTRY_BYTES:
+        raise McapError("message index record's entries do not fit it")
+    return channel_id, length // MESSAGE_INDEX_ENTRY_BYTES
 
 
 def parse_definition(opcode: int, content: memoryview) -> Schema | Channel:
