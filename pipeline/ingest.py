@@ -23,7 +23,6 @@ import numpy as np
 import pandas as pd
 
 from pipeline import messages as msgs
-from pipeline.allocator import keep_chunk_buffers
 from pipeline.depth import depth_window
 from pipeline.detect import DetectParams, LedDetection, LedTracker
 from pipeline.errors import DataError, DecodeError, PipelineError
@@ -241,7 +240,6 @@ def ingest_recording(
     progress: Callable[[int], None] | None = None,
 ) -> IngestResult:
     """Read one recording once and reduce it to an :class:`IngestResult`."""
-    keep_chunk_buffers()  # chunk buffers reused, not mapped afresh (pipeline.allocator)
     path = Path(path)
     where = str(path)
     roles = topics.roles()
