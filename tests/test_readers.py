@@ -419,6 +419,71 @@ def test_zstd_compressed_rosbag2_reads_back(tmp_path: Path, sample_events, mode:
     assert raw == [builder.serialize(e) for e in sample_events]
 
 
+def _per_file_compressed_bag(path: Path, sample_events) -> Path:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+    from rosbags.rosbag2 import Writer as Bag2Writer
+
+    builder = Builder(ros1=False)
+    writer = Bag2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
+    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    with writer:
+        connections = {}
+        for event in sample_events:
+            if event.topic not in connections:
+                connections[event.topic] = writer.add_connection(event.topic, event.msgtype, typestore=builder.store)
+            writer.write(connections[event.topic], event.log_time_ns, builder.serialize(event))
+    (storage,) = path.glob("*.zstd")
+    return storage
+
+
+@pytest.mark.parametrize("declared", [True, False])
+def test_a_per_file_zstd_bomb_is_refused_not_written_out(
+    tmp_path: Path, sample_events, monkeypatch: pytest.MonkeyPatch, declared: bool
+) -> None:
+    """A rosbag2 storage file compressed per file is decompressed into a temporary folder; one whose output
+    would leave less than 1 GiB free there (256 MiB of zeros here, against room for 64 MiB) is refused with a
+    one-line error naming it, and nothing of it is left behind (before: written until the disk was full)."""
+    import tempfile
+
+    import zstandard
+
+    from pipeline.readers import _rosbag2
+
+    storage = _per_file_compressed_bag(tmp_path / "bag", sample_events)
+    zeros = bytes(256 << 20)
+    if declared:  # the frame header says how big it is: refused before anything is written
+        storage.write_bytes(zstandard.ZstdCompressor().compress(zeros))
+    else:  # a stream without its size: stopped when the output reaches the limit
+        with storage.open("wb") as out, zstandard.ZstdCompressor().stream_writer(out, closefd=False) as sink:
+            sink.write(zeros)
+        assert zstandard.frame_content_size(storage.read_bytes()[:18]) == -1
+    assert storage.stat().st_size < 1 << 20
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    monkeypatch.setattr(_rosbag2, "room_for_output", lambda folder: 64 << 20)
+    with pytest.raises(RecordingError) as caught:
+        open_recording(tmp_path / "bag")
+    text = str(caught.value)
+    assert storage.name in text and "decompresses to more than the 64 MiB" in text and "\n" not in text
+    assert list(scratch.iterdir()) == []
+    monkeypatch.setattr(_rosbag2, "room_for_output", lambda folder: 512 << 20)  # room enough: it decompresses
+    with pytest.raises(RecordingError, match=r"not a") as caught:  # (256 MiB of zeros are no sqlite3 file)
+        open_recording(tmp_path / "bag")
+    assert "decompresses to more" not in str(caught.value)
+
+
+def test_a_genuine_per_file_compressed_bag_fits_the_room_it_is_given(
+    tmp_path: Path, sample_events, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pipeline.readers import _rosbag2
+
+    _per_file_compressed_bag(tmp_path / "bag", sample_events)
+    monkeypatch.setattr(_rosbag2, "room_for_output", lambda folder: 16 << 20)
+    with open_recording(tmp_path / "bag") as reader:
+        assert sum(1 for _ in reader.raw_messages()) == len(sample_events)
+
+
 # -- inputs that are not recordings ----------------------------------------------------------------------
 @pytest.mark.parametrize(
     ("name", "content", "match"),

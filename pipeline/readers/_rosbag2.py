@@ -5,11 +5,14 @@ files, each read by its own source and merged by log time (split files may overl
 A storage file listed but missing, or one that cannot be read at all (not SQLite or MCAP, cut inside its
 header, a per-file zstd stream that does not decompress), loses its own messages (reported); the others
 are read. A file listed twice is read once. Per-file zstd compression is undone into a temporary
-directory, per-message compression on the fly (a payload that does not decompress is skipped, counted).
+directory, never beyond what leaves KEEP_FREE_BYTES free there (a zstd stream of zeros is 30000 times its
+size: a hostile or oversized file is refused, not allowed to fill the disk); per-message compression on
+the fly (a payload that does not decompress is skipped, counted).
 """
 
 from __future__ import annotations
 
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path, PurePath
@@ -31,6 +34,8 @@ STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
 
 
 MAX_MESSAGE_BYTES = 1 << 30  # a per-message zstd payload decompressing to more is skipped as damaged
+KEEP_FREE_BYTES = 1 << 30  # per-file zstd output stops before leaving less free where it is written
+COPY_BLOCK_BYTES = 1 << 20
 
 
 class _MessageCompressed:
@@ -176,11 +181,46 @@ def open_rosbag2(path: Path) -> Recording:
     return Rosbag2Recording(path, fmt, sources, damage, declared=declared, tmpdir=tmpdir)
 
 
+def room_for_output(folder: Path) -> int:
+    """Bytes that may be written into ``folder`` while KEEP_FREE_BYTES stay free on its file system."""
+    return max(shutil.disk_usage(folder).free - KEEP_FREE_BYTES, 0)
+
+
 def _decompressed(file: Path, folder: Path) -> Path:
+    """``file`` (a per-file zstd storage file) decompressed into ``folder``: RecordingError when it does not
+    decompress, or when its output would leave less than KEEP_FREE_BYTES free there (refused before writing
+    when its frame declares its size, else when the output reaches the limit; what was written is removed)."""
     target = folder / (file.name[: -len(".zstd")] if file.name.endswith(".zstd") else file.name)
+    room = room_for_output(folder)
+    too_big = RecordingError(
+        f"per-file zstd decompresses to more than the {room >> 20} MiB that {folder.parent} can take "
+        f"(keeping {KEEP_FREE_BYTES >> 30} GiB free): not read; point TMPDIR at a larger disk if it is genuine",
+        path=file,
+    )
+    written = 0
     try:
-        with file.open("rb") as src, target.open("wb") as dst:
-            zstandard.ZstdDecompressor().copy_stream(src, dst)
+        with file.open("rb") as src:
+            try:
+                declared = zstandard.frame_content_size(src.read(18))  # -1: not declared
+            except zstandard.ZstdError:  # not a plain frame header: the stream below decides
+                declared = -1
+            if declared > room:
+                raise too_big
+            src.seek(0)
+            with target.open("wb") as dst:
+                reader = zstandard.ZstdDecompressor().stream_reader(src)
+                while block := reader.read(COPY_BLOCK_BYTES):
+                    written += len(block)
+                    if written > room:
+                        raise too_big
+                    dst.write(block)
+    except RecordingError:
+        target.unlink(missing_ok=True)
+        raise
     except zstandard.ZstdError as err:
+        target.unlink(missing_ok=True)
         raise RecordingError(f"per-file zstd does not decompress ({err})", path=file) from None
+    except OSError as err:  # the temporary folder full after all, or not writable
+        target.unlink(missing_ok=True)
+        raise RecordingError(f"per-file zstd cannot be decompressed into {folder.parent} ({err})", path=file) from None
     return target
