@@ -854,6 +854,31 @@ def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
     assert 0 < sum(read.values()) < len(sample_events)
 
 
+def test_an_mcap_cut_between_its_last_chunks_index_records_counts_what_it_reads(tmp_path: Path, sample_events) -> None:
+    """Killed while writing the Message Index records of its last chunk: that chunk is counted from its records,
+    not from the part of its index that was written."""
+    path = write_recording(sample_events, tmp_path / "unfinished.mcap", "mcap-ros2", unfinished=True)
+    data = path.read_bytes()
+    offset, last_chunk, index_ends = 8, -1, []
+    while offset + 9 <= len(data):
+        opcode, length = data[offset], int.from_bytes(data[offset + 1 : offset + 9], "little")
+        end = offset + 9 + length
+        if opcode == 0x06:
+            last_chunk, index_ends = offset, []
+        elif opcode == 0x07 and last_chunk >= 0:
+            index_ends.append(end)
+        offset = end
+    assert len(index_ends) >= 2  # the last chunk holds messages of several channels
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: index_ends[0]])  # its first index record written, the others not
+    with open_recording(cut) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        read: dict[str, int] = {}
+        for topic, _, _ in reader.raw_messages():
+            read[topic] = read.get(topic, 0) + 1
+    assert counts == read and sum(read.values()) == len(sample_events)
+
+
 def test_an_mcap_without_message_indexes_is_counted_by_reading_it(tmp_path: Path, sample_events) -> None:
     """No summary and no Message Index records (a writer told to write none): counted from the chunks."""
     whole = write_recording(sample_events, tmp_path / "whole.mcap", "mcap-ros2")

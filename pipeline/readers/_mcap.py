@@ -307,8 +307,9 @@ class McapSource:
 
         A chunk is decompressed only where its index cannot do: the first chunk (where writers put the
         Channel records of channels declared up front, those without messages included), a chunk whose index
-        names a channel not described yet, and a chunk without a Message Index after it (the last one
-        before a cut, a writer that indexes some chunks only): those are counted from their records. Damage is
+        names a channel not described yet, a chunk without a Message Index after it (a writer that indexes
+        some chunks only) and the last chunk before a cut (its index may be cut short): those without an
+        index to trust are counted from their records. Damage is
         not reported here (reading the messages reports it); a damaged chunk's index still counts, as a
         summary's statistics would. Channels without messages whose Channel record is in a later chunk are
         not listed. None when the first two chunks have no Message Index (a writer that writes none) or when
@@ -321,12 +322,14 @@ class McapSource:
         pending: tuple[int, int] | None = None  # (offset, end) of the last chunk, until what follows it is seen
         pending_counts: dict[int, int] = {}
 
-        def settle() -> None:
+        def settle(trust_index: bool = True) -> None:
             nonlocal pending
             if pending is None:
                 return
             offset, end = pending
             pending = None
+            if not trust_index:  # the last chunk before a cut: its index records may be cut short
+                pending_counts.clear()
             unknown = any(cid not in channels for cid in pending_counts)
             if pending_counts and chunks > 1 and not unknown:
                 for cid, n in pending_counts.items():
@@ -377,7 +380,7 @@ class McapSource:
             cut = True  # the file ends early: what came before is counted, reading the messages reports the cut
         else:
             cut = False
-        settle()
+        settle(trust_index=not cut)
         if chunks > 1 and not indexed:
             return None
         if cut and not any(counts.get(cid) for cid in channels):
