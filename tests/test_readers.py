@@ -784,6 +784,52 @@ def test_an_unindexed_bag_is_read_by_scanning(tmp_path: Path, sample_events) -> 
     assert got == [(e.topic, e.log_time_ns) for e in sample_events]
 
 
+def test_a_killed_recorders_bag_is_counted_from_its_index_data(
+    tmp_path: Path, sample_events, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A bag whose recorder was killed: no index section and index_pos 0, but Index Data records after each
+    chunk. Its topic counts come from those, decompressing only the chunks that hold a connection record and
+    the last one (before: every chunk, then every chunk again for the messages). Cut inside a later chunk, it
+    counts what it reads."""
+    from rosbags.rosbag1 import Reader
+
+    from pipeline.readers import _ros1bag
+
+    whole = write_recording(sample_events, tmp_path / "whole.bag", "ros1-bag", compression="lz4")
+    truth = _topic_counts(whole)
+    with Reader(whole) as intact:
+        chunks = len(intact.chunk_infos)
+    data = bytearray(whole.read_bytes())
+    marker = data.index(b"index_pos=") + len(b"index_pos=")
+    index_pos = int.from_bytes(data[marker : marker + 8], "little")
+    data[marker : marker + 8] = bytes(8)
+    killed = tmp_path / "killed.bag"
+    killed.write_bytes(bytes(data[:index_pos]))  # the index section never written
+    decompressed: list[int] = []
+    original = _ros1bag.bounded_decompress
+    monkeypatch.setattr(
+        _ros1bag, "bounded_decompress", lambda *args, **kw: decompressed.append(1) or original(*args, **kw)
+    )
+    with open_recording(killed) as reader:
+        topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
+        counting = len(decompressed)
+        read: dict[str, int] = {}
+        for topic, _, _ in reader.raw_messages():
+            read[topic] = read.get(topic, 0) + 1
+        assert any("never written" in p for p in reader.problems)
+    assert topics == truth and read == {name: count for name, (_, count) in truth.items()}
+    assert chunks > 10 and counting <= len(truth) + 1 < chunks
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bytes(data[: index_pos * 2 // 3]))
+    with open_recording(cut) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        read = {}
+        for topic, _, _ in reader.raw_messages():
+            read[topic] = read.get(topic, 0) + 1
+    assert {name: count for name, count in counts.items() if count} == read
+    assert 0 < sum(read.values()) < len(sample_events)
+
+
 @pytest.mark.parametrize("fmt", ["mcap-ros2", "mcap-ros1"])
 def test_an_unfinished_mcap_is_read_whole_in_log_time_order(tmp_path: Path, sample_events, fmt: str) -> None:
     """An MCAP whose writer died before the summary: read sequentially, every chunk comes back."""

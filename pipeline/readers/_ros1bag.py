@@ -5,7 +5,8 @@ index entries), chunk by chunk in log-time order, with a few decompressed chunks
 fails to decompress or parse is reported and skipped. Which chunks are loaded when is worked out from the
 index first, so that a ``Prefetcher`` loads them ahead on worker threads. A bag whose index is damaged or
 missing (truncated, recorder killed) is scanned record by record from the start with rosbags' record
-``Header`` parser, yielding the messages of every complete chunk. Message bytes are handed on as views into the
+``Header`` parser, yielding the messages of every complete chunk; its topic counts come from the Index Data
+records after each chunk, so that it is decompressed once, not twice. Message bytes are handed on as views into the
 decompressed chunk (no copy); deserialisation is rosbags' ``deserialize_ros1``.
 """
 
@@ -111,6 +112,8 @@ class Ros1BagSource:
     def channels(self) -> list[Channel]:
         if self._reader is None:
             if self._scanned is None:
+                self._scanned = self._count_from_index_data()
+            if self._scanned is None:
                 found: dict[int, Channel] = {}
                 counts: dict[int, int] = {}
                 for batch in self._scan(None, found, counts):
@@ -130,6 +133,97 @@ class Ros1BagSource:
                 Definition(c.msgtype, c.msgdef.data, "msg"),
             )
             for c in reader.connections
+        ]
+
+    def _count_from_index_data(self) -> list[Channel] | None:
+        """The connections and their message counts of a bag without a readable index, from the Index Data
+        records a writer puts after each chunk (one per connection in it, with its message count), in one
+        pass that skips over the chunks: a killed recorder's bag is then decompressed once, not twice.
+
+        A chunk is decompressed only where its Index Data cannot do: the first chunk, a chunk whose Index Data
+        names a connection not described yet (connection records sit in the chunk of their first message),
+        a chunk with none after it, and the last chunk (nothing marks the end of a bag without its index, so
+        its Index Data may be cut short): those without Index Data to trust are counted from their records.
+        Damage is not reported here (the scan for the messages reports it). None when the first two chunks
+        have no Index Data, or when nothing is readable: the caller then counts by scanning everything."""
+        size = self.path.stat().st_size
+        found: dict[int, Channel] = {}
+        counts: dict[int, int] = {}
+        chunks = 0
+        indexed = False
+        pending: tuple[Header, int, int] | None = None  # (header, data offset, data length) of the last chunk
+        pending_counts: dict[int, int] = {}
+
+        with self.path.open("rb") as bio:
+
+            def settle(trust_index: bool = True) -> None:
+                nonlocal pending
+                if pending is None:
+                    return
+                header, pos, length = pending
+                pending = None
+                if not trust_index:
+                    pending_counts.clear()
+                if pending_counts and chunks > 1 and all(conn in found for conn in pending_counts):
+                    for conn, n in pending_counts.items():
+                        counts[conn] = counts.get(conn, 0) + n
+                    pending_counts.clear()
+                    return
+                try:
+                    data = os.pread(bio.fileno(), length, pos)
+                    limit = min(_declared_size(header), MAX_CHUNK_BYTES)
+                    data = bounded_decompress(header.get_string("compression"), data, limit)
+                    view = memoryview(data)
+                    for record, start, record_length in _records(data):
+                        record_op = record.get_uint8("op")
+                        if record_op == RecordType.CONNECTION:
+                            conn, channel = _connection(record, bytes(view[start : start + record_length]))
+                            found.setdefault(conn, channel)
+                        elif record_op == RecordType.MSGDATA and not pending_counts:
+                            conn = record.get_uint32("conn")
+                            counts[conn] = counts.get(conn, 0) + 1
+                except Exception:  # damaged (decompressor errors included): the scan for the messages reports it
+                    pass
+                for conn, n in pending_counts.items():
+                    counts[conn] = counts.get(conn, 0) + n
+                pending_counts.clear()
+
+            try:
+                bio.readline()  # magic, checked when the file was opened
+                Header.read(bio, RecordType.BAGHEADER)
+                bio.seek(read_uint32(bio), os.SEEK_CUR)
+                zero_from = zero_tail_start(bio.fileno(), size)
+                while bio.tell() < min(size, zero_from):
+                    header = Header.read(bio)
+                    op = header.get_uint8("op")
+                    length = read_uint32(bio)
+                    pos = bio.tell()
+                    if pos + length > size or (zero_from < size and pos + length > zero_from + ZERO_SLACK):
+                        break  # a record cut by the end of the file or by its zero tail
+                    if op == RecordType.CHUNK:
+                        settle()
+                        chunks += 1
+                        if chunks > 2 and not indexed:
+                            return None
+                        pending = (header, pos, length)
+                    elif op == RecordType.IDXDATA and pending is not None:
+                        indexed = True
+                        conn = header.get_uint32("conn")
+                        pending_counts[conn] = pending_counts.get(conn, 0) + header.get_uint32("count")
+                    elif op == RecordType.CONNECTION:
+                        conn, channel = _connection(header, read_bytes(bio, length))
+                        found.setdefault(conn, channel)
+                        continue
+                    bio.seek(pos + length)
+            except DAMAGE_ERRORS:
+                pass  # what follows is not records: what came before is counted, the scan reports the rest
+            settle(trust_index=False)
+        if chunks > 1 and not indexed:
+            return None
+        if not any(counts.get(conn) for conn in found):
+            return None  # nothing readable: the scan says why (Recording.topics raises)
+        return [
+            Channel(c.topic, c.msgtype, c.serialization, counts.get(cid, 0), c.definition) for cid, c in found.items()
         ]
 
     # -- reading -------------------------------------------------------------------------------------
