@@ -42,6 +42,9 @@ def test_levels_per_verbosity_and_one_handler(restore_logging, monkeypatch, verb
 
 
 def test_records_are_one_line_in_the_one_format(restore_logging, capsys):
+    # only the handler under test: a root handler an earlier test in this process left behind may write to a
+    # stream that test's capture closed since (then logging prints a "Logging error" block to stderr)
+    logging.getLogger().handlers[:] = []
     logs._handler = None
     logs.configure("verbose")
     with logs.timed("split", logging.getLogger("pipeline.stages.split")):
