@@ -41,10 +41,12 @@ def test_levels_per_verbosity_and_one_handler(restore_logging, monkeypatch, verb
     assert os.environ[logs.ENV] == verbosity  # for spawned workers: configure_from_env
 
 
-def test_records_are_one_line_in_the_one_format(restore_logging, capsys):
-    # only the handler under test: a root handler an earlier test in this process left behind may write to a
-    # stream that test's capture closed since (then logging prints a "Logging error" block to stderr)
+def test_records_are_one_line_in_the_one_format(restore_logging, capsys, monkeypatch):
+    # only the handler under test: a handler an earlier test in this process left behind (on the root logger,
+    # or dask's own, whose scheduler thread may still log "Remove client") can write to a stream that test's
+    # capture has closed since, and logging then prints a "Logging error" block to this test's stderr
     logging.getLogger().handlers[:] = []
+    monkeypatch.setattr(logging, "raiseExceptions", False)
     logs._handler = None
     logs.configure("verbose")
     with logs.timed("split", logging.getLogger("pipeline.stages.split")):
