@@ -357,23 +357,29 @@ def test_a_storage_file_listed_twice_is_read_once(tmp_path: Path, sample_recordi
     assert got == [(e.topic, e.log_time_ns) for e in sample_events]
 
 
-def test_garbage_per_message_zstd_skips_that_message_and_counts_it(tmp_path: Path, sample_events) -> None:
-    """(before: the ZstdError escaped, an internal error)"""
-    import sqlite3
-
+def _zstd_rosbag2(path: Path, sample_events, mode: str) -> Path:
+    """``sample_events`` as a rosbag2 sqlite3 directory at ``path``, zstd-compressed per ``mode`` ("file" or
+    "message") by rosbags' writer."""
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
     from rosbags.rosbag2 import Writer as Bag2Writer
 
     builder = Builder(ros1=False)
-    path = tmp_path / "compressed"
     writer = Bag2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
-    writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    writer.set_compression(CompressionMode[mode.upper()], CompressionFormat.ZSTD)
     with writer:
         connections = {}
         for event in sample_events:
             if event.topic not in connections:
                 connections[event.topic] = writer.add_connection(event.topic, event.msgtype, typestore=builder.store)
             writer.write(connections[event.topic], event.log_time_ns, builder.serialize(event))
+    return path
+
+
+def test_garbage_per_message_zstd_skips_that_message_and_counts_it(tmp_path: Path, sample_events) -> None:
+    """(before: the ZstdError escaped, an internal error)"""
+    import sqlite3
+
+    path = _zstd_rosbag2(tmp_path / "compressed", sample_events, "message")
     with sqlite3.connect(storage_file(path)) as connection:
         topic, log_time = connection.execute(
             "SELECT topics.name, timestamp FROM messages JOIN topics ON topics.id = topic_id WHERE messages.id = 7"
@@ -401,38 +407,16 @@ def test_a_recording_cut_inside_its_first_chunk_says_it_is_truncated(tmp_path: P
 
 @pytest.mark.parametrize("mode", ["message", "file"])
 def test_zstd_compressed_rosbag2_reads_back(tmp_path: Path, sample_events, mode: str) -> None:
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
-    from rosbags.rosbag2 import Writer as Bag2Writer
-
-    builder = Builder(ros1=False)
-    path = tmp_path / "compressed"
-    writer = Bag2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
-    writer.set_compression(CompressionMode[mode.upper()], CompressionFormat.ZSTD)
-    with writer:
-        connections = {}
-        for event in sample_events:
-            if event.topic not in connections:
-                connections[event.topic] = writer.add_connection(event.topic, event.msgtype, typestore=builder.store)
-            writer.write(connections[event.topic], event.log_time_ns, builder.serialize(event))
+    path = _zstd_rosbag2(tmp_path / "compressed", sample_events, mode)
     with open_recording(path) as reader:
         raw = [bytes(data) for _, _, data in reader.raw_messages()]
+    builder = Builder(ros1=False)
     assert raw == [builder.serialize(e) for e in sample_events]
 
 
 def _per_file_compressed_bag(path: Path, sample_events) -> Path:
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
-    from rosbags.rosbag2 import Writer as Bag2Writer
-
-    builder = Builder(ros1=False)
-    writer = Bag2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
-    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
-    with writer:
-        connections = {}
-        for event in sample_events:
-            if event.topic not in connections:
-                connections[event.topic] = writer.add_connection(event.topic, event.msgtype, typestore=builder.store)
-            writer.write(connections[event.topic], event.log_time_ns, builder.serialize(event))
-    (storage,) = path.glob("*.zstd")
+    """A rosbag2 sqlite3 directory of ``sample_events`` compressed per file: its one storage file."""
+    (storage,) = _zstd_rosbag2(path, sample_events, "file").glob("*.zstd")
     return storage
 
 
@@ -813,9 +797,7 @@ def test_a_killed_recorders_bag_is_counted_from_its_index_data(
     with open_recording(killed) as reader:
         topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
         counting = len(decompressed)
-        read: dict[str, int] = {}
-        for topic, _, _ in reader.raw_messages():
-            read[topic] = read.get(topic, 0) + 1
+        read = _messages_per_topic(reader)
         assert any("never written" in p for p in reader.problems)
     assert topics == truth and read == {name: count for name, (_, count) in truth.items()}
     assert chunks > 10 and counting <= len(truth) + 1 < chunks
@@ -823,9 +805,7 @@ def test_a_killed_recorders_bag_is_counted_from_its_index_data(
     cut.write_bytes(bytes(data[: index_pos * 2 // 3]))
     with open_recording(cut) as reader:
         counts = {name: info.count for name, info in reader.topics().items()}
-        read = {}
-        for topic, _, _ in reader.raw_messages():
-            read[topic] = read.get(topic, 0) + 1
+        read = _messages_per_topic(reader)
     assert {name: count for name, count in counts.items() if count} == read
     assert 0 < sum(read.values()) < len(sample_events)
 
@@ -839,6 +819,14 @@ def test_an_unfinished_mcap_is_read_whole_in_log_time_order(tmp_path: Path, samp
         assert sum(info.count for info in reader.topics().values()) == len(sample_events)
         assert any("no intact MCAP index" in p for p in reader.problems)
     assert got == [(e.topic, e.log_time_ns) for e in sample_events]
+
+
+def _messages_per_topic(reader: RecordingReader) -> dict[str, int]:
+    """How many raw messages ``reader`` yields on each topic."""
+    read: dict[str, int] = {}
+    for topic, _, _ in reader.raw_messages():
+        read[topic] = read.get(topic, 0) + 1
+    return read
 
 
 def _topic_counts(path: Path) -> dict[str, tuple[str, int]]:
@@ -874,9 +862,7 @@ def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
     with open_recording(path) as reader:
         topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
         counting = len(decompressed)
-        read: dict[str, int] = {}
-        for topic, _, _ in reader.raw_messages():
-            read[topic] = read.get(topic, 0) + 1
+        read = _messages_per_topic(reader)
         # its last record, a message index, ends in zero bytes: not a zero-filled tail (as it was reported)
         assert path.read_bytes().endswith(b"\0\0\0\0")
         assert [p for p in reader.problems if "truncated or damaged" in p] == [
@@ -892,9 +878,7 @@ def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
     cut.write_bytes(data[: len(data) * 2 // 3])
     with open_recording(cut) as reader:
         counts = {name: info.count for name, info in reader.topics().items()}
-        read = {}
-        for topic, _, _ in reader.raw_messages():
-            read[topic] = read.get(topic, 0) + 1
+        read = _messages_per_topic(reader)
         assert any("truncated or damaged" in p for p in reader.problems)
     assert {name: count for name, count in counts.items() if count} == read
     assert 0 < sum(read.values()) < len(sample_events)
@@ -919,9 +903,7 @@ def test_an_mcap_cut_between_its_last_chunks_index_records_counts_what_it_reads(
     cut.write_bytes(data[: index_ends[0]])  # its first index record written, the others not
     with open_recording(cut) as reader:
         counts = {name: info.count for name, info in reader.topics().items()}
-        read: dict[str, int] = {}
-        for topic, _, _ in reader.raw_messages():
-            read[topic] = read.get(topic, 0) + 1
+        read = _messages_per_topic(reader)
     assert counts == read and sum(read.values()) == len(sample_events)
 
 
