@@ -65,6 +65,11 @@ def layouts() -> dict[str, dict[str, Any]]:
     }
 
 
+MAGIC = b"\x89MCAP0\r\n"
+FOOTER_RECORD_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary crc
+DATA_END_RECORD_BYTES = 1 + 8 + 4  # opcode, length, data section crc
+
+
 def cut_before_data_end(path: Path) -> None:
     """``path`` cut where its Data End record starts: no Data End, summary or footer, as a killed recorder
     leaves it (the Footer's summary start, or the Footer itself when there is no summary, follows Data End)."""
@@ -75,11 +80,6 @@ def cut_before_data_end(path: Path) -> None:
     assert data[data_end] == 0x0F, "no Data End record where the footer says"
     with path.open("r+b") as handle:
         handle.truncate(data_end)
-
-
-MAGIC = b"\x89MCAP0\r\n"
-FOOTER_RECORD_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary crc
-DATA_END_RECORD_BYTES = 1 + 8 + 4  # opcode, length, data section crc
 
 
 def rewrite(src: Path, seconds: float, folder: Path) -> tuple[dict[str, Path], int]:

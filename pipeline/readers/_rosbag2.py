@@ -36,6 +36,7 @@ STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
 MAX_MESSAGE_BYTES = 1 << 30  # a per-message zstd payload decompressing to more is skipped as damaged
 KEEP_FREE_BYTES = 1 << 30  # per-file zstd output stops before leaving less free where it is written
 COPY_BLOCK_BYTES = 1 << 20
+ZSTD_FRAME_HEADER_MAX_BYTES = 18  # magic 4 + frame header at most 14: enough for its content size
 
 
 class _MessageCompressed:
@@ -201,7 +202,7 @@ def _decompressed(file: Path, folder: Path) -> Path:
     try:
         with file.open("rb") as src:
             try:
-                declared = zstandard.frame_content_size(src.read(18))  # -1: not declared
+                declared = zstandard.frame_content_size(src.read(ZSTD_FRAME_HEADER_MAX_BYTES))  # -1: not declared
             except zstandard.ZstdError:  # not a plain frame header: the stream below decides
                 declared = -1
             if declared > room:
