@@ -16,10 +16,12 @@ stages:
       - pipeline/evidence.py
       - pipeline/geometry.py
       - pipeline/ingest.py
+      - pipeline/kinematics.py
       - pipeline/logs.py
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
+      - pipeline/projection.py
       - pipeline/readers
       - pipeline/records.py
       - pipeline/resources.py
@@ -35,8 +37,11 @@ stages:
       - robot
       - topics
       - detect
+      - camera
       - sync.depth_tolerance_s
       - sync.pairing_window_s
+      - sync.camera_time_offset_s
+      - sync.max_joint_gap_s
     outs:
       - data/ingest
   sync:
@@ -77,9 +82,11 @@ stages:
       - pipeline/errors.py
       - pipeline/evidence.py
       - pipeline/geometry.py
+      - pipeline/kinematics.py
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
+      - pipeline/projection.py
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/robot.py
@@ -114,6 +121,7 @@ stages:
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
+      - pipeline/projection.py
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/robot.py
@@ -160,6 +168,7 @@ stages:
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
+      - pipeline/projection.py
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/robot.py
@@ -307,6 +316,7 @@ stages:
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
+      - pipeline/projection.py
       - pipeline/records.py
       - pipeline/report
       - pipeline/resources.py

@@ -37,7 +37,7 @@ import dataclasses
 import functools
 import math
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -77,6 +77,10 @@ ALT_MIN_SEPARATION_PX = 8.0
 # LedTracker's cheap pass over the frame outside its window looks at every this-many-th row only (an LED
 # core is at least 2 px tall).
 TRACK_GLOBAL_ROW_STEP = 2
+# The FK hint's window is this many times track_window_px: the nominal arm's FK through the recording's camera
+# pose misses the LED by up to ~50 px before calibration (median 25, at most 46 px on the bench session, whose
+# arm and camera are off by 2-3 cm as a real lab's are).
+HINT_WINDOW_SCALE = 2
 # The bright-pixel pass thresholds at most this many bytes at a time (OpenCV runs a threshold of more than
 # 1.5 times 64 kB on its thread pool); above it, the rows holding a bright byte are found first.
 _THRESHOLD_MAX_BYTES = 1 << 16
@@ -760,15 +764,17 @@ class LedTracker:
     grid) and on every TRACK_GLOBAL_ROW_STEP-th row outside it, so that a second light elsewhere (a
     static false LED, the LED after a jump) is still weighed against it and reported as the runner-up.
     The candidates of both are ranked and analysed at full resolution exactly as a full-frame search's
-    are, so the choice stays global. A full-frame :func:`detect_led` runs instead when there is no
-    previous detection (the first frame, the track lost), when the windowed search finds nothing that
-    passes (a small LED the sparse rows missed is then found at full resolution), and on every
-    ``full_search_every``-th frame of a track.
+    are, so the choice stays global. When that finds nothing that passes, or the LED was not found in the
+    frame before, a window around ``hint`` (where forward kinematics puts the LED, once the camera pose is
+    known: :class:`pipeline.projection.LedProjection`) is searched the same way. A full-frame
+    :func:`detect_led` runs instead when neither window gives a detection (the first frame without a hint,
+    the LED hidden, a small LED the sparse rows missed), and on every ``full_search_every``-th frame of a
+    track.
 
     The result of a frame depends on the frames before it: call :meth:`detect` once per frame, in the
     stream's order, from one thread at a time (ingest runs it on one thread while frames are decoded on
     others), so that one recording always gives the same detections. ``full_searches`` and
-    ``tracked`` count the frames of each kind.
+    ``tracked`` count the frames of each kind, ``hinted`` the tracked ones found in the hint's window.
     """
 
     def __init__(self, params: DetectParams) -> None:
@@ -777,25 +783,42 @@ class LedTracker:
         self._since_full = 0
         self.full_searches = 0
         self.tracked = 0
+        self.hinted = 0
 
-    def detect(self, rgb: NDArray[np.uint8]) -> LedDetection:
+    def detect(
+        self, rgb: NDArray[np.uint8], hint: Callable[[], tuple[float, float] | None] | None = None
+    ) -> LedDetection:
+        """The frame's detection; ``hint`` (called only when needed) gives the LED's expected (u, v) or None."""
         params = self.params
         if _is_mono(rgb):
             self._last = None
             return NOT_FOUND
-        if self._last is not None and params.track_window_px > 0 and self._since_full < params.full_search_every - 1:
+        if params.track_window_px > 0 and self._since_full < params.full_search_every - 1:
             height, width = rgb.shape[:2]
-            window = _track_window(width, height, *self._last, params.track_window_px)
-            det = _choose(rgb, _tracked_candidates(rgb, window, params), params)
-            if det.found:
-                self._since_full += 1
-                self.tracked += 1
-                self._last = (det.u, det.v)
-                return det
+            searched = None
+            if self._last is not None:
+                searched = _track_window(width, height, *self._last, params.track_window_px)
+                det = _choose(rgb, _tracked_candidates(rgb, searched, params), params)
+                if det.found:
+                    return self._tracked(det)
+            expected = hint() if hint is not None else None
+            if expected is not None:
+                window = _track_window(width, height, *expected, HINT_WINDOW_SCALE * params.track_window_px)
+                if window != searched:
+                    det = _choose(rgb, _tracked_candidates(rgb, window, params), params)
+                    if det.found:
+                        self.hinted += 1
+                        return self._tracked(det)
         det = _choose(rgb, _candidates(rgb, params), params)
         self._since_full = 0
         self.full_searches += 1
         self._last = (det.u, det.v) if det.found else None
+        return det
+
+    def _tracked(self, det: LedDetection) -> LedDetection:
+        self._since_full += 1
+        self.tracked += 1
+        self._last = (det.u, det.v)
         return det
 
 

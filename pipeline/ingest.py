@@ -13,9 +13,11 @@ decoding and detection.
 from __future__ import annotations
 
 from array import array
+from bisect import bisect_left
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +36,12 @@ from pipeline.evidence import (
     encode_thumbnail,
     thumbnail_from_image,
 )
-from pipeline.params import REQUIRED_TOPIC_ROLES, SyncParams, TopicsParams
+from pipeline.params import REQUIRED_TOPIC_ROLES, CameraParams, SyncParams, TopicsParams
+from pipeline.projection import LedProjection
 from pipeline.readers import open_recording, recording_name, recording_size
 from pipeline.readers.readahead import READ_AHEAD, ReadAhead
 from pipeline.records import CameraModel, IngestResult, TransformEdge
+from pipeline.robot import Robot
 from pipeline.sync import DepthPairer
 
 MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
@@ -68,14 +72,14 @@ def _decode_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, bytes, tuple
 
 
 def _detect_job(
-    decoded: Future, tracker: LedTracker
+    decoded: Future, tracker: LedTracker, hint: Callable[[], tuple[float, float] | None] | None = None
 ) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None]:
     """Detect the LED in a decoded frame and cut the crop (bytes: with the thumbnail, all that is kept of the
     frame). Runs on the detection thread, in frame order: the tracker carries the LED from frame to frame."""
     rgb, thumb, thumb_shape, err = decoded.result()
     if rgb is None:
         return None, _BLANK_CROP, b"", (), err
-    det = tracker.detect(rgb)
+    det = tracker.detect(rgb, hint)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
     return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None
 
@@ -238,8 +242,14 @@ def ingest_recording(
     *,
     threads: int = 2,
     progress: Callable[[int], None] | None = None,
+    robot: Robot | None = None,
+    camera_params: CameraParams | None = None,
 ) -> IngestResult:
-    """Read one recording once and reduce it to an :class:`IngestResult`."""
+    """Read one recording once and reduce it to an :class:`IngestResult`.
+
+    With ``robot`` and ``camera_params``, the LED tracker also searches where forward kinematics puts the LED
+    (the joints read so far at the frame's stamp, the camera pose the locate stage takes) before it falls
+    back to a full-frame search (:class:`pipeline.projection.LedProjection`)."""
     path = Path(path)
     where = str(path)
     roles = topics.roles()
@@ -267,6 +277,12 @@ def ingest_recording(
     depth_stamps = array("q")
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
     tracker = LedTracker(det_params)
+    hints = robot is not None and camera_params is not None
+    projection: LedProjection | None = None
+    projection_edges = -1  # the tf_static edges the projection was made with (remade when more arrive)
+    offset_s = sync.camera_time_offset_s
+    offset_ns = int(offset_s * 1e9) if isinstance(offset_s, int | float) else 0  # "calibrated": not known yet
+    hint_gap_ns = int(sync.max_joint_gap_s * 1e9)
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
         if kind == "color":
@@ -325,7 +341,14 @@ def ingest_recording(
                     n_color += 1
                     # one detection thread, fed in frame order: frame i is tracked from frame i - 1
                     decoded = pool.submit(_decode_job, m, message.msgtype)
-                    fut = detector.submit(_detect_job, decoded, tracker)
+                    hint = None
+                    if hints and camera is not None:
+                        if projection_edges != len(tf_edges):
+                            projection = LedProjection.for_camera(robot, camera, tf_edges, camera_params)
+                            projection_edges = len(tf_edges)
+                        q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp - offset_ns, hint_gap_ns)
+                        hint = None if q is None else partial(projection.pixel, q)
+                    fut = detector.submit(_detect_job, decoded, tracker, hint)
                     inflight.append(("color", idx, stamp, message.log_time_ns, fut))
                     if progress is not None:
                         progress(1)
@@ -443,6 +466,24 @@ def ingest_recording(
         truncated=truncated,
         thumbnail_shape=tuple(frames_kept.thumbnail_shape),
     )
+
+
+def _joints_at(stamps: array, positions: array, n_joints: int, t_ns: int, max_gap_ns: int) -> tuple[float, ...] | None:
+    """The joints at ``t_ns`` from the samples read so far (``positions`` row-major): linear between the two
+    around it, else the nearest; None when no sample is within ``max_gap_ns``. For a search hint only (sync
+    interpolates the dataset's joints from all the samples)."""
+    i = bisect_left(stamps, t_ns)  # stamps[i - 1] < t_ns <= stamps[i] where those exist, sorted or not
+    if 0 < i < len(stamps):
+        before, after = stamps[i - 1], stamps[i]
+        if min(t_ns - before, after - t_ns) > max_gap_ns:
+            return None
+        w = (t_ns - before) / (after - before)
+        previous, following = positions[(i - 1) * n_joints : i * n_joints], positions[i * n_joints : (i + 1) * n_joints]
+        return tuple(a + w * (b - a) for a, b in zip(previous, following, strict=True))
+    if not stamps:
+        return None
+    k = 0 if i == 0 else len(stamps) - 1
+    return tuple(positions[k * n_joints : (k + 1) * n_joints]) if abs(stamps[k] - t_ns) <= max_gap_ns else None
 
 
 def _median_rate_hz(stamps_ns: np.ndarray) -> float | None:

@@ -176,7 +176,7 @@ def process_recording(path: str | Path, params: Params, robot: Robot, *, threads
     from pipeline.stages.ingest import ingest_stage
     from pipeline.stages.recording import finish_recording
 
-    ing = ingest_stage(path, params, robot.joint_names, threads=threads)
+    ing = ingest_stage(path, params, robot, threads=threads)
     return finish_recording(ing, params, robot)
 
 
@@ -639,13 +639,13 @@ def _relative(path: Path) -> str:
         return str(path)
 
 
-def _ingest_one(path: str, params: Params, joint_names: tuple[str, ...], out: str, threads: int) -> dict:
+def _ingest_one(path: str, params: Params, robot: Robot, out: str, threads: int) -> dict:
     from pipeline.readers import recording_name
     from pipeline.stages.ingest import ingest_stage
     from pipeline.store import write_ingest
 
     try:
-        result = ingest_stage(path, params, joint_names, threads=threads)
+        result = ingest_stage(path, params, robot, threads=threads)
         result.path = _relative(Path(path))
         write_ingest(result, Path(out))
         return {"recording": result.recording, "ok": True}
@@ -662,7 +662,7 @@ def dvc_ingest(paths: Sequence[Path], params: Params, out: Path) -> list[str]:
     check_unique_names(paths)
     robot = params.load_robot()
     out.mkdir(parents=True, exist_ok=True)
-    args = [(str(p), params, robot.joint_names, str(out)) for p in paths]
+    args = [(str(p), params, robot, str(out)) for p in paths]
     if len(args) > 1:
         pool = ProcessPoolExecutor(
             max_workers=min(len(args), os.cpu_count() or 1),

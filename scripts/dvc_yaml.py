@@ -25,7 +25,17 @@ stages = {
     "ingest": dict(
         cmd="armpipe ingest --params params.yaml --out data/ingest",
         deps=["recordings"],
-        params=["recordings", "robot", "topics", "detect", "sync.depth_tolerance_s", "sync.pairing_window_s"],
+        params=[
+            "recordings",
+            "robot",
+            "topics",
+            "detect",
+            "camera",  # with the robot and the two sync keys below: the LED tracker's FK hint
+            "sync.depth_tolerance_s",
+            "sync.pairing_window_s",
+            "sync.camera_time_offset_s",
+            "sync.max_joint_gap_s",
+        ],
         outs=["data/ingest"],
     ),
     "sync": dict(

@@ -7,6 +7,7 @@ frame; a few tests call ``render_color`` itself too.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import cv2
@@ -105,15 +106,28 @@ EDGE_STEP = 30.0
 EDGE_REACH_PX = 5
 
 
-def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None):
+def led_projection(plan):
+    """What ingest projects a simulated session's LED with: the nominal arm, the /tf_static camera pose (the
+    true pose when the session writes it exactly), the camera_info intrinsics."""
+    from pipeline.geometry import invert_transform, optical2link_transform
+    from pipeline.projection import LedProjection
+
+    link2world = plan.camera.camera_link2world if plan.tf_static_link2world is None else plan.tf_static_link2world
+    world2optical = invert_transform(link2world @ optical2link_transform())
+    return LedProjection(plan.robot, world2optical, plan.camera.K, plan.camera.width, plan.camera.height)
+
+
+def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, fk_hints: bool | None = None):
     """One hard scene (every effect of ``SceneEffects.hard()`` unless ``effects`` is given) run through
     detection, cross-frame checks, depth, the local-quadratic sync and the gate, against its truth.
 
     Returns ``(frames, seconds)``: a DataFrame with one row per colour frame (the truth columns plus
     ``found``, ``u``, ``v``, ``occluded``, ``jump``, ``static_false``, ``px_err``, ``xyz_err_mm``,
     ``status``, ``edge``) and the CPU seconds ``detector`` spent on all frames. The default detector is
-    what ingest runs: a :class:`pipeline.detect.LedTracker` over the scene's frames in order (pass
-    ``lambda rgb: detect_led(rgb, DetectParams())`` for the full-frame search of every frame).
+    what ingest runs: a :class:`pipeline.detect.LedTracker` over the scene's frames in order, given the FK
+    hint of each frame's recorded joints through the nominal arm and the /tf_static camera pose (pass
+    ``lambda rgb: detect_led(rgb, DetectParams())`` for the full-frame search of every frame). With
+    ``fk_hints`` (the default for the default detector) ``detector`` is called as ``detector(rgb, hint)``.
     """
     import time
 
@@ -130,6 +144,7 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None):
     from pipeline.sync import interpolate_joints
 
     params = DetectParams()
+    fk_hints = detector is None if fk_hints is None else fk_hints
     detector = detector or LedTracker(params).detect
     width, height = HARD_SIZE
     config = SimConfig(
@@ -146,8 +161,17 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None):
     truth = plan.truth.copy()
     n = len(truth)
     images = [jpeg_round_trip(renderer.color(i), HARD_JPEG_QUALITY) for i in range(n)]
+    hints = [None] * n
+    if fk_hints:
+        projection = led_projection(plan)
+        joints = truth[[f"joint_{i}" for i in range(1, 7)]].to_numpy()
+        hints = [functools.partial(projection.pixel, tuple(q)) for q in joints]
     start = time.process_time()
-    dets = [detector(image) for image in images]
+    dets = (
+        [detector(image, hint) for image, hint in zip(images, hints, strict=True)]
+        if fk_hints
+        else [detector(image) for image in images]
+    )
     seconds = time.process_time() - start
 
     def column(name: str, default: object) -> np.ndarray:

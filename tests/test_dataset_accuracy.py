@@ -93,7 +93,7 @@ def _joint_errors(rec, truth, params, robot):
     from pipeline.stages import finish_recording, ingest_stage
     from pipeline.sync import nearest_joints, order_by_stamp
 
-    ing = ingest_stage(rec, params, robot.joint_names)
+    ing = ingest_stage(rec, params, robot)
     m = _merge(finish_recording(ing, params, robot).samples, truth)
     signal = m[[f"encoder_joint_{i}" for i in range(1, 7)]].to_numpy()
     speed = np.abs(np.gradient(signal, m["stamp_ns"].to_numpy() * 1e-9, axis=0)).max(axis=1)

@@ -262,6 +262,48 @@ def test_tracker_finds_the_led_again_after_it_is_hidden_or_jumps_out_of_the_wind
     assert not tracker.detect(scenes.color(rng, here).max(axis=2)).found
 
 
+def test_tracker_searches_where_the_fk_hint_puts_the_led_before_the_whole_frame() -> None:
+    """With no LED in the frame before (the first frame, after it was hidden), a window around the hint
+    (where FK puts the LED) is searched before the whole frame: the LED is found there, with the
+    full-frame search's detection. As around the last LED, every 2nd row outside the hint's window is
+    searched too, so a hint that misses still finds the LED; a frame with none takes the full-frame search.
+    The hint is asked for only when the last LED's window and rows find nothing."""
+    rng = np.random.default_rng(161)
+    scenes = SceneRenderer(640, 480, 161)
+    here, there, far = (120.4, 110.2), (520.6, 380.3), (300.2, 60.8)
+    asked: list[tuple[float, float] | None] = []
+
+    def hint_at(uv: tuple[float, float] | None):
+        def hint() -> tuple[float, float] | None:
+            asked.append(uv)
+            return uv
+
+        return hint
+
+    tracker = LedTracker(PARAMS)
+    # (LED, hint): the hint ~25 px off (an uncalibrated arm); the LED hidden, back where the hint says, a
+    # jump, hidden again, and back where a hint misses it by far
+    plan = [(here, (140.0, 95.0)), (here, (140.0, 95.0)), (None, (330.0, 250.0)), (there, (500.0, 400.0))]
+    plan += [(far, (320.0, 80.0)), (None, (330.0, 250.0)), (here, (600.0, 60.0))]
+    counts = []
+    for uv, hint_uv in plan:
+        frame = scenes.color(rng, uv, 2.0)
+        det = tracker.detect(frame, hint_at(hint_uv))
+        assert det == detect_led(frame, PARAMS)
+        if uv is not None:
+            assert det.found and math.hypot(det.u - uv[0], det.v - uv[1]) < 0.3
+        else:
+            assert not det.found
+        counts.append((tracker.full_searches, tracker.hinted))
+    assert counts == [(0, 1), (0, 1), (1, 1), (1, 2), (1, 2), (2, 2), (2, 3)]  # (full-frame searches, hinted)
+    assert asked == [plan[i][1] for i in (0, 2, 3, 5, 6)]
+    # without hints the first frame and each after a hidden one take the full-frame search
+    plain = LedTracker(PARAMS)
+    for uv, _ in plan:
+        plain.detect(scenes.color(rng, uv, 2.0))
+    assert plain.full_searches == 5 and plain.hinted == 0
+
+
 def test_tracker_weighs_a_light_outside_its_window_against_the_one_it_follows() -> None:
     """The tracker starts on a still light (a false LED seen alone); the moving LED then shows up far outside
     the window. It is still found in every frame, as the detection or its runner-up, so the cross-frame

@@ -89,7 +89,7 @@ def test_tracking_is_no_worse_than_searching_every_frame_in_full() -> None:
     frame found and flagged instead of lost), and most frames are searched only in the tracker's window."""
     params = DetectParams()
     tracker = LedTracker(params)
-    tracked = hard_figures(hard_scene(3, duration_s=3.0, detector=tracker.detect)[0])
+    tracked = hard_figures(hard_scene(3, duration_s=3.0, detector=tracker.detect, fk_hints=True)[0])
     full = hard_figures(hard_scene(3, duration_s=3.0, detector=lambda rgb: detect_led(rgb, params))[0])
     for name in ("px_median", "px_p95", "xyz_median_mm", "xyz_p95_mm", "blur_px_p95", "edge_px_p95"):
         assert tracked[name] <= full[name] + 0.01, name

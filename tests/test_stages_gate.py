@@ -15,7 +15,7 @@ from pipeline.stages.sync import sync_stage
 
 def test_gate_statuses_follow_the_contract_and_the_truth(small_session, repo_params):
     p, robot = repo_params, repo_params.load_robot()
-    ing = ingest_stage(small_session, p, robot.joint_names)
+    ing = ingest_stage(small_session, p, robot)
     synced = sync_stage(ing, p.sync)
     located = locate_stage(ing, p.depth, p.camera, detect=p.detect)
     samples = gate_stage(ing, synced, located, robot, p.gate, p.camera.world_frame)

@@ -10,7 +10,7 @@ from pipeline.stages.ingest import ingest_stage
 
 
 def test_ingest_keeps_every_frame_its_detection_and_its_evidence(small_session, repo_params):
-    ing = ingest_stage(small_session, repo_params, repo_params.load_robot().joint_names)
+    ing = ingest_stage(small_session, repo_params, repo_params.load_robot())
     truth = pd.read_parquet(small_session.with_suffix(".truth.parquet"))
     frames = ing.frames
     assert len(frames) == len(truth) and frames["frame_index"].tolist() == list(range(len(frames)))
@@ -25,13 +25,18 @@ def test_ingest_keeps_every_frame_its_detection_and_its_evidence(small_session, 
 
 
 def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_params):
-    """Detection tracks the LED from frame to frame on one thread, in frame order: the frames table (detections,
-    crops, thumbnails, depth windows) is byte-identical with one or two decoding threads and run after run."""
+    """Detection tracks the LED from frame to frame on one thread, in frame order, with its FK hint from the
+    joints read before each frame: the frames table (detections, crops, thumbnails, depth windows) is
+    byte-identical with one or two decoding threads and run after run."""
     from pipeline.ingest import ingest_recording
 
-    names = repo_params.load_robot().joint_names
-    p = repo_params
-    runs = [ingest_recording(small_session, p.topics, p.sync, p.detect, names, threads=t).frames for t in (2, 1, 2)]
+    robot, p = repo_params.load_robot(), repo_params
+    runs = [
+        ingest_recording(
+            small_session, p.topics, p.sync, p.detect, robot.joint_names, threads=t, robot=robot, camera_params=p.camera
+        ).frames
+        for t in (2, 1, 2)
+    ]
     for other in runs[1:]:
         pd.testing.assert_frame_equal(runs[0], other)
 
@@ -40,7 +45,7 @@ def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_sessi
     from pipeline.evidence import StoredFrameEvidence, decode_thumbnail, encode_thumbnail, thumbnail_from_image
     from pipeline.stages.recording import frame_evidence
 
-    ing = ingest_stage(small_session, repo_params, repo_params.load_robot().joint_names)
+    ing = ingest_stage(small_session, repo_params, repo_params.load_robot())
     sizes = ing.frames["thumbnail"].map(len).to_numpy()
     raw = int(np.prod(ing.thumbnail_shape))
     assert sizes.min() > 0 and sizes.mean() <= raw / 2  # JPEG: measured 837 of the raw 3600 bytes (40x30x3)
@@ -71,3 +76,27 @@ def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_sessi
 
     again = pickle.loads(pickle.dumps(shown))
     assert np.array_equal(again.thumbnail, shown.thumbnail) and np.array_equal(again.crop, shown.crop)
+
+
+def test_ingest_gives_the_tracker_the_fk_hint(small_session, repo_params, monkeypatch):
+    """With the robot and the camera params, ingest hands the tracker where FK puts the LED: on this session
+    the frame after the LED was hidden is found through it (measured: 1 frame, one full-frame search fewer),
+    and no detection changes."""
+    import pipeline.ingest as ingest
+    from pipeline.detect import LedTracker
+
+    trackers: list[LedTracker] = []
+
+    class Recorded(LedTracker):
+        def __init__(self, params) -> None:
+            super().__init__(params)
+            trackers.append(self)
+
+    monkeypatch.setattr(ingest, "LedTracker", Recorded)
+    robot, p = repo_params.load_robot(), repo_params
+    args = (small_session, p.topics, p.sync, p.detect, robot.joint_names)
+    hinted = ingest.ingest_recording(*args, robot=robot, camera_params=p.camera).frames
+    plain = ingest.ingest_recording(*args).frames
+    assert trackers[0].hinted >= 1 and trackers[1].hinted == 0
+    assert trackers[0].full_searches < trackers[1].full_searches
+    pd.testing.assert_frame_equal(hinted, plain)

@@ -9,17 +9,27 @@ from pathlib import Path
 from pipeline.ingest import ingest_recording
 from pipeline.params import Params
 from pipeline.records import IngestResult
+from pipeline.robot import Robot
 
 
 def ingest_stage(
     path: str | Path,
     params: Params,
-    joint_names: tuple[str, ...],
+    robot: Robot,
     *,
     threads: int = 2,
     progress: Callable[[int], None] | None = None,
 ) -> IngestResult:
-    """The ingest stage's sections only: topics, the depth pairing of sync, detect."""
+    """The ingest stage's sections only: topics, the depth pairing of sync, detect; the robot and the camera
+    pose's params give the LED tracker its FK hint."""
     return ingest_recording(
-        path, params.topics, params.sync, params.detect, joint_names, threads=threads, progress=progress
+        path,
+        params.topics,
+        params.sync,
+        params.detect,
+        robot.joint_names,
+        threads=threads,
+        progress=progress,
+        robot=robot,
+        camera_params=params.camera,
     )

@@ -14,50 +14,21 @@ import pandas as pd
 
 from pipeline.depth import DepthParams, depths_from_windows, optical_from_pixels
 from pipeline.detect import DetectParams, cross_frame_checks
-from pipeline.errors import DataError
 from pipeline.evidence import WINDOW_HALF_PX, window_array
-from pipeline.geometry import apply_transform, optical2link_transform, transform_from_xyz_rpy
-from pipeline.messages import TransformTree
+from pipeline.geometry import apply_transform
 from pipeline.params import CameraParams, Pose
+from pipeline.projection import camera_optical2world
 from pipeline.records import IngestResult, LocateResult
 
 CAMERA_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
 OPTICAL_COLUMNS = ("led_optical_x", "led_optical_y", "led_optical_z")
 
 
-def optical2world_from_pose(pose: Pose) -> np.ndarray:
-    """The optical frame in the world from a world -> camera_link pose (ROS camera_link convention)."""
-    return transform_from_xyz_rpy(pose.xyz, pose.rpy) @ optical2link_transform()
-
-
 def optical2world(
     ing: IngestResult, camera: CameraParams, calibrated: Pose | None = None
 ) -> tuple[np.ndarray, str, list[str]]:
     """The optical frame in the world, where it came from, and a problem line when it fell back to params."""
-    if camera.source == "calibrated":
-        if calibrated is None:
-            raise DataError("camera.source is calibrated but no calibration was given (run armpipe calibrate)")
-        return optical2world_from_pose(calibrated), "calibrated", []
-    problems: list[str] = []
-    if camera.source == "tf_static":
-        optical = (ing.camera.frame_id if ing.camera and ing.camera.frame_id else "") or camera.optical_frame
-        if ing.tf_edges:
-            tree = TransformTree()
-            for edge in ing.tf_edges:
-                tree.add(edge)
-            try:
-                return tree.lookup(camera.world_frame, optical), "tf_static", []
-            except DataError:
-                problems.append(
-                    f"/tf_static has no {camera.world_frame} -> {optical} chain: camera pose taken from params "
-                    "camera.world_to_camera_link"
-                )
-        else:
-            problems.append(
-                "no /tf_static in the recording: camera pose taken from params camera.world_to_camera_link "
-                "(set camera.source: params to make this the intent)"
-            )
-    return optical2world_from_pose(camera.world_to_camera_link), "params", problems
+    return camera_optical2world(ing.camera, ing.tf_edges, camera, calibrated)
 
 
 def locate_stage(
