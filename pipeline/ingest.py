@@ -344,10 +344,10 @@ def ingest_recording(
                     hint = None
                     if hints and camera is not None:
                         if projection_edges != len(tf_edges):
-                            projection = LedProjection.for_camera(robot, camera, tf_edges, camera_params)
+                            projection = _projection(robot, camera, tf_edges, camera_params)
                             projection_edges = len(tf_edges)
                         q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp - offset_ns, hint_gap_ns)
-                        hint = None if q is None else partial(projection.pixel, q)
+                        hint = None if q is None or projection is None else partial(projection.pixel, q)
                     fut = detector.submit(_detect_job, decoded, tracker, hint)
                     inflight.append(("color", idx, stamp, message.log_time_ns, fut))
                     if progress is not None:
@@ -466,6 +466,17 @@ def ingest_recording(
         truncated=truncated,
         thumbnail_shape=tuple(frames_kept.thumbnail_shape),
     )
+
+
+def _projection(
+    robot: Robot, camera: CameraModel, tf_edges: list[TransformEdge], camera_params: CameraParams
+) -> LedProjection | None:
+    """The FK hint's projection, or None (no hints) when the camera pose or intrinsics give none: the hint
+    only speeds the search up, so what is wrong with them is the locate stage's to report."""
+    try:
+        return LedProjection.for_camera(robot, camera, tf_edges, camera_params)
+    except (PipelineError, ValueError):
+        return None
 
 
 def _joints_at(stamps: array, positions: array, n_joints: int, t_ns: int, max_gap_ns: int) -> tuple[float, ...] | None:
