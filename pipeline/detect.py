@@ -188,21 +188,6 @@ def _probe_offsets() -> NDArray[np.int32]:
 _PROBE_OFFSETS = _probe_offsets()
 
 
-def _bright_pixels(rgb: NDArray[np.uint8], floor: int, row_step: int = 1) -> NDArray[np.int32]:
-    """(u, v) [N, 2] of the pixels whose three channels are all >= ``floor``, in row-major order; with
-    ``row_step`` > 1 only every ``row_step``-th row is looked at (no copy: OpenCV takes the strided rows).
-
-    The same as ``cv2.findNonZero(cv2.inRange(rgb, (floor,) * 3, (255,) * 3))``, faster (0.16 against
-    0.26 ms on recorded 640x480 frames): OpenCV's 3-channel inRange is not vectorised, its 1-channel
-    threshold is. So the bytes are thresholded as one channel, and a pixel is kept when all three of its
-    bytes passed (a dark frame has few such bytes).
-    """
-    height, width = rgb.shape[:2]
-    flat = rgb.reshape(height, width * 3)  # a view for a frame or a window of one (rows may be strided)
-    pixel = _full_pixels([_bright_bytes(flat[::row_step], floor, 0, 0, row_step, width)])
-    return np.stack([pixel % width, pixel // width], axis=1).astype(np.int32)
-
-
 def _bright_bytes(
     rows: NDArray[np.uint8], floor: int, col0: int, row0: int, row_step: int, width: int
 ) -> NDArray[np.int64]:

@@ -70,9 +70,10 @@ def is_quiet() -> bool:
 
 @contextmanager
 def timed(what: str, logger: logging.Logger | None = None) -> Iterator[None]:
-    """Log ``what`` and its wall time at debug level when the block ends (``-v`` shows it)."""
+    """Log ``what`` and its wall time at debug level when the block ends (``-v`` shows it as
+    ``what: N.NN s``, the line bench/bench_command.py reads each stage's time from)."""
     start = time.perf_counter()
     try:
         yield
     finally:
-        (logger or log).debug("%s took %.2f s", what, time.perf_counter() - start)
+        (logger or log).debug("%s: %.2f s", what, time.perf_counter() - start)

@@ -21,7 +21,7 @@ from typing import Any
 
 import pandas as pd
 
-from pipeline import __version__
+from pipeline import __version__, logs
 from pipeline.atomic import remove_stale_temporaries, write_json_atomic
 from pipeline.errors import ConfigError, PipelineError
 from pipeline.params import Params
@@ -158,14 +158,6 @@ def _stop_workers(pool: Executor) -> None:
         proc.join(timeout=5)
         if proc.is_alive():
             proc.kill()
-
-
-@contextmanager
-def timed(what: str) -> Iterator[None]:
-    """Log how long a stage took (shown with -v)."""
-    start = time.perf_counter()
-    yield
-    log.debug("%s: %.2f s", what, time.perf_counter() - start)
 
 
 # --- the batch: per-recording work, then combine -----------------------------------------------------
@@ -556,15 +548,15 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     from pipeline.params import first_pass_params, wants_calibration
 
     calibrating = wants_calibration(params)
-    with timed("ingest -> sync -> locate -> gate"):
+    with logs.timed("ingest -> sync -> locate -> gate", log):
         first = first_pass_params(params) if calibrating else params
         results = process_batch(paths, first, robot, cluster=cluster, tls=tls, on_done=on_recording)
     if calibrating:
         stage("calibrate")
-        with timed("calibrate"):
+        with logs.timed("calibrate", log):
             results = calibrate_and_apply(results, params, robot, out_dir)
     stage("split")
-    with timed("split"):
+    with logs.timed("split", log):
         outcome = combine(results, params)
         out_dir.mkdir(parents=True, exist_ok=True)
         write_dataset(outcome.samples, out_dir)
@@ -572,20 +564,20 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     figures: list[Path] = []
     if not skip_train and (outcome.samples["split"] == "train").any():
         stage("train")  # before the imports: torch's takes seconds, which the bar would show as the split's
-        with timed("train"):
+        with logs.timed("train", log):
             from pipeline.evaluate import evaluate_models
             from pipeline.train import train_models
 
             train_models(out_dir / "splits", params, out_dir / "models")
         stage("evaluate")
-        with timed("evaluate"):
+        with logs.timed("evaluate", log):
             metrics = evaluate_models(out_dir / "models", out_dir / "splits", params, out_dir)
         figures = sorted((out_dir / "figures").glob("*.png")) if (out_dir / "figures").exists() else []
         outcome.summary["metrics"] = metrics
     elif not skip_train:
         outcome.summary["problems"].append("no accepted training rows: models not trained")
     stage("report")
-    with timed("report"):
+    with logs.timed("report", log):
         write_qa(outcome, out_dir / "qa", params, metrics, figures, out_dir / "calibration" if calibrating else None)
     return outcome
 

@@ -337,13 +337,23 @@ def test_tracker_results_depend_only_on_the_frames_in_order() -> None:
     assert runs[0] == runs[1]
 
 
+def _bright_pixels(rgb: np.ndarray, floor: int, row_step: int = 1) -> np.ndarray:
+    """(u, v) [N, 2] of the pixels whose three channels are all >= ``floor``, row-major, every
+    ``row_step``-th row: the detector's bright-byte pass (``_bright_bytes`` + ``_full_pixels``) as pixels, which
+    should equal ``cv2.findNonZero(cv2.inRange(rgb, (floor,) * 3, (255,) * 3))``."""
+    from pipeline.detect import _bright_bytes, _full_pixels
+
+    height, width = rgb.shape[:2]
+    flat = rgb.reshape(height, width * 3)
+    pixel = _full_pixels([_bright_bytes(flat[::row_step], floor, 0, 0, row_step, width)])
+    return np.stack([pixel % width, pixel // width], axis=1).astype(np.int32)
+
+
 @pytest.mark.parametrize("floor", [1, 90, 168, 255])
 def test_bright_pixels_equal_opencvs_three_channel_in_range(floor: int) -> None:
     """The fast bright-pixel pass is exactly findNonZero(inRange(...)), order included, on noise with
     saturated spots, single bright channels and a non-contiguous view."""
     import cv2
-
-    from pipeline.detect import _bright_pixels
 
     rng = np.random.default_rng(floor)
     frame = (rng.random((97, 131, 3)) ** 3 * 256).astype(np.uint8)
@@ -365,7 +375,7 @@ def test_shortcuts_equal_the_plain_computations() -> None:
     islands in holes and border contact; the mirror-image column range against the per-index test."""
     import cv2
 
-    from pipeline.detect import _bright_pixels, _components, _mirror_span
+    from pipeline.detect import _components, _mirror_span
 
     rng = np.random.default_rng(4)
     frame = (rng.random((480, 640, 3)) ** 8 * 256).astype(np.uint8)

@@ -53,7 +53,7 @@ def test_records_are_one_line_in_the_one_format(restore_logging, capsys, monkeyp
         pass
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1
-    assert err[0].startswith("armpipe DEBUG pipeline.stages.split: split took ") and err[0].endswith(" s")
+    assert err[0].startswith("armpipe DEBUG pipeline.stages.split: split: ") and err[0].endswith(" s")
 
 
 def test_an_unknown_verbosity_is_refused(restore_logging):
