@@ -55,6 +55,7 @@ stages:
       - pipeline/detect.py
       - pipeline/errors.py
       - pipeline/geometry.py
+      - pipeline/logs.py
       - pipeline/orchestrate.py
       - pipeline/params.py
       - pipeline/records.py
@@ -83,6 +84,7 @@ stages:
       - pipeline/evidence.py
       - pipeline/geometry.py
       - pipeline/kinematics.py
+      - pipeline/logs.py
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
@@ -118,6 +120,7 @@ stages:
       - pipeline/gate.py
       - pipeline/geometry.py
       - pipeline/kinematics.py
+      - pipeline/logs.py
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
@@ -165,6 +168,7 @@ stages:
       - pipeline/gate.py
       - pipeline/geometry.py
       - pipeline/kinematics.py
+      - pipeline/logs.py
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py
@@ -205,6 +209,7 @@ stages:
       - pipeline/detect.py
       - pipeline/errors.py
       - pipeline/geometry.py
+      - pipeline/logs.py
       - pipeline/orchestrate.py
       - pipeline/params.py
       - pipeline/records.py
@@ -313,6 +318,7 @@ stages:
       - pipeline/gate.py
       - pipeline/geometry.py
       - pipeline/kinematics.py
+      - pipeline/logs.py
       - pipeline/messages.py
       - pipeline/orchestrate.py
       - pipeline/params.py

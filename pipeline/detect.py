@@ -759,7 +759,8 @@ class LedTracker:
     The result of a frame depends on the frames before it: call :meth:`detect` once per frame, in the
     stream's order, from one thread at a time (ingest runs it on one thread while frames are decoded on
     others), so that one recording always gives the same detections. ``full_searches`` and
-    ``tracked`` count the frames of each kind, ``hinted`` the tracked ones found in the hint's window.
+    ``tracked`` count the frames of each kind, ``hinted`` the tracked ones found by the hint's search (in
+    its window, or on the rows outside it).
     """
 
     def __init__(self, params: DetectParams) -> None:

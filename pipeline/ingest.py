@@ -12,6 +12,7 @@ decoding and detection.
 
 from __future__ import annotations
 
+import math
 from array import array
 from bisect import bisect_left
 from collections import deque
@@ -277,12 +278,19 @@ def ingest_recording(
     depth_stamps = array("q")
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
     tracker = LedTracker(det_params)
-    hints = robot is not None and camera_params is not None
+    # the FK hint: joints at stamp - offset ("calibrated": not known while ingesting, 0), within the sync gap
+    offset_s = sync.camera_time_offset_s if isinstance(sync.camera_time_offset_s, int | float) else 0.0
+    hints = (
+        robot is not None
+        and camera_params is not None
+        and math.isfinite(offset_s)
+        and math.isfinite(sync.max_joint_gap_s)
+    )
+    offset_ns = round(offset_s * 1e9) if hints else 0
+    hint_gap_ns = round(sync.max_joint_gap_s * 1e9) if hints else 0
     projection: LedProjection | None = None
-    projection_edges = -1  # the tf_static edges the projection was made with (remade when more arrive)
-    offset_s = sync.camera_time_offset_s
-    offset_ns = int(offset_s * 1e9) if isinstance(offset_s, int | float) else 0  # "calibrated": not known yet
-    hint_gap_ns = int(sync.max_joint_gap_s * 1e9)
+    tf_keys: set[tuple[str, str]] = set()  # distinct tf_static edges: the projection is remade when one is new
+    projection_keys = -1
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
         if kind == "color":
@@ -343,9 +351,9 @@ def ingest_recording(
                     decoded = pool.submit(_decode_job, m, message.msgtype)
                     hint = None
                     if hints and camera is not None:
-                        if projection_edges != len(tf_edges):
+                        if projection_keys != len(tf_keys):  # (a republished /tf_static adds no key)
                             projection = _projection(robot, camera, tf_edges, camera_params)
-                            projection_edges = len(tf_edges)
+                            projection_keys = len(tf_keys)
                         q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp - offset_ns, hint_gap_ns)
                         hint = None if q is None or projection is None else partial(projection.pixel, q)
                     fut = detector.submit(_detect_job, decoded, tracker, hint)
@@ -382,7 +390,9 @@ def ingest_recording(
                     frame_id, xyz = msgs.point_xyz(m)
                     deproj.append((stamp, message.log_time_ns, frame_id, *map(float, xyz)))
                 elif role == "tf_static":
-                    tf_edges.extend(msgs.tf_edges(m))
+                    edges = msgs.tf_edges(m)
+                    tf_edges.extend(edges)
+                    tf_keys.update((edge.parent, edge.child) for edge in edges)
                 drain(MAX_IN_FLIGHT)
             drain(0)
             pairer.expire(0, final=True)

@@ -70,9 +70,10 @@ def camera_optical2world(
 class LedProjection:
     """The LED's pixel for joint values: nominal FK, the camera pose, the pinhole intrinsics.
 
-    Lens distortion is left out: the pixel is the centre of a search window (``detect.track_window_px``, 40
-    px), and a RealSense color stream's distortion moves a pixel by far less; a wrong camera pose or a
-    miscalibrated arm only makes the window miss, and the tracker then searches the whole frame."""
+    Lens distortion is left out: the pixel is the centre of a search window (``detect.HINT_WINDOW_SCALE``
+    times ``detect.track_window_px``: 80 px), and a RealSense color stream's distortion moves a pixel by far
+    less; a wrong camera pose or a miscalibrated arm only makes the window miss, and the tracker then
+    searches the whole frame."""
 
     robot: Robot = field(repr=False)
     world2optical: FloatArray = field(repr=False)  # [4, 4]

@@ -266,8 +266,8 @@ def test_tracker_searches_where_the_fk_hint_puts_the_led_before_the_whole_frame(
     """With no LED in the frame before (the first frame, after it was hidden), a window around the hint
     (where FK puts the LED) is searched before the whole frame: the LED is found there, with the
     full-frame search's detection. As around the last LED, every 2nd row outside the hint's window is
-    searched too, so a hint that misses still finds the LED; a frame with none takes the full-frame search.
-    The hint is asked for only when the last LED's window and rows find nothing."""
+    searched too, so a hint that misses still finds an LED two rows tall; a frame with none takes the
+    full-frame search. The hint is asked for only when the last LED's window and rows find nothing."""
     rng = np.random.default_rng(161)
     scenes = SceneRenderer(640, 480, 161)
     here, there, far = (120.4, 110.2), (520.6, 380.3), (300.2, 60.8)
@@ -297,6 +297,19 @@ def test_tracker_searches_where_the_fk_hint_puts_the_led_before_the_whole_frame(
         counts.append((tracker.full_searches, tracker.hinted))
     assert counts == [(0, 1), (0, 1), (1, 1), (1, 2), (1, 2), (2, 2), (2, 3)]  # (full-frame searches, hinted)
     assert asked == [plan[i][1] for i in (0, 2, 3, 5, 6)]
+    # where the FK window itself counts: an LED small enough (0.8 px) for its core to sit on rows the sparse
+    # pass skips is found in the hint's window at full resolution; with a hint that misses it (or none),
+    # only the full-frame search finds it
+    small_rng = np.random.default_rng(173)
+    small_scenes = SceneRenderer(640, 480, 173)
+    hidden, small = small_scenes.color(small_rng, None), small_scenes.color(small_rng, (400.3, 200.0), 0.8)
+    full = detect_led(small, PARAMS)
+    assert full.found
+    for hint_uv, expected in (((420.0, 185.0), (1, 1)), ((100.0, 100.0), (2, 0)), (None, (2, 0))):
+        lost = LedTracker(PARAMS)
+        lost.detect(hidden)
+        assert lost.detect(small, None if hint_uv is None else hint_at(hint_uv)) == full
+        assert (lost.full_searches, lost.hinted) == expected, hint_uv
     # without hints the first frame and each after a hidden one take the full-frame search
     plain = LedTracker(PARAMS)
     for uv, _ in plan:

@@ -79,24 +79,39 @@ def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_sessi
 
 
 def test_ingest_gives_the_tracker_the_fk_hint(small_session, repo_params, monkeypatch):
-    """With the robot and the camera params, ingest hands the tracker where FK puts the LED: on this session
-    the frame after the LED was hidden is found through it (measured: 1 frame, one full-frame search fewer),
-    and no detection changes."""
+    """With the robot and the camera params, ingest hands the tracker where FK puts the LED, from the joints
+    read before each frame: near the simulator's LED pixel from the second frame on (measured 19.0 px median, 19.7 at
+    most: the simulated arm is off its robot file by a few mm and mrad, as a real one), and used (1 frame on
+    this session, one full-frame search fewer), with no detection changed."""
     import pipeline.ingest as ingest
     from pipeline.detect import LedTracker
 
     trackers: list[LedTracker] = []
+    hints: list[tuple[float, float] | None] = []
 
     class Recorded(LedTracker):
         def __init__(self, params) -> None:
             super().__init__(params)
             trackers.append(self)
 
+        def detect(self, rgb, hint=None):
+            hints.append(None if hint is None else hint())
+            return super().detect(rgb, hint)
+
     monkeypatch.setattr(ingest, "LedTracker", Recorded)
     robot, p = repo_params.load_robot(), repo_params
     args = (small_session, p.topics, p.sync, p.detect, robot.joint_names)
     hinted = ingest.ingest_recording(*args, robot=robot, camera_params=p.camera).frames
+    with_hints = hints[:]
     plain = ingest.ingest_recording(*args).frames
     assert trackers[0].hinted >= 1 and trackers[1].hinted == 0
     assert trackers[0].full_searches < trackers[1].full_searches
     pd.testing.assert_frame_equal(hinted, plain)
+    # the hints, frame by frame, against the truth (the tracker sees frames in log order: here stamp order too)
+    truth = pd.read_parquet(small_session.with_suffix(".truth.parquet"))
+    assert len(with_hints) == len(truth) and (np.diff(hinted["log_time_ns"].to_numpy()) > 0).all()
+    visible = truth["led_visible"].to_numpy(bool) & (truth["expected_status"] != "no_joint_state").to_numpy()
+    uv = np.array([h if h is not None else (np.nan, np.nan) for h in with_hints])
+    error = np.hypot(uv[:, 0] - truth["led_u"].to_numpy(), uv[:, 1] - truth["led_v"].to_numpy())[visible]
+    assert np.isfinite(error[1:]).all()  # the first frame comes before any camera_info: no hint
+    assert np.median(error[1:]) <= 40.0 and error[1:].max() <= 40.0
