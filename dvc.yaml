@@ -37,11 +37,11 @@ stages:
       - robot
       - topics
       - detect
-      - camera
+      - camera.world_frame
+      - camera.optical_frame
+      - camera.world_to_camera_link
       - sync.depth_tolerance_s
       - sync.pairing_window_s
-      - sync.camera_time_offset_s
-      - sync.max_joint_gap_s
     outs:
       - data/ingest
   sync:

@@ -12,7 +12,6 @@ decoding and detection.
 
 from __future__ import annotations
 
-import math
 from array import array
 from bisect import bisect_left
 from collections import deque
@@ -46,6 +45,10 @@ from pipeline.robot import Robot
 from pipeline.sync import DepthPairer
 
 MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
+# The FK hint takes the joints at the frame's header stamp from samples at most this far from it. It reads no
+# sync params, so that ingest's output (and the DVC ingest stage) does not depend on them: a camera time
+# offset of a few tens of ms moves the hint by less than its window (the arm's LED moves ~1 cm in 30 ms).
+HINT_MAX_JOINT_GAP_NS = 100_000_000
 MAX_PENDING_DEPTH = 64  # depth frames held while waiting for their color partner
 
 _IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -249,8 +252,8 @@ def ingest_recording(
     """Read one recording once and reduce it to an :class:`IngestResult`.
 
     With ``robot`` and ``camera_params``, the LED tracker also searches where forward kinematics puts the LED
-    (the joints read so far at the frame's stamp, the camera pose the locate stage takes) before it falls
-    back to a full-frame search (:class:`pipeline.projection.LedProjection`)."""
+    (the joints read so far at the frame's header stamp, the recording's /tf_static camera pose else params')
+    before it falls back to a full-frame search (:class:`pipeline.projection.LedProjection`)."""
     path = Path(path)
     where = str(path)
     roles = topics.roles()
@@ -278,16 +281,7 @@ def ingest_recording(
     depth_stamps = array("q")
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
     tracker = LedTracker(det_params)
-    # the FK hint: joints at stamp - offset ("calibrated": not known while ingesting, 0), within the sync gap
-    offset_s = sync.camera_time_offset_s if isinstance(sync.camera_time_offset_s, int | float) else 0.0
-    hints = (
-        robot is not None
-        and camera_params is not None
-        and math.isfinite(offset_s)
-        and math.isfinite(sync.max_joint_gap_s)
-    )
-    offset_ns = round(offset_s * 1e9) if hints else 0
-    hint_gap_ns = round(sync.max_joint_gap_s * 1e9) if hints else 0
+    hints = robot is not None and camera_params is not None
     projection: LedProjection | None = None
     tf_keys: set[tuple[str, str]] = set()  # distinct tf_static edges: the projection is remade when one is new
     projection_keys = -1
@@ -354,7 +348,7 @@ def ingest_recording(
                         if projection_keys != len(tf_keys):  # (a republished /tf_static adds no key)
                             projection = _projection(robot, camera, tf_edges, camera_params)
                             projection_keys = len(tf_keys)
-                        q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp - offset_ns, hint_gap_ns)
+                        q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp, HINT_MAX_JOINT_GAP_NS)
                         hint = None if q is None or projection is None else partial(projection.pixel, q)
                     fut = detector.submit(_detect_job, decoded, tracker, hint)
                     inflight.append(("color", idx, stamp, message.log_time_ns, fut))

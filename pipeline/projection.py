@@ -85,16 +85,17 @@ class LedProjection:
     def for_camera(
         cls, robot: Robot, camera_model: CameraModel, tf_edges: Sequence[TransformEdge], camera: CameraParams
     ) -> LedProjection:
-        """The projection with the pose the locate stage would take; a calibrated camera pose (not known while
-        ingesting) is replaced by the recording's /tf_static or params."""
-        if camera.source == "calibrated":
-            camera = CameraParams(
-                world_to_camera_link=camera.world_to_camera_link,
-                world_frame=camera.world_frame,
-                optical_frame=camera.optical_frame,
-                source="tf_static",
-            )
-        optical2world, _, _ = camera_optical2world(camera_model, tf_edges, camera)
+        """The projection through the recording's /tf_static camera pose, else params'
+        ``camera.world_to_camera_link``, whatever ``camera.source`` says: a calibrated pose is not known while
+        ingesting, and reading only the frame names and that pose keeps ingest's output (and the DVC ingest
+        stage's params) independent of ``camera.source``, which the locate stage reads."""
+        hint_camera = CameraParams(
+            world_to_camera_link=camera.world_to_camera_link,
+            world_frame=camera.world_frame,
+            optical_frame=camera.optical_frame,
+            source="tf_static",
+        )
+        optical2world, _, _ = camera_optical2world(camera_model, tf_edges, hint_camera)
         return cls(
             robot,
             invert_transform(optical2world),

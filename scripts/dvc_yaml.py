@@ -30,11 +30,12 @@ stages = {
             "robot",
             "topics",
             "detect",
-            "camera",  # with the robot and the two sync keys below: the LED tracker's FK hint
+            # with the robot: the LED tracker's FK hint (pipeline.projection; camera.source is locate's)
+            "camera.world_frame",
+            "camera.optical_frame",
+            "camera.world_to_camera_link",
             "sync.depth_tolerance_s",
             "sync.pairing_window_s",
-            "sync.camera_time_offset_s",
-            "sync.max_joint_gap_s",
         ],
         outs=["data/ingest"],
     ),

@@ -55,21 +55,26 @@ def test_no_pixel_behind_the_camera_or_off_the_image(repo_params) -> None:
     assert LedProjection(robot, in_front, K, 320, 240).pixel([np.nan] * 6) is None
 
 
-def test_the_hint_takes_the_camera_pose_the_locate_stage_takes(repo_params) -> None:
-    """tf_static when the recording has the chain (also for camera.source calibrated, not known while
-    ingesting), else params' camera.world_to_camera_link."""
+def test_the_hint_takes_the_recordings_camera_pose_else_params(repo_params) -> None:
+    """The /tf_static chain when the recording has it, else params' camera.world_to_camera_link, whatever
+    camera.source says (ingest does not read it: a calibrated pose is not known yet, and the DVC ingest
+    stage does not depend on it)."""
     robot = repo_params.load_robot()
     model = CameraModel(320, 240, np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]), np.zeros(5))
     optical2world = optical2world_from_pose(Pose(xyz=(0.1, 0.2, 0.5), rpy=(0.0, 0.5, 0.1)))
     edges = [TransformEdge(parent="world", child="camera_color_optical_frame", child2parent=optical2world)]
     params_pose = Pose(xyz=(0.0, 0.0, 0.4), rpy=(0.0, 0.0, 0.0))
-    for source in ("tf_static", "calibrated"):
+    for source in ("tf_static", "params", "calibrated"):
         camera = CameraParams(world_to_camera_link=params_pose, source=source)
         hint = LedProjection.for_camera(robot, model, edges, camera)
         np.testing.assert_allclose(hint.world2optical, invert_transform(optical2world), atol=1e-12)
-    for source, tf_edges in (("params", edges), ("tf_static", [])):
-        camera = CameraParams(world_to_camera_link=params_pose, source=source)
-        hint = LedProjection.for_camera(robot, model, tf_edges, camera)
-        expected, _, _ = camera_optical2world(model, tf_edges, camera)
-        np.testing.assert_allclose(hint.world2optical, invert_transform(expected), atol=1e-12)
-        np.testing.assert_allclose(expected, optical2world_from_pose(params_pose), atol=1e-12)
+        hint = LedProjection.for_camera(robot, model, [], camera)
+        np.testing.assert_allclose(
+            hint.world2optical, invert_transform(optical2world_from_pose(params_pose)), atol=1e-12
+        )
+    # the locate stage's pose for the same inputs follows camera.source
+    expected, source, _ = camera_optical2world(
+        model, edges, CameraParams(world_to_camera_link=params_pose, source="params")
+    )
+    assert source == "params"
+    np.testing.assert_allclose(expected, optical2world_from_pose(params_pose), atol=1e-12)
