@@ -1,9 +1,9 @@
 """The camera's pose in the world, and where forward kinematics puts the LED in the color image.
 
 The pose is what the locate stage deprojects with (``camera.source``: the recording's /tf_static, params, or a
-calibration). Ingest uses the same pose, the robot and the camera's intrinsics to give the LED tracker
-(:class:`pipeline.detect.LedTracker`) a second window to search before it falls back to a full-frame search:
-the LED's FK projection at the frame's stamp.
+calibration). Ingest takes the recording's /tf_static pose (else params'), the robot and the camera's
+intrinsics to give the LED tracker (:class:`pipeline.detect.LedTracker`) a second window to search before it
+falls back to a full-frame search: the LED's FK projection at the frame's stamp.
 """
 
 from __future__ import annotations
