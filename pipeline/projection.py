@@ -8,6 +8,7 @@ falls back to a full-frame search: the LED's FK projection at the frame's stamp.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -89,13 +90,9 @@ class LedProjection:
         ``camera.world_to_camera_link``, whatever ``camera.source`` says: a calibrated pose is not known while
         ingesting, and reading only the frame names and that pose keeps ingest's output (and the DVC ingest
         stage's params) independent of ``camera.source``, which the locate stage reads."""
-        hint_camera = CameraParams(
-            world_to_camera_link=camera.world_to_camera_link,
-            world_frame=camera.world_frame,
-            optical_frame=camera.optical_frame,
-            source="tf_static",
+        optical2world, _, _ = camera_optical2world(
+            camera_model, tf_edges, dataclasses.replace(camera, source="tf_static")
         )
-        optical2world, _, _ = camera_optical2world(camera_model, tf_edges, hint_camera)
         return cls(
             robot,
             invert_transform(optical2world),
