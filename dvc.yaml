@@ -9,28 +9,34 @@ stages:
       - recordings
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/commands/ingest.py
       - pipeline/errors.py
-      - pipeline/evidence.py
-      - pipeline/geometry.py
-      - pipeline/ingest.py
-      - pipeline/kinematics.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/ingest/__init__.py
+      - pipeline/ingest/evidence.py
+      - pipeline/ingest/single_pass.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/store.py
+      - pipeline/io/tables.py
       - pipeline/logs.py
-      - pipeline/messages.py
-      - pipeline/orchestrate.py
       - pipeline/params.py
-      - pipeline/projection.py
       - pipeline/readers
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
+      - pipeline/run/__init__.py
+      - pipeline/run/workers.py
       - pipeline/stages/__init__.py
       - pipeline/stages/ingest.py
-      - pipeline/store.py
-      - pipeline/sync.py
+      - pipeline/sync/__init__.py
+      - pipeline/sync/stamps.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
+      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - recordings
@@ -50,22 +56,25 @@ stages:
       - data/ingest
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/commands/sync.py
       - pipeline/errors.py
-      - pipeline/geometry.py
-      - pipeline/logs.py
-      - pipeline/orchestrate.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/store.py
+      - pipeline/io/tables.py
       - pipeline/params.py
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
       - pipeline/stages/__init__.py
       - pipeline/stages/sync.py
-      - pipeline/store.py
-      - pipeline/sync.py
+      - pipeline/sync/__init__.py
+      - pipeline/sync/stamps.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - sync
@@ -77,25 +86,28 @@ stages:
       - data/ingest
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/commands/locate.py
       - pipeline/errors.py
-      - pipeline/evidence.py
-      - pipeline/geometry.py
-      - pipeline/kinematics.py
-      - pipeline/logs.py
-      - pipeline/messages.py
-      - pipeline/orchestrate.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/ingest/__init__.py
+      - pipeline/ingest/evidence.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/store.py
+      - pipeline/io/tables.py
       - pipeline/params.py
-      - pipeline/projection.py
+      - pipeline/readers
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
       - pipeline/stages/__init__.py
       - pipeline/stages/locate.py
-      - pipeline/store.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
+      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - depth
@@ -111,25 +123,30 @@ stages:
       - data/locate
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/calibrate.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/calibration/__init__.py
+      - pipeline/calibration/fit.py
+      - pipeline/commands/__init__.py
+      - pipeline/commands/_disk.py
+      - pipeline/commands/calibrate.py
       - pipeline/errors.py
-      - pipeline/evidence.py
-      - pipeline/gate.py
-      - pipeline/geometry.py
-      - pipeline/kinematics.py
-      - pipeline/logs.py
-      - pipeline/messages.py
-      - pipeline/orchestrate.py
+      - pipeline/gate/__init__.py
+      - pipeline/gate/checks.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/ingest/__init__.py
+      - pipeline/ingest/evidence.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/store.py
+      - pipeline/io/tables.py
       - pipeline/params.py
-      - pipeline/projection.py
+      - pipeline/readers
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/split.py
+      - pipeline/split/__init__.py
+      - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
       - pipeline/stages/gate.py
@@ -138,8 +155,12 @@ stages:
       - pipeline/stages/summarize.py
       - pipeline/stages/sync.py
       - pipeline/stats.py
-      - pipeline/store.py
-      - pipeline/sync.py
+      - pipeline/sync/__init__.py
+      - pipeline/sync/stamps.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
+      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - calibrate
@@ -159,25 +180,30 @@ stages:
       - data/calibration
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/calibrate.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/calibration/__init__.py
+      - pipeline/calibration/fit.py
+      - pipeline/commands/__init__.py
+      - pipeline/commands/_disk.py
+      - pipeline/commands/gate.py
       - pipeline/errors.py
-      - pipeline/evidence.py
-      - pipeline/gate.py
-      - pipeline/geometry.py
-      - pipeline/kinematics.py
-      - pipeline/logs.py
-      - pipeline/messages.py
-      - pipeline/orchestrate.py
+      - pipeline/gate/__init__.py
+      - pipeline/gate/checks.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/ingest/__init__.py
+      - pipeline/ingest/evidence.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/store.py
+      - pipeline/io/tables.py
       - pipeline/params.py
-      - pipeline/projection.py
+      - pipeline/readers
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/split.py
+      - pipeline/split/__init__.py
+      - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
       - pipeline/stages/gate.py
@@ -186,8 +212,12 @@ stages:
       - pipeline/stages/summarize.py
       - pipeline/stages/sync.py
       - pipeline/stats.py
-      - pipeline/store.py
-      - pipeline/sync.py
+      - pipeline/sync/__init__.py
+      - pipeline/sync/stamps.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
+      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - robot
@@ -204,21 +234,24 @@ stages:
       - data/gated.parquet
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/commands/split.py
       - pipeline/errors.py
-      - pipeline/geometry.py
-      - pipeline/logs.py
-      - pipeline/orchestrate.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/tables.py
       - pipeline/params.py
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/split.py
+      - pipeline/split/__init__.py
+      - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/split.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - split
@@ -231,25 +264,31 @@ stages:
       - data/splits
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/calibrate.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/calibration/__init__.py
+      - pipeline/calibration/fit.py
       - pipeline/errors.py
-      - pipeline/export.py
-      - pipeline/geometry.py
-      - pipeline/ik_refine.py
-      - pipeline/kinematics.py
-      - pipeline/models.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/tables.py
+      - pipeline/learning/__init__.py
+      - pipeline/learning/ik_refine.py
+      - pipeline/learning/inputs.py
+      - pipeline/learning/models.py
+      - pipeline/learning/onnx_export.py
+      - pipeline/learning/synth.py
+      - pipeline/learning/train.py
       - pipeline/params.py
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/split.py
-      - pipeline/synth.py
-      - pipeline/train.py
-      - pipeline/train_inputs.py
+      - pipeline/split/__init__.py
+      - pipeline/split/trajectories.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - train
@@ -264,26 +303,32 @@ stages:
       - data/samples.parquet
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/calibrate.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/calibration/__init__.py
+      - pipeline/calibration/fit.py
       - pipeline/errors.py
-      - pipeline/evaluate.py
-      - pipeline/export.py
-      - pipeline/geometry.py
-      - pipeline/ik_refine.py
-      - pipeline/kinematics.py
-      - pipeline/models.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/tables.py
+      - pipeline/learning/__init__.py
+      - pipeline/learning/evaluate.py
+      - pipeline/learning/ik_refine.py
+      - pipeline/learning/inputs.py
+      - pipeline/learning/models.py
+      - pipeline/learning/onnx_export.py
+      - pipeline/learning/synth.py
+      - pipeline/learning/train.py
       - pipeline/params.py
       - pipeline/records.py
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/split.py
-      - pipeline/synth.py
-      - pipeline/train.py
-      - pipeline/train_inputs.py
+      - pipeline/split/__init__.py
+      - pipeline/split/trajectories.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - robot
@@ -308,28 +353,33 @@ stages:
       - data/eval/metrics.json
       - schemas
       - robots
-      - pipeline/atomic.py
-      - pipeline/calibrate.py
-      - pipeline/depth.py
-      - pipeline/detect.py
+      - pipeline/calibration/__init__.py
+      - pipeline/calibration/fit.py
+      - pipeline/commands/__init__.py
+      - pipeline/commands/_disk.py
+      - pipeline/commands/report.py
       - pipeline/errors.py
-      - pipeline/evidence.py
-      - pipeline/figures.py
-      - pipeline/gate.py
-      - pipeline/geometry.py
-      - pipeline/kinematics.py
-      - pipeline/logs.py
-      - pipeline/messages.py
-      - pipeline/orchestrate.py
+      - pipeline/gate/__init__.py
+      - pipeline/gate/checks.py
+      - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
+      - pipeline/geometry/robot.py
+      - pipeline/geometry/transforms.py
+      - pipeline/ingest/__init__.py
+      - pipeline/ingest/evidence.py
+      - pipeline/io/__init__.py
+      - pipeline/io/atomic.py
+      - pipeline/io/store.py
+      - pipeline/io/tables.py
       - pipeline/params.py
-      - pipeline/projection.py
+      - pipeline/readers
       - pipeline/records.py
       - pipeline/report
       - pipeline/resources.py
-      - pipeline/robot.py
-      - pipeline/schema.py
-      - pipeline/split.py
+      - pipeline/split/__init__.py
+      - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
+      - pipeline/stages/batch.py
       - pipeline/stages/calibrate.py
       - pipeline/stages/gate.py
       - pipeline/stages/locate.py
@@ -338,10 +388,13 @@ stages:
       - pipeline/stages/summarize.py
       - pipeline/stages/sync.py
       - pipeline/stats.py
-      - pipeline/store.py
-      - pipeline/svg.py
-      - pipeline/sync.py
+      - pipeline/sync/__init__.py
+      - pipeline/sync/stamps.py
       - pipeline/templates
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/detect.py
+      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - topics

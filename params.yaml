@@ -87,7 +87,7 @@ qa:                             # when the QA report's verdict says NEEDS ATTENT
   constant_joint_std_rad: 0.001 # a joint whose std over accepted frames is below this never moved
   max_failed_recordings: 0      # more failed recordings than this
   allow_camera_from_params: false   # camera pose from camera.world_to_camera_link instead of /tf_static
-calibrate:                      # armpipe calibrate / the calibrate stage (pipeline/calibrate.py: CalibrateParams)
+calibrate:                      # armpipe calibrate / the calibrate stage (pipeline/calibration/fit.py: CalibrateParams)
   enabled: false                # run it in `armpipe run` even when no stage asks for `calibrated`
   loss: cauchy                  # robust loss (linear | soft_l1 | huber | cauchy | arctan): wrong detections weigh ~0
   f_scale_m: 0.002              # residual (m) beyond which the loss turns robust

@@ -4,11 +4,11 @@
 simulator's default physics: servo lag, per-dwell servo wiggle, ringing, gravity sag), each alone and all
 together, over ``--seeds`` one-recording fits of ``--duration`` s (perturbed arm, everything fitted).
 
-Observations come from the simulator's motion and kinematics (pipeline.calibrate_synthetic: no rendering):
+Observations come from the simulator's motion and kinematics (calibration_synthetic: no rendering):
 a true 30 ms camera clock offset, a /tf_static 4 mm / 0.5 deg off the true camera, 12-bit encoders, depth
 noise (0.3 mm lateral, 1 mm along the optical axis) and 10 % wrong detections (2-20 cm off). Prints every
 figure against its target; ``--ik`` also trains a small IK network on synthetic splits and scores ik.onnx
-(network + the multi-start refinement of pipeline.ik_refine) over the reachable workspace
+(network + the multi-start refinement of pipeline.learning.ik_refine) over the reachable workspace
 (bench/bench_ik.py gives the before/after table with onnxruntime times).
 """
 
@@ -25,14 +25,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.calibrate import CalibrateParams, calibrate, joints_at_stamps  # noqa: E402
-from pipeline.calibrate_synthetic import (  # noqa: E402
+from calibration_synthetic import (  # noqa: E402
     holdout_truth_errors_mm,
     nominal_truth_errors_mm,
     scaled_errors,
     synthetic_session,
 )
-from pipeline.robot import load_robot  # noqa: E402
+
+from pipeline.calibration.fit import CalibrateParams, calibrate, joints_at_stamps  # noqa: E402
+from pipeline.geometry.robot import load_robot  # noqa: E402
 
 TRUE_OFFSET_S = 0.030
 
@@ -107,11 +108,11 @@ def timing(robot) -> tuple[int, float]:
 
 
 def ik_figures(robot, epochs: int) -> tuple[np.ndarray, np.ndarray]:
-    from pipeline.export import run_onnx
-    from pipeline.kinematics import forward_pose
+    from pipeline.geometry.kinematics import forward_pose
+    from pipeline.learning.onnx_export import run_onnx
+    from pipeline.learning.synth import write_synth_splits
+    from pipeline.learning.train import train_models
     from pipeline.params import params_from_dict
-    from pipeline.synth import write_synth_splits
-    from pipeline.train import train_models
 
     with tempfile.TemporaryDirectory() as tmp:
         write_synth_splits(Path(tmp) / "splits", robot, 6000, 600, 600, seed=5)
@@ -135,7 +136,7 @@ def ik_figures(robot, epochs: int) -> tuple[np.ndarray, np.ndarray]:
 
 def sag_mm(robot) -> float:
     """Median LED displacement (mm) from the simulator's default gravity sag, over random joints in limits."""
-    from pipeline.kinematics import tool2world
+    from pipeline.geometry.kinematics import tool2world
     from pipeline.simulate.motion import gravity_sag
     from pipeline.simulate.session import SimConfig
 
@@ -149,7 +150,8 @@ def physics_table(robot, seeds: int, duration_s: float) -> None:
     """Offset error (ms) per unmodelled arm effect: what the simulator's default sessions carry."""
     import dataclasses
 
-    from pipeline.calibrate_synthetic import CLEAN_MOTION
+    from calibration_synthetic import CLEAN_MOTION
+
     from pipeline.simulate.motion import MotionConfig
     from pipeline.simulate.session import SimConfig
 

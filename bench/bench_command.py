@@ -9,7 +9,7 @@ included): wall time, user+sys CPU of the child, its threads and the worker proc
 counted alone), started through a small launcher so that this process's own memory does not count
 (``run_child``). Kinds, on each recording:
   armpipe    ``armpipe -v run REC --params params.yaml --out DIR --skip-train`` (a fresh DIR each pass); the
-             ``-v`` debug log's per-stage wall times (pipeline.orchestrate ``timed``) split it into start-up
+             ``-v`` debug log's per-stage wall times (pipeline.run.chain ``timed``) split it into start-up
              (everything before and after the stages: interpreter, imports, params, exit), ingest -> gate,
              split and report
   mcap-raw   ``python -c`` with mcap.reader.make_reader(f).iter_messages(): every message, no decoding, no CRC
@@ -25,7 +25,7 @@ disturbed) pass of each is kept. Besides:
   fixed      ``armpipe -v run`` on a 1 s recording: its start-up + split + report is the fixed cost every
              recording of a batch pays; ``python -X importtime`` of ``import pipeline.cli`` and of that whole
              run split the imports by top-level package
-  profile    one in-process pass of pipeline.orchestrate.process_recording + combine + write_dataset + write_qa
+  profile    one in-process pass of pipeline.run.recording.process_recording + combine + write_dataset + write_qa
              on the short recording, the CPU split into read / decode / detect / crops / sync+gate / other /
              outputs: ``time.thread_time`` around the decode, detect and crop calls (wrapped in this process
              only; the pipeline is not edited), ``time.process_time`` around the stages, and the read as a
@@ -98,7 +98,7 @@ ZSTD_FLOOR = (
     "print(total)\n"
 )
 BATCH_SIZE = 4  # copies of the 1 s recording in one ``armpipe run``: the per-recording constant
-_STAGE_LINE = re.compile(r"pipeline\.orchestrate: (.+?): ([0-9.]+) s\s*$")
+_STAGE_LINE = re.compile(r"pipeline\.run\.chain: (.+?): ([0-9.]+) s\s*$")
 _IMPORT_LINE = re.compile(r"^import time:\s+(\d+) \|\s+(\d+) \|( *)(\S+)\s*$")
 
 
@@ -174,7 +174,7 @@ def armpipe_argv(path: Path, out_dir: Path, params: Path = PARAMS) -> list[str]:
 
 
 def stage_times(log: str) -> dict[str, float]:
-    """The per-stage wall seconds of ``armpipe -v``'s debug log (pipeline.orchestrate ``timed``)."""
+    """The per-stage wall seconds of ``armpipe -v``'s debug log (pipeline.run.chain ``timed``)."""
     out: dict[str, float] = {}
     for line in log.splitlines():
         match = _STAGE_LINE.search(line)
@@ -305,11 +305,14 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
     import cProfile
     import pstats
 
-    import pipeline.ingest as ingest
+    import pipeline.ingest.single_pass as ingest
     import pipeline.stages.recording as recording
-    from pipeline.orchestrate import combine, process_recording, write_dataset, write_qa
     from pipeline.params import load_params
     from pipeline.readers import open_recording
+    from pipeline.report.qa_files import write_qa
+    from pipeline.run.recording import process_recording
+    from pipeline.split.trajectories import write_dataset
+    from pipeline.stages.batch import combine
 
     params = load_params(params_path)
     robot = params.load_robot()
@@ -342,7 +345,7 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
         write_dataset(outcome.samples, out)
         split_s = time.process_time() - start
         start = time.process_time()
-        write_qa(outcome, out / "qa", params, None, [])
+        write_qa(out / "qa", outcome.samples, outcome.summary, outcome.evidence, params, None, [])
         report_s = time.process_time() - start
         profiler = cProfile.Profile(time.process_time)  # CPU, not wall: the machine is shared
         profiler.runcall(write_qa, outcome, out / "qa-profiled", params, None, [])
@@ -514,7 +517,7 @@ def main() -> None:
         **body,
         "elapsed_s": round(time.perf_counter() - started, 1),
     }
-    from pipeline.atomic import write_json_atomic
+    from pipeline.io.atomic import write_json_atomic
 
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, report)

@@ -9,7 +9,7 @@ after a JPEG q90 round trip. On the same frames, in the same run, the baselines 
   hsv_cc       RGB->HSV + two inRange + connectedComponentsWithStats
   hsv_minmax   RGB->HSV + inRange + minMaxLoc
   rmax_minmax  R - max(G, B) + minMaxLoc              (the old node's brightest-red-pixel core)
-  baseline_detector  detect_led as it was before issue 12 (pipeline/detect.py at BASELINE_COMMIT, loaded
+  baseline_detector  detect_led as it was before issue 12 (pipeline/vision/detect.py at BASELINE_COMMIT, loaded
                      from git): the hard-scene work must stay within 1.5x of its cost per frame
 Each figure is the best of ``--repeats`` passes over all frames (the machine is shared: the best pass
 is the least disturbed one), in ms per frame, with detect_led's ratio to each baseline. The target is
@@ -44,23 +44,23 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.atomic import write_json_atomic  # noqa: E402
-from pipeline.detect import DetectParams, LedTracker, detect_led  # noqa: E402
+from pipeline.io.atomic import write_json_atomic  # noqa: E402
 from pipeline.simulate.render import Distractor, render_color  # noqa: E402
+from pipeline.vision.detect import DetectParams, LedTracker, detect_led  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "detect.json"
 SIZES = ((640, 480), (424, 240))
-# pipeline/detect.py before issue 12's hard-scene detector (its cost is the reference: <= 1.5x of it).
+# pipeline/vision/detect.py before issue 12's hard-scene detector (its cost is the reference: <= 1.5x of it).
 BASELINE_COMMIT = "bcb2323"
 BASELINE_MAX_RATIO = 1.5
-# pipeline/detect.py before issue 15's tracking and speed-ups.
+# pipeline/vision/detect.py before issue 15's tracking and speed-ups.
 PRE_TRACKING_COMMIT = "7e01965"
 
 
 def load_baseline_detect(commit: str = BASELINE_COMMIT) -> Callable[[np.ndarray], object]:
     """detect_led as of ``commit`` (source from git), with its own default params."""
     source = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{commit}:pipeline/detect.py"],
+        ["git", "-C", str(ROOT), "show", f"{commit}:pipeline/vision/detect.py"],
         check=True,
         capture_output=True,
         text=True,
@@ -138,8 +138,8 @@ def recording_frames(path: Path, n: int) -> tuple[list[np.ndarray], np.ndarray, 
     """The first ``n`` color frames of a simulated recording, with its truth (REC.truth.parquet)."""
     import pandas as pd
 
-    from pipeline import messages as msgs
     from pipeline.params import TopicsParams
+    from pipeline.readers import messages as msgs
     from pipeline.readers import open_recording
 
     truth = pd.read_parquet(path.with_suffix(".truth.parquet")).set_index("stamp_ns")
@@ -191,7 +191,7 @@ def tracking_figures(
 
 def image_path_figures(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
     """ms per frame and bytes kept per frame of the crop + thumbnail, before issue 15 and now."""
-    from pipeline.evidence import CROP_PX, crop_from_image, encode_thumbnail, thumbnail_from_image
+    from pipeline.ingest.evidence import CROP_PX, crop_from_image, encode_thumbnail, thumbnail_from_image
 
     def before(rgb: np.ndarray) -> int:
         thumb = cv2.resize(rgb, (rgb.shape[1] // 8, rgb.shape[0] // 8), interpolation=cv2.INTER_AREA)

@@ -46,12 +46,12 @@ sys.path.insert(0, str(ROOT / "bench"))
 from bench_detect import BASELINE_COMMIT, BASELINE_MAX_RATIO, load_baseline_detect  # noqa: E402
 from led_scenes import HARD_JPEG_QUALITY, HARD_SIZE, hard_figures, hard_scene, jpeg_round_trip  # noqa: E402
 
-from pipeline.atomic import write_json_atomic  # noqa: E402
-from pipeline.detect import DetectParams, LedTracker, detect_led  # noqa: E402
+from pipeline.io.atomic import write_json_atomic  # noqa: E402
 from pipeline.simulate import SimConfig  # noqa: E402
 from pipeline.simulate.effects import SceneEffects  # noqa: E402
 from pipeline.simulate.session import FrameRenderer, plan_session  # noqa: E402
-from pipeline.sync import interpolate_joints  # noqa: E402
+from pipeline.sync.stamps import interpolate_joints  # noqa: E402
+from pipeline.vision.detect import DetectParams, LedTracker, detect_led  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "hard_scenes.json"
 # (figure, comparison, target) per effect; None: reported only.

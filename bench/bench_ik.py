@@ -1,7 +1,7 @@
 """IK over the reachable workspace: FK(IK(pose)) of ik.onnx against issue 11's target (median <= 0.1 mm, p95 <= 1 mm).
 
 Trains one IK network (``--hidden``, ``--epochs`` on ``--n-train`` random-joint nominal-FK rows of the Hex7bot left
-arm, seeded, CPU, one thread) and exports it three ways with pipeline.train.ik_export_module:
+arm, seeded, CPU, one thread) and exports it three ways with pipeline.learning.train.ik_export_module:
 
 - ``net``: the network alone (``ik_refine_steps: 0``);
 - ``net+8 steps``: the network's guess and 8 Levenberg-Marquardt steps (ik.onnx before the seeds);
@@ -35,13 +35,13 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.atomic import write_json_atomic  # noqa: E402
-from pipeline.evaluate import geodesic_error_deg, position_error_mm  # noqa: E402
-from pipeline.export import export_onnx, onnx_session, run_onnx  # noqa: E402
-from pipeline.kinematics import forward_pose  # noqa: E402
+from pipeline.geometry.kinematics import forward_pose  # noqa: E402
+from pipeline.geometry.robot import load_robot  # noqa: E402
+from pipeline.io.atomic import write_json_atomic  # noqa: E402
+from pipeline.learning.evaluate import geodesic_error_deg, position_error_mm  # noqa: E402
+from pipeline.learning.onnx_export import export_onnx, onnx_session, run_onnx  # noqa: E402
+from pipeline.learning.train import LabelledRows, TrainConfig, ik_export_module, torch_threads, train_ik  # noqa: E402
 from pipeline.params import load_params  # noqa: E402
-from pipeline.robot import load_robot  # noqa: E402
-from pipeline.train import LabelledRows, TrainConfig, ik_export_module, torch_threads, train_ik  # noqa: E402
 
 TARGETS = {"median_mm": 0.1, "p95_mm": 1.0}
 

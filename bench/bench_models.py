@@ -5,7 +5,7 @@ split Parquet files. Both architectures are trained by ``train_models`` (CPU, ``
 scored by ``evaluate_models`` through onnxruntime on the test split. Targets:
 
 - FK: median position error <= 1 mm, p95 <= 3 mm, median orientation error <= 0.5 deg;
-- IK (ik.onnx: the network plus the refinement from its guess and the fixed seeds, pipeline.ik_refine):
+- IK (ik.onnx: the network plus the refinement from its guess and the fixed seeds, pipeline.learning.ik_refine):
   FK(IK(pose)) position error median <= 0.1 mm and p95 <= 1 mm (issue 11; the network alone was held to a
   5 mm median before the refinement);
 - training of each network within 10 minutes.
@@ -30,11 +30,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline.atomic import write_json_atomic  # noqa: E402
-from pipeline.evaluate import evaluate_models  # noqa: E402
+from pipeline.io.atomic import write_json_atomic  # noqa: E402
+from pipeline.learning.evaluate import evaluate_models  # noqa: E402
+from pipeline.learning.synth import write_synth_splits  # noqa: E402
+from pipeline.learning.train import train_models  # noqa: E402
 from pipeline.params import load_params, params_from_dict  # noqa: E402
-from pipeline.synth import write_synth_splits  # noqa: E402
-from pipeline.train import train_models  # noqa: E402
 
 TARGETS = {
     "fk_position_median_mm": 1.0,
@@ -101,7 +101,7 @@ def main() -> int:
     parser.add_argument("--keep", type=Path, help="keep the splits, models and evaluations in this folder")
     args = parser.parse_args()
 
-    from pipeline.robot import load_robot
+    from pipeline.geometry.robot import load_robot
 
     robot = load_robot(ROOT / "robots" / "hex7bot_left.yaml")
     n = (2000, 500, 500) if args.quick else (args.n_train, args.n_val, args.n_test)

@@ -20,8 +20,8 @@ high-water mark, not its parent's; worker processes not included). Kinds:
   mcap-raw-crc  the same with validate_crcs=True (armpipe's reader checks chunk CRCs too)
   armpipe-raw   pipeline.readers.open_recording().raw_messages(), no decoding
   rosbags-raw   rosbags' AnyReader.messages(), no deserialisation (the bag's I/O limit)
-  pipeline      pipeline.orchestrate.process_recording(): ingest -> sync -> locate -> gate, threads=2
-  batch-2       pipeline.orchestrate.process_batch() of the recording and a twin (a symlink): two worker
+  pipeline      pipeline.run.recording.process_recording(): ingest -> sync -> locate -> gate, threads=2
+  batch-2       pipeline.run.chain.process_batch() of the recording and a twin (a symlink): two worker
                 processes, one recording each, as `armpipe run` does for a batch (process start included)
   naive         bench/naive_script.py's process(): what a user writes (rosbags, cv2 HSV, per-frame FK)
 Every kind runs ``--repeats`` times, interleaved; the table shows the best (least disturbed) pass.
@@ -191,11 +191,12 @@ def _prepare(kind: str, path: Path):
 
         return run
     if kind in ("pipeline", "batch-2"):
-        import scipy.spatial.transform  # noqa: F401  (imported lazily by pipeline.geometry)
+        import scipy.spatial.transform  # noqa: F401  (imported lazily by pipeline.geometry.transforms)
 
-        import pipeline.sync  # noqa: F401  (imported lazily by ingest)
-        from pipeline.orchestrate import process_batch, process_recording
+        import pipeline.sync.stamps  # noqa: F401  (imported lazily by ingest)
         from pipeline.params import load_params
+        from pipeline.run.chain import process_batch
+        from pipeline.run.recording import process_recording
 
         params = load_params(ROOT / "params.yaml")
         robot = params.load_robot()
@@ -418,7 +419,7 @@ def main() -> None:
         **summary,
         "elapsed_s": round(time.perf_counter() - started, 1),
     }
-    from pipeline.atomic import write_json_atomic
+    from pipeline.io.atomic import write_json_atomic
 
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, report)

@@ -147,9 +147,9 @@ class PeakRss:
 
 
 def _one_pass(phase: str, path: Path, total_all: int, total_frames: int) -> tuple[int, int, list[float]]:
-    from pipeline.inspect import inspect_recording
-    from pipeline.messages import color_image, depth_image
+    from pipeline.commands.inspect import inspect_recording
     from pipeline.readers import open_recording
+    from pipeline.readers.messages import color_image, depth_image
 
     if phase == "mcap-lib":
         from mcap.reader import make_reader

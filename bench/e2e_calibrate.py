@@ -84,10 +84,10 @@ def session_config(seed: int, duration_s: float, small: bool, motion: str, fmt: 
 
 
 def main() -> None:
-    from pipeline.calibrate import write_calibration
-    from pipeline.orchestrate import process_batch
+    from pipeline.calibration.fit import write_calibration
+    from pipeline.io.tables import read_parquet
     from pipeline.params import first_pass_params, load_params
-    from pipeline.schema import read_parquet
+    from pipeline.run.chain import process_batch
     from pipeline.simulate.session import simulate_session
     from pipeline.stages.calibrate import calibrate_stage
 
@@ -156,8 +156,8 @@ def truth_led_factors(configs: list[Any], results: list[Any], params: Any, robot
     then with its servo lag, wiggle, ringing and sag taken out one at a time (same trajectory and stamps)."""
     import pandas as pd
 
-    from pipeline.calibrate import calibrate, observations_from_samples
-    from pipeline.geometry import apply_transform
+    from pipeline.calibration.fit import calibrate, observations_from_samples
+    from pipeline.geometry.transforms import apply_transform
     from pipeline.simulate.motion import PhysicalArm
     from pipeline.simulate.session import plan_session
 
@@ -210,7 +210,7 @@ def truth_led_factors(configs: list[Any], results: list[Any], params: Any, robot
 
 def detection_lag(path: Path, result: Any) -> None:
     """The detected LED and the deprojected depth against the truth, and their lag fitted on the velocity."""
-    from pipeline.schema import read_parquet
+    from pipeline.io.tables import read_parquet
 
     truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
     m = result.samples.merge(truth, on="stamp_ns", suffixes=("", "_true"))
@@ -239,7 +239,7 @@ def status_figures(out: Path, recordings: list[Path], offset: float | str) -> No
 
     import yaml
 
-    from pipeline.schema import STATUSES, read_parquet
+    from pipeline.io.tables import STATUSES, read_parquet
 
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["robot"] = str(ROOT / params["robot"])

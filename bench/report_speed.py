@@ -1,5 +1,5 @@
 """How long the QA report takes: building it in-process for 1k, 10k and 100k sample rows, and the report stage of
-a real ``armpipe -v run`` (the "pipeline.orchestrate: report: N s" line) for the recordings given.
+a real ``armpipe -v run`` (the "pipeline.run.chain: report: N s" line) for the recordings given.
 
 Run:
     .venv/bin/python bench/report_speed.py
@@ -29,13 +29,13 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
 TARGET_S = 3.0
-STAGE = re.compile(r"pipeline\.orchestrate: report: ([0-9.]+) s")
+STAGE = re.compile(r"pipeline\.run\.chain: report: ([0-9.]+) s")
 CPU = re.compile(r"report_speed: report cpu ([0-9.]+) s")
 # The command: armpipe's CLI, with the report stage's function wrapped to print the CPU seconds it used (on a
 # shared machine the wall time also counts waiting for a core; the CPU time mostly does not).
 RUNNER = """
 import sys, time
-import pipeline.orchestrate as o
+import pipeline.report.qa_files as o
 inner = o.write_qa
 def write_qa(*a, **k):
     start = time.process_time()

@@ -102,7 +102,7 @@ def inspect(
     params: Annotated[Path | None, typer.Option("--params", help="params YAML (expected topics)")] = None,
 ) -> None:
     """What is in a recording: topics, types, counts, rates, time span, and problems found."""
-    from pipeline.inspect import format_inspect, inspect_recording
+    from pipeline.commands.inspect import format_inspect, inspect_recording
 
     report = inspect_recording(recording, _params(params))
     # JSON escapes control characters itself; the table quotes names from the recording: made inert here
@@ -172,8 +172,8 @@ def run(
     progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
 ) -> None:
     """Every stage, end to end, for a batch of recordings."""
-    from pipeline.outdir import check_out_dir
-    from pipeline.terminal import run_with_progress
+    from pipeline.io.outdir import check_out_dir
+    from pipeline.run.terminal import run_with_progress
 
     p = _params(params)
     if not out.strip():  # Path("") would be the current folder
@@ -183,7 +183,7 @@ def run(
     show = progress and not logs.is_quiet()
     tls = None
     if tls_ca_file or tls_cert or tls_key:
-        from pipeline.orchestrate import ClusterTLS
+        from pipeline.run.chain import ClusterTLS
 
         tls = ClusterTLS(tls_ca_file, tls_cert, tls_key)
     code = run_with_progress(paths, p, Path(out), skip_train=skip_train, cluster=cluster, tls=tls, show_progress=show)
@@ -200,7 +200,7 @@ def ingest(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Read each recording once: small streams, LED detections, depth windows, crops."""
-    from pipeline.orchestrate import dvc_ingest
+    from pipeline.commands.ingest import dvc_ingest
 
     p = _params(params)
     paths = _recordings(recordings or [p.recordings_path])
@@ -216,7 +216,7 @@ def sync(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Joints interpolated at every color stamp; stamp and pairing figures."""
-    from pipeline.orchestrate import dvc_sync
+    from pipeline.commands.sync import dvc_sync
 
     dvc_sync(ingest_dir, _params(params), out)
 
@@ -228,7 +228,7 @@ def locate(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Robust depth at each detected LED and its world position (the LED itself is detected at ingest)."""
-    from pipeline.orchestrate import dvc_locate
+    from pipeline.commands.locate import dvc_locate
 
     dvc_locate(ingest_dir, _params(params), out)
 
@@ -249,13 +249,13 @@ def calibrate(
     """Camera extrinsics, camera time offsets and the arm's DH from the recordings (OUT/calibration/)."""
     p = _params(params)
     if ingest_dir is not None:
-        from pipeline.orchestrate import dvc_calibrate
+        from pipeline.commands.calibrate import dvc_calibrate
 
         if sync_dir is None or locate_dir is None:
             raise typer.BadParameter("--ingest needs --sync and --locate too")
         dvc_calibrate(ingest_dir, sync_dir, locate_dir, p, out)
         return
-    from pipeline.orchestrate import calibrate_recordings
+    from pipeline.run.chain import calibrate_recordings
 
     folder = calibrate_recordings(_recordings(recordings or [p.recordings_path]), p, out)
     typer.echo(f"wrote {folder / 'robot.yaml'} and {folder / 'calibration.json'}")
@@ -273,7 +273,7 @@ def gate(
     ] = None,
 ) -> None:
     """FK vs camera: RMSE and range gates, one status per frame."""
-    from pipeline.orchestrate import dvc_gate
+    from pipeline.commands.gate import dvc_gate
 
     dvc_gate(ingest_dir, sync_dir, locate_dir, _params(params), out, calibration)
 
@@ -285,7 +285,7 @@ def split(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Trajectories and trajectory-aware train/val/test splits."""
-    from pipeline.orchestrate import dvc_split
+    from pipeline.commands.split import dvc_split
 
     dvc_split(samples, _params(params), out)
 
@@ -297,7 +297,7 @@ def train(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Train the FK and IK models from split files alone (Parquet or the seed's CSV); export ONNX."""
-    from pipeline.train import train_models
+    from pipeline.learning.train import train_models
 
     summary = train_models(splits, _params(params), out)
     typer.echo(json.dumps(summary, indent=2, sort_keys=True, default=str))
@@ -311,7 +311,7 @@ def evaluate(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Per-split errors of the exported models (through onnxruntime)."""
-    from pipeline.evaluate import evaluate_models
+    from pipeline.learning.evaluate import evaluate_models
 
     evaluate_models(models, splits, _params(params), out)
 
@@ -324,7 +324,7 @@ def report(
     metrics: Annotated[Path | None, typer.Option("--metrics", help="metrics.json")] = None,
 ) -> None:
     """qa/summary.json and the self-contained qa/report.html."""
-    from pipeline.orchestrate import dvc_report
+    from pipeline.commands.report import dvc_report
 
     dvc_report(data, _params(params), out, metrics)
 
@@ -340,7 +340,7 @@ def synth_dataset(
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Random joints within limits -> nominal FK, as split Parquet files (pre-training, tests)."""
-    from pipeline.synth import write_synth_splits
+    from pipeline.learning.synth import write_synth_splits
 
     p = _params(params)
     paths = write_synth_splits(out, p.load_robot(), n_train, n_val, n_test, seed, joint_noise)
@@ -491,7 +491,7 @@ def _start_up_frozen(own_process: bool) -> Iterator[None]:
 def _main(argv: list[str] | None, own_process: bool = False) -> None:
     try:
         with _start_up_frozen(own_process):
-            from pipeline.orchestrate import install_signal_handlers
+            from pipeline.run.workers import install_signal_handlers
 
         install_signal_handlers()
         code = app(args=argv, prog_name="armpipe", standalone_mode=False)  # returns typer.Exit's code
@@ -526,7 +526,7 @@ def _main(argv: list[str] | None, own_process: bool = False) -> None:
 def _terminated() -> type[BaseException]:
     """The SIGTERM exception, or a class nothing raises when the import itself was interrupted."""
     try:
-        from pipeline.orchestrate import Terminated
+        from pipeline.run.workers import Terminated
     except BaseException:
         return type("NeverRaised", (BaseException,), {})
     return Terminated

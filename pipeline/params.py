@@ -18,9 +18,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pipeline.depth import DepthParams
-from pipeline.detect import DetectParams
 from pipeline.errors import ConfigError, PipelineError
+from pipeline.vision.depth import DepthParams
+from pipeline.vision.detect import DetectParams
 from pipeline.yamlfile import read_yaml
 
 T = TypeVar("T")
@@ -162,7 +162,9 @@ class TrainParams:
     threads: int = spec(1, lo=1)
     seed_recipe: SeedRecipe = SeedRecipe()
     ik_refine_steps: int = spec(16, lo=0)  # damped least-squares steps on the analytic FK inside ik.onnx (0: off)
-    ik_refine_seeds: int = spec(16, lo=0)  # fixed joint-box starts refined beside the net's guess (pipeline.ik_refine)
+    ik_refine_seeds: int = spec(
+        16, lo=0
+    )  # fixed joint-box starts refined beside the net's guess (pipeline.learning.ik_refine)
     ik_refine_damping: float = spec(0.001, above=0.0)
     calibrated_robot: str = ""  # label_source calibrated: a calibration's robot.yaml or folder ("": the run's)
 
@@ -206,7 +208,8 @@ FIT_GROUPS = ("camera", "time_offset", "joint_offset", "a", "alpha", "d", "tool"
 
 @dataclass(frozen=True)
 class CalibrateParams:
-    """``calibrate:`` (pipeline/calibrate.py uses it). Defaults keep the behaviour without calibration (disabled)."""
+    """``calibrate:`` (pipeline/calibration/fit.py uses it). Defaults keep the behaviour without calibration
+    (disabled)."""
 
     enabled: bool = False
     loss: str = "cauchy"  # scipy.optimize.least_squares robust loss (cauchy: far outliers weigh ~nothing)
@@ -314,7 +317,7 @@ class Params:
     def load_robot(
         self,
     ):  # -> Robot (import kept local: robot imports nothing from here)
-        from pipeline.robot import load_robot
+        from pipeline.geometry.robot import load_robot
 
         return load_robot(self.robot_path)
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.geometry import FloatArray
+from pipeline.geometry.transforms import FloatArray
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class TopicInfo:
 @dataclass(frozen=True)
 class Message:
     """One message in log-time order. ``msg`` is the decoded object (rosbags or mcap decoder type);
-    read its fields through pipeline.messages, which hides ROS 1 / ROS 2 naming differences."""
+    read its fields through pipeline.readers.messages, which hides ROS 1 / ROS 2 naming differences."""
 
     topic: str
     msgtype: str

@@ -1,5 +1,5 @@
 # samples.parquet: one row per color frame of every recording, whatever became of it.
-# The single source of truth for code (pipeline/schema.py builds the Arrow schema from it and
+# The single source of truth for code (pipeline/io/tables.py builds the Arrow schema from it and
 # validates every write) and for docs (README's column table is generated from it and tested).
 name: samples
 version: 1

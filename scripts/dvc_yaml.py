@@ -30,7 +30,7 @@ stages = {
             "robot",
             "topics",
             "detect",
-            # with the robot: the LED tracker's FK hint (pipeline.projection; camera.source is locate's)
+            # with the robot: the LED tracker's FK hint (pipeline.vision.projection; camera.source is locate's)
             "camera.world_frame",
             "camera.optical_frame",
             "camera.world_to_camera_link",

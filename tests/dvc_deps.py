@@ -20,15 +20,15 @@ SKIPPED = {"pipeline/cli.py", "pipeline/__init__.py"}
 
 # stage -> (module, entry function)
 ENTRY_POINTS: dict[str, tuple[str, str]] = {
-    "ingest": ("pipeline.orchestrate", "dvc_ingest"),
-    "sync": ("pipeline.orchestrate", "dvc_sync"),
-    "locate": ("pipeline.orchestrate", "dvc_locate"),
-    "calibrate": ("pipeline.orchestrate", "dvc_calibrate"),
-    "gate": ("pipeline.orchestrate", "dvc_gate"),
-    "split": ("pipeline.orchestrate", "dvc_split"),
-    "train": ("pipeline.train", "train_models"),
-    "evaluate": ("pipeline.evaluate", "evaluate_models"),
-    "report": ("pipeline.orchestrate", "dvc_report"),
+    "ingest": ("pipeline.commands.ingest", "dvc_ingest"),
+    "sync": ("pipeline.commands.sync", "dvc_sync"),
+    "locate": ("pipeline.commands.locate", "dvc_locate"),
+    "calibrate": ("pipeline.commands.calibrate", "dvc_calibrate"),
+    "gate": ("pipeline.commands.gate", "dvc_gate"),
+    "split": ("pipeline.commands.split", "dvc_split"),
+    "train": ("pipeline.learning.train", "train_models"),
+    "evaluate": ("pipeline.learning.evaluate", "evaluate_models"),
+    "report": ("pipeline.commands.report", "dvc_report"),
 }
 
 

@@ -109,8 +109,8 @@ EDGE_REACH_PX = 5
 def led_projection(plan):
     """What ingest projects a simulated session's LED with: the nominal arm, the /tf_static camera pose (the
     true pose when the session writes it exactly), the camera_info intrinsics."""
-    from pipeline.geometry import invert_transform, optical2link_transform
-    from pipeline.projection import LedProjection
+    from pipeline.geometry.transforms import invert_transform, optical2link_transform
+    from pipeline.vision.projection import LedProjection
 
     link2world = plan.camera.camera_link2world if plan.tf_static_link2world is None else plan.tf_static_link2world
     world2optical = invert_transform(link2world @ optical2link_transform())
@@ -124,7 +124,7 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, 
     Returns ``(frames, seconds)``: a DataFrame with one row per colour frame (the truth columns plus
     ``found``, ``u``, ``v``, ``occluded``, ``jump``, ``static_false``, ``px_err``, ``xyz_err_mm``,
     ``status``, ``edge``) and the CPU seconds ``detector`` spent on all frames. The default detector is
-    what ingest runs: a :class:`pipeline.detect.LedTracker` over the scene's frames in order, given the FK
+    what ingest runs: a :class:`pipeline.vision.detect.LedTracker` over the scene's frames in order, given the FK
     hint of each frame's recorded joints through the nominal arm and the /tf_static camera pose (pass
     ``lambda rgb: detect_led(rgb, DetectParams())`` for the full-frame search of every frame). With
     ``fk_hints`` (the default for the default detector) ``detector`` is called as ``detector(rgb, hint)``.
@@ -133,15 +133,15 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, 
 
     import pandas as pd
 
-    from pipeline.depth import DepthParams, depths_from_windows, optical_from_pixels
-    from pipeline.detect import DetectParams, LedTracker, cross_frame_checks
-    from pipeline.gate import assign_status, rmse_m
-    from pipeline.geometry import apply_transform
-    from pipeline.kinematics import forward_pose
+    from pipeline.gate.checks import assign_status, rmse_m
+    from pipeline.geometry.kinematics import forward_pose
+    from pipeline.geometry.transforms import apply_transform
     from pipeline.simulate import SimConfig
     from pipeline.simulate.effects import SceneEffects
     from pipeline.simulate.session import FrameRenderer, plan_session
-    from pipeline.sync import interpolate_joints
+    from pipeline.sync.stamps import interpolate_joints
+    from pipeline.vision.depth import DepthParams, depths_from_windows, optical_from_pixels
+    from pipeline.vision.detect import DetectParams, LedTracker, cross_frame_checks
 
     params = DetectParams()
     fk_hints = detector is None if fk_hints is None else fk_hints

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.atomic import (
+from pipeline.io.atomic import (
     _host_tag,
     apply_umask_mode,
     atomic_path,
@@ -45,7 +45,7 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mask, mode):
 def test_parquet_outputs_are_0644_under_umask_022(tmp_path, umask):
     import pandas as pd
 
-    from pipeline.schema import empty_frame, write_parquet
+    from pipeline.io.tables import empty_frame, write_parquet
 
     umask(0o022)
     frame: pd.DataFrame = empty_frame("samples")

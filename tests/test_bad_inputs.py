@@ -60,7 +60,7 @@ from bad_corpus import (
 )
 
 from pipeline import cli
-from pipeline.schema import STATUSES
+from pipeline.io.tables import STATUSES
 from pipeline.simulate import SimConfig, simulate_session
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""pipeline.calibrate against the simulator's truth (observations from its motion and kinematics).
+"""pipeline.calibration.fit against the simulator's truth (observations from its motion and kinematics).
 
 Levels asserted are about twice those measured (bench/bench_calibrate.py prints the measured figures):
 a true 30 ms camera clock offset, a /tf_static 4 mm and 0.5 deg off the true camera, 12-bit encoders,
@@ -13,8 +13,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from calibration_synthetic import (
+    CLEAN_MOTION,
+    holdout_truth_errors_mm,
+    nominal_truth_errors_mm,
+    scaled_errors,
+    synthetic_session,
+)
 
-from pipeline.calibrate import (
+from pipeline.calibration.fit import (
     CalibrateParams,
     RecordingObservations,
     _layout,
@@ -25,16 +32,9 @@ from pipeline.calibrate import (
     observations_from_samples,
     write_calibration,
 )
-from pipeline.calibrate_synthetic import (
-    CLEAN_MOTION,
-    holdout_truth_errors_mm,
-    nominal_truth_errors_mm,
-    scaled_errors,
-    synthetic_session,
-)
 from pipeline.errors import ConfigError, DataError
-from pipeline.geometry import apply_transform, invert_transform
-from pipeline.robot import load_robot
+from pipeline.geometry.robot import load_robot
+from pipeline.geometry.transforms import apply_transform, invert_transform
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUE_OFFSET_S = 0.030
@@ -270,7 +270,7 @@ def test_bad_inputs_raise_one_line_errors(robot):
 
 
 def test_simulator_records_the_clock_offset_and_the_tf_static_error():
-    from pipeline.schema import to_table
+    from pipeline.io.tables import to_table
     from pipeline.simulate.motion import MotionConfig
     from pipeline.simulate.session import SimConfig, _tf_static_record, plan_session
 
@@ -302,14 +302,14 @@ def test_simulator_records_the_clock_offset_and_the_tf_static_error():
 
 def test_calibrated_labels_train_and_evaluation_reports_the_camera_error(tmp_path, robot):
     """label_source calibrated: the labels are the calibrated arm's FK; evaluate scores against depth_3D_* too."""
-    from pipeline.evaluate import evaluate_models
-    from pipeline.kinematics import POSE_COLUMNS, forward_pose
+    from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+    from pipeline.io.tables import SPLITS
+    from pipeline.learning.evaluate import evaluate_models
+    from pipeline.learning.synth import synth_dataset
+    from pipeline.learning.train import labelled_rows, train_models
     from pipeline.params import params_from_dict
-    from pipeline.schema import SPLITS
     from pipeline.simulate.motion import perturbed_robot
-    from pipeline.split import JOINT_COLUMNS, write_splits
-    from pipeline.synth import synth_dataset
-    from pipeline.train import labelled_rows, train_models
+    from pipeline.split.trajectories import JOINT_COLUMNS, write_splits
 
     physical = perturbed_robot(robot, scaled_errors(1.0), np.random.default_rng(3))
     run = tmp_path / "run"

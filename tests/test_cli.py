@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from pipeline.schema import to_table
+from pipeline.io.tables import to_table
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -177,7 +177,7 @@ def test_inspect_prints_recording_strings_inert(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "\x1b" not in res.stdout and "\x07" not in res.stdout and "\u202e" not in res.stdout
     assert "/cam\\x1b[2J\\x1b]0;pwned\\x07[/]\\u202eevil\\x0ano problems found" in res.stdout  # readable, one row
-    from pipeline.inspect import inspect_recording
+    from pipeline.commands.inspect import inspect_recording
 
     report = inspect_recording(rec)
     text = json.dumps(report, indent=2, sort_keys=True)  # what --json prints
@@ -189,7 +189,7 @@ def test_inspect_prints_recording_strings_inert(tmp_path):
 # recording embeds its message definitions). Each of these cost 0.1-1.5 s of every run's start-up.
 NOT_ON_THE_RUN_PATH = (
     "torch", "onnx", "onnxruntime", "dask", "distributed", "scipy.optimize", "scipy.spatial", "lerobot",
-    "foxglove", "pipeline.calibrate", "pipeline.train", "pipeline.exporters", "rosbags.rosbag1",
+    "foxglove", "pipeline.calibration.fit", "pipeline.learning.train", "pipeline.exporters", "rosbags.rosbag1",
     "rosbags.rosbag2", "apsw", "rosbags.typesys.stores.ros2_humble", "rosbags.typesys.stores.ros1_noetic",
 )  # fmt: skip
 
@@ -263,7 +263,7 @@ def test_the_readmes_main_command_trains_evaluates_and_reports(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in ("samples.parquet", "metrics.json", "qa/report.html", "models/fk.onnx", "models/ik.onnx"):
         assert (out / name).is_file(), name
-    stages = dict(re.findall(r"pipeline\.orchestrate: (split|train|evaluate|report): ([0-9.]+) s", proc.stderr))
+    stages = dict(re.findall(r"pipeline\.run\.chain: (split|train|evaluate|report): ([0-9.]+) s", proc.stderr))
     assert set(stages) == {"split", "train", "evaluate", "report"}, proc.stderr[-3000:]
     assert float(stages["split"]) < 2.0  # the split of 450 frames
     assert set(json.loads((out / "metrics.json").read_text())) >= {"fk", "ik"}

@@ -106,9 +106,10 @@ def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
     """The client accepts only plain data from workers: a pickled object with a malicious __reduce__ is refused
     (without armpipe's msgpack-only client it runs os.system here), and bytes that are not armpipe's result
     format are refused by the decoder."""
-    from pipeline import orchestrate
     from pipeline.errors import DataError
-    from pipeline.wire import decode_result, encode_result
+    from pipeline.records import Failure
+    from pipeline.run import chain as orchestrate
+    from pipeline.run.wire import decode_result, encode_result
 
     marker = tmp_path / "pwned"
     with orchestrate._executor(cluster.scheduler_address, 1) as pool:
@@ -116,7 +117,7 @@ def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
         with pytest.raises(Exception):  # noqa: B017 - Dask's own refusal (TypeError today)
             fut.result(timeout=120)
     assert not marker.exists()
-    for junk in (b"not armpipe", encode_result(orchestrate.Failure("r", "p", "e"))[:10], 42):
+    for junk in (b"not armpipe", encode_result(Failure("r", "p", "e"))[:10], 42):
         with pytest.raises(DataError):
             decode_result(junk)
 
@@ -126,10 +127,10 @@ def test_results_survive_the_wire_unchanged(recordings):
     import numpy as np
     import pyarrow as pa
 
-    from pipeline.orchestrate import process_one
+    from pipeline.io.tables import to_table
     from pipeline.params import load_params
-    from pipeline.schema import to_table
-    from pipeline.wire import decode_result, encode_result
+    from pipeline.run.recording import process_one
+    from pipeline.run.wire import decode_result, encode_result
 
     params = load_params(REPO / "params.yaml")
     result = process_one(str(recordings[0]), params, params.load_robot())
@@ -154,9 +155,9 @@ def test_a_tls_scheduler_is_used_with_certificate_files_and_refused_without(reco
     from distributed.security import Security
 
     from pipeline.errors import ConfigError
-    from pipeline.orchestrate import ClusterTLS, process_batch
     from pipeline.params import load_params
     from pipeline.records import RecordingResult
+    from pipeline.run.chain import ClusterTLS, process_batch
 
     security = Security.temporary()
     files = {}

@@ -17,9 +17,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.orchestrate import process_recording
+from pipeline.io.tables import STATUSES, to_table
 from pipeline.params import load_params
-from pipeline.schema import STATUSES, to_table
+from pipeline.run.recording import process_recording
 from pipeline.simulate import SimConfig, simulate_session
 
 FORMATS = {"mcap": ".mcap", "mcap-ros1": ".mcap", "bag": ".bag", "rosbag2": "", "rosbag2-mcap": ""}
@@ -91,7 +91,7 @@ def _joint_errors(rec, truth, params, robot):
     """Per-frame max joint error of armpipe's interpolation and of nearest-sample pairing against the encoder
     signal at the image stamp, for frames where the arm moves fast (> 0.5 rad/s on some joint)."""
     from pipeline.stages import finish_recording, ingest_stage
-    from pipeline.sync import nearest_joints, order_by_stamp
+    from pipeline.sync.stamps import nearest_joints, order_by_stamp
 
     ing = ingest_stage(rec, params, robot)
     m = _merge(finish_recording(ing, params, robot).samples, truth)

@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 from led_scenes import SceneRenderer, camera_model, led_radius_px
 
-from pipeline.depth import (
+from pipeline.errors import ConfigError, DataError
+from pipeline.params import load_params
+from pipeline.records import CameraModel
+from pipeline.simulate.render import render_depth
+from pipeline.vision.depth import (
     DepthParams,
     depth_at_pixel,
     depth_from_window,
@@ -19,11 +23,7 @@ from pipeline.depth import (
     optical_from_pixels,
     window_origin,
 )
-from pipeline.detect import DetectParams, detect_led
-from pipeline.errors import ConfigError, DataError
-from pipeline.params import load_params
-from pipeline.records import CameraModel
-from pipeline.simulate.render import render_depth
+from pipeline.vision.detect import DetectParams, detect_led
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = DepthParams()

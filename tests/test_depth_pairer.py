@@ -7,7 +7,7 @@ import random
 
 import pytest
 
-from pipeline.sync import DepthPairer
+from pipeline.sync.stamps import DepthPairer
 
 
 class ScanningPairer(DepthPairer):

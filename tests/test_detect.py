@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from led_scenes import SIZES, SceneRenderer, jpeg_round_trip, led_radius_px, spaced_distractors
 
-from pipeline.detect import DetectParams, LedDetection, LedTracker, detect_led, detect_led_batch
 from pipeline.errors import ConfigError
 from pipeline.params import load_params
 from pipeline.simulate.render import Distractor, render_color
+from pipeline.vision.detect import DetectParams, LedDetection, LedTracker, detect_led, detect_led_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = DetectParams()
@@ -354,7 +354,7 @@ def _bright_pixels(rgb: np.ndarray, floor: int, row_step: int = 1) -> np.ndarray
     """(u, v) [N, 2] of the pixels whose three channels are all >= ``floor``, row-major, every
     ``row_step``-th row: the detector's bright-byte pass (``_bright_bytes`` + ``_full_pixels``) as pixels, which
     should equal ``cv2.findNonZero(cv2.inRange(rgb, (floor,) * 3, (255,) * 3))``."""
-    from pipeline.detect import _bright_bytes, _full_pixels
+    from pipeline.vision.detect import _bright_bytes, _full_pixels
 
     height, width = rgb.shape[:2]
     flat = rgb.reshape(height, width * 3)
@@ -388,7 +388,7 @@ def test_shortcuts_equal_the_plain_computations() -> None:
     islands in holes and border contact; the mirror-image column range against the per-index test."""
     import cv2
 
-    from pipeline.detect import _components, _mirror_span
+    from pipeline.vision.detect import _components, _mirror_span
 
     rng = np.random.default_rng(4)
     frame = (rng.random((480, 640, 3)) ** 8 * 256).astype(np.uint8)
@@ -432,7 +432,7 @@ def _points_within_every_pair(points: np.ndarray, radius: float) -> np.ndarray:
 def test_neighbour_counts_equal_every_pair_compared(layout: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The static-site search's neighbour counts (a grid of radius-sized cells) are those of comparing every
     pair, also for points exactly one radius apart along the grid and for blocks split mid-cell."""
-    from pipeline import detect as detect_module
+    from pipeline.vision import detect as detect_module
 
     rng = np.random.default_rng(7)
     radius = detect_module.STATIC_SITE_PX

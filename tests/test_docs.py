@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.schema import load_schema, markdown_table
+from pipeline.io.tables import load_schema, markdown_table
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

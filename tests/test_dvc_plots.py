@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from pipeline.evaluate import headline_metrics, histogram_edges, histogram_table
+from pipeline.learning.evaluate import headline_metrics, histogram_edges, histogram_table
 
 ROOT = Path(__file__).resolve().parent.parent
 DVC = ROOT / ".venv" / "bin" / "dvc"

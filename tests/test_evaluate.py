@@ -10,7 +10,11 @@ import pandas as pd
 import pytest
 
 from pipeline.errors import DataError
-from pipeline.evaluate import (
+from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.robot import load_robot
+from pipeline.geometry.transforms import matrix_from_rpy
+from pipeline.io.tables import read_parquet
+from pipeline.learning.evaluate import (
     _Predictions,
     evaluate_models,
     geodesic_error_deg,
@@ -19,15 +23,11 @@ from pipeline.evaluate import (
     summary,
     wrapped_difference,
 )
-from pipeline.export import run_onnx
-from pipeline.geometry import matrix_from_rpy
-from pipeline.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.learning.onnx_export import run_onnx
+from pipeline.learning.synth import random_joints, synth_dataset, write_synth_splits
+from pipeline.learning.train import LabelledRows, train_models
 from pipeline.params import params_from_dict
-from pipeline.robot import load_robot
-from pipeline.schema import read_parquet
-from pipeline.split import write_splits
-from pipeline.synth import random_joints, synth_dataset, write_synth_splits
-from pipeline.train import LabelledRows, train_models
+from pipeline.split.trajectories import write_splits
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = {

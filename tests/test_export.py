@@ -11,8 +11,12 @@ import pandas as pd
 import pytest
 import torch
 
-from pipeline.evaluate import geodesic_error_deg
-from pipeline.export import (
+from pipeline.geometry.kinematics import forward_pose
+from pipeline.geometry.robot import load_robot
+from pipeline.geometry.transforms import matrix_from_rpy
+from pipeline.learning.evaluate import geodesic_error_deg
+from pipeline.learning.models import FkNet, IkNet, NetConfig, fk_targets, ik_features_numpy, rotation_from_rpy
+from pipeline.learning.onnx_export import (
     SEED_CSV_COLUMNS,
     export_onnx,
     onnx_session,
@@ -22,12 +26,8 @@ from pipeline.export import (
     write_scaler_params,
     write_seed_csv,
 )
-from pipeline.geometry import matrix_from_rpy
-from pipeline.kinematics import forward_pose
-from pipeline.models import FkNet, IkNet, NetConfig, fk_targets, ik_features_numpy, rotation_from_rpy
-from pipeline.robot import load_robot
-from pipeline.synth import random_joints, synth_dataset
-from pipeline.train import LabelledRows, TrainConfig, build_fk, build_ik, deterministic_torch, train_fk
+from pipeline.learning.synth import random_joints, synth_dataset
+from pipeline.learning.train import LabelledRows, TrainConfig, build_fk, build_ik, deterministic_torch, train_fk
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -17,9 +17,9 @@ import pandas as pd
 import pytest
 from led_scenes import SceneRenderer, hard_figures, hard_scene
 
-from pipeline.detect import DetectParams, LedTracker, cross_frame_checks, detect_led
 from pipeline.simulate.effects import led_emission_patch
 from pipeline.simulate.render import _blend_disk, draw_scene
+from pipeline.vision.detect import DetectParams, LedTracker, cross_frame_checks, detect_led
 
 SEEDS = (2, 3, 6)
 NS = 1_000_000_000
@@ -189,8 +189,8 @@ def test_cross_frame_checks_keep_a_dwelling_led_and_mark_a_jump() -> None:
 
 def test_a_hard_recording_through_the_pipeline_matches_its_truth(tmp_path) -> None:
     """End to end (simulate_session -> process_recording): the wired checks and flags reach samples."""
-    from pipeline.orchestrate import process_recording
     from pipeline.params import load_params
+    from pipeline.run.recording import process_recording
     from pipeline.simulate import SceneEffects, SimConfig, simulate_session
 
     config = SimConfig(

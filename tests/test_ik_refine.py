@@ -1,4 +1,4 @@
-"""pipeline.ik_refine: Levenberg-Marquardt on the analytic FK from the net's guess and fixed seeds, in torch
+"""pipeline.learning.ik_refine: Levenberg-Marquardt on the analytic FK from the net's guess and fixed seeds, in torch
 and inside the ONNX graph."""
 
 from __future__ import annotations
@@ -9,14 +9,14 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from calibration_synthetic import scaled_errors
 
-from pipeline.calibrate_synthetic import scaled_errors
-from pipeline.evaluate import geodesic_error_deg, position_error_mm
-from pipeline.export import Float64Inside, export_onnx, run_onnx
-from pipeline.ik_refine import TIE_M2, DlsRefiner, RefinedIk, spd_solve, workspace_seeds
-from pipeline.kinematics import forward_pose, tool2world
-from pipeline.models import IkNet, NetConfig, ik_features_numpy, safe_scale
-from pipeline.robot import load_robot
+from pipeline.geometry.kinematics import forward_pose, tool2world
+from pipeline.geometry.robot import load_robot
+from pipeline.learning.evaluate import geodesic_error_deg, position_error_mm
+from pipeline.learning.ik_refine import TIE_M2, DlsRefiner, RefinedIk, spd_solve, workspace_seeds
+from pipeline.learning.models import IkNet, NetConfig, ik_features_numpy, safe_scale
+from pipeline.learning.onnx_export import Float64Inside, export_onnx, run_onnx
 from pipeline.simulate.motion import perturbed_robot
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -22,8 +22,8 @@ from recording_writers import (
     write_recording,
 )
 
+from pipeline.commands.inspect import format_inspect, inspect_recording
 from pipeline.errors import RecordingError
-from pipeline.inspect import format_inspect, inspect_recording
 from pipeline.params import params_from_dict
 
 DEFAULT_ROBOT = Path(__file__).resolve().parents[1] / "robots" / "hex7bot_left.yaml"

@@ -6,9 +6,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.geometry import matrix_from_quaternion, matrix_from_rpy, rpy_from_matrix, transform_from_xyz_rpy
-from pipeline.kinematics import forward_pose, tool2world
-from pipeline.robot import load_robot
+from pipeline.geometry.kinematics import forward_pose, tool2world
+from pipeline.geometry.robot import load_robot
+from pipeline.geometry.transforms import (
+    matrix_from_quaternion,
+    matrix_from_rpy,
+    rpy_from_matrix,
+    transform_from_xyz_rpy,
+)
 
 ROBOTS = ["robots/hex7bot_left.yaml", "robots/hex7bot_right.yaml"]
 

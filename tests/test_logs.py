@@ -33,7 +33,7 @@ def test_levels_per_verbosity_and_one_handler(restore_logging, monkeypatch, verb
     logs.configure(verbosity)  # a second call changes levels only
     root = logging.getLogger()
     assert len(root.handlers) == before + 1
-    assert logging.getLogger("pipeline.train").getEffectiveLevel() == ours
+    assert logging.getLogger("pipeline.learning.train").getEffectiveLevel() == ours
     assert logging.getLogger("matplotlib.font_manager").getEffectiveLevel() == others
     assert logs.is_quiet() == (verbosity == "quiet")
     import os

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from mcap_layouts import Layout, Stream, layouts, read_stream, write_layout
 
-from pipeline import inspect as inspect_module
-from pipeline.inspect import inspect_recording
+from pipeline.commands import inspect as inspect_module
+from pipeline.commands.inspect import inspect_recording
 from pipeline.readers import open_recording
 
 # Layouts that each broke a reader once: no channel or schema in the summary, padding inside chunks.

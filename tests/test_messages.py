@@ -16,8 +16,8 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from recording_writers import MESSAGE_JOINT_ORDER, START_NS, Builder, Event, sample_stream, write_recording
 
 from pipeline.errors import DataError, DecodeError
-from pipeline.geometry import invert_transform, transform_from_quaternion, transform_from_xyz_rpy
-from pipeline.messages import (
+from pipeline.geometry.transforms import invert_transform, transform_from_quaternion, transform_from_xyz_rpy
+from pipeline.readers.messages import (
     TransformTree,
     camera_model,
     color_image,

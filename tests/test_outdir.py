@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.errors import ConfigError
-from pipeline.outdir import LOCK_NAME, check_out_dir, out_dir_lock
+from pipeline.io.outdir import LOCK_NAME, check_out_dir, out_dir_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 ARMPIPE = str(Path(sys.executable).parent / "armpipe")

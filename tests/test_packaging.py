@@ -19,7 +19,7 @@ import pytest
 
 from pipeline import resources
 from pipeline.errors import ConfigError
-from pipeline.robot import load_robot
+from pipeline.geometry.robot import load_robot
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "recordings" / "lab_session_demo.mcap"

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from led_scenes import led_projection
 
-from pipeline.detect import HINT_WINDOW_SCALE, DetectParams
-from pipeline.geometry import invert_transform
-from pipeline.kinematics import tool2world
+from pipeline.geometry.kinematics import tool2world
+from pipeline.geometry.transforms import invert_transform
 from pipeline.params import CameraParams, Pose
-from pipeline.projection import LedProjection, camera_optical2world, optical2world_from_pose
 from pipeline.records import CameraModel, TransformEdge
 from pipeline.simulate.motion import ArmErrors
 from pipeline.simulate.session import SimConfig, plan_session
+from pipeline.vision.detect import HINT_WINDOW_SCALE, DetectParams
+from pipeline.vision.projection import LedProjection, camera_optical2world, optical2world_from_pose
 
 
 def _pixel_errors(plan) -> np.ndarray:

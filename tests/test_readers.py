@@ -26,7 +26,9 @@ from recording_writers import (
 )
 
 from pipeline.errors import DecodeError, RecordingError
-from pipeline.messages import (
+from pipeline.readers import RecordingReader, find_recordings, open_recording, recording_name
+from pipeline.readers._base import ordered_by_log_time
+from pipeline.readers.messages import (
     camera_model,
     header_stamp_ns,
     image_to_array,
@@ -34,14 +36,12 @@ from pipeline.messages import (
     point_xyz,
     tf_edges,
 )
-from pipeline.readers import RecordingReader, find_recordings, open_recording, recording_name
-from pipeline.readers._base import ordered_by_log_time
 
 MCAP_FORMATS = ("mcap-ros2", "mcap-ros1", "rosbag2-mcap")
 
 
 def _content(msgtype: str, msg: Any) -> Any:
-    """What a message carries, through pipeline.messages (so ROS 1 / ROS 2 differences vanish)."""
+    """What a message carries, through pipeline.readers.messages (so ROS 1 / ROS 2 differences vanish)."""
     if msgtype == "sensor_msgs/msg/JointState":
         return joint_positions(msg, MESSAGE_JOINT_ORDER).tolist()
     if msgtype == "sensor_msgs/msg/Image":
@@ -1022,7 +1022,7 @@ def test_a_zero_filled_tail_is_named_and_costs_about_nothing(tmp_path: Path, sam
     reader kept a chunk completed by zeros), and the problem says where the zeros start."""
     import time
 
-    from pipeline.inspect import inspect_recording
+    from pipeline.commands.inspect import inspect_recording
 
     data = sample_recordings[fmt].read_bytes()
     prefix = data[: int(len(data) * 0.7)]

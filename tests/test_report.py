@@ -22,7 +22,9 @@ import pytest
 import yaml
 
 from pipeline.errors import ConfigError
-from pipeline.kinematics import forward_pose
+from pipeline.geometry.kinematics import forward_pose
+from pipeline.geometry.robot import load_robot
+from pipeline.io.tables import STATUSES, load_schema
 from pipeline.records import FrameEvidence
 from pipeline.report import (
     CONTACT_SHEET_PER_STATUS,
@@ -35,8 +37,6 @@ from pipeline.report import (
     world_to_pixels,
     write_report,
 )
-from pipeline.robot import load_robot
-from pipeline.schema import STATUSES, load_schema
 
 ROOT = Path(__file__).resolve().parent.parent
 TRAJECTORY_BASE = 2**62 + 12345
@@ -605,7 +605,7 @@ def _dots(root: ElementTree.Element, colour: str) -> int:
 
 
 def test_charts_are_self_contained_svg_that_carry_the_data(dataset, full_page) -> None:
-    from pipeline.figures import MAX_POINTS, REJECTED_COLOUR, STATUS_COLOURS
+    from pipeline.report.figures import MAX_POINTS, REJECTED_COLOUR, STATUS_COLOURS
 
     samples, _, _ = dataset
     charts = _charts(full_page)
@@ -656,7 +656,7 @@ def test_charts_stay_valid_svg_on_degenerate_data() -> None:
 
 
 def test_scatter_points_beyond_the_cap_are_an_even_deterministic_selection() -> None:
-    from pipeline.figures import MAX_POINTS, STATUS_COLOURS, workspace_svg
+    from pipeline.report.figures import MAX_POINTS, STATUS_COLOURS, workspace_svg
 
     rng = np.random.default_rng(3)
     n = MAX_POINTS * 3 + 7
@@ -671,7 +671,7 @@ def test_scatter_points_beyond_the_cap_are_an_even_deterministic_selection() -> 
 
 
 def test_ticks_are_round_numbers_inside_the_limits() -> None:
-    from pipeline.svg import nice_ticks, tick_labels
+    from pipeline.report.svg import nice_ticks, tick_labels
 
     for lo, hi in ((0.0, 112.0), (-0.61, 0.58), (3.2e-3, 4.1e-3), (-50.0, 50.0), (0.0, 1.0)):
         ticks = nice_ticks(lo, hi)
@@ -773,8 +773,8 @@ def test_contact_sheet_tiles_show_detection_fk_projection_and_depth(dataset, ful
 
 
 def test_world_to_pixels_inverts_the_depth_deprojection() -> None:
-    from pipeline.depth import optical_from_pixels
     from pipeline.records import CameraModel
+    from pipeline.vision.depth import optical_from_pixels
 
     camera = dict(CAMERA, D=[0.08, -0.05, 0.001, -0.002, 0.01])
     model = CameraModel(640, 480, np.array(camera["K"]), np.array(camera["D"]), "plumb_bob")

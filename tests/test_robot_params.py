@@ -9,8 +9,8 @@ import pytest
 import yaml
 
 from pipeline.errors import ConfigError
+from pipeline.geometry.robot import load_robot
 from pipeline.params import load_params
-from pipeline.robot import load_robot
 
 
 def _robot_dict():

@@ -276,7 +276,7 @@ def test_a_run_that_cannot_write_its_outputs_leaves_the_previous_ones_and_says_s
 
 
 def test_a_batch_is_planned_longest_first_and_a_short_last_wave_gets_the_free_cores(tmp_path):
-    from pipeline.orchestrate import batch_plan
+    from pipeline.run.workers import batch_plan
 
     sizes = {"a.mcap": 300, "b.mcap": 100, "c.mcap": 500, "d.mcap": 100, "e.mcap": 200}
     paths = []
@@ -310,7 +310,7 @@ def test_batch_workers_start_without_the_command_line_and_outputs_do_not_depend_
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     imports = re.findall(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)
-    assert imports.count("pipeline.orchestrate") == 3  # the parent and its two workers
+    assert imports.count("pipeline.run.chain") == 3  # the parent and its two workers
     assert imports.count("typer") == 1  # the parent only
     assert _files(out) == _files(reference_out)
 
@@ -326,7 +326,7 @@ def test_a_small_batch_runs_in_the_commands_own_process_with_the_same_outputs(ba
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     imports = re.findall(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)
-    assert imports.count("pipeline.orchestrate") == 1
+    assert imports.count("pipeline.run.chain") == 1
     assert _files(out) == _files(reference_out)
 
 

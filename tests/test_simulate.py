@@ -66,12 +66,12 @@ from pathlib import Path  # noqa: E402
 
 import pandas as pd  # noqa: E402
 
-from pipeline import messages as rosmsg  # noqa: E402
 from pipeline.errors import ConfigError  # noqa: E402
-from pipeline.geometry import apply_transform  # noqa: E402
-from pipeline.kinematics import forward_pose  # noqa: E402
+from pipeline.geometry.kinematics import forward_pose  # noqa: E402
+from pipeline.geometry.robot import load_robot  # noqa: E402
+from pipeline.geometry.transforms import apply_transform  # noqa: E402
+from pipeline.readers import messages as rosmsg  # noqa: E402
 from pipeline.readers import open_recording  # noqa: E402
-from pipeline.robot import load_robot  # noqa: E402
 from pipeline.simulate import FORMATS, SimConfig, simulate_session, truth_path_for  # noqa: E402
 from pipeline.simulate.session import FrameRenderer, plan_session  # noqa: E402
 

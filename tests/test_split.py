@@ -9,10 +9,11 @@ import pandas as pd
 import pytest
 
 from pipeline.errors import DataError
+from pipeline.geometry.robot import load_robot
+from pipeline.io.tables import read_parquet
+from pipeline.learning.synth import synth_dataset
 from pipeline.params import params_from_dict
-from pipeline.robot import load_robot
-from pipeline.schema import read_parquet
-from pipeline.split import (
+from pipeline.split.trajectories import (
     JOINT_COLUMNS,
     assign_splits,
     assign_trajectories,
@@ -20,7 +21,6 @@ from pipeline.split import (
     stable_hash63,
     write_splits,
 )
-from pipeline.synth import synth_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
 FRAME_NS = 33_333_333
@@ -256,7 +256,7 @@ def test_split_balance_counts_what_a_grouping_of_the_rows_counts(robot, params):
 
 
 def test_split_files_from_the_datasets_table_are_the_bytes_of_converting_each_part(robot, params, tmp_path):
-    from pipeline.schema import to_table
+    from pipeline.io.tables import to_table
 
     rng = np.random.default_rng(14)
     frame = pd.concat([many_trajectory_recording(robot, f"r{i}", 10, rng) for i in range(3)], ignore_index=True)

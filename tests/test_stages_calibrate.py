@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.orchestrate import run_batch
 from pipeline.params import params_from_dict
+from pipeline.run.chain import run_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUE_OFFSET_S = 0.030
@@ -76,8 +76,8 @@ def test_offset_is_found_within_a_millisecond_when_the_arm_does_what_its_encoder
 def test_the_pipeline_adds_no_time_bias_to_the_true_led(clean_arm, clean_arm_run, repo_params):
     """The same fit with the detected, deprojected LED replaced by the simulator's true LED (same frames,
     statuses, /tf_static pose and joints) gives the same offset: detection, depth pairing and stamps add no lag."""
-    from pipeline.calibrate import calibrate, observations_from_samples
-    from pipeline.geometry import apply_transform
+    from pipeline.calibration.fit import calibrate, observations_from_samples
+    from pipeline.geometry.transforms import apply_transform
     from pipeline.simulate.session import plan_session
 
     outcome, _ = clean_arm_run
@@ -108,7 +108,7 @@ def test_the_pipeline_adds_no_time_bias_to_the_true_led(clean_arm, clean_arm_run
 
 
 def test_joints_and_statuses_match_the_truth_with_the_calibrated_offset(clean_arm, clean_arm_run):
-    from pipeline.schema import STATUSES, read_parquet
+    from pipeline.io.tables import STATUSES, read_parquet
 
     outcome, _ = clean_arm_run
     truth = read_parquet(clean_arm.with_suffix(".truth.parquet"))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pipeline.schema import load_schema
+from pipeline.io.tables import load_schema
 from pipeline.stages.gate import gate_stage
 from pipeline.stages.ingest import ingest_stage
 from pipeline.stages.locate import locate_stage

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE
+from pipeline.ingest.evidence import CROP_PX, THUMBNAIL_SCALE
 from pipeline.stages.ingest import ingest_stage
 
 
@@ -28,7 +28,7 @@ def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_p
     """Detection tracks the LED from frame to frame on one thread, in frame order, with its FK hint from the
     joints read before each frame: the frames table (detections, crops, thumbnails, depth windows) is
     byte-identical with one or two decoding threads and run after run."""
-    from pipeline.ingest import ingest_recording
+    from pipeline.ingest.single_pass import ingest_recording
 
     robot, p = repo_params.load_robot(), repo_params
     runs = [
@@ -42,7 +42,7 @@ def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_p
 
 
 def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_session, repo_params):
-    from pipeline.evidence import StoredFrameEvidence, decode_thumbnail, encode_thumbnail, thumbnail_from_image
+    from pipeline.ingest.evidence import StoredFrameEvidence, decode_thumbnail, encode_thumbnail, thumbnail_from_image
     from pipeline.stages.recording import frame_evidence
 
     ing = ingest_stage(small_session, repo_params, repo_params.load_robot())
@@ -51,7 +51,7 @@ def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_sessi
     assert sizes.min() > 0 and sizes.mean() <= raw / 2  # JPEG: measured 837 of the raw 3600 bytes (40x30x3)
     evidence = frame_evidence(ing)
     # frame 0's thumbnail is the recorded frame 0, downscaled, within JPEG's error
-    from pipeline import messages as msgs
+    from pipeline.readers import messages as msgs
     from pipeline.readers import open_recording
 
     with open_recording(small_session) as reader:
@@ -83,8 +83,8 @@ def test_ingest_gives_the_tracker_the_fk_hint(small_session, repo_params, monkey
     read before each frame: near the simulator's LED pixel from the second frame on (measured 19.0 px median, 19.7 at
     most: the simulated arm is off its robot file by a few mm and mrad, as a real one), and used (1 frame on
     this session, one full-frame search fewer), with no detection changed."""
-    import pipeline.ingest as ingest
-    from pipeline.detect import LedTracker
+    import pipeline.ingest.single_pass as ingest
+    from pipeline.vision.detect import LedTracker
 
     trackers: list[LedTracker] = []
     hints: list[tuple[float, float] | None] = []

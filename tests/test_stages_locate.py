@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.orchestrate import process_recording
 from pipeline.params import params_from_dict
+from pipeline.run.recording import process_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 

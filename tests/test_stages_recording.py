@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.evidence import CROP_PX
-from pipeline.orchestrate import process_recording
+from pipeline.ingest.evidence import CROP_PX
+from pipeline.run.recording import process_recording
 
 
 def test_evidence_of_each_frame_is_cut_at_its_detection(small_session, repo_params):

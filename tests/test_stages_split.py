@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from pipeline.orchestrate import process_recording
+from pipeline.run.recording import process_recording
 from pipeline.stages.split import split_stage
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pandas as pd
 
-from pipeline.orchestrate import process_recording
-from pipeline.schema import STATUSES
+from pipeline.io.tables import STATUSES
+from pipeline.run.recording import process_recording
 from pipeline.stages.summarize import stamp_problems, status_counts
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.orchestrate import process_recording
 from pipeline.params import params_from_dict
+from pipeline.run.recording import process_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 

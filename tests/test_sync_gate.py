@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.gate import assign_status, rmse_m
-from pipeline.schema import STATUSES
-from pipeline.sync import interpolate_joints, nearest_joints, order_by_stamp
+from pipeline.gate.checks import assign_status, rmse_m
+from pipeline.io.tables import STATUSES
+from pipeline.sync.stamps import interpolate_joints, nearest_joints, order_by_stamp
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS  # realistic epoch stamps: precision must survive int64 -> float

@@ -6,7 +6,7 @@ import io
 
 from rich.console import Console
 
-from pipeline.schema import STATUSES
+from pipeline.io.tables import STATUSES
 from pipeline.textsafe import safe_text
 
 
@@ -22,7 +22,7 @@ def _summary(name: str, problem: str, error: str) -> dict:
 
 
 def test_names_and_problems_with_markup_and_escapes_print_inert():
-    from pipeline.terminal import summary_table
+    from pipeline.run.terminal import summary_table
 
     name = "rec[/]\x1b[31m"
     problem = "joint [bold]j[/] on topic /x\x1b]0;pwned\x07"

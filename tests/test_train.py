@@ -12,15 +12,15 @@ import pytest
 import torch
 
 from pipeline.errors import ConfigError, DataError
-from pipeline.export import SEED_CSV_COLUMNS, run_onnx
-from pipeline.kinematics import forward_pose
-from pipeline.models import FkNet, NetConfig, n_parameters, safe_scale
+from pipeline.geometry.kinematics import forward_pose
+from pipeline.geometry.robot import load_robot
+from pipeline.io.tables import read_parquet
+from pipeline.learning.models import FkNet, NetConfig, n_parameters, safe_scale
+from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, run_onnx
+from pipeline.learning.synth import synth_dataset, write_synth_splits
+from pipeline.learning.train import LabelledRows, TrainConfig, build_fk, train_models
 from pipeline.params import params_from_dict
-from pipeline.robot import load_robot
-from pipeline.schema import read_parquet
-from pipeline.split import write_splits
-from pipeline.synth import synth_dataset, write_synth_splits
-from pipeline.train import LabelledRows, TrainConfig, build_fk, train_models
+from pipeline.split.trajectories import write_splits
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = {
@@ -249,7 +249,7 @@ def no_training(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("training started before the inputs were found bad")
 
-    monkeypatch.setattr("pipeline.train.train_fk", refuse)
+    monkeypatch.setattr("pipeline.learning.train.train_fk", refuse)
 
 
 def test_splits_without_depth_columns_train_and_write_the_seeds_csv_with_them_empty(rows, tmp_path):
@@ -286,7 +286,7 @@ def test_the_seeds_csv_files_are_training_input(rows, tmp_path):
 
 
 def test_one_collector_csv_is_split_in_blocks_of_consecutive_rows(robot, tmp_path):
-    from pipeline.train_inputs import CSV_BLOCK_ROWS, load_training_inputs, read_split_file
+    from pipeline.learning.inputs import CSV_BLOCK_ROWS, load_training_inputs, read_split_file
 
     frame = synth_dataset(robot, 1500, np.random.default_rng(6))
     path = tmp_path / "left_arm_20251116.csv"

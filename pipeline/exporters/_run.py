@@ -19,7 +19,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from pipeline.errors import DataError, PipelineError, RecordingError
-from pipeline.geometry import FloatArray, optical2link_transform, transform_from_xyz_rpy
+from pipeline.geometry.transforms import FloatArray, optical2link_transform, transform_from_xyz_rpy
 from pipeline.params import TopicsParams
 
 SAMPLES_FILE = "samples.parquet"
@@ -171,7 +171,7 @@ def iter_frames(rec: RunRecording, topics: TopicsParams, rows: Sequence[int] | N
     Reads the recording once; frames arrive in log-time order and are re-ordered by frame index with a small
     buffer (images arrive in stamp order up to the recorder's latency jitter).
     """
-    from pipeline import messages as msgs
+    from pipeline.readers import messages as msgs
     from pipeline.readers import open_recording
 
     table = rec.rows
@@ -219,7 +219,7 @@ def iter_frames(rec: RunRecording, topics: TopicsParams, rows: Sequence[int] | N
 def camera_from_recording(rec: RunRecording, topics: TopicsParams, summary: Mapping[str, Any]) -> Camera:
     """The camera of a recording whose summary entry has none: its CameraInfo, and /tf_static (else the params'
     ``camera.world_to_camera_link``) for the optical frame's pose in the world."""
-    from pipeline import messages as msgs
+    from pipeline.readers import messages as msgs
     from pipeline.readers import open_recording
 
     params = (summary.get("params") or {}).get("camera") or {}

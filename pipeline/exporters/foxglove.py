@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.atomic import atomic_path
 from pipeline.exporters._run import (
     JOINT_COLUMNS,
     LED_COLUMNS,
@@ -43,8 +42,9 @@ from pipeline.exporters._run import (
     iter_frames,
     load_run,
 )
-from pipeline.geometry import FloatArray
-from pipeline.robot import Robot
+from pipeline.geometry.robot import Robot
+from pipeline.geometry.transforms import FloatArray
+from pipeline.io.atomic import atomic_path
 
 STATUSES = ("led_not_found", "depth_invalid", "no_joint_state", "x_out_of_range", "rmse_above_gate", "accepted")
 WORLD_FRAME = "world"
@@ -330,7 +330,7 @@ def _link_transforms(robot: Robot | None, rows: pd.DataFrame) -> FloatArray | No
     """[N, 7, 4, 4]: link_1 in base, link_i in link_(i-1), led_fk in link_6 (NaN rows without joints)."""
     if robot is None:
         return None
-    from pipeline.kinematics import link_transforms
+    from pipeline.geometry.kinematics import link_transforms
 
     q = rows[list(JOINT_COLUMNS)].to_numpy(np.float64)
     links = link_transforms(robot.dh_table(), q)

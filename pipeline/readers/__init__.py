@@ -7,6 +7,19 @@ directories (sqlite3 or MCAP storage, one or more files).
 """
 
 from pipeline.readers._base import RecordingReader
-from pipeline.readers._open import find_recordings, open_recording, recording_name, recording_size
+from pipeline.readers._open import (
+    check_unique_names,
+    find_recordings,
+    open_recording,
+    recording_name,
+    recording_size,
+)
 
-__all__ = ["RecordingReader", "find_recordings", "open_recording", "recording_name", "recording_size"]
+__all__ = [
+    "RecordingReader",
+    "check_unique_names",
+    "find_recordings",
+    "open_recording",
+    "recording_name",
+    "recording_size",
+]

@@ -6,7 +6,7 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from pipeline.errors import PipelineError, RecordingError
+from pipeline.errors import ConfigError, PipelineError, RecordingError
 from pipeline.readers._base import METADATA, Damage, Recording, RecordingReader
 
 # Each format's reader is imported when a recording needs it: listing recordings (the parent of a batch) and
@@ -196,3 +196,15 @@ def recording_name(path: str | Path) -> str:
     if path.is_dir():
         return path.name
     return path.stem
+
+
+def check_unique_names(paths: Sequence[Path]) -> None:
+    """Outputs name recordings by stem: two recordings with one stem cannot share a batch."""
+    seen: dict[str, Path] = {}
+    for p in paths:
+        name = recording_name(p)
+        if name in seen:
+            raise ConfigError(
+                f"recordings {seen[name]} and {p} share the name {name!r}; outputs name recordings by stem"
+            )
+        seen[name] = p

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.schema import STATUSES
+from pipeline.io.tables import STATUSES
 
 NOT_AVAILABLE = "not available"
 NA = "n/a"

@@ -17,12 +17,12 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
-from pipeline.figures import crop_png, depth_window_png, rgb_from_crop, thumbnail_png
+from pipeline.io.tables import STATUSES
 from pipeline.records import FrameEvidence
 from pipeline.report.common import Block, Figure, column, figure_from_png, get, h3, na, num, p, status_class
 from pipeline.report.context import Context
+from pipeline.report.figures import crop_png, depth_window_png, rgb_from_crop, thumbnail_png
 from pipeline.report.sections import section
-from pipeline.schema import STATUSES
 
 CONTACT_SHEET_PER_STATUS = 14  # tiles per status; frames beyond this are left out (a seeded, spread choice)
 

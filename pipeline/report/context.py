@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.io.tables import STATUSES
 from pipeline.report.common import Figure, column, figure_from_png, get, num, text_column
 from pipeline.report.qa import QaParams, Reason
-from pipeline.schema import STATUSES
 
 JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
 RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)

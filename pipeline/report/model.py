@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.figures import calibration_residuals_svg, offset_curves_svg
+from pipeline.io.tables import SPLITS
 from pipeline.report.common import (
     NA,
     Block,
@@ -29,8 +29,8 @@ from pipeline.report.common import (
     tbl,
 )
 from pipeline.report.context import Context
+from pipeline.report.figures import calibration_residuals_svg, offset_curves_svg
 from pipeline.report.sections import section
-from pipeline.schema import SPLITS
 
 IMAGE_TYPES = {".png": "image/png", ".svg": "image/svg+xml", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 STAT_KEYS = ("median", "p95", "mean", "max")

@@ -23,11 +23,11 @@ import markupsafe
 import numpy as np
 import pandas as pd
 
-from pipeline.atomic import write_text_atomic
-from pipeline.figures import NO_SPLIT_COLOUR, SPLIT_COLOURS, STATUS_COLOURS, UNKNOWN_STATUS_COLOUR
+from pipeline.io.atomic import write_text_atomic
 from pipeline.report import contact, model, sections
 from pipeline.report.common import NOT_AVAILABLE, Block, Section, fmt, get, num, pct, plural
 from pipeline.report.context import Context, build_context
+from pipeline.report.figures import NO_SPLIT_COLOUR, SPLIT_COLOURS, STATUS_COLOURS, UNKNOWN_STATUS_COLOUR
 from pipeline.report.qa import QaParams, Reason
 
 _CSS_BASE = """

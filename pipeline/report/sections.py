@@ -11,17 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.figures import STATUS_COLOURS as _STATUS_COLOURS
-from pipeline.figures import (
-    joint_histograms_svg,
-    latency_histograms_svg,
-    residuals_svg,
-    rmse_histogram_svg,
-    status_bars_svg,
-    timeline_svg,
-    value_histogram_svg,
-    workspace_svg,
-)
+from pipeline.io.tables import SPLITS
 from pipeline.report.common import (
     NA,
     Block,
@@ -47,8 +37,18 @@ from pipeline.report.common import (
     tbl,
 )
 from pipeline.report.context import JOINTS, RESIDUAL_STATUSES, Context
+from pipeline.report.figures import STATUS_COLOURS as _STATUS_COLOURS
+from pipeline.report.figures import (
+    joint_histograms_svg,
+    latency_histograms_svg,
+    residuals_svg,
+    rmse_histogram_svg,
+    status_bars_svg,
+    timeline_svg,
+    value_histogram_svg,
+    workspace_svg,
+)
 from pipeline.report.qa import Reason
-from pipeline.schema import SPLITS
 
 # (id, heading) in page order; "calibration" appears only when a calibration is given.
 SECTIONS: tuple[tuple[str, str], ...] = (

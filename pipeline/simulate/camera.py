@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pipeline.geometry import (
+from pipeline.geometry.transforms import (
     FloatArray,
     invert_transform,
     optical2link_transform,

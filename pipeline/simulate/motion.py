@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.geometry import FloatArray, transform_from_xyz_rpy
-from pipeline.kinematics import link_transforms, tool2world
-from pipeline.robot import JointSpec, Robot
+from pipeline.geometry.kinematics import link_transforms, tool2world
+from pipeline.geometry.robot import JointSpec, Robot
+from pipeline.geometry.transforms import FloatArray, transform_from_xyz_rpy
 from pipeline.simulate.camera import SimCamera
 
 SEGMENT_KINDS = ("dwell", "move")

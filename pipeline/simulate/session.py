@@ -22,11 +22,11 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from pipeline.errors import ConfigError
-from pipeline.geometry import OPTICAL2LINK_ROTATION, FloatArray, apply_transform
-from pipeline.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.robot import Robot, load_robot
+from pipeline.geometry.transforms import OPTICAL2LINK_ROTATION, FloatArray, apply_transform
+from pipeline.io.tables import write_parquet
 from pipeline.params import Params, load_params
-from pipeline.robot import Robot, load_robot
-from pipeline.schema import write_parquet
 from pipeline.simulate.camera import SimCamera, d435_camera
 from pipeline.simulate.effects import (
     BLUR_SAMPLES,
@@ -830,8 +830,8 @@ def _calibration_truth(
     time (what a pipeline that applies the offset finds). ``dh_led_world_*`` is the physical arm's DH
     (no sag, no servo wiggle) at those joints: the best a DH calibration can predict.
     """
-    from pipeline.geometry import rpy_from_matrix, transform_from_xyz_rpy
-    from pipeline.kinematics import tool2world
+    from pipeline.geometry.kinematics import tool2world
+    from pipeline.geometry.transforms import rpy_from_matrix, transform_from_xyz_rpy
 
     offset_ns = round(config.camera_time_offset_s * 1e9)
     error = transform_from_xyz_rpy(np.asarray(config.tf_static_error_xyz), np.asarray(config.tf_static_error_rpy))

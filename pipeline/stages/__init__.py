@@ -1,6 +1,6 @@
 """The pipeline's stages, one module per DVC stage, each a plain function of its inputs and its own params
 section: ingest -> sync -> locate -> gate (per recording) -> split (the batch); train, evaluate and report live
-in pipeline.train, pipeline.evaluate and pipeline.report. pipeline.orchestrate chains them.
+in pipeline.learning.train, pipeline.learning.evaluate and pipeline.report. pipeline.run.chain chains them.
 
 Names are re-exported lazily, so importing one stage's module runs only that stage's code (dvc.yaml's deps
 are each stage's import closure).

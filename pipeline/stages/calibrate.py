@@ -1,5 +1,5 @@
 """Stage ``calibrate`` (between locate and gate): extrinsics, camera time offsets and the arm's DH fitted to
-the recordings' LED observations (pipeline.calibrate), then applied where params ask.
+the recordings' LED observations (pipeline.calibration.fit), then applied where params ask.
 
 ``camera.source: calibrated``, ``sync.camera_time_offset_s: calibrated`` and ``gate.model: calibrated``
 choose what the gate uses. A time offset and extrinsics correct the measurement; the calibrated model changes
@@ -15,19 +15,19 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
-from pipeline.gate import assign_status, rmse_m
-from pipeline.geometry import apply_transform
-from pipeline.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.gate.checks import assign_status, rmse_m
+from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.robot import Robot
+from pipeline.geometry.transforms import apply_transform
 from pipeline.params import Params, first_pass_params, wants_calibration  # noqa: F401 (re-exported)
 from pipeline.records import RecordingResult
-from pipeline.robot import Robot
 from pipeline.stages.locate import CAMERA_COLUMNS
 from pipeline.stages.sync import JOINT_COLUMNS, interpolate
 
 
 def calibrate_stage(results: Sequence[RecordingResult], params: Params, robot: Robot):
-    """Fit a calibration to the usable frames of ``results`` (-> pipeline.calibrate.Calibration)."""
-    from pipeline.calibrate import CalibrateParams, calibrate, observations_from_samples
+    """Fit a calibration to the usable frames of ``results`` (-> pipeline.calibration.fit.Calibration)."""
+    from pipeline.calibration.fit import CalibrateParams, calibrate, observations_from_samples
 
     ok = [r for r in results if isinstance(r, RecordingResult) and r.joints is not None]
     if not ok:
@@ -92,7 +92,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         "camera_time_offset_s": offset_s,
         "gate_model": params.gate.model,
     }
-    from pipeline.schema import STATUSES
+    from pipeline.io.tables import STATUSES
     from pipeline.stats import stats_mm
 
     summary["counts"] = {s: int((samples["status"] == s).sum()) for s in STATUSES}

@@ -9,14 +9,14 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
-from pipeline.gate import assign_status, rmse_m
-from pipeline.geometry import apply_transform
-from pipeline.kinematics import POSE_COLUMNS, forward_pose
-from pipeline.messages import TransformTree
+from pipeline.gate.checks import assign_status, rmse_m
+from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.robot import Robot
+from pipeline.geometry.transforms import apply_transform
+from pipeline.io.tables import load_schema
 from pipeline.params import GateParams
+from pipeline.readers.messages import TransformTree
 from pipeline.records import IngestResult, LocateResult, SyncResult
-from pipeline.robot import Robot
-from pipeline.schema import load_schema
 from pipeline.stages.locate import CAMERA_COLUMNS
 from pipeline.stages.sync import JOINT_COLUMNS
 

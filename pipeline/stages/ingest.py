@@ -1,15 +1,15 @@
 """Stage ``ingest``: read a recording once, decoding each image once; LED detection runs here, on the
-decoded frame, so no later stage needs the images again (pipeline.ingest holds the reading engine)."""
+decoded frame, so no later stage needs the images again (pipeline.ingest.single_pass holds the reading engine)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
 
-from pipeline.ingest import ingest_recording
+from pipeline.geometry.robot import Robot
+from pipeline.ingest.single_pass import ingest_recording
 from pipeline.params import Params
 from pipeline.records import IngestResult
-from pipeline.robot import Robot
 
 
 def ingest_stage(

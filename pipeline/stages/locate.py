@@ -12,13 +12,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.depth import DepthParams, depths_from_windows, optical_from_pixels
-from pipeline.detect import DetectParams, cross_frame_checks
-from pipeline.evidence import WINDOW_HALF_PX, window_array
-from pipeline.geometry import apply_transform
+from pipeline.geometry.transforms import apply_transform
+from pipeline.ingest.evidence import WINDOW_HALF_PX, window_array
 from pipeline.params import CameraParams, Pose
-from pipeline.projection import camera_optical2world
 from pipeline.records import IngestResult, LocateResult
+from pipeline.vision.depth import DepthParams, depths_from_windows, optical_from_pixels
+from pipeline.vision.detect import DetectParams, cross_frame_checks
+from pipeline.vision.projection import camera_optical2world
 
 CAMERA_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
 OPTICAL_COLUMNS = ("led_optical_x", "led_optical_y", "led_optical_z")

@@ -1,19 +1,19 @@
 """One ingested recording through sync -> locate -> gate, in memory (what ``armpipe run`` and its workers
-call after ingest), and the result the DVC stages rebuild from their hand-offs on disk (pipeline.store)."""
+call after ingest), and the result the DVC stages rebuild from their hand-offs on disk (pipeline.io.store)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from pipeline.evidence import CROP_PX, THUMBNAIL_SCALE, StoredFrameEvidence, crop_origin, window_array
+from pipeline.geometry.robot import Robot
+from pipeline.ingest.evidence import CROP_PX, THUMBNAIL_SCALE, StoredFrameEvidence, crop_origin, window_array
 from pipeline.params import Params, Pose
 from pipeline.records import FrameEvidence, IngestResult, JointSamples, LocateResult, RecordingResult, SyncResult
-from pipeline.robot import Robot
 from pipeline.stages.gate import gate_stage
 from pipeline.stages.locate import OPTICAL_COLUMNS, locate_stage
 from pipeline.stages.summarize import recording_summary
 from pipeline.stages.sync import sync_stage
-from pipeline.sync import order_by_stamp
+from pipeline.sync.stamps import order_by_stamp
 
 
 def finish_recording(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 
 from pipeline.params import SplitParams
-from pipeline.split import assign_splits, assign_trajectories
+from pipeline.split.trajectories import assign_splits, assign_trajectories
 
 
 def split_stage(samples: pd.DataFrame, params: SplitParams) -> pd.DataFrame:

@@ -7,10 +7,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.io.store import camera_to_json
+from pipeline.io.tables import STATUSES
 from pipeline.records import IngestResult, LocateResult
-from pipeline.schema import STATUSES
 from pipeline.stats import stats_mm
-from pipeline.store import camera_to_json
 
 
 def status_counts(status: pd.Series) -> dict[str, int]:

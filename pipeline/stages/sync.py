@@ -7,7 +7,7 @@ import pandas as pd
 
 from pipeline.params import SyncParams
 from pipeline.records import IngestResult, SyncResult
-from pipeline.sync import interpolate_joints, order_by_stamp, stamp_gaps
+from pipeline.sync.stamps import interpolate_joints, order_by_stamp, stamp_gaps
 
 JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
 

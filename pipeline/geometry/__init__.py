@@ -1,0 +1,1 @@
+"""Rigid transforms, the arm's description (modified DH) and its forward kinematics."""

@@ -1,0 +1,1 @@
+"""The FK and IK models: synthetic data, training, ONNX export, evaluation."""

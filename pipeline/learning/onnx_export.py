@@ -1,0 +1,202 @@
+"""ONNX export and the files that go beside the models.
+
+- ``fk.onnx`` / ``ik.onnx``: raw values in and out (CONTRACT), normalisation and the sin/cos -> atan2
+  conversion inside the graph, dynamic batch axis, inputs named ``joints`` / ``pose``.
+- ``fk.card.json`` / ``ik.card.json``: what the model takes and gives (names, units), the data it saw
+  (hash, counts), its parameters and its validation figures.
+- ``scaler_params.json``: the seed's StandardScaler file (mean, scale, var, n_samples_seen of the raw
+  joints over the training rows) for the lab's existing training script and C++ node. The ONNX models do
+  not need it; ``scale`` is the blow-up-safe scale (see pipeline.learning.models.safe_scale).
+- ``<split>.csv``: a split's accepted rows with the seed's 15 columns, in the seed's order.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import io
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import pandas as pd
+import torch
+from torch import nn
+
+from pipeline.errors import DataError
+from pipeline.geometry.kinematics import POSE_COLUMNS
+from pipeline.io.atomic import write_bytes_atomic, write_json_atomic, write_text_atomic
+from pipeline.split.trajectories import JOINT_COLUMNS
+
+ONNX_OPSET = 17
+SEED_CSV_COLUMNS = (*JOINT_COLUMNS, *POSE_COLUMNS, "depth_3D_x", "depth_3D_y", "depth_3D_z")
+POSE_FIELDS = ("x", "y", "z", "roll", "pitch", "yaw")
+POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+MODEL_IO = {
+    "fk": {"input": "joints", "output": "pose"},
+    "ik": {"input": "pose", "output": "joints"},
+}
+
+
+class Float64Inside(nn.Module):
+    """float32 [N, 6] in and out, float64 in between: the graph the ONNX files hold.
+
+    A float32 graph of a 256x4 network differs from torch's float32 by up to ~2e-5 (different
+    accumulation order in the matrix products, approximated sigmoids); computed in float64 both
+    agree to the final rounding, and a C++ node still feeds and reads float32.
+    """
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.inner = copy.deepcopy(module).to("cpu").double().eval()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.inner(x.to(torch.float64)).to(torch.float32)
+
+
+def export_onnx(module: nn.Module, path: str | Path, input_name: str, output_name: str) -> Path:
+    """Export ``module`` ([N, 6] -> [N, 6]) to ONNX, float32 at the ends, dynamic batch axis, atomically.
+
+    The graph computes in float64 inside (Float64Inside). Uses the TorchScript-based exporter
+    (``dynamo=False``): it runs offline and writes the same bytes for the same weights.
+    """
+    wrapped = Float64Inside(module)
+    example = torch.zeros(2, 6, dtype=torch.float32)
+    buffer = io.BytesIO()
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter's notice
+        torch.onnx.export(
+            wrapped,
+            (example,),
+            buffer,
+            input_names=[input_name],
+            output_names=[output_name],
+            dynamic_axes={input_name: {0: "N"}, output_name: {0: "N"}},
+            opset_version=ONNX_OPSET,
+            do_constant_folding=True,
+            dynamo=False,
+        )
+    model = onnx.load_from_string(buffer.getvalue())
+    onnx.checker.check_model(model)
+    return write_bytes_atomic(path, buffer.getvalue())
+
+
+def onnx_session(path: str | Path):
+    """An onnxruntime CPU session with one thread (deterministic, what a small C++ node would run)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+
+
+def run_onnx(path_or_session: Any, values: np.ndarray) -> np.ndarray:
+    """Run a [N, 6] -> [N, 6] model on float64 or float32 input; returns float64."""
+    session = onnx_session(path_or_session) if isinstance(path_or_session, str | Path) else path_or_session
+    name = session.get_inputs()[0].name
+    x = np.ascontiguousarray(np.asarray(values, dtype=np.float32))
+    if x.ndim != 2 or x.shape[1] != 6:
+        raise DataError(f"model input must have shape [N, 6], got {x.shape}")
+    return session.run(None, {name: x})[0].astype(np.float64)
+
+
+def _max_difference(got: np.ndarray, expected: np.ndarray, kind: str) -> float:
+    if kind == "ik":
+        return float(np.max(np.abs(got - expected)))
+    from pipeline.geometry.transforms import matrix_from_rpy
+
+    position = np.abs(got[:, 0:3] - expected[:, 0:3]).max()
+    rotation = np.abs(matrix_from_rpy(got[:, 3:6]) - matrix_from_rpy(expected[:, 3:6])).max()
+    return float(max(position, rotation))
+
+
+def onnx_torch_max_difference(
+    module: nn.Module, path: str | Path, values: np.ndarray, kind: str, reference: str = "exported"
+) -> float:
+    """Largest absolute difference between the ONNX model and torch on ``values``.
+
+    ``reference``: ``exported`` compares with the torch module the graph was traced from (float64
+    inside, see Float64Inside); ``float32`` with the trained module run in plain float32, which adds
+    torch's own float32 rounding. IK: over the joints (rad). FK: over the position (m) and the
+    rotation-matrix entries of roll, pitch, yaw; the angles are compared through their rotation because
+    near pitch = +-90 deg (and at yaw = +-pi) float32 rounding of one rotation moves roll and yaw far.
+    """
+    if len(values) == 0:
+        return 0.0
+    torch_module = Float64Inside(module) if reference == "exported" else module.to("cpu").eval()
+    x = torch.as_tensor(np.asarray(values, dtype=np.float32))
+    with torch.no_grad():
+        expected = torch_module(x).numpy().astype(np.float64)
+    return _max_difference(run_onnx(path, values), expected, kind)
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def array_sha256(*arrays: np.ndarray) -> str:
+    """Hash of arrays' float64 bytes (the data a model was fitted on, independent of file encoding)."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def io_description(kind: str, joint_names: tuple[str, ...]) -> dict[str, Any]:
+    pose = {
+        "fields": list(POSE_FIELDS),
+        "units": list(POSE_UNITS),
+        "frame": "world",
+        "orientation": "R = Rz(yaw) Ry(pitch) Rx(roll)",
+    }
+    joints = {"fields": list(joint_names), "units": ["rad"] * len(joint_names), "order": "chain"}
+    names = MODEL_IO[kind]
+    described = {"joints": joints, "pose": pose}
+    return {
+        "inputs": [{"name": names["input"], "dtype": "float32", "shape": ["N", 6], **described[names["input"]]}],
+        "outputs": [{"name": names["output"], "dtype": "float32", "shape": ["N", 6], **described[names["output"]]}],
+    }
+
+
+def write_model_card(path: str | Path, card: dict[str, Any]) -> Path:
+    return write_json_atomic(path, card)
+
+
+def scaler_params(joints: np.ndarray, floor: float) -> dict[str, Any]:
+    """The seed's scaler_params.json content for raw joints [N, 6] (population variance, as sklearn)."""
+    from pipeline.learning.models import safe_scale
+
+    joints = np.asarray(joints, dtype=np.float64)
+    if len(joints) == 0:
+        raise DataError("cannot fit a scaler on zero training rows")
+    var = joints.var(axis=0)
+    return {
+        "mean": joints.mean(axis=0).tolist(),
+        "scale": safe_scale(np.sqrt(var), floor).tolist(),
+        "var": var.tolist(),
+        "n_samples_seen": len(joints),
+    }
+
+
+def write_scaler_params(path: str | Path, joints: np.ndarray, floor: float) -> Path:
+    return write_json_atomic(path, scaler_params(joints, floor))
+
+
+def write_seed_csv(frame: pd.DataFrame, path: str | Path) -> Path:
+    """Accepted rows with the seed's 15 columns in its order (header included), atomically."""
+    missing = [c for c in SEED_CSV_COLUMNS if c not in frame.columns]
+    if missing:
+        raise DataError(f"cannot write {path}: rows lack columns {missing}")
+    rows = frame[frame["status"] == "accepted"] if "status" in frame.columns else frame
+    text = rows[list(SEED_CSV_COLUMNS)].to_csv(index=False, float_format="%.9g", lineterminator="\n")
+    return write_text_atomic(path, text)

@@ -1,0 +1,41 @@
+"""The qa/ folder: summary.json and report.html, from the batch's samples, summary and frame evidence."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from pipeline.io.atomic import write_json_atomic
+from pipeline.params import Params
+from pipeline.records import FrameEvidence
+
+
+def write_qa(
+    qa_dir: Path,
+    samples: pd.DataFrame,
+    summary: Mapping[str, Any],
+    evidence: Mapping[tuple[str, int], FrameEvidence],
+    params: Params,
+    metrics: dict | None,
+    figures: Sequence[Path],
+    calibration_dir: Path | None = None,
+) -> None:
+    from pipeline.report import select_contact_sheet_frames, write_report
+
+    """qa/summary.json, then qa/report.html with the contact sheet's frames' evidence (each written atomically)."""
+    write_json_atomic(qa_dir / "summary.json", summary)
+    wanted = select_contact_sheet_frames(samples) if len(samples) else []
+    shown = {k: evidence[k] for k in wanted if k in evidence}
+    kwargs: dict[str, Any] = {}
+    if params.qa is not None and not isinstance(params.qa, dict):
+        kwargs["qa"] = params.qa
+    cal_file = calibration_dir / "calibration.json" if calibration_dir is not None else None
+    if cal_file is not None and cal_file.is_file():
+        calibration = json.loads(cal_file.read_text(encoding="utf-8"))
+        if calibration.get("world_to_camera_link"):
+            kwargs["calibration"] = calibration
+    write_report(qa_dir / "report.html", samples, summary, shown, metrics, figures, **kwargs)

@@ -1,0 +1,146 @@
+"""What `armpipe run` shows on the terminal: progress per recording and per stage, then a summary table."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from pipeline import logs
+from pipeline.io.tables import STATUSES
+from pipeline.params import Params
+from pipeline.records import Failure, RecordingResult
+from pipeline.run.chain import BatchOutcome, run_batch
+from pipeline.textsafe import safe_cell, safe_markup, safe_text
+
+_SHORT = {
+    "led_not_found": "no LED",
+    "depth_invalid": "no depth",
+    "no_joint_state": "no joints",
+    "x_out_of_range": "x range",
+    "rmse_above_gate": "RMSE",
+}
+
+
+class _NoBar:
+    """The little of a tqdm bar that run_with_progress uses, doing nothing: without bars (``--no-progress``,
+    ``-q``) tqdm is not imported at all (~20 ms of start-up, most of it importlib.metadata finding its version)."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def set_postfix_str(self, s: str = "") -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def run_with_progress(
+    paths: Sequence[Path],
+    params: Params,
+    out_dir: Path,
+    *,
+    skip_train: bool = False,
+    cluster: str | None = None,
+    tls=None,
+    show_progress: bool = True,
+) -> int:
+    from pipeline.io.outdir import check_out_dir
+    from pipeline.readers import check_unique_names
+
+    # before any progress bar: a refused batch prints one line only
+    check_unique_names(paths)
+    check_out_dir(out_dir, paths)
+    params.load_robot()
+    stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
+    if show_progress:
+        from tqdm import tqdm
+
+        rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", file=sys.stderr, leave=True)
+        stage_bar = tqdm(total=len(stages), desc="stages", unit="stage", file=sys.stderr, leave=True)
+        write = tqdm.write  # a line above the bars, which are drawn again below it
+    else:
+        rec_bar = stage_bar = _NoBar()
+        write = print
+    started: list[str] = []
+
+    def on_recording(result: RecordingResult | Failure) -> None:
+        rec_bar.set_postfix_str(safe_text(result.recording)[:30])
+        rec_bar.update(1)
+        if isinstance(result, Failure):
+            write(f"armpipe: skipped {safe_text(result.error)}", file=sys.stderr)
+
+    def on_stage(name: str) -> None:
+        if started:
+            stage_bar.update(1)
+        started.append(name)
+        stage_bar.set_postfix_str(name)
+
+    outcome = run_batch(
+        paths,
+        params,
+        out_dir,
+        skip_train=skip_train,
+        cluster=cluster,
+        tls=tls,
+        on_recording=on_recording,
+        on_stage=on_stage,
+    )
+    stage_bar.update(1)
+    rec_bar.close()
+    stage_bar.close()
+    print_summary(outcome, out_dir)
+    return outcome.exit_code
+
+
+def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
+    """The run's summary table on stdout (nothing under ``-q``). Recording names, errors and problems come from
+    the recordings, so they are printed as inert text (no markup, control characters made visible)."""
+    if logs.is_quiet():
+        return
+    console = Console(file=sys.stdout, width=140, emoji=False)  # a path's ":smile:" is text, not an emoji
+    console.print(summary_table(outcome.summary))
+    outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
+    if (out_dir / "metrics.json").exists() and outcome.summary.get("metrics") is not None:
+        outputs += ["models/ (fk.onnx, ik.onnx)", "metrics.json"]
+    console.print(f"outputs in {safe_markup(out_dir)}: " + ", ".join(outputs))
+
+
+def summary_table(summary: dict) -> Table:
+    """qa/summary.json's ``recordings`` and ``totals`` as a rich table; every recording-derived cell is a
+    :func:`~pipeline.textsafe.safe_cell`."""
+    table = Table(title="armpipe run", show_lines=False)
+    table.add_column("recording")
+    table.add_column("frames", justify="right")
+    table.add_column("accepted", justify="right")
+    for s in STATUSES[:-1]:
+        table.add_column(_SHORT[s], justify="right")
+    table.add_column("problems")
+    for name, rec in summary["recordings"].items():
+        counts = rec.get("counts", {})
+        if not rec.get("ok", False):
+            failed = safe_cell(f"FAILED: {rec.get('error')}")
+            table.add_row(safe_cell(name), "-", "-", *["-"] * (len(STATUSES) - 1), failed)
+            continue
+        problems = rec.get("problems", [])
+        table.add_row(
+            safe_cell(name),
+            str(rec["frames"]),
+            str(counts.get("accepted", 0)),
+            *[str(counts.get(s, 0)) for s in STATUSES[:-1]],
+            safe_cell("; ".join(map(str, problems)), max_len=80) if problems else "",
+        )
+    totals = summary["totals"]
+    table.add_row(
+        "total",
+        str(totals["frames"]),
+        str(totals["counts"]["accepted"]),
+        *[str(totals["counts"][s]) for s in STATUSES[:-1]],
+        f"{totals['failed']} failed" if totals["failed"] else "",
+        style="bold",
+    )
+    return table

@@ -1,0 +1,208 @@
+"""What a cluster worker sends back: plain data (JSON and Arrow IPC bytes), checked on arrival.
+
+Dask hands results back as pickles by default, and unpickling runs whatever a worker chose: a worker that
+returns an object with a malicious ``__reduce__`` would run code in the client. armpipe's workers return
+``bytes`` in this format instead, the client accepts only msgpack-framed data from the cluster (Dask's
+``deserializers=["msgpack"]``), and :func:`decode_result` checks every part before anything uses it: the
+header is JSON, every table is Arrow IPC with the expected schema, and the samples pass the samples schema.
+
+Layout: ``MAGIC``, a 4-byte little-endian header length, the JSON header, then the tables' IPC streams at the
+offsets the header lists.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from pipeline.errors import DataError
+from pipeline.io.tables import frame_from_table, load_schema, to_table
+from pipeline.records import Failure, FrameEvidence, JointSamples, RecordingResult
+
+MAGIC = b"ARMPIPE-RESULT-1\n"
+MAX_HEADER_BYTES = 64 << 20
+
+_EVIDENCE_SCHEMA = pa.schema(
+    [
+        ("frame_index", pa.int64()),
+        ("crop", pa.binary()),
+        ("crop_u0", pa.int64()),
+        ("crop_v0", pa.int64()),
+        ("thumbnail", pa.binary()),
+        ("depth_window", pa.binary()),
+        ("window_u0", pa.int64()),
+        ("window_v0", pa.int64()),
+    ]
+)
+_JOINTS_SCHEMA = pa.schema([("stamp_ns", pa.int64())] + [(f"joint_{i}", pa.float64()) for i in range(1, 7)])
+_OPTICAL_SCHEMA = pa.schema([("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64())])
+
+
+def _ipc(table: pa.Table) -> bytes:
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+def _table(data: bytes, what: str, schema: pa.Schema | None = None) -> pa.Table:
+    try:
+        table = pa.ipc.open_stream(pa.py_buffer(data)).read_all()
+    except (pa.ArrowException, ValueError) as err:
+        raise DataError(f"worker result: {what} is not an Arrow stream ({err})") from None
+    if schema is not None and not table.schema.equals(schema):
+        raise DataError(f"worker result: {what} has schema {table.schema}, expected {schema}")
+    return table
+
+
+def encode_result(result: RecordingResult | Failure) -> bytes:
+    """A worker's result as bytes (see the module docstring)."""
+    if isinstance(result, Failure):
+        header: dict[str, Any] = {"kind": "failure", "recording": result.recording, "path": result.path,
+                                  "error": result.error, "parts": []}  # fmt: skip
+        return _pack(header, [])
+    ev = result.evidence
+    keys = sorted(ev)
+    thumb_shapes = sorted({tuple(e.thumbnail.shape) for e in ev.values() if e.thumbnail is not None})
+    if len(thumb_shapes) > 1:
+        raise DataError("thumbnails of different sizes in one recording")
+    evidence = pa.table(
+        {
+            "frame_index": pa.array(keys, pa.int64()),
+            "crop": pa.array([ev[k].crop.tobytes() for k in keys], pa.binary()),
+            "crop_u0": pa.array([ev[k].crop_origin[0] for k in keys], pa.int64()),
+            "crop_v0": pa.array([ev[k].crop_origin[1] for k in keys], pa.int64()),
+            "thumbnail": pa.array([b"" if ev[k].thumbnail is None else ev[k].thumbnail.tobytes() for k in keys]),
+            "depth_window": pa.array(
+                [
+                    b"" if ev[k].depth_window_m is None else ev[k].depth_window_m.astype(np.float32).tobytes()
+                    for k in keys
+                ]
+            ),
+            "window_u0": pa.array([ev[k].window_origin[0] for k in keys], pa.int64()),
+            "window_v0": pa.array([ev[k].window_origin[1] for k in keys], pa.int64()),
+        },
+        schema=_EVIDENCE_SCHEMA,
+    )
+    joints = result.joints
+    joint_cols = {"stamp_ns": pa.array(np.asarray(joints.stamp_ns, np.int64))}
+    for i in range(6):
+        joint_cols[f"joint_{i + 1}"] = pa.array(np.asarray(joints.positions, np.float64)[:, i])
+    optical = np.asarray(result.led_optical_m, np.float64)
+    parts = [
+        ("samples", _ipc(to_table(result.samples, "samples"))),
+        ("evidence", _ipc(evidence)),
+        ("joints", _ipc(pa.table(joint_cols, schema=_JOINTS_SCHEMA))),
+        ("led_optical", _ipc(pa.table({"x": optical[:, 0], "y": optical[:, 1], "z": optical[:, 2]}))),
+    ]
+    header = {
+        "kind": "result",
+        "recording": result.recording,
+        "summary": result.summary,
+        "thumbnail_shape": list(thumb_shapes[0]) if thumb_shapes else [],
+        "thumbnail_scale": next((e.thumbnail_scale for e in ev.values()), 0.125),
+    }
+    return _pack(header, parts)
+
+
+def _window_bytes(evidence: FrameEvidence) -> bytes:
+    window = evidence.depth_window_m
+    return b"" if window is None else np.asarray(window, np.float32).tobytes()
+
+
+def _pack(header: dict[str, Any], parts: list[tuple[str, bytes]]) -> bytes:
+    offset = 0
+    header["parts"] = []
+    for name, data in parts:
+        header["parts"].append({"name": name, "offset": offset, "length": len(data)})
+        offset += len(data)
+    text = json.dumps(header, sort_keys=True, allow_nan=False).encode("utf-8")
+    return MAGIC + struct.pack("<I", len(text)) + text + b"".join(data for _, data in parts)
+
+
+def decode_result(data: Any) -> RecordingResult | Failure:
+    """Check and rebuild a worker's result; :class:`DataError` for anything that is not one."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise DataError(f"worker result is a {type(data).__name__}, not bytes")
+    data = bytes(data)
+    if not data.startswith(MAGIC) or len(data) < len(MAGIC) + 4:
+        raise DataError("worker result does not start with armpipe's marker")
+    (n,) = struct.unpack_from("<I", data, len(MAGIC))
+    start = len(MAGIC) + 4
+    if n > MAX_HEADER_BYTES or start + n > len(data):
+        raise DataError("worker result's header length is out of range")
+    try:
+        header = json.loads(data[start : start + n])
+    except ValueError as err:
+        raise DataError(f"worker result's header is not JSON ({err})") from None
+    if not isinstance(header, dict) or header.get("kind") not in ("result", "failure"):
+        raise DataError("worker result's header has no kind")
+    if header["kind"] == "failure":
+        fields = [header.get(k) for k in ("recording", "path", "error")]
+        if not all(isinstance(f, str) for f in fields):
+            raise DataError("worker failure lacks its recording, path or error")
+        return Failure(*fields)
+    body = data[start + n :]
+    parts: dict[str, bytes] = {}
+    for part in header.get("parts", []):
+        off, length = int(part["offset"]), int(part["length"])
+        if off < 0 or length < 0 or off + length > len(body):
+            raise DataError(f"worker result part {part.get('name')} is out of range")
+        parts[str(part["name"])] = body[off : off + length]
+    missing = {"samples", "evidence", "joints", "led_optical"} - set(parts)
+    if missing:
+        raise DataError(f"worker result lacks {sorted(missing)}")
+    recording, summary = header.get("recording"), header.get("summary")
+    if not isinstance(recording, str) or not isinstance(summary, dict):
+        raise DataError("worker result lacks its recording name or summary")
+    samples_table = _table(parts["samples"], "samples", load_schema("samples").arrow())
+    samples = frame_from_table(samples_table, "samples")
+    to_table(samples, "samples")  # statuses, nulls, columns: the samples schema's own checks
+    if not (samples["recording"] == recording).all():
+        raise DataError(f"worker result for {recording!r} holds rows of another recording")
+    joints = _table(parts["joints"], "joints", _JOINTS_SCHEMA)
+    optical = _table(parts["led_optical"], "led_optical", _OPTICAL_SCHEMA)
+    if optical.num_rows != len(samples):
+        raise DataError("worker result: led_optical rows do not match the samples")
+    evidence = _evidence(_table(parts["evidence"], "evidence", _EVIDENCE_SCHEMA), header)
+    return RecordingResult(
+        recording=recording,
+        samples=samples,
+        summary=summary,
+        evidence=evidence,
+        joints=JointSamples(
+            stamp_ns=joints.column("stamp_ns").to_numpy(),
+            positions=np.column_stack([joints.column(f"joint_{i}").to_numpy() for i in range(1, 7)]),
+        ),
+        led_optical_m=np.column_stack([optical.column(c).to_numpy() for c in ("x", "y", "z")]),
+    )
+
+
+def _evidence(table: pa.Table, header: dict[str, Any]) -> dict[int, FrameEvidence]:
+    from pipeline.ingest.evidence import CROP_PX, WINDOW_HALF_PX
+
+    shape = tuple(int(v) for v in header.get("thumbnail_shape", []))
+    side = 2 * WINDOW_HALF_PX + 1
+    out: dict[int, FrameEvidence] = {}
+    cols = {name: table.column(name).to_pylist() for name in table.column_names}
+    for i, idx in enumerate(cols["frame_index"]):
+        crop, thumb, window = cols["crop"][i], cols["thumbnail"][i], cols["depth_window"][i]
+        if len(crop) != CROP_PX * CROP_PX * 3:
+            raise DataError("worker result: a crop of the wrong size")
+        if thumb and (len(shape) != 3 or len(thumb) != shape[0] * shape[1] * shape[2]):
+            raise DataError("worker result: a thumbnail of the wrong size")
+        if window and len(window) != side * side * 4:
+            raise DataError("worker result: a depth window of the wrong size")
+        out[int(idx)] = FrameEvidence(
+            crop=np.frombuffer(crop, np.uint8).reshape(CROP_PX, CROP_PX, 3),
+            crop_origin=(int(cols["crop_u0"][i]), int(cols["crop_v0"][i])),
+            thumbnail=np.frombuffer(thumb, np.uint8).reshape(shape) if thumb else None,
+            thumbnail_scale=float(header.get("thumbnail_scale", 0.125)),
+            depth_window_m=np.frombuffer(window, np.float32).reshape(side, side) if window else None,
+            window_origin=(int(cols["window_u0"][i]), int(cols["window_v0"][i])),
+        )
+    return out

@@ -1,0 +1,367 @@
+"""Trajectories and train/val/test splits.
+
+Trajectories: each recording is cut, in stamp order, into runs where the arm dwells (fastest joint slower
+than ``split.dwell_velocity_rad_s``) or moves, plus a cut wherever consecutive frames with joint states are
+more than ``split.gap_s`` apart. Runs shorter than ``split.min_trajectory_frames`` join the run before them.
+A trajectory's id is a 63-bit hash of (recording, stamp of its first frame), so it depends on nothing but
+its own recording.
+
+Splits: whole trajectories go to one split, by *systematic sampling with a hashed start* within each
+recording. A recording's trajectories are put in a hashed order (optionally grouped by workspace region
+first), laid end to end on a circle of circumference 1 with arc lengths proportional to their accepted
+frames, the circle is rotated by a hashed phase, and each trajectory takes the split whose arc of
+``split.fractions`` holds its midpoint. Consequences:
+
+- stable: a trajectory's split depends only on the seed and its own recording, so adding or removing
+  other recordings never moves it (sklearn's GroupShuffleSplit moved 6 of 20 groups when 2 were added);
+- close fractions: each recording's frames match the fractions to within about half a trajectory at each
+  of the three boundaries, which pure per-trajectory hashing does not give when trajectories are few or
+  unequal in size;
+- unbiased: the phase is uniform, so every trajectory lands in each split with the split's probability;
+- the trade-off: when a recording's *own* trajectories or accepted counts change (re-gated, re-segmented),
+  that recording's assignments can shift; ``split.balance_on: all`` weighs trajectories by all their
+  frames instead, so re-gating alone never moves anything, at the cost of fractions only close when
+  acceptance is uniform.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from pipeline.errors import DataError
+from pipeline.io.tables import SPLITS, to_table, write_table
+from pipeline.params import Params, SplitParams
+
+JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
+FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
+COVERAGE_VOXEL_M = 0.05
+_MASK63 = (1 << 63) - 1
+
+
+def stable_hash63(*parts: object) -> int:
+    """A non-negative 63-bit integer from the parts' text (blake2b; the same on every machine and run)."""
+    text = "\x1f".join(str(p) for p in parts).encode("utf-8")
+    return int.from_bytes(hashlib.blake2b(text, digest_size=8).digest(), "little") & _MASK63
+
+
+def stable_unit(*parts: object) -> float:
+    """A number in [0, 1) from the parts' text, uniform over inputs."""
+    return stable_hash63(*parts) / float(1 << 63)
+
+
+def trajectory_id_from_start(recording: str, start_stamp_ns: int) -> int:
+    return stable_hash63("trajectory", recording, int(start_stamp_ns))
+
+
+# --- trajectories ---------------------------------------------------------------------------------------
+
+
+def _split_params(params: Params | SplitParams) -> dict[str, Any]:
+    """The split section as plain values (validated when params were loaded)."""
+    p = params.split if isinstance(params, Params) else params
+    return {
+        "dwell_velocity_rad_s": p.dwell_velocity_rad_s,
+        "min_trajectory_frames": p.min_trajectory_frames,
+        "gap_s": p.gap_s,
+        "velocity_window_frames": p.velocity_window_frames,
+        "stratify": p.stratify,
+        "stratify_voxel_m": p.stratify_voxel_m,
+        "balance_on": p.balance_on,
+        "seed": p.seed,
+        "fractions": p.fractions.as_dict(),
+    }
+
+
+def _require_columns(samples: pd.DataFrame, columns: tuple[str, ...] | list[str], what: str) -> None:
+    missing = [c for c in columns if c not in samples.columns]
+    if missing:
+        raise DataError(f"{what}: samples lack columns {missing}")
+
+
+def _joint_speed(t_s: np.ndarray, q: np.ndarray, window: int) -> np.ndarray:
+    """Fastest joint's speed (rad/s) per frame, by a centred difference over +-window frames."""
+    n = len(t_s)
+    if n < 2:
+        return np.zeros(n)
+    idx = np.arange(n)
+    lo, hi = np.maximum(idx - window, 0), np.minimum(idx + window, n - 1)
+    dt = t_s[hi] - t_s[lo]
+    dq = np.abs(q[hi] - q[lo]).max(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(dt > 0, dq / np.where(dt > 0, dt, 1.0), 0.0)
+
+
+def _runs(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start indices and lengths of runs of equal labels."""
+    if len(labels) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
+    lengths = np.diff(np.r_[starts, len(labels)])
+    return starts, lengths
+
+
+def _absorb_short_runs(labels: np.ndarray, min_frames: int) -> np.ndarray:
+    """Relabel runs shorter than ``min_frames`` as the run before them (the first as the run after it)."""
+    labels = labels.copy()
+    starts, lengths = _runs(labels)
+    for k, (s, n) in enumerate(zip(starts, lengths, strict=True)):
+        if n >= min_frames:
+            continue
+        if s > 0:
+            labels[s : s + n] = labels[s - 1]
+        elif k + 1 < len(starts):
+            labels[s : s + n] = labels[starts[k + 1]]
+    return labels
+
+
+def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+    """trajectory_id per frame of one recording, frames already in stamp order."""
+    n = len(stamp_ns)
+    valid = np.isfinite(q).all(axis=1)
+    segment = np.zeros(n, dtype=np.int64)  # running segment number per frame
+    if valid.any():
+        vi = np.flatnonzero(valid)
+        t_s = (stamp_ns[vi] - stamp_ns[vi[0]]).astype(np.float64) * 1e-9
+        block = np.r_[0, np.cumsum(np.diff(t_s) > cfg["gap_s"])]
+        moving = np.zeros(len(vi), dtype=bool)
+        for b in np.unique(block):
+            sel = np.flatnonzero(block == b)
+            speed = _joint_speed(t_s[sel], q[vi[sel]], cfg["velocity_window_frames"])
+            moving[sel] = speed >= cfg["dwell_velocity_rad_s"]
+        # one label per (block, dwell/move) run, short runs absorbed within their block
+        labels = block * 2 + moving
+        for b in np.unique(block):
+            sel = np.flatnonzero(block == b)
+            labels[sel] = _absorb_short_runs(labels[sel], cfg["min_trajectory_frames"])
+        seg_valid = np.r_[0, np.cumsum(labels[1:] != labels[:-1])]
+        # frames without joints take the segment before them (the first segment when at the start)
+        owner = np.maximum(np.searchsorted(vi, np.arange(n), side="right") - 1, 0)
+        segment = seg_valid[owner]
+        first_of_segment = vi[np.flatnonzero(np.r_[True, seg_valid[1:] != seg_valid[:-1]])]
+    else:
+        first_of_segment = np.array([0])
+    ids = np.array([trajectory_id_from_start(recording, stamp_ns[i]) for i in first_of_segment], dtype=np.int64)
+    return ids[segment]
+
+
+def assign_trajectories(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Series:
+    """trajectory_id (int64) per row: dwell/move runs from joint speed, cut at gaps, per recording.
+
+    Rows with NaN joints take the trajectory of the frame with joints before them (or, at the start of a
+    recording, the first trajectory). The result is aligned with ``samples.index``.
+    """
+    _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "assign_trajectories")
+    cfg = _split_params(params)
+    out = np.zeros(len(samples), dtype=np.int64)
+    recordings = samples["recording"].to_numpy()
+    stamps = samples["stamp_ns"].to_numpy(dtype=np.int64)
+    joints = samples[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
+    for recording in pd.unique(recordings):
+        rows = np.flatnonzero(recordings == recording)
+        order = rows[np.argsort(stamps[rows], kind="stable")]
+        out[order] = _segment_one_recording(str(recording), stamps[order], joints[order], cfg)
+    return pd.Series(out, index=samples.index, name="trajectory_id", dtype="int64")
+
+
+# --- splits ---------------------------------------------------------------------------------------------
+
+
+def _region_keys(positions: np.ndarray, voxel_m: float) -> list[tuple[int, int, int]]:
+    """Coarse workspace voxel of each trajectory's mean position ((0, 0, 0) where unknown)."""
+    keys = []
+    for p in positions:
+        if np.isfinite(p).all():
+            keys.append(tuple(int(v) for v in np.floor(p / voxel_m)))
+        else:
+            keys.append((0, 0, 0))
+    return keys
+
+
+def _systematic_assignment(
+    weights: np.ndarray, order_keys: list[tuple], phase: float, fractions: dict[str, float]
+) -> np.ndarray:
+    """Split name per group: groups in key order on a circle, rotated by ``phase``, cut at the fractions."""
+    order = sorted(range(len(weights)), key=lambda k: order_keys[k])
+    w = weights[order].astype(np.float64)
+    total = w.sum()
+    mid = (np.cumsum(w) - w / 2) / total if total > 0 else (np.arange(len(w)) + 0.5) / max(len(w), 1)
+    u = (phase + mid) % 1.0
+    edges = np.cumsum([fractions[s] for s in SPLITS])
+    names = np.array(SPLITS, dtype=object)[np.minimum(np.searchsorted(edges, u, side="right"), len(SPLITS) - 1)]
+    out = np.empty(len(weights), dtype=object)
+    out[order] = names
+    return out
+
+
+def _pair_codes(recording: np.ndarray, trajectory: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Group code per row of (recording, trajectory_id), groups sorted by recording then id (as pandas'
+    ``groupby(sort=True)``), with each group's recording name and id."""
+    rec_code, names = pd.factorize(recording, sort=True)
+    tid_code, tids = pd.factorize(trajectory, sort=True)
+    key = rec_code.astype(np.int64) * max(len(tids), 1) + tid_code
+    code, keys = pd.factorize(key, sort=True)
+    return code, np.asarray(names, dtype=object)[keys // max(len(tids), 1)], np.asarray(tids)[keys % max(len(tids), 1)]
+
+
+def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Series:
+    """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
+
+    Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories. Grouping is
+    done on numpy codes (pandas' grouping of a string column costs tens of ms per call); the groups' mean
+    positions still come from pandas' grouped mean, so the regions and the splits are the same to the bit.
+    """
+    _require_columns(samples, ("recording", "stamp_ns", "status"), "assign_splits")
+    cfg = _split_params(params)
+    if "trajectory_id" in samples.columns and samples["trajectory_id"].notna().all():
+        trajectory = samples["trajectory_id"].to_numpy(dtype=np.int64)
+    else:
+        trajectory = assign_trajectories(samples, params).to_numpy()
+    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)
+    out = np.full(len(samples), None, dtype=object)
+    if not len(samples):
+        return pd.Series(out, index=samples.index, name="split", dtype=object)
+    weighted = accepted if cfg["balance_on"] == "accepted" else np.ones(len(samples), dtype=bool)
+    code, group_recording, group_trajectory = _pair_codes(samples["recording"].astype(str).to_numpy(object), trajectory)
+    n_groups = len(group_trajectory)
+    weight = np.bincount(code, weights=weighted, minlength=n_groups).astype(np.int64)
+    kept = np.bincount(code, weights=accepted, minlength=n_groups) > 0
+    has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
+    stratified = bool(cfg["stratify"]) and has_fk
+    if stratified:
+        pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+        pos = np.where(accepted[:, None], pos, np.nan)
+        means = pd.DataFrame(pos, columns=list("xyz")).groupby(code, sort=True).mean().to_numpy()
+    group_split = np.full(n_groups, None, dtype=object)
+    kept_groups = np.flatnonzero(kept)
+    kept_recordings = group_recording[kept_groups]
+    starts = np.flatnonzero(np.r_[True, kept_recordings[1:] != kept_recordings[:-1]]) if len(kept_groups) else []
+    edges = np.r_[starts, len(kept_groups)].astype(np.int64)  # one recording's kept groups per interval
+    for lo, hi in itertools.pairwise(edges.tolist()):
+        groups = kept_groups[lo:hi]
+        recording = str(group_recording[groups[0]])
+        hashes = [stable_hash63(cfg["seed"], "order", recording, int(t)) for t in group_trajectory[groups]]
+        if stratified:
+            regions = _region_keys(means[groups], cfg["stratify_voxel_m"])
+            keys = [(*r, h) for r, h in zip(regions, hashes, strict=True)]
+        else:
+            keys = [(h,) for h in hashes]
+        group_split[groups] = _systematic_assignment(
+            weight[groups], keys, stable_unit(cfg["seed"], "phase", recording), cfg["fractions"]
+        )
+    out[accepted] = group_split[code[accepted]]
+    return pd.Series(out, index=samples.index, name="split", dtype=object)
+
+
+# --- balance report and files ---------------------------------------------------------------------------
+
+
+def _voxel_count(pos: np.ndarray, voxel_m: float) -> int:
+    """How many ``voxel_m`` voxels the finite positions occupy."""
+    pos = pos[np.isfinite(pos).all(axis=1)]
+    return len(np.unique(np.floor(pos / voxel_m).astype(np.int64), axis=0)) if len(pos) else 0
+
+
+def _split_codes(split: pd.Series) -> np.ndarray:
+    """Index into SPLITS per row, -1 where the row is in no split."""
+    codes = np.full(len(split), -1, dtype=np.int64)
+    for k, name in enumerate(SPLITS):
+        codes[(split == name).to_numpy(dtype=bool, na_value=False)] = k
+    return codes
+
+
+def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> dict[str, Any]:
+    """Counts and workspace coverage per split, plus consistency checks.
+
+    Per split: frames, frame_fraction (of all split frames), trajectories, recordings, x/y/z ranges of
+    the FK position (m), occupied ``voxel_m`` voxels and their share of all voxels the accepted rows occupy.
+    ``trajectories_in_several_splits`` must be 0; ``accepted_without_split`` counts accepted rows left out.
+    Trajectories are (recording, trajectory_id) pairs; rows lacking either count in no trajectory.
+    """
+    _require_columns(samples, ("recording", "status", "trajectory_id", "split"), "split_balance")
+    has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
+    split = _split_codes(samples["split"])
+    in_split = samples["split"].notna().to_numpy(dtype=bool)
+    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)
+    n_split = int(in_split.sum())
+    rec_code = pd.factorize(samples["recording"])[0]
+    tid = samples["trajectory_id"]
+    keyed = (rec_code >= 0) & tid.notna().to_numpy(dtype=bool)
+    pair = np.full(len(samples), -1, dtype=np.int64)
+    if keyed.any():
+        tid_code = pd.factorize(pd.array(tid[keyed], dtype="Int64").to_numpy(dtype=np.int64))[0]
+        pair[keyed] = pd.factorize(rec_code[keyed].astype(np.int64) * (int(tid_code.max()) + 1) + tid_code)[0]
+    pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(float) if has_fk else np.zeros((len(samples), 0))
+    all_voxels = _voxel_count(pos[accepted], voxel_m) if has_fk else 0
+    per_split: dict[str, Any] = {}
+    for k, name in enumerate(SPLITS):
+        rows = split == k
+        frames = int(rows.sum())
+        entry: dict[str, Any] = {
+            "frames": frames,
+            "frame_fraction": (frames / n_split) if n_split else 0.0,
+            "trajectories": len(pd.unique(pair[rows & keyed])),
+            "recordings": len(pd.unique(rec_code[rows & (rec_code >= 0)])),
+        }
+        if has_fk:
+            part = pos[rows]
+            finite = part[np.isfinite(part).all(axis=1)]
+            for i, axis in enumerate("xyz"):
+                entry[f"{axis}_range_m"] = (
+                    [float(finite[:, i].min()), float(finite[:, i].max())] if len(finite) else None
+                )
+            voxels = _voxel_count(part, voxel_m)
+            entry["voxels_occupied"] = voxels
+            entry["voxel_coverage"] = (voxels / all_voxels) if all_voxels else 0.0
+        per_split[name] = entry
+    labelled = in_split & keyed
+    several = 0
+    if labelled.any():
+        # distinct (trajectory, split) pairs; a trajectory in several splits appears more than once
+        label_code = pd.factorize(samples["split"].astype(object).to_numpy()[labelled].astype(str))[0]
+        distinct = pd.unique(pair[labelled] * (int(label_code.max()) + 1) + label_code) // (int(label_code.max()) + 1)
+        several = int((np.bincount(distinct) > 1).sum())
+    return {
+        "splits": per_split,
+        "voxel_m": voxel_m,
+        "voxels_occupied_all": all_voxels,
+        "accepted_frames": int(accepted.sum()),
+        "accepted_without_split": int((accepted & ~in_split).sum()),
+        "trajectories_in_several_splits": several,
+    }
+
+
+def write_splits(samples: pd.DataFrame, out_dir: str | Path, table: pa.Table | None = None) -> dict[str, Path]:
+    """Write ``out_dir/{train,val,test}.parquet`` (schema "samples", rows whose ``split`` is that name).
+
+    ``out_dir`` is the splits folder itself (``DIR/splits``). Each file is written atomically. ``table``:
+    ``samples`` already converted by :func:`pipeline.io.tables.to_table` (the dataset's own samples.parquet
+    conversion); each split file is then its rows of that table, the same bytes as converting each part, in
+    a quarter of the time (the conversion, not the writing, is what costs).
+    """
+    _require_columns(samples, ("split",), "write_splits")
+    out_dir = Path(out_dir)
+    split = _split_codes(samples["split"])
+    if table is None:  # only the rows in a split are converted (and checked), as when each part was
+        table = to_table(samples[split >= 0], "samples")
+        split = split[split >= 0]
+    elif table.num_rows != len(samples):
+        raise DataError(f"write_splits: a table of {table.num_rows} rows for {len(samples)} samples")
+    return {
+        name: write_table(table.filter(pa.array(split == k)), out_dir / f"{name}.parquet")
+        for k, name in enumerate(SPLITS)
+    }
+
+
+def write_dataset(samples: pd.DataFrame, out_dir: Path) -> None:
+    """samples.parquet and splits/ (CONTRACT), each file atomically, through the samples schema (converted
+    and checked once: each split file is its rows of samples.parquet's table)."""
+    table = to_table(samples, "samples")
+    write_table(table, out_dir / "samples.parquet")
+    write_splits(samples, out_dir / "splits", table=table)
