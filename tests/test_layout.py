@@ -78,7 +78,7 @@ def _unit_edges() -> dict[tuple[str, str], list[str]]:
             while name not in modules and "." in name:  # ``from pkg import name`` names a member, not a module
                 name = name.rsplit(".", 1)[0]
             dst = _unit(name)
-            if dst is None or dst == src or name == "pipeline" and module.startswith("pipeline."):
+            if dst is None or dst == src or (name == "pipeline" and module.startswith("pipeline.")):
                 continue
             edges.setdefault((src, dst), []).append(module)
     return edges
