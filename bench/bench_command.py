@@ -348,7 +348,9 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
         write_qa(out / "qa", outcome.samples, outcome.summary, outcome.evidence, params, None, [])
         report_s = time.process_time() - start
         profiler = cProfile.Profile(time.process_time)  # CPU, not wall: the machine is shared
-        profiler.runcall(write_qa, outcome, out / "qa-profiled", params, None, [])
+        profiler.runcall(
+            write_qa, out / "qa-profiled", outcome.samples, outcome.summary, outcome.evidence, params, None, []
+        )
     stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
     in_report = [
         (ct, f"{Path(file).stem}.{func}")
