@@ -13,7 +13,7 @@ from pipeline.geometry.robot import Robot
 from pipeline.params import Params
 from pipeline.records import Failure, RecordingResult
 
-log = logging.getLogger("pipeline.run.chain")
+log = logging.getLogger(__name__)
 
 
 def process_recording(path: str | Path, params: Params, robot: Robot, *, threads: int = 2) -> RecordingResult:
