@@ -310,7 +310,8 @@ def test_batch_workers_start_without_the_command_line_and_outputs_do_not_depend_
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     imports = re.findall(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)
-    assert imports.count("pipeline.run.chain") == 3  # the parent and its two workers
+    assert imports.count("pipeline.run.recording") == 3  # the parent and its two workers
+    assert imports.count("pipeline.run.chain") == 1  # workers run one recording each, never the batch's chain
     assert imports.count("typer") == 1  # the parent only
     assert _files(out) == _files(reference_out)
 
