@@ -102,7 +102,7 @@ stages = {
     ),
 }
 lines = [
-    '# armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see README "Reproducible runs").',
+    "# armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see docs/dvc.md).",
     "# Stage outputs live under data/, trained models under models/, QA under qa/.",
     "# Each stage's code deps are the import closure of its entry point (scripts/dvc_yaml.py writes them from",
     "# tests/dvc_deps.py; a test fails when one is missing here), plus schemas/ and the robot files.",

@@ -23,7 +23,8 @@ from pipeline.geometry.robot import load_robot
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "recordings" / "lab_session_demo.mcap"
-SOURCE = ["pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "params.yaml", "pipeline", "schemas", "robots"]
+SOURCE = ["pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "docs"]
+SOURCE += ["params.yaml", "pipeline", "schemas", "robots"]
 
 
 # --- the checkout: resources come from the top level, never from the working directory ----------------------

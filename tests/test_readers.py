@@ -1039,7 +1039,7 @@ def test_a_zero_filled_tail_is_named_and_costs_about_nothing(tmp_path: Path, sam
 
     clean_s, clean_report = min(timed(clean), timed(clean), key=lambda r: r[0])
     zeroed_s, zeroed_report = timed(zeroed)
-    print(f"{fmt}: inspect {zeroed_s:.2f} s with a 16 MB zero tail, {clean_s:.2f} s without")  # README's figure (-s)
+    print(f"{fmt}: inspect {zeroed_s:.2f} s with a 16 MB zero tail, {clean_s:.2f} s without")  # docs/recordings.md (-s)
     assert zeroed_s < 3 * clean_s + 1.0, f"{zeroed_s:.2f} s with the zero tail, {clean_s:.2f} s without"
     assert [t["count"] for t in zeroed_report["topics"]] == [t["count"] for t in clean_report["topics"]]
     assert zeroed_report["truncated"]
