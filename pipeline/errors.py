@@ -49,3 +49,10 @@ class DecodeError(PipelineError):
 
 class DataError(PipelineError):
     """Decoded data is unusable (NaN joints, missing joint names, no frames)."""
+
+
+class DamageError(PipelineError):
+    """Bytes of a recording that are not what its format says (a length past its record, a checksum, a count
+    that does not fit). Raised by the readers' own checks and caught by them, which report what it cost and
+    read on: only library calls on the file's bytes are caught more broadly, so that a bug in armpipe is never
+    reported as a damaged recording."""

@@ -9,10 +9,10 @@ from pathlib import Path
 import lz4.frame
 import pytest
 import zstandard
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from pipeline.errors import DamageError
 from pipeline.readers import _prefetch
 from pipeline.readers._mcap_chunks import MAX_CHUNK_BYTES, chunk_data, chunk_loader, load_chunk
 
@@ -89,10 +89,10 @@ def test_a_damaged_chunk_raises_with_its_cause(tmp_path: Path) -> None:
     with path.open("rb") as stream:
         fd = stream.fileno()
         assert load_chunk(fd, chunks[0], frozenset(summary.channels))
-        with pytest.raises(McapError, match="CRC mismatch"):
+        with pytest.raises(DamageError, match="CRC mismatch"):
             load_chunk(fd, chunks[1], frozenset(summary.channels))
         elsewhere = dataclasses.replace(chunks[2], chunk_start_offset=chunks[2].chunk_start_offset + 1)
-        with pytest.raises(McapError):
+        with pytest.raises(DamageError, match="points at a record of opcode"):
             load_chunk(fd, elsewhere, frozenset(summary.channels))
 
 
@@ -122,10 +122,10 @@ def test_records_that_do_not_fit_their_chunk_are_damage() -> None:
 
     message = struct.pack("<BQHIQQ", 0x05, 22 + 3, 1, 0, 7, 7) + b"abc"
     assert [(t, c, bytes(d)) for t, c, d in _messages(memoryview(message), frozenset([1]))] == [(7, 1, b"abc")]
-    with pytest.raises(McapError, match="runs past"):
+    with pytest.raises(DamageError, match="runs past"):
         _messages(memoryview(message[:-1]), frozenset([1]))
     short = struct.pack("<BQ", 0x05, 4) + b"\x01\x00\x00\x00"
-    with pytest.raises(McapError, match="shorter than its header"):
+    with pytest.raises(DamageError, match="shorter than its header"):
         _messages(memoryview(short), frozenset([1]))
 
 
@@ -141,12 +141,12 @@ def test_a_chunk_that_would_decompress_past_what_its_record_claims_is_damage_not
     declares (whatever max_output_size says), lz4 output stops one byte past the claimed size, and no chunk
     may claim more than MAX_CHUNK_BYTES."""
     zeros = bytes(8 << 20)
-    with pytest.raises(McapError, match="zstd frame declares 8388608 bytes, its record 1000"):
+    with pytest.raises(DamageError, match="zstd frame declares 8388608 bytes, its record 1000"):
         chunk_data(_chunk_content("zstd", zstandard.ZstdCompressor().compress(zeros), 1000))
-    with pytest.raises(McapError, match="decompressed to 1001 bytes, expected 1000"):
+    with pytest.raises(DamageError, match="decompressed to 1001 bytes, expected 1000"):
         chunk_data(_chunk_content("lz4", lz4.frame.compress(zeros), 1000))
     unsized = zstandard.ZstdCompressor(write_content_size=False).compress(b"x" * 100)
-    with pytest.raises(McapError, match="more than the 2048 MiB read at once"):
+    with pytest.raises(DamageError, match="more than the 2048 MiB read at once"):
         chunk_data(_chunk_content("zstd", unsized, MAX_CHUNK_BYTES + 1))
     # honest chunks of each kind still decompress, sized or not
     assert bytes(chunk_data(_chunk_content("zstd", unsized, 100))) == b"x" * 100
@@ -199,12 +199,12 @@ def test_a_ros1_bag_chunk_decompresses_to_at_most_one_byte_past_its_limit() -> N
     unsized_lz4 = lz4.frame.compress(zeros, store_size=False)
     for name, packed in (("bz2", bz2.compress(zeros)), ("lz4", unsized_lz4)):
         assert bounded_decompress(name, packed, len(zeros)) == zeros
-        with pytest.raises(Exception, match="chunk decompresses to more than 1 MiB"):
+        with pytest.raises(DamageError, match="chunk decompresses to more than 1 MiB"):
             bounded_decompress(name, packed, 1 << 20)
     sized_lz4 = lz4.frame.compress(zeros, store_size=True)  # as roslz4 writes them: refused before decompressing
     assert bounded_decompress("lz4", sized_lz4, len(zeros)) == zeros
-    with pytest.raises(Exception, match="lz4 frame declares 8388608 bytes, more than 1 MiB"):
+    with pytest.raises(DamageError, match="lz4 frame declares 8388608 bytes, more than 1 MiB"):
         bounded_decompress("lz4", sized_lz4, 1 << 20)
     assert bounded_decompress("none", b"abc", 1) == b"abc"  # stored: nothing to decompress
-    with pytest.raises(Exception, match="compression 'zip' is not supported"):
+    with pytest.raises(DamageError, match="compression 'zip' is not supported"):
         bounded_decompress("zip", b"abc")

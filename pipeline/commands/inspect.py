@@ -304,11 +304,11 @@ def inspect_recording(path: str | Path, params: Params | None = None) -> dict[st
                 continue
             try:
                 msg = decode(data)
-                stamp = header_stamp_ns(msg)
-            except Exception as err:  # a damaged or mismatching payload: counted, reported below
+            except Exception as err:  # the deserialiser on a damaged or mismatching payload: counted, reported below
                 topic_stats.decode_failures += 1
                 topic_stats.first_failure = topic_stats.first_failure or (str(err).splitlines() or [""])[0]
                 continue
+            stamp = header_stamp_ns(msg)
             if stamp is not None:
                 topic_stats.stamp_ns.append(stamp)
             check = checks.get(topic)

@@ -40,7 +40,7 @@ from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 
-from pipeline.errors import RecordingError
+from pipeline.errors import DamageError, RecordingError
 from pipeline.readers._base import (
     ZERO_SLACK,
     Channel,
@@ -71,19 +71,12 @@ from pipeline.readers._typestores import CDR, ROS1, Definition, normalized_msgty
 
 MAGIC = b"\x89MCAP0\r\n"
 
-# What a damaged file makes the mcap package raise: its own errors, short reads, bad lengths and
-# garbage parsed as strings or numbers.
-DAMAGE_ERRORS = (
-    McapError,
-    struct.error,
-    ValueError,
-    EOFError,
-    OSError,
-    KeyError,
-    IndexError,
-    OverflowError,
-    MemoryError,
-)
+# What the mcap package raises on a damaged file: its own errors, short reads, bad lengths and garbage
+# parsed as strings, numbers or enum values. Caught around its calls only; armpipe's own checks raise
+# DamageError, and anything else (a bug) is not reported as damage.
+MCAP_ERRORS = (McapError, struct.error, ValueError, EOFError, OSError, KeyError, IndexError)
+# What reading the data section with armpipe's own parser raises on damage (OSError: the file cannot be read).
+READ_ERRORS = (DamageError, OSError)
 
 _DEFINITION_FORMATS = {SchemaEncoding.ROS2: "msg", SchemaEncoding.ROS1: "msg", SchemaEncoding.ROS2IDL: "idl"}
 
@@ -154,8 +147,8 @@ class McapSource:
     def _read_header(self) -> Header:
         self._file.seek(0)
         try:
-            header = next(StreamReader(self._file, record_size_limit=self._size).records)
-        except DAMAGE_ERRORS as err:
+            header = next(StreamReader(self._file, record_size_limit=self._size).records, None)
+        except MCAP_ERRORS as err:
             raise RecordingError(f"not a readable MCAP file ({_reason(err)})", path=self.path) from None
         if not isinstance(header, Header):
             raise RecordingError("not a readable MCAP file (no header record)", path=self.path)
@@ -166,7 +159,7 @@ class McapSource:
         self._file.seek(0)
         try:
             summary = SeekingReader(self._file, record_size_limit=self._size).get_summary()
-        except DAMAGE_ERRORS as err:
+        except MCAP_ERRORS as err:
             del err  # its text (a bogus record length, a bad magic) says nothing more to a user
             self._damage.note(
                 f"{self.path.name}: no intact MCAP index (file truncated or never finalised): reading it sequentially"
@@ -219,7 +212,7 @@ class McapSource:
                     break
             else:
                 complete = True
-        except (_Cut, *DAMAGE_ERRORS):
+        except (_Cut, *READ_ERRORS):
             pass  # the read through the index reports damage where it finds it
         if complete:
             self._data_counts = counts
@@ -269,15 +262,15 @@ class McapSource:
         try:
             for chunk_index in summary.chunk_indexes:
                 if not chunk_index.message_index_offsets:
-                    raise McapError("chunk without message indexes")
+                    raise DamageError("chunk without message indexes")
                 for channel_id, offset in chunk_index.message_index_offsets.items():
                     self._file.seek(offset)
                     record = next(StreamReader(self._file, skip_magic=True, record_size_limit=self._size).records)
                     if not isinstance(record, MessageIndex):
-                        raise McapError("message index offset points elsewhere")
+                        raise DamageError("message index offset points elsewhere")
                     counts[channel_id] = counts.get(channel_id, 0) + len(record.records)
             return counts
-        except DAMAGE_ERRORS:
+        except (DamageError, *MCAP_ERRORS):
             first_channel = {}
             for channel in summary.channels.values():
                 first_channel.setdefault(channel.topic, channel.id)
@@ -339,7 +332,7 @@ class McapSource:
             try:
                 record = memoryview(os.pread(self._file.fileno(), end - offset, offset))
                 group = _chunk_group(record[RECORD_PREFIX.size :])
-            except Exception:  # damaged: the message pass reports it
+            except READ_ERRORS:  # damaged: the message pass reports it
                 group = []
             for item in group:
                 if isinstance(item, tuple):
@@ -376,7 +369,7 @@ class McapSource:
                         schemas.setdefault(record.id, record)
                     else:
                         channels.setdefault(record.id, record)
-        except (_Cut, *DAMAGE_ERRORS):
+        except (_Cut, *READ_ERRORS):
             cut = True  # the file ends early: what came before is counted, reading the messages reports the cut
         else:
             cut = False
@@ -435,7 +428,7 @@ class McapSource:
         yield chunk_index.message_start_time, "", b""
         try:
             messages = loader.get(i)
-        except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
+        except READ_ERRORS as err:  # _mcap_chunks turns the decompressors' own errors into DamageError
             self._damage.lost(
                 f"{self.path.name}: chunk at byte {chunk_index.chunk_start_offset} (log time "
                 f"{seconds(chunk_index.message_start_time, self._damage.start_ns):.1f}-"
@@ -454,7 +447,7 @@ class McapSource:
                 record = next(StreamReader(self._file, skip_magic=True, record_size_limit=self._size).records)
                 total += len(record.records) if isinstance(record, MessageIndex) else 0
             return total if chunk_index.message_index_offsets else "unknown number of"
-        except DAMAGE_ERRORS:
+        except MCAP_ERRORS:
             return "unknown number of"
 
     def _record_groups(self, on_damaged_chunk: Callable[[int, memoryview, str], None] | None = None) -> Iterator[Group]:
@@ -483,7 +476,7 @@ class McapSource:
             record_offset, end, content, future = entry
             try:
                 group = future.result()
-            except Exception as err:  # decompressors raise their own types (zstd.ZstdError, lz4 RuntimeError)
+            except READ_ERRORS as err:  # _mcap_chunks turns the decompressors' own errors into DamageError
                 if zero_from < size and end > zero_from:
                     reason = f"zero-filled from byte {zero_from} to the end: no records there"
                     raise _Cut(record_offset, reason) from None
@@ -576,8 +569,8 @@ class McapSource:
             elif opcode == OPCODE_MESSAGE_INDEX and skim:
                 try:
                     yield _IndexCount(*message_index_count(content))
-                except McapError as err:
-                    raise _Cut(record_offset, str(err)) from None
+                except DamageError as err:
+                    raise _Cut(record_offset, err.problem) from None
             elif opcode in (OPCODE_FOOTER, OPCODE_DATA_END):  # the summary repeats what the data held
                 return
 
@@ -610,7 +603,7 @@ class McapSource:
                     )
                 )
                 break
-            except DAMAGE_ERRORS as err:
+            except READ_ERRORS as err:
                 where = f"byte {self._file.tell()} of {self._size}"
                 self._damage.lost(
                     truncation_problem(self._damage, self.path.name, where, _reason(err), read, last_log_time)

@@ -26,9 +26,10 @@ from operator import itemgetter
 import zstandard
 from isal import isal_zlib
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile, McapError
+from mcap.exceptions import EndOfFile
 from mcap.records import Channel, ChunkIndex, Schema
 
+from pipeline.errors import DamageError
 from pipeline.readers._base import MAX_CHUNK_BYTES, decompress_lz4
 from pipeline.readers._prefetch import Prefetcher
 
@@ -67,55 +68,68 @@ def _decompress(compression: str, data: memoryview, size: int) -> bytes | memory
     ``max_output_size``, so a frame declaring more than the record is refused before any allocation, and lz4
     stops one byte past ``size``."""
     if compression and size > MAX_CHUNK_BYTES:
-        raise McapError(
+        raise DamageError(
             f"chunk claims {size} bytes uncompressed, more than the {MAX_CHUNK_BYTES >> 20} MiB read at once"
         )
     if compression == "zstd":
-        declared = zstandard.frame_content_size(data)  # -1: not in the frame header
-        if declared > size:
-            raise McapError(f"chunk's zstd frame declares {declared} bytes, its record {size}")
-        return _zstd().decompress(data, max_output_size=size)
+        try:
+            declared = zstandard.frame_content_size(data)  # -1: not in the frame header
+            if declared > size:
+                raise DamageError(f"chunk's zstd frame declares {declared} bytes, its record {size}")
+            return _zstd().decompress(data, max_output_size=size)
+        except zstandard.ZstdError as err:
+            raise DamageError(f"zstd: {err}") from None
     if compression == "lz4":
-        return decompress_lz4(data, size)
+        try:
+            return decompress_lz4(data, size)
+        except RuntimeError as err:  # python-lz4's one error type for a bad frame
+            raise DamageError(f"lz4: {err}") from None
     if compression == "":
         return data
-    raise McapError(f"unsupported chunk compression {compression!r}")
+    raise DamageError(f"unsupported chunk compression {compression!r}")
 
 
 def load_chunk(fd: int, chunk_index: ChunkIndex, channel_ids: frozenset[int]) -> list[ChunkMessage]:
-    """The messages on ``channel_ids`` of one chunk, sorted by log time; raises McapError (or the
-    decompressor's own error) for a damaged chunk."""
+    """The messages on ``channel_ids`` of one chunk, sorted by log time; raises DamageError for a damaged
+    chunk (OSError when the file cannot be read)."""
     record = memoryview(os.pread(fd, chunk_index.chunk_length, chunk_index.chunk_start_offset))
     if len(record) < chunk_index.chunk_length:
-        raise McapError("chunk record runs past the end of the file")
+        raise DamageError("chunk record runs past the end of the file")
     opcode, length = RECORD_PREFIX.unpack_from(record, 0)
     if opcode != OPCODE_CHUNK:
-        raise McapError(f"the chunk index points at a record of opcode {opcode:#04x}, not a chunk")
+        raise DamageError(f"the chunk index points at a record of opcode {opcode:#04x}, not a chunk")
     end = RECORD_PREFIX.size + length
     if end > len(record):
-        raise McapError("chunk record length exceeds its index entry")
+        raise DamageError("chunk record length exceeds its index entry")
     return _messages(memoryview(chunk_data(record[RECORD_PREFIX.size : end])), channel_ids)
 
 
 def chunk_data(content: memoryview) -> bytes | memoryview:
     """The decompressed, CRC-checked records of a chunk record's content (what follows opcode and length)."""
+    if len(content) < CHUNK_FIXED.size + U32.size:
+        raise DamageError("chunk record shorter than its fixed fields")
     _, _, uncompressed_size, crc = CHUNK_FIXED.unpack_from(content, 0)
     pos = CHUNK_FIXED.size
     (name_len,) = U32.unpack_from(content, pos)
     pos += U32.size
-    compression = bytes(content[pos : pos + name_len]).decode("utf-8")
+    if pos + name_len + U64.size > len(content):
+        raise DamageError("chunk compression name runs past the chunk record")
+    try:
+        compression = bytes(content[pos : pos + name_len]).decode("utf-8")
+    except UnicodeDecodeError:
+        raise DamageError("chunk compression name is not UTF-8") from None
     pos += name_len
     (records_len,) = U64.unpack_from(content, pos)
     pos += U64.size
     if pos + records_len > len(content):
-        raise McapError("chunk records length exceeds the chunk record")
+        raise DamageError("chunk records length exceeds the chunk record")
     data = _decompress(compression, content[pos : pos + records_len], uncompressed_size)
     if len(data) != uncompressed_size:
-        raise McapError(f"chunk decompressed to {len(data)} bytes, expected {uncompressed_size}")
+        raise DamageError(f"chunk decompressed to {len(data)} bytes, expected {uncompressed_size}")
     if crc != 0:
         actual = isal_zlib.crc32(data)
         if actual != crc:
-            raise McapError(f"chunk CRC mismatch: expected {crc}, computed {actual}")
+            raise DamageError(f"chunk CRC mismatch: expected {crc}, computed {actual}")
     return data
 
 
@@ -128,14 +142,14 @@ def chunk_records(data: memoryview) -> list[Schema | Channel | ChunkMessage]:
     pos, size = 0, len(data)
     while pos < size:
         if pos + RECORD_PREFIX.size > size:
-            raise McapError("record header inside the chunk runs past its end")
+            raise DamageError("record header inside the chunk runs past its end")
         opcode, length = RECORD_PREFIX.unpack_from(data, pos)
         pos += RECORD_PREFIX.size
         if pos + length > size:
-            raise McapError("record inside the chunk runs past its end")
+            raise DamageError("record inside the chunk runs past its end")
         if opcode == OPCODE_MESSAGE:
             if length < MESSAGE_FIXED.size:
-                raise McapError("message record inside the chunk is shorter than its header")
+                raise DamageError("message record inside the chunk is shorter than its header")
             channel_id, _, log_time, _ = MESSAGE_FIXED.unpack_from(data, pos)
             out.append((log_time, channel_id, data[pos + MESSAGE_FIXED.size : pos + length]))
         elif opcode in (OPCODE_SCHEMA, OPCODE_CHANNEL):
@@ -145,12 +159,12 @@ def chunk_records(data: memoryview) -> list[Schema | Channel | ChunkMessage]:
 
 
 def message_index_count(content: memoryview) -> tuple[int, int]:
-    """(channel id, messages it indexes) of a Message Index record's content; McapError when it is cut."""
+    """(channel id, messages it indexes) of a Message Index record's content; DamageError when it is cut."""
     if len(content) < MESSAGE_INDEX_FIXED.size:
-        raise McapError("message index record shorter than its header")
+        raise DamageError("message index record shorter than its header")
     channel_id, length = MESSAGE_INDEX_FIXED.unpack_from(content, 0)
     if MESSAGE_INDEX_FIXED.size + length > len(content) or length % MESSAGE_INDEX_ENTRY_BYTES:
-        raise McapError("message index record's entries do not fit it")
+        raise DamageError("message index record's entries do not fit it")
     return channel_id, length // MESSAGE_INDEX_ENTRY_BYTES
 
 
@@ -161,7 +175,7 @@ def parse_definition(opcode: int, content: memoryview) -> Schema | Channel:
         return Schema.read(stream) if opcode == OPCODE_SCHEMA else Channel.read(stream)
     except (EndOfFile, struct.error, UnicodeDecodeError) as err:
         kind = "schema" if opcode == OPCODE_SCHEMA else "channel"
-        raise McapError(f"{kind} record is shorter than its fields ({type(err).__name__})") from None
+        raise DamageError(f"{kind} record is shorter than its fields ({type(err).__name__})") from None
 
 
 def _messages(data: memoryview, channel_ids: frozenset[int]) -> list[ChunkMessage]:
@@ -169,13 +183,15 @@ def _messages(data: memoryview, channel_ids: frozenset[int]) -> list[ChunkMessag
     pos, size = 0, len(data)
     unpack_prefix, unpack_message = RECORD_PREFIX.unpack_from, MESSAGE_FIXED.unpack_from
     while pos < size:
+        if pos + RECORD_PREFIX.size > size:
+            raise DamageError("record header inside the chunk runs past its end")
         opcode, length = unpack_prefix(data, pos)
         pos += RECORD_PREFIX.size
         if pos + length > size:
-            raise McapError("record inside the chunk runs past its end")
+            raise DamageError("record inside the chunk runs past its end")
         if opcode == OPCODE_MESSAGE:
             if length < MESSAGE_FIXED.size:
-                raise McapError("message record inside the chunk is shorter than its header")
+                raise DamageError("message record inside the chunk is shorter than its header")
             channel_id, _, log_time, _ = unpack_message(data, pos)
             if channel_id in channel_ids:
                 out.append((log_time, channel_id, data[pos + MESSAGE_FIXED.size : pos + length]))

@@ -111,9 +111,8 @@ def open_recording(path: str | Path) -> RecordingReader:
         raise
     except PermissionError as err:
         raise RecordingError(f"cannot read ({err.strerror or 'permission denied'})", path=path) from None
-    except Exception as err:  # a library failing on bytes it did not expect: still one line, no traceback
-        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise RecordingError(f"cannot read recording ({reason})", path=path) from err
+    except OSError as err:  # each reader turns what its library raises on damaged bytes into a RecordingError
+        raise RecordingError(f"cannot read recording ({err.strerror or err})", path=path) from None
 
 
 def _is_recording(path: Path) -> bool:

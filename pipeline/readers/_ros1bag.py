@@ -35,7 +35,7 @@ from rosbags.rosbag1.reader import (
     read_uint32,
 )
 
-from pipeline.errors import RecordingError
+from pipeline.errors import DamageError, RecordingError
 from pipeline.readers._base import (
     MAX_CHUNK_BYTES,
     ZERO_SLACK,
@@ -54,8 +54,14 @@ from pipeline.readers._typestores import ROS1, Definition, normalized_msgtype
 MAGIC = b"#ROSBAG V2.0\n"
 CHUNK_CACHE_SIZE = 3  # decompressed chunks kept, in case neighbouring chunks overlap in time
 
-# rosbags raises these on damaged bytes (it also uses assert on some index records).
-DAMAGE_ERRORS = (ReaderError, AssertionError, struct.error, ValueError, KeyError, IndexError, OSError)
+# What rosbags' record parsers (Header.read, read_uint32, read_bytes, Header.get_*) raise on damaged bytes:
+# ReaderError, UnicodeDecodeError for a field name, ValueError for an unknown record op; OSError: unreadable.
+RECORD_ERRORS = (ReaderError, ValueError, OSError)
+# What rosbags' Reader.open raises on a damaged index: it also asserts on index records and indexes short
+# buffers. Caught around that call only.
+OPEN_ERRORS = (*RECORD_ERRORS, AssertionError, struct.error, KeyError, IndexError)
+# armpipe's own checks raise DamageError; anything else (a bug) is not reported as damage.
+DAMAGE_ERRORS = (DamageError, *RECORD_ERRORS)
 # Problems at open that no scan can get around.
 _FATAL_OPEN_PROBLEMS = ("magic is invalid", "is not supported", "encryption")
 
@@ -74,7 +80,7 @@ def _records(data: bytes) -> Iterator[tuple[Header, int, int]]:
         length = read_uint32(bio)
         offset = bio.tell()
         if offset + length > size:
-            raise ReaderError(f"record data runs past the chunk end ({offset + length} > {size})")
+            raise DamageError(f"record data runs past the chunk end ({offset + length} > {size})")
         bio.seek(length, os.SEEK_CUR)
         yield header, offset, length
 
@@ -97,7 +103,7 @@ class Ros1BagSource:
         self._reader: Reader | None = Reader(path)
         try:
             self._reader.open()
-        except DAMAGE_ERRORS as err:
+        except OPEN_ERRORS as err:
             reason = _reason(err)
             if any(text in reason for text in _FATAL_OPEN_PROBLEMS):
                 raise RecordingError(f"cannot read ROS 1 bag ({reason})", path=path) from None
@@ -182,7 +188,7 @@ class Ros1BagSource:
                         elif record_op == RecordType.MSGDATA and not pending_counts:
                             conn = record.get_uint32("conn")
                             counts[conn] = counts.get(conn, 0) + 1
-                except Exception:  # damaged (decompressor errors included): the scan for the messages reports it
+                except DAMAGE_ERRORS:  # damaged (bounded_decompress raises DamageError): the scan reports it
                     pass
                 for conn, n in pending_counts.items():
                     counts[conn] = counts.get(conn, 0) + n
@@ -287,11 +293,14 @@ class Ros1BagSource:
                         break
                     chunk_io.seek(length, os.SEEK_CUR)
                 if op != RecordType.MSGDATA:
-                    raise ReaderError("index entry does not point at message data")
+                    raise DamageError("index entry does not point at message data")
                 start = chunk_io.tell()
                 if start + length > len(view):
-                    raise ReaderError("message data runs past the chunk end")
-                topic = topic_by_conn[header.get_uint32("conn")]
+                    raise DamageError("message data runs past the chunk end")
+                conn = header.get_uint32("conn")
+                topic = topic_by_conn.get(conn)
+                if topic is None:
+                    raise DamageError(f"message on connection {conn}, which the index does not describe")
             except DAMAGE_ERRORS as err:
                 self._damage.lost(
                     f"{self.path.name}: message at log time {seconds(entry.time, self._damage.start_ns):.3f} s "
@@ -303,7 +312,7 @@ class Ros1BagSource:
     def _load_chunk(self, reader: Reader, loader: Prefetcher, i: int, pos: int) -> tuple[BytesIO, memoryview] | None:
         try:
             data = loader.get(i)
-        except Exception as err:  # lz4/bz2 raise their own error types on damaged data
+        except DAMAGE_ERRORS as err:  # bounded_decompress turns lz4's and bz2's own errors into DamageError
             chunk_info = next((ci for ci in reader.chunk_infos if ci.pos == pos), None)
             count = sum(chunk_info.connection_counts.values()) if chunk_info else "its"
             span = (
@@ -338,17 +347,17 @@ class Ros1BagSource:
                 offset = bio.tell()
                 try:
                     if offset >= zero_from:
-                        raise ReaderError(f"zero-filled from byte {zero_from} to the end: no records there")
+                        raise DamageError(f"zero-filled from byte {zero_from} to the end: no records there")
                     header = Header.read(bio)
                     op = header.get_uint8("op")
                     data = read_bytes(bio, read_uint32(bio))
                     if zero_from < size and bio.tell() > zero_from + ZERO_SLACK:
-                        raise ReaderError("a record cut by the zero tail")
+                        raise DamageError("a record cut by the zero tail")
                     if op == RecordType.CHUNK:
                         # the chunk header's own size bounds its output (and MAX_CHUNK_BYTES any size)
                         limit = min(_declared_size(header), MAX_CHUNK_BYTES)
                         data = bounded_decompress(header.get_string("compression"), data, limit)
-                except Exception as err:  # short reads, garbage headers, decompressor errors
+                except DAMAGE_ERRORS as err:  # short reads, garbage headers, decompressor errors
                     reason = _reason(err)
                     if bio.tell() > zero_from:  # a record cut by the zero tail: name the cause, not its symptom
                         reason = f"zero-filled from byte {zero_from} to the end: no records there"
@@ -376,7 +385,7 @@ class Ros1BagSource:
                             conn = record.get_uint32("conn")
                             channel = found.get(conn)
                             if channel is None:
-                                raise ReaderError(f"message on connection {conn} before its connection record")
+                                raise DamageError(f"message on connection {conn} before its connection record")
                             log_time = record.get_time("time")
                             read += 1
                             counts[conn] = counts.get(conn, 0) + 1
@@ -427,7 +436,7 @@ def _read_chunk(fd: int, chunk: Chunk) -> bytes:
     """A chunk's decompressed records, read with pread (no shared file position: safe on any thread)."""
     data = os.pread(fd, chunk.datasize, chunk.datapos)
     if len(data) < chunk.datasize:
-        raise ReaderError("chunk runs past the end of the file")
+        raise DamageError("chunk runs past the end of the file")
     return bounded_decompress(_COMPRESSION_OF.get(chunk.decompressor, "?"), data)
 
 
@@ -438,7 +447,7 @@ def _declared_size(header: Header) -> int:
     """A chunk header's uncompressed ``size`` (MAX_CHUNK_BYTES when the field is missing or unreadable)."""
     try:
         return header.get_uint32("size")
-    except (ReaderError, KeyError, struct.error):
+    except ReaderError:
         return MAX_CHUNK_BYTES
 
 
@@ -449,14 +458,20 @@ def bounded_decompress(compression: str, data: bytes, limit: int = MAX_CHUNK_BYT
     if compression == "none":
         return data
     if compression == "bz2":
-        out = bz2.BZ2Decompressor().decompress(data, max_length=limit + 1)
+        try:
+            out = bz2.BZ2Decompressor().decompress(data, max_length=limit + 1)
+        except (OSError, EOFError) as err:  # bz2's errors for a bad or short stream
+            raise DamageError(f"bz2: {err}") from None
     elif compression == "lz4":
-        declared = lz4.frame.get_frame_info(data)["content_size"]
-        if declared > limit:  # refused before any of it is decompressed
-            raise ReaderError(f"chunk's lz4 frame declares {declared} bytes, more than {limit >> 20} MiB")
-        out = decompress_lz4(data, limit)
+        try:
+            declared = lz4.frame.get_frame_info(data)["content_size"]
+            if declared > limit:  # refused before any of it is decompressed
+                raise DamageError(f"chunk's lz4 frame declares {declared} bytes, more than {limit >> 20} MiB")
+            out = decompress_lz4(data, limit)
+        except RuntimeError as err:  # python-lz4's one error type for a bad frame
+            raise DamageError(f"lz4: {err}") from None
     else:
-        raise ReaderError(f"chunk compression {compression!r} is not supported")
+        raise DamageError(f"chunk compression {compression!r} is not supported")
     if len(out) > limit:
-        raise ReaderError(f"chunk decompresses to more than {limit >> 20} MiB")
+        raise DamageError(f"chunk decompresses to more than {limit >> 20} MiB")
     return out
