@@ -59,9 +59,6 @@ class CameraModel:
     def cy(self) -> float:
         return float(self.K[1, 2])
 
-    def has_distortion(self) -> bool:
-        return bool(np.any(np.abs(self.D) > 0))
-
 
 @dataclass(frozen=True)
 class TransformEdge:

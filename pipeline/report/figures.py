@@ -46,10 +46,6 @@ def _legend_rows(canvas: Canvas, entries: Sequence[LegendEntry], x: float, y: fl
     return canvas.legend(entries, x, y) + 12 if entries else y
 
 
-def _left_margin(labels: Sequence[str], minimum: float = 64.0) -> float:
-    return max(minimum, 14 + max((text_width(s) for s in labels), default=0.0) + 30)
-
-
 def status_bars_svg(shares: np.ndarray, labels: Sequence[str], statuses: Sequence[str], totals: np.ndarray) -> bytes:
     """Stacked horizontal bars: ``shares[i, j]`` is the fraction of row ``labels[i]``'s frames with ``statuses[j]``."""
     n = len(labels)

@@ -109,11 +109,6 @@ def encode_result(result: RecordingResult | Failure) -> bytes:
     return _pack(header, parts)
 
 
-def _window_bytes(evidence: FrameEvidence) -> bytes:
-    window = evidence.depth_window_m
-    return b"" if window is None else np.asarray(window, np.float32).tobytes()
-
-
 def _pack(header: dict[str, Any], parts: list[tuple[str, bytes]]) -> bytes:
     offset = 0
     header["parts"] = []

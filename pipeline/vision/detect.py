@@ -47,12 +47,6 @@ from numpy.typing import NDArray
 
 from pipeline.errors import ConfigError
 
-try:  # np.linalg.solve's LAPACK gufunc, without the wrapper's checks and error-state context (4 of its 5.5 us
-    # on a 3x3 system): the background fit's system has a ridge, it is never singular
-    from numpy.linalg._umath_linalg import solve1 as _solve
-except ImportError:  # pragma: no cover - a numpy without it
-    _solve = np.linalg.solve
-
 # Candidate cores examined per frame (reddest surroundings first); bright pixels are grouped into
 # square cells of this side (px); rings (px) on which a candidate's surroundings are probed.
 MAX_CANDIDATES = 6
@@ -471,7 +465,8 @@ def _above_background(intensity: NDArray[np.float64]) -> NDArray[np.float64]:
     keep = distance <= cut[(3 * size) // 4]
     if np.count_nonzero(keep) >= 4:
         kept = design[keep]
-        coef = _solve(kept.T.dot(kept) + _RIDGE, kept.T.dot(border[keep]))
+        # a (3, 3) system and a 1-D right-hand side: solved as one vector (numpy >= 2 treats only a 1-D b so)
+        coef = np.linalg.solve(kept.T.dot(kept) + _RIDGE, kept.T.dot(border[keep]))
         residual = border - design.dot(coef)
     # medians, partitioning in place: only these order statistics of the residual are used from here
     residual.partition(size // 2)
