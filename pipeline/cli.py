@@ -62,11 +62,6 @@ def _global_options(
     ctx.call_on_close(lambda: log.debug("armpipe %s took %.2f s", command, time.perf_counter() - start))
 
 
-def _fail(message: str, code: int = EXIT_USAGE) -> None:
-    typer.echo(f"armpipe: error: {message}", err=True)
-    raise typer.Exit(code)
-
-
 DEFAULT_PARAMS_FILE = Path("params.yaml")
 
 
@@ -133,27 +128,20 @@ def simulate(
     """A realistic synthetic session with its ground truth (<stem>.truth.parquet beside it)."""
     from pipeline.simulate import SimConfig, simulate_session
 
-    if color == "raw":
-        color = "rgb8"
-    kwargs = dict(
-        duration_s=duration,
+    config = SimConfig.from_cli_options(  # every option, by its name; a bad value is a ConfigError (exit 2)
+        fmt=fmt,
+        duration=duration,
         seed=seed,
         width=width,
         height=height,
-        color_encoding=color,
-        depth_encoding=depth,
-        fmt=fmt,
+        color=color,
+        depth=depth,
+        robot=robot,
+        params=params,
         events=events,
-        write_tf_static=tf_static,
+        tf_static=tf_static,
+        depth_background=depth_background,
     )
-    if robot is not None:
-        kwargs["robot_path"] = str(robot)
-    if params is not None:
-        kwargs["params_path"] = str(params)
-    try:
-        config = SimConfig(**kwargs)
-    except (TypeError, ValueError) as err:
-        raise PipelineError(f"invalid simulate options: {err}") from err
     result = simulate_session(out, config)
     if not logs.is_quiet():
         typer.echo(f"wrote {result.recording} ({result.n_frames} color frames) and {result.truth}")

@@ -427,8 +427,9 @@ def test_cli_options_map_onto_the_config() -> None:
         height=240,
         color="jpeg",
         depth="32FC1",
-        no_events=True,
-        no_tf_static=True,
+        events=False,
+        tf_static=False,
+        depth_background="backdrop",
     )
     assert (cfg.fmt, cfg.duration_s, cfg.seed, cfg.color_encoding, cfg.depth_encoding) == (
         "bag",
@@ -437,8 +438,42 @@ def test_cli_options_map_onto_the_config() -> None:
         "jpeg",
         "32FC1",
     )
-    assert not cfg.events and not cfg.write_tf_static
+    assert not cfg.events and not cfg.write_tf_static and cfg.depth_background == "backdrop"
     assert SimConfig.from_cli_options(color="raw").color_encoding == "rgb8"
+
+
+@pytest.mark.parametrize("background", ["wall", "backdrop"])
+def test_simulate_command_writes_the_depth_background_it_is_given(tmp_path, background: str) -> None:
+    """``armpipe simulate --depth-background``: the recording's depth frames are the simulator's own for that
+    background, pixel for pixel, and look like it (a far wall at ~1.6 m, or no returns at all)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / f"{background}.mcap"
+    args = ["--duration", "1", "--seed", "6", "--width", "160", "--height", "120", "--no-events"]
+    res = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "-q", "simulate", str(out), *args, "--depth-background", background],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    plan = plan_session(
+        SimConfig(duration_s=1.0, seed=6, width=160, height=120, events=False, depth_background=background)
+    )
+    renderer = FrameRenderer(plan)
+    frames = _read_all(out)[TOPICS["depth"]]
+    assert len(frames) == len(plan.frame_stamp_ns)
+    for i, (_, msgtype, msg) in enumerate(frames[:3]):
+        depth, scale = rosmsg.depth_image(msg, msgtype)
+        expected_mm = np.clip(np.rint(renderer.depth(i) * 1000.0), 0, 65535).astype(np.uint16)
+        assert np.array_equal(depth, expected_mm), i
+        zero = float(np.mean(depth == 0))
+        median_m = float(np.median(depth[depth > 0])) * scale
+        if background == "wall":
+            assert zero < 0.01 and abs(median_m - 1.6) < 0.05, (zero, median_m)
+        else:
+            assert zero > 0.9, zero  # only the arm near the LED returns depth
 
 
 def test_frames_render_the_same_whatever_order_they_are_rendered_in() -> None:

@@ -205,14 +205,17 @@ class SimConfig:
         height: int = 480,
         color: str = "raw",
         depth: str = "16UC1",
-        robot: str | None = None,
-        params: str | None = None,
-        no_events: bool = False,
-        no_tf_static: bool = False,
+        robot: str | Path | None = None,
+        params: str | Path | None = None,
+        events: bool = True,
+        tf_static: bool = True,
+        depth_background: str = "wall",
         **overrides: Any,
     ) -> SimConfig:
-        """The config for ``armpipe simulate`` options: ``--color raw|jpeg`` (raw: rgb8), ``--no-events``..."""
-        color_encoding = {"raw": "rgb8", "jpeg": "jpeg"}.get(color, color)
+        """The config for ``armpipe simulate``'s options, named as the command names them (``--color raw|jpeg``,
+        raw: rgb8; ``--no-events``: ``events=False``): the command builds its config here and nowhere else, so
+        an option cannot be parsed and then dropped."""
+        color_encoding = {"raw": "rgb8"}.get(color, color)
         return cls(
             duration_s=float(duration),
             seed=int(seed),
@@ -223,8 +226,9 @@ class SimConfig:
             fmt=fmt,
             robot_path=str(robot) if robot is not None else None,
             params_path=str(params) if params is not None else None,
-            events=not no_events,
-            write_tf_static=not no_tf_static,
+            events=events,
+            write_tf_static=tf_static,
+            depth_background=depth_background,
             **overrides,
         )
 
