@@ -147,13 +147,45 @@ def test_image_data_is_a_view_of_the_serialized_buffer(sample_recordings) -> Non
     assert pixels.base is not None and not pixels.flags.owndata
 
 
+def _open_files_under(path: Path) -> list[str]:
+    """The files below ``path`` (or ``path`` itself) that this process holds open (Linux: /proc/self/fd)."""
+    root = os.path.realpath(path)
+    held = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:  # the descriptor listdir itself used, closed since
+            continue
+        if target == root or target.startswith(root + os.sep):
+            held.append(target)
+    return held
+
+
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_reader_is_a_context_manager_satisfying_the_protocol(fmt: str, sample_recordings) -> None:
-    reader = open_recording(sample_recordings[fmt])
+def test_reader_does_what_its_protocol_says(fmt: str, sample_recordings, sample_events) -> None:
+    """Not only the names (a runtime_checkable Protocol checks no more): the reader says its format, lists
+    every topic with its count, yields every message with its log time in order, reports an intact file as
+    intact, and lets its files go when the ``with`` block ends."""
+    path = sample_recordings[fmt]
+    assert not _open_files_under(path)
+    reader = open_recording(path)
     assert isinstance(reader, RecordingReader)
     with reader as same:
         assert same is reader
-        assert reader.path == sample_recordings[fmt]
+        assert (reader.path, reader.format) == (path, fmt)
+        expected_counts: dict[str, int] = {}
+        for event in sample_events:
+            expected_counts[event.topic] = expected_counts.get(event.topic, 0) + 1
+        topics = reader.topics()
+        assert {name: info.count for name, info in topics.items() if info.count} == expected_counts
+        assert [(t, lt) for t, lt, _ in reader.raw_messages()] == [(e.topic, e.log_time_ns) for e in sample_events]
+        color = TOPICS["color"][0]
+        decoded = list(reader.messages([color]))
+        assert [m.log_time_ns for m in decoded] == [e.log_time_ns for e in sample_events if e.topic == color]
+        assert all(m.topic == color and m.msgtype == topics[color].msgtype for m in decoded)
+        assert (reader.problems, reader.truncated, reader.skipped_messages) == ([], False, {})
+        assert _open_files_under(path)
+    assert not _open_files_under(path)
 
 
 @pytest.mark.parametrize(
@@ -1082,3 +1114,54 @@ def test_zero_tail_start_finds_where_the_trailing_zeros_begin(tmp_path: Path, co
         assert zero_tail_start(fd, len(content)) == start
     finally:
         os.close(fd)
+
+
+# -- a bug in a reader is a bug, not a damaged recording ------------------------------------------------------------
+def _bug(exception: type[Exception]):
+    def helper(*args: object, **kwargs: object) -> None:
+        raise exception("injected bug")
+
+    return helper
+
+
+def _without_bag_index(path: Path) -> Path:
+    data = bytearray(path.read_bytes())
+    marker = data.index(b"index_pos=") + len(b"index_pos=")
+    data[marker : marker + 8] = bytes(8)  # the scan path: as a recorder that was killed leaves it
+    path.write_bytes(bytes(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("fmt", "indexed", "module", "helper", "exception"),
+    [
+        ("mcap-ros2", True, "pipeline.readers._mcap_chunks", "_messages", KeyError),
+        ("mcap-ros2", False, "pipeline.readers._mcap", "chunk_records", TypeError),
+        ("ros1-bag", True, "pipeline.readers._ros1bag", "_read_chunk", IndexError),
+        ("ros1-bag", False, "pipeline.readers._ros1bag", "_records", KeyError),
+    ],
+    ids=["mcap-indexed", "mcap-sequential", "bag-indexed", "bag-scanned"],
+)
+def test_a_bug_in_a_reader_exits_1_as_an_internal_error_not_as_damage(
+    tmp_path: Path, sample_events, capsys, monkeypatch, fmt, indexed, module, helper, exception
+) -> None:
+    """The readers catch broadly only around the libraries' calls on the file's bytes: an exception of armpipe's
+    own code while reading (here injected into a chunk-loading helper) reaches the CLI as what it is."""
+    import importlib
+
+    from pipeline import cli
+
+    path = write_recording(sample_events, recording_path(tmp_path, fmt), fmt, unfinished=not indexed)
+    if fmt == "ros1-bag" and not indexed:
+        _without_bag_index(path)
+    before = path.read_bytes()
+    monkeypatch.setattr(importlib.import_module(module), helper, _bug(exception))
+    with pytest.raises(SystemExit) as done:
+        cli.main(["inspect", "--json", str(path)])
+    out, err = capsys.readouterr()
+    assert done.value.code == 1 and out == ""
+    assert err.strip().splitlines() == [
+        f"armpipe: internal error: {exception.__name__}: {exception('injected bug')!s} "
+        "(set ARMPIPE_DEBUG=1 for a traceback)"
+    ]
+    assert path.read_bytes() == before
