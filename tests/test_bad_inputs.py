@@ -643,7 +643,13 @@ def test_inspect_of_damage_says_truncated_and_what_was_lost(corpus, capsys, kind
         return
     report = json.loads(out)
     if kind == "flipped" and fmt == "bag":
-        return  # undetectable (see the run test); reading it must merely not fail
+        # lz4 frames in a ROS 1 bag carry no checksum (see the run test): the flip may go unnoticed, but the
+        # index is intact, so every color frame is listed, and damage that is found is said
+        color = next(topic for topic in report["topics"] if topic["name"] == COLOR)
+        assert color["count"] == built.frames, report["topics"]
+        damaged = [p for p in report["problems"] if "is damaged" in p]
+        assert report["truncated"] is bool(damaged), report["problems"]
+        return
     assert report["truncated"] is True
     assert any("the rest is lost" in p or "messages are lost" in p for p in report["problems"]), report["problems"]
 

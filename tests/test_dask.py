@@ -114,7 +114,8 @@ def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
     marker = tmp_path / "pwned"
     with orchestrate._executor(cluster.scheduler_address, 1) as pool:
         fut = pool.submit(_hostile_worker_result, str(marker))
-        with pytest.raises(Exception):  # noqa: B017 - Dask's own refusal (TypeError today)
+        # distributed's refusal: the worker could only send the result pickled, and the client deserialises msgpack
+        with pytest.raises(TypeError, match=r"only able to deserialize data with \['msgpack'\]"):
             fut.result(timeout=120)
     assert not marker.exists()
     for junk in (b"not armpipe", encode_result(Failure("r", "p", "e"))[:10], 42):

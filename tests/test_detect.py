@@ -195,7 +195,8 @@ def test_whole_simulated_sessions_match_their_truth() -> None:
     """detect_led frame by frame, and the tracker over the session in order (what ingest runs): both match
     the truth, and the tracker gives the full-frame search's detections while searching most frames only
     in its window (measured: 77-78 of 90 frames tracked, every detection identical, median 0.017 px)."""
-    session = pytest.importorskip("pipeline.simulate.session")
+    from pipeline.simulate import session  # armpipe's own: a broken simulator fails this test, never skips it
+
     for width, height, jpeg, seed in ((424, 240, True, 5), (640, 480, False, 6)):
         plan = session.plan_session(session.SimConfig(duration_s=3.0, seed=seed, width=width, height=height))
         renderer = session.FrameRenderer(plan)

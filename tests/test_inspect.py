@@ -219,10 +219,10 @@ def test_inputs_that_are_not_recordings_raise_one_line_errors(tmp_path: Path, ma
 
 
 def test_simulated_sessions_inspect_cleanly_in_every_format(tmp_path: Path) -> None:
-    """Optional cross-check with the simulator (another module): skipped when it is not there."""
-    simulate = pytest.importorskip("pipeline.simulate")
-    if not hasattr(simulate, "simulate_session"):
-        pytest.skip("pipeline.simulate has no simulate_session")
+    """Cross-check with the simulator: each format it writes inspects without a problem (a simulator that
+    cannot be imported fails here: it is armpipe's own)."""
+    from pipeline import simulate
+
     counts = {}
     for fmt in simulate.FORMATS:
         out = tmp_path / (f"sim_{fmt}" + (".mcap" if fmt.startswith("mcap") else ".bag" if fmt == "bag" else ""))
