@@ -35,6 +35,9 @@ ZERO_SLACK = 16
 # make chunks of a few MB (mcap's default 1 MB, ROS 2's recorder 768 kB-4 MB, rosbag 768 kB), while a hostile
 # file can claim any size (zeros compress about 30000:1 with zstd).
 MAX_CHUNK_BYTES = 2 << 30
+# The latest log time a recording can hold: ROS times are signed 64-bit nanoseconds (MCAP's field is unsigned, so a
+# damaged or hostile file can hold more; numpy's int64 arrays of stamps cannot).
+MAX_LOG_TIME_NS = (1 << 63) - 1
 
 
 def decompress_lz4(data: bytes | memoryview, limit: int) -> bytes:
@@ -104,6 +107,7 @@ class Damage:
     skipped: dict[str, int] = field(default_factory=dict)  # topic -> messages skipped as unusable
     _skipped: dict[tuple[str, str], set[Hashable]] = field(default_factory=dict, repr=False)
     _skip_lines: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
+    _skip_first: dict[tuple[str, str], str] = field(default_factory=dict, repr=False)
 
     def note(self, problem: str) -> None:
         """A problem that loses no data (an approximate order, a metadata mismatch)."""
@@ -128,6 +132,7 @@ class Damage:
         seen.add(message)
         self.data_lost = True
         self.skipped[topic] = self.skipped.get(topic, 0) + 1
+        first = self._skip_first.setdefault(key, first)  # the line keeps naming the first one
         line = f"topic {topic}: {len(seen)} messages {what} and were skipped (first {first})"
         index = self._skip_lines.get(key)
         if index is None:
@@ -337,9 +342,19 @@ class Recording:
     def _timed(self, topics: Collection[str] | None) -> Iterator[TimedRaw]:
         wanted = self._wanted(topics)
         streams = [source.raw(wanted) for source in self._sources]
-        if len(streams) == 1:
-            return streams[0]
-        return heapq.merge(*streams, key=itemgetter(0))
+        merged = streams[0] if len(streams) == 1 else heapq.merge(*streams, key=itemgetter(0))
+        return self._within_time_range(merged)
+
+    def _within_time_range(self, stream: Iterator[TimedRaw]) -> Iterator[TimedRaw]:
+        """``stream`` less the messages whose log time no ROS time can hold (MCAP stores u64 nanoseconds, ROS
+        times are int64): each is skipped and counted per topic, so the rest of the recording is read."""
+        for log_time, topic, data in stream:
+            if log_time > MAX_LOG_TIME_NS:
+                self._damage.skip(
+                    topic, (log_time, len(data)), "have a log time at or past 2^63 ns (no ROS time)", f"{log_time} ns"
+                )
+                continue
+            yield log_time, topic, data
 
     def raw_messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
         for log_time, topic, data in self._timed(topics):

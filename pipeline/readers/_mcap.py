@@ -22,6 +22,7 @@ before the first message (GBs for a large file).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import struct
 from collections import deque
@@ -30,7 +31,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from heapq import merge
 from operator import itemgetter
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -170,10 +171,35 @@ class McapSource:
         if any(ci.chunk_start_offset + ci.chunk_length > self._size for ci in summary.chunk_indexes):
             self._damage.note(f"{self.path.name}: MCAP index points past the end of the file: reading it sequentially")
             return None
+        summary.chunk_indexes = self._checked_chunk_times(summary.chunk_indexes)
         if self._damage.start_ns is None:
             self._damage.start_ns = min(ci.message_start_time for ci in summary.chunk_indexes)
         self._complete_summary(summary)
         return summary
+
+    def _checked_chunk_times(self, chunk_indexes: list[ChunkIndex]) -> list[ChunkIndex]:
+        """The chunk indexes with the log-time span each chunk record gives itself. The chunks are merged in the
+        order of their start times, so an index that claims a later start than its chunk's would put that chunk's
+        messages after later ones (header stamps going backwards, frames without depth): where the two disagree
+        the chunk's own figures are used, and said. One read of 25 bytes per chunk."""
+        fd = self._file.fileno()
+        checked: list[ChunkIndex] = []
+        wrong: list[str] = []
+        for ci in chunk_indexes:
+            head = os.pread(fd, RECORD_PREFIX.size + 16, ci.chunk_start_offset)
+            if len(head) == RECORD_PREFIX.size + 16 and head[0] == OPCODE_CHUNK:
+                start, end = struct.unpack_from("<QQ", head, RECORD_PREFIX.size)
+                if (start, end) != (ci.message_start_time, ci.message_end_time) and start <= end:
+                    wrong.append(f"byte {ci.chunk_start_offset}")
+                    ci = dataclasses.replace(ci, message_start_time=start, message_end_time=end)
+            checked.append(ci)  # a chunk that is not one where the index says: reported when it is read
+        if wrong:
+            self._damage.note(
+                f"{self.path.name}: the chunk index gives {len(wrong)} chunks log times that are not their own "
+                f"(the chunks at {', '.join(wrong[:3])}{', ...' if len(wrong) > 3 else ''}): "
+                "using the chunks' own start and end times"
+            )
+        return checked
 
     def _complete_summary(self, summary: Summary) -> None:
         """Adds to ``summary`` the Channel and Schema records it lacks, from the data section.
@@ -253,31 +279,64 @@ class McapSource:
         ]
 
     def _message_counts(self, summary: Summary) -> dict[int, int]:
-        """Per channel id: from the statistics record, else the message indexes, else by reading the chunks."""
+        """Per channel id: from the chunks' message indexes when every chunk has them (a Statistics record is
+        checked against them, not believed: its counts would be reported as fact downstream), else from the
+        Statistics record, else by reading the chunks."""
+        indexed = self._indexed_counts(summary)
         if summary.statistics is not None:
-            return dict(summary.statistics.channel_message_counts)
+            claimed = {cid: n for cid, n in summary.statistics.channel_message_counts.items() if n}
+            if indexed is None or indexed == claimed:
+                return dict(summary.statistics.channel_message_counts)
+            topic = {cid: channel.topic for cid, channel in summary.channels.items()}
+            differing = ", ".join(
+                f"{topic.get(cid, f'channel {cid}')} {claimed.get(cid, 0)} -> {indexed.get(cid, 0)}"
+                for cid in sorted(set(claimed) | set(indexed))
+                if claimed.get(cid, 0) != indexed.get(cid, 0)
+            )
+            self._damage.note(
+                f"{self.path.name}: the Statistics record's message counts are not what its chunks' message "
+                f"indexes list ({differing}): counting the indexes"
+            )
+            return indexed
         if self._data_counts is not None:
             return dict(self._data_counts)
+        if indexed is not None:
+            return indexed
+        first_channel = {}
+        for channel in summary.channels.values():
+            first_channel.setdefault(channel.topic, channel.id)
         counts: dict[int, int] = {}
-        try:
-            for chunk_index in summary.chunk_indexes:
-                if not chunk_index.message_index_offsets:
-                    raise DamageError("chunk without message indexes")
-                for channel_id, offset in chunk_index.message_index_offsets.items():
-                    self._file.seek(offset)
-                    record = next(StreamReader(self._file, skip_magic=True, record_size_limit=self._size).records)
-                    if not isinstance(record, MessageIndex):
-                        raise DamageError("message index offset points elsewhere")
-                    counts[channel_id] = counts.get(channel_id, 0) + len(record.records)
-            return counts
-        except (DamageError, *MCAP_ERRORS):
-            first_channel = {}
-            for channel in summary.channels.values():
-                first_channel.setdefault(channel.topic, channel.id)
-            counts = {}
-            for _, topic, _ in self._indexed(summary, None):
-                counts[first_channel[topic]] = counts.get(first_channel[topic], 0) + 1
-            return counts
+        for _, topic, _ in self._indexed(summary, None):
+            counts[first_channel[topic]] = counts.get(first_channel[topic], 0) + 1
+        return counts
+
+    def _indexed_counts(self, summary: Summary) -> dict[int, int] | None:
+        """Per channel id (those with messages), the messages the Message Index records after each chunk list:
+        one read per chunk of the block that follows it. None when a chunk has none or they do not parse."""
+        counts: dict[int, int] = {}
+        fd = self._file.fileno()
+        for chunk_index in summary.chunk_indexes:
+            if not chunk_index.message_index_offsets:
+                return None
+            block_start = chunk_index.chunk_start_offset + chunk_index.chunk_length
+            block = memoryview(os.pread(fd, chunk_index.message_index_length, block_start))
+            for channel_id, offset in chunk_index.message_index_offsets.items():
+                at = offset - block_start
+                if at < 0 or at + RECORD_PREFIX.size > len(block):
+                    return None
+                opcode, length = RECORD_PREFIX.unpack_from(block, at)
+                content = block[at + RECORD_PREFIX.size : at + RECORD_PREFIX.size + length]
+                if opcode != OPCODE_MESSAGE_INDEX or len(content) < length:
+                    return None
+                try:
+                    indexed_channel, n = message_index_count(content)
+                except DamageError:
+                    return None
+                if indexed_channel != channel_id:
+                    return None
+                if n:
+                    counts[channel_id] = counts.get(channel_id, 0) + n
+        return counts
 
     def _count_by_scanning(self) -> list[Channel]:
         counted = self._count_from_message_indexes()
@@ -412,7 +471,9 @@ class McapSource:
         loader = chunk_loader(self._file.fileno(), chunk_indexes, frozenset(topic_by_id))
         self._loaders.add(loader)
         try:
-            streams = [self._chunk_messages(loader, i, ci, topic_by_id) for i, ci in enumerate(chunk_indexes)]
+            streams = [
+                self._chunk_messages(loader, i, ci, topic_by_id, summary.channels) for i, ci in enumerate(chunk_indexes)
+            ]
             for log_time, topic, data in merge(*streams, key=itemgetter(0)):
                 if topic:
                     yield log_time, topic, data
@@ -421,7 +482,12 @@ class McapSource:
             self._loaders.discard(loader)
 
     def _chunk_messages(
-        self, loader: Prefetcher, i: int, chunk_index: ChunkIndex, topic_by_id: dict[int, str]
+        self,
+        loader: Prefetcher,
+        i: int,
+        chunk_index: ChunkIndex,
+        topic_by_id: dict[int, str],
+        described: dict[int, McapChannel],
     ) -> Iterator[TimedRaw]:
         """A chunk's messages in log-time order; first a placeholder at the chunk's start time, so that
         ``merge`` asks for a chunk only when its turn comes (the loader has it decompressed by then)."""
@@ -436,6 +502,14 @@ class McapSource:
                 f"({_reason(err)}): its {self._chunk_message_count(chunk_index)} messages are lost"
             )
             return
+        for channel in messages.channels:
+            self._check_redefinition(described, channel)
+        if messages and messages[0][0] < chunk_index.message_start_time:  # sorted: the chunk's first message
+            self._damage.note(
+                f"{self.path.name}: the chunk at byte {chunk_index.chunk_start_offset} holds messages from log time "
+                f"{seconds(messages[0][0], self._damage.start_ns):.3f} s, before the start its index and record give "
+                "it: log-time order around it is only approximate"
+            )
         for log_time, channel_id, data in messages:
             yield log_time, topic_by_id[channel_id], data
 
@@ -625,15 +699,34 @@ class McapSource:
                     if topics is None or channel.topic in topics:
                         batch.append((log_time, channel.topic, data))
                 elif isinstance(item, Schema):
-                    schemas[item.id] = item
+                    self._check_redefinition(schemas, item)
                 else:
-                    channels[item.id] = item
+                    self._check_redefinition(channels, item)
             if batch:
                 yield batch
         if unknown_channel:
             self._damage.lost(
                 f"{self.path.name}: {unknown_channel} messages belong to channels whose description is lost"
             )
+
+    def _check_redefinition(self, known: dict[int, Any], record: Schema | McapChannel) -> None:
+        """Adds ``record`` to ``known`` (by id) unless a record of that id is there: a writer may repeat a Schema
+        or Channel record, but one that redefines an id would change what its messages are read as. The first
+        definition is kept, and a redefinition said."""
+        first = known.setdefault(record.id, record)
+        if first is record or first == record:
+            return
+        if isinstance(record, Schema):
+            what, old, new = "schema", first.name, record.name
+        else:
+            what = "channel"
+            old, new = (f"{c.topic} ({c.message_encoding}, schema {c.schema_id})" for c in (first, record))
+        if old == new:
+            old, new = "its first definition", "a different one (metadata or definition text)"
+        self._damage.note(
+            f"{self.path.name}: {what} id {record.id} is defined twice, as {old} and as {new}: "
+            "its messages are read as the first"
+        )
 
     def _report_damaged_chunk(self, offset: int, content: memoryview, reason: str) -> None:
         start, end = struct.unpack_from("<QQ", content, 0) if len(content) >= 16 else (None, None)

@@ -22,6 +22,7 @@ import threading
 from collections.abc import Sequence
 from io import BytesIO
 from operator import itemgetter
+from typing import cast
 
 import zstandard
 from isal import isal_zlib
@@ -48,6 +49,13 @@ MESSAGE_INDEX_ENTRY_BYTES = 16
 
 # (log_time_ns, channel_id, payload) for one message of a chunk
 ChunkMessage = tuple[int, int, memoryview]
+
+
+class ChunkMessages(list[ChunkMessage]):
+    """A chunk's messages (a list), with the Channel records the chunk holds in ``channels``: a reader reading
+    through the summary checks them against it (a channel id defined twice, differently)."""
+
+    channels: list[Channel]
 
 
 _local = threading.local()
@@ -89,7 +97,7 @@ def _decompress(compression: str, data: memoryview, size: int) -> bytes | memory
     raise DamageError(f"unsupported chunk compression {compression!r}")
 
 
-def load_chunk(fd: int, chunk_index: ChunkIndex, channel_ids: frozenset[int]) -> list[ChunkMessage]:
+def load_chunk(fd: int, chunk_index: ChunkIndex, channel_ids: frozenset[int]) -> ChunkMessages:
     """The messages on ``channel_ids`` of one chunk, sorted by log time; raises DamageError for a damaged
     chunk (OSError when the file cannot be read)."""
     record = memoryview(os.pread(fd, chunk_index.chunk_length, chunk_index.chunk_start_offset))
@@ -178,8 +186,9 @@ def parse_definition(opcode: int, content: memoryview) -> Schema | Channel:
         raise DamageError(f"{kind} record is shorter than its fields ({type(err).__name__})") from None
 
 
-def _messages(data: memoryview, channel_ids: frozenset[int]) -> list[ChunkMessage]:
-    out: list[ChunkMessage] = []
+def _messages(data: memoryview, channel_ids: frozenset[int]) -> ChunkMessages:
+    out = ChunkMessages()
+    out.channels = []
     pos, size = 0, len(data)
     unpack_prefix, unpack_message = RECORD_PREFIX.unpack_from, MESSAGE_FIXED.unpack_from
     while pos < size:
@@ -195,6 +204,8 @@ def _messages(data: memoryview, channel_ids: frozenset[int]) -> list[ChunkMessag
             channel_id, _, log_time, _ = unpack_message(data, pos)
             if channel_id in channel_ids:
                 out.append((log_time, channel_id, data[pos + MESSAGE_FIXED.size : pos + length]))
+        elif opcode == OPCODE_CHANNEL:  # a few per file: parsed, for the reader's check against its summary
+            out.channels.append(cast(Channel, parse_definition(opcode, data[pos : pos + length])))
         pos += length
     out.sort(key=itemgetter(0))
     return out

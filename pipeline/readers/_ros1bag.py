@@ -24,6 +24,7 @@ from pathlib import Path
 import lz4.frame
 from rosbags.rosbag1.reader import (
     Chunk,
+    Connection,
     Header,
     IndexData,
     Reader,
@@ -111,8 +112,49 @@ class Ros1BagSource:
             damage.note(f"{path.name}: bag index unreadable ({cause}): scanning its records sequentially")
             self._reader = None
         self._scanned: list[Channel] | None = None
+        self._connections = self._described_connections() if self._reader is not None else []
         if self._reader is not None and self._reader.chunk_infos and damage.start_ns is None:
             damage.start_ns = self._reader.start_time
+
+    def _described_connections(self) -> list[Connection]:
+        """The index's connections, one per id: the first record of an id is kept and a later one that describes
+        it differently is said (rosbags keeps both, and its topic would take the other's messages: joint states
+        read as images). Messages the chunk infos count on an id that no connection record describes are lost,
+        and said."""
+        reader = self._reader
+        if reader is None:
+            return []
+        first: dict[int, Connection] = {}
+        for connection in reader.connections:
+            kept = first.setdefault(connection.id, connection)
+            if kept is not connection:
+                self._note_redefinition(
+                    connection.id, (kept.topic, kept.msgtype), (connection.topic, connection.msgtype)
+                )
+        orphans: dict[int, int] = {}
+        for chunk_info in reader.chunk_infos:
+            for conn, count in chunk_info.connection_counts.items():
+                if conn not in first:
+                    orphans[conn] = orphans.get(conn, 0) + count
+        for conn, count in sorted(orphans.items()):
+            self._damage.lost(
+                f"{self.path.name}: {count} messages on connection {conn} cannot be read: no connection record "
+                "in the bag's index describes it"
+            )
+        return list(first.values())
+
+    def _note_redefinition(self, conn: int, kept: tuple[str, str], other: tuple[str, str]) -> None:
+        if kept != other:
+            self._damage.note(
+                f"{self.path.name}: connection {conn} is described twice, as {kept[0]} ({kept[1]}) and as "
+                f"{other[0]} ({other[1]}): its messages are read as the first"
+            )
+
+    def _describe(self, found: dict[int, Channel], conn: int, channel: Channel) -> None:
+        """A connection record met by the scan: the first of its id is kept, a differing later one said."""
+        kept = found.setdefault(conn, channel)
+        if kept is not channel:
+            self._note_redefinition(conn, (kept.topic, kept.msgtype), (channel.topic, channel.msgtype))
 
     # -- topics --------------------------------------------------------------------------------------
     def channels(self) -> list[Channel]:
@@ -138,7 +180,7 @@ class Ros1BagSource:
                 len(reader.indexes.get(c.id, ())),
                 Definition(c.msgtype, c.msgdef.data, "msg"),
             )
-            for c in reader.connections
+            for c in self._connections
         ]
 
     def _count_from_index_data(self) -> list[Channel] | None:
@@ -242,8 +284,8 @@ class Ros1BagSource:
         self._damage.note(f"{self.path.name}: without an index, log-time order is only approximate")
 
     def _indexed(self, reader: Reader, topics: frozenset[str] | None) -> Iterator[TimedRaw]:
-        topic_by_conn = {c.id: c.topic for c in reader.connections}
-        wanted = [c for c in reader.connections if topics is None or c.topic in topics]
+        topic_by_conn = {c.id: c.topic for c in self._connections}
+        wanted = [c for c in self._connections if topics is None or c.topic in topics]
         if not wanted:
             return
         bio = reader.bio
@@ -369,7 +411,7 @@ class Ros1BagSource:
                     return
                 if op == RecordType.CONNECTION:
                     conn, channel = _connection(header, data)
-                    found.setdefault(conn, channel)
+                    self._describe(found, conn, channel)
                     continue
                 if op != RecordType.CHUNK:
                     continue  # index data, chunk info: the index this scan replaces
@@ -380,7 +422,7 @@ class Ros1BagSource:
                         record_op = record.get_uint8("op")
                         if record_op == RecordType.CONNECTION:
                             conn, channel = _connection(record, bytes(view[start : start + length]))
-                            found.setdefault(conn, channel)
+                            self._describe(found, conn, channel)
                         elif record_op == RecordType.MSGDATA:
                             conn = record.get_uint32("conn")
                             channel = found.get(conn)
