@@ -116,7 +116,8 @@ def test_verbose_logs_training_epochs_and_the_commands_time(tmp_path):
     res = _armpipe("-v", "train", "--splits", tmp_path / "splits", "--out", tmp_path / "models", "--params", params)
     assert res.returncode == 0, res.stderr
     lines = res.stderr.splitlines()
-    assert [ln for ln in lines if re.fullmatch(r"armpipe INFO pipeline\.learning\.train: epoch 1/2: .*", ln)], res.stderr
+    epoch = r"armpipe INFO pipeline\.learning\.train: epoch 1/2: .*"
+    assert [ln for ln in lines if re.fullmatch(epoch, ln)], res.stderr
     assert [ln for ln in lines if re.fullmatch(r"armpipe DEBUG pipeline\.cli: armpipe train took \d+\.\d\d s", ln)]
     # one format: every record starts "armpipe LEVEL logger:" (a captured warning's source line is indented)
     records = [ln for ln in lines if ln and not ln[0].isspace()]
