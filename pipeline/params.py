@@ -1,32 +1,36 @@
-"""Run parameters: params.yaml as one frozen, typed config, built and validated in one pass.
+"""Run parameters: params.yaml as one frozen, typed config, built and checked in one pass.
 
-Every section is a frozen dataclass whose field defaults are the only place defaults are written
-(params.yaml repeats them for users; a test checks the two agree). Loading checks every value at once
-(types, finiteness, ranges, choices, unknown keys) and raises one :class:`ConfigError` listing every
-problem, so a bad value stops a run before any recording is opened. Each stage is handed only its own
-section (``params.sync``, ``params.gate``, ...).
+Every section is a frozen dataclass here whose field defaults are the only place defaults are written
+(params.yaml repeats them for users; a test checks the two agree) and whose :func:`spec` states each
+field's checks. One checker (:func:`_problems`) runs when any section is constructed, from params.yaml
+or in code, and raises one :class:`ConfigError` listing every problem (types, finiteness, ranges,
+choices, the rules between fields); the reader adds unknown keys and non-mappings to the same line, so a
+bad value stops a run before any recording is opened. Each stage is handed its own typed section
+(``params.sync``, ``params.gate``, ...). This module imports no numerical or vision library.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
-from pipeline.errors import ConfigError, PipelineError
-from pipeline.vision.depth import DepthParams
-from pipeline.vision.detect import DetectParams
+from pipeline.errors import ConfigError
 from pipeline.yamlfile import read_yaml
 
-T = TypeVar("T")
+S = TypeVar("S", bound="Section")
 
 # Topic roles every recording must carry; the others are optional.
 REQUIRED_TOPIC_ROLES = ("joint_states", "color", "depth", "camera_info")
+# Half-size of the depth window ingest keeps around the LED (pipeline.ingest.evidence): depth.window_px
+# can be at most this.
+KEPT_WINDOW_HALF_PX = 8
 
 
 def spec(
@@ -35,20 +39,217 @@ def spec(
     lo: float | None = None,
     hi: float | None = None,
     above: float | None = None,
+    below: float | None = None,
     choices: tuple[Any, ...] | None = None,
     nonempty: bool = False,
 ) -> Any:
-    """A section field with its checks: ``lo <= v <= hi``, ``v > above``, ``v in choices``."""
-    meta = {
-        "lo": lo,
-        "hi": hi,
-        "above": above,
-        "choices": choices,
-        "nonempty": nonempty,
-    }
+    """A section field with its checks: ``lo <= v <= hi``, ``above < v < below``, ``v in choices`` (for a
+    list, of every entry)."""
+    meta = {"lo": lo, "hi": hi, "above": above, "below": below, "choices": choices, "nonempty": nonempty}
     if isinstance(default, list | dict):
         raise TypeError("section defaults must be immutable (use a tuple)")
     return field(default=default, metadata={"check": meta})
+
+
+class Section:
+    """A checked section: constructing one runs the checker (ConfigError listing every problem).
+
+    ``PREFIX`` names the section in messages (``detect.window_px``); ``_rules`` states what holds between
+    fields, checked once every field is valid on its own.
+    """
+
+    PREFIX: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        problems = _problems(self, self.PREFIX)
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+    def _rules(self, at: str) -> Iterator[str]:
+        return iter(())
+
+    @classmethod
+    def from_mapping(cls: type[S], data: Any, source: str | None = None) -> S:
+        """From one section's mapping as params.yaml holds it (None: the defaults); missing keys take
+        defaults, unknown keys and bad values raise one ConfigError."""
+        reader = _Reader()
+        built = reader.section(cls, {} if data is None else data, cls.PREFIX)
+        if reader.problems or built is _BAD:
+            raise ConfigError("invalid params: " + "; ".join(reader.problems), path=source)
+        return built
+
+
+# --- reading and checking ---------------------------------------------------------------------------
+
+
+_BAD = object()
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _fields(cls: type) -> list[dataclasses.Field]:
+    return [f for f in fields(cls) if f.init and not f.metadata.get("internal")]
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _describe(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+class _Reader:
+    """YAML data -> section objects. It checks only the shape (mappings, unknown keys) and converts
+    structurally (mappings -> their dataclass, lists -> tuples, ints -> floats where a float is declared);
+    every value is checked by :func:`_problems` when its section is constructed. Problems are gathered,
+    not raised, so one message lists them all."""
+
+    def __init__(self) -> None:
+        self.problems: list[str] = []
+
+    def section(self, cls: type, data: Any, prefix: str, **internal: Any) -> Any:
+        if not isinstance(data, Mapping):
+            self.problems.append(f"{prefix or 'params'} must be a mapping, got {_describe(data)}")
+            return _BAD
+        known = {f.name: f for f in _fields(cls)}
+        for key in data:
+            if key not in known:
+                what = f"section {key!r}" if not prefix else f"key {prefix}.{key}"
+                self.problems.append(f"unknown {what} (known: {', '.join(sorted(known))})")
+        hints = _hints(cls)
+        values = {}
+        for name in known:
+            if name in data:
+                value = self.value(hints[name], data[name], _join(prefix, name))
+                if value is not _BAD:
+                    values[name] = value
+        try:
+            return cls(**values, **internal)
+        except ConfigError as err:
+            self.problems.append(err.problem)
+            return _BAD
+
+    def value(self, hint: Any, value: Any, name: str) -> Any:
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, Mapping):
+                self.problems.append(f"{name} must be a mapping, got {_describe(value)}")
+                return _BAD
+            return self.section(hint, value, name)
+        if typing.get_origin(hint) in (typing.Union, types.UnionType):
+            options = typing.get_args(hint)
+            return float(value) if float in options and _is_number(value) else value
+        if typing.get_origin(hint) is tuple:
+            args = typing.get_args(hint)
+            if isinstance(value, str) and args == (str, ...):
+                return (value,)  # a list of names takes one name
+            if not isinstance(value, list | tuple):
+                return value
+            if len(args) == 2 and args[1] is Ellipsis:
+                args = (args[0],) * len(value)
+            if len(args) != len(value):
+                return tuple(value)
+            return tuple(float(v) if t is float and _is_number(v) else v for t, v in zip(args, value, strict=True))
+        return float(value) if hint is float and _is_number(value) else value
+
+
+def _problems(obj: Any, prefix: str) -> list[str]:
+    """What is wrong with a section's values: each field against its type and :func:`spec`, nested
+    dataclasses field by field, then the section's rules (``_rules``) when its fields are sound."""
+    out: list[str] = []
+    hints = _hints(type(obj))
+    for f in _fields(type(obj)):
+        _check_value(hints[f.name], getattr(obj, f.name), _join(prefix, f.name), f.metadata.get("check") or {}, out)
+    if not out:
+        out.extend(obj._rules(prefix) if hasattr(obj, "_rules") else ())
+    return out
+
+
+def _check_value(hint: Any, value: Any, name: str, check: Mapping[str, Any], out: list[str]) -> None:
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, hint):
+            out.append(f"{name} must be a mapping, got {_describe(value)}")
+        elif not isinstance(value, Section):  # a Section was checked when it was constructed
+            out.extend(_problems(value, name))
+        return
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None and type(None) in typing.get_args(hint):
+            return
+        if str in options and isinstance(value, str):
+            _check_scalar(str, value, name, {"choices": check.get("choices")}, out)
+            return
+        number = next((o for o in options if o in (int, float)), None)
+        if number is not None and _is_number(value):
+            _check_scalar(number, value, name, {**check, "choices": None}, out)
+            return
+        choices = check.get("choices")
+        extra = f" or one of {', '.join(map(str, choices))}" if choices else ""
+        out.append(f"{name} must be a number{extra}, got {_describe(value)}")
+        return
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list | tuple):
+            out.append(f"{name} must be a list, got {_describe(value)}")
+            return
+        if len(args) == 2 and args[1] is Ellipsis:
+            if check.get("nonempty") and not value:
+                out.append(f"{name} must not be empty")
+                return
+            args = (args[0],) * len(value)
+        elif len(value) != len(args):
+            out.append(f"{name} must have {len(args)} entries, got {len(value)}")
+            return
+        for i, (kind, item) in enumerate(zip(args, value, strict=True)):
+            _check_scalar(kind, item, f"{name}[{i}]", check, out)
+        return
+    _check_scalar(hint, value, name, check, out)
+
+
+def _check_scalar(kind: Any, value: Any, name: str, check: Mapping[str, Any], out: list[str]) -> None:
+    if kind is bool:
+        if not isinstance(value, bool):
+            out.append(f"{name} must be true or false, got {_describe(value)}")
+        return
+    if kind is str:
+        choices = check.get("choices")
+        if not isinstance(value, str):
+            out.append(f"{name} must be a string, got {_describe(value)}")
+        elif check.get("nonempty") and not value:
+            out.append(f"{name} must not be empty")
+        elif choices and value not in choices:
+            out.append(f"{name} must be one of {', '.join(map(str, choices))}, got {_describe(value)}")
+        return
+    if kind is int and not (isinstance(value, int) and not isinstance(value, bool)):
+        out.append(f"{name} must be an integer, got {_describe(value)}")
+        return
+    if kind is float:
+        if not _is_number(value):
+            out.append(f"{name} must be a number, got {_describe(value)}")
+            return
+        if not math.isfinite(value):
+            out.append(f"{name} must be finite, got {value}")
+            return
+    if kind not in (int, float):
+        return
+    lo, hi, above, below = check.get("lo"), check.get("hi"), check.get("above"), check.get("below")
+    if lo is not None and value < lo:
+        out.append(f"{name} must be >= {lo}, got {value}")
+    elif hi is not None and value > hi:
+        out.append(f"{name} must be <= {hi}, got {value}")
+    elif above is not None and not value > above:
+        out.append(f"{name} must be > {above}, got {value}")
+    elif below is not None and not value < below:
+        out.append(f"{name} must be < {below}, got {value}")
 
 
 # --- sections -------------------------------------------------------------------------------------------
@@ -63,7 +264,9 @@ class Pose:
 
 
 @dataclass(frozen=True)
-class TopicsParams:
+class TopicsParams(Section):
+    PREFIX: ClassVar[str] = "topics"
+
     joint_states: str = spec("/left_arm/joint_states", nonempty=True)
     color: str = spec("/camera/color/image_raw", nonempty=True)
     depth: str = spec("/camera/aligned_depth_to_color/image_raw", nonempty=True)
@@ -80,7 +283,9 @@ class TopicsParams:
 
 
 @dataclass(frozen=True)
-class CameraParams:
+class CameraParams(Section):
+    PREFIX: ClassVar[str] = "camera"
+
     # used only when the recording has no /tf_static (or camera.source: params)
     world_to_camera_link: Pose = Pose(xyz=(0.0, 0.018, 0.435), rpy=(0.0, 0.0, 0.0))
     world_frame: str = spec("world", nonempty=True)
@@ -89,7 +294,9 @@ class CameraParams:
 
 
 @dataclass(frozen=True)
-class SyncParams:
+class SyncParams(Section):
+    PREFIX: ClassVar[str] = "sync"
+
     max_joint_gap_s: float = spec(0.1, above=0.0)
     depth_tolerance_s: float = spec(0.005, lo=0.0)
     pairing_window_s: float = spec(1.0, above=0.0)
@@ -99,7 +306,55 @@ class SyncParams:
 
 
 @dataclass(frozen=True)
-class GateParams:
+class DetectParams(Section):
+    """Thresholds of the LED detector (pipeline.vision.detect)."""
+
+    PREFIX: ClassVar[str] = "detect"
+
+    core_min_value: int = spec(200, above=0, hi=255)  # HSV value (0-255) the saturated core must reach
+    core_max_saturation: int = spec(110, above=0, hi=255)  # HSV saturation (0-255): the core is near-white
+    halo_min_red_ratio: float = spec(1.35, above=1.0)  # mean R / max(mean G, mean B) in the ring around the core
+    min_confidence: float = spec(0.5, lo=0.0, hi=1.0)  # below this the frame is led_not_found
+    window_px: int = spec(7, lo=3, hi=64)  # half-size of the analysis window around a candidate
+    core_min_contrast: float = spec(150.0, lo=0.0, below=255.0)  # the core's lowest channel above the background's
+    occlusion_max_asymmetry: float = spec(0.13, above=0.0, hi=1.0)  # point asymmetry above which: led_occluded
+    static_min_travel_px: float = spec(8.0, above=0.0)  # a site seen while a second detection travels this far
+    jump_px: float = spec(6.0, above=0.0)  # this far from the line between its neighbours in time: a jump
+    # LedTracker (the pipeline's detector): half-size of the window searched at full resolution around the
+    # previous frame's LED (0: every frame is a full-frame search), and a full-frame search at least every
+    # this many frames
+    track_window_px: int = spec(40, lo=0)
+    full_search_every: int = spec(10, lo=1)
+
+    def _rules(self, at: str) -> Iterator[str]:
+        if 0 < self.track_window_px < 16:
+            yield f"{at}.track_window_px must be 0 (no tracking) or >= 16, got {self.track_window_px}"
+
+
+@dataclass(frozen=True)
+class DepthParams(Section):
+    """Depth-at-LED settings (pipeline.vision.depth)."""
+
+    PREFIX: ClassVar[str] = "depth"
+
+    window_px: int = spec(3, lo=0, hi=KEPT_WINDOW_HALF_PX)  # half-size of the square around the LED pixel
+    min_valid_fraction: float = spec(0.3, above=0.0, hi=1.0)  # fewer pixels on the LED's surface: NaN
+    min_m: float = spec(0.1, lo=0.0)  # depths outside [min_m, max_m] are invalid
+    max_m: float = spec(3.0, above=0.0)
+
+    def _rules(self, at: str) -> Iterator[str]:
+        if not self.min_m < self.max_m:
+            yield f"{at}.min_m must be < {at}.max_m, got {self.min_m} and {self.max_m}"
+
+    @property
+    def side_px(self) -> int:
+        return 2 * self.window_px + 1
+
+
+@dataclass(frozen=True)
+class GateParams(Section):
+    PREFIX: ClassVar[str] = "gate"
+
     allow_rmse: float = spec(0.025, above=0.0)  # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3)
     x_range: float = 1.0  # metres; camera-derived world x above this is out of range
     model: str = spec("nominal", choices=("nominal", "calibrated"))
@@ -111,16 +366,18 @@ class SplitFractions:
     val: float = spec(0.1, lo=0.0, hi=1.0)
     test: float = spec(0.1, lo=0.0, hi=1.0)
 
-    def __post_init__(self) -> None:
+    def _rules(self, at: str) -> Iterator[str]:
         if abs(self.train + self.val + self.test - 1.0) > 1e-6:
-            raise ValueError("split.fractions must sum to 1")
+            yield f"{at} must sum to 1"
 
     def as_dict(self) -> dict[str, float]:
         return {"train": self.train, "val": self.val, "test": self.test}
 
 
 @dataclass(frozen=True)
-class SplitParams:
+class SplitParams(Section):
+    PREFIX: ClassVar[str] = "split"
+
     fractions: SplitFractions = SplitFractions()
     seed: int = 42
     dwell_velocity_rad_s: float = spec(0.05, above=0.0)
@@ -140,7 +397,11 @@ class SeedRecipe:
 
 
 @dataclass(frozen=True)
-class TrainParams:
+class TrainParams(Section):
+    """``train:`` as pipeline.learning.train uses it (architecture and activation names are models')."""
+
+    PREFIX: ClassVar[str] = "train"
+
     label_source: str = spec("fk", choices=("fk", "camera", "calibrated"))
     architecture: str = spec("default", choices=("default", "seed"))
     hidden: tuple[int, ...] = spec((256, 256, 256, 256), lo=1, nonempty=True)
@@ -170,8 +431,10 @@ class TrainParams:
 
 
 @dataclass(frozen=True)
-class QaParams:
+class QaParams(Section):
     """``qa:``: when the QA report's verdict says NEEDS ATTENTION (pipeline/report/qa.py uses them)."""
+
+    PREFIX: ClassVar[str] = "qa"
 
     min_accepted_share: float = spec(0.7, lo=0.0, hi=1.0)  # accepted / all frames below this
     gate_margin_m: float = spec(0.005, above=0.0)  # "just above the gate": allow_rmse < RMSE <= allow_rmse + this
@@ -184,121 +447,66 @@ class QaParams:
     max_failed_recordings: int = spec(0, lo=0)  # more failed recordings than this
     allow_camera_from_params: bool = False  # camera pose from params' world_to_camera_link instead of /tf_static
 
-    def __post_init__(self) -> None:
-        _check_instance(self, "qa")  # built directly (the report's tests, other code) as from params.yaml
-
-    @classmethod
-    def from_mapping(cls, section: Any) -> QaParams:
-        """From a bare ``qa:`` mapping (None: defaults), checked like params.yaml."""
-        return cls() if section is None else section_dataclass(cls, section, "qa")
-
     def as_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-LOSSES = (
-    "linear",
-    "soft_l1",
-    "huber",
-    "cauchy",
-    "arctan",
-)  # scipy.optimize.least_squares losses
+LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")  # scipy.optimize.least_squares losses
 FIT_GROUPS = ("camera", "time_offset", "joint_offset", "a", "alpha", "d", "tool")
 
 
 @dataclass(frozen=True)
-class CalibrateParams:
+class CalibrateParams(Section):
     """``calibrate:`` (pipeline/calibration/fit.py uses it). Defaults keep the behaviour without calibration
     (disabled)."""
 
+    PREFIX: ClassVar[str] = "calibrate"
+
     enabled: bool = False
-    loss: str = "cauchy"  # scipy.optimize.least_squares robust loss (cauchy: far outliers weigh ~nothing)
-    f_scale_m: float = 0.002  # residual (m) beyond which the loss turns robust
-    fit: tuple[str, ...] = FIT_GROUPS  # which parameter groups to estimate
-    max_time_offset_s: float = 0.1  # |camera time offset| bound (the scan's range)
-    time_offset_step_s: float = 0.001  # the residual-vs-offset scan's step
-    min_moving_frames: int = 30  # fewer frames with the LED moving >= 2 cm/s: the offset stays fixed
-    holdout_fraction: float = 0.2  # share of trajectories held out for validation
+    loss: str = spec("cauchy", choices=LOSSES)  # robust loss (cauchy: far outliers weigh ~nothing)
+    f_scale_m: float = spec(0.002, above=0.0)  # residual (m) beyond which the loss turns robust
+    fit: tuple[str, ...] = spec(FIT_GROUPS, choices=FIT_GROUPS)  # which parameter groups to estimate
+    max_time_offset_s: float = spec(0.1, lo=0.0)  # |camera time offset| bound (the scan's range)
+    time_offset_step_s: float = spec(0.001, above=0.0)  # the residual-vs-offset scan's step
+    min_moving_frames: int = spec(30, lo=1)  # fewer frames with the LED moving >= 2 cm/s: the offset stays fixed
+    holdout_fraction: float = spec(0.2, lo=0.0, below=1.0)  # share of trajectories held out for validation
     seed: int = 42
-    prior_length_m: float = 0.01  # prior std of a, d and the tool about nominal
-    prior_angle_rad: float = 0.02  # prior std of zero offsets and twists about nominal
-    max_joint_gap_s: float = 0.1  # frames whose joints span a larger gap are not used
-    max_frames: int = 50000  # more usable frames than this: an even subsample is fitted
-    max_nfev: int = 100
-
-    def __post_init__(self) -> None:
-        problems: list[str] = []
-        if self.loss not in LOSSES:
-            problems.append(f"calibrate.loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
-        unknown = [g for g in self.fit if g not in FIT_GROUPS]
-        if unknown:
-            problems.append(f"calibrate.fit has unknown groups {unknown} (known: {', '.join(FIT_GROUPS)})")
-        positive = (
-            "f_scale_m",
-            "time_offset_step_s",
-            "prior_length_m",
-            "prior_angle_rad",
-            "max_joint_gap_s",
-        )
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                problems.append(f"calibrate.{name} must be a number > 0")
-        if not (math.isfinite(self.max_time_offset_s) and self.max_time_offset_s >= 0):
-            problems.append("calibrate.max_time_offset_s must be >= 0")
-        if not 0.0 <= self.holdout_fraction < 1.0:
-            problems.append("calibrate.holdout_fraction must be in [0, 1)")
-        for name in ("min_moving_frames", "max_frames", "max_nfev"):
-            if int(getattr(self, name)) < 1:
-                problems.append(f"calibrate.{name} must be >= 1")
-        if problems:
-            raise ValueError("; ".join(problems))
-
-    @classmethod
-    def from_mapping(cls, raw: Mapping[str, Any] | None, source: str | None = None) -> CalibrateParams:
-        """From a params section (unknown keys and bad values raise one ConfigError)."""
-        raw = dict(raw or {})
-        unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise ConfigError(f"invalid params: unknown calibrate keys {unknown}", path=source)
-        if "fit" in raw:
-            fit = raw["fit"]
-            raw["fit"] = (fit,) if isinstance(fit, str) else tuple(fit)
-        try:
-            return cls(**raw)
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"invalid params: {err}", path=source) from err
+    prior_length_m: float = spec(0.01, above=0.0)  # prior std of a, d and the tool about nominal
+    prior_angle_rad: float = spec(0.02, above=0.0)  # prior std of zero offsets and twists about nominal
+    max_joint_gap_s: float = spec(0.1, above=0.0)  # frames whose joints span a larger gap are not used
+    max_frames: int = spec(50000, lo=1)  # more usable frames than this: an even subsample is fitted
+    max_nfev: int = spec(100, lo=1)
 
 
 # --- the config -------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
-class Params:
-    """Validated parameters of a run. Sections are typed; ``base_dir`` resolves relative paths."""
+class Params(Section):
+    """Checked parameters of a run. Sections are typed; ``base_dir`` resolves relative paths."""
 
     robot: str = spec("robots/hex7bot_left.yaml", nonempty=True)  # relative to the params file
     recordings: str = spec("recordings", nonempty=True)  # what the DVC pipeline processes
     topics: TopicsParams = TopicsParams()
     camera: CameraParams = CameraParams()
     sync: SyncParams = SyncParams()
-    detect: DetectParams = DetectParams()  # noqa: RUF009 (frozen)
-    depth: DepthParams = DepthParams()  # noqa: RUF009 (frozen)
+    detect: DetectParams = DetectParams()
+    depth: DepthParams = DepthParams()
     gate: GateParams = GateParams()
     split: SplitParams = SplitParams()
     train: TrainParams = TrainParams()
-    qa: QaParams = field(default_factory=QaParams)
+    qa: QaParams = QaParams()
     calibrate: CalibrateParams = CalibrateParams()
     base_dir: Path = field(default=Path("."), metadata={"internal": True})
     source: str | None = field(default=None, metadata={"internal": True})
 
     @property
     def raw(self) -> dict[str, Any]:
-        """The parameters as plain YAML-like data (what summary.json records)."""
-        return {f.name: plain(getattr(self, f.name)) for f in fields(self) if not f.metadata.get("internal")}
+        """The parameters as plain YAML-like data (what params.yaml says)."""
+        return plain(self)
 
     def section(self, name: str) -> dict[str, Any]:
-        """One section as plain data (for code that reads mappings)."""
+        """One section as plain data (what summary.json's ``params`` records)."""
         value = plain(getattr(self, name))
         return value if isinstance(value, dict) else {}
 
@@ -343,190 +551,17 @@ def defaults() -> dict[str, Any]:
     return Params().raw
 
 
-# --- building and checking ------------------------------------------------------------------------
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _describe(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-class _Builder:
-    """Builds section dataclasses from mappings, gathering every problem instead of stopping at the first."""
-
-    def __init__(self) -> None:
-        self.problems: list[str] = []
-
-    def build(self, cls: type[T], data: Any, prefix: str) -> T | None:
-        if data is None:
-            data = {}
-        if not isinstance(data, Mapping):
-            self.problems.append(f"{prefix} must be a mapping, got {_describe(data)}")
-            return None
-        known = [f for f in fields(cls) if f.init and not f.metadata.get("internal")]
-        names = {f.name for f in known}
-        for key in data:
-            if key not in names:
-                self.problems.append(f"unknown key {prefix}.{key} (known: {', '.join(sorted(names))})")
-        hints = typing.get_type_hints(cls)
-        values: dict[str, Any] = {}
-        ok = True
-        for f in known:
-            if f.name not in data:
-                continue
-            value = self.value(
-                hints[f.name],
-                data[f.name],
-                f"{prefix}.{f.name}",
-                f.metadata.get("check"),
-            )
-            if value is _BAD:
-                ok = False
-            else:
-                values[f.name] = value
-        if not ok:
-            return None
-        try:
-            return cls(**values)
-        except (ValueError, TypeError, PipelineError) as err:
-            message = err.problem if isinstance(err, PipelineError) else str(err)
-            self.problems.append(message if prefix.split(".")[0] in message else f"{prefix}: {message}")
-            return None
-
-    def value(self, hint: Any, value: Any, name: str, check: Mapping[str, Any] | None) -> Any:
-        origin = typing.get_origin(hint)
-        if dataclasses.is_dataclass(hint):
-            built = self.build(hint, value, name)
-            return _BAD if built is None else built
-        if origin in (typing.Union, types.UnionType):
-            options = [a for a in typing.get_args(hint) if a is not type(None)]
-            if value is None and type(None) in typing.get_args(hint):
-                return None
-            if str in options and isinstance(value, str):
-                return self.scalar(str, value, name, check, choices_only=True)
-            number = next((o for o in options if o in (int, float)), None)
-            if number is not None and _is_number(value):
-                return self.scalar(number, value, name, check, choices_only=False)
-            choices = (check or {}).get("choices")
-            extra = f" or one of {', '.join(map(str, choices))}" if choices else ""
-            self.problems.append(f"{name} must be a number{extra}, got {_describe(value)}")
-            return _BAD
-        if origin is tuple:
-            args = typing.get_args(hint)
-            if not isinstance(value, list | tuple):
-                self.problems.append(f"{name} must be a list, got {_describe(value)}")
-                return _BAD
-            if len(args) == 2 and args[1] is Ellipsis:
-                item_types = [args[0]] * len(value)
-                if (check or {}).get("nonempty") and not value:
-                    self.problems.append(f"{name} must not be empty")
-                    return _BAD
-            else:
-                item_types = list(args)
-                if len(value) != len(args):
-                    self.problems.append(f"{name} must have {len(args)} entries, got {len(value)}")
-                    return _BAD
-            items = [
-                self.scalar(t, v, f"{name}[{i}]", check) for i, (t, v) in enumerate(zip(item_types, value, strict=True))
-            ]
-            return _BAD if any(i is _BAD for i in items) else tuple(items)
-        if hint is Any:
-            return value
-        return self.scalar(hint, value, name, check)
-
-    def scalar(
-        self,
-        kind: Any,
-        value: Any,
-        name: str,
-        check: Mapping[str, Any] | None,
-        choices_only: bool = False,
-    ) -> Any:
-        check = check or {}
-        if kind is bool:
-            if not isinstance(value, bool):
-                self.problems.append(f"{name} must be true or false, got {_describe(value)}")
-                return _BAD
-            return value
-        if kind is str:
-            if not isinstance(value, str):
-                self.problems.append(f"{name} must be a string, got {_describe(value)}")
-                return _BAD
-            if check.get("nonempty") and not value:
-                self.problems.append(f"{name} must not be empty")
-                return _BAD
-            choices = check.get("choices")
-            if choices and value not in choices:
-                self.problems.append(f"{name} must be one of {', '.join(map(str, choices))}, got {_describe(value)}")
-                return _BAD
-            return value
-        if kind is int:
-            if not isinstance(value, int) or isinstance(value, bool):
-                self.problems.append(f"{name} must be an integer, got {_describe(value)}")
-                return _BAD
-        elif kind is float:
-            if not _is_number(value):
-                self.problems.append(f"{name} must be a number, got {_describe(value)}")
-                return _BAD
-            if not math.isfinite(value):
-                self.problems.append(f"{name} must be finite, got {value}")
-                return _BAD
-            value = float(value)
-        else:
-            return value
-        lo, hi, above = check.get("lo"), check.get("hi"), check.get("above")
-        if lo is not None and value < lo:
-            self.problems.append(f"{name} must be >= {lo}, got {value}")
-            return _BAD
-        if hi is not None and value > hi:
-            self.problems.append(f"{name} must be <= {hi}, got {value}")
-            return _BAD
-        if above is not None and not value > above:
-            self.problems.append(f"{name} must be > {above}, got {value}")
-            return _BAD
-        return value
-
-
-_BAD = object()
-
-
-def _check_instance(obj: Any, prefix: str) -> None:
-    """The field checks of params.yaml for an instance built directly: ValueError listing every problem."""
-    builder = _Builder()
-    hints = typing.get_type_hints(type(obj))
-    for f in fields(obj):
-        if not f.metadata.get("internal"):
-            builder.value(hints[f.name], getattr(obj, f.name), f"{prefix}.{f.name}", f.metadata.get("check"))
-    if builder.problems:
-        raise ValueError("; ".join(builder.problems))
-
-
 def params_from_dict(data: Any, base_dir: str | Path = ".", source: str | None = None) -> Params:
     """Build and check the whole config; every problem in one :class:`ConfigError`."""
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
         raise ConfigError("params must be a mapping", path=source)
-    builder = _Builder()
-    sections: dict[str, Any] = {}
-    top = {f.name: f for f in fields(Params) if not f.metadata.get("internal")}
-    for key in data:
-        if key not in top:
-            builder.problems.append(f"unknown section {key!r} (known: {', '.join(sorted(top))})")
-    hints = typing.get_type_hints(Params)
-    for name, f in top.items():
-        if name not in data:
-            continue
-        value = builder.value(hints[name], data[name], name, f.metadata.get("check"))
-        if value is not _BAD:
-            sections[name] = value
-    if builder.problems:
-        raise ConfigError("invalid params: " + "; ".join(builder.problems), path=source)
-    return Params(**sections, base_dir=Path(base_dir), source=source)
+    reader = _Reader()
+    built = reader.section(Params, data, "", base_dir=Path(base_dir), source=source)
+    if reader.problems or built is _BAD:
+        raise ConfigError("invalid params: " + "; ".join(reader.problems), path=source)
+    return built
 
 
 def load_params(path: str | Path | None) -> Params:
@@ -538,24 +573,13 @@ def load_params(path: str | Path | None) -> Params:
     return params_from_dict(data, base_dir=path.resolve().parent, source=str(path))
 
 
-def section_dataclass(cls: type[T], section: Mapping[str, Any], name: str) -> T:
-    """A frozen section dataclass from one mapping, checked like params.yaml (for code and tests that hold
-    a bare mapping)."""
-    builder = _Builder()
-    built = builder.build(cls, section, name)
-    if builder.problems or built is None:
-        raise ConfigError("invalid params: " + "; ".join(builder.problems))
-    return built
-
-
 # --- what the calibration switches ask for (here, so the stages before calibrate do not import it) -----------
 
 
 def wants_calibration(params: Params) -> bool:
     """Whether a run must calibrate: asked for, or a stage is told to use the calibration."""
-    enabled = bool(getattr(params.calibrate, "enabled", False)) if params.calibrate is not None else False
     return (
-        enabled
+        params.calibrate.enabled
         or params.camera.source == "calibrated"
         or params.sync.camera_time_offset_s == "calibrated"
         or params.gate.model == "calibrated"

@@ -260,11 +260,11 @@ def test_bad_inputs_raise_one_line_errors(robot):
             ],
             robot,
         )
-    with pytest.raises(ValueError, match=r"calibrate\.loss must be one of"):
+    with pytest.raises(ConfigError, match=r"calibrate\.loss must be one of"):
         CalibrateParams(loss="l2")
-    with pytest.raises(ConfigError, match="unknown calibrate keys"):
+    with pytest.raises(ConfigError, match=r"unknown key calibrate\.f_scale"):
         CalibrateParams.from_mapping({"f_scale": 1})
-    with pytest.raises(ConfigError, match=r"calibrate\.fit has unknown groups"):
+    with pytest.raises(ConfigError, match=r"calibrate\.fit\[1\] must be one of camera, .*, got 'gravity'"):
         CalibrateParams.from_mapping({"fit": ["camera", "gravity"]})
     assert CalibrateParams.from_mapping({"fit": "camera"}).fit == ("camera",)
 

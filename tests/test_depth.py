@@ -30,9 +30,9 @@ PARAMS = DepthParams()
 
 
 def test_depth_params_come_from_params_yaml_and_are_validated() -> None:
-    assert DepthParams.from_params(load_params(ROOT / "params.yaml").section("depth")) == DepthParams()
+    assert DepthParams.from_mapping(load_params(ROOT / "params.yaml").section("depth")) == DepthParams()
     with pytest.raises(ConfigError, match="unknown key depth"):
-        DepthParams.from_params({"window": 3})
+        DepthParams.from_mapping({"window": 3})
     with pytest.raises(ConfigError, match="min_valid_fraction"):
         DepthParams(min_valid_fraction=0.0)
     with pytest.raises(ConfigError, match="min_m"):

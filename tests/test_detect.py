@@ -173,13 +173,13 @@ def test_batch_detection_equals_frame_by_frame() -> None:
 
 
 def test_detect_params_come_from_params_yaml_and_are_validated() -> None:
-    params = DetectParams.from_params(load_params(ROOT / "params.yaml").section("detect"))
+    params = DetectParams.from_mapping(load_params(ROOT / "params.yaml").section("detect"))
     assert params == DetectParams()
-    assert DetectParams.from_params({"window_px": 9}).window_px == 9
+    assert DetectParams.from_mapping({"window_px": 9}).window_px == 9
     with pytest.raises(ConfigError, match="unknown key detect"):
-        DetectParams.from_params({"core_min_valu": 200})
+        DetectParams.from_mapping({"core_min_valu": 200})
     with pytest.raises(ConfigError, match="halo_min_red_ratio"):
-        DetectParams.from_params({"halo_min_red_ratio": 0.9})
+        DetectParams.from_mapping({"halo_min_red_ratio": 0.9})
     with pytest.raises(ConfigError, match="min_confidence"):
         DetectParams(min_confidence=1.5)
     with pytest.raises(ConfigError, match="window_px"):
@@ -188,7 +188,7 @@ def test_detect_params_come_from_params_yaml_and_are_validated() -> None:
         DetectParams(track_window_px=8)
     with pytest.raises(ConfigError, match="full_search_every"):
         DetectParams(full_search_every=0)
-    assert DetectParams.from_params({"track_window_px": 0}).track_window_px == 0
+    assert DetectParams.from_mapping({"track_window_px": 0}).track_window_px == 0
 
 
 def test_whole_simulated_sessions_match_their_truth() -> None:

@@ -5,13 +5,30 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 import pytest
 import yaml
 
 from pipeline.errors import ConfigError
-from pipeline.params import Params, defaults, load_params, params_from_dict
+from pipeline.params import (
+    CalibrateParams,
+    CameraParams,
+    DepthParams,
+    DetectParams,
+    GateParams,
+    Params,
+    QaParams,
+    SeedRecipe,
+    SplitFractions,
+    SplitParams,
+    SyncParams,
+    TrainParams,
+    defaults,
+    load_params,
+    params_from_dict,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 ARMPIPE = str(Path(sys.executable).parent / "armpipe")
@@ -68,16 +85,79 @@ def test_all_problems_are_reported_together():
     for override, _ in BAD_VALUES[:6]:
         for section, values in override.items():
             merged.setdefault(section, {}).update(values)
+    merged["detect"] = {"window_px": 2, "bogus": 1}
     with pytest.raises(ConfigError) as info:
         params_from_dict(merged, base_dir=ROOT)
     text = str(info.value)
+    assert "\n" not in text
     for _, message in BAD_VALUES[:6]:
-        if "max_joint_gap_s" in message or "pairing" in message or "gate." in message:
-            assert message in text
+        assert message in text
+    assert "detect.window_px must be >= 3, got 2" in text and "unknown key detect.bogus" in text
 
 
-def test_defaults_load_without_a_file():
-    assert isinstance(load_params(None), Params)
+def test_defaults_load_without_a_file_relative_to_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    p = load_params(None)
+    assert p == Params(base_dir=tmp_path) and p.source is None
+    assert p.raw == defaults() and p.recordings_path == tmp_path / "recordings"
+
+
+def test_sections_built_in_code_are_checked_like_params_yaml():
+    """One checker: a section constructed directly fails on what params.yaml would fail on."""
+    with pytest.raises(ConfigError, match=r"^sync\.max_joint_gap_s must be > 0.0, got -1$"):
+        SyncParams(max_joint_gap_s=-1)
+    with pytest.raises(ConfigError, match=r"detect\.track_window_px must be 0 \(no tracking\) or >= 16, got 8"):
+        DetectParams(track_window_px=8)
+    with pytest.raises(ConfigError, match=r"^depth\.min_m must be < depth\.max_m, got 2.0 and 1.0$"):
+        DepthParams(min_m=2.0, max_m=1.0)
+    with pytest.raises(ConfigError, match=r"^split\.fractions must sum to 1$"):
+        SplitParams(fractions=SplitFractions(train=0.5))
+    with pytest.raises(ConfigError, match=r"train\.seed_recipe\.epochs must be >= 1, got 0"):
+        TrainParams(seed_recipe=SeedRecipe(epochs=0))
+    with pytest.raises(ConfigError, match=r"calibrate\.holdout_fraction must be < 1.0, got 1.0"):
+        CalibrateParams(holdout_fraction=1.0)
+    with pytest.raises(ConfigError, match=r"^camera\.world_to_camera_link must be a mapping"):
+        CameraParams(world_to_camera_link=(0, 0, 0))  # type: ignore[arg-type]
+
+
+def test_one_section_from_its_mapping():
+    assert DetectParams.from_mapping({"window_px": 9}) == DetectParams(window_px=9)
+    assert QaParams.from_mapping(None) == QaParams()
+    assert CalibrateParams.from_mapping({"fit": "camera"}).fit == ("camera",)  # one group for a list of one
+    with pytest.raises(ConfigError, match=r"^invalid params: depth must be a mapping, got 3$"):
+        DepthParams.from_mapping(3)
+    with pytest.raises(
+        ConfigError,
+        match=r"unknown key gate\.allow \(known: allow_rmse, model, x_range\); gate\.x_range must be a number",
+    ):
+        GateParams.from_mapping({"allow": 1, "x_range": "far"})
+
+
+def test_ints_are_read_as_floats_where_a_float_is_declared():
+    p = params_from_dict({"gate": {"allow_rmse": 1, "x_range": 2}, "sync": {"camera_time_offset_s": 0}}, ROOT)
+    for value in (p.gate.allow_rmse, p.gate.x_range, p.sync.camera_time_offset_s):
+        assert type(value) is float
+    assert p.camera.world_to_camera_link.xyz == (0.0, 0.018, 0.435)
+    moved = params_from_dict({"camera": {"world_to_camera_link": {"xyz": [1, 0, 0]}}}, ROOT)
+    assert [type(v) for v in moved.camera.world_to_camera_link.xyz] == [float] * 3
+
+
+def test_train_choices_are_the_models_own():
+    from pipeline.learning.models import ACTIVATIONS, ARCHITECTURES
+
+    checks = {f.name: f.metadata["check"]["choices"] for f in fields(TrainParams) if "check" in f.metadata}
+    assert set(checks["activation"]) == set(ACTIVATIONS) and set(checks["architecture"]) == set(ARCHITECTURES)
+
+
+def test_loading_params_imports_no_vision_numerics_or_tables():
+    """params.yaml is read (CLI, DVC stages) without OpenCV, torch or pandas being imported."""
+    code = (
+        "import sys; from pipeline.params import load_params; load_params('params.yaml'); "
+        "print(','.join(m for m in ('cv2', 'torch', 'pandas') if m in sys.modules))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == ""
 
 
 def test_bad_params_exit_2_in_one_line_before_any_recording_is_read(tmp_path):

@@ -524,7 +524,7 @@ def test_qa_params_validate_and_match_params_yaml() -> None:
         {"allow_camera_from_params": "yes"},
         {"offset_min_ratio": -1.0},
     ):
-        with pytest.raises(ValueError, match="qa\\."):
+        with pytest.raises(ConfigError, match="qa\\."):
             QaParams(**bad)
     with pytest.raises(ConfigError, match=r"unknown key qa\.min_acepted_share"):
         QaParams.from_mapping({"min_acepted_share": 0.5})

@@ -15,8 +15,8 @@ import math
 import cv2
 import numpy as np
 
+from pipeline.params import KEPT_WINDOW_HALF_PX
 from pipeline.records import FrameEvidence
-from pipeline.vision.depth import KEPT_WINDOW_HALF_PX
 
 CROP_PX = 32  # side of the color crop kept per frame
 WINDOW_HALF_PX = KEPT_WINDOW_HALF_PX  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED

@@ -27,7 +27,7 @@ from pipeline.stages.sync import JOINT_COLUMNS, interpolate
 
 def calibrate_stage(results: Sequence[RecordingResult], params: Params, robot: Robot):
     """Fit a calibration to the usable frames of ``results`` (-> pipeline.calibration.fit.Calibration)."""
-    from pipeline.calibration.fit import CalibrateParams, calibrate, observations_from_samples
+    from pipeline.calibration.fit import calibrate, observations_from_samples
 
     ok = [r for r in results if isinstance(r, RecordingResult) and r.joints is not None]
     if not ok:
@@ -36,10 +36,9 @@ def calibrate_stage(results: Sequence[RecordingResult], params: Params, robot: R
     joint_streams = {r.recording: (r.joints.stamp_ns, r.joints.positions) for r in ok}
     optical2world = {r.recording: np.asarray(r.summary["camera"]["optical2world"], dtype=np.float64) for r in ok}
     observations = observations_from_samples(samples, joint_streams, optical2world, params.split)
-    cal_params = params.calibrate if isinstance(params.calibrate, CalibrateParams) else CalibrateParams()
     offset = params.sync.camera_time_offset_s
     return calibrate(
-        observations, robot, cal_params, initial_time_offset_s=0.0 if offset == "calibrated" else float(offset)
+        observations, robot, params.calibrate, initial_time_offset_s=0.0 if offset == "calibrated" else float(offset)
     )
 
 

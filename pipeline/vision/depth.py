@@ -25,15 +25,14 @@ distortion: plumb_bob / rational_polynomial with ``cv2.undistortPoints``, equidi
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.errors import ConfigError, DataError
+from pipeline.errors import DataError
 from pipeline.geometry.transforms import FloatArray
+from pipeline.params import DepthParams
 from pipeline.records import CameraModel
 
 # Neighbouring sorted depths farther apart than max(EDGE_GAP_M, EDGE_GAP_FRACTION * depth) belong to
@@ -52,47 +51,6 @@ PINHOLE_MODELS = ("plumb_bob", "rational_polynomial")
 FISHEYE_MODELS = ("equidistant", "fisheye")
 # Undistortion iterations: count and pixel-error epsilon (OpenCV's default is 5 fixed iterations).
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-
-
-# Half-size of the depth window ingest keeps around the LED (pipeline.ingest.evidence.WINDOW_HALF_PX).
-KEPT_WINDOW_HALF_PX = 8
-
-
-@dataclass(frozen=True)
-class DepthParams:
-    """Depth-at-LED settings (params.yaml section ``depth``)."""
-
-    window_px: int = 3  # half-size of the square around the LED pixel
-    min_valid_fraction: float = 0.3  # fewer pixels on the LED's surface than this share -> NaN
-    min_m: float = 0.1  # depths outside [min_m, max_m] are invalid
-    max_m: float = 3.0
-
-    def __post_init__(self) -> None:
-        problems = []
-        if not (isinstance(self.window_px, int) and 0 <= self.window_px <= KEPT_WINDOW_HALF_PX):
-            problems.append(
-                f"depth.window_px must be an integer in [0, {KEPT_WINDOW_HALF_PX}] (ingest keeps a "
-                f"{2 * KEPT_WINDOW_HALF_PX + 1}x{2 * KEPT_WINDOW_HALF_PX + 1} window), got {self.window_px}"
-            )
-        if not 0.0 < self.min_valid_fraction <= 1.0:
-            problems.append(f"depth.min_valid_fraction must be in (0, 1], got {self.min_valid_fraction}")
-        if not 0.0 <= self.min_m < self.max_m:
-            problems.append(
-                f"depth.min_m and depth.max_m must satisfy 0 <= min_m < max_m, got {self.min_m}, {self.max_m}"
-            )
-        if problems:
-            raise ConfigError("; ".join(problems))
-
-    @classmethod
-    def from_params(cls, section: Mapping) -> DepthParams:
-        """From params.yaml's ``depth`` mapping; unknown keys are an error, missing ones take defaults."""
-        from pipeline.params import section_dataclass
-
-        return section_dataclass(cls, section, "depth")
-
-    @property
-    def side_px(self) -> int:
-        return 2 * self.window_px + 1
 
 
 def window_origin(u: float, v: float, half: int) -> tuple[int, int]:

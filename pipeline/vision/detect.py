@@ -37,7 +37,7 @@ import dataclasses
 import functools
 import math
 import struct
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.errors import ConfigError
+from pipeline.params import DetectParams
 
 # Candidate cores examined per frame (reddest surroundings first); bright pixels are grouped into
 # square cells of this side (px); rings (px) on which a candidate's surroundings are probed.
@@ -78,62 +78,6 @@ HINT_WINDOW_SCALE = 2
 # The bright-pixel pass thresholds at most this many bytes at a time (OpenCV runs a threshold of more than
 # 1.5 times 64 kB on its thread pool); above it, the rows holding a bright byte are found first.
 _THRESHOLD_MAX_BYTES = 1 << 16
-
-
-@dataclass(frozen=True)
-class DetectParams:
-    """Thresholds of the LED detector (params.yaml section ``detect``)."""
-
-    core_min_value: int = 200  # HSV value (0-255) the saturated core must reach
-    core_max_saturation: int = 110  # HSV saturation (0-255): the core is near-white
-    halo_min_red_ratio: float = 1.35  # mean R / max(mean G, mean B) in the ring around the core
-    min_confidence: float = 0.5  # below this the frame is led_not_found
-    window_px: int = 7  # half-size of the analysis window around a candidate
-    core_min_contrast: float = 150.0  # the core's lowest channel above the local background's (0-255)
-    occlusion_max_asymmetry: float = 0.13  # point asymmetry of the blob above which it is led_occluded
-    static_min_travel_px: float = 8.0  # a site seen while a second detection travels this far is false
-    jump_px: float = 6.0  # a detection this far from the line between its neighbours in time is a jump
-    # LedTracker (the pipeline's detector): half-size of the window searched at full resolution around the
-    # previous frame's LED (0: every frame is a full-frame search), and a full-frame search at least every
-    # this many frames
-    track_window_px: int = 40
-    full_search_every: int = 10
-
-    def __post_init__(self) -> None:
-        problems = []
-        if not 0 < self.core_min_value <= 255:
-            problems.append(f"detect.core_min_value must be in (0, 255], got {self.core_min_value}")
-        if not 0 < self.core_max_saturation <= 255:
-            problems.append(f"detect.core_max_saturation must be in (0, 255], got {self.core_max_saturation}")
-        if not self.halo_min_red_ratio > 1.0:
-            problems.append(f"detect.halo_min_red_ratio must be > 1, got {self.halo_min_red_ratio}")
-        if not 0.0 <= self.min_confidence <= 1.0:
-            problems.append(f"detect.min_confidence must be in [0, 1], got {self.min_confidence}")
-        if not (isinstance(self.window_px, int) and 3 <= self.window_px <= 64):
-            problems.append(f"detect.window_px must be an integer in [3, 64], got {self.window_px}")
-        if not 0.0 <= self.core_min_contrast < 255.0:
-            problems.append(f"detect.core_min_contrast must be in [0, 255), got {self.core_min_contrast}")
-        if not 0.0 < self.occlusion_max_asymmetry <= 1.0:
-            problems.append(f"detect.occlusion_max_asymmetry must be in (0, 1], got {self.occlusion_max_asymmetry}")
-        if not self.static_min_travel_px > 0:
-            problems.append(f"detect.static_min_travel_px must be > 0, got {self.static_min_travel_px}")
-        if not self.jump_px > 0:
-            problems.append(f"detect.jump_px must be > 0, got {self.jump_px}")
-        if not (isinstance(self.track_window_px, int) and (self.track_window_px == 0 or self.track_window_px >= 16)):
-            problems.append(
-                f"detect.track_window_px must be 0 (no tracking) or an integer >= 16, got {self.track_window_px}"
-            )
-        if not (isinstance(self.full_search_every, int) and self.full_search_every >= 1):
-            problems.append(f"detect.full_search_every must be an integer >= 1, got {self.full_search_every}")
-        if problems:
-            raise ConfigError("; ".join(problems))
-
-    @classmethod
-    def from_params(cls, section: Mapping) -> DetectParams:
-        """From params.yaml's ``detect`` mapping; unknown keys are an error, missing ones take defaults."""
-        from pipeline.params import section_dataclass
-
-        return section_dataclass(cls, section, "detect")
 
 
 @dataclass(frozen=True)
