@@ -40,8 +40,8 @@ from pipeline.geometry.robot import load_robot  # noqa: E402
 from pipeline.io.atomic import write_json_atomic  # noqa: E402
 from pipeline.learning.evaluate import geodesic_error_deg, position_error_mm  # noqa: E402
 from pipeline.learning.onnx_export import export_onnx, onnx_session, run_onnx  # noqa: E402
-from pipeline.learning.train import LabelledRows, TrainConfig, ik_export_module, torch_threads, train_ik  # noqa: E402
-from pipeline.params import load_params  # noqa: E402
+from pipeline.learning.train import LabelledRows, ik_export_module, torch_threads, train_ik  # noqa: E402
+from pipeline.params import TrainParams, load_params  # noqa: E402
 
 TARGETS = {"median_mm": 0.1, "p95_mm": 1.0}
 
@@ -89,7 +89,7 @@ def score(path: Path, robot, pose: np.ndarray) -> dict:
     }
 
 
-def variants(config: TrainConfig) -> dict[str, TrainConfig]:
+def variants(config: TrainParams) -> dict[str, TrainParams]:
     return {
         "net": dataclasses.replace(config, ik_refine_steps=0),
         "net+8 steps": dataclasses.replace(config, ik_refine_steps=8, ik_refine_seeds=0),
@@ -99,7 +99,7 @@ def variants(config: TrainConfig) -> dict[str, TrainConfig]:
 
 def run(args: argparse.Namespace) -> dict:
     robot = load_robot(ROOT / "robots" / "hex7bot_left.yaml")
-    base = TrainConfig.from_params(load_params(ROOT / "params.yaml"))
+    base = load_params(ROOT / "params.yaml").train
     config = dataclasses.replace(
         base,
         ik_hidden=tuple(args.hidden),
@@ -186,8 +186,8 @@ def main() -> int:
     parser.add_argument("--n-train", type=int, default=6000)
     parser.add_argument("--n-poses", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=11)
-    parser.add_argument("--steps", type=int, default=TrainConfig().ik_refine_steps)
-    parser.add_argument("--seeds", type=int, default=TrainConfig().ik_refine_seeds)
+    parser.add_argument("--steps", type=int, default=TrainParams().ik_refine_steps)
+    parser.add_argument("--seeds", type=int, default=TrainParams().ik_refine_seeds)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "ik.json")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()

@@ -27,7 +27,8 @@ from pipeline.learning.onnx_export import (
     write_seed_csv,
 )
 from pipeline.learning.synth import random_joints, synth_dataset
-from pipeline.learning.train import LabelledRows, TrainConfig, build_fk, build_ik, deterministic_torch, train_fk
+from pipeline.learning.train import LabelledRows, build_fk, build_ik, deterministic_torch, train_fk
+from pipeline.params import SeedRecipe, TrainParams
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -46,7 +47,7 @@ def rows(robot):
 @pytest.fixture(scope="module")
 def nets(robot, rows):
     torch.manual_seed(0)
-    config = TrainConfig(hidden=(32, 32), ik_hidden=(32, 32))
+    config = TrainParams(hidden=(32, 32), ik_hidden=(32, 32))
     return build_fk(config, rows), build_ik(config, rows, robot)
 
 
@@ -130,15 +131,13 @@ def test_default_fk_learns_orientation_through_yaw_pi_where_the_seed_cannot(robo
     train, val = LabelledRows(q[:1000], pose[:1000]), LabelledRows(q[1000:], pose[1000:])
     errors = {}
     for arch in ("default", "seed"):
-        config = TrainConfig(
+        config = TrainParams(
             architecture=arch,
             hidden=(64, 64),
             epochs=60,
-            seed_epochs=60,
             batch_size=50,
-            seed_batch_size=50,
             learning_rate=0.01,
-            seed_learning_rate=0.01,
+            seed_recipe=SeedRecipe(epochs=60, batch_size=50, learning_rate=0.01),
         )
         with deterministic_torch(0, 1, torch.device("cpu")):
             net, _ = train_fk(config, train, val, torch.device("cpu"))

@@ -18,8 +18,8 @@ from pipeline.io.tables import read_parquet
 from pipeline.learning.models import FkNet, NetConfig, n_parameters, safe_scale
 from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, run_onnx
 from pipeline.learning.synth import synth_dataset, write_synth_splits
-from pipeline.learning.train import LabelledRows, TrainConfig, build_fk, train_models
-from pipeline.params import params_from_dict
+from pipeline.learning.train import LabelledRows, build_fk, train_models
+from pipeline.params import TrainParams, params_from_dict
 from pipeline.split.trajectories import write_splits
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -165,7 +165,7 @@ def test_near_constant_features_do_not_blow_up_the_normalisation(robot, tmp_path
     params = tiny_params(architecture="seed")
     train_models(tmp_path / "splits", params, tmp_path / "models", device="cpu")
     scaler = json.loads((tmp_path / "models" / "scaler_params.json").read_text())
-    floor = TrainConfig.from_params(params).feature_floor
+    floor = params.train.feature_floor
     assert min(scaler["scale"]) >= floor
     # joints far from the training values still give poses of arm size, not 1e18
     moved = np.tile(frame[[f"joint_{i}" for i in range(1, 7)]].to_numpy()[:5], (1, 1))
@@ -180,7 +180,7 @@ def test_safe_scale_bounds_the_amplification():
     assert scale[0] == pytest.approx(0.01) and scale[1] == pytest.approx(0.01)
     assert scale[2] == pytest.approx(0.5, rel=1e-3)
     rows = LabelledRows(np.zeros((10, 6)), np.zeros((10, 6)))
-    net = build_fk(TrainConfig(), rows)
+    net = build_fk(TrainParams(), rows)
     assert float(net.feature_scale.min()) >= 0.01 * 0.999
 
 
@@ -214,10 +214,10 @@ def test_missing_train_split_is_a_data_error(tmp_path):
 
 
 def test_bad_train_params_are_config_errors():
-    with pytest.raises(ConfigError, match="epochs"):
-        TrainConfig.from_params(tiny_params(epochs=0))
-    with pytest.raises(ConfigError, match="activation"):
-        TrainConfig.from_params(tiny_params(activation="swish2"))
+    with pytest.raises(ConfigError, match=r"train\.epochs must be >= 1"):
+        tiny_params(epochs=0)
+    with pytest.raises(ConfigError, match=r"train\.activation must be one of"):
+        tiny_params(activation="swish2")
 
 
 def test_fk_net_default_forward_gives_raw_pose_from_its_head():

@@ -31,7 +31,7 @@ from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.io.atomic import atomic_path, write_json_atomic, write_text_atomic
 from pipeline.io.tables import SPLITS
 from pipeline.learning.onnx_export import onnx_session, run_onnx
-from pipeline.learning.train import LabelledRows, TrainConfig, labelled_rows, read_split
+from pipeline.learning.train import LabelledRows, labelled_rows, read_split
 from pipeline.params import Params
 
 PLOT_ROWS = 2000  # rows per split in the plot tables (evenly spaced, deterministic)
@@ -112,7 +112,7 @@ def _label_source(models_dir: Path, params: Params) -> str:
         source = json.loads(card.read_text(encoding="utf-8")).get("data", {}).get("label_source")
         if source in ("fk", "camera", "calibrated"):
             return source
-    return TrainConfig.from_params(params).label_source
+    return params.train.label_source
 
 
 class _Predictions:
@@ -332,7 +332,7 @@ def _scoring_robot(models_dir: Path, splits_dir: Path, params: Params, label_sou
 
     from pipeline.learning.train import label_robot
 
-    config = replace(TrainConfig.from_params(params), label_source="calibrated")
+    config = replace(params.train, label_source="calibrated")
     return label_robot(config, params, splits_dir, nominal)
 
 

@@ -26,7 +26,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -76,120 +76,51 @@ IK_POSITION_SCALE_M = 0.1
 _DISTANCE_EPS = 1e-8
 
 
-_DEFAULT = TrainParams()
+def net_config(config: TrainParams, kind: str) -> NetConfig:
+    """The shape of one network (``kind``: fk or ik) the ``train`` section asks for."""
+    if config.architecture == "seed":
+        return NetConfig.seed()
+    hidden = config.hidden if kind == "fk" else config.ik_hidden
+    return NetConfig(architecture=config.architecture, hidden=tuple(hidden), activation=config.activation)
 
 
-@dataclass(frozen=True)
-class TrainConfig:
-    """The ``train`` section as training uses it (the seed recipe flattened); its defaults are
-    pipeline.params.TrainParams's, written once there."""
-
-    label_source: str = _DEFAULT.label_source
-    architecture: str = _DEFAULT.architecture
-    hidden: tuple[int, ...] = _DEFAULT.hidden
-    ik_hidden: tuple[int, ...] = _DEFAULT.ik_hidden
-    activation: str = _DEFAULT.activation
-    epochs: int = _DEFAULT.epochs
-    ik_epochs: int = _DEFAULT.ik_epochs
-    batch_size: int = _DEFAULT.batch_size
-    learning_rate: float = _DEFAULT.learning_rate
-    weight_decay: float = _DEFAULT.weight_decay
-    patience: int = _DEFAULT.patience
-    seed: int = _DEFAULT.seed
-    synth_samples: int = _DEFAULT.synth_samples
-    synth_joint_noise_rad: float = _DEFAULT.synth_joint_noise_rad
-    feature_floor: float = _DEFAULT.feature_floor
-    position_floor_m: float = _DEFAULT.position_floor_m
-    ik_rotation_weight: float = _DEFAULT.ik_rotation_weight
-    ik_limit_weight: float = _DEFAULT.ik_limit_weight
-    threads: int = _DEFAULT.threads
-    seed_epochs: int = _DEFAULT.seed_recipe.epochs
-    seed_batch_size: int = _DEFAULT.seed_recipe.batch_size
-    seed_learning_rate: float = _DEFAULT.seed_recipe.learning_rate
-    calibrated_robot: str | None = None  # label_source calibrated: a calibration's robot.yaml (or its folder)
-    ik_refine_steps: int = _DEFAULT.ik_refine_steps  # damped least-squares steps inside ik.onnx (0: the net alone)
-    ik_refine_seeds: int = _DEFAULT.ik_refine_seeds  # fixed joint-box starts refined beside the net's guess
-    ik_refine_damping: float = _DEFAULT.ik_refine_damping
-
-    @classmethod
-    def from_params(cls, params: Params) -> TrainConfig:
-        raw = dict(params.section("train"))
-        recipe = raw.pop("seed_recipe", None) or {}
-        known = set(cls.__dataclass_fields__) - {"seed_epochs", "seed_batch_size", "seed_learning_rate"}
-        unknown = sorted(set(raw) - known)
-        if unknown:
-            raise ConfigError(f"invalid params: unknown train keys {unknown}", path=params.source)
-        values: dict[str, Any] = {}
-        for key, value in raw.items():
-            if key in ("hidden", "ik_hidden"):
-                if not isinstance(value, list | tuple) or not value:
-                    raise ConfigError(f"invalid params: train.{key} must be a list of widths", path=params.source)
-                value = tuple(int(v) for v in value)
-            values[key] = value
-        unknown_recipe = sorted(set(recipe) - {"epochs", "batch_size", "learning_rate"})
-        if unknown_recipe:
-            raise ConfigError(f"invalid params: unknown train.seed_recipe keys {unknown_recipe}", path=params.source)
-        for key in ("epochs", "batch_size", "learning_rate"):
-            if key in recipe:
-                values[f"seed_{key}"] = recipe[key]
-        try:
-            config = cls(**values)
-        except TypeError as err:
-            raise ConfigError(f"invalid train section ({err})", path=params.source) from err
-        config.validate(params.source)
-        return config
-
-    def validate(self, source: str | None = None) -> None:
-        problems = []
-        if self.label_source not in ("fk", "camera", "calibrated"):
-            problems.append("train.label_source must be fk, camera or calibrated")
-        if int(self.ik_refine_steps) < 0:
-            problems.append("train.ik_refine_steps must be >= 0")
-        if int(self.ik_refine_seeds) < 0:
-            problems.append("train.ik_refine_seeds must be >= 0")
-        if not float(self.ik_refine_damping) > 0:
-            problems.append("train.ik_refine_damping must be > 0")
-        positive_ints = ("epochs", "ik_epochs", "batch_size", "threads", "seed_epochs", "seed_batch_size")
-        problems += [f"train.{k} must be a positive integer" for k in positive_ints if int(getattr(self, k)) < 1]
-        if int(self.patience) < 1:
-            problems.append("train.patience must be >= 1")
-        if int(self.synth_samples) < 0:
-            problems.append("train.synth_samples must be >= 0")
-        positive = ("learning_rate", "seed_learning_rate", "feature_floor", "position_floor_m")
-        problems += [f"train.{k} must be > 0" for k in positive if not float(getattr(self, k)) > 0]
-        nonneg = ("weight_decay", "ik_rotation_weight", "ik_limit_weight", "synth_joint_noise_rad")
-        problems += [f"train.{k} must be >= 0" for k in nonneg if float(getattr(self, k)) < 0]
-        if problems:
-            raise ConfigError("invalid params: " + "; ".join(problems), path=source)
-        self.net_config("fk")  # architecture / activation / widths checked there
-
-    def net_config(self, kind: str) -> NetConfig:
-        if self.architecture == "seed":
-            return NetConfig.seed()
-        hidden = self.hidden if kind == "fk" else self.ik_hidden
-        return NetConfig(architecture=self.architecture, hidden=tuple(hidden), activation=self.activation)
-
-    def recipe(self, kind: str) -> dict[str, Any]:
-        """Optimiser settings for one network."""
-        if self.architecture == "seed":
-            return {
-                "optimizer": "adam",
-                "epochs": int(self.seed_epochs),
-                "batch_size": int(self.seed_batch_size),
-                "learning_rate": float(self.seed_learning_rate),
-                "weight_decay": 0.0,
-                "schedule": "constant",
-                "patience": None,
-            }
+def recipe(config: TrainParams, kind: str) -> dict[str, Any]:
+    """Optimiser settings for one network."""
+    if config.architecture == "seed":
+        seed = config.seed_recipe
         return {
-            "optimizer": "adamw",
-            "epochs": int(self.epochs if kind == "fk" else self.ik_epochs),
-            "batch_size": int(self.batch_size),
-            "learning_rate": float(self.learning_rate),
-            "weight_decay": float(self.weight_decay),
-            "schedule": "one_cycle",
-            "patience": int(self.patience),
+            "optimizer": "adam",
+            "epochs": int(seed.epochs),
+            "batch_size": int(seed.batch_size),
+            "learning_rate": float(seed.learning_rate),
+            "weight_decay": 0.0,
+            "schedule": "constant",
+            "patience": None,
         }
+    return {
+        "optimizer": "adamw",
+        "epochs": int(config.epochs if kind == "fk" else config.ik_epochs),
+        "batch_size": int(config.batch_size),
+        "learning_rate": float(config.learning_rate),
+        "weight_decay": float(config.weight_decay),
+        "schedule": "one_cycle",
+        "patience": int(config.patience),
+    }
+
+
+def card_train_params(config: TrainParams) -> dict[str, Any]:
+    """The ``train`` section as the model cards record it (as they always have): the seed recipe flattened
+    to ``seed_epochs``, ``seed_batch_size`` and ``seed_learning_rate`` after ``threads``, then
+    ``calibrated_robot``; lists for widths."""
+    flat: dict[str, Any] = {}
+    for f in fields(config):
+        value = getattr(config, f.name)
+        if f.name == "seed_recipe":
+            flat.update({f"seed_{k.name}": getattr(value, k.name) for k in fields(value)})
+            flat["calibrated_robot"] = config.calibrated_robot
+        elif f.name != "calibrated_robot":
+            flat[f.name] = list(value) if isinstance(value, tuple) else value
+    return flat
 
 
 @dataclass(frozen=True)
@@ -249,7 +180,7 @@ def labelled_rows(frame: pd.DataFrame, label_source: str, robot: Robot | None = 
     return LabelledRows(joints=joints[keep], pose=pose[keep])
 
 
-def training_rows(train: pd.DataFrame, config: TrainConfig, robot: Robot) -> tuple[LabelledRows, int]:
+def training_rows(train: pd.DataFrame, config: TrainParams, robot: Robot) -> tuple[LabelledRows, int]:
     """The training split's rows plus ``synth_samples`` seeded random-joint FK samples."""
     rows = labelled_rows(train, config.label_source, robot)
     n_synth = int(config.synth_samples)
@@ -380,9 +311,9 @@ def fit(
 # --- FK -------------------------------------------------------------------------------------------------
 
 
-def build_fk(config: TrainConfig, rows: LabelledRows) -> FkNet:
-    net_config = config.net_config("fk")
-    arch = net_config.architecture
+def build_fk(config: TrainParams, rows: LabelledRows) -> FkNet:
+    shape = net_config(config, "fk")
+    arch = shape.architecture
     features = fk_features_numpy(rows.joints, arch)
     targets = fk_targets(rows.pose, arch)
     if arch == "seed":  # the seed regresses raw outputs
@@ -391,7 +322,7 @@ def build_fk(config: TrainConfig, rows: LabelledRows) -> FkNet:
         target_mean = targets[:, 0:3].mean(axis=0)
         target_scale = safe_scale(targets[:, 0:3].std(axis=0), config.position_floor_m)
     return FkNet(
-        net_config,
+        shape,
         features.mean(axis=0),
         safe_scale(features.std(axis=0), config.feature_floor),
         target_mean,
@@ -409,7 +340,7 @@ def _fk_normalised_targets(net: FkNet, pose: np.ndarray) -> np.ndarray:
 
 
 def train_fk(
-    config: TrainConfig, train: LabelledRows, val: LabelledRows, device: torch.device
+    config: TrainParams, train: LabelledRows, val: LabelledRows, device: torch.device
 ) -> tuple[FkNet, FitResult]:
     net = build_fk(config, train).to(device)
     x_train, y_train = _tensor(train.joints, device), _tensor(_fk_normalised_targets(net, train.pose), device)
@@ -421,16 +352,16 @@ def train_fk(
     def val_loss() -> float:
         return float(((net.head(x_val) - y_val) ** 2).mean())
 
-    result = fit(net, batch_loss, len(train), val_loss, config.recipe("fk"), config.seed, device)
+    result = fit(net, batch_loss, len(train), val_loss, recipe(config, "fk"), config.seed, device)
     return net.cpu(), result
 
 
 # --- IK -------------------------------------------------------------------------------------------------
 
 
-def build_ik(config: TrainConfig, rows: LabelledRows, robot: Robot) -> IkNet:
-    net_config = config.net_config("ik")
-    arch = net_config.architecture
+def build_ik(config: TrainParams, rows: LabelledRows, robot: Robot) -> IkNet:
+    shape = net_config(config, "ik")
+    arch = shape.architecture
     features = ik_features_numpy(rows.pose, arch)
     # metre features (the position) get the position floor, angles and rotation entries the feature floor
     floors = np.r_[np.full(3, config.position_floor_m), np.full(features.shape[1] - 3, config.feature_floor)]
@@ -439,7 +370,7 @@ def build_ik(config: TrainConfig, rows: LabelledRows, robot: Robot) -> IkNet:
     else:
         joint_mean, joint_scale = None, None  # a fraction of each joint's range
     return IkNet(
-        net_config,
+        shape,
         features.mean(axis=0),
         safe_scale(features.std(axis=0), floors),
         robot.lower,
@@ -449,7 +380,7 @@ def build_ik(config: TrainConfig, rows: LabelledRows, robot: Robot) -> IkNet:
     )
 
 
-def forward_map(config: TrainConfig, robot: Robot, fk_net: FkNet, device: torch.device):
+def forward_map(config: TrainParams, robot: Robot, fk_net: FkNet, device: torch.device):
     """The differentiable joints -> (position [N, 3], rotation [N, 3, 3]) map the IK loss goes through."""
     if config.label_source in ("fk", "calibrated"):  # robot: the calibrated one for calibrated labels
         kinematics = TorchKinematics(robot).to(device)
@@ -472,7 +403,7 @@ def forward_map(config: TrainConfig, robot: Robot, fk_net: FkNet, device: torch.
 
 
 def train_ik(
-    config: TrainConfig,
+    config: TrainParams,
     train: LabelledRows,
     val: LabelledRows,
     robot: Robot,
@@ -513,7 +444,7 @@ def train_ik(
         def val_loss() -> float:
             return float(objective(pose_val, r_val))
 
-    result = fit(net, batch_loss, len(train), val_loss, config.recipe("ik"), config.seed + 1, device)
+    result = fit(net, batch_loss, len(train), val_loss, recipe(config, "ik"), config.seed + 1, device)
     return net.cpu(), result
 
 
@@ -577,7 +508,7 @@ def _finite_or_none(obj: Any) -> Any:
 # --- entry point ----------------------------------------------------------------------------------------
 
 
-def label_robot(config: TrainConfig, params: Params, splits_dir: Path, nominal: Robot) -> Robot:
+def label_robot(config: TrainParams, params: Params, splits_dir: Path, nominal: Robot) -> Robot:
     """The robot whose FK the labels are: the nominal one, or the calibrated one for label_source calibrated
     (``train.calibrated_robot``, relative to the params file, else ``calibration/robot.yaml`` beside the
     splits folder, where ``armpipe run`` writes it)."""
@@ -603,7 +534,7 @@ def label_robot(config: TrainConfig, params: Params, splits_dir: Path, nominal: 
     )
 
 
-def ik_export_module(config: TrainConfig, ik_net: IkNet, robot: Robot) -> torch.nn.Module:
+def ik_export_module(config: TrainParams, ik_net: IkNet, robot: Robot) -> torch.nn.Module:
     """What ik.onnx holds: ``ik_refine_steps`` damped least-squares steps on the analytic FK of ``robot``
     from the IK network's guess and from ``ik_refine_seeds`` fixed joint-box starts, the best per pose
     (pipeline.learning.ik_refine); the net alone when refinement is off or the labels are camera positions (no
@@ -626,7 +557,7 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
     (also the cards' content).
     """
     splits_dir, out_dir = Path(splits_dir), Path(out_dir)
-    config = TrainConfig.from_params(params)
+    config = params.train
     robot = label_robot(config, params, Path(splits_dir), params.load_robot())
     inputs = load_training_inputs(splits_dir, params, config.label_source, robot)
     check_output_dir(out_dir)
@@ -690,8 +621,8 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
             "robot": robot.name,
             "architecture": asdict(net.config),
             "parameters": n_parameters(net),
-            "recipe": config.recipe(kind),
-            "train_params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
+            "recipe": recipe(config, kind),
+            "train_params": card_train_params(config),
             "labels": labels,
             "data": data,
             "training": {
