@@ -33,7 +33,7 @@ def robot():
 
 @pytest.fixture(scope="module")
 def params():
-    return params_from_dict({}, base_dir=ROOT)
+    return params_from_dict({}, base_dir=ROOT).split
 
 
 def recording_rows(robot, name: str, joints: np.ndarray, stamps_ns: np.ndarray, seed: int = 0) -> pd.DataFrame:
@@ -96,8 +96,8 @@ def test_runs_shorter_than_the_minimum_join_the_run_before(robot):
     rng = np.random.default_rng(2)
     joints, stamps, _ = dwell_move_session(rng, [("dwell", 30), ("move", 2), ("dwell", 30)])
     frame = recording_rows(robot, "rec", joints, stamps)
-    short_kept = assign_trajectories(frame, params_from_dict({"split": {"min_trajectory_frames": 1}}, ROOT))
-    absorbed = assign_trajectories(frame, params_from_dict({"split": {"min_trajectory_frames": 8}}, ROOT))
+    short_kept = assign_trajectories(frame, params_from_dict({"split": {"min_trajectory_frames": 1}}, ROOT).split)
+    absorbed = assign_trajectories(frame, params_from_dict({"split": {"min_trajectory_frames": 8}}, ROOT).split)
     assert short_kept.nunique() >= 3
     assert absorbed.nunique() == 1
 
@@ -142,8 +142,8 @@ def test_splits_do_not_move_when_recordings_are_added(robot, params):
 def test_a_different_seed_gives_a_different_assignment(robot):
     rng = np.random.default_rng(6)
     frame = many_trajectory_recording(robot, "rec", 80, rng)
-    one = with_trajectories_and_splits(frame, params_from_dict({"split": {"seed": 1}}, ROOT))
-    two = with_trajectories_and_splits(frame, params_from_dict({"split": {"seed": 2}}, ROOT))
+    one = with_trajectories_and_splits(frame, params_from_dict({"split": {"seed": 1}}, ROOT).split)
+    two = with_trajectories_and_splits(frame, params_from_dict({"split": {"seed": 2}}, ROOT).split)
     assert (one["split"] != two["split"]).mean() > 0.1
 
 

@@ -62,7 +62,7 @@ from pipeline.geometry.transforms import (
     transform_from_xyz_rpy,
 )
 from pipeline.io.atomic import write_json_atomic, write_text_atomic
-from pipeline.params import CalibrateParams
+from pipeline.params import CalibrateParams, SplitParams
 from pipeline.split.trajectories import stable_unit
 
 CALIBRATION_DIR = "calibration"
@@ -148,7 +148,7 @@ def observations_from_samples(
     samples: pd.DataFrame,
     joint_streams: Mapping[str, tuple[np.ndarray, np.ndarray]],
     optical2world: Mapping[str, np.ndarray] | np.ndarray,
-    params: Any = None,
+    split: SplitParams | None = None,
 ) -> tuple[RecordingObservations, ...]:
     """Observations per recording from a samples table (schemas/samples.yaml) plus raw joints.
 
@@ -156,7 +156,7 @@ def observations_from_samples(
     4x4 for all recordings or recording -> 4x4 (the pose the samples' depth_3D_* were computed with).
     Frames with status ``rmse_above_gate`` or ``accepted`` and finite depth_3D_* are usable (status
     only filters detections; the hold-out never looks at it). ``trajectory_id`` comes from the table,
-    else from pipeline.split.trajectories.assign_trajectories when ``params`` are given, else 2 s blocks.
+    else from pipeline.split.trajectories.assign_trajectories when ``split`` is given, else 2 s blocks.
     """
     needed = ("recording", "stamp_ns", "status", "depth_3D_x", "depth_3D_y", "depth_3D_z")
     missing = [c for c in needed if c not in samples.columns]
@@ -165,10 +165,10 @@ def observations_from_samples(
     trajectory = None
     if "trajectory_id" in samples.columns and samples["trajectory_id"].notna().all():
         trajectory = samples["trajectory_id"].to_numpy(dtype=np.int64)
-    elif params is not None:
+    elif split is not None:
         from pipeline.split.trajectories import assign_trajectories
 
-        trajectory = assign_trajectories(samples, params).to_numpy(dtype=np.int64)
+        trajectory = assign_trajectories(samples, split).to_numpy(dtype=np.int64)
     out = []
     recordings = samples["recording"].astype(str).to_numpy()
     for recording in pd.unique(recordings):

@@ -260,7 +260,7 @@ def _split_one_csv(frame: pd.DataFrame, path: Path, params: Params) -> dict[str,
     keyed["recording"] = path.stem
     keyed["stamp_ns"] = np.arange(n, dtype=np.int64)
     keyed["trajectory_id"] = np.array([stable_hash63("csv block", path.stem, int(b)) for b in block], dtype=np.int64)
-    split = assign_splits(keyed, params).to_numpy()
+    split = assign_splits(keyed, params.split).to_numpy()
     return {name: frame[split == name].reset_index(drop=True) for name in SPLITS}
 
 

@@ -332,7 +332,7 @@ def _load_inputs(config: SimConfig) -> tuple[Params, Robot, Robot | None]:
     params = load_params(config.params_path)
     robot_path = _resolve(config.robot_path, Path.cwd()) if config.robot_path else params.robot_path
     if not config.robot_path and not robot_path.exists():
-        robot_path = _resolve(params.raw["robot"], params.base_dir)
+        robot_path = _resolve(params.robot, params.base_dir)
     robot = load_robot(robot_path)
     right = None
     if config.right_arm:
@@ -343,17 +343,16 @@ def _load_inputs(config: SimConfig) -> tuple[Params, Robot, Robot | None]:
 
 
 def _topics(params: Params) -> Topics:
-    t = params.section("topics")  # plain role -> topic mapping, whatever the params' own type
-    joint = t["joint_states"]
-    right = joint.replace("left", "right") if "left" in joint else "/right_arm/joint_states"
+    t = params.topics
+    right = t.joint_states.replace("left", "right") if "left" in t.joint_states else "/right_arm/joint_states"
     return Topics(
-        joint_states=joint,
+        joint_states=t.joint_states,
         right_joint_states=right,
-        color=t["color"],
-        depth=t["depth"],
-        camera_info=t["camera_info"],
-        deprojected=t.get("deprojected") or "/camera/deprojection_position",
-        tf_static=t.get("tf_static") or "/tf_static",
+        color=t.color,
+        depth=t.depth,
+        camera_info=t.camera_info,
+        deprojected=t.deprojected or "/camera/deprojection_position",
+        tf_static=t.tf_static or "/tf_static",
     )
 
 
@@ -410,19 +409,18 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
     """Decide the whole session (no pixels): timing, motion, true LED, events and the truth table."""
     params, robot, right_robot = _load_inputs(config)
     topics = _topics(params)
-    cam_params = params.section("camera")
-    w2c = cam_params["world_to_camera_link"]
+    w2c = params.camera.world_to_camera_link
     camera = d435_camera(
         config.width,
         config.height,
-        config.camera_xyz if config.camera_xyz is not None else w2c["xyz"],
-        config.camera_rpy if config.camera_rpy is not None else w2c["rpy"],
+        config.camera_xyz if config.camera_xyz is not None else w2c.xyz,
+        config.camera_rpy if config.camera_rpy is not None else w2c.rpy,
         config.distortion,
     )
-    gate, sync = params.section("gate"), params.section("sync")
-    allow_rmse = config.allow_rmse if config.allow_rmse is not None else float(gate["allow_rmse"])
-    x_range = config.x_range if config.x_range is not None else float(gate["x_range"])
-    max_gap_s = config.max_joint_gap_s if config.max_joint_gap_s is not None else float(sync["max_joint_gap_s"])
+    gate, sync = params.gate, params.sync
+    allow_rmse = config.allow_rmse if config.allow_rmse is not None else gate.allow_rmse
+    x_range = config.x_range if config.x_range is not None else gate.x_range
+    max_gap_s = config.max_joint_gap_s if config.max_joint_gap_s is not None else sync.max_joint_gap_s
 
     seq = np.random.SeedSequence([config.seed, 0x5E55])
     rng_motion, rng_time, rng_events, rng_online, rng_scene, rng_right = (
@@ -637,8 +635,8 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
     return SessionPlan(
         config=config,
         topics=topics,
-        world_frame=str(cam_params.get("world_frame", "world")),
-        optical_frame=str(cam_params.get("optical_frame", "camera_color_optical_frame")),
+        world_frame=params.camera.world_frame,
+        optical_frame=params.camera.optical_frame,
         camera=camera,
         robot=robot,
         arm=arm,

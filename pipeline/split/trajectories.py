@@ -37,7 +37,7 @@ import pyarrow as pa
 
 from pipeline.errors import DataError
 from pipeline.io.tables import SPLITS, to_table, write_table
-from pipeline.params import Params, SplitParams
+from pipeline.params import SplitParams
 
 JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
 FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
@@ -61,22 +61,6 @@ def trajectory_id_from_start(recording: str, start_stamp_ns: int) -> int:
 
 
 # --- trajectories ---------------------------------------------------------------------------------------
-
-
-def _split_params(params: Params | SplitParams) -> dict[str, Any]:
-    """The split section as plain values (validated when params were loaded)."""
-    p = params.split if isinstance(params, Params) else params
-    return {
-        "dwell_velocity_rad_s": p.dwell_velocity_rad_s,
-        "min_trajectory_frames": p.min_trajectory_frames,
-        "gap_s": p.gap_s,
-        "velocity_window_frames": p.velocity_window_frames,
-        "stratify": p.stratify,
-        "stratify_voxel_m": p.stratify_voxel_m,
-        "balance_on": p.balance_on,
-        "seed": p.seed,
-        "fractions": p.fractions.as_dict(),
-    }
 
 
 def _require_columns(samples: pd.DataFrame, columns: tuple[str, ...] | list[str], what: str) -> None:
@@ -121,7 +105,7 @@ def _absorb_short_runs(labels: np.ndarray, min_frames: int) -> np.ndarray:
     return labels
 
 
-def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, cfg: dict[str, Any]) -> np.ndarray:
+def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, params: SplitParams) -> np.ndarray:
     """trajectory_id per frame of one recording, frames already in stamp order."""
     n = len(stamp_ns)
     valid = np.isfinite(q).all(axis=1)
@@ -129,17 +113,17 @@ def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, 
     if valid.any():
         vi = np.flatnonzero(valid)
         t_s = (stamp_ns[vi] - stamp_ns[vi[0]]).astype(np.float64) * 1e-9
-        block = np.r_[0, np.cumsum(np.diff(t_s) > cfg["gap_s"])]
+        block = np.r_[0, np.cumsum(np.diff(t_s) > params.gap_s)]
         moving = np.zeros(len(vi), dtype=bool)
         for b in np.unique(block):
             sel = np.flatnonzero(block == b)
-            speed = _joint_speed(t_s[sel], q[vi[sel]], cfg["velocity_window_frames"])
-            moving[sel] = speed >= cfg["dwell_velocity_rad_s"]
+            speed = _joint_speed(t_s[sel], q[vi[sel]], params.velocity_window_frames)
+            moving[sel] = speed >= params.dwell_velocity_rad_s
         # one label per (block, dwell/move) run, short runs absorbed within their block
         labels = block * 2 + moving
         for b in np.unique(block):
             sel = np.flatnonzero(block == b)
-            labels[sel] = _absorb_short_runs(labels[sel], cfg["min_trajectory_frames"])
+            labels[sel] = _absorb_short_runs(labels[sel], params.min_trajectory_frames)
         seg_valid = np.r_[0, np.cumsum(labels[1:] != labels[:-1])]
         # frames without joints take the segment before them (the first segment when at the start)
         owner = np.maximum(np.searchsorted(vi, np.arange(n), side="right") - 1, 0)
@@ -151,14 +135,13 @@ def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, 
     return ids[segment]
 
 
-def assign_trajectories(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Series:
+def assign_trajectories(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
     """trajectory_id (int64) per row: dwell/move runs from joint speed, cut at gaps, per recording.
 
     Rows with NaN joints take the trajectory of the frame with joints before them (or, at the start of a
     recording, the first trajectory). The result is aligned with ``samples.index``.
     """
     _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "assign_trajectories")
-    cfg = _split_params(params)
     out = np.zeros(len(samples), dtype=np.int64)
     recordings = samples["recording"].to_numpy()
     stamps = samples["stamp_ns"].to_numpy(dtype=np.int64)
@@ -166,7 +149,7 @@ def assign_trajectories(samples: pd.DataFrame, params: Params | SplitParams) -> 
     for recording in pd.unique(recordings):
         rows = np.flatnonzero(recordings == recording)
         order = rows[np.argsort(stamps[rows], kind="stable")]
-        out[order] = _segment_one_recording(str(recording), stamps[order], joints[order], cfg)
+        out[order] = _segment_one_recording(str(recording), stamps[order], joints[order], params)
     return pd.Series(out, index=samples.index, name="trajectory_id", dtype="int64")
 
 
@@ -210,7 +193,7 @@ def _pair_codes(recording: np.ndarray, trajectory: np.ndarray) -> tuple[np.ndarr
     return code, np.asarray(names, dtype=object)[keys // max(len(tids), 1)], np.asarray(tids)[keys % max(len(tids), 1)]
 
 
-def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Series:
+def assign_splits(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
     """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
 
     Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories. Grouping is
@@ -218,7 +201,6 @@ def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Ser
     positions still come from pandas' grouped mean, so the regions and the splits are the same to the bit.
     """
     _require_columns(samples, ("recording", "stamp_ns", "status"), "assign_splits")
-    cfg = _split_params(params)
     if "trajectory_id" in samples.columns and samples["trajectory_id"].notna().all():
         trajectory = samples["trajectory_id"].to_numpy(dtype=np.int64)
     else:
@@ -227,13 +209,13 @@ def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Ser
     out = np.full(len(samples), None, dtype=object)
     if not len(samples):
         return pd.Series(out, index=samples.index, name="split", dtype=object)
-    weighted = accepted if cfg["balance_on"] == "accepted" else np.ones(len(samples), dtype=bool)
+    weighted = accepted if params.balance_on == "accepted" else np.ones(len(samples), dtype=bool)
     code, group_recording, group_trajectory = _pair_codes(samples["recording"].astype(str).to_numpy(object), trajectory)
     n_groups = len(group_trajectory)
     weight = np.bincount(code, weights=weighted, minlength=n_groups).astype(np.int64)
     kept = np.bincount(code, weights=accepted, minlength=n_groups) > 0
     has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
-    stratified = bool(cfg["stratify"]) and has_fk
+    stratified = bool(params.stratify) and has_fk
     if stratified:
         pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
         pos = np.where(accepted[:, None], pos, np.nan)
@@ -246,14 +228,14 @@ def assign_splits(samples: pd.DataFrame, params: Params | SplitParams) -> pd.Ser
     for lo, hi in itertools.pairwise(edges.tolist()):
         groups = kept_groups[lo:hi]
         recording = str(group_recording[groups[0]])
-        hashes = [stable_hash63(cfg["seed"], "order", recording, int(t)) for t in group_trajectory[groups]]
+        hashes = [stable_hash63(params.seed, "order", recording, int(t)) for t in group_trajectory[groups]]
         if stratified:
-            regions = _region_keys(means[groups], cfg["stratify_voxel_m"])
+            regions = _region_keys(means[groups], params.stratify_voxel_m)
             keys = [(*r, h) for r, h in zip(regions, hashes, strict=True)]
         else:
             keys = [(h,) for h in hashes]
         group_split[groups] = _systematic_assignment(
-            weight[groups], keys, stable_unit(cfg["seed"], "phase", recording), cfg["fractions"]
+            weight[groups], keys, stable_unit(params.seed, "phase", recording), params.fractions.as_dict()
         )
     out[accepted] = group_split[code[accepted]]
     return pd.Series(out, index=samples.index, name="split", dtype=object)
