@@ -72,9 +72,6 @@ stages:
       - pipeline/stages/sync.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - sync
@@ -243,15 +240,11 @@ stages:
       - pipeline/io/atomic.py
       - pipeline/io/tables.py
       - pipeline/params.py
-      - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/split.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - split
@@ -282,13 +275,9 @@ stages:
       - pipeline/learning/synth.py
       - pipeline/learning/train.py
       - pipeline/params.py
-      - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - train
@@ -322,13 +311,9 @@ stages:
       - pipeline/learning/synth.py
       - pipeline/learning/train.py
       - pipeline/params.py
-      - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - robot
