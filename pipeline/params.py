@@ -19,7 +19,7 @@ import typing
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, TypeVar
 
 from pipeline.errors import ConfigError
 from pipeline.yamlfile import read_yaml
@@ -54,11 +54,16 @@ def spec(
 class Section:
     """A checked section: constructing one runs the checker (ConfigError listing every problem).
 
-    ``PREFIX`` names the section in messages (``detect.window_px``); ``_rules`` states what holds between
-    fields, checked once every field is valid on its own.
+    ``prefix`` (``class DetectParams(Section, prefix="detect")``) names the section in messages
+    (``detect.window_px``); ``_rules`` states what holds between fields, checked once every field is valid
+    on its own.
     """
 
-    PREFIX: ClassVar[str] = ""
+    PREFIX = ""
+
+    def __init_subclass__(cls, prefix: str = "", **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.PREFIX = prefix
 
     def __post_init__(self) -> None:
         problems = _problems(self, self.PREFIX)
@@ -140,6 +145,7 @@ class _Reader:
 
     def value(self, hint: Any, value: Any, name: str) -> Any:
         if dataclasses.is_dataclass(hint):
+            value = {} if value is None else value  # an empty section in YAML: its defaults
             if not isinstance(value, Mapping):
                 self.problems.append(f"{name} must be a mapping, got {_describe(value)}")
                 return _BAD
@@ -149,8 +155,6 @@ class _Reader:
             return float(value) if float in options and _is_number(value) else value
         if typing.get_origin(hint) is tuple:
             args = typing.get_args(hint)
-            if isinstance(value, str) and args == (str, ...):
-                return (value,)  # a list of names takes one name
             if not isinstance(value, list | tuple):
                 return value
             if len(args) == 2 and args[1] is Ellipsis:
@@ -264,9 +268,7 @@ class Pose:
 
 
 @dataclass(frozen=True)
-class TopicsParams(Section):
-    PREFIX: ClassVar[str] = "topics"
-
+class TopicsParams(Section, prefix="topics"):
     joint_states: str = spec("/left_arm/joint_states", nonempty=True)
     color: str = spec("/camera/color/image_raw", nonempty=True)
     depth: str = spec("/camera/aligned_depth_to_color/image_raw", nonempty=True)
@@ -283,9 +285,7 @@ class TopicsParams(Section):
 
 
 @dataclass(frozen=True)
-class CameraParams(Section):
-    PREFIX: ClassVar[str] = "camera"
-
+class CameraParams(Section, prefix="camera"):
     # used only when the recording has no /tf_static (or camera.source: params)
     world_to_camera_link: Pose = Pose(xyz=(0.0, 0.018, 0.435), rpy=(0.0, 0.0, 0.0))
     world_frame: str = spec("world", nonempty=True)
@@ -294,9 +294,7 @@ class CameraParams(Section):
 
 
 @dataclass(frozen=True)
-class SyncParams(Section):
-    PREFIX: ClassVar[str] = "sync"
-
+class SyncParams(Section, prefix="sync"):
     max_joint_gap_s: float = spec(0.1, above=0.0)
     depth_tolerance_s: float = spec(0.005, lo=0.0)
     pairing_window_s: float = spec(1.0, above=0.0)
@@ -306,10 +304,8 @@ class SyncParams(Section):
 
 
 @dataclass(frozen=True)
-class DetectParams(Section):
+class DetectParams(Section, prefix="detect"):
     """Thresholds of the LED detector (pipeline.vision.detect)."""
-
-    PREFIX: ClassVar[str] = "detect"
 
     core_min_value: int = spec(200, above=0, hi=255)  # HSV value (0-255) the saturated core must reach
     core_max_saturation: int = spec(110, above=0, hi=255)  # HSV saturation (0-255): the core is near-white
@@ -332,10 +328,8 @@ class DetectParams(Section):
 
 
 @dataclass(frozen=True)
-class DepthParams(Section):
+class DepthParams(Section, prefix="depth"):
     """Depth-at-LED settings (pipeline.vision.depth)."""
-
-    PREFIX: ClassVar[str] = "depth"
 
     window_px: int = spec(3, lo=0, hi=KEPT_WINDOW_HALF_PX)  # half-size of the square around the LED pixel
     min_valid_fraction: float = spec(0.3, above=0.0, hi=1.0)  # fewer pixels on the LED's surface: NaN
@@ -352,9 +346,7 @@ class DepthParams(Section):
 
 
 @dataclass(frozen=True)
-class GateParams(Section):
-    PREFIX: ClassVar[str] = "gate"
-
+class GateParams(Section, prefix="gate"):
     allow_rmse: float = spec(0.025, above=0.0)  # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3)
     x_range: float = 1.0  # metres; camera-derived world x above this is out of range
     model: str = spec("nominal", choices=("nominal", "calibrated"))
@@ -375,9 +367,7 @@ class SplitFractions:
 
 
 @dataclass(frozen=True)
-class SplitParams(Section):
-    PREFIX: ClassVar[str] = "split"
-
+class SplitParams(Section, prefix="split"):
     fractions: SplitFractions = SplitFractions()
     seed: int = 42
     dwell_velocity_rad_s: float = spec(0.05, above=0.0)
@@ -397,10 +387,8 @@ class SeedRecipe:
 
 
 @dataclass(frozen=True)
-class TrainParams(Section):
+class TrainParams(Section, prefix="train"):
     """``train:`` as pipeline.learning.train uses it (architecture and activation names are models')."""
-
-    PREFIX: ClassVar[str] = "train"
 
     label_source: str = spec("fk", choices=("fk", "camera", "calibrated"))
     architecture: str = spec("default", choices=("default", "seed"))
@@ -431,10 +419,8 @@ class TrainParams(Section):
 
 
 @dataclass(frozen=True)
-class QaParams(Section):
+class QaParams(Section, prefix="qa"):
     """``qa:``: when the QA report's verdict says NEEDS ATTENTION (pipeline/report/qa.py uses them)."""
-
-    PREFIX: ClassVar[str] = "qa"
 
     min_accepted_share: float = spec(0.7, lo=0.0, hi=1.0)  # accepted / all frames below this
     gate_margin_m: float = spec(0.005, above=0.0)  # "just above the gate": allow_rmse < RMSE <= allow_rmse + this
@@ -456,11 +442,9 @@ FIT_GROUPS = ("camera", "time_offset", "joint_offset", "a", "alpha", "d", "tool"
 
 
 @dataclass(frozen=True)
-class CalibrateParams(Section):
+class CalibrateParams(Section, prefix="calibrate"):
     """``calibrate:`` (pipeline/calibration/fit.py uses it). Defaults keep the behaviour without calibration
     (disabled)."""
-
-    PREFIX: ClassVar[str] = "calibrate"
 
     enabled: bool = False
     loss: str = spec("cauchy", choices=LOSSES)  # robust loss (cauchy: far outliers weigh ~nothing)

@@ -266,7 +266,9 @@ def test_bad_inputs_raise_one_line_errors(robot):
         CalibrateParams.from_mapping({"f_scale": 1})
     with pytest.raises(ConfigError, match=r"calibrate\.fit\[1\] must be one of camera, .*, got 'gravity'"):
         CalibrateParams.from_mapping({"fit": ["camera", "gravity"]})
-    assert CalibrateParams.from_mapping({"fit": "camera"}).fit == ("camera",)
+    with pytest.raises(ConfigError, match=r"calibrate\.fit must be a list, got 'camera'"):
+        CalibrateParams.from_mapping({"fit": "camera"})  # as in params.yaml
+    assert CalibrateParams.from_mapping({"fit": ["camera"]}).fit == ("camera",)
 
 
 def test_simulator_records_the_clock_offset_and_the_tf_static_error():

@@ -123,7 +123,7 @@ def test_sections_built_in_code_are_checked_like_params_yaml():
 def test_one_section_from_its_mapping():
     assert DetectParams.from_mapping({"window_px": 9}) == DetectParams(window_px=9)
     assert QaParams.from_mapping(None) == QaParams()
-    assert CalibrateParams.from_mapping({"fit": "camera"}).fit == ("camera",)  # one group for a list of one
+    assert CalibrateParams.from_mapping({"fit": ["camera"]}).fit == ("camera",)
     with pytest.raises(ConfigError, match=r"^invalid params: depth must be a mapping, got 3$"):
         DepthParams.from_mapping(3)
     with pytest.raises(
@@ -131,6 +131,10 @@ def test_one_section_from_its_mapping():
         match=r"unknown key gate\.allow \(known: allow_rmse, model, x_range\); gate\.x_range must be a number",
     ):
         GateParams.from_mapping({"allow": 1, "x_range": "far"})
+
+
+def test_an_empty_section_takes_its_defaults():
+    assert params_from_dict(yaml.safe_load("qa:\ncalibrate:\n"), base_dir=ROOT) == Params(base_dir=ROOT)
 
 
 def test_ints_are_read_as_floats_where_a_float_is_declared():

@@ -131,8 +131,8 @@ def test_robot_file_that_is_not_yaml_gives_one_line(tmp_path):
 def test_params_defaults_match_the_contract_and_robot_path_is_relative_to_the_file(tmp_path):
     p = load_params("params.yaml")
     assert (p.gate.allow_rmse, p.gate.x_range) == (0.025, 1.0)  # the CONTRACT's keys and values
-    assert p.section("sync")["max_joint_gap_s"] == 0.1
-    assert p.section("split")["fractions"] == {"train": 0.8, "val": 0.1, "test": 0.1}
+    assert p.sync.max_joint_gap_s == 0.1
+    assert p.split.fractions.as_dict() == {"train": 0.8, "val": 0.1, "test": 0.1}
     assert p.robot_path.name == "hex7bot_left.yaml" and p.robot_path.is_absolute()
     other = tmp_path / "p.yaml"
     other.write_text("robot: robots/x.yaml\n", encoding="utf-8")
