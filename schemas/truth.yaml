@@ -1,13 +1,14 @@
 # <stem>.truth.parquet: the simulator's ground truth, one row per colour frame (pipeline/simulate).
 # What a correct pipeline should find for each frame of a simulated recording.
+# Units and docs go into the file's field metadata (see samples.yaml); nullable columns hold nulls, not NaN.
 name: truth
-version: 1
+version: 2
 columns:
   - {name: recording, type: string, nullable: false, unit: "", doc: "recording file or directory stem"}
-  - {name: frame_index, type: int32, nullable: false, unit: "", doc: "colour frame number, by header stamp"}
+  - {name: frame_index, type: int32, nullable: false, unit: "1", doc: "colour frame number, by header stamp"}
   - {name: stamp_ns, type: int64, nullable: false, unit: ns, doc: "colour (and depth, camera_info) header stamp"}
   - {name: log_time_ns, type: int64, nullable: false, unit: ns, doc: "log time of the colour message"}
-  - {name: joint_1, type: float64, nullable: true, unit: rad, doc: "reported joint_states linearly interpolated at stamp_ns (NaN: no sample on one side)"}
+  - {name: joint_1, type: float64, nullable: true, unit: rad, doc: "reported joint_states linearly interpolated at stamp_ns (null: no sample on one side)"}
   - {name: joint_2, type: float64, nullable: true, unit: rad, doc: "as joint_1"}
   - {name: joint_3, type: float64, nullable: true, unit: rad, doc: "as joint_1"}
   - {name: joint_4, type: float64, nullable: true, unit: rad, doc: "as joint_1"}
@@ -45,18 +46,18 @@ columns:
   - {name: rmse, type: float64, nullable: true, unit: m, doc: "sqrt(|nominal FK - true LED|^2 / 3)"}
   - {name: expected_status, type: string, nullable: false, unit: "", doc: "status per CONTRACT precedence with the params' gate and sync figures"}
   - {name: near_gate, type: bool, nullable: false, unit: "", doc: "rmse within 2 mm of gate.allow_rmse or x within 5 mm of gate.x_range: a status a measurement may flip"}
-  - {name: segment_id, type: int64, nullable: false, unit: "", doc: "motion segment (dwell or move) index"}
+  - {name: segment_id, type: int64, nullable: false, unit: "1", doc: "motion segment (dwell or move) index"}
   - {name: segment_kind, type: string, nullable: false, unit: "", doc: "dwell | move"}
   - {name: event, type: string, nullable: true, unit: "", doc: "led_hidden | depth_hole | depth_dropped | joint_gap | led_out_of_view | null"}
-  - {name: online_x, type: float64, nullable: true, unit: m, doc: "the online node's /camera/deprojection_position for this stamp (NaN: none published)"}
+  - {name: online_x, type: float64, nullable: true, unit: m, doc: "the online node's /camera/deprojection_position for this stamp (null: none published)"}
   - {name: online_y, type: float64, nullable: true, unit: m, doc: "as online_x"}
   - {name: online_z, type: float64, nullable: true, unit: m, doc: "as online_x"}
-  - {name: exposure_gain, type: float64, nullable: false, unit: "", doc: "auto-exposure gain of the frame (1: clean scene)"}
+  - {name: exposure_gain, type: float64, nullable: false, unit: "1", doc: "auto-exposure gain of the frame (1: clean scene)"}
   - {name: blur_px, type: float64, nullable: false, unit: px, doc: "length of the LED's image path during the exposure (0: no motion blur)"}
-  - {name: reflection_u, type: float64, nullable: true, unit: px, doc: "the LED's reflection in the table, pixel column (NaN: none in view)"}
+  - {name: reflection_u, type: float64, nullable: true, unit: px, doc: "the LED's reflection in the table, pixel column (null: none in view)"}
   - {name: reflection_v, type: float64, nullable: true, unit: px, doc: "the reflection's pixel row"}
   - {name: reflection_visible, type: bool, nullable: false, unit: "", doc: "the reflection is drawn (also in frames where the LED is hidden)"}
-  - {name: occluded_fraction, type: float64, nullable: false, unit: "", doc: "share of the LED's light a gripper-jaw edge hides (0: none)"}
+  - {name: occluded_fraction, type: float64, nullable: false, unit: "1", doc: "share of the LED's light a gripper-jaw edge hides (0: none)"}
   - {name: sense_stamp_ns, type: int64, nullable: false, unit: ns, doc: "when the frame was sensed; stamp_ns = this + camera_time_offset_s"}
   - {name: camera_time_offset_s, type: float64, nullable: false, unit: s, doc: "the camera clock's offset: header stamp = sense time + offset (joint_N, rmse, statuses are at the sense time)"}
   - {name: camera_link_x, type: float64, nullable: false, unit: m, doc: "true camera_link position in the world"}

@@ -38,3 +38,45 @@ def assign_status(
     for name, failed in checks:
         status[failed] = name
     return status
+
+
+def status_detail(
+    status: NDArray[np.object_],
+    *,
+    led_detected: NDArray[np.bool_],
+    depth_paired: NDArray[np.bool_],
+    depth_valid_fraction: FloatArray,
+    joint_gap_s: FloatArray,
+    rmse: FloatArray,
+) -> NDArray[np.object_]:
+    """Which kind of its status each frame is (None where accepted); the kinds are schemas/samples.yaml's
+    ``status_details``.
+
+    ``led_detected``: the detector found an LED in the frame before the checks across frames (a static false
+    LED found but dropped is ``static_false_led``); ``depth_paired``: a depth frame is paired;
+    ``depth_valid_fraction``: NaN where no depth window was read; ``joint_gap_s``: NaN where there is no joint
+    sample on one side.
+    """
+    status = np.asarray(status, dtype=object)
+    detail = np.full(len(status), None, dtype=object)
+    kinds = {
+        "led_not_found": [("not_detected", ~np.asarray(led_detected, dtype=bool)), ("static_false_led", None)],
+        "depth_invalid": [
+            ("no_depth_frame", ~np.asarray(depth_paired, dtype=bool)),
+            ("no_depth_window", np.isnan(np.asarray(depth_valid_fraction, dtype=np.float64))),
+            ("too_few_valid_pixels", None),
+        ],
+        "no_joint_state": [
+            ("outside_joint_samples", np.isnan(np.asarray(joint_gap_s, dtype=np.float64))),
+            ("joint_gap", None),
+        ],
+        "x_out_of_range": [("x_above_range", None)],
+        "rmse_above_gate": [("no_camera_position", np.isnan(np.asarray(rmse, dtype=np.float64))), ("above_allow_rmse", None)],
+    }
+    for name, options in kinds.items():
+        left = status == name
+        for kind, where in options:  # the first kind that holds; the last one takes the rest
+            pick = left if where is None else left & where
+            detail[pick] = kind
+            left = left & ~pick
+    return detail

@@ -1,8 +1,17 @@
-"""Table schemas from schemas/*.yaml: Arrow schemas, validation on write, deterministic Parquet I/O."""
+"""Table schemas from schemas/*.yaml: Arrow schemas, validation on write, deterministic Parquet I/O.
+
+The files describe themselves: every field of a written table carries its schema entry in the Arrow field
+metadata (``description``; numeric fields also ``unit``, "1" for dimensionless numbers and indices), and
+the schema's name and version sit in the table metadata. Nullable columns hold Parquet nulls where a value is
+missing (pandas' NaN / NA / None are all written as null), so ``IS NULL`` finds them and pyarrow's
+``null_count`` counts them; :func:`read_parquet` gives them back to pandas as NaN (floats) or NA (nullable
+integers), so armpipe's own NaN arithmetic is unchanged.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 
@@ -31,6 +40,9 @@ STATUSES = (
     "accepted",
 )
 SPLITS = ("train", "val", "test")
+UNIT_KEY = b"unit"
+DESCRIPTION_KEY = b"description"
+DIMENSIONLESS = "1"
 
 
 @dataclass(frozen=True)
@@ -47,14 +59,46 @@ class TableSchema:
     name: str
     version: int
     columns: tuple[Column, ...]
+    # status -> {kind: doc}: the values status_detail may take per status (schemas with a status_detail column)
+    status_details: dict[str, dict[str, str]] = field(default_factory=dict)
 
     @property
     def names(self) -> list[str]:
         return [c.name for c in self.columns]
 
     def arrow(self) -> pa.Schema:
-        fields = [pa.field(c.name, _ARROW_TYPES[c.type], nullable=c.nullable) for c in self.columns]
-        return pa.schema(fields, metadata={"armpipe.schema": self.name, "armpipe.schema_version": str(self.version)})
+        fields = [
+            pa.field(c.name, _ARROW_TYPES[c.type], nullable=c.nullable, metadata=field_metadata(c))
+            for c in self.columns
+        ]
+        meta = {"armpipe.schema": self.name, "armpipe.schema_version": str(self.version)}
+        return pa.schema(fields, metadata={**meta, "pandas": self._pandas_metadata()})
+
+    def _pandas_metadata(self) -> str:
+        """pandas' own metadata key, naming only the nullable integer columns' dtype (Int64, Int32): a plain
+        ``pd.read_parquet`` then reads them as nullable integers instead of float64 (which rounds a nanosecond
+        stamp by up to 128 ns). The other columns take pyarrow's default conversion."""
+        nullable_ints = [
+            {"name": c.name, "field_name": c.name, "pandas_type": c.type, "numpy_type": c.type.capitalize(),
+             "metadata": None}  # fmt: skip
+            for c in self.columns
+            if c.type.startswith("int") and c.nullable
+        ]
+        meta = {"index_columns": [], "column_indexes": [], "columns": nullable_ints, "creator": {"library": "armpipe"},
+                "pandas_version": pd.__version__}  # fmt: skip
+        return json.dumps(meta, sort_keys=True)
+
+
+def is_numeric(type_name: str) -> bool:
+    return type_name.startswith(("int", "float"))
+
+
+def field_metadata(col: Column) -> dict[bytes, bytes]:
+    """A column's Arrow field metadata: its description, and its unit when it is numeric."""
+    meta = {DESCRIPTION_KEY: col.doc.encode()}
+    if is_numeric(col.type):
+        meta[UNIT_KEY] = col.unit.encode()
+    return meta
 
 
 @cache
@@ -64,7 +108,8 @@ def load_schema(name: str) -> TableSchema:
     cols = tuple(
         Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"]
     )
-    return TableSchema(name=data["name"], version=int(data["version"]), columns=cols)
+    details = {str(s): {str(k): str(d) for k, d in kinds.items()} for s, kinds in data.get("status_details", {}).items()}
+    return TableSchema(name=data["name"], version=int(data["version"]), columns=cols, status_details=details)
 
 
 def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.Table:
@@ -90,6 +135,8 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
                 problems.append("split must be train, val, test or null")
             if "status" in df.columns and (s.notna() & (df["status"] != "accepted")).any():
                 problems.append("split set on a row that is not accepted")
+        if "status_detail" in schema.names and "status" in df.columns:
+            problems += _detail_problems(df["status"], df["status_detail"], schema.status_details)
     if problems:
         raise DataError(f"{schema_name} table does not match schemas/{schema_name}.yaml: " + "; ".join(problems))
     arrays = []
@@ -100,9 +147,27 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
             arrays.append(pa.array(values.astype(object).where(values.notna(), None).tolist(), type=typ))
         elif col.type.startswith("int") and col.nullable:
             arrays.append(pa.array(values.astype("Int64"), type=typ))
+        elif col.nullable:  # NaN (and NA, None) -> null: a missing value, as the schema declares
+            arrays.append(pa.array(values, type=typ, from_pandas=True))
         else:
             arrays.append(pa.array(values.to_numpy(), type=typ))
     return pa.Table.from_arrays(arrays, schema=schema.arrow())
+
+
+def _detail_problems(status: pd.Series, detail: pd.Series, kinds: dict[str, dict[str, str]]) -> list[str]:
+    """status_detail must be null on accepted rows and one of its status's kinds elsewhere."""
+    problems = []
+    accepted = status.to_numpy() == "accepted"
+    has = detail.notna().to_numpy()
+    if (accepted & has).any():
+        problems.append("status_detail set on an accepted row")
+    if (~accepted & ~has).any():
+        problems.append("status_detail missing on a row that is not accepted")
+    pairs = pd.DataFrame({"s": status, "d": detail})[~accepted & has].drop_duplicates()
+    bad = sorted(f"{s}/{d}" for s, d in zip(pairs["s"], pairs["d"], strict=True) if d not in kinds.get(s, {}))
+    if bad:
+        problems.append(f"unknown status_detail values {bad}")
+    return problems
 
 
 def write_parquet(df: pd.DataFrame, path: str | Path, schema_name: str) -> Path:
@@ -152,16 +217,51 @@ def empty_frame(schema_name: str) -> pd.DataFrame:
 
 
 def markdown_table(schema_name: str) -> str:
-    """The schema as a Markdown table (README's column reference is this text; a test keeps them equal)."""
+    """The schema as a Markdown table (docs/outputs.md's column reference is this text; a test keeps them equal)."""
     schema = load_schema(schema_name)
     lines = ["| column | type | unit | meaning |", "|---|---|---|---|"]
     for c in schema.columns:
         null = "" if not c.nullable else ", nullable"
-        lines.append(f"| `{c.name}` | {c.type}{null} | {c.unit} | {c.doc} |")
+        doc = c.doc.replace("|", "\\|")  # a literal bar inside a cell
+        lines.append(f"| `{c.name}` | {c.type}{null} | {c.unit} | {doc} |")
     return "\n".join(lines)
 
 
-if __name__ == "__main__":  # python -m pipeline.io.tables samples  -> print the Markdown table
+def markdown_status_details(schema_name: str) -> str:
+    """The schema's status_detail kinds as a Markdown table."""
+    lines = ["| status | status_detail | meaning |", "|---|---|---|"]
+    for status, kinds in load_schema(schema_name).status_details.items():
+        lines += [f"| `{status}` | `{kind}` | {doc} |" for kind, doc in kinds.items()]
+    return "\n".join(lines)
+
+
+GENERATED_BLOCKS = {
+    "samples-schema": lambda: markdown_table("samples"),
+    "samples-status-details": lambda: markdown_status_details("samples"),
+    "truth-schema": lambda: markdown_table("truth"),
+}
+
+
+def render_blocks(text: str) -> str:
+    """``text`` with every ``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->`` block of GENERATED_BLOCKS regenerated."""
+    for name, make in GENERATED_BLOCKS.items():
+        begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+        if begin in text and end in text:
+            head, rest = text.split(begin, 1)
+            text = f"{head}{begin}\n{make()}\n{end}{rest.split(end, 1)[1]}"
+    return text
+
+
+def generated_block(text: str, name: str) -> str:
+    """The text between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` (without the markers' newlines)."""
+    return text.split(f"<!-- {name}:begin -->\n", 1)[1].split(f"\n<!-- {name}:end -->", 1)[0]
+
+
+if __name__ == "__main__":  # python -m pipeline.io.tables samples | --write docs/outputs.md
     import sys
 
-    print(markdown_table(sys.argv[1] if len(sys.argv) > 1 else "samples"))
+    if len(sys.argv) > 2 and sys.argv[1] == "--write":
+        for doc in map(Path, sys.argv[2:]):
+            doc.write_text(render_blocks(doc.read_text(encoding="utf-8")), encoding="utf-8")
+    else:
+        print(markdown_table(sys.argv[1] if len(sys.argv) > 1 else "samples"))

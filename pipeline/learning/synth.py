@@ -54,6 +54,7 @@ def synth_dataset(
         "stamp_ns": stamp_ns,
         "log_time_ns": stamp_ns,
         "status": np.full(n, "accepted", dtype=object),
+        "status_detail": np.full(n, None, dtype=object),
         **{c: q_read[:, i] for i, c in enumerate(JOINT_COLUMNS)},
         **{c: pose[:, i] for i, c in enumerate(POSE_COLUMNS)},
         "led_u": nan,

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
-from pipeline.gate.checks import assign_status, rmse_m
+from pipeline.gate.checks import assign_status, rmse_m, status_detail
 from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import apply_transform
@@ -52,6 +52,14 @@ def gate_stage(
         allow_rmse_m=gate.allow_rmse,
     )
     frames = ing.frames
+    detail = status_detail(
+        status,
+        led_detected=frames["led_found"].to_numpy(bool),
+        depth_paired=frames["has_depth"].to_numpy(bool),
+        depth_valid_fraction=loc_t["depth_valid_fraction"].to_numpy(np.float64),
+        joint_gap_s=sync_t["joint_gap_s"].to_numpy(np.float64),
+        rmse=rmse,
+    )
     schema_names = load_schema("samples").names
     df = pd.DataFrame(
         {
@@ -60,6 +68,7 @@ def gate_stage(
             "stamp_ns": frames["stamp_ns"].to_numpy(np.int64),
             "log_time_ns": frames["log_time_ns"].to_numpy(np.int64),
             "status": status.astype(str),
+            "status_detail": detail,
         }
     )
     for k, col in enumerate(JOINT_COLUMNS):
