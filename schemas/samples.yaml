@@ -12,7 +12,7 @@ columns:
   - {name: stamp_ns, type: int64, nullable: false, unit: ns, doc: "color image header stamp (nanoseconds since the Unix epoch)"}
   - {name: log_time_ns, type: int64, nullable: false, unit: ns, doc: "when the recorder got the color image (nanoseconds since the Unix epoch)"}
   - {name: status, type: string, nullable: false, unit: "", doc: "led_not_found | depth_invalid | no_joint_state | x_out_of_range | rmse_above_gate | accepted (first failing check wins)"}
-  - {name: status_detail, type: string, nullable: true, unit: "", doc: "which kind of the status (see status_details below; null: accepted)"}
+  - {name: status_detail, type: string, nullable: true, unit: "", doc: "which kind of the status (see status_details below): set on every rejected row armpipe writes, null on accepted ones"}
   - {name: joint_1, type: float64, nullable: true, unit: rad, doc: "joint interpolated at stamp_ns (null: no_joint_state)"}
   - {name: joint_2, type: float64, nullable: true, unit: rad, doc: "joint interpolated at stamp_ns (null: no_joint_state)"}
   - {name: joint_3, type: float64, nullable: true, unit: rad, doc: "joint interpolated at stamp_ns (null: no_joint_state)"}

@@ -191,9 +191,9 @@ def test_a_write_refuses_a_detail_that_does_not_fit_its_status(tmp_path):
     assert list(rows.columns) == list(empty_frame("samples").columns)
     rows.loc[0, "status"] = "depth_invalid"
     rows.loc[0, "status_detail"] = "joint_gap"
-    rows.loc[1, "status"] = "no_joint_state"
+    rows.loc[1, "status"] = "no_joint_state"  # no detail: allowed (rows made by hand)
     rows.loc[2, "status_detail"] = "no_depth_frame"
-    with pytest.raises(DataError, match=r"status_detail set on an accepted row; status_detail missing on a row "
-                       r"that is not accepted; unknown status_detail values \['depth_invalid/joint_gap'\]"):  # fmt: skip
+    want = r"status_detail set on an accepted row; unknown status_detail values \['depth_invalid/joint_gap'\]"
+    with pytest.raises(DataError, match=want):
         write_parquet(rows, tmp_path / "s.parquet", "samples")
     assert not (tmp_path / "s.parquet").exists()

@@ -71,7 +71,10 @@ def status_detail(
             ("joint_gap", None),
         ],
         "x_out_of_range": [("x_above_range", None)],
-        "rmse_above_gate": [("no_camera_position", np.isnan(np.asarray(rmse, dtype=np.float64))), ("above_allow_rmse", None)],
+        "rmse_above_gate": [
+            ("no_camera_position", np.isnan(np.asarray(rmse, dtype=np.float64))),
+            ("above_allow_rmse", None),
+        ],
     }
     for name, options in kinds.items():
         left = status == name

@@ -79,13 +79,11 @@ class TableSchema:
         ``pd.read_parquet`` then reads them as nullable integers instead of float64 (which rounds a nanosecond
         stamp by up to 128 ns). The other columns take pyarrow's default conversion."""
         nullable_ints = [
-            {"name": c.name, "field_name": c.name, "pandas_type": c.type, "numpy_type": c.type.capitalize(),
-             "metadata": None}  # fmt: skip
+            {"name": c.name, "field_name": c.name, "pandas_type": c.type, "numpy_type": c.type.capitalize()}
             for c in self.columns
             if c.type.startswith("int") and c.nullable
         ]
-        meta = {"index_columns": [], "column_indexes": [], "columns": nullable_ints, "creator": {"library": "armpipe"},
-                "pandas_version": pd.__version__}  # fmt: skip
+        meta = {"index_columns": [], "column_indexes": [], "columns": nullable_ints, "pandas_version": pd.__version__}
         return json.dumps(meta, sort_keys=True)
 
 
@@ -108,7 +106,7 @@ def load_schema(name: str) -> TableSchema:
     cols = tuple(
         Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"]
     )
-    details = {str(s): {str(k): str(d) for k, d in kinds.items()} for s, kinds in data.get("status_details", {}).items()}
+    details = {str(s): {str(k): str(d) for k, d in ks.items()} for s, ks in data.get("status_details", {}).items()}
     return TableSchema(name=data["name"], version=int(data["version"]), columns=cols, status_details=details)
 
 
@@ -155,14 +153,13 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
 
 
 def _detail_problems(status: pd.Series, detail: pd.Series, kinds: dict[str, dict[str, str]]) -> list[str]:
-    """status_detail must be null on accepted rows and one of its status's kinds elsewhere."""
+    """status_detail must be null on accepted rows and, where set, one of its status's kinds (armpipe's gate sets
+    one on every rejected row; rows made elsewhere, e.g. by hand in a test, may leave it null)."""
     problems = []
     accepted = status.to_numpy() == "accepted"
     has = detail.notna().to_numpy()
     if (accepted & has).any():
         problems.append("status_detail set on an accepted row")
-    if (~accepted & ~has).any():
-        problems.append("status_detail missing on a row that is not accepted")
     pairs = pd.DataFrame({"s": status, "d": detail})[~accepted & has].drop_duplicates()
     bad = sorted(f"{s}/{d}" for s, d in zip(pairs["s"], pairs["d"], strict=True) if d not in kinds.get(s, {}))
     if bad:
