@@ -365,7 +365,7 @@ def export_lerobot_cmd(
     recordings: SearchOpt = None,
     repo_id: Annotated[str | None, typer.Option("--repo-id", help="default: armpipe/<OUT name>")] = None,
     task: Annotated[str | None, typer.Option("--task", help="the episodes' task text")] = None,
-    params: Annotated[Path | None, typer.Option("--params", help="params YAML (robot name)")] = None,
+    params: Annotated[Path | None, typer.Option("--params", help="params YAML (robot model)")] = None,
 ) -> None:
     """The run's accepted frames as a LeRobotDataset (format v3.0), written with LeRobot's own API."""
     from pipeline.exporters.lerobot import DEFAULT_TASK, export_lerobot
@@ -379,7 +379,7 @@ def export_lerobot_cmd(
         search=recordings or (),
         repo_id=repo_id,
         task=task or DEFAULT_TASK,
-        robot_type=robot.name if robot is not None else None,
+        robot_type=robot.model if robot is not None else None,  # the model (hex7bot), not the arm (left_arm)
     )
     if not logs.is_quiet():
         splits = ", ".join(f"{k} {v}" for k, v in result.splits.items())

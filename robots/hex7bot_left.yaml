@@ -4,6 +4,7 @@
 # LED distance from the wrist centre. Real arms differ by a few mm and a few mrad: that is
 # what the FK-vs-camera RMSE shows and what the learned models absorb.
 name: left_arm
+model: hex7bot   # the robot model (LeRobot's robot_type); name is this arm
 dh_convention: modified
 joints:
   - {name: joint_1, a: 0.0,  alpha: 0.0,                d: 0.12, offset: 0.0,                lower: -2.6, upper: 2.6}

@@ -264,7 +264,19 @@ def lerobot_export(run_dir: Path, lerobot_dataset_cls) -> Path:
     res = _armpipe("export", "lerobot", run_dir, out, "--params", REPO / "params.yaml", cwd=run_dir.parent)
     assert res.returncode == 0, res.stderr
     assert res.stdout.startswith(f"wrote {out}: ")
+    assert res.stderr == ""  # no encoder chatter (FFmpeg's "moving the moov atom", SVT-AV1's configuration)
     return out
+
+
+def _evenly_timed_runs(stamps: list[int], fps: int) -> list[list[int]]:
+    """The test's own reading of "evenly spaced": frame k of a run is within half a frame of k / fps."""
+    runs: list[list[int]] = []
+    for t in stamps:
+        if runs and abs((t - runs[-1][0]) - len(runs[-1]) * 1e9 / fps) <= 0.5e9 / fps:
+            runs[-1].append(t)
+        else:
+            runs.append([t])
+    return runs
 
 
 def test_lerobot_export_loads_in_lerobot_with_the_runs_values_and_frames(
@@ -272,7 +284,8 @@ def test_lerobot_export_loads_in_lerobot_with_the_runs_values_and_frames(
 ):
     ds = lerobot_dataset_cls("armpipe/LR", root=lerobot_export, video_backend="torchcodec")
     accepted = samples[samples["status"] == "accepted"].set_index("stamp_ns")
-    assert ds.meta.info["codebase_version"] == "v3.0" and ds.fps == 30 and ds.meta.robot_type == "left_arm"
+    assert ds.meta.info["codebase_version"] == "v3.0" and ds.fps == 30
+    assert ds.meta.robot_type == "hex7bot"  # the robot model (robots/hex7bot_left.yaml's model), not the arm's name
     assert len(ds) == len(accepted) == ds.meta.total_frames
     # episodes are the trajectories' accepted runs, ordered train, val, test
     splits = {name: range(*map(int, r.split(":"))) for name, r in ds.meta.info["splits"].items()}
@@ -286,6 +299,7 @@ def test_lerobot_export_loads_in_lerobot_with_the_runs_values_and_frames(
         episode = int(item["episode_index"])
         assert episode in splits[row["split"]]
         episode_trajectories.setdefault(episode, set()).add(row["trajectory_id"])
+        assert item["header_stamp_ns"].tolist() == [stamp, row["depth_stamp_ns"]]
         for key, cols in (
             ("observation.state", [f"joint_{j}" for j in range(1, 7)]),
             ("observation.ee_pose", [f"end_effector_{a}" for a in ("x", "y", "z", "roll", "pitch", "yaw")]),
@@ -313,15 +327,76 @@ def test_lerobot_export_loads_in_lerobot_with_the_runs_values_and_frames(
     assert list(on_disk) == sorted(on_disk)  # in name order, so the file is the same from run to run
 
 
-def test_lerobot_export_by_recording_is_one_episode_per_recording(run_dir, lerobot_dataset_cls, samples, tmp_path):
+def test_lerobot_features_name_their_units(lerobot_export):
+    features = json.loads((lerobot_export / "meta" / "info.json").read_text())["features"]
+    assert features["observation.state"]["names"] == [f"joint_{j}_rad" for j in range(1, 7)]
+    assert features["observation.ee_pose"]["names"] == ["x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad"]
+    assert features["observation.led_position"]["names"] == ["x_m", "y_m", "z_m"]
+    assert features["observation.led_pixel"]["names"] == ["u_px", "v_px"]
+    assert features["gate"]["names"] == ["rmse_m", "led_confidence"]
+    assert features["header_stamp_ns"]["names"] == ["color_ns", "depth_ns"]
+
+
+def test_lerobot_video_has_the_mode_of_every_other_output(lerobot_export, run_dir):
+    want = (run_dir / "samples.parquet").stat().st_mode & 0o777  # what the run wrote under this umask
+    modes = {p.relative_to(lerobot_export): p.stat().st_mode & 0o777 for p in lerobot_export.rglob("*") if p.is_file()}
+    assert any(p.suffix == ".mp4" for p in modes)
+    assert modes == dict.fromkeys(modes, want)
+
+
+def test_lerobot_time_is_real_time_inside_each_episode(lerobot_export, lerobot_dataset_cls, samples):
+    """LeRobot's timestamps (index / fps) are the header stamps within half a frame, episode by episode, and a
+    delta_timestamps window of k frames back spans k frames of real time."""
+    fps = 30
+    deltas = [-2 / fps, -1 / fps, 0.0]
+    window = {"header_stamp_ns": deltas, "observation.state": deltas}
+    ds = lerobot_dataset_cls("armpipe/LR", root=lerobot_export, video_backend="torchcodec", delta_timestamps=window)
+    accepted = samples[samples["status"] == "accepted"]
+    first_stamp: dict[int, int] = {}
+    windows = 0
+    for i in range(len(ds)):
+        item = ds[i]
+        episode = int(item["episode_index"])
+        stamps = item["header_stamp_ns"][:, 0].tolist()  # color stamps at t-2, t-1, t
+        first_stamp.setdefault(episode, stamps[-1])
+        real_s = (stamps[-1] - first_stamp[episode]) / 1e9
+        assert abs(float(item["timestamp"]) - real_s) <= 0.5 / fps, (episode, int(item["frame_index"]))
+        pad = item["header_stamp_ns_is_pad"].tolist()
+        for k, (stamp, padded) in enumerate(zip(stamps, pad, strict=True)):
+            if not padded:
+                assert abs((stamps[-1] - stamp) / 1e9 - (2 - k) / fps) <= 0.5 / fps
+        windows += not any(pad)
+        state = item["observation.state"][-1].numpy()
+        row = accepted[accepted["stamp_ns"] == stamps[-1]].iloc[0]
+        assert np.array_equal(state, row[[f"joint_{j}" for j in range(1, 7)]].to_numpy(np.float32))
+    assert windows > 10  # full windows exist
+    # episodes are exactly the evenly timed runs of each trajectory's accepted frames, split by split
+    expected = []
+    for split in ("train", "val", "test"):
+        part = accepted[accepted["split"] == split].sort_values("frame_index")
+        traj = part["trajectory_id"].to_numpy(np.int64)
+        for _, rows in part.groupby(np.r_[0, np.cumsum(traj[1:] != traj[:-1])]):
+            expected += _evenly_timed_runs(rows["stamp_ns"].tolist(), fps)
+    assert ds.meta.total_episodes == len(expected) > 3  # rejected frames cut trajectories into episodes
+    got = [[] for _ in range(ds.meta.total_episodes)]
+    for i in range(len(ds)):
+        got[int(ds.hf_dataset[i]["episode_index"])].append(int(ds.hf_dataset[i]["source"][0]))
+    assert got == expected
+
+
+def test_lerobot_export_by_recording_is_the_recordings_evenly_timed_runs(
+    run_dir, lerobot_dataset_cls, samples, tmp_path
+):
     from pipeline.exporters.lerobot import export_lerobot
 
     result = export_lerobot(run_dir, tmp_path / "by_recording", episodes="recording", search=[run_dir.parent])
     ds = lerobot_dataset_cls("armpipe/by_recording", root=result.root, video_backend="torchcodec")
-    assert result.episodes == ds.meta.total_episodes == 1
-    assert len(ds) == int((samples["status"] == "accepted").sum())
+    accepted = samples[samples["status"] == "accepted"].sort_values("frame_index")
+    runs = _evenly_timed_runs(accepted["stamp_ns"].tolist(), 30)
+    assert result.episodes == ds.meta.total_episodes == len(runs)
+    assert len(ds) == len(accepted)
     stamps = [int(ds[i]["source"][0]) for i in range(len(ds))]
-    assert stamps == sorted(stamps)  # frame order of the recording
+    assert stamps == [t for run in runs for t in run]  # frame order of the recording
 
 
 def test_lerobot_export_refuses_an_existing_directory(run_dir, lerobot_export):
@@ -357,10 +432,11 @@ def test_lerobot_export_of_two_recordings_has_an_episode_each(run_dir, lerobot_d
     both = _two_recordings(run_dir, tmp_path / "RUN")
     result = export_lerobot(both, tmp_path / "two", episodes="recording", search=[run_dir.parent])
     ds = lerobot_dataset_cls("armpipe/two", root=result.root, video_backend="torchcodec")
-    n = int((samples["status"] == "accepted").sum())
-    assert result.episodes == ds.meta.total_episodes == 2 and len(ds) == 2 * n
+    accepted = samples[samples["status"] == "accepted"].sort_values("frame_index")
+    n, runs = len(accepted), len(_evenly_timed_runs(accepted["stamp_ns"].tolist(), 30))
+    assert result.episodes == ds.meta.total_episodes == 2 * runs and len(ds) == 2 * n
     assert np.array_equal(ds[0]["observation.state"].numpy(), ds[n]["observation.state"].numpy())
-    assert int(ds[n]["episode_index"]) == 1 and int(ds[n]["frame_index"]) == 0
+    assert int(ds[n]["episode_index"]) == runs and int(ds[n]["frame_index"]) == 0  # Y's first episode
 
 
 def test_a_missing_export_library_is_one_error_naming_the_install_command(monkeypatch, tmp_path):

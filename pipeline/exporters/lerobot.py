@@ -6,23 +6,32 @@ count, quantiles), meta/tasks.parquet, meta/episodes/chunk-000/file-000.parquet,
 and the color frames as AV1 video in videos/observation.images.color/chunk-000/file-000.mp4.
 
 Frames: the accepted rows of samples.parquet (the gated dataset), the images re-read from the recordings.
-Features per frame:
+Features per frame (each element's unit ends its name; no unit: a dimensionless number or an index):
 
-| feature | shape | what |
+| feature | shape | names |
 |---|---|---|
 | observation.images.color | H, W, 3 | the color frame (video) |
-| observation.state | 6 | joint_1..joint_6 (rad) |
-| observation.ee_pose | 6 | FK pose x, y, z (m), roll, pitch, yaw (rad), world |
-| observation.led_position | 3 | camera-derived LED position x, y, z (m), world |
-| observation.led_pixel | 2 | LED pixel u, v |
-| gate | 2 | rmse (m) between FK and camera positions, led_confidence (detector) |
+| observation.state | 6 | joint_1_rad .. joint_6_rad |
+| observation.ee_pose | 6 | FK pose x_m, y_m, z_m, roll_rad, pitch_rad, yaw_rad, world |
+| observation.led_position | 3 | camera-derived LED position x_m, y_m, z_m, world |
+| observation.led_pixel | 2 | LED pixel u_px, v_px |
+| gate | 2 | rmse_m (FK vs camera positions), led_confidence (detector, 0..1) |
+| header_stamp_ns | 2 | color_ns, depth_ns: the recording's header stamps of the color frame and its depth frame |
 | source | 3 | stamp_ns (color header stamp), frame_index (in its recording), split_index (0 train, 1 val, 2 test) |
 
 (LeRobot 0.4.4 cannot store shape-(1,) numeric features through add_frame, hence the small vectors.)
 
-Episodes: one per trajectory (default; ordered train, val, test, so info.json's ``splits`` gives each split's
-episode range) or one per recording. LeRobot assumes frames at a constant rate (timestamp = frame / fps); the
-rejected frames between accepted ones are left out, so ``stamp_ns`` is the true time of a frame.
+Time: LeRobot has no per-frame time of its own: a frame's ``timestamp`` is its index in the episode / fps, the
+video is encoded at that constant rate, and ``delta_timestamps`` windows are index offsets (delta * fps). So an
+episode must be frames evenly spaced in real time. Episodes are cut (:func:`evenly_timed_runs`) wherever the next
+accepted frame is not within half a frame of where that clock puts it: at a rejected or dropped frame, and where
+the camera's true rate drifts half a frame from the integer fps. Inside an episode ``timestamp`` then matches
+the header stamp (relative to the episode's first frame) within half a frame, and a window of k frames spans
+k / fps of real time. The alternative, every frame kept with a validity flag, would hand LeRobot's training
+frames with no joints or no position (NaN) that its policies and stats do not know to skip.
+
+Episodes: evenly timed runs of one trajectory (default; ordered train, val, test, so info.json's ``splits``
+gives each split's episode range) or of one recording.
 
 Installing LeRobot beside armpipe's CPU torch: see scripts/install_lerobot.sh (lerobot's declared pins would
 replace torch, so it is installed with --no-deps).
@@ -56,10 +65,14 @@ from pipeline.exporters._run import (
     iter_frames,
     load_run,
 )
+from pipeline.io.atomic import umask_mode
 
 EPISODE_MODES = ("trajectory", "recording")
 IMAGE_KEY = "observation.images.color"
 SOURCE_NAMES = ("stamp_ns", "frame_index", "split_index")  # split_index: 0 train, 1 val, 2 test
+STAMP_KEY = "header_stamp_ns"
+STAMP_NAMES = ("color_ns", "depth_ns")
+MAX_TIME_ERROR_FRAMES = 0.5  # a frame farther than this from its slot on the episode's clock starts a new episode
 DEFAULT_TASK = "jog the arm with its LED in the camera's view"
 INSTALL_HINT = "bash scripts/install_lerobot.sh (lerobot, its dataset dependencies, torchvision, torchcodec)"
 
@@ -80,11 +93,16 @@ def features_for(height: int, width: int) -> dict[str, dict[str, Any]]:
     """The LeRobot feature spec of an export (LeRobot adds timestamp, frame_index, episode_index, index, task_index)."""
     return {
         IMAGE_KEY: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]},
-        "observation.state": {"dtype": "float32", "shape": (6,), "names": list(JOINT_COLUMNS)},
-        "observation.ee_pose": {"dtype": "float32", "shape": (6,), "names": ["x", "y", "z", "roll", "pitch", "yaw"]},
-        "observation.led_position": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
-        "observation.led_pixel": {"dtype": "float32", "shape": (2,), "names": ["u", "v"]},
-        "gate": {"dtype": "float32", "shape": (2,), "names": ["rmse", "led_confidence"]},
+        "observation.state": {"dtype": "float32", "shape": (6,), "names": [f"{j}_rad" for j in JOINT_COLUMNS]},
+        "observation.ee_pose": {
+            "dtype": "float32",
+            "shape": (6,),
+            "names": ["x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad"],
+        },
+        "observation.led_position": {"dtype": "float32", "shape": (3,), "names": ["x_m", "y_m", "z_m"]},
+        "observation.led_pixel": {"dtype": "float32", "shape": (2,), "names": ["u_px", "v_px"]},
+        "gate": {"dtype": "float32", "shape": (2,), "names": ["rmse_m", "led_confidence"]},
+        STAMP_KEY: {"dtype": "int64", "shape": (2,), "names": list(STAMP_NAMES)},
         "source": {"dtype": "int64", "shape": (3,), "names": list(SOURCE_NAMES)},
     }
 
@@ -124,18 +142,36 @@ def _declare_torchvision_ops() -> None:
             torch.library.define(f"torchvision::{op}", "(Tensor dets, Tensor scores, float iou_threshold) -> Tensor")
 
 
-def _episodes(rows: pd.DataFrame, mode: str) -> list[np.ndarray]:
-    """Row positions per episode: maximal runs of one trajectory (mode trajectory) or all rows (recording)."""
+def evenly_timed_runs(stamps_ns: np.ndarray, fps: int) -> list[np.ndarray]:
+    """Positions of ``stamps_ns`` (ascending) in runs whose k-th frame is within half a frame of k / fps after
+    the run's first: LeRobot's clock (timestamp = index / fps) then tells each frame's real time."""
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    period_ns = 1e9 / fps
+    runs, start = [], 0
+    for i in range(1, len(stamps)):
+        slot = (i - start) * period_ns
+        if abs(float(stamps[i] - stamps[start]) - slot) > MAX_TIME_ERROR_FRAMES * period_ns:
+            runs.append(np.arange(start, i))
+            start = i
+    if len(stamps):
+        runs.append(np.arange(start, len(stamps)))
+    return runs
+
+
+def _episodes(rows: pd.DataFrame, mode: str, fps: int) -> list[np.ndarray]:
+    """Row positions per episode: runs of one trajectory (mode trajectory) or of the recording, cut where the
+    frames stop being evenly timed (:func:`evenly_timed_runs`)."""
     if len(rows) == 0:
         return []
-    if mode == "recording":
-        return [np.arange(len(rows))]
-    traj = rows["trajectory_id"].to_numpy()
-    cuts = np.flatnonzero(traj[1:] != traj[:-1]) + 1
-    return np.split(np.arange(len(rows)), cuts)
+    groups = [np.arange(len(rows))]
+    if mode != "recording":
+        traj = rows["trajectory_id"].to_numpy()
+        groups = np.split(groups[0], np.flatnonzero(traj[1:] != traj[:-1]) + 1)
+    stamps = rows["stamp_ns"].to_numpy(np.int64)
+    return [group[run] for group in groups for run in evenly_timed_runs(stamps[group], fps)]
 
 
-def _plan(recs: Sequence[RunRecording], mode: str) -> list[tuple[str, RunRecording, list[np.ndarray]]]:
+def _plan(recs: Sequence[RunRecording], mode: str, fps: int) -> list[tuple[str, RunRecording, list[np.ndarray]]]:
     """Passes over the recordings: (split or '', recording, episodes as positions in rec.rows).
 
     Trajectory episodes go split by split (train, val, test) so each split is one range of episode indices;
@@ -151,7 +187,7 @@ def _plan(recs: Sequence[RunRecording], mode: str) -> list[tuple[str, RunRecordi
                 keep &= rows["split"].to_numpy() == split
             positions = np.flatnonzero(keep)
             if positions.size:
-                passes.append((split, rec, [positions[e] for e in _episodes(rows.iloc[positions], mode)]))
+                passes.append((split, rec, [positions[e] for e in _episodes(rows.iloc[positions], mode, fps)]))
     return passes
 
 
@@ -163,10 +199,15 @@ def _frame_values(row: pd.Series) -> dict[str, np.ndarray]:
         "observation.led_position": row[list(LED_COLUMNS)].to_numpy(np.float32),
         "observation.led_pixel": row[list(PIXEL_COLUMNS)].to_numpy(np.float32),
         "gate": np.array([row["rmse"], row.get("led_confidence", np.nan)], dtype=np.float32),
+        STAMP_KEY: np.array([row["stamp_ns"], _int_or(row.get("depth_stamp_ns"), -1)], dtype=np.int64),
         "source": np.array(
             [row["stamp_ns"], row["frame_index"], SPLITS.index(split) if split in SPLITS else -1], dtype=np.int64
         ),
     }
+
+
+def _int_or(value: Any, default: int) -> int:
+    return default if value is None or pd.isna(value) else int(value)
 
 
 def export_lerobot(
@@ -188,10 +229,10 @@ def export_lerobot(
         raise ExportError("exists; LeRobot writes a new dataset directory: remove it or choose another", path=out)
     run = load_run(run_dir)
     recs = run.recordings(recordings, search)
-    plan = _plan(recs, episodes)
-    if not plan:
+    if not any((rec.rows["status"] == "accepted").any() for rec in recs):
         raise ExportError("no accepted frames to export", path=Path(run_dir) / "samples.parquet")
     fps, (height, width) = _common_rate_and_size(run, recs)
+    plan = _plan(recs, episodes, fps)
     LeRobotDataset = import_lerobot_dataset()
     _quiet_libraries()
     repo_id = repo_id or f"armpipe/{out.name}"
@@ -226,6 +267,7 @@ def export_lerobot(
         dataset.finalize()
         splits = _write_splits(tmp, split_ranges)
         _sort_stats(tmp)
+        _umask_modes(tmp)
         os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -233,13 +275,29 @@ def export_lerobot(
 
 
 def _quiet_libraries() -> None:
-    """No per-episode progress bars (datasets) or encoder chatter (SVT-AV1, FFmpeg) on the terminal."""
+    """No per-episode progress bars (datasets) or encoder chatter (SVT-AV1, FFmpeg) on the terminal.
+
+    LeRobot hands FFmpeg's logging back to FFmpeg's own callback after each encode
+    (``av.logging.restore_default_callback``), which prints at FFmpeg's level, INFO by default: the mp4
+    muxer's "Starting second pass: moving the moov atom ..." once per episode file. FFmpeg's level itself is
+    set to ERROR here, so errors still show and the chatter does not.
+    """
     import av
     import datasets
 
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1, LeRobot's encoder, prints its configuration unless told
     datasets.disable_progress_bars()
     av.logging.set_level(av.logging.ERROR)
+    av.logging.set_libav_level(av.logging.ERROR)
+
+
+def _umask_modes(root: Path) -> None:
+    """Every file and folder of the export with the mode a new one gets under the umask (0644 / 0755 under
+    022), as armpipe's other outputs: LeRobot writes its video through ``tempfile`` (mode 0600) and moves it."""
+    for folder, _, files in os.walk(root):
+        os.chmod(folder, umask_mode(directory=True))
+        for name in files:
+            os.chmod(os.path.join(folder, name), umask_mode())
 
 
 def _common_rate_and_size(run: Run, recs: Sequence[RunRecording]) -> tuple[int, tuple[int, int]]:

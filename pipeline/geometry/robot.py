@@ -41,6 +41,7 @@ class Robot:
     tool2flange: FloatArray = field(repr=False)
     base2world: FloatArray = field(repr=False)
     source: str | None = None
+    model: str | None = None  # the robot model (e.g. hex7bot), where ``name`` is this arm's name (left_arm)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -69,6 +70,7 @@ class Robot:
 
         return {
             "name": self.name,
+            **({"model": self.model} if self.model else {}),
             "dh_convention": "modified",
             "joints": [{k: getattr(j, k) for k in _JOINT_KEYS} for j in self.joints],
             "tool": pose(self.tool2flange),
@@ -92,6 +94,9 @@ def robot_from_dict(data: Any, source: str | Path | None = None) -> Robot:
         problems.append("missing key 'name'")
     elif not isinstance(name, str) or not name.strip():
         problems.append(f"name must be a non-empty string, got {_show(name)}")
+    model = data.get("model")
+    if model is not None and (not isinstance(model, str) or not model.strip()):
+        problems.append(f"model must be a non-empty string, got {_show(model)}")
     convention = data.get("dh_convention")
     if convention is None:
         problems.append("missing key 'dh_convention'")
@@ -116,10 +121,12 @@ def robot_from_dict(data: Any, source: str | Path | None = None) -> Robot:
     base = _pose_or_problem(data, "base", problems, default_identity=True)
     if problems:
         raise ConfigError("invalid robot description: " + "; ".join(problems), path=where)
-    return Robot(name=str(name), joints=tuple(joints), tool2flange=tool, base2world=base, source=where)
+    return Robot(
+        name=str(name), joints=tuple(joints), tool2flange=tool, base2world=base, source=where, model=model or None
+    )
 
 
-_TOP_KEYS = ("name", "dh_convention", "joints", "tool", "base")
+_TOP_KEYS = ("name", "model", "dh_convention", "joints", "tool", "base")
 _POSE_KEYS = ("xyz", "rpy")
 _OPTIONAL_JOINT_KEYS = {"offset": 0.0}
 
