@@ -375,7 +375,7 @@ def test_lerobot_time_is_real_time_inside_each_episode(lerobot_export, lerobot_d
     for split in ("train", "val", "test"):
         part = accepted[accepted["split"] == split].sort_values("frame_index")
         traj = part["trajectory_id"].to_numpy(np.int64)
-        for _, rows in part.groupby(np.r_[0, np.cumsum(traj[1:] != traj[:-1])]):
+        for _, rows in part.groupby(np.cumsum(np.r_[False, traj[1:] != traj[:-1]])[: len(part)]):
             expected += _evenly_timed_runs(rows["stamp_ns"].tolist(), fps)
     assert ds.meta.total_episodes == len(expected) > 3  # rejected frames cut trajectories into episodes
     got = [[] for _ in range(ds.meta.total_episodes)]
