@@ -17,7 +17,7 @@ from urllib.parse import unquote
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # as a script: import this checkout's pipeline
 
-from pipeline.io.tables import load_schema, markdown_table  # noqa: E402
+from pipeline.io.tables import load_schema, markdown_status_details, markdown_table  # noqa: E402
 
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
@@ -31,6 +31,7 @@ def _params_yaml() -> str:
 # (file, block name) -> the text between its markers
 GENERATED: dict[tuple[str, str], Callable[[], str]] = {
     ("docs/outputs.md", "samples-schema"): lambda: markdown_table("samples"),
+    ("docs/outputs.md", "samples-status-details"): lambda: markdown_status_details("samples"),
     ("docs/recordings.md", "truth-schema"): lambda: markdown_table("truth"),
     ("docs/params.md", "params-yaml"): _params_yaml,
 }

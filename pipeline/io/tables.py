@@ -232,33 +232,7 @@ def markdown_status_details(schema_name: str) -> str:
     return "\n".join(lines)
 
 
-GENERATED_BLOCKS = {
-    "samples-schema": lambda: markdown_table("samples"),
-    "samples-status-details": lambda: markdown_status_details("samples"),
-    "truth-schema": lambda: markdown_table("truth"),
-}
-
-
-def render_blocks(text: str) -> str:
-    """``text`` with every ``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->`` block of GENERATED_BLOCKS regenerated."""
-    for name, make in GENERATED_BLOCKS.items():
-        begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-        if begin in text and end in text:
-            head, rest = text.split(begin, 1)
-            text = f"{head}{begin}\n{make()}\n{end}{rest.split(end, 1)[1]}"
-    return text
-
-
-def generated_block(text: str, name: str) -> str:
-    """The text between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` (without the markers' newlines)."""
-    return text.split(f"<!-- {name}:begin -->\n", 1)[1].split(f"\n<!-- {name}:end -->", 1)[0]
-
-
-if __name__ == "__main__":  # python -m pipeline.io.tables samples | --write docs/outputs.md
+if __name__ == "__main__":  # python -m pipeline.io.tables samples  -> print the Markdown table
     import sys
 
-    if len(sys.argv) > 2 and sys.argv[1] == "--write":
-        for doc in map(Path, sys.argv[2:]):
-            doc.write_text(render_blocks(doc.read_text(encoding="utf-8")), encoding="utf-8")
-    else:
-        print(markdown_table(sys.argv[1] if len(sys.argv) > 1 else "samples"))
+    print(markdown_table(sys.argv[1] if len(sys.argv) > 1 else "samples"))
