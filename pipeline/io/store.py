@@ -10,8 +10,9 @@ data/locate/<rec>.parquet            LED depth and position; data/locate/figures
 data/gated.parquet                   the samples rows, statuses set, no trajectories yet
 data/samples.parquet, data/splits/   after the split stage (CONTRACT names)
 ```
-Every table goes through :func:`write_table` / :func:`read_table` (the schema module's one read path), so
-nullable integers stay integers and the DVC path hands each stage exactly what ``armpipe run`` does.
+Every table goes through :func:`write_table` / :func:`read_table` (the schema module's one write and read
+path, each table declared in ``schemas/stage_*.yaml``), so the files carry their units and nulls, nullable
+integers stay integers, and the DVC path hands each stage exactly what ``armpipe run`` does.
 """
 
 from __future__ import annotations
@@ -23,10 +24,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from pipeline.errors import DataError
-from pipeline.io.atomic import atomic_path, write_json_atomic
+from pipeline.io import tables
+from pipeline.io.atomic import write_json_atomic
 from pipeline.io.tables import read_parquet
 from pipeline.records import CameraModel, IngestResult, LocateResult, SyncResult, TransformEdge
 
@@ -34,10 +35,10 @@ INDEX = "index.json"
 FIGURES = "figures.json"
 
 
-def write_table(df: pd.DataFrame, path: Path) -> None:
-    """A stage's intermediate table, atomically (deterministic bytes for the same frame)."""
-    with atomic_path(path) as tmp:
-        pq.write_table(pa.Table.from_pandas(df, preserve_index=False), tmp, compression="zstd")
+def write_table(df: pd.DataFrame, path: Path, schema_name: str) -> None:
+    """A stage's intermediate table, validated against ``schemas/<schema_name>.yaml`` (so it carries its units
+    and nulls like every armpipe table) and written atomically (deterministic bytes for the same frame)."""
+    tables.write_parquet(df, path, schema_name)
 
 
 def read_table(path: Path) -> pd.DataFrame:
@@ -74,13 +75,13 @@ def write_ingest(result: IngestResult, out_dir: Path) -> Path:
     """data/ingest/<recording>/: frames, joints, deprojected, depth_stamps (Parquet) and meta.json, each atomic."""
     d = Path(out_dir) / result.recording
     d.mkdir(parents=True, exist_ok=True)
-    write_table(result.frames, d / "frames.parquet")
+    write_table(result.frames, d / "frames.parquet", "stage_frames")
     joints = pd.DataFrame(result.joints, columns=[f"joint_{i + 1}" for i in range(result.joints.shape[1])])
     joints.insert(0, "log_time_ns", result.joints_log_ns)
     joints.insert(0, "stamp_ns", result.joints_stamp_ns)
-    write_table(joints, d / "joints.parquet")
-    write_table(result.deprojected, d / "deprojected.parquet")
-    write_table(pd.DataFrame({"stamp_ns": result.depth_stamps_ns}), d / "depth_stamps.parquet")
+    write_table(joints, d / "joints.parquet", "stage_joints")
+    write_table(result.deprojected, d / "deprojected.parquet", "stage_deprojected")
+    write_table(pd.DataFrame({"stamp_ns": result.depth_stamps_ns}), d / "depth_stamps.parquet", "stage_depth_stamps")
     cam = result.camera
     meta = {
         "recording": result.recording,
@@ -153,7 +154,7 @@ def read_ingest(rec_dir: Path) -> IngestResult:
 def write_sync(results: dict[str, SyncResult], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for rec, res in results.items():
-        write_table(res.table, out / f"{rec}.parquet")
+        write_table(res.table, out / f"{rec}.parquet", "stage_sync")
     write_json_atomic(out / FIGURES, {rec: res.figures for rec, res in results.items()})
 
 
@@ -165,7 +166,7 @@ def read_sync(sync_dir: Path, rec: str) -> SyncResult:
 def write_locate(results: dict[str, LocateResult], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for rec, res in results.items():
-        write_table(res.table, out / f"{rec}.parquet")
+        write_table(res.table, out / f"{rec}.parquet", "stage_locate")
     meta = {
         rec: {
             "figures": res.figures,

@@ -30,6 +30,7 @@ _ARROW_TYPES = {
     "int64": pa.int64(),
     "float64": pa.float64(),
     "bool": pa.bool_(),
+    "binary": pa.binary(),
 }
 STATUSES = (
     "led_not_found",
@@ -141,7 +142,7 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
     for col in schema.columns:
         values = df[col.name]
         typ = _ARROW_TYPES[col.type]
-        if col.type == "string":
+        if col.type in ("string", "binary"):
             arrays.append(pa.array(values.astype(object).where(values.notna(), None).tolist(), type=typ))
         elif col.type.startswith("int") and col.nullable:
             arrays.append(pa.array(values.astype("Int64"), type=typ))

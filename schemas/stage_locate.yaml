@@ -1,0 +1,19 @@
+# data/locate/<recording>.parquet: the locate stage's LED depth and position per color frame (frames.parquet's order).
+name: stage_locate
+version: 1
+columns:
+  - {name: led_found, type: bool, nullable: false, unit: "", doc: "the LED is found after the checks across frames"}
+  - {name: led_u, type: float64, nullable: true, unit: px, doc: "LED sub-pixel column (null: not found)"}
+  - {name: led_v, type: float64, nullable: true, unit: px, doc: "LED sub-pixel row (null: not found)"}
+  - {name: led_confidence, type: float64, nullable: true, unit: "1", doc: "detector confidence in [0, 1]"}
+  - {name: depth_m, type: float64, nullable: true, unit: m, doc: "robust depth at the LED along the optical axis"}
+  - {name: depth_valid_fraction, type: float64, nullable: true, unit: "1", doc: "share of the LED window's pixels on the LED's surface (null: no window read)"}
+  - {name: depth_ok, type: bool, nullable: false, unit: "", doc: "LED found, depth frame paired and depth_m valid"}
+  - {name: led_occluded, type: bool, nullable: false, unit: "", doc: "the LED is partly covered"}
+  - {name: led_jump, type: bool, nullable: false, unit: "", doc: "the LED position is far off the line between its neighbours in time"}
+  - {name: led_optical_x, type: float64, nullable: true, unit: m, doc: "LED position in the camera's optical frame"}
+  - {name: led_optical_y, type: float64, nullable: true, unit: m, doc: "as led_optical_x"}
+  - {name: led_optical_z, type: float64, nullable: true, unit: m, doc: "as led_optical_x"}
+  - {name: depth_3D_x, type: float64, nullable: true, unit: m, doc: "LED position, world"}
+  - {name: depth_3D_y, type: float64, nullable: true, unit: m, doc: "as depth_3D_x"}
+  - {name: depth_3D_z, type: float64, nullable: true, unit: m, doc: "as depth_3D_x"}
