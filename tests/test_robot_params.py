@@ -29,6 +29,18 @@ def test_bundled_robots_load_with_six_named_joints():
         assert robot.joint_names == tuple(f"joint_{i}" for i in range(1, 7))
 
 
+def test_the_robot_model_is_optional_kept_apart_from_the_arms_name_and_written_back(tmp_path):
+    robot = load_robot("robots/hex7bot_left.yaml")
+    assert (robot.name, robot.model) == ("left_arm", "hex7bot")
+    assert load_robot(_write(tmp_path, robot.to_dict(), "again.yaml")).model == "hex7bot"
+    data = _robot_dict()
+    del data["model"]
+    assert load_robot(_write(tmp_path, data, "plain.yaml")).model is None  # files without it still load
+    data["model"] = 7
+    with pytest.raises(ConfigError, match="model must be a non-empty string, got 7"):
+        load_robot(_write(tmp_path, data, "bad.yaml"))
+
+
 def test_robot_with_five_joints_is_rejected_naming_the_file(tmp_path):
     data = _robot_dict()
     data["joints"] = data["joints"][:5]
