@@ -20,16 +20,17 @@ STAGES = ["ingest", "sync", "locate", "gate", "split", "train", "evaluate", "rep
 DOWNSTREAM = {name: STAGES[i:] for i, name in enumerate(STAGES)}
 
 
-def _env() -> dict[str, str]:
+def _env(cwd: Path) -> dict[str, str]:
     env = dict(os.environ)
     env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
     env["DVC_NO_ANALYTICS"] = "1"
-    env["PYTHONPATH"] = ""  # the copy's own pipeline/ is imported from its working directory
+    # the copy's own pipeline/, ahead of whatever checkout an editable install of armpipe points at
+    env["PYTHONPATH"] = str(cwd)
     return env
 
 
 def _sh(args: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess:
-    res = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=900)
+    res = subprocess.run(args, cwd=cwd, env=_env(cwd), capture_output=True, text=True, timeout=900)
     if check and res.returncode != 0:
         raise AssertionError(f"{' '.join(args)} failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
     return res
