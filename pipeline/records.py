@@ -122,7 +122,7 @@ class RecordingResult:
 
     recording: str
     samples: Any = field(repr=False)  # pandas.DataFrame, schemas/samples.yaml
-    summary: dict[str, Any] = field(repr=False)
+    summary: Any = field(repr=False)  # pipeline.io.summary.RecordingSummary
     evidence: dict[int, FrameEvidence] = field(default_factory=dict, repr=False)
     joints: JointSamples | None = field(default=None, repr=False)
     led_optical_m: FloatArray | None = field(default=None, repr=False)  # [N, 3] in samples' row order

@@ -6,19 +6,22 @@ import io
 
 from rich.console import Console
 
+from pipeline.io.summary import BatchSummary, as_summary
 from pipeline.io.tables import STATUSES
 from pipeline.textsafe import safe_text
 
 
-def _summary(name: str, problem: str, error: str) -> dict:
+def _summary(name: str, problem: str, error: str) -> BatchSummary:
     counts = dict.fromkeys(STATUSES, 1)
-    return {
-        "recordings": {
-            name: {"ok": True, "frames": 6, "counts": counts, "problems": [problem]},
-            f"{name}-2": {"ok": False, "error": error},
-        },
-        "totals": {"frames": 6, "counts": counts, "failed": 1},
-    }
+    return as_summary(
+        {
+            "recordings": {
+                name: {"ok": True, "frames": 6, "counts": counts, "problems": [problem]},
+                f"{name}-2": {"ok": False, "error": error},
+            },
+            "totals": {"frames": 6, "counts": counts, "failed": 1},
+        }
+    )
 
 
 def test_names_and_problems_with_markup_and_escapes_print_inert():

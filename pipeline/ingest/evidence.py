@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from pipeline.params import KEPT_WINDOW_HALF_PX
-from pipeline.records import FrameEvidence
+from pipeline.records import FrameEvidence, IngestResult
 
 CROP_PX = 32  # side of the color crop kept per frame
 WINDOW_HALF_PX = KEPT_WINDOW_HALF_PX  # depth window kept per frame: (2 * 8 + 1)^2 pixels around the LED
@@ -128,3 +128,30 @@ def window_array(blob: bytes) -> np.ndarray:
     if not blob:
         return np.empty((0, 0), np.float32)
     return np.frombuffer(blob, dtype=np.float32).reshape(side, side)
+
+
+def frame_evidence(ing: IngestResult) -> dict[int, FrameEvidence]:
+    """Crop, thumbnail and depth window of every frame (views on the ingest bytes: nothing is copied; each
+    thumbnail is decoded only when read)."""
+    frames = ing.frames
+    thumb_shape = tuple(ing.thumbnail_shape)
+    has_thumbs = "thumbnail" in frames.columns and len(thumb_shape) == 3
+    width, height = (ing.camera.width, ing.camera.height) if ing.camera else (0, 0)
+    out: dict[int, FrameEvidence] = {}
+    cols = [frames[c].to_numpy() for c in ("frame_index", "crop", "led_u", "led_v", "depth_window")]
+    thumbs = frames["thumbnail"].to_numpy() if has_thumbs else [b""] * len(frames)
+    u0s = frames["window_u0"].to_numpy()
+    v0s = frames["window_v0"].to_numpy()
+    for i, (idx, crop, u, v, window) in enumerate(zip(*cols, strict=True)):
+        if not crop:
+            continue
+        thumb = thumbs[i]
+        out[int(idx)] = StoredFrameEvidence(  # the thumbnail stays as ingest keeps it (JPEG) until read
+            crop=np.frombuffer(crop, dtype=np.uint8).reshape(CROP_PX, CROP_PX, 3),
+            crop_origin=crop_origin(width, height, float(u), float(v), CROP_PX),
+            thumbnail=(thumb, thumb_shape) if thumb else None,
+            thumbnail_scale=THUMBNAIL_SCALE,
+            depth_window_m=window_array(window) if window else None,
+            window_origin=(int(u0s[i]), int(v0s[i])),
+        )
+    return out

@@ -9,7 +9,7 @@ from typing import Any
 
 import pandas as pd
 
-from pipeline.io.atomic import write_json_atomic
+from pipeline.io.summary import BatchSummary, write_summary
 from pipeline.params import Params
 from pipeline.records import FrameEvidence
 
@@ -17,17 +17,17 @@ from pipeline.records import FrameEvidence
 def write_qa(
     qa_dir: Path,
     samples: pd.DataFrame,
-    summary: Mapping[str, Any],
+    summary: BatchSummary,
     evidence: Mapping[tuple[str, int], FrameEvidence],
     params: Params,
     metrics: dict | None,
     figures: Sequence[Path],
     calibration_dir: Path | None = None,
 ) -> None:
+    """qa/summary.json, then qa/report.html with the contact sheet's frames' evidence (each written atomically)."""
     from pipeline.report import select_contact_sheet_frames, write_report
 
-    """qa/summary.json, then qa/report.html with the contact sheet's frames' evidence (each written atomically)."""
-    write_json_atomic(qa_dir / "summary.json", summary)
+    write_summary(qa_dir / "summary.json", summary)
     wanted = select_contact_sheet_frames(samples) if len(samples) else []
     shown = {k: evidence[k] for k in wanted if k in evidence}
     kwargs: dict[str, Any] = {}
@@ -38,4 +38,4 @@ def write_qa(
         calibration = json.loads(cal_file.read_text(encoding="utf-8"))
         if calibration.get("world_to_camera_link"):
             kwargs["calibration"] = calibration
-    write_report(qa_dir / "report.html", samples, summary, shown, metrics, figures, **kwargs)
+    write_report(qa_dir / "report.html", samples, summary.to_dict(), shown, metrics, figures, **kwargs)

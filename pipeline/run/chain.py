@@ -13,6 +13,7 @@ import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, as_completed
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 
 from pipeline import logs
@@ -207,9 +208,10 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
         with logs.timed("evaluate", log):
             metrics = evaluate_models(out_dir / "models", out_dir / "splits", params, out_dir)
         figures = sorted((out_dir / "figures").glob("*.png")) if (out_dir / "figures").exists() else []
-        outcome.summary["metrics"] = metrics
+        outcome.summary = replace(outcome.summary, metrics=metrics)
     elif not skip_train:
-        outcome.summary["problems"].append("no accepted training rows: models not trained")
+        problems = (*outcome.summary.problems, "no accepted training rows: models not trained")
+        outcome.summary = replace(outcome.summary, problems=problems)
     stage("report")
     with logs.timed("report", log):
         from pipeline.report.qa_files import write_qa
@@ -233,7 +235,8 @@ def calibrate_and_apply(
     """Fit the calibration to every usable recording, write out_dir/calibration/, and re-gate each recording
     with what params take from it."""
     from pipeline.calibration.fit import write_calibration
-    from pipeline.stages.calibrate import apply_calibration, calibrate_stage
+    from pipeline.stages.calibrate import calibrate_stage
+    from pipeline.stages.gate import apply_calibration
 
     calibration = calibrate_stage([r for r in results if isinstance(r, RecordingResult)], params, robot)
     write_calibration(calibration, out_dir)

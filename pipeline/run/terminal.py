@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pipeline import logs
+from pipeline.io.summary import BatchSummary
 from pipeline.io.tables import STATUSES
 from pipeline.params import Params
 from pipeline.records import Failure, RecordingResult
@@ -105,12 +106,12 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
     console = Console(file=sys.stdout, width=140, emoji=False)  # a path's ":smile:" is text, not an emoji
     console.print(summary_table(outcome.summary))
     outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
-    if (out_dir / "metrics.json").exists() and outcome.summary.get("metrics") is not None:
+    if (out_dir / "metrics.json").exists() and outcome.summary.metrics is not None:
         outputs += ["models/ (fk.onnx, ik.onnx)", "metrics.json"]
     console.print(f"outputs in {safe_markup(out_dir)}: " + ", ".join(outputs))
 
 
-def summary_table(summary: dict) -> Table:
+def summary_table(summary: BatchSummary) -> Table:
     """qa/summary.json's ``recordings`` and ``totals`` as a rich table; every recording-derived cell is a
     :func:`~pipeline.textsafe.safe_cell`."""
     table = Table(title="armpipe run", show_lines=False)
@@ -120,27 +121,27 @@ def summary_table(summary: dict) -> Table:
     for s in STATUSES[:-1]:
         table.add_column(_SHORT[s], justify="right")
     table.add_column("problems")
-    for name, rec in summary["recordings"].items():
-        counts = rec.get("counts", {})
-        if not rec.get("ok", False):
-            failed = safe_cell(f"FAILED: {rec.get('error')}")
+    for name, rec in (summary.recordings or {}).items():
+        counts = rec.counts or {}
+        if not rec.ok:
+            failed = safe_cell(f"FAILED: {rec.error}")
             table.add_row(safe_cell(name), "-", "-", *["-"] * (len(STATUSES) - 1), failed)
             continue
-        problems = rec.get("problems", [])
+        problems = rec.problems or ()
         table.add_row(
             safe_cell(name),
-            str(rec["frames"]),
+            str(rec.frames),
             str(counts.get("accepted", 0)),
             *[str(counts.get(s, 0)) for s in STATUSES[:-1]],
             safe_cell("; ".join(map(str, problems)), max_len=80) if problems else "",
         )
-    totals = summary["totals"]
+    totals = summary.totals
     table.add_row(
         "total",
-        str(totals["frames"]),
-        str(totals["counts"]["accepted"]),
-        *[str(totals["counts"][s]) for s in STATUSES[:-1]],
-        f"{totals['failed']} failed" if totals["failed"] else "",
+        str(totals.frames),
+        str(totals.counts["accepted"]),
+        *[str(totals.counts[s]) for s in STATUSES[:-1]],
+        f"{totals.failed} failed" if totals.failed else "",
         style="bold",
     )
     return table

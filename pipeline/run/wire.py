@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.errors import DataError
+from pipeline.io.summary import RecordingSummary
 from pipeline.io.tables import frame_from_table, load_schema, to_table
 from pipeline.records import Failure, FrameEvidence, JointSamples, RecordingResult
 
@@ -102,7 +103,7 @@ def encode_result(result: RecordingResult | Failure) -> bytes:
     header = {
         "kind": "result",
         "recording": result.recording,
-        "summary": result.summary,
+        "summary": result.summary.to_dict(),
         "thumbnail_shape": list(thumb_shapes[0]) if thumb_shapes else [],
         "thumbnail_scale": next((e.thumbnail_scale for e in ev.values()), 0.125),
     }
@@ -154,6 +155,10 @@ def decode_result(data: Any) -> RecordingResult | Failure:
     recording, summary = header.get("recording"), header.get("summary")
     if not isinstance(recording, str) or not isinstance(summary, dict):
         raise DataError("worker result lacks its recording name or summary")
+    try:
+        summary = RecordingSummary.from_dict(summary, where="summary")
+    except ValueError as err:
+        raise DataError(f"worker result's summary does not match schemas/summary.yaml: {err}") from None
     samples_table = _table(parts["samples"], "samples", load_schema("samples").arrow())
     samples = frame_from_table(samples_table, "samples")
     to_table(samples, "samples")  # statuses, nulls, columns: the samples schema's own checks

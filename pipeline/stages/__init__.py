@@ -13,11 +13,12 @@ from typing import Any
 
 _WHERE = {
     "finish_recording": "recording",
+    "apply_calibration": "gate",
+    "calibrate_stage": "calibrate",
     "gate_stage": "gate",
     "ingest_stage": "ingest",
     "locate_stage": "locate",
     "optical2world": "locate",
-    "recording_summary": "summarize",
     "result_from_stages": "recording",
     "split_stage": "split",
     "sync_stage": "sync",

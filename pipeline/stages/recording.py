@@ -1,17 +1,18 @@
 """One ingested recording through sync -> locate -> gate, in memory (what ``armpipe run`` and its workers
-call after ingest), and the result the DVC stages rebuild from their hand-offs on disk (pipeline.io.store)."""
+call after ingest). The DVC commands never import it: each runs its own stage over the files the stages before
+it wrote (pipeline.io.store)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from pipeline.geometry.robot import Robot
-from pipeline.ingest.evidence import CROP_PX, THUMBNAIL_SCALE, StoredFrameEvidence, crop_origin, window_array
+from pipeline.ingest.evidence import frame_evidence
+from pipeline.io.summary import recording_summary
 from pipeline.params import Params, Pose
-from pipeline.records import FrameEvidence, IngestResult, JointSamples, LocateResult, RecordingResult, SyncResult
+from pipeline.records import IngestResult, JointSamples, LocateResult, RecordingResult, SyncResult
 from pipeline.stages.gate import gate_stage
 from pipeline.stages.locate import OPTICAL_COLUMNS, locate_stage
-from pipeline.stages.summarize import recording_summary
 from pipeline.stages.sync import sync_stage
 from pipeline.sync.stamps import order_by_stamp
 
@@ -47,37 +48,6 @@ def result_from_stages(
         joints=JointSamples(stamp_ns=ing.joints_stamp_ns[order], positions=ing.joints[order]),
         led_optical_m=located.table[list(OPTICAL_COLUMNS)].to_numpy(np.float64),
     )
-
-
-def frame_evidence(ing: IngestResult) -> dict[int, FrameEvidence]:
-    """Crop, thumbnail and depth window of every frame (views on the ingest bytes: nothing is copied; each
-    thumbnail is decoded only when read)."""
-    frames = ing.frames
-    thumb_shape = tuple(ing.thumbnail_shape)
-    has_thumbs = "thumbnail" in frames.columns and len(thumb_shape) == 3
-    out: dict[int, FrameEvidence] = {}
-    cols = [frames[c].to_numpy() for c in ("frame_index", "crop", "led_u", "led_v", "depth_window")]
-    thumbs = frames["thumbnail"].to_numpy() if has_thumbs else [b""] * len(frames)
-    u0s = frames["window_u0"].to_numpy()
-    v0s = frames["window_v0"].to_numpy()
-    for i, (idx, crop, u, v, window) in enumerate(zip(*cols, strict=True)):
-        if not crop:
-            continue
-        thumb = thumbs[i]
-        out[int(idx)] = StoredFrameEvidence(  # the thumbnail stays as ingest keeps it (JPEG) until read
-            crop=np.frombuffer(crop, dtype=np.uint8).reshape(CROP_PX, CROP_PX, 3),
-            crop_origin=_crop_origin(ing, float(u), float(v)),
-            thumbnail=(thumb, thumb_shape) if thumb else None,
-            thumbnail_scale=THUMBNAIL_SCALE,
-            depth_window_m=window_array(window) if window else None,
-            window_origin=(int(u0s[i]), int(v0s[i])),
-        )
-    return out
-
-
-def _crop_origin(ing: IngestResult, u: float, v: float) -> tuple[int, int]:
-    width, height = (ing.camera.width, ing.camera.height) if ing.camera else (0, 0)
-    return crop_origin(width, height, u, v, CROP_PX)
 
 
 __all__ = ["finish_recording", "frame_evidence", "result_from_stages"]
