@@ -122,8 +122,6 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
-      - pipeline/commands/__init__.py
-      - pipeline/commands/_disk.py
       - pipeline/commands/calibrate.py
       - pipeline/errors.py
       - pipeline/gate/__init__.py
@@ -132,38 +130,29 @@ stages:
       - pipeline/geometry/kinematics.py
       - pipeline/geometry/robot.py
       - pipeline/geometry/transforms.py
-      - pipeline/ingest/__init__.py
-      - pipeline/ingest/evidence.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
       - pipeline/io/store.py
       - pipeline/io/tables.py
       - pipeline/params.py
-      - pipeline/readers
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
-      - pipeline/stages/gate.py
-      - pipeline/stages/locate.py
-      - pipeline/stages/recording.py
-      - pipeline/stages/summarize.py
-      - pipeline/stages/sync.py
-      - pipeline/stats.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
       - pipeline/vision/__init__.py
       - pipeline/vision/depth.py
       - pipeline/vision/detect.py
-      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - calibrate
       - camera
       - sync
       - gate.model
+      - gate.x_range
       - split
       - robot
     outs:
@@ -179,8 +168,6 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
-      - pipeline/commands/__init__.py
-      - pipeline/commands/_disk.py
       - pipeline/commands/gate.py
       - pipeline/errors.py
       - pipeline/gate/__init__.py
@@ -189,11 +176,10 @@ stages:
       - pipeline/geometry/kinematics.py
       - pipeline/geometry/robot.py
       - pipeline/geometry/transforms.py
-      - pipeline/ingest/__init__.py
-      - pipeline/ingest/evidence.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
       - pipeline/io/store.py
+      - pipeline/io/summary.py
       - pipeline/io/tables.py
       - pipeline/params.py
       - pipeline/readers
@@ -202,19 +188,13 @@ stages:
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
-      - pipeline/stages/calibrate.py
       - pipeline/stages/gate.py
-      - pipeline/stages/locate.py
-      - pipeline/stages/recording.py
-      - pipeline/stages/summarize.py
-      - pipeline/stages/sync.py
       - pipeline/stats.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
       - pipeline/vision/__init__.py
       - pipeline/vision/depth.py
       - pipeline/vision/detect.py
-      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - robot
@@ -225,6 +205,7 @@ stages:
       - calibrate.enabled
     outs:
       - data/gated.parquet
+      - data/gate_summary.json
   split:
     cmd: armpipe split --samples data/gated.parquet --params params.yaml --out data
     deps:
@@ -331,23 +312,15 @@ stages:
     cmd: armpipe report --data data --params params.yaml --out qa --metrics data/eval/metrics.json
     deps:
       - data/ingest
-      - data/sync
-      - data/locate
+      - data/gate_summary.json
       - data/calibration
       - data/samples.parquet
       - data/eval/metrics.json
       - schemas
       - robots
-      - pipeline/calibration/__init__.py
-      - pipeline/calibration/fit.py
-      - pipeline/commands/__init__.py
-      - pipeline/commands/_disk.py
       - pipeline/commands/report.py
       - pipeline/errors.py
-      - pipeline/gate/__init__.py
-      - pipeline/gate/checks.py
       - pipeline/geometry/__init__.py
-      - pipeline/geometry/kinematics.py
       - pipeline/geometry/robot.py
       - pipeline/geometry/transforms.py
       - pipeline/ingest/__init__.py
@@ -355,31 +328,19 @@ stages:
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
       - pipeline/io/store.py
+      - pipeline/io/summary.py
       - pipeline/io/tables.py
       - pipeline/params.py
-      - pipeline/readers
       - pipeline/records.py
       - pipeline/report
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/batch.py
-      - pipeline/stages/calibrate.py
-      - pipeline/stages/gate.py
-      - pipeline/stages/locate.py
-      - pipeline/stages/recording.py
-      - pipeline/stages/split.py
-      - pipeline/stages/summarize.py
-      - pipeline/stages/sync.py
       - pipeline/stats.py
-      - pipeline/sync/__init__.py
-      - pipeline/sync/stamps.py
       - pipeline/templates
       - pipeline/vision/__init__.py
       - pipeline/vision/depth.py
       - pipeline/vision/detect.py
-      - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
       - topics

@@ -55,7 +55,7 @@ stages = {
         cmd="armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml"
         " --out data",
         deps=["data/ingest", "data/sync", "data/locate"],
-        params=["calibrate", "camera", "sync", "gate.model", "split", "robot"],
+        params=["calibrate", "camera", "sync", "gate.model", "gate.x_range", "split", "robot"],
         outs=["data/calibration"],
     ),
     "gate": dict(
@@ -63,7 +63,7 @@ stages = {
         " --params params.yaml --out data/gated.parquet",
         deps=["data/ingest", "data/sync", "data/locate", "data/calibration"],
         params=["robot", "gate", "camera", "sync", "topics", "calibrate.enabled"],
-        outs=["data/gated.parquet"],
+        outs=["data/gated.parquet", "data/gate_summary.json"],
     ),
     "split": dict(
         cmd="armpipe split --samples data/gated.parquet --params params.yaml --out data",
@@ -91,8 +91,7 @@ stages = {
         cmd="armpipe report --data data --params params.yaml --out qa --metrics data/eval/metrics.json",
         deps=[
             "data/ingest",
-            "data/sync",
-            "data/locate",
+            "data/gate_summary.json",
             "data/calibration",
             "data/samples.parquet",
             "data/eval/metrics.json",

@@ -20,16 +20,17 @@ STAGES = ["ingest", "sync", "locate", "gate", "split", "train", "evaluate", "rep
 DOWNSTREAM = {name: STAGES[i:] for i, name in enumerate(STAGES)}
 
 
-def _env() -> dict[str, str]:
+def _env(cwd: Path) -> dict[str, str]:
     env = dict(os.environ)
     env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
     env["DVC_NO_ANALYTICS"] = "1"
-    env["PYTHONPATH"] = ""  # the copy's own pipeline/ is imported from its working directory
+    # the copy's own pipeline/, ahead of whatever checkout an editable install of armpipe points at
+    env["PYTHONPATH"] = str(cwd)
     return env
 
 
 def _sh(args: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess:
-    res = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=900)
+    res = subprocess.run(args, cwd=cwd, env=_env(cwd), capture_output=True, text=True, timeout=900)
     if check and res.returncode != 0:
         raise AssertionError(f"{' '.join(args)} failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
     return res
@@ -103,6 +104,11 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
     assert (work / "runout/samples.parquet").read_bytes() == (work / "data/samples.parquet").read_bytes()
     for split, data in first_splits.items():
         assert (work / f"runout/splits/{split}.parquet").read_bytes() == data, split
+    # ... and the same qa/summary.json, but for the metrics it did not train for: the report stage reads the gate
+    # stage's summary entries (data/gate_summary.json) instead of gating again
+    ran, repro = (json.loads((work / d / "qa/summary.json").read_text()) for d in ("runout", "."))
+    assert repro.pop("metrics") is not None and ran.pop("metrics") is None
+    assert ran == repro
 
     # editing a stage's module makes DVC name that stage (and only stages after it)
     for stage, module in (("locate", "pipeline/stages/locate.py"), ("split", "pipeline/stages/split.py")):

@@ -85,7 +85,7 @@ def test_the_pipeline_adds_no_time_bias_to_the_true_led(clean_arm, clean_arm_run
     plan = plan_session(_clean_config(), recording=rec)
     order = [plan.joint_names.index(name) for name in plan.robot.joint_names]
     streams = {rec: (plan.joint_stamp_ns, plan.joint_position[:, order])}
-    pose = np.asarray(outcome.summary["recordings"][rec]["camera"]["optical2world"], dtype=np.float64)
+    pose = np.asarray(outcome.summary.recording(rec).camera.optical2world, dtype=np.float64)
     measured = observations_from_samples(outcome.samples, streams, pose, repo_params.split)[0]
     truth = plan.truth.set_index("stamp_ns").loc[measured.frame_stamp_ns]
     true_optical = apply_transform(plan.camera.world2optical, truth[["led_world_x", "led_world_y", "led_world_z"]])
@@ -145,10 +145,10 @@ def test_run_with_calibration_switches_fits_and_applies_a_calibration(miscalibra
     # out other trajectories and gives 35.45 ms: that is how loosely such a session pins it); asserted at 2x.
     seen_delay = TRUE_OFFSET_S + MotionConfig().servo_lag_s
     assert abs(offset - seen_delay) < 0.008, offset
-    rec = outcome.summary["recordings"][miscalibrated.stem]
-    assert rec["camera"]["source"] == "calibrated"
-    assert rec["calibration_applied"]["camera_time_offset_s"] == pytest.approx(offset)
+    rec = outcome.summary.recording(miscalibrated.stem)
+    assert rec.camera.source == "calibrated"
+    assert rec.calibration_applied.camera_time_offset_s == pytest.approx(offset)
     nominal = run_batch([miscalibrated], params, tmp_path / "nominal", skip_train=True)
-    base = nominal.summary["recordings"][miscalibrated.stem]["rmse_accepted_mm"]["median"]
-    assert rec["rmse_accepted_mm"]["median"] < base, (rec["rmse_accepted_mm"], base)
+    base = nominal.summary.recording(miscalibrated.stem).rmse_accepted_mm.median
+    assert rec.rmse_accepted_mm.median < base, (rec.rmse_accepted_mm, base)
     assert (tmp_path / "out" / "calibration" / "robot.yaml").is_file()

@@ -1,32 +1,41 @@
-"""``armpipe report`` (DVC stage ``report``): qa/ from the stage outputs, the same as ``armpipe run``'s."""
+"""``armpipe report`` (DVC stage ``report``): qa/ from what the stages wrote, the same as ``armpipe run``'s:
+the split samples (data/samples.parquet), every recording's summary entry (data/gate_summary.json), the frames'
+evidence (data/ingest/), the calibration and the metrics."""
 
 from __future__ import annotations
 
+import json
+from dataclasses import replace
 from pathlib import Path
 
-from pipeline.commands._disk import calibrated, results_from_disk
+from pipeline import __version__
+from pipeline.io.store import GATE_SUMMARY, read_index, read_ingest
+from pipeline.io.summary import batch_summary, read_recording_summaries
+from pipeline.io.tables import read_parquet
 from pipeline.params import Params
 from pipeline.report.qa_files import write_qa
-from pipeline.stages.batch import combine
 
 
 def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None) -> None:
     """qa/ from the stage outputs: the same summary and report as ``armpipe run``."""
-    import json
-
-    from pipeline.io.tables import read_parquet
+    from pipeline.ingest.evidence import frame_evidence
     from pipeline.params import wants_calibration
+    from pipeline.report import select_contact_sheet_frames
+    from pipeline.split.trajectories import split_balance
 
     cal_dir = data / "calibration" if wants_calibration(params) else None
-    results = calibrated(results_from_disk(data / "ingest", data / "sync", data / "locate", params), params, cal_dir)
-    outcome = combine(results, params)
-    # the split stage's stored assignments are what the dataset holds (combine recomputes the same)
-    outcome.samples = read_parquet(data / "samples.parquet", "samples")
+    samples = read_parquet(data / "samples.parquet", "samples")
+    entries = read_recording_summaries(data / GATE_SUMMARY)
+    summary = batch_summary(entries, samples, params, split_balance(samples) if len(samples) else {}, __version__)
+    wanted = set(select_contact_sheet_frames(samples)) if len(samples) else set()
+    evidence = {}
+    for rec in sorted({r for r, _ in wanted} & set(read_index(data / "ingest")["recordings"])):
+        evidence.update({(rec, i): e for i, e in frame_evidence(read_ingest(data / "ingest" / rec)).items()})
     metrics = None
     figures: list[Path] = []
     if metrics_path is not None and metrics_path.exists():
         metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
         fig_dir = metrics_path.parent / "figures"
         figures = sorted(fig_dir.glob("*.png")) if fig_dir.exists() else []
-        outcome.summary["metrics"] = metrics
-    write_qa(out, outcome.samples, outcome.summary, outcome.evidence, params, metrics, figures, cal_dir)
+        summary = replace(summary, metrics=metrics)
+    write_qa(out, samples, summary, evidence, params, metrics, figures, cal_dir)

@@ -8,6 +8,7 @@ data/ingest/<rec>/deprojected.parquet, depth_stamps.parquet, meta.json
 data/sync/<rec>.parquet              joints at each frame's stamp; data/sync/figures.json
 data/locate/<rec>.parquet            LED depth and position; data/locate/figures.json (+ pose and its source)
 data/gated.parquet                   the samples rows, statuses set, no trajectories yet
+data/gate_summary.json               every recording's qa/summary.json entry (pipeline.io.summary), failed included
 data/samples.parquet, data/splits/   after the split stage (CONTRACT names)
 ```
 Every table goes through :func:`write_table` / :func:`read_table` (the schema module's one read path), so
@@ -32,6 +33,7 @@ from pipeline.records import CameraModel, IngestResult, LocateResult, SyncResult
 
 INDEX = "index.json"
 FIGURES = "figures.json"
+GATE_SUMMARY = "gate_summary.json"  # beside the gate stage's gated.parquet
 
 
 def write_table(df: pd.DataFrame, path: Path) -> None:

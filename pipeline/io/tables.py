@@ -31,6 +31,10 @@ STATUSES = (
     "accepted",
 )
 SPLITS = ("train", "val", "test")
+# Column groups of schemas/samples.yaml that stages read and write by name (a test checks the schema has them).
+JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
+CAMERA_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
+OPTICAL_COLUMNS = ("led_optical_x", "led_optical_y", "led_optical_z")  # the locate stage's table, not samples
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,14 @@
 """Stage ``gate``: FK of the synced joints against the camera's LED position, one status per frame.
 
-The result is the recording's rows of samples.parquet (trajectories and splits still empty).
+The result is the recording's rows of samples.parquet (trajectories and splits still empty) and its
+qa/summary.json entry. With a calibration (stage ``calibrate``) the recording is gated again with what params
+take from it (:func:`apply_calibration`): the camera pose, the camera's time offset, the calibrated arm.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -13,12 +18,12 @@ from pipeline.gate.checks import assign_status, rmse_m
 from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import apply_transform
-from pipeline.io.tables import load_schema
-from pipeline.params import GateParams
+from pipeline.io.summary import CalibrationApplied, Camera, regated_summary
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, load_schema
+from pipeline.params import GateParams, Params
 from pipeline.readers.messages import TransformTree
-from pipeline.records import IngestResult, LocateResult, SyncResult
-from pipeline.stages.locate import CAMERA_COLUMNS
-from pipeline.stages.sync import JOINT_COLUMNS
+from pipeline.records import IngestResult, LocateResult, RecordingResult, SyncResult
+from pipeline.sync.stamps import interpolate_joints
 
 ONLINE_MATCH_NS = 20_000_000  # the online node's point pairs with a frame within 20 ms
 # Per-frame detection columns carried from the ingest frames into samples when the schema has them.
@@ -116,3 +121,54 @@ def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, 
     d = np.linalg.norm(pts[pick] - cam_xyz, axis=1)
     out[close] = d[close]
     return out
+
+
+def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, calibration: Any) -> RecordingResult:
+    """The recording's samples re-synced, re-located and re-gated with what params take from ``calibration``
+    (pipeline.calibration.fit.Calibration); its summary entry says what was applied."""
+    samples = result.samples.copy()
+    rec = result.recording
+    offset = params.sync.camera_time_offset_s
+    offset_s = float(calibration.camera_time_offset_s.get(rec, 0.0)) if offset == "calibrated" else float(offset)
+    camera = result.summary.camera or Camera()
+    if params.camera.source == "calibrated":
+        opt2world, source = calibration.optical2world, "calibrated"
+    else:
+        opt2world, source = np.asarray(camera.optical2world, dtype=np.float64), camera.source
+    robot = calibration.robot if params.gate.model == "calibrated" else nominal
+
+    stamps = samples["stamp_ns"].to_numpy(np.int64)
+    at = stamps - np.int64(round(offset_s * 1e9))
+    sync = params.sync
+    joints, gap_s, joints_ok = interpolate_joints(
+        result.joints.stamp_ns, result.joints.positions, at, sync.max_joint_gap_s, method=sync.method
+    )
+    pose = np.full((len(samples), 6), np.nan)
+    if joints_ok.any():
+        pose[joints_ok] = forward_pose(robot, joints[joints_ok])
+    optical = np.asarray(result.led_optical_m, dtype=np.float64)
+    found_depth = np.all(np.isfinite(optical), axis=1)
+    world = np.full_like(optical, np.nan)
+    world[found_depth] = apply_transform(opt2world, optical[found_depth])
+    rmse = rmse_m(pose[:, :3], world)
+    status = assign_status(
+        samples["led_u"].notna().to_numpy(),
+        found_depth,
+        joints_ok,
+        world[:, 0],
+        rmse,
+        x_range_m=params.gate.x_range,
+        allow_rmse_m=params.gate.allow_rmse,
+    )
+    for k, col in enumerate(JOINT_COLUMNS):
+        samples[col] = joints[:, k]
+    for k, col in enumerate(POSE_COLUMNS):
+        samples[col] = pose[:, k]
+    for k, col in enumerate(CAMERA_COLUMNS):
+        samples[col] = world[:, k]
+    samples["rmse"] = rmse
+    samples["joint_gap_s"] = np.where(np.isfinite(gap_s), gap_s, np.nan)
+    samples["status"] = status.astype(str)
+    applied = CalibrationApplied(camera_source=source, camera_time_offset_s=offset_s, gate_model=params.gate.model)
+    moved = replace(camera, optical2world=np.asarray(opt2world).tolist(), source=source)
+    return replace(result, samples=samples, summary=regated_summary(result.summary, samples, moved, applied))

@@ -14,14 +14,14 @@ import pandas as pd
 
 from pipeline.geometry.transforms import apply_transform
 from pipeline.ingest.evidence import WINDOW_HALF_PX, window_array
+from pipeline.io.tables import CAMERA_COLUMNS, OPTICAL_COLUMNS
 from pipeline.params import CameraParams, Pose
 from pipeline.records import IngestResult, LocateResult
 from pipeline.vision.depth import DepthParams, depths_from_windows, optical_from_pixels
 from pipeline.vision.detect import DetectParams, cross_frame_checks
 from pipeline.vision.projection import camera_optical2world
 
-CAMERA_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
-OPTICAL_COLUMNS = ("led_optical_x", "led_optical_y", "led_optical_z")
+__all__ = ["CAMERA_COLUMNS", "OPTICAL_COLUMNS", "locate_stage", "optical2world"]
 
 
 def optical2world(

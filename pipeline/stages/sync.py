@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from pipeline.io.tables import JOINT_COLUMNS
 from pipeline.params import SyncParams
 from pipeline.records import IngestResult, SyncResult
 from pipeline.sync.stamps import interpolate_joints, order_by_stamp, stamp_gaps
 
-JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
+__all__ = ["JOINT_COLUMNS", "interpolate", "sync_stage"]
 
 
 def sync_stage(ing: IngestResult, params: SyncParams, time_offset_s: float = 0.0) -> SyncResult:
