@@ -17,9 +17,10 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
+from pipeline.io.summary import Camera
 from pipeline.io.tables import STATUSES
 from pipeline.records import FrameEvidence
-from pipeline.report.common import Block, Figure, column, figure_from_png, get, h3, na, num, p, status_class
+from pipeline.report.common import Block, Figure, column, figure_from_png, h3, na, num, p, status_class
 from pipeline.report.context import Context
 from pipeline.report.figures import crop_png, depth_window_png, rgb_from_crop, thumbnail_png
 from pipeline.report.sections import section
@@ -43,14 +44,16 @@ def evidence_of(value: Any) -> FrameEvidence:
     return FrameEvidence(crop=np.asarray(value))
 
 
-def world_to_pixels(camera: Mapping[str, Any], xyz_world: np.ndarray) -> np.ndarray | None:
+def world_to_pixels(camera: Camera | Mapping[str, Any], xyz_world: np.ndarray) -> np.ndarray | None:
     """Project world points [N, 3] into the color image (pixels [N, 2], NaN behind the camera) with the summary's
-    camera entry (K, D, distortion_model, optical2world); None when the entry is unusable."""
+    camera entry (K, D, distortion_model, optical2world; its JSON form read tolerantly); None when unusable."""
+    if not isinstance(camera, Camera):
+        camera = Camera.from_dict(camera, strict=False)
     try:
-        k = np.asarray(camera["K"], dtype=np.float64).reshape(3, 3)
-        optical2world = np.asarray(camera["optical2world"], dtype=np.float64).reshape(4, 4)
-        d = np.asarray(camera.get("D") or [], dtype=np.float64).ravel()
-    except (KeyError, TypeError, ValueError):
+        k = np.asarray(camera.K, dtype=np.float64).reshape(3, 3)
+        optical2world = np.asarray(camera.optical2world, dtype=np.float64).reshape(4, 4)
+        d = np.asarray(camera.D or [], dtype=np.float64).ravel()
+    except (TypeError, ValueError):
         return None
     if not (np.isfinite(k).all() and np.isfinite(optical2world).all() and np.isfinite(d).all()):
         return None
@@ -61,7 +64,7 @@ def world_to_pixels(camera: Mapping[str, Any], xyz_world: np.ndarray) -> np.ndar
     front = np.isfinite(optical).all(axis=1) & (optical[:, 2] > 1e-6)
     if not front.any():
         return out
-    model = str(camera.get("distortion_model") or "plumb_bob").lower()
+    model = str(camera.distortion_model or "plumb_bob").lower()
     points_3d = optical[front].reshape(-1, 1, 3)
     if d.size and np.any(d != 0) and model in ("equidistant", "fisheye"):
         projected, _ = cv2.fisheye.projectPoints(points_3d, np.zeros(3), np.zeros(3), k, d[:4].reshape(4, 1))
@@ -104,8 +107,8 @@ def _fk_pixels(ctx: Context, rows: list[tuple[str, int]], fk: list[np.ndarray | 
     for recording, row in rows:
         by_recording.setdefault(recording, []).append(row)
     for recording, mine in by_recording.items():
-        camera = get(ctx.summary_recording(recording), "camera")
-        if not isinstance(camera, Mapping):
+        camera = ctx.summary_recording(recording).camera
+        if camera is None:
             continue
         xyz = np.column_stack([c[mine] for c in fk])  # type: ignore[index]
         pixels = world_to_pixels(camera, xyz)
@@ -134,8 +137,8 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
     stamp_values = ctx.samples["stamp_ns"].array if stamp is not None else None  # exact (float64 rounds ns)
     depth_stamp = column(ctx.samples, "depth_stamp_ns")
     t = ctx.time_s()
-    depth_lo = num(get(ctx.summary, "params", "depth", "min_m")) or 0.1
-    depth_hi = num(get(ctx.summary, "params", "depth", "max_m")) or 3.0
+    depth_lo = num(ctx.summary.param("depth", "min_m")) or 0.1
+    depth_hi = num(ctx.summary.param("depth", "max_m")) or 3.0
     groups: dict[str, list[Tile]] = {}
     shown = _shown(ctx, sorted(given), lookup)
     projected = _fk_pixels(ctx, [(k[0], lookup[k]) for k in shown if k in lookup], fk)
@@ -151,12 +154,12 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
         thumbnail = ev.thumbnail  # stored evidence decodes its JPEG on every read: once here
         if thumbnail is not None:
             prediction = None
-            camera = get(ctx.summary_recording(recording), "camera")
+            camera = ctx.summary_recording(recording).camera
             if row is not None and all(c is not None for c in fk):
                 xyz = np.array([[c[row] for c in fk]])  # type: ignore[index]
                 if not np.isfinite(xyz).all():
                     notes.append("FK: no joint state")
-                elif not isinstance(camera, Mapping):
+                elif camera is None:
                     notes.append("FK not projected: summary has no camera for this recording")
                 else:
                     pixels = projected.get(row)

@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.io.summary import BatchSummary, RecordingSummary, as_summary
 from pipeline.io.tables import STATUSES
-from pipeline.report.common import Figure, column, figure_from_png, get, num, text_column
+from pipeline.report.common import Figure, column, figure_from_png, num, text_column
 from pipeline.report.qa import QaParams, Reason
 
 JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
@@ -32,7 +33,7 @@ class Finding:
 @dataclass
 class Context:
     samples: pd.DataFrame
-    summary: Mapping[str, Any]
+    summary: BatchSummary  # empty when none was given (see has_summary)
     qa: QaParams
     recordings: list[str]  # sorted union of summary's and samples' recordings
     rec: np.ndarray  # samples' recording column, as str
@@ -41,7 +42,7 @@ class Context:
     counts: pd.DataFrame  # recording x status frame counts (from samples)
     gate_mm: float | None
     findings: list[Finding] = field(default_factory=list)
-    reasons: list[Reason] = field(default_factory=list)  # threshold checks (qa:) that failed
+    has_summary: bool = True
     figures: int = 0
     _trajectory_labels: dict[tuple[str, int], str] | None = None
     _time_s: np.ndarray | None = None
@@ -53,9 +54,9 @@ class Context:
         totals = self.counts.sum(axis=1)
         return [name for name in self.recordings if totals.loc[name] > 0]
 
-    def summary_recording(self, name: str) -> Mapping[str, Any]:
-        entry = get(self.summary, "recordings", name)
-        return entry if isinstance(entry, Mapping) else {}
+    def summary_recording(self, name: str) -> RecordingSummary:
+        """The summary's entry of ``name`` (an empty one when it lacks it: every field reads None)."""
+        return self.summary.recording(name)
 
     def figure(self, image: bytes, alt: str, caption: str = "") -> Figure:
         """A numbered figure from a chart's SVG (or PNG) bytes."""
@@ -171,16 +172,18 @@ def _seconds_since_first(samples: pd.DataFrame, rec: np.ndarray) -> np.ndarray:
     return out
 
 
-def build_context(samples: pd.DataFrame | None, summary: Mapping[str, Any] | None, qa: QaParams) -> Context:
+def build_context(
+    samples: pd.DataFrame | None, summary: BatchSummary | Mapping[str, Any] | None, qa: QaParams
+) -> Context:
+    """``summary`` as records or as its JSON form (read tolerantly: what it lacks reads None)."""
     samples = samples if samples is not None else pd.DataFrame()
-    summary = summary if isinstance(summary, Mapping) else {}
+    typed = as_summary(summary if isinstance(summary, BatchSummary | Mapping) else None)
     n = len(samples)
     rec = text_column(samples, "recording", n)
     status = text_column(samples, "status", n)
     unknown = sorted(set(status.tolist()) - set(STATUSES))
     statuses = [*STATUSES, *unknown]
-    summary_recs = get(summary, "recordings")
-    names = set(summary_recs) if isinstance(summary_recs, Mapping) else set()
+    names = set(typed.recordings or {}) if typed is not None else set()
     recordings = sorted({str(r) for r in names} | set(rec.tolist()))
     rec_codes, rec_names = pd.factorize(rec)
     status_codes, status_names = pd.factorize(status)
@@ -191,10 +194,10 @@ def build_context(samples: pd.DataFrame | None, summary: Mapping[str, Any] | Non
         .reindex(index=recordings, columns=statuses, fill_value=0)
         .astype(int)
     )
-    allow_rmse = num(get(summary, "params", "gate", "allow_rmse"))
+    allow_rmse = num(typed.param("gate", "allow_rmse")) if typed is not None else None
     ctx = Context(
         samples=samples,
-        summary=summary,
+        summary=typed if typed is not None else BatchSummary(),
         qa=qa,
         recordings=recordings,
         rec=rec,
@@ -202,6 +205,7 @@ def build_context(samples: pd.DataFrame | None, summary: Mapping[str, Any] | Non
         statuses=statuses,
         counts=counts,
         gate_mm=None if allow_rmse is None else allow_rmse * 1000.0,
+        has_summary=typed is not None,
     )
     if unknown:
         ctx.find(f"samples have unknown status values {unknown}", "status-counts")

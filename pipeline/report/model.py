@@ -112,7 +112,7 @@ def _flatten(prefix: str, value: Any, out: list[tuple[str, str]]) -> None:
 
 
 def model(ctx: Context, metrics: Mapping[str, Any] | None, figures: Sequence[Path]) -> Any:
-    metrics = metrics if metrics is not None else get(ctx.summary, "metrics")
+    metrics = metrics if metrics is not None else ctx.summary.metrics
     blocks: list[Block] = []
     if isinstance(metrics, Mapping) and metrics:
         other: list[tuple[str, str]] = []

@@ -24,8 +24,10 @@ import numpy as np
 import pandas as pd
 
 from pipeline.io.atomic import write_text_atomic
+from pipeline.io.summary import BatchSummary
 from pipeline.report import contact, model, sections
-from pipeline.report.common import NOT_AVAILABLE, Block, Section, fmt, get, num, pct, plural
+from pipeline.report.checks import qa_reasons, sample_stats
+from pipeline.report.common import NOT_AVAILABLE, Block, Section, fmt, num, pct, plural
 from pipeline.report.context import Context, build_context
 from pipeline.report.figures import NO_SPLIT_COLOUR, SPLIT_COLOURS, STATUS_COLOURS, UNKNOWN_STATUS_COLOUR
 from pipeline.report.qa import QaParams, Reason
@@ -169,16 +171,16 @@ def _environment() -> jinja2.Environment:
 # verdict and problems
 
 
-def _problems(ctx: Context) -> tuple[Section, int, int]:
-    """The Problems section, the number of problems listed, and how many the pipeline itself reported."""
+def _problems(ctx: Context) -> tuple[Section, int]:
+    """The Problems section and the number of problems listed."""
     failed, per_recording = [], []
     for name in ctx.recordings:
         entry = ctx.summary_recording(name)
-        if get(entry, "ok") is False:
-            failed.append((name, f"failed: {get(entry, 'error') or 'no error given'}"))
-        for problem in get(entry, "problems") or []:
+        if entry.ok is False:
+            failed.append((name, f"failed: {entry.error or 'no error given'}"))
+        for problem in entry.problems or ():
             per_recording.append((name, str(problem)))
-    dataset = [("", str(p_)) for p_ in (get(ctx.summary, "problems") or [])]
+    dataset = [("", str(p_)) for p_ in (ctx.summary.problems or ())]
     found = [("", f.reason.message + (f" ({f.reason.figure})" if f.reason.figure else "")) for f in ctx.findings]
     groups = [
         ("Failed recordings", failed),
@@ -189,39 +191,16 @@ def _problems(ctx: Context) -> tuple[Section, int, int]:
     total = sum(len(items) for _, items in groups)
     section = sections.section("problems", [])
     section.blocks = [Block("problems", items=tuple((t, tuple(i)) for t, i in groups if i))]
-    return section, total, len(per_recording) + len(dataset)
+    return section, total
 
 
-def _verdict(ctx: Context, problem_count: int, pipeline_problems: int) -> tuple[Section, list[Reason]]:
+def _verdict(ctx: Context, problem_count: int) -> tuple[Section, list[Reason]]:
+    """The verdict renders :func:`pipeline.report.checks.qa_reasons` (the report's blocking findings last)."""
     frames = len(ctx.samples)
     accepted = int(np.count_nonzero(ctx.status == "accepted"))
-    failed = [n for n in ctx.recordings if get(ctx.summary_recording(n), "ok") is False]
-    reasons: list[Reason] = []
-    if not ctx.summary:
-        reasons.append(
-            Reason(
-                "qa/summary.json is not available: inventory, sync and reader problems were not checked",
-                section="inventory",
-            )
-        )
-    if len(failed) > ctx.qa.max_failed_recordings:
-        reasons.append(
-            Reason(
-                f"{len(failed)} of {len(ctx.recordings)} recordings failed: {', '.join(failed)}",
-                figure=plural(len(failed), "failed recording"),
-                threshold=f"<= {ctx.qa.max_failed_recordings} (qa.max_failed_recordings)",
-                section="problems",
-                advice="see each recording's error",
-            )
-        )
-    if frames and not accepted:
-        reasons.append(Reason("no frame was accepted", section="status-counts"))
-    if not frames:
-        reasons.append(Reason("no frames at all", section="inventory"))
-    if pipeline_problems:
-        reasons.append(Reason(f"{plural(pipeline_problems, 'problem')} reported by the pipeline", section="problems"))
-    reasons += ctx.reasons
-    reasons += [f.reason for f in ctx.findings if f.blocking]
+    failed = [n for n in ctx.recordings if ctx.summary_recording(n).ok is False]
+    stats = sample_stats(ctx, [f.reason for f in ctx.findings if f.blocking])
+    reasons = qa_reasons(ctx.summary if ctx.has_summary else None, stats, ctx.qa)
     ok = not reasons
     summary_line = (
         f"{plural(len(ctx.recordings), 'recording')} read, {pct(accepted, frames)} of frames accepted, every "
@@ -229,8 +208,9 @@ def _verdict(ctx: Context, problem_count: int, pipeline_problems: int) -> tuple[
         if ok
         else ""
     )
-    version = get(ctx.summary, "armpipe_version")
-    gate = get(ctx.summary, "params", "gate")
+    version = ctx.summary.armpipe_version
+    recorded = ctx.summary.params
+    gate = recorded.get("gate") if isinstance(recorded, Mapping) else None
     facts = [
         ("recordings", str(len(ctx.recordings)), "total-recordings"),
         ("frames", str(frames), "total-frames"),
@@ -240,7 +220,7 @@ def _verdict(ctx: Context, problem_count: int, pipeline_problems: int) -> tuple[
         ("verdict reasons", str(len(reasons)), "total-reasons"),
     ]
     params = (
-        f"gate allow_rmse {fmt(ctx.gate_mm, 'g')} mm, x_range {fmt(num(get(gate, 'x_range')), 'g')} m"
+        f"gate allow_rmse {fmt(ctx.gate_mm, 'g')} mm, x_range {fmt(num(ctx.summary.param('gate', 'x_range')), 'g')} m"
         if gate is not None
         else f"gate parameters {NOT_AVAILABLE}"
     )
@@ -259,7 +239,7 @@ def _verdict(ctx: Context, problem_count: int, pipeline_problems: int) -> tuple[
 
 def build_report(
     samples: pd.DataFrame | None,
-    summary: Mapping[str, Any] | None,
+    summary: BatchSummary | Mapping[str, Any] | None,
     evidence: Mapping[tuple[str, int], Any] | None = None,
     metrics: Mapping[str, Any] | None = None,
     model_figures: Sequence[Path] = (),
@@ -291,8 +271,8 @@ def build_report(
     if isinstance(calibration, Mapping) and calibration:
         body.append(model.calibration(ctx, calibration))
     body.append(model.model(ctx, metrics, model_figures))
-    problems, problem_count, pipeline_problems = _problems(ctx)
-    verdict, _ = _verdict(ctx, problem_count, pipeline_problems)
+    problems, problem_count = _problems(ctx)
+    verdict, _ = _verdict(ctx, problem_count)
     page = [verdict, *body, problems]
     for number, sec in enumerate(page, start=1):
         sec.number = number
@@ -310,7 +290,7 @@ def build_report(
 def write_report(
     path: Path,
     samples: pd.DataFrame | None,
-    summary: Mapping[str, Any] | None,
+    summary: BatchSummary | Mapping[str, Any] | None,
     evidence: Mapping[tuple[str, int], Any] | None = None,
     metrics: Mapping[str, Any] | None = None,
     model_figures: Sequence[Path] = (),

@@ -11,7 +11,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.io.summary import Histogram, Inventory, Topic
 from pipeline.io.tables import SPLITS
+from pipeline.report.checks import SplitFigures, camera_sources, is_systematic, residual_stats, weak_split
 from pipeline.report.common import (
     NA,
     Block,
@@ -25,7 +27,6 @@ from pipeline.report.common import (
     fixed,
     fmt,
     fmt_int,
-    get,
     na,
     num,
     p,
@@ -48,7 +49,6 @@ from pipeline.report.figures import (
     value_histogram_svg,
     workspace_svg,
 )
-from pipeline.report.qa import Reason
 
 # (id, heading) in page order; "calibration" appears only when a calibration is given.
 SECTIONS: tuple[tuple[str, str], ...] = (
@@ -83,16 +83,14 @@ def section(ident: str, blocks: list[Block]) -> Section:
 
 def camera_source(ctx: Context, name: str) -> str | None:
     """Where a recording's camera pose came from: tf_static, params or calibrated (None: not said)."""
-    entry = ctx.summary_recording(name)
-    source = get(entry, "camera", "source") or get(entry, "detection", "camera_transform_source")
-    return str(source) if source is not None else None
+    return camera_sources(ctx.summary, [name])[name]
 
 
-def _rate_text(topic: Mapping[str, Any]) -> str:
-    rate = num(get(topic, "median_rate_hz"))
+def _rate_text(topic: Topic) -> str:
+    rate = num(topic.median_rate_hz)
     if rate is not None:
         return f"{rate:.2f}"
-    count = num(get(topic, "count")) or 0
+    count = num(topic.count) or 0
     return "not measured (not read)" if count >= 2 else "single message"
 
 
@@ -104,10 +102,10 @@ def inventory(ctx: Context) -> Section:
     from_params = []
     for name in ctx.recordings:
         entry = ctx.summary_recording(name)
-        inv = get(entry, "inventory")
-        ok = get(entry, "ok")
+        inv = entry.inventory or Inventory()
+        ok = entry.ok
         state = "read" if ok is True else ("FAILED" if ok is False else NA)
-        size = num(get(inv, "size_bytes"))
+        size = num(inv.size_bytes)
         source = camera_source(ctx, name)
         if source == "params":
             from_params.append(name)
@@ -115,23 +113,23 @@ def inventory(ctx: Context) -> Section:
             Row(
                 [
                     Cell(name),
-                    Cell(str(get(entry, "format") or NA)),
+                    Cell(str(entry.format or NA)),
                     Cell(state, css="bad" if ok is False else ""),
-                    Cell(fmt(get(inv, "duration_s"), ".1f")),
+                    Cell(fmt(inv.duration_s, ".1f")),
                     Cell(NA if size is None else f"{size / 1e6:.1f}"),
                     Cell(str(int(ctx.counts.loc[name].sum()))),
                     Cell(source or NA, css="bad" if source == "params" else ""),
-                    Cell(str(get(entry, "path") or NA), code=True),
+                    Cell(str(entry.path or NA), code=True),
                 ]
             )
         )
-        topics = get(inv, "topics")
-        if isinstance(topics, list) and topics:
+        topics = inv.topics
+        if topics:
             topic_rows = [
                 [
-                    Cell(str(get(t, "name") or NA), code=True),
-                    Cell(str(get(t, "type") or NA), code=True),
-                    fmt_int(get(t, "count")),
+                    Cell(str(t.name or NA), code=True),
+                    Cell(str(t.type or NA), code=True),
+                    fmt_int(t.count),
                     Cell(_rate_text(t), numeric=True),
                 ]
                 for t in topics
@@ -143,17 +141,6 @@ def inventory(ctx: Context) -> Section:
     headers = ["recording", "format", "state", "duration (s)", "size (MB)", "frames", "camera pose", "path"]
     overview = Table(cells(headers), rows, "inventory-table")
     blocks = [tbl(overview), *details]
-    if from_params and not ctx.qa.allow_camera_from_params:
-        ctx.reasons.append(
-            Reason(
-                "camera pose taken from params (camera.world_to_camera_link), not /tf_static: "
-                + ", ".join(from_params),
-                figure=f"{len(from_params)} of {len(ctx.recordings)} recordings",
-                threshold="none allowed (qa.allow_camera_from_params: false)",
-                section="inventory",
-                advice="check the camera mounting or calibrate (armpipe calibrate)",
-            )
-        )
     return section("inventory", blocks)
 
 
@@ -195,18 +182,6 @@ def status_counts(ctx: Context) -> Section:
                 attrs={} if is_total else {"data-recording": label},
             )
         )
-    frames = float(totals[0])
-    accepted = float(matrix[0, accepted_col])
-    if frames and accepted / frames < ctx.qa.min_accepted_share:
-        ctx.reasons.append(
-            Reason(
-                "low accepted share",
-                figure=f"{pct(accepted, frames)} of {int(frames)} frames accepted",
-                threshold=f">= {100 * ctx.qa.min_accepted_share:g} % (qa.min_accepted_share)",
-                section="status-counts",
-                advice="see which status takes the frames, then the time lines and the contact sheet",
-            )
-        )
     _summary_count_mismatches(ctx)
     return section("status-counts", [fig(figure), tbl(Table(headers, rows, "status-table"))])
 
@@ -214,7 +189,7 @@ def status_counts(ctx: Context) -> Section:
 def _summary_count_mismatches(ctx: Context) -> None:
     """Per recording, the summary's status counts must equal what samples.parquet holds."""
     for name in ctx.recordings:
-        reported = get(ctx.summary_recording(name), "counts")
+        reported = ctx.summary_recording(name).counts
         if not isinstance(reported, Mapping):
             continue
         actual = ctx.counts.loc[name]
@@ -232,7 +207,7 @@ def _summary_count_mismatches(ctx: Context) -> None:
 
 
 def _split_param(ctx: Context, key: str, default: float) -> float:
-    value = num(get(ctx.summary, "params", "split", key))
+    value = num(ctx.summary.param("split", key))
     return default if value is None else value
 
 
@@ -444,23 +419,6 @@ def rmse_section(ctx: Context) -> Section:
                 NA if near is None else f"{near} ({pct(near, n)})",
             ]
         )
-    if ctx.gate_mm is not None and gated.any():
-        g = rmse_mm[gated]
-        near = int(np.count_nonzero((g > ctx.gate_mm) & (g <= ctx.gate_mm + margin_mm)))
-        share = near / g.size
-        if share > ctx.qa.max_near_gate_share:
-            ctx.reasons.append(
-                Reason(
-                    f"many frames just above the gate ({ctx.gate_mm:g} < RMSE <= {ctx.gate_mm + margin_mm:g} mm)",
-                    figure=f"{near} of {g.size} gated frames ({100 * share:.1f} %)",
-                    threshold=(
-                        f"<= {100 * ctx.qa.max_near_gate_share:g} % (qa.max_near_gate_share, "
-                        f"margin qa.gate_margin_m = {margin_mm:g} mm)"
-                    ),
-                    section="rmse",
-                    advice="the gate cuts through the bulk of the errors: look at the residuals for an offset",
-                )
-            )
     headers = [
         "recording",
         "frames with RMSE",
@@ -478,11 +436,6 @@ def rmse_section(ctx: Context) -> Section:
     return section("rmse", [note, fig(figure), tbl(table(headers, rows, "rmse-table"))])
 
 
-def residual_stats(values: np.ndarray) -> tuple[int, float, float]:
-    v = values[np.isfinite(values)]
-    return (int(v.size), float(v.mean()), float(v.std())) if v.size else (0, math.nan, math.nan)
-
-
 def residuals(ctx: Context) -> Section:
     names = [f"{k}_{a}" for k in ("depth_3D", "end_effector") for a in "xyz"]
     cols = [column(ctx.samples, n) for n in names]
@@ -496,7 +449,6 @@ def residuals(ctx: Context) -> Section:
     qa = ctx.qa
     t = ctx.time_s()
     rows = []
-    flagged: list[str] = []
     pooled_flags = [False, False, False]
     for name in [*ctx.recordings_with_frames, None]:
         mine = use & (ctx.rec == name) if name is not None else use
@@ -504,12 +456,9 @@ def residuals(ctx: Context) -> Section:
             continue
         cells_ = [Cell(name or "all recordings")]
         n = int(np.count_nonzero(mine))
-        axis_text = []
-        for k, axis in enumerate("xyz"):
+        for k in range(3):
             _, mean, std = residual_stats(residual_mm[mine, k])
-            systematic = abs(mean) >= qa.offset_min_m * 1000.0 and abs(mean) >= qa.offset_min_ratio * std
-            if systematic and name is not None:
-                axis_text.append(f"{axis} {mean:+.1f} mm ({abs(mean) / max(std, 1e-9):.1f} std)")
+            systematic = is_systematic(mean, std, qa)
             if name is None:
                 pooled_flags[k] = systematic
             cells_.append(Cell(f"{mean:+.1f} ± {std:.1f}", numeric=True, css="bad" if systematic else ""))
@@ -519,21 +468,6 @@ def residuals(ctx: Context) -> Section:
         cells_.append(Cell(diagnosis, css="bad" if diagnosis.startswith("systematic") else "good"))
         rows.append(
             Row(cells_, css="total" if name is None else "", attrs={} if name is None else {"data-recording": name})
-        )
-        if axis_text:
-            flagged.append(f"{name}: {', '.join(axis_text)}")
-    if flagged:
-        ctx.reasons.append(
-            Reason(
-                "systematic offset: calibrate (camera minus FK has a mean large against its spread)",
-                figure="; ".join(flagged),
-                threshold=(
-                    f"|mean| >= {qa.offset_min_m * 1000:g} mm (qa.offset_min_m) and >= {qa.offset_min_ratio:g} std "
-                    "(qa.offset_min_ratio)"
-                ),
-                section="residuals",
-                advice="run armpipe calibrate and use camera.source: calibrated / gate.model: calibrated",
-            )
         )
     svg = residuals_svg(t[use], residual_mm[use], pooled_flags)
     headers = ["recording", "x (mm)", "y (mm)", "z (mm)", "|mean| (mm)", "frames", "diagnosis"]
@@ -576,11 +510,10 @@ def workspace(ctx: Context) -> Section:
     if finite.any():
         blocks.append(fig(ctx.figure(workspace_svg(xyz, accepted, split), "workspace coverage projections")))
     trajectory = ctx.trajectory_of_rows()
-    fractions = get(ctx.summary, "params", "split", "fractions")
+    fractions = ctx.summary.param("split", "fractions")
     rows = []
     total_accepted = int(np.count_nonzero(accepted))
     qa = ctx.qa
-    small: list[str] = []
     for name in (*SPLITS, None):
         mask = accepted & (split == name) if name else accepted & np.array([s is None for s in split], dtype=bool)
         count = int(np.count_nonzero(mask))
@@ -594,10 +527,10 @@ def workspace(ctx: Context) -> Section:
             values = xyz[mask, k]
             values = values[np.isfinite(values)]
             ranges.append(f"{values.min():.3f} … {values.max():.3f}" if values.size else NA)
-        wanted = num(get(fractions, name)) if name else None
-        weak_frames = name is not None and total_accepted and count < qa.min_split_frames and wanted != 0.0
-        weak_traj = name is not None and n_traj is not None and total_accepted and n_traj < qa.min_split_trajectories
-        weak_traj = weak_traj and wanted != 0.0
+        wanted = num(fractions.get(name)) if name and isinstance(fractions, Mapping) else None
+        weak_frames, weak_traj = (
+            weak_split(SplitFigures(name, count, n_traj, wanted), total_accepted, qa) if name else (False, False)
+        )
         rows.append(
             Row(
                 [
@@ -610,25 +543,10 @@ def workspace(ctx: Context) -> Section:
                 ]
             )
         )
-        if weak_frames or weak_traj:
-            small.append(f"{name}: {plural(count, 'frame')}, {plural(n_traj or 0, 'trajectory', 'trajectories')}")
         if name and count == 0 and total_accepted and wanted != 0.0:
             ctx.find(f"split {name} is empty", "workspace")
         if name is None and count:
             ctx.find(f"{count} accepted frames have no split", "workspace")
-    if small:
-        ctx.reasons.append(
-            Reason(
-                "splits too small to measure a model on",
-                figure="; ".join(small),
-                threshold=(
-                    f">= {qa.min_split_frames} frames (qa.min_split_frames) and >= {qa.min_split_trajectories} "
-                    "trajectories (qa.min_split_trajectories) per split"
-                ),
-                section="workspace",
-                advice="record more trajectories or change split.fractions",
-            )
-        )
     wrong = int(np.count_nonzero(~accepted & np.array([s is not None for s in split], dtype=bool)))
     if wrong:
         ctx.find(f"{wrong} frames that are not accepted carry a split", "workspace")
@@ -717,24 +635,24 @@ def sync(ctx: Context) -> Section:
     hists: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     counter_rows = []
     latency_rows = []
-    max_gap = num(get(ctx.summary, "params", "sync", "max_joint_gap_s"))
+    max_gap = num(ctx.summary.param("sync", "max_joint_gap_s"))
     for name in ctx.recordings:
-        s = get(ctx.summary_recording(name), "sync")
-        if not isinstance(s, Mapping):
+        s = ctx.summary_recording(name).sync
+        if s is None:
             continue
-        gaps = num(get(s, "joint_gaps"))
-        longest = num(get(s, "longest_joint_gap_s"))
-        without = num(get(s, "frames_without_joints"))
+        gaps = num(s.joint_gaps)
+        longest = num(s.longest_joint_gap_s)
+        without = num(s.frames_without_joints)
         counter_rows.append(
             [
                 name,
-                fmt_int(get(s, "depth_paired")),
-                fmt_int(get(s, "depth_missing")),
+                fmt_int(s.depth_paired),
+                fmt_int(s.depth_missing),
                 fmt_int(gaps),
                 fmt(longest, ".2f"),
                 fmt_int(without),
-                Cell(_per_stream(get(s, "duplicate_stamps")), numeric=True),
-                Cell(_per_stream(get(s, "backward_stamps")), numeric=True),
+                Cell(_per_stream(s.duplicate_stamps), numeric=True),
+                Cell(_per_stream(s.backward_stamps), numeric=True),
             ]
         )
         if gaps:
@@ -747,11 +665,11 @@ def sync(ctx: Context) -> Section:
                 "sync",
                 blocking=False,
             )
-        latency = get(s, "latency_ms")
-        for topic, stats in latency.items() if isinstance(latency, Mapping) else ():
-            latency_rows.append([name, str(topic)] + [fmt(get(stats, k), ".1f") for k in ("median", "p95", "max")])
-            edges = np.asarray(get(stats, "hist", "edges") or [], dtype=float)
-            counts = np.asarray(get(stats, "hist", "counts") or [], dtype=float)
+        for topic, stats in (s.latency_ms or {}).items():
+            latency_rows.append([name, str(topic)] + [fmt(v, ".1f") for v in (stats.median, stats.p95, stats.max)])
+            hist = stats.hist or Histogram()
+            edges = np.asarray(hist.edges or [], dtype=float)
+            counts = np.asarray(hist.counts or [], dtype=float)
             if _is_histogram(edges, counts):
                 hists.setdefault(str(topic), {})[name] = (edges, counts)
     if not counter_rows:
@@ -789,7 +707,7 @@ def detection(ctx: Context) -> Section:
         return section("detection", [na("Detection confidence (led_confidence)")])
     found = ctx.status != "led_not_found"
     finite = np.isfinite(confidence)
-    min_confidence = num(get(ctx.summary, "params", "detect", "min_confidence"))
+    min_confidence = num(ctx.summary.param("detect", "min_confidence"))
     groups = {"LED found": confidence[finite & found], "led_not_found": confidence[finite & ~found]}
     colours = {"LED found": _STATUS_COLOURS["accepted"], "led_not_found": _STATUS_COLOURS["led_not_found"]}
     blocks: list[Block] = []

@@ -1,0 +1,263 @@
+"""The verdict's checks, apart from the page: :func:`qa_reasons` turns the summary, the figures measured on the
+samples (:class:`SampleStats`, from :func:`sample_stats`) and the ``qa:`` thresholds into the reasons the
+dataset needs attention, in the order the verdict lists them. The sections only render; the predicates they
+colour cells with (:func:`is_systematic`, :func:`weak_split`) are the ones the checks use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.io.summary import BatchSummary
+from pipeline.io.tables import SPLITS
+from pipeline.report.common import column, num, pct, plural
+from pipeline.report.qa import QaParams, Reason
+
+RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)
+
+
+@dataclass(frozen=True)
+class SplitFigures:
+    name: str
+    frames: int  # accepted frames in the split
+    trajectories: int | None  # None: samples have no trajectory_id
+    wanted: float | None  # split.fractions[name] as the run recorded it
+
+
+@dataclass(frozen=True)
+class SampleStats:
+    """What the checks need from samples.parquet (and the report's own findings), measured once."""
+
+    recordings: tuple[str, ...] = ()  # summary's and samples' recordings, sorted
+    frames: int = 0
+    accepted: int = 0
+    gated: int = 0  # frames that reached the gate with an RMSE (accepted, rmse_above_gate)
+    near_gate: int = 0  # of those, gate < RMSE <= gate + qa.gate_margin_m
+    gate_mm: float | None = None
+    residuals: dict[str, tuple[tuple[float, float], ...]] = field(default_factory=dict)  # rec -> (mean, std) x, y, z
+    splits: tuple[SplitFigures, ...] = ()
+    findings: tuple[Reason, ...] = ()  # what the report found that blocks the verdict (counts, statuses, ...)
+
+
+def is_systematic(mean: float, std: float, qa: QaParams) -> bool:
+    """A residual mean large against its spread: an offset calibration removes."""
+    return abs(mean) >= qa.offset_min_m * 1000.0 and abs(mean) >= qa.offset_min_ratio * std
+
+
+def weak_split(split: SplitFigures, total_accepted: int, qa: QaParams) -> tuple[bool, bool]:
+    """(too few frames, too few trajectories) for a split that was asked for (its fraction is not 0)."""
+    wanted = split.wanted != 0.0
+    frames = bool(total_accepted) and split.frames < qa.min_split_frames and wanted
+    traj = split.trajectories is not None and bool(total_accepted) and split.trajectories < qa.min_split_trajectories
+    return frames, traj and wanted
+
+
+def residual_stats(values: np.ndarray) -> tuple[int, float, float]:
+    v = values[np.isfinite(values)]
+    return (int(v.size), float(v.mean()), float(v.std())) if v.size else (0, float("nan"), float("nan"))
+
+
+def sample_stats(ctx, findings: Sequence[Reason] = ()) -> SampleStats:
+    """The figures of :class:`SampleStats` from a report context's samples (pipeline.report.context.Context)."""
+    status = ctx.status
+    accepted = status == "accepted"
+    gated = near = 0
+    rmse = column(ctx.samples, "rmse")
+    if rmse is not None and ctx.gate_mm is not None:
+        rmse_mm = rmse * 1000.0
+        g = rmse_mm[np.isfinite(rmse_mm) & np.isin(status, RESIDUAL_STATUSES)]
+        gated = int(g.size)
+        near = int(np.count_nonzero((g > ctx.gate_mm) & (g <= ctx.gate_mm + ctx.qa.gate_margin_m * 1000.0)))
+    residuals: dict[str, tuple[tuple[float, float], ...]] = {}
+    cols = [column(ctx.samples, f"{k}_{a}") for k in ("depth_3D", "end_effector") for a in "xyz"]
+    if all(c is not None for c in cols) and len(ctx.samples):
+        residual_mm = (np.column_stack(cols[:3]) - np.column_stack(cols[3:])) * 1000.0
+        use = np.isin(status, RESIDUAL_STATUSES) & np.isfinite(residual_mm).all(axis=1)
+        for name in ctx.recordings_with_frames:
+            mine = use & (ctx.rec == name)
+            if mine.any():
+                residuals[name] = tuple(residual_stats(residual_mm[mine, k])[1:] for k in range(3))
+    return SampleStats(
+        recordings=tuple(ctx.recordings),
+        frames=len(ctx.samples),
+        accepted=int(np.count_nonzero(accepted)),
+        gated=gated,
+        near_gate=near,
+        gate_mm=ctx.gate_mm,
+        residuals=residuals,
+        splits=_split_figures(ctx, accepted),
+        findings=tuple(findings),
+    )
+
+
+def _split_figures(ctx, accepted: np.ndarray) -> tuple[SplitFigures, ...]:
+    names = ("end_effector_x", "end_effector_y", "end_effector_z")
+    if any(column(ctx.samples, n) is None for n in names) or not len(ctx.samples):
+        return ()  # the workspace section (and its check) needs FK positions
+    raw = ctx.samples["split"].to_numpy(dtype=object) if "split" in ctx.samples.columns else None
+    split = np.array([s if isinstance(s, str) else None for s in raw], dtype=object) if raw is not None else None
+    if split is None:
+        split = np.full(len(ctx.samples), None, dtype=object)
+    trajectory = ctx.trajectory_of_rows()
+    fractions = ctx.summary.param("split", "fractions") or {}
+    out = []
+    for name in SPLITS:
+        mask = accepted & (split == name)
+        n_traj = None if trajectory is None else int(np.unique(trajectory[mask & (trajectory >= 0)]).size)
+        wanted = num(fractions.get(name)) if isinstance(fractions, dict) else None
+        out.append(SplitFigures(name, int(np.count_nonzero(mask)), n_traj, wanted))
+    return tuple(out)
+
+
+def camera_sources(summary: BatchSummary | None, names: Sequence[str]) -> dict[str, str | None]:
+    """Where each recording's camera pose came from (tf_static, params, calibrated; None: not said)."""
+    out: dict[str, str | None] = {}
+    for name in names:
+        entry = summary.recording(name) if summary is not None else None
+        camera, detection = (entry.camera, entry.detection) if entry is not None else (None, None)
+        source = (camera.source if camera is not None else None) or (
+            detection.camera_transform_source if detection is not None else None
+        )
+        out[name] = str(source) if source is not None else None
+    return out
+
+
+def qa_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -> list[Reason]:
+    """Every reason the dataset needs attention (empty: verdict OK), in the verdict's order."""
+    names = stats.recordings
+    failed = [n for n in names if summary is not None and summary.recording(n).ok is False]
+    reasons: list[Reason] = []
+    if summary is None:
+        reasons.append(
+            Reason(
+                "qa/summary.json is not available: inventory, sync and reader problems were not checked",
+                section="inventory",
+            )
+        )
+    if len(failed) > qa.max_failed_recordings:
+        reasons.append(
+            Reason(
+                f"{len(failed)} of {len(names)} recordings failed: {', '.join(failed)}",
+                figure=plural(len(failed), "failed recording"),
+                threshold=f"<= {qa.max_failed_recordings} (qa.max_failed_recordings)",
+                section="problems",
+                advice="see each recording's error",
+            )
+        )
+    if stats.frames and not stats.accepted:
+        reasons.append(Reason("no frame was accepted", section="status-counts"))
+    if not stats.frames:
+        reasons.append(Reason("no frames at all", section="inventory"))
+    reported = pipeline_problems(summary, names)
+    if reported:
+        reasons.append(Reason(f"{plural(reported, 'problem')} reported by the pipeline", section="problems"))
+    reasons += _threshold_reasons(summary, stats, qa)
+    return reasons + list(stats.findings)
+
+
+def pipeline_problems(summary: BatchSummary | None, names: Sequence[str]) -> int:
+    """Problem lines the pipeline itself wrote: each recording's, then the batch's."""
+    if summary is None:
+        return 0
+    per_recording = sum(len(summary.recording(n).problems or ()) for n in names)
+    return per_recording + len(summary.problems or ())
+
+
+def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -> list[Reason]:
+    out: list[Reason] = []
+    if stats.recordings:
+        from_params = [n for n, s in camera_sources(summary, stats.recordings).items() if s == "params"]
+        if from_params and not qa.allow_camera_from_params:
+            out.append(
+                Reason(
+                    "camera pose taken from params (camera.world_to_camera_link), not /tf_static: "
+                    + ", ".join(from_params),
+                    figure=f"{len(from_params)} of {len(stats.recordings)} recordings",
+                    threshold="none allowed (qa.allow_camera_from_params: false)",
+                    section="inventory",
+                    advice="check the camera mounting or calibrate (armpipe calibrate)",
+                )
+            )
+    if stats.frames and stats.accepted / stats.frames < qa.min_accepted_share:
+        out.append(
+            Reason(
+                "low accepted share",
+                figure=f"{pct(stats.accepted, stats.frames)} of {stats.frames} frames accepted",
+                threshold=f">= {100 * qa.min_accepted_share:g} % (qa.min_accepted_share)",
+                section="status-counts",
+                advice="see which status takes the frames, then the time lines and the contact sheet",
+            )
+        )
+    margin_mm = qa.gate_margin_m * 1000.0
+    if stats.gate_mm is not None and stats.gated and stats.near_gate / stats.gated > qa.max_near_gate_share:
+        share = stats.near_gate / stats.gated
+        out.append(
+            Reason(
+                f"many frames just above the gate ({stats.gate_mm:g} < RMSE <= {stats.gate_mm + margin_mm:g} mm)",
+                figure=f"{stats.near_gate} of {stats.gated} gated frames ({100 * share:.1f} %)",
+                threshold=(
+                    f"<= {100 * qa.max_near_gate_share:g} % (qa.max_near_gate_share, "
+                    f"margin qa.gate_margin_m = {margin_mm:g} mm)"
+                ),
+                section="rmse",
+                advice="the gate cuts through the bulk of the errors: look at the residuals for an offset",
+            )
+        )
+    flagged = []
+    for name, axes in stats.residuals.items():
+        text = [
+            f"{axis} {mean:+.1f} mm ({abs(mean) / max(std, 1e-9):.1f} std)"
+            for axis, (mean, std) in zip("xyz", axes, strict=True)
+            if is_systematic(mean, std, qa)
+        ]
+        if text:
+            flagged.append(f"{name}: {', '.join(text)}")
+    if flagged:
+        out.append(
+            Reason(
+                "systematic offset: calibrate (camera minus FK has a mean large against its spread)",
+                figure="; ".join(flagged),
+                threshold=(
+                    f"|mean| >= {qa.offset_min_m * 1000:g} mm (qa.offset_min_m) and >= {qa.offset_min_ratio:g} std "
+                    "(qa.offset_min_ratio)"
+                ),
+                section="residuals",
+                advice="run armpipe calibrate and use camera.source: calibrated / gate.model: calibrated",
+            )
+        )
+    total_accepted = stats.accepted
+    small = [
+        f"{s.name}: {plural(s.frames, 'frame')}, {plural(s.trajectories or 0, 'trajectory', 'trajectories')}"
+        for s in stats.splits
+        if any(weak_split(s, total_accepted, qa))
+    ]
+    if small:
+        out.append(
+            Reason(
+                "splits too small to measure a model on",
+                figure="; ".join(small),
+                threshold=(
+                    f">= {qa.min_split_frames} frames (qa.min_split_frames) and >= {qa.min_split_trajectories} "
+                    "trajectories (qa.min_split_trajectories) per split"
+                ),
+                section="workspace",
+                advice="record more trajectories or change split.fractions",
+            )
+        )
+    return out
+
+
+__all__ = [
+    "RESIDUAL_STATUSES",
+    "SampleStats",
+    "SplitFigures",
+    "camera_sources",
+    "is_systematic",
+    "pipeline_problems",
+    "qa_reasons",
+    "sample_stats",
+    "weak_split",
+]
