@@ -163,7 +163,7 @@ def truth_led_factors(configs: list[Any], results: list[Any], params: Any, robot
 
     samples = pd.concat([r.samples for r in results], ignore_index=True)
     streams = {r.recording: (r.joints.stamp_ns, r.joints.positions) for r in results}
-    poses = {r.recording: np.asarray(r.summary["camera"]["optical2world"], dtype=np.float64) for r in results}
+    poses = {r.recording: np.asarray(r.summary.camera.optical2world, dtype=np.float64) for r in results}
     observed = observations_from_samples(samples, streams, poses, params.split)
     plans = {o.recording: plan_session(c, recording=o.recording) for o, c in zip(observed, configs, strict=True)}
     m = configs[0].motion

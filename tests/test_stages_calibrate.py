@@ -152,3 +152,42 @@ def test_run_with_calibration_switches_fits_and_applies_a_calibration(miscalibra
     base = nominal.summary.recording(miscalibrated.stem).rmse_accepted_mm.median
     assert rec.rmse_accepted_mm.median < base, (rec.rmse_accepted_mm, base)
     assert (tmp_path / "out" / "calibration" / "robot.yaml").is_file()
+
+
+def test_the_dvc_stages_calibrate_and_gate_as_armpipe_run_does(miscalibrated, tmp_path, monkeypatch):
+    """calibrate fits from ingest, sync and locate alone and gate applies it: the same calibration.json, samples
+    and qa/summary.json as ``armpipe run`` with every calibration switch on."""
+    import shutil
+
+    from pipeline.commands.calibrate import dvc_calibrate
+    from pipeline.commands.gate import dvc_gate
+    from pipeline.commands.ingest import dvc_ingest
+    from pipeline.commands.locate import dvc_locate
+    from pipeline.commands.report import dvc_report
+    from pipeline.commands.split import dvc_split
+    from pipeline.commands.sync import dvc_sync
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rec").mkdir()
+    shutil.copy2(miscalibrated, tmp_path / "rec" / miscalibrated.name)
+    rec = Path("rec") / miscalibrated.name  # relative, as both paths record it
+    p = params_from_dict({"camera": {"source": "calibrated"}, "gate": {"model": "calibrated"}, **SWITCHES}, ROOT)
+    run_batch([rec], p, Path("run"), skip_train=True)
+
+    data = Path("data")
+    dvc_ingest([rec], p, data / "ingest")
+    dvc_sync(data / "ingest", p, data / "sync")
+    dvc_locate(data / "ingest", p, data / "locate")
+    dvc_calibrate(data / "ingest", data / "sync", data / "locate", p, data)
+    dvc_gate(data / "ingest", data / "sync", data / "locate", p, data / "gated.parquet", data / "calibration")
+    dvc_split(data / "gated.parquet", p, data)
+    dvc_report(data, p, Path("qa"), None)
+
+    fitted, ran = (json.loads((d / "calibration/calibration.json").read_text()) for d in (data, Path("run")))
+    fitted["fit"].pop("seconds"), ran["fit"].pop("seconds")  # how long the fit took
+    assert fitted == ran
+    for name in ("calibration/robot.yaml", "samples.parquet", "splits/train.parquet"):
+        assert (data / name).read_bytes() == (Path("run") / name).read_bytes(), name
+    assert Path("qa/summary.json").read_bytes() == Path("run/qa/summary.json").read_bytes()
+    entry = json.loads(Path("qa/summary.json").read_text())["recordings"][miscalibrated.stem]
+    assert entry["calibration_applied"]["gate_model"] == "calibrated" and entry["camera"]["source"] == "calibrated"

@@ -234,12 +234,14 @@ def calibrate_and_apply(
 ) -> list[RecordingResult | Failure]:
     """Fit the calibration to every usable recording, write out_dir/calibration/, and re-gate each recording
     with what params take from it."""
-    from pipeline.calibration.fit import write_calibration
+    from pipeline.calibration.fit import load_calibration, write_calibration
     from pipeline.stages.calibrate import calibrate_stage
     from pipeline.stages.gate import apply_calibration
 
     calibration = calibrate_stage([r for r in results if isinstance(r, RecordingResult)], params, robot)
-    write_calibration(calibration, out_dir)
+    # gate with the calibration as written (its camera pose rebuilt from the file's xyz/rpy), as the DVC gate
+    # stage does: both then give the same samples to the last bit
+    calibration = load_calibration(write_calibration(calibration, out_dir))
     return [apply_calibration(r, params, robot, calibration) if isinstance(r, RecordingResult) else r for r in results]
 
 
