@@ -1,5 +1,6 @@
-"""What every report section shares: tolerant readers of summary.json, number formatting, and the small view
-records (tables, figures, paragraphs) the Jinja templates render. No HTML is written here."""
+"""What every report section shares: a tolerant reader of metrics.json and calibration.json (the summary is
+typed: pipeline.io.summary), number formatting, and the small view records (tables, figures, paragraphs) the
+Jinja templates render. No HTML is written here."""
 
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
-"""The ``qa:`` parameters: the thresholds behind the report's verdict, and the checks that use them.
+"""The ``qa:`` parameters (the thresholds behind the report's verdict) and :class:`Reason`.
 
-Each check returns :class:`Reason` records, which name what was measured, the threshold it broke (with its
-params key) and the report section to look at, so the verdict reads "accepted share 62.4 % < 70 %
-(qa.min_accepted_share): see Status counts" rather than a bare NEEDS ATTENTION.
+The checks (pipeline.report.checks.qa_reasons) return :class:`Reason` records, which name what was measured,
+the threshold it broke (with its params key) and the report section to look at, so the verdict reads
+"accepted share 62.4 % < 70 % (qa.min_accepted_share): see Status counts" rather than a bare NEEDS ATTENTION.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """The data sections of the report: inventory, status counts, time lines, trajectories, RMSE, residuals,
-splits, joints, sync, detection and the online node. Each returns a :class:`Section` of view blocks and records
-what it found (findings, threshold reasons) on the context."""
+splits, joints, sync, detection and the online node. Each returns a :class:`Section` of view blocks; the verdict's
+threshold checks are pipeline.report.checks' (the sections only note on the context what they found inconsistent:
+counts, statuses, empty splits, constant joints)."""
 
 from __future__ import annotations
 
