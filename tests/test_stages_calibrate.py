@@ -188,6 +188,7 @@ def test_the_dvc_stages_calibrate_and_gate_as_armpipe_run_does(miscalibrated, tm
     assert fitted == ran
     for name in ("calibration/robot.yaml", "samples.parquet", "splits/train.parquet"):
         assert (data / name).read_bytes() == (Path("run") / name).read_bytes(), name
-    assert Path("qa/summary.json").read_bytes() == Path("run/qa/summary.json").read_bytes()
+    for name in ("summary.json", "report.html"):
+        assert (Path("qa") / name).read_bytes() == (Path("run/qa") / name).read_bytes(), name
     entry = json.loads(Path("qa/summary.json").read_text())["recordings"][miscalibrated.stem]
     assert entry["calibration_applied"]["gate_model"] == "calibrated" and entry["camera"]["source"] == "calibrated"

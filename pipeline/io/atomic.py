@@ -168,9 +168,10 @@ def write_text_atomic(target: str | Path, text: str) -> Path:
     return write_atomic(target, lambda p: p.write_text(text, encoding="utf-8"))
 
 
-def write_json_atomic(target: str | Path, obj: Any) -> Path:
-    """Deterministic JSON (sorted keys, fixed indent) written atomically."""
-    text = json.dumps(obj, indent=2, sort_keys=True, allow_nan=False, default=_json_default) + "\n"
+def write_json_atomic(target: str | Path, obj: Any, *, sort_keys: bool = True) -> Path:
+    """Deterministic JSON (sorted keys, or ``obj``'s own order when it is deterministic; fixed indent) written
+    atomically."""
+    text = json.dumps(obj, indent=2, sort_keys=sort_keys, allow_nan=False, default=_json_default) + "\n"
     return write_text_atomic(target, text)
 
 

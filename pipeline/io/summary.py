@@ -458,9 +458,11 @@ def write_summary(path: Path, summary: BatchSummary) -> Path:
 
 
 def write_recording_summaries(path: Path, recordings: Mapping[str, RecordingSummary]) -> Path:
-    """The gate stage's per-recording entries (data/gate_summary.json), for the stages after it."""
+    """The gate stage's per-recording entries (data/gate_summary.json), for the stages after it. Keys keep the
+    builder's order (latency streams as the readers list them, ...), so the report drawn from the file is the one
+    drawn from the records in memory."""
     body = {name: r.to_dict() for name, r in sorted(recordings.items())}
-    return write_json_atomic(path, {VERSION_KEY: SUMMARY_VERSION, "recordings": body})
+    return write_json_atomic(path, {VERSION_KEY: SUMMARY_VERSION, "recordings": body}, sort_keys=False)
 
 
 def read_recording_summaries(path: Path) -> dict[str, RecordingSummary]:
