@@ -143,9 +143,6 @@ stages:
       - pipeline/stages/calibrate.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - calibrate
@@ -192,9 +189,6 @@ stages:
       - pipeline/stats.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - robot
@@ -338,9 +332,6 @@ stages:
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/templates
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
       - pipeline/yamlfile.py
     params:
       - topics
