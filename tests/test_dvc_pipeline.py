@@ -104,6 +104,11 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
     assert (work / "runout/samples.parquet").read_bytes() == (work / "data/samples.parquet").read_bytes()
     for split, data in first_splits.items():
         assert (work / f"runout/splits/{split}.parquet").read_bytes() == data, split
+    # ... and the same qa/summary.json, but for the metrics it did not train for: the report stage reads the gate
+    # stage's summary entries (data/gate_summary.json) instead of gating again
+    ran, repro = (json.loads((work / d / "qa/summary.json").read_text()) for d in ("runout", "."))
+    assert repro.pop("metrics") is not None and ran.pop("metrics") is None
+    assert ran == repro
 
     # editing a stage's module makes DVC name that stage (and only stages after it)
     for stage, module in (("locate", "pipeline/stages/locate.py"), ("split", "pipeline/stages/split.py")):

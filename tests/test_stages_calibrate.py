@@ -85,7 +85,7 @@ def test_the_pipeline_adds_no_time_bias_to_the_true_led(clean_arm, clean_arm_run
     plan = plan_session(_clean_config(), recording=rec)
     order = [plan.joint_names.index(name) for name in plan.robot.joint_names]
     streams = {rec: (plan.joint_stamp_ns, plan.joint_position[:, order])}
-    pose = np.asarray(outcome.summary["recordings"][rec]["camera"]["optical2world"], dtype=np.float64)
+    pose = np.asarray(outcome.summary.recording(rec).camera.optical2world, dtype=np.float64)
     measured = observations_from_samples(outcome.samples, streams, pose, repo_params.split)[0]
     truth = plan.truth.set_index("stamp_ns").loc[measured.frame_stamp_ns]
     true_optical = apply_transform(plan.camera.world2optical, truth[["led_world_x", "led_world_y", "led_world_z"]])
@@ -145,10 +145,50 @@ def test_run_with_calibration_switches_fits_and_applies_a_calibration(miscalibra
     # out other trajectories and gives 35.45 ms: that is how loosely such a session pins it); asserted at 2x.
     seen_delay = TRUE_OFFSET_S + MotionConfig().servo_lag_s
     assert abs(offset - seen_delay) < 0.008, offset
-    rec = outcome.summary["recordings"][miscalibrated.stem]
-    assert rec["camera"]["source"] == "calibrated"
-    assert rec["calibration_applied"]["camera_time_offset_s"] == pytest.approx(offset)
+    rec = outcome.summary.recording(miscalibrated.stem)
+    assert rec.camera.source == "calibrated"
+    assert rec.calibration_applied.camera_time_offset_s == pytest.approx(offset)
     nominal = run_batch([miscalibrated], params, tmp_path / "nominal", skip_train=True)
-    base = nominal.summary["recordings"][miscalibrated.stem]["rmse_accepted_mm"]["median"]
-    assert rec["rmse_accepted_mm"]["median"] < base, (rec["rmse_accepted_mm"], base)
+    base = nominal.summary.recording(miscalibrated.stem).rmse_accepted_mm.median
+    assert rec.rmse_accepted_mm.median < base, (rec.rmse_accepted_mm, base)
     assert (tmp_path / "out" / "calibration" / "robot.yaml").is_file()
+
+
+def test_the_dvc_stages_calibrate_and_gate_as_armpipe_run_does(miscalibrated, tmp_path, monkeypatch):
+    """calibrate fits from ingest, sync and locate alone and gate applies it: the same calibration.json, samples
+    and qa/summary.json as ``armpipe run`` with every calibration switch on."""
+    import shutil
+
+    from pipeline.commands.calibrate import dvc_calibrate
+    from pipeline.commands.gate import dvc_gate
+    from pipeline.commands.ingest import dvc_ingest
+    from pipeline.commands.locate import dvc_locate
+    from pipeline.commands.report import dvc_report
+    from pipeline.commands.split import dvc_split
+    from pipeline.commands.sync import dvc_sync
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rec").mkdir()
+    shutil.copy2(miscalibrated, tmp_path / "rec" / miscalibrated.name)
+    rec = Path("rec") / miscalibrated.name  # relative, as both paths record it
+    p = params_from_dict({"camera": {"source": "calibrated"}, "gate": {"model": "calibrated"}, **SWITCHES}, ROOT)
+    run_batch([rec], p, Path("run"), skip_train=True)
+
+    data = Path("data")
+    dvc_ingest([rec], p, data / "ingest")
+    dvc_sync(data / "ingest", p, data / "sync")
+    dvc_locate(data / "ingest", p, data / "locate")
+    dvc_calibrate(data / "ingest", data / "sync", data / "locate", p, data)
+    dvc_gate(data / "ingest", data / "sync", data / "locate", p, data / "gated.parquet", data / "calibration")
+    dvc_split(data / "gated.parquet", p, data)
+    dvc_report(data, p, Path("qa"), None)
+
+    fitted, ran = (json.loads((d / "calibration/calibration.json").read_text()) for d in (data, Path("run")))
+    fitted["fit"].pop("seconds"), ran["fit"].pop("seconds")  # how long the fit took
+    assert fitted == ran
+    for name in ("calibration/robot.yaml", "samples.parquet", "splits/train.parquet"):
+        assert (data / name).read_bytes() == (Path("run") / name).read_bytes(), name
+    for name in ("summary.json", "report.html"):
+        assert (Path("qa") / name).read_bytes() == (Path("run/qa") / name).read_bytes(), name
+    entry = json.loads(Path("qa/summary.json").read_text())["recordings"][miscalibrated.stem]
+    assert entry["calibration_applied"]["gate_model"] == "calibrated" and entry["camera"]["source"] == "calibrated"
