@@ -178,6 +178,17 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     samples["rmse"] = rmse
     samples["joint_gap_s"] = np.where(np.isfinite(gap_s), gap_s, np.nan)
     samples["status"] = status.astype(str)
+    # Whether an LED was detected and a depth frame paired does not depend on the calibration: read them from the
+    # first pass's details, so the kinds of every new status come from the same rule as the gate stage's.
+    before = samples["status_detail"].to_numpy(object)
+    samples["status_detail"] = status_detail(
+        status,
+        led_detected=before != "not_detected",
+        depth_paired=before != "no_depth_frame",
+        depth_valid_fraction=samples["depth_valid_fraction"].to_numpy(np.float64),
+        joint_gap_s=samples["joint_gap_s"].to_numpy(np.float64),
+        rmse=rmse,
+    )
     applied = CalibrationApplied(camera_source=source, camera_time_offset_s=offset_s, gate_model=params.gate.model)
     moved = replace(camera, optical2world=np.asarray(opt2world).tolist(), source=source)
     return replace(result, samples=samples, summary=regated_summary(result.summary, samples, moved, applied))
