@@ -54,17 +54,18 @@ split:
 train:
   label_source: fk              # fk: analytic FK pose labels; camera: camera-measured positions (FK orientation)
   architecture: default         # default (wrap-free, sin/cos) | seed (the seed's 6-128-64-6 and recipe)
-  hidden: [256, 256, 256, 256]  # FK hidden widths (default architecture)
-  ik_hidden: [256, 256, 256, 256]
+  fk_residual: true             # fk.onnx = analytic FK of the label robot + a learned residual (default architecture)
+  hidden: [64, 64]              # FK hidden widths (default architecture; the residual's)
+  ik_hidden: [128, 128]
   activation: silu              # relu | silu | gelu | tanh
-  epochs: 200                   # FK, at most (early stopping on val)
-  ik_epochs: 150                # IK, at most
+  epochs: 100                   # FK, at most (early stopping on val)
+  ik_epochs: 40                 # IK, at most
   batch_size: 256
   learning_rate: 0.003          # AdamW, one-cycle schedule peak
   weight_decay: 0.0001
-  patience: 30                  # epochs without a better val loss before stopping
+  patience: 5                   # epochs without a better val loss before stopping
   seed: 42
-  synth_samples: 20000          # random-joint FK samples mixed into training (0: recorded data only)
+  synth_samples: 5000           # random-joint FK samples mixed into training (0: recorded data only)
   synth_joint_noise_rad: 0.0    # Gaussian noise on those samples' joints
   feature_floor: 0.1            # scale floor of angle-like input features (no blow-up on constant joints)
   position_floor_m: 0.01        # scale floor of position features/targets
@@ -75,6 +76,9 @@ train:
   ik_refine_steps: 16           # damped least-squares steps on the analytic FK inside ik.onnx (0: the network alone)
   ik_refine_seeds: 16           # fixed joint-box starts refined beside the network's guess; the best is returned
   ik_refine_damping: 0.001      # their damping (lambda)
+  ik_refine_retry_seeds: 48     # more fixed starts, refined only for the poses still beyond ik_tolerance_m after those
+  ik_tolerance_m: 0.001         # ik.onnx's 2nd output no_solution: true where FK(IK) misses by more than this ...
+  ik_tolerance_deg: 1.0         # ... or by more than this angle (deg); analytic FK of the label robot
   calibrated_robot: ""          # label_source calibrated: a calibration's robot.yaml or folder ("": <run>/calibration)
 qa:                             # when the QA report's verdict says NEEDS ATTENTION (pipeline/report/qa.py: QaParams)
   min_accepted_share: 0.7       # accepted / all frames below this

@@ -392,17 +392,18 @@ class TrainParams(Section, prefix="train"):
 
     label_source: str = spec("fk", choices=("fk", "camera", "calibrated"))
     architecture: str = spec("default", choices=("default", "seed"))
-    hidden: tuple[int, ...] = spec((256, 256, 256, 256), lo=1, nonempty=True)
-    ik_hidden: tuple[int, ...] = spec((256, 256, 256, 256), lo=1, nonempty=True)
+    fk_residual: bool = True  # default architecture: FK = the label robot's analytic FK + a learned residual
+    hidden: tuple[int, ...] = spec((64, 64), lo=1, nonempty=True)
+    ik_hidden: tuple[int, ...] = spec((128, 128), lo=1, nonempty=True)
     activation: str = spec("silu", choices=("relu", "silu", "gelu", "tanh"))
-    epochs: int = spec(200, lo=1)
-    ik_epochs: int = spec(150, lo=1)
+    epochs: int = spec(100, lo=1)
+    ik_epochs: int = spec(40, lo=1)
     batch_size: int = spec(256, lo=1)
     learning_rate: float = spec(0.003, above=0.0)
     weight_decay: float = spec(0.0001, lo=0.0)
-    patience: int = spec(30, lo=1)
+    patience: int = spec(5, lo=1)
     seed: int = 42
-    synth_samples: int = spec(20000, lo=0)
+    synth_samples: int = spec(5000, lo=0)
     synth_joint_noise_rad: float = spec(0.0, lo=0.0)
     feature_floor: float = spec(0.1, above=0.0)
     position_floor_m: float = spec(0.01, above=0.0)
@@ -415,6 +416,9 @@ class TrainParams(Section, prefix="train"):
         16, lo=0
     )  # fixed joint-box starts refined beside the net's guess (pipeline.learning.ik_refine)
     ik_refine_damping: float = spec(0.001, above=0.0)
+    ik_refine_retry_seeds: int = spec(48, lo=0)  # more starts, only for poses still beyond ik_tolerance_m after those
+    ik_tolerance_m: float = spec(0.001, above=0.0)  # ik.onnx's no_solution: true where FK(IK) misses by more ...
+    ik_tolerance_deg: float = spec(1.0, above=0.0)  # ... or by more than this geodesic angle
     calibrated_robot: str = ""  # label_source calibrated: a calibration's robot.yaml or folder ("": the run's)
 
 

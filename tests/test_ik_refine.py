@@ -14,7 +14,15 @@ from calibration_synthetic import scaled_errors
 from pipeline.geometry.kinematics import forward_pose, tool2world
 from pipeline.geometry.robot import load_robot
 from pipeline.learning.evaluate import geodesic_error_deg, position_error_mm
-from pipeline.learning.ik_refine import TIE_M2, DlsRefiner, RefinedIk, spd_solve, workspace_seeds
+from pipeline.learning.ik_refine import (
+    TIE_M2,
+    DlsRefiner,
+    FlaggedIk,
+    RefinedIk,
+    ToleranceCheck,
+    spd_solve,
+    workspace_seeds,
+)
 from pipeline.learning.models import IkNet, NetConfig, ik_features_numpy, safe_scale
 from pipeline.learning.onnx_export import Float64Inside, export_onnx, run_onnx
 from pipeline.simulate.motion import perturbed_robot
@@ -203,3 +211,63 @@ def test_unreachable_and_singular_poses_give_finite_joints_within_the_limits(rob
     with torch.no_grad():
         out = model(torch.as_tensor(odd)).numpy()
     assert np.isfinite(out).all() and ((out >= robot.lower) & (out <= robot.upper)).all()
+
+
+def test_no_solution_is_true_exactly_where_fk_of_the_returned_joints_misses_the_tolerance(robot, tmp_path):
+    """ik.onnx's second output against the analytic FK (numpy, float64) of the float32 joints it returns: a refinement
+    too short to reach every pose (3 steps, 2 seeds) so that both answers occur, plus an unreachable pose and a NaN."""
+    _, pose = _workspace(robot, 400, 21)
+    net = _untrained_net(robot, pose)
+    with torch.no_grad():  # half of the poses near the net's guess (those converge in a few steps)
+        guess = net(torch.as_tensor(pose[:200], dtype=torch.float32)).numpy().astype(np.float64)
+    near = np.clip(guess + np.random.default_rng(3).normal(0.0, 0.05, guess.shape), robot.lower, robot.upper)
+    pose[:200] = forward_pose(robot, near)
+    pose = np.vstack([pose, [5.0, 0.0, 0.0, 0.0, 0.0, 0.0], [np.nan, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    tol_m, tol_deg = 1e-3, 1.0
+    model = FlaggedIk(RefinedIk(net, DlsRefiner(robot, 3), workspace_seeds(robot, 2)), ToleranceCheck(robot, tol_m, 1.0))
+    path = export_onnx(model.eval(), tmp_path / "ik.onnx", "pose", "joints", ("no_solution",))
+    session = onnx.load(path).graph
+    assert [o.name for o in session.output] == ["joints", "no_solution"]
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    joints, flag = sess.run(None, {"pose": pose.astype(np.float32)})
+    assert joints.dtype == np.float32 and flag.dtype == bool and flag.shape == (len(pose),)
+    np.testing.assert_array_equal(joints, run_onnx(path, pose).astype(np.float32))  # the first output as before
+    pose32 = pose.astype(np.float32).astype(np.float64)  # what the graph saw
+    reached = forward_pose(robot, joints[:-1].astype(np.float64))
+    error_mm = position_error_mm(reached, pose32[:-1])
+    error_deg = geodesic_error_deg(reached[:, 3:], pose32[:-1, 3:])
+    miss = (error_mm > tol_m * 1000) | (error_deg > tol_deg)
+    assert 50 < miss.sum() < 350, miss.sum()  # both answers occur
+    near_boundary = (np.abs(error_mm - tol_m * 1000) < 1e-6) | (np.abs(error_deg - tol_deg) < 1e-6)
+    assert not near_boundary.any()
+    np.testing.assert_array_equal(flag[:-1], miss)
+    assert flag[400] and flag[401]  # unreachable, NaN
+    with torch.no_grad():  # torch agrees with the graph
+        _, torch_flag = Float64Inside(model)(torch.as_tensor(pose, dtype=torch.float32))
+    np.testing.assert_array_equal(torch_flag.numpy(), flag)
+
+
+def test_retry_seeds_run_only_for_the_poses_still_beyond_the_tolerance(robot, tmp_path):
+    """The retry round reaches poses the first round leaves beyond ik_tolerance (fewer misses, none made worse),
+    and the graph agrees with torch when its sub-batch is empty."""
+    _, pose = _workspace(robot, 300, 5)
+    net = _untrained_net(robot, pose)
+    first = RefinedIk(net, DlsRefiner(robot, 4), workspace_seeds(robot, 2)).double().eval()
+    retry = RefinedIk(
+        net, DlsRefiner(robot, 4), workspace_seeds(robot, 2), retry_seeds=workspace_seeds(robot, 16, 1, corners=False)
+    ).double().eval()
+    with torch.no_grad():
+        e_first = position_error_mm(forward_pose(robot, first(torch.as_tensor(pose)).numpy()), pose)
+        e_retry = position_error_mm(forward_pose(robot, retry(torch.as_tensor(pose)).numpy()), pose)
+    net.float()
+    # measured: 139 -> 49 of 300 beyond 1 mm
+    assert (e_retry > 1.0).sum() < 0.6 * (e_first > 1.0).sum()
+    reached = e_first <= 1e-3  # within sqrt(retry_cost) = 1 mm weighted: the retry leaves these alone
+    np.testing.assert_array_equal(e_retry[reached], e_first[reached])
+    path = export_onnx(retry.float().eval(), tmp_path / "ik.onnx", "pose", "joints")
+    for rows in (reached, ~reached):
+        with torch.no_grad():
+            expected = Float64Inside(retry)(torch.as_tensor(pose[rows], dtype=torch.float32)).numpy()
+        assert np.abs(run_onnx(path, pose[rows]) - expected).max() < 1e-5

@@ -43,7 +43,7 @@ def test_sections_are_typed_and_frozen():
     assert p.sync.max_joint_gap_s == 0.1 and p.gate.allow_rmse == 0.025
     assert p.split.fractions.as_dict() == {"train": 0.8, "val": 0.1, "test": 0.1}
     assert p.camera.world_to_camera_link.xyz == (0.0, 0.018, 0.435)
-    assert p.train.hidden == (256, 256, 256, 256)
+    assert p.train.hidden == (64, 64)
     with pytest.raises(AttributeError):
         p.sync.max_joint_gap_s = 1.0  # type: ignore[misc]
 

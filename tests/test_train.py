@@ -77,15 +77,17 @@ def trained(tmp_path_factory, splits_dir):
     return out, summary
 
 
-# What TINY reaches on the 1500/300 synthetic splits (val, through onnxruntime), measured 2026-12-16 on the
-# 2-core CPU (torch 2.13.0, one thread; training is deterministic there): FK median 36.6 mm (a trivial
-# predictor: 204 mm), FK median orientation 27.0 deg; IK FK(IK(pose)) median 1.2e-5 mm, p95 3.1e-5 mm (float32
-# joints out), max 0.33 mm with ik.onnx's refinement from the net's guess and 16 seeds (the net refined alone,
-# 2 steps: median 13.9 mm; trivial: 256 mm).
-# The bounds are about twice those, so that a 2x regression fails (bench/bench_models.py measures the full
-# configuration's levels).
-TINY_FK_MEDIAN_MM = 75.0
-TINY_FK_ORIENTATION_MEDIAN_DEG = 55.0
+# What TINY reaches on the 1500/300 synthetic splits (val, through onnxruntime), measured 2026-12-25 on the
+# 2-core CPU (torch 2.13.0, one thread; training is deterministic there). FK is a residual on the analytic FK
+# (train.fk_residual): median 1.75e-5 mm, max 4.7e-5 mm, orientation median 6.8e-6 deg (float32 output; a trivial
+# predictor: 204 mm; the 64x64 network without the analytic base: 36.6 mm, 27.0 deg); IK FK(IK(pose)) median
+# 1.2e-5 mm, p95 3.1e-5 mm (float32 joints out), max 0.33 mm with ik.onnx's refinement from the net's guess and 16
+# seeds (the net refined alone, 2 steps: median 13.9 mm; trivial: 256 mm).
+# The bounds are about twice those, so that a 2x regression fails (bench/bench_train.py measures the default
+# configuration's levels on 10k held-out joints).
+TINY_FK_MEDIAN_MM = 4e-5
+TINY_FK_MAX_MM = 1e-4
+TINY_FK_ORIENTATION_MEDIAN_DEG = 1.5e-5
 TINY_IK_MEDIAN_MM = 3e-5
 TINY_IK_P95_MM = 1e-4
 TINY_IK_MAX_MM = 0.7
@@ -98,8 +100,14 @@ def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
     pose = forward_pose(robot, joints)
     train_pose = read_parquet(splits_dir / "train.parquet")[["end_effector_x", "end_effector_y", "end_effector_z"]]
     trivial_fk_mm = np.median(np.linalg.norm(pose[:, :3] - train_pose.to_numpy().mean(axis=0), axis=1)) * 1000
-    fk_mm = np.median(np.linalg.norm(run_onnx(models / "fk.onnx", joints)[:, :3] - pose[:, :3], axis=1)) * 1000
+    fk_err_mm = np.linalg.norm(run_onnx(models / "fk.onnx", joints)[:, :3] - pose[:, :3], axis=1) * 1000
+    fk_mm = np.median(fk_err_mm)
     assert fk_mm <= TINY_FK_MEDIAN_MM < 0.4 * trivial_fk_mm, (fk_mm, trivial_fk_mm)
+    assert fk_err_mm.max() <= TINY_FK_MAX_MM
+    # FK labels of the base robot leave the residual nothing to learn: early stopping keeps the untrained
+    # (analytic) net and stops after `patience` epochs without a better val loss
+    assert summary["fk"]["training"]["best_epoch"] == 0
+    assert summary["fk"]["training"]["epochs_run"] == TrainConfig().patience
     # the card's figures are these (torch vs onnxruntime: rounding only)
     assert summary["fk"]["metrics_val"]["position_error_mm"]["median"] == pytest.approx(fk_mm, abs=0.01)
     assert summary["fk"]["metrics_val"]["orientation_error_deg"]["median"] <= TINY_FK_ORIENTATION_MEDIAN_DEG

@@ -63,17 +63,18 @@ def _script(fn: Callable) -> Callable:
         return torch.jit.script(fn)
 
 
-def workspace_seeds(robot: Robot, k: int, seed: int = 0) -> np.ndarray:
+def workspace_seeds(robot: Robot, k: int, seed: int = 0, corners: bool = True) -> np.ndarray:
     """``k`` fixed joint configurations [k, 6] spread over the joint box (each joint's range inset by
     ``SEED_INSET`` at both ends): first up to 8 corners of (joint 2, joint 3) at 15 % / 85 % of their ranges
     with joint 5 at 30 % / 70 % (the arm folded back over itself, where a seed from the middle stops at a
-    limit), then a seeded Latin hypercube (each joint's range covered in ``k - 8`` strata)."""
+    limit), then a seeded Latin hypercube (each joint's range covered in ``k - 8`` strata); without ``corners``
+    the Latin hypercube alone (``k`` strata: the retry seeds, see RefinedIk)."""
     if k < 0:
         raise ValueError("k must be >= 0")
     lower, upper = np.asarray(robot.lower, dtype=np.float64), np.asarray(robot.upper, dtype=np.float64)
     span = upper - lower
     corners = np.array([[0.5, a, b, 0.5, c, 0.5] for a in (0.15, 0.85) for b in (0.15, 0.85) for c in (0.3, 0.7)])[
-        : min(k, 8)
+        : min(k, 8) if corners else 0
     ]
     n_lhs = k - len(corners)
     rng = np.random.default_rng([seed, 11])
@@ -311,32 +312,51 @@ class RefinedIk(nn.Module):
         refiner: DlsRefiner,
         seeds: np.ndarray | None = None,
         align_joint1: bool = True,
+        retry_seeds: np.ndarray | None = None,
+        retry_cost_m2: float = 1e-6,
     ) -> None:
         super().__init__()
         self.net = net
         self.refiner = refiner
+        self.align_joint1 = bool(align_joint1)
+        seeds = self._check_seeds(seeds)
+        retry = self._check_seeds(retry_seeds)
+        self.register_buffer("seeds", torch.as_tensor(seeds, dtype=torch.float64))
+        self.register_buffer("retry_seeds", torch.as_tensor(retry, dtype=torch.float64))
+        self.n_candidates = 1 + len(seeds)
+        self.n_retry = len(retry)
+        self.retry_cost_m2 = float(retry_cost_m2)
+        self.register_buffer("seed_azimuth", self._azimuth(self.seeds))
+        self.register_buffer("retry_azimuth", self._azimuth(self.retry_seeds))
+
+    @staticmethod
+    def _check_seeds(seeds: np.ndarray | None) -> np.ndarray:
         seeds = np.zeros((0, N_JOINTS)) if seeds is None else np.asarray(seeds, dtype=np.float64)
         if seeds.ndim != 2 or seeds.shape[1] != N_JOINTS:
             raise ValueError(f"seeds must have shape [K, {N_JOINTS}], got {seeds.shape}")
-        self.register_buffer("seeds", torch.as_tensor(seeds, dtype=torch.float64))
-        self.n_candidates = 1 + len(seeds)
-        self.align_joint1 = bool(align_joint1)
-        with torch.no_grad():  # each seed's flange azimuth with joint 1 at 0
-            _, _, p_end, r_end = refiner.frames(self.seeds * torch.tensor([0.0, 1, 1, 1, 1, 1], dtype=torch.float64))
-            self.register_buffer("seed_azimuth", refiner.flange_azimuth(p_end, r_end))
+        return seeds
+
+    def _azimuth(self, seeds: torch.Tensor) -> torch.Tensor:
+        """Each seed's flange azimuth with joint 1 at 0."""
+        with torch.no_grad():
+            _, _, p_end, r_end = self.refiner.frames(seeds * torch.tensor([0.0, 1, 1, 1, 1, 1], dtype=torch.float64))
+            return self.refiner.flange_azimuth(p_end, r_end)
 
     @property
     def config(self):  # the network's NetConfig (cards read it)
         return self.net.config
 
-    def _best_of_seeds(self, pose: torch.Tensor, q0: torch.Tensor, cost0: torch.Tensor) -> torch.Tensor:
-        """Per pose [M] the best of the refined guess (q0, cost0) and the refined seeds (see the class doc)."""
-        k = self.n_candidates - 1
+    def _best_of_seeds(
+        self, pose: torch.Tensor, q0: torch.Tensor, cost0: torch.Tensor, fixed: torch.Tensor, fixed_azimuth: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per pose [M] the best of the refined guess (q0, cost0) and the refined ``fixed`` seeds [K, 6] (see the
+        class doc): joints [M, 6] and their weighted squared errors [M, 1]."""
+        k = fixed.shape[0]
         zeros = 0.0 * q0[:, None, 0:1]  # [M, 1, 1]: broadcasts the fixed seeds over the (dynamic) batch
-        seeds = self.seeds.to(q0.dtype)[None, :, :] + zeros
+        seeds = fixed.to(q0.dtype)[None, :, :] + zeros
         if self.align_joint1:  # joint 1 of each seed turned so that its flange lies at the target's azimuth
             azimuth = self.refiner.flange_azimuth(pose[:, 0:3], rotation_from_rpy(pose[:, 3:6]))
-            q1 = azimuth[:, None] - self.seed_azimuth.to(q0.dtype)[None, :]
+            q1 = azimuth[:, None] - fixed_azimuth.to(q0.dtype)[None, :]
             q1 = q1 - 2.0 * torch.pi * torch.round(q1 / (2.0 * torch.pi))  # [-pi, pi], then a turn into the limits
             lower, upper = self.refiner.lower.to(q1.dtype)[0], self.refiner.upper.to(q1.dtype)[0]
             q1 = torch.where(q1 > upper, q1 - 2.0 * torch.pi, q1)
@@ -351,14 +371,84 @@ class RefinedIk(nn.Module):
         near = (cost <= cost.min(dim=1, keepdim=True)[0] + TIE_M2).to(q.dtype)
         best = torch.argmax(near, dim=1, keepdim=True)  # [M, 1]: argmax gives the first maximum
         onehot = (torch.arange(k + 1, device=pose.device)[None, :] == best).to(q.dtype)
-        return (q * onehot[:, :, None]).sum(dim=1)
+        return (q * onehot[:, :, None]).sum(dim=1), (cost * onehot).sum(dim=1, keepdim=True)
 
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
         """The guess is refined first; only the poses it leaves more than sqrt(TIE_M2) off (weighted) are
-        refined from the seeds too, as one compacted sub-batch (NonZero, Gather, ScatterND in the graph)."""
+        refined from the seeds too, as one compacted sub-batch (NonZero, Gather, ScatterND in the graph); then
+        only the poses still more than sqrt(retry_cost_m2) off from the retry seeds, the same way."""
         q0, cost0 = self.refiner.solve(pose, self.net(pose))
-        if self.n_candidates == 1:
+        if self.n_candidates == 1 and self.n_retry == 0:
             return q0
-        rows = torch.nonzero(cost0[:, 0] > TIE_M2).reshape(-1)  # [M] poses the guess did not reach
-        q_rows = self._best_of_seeds(pose.index_select(0, rows), q0.index_select(0, rows), cost0.index_select(0, rows))
-        return q0.index_put((rows,), q_rows)
+        q, cost = q0, cost0
+        if self.n_candidates > 1:
+            rows = torch.nonzero(cost0[:, 0] > TIE_M2).reshape(-1)  # [M] poses the guess did not reach
+            q_rows, cost_rows = self._best_of_seeds(
+                pose.index_select(0, rows),
+                q0.index_select(0, rows),
+                cost0.index_select(0, rows),
+                self.seeds,
+                self.seed_azimuth,
+            )
+            q = q0.index_put((rows,), q_rows)
+            if self.n_retry == 0:
+                return q
+            cost = cost0.index_put((rows,), cost_rows)
+        # the retry seeds, only for the poses no candidate so far reaches within retry_cost_m2 (a few per mille)
+        rows = torch.nonzero(cost[:, 0] > self.retry_cost_m2).reshape(-1)
+        q_rows, _ = self._best_of_seeds(
+            pose.index_select(0, rows),
+            q.index_select(0, rows),
+            cost.index_select(0, rows),
+            self.retry_seeds,
+            self.retry_azimuth,
+        )
+        return q.index_put((rows,), q_rows)
+
+
+class ToleranceCheck(nn.Module):
+    """(pose [N, 6], joints [N, 6]) -> bool [N]: true where the analytic FK of ``robot`` at the joints misses the
+    pose by more than ``position_m`` (Euclidean) or ``orientation_deg`` (geodesic angle), or is not finite."""
+
+    def __init__(self, robot: Robot, position_m: float, orientation_deg: float) -> None:
+        super().__init__()
+        if not position_m > 0 or not orientation_deg > 0:
+            raise ValueError("tolerances must be > 0")
+        self.fk = DlsRefiner(robot, 0)
+        self.position_m2 = float(position_m) ** 2
+        self.min_cos = float(np.cos(np.radians(orientation_deg)))
+
+    def forward(self, pose: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        _, _, position, rotation = self.fk.frames(q)
+        distance2 = ((position - pose[:, 0:3]) ** 2).sum(dim=1)
+        # cos of the geodesic angle between the rotations: (trace(R^T R*) - 1) / 2
+        cos = ((rotation * rotation_from_rpy(pose[:, 3:6])).sum(dim=(1, 2)) - 1.0) / 2.0
+        within = (distance2 <= self.position_m2) & (cos >= self.min_cos)  # False for NaN
+        return torch.logical_not(within)
+
+
+class FlaggedIk(nn.Module):
+    """pose [N, 6] -> (joints [N, 6], no_solution bool [N]): what ik.onnx holds.
+
+    ``ik`` gives the joints; ``no_solution`` is ``ToleranceCheck`` at those joints rounded to float32 (the
+    joints a caller reads from the graph's float32 output), so a caller that recomputes the analytic FK of what
+    it received finds exactly the flagged poses beyond the tolerance (up to float64 rounding at the boundary).
+    """
+
+    def __init__(self, ik: nn.Module, check: ToleranceCheck) -> None:
+        super().__init__()
+        self.ik = ik
+        self.check = check
+
+    @property
+    def config(self):  # the network's NetConfig (cards read it)
+        return self.ik.config
+
+    @property
+    def net(self) -> IkNet:
+        return self.ik.net if isinstance(self.ik, RefinedIk) else self.ik
+
+    def forward(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q = self.ik(pose)
+        q_out = q.to(torch.float32).to(q.dtype)
+        return q, self.check(pose, q_out)

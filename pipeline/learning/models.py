@@ -157,7 +157,13 @@ class TorchKinematics(nn.Module):
 
 
 class FkNet(nn.Module):
-    """joints [N, 6] (rad, raw) -> pose [N, 6] (x, y, z m; roll, pitch, yaw rad), world frame."""
+    """joints [N, 6] (rad, raw) -> pose [N, 6] (x, y, z m; roll, pitch, yaw rad), world frame.
+
+    With ``base`` (a robot; default architecture only) the network is a residual on that robot's analytic FK:
+    the head is the analytic pose (standardised position, first two rotation columns) plus the MLP's output,
+    whose last layer starts at zero, so an untrained net is exactly the analytic FK and training learns only
+    what the labels add to it (camera-measured positions; nothing for FK labels of the same robot).
+    """
 
     def __init__(
         self,
@@ -166,6 +172,7 @@ class FkNet(nn.Module):
         feature_scale: FloatArray,
         target_mean: FloatArray,
         target_scale: FloatArray,
+        base: Robot | None = None,
     ) -> None:
         super().__init__()
         self.config = config
@@ -181,6 +188,18 @@ class FkNet(nn.Module):
         self.register_buffer("target_mean", _buffer(target_mean))
         self.register_buffer("target_scale", _buffer(target_scale))
         self.net = mlp(n_features, config.hidden, n_head, config.activation)
+        if base is not None and config.architecture == "seed":
+            raise ValueError("the seed architecture has no analytic base")
+        self.base = TorchKinematics(base) if base is not None else None
+        if self.base is not None:  # residual: the untrained net is the analytic FK
+            last = self.net[-1]
+            assert isinstance(last, nn.Linear)
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+
+    @property
+    def residual(self) -> bool:
+        return self.base is not None
 
     @staticmethod
     def features(q: torch.Tensor, architecture: str) -> torch.Tensor:
@@ -188,10 +207,18 @@ class FkNet(nn.Module):
             return q
         return torch.cat([torch.sin(q), torch.cos(q)], dim=1)
 
+    def base_head(self, q: torch.Tensor) -> torch.Tensor:
+        """The analytic FK as a head: standardised position and the first two rotation columns."""
+        assert self.base is not None
+        t = self.base(q)
+        position = (t[:, 0:3, 3] - self.target_mean) / self.target_scale
+        return torch.cat([position, t[:, 0:3, 0], t[:, 0:3, 1]], dim=1)
+
     def head(self, q: torch.Tensor) -> torch.Tensor:
         """The network's normalised output (what the training loss compares)."""
         x = (self.features(q, self.config.architecture) - self.feature_mean) / self.feature_scale
-        return self.net(x)
+        out = self.net(x)
+        return out if self.base is None else out + self.base_head(q)
 
     def pose_from_head(self, head: torch.Tensor) -> torch.Tensor:
         if self.config.architecture == "seed":

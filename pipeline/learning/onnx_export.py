@@ -38,6 +38,9 @@ MODEL_IO = {
     "fk": {"input": "joints", "output": "pose"},
     "ik": {"input": "pose", "output": "joints"},
 }
+# ik.onnx's second output (added after CONTRACT's [N, 6] joints, which stay the first): bool [N], true where the
+# returned joints' analytic FK misses the requested pose by more than the tolerance (pipeline.learning.ik_refine)
+IK_FLAG_OUTPUT = "no_solution"
 
 
 class Float64Inside(nn.Module):
@@ -52,16 +55,28 @@ class Float64Inside(nn.Module):
         super().__init__()
         self.inner = copy.deepcopy(module).to("cpu").double().eval()
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.inner(x.to(torch.float64)).to(torch.float32)
+    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
+        out = self.inner(x.to(torch.float64))
+        if isinstance(out, tuple):  # (values, flags...): the values in float32, the flags as they are
+            return (out[0].to(torch.float32), *out[1:])
+        return out.to(torch.float32)
 
 
-def export_onnx(module: nn.Module, path: str | Path, input_name: str, output_name: str) -> Path:
-    """Export ``module`` ([N, 6] -> [N, 6]) to ONNX, float32 at the ends, dynamic batch axis, atomically.
+def first_output(out: torch.Tensor | tuple[torch.Tensor, ...]) -> torch.Tensor:
+    """The [N, 6] values of a module's output (a flagged IK returns (joints, no_solution))."""
+    return out[0] if isinstance(out, tuple) else out
+
+
+def export_onnx(
+    module: nn.Module, path: str | Path, input_name: str, output_name: str, extra_outputs: tuple[str, ...] = ()
+) -> Path:
+    """Export ``module`` ([N, 6] -> [N, 6], plus ``extra_outputs`` [N] where the module returns a tuple) to ONNX,
+    float32 at the ends, dynamic batch axis, atomically.
 
     The graph computes in float64 inside (Float64Inside). Uses the TorchScript-based exporter
     (``dynamo=False``): it runs offline and writes the same bytes for the same weights.
     """
+    outputs = [output_name, *extra_outputs]
     wrapped = Float64Inside(module)
     example = torch.zeros(2, 6, dtype=torch.float32)
     buffer = io.BytesIO()
@@ -72,8 +87,8 @@ def export_onnx(module: nn.Module, path: str | Path, input_name: str, output_nam
             (example,),
             buffer,
             input_names=[input_name],
-            output_names=[output_name],
-            dynamic_axes={input_name: {0: "N"}, output_name: {0: "N"}},
+            output_names=outputs,
+            dynamic_axes={input_name: {0: "N"}, **{name: {0: "N"} for name in outputs}},
             opset_version=ONNX_OPSET,
             do_constant_folding=True,
             dynamo=False,
@@ -130,7 +145,7 @@ def onnx_torch_max_difference(
     torch_module = Float64Inside(module) if reference == "exported" else module.to("cpu").eval()
     x = torch.as_tensor(np.asarray(values, dtype=np.float32))
     with torch.no_grad():
-        expected = torch_module(x).numpy().astype(np.float64)
+        expected = first_output(torch_module(x)).numpy().astype(np.float64)
     return _max_difference(run_onnx(path, values), expected, kind)
 
 
@@ -152,7 +167,7 @@ def array_sha256(*arrays: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def io_description(kind: str, joint_names: tuple[str, ...]) -> dict[str, Any]:
+def io_description(kind: str, joint_names: tuple[str, ...], flagged: bool = False) -> dict[str, Any]:
     pose = {
         "fields": list(POSE_FIELDS),
         "units": list(POSE_UNITS),
@@ -164,7 +179,20 @@ def io_description(kind: str, joint_names: tuple[str, ...]) -> dict[str, Any]:
     described = {"joints": joints, "pose": pose}
     return {
         "inputs": [{"name": names["input"], "dtype": "float32", "shape": ["N", 6], **described[names["input"]]}],
-        "outputs": [{"name": names["output"], "dtype": "float32", "shape": ["N", 6], **described[names["output"]]}],
+        "outputs": [{"name": names["output"], "dtype": "float32", "shape": ["N", 6], **described[names["output"]]}]
+        + (
+            [
+                {
+                    "name": IK_FLAG_OUTPUT,
+                    "dtype": "bool",
+                    "shape": ["N"],
+                    "meaning": "true: the joints returned for this pose miss it by more than ik_tolerance "
+                    "(no solution found within tolerance); false: they reach it within the tolerance",
+                }
+            ]
+            if flagged and kind == "ik"
+            else []
+        ),
     }
 
 

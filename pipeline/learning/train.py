@@ -54,10 +54,12 @@ from pipeline.learning.models import (
     safe_scale,
 )
 from pipeline.learning.onnx_export import (
+    IK_FLAG_OUTPUT,
     MODEL_IO,
     array_sha256,
     export_onnx,
     file_sha256,
+    first_output,
     io_description,
     onnx_torch_max_difference,
     write_model_card,
@@ -273,10 +275,12 @@ def fit(
         )
     generator = torch.Generator().manual_seed(int(seed))
     patience = recipe.get("patience")
-    best_state = copy.deepcopy(net.state_dict())
-    best_loss, best_epoch = float("inf"), 0
-    history: list[dict[str, float]] = []
     start = time.perf_counter()
+    net.eval()
+    with torch.no_grad():  # the untrained net is the one to beat (a residual net starts at the analytic FK)
+        best_loss, best_epoch = float(val_loss()), 0
+    best_state = copy.deepcopy(net.state_dict())
+    history: list[dict[str, float]] = [{"epoch": 0, "train_loss": float("nan"), "val_loss": best_loss}]
     epoch = 0
     for epoch in range(1, epochs + 1):
         net.train()
@@ -311,7 +315,9 @@ def fit(
 # --- FK -------------------------------------------------------------------------------------------------
 
 
-def build_fk(config: TrainParams, rows: LabelledRows) -> FkNet:
+def build_fk(config: TrainParams, rows: LabelledRows, robot: Robot | None = None) -> FkNet:
+    """The FK network, normalised on ``rows``; a residual on ``robot``'s analytic FK where ``train.fk_residual``
+    is on, a robot is given and the architecture is the default one."""
     shape = net_config(config, "fk")
     arch = shape.architecture
     features = fk_features_numpy(rows.joints, arch)
@@ -327,6 +333,7 @@ def build_fk(config: TrainParams, rows: LabelledRows) -> FkNet:
         safe_scale(features.std(axis=0), config.feature_floor),
         target_mean,
         target_scale,
+        base=robot if (robot is not None and config.fk_residual and arch != "seed") else None,
     )
 
 
@@ -340,9 +347,9 @@ def _fk_normalised_targets(net: FkNet, pose: np.ndarray) -> np.ndarray:
 
 
 def train_fk(
-    config: TrainParams, train: LabelledRows, val: LabelledRows, device: torch.device
+    config: TrainParams, train: LabelledRows, val: LabelledRows, device: torch.device, robot: Robot | None = None
 ) -> tuple[FkNet, FitResult]:
-    net = build_fk(config, train).to(device)
+    net = build_fk(config, train, robot).to(device)
     x_train, y_train = _tensor(train.joints, device), _tensor(_fk_normalised_targets(net, train.pose), device)
     x_val, y_val = _tensor(val.joints, device), _tensor(_fk_normalised_targets(net, val.pose), device)
 
@@ -469,7 +476,7 @@ def _summary(values: np.ndarray) -> dict[str, float]:
 
 def _predict(net: torch.nn.Module, values: np.ndarray) -> np.ndarray:
     with torch.no_grad():
-        return net(_tensor(values, torch.device("cpu"))).numpy().astype(np.float64)
+        return first_output(net(_tensor(values, torch.device("cpu")))).numpy().astype(np.float64)
 
 
 def fk_figures(net: FkNet, rows: LabelledRows) -> dict[str, Any]:
@@ -537,14 +544,25 @@ def label_robot(config: TrainParams, params: Params, splits_dir: Path, nominal: 
 def ik_export_module(config: TrainParams, ik_net: IkNet, robot: Robot) -> torch.nn.Module:
     """What ik.onnx holds: ``ik_refine_steps`` damped least-squares steps on the analytic FK of ``robot``
     from the IK network's guess and from ``ik_refine_seeds`` fixed joint-box starts, the best per pose
-    (pipeline.learning.ik_refine); the net alone when refinement is off or the labels are camera positions (no
-    analytic FK describes those)."""
-    if int(config.ik_refine_steps) == 0 or config.label_source == "camera":
+    (pipeline.learning.ik_refine), with the ``no_solution`` flag (FlaggedIk: the analytic FK of ``robot`` at the
+    returned joints beyond ``ik_tolerance_m`` / ``ik_tolerance_deg``); the net alone, unflagged, when the labels
+    are camera positions (no analytic FK describes those); the net alone, flagged, when refinement is off."""
+    if config.label_source == "camera":
         return ik_net
-    from pipeline.learning.ik_refine import DlsRefiner, RefinedIk, workspace_seeds
+    from pipeline.learning.ik_refine import DlsRefiner, FlaggedIk, RefinedIk, ToleranceCheck, workspace_seeds
 
+    check = ToleranceCheck(robot, float(config.ik_tolerance_m), float(config.ik_tolerance_deg))
+    if int(config.ik_refine_steps) == 0:
+        return FlaggedIk(ik_net, check).eval()
     refiner = DlsRefiner(robot, int(config.ik_refine_steps), float(config.ik_refine_damping))
-    return RefinedIk(ik_net, refiner, workspace_seeds(robot, int(config.ik_refine_seeds))).eval()
+    refined = RefinedIk(
+        ik_net,
+        refiner,
+        workspace_seeds(robot, int(config.ik_refine_seeds)),
+        retry_seeds=workspace_seeds(robot, int(config.ik_refine_retry_seeds), seed=1, corners=False),
+        retry_cost_m2=float(config.ik_tolerance_m) ** 2,
+    )
+    return FlaggedIk(refined, check).eval()
 
 
 def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str | None = None) -> dict:
@@ -575,14 +593,17 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
         val_rows, early_stopping_on = train_rows, "train (the val split is empty)"
     torch_device = pick_device(device)
     with deterministic_torch(config.seed, config.threads, torch_device):
-        fk_net, fk_fit = train_fk(config, train_rows, val_rows, torch_device)
+        fk_net, fk_fit = train_fk(config, train_rows, val_rows, torch_device, robot)
         ik_net, ik_fit = train_ik(config, train_rows, val_rows, robot, fk_net, torch_device)
     ik_net = ik_export_module(config, ik_net, robot)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"fk": out_dir / "fk.onnx", "ik": out_dir / "ik.onnx"}
     export_onnx(fk_net, paths["fk"], MODEL_IO["fk"]["input"], MODEL_IO["fk"]["output"])
-    export_onnx(ik_net, paths["ik"], MODEL_IO["ik"]["input"], MODEL_IO["ik"]["output"])
+    flagged = not isinstance(ik_net, IkNet)
+    export_onnx(
+        ik_net, paths["ik"], MODEL_IO["ik"]["input"], MODEL_IO["ik"]["output"], (IK_FLAG_OUTPUT,) if flagged else ()
+    )
     check = {"fk": (fk_net, val_rows.joints[:1000]), "ik": (ik_net, val_rows.pose[:1000])}
     with torch_threads(config.threads):
         onnx_diff = {
@@ -617,7 +638,7 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
             "model": kind,
             "file": paths[kind].name,
             "onnx_sha256": file_sha256(paths[kind]),
-            **io_description(kind, robot.joint_names),
+            **io_description(kind, robot.joint_names, flagged=kind == "ik" and flagged),
             "robot": robot.name,
             "architecture": asdict(net.config),
             "parameters": n_parameters(net),
@@ -650,12 +671,24 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
                 {
                     "steps": int(config.ik_refine_steps),
                     "seeds": int(config.ik_refine_seeds),
+                    "retry_seeds": int(config.ik_refine_retry_seeds),
                     "damping": float(config.ik_refine_damping),
                     "method": "damped least squares on the analytic FK from the net's guess and the fixed seeds "
                     "(joint 1 turned to the target's azimuth), clamped to the joint limits, the candidate with "
-                    "the smallest pose error, inside ik.onnx",
+                    "the smallest pose error (then the retry seeds for the poses still beyond ik_tolerance_m), "
+                    "inside ik.onnx",
                 }
-                if not isinstance(net, IkNet)
+                if flagged and int(config.ik_refine_steps) > 0
+                else None
+            )
+            card["ik_tolerance"] = (
+                {
+                    "position_m": float(config.ik_tolerance_m),
+                    "orientation_deg": float(config.ik_tolerance_deg),
+                    "output": IK_FLAG_OUTPUT,
+                    "robot": robot.source or robot.name,
+                }
+                if flagged
                 else None
             )
         card = _finite_or_none(card)
