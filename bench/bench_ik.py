@@ -92,7 +92,7 @@ def score(path: Path, robot, pose: np.ndarray) -> dict:
 def variants(config: TrainParams) -> dict[str, TrainParams]:
     return {
         "net": dataclasses.replace(config, ik_refine_steps=0),
-        "net+8 steps": dataclasses.replace(config, ik_refine_steps=8, ik_refine_seeds=0),
+        "net+8 steps": dataclasses.replace(config, ik_refine_steps=8, ik_refine_seeds=0, ik_refine_retry_seeds=0),
         "net+seeds": config,
     }
 
@@ -127,7 +127,8 @@ def run(args: argparse.Namespace) -> dict:
             for name, cfg in variants(config).items():
                 module = ik_export_module(cfg, net, robot)
                 start = time.perf_counter()
-                path = export_onnx(module, Path(tmp) / "ik.onnx", "pose", "joints")
+                extra = () if module is net else ("no_solution",)  # ik.onnx's flag output (FlaggedIk)
+                path = export_onnx(module, Path(tmp) / "ik.onnx", "pose", "joints", extra)
                 export_s = time.perf_counter() - start
                 results[name] = {
                     "steps": int(cfg.ik_refine_steps),

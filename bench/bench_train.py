@@ -157,8 +157,10 @@ def main() -> int:
     work.mkdir(parents=True, exist_ok=True)
     recordings = str(ROOT / "recordings")
     current_params = params_file(work, "current", None)
-    timed([*ARMPIPE, "run", recordings, "--params", str(current_params), "--out", str(work / "run"), "--skip-train"],
-          work / "splits.log")
+    timed(
+        [*ARMPIPE, "run", recordings, "--params", str(current_params), "--out", str(work / "run"), "--skip-train"],
+        work / "splits.log",
+    )
     splits = work / "run" / "splits"
     configs: dict[str, Path | None] = {"current": current_params}
     if args.baseline:
@@ -167,8 +169,10 @@ def main() -> int:
     for name, params in configs.items():
         print(f"training {name} ...", flush=True)
         models = work / name
-        train = timed([*ARMPIPE, "train", "--splits", str(splits), "--params", str(params), "--out", str(models)],
-                      work / f"{name}.log")
+        train = timed(
+            [*ARMPIPE, "train", "--splits", str(splits), "--params", str(params), "--out", str(models)],
+            work / f"{name}.log",
+        )
         runs[name] = {"train": train, **score(models, robot, args.n, args.seed)}
         print(f"  {name}: {json.dumps(runs[name])}", flush=True)
     if args.baseline_models and "baseline" not in runs:
@@ -184,8 +188,10 @@ def main() -> int:
     cur, base = runs["current"], runs.get("baseline")
     keys = [k for k in cur if isinstance(cur[k], float | int) and not isinstance(cur[k], bool)]
     print(f"\n{'figure':32} {'current':>12} {'baseline':>12} {'cur/base':>9}")
-    rows = [("train_cpu_s", cur["train"]["cpu_s"], base["train"]["cpu_s"] if base and base["train"] else None),
-            ("train_wall_s", cur["train"]["wall_s"], base["train"]["wall_s"] if base and base["train"] else None)]
+    rows = [
+        ("train_cpu_s", cur["train"]["cpu_s"], base["train"]["cpu_s"] if base and base["train"] else None),
+        ("train_wall_s", cur["train"]["wall_s"], base["train"]["wall_s"] if base and base["train"] else None),
+    ]
     rows += [(k, cur[k], base.get(k) if base else None) for k in keys]
     ratios = {}
     for k, c, b in rows:

@@ -224,7 +224,8 @@ def test_no_solution_is_true_exactly_where_fk_of_the_returned_joints_misses_the_
     pose[:200] = forward_pose(robot, near)
     pose = np.vstack([pose, [5.0, 0.0, 0.0, 0.0, 0.0, 0.0], [np.nan, 0.0, 0.0, 0.0, 0.0, 0.0]])
     tol_m, tol_deg = 1e-3, 1.0
-    model = FlaggedIk(RefinedIk(net, DlsRefiner(robot, 3), workspace_seeds(robot, 2)), ToleranceCheck(robot, tol_m, 1.0))
+    check = ToleranceCheck(robot, tol_m, tol_deg)
+    model = FlaggedIk(RefinedIk(net, DlsRefiner(robot, 3), workspace_seeds(robot, 2)), check)
     path = export_onnx(model.eval(), tmp_path / "ik.onnx", "pose", "joints", ("no_solution",))
     session = onnx.load(path).graph
     assert [o.name for o in session.output] == ["joints", "no_solution"]
@@ -255,9 +256,16 @@ def test_retry_seeds_run_only_for_the_poses_still_beyond_the_tolerance(robot, tm
     _, pose = _workspace(robot, 300, 5)
     net = _untrained_net(robot, pose)
     first = RefinedIk(net, DlsRefiner(robot, 4), workspace_seeds(robot, 2)).double().eval()
-    retry = RefinedIk(
-        net, DlsRefiner(robot, 4), workspace_seeds(robot, 2), retry_seeds=workspace_seeds(robot, 16, 1, corners=False)
-    ).double().eval()
+    retry = (
+        RefinedIk(
+            net,
+            DlsRefiner(robot, 4),
+            workspace_seeds(robot, 2),
+            retry_seeds=workspace_seeds(robot, 16, 1, corners=False),
+        )
+        .double()
+        .eval()
+    )
     with torch.no_grad():
         e_first = position_error_mm(forward_pose(robot, first(torch.as_tensor(pose)).numpy()), pose)
         e_retry = position_error_mm(forward_pose(robot, retry(torch.as_tensor(pose)).numpy()), pose)

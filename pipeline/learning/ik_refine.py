@@ -347,7 +347,12 @@ class RefinedIk(nn.Module):
         return self.net.config
 
     def _best_of_seeds(
-        self, pose: torch.Tensor, q0: torch.Tensor, cost0: torch.Tensor, fixed: torch.Tensor, fixed_azimuth: torch.Tensor
+        self,
+        pose: torch.Tensor,
+        q0: torch.Tensor,
+        cost0: torch.Tensor,
+        fixed: torch.Tensor,
+        fixed_azimuth: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per pose [M] the best of the refined guess (q0, cost0) and the refined ``fixed`` seeds [K, 6] (see the
         class doc): joints [M, 6] and their weighted squared errors [M, 1]."""
