@@ -16,7 +16,7 @@ from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import load_robot
 from pipeline.io.tables import read_parquet
 from pipeline.learning.models import FkNet, NetConfig, n_parameters, safe_scale
-from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, run_onnx
+from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, onnx_session, run_onnx
 from pipeline.learning.synth import synth_dataset, write_synth_splits
 from pipeline.learning.train import LabelledRows, build_fk, train_models
 from pipeline.params import TrainParams, params_from_dict
@@ -146,6 +146,11 @@ def test_train_writes_onnx_cards_scaler_and_seed_csvs(trained):
     assert card["onnx_vs_torch_max_abs_diff"] <= 1e-5
     ik_card = json.loads((models / "ik.card.json").read_text())
     assert ik_card["inputs"][0]["name"] == "pose" and ik_card["outputs"][0]["name"] == "joints"
+    # the added flag output, after CONTRACT's joints, and the tolerance it checks
+    assert [o["name"] for o in ik_card["outputs"]] == ["joints", "no_solution"]
+    assert ik_card["ik_tolerance"]["position_m"] == 0.001 and ik_card["ik_tolerance"]["orientation_deg"] == 1.0
+    assert ik_card["ik_refinement"]["retry_seeds"] == 48
+    assert [o.name for o in onnx_session(models / "ik.onnx").get_outputs()] == ["joints", "no_solution"]
     scaler = json.loads((models / "scaler_params.json").read_text())
     assert set(scaler) == {"mean", "scale", "var", "n_samples_seen"} and scaler["n_samples_seen"] == 1500
     for split, n in (("train", 1500), ("val", 300), ("test", 300)):
