@@ -42,14 +42,16 @@ TINY = {
 }
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 SPLIT_ROWS = {"train": 800, "val": 200, "test": 200}
-# What TINY's models reach on these splits (through onnxruntime), measured 2026-12-16 on the 2-core CPU with
-# one torch thread: FK median position error 68.7 / 75.8 / 75.0 mm (train / val / test), IK FK(IK(pose))
-# median 22.4 / 21.9 / 20.8 mm (2 refinement steps in ik.onnx; the network alone: 44.4 / 49.4 / 46.5 mm).
+# What TINY's models reach on these splits (through onnxruntime), measured 2026-12-25 on the 2-core CPU with
+# one torch thread: FK median position error 1.65e-5 / 1.64e-5 / 1.80e-5 mm (train / val / test: FK is a residual
+# on the analytic FK, float32 output; the 32x2 network alone was 68.7 / 75.8 / 75.0 mm), IK FK(IK(pose)) median
+# 5.7 / 4.6 / 5.4 mm (2 refinement steps from the guess, the 16 seeds and the 48 retry seeds in ik.onnx; the
+# network alone: 44.4 / 49.4 / 46.5 mm), no_solution on 95 / 94 / 96 % of the rows (2 steps rarely reach 1 mm).
 # The bounds are about twice the worst of those: a 2x regression fails.
-# (Orientation: these tiny models are near chance, ~120 deg median, so no level is asserted; the values
-# are checked against an independent recomputation instead.)
-EVAL_FK_MEDIAN_MM = 150.0
-EVAL_IK_MEDIAN_MM = 45.0
+# (Orientation: the tiny IK is far off, so no IK orientation level is asserted; the values are checked against an
+# independent recomputation instead.)
+EVAL_FK_MEDIAN_MM = 4e-5
+EVAL_IK_MEDIAN_MM = 12.0
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +107,9 @@ class _FixedSession:
 
     def get_inputs(self):
         return [type("Input", (), {"name": "x"})()]
+
+    def get_outputs(self):
+        return [type("Output", (), {"name": "y"})()]
 
     def run(self, _names, _feeds):
         return [self.outputs]
@@ -166,6 +171,9 @@ def test_evaluate_writes_metrics_plots_and_figures(trained, params, robot):
         # the levels these models reach, with a 2x margin
         assert fk["position_error_mm"]["median"] <= EVAL_FK_MEDIAN_MM
         assert ik["fk_of_ik_position_error_mm"]["median"] <= EVAL_IK_MEDIAN_MM
+        # ik.onnx's own verdict, recomputed: FK(IK) beyond train.ik_tolerance_m (1 mm) or ik_tolerance_deg (1 deg)
+        miss = (ik_mm > 1.0) | (_angle_deg(reached[:, 3:], pose[:, 3:]) > 1.0)
+        assert miss.mean() > 0 and ik["no_solution_share"] == pytest.approx(miss.mean(), abs=1.5 / n)
         # plot tables: rows of this split with their true and predicted values; histograms count every row
         plots = trained / "out" / "plots"
         table = pd.read_csv(plots / f"pred_vs_true_{split}.csv")

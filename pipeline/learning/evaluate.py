@@ -30,7 +30,7 @@ from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.io.atomic import atomic_path, write_json_atomic, write_text_atomic
 from pipeline.io.tables import SPLITS
-from pipeline.learning.onnx_export import onnx_session, run_onnx
+from pipeline.learning.onnx_export import IK_FLAG_OUTPUT, onnx_session, run_onnx, run_onnx_outputs
 from pipeline.learning.train import LabelledRows, labelled_rows, read_split
 from pipeline.params import Params
 
@@ -129,7 +129,9 @@ class _Predictions:
     ):
         self.rows = rows
         self.fk_pose = run_onnx(fk_session, rows.joints)
-        self.ik_joints = run_onnx(ik_session, rows.pose)
+        ik_out = run_onnx_outputs(ik_session, rows.pose)
+        self.ik_joints = next(iter(ik_out.values())).astype(np.float64)
+        self.no_solution = ik_out.get(IK_FLAG_OUTPUT)  # None: an ik.onnx without the flag (camera labels)
         self.reached = forward_pose(robot, self.ik_joints) if len(rows) else np.zeros((0, 6))
         self.fk_position_mm = position_error_mm(self.fk_pose, rows.pose)
         self.fk_orientation_deg = geodesic_error_deg(self.fk_pose[:, 3:6], rows.pose[:, 3:6])
@@ -166,6 +168,8 @@ class _Predictions:
             "joint_error_deg": summary(self.joint_error_deg.ravel()),
             "seed_mae": seed_mae(self.ik_joints, rows.joints),
         }
+        if self.no_solution is not None:  # ik.onnx's own verdict: FK(IK) beyond train.ik_tolerance_m / _deg
+            ik["no_solution_share"] = float(np.mean(self.no_solution)) if len(rows) else None
         if self.through_model is not None:
             ik["fk_model_of_ik_position_error_mm"] = summary(self.through_model)
         return {"fk": fk, "ik": ik}

@@ -109,14 +109,20 @@ def onnx_session(path: str | Path):
     return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
 
 
-def run_onnx(path_or_session: Any, values: np.ndarray) -> np.ndarray:
-    """Run a [N, 6] -> [N, 6] model on float64 or float32 input; returns float64."""
+def run_onnx_outputs(path_or_session: Any, values: np.ndarray) -> dict[str, np.ndarray]:
+    """Every output of a [N, 6] -> [N, 6] (+ flags) model on float64 or float32 input, by name, as the graph
+    gives them (float32 values; ik.onnx's ``no_solution`` bool)."""
     session = onnx_session(path_or_session) if isinstance(path_or_session, str | Path) else path_or_session
     name = session.get_inputs()[0].name
     x = np.ascontiguousarray(np.asarray(values, dtype=np.float32))
     if x.ndim != 2 or x.shape[1] != 6:
         raise DataError(f"model input must have shape [N, 6], got {x.shape}")
-    return session.run(None, {name: x})[0].astype(np.float64)
+    return dict(zip([o.name for o in session.get_outputs()], session.run(None, {name: x}), strict=True))
+
+
+def run_onnx(path_or_session: Any, values: np.ndarray) -> np.ndarray:
+    """Run a [N, 6] -> [N, 6] model on float64 or float32 input; its first output, as float64."""
+    return next(iter(run_onnx_outputs(path_or_session, values).values())).astype(np.float64)
 
 
 def _max_difference(got: np.ndarray, expected: np.ndarray, kind: str) -> float:
