@@ -122,9 +122,10 @@ def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
     assert summary["ik"]["metrics_val"]["fk_of_ik_position_error_mm"]["median"] == pytest.approx(ik_mm, abs=0.01)
 
 
-def test_two_runs_give_identical_models_and_figures(splits_dir, tmp_path):
-    first = train_models(splits_dir, quick_params(), tmp_path / "a", device="cpu")
-    again = train_models(splits_dir, quick_params(), tmp_path / "b", device="cpu")
+@pytest.mark.parametrize("refine_steps", [0, 2])  # the net alone (flagged); the refinement, seeds and retry seeds
+def test_two_runs_give_identical_models_and_figures(splits_dir, tmp_path, refine_steps):
+    first = train_models(splits_dir, quick_params(ik_refine_steps=refine_steps), tmp_path / "a", device="cpu")
+    again = train_models(splits_dir, quick_params(ik_refine_steps=refine_steps), tmp_path / "b", device="cpu")
     rng = np.random.default_rng(0)
     x = rng.uniform(-1.5, 1.5, (200, 6))
     for name in ("fk.onnx", "ik.onnx"):
