@@ -107,7 +107,7 @@ def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
     # FK labels of the base robot leave the residual nothing to learn: early stopping keeps the untrained
     # (analytic) net and stops after `patience` epochs without a better val loss
     assert summary["fk"]["training"]["best_epoch"] == 0
-    assert summary["fk"]["training"]["epochs_run"] == TrainConfig().patience
+    assert summary["fk"]["training"]["epochs_run"] == TrainParams().patience
     # the card's figures are these (torch vs onnxruntime: rounding only)
     assert summary["fk"]["metrics_val"]["position_error_mm"]["median"] == pytest.approx(fk_mm, abs=0.01)
     assert summary["fk"]["metrics_val"]["orientation_error_deg"]["median"] <= TINY_FK_ORIENTATION_MEDIAN_DEG
