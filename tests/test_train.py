@@ -16,7 +16,7 @@ from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import load_robot
 from pipeline.io.tables import read_parquet
 from pipeline.learning.models import FkNet, NetConfig, n_parameters, safe_scale
-from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, run_onnx
+from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, onnx_session, run_onnx
 from pipeline.learning.synth import synth_dataset, write_synth_splits
 from pipeline.learning.train import LabelledRows, build_fk, train_models
 from pipeline.params import TrainParams, params_from_dict
@@ -77,15 +77,17 @@ def trained(tmp_path_factory, splits_dir):
     return out, summary
 
 
-# What TINY reaches on the 1500/300 synthetic splits (val, through onnxruntime), measured 2026-12-16 on the
-# 2-core CPU (torch 2.13.0, one thread; training is deterministic there): FK median 36.6 mm (a trivial
-# predictor: 204 mm), FK median orientation 27.0 deg; IK FK(IK(pose)) median 1.2e-5 mm, p95 3.1e-5 mm (float32
-# joints out), max 0.33 mm with ik.onnx's refinement from the net's guess and 16 seeds (the net refined alone,
-# 2 steps: median 13.9 mm; trivial: 256 mm).
-# The bounds are about twice those, so that a 2x regression fails (bench/bench_models.py measures the full
-# configuration's levels).
-TINY_FK_MEDIAN_MM = 75.0
-TINY_FK_ORIENTATION_MEDIAN_DEG = 55.0
+# What TINY reaches on the 1500/300 synthetic splits (val, through onnxruntime), measured 2026-12-25 on the
+# 2-core CPU (torch 2.13.0, one thread; training is deterministic there). FK is a residual on the analytic FK
+# (train.fk_residual): median 1.75e-5 mm, max 4.7e-5 mm, orientation median 6.8e-6 deg (float32 output; a trivial
+# predictor: 204 mm; the 64x64 network without the analytic base: 36.6 mm, 27.0 deg); IK FK(IK(pose)) median
+# 1.2e-5 mm, p95 3.1e-5 mm (float32 joints out), max 0.33 mm with ik.onnx's refinement from the net's guess and 16
+# seeds (the net refined alone, 2 steps: median 13.9 mm; trivial: 256 mm).
+# The bounds are about twice those, so that a 2x regression fails (bench/bench_train.py measures the default
+# configuration's levels on 10k held-out joints).
+TINY_FK_MEDIAN_MM = 4e-5
+TINY_FK_MAX_MM = 1e-4
+TINY_FK_ORIENTATION_MEDIAN_DEG = 1.5e-5
 TINY_IK_MEDIAN_MM = 3e-5
 TINY_IK_P95_MM = 1e-4
 TINY_IK_MAX_MM = 0.7
@@ -98,8 +100,14 @@ def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
     pose = forward_pose(robot, joints)
     train_pose = read_parquet(splits_dir / "train.parquet")[["end_effector_x", "end_effector_y", "end_effector_z"]]
     trivial_fk_mm = np.median(np.linalg.norm(pose[:, :3] - train_pose.to_numpy().mean(axis=0), axis=1)) * 1000
-    fk_mm = np.median(np.linalg.norm(run_onnx(models / "fk.onnx", joints)[:, :3] - pose[:, :3], axis=1)) * 1000
+    fk_err_mm = np.linalg.norm(run_onnx(models / "fk.onnx", joints)[:, :3] - pose[:, :3], axis=1) * 1000
+    fk_mm = np.median(fk_err_mm)
     assert fk_mm <= TINY_FK_MEDIAN_MM < 0.4 * trivial_fk_mm, (fk_mm, trivial_fk_mm)
+    assert fk_err_mm.max() <= TINY_FK_MAX_MM
+    # FK labels of the base robot leave the residual nothing to learn: early stopping keeps the untrained
+    # (analytic) net and stops after `patience` epochs without a better val loss
+    assert summary["fk"]["training"]["best_epoch"] == 0
+    assert summary["fk"]["training"]["epochs_run"] == TrainParams().patience
     # the card's figures are these (torch vs onnxruntime: rounding only)
     assert summary["fk"]["metrics_val"]["position_error_mm"]["median"] == pytest.approx(fk_mm, abs=0.01)
     assert summary["fk"]["metrics_val"]["orientation_error_deg"]["median"] <= TINY_FK_ORIENTATION_MEDIAN_DEG
@@ -114,9 +122,10 @@ def test_tiny_training_reaches_its_measured_levels(trained, splits_dir, robot):
     assert summary["ik"]["metrics_val"]["fk_of_ik_position_error_mm"]["median"] == pytest.approx(ik_mm, abs=0.01)
 
 
-def test_two_runs_give_identical_models_and_figures(splits_dir, tmp_path):
-    first = train_models(splits_dir, quick_params(), tmp_path / "a", device="cpu")
-    again = train_models(splits_dir, quick_params(), tmp_path / "b", device="cpu")
+@pytest.mark.parametrize("refine_steps", [0, 2])  # the net alone (flagged); the refinement, seeds and retry seeds
+def test_two_runs_give_identical_models_and_figures(splits_dir, tmp_path, refine_steps):
+    first = train_models(splits_dir, quick_params(ik_refine_steps=refine_steps), tmp_path / "a", device="cpu")
+    again = train_models(splits_dir, quick_params(ik_refine_steps=refine_steps), tmp_path / "b", device="cpu")
     rng = np.random.default_rng(0)
     x = rng.uniform(-1.5, 1.5, (200, 6))
     for name in ("fk.onnx", "ik.onnx"):
@@ -138,6 +147,11 @@ def test_train_writes_onnx_cards_scaler_and_seed_csvs(trained):
     assert card["onnx_vs_torch_max_abs_diff"] <= 1e-5
     ik_card = json.loads((models / "ik.card.json").read_text())
     assert ik_card["inputs"][0]["name"] == "pose" and ik_card["outputs"][0]["name"] == "joints"
+    # the added flag output, after CONTRACT's joints, and the tolerance it checks
+    assert [o["name"] for o in ik_card["outputs"]] == ["joints", "no_solution"]
+    assert ik_card["ik_tolerance"]["position_m"] == 0.001 and ik_card["ik_tolerance"]["orientation_deg"] == 1.0
+    assert ik_card["ik_refinement"]["retry_seeds"] == 48
+    assert [o.name for o in onnx_session(models / "ik.onnx").get_outputs()] == ["joints", "no_solution"]
     scaler = json.loads((models / "scaler_params.json").read_text())
     assert set(scaler) == {"mean", "scale", "var", "n_samples_seen"} and scaler["n_samples_seen"] == 1500
     for split, n in (("train", 1500), ("val", 300), ("test", 300)):
