@@ -3,6 +3,7 @@ within seconds: one line, no traceback, no orphan."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -44,23 +45,66 @@ def test_a_signal_stops_the_run_and_its_workers(tmp_path, sig, code):
         env={**os.environ, "ARMPIPE_WORKERS": "2"},  # two small recordings would otherwise run in this process
     )
     parent = psutil.Process(proc.pid)
-    deadline = time.monotonic() + 120
     workers: list[psutil.Process] = []
-    while time.monotonic() < deadline and proc.poll() is None:  # wait until the worker pool is running
+    while proc.poll() is None:  # an event, not a delay: the pool's two workers exist
         workers = [c for c in parent.children(recursive=True) if "spawn" in " ".join(c.cmdline())]
         if len(workers) >= 2:
             break
-        time.sleep(0.1)
+        time.sleep(0.05)  # polling interval only; nothing depends on how long anything takes
     assert len(workers) >= 2 and proc.poll() is None, "the run ended before its workers started"
-    time.sleep(0.5)
+    # Stopped workers cannot finish a recording, so the run is certainly still going when the signal
+    # arrives, however loaded the machine: the signal may come while the workers import, or while they read.
+    for worker in workers:
+        worker.suspend()
     if sig == signal.SIGINT:
         os.killpg(proc.pid, sig)  # what Ctrl-C in a terminal does: the run and its workers all get it
     else:
         proc.send_signal(sig)
-    _, stderr = proc.communicate(timeout=30)
+    for worker in workers:  # resumed, so the parent's SIGTERM to each of them takes effect at once
+        with contextlib.suppress(psutil.NoSuchProcess):
+            worker.resume()
+    _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == code, stderr
     lines = [line for line in stderr.strip().splitlines() if line.strip()]
     assert len(lines) == 1 and "Traceback" not in stderr, stderr
     _, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, f"workers still running: {alive}"
     assert not list(out.rglob("*.tmp")) if out.exists() else True
+
+
+def test_a_ctrl_c_while_the_workers_start_is_deferred_not_dropped():
+    """SIGINT arriving in the window where workers are spawned (SIGINT held back) is raised once they are."""
+    from pipeline.run import workers
+
+    with pytest.raises(KeyboardInterrupt), workers._workers_ignore_sigint():
+        os.kill(os.getpid(), signal.SIGINT)  # held back: nothing is raised here
+        assert signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+        workers._spawned()  # the workers are started: the Ctrl-C is raised now
+        pytest.fail("the deferred Ctrl-C was dropped")
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_no_ctrl_c_while_the_workers_start_raises_nothing():
+    from pipeline.run import workers
+
+    with workers._workers_ignore_sigint():
+        workers._spawned()
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_worker_spawned_in_the_window_cannot_take_a_ctrl_c_while_it_imports():
+    """The worker inherits SIGINT blocked (a Ctrl-C to the process group waits, then is ignored by
+    _worker_init), so it never prints a KeyboardInterrupt traceback of its own."""
+    from pipeline.run import workers
+
+    with workers._workers_ignore_sigint():
+        child = subprocess.run(
+            [sys.executable, "-c", "import signal; print(signal.SIGINT in signal.pthread_sigmask(0, set()))"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        workers._spawned()
+    assert child.stdout.strip() == "True"

@@ -38,17 +38,22 @@ def _worker_init() -> None:
 
     from pipeline.logs import configure_from_env
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # discards a Ctrl-C held back while this worker started
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by the parent while it spawned
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     configure_from_env()
 
 
 @contextmanager
 def _workers_ignore_sigint() -> Iterator[None]:
-    """Start worker processes with SIGINT ignored, so a Ctrl-C to the terminal's process group reaches only
-    this process (a spawned Python keeps an ignored SIGINT ignored, even while it is still importing).
+    """Start worker processes that cannot be hit by a Ctrl-C to the terminal's process group while they
+    import, without losing a Ctrl-C meant for this process: the Ctrl-C is deferred, not dropped.
 
-    The workers start on the first submit; SIGINT is ignored here until then, and restored right after.
+    Until the workers are started (:func:`_spawned`), SIGINT is blocked in this thread (a spawned process
+    inherits the blocked mask across exec, so it stays blocked in a worker until :func:`_worker_init` ignores
+    it) and a SIGINT that another thread of this process takes is only recorded. Once they are started, the
+    previous handler is back and the held-back or recorded Ctrl-C raises KeyboardInterrupt then, so the run
+    stops its workers and exits 130 as for any other Ctrl-C.
     """
     import signal
     import threading
@@ -56,14 +61,23 @@ def _workers_ignore_sigint() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    arrived: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: arrived.append(signum))
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     restored = False
 
     def restore() -> None:
         nonlocal restored
-        if not restored:
-            signal.signal(signal.SIGINT, previous)
-            restored = True
+        if restored:
+            return
+        restored = True
+        # a SIGINT that was pending while blocked is delivered to the recording handler here, so it is
+        # recorded, never raised in the middle of the restore
+        if signal.SIGINT not in blocked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, previous)
+        if arrived:
+            deliver_deferred(previous)
 
     _SPAWN_HOOK.append(restore)
     try:
@@ -71,6 +85,18 @@ def _workers_ignore_sigint() -> Iterator[None]:
     finally:
         _SPAWN_HOOK.remove(restore)
         restore()
+
+
+def deliver_deferred(handler) -> None:
+    """What a SIGINT would have done under ``handler`` (the one in place before the workers' start)."""
+    import signal
+
+    if handler is signal.SIG_IGN:
+        return
+    if callable(handler):
+        handler(signal.SIGINT, None)
+        return
+    raise KeyboardInterrupt
 
 
 _SPAWN_HOOK: list[Callable[[], None]] = []
