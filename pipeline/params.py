@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from pipeline.errors import ConfigError
-from pipeline.yamlfile import read_yaml
+from pipeline.yamlfile import read_yaml, short
 
 S = TypeVar("S", bound="Section")
 
@@ -128,7 +128,7 @@ class _Reader:
         known = {f.name: f for f in _fields(cls)}
         for key in data:
             if key not in known:
-                what = f"section {key!r}" if not prefix else f"key {prefix}.{key}"
+                what = f"section {_describe(key)}" if not prefix else f"key {prefix}.{short(key)}"
                 self.problems.append(f"unknown {what} (known: {', '.join(sorted(known))})")
         hints = _hints(cls)
         values = {}
@@ -295,9 +295,9 @@ class CameraParams(Section, prefix="camera"):
 
 @dataclass(frozen=True)
 class SyncParams(Section, prefix="sync"):
-    max_joint_gap_s: float = spec(0.1, above=0.0)
-    depth_tolerance_s: float = spec(0.005, lo=0.0)
-    pairing_window_s: float = spec(1.0, above=0.0)
+    max_joint_gap_s: float = spec(0.1, above=0.0, hi=3600.0)  # seconds: past an hour, a setting is a typo
+    depth_tolerance_s: float = spec(0.005, lo=0.0, hi=3600.0)
+    pairing_window_s: float = spec(1.0, above=0.0, hi=3600.0)  # to int64 ns: 1e308 would overflow
     method: str = spec("local_quadratic", choices=("linear", "local_quadratic"))
     # header stamp = sense time + offset: joints are taken at stamp - offset ("calibrated": from calibration)
     camera_time_offset_s: float | str = spec(0.0, lo=-1.0, hi=1.0, choices=("calibrated",))

@@ -26,6 +26,7 @@ from pipeline.readers._base import METADATA, Channel, Damage, Recording, Source,
 from pipeline.readers._mcap import McapSource
 from pipeline.readers._sqlite3 import Sqlite3Source
 from pipeline.readers._typestores import normalized_msgtype
+from pipeline.yamlfile import load_yaml_file, yaml_reason
 
 STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
     "sqlite3": ("rosbag2-sqlite3", Sqlite3Source),
@@ -91,11 +92,13 @@ class Rosbag2Recording(Recording):
 def _metadata(path: Path) -> dict[str, Any]:
     metadata_path = path / METADATA
     try:
-        data = yaml.safe_load(metadata_path.read_text(encoding="utf-8"))
+        data = load_yaml_file(metadata_path)  # bounded: an alias bomb or a huge file is refused, not expanded
     except OSError as err:
         raise RecordingError(f"cannot read {METADATA} ({err.strerror or err})", path=path) from None
+    except UnicodeDecodeError:
+        raise RecordingError(f"{METADATA} is not UTF-8 text", path=path) from None
     except yaml.YAMLError as err:
-        raise RecordingError(f"{METADATA} is not valid YAML ({str(err).splitlines()[0]})", path=path) from None
+        raise RecordingError(f"{METADATA} is not valid YAML ({yaml_reason(err)})", path=path) from None
     info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise RecordingError(f"{METADATA} has no rosbag2_bagfile_information: not a rosbag2 recording", path=path)
