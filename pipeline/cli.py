@@ -166,7 +166,7 @@ def run(
     p = _params(params)
     if not out.strip():  # Path("") would be the current folder
         raise PipelineError("--out is empty: name a directory for the outputs")
-    check_out_dir(Path(out))  # before the recordings are even listed
+    check_out_dir(Path(out), recordings)  # before the recordings are even listed; never inside an input folder
     paths = _recordings(recordings)
     show = progress and not logs.is_quiet()
     tls = None
@@ -235,7 +235,10 @@ def calibrate(
     locate_dir: Annotated[Path | None, typer.Option("--locate", help="DVC: the locate stage's output")] = None,
 ) -> None:
     """Camera extrinsics, camera time offsets and the arm's DH from the recordings (OUT/calibration/)."""
+    from pipeline.io.outdir import check_out_dir
+
     p = _params(params)
+    check_out_dir(out, [d for d in (ingest_dir, sync_dir, locate_dir) if d is not None] + list(recordings or []))
     if ingest_dir is not None:
         from pipeline.commands.calibrate import dvc_calibrate
 

@@ -450,3 +450,15 @@ def test_a_missing_export_library_is_one_error_naming_the_install_command(monkey
     monkeypatch.setitem(sys.modules, "lerobot.datasets.lerobot_dataset", None)
     with pytest.raises(ExportError, match=r"LeRobot is not installed .*bash scripts/install_lerobot.sh"):
         import_lerobot_dataset()
+
+
+def test_an_export_never_writes_over_a_recording_or_file_it_reads(run_dir, tmp_path):
+    recording = run_dir.parent / "X.mcap"
+    before = recording.read_bytes()
+    (tmp_path / "link.mcap").symlink_to(recording)
+    for out in (recording, tmp_path / "link.mcap", run_dir / "samples.parquet"):
+        res = _armpipe("export", "foxglove", run_dir, out, cwd=tmp_path)
+        assert res.returncode == 2, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+        assert "is the input" in res.stderr and "never written" in res.stderr
+    assert recording.read_bytes() == before

@@ -37,9 +37,9 @@ def test_out_that_is_a_file_is_refused(tmp_path):
 def test_out_inside_an_input_is_refused(tmp_path):
     bag = tmp_path / "session_rosbag2"
     bag.mkdir()
-    with pytest.raises(ConfigError, match="inside the input recording"):
+    with pytest.raises(ConfigError, match="the input"):
         check_out_dir(bag / "out", [bag])
-    with pytest.raises(ConfigError, match="inside the input recording"):
+    with pytest.raises(ConfigError, match="the input"):
         check_out_dir(bag, [bag])
 
 

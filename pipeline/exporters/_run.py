@@ -97,6 +97,18 @@ class Run:
             out.append(RunRecording(name, self._find(name, entry.get("path"), search), rows, _camera(entry)))
         return out
 
+    def refuse_output(self, out: Path, recs: Sequence[RunRecording]) -> None:
+        """Before any work: ``out`` may be neither the run's own files nor (inside) a recording it reads,
+        whatever path or symlink leads there (ExportError, exit 2)."""
+        from pipeline.errors import ConfigError
+        from pipeline.io.outdir import refuse_writing_over
+
+        reads = [self.root / SAMPLES_FILE, self.root / SUMMARY_FILE, *(r.path for r in recs)]
+        try:
+            refuse_writing_over(out, reads, option="OUT")
+        except ConfigError as err:
+            raise ExportError(err.problem, path=out) from None
+
     def _find(self, name: str, recorded: str | None, search: Sequence[Path]) -> Path:
         if not recorded:
             raise ExportError(f"qa/summary.json has no path for recording {name}", path=self.root / SUMMARY_FILE)

@@ -108,6 +108,7 @@ def export_foxglove(
     run = load_run(run_dir)
     recs = run.recordings(recordings, search)
     _check_no_overlap(recs)
+    run.refuse_output(Path(out), recs)
     out = Path(out)
     frames = 0
     with atomic_path(out) as tmp:

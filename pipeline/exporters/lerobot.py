@@ -75,6 +75,17 @@ STAMP_NAMES = ("color_ns", "depth_ns")
 MAX_TIME_ERROR_FRAMES = 0.5  # a frame farther than this from its slot on the episode's clock starts a new episode
 DEFAULT_TASK = "jog the arm with its LED in the camera's view"
 INSTALL_HINT = "bash scripts/install_lerobot.sh (lerobot, its dataset dependencies, torchvision, torchcodec)"
+# what scripts/install_lerobot.sh does, for an installed wheel (which has no scripts/)
+WHEEL_INSTALL_HINT = (
+    "pip install 'av==15.1.0' 'datasets==4.8.5' 'huggingface-hub==0.35.3' 'accelerate==1.16.0' && "
+    "pip install --no-deps 'lerobot==0.4.4' 'torchvision==0.28.0' 'torchcodec==0.13.0'"
+)
+
+
+def install_hint() -> str:
+    """How to install LeRobot here: the checkout's script when armpipe runs from a checkout, else pip's commands."""
+    script = Path(__file__).resolve().parents[2] / "scripts" / "install_lerobot.sh"
+    return INSTALL_HINT if script.is_file() else WHEEL_INSTALL_HINT
 
 
 @dataclass(frozen=True)
@@ -119,7 +130,7 @@ def import_lerobot_dataset() -> Any:
     try:
         import torchvision
     except ImportError as err:
-        raise ExportError(f"LeRobot needs torchvision ({err}); install it: {INSTALL_HINT}") from err
+        raise ExportError(f"LeRobot needs torchvision ({err}); install it: {install_hint()}") from err
     except RuntimeError as err:
         if "torchvision::" not in str(err):
             raise ExportError(f"torchvision does not import: {err}") from err
@@ -130,7 +141,7 @@ def import_lerobot_dataset() -> Any:
     try:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
     except ImportError as err:
-        raise ExportError(f"LeRobot is not installed ({err}); install it: {INSTALL_HINT}") from err
+        raise ExportError(f"LeRobot is not installed ({err}); install it: {install_hint()}") from err
     return LeRobotDataset
 
 
@@ -229,6 +240,7 @@ def export_lerobot(
         raise ExportError("exists; LeRobot writes a new dataset directory: remove it or choose another", path=out)
     run = load_run(run_dir)
     recs = run.recordings(recordings, search)
+    run.refuse_output(Path(out), recs)
     if not any((rec.rows["status"] == "accepted").any() for rec in recs):
         raise ExportError("no accepted frames to export", path=Path(run_dir) / "samples.parquet")
     fps, (height, width) = _common_rate_and_size(run, recs)

@@ -8,26 +8,49 @@ from __future__ import annotations
 
 import os
 import socket
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 from pipeline.errors import ConfigError
+from pipeline.textsafe import safe_text
 
 LOCK_NAME = ".armpipe.lock"
 
 
+def _real(path: str | Path) -> Path:
+    """Where ``path`` leads: every symlink resolved (of the part that exists), ``..`` taken after them."""
+    return Path(os.path.realpath(path))
+
+
+def refuse_writing_over(out: str | Path, inputs: Iterable[str | Path], option: str = "--out") -> None:
+    """Refuse, before any work, an output that is (or lies inside) an input: whatever path or symlink leads
+    there, the same file by another name (a hard link) included. Inputs, recordings above all, are never
+    written to."""
+    real_out = _real(out)
+    for src in inputs:
+        real_src = _real(src)
+        same = real_out == real_src
+        if not same and real_out.exists() and real_src.exists():
+            try:
+                same = os.path.samefile(real_out, real_src)
+            except OSError:
+                same = False
+        if same:
+            raise ConfigError(f"{option} is the input {safe_text(src)}: inputs are never written to", path=out)
+        if real_src.is_dir() and real_src in real_out.parents:
+            raise ConfigError(f"{option} is inside the input {safe_text(src)}: inputs are never written to", path=out)
+
+
 def check_out_dir(out: Path, inputs: Sequence[Path] = ()) -> Path:
-    """Refuse, in one line, an ``--out`` that cannot hold a run's outputs; returns it resolved."""
+    """Refuse, in one line, an ``--out`` that cannot hold a run's outputs (not a directory, not writable, or
+    an input or inside one, symlinks resolved); returns it resolved."""
     if str(out).strip() == "":
         raise ConfigError("--out is empty: name a directory for the outputs")
     resolved = Path(os.path.abspath(out))
     if resolved.exists() and not resolved.is_dir():
         raise ConfigError("--out exists and is not a directory", path=out)
-    for src in inputs:
-        source = Path(os.path.abspath(src))
-        if resolved == source or source in resolved.parents:
-            raise ConfigError(f"--out is inside the input recording {src}: recordings are never written to", path=out)
+    refuse_writing_over(out, inputs)
     probe = resolved
     while not probe.exists():
         probe = probe.parent

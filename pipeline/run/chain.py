@@ -248,10 +248,12 @@ def calibrate_and_apply(
 def calibrate_recordings(paths: Sequence[Path], params: Params, out: Path) -> Path:
     """``armpipe calibrate REC...``: the per-recording pass, then the fit, written to out/calibration/."""
     from pipeline.calibration.fit import write_calibration
+    from pipeline.io.outdir import check_out_dir
     from pipeline.params import first_pass_params
     from pipeline.stages.calibrate import calibrate_stage
 
     check_unique_names(paths)
+    check_out_dir(out, paths)  # before the work: a --out that cannot be written is refused at once
     robot = params.load_robot()
     results = process_batch(paths, first_pass_params(params), robot)
     for failure in (r for r in results if isinstance(r, Failure)):

@@ -1,0 +1,181 @@
+"""Hostile inputs (issue 25): each class refused with the right exit code and one bounded line naming the
+file and the problem, quickly and without expanding what it asks for; outputs are never written over inputs."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
+
+# nine levels of nine aliases: 9**9 (387 million) strings from a 1 kB file
+BOMB = 'a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]\n' + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [" + ",".join(["*" + chr(97 + i)] * 9) + "]\n" for i in range(9)
+)
+
+
+def armpipe(argv: list[str], capsys) -> tuple[int, str]:
+    """``armpipe ARGV`` in this process: (exit code, stderr)."""
+    from pipeline.cli import _main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        _main([str(a) for a in argv])
+    code = exit_info.value.code
+    return (code if isinstance(code, int) else 0), capsys.readouterr().err
+
+
+def one_line(stderr: str) -> str:
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in stderr, stderr
+    assert len(lines[0]) < 400, lines[0][:400]
+    return lines[0]
+
+
+# --- untrusted YAML ----------------------------------------------------------------------------------------
+
+
+def test_an_alias_bomb_in_a_params_file_is_refused_at_once(tmp_path, capsys):
+    params = tmp_path / "params.yaml"
+    params.write_text(BOMB)
+    start = time.process_time()
+    code, err = armpipe(["run", SAMPLE, "--params", params, "--out", tmp_path / "out"], capsys)
+    assert time.process_time() - start < 20  # CPU seconds, a bound on the work (not a timing of the test)
+    line = one_line(err)
+    assert code == 2 and str(params) in line and "expand to more than" in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_alias_bomb_in_a_rosbag2_metadata_yaml_is_refused_at_once(tmp_path, capsys):
+    bag = tmp_path / "bomb_bag"
+    bag.mkdir()
+    nested = "".join("    " + line + "\n" for line in BOMB.splitlines())
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  x:\n" + nested)
+    code, err = armpipe(["inspect", bag], capsys)
+    line = one_line(err)
+    assert code != 0 and str(bag) in line and "metadata.yaml" in line and "expand to more than" in line
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ("a: &a [*a]\n", "refers to its own node"),
+        ("[" * 400 + "]" * 400 + "\n", "nested deeper than"),
+        ("x: *" + "n" * 100_000 + "\n", "undefined alias"),  # the alias's whole name is never quoted
+    ],
+    ids=["recursive-alias", "deep-nesting", "huge-token"],
+)
+def test_other_yaml_that_would_blow_up_is_one_bounded_line(tmp_path, capsys, text, problem):
+    params = tmp_path / "params.yaml"
+    params.write_text(text)
+    code, err = armpipe(["run", SAMPLE, "--params", params, "--out", tmp_path / "out"], capsys)
+    line = one_line(err)
+    assert code == 2 and str(params) in line and problem in line
+
+
+def test_a_huge_yaml_file_is_refused_unread(tmp_path):
+    from pipeline.errors import ConfigError
+    from pipeline.params import load_params
+    from pipeline.yamlfile import MAX_YAML_BYTES
+
+    params = tmp_path / "params.yaml"
+    with params.open("wb") as fh:
+        fh.truncate(MAX_YAML_BYTES + 10)
+    with pytest.raises(ConfigError, match="larger than"):
+        load_params(params)
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "lines"),
+    [
+        ("gate:\n  allow_rmse: 0.02\n  allow_rmse: 0.5\n", "allow_rmse", (2, 3)),
+        ("gate:\n  allow_rmse: 0.02\nsplit:\n  seed: 1\ngate:\n  x_range: 2.0\n", "gate", (1, 5)),
+    ],
+    ids=["key-in-a-section", "second-section"],
+)
+def test_a_duplicate_key_in_params_is_refused_naming_it_and_both_lines(tmp_path, capsys, text, key, lines):
+    params = tmp_path / "params.yaml"
+    params.write_text(f"robot: {ROOT / 'robots' / 'hex7bot_left.yaml'}\n" + text)
+    code, err = armpipe(["run", SAMPLE, "--params", params, "--out", tmp_path / "out"], capsys)
+    line = one_line(err)
+    first, second = (n + 1 for n in lines)  # the robot line comes first
+    assert code == 2 and str(params) in line
+    assert f"duplicate key '{key}' at lines {first} and {second}" in line
+
+
+def test_yaml_merge_keys_are_not_duplicates():
+    from pipeline.yamlfile import load_yaml_text
+
+    assert load_yaml_text("x: &x {y: 1}\nz:\n  <<: *x\n  y: 2\n") == {"x": {"y": 1}, "z": {"y": 2}}
+
+
+# --- values at the edges -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("key", ["pairing_window_s", "max_joint_gap_s", "depth_tolerance_s"])
+def test_a_sync_window_past_any_recording_is_refused_naming_the_key(tmp_path, capsys, key):
+    params = tmp_path / "params.yaml"
+    params.write_text(f"robot: {ROOT / 'robots' / 'hex7bot_left.yaml'}\nsync:\n  {key}: 1.0e+308\n")
+    code, err = armpipe(["run", SAMPLE, "--params", params, "--out", tmp_path / "out"], capsys)
+    line = one_line(err)
+    assert code == 2 and f"sync.{key} must be <=" in line
+
+
+# --- outputs never over inputs, checked before any work -------------------------------------------------------
+
+
+def test_run_out_through_a_symlink_into_a_recording_directory_is_refused(tmp_path, capsys):
+    bag = tmp_path / "session_bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (tmp_path / "link").symlink_to(bag)
+    code, err = armpipe(["run", bag, "--out", tmp_path / "link" / "out"], capsys)
+    line = one_line(err)
+    assert code == 2 and "inside the input" in line
+    assert sorted(p.name for p in bag.iterdir()) == ["metadata.yaml"]
+
+
+def test_run_out_inside_an_input_folder_is_refused(tmp_path, capsys):
+    folder = tmp_path / "recs"
+    folder.mkdir()
+    shutil.copy2(SAMPLE, folder / "a.mcap")
+    code, err = armpipe(["run", folder, "--out", folder / "out"], capsys)
+    assert code == 2 and "inside the input" in one_line(err)
+    assert not (folder / "out").exists()
+
+
+def test_calibrate_onto_an_existing_file_is_refused_before_any_work(tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("mine")
+    missing = tmp_path / "never_read.mcap"  # were a recording read first, this would be the error
+    code, err = armpipe(["calibrate", missing, "--out", target], capsys)
+    line = one_line(err)
+    assert code == 2 and "not a directory" in line and str(target) in line
+    assert target.read_text() == "mine"
+
+
+def test_no_output_may_be_an_input_by_any_name(tmp_path):
+    from pipeline.errors import ConfigError
+    from pipeline.io.outdir import refuse_writing_over
+
+    rec = tmp_path / "rec.mcap"
+    rec.write_bytes(b"x")
+    (tmp_path / "alias.mcap").symlink_to(rec)
+    (tmp_path / "hard.mcap").hardlink_to(rec)
+    for out in (rec, tmp_path / "alias.mcap", tmp_path / "hard.mcap", tmp_path / "sub" / ".." / "rec.mcap"):
+        with pytest.raises(ConfigError, match="is the input"):
+            refuse_writing_over(out, [rec])
+    refuse_writing_over(tmp_path / "other.mcap", [rec])
+
+
+def test_a_wheel_is_told_pip_commands_not_a_script_it_lacks(monkeypatch, tmp_path):
+    from pipeline.exporters import lerobot
+
+    assert "scripts/install_lerobot.sh" in lerobot.install_hint()  # this checkout has the script
+    monkeypatch.setattr(lerobot, "__file__", str(tmp_path / "site-packages" / "pipeline" / "exporters" / "x.py"))
+    hint = lerobot.install_hint()
+    assert "scripts/" not in hint and "pip install --no-deps 'lerobot==" in hint
