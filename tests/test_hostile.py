@@ -179,3 +179,74 @@ def test_a_wheel_is_told_pip_commands_not_a_script_it_lacks(monkeypatch, tmp_pat
     monkeypatch.setattr(lerobot, "__file__", str(tmp_path / "site-packages" / "pipeline" / "exporters" / "x.py"))
     hint = lerobot.install_hint()
     assert "scripts/" not in hint and "pip install --no-deps 'lerobot==" in hint
+
+
+# --- one run's outputs per --out, all of a piece ---------------------------------------------------------------
+
+
+def _previous_run(out: Path) -> dict[str, bytes]:
+    """A folder as a trained run of an older armpipe left it (no manifest), plus a file of the user's own."""
+    files = {
+        "samples.parquet": b"old samples",
+        "splits/train.parquet": b"old train",
+        "qa/summary.json": b'{"armpipe_version": "0.9"}',
+        "qa/report.html": b"old report",
+        "models/fk.onnx": b"old fk",
+        "models/ik.onnx": b"old ik",
+        "metrics.json": b"{}",
+        "headline.json": b"{}",
+        "figures/error_hist_test.png": b"png",
+        "notes.txt": b"the user's own",
+    }
+    for name, data in files.items():
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_bytes(data)
+    return files
+
+
+def _tree(out: Path) -> dict[str, bytes]:
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+
+def test_a_run_with_nothing_usable_leaves_the_previous_outputs_as_they_were(tmp_path, capsys):
+    out = tmp_path / "out"
+    before = _previous_run(out)
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("not a recording")
+    code, err = armpipe(["run", junk, "--params", ROOT / "params.yaml", "--out", out, "--no-progress"], capsys)
+    assert code == 4 and "junk.mcap" in one_line(err)
+    assert _tree(out) == before
+
+
+def test_a_skip_train_rerun_leaves_no_old_models_beside_new_samples(tmp_path, capsys):
+    out = tmp_path / "out"
+    _previous_run(out)
+    argv = ["run", SAMPLE, "--params", ROOT / "params.yaml", "--out", out, "--skip-train"]
+    from pipeline.cli import _main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        _main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    assert exit_info.value.code == 0, captured.err
+    # stderr is no terminal here: a plain line per stage, no bars; the console says the QA verdict
+    assert "armpipe: stage 1/3: ingest" in captured.err and "armpipe: stage 3/3: report" in captured.err
+    assert "\r" not in captured.err and "\x1b[" not in captured.err
+    assert "QA verdict: NEEDS ATTENTION" in captured.out and "  - low accepted share" in captured.out
+    left = set(_tree(out))
+    assert {
+        "models/fk.onnx",
+        "models/ik.onnx",
+        "metrics.json",
+        "headline.json",
+        "figures/error_hist_test.png",
+    }.isdisjoint(left)
+    assert not (out / "models").exists() and not (out / "figures").exists()
+    assert (out / "notes.txt").read_bytes() == b"the user's own"  # never armpipe's: never removed
+    assert {"samples.parquet", "splits/train.parquet", "qa/summary.json", "qa/report.html"} <= left
+    # the manifest now says what this run wrote: a second rerun into the folder keeps exactly its own outputs
+    (out / "models").mkdir()
+    (out / "models" / "mine.onnx").write_bytes(b"user")
+    code, err = armpipe(argv, capsys)
+    assert code == 0, err
+    assert set(_tree(out)) == left | {"models/mine.onnx"}

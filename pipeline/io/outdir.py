@@ -136,15 +136,89 @@ def remove_stale_staging(out: Path) -> int:
     return removed
 
 
+MANIFEST_NAME = ".armpipe-outputs.json"  # the files the last run published, relative to --out, sorted
+
+# What a run left before runs kept a manifest: its files by name, so a folder of an older run is cleaned as well
+# (only where qa/summary.json says an armpipe run wrote it). Nothing else under --out is ever removed.
+LEGACY_OUTPUTS = (
+    "samples.parquet",
+    "splits/*.parquet",
+    "qa/summary.json",
+    "qa/report.html",
+    "models/*.onnx",
+    "models/*.card.json",
+    "models/scaler_params.json",
+    "models/train.csv",
+    "models/val.csv",
+    "models/test.csv",
+    "metrics.json",
+    "headline.json",
+    "figures/*.png",
+    "plots/*.csv",
+    "calibration/robot.yaml",
+    "calibration/calibration.json",
+)
+
+
+def previous_outputs(out: Path) -> set[str]:
+    """The files (relative, posix) that the previous run published into ``out``: its manifest's, or for a run
+    from before manifests, its outputs by name; empty when ``out`` holds no armpipe run."""
+    import json
+
+    manifest = out / MANIFEST_NAME
+    if manifest.is_file():
+        try:
+            listed = json.loads(manifest.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            listed = None
+        if isinstance(listed, list):
+            return {p for p in listed if isinstance(p, str) and _inside(out, p)}
+    try:
+        summary = json.loads((out / "qa" / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    if not (isinstance(summary, dict) and "armpipe_version" in summary):
+        return set()
+    found = {str(p.relative_to(out).as_posix()) for pattern in LEGACY_OUTPUTS for p in out.glob(pattern)}
+    return {p for p in found if (out / p).is_file() and not (out / p).is_symlink()}
+
+
+def _inside(out: Path, relative: str) -> bool:
+    """A manifest entry names a file below ``out`` (never ``..``, never absolute, never a hidden entry)."""
+    parts = Path(relative).parts
+    return bool(parts) and not Path(relative).is_absolute() and not any(p in ("", ".", "..") for p in parts) and not (
+        parts[0].startswith(".")
+    )
+
+
 def publish(work: Path, out: Path) -> None:
     """Move every file of ``work`` to the same place under ``out`` (each an atomic rename), the QA report
-    last, then remove ``work``."""
+    last; record them in ``out``'s manifest; then remove the previous run's files that this run did not write
+    (a --skip-train rerun leaves no old models beside new samples), and ``work``.
+
+    ``out`` then holds one run's outputs, all of a piece. A run killed half way through publishing leaves
+    files of both; the next run into ``out`` removes the old ones (they are in the previous manifest)."""
+    import shutil
+
+    from pipeline.io.atomic import write_json_atomic
+
+    old = previous_outputs(out)
     files = sorted(p for p in work.rglob("*") if p.is_file())
     files.sort(key=lambda p: (p.relative_to(work).parts[0] == "qa", str(p)))
+    new = sorted(src.relative_to(work).as_posix() for src in files)
+    # the manifest lists old and new until the new files are all in place, so no kill loses track of a file
+    write_json_atomic(out / MANIFEST_NAME, sorted(old | set(new)))
     for src in files:
         dest = out / src.relative_to(work)
         dest.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dest)
-    import shutil
-
+    write_json_atomic(out / MANIFEST_NAME, new)
+    for stale in sorted(old - set(new)):
+        path = out / stale
+        if path.is_symlink() or path.is_file():
+            path.unlink(missing_ok=True)
+        parent = path.parent
+        while parent != out and parent.is_dir() and not any(parent.iterdir()):
+            parent.rmdir()
+            parent = parent.parent
     shutil.rmtree(work, ignore_errors=True)

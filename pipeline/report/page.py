@@ -246,11 +246,13 @@ def build_report(
     *,
     qa: QaParams | None = None,
     calibration: Mapping[str, Any] | None = None,
+    verdict: list | None = None,
 ) -> str:
     """The QA report as one self-contained HTML string.
 
     ``evidence`` maps (recording, frame_index) to a :class:`pipeline.records.FrameEvidence` or a bare RGB crop;
-    ``calibration`` is calibration.json's content (its section is left out without it).
+    ``calibration`` is calibration.json's content (its section is left out without it); ``verdict`` (a list)
+    receives the verdict's reasons (none: every QA threshold met), for the console.
     """
     ctx = build_context(samples, summary, qa or QaParams())
     trajectories = sections.trajectory_frame(ctx)
@@ -272,8 +274,10 @@ def build_report(
         body.append(model.calibration(ctx, calibration))
     body.append(model.model(ctx, metrics, model_figures))
     problems, problem_count = _problems(ctx)
-    verdict, _ = _verdict(ctx, problem_count)
-    page = [verdict, *body, problems]
+    verdict_section, reasons = _verdict(ctx, problem_count)
+    if verdict is not None:
+        verdict.extend(reasons)
+    page = [verdict_section, *body, problems]
     for number, sec in enumerate(page, start=1):
         sec.number = number
     template = _environment().get_template("report.html.j2")
@@ -297,9 +301,12 @@ def write_report(
     *,
     qa: QaParams | None = None,
     calibration: Mapping[str, Any] | None = None,
+    verdict: list | None = None,
 ) -> Path:
     """Build the report and write it atomically to ``path`` (qa/report.html)."""
-    html = build_report(samples, summary, evidence, metrics, model_figures, qa=qa, calibration=calibration)
+    html = build_report(
+        samples, summary, evidence, metrics, model_figures, qa=qa, calibration=calibration, verdict=verdict
+    )
     return write_text_atomic(path, html)
 
 

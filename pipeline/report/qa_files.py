@@ -23,6 +23,7 @@ def write_qa(
     metrics: dict | None,
     figures: Sequence[Path],
     calibration_dir: Path | None = None,
+    verdict: list | None = None,
 ) -> None:
     """qa/summary.json, then qa/report.html with the contact sheet's frames' evidence (each written atomically)."""
     from pipeline.report import select_contact_sheet_frames, write_report
@@ -38,4 +39,4 @@ def write_qa(
         calibration = json.loads(cal_file.read_text(encoding="utf-8"))
         if calibration.get("world_to_camera_link"):
             kwargs["calibration"] = calibration
-    write_report(qa_dir / "report.html", samples, summary.to_dict(), shown, metrics, figures, **kwargs)
+    write_report(qa_dir / "report.html", samples, summary.to_dict(), shown, metrics, figures, verdict=verdict, **kwargs)

@@ -153,13 +153,21 @@ def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     them are complete: a run that is killed, interrupted or runs out of disk leaves the previous outputs as they
     were (and its staging folder, which the next run removes)."""
     from pipeline.errors import OutputError
-    from pipeline.io.outdir import publish, remove_stale_staging, staging_dir
+    from pipeline.io.outdir import previous_outputs, publish, remove_stale_staging, staging_dir
 
     remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
     remove_stale_staging(out_dir)
     work = staging_dir(out_dir)
     try:
         outcome = _run_stages(paths, params, robot, work, skip_train, cluster, tls, on_recording, on_stage)
+        if outcome.exit_code == EXIT_NONE_USABLE and previous_outputs(out_dir):
+            # nothing usable: what an earlier run left stays as it was, never replaced by an empty dataset
+            import shutil
+
+            shutil.rmtree(work, ignore_errors=True)
+            outcome.published = False
+            log.info("no usable recording: the previous outputs in %s are kept", out_dir)
+            return outcome
         publish(work, out_dir)
     except OSError as err:
         import shutil
@@ -225,6 +233,7 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
             metrics,
             figures,
             out_dir / "calibration" if calibrating else None,
+            verdict=outcome.verdict,
         )
     return outcome
 

@@ -58,7 +58,9 @@ def run_with_progress(
     check_out_dir(out_dir, paths)
     params.load_robot()
     stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
-    if show_progress:
+    bars = show_progress and _is_terminal(sys.stderr)
+    lines = show_progress and not bars  # a log file or a pipe: a plain line per stage, never \r or ESC[A
+    if bars:
         from tqdm import tqdm
 
         rec_bar = tqdm(total=len(paths), desc="recordings", unit="rec", file=sys.stderr, leave=True)
@@ -68,18 +70,24 @@ def run_with_progress(
         rec_bar = stage_bar = _NoBar()
         write = print
     started: list[str] = []
+    done: list[str] = []
 
     def on_recording(result: RecordingResult | Failure) -> None:
         rec_bar.set_postfix_str(safe_text(result.recording)[:30])
         rec_bar.update(1)
+        done.append(result.recording)
         if isinstance(result, Failure):
             write(f"armpipe: skipped {safe_text(result.error)}", file=sys.stderr)
+        elif lines:
+            print(f"armpipe: recording {len(done)}/{len(paths)} read: {safe_text(result.recording)}", file=sys.stderr)
 
     def on_stage(name: str) -> None:
         if started:
             stage_bar.update(1)
         started.append(name)
         stage_bar.set_postfix_str(name)
+        if lines:
+            print(f"armpipe: stage {len(started)}/{len(stages)}: {name}", file=sys.stderr, flush=True)
 
     outcome = run_batch(
         paths,
@@ -98,6 +106,13 @@ def run_with_progress(
     return outcome.exit_code
 
 
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # a closed or replaced stream
+        return False
+
+
 def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
     """The run's summary table on stdout (nothing under ``-q``). Recording names, errors and problems come from
     the recordings, so they are printed as inert text (no markup, control characters made visible)."""
@@ -105,10 +120,51 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
         return
     console = Console(file=sys.stdout, width=140, emoji=False)  # a path's ":smile:" is text, not an emoji
     console.print(summary_table(outcome.summary))
+    if not getattr(outcome, "published", True):
+        console.print(
+            f"nothing usable: the previous run's outputs in {safe_markup(out_dir)} are kept, unchanged "
+            "(this run's QA is not written)"
+        )
+        return
+    for line in verdict_lines(getattr(outcome, "verdict", None) or []):
+        console.print(line, markup=False, highlight=False)
     outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
     if (out_dir / "metrics.json").exists() and outcome.summary.metrics is not None:
         outputs += ["models/ (fk.onnx, ik.onnx)", "metrics.json"]
     console.print(f"outputs in {safe_markup(out_dir)}: " + ", ".join(outputs))
+
+
+VERDICT_REASONS_SHOWN = 3
+
+
+def verdict_lines(reasons: Sequence) -> list[str]:
+    """The QA report's verdict for the console: OK, or NEEDS ATTENTION with its top reasons (figure against
+    threshold) and where the rest are."""
+    if not reasons:
+        return ["QA verdict: OK (every QA threshold met)"]
+    out = [f"QA verdict: NEEDS ATTENTION ({len(reasons)} reason{'s' if len(reasons) != 1 else ''})"]
+    for reason in reasons[:VERDICT_REASONS_SHOWN]:
+        text = safe_text(getattr(reason, "message", reason))
+        figure, threshold = getattr(reason, "figure", ""), getattr(reason, "threshold", "")
+        if figure and threshold:
+            text += f" ({safe_text(figure)}; wanted {safe_text(threshold)})"
+        elif figure:
+            text += f" ({safe_text(figure)})"
+        out.append(f"  - {clip_words(text, 130)}")
+    if len(reasons) > VERDICT_REASONS_SHOWN:
+        out.append(f"  ... and {len(reasons) - VERDICT_REASONS_SHOWN} more in qa/report.html")
+    return out
+
+
+def clip_words(text: str, max_len: int) -> str:
+    """``text`` cut to at most ``max_len`` characters at a word boundary (with an ellipsis), never mid-word."""
+    if len(text) <= max_len:
+        return text
+    cut = text[: max_len - 1]
+    space = cut.rfind(" ")
+    if space > max_len // 2:
+        cut = cut[:space]
+    return cut.rstrip(" ;,") + "…"
 
 
 def summary_table(summary: BatchSummary) -> Table:
@@ -124,7 +180,7 @@ def summary_table(summary: BatchSummary) -> Table:
     for name, rec in (summary.recordings or {}).items():
         counts = rec.counts or {}
         if not rec.ok:
-            failed = safe_cell(f"FAILED: {rec.error}")
+            failed = safe_cell(clip_words(safe_text(f"FAILED: {rec.error}"), 160))
             table.add_row(safe_cell(name), "-", "-", *["-"] * (len(STATUSES) - 1), failed)
             continue
         problems = rec.problems or ()
@@ -133,7 +189,7 @@ def summary_table(summary: BatchSummary) -> Table:
             str(rec.frames),
             str(counts.get("accepted", 0)),
             *[str(counts.get(s, 0)) for s in STATUSES[:-1]],
-            safe_cell("; ".join(map(str, problems)), max_len=80) if problems else "",
+            safe_cell(clip_words(safe_text("; ".join(map(str, problems))), 80)) if problems else "",
         )
     totals = summary.totals
     table.add_row(

@@ -26,6 +26,8 @@ class BatchOutcome:
     summary: BatchSummary
     failures: list[Failure]
     evidence: dict[tuple[str, int], FrameEvidence] = field(default_factory=dict)
+    verdict: list = field(default_factory=list)  # the QA report's verdict reasons (empty: every check met)
+    published: bool = True  # False: nothing usable, the previous outputs in --out were kept
 
     @property
     def exit_code(self) -> int:
