@@ -29,10 +29,25 @@ app = typer.Typer(
     help="armpipe: robot-arm lab recordings -> gated LED/FK datasets -> FK/IK models.",
 )
 
+
+class PlainUsageCommand(typer.core.TyperCommand):
+    """A usage line as in man pages, ``armpipe run [OPTIONS] RECORDING...``: without the braces typer puts
+    around required arguments (``{recordings}``), which read as literal text."""
+
+    def collect_usage_pieces(self, ctx):  # type: ignore[no-untyped-def]
+        pieces = super().collect_usage_pieces(ctx)
+        return [p[1:].replace("}", "", 1) if p.startswith("{") else p for p in pieces]
+
+
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 EXIT_INTERNAL = 1
-ParamsOpt = Annotated[Path, typer.Option("--params", help="params YAML (default: ./params.yaml)")]
+ParamsOpt = Annotated[
+    Path,
+    typer.Option(
+        "--params", help="params YAML (default: ./params.yaml, else armpipe's built-in defaults)", show_default=False
+    ),
+]
 log = logging.getLogger(__name__)
 
 
@@ -90,7 +105,7 @@ def _recordings(inputs: list[Path]) -> list[Path]:
     return found
 
 
-@app.command()
+@app.command(cls=PlainUsageCommand)
 def inspect(
     recording: Annotated[Path, typer.Argument(help="a .mcap/.bag file or a rosbag2 directory")],
     as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of a table")] = False,
@@ -147,17 +162,21 @@ def simulate(
         typer.echo(f"wrote {result.recording} ({result.n_frames} color frames) and {result.truth}")
 
 
-@app.command()
+@app.command(cls=PlainUsageCommand)
 def run(
-    recordings: Annotated[list[Path], typer.Argument(help="recordings or folders of recordings")],
-    out: Annotated[str, typer.Option("--out", help="output directory")],
+    recordings: Annotated[
+        list[Path], typer.Argument(help="recordings or folders of recordings", metavar="RECORDING...")
+    ],
+    out: Annotated[str, typer.Option("--out", help="output directory", metavar="<path>")],
     params: ParamsOpt = Path("params.yaml"),
     skip_train: Annotated[bool, typer.Option("--skip-train", help="stop after the dataset and its QA")] = False,
     cluster: Annotated[str | None, typer.Option("--cluster", help="Dask scheduler, e.g. tcp://host:8786")] = None,
     tls_ca_file: Annotated[Path | None, typer.Option("--tls-ca-file", help="CA of a tls:// scheduler")] = None,
     tls_cert: Annotated[Path | None, typer.Option("--tls-cert", help="this client's certificate")] = None,
     tls_key: Annotated[Path | None, typer.Option("--tls-key", help="this client's private key")] = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="progress bars on a terminal (else a line per stage)")
+    ] = True,
 ) -> None:
     """Every stage, end to end, for a batch of recordings."""
     from pipeline.io.outdir import check_out_dir
@@ -199,8 +218,8 @@ def ingest(
 
 @app.command()
 def sync(
-    ingest_dir: Annotated[Path, typer.Option("--ingest")],
-    out: Annotated[Path, typer.Option("--out")],
+    ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
+    out: Annotated[Path, typer.Option("--out", help="sync directory (one folder per recording)")],
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Joints interpolated at every color stamp; stamp and pairing figures."""
@@ -211,8 +230,8 @@ def sync(
 
 @app.command()
 def locate(
-    ingest_dir: Annotated[Path, typer.Option("--ingest")],
-    out: Annotated[Path, typer.Option("--out")],
+    ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
+    out: Annotated[Path, typer.Option("--out", help="locate directory (one folder per recording)")],
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Robust depth at each detected LED and its world position (the LED itself is detected at ingest)."""
@@ -254,9 +273,9 @@ def calibrate(
 
 @app.command()
 def gate(
-    ingest_dir: Annotated[Path, typer.Option("--ingest")],
-    sync_dir: Annotated[Path, typer.Option("--sync")],
-    locate_dir: Annotated[Path, typer.Option("--locate", "--detect")],
+    ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
+    sync_dir: Annotated[Path, typer.Option("--sync", help="the sync stage's output directory")],
+    locate_dir: Annotated[Path, typer.Option("--locate", help="the locate stage's output directory")],
     out: Annotated[Path, typer.Option("--out", help="gated samples Parquet")],
     params: ParamsOpt = Path("params.yaml"),
     calibration: Annotated[
@@ -296,8 +315,8 @@ def train(
 
 @app.command()
 def evaluate(
-    models: Annotated[Path, typer.Option("--models")],
-    splits: Annotated[Path, typer.Option("--splits")],
+    models: Annotated[Path, typer.Option("--models", help="models directory (fk.onnx, ik.onnx)")],
+    splits: Annotated[Path, typer.Option("--splits", help="directory of train/val/test .parquet")],
     out: Annotated[Path, typer.Option("--out", help="directory for metrics.json, plots and figures")],
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
@@ -320,7 +339,7 @@ def report(
     dvc_report(data, _params(params), out, metrics)
 
 
-@app.command("synth-dataset")
+@app.command("synth-dataset", cls=PlainUsageCommand)
 def synth_dataset(
     out: Annotated[Path, typer.Argument(help="directory for train/val/test.parquet")],
     n_train: Annotated[int, typer.Option("--n-train")] = 40000,
@@ -359,7 +378,7 @@ def _export_robot(params: Path | None):
     return _params(params).load_robot()
 
 
-@export_app.command("lerobot")
+@export_app.command("lerobot", cls=PlainUsageCommand)
 def export_lerobot_cmd(
     run_dir: Annotated[Path, typer.Argument(help="the --out directory of `armpipe run`")],
     out: Annotated[Path, typer.Argument(help="new LeRobotDataset directory")],
@@ -391,7 +410,7 @@ def export_lerobot_cmd(
         )
 
 
-@export_app.command("foxglove")
+@export_app.command("foxglove", cls=PlainUsageCommand)
 def export_foxglove_cmd(
     run_dir: Annotated[Path, typer.Argument(help="the --out directory of `armpipe run`")],
     out: Annotated[Path, typer.Argument(help="the .mcap file to write")],
@@ -479,7 +498,34 @@ def _start_up_frozen(own_process: bool) -> Iterator[None]:
         gc.enable()
 
 
+GLOBAL_OPTIONS = ("-v", "--verbose", "-q", "--quiet", "--version")
+
+
+def _old_spellings(argv: list[str] | None) -> list[str] | None:
+    """Old option names that scripts still use, as today's: ``gate --detect DIR`` is ``gate --locate DIR``
+    (accepted, not shown in ``gate --help``)."""
+    if argv is None:
+        argv = sys.argv[1:]
+    if "gate" not in argv:
+        return argv
+    at = argv.index("gate")
+    rest = [
+        "--locate" if a == "--detect" else ("--locate=" + a[len("--detect=") :] if a.startswith("--detect=") else a)
+        for a in argv[at + 1 :]
+    ]
+    return [*argv[: at + 1], *rest]
+
+
+def _global_option_hint(err: Exception) -> str | None:
+    """For ``armpipe run ... -v``: a global option given after the command, and where it goes."""
+    name = getattr(err, "option_name", None)
+    if name in GLOBAL_OPTIONS:
+        return f"armpipe: {name} is a global option: it goes before the command, e.g. armpipe {name} run ..."
+    return None
+
+
 def _main(argv: list[str] | None, own_process: bool = False) -> None:
+    argv = _old_spellings(argv)
     try:
         with _start_up_frozen(own_process):
             from pipeline.run.workers import install_signal_handlers
@@ -504,6 +550,9 @@ def _main(argv: list[str] | None, own_process: bool = False) -> None:
         usage = _click_exception(err)
         if usage is not None:  # usage errors: unknown command or option, missing argument, bad value
             usage.show()
+            hint = _global_option_hint(usage)
+            if hint:
+                typer.echo(hint, err=True)
             sys.exit(usage.exit_code)
         if os.environ.get("ARMPIPE_DEBUG") or logs.verbosity() == "verbose":
             traceback.print_exc()

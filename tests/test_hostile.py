@@ -250,3 +250,71 @@ def test_a_skip_train_rerun_leaves_no_old_models_beside_new_samples(tmp_path, ca
     code, err = armpipe(argv, capsys)
     assert code == 0, err
     assert set(_tree(out)) == left | {"models/mine.onnx"}
+
+
+# --- a recording's file name that UTF-8 cannot hold -----------------------------------------------------------
+
+
+def test_a_file_name_with_a_newline_and_a_0xff_byte_is_one_failure_line_and_the_batch_goes_on(tmp_path, capsys):
+    import os
+
+    folder = tmp_path / "recs"
+    folder.mkdir()
+    odd = folder / os.fsdecode(b"bad\nna\xffme.mcap")
+    shutil.copy2(SAMPLE, odd)
+    shutil.copy2(SAMPLE, folder / "good.mcap")
+    out = tmp_path / "out"
+    code, err = armpipe(["run", folder, "--params", ROOT / "params.yaml", "--out", out, "--skip-train"], capsys)
+    lines = [line for line in err.splitlines() if "skipped" in line]
+    assert code == 3 and len(lines) == 1, err
+    assert "bad\\x0ana\\xffme.mcap" in lines[0] and "not valid UTF-8" in lines[0] and "internal error" not in err
+    import json
+
+    summary = json.loads((out / "qa" / "summary.json").read_text(encoding="utf-8"))
+    assert summary["recordings"]["good"]["ok"] and not summary["recordings"]["bad\nna\\xffme"]["ok"]
+    assert odd.read_bytes() == SAMPLE.read_bytes()
+
+
+# --- help ---------------------------------------------------------------------------------------------------
+
+
+def _help(*argv: str) -> str:
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    res = CliRunner().invoke(app, [*argv, "--help"], prog_name="armpipe", env={"COLUMNS": "200", "TERM": "dumb"})
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def test_help_shows_each_default_once_describes_every_option_and_hides_old_names():
+    run = _help("run")
+    assert "[default: params.yaml]" not in run and run.count("default: ./params.yaml") == 1
+    assert "Usage: armpipe run [OPTIONS] RECORDING..." in run and "{" not in run
+    out_line = next(line for line in run.splitlines() if "--out " in line)
+    assert "<path>" in out_line and "<str>" not in out_line
+    assert "progress bars on a terminal" in run
+    gate = _help("gate")
+    assert "--detect" not in gate
+    for option in ("--ingest", "--sync", "--locate"):
+        line = next(line for line in gate.splitlines() if f"{option} " in line)
+        assert "output directory" in line, line
+    evaluate = _help("evaluate")
+    for option in ("--models", "--splits"):
+        line = next(line for line in evaluate.splitlines() if f"{option} " in line)
+        assert "directory" in line, line
+
+
+def test_gate_still_takes_its_old_detect_option():
+    from pipeline.cli import _old_spellings
+
+    assert _old_spellings(["gate", "--detect", "d", "--out", "o"]) == ["gate", "--locate", "d", "--out", "o"]
+    assert _old_spellings(["gate", "--detect=d"]) == ["gate", "--locate=d"]
+    assert _old_spellings(["run", "--detect"]) == ["run", "--detect"]
+
+
+@pytest.mark.parametrize("option", ["-v", "--quiet"])
+def test_a_global_option_after_the_command_says_where_it_goes(tmp_path, capsys, option):
+    code, err = armpipe(["run", SAMPLE, "--out", tmp_path / "o", option], capsys)
+    assert code == 2 and f"{option} is a global option: it goes before the command" in err

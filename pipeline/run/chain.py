@@ -23,7 +23,7 @@ from pipeline.params import Params
 from pipeline.readers import check_unique_names
 from pipeline.records import Failure, RecordingResult
 from pipeline.run.cluster import ClusterTLS, _ClientPool, checked_result, cluster_pool, process_one_wire
-from pipeline.run.recording import process_one
+from pipeline.run.recording import process_one, utf8_text
 from pipeline.run.workers import _local_workers, _recording_bytes, _spawned, batch_plan, local_pool
 from pipeline.split.trajectories import write_dataset
 from pipeline.stages.batch import EXIT_NONE_USABLE, EXIT_OK, EXIT_SOME_FAILED, BatchOutcome, combine
@@ -120,7 +120,8 @@ def process_batch(
                 try:
                     results[i] = fut.result() if cluster is None else checked_result(fut.result())
                 except Exception as err:  # a worker died (killed, out of memory) or sent something else
-                    results[i] = Failure(Path(paths[i]).stem, str(paths[i]), f"{paths[i]}: worker failed: {err}")
+                    shown = utf8_text(str(paths[i]))
+                    results[i] = Failure(utf8_text(Path(paths[i]).stem), shown, f"{shown}: worker failed: {err}")
                 if on_done:
                     on_done(results[i])
     return [results[i] for i in range(len(paths))]

@@ -30,6 +30,9 @@ def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> Re
     from pipeline.readers import recording_name
 
     start = time.perf_counter()
+    unnamed = undecodable_name(path)
+    if unnamed is not None:
+        return unnamed
     try:
         result = process_recording(path, params, robot, threads=threads)
         log.debug("recording %s took %.2f s (process %d, %d threads)", result.recording,
@@ -39,3 +42,30 @@ def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> Re
         return Failure(recording_name(path), str(path), str(err))
     except Exception as err:  # a bug or an unforeseen damage: still one line, and the batch goes on
         return Failure(recording_name(path), str(path), f"{path}: unexpected {type(err).__name__}: {err}")
+
+
+def utf8_text(text: str) -> str:
+    """``text`` as UTF-8 can hold it: bytes of a file name that were not UTF-8 (Python's surrogate escapes)
+    written as ``\\xNN``."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def undecodable_name(path: str | Path) -> Failure | None:
+    """A :class:`Failure` for a recording whose file name is not UTF-8 (a 0xff byte from a Latin-1 system):
+    outputs name a recording by its file name, in UTF-8 files (Parquet, JSON, HTML), so it is refused before any
+    work, under a visible escape of its name; None for a name UTF-8 holds."""
+    from pipeline.readers import recording_name
+
+    text = str(path)
+    try:
+        text.encode("utf-8")
+        recording_name(path).encode("utf-8")
+        return None
+    except UnicodeEncodeError:
+        pass
+    shown = utf8_text(text)
+    return Failure(
+        utf8_text(recording_name(path)),
+        shown,
+        f"{shown}: the file name is not valid UTF-8 (outputs name a recording by its file name): rename it",
+    )
