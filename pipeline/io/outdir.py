@@ -186,8 +186,11 @@ def previous_outputs(out: Path) -> set[str]:
 def _inside(out: Path, relative: str) -> bool:
     """A manifest entry names a file below ``out`` (never ``..``, never absolute, never a hidden entry)."""
     parts = Path(relative).parts
-    return bool(parts) and not Path(relative).is_absolute() and not any(p in ("", ".", "..") for p in parts) and not (
-        parts[0].startswith(".")
+    return (
+        bool(parts)
+        and not Path(relative).is_absolute()
+        and not any(p in ("", ".", "..") for p in parts)
+        and not (parts[0].startswith("."))
     )
 
 
