@@ -318,3 +318,209 @@ def test_gate_still_takes_its_old_detect_option():
 def test_a_global_option_after_the_command_says_where_it_goes(tmp_path, capsys, option):
     code, err = armpipe(["run", SAMPLE, "--out", tmp_path / "o", option], capsys)
     assert code == 2 and f"{option} is a global option: it goes before the command" in err
+
+
+# --- message values at the edges: a problem line each, never a silently changed result -------------------------
+
+TF_STATIC = "/tf_static"
+
+
+@pytest.fixture(scope="module")
+def edge_session():
+    from bad_corpus import render_session
+
+    from pipeline.simulate import SimConfig
+
+    return render_session(SimConfig(duration_s=0.6, seed=2, width=160, height=120))  # 18 color frames
+
+
+@pytest.fixture(scope="module")
+def edge_robot(repo_params):
+    return repo_params.load_robot()
+
+
+def _process(session, tmp_path, edit, repo_params, robot, retype=None):
+    from bad_corpus import write_session
+
+    from pipeline.run.recording import process_one
+
+    path = tmp_path / "edge.mcap"
+    write_session(session, path, "mcap", edit, retype=retype)
+    return process_one(str(path), repo_params, robot)
+
+
+def _problems(result) -> list[str]:
+    from pipeline.records import RecordingResult
+
+    assert isinstance(result, RecordingResult), getattr(result, "error", result)
+    return [str(p) for p in result.summary["problems"]]
+
+
+@pytest.mark.parametrize(
+    ("k", "problem"),
+    [
+        ((0.0,) * 9, "focal lengths fx=0, fy=0"),
+        ((-200.0, 0.0, 80.0, 0.0, 200.0, 60.0, 0.0, 0.0, 1.0), "focal lengths fx=-200, fy=200"),
+        ((float("nan"), 0.0, 80.0, 0.0, 200.0, 60.0, 0.0, 0.0, 1.0), "not finite"),
+    ],
+    ids=["K-all-zeros", "negative-focal-length", "NaN-in-K"],
+)
+def test_a_camera_info_that_cannot_place_the_led_fails_the_recording_naming_it(
+    edge_session, tmp_path, repo_params, edge_robot, k, problem
+):
+    from dataclasses import replace
+
+    import numpy as np
+    from bad_corpus import CAMERA_INFO
+
+    from pipeline.records import Failure
+    from pipeline.simulate.messages import CameraInfoRecord
+
+    def edit(topic, log_ns, record, i):
+        if topic == CAMERA_INFO and isinstance(record, CameraInfoRecord):
+            record = replace(record, k=np.array(k, dtype=np.float64))
+        yield topic, log_ns, record
+
+    result = _process(edge_session, tmp_path, edit, repo_params, edge_robot)
+    assert isinstance(result, Failure), "a camera without a usable K must not give positions"
+    assert "edge.mcap" in result.error and CAMERA_INFO in result.error and problem in result.error
+    assert len(result.error) < 300
+
+
+def test_a_depth_image_smaller_than_the_color_image_is_never_read_at_color_pixels(
+    edge_session, tmp_path, repo_params, edge_robot
+):
+    from dataclasses import replace
+
+    import numpy as np
+    from bad_corpus import DEPTH
+
+    from pipeline.simulate.messages import ImageRecord
+
+    def edit(topic, log_ns, record, i):
+        if topic == DEPTH and isinstance(record, ImageRecord):
+            pixels = np.asarray(record.data).view(np.uint16).reshape(record.height, record.width)[::2, ::2].copy()
+            h, w = pixels.shape
+            record = replace(record, height=h, width=w, step=w * 2, data=pixels.view(np.uint8).reshape(-1))
+        yield topic, log_ns, record
+
+    result = _process(edge_session, tmp_path, edit, repo_params, edge_robot)
+    problems = _problems(result)
+    assert any("depth image is 80 x 60, the color camera_info 160 x 120: not aligned to color" in p for p in problems)
+    assert set(result.samples["status"]) <= {"depth_invalid", "led_not_found"}  # no position from the wrong pixels
+
+
+def _tf_edit(change):
+    from dataclasses import replace
+
+    from pipeline.simulate.messages import TFMessageRecord
+
+    def edit(topic, log_ns, record, i):
+        if topic == TF_STATIC and isinstance(record, TFMessageRecord):
+            record = replace(record, transforms=change(record.transforms))
+        yield topic, log_ns, record
+
+    return edit
+
+
+@pytest.fixture(scope="module")
+def edge_baseline(edge_session, tmp_path_factory, repo_params, edge_robot):
+    return _process(edge_session, tmp_path_factory.mktemp("baseline"), None, repo_params, edge_robot)
+
+
+def test_a_tf_static_edge_that_closes_a_cycle_is_ignored_with_a_problem(
+    edge_session, edge_baseline, tmp_path, repo_params, edge_robot
+):
+    from dataclasses import replace
+
+    import pandas as pd
+
+    def close_the_loop(transforms):
+        last = transforms[-1]  # camera_link -> optical: the optical frame back to world, off by a metre
+        closing = replace(
+            last,
+            header=replace(last.header, frame_id=last.child_frame_id),
+            child_frame_id=transforms[0].header.frame_id,
+            translation=(1.0, 1.0, 1.0),
+        )
+        return (*transforms, closing)
+
+    result = _process(edge_session, tmp_path, _tf_edit(close_the_loop), repo_params, edge_robot)
+    problems = _problems(result)
+    assert any(p.startswith(f"topic {TF_STATIC}: transform ") and "closes a cycle" in p for p in problems), problems
+    columns = ["status", "depth_3D_x", "depth_3D_y", "depth_3D_z", "rmse"]
+    pd.testing.assert_frame_equal(result.samples[columns], edge_baseline.samples[columns])  # the real chain kept
+
+
+def test_a_nan_quaternion_in_tf_static_is_named_and_the_recording_kept(edge_session, tmp_path, repo_params, edge_robot):
+    from dataclasses import replace
+
+    def nan_rotation(transforms):
+        return (replace(transforms[0], rotation_xyzw=(float("nan"), 0.0, 0.0, 1.0)), *transforms[1:])
+
+    result = _process(edge_session, tmp_path, _tf_edit(nan_rotation), repo_params, edge_robot)
+    problems = _problems(result)
+    assert any(
+        p.startswith(f"topic {TF_STATIC}: transform world -> ") and "not a rigid transform" in p for p in problems
+    ), problems
+    assert any("camera pose taken from params" in p for p in problems)  # as for a missing edge
+    assert len(result.samples) == 18
+
+
+def _png_header(width: int, height: int) -> bytes:
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    chunk = b"IHDR" + ihdr
+    idat = b"IDAT" + zlib.compress(b"\0" * 1000)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + struct.pack(">I", 13)
+        + chunk
+        + struct.pack(">I", zlib.crc32(chunk))
+        + struct.pack(">I", len(idat) - 4)
+        + idat
+        + struct.pack(">I", zlib.crc32(idat))
+    )
+
+
+def test_a_compressed_frame_that_declares_a_huge_size_is_not_decoded_and_says_so(
+    edge_session, tmp_path, repo_params, edge_robot
+):
+    import cv2
+    import numpy as np
+    from bad_corpus import COLOR
+
+    from pipeline.simulate.messages import CompressedImageRecord, ImageRecord
+
+    def edit(topic, log_ns, record, i):
+        if topic == COLOR and isinstance(record, ImageRecord):
+            pixels = np.asarray(record.data).reshape(record.height, record.width, 3)
+            png = _png_header(20000, 20000) if i == 3 else cv2.imencode(".png", pixels[..., ::-1])[1].tobytes()
+            record = CompressedImageRecord(record.header, "png", np.frombuffer(png, dtype=np.uint8))
+        yield topic, log_ns, record
+
+    result = _process(
+        edge_session, tmp_path, edit, repo_params, edge_robot, retype={COLOR: "sensor_msgs/msg/CompressedImage"}
+    )
+    problems = _problems(result)
+    assert any(
+        "1 color frames could not be decoded (first: the image's header declares 20000 x 20000 pixels" in p
+        for p in problems
+    ), problems
+
+
+def test_image_headers_give_their_declared_size():
+    import cv2
+    import numpy as np
+
+    from pipeline.vision.imagesize import declared_size, size_problem
+
+    for ext in (".png", ".jpg"):
+        data = cv2.imencode(ext, np.zeros((37, 53, 3), np.uint8))[1].tobytes()
+        assert declared_size(data) == (53, 37)
+        assert size_problem(data, (53, 37)) is None
+    assert "past the limit" in size_problem(_png_header(20000, 20000))
+    assert "camera_info 160 x 120" in size_problem(_png_header(1920, 1080), (160, 120))
+    assert declared_size(b"\xff\xd8\xff") is None and declared_size(b"garbage") is None

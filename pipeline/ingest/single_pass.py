@@ -19,6 +19,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -40,8 +41,10 @@ from pipeline.readers import open_recording, recording_name, recording_size
 from pipeline.readers.readahead import READ_AHEAD, ReadAhead
 from pipeline.records import CameraModel, IngestResult, TransformEdge
 from pipeline.sync.stamps import DepthPairer
+from pipeline.textsafe import safe_text
 from pipeline.vision.depth import depth_window
 from pipeline.vision.detect import DetectParams, LedDetection, LedTracker
+from pipeline.vision.imagesize import size_problem
 from pipeline.vision.projection import LedProjection
 
 MAX_IN_FLIGHT = 8  # image jobs queued on the pool at once
@@ -65,8 +68,101 @@ _EXPECTED_TYPES = {
 _BLANK_CROP = bytes(CROP_PX * CROP_PX * 3)
 
 
-def _decode_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, bytes, tuple[int, ...], str | None]:
+def _camera_problem(camera: CameraModel) -> str | None:
+    """Why a camera_info cannot place the LED (no focal length, a mirrored axis, values that are not numbers);
+    None when it can."""
+    k = np.asarray(camera.K, dtype=np.float64)
+    if not np.all(np.isfinite(k)):
+        return "CameraInfo K holds values that are not finite numbers"
+    fx, fy = float(k[0, 0]), float(k[1, 1])
+    if fx <= 0.0 or fy <= 0.0:
+        return f"CameraInfo K has focal lengths fx={fx:g}, fy={fy:g}; both must be > 0 (an uncalibrated camera?)"
+    return None
+
+
+def _size_of(camera: CameraModel | None) -> tuple[int, int] | None:
+    """camera_info's (width, height), None when unknown (no camera_info yet, or a size of 0)."""
+    if camera is None or camera.width <= 0 or camera.height <= 0:
+        return None
+    return int(camera.width), int(camera.height)
+
+
+def _frame(name: str) -> str:
+    text = safe_text(name)
+    return text if len(text) <= 60 else text[:59] + "…"
+
+
+class _TfChecks:
+    """/tf_static edges as ingest keeps them: an edge with values that are not finite, or one that closes a
+    cycle (its two frames are already joined by other edges, so it would silently replace the real chain), is
+    left out with a problem; the camera pose then comes from the edges kept, or from params as when an edge is
+    missing. A republished edge (same parent and child) replaces its earlier self, as tf does."""
+
+    def __init__(self) -> None:
+        self.root: dict[str, str] = {}
+        self.known: set[tuple[str, str]] = set()
+        self.problems: dict[str, None] = {}  # unique, in order
+
+    def _find(self, frame: str) -> str:
+        root = self.root.setdefault(frame, frame)
+        while root != self.root[root]:
+            root = self.root[root]
+        self.root[frame] = root
+        return root
+
+    def edges(self, msg: Any) -> list[TransformEdge]:
+        kept: list[TransformEdge] = []
+        for transform in list(getattr(msg, "transforms", []) or []):
+            try:
+                edges = msgs.tf_edges(SimpleNamespace(transforms=[transform]))
+            except Exception:  # a value the transform maths cannot take (a NaN or zero quaternion)
+                parent = str(getattr(getattr(transform, "header", None), "frame_id", "?")).lstrip("/")
+                child = str(getattr(transform, "child_frame_id", "?")).lstrip("/")
+                self.problems[
+                    f"transform {_frame(parent)} -> {_frame(child)} is not a rigid transform (values that are not "
+                    "finite, or a zero quaternion); it is ignored"
+                ] = None
+                continue
+            for edge in edges:
+                name = f"{_frame(edge.parent)} -> {_frame(edge.child)}"
+                if not np.all(np.isfinite(edge.child2parent)):
+                    self.problems[f"transform {name} holds values that are not finite (NaN); it is ignored"] = None
+                    continue
+                key = (edge.parent, edge.child)
+                if key not in self.known:
+                    a, b = self._find(edge.parent), self._find(edge.child)
+                    if a == b:
+                        self.problems[
+                            f"transform {name} closes a cycle (the two frames are already joined); it is ignored"
+                        ] = None
+                        continue
+                    self.root[a] = b
+                    self.known.add(key)
+                kept.append(edge)
+        return kept
+
+
+def _bomb(msg: Any, msgtype: str, camera_size: tuple[int, int] | None) -> str | None:
+    """Why a compressed image must not be decoded (it declares far more pixels than any camera gives)."""
+    if not msgtype.endswith("CompressedImage"):
+        return None  # a raw Image's size is checked against its data (width x height x channels = bytes)
+    data = getattr(msg, "data", None)
+    if data is None:
+        return None
+    try:
+        view = memoryview(data).cast("B")
+    except TypeError:
+        view = memoryview(bytes(data))
+    return size_problem(view, camera_size)
+
+
+def _decode_job(
+    msg: Any, msgtype: str, camera_size: tuple[int, int] | None = None
+) -> tuple[np.ndarray | None, bytes, tuple[int, ...], str | None]:
     """Decode one color image and make its thumbnail (JPEG bytes, and the pixel shape). Runs on the pool."""
+    problem = _bomb(msg, msgtype, camera_size)
+    if problem is not None:
+        return None, b"", (), problem
     try:
         rgb = msgs.color_image(msg, msgtype)
     except PipelineError as err:
@@ -88,11 +184,26 @@ def _detect_job(
     return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None
 
 
-def _depth_job(msg: Any, msgtype: str) -> tuple[np.ndarray | None, float, str | None]:
+def _depth_job(
+    msg: Any, msgtype: str, camera_size: tuple[int, int] | None = None
+) -> tuple[np.ndarray | None, float, str | None]:
+    problem = _bomb(msg, msgtype, camera_size)
+    if problem is not None:
+        return None, 1.0, problem
     try:
         raw, scale = msgs.depth_image(msg, msgtype)
     except PipelineError as err:
         return None, 1.0, err.problem
+    if camera_size is not None and (raw.shape[1], raw.shape[0]) != tuple(camera_size):
+        # depth aligned to color has the color image's size: any other is not read at color pixels
+        return (
+            None,
+            1.0,
+            (
+                f"depth image is {raw.shape[1]} x {raw.shape[0]}, the color camera_info {camera_size[0]} x "
+                f"{camera_size[1]}: not aligned to color"
+            ),
+        )
     return raw, scale, None
 
 
@@ -274,6 +385,8 @@ def ingest_recording(
     first_incomplete: str | None = None
     camera: CameraModel | None = None
     tf_edges: list[TransformEdge] = []
+    tf_checks = _TfChecks()
+    camera_problem: str | None = None  # why the first camera_info that could not be used was refused
     deproj: list[tuple[int, int, str, float, float, float]] = []
     stamps_by_role: dict[str, tuple[array, array]] = {r: (array("q"), array("q")) for r in roles}  # stamp, log
     color_decode_errors: list[str] = []
@@ -342,7 +455,8 @@ def ingest_recording(
                     idx = frames_kept.add(stamp, message.log_time_ns)
                     n_color += 1
                     # one detection thread, fed in frame order: frame i is tracked from frame i - 1
-                    decoded = pool.submit(_decode_job, m, message.msgtype)
+                    camera_size = _size_of(camera)
+                    decoded = pool.submit(_decode_job, m, message.msgtype, camera_size)
                     hint = None
                     if hints and camera is not None:
                         if projection_keys != len(tf_keys):  # (a republished /tf_static adds no key)
@@ -359,9 +473,9 @@ def ingest_recording(
                     # raw depth is a view of the message (no work worth a pool hand-off); compressed is decoded
                     # on the pool
                     fut = (
-                        _done(_depth_job(m, message.msgtype))
+                        _done(_depth_job(m, message.msgtype, _size_of(camera)))
                         if msgs.is_raw_image(message.msgtype)
-                        else pool.submit(_depth_job, m, message.msgtype)
+                        else pool.submit(_depth_job, m, message.msgtype, _size_of(camera))
                     )
                     inflight.append(("depth", -1, stamp, message.log_time_ns, fut))
                 elif role == "joint_states":
@@ -379,12 +493,17 @@ def ingest_recording(
                     joints_pos.extend(pos)
                 elif role == "camera_info":
                     if camera is None:
-                        camera = msgs.camera_model(m)
+                        candidate = msgs.camera_model(m)
+                        bad_camera = _camera_problem(candidate)
+                        if bad_camera is None:
+                            camera = candidate
+                        else:
+                            camera_problem = camera_problem or bad_camera
                 elif role == "deprojected":
                     frame_id, xyz = msgs.point_xyz(m)
                     deproj.append((stamp, message.log_time_ns, frame_id, *map(float, xyz)))
                 elif role == "tf_static":
-                    edges = msgs.tf_edges(m)
+                    edges = tf_checks.edges(m)
                     tf_edges.extend(edges)
                     tf_keys.update((edge.parent, edge.child) for edge in edges)
                 drain(MAX_IN_FLIGHT)
@@ -427,7 +546,10 @@ def ingest_recording(
     if not joints_pos:
         raise DataError("no usable joint_states samples (all missing or NaN)", path=where, topic=roles["joint_states"])
     if camera is None:
-        raise DataError("no camera_info message", path=where, topic=roles["camera_info"])
+        raise DataError(camera_problem or "no camera_info message", path=where, topic=roles["camera_info"])
+    if camera_problem:
+        problems.append(f"topic {roles['camera_info']}: {camera_problem}; a later camera_info was used")
+    problems.extend(f"topic {roles['tf_static']}: {p}" for p in tf_checks.problems)
 
     frames = _frames_table(frames_kept)
     rates = {
