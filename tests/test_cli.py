@@ -72,7 +72,7 @@ def _armpipe(*args, cwd: Path = REPO, timeout: float = 300) -> subprocess.Comple
     ("args", "message"),
     [
         (["inpsect", "x.mcap"], "Error: No such command 'inpsect'. Did you mean 'inspect'"),
-        (["run"], "Error: Missing argument 'recordings'."),
+        (["run"], "Error: Missing argument 'RECORDING...'."),
         (["inspect"], "Error: Missing argument 'recording'."),
         (["run", "recordings", "--out", "o", "--bogus"], "Error: No such option: --bogus"),
         (["simulate", "x.mcap", "--duration", "abc"], "Error: Invalid value for '--duration'"),
