@@ -96,6 +96,15 @@ def _params(path: Path | None):
     return params_from_dict({"robot": str(bundled)}, base_dir=Path.cwd()) if bundled is not None else defaults
 
 
+def _check_out(out: Path, *inputs: Path, params: Path | None = None):
+    """A stage's ``--out`` directory checked before any work (a file, not writable, or an input or inside one:
+    exit 2 in one line), then its params loaded (returned; ``params`` None: nothing loaded)."""
+    from pipeline.io.outdir import check_out_dir
+
+    check_out_dir(out, inputs)
+    return _params(params) if params is not None else None
+
+
 def _recordings(inputs: list[Path]) -> list[Path]:
     from pipeline.readers import find_recordings
 
@@ -211,6 +220,7 @@ def ingest(
 
     p = _params(params)
     paths = _recordings(recordings or [p.recordings_path])
+    _check_out(out, *paths)
     failed = dvc_ingest(paths, p, out)
     for line in failed:
         typer.echo(f"armpipe: skipped {safe_text(line)}", err=True)
@@ -225,7 +235,8 @@ def sync(
     """Joints interpolated at every color stamp; stamp and pairing figures."""
     from pipeline.commands.sync import dvc_sync
 
-    dvc_sync(ingest_dir, _params(params), out)
+    p = _check_out(out, ingest_dir, params=params)
+    dvc_sync(ingest_dir, p, out)
 
 
 @app.command()
@@ -237,7 +248,8 @@ def locate(
     """Robust depth at each detected LED and its world position (the LED itself is detected at ingest)."""
     from pipeline.commands.locate import dvc_locate
 
-    dvc_locate(ingest_dir, _params(params), out)
+    p = _check_out(out, ingest_dir, params=params)
+    dvc_locate(ingest_dir, p, out)
 
 
 # `detect` was this stage's name before it was named for what it does; kept so scripts keep working.
@@ -284,7 +296,11 @@ def gate(
 ) -> None:
     """FK vs camera: RMSE and range gates, one status per frame."""
     from pipeline.commands.gate import dvc_gate
+    from pipeline.io.outdir import refuse_writing_over
 
+    if out.is_dir():
+        raise PipelineError("--out is a directory; gate writes one Parquet file", path=out)
+    refuse_writing_over(out, [d for d in (ingest_dir, sync_dir, locate_dir, calibration) if d is not None])
     dvc_gate(ingest_dir, sync_dir, locate_dir, _params(params), out, calibration)
 
 
@@ -297,7 +313,8 @@ def split(
     """Trajectories and trajectory-aware train/val/test splits."""
     from pipeline.commands.split import dvc_split
 
-    dvc_split(samples, _params(params), out)
+    p = _check_out(out, samples, params=params)
+    dvc_split(samples, p, out)
 
 
 @app.command()
@@ -309,7 +326,8 @@ def train(
     """Train the FK and IK models from split files alone (Parquet or the seed's CSV); export ONNX."""
     from pipeline.learning.train import train_models
 
-    summary = train_models(splits, _params(params), out)
+    p = _check_out(out, splits, params=params)
+    summary = train_models(splits, p, out)
     typer.echo(json.dumps(summary, indent=2, sort_keys=True, default=str))
 
 
@@ -323,7 +341,8 @@ def evaluate(
     """Per-split errors of the exported models (through onnxruntime)."""
     from pipeline.learning.evaluate import evaluate_models
 
-    evaluate_models(models, splits, _params(params), out)
+    p = _check_out(out, models, splits, params=params)
+    evaluate_models(models, splits, p, out)
 
 
 @app.command()
@@ -336,7 +355,8 @@ def report(
     """qa/summary.json and the self-contained qa/report.html."""
     from pipeline.commands.report import dvc_report
 
-    dvc_report(data, _params(params), out, metrics)
+    p = _check_out(out, *(m for m in (metrics,) if m is not None), params=params)
+    dvc_report(data, p, out, metrics)
 
 
 @app.command("synth-dataset", cls=PlainUsageCommand)

@@ -524,3 +524,34 @@ def test_image_headers_give_their_declared_size():
     assert "past the limit" in size_problem(_png_header(20000, 20000))
     assert "camera_info 160 x 120" in size_problem(_png_header(1920, 1080), (160, 120))
     assert declared_size(b"\xff\xd8\xff") is None and declared_size(b"garbage") is None
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["ingest", SAMPLE],
+        ["sync", "--ingest", "never_read"],
+        ["locate", "--ingest", "never_read"],
+        ["split", "--samples", "never_read.parquet"],
+        ["train", "--splits", "never_read"],
+        ["evaluate", "--models", "never_read", "--splits", "never_read"],
+        ["report", "--data", "never_read"],
+    ],
+    ids=lambda argv: argv[0],
+)
+def test_every_stage_checks_its_out_before_any_work(tmp_path, capsys, argv):
+    target = tmp_path / "taken"
+    target.write_text("mine")
+    code, err = armpipe([*argv, "--out", target, "--params", ROOT / "params.yaml"], capsys)
+    line = one_line(err)
+    assert code == 2 and str(target) in line and "not a directory" in line
+    assert target.read_text() == "mine"
+
+
+def test_gate_refuses_a_directory_or_an_input_as_its_out_file(tmp_path, capsys):
+    base = ["gate", "--ingest", tmp_path / "i", "--sync", tmp_path / "s", "--locate", tmp_path / "l"]
+    code, err = armpipe([*base, "--out", tmp_path], capsys)
+    assert code == 2 and "is a directory" in one_line(err)
+    (tmp_path / "i").mkdir()
+    code, err = armpipe([*base, "--out", tmp_path / "i" / "gated.parquet"], capsys)
+    assert code == 2 and "inside the input" in one_line(err)
