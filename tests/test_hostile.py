@@ -555,3 +555,37 @@ def test_gate_refuses_a_directory_or_an_input_as_its_out_file(tmp_path, capsys):
     (tmp_path / "i").mkdir()
     code, err = armpipe([*base, "--out", tmp_path / "i" / "gated.parquet"], capsys)
     assert code == 2 and "inside the input" in one_line(err)
+
+
+def test_training_shows_its_epochs_without_verbose(capsys):
+    import logging
+
+    from pipeline import logs
+    from pipeline.run.terminal import _training_progress
+
+    logs.configure("normal")
+    train_log = logging.getLogger("pipeline.learning.train")
+
+    def epochs(n: int) -> None:
+        for epoch in range(1, n + 1):
+            train_log.info("epoch %d/%d: train loss %.3g, val loss %.3g", epoch, n, 0.5, 0.6)
+
+    capsys.readouterr()
+    with _training_progress(None, lines=True):  # stderr is no terminal: about every tenth epoch, a line
+        epochs(20)
+    err = capsys.readouterr().err
+    shown = [line for line in err.splitlines() if line.startswith("armpipe: train: epoch ")]
+    assert [line.split()[3].rstrip(":") for line in shown] == ["1/20", *(f"{e}/20" for e in range(2, 21, 2))], err
+
+    class Bar:
+        label = ""
+
+        def set_postfix_str(self, text: str) -> None:
+            self.label = text
+
+    bar = Bar()
+    with _training_progress(bar, lines=False):  # a terminal: on the stage bar, nothing else printed
+        epochs(3)
+    assert bar.label.startswith("train: epoch 3/3") and capsys.readouterr().err == ""
+    epochs(1)  # outside a run: as before (not shown without -v)
+    assert capsys.readouterr().err == ""

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 from rich.console import Console
@@ -89,21 +91,57 @@ def run_with_progress(
         if lines:
             print(f"armpipe: stage {len(started)}/{len(stages)}: {name}", file=sys.stderr, flush=True)
 
-    outcome = run_batch(
-        paths,
-        params,
-        out_dir,
-        skip_train=skip_train,
-        cluster=cluster,
-        tls=tls,
-        on_recording=on_recording,
-        on_stage=on_stage,
-    )
+    with _training_progress(stage_bar if bars else None, lines):
+        outcome = run_batch(
+            paths,
+            params,
+            out_dir,
+            skip_train=skip_train,
+            cluster=cluster,
+            tls=tls,
+            on_recording=on_recording,
+            on_stage=on_stage,
+        )
     stage_bar.update(1)
     rec_bar.close()
     stage_bar.close()
     print_summary(outcome, out_dir)
     return outcome.exit_code
+
+
+@contextmanager
+def _training_progress(bar, lines: bool) -> Iterator[None]:
+    """Training's epochs without -v: on the stage bar's label (a terminal), else a plain line for about every
+    tenth epoch. With -v the epochs are logged as they always were, and nothing is added here."""
+    train_log = logging.getLogger("pipeline.learning.train")
+    if (bar is None and not lines) or train_log.isEnabledFor(logging.INFO):
+        yield
+        return
+
+    class Epochs(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            message = record.getMessage()
+            if bar is not None:
+                bar.set_postfix_str(f"train: {message[:60]}")
+                return
+            args = record.args if isinstance(record.args, tuple) else ()
+            if message.startswith("epoch") and len(args) >= 2:
+                epoch, epochs = int(args[0]), int(args[1])
+                if epoch != 1 and epoch % max(1, epochs // 10) != 0:
+                    return
+            print(f"armpipe: train: {message}", file=sys.stderr, flush=True)
+
+    handler = Epochs(logging.INFO)
+    level, propagate = train_log.level, train_log.propagate
+    train_log.setLevel(logging.INFO)
+    train_log.propagate = False  # the epochs go to the bar or the lines only, not to the log on stderr
+    train_log.addHandler(handler)
+    try:
+        yield
+    finally:
+        train_log.removeHandler(handler)
+        train_log.setLevel(level)
+        train_log.propagate = propagate
 
 
 def _is_terminal(stream) -> bool:
