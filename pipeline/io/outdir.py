@@ -216,8 +216,11 @@ def publish(work: Path, out: Path) -> None:
         dest.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dest)
     write_json_atomic(out / MANIFEST_NAME, new)
+    real_out = _real(out)
     for stale in sorted(old - set(new)):
         path = out / stale
+        if not _real(path.parent).is_relative_to(real_out):
+            continue  # through a symlinked folder to somewhere else: never removed
         if path.is_symlink() or path.is_file():
             path.unlink(missing_ok=True)
         parent = path.parent
