@@ -524,6 +524,8 @@ def test_image_headers_give_their_declared_size():
     assert "past the limit" in size_problem(_png_header(20000, 20000))
     assert "camera_info 160 x 120" in size_problem(_png_header(1920, 1080), (160, 120))
     assert declared_size(b"\xff\xd8\xff") is None and declared_size(b"garbage") is None
+    tiff = cv2.imencode(".tiff", np.zeros((8, 8, 3), np.uint8))[1].tobytes()  # OpenCV would decode it
+    assert "neither PNG nor JPEG" in size_problem(tiff)
 
 
 @pytest.mark.parametrize(

@@ -2,7 +2,8 @@
 
 A PNG or JPEG of a megabyte may declare 20000 x 20000 pixels (a decompression bomb): decoded, one such frame
 takes gigabytes. Ingest reads the declared size first and refuses a frame larger than
-:data:`MAX_IMAGE_PIXELS`, or far larger than the recording's camera_info, with a problem that says so.
+:data:`MAX_IMAGE_PIXELS`, or far larger than the recording's camera_info, with a problem that says so; data
+that is neither PNG nor JPEG (the formats a CompressedImage carries) is not handed to the decoder at all.
 """
 
 from __future__ import annotations
@@ -59,8 +60,16 @@ def _jpeg_size(data: bytes | memoryview) -> tuple[int, int] | None:
     return None
 
 
+def _png_or_jpeg(data: bytes | memoryview) -> bool:
+    head = bytes(data[: COMPRESSED_DEPTH_HEADER_BYTES + 8])
+    return head[:8] == PNG_MAGIC or head[:2] == JPEG_MAGIC or head[COMPRESSED_DEPTH_HEADER_BYTES:] == PNG_MAGIC
+
+
 def size_problem(data: bytes | memoryview, camera_size: tuple[int, int] | None = None) -> str | None:
-    """Why a compressed image must not be decoded (its declared size), or None when it may be."""
+    """Why a compressed image must not be decoded (not PNG or JPEG, whose size cannot be read first: OpenCV
+    would decode TIFF, WebP and others as well; or its declared size), or None when it may be."""
+    if len(data) and not _png_or_jpeg(data):
+        return "compressed image data is neither PNG nor JPEG; not decoded"
     size = declared_size(data)
     if size is None:
         return None
