@@ -177,7 +177,7 @@ def previous_outputs(out: Path) -> set[str]:
         summary = json.loads((out / "qa" / "summary.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return set()
-    if not (isinstance(summary, dict) and "armpipe_version" in summary):
+    if not (isinstance(summary, dict) and ("armpipe_version" in summary or "summary_version" in summary)):
         return set()
     found = {str(p.relative_to(out).as_posix()) for pattern in LEGACY_OUTPUTS for p in out.glob(pattern)}
     return {p for p in found if (out / p).is_file() and not (out / p).is_symlink()}
