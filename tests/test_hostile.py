@@ -353,7 +353,7 @@ def _problems(result) -> list[str]:
     from pipeline.records import RecordingResult
 
     assert isinstance(result, RecordingResult), getattr(result, "error", result)
-    return [str(p) for p in result.summary["problems"]]
+    return [str(p) for p in (result.summary.problems or ())]
 
 
 @pytest.mark.parametrize(
