@@ -23,7 +23,7 @@ from pipeline.params import Params
 from pipeline.readers import check_unique_names
 from pipeline.records import Failure, RecordingResult
 from pipeline.run.cluster import ClusterTLS, _ClientPool, checked_result, cluster_pool, process_one_wire
-from pipeline.run.recording import process_one
+from pipeline.run.recording import process_one, utf8_text
 from pipeline.run.workers import _local_workers, _recording_bytes, _spawned, batch_plan, local_pool
 from pipeline.split.trajectories import write_dataset
 from pipeline.stages.batch import EXIT_NONE_USABLE, EXIT_OK, EXIT_SOME_FAILED, BatchOutcome, combine
@@ -120,7 +120,8 @@ def process_batch(
                 try:
                     results[i] = fut.result() if cluster is None else checked_result(fut.result())
                 except Exception as err:  # a worker died (killed, out of memory) or sent something else
-                    results[i] = Failure(Path(paths[i]).stem, str(paths[i]), f"{paths[i]}: worker failed: {err}")
+                    shown = utf8_text(str(paths[i]))
+                    results[i] = Failure(utf8_text(Path(paths[i]).stem), shown, f"{shown}: worker failed: {err}")
                 if on_done:
                     on_done(results[i])
     return [results[i] for i in range(len(paths))]
@@ -153,13 +154,21 @@ def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     them are complete: a run that is killed, interrupted or runs out of disk leaves the previous outputs as they
     were (and its staging folder, which the next run removes)."""
     from pipeline.errors import OutputError
-    from pipeline.io.outdir import publish, remove_stale_staging, staging_dir
+    from pipeline.io.outdir import previous_outputs, publish, remove_stale_staging, staging_dir
 
     remove_stale_temporaries(out_dir)  # a killed earlier run's half files never count as outputs
     remove_stale_staging(out_dir)
     work = staging_dir(out_dir)
     try:
         outcome = _run_stages(paths, params, robot, work, skip_train, cluster, tls, on_recording, on_stage)
+        if outcome.exit_code == EXIT_NONE_USABLE and previous_outputs(out_dir):
+            # nothing usable: what an earlier run left stays as it was, never replaced by an empty dataset
+            import shutil
+
+            shutil.rmtree(work, ignore_errors=True)
+            outcome.published = False
+            log.info("no usable recording: the previous outputs in %s are kept", out_dir)
+            return outcome
         publish(work, out_dir)
     except OSError as err:
         import shutil
@@ -225,6 +234,7 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
             metrics,
             figures,
             out_dir / "calibration" if calibrating else None,
+            verdict=outcome.verdict,
         )
     return outcome
 
@@ -248,10 +258,12 @@ def calibrate_and_apply(
 def calibrate_recordings(paths: Sequence[Path], params: Params, out: Path) -> Path:
     """``armpipe calibrate REC...``: the per-recording pass, then the fit, written to out/calibration/."""
     from pipeline.calibration.fit import write_calibration
+    from pipeline.io.outdir import check_out_dir
     from pipeline.params import first_pass_params
     from pipeline.stages.calibrate import calibrate_stage
 
     check_unique_names(paths)
+    check_out_dir(out, paths)  # before the work: a --out that cannot be written is refused at once
     robot = params.load_robot()
     results = process_batch(paths, first_pass_params(params), robot)
     for failure in (r for r in results if isinstance(r, Failure)):
