@@ -33,9 +33,11 @@ stages:
       - pipeline/stages/ingest.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
+      - pipeline/textsafe.py
       - pipeline/vision/__init__.py
       - pipeline/vision/depth.py
       - pipeline/vision/detect.py
+      - pipeline/vision/imagesize.py
       - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:
@@ -72,6 +74,7 @@ stages:
       - pipeline/stages/sync.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
+      - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - sync
@@ -101,6 +104,7 @@ stages:
       - pipeline/resources.py
       - pipeline/stages/__init__.py
       - pipeline/stages/locate.py
+      - pipeline/textsafe.py
       - pipeline/vision/__init__.py
       - pipeline/vision/depth.py
       - pipeline/vision/detect.py
@@ -143,6 +147,7 @@ stages:
       - pipeline/stages/calibrate.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
+      - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - calibrate
@@ -189,6 +194,7 @@ stages:
       - pipeline/stats.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
+      - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - robot
@@ -220,6 +226,7 @@ stages:
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/split.py
+      - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - split
@@ -253,6 +260,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
+      - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - train
@@ -289,6 +297,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
+      - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - robot
@@ -332,6 +341,7 @@ stages:
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/templates
+      - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - topics
