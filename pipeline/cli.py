@@ -148,6 +148,9 @@ def simulate(
     depth_background: Annotated[
         str, typer.Option("--depth-background", help="wall (noisy room depth) | backdrop (no depth behind the arm)")
     ] = "wall",
+    second_led: Annotated[
+        bool, typer.Option("--second-led", help="the other arm's LED in view, passing within tens of px")
+    ] = False,
 ) -> None:
     """A realistic synthetic session with its ground truth (<stem>.truth.parquet beside it)."""
     from pipeline.simulate import SimConfig, simulate_session
@@ -165,6 +168,7 @@ def simulate(
         events=events,
         tf_static=tf_static,
         depth_background=depth_background,
+        second_led=second_led,
     )
     result = simulate_session(out, config)
     if not logs.is_quiet():

@@ -75,3 +75,6 @@ columns:
   - {name: dh_led_world_x, type: float64, nullable: true, unit: m, doc: "the physical arm's DH FK (no sag, no servo wiggle) of joint_1..6: the best a DH calibration can predict"}
   - {name: dh_led_world_y, type: float64, nullable: true, unit: m, doc: "as dh_led_world_x"}
   - {name: dh_led_world_z, type: float64, nullable: true, unit: m, doc: "as dh_led_world_x"}
+  - {name: second_led_u, type: float64, nullable: true, unit: px, doc: "the other arm's LED (simulate --second-led), pixel column, also where not drawn (NaN: no second LED)"}
+  - {name: second_led_v, type: float64, nullable: true, unit: px, doc: "the other arm's LED, pixel row"}
+  - {name: second_led_visible, type: bool, nullable: false, unit: "", doc: "the other arm's LED is drawn in the colour frame"}

@@ -164,6 +164,11 @@ class SimConfig:
     camera_time_offset_s: float = 0.0
     tf_static_error_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
     tf_static_error_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # The other arm's LED (issue 23): a second LED as bright and as blurred as the tracked one (same apparent
+    # radius, same exposure), circling it on its own path whose distance from it swings between these bounds
+    # (px at 640 wide), so that it passes within tens of pixels; its own random stream (the rest unchanged)
+    second_led: bool = False
+    second_led_distance_px: tuple[float, float] = (15.0, 70.0)
 
     def __post_init__(self) -> None:
         problems: list[str] = []
@@ -191,6 +196,9 @@ class SimConfig:
             problems.append("distortion must be (k1, k2, p1, p2, k3)")
         if len(self.sag_rad_per_m) != N_JOINTS:
             problems.append(f"sag_rad_per_m needs {N_JOINTS} values")
+        low, high = self.second_led_distance_px
+        if not 0 < low <= high:
+            problems.append("second_led_distance_px must be (low, high) with 0 < low <= high")
         if problems:
             raise ConfigError("invalid simulation config: " + "; ".join(problems))
 
@@ -210,6 +218,7 @@ class SimConfig:
         events: bool = True,
         tf_static: bool = True,
         depth_background: str = "wall",
+        second_led: bool = False,
         **overrides: Any,
     ) -> SimConfig:
         """The config for ``armpipe simulate``'s options, named as the command names them (``--color raw|jpeg``,
@@ -229,6 +238,7 @@ class SimConfig:
             events=events,
             write_tf_static=tf_static,
             depth_background=depth_background,
+            second_led=bool(second_led),
             **overrides,
         )
 
@@ -307,6 +317,9 @@ class SessionPlan:
     truth: pd.DataFrame = field(repr=False)
     tf_static_link2world: FloatArray | None = field(default=None, repr=False)  # None: the true pose
     hard: HardPlan | None = None  # per-frame hard-scene effects (None: the clean scene)
+    # the other arm's LED per frame (None: no second LED): its pixel, and whether it is drawn
+    second_uv: FloatArray | None = None
+    second_visible: NDArray[np.bool_] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -596,6 +609,15 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         else None
     )
     fx_columns = _effect_columns(hard, n_frames)
+    second_uv, second_visible = _second_led_path(config, camera, frame_t, led_uv, led_depth)
+    if second_uv is None:
+        fx_columns["second_led_u"] = np.full(n_frames, np.nan)
+        fx_columns["second_led_v"] = np.full(n_frames, np.nan)
+        fx_columns["second_led_visible"] = np.zeros(n_frames, dtype=bool)
+    else:
+        fx_columns["second_led_u"] = second_uv[:, 0]
+        fx_columns["second_led_v"] = second_uv[:, 1]
+        fx_columns["second_led_visible"] = second_visible
 
     truth = pd.DataFrame(
         {
@@ -667,7 +689,42 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         distractors=distractors,
         truth=truth,
         hard=hard,
+        second_uv=second_uv,
+        second_visible=second_visible,
     )
+
+
+def _second_led_path(
+    config: SimConfig, camera: SimCamera, frame_t: FloatArray, led_uv: FloatArray, led_depth: FloatArray
+) -> tuple[FloatArray | None, NDArray[np.bool_] | None]:
+    """The other arm's LED per frame: (u, v) [F, 2] and whether it is drawn, or (None, None) without one.
+
+    It circles the tracked LED (one turn in 2.5-4 s, either way round) at a distance that swings between
+    ``second_led_distance_px`` (scaled to the image width) with a period of 3-6 s: its own path, which passes
+    within tens of pixels of the tracked LED every few seconds and never moves rigidly with it. It sits at the
+    tracked LED's depth (the same apparent size and brightness) and is drawn wherever it is in view, also
+    where the tracked LED is hidden or out of view."""
+    if not config.second_led:
+        return None, None
+    rng = np.random.default_rng([config.seed, 0x2ED])
+    scale = config.width / 640.0
+    low, high = (d * scale for d in config.second_led_distance_px)
+    turn_s = rng.uniform(2.5, 4.0) * rng.choice([-1.0, 1.0])
+    swing_s = rng.uniform(3.0, 6.0)
+    theta0, phase = rng.uniform(0.0, 2.0 * np.pi, 2)
+    distance = low + (high - low) * (0.5 - 0.5 * np.cos(2.0 * np.pi * frame_t / swing_s + phase))
+    theta = theta0 + 2.0 * np.pi * frame_t / turn_s
+    uv = led_uv + distance[:, None] * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    m = VISIBLE_MARGIN_PX
+    visible = (
+        np.isfinite(uv).all(axis=1)
+        & (led_depth > 0.1)
+        & (uv[:, 0] >= m)
+        & (uv[:, 0] <= camera.width - 1 - m)
+        & (uv[:, 1] >= m)
+        & (uv[:, 1] <= camera.height - 1 - m)
+    )
+    return uv, visible
 
 
 def _table_geometry(led_world: FloatArray) -> tuple[float, float]:
@@ -928,6 +985,13 @@ class FrameRenderer:
                 u0, u1, v0, v1 = bounds
                 light = led_emission_patch(bounds, hard.reflection_sub_uv[i], spread, fx.led_radiance * fx.reflection)
                 frame[v0:v1, u0:u1] += light.astype(np.float32)
+        if p.second_visible is not None and p.second_visible[i] and p.second_uv is not None:
+            # the other arm's LED: the tracked one's emission and blur, moved to where it is
+            sub = hard.led_sub_uv[i] + (p.second_uv[i] - p.led_uv[i])
+            bounds = emission_bounds(width, height, sub, radius)
+            if bounds is not None:
+                u0, u1, v0, v1 = bounds
+                frame[v0:v1, u0:u1] += led_emission_patch(bounds, sub, radius, fx.led_radiance).astype(np.float32)
         if p.led_visible[i]:
             bounds = emission_bounds(width, height, hard.led_sub_uv[i], radius)
             if bounds is not None:
@@ -963,6 +1027,11 @@ class FrameRenderer:
             return self._hard_color(i)
         frame = self._color.next(self._rng(1, i))
         uv = (float(p.led_uv[i, 0]), float(p.led_uv[i, 1])) if p.led_visible[i] else None
+        if p.second_visible is not None and p.second_visible[i] and p.second_uv is not None:
+            draw_scene(frame, None, distractors=p.distractors)
+            second = (float(p.second_uv[i, 0]), float(p.second_uv[i, 1]))
+            draw_scene(frame, second, led_radius_px=float(p.led_radius_px[i]))
+            return draw_scene(frame, uv, led_radius_px=float(p.led_radius_px[i]))
         return draw_scene(frame, uv, led_radius_px=float(p.led_radius_px[i]), distractors=p.distractors)
 
     def depth(self, i: int) -> NDArray[np.float32]:
@@ -977,6 +1046,10 @@ class FrameRenderer:
         on_image = z > 0.05 and -50 < u < p.camera.width + 50 and -50 < v < p.camera.height + 50
         if on_image:
             patch_px = max(14.0 * p.config.width / 640.0, 6.0)
+            if p.second_visible is not None and p.second_visible[i] and p.second_uv is not None:
+                # the other arm's gripper around its LED, at the same depth (drawn first: this arm's is nearer)
+                second = (float(p.second_uv[i, 0]), float(p.second_uv[i, 1]))
+                draw_depth_patch(depth, second, z, rng, patch_radius_px=patch_px, noise_m=p.config.depth_noise_m)
             draw_depth_patch(
                 depth,
                 (u, v),
