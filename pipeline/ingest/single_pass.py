@@ -184,6 +184,10 @@ def _detect_job(
     return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None
 
 
+def _known(value: tuple[float, float]) -> tuple[float, float]:
+    return value
+
+
 def _depth_job(
     msg: Any, msgtype: str, camera_size: tuple[int, int] | None = None
 ) -> tuple[np.ndarray | None, float, str | None]:
@@ -259,6 +263,9 @@ class _FrameColumns:
         self.decoded = bytearray()
         self.floats = {name: array("d") for name in _FLOAT_COLUMNS}
         self.led_core_area_px = array("q")
+        # where the nominal FK through the recording's camera pose puts the LED (the tracker's hint; NaN: none)
+        self.hint_u = array("d")
+        self.hint_v = array("d")
         self.led_flags = bytearray()  # bit 0: occluded, bit 1: the runner-up occluded (detect.LedDetection)
         self.crops: list[bytes] = []  # in frame (arrival) order, filled as detections come back
         self.thumbnails: list[bytes] = []  # likewise, JPEG (pipeline.ingest.evidence.encode_thumbnail)
@@ -284,6 +291,8 @@ class _FrameColumns:
         for column in self.floats.values():
             column.append(_NAN)
         self.led_core_area_px.append(0)
+        self.hint_u.append(_NAN)
+        self.hint_v.append(_NAN)
         self.led_flags.append(0)
         self.has_depth.append(0)
         self.depth_stamp_ns.append(0)
@@ -299,6 +308,9 @@ class _FrameColumns:
             self.floats[name][idx] = float(value)
         self.led_core_area_px[idx] = int(det.core_area_px)
         self.led_flags[idx] = int(bool(det.occluded)) | (int(bool(det.alt_occluded)) << 1)
+
+    def set_hint(self, idx: int, uv: tuple[float, float]) -> None:
+        self.hint_u[idx], self.hint_v[idx] = uv
 
     def set_depth(self, idx: int, window: bytes, u0: int, v0: int, depth_stamp_ns: int) -> None:
         self.has_depth[idx] = 1
@@ -463,7 +475,12 @@ def ingest_recording(
                             projection = _projection(robot, camera, tf_edges, camera_params)
                             projection_keys = len(tf_keys)
                         q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp, HINT_MAX_JOINT_GAP_NS)
-                        hint = None if q is None or projection is None else partial(projection.pixel, q)
+                        expected = None if q is None or projection is None else projection.pixel(q)
+                        # kept for the locate stage's check (vision.expected) where joint samples lie on both
+                        # sides within HINT_MAX_JOINT_GAP_NS (across a gap, the hint is a guess)
+                        if expected is not None and _bracketed(joints_stamp, stamp, HINT_MAX_JOINT_GAP_NS):
+                            frames_kept.set_hint(idx, expected)
+                            hint = partial(_known, expected)
                     fut = detector.submit(_detect_job, decoded, tracker, hint)
                     inflight.append(("color", idx, stamp, message.log_time_ns, fut))
                     if progress is not None:
@@ -623,6 +640,13 @@ def _joints_at(stamps: array, positions: array, n_joints: int, t_ns: int, max_ga
     return tuple(positions[k * n_joints : (k + 1) * n_joints]) if abs(stamps[k] - t_ns) <= max_gap_ns else None
 
 
+def _bracketed(stamps: array, t_ns: int, max_gap_ns: int) -> bool:
+    """Whether the samples read so far have one at most ``max_gap_ns`` before ``t_ns`` and one at most that
+    after it (``stamps`` in the order read: sorted where it matters, as :func:`_joints_at` reads them)."""
+    i = bisect_left(stamps, t_ns)
+    return 0 < i < len(stamps) and max(t_ns - stamps[i - 1], stamps[i] - t_ns) <= max_gap_ns
+
+
 def _median_rate_hz(stamps_ns: np.ndarray) -> float | None:
     """Median rate from header stamps (sorted, duplicates ignored); None with fewer than two distinct stamps."""
     steps = np.diff(np.unique(stamps_ns[stamps_ns > 0]))
@@ -642,6 +666,8 @@ def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
     for col in _FLOAT_COLUMNS:
         df[col] = np.array(kept.floats[col], dtype=np.float64)
     df["led_core_area_px"] = np.array(kept.led_core_area_px, dtype=np.int64)
+    df["led_hint_u"] = np.array(kept.hint_u, dtype=np.float64)
+    df["led_hint_v"] = np.array(kept.hint_v, dtype=np.float64)
     flags = np.frombuffer(kept.led_flags, dtype=np.uint8)
     df["led_occluded"] = (flags & 1).astype(bool)
     df["led_alt_occluded"] = (flags & 2).astype(bool)

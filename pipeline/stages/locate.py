@@ -18,7 +18,8 @@ from pipeline.io.tables import CAMERA_COLUMNS, OPTICAL_COLUMNS
 from pipeline.params import CameraParams, Pose
 from pipeline.records import IngestResult, LocateResult
 from pipeline.vision.depth import DepthParams, depths_from_windows, optical_from_pixels
-from pipeline.vision.detect import DetectParams, cross_frame_checks
+from pipeline.vision.detect import DetectParams, _jumps, cross_frame_checks
+from pipeline.vision.expected import expected_position_checks
 from pipeline.vision.projection import camera_optical2world
 
 __all__ = ["CAMERA_COLUMNS", "OPTICAL_COLUMNS", "locate_stage", "optical2world"]
@@ -41,7 +42,9 @@ def locate_stage(
     """LED depth (robust, from the kept window), its optical-frame point and its world position per frame.
 
     The detections first pass the checks across frames (``detect.cross_frame_checks``: a static false LED is
-    replaced by the frame's runner-up or dropped, jumps are marked ``led_jump``)."""
+    replaced by the frame's runner-up or dropped, jumps are marked ``led_jump``), then the check against where
+    the FK hint expects the LED (``vision.expected``: the other arm's LED is never taken for it; a frame where
+    the choice is ambiguous is not found, and counted)."""
     frames = ing.frames
     n = len(frames)
     depth_m = np.full(n, np.nan)
@@ -50,24 +53,57 @@ def locate_stage(
     def column(name: str, default: object) -> np.ndarray:  # ingests written before these columns lack them
         return frames[name].to_numpy() if name in frames.columns else np.full(n, default)
 
-    checked = cross_frame_checks(
-        frames["led_u"].to_numpy(np.float64),
-        frames["led_v"].to_numpy(np.float64),
-        frames["led_found"].to_numpy(bool),
-        frames["stamp_ns"].to_numpy(np.int64),
-        detect or DetectParams(),
-        column("led_alt_u", np.nan).astype(np.float64),
-        column("led_alt_v", np.nan).astype(np.float64),
-        column("led_occluded", False).astype(bool),
-        column("led_alt_occluded", False).astype(bool),
+    stamps = frames["stamp_ns"].to_numpy(np.int64)
+    params = detect or DetectParams()
+    # First, which light is this arm's LED by where the FK hint expects it (vision.expected): the other arm's
+    # LED can pass within tens of pixels, and while this arm dwells it moves (which the static check below
+    # would take for the LED moving past a static false one).
+    raw_u, raw_v = frames["led_u"].to_numpy(np.float64), frames["led_v"].to_numpy(np.float64)
+    raw_found = frames["led_found"].to_numpy(bool)
+    alt_u, alt_v = column("led_alt_u", np.nan).astype(np.float64), column("led_alt_v", np.nan).astype(np.float64)
+    occ, alt_occ = column("led_occluded", False).astype(bool), column("led_alt_occluded", False).astype(bool)
+    expected = expected_position_checks(
+        raw_u,
+        raw_v,
+        raw_found,
+        alt_u,
+        alt_v,
+        column("led_hint_u", np.nan).astype(np.float64),
+        column("led_hint_v", np.nan).astype(np.float64),
+        stamps,
     )
-    found, u, v = checked.found, checked.u, checked.v
+    take_alt = raw_found & expected.take_alt
+    dropped = raw_found & (expected.ambiguous | expected.off_expected)
+    vouched = raw_found & expected.checked & ~dropped  # the expected check found this choice where FK puts it
+    first_u, other_u = np.where(take_alt, alt_u, raw_u), np.where(take_alt, raw_u, alt_u)
+    first_v, other_v = np.where(take_alt, alt_v, raw_v), np.where(take_alt, raw_v, alt_v)
+    first_occ, other_occ = np.where(take_alt, alt_occ, occ), np.where(take_alt, occ, alt_occ)
+    checked = cross_frame_checks(
+        first_u,
+        first_v,
+        raw_found & ~dropped,
+        stamps,
+        params,
+        other_u,
+        other_v,
+        first_occ,
+        other_occ,
+    )
+    # the static check rules only where the expected check could not
+    static_false = checked.static_false & ~vouched
+    found = np.where(vouched, True, checked.found)
+    u = np.where(vouched, first_u, checked.u)
+    v = np.where(vouched, first_v, checked.v)
+    occluded = np.where(vouched, first_occ, checked.occluded)
+    jump = checked.jump
+    if vouched.any() and (checked.static_false & vouched).any():
+        jump = _jumps(u, v, found, stamps, params.jump_px)
+    # frames whose final position is the detector's runner-up read the runner-up's depth window
+    swapped = found & (take_alt | (static_false & (u == other_u)))
     has_depth = frames["has_depth"].to_numpy(bool)
     windows = frames["depth_window"].to_numpy()
     du_all = u - frames["window_u0"].to_numpy(np.float64)
     dv_all = v - frames["window_v0"].to_numpy(np.float64)
-    # frames that took the runner-up (a static false LED was chosen first) read the runner-up's window
-    swapped = found & checked.static_false
     if swapped.any() and "alt_depth_window" in frames.columns:
         windows = windows.copy()
         windows[swapped] = frames["alt_depth_window"].to_numpy()[swapped]
@@ -95,8 +131,8 @@ def locate_stage(
             "depth_m": depth_m,
             "depth_valid_fraction": valid_fraction,
             "depth_ok": depth_ok,
-            "led_occluded": checked.occluded,
-            "led_jump": checked.jump,
+            "led_occluded": occluded,
+            "led_jump": jump,
         }
     )
     for k, col in enumerate(OPTICAL_COLUMNS):
@@ -104,6 +140,8 @@ def locate_stage(
     for k, col in enumerate(CAMERA_COLUMNS):
         table[col] = xyz_world[:, k]
     conf = frames["led_confidence"].to_numpy(np.float64)
+    n_ambiguous = int((dropped & expected.ambiguous).sum())
+    n_off = int((dropped & expected.off_expected).sum())
     figures = {
         "found_rate": float(found.mean()) if n else 0.0,
         "confidence_median": float(np.nanmedian(conf[found])) if found.any() else None,
@@ -111,9 +149,20 @@ def locate_stage(
         "camera_transform_source": source if np.any(depth_ok) else "none",
         "window_half_px": WINDOW_HALF_PX,
         "occluded_frames": int(checked.occluded.sum()),
-        "static_false_led_frames": int(checked.static_false.sum()),
-        "jump_frames": int(checked.jump.sum()),
+        "static_false_led_frames": int(static_false.sum()),
+        "jump_frames": int(jump.sum()),
+        # the check against the FK hint's expected position (vision.expected)
+        "expected_checked_frames": int(expected.checked.sum()),
+        "second_light_swapped_frames": int(take_alt.sum()),
+        "second_light_ambiguous_frames": n_ambiguous,
+        "off_expected_frames": n_off,
     }
+    if dropped.any():
+        problems = [
+            *problems,
+            f"{int(dropped.sum())} frames led_not_found: a light found, but not told for this arm's LED by where "
+            f"FK expects it ({n_ambiguous} with two lights there or the place in doubt, {n_off} with none there)",
+        ]
     return LocateResult(
         table=table, optical2world=opt2world, camera_source=source, figures=figures, problems=tuple(problems)
     )
