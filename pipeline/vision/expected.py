@@ -5,26 +5,24 @@ one's, can pass within tens of pixels of it, and one frame alone cannot tell the
 frame, the detector's choice and its runner-up (``led_u/v``, ``led_alt_u/v``) and the FK hint: where the
 nominal arm's FK through the recording's camera pose puts the LED (``led_hint_u/v``). The hint itself misses
 by 19-46 px before calibration, but what it misses by (the residual, detection minus hint) comes from the
-camera pose and the arm's geometry: it changes slowly as the arm moves, while the other arm's LED, on its own
-path, has a residual that wanders. So, per frame, over the frames around it:
+camera pose and the arm's geometry (and the servo lag): it is a smooth function of where the hint is and how
+fast it moves, while the other arm's LED, on its own path, has a residual that fits no such function. So:
 
-1. every candidate's residual in a window of ``WINDOW_S`` either side; the residual with the most others
-   within ``CLUSTER_PX`` is the expected one's seed, and its cluster's members (within ``MEMBER_PX``) give
-   the expected residual at the frame's time (a straight line fitted over time: the residual drifts while
-   the arm moves);
-2. when a second cluster holds at least ``TIE_SHARE`` of the first's members (both lights kept still
-   together, or moved together), the window doubles, up to ``MAX_WINDOW_S``: the LED's residual stays
-   tight over seconds, another light's does not;
-3. the frame's candidates within ``MATCH_PX`` of the expected residual match: the one that matches is the
-   LED (the runner-up is taken when only it matches); when both match, or the clusters stay tied, the frame
-   is ``ambiguous``; when a found frame's candidates all miss, the frame is ``off_expected`` (the LED hidden
-   while the other light shows, typically). Both kinds are made not found (status ``led_not_found``) and
-   counted in the recording's detection figures.
+1. a model of the residual, quadratic in the hint's place in the image plus the hint's velocity, fitted to
+   each frame's candidate nearer the model, refitted ``FIT_ITERATIONS`` times on the ``FIT_KEEP`` nearest
+   (two starts: the detector's choices, and the runner-ups where there are some; the better fit wins);
+2. what the model misses changes smoothly in time: the median miss over ``LOCAL_FRAMES`` frames either side
+   (misses beyond ``SINGLE_MISS_PX`` left out) is added back, giving where the LED is expected in the frame;
+3. a candidate within ``MATCH_PX`` of that place matches: the one that matches is the LED (the runner-up is
+   taken when only it matches); when both match the frame is ``ambiguous``; when both candidates miss, or a
+   frame's only candidate is farther than ``SINGLE_MISS_PX`` (this arm's LED hidden while the other shows),
+   it is ``off_expected``. Both kinds are made not found (status ``led_not_found``), counted in the
+   recording's detection figures and said in its problems.
 
-Frames without a hint (no joints near the stamp, the LED projected off the image) and frames whose window
-holds fewer than ``MIN_MEMBERS`` matching residuals are left as they are: there is nothing to check against.
-Limit: a second light that moves rigidly with this arm's LED for longer than ``MAX_WINDOW_S`` gives two
-equally tight clusters; such frames are marked ambiguous, never accepted on a guess.
+Frames without a hint (no joint samples within 100 ms on both sides, the LED projected off the image) are
+left as they are, and so is a recording with fewer than ``MIN_FRAMES`` frames holding a runner-up: with no
+second light seen there is nothing to tell apart (and the model's misses at the workspace's edges would
+only cost true frames).
 """
 
 from __future__ import annotations
@@ -37,7 +35,7 @@ from numpy.typing import NDArray
 # The model of the residual: quadratic in the hint's place in the image, plus its velocity (servo lag).
 FIT_ITERATIONS = 12
 FIT_KEEP = 0.8  # share of the frames (their nearer candidates) each refit keeps
-MIN_FRAMES = 30  # fewer frames with a hint: no check
+MIN_FRAMES = 30  # fewer frames with a hint, or with a runner-up: no check
 LOCAL_FRAMES = 5  # the model's error is smoothed over this many frames either side
 MATCH_PX = 5.0  # a candidate within this of the expected place matches
 SINGLE_MISS_PX = 12.0  # a frame's only candidate this far off the expected place is not the LED
@@ -112,7 +110,7 @@ def expected_position_checks(
     if not ok0.any():
         return ExpectedCheck(take_alt, ambiguous, off, checked)
     rows = np.flatnonzero(ok0)
-    if rows.size < MIN_FRAMES:
+    if rows.size < MIN_FRAMES or np.count_nonzero(ok1) < MIN_FRAMES:  # (no second light seen: nothing to tell)
         return ExpectedCheck(take_alt, ambiguous, off, checked)
     t = (np.asarray(stamps_ns, dtype=np.int64)[rows] - int(np.min(stamps_ns))) * 1e-9
     order = np.argsort(t, kind="stable")
