@@ -266,6 +266,7 @@ class _FrameColumns:
         # where the nominal FK through the recording's camera pose puts the LED (the tracker's hint; NaN: none)
         self.hint_u = array("d")
         self.hint_v = array("d")
+        self.hint_depth_m = array("d")
         self.led_flags = bytearray()  # bit 0: occluded, bit 1: the runner-up occluded (detect.LedDetection)
         self.crops: list[bytes] = []  # in frame (arrival) order, filled as detections come back
         self.thumbnails: list[bytes] = []  # likewise, JPEG (pipeline.ingest.evidence.encode_thumbnail)
@@ -293,6 +294,7 @@ class _FrameColumns:
         self.led_core_area_px.append(0)
         self.hint_u.append(_NAN)
         self.hint_v.append(_NAN)
+        self.hint_depth_m.append(_NAN)
         self.led_flags.append(0)
         self.has_depth.append(0)
         self.depth_stamp_ns.append(0)
@@ -309,8 +311,8 @@ class _FrameColumns:
         self.led_core_area_px[idx] = int(det.core_area_px)
         self.led_flags[idx] = int(bool(det.occluded)) | (int(bool(det.alt_occluded)) << 1)
 
-    def set_hint(self, idx: int, uv: tuple[float, float]) -> None:
-        self.hint_u[idx], self.hint_v[idx] = uv
+    def set_hint(self, idx: int, uvz: tuple[float, float, float]) -> None:
+        self.hint_u[idx], self.hint_v[idx], self.hint_depth_m[idx] = uvz
 
     def set_depth(self, idx: int, window: bytes, u0: int, v0: int, depth_stamp_ns: int) -> None:
         self.has_depth[idx] = 1
@@ -475,12 +477,13 @@ def ingest_recording(
                             projection = _projection(robot, camera, tf_edges, camera_params)
                             projection_keys = len(tf_keys)
                         q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp, HINT_MAX_JOINT_GAP_NS)
-                        expected = None if q is None or projection is None else projection.pixel(q)
+                        expected = None if q is None or projection is None else projection.pixel_depth(q)
                         # kept for the locate stage's check (vision.expected) where joint samples lie on both
                         # sides within HINT_MAX_JOINT_GAP_NS (across a gap, the hint is a guess)
-                        if expected is not None and _bracketed(joints_stamp, stamp, HINT_MAX_JOINT_GAP_NS):
-                            frames_kept.set_hint(idx, expected)
-                            hint = partial(_known, expected)
+                        if expected is not None:
+                            hint = partial(_known, (expected[0], expected[1]))
+                            if _bracketed(joints_stamp, stamp, HINT_MAX_JOINT_GAP_NS):
+                                frames_kept.set_hint(idx, expected)
                     fut = detector.submit(_detect_job, decoded, tracker, hint)
                     inflight.append(("color", idx, stamp, message.log_time_ns, fut))
                     if progress is not None:
@@ -668,6 +671,7 @@ def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
     df["led_core_area_px"] = np.array(kept.led_core_area_px, dtype=np.int64)
     df["led_hint_u"] = np.array(kept.hint_u, dtype=np.float64)
     df["led_hint_v"] = np.array(kept.hint_v, dtype=np.float64)
+    df["led_hint_depth_m"] = np.array(kept.hint_depth_m, dtype=np.float64)
     flags = np.frombuffer(kept.led_flags, dtype=np.uint8)
     df["led_occluded"] = (flags & 1).astype(bool)
     df["led_alt_occluded"] = (flags & 2).astype(bool)

@@ -71,6 +71,7 @@ def locate_stage(
         column("led_hint_u", np.nan).astype(np.float64),
         column("led_hint_v", np.nan).astype(np.float64),
         stamps,
+        column("led_hint_depth_m", np.nan).astype(np.float64),
     )
     take_alt = raw_found & expected.take_alt
     dropped = raw_found & (expected.ambiguous | expected.off_expected)

@@ -32,11 +32,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-# The model of the residual: quadratic in the hint's place in the image, plus its velocity (servo lag).
+# The model of the residual (see _features and _STAGES), fitted robustly.
 FIT_ITERATIONS = 12
 FIT_KEEP = 0.8  # share of the frames (their nearer candidates) each refit keeps
+INLIER_PX = 2.0  # of two fits, the one with more frames holding a candidate this near it wins
 MIN_FRAMES = 30  # fewer frames with a hint, or with a runner-up: no check
-LOCAL_FRAMES = 5  # the model's error is smoothed over this many frames either side
+LOCAL_FRAMES = 8  # the model's miss is taken from this many frames either side
+CLUSTER_PX = 3.0  # misses within this of each other are one cluster
+TIE_SHARE = 0.7  # a second cluster this dense (relative to the first) leaves the expected place in doubt
 MATCH_PX = 5.0  # a candidate within this of the expected place matches
 SINGLE_MISS_PX = 12.0  # a frame's only candidate this far off the expected place is not the LED
 
@@ -55,15 +58,24 @@ class ExpectedCheck:
     checked: NDArray[np.bool_]
 
 
-def _features(hint: NDArray[np.float64], t: NDArray[np.float64], width: float, height: float) -> NDArray:
-    """[N, 8]: 1, x, y, x^2, xy, y^2 of the hint (scaled to about [-1, 1]) and the hint's velocity (px/s / 100)."""
+def _features(
+    hint: NDArray[np.float64], t: NDArray[np.float64], width: float, height: float, depth: NDArray[np.float64]
+) -> NDArray:
+    """[N, 19]: the cubic terms of the hint's place (1, x, y, ..., y^3; scaled to about [-1, 1]), the hint's
+    velocity (px/s / 100), and inverse depth terms (w, wx, wy, w^2, wx^2, wxy, wy^2; w = the FK point's inverse
+    depth relative to its median, minus 1; 0 without depths)."""
     x = (hint[:, 0] - width / 2) / (width / 2)
     y = (hint[:, 1] - height / 2) / (height / 2)
     if len(t) >= 2:
         vel = np.stack([np.gradient(hint[:, 0], t), np.gradient(hint[:, 1], t)], axis=1) / 100.0
     else:
         vel = np.zeros_like(hint)
-    return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y, vel[:, 0], vel[:, 1]], axis=1)
+    terms = [np.ones_like(x), x, y, x * x, x * y, y * y, x**3, x * x * y, x * y * y, y**3]
+    # inverse depth about its median (the camera's and the arm's errors shift the pixel by less, farther off)
+    w = np.nan_to_num(1.0 / depth, nan=0.0, posinf=0.0)
+    w = w / max(float(np.median(w)), 1e-9) - 1.0 if np.any(w) else w
+    depth_terms = [w, w * x, w * y, w * w, w * x * x, w * x * y, w * y * y]
+    return np.stack([*terms, vel[:, 0], vel[:, 1], *depth_terms], axis=1)
 
 
 def _fit(features: NDArray, cands: NDArray, start: NDArray) -> tuple[NDArray, float]:
@@ -80,8 +92,36 @@ def _fit(features: NDArray, cands: NDArray, start: NDArray) -> tuple[NDArray, fl
         near = np.nanargmin(np.where(np.isfinite(dist), dist, np.inf), axis=1)
         target = cands[np.arange(len(cands)), near]
         best = dist[np.arange(len(cands)), near]
-        keep = best <= np.quantile(best, FIT_KEEP)
+        # (and none beyond 3 times the median: a stretch on the other light must not bend the model to it)
+        keep = best <= min(np.quantile(best, FIT_KEEP), max(3.0 * float(np.median(best)), 1.0))
     return coef, float(np.median(best[keep]))
+
+
+# The model's terms from stiff to flexible (columns of _features): affine and velocity, then quadratic, then
+# cubic, then with inverse depth (linear, then quadratic). A stiff model cannot bend to follow the other light
+# over part of the workspace; each stage starts from the one before's choice of candidates.
+_STAGES = (
+    (0, 1, 2, 10, 11),
+    (0, 1, 2, 3, 4, 5, 10, 11),
+    tuple(range(12)),
+    tuple(range(15)),
+    tuple(range(19)),
+)
+
+
+def _coarse_to_fine(features: NDArray, cands: NDArray, start: NDArray) -> tuple[NDArray, float]:
+    """The model's prediction [N, 2] and its score (minus the frames with a candidate within INLIER_PX of it),
+    fitted stage by stage (_STAGES)."""
+    target = start
+    for stage in _STAGES:
+        coef, _ = _fit(features[:, stage], cands, target)
+        pred = features[:, stage] @ coef
+        dist = np.hypot(cands[..., 0] - pred[:, None, 0], cands[..., 1] - pred[:, None, 1])
+        near = np.argmin(np.where(np.isfinite(dist), dist, np.inf), axis=1)
+        target = cands[np.arange(len(cands)), near]
+    # the score: how many frames have a candidate on the model (fewer is worse)
+    best = dist[np.arange(len(cands)), near]
+    return pred, -float(np.count_nonzero(best <= INLIER_PX))
 
 
 def expected_position_checks(
@@ -93,6 +133,7 @@ def expected_position_checks(
     hint_u: NDArray[np.float64],
     hint_v: NDArray[np.float64],
     stamps_ns: NDArray[np.int64],
+    hint_depth_m: NDArray[np.float64] | None = None,
 ) -> ExpectedCheck:
     """The check against the FK hint's residual (see the module's docstring); ``alt_u/v`` NaN: no runner-up."""
     n = len(found)
@@ -100,7 +141,8 @@ def expected_position_checks(
     hint = np.stack([np.asarray(hint_u, np.float64), np.asarray(hint_v, np.float64)], axis=1)
     has_hint = np.isfinite(hint).all(axis=1)
     chosen = np.stack([np.asarray(u, np.float64), np.asarray(v, np.float64)], axis=1) - hint
-    runner = np.stack([np.asarray(alt_u, np.float64), np.asarray(alt_v, np.float64)], axis=1) - hint
+    runner_raw = np.stack([np.asarray(alt_u, np.float64), np.asarray(alt_v, np.float64)], axis=1)
+    runner = runner_raw - hint
     ok0 = found & has_hint & np.isfinite(chosen).all(axis=1)
     ok1 = ok0 & np.isfinite(runner).all(axis=1)
     take_alt = np.zeros(n, dtype=bool)
@@ -118,45 +160,42 @@ def expected_position_checks(
     span = hint[rows]
     width = max(float(np.nanmax(span[:, 0]) - np.nanmin(span[:, 0])), 1.0) + 2 * float(np.nanmin(span[:, 0]))
     height = max(float(np.nanmax(span[:, 1]) - np.nanmin(span[:, 1])), 1.0) + 2 * float(np.nanmin(span[:, 1]))
-    features = _features(span, t, width, height)
+    depth = np.full(n, np.nan) if hint_depth_m is None else np.asarray(hint_depth_m, dtype=np.float64)
+    features = _features(span, t, width, height, depth[rows])
     cands = np.stack([chosen[rows], np.where(ok1[rows, None], runner[rows], np.nan)], axis=1)  # [M, 2, 2]
     # two starts (the detector's choices; the runner-ups where there are some): the better fit wins
     runner_first = np.where(ok1[rows, None], cands[:, 1], cands[:, 0])
-    fits = [_fit(features, cands, cands[:, 0]), _fit(features, cands, runner_first)]
-    coef = min(fits, key=lambda fit: fit[1])[0]
-    pred = features @ coef
-    dist = np.hypot(cands[..., 0] - pred[:, None, 0], cands[..., 1] - pred[:, None, 1])
-    near = np.nanargmin(np.where(np.isfinite(dist), dist, np.inf), axis=1)
-    # what the model misses changes smoothly in time: its median over the frames around, from their nearer
-    # candidates, is added back
-    # (misses beyond SINGLE_MISS_PX are another light's, while the LED is hidden: left out)
-    miss = cands[np.arange(len(rows)), near] - pred
-    miss[np.hypot(miss[:, 0], miss[:, 1]) > SINGLE_MISS_PX] = np.nan
-    local = np.zeros_like(miss)
+    fits = [_coarse_to_fine(features, cands, cands[:, 0]), _coarse_to_fine(features, cands, runner_first)]
+    pred = min(fits, key=lambda fit: fit[1])[0]
+    # what the model misses changes smoothly in time, and this arm's LED is there in most frames: the densest
+    # cluster of every candidate's miss over the frames around (the other light's misses spread as it moves
+    # on its own path) gives the local correction; a second cluster nearly as dense leaves it in doubt
+    miss = cands - pred[:, None, :]  # [M, 2, 2], NaN: no runner-up
+    local = np.zeros((len(rows), 2))
+    doubt = np.zeros(len(rows), dtype=bool)
     for k in range(len(rows)):
         lo, hi = max(k - LOCAL_FRAMES, 0), min(k + LOCAL_FRAMES + 1, len(rows))
-        near_k = miss[lo:hi]
-        near_k = near_k[np.isfinite(near_k[:, 0])]
-        if len(near_k):
-            local[k] = np.median(near_k, axis=0)
+        pts = miss[lo:hi].reshape(-1, 2)
+        pts = pts[np.isfinite(pts[:, 0]) & (np.hypot(pts[:, 0], pts[:, 1]) <= SINGLE_MISS_PX + MATCH_PX)]
+        if not len(pts):
+            continue
+        d = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
+        counts = (d <= CLUSTER_PX).sum(axis=1)
+        # the densest, and of equals the smallest miss (first of those: the frames' order)
+        seed = int(np.lexsort((np.hypot(pts[:, 0], pts[:, 1]), -counts))[0])
+        local[k] = np.median(pts[d[seed] <= CLUSTER_PX], axis=0)
+        others = d[seed] > 2.0 * CLUSTER_PX
+        doubt[k] = bool(others.any()) and counts[others].max() >= TIE_SHARE * counts[seed]
     expected = pred + local
     d = np.hypot(cands[..., 0] - expected[:, None, 0], cands[..., 1] - expected[:, None, 1])
     m0 = d[:, 0] <= MATCH_PX
     m1 = np.isfinite(d[:, 1]) & (d[:, 1] <= MATCH_PX)
     single = ~np.isfinite(d[:, 1])
+    both = np.isfinite(d[:, 1])
     checked[rows] = True
-    ambiguous[rows] = m0 & m1
-    take_alt[rows] = m1 & ~m0
-    off[rows] = ~m0 & ~m1 & (~single | (d[:, 0] > SINGLE_MISS_PX))
+    ambiguous[rows] = (m0 & m1) | (doubt & both)
+    take_alt[rows] = m1 & ~m0 & ~ambiguous[rows]
+    off[rows] = ~m0 & ~m1 & ~ambiguous[rows] & (~single | (d[:, 0] > SINGLE_MISS_PX))
+    # two lights in a frame the check cannot reach (no hint): nothing tells them apart
+    ambiguous |= found & ~has_hint & np.isfinite(runner_raw).all(axis=1)
     return ExpectedCheck(take_alt, ambiguous, off, checked)
-
-
-def _expected_at(times: NDArray[np.float64], res: NDArray[np.float64], at: float) -> NDArray[np.float64]:
-    """The members' residual at time ``at``: a straight line over time (least squares), or their median when
-    they span too little time to fit one."""
-    span = float(times.max() - times.min()) if times.size else 0.0
-    if times.size < 3 or span < 0.1:
-        return np.median(res, axis=0)
-    design = np.stack([np.ones_like(times), times - at], axis=1)
-    coef, *_ = np.linalg.lstsq(design, res, rcond=None)
-    return coef[0]

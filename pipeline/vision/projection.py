@@ -103,6 +103,11 @@ class LedProjection:
 
     def pixel(self, joints_rad: Sequence[float]) -> tuple[float, float] | None:
         """(u, v) of the LED for these joints, or None when it projects behind the camera or off the image."""
+        found = self.pixel_depth(joints_rad)
+        return None if found is None else (found[0], found[1])
+
+    def pixel_depth(self, joints_rad: Sequence[float]) -> tuple[float, float, float] | None:
+        """(u, v, depth along the optical axis in m) of the LED for these joints, or None as :meth:`pixel`."""
         led_world = tool2world(self.robot, np.asarray(joints_rad, dtype=np.float64)[None, :])[0, :3, 3]
         x, y, z = self.world2optical[:3, :3] @ led_world + self.world2optical[:3, 3]
         if not z >= MIN_DEPTH_M:  # (NaN joints give NaN: no pixel either)
@@ -112,4 +117,4 @@ class LedProjection:
         v = float(K[1, 1] * y / z + K[1, 2])
         if not (math.isfinite(u) and math.isfinite(v) and 0.0 <= u < self.width and 0.0 <= v < self.height):
             return None
-        return u, v
+        return u, v, float(z)
