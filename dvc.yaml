@@ -108,6 +108,7 @@ stages:
       - pipeline/vision/__init__.py
       - pipeline/vision/depth.py
       - pipeline/vision/detect.py
+      - pipeline/vision/expected.py
       - pipeline/vision/projection.py
       - pipeline/yamlfile.py
     params:

@@ -5,19 +5,26 @@ one's, can pass within tens of pixels of it, and one frame alone cannot tell the
 frame, the detector's choice and its runner-up (``led_u/v``, ``led_alt_u/v``) and the FK hint: where the
 nominal arm's FK through the recording's camera pose puts the LED (``led_hint_u/v``). The hint itself misses
 by 19-46 px before calibration, but what it misses by (the residual, detection minus hint) comes from the
-camera pose and the arm's geometry (and the servo lag): it is a smooth function of where the hint is and how
-fast it moves, while the other arm's LED, on its own path, has a residual that fits no such function. So:
+camera pose and the arm's geometry (and the servo lag): a smooth function of where the FK point is (its pixel and
+depth) and how fast it moves, while the other arm's LED, on its own path, has a residual that fits no such
+function. Ingest keeps the FK point's depth too (``led_hint_depth_m``). So:
 
-1. a model of the residual, quadratic in the hint's place in the image plus the hint's velocity, fitted to
-   each frame's candidate nearer the model, refitted ``FIT_ITERATIONS`` times on the ``FIT_KEEP`` nearest
-   (two starts: the detector's choices, and the runner-ups where there are some; the better fit wins);
-2. what the model misses changes smoothly in time: the median miss over ``LOCAL_FRAMES`` frames either side
-   (misses beyond ``SINGLE_MISS_PX`` left out) is added back, giving where the LED is expected in the frame;
-3. a candidate within ``MATCH_PX`` of that place matches: the one that matches is the LED (the runner-up is
-   taken when only it matches); when both match the frame is ``ambiguous``; when both candidates miss, or a
-   frame's only candidate is farther than ``SINGLE_MISS_PX`` (this arm's LED hidden while the other shows),
-   it is ``off_expected``. Both kinds are made not found (status ``led_not_found``), counted in the
-   recording's detection figures and said in its problems.
+1. a model of the residual, fitted from stiff to flexible (``_STAGES``: affine in the hint's pixel plus its
+   velocity, then quadratic, cubic, then with inverse-depth terms), each stage refitted ``FIT_ITERATIONS``
+   times to each frame's candidate nearer the model, keeping the ``FIT_KEEP`` nearest and none beyond three
+   times their median (a stretch on the other light must not bend the model to it); two starts (the
+   detector's choices; the runner-ups where there are some), the one with more frames within ``INLIER_PX``
+   wins;
+2. what the model still misses changes smoothly in time and this arm's LED is there in most frames: the
+   densest cluster (``CLUSTER_PX``) of every candidate's miss over ``LOCAL_FRAMES`` frames either side is
+   added back (the other light's misses spread as it moves); a second cluster at least ``TIE_SHARE`` as
+   dense leaves the place in doubt (a frame with two lights there is then ambiguous);
+3. a candidate within ``MATCH_PX`` of the expected place matches: the one that matches is the LED (the
+   runner-up is taken when only it matches); when both match the frame is ``ambiguous``; when both candidates
+   miss, or a frame's only candidate is farther than ``SINGLE_MISS_PX`` (this arm's LED hidden while the
+   other shows), it is ``off_expected``; a frame with two lights and no hint is ambiguous. Ambiguous and
+   off-expected frames are made not found (status ``led_not_found``), counted in the recording's detection
+   figures and said in its problems.
 
 Frames without a hint (no joint samples within 100 ms on both sides, the LED projected off the image) are
 left as they are, and so is a recording with fewer than ``MIN_FRAMES`` frames holding a runner-up: with no
