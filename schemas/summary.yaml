@@ -100,6 +100,10 @@ records:
       - {name: occluded_frames, type: "int", doc: "marked led_occluded"}
       - {name: static_false_led_frames, type: "int", doc: "a static red spot replaced or dropped"}
       - {name: jump_frames, type: "int", doc: "marked led_jump"}
+      - {name: expected_checked_frames, type: "int", doc: "frames checked against where the FK hint expects the LED (0: no second light seen)"}
+      - {name: second_light_swapped_frames, type: "int", doc: "the runner-up taken: the detector's choice was another light"}
+      - {name: second_light_ambiguous_frames, type: "int", doc: "led_not_found: two lights where the LED is expected, or no telling"}
+      - {name: off_expected_frames, type: "int", doc: "led_not_found: no light where the LED is expected"}
   Stats:
     fields:
       - {name: n, type: "int", doc: "finite values"}

@@ -1,8 +1,9 @@
 """The other arm's LED (issue 23 item 6): a second LED as bright and as blurred as the tracked one, passing
 within tens of pixels of it, is never accepted for it (``armpipe simulate --second-led``; vision.expected).
 
-Measured (bench/second_led.py, 12 s sessions, params.yaml): before the check, 123-172 accepted frames per
-session were on the second LED; clean sessions' accepted pixel error is at most 0.09 px."""
+Measured (bench/second_led.py, 12 s sessions, params.yaml, seeds 1-7): before the check, 96-230 accepted frames
+per session were on the second LED; after it none, accepted pixel error at most 0.13 px (the same seeds without
+a second LED: at most 0.114 px)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from pipeline.simulate import SimConfig, simulate_session
 from pipeline.simulate.session import plan_session
 from pipeline.vision.expected import expected_position_checks
 
-CLEAN_MAX_ERR_PX = 0.09  # the clean scene's largest accepted pixel error (seeds 1-3, 12 s)
+CLEAN_MAX_ERR_PX = 0.114  # the clean scene's largest accepted pixel error (seeds 1-7, 12 s; seed 5: 0.114)
 
 
 def test_the_second_led_passes_within_tens_of_pixels_and_is_in_the_truth() -> None:
@@ -81,7 +82,8 @@ def _on_second(samples: pd.DataFrame, truth: pd.DataFrame) -> tuple[np.ndarray, 
 def test_a_second_led_is_never_accepted_and_accepted_frames_stay_at_the_clean_level(tmp_path, seed: int) -> None:
     samples, truth, summary = _run(tmp_path, seed)
     err, accepted = _on_second(samples, truth)
-    # measured (seeds 1, 5): 303, 293 of 360 accepted; before the check 210, 226 of which 149, ... on the other LED
+    # measured (seeds 1, 5): 303, 293 of 360 accepted; before the check 210 and 267, of which 149 and 173 on the
+    # other LED
     assert accepted.sum() > 250
     assert err[accepted].max() <= 2 * CLEAN_MAX_ERR_PX  # measured 0.10, 0.13 px
-    assert summary["detection"]["second_light_swapped_frames"] > 50
+    assert summary.detection.second_light_swapped_frames > 50

@@ -205,6 +205,11 @@ class Detection(_Record):
     occluded_frames: int | None = None
     static_false_led_frames: int | None = None
     jump_frames: int | None = None
+    # the check against the FK hint's expected place (vision.expected)
+    expected_checked_frames: int | None = None
+    second_light_swapped_frames: int | None = None
+    second_light_ambiguous_frames: int | None = None
+    off_expected_frames: int | None = None
 
 
 @dataclass(frozen=True)
