@@ -27,9 +27,9 @@ function. Ingest keeps the FK point's depth too (``led_hint_depth_m``). So:
    figures and said in its problems.
 
 Frames without a hint (no joint samples within 100 ms on both sides, the LED projected off the image) are
-left as they are, and so is a recording with fewer than ``MIN_FRAMES`` frames holding a runner-up: with no
-second light seen there is nothing to tell apart (and the model's misses at the workspace's edges would
-only cost true frames).
+left as they are, and so is a recording with fewer than ``MIN_FRAMES`` frames holding two lights that both moved
+since the frame before (``MOVING_PX``): with no second light on its own path there is nothing to tell apart (a
+static false LED is the static check's), and the model's misses would only cost true frames.
 """
 
 from __future__ import annotations
@@ -43,7 +43,10 @@ from numpy.typing import NDArray
 FIT_ITERATIONS = 12
 FIT_KEEP = 0.8  # share of the frames (their nearer candidates) each refit keeps
 INLIER_PX = 2.0  # of two fits, the one with more frames holding a candidate this near it wins
-MIN_FRAMES = 30  # fewer frames with a hint, or with a runner-up: no check
+MIN_FRAMES = 30  # fewer frames with a hint, or with two moving lights: no check
+MOVING_PX = 1.5  # two lights that both moved more than this (and less than MOVING_MAX_PX) since the frame
+MOVING_MAX_PX = 20.0  # before (at most MOVING_MAX_DT_S earlier) are this arm's LED and a second light on its own path
+MOVING_MAX_DT_S = 0.1
 LOCAL_FRAMES = 8  # the model's miss is taken from this many frames either side
 CLUSTER_PX = 3.0  # misses within this of each other are one cluster
 TIE_SHARE = 0.7  # a second cluster this dense (relative to the first) leaves the expected place in doubt
@@ -104,6 +107,25 @@ def _fit(features: NDArray, cands: NDArray, start: NDArray) -> tuple[NDArray, fl
     return coef, float(np.median(best[keep]))
 
 
+def _two_moving_lights(
+    chosen: NDArray[np.float64], runner: NDArray[np.float64], has: NDArray[np.bool_], stamps_ns: NDArray[np.int64]
+) -> int:
+    """Frames holding two lights that both moved (more than MOVING_PX, less than MOVING_MAX_PX) since the frame
+    before with two (at most MOVING_MAX_DT_S earlier), the two paired by the nearer match: a second light on its
+    own path. A static false LED (a glint on a red object: the static check's) stays put and counts for nothing."""
+    idx = np.flatnonzero(has)
+    if idx.size < 2:
+        return 0
+    idx = idx[np.argsort(np.asarray(stamps_ns)[idx], kind="stable")]
+    dt = np.diff(np.asarray(stamps_ns, dtype=np.int64)[idx]) * 1e-9
+    c0, c1, r0, r1 = chosen[idx][:-1], chosen[idx][1:], runner[idx][:-1], runner[idx][1:]
+    straight = np.stack([np.hypot(*(c1 - c0).T), np.hypot(*(r1 - r0).T)], axis=1)
+    crossed = np.stack([np.hypot(*(r1 - c0).T), np.hypot(*(c1 - r0).T)], axis=1)
+    steps = np.where((straight.sum(axis=1) <= crossed.sum(axis=1))[:, None], straight, crossed)
+    moved = (steps > MOVING_PX).all(axis=1) & (steps < MOVING_MAX_PX).all(axis=1)
+    return int(np.count_nonzero((dt <= MOVING_MAX_DT_S) & moved))
+
+
 # The model's terms from stiff to flexible (columns of _features): affine and velocity, then quadratic, then
 # cubic, then with inverse depth (linear, then quadratic). A stiff model cannot bend to follow the other light
 # over part of the workspace; each stage starts from the one before's choice of candidates.
@@ -159,7 +181,8 @@ def expected_position_checks(
     if not ok0.any():
         return ExpectedCheck(take_alt, ambiguous, off, checked)
     rows = np.flatnonzero(ok0)
-    if rows.size < MIN_FRAMES or np.count_nonzero(ok1) < MIN_FRAMES:  # (no second light seen: nothing to tell)
+    chosen_raw = chosen + hint
+    if rows.size < MIN_FRAMES or _two_moving_lights(chosen_raw, runner_raw, ok1, stamps_ns) < MIN_FRAMES:
         return ExpectedCheck(take_alt, ambiguous, off, checked)
     t = (np.asarray(stamps_ns, dtype=np.int64)[rows] - int(np.min(stamps_ns))) * 1e-9
     order = np.argsort(t, kind="stable")
