@@ -106,7 +106,10 @@ def test_ingest_gives_the_tracker_the_fk_hint(small_session, repo_params, monkey
     plain = ingest.ingest_recording(*args).frames
     assert trackers[0].hinted >= 1 and trackers[1].hinted == 0
     assert trackers[0].full_searches < trackers[1].full_searches
-    pd.testing.assert_frame_equal(hinted, plain)
+    # no detection changed; the hint itself is kept (for the locate stage's check, vision.expected) only with one
+    hint_columns = ["led_hint_u", "led_hint_v", "led_hint_depth_m"]
+    pd.testing.assert_frame_equal(hinted.drop(columns=hint_columns), plain.drop(columns=hint_columns))
+    assert plain[hint_columns].isna().all().all() and hinted["led_hint_u"].notna().sum() > len(hinted) // 2
     # the hints, frame by frame, against the truth (the tracker sees frames in log order: here stamp order too)
     truth = pd.read_parquet(small_session.with_suffix(".truth.parquet"))
     assert len(with_hints) == len(truth) and (np.diff(hinted["log_time_ns"].to_numpy()) > 0).all()
@@ -115,3 +118,5 @@ def test_ingest_gives_the_tracker_the_fk_hint(small_session, repo_params, monkey
     error = np.hypot(uv[:, 0] - truth["led_u"].to_numpy(), uv[:, 1] - truth["led_v"].to_numpy())[visible]
     assert np.isfinite(error[1:]).all()  # the first frame comes before any camera_info: no hint
     assert np.median(error[1:]) <= 40.0 and error[1:].max() <= 40.0
+    kept = hinted["led_hint_u"].notna().to_numpy()  # what is kept is the tracker's hint, where it was bracketed
+    assert np.array_equal(hinted[["led_hint_u", "led_hint_v"]].to_numpy()[kept], uv[kept])
