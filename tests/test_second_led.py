@@ -87,3 +87,12 @@ def test_a_second_led_is_never_accepted_and_accepted_frames_stay_at_the_clean_le
     assert accepted.sum() > 250
     assert err[accepted].max() <= 2 * CLEAN_MAX_ERR_PX  # measured 0.10, 0.13 px
     assert summary.detection.second_light_swapped_frames > 50
+
+
+def test_a_static_second_light_is_left_to_the_static_check() -> None:
+    """A glint on a red object stays put: the check stays off (the static check's case), nothing changes."""
+    t, led, hint, _ = _hinted_track()
+    glint = np.tile([[100.0, 100.0]], (len(t), 1))
+    stamps = (t * 1e9).astype(np.int64)
+    check = expected_position_checks(*led.T, np.ones(len(t), bool), *glint.T, *hint.T, stamps)
+    assert not (check.checked.any() or check.take_alt.any() or check.ambiguous.any() or check.off_expected.any())
