@@ -1,121 +1,129 @@
-# armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see docs/dvc.md).
+# armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see docs/dvc.md and docs/archive.md).
 # Stage outputs live under data/, trained models under models/, QA under qa/.
 # Each stage's code deps are the import closure of its entry point (scripts/dvc_yaml.py writes them from
 # tests/dvc_deps.py; a test fails when one is missing here), plus schemas/ and the robot files.
+# ingest, sync and locate run once per recording (foreach over archive.yaml, which `armpipe dvc-stages`
+# writes from the recordings folder): adding a recording runs its own three and the batch-level stages.
+vars:
+  - archive.yaml
 stages:
   ingest:
-    cmd: armpipe ingest --params params.yaml --out data/ingest
-    deps:
-      - recordings
-      - schemas
-      - robots
-      - pipeline/commands/ingest.py
-      - pipeline/errors.py
-      - pipeline/geometry/__init__.py
-      - pipeline/geometry/kinematics.py
-      - pipeline/geometry/robot.py
-      - pipeline/geometry/transforms.py
-      - pipeline/ingest/__init__.py
-      - pipeline/ingest/evidence.py
-      - pipeline/ingest/single_pass.py
-      - pipeline/io/__init__.py
-      - pipeline/io/atomic.py
-      - pipeline/io/store.py
-      - pipeline/io/tables.py
-      - pipeline/logs.py
-      - pipeline/params.py
-      - pipeline/readers
-      - pipeline/records.py
-      - pipeline/resources.py
-      - pipeline/run/__init__.py
-      - pipeline/run/workers.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/ingest.py
-      - pipeline/sync/__init__.py
-      - pipeline/sync/stamps.py
-      - pipeline/textsafe.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
-      - pipeline/vision/imagesize.py
-      - pipeline/vision/projection.py
-      - pipeline/yamlfile.py
-    params:
-      - recordings
-      - robot
-      - topics
-      - detect
-      - camera.world_frame
-      - camera.optical_frame
-      - camera.world_to_camera_link
-      - sync.depth_tolerance_s
-      - sync.pairing_window_s
-    outs:
-      - data/ingest
+    foreach: ${archive}
+    do:
+      cmd: armpipe ingest '${item.path}' --params params.yaml --out data/ingest
+      deps:
+        - ${item.path}
+        - schemas
+        - robots
+        - pipeline/commands/ingest.py
+        - pipeline/errors.py
+        - pipeline/geometry/__init__.py
+        - pipeline/geometry/kinematics.py
+        - pipeline/geometry/robot.py
+        - pipeline/geometry/transforms.py
+        - pipeline/ingest/__init__.py
+        - pipeline/ingest/evidence.py
+        - pipeline/ingest/single_pass.py
+        - pipeline/io/__init__.py
+        - pipeline/io/atomic.py
+        - pipeline/io/store.py
+        - pipeline/io/tables.py
+        - pipeline/logs.py
+        - pipeline/params.py
+        - pipeline/readers
+        - pipeline/records.py
+        - pipeline/resources.py
+        - pipeline/run/__init__.py
+        - pipeline/run/workers.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/ingest.py
+        - pipeline/sync/__init__.py
+        - pipeline/sync/stamps.py
+        - pipeline/textsafe.py
+        - pipeline/vision/__init__.py
+        - pipeline/vision/depth.py
+        - pipeline/vision/detect.py
+        - pipeline/vision/imagesize.py
+        - pipeline/vision/projection.py
+        - pipeline/yamlfile.py
+      params:
+        - topics
+        - detect
+        - camera.world_frame
+        - camera.optical_frame
+        - camera.world_to_camera_link
+        - sync.depth_tolerance_s
+        - sync.pairing_window_s
+      outs:
+        - data/ingest/${item.name}
   sync:
-    cmd: armpipe sync --ingest data/ingest --params params.yaml --out data/sync
-    deps:
-      - data/ingest
-      - schemas
-      - robots
-      - pipeline/commands/sync.py
-      - pipeline/errors.py
-      - pipeline/geometry/__init__.py
-      - pipeline/geometry/robot.py
-      - pipeline/geometry/transforms.py
-      - pipeline/io/__init__.py
-      - pipeline/io/atomic.py
-      - pipeline/io/store.py
-      - pipeline/io/tables.py
-      - pipeline/params.py
-      - pipeline/records.py
-      - pipeline/resources.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/sync.py
-      - pipeline/sync/__init__.py
-      - pipeline/sync/stamps.py
-      - pipeline/textsafe.py
-      - pipeline/yamlfile.py
-    params:
-      - sync
-    outs:
-      - data/sync
+    foreach: ${archive}
+    do:
+      cmd: armpipe sync --ingest data/ingest --recording '${item.name}' --params params.yaml --out data/sync
+      deps:
+        - data/ingest/${item.name}
+        - schemas
+        - robots
+        - pipeline/commands/sync.py
+        - pipeline/errors.py
+        - pipeline/geometry/__init__.py
+        - pipeline/geometry/robot.py
+        - pipeline/geometry/transforms.py
+        - pipeline/io/__init__.py
+        - pipeline/io/atomic.py
+        - pipeline/io/store.py
+        - pipeline/io/tables.py
+        - pipeline/params.py
+        - pipeline/records.py
+        - pipeline/resources.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/sync.py
+        - pipeline/sync/__init__.py
+        - pipeline/sync/stamps.py
+        - pipeline/textsafe.py
+        - pipeline/yamlfile.py
+      params:
+        - sync
+      outs:
+        - data/sync/${item.name}
   locate:
-    cmd: armpipe locate --ingest data/ingest --params params.yaml --out data/locate
-    deps:
-      - data/ingest
-      - schemas
-      - robots
-      - pipeline/commands/locate.py
-      - pipeline/errors.py
-      - pipeline/geometry/__init__.py
-      - pipeline/geometry/kinematics.py
-      - pipeline/geometry/robot.py
-      - pipeline/geometry/transforms.py
-      - pipeline/ingest/__init__.py
-      - pipeline/ingest/evidence.py
-      - pipeline/io/__init__.py
-      - pipeline/io/atomic.py
-      - pipeline/io/store.py
-      - pipeline/io/tables.py
-      - pipeline/params.py
-      - pipeline/readers
-      - pipeline/records.py
-      - pipeline/resources.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/locate.py
-      - pipeline/textsafe.py
-      - pipeline/vision/__init__.py
-      - pipeline/vision/depth.py
-      - pipeline/vision/detect.py
-      - pipeline/vision/projection.py
-      - pipeline/yamlfile.py
-    params:
-      - depth
-      - camera
-      - detect
-    outs:
-      - data/locate
+    foreach: ${archive}
+    do:
+      cmd: armpipe locate --ingest data/ingest --recording '${item.name}' --params params.yaml --out data/locate
+      deps:
+        - data/ingest/${item.name}
+        - schemas
+        - robots
+        - pipeline/commands/locate.py
+        - pipeline/errors.py
+        - pipeline/geometry/__init__.py
+        - pipeline/geometry/kinematics.py
+        - pipeline/geometry/robot.py
+        - pipeline/geometry/transforms.py
+        - pipeline/ingest/__init__.py
+        - pipeline/ingest/evidence.py
+        - pipeline/io/__init__.py
+        - pipeline/io/atomic.py
+        - pipeline/io/store.py
+        - pipeline/io/tables.py
+        - pipeline/params.py
+        - pipeline/readers
+        - pipeline/records.py
+        - pipeline/resources.py
+        - pipeline/stages/__init__.py
+        - pipeline/stages/locate.py
+        - pipeline/textsafe.py
+        - pipeline/vision/__init__.py
+        - pipeline/vision/depth.py
+        - pipeline/vision/detect.py
+        - pipeline/vision/projection.py
+        - pipeline/yamlfile.py
+      params:
+        - depth
+        - camera
+        - detect
+      outs:
+        - data/locate/${item.name}
   calibrate:
     cmd: armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml --out data
     deps:

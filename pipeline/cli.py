@@ -186,8 +186,14 @@ def run(
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="progress bars on a terminal (else a line per stage)")
     ] = True,
+    cache: Annotated[
+        Path | None,
+        typer.Option("--cache", help="per-recording cache, shareable by runs (default: OUT/.armpipe-cache)"),
+    ] = None,
+    no_cache: Annotated[bool, typer.Option("--no-cache", help="process every recording, keep nothing")] = False,
 ) -> None:
-    """Every stage, end to end, for a batch of recordings."""
+    """Every stage, end to end, for a batch of recordings. A recording whose bytes, per-recording params and
+    armpipe version are unchanged since an earlier run with the same cache is not read again (docs/archive.md)."""
     from pipeline.io.outdir import check_out_dir
     from pipeline.run.terminal import run_with_progress
 
@@ -202,8 +208,27 @@ def run(
         from pipeline.run.chain import ClusterTLS
 
         tls = ClusterTLS(tls_ca_file, tls_cert, tls_key)
-    code = run_with_progress(paths, p, Path(out), skip_train=skip_train, cluster=cluster, tls=tls, show_progress=show)
+    from pipeline.io.cache import DEFAULT_DIRNAME
+
+    cache_dir = None if no_cache else (cache if cache is not None else Path(out) / DEFAULT_DIRNAME)
+    code = run_with_progress(
+        paths, p, Path(out), skip_train=skip_train, cluster=cluster, tls=tls, show_progress=show, cache=cache_dir
+    )
     raise typer.Exit(code)
+
+
+@app.command("dvc-stages")
+def dvc_stages(params: ParamsOpt = Path("params.yaml")) -> None:
+    """Write archive.yaml from params' recordings folder: dvc.yaml's per-recording stages, one per recording."""
+    from pipeline.commands.archive import ARCHIVE_FILE, write_archive
+
+    added, removed, kept = write_archive(_params(params))
+    if not logs.is_quiet():
+        typer.echo(
+            f"{ARCHIVE_FILE}: {len(added) + len(kept)} recordings ({len(added)} new, {len(removed)} removed)"
+            + "".join(f"\n  + {safe_text(n)}" for n in added)
+            + "".join(f"\n  - {safe_text(n)}" for n in removed)
+        )
 
 
 # --- one subcommand per DVC stage -------------------------------------------------------------------
@@ -231,12 +256,15 @@ def sync(
     ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
     out: Annotated[Path, typer.Option("--out", help="sync directory (one folder per recording)")],
     params: ParamsOpt = Path("params.yaml"),
+    recording: Annotated[
+        list[str] | None, typer.Option("--recording", help="only this recording's folder (repeatable)")
+    ] = None,
 ) -> None:
     """Joints interpolated at every color stamp; stamp and pairing figures."""
     from pipeline.commands.sync import dvc_sync
 
     p = _check_out(out, ingest_dir, params=params)
-    dvc_sync(ingest_dir, p, out)
+    dvc_sync(ingest_dir, p, out, recording or ())
 
 
 @app.command()
@@ -244,12 +272,15 @@ def locate(
     ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
     out: Annotated[Path, typer.Option("--out", help="locate directory (one folder per recording)")],
     params: ParamsOpt = Path("params.yaml"),
+    recording: Annotated[
+        list[str] | None, typer.Option("--recording", help="only this recording's folder (repeatable)")
+    ] = None,
 ) -> None:
     """Robust depth at each detected LED and its world position (the LED itself is detected at ingest)."""
     from pipeline.commands.locate import dvc_locate
 
     p = _check_out(out, ingest_dir, params=params)
-    dvc_locate(ingest_dir, p, out)
+    dvc_locate(ingest_dir, p, out, recording or ())
 
 
 # `detect` was this stage's name before it was named for what it does; kept so scripts keep working.

@@ -1,12 +1,21 @@
 """Rewrite dvc.yaml's stages (the plots section is kept): each stage's cmd, params and outs as listed here, and
 its code deps from the import closure of its entry point (tests/dvc_deps.py). Run from the repository root:
-``.venv/bin/python scripts/dvc_yaml.py`` after adding a module to a stage; a test fails when dvc.yaml lacks one."""
+``.venv/bin/python scripts/dvc_yaml.py`` after adding a module to a stage; a test fails when dvc.yaml lacks one.
+
+The per-recording stages (ingest, sync, locate) are DVC ``foreach`` stages over archive.yaml's ``archive``
+(written by ``armpipe dvc-stages`` from the recordings folder): one instance per recording, ``ingest@<rec>``.
+Their params lists are pipeline.io.cache.STAGE_PARAMS, the same keys ``armpipe run``'s cache keys on."""
 
 import sys
 from pathlib import Path
 
 sys.path.insert(0, "tests")
+sys.path.insert(0, ".")
 import dvc_deps as d
+
+from pipeline.io.cache import STAGE_PARAMS
+
+PER_RECORDING = {"ingest", "sync", "locate"}
 
 
 def code(stage):
@@ -23,33 +32,22 @@ def code(stage):
 
 stages = {
     "ingest": dict(
-        cmd="armpipe ingest --params params.yaml --out data/ingest",
-        deps=["recordings"],
-        params=[
-            "recordings",
-            "robot",
-            "topics",
-            "detect",
-            # with the robot: the LED tracker's FK hint (pipeline.vision.projection; camera.source is locate's)
-            "camera.world_frame",
-            "camera.optical_frame",
-            "camera.world_to_camera_link",
-            "sync.depth_tolerance_s",
-            "sync.pairing_window_s",
-        ],
-        outs=["data/ingest"],
+        cmd="armpipe ingest '${item.path}' --params params.yaml --out data/ingest",
+        deps=["${item.path}"],
+        params=list(STAGE_PARAMS["ingest"]),
+        outs=["data/ingest/${item.name}"],
     ),
     "sync": dict(
-        cmd="armpipe sync --ingest data/ingest --params params.yaml --out data/sync",
-        deps=["data/ingest"],
-        params=["sync"],
-        outs=["data/sync"],
+        cmd="armpipe sync --ingest data/ingest --recording '${item.name}' --params params.yaml --out data/sync",
+        deps=["data/ingest/${item.name}"],
+        params=list(STAGE_PARAMS["sync"]),
+        outs=["data/sync/${item.name}"],
     ),
     "locate": dict(
-        cmd="armpipe locate --ingest data/ingest --params params.yaml --out data/locate",
-        deps=["data/ingest"],
-        params=["depth", "camera", "detect"],
-        outs=["data/locate"],
+        cmd="armpipe locate --ingest data/ingest --recording '${item.name}' --params params.yaml --out data/locate",
+        deps=["data/ingest/${item.name}"],
+        params=list(STAGE_PARAMS["locate"]),
+        outs=["data/locate/${item.name}"],
     ),
     "calibrate": dict(
         cmd="armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml"
@@ -101,33 +99,41 @@ stages = {
     ),
 }
 lines = [
-    "# armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see docs/dvc.md).",
+    "# armpipe as DVC stages: `dvc repro` rebuilds exactly what changed (see docs/dvc.md and docs/archive.md).",
     "# Stage outputs live under data/, trained models under models/, QA under qa/.",
     "# Each stage's code deps are the import closure of its entry point (scripts/dvc_yaml.py writes them from",
     "# tests/dvc_deps.py; a test fails when one is missing here), plus schemas/ and the robot files.",
+    "# ingest, sync and locate run once per recording (foreach over archive.yaml, which `armpipe dvc-stages`",
+    "# writes from the recordings folder): adding a recording runs its own three and the batch-level stages.",
+    "vars:",
+    "  - archive.yaml",
     "stages:",
 ]
 for name, st in stages.items():
     lines.append(f"  {name}:")
-    lines.append(f"    cmd: {st['cmd']}")
-    lines.append("    deps:")
+    pad = "    "
+    if name in PER_RECORDING:
+        lines += ["    foreach: ${archive}", "    do:"]
+        pad = "      "
+    lines.append(f"{pad}cmd: {st['cmd']}")
+    lines.append(f"{pad}deps:")
     for dep in st["deps"] + ["schemas", "robots"] + code(name):
-        lines.append(f"      - {dep}")
-    lines.append("    params:")
+        lines.append(f"{pad}  - {dep}")
+    lines.append(f"{pad}params:")
     for p in st["params"]:
-        lines.append(f"      - {p}")
-    lines.append("    outs:")
+        lines.append(f"{pad}  - {p}")
+    lines.append(f"{pad}outs:")
     for o in st["outs"]:
         if isinstance(o, tuple):  # not cached, with a comment
-            lines += [f"      - {o[0]}:  # {o[1]}", "          cache: false"]
+            lines += [f"{pad}  - {o[0]}:  # {o[1]}", f"{pad}      cache: false"]
         else:
-            lines.append(f"      - {o}")
+            lines.append(f"{pad}  - {o}")
     for key in ("metrics", "plots"):
         if key in st:
-            lines.append(f"    {key}:")
+            lines.append(f"{pad}{key}:")
             for m in st[key]:
-                name, note = m if isinstance(m, tuple) else (m, "")
-                lines += [f"      - {name}:" + (f"  # {note}" if note else ""), "          cache: false"]
+                mname, note = m if isinstance(m, tuple) else (m, "")
+                lines += [f"{pad}  - {mname}:" + (f"  # {note}" if note else ""), f"{pad}      cache: false"]
 text = Path("dvc.yaml").read_text()
 i = text.index("\n# Plot definitions") if "\n# Plot definitions" in text else text.index("\nplots:")
 Path("dvc.yaml").write_text("\n".join(lines) + "\n" + text[i:])

@@ -1,8 +1,10 @@
-"""``armpipe ingest`` (DVC stage ``ingest``): every recording read once, its hand-off under data/ingest/."""
+"""``armpipe ingest`` (DVC stages ``ingest@<recording>``): each recording read once, its hand-off in a folder of
+its own, data/ingest/<recording>/ (a bad recording's folder holds failed.json: the batch goes on without it)."""
 
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,22 +22,25 @@ def relative(path: Path) -> str:
 
 
 def _ingest_one(path: str, params: Params, robot: Robot, out: str, threads: int) -> dict:
-    from pipeline.io.store import write_ingest
+    from pipeline.io.store import write_failed, write_ingest
     from pipeline.readers import recording_name
     from pipeline.stages.ingest import ingest_stage
 
+    name = recording_name(path)
+    rec_dir = Path(out) / name
+    shutil.rmtree(rec_dir, ignore_errors=True)  # nothing of an earlier run's folder survives into this one
     try:
         result = ingest_stage(path, params, robot, threads=threads)
         result.path = relative(Path(path))
-        write_ingest(result, Path(out))
+        write_ingest(result, rec_dir)
         return {"recording": result.recording, "ok": True}
     except PipelineError as err:
-        return {"recording": recording_name(path), "path": relative(Path(path)), "ok": False, "error": str(err)}
+        write_failed(rec_dir, name, relative(Path(path)), str(err))
+        return {"recording": name, "ok": False, "error": str(err)}
 
 
 def dvc_ingest(paths: Sequence[Path], params: Params, out: Path) -> list[str]:
-    """Ingest every recording (two at a time); a bad one is listed in index.json, not fatal."""
-    from pipeline.io.store import write_index
+    """Ingest every recording (two at a time) into out/<recording>/; returns the failures' reasons."""
     from pipeline.run.workers import _stop_workers, _workers_skip_main, spawn_pool
 
     check_unique_names(paths)
@@ -54,5 +59,4 @@ def dvc_ingest(paths: Sequence[Path], params: Params, out: Path) -> list[str]:
         pool.shutdown(wait=True)
     else:
         done = [_ingest_one(*a, 2) for a in args]
-    index = write_index(out, done)
-    return [d["error"] for d in index["failed"]]
+    return [d["error"] for d in sorted(done, key=lambda d: d["recording"]) if not d["ok"]]

@@ -1,16 +1,20 @@
 """The DVC stages' on-disk format, in one place: what each stage leaves under data/ and how it is read back.
 
 ```
-data/ingest/index.json               recordings ingested, and those that failed with their reason
 data/ingest/<rec>/frames.parquet     per color frame: detection, depth window, crop, thumbnail
 data/ingest/<rec>/joints.parquet     joint_states samples (stamp, log time, joint_1..6)
 data/ingest/<rec>/deprojected.parquet, depth_stamps.parquet, meta.json
-data/sync/<rec>.parquet              joints at each frame's stamp; data/sync/figures.json
-data/locate/<rec>.parquet            LED depth and position; data/locate/figures.json (+ pose and its source)
+data/ingest/<rec>/failed.json        instead of the above: a recording that could not be used, and why
+data/sync/<rec>/table.parquet        joints at each frame's stamp; figures.json beside it
+data/locate/<rec>/table.parquet      LED depth and position; meta.json beside it (figures, pose and its source)
+data/{sync,locate}/<rec>/skipped.json  instead: the recording's ingest failed
 data/gated.parquet                   the samples rows, statuses set, no trajectories yet
 data/gate_summary.json               every recording's qa/summary.json entry (pipeline.io.summary), failed included
 data/samples.parquet, data/splits/   after the split stage (CONTRACT names)
 ```
+Every recording has folders of its own, so each is one DVC stage instance (``ingest@<rec>``, ...) and one
+``armpipe run`` cache entry (pipeline.io.cache): adding a recording writes new folders and touches no other.
+The batch-level stages read the set of recordings back from the folders (:func:`read_index`).
 Every table goes through :func:`write_table` / :func:`read_table` (the schema module's one write and read
 path, each table declared in ``schemas/stage_*.yaml``), so the files carry their units and nulls, nullable
 integers stay integers, and the DVC path hands each stage exactly what ``armpipe run`` does.
@@ -32,7 +36,10 @@ from pipeline.io.atomic import write_json_atomic
 from pipeline.io.tables import read_parquet
 from pipeline.records import CameraModel, IngestResult, LocateResult, SyncResult, TransformEdge
 
-INDEX = "index.json"
+META = "meta.json"
+FAILED = "failed.json"
+SKIPPED = "skipped.json"
+TABLE = "table.parquet"
 FIGURES = "figures.json"
 GATE_SUMMARY = "gate_summary.json"  # beside the gate stage's gated.parquet
 
@@ -60,22 +67,51 @@ def read_json(path: Path, what: str) -> Any:
 # --- ingest -------------------------------------------------------------------------------------------
 
 
-def write_index(out: Path, done: list[dict[str, Any]]) -> dict[str, Any]:
-    index = {
-        "recordings": sorted(d["recording"] for d in done if d["ok"]),
-        "failed": sorted((d for d in done if not d["ok"]), key=lambda d: d["recording"]),
-    }
-    write_json_atomic(out / INDEX, index)
-    return index
+def write_failed(rec_dir: Path, recording: str, path: str, error: str) -> None:
+    """data/ingest/<rec>/failed.json: the recording could not be used (the batch goes on without it)."""
+    rec_dir = Path(rec_dir)
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(rec_dir / FAILED, {"recording": recording, "path": path, "error": error})
+
+
+def write_skipped(rec_dir: Path, recording: str) -> None:
+    """A later per-recording stage's folder for a recording whose ingest failed (DVC wants every out to exist)."""
+    rec_dir = Path(rec_dir)
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(rec_dir / SKIPPED, {"recording": recording, "reason": "its ingest failed"})
+
+
+def ingest_failed(rec_dir: Path) -> bool:
+    return (Path(rec_dir) / FAILED).is_file()
+
+
+def recording_names(ingest_dir: Path) -> list[str]:
+    """Every recording under ``ingest_dir``, usable or failed, sorted."""
+    index = read_index(ingest_dir)
+    return sorted(index["recordings"] + [f["recording"] for f in index["failed"]])
 
 
 def read_index(ingest_dir: Path) -> dict[str, Any]:
-    return read_json(Path(ingest_dir) / INDEX, f"{INDEX} of the ingest stage")
+    """The recordings under ``ingest_dir`` (one folder each): ``{"recordings": [names], "failed": [{recording,
+    path, error}]}``, sorted. A folder with neither meta.json nor failed.json is a half-written one: refused."""
+    ingest_dir = Path(ingest_dir)
+    if not ingest_dir.is_dir():
+        raise DataError("no ingest output here; run the ingest stage", path=ingest_dir)
+    recordings, failed = [], []
+    for d in sorted(p for p in ingest_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if (d / META).is_file():
+            recordings.append(d.name)
+        elif (d / FAILED).is_file():
+            failed.append(read_json(d / FAILED, "the ingest stage's failed.json"))
+        else:
+            raise DataError("incomplete ingest output (no meta.json or failed.json); run the ingest stage", path=d)
+    return {"recordings": recordings, "failed": sorted(failed, key=lambda f: f["recording"])}
 
 
-def write_ingest(result: IngestResult, out_dir: Path) -> Path:
-    """data/ingest/<recording>/: frames, joints, deprojected, depth_stamps (Parquet) and meta.json, each atomic."""
-    d = Path(out_dir) / result.recording
+def write_ingest(result: IngestResult, rec_dir: Path) -> Path:
+    """data/ingest/<recording>/: frames, joints, deprojected, depth_stamps (Parquet), each atomic, then meta.json
+    (last: a folder without it is a half-written one)."""
+    d = Path(rec_dir)
     d.mkdir(parents=True, exist_ok=True)
     write_table(result.frames, d / "frames.parquet", "stage_frames")
     joints = pd.DataFrame(result.joints, columns=[f"joint_{i + 1}" for i in range(result.joints.shape[1])])
@@ -99,7 +135,7 @@ def write_ingest(result: IngestResult, out_dir: Path) -> Path:
         "truncated": result.truncated,
         "thumbnail_shape": list(result.thumbnail_shape),
     }
-    write_json_atomic(d / "meta.json", meta)
+    write_json_atomic(d / META, meta)
     return d
 
 
@@ -127,7 +163,7 @@ def camera_from_json(cam: dict[str, Any]) -> CameraModel:
 
 def read_ingest(rec_dir: Path) -> IngestResult:
     d = Path(rec_dir)
-    meta = read_json(d / "meta.json", "the ingest stage's meta.json")
+    meta = read_json(d / META, "the ingest stage's meta.json")
     joints = read_table(d / "joints.parquet")
     jcols = [c for c in joints.columns if c.startswith("joint_")]
     return IngestResult(
@@ -153,38 +189,38 @@ def read_ingest(rec_dir: Path) -> IngestResult:
 # --- sync and locate ------------------------------------------------------------------------------
 
 
-def write_sync(results: dict[str, SyncResult], out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    for rec, res in results.items():
-        write_table(res.table, out / f"{rec}.parquet", "stage_sync")
-    write_json_atomic(out / FIGURES, {rec: res.figures for rec, res in results.items()})
+def write_sync(res: SyncResult, rec_dir: Path) -> None:
+    """data/sync/<rec>/: the table, then its figures."""
+    rec_dir = Path(rec_dir)
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    write_table(res.table, rec_dir / TABLE, "stage_sync")
+    write_json_atomic(rec_dir / FIGURES, res.figures)
 
 
 def read_sync(sync_dir: Path, rec: str) -> SyncResult:
-    figures = read_json(sync_dir / FIGURES, "the sync stage's figures.json")
-    return SyncResult(table=read_table(sync_dir / f"{rec}.parquet"), figures=figures[rec])
+    d = Path(sync_dir) / rec
+    return SyncResult(table=read_table(d / TABLE), figures=read_json(d / FIGURES, "the sync stage's figures.json"))
 
 
-def write_locate(results: dict[str, LocateResult], out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    for rec, res in results.items():
-        write_table(res.table, out / f"{rec}.parquet", "stage_locate")
+def write_locate(res: LocateResult, rec_dir: Path) -> None:
+    """data/locate/<rec>/: the table, then meta.json (figures, camera pose and its source, problems)."""
+    rec_dir = Path(rec_dir)
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    write_table(res.table, rec_dir / TABLE, "stage_locate")
     meta = {
-        rec: {
-            "figures": res.figures,
-            "optical2world": np.asarray(res.optical2world).tolist(),
-            "camera_source": res.camera_source,
-            "problems": list(res.problems),
-        }
-        for rec, res in results.items()
+        "figures": res.figures,
+        "optical2world": np.asarray(res.optical2world).tolist(),
+        "camera_source": res.camera_source,
+        "problems": list(res.problems),
     }
-    write_json_atomic(out / FIGURES, meta)
+    write_json_atomic(rec_dir / META, meta)
 
 
 def read_locate(locate_dir: Path, rec: str) -> LocateResult:
-    meta = read_json(locate_dir / FIGURES, "the locate stage's figures.json")[rec]
+    d = Path(locate_dir) / rec
+    meta = read_json(d / META, "the locate stage's meta.json")
     return LocateResult(
-        table=read_table(locate_dir / f"{rec}.parquet"),
+        table=read_table(d / TABLE),
         optical2world=np.asarray(meta["optical2world"], dtype=np.float64),
         camera_source=meta["camera_source"],
         figures=meta["figures"],

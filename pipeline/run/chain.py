@@ -19,11 +19,21 @@ from pathlib import Path
 from pipeline import logs
 from pipeline.geometry.robot import Robot
 from pipeline.io.atomic import remove_stale_temporaries
+from pipeline.io.cache import RecordingCache
 from pipeline.params import Params
 from pipeline.readers import check_unique_names
 from pipeline.records import Failure, RecordingResult
-from pipeline.run.cluster import ClusterTLS, _ClientPool, checked_result, cluster_pool, process_one_wire
-from pipeline.run.recording import process_one, utf8_text
+from pipeline.run.cluster import (
+    ClusterTLS,
+    _ClientPool,
+    build_entries_wire,
+    checked_entries,
+    checked_result,
+    cluster_pool,
+    process_one_wire,
+)
+from pipeline.run.recording import build_entries, process_one, utf8_text
+from pipeline.run.reuse import CachedRecordings
 from pipeline.run.workers import _local_workers, _recording_bytes, _spawned, batch_plan, local_pool
 from pipeline.split.trajectories import write_dataset
 from pipeline.stages.batch import EXIT_NONE_USABLE, EXIT_OK, EXIT_SOME_FAILED, BatchOutcome, combine
@@ -89,6 +99,7 @@ def process_batch(
     cluster: str | None = None,
     tls: ClusterTLS | None = None,
     on_done: Callable[[RecordingResult | Failure], None] | None = None,
+    cache: RecordingCache | None = None,
 ) -> list[RecordingResult | Failure]:
     """Process every recording; results come back in the order of ``paths`` whatever finished first.
 
@@ -97,34 +108,76 @@ def process_batch(
     recording), longest recordings first (:func:`batch_plan`), while this process imports what it needs
     after them; a batch too small to repay the workers' start (:data:`SPAWN_MIN_BATCH_BYTES`) runs in this
     process. Where a recording is read changes nothing in its results.
+
+    With a ``cache`` (pipeline.io.cache), every recording is looked up first, here, and only those it lacks are
+    processed (pipeline.run.reuse); their outputs go into the cache and every result is read back from it.
     """
     results: dict[int, RecordingResult | Failure] = {}
-    batch_bytes = sum(_recording_bytes(Path(p)) for p in paths) if cluster is None and len(paths) > 1 else None
-    with _executor(cluster, len(paths), tls, batch_bytes=batch_bytes) as pool:
-        if pool is None:
-            for i, p in enumerate(paths):
-                results[i] = process_one(str(p), params, robot, threads=2)
-                if on_done:
-                    on_done(results[i])
-        else:
-            if cluster is None:
-                plan = batch_plan(paths, _local_workers(len(paths), batch_bytes))
-            else:
-                plan = [(i, 2) for i, _ in batch_plan(paths, 1)]
-            work = process_one if cluster is None else process_one_wire
-            futures = {pool.submit(work, str(paths[i]), params, robot, threads): i for i, threads in plan}
-            _spawned()
-            _prefetch_imports(AFTER_RECORDINGS_MODULES)
-            for fut in pool.as_completed(futures) if isinstance(pool, _ClientPool) else as_completed(futures):
-                i = futures[fut]
-                try:
-                    results[i] = fut.result() if cluster is None else checked_result(fut.result())
-                except Exception as err:  # a worker died (killed, out of memory) or sent something else
-                    shown = utf8_text(str(paths[i]))
-                    results[i] = Failure(utf8_text(Path(paths[i]).stem), shown, f"{shown}: worker failed: {err}")
-                if on_done:
-                    on_done(results[i])
+    reuse = CachedRecordings(cache, params, robot) if cache is not None else None
+    todo = list(range(len(paths)))
+    if reuse is not None:
+        todo = []
+        for i, p in enumerate(paths):
+            hit = reuse.lookup(p)
+            if hit is None:
+                todo.append(i)
+                continue
+            results[i] = hit
+            if on_done:
+                on_done(hit)
+        log.info("%d of %d recordings reused from the cache, %d to process", len(paths) - len(todo), len(paths),
+                 len(todo))  # fmt: skip
+    if cache is not None:
+        cache.report_outdated()
+    _process_some(paths, todo, params, robot, results, cluster, tls, on_done, reuse)
     return [results[i] for i in range(len(paths))]
+
+
+def _process_some(paths, todo, params, robot, results, cluster, tls, on_done, reuse) -> None:
+    """Process ``paths[i]`` for every i in ``todo`` into ``results[i]`` (through the cache when ``reuse``)."""
+    if not todo:
+        return
+    sub = [paths[i] for i in todo]
+
+    def finish(i: int, value) -> None:
+        if reuse is not None:
+            try:
+                value = reuse.store(paths[i], value)
+            except Exception as err:  # an entry that cannot be written or read back: this recording fails
+                value = Failure(Path(paths[i]).stem, str(paths[i]), f"{paths[i]}: cache: {err}")
+        results[i] = value
+        if on_done:
+            on_done(value)
+
+    batch_bytes = sum(_recording_bytes(Path(p)) for p in sub) if cluster is None and len(sub) > 1 else None
+    with _executor(cluster, len(sub), tls, batch_bytes=batch_bytes) as pool:
+        if reuse is None:
+            work = process_one if cluster is None else process_one_wire
+        else:
+            work = build_entries if cluster is None else build_entries_wire
+        decode = checked_result if reuse is None else checked_entries
+        if pool is None:
+            for i in todo:
+                finish(i, work(str(paths[i]), params, robot, 2))
+            return
+        if cluster is None:
+            plan = batch_plan(sub, _local_workers(len(sub), batch_bytes))
+        else:
+            plan = [(j, 2) for j, _ in batch_plan(sub, 1)]
+        futures = {pool.submit(work, str(sub[j]), params, robot, threads): todo[j] for j, threads in plan}
+        _spawned()
+        _prefetch_imports(AFTER_RECORDINGS_MODULES)
+        for fut in pool.as_completed(futures) if isinstance(pool, _ClientPool) else as_completed(futures):
+            i = futures[fut]
+            try:
+                value = fut.result() if cluster is None else decode(fut.result())
+            except Exception as err:  # a worker died (killed, out of memory) or sent something else
+                shown = utf8_text(str(paths[i]))
+                results[i] = Failure(utf8_text(Path(paths[i]).stem), shown, f"{shown}: worker failed: {err}")
+                if on_done:
+                    on_done(results[i])
+                continue
+            finish(i, value)
 
 
 def run_batch(
@@ -137,19 +190,22 @@ def run_batch(
     tls: ClusterTLS | None = None,
     on_recording: Callable[[RecordingResult | Failure], None] | None = None,
     on_stage: Callable[[str], None] | None = None,
+    cache: Path | None = None,
 ) -> BatchOutcome:
     """Process ``paths`` and leave the CONTRACT's outputs under ``out_dir`` (each file written atomically),
-    holding the folder's lock throughout."""
+    holding the folder's lock throughout. ``cache``: the per-recording cache's folder (pipeline.io.cache;
+    None: none, every recording is processed)."""
     from pipeline.io.outdir import check_out_dir, out_dir_lock
 
     check_unique_names(paths)
     check_out_dir(out_dir, paths)
     robot = params.load_robot()
     with out_dir_lock(out_dir):
-        return _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage)
+        store = RecordingCache(cache) if cache is not None else None
+        return _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage, store)
 
 
-def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage) -> BatchOutcome:
+def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage, cache) -> BatchOutcome:
     """Every output is written into a staging folder inside ``out_dir`` and moved into place only when all of
     them are complete: a run that is killed, interrupted or runs out of disk leaves the previous outputs as they
     were (and its staging folder, which the next run removes)."""
@@ -160,7 +216,7 @@ def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     remove_stale_staging(out_dir)
     work = staging_dir(out_dir)
     try:
-        outcome = _run_stages(paths, params, robot, work, skip_train, cluster, tls, on_recording, on_stage)
+        outcome = _run_stages(paths, params, robot, work, skip_train, cluster, tls, on_recording, on_stage, cache)
         if outcome.exit_code == EXIT_NONE_USABLE and previous_outputs(out_dir):
             # nothing usable: what an earlier run left stays as it was, never replaced by an empty dataset
             import shutil
@@ -186,7 +242,7 @@ def _run_locked(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     return outcome
 
 
-def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage) -> BatchOutcome:
+def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_recording, on_stage, cache) -> BatchOutcome:
     stage = on_stage or (lambda name: None)
     stage("ingest -> sync -> locate -> gate")
     from pipeline.params import first_pass_params, wants_calibration
@@ -194,7 +250,9 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     calibrating = wants_calibration(params)
     with logs.timed("ingest -> sync -> locate -> gate", log):
         first = first_pass_params(params) if calibrating else params
-        results = process_batch(paths, first, robot, cluster=cluster, tls=tls, on_done=on_recording)
+        results = process_batch(paths, first, robot, cluster=cluster, tls=tls, on_done=on_recording, cache=cache)
+    if cache is not None:
+        log.info("%s", cache.summary())
     if calibrating:
         stage("calibrate")
         with logs.timed("calibrate", log):

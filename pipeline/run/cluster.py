@@ -13,7 +13,7 @@ from pipeline.errors import ConfigError, PipelineError
 from pipeline.geometry.robot import Robot
 from pipeline.params import Params
 from pipeline.records import Failure, RecordingResult
-from pipeline.run.recording import process_one
+from pipeline.run.recording import build_entries, process_one
 
 CONNECT_TIMEOUT_S = 10.0  # for the Dask scheduler to answer
 
@@ -116,3 +116,17 @@ def checked_result(data: object) -> RecordingResult | Failure:
     from pipeline.run.wire import decode_result
 
     return decode_result(data)
+
+
+def build_entries_wire(path: str, params: Params, robot: Robot, threads: int = 2) -> bytes:
+    """What a cluster worker runs for a recording the client's cache lacks: :func:`build_entries`, as plain
+    bytes (pipeline.run.wire); the client writes them into its cache."""
+    from pipeline.run.wire import encode_entries
+
+    return encode_entries(build_entries(path, params, robot, threads))
+
+
+def checked_entries(data: object) -> dict[str, dict[str, bytes]] | Failure:
+    from pipeline.run.wire import decode_entries
+
+    return decode_entries(data)

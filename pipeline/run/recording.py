@@ -69,3 +69,37 @@ def undecodable_name(path: str | Path) -> Failure | None:
         shown,
         f"{shown}: the file name is not valid UTF-8 (outputs name a recording by its file name): rename it",
     )
+
+
+# --- with the per-recording cache (pipeline.io.cache) ------------------------------------------------------
+
+
+def build_entries(path: str, params: Params, robot: Robot, threads: int = 2) -> dict[str, dict[str, bytes]] | Failure:
+    """What a worker runs for a recording the cache lacks: ingest, sync and locate, each stage's output as the
+    files of its cache entry (``{stage: {file name: bytes}}``), or a :class:`Failure` (never raising for bad input).
+    The parent writes them into its cache, so a worker needs no access to it (a cluster's need not)."""
+    import tempfile
+
+    from pipeline.io.cache import entry_files
+    from pipeline.io.store import write_ingest, write_locate, write_sync
+    from pipeline.readers import recording_name
+    from pipeline.stages.ingest import ingest_stage
+    from pipeline.stages.recording import sync_and_locate
+
+    start = time.perf_counter()
+    try:
+        ing = ingest_stage(path, params, robot, threads=threads)
+        synced, located = sync_and_locate(ing, params)
+        with tempfile.TemporaryDirectory(prefix="armpipe-entry-") as tmp:
+            folders = {stage: Path(tmp) / stage for stage in ("ingest", "sync", "locate")}
+            write_ingest(ing, folders["ingest"])
+            write_sync(synced, folders["sync"])
+            write_locate(located, folders["locate"])
+            out = {stage: entry_files(folder) for stage, folder in folders.items()}
+        log.debug("recording %s took %.2f s (process %d, %d threads)", ing.recording,
+                  time.perf_counter() - start, os.getpid(), threads)  # fmt: skip
+        return out
+    except PipelineError as err:
+        return Failure(recording_name(path), str(path), str(err))
+    except Exception as err:  # a bug or an unforeseen damage: still one line, and the batch goes on
+        return Failure(recording_name(path), str(path), f"{path}: unexpected {type(err).__name__}: {err}")

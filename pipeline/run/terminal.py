@@ -51,6 +51,7 @@ def run_with_progress(
     cluster: str | None = None,
     tls=None,
     show_progress: bool = True,
+    cache: Path | None = None,
 ) -> int:
     from pipeline.io.outdir import check_out_dir
     from pipeline.readers import check_unique_names
@@ -101,6 +102,7 @@ def run_with_progress(
             tls=tls,
             on_recording=on_recording,
             on_stage=on_stage,
+            cache=cache,
         )
     stage_bar.update(1)
     rec_bar.close()

@@ -120,8 +120,8 @@ def _pack(header: dict[str, Any], parts: list[tuple[str, bytes]]) -> bytes:
     return MAGIC + struct.pack("<I", len(text)) + text + b"".join(data for _, data in parts)
 
 
-def decode_result(data: Any) -> RecordingResult | Failure:
-    """Check and rebuild a worker's result; :class:`DataError` for anything that is not one."""
+def _unpack(data: Any, kinds: tuple[str, ...]) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """The header and the named parts of a worker's bytes; :class:`DataError` for anything that is not that."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise DataError(f"worker result is a {type(data).__name__}, not bytes")
     data = bytes(data)
@@ -135,13 +135,8 @@ def decode_result(data: Any) -> RecordingResult | Failure:
         header = json.loads(data[start : start + n])
     except ValueError as err:
         raise DataError(f"worker result's header is not JSON ({err})") from None
-    if not isinstance(header, dict) or header.get("kind") not in ("result", "failure"):
+    if not isinstance(header, dict) or header.get("kind") not in kinds:
         raise DataError("worker result's header has no kind")
-    if header["kind"] == "failure":
-        fields = [header.get(k) for k in ("recording", "path", "error")]
-        if not all(isinstance(f, str) for f in fields):
-            raise DataError("worker failure lacks its recording, path or error")
-        return Failure(*fields)
     body = data[start + n :]
     parts: dict[str, bytes] = {}
     for part in header.get("parts", []):
@@ -149,6 +144,45 @@ def decode_result(data: Any) -> RecordingResult | Failure:
         if off < 0 or length < 0 or off + length > len(body):
             raise DataError(f"worker result part {part.get('name')} is out of range")
         parts[str(part["name"])] = body[off : off + length]
+    return header, parts
+
+
+def _failure(header: dict[str, Any]) -> Failure:
+    fields = [header.get(k) for k in ("recording", "path", "error")]
+    if not all(isinstance(f, str) for f in fields):
+        raise DataError("worker failure lacks its recording, path or error")
+    return Failure(*fields)
+
+
+def encode_entries(entries: dict[str, dict[str, bytes]] | Failure) -> bytes:
+    """A cluster worker's per-recording stage outputs (``{stage: {file name: bytes}}``, pipeline.io.cache's
+    entry files) as bytes; the client writes them into its cache, where they are read as any entry is."""
+    if isinstance(entries, Failure):
+        return encode_result(entries)
+    parts = [
+        (f"{stage}/{name}", data) for stage, files in sorted(entries.items()) for name, data in sorted(files.items())
+    ]
+    return _pack({"kind": "entries"}, parts)
+
+
+def decode_entries(data: Any) -> dict[str, dict[str, bytes]] | Failure:
+    header, parts = _unpack(data, ("entries", "failure"))
+    if header["kind"] == "failure":
+        return _failure(header)
+    out: dict[str, dict[str, bytes]] = {}
+    for full, blob in parts.items():
+        stage, _, name = full.partition("/")
+        if not stage or not name or "/" in name:
+            raise DataError(f"worker result part {full!r} is not stage/file")
+        out.setdefault(stage, {})[name] = blob
+    return out
+
+
+def decode_result(data: Any) -> RecordingResult | Failure:
+    """Check and rebuild a worker's result; :class:`DataError` for anything that is not one."""
+    header, parts = _unpack(data, ("result", "failure"))
+    if header["kind"] == "failure":
+        return _failure(header)
     missing = {"samples", "evidence", "joints", "led_optical"} - set(parts)
     if missing:
         raise DataError(f"worker result lacks {sorted(missing)}")

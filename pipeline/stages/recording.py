@@ -26,12 +26,20 @@ def finish_recording(
     calibrated_pose: Pose | None = None,
 ) -> RecordingResult:
     """sync -> locate -> gate; the time offset defaults to params' ``sync.camera_time_offset_s`` (a number)."""
+    synced, located = sync_and_locate(ing, params, time_offset_s=time_offset_s, calibrated_pose=calibrated_pose)
+    return result_from_stages(ing, synced, located, params, robot)
+
+
+def sync_and_locate(
+    ing: IngestResult, params: Params, *, time_offset_s: float | None = None, calibrated_pose: Pose | None = None
+) -> tuple[SyncResult, LocateResult]:
+    """The sync and locate stages of one ingested recording (what the DVC stages and the run cache store)."""
     if time_offset_s is None:
         offset = params.sync.camera_time_offset_s
         time_offset_s = 0.0 if offset == "calibrated" else float(offset)
     synced = sync_stage(ing, params.sync, time_offset_s)
     located = locate_stage(ing, params.depth, params.camera, calibrated_pose, detect=params.detect)
-    return result_from_stages(ing, synced, located, params, robot)
+    return synced, located
 
 
 def result_from_stages(
@@ -50,4 +58,4 @@ def result_from_stages(
     )
 
 
-__all__ = ["finish_recording", "frame_evidence", "result_from_stages"]
+__all__ = ["finish_recording", "frame_evidence", "result_from_stages", "sync_and_locate"]

@@ -1,0 +1,360 @@
+"""The per-recording cache of ``armpipe run``: a recording's ingest, sync and locate outputs, keyed by what they
+depend on, so a growing archive costs only its new recordings.
+
+A stage's key is everything its output depends on, and nothing else:
+
+- the recording's bytes (SHA-256 of the file, or of a rosbag2 folder's file names and bytes): not its path,
+  name or mtime, so a renamed or moved recording is still reused, and an edited one never is;
+- the params the stage reads (:data:`STAGE_PARAMS`, the same lists dvc.yaml's per-recording stages declare),
+  plus the robot file's bytes for ingest (the LED tracker's FK hint and the joint names);
+- its input entry's key (sync and locate read the ingest entry);
+- the code: armpipe's version and a digest of its package source (:func:`code_digest`), so any change of
+  armpipe, an upgrade or an edit, rebuilds the cache rather than trusting what older code wrote.
+
+Layout (the recording's name appears nowhere: it is set when an entry is read)::
+
+    CACHE/v1/<recording sha256>/ingest-<key digest>/   store.py's per-recording files + key.json
+    CACHE/v1/<recording sha256>/sync-<key digest>/     table.parquet, figures.json, key.json
+    CACHE/v1/<recording sha256>/locate-<key digest>/   table.parquet, meta.json, key.json
+
+``key.json`` holds the key and the SHA-256 of every file of the entry; it is written last, into a temporary
+folder that is then renamed into place, so an entry either is complete or does not exist under its name. An
+entry is used only when its key.json matches the wanted key and every file's hash matches: a half-written,
+damaged or edited entry is removed and rebuilt, never trusted. Entries of another armpipe version or code are
+removed when the new one is written (they can never match again); entries of other params are kept (another run
+may use them).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import secrets
+import shutil
+import socket
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from pipeline.params import Params
+
+log = logging.getLogger(__name__)
+
+FORMAT = "v1"
+DEFAULT_DIRNAME = ".armpipe-cache"  # inside --out, unless `armpipe run --cache DIR`
+KEY_FILE = "key.json"
+TMP_MARK = ".tmp-"
+CHUNK_BYTES = 8 << 20
+
+# The params each per-recording stage reads: its cache key here and its `params:` in dvc.yaml (scripts/dvc_yaml.py).
+STAGE_PARAMS: dict[str, tuple[str, ...]] = {
+    "ingest": (
+        "topics",
+        "detect",
+        # with the robot: the LED tracker's FK hint (pipeline.vision.projection; camera.source is locate's)
+        "camera.world_frame",
+        "camera.optical_frame",
+        "camera.world_to_camera_link",
+        "sync.depth_tolerance_s",
+        "sync.pairing_window_s",
+    ),
+    "sync": ("sync",),
+    "locate": ("depth", "camera", "detect"),
+}
+STAGE_INPUTS: dict[str, tuple[str, ...]] = {"ingest": (), "sync": ("ingest",), "locate": ("ingest",)}
+STAGES = tuple(STAGE_PARAMS)
+
+
+def content_digest(path: str | Path) -> str:
+    """SHA-256 of a recording's bytes: a file's, or a rosbag2 folder's (each file's relative name and bytes, in
+    sorted order). The name of the recording itself is not part of it."""
+    path = Path(path)
+    h = hashlib.sha256()
+    if path.is_dir():
+        files = sorted(p for p in path.rglob("*") if p.is_file())
+        for f in files:
+            h.update(f.relative_to(path).as_posix().encode("utf-8") + b"\0")
+            h.update(f.stat().st_size.to_bytes(8, "little"))
+            _hash_file(f, h)
+    else:
+        _hash_file(path, h)
+    return h.hexdigest()
+
+
+def _hash_file(path: Path, h: Any) -> None:
+    with open(path, "rb") as fh:
+        while chunk := fh.read(CHUNK_BYTES):
+            h.update(chunk)
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    _hash_file(path, h)
+    return h.hexdigest()
+
+
+@cache
+def code_digest() -> str:
+    """A digest of armpipe's package source (every .py file and template under pipeline/, by relative name)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.suffix in (".py", ".j2") and "__pycache__" not in p.parts):
+        h.update(f.relative_to(root).as_posix().encode("utf-8") + b"\0")
+        _hash_file(f, h)
+    return h.hexdigest()[:16]
+
+
+def armpipe_version() -> str:
+    from pipeline import __version__
+
+    return __version__
+
+
+def param_values(params: Params, names: Iterable[str]) -> dict[str, Any]:
+    """``{"topics": {...}, "camera.world_frame": "world", ...}``: the named sections or dotted keys, as plain data."""
+    out: dict[str, Any] = {}
+    for name in names:
+        section, _, key = name.partition(".")
+        value = params.section(section)
+        out[name] = value.get(key) if key else value
+    return out
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+
+
+@dataclass(frozen=True)
+class EntryKey:
+    """What one stage's output for one recording depends on."""
+
+    stage: str
+    recording_sha256: str
+    params: dict[str, Any]
+    inputs: dict[str, str] = field(default_factory=dict)  # input stage -> its key's digest
+    armpipe_version: str = field(default_factory=armpipe_version)
+    code: str = field(default_factory=code_digest)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "stage": self.stage,
+            "recording_sha256": self.recording_sha256,
+            "params": self.params,
+            "inputs": self.inputs,
+            "armpipe_version": self.armpipe_version,
+            "code": self.code,
+        }
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(_canonical(self.as_dict()).encode("utf-8")).hexdigest()[:20]
+
+    @property
+    def dirname(self) -> str:
+        return f"{self.stage}-{self.digest}"
+
+
+def recording_keys(recording_sha256: str, params: Params, robot_sha256: str) -> dict[str, EntryKey]:
+    """The ingest, sync and locate keys of one recording under ``params`` (those the per-recording pass runs)."""
+    keys: dict[str, EntryKey] = {}
+    for stage in STAGES:
+        values = param_values(params, STAGE_PARAMS[stage])
+        if stage == "ingest":
+            values["robot_sha256"] = robot_sha256
+        inputs = {s: keys[s].digest for s in STAGE_INPUTS[stage]}
+        keys[stage] = EntryKey(stage, recording_sha256, values, inputs)
+    return keys
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any]) -> str:
+    """Why an entry of the same recording and stage does not match: version, code or which params."""
+    if old.get("format") != new["format"]:
+        return f"cache format {old.get('format')} (this armpipe writes {new['format']})"
+    if old.get("armpipe_version") != new["armpipe_version"]:
+        return f"written by armpipe {old.get('armpipe_version')} (this is {new['armpipe_version']})"
+    if old.get("code") != new["code"]:
+        return f"written by other armpipe code ({old.get('code')}; this is {new['code']})"
+    params = sorted(
+        k
+        for k in set(old.get("params", {})) | set(new["params"])
+        if old.get("params", {}).get(k) != new["params"].get(k)
+    )
+    if params:
+        return "params changed: " + ", ".join(params)
+    return "its input changed"
+
+
+def _pid_alive(host: str, pid: str) -> bool:
+    if host != socket.gethostname() or not pid.isdigit():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class RecordingCache:
+    """The cache folder; ``stats`` counts, per stage, entries ``reused``, ``built`` and ``rebuilt``."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        self.base = self.root / FORMAT
+        self.stats: Counter[str] = Counter()
+        self.outdated: Counter[str] = Counter()  # why entries of other armpipe versions or code were not used
+
+    def entry_dir(self, key: EntryKey) -> Path:
+        return self.base / key.recording_sha256 / key.dirname
+
+    def sweep(self) -> int:
+        """Remove temporary entry folders of writers on this host that are gone (a killed run); return how many."""
+        removed = 0
+        if not self.base.is_dir():
+            return 0
+        for rec in self.base.iterdir():
+            if not rec.is_dir():
+                continue
+            for d in rec.iterdir():
+                if TMP_MARK not in d.name:
+                    continue
+                host, _, pid = d.name.rsplit(TMP_MARK, 1)[1].rsplit("-", 1)[0].rpartition("@")
+                if not _pid_alive(host, pid):
+                    shutil.rmtree(d, ignore_errors=True)
+                    removed += 1
+        return removed
+
+    def lookup(self, key: EntryKey, recording: str, *, count: bool = True) -> Path | None:
+        """The entry's folder when it is complete, intact and of exactly this key; else None (saying why when an
+        entry of this recording and stage was there but cannot be used; a damaged one is removed)."""
+        d = self.entry_dir(key)
+        want = key.as_dict()
+        if d.is_dir():
+            problem = self._check(d, want)
+            if problem is None:
+                self.stats[f"{key.stage}_reused"] += count
+                return d
+            log.warning("cache: %s: %s entry %s (%s); rebuilt", recording, key.stage, d, problem)
+            self.stats[f"{key.stage}_rebuilt"] += 1
+            _remove(d)
+            return None
+        for other in self._siblings(key):
+            old = _read_key(other)
+            if old is not None and (old.get("armpipe_version"), old.get("code")) != (key.armpipe_version, key.code):
+                reason = _differences(old, want)
+                log.debug("cache: %s: %s entry %s; rebuilt", recording, key.stage, reason)
+                self.stats[f"{key.stage}_rebuilt"] += 1
+                self.outdated[reason] += 1
+                return None
+        return None
+
+    def _siblings(self, key: EntryKey) -> list[Path]:
+        rec = self.base / key.recording_sha256
+        if not rec.is_dir():
+            return []
+        return sorted(p for p in rec.glob(f"{key.stage}-*") if p.is_dir() and TMP_MARK not in p.name)
+
+    @staticmethod
+    def _check(d: Path, want: dict[str, Any]) -> str | None:
+        """None when ``d`` is a complete, intact entry of key ``want``; else what is wrong with it."""
+        have = _read_key(d)
+        if have is None:
+            return "no readable key.json: a half-written entry"
+        files = have.pop("files", None)
+        if have != want:
+            return _differences(have, want)
+        if not isinstance(files, dict) or not files:
+            return "key.json lists no files"
+        present = {p.name for p in d.iterdir() if p.name != KEY_FILE}
+        if present != set(files):
+            return f"files {sorted(present ^ set(files))} missing or unexpected"
+        for name, digest in sorted(files.items()):
+            if file_sha256(d / name) != digest:
+                return f"{name} does not match its hash (damaged or edited)"
+        return None
+
+    def put(self, key: EntryKey, write: Callable[[Path], None]) -> Path:
+        """Write an entry: ``write(folder)`` fills a temporary folder, key.json with every file's hash goes in
+        last, and the folder is renamed into place (a concurrent writer of the same key: its entry is kept)."""
+        final = self.entry_dir(key)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = final.parent / f".{final.name}{TMP_MARK}{socket.gethostname()}@{os.getpid()}-{secrets.token_hex(4)}"
+        tmp.mkdir()
+        try:
+            write(tmp)
+            files = {p.name: file_sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
+            if not files or any(not p.is_file() for p in tmp.iterdir()):
+                raise ValueError(f"cache entry {final.name}: expected files only, got {sorted(os.listdir(tmp))}")
+            (tmp / KEY_FILE).write_text(_canonical({**key.as_dict(), "files": files}) + "\n", encoding="utf-8")
+            if final.exists() and self._check(final, key.as_dict()) is None:  # a concurrent writer's: kept
+                shutil.rmtree(tmp, ignore_errors=True)
+                return final
+            if final.exists():
+                _remove(final)
+            os.rename(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        self.stats[f"{key.stage}_built"] += 1
+        for other in self._siblings(key):  # entries no armpipe of this version/code can use again
+            old = _read_key(other)
+            if other != final and (
+                old is None or (old.get("armpipe_version"), old.get("code")) != (key.armpipe_version, key.code)
+            ):
+                _remove(other)
+        return final
+
+    def put_files(self, key: EntryKey, files: dict[str, bytes]) -> Path:
+        """An entry from its files' bytes (what a cluster worker sends back)."""
+
+        def write(folder: Path) -> None:
+            for name, data in files.items():
+                if not name or "/" in name or name.startswith(".") or name == KEY_FILE:
+                    raise ValueError(f"cache entry {key.dirname}: bad file name {name!r}")
+                (folder / name).write_bytes(data)
+
+        return self.put(key, write)
+
+    def report_outdated(self) -> None:
+        """One line per reason why entries of another armpipe were rebuilt (not one per recording)."""
+        for reason, n in sorted(self.outdated.items()):
+            log.warning("cache %s: %d entries %s: rebuilt", self.root, n, reason)
+        self.outdated.clear()
+
+    def summary(self) -> str:
+        s = self.stats
+        return (
+            f"cache {self.root}: ingest reused {s['ingest_reused']}, built {s['ingest_built']}; "
+            f"sync reused {s['sync_reused']}, built {s['sync_built']}; "
+            f"locate reused {s['locate_reused']}, built {s['locate_built']}"
+        )
+
+
+def _read_key(d: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads((d / KEY_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _remove(d: Path) -> None:
+    """Take an entry out of its name first (a rename), then delete it: a reader never sees it half removed."""
+    trash = d.parent / f".{d.name}{TMP_MARK}{socket.gethostname()}@{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        os.rename(d, trash)
+    except OSError:
+        return
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def entry_files(folder: Path) -> dict[str, bytes]:
+    """An entry's files (not key.json) as bytes, for the wire."""
+    return {p.name: p.read_bytes() for p in sorted(Path(folder).iterdir()) if p.is_file() and p.name != KEY_FILE}

@@ -1,0 +1,99 @@
+"""``armpipe run`` over a cache (pipeline.io.cache): a recording whose bytes, per-recording params and code are
+unchanged is read back from its entries; only the others are read, decoded and detected again.
+
+The parent looks every recording up before anything is submitted (locally or to a Dask cluster), so workers
+get only the recordings the cache lacks; they send the stage outputs back as entry files, which the parent
+writes into its cache and then reads like any entry. A fresh run and a rerun thus build every recording's
+result the same way, from the same files: their samples and splits are byte-identical.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from pipeline.errors import PipelineError
+from pipeline.geometry.robot import Robot
+from pipeline.io.cache import EntryKey, RecordingCache, content_digest, file_sha256, recording_keys
+from pipeline.params import Params
+from pipeline.records import Failure, IngestResult, RecordingResult
+
+log = logging.getLogger("pipeline.run.chain")
+
+
+class CachedRecordings:
+    """The cache as one batch sees it: keys per recording under this batch's params, entries read back."""
+
+    def __init__(self, cache: RecordingCache, params: Params, robot: Robot) -> None:
+        self.cache = cache
+        self.params = params
+        self.robot = robot
+        self.robot_sha256 = file_sha256(params.robot_path)
+        self._keys: dict[str, dict[str, EntryKey]] = {}
+        cache.sweep()
+
+    def keys(self, path: str | Path) -> dict[str, EntryKey]:
+        p = str(path)
+        if p not in self._keys:
+            self._keys[p] = recording_keys(content_digest(path), self.params, self.robot_sha256)
+        return self._keys[p]
+
+    def lookup(self, path: str | Path) -> RecordingResult | None:
+        """The recording's result from its entries when its ingest entry is there and intact (sync and locate
+        are built from it here when params changed only theirs); None when it must be ingested again."""
+        from pipeline.readers import recording_name
+
+        try:
+            keys = self.keys(path)
+        except OSError:
+            return None  # unreadable: its processing reports why
+        folder = self.cache.lookup(keys["ingest"], recording_name(path))
+        if folder is None:
+            return None
+        try:
+            return self._result(path, keys, folder)
+        except PipelineError as err:  # intact by its hashes, yet unreadable: never trusted, rebuilt
+            log.warning("cache: %s: entry %s cannot be read (%s); rebuilt", recording_name(path), folder, err)
+            return None
+
+    def store(self, path: str | Path, entries: dict[str, dict[str, bytes]] | Failure) -> RecordingResult | Failure:
+        """Write a worker's entries into the cache, then read the recording's result back from them."""
+        if isinstance(entries, Failure):
+            return entries
+        keys = self.keys(path)
+        missing = {"ingest", "sync", "locate"} - set(entries)
+        if missing:
+            raise PipelineError(f"{path}: worker sent no {sorted(missing)} output")
+        folder = self.cache.put_files(keys["ingest"], entries["ingest"])
+        for stage in ("sync", "locate"):
+            self.cache.put_files(keys[stage], entries[stage])
+        return self._result(path, keys, folder, count=False)
+
+    def _result(
+        self, path: str | Path, keys: dict[str, EntryKey], ingest_folder: Path, *, count: bool = True
+    ) -> RecordingResult:
+        from pipeline.io.store import read_ingest, read_locate, read_sync, write_locate, write_sync
+        from pipeline.stages.recording import result_from_stages, sync_and_locate
+
+        ing = read_ingest(ingest_folder)
+        _rename(ing, path)
+        name = ing.recording
+        sync_folder = self.cache.lookup(keys["sync"], name, count=count)
+        locate_folder = self.cache.lookup(keys["locate"], name, count=count)
+        if sync_folder is None or locate_folder is None:
+            synced, located = sync_and_locate(ing, self.params)
+            if sync_folder is None:
+                sync_folder = self.cache.put(keys["sync"], lambda d: write_sync(synced, d))
+            if locate_folder is None:
+                locate_folder = self.cache.put(keys["locate"], lambda d: write_locate(located, d))
+        synced = read_sync(sync_folder.parent, sync_folder.name)
+        located = read_locate(locate_folder.parent, locate_folder.name)
+        return result_from_stages(ing, synced, located, self.params, self.robot)
+
+
+def _rename(ing: IngestResult, path: str | Path) -> None:
+    """An entry is keyed by bytes, not by name: the recording is named (and its path given) as it is now."""
+    from pipeline.readers import recording_name
+
+    ing.recording = recording_name(path)
+    ing.path = str(path)
