@@ -47,6 +47,7 @@ stages:
         - pipeline/vision/projection.py
         - pipeline/yamlfile.py
       params:
+        - robot
         - topics
         - detect
         - camera.world_frame
@@ -127,6 +128,7 @@ stages:
   calibrate:
     cmd: armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml --out data
     deps:
+      - archive.yaml
       - data/ingest
       - data/sync
       - data/locate
@@ -170,6 +172,7 @@ stages:
   gate:
     cmd: armpipe gate --ingest data/ingest --sync data/sync --locate data/locate --calibration data/calibration --params params.yaml --out data/gated.parquet
     deps:
+      - archive.yaml
       - data/ingest
       - data/sync
       - data/locate
@@ -322,6 +325,7 @@ stages:
   report:
     cmd: armpipe report --data data --params params.yaml --out qa --metrics data/eval/metrics.json
     deps:
+      - archive.yaml
       - data/ingest
       - data/gate_summary.json
       - data/calibration

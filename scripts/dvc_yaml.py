@@ -34,7 +34,7 @@ stages = {
     "ingest": dict(
         cmd="armpipe ingest '${item.path}' --params params.yaml --out data/ingest",
         deps=["${item.path}"],
-        params=list(STAGE_PARAMS["ingest"]),
+        params=["robot", *STAGE_PARAMS["ingest"]],
         outs=["data/ingest/${item.name}"],
     ),
     "sync": dict(
@@ -52,14 +52,14 @@ stages = {
     "calibrate": dict(
         cmd="armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml"
         " --out data",
-        deps=["data/ingest", "data/sync", "data/locate"],
+        deps=["archive.yaml", "data/ingest", "data/sync", "data/locate"],
         params=["calibrate", "camera", "sync", "gate.model", "gate.x_range", "split", "robot"],
         outs=["data/calibration"],
     ),
     "gate": dict(
         cmd="armpipe gate --ingest data/ingest --sync data/sync --locate data/locate --calibration data/calibration"
         " --params params.yaml --out data/gated.parquet",
-        deps=["data/ingest", "data/sync", "data/locate", "data/calibration"],
+        deps=["archive.yaml", "data/ingest", "data/sync", "data/locate", "data/calibration"],
         params=["robot", "gate", "camera", "sync", "topics", "calibrate.enabled"],
         outs=["data/gated.parquet", "data/gate_summary.json"],
     ),
@@ -88,6 +88,7 @@ stages = {
     "report": dict(
         cmd="armpipe report --data data --params params.yaml --out qa --metrics data/eval/metrics.json",
         deps=[
+            "archive.yaml",  # the set of recordings (its folders under data/ are read)
             "data/ingest",
             "data/gate_summary.json",
             "data/calibration",
