@@ -56,7 +56,25 @@ def test_a_run_on_a_dask_cluster_writes_the_same_files_as_a_local_run(recordings
          cluster.scheduler_address]
     )  # fmt: skip
     assert remote.returncode == 0, remote.stderr
-    assert "process_one_wire" in cluster.scheduler.task_prefixes  # the recordings really went to the workers
+    assert "build_entries_wire" in cluster.scheduler.task_prefixes  # the recordings really went to the workers
+    for name in COMPARED:
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
+
+
+def test_on_a_cluster_the_client_checks_its_cache_first_and_submits_only_what_it_lacks(recordings, cluster, tmp_path):
+    """The entries the workers sent back are in the client's cache: a rerun submits nothing, and a rerun with
+    one more recording submits that one; the files are those of a local run without any cache."""
+    first, more = recordings[:3], recordings
+    args = ["--out", tmp_path / "dask", "--skip-train", "--no-progress", "--cluster", cluster.scheduler_address]
+    assert _run(["run", *first, *args]).returncode == 0
+    again = _run(["-v", "run", *first, *args])
+    assert again.returncode == 0, again.stderr
+    assert "3 of 3 recordings reused from the cache, 0 to process" in again.stderr
+    grown = _run(["-v", "run", *more, *args])
+    assert grown.returncode == 0, grown.stderr
+    assert "3 of 4 recordings reused from the cache, 1 to process" in grown.stderr
+    local = _run(["run", *more, "--out", tmp_path / "local", "--skip-train", "--no-progress", "--no-cache"])
+    assert local.returncode == 0, local.stderr
     for name in COMPARED:
         assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
 
@@ -121,6 +139,12 @@ def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
     for junk in (b"not armpipe", encode_result(Failure("r", "p", "e"))[:10], 42):
         with pytest.raises(DataError):
             decode_result(junk)
+    from pipeline.run.wire import _pack, decode_entries, encode_entries
+
+    assert decode_entries(encode_entries({"ingest": {"meta.json": b"{}"}})) == {"ingest": {"meta.json": b"{}"}}
+    for junk in (b"not armpipe", _pack({"kind": "entries"}, [("../../etc/passwd", b"x")]), 42):
+        with pytest.raises(DataError):
+            decode_entries(junk)
 
 
 def test_results_survive_the_wire_unchanged(recordings):

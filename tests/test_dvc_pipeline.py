@@ -1,5 +1,7 @@
 """The DVC pipeline in a temporary git repo of a fresh copy: repro, no-op repro, a gate change re-runs only
-what follows the gate, and two fresh runs give byte-identical splits and equal metrics."""
+what follows the gate, and two fresh runs give byte-identical splits and equal metrics; a growing archive
+(one stage instance per recording, archive.yaml from `armpipe dvc-stages`) runs only what a new recording
+needs, and `dvc status` names exactly that."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 COPIED = ["pipeline", "schemas", "robots", "params.yaml", "dvc.yaml", "pyproject.toml"]
-STAGES = ["ingest", "sync", "locate", "gate", "split", "train", "evaluate", "report"]
+STAGES = ["ingest", "sync", "locate", "calibrate", "gate", "split", "train", "evaluate", "report"]
 DOWNSTREAM = {name: STAGES[i:] for i, name in enumerate(STAGES)}
 
 
@@ -49,10 +51,11 @@ def small_recording(tmp_path_factory) -> Path:
     return out
 
 
-def _fresh_copy(dest: Path, recording: Path) -> Path:
+def _fresh_copy(dest: Path, recording: Path | list[Path]) -> Path:
     dest.mkdir()
     (dest / "recordings").mkdir()
-    shutil.copy2(recording, dest / "recordings" / recording.name)
+    for rec in recording if isinstance(recording, list) else [recording]:
+        shutil.copy2(rec, dest / "recordings" / rec.name)
     for name in COPIED:
         src = REPO / name
         if src.is_dir():
@@ -64,6 +67,7 @@ def _fresh_copy(dest: Path, recording: Path) -> Path:
         {"epochs": 8, "ik_epochs": 8, "synth_samples": 1500, "hidden": [64, 64], "ik_hidden": [64, 64]}
     )
     (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    _sh(["armpipe", "dvc-stages"], dest)  # archive.yaml: this copy's recordings
     _sh(["git", "init", "-q"], dest)
     _sh(["git", "-c", "user.email=t@t", "-c", "user.name=t", "add", "-A"], dest)
     _sh(["git", "-c", "user.email=t@t", "-c", "user.name=t", "commit", "-qm", "copy"], dest)
@@ -73,7 +77,18 @@ def _fresh_copy(dest: Path, recording: Path) -> Path:
 
 
 def _ran(output: str) -> set[str]:
-    return {s for s in STAGES if f"Running stage '{s}'" in output}
+    """The stages that ran, by name (a per-recording instance ``ingest@lab`` counts as ``ingest``)."""
+    return {s for s in STAGES if f"Running stage '{s}'" in output or f"Running stage '{s}@" in output}
+
+
+def _instances(output: str) -> set[str]:
+    """Every stage instance that ran: ``ingest@lab_a``, ``gate``, ..."""
+    return {line.split("'")[1] for line in output.splitlines() if line.startswith("Running stage '")}
+
+
+def _named(status: str) -> set[str]:
+    """The stage instances ``dvc status`` names (its unindented ``name:`` lines)."""
+    return {line[:-1] for line in status.splitlines() if line.endswith(":") and not line[0].isspace()}
 
 
 @pytest.mark.slow
@@ -115,7 +130,7 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
         path = work / module
         original = path.read_text()
         path.write_text(original + "\n# touched\n")
-        named = {s for s in STAGES if f"{s}:" in _sh(["dvc", "status"], work).stdout}
+        named = {n.split("@")[0] for n in _named(_sh(["dvc", "status"], work).stdout)}
         path.write_text(original)
         # the stage itself, maybe later stages that import its code, never an earlier one (later ones whose
         # inputs are the stage's outputs are named once it has re-run)
@@ -142,9 +157,77 @@ def test_dvc_yaml_lists_every_module_each_stage_imports():
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
     for name in stages:
         assert name in ENTRY_POINTS, f"dvc.yaml stage {name} has no entry point in tests/dvc_deps.py"
-        deps = stages[name]["deps"]
+        deps = stages[name].get("do", stages[name])["deps"]  # a per-recording (foreach) stage's under `do`
         missing = [
             f for f in stage_code_deps(name) if not any(f == d or f.startswith(d.rstrip("/") + "/") for d in deps)
         ]
         assert not missing, f"dvc.yaml stage {name} lacks deps {missing}"
         assert "schemas" in deps and "robots" in deps, name
+
+
+def _sim(path: Path, seed: int) -> Path:
+    from pipeline.simulate import SimConfig, simulate_session
+
+    simulate_session(path, SimConfig(duration_s=2.0, seed=seed, width=320, height=240, color_encoding="jpeg",
+                                     depth_background="backdrop"))  # fmt: skip
+    path.with_name(path.stem + ".truth.parquet").unlink()
+    return path
+
+
+def test_the_per_recording_stages_are_one_instance_per_recording_of_archive_yaml():
+    """dvc.yaml's ingest, sync and locate are foreach stages over archive.yaml, which lists recordings/."""
+    dvc = yaml.safe_load((REPO / "dvc.yaml").read_text())
+    assert "archive.yaml" in dvc["vars"]
+    for name in ("ingest", "sync", "locate"):
+        assert dvc["stages"][name]["foreach"] == "${archive}", name
+        assert dvc["stages"][name]["do"]["outs"] == [f"data/{name}/${{item.name}}"], name
+    for name in ("calibrate", "gate", "report"):
+        assert "archive.yaml" in dvc["stages"][name]["deps"], name
+    from pipeline.commands.archive import read_archive
+
+    listed = sorted(v["path"] for v in read_archive(REPO / "archive.yaml").values())
+    have = sorted(str(p.relative_to(REPO)) for p in (REPO / "recordings").iterdir() if p.suffix in (".mcap", ".bag"))
+    assert listed == have, "archive.yaml is not the recordings folder's: run `armpipe dvc-stages`"
+
+
+@pytest.mark.slow
+def test_dvc_repro_after_adding_a_recording_runs_only_its_stages_and_the_batch_level_ones(tmp_path):
+    recs = [_sim(tmp_path / f"lab_{i}.mcap", 60 + i) for i in range(3)]
+    work = _fresh_copy(tmp_path / "a", recs[:2])
+    batch = {"calibrate", "gate", "split"}
+    first = _sh(["dvc", "repro", "split"], work)
+    assert _instances(first.stdout) == {f"{s}@lab_{i}" for s in ("ingest", "sync", "locate") for i in (0, 1)} | batch
+
+    shutil.copy2(recs[2], work / "recordings" / recs[2].name)
+    added = _sh(["armpipe", "dvc-stages"], work)
+    assert "1 new, 0 removed" in added.stdout and "+ lab_2" in added.stdout
+    status = _named(_sh(["dvc", "status", "split"], work).stdout)
+    assert status == {"ingest@lab_2", "sync@lab_2", "locate@lab_2", "calibrate", "gate"}, status
+    second = _sh(["dvc", "repro", "split"], work)
+    assert _instances(second.stdout) == {"ingest@lab_2", "sync@lab_2", "locate@lab_2"} | batch, second.stdout
+    assert "up to date" in _sh(["dvc", "status", "split"], work).stdout
+
+    # the same samples and splits as `armpipe run` over all three
+    _sh(["armpipe", "run", "recordings", "--params", "params.yaml", "--out", "runout", "--skip-train"], work)
+    for name in ("samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet"):
+        assert (work / "runout" / name).read_bytes() == (work / "data" / name).read_bytes(), name
+
+    # a detect threshold re-runs every recording's stages; a gate param none of them
+    params = yaml.safe_load((work / "params.yaml").read_text())
+    params["gate"]["allow_rmse"] = 0.02
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    gated = _instances(_sh(["dvc", "repro", "split"], work).stdout)
+    assert "gate" in gated and gated <= {"gate", "split"}, gated
+    params["detect"]["min_confidence"] = 0.45
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    detected = _instances(_sh(["dvc", "repro", "split"], work).stdout)
+    assert {f"ingest@lab_{i}" for i in range(3)} | {f"locate@lab_{i}" for i in range(3)} <= detected, detected
+
+    # a removed recording drops out: its stages go, its folders too, and the batch-level stages run without it
+    (work / "recordings" / "lab_0.mcap").unlink()
+    removed = _sh(["armpipe", "dvc-stages"], work)
+    assert "- lab_0" in removed.stdout and not (work / "data/ingest/lab_0").exists()
+    _sh(["dvc", "repro", "split"], work)
+    import pandas as pd
+
+    assert set(pd.read_parquet(work / "data/samples.parquet")["recording"]) == {"lab_1", "lab_2"}

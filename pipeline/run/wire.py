@@ -172,7 +172,7 @@ def decode_entries(data: Any) -> dict[str, dict[str, bytes]] | Failure:
     out: dict[str, dict[str, bytes]] = {}
     for full, blob in parts.items():
         stage, _, name = full.partition("/")
-        if not stage or not name or "/" in name:
+        if not stage or not name or "/" in name or name.startswith(".") or stage.startswith("."):
             raise DataError(f"worker result part {full!r} is not stage/file")
         out.setdefault(stage, {})[name] = blob
     return out
