@@ -1,6 +1,6 @@
 """A growing archive (issue 24): what adding one recording costs, through ``armpipe run`` and ``dvc repro``.
 
-Run:  .venv/bin/python bench/bench_archive.py            # 10 + 1 simulated 6 s sessions (640x480 rgb8)
+Run:  .venv/bin/python bench/bench_archive.py            # 10 + 1 simulated 4 s sessions (640x480 rgb8)
       .venv/bin/python bench/bench_archive.py --quick    # 4 + 1 short ones (smoke)
 
 Every figure is a whole command timed from the outside (wall time of the child process: interpreter, imports
@@ -107,12 +107,12 @@ def dvc_part(work: Path, recs: list[Path], new: Path, run_out: Path) -> dict:
         sh(cmd, work, env)
     full, _ = sh(["dvc", "repro", "split"], work, env)
     nothing, out = sh(["dvc", "repro", "split"], work, env)
-    _, status_nothing = sh(["dvc", "status", "split"], work, env)
+    _, status_nothing = sh(["dvc", "status", "--with-deps", "split"], work, env)
     os.link(new, work / "recordings" / new.name)
     sh(["armpipe", "dvc-stages"], work, env)
-    _, before = sh(["dvc", "status", "split"], work, env)
+    _, before = sh(["dvc", "status", "--with-deps", "split"], work, env)
     incremental, log = sh(["dvc", "repro", "split"], work, env)
-    _, after = sh(["dvc", "status", "split"], work, env)
+    _, after = sh(["dvc", "status", "--with-deps", "split"], work, env)
 
     def named(text: str) -> list[str]:
         return sorted(line[:-1] for line in text.splitlines() if line.endswith(":") and not line[0].isspace())
@@ -145,7 +145,7 @@ def main() -> None:
     ap.add_argument("--workdir", type=Path, default=None, help="keep recordings here (default: a temporary folder)")
     ap.add_argument("--no-dvc", action="store_true")
     args = ap.parse_args()
-    n, duration, size = (4, 2.0, (320, 240)) if args.quick else (10, 6.0, (640, 480))
+    n, duration, size = (4, 2.0, (320, 240)) if args.quick else (10, 4.0, (640, 480))
     tmp = Path(tempfile.mkdtemp(prefix="bench-archive-"))
     work = args.workdir or tmp
     pool = simulate(work / f"pool-{n}-{duration}-{size[0]}", n + 1, duration, size)

@@ -201,11 +201,11 @@ def test_dvc_repro_after_adding_a_recording_runs_only_its_stages_and_the_batch_l
     shutil.copy2(recs[2], work / "recordings" / recs[2].name)
     added = _sh(["armpipe", "dvc-stages"], work)
     assert "1 new, 0 removed" in added.stdout and "+ lab_2" in added.stdout
-    status = _named(_sh(["dvc", "status", "split"], work).stdout)
+    status = _named(_sh(["dvc", "status", "--with-deps", "split"], work).stdout)
     assert status == {"ingest@lab_2", "sync@lab_2", "locate@lab_2", "calibrate", "gate"}, status
     second = _sh(["dvc", "repro", "split"], work)
     assert _instances(second.stdout) == {"ingest@lab_2", "sync@lab_2", "locate@lab_2"} | batch, second.stdout
-    assert "up to date" in _sh(["dvc", "status", "split"], work).stdout
+    assert "up to date" in _sh(["dvc", "status", "--with-deps", "split"], work).stdout
 
     # the same samples and splits as `armpipe run` over all three
     _sh(["armpipe", "run", "recordings", "--params", "params.yaml", "--out", "runout", "--skip-train"], work)

@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 FORMAT = "v1"
 DEFAULT_DIRNAME = ".armpipe-cache"  # inside --out, unless `armpipe run --cache DIR`
 KEY_FILE = "key.json"
+HASHES_FILE = "hashes.json"  # a memo of recordings' SHA-256 by (path, size, mtime, ctime, inode): see content_digest
 TMP_MARK = ".tmp-"
 CHUNK_BYTES = 8 << 20
 
@@ -210,6 +211,36 @@ class RecordingCache:
         self.base = self.root / FORMAT
         self.stats: Counter[str] = Counter()
         self.outdated: Counter[str] = Counter()  # why entries of other armpipe versions or code were not used
+        self._memo: dict[str, Any] | None = None
+        self._memo_dirty = False
+
+    def content_digest(self, path: str | Path) -> str:
+        """:func:`content_digest`, remembered by the file's (or folder's files') path, size, mtime, ctime and
+        inode, so a rerun over an unchanged archive does not read every recording again. Any write to a file
+        changes its ctime, which no tool can set back: an edited recording is always hashed again."""
+        if self._memo is None:
+            try:
+                memo = json.loads((self.base / HASHES_FILE).read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                memo = {}
+            self._memo = memo if isinstance(memo, dict) else {}
+        where = os.path.abspath(path)
+        stamp = _stat_stamp(Path(path))
+        known = self._memo.get(where)
+        if isinstance(known, list) and len(known) == 2 and known[0] == stamp:
+            return known[1]
+        digest = content_digest(path)
+        self._memo[where] = [stamp, digest]
+        self._memo_dirty = True
+        return digest
+
+    def save_hashes(self) -> None:
+        from pipeline.io.atomic import write_json_atomic
+
+        if self._memo is not None and self._memo_dirty:
+            self.base.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(self.base / HASHES_FILE, dict(sorted(self._memo.items())))
+            self._memo_dirty = False
 
     def entry_dir(self, key: EntryKey) -> Path:
         return self.base / key.recording_sha256 / key.dirname
@@ -220,7 +251,7 @@ class RecordingCache:
         if not self.base.is_dir():
             return 0
         for rec in self.base.iterdir():
-            if not rec.is_dir():
+            if not rec.is_dir() or rec.name.startswith("."):
                 continue
             for d in rec.iterdir():
                 if TMP_MARK not in d.name:
@@ -335,6 +366,17 @@ class RecordingCache:
             f"sync reused {s['sync_reused']}, built {s['sync_built']}; "
             f"locate reused {s['locate_reused']}, built {s['locate_built']}"
         )
+
+
+def _stat_stamp(path: Path) -> list[Any]:
+    """What changes whenever a recording's bytes may have: each file's relative name, size, mtime, ctime, inode."""
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    out: list[Any] = []
+    for f in files:
+        st = f.stat()
+        out.append([f.relative_to(path).as_posix() if path.is_dir() else "", st.st_size, st.st_mtime_ns,
+                    st.st_ctime_ns, st.st_ino])  # fmt: skip
+    return out
 
 
 def _read_key(d: Path) -> dict[str, Any] | None:

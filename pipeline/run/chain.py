@@ -116,6 +116,7 @@ def process_batch(
     reuse = CachedRecordings(cache, params, robot) if cache is not None else None
     todo = list(range(len(paths)))
     if reuse is not None:
+        reuse.hash_all(paths)
         todo = []
         for i, p in enumerate(paths):
             hit = reuse.lookup(p)

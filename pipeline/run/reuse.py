@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pipeline.errors import PipelineError
 from pipeline.geometry.robot import Robot
-from pipeline.io.cache import EntryKey, RecordingCache, content_digest, file_sha256, recording_keys
+from pipeline.io.cache import EntryKey, RecordingCache, file_sha256, recording_keys
 from pipeline.params import Params
 from pipeline.records import Failure, IngestResult, RecordingResult
 
@@ -35,8 +35,23 @@ class CachedRecordings:
     def keys(self, path: str | Path) -> dict[str, EntryKey]:
         p = str(path)
         if p not in self._keys:
-            self._keys[p] = recording_keys(content_digest(path), self.params, self.robot_sha256)
+            self._keys[p] = recording_keys(self.cache.content_digest(path), self.params, self.robot_sha256)
         return self._keys[p]
+
+    def hash_all(self, paths) -> None:
+        """Every recording's key, the hashing spread over threads (hashlib releases the GIL on large reads);
+        an unreadable recording is left to its processing, which says why."""
+        import contextlib
+        import os
+        from concurrent.futures import ThreadPoolExecutor
+
+        def one(p) -> None:
+            with contextlib.suppress(OSError):
+                self.keys(p)
+
+        with ThreadPoolExecutor(max_workers=min(len(paths), os.cpu_count() or 1) or 1) as pool:
+            list(pool.map(one, paths))
+        self.cache.save_hashes()
 
     def lookup(self, path: str | Path) -> RecordingResult | None:
         """The recording's result from its entries when its ingest entry is there and intact (sync and locate
