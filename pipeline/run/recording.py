@@ -6,7 +6,9 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from pipeline.errors import PipelineError
 from pipeline.geometry.robot import Robot
@@ -14,6 +16,7 @@ from pipeline.params import Params
 from pipeline.records import Failure, RecordingResult
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 def process_recording(path: str | Path, params: Params, robot: Robot, *, threads: int = 2) -> RecordingResult:
@@ -27,6 +30,11 @@ def process_recording(path: str | Path, params: Params, robot: Robot, *, threads
 
 def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> RecordingResult | Failure:
     """One recording, never raising for bad input: a :class:`Failure` carries the one-line reason."""
+    return _never_raising(path, threads, lambda: process_recording(path, params, robot, threads=threads))
+
+
+def _never_raising(path: str, threads: int, work: Callable[[], T]) -> T | Failure:
+    """``work()``, its time logged; bad input (or a bug, an unforeseen damage) as a one-line :class:`Failure`."""
     from pipeline.readers import recording_name
 
     start = time.perf_counter()
@@ -34,8 +42,8 @@ def process_one(path: str, params: Params, robot: Robot, threads: int = 2) -> Re
     if unnamed is not None:
         return unnamed
     try:
-        result = process_recording(path, params, robot, threads=threads)
-        log.debug("recording %s took %.2f s (process %d, %d threads)", result.recording,
+        result = work()
+        log.debug("recording %s took %.2f s (process %d, %d threads)", recording_name(path),
                   time.perf_counter() - start, os.getpid(), threads)  # fmt: skip
         return result
     except PipelineError as err:
@@ -78,28 +86,22 @@ def build_entries(path: str, params: Params, robot: Robot, threads: int = 2) -> 
     """What a worker runs for a recording the cache lacks: ingest, sync and locate, each stage's output as the
     files of its cache entry (``{stage: {file name: bytes}}``), or a :class:`Failure` (never raising for bad input).
     The parent writes them into its cache, so a worker needs no access to it (a cluster's need not)."""
+    return _never_raising(path, threads, lambda: _entry_files(path, params, robot, threads))
+
+
+def _entry_files(path: str, params: Params, robot: Robot, threads: int) -> dict[str, dict[str, bytes]]:
     import tempfile
 
     from pipeline.io.cache import entry_files
     from pipeline.io.store import write_ingest, write_locate, write_sync
-    from pipeline.readers import recording_name
     from pipeline.stages.ingest import ingest_stage
     from pipeline.stages.recording import sync_and_locate
 
-    start = time.perf_counter()
-    try:
-        ing = ingest_stage(path, params, robot, threads=threads)
-        synced, located = sync_and_locate(ing, params)
-        with tempfile.TemporaryDirectory(prefix="armpipe-entry-") as tmp:
-            folders = {stage: Path(tmp) / stage for stage in ("ingest", "sync", "locate")}
-            write_ingest(ing, folders["ingest"])
-            write_sync(synced, folders["sync"])
-            write_locate(located, folders["locate"])
-            out = {stage: entry_files(folder) for stage, folder in folders.items()}
-        log.debug("recording %s took %.2f s (process %d, %d threads)", ing.recording,
-                  time.perf_counter() - start, os.getpid(), threads)  # fmt: skip
-        return out
-    except PipelineError as err:
-        return Failure(recording_name(path), str(path), str(err))
-    except Exception as err:  # a bug or an unforeseen damage: still one line, and the batch goes on
-        return Failure(recording_name(path), str(path), f"{path}: unexpected {type(err).__name__}: {err}")
+    ing = ingest_stage(path, params, robot, threads=threads)
+    synced, located = sync_and_locate(ing, params)
+    with tempfile.TemporaryDirectory(prefix="armpipe-entry-") as tmp:
+        folders = {stage: Path(tmp) / stage for stage in ("ingest", "sync", "locate")}
+        write_ingest(ing, folders["ingest"])
+        write_sync(synced, folders["sync"])
+        write_locate(located, folders["locate"])
+        return {stage: entry_files(folder) for stage, folder in folders.items()}
