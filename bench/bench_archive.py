@@ -19,7 +19,10 @@ OUT/.armpipe-cache):
 batch-level stages before training; train, evaluate and report follow split's outputs, unchanged by this
 issue): full, nothing (``dvc status``: up to date), incremental after ``armpipe dvc-stages``, with ``dvc status``
 before (the new recording's three stage instances and calibrate, gate) and after (up to date); its data/samples.parquet
-and splits must equal ``armpipe run``'s. Results: bench/results/archive.json (--quick: a temporary folder's).
+and splits must equal ``armpipe run``'s (the fresh one, params.yaml's values). ``ratio`` is incremental over
+(the new recording's three instances forced alone + calibrate, gate and split forced alone);
+``ratio_with_noop_bookkeeping`` adds a no-op repro's time (DVC checking every stage instance, which grows with
+the archive) to that budget. Results: bench/results/archive.json (--quick: a temporary folder's).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 COMPARED = ("samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet")
-STAGE_LINE = re.compile(r"ingest -> sync -> locate -> gate took ([0-9.]+) s")
+STAGE_LINE = re.compile(r"ingest -> sync -> locate -> gate: ([0-9.]+) s")
 REUSED_LINE = re.compile(r"(\d+) of (\d+) recordings reused from the cache, (\d+) to process")
 
 
@@ -134,6 +137,8 @@ def dvc_part(work: Path, recs: list[Path], new: Path, run_out: Path) -> dict:
         "one_recording_stages_alone_s": round(one_alone, 3),
         "batch_level_stages_s": round(batch, 3),
         "ratio": round(incremental / (one_alone + batch), 3),
+        # DVC's own bookkeeping (checking every stage instance: what a no-op repro costs) counted in the budget
+        "ratio_with_noop_bookkeeping": round(incremental / (one_alone + batch + nothing), 3),
         "target_ratio": 1.5,
         "same_as_armpipe_run": same(work / "data", run_out),
     }
@@ -173,9 +178,9 @@ def main() -> None:
     detect = params_with(params, tmp / "detect.yaml", "detect", "min_confidence", 0.45)
     res["detect"] = armpipe_run(recs, out, detect)
     gate = params_with(params, tmp / "gate.yaml", "gate", "allow_rmse", 0.02)
-    res["gate"] = armpipe_run(recs, out, gate)
+    res["gate"] = armpipe_run(recs, out, gate)  # after detect's: a cache holding both params' entries
     if not args.no_dvc:
-        res["dvc"] = dvc_part(tmp / "dvc", pool[:n], pool[n], out)
+        res["dvc"] = dvc_part(tmp / "dvc", pool[:n], pool[n], tmp / "out-fresh")  # params.yaml's values
     res["loadavg_end"] = os.getloadavg()
     verdicts = {
         "nothing_new_does_no_per_recording_work": res["nothing"]["processed"] == 0,

@@ -194,7 +194,7 @@ def test_a_cache_of_another_armpipe_version_is_rebuilt_and_one_line_says_so(
     lines = [r.getMessage() for r in caplog.records if "armpipe 0.0.9" in r.getMessage()]
     assert len(lines) == 1 and "3 entries written by armpipe 0.0.9" in lines[0], caplog.text
     # the old version's entries are gone: one entry per stage and recording remains
-    for rec in (cache / "v1").iterdir():
+    for rec in (p for p in (cache / "v1").iterdir() if p.is_dir()):
         assert sorted(d.name.split("-")[0] for d in rec.iterdir()) == ["ingest", "locate", "sync"]
 
 
