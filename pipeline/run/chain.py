@@ -126,10 +126,9 @@ def process_batch(
             results[i] = hit
             if on_done:
                 on_done(hit)
+        cache.report_outdated()
         log.info("%d of %d recordings reused from the cache, %d to process", len(paths) - len(todo), len(paths),
                  len(todo))  # fmt: skip
-    if cache is not None:
-        cache.report_outdated()
     _process_some(paths, todo, params, robot, results, cluster, tls, on_done, reuse)
     return [results[i] for i in range(len(paths))]
 
