@@ -210,16 +210,16 @@ def test_the_dvc_stages_hand_off_tables_carry_units_and_nulls_and_read_back_unch
     ing = ingest_stage(run / "X.mcap", p, p.load_robot())
     synced = sync_stage(ing, p.sync)
     located = locate_stage(ing, p.depth, p.camera, detect=p.detect)
-    folder = store.write_ingest(ing, tmp_path / "ingest")
-    store.write_sync({"X": synced}, tmp_path / "sync")
-    store.write_locate({"X": located}, tmp_path / "locate")
+    folder = store.write_ingest(ing, tmp_path / "ingest" / "X")  # one folder per recording
+    store.write_sync(synced, tmp_path / "sync" / "X")
+    store.write_locate(located, tmp_path / "locate" / "X")
     files = {
         "stage_frames": folder / "frames.parquet",
         "stage_joints": folder / "joints.parquet",
         "stage_deprojected": folder / "deprojected.parquet",
         "stage_depth_stamps": folder / "depth_stamps.parquet",
-        "stage_sync": tmp_path / "sync" / "X.parquet",
-        "stage_locate": tmp_path / "locate" / "X.parquet",
+        "stage_sync": tmp_path / "sync" / "X" / store.TABLE,
+        "stage_locate": tmp_path / "locate" / "X" / store.TABLE,
     }
     for name, path in files.items():
         table = pq.read_table(path)
