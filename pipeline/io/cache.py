@@ -41,6 +41,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+from pipeline.io.outdir import _holder_alive
 from pipeline.params import Params
 
 log = logging.getLogger(__name__)
@@ -191,18 +192,6 @@ def _differences(old: dict[str, Any], new: dict[str, Any]) -> str:
     return "its input changed"
 
 
-def _pid_alive(host: str, pid: str) -> bool:
-    if host != socket.gethostname() or not pid.isdigit():
-        return True
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class RecordingCache:
     """The cache folder; ``stats`` counts, per stage, entries ``reused``, ``built`` and ``rebuilt``."""
 
@@ -257,7 +246,7 @@ class RecordingCache:
                 if TMP_MARK not in d.name:
                     continue
                 host, _, pid = d.name.rsplit(TMP_MARK, 1)[1].rsplit("-", 1)[0].rpartition("@")
-                if not _pid_alive(host, pid):
+                if not _holder_alive(f"{host}:{pid}"):
                     shutil.rmtree(d, ignore_errors=True)
                     removed += 1
         return removed
@@ -316,7 +305,7 @@ class RecordingCache:
         last, and the folder is renamed into place (a concurrent writer of the same key: its entry is kept)."""
         final = self.entry_dir(key)
         final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = final.parent / f".{final.name}{TMP_MARK}{socket.gethostname()}@{os.getpid()}-{secrets.token_hex(4)}"
+        tmp = _temporary(final)
         tmp.mkdir()
         try:
             write(tmp)
@@ -387,9 +376,14 @@ def _read_key(d: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+def _temporary(d: Path) -> Path:
+    """A hidden sibling of ``d`` named for this host and process (what :meth:`RecordingCache.sweep` parses)."""
+    return d.parent / f".{d.name}{TMP_MARK}{socket.gethostname()}@{os.getpid()}-{secrets.token_hex(4)}"
+
+
 def _remove(d: Path) -> None:
     """Take an entry out of its name first (a rename), then delete it: a reader never sees it half removed."""
-    trash = d.parent / f".{d.name}{TMP_MARK}{socket.gethostname()}@{os.getpid()}-{secrets.token_hex(4)}"
+    trash = _temporary(d)
     try:
         os.rename(d, trash)
     except OSError:
