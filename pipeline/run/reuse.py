@@ -57,7 +57,10 @@ class CachedRecordings:
         """The recording's result from its entries when its ingest entry is there and intact (sync and locate
         are built from it here when params changed only theirs); None when it must be ingested again."""
         from pipeline.readers import recording_name
+        from pipeline.run.recording import undecodable_name
 
+        if undecodable_name(path) is not None:
+            return None  # refused by its processing, whatever bytes it holds
         try:
             keys = self.keys(path)
         except OSError:
