@@ -17,11 +17,11 @@ columns:
   - {name: led_alt_u, type: float64, nullable: true, unit: px, doc: "runner-up candidate's column (null: none)"}
   - {name: led_alt_v, type: float64, nullable: true, unit: px, doc: "runner-up candidate's row (null: none)"}
   - {name: led_core_area_px, type: int64, nullable: false, unit: px, doc: "pixels in the candidate's core (a count; 0: none)"}
-  - {name: led_occluded, type: bool, nullable: false, unit: "", doc: "the LED is found but partly covered"}
-  - {name: led_alt_occluded, type: bool, nullable: false, unit: "", doc: "the runner-up is partly covered"}
   - {name: led_hint_u, type: float64, nullable: true, unit: px, doc: "where the nominal FK through the recording's camera pose puts the LED, column (null: no joint samples within 100 ms on both sides, or off the image)"}
   - {name: led_hint_v, type: float64, nullable: true, unit: px, doc: "the FK hint's row"}
   - {name: led_hint_depth_m, type: float64, nullable: true, unit: m, doc: "the FK point's depth along the optical axis"}
+  - {name: led_occluded, type: bool, nullable: false, unit: "", doc: "the LED is found but partly covered"}
+  - {name: led_alt_occluded, type: bool, nullable: false, unit: "", doc: "the runner-up is partly covered"}
   - {name: has_depth, type: bool, nullable: false, unit: "", doc: "a depth frame is paired with this color frame"}
   - {name: depth_stamp_ns, type: int64, nullable: false, unit: ns, doc: "header stamp of the paired depth frame (0: has_depth is false)"}
   - {name: window_u0, type: int64, nullable: false, unit: px, doc: "column of the depth window's top-left pixel (-1: no window)"}

@@ -215,7 +215,11 @@ def test_a_run_with_nothing_usable_leaves_the_previous_outputs_as_they_were(tmp_
     junk.write_text("not a recording")
     code, err = armpipe(["run", junk, "--params", ROOT / "params.yaml", "--out", out, "--no-progress"], capsys)
     assert code == 4 and "junk.mcap" in one_line(err)
-    assert _tree(out) == before
+    # the cache's memo of file digests (by size/mtime/inode) may learn the junk file's digest: it is no output
+    memo = ".armpipe-cache/v1/hashes.json"
+    after = _tree(out)
+    assert {k: v for k, v in after.items() if k != memo} == {k: v for k, v in before.items() if k != memo}
+    assert set(after) == set(before) | {memo}
 
 
 def test_a_skip_train_rerun_leaves_no_old_models_beside_new_samples(tmp_path, capsys):
