@@ -227,8 +227,11 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
 # sampling and cropping (used by the stage that has the images)
 
 
-def select_contact_sheet_frames(samples: pd.DataFrame, per_status: int = 8, seed: int = 0) -> list[tuple[str, int]]:
-    """Which frames to crop: up to ``per_status`` frames of each status, in STATUSES order.
+def select_contact_sheet_frames(
+    samples: pd.DataFrame, per_status: int = CONTACT_SHEET_PER_STATUS, seed: int = 0
+) -> list[tuple[str, int]]:
+    """Which frames to crop: up to ``per_status`` frames of each status, in STATUSES order (by default as many
+    as the sheet shows, so the stages that hand the report its evidence and the sheet agree).
 
     Deterministic for a given seed and independent of the row order of ``samples``. Within a status the pick is
     spread over recordings (round-robin over sorted recordings, a seeded shuffle within each), so one long
