@@ -835,6 +835,20 @@ def test_model_metrics_are_split_by_metric_tables(full_page) -> None:
     assert other == {"label_source": "fk", "epochs": "180"}
 
 
+def test_metric_columns_have_one_order_whether_run_or_dvc_wrote_the_report() -> None:
+    import json
+
+    samples = fake_samples({"rec": 200}, seed=3)[["recording", "frame_index", "status"]]
+    as_run = {**METRICS, "fk": {s: dict(reversed(list(v.items()))) for s, v in METRICS["fk"].items()}}
+    as_dvc = json.loads(json.dumps(METRICS, sort_keys=True))  # dvc repro reads metrics.json back, keys sorted
+    pages = [build_report(samples, {}, metrics=m) for m in (METRICS, as_run, as_dvc)]
+    headers = [parse(page).tables["metrics-fk-labels"][0] for page in pages]
+    assert headers[0] == ["split", "rows", "position error (mm)", "orientation error (deg)", "seed MAE (raw outputs)"]
+    assert headers[1] == headers[0] and headers[2] == headers[0]
+    model_part = [page[page.index('id="model"') : page.index('id="problems"')] for page in pages]
+    assert model_part[1] == model_part[0] and model_part[2] == model_part[0]
+
+
 def test_calibration_section_shows_parameters_and_residuals_before_and_after(full_page) -> None:
     params = {r["parameter"]: r for r in rows_of(full_page, "calibration-parameters")}
     assert params["camera.x"]["change ± std"] == "+0.0031 ± 0.0002"

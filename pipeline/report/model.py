@@ -35,6 +35,28 @@ from pipeline.report.sections import section
 IMAGE_TYPES = {".png": "image/png", ".svg": "image/svg+xml", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 STAT_KEYS = ("median", "p95", "mean", "max")
 _KIND_TITLES = {"fk": "FK model", "ik": "IK model"}
+# Column order of the metric tables, whatever order the metrics arrive in: ``armpipe run`` hands the report
+# evaluate.py's dict (insertion order), ``dvc repro`` reads metrics.json back (keys sorted). Metrics not named
+# here follow, sorted.
+METRIC_ORDER = (
+    "position_error_mm",
+    "orientation_error_deg",
+    "nominal_fk_position_error_mm",
+    "fk_of_ik_position_error_mm",
+    "fk_of_ik_orientation_error_deg",
+    "joint_error_deg",
+    "fk_model_of_ik_position_error_mm",
+    "seed_mae",
+    "camera_position_error_mm",
+    "labels_vs_camera_position_error_mm",
+)
+KIND_ORDER = ("fk", "ik")
+
+
+def _ordered(keys: Sequence[str], known: Sequence[str]) -> list[str]:
+    """``keys`` with the ``known`` ones first in that order, the rest sorted: the same list for any order."""
+    present = set(keys)
+    return [k for k in known if k in present] + sorted(present - set(known))
 
 
 def _is_stats(value: Any) -> bool:
@@ -67,11 +89,7 @@ def _stat_cell(value: Any) -> Cell:
 def _split_tables(kind: str, per_split: Mapping[str, Any]) -> list[Block]:
     """One table per group (labels / camera) with a row per split and a column per metric."""
     splits = [s for s in (*SPLITS, *sorted(set(per_split) - set(SPLITS))) if isinstance(per_split.get(s), Mapping)]
-    metrics: list[str] = []
-    for s in splits:
-        for key in per_split[s]:
-            if key not in metrics and key != "rows":
-                metrics.append(key)
+    metrics = _ordered([str(k) for s in splits for k in per_split[s] if k != "rows"], METRIC_ORDER)
     groups = {
         "against the labels": [m for m in metrics if "camera" not in m],
         "against the camera positions": [m for m in metrics if "camera" in m],
@@ -100,7 +118,7 @@ def _split_tables(kind: str, per_split: Mapping[str, Any]) -> list[Block]:
 
 def _flatten(prefix: str, value: Any, out: list[tuple[str, str]]) -> None:
     if isinstance(value, Mapping):
-        for key, inner in value.items():
+        for key, inner in sorted(value.items(), key=lambda kv: str(kv[0])):  # metrics.json's order either way
             _flatten(f"{prefix}.{key}" if prefix else str(key), inner, out)
     elif isinstance(value, list | tuple):
         number_list = all(num(v) is not None for v in value)
@@ -117,7 +135,8 @@ def model(ctx: Context, metrics: Mapping[str, Any] | None, figures: Sequence[Pat
     if isinstance(metrics, Mapping) and metrics:
         other: list[tuple[str, str]] = []
         tables: list[Block] = []
-        for key, value in metrics.items():
+        for key in _ordered([str(k) for k in metrics], KIND_ORDER):
+            value = metrics[key]
             per_split = value if isinstance(value, Mapping) else None
             if per_split and any(s in per_split and isinstance(per_split[s], Mapping) for s in SPLITS):
                 tables += _split_tables(str(key), per_split)
