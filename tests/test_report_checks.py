@@ -5,9 +5,15 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from pipeline.io.summary import BatchSummary, Camera, failed_summary
+from pipeline.io.summary import BatchSummary, Camera, Sync, failed_summary
 from pipeline.io.summary import RecordingSummary as Entry
-from pipeline.report.checks import SampleStats, SplitFigures, qa_reasons
+from pipeline.report.checks import (
+    SampleStats,
+    SplitFigures,
+    consistency_reasons,
+    joint_gap_notes,
+    qa_reasons,
+)
 from pipeline.report.qa import QaParams, Reason
 
 QA = QaParams()
@@ -100,3 +106,53 @@ def test_without_a_summary_or_frames_the_verdict_says_so():
     assert _messages(qa_reasons(summary, replace(GOOD, recordings=("a", "b")), allowed)) == [
         "1 problem reported by the pipeline"  # b's error line stays a pipeline problem
     ]
+
+
+def _counted(**counts: int) -> Entry:
+    return replace(_read(), counts=counts)
+
+
+def test_the_reports_own_findings_are_decided_from_the_records():
+    stats = replace(
+        GOOD,
+        recordings=("a",),
+        counts={"a": {"accepted": 800, "led_not_found": 150, "weird": 50}},
+        unknown_statuses=("weird",),
+        splits=(GOOD.splits[0], SplitFigures("val", 0, 0, 0.1), SplitFigures("test", 0, 0, 0.0)),
+        accepted_without_split=4,
+        rejected_with_split=2,
+        joint_std={"joint_1": 0.4, "joint_5": None, "joint_6": 2e-4},
+    )
+    summary = _summary(a=_counted(accepted=795, led_not_found=150, rmse_above_gate=55))
+    reasons = consistency_reasons(summary, stats, QA)
+    assert _messages(reasons) == [
+        "samples have unknown status values ['weird']",
+        "a: summary counts differ from samples.parquet (rmse_above_gate 55 vs 0, accepted 795 vs 800, weird 0 vs 50)",
+        "split val is empty",  # test's fraction is 0: its emptiness was asked for
+        "4 accepted frames have no split",
+        "2 frames that are not accepted carry a split",
+        "joint_6 is (near-)constant over accepted frames: a model cannot learn it and a scaler fitted on it divides "
+        "by almost zero",
+    ]
+    assert reasons[-1].figure == "std 0.0002 rad" and reasons[-1].section == "joints"
+    assert reasons[-1].threshold == ">= 0.001 rad (qa.constant_joint_std_rad)"
+    # they are verdict reasons, after the thresholds' (val is also too small), and only qa_reasons decides
+    verdict = qa_reasons(summary, stats, QA)
+    assert _messages(verdict)[-len(reasons) :] == _messages(reasons)
+    assert _messages(verdict)[0] == "splits too small to measure a model on"
+    assert consistency_reasons(summary, stats, replace(QA, constant_joint_std_rad=1e-4))[-1].section == "workspace"
+
+
+def test_a_consistent_dataset_has_no_findings_and_gaps_are_problems_not_reasons():
+    summary = _summary(a=_counted(accepted=800, led_not_found=200))
+    stats = replace(GOOD, counts={"a": {"accepted": 800, "led_not_found": 200}}, joint_std={"joint_1": 0.3})
+    assert consistency_reasons(summary, stats, QA) == []
+    assert consistency_reasons(None, stats, QA) == []  # no summary: nothing to compare the counts with
+    gappy = _summary(a=replace(_read(), sync=Sync(joint_gaps=2, longest_joint_gap_s=0.24, frames_without_joints=14)))
+    gappy = replace(gappy, params={"sync": {"max_joint_gap_s": 0.1}})
+    (note,) = joint_gap_notes(gappy, ["a"])
+    assert note.message == (
+        "a: joint_states has 2 gaps longer than 5x its median period (longest 0.24 s; longer than "
+        "sync.max_joint_gap_s 0.1 s); 14 frames have no joint state"
+    )
+    assert qa_reasons(gappy, GOOD, QA) == []

@@ -1,22 +1,26 @@
 """The verdict's checks, apart from the page: :func:`qa_reasons` turns the summary, the figures measured on the
 samples (:class:`SampleStats`, from :func:`sample_stats`) and the ``qa:`` thresholds into the reasons the
-dataset needs attention, in the order the verdict lists them. The sections only render; the predicates they
-colour cells with (:func:`is_systematic`, :func:`weak_split`) are the ones the checks use.
+dataset needs attention, in the order the verdict lists them. That is the only place the verdict is decided:
+the consistency findings (summary counts that disagree with samples.parquet, unknown statuses, empty splits,
+split labels on the wrong rows, constant joints) are :func:`consistency_reasons` of the same records, not
+something a section notes while it renders. The sections only render; the predicates they colour cells with
+(:func:`is_systematic`, :func:`weak_split`, :func:`is_constant_joint`) are the ones the checks use.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from pipeline.io.summary import BatchSummary
-from pipeline.io.tables import SPLITS
-from pipeline.report.common import column, num, pct, plural
+from pipeline.io.tables import SPLITS, STATUSES
+from pipeline.report.common import column, fmt, fmt_int, num, pct, plural
 from pipeline.report.qa import QaParams, Reason
 
 RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)
+JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
 
 
 @dataclass(frozen=True)
@@ -39,7 +43,12 @@ class SampleStats:
     gate_mm: float | None = None
     residuals: dict[str, tuple[tuple[float, float], ...]] = field(default_factory=dict)  # rec -> (mean, std) x, y, z
     splits: tuple[SplitFigures, ...] = ()
-    findings: tuple[Reason, ...] = ()  # what the report found that blocks the verdict (counts, statuses, ...)
+    counts: dict[str, dict[str, int]] = field(default_factory=dict)  # recording -> status -> frames (non-zero)
+    unknown_statuses: tuple[str, ...] = ()  # status values outside STATUSES, sorted
+    accepted_without_split: int = 0  # counted where the splits are (FK positions present), like ``splits``
+    rejected_with_split: int = 0
+    joint_std: dict[str, float | None] = field(default_factory=dict)  # joint -> std (rad), accepted; None: no values
+    findings: tuple[Reason, ...] = ()  # other blocking findings handed in (e.g. the calibration section's)
 
 
 def is_systematic(mean: float, std: float, qa: QaParams) -> bool:
@@ -53,6 +62,11 @@ def weak_split(split: SplitFigures, total_accepted: int, qa: QaParams) -> tuple[
     frames = bool(total_accepted) and split.frames < qa.min_split_frames and wanted
     traj = split.trajectories is not None and bool(total_accepted) and split.trajectories < qa.min_split_trajectories
     return frames, traj and wanted
+
+
+def is_constant_joint(std: float, qa: QaParams) -> bool:
+    """A joint that (nearly) never moved over the accepted frames: a model cannot learn it."""
+    return std < qa.constant_joint_std_rad
 
 
 def residual_stats(values: np.ndarray) -> tuple[int, float, float]:
@@ -80,6 +94,11 @@ def sample_stats(ctx, findings: Sequence[Reason] = ()) -> SampleStats:
             mine = use & (ctx.rec == name)
             if mine.any():
                 residuals[name] = tuple(residual_stats(residual_mm[mine, k])[1:] for k in range(3))
+    counts = {
+        str(name): {str(s): int(n) for s, n in row.items() if n}
+        for name, row in ctx.counts.to_dict(orient="index").items()
+    }
+    without, wrong = _split_labels(ctx, accepted)
     return SampleStats(
         recordings=tuple(ctx.recordings),
         frames=len(ctx.samples),
@@ -89,18 +108,54 @@ def sample_stats(ctx, findings: Sequence[Reason] = ()) -> SampleStats:
         gate_mm=ctx.gate_mm,
         residuals=residuals,
         splits=_split_figures(ctx, accepted),
+        counts=counts,
+        unknown_statuses=tuple(s for s in ctx.statuses if s not in STATUSES),
+        accepted_without_split=without,
+        rejected_with_split=wrong,
+        joint_std=_joint_std(ctx, accepted),
         findings=tuple(findings),
     )
 
 
-def _split_figures(ctx, accepted: np.ndarray) -> tuple[SplitFigures, ...]:
-    names = ("end_effector_x", "end_effector_y", "end_effector_z")
-    if any(column(ctx.samples, n) is None for n in names) or not len(ctx.samples):
-        return ()  # the workspace section (and its check) needs FK positions
+def _split_values(ctx) -> np.ndarray:
     raw = ctx.samples["split"].to_numpy(dtype=object) if "split" in ctx.samples.columns else None
-    split = np.array([s if isinstance(s, str) else None for s in raw], dtype=object) if raw is not None else None
-    if split is None:
-        split = np.full(len(ctx.samples), None, dtype=object)
+    if raw is None:
+        return np.full(len(ctx.samples), None, dtype=object)
+    return np.array([s if isinstance(s, str) else None for s in raw], dtype=object)
+
+
+def _has_fk(ctx) -> bool:
+    names = ("end_effector_x", "end_effector_y", "end_effector_z")
+    return bool(len(ctx.samples)) and all(column(ctx.samples, n) is not None for n in names)
+
+
+def _split_labels(ctx, accepted: np.ndarray) -> tuple[int, int]:
+    """(accepted frames without a split, frames not accepted that carry one), where the splits are checked."""
+    if not _has_fk(ctx):
+        return 0, 0
+    labelled = np.array([s is not None for s in _split_values(ctx)], dtype=bool)
+    return int(np.count_nonzero(accepted & ~labelled)), int(np.count_nonzero(~accepted & labelled))
+
+
+def _joint_std(ctx, accepted: np.ndarray) -> dict[str, float | None]:
+    """Each joint column's std over the accepted frames (None: no finite value); empty without accepted frames."""
+    out: dict[str, float | None] = {}
+    if not accepted.any():
+        return out
+    for name in JOINTS:
+        values = column(ctx.samples, name)
+        if values is None:
+            continue
+        values = values[accepted]
+        values = values[np.isfinite(values)]
+        out[name] = float(values.std()) if values.size else None
+    return out
+
+
+def _split_figures(ctx, accepted: np.ndarray) -> tuple[SplitFigures, ...]:
+    if not _has_fk(ctx):
+        return ()  # the workspace section (and its check) needs FK positions
+    split = _split_values(ctx)
     trajectory = ctx.trajectory_of_rows()
     fractions = ctx.summary.param("split", "fractions") or {}
     out = []
@@ -155,7 +210,78 @@ def qa_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -
     if reported:
         reasons.append(Reason(f"{plural(reported, 'problem')} reported by the pipeline", section="problems"))
     reasons += _threshold_reasons(summary, stats, qa)
-    return reasons + list(stats.findings)
+    return reasons + consistency_reasons(summary, stats, qa) + list(stats.findings)
+
+
+def consistency_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -> list[Reason]:
+    """What the report finds itself, each a verdict reason (and listed under Problems): unknown statuses,
+    summary counts that differ from samples.parquet, empty or mislabelled splits, constant joints."""
+    out: list[Reason] = []
+    if stats.unknown_statuses:
+        unknown = list(stats.unknown_statuses)
+        out.append(Reason(f"samples have unknown status values {unknown}", section="status-counts"))
+    statuses = [*STATUSES, *stats.unknown_statuses]
+    for name in stats.recordings:
+        reported = summary.recording(name).counts if summary is not None else None
+        if not isinstance(reported, Mapping):
+            continue
+        actual = stats.counts.get(name, {})
+        differ = [
+            f"{s} {int(num(reported.get(s)) or 0)} vs {actual.get(s, 0)}"
+            for s in statuses
+            if int(num(reported.get(s)) or 0) != actual.get(s, 0)
+        ]
+        if differ:
+            text = f"{name}: summary counts differ from samples.parquet ({', '.join(differ)})"
+            out.append(Reason(text, section="status-counts"))
+    for split in stats.splits:
+        if split.frames == 0 and stats.accepted and split.wanted != 0.0:
+            out.append(Reason(f"split {split.name} is empty", section="workspace"))
+    if stats.accepted_without_split:
+        out.append(Reason(f"{stats.accepted_without_split} accepted frames have no split", section="workspace"))
+    if stats.rejected_with_split:
+        text = f"{stats.rejected_with_split} frames that are not accepted carry a split"
+        out.append(Reason(text, section="workspace"))
+    for name, std in stats.joint_std.items():
+        if std is not None and is_constant_joint(std, qa):
+            out.append(
+                Reason(
+                    f"{name} is (near-)constant over accepted frames: a model cannot learn it and a scaler fitted on "
+                    "it divides by almost zero",
+                    figure=f"std {std:.2g} rad",
+                    threshold=f">= {qa.constant_joint_std_rad:g} rad (qa.constant_joint_std_rad)",
+                    section="joints",
+                    advice="record motion of this joint",
+                )
+            )
+    return out
+
+
+def joint_gap_notes(summary: BatchSummary | None, names: Sequence[str]) -> list[Reason]:
+    """joint_states gaps per recording, for the Problems list (not verdict reasons: their frames already carry
+    no_joint_state, which the accepted share counts)."""
+    out: list[Reason] = []
+    if summary is None:
+        return out
+    max_gap = num(summary.param("sync", "max_joint_gap_s"))
+    for name in names:
+        s = summary.recording(name).sync
+        gaps = num(s.joint_gaps) if s is not None else None
+        if not gaps:
+            continue
+        longest = num(s.longest_joint_gap_s)
+        too_long = ""
+        if max_gap is not None and longest is not None and longest > max_gap:
+            too_long = f"; longer than sync.max_joint_gap_s {max_gap:g} s"
+        out.append(
+            Reason(
+                f"{name}: joint_states has {plural(int(gaps), 'gap')} longer than 5x its median period "
+                f"(longest {fmt(longest, '.2f')} s{too_long}); {fmt_int(s.frames_without_joints)} frames have no "
+                "joint state",
+                section="sync",
+            )
+        )
+    return out
 
 
 def pipeline_problems(summary: BatchSummary | None, names: Sequence[str]) -> int:
@@ -251,11 +377,15 @@ def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaP
 
 
 __all__ = [
+    "JOINTS",
     "RESIDUAL_STATUSES",
     "SampleStats",
     "SplitFigures",
     "camera_sources",
+    "consistency_reasons",
+    "is_constant_joint",
     "is_systematic",
+    "joint_gap_notes",
     "pipeline_problems",
     "qa_reasons",
     "sample_stats",

@@ -24,7 +24,8 @@ RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera posit
 
 @dataclass(frozen=True)
 class Finding:
-    """A problem the report found itself; ``blocking`` ones are verdict reasons too."""
+    """A problem a section notes while it renders (the calibration section's); ``blocking`` ones reach the
+    verdict through SampleStats.findings. The report's own consistency checks are pipeline.report.checks'."""
 
     reason: Reason
     blocking: bool = True
@@ -207,8 +208,6 @@ def build_context(
         gate_mm=None if allow_rmse is None else allow_rmse * 1000.0,
         has_summary=typed is not None,
     )
-    if unknown:
-        ctx.find(f"samples have unknown status values {unknown}", "status-counts")
     return ctx
 
 

@@ -26,7 +26,7 @@ import pandas as pd
 from pipeline.io.atomic import write_text_atomic
 from pipeline.io.summary import BatchSummary
 from pipeline.report import contact, model, sections
-from pipeline.report.checks import qa_reasons, sample_stats
+from pipeline.report.checks import consistency_reasons, joint_gap_notes, qa_reasons, sample_stats
 from pipeline.report.common import NOT_AVAILABLE, Block, Section, fmt, num, pct, plural
 from pipeline.report.context import Context, build_context
 from pipeline.report.figures import NO_SPLIT_COLOUR, SPLIT_COLOURS, STATUS_COLOURS, UNKNOWN_STATUS_COLOUR
@@ -171,8 +171,9 @@ def _environment() -> jinja2.Environment:
 # verdict and problems
 
 
-def _problems(ctx: Context) -> tuple[Section, int]:
-    """The Problems section and the number of problems listed."""
+def _problems(ctx: Context, found_here: Sequence[Reason]) -> tuple[Section, int]:
+    """The Problems section and the number of problems listed; ``found_here``: what the report's checks found
+    (pipeline.report.checks), then anything a section noted."""
     failed, per_recording = [], []
     for name in ctx.recordings:
         entry = ctx.summary_recording(name)
@@ -181,7 +182,8 @@ def _problems(ctx: Context) -> tuple[Section, int]:
         for problem in entry.problems or ():
             per_recording.append((name, str(problem)))
     dataset = [("", str(p_)) for p_ in (ctx.summary.problems or ())]
-    found = [("", f.reason.message + (f" ({f.reason.figure})" if f.reason.figure else "")) for f in ctx.findings]
+    found_all = [*found_here, *(f.reason for f in ctx.findings)]
+    found = [("", r.message + (f" ({r.figure})" if r.figure else "")) for r in found_all]
     groups = [
         ("Failed recordings", failed),
         ("Per recording", per_recording),
@@ -194,13 +196,11 @@ def _problems(ctx: Context) -> tuple[Section, int]:
     return section, total
 
 
-def _verdict(ctx: Context, problem_count: int) -> tuple[Section, list[Reason]]:
-    """The verdict renders :func:`pipeline.report.checks.qa_reasons` (the report's blocking findings last)."""
+def _verdict(ctx: Context, reasons: Sequence[Reason], problem_count: int) -> Section:
+    """The verdict renders :func:`pipeline.report.checks.qa_reasons`' reasons."""
     frames = len(ctx.samples)
     accepted = int(np.count_nonzero(ctx.status == "accepted"))
     failed = [n for n in ctx.recordings if ctx.summary_recording(n).ok is False]
-    stats = sample_stats(ctx, [f.reason for f in ctx.findings if f.blocking])
-    reasons = qa_reasons(ctx.summary if ctx.has_summary else None, stats, ctx.qa)
     ok = not reasons
     summary_line = (
         f"{plural(len(ctx.recordings), 'recording')} read, {pct(accepted, frames)} of frames accepted, every "
@@ -230,7 +230,7 @@ def _verdict(ctx: Context, problem_count: int) -> tuple[Section, list[Reason]]:
         Block("facts", items=tuple(facts)),
         Block("p", text=f"armpipe {version or NOT_AVAILABLE} · {params}", css="muted"),
     ]
-    return section, reasons
+    return section
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -271,8 +271,12 @@ def build_report(
     if isinstance(calibration, Mapping) and calibration:
         body.append(model.calibration(ctx, calibration))
     body.append(model.model(ctx, metrics, model_figures))
-    problems, problem_count = _problems(ctx)
-    verdict, _ = _verdict(ctx, problem_count)
+    summary_or_none = ctx.summary if ctx.has_summary else None
+    stats = sample_stats(ctx, [f.reason for f in ctx.findings if f.blocking])
+    reasons = qa_reasons(summary_or_none, stats, ctx.qa)  # the verdict, decided there alone
+    found_here = consistency_reasons(summary_or_none, stats, ctx.qa) + joint_gap_notes(summary_or_none, ctx.recordings)
+    problems, problem_count = _problems(ctx, found_here)
+    verdict = _verdict(ctx, reasons, problem_count)
     page = [verdict, *body, problems]
     for number, sec in enumerate(page, start=1):
         sec.number = number

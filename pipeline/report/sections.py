@@ -1,7 +1,6 @@
 """The data sections of the report: inventory, status counts, time lines, trajectories, RMSE, residuals,
-splits, joints, sync, detection and the online node. Each returns a :class:`Section` of view blocks; the verdict's
-threshold checks are pipeline.report.checks' (the sections only note on the context what they found inconsistent:
-counts, statuses, empty splits, constant joints)."""
+splits, joints, sync, detection and the online node. Each returns a :class:`Section` of view blocks and only
+renders: every check behind the verdict, the consistency findings included, is pipeline.report.checks'."""
 
 from __future__ import annotations
 
@@ -14,7 +13,14 @@ import pandas as pd
 
 from pipeline.io.summary import Histogram, Inventory, Topic
 from pipeline.io.tables import SPLITS
-from pipeline.report.checks import SplitFigures, camera_sources, is_systematic, residual_stats, weak_split
+from pipeline.report.checks import (
+    SplitFigures,
+    camera_sources,
+    is_constant_joint,
+    is_systematic,
+    residual_stats,
+    weak_split,
+)
 from pipeline.report.common import (
     NA,
     Block,
@@ -32,7 +38,6 @@ from pipeline.report.common import (
     num,
     p,
     pct,
-    plural,
     quantiles,
     status_class,
     table,
@@ -183,24 +188,7 @@ def status_counts(ctx: Context) -> Section:
                 attrs={} if is_total else {"data-recording": label},
             )
         )
-    _summary_count_mismatches(ctx)
     return section("status-counts", [fig(figure), tbl(Table(headers, rows, "status-table"))])
-
-
-def _summary_count_mismatches(ctx: Context) -> None:
-    """Per recording, the summary's status counts must equal what samples.parquet holds."""
-    for name in ctx.recordings:
-        reported = ctx.summary_recording(name).counts
-        if not isinstance(reported, Mapping):
-            continue
-        actual = ctx.counts.loc[name]
-        differ = [
-            f"{s} {int(num(reported.get(s)) or 0)} vs {int(actual.get(s, 0))}"
-            for s in ctx.statuses
-            if int(num(reported.get(s)) or 0) != int(actual.get(s, 0))
-        ]
-        if differ:
-            ctx.find(f"{name}: summary counts differ from samples.parquet ({', '.join(differ)})", "status-counts")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -544,13 +532,6 @@ def workspace(ctx: Context) -> Section:
                 ]
             )
         )
-        if name and count == 0 and total_accepted and wanted != 0.0:
-            ctx.find(f"split {name} is empty", "workspace")
-        if name is None and count:
-            ctx.find(f"{count} accepted frames have no split", "workspace")
-    wrong = int(np.count_nonzero(~accepted & np.array([s is not None for s in split], dtype=bool)))
-    if wrong:
-        ctx.find(f"{wrong} frames that are not accepted carry a split", "workspace")
     headers = ["split", "frames", "share", "trajectories", "recordings", "x (m)", "y (m)", "z (m)"]
     blocks.append(tbl(Table(cells(headers), rows, "split-table")))
     return section("workspace", blocks)
@@ -566,7 +547,6 @@ def joints(ctx: Context) -> Section:
     if not present or not accepted.any():
         return section("joints", [na("Joint ranges over accepted frames")])
     values_all = np.column_stack([column(ctx.samples, j) for j in present])[accepted]
-    limit = ctx.qa.constant_joint_std_rad
     rows = []
     constant = []
     for k, name in enumerate(present):
@@ -577,20 +557,9 @@ def joints(ctx: Context) -> Section:
             rows.append([name, NA, NA, NA, NA, Cell("no values", css="bad")])
             continue
         std = float(values.std())
-        is_constant = std < limit
+        is_constant = is_constant_joint(std, ctx.qa)
         constant.append(is_constant)
-        if is_constant:
-            check = Cell(f"WARNING: (near-)constant, std {std:.2g} rad", css="bad")
-            ctx.find(
-                f"{name} is (near-)constant over accepted frames: a model cannot learn it and a scaler fitted on it "
-                "divides by almost zero",
-                "joints",
-                figure=f"std {std:.2g} rad",
-                threshold=f">= {limit:g} rad (qa.constant_joint_std_rad)",
-                advice="record motion of this joint",
-            )
-        else:
-            check = Cell("OK")
+        check = Cell(f"WARNING: (near-)constant, std {std:.2g} rad", css="bad") if is_constant else Cell("OK")
         span = float(values.max() - values.min())
         rows.append(
             [
@@ -636,7 +605,6 @@ def sync(ctx: Context) -> Section:
     hists: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     counter_rows = []
     latency_rows = []
-    max_gap = num(ctx.summary.param("sync", "max_joint_gap_s"))
     for name in ctx.recordings:
         s = ctx.summary_recording(name).sync
         if s is None:
@@ -656,16 +624,6 @@ def sync(ctx: Context) -> Section:
                 Cell(_per_stream(s.backward_stamps), numeric=True),
             ]
         )
-        if gaps:
-            too_long = ""
-            if max_gap is not None and longest is not None and longest > max_gap:
-                too_long = f"; longer than sync.max_joint_gap_s {max_gap:g} s"
-            ctx.find(
-                f"{name}: joint_states has {plural(int(gaps), 'gap')} longer than 5x its median period "
-                f"(longest {fmt(longest, '.2f')} s{too_long}); {fmt_int(without)} frames have no joint state",
-                "sync",
-                blocking=False,
-            )
         for topic, stats in (s.latency_ms or {}).items():
             latency_rows.append([name, str(topic)] + [fmt(v, ".1f") for v in (stats.median, stats.p95, stats.max)])
             hist = stats.hist or Histogram()
