@@ -457,6 +457,27 @@ def test_status_counts_shown_equal_the_samples_counts(dataset, full_page) -> Non
     assert cells.by_id["total-failed"] == "1"
 
 
+def verdict_status_counts(page: str) -> dict[str, int]:
+    """The verdict box's per-status frame counts (its own table, inside the box)."""
+    box = re.search(r'<div class="verdict .*?</table>', page, flags=re.S).group(0)
+    return {s: int(n) for s, n in re.findall(r'<tr data-status="([^"]+)">.*?data-count="(\d+)"', box)}
+
+
+def test_the_verdict_box_breaks_the_frames_down_by_status_and_kind(dataset, full_page) -> None:
+    samples = dataset[0]
+    expected = {s: int((samples["status"] == s).sum()) for s in STATUSES}
+    assert verdict_status_counts(full_page) == expected
+    with_detail = samples.assign(status_detail=np.where(samples["status"] == "depth_invalid", "no_depth_frame", None))
+    with_detail.loc[with_detail.index[with_detail["status"] == "depth_invalid"][:3], "status_detail"] = "x"
+    page = build_report(with_detail, fake_summary(samples))
+    n = expected["depth_invalid"]
+    assert f"<td>no_depth_frame {n - 3} · x 3</td>" in page
+    clean = fake_samples({"clean_1": 400, "clean_2": 400}, seed=3, noise=0.25)
+    ok = build_report(clean, fake_summary(clean), qa=QaParams(min_split_trajectories=1, min_split_frames=10))
+    assert '<span class="badge ok">' in ok
+    assert verdict_status_counts(ok) == {s: int((clean["status"] == s).sum()) for s in STATUSES}
+
+
 def test_every_verdict_reason_names_its_figure_threshold_and_section(full_page) -> None:
     reasons = verdict_reasons(full_page)
     text = " ".join(reasons)

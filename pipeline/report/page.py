@@ -27,7 +27,7 @@ from pipeline.io.atomic import write_text_atomic
 from pipeline.io.summary import BatchSummary
 from pipeline.report import contact, model, sections
 from pipeline.report.checks import consistency_reasons, joint_gap_notes, qa_reasons, sample_stats
-from pipeline.report.common import NOT_AVAILABLE, Block, Section, fmt, num, pct, plural
+from pipeline.report.common import NOT_AVAILABLE, Block, Cell, Row, Section, Table, fmt, num, pct, plural, status_class
 from pipeline.report.context import Context, build_context
 from pipeline.report.figures import NO_SPLIT_COLOUR, SPLIT_COLOURS, STATUS_COLOURS, UNKNOWN_STATUS_COLOUR
 from pipeline.report.qa import QaParams, Reason
@@ -50,6 +50,7 @@ code{font-size:11.5px;color:#555;word-break:break-all}
 img.figure{display:block;max-width:100%;height:auto;margin:8px 0}
 .chip{display:inline-block;width:10px;height:10px;border-radius:2px;margin-right:5px;vertical-align:baseline}
 .verdict{border-radius:6px;padding:10px 16px;margin:8px 0}
+.verdict .breakdown{margin:10px 0 2px;font-weight:bold}.verdict table{background:#fff}
 .verdict.ok{background:#e8f5ee;border:2px solid #009E73}.verdict.attention{background:#fdf0e6;
 border:2px solid #D55E00}
 .badge{display:inline-block;font-weight:bold;font-size:20px;padding:2px 12px;border-radius:4px;color:#fff}
@@ -225,12 +226,46 @@ def _verdict(ctx: Context, reasons: Sequence[Reason], problem_count: int) -> Sec
         else f"gate parameters {NOT_AVAILABLE}"
     )
     section = sections.section("verdict", [])
+    breakdown = _status_breakdown(ctx)
     section.blocks = [
-        Block("verdict", text=summary_line, items=tuple(reasons), css="ok" if ok else "attention"),
+        Block("verdict", text=summary_line, items=tuple(reasons), css="ok" if ok else "attention", table=breakdown),
         Block("facts", items=tuple(facts)),
         Block("p", text=f"armpipe {version or NOT_AVAILABLE} · {params}", css="muted"),
     ]
     return section
+
+
+def _status_breakdown(ctx: Context) -> Table | None:
+    """Frames per status (every status, in precedence order, then unknown ones) with their share and, where
+    samples have status_detail, its kinds: the verdict box's breakdown."""
+    frames = len(ctx.samples)
+    if not frames:
+        return None
+    totals = ctx.counts.sum(axis=0)
+    detail = ctx.samples["status_detail"] if "status_detail" in ctx.samples.columns else None
+    kinds: dict[str, list[tuple[str, int]]] = {}
+    if detail is not None:
+        known = detail.notna().to_numpy(dtype=bool)
+        pairs = pd.DataFrame({"status": ctx.status[known], "detail": detail[known].astype(str).to_numpy()})
+        for (status, kind), n in pairs.value_counts().items():
+            kinds.setdefault(str(status), []).append((str(kind), int(n)))
+    rows = []
+    for status in ctx.statuses:
+        n = int(totals.get(status, 0))
+        parts = sorted(kinds.get(status, []), key=lambda kv: (-kv[1], kv[0]))
+        rows.append(
+            Row(
+                [
+                    Cell(status, chip=status_class(status)),
+                    Cell(str(n), numeric=True, attrs={"data-count": str(n)}),
+                    Cell(pct(n, frames), numeric=True),
+                    Cell(" · ".join(f"{k} {c}" for k, c in parts) if parts else ("—" if n else "")),
+                ],
+                attrs={"data-status": status},
+            )
+        )
+    headers = [Cell("status"), Cell("frames"), Cell("share"), Cell("kinds (status_detail)")]
+    return Table(headers, rows, "verdict-statuses")
 
 
 # ----------------------------------------------------------------------------------------------------------
