@@ -793,6 +793,44 @@ def test_contact_sheet_tiles_show_detection_fk_projection_and_depth(dataset, ful
             assert f"({shown} shown of {int((samples['status'] == status).sum())})" in full_page
 
 
+def test_depth_invalid_tiles_state_the_figures_the_decision_used() -> None:
+    samples = fake_samples({"rec": 60}, seed=6)
+    rows = samples.index[:3]
+    samples.loc[rows, "status"] = "depth_invalid"
+    samples["status_detail"] = None
+    samples.loc[rows, "status_detail"] = ["too_few_valid_pixels", "no_depth_frame", "too_few_valid_pixels"]
+    samples.loc[rows, "depth_valid_fraction"] = [5 / 49, np.nan, 12 / 49]
+    samples.loc[rows, "led_u"] = [100.4, 200.0, 3.2]  # the last one near the frame's left edge
+    samples.loc[rows, "led_v"] = [50.6, 60.0, 40.0]
+    summary = fake_summary(samples)
+    summary["params"]["depth"] = {"window_px": 3, "min_valid_fraction": 0.3, "min_m": 0.1, "max_m": 3.0}
+    window = np.full((17, 17), 0.8)  # the kept window (17 x 17) is mostly valid: the decision's 7 x 7 is not
+    window[5:12, 5:12] = np.nan
+    evidence = {}
+    for i, (u, v) in zip(rows, ((100.4, 50.6), (200.0, 60.0), (3.2, 40.0)), strict=True):
+        origin = (max(round(u) - 8, 0), max(round(v) - 8, 0))
+        evidence[("rec", int(samples.loc[i, "frame_index"]))] = FrameEvidence(
+            crop=np.zeros((48, 48, 3), np.uint8), depth_window_m=window, window_origin=origin
+        )
+    page = build_report(samples, summary, evidence)
+    tiles = re.findall(r'<figure class="tile st-depth_invalid">(.*?)</figure>', page, flags=re.S)
+    assert len(tiles) == 3
+    first, second, third = (html.unescape(t) for t in tiles)
+    assert "5 of 7×7 px on the LED's surface: 0.10 < 0.3 (depth.min_valid_fraction)" in first
+    assert "depth: too_few_valid_pixels" in first and "of 289" not in page
+    assert "depth: no depth frame paired with this color frame" in second and "7×7 px" not in second
+    assert "12 of 7×7 px on the LED's surface: 0.24 < 0.3" in third
+    image = _decode(re.search(r'<img class="depth"[^>]* src="data:image/png;base64,([^"]+)"', first).group(1))
+    factor = (image.shape[0] - 2) // 17  # enlarged, with a pixel of room for the outline on each side
+    white = np.argwhere((image == (255, 255, 255)).all(axis=2))
+    # the LED's pixel (100, 51) sits at (8, 8) of the window: the square is window pixels 5..11, outlined just outside
+    assert white.min(axis=0).tolist() == [5 * factor, 5 * factor]
+    assert white.max(axis=0).tolist() == [12 * factor + 1, 12 * factor + 1]
+    edge = _decode(re.search(r'<img class="depth"[^>]* src="data:image/png;base64,([^"]+)"', third).group(1))
+    white = np.argwhere((edge == (255, 255, 255)).all(axis=2))
+    assert white.min(axis=0).tolist() == [5 * factor, 0]  # u 3: the square is clipped at the window's column 0
+
+
 def test_world_to_pixels_inverts_the_depth_deprojection() -> None:
     from pipeline.records import CameraModel
     from pipeline.vision.depth import optical_from_pixels

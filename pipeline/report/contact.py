@@ -117,6 +117,75 @@ def _fk_pixels(ctx: Context, rows: list[tuple[str, int]], fk: list[np.ndarray | 
     return out
 
 
+@dataclass(frozen=True)
+class _DepthFacts:
+    """What the depth_invalid decision used, per frame from samples and once from the run's depth params."""
+
+    fraction: np.ndarray | None  # depth_valid_fraction (share of the decision square on the LED's surface)
+    detail: np.ndarray | None  # status_detail
+    paired: np.ndarray | None  # depth_stamp_ns is set
+    half_px: int | None  # depth.window_px
+    min_fraction: float | None  # depth.min_valid_fraction
+
+    @staticmethod
+    def of(ctx: Context) -> _DepthFacts:
+        stamps = column(ctx.samples, "depth_stamp_ns")
+        detail = ctx.samples["status_detail"].to_numpy(dtype=object) if "status_detail" in ctx.samples else None
+        half = num(ctx.summary.param("depth", "window_px"))
+        return _DepthFacts(
+            fraction=column(ctx.samples, "depth_valid_fraction"),
+            detail=detail,
+            paired=None if stamps is None else np.isfinite(stamps),
+            half_px=None if half is None else int(half),
+            min_fraction=num(ctx.summary.param("depth", "min_valid_fraction")),
+        )
+
+
+def _depth_notes(row: int | None, depth: _DepthFacts, ev: FrameEvidence, uv: tuple[float, float] | None) -> list[str]:
+    """The figures the depth_invalid decision used: its kind (status_detail), and for too few valid pixels the
+    valid share of the (2 * depth.window_px + 1)^2 square against depth.min_valid_fraction, as the depth stage
+    measured it (samples' depth_valid_fraction), not a count over the larger window shown."""
+    if row is None:
+        return []
+    kind = depth.detail[row] if depth.detail is not None and isinstance(depth.detail[row], str) else None
+    fraction = float(depth.fraction[row]) if depth.fraction is not None else math.nan
+    paired = bool(depth.paired[row]) if depth.paired is not None else None
+    if kind == "no_depth_frame" or (kind is None and paired is False):
+        return ["depth: no depth frame paired with this color frame"]
+    if kind == "no_depth_window" or (kind is None and not math.isfinite(fraction)):
+        return ["depth: a depth frame is paired but no window around the LED was read"]
+    out = [f"depth: {kind}"] if kind else []
+    if math.isfinite(fraction):
+        limit = f" < {depth.min_fraction:g} (depth.min_valid_fraction)" if depth.min_fraction is not None else ""
+        if depth.half_px is not None:
+            side = 2 * depth.half_px + 1
+            out.append(
+                f"{round(fraction * side * side)} of {side}×{side} px on the LED's surface: {fraction:.2f}{limit}"
+            )
+        else:
+            out.append(f"depth_valid_fraction {fraction:.2f}{limit}")
+    if ev.depth_window_m is not None and depth.half_px is not None and uv is not None:
+        side = 2 * depth.half_px + 1
+        shown = np.asarray(ev.depth_window_m).shape
+        out.append(f"shown: {shown[1]}×{shown[0]} px around the LED, the {side}×{side} decided on outlined")
+    return out
+
+
+def _decision_square(
+    uv: tuple[float, float] | None, origin: tuple[int, int], half_px: int | None, shape: tuple[int, ...]
+) -> tuple[int, int, int, int] | None:
+    """The decision's square in the shown window's pixels (pipeline.vision.depth: the LED's rounded pixel
+    +- depth.window_px, the window's top-left pixel at ``origin``), clipped to the window; None when unknown."""
+    if uv is None or half_px is None or not all(math.isfinite(c) for c in uv):
+        return None
+    cu, cv = round(uv[0]) - origin[0], round(uv[1]) - origin[1]
+    c0, r0, c1, r1 = cu - half_px, cv - half_px, cu + half_px, cv + half_px
+    height, width = shape[:2]
+    if c1 < 0 or r1 < 0 or c0 >= width or r0 >= height:
+        return None
+    return max(c0, 0), max(r0, 0), min(c1, width - 1), min(r1, height - 1)
+
+
 def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) -> Any:
     if not evidence:
         return section("contact-sheet", [na("Image crops")])
@@ -135,7 +204,7 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
     fk = [column(ctx.samples, f"end_effector_{a}") for a in "xyz"]
     stamp = column(ctx.samples, "stamp_ns")
     stamp_values = ctx.samples["stamp_ns"].array if stamp is not None else None  # exact (float64 rounds ns)
-    depth_stamp = column(ctx.samples, "depth_stamp_ns")
+    depth = _DepthFacts.of(ctx)
     t = ctx.time_s()
     depth_lo = num(ctx.summary.param("depth", "min_m")) or 0.1
     depth_hi = num(ctx.summary.param("depth", "max_m")) or 3.0
@@ -180,22 +249,16 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
             figure_from_png(crop_png(ev.crop, mark_centre=detected), f"{recording} frame {frame}", "crop", css="crop")
         )
         if status == "depth_invalid":
+            notes += _depth_notes(row, depth, ev, uv)
             window = None if ev.depth_window_m is None else np.asarray(ev.depth_window_m, dtype=float)
             if window is not None and window.ndim == 2 and window.size:
                 valid = np.isfinite(window) & (window > 0)
                 lo, hi = depth_lo, depth_hi
                 if valid.any():  # colour over what the window holds, so near-equal depths stay apart
-                    near, far = float(window[valid].min()), float(window[valid].max())
-                    lo, hi = near - 0.01, far + 0.01
-                    notes.append(f"depth: {int(valid.sum())} of {window.size} px valid ({near:.2f}–{far:.2f} m)")
-                else:
-                    notes.append(f"depth: 0 of {window.size} px valid")
-                png = depth_window_png(window, lo, hi)
+                    lo, hi = float(window[valid].min()) - 0.01, float(window[valid].max()) + 0.01
+                square = _decision_square(uv, ev.window_origin, depth.half_px, window.shape)
+                png = depth_window_png(window, lo, hi, square=square)
                 images.append(figure_from_png(png, f"depth window: {recording} frame {frame}", "depth", css="depth"))
-            elif row is not None and depth_stamp is not None and not np.isfinite(depth_stamp[row]):
-                notes.append("depth: no depth frame paired with this color frame")
-            else:
-                notes.append("depth window: not given")
         lines = [f"{recording} · frame {frame}"]
         if row is not None and stamp is not None and stamp_values is not None and np.isfinite(stamp[row]):
             lines.append(f"t {t[row]:.2f} s · stamp {int(stamp_values[row])}")

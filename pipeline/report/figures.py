@@ -570,9 +570,20 @@ def thumbnail_png(
 _VIRIDIS_RGB = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()
 
 
-def depth_window_png(depth_m: np.ndarray, lo_m: float, hi_m: float, width_px: int = 96) -> bytes:
+DECISION_RGB = (255, 255, 255)  # white: the square of the depth window the depth_invalid decision used
+
+
+def depth_window_png(
+    depth_m: np.ndarray,
+    lo_m: float,
+    hi_m: float,
+    width_px: int = 96,
+    square: tuple[int, int, int, int] | None = None,
+) -> bytes:
     """The depth window around the LED in a perceptual colour map over [lo_m, hi_m]; invalid (NaN or zero)
-    pixels are drawn in a magenta/black checker, so an empty window is visibly empty."""
+    pixels are drawn in a magenta/black checker, so an empty window is visibly empty. ``square`` (first column,
+    first row, last column, last row, window pixels, inclusive) is outlined in white just outside those pixels:
+    the part of the window the depth decision used."""
     depth = np.asarray(depth_m, dtype=np.float64)
     if depth.ndim != 2 or depth.size == 0:
         raise DataError(f"depth window must be a 2-D array, got shape {depth.shape}")
@@ -583,7 +594,14 @@ def depth_window_png(depth_m: np.ndarray, lo_m: float, hi_m: float, width_px: in
     checker = ((np.indices(depth.shape).sum(axis=0) % 2) == 0)[..., None]
     invalid_rgb = np.where(checker, np.uint8(200), np.uint8(40)) * np.array([1, 0, 1], np.uint8)
     rgb = np.where(valid[..., None], rgb, invalid_rgb)
-    rgb, _ = _upscaled(rgb.astype(np.uint8), width_px)
+    rgb, factor = _upscaled(rgb.astype(np.uint8), width_px)
+    if square is not None:
+        f = int(factor)
+        c0, r0, c1, r1 = (max(0, min(v, n - 1)) for v, n in zip(square, depth.shape[::-1] * 2, strict=True))
+        padded_rgb = np.zeros((rgb.shape[0] + 2, rgb.shape[1] + 2, 3), np.uint8)  # room for the outline
+        padded_rgb[1:-1, 1:-1] = rgb
+        cv2.rectangle(padded_rgb, (c0 * f, r0 * f), ((c1 + 1) * f + 1, (r1 + 1) * f + 1), DECISION_RGB, 1)
+        rgb = padded_rgb
     return _png(rgb, "depth window")
 
 
