@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import html
 import importlib.resources
@@ -305,9 +306,23 @@ METRICS = {  # evaluate.py's layout, plus a metric against the camera positions
         },
         "test": {"rows": 0},
     },
-    "ik": {
-        "train": {"rows": 900, "fk_of_ik_position_error_mm": {"median": 2.1, "p95": 6.3}},
-        "val": {"rows": 100, "fk_of_ik_position_error_mm": {"median": 2.4, "p95": 7.0}},
+    "ik": {  # small figures print with exponents ("6.41e-05"): at 700 px they must not wrap at the "-"
+        "train": {
+            "rows": 900,
+            "fk_of_ik_position_error_mm": {"median": 2.1, "p95": 6.3},
+            "fk_of_ik_orientation_error_deg": {"median": 6.41e-05, "p95": 1.23e-04},
+            "joint_error_deg": {"median": 7.77e-05, "p95": 2.5e-04},
+            "fk_model_of_ik_position_error_mm": {"median": 3.21e-05, "p95": 9.87e-05},
+            "seed_mae": 6.41e-05,
+        },
+        "val": {
+            "rows": 100,
+            "fk_of_ik_position_error_mm": {"median": 2.4, "p95": 7.0},
+            "fk_of_ik_orientation_error_deg": {"median": 6.52e-05, "p95": 1.31e-04},
+            "joint_error_deg": {"median": 8.01e-05, "p95": 2.7e-04},
+            "fk_model_of_ik_position_error_mm": {"median": 3.33e-05, "p95": 1.01e-04},
+            "seed_mae": 6.6e-05,
+        },
         "test": {"rows": 0},
     },
     "epochs": 180,
@@ -471,7 +486,8 @@ def test_the_verdict_box_breaks_the_frames_down_by_status_and_kind(dataset, full
     with_detail.loc[with_detail.index[with_detail["status"] == "depth_invalid"][:3], "status_detail"] = "x"
     page = build_report(with_detail, fake_summary(samples))
     n = expected["depth_invalid"]
-    assert f"<td>no_depth_frame {n - 3} · x 3</td>" in page
+    kinds = {r["status"]: r["kinds (status_detail)"] for r in rows_of(page, "verdict-statuses")}
+    assert kinds["depth_invalid"] == f"no_depth_frame {n - 3} · x 3" and kinds["accepted"] == "—"
     clean = fake_samples({"clean_1": 400, "clean_2": 400}, seed=3, noise=0.25)
     ok = build_report(clean, fake_summary(clean), qa=QaParams(min_split_trajectories=1, min_split_frames=10))
     assert '<span class="badge ok">' in ok
@@ -658,6 +674,24 @@ def test_charts_are_self_contained_svg_that_carry_the_data(dataset, full_page) -
         assert sum(_dots(timeline, c) for c in STATUS_COLOURS.values()) == int(mine["rmse"].notna().sum())
     assert "gate 25 mm" in _texts(charts["RMSE histogram with the gate"])
     assert accepted and "joint_6 CONSTANT" in _texts(charts["joint histograms over accepted frames"])
+
+
+def test_chart_text_reads_at_10_px_in_a_700_px_window_and_cell_numbers_do_not_wrap(full_page) -> None:
+    from pipeline.report.svg import MIN_SHOWN_TEXT_PX, NARROW_COLUMN_PX
+
+    charts = re.findall(r'src="data:image/svg\+xml;base64,([^"]+)"', full_page)
+    assert len(charts) >= 10
+    for encoded in charts:
+        root = ElementTree.fromstring(base64.b64decode(encoded))
+        width, base = float(root.get("width")), float(root.get("font-size"))
+        sizes = [float(t.get("font-size") or base) for t in root.iter("{http://www.w3.org/2000/svg}text")]
+        shown = min(sizes) * min(1.0, NARROW_COLUMN_PX / width)  # scaled down to the column, never up
+        assert shown >= MIN_SHOWN_TEXT_PX, (root.findtext(".//{http://www.w3.org/2000/svg}text"), shown)
+    # every number in a table cell sits in a span that does not wrap (the browser test measures the lines)
+    for cell in re.findall(r"<td[^>]*>(.*?)</td>", full_page, flags=re.S):
+        bare = re.sub(r'<span class="num">[^<]*</span>|<[^>]+>|&#?\w+;', " ", cell)
+        assert not re.search(r"(?<![\w.])\d", bare), cell
+    assert '<span class="num">6.41e-05</span> / <span class="num">0.000123</span>' in full_page
 
 
 def test_charts_stay_valid_svg_on_degenerate_data() -> None:
@@ -1086,6 +1120,10 @@ def _chromium(args: list[str], profile: Path) -> subprocess.CompletedProcess[str
 LAYOUT_PROBE = (Path(__file__).parent / "report_layout_probe.js").read_text(encoding="utf-8")
 
 
+def _body_attribute(body: str, name: str) -> str:
+    return html.unescape(re.search(rf'{name}="([^"]*)"', body).group(1))
+
+
 def _with_probe(page: str) -> str:
     digest = base64.b64encode(hashlib.sha256(LAYOUT_PROBE.encode()).digest()).decode()
     page = page.replace("script-src '", f"script-src 'sha256-{digest}' '", 1)
@@ -1094,8 +1132,12 @@ def _with_probe(page: str) -> str:
 
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium: run scripts/install_chromium.sh")
-def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_faults(full_page, tmp_path) -> None:
+def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_faults(
+    dataset, full_page, tmp_path
+) -> None:
     expected_images = full_page.count("<img ")
+    samples = dataset[0]
+    status_totals = {s: int((samples["status"] == s).sum()) for s in STATUSES}
     for width in (1400, 700):
         report = tmp_path / f"report-{width}.html"
         report.write_text(_with_probe(full_page), encoding="utf-8")
@@ -1113,6 +1155,17 @@ def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_f
         assert f'data-images-loaded="{expected_images}"' in body  # every image decoded (naturalWidth > 0)
         assert int(re.search(r'data-layout-checked="(\d+)"', body).group(1)) >= 15
         assert 'data-layout-problems="none"' in body, (width, body[-1500:])
+        attr = functools.partial(_body_attribute, body)
+        assert int(attr("data-numbers-checked")) > 500
+        assert attr("data-wrapped-numbers") == "none", (width, attr("data-wrapped-numbers"))
+        assert int(attr("data-svg-charts")) >= 10 and int(attr("data-svg-texts")) > 200
+        assert float(attr("data-svg-text-min")) >= 10.0, (
+            width,
+            attr("data-svg-text-min"),
+            attr("data-svg-text-min-at"),
+        )
+        shown_counts = dict(kv.split("=") for kv in attr("data-verdict-statuses").split(";"))
+        assert shown_counts == {s: str(n) for s, n in status_totals.items()}
         console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
         assert not console, console
         assert "Content Security Policy" not in dom.stderr and "Content-Security-Policy" not in dom.stderr

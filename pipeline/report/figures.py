@@ -15,7 +15,19 @@ import numpy as np
 
 from pipeline.errors import DataError
 from pipeline.io.tables import SPLITS, STATUSES
-from pipeline.report.svg import CYCLE, Canvas, LegendEntry, legend_width, padded, short_text, spread, text_width
+from pipeline.report.svg import (
+    CYCLE,
+    FONT_PX,
+    TITLE_PX,
+    WIDTH_PX,
+    Canvas,
+    LegendEntry,
+    legend_width,
+    padded,
+    short_text,
+    spread,
+    text_width,
+)
 
 # One colour per status, the same in every figure, legend chip and contact-sheet frame (Okabe-Ito, colour-blind safe).
 STATUS_COLOURS: dict[str, str] = {
@@ -33,7 +45,7 @@ REJECTED_COLOUR = "#c44e52"
 FLAG_COLOUR = "#CC3311"  # titles of constant joints and systematic axes
 MARKER_COLOUR = "#D55E00"  # the gate and other thresholds
 BLUE = "#4477AA"
-WIDTH_PX = 1100  # every chart is this wide (the page shows it at up to 100 % of its column)
+# every chart is WIDTH_PX wide (pipeline.report.svg: why that width and those font sizes)
 MAX_POINTS = 6000  # per series in a scatter: beyond this an even selection is drawn
 
 
@@ -142,7 +154,7 @@ def value_histogram_svg(
     if marker is not None:
         ax.vline(marker, MARKER_COLOUR, 2.0, dash="7 4")
     if overflow:
-        ax.text(0.99, 0.93, f"{overflow} above {upper:.3g} {unit}\npiled in last bin", anchor="end", size_px=11)
+        ax.text(0.99, 0.93, f"{overflow} above {upper:.3g} {unit}\npiled in last bin", anchor="end", size_px=FONT_PX)
     return canvas.tobytes()
 
 
@@ -206,18 +218,20 @@ def workspace_svg(xyz_m: np.ndarray, accepted: np.ndarray, split: np.ndarray) ->
 
 
 def joint_histograms_svg(joints_rad: np.ndarray, names: Sequence[str], constant: Sequence[bool]) -> bytes:
-    """One histogram per joint (accepted frames), constant joints titled in red."""
+    """One histogram per joint (accepted frames), three to a row, constant joints titled in red."""
     n = len(names)
-    lefts, width = _panel_columns(max(n, 1), 56.0, 46.0)
-    canvas = Canvas(WIDTH_PX, 250)
-    top, height = 30.0, 168.0
-    max_chars = max(8, int(width / (13 * 0.6)))
+    ncols = min(3, max(n, 1))
+    lefts, width = _panel_columns(ncols, 66.0, 70.0)
+    top0, height, pitch = 30.0, 150.0, 150.0 + 78.0
+    canvas = Canvas(WIDTH_PX, int(top0 + pitch * max(1, -(-n // ncols)) - 24))
+    max_chars = max(8, int(width / (TITLE_PX * 0.6)))
     for k in range(n):
         values = joints_rad[:, k]
         values = values[np.isfinite(values)]
         title = short_text(names[k] + (" CONSTANT" if constant[k] else ""), max_chars)
         colour = FLAG_COLOUR if constant[k] else "#222222"
-        rect = (lefts[k], top, width, height)
+        row, col = divmod(k, ncols)
+        rect = (lefts[col], top0 + row * pitch, width, height)
         if constant[k] and values.size:
             ax = canvas.axes(
                 rect,
@@ -230,7 +244,7 @@ def joint_histograms_svg(joints_rad: np.ndarray, names: Sequence[str], constant:
                 title_colour=colour,
                 xlabel="rad",
             )
-            ax.text(0.5, 0.5, f"constant\nat {values.mean() + 0.0:.4f} rad", size_px=13, colour=FLAG_COLOUR)
+            ax.text(0.5, 0.5, f"constant\nat {values.mean() + 0.0:.4f} rad", size_px=TITLE_PX, colour=FLAG_COLOUR)
             continue
         if not values.size:
             canvas.axes(rect, (0, 1), (0, 1), title=title, title_colour=colour, xlabel="rad", nticks=3)
@@ -264,7 +278,7 @@ def latency_histograms_svg(hists: Mapping[str, Mapping[str, tuple[np.ndarray, np
         y = _legend_rows(canvas, [LegendEntry(short_text(r, 24), colour[r], "line") for r in recordings], lefts[0], y)
     y += 22
     height = 170.0
-    max_chars = max(10, int(width / (13 * 0.6)))
+    max_chars = max(10, int(width / (TITLE_PX * 0.6)))
     for k, topic in enumerate(topics):
         row, col = divmod(k, ncols)
         per_recording = hists[topic]
@@ -324,12 +338,12 @@ def timeline_svg(
     canvas = Canvas(WIDTH_PX, 1)
     left, right = 70.0, WIDTH_PX - 14.0
     wide = legend_width(entries)
-    if wide <= right - left - text_width(short_text(title, 80), 13) - 20:
+    if wide <= right - left - text_width(short_text(title, 80), TITLE_PX) - 20:
         canvas.legend(entries, right - wide, 16)
         below = 30.0
     else:
         below = _legend_rows(canvas, entries, left, 34)
-    canvas.text(left, 16, short_text(title, 80), 13)
+    canvas.text(left, 16, short_text(title, 80), TITLE_PX)
     strip_top = below + 6
     strip = canvas.axes(
         (left, strip_top, right - left, 34),
@@ -376,10 +390,11 @@ def residuals_svg(t_s: np.ndarray, residual_mm: np.ndarray, systematic: Sequence
     ``t_s`` [N] seconds (per recording, concatenated), ``residual_mm`` [N, 3]; an axis flagged in
     ``systematic`` is titled in red.
     """
-    canvas = Canvas(WIDTH_PX, 520)
+    canvas = Canvas(WIDTH_PX, 540)
     lefts, width = _panel_columns(3, 66.0, 76.0)
     height = 170.0
-    tops = (30.0, 30.0 + height + 86)
+    tops = (50.0, 50.0 + height + 86)
+    canvas.legend([LegendEntry("mean", FLAG_COLOUR, "dash"), LegendEntry("zero", "#000000", "line")], lefts[0], 12)
     for k, axis in enumerate("xyz"):
         values = residual_mm[:, k]
         finite = np.isfinite(values)
@@ -399,7 +414,7 @@ def residuals_svg(t_s: np.ndarray, residual_mm: np.ndarray, systematic: Sequence
             (lefts[k], tops[0], width, height),
             tlim,
             (lo, hi),
-            title=f"{axis}: mean {mean:+.1f} mm, std {std:.1f} mm{label}",
+            title=f"{axis}: {mean:+.1f} ± {std:.1f} mm{label}",
             title_colour=colour,
             xlabel="time (s)",
             ylabel=f"{axis} residual (mm)",
@@ -414,7 +429,7 @@ def residuals_svg(t_s: np.ndarray, residual_mm: np.ndarray, systematic: Sequence
             (lefts[k], tops[1], width, height),
             (lo, hi),
             (0.0, float(counts.max()) * 1.05),
-            xlabel=f"{axis} residual (mm); dashed: mean, solid: 0",
+            xlabel=f"{axis} residual (mm)",
             ylabel="frames",
             nticks=5,
         )

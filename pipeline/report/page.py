@@ -12,6 +12,7 @@ import base64
 import contextlib
 import hashlib
 import os
+import re
 from collections.abc import Mapping, Sequence
 from functools import cache
 from pathlib import Path
@@ -47,6 +48,7 @@ th{background:#f3f3f3;font-weight:bold;overflow-wrap:normal}td.n{text-align:righ
 overflow-wrap:normal}
 tr.total td{font-weight:bold;background:#fafafa}
 code{font-size:11.5px;color:#555;word-break:break-all}
+.num{white-space:nowrap}
 img.figure{display:block;max-width:100%;height:auto;margin:8px 0}
 .chip{display:inline-block;width:10px;height:10px;border-radius:2px;margin-right:5px;vertical-align:baseline}
 .verdict{border-radius:6px;padding:10px 16px;margin:8px 0}
@@ -120,6 +122,18 @@ def _wbr(text: str) -> markupsafe.Markup:
     return markupsafe.Markup(escaped.replace("_", "_<wbr>").replace("/", "/<wbr>"))
 
 
+# A number as the report prints it: sign, digits, decimals, an exponent, a unit "%" (not inside a word, an
+# HTML entity such as &#39; or a code like T01).
+_NUMBER = re.compile(r"(?<![\w.&#])[-+\u2212]?\d[\d.,]*(?:e[-+]?\d+)?(?: ?%)?")
+
+
+def _nums(text: str) -> markupsafe.Markup:
+    """Escaped text with every number in a ``<span class="num">`` that does not wrap, so a narrow column breaks
+    a cell between numbers ("6.41e-05 / 1.2e-04") but never inside one ("6.41e-" / "05")."""
+    escaped = str(markupsafe.escape(text))
+    return markupsafe.Markup(_NUMBER.sub(lambda m: f'<span class="num">{m.group(0)}</span>', escaped))
+
+
 class _TemplateCache(jinja2.FileSystemBytecodeCache):
     """The templates compiled once and kept between runs, like ``__pycache__``: parsing and compiling them costs
     about 0.1 s in every process, loading the cached code about 1 ms. Keyed by the template's path and checked
@@ -165,6 +179,7 @@ def _environment() -> jinja2.Environment:
         keep_trailing_newline=True,
     )
     env.filters["wbr"] = _wbr
+    env.filters["nums"] = _nums
     return env
 
 

@@ -20,9 +20,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 FONT = "DejaVu Sans,Helvetica,Arial,sans-serif"
-FONT_PX = 12.0  # tick labels and axis labels
-TITLE_PX = 13.0
-LEGEND_PX = 11.0
+# Sizes. A chart is drawn WIDTH_PX wide and the page shows it at most that wide, scaled down to fit a narrower
+# column: at 700 px the column is NARROW_COLUMN_PX (the page's 8 px side padding), so text drawn at FONT_PX (the
+# smallest any chart uses) is shown at FONT_PX * 684 / 860 = 10.3 px there, above MIN_SHOWN_TEXT_PX. (Drawn
+# 1100 wide with 11-12 px text, as before, it read at 6.8-7.5 px.)
+WIDTH_PX = 860
+NARROW_COLUMN_PX = 684
+MIN_SHOWN_TEXT_PX = 10.0
+FONT_PX = 13.0  # tick labels, axis labels, legends, notes: the smallest text
+TITLE_PX = 14.0
+LEGEND_PX = FONT_PX
 CHAR_EM = 0.6  # estimated mean glyph advance of the UI font, in em (DejaVu Sans is ~0.55-0.62)
 GRID = "#b0b0b0"
 TEXT = "#222222"
@@ -451,6 +458,12 @@ def _equal(
 
 __all__ = [
     "CYCLE",
+    "FONT_PX",
+    "LEGEND_PX",
+    "MIN_SHOWN_TEXT_PX",
+    "NARROW_COLUMN_PX",
+    "TITLE_PX",
+    "WIDTH_PX",
     "Axes",
     "Canvas",
     "LegendEntry",
