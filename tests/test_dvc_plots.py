@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import html
 import json
 import re
 import shutil
@@ -120,6 +121,12 @@ def test_dvc_plots_show_renders_every_plot_offline(tmp_path) -> None:
     page = (work / "out" / "index.html").read_text(encoding="utf-8")
     assert not re.search(r"<script[^>]+src=", page)  # nothing loaded: vega is inline
     assert page.count("vegaEmbed(") == len(_plots())
+    # test-only: a probe that records what each view drew (the page has no CSP: appended as it is)
+    probe = (Path(__file__).parent / "dvc_plots_probe.js").read_text(encoding="utf-8")
+    head_end = page.rindex("</head>")
+    (work / "out" / "index.html").write_text(
+        page[:head_end] + f"<script>{probe}</script>\n" + page[head_end:], encoding="utf-8"
+    )
     dom = subprocess.run(
         [
             str(CHROMIUM),
@@ -143,3 +150,13 @@ def test_dvc_plots_show_renders_every_plot_offline(tmp_path) -> None:
     # vega-embed replaced each placeholder with a drawn chart (a canvas per plot)
     assert dom.stdout.count("<canvas") == len(_plots())
     assert "Uncaught" not in dom.stderr
+    drawn = json.loads(html.unescape(re.search(r'data-plots="([^"]*)"', dom.stdout).group(1)))
+    assert sorted(drawn) == sorted(next(iter(p)) for p in _plots())
+    colours = {}
+    for name, plot in drawn.items():
+        for series, fills in plot["series"].items():
+            assert len(fills) == 1, (name, series, fills)  # one colour per series
+            colours.setdefault("IK" if series.startswith("ik") or "_of_ik" in series else "FK", set()).add(fills[0])
+        if plot["points"]:
+            assert plot["edge"] >= 8, (name, plot["edge"])  # no point cut at the frame: 10 px of room
+    assert colours == {"FK": {"#0072B2"}, "IK": {"#D55E00"}}  # one colour per model across every plot kind
