@@ -511,6 +511,32 @@ def test_every_verdict_reason_names_its_figure_threshold_and_section(full_page) 
     assert "session_broken</b> failed: session_broken.bag: Bag index looks damaged" in full_page
 
 
+def test_the_pages_verdict_is_qa_reasons_of_its_records_and_no_section_adds_one(
+    dataset, full_page, model_figure, monkeypatch
+) -> None:
+    import pipeline.report.page as page_module
+    from pipeline.report.checks import qa_reasons, sample_stats
+    from pipeline.report.context import build_context
+    from pipeline.report.qa import Reason
+
+    samples, summary, evidence = dataset
+    ctx = build_context(samples, summary, QaParams())  # the records alone: no section rendered
+    decided = qa_reasons(ctx.summary, sample_stats(ctx), ctx.qa)
+    shown = verdict_reasons(full_page)
+    assert len(shown) == len(decided) >= 3
+    assert [re.match(r"<b>(.*?)</b>", text, flags=re.S).group(1) for text in shown] == [r.message for r in decided]
+    # whatever qa_reasons says is the whole verdict: rendering every section (calibration, model, contact sheet)
+    # adds nothing, and the breakdown and facts still render
+    args = (samples, summary, evidence, METRICS, [model_figure])
+    monkeypatch.setattr(page_module, "qa_reasons", lambda *a: [])
+    ok = build_report(*args, calibration=CALIBRATION)
+    assert '<span class="badge ok">OK</span>' in ok and verdict_reasons(ok) == []
+    assert verdict_status_counts(ok) == verdict_status_counts(full_page)
+    monkeypatch.setattr(page_module, "qa_reasons", lambda *a: [Reason("the one reason", section="joints")])
+    (text,) = verdict_reasons(build_report(*args, calibration=CALIBRATION))
+    assert text.startswith("<b>the one reason</b>")
+
+
 def test_a_systematic_camera_offset_is_diagnosed_and_named_in_the_verdict(offset_page) -> None:
     samples, page = offset_page
     reasons = " ".join(verdict_reasons(page))

@@ -68,7 +68,7 @@ def test_reasons_come_in_the_verdicts_order_with_the_reports_findings_last():
         near_gate=300,
         residuals={"a": ((12.0, 2.0), (0.0, 1.0), (0.0, 1.0))},
         splits=(SplitFigures("train", 0, 0, 0.8), SplitFigures("val", 0, 0, 0.1), SplitFigures("test", 0, 0, 0.0)),
-        findings=(Reason("found by the report", section="joints"),),
+        unknown_statuses=("weird",),
     )
     reasons = qa_reasons(summary, stats, QA)
     assert _messages(reasons) == [
@@ -79,7 +79,7 @@ def test_reasons_come_in_the_verdicts_order_with_the_reports_findings_last():
         "low accepted share",
         "many frames just above the gate (25 < RMSE <= 30 mm)",
         "systematic offset: calibrate (camera minus FK has a mean large against its spread)",
-        "found by the report",
+        "samples have unknown status values ['weird']",  # the report's own findings last
     ]
     assert reasons[5].figure == "300 of 850 gated frames (35.3 %)"
     assert reasons[6].figure == "a: x +12.0 mm (6.0 std)"

@@ -3,8 +3,10 @@ samples (:class:`SampleStats`, from :func:`sample_stats`) and the ``qa:`` thresh
 dataset needs attention, in the order the verdict lists them. That is the only place the verdict is decided:
 the consistency findings (summary counts that disagree with samples.parquet, unknown statuses, empty splits,
 split labels on the wrong rows, constant joints) are :func:`consistency_reasons` of the same records, not
-something a section notes while it renders. The sections only render; the predicates they colour cells with
-(:func:`is_systematic`, :func:`weak_split`, :func:`is_constant_joint`) are the ones the checks use.
+something a section notes while it renders (pipeline.report.page runs these before any section, and the
+sections cannot add a reason). The sections only render; the predicates they colour cells with
+(:func:`is_systematic`, :func:`weak_split`, :func:`is_constant_joint`, :func:`low_accepted_share`) are the ones
+the checks use.
 """
 
 from __future__ import annotations
@@ -17,10 +19,8 @@ import numpy as np
 from pipeline.io.summary import BatchSummary
 from pipeline.io.tables import SPLITS, STATUSES
 from pipeline.report.common import column, fmt, fmt_int, num, pct, plural
+from pipeline.report.context import JOINTS, RESIDUAL_STATUSES, Context
 from pipeline.report.qa import QaParams, Reason
-
-RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)
-JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,7 @@ class SplitFigures:
 
 @dataclass(frozen=True)
 class SampleStats:
-    """What the checks need from samples.parquet (and the report's own findings), measured once."""
+    """What the checks need from samples.parquet, measured once (before any section renders)."""
 
     recordings: tuple[str, ...] = ()  # summary's and samples' recordings, sorted
     frames: int = 0
@@ -48,7 +48,6 @@ class SampleStats:
     accepted_without_split: int = 0  # counted where the splits are (FK positions present), like ``splits``
     rejected_with_split: int = 0
     joint_std: dict[str, float | None] = field(default_factory=dict)  # joint -> std (rad), accepted; None: no values
-    findings: tuple[Reason, ...] = ()  # other blocking findings handed in (e.g. the calibration section's)
 
 
 def is_systematic(mean: float, std: float, qa: QaParams) -> bool:
@@ -64,6 +63,11 @@ def weak_split(split: SplitFigures, total_accepted: int, qa: QaParams) -> tuple[
     return frames, traj and wanted
 
 
+def low_accepted_share(accepted: int, frames: int, qa: QaParams) -> bool:
+    """Fewer of ``frames`` accepted than qa.min_accepted_share asks (never for no frames)."""
+    return bool(frames) and accepted / frames < qa.min_accepted_share
+
+
 def is_constant_joint(std: float, qa: QaParams) -> bool:
     """A joint that (nearly) never moved over the accepted frames: a model cannot learn it."""
     return std < qa.constant_joint_std_rad
@@ -74,8 +78,8 @@ def residual_stats(values: np.ndarray) -> tuple[int, float, float]:
     return (int(v.size), float(v.mean()), float(v.std())) if v.size else (0, float("nan"), float("nan"))
 
 
-def sample_stats(ctx, findings: Sequence[Reason] = ()) -> SampleStats:
-    """The figures of :class:`SampleStats` from a report context's samples (pipeline.report.context.Context)."""
+def sample_stats(ctx: Context) -> SampleStats:
+    """The figures of :class:`SampleStats` from a report context's samples."""
     status = ctx.status
     accepted = status == "accepted"
     gated = near = 0
@@ -113,7 +117,6 @@ def sample_stats(ctx, findings: Sequence[Reason] = ()) -> SampleStats:
         accepted_without_split=without,
         rejected_with_split=wrong,
         joint_std=_joint_std(ctx, accepted),
-        findings=tuple(findings),
     )
 
 
@@ -210,7 +213,7 @@ def qa_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -
     if reported:
         reasons.append(Reason(f"{plural(reported, 'problem')} reported by the pipeline", section="problems"))
     reasons += _threshold_reasons(summary, stats, qa)
-    return reasons + consistency_reasons(summary, stats, qa) + list(stats.findings)
+    return reasons + consistency_reasons(summary, stats, qa)
 
 
 def consistency_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -> list[Reason]:
@@ -307,7 +310,7 @@ def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaP
                     advice="check the camera mounting or calibrate (armpipe calibrate)",
                 )
             )
-    if stats.frames and stats.accepted / stats.frames < qa.min_accepted_share:
+    if low_accepted_share(stats.accepted, stats.frames, qa):
         out.append(
             Reason(
                 "low accepted share",
@@ -386,6 +389,7 @@ __all__ = [
     "is_constant_joint",
     "is_systematic",
     "joint_gap_notes",
+    "low_accepted_share",
     "pipeline_problems",
     "qa_reasons",
     "sample_stats",

@@ -7,7 +7,7 @@ what only the readers saw (inventory, sync, camera, errors, problems, parameters
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -16,19 +16,10 @@ import pandas as pd
 from pipeline.io.summary import BatchSummary, RecordingSummary, as_summary
 from pipeline.io.tables import STATUSES
 from pipeline.report.common import Figure, column, figure_from_png, num, text_column
-from pipeline.report.qa import QaParams, Reason
+from pipeline.report.qa import QaParams
 
 JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
 RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)
-
-
-@dataclass(frozen=True)
-class Finding:
-    """A problem a section notes while it renders (the calibration section's); ``blocking`` ones reach the
-    verdict through SampleStats.findings. The report's own consistency checks are pipeline.report.checks'."""
-
-    reason: Reason
-    blocking: bool = True
 
 
 @dataclass
@@ -42,7 +33,6 @@ class Context:
     statuses: list[str]  # STATUSES, then any unknown status seen
     counts: pd.DataFrame  # recording x status frame counts (from samples)
     gate_mm: float | None
-    findings: list[Finding] = field(default_factory=list)
     has_summary: bool = True
     figures: int = 0
     _trajectory_labels: dict[tuple[str, int], str] | None = None
@@ -63,9 +53,6 @@ class Context:
         """A numbered figure from a chart's SVG (or PNG) bytes."""
         self.figures += 1
         return figure_from_png(image, alt, caption)
-
-    def find(self, message: str, section: str, blocking: bool = True, **kw: str) -> None:
-        self.findings.append(Finding(Reason(message, section=section, **kw), blocking))
 
     def time_s(self) -> np.ndarray:
         """Seconds since each recording's first frame (NaN without stamps); computed once."""
@@ -211,4 +198,4 @@ def build_context(
     return ctx
 
 
-__all__ = ["JOINTS", "RESIDUAL_STATUSES", "Context", "Finding", "TrajectoryGroups", "build_context"]
+__all__ = ["JOINTS", "RESIDUAL_STATUSES", "Context", "TrajectoryGroups", "build_context"]

@@ -189,7 +189,7 @@ def _environment() -> jinja2.Environment:
 
 def _problems(ctx: Context, found_here: Sequence[Reason]) -> tuple[Section, int]:
     """The Problems section and the number of problems listed; ``found_here``: what the report's checks found
-    (pipeline.report.checks), then anything a section noted."""
+    (pipeline.report.checks)."""
     failed, per_recording = [], []
     for name in ctx.recordings:
         entry = ctx.summary_recording(name)
@@ -198,8 +198,7 @@ def _problems(ctx: Context, found_here: Sequence[Reason]) -> tuple[Section, int]
         for problem in entry.problems or ():
             per_recording.append((name, str(problem)))
     dataset = [("", str(p_)) for p_ in (ctx.summary.problems or ())]
-    found_all = [*found_here, *(f.reason for f in ctx.findings)]
-    found = [("", r.message + (f" ({r.figure})" if r.figure else "")) for r in found_all]
+    found = [("", r.message + (f" ({r.figure})" if r.figure else "")) for r in found_here]
     groups = [
         ("Failed recordings", failed),
         ("Per recording", per_recording),
@@ -303,6 +302,11 @@ def build_report(
     ``calibration`` is calibration.json's content (its section is left out without it).
     """
     ctx = build_context(samples, summary, qa or QaParams())
+    # the checks first, from the records alone: nothing a section renders below decides a reason
+    summary_or_none = ctx.summary if ctx.has_summary else None
+    stats = sample_stats(ctx)
+    reasons = qa_reasons(summary_or_none, stats, ctx.qa)  # the verdict, decided there alone
+    found_here = consistency_reasons(summary_or_none, stats, ctx.qa) + joint_gap_notes(summary_or_none, ctx.recordings)
     trajectories = sections.trajectory_frame(ctx)
     body = [
         sections.inventory(ctx),
@@ -321,10 +325,6 @@ def build_report(
     if isinstance(calibration, Mapping) and calibration:
         body.append(model.calibration(ctx, calibration))
     body.append(model.model(ctx, metrics, model_figures))
-    summary_or_none = ctx.summary if ctx.has_summary else None
-    stats = sample_stats(ctx, [f.reason for f in ctx.findings if f.blocking])
-    reasons = qa_reasons(summary_or_none, stats, ctx.qa)  # the verdict, decided there alone
-    found_here = consistency_reasons(summary_or_none, stats, ctx.qa) + joint_gap_notes(summary_or_none, ctx.recordings)
     problems, problem_count = _problems(ctx, found_here)
     verdict = _verdict(ctx, reasons, problem_count)
     page = [verdict, *body, problems]

@@ -18,6 +18,7 @@ from pipeline.report.checks import (
     camera_sources,
     is_constant_joint,
     is_systematic,
+    low_accepted_share,
     residual_stats,
     weak_split,
 )
@@ -349,7 +350,7 @@ def trajectories_section(ctx: Context, trajectories: pd.DataFrame | None) -> Sec
                     Cell(r.kind),
                     Cell(f"{r.start_s:.1f}–{r.end_s:.1f}", numeric=True),
                     Cell(str(int(r.frames))),
-                    Cell(f"{100 * share:.0f} %", css="bad" if share < ctx.qa.min_accepted_share else ""),
+                    Cell(f"{100 * share:.0f} %", css="bad" if low_accepted_share(r.accepted, r.frames, ctx.qa) else ""),
                     Cell(fmt(r.rmse_median_mm, ".1f")),
                     Cell(r.split or "—", chip=f"sp-{r.split}" if r.split in SPLITS else ""),
                 ],
