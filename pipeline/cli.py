@@ -29,10 +29,25 @@ app = typer.Typer(
     help="armpipe: robot-arm lab recordings -> gated LED/FK datasets -> FK/IK models.",
 )
 
+
+class PlainUsageCommand(typer.core.TyperCommand):
+    """A usage line as in man pages, ``armpipe run [OPTIONS] RECORDING...``: without the braces typer puts
+    around required arguments (``{recordings}``), which read as literal text."""
+
+    def collect_usage_pieces(self, ctx):  # type: ignore[no-untyped-def]
+        pieces = super().collect_usage_pieces(ctx)
+        return [p[1:].replace("}", "", 1) if p.startswith("{") else p for p in pieces]
+
+
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 EXIT_INTERNAL = 1
-ParamsOpt = Annotated[Path, typer.Option("--params", help="params YAML (default: ./params.yaml)")]
+ParamsOpt = Annotated[
+    Path,
+    typer.Option(
+        "--params", help="params YAML (default: ./params.yaml, else armpipe's built-in defaults)", show_default=False
+    ),
+]
 log = logging.getLogger(__name__)
 
 
@@ -81,6 +96,15 @@ def _params(path: Path | None):
     return params_from_dict({"robot": str(bundled)}, base_dir=Path.cwd()) if bundled is not None else defaults
 
 
+def _check_out(out: Path, *inputs: Path, params: Path | None = None):
+    """A stage's ``--out`` directory checked before any work (a file, not writable, or an input or inside one:
+    exit 2 in one line), then its params loaded (returned; ``params`` None: nothing loaded)."""
+    from pipeline.io.outdir import check_out_dir
+
+    check_out_dir(out, inputs)
+    return _params(params) if params is not None else None
+
+
 def _recordings(inputs: list[Path]) -> list[Path]:
     from pipeline.readers import find_recordings
 
@@ -90,7 +114,7 @@ def _recordings(inputs: list[Path]) -> list[Path]:
     return found
 
 
-@app.command()
+@app.command(cls=PlainUsageCommand)
 def inspect(
     recording: Annotated[Path, typer.Argument(help="a .mcap/.bag file or a rosbag2 directory")],
     as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of a table")] = False,
@@ -124,6 +148,9 @@ def simulate(
     depth_background: Annotated[
         str, typer.Option("--depth-background", help="wall (noisy room depth) | backdrop (no depth behind the arm)")
     ] = "wall",
+    second_led: Annotated[
+        bool, typer.Option("--second-led", help="the other arm's LED in view, passing within tens of px")
+    ] = False,
 ) -> None:
     """A realistic synthetic session with its ground truth (<stem>.truth.parquet beside it)."""
     from pipeline.simulate import SimConfig, simulate_session
@@ -141,32 +168,43 @@ def simulate(
         events=events,
         tf_static=tf_static,
         depth_background=depth_background,
+        second_led=second_led,
     )
     result = simulate_session(out, config)
     if not logs.is_quiet():
         typer.echo(f"wrote {result.recording} ({result.n_frames} color frames) and {result.truth}")
 
 
-@app.command()
+@app.command(cls=PlainUsageCommand)
 def run(
-    recordings: Annotated[list[Path], typer.Argument(help="recordings or folders of recordings")],
-    out: Annotated[str, typer.Option("--out", help="output directory")],
+    recordings: Annotated[
+        list[Path], typer.Argument(help="recordings or folders of recordings", metavar="RECORDING...")
+    ],
+    out: Annotated[str, typer.Option("--out", help="output directory", metavar="<path>")],
     params: ParamsOpt = Path("params.yaml"),
     skip_train: Annotated[bool, typer.Option("--skip-train", help="stop after the dataset and its QA")] = False,
     cluster: Annotated[str | None, typer.Option("--cluster", help="Dask scheduler, e.g. tcp://host:8786")] = None,
     tls_ca_file: Annotated[Path | None, typer.Option("--tls-ca-file", help="CA of a tls:// scheduler")] = None,
     tls_cert: Annotated[Path | None, typer.Option("--tls-cert", help="this client's certificate")] = None,
     tls_key: Annotated[Path | None, typer.Option("--tls-key", help="this client's private key")] = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="progress bars on a terminal (else a line per stage)")
+    ] = True,
+    cache: Annotated[
+        Path | None,
+        typer.Option("--cache", help="per-recording cache, shareable by runs (default: OUT/.armpipe-cache)"),
+    ] = None,
+    no_cache: Annotated[bool, typer.Option("--no-cache", help="process every recording, keep nothing")] = False,
 ) -> None:
-    """Every stage, end to end, for a batch of recordings."""
+    """Every stage, end to end, for a batch of recordings. A recording whose bytes, per-recording params and
+    armpipe version are unchanged since an earlier run with the same cache is not read again (docs/archive.md)."""
     from pipeline.io.outdir import check_out_dir
     from pipeline.run.terminal import run_with_progress
 
     p = _params(params)
     if not out.strip():  # Path("") would be the current folder
         raise PipelineError("--out is empty: name a directory for the outputs")
-    check_out_dir(Path(out))  # before the recordings are even listed
+    check_out_dir(Path(out), recordings)  # before the recordings are even listed; never inside an input folder
     paths = _recordings(recordings)
     show = progress and not logs.is_quiet()
     tls = None
@@ -174,8 +212,27 @@ def run(
         from pipeline.run.chain import ClusterTLS
 
         tls = ClusterTLS(tls_ca_file, tls_cert, tls_key)
-    code = run_with_progress(paths, p, Path(out), skip_train=skip_train, cluster=cluster, tls=tls, show_progress=show)
+    from pipeline.io.cache import DEFAULT_DIRNAME
+
+    cache_dir = None if no_cache else (cache if cache is not None else Path(out) / DEFAULT_DIRNAME)
+    code = run_with_progress(
+        paths, p, Path(out), skip_train=skip_train, cluster=cluster, tls=tls, show_progress=show, cache=cache_dir
+    )
     raise typer.Exit(code)
+
+
+@app.command("dvc-stages")
+def dvc_stages(params: ParamsOpt = Path("params.yaml")) -> None:
+    """Write archive.yaml from params' recordings folder: dvc.yaml's per-recording stages, one per recording."""
+    from pipeline.commands.archive import ARCHIVE_FILE, write_archive
+
+    added, removed, kept = write_archive(_params(params))
+    if not logs.is_quiet():
+        typer.echo(
+            f"{ARCHIVE_FILE}: {len(added) + len(kept)} recordings ({len(added)} new, {len(removed)} removed)"
+            + "".join(f"\n  + {safe_text(n)}" for n in added)
+            + "".join(f"\n  - {safe_text(n)}" for n in removed)
+        )
 
 
 # --- one subcommand per DVC stage -------------------------------------------------------------------
@@ -192,6 +249,7 @@ def ingest(
 
     p = _params(params)
     paths = _recordings(recordings or [p.recordings_path])
+    _check_out(out, *paths)
     failed = dvc_ingest(paths, p, out)
     for line in failed:
         typer.echo(f"armpipe: skipped {safe_text(line)}", err=True)
@@ -199,26 +257,34 @@ def ingest(
 
 @app.command()
 def sync(
-    ingest_dir: Annotated[Path, typer.Option("--ingest")],
-    out: Annotated[Path, typer.Option("--out")],
+    ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
+    out: Annotated[Path, typer.Option("--out", help="sync directory (one folder per recording)")],
     params: ParamsOpt = Path("params.yaml"),
+    recording: Annotated[
+        list[str] | None, typer.Option("--recording", help="only this recording's folder (repeatable)")
+    ] = None,
 ) -> None:
     """Joints interpolated at every color stamp; stamp and pairing figures."""
     from pipeline.commands.sync import dvc_sync
 
-    dvc_sync(ingest_dir, _params(params), out)
+    p = _check_out(out, ingest_dir, params=params)
+    dvc_sync(ingest_dir, p, out, recording or ())
 
 
 @app.command()
 def locate(
-    ingest_dir: Annotated[Path, typer.Option("--ingest")],
-    out: Annotated[Path, typer.Option("--out")],
+    ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
+    out: Annotated[Path, typer.Option("--out", help="locate directory (one folder per recording)")],
     params: ParamsOpt = Path("params.yaml"),
+    recording: Annotated[
+        list[str] | None, typer.Option("--recording", help="only this recording's folder (repeatable)")
+    ] = None,
 ) -> None:
     """Robust depth at each detected LED and its world position (the LED itself is detected at ingest)."""
     from pipeline.commands.locate import dvc_locate
 
-    dvc_locate(ingest_dir, _params(params), out)
+    p = _check_out(out, ingest_dir, params=params)
+    dvc_locate(ingest_dir, p, out, recording or ())
 
 
 # `detect` was this stage's name before it was named for what it does; kept so scripts keep working.
@@ -235,7 +301,10 @@ def calibrate(
     locate_dir: Annotated[Path | None, typer.Option("--locate", help="DVC: the locate stage's output")] = None,
 ) -> None:
     """Camera extrinsics, camera time offsets and the arm's DH from the recordings (OUT/calibration/)."""
+    from pipeline.io.outdir import check_out_dir
+
     p = _params(params)
+    check_out_dir(out, [d for d in (ingest_dir, sync_dir, locate_dir) if d is not None] + list(recordings or []))
     if ingest_dir is not None:
         from pipeline.commands.calibrate import dvc_calibrate
 
@@ -251,9 +320,9 @@ def calibrate(
 
 @app.command()
 def gate(
-    ingest_dir: Annotated[Path, typer.Option("--ingest")],
-    sync_dir: Annotated[Path, typer.Option("--sync")],
-    locate_dir: Annotated[Path, typer.Option("--locate", "--detect")],
+    ingest_dir: Annotated[Path, typer.Option("--ingest", help="the ingest stage's output directory")],
+    sync_dir: Annotated[Path, typer.Option("--sync", help="the sync stage's output directory")],
+    locate_dir: Annotated[Path, typer.Option("--locate", help="the locate stage's output directory")],
     out: Annotated[Path, typer.Option("--out", help="gated samples Parquet")],
     params: ParamsOpt = Path("params.yaml"),
     calibration: Annotated[
@@ -262,7 +331,11 @@ def gate(
 ) -> None:
     """FK vs camera: RMSE and range gates, one status per frame."""
     from pipeline.commands.gate import dvc_gate
+    from pipeline.io.outdir import refuse_writing_over
 
+    if out.is_dir():
+        raise PipelineError("--out is a directory; gate writes one Parquet file", path=out)
+    refuse_writing_over(out, [d for d in (ingest_dir, sync_dir, locate_dir, calibration) if d is not None])
     dvc_gate(ingest_dir, sync_dir, locate_dir, _params(params), out, calibration)
 
 
@@ -275,7 +348,8 @@ def split(
     """Trajectories and trajectory-aware train/val/test splits."""
     from pipeline.commands.split import dvc_split
 
-    dvc_split(samples, _params(params), out)
+    p = _check_out(out, samples, params=params)
+    dvc_split(samples, p, out)
 
 
 @app.command()
@@ -287,21 +361,23 @@ def train(
     """Train the FK and IK models from split files alone (Parquet or the seed's CSV); export ONNX."""
     from pipeline.learning.train import train_models
 
-    summary = train_models(splits, _params(params), out)
+    p = _check_out(out, splits, params=params)
+    summary = train_models(splits, p, out)
     typer.echo(json.dumps(summary, indent=2, sort_keys=True, default=str))
 
 
 @app.command()
 def evaluate(
-    models: Annotated[Path, typer.Option("--models")],
-    splits: Annotated[Path, typer.Option("--splits")],
+    models: Annotated[Path, typer.Option("--models", help="models directory (fk.onnx, ik.onnx)")],
+    splits: Annotated[Path, typer.Option("--splits", help="directory of train/val/test .parquet")],
     out: Annotated[Path, typer.Option("--out", help="directory for metrics.json, plots and figures")],
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
     """Per-split errors of the exported models (through onnxruntime)."""
     from pipeline.learning.evaluate import evaluate_models
 
-    evaluate_models(models, splits, _params(params), out)
+    p = _check_out(out, models, splits, params=params)
+    evaluate_models(models, splits, p, out)
 
 
 @app.command()
@@ -314,10 +390,11 @@ def report(
     """qa/summary.json and the self-contained qa/report.html."""
     from pipeline.commands.report import dvc_report
 
-    dvc_report(data, _params(params), out, metrics)
+    p = _check_out(out, *(m for m in (metrics,) if m is not None), params=params)
+    dvc_report(data, p, out, metrics)
 
 
-@app.command("synth-dataset")
+@app.command("synth-dataset", cls=PlainUsageCommand)
 def synth_dataset(
     out: Annotated[Path, typer.Argument(help="directory for train/val/test.parquet")],
     n_train: Annotated[int, typer.Option("--n-train")] = 40000,
@@ -356,7 +433,7 @@ def _export_robot(params: Path | None):
     return _params(params).load_robot()
 
 
-@export_app.command("lerobot")
+@export_app.command("lerobot", cls=PlainUsageCommand)
 def export_lerobot_cmd(
     run_dir: Annotated[Path, typer.Argument(help="the --out directory of `armpipe run`")],
     out: Annotated[Path, typer.Argument(help="new LeRobotDataset directory")],
@@ -388,7 +465,7 @@ def export_lerobot_cmd(
         )
 
 
-@export_app.command("foxglove")
+@export_app.command("foxglove", cls=PlainUsageCommand)
 def export_foxglove_cmd(
     run_dir: Annotated[Path, typer.Argument(help="the --out directory of `armpipe run`")],
     out: Annotated[Path, typer.Argument(help="the .mcap file to write")],
@@ -476,7 +553,34 @@ def _start_up_frozen(own_process: bool) -> Iterator[None]:
         gc.enable()
 
 
+GLOBAL_OPTIONS = ("-v", "--verbose", "-q", "--quiet", "--version")
+
+
+def _old_spellings(argv: list[str] | None) -> list[str] | None:
+    """Old option names that scripts still use, as today's: ``gate --detect DIR`` is ``gate --locate DIR``
+    (accepted, not shown in ``gate --help``)."""
+    if argv is None:
+        argv = sys.argv[1:]
+    if "gate" not in argv:
+        return argv
+    at = argv.index("gate")
+    rest = [
+        "--locate" if a == "--detect" else ("--locate=" + a[len("--detect=") :] if a.startswith("--detect=") else a)
+        for a in argv[at + 1 :]
+    ]
+    return [*argv[: at + 1], *rest]
+
+
+def _global_option_hint(err: Exception) -> str | None:
+    """For ``armpipe run ... -v``: a global option given after the command, and where it goes."""
+    name = getattr(err, "option_name", None)
+    if name in GLOBAL_OPTIONS:
+        return f"armpipe: {name} is a global option: it goes before the command, e.g. armpipe {name} run ..."
+    return None
+
+
 def _main(argv: list[str] | None, own_process: bool = False) -> None:
+    argv = _old_spellings(argv)
     try:
         with _start_up_frozen(own_process):
             from pipeline.run.workers import install_signal_handlers
@@ -501,6 +605,9 @@ def _main(argv: list[str] | None, own_process: bool = False) -> None:
         usage = _click_exception(err)
         if usage is not None:  # usage errors: unknown command or option, missing argument, bad value
             usage.show()
+            hint = _global_option_hint(usage)
+            if hint:
+                typer.echo(hint, err=True)
             sys.exit(usage.exit_code)
         if os.environ.get("ARMPIPE_DEBUG") or logs.verbosity() == "verbose":
             traceback.print_exc()
