@@ -159,4 +159,6 @@ def test_dvc_plots_show_renders_every_plot_offline(tmp_path) -> None:
             colours.setdefault("IK" if series.startswith("ik") or "_of_ik" in series else "FK", set()).add(fills[0])
         if plot["points"]:
             assert plot["edge"] >= 8, (name, plot["edge"])  # no point cut at the frame: 10 px of room
+        else:  # bars stand on the frame's bottom (no room below a count of 0)
+            assert abs(plot["bottom"] - plot["height"]) < 0.5, (name, plot["bottom"], plot["height"])
     assert colours == {"FK": {"#0072B2"}, "IK": {"#D55E00"}}  # one colour per model across every plot kind
