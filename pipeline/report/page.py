@@ -12,6 +12,7 @@ import base64
 import contextlib
 import hashlib
 import os
+import re
 from collections.abc import Mapping, Sequence
 from functools import cache
 from pathlib import Path
@@ -26,8 +27,8 @@ import pandas as pd
 from pipeline.io.atomic import write_text_atomic
 from pipeline.io.summary import BatchSummary
 from pipeline.report import contact, model, sections
-from pipeline.report.checks import qa_reasons, sample_stats
-from pipeline.report.common import NOT_AVAILABLE, Block, Section, fmt, num, pct, plural
+from pipeline.report.checks import consistency_reasons, joint_gap_notes, qa_reasons, sample_stats
+from pipeline.report.common import NOT_AVAILABLE, Block, Cell, Row, Section, Table, fmt, num, pct, plural, status_class
 from pipeline.report.context import Context, build_context
 from pipeline.report.figures import NO_SPLIT_COLOUR, SPLIT_COLOURS, STATUS_COLOURS, UNKNOWN_STATUS_COLOUR
 from pipeline.report.qa import QaParams, Reason
@@ -47,9 +48,11 @@ th{background:#f3f3f3;font-weight:bold;overflow-wrap:normal}td.n{text-align:righ
 overflow-wrap:normal}
 tr.total td{font-weight:bold;background:#fafafa}
 code{font-size:11.5px;color:#555;word-break:break-all}
+.num{white-space:nowrap}
 img.figure{display:block;max-width:100%;height:auto;margin:8px 0}
 .chip{display:inline-block;width:10px;height:10px;border-radius:2px;margin-right:5px;vertical-align:baseline}
 .verdict{border-radius:6px;padding:10px 16px;margin:8px 0}
+.verdict .breakdown{margin:10px 0 2px;font-weight:bold}.verdict table{background:#fff}
 .verdict.ok{background:#e8f5ee;border:2px solid #009E73}.verdict.attention{background:#fdf0e6;
 border:2px solid #D55E00}
 .badge{display:inline-block;font-weight:bold;font-size:20px;padding:2px 12px;border-radius:4px;color:#fff}
@@ -119,6 +122,18 @@ def _wbr(text: str) -> markupsafe.Markup:
     return markupsafe.Markup(escaped.replace("_", "_<wbr>").replace("/", "/<wbr>"))
 
 
+# A number as the report prints it: sign, digits, decimals, an exponent, a unit "%" (not inside a word, an
+# HTML entity such as &#39; or a code like T01).
+_NUMBER = re.compile(r"(?<![\w.&#])[-+\u2212]?\d[\d.,]*(?:e[-+]?\d+)?(?: ?%)?")
+
+
+def _nums(text: str) -> markupsafe.Markup:
+    """Escaped text with every number in a ``<span class="num">`` that does not wrap, so a narrow column breaks
+    a cell between numbers ("6.41e-05 / 1.2e-04") but never inside one ("6.41e-" / "05")."""
+    escaped = str(markupsafe.escape(text))
+    return markupsafe.Markup(_NUMBER.sub(lambda m: f'<span class="num">{m.group(0)}</span>', escaped))
+
+
 class _TemplateCache(jinja2.FileSystemBytecodeCache):
     """The templates compiled once and kept between runs, like ``__pycache__``: parsing and compiling them costs
     about 0.1 s in every process, loading the cached code about 1 ms. Keyed by the template's path and checked
@@ -164,6 +179,7 @@ def _environment() -> jinja2.Environment:
         keep_trailing_newline=True,
     )
     env.filters["wbr"] = _wbr
+    env.filters["nums"] = _nums
     return env
 
 
@@ -171,8 +187,9 @@ def _environment() -> jinja2.Environment:
 # verdict and problems
 
 
-def _problems(ctx: Context) -> tuple[Section, int]:
-    """The Problems section and the number of problems listed."""
+def _problems(ctx: Context, found_here: Sequence[Reason]) -> tuple[Section, int]:
+    """The Problems section and the number of problems listed; ``found_here``: what the report's checks found
+    (pipeline.report.checks)."""
     failed, per_recording = [], []
     for name in ctx.recordings:
         entry = ctx.summary_recording(name)
@@ -181,7 +198,7 @@ def _problems(ctx: Context) -> tuple[Section, int]:
         for problem in entry.problems or ():
             per_recording.append((name, str(problem)))
     dataset = [("", str(p_)) for p_ in (ctx.summary.problems or ())]
-    found = [("", f.reason.message + (f" ({f.reason.figure})" if f.reason.figure else "")) for f in ctx.findings]
+    found = [("", r.message + (f" ({r.figure})" if r.figure else "")) for r in found_here]
     groups = [
         ("Failed recordings", failed),
         ("Per recording", per_recording),
@@ -194,13 +211,11 @@ def _problems(ctx: Context) -> tuple[Section, int]:
     return section, total
 
 
-def _verdict(ctx: Context, problem_count: int) -> tuple[Section, list[Reason]]:
-    """The verdict renders :func:`pipeline.report.checks.qa_reasons` (the report's blocking findings last)."""
+def _verdict(ctx: Context, reasons: Sequence[Reason], problem_count: int) -> Section:
+    """The verdict renders :func:`pipeline.report.checks.qa_reasons`' reasons."""
     frames = len(ctx.samples)
     accepted = int(np.count_nonzero(ctx.status == "accepted"))
     failed = [n for n in ctx.recordings if ctx.summary_recording(n).ok is False]
-    stats = sample_stats(ctx, [f.reason for f in ctx.findings if f.blocking])
-    reasons = qa_reasons(ctx.summary if ctx.has_summary else None, stats, ctx.qa)
     ok = not reasons
     summary_line = (
         f"{plural(len(ctx.recordings), 'recording')} read, {pct(accepted, frames)} of frames accepted, every "
@@ -225,12 +240,46 @@ def _verdict(ctx: Context, problem_count: int) -> tuple[Section, list[Reason]]:
         else f"gate parameters {NOT_AVAILABLE}"
     )
     section = sections.section("verdict", [])
+    breakdown = _status_breakdown(ctx)
     section.blocks = [
-        Block("verdict", text=summary_line, items=tuple(reasons), css="ok" if ok else "attention"),
+        Block("verdict", text=summary_line, items=tuple(reasons), css="ok" if ok else "attention", table=breakdown),
         Block("facts", items=tuple(facts)),
         Block("p", text=f"armpipe {version or NOT_AVAILABLE} · {params}", css="muted"),
     ]
-    return section, reasons
+    return section
+
+
+def _status_breakdown(ctx: Context) -> Table | None:
+    """Frames per status (every status, in precedence order, then unknown ones) with their share and, where
+    samples have status_detail, its kinds: the verdict box's breakdown."""
+    frames = len(ctx.samples)
+    if not frames:
+        return None
+    totals = ctx.counts.sum(axis=0)
+    detail = ctx.samples["status_detail"] if "status_detail" in ctx.samples.columns else None
+    kinds: dict[str, list[tuple[str, int]]] = {}
+    if detail is not None:
+        known = detail.notna().to_numpy(dtype=bool)
+        pairs = pd.DataFrame({"status": ctx.status[known], "detail": detail[known].astype(str).to_numpy()})
+        for (status, kind), n in pairs.value_counts().items():
+            kinds.setdefault(str(status), []).append((str(kind), int(n)))
+    rows = []
+    for status in ctx.statuses:
+        n = int(totals.get(status, 0))
+        parts = sorted(kinds.get(status, []), key=lambda kv: (-kv[1], kv[0]))
+        rows.append(
+            Row(
+                [
+                    Cell(status, chip=status_class(status)),
+                    Cell(str(n), numeric=True, attrs={"data-count": str(n)}),
+                    Cell(pct(n, frames), numeric=True),
+                    Cell(" · ".join(f"{k} {c}" for k, c in parts) if parts else ("—" if n else "")),
+                ],
+                attrs={"data-status": status},
+            )
+        )
+    headers = [Cell("status"), Cell("frames"), Cell("share"), Cell("kinds (status_detail)")]
+    return Table(headers, rows, "verdict-statuses")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -255,6 +304,11 @@ def build_report(
     receives the verdict's reasons (none: every QA threshold met), for the console.
     """
     ctx = build_context(samples, summary, qa or QaParams())
+    # the checks first, from the records alone: nothing a section renders below decides a reason
+    summary_or_none = ctx.summary if ctx.has_summary else None
+    stats = sample_stats(ctx)
+    reasons = qa_reasons(summary_or_none, stats, ctx.qa)  # the verdict, decided there alone
+    found_here = consistency_reasons(summary_or_none, stats, ctx.qa) + joint_gap_notes(summary_or_none, ctx.recordings)
     trajectories = sections.trajectory_frame(ctx)
     body = [
         sections.inventory(ctx),
@@ -273,11 +327,10 @@ def build_report(
     if isinstance(calibration, Mapping) and calibration:
         body.append(model.calibration(ctx, calibration))
     body.append(model.model(ctx, metrics, model_figures))
-    problems, problem_count = _problems(ctx)
-    verdict_section, reasons = _verdict(ctx, problem_count)
+    problems, problem_count = _problems(ctx, found_here)
     if verdict is not None:
         verdict.extend(reasons)
-    page = [verdict_section, *body, problems]
+    page = [_verdict(ctx, reasons, problem_count), *body, problems]
     for number, sec in enumerate(page, start=1):
         sec.number = number
     template = _environment().get_template("report.html.j2")
