@@ -1210,3 +1210,16 @@ def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_f
         keep = os.environ.get("ARMPIPE_REPORT_SCREENSHOT")  # to look at the page: copy the screenshots there
         if keep:
             shutil.copy(shot, f"{keep.removesuffix('.png')}-{width}.png")
+
+
+@pytest.mark.parametrize("equal", [False, True])
+def test_axes_over_one_point_or_a_few_ulps_draw_it_inside_the_frame(equal):
+    from pipeline.report.svg import Canvas, padded
+
+    lo = 0.2863308558605089
+    for hi in (lo, np.nextafter(lo, 1.0), lo + 4e-17):
+        xlim, ylim = padded(lo, float(hi)), padded(0.1495158057923605, 0.1495158057923606)
+        assert xlim[1] - xlim[0] >= 0.05 and ylim[1] - ylim[0] >= 0.05
+        ax = Canvas(700, 1).axes((10.0, 10.0, 200.0, 100.0), xlim, ylim, equal=equal)
+        px, py = float(ax.x(lo)), float(ax.y(0.1495158057923605))
+        assert 10.0 < px < 210.0 and 10.0 < py < 110.0

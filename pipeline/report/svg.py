@@ -117,13 +117,18 @@ def tick_labels(ticks: np.ndarray) -> list[str]:
     return out
 
 
+# limits closer than this (relative) are one point: a span of a few ulps would divide by zero once scaled
+_POINT_SPAN = 1e-9
+
+
 def padded(lo: float, hi: float, margin: float = 0.05) -> tuple[float, float]:
     """Data limits widened by ``margin`` of their span on each side (a point-sized span if they are equal)."""
     if not (math.isfinite(lo) and math.isfinite(hi)):
         return 0.0, 1.0
-    if hi <= lo:
-        half = max(abs(lo) * 0.05, 0.05)
-        return lo - half, hi + half
+    if hi - lo <= _POINT_SPAN * max(abs(lo), abs(hi), 1.0):  # equal, or a few ulps apart: a point
+        mid = (lo + hi) / 2
+        half = max(abs(mid) * 0.05, 0.05)
+        return mid - half, mid + half
     pad = (hi - lo) * margin
     return lo - pad, hi + pad
 
@@ -442,7 +447,7 @@ def _limits(lim: tuple[float, float]) -> tuple[float, float]:
     lo, hi = float(lim[0]), float(lim[1])
     if not (math.isfinite(lo) and math.isfinite(hi)):
         return 0.0, 1.0
-    if hi <= lo:
+    if hi - lo <= _POINT_SPAN * max(abs(lo), abs(hi), 1.0):
         return padded(lo, hi)
     return lo, hi
 
