@@ -125,6 +125,7 @@ stages:
       - schemas
       - robots
       - pipeline/calibration/__init__.py
+      - pipeline/calibration/adopt.py
       - pipeline/calibration/fit.py
       - pipeline/commands/calibrate.py
       - pipeline/errors.py
@@ -237,6 +238,7 @@ stages:
     cmd: armpipe train --splits data/splits --params params.yaml --out models
     deps:
       - data/splits
+      - data/calibration
       - schemas
       - robots
       - pipeline/calibration/__init__.py
@@ -265,6 +267,7 @@ stages:
     params:
       - train
       - robot
+      - gate.model
     outs:
       - models
   evaluate:
@@ -272,6 +275,7 @@ stages:
     deps:
       - models
       - data/splits
+      - data/calibration
       - data/samples.parquet
       - schemas
       - robots
@@ -302,6 +306,7 @@ stages:
     params:
       - robot
       - train
+      - gate.model
     outs:
       - data/eval/figures
       - data/eval/plots:  # plot data; how to draw it is the top-level plots: below
@@ -321,6 +326,8 @@ stages:
       - data/eval/metrics.json
       - schemas
       - robots
+      - pipeline/calibration/__init__.py
+      - pipeline/calibration/adopt.py
       - pipeline/commands/report.py
       - pipeline/errors.py
       - pipeline/geometry/__init__.py

@@ -13,13 +13,13 @@ camera:
   world_to_camera_link: {xyz: [0.0, 0.018, 0.435], rpy: [0.0, 0.0, 0.0]}   # only when the recording has no /tf_static
   world_frame: world
   optical_frame: camera_color_optical_frame
-  source: tf_static             # tf_static (else params, with a problem line) | params | calibrated
+  source: calibrated            # calibrated (fitted from the batch, else /tf_static) | tf_static (else params, with a problem line) | params
 sync:
   max_joint_gap_s: 0.1          # a frame farther than this from joint samples on either side gets no_joint_state
   depth_tolerance_s: 0.005      # depth partner: same header stamp, else nearest within this
   pairing_window_s: 1.0         # how long (log time) a frame waits for its partner; bounds memory
   method: local_quadratic       # joints at the image stamp: local_quadratic (5 samples a side, linear at gaps and kinks) | linear
-  camera_time_offset_s: 0.0     # header stamp = sense time + offset (joints at stamp - offset) | calibrated
+  camera_time_offset_s: calibrated   # header stamp = sense time + offset (joints at stamp - offset): seconds | calibrated (per recording, else 0)
 detect:
   core_min_value: 200           # V (0-255) a saturated LED core must reach
   core_max_saturation: 110      # the core is near-white: low HSV saturation
@@ -38,9 +38,9 @@ depth:
   min_m: 0.1
   max_m: 3.0
 gate:
-  allow_rmse: 0.025             # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3)
+  allow_rmse: auto              # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3) | auto (calibrated arm: from held-out residuals; nominal arm: 0.025)
   x_range: 1.0                  # metres; camera-derived world x above this is out of range
-  model: nominal                # FK of the nominal robot file | calibrated (calibration/robot.yaml)
+  model: calibrated             # calibrated (calibration/robot.yaml, else the nominal file) | nominal (FK of the nominal robot file)
 split:
   fractions: {train: 0.8, val: 0.1, test: 0.1}
   seed: 42

@@ -1,7 +1,18 @@
-"""End-to-end calibration on rendered simulated recordings.
+"""End-to-end calibration on rendered simulated recordings, and on the bundled sample.
 
     python bench/e2e_calibrate.py [OUT_DIR] [--seeds N] [--duration S] [--small] [--motion clean|default]
-                                  [--fmt FMT] [--statuses] [--factors]
+                                  [--fmt FMT] [--statuses] [--factors] [--wrong]
+    python bench/e2e_calibrate.py [OUT_DIR] --sample
+
+``--sample``: ``armpipe run recordings/ --params params.yaml --skip-train`` (the project's params: calibrated
+references and the automatic gate by default) against the sample's truth: accepted frames against every frame
+with an LED, valid depth and joints, the accepted RMSE, the labels (FK) against the camera-measured LED, the
+gate ``auto`` chose, what the calibration used, and the calibrate stage's seconds.
+
+``--wrong``: with a params file naming only the CONTRACT's keys (no gate.allow_rmse: the defaults decide), wrong
+detections 5-20 mm off are injected into 5 % of each session's usable frames after the first pass; prints the
+precision and recall of ``accepted`` against the truth (frames whose detection, depth and joints are right) and
+how many wrong detections were accepted, with the automatic gate's value.
 
 ``--seeds N`` sessions (seeds 40, 41, ...; default 2) of ``--duration`` s (default 30; ``--small``: 320x240
 instead of 640x480; ``--fmt``: mcap or another format of pipeline.simulate), a 30 ms camera clock offset and a
@@ -57,6 +68,8 @@ def _arguments() -> Any:
     parser.add_argument("--fmt", default="mcap", help="recording format (pipeline.simulate: mcap, bag, rosbag2, ...)")
     parser.add_argument("--factors", action="store_true", help="offsets from the true LED; detection/depth lag")
     parser.add_argument("--statuses", action="store_true", help="statuses and joints against the truth")
+    parser.add_argument("--sample", action="store_true", help="the bundled sample with the project's params.yaml")
+    parser.add_argument("--wrong", action="store_true", help="CONTRACT-only params, injected wrong detections")
     return parser.parse_args()
 
 
@@ -94,6 +107,9 @@ def main() -> None:
     args = _arguments()
     out = args.out or Path(tempfile.mkdtemp(prefix="e2e_calibrate_"))
     out.mkdir(parents=True, exist_ok=True)
+    if args.sample:
+        sample_figures(out)
+        return
     n_seeds, duration_s, motion, small = args.seeds, args.duration, args.motion, args.small
     start = time.perf_counter()
     configs, recordings = [], []
@@ -145,6 +161,8 @@ def main() -> None:
     if args.statuses:
         for offset in (0.0, "calibrated"):
             status_figures(out, recordings, offset)
+    if args.wrong:
+        wrong_detection_figures(out, recordings)
 
 
 # ------------------------------------------------------------------------------------------- causes
@@ -245,6 +263,8 @@ def status_figures(out: Path, recordings: list[Path], offset: float | str) -> No
     params["robot"] = str(ROOT / params["robot"])
     params["calibrate"]["enabled"] = True
     params["sync"]["camera_time_offset_s"] = offset
+    params["camera"]["source"] = "tf_static"  # this figure is the offset's alone: camera and gate as before
+    params["gate"].update(model="nominal", allow_rmse=0.025)
     tag = recordings[0].stem.split("_", 1)[1]
     params_path = out / f"params_{offset}.yaml"
     params_path.write_text(yaml.safe_dump(params))
@@ -274,6 +294,103 @@ def status_figures(out: Path, recordings: list[Path], offset: float | str) -> No
             f"  {path.stem}: recall "
             + ", ".join(f"{k} {v:.3f}" for k, v in recall.items())
             + f"; accepted precision {precision:.3f}; joints p99 {p99:.5f} rad"
+        )
+
+
+# ------------------------------------------------------------------------------------------- defaults
+
+
+def sample_figures(out: Path) -> None:
+    """The bundled sample through `armpipe run` with the project's params.yaml, against its truth."""
+    import subprocess
+
+    from pipeline.io.tables import read_parquet
+    from pipeline.params import first_pass_params, load_params
+    from pipeline.run.chain import calibrate_and_apply, process_batch
+
+    recordings = ROOT / "recordings"
+    run = out / "sample_run"
+    command = [sys.executable, "-m", "pipeline.cli", "run", str(recordings), "--params", str(ROOT / "params.yaml")]
+    start = time.perf_counter()
+    subprocess.run([*command, "--out", str(run), "--skip-train", "--no-progress"], check=True, cwd=ROOT)
+    run_s = time.perf_counter() - start
+    samples = read_parquet(run / "samples.parquet")
+    truth = read_parquet(recordings / "lab_session_demo.truth.parquet")
+    m = samples.merge(truth[["stamp_ns", "expected_status"]], on="stamp_ns")
+    usable = m["expected_status"].isin(("accepted", "rmse_above_gate"))
+    accepted = m["status"] == "accepted"
+    rmse = m.loc[accepted, "rmse"].to_numpy(float) * 1000.0
+    fk = m.loc[accepted, ["end_effector_x", "end_effector_y", "end_effector_z"]].to_numpy(float)
+    cam = m.loc[accepted, ["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy(float)
+    labels = np.linalg.norm(fk - cam, axis=1) * 1000.0
+    summary = json.loads((run / "qa" / "summary.json").read_text())
+    cal = summary.get("calibration", {})
+    print(f"armpipe run recordings/ --params params.yaml --skip-train: {run_s:.1f} s")
+    print(
+        f"  accepted {int(accepted.sum())} of {len(m)}; frames with an LED, valid depth and joints (truth) "
+        f"{int(usable.sum())}; accepted == those: {bool((accepted == usable).all())}"
+    )
+    print(f"  accepted RMSE median {np.median(rmse):.3f} mm, max {rmse.max():.3f} mm")
+    print(f"  labels (FK) - camera LED: median {np.median(labels):.3f} mm, p95 {np.percentile(labels, 95):.3f} mm")
+    print(f"  {cal.get('line', 'no calibration in the summary')}")
+    gate = cal.get("gate", {})
+    print(f"  gate: {gate.get('rule')} = {gate.get('allow_rmse_m', float('nan')) * 1000:.3f} mm")
+    # the calibrate stage alone (fit + re-gating), in this process, after the first pass
+    params = load_params(ROOT / "params.yaml")
+    robot = params.load_robot()
+    results = process_batch([recordings / "lab_session_demo.mcap"], first_pass_params(params), robot)
+    start = time.perf_counter()
+    calibrate_and_apply(results, params, robot, out / "sample_stage")
+    print(f"  calibrate stage (fit, write, re-gate): {time.perf_counter() - start:.2f} s")
+
+
+def wrong_detection_figures(out: Path, recordings: list[Path]) -> None:
+    """CONTRACT-only params; wrong detections 5-20 mm off injected after the first pass (5 % of usable frames)."""
+    from pipeline.calibration.fit import load_calibration
+    from pipeline.geometry.transforms import apply_transform
+    from pipeline.io.tables import read_parquet
+    from pipeline.params import first_pass_params, params_from_dict
+    from pipeline.run.chain import calibrate_and_apply, process_batch
+    from pipeline.stages.locate import CAMERA_COLUMNS
+
+    contract = {
+        "robot": "robots/hex7bot_left.yaml",
+        "camera": {"world_to_camera_link": {"xyz": [0.0, 0.018, 0.435], "rpy": [0.0, 0.0, 0.0]}},
+        "sync": {"max_joint_gap_s": 0.1},
+        "gate": {"x_range": 1.0},
+        "split": {"fractions": {"train": 0.8, "val": 0.1, "test": 0.1}, "seed": 42},
+    }
+    params = params_from_dict(contract, ROOT)
+    robot = params.load_robot()
+    results = process_batch(recordings, first_pass_params(params), robot)
+    rng = np.random.default_rng(7)
+    injected, rights = [], []
+    for k, (path, result) in enumerate(zip(recordings, results, strict=True)):
+        truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
+        right = truth["expected_status"].isin(("accepted", "rmse_above_gate")).to_numpy().copy()
+        usable = np.flatnonzero(right)
+        wrong = np.sort(rng.choice(usable, size=len(usable) // 20, replace=False))
+        direction = rng.normal(size=(len(wrong), 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        optical = np.array(result.led_optical_m, dtype=np.float64)
+        optical[wrong] += direction * rng.uniform(0.005, 0.020, size=(len(wrong), 1))
+        samples = result.samples.copy()
+        o2w = np.asarray(result.summary["camera"]["optical2world"], dtype=np.float64)
+        samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
+        results[k] = dataclasses.replace(result, samples=samples, led_optical_m=optical)
+        right[wrong] = False
+        injected.append(wrong)
+        rights.append(right)
+    gated = calibrate_and_apply(results, params, robot, out / "wrong_run")
+    adopted = load_calibration(out / "wrong_run").adopted
+    print(f"CONTRACT-only params, wrong detections injected: {adopted.get('status')}; gate {adopted['gate']['rule']}")
+    print(f"  auto gate {adopted['gate']['allow_rmse_m'] * 1000:.3f} mm; fallbacks: {adopted.get('fallbacks')}")
+    for path, result, wrong, right in zip(recordings, gated, injected, rights, strict=True):
+        accepted = result.samples["status"].to_numpy() == "accepted"
+        print(
+            f"  {path.stem}: precision {right[accepted].mean():.4f}, recall {accepted[right].mean():.4f} "
+            f"({int(accepted.sum())} accepted, {int(right.sum())} right); wrong detections accepted "
+            f"{int(accepted[wrong].sum())} of {len(wrong)}"
         )
 
 

@@ -277,10 +277,14 @@ def calibrate(
             raise typer.BadParameter("--ingest needs --sync and --locate too")
         dvc_calibrate(ingest_dir, sync_dir, locate_dir, p, out)
         return
+    from pipeline.calibration.adopt import summary_from_dir
     from pipeline.run.chain import calibrate_recordings
 
     folder = calibrate_recordings(_recordings(recordings or [p.recordings_path]), p, out)
     typer.echo(f"wrote {folder / 'robot.yaml'} and {folder / 'calibration.json'}")
+    block = summary_from_dir(folder, p)
+    if block is not None:  # what a run would use of it, and what stays nominal and why
+        typer.echo(safe_text(block["line"]))
 
 
 @app.command()

@@ -290,7 +290,7 @@ class CameraParams(Section, prefix="camera"):
     world_to_camera_link: Pose = Pose(xyz=(0.0, 0.018, 0.435), rpy=(0.0, 0.0, 0.0))
     world_frame: str = spec("world", nonempty=True)
     optical_frame: str = spec("camera_color_optical_frame", nonempty=True)
-    source: str = spec("tf_static", choices=("tf_static", "params", "calibrated"))
+    source: str = spec("calibrated", choices=("tf_static", "params", "calibrated"))
 
 
 @dataclass(frozen=True)
@@ -300,7 +300,7 @@ class SyncParams(Section, prefix="sync"):
     pairing_window_s: float = spec(1.0, above=0.0, hi=3600.0)  # to int64 ns: 1e308 would overflow
     method: str = spec("local_quadratic", choices=("linear", "local_quadratic"))
     # header stamp = sense time + offset: joints are taken at stamp - offset ("calibrated": from calibration)
-    camera_time_offset_s: float | str = spec(0.0, lo=-1.0, hi=1.0, choices=("calibrated",))
+    camera_time_offset_s: float | str = spec("calibrated", lo=-1.0, hi=1.0, choices=("calibrated",))
 
 
 @dataclass(frozen=True)
@@ -347,9 +347,10 @@ class DepthParams(Section, prefix="depth"):
 
 @dataclass(frozen=True)
 class GateParams(Section, prefix="gate"):
-    allow_rmse: float = spec(0.025, above=0.0)  # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3)
+    # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3) ("auto": from the calibration's held-out residuals)
+    allow_rmse: float | str = spec("auto", above=0.0, choices=("auto",))
     x_range: float = 1.0  # metres; camera-derived world x above this is out of range
-    model: str = spec("nominal", choices=("nominal", "calibrated"))
+    model: str = spec("calibrated", choices=("nominal", "calibrated"))
 
 
 @dataclass(frozen=True)
@@ -564,6 +565,18 @@ def load_params(path: str | Path | None) -> Params:
 # --- what the calibration switches ask for (here, so the stages before calibrate do not import it) -----------
 
 
+# gate.allow_rmse "auto" against the nominal model (and before a calibration exists): the CONTRACT's gate
+NOMINAL_ALLOW_RMSE_M = 0.025
+
+
+def allow_rmse_m(gate: GateParams, auto_m: float | None = None) -> float:
+    """The gate's RMSE threshold in metres: the number params give, else (``auto``) ``auto_m`` (what the
+    calibration derived from its held-out residuals) or, without one, :data:`NOMINAL_ALLOW_RMSE_M`."""
+    if isinstance(gate.allow_rmse, int | float) and not isinstance(gate.allow_rmse, bool):
+        return float(gate.allow_rmse)
+    return NOMINAL_ALLOW_RMSE_M if auto_m is None else float(auto_m)
+
+
 def wants_calibration(params: Params) -> bool:
     """Whether a run must calibrate: asked for, or a stage is told to use the calibration."""
     return (
@@ -583,4 +596,6 @@ def first_pass_params(params: Params) -> Params:
         sync = dataclasses.replace(sync, camera_time_offset_s=0.0)
     if gate.model == "calibrated":
         gate = dataclasses.replace(gate, model="nominal")
+    if gate.allow_rmse == "auto":
+        gate = dataclasses.replace(gate, allow_rmse=NOMINAL_ALLOW_RMSE_M)
     return params.replace(camera=camera, sync=sync, gate=gate)

@@ -17,6 +17,7 @@ records:
       - {name: split_balance, type: "Mapping[str, Any]", doc: "pipeline.split.trajectories.split_balance ({} without samples)"}
       - {name: metrics, type: "Mapping[str, Any]", doc: "evaluation figures (null: no model trained)"}
       - {name: problems, type: "tuple[str, ...]", doc: "every recording's problems as 'recording: problem', then the batch's"}
+      - {name: calibration, type: "Mapping[str, Any]", when: calibrated, doc: "what the run used of its calibration, what stayed nominal and why (docs/calibration.md)"}
   Totals:
     fields:
       - {name: recordings, type: "int", doc: "recordings in the batch, failed ones included"}
@@ -112,3 +113,5 @@ records:
       - {name: camera_source, type: "str", doc: "the camera pose the gate used"}
       - {name: camera_time_offset_s, type: "float", doc: "the time offset the joints were taken with"}
       - {name: gate_model, type: "str", doc: "nominal | calibrated"}
+      - {name: arm, type: "str", doc: "the arm the gate and labels used: calibrated | nominal (pinned, or a fallback)"}
+      - {name: gate_allow_rmse_m, type: "float", doc: "the RMSE threshold the gate used (gate.allow_rmse auto resolved)"}

@@ -73,14 +73,14 @@ stages = {
     ),
     "train": dict(
         cmd="armpipe train --splits data/splits --params params.yaml --out models",
-        deps=["data/splits"],
-        params=["train", "robot"],
+        deps=["data/splits", "data/calibration"],  # fk labels with gate.model calibrated: the run's arm
+        params=["train", "robot", "gate.model"],
         outs=["models"],
     ),
     "evaluate": dict(
         cmd="armpipe evaluate --models models --splits data/splits --params params.yaml --out data/eval",
-        deps=["models", "data/splits", "data/samples.parquet"],
-        params=["robot", "train"],
+        deps=["models", "data/splits", "data/calibration", "data/samples.parquet"],
+        params=["robot", "train", "gate.model"],
         outs=["data/eval/figures", ("data/eval/plots", "plot data; how to draw it is the top-level plots: below")],
         metrics=[
             ("data/eval/headline.json", "the short line: accepted share, median RMSE, FK/IK medians"),

@@ -186,29 +186,39 @@ def test_inspect_prints_recording_strings_inert(tmp_path):
 
 
 # What `armpipe run` of one recording must not import: the training stack (torch, onnx), the cluster client,
-# the calibration solver, exporters, the readers of other formats and rosbags' built-in type stores (the
-# recording embeds its message definitions). Each of these cost 0.1-1.5 s of every run's start-up.
+# exporters, the readers of other formats and rosbags' built-in type stores (the recording embeds its message
+# definitions). Each of these cost 0.1-1.5 s of every run's start-up. The calibration solver (scipy.optimize,
+# scipy.spatial, pipeline.calibration.fit: 0.76-0.94 s cumulative on the shared machine) is on the default
+# path since the calibrated references are the default (issue 23); a run with them pinned nominal must not.
 NOT_ON_THE_RUN_PATH = (
-    "torch", "onnx", "onnxruntime", "dask", "distributed", "scipy.optimize", "scipy.spatial", "lerobot",
-    "foxglove", "pipeline.calibration.fit", "pipeline.learning.train", "pipeline.exporters", "rosbags.rosbag1",
+    "torch", "onnx", "onnxruntime", "dask", "distributed", "lerobot",
+    "foxglove", "pipeline.learning.train", "pipeline.exporters", "rosbags.rosbag1",
     "rosbags.rosbag2", "apsw", "rosbags.typesys.stores.ros2_humble", "rosbags.typesys.stores.ros1_noetic",
 )  # fmt: skip
+SOLVER = ("scipy.optimize", "scipy.spatial", "pipeline.calibration.fit")
+PINNED_NOMINAL = "camera: {source: tf_static}\nsync: {camera_time_offset_s: 0.0}\ngate: {model: nominal}\n"
 
 
-def test_run_imports_only_what_it_uses(short_recording, tmp_path):
+@pytest.mark.parametrize("pinned", [False, True], ids=["default", "pinned-nominal"])
+def test_run_imports_only_what_it_uses(short_recording, tmp_path, pinned):
     import os
 
     env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}
     out = tmp_path / "out"
+    params = REPO / "params.yaml"
+    if pinned:
+        params = tmp_path / "pinned.yaml"
+        params.write_text(f"robot: {REPO / 'robots' / 'hex7bot_left.yaml'}\n" + PINNED_NOMINAL)
     res = subprocess.run(
         [str(Path(sys.executable).parent / "armpipe"), "-q", "run", str(short_recording), "--params",
-         str(REPO / "params.yaml"), "--out", str(out), "--skip-train"],
+         str(params), "--out", str(out), "--skip-train"],
         cwd=tmp_path, capture_output=True, text=True, timeout=120, env=env,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     imported = {m.group(1) for m in re.finditer(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)}
     assert {"pandas", "pipeline.stages.ingest", "pipeline.readers._mcap"} <= imported  # the parse sees imports
-    unwanted = sorted(m for m in imported if any(m == p or m.startswith(p + ".") for p in NOT_ON_THE_RUN_PATH))
+    banned = NOT_ON_THE_RUN_PATH + (SOLVER if pinned else ())
+    unwanted = sorted(m for m in imported if any(m == p or m.startswith(p + ".") for p in banned))
     assert unwanted == [], unwanted
     assert (out / "qa" / "report.html").is_file()
 

@@ -40,7 +40,7 @@ def test_params_yaml_says_exactly_the_defaults():
 
 def test_sections_are_typed_and_frozen():
     p = load_params(ROOT / "params.yaml")
-    assert p.sync.max_joint_gap_s == 0.1 and p.gate.allow_rmse == 0.025
+    assert p.sync.max_joint_gap_s == 0.1 and p.gate.allow_rmse == "auto"
     assert p.split.fractions.as_dict() == {"train": 0.8, "val": 0.1, "test": 0.1}
     assert p.camera.world_to_camera_link.xyz == (0.0, 0.018, 0.435)
     assert p.train.hidden == (64, 64)
@@ -52,7 +52,7 @@ BAD_VALUES = [
     ({"sync": {"max_joint_gap_s": math.nan}}, "sync.max_joint_gap_s must be finite"),
     ({"sync": {"pairing_window_s": -1.0}}, "sync.pairing_window_s must be > 0"),
     ({"sync": {"camera_time_offset_s": "soon"}}, "sync.camera_time_offset_s must be"),
-    ({"gate": {"allow_rmse": "x"}}, "gate.allow_rmse must be a number"),
+    ({"gate": {"allow_rmse": "x"}}, "gate.allow_rmse must be one of auto"),
     ({"gate": {"x_range": math.inf}}, "gate.x_range must be finite"),
     ({"gate": {"model": "fancy"}}, "gate.model must be one of nominal, calibrated"),
     ({"camera": {"world_to_camera_link": {"xyz": ["a", 0, 0]}}}, "camera.world_to_camera_link.xyz[0] must be a number"),

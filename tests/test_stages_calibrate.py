@@ -25,6 +25,9 @@ from pipeline.run.chain import run_batch
 ROOT = Path(__file__).resolve().parents[1]
 TRUE_OFFSET_S = 0.030
 SWITCHES = {"sync": {"camera_time_offset_s": "calibrated"}, "calibrate": {"enabled": True}}
+# the earlier defaults, pinned (the calibrated references are the default now: tests/test_calibrate_default.py)
+NOMINAL = {"camera": {"source": "tf_static"}, "gate": {"model": "nominal", "allow_rmse": 0.025}}
+PINNED_NOMINAL = {**NOMINAL, "sync": {"camera_time_offset_s": 0.0}}
 
 
 def _config(**physics):
@@ -62,7 +65,7 @@ def clean_arm(tmp_path_factory):
 def clean_arm_run(clean_arm, tmp_path_factory):
     """``armpipe run`` with the offset calibrated (gate.model nominal, camera from /tf_static)."""
     out = tmp_path_factory.mktemp("clean_arm_run") / "out"
-    outcome = run_batch([clean_arm], params_from_dict(SWITCHES, ROOT), out, skip_train=True)
+    outcome = run_batch([clean_arm], params_from_dict({**SWITCHES, **NOMINAL}, ROOT), out, skip_train=True)
     return outcome, json.loads((out / "calibration" / "calibration.json").read_text())
 
 
@@ -130,10 +133,10 @@ def test_joints_and_statuses_match_the_truth_with_the_calibrated_offset(clean_ar
     assert float((m["expected_status"][accepted] == "accepted").mean()) >= 0.99  # measured 1.000
 
 
-def test_run_with_calibration_switches_fits_and_applies_a_calibration(miscalibrated, repo_params, tmp_path):
+def test_run_with_calibration_switches_fits_and_applies_a_calibration(miscalibrated, tmp_path):
     from pipeline.simulate.motion import MotionConfig
 
-    params = repo_params
+    params = params_from_dict(PINNED_NOMINAL, ROOT)
     p = params_from_dict({"camera": {"source": "calibrated"}, **SWITCHES}, ROOT)
     outcome = run_batch([miscalibrated], p, tmp_path / "out", skip_train=True)
     cal = json.loads((tmp_path / "out" / "calibration" / "calibration.json").read_text())
@@ -183,10 +186,8 @@ def test_the_dvc_stages_calibrate_and_gate_as_armpipe_run_does(miscalibrated, tm
     dvc_split(data / "gated.parquet", p, data)
     dvc_report(data, p, Path("qa"), None)
 
-    fitted, ran = (json.loads((d / "calibration/calibration.json").read_text()) for d in (data, Path("run")))
-    fitted["fit"].pop("seconds"), ran["fit"].pop("seconds")  # how long the fit took
-    assert fitted == ran
-    for name in ("calibration/robot.yaml", "samples.parquet", "splits/train.parquet"):
+    # the fit's time is logged, not written: calibration.json is byte-identical too
+    for name in ("calibration/calibration.json", "calibration/robot.yaml", "samples.parquet", "splits/train.parquet"):
         assert (data / name).read_bytes() == (Path("run") / name).read_bytes(), name
     for name in ("summary.json", "report.html"):
         assert (Path("qa") / name).read_bytes() == (Path("run/qa") / name).read_bytes(), name

@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.io.tables import load_schema
+from pipeline.params import allow_rmse_m
 from pipeline.stages.gate import gate_stage
 from pipeline.stages.ingest import ingest_stage
 from pipeline.stages.locate import locate_stage
@@ -30,7 +31,7 @@ def test_gate_statuses_follow_the_contract_and_the_truth(small_session, repo_par
             ~located.table["depth_ok"].to_numpy(bool),
             ~synced.table["joints_ok"].to_numpy(bool),
             cam[:, 0] > p.gate.x_range,
-            ~(rmse <= p.gate.allow_rmse),
+            ~(rmse <= allow_rmse_m(p.gate)),  # auto: 25 mm before a calibration exists
         ],
         ["led_not_found", "depth_invalid", "no_joint_state", "x_out_of_range", "rmse_above_gate"],
         "accepted",

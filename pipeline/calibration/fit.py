@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -68,6 +69,8 @@ from pipeline.split.trajectories import stable_unit
 CALIBRATION_DIR = "calibration"
 ROBOT_FILE = "robot.yaml"
 JSON_FILE = "calibration.json"
+log = logging.getLogger(__name__)
+
 FORMAT_VERSION = 1
 DH_FIELDS = ("offset", "a", "alpha", "d")  # order of the per-joint kinematic parameters
 _DH_COLUMN = {"a": 0, "alpha": 1, "d": 2, "offset": 3}  # column in Robot.dh_table()
@@ -226,6 +229,7 @@ class Calibration:
     fit: Mapping[str, Any] = field(default_factory=dict, repr=False)
     data_hash: str = ""
     nominal_robot: str = ""
+    adopted: Mapping[str, Any] = field(default_factory=dict, repr=False)  # what a run uses (calibration/adopt.py)
 
     @property
     def optical2world(self) -> FloatArray:
@@ -535,6 +539,7 @@ def _residual_stats(res: FloatArray, axes: tuple[str, ...] = ("x", "y", "z")) ->
         },
         "gate_rmse_mm": {"median": float(np.median(rmse)), "p95": float(np.percentile(rmse, 95))},
         "overall_rmse_mm": float(np.sqrt((mm**2).mean())),
+        "robust_sigma_mm": float(1.4826 * np.median(np.abs(mm))),  # about zero, x y z pooled (the auto gate's)
     }
 
 
@@ -831,10 +836,11 @@ def _calibrate(
         "holdout_fraction": params.holdout_fraction,
         "seed": params.seed,
         "stages": stages,
-        "seconds": round(time.perf_counter() - start, 3),
         "free_parameters": [layout.names[c] for c in free],
         "residual_sigma_m": math.sqrt(sigma2) if sigma2 > 0 else 0.0,
     }
+    # the time is logged, not written: the same inputs give the same calibration.json byte for byte
+    log.info("calibration fit: %d frames, %.3f s", n_fit, time.perf_counter() - start)
     return Calibration(
         robot=calibrated,
         camera_link2world=link2world,
@@ -848,6 +854,41 @@ def _calibrate(
         fit=fit_info,
         data_hash=_data_hash(obs, params),
         nominal_robot=robot.name if robot.source is None else str(robot.source),
+    )
+
+
+def nominal_calibration(
+    robot: Robot,
+    optical2world: FloatArray,
+    recordings: Sequence[str],
+    initial_time_offset_s: float,
+    diagnostics: Calibration | None = None,
+    adopted: Mapping[str, Any] | None = None,
+) -> Calibration:
+    """The nominal references as a calibration (what a run falls back to): the nominal arm, the recordings'
+    camera pose, the initial offsets; ``diagnostics``: a fit that was not used, whose residuals, observability
+    and curves are kept for the report (its parameters are listed at nominal)."""
+    link2world = np.asarray(optical2world, dtype=np.float64) @ invert_transform(optical2link_transform())
+    unused = "nominal (calibration not used)"
+    parameters = tuple(
+        dataclasses.replace(p, value=p.nominal, std=0.0, treatment=unused)
+        for p in (diagnostics.parameters if diagnostics is not None else ())
+    )
+    d = diagnostics
+    return Calibration(
+        robot=robot,
+        camera_link2world=link2world,
+        camera_link2world_initial=link2world,
+        camera_time_offset_s={n: float(initial_time_offset_s) for n in recordings},
+        parameters=parameters,
+        observability=d.observability if d is not None else {},
+        holdout=d.holdout if d is not None else {},
+        fitted=d.fitted if d is not None else {},
+        offset_curves=d.offset_curves if d is not None else {},
+        fit=d.fit if d is not None else {},
+        data_hash=d.data_hash if d is not None else "",
+        nominal_robot=robot.name if robot.source is None else str(robot.source),
+        adopted=dict(adopted or {}),
     )
 
 
@@ -961,6 +1002,7 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
             "time_offset_curves": dict(cal.offset_curves),
             "fit": dict(cal.fit),
             "data_hash": cal.data_hash,
+            "adopted": dict(cal.adopted),
         }
     )
 
@@ -1035,6 +1077,7 @@ def load_calibration(directory: str | Path) -> Calibration:
         fit=data.get("fit", {}),
         data_hash=str(data.get("data_hash", "")),
         nominal_robot=str(data.get("nominal_robot", "")),
+        adopted=data.get("adopted", {}),
     )
 
 
@@ -1054,6 +1097,7 @@ __all__ = [
     "calibrate",
     "calibration_to_dict",
     "load_calibration",
+    "nominal_calibration",
     "observations_from_samples",
     "robot_from_calibration",
     "robot_from_dict",

@@ -25,4 +25,8 @@ def dvc_calibrate(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Pa
         input_from_stages(read_ingest(ingest_dir / rec), read_sync(sync_dir, rec), read_locate(locate_dir, rec), gate)
         for rec in read_index(ingest_dir)["recordings"]
     ]
+    if not inputs:  # the run reports the failed recordings; nothing to calibrate from
+        note = {"calibrated": False, "reason": "no usable recording to calibrate from"}
+        write_json_atomic(out / CALIBRATION_DIR / "calibration.json", note)
+        return
     write_calibration(fit_calibration(inputs, params, params.load_robot()), out)

@@ -31,7 +31,9 @@ def dvc_gate(
     first = first_pass_params(params)  # sync and locate ran with these; a calibration is applied after
     robot = params.load_robot()
     calibration = None
-    if calibration_dir is not None and wants_calibration(params):
+    note = calibration_dir / "calibration.json" if calibration_dir is not None else None
+    no_fit = note is not None and note.is_file() and '"calibrated": false' in note.read_text(encoding="utf-8")
+    if calibration_dir is not None and wants_calibration(params) and not no_fit:  # no_fit: no usable recording
         from pipeline.calibration.fit import load_calibration
 
         calibration = load_calibration(calibration_dir)

@@ -27,6 +27,10 @@ def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None)
     samples = read_parquet(data / "samples.parquet", "samples")
     entries = read_recording_summaries(data / GATE_SUMMARY)
     summary = batch_summary(entries, samples, params, split_balance(samples) if len(samples) else {}, __version__)
+    if cal_dir is not None:
+        from pipeline.calibration.adopt import add_summary
+
+        summary = add_summary(summary, cal_dir, params)
     wanted = set(select_contact_sheet_frames(samples)) if len(samples) else set()
     evidence = {}
     for rec in sorted({r for r, _ in wanted} & set(read_index(data / "ingest")["recordings"])):

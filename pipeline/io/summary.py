@@ -212,6 +212,8 @@ class CalibrationApplied(_Record):
     camera_source: str | None = None
     camera_time_offset_s: float | None = None
     gate_model: str | None = None
+    arm: str | None = None
+    gate_allow_rmse_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -267,6 +269,8 @@ class BatchSummary(_Record):
     split_balance: Mapping[str, Any] | None = None
     metrics: Mapping[str, Any] | None = None
     problems: tuple[str, ...] | None = field(default=None, metadata={"kind": "tuple"})
+    calibration: Mapping[str, Any] | None = None  # pipeline.calibration.adopt.summary_block
+    _OPTIONAL = ("calibration",)
 
     def to_dict(self) -> dict[str, Any]:
         return {VERSION_KEY: SUMMARY_VERSION, **super().to_dict()}

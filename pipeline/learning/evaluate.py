@@ -320,11 +320,17 @@ def headline_metrics(metrics: dict[str, Any], splits_dir: Path | None = None) ->
 
 
 def _scoring_robot(models_dir: Path, splits_dir: Path, params: Params, label_source: str) -> Robot:
-    """The robot FK(IK) is scored with: the nominal one, or for calibrated labels the robot the labels came
-    from (the card's ``data.label_robot``, else what train resolves)."""
+    """The robot FK(IK) is scored with: the robot the labels came from (the card's ``data.label_robot``, else
+    what train resolves): calibrated labels, and fk labels with ``gate.model: calibrated``; else nominal."""
     nominal = params.load_robot()
-    if label_source != "calibrated":
+    if label_source == "camera" or (label_source == "fk" and params.gate.model != "calibrated"):
         return nominal
+    from dataclasses import replace
+
+    from pipeline.learning.train import label_robot
+
+    if label_source == "fk":  # the run's calibration/ beside the splits (its card names it relatively)
+        return label_robot(replace(params.train, label_source="fk"), params, splits_dir, nominal)
     card = models_dir / "fk.card.json"
     if card.exists():
         path = json.loads(card.read_text(encoding="utf-8")).get("data", {}).get("label_robot")
@@ -332,10 +338,6 @@ def _scoring_robot(models_dir: Path, splits_dir: Path, params: Params, label_sou
             from pipeline.geometry.robot import load_robot
 
             return load_robot(path)
-    from dataclasses import replace
-
-    from pipeline.learning.train import label_robot
-
     config = replace(params.train, label_source="calibrated")
     return label_robot(config, params, splits_dir, nominal)
 

@@ -518,7 +518,18 @@ def _finite_or_none(obj: Any) -> Any:
 def label_robot(config: TrainParams, params: Params, splits_dir: Path, nominal: Robot) -> Robot:
     """The robot whose FK the labels are: the nominal one, or the calibrated one for label_source calibrated
     (``train.calibrated_robot``, relative to the params file, else ``calibration/robot.yaml`` beside the
-    splits folder, where ``armpipe run`` writes it)."""
+    splits folder, where ``armpipe run`` writes it). With ``gate.model: calibrated`` (the default) the samples'
+    FK labels are the run's calibrated arm, so ``fk`` takes that calibration/robot.yaml too (the nominal arm
+    where the calibration fell back; nominal without one)."""
+    if config.label_source == "fk" and params.gate.model == "calibrated":
+        from dataclasses import replace
+
+        from pipeline.calibration.fit import robot_from_calibration
+
+        for folder in (Path(splits_dir).parent / "calibration", Path(splits_dir) / "calibration"):
+            if (folder / "robot.yaml").exists():  # named as the run writes it: the card is path-independent
+                return replace(robot_from_calibration(folder), source="calibration/robot.yaml")
+        return nominal
     if config.label_source != "calibrated":
         return nominal
     from pipeline.calibration.fit import robot_from_calibration

@@ -225,7 +225,7 @@ def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaP
                     "(qa.offset_min_ratio)"
                 ),
                 section="residuals",
-                advice="run armpipe calibrate and use camera.source: calibrated / gate.model: calibrated",
+                advice="calibrate: keep camera.source and gate.model calibrated (Calibration says what fell back)",
             )
         )
     total_accepted = stats.accepted

@@ -15,6 +15,7 @@ import pandas as pd
 
 from pipeline.io.summary import BatchSummary, RecordingSummary, as_summary
 from pipeline.io.tables import STATUSES
+from pipeline.params import NOMINAL_ALLOW_RMSE_M
 from pipeline.report.common import Figure, column, figure_from_png, num, text_column
 from pipeline.report.qa import QaParams, Reason
 
@@ -195,6 +196,10 @@ def build_context(
         .astype(int)
     )
     allow_rmse = num(typed.param("gate", "allow_rmse")) if typed is not None else None
+    if allow_rmse is None and typed is not None and typed.param("gate", "allow_rmse") == "auto":  # what it used
+        applied = [r.calibration_applied for r in (typed.recordings or {}).values() if r.calibration_applied]
+        used = [num(a.gate_allow_rmse_m) for a in applied if num(a.gate_allow_rmse_m) is not None]
+        allow_rmse = used[0] if used else NOMINAL_ALLOW_RMSE_M
     ctx = Context(
         samples=samples,
         summary=typed if typed is not None else BatchSummary(),

@@ -166,6 +166,23 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
             "(nominal) and after (calibrated) on the fitted frames and on held-out trajectories never fitted."
         )
     ]
+    if isinstance(cal.get("adopted"), Mapping):
+        from pipeline.calibration.adopt import summary_block
+
+        used = getattr(ctx.summary, "calibration", None)  # what the run used (its pinned switches included)
+        used = used if isinstance(used, Mapping) and "fit_to_train" in used else summary_block(cal)
+        offsets_used = ", ".join(f"{k}: {v}" for k, v in sorted(used["time_offsets"].items())) or NA
+        gate = used["gate"]
+        blocks.append(
+            p(
+                f"Used by this run: {used['status']} (camera {used['camera']}, arm {used['arm']}, time offsets "
+                f"{offsets_used}); gate allow_rmse {fmt(num(gate.get('allow_rmse_m')), '.2f', 1000.0)} mm "
+                f"({gate.get('rule', NA)}). Fit to train on: {'yes' if used['fit_to_train']['ok'] else 'no'}, "
+                f"{used['fit_to_train']['why']}."
+            )
+        )
+        for line in used["fallbacks"]:
+            ctx.find(f"calibration: {line}", "calibration")
     params = cal.get("parameters")
     if isinstance(params, list) and params:
         rows = []

@@ -193,8 +193,8 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
 
     calibrating = wants_calibration(params)
     with logs.timed("ingest -> sync -> locate -> gate", log):
-        first = first_pass_params(params) if calibrating else params
-        results = process_batch(paths, first, robot, cluster=cluster, tls=tls, on_done=on_recording)
+        results = process_batch(paths, first_pass_params(params), robot, cluster=cluster, tls=tls, on_done=on_recording)
+    calibrating = calibrating and any(isinstance(r, RecordingResult) for r in results)
     if calibrating:
         stage("calibrate")
         with logs.timed("calibrate", log):
@@ -202,6 +202,10 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     stage("split")
     with logs.timed("split", log):
         outcome = combine(results, params)
+        if calibrating:
+            from pipeline.calibration.adopt import add_summary
+
+            outcome.summary = add_summary(outcome.summary, out_dir / "calibration", params)
         out_dir.mkdir(parents=True, exist_ok=True)
         write_dataset(outcome.samples, out_dir)
     metrics = None

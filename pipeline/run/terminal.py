@@ -164,6 +164,9 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
             "(this run's QA is not written)"
         )
         return
+    calibration = getattr(outcome.summary, "calibration", None)
+    if isinstance(calibration, dict) and calibration.get("line"):  # what the calibration gave, what stayed nominal
+        console.print(safe_text(calibration["line"]), markup=False, highlight=False)
     for line in verdict_lines(getattr(outcome, "verdict", None) or []):
         console.print(line, markup=False, highlight=False)
     outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]

@@ -26,7 +26,7 @@ from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
 from pipeline.geometry.robot import Robot, load_robot
 from pipeline.geometry.transforms import OPTICAL2LINK_ROTATION, FloatArray, apply_transform
 from pipeline.io.tables import write_parquet
-from pipeline.params import Params, load_params
+from pipeline.params import NOMINAL_ALLOW_RMSE_M, Params, load_params
 from pipeline.simulate.camera import SimCamera, d435_camera
 from pipeline.simulate.effects import (
     BLUR_SAMPLES,
@@ -418,7 +418,9 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         config.distortion,
     )
     gate, sync = params.gate, params.sync
-    allow_rmse = config.allow_rmse if config.allow_rmse is not None else gate.allow_rmse
+    # the truth's statuses use the CONTRACT's gate against the nominal arm ("auto" is a calibrated gate)
+    gate_rmse = gate.allow_rmse if isinstance(gate.allow_rmse, int | float) else NOMINAL_ALLOW_RMSE_M
+    allow_rmse = config.allow_rmse if config.allow_rmse is not None else float(gate_rmse)
     x_range = config.x_range if config.x_range is not None else gate.x_range
     max_gap_s = config.max_joint_gap_s if config.max_joint_gap_s is not None else sync.max_joint_gap_s
 

@@ -89,17 +89,48 @@ def calibrate_stage(results: Sequence[RecordingResult], params: Params, robot: R
 
 
 def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: Robot):
-    """The fit over every recording's input, in recording order (where they were read changes nothing)."""
-    from pipeline.calibration.fit import calibrate, observations_from_samples
+    """The fit over every recording's input, in recording order (where they were read changes nothing), with
+    what a run may use of it in ``adopted`` (pipeline.calibration.adopt). A batch that cannot support the fit
+    gets the nominal references for what could not be estimated (first the arm, then everything), never an
+    error: its ``adopted["fallbacks"]`` say which and why."""
+    from dataclasses import replace
+
+    from pipeline.calibration.adopt import KINEMATIC_GROUPS, adoption, rejection
+    from pipeline.calibration.fit import calibrate, calibration_to_dict, nominal_calibration, observations_from_samples
 
     if not inputs:
         raise DataError("no usable recording to calibrate from")
     inputs = sorted(inputs, key=lambda i: i.recording)
-    samples = pd.concat([i.frames[list(_FRAME_COLUMNS)] for i in inputs], ignore_index=True)
-    joint_streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
+    names = [i.recording for i in inputs]
     optical2world = {i.recording: np.asarray(i.optical2world, dtype=np.float64) for i in inputs}
-    observations = observations_from_samples(samples, joint_streams, optical2world, params.split)
     offset = params.sync.camera_time_offset_s
-    return calibrate(
-        observations, robot, params.calibrate, initial_time_offset_s=0.0 if offset == "calibrated" else float(offset)
-    )
+    initial = 0.0 if offset == "calibrated" else float(offset)
+    full = tuple(params.calibrate.fit)
+    reduced = tuple(g for g in full if g not in KINEMATIC_GROUPS)
+    attempts = [full] + ([reduced] if reduced and reduced != full else [])
+    rejected: list[str] = []
+    last = None
+    try:
+        samples = pd.concat([i.frames[list(_FRAME_COLUMNS)] for i in inputs], ignore_index=True)
+        joint_streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
+        observations = observations_from_samples(samples, joint_streams, optical2world, params.split)
+    except DataError as err:
+        observations = None
+        rejected.append(f"calibration not estimated ({err.problem}): record the LED in view while the arm moves")
+    for k, groups in enumerate(attempts if observations is not None else []):
+        try:
+            cal = calibrate(observations, robot, replace(params.calibrate, fit=groups), initial_time_offset_s=initial)
+        except DataError as err:
+            rejected.append(f"calibration not estimated ({err.problem}): record the LED in view while the arm moves")
+            break
+        fitted = calibration_to_dict(cal)
+        why = rejection(fitted)
+        if why is None:
+            return replace(cal, adopted=adoption(fitted, groups, names, rejected))
+        what = "arm kept nominal" if k == 0 and len(attempts) > 1 else "calibration not used"
+        if k > 0:
+            what = "camera and clock offsets kept nominal too"
+        rejected.append(f"{what}: {why}")
+        last = cal
+    adopted = adoption(None, (), names, rejected)
+    return nominal_calibration(robot, optical2world[names[0]], names, initial, last, adopted)

@@ -20,7 +20,7 @@ from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import apply_transform
 from pipeline.io.summary import CalibrationApplied, Camera, regated_summary
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, load_schema
-from pipeline.params import GateParams, Params
+from pipeline.params import GateParams, Params, allow_rmse_m
 from pipeline.readers.messages import TransformTree
 from pipeline.records import IngestResult, LocateResult, RecordingResult, SyncResult
 from pipeline.sync.stamps import interpolate_joints
@@ -54,7 +54,7 @@ def gate_stage(
         cam_xyz[:, 0],
         rmse,
         x_range_m=gate.x_range,
-        allow_rmse_m=gate.allow_rmse,
+        allow_rmse_m=allow_rmse_m(gate),
     )
     frames = ing.frames
     detail = status_detail(
@@ -140,11 +140,15 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     offset = params.sync.camera_time_offset_s
     offset_s = float(calibration.camera_time_offset_s.get(rec, 0.0)) if offset == "calibrated" else float(offset)
     camera = result.summary.camera or Camera()
-    if params.camera.source == "calibrated":
+    adopted = calibration.adopted or {}  # empty: a calibration written before adoption existed (all used)
+    if params.camera.source == "calibrated" and adopted.get("camera", "calibrated") == "calibrated":
         opt2world, source = calibration.optical2world, "calibrated"
     else:
         opt2world, source = np.asarray(camera.optical2world, dtype=np.float64), camera.source
-    robot = calibration.robot if params.gate.model == "calibrated" else nominal
+    arm_used = params.gate.model == "calibrated" and adopted.get("arm", "calibrated") == "calibrated"
+    robot = calibration.robot if arm_used else nominal
+    auto_m = (adopted.get("gate") or {}).get("allow_rmse_m") if arm_used else None
+    allow_m = allow_rmse_m(params.gate, auto_m)
 
     stamps = samples["stamp_ns"].to_numpy(np.int64)
     at = stamps - np.int64(round(offset_s * 1e9))
@@ -167,7 +171,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         world[:, 0],
         rmse,
         x_range_m=params.gate.x_range,
-        allow_rmse_m=params.gate.allow_rmse,
+        allow_rmse_m=allow_m,
     )
     for k, col in enumerate(JOINT_COLUMNS):
         samples[col] = joints[:, k]
@@ -189,6 +193,12 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         joint_gap_s=samples["joint_gap_s"].to_numpy(np.float64),
         rmse=rmse,
     )
-    applied = CalibrationApplied(camera_source=source, camera_time_offset_s=offset_s, gate_model=params.gate.model)
+    applied = CalibrationApplied(
+        camera_source=source,
+        camera_time_offset_s=offset_s,
+        gate_model=params.gate.model,
+        arm="calibrated" if arm_used else "nominal",
+        gate_allow_rmse_m=allow_m,
+    )
     moved = replace(camera, optical2world=np.asarray(opt2world).tolist(), source=source)
     return replace(result, samples=samples, summary=regated_summary(result.summary, samples, moved, applied))

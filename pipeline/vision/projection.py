@@ -42,9 +42,10 @@ def camera_optical2world(
     ``camera_model`` names the optical frame (its camera_info's frame_id, else ``camera.optical_frame``);
     ``tf_edges`` are the recording's /tf_static transforms."""
     if camera.source == "calibrated":
-        if calibrated is None:
-            raise DataError("camera.source is calibrated but no calibration was given (run armpipe calibrate)")
-        return optical2world_from_pose(calibrated), "calibrated", []
+        if calibrated is not None:
+            return optical2world_from_pose(calibrated), "calibrated", []
+        # before a calibration exists (the first pass), the measured pose: /tf_static, else params
+        camera = dataclasses.replace(camera, source="tf_static")
     problems: list[str] = []
     if camera.source == "tf_static":
         optical = (camera_model.frame_id if camera_model and camera_model.frame_id else "") or camera.optical_frame

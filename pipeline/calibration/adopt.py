@@ -1,0 +1,216 @@
+"""What a run takes from a calibration, and what it keeps at nominal and why (docs/calibration.md).
+
+A fit is used only where the batch supports it: the held-out trajectories (never fitted) must be numerous
+enough to judge it and fit better than the nominal references, and the fitted parameters must be
+well-conditioned. Otherwise the run falls back to the nominal references for what could not be estimated
+(the arm alone, or the arm, the camera and the clock offsets) and says which and why in one line. The
+automatic gate (``gate.allow_rmse: auto``) is derived here from the held-out residuals.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from pipeline.params import NOMINAL_ALLOW_RMSE_M
+
+log = logging.getLogger(__name__)
+
+# gate.allow_rmse auto = max(AUTO_GATE_SIGMAS * sigma, AUTO_GATE_FLOOR_M), at most the nominal 25 mm; sigma is
+# the robust scale (1.4826 x median |component|) of the held-out residuals after calibration
+AUTO_GATE_SIGMAS = 5.0
+AUTO_GATE_FLOOR_M = 0.0015
+MIN_HOLDOUT_FRAMES = 20  # fewer held-out frames: the fit cannot be judged, so it is not used
+MAX_CONDITION_FITTED = 1e6  # the fitted parameters' condition number (scaled Jacobian) above this: ill-conditioned
+# held-out residual median above GENERALISE_RATIO x the fitted frames' + GENERALISE_SLACK_MM: an overfit
+GENERALISE_RATIO = 3.0
+GENERALISE_SLACK_MM = 0.5
+KINEMATIC_GROUPS = ("joint_offset", "a", "alpha", "d", "tool")
+
+
+def _mm(value: Any) -> str:
+    return "n/a" if value is None else f"{float(value):.2f} mm"
+
+
+def rejection(fit: Mapping[str, Any]) -> str | None:
+    """Why a fit (calibration_to_dict's content) must not be used, or None when it may."""
+    hold = fit.get("holdout") or {}
+    n_hold = int((hold.get("after") or {}).get("frames", 0) or 0)
+    if n_hold < MIN_HOLDOUT_FRAMES:
+        return (
+            f"only {n_hold} held-out frames to validate it ({MIN_HOLDOUT_FRAMES} needed): "
+            "record longer sessions (20 s or more) with several moves"
+        )
+    cond = float((fit.get("observability") or {}).get("condition_number_fitted", 0.0) or 0.0)
+    if not cond < MAX_CONDITION_FITTED:
+        return (
+            f"the fit is ill-conditioned (condition number {cond:.3g} > {MAX_CONDITION_FITTED:.0e}): "
+            "record moves of every joint over more of its range"
+        )
+    fitted = ((fit.get("fitted") or {}).get("after") or {}).get("distance_mm", {}).get("median")
+    held = (hold.get("after") or {}).get("distance_mm", {}).get("median")
+    if fitted is not None and held is not None and float(held) > GENERALISE_RATIO * float(fitted) + GENERALISE_SLACK_MM:
+        return (
+            f"it does not generalise (held-out residual median {_mm(held)} against {_mm(fitted)} on the fitted "
+            "frames: too little motion or spread): record moves over more of the workspace"
+        )
+    before = (hold.get("before") or {}).get("distance_mm", {}).get("median")
+    after = (hold.get("after") or {}).get("distance_mm", {}).get("median")
+    if before is None or after is None or not float(after) < float(before):
+        return (
+            f"its held-out residual median {_mm(after)} is no better than nominal {_mm(before)}: "
+            "check the detections in qa/report.html or record more motion"
+        )
+    return None
+
+
+def auto_gate(fit: Mapping[str, Any], arm_calibrated: bool) -> dict[str, Any]:
+    """``gate.allow_rmse: auto``: the rule, its inputs and the threshold (metres)."""
+    if not arm_calibrated:
+        return {
+            "allow_rmse_m": NOMINAL_ALLOW_RMSE_M,
+            "rule": f"nominal arm: the CONTRACT's {NOMINAL_ALLOW_RMSE_M * 1000:g} mm",
+        }
+    sigma_mm = float(((fit.get("holdout") or {}).get("after") or {}).get("robust_sigma_mm", 0.0) or 0.0)
+    value = min(max(AUTO_GATE_SIGMAS * sigma_mm / 1000.0, AUTO_GATE_FLOOR_M), NOMINAL_ALLOW_RMSE_M)
+    return {
+        "allow_rmse_m": value,
+        "rule": (
+            f"max({AUTO_GATE_SIGMAS:g} x robust sigma of the held-out residuals ({sigma_mm:.3f} mm), "
+            f"{AUTO_GATE_FLOOR_M * 1000:g} mm), at most {NOMINAL_ALLOW_RMSE_M * 1000:g} mm"
+        ),
+        "robust_sigma_m": sigma_mm / 1000.0,
+        "sigmas": AUTO_GATE_SIGMAS,
+        "floor_m": AUTO_GATE_FLOOR_M,
+    }
+
+
+def adoption(
+    fit: Mapping[str, Any] | None,
+    groups: Sequence[str],
+    recordings: Sequence[str],
+    rejected: Sequence[str],
+) -> dict[str, Any]:
+    """What the run uses: ``fit`` (calibration_to_dict's content) fitted with ``groups``, or None (nothing
+    usable); ``rejected``: one line per attempt that was not used."""
+    fallbacks = list(rejected)
+    treatments = {p["name"]: p["treatment"] for p in (fit or {}).get("parameters", [])}
+    camera = fit is not None and "camera" in groups
+    arm = fit is not None and any(g in groups for g in KINEMATIC_GROUPS)
+    offsets: dict[str, str] = {}
+    for rec in recordings:
+        treatment = treatments.get(f"time_offset.{rec}", "fixed (not fitted)")
+        offsets[rec] = "calibrated" if fit is not None and treatment == "fitted" else "nominal"
+        if fit is not None and treatment.startswith("fixed (too little motion"):
+            why = treatment[len("fixed (") : -1]
+            kept = float((fit.get("camera_time_offset_s") or {}).get(rec, 0.0)) * 1000.0
+            fallbacks.append(
+                f"{rec}: camera time offset kept at {kept:+.1f} ms ({why} with the LED at >= 2 cm/s, "
+                "calibrate.min_moving_frames needed): record the arm moving"
+            )
+    if fit is not None and not camera:
+        fallbacks.append("camera pose kept from /tf_static (or params): not fitted")
+    if camera and arm and all(v == "calibrated" for v in offsets.values()):
+        status = "calibrated"
+    elif camera or arm or any(v == "calibrated" for v in offsets.values()):
+        status = "partly calibrated"
+    else:
+        status = "nominal"
+    gate = auto_gate(fit or {}, arm)
+    return {
+        "status": status,
+        "camera": "calibrated" if camera else "nominal",
+        "arm": "calibrated" if arm else "nominal",
+        "time_offsets": offsets,
+        "fallbacks": fallbacks,
+        "gate": gate,
+    }
+
+
+def summary_block(cal: Mapping[str, Any], params: Any = None) -> dict[str, Any]:
+    """qa/summary.json's ``calibration``: what was used, before/after per axis on the held-out trajectories,
+    the time offsets, what stayed nominal and why, and whether the labels are fit to train on. ``params``
+    (pipeline.params.Params): a switch pinned there (camera.source, sync.camera_time_offset_s, gate.model)
+    overrides what the calibration offered."""
+    adopted = dict(cal.get("adopted") or {})
+    if params is not None:
+        if params.camera.source != "calibrated":
+            adopted["camera"] = f"{params.camera.source} (camera.source)"
+        if params.sync.camera_time_offset_s != "calibrated":
+            adopted["time_offsets"] = {k: "sync.camera_time_offset_s" for k in adopted.get("time_offsets", {})}
+        if params.gate.model != "calibrated" and adopted.get("arm") == "calibrated":
+            adopted["arm"] = "nominal (gate.model)"
+            adopted["gate"] = auto_gate({}, False)
+        if not isinstance(params.gate.allow_rmse, str):
+            adopted["gate"] = {"allow_rmse_m": float(params.gate.allow_rmse), "rule": "gate.allow_rmse (a number)"}
+    hold = cal.get("holdout") or {}
+
+    def axes(stats: Mapping[str, Any]) -> dict[str, Any]:
+        per_axis = stats.get("per_axis_mm") or {}
+        return {
+            "frames": int(stats.get("frames", 0) or 0),
+            "per_axis_mm": {a: {k: per_axis[a].get(k) for k in ("mean", "std")} for a in per_axis},
+            "distance_median_mm": (stats.get("distance_mm") or {}).get("median"),
+        }
+
+    before, after = axes(hold.get("before") or {}), axes(hold.get("after") or {})
+    status = adopted.get("status", "nominal")
+    fallbacks = list(adopted.get("fallbacks") or [])
+    if adopted.get("arm") == "calibrated":
+        fit_ok, fit_why = True, f"labels from the calibrated arm (held-out median {_mm(after['distance_median_mm'])})"
+    else:
+        fit_ok = False
+        fit_why = "labels from the nominal arm, not validated against the camera: " + (
+            fallbacks[0] if fallbacks else "no calibration"
+        )
+    line = f"calibration: {status}"
+    if adopted.get("arm") == "calibrated":
+        line += (
+            f" (held-out residual median {_mm(before['distance_median_mm'])} -> {_mm(after['distance_median_mm'])}, "
+            f"gate {float(adopted['gate']['allow_rmse_m']) * 1000:.2f} mm)"
+        )
+    if fallbacks:
+        line += "; " + "; ".join(fallbacks)
+    return {
+        "status": status,
+        "camera": adopted.get("camera", "nominal"),
+        "arm": adopted.get("arm", "nominal"),
+        "time_offsets": adopted.get("time_offsets", {}),
+        "camera_time_offset_s": dict(cal.get("camera_time_offset_s") or {}),
+        "world_to_camera_link": cal.get("world_to_camera_link"),
+        "fallbacks": fallbacks,
+        "gate": adopted.get("gate", {}),
+        "holdout_before": before,
+        "holdout_after": after,
+        "fit_to_train": {"ok": fit_ok, "why": fit_why},
+        "line": line,
+    }
+
+
+def summary_from_dir(calibration_dir: Path, params: Any = None) -> dict[str, Any] | None:
+    """:func:`summary_block` of ``calibration_dir/calibration.json`` (None without one)."""
+    path = Path(calibration_dir) / "calibration.json"
+    if not path.is_file():
+        return None
+    cal = json.loads(path.read_text(encoding="utf-8"))
+    return summary_block(cal, params) if isinstance(cal, dict) and "adopted" in cal else None
+
+
+def add_summary(summary: Any, calibration_dir: Path, params: Any = None) -> Any:
+    """The batch summary (pipeline.io.summary.BatchSummary) with its ``calibration`` from ``calibration_dir``
+    (both `armpipe run` and the DVC report stage); each fallback is logged (the console prints the block's
+    line after the run's table)."""
+    import dataclasses
+
+    block = summary_from_dir(calibration_dir, params)
+    if block is None:
+        return summary
+    for line in block["fallbacks"]:
+        log.info("calibration: %s", line)
+    return dataclasses.replace(summary, calibration=block)
+
+
+__all__ = ["add_summary", "adoption", "auto_gate", "rejection", "summary_block", "summary_from_dir"]
