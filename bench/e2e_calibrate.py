@@ -1,7 +1,7 @@
 """End-to-end calibration on rendered simulated recordings, and on the bundled sample.
 
     python bench/e2e_calibrate.py [OUT_DIR] [--seeds N] [--duration S] [--small] [--motion clean|default]
-                                  [--fmt FMT] [--statuses] [--factors] [--wrong]
+                                  [--wiggle RAD] [--fmt FMT] [--statuses] [--factors] [--wrong]
     python bench/e2e_calibrate.py [OUT_DIR] --sample
 
 ``--sample``: ``armpipe run recordings/ --params params.yaml --skip-train`` (the project's params: calibrated
@@ -25,6 +25,7 @@ no servo wiggle, ringing or lag (the bench's and the target's premise). ``--moti
 default physics (tests/conftest.py's ``miscalibrated`` session): 4 ms servo lag the encoders do not see, a
 15 mrad per-dwell servo wiggle, ringing and gravity sag; the offset the LED data define is then the clock
 offset plus the servo lag, and the wiggle and sag (which no DH can model) add a per-session error.
+``--wiggle RAD`` sets that per-dwell servo wiggle (std, rad; 0.015 in the simulator's default physics).
 
 ``--factors`` separates the causes of an offset error: the same fit with the pipeline's LED replaced by the
 simulator's *true* LED on the same frames (what a perfect detection and depth would give), with the session's
@@ -65,6 +66,9 @@ def _arguments() -> Any:
     parser.add_argument("--duration", type=float, default=30.0, help="seconds per session")
     parser.add_argument("--small", action="store_true", help="320x240 instead of 640x480")
     parser.add_argument("--motion", choices=("clean", "default"), default="clean", help="the arm's physics")
+    parser.add_argument(
+        "--wiggle", type=float, default=None, help="the servos' unreported per-dwell offset, std in rad (default 0.015)"
+    )
     parser.add_argument("--fmt", default="mcap", help="recording format (pipeline.simulate: mcap, bag, rosbag2, ...)")
     parser.add_argument("--factors", action="store_true", help="offsets from the true LED; detection/depth lag")
     parser.add_argument("--statuses", action="store_true", help="statuses and joints against the truth")
@@ -73,7 +77,9 @@ def _arguments() -> Any:
     return parser.parse_args()
 
 
-def session_config(seed: int, duration_s: float, small: bool, motion: str, fmt: str = "mcap") -> Any:
+def session_config(
+    seed: int, duration_s: float, small: bool, motion: str, fmt: str = "mcap", wiggle_rad: float | None = None
+) -> Any:
     from pipeline.simulate.motion import MotionConfig
     from pipeline.simulate.session import SimConfig
 
@@ -83,6 +89,9 @@ def session_config(seed: int, duration_s: float, small: bool, motion: str, fmt: 
             "sag_rad_per_m": (0.0,) * 6,
             "motion": MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0),
         }
+    if wiggle_rad is not None:  # the servos sit this far (std, per dwell) off their readings
+        base = physics.get("motion", MotionConfig())
+        physics["motion"] = dataclasses.replace(base, wiggle_rad=wiggle_rad)
     size = {"width": 320, "height": 240} if small else {}
     return SimConfig(
         duration_s=duration_s,
@@ -114,8 +123,9 @@ def main() -> None:
     start = time.perf_counter()
     configs, recordings = [], []
     for k in range(n_seeds):
-        config = session_config(40 + k, duration_s, small, motion, args.fmt)
+        config = session_config(40 + k, duration_s, small, motion, args.fmt, args.wiggle)
         tag = f"{motion}_{duration_s:g}s{'_small' if small else ''}{'' if args.fmt == 'mcap' else '_' + args.fmt}"
+        tag += "" if args.wiggle is None else f"_wiggle{args.wiggle:g}"
         path = out / f"rec{k}_{tag}{SUFFIX.get(args.fmt, '')}"
         if not path.exists():
             simulate_session(path, config)
@@ -375,7 +385,7 @@ def wrong_detection_figures(out: Path, recordings: list[Path]) -> None:
         optical = np.array(result.led_optical_m, dtype=np.float64)
         optical[wrong] += direction * rng.uniform(0.005, 0.020, size=(len(wrong), 1))
         samples = result.samples.copy()
-        o2w = np.asarray(result.summary["camera"]["optical2world"], dtype=np.float64)
+        o2w = np.asarray(result.summary.camera.optical2world, dtype=np.float64)
         samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
         results[k] = dataclasses.replace(result, samples=samples, led_optical_m=optical)
         right[wrong] = False

@@ -155,6 +155,26 @@ def test_a_detect_param_reprocesses_every_recording_and_a_gate_param_none(sessio
     _same_outputs(tmp_path / "out2", fresh)
 
 
+def test_pinning_the_references_reuses_the_calibrated_runs_entries(sessions, params, tmp_path):
+    """The per-recording pass runs with the measured references before a calibration exists, so the defaults
+    (calibrated) and a file pinning /tf_static, offset 0 and the nominal arm share every cache entry, and what
+    the pinned run writes from them is a fresh pinned run's byte for byte."""
+    recs = _archive(tmp_path, sessions, 2)
+    cache = tmp_path / "cache"
+    _run(recs, params, tmp_path / "calibrated", cache)
+    pinned = params.replace(
+        camera=dataclasses.replace(params.camera, source="tf_static"),
+        sync=dataclasses.replace(params.sync, camera_time_offset_s=0.0),
+        gate=dataclasses.replace(params.gate, model="nominal", allow_rmse=0.025),
+    )
+    again = _run(recs, pinned, tmp_path / "pinned", cache)
+    assert sum(v for k, v in again.stats.items() if k.endswith("_built")) == 0
+    assert again.stats["ingest_reused"] == 2
+    _run(recs, pinned, tmp_path / "fresh", None)
+    _same_outputs(tmp_path / "pinned", tmp_path / "fresh")
+    assert not (tmp_path / "pinned" / "calibration").exists() and (tmp_path / "calibrated" / "calibration").is_dir()
+
+
 def test_a_damaged_or_half_written_entry_is_rebuilt_never_used(sessions, params, tmp_path, caplog):
     recs = _archive(tmp_path, sessions, 2)
     cache = tmp_path / "cache"
