@@ -60,7 +60,11 @@ def run_with_progress(
     check_unique_names(paths)
     check_out_dir(out_dir, paths)
     params.load_robot()
-    stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
+    from pipeline.params import wants_calibration
+
+    calibrate = ["calibrate"] if wants_calibration(params) else []  # skipped when no recording could be read
+    stages = ["ingest -> sync -> locate -> gate", *calibrate, "split"]
+    stages += ([] if skip_train else ["train", "evaluate"]) + ["report"]
     bars = show_progress and _is_terminal(sys.stderr)
     lines = show_progress and not bars  # a log file or a pipe: a plain line per stage, never \r or ESC[A
     if bars:
@@ -85,6 +89,9 @@ def run_with_progress(
             print(f"armpipe: recording {len(done)}/{len(paths)} read: {safe_text(result.recording)}", file=sys.stderr)
 
     def on_stage(name: str) -> None:
+        if name == "split" and "calibrate" in stages and "calibrate" not in started:
+            stages.remove("calibrate")  # nothing to calibrate from: one stage fewer
+            stage_bar.total = len(stages)
         if started:
             stage_bar.update(1)
         started.append(name)
