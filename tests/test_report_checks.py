@@ -156,3 +156,14 @@ def test_a_consistent_dataset_has_no_findings_and_gaps_are_problems_not_reasons(
         "sync.max_joint_gap_s 0.1 s); 14 frames have no joint state"
     )
     assert qa_reasons(gappy, GOOD, QA) == []
+
+
+def test_each_calibration_fallback_is_a_reason_and_a_used_calibration_none():
+    fallbacks = [
+        "arm kept nominal: only 18 held-out frames to validate it (20 needed): record longer sessions",
+        "a: camera time offset kept at +0.0 ms (too little motion): record the arm moving",
+    ]
+    fell_back = replace(_summary(a=_read()), calibration={"status": "partly calibrated", "fallbacks": fallbacks})
+    assert qa_reasons(fell_back, GOOD, QA) == [Reason(f"calibration: {f}", section="calibration") for f in fallbacks]
+    used = replace(_summary(a=_read()), calibration={"status": "calibrated", "fallbacks": []})
+    assert qa_reasons(used, GOOD, QA) == []
