@@ -12,7 +12,8 @@ gate ``auto`` chose, what the calibration used, and the calibrate stage's second
 ``--wrong``: with a params file naming only the CONTRACT's keys (no gate.allow_rmse: the defaults decide), wrong
 detections 5-20 mm off are injected into 5 % of each session's usable frames after the first pass; prints the
 precision and recall of ``accepted`` against the truth (frames whose detection, depth and joints are right) and
-how many wrong detections were accepted, with the automatic gate's value.
+how many wrong detections were accepted, with the automatic gate's value. ``--contract-allow-rmse``: the
+params file names the CONTRACT's ``gate.allow_rmse: 0.025`` too (a number is used as it is: a 25 mm gate).
 
 ``--seeds N`` sessions (seeds 40, 41, ...; default 2) of ``--duration`` s (default 30; ``--small``: 320x240
 instead of 640x480; ``--fmt``: mcap or another format of pipeline.simulate), a 30 ms camera clock offset and a
@@ -74,6 +75,9 @@ def _arguments() -> Any:
     parser.add_argument("--statuses", action="store_true", help="statuses and joints against the truth")
     parser.add_argument("--sample", action="store_true", help="the bundled sample with the project's params.yaml")
     parser.add_argument("--wrong", action="store_true", help="CONTRACT-only params, injected wrong detections")
+    parser.add_argument(
+        "--contract-allow-rmse", action="store_true", help="--wrong's params file names gate.allow_rmse: 0.025 too"
+    )
     return parser.parse_args()
 
 
@@ -172,7 +176,7 @@ def main() -> None:
         for offset in (0.0, "calibrated"):
             status_figures(out, recordings, offset)
     if args.wrong:
-        wrong_detection_figures(out, recordings)
+        wrong_detection_figures(out, recordings, args.contract_allow_rmse)
 
 
 # ------------------------------------------------------------------------------------------- causes
@@ -354,7 +358,7 @@ def sample_figures(out: Path) -> None:
     print(f"  calibrate stage (fit, write, re-gate): {time.perf_counter() - start:.2f} s")
 
 
-def wrong_detection_figures(out: Path, recordings: list[Path]) -> None:
+def wrong_detection_figures(out: Path, recordings: list[Path], contract_allow_rmse: bool = False) -> None:
     """CONTRACT-only params; wrong detections 5-20 mm off injected after the first pass (5 % of usable frames)."""
     from pipeline.calibration.fit import load_calibration
     from pipeline.geometry.transforms import apply_transform
@@ -367,7 +371,7 @@ def wrong_detection_figures(out: Path, recordings: list[Path]) -> None:
         "robot": "robots/hex7bot_left.yaml",
         "camera": {"world_to_camera_link": {"xyz": [0.0, 0.018, 0.435], "rpy": [0.0, 0.0, 0.0]}},
         "sync": {"max_joint_gap_s": 0.1},
-        "gate": {"x_range": 1.0},
+        "gate": {"x_range": 1.0, **({"allow_rmse": 0.025} if contract_allow_rmse else {})},
         "split": {"fractions": {"train": 0.8, "val": 0.1, "test": 0.1}, "seed": 42},
     }
     params = params_from_dict(contract, ROOT)
@@ -395,6 +399,8 @@ def wrong_detection_figures(out: Path, recordings: list[Path]) -> None:
     adopted = load_calibration(out / "wrong_run").adopted
     print(f"CONTRACT-only params, wrong detections injected: {adopted.get('status')}; gate {adopted['gate']['rule']}")
     print(f"  auto gate {adopted['gate']['allow_rmse_m'] * 1000:.3f} mm; fallbacks: {adopted.get('fallbacks')}")
+    if contract_allow_rmse:
+        print("  the params file names gate.allow_rmse: 0.025: the gate used is 25 mm")
     for path, result, wrong, right in zip(recordings, gated, injected, rights, strict=True):
         accepted = result.samples["status"].to_numpy() == "accepted"
         print(

@@ -142,7 +142,15 @@ def test_robot_file_that_is_not_yaml_gives_one_line(tmp_path):
 
 def test_params_defaults_match_the_contract_and_robot_path_is_relative_to_the_file(tmp_path):
     p = load_params("params.yaml")
-    assert (p.gate.allow_rmse, p.gate.x_range) == (0.025, 1.0)  # the CONTRACT's keys and values
+    # the CONTRACT's keys; allow_rmse is "auto" since issue 23 (the calibrated arm's gate from its held-out
+    # residuals, the CONTRACT's 0.025 against the nominal arm), and a number is still metres
+    assert (p.gate.allow_rmse, p.gate.x_range) == ("auto", 1.0)
+    from pipeline.params import NOMINAL_ALLOW_RMSE_M, allow_rmse_m
+
+    assert allow_rmse_m(p.gate) == NOMINAL_ALLOW_RMSE_M == 0.025
+    numbered = tmp_path / "n.yaml"
+    numbered.write_text("gate: {allow_rmse: 0.025}\n", encoding="utf-8")
+    assert load_params(numbered).gate.allow_rmse == 0.025
     assert p.sync.max_joint_gap_s == 0.1
     assert p.split.fractions.as_dict() == {"train": 0.8, "val": 0.1, "test": 0.1}
     assert p.robot_path.name == "hex7bot_left.yaml" and p.robot_path.is_absolute()
