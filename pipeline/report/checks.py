@@ -212,8 +212,16 @@ def qa_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -
     reported = pipeline_problems(summary, names)
     if reported:
         reasons.append(Reason(f"{plural(reported, 'problem')} reported by the pipeline", section="problems"))
+    reasons += calibration_reasons(summary)
     reasons += _threshold_reasons(summary, stats, qa)
     return reasons + consistency_reasons(summary, stats, qa)
+
+
+def calibration_reasons(summary: BatchSummary | None) -> list[Reason]:
+    """One reason per calibration fallback (pipeline.calibration.adopt): what stayed nominal, why, what to do."""
+    cal = summary.calibration if summary is not None else None
+    lines = cal.get("fallbacks") if isinstance(cal, Mapping) else None
+    return [Reason(f"calibration: {line}", section="calibration") for line in lines or () if isinstance(line, str)]
 
 
 def consistency_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -> list[Reason]:
@@ -354,7 +362,7 @@ def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaP
                     "(qa.offset_min_ratio)"
                 ),
                 section="residuals",
-                advice="run armpipe calibrate and use camera.source: calibrated / gate.model: calibrated",
+                advice="calibrate: keep camera.source and gate.model calibrated (Calibration says what fell back)",
             )
         )
     total_accepted = stats.accepted

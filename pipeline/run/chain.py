@@ -253,6 +253,7 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
         results = process_batch(paths, first, robot, cluster=cluster, tls=tls, on_done=on_recording, cache=cache)
     if cache is not None:
         log.info("%s", cache.summary())
+    calibrating = calibrating and any(isinstance(r, RecordingResult) for r in results)
     if calibrating:
         stage("calibrate")
         with logs.timed("calibrate", log):
@@ -260,6 +261,10 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     stage("split")
     with logs.timed("split", log):
         outcome = combine(results, params)
+        if calibrating:
+            from pipeline.calibration.adopt import add_summary
+
+            outcome.summary = add_summary(outcome.summary, out_dir / "calibration", params)
         out_dir.mkdir(parents=True, exist_ok=True)
         write_dataset(outcome.samples, out_dir)
     metrics = None
