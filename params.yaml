@@ -51,6 +51,12 @@ split:
   stratify: true                # order each recording's trajectories by workspace region before sampling
   stratify_voxel_m: 0.1         # region size for stratification
   balance_on: accepted          # accepted: fractions of accepted frames; all: of all frames (re-gating moves nothing)
+dwells:                         # one averaged sample per dwell trajectory: dwells.parquet (pipeline/split/dwells.py)
+  min_frames: 5                 # fewer frames averaged than this: too_few_frames
+  max_spread_m: 0.002           # spread_m (RMS of the per-axis std of the camera position) above this: spread_above_gate
+  outlier_sigmas: 3.0           # frames farther than this many robust sigmas from the dwell's median are not averaged
+  train: false                  # train on each ok dwell's averaged sample in place of its frames
+  calibrate_weights: false      # calibration weighs each dwell's frames by 1 / its measured spread
 train:
   label_source: fk              # fk: analytic FK pose labels; camera: camera-measured positions (FK orientation)
   architecture: default         # default (wrap-free, sin/cos) | seed (the seed's 6-128-64-6 and recipe)

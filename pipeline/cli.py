@@ -342,10 +342,10 @@ def gate(
 @app.command()
 def split(
     samples: Annotated[Path, typer.Option("--samples", help="gated samples Parquet")],
-    out: Annotated[Path, typer.Option("--out", help="directory for samples.parquet and splits/")],
+    out: Annotated[Path, typer.Option("--out", help="directory for samples.parquet, splits/ and dwells.parquet")],
     params: ParamsOpt = Path("params.yaml"),
 ) -> None:
-    """Trajectories and trajectory-aware train/val/test splits."""
+    """Trajectories, trajectory-aware train/val/test splits and the dwells' averaged samples."""
     from pipeline.commands.split import dvc_split
 
     p = _check_out(out, samples, params=params)

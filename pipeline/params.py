@@ -380,6 +380,17 @@ class SplitParams(Section, prefix="split"):
 
 
 @dataclass(frozen=True)
+class DwellParams(Section, prefix="dwells"):
+    """``dwells:``: one averaged sample per dwell trajectory (pipeline/split/dwells.py), dwells.parquet."""
+
+    min_frames: int = spec(5, lo=1)  # fewer frames used: too_few_frames
+    max_spread_m: float = spec(0.002, above=0.0)  # spread_m above this: spread_above_gate
+    outlier_sigmas: float = spec(3.0, above=0.0)  # frames farther from the dwell's median are not averaged
+    train: bool = False  # train on each ok dwell's averaged sample in place of its frames
+    calibrate_weights: bool = False  # calibration weighs each dwell's frames by its measured spread
+
+
+@dataclass(frozen=True)
 class SeedRecipe:
     epochs: int = spec(50, lo=1)
     batch_size: int = spec(32, lo=1)
@@ -482,6 +493,7 @@ class Params(Section):
     depth: DepthParams = DepthParams()
     gate: GateParams = GateParams()
     split: SplitParams = SplitParams()
+    dwells: DwellParams = DwellParams()
     train: TrainParams = TrainParams()
     qa: QaParams = QaParams()
     calibrate: CalibrateParams = CalibrateParams()

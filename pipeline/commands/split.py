@@ -1,16 +1,20 @@
-"""``armpipe split`` (DVC stage ``split``): trajectories and splits, data/samples.parquet and data/splits/."""
+"""``armpipe split`` (DVC stage ``split``): trajectories and splits, data/samples.parquet, data/splits/ and the
+dwells' averaged samples, data/dwells.parquet."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from pipeline.params import Params
+from pipeline.split.dwells import write_dwells
 from pipeline.split.trajectories import write_dataset
 
 
 def dvc_split(samples_path: Path, params: Params, out: Path) -> None:
-    """Trajectories and splits over the gated samples -> out/samples.parquet and out/splits/."""
+    """Trajectories and splits over the gated samples -> out/samples.parquet, out/splits/, out/dwells.parquet."""
     from pipeline.io.tables import read_parquet
     from pipeline.stages.split import split_stage
 
-    write_dataset(split_stage(read_parquet(samples_path, "samples"), params.split), out)
+    samples = split_stage(read_parquet(samples_path, "samples"), params.split)
+    write_dataset(samples, out)
+    write_dwells(samples, params.split, params.dwells, out)

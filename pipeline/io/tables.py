@@ -66,6 +66,9 @@ class TableSchema:
     columns: tuple[Column, ...]
     # status -> {kind: doc}: the values status_detail may take per status (schemas with a status_detail column)
     status_details: dict[str, dict[str, str]] = field(default_factory=dict)
+    # status -> doc: the values a ``status`` column may take, where the schema declares its own (dwells);
+    # empty: the samples' STATUSES
+    statuses: dict[str, str] = field(default_factory=dict)
 
     @property
     def names(self) -> list[str]:
@@ -112,7 +115,10 @@ def load_schema(name: str) -> TableSchema:
         Column(**{k: c.get(k, "") for k in ("name", "type", "nullable", "unit", "doc")}) for c in data["columns"]
     )
     details = {str(s): {str(k): str(d) for k, d in ks.items()} for s, ks in data.get("status_details", {}).items()}
-    return TableSchema(name=data["name"], version=int(data["version"]), columns=cols, status_details=details)
+    statuses = {str(s): str(d) for s, d in data.get("statuses", {}).items()}
+    return TableSchema(
+        name=data["name"], version=int(data["version"]), columns=cols, status_details=details, statuses=statuses
+    )
 
 
 def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.Table:
@@ -129,14 +135,16 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
         for col in schema.columns:
             if not col.nullable and df[col.name].isna().any():
                 problems.append(f"column {col.name} has nulls")
-        if "status" in df.columns and not df["status"].isin(STATUSES).all():
-            bad = sorted(set(df["status"]) - set(STATUSES))
+        allowed = tuple(schema.statuses) or STATUSES
+        if "status" in df.columns and not df["status"].isin(allowed).all():
+            bad = sorted(set(df["status"]) - set(allowed))
             problems.append(f"unknown status values {bad}")
         if "split" in df.columns:
             s = df["split"]
             if not s.dropna().isin(SPLITS).all():
                 problems.append("split must be train, val, test or null")
-            if "status" in df.columns and (s.notna() & (df["status"] != "accepted")).any():
+            per_frame = not schema.statuses  # a frame's split needs its acceptance; a dwell's is its trajectory's
+            if per_frame and "status" in df.columns and (s.notna() & (df["status"] != "accepted")).any():
                 problems.append("split set on a row that is not accepted")
         if "status_detail" in schema.names and "status" in df.columns:
             problems += _detail_problems(df["status"], df["status_detail"], schema.status_details)
@@ -226,6 +234,13 @@ def markdown_table(schema_name: str) -> str:
         null = "" if not c.nullable else ", nullable"
         doc = c.doc.replace("|", "\\|")  # a literal bar inside a cell
         lines.append(f"| `{c.name}` | {c.type}{null} | {c.unit} | {doc} |")
+    return "\n".join(lines)
+
+
+def markdown_statuses(schema_name: str) -> str:
+    """The schema's own ``status`` values as a Markdown table."""
+    lines = ["| status | meaning |", "|---|---|"]
+    lines += [f"| `{status}` | {doc} |" for status, doc in load_schema(schema_name).statuses.items()]
     return "\n".join(lines)
 
 

@@ -35,6 +35,7 @@ from pipeline.run.cluster import (
 from pipeline.run.recording import build_entries, process_one, utf8_text
 from pipeline.run.reuse import CachedRecordings
 from pipeline.run.workers import _local_workers, _recording_bytes, _spawned, batch_plan, local_pool
+from pipeline.split.dwells import write_dwells
 from pipeline.split.trajectories import write_dataset
 from pipeline.stages.batch import EXIT_NONE_USABLE, EXIT_OK, EXIT_SOME_FAILED, BatchOutcome, combine
 
@@ -262,6 +263,7 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
         outcome = combine(results, params)
         out_dir.mkdir(parents=True, exist_ok=True)
         write_dataset(outcome.samples, out_dir)
+        write_dwells(outcome.samples, params.split, params.dwells, out_dir)
     metrics = None
     figures: list[Path] = []
     if not skip_train and (outcome.samples["split"] == "train").any():

@@ -105,11 +105,14 @@ def _absorb_short_runs(labels: np.ndarray, min_frames: int) -> np.ndarray:
     return labels
 
 
-def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, params: SplitParams) -> np.ndarray:
-    """trajectory_id per frame of one recording, frames already in stamp order."""
+def _segment_one_recording(
+    recording: str, stamp_ns: np.ndarray, q: np.ndarray, params: SplitParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """trajectory_id and whether the trajectory is a dwell, per frame of one recording (in stamp order)."""
     n = len(stamp_ns)
     valid = np.isfinite(q).all(axis=1)
     segment = np.zeros(n, dtype=np.int64)  # running segment number per frame
+    segment_dwells = np.zeros(1, dtype=bool)  # per segment: a dwell run (no frame with joints: none)
     if valid.any():
         vi = np.flatnonzero(valid)
         t_s = (stamp_ns[vi] - stamp_ns[vi[0]]).astype(np.float64) * 1e-9
@@ -128,11 +131,35 @@ def _segment_one_recording(recording: str, stamp_ns: np.ndarray, q: np.ndarray, 
         # frames without joints take the segment before them (the first segment when at the start)
         owner = np.maximum(np.searchsorted(vi, np.arange(n), side="right") - 1, 0)
         segment = seg_valid[owner]
-        first_of_segment = vi[np.flatnonzero(np.r_[True, seg_valid[1:] != seg_valid[:-1]])]
+        starts = np.flatnonzero(np.r_[True, seg_valid[1:] != seg_valid[:-1]])
+        first_of_segment = vi[starts]
+        segment_dwells = labels[starts] % 2 == 0
     else:
         first_of_segment = np.array([0])
     ids = np.array([trajectory_id_from_start(recording, stamp_ns[i]) for i in first_of_segment], dtype=np.int64)
-    return ids[segment]
+    return ids[segment], segment_dwells[segment]
+
+
+def segment_trajectories(samples: pd.DataFrame, params: SplitParams) -> tuple[pd.Series, pd.Series]:
+    """trajectory_id (int64) and ``dwell`` (bool: the trajectory is a run where the arm dwells) per row.
+
+    The ids are :func:`assign_trajectories`'; rows with NaN joints belong to the trajectory before them and
+    share its kind. Both Series are aligned with ``samples.index``.
+    """
+    _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "segment_trajectories")
+    out = np.zeros(len(samples), dtype=np.int64)
+    dwell = np.zeros(len(samples), dtype=bool)
+    recordings = samples["recording"].to_numpy()
+    stamps = samples["stamp_ns"].to_numpy(dtype=np.int64)
+    joints = samples[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
+    for recording in pd.unique(recordings):
+        rows = np.flatnonzero(recordings == recording)
+        order = rows[np.argsort(stamps[rows], kind="stable")]
+        out[order], dwell[order] = _segment_one_recording(str(recording), stamps[order], joints[order], params)
+    return (
+        pd.Series(out, index=samples.index, name="trajectory_id", dtype="int64"),
+        pd.Series(dwell, index=samples.index, name="dwell", dtype=bool),
+    )
 
 
 def assign_trajectories(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
@@ -142,15 +169,7 @@ def assign_trajectories(samples: pd.DataFrame, params: SplitParams) -> pd.Series
     recording, the first trajectory). The result is aligned with ``samples.index``.
     """
     _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "assign_trajectories")
-    out = np.zeros(len(samples), dtype=np.int64)
-    recordings = samples["recording"].to_numpy()
-    stamps = samples["stamp_ns"].to_numpy(dtype=np.int64)
-    joints = samples[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
-    for recording in pd.unique(recordings):
-        rows = np.flatnonzero(recordings == recording)
-        order = rows[np.argsort(stamps[rows], kind="stable")]
-        out[order] = _segment_one_recording(str(recording), stamps[order], joints[order], params)
-    return pd.Series(out, index=samples.index, name="trajectory_id", dtype="int64")
+    return segment_trajectories(samples, params)[0]
 
 
 # --- splits ---------------------------------------------------------------------------------------------

@@ -1,0 +1,165 @@
+"""Dwell averaging: one averaged sample per stationary dwell, ``dwells.parquet``.
+
+Why: the lab's manual practice before armpipe was to hold the arm still, average the camera's LED position
+over a second or so, and keep one good sample per pose. One frame's camera-derived position carries the depth
+sensor's noise (about a millimetre at the LED) and the detector's; n frames of one still pose average that to
+about 1/sqrt(n) of it, while the joints (encoders) are already good per frame. A dwell therefore gives a
+measurement of the LED that one frame cannot, and its scatter says how good that measurement is.
+
+What a dwell is: a trajectory of the split's segmentation (pipeline.split.trajectories) where the fastest joint
+is slower than ``split.dwell_velocity_rad_s``, so dwells and the split files agree frame for frame, and a
+dwell's split is its trajectory's.
+
+Which frames are averaged: the dwell's accepted frames (the dataset's own notion of good), less outliers: a
+frame farther from the dwell's per-axis median camera position than ``dwells.outlier_sigmas`` robust sigmas
+(1.4826 x the median absolute deviation, at least :data:`OUTLIER_FLOOR_M`) on any axis is left out (a wrong
+detection or a depth edge, which the gate may have let through with the nominal arm's wide allow_rmse).
+
+What is kept, per dwell: the mean joints, FK position and camera position, the FK orientation's circular mean,
+their sample standard deviations, the frame counts and ``spread_m`` = sqrt((std_x^2 + std_y^2 + std_z^2) / 3) of
+the camera position (one frame's scatter, in the gate's RMSE form). ``status``: ``too_few_frames`` (fewer than
+``dwells.min_frames`` used), else ``spread_above_gate`` (``spread_m`` above ``dwells.max_spread_m``: the arm or
+the LED was not still), else ``ok``.
+
+Measured on the simulator (tests/test_dwells.py's session, 640x480, 24 s, 12-bit encoders): the averaged camera
+position of an ok dwell is 0.03 mm from the true LED (median; one frame: 0.11 mm), 3.7x closer; the averaged
+joints are as close to the physical joints as one frame's (the encoders' quantisation and the servo's offsets
+do not average out).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, empty_frame, load_schema, write_parquet
+from pipeline.params import DwellParams, SplitParams
+from pipeline.split.trajectories import _pair_codes, _require_columns, segment_trajectories
+
+DWELLS_FILE = "dwells.parquet"
+DWELL_STATUSES = ("too_few_frames", "spread_above_gate", "ok")  # precedence: the first that holds wins
+# A robust sigma below this (m) is taken as this: a dwell whose frames agree to the micrometre keeps them all.
+OUTLIER_FLOOR_M = 1e-4
+FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
+FK_ANGLE_COLUMNS = ("end_effector_roll", "end_effector_pitch", "end_effector_yaw")
+_NEEDED = ("recording", "stamp_ns", "status", *JOINT_COLUMNS, *FK_POSITION_COLUMNS, *FK_ANGLE_COLUMNS, *CAMERA_COLUMNS)
+
+
+def _group_median(values: np.ndarray, code: np.ndarray, n_groups: int) -> np.ndarray:
+    """Per-group, per-column median of ``values`` [N, K] (NaN for a group without rows)."""
+    out = np.full((n_groups, values.shape[1]), np.nan)
+    if len(code):
+        med = pd.DataFrame(values).groupby(code, sort=True).median()
+        out[med.index.to_numpy()] = med.to_numpy()
+    return out
+
+
+def _group_mean_std(
+    values: np.ndarray, code: np.ndarray, count: np.ndarray, n_groups: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-group mean and sample std (ddof 1) of ``values`` [N, K]; NaN where a group has too few rows."""
+    k = values.shape[1]
+    total = np.stack([np.bincount(code, weights=values[:, j], minlength=n_groups) for j in range(k)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count[:, None] > 0, total / np.maximum(count, 1)[:, None], np.nan)
+        dev2 = (values - mean[code]) ** 2
+        ss = np.stack([np.bincount(code, weights=dev2[:, j], minlength=n_groups) for j in range(k)], axis=1)
+        std = np.where(count[:, None] > 1, np.sqrt(ss / np.maximum(count - 1, 1)[:, None]), np.nan)
+    return mean, std
+
+
+def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParams) -> pd.DataFrame:
+    """One row per dwell trajectory of ``samples`` (schemas/dwells.yaml), by recording then start stamp.
+
+    ``samples``: samples.parquet's rows (every frame, any status); ``split`` gives the segmentation (the split
+    stage's), ``split`` column values (when present) give each dwell its trajectory's split.
+    """
+    _require_columns(samples, _NEEDED, "average_dwells")
+    schema = load_schema("dwells")
+    if not len(samples):
+        return empty_frame("dwells")
+    trajectory, dwell = segment_trajectories(samples, split)
+    rows = np.flatnonzero(dwell.to_numpy())
+    if not len(rows):
+        return empty_frame("dwells")
+    code, group_recording, group_trajectory = _pair_codes(
+        samples["recording"].astype(str).to_numpy(object)[rows], trajectory.to_numpy()[rows]
+    )
+    n = len(group_trajectory)
+    stamps = samples["stamp_ns"].to_numpy(np.int64)[rows]
+    start = np.full(n, np.iinfo(np.int64).max)
+    end = np.full(n, np.iinfo(np.int64).min)
+    np.minimum.at(start, code, stamps)
+    np.maximum.at(end, code, stamps)
+    camera = samples[list(CAMERA_COLUMNS)].to_numpy(np.float64)[rows]
+    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)[rows]
+    accepted &= np.isfinite(camera).all(axis=1)
+    # the outlier cut: per axis, within outlier_sigmas robust sigmas of the dwell's median accepted position
+    acc_code = code[accepted]
+    median = _group_median(camera[accepted], acc_code, n)
+    dev = np.abs(camera - median[code])
+    mad = _group_median(dev[accepted], acc_code, n)
+    sigma = np.maximum(1.4826 * np.nan_to_num(mad, nan=0.0), OUTLIER_FLOOR_M)
+    used = accepted & (dev <= params.outlier_sigmas * sigma[code]).all(axis=1)
+    ucode = code[used]
+    n_used = np.bincount(ucode, minlength=n)
+    out: dict[str, object] = {
+        "recording": group_recording,
+        "trajectory_id": group_trajectory.astype(np.int64),
+        "start_stamp_ns": start,
+        "end_stamp_ns": end,
+        "frames": np.bincount(code, minlength=n).astype(np.int32),
+        "frames_accepted": np.bincount(code, weights=accepted, minlength=n).astype(np.int32),
+        "frames_used": n_used.astype(np.int32),
+    }
+    joints_mean, joints_std = _group_mean_std(samples[list(JOINT_COLUMNS)].to_numpy(np.float64)[rows][used], ucode,
+                                              n_used, n)  # fmt: skip
+    fk_mean, _ = _group_mean_std(samples[list(FK_POSITION_COLUMNS)].to_numpy(np.float64)[rows][used], ucode, n_used, n)
+    angles = samples[list(FK_ANGLE_COLUMNS)].to_numpy(np.float64)[rows][used]
+    sin_mean, _ = _group_mean_std(np.sin(angles), ucode, n_used, n)
+    cos_mean, _ = _group_mean_std(np.cos(angles), ucode, n_used, n)
+    cam_mean, cam_std = _group_mean_std(camera[used], ucode, n_used, n)
+    for j, col in enumerate(JOINT_COLUMNS):
+        out[col] = joints_mean[:, j]
+        out[f"{col}_std"] = joints_std[:, j]
+    for j, col in enumerate(FK_POSITION_COLUMNS):
+        out[col] = fk_mean[:, j]
+    for j, col in enumerate(FK_ANGLE_COLUMNS):
+        out[col] = np.arctan2(sin_mean[:, j], cos_mean[:, j])
+    for j, col in enumerate(CAMERA_COLUMNS):
+        out[col] = cam_mean[:, j]
+        out[f"{col}_std"] = cam_std[:, j]
+    spread = np.sqrt((cam_std**2).sum(axis=1) / 3.0)
+    out["spread_m"] = spread
+    out["rmse"] = np.sqrt(((fk_mean - cam_mean) ** 2).sum(axis=1) / 3.0)
+    status = np.where(
+        n_used < params.min_frames,
+        "too_few_frames",
+        np.where(np.nan_to_num(spread, nan=0.0) > params.max_spread_m, "spread_above_gate", "ok"),
+    )
+    out["status"] = status.astype(object)
+    out["split"] = _group_split(samples, rows, code, n)
+    frame = pd.DataFrame(out)
+    order = np.lexsort((frame["start_stamp_ns"].to_numpy(), frame["recording"].to_numpy().astype(str)))
+    return frame.iloc[order].reset_index(drop=True)[schema.names]
+
+
+def _group_split(samples: pd.DataFrame, rows: np.ndarray, code: np.ndarray, n: int) -> np.ndarray:
+    """Each dwell's split: its accepted frames' (one per trajectory), None where it has none."""
+    out = np.full(n, None, dtype=object)
+    if "split" not in samples.columns:
+        return out
+    split = samples["split"].to_numpy(object)[rows]
+    has = pd.notna(split)
+    out[code[has]] = split[has]  # a trajectory has one split: any of its frames' will do
+    return out
+
+
+def write_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParams, out_dir: str | Path) -> Path:
+    """``out_dir/dwells.parquet`` (schema "dwells") from the split samples, atomically."""
+    return write_parquet(average_dwells(samples, split, params), Path(out_dir) / DWELLS_FILE, "dwells")
+
+
+__all__ = ["DWELLS_FILE", "DWELL_STATUSES", "average_dwells", "write_dwells"]
