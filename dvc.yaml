@@ -235,6 +235,7 @@ stages:
       - pipeline/params.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/split.py
@@ -242,9 +243,13 @@ stages:
       - pipeline/yamlfile.py
     params:
       - split
+      - dwells.min_frames
+      - dwells.max_spread_m
+      - dwells.outlier_sigmas
     outs:
       - data/samples.parquet
       - data/splits
+      - data/dwells.parquet
   train:
     cmd: armpipe train --splits data/splits --params params.yaml --out models
     deps:

@@ -66,8 +66,8 @@ stages = {
     "split": dict(
         cmd="armpipe split --samples data/gated.parquet --params params.yaml --out data",
         deps=["data/gated.parquet"],
-        params=["split"],
-        outs=["data/samples.parquet", "data/splits"],
+        params=["split", "dwells.min_frames", "dwells.max_spread_m", "dwells.outlier_sigmas"],
+        outs=["data/samples.parquet", "data/splits", "data/dwells.parquet"],
     ),
     "train": dict(
         cmd="armpipe train --splits data/splits --params params.yaml --out models",

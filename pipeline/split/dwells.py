@@ -21,10 +21,12 @@ the camera position (one frame's scatter, in the gate's RMSE form). ``status``: 
 ``dwells.min_frames`` used), else ``spread_above_gate`` (``spread_m`` above ``dwells.max_spread_m``: the arm or
 the LED was not still), else ``ok``.
 
-Measured on the simulator (tests/test_dwells.py's session, 640x480, 24 s, 12-bit encoders): the averaged camera
-position of an ok dwell is 0.03 mm from the true LED (median; one frame: 0.11 mm), 3.7x closer; the averaged
-joints are as close to the physical joints as one frame's (the encoders' quantisation and the servo's offsets
-do not average out).
+Measured on the simulator (tests/test_dwells.py's session: 24 s, 640x480, 0.5 mrad encoder noise before the
+12-bit quantisation): the ok dwells' averaged camera position is 0.025 mm from the true LED (median; one accepted
+frame: 0.118 mm), 4.6x closer; the averaged joints are 0.083 mrad from the encoder signal (one frame: 0.24
+mrad), 2.8x closer. What averaging cannot remove stays: a camera pose or an arm model that is off moves every
+frame of a dwell alike (that is calibration's, pipeline.calibration), and a still encoder without noise reads
+the same quantised value in every frame.
 """
 
 from __future__ import annotations

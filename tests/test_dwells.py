@@ -1,0 +1,156 @@
+"""pipeline/split/dwells.py: one averaged sample per dwell, against the simulator's truth, and dwells.parquet.
+
+Bounds are about twice the level measured on this module's session (24 s, 640x480, seed 11, Gaussian encoder
+noise of 0.5 mrad before the 12-bit quantisation), measured 2026-12-25 with these tests' own computations:
+camera-derived LED position of one accepted dwell frame vs the true LED, median 0.118 mm; the ok dwells'
+averaged position vs the true LED averaged over the same frames, median 0.025 mm (4.6x closer); joints of one
+frame vs the encoder signal, median 0.24 mrad; averaged, 0.083 mrad (2.8x closer).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, load_schema, to_table
+from pipeline.params import DwellParams, load_params
+from pipeline.run.recording import process_recording
+from pipeline.simulate import SimConfig, simulate_session
+from pipeline.simulate.effects import SceneEffects
+from pipeline.split.dwells import DWELL_STATUSES, average_dwells, write_dwells
+from pipeline.split.trajectories import segment_trajectories
+from pipeline.stages.split import split_stage
+
+TRUE_LED = ("led_world_x", "led_world_y", "led_world_z")
+ENCODER = tuple(f"encoder_joint_{i}" for i in range(1, 7))
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_params("params.yaml")
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory, params):
+    out = tmp_path_factory.mktemp("dwells") / "dwelling.mcap"
+    config = SimConfig(duration_s=24.0, seed=11, effects=SceneEffects(encoder_noise_rad=0.0005))
+    res = simulate_session(out, config)
+    samples = split_stage(process_recording(res.recording, params, params.load_robot()).samples, params.split)
+    return samples, pd.read_parquet(res.truth)
+
+
+@pytest.fixture(scope="module")
+def dwells(session, params):
+    return average_dwells(session[0], params.split, params.dwells)
+
+
+def _dwell_frames(samples: pd.DataFrame, truth: pd.DataFrame, params) -> pd.DataFrame:
+    """The accepted frames of dwell trajectories, with their truth."""
+    _, dwell = segment_trajectories(samples, params.split)
+    merged = samples.assign(dwell=dwell.to_numpy()).merge(truth, on="stamp_ns", suffixes=("", "_true"))
+    return merged[(merged["status"] == "accepted") & merged["dwell"]]
+
+
+def test_every_dwell_trajectory_has_one_row_and_the_ok_ones_most_of_the_sessions_dwells(session, dwells, params):
+    samples, truth = session
+    _, dwell = segment_trajectories(samples, params.split)
+    ids = samples.loc[dwell.to_numpy(), "trajectory_id"].astype("int64")
+    assert sorted(dwells["trajectory_id"]) == sorted(ids.unique())
+    assert dwells["status"].isin(DWELL_STATUSES).all()
+    ok = dwells[dwells["status"] == "ok"]
+    assert len(ok) >= 4
+    # the frames of a dwell are mostly the simulator's dwell segments' (measured 0.86: the simulator's moves
+    # start and end slower than split.dwell_velocity_rad_s, which the segmentation counts as dwelling)
+    merged = samples.merge(truth, on="stamp_ns", suffixes=("", "_true"))
+    in_ok = merged["trajectory_id"].isin(ok["trajectory_id"]) & (merged["status"] == "accepted")
+    assert (merged.loc[in_ok, "segment_kind"] == "dwell").mean() >= 0.75
+    # a dwell's split is its trajectory's, and frames_used <= frames_accepted <= frames
+    splits = samples[samples["split"].notna()].groupby("trajectory_id")["split"].first()
+    for row in ok.itertuples():
+        assert row.split == splits[row.trajectory_id]
+        assert row.frames_used <= row.frames_accepted <= row.frames
+        assert row.frames_used >= params.dwells.min_frames and row.spread_m <= params.dwells.max_spread_m
+
+
+def test_the_averaged_led_position_is_several_times_closer_to_the_truth_than_one_frame(session, dwells, params):
+    frames = _dwell_frames(*session, params)
+    one_frame = np.linalg.norm(frames[list(CAMERA_COLUMNS)].to_numpy() - frames[list(TRUE_LED)].to_numpy(), axis=1)
+    ok = dwells[dwells["status"] == "ok"].set_index("trajectory_id")
+    true_mean = frames.groupby(frames["trajectory_id"].astype("int64"))[list(TRUE_LED)].mean().loc[ok.index]
+    averaged = np.linalg.norm(ok[list(CAMERA_COLUMNS)].to_numpy() - true_mean.to_numpy(), axis=1)
+    assert np.median(averaged) <= 0.05e-3  # measured 0.025 mm
+    assert np.median(one_frame) / np.median(averaged) >= 2.3  # measured 4.6x
+
+
+def test_the_averaged_joints_are_closer_to_the_encoder_signal_than_one_frame(session, dwells, params):
+    frames = _dwell_frames(*session, params)
+    one_frame = np.abs(frames[list(JOINT_COLUMNS)].to_numpy() - frames[list(ENCODER)].to_numpy())
+    ok = dwells[dwells["status"] == "ok"].set_index("trajectory_id")
+    true_mean = frames.groupby(frames["trajectory_id"].astype("int64"))[list(ENCODER)].mean().loc[ok.index]
+    averaged = np.abs(ok[list(JOINT_COLUMNS)].to_numpy() - true_mean.to_numpy())
+    assert np.median(averaged) <= 0.17e-3  # measured 0.083 mrad
+    assert np.median(one_frame) / np.median(averaged) >= 1.4  # measured 2.8x
+
+
+def test_the_spread_is_the_frames_scatter_and_a_wrong_detection_is_left_out(session, params):
+    samples = session[0].copy()
+    dwells = average_dwells(samples, params.split, params.dwells)
+    best = dwells[dwells["status"] == "ok"].sort_values("frames_used").iloc[-1]
+    rows = samples.index[(samples["trajectory_id"] == best.trajectory_id) & (samples["status"] == "accepted")]
+    # a detection 5 mm off, which the nominal gate's 25 mm lets through, is not averaged (the frame moved is the
+    # one nearest the mean, so it was averaged before)
+    camera = samples.loc[rows, list(CAMERA_COLUMNS)].to_numpy()
+    nearest = rows[int(np.argmin(np.linalg.norm(camera - best[list(CAMERA_COLUMNS)].to_numpy(float), axis=1)))]
+    samples.loc[nearest, "depth_3D_x"] += 0.005
+    moved = average_dwells(samples, params.split, params.dwells).set_index("trajectory_id").loc[best.trajectory_id]
+    assert moved["frames_used"] == best.frames_used - 1
+    assert abs(moved["depth_3D_x"] - best.depth_3D_x) < 0.1e-3
+    # without the cut it moves the mean by 5 mm / n and the spread far above the frames' scatter
+    loose = average_dwells(samples, params.split, dataclasses.replace(params.dwells, outlier_sigmas=1e6))
+    loose = loose.set_index("trajectory_id").loc[best.trajectory_id]
+    assert loose["spread_m"] > 3 * best.spread_m
+
+
+def test_statuses_follow_their_precedence(session, params):
+    samples = session[0]
+    strict = average_dwells(samples, params.split, DwellParams(max_spread_m=1e-9))
+    assert set(strict["status"]) <= {"spread_above_gate", "too_few_frames"}
+    assert (strict["status"] == "spread_above_gate").any()
+    many = average_dwells(samples, params.split, DwellParams(min_frames=100000, max_spread_m=1e-9))
+    assert (many["status"] == "too_few_frames").all()
+    # a dwell with no accepted frame has counts and nulls, never NaN in a written file
+    empty = many[many["frames_used"] == 0]
+    assert len(empty) and empty[list(CAMERA_COLUMNS)].isna().all().all()
+
+
+def test_dwells_parquet_describes_itself_to_pyarrow_alone(session, params, tmp_path):
+    path = write_dwells(session[0], params.split, params.dwells, tmp_path)
+    table = pq.read_table(path)
+    schema = load_schema("dwells")
+    assert table.schema.names == schema.names
+    assert table.schema.metadata[b"armpipe.schema"] == b"dwells"
+    for col in schema.columns:
+        meta = table.schema.field(col.name).metadata
+        assert meta[b"description"] == col.doc.encode()
+        if col.type.startswith(("int", "float")):
+            assert meta[b"unit"] == col.unit.encode(), col.name
+    assert table.schema.field("spread_m").metadata[b"unit"] == b"m"
+    status = table.column("status").to_pylist()
+    used = np.array(table.column("frames_used").to_pylist())
+    assert set(status) <= set(schema.statuses)
+    # a dwell with fewer than two frames averaged has a null spread (not NaN); one with none, null means
+    assert table.column("spread_m").null_count == int((used < 2).sum())
+    assert table.column("depth_3D_x").null_count == int((used == 0).sum())
+    for i, value in enumerate(table.column("depth_3D_x").to_pylist()):
+        assert (value is None) == (used[i] == 0) and (value is None or np.isfinite(value))
+
+
+def test_a_status_outside_the_schemas_own_values_is_refused(dwells):
+    bad = dwells.copy()
+    bad.loc[0, "status"] = "accepted"
+    with pytest.raises(Exception, match=r"unknown status values \['accepted'\]"):
+        to_table(bad, "dwells")
