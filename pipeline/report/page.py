@@ -247,12 +247,14 @@ def build_report(
     qa: QaParams | None = None,
     calibration: Mapping[str, Any] | None = None,
     verdict: list | None = None,
+    dwells: pd.DataFrame | None = None,
 ) -> str:
     """The QA report as one self-contained HTML string.
 
     ``evidence`` maps (recording, frame_index) to a :class:`pipeline.records.FrameEvidence` or a bare RGB crop;
     ``calibration`` is calibration.json's content (its section is left out without it); ``verdict`` (a list)
-    receives the verdict's reasons (none: every QA threshold met), for the console.
+    receives the verdict's reasons (none: every QA threshold met), for the console; ``dwells``: dwells.parquet's
+    rows (pipeline.split.dwells; its section says "not available" without them).
     """
     ctx = build_context(samples, summary, qa or QaParams())
     trajectories = sections.trajectory_frame(ctx)
@@ -261,6 +263,7 @@ def build_report(
         sections.status_counts(ctx),
         sections.timeline(ctx, trajectories),
         sections.trajectories_section(ctx, trajectories),
+        sections.dwells_section(ctx, dwells),
         sections.rmse_section(ctx),
         sections.residuals(ctx),
         sections.workspace(ctx),
@@ -302,11 +305,13 @@ def write_report(
     qa: QaParams | None = None,
     calibration: Mapping[str, Any] | None = None,
     verdict: list | None = None,
+    dwells: pd.DataFrame | None = None,
 ) -> Path:
     """Build the report and write it atomically to ``path`` (qa/report.html)."""
     html = build_report(
-        samples, summary, evidence, metrics, model_figures, qa=qa, calibration=calibration, verdict=verdict
-    )
+        samples, summary, evidence, metrics, model_figures, qa=qa, calibration=calibration, verdict=verdict,
+        dwells=dwells,
+    )  # fmt: skip
     return write_text_atomic(path, html)
 
 

@@ -39,4 +39,15 @@ def write_qa(
         calibration = json.loads(cal_file.read_text(encoding="utf-8"))
         if calibration.get("world_to_camera_link"):
             kwargs["calibration"] = calibration
+    kwargs["dwells"] = _dwells(samples, params)
     write_report(qa_dir / "report.html", samples, summary.to_dict(), shown, metrics, figures, verdict=verdict, **kwargs)
+
+
+def _dwells(samples: pd.DataFrame, params: Params) -> pd.DataFrame | None:
+    """dwells.parquet's rows, computed from the samples as the split stage does (both paths then show the same
+    dwells without the report reading another file); None when the samples lack a column they need."""
+    from pipeline.split.dwells import REQUIRED_COLUMNS, average_dwells
+
+    if any(c not in samples.columns for c in REQUIRED_COLUMNS):
+        return None
+    return average_dwells(samples, params.split, params.dwells)

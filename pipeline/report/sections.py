@@ -58,6 +58,7 @@ SECTIONS: tuple[tuple[str, str], ...] = (
     ("status-counts", "Status counts"),
     ("timeline", "Status and RMSE over time"),
     ("trajectories", "Trajectories"),
+    ("dwells", "Dwells (averaged samples)"),
     ("rmse", "RMSE and the gate"),
     ("residuals", "Camera minus FK residuals"),
     ("workspace", "Workspace coverage and splits"),
@@ -381,6 +382,55 @@ def trajectories_section(ctx: Context, trajectories: pd.DataFrame | None) -> Sec
     else:
         body.append(tbl(t))
     return section("trajectories", body)
+
+
+def dwells_section(ctx: Context, dwells: pd.DataFrame | None) -> Section:
+    """dwells.parquet in short: per recording, how many dwells, how many frames each averages, their spread."""
+    if dwells is None:
+        return section("dwells", [na("Dwells (dwells.parquet)")])
+    note = p(
+        "One averaged sample per dwell trajectory (dwells.parquet): its accepted frames within dwells.outlier_sigmas "
+        "robust sigmas of its median camera position, averaged. Spread: sqrt((std_x² + std_y² + std_z²) / 3) of "
+        "the camera-derived position, one frame's scatter about the dwell's mean; the averaged position's own "
+        "error is about spread / sqrt(frames used). ok: at least dwells.min_frames frames used and spread within "
+        "dwells.max_spread_m."
+    )
+    if not len(dwells):
+        return section("dwells", [note, p("No dwell trajectory in these recordings.")])
+    rows = []
+    status = dwells["status"].to_numpy(dtype=object)
+    used = dwells["frames_used"].to_numpy(dtype=np.int64)
+    spread_mm = dwells["spread_m"].to_numpy(dtype=np.float64, na_value=np.nan) * 1000.0
+    rec = dwells["recording"].astype(str).to_numpy()
+    names = sorted(set(rec.tolist()))
+    for name in [*names, None] if len(names) > 1 else names:
+        mine = rec == name if name is not None else np.ones(len(rec), dtype=bool)
+        ok = mine & (status == "ok")
+        _, _, _, largest = quantiles(spread_mm[ok])
+        frames = used[ok]
+        rows.append(
+            [
+                name if name is not None else "all",
+                str(int(mine.sum())),
+                str(int(ok.sum())),
+                str(int((mine & (status == "too_few_frames")).sum())),
+                str(int((mine & (status == "spread_above_gate")).sum())),
+                f"{int(np.median(frames))} ({int(frames.min())}–{int(frames.max())})" if frames.size else NA,
+                fmt(float(np.median(spread_mm[ok])) if ok.any() else None, ".3f"),
+                fmt(largest, ".3f"),
+            ]
+        )
+    headers = [
+        "recording",
+        "dwells",
+        "ok",
+        "too few frames",
+        "spread above gate",
+        "frames used per ok dwell, median (range)",
+        "spread, median (mm)",
+        "spread, max (mm)",
+    ]
+    return section("dwells", [note, tbl(table(headers, rows, "dwells-table"))])
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -781,6 +831,7 @@ __all__ = [
     "TITLES",
     "camera_source",
     "detection",
+    "dwells_section",
     "frame_speed",
     "inventory",
     "joints",

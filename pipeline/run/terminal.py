@@ -168,7 +168,7 @@ def print_summary(outcome: BatchOutcome, out_dir: Path) -> None:
         return
     for line in verdict_lines(getattr(outcome, "verdict", None) or []):
         console.print(line, markup=False, highlight=False)
-    outputs = ["samples.parquet", "splits/", "qa/summary.json", "qa/report.html"]
+    outputs = ["samples.parquet", "splits/", "dwells.parquet", "qa/summary.json", "qa/report.html"]
     if (out_dir / "metrics.json").exists() and outcome.summary.metrics is not None:
         outputs += ["models/ (fk.onnx, ik.onnx)", "metrics.json"]
     console.print(f"outputs in {safe_markup(out_dir)}: " + ", ".join(outputs))

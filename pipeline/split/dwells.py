@@ -46,7 +46,9 @@ DWELL_STATUSES = ("too_few_frames", "spread_above_gate", "ok")  # precedence: th
 OUTLIER_FLOOR_M = 1e-4
 FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
 FK_ANGLE_COLUMNS = ("end_effector_roll", "end_effector_pitch", "end_effector_yaw")
-_NEEDED = ("recording", "stamp_ns", "status", *JOINT_COLUMNS, *FK_POSITION_COLUMNS, *FK_ANGLE_COLUMNS, *CAMERA_COLUMNS)
+REQUIRED_COLUMNS = (
+    "recording", "stamp_ns", "status", *JOINT_COLUMNS, *FK_POSITION_COLUMNS, *FK_ANGLE_COLUMNS, *CAMERA_COLUMNS
+)  # fmt: skip
 
 
 def _group_median(values: np.ndarray, code: np.ndarray, n_groups: int) -> np.ndarray:
@@ -78,7 +80,7 @@ def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParam
     ``samples``: samples.parquet's rows (every frame, any status); ``split`` gives the segmentation (the split
     stage's), ``split`` column values (when present) give each dwell its trajectory's split.
     """
-    _require_columns(samples, _NEEDED, "average_dwells")
+    _require_columns(samples, REQUIRED_COLUMNS, "average_dwells")
     schema = load_schema("dwells")
     if not len(samples):
         return empty_frame("dwells")
@@ -164,4 +166,4 @@ def write_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParams,
     return write_parquet(average_dwells(samples, split, params), Path(out_dir) / DWELLS_FILE, "dwells")
 
 
-__all__ = ["DWELLS_FILE", "DWELL_STATUSES", "average_dwells", "write_dwells"]
+__all__ = ["DWELLS_FILE", "DWELL_STATUSES", "REQUIRED_COLUMNS", "average_dwells", "write_dwells"]
