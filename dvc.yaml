@@ -254,6 +254,7 @@ stages:
     cmd: armpipe train --splits data/splits --params params.yaml --out models
     deps:
       - data/splits
+      - data/dwells.parquet
       - schemas
       - robots
       - pipeline/calibration/__init__.py
@@ -276,12 +277,14 @@ stages:
       - pipeline/params.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
       - train
       - robot
+      - dwells.train
     outs:
       - models
   evaluate:
@@ -313,6 +316,7 @@ stages:
       - pipeline/params.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
@@ -356,6 +360,7 @@ stages:
       - pipeline/report
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/templates

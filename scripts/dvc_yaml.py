@@ -71,8 +71,8 @@ stages = {
     ),
     "train": dict(
         cmd="armpipe train --splits data/splits --params params.yaml --out models",
-        deps=["data/splits"],
-        params=["train", "robot"],
+        deps=["data/splits", "data/dwells.parquet"],  # read only with dwells.train
+        params=["train", "robot", "dwells.train"],
         outs=["models"],
     ),
     "evaluate": dict(

@@ -286,6 +286,8 @@ def load_training_inputs(
         splits = {name: SplitFile(name, source, part) for name, part in _split_one_csv(whole, source, params).items()}
     else:
         raise DataError("--splits takes a directory of split files or one .csv file", path=source)
+    if params.dwells.train:
+        splits = _with_dwells(splits, source, layout)
     train = splits["train"]
     n_train = accepted_count(train.frame)
     if n_train < MIN_TRAIN_ROWS:
@@ -293,6 +295,57 @@ def load_training_inputs(
             f"{n_train} accepted rows in the train split; training needs at least {MIN_TRAIN_ROWS}", path=train.path
         )
     return TrainingInputs(source=source, layout=layout, splits=splits)
+
+
+# --- dwells.train: the dwells' averaged samples in place of their frames -----------------------------------
+
+DWELL_SPLITS = ("train", "val")  # what training fits and stops on; the test split stays frames (evaluation's)
+
+
+def dwells_path(splits_dir: Path) -> Path:
+    """dwells.parquet beside the splits folder (``armpipe run``'s DIR, DVC's data/), else inside it."""
+    from pipeline.split.dwells import DWELLS_FILE
+
+    beside, inside = Path(splits_dir).parent / DWELLS_FILE, Path(splits_dir) / DWELLS_FILE
+    return inside if inside.is_file() and not beside.is_file() else beside
+
+
+def _with_dwells(splits: dict[str, SplitFile], source: Path, layout: str) -> dict[str, SplitFile]:
+    """The train and val splits with each ok dwell's frames replaced by its one averaged sample (``dwells.train``).
+
+    A dwell's rows are matched by (recording, trajectory_id); its averaged sample takes the split's columns it
+    has (joints, FK pose, camera position) and counts as accepted.
+    """
+    path = dwells_path(source)
+    if layout != "parquet":
+        raise DataError("dwells.train needs the split stage's Parquet splits, dwells.parquet beside them", path=source)
+    if not path.is_file():
+        raise DataError("dwells.train is on but there is no dwells.parquet beside the splits (run the split stage)",
+                        path=path)  # fmt: skip
+    dwells = read_split_file(path)
+    missing = [c for c in ("recording", "trajectory_id", "status", "split") if c not in dwells.columns]
+    if missing:
+        raise DataError(f"not a dwells table: lacks columns {missing}", path=path)
+    ok = dwells[(dwells["status"] == "ok").to_numpy(dtype=bool, na_value=False)]
+    out = dict(splits)
+    for name in DWELL_SPLITS:
+        if name not in splits:
+            continue
+        frame = splits[name].frame
+        for column in ("recording", "trajectory_id"):
+            if column not in frame.columns:
+                raise DataError(f"dwells.train needs the split's {column} column", path=splits[name].path)
+        mine = ok[(ok["split"] == name).to_numpy(dtype=bool, na_value=False)]
+        keys = set(zip(mine["recording"].astype(str), mine["trajectory_id"].astype("int64"), strict=True))
+        tid = frame["trajectory_id"].astype("Int64").fillna(-1).astype("int64")
+        pairs = zip(frame["recording"].astype(str), tid, strict=True)
+        in_dwell = np.fromiter((k in keys for k in pairs), dtype=bool, count=len(frame))
+        averaged = mine[[c for c in frame.columns if c in mine.columns and c not in ("status", "split")]].copy()
+        averaged["status"] = "accepted"
+        averaged["split"] = name
+        merged = pd.concat([frame[~in_dwell], averaged.reindex(columns=frame.columns)], ignore_index=True)
+        out[name] = SplitFile(name, splits[name].path, merged)
+    return out
 
 
 def check_output_dir(out_dir: str | Path) -> Path:
