@@ -136,6 +136,7 @@ stages:
       - schemas
       - robots
       - pipeline/calibration/__init__.py
+      - pipeline/calibration/adopt.py
       - pipeline/calibration/fit.py
       - pipeline/commands/calibrate.py
       - pipeline/errors.py
@@ -254,6 +255,7 @@ stages:
     cmd: armpipe train --splits data/splits --params params.yaml --out models
     deps:
       - data/splits
+      - data/calibration
       - data/dwells.parquet
       - schemas
       - robots
@@ -284,6 +286,7 @@ stages:
     params:
       - train
       - robot
+      - gate.model
       - dwells.train
     outs:
       - models
@@ -292,6 +295,7 @@ stages:
     deps:
       - models
       - data/splits
+      - data/calibration
       - data/samples.parquet
       - schemas
       - robots
@@ -323,6 +327,7 @@ stages:
     params:
       - robot
       - train
+      - gate.model
     outs:
       - data/eval/figures
       - data/eval/plots:  # plot data; how to draw it is the top-level plots: below
@@ -343,6 +348,8 @@ stages:
       - data/eval/metrics.json
       - schemas
       - robots
+      - pipeline/calibration/__init__.py
+      - pipeline/calibration/adopt.py
       - pipeline/commands/report.py
       - pipeline/errors.py
       - pipeline/geometry/__init__.py

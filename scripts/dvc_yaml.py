@@ -71,14 +71,15 @@ stages = {
     ),
     "train": dict(
         cmd="armpipe train --splits data/splits --params params.yaml --out models",
-        deps=["data/splits", "data/dwells.parquet"],  # read only with dwells.train
-        params=["train", "robot", "dwells.train"],
+        # fk labels with gate.model calibrated: the run's arm; dwells.parquet is read only with dwells.train
+        deps=["data/splits", "data/calibration", "data/dwells.parquet"],
+        params=["train", "robot", "gate.model", "dwells.train"],
         outs=["models"],
     ),
     "evaluate": dict(
         cmd="armpipe evaluate --models models --splits data/splits --params params.yaml --out data/eval",
-        deps=["models", "data/splits", "data/samples.parquet"],
-        params=["robot", "train"],
+        deps=["models", "data/splits", "data/calibration", "data/samples.parquet"],
+        params=["robot", "train", "gate.model"],
         outs=["data/eval/figures", ("data/eval/plots", "plot data; how to draw it is the top-level plots: below")],
         metrics=[
             ("data/eval/headline.json", "the short line: accepted share, median RMSE, FK/IK medians"),
