@@ -154,6 +154,7 @@ stages:
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
@@ -169,6 +170,9 @@ stages:
       - gate.x_range
       - split
       - robot
+      - dwells.calibrate_weights
+      - dwells.min_frames
+      - dwells.outlier_sigmas
     outs:
       - data/calibration
   gate:

@@ -53,7 +53,18 @@ stages = {
         cmd="armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml"
         " --out data",
         deps=["archive.yaml", "data/ingest", "data/sync", "data/locate"],
-        params=["calibrate", "camera", "sync", "gate.model", "gate.x_range", "split", "robot"],
+        params=[
+            "calibrate",
+            "camera",
+            "sync",
+            "gate.model",
+            "gate.x_range",
+            "split",
+            "robot",
+            "dwells.calibrate_weights",
+            "dwells.min_frames",
+            "dwells.outlier_sigmas",
+        ],
         outs=["data/calibration"],
     ),
     "gate": dict(

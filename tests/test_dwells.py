@@ -154,3 +154,80 @@ def test_a_status_outside_the_schemas_own_values_is_refused(dwells):
     bad.loc[0, "status"] = "accepted"
     with pytest.raises(Exception, match=r"unknown status values \['accepted'\]"):
         to_table(bad, "dwells")
+
+
+# --- training (dwells.train) and calibration (dwells.calibrate_weights) --------------------------------------
+
+
+def test_dwells_train_puts_each_ok_dwells_average_in_place_of_its_frames(session, params, tmp_path):
+    from pipeline.learning.inputs import load_training_inputs
+    from pipeline.split.trajectories import write_dataset
+
+    samples = session[0]
+    write_dataset(samples, tmp_path)
+    write_dwells(samples, params.split, params.dwells, tmp_path)
+    on = params.replace(dwells=dataclasses.replace(params.dwells, train=True))
+    frames = load_training_inputs(tmp_path / "splits", params, "fk").frame("train")
+    averaged = load_training_inputs(tmp_path / "splits", on, "fk").frame("train")
+    dwells = pd.read_parquet(tmp_path / "dwells.parquet")
+    ok = dwells[(dwells["status"] == "ok") & (dwells["split"] == "train")]
+    assert len(ok) >= 2
+    replaced = frames["trajectory_id"].isin(ok["trajectory_id"])
+    assert len(averaged) == len(frames) - int(replaced.sum()) + len(ok)
+    rows = averaged[averaged["trajectory_id"].isin(ok["trajectory_id"])]
+    assert len(rows) == len(ok) and (rows["status"] == "accepted").all()
+    np.testing.assert_allclose(
+        rows.sort_values("trajectory_id")[list(CAMERA_COLUMNS)].to_numpy(),
+        ok.sort_values("trajectory_id")[list(CAMERA_COLUMNS)].to_numpy(),
+    )
+    # the test split is the evaluation's: never replaced
+    test_frames = load_training_inputs(tmp_path / "splits", on, "fk").frame("test")
+    pd.testing.assert_frame_equal(test_frames, load_training_inputs(tmp_path / "splits", params, "fk").frame("test"))
+    (tmp_path / "dwells.parquet").unlink()
+    with pytest.raises(Exception, match=r"dwells\.train is on but there is no dwells\.parquet beside the splits"):
+        load_training_inputs(tmp_path / "splits", on, "fk")
+
+
+def test_frame_weights_weigh_a_noisier_dwell_less_and_leave_other_frames_at_one(session, params):
+    from pipeline.calibration.fit import USABLE_STATUSES
+    from pipeline.split.dwells import WEIGHT_RANGE, frame_weights
+
+    samples = session[0].copy()
+    dwells = average_dwells(samples, params.split, params.dwells)
+    ok = dwells[dwells["status"] == "ok"]
+    noisy = int(ok["trajectory_id"].iloc[0])
+    rows = samples.index[samples["trajectory_id"] == noisy]
+    camera = samples.loc[rows, list(CAMERA_COLUMNS)]
+    samples.loc[rows, list(CAMERA_COLUMNS)] = camera.mean() + 3.0 * (camera - camera.mean())  # 3x the scatter
+    w = frame_weights(samples, params.split, params.dwells, USABLE_STATUSES)
+    _, dwell = segment_trajectories(samples, params.split)
+    assert (w[~dwell.to_numpy()] == 1.0).all()  # moving frames
+    assert ((w >= WEIGHT_RANGE[0]) & (w <= WEIGHT_RANGE[1])).all()
+    mine = w[samples.index.get_indexer(rows)]
+    others = w[dwell.to_numpy() & ~samples["trajectory_id"].eq(noisy).to_numpy() & (w != 1.0)]
+    assert np.median(mine[mine != 1.0]) < 0.5 * np.median(others)  # about a third
+    off = frame_weights(samples, params.split, DwellParams(min_frames=100000), USABLE_STATUSES)
+    assert (off == 1.0).all()  # no dwell with enough frames: nothing is weighed
+
+
+def test_calibration_weights_of_one_change_nothing_and_others_are_used(robot_for_calibration):
+    from calibration_synthetic import synthetic_session
+
+    from pipeline.calibration.fit import CalibrateParams, calibrate, calibration_to_dict
+
+    obs = synthetic_session(robot_for_calibration, seed=3, duration_s=10.0).observations
+    fit = CalibrateParams(max_nfev=30)
+    plain = calibration_to_dict(calibrate([obs], robot_for_calibration, fit))
+    ones = dataclasses.replace(obs, weight=np.ones(len(obs.frame_stamp_ns)))
+    same = calibration_to_dict(calibrate([ones], robot_for_calibration, fit))
+    plain.pop("data_hash"), same.pop("data_hash")
+    assert same == plain
+    n = len(obs.frame_stamp_ns)
+    halves = dataclasses.replace(obs, weight=np.r_[np.full(n // 2, 0.25), np.ones(n - n // 2)])
+    other = calibration_to_dict(calibrate([halves], robot_for_calibration, fit))
+    assert other["world_to_camera_link"] != plain["world_to_camera_link"]
+
+
+@pytest.fixture(scope="module")
+def robot_for_calibration(params):
+    return params.load_robot()

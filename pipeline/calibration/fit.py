@@ -106,6 +106,8 @@ class RecordingObservations:
     LED / depth), through ``optical2world``; optical-frame points are recovered with its inverse.
     ``joints`` are the raw joint samples in chain order at ``joint_stamp_ns`` (sorted).
     ``usable`` (optional) marks frames allowed in the fit (e.g. by status); NaN rows are never used.
+    ``weight`` (optional) multiplies each frame's residual (``dwells.calibrate_weights``: 1 / its dwell's
+    measured spread, relative; pipeline.split.dwells.frame_weights); None: every frame weighs 1.
     """
 
     recording: str
@@ -116,6 +118,7 @@ class RecordingObservations:
     joints: FloatArray = field(repr=False)
     trajectory_id: NDArray[np.int64] | None = field(default=None, repr=False)
     usable: NDArray[np.bool_] | None = field(default=None, repr=False)
+    weight: FloatArray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         n = len(self.frame_stamp_ns)
@@ -133,7 +136,7 @@ class RecordingObservations:
             problems.append("joint_stamp_ns must be sorted")
         elif not np.isfinite(np.asarray(self.joints, dtype=np.float64)).all():
             problems.append("joints must be finite (drop samples without positions)")
-        for name in ("trajectory_id", "usable"):
+        for name in ("trajectory_id", "usable", "weight"):
             value = getattr(self, name)
             if value is not None and len(value) != n:
                 problems.append(f"{name} must have one entry per frame ({n})")
@@ -152,6 +155,7 @@ def observations_from_samples(
     joint_streams: Mapping[str, tuple[np.ndarray, np.ndarray]],
     optical2world: Mapping[str, np.ndarray] | np.ndarray,
     split: SplitParams | None = None,
+    weights: np.ndarray | None = None,
 ) -> tuple[RecordingObservations, ...]:
     """Observations per recording from a samples table (schemas/samples.yaml) plus raw joints.
 
@@ -160,6 +164,7 @@ def observations_from_samples(
     Frames with status ``rmse_above_gate`` or ``accepted`` and finite depth_3D_* are usable (status
     only filters detections; the hold-out never looks at it). ``trajectory_id`` comes from the table,
     else from pipeline.split.trajectories.assign_trajectories when ``split`` is given, else 2 s blocks.
+    ``weights``: one residual weight per row of ``samples`` (None: all 1; see RecordingObservations.weight).
     """
     needed = ("recording", "stamp_ns", "status", "depth_3D_x", "depth_3D_y", "depth_3D_z")
     missing = [c for c in needed if c not in samples.columns]
@@ -193,6 +198,7 @@ def observations_from_samples(
                 joints=np.asarray(joints, dtype=np.float64)[order],
                 trajectory_id=trajectory[rows] if trajectory is not None else None,
                 usable=part["status"].isin(USABLE_STATUSES).to_numpy(),
+                weight=np.asarray(weights, dtype=np.float64)[rows] if weights is not None else None,
             )
         )
     return tuple(out)
@@ -338,8 +344,10 @@ class _Problem:
         self.o2w0 = optical2world_initial
         self.w2o0 = invert_transform(optical2world_initial)
         self.streams = []
-        obs_opt, rec_index, t_query = [], [], []
+        obs_opt, rec_index, t_query, weight = [], [], [], []
         for r, (o, mask) in enumerate(zip(obs, masks, strict=True)):
+            ones = np.ones(int(mask.sum()))
+            weight.append(np.asarray(o.weight, dtype=np.float64)[mask] if o.weight is not None else ones)
             t0 = int(o.joint_stamp_ns[0])
             self.streams.append(((o.joint_stamp_ns - t0) * 1e-9, np.asarray(o.joints, dtype=np.float64)))
             obs_opt.append(o.led_optical_m[mask])
@@ -348,6 +356,7 @@ class _Problem:
         self.obs = np.concatenate(obs_opt) if obs_opt else np.zeros((0, 3))
         self.t = np.concatenate(t_query) if t_query else np.zeros(0)
         self.rec = np.concatenate(rec_index).astype(np.int64) if rec_index else np.zeros(0, np.int64)
+        self.w = np.concatenate(weight) if weight else np.zeros(0)  # residual weight per frame (fit only)
         self.n = len(self.obs)
 
     def joints(self, offsets: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -721,7 +730,7 @@ def _calibrate(
         def fun(z: FloatArray) -> FloatArray:
             xf = unpack(z)
             pred, _ = problem.predict(xf, layout)
-            r = (pred - problem.obs).ravel()
+            r = ((pred - problem.obs) * problem.w[:, None]).ravel()
             prior = (z[prior_rows] - layout.nominal[cols[prior_rows]]) / prior_std[cols[prior_rows]]
             return np.r_[r, prior * params.f_scale_m]
 
@@ -729,7 +738,7 @@ def _calibrate(
             xf = unpack(z)
             _, j = problem.predict(xf, layout, jacobian=True)
             assert j is not None
-            jr = j.reshape(-1, j.shape[-1])[:, cols]
+            jr = (j * problem.w[:, None, None]).reshape(-1, j.shape[-1])[:, cols]
             jp = np.zeros((len(prior_rows), len(cols)))
             jp[np.arange(len(prior_rows)), prior_rows] = params.f_scale_m / prior_std[cols[prior_rows]]
             return np.vstack([jr, jp])
@@ -949,7 +958,7 @@ def _even(n: int, limit: int) -> NDArray[np.bool_]:
 def _subproblem(problem: _Problem, sel: NDArray[np.bool_]) -> _Problem:
     sub = _Problem.__new__(_Problem)
     sub.robot, sub.o2w0, sub.w2o0, sub.streams = problem.robot, problem.o2w0, problem.w2o0, problem.streams
-    sub.obs, sub.t, sub.rec = problem.obs[sel], problem.t[sel], problem.rec[sel]
+    sub.obs, sub.t, sub.rec, sub.w = problem.obs[sel], problem.t[sel], problem.rec[sel], problem.w[sel]
     sub.n = int(sel.sum())
     return sub
 
@@ -975,7 +984,7 @@ def _data_hash(obs: Sequence[RecordingObservations], params: CalibrateParams) ->
             arr = np.ascontiguousarray(np.asarray(a))
             h.update(str(arr.shape).encode())
             h.update(arr.tobytes())
-        for a in (o.trajectory_id, o.usable):
+        for a in (o.trajectory_id, o.usable, o.weight):
             if a is not None:
                 h.update(np.ascontiguousarray(np.asarray(a)).tobytes())
     return h.hexdigest()

@@ -31,6 +31,7 @@ the same quantised value in every frame.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,8 @@ DWELLS_FILE = "dwells.parquet"
 DWELL_STATUSES = ("too_few_frames", "spread_above_gate", "ok")  # precedence: the first that holds wins
 # A robust sigma below this (m) is taken as this: a dwell whose frames agree to the micrometre keeps them all.
 OUTLIER_FLOOR_M = 1e-4
+# frame_weights' clip: no dwell counts more than 4x or less than 1/4 of the median dwell (per residual)
+WEIGHT_RANGE = (0.25, 4.0)
 FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
 FK_ANGLE_COLUMNS = ("end_effector_roll", "end_effector_pitch", "end_effector_yaw")
 REQUIRED_COLUMNS = (
@@ -74,6 +77,58 @@ def _group_mean_std(
     return mean, std
 
 
+@dataclass(frozen=True)
+class _DwellFrames:
+    """The frames of a table's dwell trajectories, grouped: which rows, which dwell, which are averaged."""
+
+    rows: np.ndarray  # row positions (in the table) of frames in dwell trajectories
+    code: np.ndarray  # dwell index per such row
+    recording: np.ndarray  # per dwell
+    trajectory: np.ndarray  # per dwell (int64)
+    candidate: np.ndarray  # per row: its status is one averaged, with a camera position
+    used: np.ndarray  # per row: a candidate within the outlier cut
+    camera: np.ndarray  # per row [n, 3]
+    n_used: np.ndarray  # per dwell
+    camera_mean: np.ndarray  # per dwell [k, 3]
+    camera_std: np.ndarray  # per dwell [k, 3]
+
+    @property
+    def spread_m(self) -> np.ndarray:
+        return np.sqrt((self.camera_std**2).sum(axis=1) / 3.0)
+
+
+def _dwell_frames(
+    samples: pd.DataFrame, split: SplitParams, params: DwellParams, statuses: tuple[str, ...]
+) -> _DwellFrames | None:
+    """Group the dwell trajectories' frames and apply the outlier cut (None: no dwell)."""
+    if not len(samples):
+        return None
+    trajectory, dwell = segment_trajectories(samples, split)
+    rows = np.flatnonzero(dwell.to_numpy())
+    if not len(rows):
+        return None
+    code, group_recording, group_trajectory = _pair_codes(
+        samples["recording"].astype(str).to_numpy(object)[rows], trajectory.to_numpy()[rows]
+    )
+    n = len(group_trajectory)
+    camera = samples[list(CAMERA_COLUMNS)].to_numpy(np.float64)[rows]
+    candidate = samples["status"].isin(statuses).to_numpy(dtype=bool, na_value=False)[rows]
+    candidate &= np.isfinite(camera).all(axis=1)
+    # the outlier cut: per axis, within outlier_sigmas robust sigmas of the dwell's median candidate position
+    cand_code = code[candidate]
+    median = _group_median(camera[candidate], cand_code, n)
+    dev = np.abs(camera - median[code])
+    mad = _group_median(dev[candidate], cand_code, n)
+    sigma = np.maximum(1.4826 * np.nan_to_num(mad, nan=0.0), OUTLIER_FLOOR_M)
+    used = candidate & (dev <= params.outlier_sigmas * sigma[code]).all(axis=1)
+    n_used = np.bincount(code[used], minlength=n)
+    cam_mean, cam_std = _group_mean_std(camera[used], code[used], n_used, n)
+    return _DwellFrames(
+        rows, code, group_recording, group_trajectory.astype(np.int64), candidate, used, camera, n_used, cam_mean,
+        cam_std,
+    )  # fmt: skip
+
+
 def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParams) -> pd.DataFrame:
     """One row per dwell trajectory of ``samples`` (schemas/dwells.yaml), by recording then start stamp.
 
@@ -82,40 +137,24 @@ def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParam
     """
     _require_columns(samples, REQUIRED_COLUMNS, "average_dwells")
     schema = load_schema("dwells")
-    if not len(samples):
+    grouped = _dwell_frames(samples, split, params, ("accepted",))
+    if grouped is None:
         return empty_frame("dwells")
-    trajectory, dwell = segment_trajectories(samples, split)
-    rows = np.flatnonzero(dwell.to_numpy())
-    if not len(rows):
-        return empty_frame("dwells")
-    code, group_recording, group_trajectory = _pair_codes(
-        samples["recording"].astype(str).to_numpy(object)[rows], trajectory.to_numpy()[rows]
-    )
-    n = len(group_trajectory)
+    rows, code, used, n_used = grouped.rows, grouped.code, grouped.used, grouped.n_used
+    n = len(grouped.trajectory)
     stamps = samples["stamp_ns"].to_numpy(np.int64)[rows]
     start = np.full(n, np.iinfo(np.int64).max)
     end = np.full(n, np.iinfo(np.int64).min)
     np.minimum.at(start, code, stamps)
     np.maximum.at(end, code, stamps)
-    camera = samples[list(CAMERA_COLUMNS)].to_numpy(np.float64)[rows]
-    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)[rows]
-    accepted &= np.isfinite(camera).all(axis=1)
-    # the outlier cut: per axis, within outlier_sigmas robust sigmas of the dwell's median accepted position
-    acc_code = code[accepted]
-    median = _group_median(camera[accepted], acc_code, n)
-    dev = np.abs(camera - median[code])
-    mad = _group_median(dev[accepted], acc_code, n)
-    sigma = np.maximum(1.4826 * np.nan_to_num(mad, nan=0.0), OUTLIER_FLOOR_M)
-    used = accepted & (dev <= params.outlier_sigmas * sigma[code]).all(axis=1)
     ucode = code[used]
-    n_used = np.bincount(ucode, minlength=n)
     out: dict[str, object] = {
-        "recording": group_recording,
-        "trajectory_id": group_trajectory.astype(np.int64),
+        "recording": grouped.recording,
+        "trajectory_id": grouped.trajectory,
         "start_stamp_ns": start,
         "end_stamp_ns": end,
         "frames": np.bincount(code, minlength=n).astype(np.int32),
-        "frames_accepted": np.bincount(code, weights=accepted, minlength=n).astype(np.int32),
+        "frames_accepted": np.bincount(code, weights=grouped.candidate, minlength=n).astype(np.int32),
         "frames_used": n_used.astype(np.int32),
     }
     joints_mean, joints_std = _group_mean_std(samples[list(JOINT_COLUMNS)].to_numpy(np.float64)[rows][used], ucode,
@@ -124,7 +163,7 @@ def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParam
     angles = samples[list(FK_ANGLE_COLUMNS)].to_numpy(np.float64)[rows][used]
     sin_mean, _ = _group_mean_std(np.sin(angles), ucode, n_used, n)
     cos_mean, _ = _group_mean_std(np.cos(angles), ucode, n_used, n)
-    cam_mean, cam_std = _group_mean_std(camera[used], ucode, n_used, n)
+    cam_mean, cam_std = grouped.camera_mean, grouped.camera_std
     for j, col in enumerate(JOINT_COLUMNS):
         out[col] = joints_mean[:, j]
         out[f"{col}_std"] = joints_std[:, j]
@@ -135,7 +174,7 @@ def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParam
     for j, col in enumerate(CAMERA_COLUMNS):
         out[col] = cam_mean[:, j]
         out[f"{col}_std"] = cam_std[:, j]
-    spread = np.sqrt((cam_std**2).sum(axis=1) / 3.0)
+    spread = grouped.spread_m
     out["spread_m"] = spread
     out["rmse"] = np.sqrt(((fk_mean - cam_mean) ** 2).sum(axis=1) / 3.0)
     status = np.where(
@@ -161,9 +200,42 @@ def _group_split(samples: pd.DataFrame, rows: np.ndarray, code: np.ndarray, n: i
     return out
 
 
+def frame_weights(
+    samples: pd.DataFrame, split: SplitParams, params: DwellParams, statuses: tuple[str, ...]
+) -> np.ndarray:
+    """A least-squares weight per row of ``samples`` (calibration's ``dwells.calibrate_weights``): 1 / the spread
+    of its dwell, relative to the median dwell's, for the averaged frames of dwells with at least
+    ``dwells.min_frames`` of them; 1 for every other frame (moving frames, outliers, short dwells).
+
+    Frames of ``statuses`` with a camera position are the dwell's (calibration passes the statuses it fits). The
+    weight multiplies a frame's residual, so a dwell twice as noisy as the median counts a quarter as much in
+    the squared cost (inverse-variance weighting); it is clipped to :data:`WEIGHT_RANGE`, because a spread
+    measured from a handful of frames is itself uncertain.
+    """
+    _require_columns(samples, ("recording", "stamp_ns", "status", *JOINT_COLUMNS, *CAMERA_COLUMNS), "frame_weights")
+    weights = np.ones(len(samples))
+    grouped = _dwell_frames(samples, split, params, statuses)
+    if grouped is None:
+        return weights
+    spread = grouped.spread_m
+    measured = (grouped.n_used >= max(params.min_frames, 2)) & np.isfinite(spread)
+    if not measured.any():
+        return weights
+    reference = float(np.median(spread[measured]))
+    per_dwell = np.ones(len(spread))
+    per_dwell[measured] = reference / np.maximum(spread[measured], OUTLIER_FLOOR_M * 1e-3)
+    per_dwell = np.clip(per_dwell, *WEIGHT_RANGE)
+    rows = grouped.used & measured[grouped.code]
+    weights[grouped.rows[rows]] = per_dwell[grouped.code[rows]]
+    return weights
+
+
 def write_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParams, out_dir: str | Path) -> Path:
     """``out_dir/dwells.parquet`` (schema "dwells") from the split samples, atomically."""
     return write_parquet(average_dwells(samples, split, params), Path(out_dir) / DWELLS_FILE, "dwells")
 
 
-__all__ = ["DWELLS_FILE", "DWELL_STATUSES", "REQUIRED_COLUMNS", "average_dwells", "write_dwells"]
+__all__ = [
+    "DWELLS_FILE", "DWELL_STATUSES", "REQUIRED_COLUMNS", "WEIGHT_RANGE", "average_dwells", "frame_weights",
+    "write_dwells",
+]  # fmt: skip

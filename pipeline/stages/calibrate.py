@@ -113,7 +113,8 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     try:
         samples = pd.concat([i.frames[list(_FRAME_COLUMNS)] for i in inputs], ignore_index=True)
         joint_streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
-        observations = observations_from_samples(samples, joint_streams, optical2world, params.split)
+        weights = _dwell_weights(samples, params)
+        observations = observations_from_samples(samples, joint_streams, optical2world, params.split, weights)
     except DataError as err:
         observations = None
         rejected.append(f"calibration not estimated ({err.problem}): record the LED in view while the arm moves")
@@ -134,3 +135,14 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
         last = cal
     adopted = adoption(None, (), names, rejected)
     return nominal_calibration(robot, optical2world[names[0]], names, initial, last, adopted)
+
+
+def _dwell_weights(samples: pd.DataFrame, params: Params) -> np.ndarray | None:
+    """``dwells.calibrate_weights``: each dwell's usable frames weighed by 1 / its measured spread, relative to
+    the median dwell's (pipeline.split.dwells.frame_weights); None (every frame 1) when off."""
+    if not params.dwells.calibrate_weights:
+        return None
+    from pipeline.calibration.fit import USABLE_STATUSES
+    from pipeline.split.dwells import frame_weights
+
+    return frame_weights(samples, params.split, params.dwells, USABLE_STATUSES)
