@@ -17,7 +17,7 @@ from urllib.parse import unquote
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # as a script: import this checkout's pipeline
 
-from pipeline.io.tables import load_schema, markdown_status_details, markdown_table  # noqa: E402
+from pipeline.io.tables import load_schema, markdown_status_details, markdown_statuses, markdown_table  # noqa: E402
 
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
@@ -32,6 +32,8 @@ def _params_yaml() -> str:
 GENERATED: dict[tuple[str, str], Callable[[], str]] = {
     ("docs/outputs.md", "samples-schema"): lambda: markdown_table("samples"),
     ("docs/outputs.md", "samples-status-details"): lambda: markdown_status_details("samples"),
+    ("docs/outputs.md", "dwells-schema"): lambda: markdown_table("dwells"),
+    ("docs/outputs.md", "dwells-statuses"): lambda: markdown_statuses("dwells"),
     ("docs/recordings.md", "truth-schema"): lambda: markdown_table("truth"),
     ("docs/params.md", "params-yaml"): _params_yaml,
 }

@@ -117,6 +117,7 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
     # `armpipe run` on the same recording and params gives byte-identical samples and splits
     _sh(["armpipe", "run", "recordings", "--params", "params.yaml", "--out", "runout", "--skip-train"], work)
     assert (work / "runout/samples.parquet").read_bytes() == (work / "data/samples.parquet").read_bytes()
+    assert (work / "runout/dwells.parquet").read_bytes() == (work / "data/dwells.parquet").read_bytes()
     for split, data in first_splits.items():
         assert (work / f"runout/splits/{split}.parquet").read_bytes() == data, split
     # ... and the same qa/summary.json, but for the metrics it did not train for: the report stage reads the gate
@@ -209,7 +210,13 @@ def test_dvc_repro_after_adding_a_recording_runs_only_its_stages_and_the_batch_l
 
     # the same samples and splits as `armpipe run` over all three
     _sh(["armpipe", "run", "recordings", "--params", "params.yaml", "--out", "runout", "--skip-train"], work)
-    for name in ("samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet"):
+    for name in (
+        "samples.parquet",
+        "dwells.parquet",
+        "splits/train.parquet",
+        "splits/val.parquet",
+        "splits/test.parquet",
+    ):
         assert (work / "runout" / name).read_bytes() == (work / "data" / name).read_bytes(), name
 
     # a detect threshold re-runs every recording's stages; a gate param none of them

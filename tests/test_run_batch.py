@@ -73,6 +73,7 @@ def test_run_leaves_the_contract_outputs_with_one_row_per_color_frame(batch_dir,
         "splits/train.parquet",
         "splits/val.parquet",
         "splits/test.parquet",
+        "dwells.parquet",
         "qa/summary.json",
         "qa/report.html",
     ):

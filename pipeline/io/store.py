@@ -11,6 +11,7 @@ data/{sync,locate}/<rec>/skipped.json  instead: the recording's ingest failed
 data/gated.parquet                   the samples rows, statuses set, no trajectories yet
 data/gate_summary.json               every recording's qa/summary.json entry (pipeline.io.summary), failed included
 data/samples.parquet, data/splits/   after the split stage (CONTRACT names)
+data/dwells.parquet                  after the split stage: one averaged sample per dwell (pipeline.split.dwells)
 ```
 Every recording has folders of its own, so each is one DVC stage instance (``ingest@<rec>``, ...) and one
 ``armpipe run`` cache entry (pipeline.io.cache): adding a recording writes new folders and touches no other.
