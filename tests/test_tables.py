@@ -52,6 +52,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _files(run: Path) -> dict[str, tuple[Path, str]]:
     out = {"samples": (run / "RUN" / "samples.parquet", "samples"), "truth": (run / "X.truth.parquet", "truth")}
     out.update({s: (run / "RUN" / "splits" / f"{s}.parquet", "samples") for s in ("train", "val", "test")})
+    out["dwells"] = (run / "RUN" / "dwells.parquet", "dwells")
     return out
 
 
