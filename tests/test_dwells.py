@@ -4,7 +4,9 @@ Bounds are about twice the level measured on this module's session (24 s, 640x48
 noise of 0.5 mrad before the 12-bit quantisation), measured 2026-12-25 with these tests' own computations:
 camera-derived LED position of one accepted dwell frame vs the true LED, median 0.118 mm; the ok dwells'
 averaged position vs the true LED averaged over the same frames, median 0.025 mm (4.6x closer); joints of one
-frame vs the encoder signal, median 0.24 mrad; averaged, 0.083 mrad (2.8x closer).
+frame vs the encoder signal, median 0.24 mrad; averaged, 0.083 mrad (2.8x closer). Over seeds 11-14
+(bench/bench_dwells.py) the LED ratio is 1.5x to 4.6x (median 2.2x): this session is the best of the four, so
+its bounds hold for it, not for any session.
 """
 
 from __future__ import annotations

@@ -21,12 +21,13 @@ the camera position (one frame's scatter, in the gate's RMSE form). ``status``: 
 ``dwells.min_frames`` used), else ``spread_above_gate`` (``spread_m`` above ``dwells.max_spread_m``: the arm or
 the LED was not still), else ``ok``.
 
-Measured on the simulator (tests/test_dwells.py's session: 24 s, 640x480, 0.5 mrad encoder noise before the
-12-bit quantisation): the ok dwells' averaged camera position is 0.025 mm from the true LED (median; one accepted
-frame: 0.118 mm), 4.6x closer; the averaged joints are 0.083 mrad from the encoder signal (one frame: 0.24
-mrad), 2.8x closer. What averaging cannot remove stays: a camera pose or an arm model that is off moves every
-frame of a dwell alike (that is calibration's, pipeline.calibration), and a still encoder without noise reads
-the same quantised value in every frame.
+Measured on the simulator (bench/bench_dwells.py, seeds 11-14: 24 s, 640x480, 0.5 mrad encoder noise before
+the 12-bit quantisation): the ok dwells' averaged camera position is 0.055 mm from the true LED (median over
+seeds; one accepted frame: 0.120 mm), 2.2x closer (1.5x to 4.6x per session); the averaged joints are 0.076
+mrad from the encoder signal (one frame: 0.22 mrad), 2.9x closer. Not the 1/sqrt(n) of independent noise: what
+a dwell's frames share stays (a servo's slow wiggle about its reading, the depth's bias at that pixel), and so
+does a camera pose or an arm model that is off, which moves every frame of a dwell alike (that is
+calibration's, pipeline.calibration); a still encoder without noise reads the same quantised value every frame.
 """
 
 from __future__ import annotations
