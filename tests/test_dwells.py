@@ -233,3 +233,23 @@ def test_calibration_weights_of_one_change_nothing_and_others_are_used(robot_for
 @pytest.fixture(scope="module")
 def robot_for_calibration(params):
     return params.load_robot()
+
+
+def test_the_report_shows_each_recordings_dwells_and_says_when_it_has_none(session, dwells):
+    from pipeline.report import build_report
+
+    samples = session[0]
+    html = build_report(samples, None, dwells=dwells)
+    section = html[html.index('id="dwells"') : html.index('id="rmse"')]
+    ok = dwells[dwells["status"] == "ok"]
+    row = section[section.index("<td>dwelling</td>") :]
+    cells = [c.split("</td>")[0] for c in row.split("<td")[1:9]]
+    assert [c.split(">")[-1] for c in cells[:5]] == [
+        "dwelling",
+        str(len(dwells)),
+        str(len(ok)),
+        str(int((dwells["status"] == "too_few_frames").sum())),
+        str(int((dwells["status"] == "spread_above_gate").sum())),
+    ]
+    assert f"{ok['spread_m'].median() * 1000:.3f}" in section
+    assert "Dwells (dwells.parquet): not available" in build_report(samples, None)
