@@ -60,7 +60,11 @@ def run_with_progress(
     check_unique_names(paths)
     check_out_dir(out_dir, paths)
     params.load_robot()
-    stages = ["ingest -> sync -> locate -> gate", "split"] + ([] if skip_train else ["train", "evaluate"]) + ["report"]
+    from pipeline.params import wants_calibration
+
+    calibrate = ["calibrate"] if wants_calibration(params) else []  # the chain's stage between gate and split
+    stages = ["ingest -> sync -> locate -> gate", *calibrate, "split"] + ([] if skip_train else ["train", "evaluate"])
+    stages.append("report")
     bars = show_progress and _is_terminal(sys.stderr)
     lines = show_progress and not bars  # a log file or a pipe: a plain line per stage, never \r or ESC[A
     if bars:
