@@ -230,9 +230,11 @@ def test_a_skip_train_rerun_leaves_no_old_models_beside_new_samples(tmp_path, ca
     captured = capsys.readouterr()
     assert exit_info.value.code == 0, captured.err
     # stderr is no terminal here: a plain line per stage, no bars; the console says the QA verdict
-    assert "armpipe: stage 1/3: ingest" in captured.err and "armpipe: stage 3/3: report" in captured.err
+    assert "armpipe: stage 1/4: ingest" in captured.err and "armpipe: stage 2/4: calibrate" in captured.err
+    assert "armpipe: stage 4/4: report" in captured.err
     assert "\r" not in captured.err and "\x1b[" not in captured.err
-    assert "QA verdict: NEEDS ATTENTION" in captured.out and "  - low accepted share" in captured.out
+    # the sample's one reason since calibration is the default (391 of 450 frames accepted): its small splits
+    assert "QA verdict: NEEDS ATTENTION" in captured.out and "  - splits too small" in captured.out
     left = set(_tree(out))
     assert {
         "models/fk.onnx",
