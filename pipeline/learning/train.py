@@ -39,7 +39,13 @@ from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.io.tables import SPLITS
-from pipeline.learning.inputs import check_output_dir, load_training_inputs, read_split_file, seed_csv_frame
+from pipeline.learning.inputs import (
+    check_output_dir,
+    dwells_path,
+    load_training_inputs,
+    read_split_file,
+    seed_csv_frame,
+)
 from pipeline.learning.models import (
     FkNet,
     IkNet,
@@ -635,6 +641,8 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
         "label_robot": robot.source or robot.name,
         "early_stopping_on": early_stopping_on,
     }
+    if params.dwells.train:  # the train and val splits' ok dwells are one averaged row each (pipeline.learning.inputs)
+        data["dwells"] = {"averaged_in_place_of_frames": True, "file_sha256": file_sha256(dwells_path(splits_dir))}
     labels = {
         "position": {"camera": "camera (depth_3D_x/y/z)", "calibrated": "calibrated FK"}.get(
             config.label_source, "analytic FK"
