@@ -388,6 +388,9 @@ stages:
       - robot
       - qa
       - calibrate.enabled
+      - dwells.min_frames
+      - dwells.max_spread_m
+      - dwells.outlier_sigmas
     outs:
       - qa
 

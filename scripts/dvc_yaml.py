@@ -107,7 +107,10 @@ stages = {
             "data/samples.parquet",
             "data/eval/metrics.json",
         ],
-        params=["topics", "camera", "sync", "gate", "split", "detect", "depth", "robot", "qa", "calibrate.enabled"],
+        params=[
+            *("topics", "camera", "sync", "gate", "split", "detect", "depth", "robot", "qa", "calibrate.enabled"),
+            *("dwells.min_frames", "dwells.max_spread_m", "dwells.outlier_sigmas"),  # its Dwells section
+        ],
         outs=["qa"],
     ),
 }
