@@ -154,6 +154,7 @@ stages:
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
@@ -169,6 +170,9 @@ stages:
       - gate.x_range
       - split
       - robot
+      - dwells.calibrate_weights
+      - dwells.min_frames
+      - dwells.outlier_sigmas
     outs:
       - data/calibration
   gate:
@@ -236,6 +240,7 @@ stages:
       - pipeline/params.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/split.py
@@ -243,14 +248,19 @@ stages:
       - pipeline/yamlfile.py
     params:
       - split
+      - dwells.min_frames
+      - dwells.max_spread_m
+      - dwells.outlier_sigmas
     outs:
       - data/samples.parquet
       - data/splits
+      - data/dwells.parquet
   train:
     cmd: armpipe train --splits data/splits --params params.yaml --out models
     deps:
       - data/splits
       - data/calibration
+      - data/dwells.parquet
       - schemas
       - robots
       - pipeline/calibration/__init__.py
@@ -273,6 +283,7 @@ stages:
       - pipeline/params.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
@@ -280,6 +291,7 @@ stages:
       - train
       - robot
       - gate.model
+      - dwells.train
     outs:
       - models
   evaluate:
@@ -312,6 +324,7 @@ stages:
       - pipeline/params.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
@@ -358,6 +371,7 @@ stages:
       - pipeline/report
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/templates
@@ -374,6 +388,9 @@ stages:
       - robot
       - qa
       - calibrate.enabled
+      - dwells.min_frames
+      - dwells.max_spread_m
+      - dwells.outlier_sigmas
     outs:
       - qa
 

@@ -53,7 +53,18 @@ stages = {
         cmd="armpipe calibrate --ingest data/ingest --sync data/sync --locate data/locate --params params.yaml"
         " --out data",
         deps=["archive.yaml", "data/ingest", "data/sync", "data/locate"],
-        params=["calibrate", "camera", "sync", "gate.model", "gate.x_range", "split", "robot"],
+        params=[
+            "calibrate",
+            "camera",
+            "sync",
+            "gate.model",
+            "gate.x_range",
+            "split",
+            "robot",
+            "dwells.calibrate_weights",
+            "dwells.min_frames",
+            "dwells.outlier_sigmas",
+        ],
         outs=["data/calibration"],
     ),
     "gate": dict(
@@ -66,13 +77,14 @@ stages = {
     "split": dict(
         cmd="armpipe split --samples data/gated.parquet --params params.yaml --out data",
         deps=["data/gated.parquet"],
-        params=["split"],
-        outs=["data/samples.parquet", "data/splits"],
+        params=["split", "dwells.min_frames", "dwells.max_spread_m", "dwells.outlier_sigmas"],
+        outs=["data/samples.parquet", "data/splits", "data/dwells.parquet"],
     ),
     "train": dict(
         cmd="armpipe train --splits data/splits --params params.yaml --out models",
-        deps=["data/splits", "data/calibration"],  # fk labels with gate.model calibrated: the run's arm
-        params=["train", "robot", "gate.model"],
+        # fk labels with gate.model calibrated: the run's arm; dwells.parquet is read only with dwells.train
+        deps=["data/splits", "data/calibration", "data/dwells.parquet"],
+        params=["train", "robot", "gate.model", "dwells.train"],
         outs=["models"],
     ),
     "evaluate": dict(
@@ -95,7 +107,10 @@ stages = {
             "data/samples.parquet",
             "data/eval/metrics.json",
         ],
-        params=["topics", "camera", "sync", "gate", "split", "detect", "depth", "robot", "qa", "calibrate.enabled"],
+        params=[
+            *("topics", "camera", "sync", "gate", "split", "detect", "depth", "robot", "qa", "calibrate.enabled"),
+            *("dwells.min_frames", "dwells.max_spread_m", "dwells.outlier_sigmas"),  # its Dwells section
+        ],
         outs=["qa"],
     ),
 }
