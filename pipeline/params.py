@@ -351,6 +351,10 @@ class GateParams(Section, prefix="gate"):
     allow_rmse: float | str = spec("auto", above=0.0, choices=("auto",))
     x_range: float = 1.0  # metres; camera-derived world x above this is out of range
     model: str = spec("calibrated", choices=("nominal", "calibrated"))
+    # against the calibrated arm, a number for allow_rmse is a ceiling: the gate is the tighter of it and the
+    # held-out residuals' bound ("auto"), so a file written for the nominal arm's 25 mm does not pass a detection
+    # 2 cm off; false: the number as given
+    bound_by_residuals: bool = True
 
 
 @dataclass(frozen=True)
@@ -583,9 +587,12 @@ NOMINAL_ALLOW_RMSE_M = 0.025
 
 def allow_rmse_m(gate: GateParams, auto_m: float | None = None) -> float:
     """The gate's RMSE threshold in metres: the number params give, else (``auto``) ``auto_m`` (what the
-    calibration derived from its held-out residuals) or, without one, :data:`NOMINAL_ALLOW_RMSE_M`."""
+    calibration derived from its held-out residuals, given only when the gate uses the calibrated arm) or,
+    without one, :data:`NOMINAL_ALLOW_RMSE_M`. With ``auto_m`` and ``gate.bound_by_residuals`` a number is a
+    ceiling: the tighter of the two."""
     if isinstance(gate.allow_rmse, int | float) and not isinstance(gate.allow_rmse, bool):
-        return float(gate.allow_rmse)
+        number = float(gate.allow_rmse)
+        return min(number, float(auto_m)) if auto_m is not None and gate.bound_by_residuals else number
     return NOMINAL_ALLOW_RMSE_M if auto_m is None else float(auto_m)
 
 

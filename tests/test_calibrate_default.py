@@ -22,7 +22,7 @@ from pipeline.run.chain import run_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
-# the CONTRACT's params keys without gate.allow_rmse (a file that pins 0.025 keeps 0.025: a number still works)
+# the CONTRACT's params keys without gate.allow_rmse (a file that pins 0.025 gets the tighter of it and auto)
 CONTRACT_ONLY = {
     "robot": "robots/hex7bot_left.yaml",
     "topics": {
@@ -114,9 +114,11 @@ def _perturbed_session(path: Path) -> Path:
     return path
 
 
-def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detection(tmp_path):
+@pytest.mark.parametrize("allow_rmse", [None, 0.025], ids=["no-allow_rmse", "contract-0.025"])
+def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detection(tmp_path, allow_rmse):
     """Perturbed arm, /tf_static a few mm off, a 30 ms clock; wrong detections 5-20 mm off injected into the
-    first pass: precision and recall of `accepted` against the truth, and no wrong detection accepted."""
+    first pass: precision and recall of `accepted` against the truth, and no wrong detection accepted, whether
+    the file leaves allow_rmse out or copies the CONTRACT's 0.025 (a ceiling against the calibrated arm)."""
     from pipeline.geometry.transforms import apply_transform
     from pipeline.params import first_pass_params
     from pipeline.run.chain import calibrate_and_apply, process_batch
@@ -124,7 +126,10 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     from pipeline.stages.locate import CAMERA_COLUMNS
 
     rec = _perturbed_session(tmp_path / "perturbed.mcap")
-    params = params_from_dict(CONTRACT_ONLY, ROOT)
+    contract = (
+        CONTRACT_ONLY if allow_rmse is None else {**CONTRACT_ONLY, "gate": {"x_range": 1.0, "allow_rmse": allow_rmse}}
+    )
+    params = params_from_dict(contract, ROOT)
     robot = params.load_robot()
     (result,) = process_batch([rec], first_pass_params(params), robot)
     truth = read_parquet(rec.with_suffix(".truth.parquet"))
@@ -209,7 +214,11 @@ def test_auto_gate_rule_and_numbers_still_work():
     assert auto_gate({"holdout": {"after": {"robust_sigma_mm": 0.01}}}, True)["allow_rmse_m"] == AUTO_GATE_FLOOR_M
     assert auto_gate({"holdout": {"after": {"robust_sigma_mm": 40.0}}}, True)["allow_rmse_m"] == NOMINAL_ALLOW_RMSE_M
     assert auto_gate(hold, False)["allow_rmse_m"] == NOMINAL_ALLOW_RMSE_M
-    assert allow_rmse_m(GateParams(allow_rmse=0.01), 0.002) == 0.01
+    # against the calibrated arm a number is a ceiling (the CONTRACT's 0.025 does not pass a detection 2 cm off)
+    assert allow_rmse_m(GateParams(allow_rmse=0.01), 0.002) == 0.002
+    assert allow_rmse_m(GateParams(allow_rmse=0.001), 0.002) == 0.001
+    assert allow_rmse_m(GateParams(allow_rmse=0.01, bound_by_residuals=False), 0.002) == 0.01
+    assert allow_rmse_m(GateParams(allow_rmse=0.01)) == 0.01  # the nominal arm: no bound, the number as given
     assert allow_rmse_m(GateParams(allow_rmse="auto"), 0.002) == 0.002
     assert allow_rmse_m(GateParams(allow_rmse="auto")) == NOMINAL_ALLOW_RMSE_M
 
