@@ -862,7 +862,7 @@ def _calibrate(
         offset_curves=curves,
         fit=fit_info,
         data_hash=_data_hash(obs, params),
-        nominal_robot=robot.name if robot.source is None else str(robot.source),
+        nominal_robot=_robot_source(robot),
     )
 
 
@@ -896,7 +896,7 @@ def nominal_calibration(
         offset_curves=d.offset_curves if d is not None else {},
         fit=d.fit if d is not None else {},
         data_hash=d.data_hash if d is not None else "",
-        nominal_robot=robot.name if robot.source is None else str(robot.source),
+        nominal_robot=_robot_source(robot),
         adopted=dict(adopted or {}),
     )
 
@@ -1026,6 +1026,18 @@ def _finite(obj: Any) -> Any:
     if isinstance(obj, np.integer):
         return int(obj)
     return obj
+
+
+def _robot_source(robot: Robot) -> str:
+    """The nominal robot file as calibration.json names it: relative to the working directory where it lies
+    below it (the same bytes from every checkout of a project), else its full path; its name without a file."""
+    if robot.source is None:
+        return robot.name
+    path = Path(robot.source).resolve()
+    try:
+        return path.relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return str(path)
 
 
 def write_calibration(cal: Calibration, out_dir: str | Path) -> Path:
