@@ -304,14 +304,14 @@ def test_simulator_records_the_clock_offset_and_the_tf_static_error():
 
 def test_calibrated_labels_train_and_evaluation_reports_the_camera_error(tmp_path, robot):
     """label_source calibrated: the labels are the calibrated arm's FK; evaluate scores against depth_3D_* too."""
-    from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
-    from pipeline.io.tables import SPLITS
+    from pipeline.geometry.kinematics import forward_pose
+    from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS, SPLITS
     from pipeline.learning.evaluate import evaluate_models
     from pipeline.learning.synth import synth_dataset
     from pipeline.learning.train import labelled_rows, train_models
     from pipeline.params import params_from_dict
     from pipeline.simulate.motion import perturbed_robot
-    from pipeline.split.trajectories import JOINT_COLUMNS, write_splits
+    from pipeline.split.trajectories import write_splits
 
     physical = perturbed_robot(robot, scaled_errors(1.0), np.random.default_rng(3))
     run = tmp_path / "run"

@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 
 from pipeline.errors import DataError
-from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import load_robot
 from pipeline.geometry.transforms import matrix_from_rpy
-from pipeline.io.tables import read_parquet
+from pipeline.io.tables import POSE_COLUMNS, read_parquet
 from pipeline.learning.evaluate import (
     _Predictions,
     evaluate_models,

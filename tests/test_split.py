@@ -10,11 +10,10 @@ import pytest
 
 from pipeline.errors import DataError
 from pipeline.geometry.robot import load_robot
-from pipeline.io.tables import read_parquet
+from pipeline.io.tables import JOINT_COLUMNS, read_parquet
 from pipeline.learning.synth import synth_dataset
 from pipeline.params import params_from_dict
 from pipeline.split.trajectories import (
-    JOINT_COLUMNS,
     assign_splits,
     assign_trajectories,
     split_balance,

@@ -243,3 +243,24 @@ def test_the_dvc_stages_hand_off_tables_carry_units_and_nulls_and_read_back_unch
     assert back.frames.equals(ing.frames) and back.deprojected.equals(ing.deprojected)
     assert store.read_sync(tmp_path / "sync", "X").table.equals(synced.table)
     assert store.read_locate(tmp_path / "locate", "X").table.equals(located.table)
+
+
+def test_column_groups_are_the_schemas_own_names_in_schema_order():
+    """The column groups stages read by name come from the schemas: the CONTRACT's names, in column order."""
+    from pipeline.io.tables import (
+        CAMERA_COLUMNS,
+        JOINT_COLUMNS,
+        OPTICAL_COLUMNS,
+        PIXEL_COLUMNS,
+        POSE_COLUMNS,
+        column_group,
+    )
+
+    assert tuple(JOINTS) == JOINT_COLUMNS
+    assert tuple(f"end_effector_{a}" for a in ("x", "y", "z", "roll", "pitch", "yaw")) == POSE_COLUMNS
+    assert CAMERA_COLUMNS == ("depth_3D_x", "depth_3D_y", "depth_3D_z")
+    assert PIXEL_COLUMNS == ("led_u", "led_v")
+    assert OPTICAL_COLUMNS == ("led_optical_x", "led_optical_y", "led_optical_z")
+    assert column_group("stage_joints", r"joint_\d+") == JOINT_COLUMNS
+    with pytest.raises(ValueError, match=r"schema 'samples' has no column matching 'nope_\.\*'"):
+        column_group("samples", "nope_.*")

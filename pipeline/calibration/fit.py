@@ -62,6 +62,7 @@ from pipeline.geometry.transforms import (
     transform_from_xyz_rpy,
 )
 from pipeline.io.atomic import write_json_atomic, write_text_atomic
+from pipeline.io.tables import CAMERA_COLUMNS
 from pipeline.params import CalibrateParams, SplitParams
 from pipeline.split.trajectories import stable_unit
 
@@ -158,7 +159,7 @@ def observations_from_samples(
     only filters detections; the hold-out never looks at it). ``trajectory_id`` comes from the table,
     else from pipeline.split.trajectories.assign_trajectories when ``split`` is given, else 2 s blocks.
     """
-    needed = ("recording", "stamp_ns", "status", "depth_3D_x", "depth_3D_y", "depth_3D_z")
+    needed = ("recording", "stamp_ns", "status", *CAMERA_COLUMNS)
     missing = [c for c in needed if c not in samples.columns]
     if missing:
         raise DataError(f"samples lack columns {missing} needed for calibration")
@@ -184,7 +185,7 @@ def observations_from_samples(
             RecordingObservations(
                 recording=str(recording),
                 frame_stamp_ns=part["stamp_ns"].to_numpy(dtype=np.int64),
-                led_world_m=part[["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy(dtype=np.float64),
+                led_world_m=part[list(CAMERA_COLUMNS)].to_numpy(dtype=np.float64),
                 optical2world=np.asarray(pose, dtype=np.float64),
                 joint_stamp_ns=np.asarray(stamps, dtype=np.int64)[order],
                 joints=np.asarray(joints, dtype=np.float64)[order],

@@ -20,15 +20,11 @@ from numpy.typing import NDArray
 
 from pipeline.errors import DataError, PipelineError, RecordingError
 from pipeline.geometry.transforms import FloatArray, optical2link_transform, transform_from_xyz_rpy
+from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS
 from pipeline.params import TopicsParams
 
 SAMPLES_FILE = "samples.parquet"
 SUMMARY_FILE = "qa/summary.json"
-JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
-POSE_COLUMNS = tuple(f"end_effector_{a}" for a in ("x", "y", "z", "roll", "pitch", "yaw"))
-LED_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
-PIXEL_COLUMNS = ("led_u", "led_v")
-SPLITS = ("train", "val", "test")
 MAX_REORDER_FRAMES = 64  # frames held back while an earlier one is awaited
 
 

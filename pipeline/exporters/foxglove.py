@@ -31,9 +31,6 @@ import numpy as np
 import pandas as pd
 
 from pipeline.exporters._run import (
-    JOINT_COLUMNS,
-    LED_COLUMNS,
-    POSE_COLUMNS,
     Camera,
     ExportError,
     Run,
@@ -45,6 +42,7 @@ from pipeline.exporters._run import (
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import FloatArray
 from pipeline.io.atomic import atomic_path
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS
 
 STATUSES = ("led_not_found", "depth_invalid", "no_joint_state", "x_out_of_range", "rmse_above_gate", "accepted")
 WORLD_FRAME = "world"
@@ -218,7 +216,8 @@ def _frame_record(recording: str, row: pd.Series) -> dict[str, Any]:
     residual = [
         None if a is None or b is None else a - b
         for a, b in (
-            (_finite(row.get(led)), _finite(row.get(fk))) for led, fk in zip(LED_COLUMNS, POSE_COLUMNS[:3], strict=True)
+            (_finite(row.get(led)), _finite(row.get(fk)))
+            for led, fk in zip(CAMERA_COLUMNS, POSE_COLUMNS[:3], strict=True)
         )
     ]
     trajectory = row.get("trajectory_id")
@@ -371,7 +370,7 @@ def _sphere(m: Any, xyz: Sequence[float], color: Any, size_m: float = 0.015) -> 
 def _scene(m: Any, ts: Any, row: pd.Series) -> Any:
     """Two entities replaced every frame (same ids): the camera-derived LED and the FK position, with the line
     between them on the camera entity. A missing position leaves its entity empty (nothing shown)."""
-    led = [_finite(row.get(c)) for c in LED_COLUMNS]
+    led = [_finite(row.get(c)) for c in CAMERA_COLUMNS]
     fk = [_finite(row.get(c)) for c in POSE_COLUMNS[:3]]
     have_led, have_fk = all(v is not None for v in led), all(v is not None for v in fk)
     status = str(row["status"])

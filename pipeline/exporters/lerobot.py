@@ -53,11 +53,6 @@ import numpy as np
 import pandas as pd
 
 from pipeline.exporters._run import (
-    JOINT_COLUMNS,
-    LED_COLUMNS,
-    PIXEL_COLUMNS,
-    POSE_COLUMNS,
-    SPLITS,
     ExportError,
     Run,
     RunRecording,
@@ -66,6 +61,7 @@ from pipeline.exporters._run import (
     load_run,
 )
 from pipeline.io.atomic import umask_mode
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, PIXEL_COLUMNS, POSE_COLUMNS, SPLITS
 
 EPISODE_MODES = ("trajectory", "recording")
 IMAGE_KEY = "observation.images.color"
@@ -207,7 +203,7 @@ def _frame_values(row: pd.Series) -> dict[str, np.ndarray]:
     return {
         "observation.state": row[list(JOINT_COLUMNS)].to_numpy(np.float32),
         "observation.ee_pose": row[list(POSE_COLUMNS)].to_numpy(np.float32),
-        "observation.led_position": row[list(LED_COLUMNS)].to_numpy(np.float32),
+        "observation.led_position": row[list(CAMERA_COLUMNS)].to_numpy(np.float32),
         "observation.led_pixel": row[list(PIXEL_COLUMNS)].to_numpy(np.float32),
         "gate": np.array([row["rmse"], row.get("led_confidence", np.nan)], dtype=np.float32),
         STAMP_KEY: np.array([row["stamp_ns"], _int_or(row.get("depth_stamp_ns"), -1)], dtype=np.int64),

@@ -12,15 +12,6 @@ from numpy.typing import ArrayLike
 from pipeline.geometry.robot import N_JOINTS, Robot
 from pipeline.geometry.transforms import FloatArray, rpy_from_matrix
 
-POSE_COLUMNS = (
-    "end_effector_x",
-    "end_effector_y",
-    "end_effector_z",
-    "end_effector_roll",
-    "end_effector_pitch",
-    "end_effector_yaw",
-)
-
 
 def link_transforms(dh: FloatArray, q: FloatArray) -> FloatArray:
     """Per-link transforms [N, 6, 4, 4] for joint angles q [N, 6] and a DH table [6, 4] (a, alpha, d, offset)."""

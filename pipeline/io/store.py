@@ -33,7 +33,7 @@ import pyarrow as pa
 from pipeline.errors import DataError
 from pipeline.io import tables
 from pipeline.io.atomic import write_json_atomic
-from pipeline.io.tables import read_parquet
+from pipeline.io.tables import JOINT_COLUMNS, read_parquet
 from pipeline.records import CameraModel, IngestResult, LocateResult, SyncResult, TransformEdge
 
 META = "meta.json"
@@ -114,7 +114,7 @@ def write_ingest(result: IngestResult, rec_dir: Path) -> Path:
     d = Path(rec_dir)
     d.mkdir(parents=True, exist_ok=True)
     write_table(result.frames, d / "frames.parquet", "stage_frames")
-    joints = pd.DataFrame(result.joints, columns=[f"joint_{i + 1}" for i in range(result.joints.shape[1])])
+    joints = pd.DataFrame(result.joints, columns=list(JOINT_COLUMNS))
     joints.insert(0, "log_time_ns", result.joints_log_ns)
     joints.insert(0, "stamp_ns", result.joints_stamp_ns)
     write_table(joints, d / "joints.parquet", "stage_joints")
@@ -165,7 +165,6 @@ def read_ingest(rec_dir: Path) -> IngestResult:
     d = Path(rec_dir)
     meta = read_json(d / META, "the ingest stage's meta.json")
     joints = read_table(d / "joints.parquet")
-    jcols = [c for c in joints.columns if c.startswith("joint_")]
     return IngestResult(
         recording=meta["recording"],
         path=meta["path"],
@@ -174,7 +173,7 @@ def read_ingest(rec_dir: Path) -> IngestResult:
         frames=read_table(d / "frames.parquet"),
         joints_stamp_ns=joints["stamp_ns"].to_numpy(np.int64),
         joints_log_ns=joints["log_time_ns"].to_numpy(np.int64),
-        joints=joints[jcols].to_numpy(np.float64),
+        joints=joints[list(JOINT_COLUMNS)].to_numpy(np.float64),
         camera=None if meta["camera"] is None else camera_from_json(meta["camera"]),
         tf_edges=[TransformEdge(e["parent"], e["child"], np.asarray(e["child2parent"])) for e in meta["tf_edges"]],
         deprojected=read_table(d / "deprojected.parquet"),

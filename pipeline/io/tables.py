@@ -11,6 +11,7 @@ integers), so armpipe's own NaN arithmetic is unchanged.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -44,10 +45,6 @@ SPLITS = ("train", "val", "test")
 UNIT_KEY = b"unit"
 DESCRIPTION_KEY = b"description"
 DIMENSIONLESS = "1"
-# Column groups of schemas/samples.yaml that stages read and write by name (a test checks the schema has them).
-JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
-CAMERA_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
-OPTICAL_COLUMNS = ("led_optical_x", "led_optical_y", "led_optical_z")  # the locate stage's table, not samples
 
 
 @dataclass(frozen=True)
@@ -113,6 +110,23 @@ def load_schema(name: str) -> TableSchema:
     )
     details = {str(s): {str(k): str(d) for k, d in ks.items()} for s, ks in data.get("status_details", {}).items()}
     return TableSchema(name=data["name"], version=int(data["version"]), columns=cols, status_details=details)
+
+
+def column_group(schema_name: str, pattern: str) -> tuple[str, ...]:
+    """The names of a schema's columns that match ``pattern`` (a full-match regex), in schema order."""
+    names = tuple(c.name for c in load_schema(schema_name).columns if re.fullmatch(pattern, c.name))
+    if not names:
+        raise ValueError(f"schema {schema_name!r} has no column matching {pattern!r}")
+    return names
+
+
+# Column groups that stages read and write by name, taken from the schemas (schemas/samples.yaml and the locate
+# stage's table) so that the names are declared once.
+JOINT_COLUMNS = column_group("samples", r"joint_\d+")  # joint_1..joint_6, rad
+POSE_COLUMNS = column_group("samples", r"end_effector_\w+")  # FK pose: x, y, z (m), roll, pitch, yaw (rad)
+CAMERA_COLUMNS = column_group("samples", r"depth_3D_[xyz]")  # the camera-measured LED position, world, m
+PIXEL_COLUMNS = column_group("samples", r"led_[uv]")  # the LED's pixel position, px
+OPTICAL_COLUMNS = column_group("stage_locate", r"led_optical_[xyz]")  # the LED in the optical frame, m
 
 
 def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.Table:

@@ -29,7 +29,7 @@ from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.io.atomic import atomic_path, write_json_atomic, write_text_atomic
-from pipeline.io.tables import SPLITS
+from pipeline.io.tables import CAMERA_COLUMNS, SPLITS
 from pipeline.learning.onnx_export import IK_FLAG_OUTPUT, onnx_session, run_onnx, run_onnx_outputs
 from pipeline.learning.train import LabelledRows, labelled_rows, read_split
 from pipeline.params import Params
@@ -342,15 +342,13 @@ def _scoring_robot(models_dir: Path, splits_dir: Path, params: Params, label_sou
 
 def _camera_positions(frame: pd.DataFrame, label_source: str, robot: Robot, n_rows: int) -> np.ndarray | None:
     """depth_3D_* [n, 3] aligned with labelled_rows(frame, label_source) (NaN where not measured)."""
-    from pipeline.geometry.kinematics import POSE_COLUMNS
-    from pipeline.learning.train import CAMERA_POSITION_COLUMNS
-    from pipeline.split.trajectories import JOINT_COLUMNS
+    from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS
 
-    if any(c not in frame.columns for c in CAMERA_POSITION_COLUMNS):
+    if any(c not in frame.columns for c in CAMERA_COLUMNS):
         return None
     accepted = frame[frame["status"] == "accepted"]
     joints = accepted[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
-    camera = accepted[list(CAMERA_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+    camera = accepted[list(CAMERA_COLUMNS)].to_numpy(dtype=np.float64)
     keep = np.isfinite(joints).all(axis=1)
     if label_source == "camera":
         keep &= np.isfinite(camera).all(axis=1)

@@ -34,16 +34,14 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
-from pipeline.geometry.kinematics import POSE_COLUMNS
 from pipeline.geometry.robot import Robot
-from pipeline.io.tables import SPLITS, read_parquet
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS, SPLITS, read_parquet
 from pipeline.learning.onnx_export import SEED_CSV_COLUMNS
 from pipeline.params import Params
-from pipeline.split.trajectories import JOINT_COLUMNS, assign_splits, stable_hash63
+from pipeline.split.trajectories import assign_splits, stable_hash63
 
-CAMERA_POSITION_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
 # Columns each label source needs on top of the joints and the FK pose (which every source uses).
-LABEL_COLUMNS: dict[str, tuple[str, ...]] = {"fk": (), "camera": CAMERA_POSITION_COLUMNS}
+LABEL_COLUMNS: dict[str, tuple[str, ...]] = {"fk": (), "camera": CAMERA_COLUMNS}
 # Columns only the seed's CSV layout has: written as empty fields when the input lacks them.
 OPTIONAL_SEED_COLUMNS = tuple(c for c in SEED_CSV_COLUMNS if c not in (*JOINT_COLUMNS, *POSE_COLUMNS))
 MIN_TRAIN_ROWS = 10

@@ -26,12 +26,11 @@ import torch
 from torch import nn
 
 from pipeline.errors import DataError
-from pipeline.geometry.kinematics import POSE_COLUMNS
 from pipeline.io.atomic import write_bytes_atomic, write_json_atomic, write_text_atomic
-from pipeline.split.trajectories import JOINT_COLUMNS
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS
 
 ONNX_OPSET = 17
-SEED_CSV_COLUMNS = (*JOINT_COLUMNS, *POSE_COLUMNS, "depth_3D_x", "depth_3D_y", "depth_3D_z")
+SEED_CSV_COLUMNS = (*JOINT_COLUMNS, *POSE_COLUMNS, *CAMERA_COLUMNS)
 POSE_FIELDS = ("x", "y", "z", "roll", "pitch", "yaw")
 POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
 MODEL_IO = {

@@ -14,10 +14,10 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import ConfigError
-from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
-from pipeline.io.tables import SPLITS, load_schema
-from pipeline.split.trajectories import JOINT_COLUMNS, trajectory_id_from_start, write_splits
+from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS, SPLITS, load_schema
+from pipeline.split.trajectories import trajectory_id_from_start, write_splits
 
 SYNTH_RECORDING = "synthetic"
 SYNTH_FRAME_PERIOD_NS = 33_333_333  # stamps as if a 30 Hz camera took one sample per frame

@@ -35,10 +35,10 @@ import pandas as pd
 import torch
 
 from pipeline.errors import ConfigError, DataError
-from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import matrix_from_rpy
-from pipeline.io.tables import SPLITS
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS, SPLITS
 from pipeline.learning.inputs import check_output_dir, load_training_inputs, read_split_file, seed_csv_frame
 from pipeline.learning.models import (
     FkNet,
@@ -68,10 +68,8 @@ from pipeline.learning.onnx_export import (
 )
 from pipeline.learning.synth import synth_dataset
 from pipeline.params import Params, TrainParams
-from pipeline.split.trajectories import JOINT_COLUMNS
 
 log = logging.getLogger(__name__)
-CAMERA_POSITION_COLUMNS = ("depth_3D_x", "depth_3D_y", "depth_3D_z")
 # The IK objective measures position errors in units of this (1 mm -> 0.01) against the Frobenius
 # distance of the rotations (1 deg -> ~0.025 before train.ik_rotation_weight).
 IK_POSITION_SCALE_M = 0.1
@@ -173,11 +171,11 @@ def labelled_rows(frame: pd.DataFrame, label_source: str, robot: Robot | None = 
         if finite.any():
             pose[finite] = forward_pose(robot, joints[finite])
     if label_source == "camera":
-        missing = [c for c in CAMERA_POSITION_COLUMNS if c not in frame.columns]
+        missing = [c for c in CAMERA_COLUMNS if c not in frame.columns]
         if missing:
             raise DataError(f"label_source camera needs columns {missing}")
         pose = pose.copy()
-        pose[:, 0:3] = frame[list(CAMERA_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+        pose[:, 0:3] = frame[list(CAMERA_COLUMNS)].to_numpy(dtype=np.float64)
     keep = np.isfinite(joints).all(axis=1) & np.isfinite(pose).all(axis=1)
     return LabelledRows(joints=joints[keep], pose=pose[keep])
 

@@ -18,7 +18,6 @@ from pipeline.io.tables import STATUSES
 from pipeline.report.common import Figure, column, figure_from_png, num, text_column
 from pipeline.report.qa import QaParams, Reason
 
-JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
 RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)
 
 
@@ -212,4 +211,4 @@ def build_context(
     return ctx
 
 
-__all__ = ["JOINTS", "RESIDUAL_STATUSES", "Context", "Finding", "TrajectoryGroups", "build_context"]
+__all__ = ["RESIDUAL_STATUSES", "Context", "Finding", "TrajectoryGroups", "build_context"]

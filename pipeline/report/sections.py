@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.io.summary import Histogram, Inventory, Topic
-from pipeline.io.tables import SPLITS
+from pipeline.io.tables import JOINT_COLUMNS, SPLITS
 from pipeline.report.checks import SplitFigures, camera_sources, is_systematic, residual_stats, weak_split
 from pipeline.report.common import (
     NA,
@@ -38,7 +38,7 @@ from pipeline.report.common import (
     table,
     tbl,
 )
-from pipeline.report.context import JOINTS, RESIDUAL_STATUSES, Context
+from pipeline.report.context import RESIDUAL_STATUSES, Context
 from pipeline.report.figures import STATUS_COLOURS as _STATUS_COLOURS
 from pipeline.report.figures import (
     joint_histograms_svg,
@@ -217,11 +217,11 @@ def frame_speed(ctx: Context) -> np.ndarray:
     in stamp order (NaN where joints or stamps are missing)."""
     n = len(ctx.samples)
     out = np.full(n, np.nan)
-    present = [j for j in JOINTS if j in ctx.samples.columns]
+    present = [j for j in JOINT_COLUMNS if j in ctx.samples.columns]
     stamps = column(ctx.samples, "stamp_ns")
-    if len(present) != len(JOINTS) or stamps is None or not n:
+    if len(present) != len(JOINT_COLUMNS) or stamps is None or not n:
         return out
-    q = np.column_stack([column(ctx.samples, j) for j in JOINTS])
+    q = np.column_stack([column(ctx.samples, j) for j in JOINT_COLUMNS])
     window = max(1, int(_split_param(ctx, "velocity_window_frames", 2)))
     for name in dict.fromkeys(ctx.rec.tolist()):
         rows = np.flatnonzero(ctx.rec == name)
@@ -561,7 +561,7 @@ def workspace(ctx: Context) -> Section:
 
 
 def joints(ctx: Context) -> Section:
-    present = [j for j in JOINTS if j in ctx.samples.columns]
+    present = [j for j in JOINT_COLUMNS if j in ctx.samples.columns]
     accepted = ctx.status == "accepted"
     if not present or not accepted.any():
         return section("joints", [na("Joint ranges over accepted frames")])
@@ -603,7 +603,7 @@ def joints(ctx: Context) -> Section:
             ]
         )
     figure = ctx.figure(joint_histograms_svg(values_all, present, constant), "joint histograms over accepted frames")
-    missing = [j for j in JOINTS if j not in present]
+    missing = [j for j in JOINT_COLUMNS if j not in present]
     blocks = [p(f"Over {int(accepted.sum())} accepted frames.")]
     if missing:
         blocks.append(na(f"Columns {', '.join(missing)}"))

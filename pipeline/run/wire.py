@@ -21,7 +21,7 @@ import pyarrow as pa
 
 from pipeline.errors import DataError
 from pipeline.io.summary import RecordingSummary
-from pipeline.io.tables import frame_from_table, load_schema, to_table
+from pipeline.io.tables import JOINT_COLUMNS, frame_from_table, load_schema, to_table
 from pipeline.records import Failure, FrameEvidence, JointSamples, RecordingResult
 
 MAGIC = b"ARMPIPE-RESULT-1\n"
@@ -39,7 +39,7 @@ _EVIDENCE_SCHEMA = pa.schema(
         ("window_v0", pa.int64()),
     ]
 )
-_JOINTS_SCHEMA = pa.schema([("stamp_ns", pa.int64())] + [(f"joint_{i}", pa.float64()) for i in range(1, 7)])
+_JOINTS_SCHEMA = pa.schema([("stamp_ns", pa.int64())] + [(c, pa.float64()) for c in JOINT_COLUMNS])
 _OPTICAL_SCHEMA = pa.schema([("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64())])
 
 
@@ -91,8 +91,8 @@ def encode_result(result: RecordingResult | Failure) -> bytes:
     )
     joints = result.joints
     joint_cols = {"stamp_ns": pa.array(np.asarray(joints.stamp_ns, np.int64))}
-    for i in range(6):
-        joint_cols[f"joint_{i + 1}"] = pa.array(np.asarray(joints.positions, np.float64)[:, i])
+    for i, c in enumerate(JOINT_COLUMNS):
+        joint_cols[c] = pa.array(np.asarray(joints.positions, np.float64)[:, i])
     optical = np.asarray(result.led_optical_m, np.float64)
     parts = [
         ("samples", _ipc(to_table(result.samples, "samples"))),
@@ -210,7 +210,7 @@ def decode_result(data: Any) -> RecordingResult | Failure:
         evidence=evidence,
         joints=JointSamples(
             stamp_ns=joints.column("stamp_ns").to_numpy(),
-            positions=np.column_stack([joints.column(f"joint_{i}").to_numpy() for i in range(1, 7)]),
+            positions=np.column_stack([joints.column(c).to_numpy() for c in JOINT_COLUMNS]),
         ),
         led_optical_m=np.column_stack([optical.column(c).to_numpy() for c in ("x", "y", "z")]),
     )

@@ -22,10 +22,10 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from pipeline.errors import ConfigError
-from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot, load_robot
 from pipeline.geometry.transforms import OPTICAL2LINK_ROTATION, FloatArray, apply_transform
-from pipeline.io.tables import write_parquet
+from pipeline.io.tables import POSE_COLUMNS, write_parquet
 from pipeline.params import Params, load_params
 from pipeline.simulate.camera import SimCamera, d435_camera
 from pipeline.simulate.effects import (

@@ -36,11 +36,10 @@ import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DataError
-from pipeline.io.tables import SPLITS, to_table, write_table
+from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS, SPLITS, to_table, write_table
 from pipeline.params import SplitParams
 
-JOINT_COLUMNS = tuple(f"joint_{i}" for i in range(1, 7))
-FK_POSITION_COLUMNS = ("end_effector_x", "end_effector_y", "end_effector_z")
+FK_POSITION_COLUMNS = POSE_COLUMNS[:3]
 COVERAGE_VOXEL_M = 0.05
 _MASK63 = (1 << 63) - 1
 

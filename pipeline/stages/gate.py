@@ -15,11 +15,11 @@ import pandas as pd
 
 from pipeline.errors import DataError
 from pipeline.gate.checks import assign_status, rmse_m, status_detail
-from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
+from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import apply_transform
 from pipeline.io.summary import CalibrationApplied, Camera, regated_summary
-from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, load_schema
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS, load_schema
 from pipeline.params import GateParams, Params
 from pipeline.readers.messages import TransformTree
 from pipeline.records import IngestResult, LocateResult, RecordingResult, SyncResult

@@ -22,7 +22,7 @@ from pipeline.vision.detect import DetectParams, _jumps, cross_frame_checks
 from pipeline.vision.expected import expected_position_checks
 from pipeline.vision.projection import camera_optical2world
 
-__all__ = ["CAMERA_COLUMNS", "OPTICAL_COLUMNS", "locate_stage", "optical2world"]
+__all__ = ["locate_stage", "optical2world"]
 
 
 def optical2world(

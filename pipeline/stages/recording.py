@@ -9,10 +9,11 @@ import numpy as np
 from pipeline.geometry.robot import Robot
 from pipeline.ingest.evidence import frame_evidence
 from pipeline.io.summary import recording_summary
+from pipeline.io.tables import OPTICAL_COLUMNS
 from pipeline.params import Params, Pose
 from pipeline.records import IngestResult, JointSamples, LocateResult, RecordingResult, SyncResult
 from pipeline.stages.gate import gate_stage
-from pipeline.stages.locate import OPTICAL_COLUMNS, locate_stage
+from pipeline.stages.locate import locate_stage
 from pipeline.stages.sync import sync_stage
 from pipeline.sync.stamps import order_by_stamp
 

@@ -10,7 +10,7 @@ from pipeline.params import SyncParams
 from pipeline.records import IngestResult, SyncResult
 from pipeline.sync.stamps import interpolate_joints, order_by_stamp, stamp_gaps
 
-__all__ = ["JOINT_COLUMNS", "interpolate", "sync_stage"]
+__all__ = ["interpolate", "sync_stage"]
 
 
 def sync_stage(ing: IngestResult, params: SyncParams, time_offset_s: float = 0.0) -> SyncResult:
