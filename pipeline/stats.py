@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+SUMMARY_KEYS = ("mean", "median", "p95", "max")  # the figures evaluation and training report per metric
 
 
 def stats(values: np.ndarray, scale: float = 1.0) -> dict[str, Any]:
@@ -20,6 +23,12 @@ def stats(values: np.ndarray, scale: float = 1.0) -> dict[str, Any]:
         "max": float(v.max()),
         "mean": float(v.mean()),
     }
+
+
+def stats_of(values: np.ndarray, keys: Sequence[str], missing: Any = None) -> dict[str, Any]:
+    """The figures of :func:`stats` named by ``keys``, in that order; ``missing`` for each when none is finite."""
+    s = stats(values)
+    return {k: s.get(k, missing) for k in keys}
 
 
 def stats_mm(values_m: np.ndarray) -> dict[str, Any]:

@@ -65,6 +65,7 @@ from pipeline.io.atomic import write_json_atomic, write_text_atomic
 from pipeline.io.tables import CAMERA_COLUMNS
 from pipeline.params import CalibrateParams, SplitParams
 from pipeline.split.trajectories import stable_unit
+from pipeline.stats import stats_of
 
 CALIBRATION_DIR = "calibration"
 ROBOT_FILE = "robot.yaml"
@@ -529,12 +530,8 @@ def _residual_stats(res: FloatArray, axes: tuple[str, ...] = ("x", "y", "z")) ->
             }
             for i, a in enumerate(axes)
         },
-        "distance_mm": {
-            "median": float(np.median(dist)),
-            "p95": float(np.percentile(dist, 95)),
-            "mean": float(dist.mean()),
-        },
-        "gate_rmse_mm": {"median": float(np.median(rmse)), "p95": float(np.percentile(rmse, 95))},
+        "distance_mm": stats_of(dist, ("median", "p95", "mean")),
+        "gate_rmse_mm": stats_of(rmse, ("median", "p95")),
         "overall_rmse_mm": float(np.sqrt((mm**2).mean())),
     }
 

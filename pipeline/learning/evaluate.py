@@ -33,6 +33,7 @@ from pipeline.io.tables import CAMERA_COLUMNS, SPLITS
 from pipeline.learning.onnx_export import IK_FLAG_OUTPUT, onnx_session, run_onnx, run_onnx_outputs
 from pipeline.learning.train import LabelledRows, labelled_rows, read_split
 from pipeline.params import Params
+from pipeline.stats import SUMMARY_KEYS, stats_of
 
 PLOT_ROWS = 2000  # rows per split in the plot tables (evenly spaced, deterministic)
 HIST_BINS = 40  # error histograms: this many bins from 0 to a round number above the larger p99
@@ -87,16 +88,8 @@ def wrapped_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def summary(values: np.ndarray) -> dict[str, float | None]:
-    values = np.asarray(values, dtype=np.float64)
-    values = values[np.isfinite(values)]
-    if len(values) == 0:
-        return {"mean": None, "median": None, "p95": None, "max": None}
-    return {
-        "mean": float(np.mean(values)),
-        "median": float(np.median(values)),
-        "p95": float(np.percentile(values, 95)),
-        "max": float(np.max(values)),
-    }
+    """Mean, median, p95 and max of the finite values (None each when there are none)."""
+    return stats_of(values, SUMMARY_KEYS)
 
 
 def seed_mae(predicted: np.ndarray, true: np.ndarray) -> float | None:

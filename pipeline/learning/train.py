@@ -68,6 +68,7 @@ from pipeline.learning.onnx_export import (
 )
 from pipeline.learning.synth import synth_dataset
 from pipeline.params import Params, TrainParams
+from pipeline.stats import SUMMARY_KEYS, stats_of
 
 log = logging.getLogger(__name__)
 # The IK objective measures position errors in units of this (1 mm -> 0.01) against the Frobenius
@@ -462,14 +463,8 @@ def _angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> np.ndarray:
 
 
 def _summary(values: np.ndarray) -> dict[str, float]:
-    if len(values) == 0:
-        return {"mean": float("nan"), "median": float("nan"), "p95": float("nan"), "max": float("nan")}
-    return {
-        "mean": float(np.mean(values)),
-        "median": float(np.median(values)),
-        "p95": float(np.percentile(values, 95)),
-        "max": float(np.max(values)),
-    }
+    """Mean, median, p95 and max of the finite values (NaN each when there are none)."""
+    return stats_of(values, SUMMARY_KEYS, missing=float("nan"))
 
 
 def _predict(net: torch.nn.Module, values: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.io.tables import STATUSES
+from pipeline.stats import stats
 
 NOT_AVAILABLE = "not available"
 NA = "n/a"
@@ -85,11 +86,9 @@ def text_column(samples: pd.DataFrame, name: str, n: int, missing: str = "(missi
 
 
 def quantiles(values: np.ndarray) -> tuple[int, float | None, float | None, float | None]:
-    values = values[np.isfinite(values)]
-    if not values.size:
-        return 0, None, None, None
-    median, p95 = np.percentile(values, [50.0, 95.0])
-    return int(values.size), float(median), float(p95), float(values.max())
+    """n, median, p95 and max of the finite values (None each when there are none)."""
+    s = stats(values)
+    return s["n"], s.get("median"), s.get("p95"), s.get("max")
 
 
 def png_size(png: bytes) -> tuple[int, int]:

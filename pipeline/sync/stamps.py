@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.geometry.transforms import FloatArray
+from pipeline.stats import stats_of
 
 IntArray = NDArray[np.int64]
 
@@ -190,10 +191,7 @@ def latency_figures(stamps_ns: NDArray[np.int64], log_ns: NDArray[np.int64], bin
     lat_ms = (logs[valid] - stamps[valid]).astype(np.float64) * 1e-6
     counts, edges = np.histogram(lat_ms, bins=bins)
     return {
-        "n": int(lat_ms.size),
-        "median": float(np.median(lat_ms)),
-        "p95": float(np.percentile(lat_ms, 95)),
-        "max": float(lat_ms.max()),
+        **stats_of(lat_ms, ("n", "median", "p95", "max")),
         "min": float(lat_ms.min()),
         "hist": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
     }
