@@ -37,6 +37,7 @@ stages:
         - pipeline/run/workers.py
         - pipeline/stages/__init__.py
         - pipeline/stages/ingest.py
+        - pipeline/stats.py
         - pipeline/sync/__init__.py
         - pipeline/sync/stamps.py
         - pipeline/textsafe.py
@@ -79,6 +80,7 @@ stages:
         - pipeline/resources.py
         - pipeline/stages/__init__.py
         - pipeline/stages/sync.py
+        - pipeline/stats.py
         - pipeline/sync/__init__.py
         - pipeline/sync/stamps.py
         - pipeline/textsafe.py
@@ -156,6 +158,7 @@ stages:
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
+      - pipeline/stats.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
       - pipeline/textsafe.py
@@ -272,6 +275,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
+      - pipeline/stats.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
@@ -309,6 +313,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/trajectories.py
+      - pipeline/stats.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
