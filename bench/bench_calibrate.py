@@ -24,15 +24,17 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # calibration_synthetic, a test helper
 
 from calibration_synthetic import (  # noqa: E402
     holdout_truth_errors_mm,
+    joints_at_stamps,
     nominal_truth_errors_mm,
     scaled_errors,
     synthetic_session,
 )
 
-from pipeline.calibration.fit import CalibrateParams, calibrate, joints_at_stamps  # noqa: E402
+from pipeline.calibration.fit import CalibrateParams, calibrate  # noqa: E402
 from pipeline.geometry.robot import load_robot  # noqa: E402
 
 TRUE_OFFSET_S = 0.030

@@ -21,7 +21,6 @@ log = logging.getLogger(__name__)
 PACKAGED = "_resources"  # inside the pipeline package of a built wheel
 SCHEMAS = "schemas"
 ROBOTS = "robots"
-DEFAULT_PARAMS = "params.yaml"
 
 
 @cache
@@ -38,11 +37,6 @@ def resource_root() -> Traversable:
         f"armpipe's data files are missing: neither {packaged} nor {checkout / SCHEMAS} exists "
         "(a wheel built without setup.py's resource copy?)"
     )
-
-
-def is_packaged() -> bool:
-    """True when the data files come from an installed wheel rather than a source checkout."""
-    return resource_root().name == PACKAGED
 
 
 def schema_names() -> list[str]:
@@ -103,11 +97,6 @@ def resolve_robot_path(value: str | Path, base_dir: str | Path) -> Path:
         return local
     bundled = bundled_robot_for(p)
     return bundled if bundled is not None else local
-
-
-def default_params_text() -> str:
-    """The default params.yaml, as shipped (a starting point for a lab's own file)."""
-    return resource_root().joinpath(DEFAULT_PARAMS).read_text(encoding="utf-8")
 
 
 def _is_yaml(entry: Traversable) -> bool:

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.calibration.fit import CalibrateParams, Calibration, RecordingObservations, holdout_masks, led_in_camera
+from pipeline.calibration.fit import CalibrateParams, Calibration, RecordingObservations, frame_masks
+from pipeline.geometry.kinematics import tool2world
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import FloatArray, apply_transform, invert_transform, transform_from_xyz_rpy
 from pipeline.simulate.camera import SimCamera, d435_camera
@@ -131,9 +132,6 @@ def holdout_truth_errors_mm(
 
 def nominal_truth_errors_mm(robot: Robot, sessions: list[SyntheticSession]) -> np.ndarray:
     """|nominal FK at the header stamp through /tf_static - true LED| (mm): the uncalibrated figure."""
-    from pipeline.calibration.fit import joints_at_stamps
-    from pipeline.geometry.kinematics import tool2world
-
     out = []
     for s in sessions:
         o = s.observations
@@ -143,3 +141,42 @@ def nominal_truth_errors_mm(robot: Robot, sessions: list[SyntheticSession]) -> n
         pred = apply_transform(invert_transform(o.optical2world), led_w)
         out.append(np.linalg.norm(pred - s.led_optical_true[ok], axis=1) * 1000.0)
     return np.concatenate(out)
+
+
+def holdout_masks(observations: list[RecordingObservations], params: CalibrateParams | None = None) -> list[np.ndarray]:
+    """Per recording, the usable frames of held-out trajectories (never fitted; scored after)."""
+    usable, holdout, _ = frame_masks(tuple(observations), params or CalibrateParams())
+    return [u & h for u, h in zip(usable, holdout, strict=True)]
+
+
+def joints_at_stamps(
+    frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
+) -> FloatArray:
+    """Raw joint samples [M, 6] linearly interpolated at ``stamp - time_offset_s`` (NaN outside them)."""
+    ts = np.asarray(joint_stamp_ns, dtype=np.int64)
+    js = np.asarray(joints, dtype=np.float64)
+    tq = np.asarray(frame_stamp_ns, dtype=np.int64) - round(time_offset_s * 1e9)
+    k = np.clip(np.searchsorted(ts, tq, side="right") - 1, 0, len(ts) - 2)
+    span = (ts[k + 1] - ts[k]).astype(np.float64)
+    w = np.divide((tq - ts[k]).astype(np.float64), span, out=np.zeros(len(tq)), where=span > 0)
+    out = js[k] + (js[k + 1] - js[k]) * w[:, None]
+    out[(tq < ts[0]) | (tq > ts[-1])] = np.nan
+    return out
+
+
+def led_in_camera(
+    cal: Calibration,
+    recording: str,
+    frame_stamp_ns: np.ndarray,
+    joint_stamp_ns: np.ndarray,
+    joints: np.ndarray,
+) -> FloatArray:
+    """The calibrated model's LED [N, 3] in the calibrated optical frame: FK of the calibrated arm at the
+    joints of ``stamp - offset`` through the calibrated camera pose (what the hold-out figures score)."""
+    q = joints_at_stamps(frame_stamp_ns, joint_stamp_ns, joints, float(cal.camera_time_offset_s.get(recording, 0.0)))
+    led_w = np.full((len(q), 3), np.nan)
+    ok = np.isfinite(q).all(axis=1)
+    if ok.any():
+        led_w[ok] = tool2world(cal.robot, q[ok])[:, :3, 3]
+    w2o = invert_transform(cal.optical2world)
+    return led_w @ w2o[:3, :3].T + w2o[:3, 3]

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 from calibration_synthetic import (
     CLEAN_MOTION,
+    holdout_masks,
     holdout_truth_errors_mm,
     nominal_truth_errors_mm,
     scaled_errors,
@@ -27,7 +28,6 @@ from pipeline.calibration.fit import (
     _layout,
     _Problem,
     calibrate,
-    holdout_masks,
     load_calibration,
     observations_from_samples,
     write_calibration,

@@ -90,8 +90,10 @@ def test_led_world_position_error_is_a_tenth_of_a_millimetre_median(processed_ra
 def _joint_errors(rec, truth, params, robot):
     """Per-frame max joint error of armpipe's interpolation and of nearest-sample pairing against the encoder
     signal at the image stamp, for frames where the arm moves fast (> 0.5 rad/s on some joint)."""
+    from naive_pairing import nearest_joints
+
     from pipeline.stages import finish_recording, ingest_stage
-    from pipeline.sync.stamps import nearest_joints, order_by_stamp
+    from pipeline.sync.stamps import order_by_stamp
 
     ing = ingest_stage(rec, params, robot)
     m = _merge(finish_recording(ing, params, robot).samples, truth)

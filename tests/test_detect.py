@@ -13,7 +13,7 @@ from led_scenes import SIZES, SceneRenderer, jpeg_round_trip, led_radius_px, spa
 from pipeline.errors import ConfigError
 from pipeline.params import load_params
 from pipeline.simulate.render import Distractor, render_color
-from pipeline.vision.detect import DetectParams, LedDetection, LedTracker, detect_led, detect_led_batch
+from pipeline.vision.detect import DetectParams, LedDetection, LedTracker, detect_led
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = DetectParams()
@@ -165,11 +165,6 @@ def test_confidence_is_the_weakest_evidence_and_half_at_a_threshold() -> None:
     assert not detect_led(frame, DetectParams(min_confidence=det.confidence + 1e-6)).found
     # A core brighter than the sensor can record: nothing qualifies as a core.
     assert not detect_led(frame, DetectParams(core_min_value=255, core_max_saturation=5)).found
-
-
-def test_batch_detection_equals_frame_by_frame() -> None:
-    frames = [frame for frame, _ in _led_frames("424x240", True, 6, seed=111)]
-    assert detect_led_batch(frames, PARAMS) == [detect_led(f, PARAMS) for f in frames]
 
 
 def test_detect_params_come_from_params_yaml_and_are_validated() -> None:

@@ -20,7 +20,7 @@ from pipeline.learning.ik_refine import (
     FlaggedIk,
     RefinedIk,
     ToleranceCheck,
-    spd_solve,
+    _spd_solve6,
     workspace_seeds,
 )
 from pipeline.learning.models import IkNet, NetConfig, ik_features_numpy, safe_scale
@@ -63,13 +63,13 @@ def _untrained_net(robot, pose) -> IkNet:
     return IkNet(NetConfig(hidden=(16,)), features.mean(0), safe_scale(features.std(0), 0.1), robot.lower, robot.upper)
 
 
-def test_spd_solve_matches_torch():
+def test_the_6x6_elimination_solve_matches_torch():
     g = torch.Generator().manual_seed(0)
     m = torch.randn(50, 6, 6, generator=g, dtype=torch.float64)
     a = m @ m.transpose(1, 2) + 1e-3 * torch.eye(6, dtype=torch.float64)
     b = torch.randn(50, 6, generator=g, dtype=torch.float64)
-    assert torch.allclose(spd_solve(a, b), torch.linalg.solve(a, b), atol=1e-8)
-    assert torch.allclose(spd_solve(a[:, :4, :4], b[:, :4], 4), torch.linalg.solve(a[:, :4, :4], b[:, :4]), atol=1e-8)
+    x = _spd_solve6(a, b, torch.eye(6, dtype=torch.float64))
+    assert torch.allclose(x, torch.linalg.solve(a, b), atol=1e-8)
 
 
 def test_frames_are_the_robots_fk(robot):

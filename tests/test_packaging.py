@@ -34,12 +34,11 @@ def test_a_checkout_reads_its_top_level_data_files(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a working directory with a robots/ of its own must not matter
     (tmp_path / "robots").mkdir()
     (tmp_path / "robots" / "hex7bot_left.yaml").write_text("not: a robot\n", encoding="utf-8")
-    assert Path(str(resources.resource_root())) == REPO and not resources.is_packaged()
+    assert Path(str(resources.resource_root())) == REPO
     assert resources.schema_text("samples") == (REPO / "schemas" / "samples.yaml").read_text(encoding="utf-8")
     assert resources.bundled_robot_names() == sorted(p.stem for p in (REPO / "robots").glob("*.yaml"))
     assert {"hex7bot_left", "hex7bot_right"} <= set(resources.bundled_robot_names())
     assert resources.bundled_robot_path("hex7bot_right") == REPO / "robots" / "hex7bot_right.yaml"
-    assert resources.default_params_text() == (REPO / "params.yaml").read_text(encoding="utf-8")
     assert set(resources.schema_names()) >= {"samples", "truth"}
 
 

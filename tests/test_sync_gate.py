@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from naive_pairing import nearest_joints
 
 from pipeline.gate.checks import assign_status, rmse_m
 from pipeline.io.tables import STATUSES
-from pipeline.sync.stamps import interpolate_joints, nearest_joints, order_by_stamp
+from pipeline.sync.stamps import interpolate_joints, order_by_stamp
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS  # realistic epoch stamps: precision must survive int64 -> float

@@ -447,10 +447,11 @@ def _loss_rho(z: FloatArray, loss: str) -> FloatArray:
 # ---------------------------------------------------------------------------------------------- fitting
 
 
-def _frame_masks(
+def frame_masks(
     obs: Sequence[RecordingObservations], params: CalibrateParams
 ) -> tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_]], list[NDArray[np.int64]]]:
-    """Usable frames per recording, which of them are held out, and the trajectory ids used."""
+    """Usable frames per recording, which of them are held out (whole trajectories, never fitted; scored after),
+    and the trajectory ids used."""
     usable_all, holdout_all, traj_all = [], [], []
     margin_s = params.max_time_offset_s
     for o in obs:
@@ -487,14 +488,6 @@ def _frame_masks(
         if best is not None and n_traj >= 2:
             holdout_all[best[1]] = holdout_all[best[1]] | (traj_all[best[1]] == best[2])
     return usable_all, holdout_all, traj_all
-
-
-def holdout_masks(
-    observations: Sequence[RecordingObservations], params: CalibrateParams | None = None
-) -> list[NDArray[np.bool_]]:
-    """Per recording, the usable frames of held-out trajectories (never fitted; scored after)."""
-    usable, holdout, _ = _frame_masks(tuple(observations), params or CalibrateParams())
-    return [u & h for u, h in zip(usable, holdout, strict=True)]
 
 
 def _subsample(masks: list[NDArray[np.bool_]], limit: int) -> list[NDArray[np.bool_]]:
@@ -643,7 +636,7 @@ def _calibrate(
             for n in names
         ]
     )
-    usable, holdout, _traj = _frame_masks(obs, params)
+    usable, holdout, _traj = frame_masks(obs, params)
     fit_masks = _subsample([u & ~h for u, h in zip(usable, holdout, strict=True)], params.max_frames)
     hold_masks = [u & h for u, h in zip(usable, holdout, strict=True)]
     n_fit = sum(int(m.sum()) for m in fit_masks)
@@ -1057,38 +1050,3 @@ __all__ = [
     "robot_from_dict",
     "write_calibration",
 ]
-
-
-def joints_at_stamps(
-    frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
-) -> FloatArray:
-    """Raw joint samples [M, 6] linearly interpolated at ``stamp - time_offset_s`` (NaN outside them)."""
-    ts = np.asarray(joint_stamp_ns, dtype=np.int64)
-    js = np.asarray(joints, dtype=np.float64)
-    tq = np.asarray(frame_stamp_ns, dtype=np.int64) - round(time_offset_s * 1e9)
-    k = np.clip(np.searchsorted(ts, tq, side="right") - 1, 0, len(ts) - 2)
-    span = (ts[k + 1] - ts[k]).astype(np.float64)
-    w = np.divide((tq - ts[k]).astype(np.float64), span, out=np.zeros(len(tq)), where=span > 0)
-    out = js[k] + (js[k + 1] - js[k]) * w[:, None]
-    out[(tq < ts[0]) | (tq > ts[-1])] = np.nan
-    return out
-
-
-def led_in_camera(
-    cal: Calibration,
-    recording: str,
-    frame_stamp_ns: np.ndarray,
-    joint_stamp_ns: np.ndarray,
-    joints: np.ndarray,
-) -> FloatArray:
-    """The calibrated model's LED [N, 3] in the calibrated optical frame: FK of the calibrated arm at the
-    joints of ``stamp - offset`` through the calibrated camera pose (what the hold-out figures score)."""
-    from pipeline.geometry.kinematics import tool2world
-
-    q = joints_at_stamps(frame_stamp_ns, joint_stamp_ns, joints, float(cal.camera_time_offset_s.get(recording, 0.0)))
-    led_w = np.full((len(q), 3), np.nan)
-    ok = np.isfinite(q).all(axis=1)
-    if ok.any():
-        led_w[ok] = tool2world(cal.robot, q[ok])[:, :3, 3]
-    w2o = invert_transform(cal.optical2world)
-    return led_w @ w2o[:3, :3].T + w2o[:3, 3]

@@ -60,7 +60,7 @@ from pipeline.exporters._run import (
     iter_frames,
     load_run,
 )
-from pipeline.io.atomic import umask_mode
+from pipeline.io.atomic import apply_umask_mode
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, PIXEL_COLUMNS, POSE_COLUMNS, SPLITS
 
 EPISODE_MODES = ("trajectory", "recording")
@@ -275,7 +275,7 @@ def export_lerobot(
         dataset.finalize()
         splits = _write_splits(tmp, split_ranges)
         _sort_stats(tmp)
-        _umask_modes(tmp)
+        apply_umask_mode(tmp)  # LeRobot writes its video through tempfile (0600) and moves it
         os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -297,15 +297,6 @@ def _quiet_libraries() -> None:
     datasets.disable_progress_bars()
     av.logging.set_level(av.logging.ERROR)
     av.logging.set_libav_level(av.logging.ERROR)
-
-
-def _umask_modes(root: Path) -> None:
-    """Every file and folder of the export with the mode a new one gets under the umask (0644 / 0755 under
-    022), as armpipe's other outputs: LeRobot writes its video through ``tempfile`` (mode 0600) and moves it."""
-    for folder, _, files in os.walk(root):
-        os.chmod(folder, umask_mode(directory=True))
-        for name in files:
-            os.chmod(os.path.join(folder, name), umask_mode())
 
 
 def _common_rate_and_size(run: Run, recs: Sequence[RunRecording]) -> tuple[int, tuple[int, int]]:

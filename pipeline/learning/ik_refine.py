@@ -116,6 +116,8 @@ def _gauss_jordan_round(m: torch.Tensor, onehot: torch.Tensor, k: int) -> torch.
     return m - (m[:, :, k : k + 1] - onehot) * row  # zero column k elsewhere, row k becomes the pivot row
 
 
+# x [N, 6] with a x = b for symmetric positive definite a [N, 6, 6], by Gauss-Jordan elimination on [a | b]
+# (no pivoting needed for a positive definite matrix; ONNX has no linear-solve operator). ``eye``: 6x6 identity.
 @_script
 def _spd_solve6(a: torch.Tensor, b: torch.Tensor, eye: torch.Tensor) -> torch.Tensor:
     m = torch.cat([a, b[:, :, None]], dim=2)  # [N, 6, 7]
@@ -126,21 +128,6 @@ def _spd_solve6(a: torch.Tensor, b: torch.Tensor, eye: torch.Tensor) -> torch.Te
     m = _gauss_jordan_round(m, eye[:, 4:5], 4)
     m = _gauss_jordan_round(m, eye[:, 5:6], 5)
     return m[:, :, 6]
-
-
-def spd_solve(a: torch.Tensor, b: torch.Tensor, n: int = 6) -> torch.Tensor:
-    """x [N, n] with a x = b for symmetric positive definite a [N, n, n], by Gauss-Jordan elimination.
-
-    ONNX has no linear-solve operator. Elimination on the augmented [a | b] needs no pivoting for a
-    positive definite matrix, and each of its ``n`` rounds is a handful of whole-matrix ops.
-    """
-    if n == 6:
-        return _spd_solve6(a, b, torch.eye(6, dtype=a.dtype, device=a.device))
-    m = torch.cat([a, b[:, :, None]], dim=2)
-    eye = torch.eye(n, dtype=a.dtype, device=a.device)
-    for k in range(n):
-        m = _gauss_jordan_round(m, eye[:, k : k + 1], k)
-    return m[:, :, n]
 
 
 @_script

@@ -169,18 +169,6 @@ def _local_quadratic(
     return out, fitted
 
 
-def nearest_joints(
-    joint_stamps_ns: NDArray[np.int64], joint_positions: FloatArray, query_stamps_ns: NDArray[np.int64]
-) -> FloatArray:
-    """Nearest-sample pairing (what a naive script does); kept as the baseline the tests compare against."""
-    t = np.asarray(joint_stamps_ns, dtype=np.int64)
-    q = np.asarray(query_stamps_ns, dtype=np.int64)
-    hi = np.clip(np.searchsorted(t, q), 1, t.size - 1)
-    lo = hi - 1
-    pick = np.where(np.abs(q - t[lo]) <= np.abs(t[hi] - q), lo, hi)
-    return np.asarray(joint_positions, dtype=np.float64)[pick]
-
-
 def latency_figures(stamps_ns: NDArray[np.int64], log_ns: NDArray[np.int64], bins: int = 20) -> dict:
     """Log time minus header stamp (ms): median, p95, max and a histogram, for the QA summary."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)

@@ -37,7 +37,7 @@ import dataclasses
 import functools
 import math
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -745,11 +745,6 @@ class LedTracker:
         self.tracked += 1
         self._last = (det.u, det.v)
         return det
-
-
-def detect_led_batch(frames: Sequence[NDArray[np.uint8]], params: DetectParams) -> list[LedDetection]:
-    """:func:`detect_led` over frames (one process; parallelism belongs to the caller's executor)."""
-    return [detect_led(frame, params) for frame in frames]
 
 
 # Cross-frame checks. A "site" is a place (within STATIC_SITE_PX) where detections recur in at least
