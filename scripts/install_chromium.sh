@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Install Debian's headless-capable Chromium for the report's browser test (tests/test_report.py, -m browser).
+# Install Debian's headless-capable Chromium for the report's browser test (tests/report/test_page.py, -m browser).
 # Idempotent: does nothing when /usr/bin/chromium is already there. Needs root (or sudo) and apt.
 set -euo pipefail
 

@@ -1,4 +1,4 @@
-// Test-only (tests/test_report.py): measures the laid-out QA report and writes what it found onto <body>.
+// Test-only (tests/report/test_page.py): measures the laid-out QA report and writes what it found onto <body>.
 // The report itself carries no such code; the test adds this script and its hash to a copy's CSP.
 window.addEventListener("load",function(){
 var out=[],d=document.documentElement,b=document.body;

@@ -506,7 +506,7 @@ def test_recordings_are_byte_identical_after_the_run(corpus, batch) -> None:
 
 
 def test_nothing_usable_exits_4_with_exactly_one_line(corpus, tmp_path) -> None:
-    """(A batch of several unusable recordings is tests/test_run_batch.py's; one here keeps the pool out.)"""
+    """(A batch of several unusable recordings is tests/run/test_chain.py's; one here keeps the pool out.)"""
     name = _stem("color_string", "bag")
     result = _run(corpus.paths([name]), tmp_path / "out")
     assert result.returncode == 4, result.stderr

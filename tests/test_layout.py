@@ -8,6 +8,7 @@ layering error, and so is any cycle between units.
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,8 +114,8 @@ def test_the_layering_check_catches_a_backward_import(tmp_path, monkeypatch):
     (fake / "geometry" / "bad.py").write_text("from pipeline.report.page import x\n")
     (fake / "report" / "__init__.py").write_text("")
     (fake / "report" / "page.py").write_text("x = 1\n")
-    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
-    monkeypatch.setattr(__import__(__name__), "PACKAGE", fake)
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    monkeypatch.setattr(sys.modules[__name__], "PACKAGE", fake)
     edges = _unit_edges()
     assert ("geometry", "report") in edges
     assert LAYER_OF["report"] > LAYER_OF["geometry"]

@@ -36,7 +36,7 @@ from pipeline.errors import ConfigError, DataError
 from pipeline.geometry.robot import load_robot
 from pipeline.geometry.transforms import apply_transform, invert_transform
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TRUE_OFFSET_S = 0.030
 
 
@@ -104,7 +104,7 @@ def test_time_offset_is_found_within_a_millisecond(nominal_case, perturbed_case)
 def test_servo_lag_the_encoders_do_not_see_adds_to_the_offset(robot):
     """The offset LED data define is the delay from the reported joints to the arm's seen motion: with the arm
     following its encoders' reading ``lag`` late, the estimate moves by ``lag`` (no LED data can tell a servo
-    lag from a clock offset; why tests/test_stages_calibrate.py's default-physics session reads about 34 ms)."""
+    lag from a clock offset; why tests/stages/test_calibrate.py's default-physics session reads about 34 ms)."""
     import dataclasses
 
     def offsets(lag: float) -> np.ndarray:

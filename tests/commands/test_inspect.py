@@ -26,7 +26,7 @@ from pipeline.commands.inspect import format_inspect, inspect_recording
 from pipeline.errors import RecordingError
 from pipeline.params import params_from_dict
 
-DEFAULT_ROBOT = Path(__file__).resolve().parents[1] / "robots" / "hex7bot_left.yaml"
+DEFAULT_ROBOT = Path(__file__).resolve().parents[2] / "robots" / "hex7bot_left.yaml"
 
 
 def test_inspect_counts_equal_the_metadata_of_every_rosbag2_fixture(rosbag2_fixtures: list[Path]) -> None:

@@ -1,4 +1,4 @@
-"""Robot descriptions and params are validated on load, with every problem in one clear message."""
+"""pipeline.geometry.robot: robot descriptions are validated on load, with every problem in one clear message."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import yaml
 
 from pipeline.errors import ConfigError
 from pipeline.geometry.robot import load_robot
-from pipeline.params import load_params
 
 
 def _robot_dict():
@@ -138,31 +137,3 @@ def test_robot_file_that_is_not_yaml_gives_one_line(tmp_path):
     p.write_text("joints: [unclosed", encoding="utf-8")
     with pytest.raises(ConfigError, match=r"bad.yaml: robot file is not valid YAML"):
         load_robot(p)
-
-
-def test_params_defaults_match_the_contract_and_robot_path_is_relative_to_the_file(tmp_path):
-    p = load_params("params.yaml")
-    assert (p.gate.allow_rmse, p.gate.x_range) == (0.025, 1.0)  # the CONTRACT's keys and values
-    assert p.sync.max_joint_gap_s == 0.1
-    assert p.split.fractions.as_dict() == {"train": 0.8, "val": 0.1, "test": 0.1}
-    assert p.robot_path.name == "hex7bot_left.yaml" and p.robot_path.is_absolute()
-    other = tmp_path / "p.yaml"
-    other.write_text("robot: robots/x.yaml\n", encoding="utf-8")
-    assert load_params(other).robot_path == tmp_path / "robots" / "x.yaml"
-
-
-def test_bad_params_are_reported_together(tmp_path):
-    path = tmp_path / "p.yaml"
-    path.write_text(
-        yaml.safe_dump({"gate": {"allow_rmse": -1}, "split": {"fractions": {"train": 0.9, "val": 0.3, "test": 0.1}}}),
-        encoding="utf-8",
-    )
-    with pytest.raises(ConfigError) as info:
-        load_params(path)
-    assert "gate.allow_rmse must be > 0" in str(info.value)
-    assert "split.fractions must sum to 1" in str(info.value)
-
-
-def test_missing_params_file_is_one_line(tmp_path):
-    with pytest.raises(ConfigError, match=r"nope.yaml: cannot read params file"):
-        load_params(tmp_path / "nope.yaml")

@@ -12,7 +12,7 @@ import pytest
 from pipeline.errors import ConfigError
 from pipeline.io.outdir import LOCK_NAME, check_out_dir, out_dir_lock
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ARMPIPE = str(Path(sys.executable).parent / "armpipe")
 SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
 

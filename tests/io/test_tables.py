@@ -5,8 +5,6 @@ every column has its description and, when numeric, its unit; missing values are
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +14,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 import yaml
+from armpipe_process import REPO, run_armpipe
 
-REPO = Path(__file__).resolve().parents[1]
-ARMPIPE = Path(sys.executable).with_name("armpipe")
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 # The CONTRACT's units, written out here (not read from schemas/): what a colleague expects the file to say.
 CONTRACT_UNITS = {
@@ -34,17 +31,13 @@ CONTRACT_UNITS = {
 KNOWN_UNITS = {"ns", "s", "m", "rad", "px", "1"}
 
 
-def _armpipe(*args, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([str(ARMPIPE), *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300)
-
-
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 4 s simulated session (LED hidden, depth dropped and holed, joint gaps), run end to end, no training."""
     work = tmp_path_factory.mktemp("tables")
-    res = _armpipe("simulate", "X.mcap", "--duration", 4, "--width", 320, "--height", 240, cwd=work)
+    res = run_armpipe("simulate", "X.mcap", "--duration", 4, "--width", 320, "--height", 240, cwd=work)
     assert res.returncode == 0, res.stderr
-    res = _armpipe("run", "X.mcap", "--params", REPO / "params.yaml", "--out", "RUN", "--skip-train", cwd=work)
+    res = run_armpipe("run", "X.mcap", "--params", REPO / "params.yaml", "--out", "RUN", "--skip-train", cwd=work)
     assert res.returncode == 0, res.stderr
     return work
 

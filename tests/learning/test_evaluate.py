@@ -29,7 +29,7 @@ from pipeline.learning.train import LabelledRows, train_models
 from pipeline.params import params_from_dict
 from pipeline.split.trajectories import write_splits
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY = {
     "epochs": 12,
     "ik_epochs": 12,
@@ -38,7 +38,7 @@ TINY = {
     "synth_samples": 0,
     "batch_size": 64,
     "learning_rate": 0.01,
-    "ik_refine_steps": 2,  # few, as in tests/test_train.py: the steps are an ONNX Loop (inference time, not export)
+    "ik_refine_steps": 2,  # few, as in learning/test_train.py: the steps are an ONNX Loop (inference time, not export)
 }
 JOINTS = [f"joint_{i}" for i in range(1, 7)]
 SPLIT_ROWS = {"train": 800, "val": 200, "test": 200}

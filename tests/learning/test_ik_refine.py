@@ -27,7 +27,7 @@ from pipeline.learning.models import IkNet, NetConfig, ik_features_numpy, safe_s
 from pipeline.learning.onnx_export import Float64Inside, export_onnx, run_onnx
 from pipeline.simulate.motion import perturbed_robot
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module", autouse=True)

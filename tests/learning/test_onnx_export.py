@@ -30,7 +30,7 @@ from pipeline.learning.synth import random_joints, synth_dataset
 from pipeline.learning.train import LabelledRows, build_fk, build_ik, deterministic_torch, train_fk
 from pipeline.params import SeedRecipe, TrainParams
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

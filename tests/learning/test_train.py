@@ -22,7 +22,7 @@ from pipeline.learning.train import LabelledRows, build_fk, train_models
 from pipeline.params import TrainParams, params_from_dict
 from pipeline.split.trajectories import write_splits
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY = {
     "epochs": 30,
     "ik_epochs": 30,

@@ -38,7 +38,7 @@ from pipeline.report import (
     write_report,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TRAJECTORY_BASE = 2**62 + 12345
 CHROMIUM = Path("/usr/bin/chromium")
 TOPICS = (
@@ -993,7 +993,7 @@ def _chromium(args: list[str], profile: Path) -> subprocess.CompletedProcess[str
 
 
 # Test-only: measures the laid-out page and writes what it found onto <body> (the report has no such code).
-LAYOUT_PROBE = (Path(__file__).parent / "report_layout_probe.js").read_text(encoding="utf-8")
+LAYOUT_PROBE = (Path(__file__).resolve().parents[1] / "report_layout_probe.js").read_text(encoding="utf-8")
 
 
 def _with_probe(page: str) -> str:

@@ -19,7 +19,7 @@ import pytest
 
 from pipeline.simulate import SimConfig, simulate_session
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ARMPIPE = [sys.executable, "-m", "pipeline.cli"]
 
 

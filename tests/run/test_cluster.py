@@ -15,7 +15,7 @@ from pipeline.simulate import SimConfig, simulate_session
 
 distributed = pytest.importorskip("distributed")
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ARMPIPE = [sys.executable, "-m", "pipeline.cli"]
 COMPARED = ("samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet", "qa/summary.json")
 

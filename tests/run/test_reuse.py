@@ -23,7 +23,7 @@ from pipeline.params import load_params
 from pipeline.run.chain import run_batch
 from pipeline.simulate import SimConfig, simulate_session
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 COMPARED = ("samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet", "qa/summary.json")
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ARMPIPE = str(Path(sys.executable).parent / "armpipe")
 SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
 

@@ -21,7 +21,7 @@ from pipeline.split.trajectories import (
     write_splits,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FRAME_NS = 33_333_333
 
 

@@ -22,7 +22,7 @@ import pytest
 from pipeline.params import params_from_dict
 from pipeline.run.chain import run_batch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TRUE_OFFSET_S = 0.030
 SWITCHES = {"sync": {"camera_time_offset_s": "calibrated"}, "calibrate": {"enabled": True}}
 

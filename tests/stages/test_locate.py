@@ -4,19 +4,25 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.params import params_from_dict
-from pipeline.run.recording import process_recording
+import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from pipeline.params import params_from_dict
+from pipeline.stages.ingest import ingest_stage
+from pipeline.stages.locate import locate_stage
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_locate_says_when_the_camera_pose_came_from_params(no_tf_static, repo_params):
     params = repo_params
-    robot = params.load_robot()
-    result = process_recording(no_tf_static, params, robot)
-    assert result.summary.camera.source == "params"
-    assert any("no /tf_static" in p for p in result.summary.problems)
-    explicit = params.replace(camera=params_from_dict({"camera": {"source": "params"}}, ROOT).camera)
-    quiet = process_recording(no_tf_static, explicit, robot)
-    assert not any("camera pose" in p for p in quiet.summary.problems)
-    assert quiet.samples["depth_3D_x"].equals(result.samples["depth_3D_x"])  # the same pose either way
+    ing = ingest_stage(no_tf_static, params, params.load_robot())
+    located = locate_stage(ing, params.depth, params.camera, detect=params.detect)
+    assert located.camera_source == "params"
+    assert any("no /tf_static" in p for p in located.problems)
+    explicit = params_from_dict({"camera": {"source": "params"}}, ROOT).camera
+    quiet = locate_stage(ing, params.depth, explicit, detect=params.detect)
+    assert quiet.camera_source == "params"
+    assert not any("camera pose" in p for p in quiet.problems)
+    assert np.array_equal(quiet.optical2world, located.optical2world)  # the same pose either way
+    assert quiet.table["depth_3D_x"].equals(located.table["depth_3D_x"])
+    assert located.table["depth_3D_x"].notna().sum() > 10

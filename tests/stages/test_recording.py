@@ -1,4 +1,5 @@
-"""Stage chain (recording): each frame's contact-sheet evidence is its own crop, thumbnail and depth window."""
+"""pipeline.stages.recording (one ingested recording through sync -> locate -> gate): each frame's contact-sheet
+evidence is its own crop, thumbnail and depth window."""
 
 from __future__ import annotations
 
@@ -6,12 +7,14 @@ import numpy as np
 import pandas as pd
 
 from pipeline.ingest.evidence import CROP_PX
-from pipeline.run.recording import process_recording
 from pipeline.simulate import truth_path_for
+from pipeline.stages.ingest import ingest_stage
+from pipeline.stages.recording import finish_recording
 
 
 def test_evidence_of_each_frame_is_cut_at_its_detection(small_session, repo_params):
-    result = process_recording(small_session, repo_params, repo_params.load_robot())
+    robot = repo_params.load_robot()
+    result = finish_recording(ingest_stage(small_session, repo_params, robot), repo_params, robot)
     truth = pd.read_parquet(truth_path_for(small_session)).set_index("frame_index")
     samples = result.samples.set_index("frame_index")
     assert set(result.evidence) == set(samples.index) == set(truth.index)

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import pandas as pd
 
-from pipeline.run.recording import process_recording
+from pipeline.stages.ingest import ingest_stage
+from pipeline.stages.recording import finish_recording
 from pipeline.stages.split import split_stage
 
 
 def test_split_sets_trajectories_and_splits_without_touching_anything_else(small_session, repo_params):
-    gated = process_recording(small_session, repo_params, repo_params.load_robot()).samples
+    robot = repo_params.load_robot()
+    gated = finish_recording(ingest_stage(small_session, repo_params, robot), repo_params, robot).samples
     before = gated.copy()
     out = split_stage(gated, repo_params.split)
     pd.testing.assert_frame_equal(gated, before)  # the input is not changed

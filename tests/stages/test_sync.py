@@ -2,28 +2,26 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 
-from pipeline.params import params_from_dict
-from pipeline.run.recording import process_recording
-
-ROOT = Path(__file__).resolve().parents[1]
+from pipeline.stages.ingest import ingest_stage
+from pipeline.stages.sync import sync_stage
 
 
 def test_sync_takes_joints_at_the_stamp_minus_the_camera_time_offset(miscalibrated, repo_params):
     params = repo_params
-    robot = params.load_robot()
+    ing = ingest_stage(miscalibrated, params, params.load_robot())
     truth = pd.read_parquet(miscalibrated.with_suffix(".truth.parquet"))
     cols = [f"joint_{i}" for i in range(1, 7)]
     errors = {}
     for offset in (0.0, 0.030):
-        p = params.replace(sync=params_from_dict({"sync": {"camera_time_offset_s": offset}}, ROOT).sync)
-        samples = process_recording(miscalibrated, p, robot).samples
-        m = samples.merge(truth, on="stamp_ns", suffixes=("", "_truth"))
-        ok = m["status"] != "no_joint_state"
+        synced = sync_stage(ing, params.sync, offset)
+        assert synced.figures["camera_time_offset_s"] == offset
+        frames = pd.concat([ing.frames[["stamp_ns"]].reset_index(drop=True), synced.table], axis=1)
+        m = frames.merge(truth, on="stamp_ns", suffixes=("", "_truth"))
+        ok = m["joints_ok"].to_numpy(bool)
+        assert ok.sum() > 50
         true_cols = [c for c in truth.columns if c.startswith("encoder_joint_")] or [f"{c}_truth" for c in cols]
         err = np.abs(m.loc[ok, cols].to_numpy() - m.loc[ok, true_cols].to_numpy()).max(axis=1)
         errors[offset] = float(np.percentile(err, 99))

@@ -1,4 +1,4 @@
-"""Sync by header stamps and the gate's precedence, against known truth."""
+"""pipeline.sync.stamps: joints at the color frames' header stamps, against known truth."""
 
 from __future__ import annotations
 
@@ -6,8 +6,6 @@ import numpy as np
 import pytest
 from naive_pairing import nearest_joints
 
-from pipeline.gate.checks import assign_status, rmse_m
-from pipeline.io.tables import STATUSES
 from pipeline.sync.stamps import interpolate_joints, order_by_stamp
 
 NS = 1_000_000_000
@@ -58,35 +56,6 @@ def test_duplicate_zero_and_backward_stamps_are_counted_and_repaired():
     assert order.zero == 1
     assert order.backward == 3  # 20->15, 15->0, 30->25
     assert order.order[2] == 1  # the first-logged of the duplicates wins
-
-
-def test_status_follows_the_contract_precedence():
-    # columns: led_found, depth_valid, joints_ok, x, rmse
-    cases = [
-        ((False, False, False, 2.0, np.nan), "led_not_found"),
-        ((True, False, False, 2.0, np.nan), "depth_invalid"),
-        ((True, True, False, 2.0, np.nan), "no_joint_state"),
-        ((True, True, True, 2.0, 0.5), "x_out_of_range"),
-        ((True, True, True, 0.5, 0.026), "rmse_above_gate"),
-        ((True, True, True, 0.5, 0.025), "accepted"),
-        ((True, True, True, 1.0, 0.001), "accepted"),
-    ]
-    cols = list(zip(*[c for c, _ in cases], strict=True))
-    status = assign_status(
-        np.array(cols[0]),
-        np.array(cols[1]),
-        np.array(cols[2]),
-        np.array(cols[3]),
-        np.array(cols[4]),
-        x_range_m=1.0,
-        allow_rmse_m=0.025,
-    )
-    assert status.tolist() == [s for _, s in cases]
-    assert set(status) <= set(STATUSES)
-
-
-def test_rmse_is_the_seed_formula():
-    assert rmse_m(np.array([[0.0, 0, 0]]), np.array([[0.03, 0.0, 0.0]]))[0] == pytest.approx(0.03 / np.sqrt(3))
 
 
 def _noisy_session(seed: int, noise_rad: float = 5e-4) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

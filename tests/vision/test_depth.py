@@ -25,7 +25,7 @@ from pipeline.vision.depth import (
 )
 from pipeline.vision.detect import DetectParams, detect_led
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PARAMS = DepthParams()
 
 

@@ -15,7 +15,7 @@ from pipeline.params import load_params
 from pipeline.simulate.render import Distractor, render_color
 from pipeline.vision.detect import DetectParams, LedDetection, LedTracker, detect_led
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PARAMS = DetectParams()
 
 
