@@ -557,7 +557,7 @@ def load_params(path: str | Path | None) -> Params:
     if path is None:
         return params_from_dict({}, base_dir=Path.cwd())
     path = Path(path)
-    data = read_yaml(path, "params")
+    data = read_yaml(path, "params file")
     return params_from_dict(data, base_dir=path.resolve().parent, source=str(path))
 
 

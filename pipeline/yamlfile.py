@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 from yaml.nodes import MappingNode, Node, SequenceNode
 
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, PipelineError
 from pipeline.textsafe import safe_text
 
 MAX_YAML_BYTES = 8 * 1024 * 1024  # a params, robot or metadata.yaml file is kilobytes; 8 MiB is far past any
@@ -48,17 +48,21 @@ def yaml_reason(err: yaml.YAMLError) -> str:
     return short(reason, 200)
 
 
-def read_yaml(path: str | Path, what: str) -> Any:
-    """Parsed YAML of ``path``; ConfigError naming the file and ``what`` it should be when unreadable."""
+def read_yaml(
+    path: str | Path, what: str, *, error: type[PipelineError] = ConfigError, where: str | Path | None = None
+) -> Any:
+    """Parsed YAML of ``path``; when it cannot be read, ``error`` naming ``where`` (default: the file) and
+    ``what`` the file is ("params file", "metadata.yaml")."""
     path = Path(path)
+    where = path if where is None else where
     try:
         return load_yaml_file(path)
     except OSError as err:
-        raise ConfigError(f"cannot read {what} file ({err.strerror or err})", path=path) from err
+        raise error(f"cannot read {what} ({err.strerror or err})", path=where) from err
     except UnicodeDecodeError:
-        raise ConfigError(f"{what} file is not UTF-8 text", path=path) from None
+        raise error(f"{what} is not UTF-8 text", path=where) from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"{what} file is not valid YAML ({yaml_reason(err)})", path=path) from None
+        raise error(f"{what} is not valid YAML ({yaml_reason(err)})", path=where) from None
 
 
 def load_yaml_file(path: str | Path) -> Any:

@@ -8,6 +8,7 @@ time), the pair ingest ordered the frames by, so a recording that was rewritten 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -22,6 +23,7 @@ from pipeline.errors import DataError, PipelineError, RecordingError
 from pipeline.geometry.transforms import FloatArray, optical2link_transform, transform_from_xyz_rpy
 from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS
 from pipeline.params import TopicsParams
+from pipeline.records import CameraModel
 
 SAMPLES_FILE = "samples.parquet"
 SUMMARY_FILE = "qa/summary.json"
@@ -34,14 +36,10 @@ class ExportError(PipelineError):
 
 @dataclass(frozen=True)
 class Camera:
-    """A recording's color camera: intrinsics and where it sits in the world."""
+    """A recording's color camera: its intrinsics (``model.frame_id``: the optical frame) and where that frame
+    sits in the world."""
 
-    width: int
-    height: int
-    K: FloatArray = field(repr=False)  # [3, 3]
-    D: FloatArray = field(repr=False)  # [n]
-    distortion_model: str
-    frame_id: str  # the optical frame
+    model: CameraModel
     optical2world: FloatArray = field(repr=False)  # [4, 4]
 
     def project(self, points_world: FloatArray) -> FloatArray:
@@ -50,8 +48,9 @@ class Camera:
         p = np.asarray(points_world, dtype=np.float64) @ world2optical[:3, :3].T + world2optical[:3, 3]
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.where(p[:, 2] > 1e-6, p[:, 2], np.nan)
-            u = self.K[0, 0] * p[:, 0] / z + self.K[0, 2]
-            v = self.K[1, 1] * p[:, 1] / z + self.K[1, 2]
+            k = self.model.K
+            u = k[0, 0] * p[:, 0] / z + k[0, 2]
+            v = k[1, 1] * p[:, 1] / z + k[1, 2]
         return np.stack([u, v], axis=1)
 
 
@@ -152,15 +151,15 @@ def _camera(entry: Mapping[str, Any]) -> Camera | None:
     cam = entry.get("camera")
     if not cam or cam.get("optical2world") is None or cam.get("K") is None:
         return None
-    return Camera(
+    model = CameraModel(
         width=int(cam["width"]),
         height=int(cam["height"]),
         K=np.asarray(cam["K"], dtype=np.float64).reshape(3, 3),
         D=np.asarray(cam.get("D") or [], dtype=np.float64),
         distortion_model=str(cam.get("distortion_model") or "plumb_bob"),
         frame_id=str(cam.get("frame_id") or "camera_color_optical_frame"),
-        optical2world=np.asarray(cam["optical2world"], dtype=np.float64).reshape(4, 4),
     )
+    return Camera(model, np.asarray(cam["optical2world"], dtype=np.float64).reshape(4, 4))
 
 
 @dataclass(frozen=True)
@@ -250,7 +249,7 @@ def camera_from_recording(rec: RunRecording, topics: TopicsParams, summary: Mapp
     except DataError:
         link = params.get("world_to_camera_link") or {"xyz": [0.0, 0.0, 0.0], "rpy": [0.0, 0.0, 0.0]}
         optical2world = transform_from_xyz_rpy(link["xyz"], link["rpy"]) @ optical2link_transform()
-    return Camera(info.width, info.height, info.K, info.D, info.distortion_model, frame, optical2world)
+    return Camera(dataclasses.replace(info, frame_id=frame), optical2world)
 
 
 def camera_of(rec: RunRecording, run: Run) -> Camera:

@@ -177,7 +177,7 @@ def _write_recording(
         if image_format == "raw":
             msg = m.RawImage(
                 timestamp=ts,
-                frame_id=camera.frame_id,
+                frame_id=camera.model.frame_id,
                 width=image.shape[1],
                 height=image.shape[0],
                 encoding="rgb8",
@@ -188,7 +188,7 @@ def _write_recording(
             ok, buf = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
             if not ok:
                 raise ExportError(f"recording {rec.name}: frame {row['frame_index']}: JPEG encoding failed")
-            msg = m.CompressedImage(timestamp=ts, frame_id=camera.frame_id, data=buf.tobytes(), format="jpeg")
+            msg = m.CompressedImage(timestamp=ts, frame_id=camera.model.frame_id, data=buf.tobytes(), format="jpeg")
         ch.image.log(msg, log_time=t_ns)
         ch.annotations.log(_annotations(m, ts, rec.name, row, fk_uv[frame.row]), log_time=t_ns)
         if links is not None and np.all(np.isfinite(links[frame.row])):
@@ -320,7 +320,7 @@ def _transform(m: Any, ts: Any, parent: str, child: str, child2parent: FloatArra
 
 
 def _static_transforms(m: Any, ts: Any, camera: Camera, robot: Robot | None) -> list[Any]:
-    out = [_transform(m, ts, WORLD_FRAME, camera.frame_id, camera.optical2world)]
+    out = [_transform(m, ts, WORLD_FRAME, camera.model.frame_id, camera.optical2world)]
     if robot is not None:
         out.append(_transform(m, ts, WORLD_FRAME, BASE_FRAME, robot.base2world))
     return out
@@ -344,15 +344,15 @@ def _arm_transforms(m: Any, ts: Any, links: FloatArray) -> list[Any]:
 
 
 def _calibration(m: Any, ts: Any, camera: Camera) -> Any:
-    k = camera.K
+    k = camera.model.K
     p = [k[0, 0], 0.0, k[0, 2], 0.0, 0.0, k[1, 1], k[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
     return m.CameraCalibration(
         timestamp=ts,
-        frame_id=camera.frame_id,
-        width=camera.width,
-        height=camera.height,
-        distortion_model=camera.distortion_model,
-        D=[float(x) for x in camera.D],
+        frame_id=camera.model.frame_id,
+        width=camera.model.width,
+        height=camera.model.height,
+        distortion_model=camera.model.distortion_model,
+        D=[float(x) for x in camera.model.D],
         K=[float(x) for x in k.reshape(-1)],
         R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         P=[float(x) for x in p],

@@ -305,7 +305,7 @@ def _common_rate_and_size(run: Run, recs: Sequence[RunRecording]) -> tuple[int, 
     if len(set(rates.values())) > 1:
         listed = ", ".join(f"{name} {hz} Hz" for name, hz in rates.items())
         raise ExportError(f"recordings differ in frame rate ({listed}); export them apart with --recording")
-    sizes = {rec.name: (rec.camera.height, rec.camera.width) for rec in recs if rec.camera is not None}
+    sizes = {rec.name: (rec.camera.model.height, rec.camera.model.width) for rec in recs if rec.camera is not None}
     if len(set(sizes.values())) > 1:
         raise ExportError("recordings differ in image size; export them apart with --recording")
     if sizes:

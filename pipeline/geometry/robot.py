@@ -228,4 +228,4 @@ def load_robot(path: str | Path) -> Robot:
         if bundled is not None:
             log.info("%s does not exist: using armpipe's bundled %s", p, bundled)
             p = bundled
-    return robot_from_dict(read_yaml(p, "robot"), source=p)
+    return robot_from_dict(read_yaml(p, "robot file"), source=p)

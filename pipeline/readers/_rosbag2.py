@@ -18,7 +18,6 @@ from collections.abc import Iterator
 from pathlib import Path, PurePath
 from typing import Any
 
-import yaml
 import zstandard
 
 from pipeline.errors import RecordingError
@@ -26,7 +25,7 @@ from pipeline.readers._base import METADATA, Channel, Damage, Recording, Source,
 from pipeline.readers._mcap import McapSource
 from pipeline.readers._sqlite3 import Sqlite3Source
 from pipeline.readers._typestores import normalized_msgtype
-from pipeline.yamlfile import load_yaml_file, yaml_reason
+from pipeline.yamlfile import read_yaml
 
 STORAGES: dict[str, tuple[str, type[McapSource] | type[Sqlite3Source]]] = {
     "sqlite3": ("rosbag2-sqlite3", Sqlite3Source),
@@ -90,15 +89,8 @@ class Rosbag2Recording(Recording):
 
 
 def _metadata(path: Path) -> dict[str, Any]:
-    metadata_path = path / METADATA
-    try:
-        data = load_yaml_file(metadata_path)  # bounded: an alias bomb or a huge file is refused, not expanded
-    except OSError as err:
-        raise RecordingError(f"cannot read {METADATA} ({err.strerror or err})", path=path) from None
-    except UnicodeDecodeError:
-        raise RecordingError(f"{METADATA} is not UTF-8 text", path=path) from None
-    except yaml.YAMLError as err:
-        raise RecordingError(f"{METADATA} is not valid YAML ({yaml_reason(err)})", path=path) from None
+    # bounded: an alias bomb or a huge file is refused, not expanded
+    data = read_yaml(path / METADATA, METADATA, error=RecordingError, where=path)
     info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise RecordingError(f"{METADATA} has no rosbag2_bagfile_information: not a rosbag2 recording", path=path)
