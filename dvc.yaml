@@ -37,6 +37,7 @@ stages:
         - pipeline/run/workers.py
         - pipeline/stages/__init__.py
         - pipeline/stages/ingest.py
+        - pipeline/stats.py
         - pipeline/sync/__init__.py
         - pipeline/sync/stamps.py
         - pipeline/textsafe.py
@@ -79,6 +80,7 @@ stages:
         - pipeline/resources.py
         - pipeline/stages/__init__.py
         - pipeline/stages/sync.py
+        - pipeline/stats.py
         - pipeline/sync/__init__.py
         - pipeline/sync/stamps.py
         - pipeline/textsafe.py
@@ -158,6 +160,7 @@ stages:
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
+      - pipeline/stats.py
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
       - pipeline/textsafe.py
@@ -285,6 +288,7 @@ stages:
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
+      - pipeline/stats.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
@@ -326,6 +330,7 @@ stages:
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
       - pipeline/split/trajectories.py
+      - pipeline/stats.py
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:

@@ -63,8 +63,10 @@ from pipeline.geometry.transforms import (
     transform_from_xyz_rpy,
 )
 from pipeline.io.atomic import write_json_atomic, write_text_atomic
+from pipeline.io.tables import CAMERA_COLUMNS
 from pipeline.params import CalibrateParams, SplitParams
 from pipeline.split.trajectories import stable_unit
+from pipeline.stats import stats_of
 
 CALIBRATION_DIR = "calibration"
 ROBOT_FILE = "robot.yaml"
@@ -166,7 +168,7 @@ def observations_from_samples(
     else from pipeline.split.trajectories.assign_trajectories when ``split`` is given, else 2 s blocks.
     ``weights``: one residual weight per row of ``samples`` (None: all 1; see RecordingObservations.weight).
     """
-    needed = ("recording", "stamp_ns", "status", "depth_3D_x", "depth_3D_y", "depth_3D_z")
+    needed = ("recording", "stamp_ns", "status", *CAMERA_COLUMNS)
     missing = [c for c in needed if c not in samples.columns]
     if missing:
         raise DataError(f"samples lack columns {missing} needed for calibration")
@@ -192,7 +194,7 @@ def observations_from_samples(
             RecordingObservations(
                 recording=str(recording),
                 frame_stamp_ns=part["stamp_ns"].to_numpy(dtype=np.int64),
-                led_world_m=part[["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy(dtype=np.float64),
+                led_world_m=part[list(CAMERA_COLUMNS)].to_numpy(dtype=np.float64),
                 optical2world=np.asarray(pose, dtype=np.float64),
                 joint_stamp_ns=np.asarray(stamps, dtype=np.int64)[order],
                 joints=np.asarray(joints, dtype=np.float64)[order],
@@ -458,10 +460,11 @@ def _loss_rho(z: FloatArray, loss: str) -> FloatArray:
 # ---------------------------------------------------------------------------------------------- fitting
 
 
-def _frame_masks(
+def frame_masks(
     obs: Sequence[RecordingObservations], params: CalibrateParams
 ) -> tuple[list[NDArray[np.bool_]], list[NDArray[np.bool_]], list[NDArray[np.int64]]]:
-    """Usable frames per recording, which of them are held out, and the trajectory ids used."""
+    """Usable frames per recording, which of them are held out (whole trajectories, never fitted; scored after),
+    and the trajectory ids used."""
     usable_all, holdout_all, traj_all = [], [], []
     margin_s = params.max_time_offset_s
     for o in obs:
@@ -500,14 +503,6 @@ def _frame_masks(
     return usable_all, holdout_all, traj_all
 
 
-def holdout_masks(
-    observations: Sequence[RecordingObservations], params: CalibrateParams | None = None
-) -> list[NDArray[np.bool_]]:
-    """Per recording, the usable frames of held-out trajectories (never fitted; scored after)."""
-    usable, holdout, _ = _frame_masks(tuple(observations), params or CalibrateParams())
-    return [u & h for u, h in zip(usable, holdout, strict=True)]
-
-
 def _subsample(masks: list[NDArray[np.bool_]], limit: int) -> list[NDArray[np.bool_]]:
     total = sum(int(m.sum()) for m in masks)
     if total <= limit:
@@ -541,12 +536,8 @@ def _residual_stats(res: FloatArray, axes: tuple[str, ...] = ("x", "y", "z")) ->
             }
             for i, a in enumerate(axes)
         },
-        "distance_mm": {
-            "median": float(np.median(dist)),
-            "p95": float(np.percentile(dist, 95)),
-            "mean": float(dist.mean()),
-        },
-        "gate_rmse_mm": {"median": float(np.median(rmse)), "p95": float(np.percentile(rmse, 95))},
+        "distance_mm": stats_of(dist, ("median", "p95", "mean")),
+        "gate_rmse_mm": stats_of(rmse, ("median", "p95")),
         "overall_rmse_mm": float(np.sqrt((mm**2).mean())),
         "robust_sigma_mm": float(1.4826 * np.median(np.abs(mm))),  # about zero, x y z pooled (the auto gate's)
     }
@@ -659,7 +650,7 @@ def _calibrate(
             for n in names
         ]
     )
-    usable, holdout, _traj = _frame_masks(obs, params)
+    usable, holdout, _traj = frame_masks(obs, params)
     fit_masks = _subsample([u & ~h for u, h in zip(usable, holdout, strict=True)], params.max_frames)
     hold_masks = [u & h for u, h in zip(usable, holdout, strict=True)]
     n_fit = sum(int(m.sum()) for m in fit_masks)
@@ -1124,38 +1115,3 @@ __all__ = [
     "robot_from_dict",
     "write_calibration",
 ]
-
-
-def joints_at_stamps(
-    frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
-) -> FloatArray:
-    """Raw joint samples [M, 6] linearly interpolated at ``stamp - time_offset_s`` (NaN outside them)."""
-    ts = np.asarray(joint_stamp_ns, dtype=np.int64)
-    js = np.asarray(joints, dtype=np.float64)
-    tq = np.asarray(frame_stamp_ns, dtype=np.int64) - round(time_offset_s * 1e9)
-    k = np.clip(np.searchsorted(ts, tq, side="right") - 1, 0, len(ts) - 2)
-    span = (ts[k + 1] - ts[k]).astype(np.float64)
-    w = np.divide((tq - ts[k]).astype(np.float64), span, out=np.zeros(len(tq)), where=span > 0)
-    out = js[k] + (js[k + 1] - js[k]) * w[:, None]
-    out[(tq < ts[0]) | (tq > ts[-1])] = np.nan
-    return out
-
-
-def led_in_camera(
-    cal: Calibration,
-    recording: str,
-    frame_stamp_ns: np.ndarray,
-    joint_stamp_ns: np.ndarray,
-    joints: np.ndarray,
-) -> FloatArray:
-    """The calibrated model's LED [N, 3] in the calibrated optical frame: FK of the calibrated arm at the
-    joints of ``stamp - offset`` through the calibrated camera pose (what the hold-out figures score)."""
-    from pipeline.geometry.kinematics import tool2world
-
-    q = joints_at_stamps(frame_stamp_ns, joint_stamp_ns, joints, float(cal.camera_time_offset_s.get(recording, 0.0)))
-    led_w = np.full((len(q), 3), np.nan)
-    ok = np.isfinite(q).all(axis=1)
-    if ok.any():
-        led_w[ok] = tool2world(cal.robot, q[ok])[:, :3, 3]
-    w2o = invert_transform(cal.optical2world)
-    return led_w @ w2o[:3, :3].T + w2o[:3, 3]

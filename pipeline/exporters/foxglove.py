@@ -31,9 +31,6 @@ import numpy as np
 import pandas as pd
 
 from pipeline.exporters._run import (
-    JOINT_COLUMNS,
-    LED_COLUMNS,
-    POSE_COLUMNS,
     Camera,
     ExportError,
     Run,
@@ -45,6 +42,7 @@ from pipeline.exporters._run import (
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import FloatArray
 from pipeline.io.atomic import atomic_path
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS
 
 STATUSES = ("led_not_found", "depth_invalid", "no_joint_state", "x_out_of_range", "rmse_above_gate", "accepted")
 WORLD_FRAME = "world"
@@ -179,7 +177,7 @@ def _write_recording(
         if image_format == "raw":
             msg = m.RawImage(
                 timestamp=ts,
-                frame_id=camera.frame_id,
+                frame_id=camera.model.frame_id,
                 width=image.shape[1],
                 height=image.shape[0],
                 encoding="rgb8",
@@ -190,7 +188,7 @@ def _write_recording(
             ok, buf = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
             if not ok:
                 raise ExportError(f"recording {rec.name}: frame {row['frame_index']}: JPEG encoding failed")
-            msg = m.CompressedImage(timestamp=ts, frame_id=camera.frame_id, data=buf.tobytes(), format="jpeg")
+            msg = m.CompressedImage(timestamp=ts, frame_id=camera.model.frame_id, data=buf.tobytes(), format="jpeg")
         ch.image.log(msg, log_time=t_ns)
         ch.annotations.log(_annotations(m, ts, rec.name, row, fk_uv[frame.row]), log_time=t_ns)
         if links is not None and np.all(np.isfinite(links[frame.row])):
@@ -218,7 +216,8 @@ def _frame_record(recording: str, row: pd.Series) -> dict[str, Any]:
     residual = [
         None if a is None or b is None else a - b
         for a, b in (
-            (_finite(row.get(led)), _finite(row.get(fk))) for led, fk in zip(LED_COLUMNS, POSE_COLUMNS[:3], strict=True)
+            (_finite(row.get(led)), _finite(row.get(fk)))
+            for led, fk in zip(CAMERA_COLUMNS, POSE_COLUMNS[:3], strict=True)
         )
     ]
     trajectory = row.get("trajectory_id")
@@ -321,7 +320,7 @@ def _transform(m: Any, ts: Any, parent: str, child: str, child2parent: FloatArra
 
 
 def _static_transforms(m: Any, ts: Any, camera: Camera, robot: Robot | None) -> list[Any]:
-    out = [_transform(m, ts, WORLD_FRAME, camera.frame_id, camera.optical2world)]
+    out = [_transform(m, ts, WORLD_FRAME, camera.model.frame_id, camera.optical2world)]
     if robot is not None:
         out.append(_transform(m, ts, WORLD_FRAME, BASE_FRAME, robot.base2world))
     return out
@@ -345,15 +344,15 @@ def _arm_transforms(m: Any, ts: Any, links: FloatArray) -> list[Any]:
 
 
 def _calibration(m: Any, ts: Any, camera: Camera) -> Any:
-    k = camera.K
+    k = camera.model.K
     p = [k[0, 0], 0.0, k[0, 2], 0.0, 0.0, k[1, 1], k[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
     return m.CameraCalibration(
         timestamp=ts,
-        frame_id=camera.frame_id,
-        width=camera.width,
-        height=camera.height,
-        distortion_model=camera.distortion_model,
-        D=[float(x) for x in camera.D],
+        frame_id=camera.model.frame_id,
+        width=camera.model.width,
+        height=camera.model.height,
+        distortion_model=camera.model.distortion_model,
+        D=[float(x) for x in camera.model.D],
         K=[float(x) for x in k.reshape(-1)],
         R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         P=[float(x) for x in p],
@@ -371,7 +370,7 @@ def _sphere(m: Any, xyz: Sequence[float], color: Any, size_m: float = 0.015) -> 
 def _scene(m: Any, ts: Any, row: pd.Series) -> Any:
     """Two entities replaced every frame (same ids): the camera-derived LED and the FK position, with the line
     between them on the camera entity. A missing position leaves its entity empty (nothing shown)."""
-    led = [_finite(row.get(c)) for c in LED_COLUMNS]
+    led = [_finite(row.get(c)) for c in CAMERA_COLUMNS]
     fk = [_finite(row.get(c)) for c in POSE_COLUMNS[:3]]
     have_led, have_fk = all(v is not None for v in led), all(v is not None for v in fk)
     status = str(row["status"])

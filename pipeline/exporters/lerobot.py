@@ -53,11 +53,6 @@ import numpy as np
 import pandas as pd
 
 from pipeline.exporters._run import (
-    JOINT_COLUMNS,
-    LED_COLUMNS,
-    PIXEL_COLUMNS,
-    POSE_COLUMNS,
-    SPLITS,
     ExportError,
     Run,
     RunRecording,
@@ -65,7 +60,8 @@ from pipeline.exporters._run import (
     iter_frames,
     load_run,
 )
-from pipeline.io.atomic import umask_mode
+from pipeline.io.atomic import apply_umask_mode
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, PIXEL_COLUMNS, POSE_COLUMNS, SPLITS
 
 EPISODE_MODES = ("trajectory", "recording")
 IMAGE_KEY = "observation.images.color"
@@ -207,7 +203,7 @@ def _frame_values(row: pd.Series) -> dict[str, np.ndarray]:
     return {
         "observation.state": row[list(JOINT_COLUMNS)].to_numpy(np.float32),
         "observation.ee_pose": row[list(POSE_COLUMNS)].to_numpy(np.float32),
-        "observation.led_position": row[list(LED_COLUMNS)].to_numpy(np.float32),
+        "observation.led_position": row[list(CAMERA_COLUMNS)].to_numpy(np.float32),
         "observation.led_pixel": row[list(PIXEL_COLUMNS)].to_numpy(np.float32),
         "gate": np.array([row["rmse"], row.get("led_confidence", np.nan)], dtype=np.float32),
         STAMP_KEY: np.array([row["stamp_ns"], _int_or(row.get("depth_stamp_ns"), -1)], dtype=np.int64),
@@ -279,7 +275,7 @@ def export_lerobot(
         dataset.finalize()
         splits = _write_splits(tmp, split_ranges)
         _sort_stats(tmp)
-        _umask_modes(tmp)
+        apply_umask_mode(tmp)  # LeRobot writes its video through tempfile (0600) and moves it
         os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -303,22 +299,13 @@ def _quiet_libraries() -> None:
     av.logging.set_libav_level(av.logging.ERROR)
 
 
-def _umask_modes(root: Path) -> None:
-    """Every file and folder of the export with the mode a new one gets under the umask (0644 / 0755 under
-    022), as armpipe's other outputs: LeRobot writes its video through ``tempfile`` (mode 0600) and moves it."""
-    for folder, _, files in os.walk(root):
-        os.chmod(folder, umask_mode(directory=True))
-        for name in files:
-            os.chmod(os.path.join(folder, name), umask_mode())
-
-
 def _common_rate_and_size(run: Run, recs: Sequence[RunRecording]) -> tuple[int, tuple[int, int]]:
     """LeRobot's integer fps and the frame size, which all exported recordings must share."""
     rates = {rec.name: round(fps_of(rec.rows)) for rec in recs}
     if len(set(rates.values())) > 1:
         listed = ", ".join(f"{name} {hz} Hz" for name, hz in rates.items())
         raise ExportError(f"recordings differ in frame rate ({listed}); export them apart with --recording")
-    sizes = {rec.name: (rec.camera.height, rec.camera.width) for rec in recs if rec.camera is not None}
+    sizes = {rec.name: (rec.camera.model.height, rec.camera.model.width) for rec in recs if rec.camera is not None}
     if len(set(sizes.values())) > 1:
         raise ExportError("recordings differ in image size; export them apart with --recording")
     if sizes:

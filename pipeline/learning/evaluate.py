@@ -29,10 +29,11 @@ from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.io.atomic import atomic_path, write_json_atomic, write_text_atomic
-from pipeline.io.tables import SPLITS
+from pipeline.io.tables import CAMERA_COLUMNS, SPLITS
 from pipeline.learning.onnx_export import IK_FLAG_OUTPUT, onnx_session, run_onnx, run_onnx_outputs
 from pipeline.learning.train import LabelledRows, labelled_rows, read_split
 from pipeline.params import Params
+from pipeline.stats import SUMMARY_KEYS, stats_of
 
 PLOT_ROWS = 2000  # rows per split in the plot tables (evenly spaced, deterministic)
 HIST_BINS = 40  # error histograms: this many bins from 0 to a round number above the larger p99
@@ -87,16 +88,8 @@ def wrapped_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def summary(values: np.ndarray) -> dict[str, float | None]:
-    values = np.asarray(values, dtype=np.float64)
-    values = values[np.isfinite(values)]
-    if len(values) == 0:
-        return {"mean": None, "median": None, "p95": None, "max": None}
-    return {
-        "mean": float(np.mean(values)),
-        "median": float(np.median(values)),
-        "p95": float(np.percentile(values, 95)),
-        "max": float(np.max(values)),
-    }
+    """Mean, median, p95 and max of the finite values (None each when there are none)."""
+    return stats_of(values, SUMMARY_KEYS)
 
 
 def seed_mae(predicted: np.ndarray, true: np.ndarray) -> float | None:
@@ -344,15 +337,13 @@ def _scoring_robot(models_dir: Path, splits_dir: Path, params: Params, label_sou
 
 def _camera_positions(frame: pd.DataFrame, label_source: str, robot: Robot, n_rows: int) -> np.ndarray | None:
     """depth_3D_* [n, 3] aligned with labelled_rows(frame, label_source) (NaN where not measured)."""
-    from pipeline.geometry.kinematics import POSE_COLUMNS
-    from pipeline.learning.train import CAMERA_POSITION_COLUMNS
-    from pipeline.split.trajectories import JOINT_COLUMNS
+    from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS
 
-    if any(c not in frame.columns for c in CAMERA_POSITION_COLUMNS):
+    if any(c not in frame.columns for c in CAMERA_COLUMNS):
         return None
     accepted = frame[frame["status"] == "accepted"]
     joints = accepted[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
-    camera = accepted[list(CAMERA_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+    camera = accepted[list(CAMERA_COLUMNS)].to_numpy(dtype=np.float64)
     keep = np.isfinite(joints).all(axis=1)
     if label_source == "camera":
         keep &= np.isfinite(camera).all(axis=1)

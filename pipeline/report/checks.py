@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.io.summary import BatchSummary
-from pipeline.io.tables import SPLITS, STATUSES
+from pipeline.io.tables import JOINT_COLUMNS, SPLITS, STATUSES
 from pipeline.report.common import column, fmt, fmt_int, num, pct, plural
-from pipeline.report.context import JOINTS, RESIDUAL_STATUSES, Context
+from pipeline.report.context import RESIDUAL_STATUSES, Context
 from pipeline.report.qa import QaParams, Reason
 
 
@@ -145,7 +145,7 @@ def _joint_std(ctx, accepted: np.ndarray) -> dict[str, float | None]:
     out: dict[str, float | None] = {}
     if not accepted.any():
         return out
-    for name in JOINTS:
+    for name in JOINT_COLUMNS:
         values = column(ctx.samples, name)
         if values is None:
             continue
@@ -388,7 +388,6 @@ def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaP
 
 
 __all__ = [
-    "JOINTS",
     "RESIDUAL_STATUSES",
     "SampleStats",
     "SplitFigures",

@@ -19,7 +19,6 @@ from pipeline.params import NOMINAL_ALLOW_RMSE_M
 from pipeline.report.common import Figure, column, figure_from_png, num, text_column
 from pipeline.report.qa import QaParams
 
-JOINTS = tuple(f"joint_{k}" for k in range(1, 7))
 RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)
 
 
@@ -203,4 +202,4 @@ def build_context(
     return ctx
 
 
-__all__ = ["JOINTS", "RESIDUAL_STATUSES", "Context", "TrajectoryGroups", "build_context"]
+__all__ = ["RESIDUAL_STATUSES", "Context", "TrajectoryGroups", "build_context"]

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.geometry.transforms import FloatArray
+from pipeline.stats import stats_of
 
 IntArray = NDArray[np.int64]
 
@@ -168,18 +169,6 @@ def _local_quadratic(
     return out, fitted
 
 
-def nearest_joints(
-    joint_stamps_ns: NDArray[np.int64], joint_positions: FloatArray, query_stamps_ns: NDArray[np.int64]
-) -> FloatArray:
-    """Nearest-sample pairing (what a naive script does); kept as the baseline the tests compare against."""
-    t = np.asarray(joint_stamps_ns, dtype=np.int64)
-    q = np.asarray(query_stamps_ns, dtype=np.int64)
-    hi = np.clip(np.searchsorted(t, q), 1, t.size - 1)
-    lo = hi - 1
-    pick = np.where(np.abs(q - t[lo]) <= np.abs(t[hi] - q), lo, hi)
-    return np.asarray(joint_positions, dtype=np.float64)[pick]
-
-
 def latency_figures(stamps_ns: NDArray[np.int64], log_ns: NDArray[np.int64], bins: int = 20) -> dict:
     """Log time minus header stamp (ms): median, p95, max and a histogram, for the QA summary."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)
@@ -190,10 +179,7 @@ def latency_figures(stamps_ns: NDArray[np.int64], log_ns: NDArray[np.int64], bin
     lat_ms = (logs[valid] - stamps[valid]).astype(np.float64) * 1e-6
     counts, edges = np.histogram(lat_ms, bins=bins)
     return {
-        "n": int(lat_ms.size),
-        "median": float(np.median(lat_ms)),
-        "p95": float(np.percentile(lat_ms, 95)),
-        "max": float(lat_ms.max()),
+        **stats_of(lat_ms, ("n", "median", "p95", "max")),
         "min": float(lat_ms.min()),
         "hist": {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]},
     }
