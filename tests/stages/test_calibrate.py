@@ -25,7 +25,7 @@ from pipeline.run.chain import run_batch
 ROOT = Path(__file__).resolve().parents[2]
 TRUE_OFFSET_S = 0.030
 SWITCHES = {"sync": {"camera_time_offset_s": "calibrated"}, "calibrate": {"enabled": True}}
-# the earlier defaults, pinned (the calibrated references are the default now: tests/test_calibrate_default.py)
+# the earlier defaults, pinned (the calibrated references are the default now: tests/calibration/test_adopt.py)
 NOMINAL = {"camera": {"source": "tf_static"}, "gate": {"model": "nominal", "allow_rmse": 0.025}}
 PINNED_NOMINAL = {**NOMINAL, "sync": {"camera_time_offset_s": 0.0}}
 

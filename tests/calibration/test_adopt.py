@@ -20,7 +20,7 @@ from pipeline.io.tables import read_parquet
 from pipeline.params import NOMINAL_ALLOW_RMSE_M, GateParams, allow_rmse_m, params_from_dict
 from pipeline.run.chain import run_batch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
 # the CONTRACT's params keys without gate.allow_rmse (a file that pins 0.025 gets the tighter of it and auto)
 CONTRACT_ONLY = {
