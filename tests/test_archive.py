@@ -6,6 +6,7 @@ Reuse is proven by the cache's counters and log lines, never by time."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import os
 import shutil
@@ -18,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from pipeline.io.cache import KEY_FILE, RecordingCache, content_digest
+from pipeline.io.cache import HASHES_FILE, KEY_FILE, RecordingCache, content_digest
 from pipeline.params import load_params
 from pipeline.run.chain import run_batch
 from pipeline.simulate import SimConfig, simulate_session
@@ -110,6 +111,18 @@ def test_a_rerun_does_no_per_recording_work_and_one_new_recording_costs_only_its
     old = before[before["split"].notna()][["recording", "stamp_ns", "split"]]
     merged = old.merge(after[["recording", "stamp_ns", "split"]], on=["recording", "stamp_ns"], suffixes=("", "_new"))
     assert len(merged) == len(old) and (merged["split"] == merged["split_new"]).all()
+
+
+def test_a_new_cache_files_each_entry_under_the_hash_computed_beside_the_processing(sessions, params, tmp_path):
+    recs = _archive(tmp_path, sessions, 2)
+    cache = tmp_path / "cache"
+    assert not RecordingCache(cache).holds_entries()  # nothing to look up: hashing runs beside the processing
+    first = _run(recs, params, tmp_path / "out", cache)
+    assert first.holds_entries() and first.stats["ingest_built"] == 2
+    digests = {content_digest(p) for p in sorted(recs.iterdir())}
+    assert {d.name for d in (cache / "v1").iterdir() if d.is_dir()} == digests
+    memo = json.loads((cache / "v1" / HASHES_FILE).read_text(encoding="utf-8"))
+    assert {digest for _, digest in memo.values()} == digests  # the memo kept: a rerun hashes nothing again
 
 
 def test_a_renamed_recording_is_reused_and_named_by_its_new_name(sessions, params, tmp_path):

@@ -251,6 +251,13 @@ class RecordingCache:
                     removed += 1
         return removed
 
+    def holds_entries(self) -> bool:
+        """Whether any recording has a folder here (False for a new cache: no lookup can hit, so a batch need not
+        wait for the recordings' hashes before it processes them)."""
+        if not self.base.is_dir():
+            return False
+        return any(rec.is_dir() and not rec.name.startswith(".") for rec in self.base.iterdir())
+
     def lookup(self, key: EntryKey, recording: str, *, count: bool = True) -> Path | None:
         """The entry's folder when it is complete, intact and of exactly this key; else None (saying why when an
         entry of this recording and stage was there but cannot be used; a damaged one is removed)."""

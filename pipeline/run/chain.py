@@ -115,7 +115,12 @@ def process_batch(
     results: dict[int, RecordingResult | Failure] = {}
     reuse = CachedRecordings(cache, params, robot) if cache is not None else None
     todo = list(range(len(paths)))
-    if reuse is not None:
+    if reuse is not None and not cache.holds_entries():
+        # a new cache: nothing to look up, so every recording is processed at once while its hash (which only
+        # files its entries) is computed beside it, off the batch's critical path
+        reuse.hash_beside(paths)
+        log.info("0 of %d recordings reused from the cache, %d to process", len(paths), len(paths))
+    elif reuse is not None:
         reuse.hash_all(paths)
         todo = []
         for i, p in enumerate(paths):
@@ -129,7 +134,13 @@ def process_batch(
         cache.report_outdated()
         log.info("%d of %d recordings reused from the cache, %d to process", len(paths) - len(todo), len(paths),
                  len(todo))  # fmt: skip
-    _process_some(paths, todo, params, robot, results, cluster, tls, on_done, reuse)
+    completed = False
+    try:
+        _process_some(paths, todo, params, robot, results, cluster, tls, on_done, reuse)
+        completed = True
+    finally:
+        if reuse is not None:
+            reuse.finish(cancel=not completed)
     return [results[i] for i in range(len(paths))]
 
 

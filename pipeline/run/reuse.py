@@ -10,6 +10,7 @@ result the same way, from the same files: their samples and splits are byte-iden
 from __future__ import annotations
 
 import logging
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from pipeline.errors import PipelineError
@@ -30,20 +31,20 @@ class CachedRecordings:
         self.robot = robot
         self.robot_sha256 = file_sha256(params.robot_path)
         self._keys: dict[str, dict[str, EntryKey]] = {}
+        self._hashing: dict[str, Future] = {}  # path -> its key being computed beside the processing
+        self._hasher: ThreadPoolExecutor | None = None
         cache.sweep()
 
     def keys(self, path: str | Path) -> dict[str, EntryKey]:
         p = str(path)
-        if p not in self._keys:
-            self._keys[p] = recording_keys(self.cache.content_digest(path), self.params, self.robot_sha256)
-        return self._keys[p]
+        pending = self._hashing.get(p)
+        return pending.result() if pending is not None else self.keys_now(p)  # OSError: unreadable
 
     def hash_all(self, paths) -> None:
         """Every recording's key, the hashing spread over threads (hashlib releases the GIL on large reads);
         an unreadable recording is left to its processing, which says why."""
         import contextlib
         import os
-        from concurrent.futures import ThreadPoolExecutor
 
         def one(p) -> None:
             with contextlib.suppress(OSError):
@@ -51,6 +52,29 @@ class CachedRecordings:
 
         with ThreadPoolExecutor(max_workers=min(len(paths), os.cpu_count() or 1) or 1) as pool:
             list(pool.map(one, paths))
+        self.cache.save_hashes()
+
+    def hash_beside(self, paths) -> None:
+        """Every recording's key computed on one background thread, in order, while the recordings are processed
+        (for a cache that holds no entry at all, where no lookup can hit: the keys only file the new entries).
+        :meth:`keys` waits for a path's own; :meth:`finish` for all of them."""
+        self._hasher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="armpipe-hash")
+        for p in dict.fromkeys(map(str, paths)):
+            self._hashing[p] = self._hasher.submit(self.keys_now, p)
+
+    def keys_now(self, path: str) -> dict[str, EntryKey]:
+        if path not in self._keys:
+            self._keys[path] = recording_keys(self.cache.content_digest(path), self.params, self.robot_sha256)
+        return self._keys[path]
+
+    def finish(self, *, cancel: bool = False) -> None:
+        """Wait for the background hashing (if any; ``cancel``: only for the file being hashed) and keep the
+        hashes' memo."""
+        if self._hasher is None:
+            return
+        self._hasher.shutdown(wait=True, cancel_futures=cancel)
+        self._hasher = None
+        self._hashing.clear()
         self.cache.save_hashes()
 
     def lookup(self, path: str | Path) -> RecordingResult | None:
