@@ -20,6 +20,10 @@ counted alone), started through a small launcher so that this process's own memo
              reader of the file; the CPU per frame beyond it is printed beside the target's total
   batch      ``armpipe -v run`` of 4 copies of the 1 s recording at once: what each further recording of a
              batch adds (the per-recording constant the issue wants gone)
+  armpipe-busy, mcap-raw-busy
+             armpipe and mcap-raw on the long recording while another process spins on one core (issue 26:
+             the raw ratio "also with one core taken by other work", against the raw read under the same
+             load); ``--no-busy`` skips them
 Kinds run interleaved (recording by recording, kind by kind), ``--repeats`` passes; the best (least
 disturbed) pass of each is kept. Besides:
   fixed      ``armpipe -v run`` on a 1 s recording: its start-up + split + report is the fixed cost every
@@ -32,7 +36,8 @@ disturbed) pass of each is kept. Besides:
              separate pass of the pipeline's own reader over the same topics (its loader threads decompress,
              so only the whole process's CPU counts them)
 Recordings are bench/bench_pipeline.py's (the same simulator configs and cache: ``--workdir``). Ratios
-against the issue-15 targets are printed and written to bench/results/command.json (--quick:
+against the issue-15 and issue-26 targets (the whole command on 1 s <= 0.5 s wall; CPU per frame <= 1.5x
+mcap raw iteration's on the long recording) are printed and written to bench/results/command.json (--quick:
 <workdir>/command-quick.json). The machine is shared: the JSON records the load average.
 """
 
@@ -66,11 +71,26 @@ STAGES = ("ingest -> sync -> locate -> gate", "calibrate", "split", "report")
 TARGET_RAW_RATIO = 1.2  # 120 s: the command's frame rate over mcap's raw iteration's
 TARGET_NAIVE_RATIO = 2.0  # 30 s
 TARGET_FIXED_S = 0.5
-TARGET_CPU_MS_PER_FRAME = 1.5  # ingest -> gate
+TARGET_CPU_MS_PER_FRAME = 1.5  # ingest -> gate (issue 15's; issue 26 replaced it by the ratio below)
+TARGET_CPU_VS_RAW = 1.5  # issue 26: the command's CPU per frame over mcap raw iteration's, long recording
+TARGET_COMMAND_1S_S = 0.5  # issue 26: the whole command on a 1 s recording, wall
 TARGET_PEAK_RSS_MB = 1000.0
 TARGET_RSS_SPREAD = 0.10
 TARGET_TIME_RATIO_PER_4X = 4.2
-TARGET_IDS = ("raw_ratio", "naive_ratio", "fixed_cost_s", "cpu_ms_per_frame", "peak_rss_mb", "rss_spread", "time_ratio")
+TARGET_IDS = (
+    "raw_ratio",
+    "raw_ratio_busy",
+    "naive_ratio",
+    "fixed_cost_s",
+    "command_1s_s",
+    "cpu_ms_per_frame",
+    "cpu_vs_raw",
+    "peak_rss_mb",
+    "rss_spread",
+    "time_ratio",
+)
+BUSY = "-busy"  # a kind's suffix: measured while a spinning process takes one core (issue 26: "with one core taken")
+SPINNER = "while True: pass"
 MCAP_RAW = (
     "import sys\n"
     "from mcap.reader import make_reader\n"
@@ -184,7 +204,16 @@ def stage_times(log: str) -> dict[str, float]:
 
 
 def measure(kind: str, path: Path, frames: int) -> dict[str, Any]:
-    """One pass of ``kind`` on ``path`` as a child process (frames: the recording's color frames)."""
+    """One pass of ``kind`` on ``path`` as a child process (frames: the recording's color frames); ``kind +
+    BUSY``: the same while another process spins on one core (it runs from before the start to after the end)."""
+    if kind.endswith(BUSY):
+        spinner = subprocess.Popen([sys.executable, "-c", SPINNER])
+        try:
+            time.sleep(0.2)  # scheduled and spinning before the measured process starts
+            return measure(kind[: -len(BUSY)], path, frames)
+        finally:
+            spinner.kill()
+            spinner.wait()
     if kind == "armpipe":
         with tempfile.TemporaryDirectory(prefix="armpipe-command-") as tmp:
             r = run_child(armpipe_argv(path, Path(tmp) / "out"))
@@ -395,8 +424,18 @@ def summarise(results: dict[str, dict[str, dict[str, Any]]], lengths: dict[str, 
     per_recording_s = (batch["wall_s"] - fixed["wall_s"]) / (BATCH_SIZE - 1) if batch else float("nan")
     floor = short.get("zstd-floor")
     floor_ms = 1e3 * floor["cpu_s"] / short["armpipe"]["frames"] if floor else float("nan")
+    nan = float("nan")
+    cpu_vs_raw = long["armpipe"]["cpu_s"] / long["mcap-raw"]["cpu_s"] if "cpu_s" in long["mcap-raw"] else nan
+    busy = ("armpipe" + BUSY, "mcap-raw" + BUSY)
+    raw_busy = long[busy[0]]["fps"] / long[busy[1]]["fps"] if all(k in long for k in busy) else nan
     targets = {  # id -> (what, value, target, at least)
         "raw_ratio": (f"{lg}: armpipe run >= 1.2x mcap raw iteration's rate", raw_ratio, TARGET_RAW_RATIO, True),
+        "raw_ratio_busy": (
+            f"{lg}, one core taken by a spinning process: >= 1.2x mcap raw under the same load",
+            raw_busy,
+            TARGET_RAW_RATIO,
+            True,
+        ),
         "naive_ratio": (f"{s}: armpipe run >= 2x the naive script", naive_ratio, TARGET_NAIVE_RATIO, True),
         "fixed_cost_s": (
             "fixed cost (1 s recording: start-up + split + report) <= 0.5 s",
@@ -404,7 +443,19 @@ def summarise(results: dict[str, dict[str, dict[str, Any]]], lengths: dict[str, 
             TARGET_FIXED_S,
             False,
         ),
+        "command_1s_s": (
+            "the whole command on a 1 s recording <= 0.5 s wall",
+            fixed["wall_s"],
+            TARGET_COMMAND_1S_S,
+            False,
+        ),
         "cpu_ms_per_frame": ("CPU per frame ingest->gate <= 1.5 ms", cpu_ms, TARGET_CPU_MS_PER_FRAME, False),
+        "cpu_vs_raw": (
+            f"{lg}: the command's CPU (user + sys) per frame <= 1.5x mcap raw iteration's",
+            cpu_vs_raw,
+            TARGET_CPU_VS_RAW,
+            False,
+        ),
         "peak_rss_mb": ("peak RSS < 1 GB", max(rss), TARGET_PEAK_RSS_MB, False),
         "rss_spread": (f"peak RSS {s} vs {lg} within 10 %", spread, TARGET_RSS_SPREAD, False),
         "time_ratio": (f"time {lg} / {s} <= {time_target:.2f}", time_ratio, time_target, False),
@@ -412,6 +463,8 @@ def summarise(results: dict[str, dict[str, dict[str, Any]]], lengths: dict[str, 
     return {
         "ratios": {
             f"{lg}: armpipe / mcap-raw (frames/s)": round(raw_ratio, 3),
+            f"{lg}, one core busy: armpipe / mcap-raw (frames/s)": _rounded(raw_busy),
+            f"{lg}: armpipe / mcap-raw (CPU s per frame)": _rounded(cpu_vs_raw),
             f"{s}: armpipe / mcap-raw (frames/s)": round(short["armpipe"]["fps"] / short["mcap-raw"]["fps"], 3),
             f"{s}: armpipe / naive (frames/s)": round(naive_ratio, 3),
             f"time {lg} / {s}": round(time_ratio, 3),
@@ -425,35 +478,45 @@ def summarise(results: dict[str, dict[str, dict[str, Any]]], lengths: dict[str, 
             ),
         },
         "targets": {
-            key: {"what": what, "value": round(v, 3), "target": t, "met": bool(v >= t if at_least else v <= t)}
+            key: {"what": what, "value": _rounded(v), "target": t, "met": bool(v >= t if at_least else v <= t)}
+            # (a NaN value: not measured in this run, never met; null in the JSON)
             for key, (what, v, t, at_least) in targets.items()
         },
     }
 
 
-def kinds_for(label: str, naive_long: bool = False) -> tuple[str, ...]:
+def _rounded(value: float) -> float | None:
+    """``value`` to 3 decimals; None for NaN (a figure this run did not measure: JSON has no NaN)."""
+    return None if value != value else round(value, 3)
+
+
+def kinds_for(label: str, naive_long: bool = False, busy: bool = True) -> tuple[str, ...]:
     """What runs on each recording: the targets need armpipe everywhere, naive on the short one, mcap-raw on
-    the long one (mcap-raw on the short one too: it is cheap)."""
+    the long one (mcap-raw on the short one too: it is cheap), and on the long one both again with one core
+    taken (``busy``)."""
     if label == "fixed":
         return ("armpipe", "batch")
+    busy_kinds = ("armpipe" + BUSY, "mcap-raw" + BUSY) if busy else ()
     if label == "long" and not naive_long:
-        return ("armpipe", "mcap-raw", "zstd-floor")
+        return ("armpipe", "mcap-raw", "zstd-floor", *busy_kinds)
+    if label == "long":
+        return (*KINDS, "zstd-floor", *busy_kinds)
     return (*KINDS, "zstd-floor")
 
 
 def run_passes(
-    paths: dict[str, Path], frames: dict[str, int], repeats: int, naive_long: bool = False
+    paths: dict[str, Path], frames: dict[str, int], repeats: int, naive_long: bool = False, busy: bool = True
 ) -> dict[str, dict[str, list[dict]]]:
     passes: dict[str, dict[str, list[dict]]] = {label: defaultdict(list) for label in paths}
     for attempt in range(repeats):
         for label, path in paths.items():
-            for kind in kinds_for(label, naive_long):
+            for kind in kinds_for(label, naive_long, busy):
                 r = measure(kind, path, frames[label])
                 passes[label][kind].append(r)
                 print(
-                    f"pass {attempt + 1}/{repeats} {label:<6} {kind:<9} {r['frames']:>5} frames {r['wall_s']:6.2f} s "
+                    f"pass {attempt + 1}/{repeats} {label:<6} {kind:<14} {r['frames']:>5} frames {r['wall_s']:6.2f} s "
                     f"wall {r['cpu_s']:6.2f} s cpu {r['peak_rss_mb']:6.0f} MB"
-                    + (f"  stages {r['stages_s']} start-up {r['startup_s']:.2f} s" if kind == "armpipe" else ""),
+                    + (f"  stages {r['stages_s']} start-up {r['startup_s']:.2f} s" if "stages_s" in r else ""),
                     flush=True,
                 )
     return passes
@@ -492,6 +555,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2, help="passes per measurement, interleaved (default 2)")
     parser.add_argument("--out", type=Path, help="JSON results (default bench/results/command.json)")
     parser.add_argument("--naive-long", action="store_true", help="run the naive script on the long recording too")
+    parser.add_argument("--no-busy", action="store_true", help="skip the long recording's one-core-taken passes")
     parser.add_argument("--profile", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--warmup", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -504,7 +568,7 @@ def main() -> None:
     paths = bp.ensure_recordings(list(all_cases.values()), args.workdir)
     frames = {label: color_frames(path) for label, path in paths.items()}
     machine_before = bp.machine(bp.parallel_gain())
-    passes = run_passes(paths, frames, args.repeats, args.naive_long)
+    passes = run_passes(paths, frames, args.repeats, args.naive_long, busy=not args.no_busy)
     results = {label: {kind: bp.best(runs) for kind, runs in kinds.items()} for label, kinds in passes.items()}
     prof = profile_in_child(paths["short"], warmup=paths["fixed"])
     imports = fixed_cost(paths["fixed"])
@@ -527,11 +591,11 @@ def main() -> None:
 
 
 def print_report(results: dict, prof: dict, imports: dict, summary: dict) -> None:
-    print(f"\n{'recording':<10} {'kind':<9} {'frames':>6} {'wall s':>7} {'cpu s':>7} {'frames/s':>9} {'peak MB':>8}")
+    print(f"\n{'recording':<10} {'kind':<14} {'frames':>6} {'wall s':>7} {'cpu s':>7} {'frames/s':>9} {'peak MB':>8}")
     for label, kinds in results.items():
         for kind, r in kinds.items():
             print(
-                f"{label:<10} {kind:<9} {r['frames']:>6} {r['wall_s']:>7.2f} {r['cpu_s']:>7.2f} {r['fps']:>9.1f} "
+                f"{label:<10} {kind:<14} {r['frames']:>6} {r['wall_s']:>7.2f} {r['cpu_s']:>7.2f} {r['fps']:>9.1f} "
                 f"{r['peak_rss_mb']:>8.0f}"
             )
     fixed = results["fixed"]["armpipe"]
@@ -547,10 +611,11 @@ def print_report(results: dict, prof: dict, imports: dict, summary: dict) -> Non
     print(f"  report: {prof['cpu_s']['report']:.2f} CPU s; a warm rerun under cProfile, by function: {functions}")
     print("\nratios (best passes):")
     for name, value in summary["ratios"].items():
-        print(f"  {name:<62} {value:6.2f}")
+        print(f"  {name:<62} {'-' if value is None else format(value, '6.2f'):>6}")
     print("targets:")
     for t in summary["targets"].values():
-        print(f"  {'met ' if t['met'] else 'MISS'} {t['what']}: {t['value']:.3f} (target {t['target']:g})")
+        value = "not measured" if t["value"] is None else f"{t['value']:.3f}"
+        print(f"  {'met ' if t['met'] else 'MISS'} {t['what']}: {value} (target {t['target']:g})")
 
 
 if __name__ == "__main__":

@@ -135,26 +135,32 @@ def test_the_command_bench_json_has_every_target_and_the_cpu_split(small, measur
 
 
 def test_the_command_bench_verdicts_follow_their_thresholds() -> None:
-    def r(wall_s: float, rss: float = 400.0) -> dict:
-        return {"fps": 100.0 / wall_s, "wall_s": wall_s, "peak_rss_mb": rss}
+    def r(wall_s: float, rss: float = 400.0, cpu_s: float | None = None) -> dict:
+        return {"fps": 100.0 / wall_s, "wall_s": wall_s, "peak_rss_mb": rss, "cpu_s": cpu_s or wall_s}
 
     lengths = {"fixed": 1.0, "short": 30.0, "long": 120.0}
     fixed = {"armpipe": {**r(0.5), "fixed_s": 0.45}}
     good = {"fixed": fixed, "short": {"armpipe": r(2.0), "naive": r(4.2), "mcap-raw": r(1.0)}}
-    good["long"] = {"armpipe": r(8.0, 420.0), "naive": r(16.0), "mcap-raw": r(10.0)}
+    good["long"] = {"armpipe": r(8.0, 420.0, 14.0), "naive": r(16.0), "mcap-raw": r(10.0)}
+    good["long"] |= {"armpipe-busy": r(9.0), "mcap-raw-busy": r(11.0)}
     assert all(t["met"] for t in command.summarise(good, lengths, 1.4)["targets"].values())
-    bad = {"fixed": {"armpipe": {**r(1.0), "fixed_s": 0.6}}, "short": {**good["short"], "naive": r(3.8)}}
-    bad["long"] = {"armpipe": r(8.5, 450.0), "naive": r(16.0), "mcap-raw": r(10.0)}
+    bad = {"fixed": {"armpipe": {**r(0.6), "fixed_s": 0.6}}, "short": {**good["short"], "naive": r(3.8)}}
+    bad["long"] = {"armpipe": r(8.5, 450.0, 16.0), "naive": r(16.0), "mcap-raw": r(10.0)}
     verdicts = {k: t["met"] for k, t in command.summarise(bad, lengths, 1.6)["targets"].items()}
     assert verdicts == {
         "raw_ratio": False,  # 10 / 8.5 = 1.18
+        "raw_ratio_busy": False,  # not measured
         "naive_ratio": False,  # 3.8 / 2
         "fixed_cost_s": False,
+        "command_1s_s": False,  # 0.6 s
         "cpu_ms_per_frame": False,
+        "cpu_vs_raw": False,  # 16 / 10
         "peak_rss_mb": True,
         "rss_spread": False,  # 450 vs 400
         "time_ratio": False,  # 8.5 / 2 = 4.25
     }
+    bad["long"] |= {"armpipe-busy": r(9.0), "mcap-raw-busy": r(10.0)}  # 10 / 9 = 1.11
+    assert not command.summarise(bad, lengths, 1.6)["targets"]["raw_ratio_busy"]["met"]
 
 
 def test_the_command_bench_measures_the_decompression_floor_and_a_batch_of_copies(small, measured) -> None:

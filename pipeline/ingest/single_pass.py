@@ -412,6 +412,9 @@ def ingest_recording(
     projection: LedProjection | None = None
     tf_keys: set[tuple[str, str]] = set()  # distinct tf_static edges: the projection is remade when one is new
     projection_keys = -1
+    # the last hint's joints and pixel: the joints at a frame's stamp repeat while the arm dwells (both
+    # samples around it equal), and the same joints through the same projection give the same pixel
+    last_hint: tuple[Any, Any, Any] = (None, None, None)
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
         if kind == "color":
@@ -477,7 +480,14 @@ def ingest_recording(
                             projection = _projection(robot, camera, tf_edges, camera_params)
                             projection_keys = len(tf_keys)
                         q = _joints_at(joints_stamp, joints_pos, len(joint_names), stamp, HINT_MAX_JOINT_GAP_NS)
-                        expected = None if q is None or projection is None else projection.pixel_depth(q)
+                        key = None if q is None else array("d", q).tobytes()  # the exact bits (-0.0 is not 0.0)
+                        if key is None or projection is None:
+                            expected = None
+                        elif last_hint[0] == key and last_hint[1] is projection:
+                            expected = last_hint[2]
+                        else:
+                            expected = projection.pixel_depth(q)
+                            last_hint = (key, projection, expected)
                         # kept for the locate stage's check (vision.expected) where joint samples lie on both
                         # sides within HINT_MAX_JOINT_GAP_NS (across a gap, the hint is a guess)
                         if expected is not None:
