@@ -323,6 +323,52 @@ class _Clock:
         setattr(owner, name, timed)
 
 
+class _ThreadCPU:
+    """CPU seconds per thread, grouped by name (``armpipe-chunk``, ``armpipe-detect``, ``MainThread``, ...), of
+    the threads that run between ``start`` and ``stop``: each thread's ``/proc/self/task/<tid>/stat`` utime +
+    stime, sampled every 20 ms while it lives (a thread that lives less than that may be missed: it is counted
+    in the process's CPU, not here). Linux only; elsewhere empty."""
+
+    def __init__(self) -> None:
+        self.tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        self.last: dict[tuple[int, str], float] = {}
+        self.base: dict[tuple[int, str], float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, name="bench-sampler", daemon=True)
+
+    def _cpu(self, tid: int | None) -> float | None:
+        try:
+            fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            return None
+        return (int(fields[11]) + int(fields[12])) / self.tick
+
+    def _read(self) -> dict[tuple[int, str], float]:
+        out = {}
+        for t in threading.enumerate():
+            cpu = self._cpu(t.native_id)
+            if cpu is not None and t.name != "bench-sampler":
+                out[(t.native_id or 0, t.name)] = cpu
+        return out
+
+    def _sample(self) -> None:
+        while not self._stop.wait(0.02):
+            self.last.update(self._read())
+
+    def start(self) -> None:
+        self.base = self._read()
+        self._thread.start()
+
+    def stop(self) -> dict[str, float]:
+        self.last.update(self._read())
+        self._stop.set()
+        self._thread.join()
+        groups: dict[str, float] = defaultdict(float)
+        for key, cpu in self.last.items():
+            groups[re.sub(r"_\d+$", "", key[1])] += cpu - self.base.get(key, 0.0)
+        return dict(sorted(groups.items(), key=lambda kv: -kv[1]))
+
+
 def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) -> dict[str, Any]:
     """CPU seconds of one in-process pass, split by part (see the module docstring); call in a child.
 
@@ -364,7 +410,10 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
     read_s = time.process_time() - start
 
     start = time.process_time()
+    threads = _ThreadCPU()
+    threads.start()
     result = process_recording(path, params, robot, threads=2)
+    by_thread = threads.stop()
     ingest_to_gate_s = time.process_time() - start
     frames = len(result.samples)
     with tempfile.TemporaryDirectory(prefix="armpipe-profile-") as tmp:
@@ -396,6 +445,10 @@ def profile(path: Path, warmup: Path | None = None, params_path: Path = PARAMS) 
         "cpu_s": {"ingest->gate": ingest_to_gate_s, "split": split_s, "report": report_s, **parts},
         "cpu_ms_per_frame": {k: 1e3 * v / frames for k, v in {"ingest->gate": ingest_to_gate_s, **parts}.items()},
         "report_cumulative_s_by_function": report_functions,
+        # ingest -> gate's CPU by thread: the GIL-free chunk decompression (armpipe-chunk) and image pool
+        # (armpipe-decode: thumbnails) beside the GIL-bound message loop (MainThread), reading thread
+        # (armpipe-read: the log-time merge, deserialisation) and detection thread (armpipe-detect)
+        "ingest_cpu_s_by_thread": {k: round(v, 3) for k, v in by_thread.items()},
     }
 
 
@@ -607,6 +660,8 @@ def print_report(results: dict, prof: dict, imports: dict, summary: dict) -> Non
     print(f"\nCPU per frame, in-process profile of the short recording ({prof['frames']} frames):")
     for part, ms in prof["cpu_ms_per_frame"].items():
         print(f"  {part:<13} {ms:6.2f} ms")
+    by_thread = ", ".join(f"{k} {v:.2f}" for k, v in prof.get("ingest_cpu_s_by_thread", {}).items())
+    print(f"  by thread (CPU s): {by_thread}")
     functions = ", ".join(f"{k} {v:.2f}" for k, v in list(prof["report_cumulative_s_by_function"].items())[:6])
     print(f"  report: {prof['cpu_s']['report']:.2f} CPU s; a warm rerun under cProfile, by function: {functions}")
     print("\nratios (best passes):")

@@ -110,6 +110,9 @@ def test_the_command_bench_json_has_every_target_and_the_cpu_split(small, measur
     assert prof["frames"] == frames
     for part in ("read", "detect", "crops", "sync+gate", "outputs"):  # every wrapped call was reached
         assert prof["cpu_s"][part] > 0, part
+    by_thread = prof["ingest_cpu_s_by_thread"]  # the threads of ingest, each seen working
+    assert {"MainThread", "armpipe-chunk", "armpipe-detect", "armpipe-decode"} <= set(by_thread)
+    assert 0 < sum(by_thread.values()) <= prof["cpu_s"]["ingest->gate"] * 1.05 + 0.1  # (clock ticks of 10 ms)
     assert any(name.startswith("page.") for name in prof["report_cumulative_s_by_function"])
     imports = {
         "import_json": command.import_times(
