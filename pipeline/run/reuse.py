@@ -68,14 +68,15 @@ class CachedRecordings:
         return self._keys[path]
 
     def finish(self, *, cancel: bool = False) -> None:
-        """Wait for the background hashing (if any; ``cancel``: only for the file being hashed) and keep the
-        hashes' memo."""
+        """Wait for the background hashing (if any) and keep the hashes' memo; ``cancel`` (the batch did not
+        complete): drop what is not hashed yet, without waiting or keeping anything."""
         if self._hasher is None:
             return
-        self._hasher.shutdown(wait=True, cancel_futures=cancel)
+        self._hasher.shutdown(wait=not cancel, cancel_futures=cancel)
         self._hasher = None
-        self._hashing.clear()
-        self.cache.save_hashes()
+        if not cancel:
+            self._hashing.clear()
+            self.cache.save_hashes()
 
     def lookup(self, path: str | Path) -> RecordingResult | None:
         """The recording's result from its entries when its ingest entry is there and intact (sync and locate
