@@ -11,6 +11,7 @@ integers), so armpipe's own NaN arithmetic is unchanged.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -23,6 +24,12 @@ from pipeline.errors import DataError
 from pipeline.io.atomic import atomic_path
 from pipeline.resources import has_schema, schema_text
 from pipeline.yamlfile import load_yaml_text
+
+# Arrow's buffers from the system allocator (unless ARROW_DEFAULT_MEMORY_POOL chooses): pyarrow's default, mimalloc,
+# keeps what a read frees as resident pages, so reading a recording's hand-off tables back (the run's cache, DVC's
+# stages) left its Arrow copy in the process's peak memory, growing with the recording (120 s: +40 MB, 30 s: +10).
+if "ARROW_DEFAULT_MEMORY_POOL" not in os.environ:
+    pa.set_memory_pool(pa.system_memory_pool())
 
 _ARROW_TYPES = {
     "string": pa.string(),

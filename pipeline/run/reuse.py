@@ -110,6 +110,7 @@ class CachedRecordings:
         folder = self.cache.put_files(keys["ingest"], entries["ingest"])
         for stage in ("sync", "locate"):
             self.cache.put_files(keys[stage], entries[stage])
+        entries.clear()  # the bytes are on disk now: freed before the result is read back (peak memory)
         return self._result(path, keys, folder, count=False)
 
     def _result(
