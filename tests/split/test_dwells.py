@@ -12,6 +12,7 @@ its bounds hold for it, not for any session.
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pandas as pd
@@ -243,8 +244,8 @@ def test_the_report_shows_each_recordings_dwells_and_says_when_it_has_none(sessi
     section = html[html.index('id="dwells"') : html.index('id="rmse"')]
     ok = dwells[dwells["status"] == "ok"]
     row = section[section.index("<td>dwelling</td>") :]
-    cells = [c.split("</td>")[0] for c in row.split("<td")[1:9]]
-    assert [c.split(">")[-1] for c in cells[:5]] == [
+    cells = [re.sub(r"<[^>]*>", "", "<td" + c.split("</td>")[0]) for c in row.split("<td")[1:9]]
+    assert cells[:5] == [
         "dwelling",
         str(len(dwells)),
         str(len(ok)),
