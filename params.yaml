@@ -106,3 +106,5 @@ calibrate:                      # armpipe calibrate / the calibrate stage (pipel
   max_joint_gap_s: 0.1          # frames whose joints span a larger sample gap are not used
   max_frames: 50000             # more usable frames than this: an even subsample is fitted
   max_nfev: 100                 # least_squares evaluations per stage
+  camera_moves: true            # look for camera moves (a bumped tripod) in the residuals: one camera pose per segment
+  move_threshold: 40.0          # two-segment statistic above which a step is a camera move (docs/calibration.md)

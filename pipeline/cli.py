@@ -151,6 +151,13 @@ def simulate(
     second_led: Annotated[
         bool, typer.Option("--second-led", help="the other arm's LED in view, passing within tens of px")
     ] = False,
+    camera_move: Annotated[
+        str | None,
+        typer.Option(
+            "--camera-move",
+            help="a bumped camera: T,DX,DY,DZ[,DROLL,DPITCH,DYAW] (s after the start, mm, degrees; in camera_link)",
+        ),
+    ] = None,
 ) -> None:
     """A realistic synthetic session with its ground truth (<stem>.truth.parquet beside it)."""
     from pipeline.simulate import SimConfig, simulate_session
@@ -169,6 +176,7 @@ def simulate(
         tf_static=tf_static,
         depth_background=depth_background,
         second_led=second_led,
+        camera_move=camera_move,
     )
     result = simulate_session(out, config)
     if not logs.is_quiet():

@@ -464,6 +464,8 @@ class CalibrateParams(Section, prefix="calibrate"):
     max_joint_gap_s: float = spec(0.1, above=0.0)  # frames whose joints span a larger gap are not used
     max_frames: int = spec(50000, lo=1)  # more usable frames than this: an even subsample is fitted
     max_nfev: int = spec(100, lo=1)
+    camera_moves: bool = True  # look for camera moves in the residuals; a segment per pose (calibration/moves.py)
+    move_threshold: float = spec(40.0, above=0.0)  # two-segment statistic T above which a step is a camera move
 
 
 # --- the config -------------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 # qa/summary.json (and the gate stage's data/gate_summary.json): typed records, pipeline/io/summary.py.
 # Each record lists its fields with the Python type of its value (None allowed where `when` says it may be
 # absent). `when: ok`: only in a read recording's entry (a failed one holds path, ok, error, frames, counts,
-# problems); `when: calibrated`: only when a calibration was applied. Reading a file whose summary_version is
+# problems); `when: calibrated`: only when a calibration was applied; `when: moved`: only when the calibration found a camera move. Reading a file whose summary_version is
 # not this version fails with one line naming the file. A test keeps this file and the dataclasses the same.
 name: summary
 version: 1
@@ -116,3 +116,21 @@ records:
       - {name: camera_source, type: "str", doc: "the camera pose the gate used"}
       - {name: camera_time_offset_s, type: "float", doc: "the time offset the joints were taken with"}
       - {name: gate_model, type: "str", doc: "nominal | calibrated"}
+      - {name: camera_moves, type: "tuple[CameraMoveApplied, ...]", when: moved, doc: "the camera moves found in this recording (or at its start); absent when the batch's camera did not move"}
+      - {name: camera_segments, type: "tuple[CameraSegmentApplied, ...]", when: moved, doc: "the camera poses that saw this recording's frames, in time order; absent when the camera did not move"}
+  CameraMoveApplied:
+    doc: "a step of the camera pose (pipeline/calibration/moves.py)"
+    fields:
+      - {name: time_s, type: "float", doc: "s after the recording's first frame (0: before it)"}
+      - {name: stamp_ns, type: "int", doc: "header stamp of the first frame the new pose saw"}
+      - {name: shift_mm, type: "float", doc: "median distance by which the pose before would misplace the LED around the move"}
+      - {name: step_mm, type: "float", doc: "translation of the new camera_link pose relative to the one before"}
+      - {name: step_deg, type: "float", doc: "rotation angle of that step"}
+  CameraSegmentApplied:
+    doc: "one camera pose and this recording's frames it saw"
+    fields:
+      - {name: index, type: "int", doc: "the batch's segment number (0: before the first move)"}
+      - {name: frames, type: "int", doc: "this recording's frames in it"}
+      - {name: first_stamp_ns, type: "int", doc: "where it starts in this recording (null: before it)"}
+      - {name: world_to_camera_link, type: "Mapping[str, Any]", doc: "its pose {xyz, rpy} (params' camera.world_to_camera_link convention)"}
+      - {name: used, type: "bool", doc: "the gate took these frames through it (camera.source calibrated)"}

@@ -226,6 +226,8 @@ class Calibration:
     fit: Mapping[str, Any] = field(default_factory=dict, repr=False)
     data_hash: str = ""
     nominal_robot: str = ""
+    # pipeline.calibration.moves.CameraMoves when the camera moved (one pose per segment), else None
+    camera_moves: Any = field(default=None, repr=False)
 
     @property
     def optical2world(self) -> FloatArray:
@@ -945,6 +947,7 @@ def _data_hash(obs: Sequence[RecordingObservations], params: CalibrateParams) ->
 
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     """calibration.json's content (finite numbers only; NaN becomes null)."""
+    moves = {} if cal.camera_moves is None else {"camera_moves": cal.camera_moves.to_dict()}
     return _finite(
         {
             "format_version": FORMAT_VERSION,
@@ -961,6 +964,7 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
             "time_offset_curves": dict(cal.offset_curves),
             "fit": dict(cal.fit),
             "data_hash": cal.data_hash,
+            **moves,
         }
     )
 
@@ -1022,6 +1026,14 @@ def load_calibration(directory: str | Path) -> Calibration:
     except (KeyError, TypeError, ValueError) as err:
         raise ConfigError(f"calibration file is missing or has a bad field ({err})", path=path) from err
     robot = load_robot(folder / data.get("robot_file", ROBOT_FILE))
+    camera_moves = None
+    if data.get("camera_moves") is not None:
+        from pipeline.calibration.moves import CameraMoves
+
+        try:
+            camera_moves = CameraMoves.from_dict(data["camera_moves"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise ConfigError(f"calibration file has a bad camera_moves entry ({err})", path=path) from err
     return Calibration(
         robot=robot,
         camera_link2world=link2world,
@@ -1035,6 +1047,7 @@ def load_calibration(directory: str | Path) -> Calibration:
         fit=data.get("fit", {}),
         data_hash=str(data.get("data_hash", "")),
         nominal_robot=str(data.get("nominal_robot", "")),
+        camera_moves=camera_moves,
     )
 
 

@@ -213,10 +213,33 @@ class Detection(_Record):
 
 
 @dataclass(frozen=True)
+class CameraMoveApplied(_Record):
+    time_s: float | None = None
+    stamp_ns: int | None = None
+    shift_mm: float | None = None
+    step_mm: float | None = None
+    step_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class CameraSegmentApplied(_Record):
+    index: int | None = None
+    frames: int | None = None
+    first_stamp_ns: int | None = None
+    world_to_camera_link: Mapping[str, Any] | None = None
+    used: bool | None = None
+
+
+@dataclass(frozen=True)
 class CalibrationApplied(_Record):
     camera_source: str | None = None
     camera_time_offset_s: float | None = None
     gate_model: str | None = None
+    camera_moves: tuple[CameraMoveApplied, ...] | None = field(default=None, metadata=_nest(CameraMoveApplied, "many"))
+    camera_segments: tuple[CameraSegmentApplied, ...] | None = field(
+        default=None, metadata=_nest(CameraSegmentApplied, "many")
+    )
+    _OPTIONAL = ("camera_moves", "camera_segments")
 
 
 @dataclass(frozen=True)
@@ -304,6 +327,8 @@ RECORDS: tuple[type, ...] = (
     Detection,
     Stats,
     CalibrationApplied,
+    CameraMoveApplied,
+    CameraSegmentApplied,
 )
 
 

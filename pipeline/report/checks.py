@@ -158,6 +158,13 @@ def qa_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaParams) -
     return reasons + list(stats.findings)
 
 
+def _moved_but_one_pose(summary: BatchSummary, name: str) -> bool:
+    """The recording saw more than one camera pose (a camera move) and the gate did not use them."""
+    applied = summary.recording(name).calibration_applied
+    segments = (applied.camera_segments if applied is not None else None) or ()
+    return len(segments) > 1 and not all(bool(s.used) for s in segments)
+
+
 def pipeline_problems(summary: BatchSummary | None, names: Sequence[str]) -> int:
     """Problem lines the pipeline itself wrote: each recording's, then the batch's."""
     if summary is None:
@@ -181,6 +188,17 @@ def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaP
                     advice="check the camera mounting or calibrate (armpipe calibrate)",
                 )
             )
+    unused = [n for n in stats.recordings if summary is not None and _moved_but_one_pose(summary, n)]
+    if unused:
+        out.append(
+            Reason(
+                "the camera moved during the batch but the gate took one camera pose: " + ", ".join(unused),
+                figure=f"{len(unused)} of {len(stats.recordings)} recordings",
+                threshold="each camera segment gated with its own pose",
+                section="calibration",
+                advice="set camera.source: calibrated (the calibration's per-segment poses)",
+            )
+        )
     if stats.frames and stats.accepted / stats.frames < qa.min_accepted_share:
         out.append(
             Reason(

@@ -196,6 +196,7 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
                 )
             )
         )
+    blocks += _camera_moves(cal.get("camera_moves"))
     sets = {name: cal.get(name) for name in ("fitted", "holdout")}
     rows = []
     before_after: dict[str, tuple[list[float], list[float], list[float], list[float]]] = {}
@@ -238,6 +239,43 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
             blocks.append(h3("Time offset scan"))
             blocks.append(fig(ctx.figure(svg, "calibration time offset curves")))
     return section("calibration", blocks)
+
+
+def _camera_moves(moves: Any) -> list[Block]:
+    """The camera moves calibration.json lists and the pose of each segment between them (none: nothing)."""
+    if not isinstance(moves, Mapping) or not moves.get("moves"):
+        return []
+    rows = [
+        [
+            str(get(m, "recording") or NA),
+            fmt(get(m, "time_s"), ".2f"),
+            fmt(get(m, "shift_mm"), ".2f"),
+            f"{fmt(get(m, 'step_mm'), '.2f')} / {fmt(get(m, 'step_deg'), '.3f')}",
+            f"{fmt(get(m, 'statistic'), '.0f')} > {fmt(get(m, 'threshold'), '.0f')}",
+        ]
+        for m in moves["moves"]
+    ]
+    headers = ["recording", "time (s)", "LED shift (mm)", "pose step (mm / deg)", "statistic"]
+    segments = [
+        [
+            fmt(get(sg, "index"), ".0f"),
+            f"{get(sg, 'first_recording') or NA} .. {get(sg, 'last_recording') or NA}",
+            fmt(get(sg, "frames"), ".0f"),
+            ", ".join(fmt(v, ".4f") for v in (get(sg, "world_to_camera_link", "xyz") or [])),
+            ", ".join(fmt(v, ".4f") for v in (get(sg, "world_to_camera_link", "rpy") or [])),
+        ]
+        for sg in moves.get("segments") or []
+    ]
+    return [
+        h3("Camera moves"),
+        p(
+            "The calibrated model's residuals step where the camera was knocked (pipeline/calibration/moves.py): "
+            "each segment between moves has its own camera pose, and the gate takes each frame through its "
+            "segment's pose when camera.source is calibrated."
+        ),
+        tbl(Table(cells(headers), table(headers, rows).rows, "camera-moves")),
+        tbl(table(["segment", "recordings", "usable frames", "camera_link xyz (m)", "rpy (rad)"], segments)),
+    ]
 
 
 __all__ = ["calibration", "model"]

@@ -169,6 +169,13 @@ class SimConfig:
     # (px at 640 wide), so that it passes within tens of pixels; its own random stream (the rest unchanged)
     second_led: bool = False
     second_led_distance_px: tuple[float, float] = (15.0, 70.0)
+    # A bumped tripod (issue 23): from sense time ``camera_move_time_s`` (s after the first frame's nominal
+    # time; 0: the whole session, as a move between two recordings) the true camera_link pose is the pose
+    # before it composed with this step (in camera_link, metres and radians); /tf_static keeps the pose before
+    # it. None: a fixed camera (nothing else changes, byte for byte).
+    camera_move_time_s: float | None = None
+    camera_move_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    camera_move_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         problems: list[str] = []
@@ -199,6 +206,10 @@ class SimConfig:
         low, high = self.second_led_distance_px
         if not 0 < low <= high:
             problems.append("second_led_distance_px must be (low, high) with 0 < low <= high")
+        if self.camera_move_time_s is not None and not 0 <= self.camera_move_time_s < self.duration_s:
+            problems.append(
+                f"camera_move_time_s must be in [0, duration_s {self.duration_s:g}), got {self.camera_move_time_s:g}"
+            )
         if problems:
             raise ConfigError("invalid simulation config: " + "; ".join(problems))
 
@@ -219,12 +230,16 @@ class SimConfig:
         tf_static: bool = True,
         depth_background: str = "wall",
         second_led: bool = False,
+        camera_move: str | None = None,
         **overrides: Any,
     ) -> SimConfig:
         """The config for ``armpipe simulate``'s options, named as the command names them (``--color raw|jpeg``,
-        raw: rgb8; ``--no-events``: ``events=False``): the command builds its config here and nowhere else, so
+        raw: rgb8; ``--no-events``: ``events=False``; ``--camera-move T,DX,DY,DZ,DROLL,DPITCH,DYAW`` in s, mm
+        and degrees, see :func:`camera_move_fields`): the command builds its config here and nowhere else, so
         an option cannot be parsed and then dropped."""
         color_encoding = {"raw": "rgb8"}.get(color, color)
+        if camera_move is not None:
+            overrides = {**camera_move_fields(camera_move), **overrides}
         return cls(
             duration_s=float(duration),
             seed=int(seed),
@@ -241,6 +256,26 @@ class SimConfig:
             second_led=bool(second_led),
             **overrides,
         )
+
+
+def camera_move_fields(text: str) -> dict[str, Any]:
+    """SimConfig fields of ``--camera-move T,DX,DY,DZ[,DROLL,DPITCH,DYAW]``: the time (s after the start), the
+    step's translation (mm) and rotation (degrees, roll pitch yaw) in camera_link; omitted trailing values are 0."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if not 1 <= len(values) <= 7 or not all(math.isfinite(v) for v in values):
+        raise ConfigError(
+            f"--camera-move {text!r}: expected T,DX,DY,DZ[,DROLL,DPITCH,DYAW] (s, mm, degrees), e.g. 10,2,0,0"
+        )
+    values += [0.0] * (7 - len(values))
+    return {
+        "camera_move_time_s": values[0],
+        "camera_move_xyz": tuple(v / 1000.0 for v in values[1:4]),
+        "camera_move_rpy": tuple(math.radians(v) for v in values[4:7]),
+    }
 
 
 @dataclass(frozen=True)
@@ -475,7 +510,8 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
     )
     q_true = arm.true_joints(q_servo)
     led_world = arm.led_world(q_servo)
-    led_uv, led_depth = camera.project(led_world)
+    view = _camera_move_view(config, camera, n_frames)
+    led_uv, led_depth = camera.project(_seen(led_world, view))
     in_view = camera.in_view(led_uv, led_depth, VISIBLE_MARGIN_PX, (0.1, 3.0))
     led_radius_px = np.maximum(config.led_radius_m * camera.K[0, 0] / np.maximum(led_depth, 0.05), 1.2)
 
@@ -496,7 +532,7 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
 
         hidden_eligible = eligible
         if config.effects.reflection > 0:  # hide the LED where its reflection shows (the hard case)
-            with_reflection = eligible & _reflection_in_view(config, camera, arm, trajectory, frame_t, led_world)
+            with_reflection = eligible & _reflection_in_view(config, camera, arm, trajectory, frame_t, led_world, view)
             hidden_eligible = with_reflection if with_reflection.sum() >= 12 else eligible
         hidden = _windows(rng_events, hidden_eligible, taken, target(config.led_hidden_fraction), (3, 10))
         taken |= hidden
@@ -604,7 +640,7 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
 
     distractors = _place_distractors(config, camera, led_uv[in_view], rng_scene)
     hard = (
-        _plan_effects(config, camera, arm, trajectory, frame_t, led_world, led_uv, led_radius_px, led_visible)
+        _plan_effects(config, camera, arm, trajectory, frame_t, led_world, led_uv, led_radius_px, led_visible, view)
         if config.effects.rendered
         else None
     )
@@ -654,6 +690,7 @@ def plan_session(config: SimConfig, recording: str = "") -> SessionPlan:
         }
     )
     offset_ns, tf_link2world = _calibration_truth(config, camera, arm, truth, frame_ns, joints_at_frames)
+    _camera_move_truth(config, camera, truth, view)
     return SessionPlan(
         config=config,
         topics=topics,
@@ -763,10 +800,11 @@ def _reflection_in_view(
     trajectory: Trajectory,
     frame_t: FloatArray,
     led_world: FloatArray,
+    view: CameraMoveView | None = None,
 ) -> NDArray[np.bool_]:
     """Frames whose LED reflection in the table lands in the image, on the table."""
     table_z, far_x = _table_geometry(led_world)
-    uv, depth = camera.project(_mirrored(led_world, table_z))
+    uv, depth = camera.project(_seen(_mirrored(led_world, table_z), view))
     inside = camera.in_view(uv, depth, VISIBLE_MARGIN_PX + 4, (0.1, 3.0))
     on_table = np.zeros(len(uv), dtype=bool)
     cover = table_coverage(camera, table_z, far_x)
@@ -786,6 +824,7 @@ def _plan_effects(
     led_uv: FloatArray,
     led_radius_px: FloatArray,
     led_visible: NDArray[np.bool_],
+    view: CameraMoveView | None = None,
 ) -> HardPlan:
     """Gain, sub-exposure positions, reflection and jaw occlusion per frame (their own random stream)."""
     fx = config.effects
@@ -794,17 +833,17 @@ def _plan_effects(
     gain = smooth_gain(frame_t, fx.exposure_gain, rng)
     sub_world = _sub_exposure_world(config, arm, trajectory, frame_t)
     k = sub_world.shape[1]
-    sub_uv, _ = camera.project(sub_world.reshape(-1, 3))
+    sub_uv, _ = camera.project(_seen(sub_world, view).reshape(-1, 3))
     sub_uv = sub_uv.reshape(n, k, 2)
     # path length over the whole exposure: the K samples sit at bin centres, (K - 1) / K of it
     path = np.linalg.norm(np.diff(sub_uv, axis=1), axis=2).sum(axis=1)
     blur_px = path * (k / (k - 1)) if k > 1 else np.zeros(n)
     table_z, far_x = _table_geometry(led_world)
-    reflection_uv, _ = camera.project(_mirrored(led_world, table_z))
-    reflection_sub, _ = camera.project(_mirrored(sub_world, table_z).reshape(-1, 3))
+    reflection_uv, _ = camera.project(_seen(_mirrored(led_world, table_z), view))
+    reflection_sub, _ = camera.project(_seen(_mirrored(sub_world, table_z), view).reshape(-1, 3))
     reflection_sub = reflection_sub.reshape(n, k, 2)
     if fx.reflection > 0:
-        visible_reflection = _reflection_in_view(config, camera, arm, trajectory, frame_t, led_world)
+        visible_reflection = _reflection_in_view(config, camera, arm, trajectory, frame_t, led_world, view)
     else:
         visible_reflection = np.zeros(n, dtype=bool)
     occluded = np.zeros(n, dtype=bool)
@@ -909,6 +948,65 @@ def _calibration_truth(
     for k, axis in enumerate("xyz"):
         truth[f"dh_led_world_{axis}"] = dh_led[:, k]
     return offset_ns, tf_link2world
+
+
+@dataclass(frozen=True)
+class CameraMoveView:
+    """A camera move as the renderer sees it: frames ``moved`` [F] are seen by the moved camera, which sees a
+    world point ``p`` where the initial camera sees ``seen2world @ p`` (so one camera projects every frame).
+
+    With camera_link2world ``C`` before the move and the step ``S`` (in camera_link), the moved camera is
+    ``C S`` and ``seen2world = C S^-1 C^-1``. The room behind the arm (wall noise, the hard scene's table
+    region and distractors) stays where it was in the image: only what is measured moves."""
+
+    moved: NDArray[np.bool_]
+    step: FloatArray  # S, camera_link before -> after
+    seen2world: FloatArray
+
+
+def _camera_move_view(config: SimConfig, camera: SimCamera, n_frames: int) -> CameraMoveView | None:
+    if config.camera_move_time_s is None:
+        return None
+    from pipeline.geometry.transforms import invert_transform, transform_from_xyz_rpy
+
+    step = transform_from_xyz_rpy(np.asarray(config.camera_move_xyz), np.asarray(config.camera_move_rpy))
+    c = camera.camera_link2world
+    moved = np.arange(n_frames) / config.camera_rate_hz >= config.camera_move_time_s
+    return CameraMoveView(moved=moved, step=step, seen2world=c @ invert_transform(step) @ invert_transform(c))
+
+
+def _seen(points_world: FloatArray, view: CameraMoveView | None) -> FloatArray:
+    """World points [F, 3] or [F, K, 3] (one row per colour frame) where the initial camera sees them."""
+    if view is None or not view.moved.any():
+        return points_world
+    out = np.array(points_world, dtype=np.float64, copy=True)
+    m = view.seen2world
+    out[view.moved] = out[view.moved] @ m[:3, :3].T + m[:3, 3]
+    return out
+
+
+def _camera_move_truth(config: SimConfig, camera: SimCamera, truth: pd.DataFrame, view: CameraMoveView | None) -> None:
+    """The true camera pose per frame, which pose it is (0 before the move, 1 after) and the step's time and
+    size, in the truth (in place)."""
+    from pipeline.geometry.transforms import rpy_from_matrix
+
+    n = len(truth)
+    truth["camera_pose_index"] = np.zeros(n, dtype=np.int64) if view is None else view.moved.astype(np.int64)
+    if view is None:
+        truth["camera_move_time_s"] = np.nan
+        truth["camera_move_mm"] = 0.0
+        truth["camera_move_deg"] = 0.0
+        return
+    after = camera.camera_link2world @ view.step
+    values = np.r_[after[:3, 3], rpy_from_matrix(after[:3, :3])]
+    for name, value in zip(("x", "y", "z", "roll", "pitch", "yaw"), values, strict=True):
+        column = truth[f"camera_link_{name}"].to_numpy(np.float64).copy()
+        column[view.moved] = float(value)
+        truth[f"camera_link_{name}"] = column
+    cos = np.clip((np.trace(view.step[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    truth["camera_move_time_s"] = float(config.camera_move_time_s or 0.0)
+    truth["camera_move_mm"] = float(np.linalg.norm(view.step[:3, 3]) * 1000.0)
+    truth["camera_move_deg"] = float(math.degrees(math.acos(cos)))
 
 
 def _place_distractors(

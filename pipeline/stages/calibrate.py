@@ -14,7 +14,7 @@ only ingest, sync and locate, and ``armpipe run`` gives the fit the same frames 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -100,6 +100,13 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     optical2world = {i.recording: np.asarray(i.optical2world, dtype=np.float64) for i in inputs}
     observations = observations_from_samples(samples, joint_streams, optical2world, params.split)
     offset = params.sync.camera_time_offset_s
-    return calibrate(
-        observations, robot, params.calibrate, initial_time_offset_s=0.0 if offset == "calibrated" else float(offset)
+    initial = 0.0 if offset == "calibrated" else float(offset)
+    calibration = calibrate(observations, robot, params.calibrate, initial_time_offset_s=initial)
+    if not params.calibrate.camera_moves:
+        return calibration
+    from pipeline.calibration.moves import detect_camera_moves
+
+    calibration, moves = detect_camera_moves(
+        observations, robot, calibration, params.calibrate, initial_time_offset_s=initial
     )
+    return calibration if moves is None else replace(calibration, camera_moves=moves)

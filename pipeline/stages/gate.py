@@ -18,7 +18,7 @@ from pipeline.gate.checks import assign_status, rmse_m, status_detail
 from pipeline.geometry.kinematics import POSE_COLUMNS, forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import apply_transform
-from pipeline.io.summary import CalibrationApplied, Camera, regated_summary
+from pipeline.io.summary import CalibrationApplied, Camera, CameraMoveApplied, CameraSegmentApplied, regated_summary
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, load_schema
 from pipeline.params import GateParams, Params
 from pipeline.readers.messages import TransformTree
@@ -158,7 +158,14 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     optical = np.asarray(result.led_optical_m, dtype=np.float64)
     found_depth = np.all(np.isfinite(optical), axis=1)
     world = np.full_like(optical, np.nan)
-    world[found_depth] = apply_transform(opt2world, optical[found_depth])
+    moves = getattr(calibration, "camera_moves", None) if source == "calibrated" else None
+    segment = np.zeros(len(samples), dtype=np.int64) if moves is None else moves.segment_index(rec, stamps)
+    for index in np.unique(segment):  # a moved camera: each frame through its segment's pose
+        pose = opt2world if moves is None else moves.segments[int(index)].optical2world
+        pick = found_depth & (segment == index)
+        world[pick] = apply_transform(pose, optical[pick])
+    if moves is not None:
+        opt2world = moves.segments[int(segment[0])].optical2world if len(segment) else opt2world
     rmse = rmse_m(pose[:, :3], world)
     status = assign_status(
         samples["led_u"].notna().to_numpy(),
@@ -189,6 +196,40 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         joint_gap_s=samples["joint_gap_s"].to_numpy(np.float64),
         rmse=rmse,
     )
-    applied = CalibrationApplied(camera_source=source, camera_time_offset_s=offset_s, gate_model=params.gate.model)
+    applied = CalibrationApplied(
+        camera_source=source,
+        camera_time_offset_s=offset_s,
+        gate_model=params.gate.model,
+        **camera_segments_applied(getattr(calibration, "camera_moves", None), rec, segment, source),
+    )
     moved = replace(camera, optical2world=np.asarray(opt2world).tolist(), source=source)
     return replace(result, samples=samples, summary=regated_summary(result.summary, samples, moved, applied))
+
+
+def camera_segments_applied(moves: Any, recording: str, segment: np.ndarray, source: str) -> dict[str, Any]:
+    """CalibrationApplied's ``camera_segments`` and ``camera_moves`` for a recording of a batch whose camera
+    moved (pipeline.calibration.moves.CameraMoves); {} when it did not (the entry stays as it was)."""
+    if moves is None:
+        return {}
+    found, _ = moves.for_recording(recording)
+    seen = sorted({int(i) for i in np.unique(segment)})
+    return {
+        "camera_moves": tuple(
+            CameraMoveApplied(
+                time_s=m.time_s, stamp_ns=m.stamp_ns, shift_mm=m.shift_mm, step_mm=m.step_mm, step_deg=m.step_deg
+            )
+            for m in found
+        ),
+        "camera_segments": tuple(
+            CameraSegmentApplied(
+                index=i,
+                frames=int((segment == i).sum()),
+                first_stamp_ns=moves.segments[i].first_stamp_ns
+                if moves.segments[i].first_recording == recording
+                else None,
+                world_to_camera_link=dict(moves.segments[i].world_to_camera_link),
+                used=source == "calibrated",
+            )
+            for i in seen
+        ),
+    }

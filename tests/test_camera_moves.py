@@ -1,0 +1,117 @@
+"""Camera moves: the simulator's bumped camera (SimConfig.camera_move_*), the detection and per-segment poses
+(pipeline/calibration/moves.py) and the gate that takes each frame through its segment's pose."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.calibration.moves import CameraMove, CameraMoves, CameraSegment, register_camera, split_statistic
+from pipeline.errors import ConfigError
+from pipeline.geometry.transforms import invert_transform, rpy_from_matrix, transform_from_xyz_rpy
+from pipeline.simulate import SimConfig
+from pipeline.simulate.camera import SimCamera
+from pipeline.simulate.session import camera_move_fields, plan_session
+
+SMALL = {"duration_s": 4.0, "seed": 7, "width": 320, "height": 240}
+
+
+def _link2world(row) -> np.ndarray:
+    names = ("x", "y", "z", "roll", "pitch", "yaw")
+    v = [float(row[f"camera_link_{n}"]) for n in names]
+    return transform_from_xyz_rpy(v[:3], v[3:])
+
+
+def test_a_camera_move_changes_only_what_the_moved_camera_sees() -> None:
+    step_xyz, step_rpy = (0.003, -0.001, 0.002), (0.0, 0.0035, 0.001)
+    fixed = plan_session(SimConfig(**SMALL)).truth
+    moved_plan = plan_session(
+        SimConfig(**SMALL, camera_move_time_s=2.0, camera_move_xyz=step_xyz, camera_move_rpy=step_rpy)
+    )
+    moved = moved_plan.truth
+    after = moved["camera_pose_index"].to_numpy() == 1
+    nominal_t = moved["frame_index"].to_numpy() / 30.0
+    assert np.array_equal(after, nominal_t >= 2.0)
+    # the arm, its joints, events and statuses do not change; frames before the move do not change at all
+    for col in ("led_world_x", "joint_1", "true_joint_3", "expected_status", "event", "stamp_ns"):
+        assert fixed[col].equals(moved[col]), col
+    assert np.array_equal(fixed.loc[~after, "led_u"], moved.loc[~after, "led_u"])
+    # after it, the truth pixel is the true LED through the moved camera, whose pose the truth gives
+    before_pose, after_pose = _link2world(moved[~after].iloc[0]), _link2world(moved[after].iloc[0])
+    step = invert_transform(before_pose) @ after_pose
+    assert np.allclose(step, transform_from_xyz_rpy(step_xyz, step_rpy), atol=1e-9)
+    cam = moved_plan.camera
+    bumped = SimCamera(cam.width, cam.height, cam.K, cam.D, after_pose)
+    uv, depth = bumped.project(moved.loc[after, ["led_world_x", "led_world_y", "led_world_z"]].to_numpy())
+    assert np.allclose(uv, moved.loc[after, ["led_u", "led_v"]].to_numpy(), atol=1e-6)
+    assert np.allclose(depth, moved.loc[after, "led_depth_m"].to_numpy(), atol=1e-9)
+    assert np.abs(moved.loc[after, "led_u"].to_numpy() - fixed.loc[after, "led_u"].to_numpy()).max() > 1.0
+    assert moved["camera_move_time_s"].iloc[0] == 2.0
+    assert moved["camera_move_mm"].iloc[0] == pytest.approx(1000.0 * float(np.linalg.norm(step_xyz)))
+    angle = math.degrees(math.acos((np.trace(step[:3, :3]) - 1.0) / 2.0))
+    assert moved["camera_move_deg"].iloc[0] == pytest.approx(angle)
+    # /tf_static keeps the pose before the move
+    assert np.allclose(moved_plan.tf_static_link2world, before_pose)
+
+
+def test_a_fixed_camera_has_one_pose_and_no_move_in_the_truth() -> None:
+    truth = plan_session(SimConfig(**SMALL)).truth
+    assert (truth["camera_pose_index"] == 0).all() and truth["camera_move_time_s"].isna().all()
+    assert (truth["camera_move_mm"] == 0).all() and (truth["camera_move_deg"] == 0).all()
+
+
+def test_the_camera_move_option_is_seconds_millimetres_and_degrees() -> None:
+    fields = camera_move_fields("10, 2, 0, -1, 0, 0.2")
+    assert fields["camera_move_time_s"] == 10.0
+    assert np.allclose(fields["camera_move_xyz"], (0.002, 0.0, -0.001))
+    assert np.allclose(fields["camera_move_rpy"], (0.0, math.radians(0.2), 0.0))
+    cfg = SimConfig.from_cli_options(duration=20, camera_move="5,1")
+    assert cfg.camera_move_time_s == 5.0 and cfg.camera_move_xyz == pytest.approx((0.001, 0.0, 0.0))
+    with pytest.raises(ConfigError, match=r"--camera-move 'x,1': expected T,DX,DY,DZ"):
+        camera_move_fields("x,1")
+    with pytest.raises(ConfigError, match=r"camera_move_time_s must be in \[0, duration_s 4\)"):
+        SimConfig(**SMALL, camera_move_time_s=4.0)
+
+
+def test_register_camera_recovers_a_pose_despite_wrong_detections() -> None:
+    rng = np.random.default_rng(3)
+    truth = transform_from_xyz_rpy((0.21, -0.25, 0.22), (-2.1, 0.4, 1.9))
+    optical = rng.uniform((-0.15, -0.1, 0.4), (0.15, 0.1, 0.8), (400, 3))
+    world = optical @ truth[:3, :3].T + truth[:3, 3]
+    measured = optical + rng.normal(0.0, 0.0005, optical.shape)
+    measured[::10] += rng.normal(0.0, 0.03, measured[::10].shape)  # 10 % wrong detections, cm off
+    start = truth @ transform_from_xyz_rpy((0.004, 0.002, -0.003), (0.004, -0.003, 0.002))
+    pose = register_camera(world, measured, 0.002, start)
+    rel = invert_transform(truth) @ pose
+    assert np.linalg.norm(rel[:3, 3]) < 3e-4  # measured 5e-5
+    assert np.abs(rpy_from_matrix(rel[:3, :3])).max() < 1e-3
+
+
+def test_the_split_statistic_peaks_at_a_step_and_needs_three_units_a_side() -> None:
+    rng = np.random.default_rng(1)
+    values = rng.normal(0.0, 0.001, (20, 3))
+    values[12:] += (0.006, 0.0, 0.0)
+    t = split_statistic(values, np.full(3, 0.001))
+    assert int(np.nanargmax(t)) == 11  # the split after unit 11
+    assert np.isnan(t[:2]).all() and np.isnan(t[-2:]).all() and np.isfinite(t[2:-2]).all()
+
+
+def test_frames_take_the_segment_of_the_moves_before_them_across_recordings() -> None:
+    pose = {"xyz": [0.0, 0.0, 0.4], "rpy": [0.0, 0.5, 0.0]}
+    moves = CameraMoves(
+        moves=(
+            CameraMove("b", 2_000, 1.0, 2.0, 2.0, 0.0, 900.0, 40.0),
+            CameraMove("c", 5_000, 0.0, 3.0, 1.0, 0.2, 80.0, 40.0),
+        ),
+        segments=tuple(CameraSegment(i, "a", 0, "c", 9, 10, pose) for i in range(3)),
+        recording_order=("a", "b", "c"),
+        noise_mm=(0.3, 0.3, 0.3),
+        units=30,
+    )
+    stamps = np.array([1_000, 2_000, 3_000, 5_000, 6_000])
+    assert moves.segment_index("a", stamps).tolist() == [0, 0, 0, 0, 0]
+    assert moves.segment_index("b", stamps).tolist() == [0, 1, 1, 1, 1]
+    assert moves.segment_index("c", stamps).tolist() == [1, 1, 1, 2, 2]
+    assert CameraMoves.from_dict(moves.to_dict()) == moves
