@@ -138,6 +138,7 @@ stages:
       - pipeline/calibration/__init__.py
       - pipeline/calibration/adopt.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/commands/calibrate.py
       - pipeline/errors.py
       - pipeline/gate/__init__.py
@@ -183,6 +184,7 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/commands/gate.py
       - pipeline/errors.py
       - pipeline/gate/__init__.py
@@ -255,6 +257,7 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/errors.py
       - pipeline/geometry/__init__.py
       - pipeline/geometry/kinematics.py
@@ -293,6 +296,7 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/errors.py
       - pipeline/geometry/__init__.py
       - pipeline/geometry/kinematics.py

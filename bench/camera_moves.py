@@ -8,7 +8,9 @@ Each case is ``--seeds`` sessions (seeds FIRST, FIRST+1, ...; 320x240, a 30 ms c
 4 mm off, as tests/conftest.py's ``miscalibrated``) of ``--duration`` s: ``fixed`` has no move; ``tX`` moves
 the camera by X mm and ``rX`` turns it by X degrees (a seeded random direction, in camera_link) at a seeded
 time in the middle 40 % of the session. Each goes through ingest, sync and locate, the calibration and the
-move detection exactly as ``armpipe run`` does (pipeline.stages.calibrate.fit_calibration). Printed and
+move detection as ``armpipe run`` fits them (pipeline.calibration.moves.detect_camera_moves on the batch's
+calibration; ``adopted`` says whether the run's adoption rules, pipeline/calibration/adopt.py, would then use
+the fit: a rejected fit falls back to the nominal references, and its segments with it). Printed and
 written per case: moves found (a fixed camera: false alarms), detections within 1 s of the truth, the time
 error, the found LED shift against the true one (the median distance by which the old pose misplaces the LED
 of the moved frames), and the largest statistic T against ``calibrate.move_threshold``.
@@ -41,7 +43,7 @@ from pipeline.params import first_pass_params, load_params  # noqa: E402
 from pipeline.run.chain import process_batch  # noqa: E402
 from pipeline.simulate import SimConfig, simulate_session  # noqa: E402
 from pipeline.simulate.motion import MotionConfig  # noqa: E402
-from pipeline.stages.calibrate import fit_calibration, input_from_result  # noqa: E402
+from pipeline.stages.calibrate import input_from_result  # noqa: E402
 
 CLEAN = {"motion": MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0), "sag_rad_per_m": (0.0,) * 6}
 
@@ -79,17 +81,23 @@ def true_shift_mm(truth: pd.DataFrame) -> float:
     return float(np.median(np.linalg.norm(w @ m[:3, :3].T + m[:3, 3] - w, axis=1)) * 1000.0)
 
 
-def run_session(path: Path, params, robot) -> tuple[Any, float]:
+def run_session(path: Path, params, robot) -> tuple[Any, float, str | None]:
+    """The detection on the batch's calibration as ``armpipe run`` fits it (pipeline/calibration/moves.py),
+    the largest between-dwell statistic of the one-camera fit, and whether the run would adopt the fit (None:
+    it would; else calib2's rejection line: a rejected fit falls back to nominal references, moves and all)."""
+    from pipeline.calibration.adopt import rejection
+    from pipeline.calibration.fit import calibration_to_dict
+    from pipeline.calibration.moves import detect_camera_moves
+
     results = process_batch([path], first_pass_params(params), robot)
     inputs = [input_from_result(r) for r in results if hasattr(r, "samples")]
-    calibration = fit_calibration(inputs, params, robot)
-    # the largest statistic of the one-camera fit (what the threshold is set against)
     samples = pd.concat([i.frames for i in inputs], ignore_index=True)
     streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
     obs = observations_from_samples(samples, streams, {i.recording: i.optical2world for i in inputs}, params.split)
     one = calibrate(obs, robot, params.calibrate)
     t_max, _, _ = largest_statistic(obs, one, params.calibrate)
-    return calibration, t_max
+    refit, moves = detect_camera_moves(obs, robot, one, params.calibrate)
+    return moves, t_max, rejection(calibration_to_dict(refit))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -130,8 +138,8 @@ def main(argv: list[str] | None = None) -> int:
                 path = Path(tmp) / f"{case}_{seed}.mcap"
                 sim = simulate_session(path, config)
                 truth = pd.read_parquet(sim.truth)
-                calibration, t_max = run_session(path, params, robot)
-                moves = calibration.camera_moves.moves if calibration.camera_moves is not None else ()
+                found, t_max, rejected = run_session(path, params, robot)
+                moves = found.moves if found is not None else ()
                 true_t = fields.get("camera_move_time_s")
                 row: dict[str, Any] = {
                     "seed": seed,
@@ -146,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
                         for m in moves
                     ],
                     "t_max_one_camera": round(t_max, 1),
+                    "adopted": rejected is None,
                 }
                 if true_t is not None:
                     hits = [m for m in moves if abs(m.time_s - true_t) <= 1.0]
@@ -160,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                 "sessions": len(rows),
                 "false_alarms": int(sum(r["false_alarms"] for r in rows)),
                 "t_max_one_camera": max(r["t_max_one_camera"] for r in rows),
+                "adopted": int(sum(r["adopted"] for r in rows)),
             }
             if case != "fixed":
                 errors = [abs(r["time_error_s"]) for r in rows if r["detected"]]

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -115,3 +116,88 @@ def test_frames_take_the_segment_of_the_moves_before_them_across_recordings() ->
     assert moves.segment_index("b", stamps).tolist() == [0, 1, 1, 1, 1]
     assert moves.segment_index("c", stamps).tolist() == [1, 1, 1, 2, 2]
     assert CameraMoves.from_dict(moves.to_dict()) == moves
+
+
+# ---------------------------------------------------------------------------------------------- end to end
+
+
+def _dwell_move_time(config: SimConfig) -> float:
+    """A time 70 % into a dwell of at least 0.9 s (0.4 s settle, then frames either side) in the middle of the
+    session (from the plan's truth)."""
+    truth = plan_session(config).truth
+    t = (truth["sense_stamp_ns"] - truth["sense_stamp_ns"].iloc[0]).to_numpy() * 1e-9
+    for seg in truth["segment_id"].unique():
+        rows = truth["segment_id"].to_numpy() == seg
+        if truth.loc[rows, "segment_kind"].iloc[0] != "dwell":
+            continue
+        start, stop = t[rows][0], t[rows][-1]
+        if stop - start >= 0.9 and 0.3 * config.duration_s < start and stop < 0.85 * config.duration_s:
+            return round(float(start + 0.6 * (stop - start)), 3)
+    raise AssertionError("no long dwell in the middle of the session")
+
+
+def _fit(path, params):
+    from pipeline.params import first_pass_params
+    from pipeline.run.chain import process_batch
+    from pipeline.stages.calibrate import fit_calibration, input_from_result
+
+    robot = params.load_robot()
+    results = process_batch([path], first_pass_params(params), robot)
+    return results, fit_calibration([input_from_result(r) for r in results], params, robot), robot
+
+
+def test_a_camera_knocked_while_the_arm_dwells_is_found_and_each_segment_gated_with_its_pose(tmp_path, repo_params):
+    import pandas as pd
+
+    from pipeline.calibration.fit import load_calibration, write_calibration
+    from pipeline.simulate import simulate_session
+    from pipeline.simulate.motion import MotionConfig
+    from pipeline.stages.gate import apply_calibration
+
+    # an arm that does what its encoders say (the calibration's premise: a 14 s session with the default servo
+    # wiggle does not generalise to its held-out trajectories, and the run falls back to nominal references)
+    base = SimConfig(
+        duration_s=14.0,
+        seed=31,
+        width=320,
+        height=240,
+        camera_time_offset_s=0.03,
+        tf_static_error_xyz=(0.004, 0, 0),
+        motion=MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0),
+        sag_rad_per_m=(0.0,) * 6,
+    )
+    at = _dwell_move_time(base)
+    config = dataclasses.replace(base, camera_move_time_s=at, camera_move_xyz=(0.0015, -0.001, 0.0008))
+    path = tmp_path / "bumped.mcap"
+    sim = simulate_session(path, config)
+    truth = pd.read_parquet(sim.truth)
+    results, cal, robot = _fit(path, repo_params)
+    assert cal.camera_moves is not None and len(cal.camera_moves.moves) == 1
+    move = cal.camera_moves.moves[0]
+    assert abs(move.time_s - at) < 0.1  # a sharp step: midway between the frames around it (measured 0.017 s)
+    true_mm = 1000.0 * float(np.linalg.norm(config.camera_move_xyz))  # 2.0 mm
+    assert abs(move.shift_mm - true_mm) < 0.2  # measured 1.96 mm
+    # calibration.json keeps the segments; the gate takes each frame through its segment's pose
+    cal = load_calibration(write_calibration(cal, tmp_path / "out"))
+    assert cal.camera_moves is not None and len(cal.camera_moves.segments) == 2
+    gated = apply_calibration(results[0], repo_params, robot, cal)
+    applied = gated.summary.calibration_applied
+    assert [s.index for s in applied.camera_segments] == [0, 1] and all(s.used for s in applied.camera_segments)
+    assert applied.camera_moves[0].time_s == move.time_s
+    pose_index = truth.set_index("frame_index")["camera_pose_index"]
+    one_pose = apply_calibration(results[0], repo_params, robot, dataclasses.replace(cal, camera_moves=None))
+    rmse = {}
+    for name, run in (("segments", gated), ("one pose", one_pose)):
+        s = run.samples
+        after = s["frame_index"].map(pose_index).to_numpy() == 1
+        good = s["rmse"].notna().to_numpy() & (s["status"].isin(["accepted", "rmse_above_gate"])).to_numpy()
+        rmse[name] = (float(np.median(s.loc[good & ~after, "rmse"])), float(np.median(s.loc[good & after, "rmse"])))
+    # with its segment's pose a frame after the move fits the calibrated arm as well as one before it
+    # (median RMSE measured 0.15 / 0.13 mm); through the one pose it sits off by the step (1.16 mm = 2 / sqrt 3)
+    assert rmse["segments"][1] < 1e-3 and rmse["segments"][1] < 2.0 * rmse["segments"][0] + 2e-4
+    assert rmse["one pose"][1] > 2.0 * rmse["segments"][1]
+
+
+def test_a_fixed_camera_is_not_taken_for_a_moved_one(miscalibrated, repo_params):
+    _, cal, _ = _fit(miscalibrated, repo_params)
+    assert cal.camera_moves is None

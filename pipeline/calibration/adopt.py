@@ -174,6 +174,9 @@ def summary_block(cal: Mapping[str, Any], params: Any = None) -> dict[str, Any]:
         )
     if fallbacks:
         line += "; " + "; ".join(fallbacks)
+    moves = _camera_moves_block(cal.get("camera_moves"))
+    if moves:
+        line += "; " + "; ".join(moves["lines"])
     return {
         "status": status,
         "camera": adopted.get("camera", "nominal"),
@@ -187,6 +190,26 @@ def summary_block(cal: Mapping[str, Any], params: Any = None) -> dict[str, Any]:
         "holdout_after": after,
         "fit_to_train": {"ok": fit_ok, "why": fit_why},
         "line": line,
+        **({"camera_moves": moves} if moves else {}),
+    }
+
+
+def _camera_moves_block(moves: Any) -> dict[str, Any]:
+    """The summary's ``camera_moves`` (calibration.json's, pipeline/calibration/moves.py): each move's recording,
+    time and size, each segment's span and pose, and one line per move; {} when the camera did not move."""
+    if not isinstance(moves, Mapping) or not moves.get("moves"):
+        return {}
+    keys = ("recording", "time_s", "stamp_ns", "shift_mm", "step_mm", "step_deg", "statistic", "threshold")
+    lines = [
+        f"camera moved in {m['recording']} at {m['time_s']:.2f} s (LED shift {m['shift_mm']:.1f} mm, pose step "
+        f"{m['step_mm']:.1f} mm / {m['step_deg']:.2f} deg): a camera pose per segment (the gate's with camera.source "
+        "calibrated)"
+        for m in moves["moves"]
+    ]
+    return {
+        "moves": [{k: m.get(k) for k in keys} for m in moves["moves"]],
+        "segments": list(moves.get("segments") or []),
+        "lines": lines,
     }
 
 

@@ -7,15 +7,16 @@ fitted arm absorbs some of it, and the gate measures the knock instead of the de
 Detection (a step, not drift noise) on the calibrated model's 3-D residuals (predicted - measured LED, optical
 frame) of every usable frame, recordings in time order (by their first frame):
 
-- *Units.* Frames are grouped into the split's trajectories (dwell / move runs); one robust value per unit
-  (the median residual, clipped to ``CLIP_SIGMA`` unit noises). Inside a unit the per-frame noise is the
+- *Units.* The settled frames of each dwell (the split's trajectories, the model's LED still); one robust value
+  per dwell (the median residual, clipped to ``CLIP_SIGMA`` unit noises). Inside a unit the per-frame noise is the
   depth camera's (~0.1 mm); from one unit to the next the arm's unmodelled pose error changes (the
-  simulator's servo wiggle: 0.3-1 mm after calibration), so units are the independent samples.
+  simulator's servo wiggle: 0.5-2 mm after calibration), so units are the independent samples.
 - *A sharp step inside a dwell.* In each settled dwell (the model's LED still for ``SETTLE_S``) the best
   two-segment split of its frames, scored with the frames' noise: a camera knock while the arm holds still
-  is a clean step. It counts when it is far out of that noise (``SHARP_T``), at least ``MIN_STEP_M``, and
-  persists: the ``LOCAL_UNITS`` units after the dwell sit off the ones before it along the step by
-  ``PERSIST_Z`` standard errors (a detection glitch inside one dwell does not move the next dwells).
+  is a clean step from one level to another, which nothing else in a dwell makes. It counts when it is far
+  out of that noise (``SHARP_T``), at least ``MIN_STEP_M``, and both sides sit at their level within
+  ``LEVEL_SIGMA`` frame noises (a glitch of a few frames, a drift or a wobble does not). The dwells after
+  it are not asked to show the step: with a few seconds after a move the fitted arm absorbs most of it.
 - *A shift between units* (a knock while the arm moves, or between two recordings): the largest
   ``T = sum over axes (mean_before - mean_after)^2 / sigma_axis^2 * n1 n2 / (n1 + n2)`` over the splits
   between units with ``MIN_UNITS`` on each side, ``sigma`` the units' noise from the robust spread of
@@ -24,7 +25,7 @@ frame) of every usable frame, recordings in time order (by their first frame):
 
 Moves are found one at a time, up to ``MAX_MOVES``; before each further search the frames after the moves
 found are brought into the first segment's camera. The time of a sharp step is the frame where it happened;
-that of a shift between units, the start of the first unit after it.
+that of a shift between dwells, midway between them (the start of the next recording across two).
 
 Per-segment extrinsics: each segment's camera pose is registered (robust Gauss-Newton with Cauchy weights at
 ``f_scale_m`` and a weak prior about the batch's pose) between the calibrated arm's LED in the world and the
@@ -70,13 +71,13 @@ MAX_MOVES = 4  # moves found per batch, at most
 SIGMA_FLOOR_M = 0.0002  # the units' noise is taken as at least this (a sub-0.2 mm camera change is not a move)
 FRAME_SIGMA_FLOOR_M = 0.0001  # the frames' noise inside a dwell, at least
 CLIP_SIGMA = 4.0  # unit values are clipped to the median +- this many unit noises
-MIN_SIDE_FRAMES = 5  # settled dwell frames on each side of a split inside a dwell
+MIN_SIDE_FRAMES = 4  # settled dwell frames on each side of a split inside a dwell
 STILL_STEP_M = 0.0003  # the model's LED moving less than this between frames: the arm dwells
-SETTLE_S = 0.4  # a dwell's first frames ring after the move: not used for a split inside it
+SETTLE_S = 0.3  # a dwell's first frames ring after the move: not used for a split inside it
 MIN_STEP_M = 0.0008  # a step inside a dwell smaller than this is no candidate
 SHARP_T = 400.0  # a step inside a dwell this far out of the frames' noise (T with the frame noise) ...
-PERSIST_Z = 3.0  # ... whose units after sit off those before along it by this many standard errors: a move
-LOCAL_UNITS = 3  # units either side of the dwell compared for that
+LEVEL_SIGMA = 3.0  # ... with each side within this many frame noises of its level: a move (the arm holds still)
+SHARP_MIN_UNITS = 1  # dwells on each side of a dwell with a sharp step, at least (each segment needs some)
 BETWEEN_CANDIDATES = 1  # splits between units tried per search
 GN_ITERATIONS = 20
 PRIOR_RAD = 0.01  # a segment's pose prior about the batch's calibrated camera: 0.6 degree ...
@@ -92,10 +93,11 @@ class CameraMove:
 
     ``stamp_ns`` is the header stamp of the first frame seen by the new pose, ``time_s`` the move's time after
     the recording's first frame (midway between the last frame before and the first after; 0: before the
-    recording), ``shift_mm`` the median distance by which the old pose would misplace the LED of the frames
-    around the move (the move's size where it matters, and well determined), ``step_mm`` / ``step_deg`` the
-    translation and rotation angle of the new camera_link pose relative to the one before (a segment whose LED
-    spans little trades one against the other), ``statistic`` the detection's T (``threshold`` the bar)."""
+    recording), ``shift_mm`` the move's size at the LED (a move inside a dwell: the step the still arm's LED
+    made; else the median distance by which the old pose would misplace the LED around the move),
+    ``step_mm`` / ``step_deg`` the translation and rotation angle of the new camera_link pose relative to the
+    one before (a segment whose LED spans little trades one against the other), ``statistic`` the detection's
+    T (``threshold`` the bar)."""
 
     recording: str
     stamp_ns: int
@@ -316,12 +318,14 @@ class _Series:
     """The detection's input: per usable frame its residual, unit and whether it is a settled dwell frame."""
 
     res: FloatArray  # [N, 3] predicted - measured, calibrated optical frame (m)
-    unit: NDArray[np.int64]  # [N] position of its unit in ``ids`` (-1: a unit with too few frames)
+    unit: NDArray[np.int64]  # [N] its settled dwell unit (-1: moving, settling, or a dwell with too few frames)
     still: NDArray[np.bool_]  # [N] inside a dwell, past its settling time
     values: FloatArray  # [U, 3] per unit median residual
     sigma_unit: FloatArray  # [3] the units' noise
     sigma_frame: FloatArray  # [3] the frames' noise inside a dwell
     index: NDArray[np.int64]  # [N] frame index into _Frames
+    stamp_ns: NDArray[np.int64]  # [N]
+    rec: NDArray[np.int64]  # [N] recording rank
 
 
 @dataclass(frozen=True)
@@ -329,6 +333,7 @@ class _Candidate:
     statistic: float
     first: int  # position in the series of the first frame after the move
     unit: int  # the unit it is in (a split inside it) or the first unit after it (a split between units)
+    step_m: tuple[float, float, float] | None = None  # a sharp step (residual change, optical frame; m)
 
 
 def _series(cal: Calibration, observations: Sequence[RecordingObservations], frames: _Frames) -> _Series:
@@ -336,26 +341,50 @@ def _series(cal: Calibration, observations: Sequence[RecordingObservations], fra
     w2o = invert_transform(cal.optical2world)
     res = world @ w2o[:3, :3].T + w2o[:3, 3] - frames.observed  # the fit's residual: predicted - measured
     ok = np.isfinite(res).all(axis=1)
-    res, unit, world, stamps = res[ok], frames.unit[ok], world[ok], frames.stamp_ns[ok]
-    values, ids = _unit_values(res, unit)
-    sigma_unit = robust_noise_m(values, SIGMA_FLOOR_M)
-    if len(values):  # a unit far off (a burst of wrong detections, a lagging move) counts as CLIP_SIGMA off
-        centre = np.median(values, axis=0)
-        values = centre + np.clip(values - centre, -CLIP_SIGMA * sigma_unit, CLIP_SIGMA * sigma_unit)
-    pos = np.full(len(unit), -1, dtype=np.int64)
-    where = np.searchsorted(ids, unit)
-    hit = (where < len(ids)) & (ids[np.minimum(where, len(ids) - 1)] == unit)
-    pos[hit] = where[hit]
+    res, traj, world, stamps = res[ok], frames.unit[ok], world[ok], frames.stamp_ns[ok]
+    rec = frames.recording[ok]
     # a settled dwell frame: the model's LED has not moved by STILL_STEP_M from one frame to the next for
-    # SETTLE_S (so the ringing after a move is over), in the same unit
+    # SETTLE_S (so the ringing after a move is over), in the same trajectory
     step = np.r_[np.inf, np.linalg.norm(np.diff(world, axis=0), axis=1)]
-    moving = (step > STILL_STEP_M) | np.r_[True, np.diff(pos) != 0]
+    moving = (step > STILL_STEP_M) | np.r_[True, np.diff(traj) != 0]
     last_moving = np.maximum.accumulate(np.where(moving, stamps, np.iinfo(np.int64).min))
     still = ~moving & (stamps - last_moving >= SETTLE_S * 1e9)
+    # the units: settled dwells (the arm's pose error is one per dwell; a move blends two dwells' errors)
+    values, ids = _unit_values(res[still], traj[still])
+    pos = np.full(len(traj), -1, dtype=np.int64)
+    if len(ids):
+        where = np.clip(np.searchsorted(ids, traj), 0, len(ids) - 1)
+        hit = still & (ids[where] == traj)
+        pos[hit] = where[hit]
+    sigma_unit = robust_noise_m(values, SIGMA_FLOOR_M)
+    if len(values):  # a dwell far off (a burst of wrong detections) counts as CLIP_SIGMA off
+        centre = np.median(values, axis=0)
+        values = centre + np.clip(values - centre, -CLIP_SIGMA * sigma_unit, CLIP_SIGMA * sigma_unit)
     d = np.diff(res, axis=0)
-    same = (np.diff(pos) == 0) & still[1:] & still[:-1]
+    same = (np.diff(pos) == 0) & (pos[1:] >= 0)
     sigma_frame = _difference_noise(d[same], FRAME_SIGMA_FLOOR_M)
-    return _Series(res, pos, still, values, sigma_unit, sigma_frame, np.flatnonzero(ok))
+    return _Series(res, pos, still, values, sigma_unit, sigma_frame, np.flatnonzero(ok), stamps, rec)
+
+
+def _two_levels(x: FloatArray, j: int, sigma_frame: FloatArray) -> bool:
+    """Frames [m, 3] of a dwell sit at one level before frame j and at another from it on, each within the
+    frames' noise (a step; not a glitch of a few frames, a drift or a wobble, which leave a side spread out)."""
+    for part in (x[:j], x[j:]):
+        spread = 1.4826 * np.median(np.abs(part - np.median(part, axis=0)), axis=0)
+        if (spread > LEVEL_SIGMA * sigma_frame).any():
+            return False
+    return True
+
+
+def _first_after_units(series: _Series, k: int) -> int:
+    """The first frame of the new pose for a move between dwell units k and k + 1: midway between them in
+    one recording, the start of the next recording otherwise."""
+    last = int(np.flatnonzero(series.unit == k)[-1])
+    nxt = int(np.flatnonzero(series.unit == k + 1)[0])
+    if series.rec[last] != series.rec[nxt]:
+        return int(np.flatnonzero(series.rec == series.rec[nxt])[0])
+    mid = (int(series.stamp_ns[last]) + int(series.stamp_ns[nxt])) // 2
+    return last + 1 + int(np.searchsorted(series.stamp_ns[last + 1 : nxt + 1], mid))
 
 
 def _candidates(series: _Series) -> list[_Candidate]:
@@ -370,9 +399,9 @@ def _candidates(series: _Series) -> list[_Candidate]:
         if not np.isfinite(t_between[k]) or len(between) == BETWEEN_CANDIDATES:
             break
         if all(abs(int(k) - c.unit + 1) >= 2 for c in between):
-            between.append(_Candidate(float(t_between[k]), int(np.flatnonzero(series.unit == k + 1)[0]), int(k) + 1))
+            between.append(_Candidate(float(t_between[k]), _first_after_units(series, int(k)), int(k) + 1))
     best: _Candidate | None = None
-    for k in range(MIN_UNITS, n - MIN_UNITS):
+    for k in range(SHARP_MIN_UNITS, n - SHARP_MIN_UNITS):
         rows = np.flatnonzero((series.unit == k) & series.still)
         m = len(rows)
         if m < 2 * MIN_SIDE_FRAMES:
@@ -383,18 +412,11 @@ def _candidates(series: _Series) -> list[_Candidate]:
         d_in = (c[-1] - c[j - 1]) / (m - j)[:, None] - c[j - 1] / j[:, None]
         t = (d_in**2 / series.sigma_frame**2).sum(axis=1) * j * (m - j) / m
         size = np.linalg.norm(d_in, axis=1)
-        # a camera move persists: the units just after the dwell sit off the units just before it by the
-        # dwell's step (a local comparison: the fitted arm absorbs part of a step over the whole batch)
-        before = values[max(k - LOCAL_UNITS, 0) : k].mean(axis=0)
-        after = values[k + 1 : k + 1 + LOCAL_UNITS].mean(axis=0)
-        n1, n2 = min(k, LOCAL_UNITS), min(n - k - 1, LOCAL_UNITS)
-        se = series.sigma_unit * math.sqrt(1.0 / n1 + 1.0 / n2)
-        u = d_in / np.maximum(size, 1e-12)[:, None]
-        z = (u * (after - before)).sum(axis=1) / np.sqrt((u**2 * se**2).sum(axis=1))
-        t[(size < MIN_STEP_M) | (z < PERSIST_Z) | (t < SHARP_T)] = 0.0
+        t[(size < MIN_STEP_M) | (t < SHARP_T)] = 0.0
         i = int(np.argmax(t))
-        if t[i] > 0 and (best is None or t[i] > best.statistic):
-            best = _Candidate(float(t[i]), int(rows[j[i]]), k)
+        better = best is None or t[i] > best.statistic
+        if t[i] > 0 and better and _two_levels(x, int(j[i]), series.sigma_frame):
+            best = _Candidate(float(t[i]), int(rows[j[i]]), k, tuple(float(v) for v in d_in[i]))
     if best is not None:  # a sharp step that persists comes first: its time is exact
         out.append(best)
     return out + between
@@ -462,6 +484,14 @@ def _step(a_link2world: FloatArray, b_link2world: FloatArray) -> tuple[float, fl
     return float(np.linalg.norm(rel[:3, 3]) * 1000.0), math.degrees(math.acos(cos))
 
 
+def _shift_mm(step_m: tuple[float, float, float] | None, registered_m: FloatArray) -> float:
+    """A move's size at the LED: a sharp move's step as the still arm saw it, else the registered poses'
+    median displacement of the LED around the move."""
+    if step_m is not None:
+        return float(np.linalg.norm(step_m) * 1000.0)
+    return float(np.median(registered_m) * 1000.0) if len(registered_m) else 0.0
+
+
 def _pose_dict(t: FloatArray) -> dict[str, list[float]]:
     return {"xyz": [float(v) for v in t[:3, 3]], "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])]}
 
@@ -473,6 +503,7 @@ def _pose_dict(t: FloatArray) -> dict[str, list[float]]:
 class _Found:
     first_frames: tuple[int, ...]  # frame index (into _Frames) of each move's first frame
     statistics: tuple[float, ...]
+    steps_m: tuple[tuple[float, float, float] | None, ...]  # a sharp move's step (None: found between dwells)
     sigma: FloatArray
     units: int
     calibration: Calibration  # fitted with one camera per segment (the input when no move)
@@ -487,11 +518,26 @@ def _refit(
     robot: Robot,
     params: CalibrateParams,
     initial: float | Mapping[str, float],
+    steps: Sequence[tuple[float, float, float] | None],
 ) -> tuple[Calibration, list[FloatArray]]:
-    """The calibration fitted again with one camera per segment, and the segments' poses against its arm."""
-    poses = _segment_poses(cal, observations, frames, firsts, params.f_scale_m)
+    """The calibration fitted again with one camera per segment, and the segments' poses against its arm.
+
+    A segment after a sharp move starts from the step the still arm showed (the residual's jump ``d``: the new
+    camera measures ``p - d`` where the old one measured ``p``, so its pose is the old one times a translation
+    by ``d``); after a move between dwells, from its pose registered against ``cal``'s arm (which has absorbed
+    part of the step). The measured LEDs are brought into the first segment's camera with these, the whole
+    calibration fitted again, and every segment registered against that arm."""
+    registered = _segment_poses(cal, observations, frames, firsts, params.f_scale_m)
+    poses = [cal.optical2world]
+    for s, step in enumerate(steps, start=1):
+        if step is None:
+            poses.append(poses[-1] @ invert_transform(registered[s - 1]) @ registered[s])
+        else:
+            shift = np.eye(4)
+            shift[:3, 3] = step
+            poses.append(poses[-1] @ shift)
     refit = calibrate(_corrected(observations, frames, firsts, poses), robot, params, initial_time_offset_s=initial)
-    return refit, _segment_poses(refit, observations, frames, firsts, params.f_scale_m)
+    return refit, _segment_poses(refit, observations, frames, firsts, params.f_scale_m, starts=poses, base=cal)
 
 
 def _detect(
@@ -510,6 +556,7 @@ def _detect(
     sigma, units = series.sigma_unit, len(series.values)
     firsts: list[int] = []
     stats: list[float] = []
+    steps: list[tuple[float, float, float] | None] = []
     for _ in range(MAX_MOVES):
         if firsts:
             poses = _segment_poses(cal, observations, frames, firsts, params.f_scale_m)
@@ -528,12 +575,13 @@ def _detect(
             break
         order = sorted([*firsts, first])
         stats.insert(order.index(first), chosen.statistic)
+        steps.insert(order.index(first), chosen.step_m)
         firsts = order
         log.debug("camera move at frame %d: T %.1f", first, chosen.statistic)
     if not firsts:
-        return _Found((), (), sigma, units, cal, (cal.optical2world,))
-    refit, poses = _refit(cal, observations, frames, firsts, robot, params, initial)
-    return _Found(tuple(firsts), tuple(stats), sigma, units, refit, tuple(poses))
+        return _Found((), (), (), sigma, units, cal, (cal.optical2world,))
+    refit, poses = _refit(cal, observations, frames, firsts, robot, params, initial, steps)
+    return _Found(tuple(firsts), tuple(stats), tuple(steps), sigma, units, refit, tuple(poses))
 
 
 def largest_statistic(
@@ -556,16 +604,23 @@ def _segment_poses(
     frames: _Frames,
     firsts: Sequence[int],
     scale_m: float,
+    starts: Sequence[FloatArray] | None = None,
+    base: Calibration | None = None,
 ) -> list[FloatArray]:
-    """Each segment's optical -> world pose, registered against ``cal``'s arm."""
+    """Each segment's optical -> world pose, registered against ``cal``'s arm (from ``starts``, poses in the
+    frame of ``base``'s camera, re-expressed in ``cal``'s; default: ``cal``'s camera for every segment)."""
     world = _predicted_world(cal, observations, frames)
     seg = np.searchsorted(np.asarray(firsts), np.arange(len(frames.row)), side="right")
     poses = []
     for s in range(len(firsts) + 1):
         sel = (seg == s) & np.isfinite(world).all(axis=1)
+        start = cal.optical2world
+        if starts is not None:
+            ref = base.optical2world if base is not None else starts[0]
+            start = cal.optical2world @ invert_transform(ref) @ starts[s]
         # the measured optical points of each recording are in its initial optical frame: all share one here
         # (the first recording's), as the calibration assumes one camera for the batch
-        poses.append(register_camera(world[sel], frames.observed[sel], scale_m, cal.optical2world))
+        poses.append(register_camera(world[sel], frames.observed[sel], scale_m, start))
     return poses
 
 
@@ -658,7 +713,7 @@ def detect_camera_moves(
                 recording=frames.names[rec],
                 stamp_ns=int(frames.stamp_ns[first]) if same else rec_first,
                 time_s=round((at_ns - rec_first) * 1e-9, 6),
-                shift_mm=float(np.median(shift) * 1000.0) if len(shift) else 0.0,
+                shift_mm=_shift_mm(found.steps_m[n], shift),
                 step_mm=step_mm,
                 step_deg=step_deg,
                 statistic=found.statistics[n],
@@ -680,25 +735,12 @@ def detect_camera_moves(
     return refit, result
 
 
-def move_lines(moves: CameraMoves | None) -> list[str]:
-    """One line per move, for the console, the summary's problems and the report."""
-    if moves is None:
-        return []
-    return [
-        f"camera moved at {m.time_s:.2f} s in {m.recording} (LED shift {m.shift_mm:.1f} mm, pose step "
-        f"{m.step_mm:.1f} mm / {m.step_deg:.2f} deg): "
-        f"frames from then on are gated with camera segment {i + 1}'s own pose"
-        for i, m in enumerate(moves.moves)
-    ]
-
-
 __all__ = [
     "CameraMove",
     "CameraMoves",
     "CameraSegment",
     "detect_camera_moves",
     "largest_statistic",
-    "move_lines",
     "register_camera",
     "robust_noise_m",
     "split_statistic",
