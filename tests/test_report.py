@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import html
 import importlib.resources
@@ -305,9 +306,23 @@ METRICS = {  # evaluate.py's layout, plus a metric against the camera positions
         },
         "test": {"rows": 0},
     },
-    "ik": {
-        "train": {"rows": 900, "fk_of_ik_position_error_mm": {"median": 2.1, "p95": 6.3}},
-        "val": {"rows": 100, "fk_of_ik_position_error_mm": {"median": 2.4, "p95": 7.0}},
+    "ik": {  # small figures print with exponents ("6.41e-05"): at 700 px they must not wrap at the "-"
+        "train": {
+            "rows": 900,
+            "fk_of_ik_position_error_mm": {"median": 2.1, "p95": 6.3},
+            "fk_of_ik_orientation_error_deg": {"median": 6.41e-05, "p95": 1.23e-04},
+            "joint_error_deg": {"median": 7.77e-05, "p95": 2.5e-04},
+            "fk_model_of_ik_position_error_mm": {"median": 3.21e-05, "p95": 9.87e-05},
+            "seed_mae": 6.41e-05,
+        },
+        "val": {
+            "rows": 100,
+            "fk_of_ik_position_error_mm": {"median": 2.4, "p95": 7.0},
+            "fk_of_ik_orientation_error_deg": {"median": 6.52e-05, "p95": 1.31e-04},
+            "joint_error_deg": {"median": 8.01e-05, "p95": 2.7e-04},
+            "fk_model_of_ik_position_error_mm": {"median": 3.33e-05, "p95": 1.01e-04},
+            "seed_mae": 6.6e-05,
+        },
         "test": {"rows": 0},
     },
     "epochs": 180,
@@ -457,6 +472,28 @@ def test_status_counts_shown_equal_the_samples_counts(dataset, full_page) -> Non
     assert cells.by_id["total-failed"] == "1"
 
 
+def verdict_status_counts(page: str) -> dict[str, int]:
+    """The verdict box's per-status frame counts (its own table, inside the box)."""
+    box = re.search(r'<div class="verdict .*?</table>', page, flags=re.S).group(0)
+    return {s: int(n) for s, n in re.findall(r'<tr data-status="([^"]+)">.*?data-count="(\d+)"', box)}
+
+
+def test_the_verdict_box_breaks_the_frames_down_by_status_and_kind(dataset, full_page) -> None:
+    samples = dataset[0]
+    expected = {s: int((samples["status"] == s).sum()) for s in STATUSES}
+    assert verdict_status_counts(full_page) == expected
+    with_detail = samples.assign(status_detail=np.where(samples["status"] == "depth_invalid", "no_depth_frame", None))
+    with_detail.loc[with_detail.index[with_detail["status"] == "depth_invalid"][:3], "status_detail"] = "x"
+    page = build_report(with_detail, fake_summary(samples))
+    n = expected["depth_invalid"]
+    kinds = {r["status"]: r["kinds (status_detail)"] for r in rows_of(page, "verdict-statuses")}
+    assert kinds["depth_invalid"] == f"no_depth_frame {n - 3} · x 3" and kinds["accepted"] == "—"
+    clean = fake_samples({"clean_1": 400, "clean_2": 400}, seed=3, noise=0.25)
+    ok = build_report(clean, fake_summary(clean), qa=QaParams(min_split_trajectories=1, min_split_frames=10))
+    assert '<span class="badge ok">' in ok
+    assert verdict_status_counts(ok) == {s: int((clean["status"] == s).sum()) for s in STATUSES}
+
+
 def test_every_verdict_reason_names_its_figure_threshold_and_section(full_page) -> None:
     reasons = verdict_reasons(full_page)
     text = " ".join(reasons)
@@ -472,6 +509,32 @@ def test_every_verdict_reason_names_its_figure_threshold_and_section(full_page) 
     assert all("measured: " in r and "threshold: " in r for r in threshold_reasons)
     assert "WARNING: (near-)constant" in full_page
     assert "session_broken</b> failed: session_broken.bag: Bag index looks damaged" in full_page
+
+
+def test_the_pages_verdict_is_qa_reasons_of_its_records_and_no_section_adds_one(
+    dataset, full_page, model_figure, monkeypatch
+) -> None:
+    import pipeline.report.page as page_module
+    from pipeline.report.checks import qa_reasons, sample_stats
+    from pipeline.report.context import build_context
+    from pipeline.report.qa import Reason
+
+    samples, summary, evidence = dataset
+    ctx = build_context(samples, summary, QaParams())  # the records alone: no section rendered
+    decided = qa_reasons(ctx.summary, sample_stats(ctx), ctx.qa)
+    shown = verdict_reasons(full_page)
+    assert len(shown) == len(decided) >= 3
+    assert [re.match(r"<b>(.*?)</b>", text, flags=re.S).group(1) for text in shown] == [r.message for r in decided]
+    # whatever qa_reasons says is the whole verdict: rendering every section (calibration, model, contact sheet)
+    # adds nothing, and the breakdown and facts still render
+    args = (samples, summary, evidence, METRICS, [model_figure])
+    monkeypatch.setattr(page_module, "qa_reasons", lambda *a: [])
+    ok = build_report(*args, calibration=CALIBRATION)
+    assert '<span class="badge ok">OK</span>' in ok and verdict_reasons(ok) == []
+    assert verdict_status_counts(ok) == verdict_status_counts(full_page)
+    monkeypatch.setattr(page_module, "qa_reasons", lambda *a: [Reason("the one reason", section="joints")])
+    (text,) = verdict_reasons(build_report(*args, calibration=CALIBRATION))
+    assert text.startswith("<b>the one reason</b>")
 
 
 def test_a_systematic_camera_offset_is_diagnosed_and_named_in_the_verdict(offset_page) -> None:
@@ -639,6 +702,24 @@ def test_charts_are_self_contained_svg_that_carry_the_data(dataset, full_page) -
     assert accepted and "joint_6 CONSTANT" in _texts(charts["joint histograms over accepted frames"])
 
 
+def test_chart_text_reads_at_10_px_in_a_700_px_window_and_cell_numbers_do_not_wrap(full_page) -> None:
+    from pipeline.report.svg import MIN_SHOWN_TEXT_PX, NARROW_COLUMN_PX
+
+    charts = re.findall(r'src="data:image/svg\+xml;base64,([^"]+)"', full_page)
+    assert len(charts) >= 10
+    for encoded in charts:
+        root = ElementTree.fromstring(base64.b64decode(encoded))
+        width, base = float(root.get("width")), float(root.get("font-size"))
+        sizes = [float(t.get("font-size") or base) for t in root.iter("{http://www.w3.org/2000/svg}text")]
+        shown = min(sizes) * min(1.0, NARROW_COLUMN_PX / width)  # scaled down to the column, never up
+        assert shown >= MIN_SHOWN_TEXT_PX, (root.findtext(".//{http://www.w3.org/2000/svg}text"), shown)
+    # every number in a table cell sits in a span that does not wrap (the browser test measures the lines)
+    for cell in re.findall(r"<td[^>]*>(.*?)</td>", full_page, flags=re.S):
+        bare = re.sub(r'<span class="num">[^<]*</span>|<[^>]+>|&#?\w+;', " ", cell)
+        assert not re.search(r"(?<![\w.])\d", bare), cell
+    assert '<span class="num">6.41e-05</span> / <span class="num">0.000123</span>' in full_page
+
+
 def test_charts_stay_valid_svg_on_degenerate_data() -> None:
     for frames, change in ((1, "none"), (2, "one stamp"), (5, "no rmse"), (30, "one position")):
         samples = fake_samples({"r": frames, "q": max(1, frames // 2)}, seed=frames)
@@ -772,6 +853,44 @@ def test_contact_sheet_tiles_show_detection_fk_projection_and_depth(dataset, ful
             assert f"({shown} shown of {int((samples['status'] == status).sum())})" in full_page
 
 
+def test_depth_invalid_tiles_state_the_figures_the_decision_used() -> None:
+    samples = fake_samples({"rec": 60}, seed=6)
+    rows = samples.index[:3]
+    samples.loc[rows, "status"] = "depth_invalid"
+    samples["status_detail"] = None
+    samples.loc[rows, "status_detail"] = ["too_few_valid_pixels", "no_depth_frame", "too_few_valid_pixels"]
+    samples.loc[rows, "depth_valid_fraction"] = [5 / 49, np.nan, 12 / 49]
+    samples.loc[rows, "led_u"] = [100.4, 200.0, 3.2]  # the last one near the frame's left edge
+    samples.loc[rows, "led_v"] = [50.6, 60.0, 40.0]
+    summary = fake_summary(samples)
+    summary["params"]["depth"] = {"window_px": 3, "min_valid_fraction": 0.3, "min_m": 0.1, "max_m": 3.0}
+    window = np.full((17, 17), 0.8)  # the kept window (17 x 17) is mostly valid: the decision's 7 x 7 is not
+    window[5:12, 5:12] = np.nan
+    evidence = {}
+    for i, (u, v) in zip(rows, ((100.4, 50.6), (200.0, 60.0), (3.2, 40.0)), strict=True):
+        origin = (max(round(u) - 8, 0), max(round(v) - 8, 0))
+        evidence[("rec", int(samples.loc[i, "frame_index"]))] = FrameEvidence(
+            crop=np.zeros((48, 48, 3), np.uint8), depth_window_m=window, window_origin=origin
+        )
+    page = build_report(samples, summary, evidence)
+    tiles = re.findall(r'<figure class="tile st-depth_invalid">(.*?)</figure>', page, flags=re.S)
+    assert len(tiles) == 3
+    first, second, third = (html.unescape(t) for t in tiles)
+    assert "5 of 7×7 px on the LED's surface: 0.10 < 0.3 (depth.min_valid_fraction)" in first
+    assert "depth: too_few_valid_pixels" in first and "of 289" not in page
+    assert "depth: no depth frame paired with this color frame" in second and "7×7 px" not in second
+    assert "12 of 7×7 px on the LED's surface: 0.24 < 0.3" in third
+    image = _decode(re.search(r'<img class="depth"[^>]* src="data:image/png;base64,([^"]+)"', first).group(1))
+    factor = (image.shape[0] - 2) // 17  # enlarged, with a pixel of room for the outline on each side
+    white = np.argwhere((image == (255, 255, 255)).all(axis=2))
+    # the LED's pixel (100, 51) sits at (8, 8) of the window: the square is window pixels 5..11, outlined just outside
+    assert white.min(axis=0).tolist() == [5 * factor, 5 * factor]
+    assert white.max(axis=0).tolist() == [12 * factor + 1, 12 * factor + 1]
+    edge = _decode(re.search(r'<img class="depth"[^>]* src="data:image/png;base64,([^"]+)"', third).group(1))
+    white = np.argwhere((edge == (255, 255, 255)).all(axis=2))
+    assert white.min(axis=0).tolist() == [5 * factor, 0]  # u 3: the square is clipped at the window's column 0
+
+
 def test_world_to_pixels_inverts_the_depth_deprojection() -> None:
     from pipeline.records import CameraModel
     from pipeline.vision.depth import optical_from_pixels
@@ -805,6 +924,23 @@ def test_contact_sheet_accepts_bare_crops_and_bounds_the_sample() -> None:
     assert build_report(thin, {}, numpy_keys).count('<img class="crop"') == 3
 
 
+def test_the_stages_hand_the_sheet_as_many_frames_per_status_as_it_shows_and_the_docs_say(tmp_path) -> None:
+    from pipeline.io.summary import as_summary
+    from pipeline.params import load_params
+    from pipeline.report.qa_files import write_qa
+
+    samples = fake_samples({"one": 400, "two": 300}, seed=9)
+    every = fake_evidence(samples, list(zip(samples["recording"], samples["frame_index"], strict=True)))
+    write_qa(tmp_path, samples, as_summary(fake_summary(samples)), every, load_params(ROOT / "params.yaml"), None, [])
+    page = (tmp_path / "report.html").read_text(encoding="utf-8")
+    for s in STATUSES:
+        total = int((samples["status"] == s).sum())
+        assert f"({min(CONTACT_SHEET_PER_STATUS, total)} shown of {total})" in page
+    assert CONTACT_SHEET_PER_STATUS == 14
+    docs = (ROOT / "docs" / "report.md").read_text(encoding="utf-8")
+    assert f"(at most {CONTACT_SHEET_PER_STATUS}," in docs
+
+
 def test_model_metrics_are_split_by_metric_tables(full_page) -> None:
     labels = {r["split"]: r for r in rows_of(full_page, "metrics-fk-labels")}
     assert list(labels) == ["train", "val", "test"]
@@ -816,6 +952,20 @@ def test_model_metrics_are_split_by_metric_tables(full_page) -> None:
     assert ik["train"]["FK(IK) position error (mm)"] == "2.1 / 6.3"
     other = {r["metric"]: r["value"] for r in rows_of(full_page, "metrics-table")}
     assert other == {"label_source": "fk", "epochs": "180"}
+
+
+def test_metric_columns_have_one_order_whether_run_or_dvc_wrote_the_report() -> None:
+    import json
+
+    samples = fake_samples({"rec": 200}, seed=3)[["recording", "frame_index", "status"]]
+    as_run = {**METRICS, "fk": {s: dict(reversed(list(v.items()))) for s, v in METRICS["fk"].items()}}
+    as_dvc = json.loads(json.dumps(METRICS, sort_keys=True))  # dvc repro reads metrics.json back, keys sorted
+    pages = [build_report(samples, {}, metrics=m) for m in (METRICS, as_run, as_dvc)]
+    headers = [parse(page).tables["metrics-fk-labels"][0] for page in pages]
+    assert headers[0] == ["split", "rows", "position error (mm)", "orientation error (deg)", "seed MAE (raw outputs)"]
+    assert headers[1] == headers[0] and headers[2] == headers[0]
+    model_part = [page[page.index('id="model"') : page.index('id="problems"')] for page in pages]
+    assert model_part[1] == model_part[0] and model_part[2] == model_part[0]
 
 
 def test_calibration_section_shows_parameters_and_residuals_before_and_after(full_page) -> None:
@@ -996,6 +1146,10 @@ def _chromium(args: list[str], profile: Path) -> subprocess.CompletedProcess[str
 LAYOUT_PROBE = (Path(__file__).parent / "report_layout_probe.js").read_text(encoding="utf-8")
 
 
+def _body_attribute(body: str, name: str) -> str:
+    return html.unescape(re.search(rf'{name}="([^"]*)"', body).group(1))
+
+
 def _with_probe(page: str) -> str:
     digest = base64.b64encode(hashlib.sha256(LAYOUT_PROBE.encode()).digest()).decode()
     page = page.replace("script-src '", f"script-src 'sha256-{digest}' '", 1)
@@ -1004,8 +1158,12 @@ def _with_probe(page: str) -> str:
 
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs /usr/bin/chromium: run scripts/install_chromium.sh")
-def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_faults(full_page, tmp_path) -> None:
+def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_faults(
+    dataset, full_page, tmp_path
+) -> None:
     expected_images = full_page.count("<img ")
+    samples = dataset[0]
+    status_totals = {s: int((samples["status"] == s).sum()) for s in STATUSES}
     for width in (1400, 700):
         report = tmp_path / f"report-{width}.html"
         report.write_text(_with_probe(full_page), encoding="utf-8")
@@ -1023,6 +1181,17 @@ def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_f
         assert f'data-images-loaded="{expected_images}"' in body  # every image decoded (naturalWidth > 0)
         assert int(re.search(r'data-layout-checked="(\d+)"', body).group(1)) >= 15
         assert 'data-layout-problems="none"' in body, (width, body[-1500:])
+        attr = functools.partial(_body_attribute, body)
+        assert int(attr("data-numbers-checked")) > 500
+        assert attr("data-wrapped-numbers") == "none", (width, attr("data-wrapped-numbers"))
+        assert int(attr("data-svg-charts")) >= 10 and int(attr("data-svg-texts")) > 200
+        assert float(attr("data-svg-text-min")) >= 10.0, (
+            width,
+            attr("data-svg-text-min"),
+            attr("data-svg-text-min-at"),
+        )
+        shown_counts = dict(kv.split("=") for kv in attr("data-verdict-statuses").split(";"))
+        assert shown_counts == {s: str(n) for s, n in status_totals.items()}
         console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
         assert not console, console
         assert "Content Security Policy" not in dom.stderr and "Content-Security-Policy" not in dom.stderr
