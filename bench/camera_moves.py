@@ -7,7 +7,8 @@ a bumped one (pipeline/calibration/moves.py).
 Each case is ``--seeds`` sessions (seeds FIRST, FIRST+1, ...; 320x240, a 30 ms clock offset and a /tf_static
 4 mm off, as tests/conftest.py's ``miscalibrated``) of ``--duration`` s: ``fixed`` has no move; ``tX`` moves
 the camera by X mm and ``rX`` turns it by X degrees (a seeded random direction, in camera_link) at a seeded
-time in the middle 40 % of the session. Each goes through ingest, sync and locate, the calibration and the
+time in the middle 40 % of the session; ``bX`` is a batch of two recordings, the second seen after an X mm move
+(between them). Each goes through ingest, sync and locate, the calibration and the
 move detection as ``armpipe run`` fits them (pipeline.calibration.moves.detect_camera_moves on the batch's
 calibration; ``adopted`` says whether the run's adoption rules, pipeline/calibration/adopt.py, would then use
 the fit: a rejected fit falls back to the nominal references, and its segments with it). Printed and
@@ -23,6 +24,7 @@ from one dwell to the next, which no DH model can follow: the noise a move must 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -49,10 +51,14 @@ CLEAN = {"motion": MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0
 
 
 def move_config(case: str, seed: int, duration_s: float) -> dict[str, Any]:
-    """SimConfig fields of a case: none for ``fixed``, else a seeded direction and time."""
+    """SimConfig fields of a case: none for ``fixed``, else a seeded direction and time (``bX``: X mm before
+    the recording, i.e. between the batch's two recordings)."""
     if case == "fixed":
         return {}
     kind, size = case[0], float(case[1:])
+    if kind == "b":
+        direction = np.random.default_rng([seed, 0xB0B]).normal(size=3)
+        return {"camera_move_time_s": 0.0, "camera_move_xyz": tuple(direction / np.linalg.norm(direction) * size / 1e3)}
     rng = np.random.default_rng([seed, 0xB0B])
     direction = rng.normal(size=3)
     direction /= np.linalg.norm(direction)
@@ -81,7 +87,7 @@ def true_shift_mm(truth: pd.DataFrame) -> float:
     return float(np.median(np.linalg.norm(w @ m[:3, :3].T + m[:3, 3] - w, axis=1)) * 1000.0)
 
 
-def run_session(path: Path, params, robot) -> tuple[Any, float, str | None]:
+def run_session(path: Path | list[Path], params, robot) -> tuple[Any, float, str | None]:
     """The detection on the batch's calibration as ``armpipe run`` fits it (pipeline/calibration/moves.py),
     the largest between-dwell statistic of the one-camera fit, and whether the run would adopt the fit (None:
     it would; else calib2's rejection line: a rejected fit falls back to nominal references, moves and all)."""
@@ -89,7 +95,7 @@ def run_session(path: Path, params, robot) -> tuple[Any, float, str | None]:
     from pipeline.calibration.fit import calibration_to_dict
     from pipeline.calibration.moves import detect_camera_moves
 
-    results = process_batch([path], first_pass_params(params), robot)
+    results = process_batch(path if isinstance(path, list) else [path], first_pass_params(params), robot)
     inputs = [input_from_result(r) for r in results if hasattr(r, "samples")]
     samples = pd.concat([i.frames for i in inputs], ignore_index=True)
     streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
@@ -138,13 +144,24 @@ def main(argv: list[str] | None = None) -> int:
                 path = Path(tmp) / f"{case}_{seed}.mcap"
                 sim = simulate_session(path, config)
                 truth = pd.read_parquet(sim.truth)
-                found, t_max, rejected = run_session(path, params, robot)
+                batch: Path | list[Path] = path
+                if case.startswith("b"):  # a fixed-camera recording first, then this one, after the move
+                    before = Path(tmp) / f"{case}_{seed}_a.mcap"
+                    earlier = dataclasses.replace(
+                        config,
+                        seed=seed + 1000,
+                        camera_move_time_s=None,
+                        start_time_ns=config.start_time_ns - round((args.duration + 5.0) * 1e9),
+                    )
+                    simulate_session(before, earlier)
+                    batch = [before, path]
+                found, t_max, rejected = run_session(batch, params, robot)
                 moves = found.moves if found is not None else ()
                 true_t = fields.get("camera_move_time_s")
                 row: dict[str, Any] = {
                     "seed": seed,
                     "true_time_s": true_t,
-                    "true_shift_mm": round(true_shift_mm(truth), 3),
+                    "true_shift_mm": round(true_shift_mm(truth), 3) if not case.startswith("b") else float(case[1:]),
                     "found": [
                         {
                             "time_s": round(m.time_s, 3),
@@ -157,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
                     "adopted": rejected is None,
                 }
                 if true_t is not None:
-                    hits = [m for m in moves if abs(m.time_s - true_t) <= 1.0]
+                    hits = [m for m in moves if abs(m.time_s - true_t) <= 1.0 and m.recording == path.stem]
                     row["detected"] = bool(hits)
                     row["time_error_s"] = round(min((m.time_s - true_t for m in moves), key=abs), 3) if moves else None
                     row["false_alarms"] = len(moves) - min(len(hits), 1)
