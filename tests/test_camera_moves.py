@@ -201,3 +201,44 @@ def test_a_camera_knocked_while_the_arm_dwells_is_found_and_each_segment_gated_w
 def test_a_fixed_camera_is_not_taken_for_a_moved_one(miscalibrated, repo_params):
     _, cal, _ = _fit(miscalibrated, repo_params)
     assert cal.camera_moves is None
+
+
+def test_a_camera_move_the_gate_did_not_use_is_a_reason_and_one_it_used_is_not():
+    from pipeline.io.summary import BatchSummary, CalibrationApplied, Camera, CameraSegmentApplied, RecordingSummary
+    from pipeline.report.checks import SampleStats, qa_reasons
+    from pipeline.report.qa import QaParams
+
+    def summary(used: bool) -> BatchSummary:
+        segments = tuple(CameraSegmentApplied(index=i, frames=400, used=used) for i in range(2))
+        entry = RecordingSummary(
+            path="a.mcap",
+            ok=True,
+            frames=1000,
+            camera=Camera(source="calibrated" if used else "tf_static"),
+            problems=(),
+            calibration_applied=CalibrationApplied(camera_segments=segments),
+        )
+        return BatchSummary(armpipe_version="0", params={}, recordings={"a": entry}, problems=())
+
+    stats = SampleStats(recordings=("a",), frames=1000, accepted=900)
+    reasons = qa_reasons(summary(False), stats, QaParams())
+    assert [r.message for r in reasons] == [
+        "the camera moved during the batch but the gate took one camera pose: a"
+    ] and reasons[0].advice == "set camera.source: calibrated (the calibration's per-segment poses)"
+    assert qa_reasons(summary(True), stats, QaParams()) == []
+
+
+def test_the_report_lists_the_moves_and_segments_of_calibration_json():
+    from pipeline.report.model import _camera_moves
+
+    pose = {"xyz": [0.0, 0.018, 0.435], "rpy": [0.0, 0.52, 0.0]}
+    moves = CameraMoves(
+        (CameraMove("a", 5, 5.55, 1.96, 3.59, 0.69, 1031.0, 40.0),),
+        (CameraSegment(0, "a", 0, "a", 4, 122, pose), CameraSegment(1, "a", 5, "a", 9, 228, pose)),
+        ("a",),
+        (0.2, 0.26, 0.26),
+        5,
+    )
+    text = repr(_camera_moves(moves.to_dict()))
+    assert all(part in text for part in ("Camera moves", "5.55", "1.96", "3.59 / 0.690", "1031 > 40", "122", "228"))
+    assert _camera_moves(None) == [] and _camera_moves({"moves": []}) == []
