@@ -242,3 +242,28 @@ def test_the_report_lists_the_moves_and_segments_of_calibration_json():
     text = repr(_camera_moves(moves.to_dict()))
     assert all(part in text for part in ("Camera moves", "5.55", "1.96", "3.59 / 0.690", "1031 > 40", "122", "228"))
     assert _camera_moves(None) == [] and _camera_moves({"moves": []}) == []
+
+
+def test_wrong_detections_inside_dwells_are_not_taken_for_a_move(miscalibrated, repo_params):
+    """5 % of the usable frames' LED moved 5-20 mm (as tests/test_calibrate_default.py does): single frames off
+    their neighbours, which the step test leaves out."""
+    from pipeline.geometry.transforms import apply_transform
+    from pipeline.params import first_pass_params
+    from pipeline.run.chain import process_batch
+    from pipeline.stages.calibrate import fit_calibration, input_from_result
+    from pipeline.stages.locate import CAMERA_COLUMNS
+
+    robot = repo_params.load_robot()
+    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    rng = np.random.default_rng(7)
+    optical = np.array(result.led_optical_m, dtype=np.float64)
+    usable = np.flatnonzero(np.isfinite(optical).all(axis=1))
+    wrong = np.sort(rng.choice(usable, size=len(usable) // 20, replace=False))
+    direction = rng.normal(size=(len(wrong), 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    optical[wrong] += direction * rng.uniform(0.005, 0.020, size=(len(wrong), 1))
+    samples = result.samples.copy()
+    o2w = np.asarray(result.summary.camera.optical2world, dtype=np.float64)
+    samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
+    result = dataclasses.replace(result, samples=samples, led_optical_m=optical)
+    assert fit_calibration([input_from_result(result)], repo_params, robot).camera_moves is None

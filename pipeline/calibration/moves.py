@@ -15,7 +15,8 @@ frame) of every usable frame, recordings in time order (by their first frame):
   two-segment split of its frames, scored with the frames' noise: a camera knock while the arm holds still
   is a clean step from one level to another, which nothing else in a dwell makes. It counts when it is far
   out of that noise (``SHARP_T``), at least ``MIN_STEP_M``, and both sides sit at their level within
-  ``LEVEL_SIGMA`` frame noises (a glitch of a few frames, a drift or a wobble does not). The dwells after
+  ``LEVEL_SIGMA`` frame noises, once the frames off their neighbours' running median (wrong detections) are
+  left out (a glitch of a few frames, a drift or a wobble does not). The dwells after
   it are not asked to show the step: with a few seconds after a move the fitted arm absorbs most of it.
 - *A shift between units* (a knock while the arm moves, or between two recordings): the largest
   ``T = sum over axes (mean_before - mean_after)^2 / sigma_axis^2 * n1 n2 / (n1 + n2)`` over the splits
@@ -65,8 +66,8 @@ from pipeline.params import CalibrateParams
 
 log = logging.getLogger(__name__)
 
-MIN_UNITS = 3  # trajectories on each side of a move, at least
-MIN_UNIT_FRAMES = 3  # a trajectory with fewer usable frames is not a unit
+MIN_UNITS = 3  # dwells on each side of a shift between dwells, at least
+MIN_UNIT_FRAMES = 3  # a dwell with fewer settled usable frames is not a unit
 MAX_MOVES = 4  # moves found per batch, at most
 SIGMA_FLOOR_M = 0.0002  # the units' noise is taken as at least this (a sub-0.2 mm camera change is not a move)
 FRAME_SIGMA_FLOOR_M = 0.0001  # the frames' noise inside a dwell, at least
@@ -76,6 +77,9 @@ STILL_STEP_M = 0.0003  # the model's LED moving less than this between frames: t
 SETTLE_S = 0.3  # a dwell's first frames ring after the move: not used for a split inside it
 MIN_STEP_M = 0.0008  # a step inside a dwell smaller than this is no candidate
 SHARP_T = 400.0  # a step inside a dwell this far out of the frames' noise (T with the frame noise) ...
+OUTLIER_WINDOW = 5  # a dwell's frames off the running median of this many by more than ...
+OUTLIER_SIGMA = 5.0  # ... this many frame noises (or OUTLIER_M) are left out of its step test
+OUTLIER_M = 0.0005
 LEVEL_SIGMA = 3.0  # ... with each side within this many frame noises of its level: a move (the arm holds still)
 SHARP_MIN_UNITS = 1  # dwells on each side of a dwell with a sharp step, at least (each segment needs some)
 BETWEEN_CANDIDATES = 1  # splits between units tried per search
@@ -154,11 +158,6 @@ class CameraMoves:
             elif rank == at:
                 index += (stamps >= move.stamp_ns).astype(np.int64)
         return index
-
-    def optical2world(self, recording: str, stamp_ns: NDArray[np.int64]) -> FloatArray:
-        """Each frame's camera pose [N, 4, 4] (optical -> world) by its segment."""
-        poses = np.stack([s.optical2world for s in self.segments])
-        return poses[self.segment_index(recording, stamp_ns)]
 
     def for_recording(self, recording: str) -> tuple[tuple[CameraMove, ...], tuple[CameraSegment, ...]]:
         """The moves inside ``recording`` (or at its start) and the segments that see some of its time."""
@@ -366,6 +365,17 @@ def _series(cal: Calibration, observations: Sequence[RecordingObservations], fra
     return _Series(res, pos, still, values, sigma_unit, sigma_frame, np.flatnonzero(ok), stamps, rec)
 
 
+def _not_outliers(x: FloatArray, sigma_frame: FloatArray) -> NDArray[np.bool_]:
+    """Frames [m, 3] of a dwell within OUTLIER_SIGMA frame noises (or OUTLIER_M) of the running median of
+    their OUTLIER_WINDOW neighbours: a wrong detection is off its neighbours, a step's frames are not."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    half = OUTLIER_WINDOW // 2
+    padded = np.pad(x, ((half, half), (0, 0)), mode="reflect")  # an end frame is judged by its neighbours
+    med = np.median(sliding_window_view(padded, OUTLIER_WINDOW, axis=0), axis=-1)
+    return (np.abs(x - med) <= np.maximum(OUTLIER_SIGMA * sigma_frame, OUTLIER_M)).all(axis=1)
+
+
 def _two_levels(x: FloatArray, j: int, sigma_frame: FloatArray) -> bool:
     """Frames [m, 3] of a dwell sit at one level before frame j and at another from it on, each within the
     frames' noise (a step; not a glitch of a few frames, a drift or a wobble, which leave a side spread out)."""
@@ -403,6 +413,10 @@ def _candidates(series: _Series) -> list[_Candidate]:
     best: _Candidate | None = None
     for k in range(SHARP_MIN_UNITS, n - SHARP_MIN_UNITS):
         rows = np.flatnonzero((series.unit == k) & series.still)
+        if len(rows) < 2 * MIN_SIDE_FRAMES:
+            continue
+        keep = _not_outliers(series.res[rows], series.sigma_frame)  # wrong detections are no step
+        rows = rows[keep]
         m = len(rows)
         if m < 2 * MIN_SIDE_FRAMES:
             continue
