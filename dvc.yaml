@@ -140,6 +140,7 @@ stages:
       - pipeline/calibration/__init__.py
       - pipeline/calibration/adopt.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/commands/calibrate.py
       - pipeline/errors.py
       - pipeline/gate/__init__.py
@@ -190,6 +191,7 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/commands/gate.py
       - pipeline/errors.py
       - pipeline/gate/__init__.py
@@ -268,6 +270,7 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/errors.py
       - pipeline/geometry/__init__.py
       - pipeline/geometry/kinematics.py
@@ -309,6 +312,7 @@ stages:
       - robots
       - pipeline/calibration/__init__.py
       - pipeline/calibration/fit.py
+      - pipeline/calibration/moves.py
       - pipeline/errors.py
       - pipeline/geometry/__init__.py
       - pipeline/geometry/kinematics.py

@@ -13,7 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.calibration.fit import CalibrateParams, Calibration, RecordingObservations, frame_masks
+from pipeline.calibration.fit import (
+    CalibrateParams,
+    Calibration,
+    RecordingObservations,
+    frame_masks,
+    joints_at_stamps,
+)
 from pipeline.geometry.kinematics import tool2world
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import FloatArray, apply_transform, invert_transform, transform_from_xyz_rpy
@@ -147,21 +153,6 @@ def holdout_masks(observations: list[RecordingObservations], params: CalibratePa
     """Per recording, the usable frames of held-out trajectories (never fitted; scored after)."""
     usable, holdout, _ = frame_masks(tuple(observations), params or CalibrateParams())
     return [u & h for u, h in zip(usable, holdout, strict=True)]
-
-
-def joints_at_stamps(
-    frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
-) -> FloatArray:
-    """Raw joint samples [M, 6] linearly interpolated at ``stamp - time_offset_s`` (NaN outside them)."""
-    ts = np.asarray(joint_stamp_ns, dtype=np.int64)
-    js = np.asarray(joints, dtype=np.float64)
-    tq = np.asarray(frame_stamp_ns, dtype=np.int64) - round(time_offset_s * 1e9)
-    k = np.clip(np.searchsorted(ts, tq, side="right") - 1, 0, len(ts) - 2)
-    span = (ts[k + 1] - ts[k]).astype(np.float64)
-    w = np.divide((tq - ts[k]).astype(np.float64), span, out=np.zeros(len(tq)), where=span > 0)
-    out = js[k] + (js[k + 1] - js[k]) * w[:, None]
-    out[(tq < ts[0]) | (tq > ts[-1])] = np.nan
-    return out
 
 
 def led_in_camera(

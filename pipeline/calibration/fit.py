@@ -238,6 +238,8 @@ class Calibration:
     data_hash: str = ""
     nominal_robot: str = ""
     adopted: Mapping[str, Any] = field(default_factory=dict, repr=False)  # what a run uses (calibration/adopt.py)
+    # pipeline.calibration.moves.CameraMoves when the camera moved (one pose per segment), else None
+    camera_moves: Any = field(default=None, repr=False)
 
     @property
     def optical2world(self) -> FloatArray:
@@ -986,6 +988,7 @@ def _data_hash(obs: Sequence[RecordingObservations], params: CalibrateParams) ->
 
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     """calibration.json's content (finite numbers only; NaN becomes null)."""
+    moves = {} if cal.camera_moves is None else {"camera_moves": cal.camera_moves.to_dict()}
     return _finite(
         {
             "format_version": FORMAT_VERSION,
@@ -1003,6 +1006,7 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
             "fit": dict(cal.fit),
             "data_hash": cal.data_hash,
             "adopted": dict(cal.adopted),
+            **moves,
         }
     )
 
@@ -1017,6 +1021,21 @@ def _finite(obj: Any) -> Any:
     if isinstance(obj, np.integer):
         return int(obj)
     return obj
+
+
+def joints_at_stamps(
+    frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
+) -> FloatArray:
+    """Raw joint samples [M, 6] linearly interpolated at ``stamp - time_offset_s`` (NaN outside them)."""
+    ts = np.asarray(joint_stamp_ns, dtype=np.int64)
+    js = np.asarray(joints, dtype=np.float64)
+    tq = np.asarray(frame_stamp_ns, dtype=np.int64) - round(time_offset_s * 1e9)
+    k = np.clip(np.searchsorted(ts, tq, side="right") - 1, 0, len(ts) - 2)
+    span = (ts[k + 1] - ts[k]).astype(np.float64)
+    w = np.divide((tq - ts[k]).astype(np.float64), span, out=np.zeros(len(tq)), where=span > 0)
+    out = js[k] + (js[k + 1] - js[k]) * w[:, None]
+    out[(tq < ts[0]) | (tq > ts[-1])] = np.nan
+    return out
 
 
 def _robot_source(robot: Robot) -> str:
@@ -1076,6 +1095,14 @@ def load_calibration(directory: str | Path) -> Calibration:
     except (KeyError, TypeError, ValueError) as err:
         raise ConfigError(f"calibration file is missing or has a bad field ({err})", path=path) from err
     robot = load_robot(folder / data.get("robot_file", ROBOT_FILE))
+    camera_moves = None
+    if data.get("camera_moves") is not None:
+        from pipeline.calibration.moves import CameraMoves
+
+        try:
+            camera_moves = CameraMoves.from_dict(data["camera_moves"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise ConfigError(f"calibration file has a bad camera_moves entry ({err})", path=path) from err
     return Calibration(
         robot=robot,
         camera_link2world=link2world,
@@ -1090,6 +1117,7 @@ def load_calibration(directory: str | Path) -> Calibration:
         data_hash=str(data.get("data_hash", "")),
         nominal_robot=str(data.get("nominal_robot", "")),
         adopted=data.get("adopted", {}),
+        camera_moves=camera_moves,
     )
 
 

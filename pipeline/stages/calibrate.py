@@ -14,7 +14,7 @@ only ingest, sync and locate, and ``armpipe run`` gives the fit the same frames 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -124,6 +124,8 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
         except DataError as err:
             rejected.append(f"calibration not estimated ({err.problem}): record the LED in view while the arm moves")
             break
+        if params.calibrate.camera_moves and "camera" in groups:
+            cal = with_camera_moves(observations, robot, cal, replace(params.calibrate, fit=groups), initial)
         fitted = calibration_to_dict(cal)
         why = rejection(fitted)
         if why is None:
@@ -146,3 +148,14 @@ def _dwell_weights(samples: pd.DataFrame, params: Params) -> np.ndarray | None:
     from pipeline.split.dwells import frame_weights
 
     return frame_weights(samples, params.split, params.dwells, USABLE_STATUSES)
+
+
+def with_camera_moves(observations, robot: Robot, calibration, calibrate_params, initial: float):
+    """``calibration`` refitted with one camera pose per segment when its residuals show camera moves
+    (pipeline.calibration.moves; its ``camera_moves`` then say where), else ``calibration`` itself."""
+    from pipeline.calibration.moves import detect_camera_moves
+
+    refit, moves = detect_camera_moves(
+        observations, robot, calibration, calibrate_params, initial_time_offset_s=initial
+    )
+    return calibration if moves is None else replace(refit, camera_moves=moves)
