@@ -28,6 +28,7 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # calibration_synthetic, a test helper
 
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS  # noqa: E402
 from pipeline.params import first_pass_params, load_params  # noqa: E402
@@ -70,7 +71,8 @@ def averaging(folder: Path, seed: int, duration: float, params) -> dict[str, flo
 
 
 def calibration(folder: Path, seed: int, duration: float, params) -> dict[str, float]:
-    from pipeline.calibration.fit import led_in_camera
+    from calibration_synthetic import led_in_camera
+
     from pipeline.geometry.transforms import invert_transform, optical2link_transform, transform_from_xyz_rpy
     from pipeline.stages.calibrate import fit_calibration, input_from_result
 

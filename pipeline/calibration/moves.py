@@ -217,9 +217,9 @@ class _Frames:
 
 
 def _usable_frames(observations: Sequence[RecordingObservations], params: CalibrateParams) -> _Frames:
-    from pipeline.calibration.fit import _frame_masks
+    from pipeline.calibration.fit import frame_masks
 
-    usable, _, traj = _frame_masks(tuple(observations), params)
+    usable, _, traj = frame_masks(tuple(observations), params)
     first = [
         int(o.frame_stamp_ns[u][0]) if u.any() else int(np.iinfo(np.int64).max)
         for o, u in zip(observations, usable, strict=True)
