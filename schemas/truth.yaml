@@ -80,5 +80,5 @@ columns:
   - {name: second_led_visible, type: bool, nullable: false, unit: "", doc: "the other arm's LED is drawn in the colour frame"}
   - {name: camera_pose_index, type: int64, nullable: false, unit: "1", doc: "which true camera pose sees the frame: 0 before the simulated camera move (simulate --camera-move), 1 after; camera_link_* are that pose"}
   - {name: camera_move_time_s, type: float64, nullable: true, unit: s, doc: "when the camera moved (s after the first frame's nominal time; 0: before the recording); NaN: a fixed camera"}
-  - {name: camera_move_mm, type: float64, nullable: false, unit: mm, doc: "the camera move's translation (0: none)"}
-  - {name: camera_move_deg, type: float64, nullable: false, unit: deg, doc: "the camera move's rotation angle (0: none)"}
+  - {name: camera_move_m, type: float64, nullable: false, unit: m, doc: "the camera move's translation (0: none)"}
+  - {name: camera_move_rad, type: float64, nullable: false, unit: rad, doc: "the camera move's rotation angle (0: none)"}

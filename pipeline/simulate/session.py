@@ -996,8 +996,8 @@ def _camera_move_truth(config: SimConfig, camera: SimCamera, truth: pd.DataFrame
     truth["camera_pose_index"] = np.zeros(n, dtype=np.int64) if view is None else view.moved.astype(np.int64)
     if view is None:
         truth["camera_move_time_s"] = np.nan
-        truth["camera_move_mm"] = 0.0
-        truth["camera_move_deg"] = 0.0
+        truth["camera_move_m"] = 0.0
+        truth["camera_move_rad"] = 0.0
         return
     after = camera.camera_link2world @ view.step
     values = np.r_[after[:3, 3], rpy_from_matrix(after[:3, :3])]
@@ -1007,8 +1007,8 @@ def _camera_move_truth(config: SimConfig, camera: SimCamera, truth: pd.DataFrame
         truth[f"camera_link_{name}"] = column
     cos = np.clip((np.trace(view.step[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
     truth["camera_move_time_s"] = float(config.camera_move_time_s or 0.0)
-    truth["camera_move_mm"] = float(np.linalg.norm(view.step[:3, 3]) * 1000.0)
-    truth["camera_move_deg"] = float(math.degrees(math.acos(cos)))
+    truth["camera_move_m"] = float(np.linalg.norm(view.step[:3, 3]))
+    truth["camera_move_rad"] = float(math.acos(cos))
 
 
 def _place_distractors(

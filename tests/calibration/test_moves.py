@@ -50,9 +50,9 @@ def test_a_camera_move_changes_only_what_the_moved_camera_sees() -> None:
     assert np.allclose(depth, moved.loc[after, "led_depth_m"].to_numpy(), atol=1e-9)
     assert np.abs(moved.loc[after, "led_u"].to_numpy() - fixed.loc[after, "led_u"].to_numpy()).max() > 1.0
     assert moved["camera_move_time_s"].iloc[0] == 2.0
-    assert moved["camera_move_mm"].iloc[0] == pytest.approx(1000.0 * float(np.linalg.norm(step_xyz)))
+    assert moved["camera_move_m"].iloc[0] == pytest.approx(float(np.linalg.norm(step_xyz)))
     angle = math.degrees(math.acos((np.trace(step[:3, :3]) - 1.0) / 2.0))
-    assert moved["camera_move_deg"].iloc[0] == pytest.approx(angle)
+    assert moved["camera_move_rad"].iloc[0] == pytest.approx(math.radians(angle))
     # /tf_static keeps the pose before the move
     assert np.allclose(moved_plan.tf_static_link2world, before_pose)
 
@@ -60,7 +60,7 @@ def test_a_camera_move_changes_only_what_the_moved_camera_sees() -> None:
 def test_a_fixed_camera_has_one_pose_and_no_move_in_the_truth() -> None:
     truth = plan_session(SimConfig(**SMALL)).truth
     assert (truth["camera_pose_index"] == 0).all() and truth["camera_move_time_s"].isna().all()
-    assert (truth["camera_move_mm"] == 0).all() and (truth["camera_move_deg"] == 0).all()
+    assert (truth["camera_move_m"] == 0).all() and (truth["camera_move_rad"] == 0).all()
 
 
 def test_the_camera_move_option_is_seconds_millimetres_and_degrees() -> None:
