@@ -20,12 +20,21 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
+from report_fakes import (
+    CAMERA,
+    ROOT,
+    SVG_NS,
+    THUMB_SCALE,
+    TRAJECTORY_BASE,
+    fake_crops,
+    fake_evidence,
+    fake_samples,
+    fake_summary,
+    svg_dots,
+    svg_texts,
+)
 
-from pipeline.errors import ConfigError
-from pipeline.geometry.kinematics import forward_pose
-from pipeline.geometry.robot import load_robot
-from pipeline.io.tables import STATUSES, load_schema
+from pipeline.io.tables import STATUSES
 from pipeline.records import FrameEvidence
 from pipeline.report import (
     CONTACT_SHEET_PER_STATUS,
@@ -33,217 +42,12 @@ from pipeline.report import (
     SECTIONS,
     QaParams,
     build_report,
-    crop_from_image,
     select_contact_sheet_frames,
     world_to_pixels,
     write_report,
 )
 
-ROOT = Path(__file__).resolve().parents[2]
-TRAJECTORY_BASE = 2**62 + 12345
 CHROMIUM = Path("/usr/bin/chromium")
-TOPICS = (
-    ("/left_arm/joint_states", "sensor_msgs/msg/JointState", 100.0),
-    ("/camera/color/image_raw", "sensor_msgs/msg/Image", 30.0),
-    ("/camera/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image", 30.0),
-    ("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", 30.0),
-    ("/camera/deprojection_position", "geometry_msgs/msg/PointStamped", 30.0),
-)
-
-
-# ------------------------------------------------------------------------------------------------
-# realistic fakes
-
-
-def fake_samples(
-    recordings: dict[str, int],
-    seed: int = 0,
-    frozen_joint_6: bool = False,
-    allow_rmse: float = 0.025,
-    noise: float = 1.0,
-    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
-) -> pd.DataFrame:
-    """samples.parquet-like rows: smooth joint motion, real FK, noisy camera positions (``noise`` scales the
-    error, ``offset_m`` is added to every camera position: a miscalibrated camera), statuses by precedence."""
-    rng = np.random.default_rng(seed)
-    robot = load_robot(ROOT / "robots" / "hex7bot_left.yaml")
-    parts = []
-    for rec_index, (name, frames) in enumerate(recordings.items()):
-        t = np.arange(frames) / 30.0
-        phases = rng.uniform(0, 2 * np.pi, 6)
-        joints = 0.6 * np.sin(0.2 * t[:, None] * (1 + np.arange(6)) / 3 + phases)
-        if frozen_joint_6:
-            joints[:, 5] = 1e-19 * rng.standard_normal(frames)
-        pose = forward_pose(robot, joints)
-        led_found = rng.random(frames) > 0.08
-        depth_ok = rng.random(frames) > 0.05
-        joint_ok = rng.random(frames) > 0.03
-        error = noise * rng.gamma(2.0, 0.006, (frames, 1)) * rng.standard_normal((frames, 3)) + np.array(offset_m)
-        camera = pose[:, :3] + error
-        camera[rng.random(frames) < 0.02, 0] += 1.0  # depth spikes: camera x far beyond the arm's reach
-        rmse = np.sqrt((error**2).sum(axis=1) / 3.0)
-        x_ok = camera[:, 0] <= 1.0
-        status = np.full(frames, "accepted", dtype=object)
-        status[rmse > allow_rmse] = "rmse_above_gate"
-        status[~x_ok] = "x_out_of_range"
-        status[~joint_ok] = "no_joint_state"
-        status[~depth_ok] = "depth_invalid"
-        status[~led_found] = "led_not_found"
-        has_camera = led_found & depth_ok
-        has_fk = joint_ok
-        nan = np.full(frames, np.nan)
-        trajectory = (t // 1.5).astype(np.int64) + TRAJECTORY_BASE  # 63-bit-hash-like: float64 cannot hold them
-        frame = pd.DataFrame(
-            {
-                "recording": name,
-                "frame_index": np.arange(frames, dtype=np.int32),
-                "stamp_ns": (1_700_000_000 * 10**9 + rec_index * 10**12 + (t * 1e9)).astype(np.int64),
-                "log_time_ns": (1_700_000_000 * 10**9 + rec_index * 10**12 + (t * 1e9) + 3e7).astype(np.int64),
-                "status": status,
-            }
-        )
-        for k in range(6):
-            frame[f"joint_{k + 1}"] = np.where(has_fk, joints[:, k], nan)
-        for k, axis in enumerate(("x", "y", "z", "roll", "pitch", "yaw")):
-            frame[f"end_effector_{axis}"] = np.where(has_fk, pose[:, k], nan)
-        frame["led_u"] = np.where(led_found, rng.uniform(100, 540, frames), nan)
-        frame["led_v"] = np.where(led_found, rng.uniform(80, 400, frames), nan)
-        frame["led_confidence"] = np.where(led_found, rng.uniform(0.55, 1.0, frames), rng.uniform(0.0, 0.5, frames))
-        frame["depth_m"] = np.where(has_camera, rng.uniform(0.4, 1.2, frames), nan)
-        frame["depth_valid_fraction"] = np.where(led_found, rng.uniform(0.0, 1.0, frames), nan)
-        frame["depth_stamp_ns"] = pd.array(np.where(depth_ok, frame["stamp_ns"], 0), dtype="Int64")
-        for k, axis in enumerate("xyz"):
-            frame[f"depth_3D_{axis}"] = np.where(has_camera, camera[:, k], nan)
-        frame["rmse"] = np.where(has_camera & has_fk, rmse, nan)
-        frame["joint_gap_s"] = np.where(joint_ok, 0.005, 0.3)
-        frame["online_distance_m"] = np.where(has_camera, np.abs(rng.normal(0.004, 0.003, frames)), nan)
-        frame["trajectory_id"] = trajectory
-        parts.append(frame)
-    samples = pd.concat(parts, ignore_index=True)
-    accepted = samples["status"] == "accepted"
-    trajectory_number = samples.groupby(["recording", "trajectory_id"], sort=True).ngroup()
-    bucket = trajectory_number % 10
-    split = np.where(bucket < 8, "train", np.where(bucket < 9, "val", "test")).astype(object)
-    samples["split"] = np.where(accepted, split, None)
-    schema = load_schema("samples")
-    for column in schema.columns:  # columns the report does not read (yet): their neutral values
-        if column.name not in samples.columns:
-            samples[column.name] = False if column.type == "bool" else np.nan
-    return samples[schema.names]
-
-
-def fake_summary(samples: pd.DataFrame, failed: dict[str, str] | None = None) -> dict[str, Any]:
-    rng = np.random.default_rng(1)
-    recordings: dict[str, Any] = {}
-    for name, group in samples.groupby("recording", sort=True):
-        frames = len(group)
-        latency = {}
-        for topic, _, _ in TOPICS[:3]:
-            values = rng.gamma(4.0, 8.0, 500)
-            counts, edges = np.histogram(values, bins=30)
-            latency[topic] = {
-                "median": float(np.median(values)),
-                "p95": float(np.percentile(values, 95)),
-                "max": float(values.max()),
-                "hist": {"edges": edges.tolist(), "counts": counts.tolist()},
-            }
-        recordings[str(name)] = {
-            "path": f"/data/lab/{name}.mcap",
-            "format": "mcap",
-            "ok": True,
-            "error": None,
-            "inventory": {
-                "duration_s": frames / 30.0,
-                "size_bytes": frames * 1_400_000,
-                "topics": [
-                    {"name": n, "type": ty, "count": int(frames * hz / 30), "median_rate_hz": hz}
-                    for n, ty, hz in TOPICS
-                ],
-            },
-            "frames": frames,
-            "counts": {s: int((group["status"] == s).sum()) for s in STATUSES},
-            "sync": {
-                "latency_ms": latency,
-                "depth_paired": frames - 3,
-                "depth_missing": 3,
-                "joint_gaps": 1,
-                "duplicate_stamps": 0,
-                "backward_stamps": 0,
-            },
-            "detection": {"found_rate": 0.9, "confidence_median": 0.8},
-            "online_vs_offline_mm": {"n": frames, "median": 4.0, "p95": 9.0, "max": 20.0},
-            "rmse_mm": {"median": 8.0, "p95": 20.0},
-            "problems": [],
-        }
-    for name, error in (failed or {}).items():
-        recordings[name] = {
-            "path": f"/data/lab/{name}.bag",
-            "format": "bag",
-            "ok": False,
-            "error": error,
-            "problems": [],
-        }
-    counts = samples["status"].value_counts()
-    return {
-        "armpipe_version": "0.1.0",
-        "params": {"gate": {"allow_rmse": 0.025, "x_range": 1.0}, "detect": {"min_confidence": 0.5}},
-        "recordings": recordings,
-        "totals": {
-            "recordings": len(recordings),
-            "failed": len(failed or {}),
-            "frames": len(samples),
-            "counts": {s: int(counts.get(s, 0)) for s in STATUSES},
-        },
-        "split_balance": {},
-        "metrics": None,
-        "problems": [],
-    }
-
-
-def fake_crops(samples: pd.DataFrame, keys: list[tuple[str, int]], seed: int = 0) -> dict[tuple[str, int], np.ndarray]:
-    rng = np.random.default_rng(seed)
-    by_key = samples.set_index(["recording", "frame_index"])
-    crops = {}
-    yy, xx = np.mgrid[0:48, 0:48]
-    for key in keys:
-        crop = rng.integers(10, 60, (48, 48, 3)).astype(np.float64)
-        if np.isfinite(by_key.loc[key, "led_u"]):
-            r2 = (yy - 24) ** 2 + (xx - 24) ** 2
-            crop[..., 0] += 200 * np.exp(-r2 / 18.0)
-            crop += (255 * np.exp(-r2 / 4.0))[..., None]
-        crops[key] = np.clip(crop, 0, 255).astype(np.uint8)
-    return crops
-
-
-CAMERA = {  # looking straight down at the arm from 1 m: optical x = world x, optical y = world -y
-    "width": 640,
-    "height": 480,
-    "K": [[300.0, 0.0, 320.0], [0.0, 300.0, 240.0], [0.0, 0.0, 1.0]],
-    "D": [0.0, 0.0, 0.0, 0.0, 0.0],
-    "distortion_model": "plumb_bob",
-    "optical2world": [[1.0, 0, 0, 0.2], [0, -1.0, 0, 0.1], [0, 0, -1.0, 1.0], [0, 0, 0, 1.0]],
-    "source": "tf_static",
-}
-THUMB_SCALE = 0.125
-
-
-def fake_evidence(samples: pd.DataFrame, keys: list[tuple[str, int]]) -> dict[tuple[str, int], FrameEvidence]:
-    """FrameEvidence as ingest will give it: crop, a dark thumbnail with a bright LED dot, a depth window
-    (empty for depth_invalid frames)."""
-    crops = fake_crops(samples, keys)
-    by_key = samples.set_index(["recording", "frame_index"])
-    out = {}
-    h, w = int(CAMERA["height"] * THUMB_SCALE), int(CAMERA["width"] * THUMB_SCALE)
-    for key in keys:
-        row = by_key.loc[key]
-        thumb = np.full((h, w, 3), 30, np.uint8)
-        if np.isfinite(row["led_u"]):
-            thumb[int(row["led_v"] * THUMB_SCALE), int(row["led_u"] * THUMB_SCALE)] = 255
-        window = np.full((7, 7), 0.8)
-        if row["status"] == "depth_invalid":
-            window[:] = np.nan
-        out[key] = FrameEvidence(crop=crops[key], thumbnail=thumb, thumbnail_scale=THUMB_SCALE, depth_window_m=window)
-    return out
 
 
 CALIBRATION = {
@@ -578,24 +382,6 @@ def test_many_frames_just_above_the_gate_are_a_reason() -> None:
     assert abs(share - 37.5) < 1.0 and "qa.max_near_gate_share" in reason
 
 
-def test_qa_params_validate_and_match_params_yaml() -> None:
-    for bad in (
-        {"min_accepted_share": 1.5},
-        {"gate_margin_m": 0.0},
-        {"min_split_frames": -1},
-        {"min_split_frames": 2.5},
-        {"allow_camera_from_params": "yes"},
-        {"offset_min_ratio": -1.0},
-    ):
-        with pytest.raises(ConfigError, match="qa\\."):
-            QaParams(**bad)
-    with pytest.raises(ConfigError, match=r"unknown key qa\.min_acepted_share"):
-        QaParams.from_mapping({"min_acepted_share": 0.5})
-    section = yaml.safe_load((ROOT / "params.yaml").read_text())["qa"]
-    assert QaParams.from_mapping(section) == QaParams()  # params.yaml states the defaults, every key known
-    assert set(section) == set(QaParams().as_dict())
-
-
 def test_trajectory_table_has_short_ids_exact_hashes_and_true_counts(dataset, full_page) -> None:
     samples, _, _ = dataset
     rows = rows_of(full_page, "trajectory-table")
@@ -642,9 +428,6 @@ def test_figure_count_matches_the_sections_that_have_data(dataset, full_page) ->
     assert "fk_error_histogram.png" in full_page
 
 
-SVG_NS = "{http://www.w3.org/2000/svg}"
-
-
 def _charts(page: str) -> dict[str, ElementTree.Element]:
     """The page's charts by alt text, each parsed from its data: URI as an SVG document."""
     out = {}
@@ -656,15 +439,6 @@ def _charts(page: str) -> dict[str, ElementTree.Element]:
         assert root.tag == SVG_NS + "svg" and (root.get("width"), root.get("height")) == (width, height)
         out[html.unescape(alt)] = root
     return out
-
-
-def _texts(root: ElementTree.Element) -> list[str]:
-    return [t.text or "" for t in root.iter(SVG_NS + "text")]
-
-
-def _dots(root: ElementTree.Element, colour: str) -> int:
-    """Dots drawn in ``colour``: zero-length strokes ("M x y h0") of round-capped paths."""
-    return sum(p.get("d", "").count("h0") for p in root.iter(SVG_NS + "path") if p.get("stroke") == colour)
 
 
 def test_charts_are_self_contained_svg_that_carry_the_data(dataset, full_page) -> None:
@@ -679,27 +453,27 @@ def test_charts_are_self_contained_svg_that_carry_the_data(dataset, full_page) -
         hrefs = [v for e in root.iter() for k, v in e.attrib.items() if k.endswith("href")]
         assert not hrefs
     totals = samples["recording"].value_counts()
-    bars = [t for t in _texts(charts["frame status share per recording"]) if t.endswith(" frames")]
+    bars = [t for t in svg_texts(charts["frame status share per recording"]) if t.endswith(" frames")]
     per_recording = [f"{totals.get(r, 0)} frames" for r in ("session_a", "session_b", "session_broken", "session_c")]
     assert bars == [f"{len(samples)} frames", *per_recording]
     accepted = int((samples["status"] == "accepted").sum())
     with_fk = samples["end_effector_x"].notna()
     workspace = charts["workspace coverage projections"]
-    legend = _texts(workspace)
+    legend = svg_texts(workspace)
     assert f"accepted ({int((with_fk & (samples['status'] == 'accepted')).sum())})" in legend
     assert f"rejected ({int((with_fk & (samples['status'] != 'accepted')).sum())})" in legend
     drawn = int((with_fk & (samples["status"] == "accepted")).sum())
-    assert _dots(workspace, STATUS_COLOURS["accepted"]) == 3 * min(drawn, MAX_POINTS)  # three projections
-    assert _dots(workspace, REJECTED_COLOUR) == 3 * int((with_fk & (samples["status"] != "accepted")).sum())
+    assert svg_dots(workspace, STATUS_COLOURS["accepted"]) == 3 * min(drawn, MAX_POINTS)  # three projections
+    assert svg_dots(workspace, REJECTED_COLOUR) == 3 * int((with_fk & (samples["status"] != "accepted")).sum())
     for name in ("session_a", "session_b", "session_c"):
         timeline = charts[f"status and RMSE over time: {name}"]
         mine = samples[samples["recording"] == name]
-        assert name in _texts(timeline)
+        assert name in svg_texts(timeline)
         for status, count in mine["status"].value_counts().items():
-            assert f"{status} ({count})" in _texts(timeline)
-        assert sum(_dots(timeline, c) for c in STATUS_COLOURS.values()) == int(mine["rmse"].notna().sum())
-    assert "gate 25 mm" in _texts(charts["RMSE histogram with the gate"])
-    assert accepted and "joint_6 CONSTANT" in _texts(charts["joint histograms over accepted frames"])
+            assert f"{status} ({count})" in svg_texts(timeline)
+        assert sum(svg_dots(timeline, c) for c in STATUS_COLOURS.values()) == int(mine["rmse"].notna().sum())
+    assert "gate 25 mm" in svg_texts(charts["RMSE histogram with the gate"])
+    assert accepted and "joint_6 CONSTANT" in svg_texts(charts["joint histograms over accepted frames"])
 
 
 def test_chart_text_reads_at_10_px_in_a_700_px_window_and_cell_numbers_do_not_wrap(full_page) -> None:
@@ -734,37 +508,6 @@ def test_charts_stay_valid_svg_on_degenerate_data() -> None:
             svg = base64.b64decode(data)
             ElementTree.fromstring(svg)
             assert b"nan" not in svg and b"inf" not in svg, change
-
-
-def test_scatter_points_beyond_the_cap_are_an_even_deterministic_selection() -> None:
-    from pipeline.report.figures import MAX_POINTS, STATUS_COLOURS, workspace_svg
-
-    rng = np.random.default_rng(3)
-    n = MAX_POINTS * 3 + 7
-    xyz = rng.normal(0.3, 0.1, (n, 3))
-    accepted = np.ones(n, dtype=bool)
-    split = np.full(n, "train", dtype=object)
-    svg = workspace_svg(xyz, accepted, split)
-    root = ElementTree.fromstring(svg)
-    assert _dots(root, STATUS_COLOURS["accepted"]) == 3 * MAX_POINTS
-    assert f"accepted ({n})" in _texts(root)  # the legend counts every point
-    assert workspace_svg(xyz, accepted, split) == svg
-
-
-def test_ticks_are_round_numbers_inside_the_limits() -> None:
-    from pipeline.report.svg import nice_ticks, tick_labels
-
-    for lo, hi in ((0.0, 112.0), (-0.61, 0.58), (3.2e-3, 4.1e-3), (-50.0, 50.0), (0.0, 1.0)):
-        ticks = nice_ticks(lo, hi)
-        assert 2 <= ticks.size <= 7 and ticks.min() >= lo - 1e-12 and ticks.max() <= hi + 1e-12
-        step = np.diff(ticks)
-        assert np.allclose(step, step[0])
-        mantissa = step[0] / 10 ** np.floor(np.log10(step[0]))
-        assert any(np.isclose(mantissa, m) for m in (1.0, 2.0, 2.5, 5.0))
-        labels = tick_labels(ticks)
-        assert len({len(s.split(".")[-1]) if "." in s else 0 for s in labels}) == 1  # the same decimals
-        assert [float(s.replace("\u2212", "-")) for s in labels] == pytest.approx(ticks.tolist())
-    assert tick_labels(np.array([-0.5, 0.0, 0.5])) == ["\u22120.5", "0.0", "0.5"]
 
 
 def test_compiled_templates_are_cached_and_a_damaged_cache_only_means_compiling(tmp_path, monkeypatch) -> None:
@@ -891,22 +634,6 @@ def test_depth_invalid_tiles_state_the_figures_the_decision_used() -> None:
     assert white.min(axis=0).tolist() == [5 * factor, 0]  # u 3: the square is clipped at the window's column 0
 
 
-def test_world_to_pixels_inverts_the_depth_deprojection() -> None:
-    from pipeline.records import CameraModel
-    from pipeline.vision.depth import optical_from_pixels
-
-    camera = dict(CAMERA, D=[0.08, -0.05, 0.001, -0.002, 0.01])
-    model = CameraModel(640, 480, np.array(camera["K"]), np.array(camera["D"]), "plumb_bob")
-    u, v = np.array([5.0, 320.0, 600.0]), np.array([7.0, 240.0, 470.0])
-    optical = optical_from_pixels(u, v, np.array([0.5, 0.9, 1.4]), model)
-    o2w = np.array(camera["optical2world"])
-    world = optical @ o2w[:3, :3].T + o2w[:3, 3]
-    back = world_to_pixels(camera, world)
-    assert np.abs(back - np.column_stack([u, v])).max() < 1e-3
-    assert np.isnan(world_to_pixels(CAMERA, np.array([[0.2, 0.1, 1.5]]))).all()  # behind the camera
-    assert world_to_pixels({"K": "bad"}, world) is None
-
-
 def test_contact_sheet_accepts_bare_crops_and_bounds_the_sample() -> None:
     samples = fake_samples({"one": 400, "two": 400}, seed=9)
     thin = samples[["recording", "frame_index", "status", "led_u", "rmse"]]
@@ -922,23 +649,6 @@ def test_contact_sheet_accepts_bare_crops_and_bounds_the_sample() -> None:
     assert "no full frame given" in page
     numpy_keys = {(np.str_(r), np.int64(f)): v for (r, f), v in list(every.items())[:3]}
     assert build_report(thin, {}, numpy_keys).count('<img class="crop"') == 3
-
-
-def test_the_stages_hand_the_sheet_as_many_frames_per_status_as_it_shows_and_the_docs_say(tmp_path) -> None:
-    from pipeline.io.summary import as_summary
-    from pipeline.params import load_params
-    from pipeline.report.qa_files import write_qa
-
-    samples = fake_samples({"one": 400, "two": 300}, seed=9)
-    every = fake_evidence(samples, list(zip(samples["recording"], samples["frame_index"], strict=True)))
-    write_qa(tmp_path, samples, as_summary(fake_summary(samples)), every, load_params(ROOT / "params.yaml"), None, [])
-    page = (tmp_path / "report.html").read_text(encoding="utf-8")
-    for s in STATUSES:
-        total = int((samples["status"] == s).sum())
-        assert f"({min(CONTACT_SHEET_PER_STATUS, total)} shown of {total})" in page
-    assert CONTACT_SHEET_PER_STATUS == 14
-    docs = (ROOT / "docs" / "report.md").read_text(encoding="utf-8")
-    assert f"(at most {CONTACT_SHEET_PER_STATUS}," in docs
 
 
 def test_model_metrics_are_split_by_metric_tables(full_page) -> None:
@@ -1087,38 +797,6 @@ def test_templates_ship_inside_the_package() -> None:
 
 
 # ------------------------------------------------------------------------------------------------
-# contact-sheet helpers
-
-
-def test_contact_sheet_selection_is_deterministic_spread_and_ignores_row_order() -> None:
-    samples = fake_samples({"long": 2000, "short": 100}, seed=8)
-    picked = select_contact_sheet_frames(samples, per_status=8, seed=0)
-    assert picked == select_contact_sheet_frames(samples.sample(frac=1.0, random_state=1), per_status=8, seed=0)
-    assert picked != select_contact_sheet_frames(samples, per_status=8, seed=1)
-    status = samples.set_index(["recording", "frame_index"])["status"]
-    for s in STATUSES:
-        mine = [k for k in picked if status[k] == s]
-        available = int((samples["status"] == s).sum())
-        assert len(mine) == min(8, available)
-        if (samples[samples["status"] == s]["recording"] == "short").sum() >= 4:
-            assert sum(k[0] == "short" for k in mine) == 4  # round-robin: half from the short recording
-    assert [status[k] for k in picked] == sorted((status[k] for k in picked), key=STATUSES.index)
-    assert select_contact_sheet_frames(samples.iloc[:0]) == []
-
-
-def test_crop_from_image_centres_the_led_and_pads_outside_the_image() -> None:
-    image = np.zeros((480, 640, 3), np.uint8)
-    image[100, 200] = (255, 0, 0)
-    image[2, 637] = (0, 255, 0)
-    assert tuple(crop_from_image(image, 200.2, 99.8)[24, 24]) == (255, 0, 0)
-    corner = crop_from_image(image, 637.0, 2.0, size_px=48)
-    assert corner.shape == (48, 48, 3) and tuple(corner[24, 24]) == (0, 255, 0)
-    assert not corner[:20].any() and not corner[:, 28:].any()  # outside the image: black
-    gray = np.full((480, 640), 7, np.uint8)
-    assert crop_from_image(gray, np.nan, np.nan).shape == (48, 48, 3)
-
-
-# ------------------------------------------------------------------------------------------------
 # real browser
 
 
@@ -1210,16 +888,3 @@ def test_report_renders_in_headless_chromium_at_1400_and_700_px_without_layout_f
         keep = os.environ.get("ARMPIPE_REPORT_SCREENSHOT")  # to look at the page: copy the screenshots there
         if keep:
             shutil.copy(shot, f"{keep.removesuffix('.png')}-{width}.png")
-
-
-@pytest.mark.parametrize("equal", [False, True])
-def test_axes_over_one_point_or_a_few_ulps_draw_it_inside_the_frame(equal):
-    from pipeline.report.svg import Canvas, padded
-
-    lo = 0.2863308558605089
-    for hi in (lo, np.nextafter(lo, 1.0), lo + 4e-17):
-        xlim, ylim = padded(lo, float(hi)), padded(0.1495158057923605, 0.1495158057923606)
-        assert xlim[1] - xlim[0] >= 0.05 and ylim[1] - ylim[0] >= 0.05
-        ax = Canvas(700, 1).axes((10.0, 10.0, 200.0, 100.0), xlim, ylim, equal=equal)
-        px, py = float(ax.x(lo)), float(ax.y(0.1495158057923605))
-        assert 10.0 < px < 210.0 and 10.0 < py < 110.0
