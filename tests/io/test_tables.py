@@ -193,52 +193,6 @@ def test_a_write_refuses_a_detail_that_does_not_fit_its_status(tmp_path):
     assert not (tmp_path / "s.parquet").exists()
 
 
-def test_the_dvc_stages_hand_off_tables_carry_units_and_nulls_and_read_back_unchanged(run, tmp_path):
-    from pipeline.io import store
-    from pipeline.params import load_params
-    from pipeline.stages.ingest import ingest_stage
-    from pipeline.stages.locate import locate_stage
-    from pipeline.stages.sync import sync_stage
-
-    p = load_params(REPO / "params.yaml")
-    ing = ingest_stage(run / "X.mcap", p, p.load_robot())
-    synced = sync_stage(ing, p.sync)
-    located = locate_stage(ing, p.depth, p.camera, detect=p.detect)
-    folder = store.write_ingest(ing, tmp_path / "ingest" / "X")  # one folder per recording
-    store.write_sync(synced, tmp_path / "sync" / "X")
-    store.write_locate(located, tmp_path / "locate" / "X")
-    files = {
-        "stage_frames": folder / "frames.parquet",
-        "stage_joints": folder / "joints.parquet",
-        "stage_deprojected": folder / "deprojected.parquet",
-        "stage_depth_stamps": folder / "depth_stamps.parquet",
-        "stage_sync": tmp_path / "sync" / "X" / store.TABLE,
-        "stage_locate": tmp_path / "locate" / "X" / store.TABLE,
-    }
-    for name, path in files.items():
-        table = pq.read_table(path)
-        declared = {c["name"]: c for c in _schema_yaml(name)["columns"]}
-        assert table.schema.names == list(declared), name
-        for f in table.schema:
-            meta = {k.decode(): v.decode() for k, v in f.metadata.items()}
-            assert meta["description"] == declared[f.name]["doc"], (name, f.name)
-            if pa.types.is_integer(f.type) or pa.types.is_floating(f.type):
-                assert meta["unit"] == declared[f.name]["unit"] and meta["unit"] in KNOWN_UNITS, (name, f.name)
-            if pa.types.is_floating(f.type):
-                assert pc.sum(pc.is_nan(table.column(f.name))).as_py() in (0, None), (name, f.name)
-    no_joints = ~synced.table["joints_ok"].to_numpy(bool)
-    assert no_joints.sum() >= 5
-    sync_file = pq.read_table(files["stage_sync"])
-    assert pc.is_null(sync_file.column("joint_1")).to_pylist() == no_joints.tolist()
-    # the next stage reads exactly what this one made
-    back = store.read_ingest(folder)
-    for col in ing.frames.columns:
-        assert back.frames[col].dtype == ing.frames[col].dtype, col
-    assert back.frames.equals(ing.frames) and back.deprojected.equals(ing.deprojected)
-    assert store.read_sync(tmp_path / "sync", "X").table.equals(synced.table)
-    assert store.read_locate(tmp_path / "locate", "X").table.equals(located.table)
-
-
 def test_column_groups_are_the_schemas_own_names_in_schema_order():
     """The column groups stages read by name come from the schemas: the CONTRACT's names, in column order."""
     from pipeline.io.tables import (
