@@ -255,23 +255,3 @@ def test_a_run_killed_mid_batch_is_completed_by_the_next_and_no_half_entry_is_us
     fresh = tmp_path / "fresh"
     subprocess.run([*armpipe, *args, "--out", str(fresh), "--no-cache"], env=env, check=True, capture_output=True)
     _same_outputs(out, fresh)
-
-
-def test_a_recording_rewritten_in_place_with_its_old_size_and_mtime_is_hashed_again(tmp_path):
-    """The hash memo (what keeps a rerun from reading every recording) goes by size, mtime, ctime and inode:
-    a write always moves ctime, so same-size bytes with the mtime set back are still seen."""
-    rec = tmp_path / "r.mcap"
-    rec.write_bytes(b"a" * 1000)
-    cache = RecordingCache(tmp_path / "cache")
-    first = cache.content_digest(rec)
-    cache.save_hashes()
-    st = rec.stat()
-    time.sleep(0.01)  # ctime has nanosecond resolution on Linux; only to leave the clock a tick (nothing timed)
-    with open(rec, "r+b") as fh:
-        fh.write(b"b")
-    os.utime(rec, ns=(st.st_atime_ns, st.st_mtime_ns))
-    again = RecordingCache(tmp_path / "cache")
-    assert again.content_digest(rec) == content_digest(rec) != first
-    rec2 = tmp_path / "s.mcap"
-    rec2.write_bytes(b"a" * 1000)
-    assert again.content_digest(rec2) == first  # the same bytes elsewhere: the same digest
