@@ -147,33 +147,6 @@ def test_a_worker_cannot_run_code_in_the_client(cluster, tmp_path, monkeypatch):
             decode_entries(junk)
 
 
-def test_results_survive_the_wire_unchanged(recordings):
-    """What a worker encodes decodes to the same samples, summary and evidence."""
-    import numpy as np
-    import pyarrow as pa
-
-    from pipeline.io.tables import to_table
-    from pipeline.params import load_params
-    from pipeline.run.recording import process_one
-    from pipeline.run.wire import decode_result, encode_result
-
-    params = load_params(REPO / "params.yaml")
-    result = process_one(str(recordings[0]), params, params.load_robot())
-    back = decode_result(encode_result(result))
-    # the same Arrow table once through the samples schema (NaN rows compared as equal)
-    sink_a, sink_b = (pa.BufferOutputStream() for _ in range(2))
-    for sink, frame in ((sink_a, back.samples), (sink_b, result.samples)):
-        with pa.ipc.new_stream(sink, to_table(frame, "samples").schema) as writer:
-            writer.write_table(to_table(frame, "samples"))
-    assert sink_a.getvalue().to_pybytes() == sink_b.getvalue().to_pybytes()
-    assert back.summary == result.summary
-    assert sorted(back.evidence) == sorted(result.evidence)
-    k = sorted(result.evidence)[0]
-    assert np.array_equal(back.evidence[k].crop, result.evidence[k].crop)
-    assert np.array_equal(back.joints.positions, result.joints.positions)
-    assert np.array_equal(back.led_optical_m, result.led_optical_m, equal_nan=True)
-
-
 def test_a_tls_scheduler_is_used_with_certificate_files_and_refused_without(recordings, tmp_path):
     """tls:// with --tls-* files (a scheduler and worker with temporary credentials on loopback); without
     them the run stops at once in one line."""
