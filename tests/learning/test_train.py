@@ -229,6 +229,16 @@ def test_bad_train_params_are_config_errors():
         tiny_params(activation="swish2")
 
 
+@pytest.fixture()
+def no_training(monkeypatch):
+    """Fail the test if training starts: input problems must surface before it (as test_inputs.py's)."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("training started before the inputs were found bad")
+
+    monkeypatch.setattr("pipeline.learning.train.train_fk", refuse)
+
+
 def test_an_output_path_that_is_a_file_fails_before_training(splits_dir, tmp_path, no_training):
     (tmp_path / "models").write_text("not a folder")
     with pytest.raises(DataError, match=r"models: cannot write the models there: it is a file"):
