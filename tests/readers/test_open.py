@@ -13,6 +13,7 @@ import pytest
 import yaml
 from mcap.writer import IndexType
 from mcap.writer import Writer as McapWriter
+from recording_damage import damaged_copy, in_order_within, messages_per_topic, topic_counts
 from recording_writers import (
     FORMATS,
     MESSAGE_JOINT_ORDER,
@@ -27,7 +28,6 @@ from recording_writers import (
 
 from pipeline.errors import DecodeError, RecordingError
 from pipeline.readers import RecordingReader, find_recordings, open_recording, recording_name
-from pipeline.readers._base import ordered_by_log_time
 from pipeline.readers.messages import (
     camera_model,
     header_stamp_ns,
@@ -658,16 +658,6 @@ def test_recording_name_is_the_file_stem_or_directory_name(tmp_path: Path, sampl
 
 
 # -- damage ----------------------------------------------------------------------------------------------
-def _damaged_copy(recording: Path, target: Path, damage: Any) -> Path:
-    """A copy of ``recording`` whose storage file has been passed through ``damage(bytes) -> bytes``."""
-    storage = storage_file(recording)
-    if recording.is_dir():
-        shutil.copytree(recording, target)
-        damaged_file = target / storage.name
-    else:
-        damaged_file = target
-    damaged_file.write_bytes(damage(storage.read_bytes()))
-    return target
 
 
 @pytest.mark.parametrize("fraction", [0.1, 0.5, 0.9])
@@ -675,7 +665,7 @@ def _damaged_copy(recording: Path, target: Path, damage: Any) -> Path:
 def test_truncated_recordings_give_their_readable_prefix_and_say_what_was_lost(
     tmp_path: Path, sample_recordings, sample_events, fmt: str, fraction: float
 ) -> None:
-    path = _damaged_copy(
+    path = damaged_copy(
         sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, lambda data: data[: int(len(data) * fraction)]
     )
     with open_recording(path) as reader:
@@ -692,18 +682,12 @@ def test_truncated_recordings_give_their_readable_prefix_and_say_what_was_lost(
     expected = [(e.topic, e.log_time_ns, _stamp(e)) for e in sample_events]
     if fmt == "rosbag2-sqlite3":
         # the page torn by the cut loses its first-inserted rows (stored at its end) but keeps later ones
-        assert _in_order_within(got, expected) and got[: max(0, len(got) - 8)] == expected[: max(0, len(got) - 8)]
+        assert in_order_within(got, expected) and got[: max(0, len(got) - 8)] == expected[: max(0, len(got) - 8)]
     else:
         assert got == expected[: len(got)]
     assert sum(counts.values()) == len(got)
     if fraction >= 0.5:
         assert len(got) >= (fraction - 0.2) * len(expected)
-
-
-def _in_order_within(got: list, expected: list) -> bool:
-    """Whether ``got`` is ``expected`` with some items left out (order kept)."""
-    remaining = iter(expected)
-    return all(item in remaining for item in got)
 
 
 def _flip_middle(data: bytes) -> bytes:
@@ -715,7 +699,7 @@ def _flip_middle(data: bytes) -> bytes:
 
 @pytest.mark.parametrize("fmt", MCAP_FORMATS)
 def test_a_corrupt_mcap_chunk_is_skipped_and_reported(tmp_path: Path, sample_recordings, sample_events, fmt: str):
-    path = _damaged_copy(sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, _flip_middle)
+    path = damaged_copy(sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, _flip_middle)
     with open_recording(path) as reader:
         got = [(m.topic, m.log_time_ns) for m in reader.messages()]
         assert reader.truncated
@@ -731,115 +715,10 @@ def test_a_corrupt_mcap_chunk_is_skipped_and_reported(tmp_path: Path, sample_rec
 def test_flipped_bytes_without_checksums_never_raise(tmp_path: Path, sample_recordings, fmt: str) -> None:
     """ROS 1 bags and sqlite3 have no checksums over message data: damage there may go unnoticed, but
     reading must not fail with a traceback."""
-    path = _damaged_copy(sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, _flip_middle)
+    path = damaged_copy(sample_recordings[fmt], tmp_path / sample_recordings[fmt].name, _flip_middle)
     with open_recording(path) as reader:
         raw = list(reader.raw_messages())
         assert raw or reader.truncated
-
-
-def test_a_damaged_bag_chunk_is_skipped_and_the_rest_read(tmp_path: Path, sample_events) -> None:
-    path = write_recording(sample_events, tmp_path / "plain.bag", "ros1-bag", compression="lz4")
-    with open_recording(path) as reader:
-        source = reader._sources[0]  # the chunk positions come from the bag's own index
-        chunk = sorted(source._reader.chunks.values(), key=lambda c: c.datapos)[3]
-    data = bytearray(path.read_bytes())
-    data[chunk.datapos : chunk.datapos + 16] = b"\xff" * 16  # break the lz4 frame header
-    damaged = tmp_path / "damaged.bag"
-    damaged.write_bytes(bytes(data))
-    with open_recording(damaged) as reader:
-        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
-        assert reader.truncated
-        assert any("chunk at byte" in p and "messages are lost" in p for p in reader.problems)
-    expected = [(e.topic, e.log_time_ns) for e in sample_events]
-    assert 0 < len(expected) - len(got) < len(expected) / 4
-    assert set(got) <= set(expected)
-
-
-def test_a_bag_whose_chunks_overlap_in_time_reads_in_order_with_a_damaged_chunk(tmp_path: Path, sample_events) -> None:
-    """Chunks written out of time order overlap, so reading evicts and reloads chunks (the prefetcher
-    follows that schedule); a damaged chunk among them is reported once and the rest all come back."""
-    import random
-
-    from pipeline.readers._ros1bag import CHUNK_CACHE_SIZE, _chunk_schedule
-
-    shuffled = list(sample_events)
-    random.Random(5).shuffle(shuffled)
-    path = write_recording(shuffled, tmp_path / "overlap.bag", "ros1-bag", compression="lz4", chunk_bytes=20_000)
-    with open_recording(path) as reader:
-        source = reader._sources[0]
-        assert len(source._reader.chunks) > 2 * CHUNK_CACHE_SIZE
-        entries = sorted(e for index in source._reader.indexes.values() for e in index)
-        loads, _ = _chunk_schedule(entries)
-        assert len(loads) > len(set(loads))  # chunks are reloaded
-        chunk = sorted(source._reader.chunks.values(), key=lambda c: c.datapos)[2]
-        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
-    expected = sorted((e.topic, e.log_time_ns) for e in sample_events)
-    assert sorted(got) == expected and [t for _, t in got] == sorted(t for _, t in got)
-
-    data = bytearray(path.read_bytes())
-    data[chunk.datapos : chunk.datapos + 16] = b"\xff" * 16
-    damaged = tmp_path / "damaged.bag"
-    damaged.write_bytes(bytes(data))
-    with open_recording(damaged) as reader:
-        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
-        lost = [p for p in reader.problems if "messages are lost" in p]
-    assert len(lost) == 1
-    assert set(got) < set(expected) and len(got) > len(expected) / 2
-    assert [t for _, t in got] == sorted(t for _, t in got)
-
-
-def test_an_unindexed_bag_is_read_by_scanning(tmp_path: Path, sample_events) -> None:
-    path = write_recording(sample_events, tmp_path / "unindexed.bag", "ros1-bag")
-    data = bytearray(path.read_bytes())
-    marker = data.index(b"index_pos=") + len(b"index_pos=")
-    data[marker : marker + 8] = bytes(8)  # what a recorder that was killed leaves behind
-    path.write_bytes(bytes(data))
-    with open_recording(path) as reader:
-        got = [(m.topic, m.log_time_ns) for m in reader.messages()]
-        assert any("never written" in p for p in reader.problems)
-    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
-
-
-def test_a_killed_recorders_bag_is_counted_from_its_index_data(
-    tmp_path: Path, sample_events, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A bag whose recorder was killed: no index section and index_pos 0, but Index Data records after each
-    chunk. Its topic counts come from those, decompressing only the chunks that hold a connection record and
-    the last one (before: every chunk, then every chunk again for the messages). Cut inside a later chunk, it
-    counts what it reads."""
-    from rosbags.rosbag1 import Reader
-
-    from pipeline.readers import _ros1bag
-
-    whole = write_recording(sample_events, tmp_path / "whole.bag", "ros1-bag", compression="lz4")
-    truth = _topic_counts(whole)
-    with Reader(whole) as intact:
-        chunks = len(intact.chunk_infos)
-    data = bytearray(whole.read_bytes())
-    marker = data.index(b"index_pos=") + len(b"index_pos=")
-    index_pos = int.from_bytes(data[marker : marker + 8], "little")
-    data[marker : marker + 8] = bytes(8)
-    killed = tmp_path / "killed.bag"
-    killed.write_bytes(bytes(data[:index_pos]))  # the index section never written
-    decompressed: list[int] = []
-    original = _ros1bag.bounded_decompress
-    monkeypatch.setattr(
-        _ros1bag, "bounded_decompress", lambda *args, **kw: decompressed.append(1) or original(*args, **kw)
-    )
-    with open_recording(killed) as reader:
-        topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
-        counting = len(decompressed)
-        read = _messages_per_topic(reader)
-        assert any("never written" in p for p in reader.problems)
-    assert topics == truth and read == {name: count for name, (_, count) in truth.items()}
-    assert chunks > 10 and counting <= len(truth) + 1 < chunks
-    cut = tmp_path / "cut.bag"
-    cut.write_bytes(bytes(data[: index_pos * 2 // 3]))
-    with open_recording(cut) as reader:
-        counts = {name: info.count for name, info in reader.topics().items()}
-        read = _messages_per_topic(reader)
-    assert {name: count for name, count in counts.items() if count} == read
-    assert 0 < sum(read.values()) < len(sample_events)
 
 
 @pytest.mark.parametrize("fmt", ["mcap-ros2", "mcap-ros1"])
@@ -851,19 +730,6 @@ def test_an_unfinished_mcap_is_read_whole_in_log_time_order(tmp_path: Path, samp
         assert sum(info.count for info in reader.topics().values()) == len(sample_events)
         assert any("no intact MCAP index" in p for p in reader.problems)
     assert got == [(e.topic, e.log_time_ns) for e in sample_events]
-
-
-def _messages_per_topic(reader: RecordingReader) -> dict[str, int]:
-    """How many raw messages ``reader`` yields on each topic."""
-    read: dict[str, int] = {}
-    for topic, _, _ in reader.raw_messages():
-        read[topic] = read.get(topic, 0) + 1
-    return read
-
-
-def _topic_counts(path: Path) -> dict[str, tuple[str, int]]:
-    with open_recording(path) as reader:
-        return {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
 
 
 def _mcap_chunk_count(path: Path) -> int:
@@ -885,7 +751,7 @@ def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
     from pipeline.readers import _mcap
 
     whole = write_recording(sample_events, tmp_path / "whole.mcap", fmt)
-    truth = _topic_counts(whole)
+    truth = topic_counts(whole)
     chunks = _mcap_chunk_count(whole)
     decompressed: list[int] = []
     original = _mcap._chunk_group
@@ -894,7 +760,7 @@ def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
     with open_recording(path) as reader:
         topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
         counting = len(decompressed)
-        read = _messages_per_topic(reader)
+        read = messages_per_topic(reader)
         # its last record, a message index, ends in zero bytes: not a zero-filled tail (as it was reported)
         assert path.read_bytes().endswith(b"\0\0\0\0")
         assert [p for p in reader.problems if "truncated or damaged" in p] == [
@@ -910,7 +776,7 @@ def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
     cut.write_bytes(data[: len(data) * 2 // 3])
     with open_recording(cut) as reader:
         counts = {name: info.count for name, info in reader.topics().items()}
-        read = _messages_per_topic(reader)
+        read = messages_per_topic(reader)
         assert any("truncated or damaged" in p for p in reader.problems)
     assert {name: count for name, count in counts.items() if count} == read
     assert 0 < sum(read.values()) < len(sample_events)
@@ -935,7 +801,7 @@ def test_an_mcap_cut_between_its_last_chunks_index_records_counts_what_it_reads(
     cut.write_bytes(data[: index_ends[0]])  # its first index record written, the others not
     with open_recording(cut) as reader:
         counts = {name: info.count for name, info in reader.topics().items()}
-        read = _messages_per_topic(reader)
+        read = messages_per_topic(reader)
     assert counts == read and sum(read.values()) == len(sample_events)
 
 
@@ -944,28 +810,18 @@ def test_an_mcap_without_message_indexes_is_counted_by_reading_it(tmp_path: Path
     whole = write_recording(sample_events, tmp_path / "whole.mcap", "mcap-ros2")
     no_indexes = {"index_types": IndexType.NONE}
     path = write_recording(sample_events, tmp_path / "bare.mcap", "mcap-ros2", unfinished=True, mcap_options=no_indexes)
-    assert _topic_counts(path) == _topic_counts(whole)
+    assert topic_counts(path) == topic_counts(whole)
 
 
 def test_an_mcap_cut_inside_its_summary_still_gives_every_message(tmp_path: Path, sample_recordings, sample_events):
-    path = _damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "cut.mcap", lambda d: d[:-200])
+    path = damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "cut.mcap", lambda d: d[:-200])
     with open_recording(path) as reader:
         got = [log_time for _, log_time, _ in reader.raw_messages()]
     assert got == [e.log_time_ns for e in sample_events]
 
 
-def test_sequential_order_is_restored_across_chunks_and_disorder_is_reported() -> None:
-    notes: list[str] = []
-    in_order = [[(1, "a", b""), (3, "a", b"")], [(2, "b", b""), (5, "b", b"")], [(4, "c", b"")]]
-    assert [t for t, _, _ in ordered_by_log_time(in_order, lambda: notes.append("x"))] == [1, 2, 3, 4, 5]
-    assert notes == []
-    late = [[(5, "a", b"")], [(6, "a", b"")], [(1, "b", b"")]]
-    assert len(list(ordered_by_log_time(late, lambda: notes.append("x")))) == 3
-    assert notes == ["x"]
-
-
 def test_reading_twice_reports_each_problem_once(tmp_path: Path, sample_recordings) -> None:
-    path = _damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "t.mcap", lambda d: d[: len(d) // 2])
+    path = damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "t.mcap", lambda d: d[: len(d) // 2])
     with open_recording(path) as reader:
         list(reader.raw_messages())
         first = list(reader.problems)
@@ -976,71 +832,6 @@ def test_reading_twice_reports_each_problem_once(tmp_path: Path, sample_recordin
 def test_recording_path_helper_names_formats(tmp_path: Path) -> None:
     assert recording_path(tmp_path, "mcap-ros1").suffix == ".mcap"
     assert recording_path(tmp_path, "rosbag2-mcap").suffix == ""
-
-
-# -- rosbag2 sqlite3 salvage ---------------------------------------------------------------------------------
-def _cut_db3(recording: Path, target: Path, fraction: float) -> Path:
-    return _damaged_copy(recording, target, lambda data: data[: int(len(data) * fraction)])
-
-
-@pytest.mark.parametrize("fraction", [0.1, 0.5])
-def test_a_truncated_sqlite3_bag_is_salvaged_in_rowid_order_not_through_its_lost_index(
-    tmp_path: Path, sample_recordings, sample_events, fraction: float
-) -> None:
-    """Rows of the surviving pages are read whatever became of timestamp_idx, and counted in topics()."""
-    path = _cut_db3(sample_recordings["rosbag2-sqlite3"], tmp_path / "cut", fraction)
-    with open_recording(path) as reader:
-        got = [(topic, log_time) for topic, log_time, _ in reader.raw_messages()]
-        if not got:  # no surviving row: an error that says so
-            with pytest.raises(RecordingError, match="no message is readable"):
-                reader.topics()
-            return
-        counts = {name: info.count for name, info in reader.topics().items()}
-    expected = [(e.topic, e.log_time_ns) for e in sample_events]
-    assert len(got) >= (fraction - 0.1) * len(sample_events)
-    assert _in_order_within(got, expected) and got[: max(0, len(got) - 8)] == expected[: max(0, len(got) - 8)]
-    assert counts == {name: sum(topic == name for topic, _ in got) for name in counts}
-
-
-def test_a_truncated_sqlite3_bag_reports_one_cut_whatever_topics_are_read(tmp_path: Path, sample_recordings) -> None:
-    path = _cut_db3(sample_recordings["rosbag2-sqlite3"], tmp_path / "cut", 0.9)
-    with open_recording(path) as reader:
-        reader.topics()
-        list(reader.raw_messages([TOPICS["joint_states"][0]]))
-        list(reader.raw_messages([TOPICS["color"][0], TOPICS["depth"][0]]))
-        cuts = [p for p in reader.problems if "truncated" in p and "the rest is lost" in p]
-    assert len(cuts) == 1, reader.problems
-
-
-def test_salvaged_sqlite3_rows_inserted_out_of_order_come_back_in_log_time_order(tmp_path: Path, sample_events) -> None:
-    shuffled = list(sample_events)
-    for i in range(0, len(shuffled) - 1, 2):  # each pair inserted late-first
-        shuffled[i], shuffled[i + 1] = shuffled[i + 1], shuffled[i]
-    folder = write_recording(shuffled, tmp_path / "rec", "rosbag2-sqlite3")
-    path = _cut_db3(folder, tmp_path / "cut", 0.6)
-    with open_recording(path) as reader:
-        got = [log_time for _, log_time, _ in reader.raw_messages()]
-        assert reader.truncated
-    assert len(got) > len(sample_events) // 3
-    assert got == sorted(got)
-
-
-@pytest.mark.parametrize(
-    ("content", "match"),
-    [
-        (bytes(np.random.default_rng(3).integers(0, 256, 8192, dtype=np.uint8)), r"not an SQLite database"),
-        (b"SQLite format 3\x00" + b"\x10\x00", r"sqlite3 database truncated inside its header \(18 bytes\)"),
-        (b"SQLite fo", r"sqlite3 database truncated inside its header"),
-    ],
-)
-def test_a_storage_file_that_is_not_sqlite_or_cut_in_its_header_says_which(
-    tmp_path: Path, sample_recordings, content: bytes, match: str
-) -> None:
-    folder = shutil.copytree(sample_recordings["rosbag2-sqlite3"], tmp_path / "rec")
-    storage_file(folder).write_bytes(content)
-    with pytest.raises(RecordingError, match=match) as info:
-        open_recording(folder)
-    assert "\n" not in str(info.value) and str(storage_file(folder)) in str(info.value)
 
 
 # -- zero-filled tails (what power loss leaves behind a preallocated file) -------------------------------
@@ -1098,22 +889,6 @@ def test_zero_bytes_where_a_record_should_start_are_damage_not_records(tmp_path:
 def _all_raw(path: Path) -> list[tuple[str, int, bytes]]:
     with open_recording(path) as reader:
         return [(t, lt, bytes(d)) for t, lt, d in reader.raw_messages()]
-
-
-@pytest.mark.parametrize(
-    ("content", "start"),
-    [(b"", 0), (bytes(10), 0), (b"abc", 3), (b"a" + bytes(5_000_000), 1), (b"a\0b" + bytes(7), 3), (b"\0a", 2)],
-)
-def test_zero_tail_start_finds_where_the_trailing_zeros_begin(tmp_path: Path, content: bytes, start: int) -> None:
-    from pipeline.readers._base import zero_tail_start
-
-    path = tmp_path / "f"
-    path.write_bytes(content)
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        assert zero_tail_start(fd, len(content)) == start
-    finally:
-        os.close(fd)
 
 
 # -- a bug in a reader is a bug, not a damaged recording ------------------------------------------------------------
