@@ -7,6 +7,9 @@ from the data section and bounded records by their length, 954 of the 1650 talke
 no message at all (no repeated channels, or padded records inside chunks) and 192 decoded none (no
 repeated schemas). Padded only outside chunks, as the conformance suite pads, 576 failed (384 + 192, the
 figures of issue 10).
+
+Below them, pipeline.readers._mcap's index handling: counts from whatever index there is, files without a
+profile, unfinished (no summary) and cut files.
 """
 
 from __future__ import annotations
@@ -18,10 +21,15 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mcap.writer import IndexType
+from mcap.writer import Writer as McapWriter
 from mcap_layouts import Layout, Stream, layouts, read_stream, write_layout
+from recording_damage import damaged_copy, messages_per_topic, topic_counts
+from recording_writers import TOPICS, Builder, write_recording
 
 from pipeline.commands import inspect as inspect_module
 from pipeline.commands.inspect import inspect_recording
+from pipeline.errors import RecordingError
 from pipeline.readers import open_recording
 
 # Layouts that each broke a reader once: no channel or schema in the summary, padding inside chunks.
@@ -170,3 +178,141 @@ def test_sampled_layouts_of_a_camera_stream_read_fully(tmp_path: Path, sample_re
     others = [layout for layout in layouts() if layout not in HARD]
     chosen = HARD + random.Random(0).sample(others, SAMPLED)
     _check_all(stream, truth, chosen, tmp_path, chunk_bytes=8 * 1024)
+
+
+# -- indexes, profiles, unfinished and cut files (moved from test_open.py) --------------------------------
+@pytest.mark.parametrize(
+    "options",
+    [{"use_statistics": False}, {"use_statistics": False, "index_types": IndexType.CHUNK}, {"use_chunking": False}],
+    ids=["no-statistics", "no-message-index", "unchunked"],
+)
+def test_mcap_counts_come_from_whatever_index_there_is(tmp_path: Path, sample_events, options: dict) -> None:
+    path = write_recording(sample_events, tmp_path / "x.mcap", "mcap-ros2", mcap_options=options)
+    with open_recording(path) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        got = [(topic, log_time) for topic, log_time, _ in reader.raw_messages()]
+        assert reader.problems == []
+    assert counts == {topic: sum(e.topic == topic for e in sample_events) for topic, _ in TOPICS.values()}
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
+
+
+def _mcap_without_profile(path: Path, encoding: str, schema_encoding: str, text: bytes, name: str) -> Path:
+    with path.open("wb") as stream:
+        writer = McapWriter(stream)
+        writer.start(profile="")
+        channel = writer.register_channel("/x", encoding, writer.register_schema(name, schema_encoding, text))
+        writer.add_message(channel, 1, b"{}", 1)
+        writer.finish()
+    return path
+
+
+def test_an_mcap_without_profile_is_told_apart_by_message_encoding(tmp_path: Path) -> None:
+    text = Builder(ros1=True).store.generate_msgdef("std_msgs/msg/String")[0].encode()
+    path = _mcap_without_profile(tmp_path / "ros1.mcap", "ros1", "ros1msg", text, "std_msgs/String")
+    with open_recording(path) as reader:
+        assert reader.format == "mcap-ros1"
+        assert reader.topics()["/x"].msgtype == "std_msgs/msg/String"
+    path = _mcap_without_profile(tmp_path / "json.mcap", "json", "jsonschema", b"{}", "Thing")
+    with pytest.raises(
+        RecordingError, match=r"json\.mcap: MCAP file holds no ROS messages \(message encodings: json\)"
+    ):
+        open_recording(path)
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "mcap-ros1"])
+def test_an_unfinished_mcap_is_read_whole_in_log_time_order(tmp_path: Path, sample_events, fmt: str) -> None:
+    """An MCAP whose writer died before the summary: read sequentially, every chunk comes back."""
+    path = write_recording(sample_events, tmp_path / "unfinished.mcap", fmt, unfinished=True)
+    with open_recording(path) as reader:
+        got = [(topic, log_time) for topic, log_time, _ in reader.raw_messages()]
+        assert sum(info.count for info in reader.topics().values()) == len(sample_events)
+        assert any("no intact MCAP index" in p for p in reader.problems)
+    assert got == [(e.topic, e.log_time_ns) for e in sample_events]
+
+
+def _mcap_chunk_count(path: Path) -> int:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    return len(summary.chunk_indexes)
+
+
+@pytest.mark.parametrize("fmt", ["mcap-ros2", "mcap-ros1"])
+def test_an_unfinished_mcap_is_counted_from_its_message_indexes(
+    tmp_path: Path, sample_events, fmt: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A recorder killed before its summary still wrote each chunk's Message Index records after it: the topic
+    counts come from those, decompressing only the chunks that declare a channel (before: every chunk, then
+    every chunk again to read the messages). A cut inside a later chunk counts what is readable before it."""
+    from pipeline.readers import _mcap
+
+    whole = write_recording(sample_events, tmp_path / "whole.mcap", fmt)
+    truth = topic_counts(whole)
+    chunks = _mcap_chunk_count(whole)
+    decompressed: list[int] = []
+    original = _mcap._chunk_group
+    monkeypatch.setattr(_mcap, "_chunk_group", lambda content: decompressed.append(1) or original(content))
+    path = write_recording(sample_events, tmp_path / "unfinished.mcap", fmt, unfinished=True)
+    with open_recording(path) as reader:
+        topics = {name: (info.msgtype, info.count) for name, info in reader.topics().items()}
+        counting = len(decompressed)
+        read = messages_per_topic(reader)
+        # its last record, a message index, ends in zero bytes: not a zero-filled tail (as it was reported)
+        assert path.read_bytes().endswith(b"\0\0\0\0")
+        assert [p for p in reader.problems if "truncated or damaged" in p] == [
+            f"unfinished.mcap: truncated or damaged at byte {path.stat().st_size} of {path.stat().st_size} (the file "
+            f"ends before its Data End record): read {len(sample_events)} messages up to log time "
+            f"{(sample_events[-1].log_time_ns - sample_events[0].log_time_ns) / 1e9:.1f} s; the rest is lost"
+        ]
+    assert topics == truth and read == {name: count for name, (_, count) in truth.items()}
+    # one chunk per topic at most declares a channel (sample_events registers a topic at its first message)
+    assert chunks > 10 and counting <= len(truth) < chunks
+    cut = tmp_path / "cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    with open_recording(cut) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        read = messages_per_topic(reader)
+        assert any("truncated or damaged" in p for p in reader.problems)
+    assert {name: count for name, count in counts.items() if count} == read
+    assert 0 < sum(read.values()) < len(sample_events)
+
+
+def test_an_mcap_cut_between_its_last_chunks_index_records_counts_what_it_reads(tmp_path: Path, sample_events) -> None:
+    """Killed while writing the Message Index records of its last chunk: that chunk is counted from its records,
+    not from the part of its index that was written."""
+    path = write_recording(sample_events, tmp_path / "unfinished.mcap", "mcap-ros2", unfinished=True)
+    data = path.read_bytes()
+    offset, last_chunk, index_ends = 8, -1, []
+    while offset + 9 <= len(data):
+        opcode, length = data[offset], int.from_bytes(data[offset + 1 : offset + 9], "little")
+        end = offset + 9 + length
+        if opcode == 0x06:
+            last_chunk, index_ends = offset, []
+        elif opcode == 0x07 and last_chunk >= 0:
+            index_ends.append(end)
+        offset = end
+    assert len(index_ends) >= 2  # the last chunk holds messages of several channels
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: index_ends[0]])  # its first index record written, the others not
+    with open_recording(cut) as reader:
+        counts = {name: info.count for name, info in reader.topics().items()}
+        read = messages_per_topic(reader)
+    assert counts == read and sum(read.values()) == len(sample_events)
+
+
+def test_an_mcap_without_message_indexes_is_counted_by_reading_it(tmp_path: Path, sample_events) -> None:
+    """No summary and no Message Index records (a writer told to write none): counted from the chunks."""
+    whole = write_recording(sample_events, tmp_path / "whole.mcap", "mcap-ros2")
+    no_indexes = {"index_types": IndexType.NONE}
+    path = write_recording(sample_events, tmp_path / "bare.mcap", "mcap-ros2", unfinished=True, mcap_options=no_indexes)
+    assert topic_counts(path) == topic_counts(whole)
+
+
+def test_an_mcap_cut_inside_its_summary_still_gives_every_message(tmp_path: Path, sample_recordings, sample_events):
+    path = damaged_copy(sample_recordings["mcap-ros2"], tmp_path / "cut.mcap", lambda d: d[:-200])
+    with open_recording(path) as reader:
+        got = [log_time for _, log_time, _ in reader.raw_messages()]
+    assert got == [e.log_time_ns for e in sample_events]
