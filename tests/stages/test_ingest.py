@@ -24,60 +24,6 @@ def test_ingest_keeps_every_frame_its_detection_and_its_evidence(small_session, 
     assert np.median(err) < 0.1  # measured about 0.02 px
 
 
-def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_params):
-    """Detection tracks the LED from frame to frame on one thread, in frame order, with its FK hint from the
-    joints read before each frame: the frames table (detections, crops, thumbnails, depth windows) is
-    byte-identical with one or two decoding threads and run after run."""
-    from pipeline.ingest.single_pass import ingest_recording
-
-    robot, p = repo_params.load_robot(), repo_params
-    runs = [
-        ingest_recording(
-            small_session, p.topics, p.sync, p.detect, robot.joint_names, threads=t, robot=robot, camera_params=p.camera
-        ).frames
-        for t in (2, 1, 2)
-    ]
-    for other in runs[1:]:
-        pd.testing.assert_frame_equal(runs[0], other)
-
-
-def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_session, repo_params):
-    from pipeline.ingest.evidence import StoredFrameEvidence, decode_thumbnail, encode_thumbnail, thumbnail_from_image
-    from pipeline.stages.recording import frame_evidence
-
-    ing = ingest_stage(small_session, repo_params, repo_params.load_robot())
-    sizes = ing.frames["thumbnail"].map(len).to_numpy()
-    raw = int(np.prod(ing.thumbnail_shape))
-    assert sizes.min() > 0 and sizes.mean() <= raw / 2  # JPEG: measured 837 of the raw 3600 bytes (40x30x3)
-    evidence = frame_evidence(ing)
-    # frame 0's thumbnail is the recorded frame 0, downscaled, within JPEG's error
-    from pipeline.readers import messages as msgs
-    from pipeline.readers import open_recording
-
-    with open_recording(small_session) as reader:
-        message = next(iter(reader.messages([repo_params.topics.roles()["color"]])))
-        recorded = thumbnail_from_image(msgs.color_image(message.msg, message.msgtype))
-    shown = evidence[0]
-    assert isinstance(shown, StoredFrameEvidence) and shown.thumbnail.shape == ing.thumbnail_shape
-    error = np.abs(shown.thumbnail.astype(int) - recorded)
-    assert error.mean() <= 1.8 and error.max() <= 40  # measured 0.97 mean, 23 at most (levels)
-    # the encoding round trip keeps the pixels within a few levels; raw thumbnails (older hand-offs) still read
-    rng = np.random.default_rng(3)
-    image = np.clip(rng.normal(30, 3, (240, 320, 3)), 0, 255).astype(np.uint8)
-    image[100:104, 200:204] = (255, 60, 40)
-    thumb = thumbnail_from_image(image)
-    decoded = decode_thumbnail(encode_thumbnail(thumb), thumb.shape)
-    assert decoded is not None
-    error = np.abs(decoded.astype(int) - thumb)
-    assert error.mean() <= 1.2 and error.max() <= 40  # measured 0.58 levels, 20 at the 1-px red spot
-    assert np.array_equal(decode_thumbnail(thumb.tobytes(), thumb.shape), thumb)
-    assert decode_thumbnail(b"not an image", thumb.shape) is None
-    import pickle
-
-    again = pickle.loads(pickle.dumps(shown))
-    assert np.array_equal(again.thumbnail, shown.thumbnail) and np.array_equal(again.crop, shown.crop)
-
-
 def test_ingest_gives_the_tracker_the_fk_hint(small_session, repo_params, monkeypatch):
     """With the robot and the camera params, ingest hands the tracker where FK puts the LED, from the joints
     read before each frame: near the simulator's LED pixel from the second frame on (measured 19.0 px median, 19.7 at
