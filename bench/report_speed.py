@@ -26,8 +26,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT / "tests" / "report"))  # test_page: the report tests' fake inputs
+sys.path.insert(0, str(ROOT / "tests"))  # report_fakes: the report tests' fake inputs
 
 TARGET_S = 3.0
 STAGE = re.compile(r"pipeline\.run\.chain: report: ([0-9.]+) s")
@@ -51,7 +50,7 @@ main()
 
 
 def seconds_to_build(rows: int, repeats: int = 2) -> float:
-    from test_page import fake_crops, fake_samples, fake_summary
+    from report_fakes import fake_crops, fake_samples, fake_summary
 
     from pipeline.report import build_report, select_contact_sheet_frames
 
