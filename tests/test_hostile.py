@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from pipeline.io.cache import FORMAT
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
 
@@ -216,7 +218,7 @@ def test_a_run_with_nothing_usable_leaves_the_previous_outputs_as_they_were(tmp_
     code, err = armpipe(["run", junk, "--params", ROOT / "params.yaml", "--out", out, "--no-progress"], capsys)
     assert code == 4 and "junk.mcap" in one_line(err)
     # the cache's memo of file digests (by size/mtime/inode) may learn the junk file's digest: it is no output
-    memo = ".armpipe-cache/v1/hashes.json"
+    memo = f".armpipe-cache/{FORMAT}/hashes.json"
     after = _tree(out)
     assert {k: v for k, v in after.items() if k != memo} == {k: v for k, v in before.items() if k != memo}
     assert set(after) == set(before) | {memo}

@@ -3,8 +3,11 @@ depend on, so a growing archive costs only its new recordings.
 
 A stage's key is everything its output depends on, and nothing else:
 
-- the recording's bytes (SHA-256 of the file, or of a rosbag2 folder's file names and bytes): not its path,
-  name or mtime, so a renamed or moved recording is still reused, and an edited one never is;
+- the recording's bytes (xxh3-128 of the file, or of a rosbag2 folder's file names and bytes): not its path,
+  name or mtime, so a renamed or moved recording is still reused, and an edited one never is. The digest detects
+  changed content, not a forged one: xxh3-128 is a fast non-cryptographic hash (its 128 bits make an accidental
+  collision of two different recordings negligible), and a user who can write the archive or the cache can
+  change any result anyway;
 - the params the stage reads (:data:`STAGE_PARAMS`, the same lists dvc.yaml's per-recording stages declare),
   plus the robot file's bytes for ingest (the LED tracker's FK hint and the joint names);
 - its input entry's key (sync and locate read the ingest entry);
@@ -13,16 +16,17 @@ A stage's key is everything its output depends on, and nothing else:
 
 Layout (the recording's name appears nowhere: it is set when an entry is read)::
 
-    CACHE/v1/<recording sha256>/ingest-<key digest>/   store.py's per-recording files + key.json
-    CACHE/v1/<recording sha256>/sync-<key digest>/     table.parquet, figures.json, key.json
-    CACHE/v1/<recording sha256>/locate-<key digest>/   table.parquet, meta.json, key.json
+    CACHE/v2/<recording xxh3-128>/ingest-<key digest>/   store.py's per-recording files + key.json
+    CACHE/v2/<recording xxh3-128>/sync-<key digest>/     table.parquet, figures.json, key.json
+    CACHE/v2/<recording xxh3-128>/locate-<key digest>/   table.parquet, meta.json, key.json
 
-``key.json`` holds the key and the SHA-256 of every file of the entry; it is written last, into a temporary
+``key.json`` holds the key and the xxh3-128 of every file of the entry; it is written last, into a temporary
 folder that is then renamed into place, so an entry either is complete or does not exist under its name. An
 entry is used only when its key.json matches the wanted key and every file's hash matches: a half-written,
 damaged or edited entry is removed and rebuilt, never trusted. Entries of another armpipe version or code are
 removed when the new one is written (they can never match again); entries of other params are kept (another run
-may use them).
+may use them). A folder of another cache format (``CACHE/v1``, issue 24's, keyed by SHA-256) is removed at the
+start of a run, with one line saying so (:meth:`RecordingCache.drop_other_formats`).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import secrets
 import shutil
 import socket
@@ -41,15 +46,18 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import xxhash
+
 from pipeline.io.outdir import _holder_alive
 from pipeline.params import Params
 
 log = logging.getLogger(__name__)
 
-FORMAT = "v1"
+FORMAT = "v2"  # v1 (issue 24): SHA-256 digests; v2: xxh3-128 (issue 26)
+_FORMAT_DIR = re.compile(r"v[0-9]+")
 DEFAULT_DIRNAME = ".armpipe-cache"  # inside --out, unless `armpipe run --cache DIR`
 KEY_FILE = "key.json"
-HASHES_FILE = "hashes.json"  # a memo of recordings' SHA-256 by (path, size, mtime, ctime, inode): see content_digest
+HASHES_FILE = "hashes.json"  # a memo of recordings' digests by (path, size, mtime, ctime, inode): see content_digest
 TMP_MARK = ".tmp-"
 CHUNK_BYTES = 8 << 20
 
@@ -73,10 +81,11 @@ STAGES = tuple(STAGE_PARAMS)
 
 
 def content_digest(path: str | Path) -> str:
-    """SHA-256 of a recording's bytes: a file's, or a rosbag2 folder's (each file's relative name and bytes, in
-    sorted order). The name of the recording itself is not part of it."""
+    """xxh3-128 (hex) of a recording's bytes: a file's, or a rosbag2 folder's (each file's relative name and
+    bytes, in sorted order). The name of the recording itself is not part of it. Non-cryptographic on purpose:
+    it tells changed content from unchanged at the speed of the read (SHA-256 cost 0.55-0.65 ms of CPU a frame)."""
     path = Path(path)
-    h = hashlib.sha256()
+    h = xxhash.xxh3_128()
     if path.is_dir():
         files = sorted(p for p in path.rglob("*") if p.is_file())
         for f in files:
@@ -89,13 +98,21 @@ def content_digest(path: str | Path) -> str:
 
 
 def _hash_file(path: Path, h: Any) -> None:
-    with open(path, "rb") as fh:
-        while chunk := fh.read(CHUNK_BYTES):
-            h.update(chunk)
+    """Feed a file's bytes to ``h``: a small file in one read, a large one through one reused buffer (no new
+    8 MB object per chunk)."""
+    with open(path, "rb", buffering=0) as fh:
+        if os.fstat(fh.fileno()).st_size <= CHUNK_BYTES:
+            h.update(fh.readall())
+            return
+        buf = bytearray(CHUNK_BYTES)
+        view = memoryview(buf)
+        while n := fh.readinto(buf):
+            h.update(view[:n])
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
+def file_digest(path: Path) -> str:
+    """xxh3-128 (hex) of one file's bytes: an entry's files, the robot file."""
+    h = xxhash.xxh3_128()
     _hash_file(path, h)
     return h.hexdigest()
 
@@ -136,7 +153,7 @@ class EntryKey:
     """What one stage's output for one recording depends on."""
 
     stage: str
-    recording_sha256: str
+    recording_digest: str  # content_digest of the recording
     params: dict[str, Any]
     inputs: dict[str, str] = field(default_factory=dict)  # input stage -> its key's digest
     armpipe_version: str = field(default_factory=armpipe_version)
@@ -146,7 +163,7 @@ class EntryKey:
         return {
             "format": FORMAT,
             "stage": self.stage,
-            "recording_sha256": self.recording_sha256,
+            "recording_digest": self.recording_digest,
             "params": self.params,
             "inputs": self.inputs,
             "armpipe_version": self.armpipe_version,
@@ -162,15 +179,15 @@ class EntryKey:
         return f"{self.stage}-{self.digest}"
 
 
-def recording_keys(recording_sha256: str, params: Params, robot_sha256: str) -> dict[str, EntryKey]:
+def recording_keys(recording_digest: str, params: Params, robot_digest: str) -> dict[str, EntryKey]:
     """The ingest, sync and locate keys of one recording under ``params`` (those the per-recording pass runs)."""
     keys: dict[str, EntryKey] = {}
     for stage in STAGES:
         values = param_values(params, STAGE_PARAMS[stage])
         if stage == "ingest":
-            values["robot_sha256"] = robot_sha256
+            values["robot_digest"] = robot_digest
         inputs = {s: keys[s].digest for s in STAGE_INPUTS[stage]}
-        keys[stage] = EntryKey(stage, recording_sha256, values, inputs)
+        keys[stage] = EntryKey(stage, recording_digest, values, inputs)
     return keys
 
 
@@ -232,7 +249,7 @@ class RecordingCache:
             self._memo_dirty = False
 
     def entry_dir(self, key: EntryKey) -> Path:
-        return self.base / key.recording_sha256 / key.dirname
+        return self.base / key.recording_digest / key.dirname
 
     def sweep(self) -> int:
         """Remove temporary entry folders of writers on this host that are gone (a killed run); return how many."""
@@ -245,11 +262,31 @@ class RecordingCache:
             for d in rec.iterdir():
                 if TMP_MARK not in d.name:
                     continue
-                host, _, pid = d.name.rsplit(TMP_MARK, 1)[1].rsplit("-", 1)[0].rpartition("@")
-                if not _holder_alive(f"{host}:{pid}"):
+                if not _holder_alive(_temporary_holder(d.name)):
                     shutil.rmtree(d, ignore_errors=True)
                     removed += 1
         return removed
+
+    def drop_other_formats(self) -> int:
+        """Remove the folders of other cache formats (``CACHE/v1`` beside this armpipe's ``CACHE/v2``: keyed by
+        other digests, no lookup can ever find them), saying so in one line; return how many entries they held."""
+        if not self.root.is_dir():
+            return 0
+        entries = 0
+        for old in sorted(self.root.iterdir()):
+            killed = TMP_MARK in old.name and _FORMAT_DIR.fullmatch(old.name.split(TMP_MARK)[0][1:])
+            if killed and old.name.startswith(".") and not _holder_alive(_temporary_holder(old.name)):
+                shutil.rmtree(old, ignore_errors=True)  # a removal killed halfway
+                continue
+            if not old.is_dir() or old.name == FORMAT or not _FORMAT_DIR.fullmatch(old.name):
+                continue
+            n = sum(1 for rec in old.iterdir() if rec.is_dir() for d in rec.iterdir() if TMP_MARK not in d.name)
+            if n:
+                log.warning("cache %s: %d entries of cache format %s (this armpipe writes %s): rebuilt",
+                            self.root, n, old.name, FORMAT)  # fmt: skip
+            entries += n
+            _remove(old)
+        return entries
 
     def holds_entries(self) -> bool:
         """Whether any recording has a folder here (False for a new cache: no lookup can hit, so a batch need not
@@ -283,7 +320,7 @@ class RecordingCache:
         return None
 
     def _siblings(self, key: EntryKey) -> list[Path]:
-        rec = self.base / key.recording_sha256
+        rec = self.base / key.recording_digest
         if not rec.is_dir():
             return []
         return sorted(p for p in rec.glob(f"{key.stage}-*") if p.is_dir() and TMP_MARK not in p.name)
@@ -303,7 +340,7 @@ class RecordingCache:
         if present != set(files):
             return f"files {sorted(present ^ set(files))} missing or unexpected"
         for name, digest in sorted(files.items()):
-            if file_sha256(d / name) != digest:
+            if file_digest(d / name) != digest:
                 return f"{name} does not match its hash (damaged or edited)"
         return None
 
@@ -316,7 +353,7 @@ class RecordingCache:
         tmp.mkdir()
         try:
             write(tmp)
-            files = {p.name: file_sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
+            files = {p.name: file_digest(p) for p in sorted(tmp.iterdir()) if p.is_file()}
             if not files or any(not p.is_file() for p in tmp.iterdir()):
                 raise ValueError(f"cache entry {final.name}: expected files only, got {sorted(os.listdir(tmp))}")
             (tmp / KEY_FILE).write_text(_canonical({**key.as_dict(), "files": files}) + "\n", encoding="utf-8")
@@ -386,6 +423,12 @@ def _read_key(d: Path) -> dict[str, Any] | None:
 def _temporary(d: Path) -> Path:
     """A hidden sibling of ``d`` named for this host and process (what :meth:`RecordingCache.sweep` parses)."""
     return d.parent / f".{d.name}{TMP_MARK}{socket.gethostname()}@{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def _temporary_holder(name: str) -> str:
+    """``host:pid`` of the process that named a temporary folder (:func:`_temporary`)."""
+    host, _, pid = name.rsplit(TMP_MARK, 1)[1].rsplit("-", 1)[0].rpartition("@")
+    return f"{host}:{pid}"
 
 
 def _remove(d: Path) -> None:

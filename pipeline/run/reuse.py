@@ -15,7 +15,7 @@ from pathlib import Path
 
 from pipeline.errors import PipelineError
 from pipeline.geometry.robot import Robot
-from pipeline.io.cache import EntryKey, RecordingCache, file_sha256, recording_keys
+from pipeline.io.cache import EntryKey, RecordingCache, file_digest, recording_keys
 from pipeline.params import Params
 from pipeline.records import Failure, IngestResult, RecordingResult
 
@@ -29,10 +29,11 @@ class CachedRecordings:
         self.cache = cache
         self.params = params
         self.robot = robot
-        self.robot_sha256 = file_sha256(params.robot_path)
+        self.robot_digest = file_digest(params.robot_path)
         self._keys: dict[str, dict[str, EntryKey]] = {}
         self._hashing: dict[str, Future] = {}  # path -> its key being computed beside the processing
         self._hasher: ThreadPoolExecutor | None = None
+        cache.drop_other_formats()
         cache.sweep()
 
     def keys(self, path: str | Path) -> dict[str, EntryKey]:
@@ -41,7 +42,7 @@ class CachedRecordings:
         return pending.result() if pending is not None else self.keys_now(p)  # OSError: unreadable
 
     def hash_all(self, paths) -> None:
-        """Every recording's key, the hashing spread over threads (hashlib releases the GIL on large reads);
+        """Every recording's key, the hashing spread over threads (each chunk's read releases the GIL);
         an unreadable recording is left to its processing, which says why."""
         import contextlib
         import os
@@ -64,7 +65,7 @@ class CachedRecordings:
 
     def keys_now(self, path: str) -> dict[str, EntryKey]:
         if path not in self._keys:
-            self._keys[path] = recording_keys(self.cache.content_digest(path), self.params, self.robot_sha256)
+            self._keys[path] = recording_keys(self.cache.content_digest(path), self.params, self.robot_digest)
         return self._keys[path]
 
     def finish(self, *, cancel: bool = False) -> None:

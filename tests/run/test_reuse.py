@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from pipeline.io.cache import HASHES_FILE, KEY_FILE, RecordingCache, content_digest
+from pipeline.io.cache import CHUNK_BYTES, FORMAT, HASHES_FILE, KEY_FILE, RecordingCache, content_digest
 from pipeline.params import load_params
 from pipeline.run.chain import run_batch
 from pipeline.simulate import SimConfig, simulate_session
@@ -120,8 +120,8 @@ def test_a_new_cache_files_each_entry_under_the_hash_computed_beside_the_process
     first = _run(recs, params, tmp_path / "out", cache)
     assert first.holds_entries() and first.stats["ingest_built"] == 2
     digests = {content_digest(p) for p in sorted(recs.iterdir())}
-    assert {d.name for d in (cache / "v1").iterdir() if d.is_dir()} == digests
-    memo = json.loads((cache / "v1" / HASHES_FILE).read_text(encoding="utf-8"))
+    assert {d.name for d in (cache / FORMAT).iterdir() if d.is_dir()} == digests
+    memo = json.loads((cache / FORMAT / HASHES_FILE).read_text(encoding="utf-8"))
     assert {digest for _, digest in memo.values()} == digests  # the memo kept: a rerun hashes nothing again
 
 
@@ -192,7 +192,7 @@ def test_a_damaged_or_half_written_entry_is_rebuilt_never_used(sessions, params,
     recs = _archive(tmp_path, sessions, 2)
     cache = tmp_path / "cache"
     _run(recs, params, tmp_path / "out", cache)
-    base = cache / "v1"
+    base = cache / FORMAT
     lab0 = next(d for d in (base / content_digest(recs / "lab_0.mcap")).iterdir() if d.name.startswith("ingest-"))
     frames = lab0 / "frames.parquet"
     data = bytearray(frames.read_bytes())
@@ -227,8 +227,65 @@ def test_a_cache_of_another_armpipe_version_is_rebuilt_and_one_line_says_so(
     lines = [r.getMessage() for r in caplog.records if "armpipe 0.0.9" in r.getMessage()]
     assert len(lines) == 1 and "3 entries written by armpipe 0.0.9" in lines[0], caplog.text
     # the old version's entries are gone: one entry per stage and recording remains
-    for rec in (p for p in (cache / "v1").iterdir() if p.is_dir()):
+    for rec in (p for p in (cache / FORMAT).iterdir() if p.is_dir()):
         assert sorted(d.name.split("-")[0] for d in rec.iterdir()) == ["ingest", "locate", "sync"]
+
+
+def test_a_cache_of_the_old_sha256_format_is_rebuilt_and_one_line_names_it(
+    sessions, params, tmp_path, caplog, monkeypatch
+):
+    """Issue 24's cache (CACHE/v1, recordings and files keyed by SHA-256) can never be looked up by this armpipe
+    (xxh3-128 keys under CACHE/v2): it is removed, every recording processed again, and one line says why."""
+    import hashlib
+
+    import pipeline.io.cache as cache_mod
+
+    def sha256_of(path) -> str:
+        h = hashlib.sha256()
+        cache_mod._hash_file(Path(path), h)
+        return h.hexdigest()
+
+    recs = _archive(tmp_path, sessions, 3)
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(cache_mod, "FORMAT", "v1")
+    monkeypatch.setattr(cache_mod, "content_digest", sha256_of)
+    monkeypatch.setattr(cache_mod, "file_digest", sha256_of)
+    monkeypatch.setattr("pipeline.run.reuse.file_digest", sha256_of)
+    old = _run(recs, params, tmp_path / "old", cache)
+    monkeypatch.undo()
+    monkeypatch.setenv("ARMPIPE_WORKERS", "0")
+    assert old.stats["ingest_built"] == 3 and (cache / "v1" / HASHES_FILE).is_file()
+    assert {d.name for d in (cache / "v1").iterdir() if d.is_dir()} == {sha256_of(p) for p in recs.iterdir()}
+    with caplog.at_level(logging.WARNING, logger="pipeline"):
+        again = _run(recs, params, tmp_path / "out", cache)
+    assert (again.stats["ingest_built"], again.stats["ingest_reused"]) == (3, 0)
+    lines = [r.getMessage() for r in caplog.records if "cache format" in r.getMessage()]
+    assert len(lines) == 1 and "9 entries of cache format v1 (this armpipe writes v2)" in lines[0], caplog.text
+    assert sorted(p.name for p in cache.iterdir()) == [FORMAT]  # the old folder (and its hash memo) is gone
+    assert {d.name for d in (cache / FORMAT).iterdir() if d.is_dir()} == {content_digest(p) for p in recs.iterdir()}
+    _same_outputs(tmp_path / "out", tmp_path / "old")
+    with caplog.at_level(logging.WARNING, logger="pipeline"):
+        caplog.clear()
+        third = _run(recs, params, tmp_path / "out", cache)
+    assert third.stats["ingest_reused"] == 3 and "cache format" not in caplog.text
+
+
+def test_the_digest_is_xxh3_128_of_the_bytes_whatever_the_chunking(tmp_path):
+    """content_digest reads a large file through one reused buffer: the same digest as the whole bytes at once,
+    at, below and above the chunk size; one byte changed anywhere changes it."""
+    import numpy as np
+    import xxhash
+
+    data = np.random.default_rng(7).integers(0, 256, 2 * CHUNK_BYTES + 123, dtype=np.uint8).tobytes()
+    for size in (0, 1000, CHUNK_BYTES, CHUNK_BYTES + 1, len(data)):
+        f = tmp_path / f"r{size}.mcap"
+        f.write_bytes(data[:size])
+        assert content_digest(f) == xxhash.xxh3_128(data[:size]).hexdigest(), size
+    f = tmp_path / f"r{len(data)}.mcap"
+    edited = bytearray(data)
+    edited[CHUNK_BYTES + 5] ^= 1  # in the second chunk
+    f.write_bytes(bytes(edited))
+    assert content_digest(f) != xxhash.xxh3_128(data).hexdigest()
 
 
 def test_a_run_killed_mid_batch_is_completed_by_the_next_and_no_half_entry_is_used(sessions, tmp_path):
@@ -239,7 +296,7 @@ def test_a_run_killed_mid_batch_is_completed_by_the_next_and_no_half_entry_is_us
     args = ["run", str(recs), "--skip-train", "--no-progress", "--params", str(REPO / "params.yaml")]
     proc = subprocess.Popen([*armpipe, *args, "--out", str(out)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)  # fmt: skip
-    base = out / ".armpipe-cache" / "v1"
+    base = out / ".armpipe-cache" / FORMAT
     try:  # killed as soon as the first recording's entries are in: the others are being read or not yet
         while proc.poll() is None and not any(base.glob("*/locate-*/" + KEY_FILE)):
             time.sleep(0.02)  # polling a file, not timing anything
