@@ -6,7 +6,7 @@ A fresh copy of the repository (pipeline/, schemas/, robots/, params.yaml, dvc.y
 sample in recordings/) becomes a git + DVC repository; ``armpipe dvc-stages`` writes archive.yaml and
 ``dvc repro split`` runs ingest@, sync@, locate@, calibrate, gate and split. ``armpipe run recordings/
 --skip-train`` runs in the same copy. Prints which of samples.parquet, splits/*.parquet and the calibration
-files are byte-identical, and the stages DVC ran; exits 1 when a sample or split file differs.
+files (and dwells.parquet) are byte-identical, and the stages DVC ran; exits 1 when a sample or split file differs.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 COPIED = ["pipeline", "schemas", "robots", "params.yaml", "dvc.yaml", "pyproject.toml"]
-COMPARED = ["samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet"]
+COMPARED = ["samples.parquet", "splits/train.parquet", "splits/val.parquet", "splits/test.parquet", "dwells.parquet"]
 ALSO = ["calibration/calibration.json", "calibration/robot.yaml"]
 
 
