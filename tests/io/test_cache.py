@@ -4,13 +4,13 @@ stage's key) and the hash memo that keeps a rerun from reading every recording."
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 import shutil
 import time
 from pathlib import Path
 
 import pytest
+import xxhash
 
 from pipeline.io.cache import RecordingCache, content_digest, recording_keys
 from pipeline.params import load_params
@@ -43,10 +43,10 @@ def test_a_recording_rewritten_in_place_with_its_old_size_and_mtime_is_hashed_ag
     assert again.content_digest(rec2) == first  # the same bytes elsewhere: the same digest
 
 
-def test_a_files_digest_is_its_sha256_and_a_folders_goes_by_its_files_names_and_bytes_not_its_own_name(tmp_path):
+def test_a_files_digest_is_its_xxh3_128_and_a_folders_goes_by_its_files_names_and_bytes_not_its_own_name(tmp_path):
     single = tmp_path / "r.mcap"
     single.write_bytes(b"\x89MCAP0\r\n" + bytes(range(256)) * 9)
-    assert content_digest(single) == hashlib.sha256(single.read_bytes()).hexdigest()
+    assert content_digest(single) == xxhash.xxh3_128_hexdigest(single.read_bytes())
     bag = tmp_path / "bag_a"
     bag.mkdir()
     (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
