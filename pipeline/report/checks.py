@@ -351,7 +351,7 @@ def _threshold_reasons(summary: BatchSummary | None, stats: SampleStats, qa: QaP
         share = stats.near_gate / stats.gated
         out.append(
             Reason(
-                f"many frames just above the gate ({stats.gate_mm:g} < RMSE <= {stats.gate_mm + margin_mm:g} mm)",
+                f"many frames just above the gate ({stats.gate_mm:.3g} < RMSE <= {stats.gate_mm + margin_mm:.3g} mm)",
                 figure=f"{stats.near_gate} of {stats.gated} gated frames ({100 * share:.1f} %)",
                 threshold=(
                     f"<= {100 * qa.max_near_gate_share:g} % (qa.max_near_gate_share, "

@@ -106,7 +106,7 @@ def rmse_histogram_svg(rmse_mm_by_status: Mapping[str, np.ndarray], gate_mm: flo
         {s: status_colour(s) for s in rmse_mm_by_status},
         "RMSE between FK and camera position (mm)",
         marker=gate_mm,
-        marker_label=f"gate {gate_mm:g} mm" if gate_mm is not None else "",
+        marker_label=f"gate {gate_mm:.3g} mm" if gate_mm is not None else "",
         upper=upper,
         unit="mm",
         bins=60,

@@ -235,7 +235,7 @@ def _verdict(ctx: Context, reasons: Sequence[Reason], problem_count: int) -> Sec
         ("verdict reasons", str(len(reasons)), "total-reasons"),
     ]
     params = (
-        f"gate allow_rmse {fmt(ctx.gate_mm, 'g')} mm, x_range {fmt(num(ctx.summary.param('gate', 'x_range')), 'g')} m"
+        f"gate allow_rmse {fmt(ctx.gate_mm, '.3g')} mm, x_range {fmt(num(ctx.summary.param('gate', 'x_range')), 'g')} m"
         if gate is not None
         else f"gate parameters {NOT_AVAILABLE}"
     )

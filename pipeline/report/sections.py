@@ -428,7 +428,7 @@ def dwells_section(ctx: Context, dwells: pd.DataFrame | None) -> Section:
 
 def rmse_section(ctx: Context) -> Section:
     rmse = column(ctx.samples, "rmse")
-    gate_text = f"gate allow_rmse = {ctx.gate_mm:g} mm" if ctx.gate_mm is not None else "gate: not available"
+    gate_text = f"gate allow_rmse = {ctx.gate_mm:.3g} mm" if ctx.gate_mm is not None else "gate: not available"
     if rmse is None or not np.isfinite(rmse).any():
         return section("rmse", [p(gate_text + "."), na("RMSE values")])
     rmse_mm = rmse * 1000.0
