@@ -130,6 +130,27 @@ def adoption(
     }
 
 
+def _numbered_gate(gate: Any, adopted: Mapping[str, Any]) -> dict[str, Any]:
+    """The gate a number for ``gate.allow_rmse`` gives (pipeline.params.allow_rmse_m): against the calibrated arm
+    with ``gate.bound_by_residuals``, the tighter of the number and the automatic bound."""
+    from pipeline.params import allow_rmse_m
+
+    number = float(gate.allow_rmse)
+    auto = adopted.get("gate") or {}
+    auto_m = auto.get("allow_rmse_m") if adopted.get("arm") == "calibrated" else None
+    value = allow_rmse_m(gate, auto_m)
+    if auto_m is None or not gate.bound_by_residuals:
+        return {"allow_rmse_m": number, "rule": "gate.allow_rmse (a number)"}
+    return {
+        **auto,
+        "allow_rmse_m": value,
+        "rule": (
+            f"the tighter of gate.allow_rmse ({number * 1000:g} mm) and the residuals' bound "
+            f"({float(auto_m) * 1000:.2f} mm: {auto.get('rule', 'auto')}); gate.bound_by_residuals"
+        ),
+    }
+
+
 def summary_block(cal: Mapping[str, Any], params: Any = None) -> dict[str, Any]:
     """qa/summary.json's ``calibration``: what was used, before/after per axis on the held-out trajectories,
     the time offsets, what stayed nominal and why, and whether the labels are fit to train on. ``params``
@@ -145,7 +166,7 @@ def summary_block(cal: Mapping[str, Any], params: Any = None) -> dict[str, Any]:
             adopted["arm"] = "nominal (gate.model)"
             adopted["gate"] = auto_gate({}, False)
         if not isinstance(params.gate.allow_rmse, str):
-            adopted["gate"] = {"allow_rmse_m": float(params.gate.allow_rmse), "rule": "gate.allow_rmse (a number)"}
+            adopted["gate"] = _numbered_gate(params.gate, adopted)
     hold = cal.get("holdout") or {}
 
     def axes(stats: Mapping[str, Any]) -> dict[str, Any]:

@@ -183,10 +183,13 @@ def build_context(
         .astype(int)
     )
     allow_rmse = num(typed.param("gate", "allow_rmse")) if typed is not None else None
-    if allow_rmse is None and typed is not None and typed.param("gate", "allow_rmse") == "auto":  # what it used
+    if typed is not None:  # what the gate used (auto, or a number bounded by the residuals), where it says
         applied = [r.calibration_applied for r in (typed.recordings or {}).values() if r.calibration_applied]
         used = [num(a.gate_allow_rmse_m) for a in applied if num(a.gate_allow_rmse_m) is not None]
-        allow_rmse = used[0] if used else NOMINAL_ALLOW_RMSE_M
+        if used:
+            allow_rmse = used[0]
+        elif allow_rmse is None and typed.param("gate", "allow_rmse") == "auto":
+            allow_rmse = NOMINAL_ALLOW_RMSE_M
     ctx = Context(
         samples=samples,
         summary=typed if typed is not None else BatchSummary(),

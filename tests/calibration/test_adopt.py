@@ -161,8 +161,11 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     outcome = combine([gated], params)
     from pipeline.calibration.adopt import add_summary
 
-    cal = add_summary(outcome.summary, tmp_path / "out" / "calibration").calibration
+    cal = add_summary(outcome.summary, tmp_path / "out" / "calibration", params).calibration
     assert cal["status"] == "calibrated", cal["line"]
+    # the summary, the console line and the gate agree on the threshold used (the residuals' bound, not 25 mm)
+    used = gated.summary.calibration_applied.gate_allow_rmse_m
+    assert used < 0.005 and cal["gate"]["allow_rmse_m"] == used and f"gate {used * 1000:.2f} mm" in cal["line"]
     offset = cal["camera_time_offset_s"][rec.stem]
     assert abs(offset - 0.030) < 0.0005, offset  # measured +0.16 ms (bench --wrong, 3 seeds: +0.14, +0.09, -0.30)
 
