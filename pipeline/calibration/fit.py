@@ -60,6 +60,7 @@ from pipeline.geometry.transforms import (
     invert_transform,
     optical2link_transform,
     rpy_from_matrix,
+    skew,
     transform_from_xyz_rpy,
 )
 from pipeline.io.atomic import write_json_atomic, write_text_atomic
@@ -317,18 +318,9 @@ def _layout(robot: Robot, recordings: Sequence[str], initial_offsets: FloatArray
     return _Layout(names, np.array(nominal), units, np.array(typical), len(recordings))
 
 
-def _skew(v: FloatArray) -> FloatArray:
-    """Skew matrices [..., 3, 3] of vectors [..., 3] (skew(v) @ w == v x w)."""
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
 def _right_jacobian_so3(omega: FloatArray) -> FloatArray:
     theta = float(np.linalg.norm(omega))
-    k = _skew(omega)
+    k = skew(omega)
     if theta < 1e-8:
         return np.eye(3) - 0.5 * k
     return np.eye(3) - (1 - math.cos(theta)) / theta**2 * k + (theta - math.sin(theta)) / theta**3 * (k @ k)
@@ -433,7 +425,7 @@ class _Problem:
         jac_w[:, :, tcol : tcol + 3] = acc[:, :3, :3]
         bcol = tcol + 3
         jac_w[:, :, bcol : bcol + 3] = np.eye(3)
-        jac_w[:, :, bcol + 3 : bcol + 6] = -_skew(led_w - base[:3, 3])
+        jac_w[:, :, bcol + 3 : bcol + 6] = -skew(led_w - base[:3, 3])
         dled_dt = -np.einsum("nij,nj->ni", joint_cols.transpose(0, 2, 1), qd)
         for r in range(layout.n_recordings):
             sel = self.rec == r
@@ -442,7 +434,7 @@ class _Problem:
         to_opt = cam_rot.T @ self.w2o0[:3, :3]
         jac = np.einsum("ij,njp->nip", to_opt, jac_w)
         jac[:, :, 3:6] = -cam_rot.T
-        jac[:, :, 0:3] = _skew(pred) @ _right_jacobian_so3(x[0:3])
+        jac[:, :, 0:3] = skew(pred) @ _right_jacobian_so3(x[0:3])
         return pred, jac
 
 

@@ -60,6 +60,7 @@ from pipeline.geometry.transforms import (
     invert_transform,
     optical2link_transform,
     rpy_from_matrix,
+    skew,
     transform_from_xyz_rpy,
 )
 from pipeline.params import CalibrateParams
@@ -463,7 +464,7 @@ def register_camera(
         e = moved - q  # [N, 3], world
         w = 1.0 / (1.0 + (e**2).sum(axis=1) / scale_m**2)
         # d e / d omega = -rot [p]x (right perturbation), d e / d t = rot0
-        jw = -np.einsum("ij,njk->nik", rot, _skew(p))
+        jw = -np.einsum("ij,njk->nik", rot, skew(p))
         jac = np.concatenate([jw, np.broadcast_to(rot0, (len(p), 3, 3))], axis=2)  # [N, 3, 6]
         jtj = np.einsum("n,nip,niq->pq", w, jac, jac) + np.diag(prior)
         jte = np.einsum("n,nip,ni->p", w, jac, e) + prior * delta
@@ -474,14 +475,6 @@ def register_camera(
     out = np.eye(4)
     out[:3, :3] = rot0 @ _rotation(delta[:3])
     out[:3, 3] = t0 + rot0 @ delta[3:]
-    return out
-
-
-def _skew(v: FloatArray) -> FloatArray:
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
     return out
 
 

@@ -134,3 +134,12 @@ def optical2link_transform() -> FloatArray:
     out = np.eye(4)
     out[:3, :3] = OPTICAL2LINK_ROTATION
     return out
+
+
+def skew(v: FloatArray) -> FloatArray:
+    """Skew matrices [..., 3, 3] of vectors [..., 3] (skew(v) @ w == v x w)."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out

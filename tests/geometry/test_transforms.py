@@ -95,3 +95,12 @@ def test_the_optical_frame_looks_along_the_links_x_with_its_x_right_and_y_down()
     assert np.allclose(apply_transform(optical2link, [0.0, 1.0, 0.0]), [0.0, 0.0, -1.0])  # y down -> -z (z up)
     # REP 103's rpy for it
     assert np.allclose(optical2link[:3, :3], matrix_from_rpy([-np.pi / 2, 0.0, -np.pi / 2]), atol=1e-12)
+
+
+def test_skew_is_the_cross_product():
+    from pipeline.geometry.transforms import skew
+
+    rng = np.random.default_rng(3)
+    v, w = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    assert np.allclose(np.einsum("nij,nj->ni", skew(v), w), np.cross(v, w))
+    assert np.allclose(skew(v[0]), -skew(v[0]).T)
