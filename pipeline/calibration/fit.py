@@ -49,8 +49,6 @@ import numpy as np
 import pandas as pd
 import yaml
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.geometry.kinematics import link_transforms
@@ -379,6 +377,8 @@ class _Problem:
 
     def predict(self, x: FloatArray, layout: _Layout, jacobian: bool = False) -> tuple[FloatArray, FloatArray | None]:
         """Predicted LED [N, 3] in the (fitted) optical frame and, optionally, d/dx [N, 3, P] (all params)."""
+        from scipy.spatial.transform import Rotation  # here, not at the top: a run that fits nothing never pays scipy
+
         kin = x[layout.kinematic]
         dh = np.zeros((N_JOINTS, 4))
         per_joint = kin[: 4 * N_JOINTS].reshape(N_JOINTS, 4)
@@ -737,6 +737,8 @@ def _calibrate(
             return np.vstack([jr, jp])
 
         z0 = np.clip(x_full[cols], bounds_lo[cols] + 1e-12, bounds_hi[cols] - 1e-12)
+        from scipy.optimize import least_squares  # here: scipy.optimize is ~0.15 s of start-up a short run skips
+
         result = least_squares(
             fun,
             z0,
@@ -803,6 +805,8 @@ def _calibrate(
 
     calibrated = _robot_from_vector(robot, x, layout)
     o2w = o2w0.copy()
+    from scipy.spatial.transform import Rotation  # lazily, as in _Problem.predict
+
     o2w[:3, :3] = o2w0[:3, :3] @ Rotation.from_rotvec(x[0:3]).as_matrix()
     o2w[:3, 3] = o2w0[:3, :3] @ x[3:6] + o2w0[:3, 3]
     link2world = o2w @ invert_transform(optical2link_transform())
