@@ -34,6 +34,7 @@ after are reported on them.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -619,10 +620,8 @@ def calibrate(
     /tf_static or params as the samples were computed). ``initial_time_offset_s``: the offsets used
     before calibration (``sync.camera_time_offset_s``), a number or per recording.
     """
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _calibrate(observations, robot, params, camera_link2world_initial, initial_time_offset_s)
+    with contextlib.ExitStack() as blas:
+        return _calibrate(observations, robot, params, camera_link2world_initial, initial_time_offset_s, blas)
 
 
 def _calibrate(
@@ -631,6 +630,7 @@ def _calibrate(
     params: CalibrateParams | None,
     camera_link2world_initial: FloatArray | None,
     initial_time_offset_s: float | Mapping[str, float],
+    blas: contextlib.ExitStack,
 ) -> Calibration:
     params = params or CalibrateParams()
     start = time.perf_counter()
@@ -658,6 +658,11 @@ def _calibrate(
     n_fit = sum(int(m.sum()) for m in fit_masks)
     if n_fit < 20:
         raise DataError(f"calibration needs at least 20 usable frames outside the hold-out, found {n_fit}")
+    # one BLAS thread from here on (see calibrate); threadpoolctl imported and its limits set only past the
+    # checks above (~15-40 ms of start-up, scanning the loaded libraries), which a short recording fails
+    from threadpoolctl import threadpool_limits
+
+    blas.enter_context(threadpool_limits(limits=1, user_api="blas"))
     layout = _layout(robot, names, init_off)
     fit_problem = _Problem(robot, obs, fit_masks, o2w0)
     x0 = layout.nominal.copy()
