@@ -34,6 +34,7 @@ after are reported on them.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -49,8 +50,6 @@ import numpy as np
 import pandas as pd
 import yaml
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.geometry.kinematics import link_transforms
@@ -371,6 +370,8 @@ class _Problem:
 
     def predict(self, x: FloatArray, layout: _Layout, jacobian: bool = False) -> tuple[FloatArray, FloatArray | None]:
         """Predicted LED [N, 3] in the (fitted) optical frame and, optionally, d/dx [N, 3, P] (all params)."""
+        from scipy.spatial.transform import Rotation  # here, not at the top: a run that fits nothing never pays scipy
+
         kin = x[layout.kinematic]
         dh = np.zeros((N_JOINTS, 4))
         per_joint = kin[: 4 * N_JOINTS].reshape(N_JOINTS, 4)
@@ -611,10 +612,8 @@ def calibrate(
     /tf_static or params as the samples were computed). ``initial_time_offset_s``: the offsets used
     before calibration (``sync.camera_time_offset_s``), a number or per recording.
     """
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _calibrate(observations, robot, params, camera_link2world_initial, initial_time_offset_s)
+    with contextlib.ExitStack() as blas:
+        return _calibrate(observations, robot, params, camera_link2world_initial, initial_time_offset_s, blas)
 
 
 def _calibrate(
@@ -623,6 +622,7 @@ def _calibrate(
     params: CalibrateParams | None,
     camera_link2world_initial: FloatArray | None,
     initial_time_offset_s: float | Mapping[str, float],
+    blas: contextlib.ExitStack,
 ) -> Calibration:
     params = params or CalibrateParams()
     start = time.perf_counter()
@@ -650,6 +650,11 @@ def _calibrate(
     n_fit = sum(int(m.sum()) for m in fit_masks)
     if n_fit < 20:
         raise DataError(f"calibration needs at least 20 usable frames outside the hold-out, found {n_fit}")
+    # one BLAS thread from here on (see calibrate); threadpoolctl imported and its limits set only past the
+    # checks above (~15-40 ms of start-up, scanning the loaded libraries), which a short recording fails
+    from threadpoolctl import threadpool_limits
+
+    blas.enter_context(threadpool_limits(limits=1, user_api="blas"))
     layout = _layout(robot, names, init_off)
     fit_problem = _Problem(robot, obs, fit_masks, o2w0)
     x0 = layout.nominal.copy()
@@ -729,6 +734,8 @@ def _calibrate(
             return np.vstack([jr, jp])
 
         z0 = np.clip(x_full[cols], bounds_lo[cols] + 1e-12, bounds_hi[cols] - 1e-12)
+        from scipy.optimize import least_squares  # here: scipy.optimize is ~0.15 s of start-up a short run skips
+
         result = least_squares(
             fun,
             z0,
@@ -795,6 +802,8 @@ def _calibrate(
 
     calibrated = _robot_from_vector(robot, x, layout)
     o2w = o2w0.copy()
+    from scipy.spatial.transform import Rotation  # lazily, as in _Problem.predict
+
     o2w[:3, :3] = o2w0[:3, :3] @ Rotation.from_rotvec(x[0:3]).as_matrix()
     o2w[:3, 3] = o2w0[:3, :3] @ x[3:6] + o2w0[:3, 3]
     link2world = o2w @ invert_transform(optical2link_transform())
