@@ -278,3 +278,11 @@ def test_the_readmes_main_command_trains_evaluates_and_reports(tmp_path):
     assert set(stages) == {"split", "train", "evaluate", "report"}, proc.stderr[-3000:]
     assert float(stages["split"]) < 2.0  # the split of 450 frames
     assert set(json.loads((out / "metrics.json").read_text())) >= {"fk", "ik"}
+
+
+def test_python_dash_m_pipeline_is_the_armpipe_command():
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "pipeline", "--version"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.startswith("armpipe "), res.stderr

@@ -37,6 +37,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("run",),
     ("commands",),
     ("cli", "__init__"),
+    ("__main__",),  # python -m pipeline: the command line, above everything
 )
 LAYER_OF = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}
 
