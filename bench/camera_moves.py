@@ -2,19 +2,22 @@
 a bumped one (pipeline/calibration/moves.py).
 
     python bench/camera_moves.py [--seeds N] [--first SEED] [--duration S] [--motion clean|default]
-                                 [--cases fixed,t2,r0.2,...] [--out FILE.json]
+                                 [--cases fixed,t2,r0.2,b0,b2,br0.2,...] [--out FILE.json]
 
-Each case is ``--seeds`` sessions (seeds FIRST, FIRST+1, ...; 320x240, a 30 ms clock offset and a /tf_static
-4 mm off, as tests/conftest.py's ``miscalibrated``) of ``--duration`` s: ``fixed`` has no move; ``tX`` moves
-the camera by X mm and ``rX`` turns it by X degrees (a seeded random direction, in camera_link) at a seeded
-time in the middle 40 % of the session; ``bX`` is a batch of two recordings, the second seen after an X mm move
-(between them). Each goes through ingest, sync and locate, the calibration and the
-move detection as ``armpipe run`` fits them (pipeline.calibration.moves.detect_camera_moves on the batch's
-calibration; ``adopted`` says whether the run's adoption rules, pipeline/calibration/adopt.py, would then use
-the fit: a rejected fit falls back to the nominal references, and its segments with it). Printed and
-written per case: moves found (a fixed camera: false alarms), detections within 1 s of the truth, the time
-error, the found LED shift against the true one (the median distance by which the old pose misplaces the LED
-of the moved frames), and the largest statistic T against ``calibrate.move_threshold``.
+Each case is ``--seeds`` sessions (seeds FIRST, FIRST+1, ...; 320x240, a 30 ms clock offset and a /tf_static 4 mm
+off, as tests/conftest.py's ``miscalibrated``) of ``--duration`` s: ``fixed`` has no move; ``tX`` moves the camera
+by X mm and ``rX`` turns it by X degrees (a seeded random direction, in camera_link) at a seeded time in the middle
+40 % of the session; ``bX`` is a batch of two recordings, the second seen after an X mm move (between them),
+``brX`` the same with a turn by X degrees, ``b0`` two recordings through one fixed camera. A batch of two also gets
+``between_holdout``: the held-out test of a move between its recordings (a refit with one camera pose per recording
+against the one-camera fit on fit.py's held-out trajectories; measured here, not used by the product:
+docs/calibration.md#camera-moves says why). Each goes through ingest, sync and locate, the calibration and the move
+detection as ``armpipe run`` fits them (pipeline.calibration.moves.detect_camera_moves on the batch's calibration;
+``adopted`` says whether the run's adoption rules, pipeline/calibration/adopt.py, would then use the fit: a
+rejected fit falls back to the nominal references, and its segments with it). Printed and written per case: moves
+found (a fixed camera: false alarms), detections within 1 s of the truth, the time error, the found LED shift
+against the true one (the median distance by which the old pose misplaces the LED of the moved frames), and the
+largest statistic T against ``calibrate.move_threshold``.
 
 ``--motion clean``: an arm that does what its encoders report (no servo wiggle, lag, ringing or sag);
 ``default``: the simulator's default physics (a 15 mrad per-dwell servo wiggle moves the LED by about 2 mm
@@ -53,8 +56,12 @@ CLEAN = {"motion": MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0
 def move_config(case: str, seed: int, duration_s: float) -> dict[str, Any]:
     """SimConfig fields of a case: none for ``fixed``, else a seeded direction and time (``bX``: X mm before
     the recording, i.e. between the batch's two recordings)."""
-    if case == "fixed":
+    if case == "fixed" or case in ("b0", "br0"):  # b0: a fixed camera over the batch's two recordings
         return {}
+    if case.startswith("br"):  # a turn by X degrees between the two recordings
+        direction = np.random.default_rng([seed, 0xB0B]).normal(size=3)
+        rpy = direction / np.linalg.norm(direction) * np.radians(float(case[2:]))
+        return {"camera_move_time_s": 0.0, "camera_move_rpy": tuple(rpy)}
     kind, size = case[0], float(case[1:])
     if kind == "b":
         direction = np.random.default_rng([seed, 0xB0B]).normal(size=3)
@@ -87,10 +94,66 @@ def true_shift_mm(truth: pd.DataFrame) -> float:
     return float(np.median(np.linalg.norm(w @ m[:3, :3].T + m[:3, 3] - w, axis=1)) * 1000.0)
 
 
-def run_session(path: Path | list[Path], params, robot) -> tuple[Any, float, str | None]:
+def between_holdout(obs, one, robot, params) -> dict[str, Any] | None:
+    """The held-out test of a move between a batch's two recordings (measured here, not in the product): the
+    calibration fitted again with a second camera pose from the later recording's first frame on (the arm and
+    the rest shared; pipeline.calibration.moves' refit, both poses registered on the fitted trajectories only)
+    against the one-camera fit ``one``, on fit.py's held-out trajectories (never fitted nor registered on).
+    ``H = sum_u (m1_u - m2_u) / median_u m2_u`` over held-out trajectories u, ``m`` a trajectory's median
+    squared 3-D residual through one pose (1) and two (2); ``rms*_mm`` the root of the mean of m."""
+    from pipeline.calibration import moves as mv
+    from pipeline.calibration.fit import frame_masks
+
+    cal_params = params.calibrate
+    frames = mv._usable_frames(obs, cal_params)
+    if len(frames.names) < 2:
+        return None
+    _, holdout, _ = frame_masks(tuple(obs), cal_params)
+    hold = np.array([bool(holdout[o][r]) for o, r in zip(frames.obs_index, frames.row, strict=True)])
+
+    def subset(sel: np.ndarray):
+        return dataclasses.replace(
+            frames,
+            **{f: getattr(frames, f)[sel] for f in ("recording", "stamp_ns", "unit", "observed", "obs_index", "row")},
+        )
+
+    train = subset(~hold)
+    first = int(np.flatnonzero(train.recording == 1)[0])
+    refit, poses = mv._refit(one, obs, train, [first], robot, cal_params, 0.0, [None])
+    base = mv._segment_poses(one, obs, train, [], cal_params.f_scale_m)
+    split = int(np.flatnonzero(frames.recording == 1)[0])
+
+    def unit_ms(cal, firsts, segment_poses) -> tuple[np.ndarray, np.ndarray]:
+        world = mv._predicted_world(cal, obs, frames)
+        seg = np.searchsorted(np.asarray(firsts, dtype=np.int64), np.arange(len(frames.row)), side="right")
+        res = np.full_like(world, np.nan)
+        for k, pose in enumerate(segment_poses):
+            w2o = invert_transform(pose)
+            pick = seg == k
+            res[pick] = world[pick] @ w2o[:3, :3].T + w2o[:3, 3] - frames.observed[pick]
+        sq = (res**2).sum(axis=1)
+        ok = hold & np.isfinite(sq)
+        ids = np.unique(frames.unit[ok])
+        return np.array([np.median(sq[ok & (frames.unit == k)]) for k in ids]), ids
+
+    m1, _ = unit_ms(one, [], base)
+    m2, _ = unit_ms(refit, [split], poses)
+    step_mm, step_deg = mv._step(poses[0], poses[1])
+    return {
+        "H": round(float((m1 - m2).sum() / np.median(m2)), 2),
+        "heldout_trajectories": len(m1),
+        "rms1_mm": round(float(np.sqrt(m1.mean())) * 1e3, 2),
+        "rms2_mm": round(float(np.sqrt(m2.mean())) * 1e3, 2),
+        "pose_step_mm": round(step_mm, 2),
+        "pose_step_deg": round(step_deg, 3),
+    }
+
+
+def run_session(path: Path | list[Path], params, robot) -> tuple[Any, float, str | None, dict[str, Any] | None]:
     """The detection on the batch's calibration as ``armpipe run`` fits it (pipeline/calibration/moves.py),
     the largest between-dwell statistic of the one-camera fit, and whether the run would adopt the fit (None:
-    it would; else calib2's rejection line: a rejected fit falls back to nominal references, moves and all)."""
+    it would; else calib2's rejection line: a rejected fit falls back to nominal references, moves and all),
+    and a batch of two recordings' held-out test of a move between them (``between_holdout``)."""
     from pipeline.calibration.adopt import rejection
     from pipeline.calibration.fit import calibration_to_dict
     from pipeline.calibration.moves import detect_camera_moves
@@ -103,7 +166,7 @@ def run_session(path: Path | list[Path], params, robot) -> tuple[Any, float, str
     one = calibrate(obs, robot, params.calibrate)
     t_max, _, _ = largest_statistic(obs, one, params.calibrate)
     refit, moves = detect_camera_moves(obs, robot, one, params.calibrate)
-    return moves, t_max, rejection(calibration_to_dict(refit))
+    return moves, t_max, rejection(calibration_to_dict(refit)), between_holdout(obs, one, robot, params)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,13 +218,17 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     simulate_session(before, earlier)
                     batch = [before, path]
-                found, t_max, rejected = run_session(batch, params, robot)
+                found, t_max, rejected, between = run_session(batch, params, robot)
                 moves = found.moves if found is not None else ()
                 true_t = fields.get("camera_move_time_s")
                 row: dict[str, Any] = {
                     "seed": seed,
                     "true_time_s": true_t,
-                    "true_shift_mm": round(true_shift_mm(truth), 3) if not case.startswith("b") else float(case[1:]),
+                    "true_shift_mm": round(true_shift_mm(truth), 3) if not case.startswith("b") else None,
+                    "true_move_mm_deg": [
+                        round(float(truth["camera_move_m"].iloc[0]) * 1e3, 3),
+                        round(float(np.degrees(truth["camera_move_rad"].iloc[0])), 3),
+                    ],
                     "found": [
                         {
                             "time_s": round(m.time_s, 3),
@@ -172,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                     ],
                     "t_max_one_camera": round(t_max, 1),
                     "adopted": rejected is None,
+                    **({"between_holdout": between} if between is not None else {}),
                 }
                 if true_t is not None:
                     hits = [m for m in moves if abs(m.time_s - true_t) <= 1.0 and m.recording == path.stem]
@@ -188,13 +256,15 @@ def main(argv: list[str] | None = None) -> int:
                 "t_max_one_camera": max(r["t_max_one_camera"] for r in rows),
                 "adopted": int(sum(r["adopted"] for r in rows)),
             }
-            if case != "fixed":
+            if any("between_holdout" in r for r in rows):
+                summary["between_H"] = sorted(r["between_holdout"]["H"] for r in rows if "between_holdout" in r)
+            if "detected" in rows[0]:
                 errors = [abs(r["time_error_s"]) for r in rows if r["detected"]]
                 summary["detected"] = int(sum(r["detected"] for r in rows))
                 summary["time_error_s_max"] = max(errors) if errors else None
                 summary["shift_error_mm_max"] = (
                     max(abs(r["found"][0]["shift_mm"] - r["true_shift_mm"]) for r in rows if r["detected"])
-                    if errors
+                    if errors and rows[0]["true_shift_mm"] is not None
                     else None
                 )
             report["cases"][case] = {"summary": summary, "sessions": rows}
