@@ -11,7 +11,6 @@ import pytest
 
 from pipeline.errors import DataError
 from pipeline.geometry.kinematics import forward_pose
-from pipeline.geometry.robot import load_robot
 from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.io.tables import POSE_COLUMNS, read_parquet
 from pipeline.learning.evaluate import (
@@ -52,11 +51,6 @@ SPLIT_ROWS = {"train": 800, "val": 200, "test": 200}
 # independent recomputation instead.)
 EVAL_FK_MEDIAN_MM = 4e-5
 EVAL_IK_MEDIAN_MM = 12.0
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,6 @@ import torch
 from calibration_synthetic import scaled_errors
 
 from pipeline.geometry.kinematics import forward_pose, tool2world
-from pipeline.geometry.robot import load_robot
 from pipeline.learning.evaluate import geodesic_error_deg, position_error_mm
 from pipeline.learning.ik_refine import (
     TIE_M2,
@@ -38,11 +37,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
 
 
 def _workspace(robot, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

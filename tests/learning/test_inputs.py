@@ -8,35 +8,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from quick_training import quick_params
 
 from pipeline.errors import DataError
-from pipeline.geometry.robot import load_robot
 from pipeline.learning.onnx_export import SEED_CSV_COLUMNS
 from pipeline.learning.synth import synth_dataset
 from pipeline.learning.train import train_models
-from pipeline.params import params_from_dict
 
 ROOT = Path(__file__).resolve().parents[2]
-QUICK = {  # as test_train.py's
-    "epochs": 2,
-    "ik_epochs": 2,
-    "hidden": [16],
-    "ik_hidden": [16],
-    "synth_samples": 0,
-    "batch_size": 64,
-    "ik_refine_steps": 0,
-}
-
-
-def quick_params(**train):
-    return params_from_dict({"train": {**QUICK, **train}}, base_dir=ROOT)
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
-
-
 SEED_HEADER = (
     "joint_1,joint_2,joint_3,joint_4,joint_5,joint_6,end_effector_x,end_effector_y,end_effector_z,"
     "end_effector_roll,end_effector_pitch,end_effector_yaw,depth_3D_x,depth_3D_y,depth_3D_z"

@@ -11,7 +11,6 @@ import torch
 
 from pipeline.errors import ConfigError
 from pipeline.geometry.kinematics import forward_pose, tool2world
-from pipeline.geometry.robot import load_robot
 from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.learning.models import (
     FkNet,
@@ -28,11 +27,6 @@ from pipeline.learning.models import (
 )
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
 
 
 def _joints(robot, n: int, seed: int) -> np.ndarray:

@@ -12,7 +12,6 @@ import pytest
 import torch
 
 from pipeline.geometry.kinematics import forward_pose
-from pipeline.geometry.robot import load_robot
 from pipeline.geometry.transforms import matrix_from_rpy
 from pipeline.learning.evaluate import geodesic_error_deg
 from pipeline.learning.models import FkNet, IkNet, NetConfig, fk_targets, ik_features_numpy, rotation_from_rpy
@@ -31,11 +30,6 @@ from pipeline.learning.train import LabelledRows, build_fk, build_ik, determinis
 from pipeline.params import SeedRecipe, TrainParams
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
 
 
 @pytest.fixture(scope="module")

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from quick_training import quick_params
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.geometry.kinematics import forward_pose
-from pipeline.geometry.robot import load_robot
 from pipeline.io.tables import read_parquet
 from pipeline.learning.models import safe_scale
 from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, onnx_session, run_onnx
@@ -34,28 +34,9 @@ TINY = {
     # ik.onnx as params.yaml has it: 16 Levenberg-Marquardt steps from the net's guess and 16 fixed seeds
 }
 
-QUICK = {
-    "epochs": 2,
-    "ik_epochs": 2,
-    "hidden": [16],
-    "ik_hidden": [16],
-    "synth_samples": 0,
-    "batch_size": 64,
-    "ik_refine_steps": 0,
-}
-
-
-def quick_params(**train):
-    return params_from_dict({"train": {**QUICK, **train}}, base_dir=ROOT)
-
 
 def tiny_params(**train):
     return params_from_dict({"train": {**TINY, **train}}, base_dir=ROOT)
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return load_robot(ROOT / "robots" / "hex7bot_left.yaml")
 
 
 @pytest.fixture(scope="module")
