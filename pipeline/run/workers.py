@@ -45,15 +45,17 @@ def _worker_init() -> None:
 
 
 @contextmanager
-def _workers_ignore_sigint() -> Iterator[None]:
-    """Start worker processes that cannot be hit by a Ctrl-C to the terminal's process group while they
-    import, without losing a Ctrl-C meant for this process: the Ctrl-C is deferred, not dropped.
+def _signals_deferred_while_spawning() -> Iterator[None]:
+    """Start worker processes without losing, or half-acting on, a Ctrl-C or SIGTERM that arrives meanwhile:
+    the signal is deferred until the workers are started (:func:`_spawned`), not dropped.
 
-    Until the workers are started (:func:`_spawned`), SIGINT is blocked in this thread (a spawned process
-    inherits the blocked mask across exec, so it stays blocked in a worker until :func:`_worker_init` ignores
-    it) and a SIGINT that another thread of this process takes is only recorded. Once they are started, the
-    previous handler is back and the held-back or recorded Ctrl-C raises KeyboardInterrupt then, so the run
-    stops its workers and exits 130 as for any other Ctrl-C.
+    A signal acted on in the middle of a spawn leaves a child reading its start-up data from a closed pipe
+    (an EOFError traceback on the terminal) and outside the pool's list, so nothing stops it. Until the
+    workers are started, SIGINT is blocked in this thread (a spawned process inherits the blocked mask across
+    exec, so a Ctrl-C to the terminal's process group waits in a worker until :func:`_worker_init` ignores
+    it) and a SIGINT or SIGTERM this process takes is only recorded. Once they are started, the previous
+    handlers are back and a recorded signal acts then (KeyboardInterrupt, or :class:`Terminated`), so the run
+    stops its workers and exits 130 or 143 as for any other.
     """
     import signal
     import threading
@@ -61,8 +63,9 @@ def _workers_ignore_sigint() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    deferred = (signal.SIGTERM, signal.SIGINT)  # in this order: a scheduler's stop outranks a Ctrl-C
     arrived: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: arrived.append(signum))
+    previous = {sig: signal.signal(sig, lambda signum, frame: arrived.append(signum)) for sig in deferred}
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     restored = False
 
@@ -75,9 +78,12 @@ def _workers_ignore_sigint() -> Iterator[None]:
         # recorded, never raised in the middle of the restore
         if signal.SIGINT not in blocked:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-        signal.signal(signal.SIGINT, previous)
-        if arrived:
-            deliver_deferred(previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for sig in deferred:
+            if sig in arrived:
+                deliver_deferred(sig, previous[sig])
+                return
 
     _SPAWN_HOOK.append(restore)
     try:
@@ -87,16 +93,18 @@ def _workers_ignore_sigint() -> Iterator[None]:
         restore()
 
 
-def deliver_deferred(handler) -> None:
-    """What a SIGINT would have done under ``handler`` (the one in place before the workers' start)."""
+def deliver_deferred(sig: int, handler) -> None:
+    """What signal ``sig`` would have done under ``handler`` (the one in place before the workers' start)."""
     import signal
 
     if handler is signal.SIG_IGN:
         return
     if callable(handler):
-        handler(signal.SIGINT, None)
+        handler(sig, None)
         return
-    raise KeyboardInterrupt
+    if sig == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise Terminated()
 
 
 _SPAWN_HOOK: list[Callable[[], None]] = []
@@ -136,7 +144,7 @@ def _workers_skip_main() -> Iterator[None]:
 
 
 def _spawned() -> None:
-    """Called once the pool's workers are started: the parent takes SIGINT again."""
+    """Called once the pool's workers are started: the parent takes SIGINT and SIGTERM again."""
     for hook in list(_SPAWN_HOOK):
         hook()
 
@@ -159,11 +167,12 @@ def spawn_pool(workers: int) -> ProcessPoolExecutor:
 
 @contextmanager
 def local_pool(workers: int) -> Iterator[ProcessPoolExecutor]:
-    """A pool of ``workers`` processes for the duration of the block: started with SIGINT ignored and without
-    this process's main module; stopped, whatever happens, before the block's exception propagates."""
+    """A pool of ``workers`` processes for the duration of the block: started with SIGINT and SIGTERM
+    deferred and without this process's main module; stopped, whatever happens, before the block's exception
+    propagates."""
     pool = spawn_pool(workers)
     try:
-        with _workers_ignore_sigint(), _workers_skip_main():
+        with _signals_deferred_while_spawning(), _workers_skip_main():
             yield pool
     except BaseException:  # interrupted, terminated or failed: no worker outlives the run
         _stop_workers(pool)

@@ -18,6 +18,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 ARMPIPE = str(Path(sys.executable).parent / "armpipe")
 SAMPLE = ROOT / "recordings" / "lab_session_demo.mcap"
+# A job started in the background of a non-interactive shell (as a CI runner may start this suite) inherits
+# SIGINT ignored, and so would armpipe, rightly deaf to Ctrl-C then: the run gets SIGINT's default, as a
+# command typed at a terminal has.
+SIGINT_AS_A_TERMINAL_GIVES = [
+    sys.executable,
+    "-c",
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); os.execv(sys.argv[1], sys.argv[1:])",
+]
 
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "Ctrl-C"])
@@ -27,6 +35,7 @@ def test_a_signal_stops_the_run_and_its_workers(tmp_path, sig, code):
     out = tmp_path / "out"
     proc = subprocess.Popen(
         [
+            *SIGINT_AS_A_TERMINAL_GIVES,
             ARMPIPE,
             "run",
             str(tmp_path / "session_a.mcap"),
@@ -72,11 +81,19 @@ def test_a_signal_stops_the_run_and_its_workers(tmp_path, sig, code):
     assert not list(out.rglob("*.tmp")) if out.exists() else True
 
 
-def test_a_ctrl_c_while_the_workers_start_is_deferred_not_dropped():
+@pytest.fixture
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt in this process for the test, whatever the launcher left (see above)."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
+def test_a_ctrl_c_while_the_workers_start_is_deferred_not_dropped(ctrl_c_raises):
     """SIGINT arriving in the window where workers are spawned (SIGINT held back) is raised once they are."""
     from pipeline.run import workers
 
-    with pytest.raises(KeyboardInterrupt), workers._workers_ignore_sigint():
+    with pytest.raises(KeyboardInterrupt), workers._signals_deferred_while_spawning():
         os.kill(os.getpid(), signal.SIGINT)  # held back: nothing is raised here
         assert signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, set())
         workers._spawned()  # the workers are started: the Ctrl-C is raised now
@@ -85,10 +102,74 @@ def test_a_ctrl_c_while_the_workers_start_is_deferred_not_dropped():
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-def test_no_ctrl_c_while_the_workers_start_raises_nothing():
+def test_a_sigterm_while_the_workers_start_is_deferred_not_acted_on_mid_spawn():
+    """SIGTERM in the spawn window is recorded, not raised (a spawn cut short leaves a child reading a closed
+    pipe, with a traceback and outside the pool's list), and raises Terminated once the workers are started."""
     from pipeline.run import workers
 
-    with workers._workers_ignore_sigint():
+    before = signal.getsignal(signal.SIGTERM)
+    workers.install_signal_handlers()
+    try:
+        handler = signal.getsignal(signal.SIGTERM)
+        spawning_went_on = False
+        with pytest.raises(workers.Terminated), workers._signals_deferred_while_spawning():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0)  # a point where Python runs pending handlers: the recorder, which raises nothing
+            spawning_went_on = True
+            workers._spawned()
+            pytest.fail("the deferred SIGTERM was dropped")
+        assert spawning_went_on
+        assert signal.getsignal(signal.SIGTERM) is handler
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+# A SIGTERM that lands between a worker's spawn and the parent writing its start-up data: what CI once hit.
+SIGTERM_MID_SPAWN = """
+import os, signal
+from multiprocessing import util
+from pipeline.run import workers
+
+workers.install_signal_handlers()
+spawn = util.spawnv_passfds
+
+def spawn_then_sigterm(path, args, fds):
+    pid = spawn(path, args, fds)
+    if "--multiprocessing-fork" in args:  # a pool worker, not the resource tracker
+        os.kill(os.getpid(), signal.SIGTERM)
+    return pid
+
+util.spawnv_passfds = spawn_then_sigterm
+try:
+    with workers.local_pool(2) as pool:
+        futures = [pool.submit(os.getpid) for _ in range(2)]
+        workers._spawned()
+        [future.result() for future in futures]
+    print("finished")
+except workers.Terminated:
+    print("terminated")
+"""
+
+
+def test_a_sigterm_mid_spawn_stops_every_worker_without_a_traceback():
+    """Every worker is fully started, then stopped: none reads a closed pipe (EOFError) or is left out.
+    The output pipes close only when every process holding them has exited, an orphan included."""
+    done = subprocess.run(
+        [sys.executable, "-c", SIGTERM_MID_SPAWN],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert done.stdout.strip() == "terminated", done.stderr
+    assert done.stderr == ""
+
+
+def test_no_ctrl_c_while_the_workers_start_raises_nothing(ctrl_c_raises):
+    from pipeline.run import workers
+
+    with workers._signals_deferred_while_spawning():
         workers._spawned()
     assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
@@ -99,7 +180,7 @@ def test_a_worker_spawned_in_the_window_cannot_take_a_ctrl_c_while_it_imports():
     _worker_init), so it never prints a KeyboardInterrupt traceback of its own."""
     from pipeline.run import workers
 
-    with workers._workers_ignore_sigint():
+    with workers._signals_deferred_while_spawning():
         child = subprocess.run(
             [sys.executable, "-c", "import signal; print(signal.SIGINT in signal.pthread_sigmask(0, set()))"],
             capture_output=True,
