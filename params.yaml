@@ -42,6 +42,7 @@ gate:
   x_range: 1.0                  # metres; camera-derived world x above this is out of range
   model: calibrated             # calibrated (calibration/robot.yaml, else the nominal file) | nominal (FK of the nominal robot file)
   bound_by_residuals: true      # calibrated arm: a number for allow_rmse is a ceiling, the gate the tighter of it and auto | false: the number as given
+  neighbour_check: true         # gate.model calibrated: a residual off its neighbours' by more than max(5 sigma, 1.5 mm) is rmse_above_gate | false: off
 split:
   fractions: {train: 0.8, val: 0.1, test: 0.1}
   seed: 42

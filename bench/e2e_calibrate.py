@@ -403,10 +403,16 @@ def wrong_detection_figures(out: Path, recordings: list[Path], contract_allow_rm
         print("  the params file names gate.allow_rmse: 0.025: the gate used is 25 mm")
     for path, result, wrong, right in zip(recordings, gated, injected, rights, strict=True):
         accepted = result.samples["status"].to_numpy() == "accepted"
+        applied = result.summary.calibration_applied
+        neighbours = (
+            f"; neighbour check {applied.neighbour_allow_rmse_m * 1000:.2f} mm, {applied.off_neighbours_frames} off"
+            if applied is not None and applied.neighbour_allow_rmse_m is not None
+            else "; no neighbour check"
+        )
         print(
             f"  {path.stem}: precision {right[accepted].mean():.4f}, recall {accepted[right].mean():.4f} "
             f"({int(accepted.sum())} accepted, {int(right.sum())} right); wrong detections accepted "
-            f"{int(accepted[wrong].sum())} of {len(wrong)}"
+            f"{int(accepted[wrong].sum())} of {len(wrong)}{neighbours}"
         )
 
 

@@ -355,6 +355,10 @@ class GateParams(Section, prefix="gate"):
     # held-out residuals' bound ("auto"), so a file written for the nominal arm's 25 mm does not pass a detection
     # 2 cm off; false: the number as given
     bound_by_residuals: bool = True
+    # against the calibrated arm, a frame whose residual (camera - FK) is off its neighbours' by more than the
+    # recording's neighbour threshold is rmse_above_gate (off_neighbours): a wrong detection within a gate
+    # widened by what the DH cannot model (pipeline/gate/checks.py neighbour_rmse); false: no such check
+    neighbour_check: bool = True
 
 
 @dataclass(frozen=True)

@@ -59,3 +59,4 @@ status_details:
   rmse_above_gate:
     above_allow_rmse: "rmse above gate.allow_rmse"
     no_camera_position: "no camera-derived position to compare (rmse is null: no camera model)"
+    off_neighbours: "within the gate, but the residual (camera - FK) is off its neighbours' median by more than the recording's neighbour threshold (gate.model calibrated; a wrong detection the gate's width let through)"

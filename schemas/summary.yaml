@@ -1,7 +1,7 @@
 # qa/summary.json (and the gate stage's data/gate_summary.json): typed records, pipeline/io/summary.py.
 # Each record lists its fields with the Python type of its value (None allowed where `when` says it may be
 # absent). `when: ok`: only in a read recording's entry (a failed one holds path, ok, error, frames, counts,
-# problems); `when: calibrated`: only when a calibration was applied; `when: moved`: only when the calibration found a camera move. Reading a file whose summary_version is
+# problems); `when: calibrated`: only when a calibration was applied; `when: moved`: only when the calibration found a camera move; `when: neighbours`: only when the gate's neighbour check ran. Reading a file whose summary_version is
 # not this version fails with one line naming the file. A test keeps this file and the dataclasses the same.
 name: summary
 version: 1
@@ -119,6 +119,8 @@ records:
       - {name: gate_model, type: "str", doc: "nominal | calibrated"}
       - {name: arm, type: "str", doc: "the arm the gate and labels used: calibrated | nominal (pinned, or a fallback)"}
       - {name: gate_allow_rmse_m, type: "float", doc: "the RMSE threshold the gate used (gate.allow_rmse auto resolved)"}
+      - {name: neighbour_allow_rmse_m, type: "float", when: neighbours, doc: "the neighbour check's threshold: a residual (camera - FK) off its neighbours' median by more RMSE is rmse_above_gate (off_neighbours); absent when the check did not run (nominal arm, gate.neighbour_check false)"}
+      - {name: off_neighbours_frames, type: "int", when: neighbours, doc: "frames within gate_allow_rmse_m that the neighbour check rejected; absent when it did not run"}
       - {name: camera_moves, type: "tuple[CameraMoveApplied, ...]", when: moved, doc: "the camera moves found in this recording (or at its start); absent when the batch's camera did not move"}
       - {name: camera_segments, type: "tuple[CameraSegmentApplied, ...]", when: moved, doc: "the camera poses that saw this recording's frames, in time order; absent when the camera did not move"}
   CameraMoveApplied:

@@ -128,7 +128,7 @@ def test_one_section_from_its_mapping():
         DepthParams.from_mapping(3)
     with pytest.raises(
         ConfigError,
-        match=r"unknown key gate\.allow \(known: allow_rmse, bound_by_residuals, model, x_range\); "
+        match=r"unknown key gate\.allow \(known: allow_rmse, bound_by_residuals, model, neighbour_check, x_range\); "
         r"gate\.x_range must be a number",
     ):
         GateParams.from_mapping({"allow": 1, "x_range": "far"})

@@ -237,11 +237,13 @@ class CalibrationApplied(_Record):
     gate_model: str | None = None
     arm: str | None = None
     gate_allow_rmse_m: float | None = None
+    neighbour_allow_rmse_m: float | None = None
+    off_neighbours_frames: int | None = None
     camera_moves: tuple[CameraMoveApplied, ...] | None = field(default=None, metadata=_nest(CameraMoveApplied, "many"))
     camera_segments: tuple[CameraSegmentApplied, ...] | None = field(
         default=None, metadata=_nest(CameraSegmentApplied, "many")
     )
-    _OPTIONAL = ("camera_moves", "camera_segments")
+    _OPTIONAL = ("neighbour_allow_rmse_m", "off_neighbours_frames", "camera_moves", "camera_segments")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import DataError
-from pipeline.gate.checks import assign_status, rmse_m, status_detail
+from pipeline.gate.checks import assign_status, neighbour_allow_rmse_m, neighbour_rmse, rmse_m, status_detail
 from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
 from pipeline.geometry.transforms import apply_transform
@@ -173,6 +173,11 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     if moves is not None and len(segment):
         opt2world = moves.segments[int(segment[0])].optical2world
     rmse = rmse_m(pose[:, :3], world)
+    off_neighbours, neighbour_allow_m = None, None
+    if params.gate.model == "calibrated" and params.gate.neighbour_check:
+        deviation = neighbour_rmse(world - pose[:, :3], stamps)
+        neighbour_allow_m = neighbour_allow_rmse_m(deviation, allow_m)
+        off_neighbours = (deviation > neighbour_allow_m) & (rmse <= allow_m)
     status = assign_status(
         samples["led_u"].notna().to_numpy(),
         found_depth,
@@ -181,6 +186,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         rmse,
         x_range_m=params.gate.x_range,
         allow_rmse_m=allow_m,
+        off_neighbours=off_neighbours,
     )
     for k, col in enumerate(JOINT_COLUMNS):
         samples[col] = joints[:, k]
@@ -201,13 +207,17 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         depth_valid_fraction=samples["depth_valid_fraction"].to_numpy(np.float64),
         joint_gap_s=samples["joint_gap_s"].to_numpy(np.float64),
         rmse=rmse,
+        off_neighbours=off_neighbours,
     )
+    detail = samples["status_detail"].to_numpy(object)
     applied = CalibrationApplied(
         camera_source=source,
         camera_time_offset_s=offset_s,
         gate_model=params.gate.model,
         arm="calibrated" if arm_used else "nominal",
         gate_allow_rmse_m=allow_m,
+        neighbour_allow_rmse_m=neighbour_allow_m,
+        off_neighbours_frames=None if off_neighbours is None else int((detail == "off_neighbours").sum()),
         **camera_segments_applied(all_moves, rec, segment, source),
     )
     moved = replace(camera, optical2world=np.asarray(opt2world).tolist(), source=source)

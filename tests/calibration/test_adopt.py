@@ -95,10 +95,17 @@ def test_pinned_switches_keep_the_nominal_behaviour(repo_params, tmp_path):
     assert outcome.summary.calibration is None and not (tmp_path / "out" / "calibration").exists()
 
 
-def _perturbed_session(path: Path) -> Path:
+def _perturbed_session(path: Path, servo_wiggle: bool = False) -> Path:
+    """``servo_wiggle``: the simulator's default physics (servos off their readings by a different amount at
+    each dwell, 4 ms lag, ringing, gravity sag), which no DH describes; else an arm that does what its encoders
+    say (its DH perturbed: arm_errors)."""
     from pipeline.simulate import SimConfig, simulate_session
     from pipeline.simulate.motion import MotionConfig
 
+    clean = {
+        "sag_rad_per_m": (0.0,) * 6,
+        "motion": MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0),
+    }
     config = SimConfig(
         duration_s=20.0,
         seed=23,
@@ -107,25 +114,31 @@ def _perturbed_session(path: Path) -> Path:
         camera_time_offset_s=0.030,
         tf_static_error_xyz=(0.004, -0.002, 0.003),
         tf_static_error_rpy=(0.0, 0.0087, 0.0),
-        sag_rad_per_m=(0.0,) * 6,  # an arm that does what its encoders say (its DH is perturbed: arm_errors)
-        motion=MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0),
+        **({} if servo_wiggle else clean),
     )
     simulate_session(path, config)
     return path
 
 
-@pytest.mark.parametrize("allow_rmse", [None, 0.025], ids=["no-allow_rmse", "contract-0.025"])
-def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detection(tmp_path, allow_rmse):
+@pytest.mark.parametrize(
+    ("allow_rmse", "servo_wiggle"),
+    [(None, False), (0.025, False), (None, True)],
+    ids=["no-allow_rmse", "contract-0.025", "servo-wiggle"],
+)
+def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detection(
+    tmp_path, allow_rmse, servo_wiggle
+):
     """Perturbed arm, /tf_static a few mm off, a 30 ms clock; wrong detections 5-20 mm off injected into the
     first pass: precision and recall of `accepted` against the truth, and no wrong detection accepted, whether
-    the file leaves allow_rmse out or copies the CONTRACT's 0.025 (a ceiling against the calibrated arm)."""
+    the file leaves allow_rmse out or copies the CONTRACT's 0.025 (a ceiling against the calibrated arm), and
+    with servos that sit off their readings at each dwell (the gate widens; the neighbour check catches them)."""
     from pipeline.geometry.transforms import apply_transform
     from pipeline.params import first_pass_params
     from pipeline.run.chain import calibrate_and_apply, process_batch
     from pipeline.stages.batch import combine
     from pipeline.stages.locate import CAMERA_COLUMNS
 
-    rec = _perturbed_session(tmp_path / "perturbed.mcap")
+    rec = _perturbed_session(tmp_path / "perturbed.mcap", servo_wiggle)
     contract = (
         CONTRACT_ONLY if allow_rmse is None else {**CONTRACT_ONLY, "gate": {"x_range": 1.0, "allow_rmse": allow_rmse}}
     )
@@ -158,6 +171,17 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     assert precision >= 0.99 and recall >= 0.99, (precision, recall)  # measured 1.000 / 1.000 (493 accepted)
     assert not accepted[wrong].any()  # none of the wrong detections (5-20 mm) passes the auto gate
     assert (status[wrong] == "rmse_above_gate").all()
+    if servo_wiggle:  # the gate alone is wide here: it is the neighbour check that rejects them
+        applied = gated.summary.calibration_applied
+        assert applied.gate_allow_rmse_m > 0.005 and applied.neighbour_allow_rmse_m < 0.003, applied
+        detail = gated.samples["status_detail"].to_numpy()
+        assert (detail[wrong] == "off_neighbours").sum() >= len(wrong) // 2
+        assert applied.off_neighbours_frames == int((detail == "off_neighbours").sum())
+        unchecked = params_from_dict({**contract, "gate": {"x_range": 1.0, "neighbour_check": False}}, ROOT)
+        (without,) = calibrate_and_apply([result], unchecked, robot, tmp_path / "unchecked")
+        assert (without.samples["status"].to_numpy()[wrong] == "accepted").sum() >= len(wrong) // 2
+        assert without.summary.calibration_applied.neighbour_allow_rmse_m is None
+        return
     outcome = combine([gated], params)
     from pipeline.calibration.adopt import add_summary
 
