@@ -196,8 +196,8 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
             p(
                 f"Used by this run: {used['status']} (camera {used['camera']}, arm {used['arm']}, time offsets "
                 f"{offsets_used}); gate allow_rmse {fmt(num(gate.get('allow_rmse_m')), '.2f', 1000.0)} mm "
-                f"({gate.get('rule', NA)}). Fit to train on: {'yes' if used['fit_to_train']['ok'] else 'no'}, "
-                f"{used['fit_to_train']['why']}."
+                f"({gate.get('rule', NA)}). {_neighbour_text(ctx)} Fit to train on: "
+                f"{'yes' if used['fit_to_train']['ok'] else 'no'}, {used['fit_to_train']['why']}."
             )
         )
     params = cal.get("parameters")
@@ -313,3 +313,17 @@ def _camera_moves(moves: Any) -> list[Block]:
 
 
 __all__ = ["calibration", "model"]
+
+
+def _neighbour_text(ctx: Any) -> str:
+    """One sentence on the gate's neighbour check (pipeline/gate/checks.py): its thresholds and what it took."""
+    applied = [r.calibration_applied for r in (ctx.summary.recordings or {}).values() if r.calibration_applied]
+    ran = [a for a in applied if num(a.neighbour_allow_rmse_m) is not None]
+    if not ran:
+        return "Neighbour check: off."
+    limits = sorted({fmt(num(a.neighbour_allow_rmse_m), ".2f", 1000.0) for a in ran})
+    off = sum(int(a.off_neighbours_frames or 0) for a in ran)
+    return (
+        f"Neighbour check: residuals off their neighbours' by more than {' / '.join(limits)} mm RMSE "
+        f"(max(5 x sigma, 1.5 mm) per recording) rejected, {off} frames (rmse_above_gate, off_neighbours)."
+    )

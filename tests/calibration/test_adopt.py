@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 
 from pipeline.calibration.adopt import AUTO_GATE_FLOOR_M, auto_gate, rejection
+from pipeline.gate.checks import NEIGHBOUR_FLOOR_M
 from pipeline.io.tables import read_parquet
 from pipeline.params import NOMINAL_ALLOW_RMSE_M, GateParams, allow_rmse_m, params_from_dict
 from pipeline.run.chain import run_batch
@@ -78,6 +79,10 @@ def test_the_sample_with_the_projects_params_accepts_every_usable_frame(sample_r
     assert "lab_session_demo" in cal["camera_time_offset_s"]
     html = (out / "qa" / "report.html").read_text(encoding="utf-8")
     assert "Used by this run: calibrated" in html
+    # the neighbour check ran and took no good frame (measured: good frames at most 0.77 mm off their neighbours)
+    applied = outcome.summary.recordings["lab_session_demo"].calibration_applied
+    assert applied.neighbour_allow_rmse_m == NEIGHBOUR_FLOOR_M and applied.off_neighbours_frames == 0
+    assert "Neighbour check: residuals off their neighbours&#39; by more than 1.50 mm RMSE" in html
 
 
 def test_pinned_switches_keep_the_nominal_behaviour(repo_params, tmp_path):
@@ -168,7 +173,8 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     accepted = status == "accepted"
     precision = float(right[accepted].mean())
     recall = float(accepted[right].mean())
-    assert precision >= 0.99 and recall >= 0.99, (precision, recall)  # measured 1.000 / 1.000 (493 accepted)
+    # measured 1.000 / 1.000 (493 accepted); servo wiggle (its arm fit falls back to nominal, gate 25 mm): 0.996 / 0.996
+    assert precision >= 0.99 and recall >= 0.99, (precision, recall)
     assert not accepted[wrong].any()  # none of the wrong detections (5-20 mm) passes the auto gate
     assert (status[wrong] == "rmse_above_gate").all()
     if servo_wiggle:  # the gate alone is wide here: it is the neighbour check that rejects them
