@@ -147,16 +147,17 @@ def test_status_detail_kinds_from_the_evidence():
 
     status = np.array(
         ["led_not_found", "led_not_found", "depth_invalid", "depth_invalid", "depth_invalid", "no_joint_state",
-         "no_joint_state", "x_out_of_range", "rmse_above_gate", "rmse_above_gate", "accepted"],
+         "no_joint_state", "x_out_of_range", "rmse_above_gate", "rmse_above_gate", "rmse_above_gate", "accepted"],
         dtype=object,
     )  # fmt: skip
     detail = status_detail(
         status,
-        led_detected=np.array([False, True, True, True, True, True, True, True, True, True, True]),
-        depth_paired=np.array([True, True, False, True, True, True, True, True, True, True, True]),
-        depth_valid_fraction=np.array([np.nan, np.nan, np.nan, np.nan, 0.1, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9]),
-        joint_gap_s=np.array([0.0, 0.0, 0.0, 0.0, 0.0, np.nan, 0.3, 0.0, 0.0, 0.0, 0.0]),
-        rmse=np.array([np.nan] * 8 + [0.05, np.nan, 0.01]),
+        led_detected=np.array([False, True, True, True, True, True, True, True, True, True, True, True]),
+        depth_paired=np.array([True, True, False, True, True, True, True, True, True, True, True, True]),
+        depth_valid_fraction=np.array([np.nan, np.nan, np.nan, np.nan, 0.1, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9]),
+        joint_gap_s=np.array([0.0, 0.0, 0.0, 0.0, 0.0, np.nan, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        rmse=np.array([np.nan] * 8 + [0.05, np.nan, 0.001, 0.01]),
+        off_neighbours=np.array([False] * 10 + [True, False]),
     )
     assert detail.tolist() == [
         "not_detected",
@@ -169,6 +170,7 @@ def test_status_detail_kinds_from_the_evidence():
         "x_above_range",
         "above_allow_rmse",
         "no_camera_position",
+        "off_neighbours",
         None,
     ]
     kinds = {k for ks in _schema_yaml("samples")["status_details"].values() for k in ks}
