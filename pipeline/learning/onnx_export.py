@@ -1,7 +1,8 @@
 """ONNX export and the files that go beside the models.
 
 - ``fk.onnx`` / ``ik.onnx``: raw values in and out (CONTRACT), normalisation and the sin/cos -> atan2
-  conversion inside the graph, dynamic batch axis, inputs named ``joints`` / ``pose``.
+  conversion inside the graph, dynamic batch axis, inputs named ``joints`` / ``pose``; each file describes
+  itself (doc strings with fields, units and frame; ``armpipe.*`` metadata: :func:`self_description`).
 - ``fk.card.json`` / ``ik.card.json``: what the model takes and gives (names, units), the data it saw
   (hash, counts), its parameters and its validation figures.
 - ``scaler_params.json``: the seed's StandardScaler file (mean, scale, var, n_samples_seen of the raw
@@ -67,10 +68,16 @@ def first_output(out: torch.Tensor | tuple[torch.Tensor, ...]) -> torch.Tensor:
 
 
 def export_onnx(
-    module: nn.Module, path: str | Path, input_name: str, output_name: str, extra_outputs: tuple[str, ...] = ()
+    module: nn.Module,
+    path: str | Path,
+    input_name: str,
+    output_name: str,
+    extra_outputs: tuple[str, ...] = (),
+    description: dict[str, Any] | None = None,
 ) -> Path:
     """Export ``module`` ([N, 6] -> [N, 6], plus ``extra_outputs`` [N] where the module returns a tuple) to ONNX,
-    float32 at the ends, dynamic batch axis, atomically.
+    float32 at the ends, dynamic batch axis, atomically; ``description`` (:func:`self_description`) goes into
+    the file's doc strings and metadata, so the file alone says what it takes and gives.
 
     The graph computes in float64 inside (Float64Inside). Uses the TorchScript-based exporter
     (``dynamo=False``): it runs offline and writes the same bytes for the same weights.
@@ -93,8 +100,96 @@ def export_onnx(
             dynamo=False,
         )
     model = onnx.load_from_string(buffer.getvalue())
+    if description is not None:
+        describe_model(model, description)
     onnx.checker.check_model(model)
-    return write_bytes_atomic(path, buffer.getvalue())
+    return write_bytes_atomic(path, model.SerializeToString() if description is not None else buffer.getvalue())
+
+
+METADATA_PREFIX = "armpipe."
+
+
+def self_description(
+    kind: str, io: dict[str, Any], robot_name: str, labels: dict[str, Any], data: dict[str, Any], **extra: Any
+) -> dict[str, Any]:
+    """What an exported model says about itself (doc strings and ``armpipe.*`` metadata): its inputs and outputs
+    with fields, units and frame (``io``: :func:`io_description`), the arm, the labels and the training data's
+    hashes; the model card beside it (``<kind>.card.json``) holds the rest. No paths or times: the same
+    training writes the same bytes."""
+    from pipeline import __version__
+
+    def field_text(entry: dict[str, Any]) -> str:
+        fields = entry.get("fields")
+        if not fields:
+            shape = "[" + ", ".join(str(d) for d in entry["shape"]) + "]"
+            return f"{entry['dtype']} {shape}: {entry.get('meaning', '')}".rstrip(": ")
+        named = ", ".join(f"{f} ({u})" for f, u in zip(fields, entry["units"], strict=True))
+        where = f", {entry['frame']} frame, {entry['orientation']}" if "frame" in entry else ""
+        order = f", {entry['order']} order" if "order" in entry else ""
+        return f"{entry['dtype']} [N, {len(fields)}]: {named}{order}{where}"
+
+    purpose = {"fk": "forward kinematics (joints -> pose)", "ik": "inverse kinematics (pose -> joints)"}[kind]
+    ins, outs = io["inputs"], io["outputs"]
+    doc = (
+        f"armpipe {kind} model of the arm {robot_name}: {purpose}. "
+        + " ".join(f"Input '{e['name']}': {field_text(e)}." for e in ins)
+        + " "
+        + " ".join(f"Output '{e['name']}': {field_text(e)}." for e in outs)
+        + " Raw values in and out: any normalisation is inside the graph."
+        + f" Labels: position {labels.get('position')}, orientation {labels.get('orientation')}"
+        + f" (label source {data.get('label_source')}). Model card: {kind}.card.json."
+    )
+    metadata = {
+        "version": __version__,
+        "model": kind,
+        "robot": robot_name,
+        "io": io,
+        "labels": labels,
+        "label_source": data.get("label_source"),
+        "train_rows": data.get("train_rows"),
+        "synthetic_rows": data.get("synthetic_rows"),
+        "train_hash": data.get("train_hash"),
+        "val_hash": data.get("val_hash"),
+        "card": f"{kind}.card.json",
+        **extra,
+    }
+    return {
+        "doc": doc,
+        "values": {e["name"]: field_text(e) for e in (*ins, *outs)},
+        "metadata": metadata,
+    }
+
+
+def describe_model(model: onnx.ModelProto, description: dict[str, Any]) -> None:
+    """Write :func:`self_description` into ``model``: model and graph doc strings, each input's and output's
+    doc string, and one ``armpipe.<key>`` metadata entry per key (JSON text for anything not a string)."""
+    import json
+
+    model.doc_string = description["doc"]
+    model.graph.doc_string = description["doc"]
+    for value in (*model.graph.input, *model.graph.output):
+        value.doc_string = description["values"].get(value.name, "")
+    del model.metadata_props[:]
+    for key, value in description["metadata"].items():
+        entry = model.metadata_props.add()
+        entry.key = METADATA_PREFIX + key
+        entry.value = value if isinstance(value, str) else json.dumps(value, sort_keys=True)
+
+
+def model_description(path_or_model: str | Path | onnx.ModelProto) -> dict[str, Any]:
+    """The ``armpipe.*`` metadata of an exported model, JSON values decoded ({} for a file without any)."""
+    import json
+
+    model = path_or_model if isinstance(path_or_model, onnx.ModelProto) else onnx.load(str(path_or_model))
+    out: dict[str, Any] = {}
+    for entry in model.metadata_props:
+        if entry.key.startswith(METADATA_PREFIX):
+            key = entry.key[len(METADATA_PREFIX) :]
+            try:
+                out[key] = json.loads(entry.value)
+            except ValueError:
+                out[key] = entry.value
+    return out
 
 
 def onnx_session(path: str | Path):

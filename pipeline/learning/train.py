@@ -68,6 +68,7 @@ from pipeline.learning.onnx_export import (
     first_output,
     io_description,
     onnx_torch_max_difference,
+    self_description,
     write_model_card,
     write_scaler_params,
     write_seed_csv,
@@ -609,20 +610,7 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"fk": out_dir / "fk.onnx", "ik": out_dir / "ik.onnx"}
-    export_onnx(fk_net, paths["fk"], MODEL_IO["fk"]["input"], MODEL_IO["fk"]["output"])
     flagged = not isinstance(ik_net, IkNet)
-    export_onnx(
-        ik_net, paths["ik"], MODEL_IO["ik"]["input"], MODEL_IO["ik"]["output"], (IK_FLAG_OUTPUT,) if flagged else ()
-    )
-    check = {"fk": (fk_net, val_rows.joints[:1000]), "ik": (ik_net, val_rows.pose[:1000])}
-    with torch_threads(config.threads):
-        onnx_diff = {
-            kind: {
-                reference: onnx_torch_max_difference(net, paths[kind], values, kind, reference)
-                for reference in ("exported", "float32")
-            }
-            for kind, (net, values) in check.items()
-        }
     data = {
         "train_rows": len(train_rows) - n_synth,
         "synthetic_rows": n_synth,
@@ -634,14 +622,29 @@ def train_models(splits_dir: Path, params: Params, out_dir: Path, *, device: str
         "label_robot": robot.source or robot.name,
         "early_stopping_on": early_stopping_on,
     }
-    if params.dwells.train:  # the train and val splits' ok dwells are one averaged row each (pipeline.learning.inputs)
-        data["dwells"] = {"averaged_in_place_of_frames": True, "file_sha256": file_sha256(dwells_path(splits_dir))}
     labels = {
         "position": {"camera": "camera (depth_3D_x/y/z)", "calibrated": "calibrated FK"}.get(
             config.label_source, "analytic FK"
         ),
         "orientation": "calibrated FK" if config.label_source == "calibrated" else "analytic FK",
     }
+    tolerance = {"position_m": float(config.ik_tolerance_m), "orientation_deg": float(config.ik_tolerance_deg)}
+    for kind, net, extra in (("fk", fk_net, ()), ("ik", ik_net, (IK_FLAG_OUTPUT,) if flagged else ())):
+        io_of = io_description(kind, robot.joint_names, flagged=kind == "ik" and flagged)
+        more = {"ik_tolerance": tolerance} if kind == "ik" and flagged else {}
+        described = self_description(kind, io_of, robot.name, labels, data, **more)
+        export_onnx(net, paths[kind], MODEL_IO[kind]["input"], MODEL_IO[kind]["output"], extra, described)
+    check = {"fk": (fk_net, val_rows.joints[:1000]), "ik": (ik_net, val_rows.pose[:1000])}
+    with torch_threads(config.threads):
+        onnx_diff = {
+            kind: {
+                reference: onnx_torch_max_difference(net, paths[kind], values, kind, reference)
+                for reference in ("exported", "float32")
+            }
+            for kind, (net, values) in check.items()
+        }
+    if params.dwells.train:  # the train and val splits' ok dwells are one averaged row each (pipeline.learning.inputs)
+        data["dwells"] = {"averaged_in_place_of_frames": True, "file_sha256": file_sha256(dwells_path(splits_dir))}
     summary: dict[str, Any] = {}
     for kind, net, result in (("fk", fk_net, fk_fit), ("ik", ik_net, ik_fit)):
         with torch_threads(config.threads):

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pandas as pd
 import pytest
 from quick_training import quick_params
@@ -133,6 +134,32 @@ def test_train_writes_onnx_cards_scaler_and_seed_csvs(trained):
     for split, n in (("train", 1500), ("val", 300), ("test", 300)):
         csv = pd.read_csv(models / f"{split}.csv")
         assert list(csv.columns) == list(SEED_CSV_COLUMNS) and len(csv) == n
+
+
+def test_each_onnx_file_describes_itself_as_its_card_does(trained):
+    """A colleague handed fk.onnx or ik.onnx alone reads its inputs, outputs, units, frame, arm and data from
+    the file: doc strings and armpipe.* metadata, what onnxruntime (and the C++ API) shows."""
+    from pipeline.learning.onnx_export import model_description
+
+    models, _ = trained
+    for kind, source, target in (("fk", "joints", "pose"), ("ik", "pose", "joints")):
+        card = json.loads((models / f"{kind}.card.json").read_text())
+        meta = model_description(models / f"{kind}.onnx")
+        assert meta["model"] == kind and meta["robot"] == card["robot"] and meta["card"] == f"{kind}.card.json"
+        assert meta["io"] == {"inputs": card["inputs"], "outputs": card["outputs"]}
+        assert meta["train_hash"] == card["data"]["train_hash"] and meta["labels"] == card["labels"]
+        session = onnx_session(models / f"{kind}.onnx")
+        shown = session.get_modelmeta()
+        assert shown.custom_metadata_map["armpipe.model"] == kind
+        assert f"Input '{source}': float32 [N, 6]" in shown.description
+        assert f"Output '{target}': float32 [N, 6]" in shown.description
+        assert "x (m), y (m), z (m), roll (rad), pitch (rad), yaw (rad), world frame" in shown.description
+        graph = onnx.load(str(models / f"{kind}.onnx")).graph
+        docs = {v.name: v.doc_string for v in (*graph.input, *graph.output)}
+        assert "joint_1 (rad), joint_2 (rad)" in docs["joints"] and "roll (rad)" in docs["pose"]
+    ik_meta = model_description(models / "ik.onnx")
+    assert ik_meta["ik_tolerance"] == {"position_m": 0.001, "orientation_deg": 1.0}
+    assert "no_solution" in onnx_session(models / "ik.onnx").get_modelmeta().description
 
 
 def test_seed_architecture_is_the_seeds_6_128_64_6(splits_dir, tmp_path):
