@@ -987,12 +987,25 @@ def _data_hash(obs: Sequence[RecordingObservations], params: CalibrateParams) ->
 # ---------------------------------------------------------------------------------------------- files
 
 
+# calibration.json's first words to a reader who has only the file
+ABOUT = (
+    "armpipe calibration (docs/calibration.md) estimated from the recordings whose data_hash is given: "
+    "world_to_camera_link is the camera_link pose in the world frame (xyz metres, rpy radians, R = Rz(yaw) "
+    "Ry(pitch) Rx(roll)), as params' camera.world_to_camera_link; camera_time_offset_s per recording stem in "
+    "seconds (time_offset_convention); robot_file is the calibrated arm beside this file (the robot format); "
+    "parameters: every estimate with its unit, nominal value and standard deviation; holdout and fitted: "
+    "residuals in mm before and after, on held-out trajectories never fitted and on the fitted frames; adopted: "
+    "what a run takes from this file and what stays nominal, and why."
+)
+
+
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     """calibration.json's content (finite numbers only; NaN becomes null)."""
     moves = {} if cal.camera_moves is None else {"camera_moves": cal.camera_moves.to_dict()}
     return _finite(
         {
             "format_version": FORMAT_VERSION,
+            "about": ABOUT,
             "world_to_camera_link": cal.world_to_camera_link(),
             "world_to_camera_link_initial": _pose_dict(cal.camera_link2world_initial),
             "camera_time_offset_s": dict(cal.camera_time_offset_s),

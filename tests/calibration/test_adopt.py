@@ -77,6 +77,8 @@ def test_the_sample_with_the_projects_params_accepts_every_usable_frame(sample_r
     assert set(cal["holdout_before"]["per_axis_mm"]) == {"x", "y", "z"}
     assert cal["holdout_after"]["distance_median_mm"] < 1.0  # measured 0.51 mm (32 mm before)
     assert "lab_session_demo" in cal["camera_time_offset_s"]
+    about = json.loads((out / "calibration" / "calibration.json").read_text())["about"]  # the file explains itself
+    assert "xyz metres, rpy radians" in about and "camera_time_offset_s per recording stem in seconds" in about
     html = (out / "qa" / "report.html").read_text(encoding="utf-8")
     assert "Used by this run: calibrated" in html
     # the neighbour check ran and took no good frame (measured: good frames at most 0.77 mm off their neighbours)
