@@ -126,6 +126,9 @@ class RecordingResult:
     evidence: dict[int, FrameEvidence] = field(default_factory=dict, repr=False)
     joints: JointSamples | None = field(default=None, repr=False)
     led_optical_m: FloatArray | None = field(default=None, repr=False)  # [N, 3] in samples' row order
+    # both lights of every frame (stage_locate's cand_* columns, samples' row order) where a second light moves on
+    # its own path, for the check against the calibrated references; None: no second light
+    led_candidates: Any = field(default=None, repr=False)  # pandas.DataFrame | None
 
 
 @dataclass(frozen=True)

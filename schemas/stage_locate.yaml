@@ -1,4 +1,6 @@
 # data/locate/<recording>.parquet: the locate stage's LED depth and position per color frame (frames.parquet's order).
+# cand_a_* / cand_b_*: both of a frame's lights, for the gate's check against the calibrated references
+# (pipeline.vision.expected.calibrated_choice), filled only where a second light moves on its own path.
 name: stage_locate
 version: 1
 columns:
@@ -17,3 +19,19 @@ columns:
   - {name: depth_3D_x, type: float64, nullable: true, unit: m, doc: "LED position, world"}
   - {name: depth_3D_y, type: float64, nullable: true, unit: m, doc: "as depth_3D_x"}
   - {name: depth_3D_z, type: float64, nullable: true, unit: m, doc: "as depth_3D_x"}
+  - {name: cand_a_u, type: float64, nullable: true, unit: px, doc: "two lights on their own paths (the expected check ran; else null): the detector's choice (ingest's led_u/v), column"}
+  - {name: cand_a_v, type: float64, nullable: true, unit: px, doc: "as cand_a_u, row"}
+  - {name: cand_a_depth_m, type: float64, nullable: true, unit: m, doc: "robust depth read in cand_a's own depth window"}
+  - {name: cand_a_valid_fraction, type: float64, nullable: true, unit: "1", doc: "as depth_valid_fraction, cand_a's window"}
+  - {name: cand_a_optical_x, type: float64, nullable: true, unit: m, doc: "cand_a deprojected, optical frame"}
+  - {name: cand_a_optical_y, type: float64, nullable: true, unit: m, doc: "as cand_a_optical_x"}
+  - {name: cand_a_optical_z, type: float64, nullable: true, unit: m, doc: "as cand_a_optical_x"}
+  - {name: cand_a_occluded, type: bool, nullable: false, unit: "", doc: "cand_a is partly covered"}
+  - {name: cand_b_u, type: float64, nullable: true, unit: px, doc: "two lights on their own paths (the expected check ran; else null): its runner-up (ingest's led_alt_u/v), column"}
+  - {name: cand_b_v, type: float64, nullable: true, unit: px, doc: "as cand_b_u, row"}
+  - {name: cand_b_depth_m, type: float64, nullable: true, unit: m, doc: "robust depth read in cand_b's own depth window"}
+  - {name: cand_b_valid_fraction, type: float64, nullable: true, unit: "1", doc: "as depth_valid_fraction, cand_b's window"}
+  - {name: cand_b_optical_x, type: float64, nullable: true, unit: m, doc: "cand_b deprojected, optical frame"}
+  - {name: cand_b_optical_y, type: float64, nullable: true, unit: m, doc: "as cand_b_optical_x"}
+  - {name: cand_b_optical_z, type: float64, nullable: true, unit: m, doc: "as cand_b_optical_x"}
+  - {name: cand_b_occluded, type: bool, nullable: false, unit: "", doc: "cand_b is partly covered"}

@@ -1,7 +1,7 @@
 # qa/summary.json (and the gate stage's data/gate_summary.json): typed records, pipeline/io/summary.py.
 # Each record lists its fields with the Python type of its value (None allowed where `when` says it may be
 # absent). `when: ok`: only in a read recording's entry (a failed one holds path, ok, error, frames, counts,
-# problems); `when: calibrated`: only when a calibration was applied; `when: moved`: only when the calibration found a camera move. Reading a file whose summary_version is
+# problems); `when: calibrated`: only when a calibration was applied; `when: moved`: only when the calibration found a camera move; `when: second_light`: only when the gate checked a second light against the calibrated references. Reading a file whose summary_version is
 # not this version fails with one line naming the file. A test keeps this file and the dataclasses the same.
 name: summary
 version: 1
@@ -105,6 +105,10 @@ records:
       - {name: second_light_swapped_frames, type: "int", doc: "the runner-up taken: the detector's choice was another light"}
       - {name: second_light_ambiguous_frames, type: "int", doc: "led_not_found: two lights where the LED is expected, or no telling"}
       - {name: off_expected_frames, type: "int", doc: "led_not_found: no light where the LED is expected"}
+      - {name: calibrated_checked_frames, type: "int", when: second_light, doc: "frames checked against where the calibrated FK through the calibrated camera puts the LED (only with a second light, a calibrated arm and camera)"}
+      - {name: calibrated_swapped_frames, type: "int", when: second_light, doc: "the other light taken: locate's choice was not the one there"}
+      - {name: calibrated_recovered_frames, type: "int", when: second_light, doc: "a light taken where locate had none (its first-pass check had dropped the frame)"}
+      - {name: calibrated_ambiguous_frames, type: "int", when: second_light, doc: "led_not_found: two lights there"}
   Stats:
     fields:
       - {name: n, type: "int", doc: "finite values"}

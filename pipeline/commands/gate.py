@@ -25,7 +25,7 @@ def dvc_gate(
     ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Params, out: Path, calibration_dir: Path | None = None
 ) -> None:
     from pipeline.params import first_pass_params, wants_calibration
-    from pipeline.stages.gate import apply_calibration, gate_stage
+    from pipeline.stages.gate import apply_calibration, gate_stage, led_candidates
     from pipeline.sync.stamps import order_by_stamp
 
     first = first_pass_params(params)  # sync and locate ran with these; a calibration is applied after
@@ -53,6 +53,7 @@ def dvc_gate(
                 summary=summary,
                 joints=JointSamples(stamp_ns=ing.joints_stamp_ns[order], positions=ing.joints[order]),
                 led_optical_m=located.table[list(OPTICAL_COLUMNS)].to_numpy(np.float64),
+                led_candidates=led_candidates(located),
             )
             result = apply_calibration(result, params, robot, calibration)
             samples, summary = result.samples, result.summary

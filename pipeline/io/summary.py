@@ -210,6 +210,18 @@ class Detection(_Record):
     second_light_swapped_frames: int | None = None
     second_light_ambiguous_frames: int | None = None
     off_expected_frames: int | None = None
+    # the gate's check against the calibrated references (only where it ran: a second light, a calibrated arm
+    # and camera; pipeline.stages.gate)
+    calibrated_checked_frames: int | None = None
+    calibrated_swapped_frames: int | None = None
+    calibrated_recovered_frames: int | None = None
+    calibrated_ambiguous_frames: int | None = None
+    _OPTIONAL = (
+        "calibrated_checked_frames",
+        "calibrated_swapped_frames",
+        "calibrated_recovered_frames",
+        "calibrated_ambiguous_frames",
+    )
 
 
 @dataclass(frozen=True)

@@ -140,6 +140,8 @@ POSE_COLUMNS = column_group("samples", r"end_effector_\w+")  # FK pose: x, y, z 
 CAMERA_COLUMNS = column_group("samples", r"depth_3D_[xyz]")  # the camera-measured LED position, world, m
 PIXEL_COLUMNS = column_group("samples", r"led_[uv]")  # the LED's pixel position, px
 OPTICAL_COLUMNS = column_group("stage_locate", r"led_optical_[xyz]")  # the LED in the optical frame, m
+# both of a frame's lights (the detector's choice, its runner-up), kept by locate for the gate's calibrated check
+CANDIDATE_COLUMNS = column_group("stage_locate", r"cand_[ab]_\w+")
 
 
 def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.Table:

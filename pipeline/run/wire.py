@@ -21,7 +21,7 @@ import pyarrow as pa
 
 from pipeline.errors import DataError
 from pipeline.io.summary import RecordingSummary
-from pipeline.io.tables import JOINT_COLUMNS, frame_from_table, load_schema, to_table
+from pipeline.io.tables import CANDIDATE_COLUMNS, JOINT_COLUMNS, frame_from_table, load_schema, to_table
 from pipeline.records import Failure, FrameEvidence, JointSamples, RecordingResult
 
 MAGIC = b"ARMPIPE-RESULT-1\n"
@@ -41,6 +41,10 @@ _EVIDENCE_SCHEMA = pa.schema(
 )
 _JOINTS_SCHEMA = pa.schema([("stamp_ns", pa.int64())] + [(c, pa.float64()) for c in JOINT_COLUMNS])
 _OPTICAL_SCHEMA = pa.schema([("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64())])
+# both lights of every frame (RecordingResult.led_candidates), a part only where a second light was seen
+_CANDIDATES_SCHEMA = pa.schema(
+    [(c, pa.bool_() if c.endswith("_occluded") else pa.float64()) for c in CANDIDATE_COLUMNS]
+)
 
 
 def _ipc(table: pa.Table) -> bytes:
@@ -100,6 +104,12 @@ def encode_result(result: RecordingResult | Failure) -> bytes:
         ("joints", _ipc(pa.table(joint_cols, schema=_JOINTS_SCHEMA))),
         ("led_optical", _ipc(pa.table({"x": optical[:, 0], "y": optical[:, 1], "z": optical[:, 2]}))),
     ]
+    if result.led_candidates is not None:
+        cands = result.led_candidates
+        columns = {
+            c: pa.array(cands[c].to_numpy(bool if c.endswith("_occluded") else np.float64)) for c in CANDIDATE_COLUMNS
+        }
+        parts.append(("led_candidates", _ipc(pa.table(columns, schema=_CANDIDATES_SCHEMA))))
     header = {
         "kind": "result",
         "recording": result.recording,
@@ -203,6 +213,12 @@ def decode_result(data: Any) -> RecordingResult | Failure:
     if optical.num_rows != len(samples):
         raise DataError("worker result: led_optical rows do not match the samples")
     evidence = _evidence(_table(parts["evidence"], "evidence", _EVIDENCE_SCHEMA), header)
+    candidates = None
+    if "led_candidates" in parts:
+        cand_table = _table(parts["led_candidates"], "led_candidates", _CANDIDATES_SCHEMA)
+        if cand_table.num_rows != len(samples):
+            raise DataError("worker result: led_candidates rows do not match the samples")
+        candidates = cand_table.to_pandas()
     return RecordingResult(
         recording=recording,
         samples=samples,
@@ -213,6 +229,7 @@ def decode_result(data: Any) -> RecordingResult | Failure:
             positions=np.column_stack([joints.column(c).to_numpy() for c in JOINT_COLUMNS]),
         ),
         led_optical_m=np.column_stack([optical.column(c).to_numpy() for c in ("x", "y", "z")]),
+        led_candidates=candidates,
     )
 
 

@@ -7,7 +7,7 @@ take from it (:func:`apply_calibration`): the camera pose, the camera's time off
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -17,13 +17,23 @@ from pipeline.errors import DataError
 from pipeline.gate.checks import assign_status, rmse_m, status_detail
 from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
-from pipeline.geometry.transforms import apply_transform
-from pipeline.io.summary import CalibrationApplied, Camera, CameraMoveApplied, CameraSegmentApplied, regated_summary
-from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS, load_schema
+from pipeline.geometry.transforms import apply_transform, invert_transform
+from pipeline.io.summary import (
+    CalibrationApplied,
+    Camera,
+    CameraMoveApplied,
+    CameraSegmentApplied,
+    Detection,
+    RecordingSummary,
+    regated_summary,
+)
+from pipeline.io.tables import CAMERA_COLUMNS, CANDIDATE_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS, load_schema
 from pipeline.params import GateParams, Params, allow_rmse_m
 from pipeline.readers.messages import TransformTree
-from pipeline.records import IngestResult, LocateResult, RecordingResult, SyncResult
+from pipeline.records import CameraModel, IngestResult, LocateResult, RecordingResult, SyncResult
 from pipeline.sync.stamps import interpolate_joints
+from pipeline.vision.depth import pixels_from_optical
+from pipeline.vision.expected import CALIBRATED_NEAR_PX, calibrated_choice
 
 ONLINE_MATCH_NS = 20_000_000  # the online node's point pairs with a frame within 20 ms
 # Per-frame detection columns carried from the ingest frames into samples when the schema has them.
@@ -100,6 +110,15 @@ def gate_stage(
     return df[schema_names]
 
 
+def led_candidates(located: LocateResult) -> pd.DataFrame | None:
+    """The locate table's ``cand_*`` columns (both lights of every frame, RecordingResult.led_candidates) where
+    locate kept them (a second light on its own path), else None."""
+    table = located.table
+    if not all(col in table.columns for col in CANDIDATE_COLUMNS) or not table["cand_a_u"].notna().any():
+        return None
+    return table[list(CANDIDATE_COLUMNS)].reset_index(drop=True)
+
+
 def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, world_frame: str) -> np.ndarray:
     """Distance between the online node's /camera/deprojection_position and armpipe's LED position."""
     out = np.full(len(stamps), np.nan)
@@ -160,14 +179,20 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     if joints_ok.any():
         pose[joints_ok] = forward_pose(robot, joints[joints_ok])
     optical = np.asarray(result.led_optical_m, dtype=np.float64)
-    found_depth = np.all(np.isfinite(optical), axis=1)
-    world = np.full_like(optical, np.nan)
     all_moves = getattr(calibration, "camera_moves", None)
     moves = all_moves if source == "calibrated" else None
     segment = np.zeros(len(samples), dtype=np.int64) if all_moves is None else all_moves.segment_index(rec, stamps)
     used = segment if moves is not None else np.zeros(len(samples), dtype=np.int64)
-    for index in np.unique(used):  # a moved camera: each frame through its segment's pose
-        seg_pose = opt2world if moves is None else moves.segments[int(index)].optical2world
+    seg_poses = {int(i): opt2world if moves is None else moves.segments[int(i)].optical2world for i in np.unique(used)}
+    check = None
+    if arm_used and source == "calibrated" and result.led_candidates is not None and camera.K is not None:
+        # the other arm's LED: which light is where the calibrated FK through the calibrated camera puts it
+        samples, optical, check = _calibrated_check(
+            samples, optical, result.led_candidates, pose, used, seg_poses, camera
+        )
+    found_depth = np.all(np.isfinite(optical), axis=1)
+    world = np.full_like(optical, np.nan)
+    for index, seg_pose in seg_poses.items():  # a moved camera: each frame through its segment's pose
         pick = found_depth & (used == index)
         world[pick] = apply_transform(seg_pose, optical[pick])
     if moves is not None and len(segment):
@@ -211,7 +236,103 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         **camera_segments_applied(all_moves, rec, segment, source),
     )
     moved = replace(camera, optical2world=np.asarray(opt2world).tolist(), source=source)
-    return replace(result, samples=samples, summary=regated_summary(result.summary, samples, moved, applied))
+    summary = regated_summary(result.summary, samples, moved, applied)
+    if check is not None:
+        summary = _with_calibrated_check(summary, check)
+    return replace(result, samples=samples, summary=summary)
+
+
+@dataclass(frozen=True)
+class _CheckCounts:
+    checked: int
+    swapped: int
+    recovered: int
+    ambiguous: int
+
+
+def _calibrated_check(
+    samples: pd.DataFrame,
+    optical: np.ndarray,
+    candidates: pd.DataFrame,
+    pose: np.ndarray,
+    segment: np.ndarray,
+    seg_poses: dict[int, np.ndarray],
+    camera: Camera,
+) -> tuple[pd.DataFrame, np.ndarray, _CheckCounts]:
+    """Samples and optical points [N, 3] with each frame's LED chosen by where the calibrated FK (``pose``, the
+    gate's) through the calibrated camera (its segment's pose, the recording's intrinsics) puts it
+    (vision.expected.calibrated_choice): a frame whose light there is not the one locate chose (or that locate
+    dropped) takes it, with its own depth; two lights there: not found. Frames left as they were keep every
+    value to the bit."""
+    model = CameraModel(
+        width=int(camera.width or 0),
+        height=int(camera.height or 0),
+        K=np.asarray(camera.K, dtype=np.float64).reshape(3, 3),
+        D=np.asarray(camera.D or [], dtype=np.float64),
+        distortion_model=camera.distortion_model or "plumb_bob",
+    )
+    fk_optical = np.full((len(samples), 3), np.nan)
+    for index, seg_pose in seg_poses.items():
+        pick = segment == index
+        fk_optical[pick] = apply_transform(invert_transform(seg_pose), pose[pick, :3])
+    expected = pixels_from_optical(fk_optical, model)
+    cand = {tag: {k: candidates[f"cand_{tag}_{k}"].to_numpy() for k in _CANDIDATE_FIELDS} for tag in "ab"}
+    uv = {tag: np.stack([cand[tag]["u"], cand[tag]["v"]], axis=1).astype(np.float64) for tag in "ab"}
+    choice = calibrated_choice(expected, uv["a"], uv["b"])
+    led_u, led_v = samples["led_u"].to_numpy(np.float64), samples["led_v"].to_numpy(np.float64)
+    found = np.isfinite(led_u)
+    is_now = {tag: found & (led_u == uv[tag][:, 0]) & (led_v == uv[tag][:, 1]) for tag in "ab"}
+    samples = samples.copy()
+    optical = optical.copy()
+    columns = {
+        "led_u": led_u.copy(),
+        "led_v": led_v.copy(),
+        "depth_m": samples["depth_m"].to_numpy(np.float64).copy(),
+        "depth_valid_fraction": samples["depth_valid_fraction"].to_numpy(np.float64).copy(),
+    }
+    occluded = samples["led_occluded"].to_numpy(bool).copy()
+    swapped = recovered = 0
+    for k, tag in enumerate("ab"):
+        take = (choice.pick == k) & ~is_now[tag]
+        swapped += int((take & found).sum())
+        recovered += int((take & ~found).sum())
+        columns["led_u"][take], columns["led_v"][take] = uv[tag][take, 0], uv[tag][take, 1]
+        columns["depth_m"][take] = cand[tag]["depth_m"][take]
+        columns["depth_valid_fraction"][take] = cand[tag]["valid_fraction"][take]
+        optical[take] = np.stack([cand[tag][f"optical_{c}"] for c in "xyz"], axis=1)[take]
+        occluded[take] = cand[tag]["occluded"][take].astype(bool)
+    drop = choice.ambiguous & found
+    for col in columns:
+        columns[col][drop] = np.nan
+    optical[drop] = np.nan
+    occluded[drop] = False
+    for col, values in columns.items():
+        samples[col] = values
+    samples["led_occluded"] = occluded
+    counts = _CheckCounts(int(choice.checked.sum()), swapped, recovered, int(choice.ambiguous.sum()))
+    return samples, optical, counts
+
+
+_CANDIDATE_FIELDS = ("u", "v", "depth_m", "valid_fraction", "optical_x", "optical_y", "optical_z", "occluded")
+
+
+def _with_calibrated_check(summary: RecordingSummary, check: _CheckCounts) -> RecordingSummary:
+    """The entry's detection figures and problems with the calibrated check's counts."""
+    detection = replace(
+        summary.detection or Detection(),
+        calibrated_checked_frames=check.checked,
+        calibrated_swapped_frames=check.swapped,
+        calibrated_recovered_frames=check.recovered,
+        calibrated_ambiguous_frames=check.ambiguous,
+    )
+    problems = tuple(summary.problems or ())
+    if check.ambiguous:
+        problems = (
+            *problems,
+            f"{check.ambiguous} frames led_not_found: two lights within {CALIBRATED_NEAR_PX:g} px of where the "
+            "calibrated FK puts this arm's LED",
+        )
+    return replace(summary, detection=detection, problems=problems)
 
 
 def camera_segments_applied(moves: Any, recording: str, segment: np.ndarray, source: str) -> dict[str, Any]:

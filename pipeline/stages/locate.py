@@ -14,7 +14,7 @@ import pandas as pd
 
 from pipeline.geometry.transforms import apply_transform
 from pipeline.ingest.evidence import WINDOW_HALF_PX, window_array
-from pipeline.io.tables import CAMERA_COLUMNS, OPTICAL_COLUMNS
+from pipeline.io.tables import CAMERA_COLUMNS, CANDIDATE_COLUMNS, OPTICAL_COLUMNS
 from pipeline.params import CameraParams, Pose
 from pipeline.records import IngestResult, LocateResult
 from pipeline.vision.depth import DepthParams, depths_from_windows, optical_from_pixels
@@ -140,6 +140,11 @@ def locate_stage(
         table[col] = xyz_optical[:, k]
     for k, col in enumerate(CAMERA_COLUMNS):
         table[col] = xyz_world[:, k]
+    # both lights of every frame, each read in its own depth window, for the gate's check against the
+    # calibrated references (vision.expected.calibrated_choice): only where a second light moves on its own path
+    cands = _candidates(ing, depth, raw_found) if expected.checked.any() else {}
+    for col in CANDIDATE_COLUMNS:
+        table[col] = cands.get(col, np.zeros(n, bool) if col.endswith("_occluded") else np.full(n, np.nan))
     conf = frames["led_confidence"].to_numpy(np.float64)
     n_ambiguous = int((dropped & expected.ambiguous).sum())
     n_off = int((dropped & expected.off_expected).sum())
@@ -167,6 +172,50 @@ def locate_stage(
     return LocateResult(
         table=table, optical2world=opt2world, camera_source=source, figures=figures, problems=tuple(problems)
     )
+
+
+def _candidates(ing: IngestResult, depth: DepthParams, found: np.ndarray) -> dict[str, np.ndarray]:
+    """The ``cand_a_*`` (the detector's choice) and ``cand_b_*`` (its runner-up) columns: pixel, depth and
+    valid fraction read in the candidate's own depth window, optical point, occlusion; NaN where none."""
+    frames = ing.frames
+    n = len(frames)
+    has_depth = frames["has_depth"].to_numpy(bool)
+    out: dict[str, np.ndarray] = {}
+    for tag, u_col, v_col, window_col, u0_col, v0_col, occ_col in (
+        ("a", "led_u", "led_v", "depth_window", "window_u0", "window_v0", "led_occluded"),
+        ("b", "led_alt_u", "led_alt_v", "alt_depth_window", "alt_window_u0", "alt_window_v0", "led_alt_occluded"),
+    ):
+        u = frames[u_col].to_numpy(np.float64) if u_col in frames.columns else np.full(n, np.nan)
+        v = frames[v_col].to_numpy(np.float64) if v_col in frames.columns else np.full(n, np.nan)
+        here = found & np.isfinite(u) & np.isfinite(v)
+        u, v = np.where(here, u, np.nan), np.where(here, v, np.nan)
+        depth_m, valid = np.full(n, np.nan), np.full(n, np.nan)
+        if window_col in frames.columns:
+            windows = frames[window_col].to_numpy()
+            rows = np.flatnonzero(here & has_depth & np.array([len(b) > 0 for b in windows], dtype=bool))
+            if rows.size:
+                stacked = np.stack([window_array(windows[i]) for i in rows])
+                du = u[rows] - frames[u0_col].to_numpy(np.float64)[rows]
+                dv = v[rows] - frames[v0_col].to_numpy(np.float64)[rows]
+                depth_m[rows], valid[rows] = depths_from_windows(stacked, 1.0, du, dv, depth)
+        optical = np.full((n, 3), np.nan)
+        ok = np.isfinite(depth_m)
+        if ing.camera is not None and ok.any():
+            optical[ok] = optical_from_pixels(u[ok], v[ok], depth_m[ok], ing.camera)
+        occluded = frames[occ_col].to_numpy(bool) if occ_col in frames.columns else np.zeros(n, bool)
+        out.update(
+            {
+                f"cand_{tag}_u": u,
+                f"cand_{tag}_v": v,
+                f"cand_{tag}_depth_m": depth_m,
+                f"cand_{tag}_valid_fraction": valid,
+                f"cand_{tag}_optical_x": optical[:, 0],
+                f"cand_{tag}_optical_y": optical[:, 1],
+                f"cand_{tag}_optical_z": optical[:, 2],
+                f"cand_{tag}_occluded": occluded & here,
+            }
+        )
+    return out
 
 
 def _hist(values: np.ndarray, lo: float, hi: float, bins: int) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from pipeline.io.summary import recording_summary
 from pipeline.io.tables import OPTICAL_COLUMNS
 from pipeline.params import Params, Pose
 from pipeline.records import IngestResult, JointSamples, LocateResult, RecordingResult, SyncResult
-from pipeline.stages.gate import gate_stage
+from pipeline.stages.gate import gate_stage, led_candidates
 from pipeline.stages.locate import locate_stage
 from pipeline.stages.sync import sync_stage
 from pipeline.sync.stamps import order_by_stamp
@@ -56,6 +56,7 @@ def result_from_stages(
         evidence=frame_evidence(ing),
         joints=JointSamples(stamp_ns=ing.joints_stamp_ns[order], positions=ing.joints[order]),
         led_optical_m=located.table[list(OPTICAL_COLUMNS)].to_numpy(np.float64),
+        led_candidates=led_candidates(located),
     )
 
 

@@ -320,6 +320,33 @@ def normalized_from_pixels(u: ArrayLike, v: ArrayLike, camera: CameraModel) -> F
     return out
 
 
+def pixels_from_optical(points: ArrayLike, camera: CameraModel) -> FloatArray:
+    """Pixels [N, 2] (u, v) of optical-frame points [N, 3] through the camera's intrinsics and distortion (the
+    inverse of :func:`optical_from_pixels`); NaN for a point with a NaN or at most 1 cm in front of the camera."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.full((len(pts), 2), np.nan)
+    ok = np.all(np.isfinite(pts), axis=1) & (pts[:, 2] > 0.01)
+    if not ok.any():
+        return out
+    K = np.asarray(camera.K, dtype=np.float64).reshape(3, 3)
+    D = np.asarray(camera.D, dtype=np.float64).ravel()
+    model = (camera.distortion_model or "").lower()
+    zero = np.zeros(3)
+    if not np.any(D != 0.0):
+        x, y = pts[ok, 0] / pts[ok, 2], pts[ok, 1] / pts[ok, 2]
+        out[ok] = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1)
+    elif model in PINHOLE_MODELS:
+        out[ok] = cv2.projectPoints(pts[ok].reshape(-1, 1, 3), zero, zero, K, D)[0].reshape(-1, 2)
+    elif model in FISHEYE_MODELS:
+        out[ok] = cv2.fisheye.projectPoints(pts[ok].reshape(-1, 1, 3), zero, zero, K, D[:4])[0].reshape(-1, 2)
+    else:
+        raise DataError(
+            f"camera_info: distortion model {camera.distortion_model!r} is not supported "
+            f"(plumb_bob, rational_polynomial, equidistant)"
+        )
+    return out
+
+
 def optical_from_pixels(u: ArrayLike, v: ArrayLike, depth_m: ArrayLike, camera: CameraModel) -> FloatArray:
     """Points [N, 3] (m) in the optical frame of pixels (u, v) [N] at depths ``depth_m`` [N] (along z).
 

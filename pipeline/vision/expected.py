@@ -229,3 +229,45 @@ def expected_position_checks(
     # two lights in a frame the check cannot reach (no hint): nothing tells them apart
     ambiguous |= found & ~has_hint & np.isfinite(runner_raw).all(axis=1)
     return ExpectedCheck(take_alt, ambiguous, off, checked)
+
+
+# The check against the calibrated references (the gate's pass after the calibration).
+CALIBRATED_NEAR_PX = 10.0  # a light this near where the calibrated FK puts the LED is on it (see calibrated_choice)
+
+
+@dataclass(frozen=True)
+class CalibratedChoice:
+    """Per-frame outcome of :func:`calibrated_choice` (arrays [N]).
+
+    ``pick``: the candidate that is this arm's LED (0: ``a``, 1: ``b``; -1: leave the frame as it is);
+    ``ambiguous``: both candidates are near the expected place; ``checked``: the frame had an expected place and
+    a candidate."""
+
+    pick: NDArray[np.int64]
+    ambiguous: NDArray[np.bool_]
+    checked: NDArray[np.bool_]
+
+
+def calibrated_choice(
+    expected_uv: NDArray[np.float64],
+    a_uv: NDArray[np.float64],
+    b_uv: NDArray[np.float64],
+    near_px: float = CALIBRATED_NEAR_PX,
+) -> CalibratedChoice:
+    """Which of a frame's two lights (``a_uv``, ``b_uv`` [N, 2], NaN: none) is this arm's LED, once the arm and the
+    camera are calibrated: where the calibrated FK through the calibrated camera puts the LED (``expected_uv``
+    [N, 2], NaN: none) misses the true LED by a few px, so the one candidate within ``near_px`` of it is the LED;
+    both within it: ambiguous; neither: no telling here (the gate rejects a wrong one by RMSE)."""
+    exp = np.asarray(expected_uv, dtype=np.float64).reshape(-1, 2)
+    a = np.asarray(a_uv, dtype=np.float64).reshape(-1, 2)
+    b = np.asarray(b_uv, dtype=np.float64).reshape(-1, 2)
+    with np.errstate(invalid="ignore"):
+        da = np.hypot(*(a - exp).T)
+        db = np.hypot(*(b - exp).T)
+    near_a = np.isfinite(da) & (da <= near_px)
+    near_b = np.isfinite(db) & (db <= near_px)
+    checked = np.isfinite(exp).all(axis=1) & (np.isfinite(a).all(axis=1) | np.isfinite(b).all(axis=1))
+    pick = np.full(len(exp), -1, dtype=np.int64)
+    pick[near_a & ~near_b] = 0
+    pick[near_b & ~near_a] = 1
+    return CalibratedChoice(pick=pick, ambiguous=near_a & near_b, checked=checked)
