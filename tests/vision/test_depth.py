@@ -313,3 +313,25 @@ def test_depths_from_windows_of_uint16_millimetres() -> None:
     expected = np.array([depth_from_window(w, 0.001, a, b, PARAMS) for w, a, b in zip(mm, u, v, strict=True)])
     np.testing.assert_array_equal(fraction, expected[:, 1])
     np.testing.assert_allclose(depth, expected[:, 0], rtol=0, atol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize(
+    "model, dist",
+    [
+        ("plumb_bob", (0.0,) * 5),
+        ("plumb_bob", (0.12, -0.25, 0.001, -0.002, 0.08)),
+        ("equidistant", (0.05, -0.01, 0.002, 0.0)),
+    ],
+)
+def test_pixels_from_optical_inverts_the_deprojection(model: str, dist) -> None:
+    from pipeline.records import CameraModel
+    from pipeline.vision.depth import optical_from_pixels, pixels_from_optical
+
+    K = np.array([[608.0, 0.0, 321.0], [0.0, 607.0, 242.0], [0.0, 0.0, 1.0]])
+    cam = CameraModel(width=640, height=480, K=K, D=np.asarray(dist, float), distortion_model=model)
+    rng = np.random.default_rng(3)
+    u, v, z = rng.uniform(40, 600, 200), rng.uniform(40, 440, 200), rng.uniform(0.3, 1.5, 200)
+    uv = pixels_from_optical(optical_from_pixels(u, v, z, cam), cam)
+    assert np.abs(uv - np.stack([u, v], axis=1)).max() < 1e-6
+    behind = pixels_from_optical(np.array([[0.1, 0.1, -0.5], [np.nan, 0.0, 1.0]]), cam)
+    assert np.isnan(behind).all()

@@ -96,3 +96,25 @@ def test_a_static_second_light_is_left_to_the_static_check() -> None:
     stamps = (t * 1e9).astype(np.int64)
     check = expected_position_checks(*led.T, np.ones(len(t), bool), *glint.T, *hint.T, stamps)
     assert not (check.checked.any() or check.take_alt.any() or check.ambiguous.any() or check.off_expected.any())
+
+
+def test_the_calibrated_choice_takes_the_one_light_near_the_expected_place() -> None:
+    """calibrated_choice: one candidate within near_px is the LED; both: ambiguous; neither, or no expected
+    place: left as it is."""
+    from pipeline.vision.expected import CALIBRATED_NEAR_PX, calibrated_choice
+
+    exp = np.array([[100.0, 100.0]] * 6 + [[np.nan, np.nan]])
+    a = np.array(
+        [[101.0, 100.0], [130.0, 100.0], [103.0, 100.0], [150.0, 90.0], [104.0, 104.0], [np.nan] * 2, [100, 100]]
+    )
+    b = np.array(
+        [[140.0, 100.0], [100.0, 102.0], [97.0, 100.0], [np.nan] * 2, [np.nan] * 2, [100.5, 99.0], [np.nan] * 2]
+    )
+    choice = calibrated_choice(exp, a, b)
+    assert choice.pick.tolist() == [0, 1, -1, -1, 0, 1, -1]
+    assert choice.ambiguous.tolist() == [False, False, True, False, False, False, False]
+    assert choice.checked.tolist() == [True] * 6 + [False]
+    # the threshold is the boundary: a light just inside is taken, just outside left
+    step = np.array([[CALIBRATED_NEAR_PX, 0.0]])
+    edge = calibrated_choice(exp[:1], exp[:1] + step - 0.01, exp[:1] + step + 0.01)
+    assert edge.pick.tolist() == [0]
