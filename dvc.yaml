@@ -217,6 +217,9 @@ stages:
       - pipeline/sync/__init__.py
       - pipeline/sync/stamps.py
       - pipeline/textsafe.py
+      - pipeline/vision/__init__.py
+      - pipeline/vision/depth.py
+      - pipeline/vision/expected.py
       - pipeline/yamlfile.py
     params:
       - robot

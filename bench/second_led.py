@@ -5,6 +5,9 @@ runs ``armpipe run --skip-train`` on them and compares each frame's detection wi
 
     PYTHONPATH=. .venv/bin/python bench/second_led.py --seeds 1 2 3 --duration 12 --work /tmp/second_led
 
+``--hard``: hard scenes instead (``SceneEffects.hard()``, 320x240, JPEG q75, as tests/test_hard_scenes.py), simulated
+through the Python API (the command has no option for them).
+
 A detection is *on the second LED* when it is more than ON_OTHER_PX from the true LED pixel and nearer the
 second LED than the true one. Printed per session: frames where both LEDs were drawn, detections on the second
 LED (all / accepted), and the pixel error of accepted frames (median, p95, max).
@@ -58,14 +61,23 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=12.0)
     ap.add_argument("--work", type=Path, default=Path("/tmp/second_led"))
     ap.add_argument("--clean-too", action="store_true", help="also the same seeds without a second LED")
+    ap.add_argument("--hard", action="store_true", help="hard scenes (SceneEffects.hard(), 320x240, JPEG q75)")
     args = ap.parse_args()
     exe = Path(sys.executable).with_name("armpipe")
     results = {}
     for second in [True, False] if args.clean_too else [True]:
         for seed in args.seeds:
-            name = f"{'second' if second else 'clean'}_{seed}"
+            name = f"{'hard_' if args.hard else ''}{'second' if second else 'clean'}_{seed}"
             rec = args.work / "rec" / f"{name}.mcap"
-            if not rec.exists():
+            if not rec.exists() and args.hard:
+                from pipeline.simulate import SceneEffects, SimConfig, simulate_session
+
+                config = SimConfig.from_cli_options(
+                    duration=args.duration, seed=seed, width=320, height=240, color="jpeg", second_led=second,
+                    jpeg_quality=75, effects=SceneEffects.hard(),
+                )  # fmt: skip
+                simulate_session(rec, config)
+            elif not rec.exists():
                 cmd = [str(exe), "simulate", str(rec), "--seed", str(seed), "--duration", str(args.duration)]
                 subprocess.run(cmd + (["--second-led"] if second else []), check=True)
             out = args.work / "run" / name

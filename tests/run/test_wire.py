@@ -115,3 +115,31 @@ def test_failures_and_cache_entries_round_trip():
     assert back == {k: v for k, v in entries.items() if v}  # a stage without files sends nothing
     with pytest.raises(DataError):
         decode_result(encode_entries(entries))  # entries are not a result
+
+
+def test_both_lights_of_every_frame_survive_the_wire(recordings):
+    """A result holding the candidates of a second light (RecordingResult.led_candidates, what the gate's
+    calibrated check reads) decodes to the same table; rows that do not match the samples are refused."""
+    import dataclasses
+
+    import numpy as np
+    import pandas as pd
+
+    from pipeline.io.tables import CANDIDATE_COLUMNS
+    from pipeline.params import load_params
+    from pipeline.run.recording import process_one
+
+    params = load_params(REPO / "params.yaml")
+    result = process_one(str(recordings[0]), params, params.load_robot())
+    assert result.led_candidates is None and decode_result(encode_result(result)).led_candidates is None
+    n = len(result.samples)
+    rng = np.random.default_rng(5)
+    cands = pd.DataFrame(
+        {c: rng.random(n) < 0.3 if c.endswith("_occluded") else rng.normal(size=n) for c in CANDIDATE_COLUMNS}
+    )
+    cands.loc[::4, "cand_b_u"] = np.nan
+    back = decode_result(encode_result(dataclasses.replace(result, led_candidates=cands)))
+    pd.testing.assert_frame_equal(back.led_candidates, cands)
+    short = dataclasses.replace(result, led_candidates=cands.iloc[:-1].reset_index(drop=True))
+    with pytest.raises(DataError, match="led_candidates rows do not match"):
+        decode_result(encode_result(short))
