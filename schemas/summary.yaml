@@ -109,6 +109,7 @@ records:
       - {name: calibrated_swapped_frames, type: "int", when: second_light, doc: "the other light taken: locate's choice was not the one there"}
       - {name: calibrated_recovered_frames, type: "int", when: second_light, doc: "a light taken where locate had none (its first-pass check had dropped the frame)"}
       - {name: calibrated_ambiguous_frames, type: "int", when: second_light, doc: "led_not_found: two lights there"}
+      - {name: calibrated_off_expected_frames, type: "int", when: second_light, doc: "led_not_found: a light found, none there (this arm's LED not among the two)"}
   Stats:
     fields:
       - {name: n, type: "int", doc: "finite values"}

@@ -216,11 +216,13 @@ class Detection(_Record):
     calibrated_swapped_frames: int | None = None
     calibrated_recovered_frames: int | None = None
     calibrated_ambiguous_frames: int | None = None
+    calibrated_off_expected_frames: int | None = None
     _OPTIONAL = (
         "calibrated_checked_frames",
         "calibrated_swapped_frames",
         "calibrated_recovered_frames",
         "calibrated_ambiguous_frames",
+        "calibrated_off_expected_frames",
     )
 
 

@@ -33,7 +33,7 @@ from pipeline.readers.messages import TransformTree
 from pipeline.records import CameraModel, IngestResult, LocateResult, RecordingResult, SyncResult
 from pipeline.sync.stamps import interpolate_joints
 from pipeline.vision.depth import pixels_from_optical
-from pipeline.vision.expected import CALIBRATED_NEAR_PX, calibrated_choice
+from pipeline.vision.expected import calibrated_choice, calibrated_near_px
 
 ONLINE_MATCH_NS = 20_000_000  # the online node's point pairs with a frame within 20 ms
 # Per-frame detection columns carried from the ingest frames into samples when the schema has them.
@@ -248,6 +248,8 @@ class _CheckCounts:
     swapped: int
     recovered: int
     ambiguous: int
+    off_expected: int  # of the frames locate had found
+    near_px: float
 
 
 def _calibrated_check(
@@ -278,7 +280,8 @@ def _calibrated_check(
     expected = pixels_from_optical(fk_optical, model)
     cand = {tag: {k: candidates[f"cand_{tag}_{k}"].to_numpy() for k in _CANDIDATE_FIELDS} for tag in "ab"}
     uv = {tag: np.stack([cand[tag]["u"], cand[tag]["v"]], axis=1).astype(np.float64) for tag in "ab"}
-    choice = calibrated_choice(expected, uv["a"], uv["b"])
+    near_px = calibrated_near_px(model.width)
+    choice = calibrated_choice(expected, uv["a"], uv["b"], near_px)
     led_u, led_v = samples["led_u"].to_numpy(np.float64), samples["led_v"].to_numpy(np.float64)
     found = np.isfinite(led_u)
     is_now = {tag: found & (led_u == uv[tag][:, 0]) & (led_v == uv[tag][:, 1]) for tag in "ab"}
@@ -301,7 +304,8 @@ def _calibrated_check(
         columns["depth_valid_fraction"][take] = cand[tag]["valid_fraction"][take]
         optical[take] = np.stack([cand[tag][f"optical_{c}"] for c in "xyz"], axis=1)[take]
         occluded[take] = cand[tag]["occluded"][take].astype(bool)
-    drop = choice.ambiguous & found
+    # two lights there, or a light but none there (this arm's LED not among them): not found
+    drop = (choice.ambiguous | choice.off_expected) & found
     for col in columns:
         columns[col][drop] = np.nan
     optical[drop] = np.nan
@@ -309,7 +313,14 @@ def _calibrated_check(
     for col, values in columns.items():
         samples[col] = values
     samples["led_occluded"] = occluded
-    counts = _CheckCounts(int(choice.checked.sum()), swapped, recovered, int(choice.ambiguous.sum()))
+    counts = _CheckCounts(
+        int(choice.checked.sum()),
+        swapped,
+        recovered,
+        int(choice.ambiguous.sum()),
+        int((choice.off_expected & found).sum()),
+        near_px,
+    )
     return samples, optical, counts
 
 
@@ -324,13 +335,15 @@ def _with_calibrated_check(summary: RecordingSummary, check: _CheckCounts) -> Re
         calibrated_swapped_frames=check.swapped,
         calibrated_recovered_frames=check.recovered,
         calibrated_ambiguous_frames=check.ambiguous,
+        calibrated_off_expected_frames=check.off_expected,
     )
     problems = tuple(summary.problems or ())
-    if check.ambiguous:
+    if check.ambiguous or check.off_expected:
         problems = (
             *problems,
-            f"{check.ambiguous} frames led_not_found: two lights within {CALIBRATED_NEAR_PX:g} px of where the "
-            "calibrated FK puts this arm's LED",
+            f"{check.ambiguous + check.off_expected} frames led_not_found by where the calibrated FK through the "
+            f"calibrated camera puts this arm's LED ({check.ambiguous} with two lights within {check.near_px:g} px "
+            f"of it, {check.off_expected} with none)",
         )
     return replace(summary, detection=detection, problems=problems)
 

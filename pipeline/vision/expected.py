@@ -232,32 +232,39 @@ def expected_position_checks(
 
 
 # The check against the calibrated references (the gate's pass after the calibration).
-CALIBRATED_NEAR_PX = 10.0  # a light this near where the calibrated FK puts the LED is on it (see calibrated_choice)
+CALIBRATED_NEAR_PX = 10.0  # at 640 px wide (scaled with the width): a light this near where the calibrated FK puts
+# the LED is on it. The true LED misses that place by p99.9 3.2-4.8 px per session (bench/second_led.py, seeds 1 3 5
+# 6 7; pooled 7.6 px, at most 8.3), the other arm's LED never came nearer than 14.1 px (docs/method.md)
+CALIBRATED_WIDTH_PX = 640
 
 
 @dataclass(frozen=True)
 class CalibratedChoice:
     """Per-frame outcome of :func:`calibrated_choice` (arrays [N]).
 
-    ``pick``: the candidate that is this arm's LED (0: ``a``, 1: ``b``; -1: leave the frame as it is);
-    ``ambiguous``: both candidates are near the expected place; ``checked``: the frame had an expected place and
-    a candidate."""
+    ``pick``: the candidate that is this arm's LED (0: ``a``, 1: ``b``; -1: none); ``ambiguous``: both
+    candidates are near the expected place; ``off_expected``: a candidate, but none near it; ``checked``: the frame
+    had an expected place and a candidate."""
 
     pick: NDArray[np.int64]
     ambiguous: NDArray[np.bool_]
+    off_expected: NDArray[np.bool_]
     checked: NDArray[np.bool_]
 
 
+def calibrated_near_px(width: int) -> float:
+    """:data:`CALIBRATED_NEAR_PX` for an image ``width`` px wide (the misses scale with the focal length)."""
+    return CALIBRATED_NEAR_PX * float(width) / CALIBRATED_WIDTH_PX
+
+
 def calibrated_choice(
-    expected_uv: NDArray[np.float64],
-    a_uv: NDArray[np.float64],
-    b_uv: NDArray[np.float64],
-    near_px: float = CALIBRATED_NEAR_PX,
+    expected_uv: NDArray[np.float64], a_uv: NDArray[np.float64], b_uv: NDArray[np.float64], near_px: float
 ) -> CalibratedChoice:
     """Which of a frame's two lights (``a_uv``, ``b_uv`` [N, 2], NaN: none) is this arm's LED, once the arm and the
     camera are calibrated: where the calibrated FK through the calibrated camera puts the LED (``expected_uv``
     [N, 2], NaN: none) misses the true LED by a few px, so the one candidate within ``near_px`` of it is the LED;
-    both within it: ambiguous; neither: no telling here (the gate rejects a wrong one by RMSE)."""
+    both within it: ambiguous; neither: off expected (this arm's LED is not among them: hidden, or pushed out of
+    the top two by a third light)."""
     exp = np.asarray(expected_uv, dtype=np.float64).reshape(-1, 2)
     a = np.asarray(a_uv, dtype=np.float64).reshape(-1, 2)
     b = np.asarray(b_uv, dtype=np.float64).reshape(-1, 2)
@@ -270,4 +277,6 @@ def calibrated_choice(
     pick = np.full(len(exp), -1, dtype=np.int64)
     pick[near_a & ~near_b] = 0
     pick[near_b & ~near_a] = 1
-    return CalibratedChoice(pick=pick, ambiguous=near_a & near_b, checked=checked)
+    return CalibratedChoice(
+        pick=pick, ambiguous=near_a & near_b, off_expected=checked & ~near_a & ~near_b, checked=checked
+    )

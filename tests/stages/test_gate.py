@@ -108,20 +108,25 @@ def test_the_calibrated_check_never_accepts_the_other_led_and_recovers_the_frame
     detection = s.gated.summary.detection
     assert detection.calibrated_checked_frames > 300  # measured 349
     assert detection.calibrated_recovered_frames >= 2 and detection.calibrated_ambiguous_frames == 0  # 4, 0
+    assert detection.calibrated_off_expected_frames <= 5  # measured 0
 
 
-def test_two_lights_where_the_calibrated_fk_puts_the_led_are_ambiguous_and_counted(second_led_session):
-    """The runner-up moved to 2 px from the chosen light on 20 accepted frames: both are where the LED must be,
-    so those frames are led_not_found, counted and said in the problems."""
+def test_two_lights_or_none_where_the_calibrated_fk_puts_the_led_are_not_found_and_counted(second_led_session):
+    """On 20 accepted frames the runner-up moved to 2 px from the chosen light (both where the LED must be:
+    ambiguous), on 10 others the chosen light moved 30 px off with no runner-up (none there: off expected): those
+    frames are led_not_found, counted and said in the problems; every other frame keeps its status."""
     from pipeline.stages.gate import apply_calibration
 
     s = second_led_session
     accepted = np.flatnonzero((s.gated.samples["status"] == "accepted").to_numpy())
-    picked = accepted[:: max(len(accepted) // 20, 1)][:20]
+    picked = accepted[::10][:30]
+    two, none = picked[:20], picked[20:]
     cands = s.first.led_candidates.copy()
     u, v = s.gated.samples["led_u"].to_numpy(), s.gated.samples["led_v"].to_numpy()
-    cands.loc[picked, "cand_a_u"], cands.loc[picked, "cand_a_v"] = u[picked], v[picked]
-    cands.loc[picked, "cand_b_u"], cands.loc[picked, "cand_b_v"] = u[picked] + 2.0, v[picked]
+    cands.loc[two, "cand_a_u"], cands.loc[two, "cand_a_v"] = u[two], v[two]
+    cands.loc[two, "cand_b_u"], cands.loc[two, "cand_b_v"] = u[two] + 2.0, v[two]
+    cands.loc[none, "cand_a_u"], cands.loc[none, "cand_a_v"] = u[none] + 30.0, v[none]
+    cands.loc[none, ["cand_b_u", "cand_b_v"]] = np.nan
     result = dataclasses.replace(s.first, led_candidates=cands)
     gated = apply_calibration(result, s.params, s.robot, s.calibration)
     status = gated.samples["status"].to_numpy()
@@ -129,8 +134,11 @@ def test_two_lights_where_the_calibrated_fk_puts_the_led_are_ambiguous_and_count
     assert gated.samples.loc[picked, "led_u"].isna().all()
     others = np.setdiff1d(np.arange(len(status)), picked)
     assert (status[others] == s.gated.samples["status"].to_numpy()[others]).all()
-    assert gated.summary.detection.calibrated_ambiguous_frames == 20
-    assert any("20 frames led_not_found: two lights within" in p for p in gated.summary.problems)
+    before = s.gated.summary.detection
+    assert gated.summary.detection.calibrated_ambiguous_frames == before.calibrated_ambiguous_frames + 20
+    assert gated.summary.detection.calibrated_off_expected_frames == before.calibrated_off_expected_frames + 10
+    line = "frames led_not_found by where the calibrated FK through the calibrated camera puts this arm's LED"
+    assert any(line in p and "20 with two lights within 10 px" in p for p in gated.summary.problems)
 
 
 def test_without_a_second_light_the_calibrated_check_does_not_run(tmp_path, repo_params, monkeypatch):

@@ -99,22 +99,22 @@ def test_a_static_second_light_is_left_to_the_static_check() -> None:
 
 
 def test_the_calibrated_choice_takes_the_one_light_near_the_expected_place() -> None:
-    """calibrated_choice: one candidate within near_px is the LED; both: ambiguous; neither, or no expected
-    place: left as it is."""
-    from pipeline.vision.expected import CALIBRATED_NEAR_PX, calibrated_choice
+    """calibrated_choice: one candidate within near_px is the LED; both: ambiguous; a candidate but none near:
+    off expected; no expected place or no candidate: unchecked."""
+    from pipeline.vision.expected import CALIBRATED_NEAR_PX, calibrated_choice, calibrated_near_px
 
-    exp = np.array([[100.0, 100.0]] * 6 + [[np.nan, np.nan]])
-    a = np.array(
-        [[101.0, 100.0], [130.0, 100.0], [103.0, 100.0], [150.0, 90.0], [104.0, 104.0], [np.nan] * 2, [100, 100]]
-    )
-    b = np.array(
-        [[140.0, 100.0], [100.0, 102.0], [97.0, 100.0], [np.nan] * 2, [np.nan] * 2, [100.5, 99.0], [np.nan] * 2]
-    )
-    choice = calibrated_choice(exp, a, b)
-    assert choice.pick.tolist() == [0, 1, -1, -1, 0, 1, -1]
-    assert choice.ambiguous.tolist() == [False, False, True, False, False, False, False]
-    assert choice.checked.tolist() == [True] * 6 + [False]
+    near = calibrated_near_px(640)
+    assert near == CALIBRATED_NEAR_PX and calibrated_near_px(320) == CALIBRATED_NEAR_PX / 2
+    nan = [np.nan, np.nan]
+    exp = np.array([[100.0, 100.0]] * 7 + [nan])
+    a = np.array([[101, 100], [130, 100], [103, 100], [150, 90], [104, 104], nan, nan, [100, 100]], dtype=float)
+    b = np.array([[140, 100], [100, 102], [97, 100], nan, nan, [100.5, 99], nan, nan], dtype=float)
+    choice = calibrated_choice(exp, a, b, near)
+    assert choice.pick.tolist() == [0, 1, -1, -1, 0, 1, -1, -1]
+    assert choice.ambiguous.tolist() == [False, False, True, False, False, False, False, False]
+    assert choice.off_expected.tolist() == [False, False, False, True, False, False, False, False]
+    assert choice.checked.tolist() == [True] * 6 + [False, False]
     # the threshold is the boundary: a light just inside is taken, just outside left
-    step = np.array([[CALIBRATED_NEAR_PX, 0.0]])
-    edge = calibrated_choice(exp[:1], exp[:1] + step - 0.01, exp[:1] + step + 0.01)
+    step = np.array([[near, 0.0]])
+    edge = calibrated_choice(exp[:1], exp[:1] + step - 0.01, exp[:1] + step + 0.01, near)
     assert edge.pick.tolist() == [0]
