@@ -2,7 +2,9 @@
 
 The result is the recording's rows of samples.parquet (trajectories and splits still empty) and its
 qa/summary.json entry. With a calibration (stage ``calibrate``) the recording is gated again with what params
-take from it (:func:`apply_calibration`): the camera pose, the camera's time offset, the calibrated arm.
+take from it (:func:`apply_calibration`): the camera pose, the camera's time offset, the calibrated arm; where a
+second light moves on its own path (locate kept both lights), each frame's LED is then the light where the
+calibrated FK through the calibrated camera puts it (vision.expected.calibrated_choice).
 """
 
 from __future__ import annotations

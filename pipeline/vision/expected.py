@@ -30,6 +30,10 @@ Frames without a hint (no joint samples within 100 ms on both sides, the LED pro
 left as they are, and so is a recording with fewer than ``MIN_FRAMES`` frames holding two lights that both moved
 since the frame before (``MOVING_PX``): with no second light on its own path there is nothing to tell apart (a
 static false LED is the static check's), and the model's misses would only cost true frames.
+
+Once the arm and the camera are calibrated, the gate's pass after the calibration checks the same frames again
+against where the calibrated FK through the calibrated camera puts the LED, a few px off the true LED
+(:func:`calibrated_choice`, pipeline.stages.gate; docs/method.md, "The other arm's LED").
 """
 
 from __future__ import annotations
