@@ -187,7 +187,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     used = segment if moves is not None else np.zeros(len(samples), dtype=np.int64)
     seg_poses = {int(i): opt2world if moves is None else moves.segments[int(i)].optical2world for i in np.unique(used)}
     check = None
-    if arm_used and source == "calibrated" and result.led_candidates is not None and camera.K is not None:
+    if arm_used and source == "calibrated" and result.led_candidates is not None and camera.K and camera.width:
         # the other arm's LED: which light is where the calibrated FK through the calibrated camera puts it
         samples, optical, check = _calibrated_check(
             samples, optical, result.led_candidates, pose, used, seg_poses, camera
