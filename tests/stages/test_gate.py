@@ -103,8 +103,9 @@ def test_the_calibrated_check_never_accepts_the_other_led_and_recovers_the_frame
     usable = (truth["expected_status"] == "accepted").to_numpy()
     recall = accepted[usable].mean()
     assert recall >= 0.995 and usable[accepted].mean() >= 0.99, recall  # measured 1.000, 1.000 (main: 0.987)
-    first_accepted = (s.first.samples["status"] == "accepted").to_numpy()
-    assert (accepted & ~first_accepted).sum() >= 2  # measured 4: frames the first pass had dropped
+    assert accepted.sum() >= 305  # measured 307; main (the first pass's check alone): 303
+    first_dropped = (s.first.samples["status"] == "led_not_found").to_numpy()
+    assert (accepted & first_dropped).sum() >= 2  # measured 4: frames the first pass had dropped, recovered
     detection = s.gated.summary.detection
     assert detection.calibrated_checked_frames > 300  # measured 349
     assert detection.calibrated_recovered_frames >= 2 and detection.calibrated_ambiguous_frames == 0  # 4, 0
