@@ -194,3 +194,31 @@ def test_the_dvc_gate_takes_the_same_lights_as_armpipe_run(second_led_session, t
     same = [c for c in run.columns if c not in ("trajectory_id", "split")]  # the split stage's
     assert gated[same].equals(run[same])
     assert outcome.summary.recording(s.rec.stem).detection.calibrated_recovered_frames >= 2
+
+
+def test_on_a_hard_scene_the_other_led_is_never_accepted(tmp_path, repo_params):
+    """A hard scene (SceneEffects.hard(), 320x240, JPEG q75) with the other arm's LED, seed 2: there the first
+    pass's check and the gate left 7 accepted frames on the other LED (its two lights held the other LED and not
+    this one, 5-8 px off); with the calibrated check none (bench/second_led.py --hard --seeds 2 --duration 12)."""
+    from pipeline.params import first_pass_params
+    from pipeline.run.chain import calibrate_and_apply, process_batch
+    from pipeline.simulate import SceneEffects, SimConfig, simulate_session
+
+    rec = tmp_path / "hard_second_2.mcap"  # the bench's name (the held-out trajectories follow the name)
+    config = SimConfig.from_cli_options(
+        duration=12.0, seed=2, width=320, height=240, color="jpeg", second_led=True, jpeg_quality=75,
+        effects=SceneEffects.hard(),
+    )  # fmt: skip
+    sim = simulate_session(rec, config)
+    robot = repo_params.load_robot()
+    (first,) = process_batch([rec], first_pass_params(repo_params), robot)
+    (gated,) = calibrate_and_apply([first], repo_params, robot, tmp_path / "out")
+    assert gated.summary.calibration_applied.arm == "calibrated"
+    samples, truth = gated.samples, pd.read_parquet(sim.truth)
+    err = np.hypot(samples["led_u"] - truth["led_u"], samples["led_v"] - truth["led_v"]).to_numpy()
+    to_other = np.hypot(samples["led_u"] - truth["second_led_u"], samples["led_v"] - truth["second_led_v"]).to_numpy()
+    accepted = (samples["status"] == "accepted").to_numpy()
+    assert not (accepted & (err > 3.0) & (to_other < err)).any()
+    assert err[accepted].max() <= 3.0  # measured 1.40 px (the hard scene alone: up to 2.49 px)
+    assert accepted.sum() >= 256  # measured 268; before the calibrated check 244
+    assert gated.summary.detection.calibrated_off_expected_frames >= 18  # measured 37
