@@ -96,3 +96,25 @@ def test_a_static_second_light_is_left_to_the_static_check() -> None:
     stamps = (t * 1e9).astype(np.int64)
     check = expected_position_checks(*led.T, np.ones(len(t), bool), *glint.T, *hint.T, stamps)
     assert not (check.checked.any() or check.take_alt.any() or check.ambiguous.any() or check.off_expected.any())
+
+
+def test_the_calibrated_choice_takes_the_one_light_near_the_expected_place() -> None:
+    """calibrated_choice: one candidate within near_px is the LED; both: ambiguous; a candidate but none near:
+    off expected; no expected place or no candidate: unchecked."""
+    from pipeline.vision.expected import CALIBRATED_NEAR_PX, calibrated_choice, calibrated_near_px
+
+    near = calibrated_near_px(640)
+    assert near == CALIBRATED_NEAR_PX and calibrated_near_px(320) == CALIBRATED_NEAR_PX / 2
+    nan = [np.nan, np.nan]
+    exp = np.array([[100.0, 100.0]] * 7 + [nan])
+    a = np.array([[101, 100], [130, 100], [103, 100], [150, 90], [104, 104], nan, nan, [100, 100]], dtype=float)
+    b = np.array([[140, 100], [100, 102], [97, 100], nan, nan, [100.5, 99], nan, nan], dtype=float)
+    choice = calibrated_choice(exp, a, b, near)
+    assert choice.pick.tolist() == [0, 1, -1, -1, 0, 1, -1, -1]
+    assert choice.ambiguous.tolist() == [False, False, True, False, False, False, False, False]
+    assert choice.off_expected.tolist() == [False, False, False, True, False, False, False, False]
+    assert choice.checked.tolist() == [True] * 6 + [False, False]
+    # the threshold is the boundary: a light just inside is taken, just outside left
+    step = np.array([[near, 0.0]])
+    edge = calibrated_choice(exp[:1], exp[:1] + step - 0.01, exp[:1] + step + 0.01, near)
+    assert edge.pick.tolist() == [0]
