@@ -46,6 +46,7 @@ columns:
 status_details:
   led_not_found:
     not_detected: "the detector found no LED in the frame"
+    second_light: "a light was found but the other-arm check dropped it: two lights where this arm's LED is expected (ambiguous), or a light but none there (docs/method.md, the other arm's LED)"
     static_false_led: "the detection was a static false LED (stays put while the arm moves) and no usable runner-up"
   depth_invalid:
     no_depth_frame: "no depth frame paired with this color frame (depth_stamp_ns is null)"

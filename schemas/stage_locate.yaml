@@ -13,6 +13,7 @@ columns:
   - {name: depth_ok, type: bool, nullable: false, unit: "", doc: "LED found, depth frame paired and depth_m valid"}
   - {name: led_occluded, type: bool, nullable: false, unit: "", doc: "the LED is partly covered"}
   - {name: led_jump, type: bool, nullable: false, unit: "", doc: "the LED position is far off the line between its neighbours in time"}
+  - {name: led_second_light, type: bool, nullable: false, unit: "", doc: "a light was found but dropped by the other-arm check: two lights where this arm's LED is expected, or none there (vision.expected)"}
   - {name: led_optical_x, type: float64, nullable: true, unit: m, doc: "LED position in the camera's optical frame"}
   - {name: led_optical_y, type: float64, nullable: true, unit: m, doc: "as led_optical_x"}
   - {name: led_optical_z, type: float64, nullable: true, unit: m, doc: "as led_optical_x"}

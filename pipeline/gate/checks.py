@@ -54,6 +54,7 @@ def status_detail(
     joint_gap_s: FloatArray,
     rmse: FloatArray,
     off_neighbours: NDArray[np.bool_] | None = None,
+    second_light: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.object_]:
     """Which kind of its status each frame is (None where accepted); the kinds are schemas/samples.yaml's
     ``status_details``.
@@ -61,12 +62,17 @@ def status_detail(
     ``led_detected``: the detector found an LED in the frame before the checks across frames (a static false
     LED found but dropped is ``static_false_led``); ``depth_paired``: a depth frame is paired;
     ``depth_valid_fraction``: NaN where no depth window was read; ``joint_gap_s``: NaN where there is no joint
-    sample on one side; ``off_neighbours``: frames within the gate that the neighbour check failed.
+    sample on one side; ``off_neighbours``: frames within the gate that the neighbour check failed;
+    ``second_light``: frames whose light the other-arm check dropped (two lights there, or none there).
     """
     status = np.asarray(status, dtype=object)
     detail = np.full(len(status), None, dtype=object)
     kinds = {
-        "led_not_found": [("not_detected", ~np.asarray(led_detected, dtype=bool)), ("static_false_led", None)],
+        "led_not_found": [
+            ("not_detected", ~np.asarray(led_detected, dtype=bool)),
+            ("second_light", np.zeros(len(status), bool) if second_light is None else second_light),
+            ("static_false_led", None),
+        ],
         "depth_invalid": [
             ("no_depth_frame", ~np.asarray(depth_paired, dtype=bool)),
             ("no_depth_window", np.isnan(np.asarray(depth_valid_fraction, dtype=np.float64))),

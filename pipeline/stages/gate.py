@@ -76,6 +76,7 @@ def gate_stage(
         depth_valid_fraction=loc_t["depth_valid_fraction"].to_numpy(np.float64),
         joint_gap_s=sync_t["joint_gap_s"].to_numpy(np.float64),
         rmse=rmse,
+        second_light=loc_t["led_second_light"].to_numpy(bool) if "led_second_light" in loc_t.columns else None,
     )
     schema_names = load_schema("samples").names
     df = pd.DataFrame(
@@ -187,6 +188,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     used = segment if moves is not None else np.zeros(len(samples), dtype=np.int64)
     seg_poses = {int(i): opt2world if moves is None else moves.segments[int(i)].optical2world for i in np.unique(used)}
     check = None
+    located = np.isfinite(samples["led_u"].to_numpy(np.float64))
     if arm_used and source == "calibrated" and result.led_candidates is not None and camera.K and camera.width:
         # the other arm's LED: which light is where the calibrated FK through the calibrated camera puts it
         samples, optical, check = _calibrated_check(
@@ -227,6 +229,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     # Whether an LED was detected and a depth frame paired does not depend on the calibration: read them from the
     # first pass's details, so the kinds of every new status come from the same rule as the gate stage's.
     before = samples["status_detail"].to_numpy(object)
+    dropped_here = located & ~np.isfinite(samples["led_u"].to_numpy(np.float64))  # by the calibrated check
     samples["status_detail"] = status_detail(
         status,
         led_detected=before != "not_detected",
@@ -235,6 +238,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         joint_gap_s=samples["joint_gap_s"].to_numpy(np.float64),
         rmse=rmse,
         off_neighbours=off_neighbours,
+        second_light=((before == "second_light") & ~np.isfinite(samples["led_u"].to_numpy(np.float64))) | dropped_here,
     )
     detail = samples["status_detail"].to_numpy(object)
     applied = CalibrationApplied(

@@ -134,6 +134,7 @@ def locate_stage(
             "depth_ok": depth_ok,
             "led_occluded": occluded,
             "led_jump": jump,
+            "led_second_light": dropped,
         }
     )
     for k, col in enumerate(OPTICAL_COLUMNS):

@@ -146,21 +146,24 @@ def test_status_detail_kinds_from_the_evidence():
     from pipeline.gate.checks import status_detail
 
     status = np.array(
-        ["led_not_found", "led_not_found", "depth_invalid", "depth_invalid", "depth_invalid", "no_joint_state",
-         "no_joint_state", "x_out_of_range", "rmse_above_gate", "rmse_above_gate", "rmse_above_gate", "accepted"],
+        ["led_not_found", "led_not_found", "led_not_found", "depth_invalid", "depth_invalid", "depth_invalid",
+         "no_joint_state", "no_joint_state", "x_out_of_range", "rmse_above_gate", "rmse_above_gate",
+         "rmse_above_gate", "accepted"],
         dtype=object,
     )  # fmt: skip
     detail = status_detail(
         status,
-        led_detected=np.array([False, True, True, True, True, True, True, True, True, True, True, True]),
-        depth_paired=np.array([True, True, False, True, True, True, True, True, True, True, True, True]),
-        depth_valid_fraction=np.array([np.nan, np.nan, np.nan, np.nan, 0.1, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9]),
-        joint_gap_s=np.array([0.0, 0.0, 0.0, 0.0, 0.0, np.nan, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0]),
-        rmse=np.array([np.nan] * 8 + [0.05, np.nan, 0.001, 0.01]),
-        off_neighbours=np.array([False] * 10 + [True, False]),
+        led_detected=np.array([False, True, True, True, True, True, True, True, True, True, True, True, True]),
+        depth_paired=np.array([True, True, True, False, True, True, True, True, True, True, True, True, True]),
+        depth_valid_fraction=np.array([np.nan] * 5 + [0.1, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9]),
+        joint_gap_s=np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.nan, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        rmse=np.array([np.nan] * 9 + [0.05, np.nan, 0.001, 0.01]),
+        off_neighbours=np.array([False] * 11 + [True, False]),
+        second_light=np.array([False, True] + [False] * 11),
     )
     assert detail.tolist() == [
         "not_detected",
+        "second_light",
         "static_false_led",
         "no_depth_frame",
         "no_depth_window",

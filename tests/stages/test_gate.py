@@ -106,6 +106,10 @@ def test_the_calibrated_check_never_accepts_the_other_led_and_recovers_the_frame
     assert accepted.sum() >= 305  # measured 307; main (the first pass's check alone): 303
     first_dropped = (s.first.samples["status"] == "led_not_found").to_numpy()
     assert (accepted & first_dropped).sum() >= 2  # measured 4: frames the first pass had dropped, recovered
+    # the first pass's other-arm drops say so (not "static_false_led", which is the static check's)
+    first_detail = s.first.samples["status_detail"].to_numpy()
+    n_first = s.first.summary.detection.second_light_ambiguous_frames + s.first.summary.detection.off_expected_frames
+    assert (first_detail == "second_light").sum() == n_first > 0
     detection = s.gated.summary.detection
     assert detection.calibrated_checked_frames > 300  # measured 349
     assert detection.calibrated_recovered_frames >= 2 and detection.calibrated_ambiguous_frames == 0  # 4, 0
@@ -132,6 +136,7 @@ def test_two_lights_or_none_where_the_calibrated_fk_puts_the_led_are_not_found_a
     gated = apply_calibration(result, s.params, s.robot, s.calibration)
     status = gated.samples["status"].to_numpy()
     assert (status[picked] == "led_not_found").all()
+    assert (gated.samples["status_detail"].to_numpy()[picked] == "second_light").all()  # not a static false LED
     assert gated.samples.loc[picked, "led_u"].isna().all()
     others = np.setdiff1d(np.arange(len(status)), picked)
     assert (status[others] == s.gated.samples["status"].to_numpy()[others]).all()
