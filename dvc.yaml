@@ -241,8 +241,10 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/store.py
       - pipeline/io/tables.py
       - pipeline/params.py
+      - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py

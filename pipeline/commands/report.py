@@ -4,14 +4,13 @@ evidence (data/ingest/), the calibration and the metrics."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
 from pipeline import __version__
-from pipeline.io.store import GATE_SUMMARY, read_index, read_ingest
+from pipeline.errors import DataError
+from pipeline.io.store import GATE_SUMMARY, read_index, read_ingest, read_json, read_table
 from pipeline.io.summary import batch_summary, read_recording_summaries
-from pipeline.io.tables import read_parquet
 from pipeline.params import Params
 from pipeline.report.qa_files import write_qa
 
@@ -24,9 +23,14 @@ def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None)
     from pipeline.split.trajectories import split_balance
 
     cal_dir = data / "calibration" if wants_calibration(params) else None
-    samples = read_parquet(data / "samples.parquet", "samples")
+    samples_path = data / "samples.parquet"
+    samples = read_table(samples_path, "samples")
+    try:
+        balance = split_balance(samples) if len(samples) else {}
+    except DataError as err:  # "samples lack columns ...": name the file
+        raise DataError(err.problem, path=samples_path) from err
     entries = read_recording_summaries(data / GATE_SUMMARY)
-    summary = batch_summary(entries, samples, params, split_balance(samples) if len(samples) else {}, __version__)
+    summary = batch_summary(entries, samples, params, balance, __version__)
     if cal_dir is not None:
         from pipeline.calibration.adopt import add_summary
 
@@ -38,7 +42,7 @@ def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None)
     metrics = None
     figures: list[Path] = []
     if metrics_path is not None and metrics_path.exists():
-        metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
+        metrics = read_json(metrics_path, "the evaluate stage's metrics")
         fig_dir = metrics_path.parent / "figures"
         figures = sorted(fig_dir.glob("*.png")) if fig_dir.exists() else []
         summary = replace(summary, metrics=metrics)

@@ -51,9 +51,13 @@ def write_table(df: pd.DataFrame, path: Path, schema_name: str) -> None:
     tables.write_parquet(df, path, schema_name)
 
 
-def read_table(path: Path) -> pd.DataFrame:
+def read_table(path: Path, schema_name: str | None = None) -> pd.DataFrame:
+    """A stage's table (``schema_name``: the schema whose nullable ints it has; default: the file's own);
+    a file that is missing or not Parquet is a :class:`DataError` naming it, not an internal error."""
     try:
-        return read_parquet(path)
+        return read_parquet(path, schema_name)
+    except FileNotFoundError as err:
+        raise DataError("not found; run the stage that writes it", path=path) from err
     except (OSError, pa.ArrowException) as err:
         raise DataError(f"cannot read stage output ({err}); run the stage that writes it", path=path) from err
 
