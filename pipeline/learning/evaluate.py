@@ -99,10 +99,46 @@ def seed_mae(predicted: np.ndarray, true: np.ndarray) -> float | None:
     return float(np.mean(np.abs(np.asarray(predicted) - np.asarray(true))))
 
 
+def _card(models_dir: Path) -> dict[str, Any]:
+    """The FK model card's ``data`` (empty without a card); a card that is not a JSON object is a DataError."""
+    card = models_dir / "fk.card.json"
+    if not card.exists():
+        return {}
+    try:
+        data = json.loads(card.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise DataError(f"cannot read the model card ({err})", path=card) from None
+    if not isinstance(data, dict) or not isinstance(data.get("data", {}), dict):
+        raise DataError("the model card is not a JSON object with a data object", path=card)
+    return data.get("data", {})
+
+
+def _session(path: Path) -> Any:
+    """An onnxruntime session of an exported model; a file onnxruntime cannot load, or a model that does not
+    take [N, 6] (the CONTRACT's input), is a DataError naming it, not an internal error."""
+    from onnxruntime.capi import onnxruntime_pybind11_state as ort_errors
+
+    load_errors = tuple(
+        getattr(ort_errors, name)
+        for name in ("Fail", "InvalidArgument", "InvalidGraph", "InvalidProtobuf", "NoModel", "NoSuchFile")
+        if hasattr(ort_errors, name)
+    )
+    try:
+        session = onnx_session(path)
+    except load_errors as err:
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[-1][:200]
+        raise DataError(f"not a model onnxruntime can load ({reason})", path=path) from None
+    inputs = session.get_inputs()
+    if len(inputs) != 1 or len(inputs[0].shape) != 2 or inputs[0].shape[1] != 6:
+        shapes = ", ".join(f"{i.name} {list(i.shape)}" for i in inputs)
+        raise DataError(f"model inputs are {shapes or 'none'}, not one [N, 6] input", path=path)
+    return session
+
+
 def _label_source(models_dir: Path, params: Params) -> str:
     card = models_dir / "fk.card.json"
     if card.exists():
-        source = json.loads(card.read_text(encoding="utf-8")).get("data", {}).get("label_source")
+        source = _card(models_dir).get("label_source")
         if source in ("fk", "camera", "calibrated"):
             return source
     return params.train.label_source
@@ -326,7 +362,7 @@ def _scoring_robot(models_dir: Path, splits_dir: Path, params: Params, label_sou
         return label_robot(replace(params.train, label_source="fk"), params, splits_dir, nominal)
     card = models_dir / "fk.card.json"
     if card.exists():
-        path = json.loads(card.read_text(encoding="utf-8")).get("data", {}).get("label_robot")
+        path = _card(models_dir).get("label_robot")
         if path and Path(path).exists():
             from pipeline.geometry.robot import load_robot
 
@@ -368,7 +404,7 @@ def evaluate_models(models_dir: Path, splits_dir: Path, params: Params, out_dir:
             raise DataError(f"model not found (run the train stage first): {models_dir / name}")
     label_source = _label_source(models_dir, params)
     robot = _scoring_robot(models_dir, splits_dir, params, label_source)
-    fk_session, ik_session = onnx_session(models_dir / "fk.onnx"), onnx_session(models_dir / "ik.onnx")
+    fk_session, ik_session = _session(models_dir / "fk.onnx"), _session(models_dir / "ik.onnx")
     metrics: dict[str, Any] = {"label_source": label_source, "fk": {}, "ik": {}}
     evaluated: dict[str, _Predictions] = {}
     for split in SPLITS:

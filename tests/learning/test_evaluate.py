@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -217,6 +219,38 @@ def test_camera_models_report_the_nominal_fk_error_and_ik_through_the_learned_fk
 def test_missing_models_are_a_data_error(params, tmp_path):
     with pytest.raises(DataError, match=r"fk\.onnx"):
         evaluate_models(tmp_path, tmp_path, params, tmp_path / "out")
+
+
+@pytest.mark.parametrize("bad", ["fk.onnx", "ik.onnx"])
+def test_a_model_file_onnxruntime_cannot_load_is_a_data_error_naming_it(trained, params, tmp_path, bad):
+    models = tmp_path / "models"
+    shutil.copytree(trained / "models", models)
+    (models / bad).write_bytes(b"not a protobuf")
+    with pytest.raises(DataError, match=rf"^{re.escape(str(models / bad))}: not a model onnxruntime can load \("):
+        evaluate_models(models, trained / "splits", params, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_model_that_does_not_take_n_by_6_is_a_data_error_naming_it(trained, params, tmp_path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    models = tmp_path / "models"
+    shutil.copytree(trained / "models", models)
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", 3])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, ["N", 3])
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "three", [x], [y])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), models / "fk.onnx")
+    with pytest.raises(DataError, match=r"fk\.onnx: model inputs are x \['N', 3\], not one \[N, 6\] input"):
+        evaluate_models(models, trained / "splits", params, tmp_path / "out")
+
+
+def test_a_model_card_that_is_not_json_is_a_data_error_naming_it(trained, params, tmp_path):
+    models = tmp_path / "models"
+    shutil.copytree(trained / "models", models)
+    (models / "fk.card.json").write_text("{", encoding="utf-8")
+    with pytest.raises(DataError, match=r"fk\.card\.json: cannot read the model card"):
+        evaluate_models(models, trained / "splits", params, tmp_path / "out")
 
 
 def test_an_empty_split_is_reported_with_zero_rows(trained, params, tmp_path, robot):
