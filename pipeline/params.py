@@ -189,14 +189,14 @@ def _check_value(hint: Any, value: Any, name: str, check: Mapping[str, Any], out
         options = [a for a in typing.get_args(hint) if a is not type(None)]
         if value is None and type(None) in typing.get_args(hint):
             return
-        if str in options and isinstance(value, str):
-            _check_scalar(str, value, name, {"choices": check.get("choices")}, out)
-            return
         number = next((o for o in options if o in (int, float)), None)
+        choices = check.get("choices")
+        if str in options and isinstance(value, str) and (number is None or not choices or value in choices):
+            _check_scalar(str, value, name, {"choices": choices}, out)
+            return
         if number is not None and _is_number(value):
             _check_scalar(number, value, name, {**check, "choices": None}, out)
             return
-        choices = check.get("choices")
         extra = f" or one of {', '.join(map(str, choices))}" if choices else ""
         out.append(f"{name} must be a number{extra}, got {_describe(value)}")
         return
