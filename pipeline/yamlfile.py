@@ -9,6 +9,7 @@ Messages quote at most :data:`MAX_QUOTED` characters of anything taken from the 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +101,14 @@ def _checked_constructor(base: type) -> type:
 
 _SafeLoader = _checked_constructor(yaml.SafeLoader)
 _FastLoader = _checked_constructor(yaml.CSafeLoader) if hasattr(yaml, "CSafeLoader") else None
+
+# Exponent floats that YAML 1.2 (and JSON, DVC's ruamel, yaml-cpp) read as numbers but PyYAML's YAML 1.1
+# resolver leaves as strings: no dot (1e-1, 25e-3) or an unsigned exponent (2.5e3). PyYAML's own float forms
+# still resolve first; this only adds what it lacks.
+_YAML12_EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
+for _loader in (_SafeLoader, _FastLoader):
+    if _loader is not None:
+        _loader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_EXPONENT_FLOAT, list("-+0123456789."))
 
 
 def _check_expansion(root: Node | None) -> None:

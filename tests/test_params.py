@@ -81,6 +81,13 @@ def test_every_bad_value_is_a_config_error_naming_the_key(override, message):
     assert message in str(info.value)
 
 
+def test_exponent_notation_is_a_number_in_a_params_file(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("sync: {max_joint_gap_s: 1e-1}\ngate: {allow_rmse: 25e-3, x_range: 1E0}\n", encoding="utf-8")
+    p = load_params(path)
+    assert (p.sync.max_joint_gap_s, p.gate.allow_rmse, p.gate.x_range) == (0.1, 0.025, 1.0)
+
+
 def test_all_problems_are_reported_together():
     merged: dict = {}
     for override, _ in BAD_VALUES[:6]:

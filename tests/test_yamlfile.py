@@ -4,6 +4,7 @@ one-line errors that name the file, as the error class its caller asks for."""
 from __future__ import annotations
 
 import pytest
+import yaml
 
 from pipeline.errors import ConfigError, RecordingError
 from pipeline.yamlfile import MAX_YAML_NODES, YamlLimitError, load_yaml_text, read_yaml
@@ -11,6 +12,13 @@ from pipeline.yamlfile import MAX_YAML_NODES, YamlLimitError, load_yaml_text, re
 
 def test_plain_yaml_loads_as_pyyaml_gives_it():
     assert load_yaml_text("a: 1\nb: [x, 2.5]\nc: {d: null}\n") == {"a": 1, "b": ["x", 2.5], "c": {"d": None}}
+
+
+def test_exponent_floats_load_as_numbers_as_yaml_1_2_reads_them():
+    text = "a: 1e-1\nb: 25e-3\nc: 2.5e3\nd: -1E+2\ne: .5e1\nf: 1.0e-2\ng: 1e5x\nh: /e1\ni: e5\nj: 12\n"
+    numbers = {"a": 0.1, "b": 0.025, "c": 2500.0, "d": -100.0, "e": 5.0, "f": 0.01, "j": 12}
+    assert load_yaml_text(text) == {**numbers, "g": "1e5x", "h": "/e1", "i": "e5"}
+    assert yaml.safe_load("a: 1e-1") == {"a": "1e-1"}  # PyYAML's own loader is left as it is
 
 
 def test_a_key_named_twice_is_refused_with_both_lines():
