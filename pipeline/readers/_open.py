@@ -93,8 +93,8 @@ def open_recording(path: str | Path) -> RecordingReader:
             if (path / METADATA).is_file():
                 return open_rosbag2(path)
             raise RecordingError(
-                f"directory without {METADATA}: not a rosbag2 recording (use find_recordings for a folder "
-                "of recordings)",
+                f"directory without {METADATA}: not a rosbag2 recording (a folder of recordings is for "
+                "`armpipe run`; name one recording in it)",
                 path=path,
             )
         if not path.is_file():

@@ -232,8 +232,11 @@ def test_a_nonexistent_path_raises_not_found(tmp_path: Path) -> None:
 
 
 def test_a_directory_without_metadata_is_not_a_recording(tmp_path: Path) -> None:
-    with pytest.raises(RecordingError, match=r"directory without metadata\.yaml"):
+    with pytest.raises(RecordingError, match=r"directory without metadata\.yaml") as info:
         open_recording(tmp_path)
+    # what a user can do, in the command line's words (not an internal function's name)
+    assert "a folder of recordings is for `armpipe run`; name one recording in it" in str(info.value)
+    assert "find_recordings" not in str(info.value)
 
 
 def test_a_sqlite_file_without_rosbag2_tables_is_rejected(tmp_path: Path) -> None:
