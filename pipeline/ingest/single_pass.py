@@ -173,15 +173,16 @@ def _decode_job(
 
 def _detect_job(
     decoded: Future, tracker: LedTracker, hint: Callable[[], tuple[float, float] | None] | None = None
-) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None]:
+) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None, bool]:
     """Detect the LED in a decoded frame and cut the crop (bytes: with the thumbnail, all that is kept of the
-    frame). Runs on the detection thread, in frame order: the tracker carries the LED from frame to frame."""
+    frame), and whether the frame was single-channel (mono: no red halo to find). Runs on the detection
+    thread, in frame order: the tracker carries the LED from frame to frame."""
     rgb, thumb, thumb_shape, err = decoded.result()
     if rgb is None:
-        return None, _BLANK_CROP, b"", (), err
+        return None, _BLANK_CROP, b"", (), err, False
     det = tracker.detect(rgb, hint)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
-    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None
+    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None, rgb.ndim == 2
 
 
 def _known(value: tuple[float, float]) -> tuple[float, float]:
@@ -404,6 +405,7 @@ def ingest_recording(
     deproj: list[tuple[int, int, str, float, float, float]] = []
     stamps_by_role: dict[str, tuple[array, array]] = {r: (array("q"), array("q")) for r in roles}  # stamp, log
     color_decode_errors: list[str] = []
+    mono_frames = 0  # decoded color frames with one channel: the red LED cannot be told from white there
     depth_decode_errors: list[str] = []
     depth_stamps = array("q")
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
@@ -417,8 +419,10 @@ def ingest_recording(
     last_hint: tuple[Any, Any, Any] = (None, None, None)
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
+        nonlocal mono_frames
         if kind == "color":
-            det, crop, thumb, thumb_shape, err = fut.result()
+            det, crop, thumb, thumb_shape, err, mono = fut.result()
+            mono_frames += mono
             if det is None:
                 color_decode_errors.append(err or "decode failed")
                 frames_kept.decoded[idx] = 0
@@ -557,6 +561,11 @@ def ingest_recording(
         problems.append(
             f"{len(color_decode_errors)} color frames could not be decoded (first: {color_decode_errors[0]}); "
             "they are led_not_found"
+        )
+    if mono_frames:
+        problems.append(
+            f"topic {roles['color']} (color): {mono_frames} frames are single-channel (mono): the LED is found by "
+            "its red halo, which mono frames do not show, so they are led_not_found"
         )
     if depth_decode_errors:
         problems.append(

@@ -20,3 +20,39 @@ def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_p
     ]
     for other in runs[1:]:
         pd.testing.assert_frame_equal(runs[0], other)
+
+
+def test_mono_color_frames_are_led_not_found_and_said_so(tmp_path, repo_params):
+    """A mono8 color topic decodes, but the LED is found by its red halo: every frame is led_not_found, and
+    the recording's problems say why (not a silent 0 % accepted)."""
+    from dataclasses import replace
+
+    import numpy as np
+    from recording_writers import TOPICS, sample_stream, write_recording
+
+    from pipeline.ingest.single_pass import ingest_recording
+
+    events = sample_stream(duration_s=0.5)
+    color = TOPICS["color"][0]
+    mono = [
+        replace(e, fields={**e.fields, "encoding": "mono8", "pixels": np.ascontiguousarray(e.fields["pixels"][..., 0])})
+        if e.topic == color
+        else e
+        for e in events
+    ]
+    p = repo_params
+    joints = p.load_robot().joint_names
+    result = ingest_recording(
+        write_recording(mono, tmp_path / "mono.mcap", "mcap-ros2"), p.topics, p.sync, p.detect, joints
+    )
+    n = sum(e.topic == color for e in events)
+    assert len(result.frames) == n and not result.frames["led_found"].any()
+    said = [line for line in result.problems if "single-channel (mono)" in line]
+    assert said == [
+        f"topic {color} (color): {n} frames are single-channel (mono): the LED is found by its red halo, which mono "
+        "frames do not show, so they are led_not_found"
+    ]
+    rgb = ingest_recording(
+        write_recording(events, tmp_path / "rgb.mcap", "mcap-ros2"), p.topics, p.sync, p.detect, joints
+    )
+    assert not [line for line in rgb.problems if "mono" in line]
