@@ -31,6 +31,7 @@ start of a run, with one line saying so (:meth:`RecordingCache.drop_other_format
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import logging
@@ -92,8 +93,10 @@ def content_digest(path: str | Path) -> str:
             h.update(f.relative_to(path).as_posix().encode("utf-8") + b"\0")
             h.update(f.stat().st_size.to_bytes(8, "little"))
             _hash_file(f, h)
-    else:
+    elif path.is_file():
         _hash_file(path, h)
+    else:  # a FIFO or a device (/dev/zero) would block or never end; its processing says why it is refused
+        raise OSError(errno.EINVAL, "not a regular file", str(path))
     return h.hexdigest()
 
 

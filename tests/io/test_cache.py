@@ -80,3 +80,32 @@ def test_each_stages_key_changes_with_the_params_it_reads_and_with_its_input_sta
     assert all(other_robot[s].digest != base[s].digest for s in base)  # the robot reaches every stage via ingest
     assert base["sync"].inputs == {"ingest": base["ingest"].digest}
     assert base["locate"].dirname == f"locate-{base['locate'].digest}"
+
+
+def test_a_fifo_or_a_device_is_refused_not_read(tmp_path):
+    """`armpipe run /dev/zero REC` or a FIFO named .mcap in a folder: the reader refuses it ("not a regular
+    file"), and hashing it for the cache must not block on the FIFO's open or read /dev/zero forever (it hung
+    the whole batch)."""
+    import threading
+
+    fifo = tmp_path / "a.mcap"
+    os.mkfifo(fifo)
+    outcome: list[BaseException] = []
+
+    def digest() -> None:
+        try:
+            content_digest(fifo)
+        except OSError as err:
+            outcome.append(err)
+
+    worker = threading.Thread(target=digest, daemon=True)
+    worker.start()
+    worker.join(10)
+    if worker.is_alive():
+        with open(fifo, "wb"):  # a writer releases the blocked open (the read then ends at EOF)
+            pass
+        worker.join(10)
+        pytest.fail("content_digest blocked opening a FIFO")
+    assert len(outcome) == 1 and "not a regular file" in str(outcome[0])
+    with pytest.raises(OSError, match="not a regular file"):
+        content_digest("/dev/zero")
