@@ -142,6 +142,34 @@ def test_quiet_run_prints_nothing_and_still_writes_every_output(short_recording,
         assert (out / name).is_file(), name
 
 
+def test_a_batch_with_a_device_a_fifo_and_a_dangling_link_names_each_and_uses_the_rest(short_recording, tmp_path):
+    """`run /dev/zero FOLDER`: the device, and the folder's FIFO and dangling link named .mcap, each fail with one
+    line (exit 3); the good recording is processed. Before, the cache's hashing read /dev/zero (or blocked on
+    the FIFO) forever, and the dangling link was silently left out."""
+    import os
+
+    folder = tmp_path / "recs"
+    folder.mkdir()
+    os.symlink(short_recording, folder / "short.mcap")
+    gone = tmp_path / "unmounted" / "gone.mcap"
+    os.symlink(gone, folder / "gone.mcap")
+    os.mkfifo(folder / "pipe.mcap")
+    out = tmp_path / "out"
+    res = _armpipe(
+        "-q", "run", "/dev/zero", folder, "--params", REPO / "params.yaml", "--out", out, "--skip-train", timeout=120
+    )
+    assert res.returncode == 3, res.stderr
+    assert sorted(res.stderr.splitlines()) == sorted(
+        [
+            f"armpipe: skipped {folder / 'gone.mcap'}: not found (a symbolic link to {gone}, which does not exist)",
+            f"armpipe: skipped {folder / 'pipe.mcap'}: not a regular file",
+            "armpipe: skipped /dev/zero: not a regular file",
+        ]
+    )
+    samples = pd.read_parquet(out / "samples.parquet")
+    assert set(samples["recording"]) == {"short"} and len(samples) > 0
+
+
 def test_verbose_run_logs_each_stages_time(short_recording, tmp_path):
     out = tmp_path / "out"
     res = _armpipe(

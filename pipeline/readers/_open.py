@@ -8,6 +8,7 @@ from pathlib import Path
 
 from pipeline.errors import ConfigError, PipelineError, RecordingError
 from pipeline.readers._base import METADATA, Damage, Recording, RecordingReader
+from pipeline.textsafe import safe_text
 
 # Each format's reader is imported when a recording needs it: listing recordings (the parent of a batch) and
 # reading an MCAP file import neither rosbags' rosbag1/rosbag2 readers nor apsw (about 0.1-0.4 s of start-up).
@@ -87,7 +88,7 @@ def open_recording(path: str | Path) -> RecordingReader:
     if path.name == METADATA and path.is_file():
         path = path.parent
     if not path.exists():
-        raise RecordingError("not found", path=path)
+        raise RecordingError(_not_found(path), path=path)
     try:
         if path.is_dir():
             if (path / METADATA).is_file():
@@ -115,10 +116,22 @@ def open_recording(path: str | Path) -> RecordingReader:
         raise RecordingError(f"cannot read recording ({err.strerror or err})", path=path) from None
 
 
+def _not_found(path: Path) -> str:
+    """Why ``path`` (which does not exist) is not there: a symbolic link names its missing target."""
+    if path.is_symlink():
+        try:
+            return f"not found (a symbolic link to {safe_text(os.readlink(path))}, which does not exist)"
+        except OSError:
+            pass
+    return "not found"
+
+
 def _is_recording(path: Path) -> bool:
+    """A folder entry that names a recording: a rosbag2 directory, or a .mcap / .bag entry of any kind. A link
+    whose target is gone, or a FIFO, is kept, so the batch says it failed and why instead of dropping it."""
     if path.is_dir():
         return (path / METADATA).is_file()
-    return path.is_file() and path.suffix.lower() in RECORDING_SUFFIXES
+    return path.suffix.lower() in RECORDING_SUFFIXES
 
 
 def _recordings_below(folder: Path) -> list[Path]:

@@ -316,6 +316,26 @@ def test_find_recordings_walks_folders_follows_symlinks_and_sorts(tmp_path: Path
     assert find_recordings([root / "b" / "r2" / "metadata.yaml"]) == [root / "b" / "r2"]
 
 
+def test_a_folders_dangling_link_or_fifo_named_as_a_recording_is_listed_and_refused_with_its_reason(
+    tmp_path: Path, sample_recordings
+) -> None:
+    """A .mcap link whose target is gone (an unmounted share) or a FIFO is one of the folder's recordings that
+    fails, with its reason, not one silently left out of the batch."""
+    root = tmp_path / "root"
+    root.mkdir()
+    shutil.copy(sample_recordings["mcap-ros2"], root / "good.mcap")
+    os.symlink(tmp_path / "unmounted" / "gone.mcap", root / "gone.mcap")
+    os.mkfifo(root / "pipe.bag")
+    found = find_recordings([root])
+    assert [p.name for p in found] == ["gone.mcap", "good.mcap", "pipe.bag"]
+    with pytest.raises(RecordingError) as gone:
+        open_recording(root / "gone.mcap")
+    target = tmp_path / "unmounted" / "gone.mcap"
+    assert str(gone.value) == f"{root / 'gone.mcap'}: not found (a symbolic link to {target}, which does not exist)"
+    with pytest.raises(RecordingError, match=r"pipe\.bag: not a regular file"):
+        open_recording(root / "pipe.bag")
+
+
 def test_find_recordings_rejects_missing_paths_and_empty_folders(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="nope: not found"):
         find_recordings([tmp_path / "nope"])
