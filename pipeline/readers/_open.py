@@ -153,7 +153,8 @@ def _recordings_below(folder: Path) -> list[Path]:
             else:
                 keep.append(name)
         dirs[:] = keep
-        found.extend(root_path / name for name in files if _is_recording(root_path / name))
+        # hidden files too: macOS leaves a "._NAME.mcap" AppleDouble file beside each recording it copies
+        found.extend(root_path / name for name in files if not name.startswith(".") and _is_recording(root_path / name))
     return sorted(found)
 
 

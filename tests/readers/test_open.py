@@ -316,6 +316,18 @@ def test_find_recordings_walks_folders_follows_symlinks_and_sorts(tmp_path: Path
     assert find_recordings([root / "b" / "r2" / "metadata.yaml"]) == [root / "b" / "r2"]
 
 
+def test_hidden_files_in_a_folder_are_skipped_as_hidden_folders_are(tmp_path: Path, sample_recordings) -> None:
+    """What find_recordings' docstring says (hidden entries skipped), for files as well: the ``._a.mcap``
+    AppleDouble file macOS writes beside each copied file is not a recording that fails the batch."""
+    root = tmp_path / "root"
+    root.mkdir()
+    shutil.copy(sample_recordings["mcap-ros2"], root / "a.mcap")
+    (root / "._a.mcap").write_bytes(b"\x00\x05\x16\x07" + bytes(4092))  # an AppleDouble header
+    shutil.copy(sample_recordings["ros1-bag"], root / ".partial.bag")
+    assert find_recordings([root]) == [root / "a.mcap"]
+    assert find_recordings([root / ".partial.bag"]) == [root / ".partial.bag"]  # named explicitly: itself
+
+
 def test_a_folders_dangling_link_or_fifo_named_as_a_recording_is_listed_and_refused_with_its_reason(
     tmp_path: Path, sample_recordings
 ) -> None:
