@@ -93,8 +93,25 @@ def export_onnx(
             dynamo=False,
         )
     model = onnx.load_from_string(buffer.getvalue())
+    if _declare_output_shapes(model, output_name):
+        buffer = io.BytesIO(model.SerializeToString(deterministic=True))
     onnx.checker.check_model(model)
     return write_bytes_atomic(path, buffer.getvalue())
+
+
+def _declare_output_shapes(model: onnx.ModelProto, output_name: str) -> bool:
+    """Declare the CONTRACT's output shapes, [N, 6] for ``output_name`` and [N] for the rest, where the exporter
+    left a dimension symbolic (the refined IK's joints came out as [N, "Castjoints_dim_1"]): a C++ node that
+    sizes its buffers from the model's declared shapes reads 6, not -1. True when something was changed."""
+    changed = False
+    for out in model.graph.output:
+        dims = out.type.tensor_type.shape.dim
+        for dim in dims[1:] if out.name == output_name else ():
+            if dim.dim_value != 6:
+                dim.Clear()
+                dim.dim_value = 6
+                changed = True
+    return changed
 
 
 def onnx_session(path: str | Path):

@@ -223,6 +223,9 @@ def test_no_solution_is_true_exactly_where_fk_of_the_returned_joints_misses_the_
     path = export_onnx(model.eval(), tmp_path / "ik.onnx", "pose", "joints", ("no_solution",))
     session = onnx.load(path).graph
     assert [o.name for o in session.output] == ["joints", "no_solution"]
+    # declared as the CONTRACT says, [N, 6] and [N] (a C++ node sizes its buffers from these)
+    declared = [[d.dim_param or d.dim_value for d in o.type.tensor_type.shape.dim] for o in session.output]
+    assert declared == [["N", 6], ["N"]], declared
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
