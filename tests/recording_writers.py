@@ -212,7 +212,7 @@ class Builder:
             header=self.header(f["stamp"], f["frame"]),
             height=f["height"],
             width=f["width"],
-            distortion_model="plumb_bob",
+            distortion_model=f.get("model", "plumb_bob"),
             binning_x=0,
             binning_y=0,
             roi=roi,

@@ -42,7 +42,7 @@ from pipeline.readers.readahead import READ_AHEAD, ReadAhead
 from pipeline.records import CameraModel, IngestResult, TransformEdge
 from pipeline.sync.stamps import DepthPairer
 from pipeline.textsafe import safe_text
-from pipeline.vision.depth import depth_window
+from pipeline.vision.depth import depth_window, distortion_problem
 from pipeline.vision.detect import DetectParams, LedDetection, LedTracker
 from pipeline.vision.imagesize import size_problem
 from pipeline.vision.projection import LedProjection
@@ -69,15 +69,15 @@ _BLANK_CROP = bytes(CROP_PX * CROP_PX * 3)
 
 
 def _camera_problem(camera: CameraModel) -> str | None:
-    """Why a camera_info cannot place the LED (no focal length, a mirrored axis, values that are not numbers);
-    None when it can."""
+    """Why a camera_info cannot place the LED (no focal length, a mirrored axis, values that are not numbers, a
+    distortion it cannot undo); None when it can."""
     k = np.asarray(camera.K, dtype=np.float64)
     if not np.all(np.isfinite(k)):
         return "CameraInfo K holds values that are not finite numbers"
     fx, fy = float(k[0, 0]), float(k[1, 1])
     if fx <= 0.0 or fy <= 0.0:
         return f"CameraInfo K has focal lengths fx={fx:g}, fy={fy:g}; both must be > 0 (an uncalibrated camera?)"
-    return None
+    return distortion_problem(camera)  # refused here, naming the recording, not later in locate
 
 
 def _size_of(camera: CameraModel | None) -> tuple[int, int] | None:

@@ -288,6 +288,28 @@ def depth_at_pixel(
     return depth_from_window(window, metres_per_unit, u - u0, v - v0, params)
 
 
+def distortion_problem(camera: CameraModel) -> str | None:
+    """Why ``camera``'s distortion cannot be undone (an unknown model, a wrong number of coefficients, values
+    that are not numbers); None when :func:`normalized_from_pixels` can use it."""
+    D = np.asarray(camera.D, dtype=np.float64).ravel()
+    if not np.all(np.isfinite(D)):
+        return "CameraInfo D holds values that are not finite numbers"
+    if not np.any(D != 0.0):
+        return None
+    model = (camera.distortion_model or "").lower()
+    if model in PINHOLE_MODELS:
+        if D.size not in (4, 5, 8, 12, 14):
+            return f"{model} distortion needs 4, 5, 8, 12 or 14 coefficients, got {D.size}"
+        return None
+    if model in FISHEYE_MODELS:
+        if D.size < 4 or np.any(D[4:] != 0.0):
+            return f"{model} distortion needs 4 coefficients, got {D.size}"
+        return None
+    return (
+        f"distortion model {camera.distortion_model!r} is not supported (plumb_bob, rational_polynomial, equidistant)"
+    )
+
+
 def normalized_from_pixels(u: ArrayLike, v: ArrayLike, camera: CameraModel) -> FloatArray:
     """Undistorted normalised image coordinates [N, 2] (x / z, y / z) of pixels (u, v) [N]."""
     uv = np.stack([np.asarray(u, dtype=np.float64).ravel(), np.asarray(v, dtype=np.float64).ravel()], axis=1)
@@ -299,24 +321,18 @@ def normalized_from_pixels(u: ArrayLike, v: ArrayLike, camera: CameraModel) -> F
     D = np.asarray(camera.D, dtype=np.float64).ravel()
     points = uv[finite].reshape(-1, 1, 2)
     model = (camera.distortion_model or "").lower()
+    problem = distortion_problem(camera)
+    if problem is not None:
+        raise DataError(f"camera_info: {problem}")
     if not np.any(D != 0.0):
         y = (points[:, 0, 1] - K[1, 2]) / K[1, 1]
         x = (points[:, 0, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
         out[finite] = np.stack([x, y], axis=1)
     elif model in PINHOLE_MODELS:
-        if D.size not in (4, 5, 8, 12, 14):
-            raise DataError(f"camera_info: {model} distortion needs 4, 5, 8, 12 or 14 coefficients, got {D.size}")
         out[finite] = cv2.undistortPoints(points, K, D, criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
-    elif model in FISHEYE_MODELS:
-        if D.size < 4 or np.any(D[4:] != 0.0):
-            raise DataError(f"camera_info: {model} distortion needs 4 coefficients, got {D.size}")
+    else:  # FISHEYE_MODELS: distortion_problem refused every other model
         undistorted = cv2.fisheye.undistortPoints(points, K, D[:4].reshape(4, 1), criteria=UNDISTORT_CRITERIA)
         out[finite] = undistorted.reshape(-1, 2)
-    else:
-        raise DataError(
-            f"camera_info: distortion model {camera.distortion_model!r} is not supported "
-            f"(plumb_bob, rational_polynomial, equidistant)"
-        )
     return out
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pandas as pd
+import pytest
 
 
 def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_params):
@@ -56,3 +57,36 @@ def test_mono_color_frames_are_led_not_found_and_said_so(tmp_path, repo_params):
         write_recording(events, tmp_path / "rgb.mcap", "mcap-ros2"), p.topics, p.sync, p.detect, joints
     )
     assert not [line for line in rgb.problems if "mono" in line]
+
+
+@pytest.mark.parametrize(
+    ("model", "d", "reason"),
+    [
+        ("kannala_brandt", [0.1, 0.01, 0.0, 0.0], "distortion model 'kannala_brandt' is not supported"),
+        ("plumb_bob", [0.1, 0.01, 0.0], "plumb_bob distortion needs 4, 5, 8, 12 or 14 coefficients, got 3"),
+        ("plumb_bob", [float("nan"), 0.0, 0.0, 0.0, 0.0], "CameraInfo D holds values that are not finite numbers"),
+    ],
+    ids=["unknown-model", "three-coefficients", "nan"],
+)
+def test_a_camera_info_whose_distortion_cannot_be_undone_is_refused_naming_the_recording(
+    tmp_path, repo_params, model, d, reason
+):
+    """Refused at ingest, as a camera_info without a focal length is, with the recording and topic named (it
+    surfaced in locate as 'skipped camera_info: ...', naming no file)."""
+    from dataclasses import replace
+
+    from recording_writers import TOPICS, sample_stream, write_recording
+
+    from pipeline.errors import DataError
+    from pipeline.ingest.single_pass import ingest_recording
+
+    info = TOPICS["camera_info"][0]
+    events = [
+        replace(e, fields={**e.fields, "model": model, "d": d}) if e.topic == info else e
+        for e in sample_stream(duration_s=0.3)
+    ]
+    path = write_recording(events, tmp_path / "odd_camera.mcap", "mcap-ros2")
+    p = repo_params
+    with pytest.raises(DataError) as refused:
+        ingest_recording(path, p.topics, p.sync, p.detect, p.load_robot().joint_names)
+    assert str(refused.value).startswith(f"{path}: topic {info}: {reason}"), str(refused.value)
