@@ -46,8 +46,8 @@ def _never_raising(path: str, threads: int, work: Callable[[], T]) -> T | Failur
         log.debug("recording %s took %.2f s (process %d, %d threads)", recording_name(path),
                   time.perf_counter() - start, os.getpid(), threads)  # fmt: skip
         return result
-    except PipelineError as err:
-        return Failure(recording_name(path), str(path), str(err))
+    except PipelineError as err:  # its one line names the recording, whichever stage found the problem
+        return Failure(recording_name(path), str(path), str(err) if err.path else f"{path}: {err}")
     except Exception as err:  # a bug or an unforeseen damage: still one line, and the batch goes on
         return Failure(recording_name(path), str(path), f"{path}: unexpected {type(err).__name__}: {err}")
 
