@@ -94,7 +94,7 @@ def joint_positions(msg: Any, names: Sequence[str]) -> FloatArray:
     """float64 [len(names)] positions of a sensor_msgs/JointState, picked by joint name.
 
     The message may list its joints in any order and carry extra ones (a gripper); those are ignored.
-    NaN positions come back as NaN. DataError names the joints the message lacks.
+    NaN positions come back as NaN. DataError names the joints the message lacks, or names more than once.
     """
     msg_names = list(msg.name)
     positions = np.asarray(msg.position, dtype=np.float64)
@@ -104,6 +104,10 @@ def joint_positions(msg: Any, names: Sequence[str]) -> FloatArray:
     missing = [name for name in names if name not in index]
     if missing:
         raise DataError(f"JointState lacks joints {', '.join(missing)} (it has {', '.join(msg_names) or 'none'})")
+    if len(index) < len(msg_names):  # a name listed twice: which position is that joint's is unknown
+        twice = [name for name in names if msg_names.count(name) > 1]
+        if twice:
+            raise DataError(f"JointState names {', '.join(twice)} more than once (it has {', '.join(msg_names)})")
     return positions[[index[name] for name in names]]
 
 

@@ -86,6 +86,15 @@ def test_joint_positions_are_picked_by_name_whatever_the_order(flavour: str, tmp
         joint_positions(msg, ["joint_1", "joint_7", "elbow"])
 
 
+def test_a_joint_named_twice_is_refused_not_one_of_its_positions_picked(flavour: str, tmp_path: Path) -> None:
+    names = ["joint_1", "joint_2", "joint_3", "joint_1", "joint_4", "joint_5", "joint_6", "gripper", "gripper"]
+    fields = {"names": names, "position": np.arange(len(names), dtype=np.float64)}
+    msg = one(fields, flavour, tmp_path, "sensor_msgs/msg/JointState")
+    with pytest.raises(DataError, match=r"^JointState names joint_1 more than once \(it has joint_1, joint_2, "):
+        joint_positions(msg, [f"joint_{i}" for i in range(1, 7)])
+    np.testing.assert_array_equal(joint_positions(msg, ["joint_2", "joint_3"]), [1.0, 2.0])  # gripper twice: no matter
+
+
 # -- raw images ------------------------------------------------------------------------------------------
 def test_rgb8_is_returned_without_copying(flavour: str, tmp_path: Path) -> None:
     pixels = RNG.integers(0, 256, (6, 5, 3), dtype=np.uint8)
