@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import socket
+import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -56,6 +57,10 @@ def check_out_dir(out: Path, inputs: Sequence[Path] = ()) -> Path:
         probe = probe.parent
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ConfigError(f"--out is not writable ({probe} does not allow it)", path=out)
+    try:  # access() says yes to root everywhere: /proc, /sys, a read-only bind mount only refuse a real write
+        os.rmdir(tempfile.mkdtemp(prefix=".armpipe-probe-", dir=probe))
+    except OSError as err:
+        raise ConfigError(f"--out is not writable ({probe}: {err.strerror or err})", path=out) from None
     return resolved
 
 

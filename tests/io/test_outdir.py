@@ -51,6 +51,14 @@ def test_out_not_writable_is_refused(tmp_path):
         check_out_dir(locked / "out")
 
 
+def test_out_where_nothing_can_be_created_is_refused_even_for_root(tmp_path):
+    """/proc says yes to root's access() but refuses the mkdir: one line, exit 2, not an internal error."""
+    with pytest.raises(ConfigError, match=r"^/proc/armpipe_out: --out is not writable \(/proc"):
+        check_out_dir(Path("/proc/armpipe_out"))
+    assert check_out_dir(tmp_path / "new" / "out") == tmp_path / "new" / "out"
+    assert list(tmp_path.iterdir()) == []  # the write probe leaves nothing behind
+
+
 def test_a_second_run_into_a_locked_out_is_refused_and_a_dead_runs_lock_is_taken_over(tmp_path):
     out = tmp_path / "out"
     with out_dir_lock(out) as lock:
