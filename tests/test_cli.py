@@ -91,6 +91,22 @@ def test_usage_errors_exit_2_with_clicks_own_message(tmp_path, args, message):
     assert res.stdout == "" and not list(tmp_path.iterdir())  # nothing ran
 
 
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["simulate", "/proc/armpipe/x.mcap", "--duration", 1],
+        ["export", "lerobot", REPO / "recordings", "/proc/armpipe"],
+    ],
+    ids=["simulate", "export-lerobot"],
+)
+def test_an_output_path_nothing_can_be_created_in_is_one_line_not_an_internal_error(tmp_path, args):
+    res = _armpipe(*args, cwd=tmp_path)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode in (1, 2) and len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"armpipe: error: {args[-1] if args[0] == 'export' else args[1]}: "), res.stderr
+    assert "internal error" not in res.stderr
+
+
 def test_version_prints_the_package_version():
     from importlib.metadata import version
 

@@ -60,7 +60,7 @@ from pipeline.exporters._run import (
     iter_frames,
     load_run,
 )
-from pipeline.io.atomic import apply_umask_mode
+from pipeline.io.atomic import apply_umask_mode, check_writable_beside
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, PIXEL_COLUMNS, POSE_COLUMNS, SPLITS
 
 EPISODE_MODES = ("trajectory", "recording")
@@ -234,6 +234,7 @@ def export_lerobot(
     out = Path(out)
     if out.exists():
         raise ExportError("exists; LeRobot writes a new dataset directory: remove it or choose another", path=out)
+    check_writable_beside(out)
     run = load_run(run_dir)
     recs = run.recordings(recordings, search)
     run.refuse_output(Path(out), recs)

@@ -22,6 +22,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from pipeline.errors import OutputError
+
 # armpipe's deepest output is DIR/ingest/<recording>/<file>: two folder levels below the root.
 SWEEP_DEPTH = 2
 _MARKER = "armpipe"
@@ -77,12 +79,27 @@ def temp_prefix(name: str) -> str:
     return f".{name}.{_MARKER}-{_host_tag()}-{os.getpid()}-"
 
 
+def check_writable_beside(target: str | Path) -> None:
+    """Make ``target``'s folder and prove something can be created in it (a temporary folder, removed), before
+    an output's work starts; OutputError naming ``target`` when not (under /proc, a read-only mount: root's
+    access() says yes there)."""
+    target = Path(target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.rmdir(tempfile.mkdtemp(prefix=".armpipe-probe-", dir=target.parent))
+    except OSError as err:
+        raise OutputError(f"cannot be written ({err.strerror or err})", path=target) from None
+
+
 @contextmanager
 def atomic_path(target: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success it is renamed onto ``target``."""
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=temp_prefix(target.name), suffix=".tmp", dir=target.parent)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=temp_prefix(target.name), suffix=".tmp", dir=target.parent)
+    except OSError as err:  # nothing written yet: one line naming the target (OUT under /proc, a read-only mount)
+        raise OutputError(f"cannot be written ({err.strerror or err})", path=target) from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:

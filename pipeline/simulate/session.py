@@ -25,6 +25,7 @@ from pipeline.errors import ConfigError
 from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot, load_robot
 from pipeline.geometry.transforms import OPTICAL2LINK_ROTATION, FloatArray, apply_transform
+from pipeline.io.atomic import check_writable_beside
 from pipeline.io.tables import POSE_COLUMNS, write_parquet
 from pipeline.params import NOMINAL_ALLOW_RMSE_M, Params, load_params
 from pipeline.simulate.camera import SimCamera, d435_camera
@@ -1331,6 +1332,7 @@ def simulate_session(out: str | Path, config: SimConfig) -> SimResult:
     """Write a synthetic session to ``out`` (atomically) and its truth to ``<stem>.truth.parquet`` beside it."""
     out = Path(out)
     _check_out_path(out, config.fmt)
+    check_writable_beside(out)
     plan = plan_session(config, recording=recording_stem(out))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))

@@ -121,3 +121,17 @@ def test_the_sweep_deletes_only_armpipes_dead_temporaries_within_its_layout(tmp_
 def test_the_sweep_of_a_missing_folder_is_a_no_op(tmp_path):
     assert remove_stale_temporaries(tmp_path / "absent") == 0
     assert remove_stale_temporaries(Path(tmp_path / "absent"), max_depth=0) == 0
+
+
+def test_an_output_where_nothing_can_be_created_is_one_line_naming_it(tmp_path):
+    """/proc refuses every new file, even root's (whose access() says yes): an OutputError naming the output
+    (exit 1, one line), not an internal error at mkstemp; the probe of a good folder leaves nothing behind."""
+    from pipeline.errors import OutputError
+    from pipeline.io.atomic import check_writable_beside, write_bytes_atomic
+
+    with pytest.raises(OutputError, match=r"^/proc/armpipe\.bin: cannot be written \("):
+        write_bytes_atomic("/proc/armpipe.bin", b"x")
+    with pytest.raises(OutputError, match=r"^/proc/armpipe/x\.mcap: cannot be written \("):
+        check_writable_beside("/proc/armpipe/x.mcap")
+    check_writable_beside(tmp_path / "new" / "x.mcap")
+    assert [p.name for p in tmp_path.rglob("*")] == ["new"]
