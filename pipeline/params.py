@@ -283,6 +283,13 @@ class TopicsParams(Section, prefix="topics"):
         """Role -> topic name, for the roles that name a topic."""
         return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name)}
 
+    def _rules(self, at: str) -> Iterator[str]:
+        first: dict[str, str] = {}  # one topic carries one role: its messages are read as that role's type
+        for role, topic in self.roles().items():
+            if topic in first:
+                yield f"{at}.{role} names the same topic as {at}.{first[topic]} ({topic!r})"
+            first.setdefault(topic, role)
+
 
 @dataclass(frozen=True)
 class CameraParams(Section, prefix="camera"):

@@ -68,6 +68,7 @@ BAD_VALUES = [
     ({"train": {"hidden": []}}, "train.hidden must not be empty"),
     ({"train": {"activation": "sigmoid"}}, "train.activation must be one of"),
     ({"topics": {"color": ""}}, "topics.color must not be empty"),
+    ({"topics": {"depth": "/camera/color/image_raw"}}, "topics.depth names the same topic as topics.color"),
     ({"sync": {"bogus": 1}}, "unknown key sync.bogus"),
     ({"nonsense": {}}, "unknown section 'nonsense'"),
     ({"gate": [1, 2]}, "gate must be a mapping"),
