@@ -173,7 +173,7 @@ def find_recordings(paths: Sequence[str | Path]) -> list[Path]:
         if path.name == METADATA and path.is_file():
             path = path.parent
         if not path.exists():
-            raise RecordingError("not found", path=path)
+            raise RecordingError(_not_found(path), path=path)
         if path.is_dir() and not (path / METADATA).is_file():
             below = _recordings_below(path)
             if not below:

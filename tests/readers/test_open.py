@@ -346,6 +346,8 @@ def test_a_folders_dangling_link_or_fifo_named_as_a_recording_is_listed_and_refu
     assert str(gone.value) == f"{root / 'gone.mcap'}: not found (a symbolic link to {target}, which does not exist)"
     with pytest.raises(RecordingError, match=r"pipe\.bag: not a regular file"):
         open_recording(root / "pipe.bag")
+    with pytest.raises(RecordingError, match=r"gone\.mcap: not found \(a symbolic link to .*gone\.mcap, which does"):
+        find_recordings([root / "gone.mcap"])  # named on the command line: the same reason
 
 
 def test_find_recordings_rejects_missing_paths_and_empty_folders(tmp_path: Path) -> None:
