@@ -17,6 +17,7 @@ folders under data/ are removed here, so the batch-level stages (which read ever
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import re
 import shutil
@@ -28,6 +29,8 @@ import yaml
 from pipeline.errors import ConfigError
 from pipeline.io.atomic import write_text_atomic
 from pipeline.params import Params
+
+log = logging.getLogger(__name__)
 
 ARCHIVE_FILE = Path("archive.yaml")
 PER_RECORDING_DIRS = ("data/ingest", "data/sync", "data/locate")
@@ -50,7 +53,13 @@ def archive_entries(params: Params) -> dict[str, dict[str, str]]:
     """``{stage key: {name, path}}`` for every recording under params' ``recordings`` (paths relative to here)."""
     from pipeline.readers import check_unique_names, find_recordings, recording_name
 
-    paths = find_recordings([params.recordings_path])
+    paths = []
+    for p in find_recordings([params.recordings_path]):
+        if p.is_file() or p.is_dir():
+            paths.append(p)
+        else:  # DVC refuses a missing dependency (and would block hashing a FIFO): said, not listed
+            what = "a symbolic link whose target does not exist" if not p.exists() else "not a regular file"
+            log.warning("%s: %s: left out of %s", p, what, ARCHIVE_FILE)
     check_unique_names(paths)
     out: dict[str, dict[str, str]] = {}
     for p in paths:

@@ -47,3 +47,26 @@ def test_archive_yaml_follows_the_recordings_folder_and_drops_a_removed_recordin
     assert "lab_a" not in read_archive()
     for stage in ("ingest", "sync", "locate"):
         assert sorted(p.name for p in (tmp_path / "data" / stage).iterdir()) == ["lab_c"]
+
+
+def test_a_dangling_link_or_a_fifo_is_left_out_of_archive_yaml_and_said(tmp_path, monkeypatch, caplog):
+    """DVC refuses a stage whose dependency is missing (and would block hashing a FIFO): `run` reports such an
+    entry as a failed recording, dvc-stages leaves it out with a warning naming it."""
+    import logging
+    import os
+
+    monkeypatch.chdir(tmp_path)
+    recs = tmp_path / "recordings"
+    recs.mkdir()
+    (recs / "lab_a.mcap").write_bytes(b"")
+    os.symlink(tmp_path / "unmounted" / "lab_b.mcap", recs / "lab_b.mcap")
+    os.mkfifo(recs / "lab_c.bag")
+    params = params_from_dict({"recordings": "recordings"}, base_dir=tmp_path)
+    with caplog.at_level(logging.WARNING, logger="pipeline.commands.archive"):
+        assert write_archive(params) == (["lab_a"], [], [])
+    assert list(read_archive()) == ["lab_a"]
+    said = sorted(r.getMessage() for r in caplog.records)
+    assert said == [
+        f"{recs / 'lab_b.mcap'}: a symbolic link whose target does not exist: left out of archive.yaml",
+        f"{recs / 'lab_c.bag'}: not a regular file: left out of archive.yaml",
+    ]
