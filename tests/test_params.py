@@ -52,7 +52,8 @@ BAD_VALUES = [
     ({"sync": {"max_joint_gap_s": math.nan}}, "sync.max_joint_gap_s must be finite"),
     ({"sync": {"pairing_window_s": -1.0}}, "sync.pairing_window_s must be > 0"),
     ({"sync": {"camera_time_offset_s": "soon"}}, "sync.camera_time_offset_s must be"),
-    ({"gate": {"allow_rmse": "x"}}, "gate.allow_rmse must be one of auto"),
+    ({"gate": {"allow_rmse": "x"}}, "gate.allow_rmse must be a number or one of auto, got 'x'"),
+    ({"sync": {"camera_time_offset_s": "later"}}, "sync.camera_time_offset_s must be a number or one of calibrated"),
     ({"gate": {"x_range": math.inf}}, "gate.x_range must be finite"),
     ({"gate": {"model": "fancy"}}, "gate.model must be one of nominal, calibrated"),
     ({"camera": {"world_to_camera_link": {"xyz": ["a", 0, 0]}}}, "camera.world_to_camera_link.xyz[0] must be a number"),
@@ -67,6 +68,7 @@ BAD_VALUES = [
     ({"train": {"hidden": []}}, "train.hidden must not be empty"),
     ({"train": {"activation": "sigmoid"}}, "train.activation must be one of"),
     ({"topics": {"color": ""}}, "topics.color must not be empty"),
+    ({"topics": {"depth": "/camera/color/image_raw"}}, "topics.depth names the same topic as topics.color"),
     ({"sync": {"bogus": 1}}, "unknown key sync.bogus"),
     ({"nonsense": {}}, "unknown section 'nonsense'"),
     ({"gate": [1, 2]}, "gate must be a mapping"),
@@ -78,6 +80,13 @@ def test_every_bad_value_is_a_config_error_naming_the_key(override, message):
     with pytest.raises(ConfigError, match="invalid params") as info:
         params_from_dict(override, base_dir=ROOT)
     assert message in str(info.value)
+
+
+def test_exponent_notation_is_a_number_in_a_params_file(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("sync: {max_joint_gap_s: 1e-1}\ngate: {allow_rmse: 25e-3, x_range: 1E0}\n", encoding="utf-8")
+    p = load_params(path)
+    assert (p.sync.max_joint_gap_s, p.gate.allow_rmse, p.gate.x_range) == (0.1, 0.025, 1.0)
 
 
 def test_all_problems_are_reported_together():

@@ -42,7 +42,7 @@ from pipeline.readers.readahead import READ_AHEAD, ReadAhead
 from pipeline.records import CameraModel, IngestResult, TransformEdge
 from pipeline.sync.stamps import DepthPairer
 from pipeline.textsafe import safe_text
-from pipeline.vision.depth import depth_window
+from pipeline.vision.depth import depth_window, distortion_problem
 from pipeline.vision.detect import DetectParams, LedDetection, LedTracker
 from pipeline.vision.imagesize import size_problem
 from pipeline.vision.projection import LedProjection
@@ -69,15 +69,15 @@ _BLANK_CROP = bytes(CROP_PX * CROP_PX * 3)
 
 
 def _camera_problem(camera: CameraModel) -> str | None:
-    """Why a camera_info cannot place the LED (no focal length, a mirrored axis, values that are not numbers);
-    None when it can."""
+    """Why a camera_info cannot place the LED (no focal length, a mirrored axis, values that are not numbers, a
+    distortion it cannot undo); None when it can."""
     k = np.asarray(camera.K, dtype=np.float64)
     if not np.all(np.isfinite(k)):
         return "CameraInfo K holds values that are not finite numbers"
     fx, fy = float(k[0, 0]), float(k[1, 1])
     if fx <= 0.0 or fy <= 0.0:
         return f"CameraInfo K has focal lengths fx={fx:g}, fy={fy:g}; both must be > 0 (an uncalibrated camera?)"
-    return None
+    return distortion_problem(camera)  # refused here, naming the recording, not later in locate
 
 
 def _size_of(camera: CameraModel | None) -> tuple[int, int] | None:
@@ -173,15 +173,16 @@ def _decode_job(
 
 def _detect_job(
     decoded: Future, tracker: LedTracker, hint: Callable[[], tuple[float, float] | None] | None = None
-) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None]:
+) -> tuple[LedDetection | None, bytes, bytes, tuple[int, ...], str | None, bool]:
     """Detect the LED in a decoded frame and cut the crop (bytes: with the thumbnail, all that is kept of the
-    frame). Runs on the detection thread, in frame order: the tracker carries the LED from frame to frame."""
+    frame), and whether the frame was single-channel (mono: no red halo to find). Runs on the detection
+    thread, in frame order: the tracker carries the LED from frame to frame."""
     rgb, thumb, thumb_shape, err = decoded.result()
     if rgb is None:
-        return None, _BLANK_CROP, b"", (), err
+        return None, _BLANK_CROP, b"", (), err, False
     det = tracker.detect(rgb, hint)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
-    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None
+    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None, rgb.ndim == 2
 
 
 def _known(value: tuple[float, float]) -> tuple[float, float]:
@@ -404,6 +405,7 @@ def ingest_recording(
     deproj: list[tuple[int, int, str, float, float, float]] = []
     stamps_by_role: dict[str, tuple[array, array]] = {r: (array("q"), array("q")) for r in roles}  # stamp, log
     color_decode_errors: list[str] = []
+    mono_frames = 0  # decoded color frames with one channel: the red LED cannot be told from white there
     depth_decode_errors: list[str] = []
     depth_stamps = array("q")
     inflight: deque[tuple[str, int, int, int, Future]] = deque()
@@ -417,8 +419,10 @@ def ingest_recording(
     last_hint: tuple[Any, Any, Any] = (None, None, None)
 
     def handle(kind: str, idx: int, stamp: int, log_ns: int, fut: Future) -> None:
+        nonlocal mono_frames
         if kind == "color":
-            det, crop, thumb, thumb_shape, err = fut.result()
+            det, crop, thumb, thumb_shape, err, mono = fut.result()
+            mono_frames += mono
             if det is None:
                 color_decode_errors.append(err or "decode failed")
                 frames_kept.decoded[idx] = 0
@@ -557,6 +561,11 @@ def ingest_recording(
         problems.append(
             f"{len(color_decode_errors)} color frames could not be decoded (first: {color_decode_errors[0]}); "
             "they are led_not_found"
+        )
+    if mono_frames:
+        problems.append(
+            f"topic {roles['color']} (color): {mono_frames} frames are single-channel (mono): the LED is found by "
+            "its red halo, which mono frames do not show, so they are led_not_found"
         )
     if depth_decode_errors:
         problems.append(

@@ -100,10 +100,12 @@ def export_onnx(
             dynamo=False,
         )
     model = onnx.load_from_string(buffer.getvalue())
+    changed = _declare_output_shapes(model, output_name)
     if description is not None:
         describe_model(model, description)
+        changed = True
     onnx.checker.check_model(model)
-    return write_bytes_atomic(path, model.SerializeToString() if description is not None else buffer.getvalue())
+    return write_bytes_atomic(path, model.SerializeToString(deterministic=True) if changed else buffer.getvalue())
 
 
 METADATA_PREFIX = "armpipe."
@@ -190,6 +192,21 @@ def model_description(path_or_model: str | Path | onnx.ModelProto) -> dict[str, 
             except ValueError:
                 out[key] = entry.value
     return out
+
+
+def _declare_output_shapes(model: onnx.ModelProto, output_name: str) -> bool:
+    """Declare the CONTRACT's output shapes, [N, 6] for ``output_name`` and [N] for the rest, where the exporter
+    left a dimension symbolic (the refined IK's joints came out as [N, "Castjoints_dim_1"]): a C++ node that
+    sizes its buffers from the model's declared shapes reads 6, not -1. True when something was changed."""
+    changed = False
+    for out in model.graph.output:
+        dims = out.type.tensor_type.shape.dim
+        for dim in dims[1:] if out.name == output_name else ():
+            if dim.dim_value != 6:
+                dim.Clear()
+                dim.dim_value = 6
+                changed = True
+    return changed
 
 
 def onnx_session(path: str | Path):

@@ -232,8 +232,11 @@ def test_a_nonexistent_path_raises_not_found(tmp_path: Path) -> None:
 
 
 def test_a_directory_without_metadata_is_not_a_recording(tmp_path: Path) -> None:
-    with pytest.raises(RecordingError, match=r"directory without metadata\.yaml"):
+    with pytest.raises(RecordingError, match=r"directory without metadata\.yaml") as info:
         open_recording(tmp_path)
+    # what a user can do, in the command line's words (not an internal function's name)
+    assert "a folder of recordings is for `armpipe run`; name one recording in it" in str(info.value)
+    assert "find_recordings" not in str(info.value)
 
 
 def test_a_sqlite_file_without_rosbag2_tables_is_rejected(tmp_path: Path) -> None:
@@ -311,6 +314,40 @@ def test_find_recordings_walks_folders_follows_symlinks_and_sorts(tmp_path: Path
     assert [p.relative_to(root).as_posix() for p in found] == ["a.bag", "b/deeper/z.mcap", "b/r2", "link/linked.mcap"]
     assert find_recordings([root / "b" / "r2", root / "a.bag", root / "a.bag"]) == [root / "b" / "r2", root / "a.bag"]
     assert find_recordings([root / "b" / "r2" / "metadata.yaml"]) == [root / "b" / "r2"]
+
+
+def test_hidden_files_in_a_folder_are_skipped_as_hidden_folders_are(tmp_path: Path, sample_recordings) -> None:
+    """What find_recordings' docstring says (hidden entries skipped), for files as well: the ``._a.mcap``
+    AppleDouble file macOS writes beside each copied file is not a recording that fails the batch."""
+    root = tmp_path / "root"
+    root.mkdir()
+    shutil.copy(sample_recordings["mcap-ros2"], root / "a.mcap")
+    (root / "._a.mcap").write_bytes(b"\x00\x05\x16\x07" + bytes(4092))  # an AppleDouble header
+    shutil.copy(sample_recordings["ros1-bag"], root / ".partial.bag")
+    assert find_recordings([root]) == [root / "a.mcap"]
+    assert find_recordings([root / ".partial.bag"]) == [root / ".partial.bag"]  # named explicitly: itself
+
+
+def test_a_folders_dangling_link_or_fifo_named_as_a_recording_is_listed_and_refused_with_its_reason(
+    tmp_path: Path, sample_recordings
+) -> None:
+    """A .mcap link whose target is gone (an unmounted share) or a FIFO is one of the folder's recordings that
+    fails, with its reason, not one silently left out of the batch."""
+    root = tmp_path / "root"
+    root.mkdir()
+    shutil.copy(sample_recordings["mcap-ros2"], root / "good.mcap")
+    os.symlink(tmp_path / "unmounted" / "gone.mcap", root / "gone.mcap")
+    os.mkfifo(root / "pipe.bag")
+    found = find_recordings([root])
+    assert [p.name for p in found] == ["gone.mcap", "good.mcap", "pipe.bag"]
+    with pytest.raises(RecordingError) as gone:
+        open_recording(root / "gone.mcap")
+    target = tmp_path / "unmounted" / "gone.mcap"
+    assert str(gone.value) == f"{root / 'gone.mcap'}: not found (a symbolic link to {target}, which does not exist)"
+    with pytest.raises(RecordingError, match=r"pipe\.bag: not a regular file"):
+        open_recording(root / "pipe.bag")
+    with pytest.raises(RecordingError, match=r"gone\.mcap: not found \(a symbolic link to .*gone\.mcap, which does"):
+        find_recordings([root / "gone.mcap"])  # named on the command line: the same reason
 
 
 def test_find_recordings_rejects_missing_paths_and_empty_folders(tmp_path: Path) -> None:
