@@ -45,6 +45,13 @@ LABEL_COLUMNS: dict[str, tuple[str, ...]] = {"fk": (), "camera": CAMERA_COLUMNS}
 # Columns only the seed's CSV layout has: written as empty fields when the input lacks them.
 OPTIONAL_SEED_COLUMNS = tuple(c for c in SEED_CSV_COLUMNS if c not in (*JOINT_COLUMNS, *POSE_COLUMNS))
 MIN_TRAIN_ROWS = 10
+
+
+class TooFewTrainingRows(DataError):
+    """Fewer accepted train rows than training needs: ``armpipe run`` then publishes the dataset without models
+    and says so (as it does with none), ``armpipe train`` fails with this line."""
+
+
 JOINT_LIMIT_MARGIN_RAD = 0.5
 # About a second of the collector's rows: consecutive rows are one motion, kept on one side of a split.
 CSV_BLOCK_ROWS = 30
@@ -280,7 +287,9 @@ def load_training_inputs(
         whole = check_split_frame(read_split_file(source), source, label_source, robot)
         whole = whole[(whole["status"] == "accepted").fillna(False)].reset_index(drop=True)
         if len(whole) < MIN_TRAIN_ROWS:
-            raise DataError(f"{len(whole)} accepted rows; training needs at least {MIN_TRAIN_ROWS}", path=source)
+            raise TooFewTrainingRows(
+                f"{len(whole)} accepted rows; training needs at least {MIN_TRAIN_ROWS}", path=source
+            )
         splits = {name: SplitFile(name, source, part) for name, part in _split_one_csv(whole, source, params).items()}
     else:
         raise DataError("--splits takes a directory of split files or one .csv file", path=source)
@@ -289,7 +298,7 @@ def load_training_inputs(
     train = splits["train"]
     n_train = accepted_count(train.frame)
     if n_train < MIN_TRAIN_ROWS:
-        raise DataError(
+        raise TooFewTrainingRows(
             f"{n_train} accepted rows in the train split; training needs at least {MIN_TRAIN_ROWS}", path=train.path
         )
     return TrainingInputs(source=source, layout=layout, splits=splits)

@@ -284,16 +284,23 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
     figures: list[Path] = []
     if not skip_train and (outcome.samples["split"] == "train").any():
         stage("train")  # before the imports: torch's takes seconds, which the bar would show as the split's
-        with logs.timed("train", log):
-            from pipeline.learning.evaluate import evaluate_models
-            from pipeline.learning.train import train_models
+        from pipeline.learning.inputs import TooFewTrainingRows
 
-            train_models(out_dir / "splits", params, out_dir / "models")
-        stage("evaluate")
-        with logs.timed("evaluate", log):
-            metrics = evaluate_models(out_dir / "models", out_dir / "splits", params, out_dir)
-        figures = sorted((out_dir / "figures").glob("*.png")) if (out_dir / "figures").exists() else []
-        outcome.summary = replace(outcome.summary, metrics=metrics)
+        try:
+            with logs.timed("train", log):
+                from pipeline.learning.evaluate import evaluate_models
+                from pipeline.learning.train import train_models
+
+                train_models(out_dir / "splits", params, out_dir / "models")
+        except TooFewTrainingRows as err:  # as with no train rows: the dataset and its report, without models
+            problems = (*outcome.summary.problems, f"{err.problem}: models not trained")
+            outcome.summary = replace(outcome.summary, problems=problems)
+        else:
+            stage("evaluate")
+            with logs.timed("evaluate", log):
+                metrics = evaluate_models(out_dir / "models", out_dir / "splits", params, out_dir)
+            figures = sorted((out_dir / "figures").glob("*.png")) if (out_dir / "figures").exists() else []
+            outcome.summary = replace(outcome.summary, metrics=metrics)
     elif not skip_train:
         problems = (*outcome.summary.problems, "no accepted training rows: models not trained")
         outcome.summary = replace(outcome.summary, problems=problems)

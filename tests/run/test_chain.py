@@ -341,3 +341,28 @@ def test_a_workers_setting_that_is_not_a_number_is_refused_in_one_line(batch_dir
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "ARMPIPE_WORKERS='two'" in lines[0], res.stderr
+
+
+def test_too_few_train_rows_publish_the_dataset_without_models_and_say_so(
+    small_session, repo_params, tmp_path, monkeypatch
+):
+    """As with no train rows at all: the dataset, splits and QA are published, the problems say why there are no
+    models. Before, the whole run failed (exit 2, nothing published) naming the vanished staging folder's
+    splits/train.parquet."""
+    import pipeline.learning.train as train
+    from pipeline.learning.inputs import TooFewTrainingRows
+    from pipeline.run.chain import run_batch
+
+    def too_few(splits, params, out):  # what train_models says of a session with 3 accepted train rows
+        raise TooFewTrainingRows("3 accepted rows in the train split; training needs at least 10", path=splits)
+
+    monkeypatch.setattr(train, "train_models", too_few)
+    out = tmp_path / "out"
+    outcome = run_batch([small_session], repo_params, out, skip_train=False)
+    assert outcome.exit_code == 0
+    assert (out / "samples.parquet").is_file() and (out / "qa" / "report.html").is_file()
+    assert not (out / "models").exists() and not (out / "metrics.json").exists()
+    assert (
+        "3 accepted rows in the train split; training needs at least 10: models not trained" in outcome.summary.problems
+    )
+    assert not [p for p in out.iterdir() if p.name.startswith(".armpipe-staging")]
