@@ -223,6 +223,8 @@ def run(
     from pipeline.io.cache import DEFAULT_DIRNAME
 
     cache_dir = None if no_cache else (cache if cache is not None else Path(out) / DEFAULT_DIRNAME)
+    if cache is not None and not no_cache:  # checked as --out is: a folder, writable, never inside an input
+        check_out_dir(cache, recordings, option="--cache")
     code = run_with_progress(
         paths, p, Path(out), skip_train=skip_train, cluster=cluster, tls=tls, show_progress=show, cache=cache_dir
     )

@@ -107,6 +107,27 @@ def test_an_output_path_nothing_can_be_created_in_is_one_line_not_an_internal_er
     assert "internal error" not in res.stderr
 
 
+@pytest.mark.parametrize(
+    ("cache", "reason"),
+    [
+        ("recs/a.mcap", "--cache exists and is not a directory"),
+        ("recs/cache", "--cache is inside the input"),
+        ("/proc/armpipe_cache", "--cache is not writable"),
+    ],
+    ids=["a-recording", "inside-the-input", "not-writable"],
+)
+def test_a_cache_folder_that_cannot_be_used_is_one_line_and_exit_2_before_any_work(tmp_path, cache, reason):
+    """--cache is checked as --out is; it was written inside the recordings folder, or failed per recording
+    ('skipped ...: cache: [Errno 20] Not a directory') and then as an output error (exit 1)."""
+    (tmp_path / "recs").mkdir()
+    (tmp_path / "recs" / "a.mcap").write_bytes(b"not read: refused before")
+    res = _armpipe("run", "recs", "--out", "out", "--cache", cache, "--skip-train", cwd=tmp_path)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"armpipe: error: {cache}: {reason}"), res.stderr
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a.mcap", "recs"]  # nothing written anywhere
+
+
 def test_version_prints_the_package_version():
     from importlib.metadata import version
 

@@ -43,24 +43,25 @@ def refuse_writing_over(out: str | Path, inputs: Iterable[str | Path], option: s
             raise ConfigError(f"{option} is inside the input {safe_text(src)}: inputs are never written to", path=out)
 
 
-def check_out_dir(out: Path, inputs: Sequence[Path] = ()) -> Path:
-    """Refuse, in one line, an ``--out`` that cannot hold a run's outputs (not a directory, not writable, or
-    an input or inside one, symlinks resolved); returns it resolved."""
+def check_out_dir(out: Path, inputs: Sequence[Path] = (), option: str = "--out") -> Path:
+    """Refuse, in one line, an ``--out`` (or another ``option`` naming an output folder: ``--cache``) that
+    cannot hold a run's outputs (not a directory, not writable, or an input or inside one, symlinks
+    resolved); returns it resolved."""
     if str(out).strip() == "":
-        raise ConfigError("--out is empty: name a directory for the outputs")
+        raise ConfigError(f"{option} is empty: name a directory for the outputs")
     resolved = Path(os.path.abspath(out))
     if resolved.exists() and not resolved.is_dir():
-        raise ConfigError("--out exists and is not a directory", path=out)
-    refuse_writing_over(out, inputs)
+        raise ConfigError(f"{option} exists and is not a directory", path=out)
+    refuse_writing_over(out, inputs, option)
     probe = resolved
     while not probe.exists():
         probe = probe.parent
     if not os.access(probe, os.W_OK | os.X_OK):
-        raise ConfigError(f"--out is not writable ({probe} does not allow it)", path=out)
+        raise ConfigError(f"{option} is not writable ({probe} does not allow it)", path=out)
     try:  # access() says yes to root everywhere: /proc, /sys, a read-only bind mount only refuse a real write
         os.rmdir(tempfile.mkdtemp(prefix=".armpipe-probe-", dir=probe))
     except OSError as err:
-        raise ConfigError(f"--out is not writable ({probe}: {err.strerror or err})", path=out) from None
+        raise ConfigError(f"{option} is not writable ({probe}: {err.strerror or err})", path=out) from None
     return resolved
 
 
