@@ -374,7 +374,11 @@ def stamp_problems(sync_fig: Mapping[str, Any], topics: Mapping[str, str]) -> li
     }
     fixes = {
         "duplicate_stamps": {"color": "each frame keeps its row", "default": "the first logged is used"},
-        "zero_stamps": {"color": "kept, they cannot be synced", "default": "those samples are skipped"},
+        "zero_stamps": {
+            "color": "kept, they cannot be synced",
+            "depth": "they pair only with color frames stamped zero, which cannot be synced",
+            "default": "those samples are skipped",
+        },
     }
     for key, template in what.items():
         for role, n in sorted(sync_fig.get(key, {}).items()):

@@ -113,10 +113,12 @@ def test_a_summary_missing_keys_says_which(tmp_path):
 
 
 def test_stamp_problems_name_the_topic_and_what_was_done():
-    figures = {"duplicate_stamps": {"color": 2, "joint_states": 0}, "zero_stamps": {"joint_states": 3}}
-    lines = stamp_problems(figures, {"color": "/cam", "joint_states": "/joints"})
+    figures = {"duplicate_stamps": {"color": 2, "joint_states": 0}, "zero_stamps": {"depth": 1, "joint_states": 3}}
+    lines = stamp_problems(figures, {"color": "/cam", "depth": "/depth", "joint_states": "/joints"})
     assert lines == [
         "topic /cam (color): 2 duplicate header stamps (each frame keeps its row)",
+        "topic /depth (depth): 1 zero header stamps (they pair only with color frames stamped zero, which cannot "
+        "be synced)",
         "topic /joints (joint_states): 3 zero header stamps (those samples are skipped)",
     ]
 
