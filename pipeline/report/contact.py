@@ -171,6 +171,21 @@ def _depth_notes(row: int | None, depth: _DepthFacts, ev: FrameEvidence, uv: tup
     return out
 
 
+def _detail_notes(ctx: Context, recording: str, status: str, kind: Any) -> list[str]:
+    """Which kind of its status a rejected frame is (status_detail), with the figure the decision used where
+    the RMSE shown alone would not explain it: a frame off its neighbours is within the gate's RMSE."""
+    if not isinstance(kind, str) or status == "accepted":
+        return []
+    if kind == "off_neighbours":
+        applied = ctx.summary_recording(recording).calibration_applied
+        limit = num(applied.neighbour_allow_rmse_m) if applied is not None else None
+        where = f" by more than {limit * 1000.0:.2f} mm RMSE" if limit is not None else ""
+        return [f"{status}: off_neighbours (the residual camera - FK is off its neighbours' median{where})"]
+    if kind == "second_light":
+        return [f"{status}: second_light (two lights where this arm's LED is expected, or a light but none there)"]
+    return [f"{status}: {kind}"]
+
+
 def _decision_square(
     uv: tuple[float, float] | None, origin: tuple[int, int], half_px: int | None, shape: tuple[int, ...]
 ) -> tuple[int, int, int, int] | None:
@@ -259,6 +274,8 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
                 square = _decision_square(uv, ev.window_origin, depth.half_px, window.shape)
                 png = depth_window_png(window, lo, hi, square=square)
                 images.append(figure_from_png(png, f"depth window: {recording} frame {frame}", "depth", css="depth"))
+        elif row is not None:
+            notes += _detail_notes(ctx, recording, status, depth.detail[row] if depth.detail is not None else None)
         lines = [f"{recording} · frame {frame}"]
         if row is not None and stamp is not None and stamp_values is not None and np.isfinite(stamp[row]):
             lines.append(f"t {t[row]:.2f} s · stamp {int(stamp_values[row])}")

@@ -634,6 +634,36 @@ def test_depth_invalid_tiles_state_the_figures_the_decision_used() -> None:
     assert white.min(axis=0).tolist() == [5 * factor, 0]  # u 3: the square is clipped at the window's column 0
 
 
+def test_a_tile_off_its_neighbours_says_why_its_rmse_within_the_gate_was_rejected() -> None:
+    """rmse_above_gate tiles show the RMSE; one the neighbour check rejected (within the gate) says so, with the
+    recording's threshold, and every other rejected tile names its kind."""
+    samples = fake_samples({"rec": 60}, seed=6)
+    rows = samples.index[:3]
+    samples.loc[rows, "status"] = ["rmse_above_gate", "rmse_above_gate", "led_not_found"]
+    samples["status_detail"] = None
+    samples.loc[rows, "status_detail"] = ["off_neighbours", "above_allow_rmse", "second_light"]
+    summary = fake_summary(samples)
+    summary["recordings"]["rec"]["calibration_applied"] = {
+        "camera_source": "calibrated",
+        "camera_time_offset_s": 0.0,
+        "gate_model": "calibrated",
+        "arm": "calibrated",
+        "gate_allow_rmse_m": 0.0118,
+        "neighbour_allow_rmse_m": 0.0015,
+        "off_neighbours_frames": 1,
+    }
+    evidence = {
+        ("rec", int(samples.loc[i, "frame_index"])): FrameEvidence(crop=np.zeros((48, 48, 3), np.uint8)) for i in rows
+    }
+    page = html.unescape(build_report(samples, summary, evidence))
+    assert (
+        "rmse_above_gate: off_neighbours (the residual camera - FK is off its neighbours' median by more than "
+        "1.50 mm RMSE)" in page
+    )
+    assert "rmse_above_gate: above_allow_rmse" in page
+    assert "led_not_found: second_light (two lights where this arm's LED is expected" in page
+
+
 def test_contact_sheet_accepts_bare_crops_and_bounds_the_sample() -> None:
     samples = fake_samples({"one": 400, "two": 400}, seed=9)
     thin = samples[["recording", "frame_index", "status", "led_u", "rmse"]]
