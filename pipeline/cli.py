@@ -160,7 +160,16 @@ def simulate(
     ] = None,
 ) -> None:
     """A realistic synthetic session with its ground truth (<stem>.truth.parquet beside it)."""
+    from pipeline.errors import ConfigError
     from pipeline.simulate import SimConfig, simulate_session
+    from pipeline.simulate.session import truth_path_for
+
+    if out.exists() and not truth_path_for(out).is_file():  # a recording that is not one of ours: never replaced
+        raise ConfigError(
+            f"exists and is not a simulated session (no {truth_path_for(out).name} beside it): armpipe simulate "
+            "never replaces a recording; choose another path",
+            path=out,
+        )
 
     config = SimConfig.from_cli_options(  # every option, by its name; a bad value is a ConfigError (exit 2)
         fmt=fmt,

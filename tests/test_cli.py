@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -105,6 +106,24 @@ def test_an_output_path_nothing_can_be_created_in_is_one_line_not_an_internal_er
     assert res.returncode in (1, 2) and len(lines) == 1, res.stderr
     assert lines[0].startswith(f"armpipe: error: {args[-1] if args[0] == 'export' else args[1]}: "), res.stderr
     assert "internal error" not in res.stderr
+
+
+def test_simulate_never_replaces_a_recording_it_did_not_write(tmp_path):
+    """A mistyped OUT naming a lab's recording is refused (exit 2, the file untouched); a session simulated
+    there before (its truth beside it) is simulated again."""
+    real = tmp_path / "lab.mcap"
+    shutil.copy2(REPO / "recordings" / "lab_session_demo.mcap", real)
+    before = real.read_bytes()
+    res = _armpipe("simulate", real, "--duration", 1, "--width", 160, "--height", 120, cwd=tmp_path)
+    assert res.returncode == 2 and real.read_bytes() == before, res.stderr
+    assert res.stderr.strip() == (
+        f"armpipe: error: {real}: exists and is not a simulated session (no lab.truth.parquet beside it): "
+        "armpipe simulate never replaces a recording; choose another path"
+    )
+    sim = tmp_path / "sim.mcap"
+    for _ in range(2):
+        res = _armpipe("-q", "simulate", sim, "--duration", 1, "--width", 160, "--height", 120, cwd=tmp_path)
+        assert res.returncode == 0 and (tmp_path / "sim.truth.parquet").is_file(), res.stderr
 
 
 @pytest.mark.parametrize(
