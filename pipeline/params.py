@@ -596,6 +596,9 @@ def load_params(path: str | Path | None) -> Params:
 
 # gate.allow_rmse "auto" against the nominal model (and before a calibration exists): the CONTRACT's gate
 NOMINAL_ALLOW_RMSE_M = 0.025
+# the floor of the gates derived from residuals (gate.allow_rmse auto, the neighbour check): depth noise and
+# sub-pixel detection do not shrink below about a millimetre, and 1.5 mm RMSE still rejects a detection 5 mm off
+RESIDUAL_GATE_FLOOR_M = 0.0015
 
 
 def allow_rmse_m(gate: GateParams, auto_m: float | None = None) -> float:

@@ -15,14 +15,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from pipeline.params import NOMINAL_ALLOW_RMSE_M
+from pipeline.params import NOMINAL_ALLOW_RMSE_M, RESIDUAL_GATE_FLOOR_M
 
 log = logging.getLogger(__name__)
 
 # gate.allow_rmse auto = max(AUTO_GATE_SIGMAS * sigma, AUTO_GATE_FLOOR_M), at most the nominal 25 mm; sigma is
 # the robust scale (1.4826 x median |component|) of the held-out residuals after calibration
 AUTO_GATE_SIGMAS = 5.0
-AUTO_GATE_FLOOR_M = 0.0015
+AUTO_GATE_FLOOR_M = RESIDUAL_GATE_FLOOR_M
 MIN_HOLDOUT_FRAMES = 20  # fewer held-out frames: the fit cannot be judged, so it is not used
 MAX_CONDITION_FITTED = 1e6  # the fitted parameters' condition number (scaled Jacobian) above this: ill-conditioned
 # held-out residual median above GENERALISE_RATIO x the fitted frames' + GENERALISE_SLACK_MM: an overfit

@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.geometry.transforms import FloatArray
+from pipeline.params import RESIDUAL_GATE_FLOOR_M
 
 
 def rmse_m(fk_xyz: FloatArray, camera_xyz: FloatArray) -> FloatArray:
@@ -105,7 +106,7 @@ NEIGHBOUR_FRAMES = 4  # frames with a camera position and joints each side whose
 NEIGHBOUR_WINDOW_S = 0.5  # neighbours farther in time do not count (a gap)
 NEIGHBOUR_MIN = 2  # fewer neighbours: the frame is not checked
 NEIGHBOUR_SIGMAS = 5.0  # threshold = max(NEIGHBOUR_SIGMAS x the recording's robust sigma, NEIGHBOUR_FLOOR_M)
-NEIGHBOUR_FLOOR_M = 0.0015  # the automatic gate's floor: a detection 5 mm off (RMSE 2.89 mm) is still caught
+NEIGHBOUR_FLOOR_M = RESIDUAL_GATE_FLOOR_M  # the automatic gate's floor: a detection 5 mm off (RMSE 2.89 mm) is caught
 # median of sqrt(chi2_3 / 3) for unit per-axis noise: turns the median deviation RMSE into a per-axis sigma
 _MEDIAN_RMSE_PER_SIGMA = 0.8881
 

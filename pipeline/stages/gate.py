@@ -229,7 +229,8 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     # Whether an LED was detected and a depth frame paired does not depend on the calibration: read them from the
     # first pass's details, so the kinds of every new status come from the same rule as the gate stage's.
     before = samples["status_detail"].to_numpy(object)
-    dropped_here = located & ~np.isfinite(samples["led_u"].to_numpy(np.float64))  # by the calibrated check
+    # not found now: dropped by the first pass's other-arm check, or by the calibrated one (found before it)
+    lost = ~np.isfinite(samples["led_u"].to_numpy(np.float64))
     samples["status_detail"] = status_detail(
         status,
         led_detected=before != "not_detected",
@@ -238,7 +239,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         joint_gap_s=samples["joint_gap_s"].to_numpy(np.float64),
         rmse=rmse,
         off_neighbours=off_neighbours,
-        second_light=((before == "second_light") & ~np.isfinite(samples["led_u"].to_numpy(np.float64))) | dropped_here,
+        second_light=lost & ((before == "second_light") | located),
     )
     detail = samples["status_detail"].to_numpy(object)
     applied = CalibrationApplied(
