@@ -238,3 +238,18 @@ def test_dvc_repro_after_adding_a_recording_runs_only_its_stages_and_the_batch_l
     import pandas as pd
 
     assert set(pd.read_parquet(work / "data/samples.parquet")["recording"]) == {"lab_1", "lab_2"}
+
+
+def test_the_repository_is_a_dvc_repository_as_cloned() -> None:
+    """A clone runs `dvc repro` without `dvc init` first: .dvc/ is committed, analytics off, its cache ignored."""
+    tracked = subprocess.run(
+        ["git", "ls-files", ".dvc", ".dvcignore"], cwd=REPO, capture_output=True, text=True, check=False
+    ).stdout.split()
+    if not tracked and not (REPO / ".git").exists():
+        pytest.skip("not a git checkout")
+    assert {".dvc/config", ".dvc/.gitignore", ".dvcignore"} <= set(tracked)
+    config = (REPO / ".dvc" / "config").read_text(encoding="utf-8")
+    assert "analytics = false" in config
+    assert "/cache" in (REPO / ".dvc" / ".gitignore").read_text(encoding="utf-8").split()
+    root = _sh([str(VENV_BIN / "dvc"), "root"], REPO)
+    assert root.stdout.strip() == "."
