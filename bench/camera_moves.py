@@ -17,7 +17,8 @@ detection as ``armpipe run`` fits them (pipeline.calibration.moves.detect_camera
 rejected fit falls back to the nominal references, and its segments with it). Printed and written per case: moves
 found (a fixed camera: false alarms), detections within 1 s of the truth, the time error, the found LED shift
 against the true one (the median distance by which the old pose misplaces the LED of the moved frames), and the
-largest statistic T against ``calibrate.move_threshold``.
+largest statistics of the one-camera fit against their bars: the between-dwell T (``calibrate.move_threshold``)
+and the jump while the arm moves (``MOTION_RATIO`` in pipeline/calibration/moves.py).
 
 ``--motion clean``: an arm that does what its encoders report (no servo wiggle, lag, ringing or sag);
 ``default``: the simulator's default physics (a 15 mrad per-dwell servo wiggle moves the LED by about 2 mm
@@ -42,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline.calibration.fit import calibrate, observations_from_samples  # noqa: E402
-from pipeline.calibration.moves import largest_statistic  # noqa: E402
+from pipeline.calibration.moves import largest_motion_statistic, largest_statistic  # noqa: E402
 from pipeline.geometry.transforms import invert_transform, transform_from_xyz_rpy  # noqa: E402
 from pipeline.params import first_pass_params, load_params  # noqa: E402
 from pipeline.run.chain import process_batch  # noqa: E402
@@ -149,10 +150,13 @@ def between_holdout(obs, one, robot, params) -> dict[str, Any] | None:
     }
 
 
-def run_session(path: Path | list[Path], params, robot) -> tuple[Any, float, str | None, dict[str, Any] | None]:
+def run_session(
+    path: Path | list[Path], params, robot
+) -> tuple[Any, tuple[float, float], str | None, dict[str, Any] | None]:
     """The detection on the batch's calibration as ``armpipe run`` fits it (pipeline/calibration/moves.py),
-    the largest between-dwell statistic of the one-camera fit, and whether the run would adopt the fit (None:
-    it would; else calib2's rejection line: a rejected fit falls back to nominal references, moves and all),
+    the largest between-dwell and while-moving statistics of the one-camera fit, and whether the run would
+    adopt the fit (None: it would; else calib2's rejection line: a rejected fit falls back to nominal
+    references, moves and all),
     and a batch of two recordings' held-out test of a move between them (``between_holdout``)."""
     from pipeline.calibration.adopt import rejection
     from pipeline.calibration.fit import calibration_to_dict
@@ -165,6 +169,7 @@ def run_session(path: Path | list[Path], params, robot) -> tuple[Any, float, str
     obs = observations_from_samples(samples, streams, {i.recording: i.optical2world for i in inputs}, params.split)
     one = calibrate(obs, robot, params.calibrate)
     t_max, _, _ = largest_statistic(obs, one, params.calibrate)
+    t_max = (t_max, largest_motion_statistic(obs, one, params.calibrate))
     refit, moves = detect_camera_moves(obs, robot, one, params.calibrate)
     return moves, t_max, rejection(calibration_to_dict(refit)), between_holdout(obs, one, robot, params)
 
@@ -234,10 +239,12 @@ def main(argv: list[str] | None = None) -> int:
                             "time_s": round(m.time_s, 3),
                             "shift_mm": round(m.shift_mm, 3),
                             "statistic": round(m.statistic, 1),
+                            "kind": m.kind,
                         }
                         for m in moves
                     ],
-                    "t_max_one_camera": round(t_max, 1),
+                    "t_max_one_camera": round(t_max[0], 1),
+                    "motion_max_one_camera": round(t_max[1], 1),
                     "adopted": rejected is None,
                     **({"between_holdout": between} if between is not None else {}),
                 }
@@ -254,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
                 "sessions": len(rows),
                 "false_alarms": int(sum(r["false_alarms"] for r in rows)),
                 "t_max_one_camera": max(r["t_max_one_camera"] for r in rows),
+                "motion_max_one_camera": max(r["motion_max_one_camera"] for r in rows),
                 "adopted": int(sum(r["adopted"] for r in rows)),
             }
             if any("between_holdout" in r for r in rows):

@@ -220,7 +220,7 @@ def _camera_moves_block(moves: Any) -> dict[str, Any]:
     time and size, each segment's span and pose, and one line per move; {} when the camera did not move."""
     if not isinstance(moves, Mapping) or not moves.get("moves"):
         return {}
-    keys = ("recording", "time_s", "stamp_ns", "shift_mm", "step_mm", "step_deg", "statistic", "threshold")
+    keys = ("recording", "time_s", "stamp_ns", "shift_mm", "step_mm", "step_deg", "statistic", "threshold", "kind")
     lines = [
         f"camera moved in {m['recording']} at {m['time_s']:.2f} s (LED shift {m['shift_mm']:.1f} mm, pose step "
         f"{m['step_mm']:.1f} mm / {m['step_deg']:.2f} deg): a camera pose per segment (the gate's with camera.source "

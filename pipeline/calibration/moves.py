@@ -18,15 +18,23 @@ frame) of every usable frame, recordings in time order (by their first frame):
   ``LEVEL_SIGMA`` frame noises, once the frames off their neighbours' running median (wrong detections) are
   left out (a glitch of a few frames, a drift or a wobble does not). The dwells after
   it are not asked to show the step: with a few seconds after a move the fitted arm absorbs most of it.
+- *A jump while the arm moves*: the model's LED is smooth in time, so the fitted arm cannot absorb a jump of
+  the residual between two frames, where it absorbs most of a shift of the later dwells. Each side's
+  ``MOTION_WINDOW`` frames fitted with a line in time; the jump between the lines at the midpoint over the
+  larger side's RMS about its line (scaled by how well the lines know their value there) counts above
+  ``MOTION_RATIO`` (set from the simulator's fixed cameras under its default physics, where the servos' error
+  bends the residual at the kinks of moves; docs/calibration.md), at least ``MOTION_MIN_STEP_M``, unless a
+  jump back follows within ``MOTION_RETURN_S`` (a burst of wrong detections).
 - *A shift between units* (a knock while the arm moves, or between two recordings): the largest
   ``T = sum over axes (mean_before - mean_after)^2 / sigma_axis^2 * n1 n2 / (n1 + n2)`` over the splits
   between units with ``MIN_UNITS`` on each side, ``sigma`` the units' noise from the robust spread of
   successive differences; it counts above ``calibrate.move_threshold`` (set from the simulator's fixed
   cameras, docs/calibration.md). Weaker than the sharp test: the fitted arm absorbs part of a step.
 
-Moves are found one at a time, up to ``MAX_MOVES``; before each further search the frames after the moves
-found are brought into the first segment's camera. The time of a sharp step is the frame where it happened;
-that of a shift between dwells, midway between them (the start of the next recording across two).
+Moves are found one at a time, up to ``MAX_MOVES`` (a step in a dwell first, then a jump while moving, then a
+shift between units); before each further search the frames after the moves found are brought into the first
+segment's camera. The time of a step or a jump is midway between the two frames around it; that of a shift
+between dwells, midway between them (the start of the next recording across two).
 
 Per-segment extrinsics: each segment's camera pose is registered (robust Gauss-Newton with Cauchy weights at
 ``f_scale_m`` and a weak prior about the batch's pose) between the calibrated arm's LED in the world and the
@@ -84,6 +92,15 @@ OUTLIER_M = 0.0005
 LEVEL_SIGMA = 3.0  # ... with each side within this many frame noises of its level: a move (the arm holds still)
 SHARP_MIN_UNITS = 1  # dwells on each side of a dwell with a sharp step, at least (each segment needs some)
 BETWEEN_CANDIDATES = 1  # splits between units tried per search
+MOTION_WINDOW = 8  # frames on each side of a jump while the arm moves, each side fitted with a line in time
+MOTION_MAX_GAP_S = 0.3  # ... with no gap between its frames longer than this (else no jump is judged there)
+MOTION_MAX_JUMP_GAP_S = 0.3  # ... nor between the two sides
+MOTION_RATIO = 8.0  # a jump this many times the larger side's RMS about its line (fixed cameras: <= 4.8) ...
+MOTION_MIN_STEP_M = 0.001  # ... and at least this (a fixed camera's jumps at the kinks of moves reach 1.9 mm)
+MOTION_OUTLIER_M = 0.005  # a frame this far off its neighbours' running median is left out (the arm moves)
+MOTION_RETURN_S = 3.0  # a jump followed this soon by one back (a burst of wrong detections) is no move ...
+MOTION_RETURN_RATIO = 4.0  # ... one back: at least this statistic (half the bar) ...
+MOTION_RETURN_SHARE = 0.5  # ... undoing at least this share of the jump
 GN_ITERATIONS = 20
 PRIOR_RAD = 0.01  # a segment's pose prior about the batch's calibrated camera: 0.6 degree ...
 PRIOR_M = 0.01  # ... and 10 mm (weak against a few hundred frames; holds what the LED's spread cannot show)
@@ -102,7 +119,9 @@ class CameraMove:
     made; else the median distance by which the old pose would misplace the LED around the move),
     ``step_mm`` / ``step_deg`` the translation and rotation angle of the new camera_link pose relative to the
     one before (a segment whose LED spans little trades one against the other), ``statistic`` the detection's
-    T (``threshold`` the bar)."""
+    statistic and ``threshold`` its bar, by ``kind``: ``dwell`` (T with the frames' noise against ``SHARP_T``),
+    ``motion`` (the jump over the local lines' RMS against ``MOTION_RATIO``) or ``between`` (T with the
+    units' noise against ``calibrate.move_threshold``)."""
 
     recording: str
     stamp_ns: int
@@ -112,6 +131,7 @@ class CameraMove:
     step_deg: float
     statistic: float
     threshold: float
+    kind: str = "between"  # how it was found: dwell (a step while the arm held still), motion, between (dwells)
 
 
 @dataclass(frozen=True)
@@ -334,6 +354,7 @@ class _Candidate:
     first: int  # position in the series of the first frame after the move
     unit: int  # the unit it is in (a split inside it) or the first unit after it (a split between units)
     step_m: tuple[float, float, float] | None = None  # a sharp step (residual change, optical frame; m)
+    kind: str = "between"  # dwell | motion | between
 
 
 def _series(cal: Calibration, observations: Sequence[RecordingObservations], frames: _Frames) -> _Series:
@@ -366,7 +387,7 @@ def _series(cal: Calibration, observations: Sequence[RecordingObservations], fra
     return _Series(res, pos, still, values, sigma_unit, sigma_frame, np.flatnonzero(ok), stamps, rec)
 
 
-def _not_outliers(x: FloatArray, sigma_frame: FloatArray) -> NDArray[np.bool_]:
+def _not_outliers(x: FloatArray, sigma_frame: FloatArray, floor_m: float = OUTLIER_M) -> NDArray[np.bool_]:
     """Frames [m, 3] of a dwell within OUTLIER_SIGMA frame noises (or OUTLIER_M) of the running median of
     their OUTLIER_WINDOW neighbours: a wrong detection is off its neighbours, a step's frames are not."""
     from numpy.lib.stride_tricks import sliding_window_view
@@ -374,7 +395,7 @@ def _not_outliers(x: FloatArray, sigma_frame: FloatArray) -> NDArray[np.bool_]:
     half = OUTLIER_WINDOW // 2
     padded = np.pad(x, ((half, half), (0, 0)), mode="reflect")  # an end frame is judged by its neighbours
     med = np.median(sliding_window_view(padded, OUTLIER_WINDOW, axis=0), axis=-1)
-    return (np.abs(x - med) <= np.maximum(OUTLIER_SIGMA * sigma_frame, OUTLIER_M)).all(axis=1)
+    return (np.abs(x - med) <= np.maximum(OUTLIER_SIGMA * sigma_frame, floor_m)).all(axis=1)
 
 
 def _two_levels(x: FloatArray, j: int, sigma_frame: FloatArray) -> bool:
@@ -431,10 +452,79 @@ def _candidates(series: _Series) -> list[_Candidate]:
         i = int(np.argmax(t))
         better = best is None or t[i] > best.statistic
         if t[i] > 0 and better and _two_levels(x, int(j[i]), series.sigma_frame):
-            best = _Candidate(float(t[i]), int(rows[j[i]]), k, tuple(float(v) for v in d_in[i]))
+            best = _Candidate(float(t[i]), int(rows[j[i]]), k, tuple(float(v) for v in d_in[i]), "dwell")
     if best is not None:  # a sharp step that persists comes first: its time is exact
         out.append(best)
+    jump = _motion_jump(series)
+    if jump is not None:
+        out.append(jump)
     return out + between
+
+
+def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | None:
+    """The largest jump of the residual between two frames while the arm moves: each side's ``MOTION_WINDOW``
+    frames (one recording, no gap over ``MOTION_MAX_GAP_S``) fitted with a line in time, both lines taken to
+    the midpoint; the statistic is the jump over the larger side's RMS about its line, scaled by how well the
+    two lines know their values there. The largest at or above ``bar`` that is not undone by a jump back within
+    ``MOTION_RETURN_S`` (a burst of wrong detections), or None. The fitted arm cannot
+    absorb a jump (the model's LED is smooth in time), where the servos' pose error, which changes smoothly over
+    a move, bends the residual as much as a knock shifts it between dwells."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    w = MOTION_WINDOW
+    if len(series.stamp_ns) < 2 * w + OUTLIER_WINDOW:
+        return None
+    # frames off their neighbours' running median (wrong detections) are left out; a jump's frames are not
+    kept = np.flatnonzero(_not_outliers(series.res, series.sigma_frame, MOTION_OUTLIER_M))
+    n = len(kept)
+    if n < 2 * w:
+        return None
+    t = (series.stamp_ns[kept] - series.stamp_ns[0]).astype(np.float64) * 1e-9
+    res, rec = series.res[kept], series.rec[kept]
+    i = np.arange(w, n - w + 1)  # a jump between kept frames i - 1 and i
+    tw = sliding_window_view(t, w)  # [n - w + 1, w]: the window starting at each frame
+    rw = sliding_window_view(res, w, axis=0)  # [n - w + 1, 3, w]
+    recw = sliding_window_view(rec, w)
+    mid = 0.5 * (t[i - 1] + t[i])
+
+    def side(start: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+        x = tw[start] - mid[:, None]
+        y = rw[start]
+        dx = x - x.mean(axis=1, keepdims=True)
+        ym = y.mean(axis=2)
+        slope = (dx[:, None, :] * (y - ym[:, :, None])).sum(axis=2) / (dx**2).sum(axis=1)[:, None]
+        level = ym - slope * x.mean(axis=1)[:, None]
+        rms = np.sqrt(((y - level[:, :, None] - slope[:, :, None] * x[:, None, :]) ** 2).sum(axis=1).mean(axis=1))
+        # the variance of the line's value at the midpoint, per unit of noise variance (far from its frames:
+        # across a gap, a side's line says less about where the residual was)
+        spread = 1.0 / w + x.mean(axis=1) ** 2 / (dx**2).sum(axis=1)
+        return level, rms, spread
+
+    left, rms_left, spread_left = side(i - w)
+    right, rms_right, spread_right = side(i)
+    one_recording = (recw[i - w] == rec[i][:, None]).all(axis=1) & (recw[i] == rec[i][:, None]).all(axis=1)
+    ok = one_recording.copy()
+    gaps = sliding_window_view(np.diff(t), w - 1)  # [n - w + 1, w - 1]: the gaps inside each window
+    ok &= (gaps[i - w].max(axis=1) <= MOTION_MAX_GAP_S) & (gaps[i].max(axis=1) <= MOTION_MAX_GAP_S)
+    ok &= t[i] - t[i - 1] <= MOTION_MAX_JUMP_GAP_S
+    jump = right - left
+    size = np.linalg.norm(jump, axis=1)
+    noise = np.maximum(np.maximum(rms_left, rms_right), FRAME_SIGMA_FLOOR_M)
+    ratio = size / (noise * np.sqrt(spread_left + spread_right))
+    back = np.where(one_recording, ratio, 0.0)  # a jump back counts across a gap too
+    ratio[~ok | (size < MOTION_MIN_STEP_M)] = 0.0
+    for k in np.argsort(-ratio, kind="stable"):
+        if ratio[k] < bar or ratio[k] <= 0.0:
+            break
+        # a jump back soon after (in the same recording) undoes it: wrong detections, not a knocked camera
+        after = (mid > mid[k]) & (mid <= mid[k] + MOTION_RETURN_S) & (rec[i] == rec[i[k]])
+        after &= back >= MOTION_RETURN_RATIO
+        undone = -(jump[after] @ jump[k]) / float(jump[k] @ jump[k])
+        if (undone >= MOTION_RETURN_SHARE).any():
+            continue
+        first = int(kept[i[k]])
+        return _Candidate(float(ratio[k]), first, int(series.unit[first]), tuple(float(v) for v in jump[k]), "motion")
+    return None
 
 
 # ---------------------------------------------------------------------------------------------- poses
@@ -511,6 +601,7 @@ class _Found:
     first_frames: tuple[int, ...]  # frame index (into _Frames) of each move's first frame
     statistics: tuple[float, ...]
     steps_m: tuple[tuple[float, float, float] | None, ...]  # a sharp move's step (None: found between dwells)
+    kinds: tuple[str, ...]  # how each was found: dwell | motion | between
     sigma: FloatArray
     units: int
     calibration: Calibration  # fitted with one camera per segment (the input when no move)
@@ -564,6 +655,7 @@ def _detect(
     firsts: list[int] = []
     stats: list[float] = []
     steps: list[tuple[float, float, float] | None] = []
+    kinds: list[str] = []
     for _ in range(MAX_MOVES):
         if firsts:
             poses = _segment_poses(cal, observations, frames, firsts, params.f_scale_m)
@@ -571,8 +663,13 @@ def _detect(
             series = _series(cal, corrected, _usable_frames(corrected, params))
         chosen = None
         for cand in _candidates(series):
-            sharp = cand.statistic >= SHARP_T and bool(series.still[cand.first])
-            if sharp or cand.statistic > threshold:
+            if cand.kind == "dwell":
+                passed = cand.statistic >= SHARP_T and bool(series.still[cand.first])
+            elif cand.kind == "motion":
+                passed = cand.statistic >= MOTION_RATIO
+            else:
+                passed = cand.statistic > threshold
+            if passed:
                 chosen = cand
                 break
         if chosen is None:
@@ -583,12 +680,13 @@ def _detect(
         order = sorted([*firsts, first])
         stats.insert(order.index(first), chosen.statistic)
         steps.insert(order.index(first), chosen.step_m)
+        kinds.insert(order.index(first), chosen.kind)
         firsts = order
         log.debug("camera move at frame %d: T %.1f", first, chosen.statistic)
     if not firsts:
-        return _Found((), (), (), sigma, units, cal, (cal.optical2world,))
+        return _Found((), (), (), (), sigma, units, cal, (cal.optical2world,))
     refit, poses = _refit(cal, observations, frames, firsts, robot, params, initial, steps)
-    return _Found(tuple(firsts), tuple(stats), tuple(steps), sigma, units, refit, tuple(poses))
+    return _Found(tuple(firsts), tuple(stats), tuple(steps), tuple(kinds), sigma, units, refit, tuple(poses))
 
 
 def largest_statistic(
@@ -603,6 +701,18 @@ def largest_statistic(
     t = split_statistic(series.values, series.sigma_unit)
     best = float(np.nanmax(t)) if np.isfinite(t).any() else 0.0
     return best, series.sigma_unit, len(series.values)
+
+
+def largest_motion_statistic(
+    observations: Sequence[RecordingObservations], calibration: Calibration, params: CalibrateParams | None = None
+) -> float:
+    """The largest jump statistic while the arm moves in ``calibration``'s residuals (no bar: what
+    ``MOTION_RATIO`` is set against, bench/camera_moves.py); 0 when no jump can be judged."""
+    params = params or CalibrateParams()
+    obs = tuple(observations)
+    series = _series(calibration, obs, _usable_frames(obs, params))
+    found = _motion_jump(series, bar=0.0)
+    return 0.0 if found is None else found.statistic
 
 
 def _segment_poses(
@@ -724,14 +834,16 @@ def detect_camera_moves(
                 step_mm=step_mm,
                 step_deg=step_deg,
                 statistic=found.statistics[n],
-                threshold=threshold,
+                threshold={"dwell": SHARP_T, "motion": MOTION_RATIO}.get(found.kinds[n], threshold),
+                kind=found.kinds[n],
             )
         )
     result = CameraMoves(tuple(moves), tuple(segments), frames.names, sigma_mm, found.units)  # type: ignore[arg-type]
     for m in moves:
         log.info(
-            "camera moved in %s at %.2f s: LED shift %.2f mm, pose step %.2f mm / %.3f deg (T %.1f > %.1f)",
+            "camera moved in %s at %.2f s (%s): LED shift %.2f mm, pose step %.2f mm / %.3f deg (%.1f > %.1f)",
             m.recording,
+            m.kind,
             m.time_s,
             m.shift_mm,
             m.step_mm,
@@ -747,6 +859,7 @@ __all__ = [
     "CameraMoves",
     "CameraSegment",
     "detect_camera_moves",
+    "largest_motion_statistic",
     "largest_statistic",
     "register_camera",
     "robust_noise_m",

@@ -275,6 +275,13 @@ def calibration(ctx: Context, cal: Mapping[str, Any]) -> Any:
     return section("calibration", blocks)
 
 
+_MOVE_KINDS = {  # pipeline/calibration/moves.py: CameraMove.kind
+    "dwell": "a step while the arm held still",
+    "motion": "a jump while the arm moved",
+    "between": "a shift between dwells",
+}
+
+
 def _camera_moves(moves: Any) -> list[Block]:
     """The camera moves calibration.json lists and the pose of each segment between them (none: nothing)."""
     if not isinstance(moves, Mapping) or not moves.get("moves"):
@@ -286,10 +293,11 @@ def _camera_moves(moves: Any) -> list[Block]:
             fmt(get(m, "shift_mm"), ".2f"),
             f"{fmt(get(m, 'step_mm'), '.2f')} / {fmt(get(m, 'step_deg'), '.3f')}",
             f"{fmt(get(m, 'statistic'), '.0f')} > {fmt(get(m, 'threshold'), '.0f')}",
+            _MOVE_KINDS.get(str(get(m, "kind") or "between"), str(get(m, "kind"))),
         ]
         for m in moves["moves"]
     ]
-    headers = ["recording", "time (s)", "LED shift (mm)", "pose step (mm / deg)", "statistic"]
+    headers = ["recording", "time (s)", "LED shift (mm)", "pose step (mm / deg)", "statistic", "found as"]
     segments = [
         [
             fmt(get(sg, "index"), ".0f"),

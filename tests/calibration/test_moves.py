@@ -241,6 +241,10 @@ def test_the_report_lists_the_moves_and_segments_of_calibration_json():
     )
     text = repr(_camera_moves(moves.to_dict()))
     assert all(part in text for part in ("Camera moves", "5.55", "1.96", "3.59 / 0.690", "1031 > 40", "122", "228"))
+    assert "a shift between dwells" in text  # how it was found (a calibration.json from before kinds: between)
+    jump = dataclasses.replace(moves.moves[0], kind="motion", statistic=28.0, threshold=8.0)
+    text = repr(_camera_moves(dataclasses.replace(moves, moves=(jump,)).to_dict()))
+    assert "28 > 8" in text and "a jump while the arm moved" in text
     assert _camera_moves(None) == [] and _camera_moves({"moves": []}) == []
 
 
@@ -267,3 +271,73 @@ def test_wrong_detections_inside_dwells_are_not_taken_for_a_move(miscalibrated, 
     samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
     result = dataclasses.replace(result, samples=samples, led_optical_m=optical)
     assert fit_calibration([input_from_result(result)], repo_params, robot).camera_moves is None
+
+
+def _knocked_while_moving(tmp_path, xyz: tuple[float, float, float], at: float):
+    """bench/camera_moves.py's session (20 s, default physics: the servos sit off their readings by a new
+    wiggle at every dwell) knocked at ``at`` s, while the arm moves."""
+    from pipeline.simulate import simulate_session
+
+    config = SimConfig(
+        duration_s=20.0,
+        seed=101,
+        width=320,
+        height=240,
+        camera_time_offset_s=0.030,
+        tf_static_error_xyz=(0.004, -0.002, 0.003),
+        camera_move_time_s=at,
+        camera_move_xyz=xyz,
+    )
+    truth = plan_session(config).truth
+    t = (truth["sense_stamp_ns"] - truth["sense_stamp_ns"].iloc[0]).to_numpy() * 1e-9
+    kind = truth["segment_kind"].to_numpy()[np.argmin(np.abs(t - at))]
+    assert kind != "dwell", kind  # the knock lands in a move
+    path = tmp_path / "knocked.mcap"
+    simulate_session(path, config)
+    return path
+
+
+def test_a_camera_knocked_while_the_arm_moves_is_found_at_its_time(tmp_path, repo_params):
+    """A 5 mm knock in the middle of a move (bench/camera_moves.py --cases t5, seed 101: found at the frame,
+    statistic 28 against the bar of 8; fixed cameras reach 5.1 over 26 sessions). Between dwells the fitted arm
+    absorbs it (the between-dwell test does not find it), but not the jump between two frames."""
+    xyz = tuple(float(v) for v in np.array([0.36910812, -0.88309905, -0.2896468]) * 0.005)  # the bench's direction
+    at = 8.315617
+    _, cal, _ = _fit(_knocked_while_moving(tmp_path, xyz, at), repo_params)
+    assert cal.camera_moves is not None and len(cal.camera_moves.moves) == 1
+    move = cal.camera_moves.moves[0]
+    assert move.kind == "motion" and move.threshold == 8.0 and move.statistic > 2 * move.threshold
+    assert abs(move.time_s - at) < 0.2  # measured 0.004 s (the midpoint of the two frames around it)
+    assert abs(move.shift_mm - 5.0) < 1.0  # the jump the LED made at the LED's range, measured 5.3 mm
+    assert len(cal.camera_moves.segments) == 2
+
+
+def test_a_burst_of_wrong_detections_while_the_arm_moves_is_not_a_move(miscalibrated, repo_params, monkeypatch):
+    """12 frames in a row during a move, their LED 6 mm off in one direction (the tracker on something else for
+    0.4 s): a jump there and one back, which the motion test leaves alone; without the jump back it would not."""
+    import pipeline.calibration.moves as moves
+    from pipeline.geometry.transforms import apply_transform
+    from pipeline.params import first_pass_params
+    from pipeline.run.chain import process_batch
+    from pipeline.stages.calibrate import fit_calibration, input_from_result
+    from pipeline.stages.locate import CAMERA_COLUMNS
+
+    robot = repo_params.load_robot()
+    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    optical = np.array(result.led_optical_m, dtype=np.float64)
+    world = np.asarray(result.samples[list(CAMERA_COLUMNS)], dtype=np.float64)
+    speed = np.r_[0.0, np.linalg.norm(np.diff(world, axis=0), axis=1)]
+    good = (result.samples["status"] == "accepted").to_numpy() & (speed > 0.001)  # moving, usable for the fit
+    runs = np.convolve(good, np.ones(12, dtype=int), mode="valid") == 12
+    start = int(np.flatnonzero(runs & (np.arange(len(runs)) > len(runs) // 3))[0])
+    burst = np.arange(start, start + 12)
+    optical[burst] += np.array([0.004, -0.003, 0.0035])
+    samples = result.samples.copy()
+    o2w = np.asarray(result.summary.camera.optical2world, dtype=np.float64)
+    samples.loc[burst, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[burst])
+    result = dataclasses.replace(result, samples=samples, led_optical_m=optical)
+    inputs = [input_from_result(result)]
+    assert fit_calibration(inputs, repo_params, robot).camera_moves is None
+    monkeypatch.setattr(moves, "MOTION_RETURN_S", 0.0)  # the jump back not looked for
+    found = fit_calibration(inputs, repo_params, robot).camera_moves
+    assert found is not None and [m.kind for m in found.moves] == ["motion"]
