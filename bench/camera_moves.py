@@ -115,7 +115,10 @@ def between_holdout(obs, one, robot, params) -> dict[str, Any] | None:
     def subset(sel: np.ndarray):
         return dataclasses.replace(
             frames,
-            **{f: getattr(frames, f)[sel] for f in ("recording", "stamp_ns", "unit", "observed", "obs_index", "row")},
+            **{
+                f: getattr(frames, f)[sel]
+                for f in ("recording", "stamp_ns", "unit", "observed", "obs_index", "row", "two_lights")
+            },
         )
 
     train = subset(~hold)

@@ -98,9 +98,9 @@ MOTION_MAX_JUMP_GAP_S = 0.3  # ... nor between the two sides
 MOTION_RATIO = 8.0  # a jump this many times the larger side's RMS about its line (fixed cameras: <= 4.8) ...
 MOTION_MIN_STEP_M = 0.001  # ... and at least this (a fixed camera's jumps at the kinks of moves reach 1.9 mm)
 MOTION_OUTLIER_M = 0.005  # a frame this far off its neighbours' running median is left out (the arm moves)
-MOTION_RETURN_S = 3.0  # a jump followed this soon by one back (a burst of wrong detections) is no move ...
-MOTION_RETURN_RATIO = 4.0  # ... one back: at least this statistic (half the bar) ...
-MOTION_RETURN_SHARE = 0.5  # ... undoing at least this share of the jump
+MOTION_RETURN_S = 3.0  # a jump with a step back this soon before or after it (wrong detections) is no move ...
+MOTION_RETURN_SHARE = 0.5  # ... a step from one frame to the next undoing at least this share of it ...
+MOTION_RETURN_MIN_M = 0.0015  # ... and this much (the frames' own noise while moving reaches 1 mm)
 GN_ITERATIONS = 20
 PRIOR_RAD = 0.01  # a segment's pose prior about the batch's calibrated camera: 0.6 degree ...
 PRIOR_M = 0.01  # ... and 10 mm (weak against a few hundred frames; holds what the LED's spread cannot show)
@@ -235,9 +235,14 @@ class _Frames:
     names: tuple[str, ...]
     obs_index: NDArray[np.int64]  # which observation (recording) each frame came from
     row: NDArray[np.int64]  # its row in that recording's observation arrays
+    two_lights: NDArray[np.bool_]  # a second light was seen near the LED (left out of the jump test)
 
 
-def _usable_frames(observations: Sequence[RecordingObservations], params: CalibrateParams) -> _Frames:
+def _usable_frames(
+    observations: Sequence[RecordingObservations],
+    params: CalibrateParams,
+    two_lights: Mapping[str, NDArray[np.bool_]] | None = None,
+) -> _Frames:
     from pipeline.calibration.fit import frame_masks
 
     usable, _, traj = frame_masks(tuple(observations), params)
@@ -246,7 +251,7 @@ def _usable_frames(observations: Sequence[RecordingObservations], params: Calibr
         for o, u in zip(observations, usable, strict=True)
     ]
     order = sorted(range(len(observations)), key=lambda r: (first[r], observations[r].recording))
-    rec, stamps, units, obs, oidx, rows = [], [], [], [], [], []
+    rec, stamps, units, obs, oidx, rows, twos = [], [], [], [], [], [], []
     next_unit = 0
     for rank, r in enumerate(order):
         o, u = observations[r], usable[r]
@@ -261,6 +266,9 @@ def _usable_frames(observations: Sequence[RecordingObservations], params: Calibr
         obs.append(o.led_optical_m[idx])
         oidx.append(np.full(len(idx), r))
         rows.append(idx)
+        two = (two_lights or {}).get(o.recording)
+        seen = two is not None and len(two) == len(u)
+        twos.append(np.asarray(two, dtype=bool)[idx] if seen else np.zeros(len(idx), dtype=bool))
     cat = np.concatenate
     return _Frames(
         recording=cat(rec).astype(np.int64),
@@ -270,6 +278,7 @@ def _usable_frames(observations: Sequence[RecordingObservations], params: Calibr
         names=tuple(observations[r].recording for r in order),
         obs_index=cat(oidx).astype(np.int64),
         row=cat(rows).astype(np.int64),
+        two_lights=cat(twos).astype(bool),
     )
 
 
@@ -346,6 +355,7 @@ class _Series:
     index: NDArray[np.int64]  # [N] frame index into _Frames
     stamp_ns: NDArray[np.int64]  # [N]
     rec: NDArray[np.int64]  # [N] recording rank
+    two_lights: NDArray[np.bool_]  # [N] a second light was seen near the LED
 
 
 @dataclass(frozen=True)
@@ -384,7 +394,8 @@ def _series(cal: Calibration, observations: Sequence[RecordingObservations], fra
     d = np.diff(res, axis=0)
     same = (np.diff(pos) == 0) & (pos[1:] >= 0)
     sigma_frame = _difference_noise(d[same], FRAME_SIGMA_FLOOR_M)
-    return _Series(res, pos, still, values, sigma_unit, sigma_frame, np.flatnonzero(ok), stamps, rec)
+    two = frames.two_lights[ok]
+    return _Series(res, pos, still, values, sigma_unit, sigma_frame, np.flatnonzero(ok), stamps, rec, two)
 
 
 def _not_outliers(x: FloatArray, sigma_frame: FloatArray, floor_m: float = OUTLIER_M) -> NDArray[np.bool_]:
@@ -465,17 +476,18 @@ def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | Non
     """The largest jump of the residual between two frames while the arm moves: each side's ``MOTION_WINDOW``
     frames (one recording, no gap over ``MOTION_MAX_GAP_S``) fitted with a line in time, both lines taken to
     the midpoint; the statistic is the jump over the larger side's RMS about its line, scaled by how well the
-    two lines know their values there. The largest at or above ``bar`` that is not undone by a jump back within
-    ``MOTION_RETURN_S`` (a burst of wrong detections), or None. The fitted arm cannot
-    absorb a jump (the model's LED is smooth in time), where the servos' pose error, which changes smoothly over
-    a move, bends the residual as much as a knock shifts it between dwells."""
+    two lines know their values there. The largest at or above ``bar`` that no step back from one frame to the
+    next within ``MOTION_RETURN_S`` before or after it undoes (a burst of wrong detections), or None; frames off
+    their neighbours and frames with a second light near the LED are left out. The fitted arm cannot absorb a
+    jump (the model's LED is smooth in time), where the servos' pose error, which changes smoothly over a move,
+    bends the residual as much as a knock shifts it between dwells."""
     from numpy.lib.stride_tricks import sliding_window_view
 
     w = MOTION_WINDOW
     if len(series.stamp_ns) < 2 * w + OUTLIER_WINDOW:
         return None
     # frames off their neighbours' running median (wrong detections) are left out; a jump's frames are not
-    kept = np.flatnonzero(_not_outliers(series.res, series.sigma_frame, MOTION_OUTLIER_M))
+    kept = np.flatnonzero(_not_outliers(series.res, series.sigma_frame, MOTION_OUTLIER_M) & ~series.two_lights)
     n = len(kept)
     if n < 2 * w:
         return None
@@ -502,8 +514,7 @@ def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | Non
 
     left, rms_left, spread_left = side(i - w)
     right, rms_right, spread_right = side(i)
-    one_recording = (recw[i - w] == rec[i][:, None]).all(axis=1) & (recw[i] == rec[i][:, None]).all(axis=1)
-    ok = one_recording.copy()
+    ok = (recw[i - w] == rec[i][:, None]).all(axis=1) & (recw[i] == rec[i][:, None]).all(axis=1)
     gaps = sliding_window_view(np.diff(t), w - 1)  # [n - w + 1, w - 1]: the gaps inside each window
     ok &= (gaps[i - w].max(axis=1) <= MOTION_MAX_GAP_S) & (gaps[i].max(axis=1) <= MOTION_MAX_GAP_S)
     ok &= t[i] - t[i - 1] <= MOTION_MAX_JUMP_GAP_S
@@ -511,16 +522,21 @@ def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | Non
     size = np.linalg.norm(jump, axis=1)
     noise = np.maximum(np.maximum(rms_left, rms_right), FRAME_SIGMA_FLOOR_M)
     ratio = size / (noise * np.sqrt(spread_left + spread_right))
-    back = np.where(one_recording, ratio, 0.0)  # a jump back counts across a gap too
     ratio[~ok | (size < MOTION_MIN_STEP_M)] = 0.0
+    # every step from one kept frame to the next (one recording), for the jumps back
+    step = np.diff(res, axis=0)
+    step_mid = 0.5 * (t[1:] + t[:-1])
+    step_ok = rec[1:] == rec[:-1]
     for k in np.argsort(-ratio, kind="stable"):
         if ratio[k] < bar or ratio[k] <= 0.0:
             break
-        # a jump back soon after (in the same recording) undoes it: wrong detections, not a knocked camera
-        after = (mid > mid[k]) & (mid <= mid[k] + MOTION_RETURN_S) & (rec[i] == rec[i[k]])
-        after &= back >= MOTION_RETURN_RATIO
-        undone = -(jump[after] @ jump[k]) / float(jump[k] @ jump[k])
-        if (undone >= MOTION_RETURN_SHARE).any():
+        # a step the other way within MOTION_RETURN_S before or after it (in the same recording) undoes it: the
+        # detection went onto something else and came back (or the other way), not a knocked camera
+        near = step_ok & (np.abs(step_mid - mid[k]) <= MOTION_RETURN_S) & (rec[1:] == rec[i[k]])
+        near[i[k] - 1] = False  # the jump's own step
+        size_k = float(np.linalg.norm(jump[k]))
+        back = -(step[near] @ jump[k]) / size_k  # each step's part against the jump (m)
+        if (back >= max(MOTION_RETURN_SHARE * size_k, MOTION_RETURN_MIN_M)).any():
             continue
         first = int(kept[i[k]])
         return _Candidate(float(ratio[k]), first, int(series.unit[first]), tuple(float(v) for v in jump[k]), "motion")
@@ -635,7 +651,11 @@ def _refit(
             shift[:3, 3] = step
             poses.append(poses[-1] @ shift)
     refit = calibrate(_corrected(observations, frames, firsts, poses), robot, params, initial_time_offset_s=initial)
-    return refit, _segment_poses(refit, observations, frames, firsts, params.f_scale_m, starts=poses, base=cal)
+    held = [False] + [step is not None for step in steps]
+    registered = _segment_poses(
+        refit, observations, frames, firsts, params.f_scale_m, starts=poses, base=cal, held=held
+    )
+    return refit, registered
 
 
 def _detect(
@@ -660,7 +680,8 @@ def _detect(
         if firsts:
             poses = _segment_poses(cal, observations, frames, firsts, params.f_scale_m)
             corrected = _corrected(observations, frames, firsts, poses)
-            series = _series(cal, corrected, _usable_frames(corrected, params))
+            again = dataclasses.replace(_usable_frames(corrected, params), two_lights=frames.two_lights)
+            series = _series(cal, corrected, again)
         chosen = None
         for cand in _candidates(series):
             if cand.kind == "dwell":
@@ -723,18 +744,28 @@ def _segment_poses(
     scale_m: float,
     starts: Sequence[FloatArray] | None = None,
     base: Calibration | None = None,
+    held: Sequence[bool] | None = None,
 ) -> list[FloatArray]:
     """Each segment's optical -> world pose, registered against ``cal``'s arm (from ``starts``, poses in the
-    frame of ``base``'s camera, re-expressed in ``cal``'s; default: ``cal``'s camera for every segment)."""
+    frame of ``base``'s camera, re-expressed in ``cal``'s; default: ``cal``'s camera for every segment). A
+    ``held`` segment (its move's displacement measured: a step or a jump) is the segment before it as registered,
+    moved by the step between their starts: not registered, since against an arm kept nominal each segment's
+    pose would take up a different part of the arm's error (a 5 mm knock then reads as a pose step of tens of
+    mm and degrees), and the LED's own displacement at the move is the better measurement."""
     world = _predicted_world(cal, observations, frames)
     seg = np.searchsorted(np.asarray(firsts), np.arange(len(frames.row)), side="right")
-    poses = []
+    poses: list[FloatArray] = []
+    unchained: list[FloatArray] = []
     for s in range(len(firsts) + 1):
         sel = (seg == s) & np.isfinite(world).all(axis=1)
         start = cal.optical2world
         if starts is not None:
             ref = base.optical2world if base is not None else starts[0]
             start = cal.optical2world @ invert_transform(ref) @ starts[s]
+        unchained.append(start)
+        if held is not None and s > 0 and held[s]:
+            poses.append(poses[-1] @ invert_transform(unchained[-2]) @ start)
+            continue
         # the measured optical points of each recording are in its initial optical frame: all share one here
         # (the first recording's), as the calibration assumes one camera for the batch
         poses.append(register_camera(world[sel], frames.observed[sel], scale_m, start))
@@ -775,12 +806,15 @@ def detect_camera_moves(
     params: CalibrateParams | None = None,
     *,
     initial_time_offset_s: float | Mapping[str, float] = 0.0,
+    two_lights: Mapping[str, NDArray[np.bool_]] | None = None,
 ) -> tuple[Calibration, CameraMoves | None]:
     """Look for camera moves in ``calibration``'s residuals; with one or more, fit the calibration again with
-    one camera pose per segment and return it with the segments (else ``calibration`` and None)."""
+    one camera pose per segment and return it with the segments (else ``calibration`` and None).
+    ``two_lights``: per recording, its frames where a second light was seen near the LED (another arm's LED,
+    which the detection may have taken for a while): the jump test leaves them out."""
     params = params or CalibrateParams()
     obs = tuple(observations)
-    frames = _usable_frames(obs, params)
+    frames = _usable_frames(obs, params, two_lights)
     threshold = float(params.move_threshold)
     found = _detect(calibration, obs, frames, robot, params, initial_time_offset_s)
     sigma_mm = tuple(float(v) * 1000.0 for v in found.sigma)

@@ -122,6 +122,16 @@ def invert_transform(a2b: ArrayLike) -> FloatArray:
     return out
 
 
+def placement(reference2world: ArrayLike, own2world: ArrayLike, atol: float = 1e-9) -> FloatArray | None:
+    """``own``'s frame in ``reference``'s (``reference^-1 own``): where one recording's /tf_static puts its
+    camera against another's; None when the two poses are the same (to ``atol``, metres and rotation entries)."""
+    ref = np.asarray(reference2world, dtype=np.float64)
+    own = np.asarray(own2world, dtype=np.float64)
+    if np.allclose(ref, own, rtol=0.0, atol=atol):
+        return None
+    return invert_transform(ref) @ own
+
+
 def apply_transform(a2b: ArrayLike, points_a: ArrayLike) -> FloatArray:
     """Map points [..., 3] in frame a into frame b with one 4x4 transform ``a2b``."""
     a2b = np.asarray(a2b, dtype=np.float64)

@@ -13,8 +13,10 @@ only ingest, sync and locate, and ``armpipe run`` gives the fit the same frames 
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -25,6 +27,8 @@ from pipeline.geometry.robot import Robot
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS
 from pipeline.params import GateParams, Params, first_pass_params, wants_calibration  # noqa: F401 (re-exported)
 from pipeline.records import IngestResult, LocateResult, RecordingResult, SyncResult
+
+log = logging.getLogger(__name__)
 
 _FRAME_COLUMNS = ("recording", "stamp_ns", "status", *CAMERA_COLUMNS, *JOINT_COLUMNS)
 
@@ -39,6 +43,8 @@ class CalibrationInput:
     joint_stamp_ns: np.ndarray
     joints: np.ndarray
     optical2world: np.ndarray
+    # per frame: two lights were seen where one LED is (locate's cand_b_*: another arm's LED passing), None: none
+    two_lights: np.ndarray | None = None
 
 
 def input_from_stages(
@@ -67,8 +73,21 @@ def input_from_stages(
 
     order = order_by_stamp(ing.joints_stamp_ns).order
     return CalibrationInput(
-        ing.recording, frames, ing.joints_stamp_ns[order], ing.joints[order], np.asarray(located.optical2world)
+        ing.recording,
+        frames,
+        ing.joints_stamp_ns[order],
+        ing.joints[order],
+        np.asarray(located.optical2world),
+        _two_lights(loc_t if "cand_b_u" in loc_t.columns else None),
     )
+
+
+def _two_lights(candidates: pd.DataFrame | None) -> np.ndarray | None:
+    """Frames where locate kept a second light (its ``cand_b_u``), or None when no frame has one."""
+    if candidates is None or "cand_b_u" not in candidates.columns:
+        return None
+    two = candidates["cand_b_u"].notna().to_numpy(bool)
+    return two if two.any() else None
 
 
 def input_from_result(result: RecordingResult) -> CalibrationInput:
@@ -79,6 +98,7 @@ def input_from_result(result: RecordingResult) -> CalibrationInput:
         result.joints.stamp_ns,
         result.joints.positions,
         np.asarray(result.summary.camera.optical2world, dtype=np.float64),
+        _two_lights(result.led_candidates),
     )
 
 
@@ -114,7 +134,9 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
         samples = pd.concat([i.frames[list(_FRAME_COLUMNS)] for i in inputs], ignore_index=True)
         joint_streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
         weights = _dwell_weights(samples, params)
-        observations = observations_from_samples(samples, joint_streams, optical2world, params.split, weights)
+        observations = one_camera_frame(
+            observations_from_samples(samples, joint_streams, optical2world, params.split, weights)
+        )
     except DataError as err:
         observations = None
         rejected.append(f"calibration not estimated ({err.problem}): record the LED in view while the arm moves")
@@ -125,7 +147,9 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
             rejected.append(f"calibration not estimated ({err.problem}): record the LED in view while the arm moves")
             break
         if params.calibrate.camera_moves and "camera" in groups:
-            cal = with_camera_moves(observations, robot, cal, replace(params.calibrate, fit=groups), initial)
+            two_lights = {i.recording: i.two_lights for i in inputs if i.two_lights is not None}
+            groups_params = replace(params.calibrate, fit=groups)
+            cal = with_camera_moves(observations, robot, cal, groups_params, initial, two_lights)
         fitted = calibration_to_dict(cal)
         why = rejection(fitted)
         if why is None:
@@ -139,6 +163,36 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     return nominal_calibration(robot, optical2world[names[0]], names, initial, last, adopted)
 
 
+def one_camera_frame(observations: Sequence[Any]) -> list[Any]:
+    """Every recording's measured LEDs in the first recording's optical frame, through each one's own
+    /tf_static: a recording whose /tf_static places the camera elsewhere (a camera set up again between two
+    recordings, its /tf_static updated) is taken as that camera, where the fit's one camera pose is otherwise the
+    same for every recording's own optical frame. The gate sees such a recording through the calibrated pose
+    moved as its /tf_static says (pipeline.stages.gate.apply_calibration). Recordings with the same /tf_static
+    as the first are unchanged."""
+    from pipeline.geometry.transforms import placement
+
+    if not observations:
+        return list(observations)
+    first = observations[0]
+    reference = np.asarray(first.optical2world, dtype=np.float64)
+    out = [first]
+    for o in observations[1:]:
+        rel = placement(reference, o.optical2world)
+        if rel is not None:
+            angle = float(np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+            log.info(
+                "%s: its /tf_static places the camera %.1f mm / %.2f deg from %s's: its LEDs taken through it",
+                o.recording,
+                float(np.linalg.norm(rel[:3, 3])) * 1000.0,
+                angle,
+                first.recording,
+            )
+            o = replace(o, optical2world=reference)  # led_world_m stays: its optical points are now in the first's
+        out.append(o)
+    return out
+
+
 def _dwell_weights(samples: pd.DataFrame, params: Params) -> np.ndarray | None:
     """``dwells.calibrate_weights``: each dwell's usable frames weighed by 1 / its measured spread, relative to
     the median dwell's (pipeline.split.dwells.frame_weights); None (every frame 1) when off."""
@@ -150,12 +204,12 @@ def _dwell_weights(samples: pd.DataFrame, params: Params) -> np.ndarray | None:
     return frame_weights(samples, params.split, params.dwells, USABLE_STATUSES)
 
 
-def with_camera_moves(observations, robot: Robot, calibration, calibrate_params, initial: float):
+def with_camera_moves(observations, robot: Robot, calibration, calibrate_params, initial: float, two_lights=None):
     """``calibration`` refitted with one camera pose per segment when its residuals show camera moves
     (pipeline.calibration.moves; its ``camera_moves`` then say where), else ``calibration`` itself."""
     from pipeline.calibration.moves import detect_camera_moves
 
     refit, moves = detect_camera_moves(
-        observations, robot, calibration, calibrate_params, initial_time_offset_s=initial
+        observations, robot, calibration, calibrate_params, initial_time_offset_s=initial, two_lights=two_lights
     )
     return calibration if moves is None else replace(refit, camera_moves=moves)

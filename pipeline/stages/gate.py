@@ -19,7 +19,13 @@ from pipeline.errors import DataError
 from pipeline.gate.checks import assign_status, neighbour_allow_rmse_m, neighbour_rmse, rmse_m, status_detail
 from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.robot import Robot
-from pipeline.geometry.transforms import apply_transform, invert_transform
+from pipeline.geometry.transforms import (
+    FloatArray,
+    apply_transform,
+    invert_transform,
+    optical2link_transform,
+    placement,
+)
 from pipeline.io.summary import (
     CalibrationApplied,
     Camera,
@@ -154,6 +160,17 @@ def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, 
     return out
 
 
+def _placement(calibration: Any, own_optical2world: FloatArray) -> FloatArray | None:
+    """The recording's optical frame in the calibration reference's: its own /tf_static against the pose the
+    fit started from (the first recording's, pipeline.stages.calibrate.one_camera_frame); None when the same."""
+    initial = np.asarray(calibration.camera_link2world_initial, dtype=np.float64) @ optical2link_transform()
+    return placement(initial, own_optical2world)
+
+
+def _placed(optical2world: FloatArray, placed: FloatArray | None) -> FloatArray:
+    return optical2world if placed is None else optical2world @ placed
+
+
 def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, calibration: Any) -> RecordingResult:
     """The recording's samples re-synced, re-located and re-gated with what params take from ``calibration``
     (pipeline.calibration.fit.Calibration); its summary entry says what was applied."""
@@ -163,8 +180,11 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     offset_s = float(calibration.camera_time_offset_s.get(rec, 0.0)) if offset == "calibrated" else float(offset)
     camera = result.summary.camera or Camera()
     adopted = calibration.adopted or {}  # empty: a calibration written before adoption existed (all used)
+    # a recording whose own /tf_static places the camera elsewhere than the calibration's reference recording
+    # (a camera set up again between recordings) is seen through the calibrated pose moved as its /tf_static says
+    placed = _placement(calibration, np.asarray(camera.optical2world, dtype=np.float64))
     if params.camera.source == "calibrated" and adopted.get("camera", "calibrated") == "calibrated":
-        opt2world, source = calibration.optical2world, "calibrated"
+        opt2world, source = _placed(calibration.optical2world, placed), "calibrated"
     else:
         opt2world, source = np.asarray(camera.optical2world, dtype=np.float64), camera.source
     arm_used = params.gate.model == "calibrated" and adopted.get("arm", "calibrated") == "calibrated"
@@ -186,7 +206,10 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     moves = all_moves if source == "calibrated" else None
     segment = np.zeros(len(samples), dtype=np.int64) if all_moves is None else all_moves.segment_index(rec, stamps)
     used = segment if moves is not None else np.zeros(len(samples), dtype=np.int64)
-    seg_poses = {int(i): opt2world if moves is None else moves.segments[int(i)].optical2world for i in np.unique(used)}
+    seg_poses = {
+        int(i): opt2world if moves is None else _placed(moves.segments[int(i)].optical2world, placed)
+        for i in np.unique(used)
+    }
     check = None
     located = np.isfinite(samples["led_u"].to_numpy(np.float64))
     if arm_used and source == "calibrated" and result.led_candidates is not None and camera.K and camera.width:
@@ -200,7 +223,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         pick = found_depth & (used == index)
         world[pick] = apply_transform(seg_pose, optical[pick])
     if moves is not None and len(segment):
-        opt2world = moves.segments[int(segment[0])].optical2world
+        opt2world = _placed(moves.segments[int(segment[0])].optical2world, placed)
     rmse = rmse_m(pose[:, :3], world)
     off_neighbours, neighbour_allow_m = None, None
     if params.gate.model == "calibrated" and params.gate.neighbour_check:
