@@ -50,6 +50,8 @@ from pipeline.params import DetectParams
 # Candidate cores examined per frame (reddest surroundings first); bright pixels are grouped into
 # square cells of this side (px); rings (px) on which a candidate's surroundings are probed.
 MAX_CANDIDATES = 6
+# Where more cells qualify than MAX_CANDIDATES, at most this many of one region of touching cells are kept.
+CELLS_PER_REGION = 2
 CANDIDATE_CELL_PX = 8
 PROBE_RADII_PX = (3.0, 6.0)
 # Candidates whose probe rings average less red dominance (R - max(G, B), 0-255) than this are not
@@ -63,6 +65,18 @@ HALO_RING_INNER_PX = 1.0
 HALO_RING_OUTER_PX = 3.5
 # Extra half-size (px) cut around a candidate to find its core: the halo peak can sit beside it.
 CORE_SEARCH_MARGIN_PX = 4
+# Against a background whose lowest channel leaves less than core_min_contrast of headroom to 255 (a lit
+# wall, a white arm), a core must climb this share of that headroom instead: a saturated LED core climbs
+# 0.85-1.0 of it (foreign scenes, tests/foreign_scenes.py), a dim reflection on a bright table about 0.7
+# (tests/test_hard_scenes.py); never less than CONTRAST_FLOOR_SHARE of core_min_contrast.
+CONTRAST_HEADROOM_SHARE = 0.8
+CONTRAST_FLOOR_SHARE = 0.2
+# A core still clipped by its search cut after re-centring is looked at in a cut this many times larger, to
+# find how far it reaches: candidates on the same region are then one light (a long specular streak on a red
+# cup gave two passing "LEDs", pushing the real LED out of the runner-up slot).
+REGION_CUT_SCALE = 4
+# Such a core is not an LED: its confidence is at most this (below any sensible min_confidence).
+CLIPPED_CORE_CONFIDENCE = 0.1
 # A later candidate this far (px) beyond an analysed core's halo ring is a peak of the same halo.
 SAME_BLOB_MARGIN_PX = 4.0
 # A runner-up closer than this (px) to the chosen detection is a second core of the same blob (a bloom
@@ -215,9 +229,29 @@ def _ranked_cells(rgb: NDArray[np.uint8], pixel: NDArray[np.int64]) -> list[tupl
     colour = rgb[probe[..., 1], probe[..., 0]].astype(np.int16)  # [cells, K, 3]
     # mean red dominance on the rings (an integer sum over K, divided as np.mean divides it)
     redness = np.add.reduce(colour[..., 0] - np.maximum(colour[..., 1], colour[..., 2]), axis=1) / len(_PROBE_OFFSETS)
-    order = (-redness).argsort(kind="stable")[:MAX_CANDIDATES].tolist()
-    ranked, redness_list = centres.tolist(), redness.tolist()
-    return [(ranked[i][0], ranked[i][1]) for i in order if redness_list[i] >= MIN_PROBE_REDNESS]
+    order = (-redness).argsort(kind="stable")
+    order = order[redness[order] >= MIN_PROBE_REDNESS]
+    if len(order) > MAX_CANDIDATES:
+        order = _spread_over_regions(order, occupied, width // CANDIDATE_CELL_PX + 1)
+    ranked = centres.tolist()
+    return [(ranked[i][0], ranked[i][1]) for i in order[:MAX_CANDIDATES].tolist()]
+
+
+def _spread_over_regions(order: NDArray[np.intp], occupied: NDArray[np.intp], stride: int) -> NDArray[np.intp]:
+    """``order`` (indices into ``occupied``, the cell numbers row * ``stride`` + column holding bright pixels)
+    keeping at most CELLS_PER_REGION cells of each region of touching cells, in the same order: one large
+    bright region (a specular streak along a red cup) must not fill every candidate slot and hide the LED."""
+    rows, cols = np.divmod(occupied, stride)
+    grid = np.zeros((int(rows.max()) + 1, stride), np.uint8)
+    grid[rows, cols] = 1
+    labels = cv2.connectedComponents(grid, connectivity=8)[1]
+    region = labels[rows[order], cols[order]]
+    rank_in_region = np.zeros(len(order), np.int64)
+    seen: dict[int, int] = {}
+    for k, label in enumerate(region.tolist()):
+        rank_in_region[k] = seen.get(label, 0)
+        seen[label] = rank_in_region[k] + 1
+    return order[rank_in_region < CELLS_PER_REGION]
 
 
 def _track_window(width: int, height: int, u: float, v: float, half: int) -> tuple[int, int, int, int]:
@@ -492,6 +526,8 @@ class _Core(NamedTuple):
     area: int
     u: float  # the component's centre in the cut
     v: float
+    box: tuple[int, int, int, int]  # the component's pixels span [u0, u1) x [v0, v1) in the frame
+    clipped: bool  # still clipped by the cut after re-centring: larger than an LED core can be
 
 
 def _components(
@@ -514,7 +550,20 @@ def _components(
     count, labels, stats, centres = cv2.connectedComponentsWithStats(mask, connectivity=8)
     label = 1
     if count > 2:
-        label += int(np.argmin(np.hypot(centres[1:, 0] + origin[0] - cu, centres[1:, 1] + origin[1] - cv)))
+        distance = np.hypot(centres[1:, 0] + origin[0] - cu, centres[1:, 1] + origin[1] - cv)
+        # A component that does not hold its own centre is a ring or a crescent: the red halo on a lit wall
+        # passes the core test too (bright, and low saturation against the grey), beside the LED's core.
+        # It is never chosen over a solid one.
+        centre_px = np.rint(centres[1:]).astype(np.int64)
+        height, width = labels.shape
+        inside = (
+            (centre_px[:, 0] >= 0) & (centre_px[:, 0] < width) & (centre_px[:, 1] >= 0) & (centre_px[:, 1] < height)
+        )
+        hollow = np.ones(count - 1, dtype=bool)
+        hollow[inside] = labels[centre_px[inside, 1], centre_px[inside, 0]] != np.arange(1, count)[inside]
+        if not hollow.all():
+            distance[hollow] = np.inf
+        label += int(np.argmin(distance))
     core_u, core_v = centres[label].tolist()
     return labels == label, stats[label].tolist(), core_u, core_v
 
@@ -547,7 +596,46 @@ def _find_core(rgb: NDArray[np.uint8], cu: int, cv: int, params: DetectParams) -
         if not clipped:
             break
         cu, cv = round(core_u) + bu0, round(core_v) + bv0
-    return _Core(big, bu0, bv0, value, lowest, mask, area, core_u, core_v)
+    box = (bu0 + left, bv0 + top, bu0 + left + box_w, bv0 + top + box_h)
+    if clipped:  # larger than the cut (a specular streak, a lit patch): how far it reaches, for _choose
+        box = _region_box(rgb, core_lowest, round(core_u) + bu0, round(core_v) + bv0, box, params)
+    return _Core(big, bu0, bv0, value, lowest, mask, area, core_u, core_v, box, clipped)
+
+
+def _region_box(
+    rgb: NDArray[np.uint8],
+    core_lowest: NDArray[np.uint16],
+    cu: int,
+    cv: int,
+    box: tuple[int, int, int, int],
+    params: DetectParams,
+) -> tuple[int, int, int, int]:
+    """The bounding box (u0, v0, u1, v1) in the frame of the core region through (cu, cv) in a cut
+    REGION_CUT_SCALE times the core search cut (``box``, the core's box in the search cut, where none)."""
+    big, bu0, bv0 = _cut(rgb, cu, cv, REGION_CUT_SCALE * (params.window_px + CORE_SEARCH_MARGIN_PX))
+    lowest = big.min(axis=2)
+    core = (lowest >= core_lowest.take(big.max(axis=2))).view(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
+    label = int(labels[cv - bv0, cu - bu0])
+    if count < 2 or label == 0:
+        return box
+    left, top, width, height = stats[label, :4].tolist()
+    return (
+        min(bu0 + left, box[0]),
+        min(bv0 + top, box[1]),
+        max(bu0 + left + width, box[2]),
+        max(bv0 + top + height, box[3]),
+    )
+
+
+def _contrast_threshold(core_min_contrast: float, background: float) -> float:
+    """The contrast a core needs above a local background (lowest channel, 0-255): ``core_min_contrast``,
+    or CONTRAST_HEADROOM_SHARE of the headroom ``255 - background`` where that is less (not below
+    CONTRAST_FLOOR_SHARE of ``core_min_contrast``)."""
+    headroom = CONTRAST_HEADROOM_SHARE * (255.0 - background)
+    if headroom >= core_min_contrast:
+        return core_min_contrast
+    return max(headroom, CONTRAST_FLOOR_SHARE * core_min_contrast)
 
 
 def _halo_ratio(pixels: NDArray[np.uint8], ring: NDArray[np.bool_]) -> float:
@@ -562,17 +650,17 @@ def _halo_ratio(pixels: NDArray[np.uint8], ring: NDArray[np.bool_]) -> float:
 
 def _evaluate(
     rgb: NDArray[np.uint8], cu: int, cv: int, params: DetectParams
-) -> tuple[LedDetection, tuple[float, float] | None]:
+) -> tuple[LedDetection, tuple[float, float, tuple[int, int, int, int]] | None]:
     """Analyse the window around one candidate: core, halo, sub-pixel centre, confidence.
 
-    Also returns the core's centre in the frame (None without a core), so the caller can skip other
-    candidates on the same blob.
+    Also returns the core's centre and bounding box (u0, v0, u1, v1) in the frame (None without a core),
+    so the caller can skip other candidates on the same blob.
     """
     found = _find_core(rgb, cu, cv, params)
     if isinstance(found, float):
         confidence = 0.5 * _ramp(found, params.core_min_value, 255.0)
         return LedDetection(False, math.nan, math.nan, confidence, found, 1.0, 0), None
-    big, bu0, bv0, value, lowest, mask, area, core_u, core_v = found
+    big, bu0, bv0, value, lowest, mask, area, core_u, core_v, box, clipped = found
 
     # The analysis window: half-size ``half`` around the core, inside ``big``.
     half = params.window_px
@@ -581,7 +669,7 @@ def _evaluate(
     su1, sv1 = min(ru + half + 1, big.shape[1]), min(rv + half + 1, big.shape[0])
     pixels, value, lowest = big[sv0:sv1, su0:su1], value[sv0:sv1, su0:su1], lowest[sv0:sv1, su0:su1]
     in_core = mask[sv0:sv1, su0:su1]
-    core_in_frame = (core_u + bu0, core_v + bv0)
+    core_in_frame = (core_u + bu0, core_v + bv0, box)
     core_u, core_v = core_u - su0, core_v - sv0  # in the analysis window
 
     core_value, core_lowest = value[in_core], lowest[in_core]
@@ -595,11 +683,15 @@ def _evaluate(
 
     # The core against the local background, on the lowest channel: a saturated white core stands far
     # above whatever surrounds it (dark room, bright table, red halo); a reflection on a bright table
-    # or a grey highlight does not, at any exposure.
-    contrast = float(np.maximum.reduce(core_lowest)) - _median(_border(lowest))
-    contrast_full = params.core_min_contrast + max(0.5 * params.core_min_contrast, 1.0)
+    # or a grey highlight does not, at any exposure. Against a lit background (a wall, a white arm) no
+    # core can stand core_min_contrast above it: there the core must climb CONTRAST_HEADROOM_SHARE of the
+    # way from the background to the clip level instead (the same test in a dark room).
+    background = _median(_border(lowest))
+    contrast = float(np.maximum.reduce(core_lowest)) - background
+    contrast_min = _contrast_threshold(params.core_min_contrast, background)
+    contrast_full = contrast_min + max(0.5 * contrast_min, 1.0)
     confidence = min(
-        _ramp(contrast, params.core_min_contrast, contrast_full),
+        _ramp(contrast, contrast_min, contrast_full),
         _ramp(peak, params.core_min_value, 255.0),
         _ramp(-core_saturation, -params.core_max_saturation, -0.25 * params.core_max_saturation),
         _ramp(
@@ -608,6 +700,10 @@ def _evaluate(
             math.log(2.0 * params.halo_min_red_ratio),
         ),
     )
+    if clipped:
+        # a near-white region larger than the search cut (a specular streak along a cup, a lamp): no LED
+        # core is that large, and its centroid would depend on where the cut fell
+        confidence = min(confidence, CLIPPED_CORE_CONFIDENCE)
     if confidence < params.min_confidence:
         return LedDetection(False, math.nan, math.nan, confidence, peak, halo_ratio, area), core_in_frame
 
@@ -657,13 +753,21 @@ def _choose(rgb: NDArray[np.uint8], candidates: list[tuple[int, int]], params: D
     best = NOT_FOUND  # the most confident rejected candidate, while none passed
     passed: list[LedDetection] = []
     seen: list[tuple[float, float, float]] = []  # (u, v, reach) of cores already analysed
+    boxes: list[tuple[int, int, int, int]] = []  # and their bounding boxes
     for cu, cv in candidates:
         if any((cu - u) ** 2 + (cv - v) ** 2 <= reach * reach for u, v, reach in seen):
             continue  # another peak of a halo already analysed
-        result, core_uv = _evaluate(rgb, cu, cv, params)
-        if core_uv is not None:
+        result, core = _evaluate(rgb, cu, cv, params)
+        if core is not None:
+            core_u, core_v, box = core
             reach = math.sqrt(result.core_area_px / math.pi) + HALO_RING_OUTER_PX + SAME_BLOB_MARGIN_PX
-            seen.append((core_uv[0], core_uv[1], reach))
+            seen.append((core_u, core_v, reach))
+            if any(_overlapping(box, other) for other in boxes):
+                # the same bright region as a core already analysed, reached from farther along it: a
+                # streak longer than the analysis cut (a specular line on a cup) is one light, not two
+                boxes.append(box)
+                continue
+            boxes.append(box)
         if result.found and not (
             passed and math.hypot(result.u - passed[0].u, result.v - passed[0].v) < ALT_MIN_SEPARATION_PX
         ):
@@ -678,6 +782,11 @@ def _choose(rgb: NDArray[np.uint8], candidates: list[tuple[int, int]], params: D
     if len(passed) == 1:
         return passed[0]
     return dataclasses.replace(passed[0], alt_u=passed[1].u, alt_v=passed[1].v, alt_occluded=passed[1].occluded)
+
+
+def _overlapping(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    """Whether two pixel boxes [u0, u1) x [v0, v1) share a pixel."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
 class LedTracker:

@@ -293,3 +293,42 @@ def test_fk_labels_are_trained_and_scored_with_the_runs_arm(sample_run, repo_par
     assert np.median(np.linalg.norm(forward_pose(nominal, q)[:, :3] - labels, axis=1)) > 0.01  # nominal: cm off
     pinned = params_from_dict(PINNED_NOMINAL, ROOT)
     assert label_robot(pinned.train, pinned, out / "splits", nominal) is nominal
+
+
+def _fit_with(parameters: list[dict]) -> dict:
+    """A fit that passes every other test of :func:`rejection` (enough held-out frames, well-conditioned,
+    generalising, better than nominal), with these parameter estimates."""
+    return {
+        "holdout": {
+            "after": {"frames": 48, "distance_mm": {"median": 0.6}},
+            "before": {"distance_mm": {"median": 472.0}},
+        },
+        "fitted": {"after": {"distance_mm": {"median": 0.65}}},
+        "observability": {"condition_number_fitted": 1e3},
+        "parameters": parameters,
+    }
+
+
+def test_a_fit_that_shrinks_the_arm_to_follow_a_static_light_is_rejected() -> None:
+    """What the batch of tests/foreign_scenes.py's LED-off session was calibrated into before: the forearm and
+    upper arm shrunk to nothing (FK stayed on the cup's glint), residual 472 mm -> 0.6 mm, every frame accepted."""
+    collapsed = [
+        {"name": "camera.tx", "nominal": 0.0, "value": -0.11, "treatment": "fitted", "unit": "m"},
+        {"name": "joint_3.a", "nominal": 0.12, "value": -0.0001, "treatment": "fitted", "unit": "m"},
+        {"name": "joint_4.d", "nominal": 0.13, "value": 0.0001, "treatment": "fitted", "unit": "m"},
+        {"name": "joint_6.d", "nominal": 0.0, "value": -0.0805, "treatment": "fitted", "unit": "m"},
+        {"name": "time_offset.rec", "nominal": 0.0, "value": -0.1, "treatment": "fitted", "unit": "s"},
+    ]
+    assert rejection(_fit_with(collapsed)) == (
+        "the arm it fits is implausible (joint_4.d moved 130 mm from nominal): the detections do not follow the "
+        "arm; check them in qa/report.html (a static light taken for the LED?)"
+    )
+    real = [  # a lab arm off its drawing by millimetres and milliradians; the camera pose may move a lot
+        {"name": "camera.tx", "nominal": 0.0, "value": -0.11, "treatment": "fitted", "unit": "m"},
+        {"name": "joint_3.a", "nominal": 0.12, "value": 0.123, "treatment": "fitted", "unit": "m"},
+        {"name": "joint_2.offset", "nominal": -1.5708, "value": -1.56, "treatment": "fitted", "unit": "rad"},
+        {"name": "joint_1.d", "nominal": 0.12, "value": 0.5, "treatment": "fixed (unobservable)", "unit": "m"},
+    ]
+    assert rejection(_fit_with(real)) is None
+    twisted = [{"name": "joint_5.alpha", "nominal": 1.5708, "value": 1.2, "treatment": "fitted", "unit": "rad"}]
+    assert "joint_5.alpha moved 0.37 rad from nominal" in rejection(_fit_with(twisted))

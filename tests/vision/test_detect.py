@@ -407,7 +407,17 @@ def test_shortcuts_equal_the_plain_computations() -> None:
         cu, cv = (int(x) for x in rng.integers(-3, 30, 2))
         mask, stats, u, v = _components(core, (5, 7), cu + 5, cv + 7)
         _, labels, all_stats, centres = cv2.connectedComponentsWithStats(core.view(np.uint8), connectivity=8)
-        label = 1 + int(np.argmin(np.hypot(centres[1:, 0] - cu, centres[1:, 1] - cv)))
+        # the nearest component holding its own centre pixel (a ring or a crescent only when all are)
+        distance = np.hypot(centres[1:, 0] - cu, centres[1:, 1] - cv)
+        solid = np.array(
+            [
+                0 <= round(x) < width and 0 <= round(y) < height and labels[round(y), round(x)] == k + 1
+                for k, (x, y) in enumerate(centres[1:])
+            ]
+        )
+        if len(solid) > 1 and solid.any():
+            distance[~solid] = np.inf
+        label = 1 + int(np.argmin(distance))
         assert stats == all_stats[label].tolist() and (u, v) == tuple(centres[label])
         np.testing.assert_array_equal(mask, labels == label)
 
