@@ -32,7 +32,7 @@ import pandas as pd
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests.foreign_scenes import SCENES, contract_params, recording_name, score, small, write_scene  # noqa: E402
+from tests.foreign_scenes import SCENES, at_test_size, contract_params, recording_name, score, write_scene  # noqa: E402
 
 
 def generated(scene, work: Path) -> tuple[Path, pd.DataFrame]:
@@ -80,7 +80,7 @@ def main() -> int:
     args = ap.parse_args()
     rows = []
     for name in args.scenes.split(","):
-        scene = small(SCENES[name], duration_s=3.0) if args.small else SCENES[name]
+        scene = at_test_size(name) if args.small else SCENES[name]
         start = time.perf_counter()
         rec, truth = generated(scene, args.work)
         made = time.perf_counter() - start

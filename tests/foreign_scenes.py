@@ -78,9 +78,12 @@ OPTICAL_FRAME = "camera_color_optical_frame"
 # the product's depth window (params depth.window_px, min_valid_fraction): the truth of "valid depth"
 DEPTH_HALF_PX = 3
 DEPTH_MIN_VALID = 0.3
-# below this share of the LED's light hidden the LED counts as clear; above HIDDEN it is gone
+# below this share of the LED's white core hidden the LED counts as clear; above HIDDEN it is gone
 CLEAR_OCCLUSION = 0.02
 HIDDEN_OCCLUSION = 0.9
+# up to this share hidden, accepting the frame is a judgement call (left out of precision and recall); beyond
+# it the frame should not be accepted (its position is biased by a pixel and more)
+HALF_OCCLUSION = 0.5
 # an accepted frame whose LED pixel is farther than this from the true LED is on something else
 OFF_LED_PX = 5.0
 
@@ -752,9 +755,9 @@ def _truth_row(
     depth_ok = (not no_depth) and bool(art.depth_valid_fraction >= DEPTH_MIN_VALID)
     joints_ok = gap <= 0.1
     expected = clear and depth_ok and joints_ok
-    near_edge = inside and min(art.led_u, art.led_v, scene.width - 1 - art.led_u, scene.height - 1 - art.led_v) < 6
+    near_edge = art.in_view and min(art.led_u, art.led_v, scene.width - 1 - art.led_u, scene.height - 1 - art.led_v) < 6
     ambiguous = (
-        (visible and not clear)
+        (visible and CLEAR_OCCLUSION < art.occluded_fraction <= HALF_OCCLUSION)
         or (visible and not no_depth and abs(art.depth_valid_fraction - DEPTH_MIN_VALID) < 0.12)
         or abs(gap - 0.1) < 0.01
         or near_edge
@@ -859,6 +862,21 @@ def small(scene: ForeignScene, **changes: Any) -> ForeignScene:
         defocus_sigma_px=max(scene.defocus_sigma_px * f, 0.5),
     )
     return replace(scene, **{**base, **changes})
+
+
+TEST_DURATION_S = 4.0
+
+
+def at_test_size(name: str) -> ForeignScene:
+    """A scene as tests/test_foreign_scenes.py draws it (bench --small too): 424x240, TEST_DURATION_S, the
+    joint gap (if any) moved inside that, one effect of each kind per batch (a short session spent behind a
+    link or out of view has little left). The LED-off session runs 6 s: shorter, its fit was ill-conditioned
+    and refused anyway, so it did not show the collapse the calibration check is for."""
+    scene = SCENES[name]
+    gap = None if scene.joint_gap_at_s is None else 1.2
+    duration = TEST_DURATION_S if scene.led_lit else 6.0
+    hidden, out = name == "d435_848_rgb8", int(name == "d435_424_sqlite")
+    return small(scene, duration_s=duration, joint_gap_at_s=gap, hidden_waypoint=hidden, out_of_view_waypoints=out)
 
 
 # -- scoring a run against the truth -----------------------------------------------------------------------

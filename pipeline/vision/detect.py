@@ -50,8 +50,11 @@ from pipeline.params import DetectParams
 # Candidate cores examined per frame (reddest surroundings first); bright pixels are grouped into
 # square cells of this side (px); rings (px) on which a candidate's surroundings are probed.
 MAX_CANDIDATES = 6
-# Where more cells qualify than MAX_CANDIDATES, at most this many of one region of touching cells are kept.
+# Where more cells qualify than MAX_CANDIDATES, at most this many of one region of touching cells come first
+# (the rest after the other regions' cells), of a region larger than LED_REGION_CELLS cells (an LED's core
+# spans at most 2x2 cells; two LEDs side by side can share a region, and both must stay candidates).
 CELLS_PER_REGION = 2
+LED_REGION_CELLS = 4
 CANDIDATE_CELL_PX = 8
 PROBE_RADII_PX = (3.0, 6.0)
 # Candidates whose probe rings average less red dominance (R - max(G, B), 0-255) than this are not
@@ -60,6 +63,10 @@ MIN_PROBE_REDNESS = 8.0
 # Gaussian window of the sub-pixel centroid: sigma = this * core radius (px), at least 1 px.
 CENTROID_SIGMA_SCALE = 1.0
 CENTROID_ITERATIONS = 6
+# A core whose radius exceeds that Gaussian's capped sigma and whose windowed centroid ends farther than this
+# (px) from the core's own centre is a saturated plateau: the core's centre is taken.
+PLATEAU_MAX_SHIFT_PX = 0.75
+PLATEAU_DEPTH = 8  # (0-255) how far below the core's highest lowest channel the plateau reaches
 # The halo ring: from (core radius + inner) to (core radius + outer) pixels from the centre.
 HALO_RING_INNER_PX = 1.0
 HALO_RING_OUTER_PX = 3.5
@@ -239,19 +246,23 @@ def _ranked_cells(rgb: NDArray[np.uint8], pixel: NDArray[np.int64]) -> list[tupl
 
 def _spread_over_regions(order: NDArray[np.intp], occupied: NDArray[np.intp], stride: int) -> NDArray[np.intp]:
     """``order`` (indices into ``occupied``, the cell numbers row * ``stride`` + column holding bright pixels)
-    keeping at most CELLS_PER_REGION cells of each region of touching cells, in the same order: one large
-    bright region (a specular streak along a red cup) must not fill every candidate slot and hide the LED."""
+    with at most CELLS_PER_REGION cells of each region of more than LED_REGION_CELLS touching cells first, in
+    the same order, and the other cells of such regions after them: one large bright region (a specular streak
+    along a red cup) must not fill every candidate slot and hide the LED."""
     rows, cols = np.divmod(occupied, stride)
     grid = np.zeros((int(rows.max()) + 1, stride), np.uint8)
     grid[rows, cols] = 1
     labels = cv2.connectedComponents(grid, connectivity=8)[1]
+    size = np.bincount(labels[rows, cols])
     region = labels[rows[order], cols[order]]
+    region[size[region] <= LED_REGION_CELLS] = -1 - np.arange(np.count_nonzero(size[region] <= LED_REGION_CELLS))
     rank_in_region = np.zeros(len(order), np.int64)
     seen: dict[int, int] = {}
     for k, label in enumerate(region.tolist()):
         rank_in_region[k] = seen.get(label, 0)
         seen[label] = rank_in_region[k] + 1
-    return order[rank_in_region < CELLS_PER_REGION]
+    first = rank_in_region < CELLS_PER_REGION
+    return np.concatenate([order[first], order[~first]])  # the rest after, so no slot is left empty
 
 
 def _track_window(width: int, height: int, u: float, v: float, half: int) -> tuple[int, int, int, int]:
@@ -713,6 +724,18 @@ def _evaluate(
     intensity = _above_background(intensity)
     sigma = min(max(1.0, CENTROID_SIGMA_SCALE * core_radius), half / 3.0)
     sub_u, sub_v = _centroid(intensity, core_u, core_v, sigma)
+    if (
+        CENTROID_SIGMA_SCALE * core_radius > half / 3.0
+        and math.hypot(sub_u - core_u, sub_v - core_v) > PLATEAU_MAX_SHIFT_PX
+    ):
+        # A saturated core wider than the window's Gaussian (a bloom, a motion-blurred streak) is a flat
+        # plateau: the windowed centroid has nothing to climb and stops where it drifted (2-3 px off on a
+        # 1280x720 streak, tests/foreign_scenes.py). The plateau's centre is taken: the core's pixels within
+        # PLATEAU_DEPTH of its highest lowest channel (not the whole core: a white link behind the LED can
+        # join it, at a lower level).
+        top = in_core & (lowest >= int(np.maximum.reduce(core_lowest)) - PLATEAU_DEPTH)
+        rows_top, cols_top = np.nonzero(top)
+        sub_u, sub_v = float(cols_top.mean()), float(rows_top.mean())
     asymmetry = _asymmetry(intensity, sub_u, sub_v, core_radius + HALO_RING_OUTER_PX)
     detection = LedDetection(
         found=True,
