@@ -3,9 +3,10 @@ a lit room, a red cup with a specular streak, a white arm, JPEG, Bayer noise, de
 4 s (the LED-off session 6 s) so the file runs in about 25 s of CPU; bench/foreign_scenes.py measures the
 full-size scenes.
 
-Measured on these same scenes (figures in the comments and MEASURED): the asserts hold about twice them. Before this file the detector found the LED in about a third of the lit-room frames (the contrast
-test), lost it behind a cup's specular streak (the streak filled the candidate slots and passed as two LEDs)
-and a batch whose only light was the cup's glint was "calibrated" into an arm that stayed put with it.
+Measured on these same scenes (figures in the comments and MEASURED): the asserts hold about twice them.
+Before this file the detector found the LED in about a third of the lit-room frames (the contrast test), lost
+it behind a cup's specular streak (the streak filled the candidate slots and passed as two LEDs), and a batch
+whose only light was the cup's glint was "calibrated" into an arm that stayed put with it.
 """
 
 from __future__ import annotations
