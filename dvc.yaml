@@ -190,6 +190,7 @@ stages:
       - schemas
       - robots
       - pipeline/calibration/__init__.py
+      - pipeline/calibration/adopt.py
       - pipeline/calibration/fit.py
       - pipeline/calibration/moves.py
       - pipeline/commands/gate.py
@@ -274,6 +275,7 @@ stages:
       - schemas
       - robots
       - pipeline/calibration/__init__.py
+      - pipeline/calibration/adopt.py
       - pipeline/calibration/fit.py
       - pipeline/calibration/moves.py
       - pipeline/errors.py
@@ -316,6 +318,7 @@ stages:
       - schemas
       - robots
       - pipeline/calibration/__init__.py
+      - pipeline/calibration/adopt.py
       - pipeline/calibration/fit.py
       - pipeline/calibration/moves.py
       - pipeline/errors.py

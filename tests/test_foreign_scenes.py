@@ -1,6 +1,6 @@
 """The detector and the whole command on recordings drawn by an independent renderer (tests/foreign_scenes.py:
 a lit room, a red cup with a specular streak, a white arm, JPEG, Bayer noise, depth holes ...), at 424x240 and
-4 s (the LED-off session 6 s) so the file runs in about 25 s of CPU; bench/foreign_scenes.py measures the
+4 s (the LED-off session 6 s) so the file runs in about 25 s of CPU; bench/bench_foreign_scenes.py measures the
 full-size scenes.
 
 Measured on these same scenes (figures in the comments and MEASURED): the asserts hold about twice them.

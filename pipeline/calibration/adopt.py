@@ -29,12 +29,10 @@ MAX_CONDITION_FITTED = 1e6  # the fitted parameters' condition number (scaled Ja
 GENERALISE_RATIO = 3.0
 GENERALISE_SLACK_MM = 0.5
 KINEMATIC_GROUPS = ("joint_offset", "a", "alpha", "d", "tool")
-# A fitted arm parameter this far from nominal is no calibration of this arm: a real arm is off its drawing by
-# millimetres and milliradians. A batch whose detections are a static light (a glint, the LED hidden) was fitted
-# by shrinking the upper arm and forearm to nothing (a: 0.12 -> 0 m, d: 0.13 -> 0 m), so that FK stayed put
-# with the light, and the gate then accepted every frame of it (tests/foreign_scenes.py).
-MAX_ARM_CHANGE_M = 0.05
-MAX_ARM_CHANGE_RAD = 0.25
+# The detected LED spanning less than this share of the nominal arm's FK over the batch: the detections do not
+# follow the arm (a static light taken for the LED: tests/foreign_scenes.py's LED-off session was otherwise
+# "calibrated" by shrinking the upper arm and forearm until FK stayed on a glint, and every frame was accepted)
+MIN_DETECTION_SPREAD = 0.5
 
 
 def _mm(value: Any) -> str:
@@ -49,12 +47,6 @@ def rejection(fit: Mapping[str, Any]) -> str | None:
         return (
             f"only {n_hold} held-out frames to validate it ({MIN_HOLDOUT_FRAMES} needed): "
             "record longer sessions (20 s or more) with several moves"
-        )
-    implausible = _implausible_arm_change(fit.get("parameters") or [])
-    if implausible is not None:
-        return (
-            f"the arm it fits is implausible ({implausible}): the detections do not follow the arm; "
-            "check them in qa/report.html (a static light taken for the LED?)"
         )
     cond = float((fit.get("observability") or {}).get("condition_number_fitted", 0.0) or 0.0)
     if not cond < MAX_CONDITION_FITTED:
@@ -79,20 +71,16 @@ def rejection(fit: Mapping[str, Any]) -> str | None:
     return None
 
 
-def _implausible_arm_change(parameters: Sequence[Mapping[str, Any]]) -> str | None:
-    """The largest fitted arm parameter change beyond MAX_ARM_CHANGE_M / MAX_ARM_CHANGE_RAD, said in words,
-    or None (the camera pose and clock offsets are not the arm's)."""
-    worst: tuple[float, str] | None = None
-    for p in parameters:
-        name, unit = str(p.get("name", "")), str(p.get("unit", ""))
-        if p.get("treatment") != "fitted" or name.startswith(("camera.", "time_offset.")):
-            continue
-        change = abs(float(p.get("value", 0.0)) - float(p.get("nominal", 0.0)))
-        limit = MAX_ARM_CHANGE_M if unit == "m" else MAX_ARM_CHANGE_RAD if unit == "rad" else None
-        if limit is not None and change > limit and (worst is None or change / limit > worst[0]):
-            shown = f"{change * 1000:.0f} mm" if unit == "m" else f"{change:.2f} rad"
-            worst = (change / limit, f"{name} moved {shown} from nominal")
-    return None if worst is None else worst[1]
+def static_detections(spread: tuple[float, float] | None) -> str | None:
+    """The fallback line when the detections do not follow the arm (fit.detection_spread: the detected LED's
+    spread against the nominal FK's), else None."""
+    if spread is None or spread[1] <= 0.0 or spread[0] >= MIN_DETECTION_SPREAD * spread[1]:
+        return None
+    return (
+        f"calibration not used: the detections do not follow the arm (the LED they found spans "
+        f"{spread[0] * 1000:.0f} mm where the arm's FK spans {spread[1] * 1000:.0f} mm); check them in "
+        "qa/report.html (a static light taken for the LED?)"
+    )
 
 
 def auto_gate(fit: Mapping[str, Any], arm_calibrated: bool) -> dict[str, Any]:

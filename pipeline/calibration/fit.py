@@ -1037,6 +1037,32 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
+def detection_spread(
+    observations: Sequence[RecordingObservations], robot: Robot, params: CalibrateParams
+) -> tuple[float, float] | None:
+    """How far the detected LED and the nominal arm's FK at the same frames spread over the batch (m: the root of
+    the summed per-axis variances of the usable frames, joints at the stamps); None without two usable frames.
+    The two describe one motion, so they agree to about 20 % (1.02-1.23 on the simulator's sessions, 30 mm of arm
+    error included); a static light taken for the LED spans almost nothing while the arm sweeps."""
+    from pipeline.geometry.kinematics import tool2world
+
+    usable, _, _ = frame_masks(tuple(observations), params)
+    measured, predicted = [], []
+    for o, u in zip(observations, usable, strict=True):
+        q = joints_at_stamps(np.asarray(o.frame_stamp_ns)[u], o.joint_stamp_ns, o.joints)
+        ok = np.isfinite(q).all(axis=1)
+        if ok.any():
+            measured.append(np.asarray(o.led_world_m, dtype=np.float64)[u][ok])
+            predicted.append(tool2world(robot, q[ok])[:, :3, 3])
+    if sum(len(m) for m in measured) < 2:
+        return None
+
+    def spread(points: list[FloatArray]) -> float:
+        return float(np.sqrt(np.var(np.concatenate(points), axis=0).sum()))
+
+    return spread(measured), spread(predicted)
+
+
 def joints_at_stamps(
     frame_stamp_ns: np.ndarray, joint_stamp_ns: np.ndarray, joints: np.ndarray, time_offset_s: float = 0.0
 ) -> FloatArray:

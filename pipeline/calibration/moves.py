@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.calibration.adopt import KINEMATIC_GROUPS
 from pipeline.calibration.fit import (
     Calibration,
     RecordingObservations,
@@ -95,12 +96,14 @@ BETWEEN_CANDIDATES = 1  # splits between units tried per search
 MOTION_WINDOW = 8  # frames on each side of a jump while the arm moves, each side fitted with a line in time
 MOTION_MAX_GAP_S = 0.3  # ... with no gap between its frames longer than this (else no jump is judged there)
 MOTION_MAX_JUMP_GAP_S = 0.3  # ... nor between the two sides
-MOTION_RATIO = 8.0  # a jump this many times the larger side's RMS about its line (fixed cameras: <= 4.8) ...
+MOTION_RATIO = 10.0  # a jump this many times the larger side's RMS about its line (fixed cameras: at most 7.3
+# over 48 batches, the arm fitted) ...
+MOTION_RATIO_NOMINAL_ARM = 14.0  # ... with the arm held at nominal (its error bends faster: at most 9.4) ...
 MOTION_MIN_STEP_M = 0.001  # ... and at least this (a fixed camera's jumps at the kinks of moves reach 1.9 mm)
 MOTION_OUTLIER_M = 0.005  # a frame this far off its neighbours' running median is left out (the arm moves)
-MOTION_RETURN_S = 3.0  # a jump with a step back this soon before or after it (wrong detections) is no move ...
-MOTION_RETURN_SHARE = 0.5  # ... a step from one frame to the next undoing at least this share of it ...
-MOTION_RETURN_MIN_M = 0.0015  # ... and this much (the frames' own noise while moving reaches 1 mm)
+MOTION_RETURN_S = 3.0  # a jump with one back this soon before or after it (wrong detections) is no move ...
+MOTION_RETURN_SHARE = 0.5  # ... one back undoing at least this share of it ...
+MOTION_RETURN_MIN_M = 0.0015  # ... and this much (a fixed camera's jumps reach 1.9 mm at the kinks of moves)
 GN_ITERATIONS = 20
 PRIOR_RAD = 0.01  # a segment's pose prior about the batch's calibrated camera: 0.6 degree ...
 PRIOR_M = 0.01  # ... and 10 mm (weak against a few hundred frames; holds what the LED's spread cannot show)
@@ -476,8 +479,8 @@ def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | Non
     """The largest jump of the residual between two frames while the arm moves: each side's ``MOTION_WINDOW``
     frames (one recording, no gap over ``MOTION_MAX_GAP_S``) fitted with a line in time, both lines taken to
     the midpoint; the statistic is the jump over the larger side's RMS about its line, scaled by how well the
-    two lines know their values there. The largest at or above ``bar`` that no step back from one frame to the
-    next within ``MOTION_RETURN_S`` before or after it undoes (a burst of wrong detections), or None; frames off
+    two lines know their values there. The largest at or above ``bar`` that no jump back within
+    ``MOTION_RETURN_S`` before or after it undoes (a burst of wrong detections), or None; frames off
     their neighbours and frames with a second light near the LED are left out. The fitted arm cannot absorb a
     jump (the model's LED is smooth in time), where the servos' pose error, which changes smoothly over a move,
     bends the residual as much as a knock shifts it between dwells."""
@@ -504,12 +507,14 @@ def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | Non
         y = rw[start]
         dx = x - x.mean(axis=1, keepdims=True)
         ym = y.mean(axis=2)
-        slope = (dx[:, None, :] * (y - ym[:, :, None])).sum(axis=2) / (dx**2).sum(axis=1)[:, None]
+        # frames sharing one stamp (a damaged recording) span no time: no line, and no jump judged there
+        sxx = np.where((dx**2).sum(axis=1) > 0.0, (dx**2).sum(axis=1), np.inf)
+        slope = (dx[:, None, :] * (y - ym[:, :, None])).sum(axis=2) / sxx[:, None]
         level = ym - slope * x.mean(axis=1)[:, None]
         rms = np.sqrt(((y - level[:, :, None] - slope[:, :, None] * x[:, None, :]) ** 2).sum(axis=1).mean(axis=1))
         # the variance of the line's value at the midpoint, per unit of noise variance (far from its frames:
         # across a gap, a side's line says less about where the residual was)
-        spread = 1.0 / w + x.mean(axis=1) ** 2 / (dx**2).sum(axis=1)
+        spread = np.where(np.isfinite(sxx), 1.0 / w + x.mean(axis=1) ** 2 / sxx, np.inf)
         return level, rms, spread
 
     left, rms_left, spread_left = side(i - w)
@@ -523,19 +528,17 @@ def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | Non
     noise = np.maximum(np.maximum(rms_left, rms_right), FRAME_SIGMA_FLOOR_M)
     ratio = size / (noise * np.sqrt(spread_left + spread_right))
     ratio[~ok | (size < MOTION_MIN_STEP_M)] = 0.0
-    # every step from one kept frame to the next (one recording), for the jumps back
-    step = np.diff(res, axis=0)
-    step_mid = 0.5 * (t[1:] + t[:-1])
-    step_ok = rec[1:] == rec[:-1]
+    # the jump between the two lines at every boundary of one recording, gaps or not: the jumps back
+    one_recording = (recw[i - w] == rec[i][:, None]).all(axis=1) & (recw[i] == rec[i][:, None]).all(axis=1)
+    position = np.arange(len(i))
     for k in np.argsort(-ratio, kind="stable"):
         if ratio[k] < bar or ratio[k] <= 0.0:
             break
-        # a step the other way within MOTION_RETURN_S before or after it (in the same recording) undoes it: the
-        # detection went onto something else and came back (or the other way), not a knocked camera
-        near = step_ok & (np.abs(step_mid - mid[k]) <= MOTION_RETURN_S) & (rec[1:] == rec[i[k]])
-        near[i[k] - 1] = False  # the jump's own step
-        size_k = float(np.linalg.norm(jump[k]))
-        back = -(step[near] @ jump[k]) / size_k  # each step's part against the jump (m)
+        # a jump the other way within MOTION_RETURN_S before or after it (in the same recording, its windows clear
+        # of this one's) undoes it: the detection went onto something else and came back, not a knocked camera
+        near = one_recording & (np.abs(mid - mid[k]) <= MOTION_RETURN_S) & (np.abs(position - k) >= w)
+        size_k = float(size[k])
+        back = -(jump[near] @ jump[k]) / size_k  # each jump's part against this one (m)
         if (back >= max(MOTION_RETURN_SHARE * size_k, MOTION_RETURN_MIN_M)).any():
             continue
         first = int(kept[i[k]])
@@ -683,11 +686,17 @@ def _detect(
             again = dataclasses.replace(_usable_frames(corrected, params), two_lights=frames.two_lights)
             series = _series(cal, corrected, again)
         chosen = None
+        # with the arm held at nominal its error changes from one dwell to the next by more than a shift between
+        # dwells is measured against (a fixed camera's T reached 40): only steps and jumps are looked for then
+        arm_fitted = any(g in params.fit for g in KINEMATIC_GROUPS)
+        bar = motion_bar(params)
         for cand in _candidates(series):
+            if cand.kind == "between" and not arm_fitted:
+                continue
             if cand.kind == "dwell":
                 passed = cand.statistic >= SHARP_T and bool(series.still[cand.first])
             elif cand.kind == "motion":
-                passed = cand.statistic >= MOTION_RATIO
+                passed = cand.statistic >= bar
             else:
                 passed = cand.statistic > threshold
             if passed:
@@ -722,6 +731,11 @@ def largest_statistic(
     t = split_statistic(series.values, series.sigma_unit)
     best = float(np.nanmax(t)) if np.isfinite(t).any() else 0.0
     return best, series.sigma_unit, len(series.values)
+
+
+def motion_bar(params: CalibrateParams) -> float:
+    """The jump statistic a move while the arm moves must reach: higher with the arm held at nominal."""
+    return MOTION_RATIO if any(g in params.fit for g in KINEMATIC_GROUPS) else MOTION_RATIO_NOMINAL_ARM
 
 
 def largest_motion_statistic(
@@ -868,7 +882,7 @@ def detect_camera_moves(
                 step_mm=step_mm,
                 step_deg=step_deg,
                 statistic=found.statistics[n],
-                threshold={"dwell": SHARP_T, "motion": MOTION_RATIO}.get(found.kinds[n], threshold),
+                threshold={"dwell": SHARP_T, "motion": motion_bar(params)}.get(found.kinds[n], threshold),
                 kind=found.kinds[n],
             )
         )

@@ -115,8 +115,14 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     error: its ``adopted["fallbacks"]`` say which and why."""
     from dataclasses import replace
 
-    from pipeline.calibration.adopt import KINEMATIC_GROUPS, adoption, rejection
-    from pipeline.calibration.fit import calibrate, calibration_to_dict, nominal_calibration, observations_from_samples
+    from pipeline.calibration.adopt import KINEMATIC_GROUPS, adoption, rejection, static_detections
+    from pipeline.calibration.fit import (
+        calibrate,
+        calibration_to_dict,
+        detection_spread,
+        nominal_calibration,
+        observations_from_samples,
+    )
 
     if not inputs:
         raise DataError("no usable recording to calibrate from")
@@ -140,6 +146,11 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     except DataError as err:
         observations = None
         rejected.append(f"calibration not estimated ({err.problem}): record the LED in view while the arm moves")
+    if observations is not None:
+        static = static_detections(detection_spread(observations, robot, params.calibrate))
+        if static is not None:  # nothing to fit the arm or the camera to
+            observations = None
+            rejected.append(static)
     for k, groups in enumerate(attempts if observations is not None else []):
         try:
             cal = calibrate(observations, robot, replace(params.calibrate, fit=groups), initial_time_offset_s=initial)

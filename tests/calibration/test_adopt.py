@@ -295,40 +295,29 @@ def test_fk_labels_are_trained_and_scored_with_the_runs_arm(sample_run, repo_par
     assert label_robot(pinned.train, pinned, out / "splits", nominal) is nominal
 
 
-def _fit_with(parameters: list[dict]) -> dict:
-    """A fit that passes every other test of :func:`rejection` (enough held-out frames, well-conditioned,
-    generalising, better than nominal), with these parameter estimates."""
-    return {
-        "holdout": {
-            "after": {"frames": 48, "distance_mm": {"median": 0.6}},
-            "before": {"distance_mm": {"median": 472.0}},
-        },
-        "fitted": {"after": {"distance_mm": {"median": 0.65}}},
-        "observability": {"condition_number_fitted": 1e3},
-        "parameters": parameters,
-    }
+def test_detections_that_do_not_follow_the_arm_are_not_calibrated_on(miscalibrated, repo_params) -> None:
+    """A static light taken for the LED in every frame (tests/foreign_scenes.py's LED-off session: a cup's glint):
+    fitted, the arm shrank its upper arm and forearm until FK stayed on the glint and every frame was accepted. The
+    detected LED's spread against the nominal FK's says it first (1.02-1.23 on the simulator's sessions)."""
+    from pipeline.calibration.adopt import static_detections
+    from pipeline.params import first_pass_params
+    from pipeline.run.chain import process_batch
+    from pipeline.stages.calibrate import fit_calibration, input_from_result
+    from pipeline.stages.locate import CAMERA_COLUMNS
 
-
-def test_a_fit_that_shrinks_the_arm_to_follow_a_static_light_is_rejected() -> None:
-    """What the batch of tests/foreign_scenes.py's LED-off session was calibrated into before: the forearm and
-    upper arm shrunk to nothing (FK stayed on the cup's glint), residual 472 mm -> 0.6 mm, every frame accepted."""
-    collapsed = [
-        {"name": "camera.tx", "nominal": 0.0, "value": -0.11, "treatment": "fitted", "unit": "m"},
-        {"name": "joint_3.a", "nominal": 0.12, "value": -0.0001, "treatment": "fitted", "unit": "m"},
-        {"name": "joint_4.d", "nominal": 0.13, "value": 0.0001, "treatment": "fitted", "unit": "m"},
-        {"name": "joint_6.d", "nominal": 0.0, "value": -0.0805, "treatment": "fitted", "unit": "m"},
-        {"name": "time_offset.rec", "nominal": 0.0, "value": -0.1, "treatment": "fitted", "unit": "s"},
-    ]
-    assert rejection(_fit_with(collapsed)) == (
-        "the arm it fits is implausible (joint_4.d moved 130 mm from nominal): the detections do not follow the "
-        "arm; check them in qa/report.html (a static light taken for the LED?)"
+    assert static_detections((0.047, 0.045)) is None and static_detections(None) is None
+    assert static_detections((0.003, 0.045)) == (
+        "calibration not used: the detections do not follow the arm (the LED they found spans 3 mm where the "
+        "arm's FK spans 45 mm); check them in qa/report.html (a static light taken for the LED?)"
     )
-    real = [  # a lab arm off its drawing by millimetres and milliradians; the camera pose may move a lot
-        {"name": "camera.tx", "nominal": 0.0, "value": -0.11, "treatment": "fitted", "unit": "m"},
-        {"name": "joint_3.a", "nominal": 0.12, "value": 0.123, "treatment": "fitted", "unit": "m"},
-        {"name": "joint_2.offset", "nominal": -1.5708, "value": -1.56, "treatment": "fitted", "unit": "rad"},
-        {"name": "joint_1.d", "nominal": 0.12, "value": 0.5, "treatment": "fixed (unobservable)", "unit": "m"},
-    ]
-    assert rejection(_fit_with(real)) is None
-    twisted = [{"name": "joint_5.alpha", "nominal": 1.5708, "value": 1.2, "treatment": "fitted", "unit": "rad"}]
-    assert "joint_5.alpha moved 0.37 rad from nominal" in rejection(_fit_with(twisted))
+    robot = repo_params.load_robot()
+    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    moving = fit_calibration([input_from_result(result)], repo_params, robot)
+    assert moving.adopted["status"] == "calibrated"
+    samples = result.samples.copy()
+    found = samples[list(CAMERA_COLUMNS)].notna().all(axis=1)
+    rng = np.random.default_rng(3)
+    samples.loc[found, list(CAMERA_COLUMNS)] = np.array([0.25, 0.05, 0.1]) + rng.normal(0, 0.0005, (found.sum(), 3))
+    static = fit_calibration([input_from_result(dataclasses.replace(result, samples=samples))], repo_params, robot)
+    assert static.adopted["status"] == "nominal"
+    assert any("do not follow the arm" in line for line in static.adopted["fallbacks"])

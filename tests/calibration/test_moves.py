@@ -299,14 +299,15 @@ def _knocked_while_moving(tmp_path, xyz: tuple[float, float, float], at: float):
 
 def test_a_camera_knocked_while_the_arm_moves_is_found_at_its_time(tmp_path, repo_params):
     """A 5 mm knock in the middle of a move (bench/camera_moves.py --cases t5, seed 101: found at the frame,
-    statistic 28 against the bar of 8; fixed cameras reach 5.1 over 26 sessions). Between dwells the fitted arm
-    absorbs it (the between-dwell test does not find it), but not the jump between two frames."""
+    statistic 28-29 against the bar of 10, 14 with the arm held at nominal, as here: the fit bends joint_2's offset
+    by 0.7 rad to absorb the knock and is refused; fixed cameras reach 7.3 and 9.4 over 48 batches). Between dwells
+    the fitted arm absorbs it (the between-dwell test does not find it), but not the jump between two frames."""
     xyz = tuple(float(v) for v in np.array([0.36910812, -0.88309905, -0.2896468]) * 0.005)  # the bench's direction
     at = 8.315617
     _, cal, _ = _fit(_knocked_while_moving(tmp_path, xyz, at), repo_params)
     assert cal.camera_moves is not None and len(cal.camera_moves.moves) == 1
     move = cal.camera_moves.moves[0]
-    assert move.kind == "motion" and move.threshold == 8.0 and move.statistic > 2 * move.threshold
+    assert move.kind == "motion" and move.threshold in (10.0, 14.0) and move.statistic >= move.threshold
     assert abs(move.time_s - at) < 0.2  # measured 0.004 s (the midpoint of the two frames around it)
     assert abs(move.shift_mm - 5.0) < 1.0  # the jump the LED made at the LED's range, measured 5.3 mm
     assert len(cal.camera_moves.segments) == 2

@@ -13,7 +13,7 @@ only CONTRACT keys, and compare samples.parquet with the scene's truth:
   so this includes the calibration's error);
 - accepted frames whose LED is off the true LED by more than 5 px (on a glint, the cup, a cable ...).
 
-    PYTHONPATH=$PWD .venv/bin/python bench/foreign_scenes.py [--scenes a,b] [--work DIR] [--small]
+    PYTHONPATH=$PWD .venv/bin/python bench/bench_foreign_scenes.py [--scenes a,b] [--work DIR] [--small]
 """
 
 from __future__ import annotations
