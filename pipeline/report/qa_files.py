@@ -24,8 +24,12 @@ def write_qa(
     figures: Sequence[Path],
     calibration_dir: Path | None = None,
     verdict: list | None = None,
+    dwells: pd.DataFrame | None = None,
 ) -> None:
-    """qa/summary.json, then qa/report.html with the contact sheet's frames' evidence (each written atomically)."""
+    """qa/summary.json, then qa/report.html with the contact sheet's frames' evidence (each written atomically).
+
+    ``dwells``: the samples' :func:`pipeline.split.dwells.average_dwells`, when the caller has them (``armpipe run``
+    wrote dwells.parquet from them); computed here otherwise."""
     from pipeline.report import select_contact_sheet_frames, write_report
 
     write_summary(qa_dir / "summary.json", summary)
@@ -39,7 +43,7 @@ def write_qa(
         calibration = json.loads(cal_file.read_text(encoding="utf-8"))
         if calibration.get("world_to_camera_link"):
             kwargs["calibration"] = calibration
-    kwargs["dwells"] = _dwells(samples, params)
+    kwargs["dwells"] = _dwells(samples, params) if dwells is None else dwells
     write_report(qa_dir / "report.html", samples, summary.to_dict(), shown, metrics, figures, verdict=verdict, **kwargs)
 
 

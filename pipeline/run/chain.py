@@ -35,7 +35,7 @@ from pipeline.run.cluster import (
 from pipeline.run.recording import build_entries, process_one, utf8_text
 from pipeline.run.reuse import CachedRecordings
 from pipeline.run.workers import _local_workers, _recording_bytes, _spawned, batch_plan, local_pool
-from pipeline.split.dwells import write_dwells
+from pipeline.split.dwells import average_dwells, write_dwells
 from pipeline.split.trajectories import write_dataset
 from pipeline.stages.batch import EXIT_NONE_USABLE, EXIT_OK, EXIT_SOME_FAILED, BatchOutcome, combine
 
@@ -279,7 +279,9 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
             outcome.summary = add_summary(outcome.summary, out_dir / "calibration", params)
         out_dir.mkdir(parents=True, exist_ok=True)
         write_dataset(outcome.samples, out_dir)
-        write_dwells(outcome.samples, params.split, params.dwells, out_dir)
+        # computed once: dwells.parquet's rows are also the report's dwells section
+        dwells = average_dwells(outcome.samples, params.split, params.dwells)
+        write_dwells(outcome.samples, params.split, params.dwells, out_dir, dwells)
     metrics = None
     figures: list[Path] = []
     if not skip_train and (outcome.samples["split"] == "train").any():
@@ -318,6 +320,7 @@ def _run_stages(paths, params, robot, out_dir, skip_train, cluster, tls, on_reco
             figures,
             out_dir / "calibration" if calibrating else None,
             verdict=outcome.verdict,
+            dwells=dwells,
         )
     return outcome
 

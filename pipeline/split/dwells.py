@@ -231,9 +231,17 @@ def frame_weights(
     return weights
 
 
-def write_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParams, out_dir: str | Path) -> Path:
-    """``out_dir/dwells.parquet`` (schema "dwells") from the split samples, atomically."""
-    return write_parquet(average_dwells(samples, split, params), Path(out_dir) / DWELLS_FILE, "dwells")
+def write_dwells(
+    samples: pd.DataFrame,
+    split: SplitParams,
+    params: DwellParams,
+    out_dir: str | Path,
+    dwells: pd.DataFrame | None = None,
+) -> Path:
+    """``out_dir/dwells.parquet`` (schema "dwells") from the split samples, atomically; ``dwells``: their
+    :func:`average_dwells`, when the caller has it already (``armpipe run`` gives the report the same rows)."""
+    rows = average_dwells(samples, split, params) if dwells is None else dwells
+    return write_parquet(rows, Path(out_dir) / DWELLS_FILE, "dwells")
 
 
 __all__ = [
