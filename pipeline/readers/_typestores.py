@@ -10,6 +10,13 @@ keeps large arrays (image data) as views into the serialized buffer.
 The built-in stores are loaded only when a recording lacks a type: importing rosbags' ROS 2 store (it
 imports every older distribution's module in turn) costs about 0.2 s of every process's start-up, and a
 recording that embeds its definitions (every MCAP armpipe or ROS 2 writes) never needs it.
+
+rosbags generates the code of a type the first time it is used, all of it at once: thirteen functions per type
+(CDR and ROS 1, both byte orders, serialisers, conversions), each compiled from Python source. Reading needs
+one of them (CDR little-endian or ROS 1 deserialisation) and the sizes it asks of nested types. The stores
+here (:class:`_LazyTypestore`) generate each function when it is first asked for, with rosbags' own
+generators: the same functions, so the same messages, for about 25-50 ms less CPU in every process that reads
+a recording (measured on the bench's 1 s MCAP: its six types).
 """
 
 from __future__ import annotations
@@ -36,14 +43,97 @@ HEADER = "std_msgs/msg/Header"
 Decode = Callable[[bytes | memoryview], Any]
 
 
+def _generators() -> dict[str, Callable[[Any, str], Any]] | None:
+    """Per field of rosbags' ``Msgdef``, how to generate it from (lazy msgdef, typename) with rosbags' own
+    generators (as ``Typestore.get_msgdef`` does); None when this rosbags' ``Msgdef`` has other fields (the
+    stores are then rosbags' own, generating everything at once)."""
+    import dataclasses
+
+    from rosbags.interfaces import Msgdef
+    from rosbags.serde import cdr, ros1
+
+    def sized(generate: Callable[..., tuple[Any, int]], func: str, size: str) -> Callable[[Any, str], Any]:
+        def make(msgdef: Any, typename: str) -> None:
+            made, n = generate(msgdef.fields, msgdef.store)
+            msgdef.__dict__[func], msgdef.__dict__[size] = made, n
+
+        return make
+
+    def one(field_name: str, generate: Callable[..., Any], *args: Any, named: bool = False, **kwargs: Any):
+        def make(msgdef: Any, typename: str) -> None:
+            head = (msgdef.fields, typename) if named else (msgdef.fields,)
+            msgdef.__dict__[field_name] = generate(*head, msgdef.store, *args, **kwargs)
+
+        return make
+
+    table: dict[str, Callable[[Any, str], Any]] = {
+        "size_cdr": sized(cdr.generate_getsize_cdr, "getsize_cdr", "size_cdr"),
+        "getsize_cdr": sized(cdr.generate_getsize_cdr, "getsize_cdr", "size_cdr"),
+        "serialize_cdr_le": one("serialize_cdr_le", cdr.generate_serialize_cdr, "le"),
+        "serialize_cdr_be": one("serialize_cdr_be", cdr.generate_serialize_cdr, "be"),
+        "deserialize_cdr_le": one("deserialize_cdr_le", cdr.generate_deserialize_cdr, "le"),
+        "deserialize_cdr_be": one("deserialize_cdr_be", cdr.generate_deserialize_cdr, "be"),
+        "size_ros1": sized(ros1.generate_getsize_ros1, "getsize_ros1", "size_ros1"),
+        "getsize_ros1": sized(ros1.generate_getsize_ros1, "getsize_ros1", "size_ros1"),
+        "serialize_ros1": one("serialize_ros1", ros1.generate_serialize_ros1),
+        "deserialize_ros1": one("deserialize_ros1", ros1.generate_deserialize_ros1),
+        "getsize_ros1_to_cdr": one("getsize_ros1_to_cdr", ros1.generate_ros1_to_cdr, named=True, copy=False),
+        "ros1_to_cdr": one("ros1_to_cdr", ros1.generate_ros1_to_cdr, named=True, copy=True),
+        "getsize_cdr_to_ros1": one("getsize_cdr_to_ros1", ros1.generate_cdr_to_ros1, named=True, copy=False),
+        "cdr_to_ros1": one("cdr_to_ros1", ros1.generate_cdr_to_ros1, named=True, copy=True),
+    }
+    expected = {"name", "fields", "cls", *table}
+    return table if {f.name for f in dataclasses.fields(Msgdef)} == expected else None
+
+
+_GENERATE = _generators()
+
+
+class _LazyMsgdef:
+    """rosbags' ``Msgdef`` of one type (the same attributes), each generated function made on first access."""
+
+    def __init__(self, store: Typestore, typename: str) -> None:
+        from rosbags.typesys.base import normalize_fieldname
+
+        self.name = typename
+        self.fields = [(normalize_fieldname(name), desc) for name, desc in store.fielddefs[typename][1]]
+        self.cls = store.types[typename]
+        self.store = store
+
+    def __getattr__(self, attr: str) -> Any:  # only for attributes not made yet
+        make = (_GENERATE or {}).get(attr)
+        if make is None:
+            raise AttributeError(attr)
+        make(self, self.name)
+        return self.__dict__[attr]
+
+
+class _LazyTypestore(Typestore):
+    """A rosbags ``Typestore`` whose message definitions generate their code lazily (see the module's
+    docstring); everything else is rosbags'."""
+
+    def get_msgdef(self, typename: str) -> Any:
+        msgdef = self.cache.get(typename)
+        if msgdef is None:
+            msgdef = self.cache[typename] = _LazyMsgdef(self, typename)
+        return msgdef
+
+
+def _lazy(store: Typestore) -> Typestore:
+    """``store`` (a fresh one, nothing generated yet) with lazy code generation, where this rosbags allows it."""
+    if _GENERATE is not None and type(store) is Typestore and not store.cache:
+        store.__class__ = _LazyTypestore
+    return store
+
+
 @cache
 def builtin_typestore(serialization: str) -> Typestore:
     """The fallback store for ``serialization`` ('cdr' or 'ros1'); built once per process."""
     if serialization == ROS1:
-        store = get_typestore(Stores.ROS1_NOETIC)
+        store = _lazy(get_typestore(Stores.ROS1_NOETIC))
         store.register(get_types_from_msg(TF_MESSAGE_MSG, TF_MESSAGE))
         return store
-    return get_typestore(Stores.ROS2_HUMBLE)
+    return _lazy(get_typestore(Stores.ROS2_HUMBLE))
 
 
 def normalized_msgtype(msgtype: str) -> str:
@@ -105,7 +195,7 @@ def _embedded_store(serialization: str, definitions: tuple[Definition, ...]) -> 
     grows by standard types that ``MessageTypes._complete`` adds from the built-in store, the same for
     every recording that shares it."""
     del serialization  # part of the key: the same text is a different type in ROS 1 and ROS 2 data
-    store = get_typestore(Stores.EMPTY)
+    store = _lazy(get_typestore(Stores.EMPTY))
     problems: list[str] = []
     for definition in definitions:
         if not definition.fmt or not definition.text.strip() or definition.msgtype in store.types:

@@ -43,3 +43,43 @@ def test_unknown_types_have_no_decoder_and_bad_definitions_are_problems_not_erro
     assert types.decoder("lab_msgs/msg/Broken") is None and types.decoder("lab_msgs/msg/Nothing") is None
     assert not types.has_header("lab_msgs/msg/Nothing")
     assert MessageTypes("cdr", []).decoder("sensor_msgs/msg/JointState") is not None  # the built-in store's
+
+
+def test_stores_generate_only_the_code_that_reading_asks_for_and_the_same_code_as_rosbags():
+    """rosbags makes thirteen functions per type on first use; armpipe's stores make each one when asked for
+    (decoding a message needs its deserialiser and its nested types' sizes): what they make is rosbags' own, so
+    every message decodes, and encodes, byte for byte as through a plain rosbags store."""
+    from dataclasses import fields
+
+    from rosbags.interfaces import Msgdef
+
+    from pipeline.readers import _typestores
+
+    types = MessageTypes("cdr", [Definition(READING, READING_MSG, "msg")])
+    raw = _serialized_reading(-7.25)
+    msg = types.decoder(READING)(raw)
+    msgdef = types.embedded.get_msgdef(READING)
+    assert isinstance(msgdef, _typestores._LazyMsgdef)
+    made = set(vars(msgdef))
+    assert "deserialize_cdr_le" in made
+    assert not made & {"serialize_cdr_le", "serialize_ros1", "deserialize_ros1", "cdr_to_ros1", "ros1_to_cdr"}
+    # every field of rosbags' Msgdef is there on demand, and behaves as rosbags' own
+    plain = get_typestore(Stores.ROS2_HUMBLE)
+    plain.register(get_types_from_msg(READING_MSG, READING))
+    reference = plain.get_msgdef(READING)
+    for f in fields(Msgdef):
+        assert getattr(msgdef, f.name) is not None
+    assert msgdef.size_cdr == reference.size_cdr and msgdef.size_ros1 == reference.size_ros1
+    assert types.embedded.serialize_cdr(msg, READING) == raw
+    assert types.embedded.serialize_cdr(msg, READING, little_endian=False) == plain.serialize_cdr(
+        msg, READING, little_endian=False
+    )
+    ros1 = plain.cdr_to_ros1(raw, READING)
+    assert types.embedded.cdr_to_ros1(raw, READING) == ros1
+    assert types.embedded.ros1_to_cdr(ros1, READING) == raw
+    as_ros1 = types.embedded.serialize_ros1(msg, READING)
+    assert as_ros1 == plain.serialize_ros1(msg, READING)
+    again = types.embedded.deserialize_ros1(as_ros1, READING)
+    assert again.value == -7.25 and again.counts.tolist() == [1, 2, 3] and again.header.frame_id == "camera"
+    # the built-in store is lazy too
+    assert isinstance(_typestores.builtin_typestore("cdr"), _typestores._LazyTypestore)
