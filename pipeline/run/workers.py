@@ -7,15 +7,17 @@ prints a traceback of its own.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pipeline.errors import ConfigError
+
+if TYPE_CHECKING:  # multiprocessing and the process pool are imported only when workers are spawned
+    from concurrent.futures import Executor, ProcessPoolExecutor  # (10-15 ms of a short run's start-up)
 
 
 class Terminated(BaseException):
@@ -162,6 +164,9 @@ def _stop_workers(pool: Executor) -> None:
 
 def spawn_pool(workers: int) -> ProcessPoolExecutor:
     """``workers`` spawned processes, each leaving SIGINT/SIGTERM to this one (:func:`_worker_init`)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
 
 
