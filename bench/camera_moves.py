@@ -156,14 +156,12 @@ def between_holdout(obs, one, robot, params) -> dict[str, Any] | None:
 def run_session(
     path: Path | list[Path], params, robot
 ) -> tuple[Any, tuple[float, float], str | None, dict[str, Any] | None]:
-    """The detection on the batch's calibration as ``armpipe run`` fits it (pipeline/calibration/moves.py),
-    the largest between-dwell and while-moving statistics of the one-camera fit, and whether the run would
-    adopt the fit (None: it would; else calib2's rejection line: a rejected fit falls back to nominal
-    references, moves and all),
-    and a batch of two recordings' held-out test of a move between them (``between_holdout``)."""
-    from pipeline.calibration.adopt import rejection
-    from pipeline.calibration.fit import calibration_to_dict
-    from pipeline.calibration.moves import detect_camera_moves
+    """The moves ``armpipe run``'s calibration finds (pipeline.stages.calibrate.fit_calibration: the fit, its
+    move detection, and the fallbacks: with the arm refused, the camera-and-offsets fit looks again), the
+    largest between-dwell and while-moving statistics of the one-camera fit, whether the run adopts the arm
+    (None: it does; else the rejection line), and a batch of two recordings' held-out test of a move between
+    them (``between_holdout``)."""
+    from pipeline.stages.calibrate import fit_calibration
 
     results = process_batch(path if isinstance(path, list) else [path], first_pass_params(params), robot)
     inputs = [input_from_result(r) for r in results if hasattr(r, "samples")]
@@ -173,8 +171,10 @@ def run_session(
     one = calibrate(obs, robot, params.calibrate)
     t_max, _, _ = largest_statistic(obs, one, params.calibrate)
     t_max = (t_max, largest_motion_statistic(obs, one, params.calibrate))
-    refit, moves = detect_camera_moves(obs, robot, one, params.calibrate)
-    return moves, t_max, rejection(calibration_to_dict(refit)), between_holdout(obs, one, robot, params)
+    run = fit_calibration(inputs, params, robot)
+    arm = (run.adopted or {}).get("arm", "calibrated")
+    why = None if arm == "calibrated" else "; ".join((run.adopted or {}).get("fallbacks") or [arm])
+    return run.camera_moves, t_max, why, between_holdout(obs, one, robot, params)
 
 
 def main(argv: list[str] | None = None) -> int:
