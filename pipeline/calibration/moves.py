@@ -99,6 +99,8 @@ MOTION_MAX_JUMP_GAP_S = 0.3  # ... nor between the two sides
 MOTION_RATIO = 10.0  # a jump this many times the larger side's RMS about its line (fixed cameras: at most 7.3
 # over 48 batches, the arm fitted) ...
 MOTION_RATIO_NOMINAL_ARM = 14.0  # ... with the arm held at nominal (its error bends faster: at most 9.4) ...
+MOTION_RATIO_DOMINANT = 8.0  # ... or, the arm fitted, this much and ...
+MOTION_DOMINANCE = 2.5  # ... this many times the batch's largest other jump (fixed cameras: at most 1.98)
 MOTION_MIN_STEP_M = 0.001  # ... and at least this (a fixed camera's jumps at the kinks of moves reach 1.9 mm)
 MOTION_OUTLIER_M = 0.005  # a frame this far off its neighbours' running median is left out (the arm moves)
 MOTION_RETURN_S = 3.0  # a jump with one back this soon before or after it (wrong detections) is no move ...
@@ -368,6 +370,7 @@ class _Candidate:
     unit: int  # the unit it is in (a split inside it) or the first unit after it (a split between units)
     step_m: tuple[float, float, float] | None = None  # a sharp step (residual change, optical frame; m)
     kind: str = "between"  # dwell | motion | between
+    dominance: float = math.inf  # a jump: its size over the largest other jump of the batch
 
 
 def _series(cal: Calibration, observations: Sequence[RecordingObservations], frames: _Frames) -> _Series:
@@ -469,7 +472,7 @@ def _candidates(series: _Series) -> list[_Candidate]:
             best = _Candidate(float(t[i]), int(rows[j[i]]), k, tuple(float(v) for v in d_in[i]), "dwell")
     if best is not None:  # a sharp step that persists comes first: its time is exact
         out.append(best)
-    jump = _motion_jump(series)
+    jump = _motion_jump(series, bar=MOTION_RATIO_DOMINANT)
     if jump is not None:
         out.append(jump)
     return out + between
@@ -542,7 +545,10 @@ def _motion_jump(series: _Series, bar: float = MOTION_RATIO) -> _Candidate | Non
         if (back >= max(MOTION_RETURN_SHARE * size_k, MOTION_RETURN_MIN_M)).any():
             continue
         first = int(kept[i[k]])
-        return _Candidate(float(ratio[k]), first, int(series.unit[first]), tuple(float(v) for v in jump[k]), "motion")
+        others = ok & (np.abs(position - k) >= w)  # how far it stands out of the batch's other jumps
+        dominance = size_k / float(size[others].max()) if others.any() and size[others].max() > 0 else np.inf
+        step_m = (float(jump[k, 0]), float(jump[k, 1]), float(jump[k, 2]))
+        return _Candidate(float(ratio[k]), first, int(series.unit[first]), step_m, "motion", float(dominance))
     return None
 
 
@@ -621,6 +627,7 @@ class _Found:
     statistics: tuple[float, ...]
     steps_m: tuple[tuple[float, float, float] | None, ...]  # a sharp move's step (None: found between dwells)
     kinds: tuple[str, ...]  # how each was found: dwell | motion | between
+    bars: tuple[float, ...]  # the bar each one's statistic passed
     sigma: FloatArray
     units: int
     calibration: Calibration  # fitted with one camera per segment (the input when no move)
@@ -679,6 +686,7 @@ def _detect(
     stats: list[float] = []
     steps: list[tuple[float, float, float] | None] = []
     kinds: list[str] = []
+    bars: list[float] = []
     for _ in range(MAX_MOVES):
         if firsts:
             poses = _segment_poses(cal, observations, frames, firsts, params.f_scale_m)
@@ -696,11 +704,15 @@ def _detect(
             if cand.kind == "dwell":
                 passed = cand.statistic >= SHARP_T and bool(series.still[cand.first])
             elif cand.kind == "motion":
-                passed = cand.statistic >= bar
+                standout = arm_fitted and cand.statistic >= MOTION_RATIO_DOMINANT and cand.dominance >= MOTION_DOMINANCE
+                passed = cand.statistic >= bar or standout
             else:
                 passed = cand.statistic > threshold
             if passed:
                 chosen = cand
+                used_bar = {"dwell": SHARP_T, "between": threshold}.get(
+                    cand.kind, bar if cand.statistic >= bar else MOTION_RATIO_DOMINANT
+                )
                 break
         if chosen is None:
             break
@@ -711,12 +723,15 @@ def _detect(
         stats.insert(order.index(first), chosen.statistic)
         steps.insert(order.index(first), chosen.step_m)
         kinds.insert(order.index(first), chosen.kind)
+        bars.insert(order.index(first), used_bar)
         firsts = order
         log.debug("camera move at frame %d: T %.1f", first, chosen.statistic)
     if not firsts:
-        return _Found((), (), (), (), sigma, units, cal, (cal.optical2world,))
+        return _Found((), (), (), (), (), sigma, units, cal, (cal.optical2world,))
     refit, poses = _refit(cal, observations, frames, firsts, robot, params, initial, steps)
-    return _Found(tuple(firsts), tuple(stats), tuple(steps), tuple(kinds), sigma, units, refit, tuple(poses))
+    return _Found(
+        tuple(firsts), tuple(stats), tuple(steps), tuple(kinds), tuple(bars), sigma, units, refit, tuple(poses)
+    )
 
 
 def largest_statistic(
@@ -882,7 +897,7 @@ def detect_camera_moves(
                 step_mm=step_mm,
                 step_deg=step_deg,
                 statistic=found.statistics[n],
-                threshold={"dwell": SHARP_T, "motion": motion_bar(params)}.get(found.kinds[n], threshold),
+                threshold=found.bars[n],
                 kind=found.kinds[n],
             )
         )

@@ -273,14 +273,18 @@ def test_wrong_detections_inside_dwells_are_not_taken_for_a_move(miscalibrated, 
     assert fit_calibration([input_from_result(result)], repo_params, robot).camera_moves is None
 
 
-def _knocked_while_moving(tmp_path, xyz: tuple[float, float, float], at: float):
+def _knocked_while_moving(tmp_path, xyz: tuple[float, float, float], at: float, clean: bool = False, seed: int = 101):
     """bench/camera_moves.py's session (20 s, default physics: the servos sit off their readings by a new
-    wiggle at every dwell) knocked at ``at`` s, while the arm moves."""
+    wiggle at every dwell; ``clean``: an arm that does what its encoders say) knocked at ``at`` s, while the arm
+    moves."""
     from pipeline.simulate import simulate_session
+    from pipeline.simulate.motion import MotionConfig
 
+    arm = {"motion": MotionConfig(wiggle_rad=0.0, ring_fraction=0.0, servo_lag_s=0.0), "sag_rad_per_m": (0.0,) * 6}
     config = SimConfig(
+        **(arm if clean else {}),
         duration_s=20.0,
-        seed=101,
+        seed=seed,
         width=320,
         height=240,
         camera_time_offset_s=0.030,
@@ -299,18 +303,31 @@ def _knocked_while_moving(tmp_path, xyz: tuple[float, float, float], at: float):
 
 def test_a_camera_knocked_while_the_arm_moves_is_found_at_its_time(tmp_path, repo_params):
     """A 5 mm knock in the middle of a move (bench/camera_moves.py --cases t5, seed 101: found at the frame,
-    statistic 28-29 against the bar of 10, 14 with the arm held at nominal, as here: the fit bends joint_2's offset
-    by 0.7 rad to absorb the knock and is refused; fixed cameras reach 7.3 and 9.4 over 48 batches). Between dwells
-    the fitted arm absorbs it (the between-dwell test does not find it), but not the jump between two frames."""
+    statistic 28-29 against the bar of 10, 14 with the arm held at nominal; fixed cameras reach 7.3 and 9.4 over 48
+    batches). Between dwells the fitted arm absorbs it (the between-dwell test does not find it), but not the jump
+    between two frames."""
     xyz = tuple(float(v) for v in np.array([0.36910812, -0.88309905, -0.2896468]) * 0.005)  # the bench's direction
     at = 8.315617
     _, cal, _ = _fit(_knocked_while_moving(tmp_path, xyz, at), repo_params)
     assert cal.camera_moves is not None and len(cal.camera_moves.moves) == 1
     move = cal.camera_moves.moves[0]
-    assert move.kind == "motion" and move.threshold in (10.0, 14.0) and move.statistic >= move.threshold
+    assert move.kind == "motion" and move.threshold in (8.0, 10.0, 14.0) and move.statistic >= move.threshold
     assert abs(move.time_s - at) < 0.2  # measured 0.004 s (the midpoint of the two frames around it)
     assert abs(move.shift_mm - 5.0) < 1.0  # the jump the LED made at the LED's range, measured 5.3 mm
     assert len(cal.camera_moves.segments) == 2
+
+
+def test_a_2_mm_knock_that_stands_out_of_the_batch_s_jumps_is_found(tmp_path, repo_params):
+    """With an arm that does what its encoders say (bench/camera_moves.py --motion clean --cases t2, seed 102):
+    the jump's statistic, 8.8, is under the bar of 10, but the jump is 2.95 times the batch's largest other one
+    (fixed cameras: at most 1.98 over 48 batches), which passes at 8."""
+    xyz = tuple(float(v) for v in np.array([-0.84715869, -0.42385286, 0.32042300]) * 0.002)
+    at = 8.819776
+    _, cal, _ = _fit(_knocked_while_moving(tmp_path, xyz, at, clean=True, seed=102), repo_params)
+    assert cal.camera_moves is not None and len(cal.camera_moves.moves) == 1
+    move = cal.camera_moves.moves[0]
+    assert move.kind == "motion" and move.threshold == 8.0 and 8.0 <= move.statistic < 10.0
+    assert abs(move.time_s - at) < 0.2 and abs(move.shift_mm - 2.0) < 0.5  # measured 0.004 s, 2.03 mm
 
 
 def test_a_burst_of_wrong_detections_while_the_arm_moves_is_not_a_move(miscalibrated, repo_params, monkeypatch):
