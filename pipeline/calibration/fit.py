@@ -995,7 +995,12 @@ ABOUT = (
     "seconds (time_offset_convention); robot_file is the calibrated arm beside this file (the robot format); "
     "parameters: every estimate with its unit, nominal value and standard deviation; holdout and fitted: "
     "residuals in mm before and after, on held-out trajectories never fitted and on the fitted frames; adopted: "
-    "what a run takes from this file and what stays nominal, and why."
+    "what a run takes from this file and what stays nominal, and why; camera_moves (only when the camera moved): "
+    "each move's recording, time_s after its first frame, shift_mm at the LED, the pose step, kind (dwell: a step "
+    "while the arm held still, motion: a jump while it moved, between: a shift between dwells) with the "
+    "statistic and the threshold it passed, and each segment's pose. world_to_camera_link is the camera of the "
+    "first recording by name; a recording whose /tf_static places the camera elsewhere is seen through it "
+    "moved as that /tf_static says."
 )
 
 

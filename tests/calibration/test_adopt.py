@@ -79,6 +79,7 @@ def test_the_sample_with_the_projects_params_accepts_every_usable_frame(sample_r
     assert "lab_session_demo" in cal["camera_time_offset_s"]
     about = json.loads((out / "calibration" / "calibration.json").read_text())["about"]  # the file explains itself
     assert "xyz metres, rpy radians" in about and "camera_time_offset_s per recording stem in seconds" in about
+    assert "kind (dwell" in about and "/tf_static places the camera elsewhere" in about
     html = (out / "qa" / "report.html").read_text(encoding="utf-8")
     assert "Used by this run: calibrated" in html
     # the neighbour check ran and took no good frame (measured: good frames at most 0.77 mm off their neighbours)
