@@ -14,7 +14,7 @@ only ingest, sync and locate, and ``armpipe run`` gives the fit the same frames 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -45,6 +45,7 @@ class CalibrationInput:
     optical2world: np.ndarray
     # per frame: two lights were seen where one LED is (locate's cand_b_*: another arm's LED passing), None: none
     two_lights: np.ndarray | None = None
+    camera_source: str = "tf_static"  # where optical2world came from (a params pose is a guess, not a placement)
 
 
 def input_from_stages(
@@ -79,6 +80,7 @@ def input_from_stages(
         ing.joints[order],
         np.asarray(located.optical2world),
         _two_lights(loc_t if "cand_b_u" in loc_t.columns else None),
+        str(located.camera_source),
     )
 
 
@@ -99,6 +101,7 @@ def input_from_result(result: RecordingResult) -> CalibrationInput:
         result.joints.positions,
         np.asarray(result.summary.camera.optical2world, dtype=np.float64),
         _two_lights(result.led_candidates),
+        str(result.summary.camera.source),
     )
 
 
@@ -135,13 +138,15 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     reduced = tuple(g for g in full if g not in KINEMATIC_GROUPS)
     attempts = [full] + ([reduced] if reduced and reduced != full else [])
     rejected: list[str] = []
+    placed: list[str] = []
     last = None
     try:
         samples = pd.concat([i.frames[list(_FRAME_COLUMNS)] for i in inputs], ignore_index=True)
         joint_streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
         weights = _dwell_weights(samples, params)
-        observations = one_camera_frame(
-            observations_from_samples(samples, joint_streams, optical2world, params.split, weights)
+        sources = {i.recording: i.camera_source for i in inputs}
+        observations, placed = one_camera_frame(
+            observations_from_samples(samples, joint_streams, optical2world, params.split, weights), sources
         )
     except DataError as err:
         observations = None
@@ -164,7 +169,9 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
         fitted = calibration_to_dict(cal)
         why = rejection(fitted)
         if why is None:
-            return replace(cal, adopted=adoption(fitted, groups, names, rejected))
+            # the recordings seen through their own /tf_static (the gate moves the calibrated pose for them alone)
+            fit_info = {**cal.fit, "placed_by_tf_static": placed} if placed else cal.fit
+            return replace(cal, adopted=adoption(fitted, groups, names, rejected), fit=fit_info)
         what = "arm kept nominal" if k == 0 and len(attempts) > 1 else "calibration not used"
         if k > 0:
             what = "camera and clock offsets kept nominal too"
@@ -174,22 +181,24 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     return nominal_calibration(robot, optical2world[names[0]], names, initial, last, adopted)
 
 
-def one_camera_frame(observations: Sequence[Any]) -> list[Any]:
+def one_camera_frame(observations: Sequence[Any], sources: Mapping[str, str]) -> tuple[list[Any], list[str]]:
     """Every recording's measured LEDs in the first recording's optical frame, through each one's own
-    /tf_static: a recording whose /tf_static places the camera elsewhere (a camera set up again between two
-    recordings, its /tf_static updated) is taken as that camera, where the fit's one camera pose is otherwise the
-    same for every recording's own optical frame. The gate sees such a recording through the calibrated pose
-    moved as its /tf_static says (pipeline.stages.gate.apply_calibration). Recordings with the same /tf_static
-    as the first are unchanged."""
+    /tf_static, and the recordings so placed: a recording whose /tf_static places the camera elsewhere (a camera
+    set up again between two recordings, its /tf_static updated) is taken as that camera, where the fit's one
+    camera pose is otherwise the same for every recording's own optical frame. The gate sees such a recording
+    through the calibrated pose moved as its /tf_static says (pipeline.stages.gate.apply_calibration). Only
+    /tf_static against /tf_static: a camera pose from params (a recording without /tf_static) is a guess of the
+    same camera, and recordings with the first's /tf_static are unchanged."""
     from pipeline.geometry.transforms import placement
 
     if not observations:
-        return list(observations)
+        return list(observations), []
     first = observations[0]
     reference = np.asarray(first.optical2world, dtype=np.float64)
-    out = [first]
+    out, placed = [first], []
+    measured = sources.get(first.recording) == "tf_static"
     for o in observations[1:]:
-        rel = placement(reference, o.optical2world)
+        rel = placement(reference, o.optical2world) if measured and sources.get(o.recording) == "tf_static" else None
         if rel is not None:
             angle = float(np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
             log.info(
@@ -200,8 +209,9 @@ def one_camera_frame(observations: Sequence[Any]) -> list[Any]:
                 first.recording,
             )
             o = replace(o, optical2world=reference)  # led_world_m stays: its optical points are now in the first's
+            placed.append(o.recording)
         out.append(o)
-    return out
+    return out, placed
 
 
 def _dwell_weights(samples: pd.DataFrame, params: Params) -> np.ndarray | None:

@@ -160,9 +160,12 @@ def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, 
     return out
 
 
-def _placement(calibration: Any, own_optical2world: FloatArray) -> FloatArray | None:
-    """The recording's optical frame in the calibration reference's: its own /tf_static against the pose the
-    fit started from (the first recording's, pipeline.stages.calibrate.one_camera_frame); None when the same."""
+def _placement(calibration: Any, recording: str, own_optical2world: FloatArray) -> FloatArray | None:
+    """The recording's optical frame in the calibration reference's, for a recording the fit took through its own
+    /tf_static (pipeline.stages.calibrate.one_camera_frame: calibration.json's ``fit.placed_by_tf_static``): its
+    /tf_static against the pose the fit started from (the first recording's); else None."""
+    if recording not in ((getattr(calibration, "fit", None) or {}).get("placed_by_tf_static") or ()):
+        return None
     initial = np.asarray(calibration.camera_link2world_initial, dtype=np.float64) @ optical2link_transform()
     return placement(initial, own_optical2world)
 
@@ -182,7 +185,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     adopted = calibration.adopted or {}  # empty: a calibration written before adoption existed (all used)
     # a recording whose own /tf_static places the camera elsewhere than the calibration's reference recording
     # (a camera set up again between recordings) is seen through the calibrated pose moved as its /tf_static says
-    placed = _placement(calibration, np.asarray(camera.optical2world, dtype=np.float64))
+    placed = _placement(calibration, rec, np.asarray(camera.optical2world, dtype=np.float64))
     if params.camera.source == "calibrated" and adopted.get("camera", "calibrated") == "calibrated":
         opt2world, source = _placed(calibration.optical2world, placed), "calibrated"
     else:

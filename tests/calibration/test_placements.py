@@ -106,3 +106,22 @@ def _label_error(results, cal, params, robot, paths) -> float:
     d = np.sign(np.linalg.det(vt.T @ u.T))
     rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
     return float(np.median(np.linalg.norm(fc @ rot.T - tc, axis=1)))
+
+
+def test_a_camera_pose_from_params_is_not_a_placement(two_days, repo_params):
+    """A recording without /tf_static has its camera from params, a guess of the same camera: it is not taken
+    through it (one camera for both, as before), and the gate does not move the calibrated pose for it."""
+    from pipeline.params import first_pass_params
+    from pipeline.run.chain import process_batch
+    from pipeline.stages.calibrate import fit_calibration, input_from_result
+    from pipeline.stages.gate import _placement
+
+    robot = repo_params.load_robot()
+    inputs = [input_from_result(r) for r in process_batch(two_days, first_pass_params(repo_params), robot)]
+    placed = fit_calibration(inputs, repo_params, robot)
+    assert placed.fit["placed_by_tf_static"] == ["day2"]
+    own = inputs[1].optical2world
+    assert _placement(placed, "day2", own) is not None and _placement(placed, "day1", own) is None
+    guessed = [inputs[0], dataclasses.replace(inputs[1], camera_source="params")]
+    one = fit_calibration(guessed, repo_params, robot)
+    assert "placed_by_tf_static" not in one.fit and _placement(one, "day2", own) is None
