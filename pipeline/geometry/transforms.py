@@ -122,9 +122,10 @@ def invert_transform(a2b: ArrayLike) -> FloatArray:
     return out
 
 
-def placement(reference2world: ArrayLike, own2world: ArrayLike, atol: float = 1e-9) -> FloatArray | None:
+def placement(reference2world: ArrayLike, own2world: ArrayLike, atol: float = 1e-6) -> FloatArray | None:
     """``own``'s frame in ``reference``'s (``reference^-1 own``): where one recording's /tf_static puts its
-    camera against another's; None when the two poses are the same (to ``atol``, metres and rotation entries)."""
+    camera against another's; None when the two poses are the same to ``atol`` (metres and rotation entries: a
+    micrometre, what a float32 round trip of a /tf_static leaves)."""
     ref = np.asarray(reference2world, dtype=np.float64)
     own = np.asarray(own2world, dtype=np.float64)
     if np.allclose(ref, own, rtol=0.0, atol=atol):
