@@ -21,10 +21,12 @@ frame) of every usable frame, recordings in time order (by their first frame):
 - *A jump while the arm moves*: the model's LED is smooth in time, so the fitted arm cannot absorb a jump of
   the residual between two frames, where it absorbs most of a shift of the later dwells. Each side's
   ``MOTION_WINDOW`` frames fitted with a line in time; the jump between the lines at the midpoint over the
-  larger side's RMS about its line (scaled by how well the lines know their value there) counts above
-  ``MOTION_RATIO`` (set from the simulator's fixed cameras under its default physics, where the servos' error
-  bends the residual at the kinks of moves; docs/calibration.md), at least ``MOTION_MIN_STEP_M``, unless a
-  jump back follows within ``MOTION_RETURN_S`` (a burst of wrong detections).
+  larger side's RMS about its line (scaled by how well the lines know their value there) counts at
+  ``MOTION_RATIO`` (``MOTION_RATIO_NOMINAL_ARM`` with the arm held at nominal), or with the arm fitted at
+  ``MOTION_RATIO_DOMINANT`` when it is ``MOTION_DOMINANCE`` times the batch's largest other jump (all set from
+  the simulator's fixed cameras, where the servos' error bends the residual at the kinks of moves;
+  docs/calibration.md), at least ``MOTION_MIN_STEP_M``, unless a jump back comes within ``MOTION_RETURN_S``
+  before or after it (a burst of wrong detections). Frames with a second light near the LED are left out.
 - *A shift between units* (a knock while the arm moves, or between two recordings): the largest
   ``T = sum over axes (mean_before - mean_after)^2 / sigma_axis^2 * n1 n2 / (n1 + n2)`` over the splits
   between units with ``MIN_UNITS`` on each side, ``sigma`` the units' noise from the robust spread of
@@ -125,7 +127,7 @@ class CameraMove:
     ``step_mm`` / ``step_deg`` the translation and rotation angle of the new camera_link pose relative to the
     one before (a segment whose LED spans little trades one against the other), ``statistic`` the detection's
     statistic and ``threshold`` its bar, by ``kind``: ``dwell`` (T with the frames' noise against ``SHARP_T``),
-    ``motion`` (the jump over the local lines' RMS against ``MOTION_RATIO``) or ``between`` (T with the
+    ``motion`` (the jump over the local lines' RMS against the bar it passed) or ``between`` (T with the
     units' noise against ``calibrate.move_threshold``)."""
 
     recording: str
@@ -697,7 +699,7 @@ def _detect(
         # with the arm held at nominal its error changes from one dwell to the next by more than a shift between
         # dwells is measured against (a fixed camera's T reached 40): only steps and jumps are looked for then
         arm_fitted = any(g in params.fit for g in KINEMATIC_GROUPS)
-        bar = motion_bar(params)
+        bar = MOTION_RATIO if arm_fitted else MOTION_RATIO_NOMINAL_ARM
         for cand in _candidates(series):
             if cand.kind == "between" and not arm_fitted:
                 continue
@@ -746,11 +748,6 @@ def largest_statistic(
     t = split_statistic(series.values, series.sigma_unit)
     best = float(np.nanmax(t)) if np.isfinite(t).any() else 0.0
     return best, series.sigma_unit, len(series.values)
-
-
-def motion_bar(params: CalibrateParams) -> float:
-    """The jump statistic a move while the arm moves must reach: higher with the arm held at nominal."""
-    return MOTION_RATIO if any(g in params.fit for g in KINEMATIC_GROUPS) else MOTION_RATIO_NOMINAL_ARM
 
 
 def largest_motion_statistic(
