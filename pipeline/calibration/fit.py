@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import yaml
 from numpy.typing import NDArray
 
@@ -63,8 +62,10 @@ from pipeline.geometry.transforms import (
     transform_from_xyz_rpy,
 )
 from pipeline.io.atomic import write_json_atomic, write_text_atomic
+from pipeline.io.frame import as_frame, notnull
 from pipeline.io.tables import CAMERA_COLUMNS
 from pipeline.params import CalibrateParams, SplitParams
+from pipeline.split.groups import unique_in_order
 from pipeline.split.trajectories import stable_unit
 from pipeline.stats import stats_of
 
@@ -153,7 +154,7 @@ class RecordingObservations:
 
 
 def observations_from_samples(
-    samples: pd.DataFrame,
+    samples: Any,
     joint_streams: Mapping[str, tuple[np.ndarray, np.ndarray]],
     optical2world: Mapping[str, np.ndarray] | np.ndarray,
     split: SplitParams | None = None,
@@ -168,38 +169,39 @@ def observations_from_samples(
     else from pipeline.split.trajectories.assign_trajectories when ``split`` is given, else 2 s blocks.
     ``weights``: one residual weight per row of ``samples`` (None: all 1; see RecordingObservations.weight).
     """
+    samples = as_frame(samples)  # a Frame (a user's DataFrame taken column by column)
     needed = ("recording", "stamp_ns", "status", *CAMERA_COLUMNS)
     missing = [c for c in needed if c not in samples.columns]
     if missing:
         raise DataError(f"samples lack columns {missing} needed for calibration")
     trajectory = None
-    if "trajectory_id" in samples.columns and samples["trajectory_id"].notna().all():
-        trajectory = samples["trajectory_id"].to_numpy(dtype=np.int64)
+    if "trajectory_id" in samples.columns and notnull(samples["trajectory_id"]).all():
+        trajectory = np.asarray(np.ma.getdata(samples["trajectory_id"]), dtype=np.int64)
     elif split is not None:
         from pipeline.split.trajectories import assign_trajectories
 
-        trajectory = assign_trajectories(samples, split).to_numpy(dtype=np.int64)
+        trajectory = np.asarray(assign_trajectories(samples, split), dtype=np.int64)
     out = []
-    recordings = samples["recording"].astype(str).to_numpy()
-    for recording in pd.unique(recordings):
+    recordings = np.array([str(r) for r in np.asarray(samples["recording"], dtype=object).tolist()], dtype=object)
+    for recording in unique_in_order(recordings):
         if recording not in joint_streams:
             raise DataError(f"no raw joint samples given for recording {recording!r}")
         rows = np.flatnonzero(recordings == recording)
-        rows = rows[np.argsort(samples["stamp_ns"].to_numpy(dtype=np.int64)[rows], kind="stable")]
-        part = samples.iloc[rows]
+        rows = rows[np.argsort(np.asarray(samples["stamp_ns"], dtype=np.int64)[rows], kind="stable")]
+        part = samples.take(rows)
         pose = optical2world[recording] if isinstance(optical2world, Mapping) else optical2world
         stamps, joints = joint_streams[recording]
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
         out.append(
             RecordingObservations(
                 recording=str(recording),
-                frame_stamp_ns=part["stamp_ns"].to_numpy(dtype=np.int64),
-                led_world_m=part[list(CAMERA_COLUMNS)].to_numpy(dtype=np.float64),
+                frame_stamp_ns=np.asarray(part["stamp_ns"], dtype=np.int64),
+                led_world_m=part.values(CAMERA_COLUMNS, np.float64),
                 optical2world=np.asarray(pose, dtype=np.float64),
                 joint_stamp_ns=np.asarray(stamps, dtype=np.int64)[order],
                 joints=np.asarray(joints, dtype=np.float64)[order],
                 trajectory_id=trajectory[rows] if trajectory is not None else None,
-                usable=part["status"].isin(USABLE_STATUSES).to_numpy(),
+                usable=np.isin(np.asarray(part["status"], dtype=object), np.asarray(USABLE_STATUSES, dtype=object)),
                 weight=np.asarray(weights, dtype=np.float64)[rows] if weights is not None else None,
             )
         )

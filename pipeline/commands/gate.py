@@ -7,8 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
+from pipeline.io.frame import Frame
 from pipeline.io.store import GATE_SUMMARY, read_index, read_ingest, read_locate, read_sync
 from pipeline.io.summary import RecordingSummary, failed_summary, recording_summary, write_recording_summaries
 from pipeline.io.tables import OPTICAL_COLUMNS, empty_frame, write_parquet
@@ -38,7 +38,7 @@ def dvc_gate(
 
         calibration = load_calibration(calibration_dir)
     index = read_index(ingest_dir)
-    parts: list[pd.DataFrame] = []
+    parts: list[Frame] = []
     entries: dict[str, RecordingSummary] = {}
     for rec in index["recordings"]:
         ing = read_ingest(ingest_dir / rec)
@@ -52,7 +52,7 @@ def dvc_gate(
                 samples=samples,
                 summary=summary,
                 joints=JointSamples(stamp_ns=ing.joints_stamp_ns[order], positions=ing.joints[order]),
-                led_optical_m=located.table[list(OPTICAL_COLUMNS)].to_numpy(np.float64),
+                led_optical_m=located.table.values(OPTICAL_COLUMNS, np.float64),
                 led_candidates=led_candidates(located),
             )
             result = apply_calibration(result, params, robot, calibration)
@@ -60,6 +60,6 @@ def dvc_gate(
         parts.append(samples)
         entries[rec] = summary
     entries.update({f["recording"]: failed_summary(f["path"], f["error"]) for f in index["failed"]})
-    gated = pd.concat(parts, ignore_index=True) if parts else empty_frame("samples")
+    gated = Frame.concat(parts) if parts else empty_frame("samples")
     write_parquet(gated, out, "samples")
     write_recording_summaries(gate_summary_path(out), entries)

@@ -138,10 +138,10 @@ def frame_evidence(ing: IngestResult) -> dict[int, FrameEvidence]:
     has_thumbs = "thumbnail" in frames.columns and len(thumb_shape) == 3
     width, height = (ing.camera.width, ing.camera.height) if ing.camera else (0, 0)
     out: dict[int, FrameEvidence] = {}
-    cols = [frames[c].to_numpy() for c in ("frame_index", "crop", "led_u", "led_v", "depth_window")]
-    thumbs = frames["thumbnail"].to_numpy() if has_thumbs else [b""] * len(frames)
-    u0s = frames["window_u0"].to_numpy()
-    v0s = frames["window_v0"].to_numpy()
+    cols = [np.asarray(frames[c]) for c in ("frame_index", "crop", "led_u", "led_v", "depth_window")]
+    thumbs = np.asarray(frames["thumbnail"]) if has_thumbs else [b""] * len(frames)
+    u0s = np.asarray(frames["window_u0"])
+    v0s = np.asarray(frames["window_v0"])
     for i, (idx, crop, u, v, window) in enumerate(zip(*cols, strict=True)):
         if not crop:
             continue

@@ -23,7 +23,6 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from pipeline.errors import DataError, DecodeError, PipelineError
 from pipeline.geometry.robot import Robot
@@ -35,6 +34,7 @@ from pipeline.ingest.evidence import (
     encode_thumbnail,
     thumbnail_from_image,
 )
+from pipeline.io.frame import Frame, objects
 from pipeline.params import REQUIRED_TOPIC_ROLES, CameraParams, SyncParams, TopicsParams
 from pipeline.readers import messages as msgs
 from pipeline.readers import open_recording, recording_name, recording_size
@@ -610,9 +610,9 @@ def ingest_recording(
             from pipeline.sync.stamps import latency_figures
 
             latency[role] = latency_figures(np.array(role_stamps, dtype=np.int64), np.array(role_logs, dtype=np.int64))
-    all_stamps = frames["stamp_ns"].to_numpy()
+    all_stamps = np.asarray(frames["stamp_ns"])
     inventory["duration_s"] = float((all_stamps.max() - all_stamps.min()) * 1e-9) if all_stamps.size else 0.0
-    deprojected = pd.DataFrame(deproj, columns=["stamp_ns", "log_time_ns", "frame_id", "x", "y", "z"])
+    deprojected = _deprojected_table(deproj)
     return IngestResult(
         recording=recording_name(path),
         path=where,
@@ -675,9 +675,25 @@ def _median_rate_hz(stamps_ns: np.ndarray) -> float | None:
     return float(1e9 / np.median(steps)) if steps.size else None
 
 
-def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
+def _deprojected_table(rows: list[tuple]) -> Frame:
+    """The online node's points (stamp, log time, frame_id, x, y, z per message) as columns."""
+    cols = list(zip(*rows, strict=True)) if rows else [()] * 6
+    return Frame(
+        {
+            "stamp_ns": np.array(cols[0], dtype=np.int64),
+            "log_time_ns": np.array(cols[1], dtype=np.int64),
+            "frame_id": objects(cols[2]),
+            "x": np.array(cols[3], dtype=np.float64),
+            "y": np.array(cols[4], dtype=np.float64),
+            "z": np.array(cols[5], dtype=np.float64),
+        },
+        length=len(rows),
+    )
+
+
+def _frames_table(kept: _FrameColumns) -> Frame:
     n = len(kept)
-    df = pd.DataFrame(
+    df = Frame(
         {
             "stamp_ns": np.array(kept.stamp_ns, dtype=np.int64),
             "log_time_ns": np.array(kept.log_time_ns, dtype=np.int64),
@@ -698,15 +714,14 @@ def _frames_table(kept: _FrameColumns) -> pd.DataFrame:
     df["depth_stamp_ns"] = np.array(kept.depth_stamp_ns, dtype=np.int64)
     df["window_u0"] = np.array(kept.window_u0, dtype=np.int64)
     df["window_v0"] = np.array(kept.window_v0, dtype=np.int64)
-    df["depth_window"] = kept.windows
+    df["depth_window"] = objects(kept.windows)
     alt = [kept.alt_windows.get(i, (b"", -1, -1)) for i in range(n)]
-    df["alt_depth_window"] = [w for w, _, _ in alt]
+    df["alt_depth_window"] = objects([w for w, _, _ in alt])
     df["alt_window_u0"] = np.array([u0 for _, u0, _ in alt], dtype=np.int64)
     df["alt_window_v0"] = np.array([v0 for _, _, v0 in alt], dtype=np.int64)
-    df["crop"] = kept.crops if len(kept.crops) == n else [b""] * n
-    df["thumbnail"] = kept.thumbnails if len(kept.thumbnails) == n else [b""] * n
+    df["crop"] = objects(kept.crops if len(kept.crops) == n else [b""] * n)
+    df["thumbnail"] = objects(kept.thumbnails if len(kept.thumbnails) == n else [b""] * n)
     # frame_index: color frames in header-stamp order (log order breaks ties)
-    order = np.lexsort((df["log_time_ns"].to_numpy(), df["stamp_ns"].to_numpy()))
-    df = df.iloc[order].reset_index(drop=True)
-    df.insert(0, "frame_index", np.arange(n, dtype=np.int32))
-    return df
+    order = np.lexsort((df["log_time_ns"], df["stamp_ns"]))
+    df = df.take(order)
+    return Frame({"frame_index": np.arange(n, dtype=np.int32), **{k: df[k] for k in df.columns}}, length=n)

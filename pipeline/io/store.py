@@ -28,12 +28,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 
 from pipeline.errors import DataError
 from pipeline.io import tables
 from pipeline.io.atomic import write_json_atomic
+from pipeline.io.frame import Frame
 from pipeline.io.tables import JOINT_COLUMNS, read_parquet
 from pipeline.records import CameraModel, IngestResult, LocateResult, SyncResult, TransformEdge
 
@@ -45,14 +45,15 @@ FIGURES = "figures.json"
 GATE_SUMMARY = "gate_summary.json"  # beside the gate stage's gated.parquet
 
 
-def write_table(df: pd.DataFrame, path: Path, schema_name: str) -> None:
+def write_table(df: Any, path: Path, schema_name: str) -> None:
     """A stage's intermediate table, validated against ``schemas/<schema_name>.yaml`` (so it carries its units
     and nulls like every armpipe table) and written atomically (deterministic bytes for the same frame)."""
     tables.write_parquet(df, path, schema_name)
 
 
-def read_table(path: Path, schema_name: str | None = None) -> pd.DataFrame:
-    """A stage's table (``schema_name``: the schema whose nullable ints it has; default: the file's own);
+def read_table(path: Path, schema_name: str | None = None) -> Frame:
+    """A stage's table as a :class:`~pipeline.io.frame.Frame` (``schema_name``: the schema whose nullable ints it
+    has; default: the file's own; ``.to_pandas()`` for a DataFrame);
     a file that is missing or not Parquet is a :class:`DataError` naming it, not an internal error."""
     try:
         return read_parquet(path, schema_name)
@@ -119,12 +120,13 @@ def write_ingest(result: IngestResult, rec_dir: Path) -> Path:
     d = Path(rec_dir)
     d.mkdir(parents=True, exist_ok=True)
     write_table(result.frames, d / "frames.parquet", "stage_frames")
-    joints = pd.DataFrame(result.joints, columns=list(JOINT_COLUMNS))
-    joints.insert(0, "log_time_ns", result.joints_log_ns)
-    joints.insert(0, "stamp_ns", result.joints_stamp_ns)
+    positions = np.asarray(result.joints, dtype=np.float64).reshape(-1, len(JOINT_COLUMNS))
+    joints = Frame({"stamp_ns": result.joints_stamp_ns, "log_time_ns": result.joints_log_ns})
+    for k, col in enumerate(JOINT_COLUMNS):
+        joints[col] = positions[:, k]
     write_table(joints, d / "joints.parquet", "stage_joints")
     write_table(result.deprojected, d / "deprojected.parquet", "stage_deprojected")
-    write_table(pd.DataFrame({"stamp_ns": result.depth_stamps_ns}), d / "depth_stamps.parquet", "stage_depth_stamps")
+    write_table(Frame({"stamp_ns": result.depth_stamps_ns}), d / "depth_stamps.parquet", "stage_depth_stamps")
     cam = result.camera
     meta = {
         "recording": result.recording,
@@ -176,14 +178,14 @@ def read_ingest(rec_dir: Path) -> IngestResult:
         format=meta["format"],
         inventory=meta["inventory"],
         frames=read_table(d / "frames.parquet"),
-        joints_stamp_ns=joints["stamp_ns"].to_numpy(np.int64),
-        joints_log_ns=joints["log_time_ns"].to_numpy(np.int64),
-        joints=joints[list(JOINT_COLUMNS)].to_numpy(np.float64),
+        joints_stamp_ns=np.asarray(joints["stamp_ns"], dtype=np.int64),
+        joints_log_ns=np.asarray(joints["log_time_ns"], dtype=np.int64),
+        joints=joints.values(JOINT_COLUMNS),
         camera=None if meta["camera"] is None else camera_from_json(meta["camera"]),
         tf_edges=[TransformEdge(e["parent"], e["child"], np.asarray(e["child2parent"])) for e in meta["tf_edges"]],
         deprojected=read_table(d / "deprojected.parquet"),
         latency=meta["latency"],
-        depth_stamps_ns=read_table(d / "depth_stamps.parquet")["stamp_ns"].to_numpy(np.int64),
+        depth_stamps_ns=np.asarray(read_table(d / "depth_stamps.parquet")["stamp_ns"], dtype=np.int64),
         problems=meta["problems"],
         truncated=meta["truncated"],
         thumbnail_shape=tuple(meta.get("thumbnail_shape", ())),

@@ -19,10 +19,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from pipeline.errors import DataError
 from pipeline.io.atomic import write_json_atomic
+from pipeline.io.frame import Frame, isnull
 from pipeline.io.tables import STATUSES
 from pipeline.params import Params
 from pipeline.records import CameraModel, IngestResult, LocateResult
@@ -356,10 +356,12 @@ RECORDS: tuple[type, ...] = (
 # the builders
 
 
-def status_counts(status: pd.Series) -> dict[str, int]:
+def status_counts(status: Any) -> dict[str, int]:
     """Rows per status, every status of the CONTRACT listed (0 when absent), in its order; one pass over the
     column (six comparisons of a string column cost more than the rest of a recording's summary)."""
-    values, counts = np.unique(status.dropna().astype(str).to_numpy(dtype=object), return_counts=True)
+    status = np.asarray(status, dtype=object)
+    kept = status[~isnull(status)]
+    values, counts = np.unique(np.array([str(v) for v in kept], dtype=object), return_counts=True)
     found = dict(zip(values.tolist(), counts.tolist(), strict=True))
     return {s: int(found.get(s, 0)) for s in STATUSES}
 
@@ -394,20 +396,21 @@ def camera_summary(cam: CameraModel, optical2world: Any, source: str) -> Camera:
     return Camera(**camera_to_json(cam), optical2world=np.asarray(optical2world).tolist(), source=source)
 
 
-def _gate_figures(samples: pd.DataFrame) -> dict[str, Any]:
+def _gate_figures(samples: Frame) -> dict[str, Any]:
     """What the gate's statuses and RMSE give a recording's entry (recomputed whenever it is re-gated)."""
-    accepted = samples["status"] == "accepted"
+    accepted = np.asarray(samples["status"]) == "accepted"
+    rmse = np.asarray(samples["rmse"], dtype=np.float64)
     return {
         "frames": len(samples),
         "counts": status_counts(samples["status"]),
-        "rmse_mm": Stats.from_dict(stats_mm(samples["rmse"].to_numpy(np.float64))),
-        "rmse_accepted_mm": Stats.from_dict(stats_mm(samples.loc[accepted, "rmse"].to_numpy(np.float64))),
+        "rmse_mm": Stats.from_dict(stats_mm(rmse)),
+        "rmse_accepted_mm": Stats.from_dict(stats_mm(rmse[accepted])),
     }
 
 
 def recording_summary(
     ing: IngestResult,
-    samples: pd.DataFrame,
+    samples: Frame,
     sync_fig: Mapping[str, Any],
     located: LocateResult,
     topics: Mapping[str, str] | None = None,
@@ -425,14 +428,14 @@ def recording_summary(
         camera=camera,
         sync=Sync.from_dict({"latency_ms": latency, **sync_fig}),
         detection=Detection.from_dict(located.figures),
-        online_vs_offline_mm=Stats.from_dict(stats_mm(samples["online_distance_m"].to_numpy(np.float64))),
+        online_vs_offline_mm=Stats.from_dict(stats_mm(np.asarray(samples["online_distance_m"], dtype=np.float64))),
         problems=(*ing.problems, *located.problems, *stamp_problems(sync_fig, topics or {})),
         **_gate_figures(samples),
     )
 
 
 def regated_summary(
-    entry: RecordingSummary, samples: pd.DataFrame, camera: Camera | None, applied: CalibrationApplied
+    entry: RecordingSummary, samples: Frame, camera: Camera | None, applied: CalibrationApplied
 ) -> RecordingSummary:
     """The entry after its samples were gated again with a calibration's camera, offset or model."""
     return dataclasses.replace(entry, camera=camera, calibration_applied=applied, **_gate_figures(samples))
@@ -447,7 +450,7 @@ def failed_summary(path: str, error: str) -> RecordingSummary:
 
 def batch_summary(
     recordings: Mapping[str, RecordingSummary],
-    samples: pd.DataFrame,
+    samples: Frame,
     params: Params,
     split_balance: Mapping[str, Any],
     version: str,

@@ -3,9 +3,11 @@
 The files describe themselves: every field of a written table carries its schema entry in the Arrow field
 metadata (``description``; numeric fields also ``unit``, "1" for dimensionless numbers and indices), and
 the schema's name and version sit in the table metadata. Nullable columns hold Parquet nulls where a value is
-missing (pandas' NaN / NA / None are all written as null), so ``IS NULL`` finds them and pyarrow's
-``null_count`` counts them; :func:`read_parquet` gives them back to pandas as NaN (floats) or NA (nullable
-integers), so armpipe's own NaN arithmetic is unchanged.
+missing (NaN in a float column, None in a string one, a masked entry of a nullable integer column: see
+pipeline.io.frame), so ``IS NULL`` finds them and pyarrow's ``null_count`` counts them; :func:`read_parquet` gives
+them back as a :class:`~pipeline.io.frame.Frame` of numpy columns (NaN for floats, masked nullable integers), so
+armpipe's own NaN arithmetic is unchanged. Nothing here imports pandas (the files still carry pandas' metadata
+key, so ``pandas.read_parquet`` reads the nullable integers as Int64).
 """
 
 from __future__ import annotations
@@ -15,14 +17,17 @@ import os
 import re
 from dataclasses import dataclass, field
 from functools import cache
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
-import pandas as pd
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.errors import DataError
 from pipeline.io.atomic import atomic_path
+from pipeline.io.frame import Frame, arrow_array, as_frame, column_numpy, isnull
 from pipeline.resources import has_schema, schema_text
 from pipeline.yamlfile import load_yaml_text
 
@@ -95,8 +100,23 @@ class TableSchema:
             for c in self.columns
             if c.type.startswith("int") and c.nullable
         ]
-        meta = {"index_columns": [], "column_indexes": [], "columns": nullable_ints, "pandas_version": pd.__version__}
+        meta = {
+            "index_columns": [],
+            "column_indexes": [],
+            "columns": nullable_ints,
+            "pandas_version": _pandas_version(),
+        }
         return json.dumps(meta, sort_keys=True)
+
+
+@cache
+def _pandas_version() -> str:
+    """The installed pandas' version, as the files' pandas metadata names it (read from the package's metadata:
+    pandas itself is not imported)."""
+    try:
+        return version("pandas")
+    except PackageNotFoundError:
+        return ""
 
 
 def is_numeric(type_name: str) -> bool:
@@ -144,8 +164,10 @@ OPTICAL_COLUMNS = column_group("stage_locate", r"led_optical_[xyz]")  # the LED 
 CANDIDATE_COLUMNS = column_group("stage_locate", r"cand_[ab]_\w+")
 
 
-def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.Table:
-    """Validate ``df`` against a schema (all problems at once) and convert it to an Arrow table in schema order."""
+def to_table(data: Any, schema_name: str, extra_ok: bool = False) -> pa.Table:
+    """Validate ``data`` (a :class:`~pipeline.io.frame.Frame`, a mapping of columns or a pandas DataFrame) against
+    a schema (all problems at once) and convert it to an Arrow table in schema order."""
+    df = as_frame(data)
     schema = load_schema(schema_name)
     problems: list[str] = []
     missing = [n for n in schema.names if n not in df.columns]
@@ -156,18 +178,22 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
         problems.append(f"columns not in schema {extra}")
     if not missing:
         for col in schema.columns:
-            if not col.nullable and df[col.name].isna().any():
+            if not col.nullable and isnull(df[col.name]).any():
                 problems.append(f"column {col.name} has nulls")
         allowed = tuple(schema.statuses) or STATUSES
-        if "status" in df.columns and not df["status"].isin(allowed).all():
-            bad = sorted(set(df["status"]) - set(allowed))
-            problems.append(f"unknown status values {bad}")
+        if "status" in df.columns:
+            status = df["status"]
+            known = np.isin(np.asarray(status, dtype=object), np.asarray(allowed, dtype=object))
+            if not known.all():
+                bad = sorted(set(status[~known].tolist()) - set(allowed), key=str)
+                problems.append(f"unknown status values {bad}")
         if "split" in df.columns:
-            s = df["split"]
-            if not s.dropna().isin(SPLITS).all():
+            s = np.asarray(df["split"], dtype=object)
+            has = ~isnull(s)
+            if not np.isin(s[has], np.asarray(SPLITS, dtype=object)).all():
                 problems.append("split must be train, val, test or null")
             per_frame = not schema.statuses  # a frame's split needs its acceptance; a dwell's is its trajectory's
-            if per_frame and "status" in df.columns and (s.notna() & (df["status"] != "accepted")).any():
+            if per_frame and "status" in df.columns and (has & (np.asarray(df["status"]) != "accepted")).any():
                 problems.append("split set on a row that is not accepted")
         if "status_detail" in schema.names and "status" in df.columns:
             problems += _detail_problems(df["status"], df["status_detail"], schema.status_details)
@@ -178,32 +204,42 @@ def to_table(df: pd.DataFrame, schema_name: str, extra_ok: bool = False) -> pa.T
         values = df[col.name]
         typ = _ARROW_TYPES[col.type]
         if col.type in ("string", "binary"):
-            arrays.append(pa.array(values.astype(object).where(values.notna(), None).tolist(), type=typ))
+            arrays.append(arrow_array(np.asarray(values, dtype=object), typ, isnull(values)))
         elif col.type.startswith("int") and col.nullable:
-            arrays.append(pa.array(values.astype("Int64"), type=typ))
-        elif col.nullable:  # NaN (and NA, None) -> null: a missing value, as the schema declares
-            arrays.append(pa.array(values, type=typ, from_pandas=True))
+            null = isnull(values)
+            data = np.asarray(np.ma.getdata(values) if isinstance(values, np.ma.MaskedArray) else values)
+            if data.dtype.kind == "f":  # a float column of whole numbers with NaN (a user's table)
+                data = np.where(null, 0, data)
+            arrays.append(arrow_array(data, typ, null))
+        elif col.nullable:  # NaN (and None) -> null: a missing value, as the schema declares
+            arr = np.asarray(values)
+            null = isnull(arr)
+            if arr.dtype == object:
+                arr = np.where(null, np.nan, arr).astype(np.float64)
+            arrays.append(arrow_array(arr, typ, null if col.type == "float64" else None))
         else:
-            arrays.append(pa.array(values.to_numpy(), type=typ))
+            arrays.append(arrow_array(np.asarray(values), typ))
     return pa.Table.from_arrays(arrays, schema=schema.arrow())
 
 
-def _detail_problems(status: pd.Series, detail: pd.Series, kinds: dict[str, dict[str, str]]) -> list[str]:
+def _detail_problems(status: Any, detail: Any, kinds: dict[str, dict[str, str]]) -> list[str]:
     """status_detail must be null on accepted rows and, where set, one of its status's kinds (armpipe's gate sets
     one on every rejected row; rows made elsewhere, e.g. by hand in a test, may leave it null)."""
     problems = []
-    accepted = status.to_numpy() == "accepted"
-    has = detail.notna().to_numpy()
+    status = np.asarray(status, dtype=object)
+    detail = np.asarray(detail, dtype=object)
+    accepted = status == "accepted"
+    has = ~isnull(detail)
     if (accepted & has).any():
         problems.append("status_detail set on an accepted row")
-    pairs = pd.DataFrame({"s": status, "d": detail})[~accepted & has].drop_duplicates()
-    bad = sorted(f"{s}/{d}" for s, d in zip(pairs["s"], pairs["d"], strict=True) if d not in kinds.get(s, {}))
+    pairs = set(zip(status[~accepted & has].tolist(), detail[~accepted & has].tolist(), strict=True))
+    bad = sorted(f"{s}/{d}" for s, d in pairs if d not in kinds.get(s, {}))
     if bad:
         problems.append(f"unknown status_detail values {bad}")
     return problems
 
 
-def write_parquet(df: pd.DataFrame, path: str | Path, schema_name: str) -> Path:
+def write_parquet(df: Any, path: str | Path, schema_name: str) -> Path:
     """Validate and write atomically; same frame in -> same bytes out (no timestamps, fixed writer options)."""
     return write_table(to_table(df, schema_name), path)
 
@@ -215,15 +251,13 @@ def write_table(table: pa.Table, path: str | Path) -> Path:
     return Path(path)
 
 
-_NULLABLE_INTS = {pa.int32(): pd.Int32Dtype(), pa.int64(): pd.Int64Dtype()}
-
-
-def read_parquet(path: str | Path, schema_name: str | None = None) -> pd.DataFrame:
-    """The one read path for armpipe's tables: nullable integer columns come back as pandas' Int64/Int32
-    (a plain ``to_pandas()`` turns an int64 column with nulls into float64, which rounds nanosecond stamps).
+def read_parquet(path: str | Path, schema_name: str | None = None) -> Frame:
+    """The one read path for armpipe's tables, as a :class:`~pipeline.io.frame.Frame`: nullable integer columns
+    come back as masked int64/int32 arrays (a plain ``to_numpy()`` turns an int64 column with nulls into float64,
+    which rounds nanosecond stamps), floats with NaN where null, strings and bytes as object arrays with None.
 
     Columns the schema (named here, or recorded in the file's metadata) declares nullable, and any integer
-    column holding nulls, are nullable ints; the rest keep numpy dtypes.
+    column holding nulls, are nullable ints; the rest are plain numpy arrays.
 
     Read as one file (``ParquetFile``), the same table as ``pq.read_table`` gives for a file, without its dataset
     layer: that imports ``pyarrow.dataset`` (10-15 ms of a short run's start-up) and costs 0.5-2 ms a table more.
@@ -233,25 +267,18 @@ def read_parquet(path: str | Path, schema_name: str | None = None) -> pd.DataFra
     return frame_from_table(table, schema_name)
 
 
-def frame_from_table(table: pa.Table, schema_name: str | None = None) -> pd.DataFrame:
-    """An Arrow table as a DataFrame, nullable ints as pandas' Int64/Int32 (see :func:`read_parquet`)."""
+def frame_from_table(table: pa.Table, schema_name: str | None = None) -> Frame:
+    """An Arrow table as a :class:`~pipeline.io.frame.Frame`, nullable ints masked (see :func:`read_parquet`)."""
     name = schema_name or (table.schema.metadata or {}).get(b"armpipe.schema", b"").decode() or None
     nullable: set[str] = set()
     if name and has_schema(name):
         nullable = {c.name for c in load_schema(name).columns if c.type.startswith("int") and c.nullable}
-    for f in table.schema:
-        if pa.types.is_integer(f.type) and table.column(f.name).null_count:
-            nullable.add(f.name)
-    plain = table.drop_columns([c for c in nullable if c in table.column_names])
-    df = plain.to_pandas()
-    for col in nullable:
-        if col in table.column_names:
-            df[col] = table.column(col).to_pandas(types_mapper=_NULLABLE_INTS.get)
-    return df[table.column_names]
+    out = {f.name: column_numpy(table.column(f.name), masked_ints=f.name in nullable) for f in table.schema}
+    return Frame(out, length=table.num_rows)
 
 
-def empty_frame(schema_name: str) -> pd.DataFrame:
-    return load_schema(schema_name).arrow().empty_table().to_pandas()
+def empty_frame(schema_name: str) -> Frame:
+    return frame_from_table(load_schema(schema_name).arrow().empty_table(), schema_name)
 
 
 def markdown_table(schema_name: str) -> str:

@@ -100,7 +100,7 @@ def sample_stats(ctx: Context) -> SampleStats:
                 residuals[name] = tuple(residual_stats(residual_mm[mine, k])[1:] for k in range(3))
     counts = {
         str(name): {str(s): int(n) for s, n in row.items() if n}
-        for name, row in ctx.counts.to_dict(orient="index").items()
+        for name, row in ((name, ctx.counts.row(name)) for name in ctx.counts.index)
     }
     without, wrong = _split_labels(ctx, accepted)
     return SampleStats(
@@ -121,7 +121,7 @@ def sample_stats(ctx: Context) -> SampleStats:
 
 
 def _split_values(ctx) -> np.ndarray:
-    raw = ctx.samples["split"].to_numpy(dtype=object) if "split" in ctx.samples.columns else None
+    raw = np.asarray(ctx.samples["split"], dtype=object) if "split" in ctx.samples.columns else None
     if raw is None:
         return np.full(len(ctx.samples), None, dtype=object)
     return np.array([s if isinstance(s, str) else None for s in raw], dtype=object)

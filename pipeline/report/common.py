@@ -5,6 +5,7 @@ Jinja templates render. No HTML is written here."""
 from __future__ import annotations
 
 import base64
+import contextlib
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -12,8 +13,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
+from pipeline.io.frame import isnull
 from pipeline.io.tables import STATUSES
 from pipeline.stats import stats
 
@@ -70,19 +71,38 @@ def status_class(status: str) -> str:
     return f"st-{status}" if status in STATUSES else "st-unknown"
 
 
-def column(samples: pd.DataFrame, name: str) -> np.ndarray | None:
+def numeric(values: Any) -> np.ndarray:
+    """Values as float64: NaN where missing or not a number (text that reads as one is one)."""
+    if isinstance(values, np.ma.MaskedArray):
+        return np.ma.filled(values.astype(np.float64), np.nan)
+    arr = np.asarray(values)
+    if arr.dtype.kind in "fiub":
+        return arr.astype(np.float64)
+    out = np.full(len(arr), np.nan)
+    for i, v in enumerate(arr.tolist()):
+        if v is None or isinstance(v, bytes):
+            continue
+        with contextlib.suppress(TypeError, ValueError):
+            out[i] = float(v)
+    return out
+
+
+def column(samples: Any, name: str) -> np.ndarray | None:
     """A numeric column as float64 (NaN where missing), or None when the column is absent."""
     if name not in samples.columns:
         return None
-    return pd.to_numeric(samples[name], errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+    return numeric(samples[name])
 
 
-def text_column(samples: pd.DataFrame, name: str, n: int, missing: str = "(missing)") -> np.ndarray:
+def text_column(samples: Any, name: str, n: int, missing: str = "(missing)") -> np.ndarray:
     """A string column as str values; missing values (or a missing column) read ``missing``."""
     if name not in samples.columns:
         return np.full(n, missing, dtype=object)
     col = samples[name]
-    return col.astype(str).where(col.notna(), missing).to_numpy(dtype=object)
+    null = isnull(col)
+    out = np.empty(len(col), dtype=object)
+    out[:] = [missing if gone else str(v) for v, gone in zip(np.asarray(col, dtype=object).tolist(), null, strict=True)]
+    return out
 
 
 def quantiles(values: np.ndarray) -> tuple[int, float | None, float | None, float | None]:

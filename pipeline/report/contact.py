@@ -14,16 +14,29 @@ from typing import Any
 
 import cv2
 import numpy as np
-import pandas as pd
 
 from pipeline.errors import DataError
+from pipeline.io.frame import Frame, as_frame, objects
 from pipeline.io.summary import Camera
 from pipeline.io.tables import STATUSES
 from pipeline.records import FrameEvidence
-from pipeline.report.common import Block, Figure, column, figure_from_png, h3, na, num, p, status_class
+from pipeline.report.common import (
+    Block,
+    Figure,
+    column,
+    figure_from_png,
+    h3,
+    na,
+    num,
+    numeric,
+    p,
+    status_class,
+    text_column,
+)
 from pipeline.report.context import Context
 from pipeline.report.figures import crop_png, depth_window_png, rgb_from_crop, thumbnail_png
 from pipeline.report.sections import section
+from pipeline.split.groups import factorize
 
 CONTACT_SHEET_PER_STATUS = 14  # tiles per status; frames beyond this are left out (a seeded, spread choice)
 
@@ -85,12 +98,13 @@ def _to_thumbnail(uv: tuple[float, float], scale: float) -> tuple[float, float]:
 
 def _shown(ctx: Context, keys: list[tuple[str, int]], lookup: Mapping[tuple[str, int], int]) -> list[tuple[str, int]]:
     known = [k for k in keys if k in lookup]
-    rows = pd.DataFrame(
+    rows = Frame(
         {
-            "recording": [k[0] for k in known],
-            "frame_index": [k[1] for k in known],
-            "status": [ctx.status[lookup[k]] for k in known],
-        }
+            "recording": objects([k[0] for k in known]),
+            "frame_index": np.array([k[1] for k in known], dtype=np.int64),
+            "status": objects([ctx.status[lookup[k]] for k in known]),
+        },
+        length=len(known),
     )
     shown = select_contact_sheet_frames(rows, per_status=CONTACT_SHEET_PER_STATUS)
     unknown = [k for k in keys if k not in lookup][:CONTACT_SHEET_PER_STATUS]
@@ -130,7 +144,7 @@ class _DepthFacts:
     @staticmethod
     def of(ctx: Context) -> _DepthFacts:
         stamps = column(ctx.samples, "depth_stamp_ns")
-        detail = ctx.samples["status_detail"].to_numpy(dtype=object) if "status_detail" in ctx.samples else None
+        detail = np.asarray(ctx.samples["status_detail"], dtype=object) if "status_detail" in ctx.samples else None
         half = num(ctx.summary.param("depth", "window_px"))
         return _DepthFacts(
             fraction=column(ctx.samples, "depth_valid_fraction"),
@@ -207,18 +221,18 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
     given = {(str(k[0]), int(k[1])): v for k, v in evidence.items()}
     lookup: dict[tuple[str, int], int] = {}
     if "frame_index" in ctx.samples.columns:
-        frames = np.trunc(pd.to_numeric(ctx.samples["frame_index"], errors="coerce").to_numpy(float, na_value=-1))
+        frames = np.trunc(np.nan_to_num(numeric(ctx.samples["frame_index"]), nan=-1.0))
         # only the rows that can match a given key (a dict over every row costs ~6 us a row)
         candidates = np.flatnonzero(
-            pd.Series(ctx.rec).isin({k[0] for k in given}).to_numpy()
-            & pd.Series(frames).isin({float(k[1]) for k in given}).to_numpy()
+            np.isin(ctx.rec, np.array(sorted({k[0] for k in given}), dtype=object))
+            & np.isin(frames, np.array(sorted({float(k[1]) for k in given}), dtype=np.float64))
         )
         lookup = {(str(ctx.rec[i]), int(frames[i])): int(i) for i in candidates.tolist()}
     rmse = column(ctx.samples, "rmse")
     led_u, led_v = column(ctx.samples, "led_u"), column(ctx.samples, "led_v")
     fk = [column(ctx.samples, f"end_effector_{a}") for a in "xyz"]
     stamp = column(ctx.samples, "stamp_ns")
-    stamp_values = ctx.samples["stamp_ns"].array if stamp is not None else None  # exact (float64 rounds ns)
+    stamp_values = ctx.samples["stamp_ns"] if stamp is not None else None  # exact (float64 rounds ns)
     depth = _DepthFacts.of(ctx)
     t = ctx.time_s()
     depth_lo = num(ctx.summary.param("depth", "min_m")) or 0.1
@@ -308,7 +322,7 @@ def contact_sheet(ctx: Context, evidence: Mapping[tuple[str, int], Any] | None) 
 
 
 def select_contact_sheet_frames(
-    samples: pd.DataFrame, per_status: int = CONTACT_SHEET_PER_STATUS, seed: int = 0
+    samples: Any, per_status: int = CONTACT_SHEET_PER_STATUS, seed: int = 0
 ) -> list[tuple[str, int]]:
     """Which frames to crop: up to ``per_status`` frames of each status, in STATUSES order (by default as many
     as the sheet shows, so the stages that hand the report its evidence and the sheet agree).
@@ -319,12 +333,14 @@ def select_contact_sheet_frames(
     """
     if per_status < 0:
         raise DataError(f"per_status must be >= 0, got {per_status}")
+    samples = as_frame(samples)
     if not len(samples) or not {"recording", "frame_index", "status"} <= set(samples.columns):
         return []
-    recording = samples["recording"].astype(str).to_numpy(dtype=object)
-    frame_index = pd.to_numeric(samples["frame_index"]).to_numpy(dtype=np.int64)
-    status = samples["status"].astype(str).to_numpy(dtype=object)
-    rec_codes, rec_names = pd.factorize(recording, sort=True)
+    n = len(samples)
+    recording = text_column(samples, "recording", n, "nan")
+    frame_index = np.asarray(np.ma.getdata(samples["frame_index"])).astype(np.int64)
+    status = text_column(samples, "status", n, "nan")
+    rec_codes, rec_names = factorize(recording, sort=True)
     order = np.lexsort((frame_index, rec_codes))  # by recording, then frame (stable)
     rec_codes, frame_index, status = rec_codes[order], frame_index[order], status[order]
     statuses = [*STATUSES, *sorted(set(status.tolist()) - set(STATUSES))]

@@ -11,27 +11,49 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
+from pipeline.io.frame import Frame, as_frame, isnull
 from pipeline.io.summary import BatchSummary, RecordingSummary, as_summary
 from pipeline.io.tables import STATUSES
 from pipeline.params import NOMINAL_ALLOW_RMSE_M
 from pipeline.report.common import Figure, column, figure_from_png, num, text_column
 from pipeline.report.qa import QaParams
+from pipeline.split.groups import factorize
 
 RESIDUAL_STATUSES = ("accepted", "rmse_above_gate")  # frames whose camera position is plausible (x in range)
 
 
+@dataclass(frozen=True)
+class Counts:
+    """Frame counts per recording (rows, ``index``) and status (columns, ``columns``): ``matrix`` [R, S]."""
+
+    index: list[str]
+    columns: list[str]
+    matrix: np.ndarray
+
+    def row(self, name: str) -> dict[str, int]:
+        """``{status: frames}`` of recording ``name``."""
+        values = self.matrix[self.index.index(name)]
+        return dict(zip(self.columns, (int(v) for v in values), strict=True))
+
+    def total(self, name: str) -> int:
+        return int(self.matrix[self.index.index(name)].sum())
+
+    def by_status(self) -> dict[str, int]:
+        """Frames per status over every recording."""
+        return dict(zip(self.columns, (int(v) for v in self.matrix.sum(axis=0)), strict=True))
+
+
 @dataclass
 class Context:
-    samples: pd.DataFrame
+    samples: Frame
     summary: BatchSummary  # empty when none was given (see has_summary)
     qa: QaParams
     recordings: list[str]  # sorted union of summary's and samples' recordings
     rec: np.ndarray  # samples' recording column, as str
     status: np.ndarray  # samples' status column, as str
     statuses: list[str]  # STATUSES, then any unknown status seen
-    counts: pd.DataFrame  # recording x status frame counts (from samples)
+    counts: Counts  # recording x status frame counts (from samples)
     gate_mm: float | None
     has_summary: bool = True
     figures: int = 0
@@ -42,8 +64,7 @@ class Context:
 
     @property
     def recordings_with_frames(self) -> list[str]:
-        totals = self.counts.sum(axis=1)
-        return [name for name in self.recordings if totals.loc[name] > 0]
+        return [name for name in self.recordings if self.counts.total(name) > 0]
 
     def summary_recording(self, name: str) -> RecordingSummary:
         """The summary's entry of ``name`` (an empty one when it lacks it: every field reads None)."""
@@ -66,9 +87,7 @@ class Context:
         if "trajectory_id" not in self.samples.columns:
             return None
         if self._trajectory_codes is None:
-            ids = pd.to_numeric(self.samples["trajectory_id"], errors="coerce").astype("Int64")
-            present = ids.notna().to_numpy(dtype=bool)
-            self._trajectory_codes = ids.fillna(0).to_numpy(dtype=np.int64), present
+            self._trajectory_codes = _exact_ints(self.samples["trajectory_id"])
         return self._trajectory_codes
 
     def trajectory_groups(self) -> TrajectoryGroups | None:
@@ -79,7 +98,7 @@ class Context:
         if self._trajectory_groups is None:
             values, present = codes
             rows = np.flatnonzero(present)
-            rec_codes, rec_names = pd.factorize(self.rec[rows], sort=True)
+            rec_codes, rec_names = factorize(self.rec[rows], sort=True)
             order = np.lexsort((values[rows], rec_codes))
             rows, rec_sorted, tid_sorted = rows[order], rec_codes[order], values[rows][order]
             change = np.r_[True, (rec_sorted[1:] != rec_sorted[:-1]) | (tid_sorted[1:] != tid_sorted[:-1])]
@@ -135,36 +154,53 @@ class TrajectoryGroups:
     tid: np.ndarray  # int64 per group
 
 
-def _seconds_since_first(samples: pd.DataFrame, rec: np.ndarray) -> np.ndarray:
+def _exact_ints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A column's whole numbers as exact int64 (0 where missing or not a number) and where they are present."""
+    if isinstance(values, np.ma.MaskedArray) or np.asarray(values).dtype.kind in "iu":
+        present = ~isnull(values)
+        return np.asarray(np.ma.getdata(values), dtype=np.int64) * present, present
+    from pipeline.report.common import numeric
+
+    number = numeric(values)
+    present = np.isfinite(number) & (number == np.trunc(number))
+    return np.where(present, number, 0).astype(np.int64), present
+
+
+def _seconds_since_first(samples: Frame, rec: np.ndarray) -> np.ndarray:
     """stamp_ns minus its recording's smallest stamp, in seconds; integer arithmetic where the stamps are
     integers (nanosecond stamps near 1.7e18 do not survive float64)."""
     n = len(samples)
     if "stamp_ns" not in samples.columns or not n:
         return np.full(n, np.nan)
-    raw = pd.to_numeric(samples["stamp_ns"], errors="coerce")
-    missing = raw.isna().to_numpy(dtype=bool)
-    codes, uniques = pd.factorize(rec)
+    raw = samples["stamp_ns"]
+    integer = isinstance(raw, np.ma.MaskedArray) or np.asarray(raw).dtype.kind in "iu"
+    codes, uniques = factorize(rec)
     out = np.full(n, np.nan)
+    if integer:
+        values, present = _exact_ints(raw)
+        missing = ~present
+    else:
+        from pipeline.report.common import numeric
+
+        number = numeric(raw)
+        missing = np.isnan(number)
     if missing.all():
         return out
-    if pd.api.types.is_integer_dtype(raw.dtype):
-        values = raw.fillna(0).to_numpy(dtype=np.int64)
+    if integer:
         first = np.full(len(uniques), np.iinfo(np.int64).max, dtype=np.int64)
         np.minimum.at(first, codes[~missing], values[~missing])
         out[~missing] = (values[~missing] - first[codes[~missing]]).astype(np.float64) * 1e-9
     else:
-        values = raw.to_numpy(dtype=float, na_value=np.nan)
+        values = number
         first = np.full(len(uniques), np.inf)
         np.fmin.at(first, codes[~missing], values[~missing])
         out[~missing] = (values[~missing] - first[codes[~missing]]) * 1e-9
     return out
 
 
-def build_context(
-    samples: pd.DataFrame | None, summary: BatchSummary | Mapping[str, Any] | None, qa: QaParams
-) -> Context:
+def build_context(samples: Any, summary: BatchSummary | Mapping[str, Any] | None, qa: QaParams) -> Context:
     """``summary`` as records or as its JSON form (read tolerantly: what it lacks reads None)."""
-    samples = samples if samples is not None else pd.DataFrame()
+    samples = as_frame(samples) if samples is not None else Frame()
     typed = as_summary(summary if isinstance(summary, BatchSummary | Mapping) else None)
     n = len(samples)
     rec = text_column(samples, "recording", n)
@@ -173,15 +209,12 @@ def build_context(
     statuses = [*STATUSES, *unknown]
     names = set(typed.recordings or {}) if typed is not None else set()
     recordings = sorted({str(r) for r in names} | set(rec.tolist()))
-    rec_codes, rec_names = pd.factorize(rec)
-    status_codes, status_names = pd.factorize(status)
-    table = np.zeros((len(rec_names), len(status_names)), dtype=np.int64)
-    np.add.at(table, (rec_codes, status_codes), 1)
-    counts = (
-        pd.DataFrame(table, index=pd.Index(list(rec_names), dtype=object), columns=list(status_names))
-        .reindex(index=recordings, columns=statuses, fill_value=0)
-        .astype(int)
-    )
+    row_of = {name: i for i, name in enumerate(recordings)}
+    col_of = {name: j for j, name in enumerate(statuses)}
+    table = np.zeros((len(recordings), len(statuses)), dtype=np.int64)
+    if n:
+        np.add.at(table, ([row_of[r] for r in rec.tolist()], [col_of[s] for s in status.tolist()]), 1)
+    counts = Counts(index=list(recordings), columns=list(statuses), matrix=table)
     allow_rmse = num(typed.param("gate", "allow_rmse")) if typed is not None else None
     if typed is not None:  # what the gate used (auto, or a number bounded by the residuals), where it says
         applied = [r.calibration_applied for r in (typed.recordings or {}).values() if r.calibration_applied]

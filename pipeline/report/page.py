@@ -13,6 +13,7 @@ import contextlib
 import hashlib
 import os
 import re
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from functools import cache
 from pathlib import Path
@@ -22,9 +23,9 @@ import jinja2
 import jinja2.bccache
 import markupsafe
 import numpy as np
-import pandas as pd
 
 from pipeline.io.atomic import write_text_atomic
+from pipeline.io.frame import notnull
 from pipeline.io.summary import BatchSummary
 from pipeline.report import contact, model, sections
 from pipeline.report.checks import consistency_reasons, joint_gap_notes, qa_reasons, sample_stats
@@ -255,13 +256,14 @@ def _status_breakdown(ctx: Context) -> Table | None:
     frames = len(ctx.samples)
     if not frames:
         return None
-    totals = ctx.counts.sum(axis=0)
+    totals = ctx.counts.by_status()
     detail = ctx.samples["status_detail"] if "status_detail" in ctx.samples.columns else None
     kinds: dict[str, list[tuple[str, int]]] = {}
     if detail is not None:
-        known = detail.notna().to_numpy(dtype=bool)
-        pairs = pd.DataFrame({"status": ctx.status[known], "detail": detail[known].astype(str).to_numpy()})
-        for (status, kind), n in pairs.value_counts().items():
+        known = notnull(detail)
+        kinds_of = [str(d) for d in np.asarray(detail, dtype=object)[known].tolist()]
+        pairs = Counter(zip(ctx.status[known].tolist(), kinds_of, strict=True))
+        for (status, kind), n in pairs.items():
             kinds.setdefault(str(status), []).append((str(kind), int(n)))
     rows = []
     for status in ctx.statuses:
@@ -287,7 +289,7 @@ def _status_breakdown(ctx: Context) -> Table | None:
 
 
 def build_report(
-    samples: pd.DataFrame | None,
+    samples: Any,
     summary: BatchSummary | Mapping[str, Any] | None,
     evidence: Mapping[tuple[str, int], Any] | None = None,
     metrics: Mapping[str, Any] | None = None,
@@ -296,7 +298,7 @@ def build_report(
     qa: QaParams | None = None,
     calibration: Mapping[str, Any] | None = None,
     verdict: list | None = None,
-    dwells: pd.DataFrame | None = None,
+    dwells: Any = None,
 ) -> str:
     """The QA report as one self-contained HTML string.
 
@@ -349,7 +351,7 @@ def build_report(
 
 def write_report(
     path: Path,
-    samples: pd.DataFrame | None,
+    samples: Any,
     summary: BatchSummary | Mapping[str, Any] | None,
     evidence: Mapping[tuple[str, int], Any] | None = None,
     metrics: Mapping[str, Any] | None = None,
@@ -358,7 +360,7 @@ def write_report(
     qa: QaParams | None = None,
     calibration: Mapping[str, Any] | None = None,
     verdict: list | None = None,
-    dwells: pd.DataFrame | None = None,
+    dwells: Any = None,
 ) -> Path:
     """Build the report and write it atomically to ``path`` (qa/report.html)."""
     html = build_report(

@@ -7,8 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import pandas as pd
-
+from pipeline.io.frame import Frame
 from pipeline.io.summary import BatchSummary, write_summary
 from pipeline.params import Params
 from pipeline.records import FrameEvidence
@@ -16,7 +15,7 @@ from pipeline.records import FrameEvidence
 
 def write_qa(
     qa_dir: Path,
-    samples: pd.DataFrame,
+    samples: Frame,
     summary: BatchSummary,
     evidence: Mapping[tuple[str, int], FrameEvidence],
     params: Params,
@@ -24,7 +23,7 @@ def write_qa(
     figures: Sequence[Path],
     calibration_dir: Path | None = None,
     verdict: list | None = None,
-    dwells: pd.DataFrame | None = None,
+    dwells: Frame | None = None,
 ) -> None:
     """qa/summary.json, then qa/report.html with the contact sheet's frames' evidence (each written atomically).
 
@@ -47,7 +46,7 @@ def write_qa(
     write_report(qa_dir / "report.html", samples, summary.to_dict(), shown, metrics, figures, verdict=verdict, **kwargs)
 
 
-def _dwells(samples: pd.DataFrame, params: Params) -> pd.DataFrame | None:
+def _dwells(samples: Frame, params: Params) -> Frame | None:
     """dwells.parquet's rows, computed from the samples as the split stage does (both paths then show the same
     dwells without the report reading another file); None when the samples lack a column they need."""
     from pipeline.split.dwells import REQUIRED_COLUMNS, average_dwells

@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
+from pipeline.io.frame import Frame, objects
 from pipeline.io.summary import Histogram, Inventory, Topic
 from pipeline.io.tables import JOINT_COLUMNS, SPLITS
 from pipeline.report.checks import (
@@ -37,6 +38,7 @@ from pipeline.report.common import (
     fmt_int,
     na,
     num,
+    numeric,
     p,
     pct,
     quantiles,
@@ -56,6 +58,7 @@ from pipeline.report.figures import (
     value_histogram_svg,
     workspace_svg,
 )
+from pipeline.split.groups import factorize
 
 # (id, heading) in page order; "calibration" appears only when a calibration is given.
 SECTIONS: tuple[tuple[str, str], ...] = (
@@ -125,7 +128,7 @@ def inventory(ctx: Context) -> Section:
                     Cell(state, css="bad" if ok is False else ""),
                     Cell(fmt(inv.duration_s, ".1f")),
                     Cell(NA if size is None else f"{size / 1e6:.1f}"),
-                    Cell(str(int(ctx.counts.loc[name].sum()))),
+                    Cell(str(ctx.counts.total(name))),
                     Cell(source or NA, css="bad" if source == "params" else ""),
                     Cell(str(entry.path or NA), code=True),
                 ]
@@ -161,7 +164,7 @@ def status_counts(ctx: Context) -> Section:
         return section("status-counts", [na("Frame status counts (samples are empty)")])
     counts = ctx.counts
     labels = ["all recordings", *counts.index]
-    matrix = np.vstack([counts.to_numpy().sum(axis=0, keepdims=True), counts.to_numpy()]).astype(float)
+    matrix = np.vstack([counts.matrix.sum(axis=0, keepdims=True), counts.matrix]).astype(float)
     totals = matrix.sum(axis=1)
     shares = np.divide(matrix, totals[:, None], out=np.zeros_like(matrix), where=totals[:, None] > 0)
     figure = ctx.figure(status_bars_svg(shares, labels, ctx.statuses, totals), "frame status share per recording")
@@ -228,7 +231,7 @@ def frame_speed(ctx: Context) -> np.ndarray:
     return out
 
 
-def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
+def trajectory_frame(ctx: Context) -> Frame | None:
     """One row per (recording, trajectory): short label, hash, kind (dwell/move), start, frames, accepted share,
     median RMSE, split. Kind: the median fastest-joint speed of its frames against split.dwell_velocity_rad_s."""
     groups = ctx.trajectory_groups()
@@ -242,7 +245,7 @@ def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
     speed = frame_speed(ctx)[rows]
     accepted = (ctx.status == "accepted")[rows]
     split = (
-        ctx.samples["split"].to_numpy(dtype=object)[rows]
+        np.asarray(ctx.samples["split"], dtype=object)[rows]
         if "split" in ctx.samples.columns
         else np.full(rows.size, None, dtype=object)
     )
@@ -256,7 +259,7 @@ def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
     medians = _group_medians(speed, group, starts.size)
     splits = _group_names(split, group, starts.size)
     labels = ctx.trajectory_labels()
-    out = pd.DataFrame(
+    out = Frame(
         {
             "rec": groups.rec,
             "tid": groups.tid,
@@ -268,12 +271,21 @@ def trajectory_frame(ctx: Context) -> pd.DataFrame | None:
             "speed": medians,
             "split": splits,
             "kind": np.where(np.isnan(medians), "n/a", np.where(medians < threshold, "dwell", "move")),
-            "label": [
-                labels.get((r, int(i)), "?") for r, i in zip(groups.rec.tolist(), groups.tid.tolist(), strict=True)
-            ],
-        }
+            "label": objects(
+                [labels.get((r, int(i)), "?") for r, i in zip(groups.rec.tolist(), groups.tid.tolist(), strict=True)]
+            ),
+        },
+        length=starts.size,
     )
-    return out.sort_values(["rec", "start_s", "tid"], kind="stable").reset_index(drop=True)
+    rec_rank = np.unique(np.asarray(out["rec"], dtype=object), return_inverse=True)[1].reshape(-1)
+    return out.take(np.lexsort((out["tid"], out["start_s"], rec_rank)))
+
+
+def _records(frame: Frame) -> list[SimpleNamespace]:
+    """A frame's rows as records (attribute per column, Python scalars), in order."""
+    names = frame.columns
+    values = [np.asarray(frame[k]).tolist() for k in names]
+    return [SimpleNamespace(**dict(zip(names, row, strict=True))) for row in zip(*values, strict=True)]
 
 
 def _group_medians(values: np.ndarray, group: np.ndarray, groups: int) -> np.ndarray:
@@ -295,7 +307,7 @@ def _group_medians(values: np.ndarray, group: np.ndarray, groups: int) -> np.nda
 def _group_names(values: np.ndarray, group: np.ndarray, groups: int) -> list[str]:
     """Per group, its distinct non-empty text values sorted and joined with ", " ("" when none)."""
     text = np.array([v if isinstance(v, str) else "" for v in values.tolist()], dtype=object)
-    codes, names = pd.factorize(text, sort=True)
+    codes, names = factorize(text, sort=True)
     pairs = np.unique(group.astype(np.int64) * (len(names) + 1) + codes) if group.size else np.zeros(0, np.int64)
     out: list[list[str]] = [[] for _ in range(groups)]
     for g, c in zip((pairs // (len(names) + 1)).tolist(), (pairs % (len(names) + 1)).tolist(), strict=True):
@@ -304,7 +316,7 @@ def _group_names(values: np.ndarray, group: np.ndarray, groups: int) -> list[str
     return [", ".join(sorted(v)) for v in out]
 
 
-def timeline(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
+def timeline(ctx: Context, trajectories: Frame | None) -> Section:
     t = ctx.time_s()
     if not len(ctx.samples) or not np.isfinite(t).any():
         return section("timeline", [na("Frame stamps (stamp_ns)")])
@@ -337,11 +349,11 @@ def timeline(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
     return section("timeline", blocks)
 
 
-def trajectories_section(ctx: Context, trajectories: pd.DataFrame | None) -> Section:
+def trajectories_section(ctx: Context, trajectories: Frame | None) -> Section:
     if trajectories is None:
         return section("trajectories", [na("Trajectories (trajectory_id)")])
     rows = []
-    for r in trajectories.itertuples(index=False):
+    for r in _records(trajectories):
         share = r.accepted / r.frames if r.frames else 0.0
         rows.append(
             Row(
@@ -373,7 +385,7 @@ def trajectories_section(ctx: Context, trajectories: pd.DataFrame | None) -> Sec
     return section("trajectories", body)
 
 
-def dwells_section(ctx: Context, dwells: pd.DataFrame | None) -> Section:
+def dwells_section(ctx: Context, dwells: Frame | None) -> Section:
     """dwells.parquet in short: per recording, how many dwells, how many frames each averages, their spread."""
     if dwells is None:
         return section("dwells", [na("Dwells (dwells.parquet)")])
@@ -387,10 +399,10 @@ def dwells_section(ctx: Context, dwells: pd.DataFrame | None) -> Section:
     if not len(dwells):
         return section("dwells", [note, p("No dwell trajectory in these recordings.")])
     rows = []
-    status = dwells["status"].to_numpy(dtype=object)
-    used = dwells["frames_used"].to_numpy(dtype=np.int64)
-    spread_mm = dwells["spread_m"].to_numpy(dtype=np.float64, na_value=np.nan) * 1000.0
-    rec = dwells["recording"].astype(str).to_numpy()
+    status = np.asarray(dwells["status"], dtype=object)
+    used = np.asarray(dwells["frames_used"], dtype=np.int64)
+    spread_mm = numeric(dwells["spread_m"]) * 1000.0
+    rec = np.asarray([str(r) for r in np.asarray(dwells["recording"], dtype=object).tolist()], dtype=object)
     names = sorted(set(rec.tolist()))
     for name in [*names, None] if len(names) > 1 else names:
         mine = rec == name if name is not None else np.ones(len(rec), dtype=bool)
@@ -534,7 +546,7 @@ def workspace(ctx: Context) -> Section:
         return section("workspace", [na("FK positions (end_effector_x/y/z)")])
     xyz = np.column_stack(columns)
     accepted = ctx.status == "accepted"
-    split_raw = ctx.samples["split"].to_numpy(dtype=object) if "split" in ctx.samples.columns else None
+    split_raw = np.asarray(ctx.samples["split"], dtype=object) if "split" in ctx.samples.columns else None
     split = (
         np.array([s if isinstance(s, str) else None for s in split_raw], dtype=object)
         if split_raw is not None
@@ -735,7 +747,7 @@ def detection(ctx: Context) -> Section:
     else:
         blocks.append(na("Confidence values"))
     flags = {
-        name: ctx.samples[name].eq(True).to_numpy(dtype=bool)
+        name: np.asarray(np.asarray(ctx.samples[name], dtype=object) == True, dtype=bool)  # noqa: E712 (None, NaN: no)
         for name in ("led_occluded", "led_jump")
         if name in ctx.samples.columns
     }

@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.errors import DataError
+from pipeline.io.frame import arrow_array, column_numpy, objects
 from pipeline.io.summary import RecordingSummary
 from pipeline.io.tables import CANDIDATE_COLUMNS, JOINT_COLUMNS, frame_from_table, load_schema, to_table
 from pipeline.records import Failure, FrameEvidence, JointSamples, RecordingResult
@@ -77,37 +78,41 @@ def encode_result(result: RecordingResult | Failure) -> bytes:
         raise DataError("thumbnails of different sizes in one recording")
     evidence = pa.table(
         {
-            "frame_index": pa.array(keys, pa.int64()),
-            "crop": pa.array([ev[k].crop.tobytes() for k in keys], pa.binary()),
-            "crop_u0": pa.array([ev[k].crop_origin[0] for k in keys], pa.int64()),
-            "crop_v0": pa.array([ev[k].crop_origin[1] for k in keys], pa.int64()),
-            "thumbnail": pa.array([b"" if ev[k].thumbnail is None else ev[k].thumbnail.tobytes() for k in keys]),
-            "depth_window": pa.array(
+            "frame_index": _ints(keys),
+            "crop": _bytes([ev[k].crop.tobytes() for k in keys]),
+            "crop_u0": _ints([ev[k].crop_origin[0] for k in keys]),
+            "crop_v0": _ints([ev[k].crop_origin[1] for k in keys]),
+            "thumbnail": _bytes([b"" if ev[k].thumbnail is None else ev[k].thumbnail.tobytes() for k in keys]),
+            "depth_window": _bytes(
                 [
                     b"" if ev[k].depth_window_m is None else ev[k].depth_window_m.astype(np.float32).tobytes()
                     for k in keys
                 ]
             ),
-            "window_u0": pa.array([ev[k].window_origin[0] for k in keys], pa.int64()),
-            "window_v0": pa.array([ev[k].window_origin[1] for k in keys], pa.int64()),
+            "window_u0": _ints([ev[k].window_origin[0] for k in keys]),
+            "window_v0": _ints([ev[k].window_origin[1] for k in keys]),
         },
         schema=_EVIDENCE_SCHEMA,
     )
     joints = result.joints
-    joint_cols = {"stamp_ns": pa.array(np.asarray(joints.stamp_ns, np.int64))}
+    joint_cols = {"stamp_ns": _ints(joints.stamp_ns)}
     for i, c in enumerate(JOINT_COLUMNS):
-        joint_cols[c] = pa.array(np.asarray(joints.positions, np.float64)[:, i])
+        joint_cols[c] = _floats(np.asarray(joints.positions, np.float64)[:, i])
     optical = np.asarray(result.led_optical_m, np.float64)
     parts = [
         ("samples", _ipc(to_table(result.samples, "samples"))),
         ("evidence", _ipc(evidence)),
         ("joints", _ipc(pa.table(joint_cols, schema=_JOINTS_SCHEMA))),
-        ("led_optical", _ipc(pa.table({"x": optical[:, 0], "y": optical[:, 1], "z": optical[:, 2]}))),
+        (
+            "led_optical",
+            _ipc(pa.table({c: _floats(optical[:, i]) for i, c in enumerate("xyz")}, schema=_OPTICAL_SCHEMA)),
+        ),
     ]
     if result.led_candidates is not None:
         cands = result.led_candidates
         columns = {
-            c: pa.array(cands[c].to_numpy(bool if c.endswith("_occluded") else np.float64)) for c in CANDIDATE_COLUMNS
+            c: arrow_array(np.asarray(cands[c], bool), pa.bool_()) if c.endswith("_occluded") else _floats(cands[c])
+            for c in CANDIDATE_COLUMNS
         }
         parts.append(("led_candidates", _ipc(pa.table(columns, schema=_CANDIDATES_SCHEMA))))
     header = {
@@ -118,6 +123,18 @@ def encode_result(result: RecordingResult | Failure) -> bytes:
         "thumbnail_scale": next((e.thumbnail_scale for e in ev.values()), 0.125),
     }
     return _pack(header, parts)
+
+
+def _ints(values: Any) -> pa.Array:
+    return arrow_array(np.asarray(values, dtype=np.int64), pa.int64())
+
+
+def _floats(values: Any) -> pa.Array:
+    return arrow_array(np.asarray(values, dtype=np.float64), pa.float64())
+
+
+def _bytes(values: list[bytes]) -> pa.Array:
+    return arrow_array(objects(values), pa.binary())
 
 
 def _pack(header: dict[str, Any], parts: list[tuple[str, bytes]]) -> bytes:
@@ -218,17 +235,17 @@ def decode_result(data: Any) -> RecordingResult | Failure:
         cand_table = _table(parts["led_candidates"], "led_candidates", _CANDIDATES_SCHEMA)
         if cand_table.num_rows != len(samples):
             raise DataError("worker result: led_candidates rows do not match the samples")
-        candidates = cand_table.to_pandas()
+        candidates = frame_from_table(cand_table)
     return RecordingResult(
         recording=recording,
         samples=samples,
         summary=summary,
         evidence=evidence,
         joints=JointSamples(
-            stamp_ns=joints.column("stamp_ns").to_numpy(),
-            positions=np.column_stack([joints.column(c).to_numpy() for c in JOINT_COLUMNS]),
+            stamp_ns=column_numpy(joints.column("stamp_ns")),
+            positions=np.column_stack([column_numpy(joints.column(c)) for c in JOINT_COLUMNS]),
         ),
-        led_optical_m=np.column_stack([optical.column(c).to_numpy() for c in ("x", "y", "z")]),
+        led_optical_m=np.column_stack([column_numpy(optical.column(c)) for c in ("x", "y", "z")]),
         led_candidates=candidates,
     )
 

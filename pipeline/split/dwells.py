@@ -36,11 +36,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
+from pipeline.io.frame import Frame, notnull
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, empty_frame, load_schema, write_parquet
 from pipeline.params import DwellParams, SplitParams
-from pipeline.split.trajectories import _pair_codes, _require_columns, segment_trajectories
+from pipeline.split.groups import group_median
+from pipeline.split.trajectories import _pair_codes, _require_columns, _texts, segment_trajectories
 
 DWELLS_FILE = "dwells.parquet"
 DWELL_STATUSES = ("too_few_frames", "spread_above_gate", "ok")  # precedence: the first that holds wins
@@ -57,11 +58,7 @@ REQUIRED_COLUMNS = (
 
 def _group_median(values: np.ndarray, code: np.ndarray, n_groups: int) -> np.ndarray:
     """Per-group, per-column median of ``values`` [N, K] (NaN for a group without rows)."""
-    out = np.full((n_groups, values.shape[1]), np.nan)
-    if len(code):
-        med = pd.DataFrame(values).groupby(code, sort=True).median()
-        out[med.index.to_numpy()] = med.to_numpy()
-    return out
+    return group_median(values, code, n_groups)
 
 
 def _group_mean_std(
@@ -99,21 +96,19 @@ class _DwellFrames:
 
 
 def _dwell_frames(
-    samples: pd.DataFrame, split: SplitParams, params: DwellParams, statuses: tuple[str, ...]
+    samples: Frame, split: SplitParams, params: DwellParams, statuses: tuple[str, ...]
 ) -> _DwellFrames | None:
     """Group the dwell trajectories' frames and apply the outlier cut (None: no dwell)."""
     if not len(samples):
         return None
     trajectory, dwell = segment_trajectories(samples, split)
-    rows = np.flatnonzero(dwell.to_numpy())
+    rows = np.flatnonzero(dwell)
     if not len(rows):
         return None
-    code, group_recording, group_trajectory = _pair_codes(
-        samples["recording"].astype(str).to_numpy(object)[rows], trajectory.to_numpy()[rows]
-    )
+    code, group_recording, group_trajectory = _pair_codes(_texts(samples["recording"])[rows], trajectory[rows])
     n = len(group_trajectory)
-    camera = samples[list(CAMERA_COLUMNS)].to_numpy(np.float64)[rows]
-    candidate = samples["status"].isin(statuses).to_numpy(dtype=bool, na_value=False)[rows]
+    camera = samples.values(CAMERA_COLUMNS, np.float64)[rows]
+    candidate = np.isin(np.asarray(samples["status"], dtype=object), np.asarray(statuses, dtype=object))[rows]
     candidate &= np.isfinite(camera).all(axis=1)
     # the outlier cut: per axis, within outlier_sigmas robust sigmas of the dwell's median candidate position
     cand_code = code[candidate]
@@ -130,7 +125,7 @@ def _dwell_frames(
     )  # fmt: skip
 
 
-def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParams) -> pd.DataFrame:
+def average_dwells(samples: Frame, split: SplitParams, params: DwellParams) -> Frame:
     """One row per dwell trajectory of ``samples`` (schemas/dwells.yaml), by recording then start stamp.
 
     ``samples``: samples.parquet's rows (every frame, any status); ``split`` gives the segmentation (the split
@@ -143,7 +138,7 @@ def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParam
         return empty_frame("dwells")
     rows, code, used, n_used = grouped.rows, grouped.code, grouped.used, grouped.n_used
     n = len(grouped.trajectory)
-    stamps = samples["stamp_ns"].to_numpy(np.int64)[rows]
+    stamps = np.asarray(samples["stamp_ns"], np.int64)[rows]
     start = np.full(n, np.iinfo(np.int64).max)
     end = np.full(n, np.iinfo(np.int64).min)
     np.minimum.at(start, code, stamps)
@@ -158,10 +153,10 @@ def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParam
         "frames_accepted": np.bincount(code, weights=grouped.candidate, minlength=n).astype(np.int32),
         "frames_used": n_used.astype(np.int32),
     }
-    joints_mean, joints_std = _group_mean_std(samples[list(JOINT_COLUMNS)].to_numpy(np.float64)[rows][used], ucode,
+    joints_mean, joints_std = _group_mean_std(samples.values(JOINT_COLUMNS, np.float64)[rows][used], ucode,
                                               n_used, n)  # fmt: skip
-    fk_mean, _ = _group_mean_std(samples[list(FK_POSITION_COLUMNS)].to_numpy(np.float64)[rows][used], ucode, n_used, n)
-    angles = samples[list(FK_ANGLE_COLUMNS)].to_numpy(np.float64)[rows][used]
+    fk_mean, _ = _group_mean_std(samples.values(FK_POSITION_COLUMNS, np.float64)[rows][used], ucode, n_used, n)
+    angles = samples.values(FK_ANGLE_COLUMNS, np.float64)[rows][used]
     sin_mean, _ = _group_mean_std(np.sin(angles), ucode, n_used, n)
     cos_mean, _ = _group_mean_std(np.cos(angles), ucode, n_used, n)
     cam_mean, cam_std = grouped.camera_mean, grouped.camera_std
@@ -185,25 +180,23 @@ def average_dwells(samples: pd.DataFrame, split: SplitParams, params: DwellParam
     )
     out["status"] = status.astype(object)
     out["split"] = _group_split(samples, rows, code, n)
-    frame = pd.DataFrame(out)
-    order = np.lexsort((frame["start_stamp_ns"].to_numpy(), frame["recording"].to_numpy().astype(str)))
-    return frame.iloc[order].reset_index(drop=True)[schema.names]
+    frame = Frame(out, length=n)
+    order = np.lexsort((np.asarray(frame["start_stamp_ns"]), np.asarray(frame["recording"]).astype(str)))
+    return frame.take(order)[schema.names]
 
 
-def _group_split(samples: pd.DataFrame, rows: np.ndarray, code: np.ndarray, n: int) -> np.ndarray:
+def _group_split(samples: Frame, rows: np.ndarray, code: np.ndarray, n: int) -> np.ndarray:
     """Each dwell's split: its accepted frames' (one per trajectory), None where it has none."""
     out = np.full(n, None, dtype=object)
     if "split" not in samples.columns:
         return out
-    split = samples["split"].to_numpy(object)[rows]
-    has = pd.notna(split)
+    split = np.asarray(samples["split"], object)[rows]
+    has = notnull(split)
     out[code[has]] = split[has]  # a trajectory has one split: any of its frames' will do
     return out
 
 
-def frame_weights(
-    samples: pd.DataFrame, split: SplitParams, params: DwellParams, statuses: tuple[str, ...]
-) -> np.ndarray:
+def frame_weights(samples: Frame, split: SplitParams, params: DwellParams, statuses: tuple[str, ...]) -> np.ndarray:
     """A least-squares weight per row of ``samples`` (calibration's ``dwells.calibrate_weights``): 1 / the spread
     of its dwell, relative to the median dwell's, for the averaged frames of dwells with at least
     ``dwells.min_frames`` of them; 1 for every other frame (moving frames, outliers, short dwells).
@@ -232,11 +225,11 @@ def frame_weights(
 
 
 def write_dwells(
-    samples: pd.DataFrame,
+    samples: Frame,
     split: SplitParams,
     params: DwellParams,
     out_dir: str | Path,
-    dwells: pd.DataFrame | None = None,
+    dwells: Frame | None = None,
 ) -> Path:
     """``out_dir/dwells.parquet`` (schema "dwells") from the split samples, atomically; ``dwells``: their
     :func:`average_dwells`, when the caller has it already (``armpipe run`` gives the report the same rows)."""

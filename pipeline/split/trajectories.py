@@ -32,12 +32,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
-import pyarrow as pa
 
 from pipeline.errors import DataError
+from pipeline.io.frame import Frame, notnull
 from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS, SPLITS, to_table, write_table
 from pipeline.params import SplitParams
+from pipeline.split.groups import factorize, group_mean, unique_in_order
 
 FK_POSITION_COLUMNS = POSE_COLUMNS[:3]
 COVERAGE_VOXEL_M = 0.05
@@ -62,7 +62,7 @@ def trajectory_id_from_start(recording: str, start_stamp_ns: int) -> int:
 # --- trajectories ---------------------------------------------------------------------------------------
 
 
-def _require_columns(samples: pd.DataFrame, columns: tuple[str, ...] | list[str], what: str) -> None:
+def _require_columns(samples: Frame, columns: tuple[str, ...] | list[str], what: str) -> None:
     missing = [c for c in columns if c not in samples.columns]
     if missing:
         raise DataError(f"{what}: samples lack columns {missing}")
@@ -139,33 +139,30 @@ def _segment_one_recording(
     return ids[segment], segment_dwells[segment]
 
 
-def segment_trajectories(samples: pd.DataFrame, params: SplitParams) -> tuple[pd.Series, pd.Series]:
+def segment_trajectories(samples: Frame, params: SplitParams) -> tuple[np.ndarray, np.ndarray]:
     """trajectory_id (int64) and ``dwell`` (bool: the trajectory is a run where the arm dwells) per row.
 
     The ids are :func:`assign_trajectories`'; rows with NaN joints belong to the trajectory before them and
-    share its kind. Both Series are aligned with ``samples.index``.
+    share its kind. Both arrays are in ``samples``' row order.
     """
     _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "segment_trajectories")
     out = np.zeros(len(samples), dtype=np.int64)
     dwell = np.zeros(len(samples), dtype=bool)
-    recordings = samples["recording"].to_numpy()
-    stamps = samples["stamp_ns"].to_numpy(dtype=np.int64)
-    joints = samples[list(JOINT_COLUMNS)].to_numpy(dtype=np.float64)
-    for recording in pd.unique(recordings):
+    recordings = np.asarray(samples["recording"])
+    stamps = np.asarray(samples["stamp_ns"], dtype=np.int64)
+    joints = samples.values(JOINT_COLUMNS, np.float64)
+    for recording in unique_in_order(recordings):
         rows = np.flatnonzero(recordings == recording)
         order = rows[np.argsort(stamps[rows], kind="stable")]
         out[order], dwell[order] = _segment_one_recording(str(recording), stamps[order], joints[order], params)
-    return (
-        pd.Series(out, index=samples.index, name="trajectory_id", dtype="int64"),
-        pd.Series(dwell, index=samples.index, name="dwell", dtype=bool),
-    )
+    return out, dwell
 
 
-def assign_trajectories(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
+def assign_trajectories(samples: Frame, params: SplitParams) -> np.ndarray:
     """trajectory_id (int64) per row: dwell/move runs from joint speed, cut at gaps, per recording.
 
     Rows with NaN joints take the trajectory of the frame with joints before them (or, at the start of a
-    recording, the first trajectory). The result is aligned with ``samples.index``.
+    recording, the first trajectory). The result is in ``samples``' row order.
     """
     _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "assign_trajectories")
     return segment_trajectories(samples, params)[0]
@@ -204,40 +201,40 @@ def _systematic_assignment(
 def _pair_codes(recording: np.ndarray, trajectory: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Group code per row of (recording, trajectory_id), groups sorted by recording then id (as pandas'
     ``groupby(sort=True)``), with each group's recording name and id."""
-    rec_code, names = pd.factorize(recording, sort=True)
-    tid_code, tids = pd.factorize(trajectory, sort=True)
+    rec_code, names = factorize(recording, sort=True)
+    tid_code, tids = factorize(trajectory, sort=True)
     key = rec_code.astype(np.int64) * max(len(tids), 1) + tid_code
-    code, keys = pd.factorize(key, sort=True)
+    code, keys = factorize(key, sort=True)
     return code, np.asarray(names, dtype=object)[keys // max(len(tids), 1)], np.asarray(tids)[keys % max(len(tids), 1)]
 
 
-def assign_splits(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
+def assign_splits(samples: Frame, params: SplitParams) -> np.ndarray:
     """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
 
     Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories. Grouping is
-    done on numpy codes (pandas' grouping of a string column costs tens of ms per call); the groups' mean
-    positions still come from pandas' grouped mean, so the regions and the splits are the same to the bit.
+    done on numpy codes; the groups' mean positions are pandas' grouped mean to the bit
+    (pipeline.split.groups.group_mean), so the regions and the splits are what they were with pandas.
     """
     _require_columns(samples, ("recording", "stamp_ns", "status"), "assign_splits")
-    if "trajectory_id" in samples.columns and samples["trajectory_id"].notna().all():
-        trajectory = samples["trajectory_id"].to_numpy(dtype=np.int64)
+    if "trajectory_id" in samples.columns and notnull(samples["trajectory_id"]).all():
+        trajectory = np.asarray(np.ma.getdata(samples["trajectory_id"]), dtype=np.int64)
     else:
-        trajectory = assign_trajectories(samples, params).to_numpy()
-    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)
+        trajectory = assign_trajectories(samples, params)
+    accepted = _is(samples["status"], "accepted")
     out = np.full(len(samples), None, dtype=object)
     if not len(samples):
-        return pd.Series(out, index=samples.index, name="split", dtype=object)
+        return out
     weighted = accepted if params.balance_on == "accepted" else np.ones(len(samples), dtype=bool)
-    code, group_recording, group_trajectory = _pair_codes(samples["recording"].astype(str).to_numpy(object), trajectory)
+    code, group_recording, group_trajectory = _pair_codes(_texts(samples["recording"]), trajectory)
     n_groups = len(group_trajectory)
     weight = np.bincount(code, weights=weighted, minlength=n_groups).astype(np.int64)
     kept = np.bincount(code, weights=accepted, minlength=n_groups) > 0
     has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
     stratified = bool(params.stratify) and has_fk
     if stratified:
-        pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+        pos = samples.values(FK_POSITION_COLUMNS, np.float64)
         pos = np.where(accepted[:, None], pos, np.nan)
-        means = pd.DataFrame(pos, columns=list("xyz")).groupby(code, sort=True).mean().to_numpy()
+        means = group_mean(pos, code, n_groups)
     group_split = np.full(n_groups, None, dtype=object)
     kept_groups = np.flatnonzero(kept)
     kept_recordings = group_recording[kept_groups]
@@ -256,7 +253,7 @@ def assign_splits(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
             weight[groups], keys, stable_unit(params.seed, "phase", recording), params.fractions.as_dict()
         )
     out[accepted] = group_split[code[accepted]]
-    return pd.Series(out, index=samples.index, name="split", dtype=object)
+    return out
 
 
 # --- balance report and files ---------------------------------------------------------------------------
@@ -268,15 +265,27 @@ def _voxel_count(pos: np.ndarray, voxel_m: float) -> int:
     return len(np.unique(np.floor(pos / voxel_m).astype(np.int64), axis=0)) if len(pos) else 0
 
 
-def _split_codes(split: pd.Series) -> np.ndarray:
+def _is(values: np.ndarray, name: str) -> np.ndarray:
+    """Rows whose value is ``name`` (False where missing)."""
+    return np.asarray(np.asarray(values, dtype=object) == name, dtype=bool)
+
+
+def _texts(values: np.ndarray) -> np.ndarray:
+    """A column's values as strings (an object array)."""
+    out = np.empty(len(values), dtype=object)
+    out[:] = [str(v) for v in np.asarray(values, dtype=object).tolist()]
+    return out
+
+
+def _split_codes(split: np.ndarray) -> np.ndarray:
     """Index into SPLITS per row, -1 where the row is in no split."""
     codes = np.full(len(split), -1, dtype=np.int64)
     for k, name in enumerate(SPLITS):
-        codes[(split == name).to_numpy(dtype=bool, na_value=False)] = k
+        codes[_is(split, name)] = k
     return codes
 
 
-def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> dict[str, Any]:
+def split_balance(samples: Frame, voxel_m: float = COVERAGE_VOXEL_M) -> dict[str, Any]:
     """Counts and workspace coverage per split, plus consistency checks.
 
     Per split: frames, frame_fraction (of all split frames), trajectories, recordings, x/y/z ranges of
@@ -287,17 +296,20 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
     _require_columns(samples, ("recording", "status", "trajectory_id", "split"), "split_balance")
     has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
     split = _split_codes(samples["split"])
-    in_split = samples["split"].notna().to_numpy(dtype=bool)
-    accepted = (samples["status"] == "accepted").to_numpy(dtype=bool, na_value=False)
+    in_split = notnull(samples["split"])
+    accepted = _is(samples["status"], "accepted")
     n_split = int(in_split.sum())
-    rec_code = pd.factorize(samples["recording"])[0]
+    recording = np.asarray(samples["recording"], dtype=object)
+    has_recording = notnull(recording)
+    rec_code = np.full(len(samples), -1, dtype=np.int64)
+    rec_code[has_recording] = factorize(recording[has_recording])[0]
     tid = samples["trajectory_id"]
-    keyed = (rec_code >= 0) & tid.notna().to_numpy(dtype=bool)
+    keyed = (rec_code >= 0) & notnull(tid)
     pair = np.full(len(samples), -1, dtype=np.int64)
     if keyed.any():
-        tid_code = pd.factorize(pd.array(tid[keyed], dtype="Int64").to_numpy(dtype=np.int64))[0]
-        pair[keyed] = pd.factorize(rec_code[keyed].astype(np.int64) * (int(tid_code.max()) + 1) + tid_code)[0]
-    pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(float) if has_fk else np.zeros((len(samples), 0))
+        tid_code = factorize(np.asarray(np.ma.getdata(tid), dtype=np.int64)[keyed])[0]
+        pair[keyed] = factorize(rec_code[keyed].astype(np.int64) * (int(tid_code.max()) + 1) + tid_code)[0]
+    pos = samples.values(FK_POSITION_COLUMNS, float) if has_fk else np.zeros((len(samples), 0))
     all_voxels = _voxel_count(pos[accepted], voxel_m) if has_fk else 0
     per_split: dict[str, Any] = {}
     for k, name in enumerate(SPLITS):
@@ -306,8 +318,8 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
         entry: dict[str, Any] = {
             "frames": frames,
             "frame_fraction": (frames / n_split) if n_split else 0.0,
-            "trajectories": len(pd.unique(pair[rows & keyed])),
-            "recordings": len(pd.unique(rec_code[rows & (rec_code >= 0)])),
+            "trajectories": len(unique_in_order(pair[rows & keyed])),
+            "recordings": len(unique_in_order(rec_code[rows & (rec_code >= 0)])),
         }
         if has_fk:
             part = pos[rows]
@@ -324,8 +336,10 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
     several = 0
     if labelled.any():
         # distinct (trajectory, split) pairs; a trajectory in several splits appears more than once
-        label_code = pd.factorize(samples["split"].astype(object).to_numpy()[labelled].astype(str))[0]
-        distinct = pd.unique(pair[labelled] * (int(label_code.max()) + 1) + label_code) // (int(label_code.max()) + 1)
+        label_code = factorize(_texts(np.asarray(samples["split"], dtype=object)[labelled]))[0]
+        distinct = unique_in_order(pair[labelled] * (int(label_code.max()) + 1) + label_code) // (
+            int(label_code.max()) + 1
+        )
         several = int((np.bincount(distinct) > 1).sum())
     return {
         "splits": per_split,
@@ -337,31 +351,23 @@ def split_balance(samples: pd.DataFrame, voxel_m: float = COVERAGE_VOXEL_M) -> d
     }
 
 
-def write_splits(samples: pd.DataFrame, out_dir: str | Path, table: pa.Table | None = None) -> dict[str, Path]:
+def write_splits(samples: Frame, out_dir: str | Path) -> dict[str, Path]:
     """Write ``out_dir/{train,val,test}.parquet`` (schema "samples", rows whose ``split`` is that name).
 
-    ``out_dir`` is the splits folder itself (``DIR/splits``). Each file is written atomically. ``table``:
-    ``samples`` already converted by :func:`pipeline.io.tables.to_table` (the dataset's own samples.parquet
-    conversion); each split file is then its rows of that table, the same bytes as converting each part, in
-    a quarter of the time (the conversion, not the writing, is what costs).
+    ``out_dir`` is the splits folder itself (``DIR/splits``). Each file is written atomically; each is its rows
+    converted on their own (the same bytes as those rows of samples.parquet's table: Arrow's filter would need
+    ``pyarrow.compute``, 40 ms of a short run's start-up, for what converting the rows costs).
     """
     _require_columns(samples, ("split",), "write_splits")
     out_dir = Path(out_dir)
     split = _split_codes(samples["split"])
-    if table is None:  # only the rows in a split are converted (and checked), as when each part was
-        table = to_table(samples[split >= 0], "samples")
-        split = split[split >= 0]
-    elif table.num_rows != len(samples):
-        raise DataError(f"write_splits: a table of {table.num_rows} rows for {len(samples)} samples")
     return {
-        name: write_table(table.filter(pa.array(split == k)), out_dir / f"{name}.parquet")
+        name: write_table(to_table(samples.take(split == k), "samples"), out_dir / f"{name}.parquet")
         for k, name in enumerate(SPLITS)
     }
 
 
-def write_dataset(samples: pd.DataFrame, out_dir: Path) -> None:
-    """samples.parquet and splits/ (CONTRACT), each file atomically, through the samples schema (converted
-    and checked once: each split file is its rows of samples.parquet's table)."""
-    table = to_table(samples, "samples")
-    write_table(table, out_dir / "samples.parquet")
-    write_splits(samples, out_dir / "splits", table=table)
+def write_dataset(samples: Frame, out_dir: Path) -> None:
+    """samples.parquet and splits/ (CONTRACT), each file atomically, through the samples schema."""
+    write_table(to_table(samples, "samples"), out_dir / "samples.parquet")
+    write_splits(samples, out_dir / "splits")

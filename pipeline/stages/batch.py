@@ -7,9 +7,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import pandas as pd
-
 from pipeline import __version__
+from pipeline.io.frame import Frame
 from pipeline.io.summary import BatchSummary, batch_summary, failed_summary
 from pipeline.io.tables import empty_frame
 from pipeline.params import Params
@@ -22,7 +21,7 @@ EXIT_NONE_USABLE = 4
 
 @dataclass
 class BatchOutcome:
-    samples: pd.DataFrame
+    samples: Frame
     summary: BatchSummary
     failures: list[Failure]
     evidence: dict[tuple[str, int], FrameEvidence] = field(default_factory=dict)
@@ -44,7 +43,7 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
     ok = sorted((r for r in results if isinstance(r, RecordingResult)), key=lambda r: r.recording)
     failures = [r for r in results if isinstance(r, Failure)]
     frames = [r.samples for r in ok]
-    samples = pd.concat(frames, ignore_index=True) if frames else empty_frame("samples")
+    samples = Frame.concat(frames) if frames else empty_frame("samples")
     samples = split_stage(samples, params.split)
     entries = {r.recording: r.summary for r in ok}
     entries.update({f.recording: failed_summary(f.path, f.error) for f in failures})

@@ -19,11 +19,11 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from pipeline.errors import DataError
 from pipeline.gate.checks import assign_status
 from pipeline.geometry.robot import Robot
+from pipeline.io.frame import Frame, notnull
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS
 from pipeline.params import GateParams, Params, first_pass_params, wants_calibration  # noqa: F401 (re-exported)
 from pipeline.records import IngestResult, LocateResult, RecordingResult, SyncResult
@@ -39,7 +39,7 @@ class CalibrationInput:
     joint_1..6), its raw joint stream in stamp order, and the optical -> world pose depth_3D_* were computed with."""
 
     recording: str
-    frames: pd.DataFrame
+    frames: Frame
     joint_stamp_ns: np.ndarray
     joints: np.ndarray
     optical2world: np.ndarray
@@ -53,23 +53,23 @@ def input_from_stages(
 ) -> CalibrationInput:
     """A recording's fit input from what ingest, sync and locate wrote (the DVC stage's path)."""
     sync_t, loc_t = synced.table, located.table
-    camera = loc_t[list(CAMERA_COLUMNS)].to_numpy(np.float64)
+    camera = loc_t.values(CAMERA_COLUMNS, np.float64)
     n = len(camera)
     status = assign_status(  # rmse 0 passes the gate: only the checks before it decide
-        loc_t["led_found"].to_numpy(bool),
-        loc_t["depth_ok"].to_numpy(bool),
-        sync_t["joints_ok"].to_numpy(bool),
+        np.asarray(loc_t["led_found"], bool),
+        np.asarray(loc_t["depth_ok"], bool),
+        np.asarray(sync_t["joints_ok"], bool),
         camera[:, 0],
         np.zeros(n),
         x_range_m=gate.x_range,
         allow_rmse_m=np.inf,
     )
-    frames = pd.DataFrame({"recording": ing.recording, "stamp_ns": ing.frames["stamp_ns"].to_numpy(np.int64)})
+    frames = Frame({"recording": ing.recording, "stamp_ns": np.asarray(ing.frames["stamp_ns"], np.int64)})
     frames["status"] = status.astype(str)
     for k, col in enumerate(CAMERA_COLUMNS):
         frames[col] = camera[:, k]
     for col in JOINT_COLUMNS:
-        frames[col] = sync_t[col].to_numpy(np.float64)
+        frames[col] = np.asarray(sync_t[col], np.float64)
     from pipeline.sync.stamps import order_by_stamp
 
     order = order_by_stamp(ing.joints_stamp_ns).order
@@ -84,11 +84,11 @@ def input_from_stages(
     )
 
 
-def _two_lights(candidates: pd.DataFrame | None) -> np.ndarray | None:
+def _two_lights(candidates: Frame | None) -> np.ndarray | None:
     """Frames where locate kept a second light (its ``cand_b_u``), or None when no frame has one."""
     if candidates is None or "cand_b_u" not in candidates.columns:
         return None
-    two = candidates["cand_b_u"].notna().to_numpy(bool)
+    two = notnull(candidates["cand_b_u"])
     return two if two.any() else None
 
 
@@ -141,7 +141,7 @@ def fit_calibration(inputs: Sequence[CalibrationInput], params: Params, robot: R
     placed: list[str] = []
     last = None
     try:
-        samples = pd.concat([i.frames[list(_FRAME_COLUMNS)] for i in inputs], ignore_index=True)
+        samples = Frame.concat([i.frames[list(_FRAME_COLUMNS)] for i in inputs])
         joint_streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
         weights = _dwell_weights(samples, params)
         sources = {i.recording: i.camera_source for i in inputs}
@@ -214,7 +214,7 @@ def one_camera_frame(observations: Sequence[Any], sources: Mapping[str, str]) ->
     return out, placed
 
 
-def _dwell_weights(samples: pd.DataFrame, params: Params) -> np.ndarray | None:
+def _dwell_weights(samples: Frame, params: Params) -> np.ndarray | None:
     """``dwells.calibrate_weights``: each dwell's usable frames weighed by 1 / its measured spread, relative to
     the median dwell's (pipeline.split.dwells.frame_weights); None (every frame 1) when off."""
     if not params.dwells.calibrate_weights:

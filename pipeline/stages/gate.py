@@ -13,7 +13,6 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from pipeline.errors import DataError
 from pipeline.gate.checks import assign_status, neighbour_allow_rmse_m, neighbour_rmse, rmse_m, status_detail
@@ -26,6 +25,7 @@ from pipeline.geometry.transforms import (
     optical2link_transform,
     placement,
 )
+from pipeline.io.frame import Frame, notnull, nullable_ints, objects
 from pipeline.io.summary import (
     CalibrationApplied,
     Camera,
@@ -55,19 +55,19 @@ def gate_stage(
     robot: Robot,
     gate: GateParams,
     world_frame: str = "world",
-) -> pd.DataFrame:
+) -> Frame:
     """FK, RMSE, the status of every frame and the online-vs-offline distance: the recording's samples rows."""
     sync_t, loc_t = synced.table, located.table
-    joints = sync_t[list(JOINT_COLUMNS)].to_numpy(np.float64)
+    joints = sync_t.values(JOINT_COLUMNS, np.float64)
     pose = np.full((len(joints), 6), np.nan)
-    ok = sync_t["joints_ok"].to_numpy(bool)
+    ok = np.asarray(sync_t["joints_ok"], bool)
     if ok.any():
         pose[ok] = forward_pose(robot, joints[ok])
-    cam_xyz = loc_t[list(CAMERA_COLUMNS)].to_numpy(np.float64)
+    cam_xyz = loc_t.values(CAMERA_COLUMNS, np.float64)
     rmse = rmse_m(pose[:, :3], cam_xyz)
     status = assign_status(
-        loc_t["led_found"].to_numpy(bool),
-        loc_t["depth_ok"].to_numpy(bool),
+        np.asarray(loc_t["led_found"], bool),
+        np.asarray(loc_t["depth_ok"], bool),
         ok,
         cam_xyz[:, 0],
         rmse,
@@ -77,20 +77,20 @@ def gate_stage(
     frames = ing.frames
     detail = status_detail(
         status,
-        led_detected=frames["led_found"].to_numpy(bool),
-        depth_paired=frames["has_depth"].to_numpy(bool),
-        depth_valid_fraction=loc_t["depth_valid_fraction"].to_numpy(np.float64),
-        joint_gap_s=sync_t["joint_gap_s"].to_numpy(np.float64),
+        led_detected=np.asarray(frames["led_found"], bool),
+        depth_paired=np.asarray(frames["has_depth"], bool),
+        depth_valid_fraction=np.asarray(loc_t["depth_valid_fraction"], np.float64),
+        joint_gap_s=np.asarray(sync_t["joint_gap_s"], np.float64),
         rmse=rmse,
-        second_light=loc_t["led_second_light"].to_numpy(bool) if "led_second_light" in loc_t.columns else None,
+        second_light=np.asarray(loc_t["led_second_light"], bool) if "led_second_light" in loc_t.columns else None,
     )
     schema_names = load_schema("samples").names
-    df = pd.DataFrame(
+    df = Frame(
         {
             "recording": ing.recording,
-            "frame_index": frames["frame_index"].to_numpy(np.int32),
-            "stamp_ns": frames["stamp_ns"].to_numpy(np.int64),
-            "log_time_ns": frames["log_time_ns"].to_numpy(np.int64),
+            "frame_index": np.asarray(frames["frame_index"], np.int32),
+            "stamp_ns": np.asarray(frames["stamp_ns"], np.int64),
+            "log_time_ns": np.asarray(frames["log_time_ns"], np.int64),
             "status": status.astype(str),
             "status_detail": detail,
         }
@@ -100,32 +100,31 @@ def gate_stage(
     for k, col in enumerate(POSE_COLUMNS):
         df[col] = pose[:, k]
     for col in _DETECTION_COLUMNS:
-        df[col] = loc_t[col].to_numpy(np.float64)
+        df[col] = np.asarray(loc_t[col], np.float64)
     for col in schema_names:  # further per-frame detector outputs the schema names (flags, figures)
         if col not in df.columns and col in loc_t.columns:
-            df[col] = loc_t[col].to_numpy()
+            df[col] = np.asarray(loc_t[col])
         elif col not in df.columns and col in frames.columns:
-            df[col] = frames[col].to_numpy()
-    has_depth = frames["has_depth"].to_numpy(bool)
-    df["depth_stamp_ns"] = pd.array(frames["depth_stamp_ns"].to_numpy(np.int64), dtype="Int64")
-    df.loc[~has_depth, "depth_stamp_ns"] = pd.NA
+            df[col] = np.asarray(frames[col])
+    has_depth = np.asarray(frames["has_depth"], bool)
+    df["depth_stamp_ns"] = nullable_ints(np.asarray(frames["depth_stamp_ns"], np.int64), ~has_depth)
     for col in CAMERA_COLUMNS:
-        df[col] = loc_t[col].to_numpy(np.float64)
+        df[col] = np.asarray(loc_t[col], np.float64)
     df["rmse"] = rmse
-    df["joint_gap_s"] = sync_t["joint_gap_s"].to_numpy(np.float64)
-    df["online_distance_m"] = online_distance(ing, cam_xyz, df["stamp_ns"].to_numpy(np.int64), world_frame)
-    df["trajectory_id"] = pd.array([pd.NA] * len(df), dtype="Int64")
-    df["split"] = pd.Series([None] * len(df), dtype=object)
+    df["joint_gap_s"] = np.asarray(sync_t["joint_gap_s"], np.float64)
+    df["online_distance_m"] = online_distance(ing, cam_xyz, np.asarray(df["stamp_ns"], np.int64), world_frame)
+    df["trajectory_id"] = nullable_ints(np.zeros(len(df), np.int64), np.ones(len(df), bool))
+    df["split"] = objects([None] * len(df))
     return df[schema_names]
 
 
-def led_candidates(located: LocateResult) -> pd.DataFrame | None:
+def led_candidates(located: LocateResult) -> Frame | None:
     """The locate table's ``cand_*`` columns (both lights of every frame, RecordingResult.led_candidates) where
     locate kept them (a second light on its own path), else None."""
     table = located.table
-    if not all(col in table.columns for col in CANDIDATE_COLUMNS) or not table["cand_a_u"].notna().any():
+    if not all(col in table.columns for col in CANDIDATE_COLUMNS) or not notnull(table["cand_a_u"]).any():
         return None
-    return table[list(CANDIDATE_COLUMNS)].reset_index(drop=True)
+    return table[list(CANDIDATE_COLUMNS)]
 
 
 def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, world_frame: str) -> np.ndarray:
@@ -134,8 +133,8 @@ def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, 
     dep = ing.deprojected
     if dep.empty:
         return out
-    pts = dep[["x", "y", "z"]].to_numpy(np.float64)
-    frame_ids = dep["frame_id"].to_numpy()
+    pts = dep.values(("x", "y", "z"))
+    frame_ids = np.asarray(dep["frame_id"])
     if np.any((frame_ids != world_frame) & (frame_ids != "")) and ing.tf_edges:
         tree = TransformTree()
         for edge in ing.tf_edges:
@@ -147,7 +146,7 @@ def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, 
                 continue
             sel = frame_ids == fid
             pts[sel] = apply_transform(t, pts[sel])
-    dstamps = dep["stamp_ns"].to_numpy(np.int64)
+    dstamps = np.asarray(dep["stamp_ns"], np.int64)
     order = np.argsort(dstamps, kind="stable")
     dstamps, pts = dstamps[order], pts[order]
     hi = np.clip(np.searchsorted(dstamps, stamps), 1, max(len(dstamps) - 1, 1))
@@ -195,7 +194,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     auto_m = (adopted.get("gate") or {}).get("allow_rmse_m") if arm_used else None
     allow_m = allow_rmse_m(params.gate, auto_m)
 
-    stamps = samples["stamp_ns"].to_numpy(np.int64)
+    stamps = np.asarray(samples["stamp_ns"], np.int64)
     at = stamps - np.int64(round(offset_s * 1e9))
     sync = params.sync
     joints, gap_s, joints_ok = interpolate_joints(
@@ -214,7 +213,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         for i in np.unique(used)
     }
     check = None
-    located = np.isfinite(samples["led_u"].to_numpy(np.float64))
+    located = np.isfinite(np.asarray(samples["led_u"], np.float64))
     if arm_used and source == "calibrated" and result.led_candidates is not None and camera.K and camera.width:
         # the other arm's LED: which light is where the calibrated FK through the calibrated camera puts it
         samples, optical, check = _calibrated_check(
@@ -234,7 +233,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
         neighbour_allow_m = neighbour_allow_rmse_m(deviation, allow_m)
         off_neighbours = (deviation > neighbour_allow_m) & (rmse <= allow_m)
     status = assign_status(
-        samples["led_u"].notna().to_numpy(),
+        notnull(samples["led_u"]),
         found_depth,
         joints_ok,
         world[:, 0],
@@ -254,20 +253,20 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     samples["status"] = status.astype(str)
     # Whether an LED was detected and a depth frame paired does not depend on the calibration: read them from the
     # first pass's details, so the kinds of every new status come from the same rule as the gate stage's.
-    before = samples["status_detail"].to_numpy(object)
+    before = np.asarray(samples["status_detail"], object)
     # not found now: dropped by the first pass's other-arm check, or by the calibrated one (found before it)
-    lost = ~np.isfinite(samples["led_u"].to_numpy(np.float64))
+    lost = ~np.isfinite(np.asarray(samples["led_u"], np.float64))
     samples["status_detail"] = status_detail(
         status,
         led_detected=before != "not_detected",
         depth_paired=before != "no_depth_frame",
-        depth_valid_fraction=samples["depth_valid_fraction"].to_numpy(np.float64),
-        joint_gap_s=samples["joint_gap_s"].to_numpy(np.float64),
+        depth_valid_fraction=np.asarray(samples["depth_valid_fraction"], np.float64),
+        joint_gap_s=np.asarray(samples["joint_gap_s"], np.float64),
         rmse=rmse,
         off_neighbours=off_neighbours,
         second_light=lost & ((before == "second_light") | located),
     )
-    detail = samples["status_detail"].to_numpy(object)
+    detail = np.asarray(samples["status_detail"], object)
     applied = CalibrationApplied(
         camera_source=source,
         camera_time_offset_s=offset_s,
@@ -296,14 +295,14 @@ class _CheckCounts:
 
 
 def _calibrated_check(
-    samples: pd.DataFrame,
+    samples: Frame,
     optical: np.ndarray,
-    candidates: pd.DataFrame,
+    candidates: Frame,
     pose: np.ndarray,
     segment: np.ndarray,
     seg_poses: dict[int, np.ndarray],
     camera: Camera,
-) -> tuple[pd.DataFrame, np.ndarray, _CheckCounts]:
+) -> tuple[Frame, np.ndarray, _CheckCounts]:
     """Samples and optical points [N, 3] with each frame's LED chosen by where the calibrated FK (``pose``, the
     gate's) through the calibrated camera (its segment's pose, the recording's intrinsics) puts it
     (vision.expected.calibrated_choice): a frame whose light there is not the one locate chose (or that locate
@@ -321,11 +320,11 @@ def _calibrated_check(
         pick = segment == index
         fk_optical[pick] = apply_transform(invert_transform(seg_pose), pose[pick, :3])
     expected = pixels_from_optical(fk_optical, model)
-    cand = {tag: {k: candidates[f"cand_{tag}_{k}"].to_numpy() for k in _CANDIDATE_FIELDS} for tag in "ab"}
+    cand = {tag: {k: np.asarray(candidates[f"cand_{tag}_{k}"]) for k in _CANDIDATE_FIELDS} for tag in "ab"}
     uv = {tag: np.stack([cand[tag]["u"], cand[tag]["v"]], axis=1).astype(np.float64) for tag in "ab"}
     near_px = calibrated_near_px(model.width)
     choice = calibrated_choice(expected, uv["a"], uv["b"], near_px)
-    led_u, led_v = samples["led_u"].to_numpy(np.float64), samples["led_v"].to_numpy(np.float64)
+    led_u, led_v = np.asarray(samples["led_u"], np.float64), np.asarray(samples["led_v"], np.float64)
     found = np.isfinite(led_u)
     is_now = {tag: found & (led_u == uv[tag][:, 0]) & (led_v == uv[tag][:, 1]) for tag in "ab"}
     samples = samples.copy()
@@ -333,10 +332,10 @@ def _calibrated_check(
     columns = {
         "led_u": led_u.copy(),
         "led_v": led_v.copy(),
-        "depth_m": samples["depth_m"].to_numpy(np.float64).copy(),
-        "depth_valid_fraction": samples["depth_valid_fraction"].to_numpy(np.float64).copy(),
+        "depth_m": np.asarray(samples["depth_m"], np.float64).copy(),
+        "depth_valid_fraction": np.asarray(samples["depth_valid_fraction"], np.float64).copy(),
     }
-    occluded = samples["led_occluded"].to_numpy(bool).copy()
+    occluded = np.asarray(samples["led_occluded"], bool).copy()
     swapped = recovered = 0
     for k, tag in enumerate("ab"):
         take = (choice.pick == k) & ~is_now[tag]

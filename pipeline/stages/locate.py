@@ -10,10 +10,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from pipeline.geometry.transforms import apply_transform
 from pipeline.ingest.evidence import WINDOW_HALF_PX, window_array
+from pipeline.io.frame import Frame
 from pipeline.io.tables import CAMERA_COLUMNS, CANDIDATE_COLUMNS, OPTICAL_COLUMNS
 from pipeline.params import CameraParams, Pose
 from pipeline.records import IngestResult, LocateResult
@@ -51,15 +51,15 @@ def locate_stage(
     valid_fraction = np.full(n, np.nan)
 
     def column(name: str, default: object) -> np.ndarray:  # ingests written before these columns lack them
-        return frames[name].to_numpy() if name in frames.columns else np.full(n, default)
+        return np.asarray(frames[name]) if name in frames.columns else np.full(n, default)
 
-    stamps = frames["stamp_ns"].to_numpy(np.int64)
+    stamps = np.asarray(frames["stamp_ns"], np.int64)
     params = detect or DetectParams()
     # First, which light is this arm's LED by where the FK hint expects it (vision.expected): the other arm's
     # LED can pass within tens of pixels, and while this arm dwells it moves (which the static check below
     # would take for the LED moving past a static false one).
-    raw_u, raw_v = frames["led_u"].to_numpy(np.float64), frames["led_v"].to_numpy(np.float64)
-    raw_found = frames["led_found"].to_numpy(bool)
+    raw_u, raw_v = np.asarray(frames["led_u"], np.float64), np.asarray(frames["led_v"], np.float64)
+    raw_found = np.asarray(frames["led_found"], bool)
     alt_u, alt_v = column("led_alt_u", np.nan).astype(np.float64), column("led_alt_v", np.nan).astype(np.float64)
     occ, alt_occ = column("led_occluded", False).astype(bool), column("led_alt_occluded", False).astype(bool)
     expected = expected_position_checks(
@@ -101,15 +101,15 @@ def locate_stage(
         jump = _jumps(u, v, found, stamps, params.jump_px)
     # frames whose final position is the detector's runner-up read the runner-up's depth window
     swapped = found & (take_alt | (static_false & (u == other_u)))
-    has_depth = frames["has_depth"].to_numpy(bool)
-    windows = frames["depth_window"].to_numpy()
-    du_all = u - frames["window_u0"].to_numpy(np.float64)
-    dv_all = v - frames["window_v0"].to_numpy(np.float64)
+    has_depth = np.asarray(frames["has_depth"], bool)
+    windows = np.asarray(frames["depth_window"])
+    du_all = u - np.asarray(frames["window_u0"], np.float64)
+    dv_all = v - np.asarray(frames["window_v0"], np.float64)
     if swapped.any() and "alt_depth_window" in frames.columns:
         windows = windows.copy()
-        windows[swapped] = frames["alt_depth_window"].to_numpy()[swapped]
-        du_all[swapped] = u[swapped] - frames["alt_window_u0"].to_numpy(np.float64)[swapped]
-        dv_all[swapped] = v[swapped] - frames["alt_window_v0"].to_numpy(np.float64)[swapped]
+        windows[swapped] = np.asarray(frames["alt_depth_window"])[swapped]
+        du_all[swapped] = u[swapped] - np.asarray(frames["alt_window_u0"], np.float64)[swapped]
+        dv_all[swapped] = v[swapped] - np.asarray(frames["alt_window_v0"], np.float64)[swapped]
     with_window = np.flatnonzero(found & has_depth & np.array([len(b) > 0 for b in windows], dtype=bool))
     if with_window.size:
         stacked = np.stack([window_array(windows[i]) for i in with_window])
@@ -123,12 +123,12 @@ def locate_stage(
     if ing.camera is not None and np.any(depth_ok):
         xyz_optical[depth_ok] = optical_from_pixels(u[depth_ok], v[depth_ok], depth_m[depth_ok], ing.camera)
         xyz_world[depth_ok] = apply_transform(opt2world, xyz_optical[depth_ok])
-    table = pd.DataFrame(
+    table = Frame(
         {
             "led_found": found,
             "led_u": np.where(found, u, np.nan),
             "led_v": np.where(found, v, np.nan),
-            "led_confidence": frames["led_confidence"].to_numpy(np.float64),
+            "led_confidence": np.asarray(frames["led_confidence"], np.float64),
             "depth_m": depth_m,
             "depth_valid_fraction": valid_fraction,
             "depth_ok": depth_ok,
@@ -146,7 +146,7 @@ def locate_stage(
     cands = _candidates(ing, depth, raw_found) if expected.checked.any() else {}
     for col in CANDIDATE_COLUMNS:
         table[col] = cands.get(col, np.zeros(n, bool) if col.endswith("_occluded") else np.full(n, np.nan))
-    conf = frames["led_confidence"].to_numpy(np.float64)
+    conf = np.asarray(frames["led_confidence"], np.float64)
     n_ambiguous = int((dropped & expected.ambiguous).sum())
     n_off = int((dropped & expected.off_expected).sum())
     figures = {
@@ -180,30 +180,30 @@ def _candidates(ing: IngestResult, depth: DepthParams, found: np.ndarray) -> dic
     valid fraction read in the candidate's own depth window, optical point, occlusion; NaN where none."""
     frames = ing.frames
     n = len(frames)
-    has_depth = frames["has_depth"].to_numpy(bool)
+    has_depth = np.asarray(frames["has_depth"], bool)
     out: dict[str, np.ndarray] = {}
     for tag, u_col, v_col, window_col, u0_col, v0_col, occ_col in (
         ("a", "led_u", "led_v", "depth_window", "window_u0", "window_v0", "led_occluded"),
         ("b", "led_alt_u", "led_alt_v", "alt_depth_window", "alt_window_u0", "alt_window_v0", "led_alt_occluded"),
     ):
-        u = frames[u_col].to_numpy(np.float64) if u_col in frames.columns else np.full(n, np.nan)
-        v = frames[v_col].to_numpy(np.float64) if v_col in frames.columns else np.full(n, np.nan)
+        u = np.asarray(frames[u_col], np.float64) if u_col in frames.columns else np.full(n, np.nan)
+        v = np.asarray(frames[v_col], np.float64) if v_col in frames.columns else np.full(n, np.nan)
         here = found & np.isfinite(u) & np.isfinite(v)
         u, v = np.where(here, u, np.nan), np.where(here, v, np.nan)
         depth_m, valid = np.full(n, np.nan), np.full(n, np.nan)
         if window_col in frames.columns:
-            windows = frames[window_col].to_numpy()
+            windows = np.asarray(frames[window_col])
             rows = np.flatnonzero(here & has_depth & np.array([len(b) > 0 for b in windows], dtype=bool))
             if rows.size:
                 stacked = np.stack([window_array(windows[i]) for i in rows])
-                du = u[rows] - frames[u0_col].to_numpy(np.float64)[rows]
-                dv = v[rows] - frames[v0_col].to_numpy(np.float64)[rows]
+                du = u[rows] - np.asarray(frames[u0_col], np.float64)[rows]
+                dv = v[rows] - np.asarray(frames[v0_col], np.float64)[rows]
                 depth_m[rows], valid[rows] = depths_from_windows(stacked, 1.0, du, dv, depth)
         optical = np.full((n, 3), np.nan)
         ok = np.isfinite(depth_m)
         if ing.camera is not None and ok.any():
             optical[ok] = optical_from_pixels(u[ok], v[ok], depth_m[ok], ing.camera)
-        occluded = frames[occ_col].to_numpy(bool) if occ_col in frames.columns else np.zeros(n, bool)
+        occluded = np.asarray(frames[occ_col], bool) if occ_col in frames.columns else np.zeros(n, bool)
         out.update(
             {
                 f"cand_{tag}_u": u,

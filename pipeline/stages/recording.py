@@ -55,7 +55,7 @@ def result_from_stages(
         summary=summary,
         evidence=frame_evidence(ing),
         joints=JointSamples(stamp_ns=ing.joints_stamp_ns[order], positions=ing.joints[order]),
-        led_optical_m=located.table[list(OPTICAL_COLUMNS)].to_numpy(np.float64),
+        led_optical_m=located.table.values(OPTICAL_COLUMNS, np.float64),
         led_candidates=led_candidates(located),
     )
 

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-import pandas as pd
+import numpy as np
 
+from pipeline.io.frame import Frame, nullable_ints
 from pipeline.params import SplitParams
 from pipeline.split.trajectories import assign_splits, assign_trajectories
 
 
-def split_stage(samples: pd.DataFrame, params: SplitParams) -> pd.DataFrame:
+def split_stage(samples: Frame, params: SplitParams) -> Frame:
     """``samples`` with ``trajectory_id`` and ``split`` set (a copy; rows and order unchanged)."""
     out = samples.copy()
     if len(out):
-        out["trajectory_id"] = pd.array(assign_trajectories(out, params).to_numpy(), dtype="Int64")
-        out["split"] = assign_splits(out, params).astype(object).where(lambda s: s.notna(), None)
+        ids = np.asarray(assign_trajectories(out, params), dtype=np.int64)
+        out["trajectory_id"] = nullable_ints(ids, np.zeros(len(ids), bool))
+        out["split"] = assign_splits(out, params)
     return out

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 
+from pipeline.io.frame import Frame
 from pipeline.io.tables import JOINT_COLUMNS
 from pipeline.params import SyncParams
 from pipeline.records import IngestResult, SyncResult
@@ -20,10 +20,10 @@ def sync_stage(ing: IngestResult, params: SyncParams, time_offset_s: float = 0.0
     t = ing.joints_stamp_ns[order.order]
     pos = ing.joints[order.order]
     frames = ing.frames
-    stamps = frames["stamp_ns"].to_numpy(np.int64)
+    stamps = np.asarray(frames["stamp_ns"], np.int64)
     at = stamps - np.int64(round(time_offset_s * 1e9)) if time_offset_s else stamps
     joints, gap_s, ok = interpolate(t, pos, at, params)
-    table = pd.DataFrame(joints, columns=list(JOINT_COLUMNS))
+    table = Frame({col: joints[:, k] for k, col in enumerate(JOINT_COLUMNS)}, length=len(at))
     table["joint_gap_s"] = np.where(np.isfinite(gap_s), gap_s, np.nan)
     table["joints_ok"] = ok
     n_gaps, longest = stamp_gaps(t)
@@ -42,15 +42,20 @@ def sync_stage(ing: IngestResult, params: SyncParams, time_offset_s: float = 0.0
         },
         "backward_stamps": {
             "joint_states": order.backward,
-            "color": int(np.count_nonzero(np.diff(frames.sort_values("log_time_ns")["stamp_ns"].to_numpy()) < 0)),
+            "color": int(np.count_nonzero(np.diff(_in_log_order(frames)) < 0)),
             "depth": depth_order.backward,
         },
         "zero_stamps": {"joint_states": order.zero, "color": color_order.zero, "depth": depth_order.zero},
-        "depth_paired": int(frames["has_depth"].sum()),
-        "depth_missing": int((~frames["has_depth"]).sum()),
+        "depth_paired": int(np.asarray(frames["has_depth"], dtype=bool).sum()),
+        "depth_missing": int((~np.asarray(frames["has_depth"], dtype=bool)).sum()),
         "frames_without_joints": int((~ok).sum()),
     }
     return SyncResult(table=table, figures=figures)
+
+
+def _in_log_order(frames: Frame) -> np.ndarray:
+    """The color frames' header stamps in log-time order (numpy's quicksort, as the stage always sorted)."""
+    return np.asarray(frames["stamp_ns"])[np.argsort(np.asarray(frames["log_time_ns"]), kind="quicksort")]
 
 
 def interpolate(t: np.ndarray, pos: np.ndarray, at: np.ndarray, params: SyncParams):
