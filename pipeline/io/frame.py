@@ -117,17 +117,26 @@ class Frame:
 
     # --- conversions ----------------------------------------------------------------------------------
     def to_pandas(self) -> Any:
-        """This frame as a pandas DataFrame (pandas imported here, for a user who asks for one)."""
+        """This frame as a pandas DataFrame, as pyarrow converts the table it is (pandas and pyarrow's pandas
+        conversion imported here, for a user who asks for one): nullable integers as Int64/Int32."""
         import pandas as pd
+        import pyarrow as pa
 
-        data = {}
+        plain, masked = {}, {}
         for k, v in self._cols.items():
             if isinstance(v, np.ma.MaskedArray):
-                data[k] = pd.array(np.asarray(v.data), dtype="Int64" if v.dtype == np.int64 else "Int32")
-                data[k][np.ma.getmaskarray(v)] = pd.NA
+                masked[k] = pa.array(np.ma.getdata(v), mask=np.ma.getmaskarray(v))
+            elif v.dtype == object:
+                kinds = {type(x) for x in v.tolist() if x is not None and not (isinstance(x, float) and x != x)}
+                typ = pa.binary() if kinds and all(issubclass(t, bytes) for t in kinds) else None
+                plain[k] = pa.array(np.where(isnull(v), None, v).tolist(), type=typ or pa.string())
             else:
-                data[k] = v
-        return pd.DataFrame(data, index=pd.RangeIndex(self._n))
+                plain[k] = pa.array(v)
+        df = pa.table(plain).to_pandas() if plain else pd.DataFrame(index=pd.RangeIndex(self._n))
+        types = {pa.int32(): pd.Int32Dtype(), pa.int64(): pd.Int64Dtype()}
+        for k, arr in masked.items():
+            df[k] = arr.to_pandas(types_mapper=types.get)
+        return df[self.columns]
 
     def __repr__(self) -> str:
         return f"Frame({self._n} rows: {', '.join(self._cols)})"

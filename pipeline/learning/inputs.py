@@ -155,7 +155,7 @@ def read_split_file(path: str | Path) -> pd.DataFrame:
     if path.suffix.lower() == ".csv":
         return _read_seed_csv(path)
     try:
-        return read_parquet(path)
+        return read_parquet(path).to_pandas()
     except Exception as err:  # pyarrow raises ArrowInvalid, OSError and others on a damaged file
         problem = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise DataError(f"not a readable Parquet file ({problem})", path=path) from None
@@ -265,7 +265,7 @@ def _split_one_csv(frame: pd.DataFrame, path: Path, params: Params) -> dict[str,
     keyed["recording"] = path.stem
     keyed["stamp_ns"] = np.arange(n, dtype=np.int64)
     keyed["trajectory_id"] = np.array([stable_hash63("csv block", path.stem, int(b)) for b in block], dtype=np.int64)
-    split = assign_splits(keyed, params.split).to_numpy()
+    split = np.asarray(assign_splits(keyed, params.split), dtype=object)
     return {name: frame[split == name].reset_index(drop=True) for name in SPLITS}
 
 

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.io.frame import Frame, notnull
+from pipeline.io.frame import Frame, as_frame, notnull
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, empty_frame, load_schema, write_parquet
 from pipeline.params import DwellParams, SplitParams
 from pipeline.split.groups import group_median
@@ -131,6 +131,7 @@ def average_dwells(samples: Frame, split: SplitParams, params: DwellParams) -> F
     ``samples``: samples.parquet's rows (every frame, any status); ``split`` gives the segmentation (the split
     stage's), ``split`` column values (when present) give each dwell its trajectory's split.
     """
+    samples = as_frame(samples)
     _require_columns(samples, REQUIRED_COLUMNS, "average_dwells")
     schema = load_schema("dwells")
     grouped = _dwell_frames(samples, split, params, ("accepted",))
@@ -206,6 +207,7 @@ def frame_weights(samples: Frame, split: SplitParams, params: DwellParams, statu
     the squared cost (inverse-variance weighting); it is clipped to :data:`WEIGHT_RANGE`, because a spread
     measured from a handful of frames is itself uncertain.
     """
+    samples = as_frame(samples)
     _require_columns(samples, ("recording", "stamp_ns", "status", *JOINT_COLUMNS, *CAMERA_COLUMNS), "frame_weights")
     weights = np.ones(len(samples))
     grouped = _dwell_frames(samples, split, params, statuses)

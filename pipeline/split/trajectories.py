@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import DataError
-from pipeline.io.frame import Frame, notnull
+from pipeline.io.frame import Frame, as_frame, notnull
 from pipeline.io.tables import JOINT_COLUMNS, POSE_COLUMNS, SPLITS, to_table, write_table
 from pipeline.params import SplitParams
 from pipeline.split.groups import factorize, group_mean, unique_in_order
@@ -145,6 +145,7 @@ def segment_trajectories(samples: Frame, params: SplitParams) -> tuple[np.ndarra
     The ids are :func:`assign_trajectories`'; rows with NaN joints belong to the trajectory before them and
     share its kind. Both arrays are in ``samples``' row order.
     """
+    samples = as_frame(samples)
     _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "segment_trajectories")
     out = np.zeros(len(samples), dtype=np.int64)
     dwell = np.zeros(len(samples), dtype=bool)
@@ -164,6 +165,7 @@ def assign_trajectories(samples: Frame, params: SplitParams) -> np.ndarray:
     Rows with NaN joints take the trajectory of the frame with joints before them (or, at the start of a
     recording, the first trajectory). The result is in ``samples``' row order.
     """
+    samples = as_frame(samples)
     _require_columns(samples, ("recording", "stamp_ns", *JOINT_COLUMNS), "assign_trajectories")
     return segment_trajectories(samples, params)[0]
 
@@ -215,6 +217,7 @@ def assign_splits(samples: Frame, params: SplitParams) -> np.ndarray:
     done on numpy codes; the groups' mean positions are pandas' grouped mean to the bit
     (pipeline.split.groups.group_mean), so the regions and the splits are what they were with pandas.
     """
+    samples = as_frame(samples)
     _require_columns(samples, ("recording", "stamp_ns", "status"), "assign_splits")
     if "trajectory_id" in samples.columns and notnull(samples["trajectory_id"]).all():
         trajectory = np.asarray(np.ma.getdata(samples["trajectory_id"]), dtype=np.int64)
@@ -293,6 +296,7 @@ def split_balance(samples: Frame, voxel_m: float = COVERAGE_VOXEL_M) -> dict[str
     ``trajectories_in_several_splits`` must be 0; ``accepted_without_split`` counts accepted rows left out.
     Trajectories are (recording, trajectory_id) pairs; rows lacking either count in no trajectory.
     """
+    samples = as_frame(samples)
     _require_columns(samples, ("recording", "status", "trajectory_id", "split"), "split_balance")
     has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
     split = _split_codes(samples["split"])
@@ -358,6 +362,7 @@ def write_splits(samples: Frame, out_dir: str | Path) -> dict[str, Path]:
     converted on their own (the same bytes as those rows of samples.parquet's table: Arrow's filter would need
     ``pyarrow.compute``, 40 ms of a short run's start-up, for what converting the rows costs).
     """
+    samples = as_frame(samples)
     _require_columns(samples, ("split",), "write_splits")
     out_dir = Path(out_dir)
     split = _split_codes(samples["split"])
@@ -369,5 +374,6 @@ def write_splits(samples: Frame, out_dir: str | Path) -> dict[str, Path]:
 
 def write_dataset(samples: Frame, out_dir: Path) -> None:
     """samples.parquet and splits/ (CONTRACT), each file atomically, through the samples schema."""
+    samples = as_frame(samples)
     write_table(to_table(samples, "samples"), out_dir / "samples.parquet")
     write_splits(samples, out_dir / "splits")

@@ -66,7 +66,7 @@ def test_the_sample_with_the_projects_params_accepts_every_usable_frame(sample_r
     usable = m["expected_status"].isin(USABLE)
     accepted = m["status"] == "accepted"
     assert int(usable.sum()) == 391 and (accepted == usable).all()  # measured 391 of 450 (280 with nominal)
-    rmse_mm = m.loc[accepted, "rmse"].to_numpy(float) * 1000.0
+    rmse_mm = np.asarray(m.loc[accepted, "rmse"], float) * 1000.0
     assert np.median(rmse_mm) < 0.4, np.median(rmse_mm)  # measured 0.18 mm (target 1 mm; 19 mm nominal)
     labels_mm = np.median(_distance_mm(m[accepted]))
     assert labels_mm < 0.6, labels_mm  # measured 0.31 mm: labels (calibrated FK) against the camera's LED
@@ -154,7 +154,7 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     robot = params.load_robot()
     (result,) = process_batch([rec], first_pass_params(params), robot)
     truth = read_parquet(rec.with_suffix(".truth.parquet"))
-    assert (result.samples["stamp_ns"].to_numpy() == truth["stamp_ns"].to_numpy()).all()
+    assert (np.asarray(result.samples["stamp_ns"]) == np.asarray(truth["stamp_ns"])).all()
     # wrong detections: the measured LED moved 5-20 mm in a random direction on 5 % of the usable frames
     rng = np.random.default_rng(7)
     usable = np.flatnonzero(truth["expected_status"].isin(USABLE).to_numpy())
@@ -170,7 +170,7 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     result = dataclasses.replace(result, samples=samples, led_optical_m=optical)
 
     (gated,) = calibrate_and_apply([result], params, robot, tmp_path / "out")
-    status = gated.samples["status"].to_numpy()
+    status = np.asarray(gated.samples["status"])
     right = truth["expected_status"].isin(USABLE).to_numpy().copy()
     right[wrong] = False
     accepted = status == "accepted"
@@ -183,12 +183,12 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     if servo_wiggle:  # the gate alone is wide here: it is the neighbour check that rejects them
         applied = gated.summary.calibration_applied
         assert applied.gate_allow_rmse_m > 0.005 and applied.neighbour_allow_rmse_m < 0.003, applied
-        detail = gated.samples["status_detail"].to_numpy()
+        detail = np.asarray(gated.samples["status_detail"])
         assert (detail[wrong] == "off_neighbours").sum() >= len(wrong) // 2
         assert applied.off_neighbours_frames == int((detail == "off_neighbours").sum())
         unchecked = params_from_dict({**contract, "gate": {"x_range": 1.0, "neighbour_check": False}}, ROOT)
         (without,) = calibrate_and_apply([result], unchecked, robot, tmp_path / "unchecked")
-        assert (without.samples["status"].to_numpy()[wrong] == "accepted").sum() >= len(wrong) // 2
+        assert (np.asarray(without.samples["status"])[wrong] == "accepted").sum() >= len(wrong) // 2
         assert without.summary.calibration_applied.neighbour_allow_rmse_m is None
         return
     outcome = combine([gated], params)

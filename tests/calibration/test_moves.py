@@ -32,8 +32,8 @@ def test_a_camera_move_changes_only_what_the_moved_camera_sees() -> None:
         SimConfig(**SMALL, camera_move_time_s=2.0, camera_move_xyz=step_xyz, camera_move_rpy=step_rpy)
     )
     moved = moved_plan.truth
-    after = moved["camera_pose_index"].to_numpy() == 1
-    nominal_t = moved["frame_index"].to_numpy() / 30.0
+    after = np.asarray(moved["camera_pose_index"]) == 1
+    nominal_t = np.asarray(moved["frame_index"]) / 30.0
     assert np.array_equal(after, nominal_t >= 2.0)
     # the arm, its joints, events and statuses do not change; frames before the move do not change at all
     for col in ("led_world_x", "joint_1", "true_joint_3", "expected_status", "event", "stamp_ns"):
@@ -47,8 +47,8 @@ def test_a_camera_move_changes_only_what_the_moved_camera_sees() -> None:
     bumped = SimCamera(cam.width, cam.height, cam.K, cam.D, after_pose)
     uv, depth = bumped.project(moved.loc[after, ["led_world_x", "led_world_y", "led_world_z"]].to_numpy())
     assert np.allclose(uv, moved.loc[after, ["led_u", "led_v"]].to_numpy(), atol=1e-6)
-    assert np.allclose(depth, moved.loc[after, "led_depth_m"].to_numpy(), atol=1e-9)
-    assert np.abs(moved.loc[after, "led_u"].to_numpy() - fixed.loc[after, "led_u"].to_numpy()).max() > 1.0
+    assert np.allclose(depth, np.asarray(moved.loc[after, "led_depth_m"]), atol=1e-9)
+    assert np.abs(np.asarray(moved.loc[after, "led_u"]) - np.asarray(fixed.loc[after, "led_u"])).max() > 1.0
     assert moved["camera_move_time_s"].iloc[0] == 2.0
     assert moved["camera_move_m"].iloc[0] == pytest.approx(float(np.linalg.norm(step_xyz)))
     angle = math.degrees(math.acos((np.trace(step[:3, :3]) - 1.0) / 2.0))
@@ -127,7 +127,7 @@ def _dwell_move_time(config: SimConfig) -> float:
     truth = plan_session(config).truth
     t = (truth["sense_stamp_ns"] - truth["sense_stamp_ns"].iloc[0]).to_numpy() * 1e-9
     for seg in truth["segment_id"].unique():
-        rows = truth["segment_id"].to_numpy() == seg
+        rows = np.asarray(truth["segment_id"]) == seg
         if truth.loc[rows, "segment_kind"].iloc[0] != "dwell":
             continue
         start, stop = t[rows][0], t[rows][-1]
@@ -294,7 +294,7 @@ def _knocked_while_moving(tmp_path, xyz: tuple[float, float, float], at: float, 
     )
     truth = plan_session(config).truth
     t = (truth["sense_stamp_ns"] - truth["sense_stamp_ns"].iloc[0]).to_numpy() * 1e-9
-    kind = truth["segment_kind"].to_numpy()[np.argmin(np.abs(t - at))]
+    kind = np.asarray(truth["segment_kind"])[np.argmin(np.abs(t - at))]
     assert kind != "dwell", kind  # the knock lands in a move
     path = tmp_path / "knocked.mcap"
     simulate_session(path, config)

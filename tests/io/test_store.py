@@ -66,7 +66,7 @@ def test_the_dvc_stages_hand_off_tables_carry_units_and_nulls_and_read_back_unch
                 assert meta["unit"] == declared[f.name]["unit"] and meta["unit"] in KNOWN_UNITS, (name, f.name)
             if pa.types.is_floating(f.type):
                 assert pc.sum(pc.is_nan(table.column(f.name))).as_py() in (0, None), (name, f.name)
-    no_joints = ~synced.table["joints_ok"].to_numpy(bool)
+    no_joints = ~np.asarray(synced.table["joints_ok"], bool)
     assert no_joints.sum() >= 5
     sync_file = pq.read_table(files["stage_sync"])
     assert pc.is_null(sync_file.column("joint_1")).to_pylist() == no_joints.tolist()

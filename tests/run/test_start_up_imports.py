@@ -1,5 +1,5 @@
 """What a short ``armpipe run`` imports: a recording too short to calibrate never pays for scipy (about 400 modules,
-0.15-0.35 s of start-up), threadpoolctl, torch or matplotlib (docs/development.md#start-up)."""
+0.15-0.35 s of start-up), threadpoolctl, torch, matplotlib or pandas (docs/development.md#start-up)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-NOT_NEEDED = ("scipy", "threadpoolctl", "torch", "matplotlib", "onnx", "dask", "distributed", "foxglove", "lerobot")
+NOT_NEEDED = (
+    "scipy", "threadpoolctl", "torch", "matplotlib", "onnx", "dask", "distributed", "foxglove", "lerobot", "pandas",
+    "dateutil",
+)  # fmt: skip
 
 # the command in this process (own_process=False: no os._exit), then the modules it left imported
 PROBE = (
@@ -36,7 +39,7 @@ def test_a_run_that_fits_no_calibration_imports_no_scipy(tmp_path):
     assert seen["code"] == 0, res.stderr
     summary = json.loads((out / "qa" / "summary.json").read_text())
     assert summary["calibration"]["camera"] == "nominal"  # the fit was not run: what this test is about
-    assert (out / "qa" / "report.html").is_file()  # the report (jinja2, pandas) was written all the same
+    assert (out / "qa" / "report.html").is_file()  # the report (jinja2) was written all the same
     imported = {m.split(".")[0] for m in seen["modules"]}
-    assert "pandas" in imported and "cv2" in imported  # the probe saw the run's imports
+    assert {"cv2", "pyarrow", "jinja2"} <= imported  # the probe saw the run's imports
     assert not imported & set(NOT_NEEDED), sorted(imported & set(NOT_NEEDED))

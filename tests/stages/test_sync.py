@@ -20,9 +20,9 @@ def test_sync_takes_joints_at_the_stamp_minus_the_camera_time_offset(miscalibrat
         assert synced.figures["camera_time_offset_s"] == offset
         frames = pd.concat([ing.frames[["stamp_ns"]].reset_index(drop=True), synced.table], axis=1)
         m = frames.merge(truth, on="stamp_ns", suffixes=("", "_truth"))
-        ok = m["joints_ok"].to_numpy(bool)
+        ok = np.asarray(m["joints_ok"], bool)
         assert ok.sum() > 50
         true_cols = [c for c in truth.columns if c.startswith("encoder_joint_")] or [f"{c}_truth" for c in cols]
-        err = np.abs(m.loc[ok, cols].to_numpy() - m.loc[ok, true_cols].to_numpy()).max(axis=1)
+        err = np.abs(np.asarray(m.loc[ok, cols]) - np.asarray(m.loc[ok, true_cols])).max(axis=1)
         errors[offset] = float(np.percentile(err, 99))
     assert errors[0.030] < errors[0.0] / 3, errors
