@@ -26,6 +26,7 @@ stages:
         - pipeline/ingest/single_pass.py
         - pipeline/io/__init__.py
         - pipeline/io/atomic.py
+        - pipeline/io/frame.py
         - pipeline/io/store.py
         - pipeline/io/tables.py
         - pipeline/logs.py
@@ -73,6 +74,7 @@ stages:
         - pipeline/geometry/transforms.py
         - pipeline/io/__init__.py
         - pipeline/io/atomic.py
+        - pipeline/io/frame.py
         - pipeline/io/store.py
         - pipeline/io/tables.py
         - pipeline/params.py
@@ -107,6 +109,7 @@ stages:
         - pipeline/ingest/evidence.py
         - pipeline/io/__init__.py
         - pipeline/io/atomic.py
+        - pipeline/io/frame.py
         - pipeline/io/store.py
         - pipeline/io/tables.py
         - pipeline/params.py
@@ -151,6 +154,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/tables.py
       - pipeline/params.py
@@ -158,6 +162,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
@@ -203,6 +208,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/summary.py
       - pipeline/io/tables.py
@@ -211,6 +217,7 @@ stages:
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/gate.py
@@ -245,6 +252,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/tables.py
       - pipeline/params.py
@@ -252,6 +260,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/split.py
@@ -285,6 +294,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/tables.py
       - pipeline/learning/__init__.py
       - pipeline/learning/ik_refine.py
@@ -297,6 +307,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/textsafe.py
@@ -328,6 +339,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/tables.py
       - pipeline/learning/__init__.py
       - pipeline/learning/evaluate.py
@@ -341,6 +353,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/textsafe.py
@@ -380,6 +393,7 @@ stages:
       - pipeline/ingest/evidence.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/summary.py
       - pipeline/io/tables.py
@@ -389,6 +403,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/templates

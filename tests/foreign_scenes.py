@@ -887,8 +887,8 @@ def score(scene: ForeignScene, samples: pd.DataFrame, truth: pd.DataFrame) -> di
     frames that should have been accepted were not."""
     m = samples.merge(truth, on="stamp_ns", how="inner", validate="one_to_one", suffixes=("", "_t"))
     accepted = (m["status"] == "accepted").to_numpy()
-    expected = np.asarray(m["expected_accepted"], bool)
-    scored = ~np.asarray(m["ambiguous"], bool)
+    expected = m["expected_accepted"].to_numpy(bool)
+    scored = ~m["ambiguous"].to_numpy(bool)
     tp = int((accepted & expected & scored).sum())
     fp = int((accepted & ~expected & scored).sum())
     fn = int((~accepted & expected & scored).sum())
@@ -900,13 +900,13 @@ def score(scene: ForeignScene, samples: pd.DataFrame, truth: pd.DataFrame) -> di
     # the product's own measurement in the optical frame (its pixel and depth, undistorted with camera_info)
     uv = m[["led_u", "led_v"]].to_numpy(float).reshape(-1, 1, 2)
     ray = cv2.undistortPoints(np.nan_to_num(uv), cam.K, np.array(scene.distortion)).reshape(-1, 2)
-    optical = np.column_stack([ray * np.asarray(m["depth_m"], float)[:, None], np.asarray(m["depth_m"], float)])
+    optical = np.column_stack([ray * m["depth_m"].to_numpy(float)[:, None], m["depth_m"].to_numpy(float)])
     err_cam = np.linalg.norm(optical - m[["led_x_opt", "led_y_opt", "led_z_opt"]].to_numpy(), axis=1) * 1000.0
-    acc_cam = err_cam[accepted & np.asarray(m["visible"], bool)]
+    acc_cam = err_cam[accepted & m["visible"].to_numpy(bool)]
     acc_cam = acc_cam[np.isfinite(acc_cam)]
-    acc_err = err[accepted & np.asarray(m["visible"], bool)]
+    acc_err = err[accepted & m["visible"].to_numpy(bool)]
     acc_err = acc_err[np.isfinite(acc_err)]
-    acc_err3 = err3[accepted & np.asarray(m["visible"], bool)]
+    acc_err3 = err3[accepted & m["visible"].to_numpy(bool)]
     acc_err3 = acc_err3[np.isfinite(acc_err3)]
     off = accepted & ~(np.nan_to_num(err, nan=1e9) <= OFF_LED_PX)
     missed = m.loc[expected & scored & ~accepted, "status"].value_counts().to_dict()

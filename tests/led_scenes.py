@@ -181,7 +181,7 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, 
         column("u", np.nan),
         column("v", np.nan),
         column("found", False),
-        np.asarray(truth["stamp_ns"]),
+        truth["stamp_ns"].to_numpy(),
         params,
         column("alt_u", np.nan),
         column("alt_v", np.nan),
@@ -192,7 +192,7 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, 
     # Depth at the detected pixel from the 16UC1 depth frame, as the locate stage computes it.
     dp = DepthParams()
     depth = np.full(n, np.nan)
-    for i in np.flatnonzero(found & np.asarray(truth["depth_present"])):
+    for i in np.flatnonzero(found & truth["depth_present"].to_numpy()):
         frame_mm = np.rint(renderer.depth(i) * 1000.0) / 1000.0
         depth[i] = depths_from_windows(frame_mm[None], 1.0, u[i : i + 1], v[i : i + 1], dp)[0][0]
     depth_ok = found & np.isfinite(depth)
@@ -206,7 +206,7 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, 
     joints, _gap, joints_ok = interpolate_joints(
         plan.joint_stamp_ns,
         plan.joint_position[:, chain],
-        np.asarray(truth["stamp_ns"]),
+        truth["stamp_ns"].to_numpy(),
         0.1,
         method="local_quadratic",
     )
@@ -220,8 +220,8 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, 
         step = np.maximum(
             np.abs(np.diff(level, axis=0, prepend=level[:1])), np.abs(np.diff(level, axis=1, prepend=level[:, :1]))
         )
-        iu = np.clip(np.rint(np.asarray(truth["led_u"])).astype(int), 0, width - 1)
-        iv = np.clip(np.rint(np.asarray(truth["led_v"])).astype(int), 0, height - 1)
+        iu = np.clip(np.rint(truth["led_u"].to_numpy()).astype(int), 0, width - 1)
+        iv = np.clip(np.rint(truth["led_v"].to_numpy()).astype(int), 0, height - 1)
         r = EDGE_REACH_PX
         padded = np.pad(step, r)
         for i in range(n):
@@ -233,13 +233,13 @@ def hard_scene(seed: int, duration_s: float = 6.0, effects=None, detector=None, 
         occluded=checked.occluded,
         jump=checked.jump,
         static_false=checked.static_false,
-        px_err=np.hypot(u - np.asarray(truth["led_u"]), v - np.asarray(truth["led_v"])),
+        px_err=np.hypot(u - truth["led_u"].to_numpy(), v - truth["led_v"].to_numpy()),
         xyz_err_mm=np.linalg.norm(xyz - truth_xyz, axis=1) * 1000.0,
         status=status,
-        edge=edge & np.asarray(truth["led_visible"]),
+        edge=edge & truth["led_visible"].to_numpy(),
         reflection_taken=found
-        & np.asarray(truth["reflection_visible"])
-        & (np.hypot(u - np.asarray(truth["reflection_u"]), v - np.asarray(truth["reflection_v"])) < 4.0),
+        & truth["reflection_visible"].to_numpy()
+        & (np.hypot(u - truth["reflection_u"].to_numpy(), v - truth["reflection_v"].to_numpy()) < 4.0),
     )
     return pd.DataFrame(out), seconds
 

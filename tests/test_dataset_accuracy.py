@@ -98,11 +98,11 @@ def _joint_errors(rec, truth, params, robot):
     ing = ingest_stage(rec, params, robot)
     m = _merge(finish_recording(ing, params, robot).samples, truth)
     signal = m[[f"encoder_joint_{i}" for i in range(1, 7)]].to_numpy()
-    speed = np.abs(np.gradient(signal, np.asarray(m["stamp_ns"]) * 1e-9, axis=0)).max(axis=1)
+    speed = np.abs(np.gradient(signal, m["stamp_ns"].to_numpy() * 1e-9, axis=0)).max(axis=1)
     fast = (m["status"] != "no_joint_state").to_numpy() & (speed > 0.5)
     ours = m[[f"joint_{i}" for i in range(1, 7)]].to_numpy()
     order = order_by_stamp(ing.joints_stamp_ns).order
-    near = nearest_joints(ing.joints_stamp_ns[order], ing.joints[order], np.asarray(m["stamp_ns"]))
+    near = nearest_joints(ing.joints_stamp_ns[order], ing.joints[order], m["stamp_ns"].to_numpy())
     return np.abs(ours - signal).max(axis=1)[fast], np.abs(near - signal).max(axis=1)[fast]
 
 

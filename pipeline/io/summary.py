@@ -22,7 +22,7 @@ import numpy as np
 
 from pipeline.errors import DataError
 from pipeline.io.atomic import write_json_atomic
-from pipeline.io.frame import Frame, isnull
+from pipeline.io.frame import Frame, as_frame, isnull
 from pipeline.io.tables import STATUSES
 from pipeline.params import Params
 from pipeline.records import CameraModel, IngestResult, LocateResult
@@ -398,6 +398,7 @@ def camera_summary(cam: CameraModel, optical2world: Any, source: str) -> Camera:
 
 def _gate_figures(samples: Frame) -> dict[str, Any]:
     """What the gate's statuses and RMSE give a recording's entry (recomputed whenever it is re-gated)."""
+    samples = as_frame(samples)
     accepted = np.asarray(samples["status"]) == "accepted"
     rmse = np.asarray(samples["rmse"], dtype=np.float64)
     return {

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from pipeline import __version__
-from pipeline.io.frame import Frame
+from pipeline.io.frame import Frame, as_frame
 from pipeline.io.summary import BatchSummary, batch_summary, failed_summary
 from pipeline.io.tables import empty_frame
 from pipeline.params import Params
@@ -42,7 +42,7 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
 
     ok = sorted((r for r in results if isinstance(r, RecordingResult)), key=lambda r: r.recording)
     failures = [r for r in results if isinstance(r, Failure)]
-    frames = [r.samples for r in ok]
+    frames = [as_frame(r.samples) for r in ok]
     samples = Frame.concat(frames) if frames else empty_frame("samples")
     samples = split_stage(samples, params.split)
     entries = {r.recording: r.summary for r in ok}

@@ -23,7 +23,7 @@ import numpy as np
 from pipeline.errors import DataError
 from pipeline.gate.checks import assign_status
 from pipeline.geometry.robot import Robot
-from pipeline.io.frame import Frame, notnull
+from pipeline.io.frame import Frame, as_frame, notnull
 from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS
 from pipeline.params import GateParams, Params, first_pass_params, wants_calibration  # noqa: F401 (re-exported)
 from pipeline.records import IngestResult, LocateResult, RecordingResult, SyncResult
@@ -52,7 +52,7 @@ def input_from_stages(
     ing: IngestResult, synced: SyncResult, located: LocateResult, gate: GateParams
 ) -> CalibrationInput:
     """A recording's fit input from what ingest, sync and locate wrote (the DVC stage's path)."""
-    sync_t, loc_t = synced.table, located.table
+    sync_t, loc_t = as_frame(synced.table), as_frame(located.table)
     camera = loc_t.values(CAMERA_COLUMNS, np.float64)
     n = len(camera)
     status = assign_status(  # rmse 0 passes the gate: only the checks before it decide
@@ -64,7 +64,7 @@ def input_from_stages(
         x_range_m=gate.x_range,
         allow_rmse_m=np.inf,
     )
-    frames = Frame({"recording": ing.recording, "stamp_ns": np.asarray(ing.frames["stamp_ns"], np.int64)})
+    frames = Frame({"recording": ing.recording, "stamp_ns": np.asarray(as_frame(ing.frames)["stamp_ns"], np.int64)})
     frames["status"] = status.astype(str)
     for k, col in enumerate(CAMERA_COLUMNS):
         frames[col] = camera[:, k]
@@ -88,7 +88,7 @@ def _two_lights(candidates: Frame | None) -> np.ndarray | None:
     """Frames where locate kept a second light (its ``cand_b_u``), or None when no frame has one."""
     if candidates is None or "cand_b_u" not in candidates.columns:
         return None
-    two = notnull(candidates["cand_b_u"])
+    two = notnull(as_frame(candidates)["cand_b_u"])
     return two if two.any() else None
 
 
@@ -96,7 +96,7 @@ def input_from_result(result: RecordingResult) -> CalibrationInput:
     """A recording's fit input from its first-pass result in memory (``armpipe run``'s path): the same frames."""
     return CalibrationInput(
         result.recording,
-        result.samples[list(_FRAME_COLUMNS)],
+        as_frame(result.samples)[list(_FRAME_COLUMNS)],
         result.joints.stamp_ns,
         result.joints.positions,
         np.asarray(result.summary.camera.optical2world, dtype=np.float64),

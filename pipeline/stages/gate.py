@@ -25,7 +25,7 @@ from pipeline.geometry.transforms import (
     optical2link_transform,
     placement,
 )
-from pipeline.io.frame import Frame, notnull, nullable_ints, objects
+from pipeline.io.frame import Frame, as_frame, notnull, nullable_ints, objects
 from pipeline.io.summary import (
     CalibrationApplied,
     Camera,
@@ -57,7 +57,7 @@ def gate_stage(
     world_frame: str = "world",
 ) -> Frame:
     """FK, RMSE, the status of every frame and the online-vs-offline distance: the recording's samples rows."""
-    sync_t, loc_t = synced.table, located.table
+    sync_t, loc_t = as_frame(synced.table), as_frame(located.table)
     joints = sync_t.values(JOINT_COLUMNS, np.float64)
     pose = np.full((len(joints), 6), np.nan)
     ok = np.asarray(sync_t["joints_ok"], bool)
@@ -74,7 +74,7 @@ def gate_stage(
         x_range_m=gate.x_range,
         allow_rmse_m=allow_rmse_m(gate),
     )
-    frames = ing.frames
+    frames = as_frame(ing.frames)
     detail = status_detail(
         status,
         led_detected=np.asarray(frames["led_found"], bool),
@@ -121,7 +121,7 @@ def gate_stage(
 def led_candidates(located: LocateResult) -> Frame | None:
     """The locate table's ``cand_*`` columns (both lights of every frame, RecordingResult.led_candidates) where
     locate kept them (a second light on its own path), else None."""
-    table = located.table
+    table = as_frame(located.table)
     if not all(col in table.columns for col in CANDIDATE_COLUMNS) or not notnull(table["cand_a_u"]).any():
         return None
     return table[list(CANDIDATE_COLUMNS)]
@@ -130,7 +130,7 @@ def led_candidates(located: LocateResult) -> Frame | None:
 def online_distance(ing: IngestResult, cam_xyz: np.ndarray, stamps: np.ndarray, world_frame: str) -> np.ndarray:
     """Distance between the online node's /camera/deprojection_position and armpipe's LED position."""
     out = np.full(len(stamps), np.nan)
-    dep = ing.deprojected
+    dep = as_frame(ing.deprojected)
     if dep.empty:
         return out
     pts = dep.values(("x", "y", "z"))
@@ -176,7 +176,7 @@ def _placed(optical2world: FloatArray, placed: FloatArray | None) -> FloatArray:
 def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, calibration: Any) -> RecordingResult:
     """The recording's samples re-synced, re-located and re-gated with what params take from ``calibration``
     (pipeline.calibration.fit.Calibration); its summary entry says what was applied."""
-    samples = result.samples.copy()
+    samples = as_frame(result.samples).copy()
     rec = result.recording
     offset = params.sync.camera_time_offset_s
     offset_s = float(calibration.camera_time_offset_s.get(rec, 0.0)) if offset == "calibrated" else float(offset)
@@ -217,7 +217,7 @@ def apply_calibration(result: RecordingResult, params: Params, nominal: Robot, c
     if arm_used and source == "calibrated" and result.led_candidates is not None and camera.K and camera.width:
         # the other arm's LED: which light is where the calibrated FK through the calibrated camera puts it
         samples, optical, check = _calibrated_check(
-            samples, optical, result.led_candidates, pose, used, seg_poses, camera
+            samples, optical, as_frame(result.led_candidates), pose, used, seg_poses, camera
         )
     found_depth = np.all(np.isfinite(optical), axis=1)
     world = np.full_like(optical, np.nan)

@@ -13,7 +13,7 @@ import numpy as np
 
 from pipeline.geometry.transforms import apply_transform
 from pipeline.ingest.evidence import WINDOW_HALF_PX, window_array
-from pipeline.io.frame import Frame
+from pipeline.io.frame import Frame, as_frame
 from pipeline.io.tables import CAMERA_COLUMNS, CANDIDATE_COLUMNS, OPTICAL_COLUMNS
 from pipeline.params import CameraParams, Pose
 from pipeline.records import IngestResult, LocateResult
@@ -45,7 +45,7 @@ def locate_stage(
     replaced by the frame's runner-up or dropped, jumps are marked ``led_jump``), then the check against where
     the FK hint expects the LED (``vision.expected``: the other arm's LED is never taken for it; a frame where
     the choice is ambiguous is not found, and counted)."""
-    frames = ing.frames
+    frames = as_frame(ing.frames)
     n = len(frames)
     depth_m = np.full(n, np.nan)
     valid_fraction = np.full(n, np.nan)
@@ -178,7 +178,7 @@ def locate_stage(
 def _candidates(ing: IngestResult, depth: DepthParams, found: np.ndarray) -> dict[str, np.ndarray]:
     """The ``cand_a_*`` (the detector's choice) and ``cand_b_*`` (its runner-up) columns: pixel, depth and
     valid fraction read in the candidate's own depth window, optical point, occlusion; NaN where none."""
-    frames = ing.frames
+    frames = as_frame(ing.frames)
     n = len(frames)
     has_depth = np.asarray(frames["has_depth"], bool)
     out: dict[str, np.ndarray] = {}

@@ -8,6 +8,7 @@ import numpy as np
 
 from pipeline.geometry.robot import Robot
 from pipeline.ingest.evidence import frame_evidence
+from pipeline.io.frame import as_frame
 from pipeline.io.summary import recording_summary
 from pipeline.io.tables import OPTICAL_COLUMNS
 from pipeline.params import Params, Pose
@@ -55,7 +56,7 @@ def result_from_stages(
         summary=summary,
         evidence=frame_evidence(ing),
         joints=JointSamples(stamp_ns=ing.joints_stamp_ns[order], positions=ing.joints[order]),
-        led_optical_m=located.table.values(OPTICAL_COLUMNS, np.float64),
+        led_optical_m=as_frame(located.table).values(OPTICAL_COLUMNS, np.float64),
         led_candidates=led_candidates(located),
     )
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.io.frame import Frame
+from pipeline.io.frame import Frame, as_frame
 from pipeline.io.tables import JOINT_COLUMNS
 from pipeline.params import SyncParams
 from pipeline.records import IngestResult, SyncResult
@@ -19,7 +19,7 @@ def sync_stage(ing: IngestResult, params: SyncParams, time_offset_s: float = 0.0
     order = order_by_stamp(ing.joints_stamp_ns)
     t = ing.joints_stamp_ns[order.order]
     pos = ing.joints[order.order]
-    frames = ing.frames
+    frames = as_frame(ing.frames)
     stamps = np.asarray(frames["stamp_ns"], np.int64)
     at = stamps - np.int64(round(time_offset_s * 1e9)) if time_offset_s else stamps
     joints, gap_s, ok = interpolate(t, pos, at, params)

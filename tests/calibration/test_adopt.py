@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from frames import pandas_of, read_parquet
 
 from pipeline.calibration.adopt import AUTO_GATE_FLOOR_M, auto_gate, rejection
 from pipeline.gate.checks import NEIGHBOUR_FLOOR_M
-from pipeline.io.tables import read_parquet
 from pipeline.params import NOMINAL_ALLOW_RMSE_M, GateParams, allow_rmse_m, params_from_dict
 from pipeline.run.chain import run_batch
 
@@ -55,7 +55,7 @@ def _distance_mm(samples: pd.DataFrame) -> np.ndarray:
 @pytest.fixture(scope="module")
 def sample_run(repo_params, tmp_path_factory):
     out = tmp_path_factory.mktemp("sample_default") / "out"
-    outcome = run_batch([SAMPLE], repo_params, out, skip_train=True)
+    outcome = pandas_of(run_batch([SAMPLE], repo_params, out, skip_train=True))
     return outcome, out
 
 
@@ -66,7 +66,7 @@ def test_the_sample_with_the_projects_params_accepts_every_usable_frame(sample_r
     usable = m["expected_status"].isin(USABLE)
     accepted = m["status"] == "accepted"
     assert int(usable.sum()) == 391 and (accepted == usable).all()  # measured 391 of 450 (280 with nominal)
-    rmse_mm = np.asarray(m.loc[accepted, "rmse"], float) * 1000.0
+    rmse_mm = m.loc[accepted, "rmse"].to_numpy(float) * 1000.0
     assert np.median(rmse_mm) < 0.4, np.median(rmse_mm)  # measured 0.18 mm (target 1 mm; 19 mm nominal)
     labels_mm = np.median(_distance_mm(m[accepted]))
     assert labels_mm < 0.6, labels_mm  # measured 0.31 mm: labels (calibrated FK) against the camera's LED
@@ -90,7 +90,7 @@ def test_the_sample_with_the_projects_params_accepts_every_usable_frame(sample_r
 
 def test_pinned_switches_keep_the_nominal_behaviour(repo_params, tmp_path):
     """A params file pinning tf_static, offset 0, the nominal model and 0.025: the CONTRACT's statuses exactly."""
-    outcome = run_batch([SAMPLE], params_from_dict(PINNED_NOMINAL, ROOT), tmp_path / "out", skip_train=True)
+    outcome = pandas_of(run_batch([SAMPLE], params_from_dict(PINNED_NOMINAL, ROOT), tmp_path / "out", skip_train=True))
     counts = outcome.samples["status"].value_counts().to_dict()
     # main's params.yaml before this change gave these (its samples.parquet byte for byte, measured)
     assert counts == {
@@ -152,9 +152,9 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     )
     params = params_from_dict(contract, ROOT)
     robot = params.load_robot()
-    (result,) = process_batch([rec], first_pass_params(params), robot)
+    (result,) = pandas_of(process_batch([rec], first_pass_params(params), robot))
     truth = read_parquet(rec.with_suffix(".truth.parquet"))
-    assert (np.asarray(result.samples["stamp_ns"]) == np.asarray(truth["stamp_ns"])).all()
+    assert (result.samples["stamp_ns"].to_numpy() == truth["stamp_ns"].to_numpy()).all()
     # wrong detections: the measured LED moved 5-20 mm in a random direction on 5 % of the usable frames
     rng = np.random.default_rng(7)
     usable = np.flatnonzero(truth["expected_status"].isin(USABLE).to_numpy())
@@ -169,8 +169,8 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
     result = dataclasses.replace(result, samples=samples, led_optical_m=optical)
 
-    (gated,) = calibrate_and_apply([result], params, robot, tmp_path / "out")
-    status = np.asarray(gated.samples["status"])
+    (gated,) = pandas_of(calibrate_and_apply([result], params, robot, tmp_path / "out"))
+    status = gated.samples["status"].to_numpy()
     right = truth["expected_status"].isin(USABLE).to_numpy().copy()
     right[wrong] = False
     accepted = status == "accepted"
@@ -183,12 +183,12 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     if servo_wiggle:  # the gate alone is wide here: it is the neighbour check that rejects them
         applied = gated.summary.calibration_applied
         assert applied.gate_allow_rmse_m > 0.005 and applied.neighbour_allow_rmse_m < 0.003, applied
-        detail = np.asarray(gated.samples["status_detail"])
+        detail = gated.samples["status_detail"].to_numpy()
         assert (detail[wrong] == "off_neighbours").sum() >= len(wrong) // 2
         assert applied.off_neighbours_frames == int((detail == "off_neighbours").sum())
         unchecked = params_from_dict({**contract, "gate": {"x_range": 1.0, "neighbour_check": False}}, ROOT)
-        (without,) = calibrate_and_apply([result], unchecked, robot, tmp_path / "unchecked")
-        assert (np.asarray(without.samples["status"])[wrong] == "accepted").sum() >= len(wrong) // 2
+        (without,) = pandas_of(calibrate_and_apply([result], unchecked, robot, tmp_path / "unchecked"))
+        assert (without.samples["status"].to_numpy()[wrong] == "accepted").sum() >= len(wrong) // 2
         assert without.summary.calibration_applied.neighbour_allow_rmse_m is None
         return
     outcome = combine([gated], params)
@@ -205,7 +205,7 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
 
 def test_a_tiny_session_falls_back_to_nominal_and_says_why(small_session, tmp_path):
     """3 s, the LED nearly still: the run does not fail; the samples are the pinned-nominal run's."""
-    outcome = run_batch([small_session], params_from_dict({}, ROOT), tmp_path / "auto", skip_train=True)
+    outcome = pandas_of(run_batch([small_session], params_from_dict({}, ROOT), tmp_path / "auto", skip_train=True))
     cal = outcome.summary.calibration
     assert cal["status"] == "nominal" and cal["arm"] == "nominal" and cal["camera"] == "nominal"
     assert cal["fallbacks"] and all(":" in line for line in cal["fallbacks"])
@@ -215,7 +215,9 @@ def test_a_tiny_session_falls_back_to_nominal_and_says_why(small_session, tmp_pa
     assert summary["calibration"]["fallbacks"] == cal["fallbacks"]
     html = (tmp_path / "auto" / "qa" / "report.html").read_text(encoding="utf-8")
     assert "calibration: " + cal["fallbacks"][0].split(":")[0] in html  # a verdict reason
-    pinned = run_batch([small_session], params_from_dict(PINNED_NOMINAL, ROOT), tmp_path / "nominal", skip_train=True)
+    pinned = pandas_of(
+        run_batch([small_session], params_from_dict(PINNED_NOMINAL, ROOT), tmp_path / "nominal", skip_train=True)
+    )
     cols = ["stamp_ns", "status", "rmse", "end_effector_x", "depth_3D_x", "joint_1"]
     pd.testing.assert_frame_equal(outcome.samples[cols], pinned.samples[cols])
 
@@ -266,10 +268,10 @@ def test_a_batch_with_no_usable_frame_is_a_reason_not_a_crash(small_session, tmp
 
     params = params_from_dict({}, ROOT)
     robot = params.load_robot()
-    (result,) = process_batch([small_session], first_pass_params(params), robot)
+    (result,) = pandas_of(process_batch([small_session], first_pass_params(params), robot))
     samples = result.samples.assign(status="led_not_found")
     result = dataclasses.replace(result, samples=samples)
-    (gated,) = calibrate_and_apply([result], params, robot, tmp_path / "out")
+    (gated,) = pandas_of(calibrate_and_apply([result], params, robot, tmp_path / "out"))
     cal = json.loads((tmp_path / "out" / "calibration" / "calibration.json").read_text())
     assert cal["adopted"]["status"] == "nominal"
     (line,) = cal["adopted"]["fallbacks"]
@@ -312,7 +314,7 @@ def test_detections_that_do_not_follow_the_arm_are_not_calibrated_on(miscalibrat
         "arm's FK spans 45 mm); check them in qa/report.html (a static light taken for the LED?)"
     )
     robot = repo_params.load_robot()
-    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    (result,) = pandas_of(process_batch([miscalibrated], first_pass_params(repo_params), robot))
     moving = fit_calibration([input_from_result(result)], repo_params, robot)
     assert moving.adopted["status"] == "calibrated"
     samples = result.samples.copy()

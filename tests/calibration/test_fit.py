@@ -286,10 +286,10 @@ def test_simulator_records_the_clock_offset_and_the_tf_static_error():
     )
     plan = plan_session(config, recording="sim")
     truth = plan.truth
-    assert ((plan.frame_stamp_ns - np.asarray(truth["sense_stamp_ns"])) == 30_000_000).all()
-    assert (np.asarray(truth["stamp_ns"]) == plan.frame_stamp_ns).all()
+    assert ((plan.frame_stamp_ns - truth["sense_stamp_ns"].to_numpy()) == 30_000_000).all()
+    assert (truth["stamp_ns"].to_numpy() == plan.frame_stamp_ns).all()
     true_xyz = plan.camera.camera_link2world[:3, 3]
-    assert truth[["camera_link_x", "camera_link_y", "camera_link_z"]].np.asarray(iloc[0]) == pytest.approx(true_xyz)
+    assert truth[["camera_link_x", "camera_link_y", "camera_link_z"]].iloc[0].to_numpy() == pytest.approx(true_xyz)
     recorded = _tf_static_record(plan).transforms[0].translation
     tf_xyz = truth[["tf_static_camera_link_x", "tf_static_camera_link_y", "tf_static_camera_link_z"]].iloc[0]
     assert np.asarray(recorded) == pytest.approx(tf_xyz.to_numpy())
@@ -320,7 +320,7 @@ def test_calibrated_labels_train_and_evaluation_reports_the_camera_error(tmp_pat
 
     (run / "calibration" / "robot.yaml").write_text(yaml.safe_dump(physical.to_dict(), sort_keys=False))
     frame = synth_dataset(physical, 900, np.random.default_rng(1))  # depth_3D_*: the physical LED, exactly
-    nominal_pose = forward_pose(robot, frame.values(JOINT_COLUMNS))
+    nominal_pose = forward_pose(robot, frame[list(JOINT_COLUMNS)].to_numpy())
     for k, col in enumerate(POSE_COLUMNS):
         frame[col] = nominal_pose[:, k]  # what the pipeline's nominal FK columns say
     frame["split"] = np.repeat(np.array(SPLITS, dtype=object), [600, 150, 150])

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from frames import pandas_of
 
 from pipeline.calibration.moves import CameraMove, CameraMoves, CameraSegment, register_camera, split_statistic
 from pipeline.errors import ConfigError
@@ -32,8 +33,8 @@ def test_a_camera_move_changes_only_what_the_moved_camera_sees() -> None:
         SimConfig(**SMALL, camera_move_time_s=2.0, camera_move_xyz=step_xyz, camera_move_rpy=step_rpy)
     )
     moved = moved_plan.truth
-    after = np.asarray(moved["camera_pose_index"]) == 1
-    nominal_t = np.asarray(moved["frame_index"]) / 30.0
+    after = moved["camera_pose_index"].to_numpy() == 1
+    nominal_t = moved["frame_index"].to_numpy() / 30.0
     assert np.array_equal(after, nominal_t >= 2.0)
     # the arm, its joints, events and statuses do not change; frames before the move do not change at all
     for col in ("led_world_x", "joint_1", "true_joint_3", "expected_status", "event", "stamp_ns"):
@@ -47,8 +48,8 @@ def test_a_camera_move_changes_only_what_the_moved_camera_sees() -> None:
     bumped = SimCamera(cam.width, cam.height, cam.K, cam.D, after_pose)
     uv, depth = bumped.project(moved.loc[after, ["led_world_x", "led_world_y", "led_world_z"]].to_numpy())
     assert np.allclose(uv, moved.loc[after, ["led_u", "led_v"]].to_numpy(), atol=1e-6)
-    assert np.allclose(depth, np.asarray(moved.loc[after, "led_depth_m"]), atol=1e-9)
-    assert np.abs(np.asarray(moved.loc[after, "led_u"]) - np.asarray(fixed.loc[after, "led_u"])).max() > 1.0
+    assert np.allclose(depth, moved.loc[after, "led_depth_m"].to_numpy(), atol=1e-9)
+    assert np.abs(moved.loc[after, "led_u"].to_numpy() - fixed.loc[after, "led_u"].to_numpy()).max() > 1.0
     assert moved["camera_move_time_s"].iloc[0] == 2.0
     assert moved["camera_move_m"].iloc[0] == pytest.approx(float(np.linalg.norm(step_xyz)))
     angle = math.degrees(math.acos((np.trace(step[:3, :3]) - 1.0) / 2.0))
@@ -127,7 +128,7 @@ def _dwell_move_time(config: SimConfig) -> float:
     truth = plan_session(config).truth
     t = (truth["sense_stamp_ns"] - truth["sense_stamp_ns"].iloc[0]).to_numpy() * 1e-9
     for seg in truth["segment_id"].unique():
-        rows = np.asarray(truth["segment_id"]) == seg
+        rows = truth["segment_id"].to_numpy() == seg
         if truth.loc[rows, "segment_kind"].iloc[0] != "dwell":
             continue
         start, stop = t[rows][0], t[rows][-1]
@@ -180,12 +181,12 @@ def test_a_camera_knocked_while_the_arm_dwells_is_found_and_each_segment_gated_w
     # calibration.json keeps the segments; the gate takes each frame through its segment's pose
     cal = load_calibration(write_calibration(cal, tmp_path / "out"))
     assert cal.camera_moves is not None and len(cal.camera_moves.segments) == 2
-    gated = apply_calibration(results[0], repo_params, robot, cal)
+    gated = pandas_of(apply_calibration(results[0], repo_params, robot, cal))
     applied = gated.summary.calibration_applied
     assert [s.index for s in applied.camera_segments] == [0, 1] and all(s.used for s in applied.camera_segments)
     assert applied.camera_moves[0].time_s == move.time_s
     pose_index = truth.set_index("frame_index")["camera_pose_index"]
-    one_pose = apply_calibration(results[0], repo_params, robot, dataclasses.replace(cal, camera_moves=None))
+    one_pose = pandas_of(apply_calibration(results[0], repo_params, robot, dataclasses.replace(cal, camera_moves=None)))
     rmse = {}
     for name, run in (("segments", gated), ("one pose", one_pose)):
         s = run.samples
@@ -258,7 +259,7 @@ def test_wrong_detections_inside_dwells_are_not_taken_for_a_move(miscalibrated, 
     from pipeline.stages.locate import CAMERA_COLUMNS
 
     robot = repo_params.load_robot()
-    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    (result,) = pandas_of(process_batch([miscalibrated], first_pass_params(repo_params), robot))
     rng = np.random.default_rng(7)
     optical = np.array(result.led_optical_m, dtype=np.float64)
     usable = np.flatnonzero(np.isfinite(optical).all(axis=1))
@@ -294,7 +295,7 @@ def _knocked_while_moving(tmp_path, xyz: tuple[float, float, float], at: float, 
     )
     truth = plan_session(config).truth
     t = (truth["sense_stamp_ns"] - truth["sense_stamp_ns"].iloc[0]).to_numpy() * 1e-9
-    kind = np.asarray(truth["segment_kind"])[np.argmin(np.abs(t - at))]
+    kind = truth["segment_kind"].to_numpy()[np.argmin(np.abs(t - at))]
     assert kind != "dwell", kind  # the knock lands in a move
     path = tmp_path / "knocked.mcap"
     simulate_session(path, config)
@@ -341,7 +342,7 @@ def test_a_burst_of_wrong_detections_while_the_arm_moves_is_not_a_move(miscalibr
     from pipeline.stages.locate import CAMERA_COLUMNS
 
     robot = repo_params.load_robot()
-    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    (result,) = pandas_of(process_batch([miscalibrated], first_pass_params(repo_params), robot))
     optical = np.array(result.led_optical_m, dtype=np.float64)
     world = np.asarray(result.samples[list(CAMERA_COLUMNS)], dtype=np.float64)
     speed = np.r_[0.0, np.linalg.norm(np.diff(world, axis=0), axis=1)]

@@ -9,6 +9,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from frames import pandas_of
 
 from pipeline.geometry.transforms import placement, transform_from_xyz_rpy
 from pipeline.simulate import SimConfig
@@ -64,7 +65,7 @@ def test_recordings_placed_apart_by_their_tf_static_calibrate_and_gate_as_one_ca
     # measured: held-out residual median 0.22 mm (through one camera for both days: 0.75 mm)
     assert cal.holdout["after_inliers"]["distance_mm"]["median"] < 0.45
     for result in results:
-        gated = apply_calibration(result, repo_params, robot, cal)
+        gated = pandas_of(apply_calibration(result, repo_params, robot, cal))
         s = gated.samples
         accepted = s["status"] == "accepted"
         assert accepted.mean() > 0.75  # measured 0.86 and 0.83 (the rest: no LED, no depth, no joints)
@@ -86,12 +87,14 @@ def test_recordings_placed_apart_by_their_tf_static_calibrate_and_gate_as_one_ca
 
 def _label_error(results, cal, params, robot, paths) -> float:
     """Median distance (m) of accepted frames' FK position from the simulator's true LED, rigidly aligned."""
-    from pipeline.io.tables import POSE_COLUMNS, read_parquet
+    from frames import read_parquet
+
+    from pipeline.io.tables import POSE_COLUMNS
     from pipeline.stages.gate import apply_calibration
 
     out = []
     for result, path in zip(results, paths, strict=True):
-        s = apply_calibration(result, params, robot, cal).samples
+        s = pandas_of(apply_calibration(result, params, robot, cal).samples)
         truth = read_parquet(path.with_name(path.stem + ".truth.parquet")).set_index("frame_index")
         ok = (s["status"] == "accepted").to_numpy()
         fk = s.loc[ok, list(POSE_COLUMNS[:3])].to_numpy(np.float64)

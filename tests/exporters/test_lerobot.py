@@ -76,7 +76,7 @@ def test_lerobot_export_loads_in_lerobot_with_the_runs_values_and_frames(
             ("observation.led_pixel", ["led_u", "led_v"]),
             ("gate", ["rmse", "led_confidence"]),
         ):
-            assert np.array_equal(item[key].numpy(), np.asarray(row[cols], np.float32)), key
+            assert np.array_equal(item[key].numpy(), row[cols].to_numpy(np.float32)), key
         image = item["observation.images.color"].permute(1, 2, 0).numpy() * 255.0
         assert image.shape == (240, 320, 3)
         errors.append(np.abs(image - recorded_frames[stamp]).mean())
@@ -143,7 +143,7 @@ def test_lerobot_time_is_real_time_inside_each_episode(lerobot_export, lerobot_d
     expected = []
     for split in ("train", "val", "test"):
         part = accepted[accepted["split"] == split].sort_values("frame_index")
-        traj = np.asarray(part["trajectory_id"], np.int64)
+        traj = part["trajectory_id"].to_numpy(np.int64)
         for _, rows in part.groupby(np.cumsum(np.r_[False, traj[1:] != traj[:-1]])[: len(part)]):
             expected += _evenly_timed_runs(rows["stamp_ns"].tolist(), fps)
     assert ds.meta.total_episodes == len(expected) > 3  # rejected frames cut trajectories into episodes

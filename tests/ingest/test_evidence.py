@@ -4,6 +4,7 @@ evidence survives pickling."""
 from __future__ import annotations
 
 import numpy as np
+from frames import pandas_of
 
 from pipeline.stages.ingest import ingest_stage
 
@@ -12,7 +13,7 @@ def test_thumbnails_are_kept_small_and_decode_to_the_frame_they_show(small_sessi
     from pipeline.ingest.evidence import StoredFrameEvidence, decode_thumbnail, encode_thumbnail, thumbnail_from_image
     from pipeline.stages.recording import frame_evidence
 
-    ing = ingest_stage(small_session, repo_params, repo_params.load_robot())
+    ing = pandas_of(ingest_stage(small_session, repo_params, repo_params.load_robot()))
     sizes = ing.frames["thumbnail"].map(len).to_numpy()
     raw = int(np.prod(ing.thumbnail_shape))
     assert sizes.min() > 0 and sizes.mean() <= raw / 2  # JPEG: measured 837 of the raw 3600 bytes (40x30x3)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from frames import pandas_of
 
 
 def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_params):
@@ -14,9 +15,18 @@ def test_ingest_gives_the_same_frames_whatever_the_threads(small_session, repo_p
 
     robot, p = repo_params.load_robot(), repo_params
     runs = [
-        ingest_recording(
-            small_session, p.topics, p.sync, p.detect, robot.joint_names, threads=t, robot=robot, camera_params=p.camera
-        ).frames
+        pandas_of(
+            ingest_recording(
+                small_session,
+                p.topics,
+                p.sync,
+                p.detect,
+                robot.joint_names,
+                threads=t,
+                robot=robot,
+                camera_params=p.camera,
+            ).frames
+        )
         for t in (2, 1, 2)
     ]
     for other in runs[1:]:

@@ -12,6 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 from armpipe_process import REPO, run_armpipe
+from frames import pandas_of
 
 from pipeline.errors import DataError
 from pipeline.io import store
@@ -71,12 +72,12 @@ def test_the_dvc_stages_hand_off_tables_carry_units_and_nulls_and_read_back_unch
     sync_file = pq.read_table(files["stage_sync"])
     assert pc.is_null(sync_file.column("joint_1")).to_pylist() == no_joints.tolist()
     # the next stage reads exactly what this one made
-    back = store.read_ingest(folder)
+    back, ing = pandas_of(store.read_ingest(folder)), pandas_of(ing)
     for col in ing.frames.columns:
         assert back.frames[col].dtype == ing.frames[col].dtype, col
     assert back.frames.equals(ing.frames) and back.deprojected.equals(ing.deprojected)
-    assert store.read_sync(tmp_path / "sync", "X").table.equals(synced.table)
-    assert store.read_locate(tmp_path / "locate", "X").table.equals(located.table)
+    assert pandas_of(store.read_sync(tmp_path / "sync", "X").table).equals(pandas_of(synced.table))
+    assert pandas_of(store.read_locate(tmp_path / "locate", "X").table).equals(pandas_of(located.table))
 
 
 def test_the_index_lists_usable_and_failed_recordings_and_refuses_a_half_written_folder(tmp_path):

@@ -8,6 +8,7 @@ import json
 
 import pandas as pd
 import pytest
+from frames import pandas_of
 
 from pipeline.errors import DataError
 from pipeline.io.atomic import write_json_atomic
@@ -42,7 +43,7 @@ def test_records_and_schema_file_name_the_same_fields_and_types():
 
 
 def test_a_recordings_entry_counts_what_its_samples_hold(small_session, repo_params):
-    result = process_recording(small_session, repo_params, repo_params.load_robot())
+    result = pandas_of(process_recording(small_session, repo_params, repo_params.load_robot()))
     entry = result.summary
     assert isinstance(entry, RecordingSummary) and entry.ok is True and entry.error is None
     assert entry.counts == {s: int((result.samples["status"] == s).sum()) for s in STATUSES}

@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from frames import read_parquet
 
 from pipeline.errors import DataError
 from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.transforms import matrix_from_rpy
-from pipeline.io.tables import POSE_COLUMNS, read_parquet
+from pipeline.io.tables import POSE_COLUMNS
 from pipeline.learning.evaluate import (
     _Predictions,
     evaluate_models,
@@ -143,7 +144,7 @@ def test_evaluate_writes_metrics_plots_and_figures(trained, params, robot):
         assert fk["rows"] == n and ik["rows"] == n
         # every figure is what the exported models give on this split, recomputed here
         frame = read_parquet(trained / "splits" / f"{split}.parquet")
-        joints, pose = np.asarray(frame[JOINTS]), frame.values(POSE_COLUMNS)
+        joints, pose = frame[JOINTS].to_numpy(), frame[list(POSE_COLUMNS)].to_numpy()
         fk_pose = run_onnx(trained / "models" / "fk.onnx", joints)
         ik_joints = run_onnx(trained / "models" / "ik.onnx", pose)
         reached = forward_pose(robot, ik_joints)
@@ -173,7 +174,7 @@ def test_evaluate_writes_metrics_plots_and_figures(trained, params, robot):
         # plot tables: rows of this split with their true and predicted values; histograms count every row
         plots = trained / "out" / "plots"
         table = pd.read_csv(plots / f"pred_vs_true_{split}.csv")
-        rows = np.asarray(table["row"])
+        rows = table["row"].to_numpy()
         assert 0 < len(rows) <= n and len(np.unique(rows)) == len(rows)
         np.testing.assert_allclose(table[["true_x_m", "true_y_m", "true_z_m"]], pose[rows, :3], atol=1e-8)
         np.testing.assert_allclose(table[["fk_x_m", "fk_y_m", "fk_z_m"]], fk_pose[rows, :3], atol=1e-8)

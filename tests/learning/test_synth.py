@@ -21,9 +21,9 @@ def test_rows_are_the_schema_with_the_pose_the_fk_of_joints_within_the_limits():
     rows = synth_dataset(robot, 400, np.random.default_rng(1))
     assert list(rows.columns) == load_schema("samples").names
     to_table(rows, "samples")  # valid against the schema (raises otherwise)
-    q = rows.values(JOINT_COLUMNS)
+    q = rows[list(JOINT_COLUMNS)].to_numpy()
     assert (q >= robot.lower).all() and (q <= robot.upper).all()
-    assert np.allclose(rows.values(POSE_COLUMNS), forward_pose(robot, q), atol=0, rtol=0)
+    assert np.allclose(rows[list(POSE_COLUMNS)].to_numpy(), forward_pose(robot, q), atol=0, rtol=0)
     assert np.array_equal(rows[["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy(), rows[list(POSE_COLUMNS[:3])])
     assert (rows["status"] == "accepted").all() and rows["trajectory_id"].is_unique
     spread = q.max(axis=0) - q.min(axis=0)  # uniform over the limits: 400 draws reach near both ends
@@ -34,10 +34,10 @@ def test_joint_noise_is_on_the_readings_only_and_the_same_seed_gives_the_same_ro
     robot = load_robot(ROBOT)
     clean = synth_dataset(robot, 2000, np.random.default_rng(2))
     noisy = synth_dataset(robot, 2000, np.random.default_rng(2), joint_noise_rad=0.01)
-    noise = noisy.values(JOINT_COLUMNS) - clean.values(JOINT_COLUMNS)
+    noise = noisy[list(JOINT_COLUMNS)].to_numpy() - clean[list(JOINT_COLUMNS)].to_numpy()
     assert 0.009 < noise.std() < 0.011 and abs(noise.mean()) < 0.001
     # the pose of the clean joints
-    assert np.array_equal(noisy.values(POSE_COLUMNS), clean.values(POSE_COLUMNS))
+    assert np.array_equal(noisy[list(POSE_COLUMNS)].to_numpy(), clean[list(POSE_COLUMNS)].to_numpy())
     again = synth_dataset(robot, 2000, np.random.default_rng(2))
     pd.testing.assert_frame_equal(again, clean)
     with pytest.raises(ConfigError, match="joint noise must be >= 0 rad"):

@@ -10,11 +10,11 @@ import numpy as np
 import onnx
 import pandas as pd
 import pytest
+from frames import read_parquet
 from quick_training import quick_params
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.geometry.kinematics import forward_pose
-from pipeline.io.tables import read_parquet
 from pipeline.learning.models import safe_scale
 from pipeline.learning.onnx_export import SEED_CSV_COLUMNS, onnx_session, run_onnx
 from pipeline.learning.synth import synth_dataset, write_synth_splits

@@ -8,6 +8,7 @@ import struct
 from pathlib import Path
 
 import pytest
+from frames import pandas_of
 
 from pipeline.errors import DataError
 from pipeline.records import Failure
@@ -139,7 +140,7 @@ def test_both_lights_of_every_frame_survive_the_wire(recordings):
     )
     cands.loc[::4, "cand_b_u"] = np.nan
     back = decode_result(encode_result(dataclasses.replace(result, led_candidates=cands)))
-    pd.testing.assert_frame_equal(back.led_candidates, cands)
+    pd.testing.assert_frame_equal(pandas_of(back.led_candidates), cands)
     short = dataclasses.replace(result, led_candidates=cands.iloc[:-1].reset_index(drop=True))
     with pytest.raises(DataError, match="led_candidates rows do not match"):
         decode_result(encode_result(short))

@@ -143,7 +143,7 @@ def test_deprojecting_the_true_pixel_with_camera_info_and_tf_static_gives_the_tr
     (tf,) = msgs[TOPICS["tf"]]
     edges = {(e.parent, e.child): e.child2parent for e in rosmsg.tf_edges(tf[2])}
     optical2world = edges[("world", "camera_link")] @ edges[("camera_link", "camera_color_optical_frame")]
-    z = np.asarray(truth["led_depth_m"])
+    z = truth["led_depth_m"].to_numpy()
     ray = np.stack(
         [(truth["led_u"] - camera.cx) / camera.fx, (truth["led_v"] - camera.cy) / camera.fy, np.ones(len(z))], 1
     )
@@ -168,13 +168,13 @@ def test_truth_joints_are_the_recorded_joint_states_interpolated_at_the_stamp(se
         )
         np.testing.assert_allclose(truth.loc[ok, name], expected, atol=1e-12)
     robot = load_robot("robots/hex7bot_left.yaml")
-    pose = forward_pose(robot, np.asarray(truth.loc[ok, chain]))
+    pose = forward_pose(robot, truth.loc[ok, chain].to_numpy())
     np.testing.assert_allclose(truth.loc[ok, "end_effector_x"], pose[:, 0])
     fk = truth.loc[ok, ["end_effector_x", "end_effector_y", "end_effector_z"]].to_numpy()
     led = truth.loc[ok, ["led_world_x", "led_world_y", "led_world_z"]].to_numpy()
     np.testing.assert_allclose(truth.loc[ok, "rmse"], np.sqrt(((fk - led) ** 2).sum(1) / 3))
     # The physical arm is not what the encoders say.
-    assert (truth[[f"true_{c}" for c in chain]].to_numpy() != np.asarray(truth[chain])).any()
+    assert (truth[[f"true_{c}" for c in chain]].to_numpy() != truth[chain].to_numpy()).any()
 
 
 def test_frames_in_joint_gaps_have_no_joint_message_within_the_max_gap(session) -> None:
@@ -471,7 +471,7 @@ def test_hard_scene_frames_are_deterministic_and_independent_of_render_order(har
 
 def test_hard_scene_truth_describes_each_effect(hard_plan) -> None:
     truth = hard_plan.truth
-    gain = np.asarray(truth["exposure_gain"])
+    gain = truth["exposure_gain"].to_numpy()
     assert gain.min() >= 0.5 and gain.max() <= 1.5 and np.ptp(gain) > 0.3
     assert np.abs(np.diff(gain)).max() < 0.05  # smooth: an auto-exposure, not a flicker
     moving = truth["segment_kind"] == "move"
@@ -489,8 +489,8 @@ def test_hard_scene_led_saturates_blooms_with_gain_and_the_reflection_does_not_s
     truth, renderer = hard_plan.truth, FrameRenderer(hard_plan)
     shown = np.flatnonzero(truth["reflection_visible"] & truth["led_visible"])
     low, high = (
-        shown[np.argmin(np.asarray(truth["exposure_gain"])[shown])],
-        shown[np.argmax(np.asarray(truth["exposure_gain"])[shown])],
+        shown[np.argmin(truth["exposure_gain"].to_numpy()[shown])],
+        shown[np.argmax(truth["exposure_gain"].to_numpy()[shown])],
     )
     areas = []
     for i in (low, high):

@@ -24,9 +24,21 @@ from pipeline.params import DwellParams, load_params
 from pipeline.run.recording import process_recording
 from pipeline.simulate import SimConfig, simulate_session
 from pipeline.simulate.effects import SceneEffects
-from pipeline.split.dwells import DWELL_STATUSES, average_dwells, write_dwells
-from pipeline.split.trajectories import segment_trajectories
+from pipeline.split import dwells as dwells_module
+from pipeline.split import trajectories
+from pipeline.split.dwells import DWELL_STATUSES, write_dwells
 from pipeline.stages.split import split_stage
+
+
+# the tests read the rows as DataFrames: the functions' frames and arrays converted at this edge
+def average_dwells(samples, split, params) -> pd.DataFrame:
+    return dwells_module.average_dwells(samples, split, params).to_pandas()
+
+
+def segment_trajectories(samples: pd.DataFrame, split) -> tuple[pd.Series, pd.Series]:
+    ids, dwell = trajectories.segment_trajectories(samples, split)
+    return pd.Series(ids, index=samples.index), pd.Series(dwell, index=samples.index)
+
 
 TRUE_LED = ("led_world_x", "led_world_y", "led_world_z")
 ENCODER = tuple(f"encoder_joint_{i}" for i in range(1, 7))
@@ -43,6 +55,7 @@ def session(tmp_path_factory, params):
     config = SimConfig(duration_s=24.0, seed=11, effects=SceneEffects(encoder_noise_rad=0.0005))
     res = simulate_session(out, config)
     samples = split_stage(process_recording(res.recording, params, params.load_robot()).samples, params.split)
+    samples = samples.to_pandas()
     return samples, pd.read_parquet(res.truth)
 
 
@@ -81,20 +94,20 @@ def test_every_dwell_trajectory_has_one_row_and_the_ok_ones_most_of_the_sessions
 
 def test_the_averaged_led_position_is_several_times_closer_to_the_truth_than_one_frame(session, dwells, params):
     frames = _dwell_frames(*session, params)
-    one_frame = np.linalg.norm(frames.values(CAMERA_COLUMNS) - frames.values(TRUE_LED), axis=1)
+    one_frame = np.linalg.norm(frames[list(CAMERA_COLUMNS)].to_numpy() - frames[list(TRUE_LED)].to_numpy(), axis=1)
     ok = dwells[dwells["status"] == "ok"].set_index("trajectory_id")
     true_mean = frames.groupby(frames["trajectory_id"].astype("int64"))[list(TRUE_LED)].mean().loc[ok.index]
-    averaged = np.linalg.norm(ok.values(CAMERA_COLUMNS) - true_mean.to_numpy(), axis=1)
+    averaged = np.linalg.norm(ok[list(CAMERA_COLUMNS)].to_numpy() - true_mean.to_numpy(), axis=1)
     assert np.median(averaged) <= 0.05e-3  # measured 0.025 mm
     assert np.median(one_frame) / np.median(averaged) >= 2.3  # measured 4.6x
 
 
 def test_the_averaged_joints_are_closer_to_the_encoder_signal_than_one_frame(session, dwells, params):
     frames = _dwell_frames(*session, params)
-    one_frame = np.abs(frames.values(JOINT_COLUMNS) - frames.values(ENCODER))
+    one_frame = np.abs(frames[list(JOINT_COLUMNS)].to_numpy() - frames[list(ENCODER)].to_numpy())
     ok = dwells[dwells["status"] == "ok"].set_index("trajectory_id")
     true_mean = frames.groupby(frames["trajectory_id"].astype("int64"))[list(ENCODER)].mean().loc[ok.index]
-    averaged = np.abs(ok.values(JOINT_COLUMNS) - true_mean.to_numpy())
+    averaged = np.abs(ok[list(JOINT_COLUMNS)].to_numpy() - true_mean.to_numpy())
     assert np.median(averaged) <= 0.17e-3  # measured 0.083 mrad
     assert np.median(one_frame) / np.median(averaged) >= 1.4  # measured 2.8x
 
@@ -106,8 +119,8 @@ def test_the_spread_is_the_frames_scatter_and_a_wrong_detection_is_left_out(sess
     rows = samples.index[(samples["trajectory_id"] == best.trajectory_id) & (samples["status"] == "accepted")]
     # a detection 5 mm off, which the nominal gate's 25 mm lets through, is not averaged (the frame moved is the
     # one nearest the mean, so it was averaged before)
-    camera = np.asarray(samples.loc[rows, list(CAMERA_COLUMNS)])
-    nearest = rows[int(np.argmin(np.linalg.norm(camera - best.values(CAMERA_COLUMNS, float), axis=1)))]
+    camera = samples.loc[rows, list(CAMERA_COLUMNS)].to_numpy()
+    nearest = rows[int(np.argmin(np.linalg.norm(camera - best[list(CAMERA_COLUMNS)].to_numpy(float), axis=1)))]
     samples.loc[nearest, "depth_3D_x"] += 0.005
     moved = average_dwells(samples, params.split, params.dwells).set_index("trajectory_id").loc[best.trajectory_id]
     assert moved["frames_used"] == best.frames_used - 1

@@ -7,22 +7,27 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from frames import read_parquet
 
 from pipeline.errors import DataError
 from pipeline.geometry.robot import load_robot
-from pipeline.io.tables import JOINT_COLUMNS, read_parquet
+from pipeline.io.tables import JOINT_COLUMNS
 from pipeline.learning.synth import synth_dataset
 from pipeline.params import params_from_dict
-from pipeline.split.trajectories import (
-    assign_splits,
-    assign_trajectories,
-    split_balance,
-    stable_hash63,
-    write_splits,
-)
+from pipeline.split import trajectories
+from pipeline.split.trajectories import split_balance, stable_hash63, write_dataset, write_splits
 
 ROOT = Path(__file__).resolve().parents[2]
 FRAME_NS = 33_333_333
+
+
+# the tests build their rows as DataFrames: the functions' arrays (in row order) as Series on those rows' index
+def assign_trajectories(frame: pd.DataFrame, params) -> pd.Series:
+    return pd.Series(trajectories.assign_trajectories(frame, params), index=frame.index, name="trajectory_id")
+
+
+def assign_splits(frame: pd.DataFrame, params) -> pd.Series:
+    return pd.Series(trajectories.assign_splits(frame, params), index=frame.index, name="split", dtype=object)
 
 
 @pytest.fixture(scope="module")
@@ -254,20 +259,22 @@ def test_split_balance_counts_what_a_grouping_of_the_rows_counts(robot, params):
     assert split_balance(broken)["trajectories_in_several_splits"] == 1
 
 
-def test_split_files_from_the_datasets_table_are_the_bytes_of_converting_each_part(robot, params, tmp_path):
-    from pipeline.io.tables import to_table
+def test_each_split_file_is_the_bytes_of_its_rows_of_the_datasets_table(robot, params, tmp_path):
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from pipeline.io.tables import write_table
 
     rng = np.random.default_rng(14)
     frame = pd.concat([many_trajectory_recording(robot, f"r{i}", 10, rng) for i in range(3)], ignore_index=True)
     frame.loc[frame.index % 4 == 0, "status"] = "rmse_above_gate"
     out = with_trajectories_and_splits(frame, params)
-    alone = write_splits(out, tmp_path / "alone")
-    shared = write_splits(out, tmp_path / "shared", table=to_table(out, "samples"))
+    write_dataset(out, tmp_path)
+    table = pq.read_table(tmp_path / "samples.parquet")
     for name in ("train", "val", "test"):
-        assert alone[name].read_bytes() == shared[name].read_bytes(), name
-        assert len(read_parquet(alone[name])) == int((out["split"] == name).sum())
-    with pytest.raises(DataError, match="table of"):
-        write_splits(out, tmp_path / "bad", table=to_table(out.iloc[:-1], "samples"))
+        rows = write_table(table.filter(pc.equal(table["split"], name)), tmp_path / f"{name}_rows.parquet")
+        assert (tmp_path / "splits" / f"{name}.parquet").read_bytes() == rows.read_bytes(), name
+        assert len(read_parquet(rows)) == int((out["split"] == name).sum()) > 0
 
 
 def test_a_recording_without_accepted_rows_gets_no_split_and_the_others_are_unchanged(robot, params):

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from frames import pandas_of
 
 from pipeline.params import params_from_dict
 from pipeline.run.chain import run_batch
@@ -100,10 +101,10 @@ def test_the_pipeline_adds_no_time_bias_to_the_true_led(clean_arm, clean_arm_run
     # measured 0.34 ms here (the true LED has no depth noise); bench/e2e_calibrate.py --factors: 0.00-0.08 ms
     assert abs(a - b) * 1000.0 < 0.7, (a, b)
     # the detected LED does not lag the true one: pixel error regressed on the LED's image velocity
-    m = outcome.samples.merge(plan.truth, on="stamp_ns", suffixes=("", "_true"))
-    t = np.asarray(m["sense_stamp_ns"], np.int64) * 1e-9
+    m = pandas_of(outcome.samples).merge(plan.truth, on="stamp_ns", suffixes=("", "_true"))
+    t = m["sense_stamp_ns"].to_numpy(np.int64) * 1e-9
     err = np.c_[m["led_u"] - m["led_u_true"], m["led_v"] - m["led_v_true"]].astype(np.float64)
-    vel = np.c_[np.gradient(np.asarray(m["led_u_true"], float), t), np.gradient(np.asarray(m["led_v_true"], float), t)]
+    vel = np.c_[np.gradient(m["led_u_true"].to_numpy(float), t), np.gradient(m["led_v_true"].to_numpy(float), t)]
     ok = np.isfinite(err).all(axis=1)
     assert ok.sum() > 500 and np.abs(err[ok]).max() < 0.5
     lag_s = -float(np.sum(err[ok] * vel[ok]) / np.sum(vel[ok] ** 2))
@@ -111,16 +112,18 @@ def test_the_pipeline_adds_no_time_bias_to_the_true_led(clean_arm, clean_arm_run
 
 
 def test_joints_and_statuses_match_the_truth_with_the_calibrated_offset(clean_arm, clean_arm_run):
-    from pipeline.io.tables import STATUSES, read_parquet
+    from frames import read_parquet
+
+    from pipeline.io.tables import STATUSES
 
     outcome, _ = clean_arm_run
     truth = read_parquet(clean_arm.with_suffix(".truth.parquet"))
     encoder = [f"encoder_joint_{i}" for i in range(1, 7)]
-    m = outcome.samples.merge(truth[["stamp_ns", "expected_status", "near_gate", *encoder]], on="stamp_ns")
+    m = pandas_of(outcome.samples).merge(truth[["stamp_ns", "expected_status", "near_gate", *encoder]], on="stamp_ns")
     assert len(m) == len(truth)
     q = m[[f"joint_{i}" for i in range(1, 7)]].to_numpy(dtype=float)
     ok = np.isfinite(q).all(axis=1)
-    p99 = np.percentile(np.abs(q[ok] - np.asarray(m[encoder], dtype=float)[ok]).max(axis=1), 99)
+    p99 = np.percentile(np.abs(q[ok] - m[encoder].to_numpy(dtype=float)[ok]).max(axis=1), 99)
     assert p99 < 0.0016, p99  # measured 0.00079 rad (target 2e-3; 0.031-0.035 rad with the offset at 0)
     far = ~m["near_gate"].astype(bool)
     reasons = [s for s in STATUSES if ((m["expected_status"] == s) & far).any()]

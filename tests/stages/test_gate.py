@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+from frames import pandas_of
 
 from pipeline.io.tables import load_schema
 from pipeline.params import allow_rmse_m
@@ -25,9 +26,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_gate_statuses_follow_the_contract_and_the_truth(small_session, repo_params):
     p, robot = repo_params, repo_params.load_robot()
     ing = ingest_stage(small_session, p, robot)
-    synced = sync_stage(ing, p.sync)
-    located = locate_stage(ing, p.depth, p.camera, detect=p.detect)
-    samples = gate_stage(ing, synced, located, robot, p.gate, p.camera.world_frame)
+    synced = pandas_of(sync_stage(ing, p.sync))
+    located = pandas_of(locate_stage(ing, p.depth, p.camera, detect=p.detect))
+    samples = pandas_of(gate_stage(ing, synced, located, robot, p.gate, p.camera.world_frame))
     assert list(samples.columns) == load_schema("samples").names and len(samples) == len(ing.frames)
     fk = samples[["end_effector_x", "end_effector_y", "end_effector_z"]].to_numpy()
     cam = samples[["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy()
@@ -35,19 +36,19 @@ def test_gate_statuses_follow_the_contract_and_the_truth(small_session, repo_par
     assert np.allclose(samples["rmse"], rmse, equal_nan=True, rtol=0, atol=1e-15)
     expected = np.select(
         [
-            ~np.asarray(located.table["led_found"], bool),
-            ~np.asarray(located.table["depth_ok"], bool),
-            ~np.asarray(synced.table["joints_ok"], bool),
+            ~located.table["led_found"].to_numpy(bool),
+            ~located.table["depth_ok"].to_numpy(bool),
+            ~synced.table["joints_ok"].to_numpy(bool),
             cam[:, 0] > p.gate.x_range,
             ~(rmse <= allow_rmse_m(p.gate)),  # auto: 25 mm before a calibration exists
         ],
         ["led_not_found", "depth_invalid", "no_joint_state", "x_out_of_range", "rmse_above_gate"],
         "accepted",
     )
-    assert (np.asarray(samples["status"]) == expected).all()
+    assert (samples["status"].to_numpy() == expected).all()
     truth = pd.read_parquet(small_session.with_suffix(".truth.parquet"))
     m = samples.merge(truth, on="stamp_ns", suffixes=("", "_true"))
-    clear = ~np.asarray(m["near_gate"], bool) if "near_gate" in m else np.ones(len(m), bool)
+    clear = ~m["near_gate"].to_numpy(bool) if "near_gate" in m else np.ones(len(m), bool)
     agree = (m["status"] == m["expected_status"]).to_numpy()[clear]
     assert agree.mean() >= 0.98  # measured 1.0 on this session
 
@@ -77,6 +78,7 @@ def second_led_session(tmp_path_factory):
     robot = params.load_robot()
     (first,) = process_batch([rec], first_pass_params(params), robot)
     (gated,) = calibrate_and_apply([first], params, robot, tmp / "out")
+    first, gated = pandas_of(first), pandas_of(gated)
     return SimpleNamespace(
         rec=rec,
         truth=pd.read_parquet(sim.truth),
@@ -107,7 +109,7 @@ def test_the_calibrated_check_never_accepts_the_other_led_and_recovers_the_frame
     first_dropped = (s.first.samples["status"] == "led_not_found").to_numpy()
     assert (accepted & first_dropped).sum() >= 2  # measured 4: frames the first pass had dropped, recovered
     # the first pass's other-arm drops say so (not "static_false_led", which is the static check's)
-    first_detail = np.asarray(s.first.samples["status_detail"])
+    first_detail = s.first.samples["status_detail"].to_numpy()
     n_first = s.first.summary.detection.second_light_ambiguous_frames + s.first.summary.detection.off_expected_frames
     assert (first_detail == "second_light").sum() == n_first > 0
     detection = s.gated.summary.detection
@@ -127,19 +129,19 @@ def test_two_lights_or_none_where_the_calibrated_fk_puts_the_led_are_not_found_a
     picked = accepted[::10][:30]
     two, none = picked[:20], picked[20:]
     cands = s.first.led_candidates.copy()
-    u, v = np.asarray(s.gated.samples["led_u"]), np.asarray(s.gated.samples["led_v"])
+    u, v = s.gated.samples["led_u"].to_numpy(), s.gated.samples["led_v"].to_numpy()
     cands.loc[two, "cand_a_u"], cands.loc[two, "cand_a_v"] = u[two], v[two]
     cands.loc[two, "cand_b_u"], cands.loc[two, "cand_b_v"] = u[two] + 2.0, v[two]
     cands.loc[none, "cand_a_u"], cands.loc[none, "cand_a_v"] = u[none] + 30.0, v[none]
     cands.loc[none, ["cand_b_u", "cand_b_v"]] = np.nan
     result = dataclasses.replace(s.first, led_candidates=cands)
-    gated = apply_calibration(result, s.params, s.robot, s.calibration)
-    status = np.asarray(gated.samples["status"])
+    gated = pandas_of(apply_calibration(result, s.params, s.robot, s.calibration))
+    status = gated.samples["status"].to_numpy()
     assert (status[picked] == "led_not_found").all()
-    assert (np.asarray(gated.samples["status_detail"])[picked] == "second_light").all()  # not a static false LED
+    assert (gated.samples["status_detail"].to_numpy()[picked] == "second_light").all()  # not a static false LED
     assert gated.samples.loc[picked, "led_u"].isna().all()
     others = np.setdiff1d(np.arange(len(status)), picked)
-    assert (status[others] == np.asarray(s.gated.samples["status"])[others]).all()
+    assert (status[others] == s.gated.samples["status"].to_numpy()[others]).all()
     before = s.gated.summary.detection
     assert gated.summary.detection.calibrated_ambiguous_frames == before.calibrated_ambiguous_frames + 20
     assert gated.summary.detection.calibrated_off_expected_frames == before.calibrated_off_expected_frames + 10
@@ -219,7 +221,7 @@ def test_on_a_hard_scene_the_other_led_is_never_accepted(tmp_path, repo_params):
     (first,) = process_batch([rec], first_pass_params(repo_params), robot)
     (gated,) = calibrate_and_apply([first], repo_params, robot, tmp_path / "out")
     assert gated.summary.calibration_applied.arm == "calibrated"
-    samples, truth = gated.samples, pd.read_parquet(sim.truth)
+    samples, truth = pandas_of(gated.samples), pd.read_parquet(sim.truth)
     err = np.hypot(samples["led_u"] - truth["led_u"], samples["led_v"] - truth["led_v"]).to_numpy()
     to_other = np.hypot(samples["led_u"] - truth["second_led_u"], samples["led_v"] - truth["second_led_v"]).to_numpy()
     accepted = (samples["status"] == "accepted").to_numpy()

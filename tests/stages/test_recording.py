@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from frames import pandas_of
 
 from pipeline.ingest.evidence import CROP_PX
 from pipeline.simulate import truth_path_for
@@ -14,7 +15,7 @@ from pipeline.stages.recording import finish_recording
 
 def test_evidence_of_each_frame_is_cut_at_its_detection(small_session, repo_params):
     robot = repo_params.load_robot()
-    result = finish_recording(ingest_stage(small_session, repo_params, robot), repo_params, robot)
+    result = pandas_of(finish_recording(ingest_stage(small_session, repo_params, robot), repo_params, robot))
     truth = pd.read_parquet(truth_path_for(small_session)).set_index("frame_index")
     samples = result.samples.set_index("frame_index")
     assert set(result.evidence) == set(samples.index) == set(truth.index)

@@ -21,7 +21,7 @@ def _pixel_errors(plan) -> np.ndarray:
     truth = plan.truth
     joints = truth[[f"true_joint_{i}" for i in range(1, 7)]].to_numpy()
     uv = np.array([projection.pixel(q) or (np.nan, np.nan) for q in joints])
-    return np.hypot(uv[:, 0] - np.asarray(truth["led_u"]), uv[:, 1] - np.asarray(truth["led_v"]))
+    return np.hypot(uv[:, 0] - truth["led_u"].to_numpy(), uv[:, 1] - truth["led_v"].to_numpy())
 
 
 def test_the_projection_of_the_true_joints_is_the_simulated_led_pixel() -> None:
