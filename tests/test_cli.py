@@ -271,13 +271,15 @@ def test_inspect_prints_recording_strings_inert(tmp_path):
 
 # What `armpipe run` of one recording must not import: the training stack (torch, onnx), the cluster client,
 # exporters, the readers of other formats and rosbags' built-in type stores (the recording embeds its message
-# definitions). Each of these cost 0.1-1.5 s of every run's start-up. The calibration solver (scipy.optimize,
+# definitions), pandas (with dateutil and pyarrow.compute: the stages hand numpy columns, pipeline.io.frame).
+# Each of these cost 0.1-1.5 s of every run's start-up. The calibration solver (scipy.optimize,
 # scipy.spatial, pipeline.calibration.fit: 0.76-0.94 s cumulative on the shared machine) is on the default
 # path since the calibrated references are the default (issue 23); a run with them pinned nominal must not.
 NOT_ON_THE_RUN_PATH = (
     "torch", "onnx", "onnxruntime", "dask", "distributed", "lerobot",
     "foxglove", "pipeline.learning.train", "pipeline.exporters", "rosbags.rosbag1",
     "rosbags.rosbag2", "apsw", "rosbags.typesys.stores.ros2_humble", "rosbags.typesys.stores.ros1_noetic",
+    "pandas", "dateutil", "pyarrow.compute",
 )  # fmt: skip
 SOLVER = ("scipy.optimize", "scipy.spatial", "pipeline.calibration.fit")
 PINNED_NOMINAL = "camera: {source: tf_static}\nsync: {camera_time_offset_s: 0.0}\ngate: {model: nominal}\n"
@@ -300,7 +302,7 @@ def test_run_imports_only_what_it_uses(short_recording, tmp_path, pinned):
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     imported = {m.group(1) for m in re.finditer(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", res.stderr, re.M)}
-    assert {"pandas", "pipeline.stages.ingest", "pipeline.readers._mcap"} <= imported  # the parse sees imports
+    assert {"pyarrow.parquet", "pipeline.stages.ingest", "pipeline.readers._mcap"} <= imported  # the parse sees them
     banned = NOT_ON_THE_RUN_PATH + (SOLVER if pinned else ())
     unwanted = sorted(m for m in imported if any(m == p or m.startswith(p + ".") for p in banned))
     assert unwanted == [], unwanted

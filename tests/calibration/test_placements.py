@@ -75,7 +75,7 @@ def test_recordings_placed_apart_by_their_tf_static_calibrate_and_gate_as_one_ca
     from pipeline.calibration.fit import calibrate, observations_from_samples
 
     errors = {"own tf": _label_error(results, cal, repo_params, robot, two_days)}
-    samples = pd.concat([i.frames for i in inputs], ignore_index=True)
+    samples = pd.concat([pandas_of(i.frames) for i in inputs], ignore_index=True)
     streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
     o2w = {i.recording: np.asarray(i.optical2world, dtype=np.float64) for i in inputs}
     plain = calibrate(observations_from_samples(samples, streams, o2w, repo_params.split), robot, repo_params.calibrate)
