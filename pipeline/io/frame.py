@@ -90,6 +90,8 @@ class Frame:
     def take(self, rows: Any) -> Frame:
         """The rows at integer positions (in that order) or where a boolean mask is True."""
         rows = np.asarray(rows)
+        if rows.dtype != bool:
+            rows = rows.astype(np.intp, copy=False)  # an empty list too
         length = int(rows.sum()) if rows.dtype == bool else len(rows)
         return Frame({k: v[rows] for k, v in self._cols.items()}, length=length)
 
