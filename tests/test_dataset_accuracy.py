@@ -16,6 +16,7 @@ import hashlib
 import numpy as np
 import pandas as pd
 import pytest
+from frames import pandas_of
 
 from pipeline.io.tables import STATUSES, to_table
 from pipeline.params import load_params
@@ -50,7 +51,7 @@ def raw_session(tmp_path_factory):
 @pytest.fixture(scope="module")
 def processed_raw(raw_session, params, robot):
     rec, truth = raw_session
-    return process_recording(rec, params, robot).samples, truth
+    return pandas_of(process_recording(rec, params, robot).samples), truth
 
 
 def _merge(samples: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
@@ -96,7 +97,7 @@ def _joint_errors(rec, truth, params, robot):
     from pipeline.sync.stamps import order_by_stamp
 
     ing = ingest_stage(rec, params, robot)
-    m = _merge(finish_recording(ing, params, robot).samples, truth)
+    m = _merge(pandas_of(finish_recording(ing, params, robot).samples), truth)
     signal = m[[f"encoder_joint_{i}" for i in range(1, 7)]].to_numpy()
     speed = np.abs(np.gradient(signal, m["stamp_ns"].to_numpy() * 1e-9, axis=0)).max(axis=1)
     fast = (m["status"] != "no_joint_state").to_numpy() & (speed > 0.5)
@@ -140,7 +141,7 @@ def test_jpeg_frames_still_give_sub_pixel_led_positions(tmp_path_factory, params
     rec, truth = _simulate(
         tmp_path_factory, "jpeg", duration_s=8.0, seed=5, width=424, height=240, color_encoding="jpeg"
     )
-    m = _merge(process_recording(rec, params, robot).samples, truth)
+    m = _merge(pandas_of(process_recording(rec, params, robot).samples), truth)
     seen = m[m["led_u"].notna() & m["led_u_true"].notna()]
     err = np.hypot(seen["led_u"] - seen["led_u_true"], seen["led_v"] - seen["led_v_true"])
     assert np.median(err) <= 0.035
@@ -158,7 +159,7 @@ def test_the_same_session_in_every_format_yields_identical_samples(tmp_path_fact
         rec, _ = _simulate(
             tmp_path_factory, f"f_{fmt.replace('-', '_')}", duration_s=4.0, seed=3, width=320, height=240, fmt=fmt
         )
-        hashes[fmt] = _content_hash(process_recording(rec, params, robot).samples)
+        hashes[fmt] = _content_hash(pandas_of(process_recording(rec, params, robot).samples))
     assert len(set(hashes.values())) == 1, hashes
 
 
@@ -167,7 +168,7 @@ def test_frames_beyond_the_x_range_get_x_out_of_range(tmp_path_factory, robot):
 
     rec, truth = _simulate(tmp_path_factory, "xr", duration_s=8.0, seed=8, width=320, height=240, x_range=0.25)
     params = params_from_dict({"gate": {"x_range": 0.25}}, base_dir=".")
-    m = _merge(process_recording(rec, params, robot).samples, truth)
+    m = _merge(pandas_of(process_recording(rec, params, robot).samples), truth)
     m = m[~m["near_gate"]]
     truth_rows = m["expected_status"] == "x_out_of_range"
     assert truth_rows.sum() >= 20

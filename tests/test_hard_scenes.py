@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from frames import pandas_of
 from led_scenes import SceneRenderer, hard_figures, hard_scene
 
 from pipeline.simulate.effects import led_emission_patch
@@ -204,7 +205,7 @@ def test_a_hard_recording_through_the_pipeline_matches_its_truth(tmp_path) -> No
     )
     result = simulate_session(tmp_path / "hard.mcap", config)
     params = load_params("params.yaml")
-    samples = process_recording(result.recording, params, params.load_robot()).samples
+    samples = pandas_of(process_recording(result.recording, params, params.load_robot()).samples)
     m = samples.merge(pd.read_parquet(result.truth), on="stamp_ns", suffixes=("", "_true"), validate="one_to_one")
     occluded = m["occluded_fraction"] > 0
     assert occluded.sum() >= 5

@@ -354,7 +354,9 @@ def _process(session, tmp_path, edit, repo_params, robot, retype=None):
 
     path = tmp_path / "edge.mcap"
     write_session(session, path, "mcap", edit, retype=retype)
-    return process_one(str(path), repo_params, robot)
+    from frames import pandas_of
+
+    return pandas_of(process_one(str(path), repo_params, robot))
 
 
 def _problems(result) -> list[str]:

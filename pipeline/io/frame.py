@@ -245,13 +245,19 @@ def column_numpy(col: Any, masked_ints: bool = False) -> np.ndarray:
 
     typ = col.type
     n = len(col)
-    if pa.types.is_string(typ) or pa.types.is_binary(typ) or pa.types.is_large_string(typ):
+    numeric = pa.types.is_integer(typ) or pa.types.is_float32(typ) or pa.types.is_float64(typ)
+    if not (numeric or pa.types.is_boolean(typ)):  # strings, bytes and any other type (a user's file): its values
         out = np.empty(n, dtype=object)
         out[:] = col.to_pylist()
         return out
     chunks = col.chunks if isinstance(col, pa.ChunkedArray) else [col]
     is_bool = pa.types.is_boolean(typ)
-    dtype = np.dtype(bool) if is_bool else np.dtype(_NUMPY_OF.get(str(typ)) or typ.to_pandas_dtype())
+    if is_bool:
+        dtype = np.dtype(bool)
+    elif pa.types.is_integer(typ):
+        dtype = np.dtype(f"{'u' if pa.types.is_unsigned_integer(typ) else ''}int{typ.bit_width}")
+    else:
+        dtype = np.dtype(f"float{typ.bit_width}")
     values = np.empty(n, dtype=dtype)
     valid = np.ones(n, dtype=bool)
     at = 0

@@ -277,6 +277,30 @@ def frame_from_table(table: pa.Table, schema_name: str | None = None) -> Frame:
     return Frame(out, length=table.num_rows)
 
 
+def read_dataframe(path: str | Path, schema_name: str | None = None) -> Any:
+    """A Parquet file as a pandas DataFrame, for what asks for one (training reads its split files, which a user
+    may have written, so any Arrow type; pandas is imported here): pyarrow's conversion, nullable integer
+    columns (the schema's, or any integer column with nulls) as pandas' Int64/Int32, not float64."""
+    import pandas as pd
+
+    with pq.ParquetFile(path) as parquet:
+        table = parquet.read()
+    name = schema_name or (table.schema.metadata or {}).get(b"armpipe.schema", b"").decode() or None
+    nullable: set[str] = set()
+    if name and has_schema(name):
+        nullable = {c.name for c in load_schema(name).columns if c.type.startswith("int") and c.nullable}
+    for f in table.schema:
+        if pa.types.is_integer(f.type) and table.column(f.name).null_count:
+            nullable.add(f.name)
+    plain = table.drop_columns([c for c in nullable if c in table.column_names])
+    df = plain.to_pandas()
+    types = {pa.int32(): pd.Int32Dtype(), pa.int64(): pd.Int64Dtype()}
+    for col in nullable:
+        if col in table.column_names:
+            df[col] = table.column(col).to_pandas(types_mapper=types.get)
+    return df[table.column_names]
+
+
 def empty_frame(schema_name: str) -> Frame:
     return frame_from_table(load_schema(schema_name).arrow().empty_table(), schema_name)
 

@@ -35,7 +35,7 @@ import pandas as pd
 
 from pipeline.errors import DataError
 from pipeline.geometry.robot import Robot
-from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS, SPLITS, read_parquet
+from pipeline.io.tables import CAMERA_COLUMNS, JOINT_COLUMNS, POSE_COLUMNS, SPLITS, read_dataframe
 from pipeline.learning.onnx_export import SEED_CSV_COLUMNS
 from pipeline.params import Params
 from pipeline.split.trajectories import assign_splits, stable_hash63
@@ -155,7 +155,7 @@ def read_split_file(path: str | Path) -> pd.DataFrame:
     if path.suffix.lower() == ".csv":
         return _read_seed_csv(path)
     try:
-        return read_parquet(path).to_pandas()
+        return read_dataframe(path)
     except Exception as err:  # pyarrow raises ArrowInvalid, OSError and others on a damaged file
         problem = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise DataError(f"not a readable Parquet file ({problem})", path=path) from None

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from frames import pandas_of
 
 from pipeline.params import load_params
 from pipeline.run.recording import process_recording
@@ -70,7 +71,7 @@ def _run(tmp_path, seed: int) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     sim = simulate_session(rec, SimConfig.from_cli_options(duration=12.0, seed=seed, second_led=True))
     params = load_params(None)
     result = process_recording(rec, params, params.load_robot())
-    return result.samples, pd.read_parquet(sim.truth), result.summary
+    return pandas_of(result.samples), pd.read_parquet(sim.truth), result.summary
 
 
 def _on_second(samples: pd.DataFrame, truth: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
