@@ -91,7 +91,7 @@ class SyncResult:
     """Joints at each color frame's stamp (``table``: joint_1..6, joint_gap_s, joints_ok; frame order) and the
     stream's stamp figures."""
 
-    table: Any = field(repr=False)  # pandas.DataFrame
+    table: Any = field(repr=False)  # pipeline.io.frame.Frame
     figures: dict[str, Any] = field(default_factory=dict)
 
 
@@ -100,7 +100,7 @@ class LocateResult:
     """The LED's depth and position per color frame (``table``: led_*, depth_*, led_optical_*, depth_3D_*),
     the optical -> world transform used and where it came from, and the stage's figures."""
 
-    table: Any = field(repr=False)  # pandas.DataFrame
+    table: Any = field(repr=False)  # pipeline.io.frame.Frame
     optical2world: FloatArray = field(repr=False)
     camera_source: str
     figures: dict[str, Any] = field(default_factory=dict)
@@ -121,14 +121,14 @@ class RecordingResult:
     contact-sheet evidence of its frames, and what a later re-gate (calibration) needs."""
 
     recording: str
-    samples: Any = field(repr=False)  # pandas.DataFrame, schemas/samples.yaml
+    samples: Any = field(repr=False)  # pipeline.io.frame.Frame, schemas/samples.yaml
     summary: Any = field(repr=False)  # pipeline.io.summary.RecordingSummary
     evidence: dict[int, FrameEvidence] = field(default_factory=dict, repr=False)
     joints: JointSamples | None = field(default=None, repr=False)
     led_optical_m: FloatArray | None = field(default=None, repr=False)  # [N, 3] in samples' row order
     # both lights of every frame (stage_locate's cand_* columns, samples' row order) where a second light moves on
     # its own path, for the check against the calibrated references; None: no second light
-    led_candidates: Any = field(default=None, repr=False)  # pandas.DataFrame | None
+    led_candidates: Any = field(default=None, repr=False)  # pipeline.io.frame.Frame | None
 
 
 @dataclass(frozen=True)
@@ -148,13 +148,13 @@ class IngestResult:
     path: str
     format: str
     inventory: dict[str, Any]
-    frames: Any  # one row per color message, by (stamp, log time)
+    frames: Any  # pipeline.io.frame.Frame: one row per color message, by (stamp, log time)
     joints_stamp_ns: Any
     joints_log_ns: Any
     joints: Any  # [M, 6] chain order
     camera: CameraModel | None
     tf_edges: list[TransformEdge]
-    deprojected: Any  # stamp_ns, log_time_ns, frame_id, x, y, z
+    deprojected: Any  # pipeline.io.frame.Frame: stamp_ns, log_time_ns, frame_id, x, y, z
     latency: dict[str, dict[str, Any]]  # per role: log time - header stamp figures
     depth_stamps_ns: Any
     problems: list[str] = field(default_factory=list)

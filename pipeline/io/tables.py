@@ -6,8 +6,9 @@ the schema's name and version sit in the table metadata. Nullable columns hold P
 missing (NaN in a float column, None in a string one, a masked entry of a nullable integer column: see
 pipeline.io.frame), so ``IS NULL`` finds them and pyarrow's ``null_count`` counts them; :func:`read_parquet` gives
 them back as a :class:`~pipeline.io.frame.Frame` of numpy columns (NaN for floats, masked nullable integers), so
-armpipe's own NaN arithmetic is unchanged. Nothing here imports pandas (the files still carry pandas' metadata
-key, so ``pandas.read_parquet`` reads the nullable integers as Int64).
+armpipe's own NaN arithmetic is unchanged. Nothing here imports pandas but :func:`read_dataframe`, for what asks
+for a DataFrame (the files still carry pandas' metadata key, so ``pandas.read_parquet`` reads the nullable
+integers as Int64).
 """
 
 from __future__ import annotations
