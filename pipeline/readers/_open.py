@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -9,6 +10,8 @@ from pathlib import Path
 from pipeline.errors import ConfigError, PipelineError, RecordingError
 from pipeline.readers._base import METADATA, Damage, Recording, RecordingReader
 from pipeline.textsafe import safe_text
+
+log = logging.getLogger(__name__)
 
 # Each format's reader is imported when a recording needs it: listing recordings (the parent of a batch) and
 # reading an MCAP file import neither rosbags' rosbag1/rosbag2 readers nor apsw (about 0.1-0.4 s of start-up).
@@ -163,11 +166,12 @@ def find_recordings(paths: Sequence[str | Path]) -> list[Path]:
 
     A .mcap or .bag file, any other file named explicitly, and a rosbag2 directory (it holds metadata.yaml)
     stand for themselves; any other directory stands for every recording below it (files and rosbag2
-    directories, recursively, symlinks followed, hidden entries skipped), sorted. Raises RecordingError
+    directories, recursively, symlinks followed, hidden entries skipped), sorted; a path that resolves to a
+    recording already listed (a symlink to it) is read once, with a warning. Raises RecordingError
     for a path that does not exist and for a directory that holds no recording.
     """
     out: list[Path] = []
-    seen: set[Path] = set()
+    seen: dict[Path, Path] = {}
     for item in paths:
         path = Path(item)
         if path.name == METADATA and path.is_file():
@@ -184,9 +188,11 @@ def find_recordings(paths: Sequence[str | Path]) -> list[Path]:
             below = [path]
         for recording in below:
             key = recording.resolve()
-            if key not in seen:
-                seen.add(key)
+            first = seen.setdefault(key, recording)
+            if first is recording:
                 out.append(recording)
+            elif recording != first:  # a symlink (or another path) to a recording already listed: said, not silent
+                log.warning("%s: the same recording as %s, read once", safe_text(str(recording)), safe_text(str(first)))
     return out
 
 

@@ -4,6 +4,7 @@ cases are in test_mcap.py, test_ros1bag.py, test_rosbag2.py and test_sqlite3.py.
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 from pathlib import Path
@@ -563,3 +564,17 @@ def test_a_bug_in_a_reader_exits_1_as_an_internal_error_not_as_damage(
         "(set ARMPIPE_DEBUG=1 for a traceback)"
     ]
     assert path.read_bytes() == before
+
+
+def test_a_symlink_to_a_listed_recording_is_read_once_and_said(tmp_path: Path, sample_recordings, caplog) -> None:
+    """Two names for one file (a symlink beside its target) are one recording; the second name is not dropped
+    silently."""
+    root = tmp_path / "root"
+    root.mkdir()
+    shutil.copy(sample_recordings["mcap-ros2"], root / "a.mcap")
+    os.symlink(root / "a.mcap", root / "b.mcap")
+    with caplog.at_level(logging.WARNING, logger="pipeline.readers._open"):
+        assert find_recordings([root]) == [root / "a.mcap"]
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{root / 'b.mcap'}: the same recording as {root / 'a.mcap'}, read once"
+    ]
