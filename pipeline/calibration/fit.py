@@ -51,6 +51,7 @@ import pandas as pd
 import yaml
 from numpy.typing import NDArray
 
+from pipeline.calibration.adopt import MIN_HOLDOUT_FRAMES
 from pipeline.errors import ConfigError, DataError
 from pipeline.geometry.kinematics import link_transforms
 from pipeline.geometry.robot import N_JOINTS, Robot, load_robot, robot_from_dict
@@ -484,18 +485,40 @@ def frame_masks(
         usable_all.append(ok)
         holdout_all.append(unit < params.holdout_fraction)
         traj_all.append(traj)
-    # at least one held-out trajectory when asked for and there are two or more
-    if params.holdout_fraction > 0 and not any((h & u).any() for h, u in zip(holdout_all, usable_all, strict=True)):
-        best = None
-        for r, (o, traj, u) in enumerate(zip(obs, traj_all, usable_all, strict=True)):
-            for k in np.unique(traj[u]):
-                value = stable_unit("calibrate-holdout", params.seed, o.recording, int(k))
-                if best is None or value < best[0]:
-                    best = (value, r, int(k))
-        n_traj = sum(len(np.unique(t[u])) for t, u in zip(traj_all, usable_all, strict=True))
-        if best is not None and n_traj >= 2:
-            holdout_all[best[1]] = holdout_all[best[1]] | (traj_all[best[1]] == best[2])
+    if params.holdout_fraction > 0:
+        _hold_out_enough(obs, params, usable_all, holdout_all, traj_all)
     return usable_all, holdout_all, traj_all
+
+
+def _hold_out_enough(
+    obs: Sequence[RecordingObservations],
+    params: CalibrateParams,
+    usable_all: list[NDArray[np.bool_]],
+    holdout_all: list[NDArray[np.bool_]],
+    traj_all: list[NDArray[np.int64]],
+) -> None:
+    """More held-out trajectories where the seeded draw gave fewer than MIN_HOLDOUT_FRAMES usable frames: the
+    next ones in the same seeded order, while the hold-out stays under half of the usable frames (and one
+    trajectory at least when there are two). A 20 s session holds some 10-15 trajectories, so a 20 % draw can
+    fall short by chance, and a fit without 20 held-out frames to judge it is not used (pipeline.calibration.
+    adopt), which left a whole session at nominal for one missing frame."""
+    candidates = []
+    for r, (o, traj, u) in enumerate(zip(obs, traj_all, usable_all, strict=True)):
+        for k in np.unique(traj[u & ~holdout_all[r]]):
+            value = stable_unit("calibrate-holdout", params.seed, o.recording, int(k))
+            candidates.append((value, r, int(k), int((u & (traj == k)).sum())))
+    held = sum(int((h & u).sum()) for h, u in zip(holdout_all, usable_all, strict=True))
+    usable = sum(int(u.sum()) for u in usable_all)
+    n_traj = sum(len(np.unique(t[u])) for t, u in zip(traj_all, usable_all, strict=True))
+    for _, r, k, frames in sorted(candidates):
+        if held >= MIN_HOLDOUT_FRAMES:
+            break
+        if held > 0 and 2 * (held + frames) > usable:
+            break
+        if held == 0 and n_traj < 2:
+            break
+        holdout_all[r] = holdout_all[r] | (traj_all[r] == k)
+        held += frames
 
 
 def _subsample(masks: list[NDArray[np.bool_]], limit: int) -> list[NDArray[np.bool_]]:

@@ -7,6 +7,7 @@ depth noise and 10 % wrong detections.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -35,6 +36,7 @@ from pipeline.calibration.fit import (
 from pipeline.errors import ConfigError, DataError
 from pipeline.geometry.robot import load_robot
 from pipeline.geometry.transforms import apply_transform, invert_transform
+from pipeline.split.trajectories import stable_unit
 
 ROOT = Path(__file__).resolve().parents[2]
 TRUE_OFFSET_S = 0.030
@@ -338,3 +340,48 @@ def test_calibrated_labels_train_and_evaluation_reports_the_camera_error(tmp_pat
     assert np.median(nominal_mm) > 5.0 and calibrated_labels < 1e-6  # nominal labels miss the camera
     assert "camera_position_error_mm" in metrics["calibrated"]["fk"]["val"]
     assert metrics["calibrated"]["label_source"] == "calibrated"
+
+
+def _blocks(recording: str, n_traj: int, frames_each: int) -> RecordingObservations:
+    """A recording of ``n_traj`` trajectories of ``frames_each`` usable frames (30 Hz, joints around them)."""
+    n = n_traj * frames_each
+    stamps = np.arange(n, dtype=np.int64) * 33_333_333
+    joint_stamps = np.arange(-30, n + 30, dtype=np.int64) * 33_333_333
+    return RecordingObservations(
+        recording,
+        stamps,
+        np.zeros((n, 3)),
+        np.eye(4),
+        joint_stamps,
+        np.zeros((len(joint_stamps), 6)),
+        np.repeat(np.arange(n_traj, dtype=np.int64), frames_each),
+    )
+
+
+def test_the_hold_out_is_topped_up_to_the_frames_a_fit_is_judged_on():
+    """A 20 % draw of a few trajectories can hold out fewer than the 20 frames adoption needs (a 20 s session
+    of the simulator held out 19, and the whole session stayed nominal): more trajectories are held out, in the
+    same seeded order, never past half the usable frames; a draw that already suffices is left as it is."""
+    from pipeline.calibration.adopt import MIN_HOLDOUT_FRAMES
+
+    params = CalibrateParams()
+    for seed in range(12):
+        p = dataclasses.replace(params, seed=seed)
+        obs = (_blocks("rec", 12, 8),)
+        masks = holdout_masks(list(obs), p)
+        held = int(sum(m.sum() for m in masks))
+        assert MIN_HOLDOUT_FRAMES <= held <= 48  # whole trajectories of 8 frames, at most half of 96
+        assert held % 8 == 0
+        drawn = {k for k in range(12) if stable_unit("calibrate-holdout", seed, "rec", k) < p.holdout_fraction}
+        assert drawn <= set(np.unique(obs[0].trajectory_id[masks[0]]))  # the draw is kept, only added to
+    # plenty drawn: unchanged (40 trajectories of 10 frames: a 20 % draw holds some 80 frames)
+    obs = (_blocks("long", 40, 10),)
+    masks = holdout_masks(list(obs), params)
+    drawn = np.array(
+        [stable_unit("calibrate-holdout", params.seed, "long", k) < params.holdout_fraction for k in range(40)]
+    )
+    assert (masks[0] == np.repeat(drawn, 10)).all()
+    # too few frames for 20 held out under half: half at most, the fit keeps the rest
+    obs = (_blocks("short", 4, 6),)
+    held = int(holdout_masks(list(obs), params)[0].sum())
+    assert 6 <= held <= 12
