@@ -19,15 +19,25 @@ from pipeline.params import NOMINAL_ALLOW_RMSE_M, RESIDUAL_GATE_FLOOR_M
 
 log = logging.getLogger(__name__)
 
-# gate.allow_rmse auto = max(AUTO_GATE_SIGMAS * sigma, AUTO_GATE_FLOOR_M), at most the nominal 25 mm; sigma is
-# the robust scale (1.4826 x median |component|) of the held-out residuals after calibration
+# gate.allow_rmse auto = max(AUTO_GATE_SIGMAS * sigma, AUTO_GATE_P95_FACTOR * p95, AUTO_GATE_FLOOR_M), at most the
+# nominal 25 mm; sigma is the robust scale (1.4826 x median |component|) of the held-out residuals after
+# calibration, p95 the larger 95th percentile of the gate's RMSE on the held-out and on the fitted frames, each
+# frame's taken as the running median over its 9 neighbours (fit.py: _local_rmse_mm): a servo that sits off its
+# reading for a whole dwell puts good frames 5-6 mm off the model, beyond 5 sigma of the rest, while a wrong
+# detection, alone among its neighbours, does not widen it (the neighbour check rejects it)
 AUTO_GATE_SIGMAS = 5.0
+AUTO_GATE_P95_FACTOR = 2.6  # = 1.5 x sqrt(3): 1.5 x the p95 of the residual distance
 AUTO_GATE_FLOOR_M = RESIDUAL_GATE_FLOOR_M
 MIN_HOLDOUT_FRAMES = 20  # fewer held-out frames: the fit cannot be judged, so it is not used
 MAX_CONDITION_FITTED = 1e6  # the fitted parameters' condition number (scaled Jacobian) above this: ill-conditioned
 # held-out residual median above GENERALISE_RATIO x the fitted frames' + GENERALISE_SLACK_MM: an overfit
 GENERALISE_RATIO = 3.0
 GENERALISE_SLACK_MM = 0.5
+# ... is still used when its held-out median is at most this share of the nominal references' on the same frames:
+# under the simulator's default physics (servos sitting off their readings per dwell, gravity sag) a 20 s session's
+# fit misses its held-out trajectories by 2-16 mm against 33-54 mm for nominal (ratios 0.07-0.37) and its labels
+# are 0.8-3.4 mm from the LED against 4.6-11 mm at nominal; a static or tiny session (15-20 mm against 30) is not
+OVERFIT_MIN_GAIN = 0.5
 KINEMATIC_GROUPS = ("joint_offset", "a", "alpha", "d", "tool")
 # The detected LED spanning less than this share of the nominal arm's FK over the batch: the detections do not
 # follow the arm (a static light taken for the LED: tests/foreign_scenes.py's LED-off session was otherwise
@@ -56,13 +66,16 @@ def rejection(fit: Mapping[str, Any]) -> str | None:
         )
     fitted = ((fit.get("fitted") or {}).get("after") or {}).get("distance_mm", {}).get("median")
     held = (hold.get("after") or {}).get("distance_mm", {}).get("median")
-    if fitted is not None and held is not None and float(held) > GENERALISE_RATIO * float(fitted) + GENERALISE_SLACK_MM:
+    before = (hold.get("before") or {}).get("distance_mm", {}).get("median")
+    after = held
+    overfit = (
+        fitted is not None and held is not None and float(held) > GENERALISE_RATIO * float(fitted) + GENERALISE_SLACK_MM
+    )
+    if overfit and (before is None or float(held) > OVERFIT_MIN_GAIN * float(before)):
         return (
             f"it does not generalise (held-out residual median {_mm(held)} against {_mm(fitted)} on the fitted "
-            "frames: too little motion or spread): record moves over more of the workspace"
+            f"frames, nominal {_mm(before)}: too little motion or spread): record moves over more of the workspace"
         )
-    before = (hold.get("before") or {}).get("distance_mm", {}).get("median")
-    after = (hold.get("after") or {}).get("distance_mm", {}).get("median")
     if before is None or after is None or not float(after) < float(before):
         return (
             f"its held-out residual median {_mm(after)} is no better than nominal {_mm(before)}: "
@@ -90,16 +103,26 @@ def auto_gate(fit: Mapping[str, Any], arm_calibrated: bool) -> dict[str, Any]:
             "allow_rmse_m": NOMINAL_ALLOW_RMSE_M,
             "rule": f"nominal arm: the CONTRACT's {NOMINAL_ALLOW_RMSE_M * 1000:g} mm",
         }
-    sigma_mm = float(((fit.get("holdout") or {}).get("after") or {}).get("robust_sigma_mm", 0.0) or 0.0)
-    value = min(max(AUTO_GATE_SIGMAS * sigma_mm / 1000.0, AUTO_GATE_FLOOR_M), NOMINAL_ALLOW_RMSE_M)
+    held = (fit.get("holdout") or {}).get("after") or {}
+    sigma_mm = float(held.get("robust_sigma_mm", 0.0) or 0.0)
+    fitted = (fit.get("fitted") or {}).get("after") or {}
+    p95_mm = max(float((s.get("gate_rmse_local_mm") or {}).get("p95", 0.0) or 0.0) for s in (held, fitted))
+    value = min(
+        max(AUTO_GATE_SIGMAS * sigma_mm / 1000.0, AUTO_GATE_P95_FACTOR * p95_mm / 1000.0, AUTO_GATE_FLOOR_M),
+        NOMINAL_ALLOW_RMSE_M,
+    )
     return {
         "allow_rmse_m": value,
         "rule": (
             f"max({AUTO_GATE_SIGMAS:g} x robust sigma of the held-out residuals ({sigma_mm:.3f} mm), "
+            f"{AUTO_GATE_P95_FACTOR:g} x the p95 of the held-out and fitted frames' RMSE, a 9-frame running median "
+            f"({p95_mm:.3f} mm), "
             f"{AUTO_GATE_FLOOR_M * 1000:g} mm), at most {NOMINAL_ALLOW_RMSE_M * 1000:g} mm"
         ),
         "robust_sigma_m": sigma_mm / 1000.0,
         "sigmas": AUTO_GATE_SIGMAS,
+        "p95_rmse_m": p95_mm / 1000.0,
+        "p95_factor": AUTO_GATE_P95_FACTOR,
         "floor_m": AUTO_GATE_FLOOR_M,
     }
 

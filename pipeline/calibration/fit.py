@@ -536,6 +536,23 @@ def _subsample(masks: list[NDArray[np.bool_]], limit: int) -> list[NDArray[np.bo
     return out
 
 
+LOCAL_FRAMES = 9  # the running median's window, frames: a wrong detection is alone, a servo that sits off is a dwell
+
+
+def _local_rmse_mm(res: FloatArray, recording: NDArray[np.int64]) -> FloatArray:
+    """Each frame's gate RMSE (mm), as the running median over LOCAL_FRAMES neighbouring frames of its recording
+    (in time order): what persists over a stretch of frames (an arm error, a servo sitting off its reading for a
+    dwell) and not what one frame alone shows (a wrong detection)."""
+    rmse = np.sqrt((res**2).sum(axis=1) / 3.0) * 1000.0
+    out = np.empty_like(rmse)
+    half = LOCAL_FRAMES // 2
+    for r in np.unique(recording):
+        rows = np.flatnonzero(recording == r)
+        padded = np.pad(rmse[rows], half, mode="edge")
+        out[rows] = np.median(np.lib.stride_tricks.sliding_window_view(padded, LOCAL_FRAMES), axis=1)
+    return out
+
+
 def _residual_stats(res: FloatArray, axes: tuple[str, ...] = ("x", "y", "z")) -> dict[str, Any]:
     """Per-axis mean/std/RMSE (mm), distance median/p95 (mm) and the gate's RMSE median (mm)."""
     if len(res) == 0:
@@ -844,10 +861,12 @@ def _calibrate(
         before = problem.predict(x_before, layout)[0] - problem.obs
         after = problem.predict(x, layout)[0] - problem.obs
         inlier = np.linalg.norm(after, axis=1) < 5.0 * params.f_scale_m
+        after_stats = _residual_stats(after)
+        after_stats["gate_rmse_local_mm"] = stats_of(_local_rmse_mm(after, problem.rec), ("median", "p95"))
         scored[label] = {
             "frame": "optical (x right, y down, z forward), fitted camera pose; residual = predicted - measured",
             "before": _residual_stats(before),
-            "after": _residual_stats(after),
+            "after": after_stats,
             "after_inliers": _residual_stats(after[inlier]),
             "inlier_fraction": float(inlier.mean()),
         }

@@ -237,8 +237,11 @@ def test_rejection_rules():
     ill["observability"]["condition_number_fitted"] = 1e9
     assert "ill-conditioned" in rejection(ill)
     overfit = json.loads(json.dumps(good))
-    overfit["holdout"]["after"]["distance_mm"]["median"] = 5.0
+    overfit["holdout"]["after"]["distance_mm"]["median"] = 16.0  # misses held-out frames; barely beats nominal's 30
     assert "does not generalise" in rejection(overfit)
+    # the same gap, but a sixth of nominal's held-out error: used (servos off their readings, default physics)
+    overfit["holdout"]["after"]["distance_mm"]["median"] = 5.0
+    assert rejection(overfit) is None
     worse = json.loads(json.dumps(good))
     worse["holdout"]["before"]["distance_mm"]["median"] = 0.4
     assert "no better than nominal" in rejection(worse)
@@ -250,6 +253,12 @@ def test_auto_gate_rule_and_numbers_still_work():
     assert auto_gate({"holdout": {"after": {"robust_sigma_mm": 0.01}}}, True)["allow_rmse_m"] == AUTO_GATE_FLOOR_M
     assert auto_gate({"holdout": {"after": {"robust_sigma_mm": 40.0}}}, True)["allow_rmse_m"] == NOMINAL_ALLOW_RMSE_M
     assert auto_gate(hold, False)["allow_rmse_m"] == NOMINAL_ALLOW_RMSE_M
+    # a dwell where the servo sat off its reading: good frames 5-6 mm off the model, in the fitted frames' tail
+    tail = {"holdout": {"after": {"robust_sigma_mm": 0.4, "gate_rmse_local_mm": {"p95": 1.1}}}}
+    tail["fitted"] = {"after": {"gate_rmse_local_mm": {"p95": 3.0}}}
+    assert auto_gate(tail, True)["allow_rmse_m"] == pytest.approx(0.0078)
+    tail["fitted"]["after"]["gate_rmse_local_mm"]["p95"] = 0.5  # the held-out tail alone: 2.6 x 1.1 mm
+    assert auto_gate(tail, True)["allow_rmse_m"] == pytest.approx(0.00286)
     # against the calibrated arm a number is a ceiling (the CONTRACT's 0.025 does not pass a detection 2 cm off)
     assert allow_rmse_m(GateParams(allow_rmse=0.01), 0.002) == 0.002
     assert allow_rmse_m(GateParams(allow_rmse=0.001), 0.002) == 0.001
