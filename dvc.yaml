@@ -241,6 +241,7 @@ stages:
       - pipeline/commands/split.py
       - pipeline/errors.py
       - pipeline/geometry/__init__.py
+      - pipeline/geometry/kinematics.py
       - pipeline/geometry/robot.py
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
@@ -258,6 +259,7 @@ stages:
       - pipeline/textsafe.py
       - pipeline/yamlfile.py
     params:
+      - robot
       - split
       - dwells.min_frames
       - dwells.max_spread_m

@@ -77,7 +77,7 @@ stages = {
     "split": dict(
         cmd="armpipe split --samples data/gated.parquet --params params.yaml --out data",
         deps=["data/gated.parquet"],
-        params=["split", "dwells.min_frames", "dwells.max_spread_m", "dwells.outlier_sigmas"],
+        params=["robot", "split", "dwells.min_frames", "dwells.max_spread_m", "dwells.outlier_sigmas"],
         outs=["data/samples.parquet", "data/splits", "data/dwells.parquet"],
     ),
     "train": dict(

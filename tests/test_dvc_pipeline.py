@@ -138,7 +138,9 @@ def test_dvc_repro_rebuilds_exactly_what_changed(tmp_path, small_recording):
         assert stage in named and named <= set(DOWNSTREAM[stage]), (stage, named)
 
     params = yaml.safe_load((work / "params.yaml").read_text())
-    params["gate"]["allow_rmse"] = 0.02
+    # a gate that changes the gated samples (against a calibrated arm a number is a ceiling on the automatic gate,
+    # so one above it changes nothing and DVC rightly stops at the gate; 0.5 mm is below any automatic gate)
+    params["gate"]["allow_rmse"] = 0.0005
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     third = _sh(["dvc", "repro"], work)
     assert _ran(third.stdout) == set(DOWNSTREAM["gate"]), third.stdout

@@ -17,7 +17,7 @@ def dvc_split(samples_path: Path, params: Params, out: Path) -> None:
     from pipeline.stages.split import split_stage
 
     try:
-        samples = split_stage(read_table(samples_path, "samples"), params.split)
+        samples = split_stage(read_table(samples_path, "samples"), params.split, params.load_robot())
     except DataError as err:
         if err.path is not None:
             raise

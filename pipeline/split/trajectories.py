@@ -211,8 +211,13 @@ def _pair_codes(recording: np.ndarray, trajectory: np.ndarray) -> tuple[np.ndarr
     return code, np.asarray(names, dtype=object)[keys // max(len(tids), 1)], np.asarray(tids)[keys % max(len(tids), 1)]
 
 
-def assign_splits(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
+def assign_splits(samples: pd.DataFrame, params: SplitParams, positions: np.ndarray | None = None) -> pd.Series:
     """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
+
+    ``positions`` [N, 3] (m): where each row is, for the workspace regions of ``split.stratify``; None: the FK
+    label columns. The split stage gives the nominal arm's FK of the joints, which no calibration moves: a
+    region taken from the labels changed whenever a new recording changed the batch's calibration, and with it
+    the order of the trajectories on the circle, so existing trajectories changed split.
 
     Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories. Grouping is
     done on numpy codes (pandas' grouping of a string column costs tens of ms per call); the groups' mean
@@ -232,10 +237,14 @@ def assign_splits(samples: pd.DataFrame, params: SplitParams) -> pd.Series:
     n_groups = len(group_trajectory)
     weight = np.bincount(code, weights=weighted, minlength=n_groups).astype(np.int64)
     kept = np.bincount(code, weights=accepted, minlength=n_groups) > 0
-    has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
+    has_fk = positions is not None or all(c in samples.columns for c in FK_POSITION_COLUMNS)
     stratified = bool(params.stratify) and has_fk
     if stratified:
-        pos = samples[list(FK_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+        pos = (
+            np.asarray(positions, dtype=np.float64)
+            if positions is not None
+            else samples[list(FK_POSITION_COLUMNS)].to_numpy(dtype=np.float64)
+        )
         pos = np.where(accepted[:, None], pos, np.nan)
         means = pd.DataFrame(pos, columns=list("xyz")).groupby(code, sort=True).mean().to_numpy()
     group_split = np.full(n_groups, None, dtype=object)

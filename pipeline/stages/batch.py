@@ -45,7 +45,7 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
     failures = [r for r in results if isinstance(r, Failure)]
     frames = [r.samples for r in ok]
     samples = pd.concat(frames, ignore_index=True) if frames else empty_frame("samples")
-    samples = split_stage(samples, params.split)
+    samples = split_stage(samples, params.split, params.load_robot())
     entries = {r.recording: r.summary for r in ok}
     entries.update({f.recording: failed_summary(f.path, f.error) for f in failures})
     balance = split_balance(samples) if len(samples) else {}
