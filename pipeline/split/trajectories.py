@@ -210,8 +210,13 @@ def _pair_codes(recording: np.ndarray, trajectory: np.ndarray) -> tuple[np.ndarr
     return code, np.asarray(names, dtype=object)[keys // max(len(tids), 1)], np.asarray(tids)[keys % max(len(tids), 1)]
 
 
-def assign_splits(samples: Frame, params: SplitParams) -> np.ndarray:
+def assign_splits(samples: Frame, params: SplitParams, positions: np.ndarray | None = None) -> np.ndarray:
     """'train' / 'val' / 'test' for accepted rows (None elsewhere): whole trajectories, stable, balanced.
+
+    ``positions`` [N, 3] (m): where each row is, for the workspace regions of ``split.stratify``; None: the FK
+    label columns. The split stage gives the nominal arm's FK of the joints, which no calibration moves: a
+    region taken from the labels changed whenever a new recording changed the batch's calibration, and with it
+    the order of the trajectories on the circle, so existing trajectories changed split.
 
     Uses ``samples.trajectory_id`` when every row has one, else segments with assign_trajectories. Grouping is
     done on numpy codes; the groups' mean positions are pandas' grouped mean to the bit
@@ -232,10 +237,14 @@ def assign_splits(samples: Frame, params: SplitParams) -> np.ndarray:
     n_groups = len(group_trajectory)
     weight = np.bincount(code, weights=weighted, minlength=n_groups).astype(np.int64)
     kept = np.bincount(code, weights=accepted, minlength=n_groups) > 0
-    has_fk = all(c in samples.columns for c in FK_POSITION_COLUMNS)
+    has_fk = positions is not None or all(c in samples.columns for c in FK_POSITION_COLUMNS)
     stratified = bool(params.stratify) and has_fk
     if stratified:
-        pos = samples.values(FK_POSITION_COLUMNS, np.float64)
+        pos = (
+            np.asarray(positions, dtype=np.float64)
+            if positions is not None
+            else samples.values(FK_POSITION_COLUMNS, np.float64)
+        )
         pos = np.where(accepted[:, None], pos, np.nan)
         means = group_mean(pos, code, n_groups)
     group_split = np.full(n_groups, None, dtype=object)
