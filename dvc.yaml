@@ -26,6 +26,7 @@ stages:
         - pipeline/ingest/single_pass.py
         - pipeline/io/__init__.py
         - pipeline/io/atomic.py
+        - pipeline/io/frame.py
         - pipeline/io/store.py
         - pipeline/io/tables.py
         - pipeline/logs.py
@@ -73,6 +74,7 @@ stages:
         - pipeline/geometry/transforms.py
         - pipeline/io/__init__.py
         - pipeline/io/atomic.py
+        - pipeline/io/frame.py
         - pipeline/io/store.py
         - pipeline/io/tables.py
         - pipeline/params.py
@@ -107,6 +109,7 @@ stages:
         - pipeline/ingest/evidence.py
         - pipeline/io/__init__.py
         - pipeline/io/atomic.py
+        - pipeline/io/frame.py
         - pipeline/io/store.py
         - pipeline/io/tables.py
         - pipeline/params.py
@@ -151,6 +154,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/tables.py
       - pipeline/params.py
@@ -158,6 +162,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/calibrate.py
@@ -203,6 +208,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/summary.py
       - pipeline/io/tables.py
@@ -211,6 +217,7 @@ stages:
       - pipeline/records.py
       - pipeline/resources.py
       - pipeline/split/__init__.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/gate.py
@@ -246,6 +253,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/tables.py
       - pipeline/params.py
@@ -253,6 +261,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stages/__init__.py
       - pipeline/stages/split.py
@@ -287,6 +296,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/tables.py
       - pipeline/learning/__init__.py
       - pipeline/learning/ik_refine.py
@@ -299,6 +309,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/textsafe.py
@@ -330,6 +341,7 @@ stages:
       - pipeline/geometry/transforms.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/tables.py
       - pipeline/learning/__init__.py
       - pipeline/learning/evaluate.py
@@ -343,6 +355,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/textsafe.py
@@ -382,6 +395,7 @@ stages:
       - pipeline/ingest/evidence.py
       - pipeline/io/__init__.py
       - pipeline/io/atomic.py
+      - pipeline/io/frame.py
       - pipeline/io/store.py
       - pipeline/io/summary.py
       - pipeline/io/tables.py
@@ -391,6 +405,7 @@ stages:
       - pipeline/resources.py
       - pipeline/split/__init__.py
       - pipeline/split/dwells.py
+      - pipeline/split/groups.py
       - pipeline/split/trajectories.py
       - pipeline/stats.py
       - pipeline/templates

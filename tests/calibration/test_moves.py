@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from frames import pandas_of
 
 from pipeline.calibration.moves import CameraMove, CameraMoves, CameraSegment, register_camera, split_statistic
 from pipeline.errors import ConfigError
@@ -180,12 +181,12 @@ def test_a_camera_knocked_while_the_arm_dwells_is_found_and_each_segment_gated_w
     # calibration.json keeps the segments; the gate takes each frame through its segment's pose
     cal = load_calibration(write_calibration(cal, tmp_path / "out"))
     assert cal.camera_moves is not None and len(cal.camera_moves.segments) == 2
-    gated = apply_calibration(results[0], repo_params, robot, cal)
+    gated = pandas_of(apply_calibration(results[0], repo_params, robot, cal))
     applied = gated.summary.calibration_applied
     assert [s.index for s in applied.camera_segments] == [0, 1] and all(s.used for s in applied.camera_segments)
     assert applied.camera_moves[0].time_s == move.time_s
     pose_index = truth.set_index("frame_index")["camera_pose_index"]
-    one_pose = apply_calibration(results[0], repo_params, robot, dataclasses.replace(cal, camera_moves=None))
+    one_pose = pandas_of(apply_calibration(results[0], repo_params, robot, dataclasses.replace(cal, camera_moves=None)))
     rmse = {}
     for name, run in (("segments", gated), ("one pose", one_pose)):
         s = run.samples
@@ -258,7 +259,7 @@ def test_wrong_detections_inside_dwells_are_not_taken_for_a_move(miscalibrated, 
     from pipeline.stages.locate import CAMERA_COLUMNS
 
     robot = repo_params.load_robot()
-    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    (result,) = pandas_of(process_batch([miscalibrated], first_pass_params(repo_params), robot))
     rng = np.random.default_rng(7)
     optical = np.array(result.led_optical_m, dtype=np.float64)
     usable = np.flatnonzero(np.isfinite(optical).all(axis=1))
@@ -341,7 +342,7 @@ def test_a_burst_of_wrong_detections_while_the_arm_moves_is_not_a_move(miscalibr
     from pipeline.stages.locate import CAMERA_COLUMNS
 
     robot = repo_params.load_robot()
-    (result,) = process_batch([miscalibrated], first_pass_params(repo_params), robot)
+    (result,) = pandas_of(process_batch([miscalibrated], first_pass_params(repo_params), robot))
     optical = np.array(result.led_optical_m, dtype=np.float64)
     world = np.asarray(result.samples[list(CAMERA_COLUMNS)], dtype=np.float64)
     speed = np.r_[0.0, np.linalg.norm(np.diff(world, axis=0), axis=1)]

@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from frames import read_parquet
 
 from pipeline.errors import DataError
 from pipeline.geometry.kinematics import forward_pose
 from pipeline.geometry.transforms import matrix_from_rpy
-from pipeline.io.tables import POSE_COLUMNS, read_parquet
+from pipeline.io.tables import POSE_COLUMNS
 from pipeline.learning.evaluate import (
     _Predictions,
     evaluate_models,

@@ -24,9 +24,21 @@ from pipeline.params import DwellParams, load_params
 from pipeline.run.recording import process_recording
 from pipeline.simulate import SimConfig, simulate_session
 from pipeline.simulate.effects import SceneEffects
-from pipeline.split.dwells import DWELL_STATUSES, average_dwells, write_dwells
-from pipeline.split.trajectories import segment_trajectories
+from pipeline.split import dwells as dwells_module
+from pipeline.split import trajectories
+from pipeline.split.dwells import DWELL_STATUSES, write_dwells
 from pipeline.stages.split import split_stage
+
+
+# the tests read the rows as DataFrames: the functions' frames and arrays converted at this edge
+def average_dwells(samples, split, params) -> pd.DataFrame:
+    return dwells_module.average_dwells(samples, split, params).to_pandas()
+
+
+def segment_trajectories(samples: pd.DataFrame, split) -> tuple[pd.Series, pd.Series]:
+    ids, dwell = trajectories.segment_trajectories(samples, split)
+    return pd.Series(ids, index=samples.index), pd.Series(dwell, index=samples.index)
+
 
 TRUE_LED = ("led_world_x", "led_world_y", "led_world_z")
 ENCODER = tuple(f"encoder_joint_{i}" for i in range(1, 7))
@@ -43,6 +55,7 @@ def session(tmp_path_factory, params):
     config = SimConfig(duration_s=24.0, seed=11, effects=SceneEffects(encoder_noise_rad=0.0005))
     res = simulate_session(out, config)
     samples = split_stage(process_recording(res.recording, params, params.load_robot()).samples, params.split)
+    samples = samples.to_pandas()
     return samples, pd.read_parquet(res.truth)
 
 

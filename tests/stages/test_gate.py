@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+from frames import pandas_of
 
 from pipeline.io.tables import load_schema
 from pipeline.params import allow_rmse_m
@@ -25,9 +26,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_gate_statuses_follow_the_contract_and_the_truth(small_session, repo_params):
     p, robot = repo_params, repo_params.load_robot()
     ing = ingest_stage(small_session, p, robot)
-    synced = sync_stage(ing, p.sync)
-    located = locate_stage(ing, p.depth, p.camera, detect=p.detect)
-    samples = gate_stage(ing, synced, located, robot, p.gate, p.camera.world_frame)
+    synced = pandas_of(sync_stage(ing, p.sync))
+    located = pandas_of(locate_stage(ing, p.depth, p.camera, detect=p.detect))
+    samples = pandas_of(gate_stage(ing, synced, located, robot, p.gate, p.camera.world_frame))
     assert list(samples.columns) == load_schema("samples").names and len(samples) == len(ing.frames)
     fk = samples[["end_effector_x", "end_effector_y", "end_effector_z"]].to_numpy()
     cam = samples[["depth_3D_x", "depth_3D_y", "depth_3D_z"]].to_numpy()
@@ -77,6 +78,7 @@ def second_led_session(tmp_path_factory):
     robot = params.load_robot()
     (first,) = process_batch([rec], first_pass_params(params), robot)
     (gated,) = calibrate_and_apply([first], params, robot, tmp / "out")
+    first, gated = pandas_of(first), pandas_of(gated)
     return SimpleNamespace(
         rec=rec,
         truth=pd.read_parquet(sim.truth),
@@ -133,7 +135,7 @@ def test_two_lights_or_none_where_the_calibrated_fk_puts_the_led_are_not_found_a
     cands.loc[none, "cand_a_u"], cands.loc[none, "cand_a_v"] = u[none] + 30.0, v[none]
     cands.loc[none, ["cand_b_u", "cand_b_v"]] = np.nan
     result = dataclasses.replace(s.first, led_candidates=cands)
-    gated = apply_calibration(result, s.params, s.robot, s.calibration)
+    gated = pandas_of(apply_calibration(result, s.params, s.robot, s.calibration))
     status = gated.samples["status"].to_numpy()
     assert (status[picked] == "led_not_found").all()
     assert (gated.samples["status_detail"].to_numpy()[picked] == "second_light").all()  # not a static false LED
@@ -219,7 +221,7 @@ def test_on_a_hard_scene_the_other_led_is_never_accepted(tmp_path, repo_params):
     (first,) = process_batch([rec], first_pass_params(repo_params), robot)
     (gated,) = calibrate_and_apply([first], repo_params, robot, tmp_path / "out")
     assert gated.summary.calibration_applied.arm == "calibrated"
-    samples, truth = gated.samples, pd.read_parquet(sim.truth)
+    samples, truth = pandas_of(gated.samples), pd.read_parquet(sim.truth)
     err = np.hypot(samples["led_u"] - truth["led_u"], samples["led_v"] - truth["led_v"]).to_numpy()
     to_other = np.hypot(samples["led_u"] - truth["second_led_u"], samples["led_v"] - truth["second_led_v"]).to_numpy()
     accepted = (samples["status"] == "accepted").to_numpy()

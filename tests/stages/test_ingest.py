@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from frames import pandas_of
 
 from pipeline.ingest.evidence import CROP_PX, THUMBNAIL_SCALE
 from pipeline.stages.ingest import ingest_stage
 
 
 def test_ingest_keeps_every_frame_its_detection_and_its_evidence(small_session, repo_params):
-    ing = ingest_stage(small_session, repo_params, repo_params.load_robot())
+    ing = pandas_of(ingest_stage(small_session, repo_params, repo_params.load_robot()))
     truth = pd.read_parquet(small_session.with_suffix(".truth.parquet"))
     frames = ing.frames
     assert len(frames) == len(truth) and frames["frame_index"].tolist() == list(range(len(frames)))
@@ -47,9 +48,9 @@ def test_ingest_gives_the_tracker_the_fk_hint(small_session, repo_params, monkey
     monkeypatch.setattr(ingest, "LedTracker", Recorded)
     robot, p = repo_params.load_robot(), repo_params
     args = (small_session, p.topics, p.sync, p.detect, robot.joint_names)
-    hinted = ingest.ingest_recording(*args, robot=robot, camera_params=p.camera).frames
+    hinted = pandas_of(ingest.ingest_recording(*args, robot=robot, camera_params=p.camera).frames)
     with_hints = hints[:]
-    plain = ingest.ingest_recording(*args).frames
+    plain = pandas_of(ingest.ingest_recording(*args).frames)
     assert trackers[0].hinted >= 1 and trackers[1].hinted == 0
     assert trackers[0].full_searches < trackers[1].full_searches
     # no detection changed; the hint itself is kept (for the locate stage's check, vision.expected) only with one
