@@ -59,9 +59,10 @@ def group_mean(values: np.ndarray, code: np.ndarray, n_groups: int) -> np.ndarra
             g = groups[has]
             val = values[order[starts[has] + step]]
             ok = ~np.isnan(val)
-            y = val - comp[g]
-            t = total[g] + y
-            c = t - total[g] - y
+            with np.errstate(invalid="ignore"):  # inf - inf: NaN, set to 0 below
+                y = val - comp[g]
+                t = total[g] + y
+                c = t - total[g] - y
             c = np.where(np.isnan(c), 0.0, c)  # an infinite value: keep the infinity, not NaN
             total[g] = np.where(ok, t, total[g])
             comp[g] = np.where(ok, c, comp[g])
