@@ -38,7 +38,7 @@ depth:
   min_m: 0.1
   max_m: 3.0
 gate:
-  allow_rmse: auto              # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3) | auto (calibrated arm: from held-out residuals; nominal arm: 0.025)
+  allow_rmse: auto              # metres; RMSE = sqrt((dx^2 + dy^2 + dz^2) / 3) | auto (calibrated arm: from the fit's residuals, docs/calibration.md; nominal arm: 0.025)
   x_range: 1.0                  # metres; camera-derived world x above this is out of range
   model: calibrated             # calibrated (calibration/robot.yaml, else the nominal file) | nominal (FK of the nominal robot file)
   bound_by_residuals: true      # calibrated arm: a number for allow_rmse is a ceiling, the gate the tighter of it and auto | false: the number as given
