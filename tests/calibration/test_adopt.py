@@ -176,7 +176,8 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     accepted = status == "accepted"
     precision = float(right[accepted].mean())
     recall = float(accepted[right].mean())
-    # measured 1.000 / 1.000 (493 accepted); servo wiggle (its arm fit falls back to nominal, gate 25 mm): 0.996 / 0.996
+    # measured 1.000 / 1.000 (493 accepted); servo wiggle (calibrated since the overfit rule and the gate's p95 term,
+    # gate 13.1 mm; 25 mm at nominal before): 0.998 / 0.996
     assert precision >= 0.99 and recall >= 0.99, (precision, recall)
     assert not accepted[wrong].any()  # none of the wrong detections (5-20 mm) passes the auto gate
     assert (status[wrong] == "rmse_above_gate").all()

@@ -155,8 +155,8 @@ def test_a_camera_knocked_while_the_arm_dwells_is_found_and_each_segment_gated_w
     from pipeline.simulate.motion import MotionConfig
     from pipeline.stages.gate import apply_calibration
 
-    # an arm that does what its encoders say (the calibration's premise: a 14 s session with the default servo
-    # wiggle does not generalise to its held-out trajectories, and the run falls back to nominal references)
+    # an arm that does what its encoders say (the calibration's premise: with the default servo wiggle a 14 s
+    # session's residuals carry each dwell's servo offset, which the knock would have to stand out from)
     base = SimConfig(
         duration_s=14.0,
         seed=31,
