@@ -177,7 +177,7 @@ def test_contract_only_params_accept_exactly_the_right_frames_and_no_wrong_detec
     precision = float(right[accepted].mean())
     recall = float(accepted[right].mean())
     # measured 1.000 / 1.000 (493 accepted); servo wiggle (calibrated since the overfit rule and the gate's p95 term,
-    # gate 13.1 mm; 25 mm at nominal before): 0.998 / 0.996
+    # gate 13.1 mm; 25 mm at nominal before): 0.998 / 0.996 on the session without the injected ones
     assert precision >= 0.99 and recall >= 0.99, (precision, recall)
     assert not accepted[wrong].any()  # none of the wrong detections (5-20 mm) passes the auto gate
     assert (status[wrong] == "rmse_above_gate").all()
