@@ -46,11 +46,12 @@ ENCODER = [f"encoder_joint_{i}" for i in range(1, 7)]
 def averaging(folder: Path, seed: int, duration: float, params) -> dict[str, float]:
     config = SimConfig(duration_s=duration, seed=seed, effects=SceneEffects(encoder_noise_rad=0.0005))
     res = simulate_session(folder / f"avg_{seed}.mcap", config)
-    samples = split_stage(process_recording(res.recording, params, params.load_robot()).samples, params.split)
+    frame = split_stage(process_recording(res.recording, params, params.load_robot()).samples, params.split)
     truth = pd.read_parquet(res.truth)
-    dwells = average_dwells(samples, params.split, params.dwells)
-    _, dwell = segment_trajectories(samples, params.split)
-    merged = samples.assign(dwell=dwell.to_numpy()).merge(truth, on="stamp_ns", suffixes=("", "_true"))
+    dwells = average_dwells(frame, params.split, params.dwells).to_pandas()
+    _, dwell = segment_trajectories(frame, params.split)
+    samples = frame.to_pandas()
+    merged = samples.assign(dwell=np.asarray(dwell)).merge(truth, on="stamp_ns", suffixes=("", "_true"))
     frames = merged[(merged["status"] == "accepted") & merged["dwell"]]
     ok = dwells[dwells["status"] == "ok"].set_index("trajectory_id")
     by = frames.groupby(frames["trajectory_id"].astype("int64"))

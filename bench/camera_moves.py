@@ -165,7 +165,7 @@ def run_session(
 
     results = process_batch(path if isinstance(path, list) else [path], first_pass_params(params), robot)
     inputs = [input_from_result(r) for r in results if hasattr(r, "samples")]
-    samples = pd.concat([i.frames for i in inputs], ignore_index=True)
+    samples = pd.concat([i.frames.to_pandas() for i in inputs], ignore_index=True)
     streams = {i.recording: (i.joint_stamp_ns, i.joints) for i in inputs}
     obs = observations_from_samples(samples, streams, {i.recording: i.optical2world for i in inputs}, params.split)
     one = calibrate(obs, robot, params.calibrate)

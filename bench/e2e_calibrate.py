@@ -111,7 +111,7 @@ def session_config(
 
 def main() -> None:
     from pipeline.calibration.fit import write_calibration
-    from pipeline.io.tables import read_parquet
+    from pipeline.io.tables import read_dataframe
     from pipeline.params import first_pass_params, load_params
     from pipeline.run.chain import process_batch
     from pipeline.simulate.session import simulate_session
@@ -141,7 +141,7 @@ def main() -> None:
     cal = calibrate_stage(results, params, robot)
     folder = write_calibration(cal, out / f"run_{recordings[0].stem.split('_', 1)[1]}")
     data = json.loads((folder / "calibration.json").read_text())
-    truth = read_parquet(recordings[0].with_name(recordings[0].stem + ".truth.parquet"))
+    truth = read_dataframe(recordings[0].with_name(recordings[0].stem + ".truth.parquet"))
     true_xyz = truth[["camera_link_x", "camera_link_y", "camera_link_z"]].iloc[0].to_numpy()
     print(f"{time.perf_counter() - start:.0f} s; {n_seeds} x {duration_s:g} s, motion {motion}; in {folder}")
     lag_ms = configs[0].motion.servo_lag_s * 1000.0
@@ -193,7 +193,7 @@ def truth_led_factors(configs: list[Any], results: list[Any], params: Any, robot
     from pipeline.simulate.motion import PhysicalArm
     from pipeline.simulate.session import plan_session
 
-    samples = pd.concat([r.samples for r in results], ignore_index=True)
+    samples = pd.concat([as_dataframe(r.samples) for r in results], ignore_index=True)
     streams = {r.recording: (r.joints.stamp_ns, r.joints.positions) for r in results}
     poses = {r.recording: np.asarray(r.summary.camera.optical2world, dtype=np.float64) for r in results}
     observed = observations_from_samples(samples, streams, poses, params.split)
@@ -242,10 +242,10 @@ def truth_led_factors(configs: list[Any], results: list[Any], params: Any, robot
 
 def detection_lag(path: Path, result: Any) -> None:
     """The detected LED and the deprojected depth against the truth, and their lag fitted on the velocity."""
-    from pipeline.io.tables import read_parquet
+    from pipeline.io.tables import read_dataframe
 
-    truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
-    m = result.samples.merge(truth, on="stamp_ns", suffixes=("", "_true"))
+    truth = read_dataframe(path.with_name(path.stem + ".truth.parquet"))
+    m = as_dataframe(result.samples).merge(truth, on="stamp_ns", suffixes=("", "_true"))
     t = m["sense_stamp_ns"].to_numpy(np.int64) * 1e-9
     err = np.c_[m["led_u"] - m["led_u_true"], m["led_v"] - m["led_v_true"]].astype(np.float64)
     vel = np.c_[np.gradient(m["led_u_true"].to_numpy(float), t), np.gradient(m["led_v_true"].to_numpy(float), t)]
@@ -271,7 +271,7 @@ def status_figures(out: Path, recordings: list[Path], offset: float | str) -> No
 
     import yaml
 
-    from pipeline.io.tables import STATUSES, read_parquet
+    from pipeline.io.tables import STATUSES, read_dataframe
 
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["robot"] = str(ROOT / params["robot"])
@@ -285,11 +285,11 @@ def status_figures(out: Path, recordings: list[Path], offset: float | str) -> No
     run = out / f"run_{tag}_offset_{offset}"
     command = [sys.executable, "-m", "pipeline.cli", "run", *map(str, recordings), "--params", str(params_path)]
     subprocess.run([*command, "--out", str(run), "--skip-train"], check=True, capture_output=True, cwd=ROOT)
-    samples = read_parquet(run / "samples.parquet")
+    samples = read_dataframe(run / "samples.parquet")
     encoder = [f"encoder_joint_{i}" for i in range(1, 7)]
     print(f"sync.camera_time_offset_s: {offset}")
     for path in recordings:
-        truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
+        truth = read_dataframe(path.with_name(path.stem + ".truth.parquet"))
         m = samples[samples["recording"] == path.stem].merge(
             truth[["stamp_ns", "expected_status", "near_gate", *encoder]], on="stamp_ns"
         )
@@ -318,7 +318,7 @@ def sample_figures(out: Path) -> None:
     """The bundled sample through `armpipe run` with the project's params.yaml, against its truth."""
     import subprocess
 
-    from pipeline.io.tables import read_parquet
+    from pipeline.io.tables import read_dataframe
     from pipeline.params import first_pass_params, load_params
     from pipeline.run.chain import calibrate_and_apply, process_batch
 
@@ -328,8 +328,8 @@ def sample_figures(out: Path) -> None:
     start = time.perf_counter()
     subprocess.run([*command, "--out", str(run), "--skip-train", "--no-progress"], check=True, cwd=ROOT)
     run_s = time.perf_counter() - start
-    samples = read_parquet(run / "samples.parquet")
-    truth = read_parquet(recordings / "lab_session_demo.truth.parquet")
+    samples = read_dataframe(run / "samples.parquet")
+    truth = read_dataframe(recordings / "lab_session_demo.truth.parquet")
     m = samples.merge(truth[["stamp_ns", "expected_status"]], on="stamp_ns")
     usable = m["expected_status"].isin(("accepted", "rmse_above_gate"))
     accepted = m["status"] == "accepted"
@@ -358,14 +358,39 @@ def sample_figures(out: Path) -> None:
     print(f"  calibrate stage (fit, write, re-gate): {time.perf_counter() - start:.2f} s")
 
 
+def as_dataframe(table: Any) -> Any:
+    """A pipeline table (``pipeline.io.frame.Frame``) as a pandas DataFrame; a DataFrame as it is."""
+    return table if hasattr(table, "iloc") else table.to_pandas()
+
+
+def inject_wrong_detections(result: Any, truth_path: Path, rng: np.random.Generator) -> tuple[Any, Any, Any]:
+    """``result`` with wrong detections on 5 % of its usable frames: the measured LED moved 5-20 mm in a random
+    direction (optical frame, and the world columns through the recording's camera pose); also the frames moved
+    and the frames that stay right (truth: detection, depth and joints right)."""
+    from pipeline.geometry.transforms import apply_transform
+    from pipeline.io.tables import read_dataframe
+    from pipeline.stages.locate import CAMERA_COLUMNS
+
+    truth = read_dataframe(truth_path)
+    right = truth["expected_status"].isin(("accepted", "rmse_above_gate")).to_numpy().copy()
+    usable = np.flatnonzero(right)
+    wrong = np.sort(rng.choice(usable, size=len(usable) // 20, replace=False))
+    direction = rng.normal(size=(len(wrong), 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    optical = np.array(result.led_optical_m, dtype=np.float64)
+    optical[wrong] += direction * rng.uniform(0.005, 0.020, size=(len(wrong), 1))
+    samples = as_dataframe(result.samples).copy()
+    o2w = np.asarray(result.summary.camera.optical2world, dtype=np.float64)
+    samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
+    right[wrong] = False
+    return dataclasses.replace(result, samples=samples, led_optical_m=optical), wrong, right
+
+
 def wrong_detection_figures(out: Path, recordings: list[Path], contract_allow_rmse: bool = False) -> None:
     """CONTRACT-only params; wrong detections 5-20 mm off injected after the first pass (5 % of usable frames)."""
     from pipeline.calibration.fit import load_calibration
-    from pipeline.geometry.transforms import apply_transform
-    from pipeline.io.tables import read_parquet
     from pipeline.params import first_pass_params, params_from_dict
     from pipeline.run.chain import calibrate_and_apply, process_batch
-    from pipeline.stages.locate import CAMERA_COLUMNS
 
     contract = {
         "robot": "robots/hex7bot_left.yaml",
@@ -380,19 +405,7 @@ def wrong_detection_figures(out: Path, recordings: list[Path], contract_allow_rm
     rng = np.random.default_rng(7)
     injected, rights = [], []
     for k, (path, result) in enumerate(zip(recordings, results, strict=True)):
-        truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
-        right = truth["expected_status"].isin(("accepted", "rmse_above_gate")).to_numpy().copy()
-        usable = np.flatnonzero(right)
-        wrong = np.sort(rng.choice(usable, size=len(usable) // 20, replace=False))
-        direction = rng.normal(size=(len(wrong), 3))
-        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        optical = np.array(result.led_optical_m, dtype=np.float64)
-        optical[wrong] += direction * rng.uniform(0.005, 0.020, size=(len(wrong), 1))
-        samples = result.samples.copy()
-        o2w = np.asarray(result.summary.camera.optical2world, dtype=np.float64)
-        samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
-        results[k] = dataclasses.replace(result, samples=samples, led_optical_m=optical)
-        right[wrong] = False
+        results[k], wrong, right = inject_wrong_detections(result, path.with_name(path.stem + ".truth.parquet"), rng)
         injected.append(wrong)
         rights.append(right)
     gated = calibrate_and_apply(results, params, robot, out / "wrong_run")
@@ -402,7 +415,7 @@ def wrong_detection_figures(out: Path, recordings: list[Path], contract_allow_rm
     if contract_allow_rmse:
         print("  the params file names gate.allow_rmse: 0.025: the gate used is 25 mm")
     for path, result, wrong, right in zip(recordings, gated, injected, rights, strict=True):
-        accepted = result.samples["status"].to_numpy() == "accepted"
+        accepted = as_dataframe(result.samples)["status"].to_numpy() == "accepted"
         applied = result.summary.calibration_applied
         neighbours = (
             f"; neighbour check {applied.neighbour_allow_rmse_m * 1000:.2f} mm, {applied.off_neighbours_frames} off"

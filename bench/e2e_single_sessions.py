@@ -16,7 +16,6 @@ pose). Totals over the seeds at the end; ``--json`` writes them.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import tempfile
@@ -36,7 +35,6 @@ CONTRACT_ONLY = {
     "gate": {"x_range": 1.0},
     "split": {"fractions": {"train": 0.8, "val": 0.1, "test": 0.1}, "seed": 42},
 }
-USABLE = ("accepted", "rmse_above_gate")
 
 
 def aligned_error_mm(labels: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -49,32 +47,23 @@ def aligned_error_mm(labels: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def one_session(path: Path, out: Path, params: Any, robot: Any, rng: np.random.Generator) -> dict[str, Any]:
+    from e2e_calibrate import as_dataframe, inject_wrong_detections
+
     from pipeline.calibration.fit import load_calibration
-    from pipeline.geometry.transforms import apply_transform
-    from pipeline.io.tables import read_parquet
+    from pipeline.io.tables import read_dataframe
     from pipeline.params import first_pass_params
     from pipeline.run.chain import calibrate_and_apply, process_batch
-    from pipeline.stages.locate import CAMERA_COLUMNS
 
     (result,) = process_batch([path], first_pass_params(params), robot)
-    truth = read_parquet(path.with_name(path.stem + ".truth.parquet"))
-    right = truth["expected_status"].isin(USABLE).to_numpy().copy()
-    usable = np.flatnonzero(right)
-    wrong = np.sort(rng.choice(usable, size=len(usable) // 20, replace=False))
-    direction = rng.normal(size=(len(wrong), 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    optical = np.array(result.led_optical_m, dtype=np.float64)
-    optical[wrong] += direction * rng.uniform(0.005, 0.020, size=(len(wrong), 1))
-    samples = result.samples.copy()
-    o2w = np.asarray(result.summary.camera.optical2world, dtype=np.float64)
-    samples.loc[wrong, list(CAMERA_COLUMNS)] = apply_transform(o2w, optical[wrong])
-    result = dataclasses.replace(result, samples=samples, led_optical_m=optical)
-    right[wrong] = False
+    truth_path = path.with_name(path.stem + ".truth.parquet")
+    result, wrong, right = inject_wrong_detections(result, truth_path, rng)
+    truth = read_dataframe(truth_path)
     (gated,) = calibrate_and_apply([result], params, robot, out / f"run_{path.stem}")
     adopted = load_calibration(out / f"run_{path.stem}").adopted
-    accepted = gated.samples["status"].to_numpy() == "accepted"
+    samples = as_dataframe(gated.samples)
+    accepted = samples["status"].to_numpy() == "accepted"
     good = accepted & right
-    labels = gated.samples[["end_effector_x", "end_effector_y", "end_effector_z"]].to_numpy()[good]
+    labels = samples[["end_effector_x", "end_effector_y", "end_effector_z"]].to_numpy()[good]
     led = truth[["led_world_x", "led_world_y", "led_world_z"]].to_numpy()[good]
     error = aligned_error_mm(labels, led)
     return {
