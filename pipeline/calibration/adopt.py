@@ -35,7 +35,7 @@ GENERALISE_RATIO = 3.0
 GENERALISE_SLACK_MM = 0.5
 # ... is still used when its held-out median is at most this share of the nominal references' on the same frames:
 # under the simulator's default physics (servos sitting off their readings per dwell, gravity sag) a 20 s session's
-# fit misses its held-out trajectories by 2-16 mm against 33-54 mm for nominal (ratios 0.07-0.37) and its labels
+# fit misses its held-out trajectories by 2.5-16 mm against 35-54 mm for nominal (ratios 0.07-0.37) and its labels
 # are 0.8-3.4 mm from the LED against 4.6-11 mm at nominal; a static or tiny session (15-20 mm against 30) is not
 OVERFIT_MIN_GAIN = 0.5
 KINEMATIC_GROUPS = ("joint_offset", "a", "alpha", "d", "tool")
