@@ -160,3 +160,6 @@ class IngestResult:
     problems: list[str] = field(default_factory=list)
     truncated: bool = False
     thumbnail_shape: tuple[int, ...] = ()  # (h, w, 3) of every non-empty ``frames["thumbnail"]``
+    # the frames table on disk whose evidence columns (ingest.evidence.EVIDENCE_COLUMNS) ``frames`` was read
+    # without (pipeline.io.store.read_ingest(..., evidence=False)); None: ``frames`` has them
+    evidence_file: str | None = None

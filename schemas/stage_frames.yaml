@@ -30,5 +30,5 @@ columns:
   - {name: alt_depth_window, type: binary, nullable: false, unit: "", doc: "raw depth around the runner-up (empty: none)"}
   - {name: alt_window_u0, type: int64, nullable: false, unit: px, doc: "column of the runner-up's window (-1: none)"}
   - {name: alt_window_v0, type: int64, nullable: false, unit: px, doc: "row of the runner-up's window (-1: none)"}
-  - {name: crop, type: binary, nullable: false, unit: "", doc: "RGB crop at the LED for the QA report (empty: none kept)"}
+  - {name: crop, type: binary, nullable: false, unit: "", doc: "32x32 RGB crop at the LED for the QA report, JPEG as the thumbnail (empty: none kept)"}
   - {name: thumbnail, type: binary, nullable: false, unit: "", doc: "JPEG thumbnail of the frame for the QA report (empty: none kept)"}

@@ -92,6 +92,10 @@ UNOBSERVABLE_RTOL = 1e-6
 # Frames the trust-region iterations run on before the polish on all fitted frames.
 SOLVE_SAMPLE_FRAMES = 1500
 POLISH_NFEV = 6
+# Frames per block when the Jacobian is evaluated: its temporaries (the link frames, d/dx in the world; about
+# 6 kB a frame) then stay a few MB whatever the batch's length. Every frame's derivatives are the same
+# arithmetic in a block as in one pass, so the fit does not change by a bit.
+JACOBIAN_BLOCK_FRAMES = 1024
 # Frames of pseudo-trajectories when no trajectory ids are given.
 BLOCK_S = 2.0
 
@@ -372,7 +376,18 @@ class _Problem:
         return q, qd
 
     def predict(self, x: FloatArray, layout: _Layout, jacobian: bool = False) -> tuple[FloatArray, FloatArray | None]:
-        """Predicted LED [N, 3] in the (fitted) optical frame and, optionally, d/dx [N, 3, P] (all params)."""
+        """Predicted LED [N, 3] in the (fitted) optical frame and, optionally, d/dx [N, 3, P] (all params),
+        the Jacobian evaluated JACOBIAN_BLOCK_FRAMES frames at a time."""
+        if not jacobian or self.n <= JACOBIAN_BLOCK_FRAMES:
+            return self._predict(x, layout, jacobian)
+        pred = np.empty((self.n, 3))
+        jac = np.empty((self.n, 3, len(x)))
+        for start in range(0, self.n, JACOBIAN_BLOCK_FRAMES):
+            part = slice(start, min(start + JACOBIAN_BLOCK_FRAMES, self.n))
+            pred[part], jac[part] = _subproblem(self, part)._predict(x, layout, True)
+        return pred, jac
+
+    def _predict(self, x: FloatArray, layout: _Layout, jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
         from scipy.spatial.transform import Rotation  # here, not at the top: a run that fits nothing never pays scipy
 
         kin = x[layout.kinematic]
@@ -770,10 +785,13 @@ def _calibrate(
             xf = unpack(z)
             _, j = problem.predict(xf, layout, jacobian=True)
             assert j is not None
-            jr = (j * problem.w[:, None, None]).reshape(-1, j.shape[-1])[:, cols]
-            jp = np.zeros((len(prior_rows), len(cols)))
-            jp[np.arange(len(prior_rows)), prior_rows] = params.f_scale_m / prior_std[cols[prior_rows]]
-            return np.vstack([jr, jp])
+            j *= problem.w[:, None, None]  # in place: this Jacobian is the polish's largest array
+            n_rows = j.shape[0] * j.shape[1]
+            out = np.zeros((n_rows + len(prior_rows), len(cols)))
+            out[:n_rows] = j.reshape(n_rows, j.shape[-1])[:, cols]
+            del j
+            out[n_rows + np.arange(len(prior_rows)), prior_rows] = params.f_scale_m / prior_std[cols[prior_rows]]
+            return out
 
         z0 = np.clip(x_full[cols], bounds_lo[cols] + 1e-12, bounds_hi[cols] - 1e-12)
         from scipy.optimize import least_squares  # here: scipy.optimize is ~0.15 s of start-up a short run skips
@@ -993,11 +1011,12 @@ def _even(n: int, limit: int) -> NDArray[np.bool_]:
     return mask
 
 
-def _subproblem(problem: _Problem, sel: NDArray[np.bool_]) -> _Problem:
+def _subproblem(problem: _Problem, sel: NDArray[np.bool_] | slice) -> _Problem:
+    """The frames ``sel`` (a mask, or a slice: then views) of ``problem``."""
     sub = _Problem.__new__(_Problem)
     sub.robot, sub.o2w0, sub.w2o0, sub.streams = problem.robot, problem.o2w0, problem.w2o0, problem.streams
     sub.obs, sub.t, sub.rec, sub.w = problem.obs[sel], problem.t[sel], problem.rec[sel], problem.w[sel]
-    sub.n = int(sel.sum())
+    sub.n = len(sub.obs)
     return sub
 
 

@@ -17,7 +17,7 @@ from pipeline.report.qa_files import write_qa
 
 def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None) -> None:
     """qa/ from the stage outputs: the same summary and report as ``armpipe run``."""
-    from pipeline.ingest.evidence import frame_evidence
+    from pipeline.ingest.evidence import BatchEvidence, frame_evidence
     from pipeline.params import wants_calibration
     from pipeline.report import select_contact_sheet_frames
     from pipeline.split.trajectories import split_balance
@@ -36,9 +36,9 @@ def dvc_report(data: Path, params: Params, out: Path, metrics_path: Path | None)
 
         summary = add_summary(summary, cal_dir, params)
     wanted = set(select_contact_sheet_frames(samples)) if len(samples) else set()
-    evidence = {}
-    for rec in sorted({r for r, _ in wanted} & set(read_index(data / "ingest")["recordings"])):
-        evidence.update({(rec, i): e for i, e in frame_evidence(read_ingest(data / "ingest" / rec)).items()})
+    shown = sorted({r for r, _ in wanted} & set(read_index(data / "ingest")["recordings"]))
+    # each recording's evidence is read for the frames the sheet shows only (BatchEvidence.pick in write_qa)
+    evidence = BatchEvidence({rec: frame_evidence(read_ingest(data / "ingest" / rec, evidence=False)) for rec in shown})
     metrics = None
     figures: list[Path] = []
     if metrics_path is not None and metrics_path.exists():

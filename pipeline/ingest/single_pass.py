@@ -31,6 +31,7 @@ from pipeline.ingest.evidence import (
     THUMBNAIL_SCALE,
     WINDOW_HALF_PX,
     crop_from_image,
+    encode_crop,
     encode_thumbnail,
     thumbnail_from_image,
 )
@@ -65,7 +66,7 @@ _EXPECTED_TYPES = {
 }
 
 
-_BLANK_CROP = bytes(CROP_PX * CROP_PX * 3)
+_BLANK_CROP = encode_crop(np.zeros((CROP_PX, CROP_PX, 3), np.uint8))  # a frame that could not be decoded
 
 
 def _camera_problem(camera: CameraModel) -> str | None:
@@ -182,7 +183,7 @@ def _detect_job(
         return None, _BLANK_CROP, b"", (), err, False
     det = tracker.detect(rgb, hint)
     u, v = (det.u, det.v) if det.found else (float("nan"), float("nan"))
-    return det, crop_from_image(rgb, u, v, size_px=CROP_PX).tobytes(), thumb, thumb_shape, None, rgb.ndim == 2
+    return det, encode_crop(crop_from_image(rgb, u, v, size_px=CROP_PX)), thumb, thumb_shape, None, rgb.ndim == 2
 
 
 def _known(value: tuple[float, float]) -> tuple[float, float]:

@@ -24,6 +24,7 @@ integers stay integers, and the DVC path hands each stage exactly what ``armpipe
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,9 @@ SKIPPED = "skipped.json"
 TABLE = "table.parquet"
 FIGURES = "figures.json"
 GATE_SUMMARY = "gate_summary.json"  # beside the gate stage's gated.parquet
+# The ingest frames table's bulky per-frame bytes (pipeline.ingest.evidence): what read_ingest(evidence=False)
+# leaves on disk.
+EVIDENCE_COLUMNS = ("crop", "thumbnail", "depth_window", "alt_depth_window")
 
 
 def write_table(df: Any, path: Path, schema_name: str) -> None:
@@ -51,12 +55,12 @@ def write_table(df: Any, path: Path, schema_name: str) -> None:
     tables.write_parquet(df, path, schema_name)
 
 
-def read_table(path: Path, schema_name: str | None = None) -> Frame:
+def read_table(path: Path, schema_name: str | None = None, *, leave_out: Sequence[str] = ()) -> Frame:
     """A stage's table as a :class:`~pipeline.io.frame.Frame` (``schema_name``: the schema whose nullable ints it
-    has; default: the file's own; ``.to_pandas()`` for a DataFrame);
+    has; default: the file's own; ``.to_pandas()`` for a DataFrame; ``leave_out``: columns not read);
     a file that is missing or not Parquet is a :class:`DataError` naming it, not an internal error."""
     try:
-        return read_parquet(path, schema_name)
+        return read_parquet(path, schema_name, leave_out=leave_out)
     except FileNotFoundError as err:
         raise DataError("not found; run the stage that writes it", path=path) from err
     except (OSError, pa.ArrowException) as err:
@@ -168,16 +172,21 @@ def camera_from_json(cam: dict[str, Any]) -> CameraModel:
     )
 
 
-def read_ingest(rec_dir: Path) -> IngestResult:
+def read_ingest(rec_dir: Path, *, evidence: bool = True) -> IngestResult:
+    """data/ingest/<recording>/ as written by :func:`write_ingest`. ``evidence=False``: the frames table without
+    its bulky per-frame bytes (crops, thumbnails, depth windows: pipeline.ingest.evidence.EVIDENCE_COLUMNS),
+    which stay on disk for the report to read for the frames it shows (``evidence_file``); what neither
+    locates nor reports reads the rest only."""
     d = Path(rec_dir)
     meta = read_json(d / META, "the ingest stage's meta.json")
     joints = read_table(d / "joints.parquet")
+    frames_path = d / "frames.parquet"
     return IngestResult(
         recording=meta["recording"],
         path=meta["path"],
         format=meta["format"],
         inventory=meta["inventory"],
-        frames=read_table(d / "frames.parquet"),
+        frames=read_table(frames_path, leave_out=() if evidence else EVIDENCE_COLUMNS),
         joints_stamp_ns=np.asarray(joints["stamp_ns"], dtype=np.int64),
         joints_log_ns=np.asarray(joints["log_time_ns"], dtype=np.int64),
         joints=joints.values(JOINT_COLUMNS),
@@ -189,6 +198,7 @@ def read_ingest(rec_dir: Path) -> IngestResult:
         problems=meta["problems"],
         truncated=meta["truncated"],
         thumbnail_shape=tuple(meta.get("thumbnail_shape", ())),
+        evidence_file=None if evidence else str(frames_path),
     )
 
 

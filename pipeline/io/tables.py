@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from importlib.metadata import PackageNotFoundError, version
@@ -252,7 +253,7 @@ def write_table(table: pa.Table, path: str | Path) -> Path:
     return Path(path)
 
 
-def read_parquet(path: str | Path, schema_name: str | None = None) -> Frame:
+def read_parquet(path: str | Path, schema_name: str | None = None, *, leave_out: Sequence[str] = ()) -> Frame:
     """The one read path for armpipe's tables, as a :class:`~pipeline.io.frame.Frame`: nullable integer columns
     come back as masked int64/int32 arrays (a plain ``to_numpy()`` turns an int64 column with nulls into float64,
     which rounds nanosecond stamps), floats with NaN where null, strings and bytes as object arrays with None.
@@ -262,9 +263,14 @@ def read_parquet(path: str | Path, schema_name: str | None = None) -> Frame:
 
     Read as one file (``ParquetFile``), the same table as ``pq.read_table`` gives for a file, without its dataset
     layer: that imports ``pyarrow.dataset`` (10-15 ms of a short run's start-up) and costs 0.5-2 ms a table more.
+    ``leave_out``: columns not read (those the file lacks are ignored).
     """
     with pq.ParquetFile(path) as parquet:
-        table = parquet.read()
+        if leave_out:
+            skip = set(leave_out)
+            table = parquet.read(columns=[c for c in parquet.schema_arrow.names if c not in skip])
+        else:
+            table = parquet.read()
     return frame_from_table(table, schema_name)
 
 

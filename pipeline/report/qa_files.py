@@ -29,11 +29,12 @@ def write_qa(
 
     ``dwells``: the samples' :func:`pipeline.split.dwells.average_dwells`, when the caller has them (``armpipe run``
     wrote dwells.parquet from them); computed here otherwise."""
+    from pipeline.ingest.evidence import pick_evidence
     from pipeline.report import select_contact_sheet_frames, write_report
 
     write_summary(qa_dir / "summary.json", summary)
     wanted = select_contact_sheet_frames(samples) if len(samples) else []
-    shown = {k: evidence[k] for k in wanted if k in evidence}
+    shown = pick_evidence(evidence, wanted)
     kwargs: dict[str, Any] = {}
     if params.qa is not None and not isinstance(params.qa, dict):
         kwargs["qa"] = params.qa

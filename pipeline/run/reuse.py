@@ -120,13 +120,16 @@ class CachedRecordings:
         from pipeline.io.store import read_ingest, read_locate, read_sync, write_locate, write_sync
         from pipeline.stages.recording import result_from_stages, sync_and_locate
 
-        ing = read_ingest(ingest_folder)
+        ing = read_ingest(ingest_folder, evidence=False)  # the evidence stays in the entry (the report reads it)
         _rename(ing, path)
         name = ing.recording
         sync_folder = self.cache.lookup(keys["sync"], name, count=count)
         locate_folder = self.cache.lookup(keys["locate"], name, count=count)
         if sync_folder is None or locate_folder is None:
-            synced, located = sync_and_locate(ing, self.params)
+            full = read_ingest(ingest_folder)  # locating reads the depth windows
+            _rename(full, path)
+            synced, located = sync_and_locate(full, self.params)
+            del full
             if sync_folder is None:
                 sync_folder = self.cache.put(keys["sync"], lambda d: write_sync(synced, d))
             if locate_folder is None:

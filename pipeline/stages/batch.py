@@ -4,10 +4,11 @@ the report."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from pipeline import __version__
+from pipeline.ingest.evidence import BatchEvidence
 from pipeline.io.frame import Frame, as_frame
 from pipeline.io.summary import BatchSummary, batch_summary, failed_summary
 from pipeline.io.tables import empty_frame
@@ -24,7 +25,7 @@ class BatchOutcome:
     samples: Frame
     summary: BatchSummary
     failures: list[Failure]
-    evidence: dict[tuple[str, int], FrameEvidence] = field(default_factory=dict)
+    evidence: Mapping[tuple[str, int], FrameEvidence] = field(default_factory=dict)
     verdict: list = field(default_factory=list)  # the QA report's verdict reasons (empty: every check met)
     published: bool = True  # False: nothing usable, the previous outputs in --out were kept
 
@@ -49,5 +50,5 @@ def combine(results: Sequence[RecordingResult | Failure], params: Params) -> Bat
     entries.update({f.recording: failed_summary(f.path, f.error) for f in failures})
     balance = split_balance(samples) if len(samples) else {}
     summary = batch_summary(entries, samples, params, balance, __version__)
-    evidence = {(r.recording, i): e for r in ok for i, e in r.evidence.items()}
+    evidence = BatchEvidence({r.recording: r.evidence for r in ok})  # read from disk where it is there, when shown
     return BatchOutcome(samples=samples, summary=summary, failures=failures, evidence=evidence)

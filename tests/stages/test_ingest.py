@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 from frames import pandas_of
 
-from pipeline.ingest.evidence import CROP_PX, THUMBNAIL_SCALE
+from pipeline.ingest.evidence import CROP_PX, THUMBNAIL_SCALE, decode_crop
 from pipeline.stages.ingest import ingest_stage
 
 
@@ -16,7 +16,7 @@ def test_ingest_keeps_every_frame_its_detection_and_its_evidence(small_session, 
     frames = ing.frames
     assert len(frames) == len(truth) and frames["frame_index"].tolist() == list(range(len(frames)))
     assert ing.thumbnail_shape == (round(240 * THUMBNAIL_SCALE), round(320 * THUMBNAIL_SCALE), 3)
-    assert all(len(c) == CROP_PX * CROP_PX * 3 for c in frames["crop"])
+    assert all(decode_crop(c).shape == (CROP_PX, CROP_PX, 3) and c[:2] == b"\xff\xd8" for c in frames["crop"])  # JPEG
     m = frames.merge(truth, on="stamp_ns", suffixes=("", "_true"))
     visible = m["led_visible"].to_numpy(bool)
     found = m["led_found"].to_numpy(bool)
