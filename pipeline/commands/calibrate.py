@@ -22,7 +22,9 @@ def dvc_calibrate(ingest_dir: Path, sync_dir: Path, locate_dir: Path, params: Pa
         return
     gate = first_pass_params(params).gate
     inputs = [
-        input_from_stages(read_ingest(ingest_dir / rec), read_sync(sync_dir, rec), read_locate(locate_dir, rec), gate)
+        input_from_stages(
+            read_ingest(ingest_dir / rec, evidence=False), read_sync(sync_dir, rec), read_locate(locate_dir, rec), gate
+        )
         for rec in read_index(ingest_dir)["recordings"]
     ]
     if not inputs:  # the run reports the failed recordings; nothing to calibrate from

@@ -41,7 +41,7 @@ def dvc_gate(
     parts: list[Frame] = []
     entries: dict[str, RecordingSummary] = {}
     for rec in index["recordings"]:
-        ing = read_ingest(ingest_dir / rec)
+        ing = read_ingest(ingest_dir / rec, evidence=False)  # the evidence is the report's, read there
         synced, located = read_sync(sync_dir, rec), read_locate(locate_dir, rec)
         samples = gate_stage(ing, synced, located, robot, first.gate, first.camera.world_frame)
         summary = recording_summary(ing, samples, synced.figures, located, first.topics.roles())

@@ -21,4 +21,4 @@ def dvc_sync(ingest_dir: Path, params: Params, out: Path, recordings: Sequence[s
         if ingest_failed(ingest_dir / rec):
             write_skipped(out / rec, rec)
         else:
-            write_sync(sync_stage(read_ingest(ingest_dir / rec), sync, offset), out / rec)
+            write_sync(sync_stage(read_ingest(ingest_dir / rec, evidence=False), sync, offset), out / rec)
