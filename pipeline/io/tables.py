@@ -19,7 +19,6 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cache
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -113,8 +112,20 @@ class TableSchema:
 
 @cache
 def _pandas_version() -> str:
-    """The installed pandas' version, as the files' pandas metadata names it (read from the package's metadata:
-    pandas itself is not imported)."""
+    """The installed pandas' version, as the files' pandas metadata names it, without importing pandas: from the
+    name of its ``pandas-<version>.dist-info`` folder beside the package (a wheel's install), else from
+    importlib.metadata (which imports email, zipfile and csv: 15-20 ms of every process's start-up)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("pandas")
+    if spec is None or not spec.origin:
+        return ""
+    site = Path(spec.origin).parent.parent
+    found = sorted(site.glob("pandas-*.dist-info"))
+    if len(found) == 1:
+        return found[0].name[len("pandas-") : -len(".dist-info")]
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
         return version("pandas")
     except PackageNotFoundError:

@@ -217,3 +217,17 @@ def test_column_groups_are_the_schemas_own_names_in_schema_order():
     assert column_group("stage_joints", r"joint_\d+") == JOINT_COLUMNS
     with pytest.raises(ValueError, match=r"schema 'samples' has no column matching 'nope_\.\*'"):
         column_group("samples", "nope_.*")
+
+
+def test_the_pandas_version_the_files_name_is_the_installed_one_read_without_importlib_metadata():
+    """Parquet's pandas metadata names the installed pandas; found from its dist-info folder (importlib.metadata
+    is 15-20 ms of every process's start-up, and stays out of it)."""
+    import subprocess
+    import sys
+    from importlib.metadata import version
+
+    from pipeline.io.tables import _pandas_version
+
+    assert _pandas_version() == version("pandas")
+    code = "import sys, pipeline.io.tables as t; t._pandas_version(); print('importlib.metadata' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout == "False\n"
