@@ -271,6 +271,8 @@ class EvidenceOnDisk(Mapping[int, FrameEvidence]):
                 for batch in parquet.iter_batches(batch_size=EVIDENCE_BATCH_ROWS, columns=names):
                     cols = {c: column_numpy(batch.column(c)) for c in names}
                     out.update(_evidence_rows(cols, batch.num_rows, width, height, self._thumb_shape, wanted))
+                    if len(out) == len(wanted):  # every frame asked for found: the rest is not read
+                        break
         except (OSError, pa.ArrowException) as err:
             log.warning("%s: frame evidence cannot be read (%s): the report shows its frames without images",
                         self.path, err)  # fmt: skip
