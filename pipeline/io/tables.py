@@ -113,17 +113,18 @@ class TableSchema:
 @cache
 def _pandas_version() -> str:
     """The installed pandas' version, as the files' pandas metadata names it, without importing pandas: from the
-    name of its ``pandas-<version>.dist-info`` folder beside the package (a wheel's install), else from
-    importlib.metadata (which imports email, zipfile and csv: 15-20 ms of every process's start-up)."""
-    import importlib.util
+    name of the first ``pandas-<version>.dist-info`` folder on sys.path (a wheel's install, where pandas is
+    imported from), else from importlib.metadata (which imports email, zipfile and csv: 15-20 ms of every
+    process's start-up)."""
+    import sys
 
-    spec = importlib.util.find_spec("pandas")
-    if spec is None or not spec.origin:
-        return ""
-    site = Path(spec.origin).parent.parent
-    found = sorted(site.glob("pandas-*.dist-info"))
-    if len(found) == 1:
-        return found[0].name[len("pandas-") : -len(".dist-info")]
+    for entry in sys.path:
+        folder = Path(entry or ".")
+        if (folder / "pandas").is_dir():
+            found = sorted(folder.glob("pandas-*.dist-info"))
+            if len(found) == 1:
+                return found[0].name[len("pandas-") : -len(".dist-info")]
+            break
     from importlib.metadata import PackageNotFoundError, version
 
     try:
