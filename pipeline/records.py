@@ -3,6 +3,7 @@ hand-offs."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -123,7 +124,8 @@ class RecordingResult:
     recording: str
     samples: Any = field(repr=False)  # pipeline.io.frame.Frame, schemas/samples.yaml
     summary: Any = field(repr=False)  # pipeline.io.summary.RecordingSummary
-    evidence: dict[int, FrameEvidence] = field(default_factory=dict, repr=False)
+    # by frame index: in memory, or left in the ingest table on disk (pipeline.ingest.evidence.EvidenceOnDisk)
+    evidence: Mapping[int, FrameEvidence] = field(default_factory=dict, repr=False)
     joints: JointSamples | None = field(default=None, repr=False)
     led_optical_m: FloatArray | None = field(default=None, repr=False)  # [N, 3] in samples' row order
     # both lights of every frame (stage_locate's cand_* columns, samples' row order) where a second light moves on
