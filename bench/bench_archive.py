@@ -45,13 +45,22 @@ STAGE_LINE = re.compile(r"ingest -> sync -> locate -> gate: ([0-9.]+) s")
 REUSED_LINE = re.compile(r"(\d+) of (\d+) recordings reused from the cache, (\d+) to process")
 
 
+LAST_PEAK_RSS_MB: list[float] = [0.0]  # the last child's own peak RSS (os.wait4), for armpipe_run
+
+
 def sh(args: list[str], cwd: Path, env: dict[str, str] | None = None) -> tuple[float, str]:
     start = time.perf_counter()
-    res = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    if res.returncode != 0:
-        raise SystemExit(f"{' '.join(args)} failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
-    return wall, res.stdout + res.stderr
+    with tempfile.TemporaryFile() as out:
+        proc = subprocess.Popen(args, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - start
+        out.seek(0)
+        text = out.read().decode("utf-8", "replace")
+    LAST_PEAK_RSS_MB[0] = usage.ru_maxrss / 1024  # kB on Linux
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(args)} failed ({proc.returncode}):\n{text}")
+    return wall, text
 
 
 def simulate(folder: Path, n: int, duration: float, size: tuple[int, int]) -> list[Path]:
@@ -74,6 +83,7 @@ def armpipe_run(recs: Path, out: Path, params: Path, *extra: str) -> dict:
     reused = REUSED_LINE.search(log)
     return {
         "wall_s": round(wall, 3),
+        "peak_rss_mb": round(LAST_PEAK_RSS_MB[0], 1),  # nothing: what the run holds of N cached recordings
         "per_recording_pass_s": float(stage.group(1)) if stage else None,
         "reused": None if reused is None else int(reused.group(1)),
         "processed": None if reused is None else int(reused.group(3)),
