@@ -10,7 +10,12 @@ if [ ! -x .venv/bin/python ]; then
 fi
 # Every dependency at the version it was tested with (constraints.txt; regenerate with scripts/lock.sh).
 # torch is pinned to the CPU build that lies on these machines (torch==2.13.0 in pyproject.toml).
-.venv/bin/pip install -q -c constraints.txt -e '.[dev]'
+# The build backend's notes (setuptools' "Editable installation" banner on every editable install) go to a log,
+# shown only when the install fails.
+if ! .venv/bin/pip install -q -c constraints.txt -e '.[dev]' 2> .venv/setup-pip.log; then
+  cat .venv/setup-pip.log >&2
+  exit 1
+fi
 # LeRobot (export lerobot and its test) beside the pinned torch: --no-deps installs, see the script.
 bash scripts/install_lerobot.sh
 # An editable install leaves armpipe's own modules uncompiled, and where PYTHONDONTWRITEBYTECODE is set (as on
