@@ -170,7 +170,12 @@ def _process_some(paths, todo, params, robot, results, cluster, tls, on_done, re
         decode = checked_result if reuse is None else checked_entries
         if pool is None:
             for i in todo:
-                finish(i, work(str(paths[i]), params, robot, 2))
+                if reuse is None:
+                    finish(i, work(str(paths[i]), params, robot, 2))
+                    continue
+                results[i] = reuse.build_here(paths[i], 2)  # into the cache as it is made, then read back
+                if on_done:
+                    on_done(results[i])
             return
         if cluster is None:
             plan = batch_plan(sub, _local_workers(len(sub), batch_bytes))

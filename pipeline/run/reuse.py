@@ -3,7 +3,8 @@ unchanged is read back from its entries; only the others are read, decoded and d
 
 The parent looks every recording up before anything is submitted (locally or to a Dask cluster), so workers
 get only the recordings the cache lacks; they send the stage outputs back as entry files, which the parent
-writes into its cache and then reads like any entry. A fresh run and a rerun thus build every recording's
+writes into its cache and then reads like any entry (a recording processed in this process writes its entries
+directly: :meth:`CachedRecordings.build_here`). A fresh run and a rerun thus build every recording's
 result the same way, from the same files: their samples and splits are byte-identical.
 """
 
@@ -99,6 +100,38 @@ class CachedRecordings:
         except PipelineError as err:  # intact by its hashes, yet unreadable: never trusted, rebuilt
             log.warning("cache: %s: entry %s cannot be read (%s); rebuilt", recording_name(path), folder, err)
             return None
+
+    def build_here(self, path: str | Path, threads: int = 2) -> RecordingResult | Failure:
+        """What a worker's :func:`~pipeline.run.recording.build_entries` and :meth:`store` do, in this process:
+        each stage's output is written straight into its cache entry (the same files, without a temporary folder
+        or a copy of their bytes in memory: 15-20 MB at 120 s of 640x480), then the result is read back from
+        them. Never raises for bad input (a :class:`Failure`)."""
+        from pipeline.run.recording import _never_raising
+
+        return _never_raising(str(path), threads, lambda: self._build_here(path, threads))
+
+    def _build_here(self, path: str | Path, threads: int) -> RecordingResult | Failure:
+        from pipeline.stages.ingest import ingest_stage
+        from pipeline.stages.recording import sync_and_locate
+
+        ing = ingest_stage(path, self.params, self.robot, threads=threads)
+        synced, located = sync_and_locate(ing, self.params)
+        try:
+            keys, folder = self._put_stages(path, ing, synced, located)
+            del ing, synced, located  # on disk now: freed before the result is read back (peak memory)
+            return self._result(path, keys, folder, count=False)
+        except Exception as err:  # an entry that cannot be written or read back: this recording fails
+            return Failure(Path(path).stem, str(path), f"{path}: cache: {err}")
+
+    def _put_stages(self, path, ing, synced, located) -> tuple[dict[str, EntryKey], Path]:
+        """The three stages' entries of ``path``, written; its keys and the ingest entry's folder."""
+        from pipeline.io.store import write_ingest, write_locate, write_sync
+
+        keys = self.keys(path)
+        folder = self.cache.put(keys["ingest"], lambda d: write_ingest(ing, d))
+        self.cache.put(keys["sync"], lambda d: write_sync(synced, d))
+        self.cache.put(keys["locate"], lambda d: write_locate(located, d))
+        return keys, folder
 
     def store(self, path: str | Path, entries: dict[str, dict[str, bytes]] | Failure) -> RecordingResult | Failure:
         """Write a worker's entries into the cache, then read the recording's result back from them."""

@@ -312,3 +312,31 @@ def test_a_run_killed_mid_batch_is_completed_by_the_next_and_no_half_entry_is_us
     fresh = tmp_path / "fresh"
     subprocess.run([*armpipe, *args, "--out", str(fresh), "--no-cache"], env=env, check=True, capture_output=True)
     _same_outputs(out, fresh)
+
+
+def test_a_cache_entry_that_cannot_be_written_fails_its_recording_only(tmp_path, sessions, params, monkeypatch):
+    """In this process each stage's output goes straight into its entry; a write that fails (disk full) is that
+    recording's one-line failure, and the rest of the batch is processed and cached."""
+    from pipeline.params import first_pass_params
+    from pipeline.records import Failure, RecordingResult
+    from pipeline.run.chain import process_batch
+
+    real_put = RecordingCache.put
+    cache = RecordingCache(tmp_path / "cache")
+    recs = sessions[:2]
+    first = first_pass_params(params)
+    robot = params.load_robot()
+    calls: list[str] = []
+
+    def failing_put(self, key, write):
+        calls.append(key.stage)
+        if len(calls) == 4:  # the second recording's ingest entry
+            raise OSError(28, "No space left on device")
+        return real_put(self, key, write)
+
+    monkeypatch.setattr(RecordingCache, "put", failing_put)
+    ok, failed = process_batch(recs, first, robot, cache=cache)
+    assert isinstance(ok, RecordingResult) and isinstance(failed, Failure)
+    assert failed.error == f"{recs[1]}: cache: [Errno 28] No space left on device"
+    assert calls == ["ingest", "sync", "locate", "ingest"]
+    assert cache.stats["ingest_built"] == 1 and cache.stats["locate_built"] == 1
