@@ -47,6 +47,7 @@ GATE_SUMMARY = "gate_summary.json"  # beside the gate stage's gated.parquet
 # The ingest frames table's bulky per-frame bytes (pipeline.ingest.evidence): what read_ingest(evidence=False)
 # leaves on disk.
 EVIDENCE_COLUMNS = ("crop", "thumbnail", "depth_window", "alt_depth_window")
+FRAMES = "frames.parquet"  # the ingest stage's frames table, in data/ingest/<recording>/
 
 
 def write_table(df: Any, path: Path, schema_name: str) -> None:
@@ -123,7 +124,7 @@ def write_ingest(result: IngestResult, rec_dir: Path) -> Path:
     (last: a folder without it is a half-written one)."""
     d = Path(rec_dir)
     d.mkdir(parents=True, exist_ok=True)
-    write_table(result.frames, d / "frames.parquet", "stage_frames")
+    write_table(result.frames, d / FRAMES, "stage_frames")
     positions = np.asarray(result.joints, dtype=np.float64).reshape(-1, len(JOINT_COLUMNS))
     joints = Frame({"stamp_ns": result.joints_stamp_ns, "log_time_ns": result.joints_log_ns})
     for k, col in enumerate(JOINT_COLUMNS):
@@ -180,7 +181,7 @@ def read_ingest(rec_dir: Path, *, evidence: bool = True) -> IngestResult:
     d = Path(rec_dir)
     meta = read_json(d / META, "the ingest stage's meta.json")
     joints = read_table(d / "joints.parquet")
-    frames_path = d / "frames.parquet"
+    frames_path = d / FRAMES
     return IngestResult(
         recording=meta["recording"],
         path=meta["path"],
@@ -200,6 +201,13 @@ def read_ingest(rec_dir: Path, *, evidence: bool = True) -> IngestResult:
         thumbnail_shape=tuple(meta.get("thumbnail_shape", ())),
         evidence_file=None if evidence else str(frames_path),
     )
+
+
+def leave_evidence_on_disk(ing: IngestResult, rec_dir: Path) -> IngestResult:
+    """``ing`` (read from ``rec_dir`` with its evidence) as ``read_ingest(rec_dir, evidence=False)`` gives it."""
+    ing.frames = ing.frames.drop(EVIDENCE_COLUMNS)
+    ing.evidence_file = str(Path(rec_dir) / FRAMES)
+    return ing
 
 
 # --- sync and locate ------------------------------------------------------------------------------

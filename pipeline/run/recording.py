@@ -89,19 +89,31 @@ def build_entries(path: str, params: Params, robot: Robot, threads: int = 2) -> 
     return _never_raising(path, threads, lambda: _entry_files(path, params, robot, threads))
 
 
-def _entry_files(path: str, params: Params, robot: Robot, threads: int) -> dict[str, dict[str, bytes]]:
-    import tempfile
-
-    from pipeline.io.cache import entry_files
+def stage_writers(path: str | Path, params: Params, robot: Robot, threads: int) -> dict[str, Callable[[Path], object]]:
+    """ingest, sync and locate of one recording, each stage's output as the writer of its entry folder (in
+    stage order; the outputs live as long as the writers)."""
     from pipeline.io.store import write_ingest, write_locate, write_sync
     from pipeline.stages.ingest import ingest_stage
     from pipeline.stages.recording import sync_and_locate
 
     ing = ingest_stage(path, params, robot, threads=threads)
     synced, located = sync_and_locate(ing, params)
+    return {
+        "ingest": lambda d: write_ingest(ing, d),
+        "sync": lambda d: write_sync(synced, d),
+        "locate": lambda d: write_locate(located, d),
+    }
+
+
+def _entry_files(path: str, params: Params, robot: Robot, threads: int) -> dict[str, dict[str, bytes]]:
+    import tempfile
+
+    from pipeline.io.cache import entry_files
+
+    writers = stage_writers(path, params, robot, threads)
     with tempfile.TemporaryDirectory(prefix="armpipe-entry-") as tmp:
-        folders = {stage: Path(tmp) / stage for stage in ("ingest", "sync", "locate")}
-        write_ingest(ing, folders["ingest"])
-        write_sync(synced, folders["sync"])
-        write_locate(located, folders["locate"])
-        return {stage: entry_files(folder) for stage, folder in folders.items()}
+        out = {}
+        for stage, write in writers.items():
+            write(Path(tmp) / stage)
+            out[stage] = entry_files(Path(tmp) / stage)
+        return out

@@ -111,27 +111,16 @@ class CachedRecordings:
         return _never_raising(str(path), threads, lambda: self._build_here(path, threads))
 
     def _build_here(self, path: str | Path, threads: int) -> RecordingResult | Failure:
-        from pipeline.stages.ingest import ingest_stage
-        from pipeline.stages.recording import sync_and_locate
+        from pipeline.run.recording import stage_writers
 
-        ing = ingest_stage(path, self.params, self.robot, threads=threads)
-        synced, located = sync_and_locate(ing, self.params)
+        writers = stage_writers(path, self.params, self.robot, threads)
         try:
-            keys, folder = self._put_stages(path, ing, synced, located)
-            del ing, synced, located  # on disk now: freed before the result is read back (peak memory)
-            return self._result(path, keys, folder, count=False)
+            keys = self.keys(path)
+            folders = {stage: self.cache.put(keys[stage], write) for stage, write in writers.items()}
+            del writers  # the outputs are on disk now: freed before the result is read back (peak memory)
+            return self._result(path, keys, folders["ingest"], count=False)
         except Exception as err:  # an entry that cannot be written or read back: this recording fails
             return Failure(Path(path).stem, str(path), f"{path}: cache: {err}")
-
-    def _put_stages(self, path, ing, synced, located) -> tuple[dict[str, EntryKey], Path]:
-        """The three stages' entries of ``path``, written; its keys and the ingest entry's folder."""
-        from pipeline.io.store import write_ingest, write_locate, write_sync
-
-        keys = self.keys(path)
-        folder = self.cache.put(keys["ingest"], lambda d: write_ingest(ing, d))
-        self.cache.put(keys["sync"], lambda d: write_sync(synced, d))
-        self.cache.put(keys["locate"], lambda d: write_locate(located, d))
-        return keys, folder
 
     def store(self, path: str | Path, entries: dict[str, dict[str, bytes]] | Failure) -> RecordingResult | Failure:
         """Write a worker's entries into the cache, then read the recording's result back from them."""
@@ -150,19 +139,27 @@ class CachedRecordings:
     def _result(
         self, path: str | Path, keys: dict[str, EntryKey], ingest_folder: Path, *, count: bool = True
     ) -> RecordingResult:
-        from pipeline.io.store import read_ingest, read_locate, read_sync, write_locate, write_sync
+        from pipeline.io.store import (
+            leave_evidence_on_disk,
+            read_ingest,
+            read_locate,
+            read_sync,
+            write_locate,
+            write_sync,
+        )
+        from pipeline.readers import recording_name
         from pipeline.stages.recording import result_from_stages, sync_and_locate
 
-        ing = read_ingest(ingest_folder, evidence=False)  # the evidence stays in the entry (the report reads it)
-        _rename(ing, path)
-        name = ing.recording
+        name = recording_name(path)
         sync_folder = self.cache.lookup(keys["sync"], name, count=count)
         locate_folder = self.cache.lookup(keys["locate"], name, count=count)
-        if sync_folder is None or locate_folder is None:
-            full = read_ingest(ingest_folder)  # locating reads the depth windows
-            _rename(full, path)
-            synced, located = sync_and_locate(full, self.params)
-            del full
+        relocate = sync_folder is None or locate_folder is None
+        # the evidence stays in the entry (the report reads it); locating again reads its depth windows
+        ing = read_ingest(ingest_folder, evidence=relocate)
+        _rename(ing, path)
+        if relocate:
+            synced, located = sync_and_locate(ing, self.params)
+            leave_evidence_on_disk(ing, ingest_folder)
             if sync_folder is None:
                 sync_folder = self.cache.put(keys["sync"], lambda d: write_sync(synced, d))
             if locate_folder is None:
